@@ -1,0 +1,41 @@
+"""The ``gcs`` command line. Each subcommand lives in its own module; this one only
+assembles them and turns :class:`gcs.errors.GcsError` into a clear message and exit 2."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from . import __version__
+from .errors import GcsError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="gcs")
+def cli() -> None:
+    """Fly a team of drones in formation with cooperative differential-game control."""
+
+
+def _register() -> None:
+    from .cli_sim import sim
+
+    cli.add_command(sim)
+
+
+_register()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        cli.main(standalone_mode=False)
+    except GcsError as err:
+        click.echo(f"gcs: error: {err}", err=True)
+        sys.exit(2)
+    except click.exceptions.Abort:
+        click.echo("gcs: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as err:
+        err.show()
+        sys.exit(err.exit_code)

@@ -1,0 +1,334 @@
+"""Mission files: the YAML schema, its validation, and conversion to the numerical
+objects of the core.
+
+A mission holds the origin of the common ENU frame, the vehicles, the team game, the
+desired path, the controller settings, the failsafe policy and (for offline runs) the
+initial states. Validation uses pydantic; every error names the file, the field and
+what is allowed, and is raised as :class:`gcs.errors.MissionError`.
+
+Indices in the file are 1-based (drone 1 .. N); inside the code they are 0-based.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path as FsPath
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import MissionError
+from .model import GRAVITY, VehicleModel
+from .protection import InputBounds, ProtectionLimits, ThrustMap
+from .team import Team
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+
+Strategy = Literal["closed", "open", "semi-open", "nash", "open-nash", "lqr"]
+"""Controller strategies: cooperative closed/open/semi-open loop, feedback Nash,
+open-loop Nash, and general optimal control (independent LQR)."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Origin(_Strict):
+    """Geodetic origin of the mission's ENU frame (WGS-84)."""
+
+    lat: float = Field(ge=-90, le=90, description="latitude in degrees")
+    lon: float = Field(ge=-180, le=180, description="longitude in degrees")
+    alt: float = Field(ge=-500, le=9000, description="altitude above the WGS-84 ellipsoid in m")
+
+
+class ModelConstants(_Strict):
+    """First-order inner-loop constants and mass (SPEC §2, §9)."""
+
+    a_theta: float = Field(10.0, gt=0, le=1000, description="pitch loop, 1/s")
+    a_phi: float = Field(10.0, gt=0, le=1000, description="roll loop, 1/s")
+    a_r: float = Field(5.0, gt=0, le=1000, description="yaw-rate loop, 1/s")
+    mass: float = Field(0.027, gt=0, le=100, description="kg")
+
+
+class ThrustSettings(_Strict):
+    """Normalized-thrust mapping of SPEC §7."""
+
+    hover: float = Field(0.5, gt=0, lt=1, description="normalized hover thrust")
+    slope: float | None = Field(None, gt=0, le=1000, description="m/s^2 per unit thrust; default g/hover")
+    tilt_compensation: bool = Field(True, description="station divides by cos(roll)cos(pitch)")
+
+
+class ProtectionSettings(_Strict):
+    """Inclination protection (always on)."""
+
+    max_tilt_deg: float = Field(45.0, gt=0, le=60, description="largest |pitch|, |roll| in degrees")
+    max_yaw_rate_deg_s: float = Field(360.0, gt=0, le=720, description="largest |yaw rate| in deg/s")
+    thrust_min: float = Field(0.0, ge=0, lt=1)
+    thrust_max: float = Field(1.0, gt=0, le=1)
+
+    @model_validator(mode="after")
+    def _thrust_order(self) -> "ProtectionSettings":
+        if self.thrust_min >= self.thrust_max:
+            raise ValueError(f"thrust_min ({self.thrust_min}) must be < thrust_max ({self.thrust_max})")
+        return self
+
+
+class VehicleSettings(_Strict):
+    """Settings shared by all vehicles unless a vehicle overrides them."""
+
+    model: ModelConstants = ModelConstants()
+    thrust: ThrustSettings = ThrustSettings()
+    protection: ProtectionSettings = ProtectionSettings()
+
+
+class Vehicle(_Strict):
+    """One vehicle of the team; ``id`` is its 1-based drone number."""
+
+    id: int = Field(ge=1, le=255)
+    connection: str = Field("mock", min_length=1, description="pymavlink connection string, or 'mock'")
+    sysid: int | None = Field(None, ge=1, le=255, description="MAVLink system id (default: id)")
+    profile: Literal["auto", "px4", "ardupilot", "mock"] = "auto"
+    model: ModelConstants | None = None
+    thrust: ThrustSettings | None = None
+    protection: ProtectionSettings | None = None
+    home: Vec3 | None = Field(None, description="mock start position, ENU m (default: below its formation slot)")
+
+    @property
+    def system_id(self) -> int:
+        """MAVLink system id."""
+        return self.sysid if self.sysid is not None else self.id
+
+
+class TeamSettings(_Strict):
+    """The team game (SPEC §3)."""
+
+    leader: int = Field(1, ge=1, description="1-based leader drone")
+    alpha: list[Annotated[float, Field(ge=0, le=1)]] = Field(description="Pareto weights, sum 1")
+    R: list[PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=4, max_length=4)]] = Field(
+        description="per drone: a scalar (R_i = r I_4) or the 4 diagonal entries"
+    )
+    q: float = Field(5.0, ge=0, le=1e6, description="leader's absolute-tracking weight")
+    leader_tracks_formation: bool = True
+    edges: list[Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)]]
+    weights: PositiveFloat | list[list[Annotated[float, Field(ge=0)]]] = Field(
+        5.0, description="scalar w: each drone weights the edges it touches; or an N x E matrix"
+    )
+    offsets: list[Vec3] = Field(description="formation offsets from the central path, ENU m")
+
+
+class PathSettings(_Strict):
+    """The central path (SPEC §5)."""
+
+    waypoints: list[Vec3] = Field(min_length=2, description="ENU m")
+    speed: float = Field(gt=0, le=20, description="mean speed along the path in m/s")
+    r_min: float = Field(gt=0, le=100, description="fillet radius in m")
+    heading_deg: float = Field(0.0, ge=-360, le=360, description="fixed heading, ENU degrees from east")
+    hold_s: float = Field(5.0, ge=0, le=600, description="time held at the last waypoint")
+
+
+class ControllerSettings(_Strict):
+    """How the game's strategy is computed and applied."""
+
+    strategy: Strategy = "semi-open"
+    Ts: float = Field(2.0, gt=0, le=3600, description="semi-open-loop period in s")
+    command_rate_hz: float = Field(50.0, ge=1, le=2000)
+    design: Literal["sampled", "continuous"] = "sampled"
+    predictor_knows_protection: bool = True
+    tatd_start_s: float = Field(5.0, ge=0, description="TATD counts from this time after the start")
+
+
+class FailsafeSettings(_Strict):
+    """What the station does when things go wrong."""
+
+    link_timeout_s: float = Field(1.5, gt=0, le=60)
+    on_link_loss: Literal["hold", "continue"] = "hold"
+    takeoff_alt_m: float = Field(1.0, gt=0, le=100)
+
+
+class MissionFile(_Strict):
+    """The whole mission file."""
+
+    name: str = "mission"
+    origin: Origin
+    vehicle_defaults: VehicleSettings = VehicleSettings()
+    vehicles: list[Vehicle] = Field(min_length=1)
+    team: TeamSettings
+    path: PathSettings
+    controller: ControllerSettings = ControllerSettings()
+    failsafe: FailsafeSettings = FailsafeSettings()
+    initial_states: list[Annotated[list[Finite], Field(min_length=10, max_length=10)]] | None = Field(
+        None, description="per drone (x, xdot, theta, y, ydot, phi, z, zdot, psi, r) for offline runs"
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "MissionFile":
+        n = len(self.vehicles)
+        ids = [v.id for v in self.vehicles]
+        if sorted(ids) != list(range(1, n + 1)):
+            raise ValueError(f"vehicles: ids must be 1..{n} each once, got {ids}")
+        sysids = [v.system_id for v in self.vehicles]
+        if len(set(sysids)) != n:
+            raise ValueError(f"vehicles: MAVLink system ids must be distinct, got {sysids}")
+        t = self.team
+        for name, seq in (("team.alpha", t.alpha), ("team.R", t.R), ("team.offsets", t.offsets)):
+            if len(seq) != n:
+                raise ValueError(f"{name}: needs one entry per vehicle ({n}), got {len(seq)}")
+        if not math.isclose(sum(t.alpha), 1.0, abs_tol=1e-9):
+            raise ValueError(f"team.alpha: must sum to 1, sums to {sum(t.alpha):.6g}")
+        if any(a == 0 for a in t.alpha):
+            raise ValueError("team.alpha: every weight must be > 0 (u_i scales with 1/alpha_i)")
+        if not 1 <= t.leader <= n:
+            raise ValueError(f"team.leader: must be in 1..{n}, got {t.leader}")
+        seen = set()
+        for k, (a, b) in enumerate(t.edges):
+            if not (1 <= a <= n and 1 <= b <= n) or a == b:
+                raise ValueError(f"team.edges[{k}]: ({a}, {b}) must join two different drones in 1..{n}")
+            key = (min(a, b), max(a, b))
+            if key in seen:
+                raise ValueError(f"team.edges[{k}]: edge ({a}, {b}) is listed twice")
+            seen.add(key)
+        if isinstance(t.weights, list):
+            if len(t.weights) != n or any(len(r) != len(t.edges) for r in t.weights):
+                raise ValueError(f"team.weights: must be a scalar or an {n} x {len(t.edges)} matrix")
+        if self.initial_states is not None and len(self.initial_states) != n:
+            raise ValueError(f"initial_states: needs one row per vehicle ({n}), got {len(self.initial_states)}")
+        return self
+
+
+class Mission:
+    """A validated mission plus its conversions to the numerical core."""
+
+    def __init__(self, spec: MissionFile, source: str = "<mission>") -> None:
+        self.spec = spec
+        """The validated file content."""
+        self.source = source
+        """Where it was read from (for messages)."""
+
+    @property
+    def n(self) -> int:
+        """Number of drones."""
+        return len(self.spec.vehicles)
+
+    def vehicles(self) -> list[Vehicle]:
+        """Vehicles ordered by drone number."""
+        return sorted(self.spec.vehicles, key=lambda v: v.id)
+
+    def _setting(self, v: Vehicle, name: str):
+        own = getattr(v, name)
+        return own if own is not None else getattr(self.spec.vehicle_defaults, name)
+
+    def vehicle_models(self) -> list[VehicleModel]:
+        """Per-drone model constants."""
+        out = []
+        for v in self.vehicles():
+            m = self._setting(v, "model")
+            out.append(VehicleModel(a_theta=m.a_theta, a_phi=m.a_phi, a_r=m.a_r, mass=m.mass, g=GRAVITY))
+        return out
+
+    def thrust_maps(self) -> list[ThrustMap]:
+        """Per-drone normalized-thrust maps."""
+        return [
+            ThrustMap(hover=t.hover, slope=t.slope, tilt_compensation=t.tilt_compensation)
+            for t in (self._setting(v, "thrust") for v in self.vehicles())
+        ]
+
+    def protection_limits(self) -> list[ProtectionLimits]:
+        """Per-drone protection limits."""
+        out = []
+        for v in self.vehicles():
+            p = self._setting(v, "protection")
+            out.append(
+                ProtectionLimits(
+                    max_tilt=math.radians(p.max_tilt_deg),
+                    max_yaw_rate=math.radians(p.max_yaw_rate_deg_s),
+                    thrust_min=p.thrust_min,
+                    thrust_max=p.thrust_max,
+                )
+            )
+        return out
+
+    def input_bounds(self) -> InputBounds:
+        """Box bounds of the team input that the protection enforces."""
+        models = self.vehicle_models()
+        return InputBounds.from_limits(
+            self.protection_limits(), self.thrust_maps(), [m.mass for m in models], GRAVITY
+        )
+
+    def team(self) -> Team:
+        """The team game with 0-based indices."""
+        t = self.spec.team
+        n = self.n
+        edges = tuple((a - 1, b - 1) for a, b in t.edges)
+        if isinstance(t.weights, list):
+            W = np.array(t.weights, dtype=float).reshape(n, len(edges))
+        else:
+            W = np.zeros((n, len(edges)))
+            for e, (a, b) in enumerate(edges):
+                W[a, e] = W[b, e] = float(t.weights)
+        R = np.array([[r] * 4 if not isinstance(r, list) else r for r in t.R], dtype=float)
+        return Team(
+            alpha=np.array(t.alpha, dtype=float),
+            R=R,
+            edges=edges,
+            weights=W,
+            leader=t.leader - 1,
+            q=t.q,
+            leader_tracks_formation=t.leader_tracks_formation,
+            offsets=np.array(t.offsets, dtype=float),
+        )
+
+    def initial_states(self) -> np.ndarray | None:
+        """Initial states (N, 10) for offline runs, or None."""
+        s = self.spec.initial_states
+        return None if s is None else np.array(s, dtype=float)
+
+    def with_updates(self, updates: dict) -> "Mission":
+        """A copy with nested fields replaced, e.g. ``{"team": {"leader": 3}}``; re-validated."""
+        data = _deep_merge(self.spec.model_dump(), updates)
+        return Mission(_validate(data, self.source), self.source)
+
+
+def _deep_merge(base: dict, updates: dict) -> dict:
+    out = dict(base)
+    for k, v in updates.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _format_error(source: str, err: ValidationError) -> str:
+    lines = [f"{source}: invalid mission ({err.error_count()} problem{'s' if err.error_count() > 1 else ''})"]
+    for e in err.errors():
+        loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in e["loc"]).replace(".[", "[")
+        msg = e["msg"].removeprefix("Value error, ")
+        where = loc or "(top level)"
+        got = e.get("input")
+        got_s = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
+        lines.append(f"  {where}: {msg}{got_s}")
+    return "\n".join(lines)
+
+
+def _validate(data: object, source: str) -> MissionFile:
+    if not isinstance(data, dict):
+        raise MissionError(f"{source}: a mission must be a YAML mapping at the top level")
+    try:
+        return MissionFile.model_validate(data)
+    except ValidationError as err:
+        raise MissionError(_format_error(source, err)) from None
+
+
+def load_mission(path: str | FsPath) -> Mission:
+    """Read and validate a mission file; raise :class:`MissionError` naming the file and field."""
+    p = FsPath(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise MissionError(f"{p}: cannot read mission file ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise MissionError(f"{p}: not valid YAML: {err}") from None
+    return Mission(_validate(data, str(p)), str(p))
