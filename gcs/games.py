@@ -1,0 +1,226 @@
+"""The team's games (SPEC §3-4), solved over the whole mission horizon per axis.
+
+Every game here has Kronecker structure: player i's state weight is Q_i = L_i ⊗ I_n
+(see :mod:`gcs.team`), the plant is block diagonal by drone and the four axes
+(x, y, z, heading) are decoupled, so each game splits *exactly* into four games of
+sizes 3N, 3N, 2N, 2N. :func:`dense_pareto_problem` keeps the full 10N form as a
+test reference.
+
+Games:
+
+* ``pareto`` -- the cooperative game: minimize sum_i alpha_i J_i, one LQ tracking
+  problem with Qbar = Lbar ⊗ I_n and R = blockdiag(alpha_i R_i) (hence
+  S = sum_i B_i R_i^-1 B_i^T / alpha_i). Solved exactly, continuous-time
+  ("emulation") or sampled-data (ZOH) by :mod:`gcs.lq`.
+* ``nash`` -- the feedback Nash equilibrium, coupled Riccati ODEs (SPEC §4).
+* ``open-nash`` -- the open-loop Nash equilibrium.
+* ``lqr`` -- general optimal control: each drone tracks its own absolute desired
+  trajectory with weight q I_n and R_i, no team terms.
+
+The Nash games have no closed form; their coupled Riccati ODEs are integrated with
+an error-controlled solver (LSODA, rtol 1e-9) and sampled at the grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .lq import AffineLaw, continuous_tracking, sampled_tracking
+from .model import AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_slice, axis_team_matrices
+from .team import Team
+from .types import FloatArray, Matrix
+
+Game = Literal["pareto", "nash", "open-nash", "lqr"]
+Design = Literal["sampled", "continuous"]
+
+
+@dataclass(frozen=True)
+class AxisProblem:
+    """One axis of a single-objective LQ tracking game (Pareto or LQR)."""
+
+    axis: Axis
+    A: Matrix
+    B: Matrix
+    Q: Matrix
+    R: Matrix
+    QT: Matrix
+
+
+@dataclass(frozen=True)
+class TeamLaw:
+    """The team's affine feedback law on the command grid, one :class:`AffineLaw` per axis.
+
+    u_k = -(K_k x_k + k_k) per axis, where x_k is that axis' states of all drones
+    stacked drone-major. Ticks past the horizon reuse the last tick's law.
+    """
+
+    n: int
+    """Number of drones."""
+    h: float
+    """Command period in s."""
+    laws: dict[Axis, AffineLaw]
+    """Per-axis laws."""
+
+    @property
+    def n_ticks(self) -> int:
+        """Number of command ticks the law covers."""
+        return next(iter(self.laws.values())).n_ticks
+
+    def inputs(self, k: int, x: FloatArray) -> FloatArray:
+        """Unclipped inputs (N, 4) at tick k for the team state x (N, 10)."""
+        k = min(k, self.n_ticks - 1)
+        flat = x.reshape(-1)
+        u = np.empty((self.n, N_INPUTS))
+        for axis, law in self.laws.items():
+            xa = flat[axis_slice(axis, self.n)]
+            u[:, AXIS_INPUT[axis]] = -(law.K[k] @ xa + law.k[k])
+        return u
+
+
+def axis_reference(ref: FloatArray, axis: Axis) -> FloatArray:
+    """Reference (K+1, N, 10) restricted to one axis, stacked drone-major: (K+1, N k)."""
+    idx = list(AXIS_STATES[axis])
+    return ref[:, :, idx].reshape(ref.shape[0], -1)
+
+
+def pareto_axis_problem(team: Team, models: list[VehicleModel], axis: Axis) -> AxisProblem:
+    """The cooperative game of one axis: Q = Lbar ⊗ I_k, R = diag(alpha_i R_i[axis])."""
+    A, B = axis_team_matrices(models, axis)
+    k = len(AXIS_STATES[axis])
+    Q = np.kron(team.team_laplacian(), np.eye(k))
+    R = np.diag(team.alpha * team.R[:, AXIS_INPUT[axis]])
+    return AxisProblem(axis, A, B, Q, R, Q.copy())
+
+
+def lqr_axis_problem(team: Team, models: list[VehicleModel], axis: Axis) -> AxisProblem:
+    """General optimal control of one axis: Q = q I, R = diag(R_i[axis]), drones decoupled."""
+    A, B = axis_team_matrices(models, axis)
+    Q = team.q * np.eye(A.shape[0])
+    R = np.diag(team.R[:, AXIS_INPUT[axis]])
+    return AxisProblem(axis, A, B, Q, R, Q.copy())
+
+
+def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix, Matrix, Matrix, Matrix]:
+    """The cooperative game in its dense 10N form (test reference).
+
+    Returns (A (10N, 10N), B (10N, 4N), Qbar (10N, 10N), R (4N, 4N)); inputs are
+    stacked drone-major (drone i's 4 inputs at columns 4i..4i+3).
+    """
+    n = team.n
+    A = np.zeros((N_STATES * n, N_STATES * n))
+    B = np.zeros((N_STATES * n, N_INPUTS * n))
+    for i, m in enumerate(models):
+        Ai, bi = m.matrices()
+        A[i * 10:(i + 1) * 10, i * 10:(i + 1) * 10] = Ai
+        B[i * 10:(i + 1) * 10, i * 4:(i + 1) * 4] = bi
+    Qbar = sum(team.alpha[i] * team.player_state_weight(i, N_STATES) for i in range(n))
+    R = np.diag(np.concatenate([team.alpha[i] * team.R[i] for i in range(n)]))
+    return A, B, Qbar, R
+
+
+def _solve_single(problem: AxisProblem, design: Design, h: float, ref_axis: FloatArray) -> AffineLaw:
+    if design == "sampled":
+        law, _ = sampled_tracking(problem.A, problem.B, problem.Q, problem.R, problem.QT, h, ref_axis)
+    else:
+        law, _, _ = continuous_tracking(problem.A, problem.B, problem.Q, problem.R, problem.QT, h, ref_axis)
+    return law
+
+
+def nash_axis_law(
+    team: Team, models: list[VehicleModel], axis: Axis, h: float, ref_axis: FloatArray, *, feedback: bool = True
+) -> tuple[AffineLaw, FloatArray, FloatArray]:
+    """Nash equilibrium of one axis on the grid (continuous-time design).
+
+    Feedback Nash (SPEC §4), with S_j = B_j R_j^-1 B_j^T::
+
+        -P_i' = A^T P_i + P_i A + Q_i - P_i S_i P_i - sum_{j!=i} (P_i S_j P_j + P_j S_j P_i)
+        -p_i' = (A - sum_j S_j P_j)^T p_i - P_i sum_{j!=i} S_j p_j - Q_i r
+
+    Open-loop Nash (``feedback=False``), from the costates lambda_i = P_i x + p_i::
+
+        -P_i' = A^T P_i + P_i A + Q_i - P_i sum_j S_j P_j
+        -p_i' = A^T p_i - P_i sum_j S_j p_j - Q_i r
+
+    with P_i(T) = Q_i, p_i(T) = -Q_i r(T), and u_i = -R_i^-1 B_i^T (P_i x + p_i).
+    Returns (law, P (K+1, N, m, m), p (K+1, N, m)).
+    """
+    A, B = axis_team_matrices(models, axis)
+    k_ax = len(AXIS_STATES[axis])
+    n, m = team.n, A.shape[0]
+    r_w = team.R[:, AXIS_INPUT[axis]]
+    Qs = np.stack([np.kron(team.player_laplacian(i), np.eye(k_ax)) for i in range(n)])
+    S = np.einsum("ai,bi->iab", B, B) / r_w[:, None, None]  # (N, m, m)
+    K_steps = ref_axis.shape[0] - 1
+    T = K_steps * h
+    size_P = n * m * m
+
+    def r_at(t: float) -> FloatArray:
+        x = min(max(t / h, 0.0), K_steps)
+        k0 = min(int(x), K_steps - 1)
+        w = x - k0
+        return (1 - w) * ref_axis[k0] + w * ref_axis[k0 + 1]
+
+    def rhs(tau: float, y: FloatArray) -> FloatArray:
+        P = y[:size_P].reshape(n, m, m)
+        p = y[size_P:].reshape(n, m)
+        r = r_at(T - tau)
+        SP = S @ P  # S_j P_j, (N, m, m)
+        sum_SP = SP.sum(axis=0)
+        Sp = np.einsum("jab,jb->ja", S, p)  # S_j p_j
+        sum_Sp = Sp.sum(axis=0)
+        Qr = Qs @ r
+        if feedback:
+            others = P @ (sum_SP - SP)  # P_i sum_{j!=i} S_j P_j
+            dP = A.T @ P + P @ A + Qs - P @ SP - others - np.swapaxes(others, 1, 2)
+            Acl = A - sum_SP
+            dp = p @ Acl - np.einsum("iab,ib->ia", P, sum_Sp[None, :] - Sp) - Qr
+        else:
+            dP = A.T @ P + P @ A + Qs - P @ sum_SP
+            dp = p @ A - np.einsum("iab,b->ia", P, sum_Sp) - Qr
+        return np.concatenate([dP.reshape(-1), dp.reshape(-1)])
+
+    y0 = np.concatenate([Qs.reshape(-1), (-(Qs @ ref_axis[-1])).reshape(-1)])
+    taus = (K_steps - np.arange(K_steps, -1, -1)) * h  # tau at grid k = K..0
+    sol = solve_ivp(rhs, (0.0, T), y0, method="LSODA", t_eval=taus, rtol=1e-9, atol=1e-11)
+    if not sol.success:
+        raise RuntimeError(f"Nash Riccati integration failed on axis {axis}: {sol.message}")
+    Y = sol.y.T[::-1]  # grid order k = 0..K
+    P_all = Y[:, :size_P].reshape(K_steps + 1, n, m, m)
+    p_all = Y[:, size_P:].reshape(K_steps + 1, n, m)
+    # u_i = -(1/r_i) b_i^T (P_i x + p_i), b_i = column i of B
+    Kg = np.einsum("ai,kiam->kim", B, P_all[:-1]) / r_w[None, :, None]
+    kf = np.einsum("ai,kia->ki", B, p_all[:-1]) / r_w[None, :]
+    return AffineLaw(Kg, kf), P_all, p_all
+
+
+def solve_game(
+    team: Team,
+    models: list[VehicleModel],
+    ref: FloatArray,
+    h: float,
+    game: Game = "pareto",
+    design: Design = "sampled",
+) -> TeamLaw:
+    """Solve a game over the grid of the reference ``ref`` (K+1, N, 10), step ``h`` s.
+
+    ``design`` chooses the continuous-time optimum ("emulation") or the exact
+    sampled-data optimum; the Nash games exist here in continuous time only.
+    """
+    if ref.ndim != 3 or ref.shape[1:] != (team.n, N_STATES):
+        raise ValueError(f"ref must be (K+1, {team.n}, {N_STATES}), got {ref.shape}")
+    laws: dict[Axis, AffineLaw] = {}
+    for axis in AXES:
+        ra = axis_reference(ref, axis)
+        if game == "pareto":
+            laws[axis] = _solve_single(pareto_axis_problem(team, models, axis), design, h, ra)
+        elif game == "lqr":
+            laws[axis] = _solve_single(lqr_axis_problem(team, models, axis), design, h, ra)
+        elif game in ("nash", "open-nash"):
+            laws[axis] = nash_axis_law(team, models, axis, h, ra, feedback=(game == "nash"))[0]
+        else:
+            raise ValueError(f"unknown game {game!r}; allowed: pareto, nash, open-nash, lqr")
+    return TeamLaw(team.n, h, laws)

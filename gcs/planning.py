@@ -1,0 +1,116 @@
+"""From a validated mission to a :class:`gcs.strategy.Plan`: the desired path on the
+command grid, the game's law, the exact discrete plant and the protection, plus the
+checks that refuse a plan before anything flies (a graph component without the
+leader, an unstable sampled closed loop).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import PlanError
+from .games import Design, Game, TeamLaw, solve_game
+from .mission import Mission, Strategy as StrategyName
+from .model import AXES
+from .path import CentralPath, desired_states
+from .plant import DiscretePlant
+from .strategy import ClosedLoop, OpenLoop, Plan, SemiOpenLoop, Strategy
+
+GAME_OF_STRATEGY: dict[str, Game] = {
+    "closed": "pareto",
+    "open": "pareto",
+    "semi-open": "pareto",
+    "nash": "nash",
+    "open-nash": "open-nash",
+    "lqr": "lqr",
+}
+"""Which game each strategy plays; nash, open-nash and lqr run in closed loop."""
+
+
+def mission_path(mission: Mission) -> CentralPath:
+    """The central path of the mission."""
+    p = mission.spec.path
+    return CentralPath(np.array(p.waypoints, dtype=float), p.speed, p.r_min, hold_s=p.hold_s)
+
+
+def command_grid(duration: float, rate_hz: float) -> np.ndarray:
+    """Tick times 0, h, 2h, ... covering ``duration`` s at ``rate_hz``."""
+    h = 1.0 / rate_hz
+    n = max(int(math.ceil(duration / h - 1e-9)), 1)
+    return np.arange(n + 1) * h
+
+
+def closed_loop_spectral_radius(law: TeamLaw, plant: DiscretePlant, ticks: list[int]) -> dict[str, float]:
+    """Largest |eigenvalue| of Ad - Bd K_k per axis over the given ticks."""
+    out = {}
+    for axis in AXES:
+        Ad, Bd = plant.Ad[axis], plant.Bd[axis]
+        out[axis] = max(
+            float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ law.laws[axis].K[k])))) for k in ticks
+        )
+    return out
+
+
+def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str) -> None:
+    """Raise :class:`PlanError` if the sampled closed loop is unstable on any axis.
+
+    Checked at the start, a quarter and the middle of the horizon (where the
+    time-varying gain is close to its steady state).
+    """
+    n = law.n_ticks
+    ticks = sorted({0, n // 4, n // 2})
+    rho = closed_loop_spectral_radius(law, plant, ticks)
+    bad = {a: r for a, r in rho.items() if r >= 1.0}
+    if bad:
+        worst = max(bad, key=bad.get)
+        raise PlanError(
+            f"the sampled closed loop is unstable at {1 / plant.h:g} Hz with design={design}: "
+            f"spectral radius {bad[worst]:.3g} >= 1 on axis {worst} "
+            f"(all axes: {', '.join(f'{a} {r:.3g}' for a, r in rho.items())}). "
+            "Use controller.design: sampled, raise controller.command_rate_hz, or raise team.R."
+        )
+
+
+def build_plan(
+    mission: Mission,
+    strategy: StrategyName | None = None,
+    design: Design | None = None,
+    rate_hz: float | None = None,
+) -> Plan:
+    """Solve the mission's game on its command grid and check the result is flyable."""
+    c = mission.spec.controller
+    strategy = strategy or c.strategy
+    design = design or c.design
+    rate_hz = rate_hz or c.command_rate_hz
+    team = mission.team()
+    orphans = team.components_without_leader()
+    if orphans:
+        names = "; ".join("drones " + ", ".join(str(i + 1) for i in g) for g in orphans)
+        raise PlanError(f"{mission.source}: team.edges: graph components without the leader: {names}")
+    models = mission.vehicle_models()
+    path = mission_path(mission)
+    t = command_grid(path.duration, rate_hz)
+    ref = desired_states(path, team.offsets, math.radians(mission.spec.path.heading_deg), t)
+    h = 1.0 / rate_hz
+    game = GAME_OF_STRATEGY[strategy]
+    if game in ("nash", "open-nash") and design == "sampled":
+        design = "continuous"  # the Nash games are solved in continuous time only
+    law = solve_game(team, models, ref, h, game=game, design=design)
+    plant = DiscretePlant.build(models, h)
+    check_sampled_stability(law, plant, design)
+    return Plan(law=law, plant=plant, bounds=mission.input_bounds(), t=t, ref=ref)
+
+
+def make_strategy(
+    plan: Plan, strategy: StrategyName, Ts: float, knows_protection: bool = True
+) -> Strategy:
+    """The strategy object of a name; ``Ts`` in s is the semi-open period."""
+    if strategy == "semi-open":
+        return SemiOpenLoop(plan, max(int(round(Ts / plan.h)), 1), knows_protection)
+    if strategy == "open":
+        return OpenLoop(plan, knows_protection)
+    return ClosedLoop(plan)
+
+
