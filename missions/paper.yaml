@@ -1,7 +1,8 @@
 # The scenario of the paper (SPEC §1), kept exactly for reproducing its studies.
 # Not flyable: drone 5's offset (z = -4) puts it below the ground.
-# Emulation design (continuous-time game, sampled at 500 Hz) as the paper did;
-# at 50 Hz this design is unstable with R = 1 (the altitude pole is near -230 1/s).
+# Emulation design (continuous-time game) as the paper did, commanded at 200 Hz:
+# the altitude pole near -230 1/s gives |lambda h| = 1.15 < 2 there (TATD within
+# 0.2 % of 500 Hz); at 50 Hz this design is unstable and `gcs sim` refuses it.
 name: paper
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
 vehicle_defaults:
@@ -47,7 +48,7 @@ path:
 controller:
   strategy: closed
   Ts: 10
-  command_rate_hz: 500
+  command_rate_hz: 200
   design: continuous
   predictor_knows_protection: true
   tatd_start_s: 5

@@ -1,0 +1,45 @@
+"""``gcs sim``: fly a mission offline and write its results folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .mission import load_mission
+
+
+@click.command()
+@click.argument("mission", type=click.Path(dir_okay=False))
+@click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
+              default=None, help="Strategy (default: the mission's controller.strategy).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Results folder (default: runs/sim-<mission>-<strategy>).")
+@click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default="linear", show_default=True,
+              help="Linear model of SPEC §2, or the nonlinear rigid body.")
+@click.option("--Ts", "Ts", type=float, default=None, help="Semi-open period in s (default: the mission's).")
+@click.option("--design", type=click.Choice(["sampled", "continuous"]), default=None,
+              help="Sampled-data or continuous (emulation) design (default: the mission's).")
+@click.option("--rate", "rate_hz", type=float, default=None, help="Command rate in Hz (default: the mission's).")
+@click.option("--unaware-predictor", is_flag=True, help="The open-loop predictor ignores the protection.")
+def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts: float | None,
+        design: str | None, rate_hz: float | None, unaware_predictor: bool) -> None:
+    """Fly MISSION offline (exact zero-order hold between ticks, protection on) and write
+    trajectories, metrics.json and plots."""
+    from .results import write_run
+    from .runs import run_mission
+
+    m = load_mission(mission)
+    run = run_mission(m, strategy, plant=plant, Ts=Ts, design=design, rate_hz=rate_hz,
+                      knows_protection=False if unaware_predictor else None)
+    f = run.figures
+    out = Path(out_dir or f"runs/sim-{m.spec.name}-{f['strategy']}")
+    write_run(run, out)
+    click.echo(f"{m.spec.name}: strategy {f['strategy']}, design {f['design']}, plant {f['plant']}, "
+               f"{f['command_rate_hz']:g} Hz, {f['duration_s']:.1f} s mission")
+    click.echo(f"  TATD (from {f['tatd_start_s']:g} s)  x-only {f['tatd_x_m']:.4g} m   3-D {f['tatd_3d_m']:.4g} m")
+    click.echo(f"  formation deviation  {f['formation_deviation_m']:.4g} m")
+    click.echo(f"  team cost            {f['team_cost']:.5g}  (J_i: {', '.join(f'{c:.4g}' for c in f['player_costs'])})")
+    click.echo(f"  time saturated       {', '.join(f'{100 * s:.1f}%' for s in f['saturated_share'])}")
+    click.echo(f"  plan {f['plan_time_s']:.2f} s, simulation {f['sim_time_s']:.2f} s, re-plans {f['replans']}")
+    click.echo(f"  results in {out}/")

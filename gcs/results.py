@@ -1,0 +1,87 @@
+"""Writing a run's results folder: trajectories (npz and CSV), metrics.json, PNG plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import plots
+from .runs import Run
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON so that a reader never sees half a file (temp file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=2, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_trajectories_csv(run: Run, path: Path) -> None:
+    """One row per tick and drone: t, drone, actual and desired position, inputs, saturation."""
+    r = run.result
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "drone", "x", "y", "z", "xd", "yd", "zd", "psi",
+                    "theta_d", "phi_d", "dF_d", "r_d", "saturated"])
+        K = len(r.u)
+        for k in range(len(r.t)):
+            uk = r.u[min(k, K - 1)]
+            sk = r.saturated[min(k, K - 1)]
+            for i in range(r.x.shape[1]):
+                xi, di = r.x[k, i], r.xd[k, i]
+                w.writerow([f"{r.t[k]:.4f}", i + 1, f"{xi[0]:.6f}", f"{xi[3]:.6f}", f"{xi[6]:.6f}",
+                            f"{di[0]:.6f}", f"{di[3]:.6f}", f"{di[6]:.6f}", f"{xi[8]:.5f}",
+                            *(f"{v:.6g}" for v in uk[i]), int(sk[i].any())])
+
+
+def sharpest_turn_time(run: Run) -> float | None:
+    """Mid time (s) of the path's sharpest turn (largest angle over radius)."""
+    from .planning import mission_path
+
+    turns = mission_path(run.mission).turns()
+    if not turns:
+        return None
+    return max(turns, key=lambda tr: tr.angle / tr.radius).t_mid
+
+
+def write_run(run: Run, out: Path) -> dict[str, Path]:
+    """Write the results folder of a run; return the files written by name."""
+    out.mkdir(parents=True, exist_ok=True)
+    r = run.result
+    files: dict[str, Path] = {}
+    files["npz"] = out / "trajectories.npz"
+    np.savez_compressed(files["npz"], t=r.t, x=r.x, xd=r.xd, u=r.u, saturated=r.saturated,
+                        replans=np.array(r.replans, dtype=int))
+    files["csv"] = out / "trajectories.csv"
+    write_trajectories_csv(run, files["csv"])
+    files["metrics"] = out / "metrics.json"
+    write_json_atomic(files["metrics"], run.figures)
+    name = run.mission.spec.name
+    strat = run.figures["strategy"]
+    files["xy"] = plots.plot_xy(r.x, r.xd, out / "xy_paths.png", f"{name}: x-y paths, {strat}")
+    files["x_full"] = plots.plot_drone_x(r.t, r.x, r.xd, out / "drone1_x.png",
+                                         title="drone 1 x(t): whole mission")
+    files["x_start"] = plots.plot_drone_x(r.t, r.x, r.xd, out / "drone1_x_start.png",
+                                          window=(0.0, min(10.0, r.t[-1])), title="drone 1 x(t): start")
+    tm = sharpest_turn_time(run)
+    if tm is not None:
+        files["x_turn"] = plots.plot_drone_x(r.t, r.x, r.xd, out / "drone1_x_turn.png",
+                                             window=(tm - 4.0, tm + 4.0),
+                                             title=f"drone 1 x(t): sharpest turn (t = {tm:.1f} s)")
+    files["formation"] = plots.plot_formation_error(r.t, r.x, r.xd, run.mission.team(),
+                                                    out / "formation_error.png")
+    return files
