@@ -12,12 +12,15 @@ Indices in the file are 1-based (drone 1 .. N); inside the code they are 0-based
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path as FsPath
-from typing import Annotated, Literal
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic.fields import FieldInfo
 
 from .errors import MissionError
 from .model import GRAVITY, VehicleModel
@@ -299,15 +302,90 @@ def _deep_merge(base: dict, updates: dict) -> dict:
     return out
 
 
+_RANGE_ERRORS = frozenset({"greater_than", "greater_than_equal", "less_than", "less_than_equal", "finite_number"})
+
+
+def _is_union_tag(part: object) -> bool:
+    """True for the loc entries pydantic adds for union members ('constrained-float',
+    'list[constrained-float]', ...): they are not field names."""
+    return isinstance(part, str) and (not part.isidentifier() or part in {"int", "float", "str", "bool"})
+
+
+def _strip_type(tp: Any) -> tuple[Any, list]:
+    """Unwrap ``Annotated`` and ``X | None``; return the inner type and the constraints met."""
+    meta: list = []
+    while True:
+        if get_origin(tp) is Annotated:
+            tp, *extra = get_args(tp)
+            for m in extra:
+                meta.extend(m.metadata if isinstance(m, FieldInfo) else [m])
+        elif get_origin(tp) in (Union, UnionType) and sum(a is not type(None) for a in get_args(tp)) == 1:
+            tp = next(a for a in get_args(tp) if a is not type(None))
+        else:
+            return tp, meta
+
+
+def _allowed_range(loc: tuple) -> tuple[str, str]:
+    """Lower and upper bound, e.g. ``("0 < ", " <= 20")``, of the numeric field at
+    ``loc`` of :class:`MissionFile`; empty strings where there is none or the field
+    cannot be resolved (e.g. a member of a union)."""
+    tp: Any = MissionFile
+    meta: list = []
+    for part in loc:
+        tp, _ = _strip_type(tp)
+        if isinstance(part, int) and get_origin(tp) is list:
+            tp, meta = get_args(tp)[0], []
+        elif isinstance(part, str) and isinstance(tp, type) and issubclass(tp, BaseModel) and part in tp.model_fields:
+            field = tp.model_fields[part]
+            tp, meta = field.annotation, list(field.metadata)
+        else:
+            return "", ""
+    meta += _strip_type(tp)[1]
+
+    def num(v: object) -> str:
+        return f"{v:g}" if isinstance(v, int | float) else str(v)
+
+    lower = next((f"{num(m.gt)} < " for m in meta if hasattr(m, "gt")), "") or next(
+        (f"{num(m.ge)} <= " for m in meta if hasattr(m, "ge")), ""
+    )
+    upper = next((f" < {num(m.lt)}" for m in meta if hasattr(m, "lt")), "") or next(
+        (f" <= {num(m.le)}" for m in meta if hasattr(m, "le")), ""
+    )
+    return lower, upper
+
+
 def _format_error(source: str, err: ValidationError) -> str:
-    lines = [f"{source}: invalid mission ({err.error_count()} problem{'s' if err.error_count() > 1 else ''})"]
+    """One line per field: file, field path, what is wrong, what was given and, for
+    range errors, the whole allowed range. Failures of the members of a union at one
+    field are joined on one line."""
+    problems: dict[str, tuple[list[str], str]] = {}
     for e in err.errors():
-        loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in e["loc"]).replace(".[", "[")
+        parts = tuple(p for p in e["loc"] if not _is_union_tag(p))
+        loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in parts).replace(".[", "[")
         msg = e["msg"].removeprefix("Value error, ")
-        where = loc or "(top level)"
         got = e.get("input")
+        if e["type"] in _RANGE_ERRORS:
+            non_finite = e["type"] == "finite_number" or (isinstance(got, float) and not math.isfinite(got))
+            if non_finite:
+                msg = "Input should be a finite number"
+            lower, upper = _allowed_range(parts)
+            # pydantic names only the violated bound: add the range when that says more.
+            if (lower and upper) or ((lower or upper) and non_finite):
+                msg += f"; allowed: {lower}value{upper}"
+        if not loc:  # model validators name the field at the start of their message
+            head, sep, rest = msg.partition(": ")
+            if sep and re.fullmatch(r"[A-Za-z_][\w.\[\]]*", head):
+                loc, msg = head, rest
         got_s = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
-        lines.append(f"  {where}: {msg}{got_s}")
+        where = loc or "(top level)"
+        if where in problems:
+            problems[where][0].append(msg)
+        else:
+            problems[where] = ([msg], got_s)
+    n = len(problems)
+    lines = [f"{source}: invalid mission ({n} problem{'s' if n > 1 else ''})"]
+    for where, (msgs, got_s) in problems.items():
+        lines.append(f"  {where}: {'; or '.join(msgs)}{got_s}")
     return "\n".join(lines)
 
 

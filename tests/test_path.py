@@ -281,7 +281,7 @@ def test_fillet_shrinks_on_short_end_segment_only() -> None:
     assert first.radius == pytest.approx(0.2, rel=1e-12)  # d = L_0 = 0.2, tan(45 deg) = 1
     assert second.radius == pytest.approx(0.5, rel=1e-12)
     # The first fillet starts at the first waypoint: the path turns right away.
-    _, acc_norm = path.sample(np.array([0.0]))[0], np.linalg.norm(path.acceleration(np.array([1e-9])))
+    acc_norm = np.linalg.norm(path.acceleration(np.array([1e-9])))
     assert acc_norm == pytest.approx(1.0**2 / 0.2, rel=1e-12)
     assert first.t_mid == pytest.approx(0.2 * math.pi / 4, rel=1e-12)
 
