@@ -141,7 +141,7 @@ class ControllerSettings(_Strict):
     command_rate_hz: float = Field(50.0, ge=1, le=2000)
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
-    tatd_start_s: float = Field(5.0, ge=0, description="TATD counts from this time after the start")
+    tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
 
 
 class FailsafeSettings(_Strict):
@@ -405,6 +405,8 @@ def load_mission(path: str | FsPath) -> Mission:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise MissionError(f"{p}: cannot read mission file ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise MissionError(f"{p}: not a UTF-8 text file (byte {err.start})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:

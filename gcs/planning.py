@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .errors import PlanError
+from .errors import MissionError, PathError, PlanError
 from .games import Design, Game, TeamLaw, solve_game
 from .mission import Mission, Strategy as StrategyName
 from .model import AXES
@@ -32,7 +32,10 @@ GAME_OF_STRATEGY: dict[str, Game] = {
 def mission_path(mission: Mission) -> CentralPath:
     """The central path of the mission."""
     p = mission.spec.path
-    return CentralPath(np.array(p.waypoints, dtype=float), p.speed, p.r_min, hold_s=p.hold_s)
+    try:
+        return CentralPath(np.array(p.waypoints, dtype=float), p.speed, p.r_min, hold_s=p.hold_s)
+    except PathError as err:
+        raise MissionError(f"{mission.source}: path.waypoints: {err}") from None
 
 
 def command_grid(duration: float, rate_hz: float) -> np.ndarray:

@@ -220,11 +220,6 @@ def test_missing_file(tmp_path: Path) -> None:
         load_mission(f)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=UnicodeDecodeError,
-    reason="load_mission catches OSError only; a non-UTF-8 file escapes as UnicodeDecodeError",
-)
 def test_non_utf8_file(tmp_path: Path) -> None:
     f = tmp_path / "latin1.yaml"
     f.write_bytes("name: caf\xe9\n".encode("latin-1"))
@@ -232,7 +227,6 @@ def test_non_utf8_file(tmp_path: Path) -> None:
         load_mission(f)
 
 
-@pytest.mark.xfail(strict=True, reason="controller.tatd_start_s has no upper bound and allows inf")
 def test_infinite_tatd_start_is_rejected(tmp_path: Path) -> None:
     data = raw(WAYPOINTS)
     data["controller"]["tatd_start_s"] = float("inf")
