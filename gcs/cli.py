@@ -18,9 +18,11 @@ def cli() -> None:
 
 
 def _register() -> None:
+    from .cli_mock import mock
     from .cli_sim import sim
 
     cli.add_command(sim)
+    cli.add_command(mock)
 
 
 _register()

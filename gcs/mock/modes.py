@@ -1,0 +1,174 @@
+"""Flight modes of the mock vehicle and how each autopilot it imitates encodes them.
+
+The mock behaves like PX4 by default (SPEC §7): HEARTBEAT.custom_mode is PX4's union
+``main_mode << 16 | sub_mode << 24`` and MAV_CMD_DO_SET_MODE carries param1 with
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = main mode, param3 = sub mode. With
+``autopilot="ardupilot"`` it reports MAV_AUTOPILOT_ARDUPILOTMEGA and ArduCopter's
+mode numbers (custom_mode = mode number, DO_SET_MODE param2 = mode number).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from ..protection import ThrustMap
+
+
+class Behaviour(enum.Enum):
+    """What the mock's own controller does in a mode."""
+
+    HOLD = "hold"
+    """Hold position (on the ground: idle)."""
+    TAKEOFF = "takeoff"
+    """Climb to the takeoff altitude, then hold."""
+    LAND = "land"
+    """Descend, disarm on the ground."""
+    OFFBOARD = "offboard"
+    """Fly the received SET_ATTITUDE_TARGET setpoints."""
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One flight mode: its name, its HEARTBEAT custom_mode and its behaviour."""
+
+    name: str
+    custom_mode: int
+    behaviour: Behaviour
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's custom_mode for a (main, sub) mode: main << 16 | sub << 24."""
+    return (main << 16) | (sub << 24)
+
+
+def px4_main_sub(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_OFFBOARD = 6
+PX4_SUB_TAKEOFF = 2
+PX4_SUB_LOITER = 3
+PX4_SUB_LAND = 6
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+
+
+@dataclass(frozen=True)
+class Personality:
+    """Everything in which the imitated autopilots differ."""
+
+    name: str
+    """"px4" or "ardupilot"."""
+    autopilot: int
+    """HEARTBEAT.autopilot (MAV_AUTOPILOT)."""
+    modes: tuple[Mode, ...]
+    """Modes that DO_SET_MODE accepts."""
+    initial_mode: str
+    """Mode at boot."""
+    hold_mode: str
+    """Mode entered after a takeoff completes and after offboard loss (None-like: stay)."""
+    takeoff_mode: str
+    """Mode the takeoff command switches to."""
+    land_mode: str
+    """Mode the land command switches to."""
+    offboard_needs_stream: bool
+    """True (PX4): entering OFFBOARD needs > 1 s of setpoints at > 2 Hz."""
+    offboard_loss_leaves_mode: bool
+    """True (PX4): offboard loss switches to the hold mode; False (ArduPilot): stays in
+    GUIDED and levels, holding position."""
+    takeoff_param7_amsl: bool
+    """True (PX4): COMMAND_LONG NAV_TAKEOFF param7 is an AMSL altitude; False
+    (ArduPilot): relative to home."""
+    takeoff_needs_offboard_mode: bool
+    """True (ArduPilot): NAV_TAKEOFF only in GUIDED."""
+    offboard_timeout_s: float
+    """Default setpoint timeout in s (PX4 COM_OF_LOSS_T = 1 s, ArduPilot GUID_TIMEOUT = 3 s)."""
+    thrust_map: ThrustMap
+    """How the vehicle reads SET_ATTITUDE_TARGET.thrust by default."""
+    all_or_no_rates: bool
+    """True (ArduPilot): a type_mask that ignores only some body rates is rejected."""
+
+    def mode(self, name: str) -> Mode:
+        """The mode called ``name``."""
+        for m in self.modes:
+            if m.name == name:
+                return m
+        raise KeyError(f"{self.name} has no mode {name!r}")
+
+    def from_set_mode(self, param1: float, param2: float, param3: float) -> Mode | None:
+        """The mode a MAV_CMD_DO_SET_MODE asks for, or None if it names no known mode.
+
+        param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1) set (MAVSDK also sets the
+        armed flag, 129 when armed).
+        """
+        if not all(math.isfinite(p) for p in (param1, param2)) or not int(param1) & 1:
+            return None
+        if self.name == "px4":
+            sub = int(param3) if math.isfinite(param3) else 0
+            cm = px4_custom_mode(int(param2), sub if int(param2) == PX4_MAIN_AUTO else 0)
+        else:
+            cm = int(param2)
+        for m in self.modes:
+            if m.custom_mode == cm:
+                return m
+        return None
+
+
+PX4 = Personality(
+    name="px4",
+    autopilot=MAV_AUTOPILOT_PX4,
+    modes=(
+        Mode("POSCTL", px4_custom_mode(PX4_MAIN_POSCTL), Behaviour.HOLD),
+        Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER), Behaviour.HOLD),
+        Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_TAKEOFF), Behaviour.TAKEOFF),
+        Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LAND), Behaviour.LAND),
+        Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.OFFBOARD),
+    ),
+    initial_mode="AUTO.LOITER",
+    hold_mode="AUTO.LOITER",
+    takeoff_mode="AUTO.TAKEOFF",
+    land_mode="AUTO.LAND",
+    offboard_needs_stream=True,
+    offboard_loss_leaves_mode=True,
+    takeoff_param7_amsl=True,
+    takeoff_needs_offboard_mode=False,
+    offboard_timeout_s=1.0,
+    thrust_map=ThrustMap(hover=0.5, slope=None, tilt_compensation=True),
+    all_or_no_rates=False,
+)
+"""PX4 multicopter: MPC_THR_HOVER 0.5, linear thrust curve, no angle boost."""
+
+ARDUPILOT = Personality(
+    name="ardupilot",
+    autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
+    modes=(
+        Mode("STABILIZE", 0, Behaviour.HOLD),
+        Mode("ALT_HOLD", 2, Behaviour.HOLD),
+        Mode("GUIDED", 4, Behaviour.OFFBOARD),
+        Mode("LOITER", 5, Behaviour.HOLD),
+        Mode("LAND", 9, Behaviour.LAND),
+        Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD),
+    ),
+    initial_mode="STABILIZE",
+    hold_mode="GUIDED",
+    takeoff_mode="GUIDED",
+    land_mode="LAND",
+    offboard_needs_stream=False,
+    offboard_loss_leaves_mode=False,
+    takeoff_param7_amsl=False,
+    takeoff_needs_offboard_mode=True,
+    offboard_timeout_s=3.0,
+    thrust_map=ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False),
+    all_or_no_rates=True,
+)
+"""ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about
+22 m/s^2 per unit thrust near hover, its own angle boost (SPEC §7)."""
+
+PERSONALITIES: dict[str, Personality] = {"px4": PX4, "ardupilot": ARDUPILOT}
+"""Personalities by name."""

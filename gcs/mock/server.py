@@ -1,0 +1,333 @@
+"""The mock vehicle as a MAVLink 2 endpoint on UDP: one thread, one socket, real time.
+
+Transport (``MockConfig.connection``):
+
+* ``udpout:HOST:PORT`` (default, as PX4 SITL): the mock sends to a ground station that
+  listens there (pymavlink ``udpin:HOST:PORT``, MAVSDK ``udpin://HOST:PORT``) and
+  answers on the socket it sends from.
+* ``udpin:HOST:PORT`` (``udp:`` is an alias): the mock listens; it starts sending once
+  a ground station has written to it (pymavlink ``udpout:HOST:PORT``) and answers every
+  peer heard from in the last 10 s.
+
+MAVLink: pymavlink's MAVLink 2 codec for the ``common`` dialect, used directly (not
+through ``mavutil``, whose dialect is process-global, so that mocks can also run as
+threads inside the station's process). sysid from the config, component 1.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from .config import MockConfig
+from .telemetry import AUTOPILOT_VERSION, REQUESTABLE, Telemetry
+from .vehicle import ACCEPTED, DENIED, UNSUPPORTED, MockAutopilot
+
+log = logging.getLogger("gcs.mock")
+
+PEER_TIMEOUT_S = 10.0
+"""udpin mode: peers silent for longer than this are no longer sent to."""
+RCVBUF_BYTES = 1 << 20
+"""SO_RCVBUF asked for (the default holds only ~256 small datagrams, SPEC §10)."""
+
+CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND
+CMD_NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
+CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+CMD_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+CMD_GET_MESSAGE_INTERVAL = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+CMD_REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+
+RELATIVE_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+AMSL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed ``udpin:`` / ``udpout:`` connection string."""
+
+    listen: bool
+    """True for udpin (bind and answer), False for udpout (send to the address)."""
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, url: str) -> "Endpoint":
+        """Parse ``udpin:HOST:PORT``, ``udp:HOST:PORT`` or ``udpout:HOST:PORT``."""
+        scheme, _, rest = url.partition(":")
+        host, _, port_s = rest.rpartition(":")
+        if scheme not in ("udpin", "udp", "udpout") or not host or not port_s.isdigit():
+            raise ValueError(f"mock connection must be udpin:HOST:PORT or udpout:HOST:PORT, got {url!r}")
+        port = int(port_s)
+        if not 0 <= port <= 65535 or (scheme == "udpout" and port == 0):
+            raise ValueError(f"bad UDP port in {url!r}")
+        return cls(listen=scheme != "udpout", host=host.strip("/"), port=port)
+
+    def __str__(self) -> str:
+        return f"{'udpin' if self.listen else 'udpout'}:{self.host}:{self.port}"
+
+
+class _Outbox:
+    """The MAVLink encoder's file: collects encoded packets for the send path."""
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.packets.append(bytes(buf))
+
+
+class MockVehicle:
+    """One mock vehicle serving MAVLink on UDP in real time.
+
+    Use :meth:`start` / :meth:`stop` to run it in a background thread, or :meth:`serve`
+    to run it in the calling thread until a stop event is set. Settings in
+    :class:`gcs.mock.config.MockConfig`.
+    """
+
+    def __init__(self, config: MockConfig) -> None:
+        self.cfg = config
+        self.endpoint = Endpoint.parse(config.connection)
+        self.rng = np.random.default_rng(config.seed)
+        self._outbox = _Outbox()
+        self.mav = mavlink.MAVLink(self._outbox, srcSystem=config.sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        except OSError:
+            pass
+        if self.endpoint.listen:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind((self.endpoint.host, self.endpoint.port))
+        else:
+            self.sock.bind(("", 0))
+        self.sock.setblocking(False)
+        self.peers: dict[tuple[str, int], float] = {}
+        """udpin mode: address -> last time heard (s, monotonic)."""
+        self.gcs_seen: set[tuple[int, int]] = set()
+        """(sysid, compid) of every peer that sent a HEARTBEAT."""
+        now = time.monotonic()
+        self.autopilot = MockAutopilot(config, now, self.rng)
+        """The flight logic and physics."""
+        self.telemetry = Telemetry(self.autopilot, self.mav, config, self.rng, now)
+        """The message builder and stream schedule."""
+        self._inbox: collections.deque[tuple[float, mavlink.MAVLink_message]] = collections.deque()
+        self._sendq: collections.deque[tuple[float, bytes]] = collections.deque()
+        self._latency = config.latency_ms / 1000.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.ready = threading.Event()
+        """Set once the socket is bound and the loop is running."""
+        self.packets_dropped = 0
+        """Outgoing telemetry packets dropped by the ``loss`` knob."""
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """The (host, port) the mock's socket is bound to."""
+        host, port = self.sock.getsockname()[:2]
+        return host, port
+
+    @property
+    def running(self) -> bool:
+        """True while the background thread started by :meth:`start` is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    def start(self) -> "MockVehicle":
+        """Run :meth:`serve` in a daemon thread; returns once it is running."""
+        if self._thread is not None:
+            raise RuntimeError("mock vehicle already started")
+        self._thread = threading.Thread(target=self.serve, name=f"mock-{self.cfg.sysid}", daemon=True)
+        self._thread.start()
+        self.ready.wait(5.0)
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the loop (thread or :meth:`serve`) and close the socket."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def __enter__(self) -> "MockVehicle":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def serve(self, stop: threading.Event | None = None) -> None:
+        """Run in the calling thread until :meth:`stop` is called or ``stop`` is set."""
+        stop_ev = stop if stop is not None else self._stop
+        ap = self.autopilot
+        dt = ap.plant.dt
+        next_step = time.monotonic()
+        log.info(
+            "sysid %d: mock %s ready on %s (local %s:%d), home ENU %s, yaw_enu %.3f rad",
+            self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home), self.cfg.yaw_enu,
+        )
+        self.ready.set()
+        try:
+            while not (stop_ev.is_set() or self._stop.is_set()):
+                now = time.monotonic()
+                deadline = min(next_step, self.telemetry.next_deadline(), 0.1 + now)
+                if self._inbox:
+                    deadline = min(deadline, self._inbox[0][0])
+                if self._sendq:
+                    deadline = min(deadline, self._sendq[0][0])
+                wait = max(0.0, deadline - now)
+                readable, _, _ = select.select([self.sock], [], [], wait)
+                if readable:
+                    self._receive(time.monotonic())
+                now = time.monotonic()
+                while self._inbox and self._inbox[0][0] <= now:
+                    self._handle(self._inbox.popleft()[1], now)
+                steps = 0
+                while next_step <= now:
+                    ap.step(next_step)
+                    next_step += dt
+                    steps += 1
+                    if now - next_step > 0.25:
+                        log.warning("sysid %d: physics %.0f ms behind, skipping ahead", self.cfg.sysid, (now - next_step) * 1e3)
+                        next_step = now
+                self._send_telemetry(now)
+                self._flush(now)
+        finally:
+            self.sock.close()
+            log.info("sysid %d: mock stopped", self.cfg.sysid)
+
+    # --- receive -------------------------------------------------------------------------
+
+    def _receive(self, now: float) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port unreachable from an earlier send, and the like
+                return
+            if self.endpoint.listen:
+                if addr not in self.peers:
+                    log.info("sysid %d: ground station at %s:%d", self.cfg.sysid, *addr[:2])
+                self.peers[addr[:2]] = now
+            msgs = self._parser.parse_buffer(data) or []
+            for msg in msgs:
+                if msg.get_type() == "BAD_DATA":
+                    continue
+                if self._latency > 0:
+                    self._inbox.append((now + self._latency, msg))
+                else:
+                    self._handle(msg, now)
+
+    def _for_me(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.cfg.sysid) and target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
+
+    def _handle(self, msg: mavlink.MAVLink_message, now: float) -> None:
+        t = msg.get_type()
+        if t == "HEARTBEAT":
+            key = (msg.get_srcSystem(), msg.get_srcComponent())
+            if key not in self.gcs_seen:
+                self.gcs_seen.add(key)
+                log.info("sysid %d: heartbeat from %d/%d", self.cfg.sysid, *key)
+        elif t == "SET_ATTITUDE_TARGET":
+            if self._for_me(msg.target_system, msg.target_component):
+                self.autopilot.attitude_setpoint(msg.type_mask, tuple(msg.q), msg.thrust, now)
+        elif t == "COMMAND_LONG":
+            if self._for_me(msg.target_system, msg.target_component):
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+                self._command(msg, msg.command, params, None, now)
+        elif t == "COMMAND_INT":
+            if self._for_me(msg.target_system, msg.target_component):
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+                self._command(msg, msg.command, params, msg.frame, now)
+
+    def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None, now: float) -> None:
+        ap = self.autopilot
+        follow_up: list[mavlink.MAVLink_message] = []
+        if cmd == CMD_ARM_DISARM:
+            result = ap.arm_disarm(p[0] > 0.5, p[1], now)
+        elif cmd == CMD_DO_SET_MODE:
+            result = ap.set_mode(p[0], p[1], p[2], now)
+        elif cmd == CMD_NAV_TAKEOFF:
+            relative = None
+            if frame is not None:
+                relative = True if frame in RELATIVE_FRAMES else (False if frame in AMSL_FRAMES else None)
+            result = ap.takeoff(p[6], relative, now)
+        elif cmd == CMD_NAV_LAND:
+            result = ap.land(now)
+        elif cmd == CMD_SET_MESSAGE_INTERVAL:
+            result = self.telemetry.set_interval(int(p[0]) if math.isfinite(p[0]) else -1, p[1], now)
+            if result == ACCEPTED:
+                log.info("sysid %d: message %d interval %.0f us", self.cfg.sysid, int(p[0]), p[1])
+        elif cmd == CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            result = ACCEPTED
+            follow_up = [self.mav.message_interval_encode(mid, self.telemetry.get_interval_us(mid))]
+        elif cmd == CMD_REQUEST_MESSAGE:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid in REQUESTABLE:
+                result = ACCEPTED
+                follow_up = self.telemetry.build(mid, now)
+            else:
+                result = DENIED
+        elif cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = ACCEPTED
+            follow_up = self.telemetry.build(AUTOPILOT_VERSION, now)
+        else:
+            result = UNSUPPORTED
+        if result != ACCEPTED:
+            log.info("sysid %d: command %d -> result %d", self.cfg.sysid, cmd, result)
+        ack = self.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        self._queue([ack, *follow_up], now, lossy=False)
+
+    # --- send ------------------------------------------------------------------------------
+
+    def _send_telemetry(self, now: float) -> None:
+        msgs = self.telemetry.due(now)
+        for severity, text in self.autopilot.events:
+            msgs.append(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
+        self.autopilot.events.clear()
+        if msgs:
+            self._queue(msgs, now, lossy=True)
+
+    def _queue(self, msgs: list[mavlink.MAVLink_message], now: float, lossy: bool) -> None:
+        for m in msgs:
+            self.mav.send(m)
+            buf = self._outbox.packets.pop()
+            if lossy and self.cfg.loss > 0 and self.rng.random() < self.cfg.loss:
+                self.packets_dropped += 1
+                continue
+            self._sendq.append((now + self._latency, buf))
+        self._flush(now)
+
+    def _destinations(self, now: float) -> list[tuple[str, int]]:
+        if not self.endpoint.listen:
+            return [(self.endpoint.host, self.endpoint.port)]
+        for addr, seen in list(self.peers.items()):
+            if now - seen > PEER_TIMEOUT_S:
+                del self.peers[addr]
+        return list(self.peers)
+
+    def _flush(self, now: float) -> None:
+        if not self._sendq or self._sendq[0][0] > now:
+            return
+        dests = self._destinations(now)
+        while self._sendq and self._sendq[0][0] <= now:
+            buf = self._sendq.popleft()[1]
+            for addr in dests:
+                try:
+                    self.sock.sendto(buf, addr)
+                except OSError:  # nobody listening yet, buffer full: a lost datagram
+                    pass

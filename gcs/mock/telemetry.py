@@ -1,0 +1,278 @@
+"""What the mock vehicle tells the world: MAVLink messages built from its state, and
+the schedule of its telemetry streams (default rates, MAV_CMD_SET_MESSAGE_INTERVAL).
+
+All conversion to NED/FRD goes through :mod:`gcs.mavlink.frames`; geodetic positions
+come from the mission origin and the ENU position through ``pymap3d.enu2geodetic``.
+
+Mock-specific debug values, sent as NAMED_VALUE_INT (2 Hz by default, message id 252):
+
+* ``SP_OK``: SET_ATTITUDE_TARGET messages accepted since boot;
+* ``SP_REJ``: SET_ATTITUDE_TARGET messages ignored (bad quaternion, THROTTLE_IGNORE, ...);
+* ``SP_MASK``: type_mask of the last accepted one (-1 before the first).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pymap3d
+from pymavlink.dialects.v20 import common as mavlink
+
+from ..mavlink import frames
+from .config import MockConfig
+from .modes import Behaviour
+from .vehicle import ACCEPTED, DENIED, MockAutopilot
+
+HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+GPS_GLOBAL_ORIGIN = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET
+AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+NAMED_VALUE_INT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT
+
+DEFAULT_RATES_HZ: dict[int, float] = {
+    HEARTBEAT: 1.0,
+    SYS_STATUS: 1.0,
+    EXTENDED_SYS_STATE: 5.0,
+    ATTITUDE: 50.0,
+    LOCAL_POSITION_NED: 50.0,
+    GLOBAL_POSITION_INT: 50.0,
+    ATTITUDE_TARGET: 10.0,
+    NAMED_VALUE_INT: 2.0,
+    ATTITUDE_QUATERNION: 0.0,
+    HOME_POSITION: 0.0,
+    GPS_GLOBAL_ORIGIN: 0.0,
+}
+"""Default stream rates in Hz (0: only on request). Every one of these can be set with
+MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE."""
+
+REQUESTABLE: frozenset[int] = frozenset(DEFAULT_RATES_HZ) | {AUTOPILOT_VERSION}
+"""Message ids that MAV_CMD_REQUEST_MESSAGE can ask for."""
+
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+"""AUTOPILOT_VERSION.capabilities: attitude targets, COMMAND_INT, MAVLink 2."""
+
+SW_VERSION = {"px4": (1, 15, 0), "ardupilot": (4, 5, 0)}
+"""Firmware version each personality reports (official release)."""
+
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+
+
+class Telemetry:
+    """Builds the mock's messages and decides when each stream is due."""
+
+    def __init__(self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator, now: float) -> None:
+        self.ap = ap
+        self.mav = mav
+        self.cfg = config
+        self.rng = rng
+        self.interval: dict[int, float | None] = {
+            mid: (1.0 / hz if hz > 0 else None) for mid, hz in DEFAULT_RATES_HZ.items()
+        }
+        """Current interval in s per message id (None: not streamed)."""
+        self.next_due: dict[int, float] = {mid: now for mid in self.interval}
+        self.energy_used = 0.0
+        lat0, lon0, h0 = config.origin
+        hlat, hlon, hh = pymap3d.enu2geodetic(*config.home, lat0, lon0, h0)
+        self.home_geo = (float(hlat), float(hlon), float(hh))
+        """Home as (lat deg, lon deg, alt m)."""
+
+    # --- schedule -----------------------------------------------------------------------
+
+    def next_deadline(self) -> float:
+        """Earliest time (s, monotonic) at which some stream is due."""
+        times = [self.next_due[m] for m, iv in self.interval.items() if iv is not None]
+        return min(times) if times else math.inf
+
+    def due(self, now: float) -> list[mavlink.MAVLink_message]:
+        """Messages of every stream due at ``now``; reschedules them."""
+        out: list[mavlink.MAVLink_message] = []
+        for mid, iv in self.interval.items():
+            if iv is None or now < self.next_due[mid]:
+                continue
+            nxt = self.next_due[mid] + iv
+            self.next_due[mid] = nxt if nxt > now - iv else now + iv  # no burst after a stall
+            out.extend(self.build(mid, now))
+        return out
+
+    def set_interval(self, msgid: int, interval_us: float, now: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default, else the
+        interval in microseconds. Returns MAV_RESULT."""
+        if msgid not in DEFAULT_RATES_HZ or not math.isfinite(interval_us):
+            return DENIED
+        if interval_us < 0:
+            self.interval[msgid] = None
+        elif interval_us == 0:
+            hz = DEFAULT_RATES_HZ[msgid]
+            self.interval[msgid] = 1.0 / hz if hz > 0 else None
+        else:
+            self.interval[msgid] = max(interval_us * 1e-6, 1e-3)
+        self.next_due[msgid] = now
+        return ACCEPTED
+
+    def get_interval_us(self, msgid: int) -> int:
+        """Current interval in us as MESSAGE_INTERVAL reports it (-1: off, 0: unknown id)."""
+        if msgid not in self.interval:
+            return 0
+        iv = self.interval[msgid]
+        return -1 if iv is None else int(round(iv * 1e6))
+
+    # --- messages -----------------------------------------------------------------------
+
+    def build(self, msgid: int, now: float) -> list[mavlink.MAVLink_message]:
+        """The message(s) with id ``msgid`` describing the vehicle at ``now``."""
+        builder = _BUILDERS.get(msgid)
+        return [] if builder is None else builder(self, now)
+
+    def _boot_ms(self, now: float) -> int:
+        return int((now - self.ap.boot_time) * 1000) & 0xFFFFFFFF
+
+    def heartbeat(self, now: float) -> list[mavlink.MAVLink_message]:
+        ap = self.ap
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if ap.mode.name.startswith("AUTO") or ap.mode.behaviour in (Behaviour.TAKEOFF, Behaviour.LAND):
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        if ap.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
+        return [
+            self.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR, ap.p.autopilot, base, ap.mode.custom_mode, status, 3
+            )
+        ]
+
+    def sys_status(self, now: float) -> list[mavlink.MAVLink_message]:
+        ap = self.ap
+        # a 3S pack: 12.6 V full, about 1 % per 10 s of flight
+        remaining = max(0.0, 100.0 - self.energy_used)
+        if ap.armed:
+            self.energy_used += 0.1 * (self.interval[SYS_STATUS] or 1.0)
+        volts = 10.5 + 2.1 * remaining / 100.0
+        current = 350 if ap.armed else 20  # cA
+        return [
+            self.mav.sys_status_encode(
+                SENSORS, SENSORS, SENSORS, 250, int(volts * 1000), current, int(remaining), 0, 0, 0, 0, 0, 0
+            )
+        ]
+
+    def extended_sys_state(self, now: float) -> list[mavlink.MAVLink_message]:
+        return [self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state())]
+
+    def attitude(self, now: float) -> list[mavlink.MAVLink_message]:
+        roll, pitch, yaw, p, q, r = self.ap.attitude()
+        return [self.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)]
+
+    def attitude_quaternion(self, now: float) -> list[mavlink.MAVLink_message]:
+        roll, pitch, yaw, p, q, r = self.ap.attitude()
+        quat = frames.euler_to_quaternion(roll, pitch, yaw)
+        return [self.mav.attitude_quaternion_encode(self._boot_ms(now), *(float(v) for v in quat), p, q, r)]
+
+    def _noisy_position(self) -> np.ndarray:
+        pos = self.ap.plant.position
+        if self.cfg.noise_std > 0:
+            pos = pos + self.rng.normal(scale=self.cfg.noise_std, size=3)
+        return pos
+
+    def local_position_ned(self, now: float) -> list[mavlink.MAVLink_message]:
+        ned = frames.enu_to_ned(self._noisy_position() - self.ap.home)
+        vel = frames.enu_to_ned(self.ap.plant.velocity)
+        return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned), *(float(v) for v in vel))]
+
+    def global_position_int(self, now: float) -> list[mavlink.MAVLink_message]:
+        pos = self._noisy_position()
+        lat0, lon0, h0 = self.cfg.origin
+        lat, lon, alt = pymap3d.enu2geodetic(float(pos[0]), float(pos[1]), float(pos[2]), lat0, lon0, h0)
+        vel = frames.enu_to_ned(self.ap.plant.velocity) * 100.0  # cm/s NED
+        hdg = math.degrees(self.ap.attitude()[2]) % 360.0
+        return [
+            self.mav.global_position_int_encode(
+                self._boot_ms(now),
+                int(round(float(lat) * 1e7)),
+                int(round(float(lon) * 1e7)),
+                int(round(float(alt) * 1000)),
+                int(round((pos[2] - self.ap.home[2]) * 1000)),
+                int(round(vel[0])),
+                int(round(vel[1])),
+                int(round(vel[2])),
+                int(round(hdg * 100)) % 36000,
+            )
+        ]
+
+    def gps_global_origin(self, now: float) -> list[mavlink.MAVLink_message]:
+        lat, lon, alt = self.home_geo
+        return [self.mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)))]
+
+    def home_position(self, now: float) -> list[mavlink.MAVLink_message]:
+        lat, lon, alt = self.home_geo
+        return [
+            self.mav.home_position_encode(
+                int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6),
+            )
+        ]
+
+    def attitude_target(self, now: float) -> list[mavlink.MAVLink_message]:
+        q, thrust = self.ap.attitude_target()
+        return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0, 0.0, thrust)]
+
+    def named_values(self, now: float) -> list[mavlink.MAVLink_message]:
+        ms = self._boot_ms(now)
+        ap = self.ap
+        values = (
+            (b"SP_OK", ap.setpoints_accepted),
+            (b"SP_REJ", sum(ap.setpoints_rejected.values())),
+            (b"SP_MASK", ap.last_type_mask),
+        )
+        return [self.mav.named_value_int_encode(ms, name, int(v)) for name, v in values]
+
+    def autopilot_version(self, now: float) -> list[mavlink.MAVLink_message]:
+        major, minor, patch = SW_VERSION[self.cfg.autopilot]
+        sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+        custom = list(b"gcsmock\x00")
+        return [
+            self.mav.autopilot_version_encode(
+                CAPABILITIES, sw, 0, 0, 0, custom, [0] * 8, [0] * 8, 0, 0, 0x6763730000000000 | self.cfg.sysid
+            )
+        ]
+
+
+_BUILDERS = {
+    HEARTBEAT: Telemetry.heartbeat,
+    SYS_STATUS: Telemetry.sys_status,
+    EXTENDED_SYS_STATE: Telemetry.extended_sys_state,
+    ATTITUDE: Telemetry.attitude,
+    ATTITUDE_QUATERNION: Telemetry.attitude_quaternion,
+    LOCAL_POSITION_NED: Telemetry.local_position_ned,
+    GLOBAL_POSITION_INT: Telemetry.global_position_int,
+    GPS_GLOBAL_ORIGIN: Telemetry.gps_global_origin,
+    HOME_POSITION: Telemetry.home_position,
+    ATTITUDE_TARGET: Telemetry.attitude_target,
+    NAMED_VALUE_INT: Telemetry.named_values,
+    AUTOPILOT_VERSION: Telemetry.autopilot_version,
+}

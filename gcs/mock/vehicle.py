@@ -1,0 +1,446 @@
+"""The mock vehicle's flight logic: arming, modes, takeoff and landing, its own
+position hold, the offboard setpoint path and the offboard timeout, all driving the
+:class:`gcs.mock.plant.Plant`.
+
+No sockets and no clock of its own: the caller passes ``now`` (s, monotonic) to every
+method and steps the physics, which keeps the logic testable and deterministic.
+MAVLink frames (NED/FRD) appear only at the edges, through :mod:`gcs.mavlink.frames`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mavlink import frames
+from .config import MockConfig
+from .modes import Behaviour, Mode
+from .plant import GustModel, Plant
+
+log = logging.getLogger("gcs.mock")
+
+# MAV_RESULT
+ACCEPTED = 0
+TEMPORARILY_REJECTED = 1
+DENIED = 2
+UNSUPPORTED = 3
+FAILED = 4
+
+# MAV_LANDED_STATE
+LANDED_ON_GROUND = 1
+LANDED_IN_AIR = 2
+LANDED_TAKEOFF = 3
+LANDED_LANDING = 4
+
+FORCE_DISARM_MAGIC = 21196
+"""MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air."""
+
+STREAM_GAP_S = 0.5
+"""Setpoints further apart than this (a rate below 2 Hz) break the stream."""
+STREAM_MIN_S = 1.0
+"""PX4 enters OFFBOARD only after a stream of at least this long."""
+LAND_DETECT_S = 0.5
+"""Time on the ground in AUTO.LAND before the vehicle disarms."""
+
+# own position controller (hover model: x'' = g theta, theta' = a (theta_d - theta))
+KP_XY, KD_XY, A_XY_MAX = 1.8, 2.2, 3.0
+KP_Z, KD_Z, A_Z_MAX = 4.0, 3.5, 5.0
+CLIMB_ACCEL = 1.0
+"""Acceleration and braking in m/s^2 of the takeoff climb profile."""
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """An accepted SET_ATTITUDE_TARGET."""
+
+    t: float
+    """Arrival time, s (monotonic)."""
+    roll: float
+    """FRD roll, rad."""
+    pitch: float
+    """FRD pitch, rad."""
+    yaw_ned: float
+    """Heading, rad NED."""
+    thrust: float
+    """Normalized thrust 0..1 as received."""
+    type_mask: int
+    q: tuple[float, float, float, float]
+
+
+class MockAutopilot:
+    """One vehicle's autopilot logic and physics."""
+
+    def __init__(self, config: MockConfig, now: float, rng: np.random.Generator | None = None) -> None:
+        self.cfg = config
+        self.p = config.personality
+        self.tm = config.effective_thrust_map
+        self.offboard_timeout = config.effective_offboard_timeout
+        self.rng = rng if rng is not None else np.random.default_rng(config.seed)
+        m = config.model
+        x0 = np.zeros(10)
+        x0[[0, 3, 6]] = config.home
+        x0[8] = config.yaw_enu
+        self.plant = Plant(m, 1.0 / config.physics_hz, x0)
+        self.home = np.array(config.home, dtype=float)
+        """Home, ENU m: origin of the vehicle's LOCAL_POSITION_NED."""
+        self.gust = GustModel(config.gust_std, config.gust_bound, rng=self.rng) if config.gust_std > 0 else None
+        self.boot_time = now
+        self._now = now
+        self.armed = False
+        self.mode: Mode = self.p.mode(self.p.initial_mode)
+        self.behaviour = Behaviour.HOLD
+        self.hold_pos = self.plant.position
+        self.hold_yaw = self.plant.yaw
+        self.z_ref = self.hold_pos[2]
+        self.takeoff_z = self.hold_pos[2]
+        self.vz_ref = 0.0
+        self.ground_since: float | None = None
+        self.setpoint: Setpoint | None = None
+        self.stream_start: float | None = None
+        self.setpoints_accepted = 0
+        """Number of SET_ATTITUDE_TARGET accepted."""
+        self.setpoints_rejected: Counter[str] = Counter()
+        """Rejected SET_ATTITUDE_TARGET by reason."""
+        self.last_type_mask = -1
+        """type_mask of the last accepted setpoint (-1: none yet)."""
+        self.u = np.zeros(4)
+        """Plant input of the last step: (theta_d, phi_d, dF_d, r_d)."""
+        self.events: list[tuple[int, str]] = []
+        """(MAV_SEVERITY, text) to report in STATUSTEXT; drained by the server."""
+        self._last_reject_log = -math.inf
+        self._rejects_since_log = 0
+        dmin = float(self.tm.to_deviation(config.limits.thrust_min, m.mass, m.g))
+        dmax = float(self.tm.to_deviation(config.limits.thrust_max, m.mass, m.g))
+        self._dF_range = (dmin, dmax)
+
+    # --- reporting --------------------------------------------------------------------
+
+    def _event(self, severity: int, text: str) -> None:
+        log.info("sysid %d: %s", self.cfg.sysid, text)
+        self.events.append((severity, text[:50]))
+
+    def _set_mode(self, mode: Mode, behaviour: Behaviour, now: float) -> None:
+        if mode != self.mode:
+            self._event(6, f"mode {self.mode.name} -> {mode.name}")
+        self.mode = mode
+        if behaviour != self.behaviour:
+            log.info("sysid %d: behaviour %s -> %s", self.cfg.sysid, self.behaviour.value, behaviour.value)
+        self.behaviour = behaviour
+        if behaviour == Behaviour.HOLD:
+            self._hold_here()
+        elif behaviour == Behaviour.LAND:
+            self.z_ref = self.plant.position[2]
+            self.hold_pos = self.plant.position
+            self.ground_since = None
+
+    def _hold_here(self) -> None:
+        self.hold_pos = self.plant.position
+        self.hold_yaw = self.plant.yaw
+        self.z_ref = self.hold_pos[2]
+
+    @property
+    def time_boot_ms(self) -> int:
+        """Milliseconds since boot at the last physics step."""
+        return int((self._now - self.boot_time) * 1000) & 0xFFFFFFFF
+
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE."""
+        if not self.armed:
+            return LANDED_ON_GROUND
+        if self.behaviour == Behaviour.TAKEOFF:
+            return LANDED_TAKEOFF
+        if self.plant.on_ground:
+            return LANDED_ON_GROUND
+        if self.behaviour == Behaviour.LAND:
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def attitude(self) -> tuple[float, float, float, float, float, float]:
+        """(roll, pitch, yaw_ned, rollspeed, pitchspeed, yawspeed) in rad and rad/s, FRD/NED."""
+        th, ph = self.plant.tilt
+        psi = self.plant.yaw
+        g = self.cfg.model.g
+        roll, pitch = frames.tilt_to_body(th, ph, psi, g)
+        dth, dph = self.plant.tilt_rates()
+        p, q = frames.tilt_to_body(dth, dph, psi, g)
+        return (
+            float(roll),
+            float(pitch),
+            float(frames.yaw_enu_to_ned(psi)),
+            float(p),
+            float(q),
+            float(frames.yaw_rate_enu_to_ned(self.plant.yaw_rate)),
+        )
+
+    def attitude_target(self) -> tuple[tuple[float, float, float, float], float]:
+        """The attitude the inner loop is tracking now: (q (w,x,y,z), thrust 0..1)."""
+        g = self.cfg.model.g
+        if self.armed and self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
+            return self.setpoint.q, self.setpoint.thrust
+        roll, pitch = frames.tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
+        yaw_ned = frames.yaw_enu_to_ned(self.hold_yaw)
+        q = frames.euler_to_quaternion(roll, pitch, yaw_ned)
+        thrust = float(self.tm.to_normalized(self.u[2], self.cfg.model.mass, g)) if self.armed else 0.0
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust
+
+    def stream_ok(self, now: float) -> bool:
+        """True when setpoints have been arriving for > 1 s at > 2 Hz."""
+        return (
+            self.setpoint is not None
+            and self.stream_start is not None
+            and now - self.setpoint.t <= STREAM_GAP_S
+            and now - self.stream_start >= STREAM_MIN_S
+        )
+
+    # --- commands -----------------------------------------------------------------------
+
+    def arm_disarm(self, arm: bool, param2: float, now: float) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM; returns MAV_RESULT."""
+        if arm:
+            if self.armed:
+                return ACCEPTED
+            if not self.plant.on_ground:
+                self._event(4, "arming denied: not on the ground")
+                return DENIED
+            if self.mode.behaviour == Behaviour.OFFBOARD and self.p.offboard_needs_stream and not self.stream_ok(now):
+                self._event(4, "arming denied: no offboard signal")
+                return DENIED
+            self.armed = True
+            self._event(6, "armed")
+            self._set_mode(self.mode, Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now)
+            return ACCEPTED
+        if not self.armed:
+            return ACCEPTED
+        if not self.plant.on_ground and int(param2) != FORCE_DISARM_MAGIC:
+            self._event(4, "disarming denied: not landed")
+            return DENIED
+        self._disarm("disarmed by command")
+        return ACCEPTED
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self._event(6, why)
+        self.behaviour = Behaviour.HOLD
+
+    def set_mode(self, param1: float, param2: float, param3: float, now: float) -> int:
+        """MAV_CMD_DO_SET_MODE; returns MAV_RESULT."""
+        mode = self.p.from_set_mode(param1, param2, param3)
+        if mode is None:
+            self._event(4, f"mode change denied: unknown mode {param1:g}/{param2:g}/{param3:g}")
+            return DENIED
+        if mode == self.mode:
+            return ACCEPTED
+        b = mode.behaviour
+        if b == Behaviour.OFFBOARD:
+            if self.p.offboard_needs_stream:
+                if not self.stream_ok(now):
+                    self._event(4, f"{mode.name} rejected: no setpoint stream > 1 s at > 2 Hz")
+                    return TEMPORARILY_REJECTED
+            elif not self._setpoint_fresh(now):
+                b = Behaviour.HOLD
+        elif b == Behaviour.TAKEOFF:
+            if not self.armed:
+                self._event(4, "takeoff denied: disarmed")
+                return DENIED
+            return self._start_takeoff(self.home[2] + self.cfg.takeoff_alt_m, mode, now)
+        self._set_mode(mode, b, now)
+        return ACCEPTED
+
+    def _setpoint_fresh(self, now: float) -> bool:
+        return self.setpoint is not None and now - self.setpoint.t <= self.offboard_timeout
+
+    def takeoff(self, altitude: float, relative: bool | None, now: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF with its altitude (param7 or COMMAND_INT z), in m.
+
+        ``relative``: True if the altitude is above home, False if AMSL, None to follow
+        the personality (PX4: AMSL, ArduPilot: relative). NaN: the default height.
+        """
+        if not self.armed:
+            self._event(4, "takeoff denied: disarmed")
+            return DENIED
+        if self.p.takeoff_needs_offboard_mode and self.mode.behaviour != Behaviour.OFFBOARD:
+            self._event(4, f"takeoff denied in {self.mode.name}")
+            return DENIED
+        if not math.isfinite(altitude):
+            target = self.home[2] + self.cfg.takeoff_alt_m
+        else:
+            rel = (not self.p.takeoff_param7_amsl) if relative is None else relative
+            target = self.home[2] + altitude if rel else altitude - self.cfg.origin[2]
+        if target < self.plant.position[2] + 0.1 or target > 500:
+            self._event(4, f"takeoff denied: target altitude {target:.2f} m ENU")
+            return DENIED
+        return self._start_takeoff(target, self.p.mode(self.p.takeoff_mode), now)
+
+    def _start_takeoff(self, target_z: float, mode: Mode, now: float) -> int:
+        self._set_mode(mode, Behaviour.TAKEOFF, now)
+        self.hold_pos = self.plant.position
+        self.hold_yaw = self.plant.yaw
+        self.z_ref = self.hold_pos[2]
+        self.takeoff_z = float(target_z)
+        self.vz_ref = 0.0
+        self._event(6, f"takeoff to {target_z:.2f} m")
+        return ACCEPTED
+
+    def land(self, now: float) -> int:
+        """MAV_CMD_NAV_LAND; returns MAV_RESULT."""
+        self._set_mode(self.p.mode(self.p.land_mode), Behaviour.LAND, now)
+        return ACCEPTED
+
+    # --- setpoints --------------------------------------------------------------------------
+
+    def attitude_setpoint(self, type_mask: int, q: tuple[float, ...], thrust: float, now: float) -> str | None:
+        """A SET_ATTITUDE_TARGET addressed to this vehicle. Returns None if accepted,
+        else the reason for ignoring it (counted in :attr:`setpoints_rejected`)."""
+        reason = self._check_setpoint(type_mask, q, thrust)
+        if reason is not None:
+            self.setpoints_rejected[reason] += 1
+            self._rejects_since_log += 1
+            if now - self._last_reject_log >= 1.0:
+                log.info(
+                    "sysid %d: ignored %d SET_ATTITUDE_TARGET (last: %s, type_mask %d, |q| %.4f)",
+                    self.cfg.sysid, self._rejects_since_log, reason, type_mask, math.sqrt(sum(v * v for v in q)),
+                )
+                self._last_reject_log = now
+                self._rejects_since_log = 0
+            return reason
+        roll, pitch, yaw_ned = frames.quaternion_to_euler(np.asarray(q, dtype=float))
+        if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
+            self.stream_start = now
+        self.setpoint = Setpoint(now, float(roll), float(pitch), float(yaw_ned), float(thrust), int(type_mask), tuple(q))
+        self.setpoints_accepted += 1
+        self.last_type_mask = int(type_mask)
+        if (
+            self.armed
+            and not self.p.offboard_loss_leaves_mode
+            and self.mode.behaviour == Behaviour.OFFBOARD
+            and self.behaviour == Behaviour.HOLD
+        ):
+            self._set_mode(self.mode, Behaviour.OFFBOARD, now)
+        return None
+
+    def _check_setpoint(self, type_mask: int, q: tuple[float, ...], thrust: float) -> str | None:
+        if type_mask & frames.TYPE_MASK_THROTTLE_IGNORE:
+            return "throttle_ignore"
+        if type_mask & frames.TYPE_MASK_ATTITUDE_IGNORE:
+            return "attitude_ignore"
+        if self.p.all_or_no_rates and (type_mask & 7) not in (0, 7):
+            return "partial_rates"
+        if len(q) != 4 or not all(math.isfinite(v) for v in q) or not math.isfinite(thrust):
+            return "not_finite"
+        if abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-3:
+            return "non_unit_q"
+        if not 0.0 <= thrust <= 1.0:
+            return "thrust_range"
+        return None
+
+    # --- control and physics ------------------------------------------------------------------
+
+    def _position_hold(self, pos_ref: np.ndarray, vz_ref: float, yaw_ref: float, az_ff: float = 0.0) -> np.ndarray:
+        m = self.cfg.model
+        lim = self.cfg.limits
+        p = self.plant.position
+        v = self.plant.velocity
+        a_h = KP_XY * (pos_ref[:2] - p[:2]) - KD_XY * v[:2]
+        n = float(np.linalg.norm(a_h))
+        if n > A_XY_MAX:
+            a_h *= A_XY_MAX / n
+        theta_d = float(np.clip(a_h[0] / m.g, -lim.max_tilt, lim.max_tilt))
+        phi_d = float(np.clip(-a_h[1] / m.g, -lim.max_tilt, lim.max_tilt))
+        a_z = float(np.clip(az_ff + KP_Z * (pos_ref[2] - p[2]) + KD_Z * (vz_ref - v[2]), -A_Z_MAX, A_Z_MAX))
+        dF = float(np.clip(m.mass * a_z, *self._dF_range))
+        r_d = self._yaw_rate_demand(yaw_ref)
+        return np.array([theta_d, phi_d, dF, r_d])
+
+    def _yaw_rate_demand(self, yaw_ref_enu: float) -> float:
+        err = frames.wrap_pi(yaw_ref_enu - self.plant.yaw)
+        lim = self.cfg.limits.max_yaw_rate
+        return float(np.clip(self.cfg.yaw_gain * err, -lim, lim))
+
+    def _offboard_input(self) -> np.ndarray:
+        sp = self.setpoint
+        assert sp is not None
+        m = self.cfg.model
+        lim = self.cfg.limits
+        roll = float(np.clip(sp.roll, -lim.max_tilt, lim.max_tilt))
+        pitch = float(np.clip(sp.pitch, -lim.max_tilt, lim.max_tilt))
+        thrust = float(np.clip(sp.thrust, lim.thrust_min, lim.thrust_max))
+        if self.tm.tilt_compensation:
+            # the station divided by cos(roll) cos(pitch): the vertical part is what counts
+            thrust *= math.cos(roll) * math.cos(pitch)
+        dF = float(self.tm.to_deviation(thrust, m.mass, m.g))
+        theta_d, phi_d = frames.body_to_tilt(roll, pitch, self.plant.yaw, m.g)
+        r_d = self._yaw_rate_demand(frames.yaw_ned_to_enu(sp.yaw_ned))
+        return np.array([theta_d, phi_d, dF, r_d])
+
+    def _control(self, now: float) -> np.ndarray:
+        m = self.cfg.model
+        if not self.armed:
+            return np.array([0.0, 0.0, -m.mass * m.g, 0.0])  # motors off
+        b = self.behaviour
+        if b == Behaviour.OFFBOARD:
+            if self.setpoint is None or now - self.setpoint.t > self.offboard_timeout:
+                self._offboard_lost(now)
+                return self._control(now)
+            return self._offboard_input()
+        if b == Behaviour.TAKEOFF:
+            dt = self.plant.dt
+            # trapezoidal climb profile: accelerate and brake at CLIMB_ACCEL, cruise at climb_speed
+            v_goal = min(self.cfg.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
+            a_ff = float(np.clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL))
+            self.vz_ref += a_ff * dt
+            self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
+            ref = np.array([self.hold_pos[0], self.hold_pos[1], self.z_ref])
+            return self._position_hold(ref, self.vz_ref, self.hold_yaw, a_ff)
+        if b == Behaviour.LAND:
+            dt = self.plant.dt
+            self.z_ref = max(self.z_ref - self.cfg.land_speed * dt, -0.5)
+            ref = np.array([self.hold_pos[0], self.hold_pos[1], self.z_ref])
+            return self._position_hold(ref, -self.cfg.land_speed, self.hold_yaw)
+        # HOLD
+        if self.plant.on_ground:
+            return np.array([0.0, 0.0, self._dF_range[0], 0.0])  # idle on the ground
+        return self._position_hold(self.hold_pos, 0.0, self.hold_yaw)
+
+    def _offboard_lost(self, now: float) -> None:
+        age = math.inf if self.setpoint is None else now - self.setpoint.t
+        if self.p.offboard_loss_leaves_mode:
+            self._event(4, f"offboard lost ({age:.2f} s): {self.p.hold_mode}")
+            self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
+        else:
+            self._event(4, f"setpoints lost ({age:.2f} s): holding")
+            self._set_mode(self.mode, Behaviour.HOLD, now)
+
+    def step(self, now: float) -> None:
+        """Advance the physics by one step of 1 / physics_hz, ending at ``now``."""
+        self._now = now
+        self.u = self._control(now)
+        gust = self.gust.step(self.plant.dt) if self.gust is not None else None
+        self.plant.step(self.u, gust)
+        if not self.armed and self.plant.on_ground:
+            self.plant.settle_on_ground()
+        self._transitions(now)
+
+    def _transitions(self, now: float) -> None:
+        if not self.armed:
+            return
+        pos = self.plant.position
+        if self.behaviour == Behaviour.TAKEOFF:
+            if abs(pos[2] - self.takeoff_z) < 0.05 and abs(self.plant.velocity[2]) < 0.2:
+                self._event(6, "takeoff complete")
+                self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
+                self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])
+                self.z_ref = self.takeoff_z
+        elif self.behaviour == Behaviour.LAND:
+            if self.plant.on_ground:
+                if self.ground_since is None:
+                    self.ground_since = now
+                elif now - self.ground_since >= LAND_DETECT_S:
+                    self._disarm("landed: disarmed")
+                    if self.p.offboard_loss_leaves_mode:  # PX4 drops back to its hold mode
+                        self.mode = self.p.mode(self.p.hold_mode)
+            else:
+                self.ground_since = None
