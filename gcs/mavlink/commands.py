@@ -1,0 +1,469 @@
+"""Request/response exchanges with a vehicle, and the attitude setpoint.
+
+* :func:`send_command_long`: COMMAND_LONG checked against its COMMAND_ACK (same command
+  id from the target sysid, addressed to us or to everyone), re-sent with an
+  incremented ``confirmation`` a bounded number of times; ``MAV_RESULT_IN_PROGRESS``
+  keeps waiting without re-sending. Failures raise :class:`CommandError` subclasses
+  whose message names the vehicle (sysid) and the command (``MAV_CMD_*`` name).
+* helpers built on it: :func:`arm`, :func:`disarm`, :func:`request_message_interval`,
+  :func:`request_message`;
+* parameters: :func:`read_param` (PARAM_REQUEST_READ -> PARAM_VALUE) and
+  :func:`set_param` (PARAM_SET -> PARAM_VALUE echo, verified), with the two encodings
+  of integer parameters (ArduPilot: C cast; PX4: bytewise);
+* :func:`send_attitude_target`: one SET_ATTITUDE_TARGET (#82) with the checks of
+  SPEC §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE).
+
+All coroutines run in the event loop that the link delivers to.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import struct
+import time
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from ..errors import GcsError
+from .link import Link, Received, mavlink
+
+__all__ = [
+    "ATTITUDE_TYPE_MASK_IGNORE_RATES",
+    "CommandError",
+    "CommandRejected",
+    "CommandResult",
+    "CommandTimeout",
+    "ParamEncoding",
+    "ParamError",
+    "ParamValue",
+    "Target",
+    "arm",
+    "command_name",
+    "decode_param_value",
+    "disarm",
+    "encode_param_value",
+    "read_param",
+    "request_message",
+    "request_message_interval",
+    "result_name",
+    "send_attitude_target",
+    "send_command_long",
+    "set_param",
+]
+
+Target = int | tuple[int, int]
+"""A vehicle: its sysid (component 1, the autopilot) or ``(sysid, compid)``."""
+
+ParamEncoding = Literal["c_cast", "bytewise"]
+"""How integer parameters travel in PARAM_VALUE's float: ArduPilot casts the value
+("c_cast"), PX4 copies the integer's bytes ("bytewise")."""
+
+ATTITUDE_TYPE_MASK_IGNORE_RATES = 7
+"""SET_ATTITUDE_TARGET type_mask ignoring all body rates (SPEC §7)."""
+_THROTTLE_IGNORE = 64
+_FORCE_ARM_MAGIC = 21196.0
+
+
+class CommandError(GcsError):
+    """A command failed; the message names the vehicle and the command."""
+
+    def __init__(self, message: str, *, sysid: int, command: int, result: "CommandResult | None" = None) -> None:
+        super().__init__(message)
+        self.sysid = sysid
+        """Target system id."""
+        self.command = command
+        """MAV_CMD id."""
+        self.result = result
+        """The final COMMAND_ACK, if one came."""
+
+
+class CommandTimeout(CommandError):
+    """No (final) COMMAND_ACK after every attempt."""
+
+
+class CommandRejected(CommandError):
+    """The vehicle answered with a result other than MAV_RESULT_ACCEPTED."""
+
+
+class ParamError(GcsError):
+    """A parameter could not be read or set; names the vehicle and the parameter."""
+
+
+def command_name(command: int) -> str:
+    """``MAV_CMD_*`` name of a command id (``MAV_CMD <id>`` if the dialect lacks it)."""
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+def result_name(result: int) -> str:
+    """``MAV_RESULT_*`` name of a result code."""
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
+def _target(target: Target) -> tuple[int, int]:
+    if isinstance(target, tuple):
+        sysid, compid = target
+    else:
+        sysid, compid = target, 1
+    if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
+        raise ValueError(f"bad target sysid={sysid} compid={compid}")
+    return int(sysid), int(compid)
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """The outcome of one command."""
+
+    sysid: int
+    """Target system id."""
+    compid: int
+    """Target component id."""
+    command: int
+    """MAV_CMD id."""
+    name: str
+    """MAV_CMD name."""
+    result: int
+    """MAV_RESULT of the final COMMAND_ACK."""
+    attempts: int
+    """COMMAND_LONG messages sent (1 = no retry)."""
+    progress: int | None
+    """Last progress (percent) reported with MAV_RESULT_IN_PROGRESS, if any."""
+    result_param2: int
+    """Command-specific extra result."""
+    elapsed_s: float
+    """Seconds from the first send to the final ACK."""
+
+    @property
+    def accepted(self) -> bool:
+        """True if the vehicle answered MAV_RESULT_ACCEPTED."""
+        return self.result == mavlink.MAV_RESULT_ACCEPTED
+
+    @property
+    def result_name(self) -> str:
+        """MAV_RESULT name."""
+        return result_name(self.result)
+
+    def __str__(self) -> str:
+        return f"vehicle {self.sysid}: {self.name} -> {self.result_name} after {self.attempts} attempt(s)"
+
+
+_locks: "weakref.WeakKeyDictionary[Link, dict[tuple[int, int, int], asyncio.Lock]]" = weakref.WeakKeyDictionary()
+
+
+def _lock(link: Link, key: tuple[int, int, int]) -> asyncio.Lock:
+    """One command of a given id in flight per target (MAVLink's command protocol)."""
+    per_link = _locks.setdefault(link, {})
+    lock = per_link.get(key)
+    if lock is None:
+        lock = per_link[key] = asyncio.Lock()
+    return lock
+
+
+def _addressed_to_us(link: Link, msg: object) -> bool:
+    ts = getattr(msg, "target_system", 0) or 0
+    tc = getattr(msg, "target_component", 0) or 0
+    return ts in (0, link.source_system) and tc in (0, link.source_component)
+
+
+async def send_command_long(
+    link: Link,
+    target: Target,
+    command: int,
+    params: Sequence[float] = (),
+    *,
+    retries: int = 3,
+    timeout: float = 1.0,
+    progress_timeout: float = 10.0,
+    check: bool = True,
+) -> CommandResult:
+    """Send COMMAND_LONG ``command`` with up to 7 ``params`` and wait for its ACK.
+
+    Sends at most ``1 + retries`` times, waiting ``timeout`` s for an ACK after each.
+    After an IN_PROGRESS ack it stops re-sending and waits up to ``progress_timeout`` s
+    after each progress report for the final ACK. With ``check`` a final result other
+    than ACCEPTED raises :class:`CommandRejected`; without, it is returned. No ACK at
+    all raises :class:`CommandTimeout`. Both name the vehicle and the command.
+    """
+    sysid, compid = _target(target)
+    if len(params) > 7:
+        raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+    if retries < 0 or timeout <= 0 or progress_timeout <= 0:
+        raise ValueError("retries must be >= 0 and timeouts > 0")
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+    name = command_name(command)
+    who = f"vehicle {sysid}"
+
+    async with _lock(link, (sysid, compid, command)):
+        acks: asyncio.Queue[Received] = asyncio.Queue()
+
+        def on_ack(rx: Received) -> None:
+            m = rx.msg
+            if (
+                m.command == command
+                and m.get_srcSystem() == sysid
+                and (compid == 0 or m.get_srcComponent() == compid)
+                and _addressed_to_us(link, m)
+            ):
+                acks.put_nowait(rx)
+
+        with link.subscribe(on_ack, ("COMMAND_ACK",)):
+            t0 = time.monotonic()
+            attempts = sent = 0
+            progress: int | None = None
+            in_progress = False
+            while True:
+                if not in_progress:
+                    if attempts > retries:
+                        why = "" if sent else f"; nothing could be sent (no peer on link {link.name})"
+                        raise CommandTimeout(
+                            f"{who}: {name} ({command}) got no COMMAND_ACK after {attempts} attempt(s), "
+                            f"{timeout:g} s each, on link {link.name}{why}",
+                            sysid=sysid, command=command,
+                        )
+                    msg = link.mav.command_long_encode(sysid, compid, command, min(attempts, 255), *p)
+                    sent += link.send(msg)
+                    attempts += 1
+                    wait = timeout
+                else:
+                    wait = progress_timeout
+                try:
+                    async with asyncio.timeout(wait):
+                        rx = await acks.get()
+                except TimeoutError:
+                    if in_progress:
+                        raise CommandTimeout(
+                            f"{who}: {name} ({command}) reported IN_PROGRESS ({progress}%) but no final "
+                            f"COMMAND_ACK followed within {progress_timeout:g} s",
+                            sysid=sysid, command=command,
+                        ) from None
+                    continue
+                ack = rx.msg
+                if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                    in_progress = True
+                    progress = int(ack.progress)
+                    continue
+                result = CommandResult(
+                    sysid, compid, command, name, int(ack.result), attempts, progress,
+                    int(getattr(ack, "result_param2", 0) or 0), time.monotonic() - t0,
+                )
+                if check and not result.accepted:
+                    raise CommandRejected(
+                        f"{who}: {name} ({command}) rejected with {result.result_name}",
+                        sysid=sysid, command=command, result=result,
+                    )
+                return result
+
+
+# -- common commands ---------------------------------------------------------------
+async def arm(link: Link, target: Target, *, force: bool = False, **kw: Any) -> CommandResult:
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (``force`` bypasses pre-arm checks)."""
+    return await send_command_long(
+        link, target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, _FORCE_ARM_MAGIC if force else 0.0), **kw
+    )
+
+
+async def disarm(link: Link, target: Target, *, force: bool = False, **kw: Any) -> CommandResult:
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 0 (``force`` disarms in flight: motors stop)."""
+    return await send_command_long(
+        link, target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, _FORCE_ARM_MAGIC if force else 0.0), **kw
+    )
+
+
+def _message_id(message: int | str) -> int:
+    if isinstance(message, int):
+        return message
+    try:
+        return int(getattr(mavlink, f"MAVLINK_MSG_ID_{message.upper()}"))
+    except AttributeError:
+        raise ValueError(f"unknown MAVLink message {message!r}") from None
+
+
+async def request_message_interval(
+    link: Link, sysid: int | tuple[int, int], msg_id: int | str, rate_hz: float, **kw: float
+) -> CommandResult:
+    """MAV_CMD_SET_MESSAGE_INTERVAL: stream ``msg_id`` (id or name, e.g. "ATTITUDE") at
+    ``rate_hz``; ``rate_hz == 0`` stops the stream (interval -1)."""
+    if not (rate_hz >= 0 and math.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be >= 0, got {rate_hz}")
+    interval_us = -1.0 if rate_hz == 0 else 1e6 / rate_hz
+    return await send_command_long(
+        link, sysid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(_message_id(msg_id)), interval_us), **kw
+    )
+
+
+async def request_message(link: Link, target: Target, msg_id: int | str, **kw: Any) -> CommandResult:
+    """MAV_CMD_REQUEST_MESSAGE: ask for one ``msg_id`` (e.g. AUTOPILOT_VERSION, HOME_POSITION)."""
+    return await send_command_long(link, target, mavlink.MAV_CMD_REQUEST_MESSAGE, (float(_message_id(msg_id)),), **kw)
+
+
+# -- parameters ------------------------------------------------------------------------
+_INT_FORMATS = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "<B",
+    mavlink.MAV_PARAM_TYPE_INT8: "<b",
+    mavlink.MAV_PARAM_TYPE_UINT16: "<H",
+    mavlink.MAV_PARAM_TYPE_INT16: "<h",
+    mavlink.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def encode_param_value(value: float, param_type: int, encoding: ParamEncoding) -> float:
+    """The float to put in PARAM_SET for ``value`` of MAV_PARAM_TYPE ``param_type``."""
+    fmt = _INT_FORMATS.get(param_type)
+    if fmt is None or encoding == "c_cast":
+        return float(value)
+    raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
+    return struct.unpack("<f", raw)[0]
+
+
+def decode_param_value(raw: float, param_type: int, encoding: ParamEncoding) -> float:
+    """The parameter's value from PARAM_VALUE's float ``raw``."""
+    fmt = _INT_FORMATS.get(param_type)
+    if fmt is None:
+        return float(raw)
+    if encoding == "c_cast":
+        return float(round(raw))
+    size = struct.calcsize(fmt)
+    return float(struct.unpack(fmt, struct.pack("<f", raw)[:size])[0])
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    """One PARAM_VALUE, decoded."""
+
+    name: str
+    """Parameter id."""
+    value: float
+    """Decoded value (integers as exact floats)."""
+    param_type: int
+    """MAV_PARAM_TYPE."""
+    index: int
+    """Index on the vehicle."""
+    count: int
+    """Number of parameters on the vehicle."""
+
+    @property
+    def as_int(self) -> int:
+        """The value as an integer (for integer parameters)."""
+        return int(round(self.value))
+
+
+def _param_id(name: str) -> bytes:
+    b = name.encode("ascii")
+    if not 1 <= len(b) <= 16:
+        raise ValueError(f"parameter id must be 1..16 ASCII characters, got {name!r}")
+    return b
+
+
+async def _param_exchange(
+    link: Link, sysid: int, compid: int, name: str, make: object, retries: int, timeout: float, encoding: ParamEncoding
+) -> ParamValue:
+    replies: asyncio.Queue[Received] = asyncio.Queue()
+
+    def on_value(rx: Received) -> None:
+        m = rx.msg
+        if m.get_srcSystem() == sysid and (compid == 0 or m.get_srcComponent() == compid) and m.param_id == name:
+            replies.put_nowait(rx)
+
+    with link.subscribe(on_value, ("PARAM_VALUE",)):
+        for _ in range(retries + 1):
+            link.send(make())  # type: ignore[operator]
+            try:
+                async with asyncio.timeout(timeout):
+                    m = (await replies.get()).msg
+            except TimeoutError:
+                continue
+            return ParamValue(
+                name, decode_param_value(m.param_value, m.param_type, encoding), int(m.param_type),
+                int(m.param_index), int(m.param_count),
+            )
+    raise ParamError(f"vehicle {sysid}: no PARAM_VALUE for {name} after {retries + 1} attempt(s), {timeout:g} s each")
+
+
+async def read_param(
+    link: Link,
+    target: Target,
+    name: str,
+    *,
+    encoding: ParamEncoding = "c_cast",
+    retries: int = 3,
+    timeout: float = 1.0,
+) -> ParamValue:
+    """Read parameter ``name`` with PARAM_REQUEST_READ; raises :class:`ParamError`."""
+    sysid, compid = _target(target)
+    pid = _param_id(name)
+    return await _param_exchange(
+        link, sysid, compid, name,
+        lambda: link.mav.param_request_read_encode(sysid, compid, pid, -1), retries, timeout, encoding,
+    )
+
+
+async def set_param(
+    link: Link,
+    target: Target,
+    name: str,
+    value: float,
+    param_type: int,
+    *,
+    encoding: ParamEncoding = "c_cast",
+    retries: int = 3,
+    timeout: float = 1.0,
+) -> ParamValue:
+    """Set parameter ``name`` with PARAM_SET and verify the PARAM_VALUE echo.
+
+    Raises :class:`ParamError` if no echo comes or the echoed value differs (the
+    vehicle refused or clipped it).
+    """
+    sysid, compid = _target(target)
+    pid = _param_id(name)
+    raw = encode_param_value(value, param_type, encoding)
+    echo = await _param_exchange(
+        link, sysid, compid, name,
+        lambda: link.mav.param_set_encode(sysid, compid, pid, raw, param_type), retries, timeout, encoding,
+    )
+    if not math.isclose(echo.value, float(value), rel_tol=1e-6, abs_tol=1e-6):
+        raise ParamError(f"vehicle {sysid}: {name} set to {value:g} but the vehicle reports {echo.value:g}")
+    return echo
+
+
+# -- setpoints ------------------------------------------------------------------------------
+def send_attitude_target(
+    link: Link,
+    target: Target,
+    q: Sequence[float],
+    thrust: float,
+    *,
+    type_mask: int = ATTITUDE_TYPE_MASK_IGNORE_RATES,
+    body_rates: Sequence[float] = (0.0, 0.0, 0.0),
+    time_boot_ms: int | None = None,
+) -> bool:
+    """Send one SET_ATTITUDE_TARGET: ``q`` = (w, x, y, z) rotating LOCAL_NED into
+    BODY_FRD, unit length within 1e-3; ``thrust`` normalized 0..1; ``body_rates``
+    (rad/s, FRD) used only if ``type_mask`` does not ignore them.
+
+    Raises ``ValueError`` for a non-unit or non-finite quaternion, thrust outside
+    [0, 1], or a type_mask with THROTTLE_IGNORE (64), which ArduPilot rejects.
+    Returns what :meth:`Link.send` returns.
+    """
+    sysid, compid = _target(target)
+    if len(q) != 4 or not all(math.isfinite(c) for c in q):
+        raise ValueError(f"vehicle {sysid}: attitude quaternion must be 4 finite numbers, got {tuple(q)}")
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > 1e-3:
+        raise ValueError(f"vehicle {sysid}: attitude quaternion has norm {norm:.6f}, needs 1 within 1e-3")
+    if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+        raise ValueError(f"vehicle {sysid}: thrust must be in [0, 1], got {thrust}")
+    if type_mask & _THROTTLE_IGNORE or not 0 <= type_mask <= 255:
+        raise ValueError(f"vehicle {sysid}: type_mask {type_mask} is invalid or sets THROTTLE_IGNORE (64)")
+    if len(body_rates) != 3:
+        raise ValueError("body_rates needs (roll, pitch, yaw) rates")
+    msg = link.mav.set_attitude_target_encode(
+        link.time_boot_ms() if time_boot_ms is None else int(time_boot_ms) & 0xFFFFFFFF,
+        sysid, compid, type_mask, [float(c) for c in q],
+        float(body_rates[0]), float(body_rates[1]), float(body_rates[2]), float(thrust),
+    )
+    return link.send(msg)

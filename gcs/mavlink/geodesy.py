@@ -1,0 +1,93 @@
+"""Geodetic positions <-> the mission's local ENU frame (SPEC §2, §7).
+
+The mission frame is local East-North-Up about a geodetic origin (WGS-84 latitude,
+longitude in degrees, height in metres): x east, y north, z up, metres. The
+conversion uses pymap3d (``geodetic2enu`` / ``enu2geodetic``, WGS-84 ellipsoid).
+
+Vertical datum: the origin's ``alt_m`` is a height above the WGS-84 ellipsoid (as in
+the mission file), while MAVLink's ``GLOBAL_POSITION_INT.alt``, ``HOME_POSITION.altitude``
+and ``GPS_GLOBAL_ORIGIN.altitude`` are altitudes above mean sea level. The two differ by
+the geoid undulation N (``h = H_msl + N``, up to about +-100 m). Every MAVLink altitude
+passed to this module is converted with ``h = alt + origin.geoid_undulation_m``; with the
+default N = 0 the vehicles are assumed to report in the origin's own datum (true of a
+simulator that converts with :func:`enu_to_geodetic` about the same origin, and of SITL
+when the origin altitude is taken from the vehicle). A wrong N shifts every z by the
+same amount, so check the vehicles' z on the ground before take-off.
+
+Velocities: MAVLink NED components (north, east, down) map to ENU as
+``(e, n, u) = (v_east, v_north, -v_down)``. Over a mission area (kilometres) the ENU
+axes at the vehicle and at the origin differ by less than 2e-4 rad, so velocities are
+not rotated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pymap3d
+
+__all__ = [
+    "MissionOrigin",
+    "enu_to_geodetic",
+    "geodetic_to_enu",
+    "local_ned_to_enu",
+    "ned_velocity_to_enu",
+]
+
+
+@dataclass(frozen=True)
+class MissionOrigin:
+    """Geodetic origin of the common mission ENU frame."""
+
+    lat_deg: float
+    """Latitude, degrees (WGS-84)."""
+    lon_deg: float
+    """Longitude, degrees (WGS-84)."""
+    alt_m: float
+    """Height of the origin above the WGS-84 ellipsoid, metres."""
+    geoid_undulation_m: float = 0.0
+    """Geoid height N at the mission area, metres: added to the vehicles' MAVLink (AMSL)
+    altitudes to get ellipsoidal heights. 0 means they report in the origin's datum."""
+
+    def __post_init__(self) -> None:
+        if not -90.0 <= self.lat_deg <= 90.0 or not -180.0 <= self.lon_deg <= 180.0:
+            raise ValueError(f"origin ({self.lat_deg}, {self.lon_deg}) is not a valid latitude/longitude in degrees")
+
+
+def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float, origin: MissionOrigin) -> tuple[float, float, float]:
+    """A MAVLink position (degrees, degrees, altitude AMSL in metres) to mission ENU
+    (east, north, up) in metres."""
+    h = alt_m + origin.geoid_undulation_m
+    e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, h, origin.lat_deg, origin.lon_deg, origin.alt_m)
+    return float(e), float(n), float(u)
+
+
+def enu_to_geodetic(east: float, north: float, up: float, origin: MissionOrigin) -> tuple[float, float, float]:
+    """Mission ENU (metres) to (latitude deg, longitude deg, MAVLink altitude AMSL m);
+    the inverse of :func:`geodetic_to_enu`."""
+    lat, lon, h = pymap3d.enu2geodetic(east, north, up, origin.lat_deg, origin.lon_deg, origin.alt_m)
+    return float(lat), float(lon), float(h) - origin.geoid_undulation_m
+
+
+def ned_velocity_to_enu(v_north: float, v_east: float, v_down: float) -> tuple[float, float, float]:
+    """NED velocity components to ENU (east, north, up), same units."""
+    return v_east, v_north, -v_down
+
+
+def local_ned_to_enu(
+    north: float,
+    east: float,
+    down: float,
+    vehicle_origin: tuple[float, float, float],
+    origin: MissionOrigin,
+) -> tuple[float, float, float]:
+    """A vehicle's LOCAL_POSITION_NED (metres about its own EKF origin) to mission ENU.
+
+    ``vehicle_origin`` is that vehicle's (lat deg, lon deg, altitude AMSL m), e.g. from
+    its GPS_GLOBAL_ORIGIN. Vehicles' local frames differ: never use one vehicle's local
+    position with another's origin.
+    """
+    lat0, lon0, alt0 = vehicle_origin
+    lat, lon, h = pymap3d.ned2geodetic(north, east, down, lat0, lon0, alt0 + origin.geoid_undulation_m)
+    e, n, u = pymap3d.geodetic2enu(float(lat), float(lon), float(h), origin.lat_deg, origin.lon_deg, origin.alt_m)
+    return float(e), float(n), float(u)

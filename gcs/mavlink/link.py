@@ -1,0 +1,750 @@
+"""One MAVLink link (UDP, TCP or serial) as an asyncio-friendly object.
+
+This module is the ONE place where the MAVLink wire version is chosen: it sets
+``MAVLINK20=1`` before pymavlink's ``mavutil`` is imported (and re-selects the dialect
+if somebody imported mavutil first). Every gcs module takes ``mavutil`` and the
+generated dialect module ``mavlink`` from here.
+
+Connection strings are pymavlink's / MAVProxy's: ``udpin:0.0.0.0:14550`` (listen; the
+vehicle sends to us), ``udpout:192.168.1.10:14555`` (we send first), ``udpbcast:``,
+``tcp:127.0.0.1:5760`` (connect), ``tcpin:0.0.0.0:5760`` (accept one client), a serial
+device ``/dev/ttyUSB0,57600`` (or ``/dev/ttyUSB0`` with :attr:`LinkConfig.baud`).
+
+Design:
+
+* Receiving runs in one reader thread per link (pymavlink's parser is blocking and
+  pure Python). It waits in ``select`` on the link's descriptor, drains every datagram
+  or byte chunk that is ready, parses with the connection's own ``MAVLink`` object
+  (``robust_parsing``, every exception caught and counted), stamps each message with
+  the receive time (``time.time()`` and ``time.monotonic()``, seconds), writes it to the
+  tlog and hands the batch to the event loop with ONE ``loop.call_soon_threadsafe``
+  per batch (further batches coalesce while one is pending). Listeners run in the
+  event loop thread.
+* UDP datagrams are framed independently: bytes left over at the end of a datagram
+  (a truncated or corrupt packet) are counted and dropped so they cannot swallow the
+  next, valid datagram. On ``udpin`` every sender address is remembered and mapped
+  to the system ids it carries; a message with a ``target_system`` goes only to the
+  address of that system, other messages (HEARTBEAT) go to every peer. Several
+  vehicles can therefore share one ``udpin`` port.
+* Sending is thread-safe: :meth:`Link.send` packs once (sequence number, signing) under
+  a lock, writes the bytes, and passes the same bytes to the tlog. It never raises on
+  I/O errors (they are counted); it raises only for a message that cannot be encoded.
+* A silent peer never closes a link. TCP links reconnect by themselves.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402  (must follow MAVLINK20)
+
+if mavutil.mavlink is None or getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "") != "2.0":
+    mavutil.set_dialect(getattr(mavutil, "current_dialect", None) or os.environ.get("MAVLINK_DIALECT", "all"))
+
+mavlink: Any = mavutil.mavlink
+"""The generated pymavlink dialect module (MAVLink 2): message classes, enums, constants."""
+
+if TYPE_CHECKING:
+    from .tlog import TlogWriter
+
+__all__ = [
+    "Link",
+    "LinkConfig",
+    "LinkCounters",
+    "Received",
+    "Subscription",
+    "mavlink",
+    "mavutil",
+    "open_link",
+]
+
+log = logging.getLogger(__name__)
+
+MAV_COMP_ID_MISSIONPLANNER = 190
+"""Component id of a ground station (MAV_COMP_ID_MISSIONPLANNER)."""
+
+_UDP_MAX = 65535
+_STREAM_CHUNK = 4096
+_MAX_BATCH = 512
+"""Most datagrams/chunks drained per wake-up before the batch is delivered."""
+_MAX_UDP_PEERS = 64
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """How a link identifies itself and sizes its buffers."""
+
+    source_system: int = 255
+    """Our MAVLink system id (a ground station: 255 by convention)."""
+    source_component: int = MAV_COMP_ID_MISSIONPLANNER
+    """Our MAVLink component id (190, MAV_COMP_ID_MISSIONPLANNER)."""
+    rcvbuf_bytes: int = 4 * 1024 * 1024
+    """Requested SO_RCVBUF of UDP sockets in bytes (the Linux default holds ~256 small
+    datagrams, SPEC §10). The kernel caps it at net.core.rmem_max."""
+    baud: int = 57600
+    """Serial baud rate when the connection string does not give one."""
+    tcp_retries: int = 3
+    """Connection attempts of ``tcp:`` links before opening fails."""
+    tcp_reconnect_delay_s: float = 0.5
+    """Seconds between TCP connection attempts."""
+    name: str | None = None
+    """Name in logs and reports (default: the connection string)."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.source_system <= 255:
+            raise ValueError(f"source_system must be 1..255, got {self.source_system}")
+        if not 0 <= self.source_component <= 255:
+            raise ValueError(f"source_component must be 0..255, got {self.source_component}")
+        if self.rcvbuf_bytes < 0 or self.baud <= 0 or self.tcp_retries < 0 or self.tcp_reconnect_delay_s < 0:
+            raise ValueError("rcvbuf_bytes, tcp_retries, tcp_reconnect_delay_s must be >= 0 and baud > 0")
+
+
+class Received(NamedTuple):
+    """A message as it arrived."""
+
+    msg: Any
+    """The pymavlink message (``msg._timestamp`` is also set to :attr:`time`)."""
+    time: float
+    """Receive time, seconds since the Unix epoch (``time.time()``)."""
+    monotonic: float
+    """Receive time on ``time.monotonic()``, seconds (use this for ages and rates)."""
+
+
+@dataclass(frozen=True)
+class LinkCounters:
+    """Counters of one link (a snapshot)."""
+
+    messages_received: int
+    """Valid messages delivered."""
+    bytes_received: int
+    """Bytes read from the transport."""
+    bad_packets: int
+    """Corrupt packets: bad CRC or length, garbage bytes, truncated datagrams."""
+    parse_errors: int
+    """Exceptions raised by the parser (caught)."""
+    unknown_message_ids: int
+    """Packets with a message id the dialect does not know (logged, not delivered)."""
+    read_errors: int
+    """Transport read errors (caught; the reader retries)."""
+    messages_sent: int
+    """Messages handed to the transport."""
+    send_errors: int
+    """Sends that failed in the transport."""
+    sends_without_peer: int
+    """Sends dropped because no peer is known yet (``udpin`` before the first packet)."""
+
+
+class Subscription:
+    """Handle of a listener; :meth:`cancel` removes it (also a context manager)."""
+
+    def __init__(self, link: "Link", callback: Callable[[Received], None], types: frozenset[str] | None) -> None:
+        self._link = link
+        self.callback = callback
+        self.types = types
+
+    def cancel(self) -> None:
+        """Stop delivering to this listener. Idempotent."""
+        self._link._unsubscribe(self)
+
+    def __enter__(self) -> "Subscription":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.cancel()
+
+
+# -- transports ------------------------------------------------------------------
+class _Transport:
+    """Reads and writes bytes of one pymavlink connection without its message layer."""
+
+    datagrams = False
+    """True if every read returns whole packets (UDP)."""
+
+    def fileno(self) -> int | None:
+        raise NotImplementedError
+
+    def read_ready(self) -> list[tuple[bytes, Any]]:
+        """Everything readable now, as (bytes, sender address or None)."""
+        raise NotImplementedError
+
+    def note_sender(self, sysid: int, addr: Any) -> None:
+        """Remember which address a system speaks from (UDP)."""
+
+    def write(self, buf: bytes, target_system: int) -> int:
+        """Write to the peer(s); return the number of destinations reached."""
+        raise NotImplementedError
+
+    def local_address(self) -> Any:
+        return None
+
+
+class _UdpTransport(_Transport):
+    datagrams = True
+
+    def __init__(self, conn: Any, rcvbuf: int) -> None:
+        self.sock: socket.socket = conn.port
+        self.server = bool(conn.udp_server)
+        self.broadcast = bool(getattr(conn, "broadcast", False))
+        self.dest: tuple[str, int] | None = None
+        if not self.server:
+            host, port = conn.destination_addr
+            self.dest = (socket.gethostbyname(host), int(port))
+        self.peers: dict[Any, float] = {}
+        self.by_sysid: dict[int, Any] = {}
+        self.rcvbuf = _raise_rcvbuf(self.sock, rcvbuf) if rcvbuf else 0
+        self.sock.setblocking(False)
+
+    def fileno(self) -> int | None:
+        return self.sock.fileno()
+
+    def read_ready(self) -> list[tuple[bytes, Any]]:
+        out: list[tuple[bytes, Any]] = []
+        recvfrom = self.sock.recvfrom
+        while len(out) < _MAX_BATCH:
+            try:
+                data, addr = recvfrom(_UDP_MAX)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:  # ICMP port unreachable on a connected socket
+                continue
+            out.append((data, addr))
+            if self.server:
+                if addr not in self.peers and len(self.peers) >= _MAX_UDP_PEERS:
+                    del self.peers[min(self.peers, key=self.peers.__getitem__)]
+                self.peers[addr] = time.monotonic()
+            elif self.broadcast:
+                self.dest, self.broadcast = addr, False
+        return out
+
+    def note_sender(self, sysid: int, addr: Any) -> None:
+        if self.server and addr is not None:
+            self.by_sysid[sysid] = addr
+
+    def write(self, buf: bytes, target_system: int) -> int:
+        if not self.server:
+            if self.dest is None:
+                return 0
+            self.sock.sendto(buf, self.dest)
+            return 1
+        if target_system:
+            addr = self.by_sysid.get(target_system)
+            if addr is not None:
+                self.sock.sendto(buf, addr)
+                return 1
+        n = 0
+        for addr in list(self.peers):
+            self.sock.sendto(buf, addr)
+            n += 1
+        return n
+
+    def local_address(self) -> Any:
+        try:
+            return self.sock.getsockname()
+        except OSError:
+            return None
+
+
+class _TcpServerTransport(_Transport):
+    """``tcpin:``: accept one client at a time; go back to listening when it leaves."""
+
+    def __init__(self, conn: Any) -> None:
+        self.listen: socket.socket = conn.listen
+        self.client: socket.socket | None = None
+
+    def fileno(self) -> int | None:
+        sock = self.client or self.listen
+        try:
+            return sock.fileno()
+        except OSError:
+            return None
+
+    def read_ready(self) -> list[tuple[bytes, Any]]:
+        if self.client is None:
+            try:
+                client, _ = self.listen.accept()
+            except (BlockingIOError, InterruptedError):
+                return []
+            client.setblocking(False)
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.client = client
+            return []
+        try:
+            data = self.client.recv(_STREAM_CHUNK)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            data = b""
+        if not data:  # EOF or reset: wait for the next client
+            self.drop_client()
+            return []
+        return [(data, None)]
+
+    def drop_client(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            finally:
+                self.client = None
+
+    def write(self, buf: bytes, target_system: int) -> int:
+        if self.client is None:
+            return 0
+        self.client.sendall(buf)
+        return 1
+
+    def local_address(self) -> Any:
+        try:
+            return self.listen.getsockname()
+        except OSError:
+            return None
+
+
+class _StreamTransport(_Transport):
+    """TCP client (pymavlink reconnects it), Unix socket or serial port."""
+
+    def __init__(self, conn: Any) -> None:
+        self.conn = conn
+        self.serial = conn.__class__.__name__ == "mavserial"
+
+    def fileno(self) -> int | None:
+        port = getattr(self.conn, "port", None)
+        try:
+            return port.fileno() if port is not None else None
+        except (OSError, ValueError, AttributeError):
+            return None
+
+    def read_ready(self) -> list[tuple[bytes, Any]]:
+        data = self.conn.recv(_STREAM_CHUNK)
+        if not data:
+            return []
+        return [(bytes(data) if not isinstance(data, bytes) else data, None)]
+
+    def write(self, buf: bytes, target_system: int) -> int:
+        port = getattr(self.conn, "port", None)
+        if port is None:
+            return 0
+        if self.serial:
+            port.write(buf)
+        else:
+            port.sendall(buf)
+        return 1
+
+    def local_address(self) -> Any:
+        port = getattr(self.conn, "port", None)
+        try:
+            return port.getsockname() if isinstance(port, socket.socket) else None
+        except OSError:
+            return None
+
+
+def _raise_rcvbuf(sock: socket.socket, want: int) -> int:
+    """Ask for ``want`` bytes of receive buffer; return what the kernel granted."""
+    got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, want)
+        except OSError:
+            continue
+        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if got >= want:
+            break
+    if got < want:
+        log.warning(
+            "UDP receive buffer is %d bytes, asked for %d; raise net.core.rmem_max to avoid drops", got, want
+        )
+    return got
+
+
+# -- the link ----------------------------------------------------------------------
+class Link:
+    """A MAVLink connection with a reader thread delivering into an asyncio loop."""
+
+    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> None:
+        """Open the connection (sockets are bound / connected here; no reading yet).
+
+        Call :meth:`start` from the event loop to begin delivering messages. Raises
+        ``OSError`` / ``ValueError`` if the connection cannot be opened.
+        """
+        self.url = url
+        """The connection string."""
+        self.config = config or LinkConfig()
+        """Identity and buffer settings."""
+        self.name = self.config.name or url
+        """Name in logs and reports."""
+        self.tlog = tlog
+        """Where every packet in and out is logged (may be None)."""
+        c = self.config
+        kwargs: dict[str, Any] = {"source_system": c.source_system, "source_component": c.source_component}
+        if url.startswith("tcp:"):
+            kwargs.update(autoreconnect=True, retries=c.tcp_retries, reconnect_delay=c.tcp_reconnect_delay_s)
+        elif not url.startswith(("udp", "tcpin:", "uds:", "unix:", "mcast:", "ws")):
+            kwargs.update(baud=c.baud, autoreconnect=True)
+        self._conn = mavutil.mavlink_connection(url, **kwargs)
+        self._mav = self._conn.mav
+        self._mav.robust_parsing = True
+        self._mav.srcSystem = c.source_system
+        self._mav.srcComponent = c.source_component
+        kind = self._conn.__class__.__name__
+        if kind == "mavudp":
+            self._transport: _Transport = _UdpTransport(self._conn, c.rcvbuf_bytes)
+        elif kind == "mavtcpin":
+            self._transport = _TcpServerTransport(self._conn)
+        else:
+            self._transport = _StreamTransport(self._conn)
+
+        self._send_lock = threading.Lock()
+        self._listeners: list[Subscription] = []
+        self._by_type: dict[str, list[Subscription]] = {}
+        self._broken: set[int] = set()
+        self._pending: list[Received] = []
+        self._pending_lock = threading.Lock()
+        self._drain_scheduled = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._closed = False
+        self._t0 = time.monotonic()
+        self.last_receive_monotonic: float | None = None
+        """``time.monotonic()`` of the last valid message, or None."""
+        # counters (written by the reader thread or under the send lock)
+        self._n_rx = self._n_bytes = self._n_bad = self._n_perr = self._n_unknown = self._n_rerr = 0
+        self._n_tx = self._n_terr = self._n_nopeer = 0
+        self._warned_read = False
+        self._warned_send = False
+
+    # -- lifecycle ---------------------------------------------------------------
+    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> "Link":
+        """Start the reader thread delivering to ``loop`` (default: the running loop)."""
+        if self._closed:
+            raise RuntimeError(f"link {self.name}: closed")
+        if self._thread is not None:
+            return self
+        self._loop = loop or asyncio.get_running_loop()
+        self._thread = threading.Thread(target=self._reader, name=f"mavlink-rx {self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop the reader thread and close the connection. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        with self._send_lock:
+            if isinstance(self._transport, _TcpServerTransport):
+                self._transport.drop_client()
+            try:
+                self._conn.close()
+            except Exception:  # noqa: BLE001 - closing must not fail
+                pass
+        for s in (self._wake_r, self._wake_w):
+            s.close()
+
+    async def aclose(self) -> None:
+        """:meth:`close` without blocking the event loop."""
+        await asyncio.to_thread(self.close)
+
+    async def __aenter__(self) -> "Link":
+        return self.start()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    @property
+    def is_open(self) -> bool:
+        """True until :meth:`close`."""
+        return not self._closed
+
+    @property
+    def local_address(self) -> Any:
+        """The local socket address (host, port) of network links, else None."""
+        return self._transport.local_address()
+
+    @property
+    def rcvbuf_bytes(self) -> int:
+        """SO_RCVBUF the kernel granted (UDP; Linux reports twice the usable size), else 0."""
+        return getattr(self._transport, "rcvbuf", 0)
+
+    @property
+    def udp_peers(self) -> list[Any]:
+        """Addresses heard from on a ``udpin`` link (or the destination of ``udpout``)."""
+        t = self._transport
+        if isinstance(t, _UdpTransport):
+            return list(t.peers) if t.server else ([t.dest] if t.dest else [])
+        return []
+
+    @property
+    def mav(self) -> Any:
+        """The pymavlink ``MAVLink`` object: use its ``*_encode`` methods to build messages."""
+        return self._mav
+
+    @property
+    def source_system(self) -> int:
+        """Our system id on this link."""
+        return self.config.source_system
+
+    @property
+    def source_component(self) -> int:
+        """Our component id on this link."""
+        return self.config.source_component
+
+    def time_boot_ms(self) -> int:
+        """Milliseconds since this link opened, modulo 2**32 (for ``time_boot_ms`` fields)."""
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def setup_signing(
+        self,
+        secret_key: bytes,
+        *,
+        sign_outgoing: bool = True,
+        allow_unsigned_callback: Callable[[Any, int], bool] | None = None,
+        link_id: int | None = None,
+    ) -> None:
+        """Enable MAVLink 2 signing (pymavlink semantics).
+
+        Beware (SPEC §10): the callback is consulted for badly signed packets too, so a
+        permissive callback lets a wrong key through.
+        """
+        with self._send_lock:
+            self._conn.setup_signing(
+                secret_key, sign_outgoing=sign_outgoing, allow_unsigned_callback=allow_unsigned_callback, link_id=link_id
+            )
+
+    @property
+    def counters(self) -> LinkCounters:
+        """A snapshot of the link counters."""
+        return LinkCounters(
+            self._n_rx, self._n_bytes, self._n_bad, self._n_perr, self._n_unknown, self._n_rerr,
+            self._n_tx, self._n_terr, self._n_nopeer,
+        )
+
+    # -- sending -----------------------------------------------------------------
+    def send(self, msg: Any) -> bool:
+        """Encode ``msg`` once, write it and log it; thread-safe, never raises on I/O.
+
+        A message with a non-zero ``target_system`` goes only to that system's address
+        on ``udpin`` links when it is known. Returns True if at least one peer was
+        written to. Raises ``ValueError`` if the message cannot be encoded (a bug).
+        """
+        target = getattr(msg, "target_system", 0) or 0
+        with self._send_lock:
+            if self._closed:
+                return False
+            try:
+                buf = bytes(msg.pack(self._mav))
+            except Exception as err:  # struct.error, TypeError: wrong field values
+                raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
+            self._mav.seq = (self._mav.seq + 1) % 256
+            self._mav.total_packets_sent += 1
+            self._mav.total_bytes_sent += len(buf)
+            now = time.time()
+            try:
+                n = self._transport.write(buf, target)
+            except OSError as err:
+                self._n_terr += 1
+                if not self._warned_send:
+                    self._warned_send = True
+                    log.warning("link %s: send failed (%s); counting and continuing", self.name, err)
+                return False
+            if n == 0:
+                self._n_nopeer += 1
+                return False
+            self._n_tx += 1
+            if self.tlog is not None:
+                self.tlog.write(buf, now)
+            return True
+
+    # -- receiving -----------------------------------------------------------------
+    def subscribe(self, callback: Callable[[Received], None], types: Iterable[str] | None = None) -> Subscription:
+        """Call ``callback(received)`` in the event loop for every message (or only the
+        message type names in ``types``, e.g. ``{"COMMAND_ACK"}``)."""
+        sub = Subscription(self, callback, frozenset(types) if types is not None else None)
+        if sub.types is None:
+            self._listeners = [*self._listeners, sub]
+        else:
+            for t in sub.types:
+                self._by_type[t] = [*self._by_type.get(t, ()), sub]
+        return sub
+
+    def _unsubscribe(self, sub: Subscription) -> None:
+        if sub.types is None:
+            self._listeners = [s for s in self._listeners if s is not sub]
+        else:
+            for t in sub.types:
+                rest = [s for s in self._by_type.get(t, ()) if s is not sub]
+                if rest:
+                    self._by_type[t] = rest
+                else:
+                    self._by_type.pop(t, None)
+
+    async def wait_message(
+        self,
+        types: Iterable[str],
+        predicate: Callable[[Any], bool] | None = None,
+        timeout: float = 1.0,
+    ) -> Received:
+        """Wait for the next message of one of ``types`` accepted by ``predicate``.
+
+        Raises ``TimeoutError`` after ``timeout`` seconds. To wait for a reply, prefer
+        subscribing before sending the request (see :mod:`gcs.mavlink.commands`).
+        """
+        fut: asyncio.Future[Received] = asyncio.get_running_loop().create_future()
+
+        def on(rx: Received) -> None:
+            if not fut.done() and (predicate is None or predicate(rx.msg)):
+                fut.set_result(rx)
+
+        with self.subscribe(on, types):
+            async with asyncio.timeout(timeout):
+                return await fut
+
+    def _dispatch(self) -> None:
+        with self._pending_lock:
+            batch, self._pending = self._pending, []
+            self._drain_scheduled = False
+        for rx in batch:
+            subs = self._listeners
+            typed = self._by_type.get(rx.msg.get_type())
+            if typed:
+                subs = subs + typed
+            for sub in subs:
+                try:
+                    sub.callback(rx)
+                except Exception:  # noqa: BLE001 - one consumer must not stop the others
+                    if id(sub) not in self._broken:
+                        self._broken.add(id(sub))
+                        log.exception("link %s: listener %r failed (reported once)", self.name, sub.callback)
+
+    def _deliver(self, batch: list[Received]) -> None:
+        with self._pending_lock:
+            self._pending.extend(batch)
+            if self._drain_scheduled:
+                return
+            self._drain_scheduled = True
+        loop = self._loop
+        try:
+            if loop is not None:
+                loop.call_soon_threadsafe(self._dispatch)
+        except RuntimeError:  # event loop closed: nobody to deliver to
+            self._stop.set()
+
+    def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received]) -> None:
+        mav = self._mav
+        try:
+            msgs = mav.parse_buffer(data)
+        except Exception:  # noqa: BLE001 - pymavlink raises on some garbage
+            self._n_perr += 1
+            msgs = None
+            self._reset_parser()
+        if self._transport.datagrams and mav.buf_len() > 0:
+            self._n_bad += 1
+            self._reset_parser()
+        if not msgs:
+            return
+        tlog = self.tlog
+        for m in msgs:
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
+                self._n_bad += 1
+                continue
+            if m.get_msgId() < 0 or mtype.startswith("UNKNOWN_"):
+                self._n_unknown += 1
+                if tlog is not None:
+                    tlog.write(m.get_msgbuf(), t_wall)
+                continue
+            m._timestamp = t_wall
+            if tlog is not None:
+                tlog.write(m.get_msgbuf(), t_wall)
+            if addr is not None:
+                self._transport.note_sender(m.get_srcSystem(), addr)
+            out.append(Received(m, t_wall, t_mono))
+
+    def _reset_parser(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+
+    def _reader(self) -> None:
+        wake = self._wake_r
+        transport = self._transport
+        while not self._stop.is_set():
+            fd = transport.fileno()
+            try:
+                if fd is None:
+                    readable, _, _ = select.select([wake], [], [], 0.2)
+                    if not readable:
+                        # tcpin/tcp between connections: let pymavlink (re)connect
+                        self._read_once(transport)
+                    continue
+                readable, _, _ = select.select([fd, wake], [], [], 1.0)
+            except (OSError, ValueError) as err:  # descriptor closed under us (reconnect)
+                if self._stop.is_set():
+                    break
+                self._read_failed(err)
+                self._stop.wait(0.1)
+                continue
+            if self._stop.is_set():
+                break
+            if readable and (len(readable) > 1 or readable[0] != wake):
+                if not self._read_once(transport) and not transport.datagrams:
+                    self._stop.wait(0.05)  # readable but empty: EOF on a stream, back off
+
+    def _read_once(self, transport: _Transport) -> bool:
+        try:
+            chunks = transport.read_ready()
+        except Exception as err:  # noqa: BLE001 - transport errors must not end the link
+            self._read_failed(err)
+            self._stop.wait(0.1)
+            return False
+        if not chunks:
+            return False
+        t_wall = time.time()
+        t_mono = time.monotonic()
+        out: list[Received] = []
+        for data, addr in chunks:
+            self._n_bytes += len(data)
+            self._parse(data, addr, t_wall, t_mono, out)
+        if out:
+            self._n_rx += len(out)
+            self.last_receive_monotonic = t_mono
+            self._deliver(out)
+        return True
+
+    def _read_failed(self, err: BaseException) -> None:
+        self._n_rerr += 1
+        if not self._warned_read:
+            self._warned_read = True
+            log.warning("link %s: read failed (%s); retrying", self.name, err)
+
+    def __repr__(self) -> str:
+        return f"Link({self.url!r}, sysid={self.source_system}, compid={self.source_component})"
+
+
+async def open_link(url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> Link:
+    """Open a link without blocking the loop (TCP connects may take seconds) and start it."""
+    link = await asyncio.to_thread(Link, url, config, tlog=tlog)
+    return link.start()
+

@@ -1,0 +1,178 @@
+"""ArduPilot Copter (SPEC §7).
+
+* custom_mode is the Copter mode number: GUIDED = 4 and GUIDED_NOGPS = 20 accept
+  SET_ATTITUDE_TARGET; enter with MAV_CMD_DO_SET_MODE (param1 = 1, param2 = mode) at
+  any time (no setpoint lead). Without setpoints for GUID_TIMEOUT (3 s) the vehicle
+  levels and holds altitude, staying in GUIDED.
+* hold: LOITER (5); land: LAND (9); takeoff: MAV_CMD_NAV_TAKEOFF in GUIDED, armed,
+  param7 = altitude above home in metres.
+* thrust: by default ArduPilot reads SET_ATTITUDE_TARGET.thrust as a climb rate
+  (0.5 holds altitude). GUID_OPTIONS bit 3 (value 8) makes it thrust; the profile
+  verifies the parameter with PARAM_REQUEST_READ / PARAM_VALUE before arming and,
+  when allowed, sets it with PARAM_SET (verified by reading it back). With it a
+  default quad hovers near 0.37 (MOT_THST_HOVER); the curve is not linear
+  (MOT_THST_EXPO): about 22 m/s^2 per unit of thrust near hover. ArduPilot applies its
+  own tilt compensation (angle boost): the station must not divide by
+  cos(roll) cos(pitch) again.
+* SET_ATTITUDE_TARGET must ignore all body rates or none (type_mask 7).
+* Until streams are requested it sends little more than HEARTBEAT; LOCAL_POSITION_NED
+  appears once the EKF has a position (tens of seconds after boot), so the preflight
+  waits for it. Integer parameters travel as C casts. TCP ports serve one client each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from ..commands import ParamEncoding, ParamError, read_param, set_param
+from ..link import Link, mavlink
+from ..telemetry import TelemetryUnavailable, VehicleTelemetry
+from .base import (
+    MODE_FLAG_CUSTOM,
+    AutopilotProfile,
+    CommandSpec,
+    HasMode,
+    SetpointTimeout,
+    StreamRequest,
+    ThrustDefaults,
+    set_mode_params,
+)
+
+__all__ = ["COPTER_MODES", "GUID_OPTIONS_THRUST_BIT", "ArduPilotProfile"]
+
+COPTER_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE",
+    9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW",
+    19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG",
+    25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL",
+}
+"""ArduCopter mode numbers."""
+
+GUIDED = 4
+GUIDED_NOGPS = 20
+LOITER = 5
+LAND = 9
+
+GUID_OPTIONS_THRUST_BIT = 8
+"""GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate."""
+
+
+def _default_streams() -> tuple[StreamRequest, ...]:
+    return (
+        StreamRequest("ATTITUDE", 50.0),
+        StreamRequest("GLOBAL_POSITION_INT", 50.0),
+        StreamRequest("LOCAL_POSITION_NED", 10.0),
+        StreamRequest("EXTENDED_SYS_STATE", 2.0),
+        StreamRequest("SYS_STATUS", 2.0),
+        StreamRequest("HOME_POSITION", 0.5),
+    )
+
+
+@dataclass(frozen=True)
+class ArduPilotProfile(AutopilotProfile):
+    """ArduCopter facts and defaults."""
+
+    name: ClassVar[str] = "ardupilot"
+    autopilot_ids: ClassVar[tuple[int, ...]] = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
+
+    thrust: ThrustDefaults = field(
+        default_factory=lambda: ThrustDefaults(hover=0.37, slope=22.0, tilt_compensation=False, hover_param="MOT_THST_HOVER")
+    )
+    """Thrust with GUID_OPTIONS bit 3: hover ~0.37, ~22 m/s^2 per unit, angle boost on board."""
+    setpoints: SetpointTimeout = field(
+        default_factory=lambda: SetpointTimeout(
+            min_rate_hz=1.0, lead_time_s=0.0, loss_timeout_s=3.0, loss_param="GUID_TIMEOUT",
+            on_loss="levels and holds altitude, staying in GUIDED",
+        )
+    )
+    """No lead needed; GUID_TIMEOUT = 3 s."""
+    param_encoding: ParamEncoding = "c_cast"
+    """ArduPilot casts integer parameters to float."""
+    streams: tuple[StreamRequest, ...] = field(default_factory=_default_streams)
+    """ArduPilot streams little until asked."""
+    offboard_custom_mode: int = GUIDED
+    """Mode for external control: GUIDED (4) or GUIDED_NOGPS (20)."""
+    hold_custom_mode: int = LOITER
+    """Mode that holds position: LOITER (5)."""
+    land_custom_mode: int = LAND
+    """Mode that lands: LAND (9)."""
+    guid_options_param: str = "GUID_OPTIONS"
+    """Parameter whose bit 3 must be set."""
+    local_position_wait_s: float = 30.0
+    """How long the preflight waits for LOCAL_POSITION_NED (EKF position ready), s."""
+
+    def __post_init__(self) -> None:
+        if self.offboard_custom_mode not in (GUIDED, GUIDED_NOGPS):
+            raise ValueError(f"offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), got {self.offboard_custom_mode}")
+
+    def offboard_mode(self) -> CommandSpec:
+        """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
+        return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.offboard_custom_mode))
+
+    def hold_mode(self) -> CommandSpec:
+        """DO_SET_MODE LOITER (5)."""
+        return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.hold_custom_mode))
+
+    def land(self) -> CommandSpec:
+        """DO_SET_MODE LAND (9)."""
+        return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.land_custom_mode))
+
+    def takeoff(self, alt_m: float, home_amsl_m: float | None = None) -> CommandSpec:
+        """MAV_CMD_NAV_TAKEOFF, param7 = ``alt_m`` above home (needs GUIDED and armed)."""
+        if not alt_m > 0:
+            raise ValueError(f"takeoff altitude must be > 0 m, got {alt_m}")
+        return CommandSpec(mavlink.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(alt_m)))
+
+    def is_offboard(self, heartbeat: HasMode) -> bool:
+        """custom_mode GUIDED (4) or GUIDED_NOGPS (20) with the custom-mode flag."""
+        return bool(heartbeat.base_mode & MODE_FLAG_CUSTOM) and heartbeat.custom_mode in (GUIDED, GUIDED_NOGPS)
+
+    def mode_name(self, heartbeat: HasMode) -> str:
+        """E.g. "GUIDED"."""
+        return COPTER_MODES.get(heartbeat.custom_mode, f"MODE{heartbeat.custom_mode}")
+
+    async def check_guid_options(self, link: Link, target: int | tuple[int, int], *, allow_set: bool) -> list[str]:
+        """Verify GUID_OPTIONS bit 3 with PARAM_REQUEST_READ; set it if ``allow_set``.
+
+        Returns failures (empty when the bit is verified set on the vehicle).
+        """
+        sysid = target[0] if isinstance(target, tuple) else target
+        name = self.guid_options_param
+        enc, timeout, retries = self.param_encoding, self.command_timeout_s, self.command_retries
+        try:
+            pv = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
+        except ParamError as err:
+            return [f"cannot verify {name} bit 3 (thrust is thrust): {err}"]
+        value = pv.as_int
+        if value & GUID_OPTIONS_THRUST_BIT:
+            return []
+        wanted = value | GUID_OPTIONS_THRUST_BIT
+        if not allow_set:
+            return [
+                f"vehicle {sysid}: {name} = {value} lacks bit 3 (8), so ArduPilot would read thrust as a climb "
+                f"rate; set {name} = {wanted} (or let the station set it)"
+            ]
+        ptype = pv.param_type or mavlink.MAV_PARAM_TYPE_INT32
+        try:
+            await set_param(link, target, name, wanted, ptype, encoding=enc, timeout=timeout, retries=retries)
+            check = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
+        except ParamError as err:
+            return [f"vehicle {sysid}: could not set {name} = {wanted}: {err}"]
+        if not check.as_int & GUID_OPTIONS_THRUST_BIT:
+            return [f"vehicle {sysid}: {name} reads {check.as_int} after setting {wanted}"]
+        return []
+
+    async def _extra_checks(
+        self, link: Link, telemetry: VehicleTelemetry, *, allow_param_set: bool, max_age_s: float
+    ) -> list[str]:
+        fails = await self.check_guid_options(link, (telemetry.sysid, telemetry.compid), allow_set=allow_param_set)
+        if telemetry.local_position is None:
+            try:
+                await telemetry.wait_for("LOCAL_POSITION_NED", self.local_position_wait_s)
+            except TelemetryUnavailable:
+                fails.append(
+                    f"{telemetry.name}: no LOCAL_POSITION_NED within {self.local_position_wait_s:g} s "
+                    "(EKF position not ready, or the stream was not requested)"
+                )
+        return fails

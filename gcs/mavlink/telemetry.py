@@ -1,0 +1,708 @@
+"""Per-vehicle telemetry: the latest of each message, link statistics, and the
+vehicle's state in the controller's frame (SPEC §2, §7).
+
+Frames
+------
+MAVLink reports in NED / FRD:
+
+* ``ATTITUDE``: roll, pitch, yaw (rad) are the ZYX Euler angles of the body frame FRD
+  (x forward, y right, z down) relative to local NED; yaw is clockwise from north.
+  rollspeed, pitchspeed, yawspeed (rad/s) are FRD body rates.
+* ``GLOBAL_POSITION_INT``: lat, lon (degE7), alt (mm AMSL), relative_alt (mm above
+  home), vx, vy, vz (cm/s, north, east, DOWN), hdg (cdeg, 65535 unknown).
+* ``LOCAL_POSITION_NED``: x north, y east, z down (m) and their rates (m/s) about the
+  vehicle's OWN origin (``GPS_GLOBAL_ORIGIN``): vehicles' local frames differ.
+
+The controller works in the mission ENU frame (x east, y north, z up, metres about
+the mission origin; yaw psi counter-clockwise from east) with the state of one drone
+ordered ``(x, xdot, theta, y, ydot, phi, z, zdot, psi, r)`` (SPEC §2), where theta and
+phi are WORLD-frame tilts defined by the linear model ``xdot' = g*theta`` and
+``ydot' = -g*phi``. :meth:`VehicleTelemetry.state_enu` converts:
+
+* position: geodetic -> ENU about the mission origin (:mod:`gcs.mavlink.geodesy`);
+* velocity: ``(xdot, ydot, zdot) = (v_east, v_north, -v_down)``;
+* heading: ``psi = pi/2 - yaw_NED`` (wrapped), ``r = -yawspeed`` (the FRD body z rate,
+  equal to minus the ENU yaw rate for a level vehicle);
+* tilt (small angle, the exact inverse of SPEC §7's command mapping
+  ``pitch = -a_forward/g``, ``roll = a_right/g``): the horizontal acceleration the
+  attitude produces is ``a_forward = -g*pitch``, ``a_right = g*roll`` in the heading
+  frame; rotated by the heading (forward = (sin yaw, cos yaw), right = (cos yaw,
+  -sin yaw) in (east, north)) it is
+  ``a_x = a_forward*sin(yaw) + a_right*cos(yaw)``,
+  ``a_y = a_forward*cos(yaw) - a_right*sin(yaw)``, and ``theta = a_x/g``,
+  ``phi = -a_y/g``. Facing north: theta = roll, phi = pitch; facing east:
+  theta = -pitch, phi = roll.
+
+Statistics: messages per second over a sliding window, MAVLink sequence-number loss
+per (sysid, compid) with 255 -> 0 wraparound, and the age of the last message.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import GcsError
+from .geodesy import MissionOrigin, geodetic_to_enu, local_ned_to_enu
+from .link import Received, mavlink
+
+__all__ = [
+    "Attitude",
+    "AutopilotVersion",
+    "ExtendedSysState",
+    "GlobalPosition",
+    "GpsGlobalOrigin",
+    "Heartbeat",
+    "HomePosition",
+    "LinkStats",
+    "LocalPositionNed",
+    "RateMeter",
+    "SequenceTracker",
+    "SysStatus",
+    "TelemetryUnavailable",
+    "VehicleTelemetry",
+    "tilt_from_attitude",
+    "wrap_angle",
+    "yaw_enu_from_ned",
+]
+
+G = 9.81
+"""Gravitational acceleration used by the tilt definition, m/s^2 (SPEC §2)."""
+
+_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+class TelemetryUnavailable(GcsError):
+    """A message the caller needs has not arrived (or is too old). Names the vehicle."""
+
+
+# -- frame helpers ------------------------------------------------------------------
+def wrap_angle(angle: float, center: float = 0.0) -> float:
+    """``angle`` (rad) wrapped into ``[center - pi, center + pi)``."""
+    return (angle - center + math.pi) % (2.0 * math.pi) - math.pi + center
+
+
+def yaw_enu_from_ned(yaw_ned: float) -> float:
+    """Heading: NED yaw (rad, clockwise from north) to ENU psi (rad, counter-clockwise
+    from east), ``psi = pi/2 - yaw`` wrapped into [-pi, pi)."""
+    return wrap_angle(math.pi / 2.0 - yaw_ned)
+
+
+def tilt_from_attitude(roll: float, pitch: float, yaw_ned: float) -> tuple[float, float]:
+    """World-frame tilts (theta, phi) in rad from FRD roll, pitch and NED yaw (rad).
+
+    theta makes ``xdot' = g*theta`` (east), phi makes ``ydot' = -g*phi`` (north); small
+    angles, see the module docstring.
+    """
+    a_fwd = -G * pitch
+    a_right = G * roll
+    s, c = math.sin(yaw_ned), math.cos(yaw_ned)
+    a_x = a_fwd * s + a_right * c
+    a_y = a_fwd * c - a_right * s
+    return a_x / G, -a_y / G
+
+
+# -- records ------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """HEARTBEAT of the vehicle's autopilot component."""
+
+    autopilot: int
+    """MAV_AUTOPILOT (12 PX4, 3 ArduPilot)."""
+    type: int
+    """MAV_TYPE (2 quadrotor, ...)."""
+    base_mode: int
+    """MAV_MODE_FLAG bits."""
+    custom_mode: int
+    """Autopilot-specific mode (PX4: main mode << 16 | sub mode << 24; ArduPilot: mode number)."""
+    system_status: int
+    """MAV_STATE."""
+    armed: bool
+    """base_mode has MAV_MODE_FLAG_SAFETY_ARMED."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    """ATTITUDE: FRD body relative to NED."""
+
+    roll: float
+    """rad"""
+    pitch: float
+    """rad (positive nose up)"""
+    yaw: float
+    """rad, clockwise from north"""
+    rollspeed: float
+    """rad/s, body x"""
+    pitchspeed: float
+    """rad/s, body y"""
+    yawspeed: float
+    """rad/s, body z (down)"""
+    time_boot_ms: int
+    """Vehicle time since boot, ms."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPositionNed:
+    """LOCAL_POSITION_NED about the vehicle's own origin."""
+
+    x: float
+    """m north"""
+    y: float
+    """m east"""
+    z: float
+    """m down"""
+    vx: float
+    """m/s north"""
+    vy: float
+    """m/s east"""
+    vz: float
+    """m/s down"""
+    time_boot_ms: int
+    """Vehicle time since boot, ms."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalPosition:
+    """GLOBAL_POSITION_INT in SI units."""
+
+    lat_deg: float
+    """Latitude, degrees."""
+    lon_deg: float
+    """Longitude, degrees."""
+    alt_m: float
+    """Altitude AMSL, m."""
+    relative_alt_m: float
+    """Altitude above home, m."""
+    v_north: float
+    """m/s"""
+    v_east: float
+    """m/s"""
+    v_down: float
+    """m/s"""
+    heading_deg: float | None
+    """Heading, degrees clockwise from north, None if unknown."""
+    time_boot_ms: int
+    """Vehicle time since boot, ms."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class ExtendedSysState:
+    """EXTENDED_SYS_STATE."""
+
+    vtol_state: int
+    """MAV_VTOL_STATE."""
+    landed_state: int
+    """MAV_LANDED_STATE (1 on ground, 2 in air, 3 taking off, 4 landing, 0 unknown)."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class SysStatus:
+    """SYS_STATUS in SI units (None where the vehicle reports 'unknown')."""
+
+    sensors_present: int
+    """MAV_SYS_STATUS_SENSOR bits."""
+    sensors_enabled: int
+    """MAV_SYS_STATUS_SENSOR bits."""
+    sensors_health: int
+    """MAV_SYS_STATUS_SENSOR bits (1 = healthy)."""
+    load_pct: float
+    """Main loop load, percent."""
+    voltage_v: float | None
+    """Battery voltage, V."""
+    current_a: float | None
+    """Battery current, A."""
+    battery_remaining_pct: int | None
+    """Remaining battery, percent."""
+    drop_rate_comm_pct: float
+    """Communication drop rate reported by the vehicle, percent."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class HomePosition:
+    """HOME_POSITION."""
+
+    lat_deg: float
+    """degrees"""
+    lon_deg: float
+    """degrees"""
+    alt_m: float
+    """Altitude AMSL, m."""
+    x: float
+    """m north in the vehicle's local frame"""
+    y: float
+    """m east in the vehicle's local frame"""
+    z: float
+    """m down in the vehicle's local frame"""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class GpsGlobalOrigin:
+    """GPS_GLOBAL_ORIGIN: the geodetic origin of the vehicle's LOCAL_POSITION_NED."""
+
+    lat_deg: float
+    """degrees"""
+    lon_deg: float
+    """degrees"""
+    alt_m: float
+    """Altitude AMSL, m."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotVersion:
+    """AUTOPILOT_VERSION."""
+
+    capabilities: int
+    """MAV_PROTOCOL_CAPABILITY bits."""
+    flight_sw_version: int
+    """Autopilot version (major << 24 | minor << 16 | patch << 8 | type)."""
+    os_sw_version: int
+    """Operating system version."""
+    board_version: int
+    """Board version."""
+    vendor_id: int
+    """USB vendor id."""
+    product_id: int
+    """USB product id."""
+    uid: int
+    """Hardware UID."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+    @property
+    def version_string(self) -> str:
+        """``major.minor.patch`` of the flight software."""
+        v = self.flight_sw_version
+        return f"{(v >> 24) & 0xFF}.{(v >> 16) & 0xFF}.{(v >> 8) & 0xFF}"
+
+
+# -- statistics -------------------------------------------------------------------------
+class SequenceTracker:
+    """Packet loss of one MAVLink sender from its sequence numbers (0..255, wrapping).
+
+    A forward gap of k (mod 256, k < 128) counts k lost packets. A step backwards is a
+    late or duplicated packet: counted in :attr:`reordered`, and a late packet that had
+    been counted lost is taken back out of :attr:`lost`. A sender restart shows up as
+    one gap of at most 127.
+    """
+
+    __slots__ = ("last", "received", "lost", "reordered")
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        """Last in-order sequence number, or None before the first packet."""
+        self.received = 0
+        """Packets seen."""
+        self.lost = 0
+        """Packets missing (estimated from gaps)."""
+        self.reordered = 0
+        """Packets that arrived late or twice."""
+
+    def update(self, seq: int) -> None:
+        """Account for one packet with sequence number ``seq``."""
+        self.received += 1
+        last = self.last
+        if last is None:
+            self.last = seq
+            return
+        gap = (seq - last - 1) & 0xFF
+        if gap == 0:
+            self.last = seq
+        elif gap < 128:
+            self.lost += gap
+            self.last = seq
+        else:
+            self.reordered += 1
+            if self.lost > 0:
+                self.lost -= 1
+
+    @property
+    def loss_fraction(self) -> float:
+        """lost / (received + lost), 0 when nothing was received."""
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+
+class RateMeter:
+    """Messages per second over a sliding window of monotonic receive times."""
+
+    __slots__ = ("window_s", "_times")
+
+    def __init__(self, window_s: float = 1.0) -> None:
+        if window_s <= 0:
+            raise ValueError(f"window_s must be > 0, got {window_s}")
+        self.window_s = window_s
+        """Window length, s."""
+        self._times: deque[float] = deque()
+
+    def add(self, t_mono: float) -> None:
+        """Count one message received at ``t_mono`` (time.monotonic() s)."""
+        self._times.append(t_mono)
+        self._trim(t_mono)
+
+    def _trim(self, now: float) -> None:
+        times, cut = self._times, now - self.window_s
+        while times and times[0] <= cut:
+            times.popleft()
+
+    def rate(self, now: float | None = None) -> float:
+        """Messages per second over the window ending at ``now`` (default: now)."""
+        self._trim(time.monotonic() if now is None else now)
+        return len(self._times) / self.window_s
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Link statistics of one vehicle component (a snapshot)."""
+
+    sysid: int
+    """MAVLink system id."""
+    compid: int
+    """MAVLink component id."""
+    messages: int
+    """Messages received."""
+    rate_hz: float
+    """Messages per second over the sliding window."""
+    lost: int
+    """Packets lost according to sequence numbers."""
+    reordered: int
+    """Packets that arrived late or twice."""
+    loss_fraction: float
+    """lost / (received + lost)."""
+    last_heard_age_s: float
+    """Seconds since the last message (inf if none)."""
+
+
+@dataclass
+class _Component:
+    seq: SequenceTracker
+    rate: RateMeter
+    last_mono: float = -math.inf
+
+
+# -- the vehicle --------------------------------------------------------------------------
+def _newer(prev_ms: int | None, new_ms: int) -> bool:
+    """Accept a sample unless it is a late duplicate (older by less than 10 s); a large
+    step back is a vehicle reboot and is accepted."""
+    return prev_ms is None or new_ms >= prev_ms or prev_ms - new_ms > 10_000
+
+
+class VehicleTelemetry:
+    """Everything received from one vehicle (one sysid, its autopilot compid).
+
+    Fed by the router in the event loop thread (:meth:`handle`); read by the station
+    in the same thread.
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int = 1,
+        *,
+        origin: MissionOrigin | None = None,
+        rate_window_s: float = 1.0,
+        name: str | None = None,
+    ) -> None:
+        if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
+            raise ValueError(f"bad MAVLink ids sysid={sysid} compid={compid}")
+        self.sysid = sysid
+        """MAVLink system id of the vehicle."""
+        self.compid = compid
+        """Component id whose messages make the state (the autopilot, normally 1)."""
+        self.origin = origin
+        """Mission ENU origin used by :meth:`state_enu` when none is given."""
+        self.name = name or f"vehicle {sysid}"
+        """Name in messages."""
+        self.heartbeat: Heartbeat | None = None
+        """Last HEARTBEAT."""
+        self.attitude: Attitude | None = None
+        """Last ATTITUDE."""
+        self.local_position: LocalPositionNed | None = None
+        """Last LOCAL_POSITION_NED."""
+        self.global_position: GlobalPosition | None = None
+        """Last GLOBAL_POSITION_INT."""
+        self.extended_sys_state: ExtendedSysState | None = None
+        """Last EXTENDED_SYS_STATE."""
+        self.sys_status: SysStatus | None = None
+        """Last SYS_STATUS."""
+        self.home: HomePosition | None = None
+        """Last HOME_POSITION."""
+        self.gps_origin: GpsGlobalOrigin | None = None
+        """Last GPS_GLOBAL_ORIGIN (origin of LOCAL_POSITION_NED)."""
+        self.autopilot_version: AutopilotVersion | None = None
+        """Last AUTOPILOT_VERSION."""
+        self.last: dict[str, Received] = {}
+        """The last message of every type from the autopilot component."""
+        self.counts: dict[str, int] = {}
+        """Messages per type from the autopilot component."""
+        self._window = rate_window_s
+        self._components: dict[int, _Component] = {}
+        self._waiters: dict[str, list[tuple[Callable[[Any], bool] | None, asyncio.Future[Received]]]] = {}
+
+    # -- input -------------------------------------------------------------------------
+    def _component(self, compid: int) -> _Component:
+        c = self._components.get(compid)
+        if c is None:
+            c = self._components[compid] = _Component(SequenceTracker(), RateMeter(self._window))
+        return c
+
+    def handle(self, rx: Received) -> None:
+        """Take one message from this vehicle (any of its components).
+
+        Only the autopilot component (:attr:`compid`) updates the state; the others
+        count in the per-component statistics only (a gimbal's or companion's messages
+        must not overwrite the vehicle's).
+        """
+        msg = rx.msg
+        comp = self._component(msg.get_srcComponent())
+        comp.seq.update(msg.get_seq())
+        comp.rate.add(rx.monotonic)
+        comp.last_mono = rx.monotonic
+        if msg.get_srcComponent() != self.compid:
+            return
+        mtype = msg.get_type()
+        self.last[mtype] = rx
+        self.counts[mtype] = self.counts.get(mtype, 0) + 1
+        handler = _HANDLERS.get(mtype)
+        if handler is not None:
+            handler(self, msg, rx.time, rx.monotonic)
+        waiters = self._waiters.get(mtype)
+        if waiters:
+            keep = []
+            for pred, fut in waiters:
+                if fut.done():
+                    continue
+                try:
+                    ok = pred is None or pred(msg)
+                except Exception as err:  # noqa: BLE001 - a bad predicate fails its own waiter
+                    fut.set_exception(err)
+                    continue
+                if ok:
+                    fut.set_result(rx)
+                else:
+                    keep.append((pred, fut))
+            if keep:
+                self._waiters[mtype] = keep
+            else:
+                del self._waiters[mtype]
+
+    def _on_heartbeat(self, m: Any, t: float, mono: float) -> None:
+        self.heartbeat = Heartbeat(
+            m.autopilot, m.type, m.base_mode, m.custom_mode, m.system_status, bool(m.base_mode & _ARMED), t, mono
+        )
+
+    def _on_attitude(self, m: Any, t: float, mono: float) -> None:
+        prev = self.attitude
+        if not _newer(prev.time_boot_ms if prev else None, m.time_boot_ms):
+            return
+        self.attitude = Attitude(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed, m.time_boot_ms, t, mono)
+
+    def _on_local(self, m: Any, t: float, mono: float) -> None:
+        prev = self.local_position
+        if not _newer(prev.time_boot_ms if prev else None, m.time_boot_ms):
+            return
+        self.local_position = LocalPositionNed(m.x, m.y, m.z, m.vx, m.vy, m.vz, m.time_boot_ms, t, mono)
+
+    def _on_global(self, m: Any, t: float, mono: float) -> None:
+        prev = self.global_position
+        if not _newer(prev.time_boot_ms if prev else None, m.time_boot_ms):
+            return
+        self.global_position = GlobalPosition(
+            m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.relative_alt * 1e-3,
+            m.vx * 0.01, m.vy * 0.01, m.vz * 0.01,
+            None if m.hdg == 65535 else m.hdg * 0.01, m.time_boot_ms, t, mono,
+        )
+
+    def _on_ext(self, m: Any, t: float, mono: float) -> None:
+        self.extended_sys_state = ExtendedSysState(m.vtol_state, m.landed_state, t, mono)
+
+    def _on_sys_status(self, m: Any, t: float, mono: float) -> None:
+        self.sys_status = SysStatus(
+            m.onboard_control_sensors_present, m.onboard_control_sensors_enabled, m.onboard_control_sensors_health,
+            m.load * 0.1,
+            None if m.voltage_battery == 65535 else m.voltage_battery * 1e-3,
+            None if m.current_battery == -1 else m.current_battery * 0.01,
+            None if m.battery_remaining == -1 else int(m.battery_remaining),
+            m.drop_rate_comm * 0.01, t, mono,
+        )
+
+    def _on_home(self, m: Any, t: float, mono: float) -> None:
+        self.home = HomePosition(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3, m.x, m.y, m.z, t, mono)
+
+    def _on_origin(self, m: Any, t: float, mono: float) -> None:
+        self.gps_origin = GpsGlobalOrigin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3, t, mono)
+
+    def _on_version(self, m: Any, t: float, mono: float) -> None:
+        self.autopilot_version = AutopilotVersion(
+            m.capabilities, m.flight_sw_version, m.os_sw_version, m.board_version, m.vendor_id, m.product_id, m.uid,
+            t, mono,
+        )
+
+    # -- waiting ---------------------------------------------------------------------------
+    async def wait_for(
+        self, mtype: str, timeout: float, predicate: Callable[[Any], bool] | None = None
+    ) -> Received:
+        """Wait for the next ``mtype`` message from the autopilot accepted by ``predicate``.
+
+        Raises :class:`TelemetryUnavailable` naming the vehicle after ``timeout`` s.
+        """
+        fut: asyncio.Future[Received] = asyncio.get_running_loop().create_future()
+        self._waiters.setdefault(mtype, []).append((predicate, fut))
+        try:
+            async with asyncio.timeout(timeout):
+                return await fut
+        except TimeoutError:
+            raise TelemetryUnavailable(f"{self.name}: no {mtype} within {timeout:g} s") from None
+        finally:
+            fut.cancel()
+
+    # -- statistics ---------------------------------------------------------------------------
+    def last_heard_age(self, now: float | None = None) -> float:
+        """Seconds since the last message from the autopilot component (inf if never)."""
+        c = self._components.get(self.compid)
+        if c is None:
+            return math.inf
+        return (time.monotonic() if now is None else now) - c.last_mono
+
+    def stats(self, compid: int | None = None, now: float | None = None) -> LinkStats:
+        """Link statistics of the autopilot component (or of ``compid``)."""
+        cid = self.compid if compid is None else compid
+        now = time.monotonic() if now is None else now
+        c = self._components.get(cid)
+        if c is None:
+            return LinkStats(self.sysid, cid, 0, 0.0, 0, 0, 0.0, math.inf)
+        return LinkStats(
+            self.sysid, cid, c.seq.received, c.rate.rate(now), c.seq.lost, c.seq.reordered,
+            c.seq.loss_fraction, now - c.last_mono,
+        )
+
+    def components(self) -> list[int]:
+        """Component ids heard from this system."""
+        return sorted(self._components)
+
+    # -- state in the mission frame ----------------------------------------------------------
+    def position_enu(self, origin: MissionOrigin | None = None, source: str = "global") -> tuple[float, float, float]:
+        """Position (east, north, up) in metres about the mission origin.
+
+        ``source`` "global" uses GLOBAL_POSITION_INT; "local" uses LOCAL_POSITION_NED with
+        the vehicle's GPS_GLOBAL_ORIGIN.
+        """
+        org = self._origin(origin)
+        if source == "global":
+            gp = self._need(self.global_position, "GLOBAL_POSITION_INT")
+            return geodetic_to_enu(gp.lat_deg, gp.lon_deg, gp.alt_m, org)
+        if source == "local":
+            lp = self._need(self.local_position, "LOCAL_POSITION_NED")
+            vo = self._need(self.gps_origin, "GPS_GLOBAL_ORIGIN")
+            return local_ned_to_enu(lp.x, lp.y, lp.z, (vo.lat_deg, vo.lon_deg, vo.alt_m), org)
+        raise ValueError(f"source must be 'global' or 'local', got {source!r}")
+
+    def velocity_enu(self, source: str = "global") -> tuple[float, float, float]:
+        """Velocity (east, north, up) in m/s."""
+        if source == "global":
+            gp = self._need(self.global_position, "GLOBAL_POSITION_INT")
+            return gp.v_east, gp.v_north, -gp.v_down
+        if source == "local":
+            lp = self._need(self.local_position, "LOCAL_POSITION_NED")
+            return lp.vy, lp.vx, -lp.vz
+        raise ValueError(f"source must be 'global' or 'local', got {source!r}")
+
+    def state_enu(
+        self,
+        origin: MissionOrigin | None = None,
+        *,
+        source: str = "global",
+        max_age_s: float | None = None,
+        psi_center: float = 0.0,
+        now: float | None = None,
+    ) -> np.ndarray:
+        """The 10-state ``(x, xdot, theta, y, ydot, phi, z, zdot, psi, r)`` in the mission
+        ENU frame (m, m/s, rad, rad/s; see the module docstring for every conversion).
+
+        ``psi`` is wrapped into ``[psi_center - pi, psi_center + pi)`` (pass the heading
+        demand to avoid a 2*pi jump in the tracking error). Raises
+        :class:`TelemetryUnavailable` naming the vehicle and the message if the position
+        or attitude never arrived, or is older than ``max_age_s`` seconds.
+        """
+        att = self._need(self.attitude, "ATTITUDE")
+        if max_age_s is not None:
+            now = time.monotonic() if now is None else now
+            pos_rec = self.global_position if source == "global" else self.local_position
+            for rec, label in ((att, "ATTITUDE"), (pos_rec, "position")):
+                if rec is not None and now - rec.monotonic > max_age_s:
+                    raise TelemetryUnavailable(
+                        f"{self.name}: {label} is {now - rec.monotonic:.2f} s old (limit {max_age_s:g} s)"
+                    )
+        x, y, z = self.position_enu(origin, source)
+        vx, vy, vz = self.velocity_enu(source)
+        theta, phi = tilt_from_attitude(att.roll, att.pitch, att.yaw)
+        psi = wrap_angle(math.pi / 2.0 - att.yaw, psi_center)
+        r = -att.yawspeed
+        return np.array([x, vx, theta, y, vy, phi, z, vz, psi, r], dtype=float)
+
+    def _origin(self, origin: MissionOrigin | None) -> MissionOrigin:
+        org = origin or self.origin
+        if org is None:
+            raise ValueError(f"{self.name}: no mission origin given")
+        return org
+
+    def _need(self, rec: Any, label: str) -> Any:
+        if rec is None:
+            raise TelemetryUnavailable(f"{self.name}: no {label} received yet")
+        return rec
+
+    def __repr__(self) -> str:
+        return f"VehicleTelemetry(sysid={self.sysid}, compid={self.compid})"
+
+
+_HANDLERS: dict[str, Callable[[VehicleTelemetry, Any, float, float], None]] = {
+    "HEARTBEAT": VehicleTelemetry._on_heartbeat,
+    "ATTITUDE": VehicleTelemetry._on_attitude,
+    "LOCAL_POSITION_NED": VehicleTelemetry._on_local,
+    "GLOBAL_POSITION_INT": VehicleTelemetry._on_global,
+    "EXTENDED_SYS_STATE": VehicleTelemetry._on_ext,
+    "SYS_STATUS": VehicleTelemetry._on_sys_status,
+    "HOME_POSITION": VehicleTelemetry._on_home,
+    "GPS_GLOBAL_ORIGIN": VehicleTelemetry._on_origin,
+    "AUTOPILOT_VERSION": VehicleTelemetry._on_version,
+}

@@ -1,0 +1,280 @@
+"""Tlog writer: format, durability under SIGKILL, disk full, short writes, and reading
+back with pymavlink's mavutil and its mavlogdump.py script (real subprocesses)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pymavlink
+import pytest
+from mavpeer import Peer
+
+import gcs
+from gcs.mavlink.commands import arm
+from gcs.mavlink.link import Link, mavlink, mavutil
+from gcs.mavlink.tlog import TlogWriter, encode_record, read_tlog
+
+REPO = Path(gcs.__file__).resolve().parent.parent
+
+
+def mavlogdump() -> list[str]:
+    """Command line that runs pymavlink's mavlogdump.py."""
+    script = Path(pymavlink.__file__).parent / "tools" / "mavlogdump.py"
+    if script.exists():
+        return [sys.executable, str(script)]
+    found = shutil.which("mavlogdump.py")
+    if found is None:
+        pytest.fail("mavlogdump.py is shipped with pymavlink but was not found")
+    return [found]
+
+
+def child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    return env
+
+
+def record_boundaries(path: Path) -> list[int]:
+    """Walk the file record by record (8-byte time + MAVLink packet); return the record
+    start offsets. Fails if the file does not end exactly on a record boundary."""
+    data = path.read_bytes()
+    offsets, ofs = [], 0
+    while ofs < len(data):
+        assert len(data) - ofs >= 8 + 3, f"partial record header at {ofs}"
+        marker, plen = data[ofs + 8], data[ofs + 9]
+        if marker == 0xFD:
+            n = plen + 12 + (13 if data[ofs + 10] & 1 else 0)
+        else:
+            assert marker == 0xFE, f"no MAVLink marker at {ofs + 8}"
+            n = plen + 8
+        assert ofs + 8 + n <= len(data), f"partial record at {ofs} (file ends at {len(data)})"
+        offsets.append(ofs)
+        ofs += 8 + n
+    return offsets
+
+
+def system_time(mav, i: int):
+    return mav.system_time_encode(1_700_000_000_000_000 + i, i)
+
+
+# -- format ---------------------------------------------------------------------------
+def test_records_read_back_with_timestamps(tmp_path):
+    path = tmp_path / "a.tlog"
+    mav = mavlink.MAVLink(None, 1, 1)
+    t0 = 1_765_000_000.123456
+    with TlogWriter(path) as w:
+        for i in range(100):
+            buf = system_time(mav, i).pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+            assert w.write(buf, t0 + i * 0.01)
+        assert w.stats.records == 100 and w.stats.errors == 0
+    got = list(read_tlog(path))
+    assert [m.time_boot_ms for _, m in got] == list(range(100))
+    for i, (t, m) in enumerate(got):
+        usec = int((t0 + i * 0.01) * 1e6) & ~3
+        assert t == pytest.approx(usec * 1e-6, abs=1e-6)
+        assert m._timestamp == t
+    # the same through mavutil directly
+    conn = mavutil.mavlink_connection(str(path))
+    first = conn.recv_match(type="SYSTEM_TIME")
+    assert first.time_boot_ms == 0 and first._timestamp == pytest.approx(t0, abs=5e-6)
+    conn.close()
+    # header is big-endian microseconds with the two low bits clear
+    raw = path.read_bytes()
+    (usec,) = struct.unpack(">Q", raw[:8])
+    assert usec == int(t0 * 1e6) & ~3 and usec & 3 == 0
+    assert raw[8] == 0xFD
+    assert encode_record(b"\xfd", 1.0) == struct.pack(">Q", 1_000_000) + b"\xfd"
+
+
+def test_append_mode_keeps_existing_records(tmp_path):
+    path = tmp_path / "b.tlog"
+    mav = mavlink.MAVLink(None, 1, 1)
+    for k in range(2):
+        with TlogWriter(path) as w:
+            w.write_message(_packed(mav, system_time(mav, k)), 1_765_000_000.0 + k)
+    assert [m.time_boot_ms for _, m in read_tlog(path)] == [0, 1]
+    with TlogWriter(path, truncate=True) as w:
+        pass
+    assert path.stat().st_size == 0 and list(read_tlog(path)) == []
+
+
+def _packed(mav, msg):
+    msg.pack(mav)
+    return msg
+
+
+# -- durability -------------------------------------------------------------------------
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from gcs.mavlink.link import mavlink
+    from gcs.mavlink.tlog import TlogWriter
+    w = TlogWriter(sys.argv[1], truncate=True)
+    mav = mavlink.MAVLink(None, 1, 1)
+    i = 0
+    while True:
+        m = mav.system_time_encode(int(time.time() * 1e6), i)
+        w.write(m.pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+        if i % 200 == 0:
+            print(i, flush=True)   # records 0..i are written
+        i += 1
+    """
+)
+
+
+def test_sigkill_mid_stream_leaves_every_record_readable(tmp_path):
+    path = tmp_path / "killed.tlog"
+    script = tmp_path / "writer.py"
+    script.write_text(CHILD)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, env=child_env(), text=True
+    )
+    try:
+        last_reported = -1
+        deadline = time.monotonic() + 10
+        while last_reported < 3000:
+            line = proc.stdout.readline()
+            assert line, "writer died early"
+            last_reported = int(line)
+            assert time.monotonic() < deadline
+        proc.send_signal(signal.SIGKILL)  # while it keeps writing
+        proc.wait(5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+
+    offsets = record_boundaries(path)  # no partial record at the end
+    n = len(offsets)
+    assert n > last_reported
+
+    # pymavlink's reader: every record, in order, none corrupt
+    seen = [(t, m) for t, m in read_tlog(path, include_bad=True)]
+    assert [m.get_type() for _, m in seen] == ["SYSTEM_TIME"] * n
+    assert [m.time_boot_ms for _, m in seen] == list(range(n))
+    times = [t for t, _ in seen]
+    assert times == sorted(times) and abs(times[-1] - time.time()) < 60
+
+    # mavlogdump.py as a real subprocess, JSON output
+    out = subprocess.run(
+        [*mavlogdump(), "--format", "json", str(path)], capture_output=True, text=True, timeout=60, check=True
+    ).stdout
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    assert [r["data"]["time_boot_ms"] for r in rows] == list(range(n))
+    assert all(r["meta"]["type"] == "SYSTEM_TIME" for r in rows)
+    assert rows[-1]["meta"]["timestamp"] == pytest.approx(times[-1], abs=1e-5)
+
+
+def test_disk_full_warns_once_and_keeps_going(caplog):
+    mav = mavlink.MAVLink(None, 1, 1)
+    buf = system_time(mav, 0).pack(mav)
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.tlog"):
+        w = TlogWriter("/dev/full")
+        results = [w.write(buf) for _ in range(50)]
+        w.close()
+    assert results == [False] * 50
+    st = w.stats
+    assert (st.records, st.errors) == (0, 50) and "No space" in (st.last_error or "")
+    warnings = [r for r in caplog.records if r.name == "gcs.mavlink.tlog"]
+    assert len(warnings) == 1 and "/dev/full" in warnings[0].getMessage()
+    assert w.write(buf) is False  # closed: still no exception
+
+
+SHORT = textwrap.dedent(
+    """
+    import resource, signal, sys
+    from gcs.mavlink.link import mavlink
+    from gcs.mavlink.tlog import TlogWriter
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))   # the 'disk' fills at 1000 bytes
+    w = TlogWriter(sys.argv[1], truncate=True)
+    mav = mavlink.MAVLink(None, 1, 1)
+    ok = 0
+    for i in range(100):
+        m = mav.system_time_encode(1, 0x80000000 | i)  # full 12-byte payload (no zero truncation)
+        ok += w.write(m.pack(mav), 1765000000.0 + i)
+        mav.seq = (mav.seq + 1) % 256
+    print(ok, w.stats.errors)
+    """
+)
+
+
+def test_short_write_at_full_disk_leaves_no_partial_record(tmp_path):
+    path = tmp_path / "short.tlog"
+    script = tmp_path / "short.py"
+    script.write_text(SHORT)
+    out = subprocess.run(
+        [sys.executable, str(script), str(path)], capture_output=True, text=True, env=child_env(), timeout=30, check=True
+    )
+    ok, errors = map(int, out.stdout.split())
+    record_len = 8 + 12 + 12  # header + MAVLink 2 framing + SYSTEM_TIME payload (12 bytes)
+    assert 1000 % record_len != 0  # one record straddles the limit: a short write
+    assert ok == 1000 // record_len and errors == 100 - ok
+    assert path.stat().st_size == ok * record_len  # the straddling record was cut back
+    assert len(record_boundaries(path)) == ok
+    assert [m.time_boot_ms & 0xFFFF for _, m in read_tlog(path)] == list(range(ok))
+
+
+def test_concurrent_writers_never_interleave(tmp_path):
+    path = tmp_path / "threads.tlog"
+    w = TlogWriter(path)
+
+    def writer(sysid: int):
+        mav = mavlink.MAVLink(None, sysid, 1)
+        for i in range(500):
+            w.write(system_time(mav, i).pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+
+    threads = [threading.Thread(target=writer, args=(s,)) for s in (1, 2, 3, 4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    w.close()
+    got = list(read_tlog(path, include_bad=True))
+    assert len(got) == 2000 and all(m.get_type() == "SYSTEM_TIME" for _, m in got)
+    for s in (1, 2, 3, 4):
+        assert [m.time_boot_ms for _, m in got if m.get_srcSystem() == s] == list(range(500))
+
+
+# -- the link logs every packet in and out ------------------------------------------------------
+def test_link_logs_packets_in_and_out(tmp_path):
+    path = tmp_path / "link.tlog"
+
+    async def main():
+        tlog = TlogWriter(path)
+        link = Link("udpin:127.0.0.1:0", tlog=tlog).start()
+        peer = Peer(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=1)
+        try:
+            peer.heartbeat()
+            peer.attitude(0.1, t_ms=7)
+            await link.wait_message(["ATTITUDE"], timeout=3.0)
+            res = await arm(link, 1, timeout=0.5)
+            assert res.accepted
+        finally:
+            await link.aclose()
+            peer.close()
+            tlog.close()
+
+    t_start = time.time()
+    asyncio.run(main())
+    got = list(read_tlog(path))
+    by = [(m.get_srcSystem(), m.get_type()) for _, m in got]
+    assert (1, "HEARTBEAT") in by and (1, "ATTITUDE") in by and (1, "COMMAND_ACK") in by
+    assert (255, "COMMAND_LONG") in by  # what the station sent
+    assert all(t_start - 1 < t < time.time() + 1 for t, _ in got)
