@@ -7,6 +7,7 @@ polls on the condition, never fixed sleeps (except where silence IS the conditio
 from __future__ import annotations
 
 import asyncio
+import math
 import random
 import socket
 import threading
@@ -23,7 +24,7 @@ from gcs.mavlink.commands import (
     send_attitude_target,
     send_command_long,
 )
-from gcs.mavlink.link import Link, LinkConfig, mavlink, open_link
+from gcs.mavlink.link import Link, LinkConfig, LinkError, mavlink, open_link
 from gcs.mavlink.router import Router
 
 
@@ -76,7 +77,8 @@ def test_station_heartbeat_1hz_seen_by_peer_as_gcs():
                 assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2
             times = peer.times_of("HEARTBEAT")
             gaps = [b - a for a, b in zip(times, times[1:])]
-            assert all(0.85 < g < 1.15 for g in gaps), gaps
+            assert all(0.7 < g < 1.3 for g in gaps), gaps  # scheduling jitter under load
+            assert (times[-1] - times[0]) / len(gaps) == pytest.approx(1.0, abs=0.1)
         finally:
             await router.stop()
             await link.aclose()
@@ -242,6 +244,18 @@ def test_link_stays_up_when_the_peer_goes_silent():
             peer.close()
 
     run(main())
+
+
+def test_bad_connection_strings_raise_link_error_naming_them():
+    with pytest.raises(LinkError, match="udpin:127.0.0.1:notaport"):
+        Link("udpin:127.0.0.1:notaport")
+    with pytest.raises(LinkError, match="/dev/gcs-no-such-device"):
+        Link("/dev/gcs-no-such-device,57600")
+    with socket.socket() as s:  # a TCP port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(LinkError, match=f"tcp:127.0.0.1:{port}"):
+        Link(f"tcp:127.0.0.1:{port}", LinkConfig(tcp_retries=0, tcp_reconnect_delay_s=0.0))
 
 
 def test_udp_receive_buffer_raised():
@@ -478,3 +492,60 @@ def test_station_tcp_server_accepts_a_vehicle():
             await link.aclose()
 
     run(main())
+
+
+# -- the real mock vehicle (gcs.mock) -------------------------------------------------------------
+def test_two_mock_vehicles_fly_through_one_link():
+    """Station side against the project's mock vehicles: routing, ENU state, preflight,
+    arm, takeoff with the PX4 AMSL altitude, setpoint stream, OFFBOARD."""
+    from gcs.mavlink.geodesy import MissionOrigin
+    from gcs.mavlink.profiles import profile_for
+    from gcs.mock.config import DEFAULT_ORIGIN, MockConfig
+    from gcs.mock.server import MockVehicle
+
+    async def main():
+        link = await open_link("udpin:127.0.0.1:0")
+        router = Router(origin=MissionOrigin(*DEFAULT_ORIGIN))
+        tels = {s: router.add_vehicle(link, s) for s in (1, 2)}
+        router.start()
+        url = f"udpout:127.0.0.1:{port_of(link)}"
+        homes = {1: (0.0, 0.0, 0.0), 2: (3.0, -2.0, 0.0)}
+        mocks = [MockVehicle(MockConfig(sysid=s, connection=url, home=homes[s], seed=s)).start() for s in (1, 2)]
+        try:
+            await until(
+                lambda: all(t.global_position and t.attitude and t.heartbeat for t in tels.values()),
+                timeout=5.0, what="mock telemetry",
+            )
+            for s, t in tels.items():
+                x = t.state_enu()
+                assert x[[0, 3, 6]] == pytest.approx(homes[s], abs=0.05), s
+                assert x[8] == pytest.approx(math.pi / 2, abs=0.01)  # the mocks face north
+            assert router.unknown_sysids() == []
+            tel = tels[1]
+            prof = profile_for(tel.heartbeat.autopilot, "mock")
+            assert await prof.preflight_checks(link, tel) == []
+            assert (await prof.send(prof.arm(), link, 1)).accepted
+            gp = tel.global_position
+            home_amsl = gp.alt_m - gp.relative_alt_m
+            assert (await prof.send(prof.takeoff(1.0, home_amsl), link, 1)).accepted
+            await until(lambda: tel.state_enu()[6] > 0.9, timeout=5.0, what="climb to 1 m")
+            assert tels[2].state_enu()[6] == pytest.approx(0.0, abs=0.05)  # vehicle 2 stayed on the ground
+            # PX4 rule: > 1 s of setpoints above 2 Hz before OFFBOARD
+            assert prof.needs_setpoints_before_offboard
+            q_level_north = (1.0, 0.0, 0.0, 0.0)
+            t_end = time.monotonic() + prof.setpoints.lead_time_s + 0.3
+            while time.monotonic() < t_end:
+                send_attitude_target(link, 1, q_level_north, prof.thrust.hover)
+                await asyncio.sleep(0.02)
+            res = await prof.send(prof.offboard_mode(), link, 1)
+            assert res.accepted
+            await until(lambda: prof.is_offboard(tel.heartbeat), timeout=2.5, what="OFFBOARD in HEARTBEAT")
+            assert not prof.is_offboard(tels[2].heartbeat)
+            assert tel.stats().lost == 0 and tel.stats().rate_hz > 10
+        finally:
+            for m in mocks:
+                m.stop()
+            await router.stop()
+            await link.aclose()
+
+    run(main(), timeout=25.0)

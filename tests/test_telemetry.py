@@ -205,10 +205,17 @@ def test_sequence_tracker_wraparound_gaps_and_reordering():
     assert (t.lost, t.reordered) == (2, 1)
     t.update(6)
     assert t.lost == 2 and t.loss_fraction == pytest.approx(2 / 10)
+    t.update(6)  # a duplicate
+    assert (t.lost, t.reordered) == (2, 2)
     t2 = SequenceTracker()
     t2.update(250)
     t2.update(4)  # 251..255, 0..3 missing across the wrap
     assert t2.lost == 9
+    # a burst of 200 lost packets is counted, and the stream after it is in order again
+    t2.update((4 + 201) % 256)
+    for k in range(1, 50):
+        t2.update((4 + 201 + k) % 256)
+    assert (t2.lost, t2.reordered) == (9 + 200, 0)
 
 
 def test_rate_meter_sliding_window():

@@ -140,23 +140,23 @@ def test_sigkill_mid_stream_leaves_every_record_readable(tmp_path):
     path = tmp_path / "killed.tlog"
     script = tmp_path / "writer.py"
     script.write_text(CHILD)
-    proc = subprocess.Popen(
+    with subprocess.Popen(
         [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, env=child_env(), text=True
-    )
-    try:
-        last_reported = -1
-        deadline = time.monotonic() + 10
-        while last_reported < 3000:
-            line = proc.stdout.readline()
-            assert line, "writer died early"
-            last_reported = int(line)
-            assert time.monotonic() < deadline
-        proc.send_signal(signal.SIGKILL)  # while it keeps writing
-        proc.wait(5)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    ) as proc:
+        try:
+            last_reported = -1
+            deadline = time.monotonic() + 10
+            while last_reported < 3000:
+                line = proc.stdout.readline()
+                assert line, "writer died early"
+                last_reported = int(line)
+                assert time.monotonic() < deadline
+            proc.send_signal(signal.SIGKILL)  # while it keeps writing
+            proc.wait(5)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     assert proc.returncode == -signal.SIGKILL
 
     offsets = record_boundaries(path)  # no partial record at the end

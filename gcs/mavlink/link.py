@@ -17,7 +17,8 @@ Design:
   or byte chunk that is ready, parses with the connection's own ``MAVLink`` object
   (``robust_parsing``, every exception caught and counted), stamps each message with
   the receive time (``time.time()`` and ``time.monotonic()``, seconds), writes it to the
-  tlog and hands the batch to the event loop with ONE ``loop.call_soon_threadsafe``
+  tlog (every parsed packet, including unknown message ids; corrupt bytes are only
+  counted) and hands the batch to the event loop with ONE ``loop.call_soon_threadsafe``
   per batch (further batches coalesce while one is pending). Listeners run in the
   event loop thread.
 * UDP datagrams are framed independently: bytes left over at the end of a datagram
@@ -54,12 +55,15 @@ if mavutil.mavlink is None or getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", 
 mavlink: Any = mavutil.mavlink
 """The generated pymavlink dialect module (MAVLink 2): message classes, enums, constants."""
 
+from ..errors import GcsError  # noqa: E402
+
 if TYPE_CHECKING:
     from .tlog import TlogWriter
 
 __all__ = [
     "Link",
     "LinkConfig",
+    "LinkError",
     "LinkCounters",
     "Received",
     "Subscription",
@@ -78,6 +82,10 @@ _STREAM_CHUNK = 4096
 _MAX_BATCH = 512
 """Most datagrams/chunks drained per wake-up before the batch is delivered."""
 _MAX_UDP_PEERS = 64
+
+
+class LinkError(GcsError):
+    """A link cannot be opened; the message names the connection string."""
 
 
 @dataclass(frozen=True)
@@ -242,9 +250,15 @@ class _UdpTransport(_Transport):
                 self.sock.sendto(buf, addr)
                 return 1
         n = 0
+        error: OSError | None = None
         for addr in list(self.peers):
-            self.sock.sendto(buf, addr)
-            n += 1
+            try:
+                self.sock.sendto(buf, addr)
+                n += 1
+            except OSError as err:  # one unreachable peer must not starve the others
+                error = err
+        if n == 0 and error is not None:
+            raise error
         return n
 
     def local_address(self) -> Any:
@@ -347,6 +361,19 @@ class _StreamTransport(_Transport):
             return None
 
 
+_NET_SCHEMES = ("udpin:", "udpout:", "udpbcast:", "udp:", "tcp:", "tcpin:")
+
+
+def _check_url(url: str) -> None:
+    """Reject a malformed ``scheme:host:port`` before pymavlink half-opens a socket."""
+    for scheme in _NET_SCHEMES:
+        if url.startswith(scheme):
+            host, sep, port = url[len(scheme):].rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+                raise LinkError(f"link {url}: expected {scheme}HOST:PORT with a port 0..65535")
+            return
+
+
 def _raise_rcvbuf(sock: socket.socket, want: int) -> int:
     """Ask for ``want`` bytes of receive buffer; return what the kernel granted."""
     got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
@@ -375,7 +402,7 @@ class Link:
         """Open the connection (sockets are bound / connected here; no reading yet).
 
         Call :meth:`start` from the event loop to begin delivering messages. Raises
-        ``OSError`` / ``ValueError`` if the connection cannot be opened.
+        :class:`LinkError` naming ``url`` if the connection cannot be opened.
         """
         self.url = url
         """The connection string."""
@@ -391,7 +418,13 @@ class Link:
             kwargs.update(autoreconnect=True, retries=c.tcp_retries, reconnect_delay=c.tcp_reconnect_delay_s)
         elif not url.startswith(("udp", "tcpin:", "uds:", "unix:", "mcast:", "ws")):
             kwargs.update(baud=c.baud, autoreconnect=True)
-        self._conn = mavutil.mavlink_connection(url, **kwargs)
+        _check_url(url)
+        try:
+            self._conn = mavutil.mavlink_connection(url, **kwargs)
+        except ModuleNotFoundError as err:
+            raise LinkError(f"link {url}: serial links need pyserial ({err}); pip install pyserial") from err
+        except (OSError, ValueError) as err:
+            raise LinkError(f"link {url}: cannot open ({err})") from err
         self._mav = self._conn.mav
         self._mav.robust_parsing = True
         self._mav.srcSystem = c.source_system

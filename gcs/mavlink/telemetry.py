@@ -320,11 +320,16 @@ class AutopilotVersion:
 class SequenceTracker:
     """Packet loss of one MAVLink sender from its sequence numbers (0..255, wrapping).
 
-    A forward gap of k (mod 256, k < 128) counts k lost packets. A step backwards is a
-    late or duplicated packet: counted in :attr:`reordered`, and a late packet that had
-    been counted lost is taken back out of :attr:`lost`. A sender restart shows up as
-    one gap of at most 127.
+    A packet up to :attr:`REORDER_WINDOW` numbers behind the last one is a late or
+    duplicated packet: counted in :attr:`reordered`, and taken back out of :attr:`lost`
+    if its gap had been counted. Any other jump of k (mod 256) counts k lost packets,
+    so bursts of up to 255 - REORDER_WINDOW lost packets are counted exactly; longer
+    outages (and sender restarts) are undercounted modulo 256 - use the last-heard age
+    for those.
     """
+
+    REORDER_WINDOW = 8
+    """How far behind (in sequence numbers) a packet may arrive and count as late."""
 
     __slots__ = ("last", "received", "lost", "reordered")
 
@@ -348,13 +353,13 @@ class SequenceTracker:
         gap = (seq - last - 1) & 0xFF
         if gap == 0:
             self.last = seq
-        elif gap < 128:
+        elif 256 - gap <= self.REORDER_WINDOW:  # seq is 0..7 behind last: late or duplicate
+            self.reordered += 1
+            if self.lost > 0 and gap != 255:  # gap 255 is a duplicate of last
+                self.lost -= 1
+        else:
             self.lost += gap
             self.last = seq
-        else:
-            self.reordered += 1
-            if self.lost > 0:
-                self.lost -= 1
 
     @property
     def loss_fraction(self) -> float:
