@@ -238,7 +238,7 @@ class MockAutopilot:
         if b == Behaviour.OFFBOARD:
             if self.p.offboard_needs_stream:
                 if not self.stream_ok(now):
-                    self._event(4, f"{mode.name} rejected: no setpoint stream > 1 s at > 2 Hz")
+                    self._event(4, f"{mode.name} rejected: need >1 s of setpoints >2 Hz")
                     return TEMPORARILY_REJECTED
             elif not self._setpoint_fresh(now):
                 b = Behaviour.HOLD
