@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -103,6 +104,8 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 @click.option("--gust-bound", type=click.FloatRange(0.0, 50.0), default=1.0, show_default=True, help="m/s^2 per axis.")
 @click.option("--seed", type=int, default=None, help="Seed of noise, loss and gusts (vehicle i uses seed + i).")
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
+@click.option("--parent-pid", type=int, default=None, hidden=True,
+              help="Exit when this process is no longer our parent (set by spawn_mocks).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO", show_default=True)
 def mock(
     count: int, base_port: int, host: str, listen: bool, gcs_url: str | None, sysid: int,
@@ -112,7 +115,7 @@ def mock(
     mass: float, max_tilt_deg: float, max_yaw_rate_deg: float, thrust_min: float, thrust_max: float,
     yaw_gain: float, physics_hz: float, offboard_timeout: float | None, takeoff_alt: float,
     climb_speed: float, land_speed: float, latency_ms: float, loss: float, noise: float, gust: float,
-    gust_bound: float, seed: int | None, in_process: bool, log_level: str,
+    gust_bound: float, seed: int | None, in_process: bool, parent_pid: int | None, log_level: str,
 ) -> None:
     """Run mock MAVLink vehicles that fly the SPEC §2 model and behave like PX4 (or ArduPilot).
 
@@ -163,6 +166,8 @@ def mock(
         )
     stop = threading.Event()
     _install_signal_handlers(stop)
+    if parent_pid is not None:
+        _watch_parent(parent_pid, stop)
     if count == 1 or in_process:
         _run_threads(configs, stop)
     else:
@@ -175,6 +180,19 @@ def _install_signal_handlers(stop: threading.Event) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+def _watch_parent(parent_pid: int, stop: threading.Event) -> None:
+    """Set ``stop`` once ``parent_pid`` is gone (we were re-parented), so that mocks
+    never outlive the test or station that spawned them."""
+
+    def watch() -> None:
+        while not stop.wait(0.5):
+            if os.getppid() != parent_pid:
+                logging.getLogger("gcs.mock").warning("parent %d is gone: stopping", parent_pid)
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _run_threads(configs: list[MockConfig], stop: threading.Event) -> None:

@@ -431,3 +431,51 @@ def test_listen_mode(fly) -> None:
     finally:
         st.close()
         assert stop_mocks(procs) == [0]
+
+
+def test_commands_for_other_systems_are_ignored(fly) -> None:
+    st = fly()
+    st.wait("HEARTBEAT")
+    st.conn.mav.command_long_send(SYSID + 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    with pytest.raises(AssertionError):
+        st.wait("COMMAND_ACK", timeout=0.5)
+    assert not st.latest("HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_latency_loss_and_noise_knobs(fly) -> None:
+    st = fly("--latency-ms", "100", "--loss", "0.5", "--noise", "0.05", "--seed", "3")
+    st.wait("HEARTBEAT", timeout=5.0)
+    t0 = time.monotonic()
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED  # ACKs are never dropped
+    assert time.monotonic() - t0 >= 0.19  # 100 ms each way
+    st.latest("LOCAL_POSITION_NED")
+    msgs = st.collect("LOCAL_POSITION_NED", 1.5)
+    sent = (msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 20.0 + 1  # 50 Hz
+    assert 0.35 < len(msgs) / sent < 0.65  # half are lost
+    xs = np.array([m.x for m in msgs])
+    assert 0.03 < xs.std() < 0.07 and abs(xs.mean()) < 0.03  # on the ground, only the noise moves
+
+
+def test_gust_is_bounded() -> None:
+    from gcs.mock.plant import GustModel
+
+    g = GustModel(std=1.0, bound=0.5, rng=np.random.default_rng(0))
+    vals = np.array([g.step(0.005) for _ in range(4000)])
+    assert np.all(np.abs(vals) <= 0.5) and vals[:, 0].std() > 0.1
+
+
+def test_mock_vehicle_as_a_thread() -> None:
+    """The in-process API the station's --dry-run can use: MockVehicle(...).start()."""
+    from gcs.mock import MockConfig, MockVehicle
+
+    st = Station()
+    try:
+        with MockVehicle(MockConfig(sysid=SYSID, connection=f"udpout:127.0.0.1:{st.port}", home=(1.0, 2.0, 0.0))) as v:
+            assert v.running
+            hb = st.wait("HEARTBEAT", timeout=3.0)
+            assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+            assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+            assert v.autopilot.armed
+        assert not v.running
+    finally:
+        st.close()

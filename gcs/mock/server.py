@@ -194,11 +194,9 @@ class MockVehicle:
                 now = time.monotonic()
                 while self._inbox and self._inbox[0][0] <= now:
                     self._handle(self._inbox.popleft()[1], now)
-                steps = 0
                 while next_step <= now:
                     ap.step(next_step)
                     next_step += dt
-                    steps += 1
                     if now - next_step > 0.25:
                         log.warning("sysid %d: physics %.0f ms behind, skipping ahead", self.cfg.sysid, (now - next_step) * 1e3)
                         next_step = now

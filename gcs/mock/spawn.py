@@ -69,6 +69,7 @@ def mock_command(sysid: int, connection: str, home: Sequence[float], args: Seque
         "--sysid", str(sysid),
         "--gcs", connection,
         "--home", ",".join(repr(float(v)) for v in home),
+        "--parent-pid", str(os.getpid()),
         *args,
     ]
 
@@ -146,7 +147,7 @@ def spawn_configs(
 ) -> list[subprocess.Popen[str]]:
     """Start one mock process per config (all settings carried over, see :func:`config_args`)
     and wait until all are ready. Raises :class:`MockError` like :func:`spawn_mocks`."""
-    cmds = [[sys.executable, "-m", "gcs.mock", *config_args(c)] for c in configs]
+    cmds = [[sys.executable, "-m", "gcs.mock", "--parent-pid", str(os.getpid()), *config_args(c)] for c in configs]
     return _spawn(cmds, [c.sysid for c in configs], ready_timeout, stderr)
 
 

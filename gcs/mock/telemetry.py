@@ -153,6 +153,7 @@ class Telemetry:
         return int((now - self.ap.boot_time) * 1000) & 0xFFFFFFFF
 
     def heartbeat(self, now: float) -> list[mavlink.MAVLink_message]:
+        """HEARTBEAT: quadrotor, the personality's autopilot, armed flag, custom mode."""
         ap = self.ap
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -168,6 +169,7 @@ class Telemetry:
         ]
 
     def sys_status(self, now: float) -> list[mavlink.MAVLink_message]:
+        """SYS_STATUS: all sensors healthy, a simple battery that drains while armed."""
         ap = self.ap
         # a 3S pack: 12.6 V full, about 1 % per 10 s of flight
         remaining = max(0.0, 100.0 - self.energy_used)
@@ -182,13 +184,16 @@ class Telemetry:
         ]
 
     def extended_sys_state(self, now: float) -> list[mavlink.MAVLink_message]:
+        """EXTENDED_SYS_STATE: the landed state."""
         return [self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state())]
 
     def attitude(self, now: float) -> list[mavlink.MAVLink_message]:
+        """ATTITUDE: FRD roll, pitch, NED yaw (rad) and body rates (rad/s)."""
         roll, pitch, yaw, p, q, r = self.ap.attitude()
         return [self.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)]
 
     def attitude_quaternion(self, now: float) -> list[mavlink.MAVLink_message]:
+        """ATTITUDE_QUATERNION: the same attitude as (w, x, y, z), FRD relative to NED."""
         roll, pitch, yaw, p, q, r = self.ap.attitude()
         quat = frames.euler_to_quaternion(roll, pitch, yaw)
         return [self.mav.attitude_quaternion_encode(self._boot_ms(now), *(float(v) for v in quat), p, q, r)]
@@ -200,11 +205,13 @@ class Telemetry:
         return pos
 
     def local_position_ned(self, now: float) -> list[mavlink.MAVLink_message]:
+        """LOCAL_POSITION_NED about home (the vehicle's own frame), m and m/s, with position noise."""
         ned = frames.enu_to_ned(self._noisy_position() - self.ap.home)
         vel = frames.enu_to_ned(self.ap.plant.velocity)
         return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned), *(float(v) for v in vel))]
 
     def global_position_int(self, now: float) -> list[mavlink.MAVLink_message]:
+        """GLOBAL_POSITION_INT from the mission origin and the ENU position (pymap3d), with noise."""
         pos = self._noisy_position()
         lat0, lon0, h0 = self.cfg.origin
         lat, lon, alt = pymap3d.enu2geodetic(float(pos[0]), float(pos[1]), float(pos[2]), lat0, lon0, h0)
@@ -225,10 +232,12 @@ class Telemetry:
         ]
 
     def gps_global_origin(self, now: float) -> list[mavlink.MAVLink_message]:
+        """GPS_GLOBAL_ORIGIN: home, the origin of the vehicle's local frame."""
         lat, lon, alt = self.home_geo
         return [self.mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)))]
 
     def home_position(self, now: float) -> list[mavlink.MAVLink_message]:
+        """HOME_POSITION: home geodetic, local (0, 0, 0)."""
         lat, lon, alt = self.home_geo
         return [
             self.mav.home_position_encode(
@@ -238,10 +247,12 @@ class Telemetry:
         ]
 
     def attitude_target(self, now: float) -> list[mavlink.MAVLink_message]:
+        """ATTITUDE_TARGET: what the attitude loop tracks now (the accepted setpoint in offboard)."""
         q, thrust = self.ap.attitude_target()
         return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0, 0.0, thrust)]
 
     def named_values(self, now: float) -> list[mavlink.MAVLink_message]:
+        """NAMED_VALUE_INT SP_OK, SP_REJ, SP_MASK (module docstring)."""
         ms = self._boot_ms(now)
         ap = self.ap
         values = (
@@ -252,6 +263,7 @@ class Telemetry:
         return [self.mav.named_value_int_encode(ms, name, int(v)) for name, v in values]
 
     def autopilot_version(self, now: float) -> list[mavlink.MAVLink_message]:
+        """AUTOPILOT_VERSION: capabilities and the personality's firmware version."""
         major, minor, patch = SW_VERSION[self.cfg.autopilot]
         sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
         custom = list(b"gcsmock\x00")
