@@ -42,8 +42,8 @@ SYSID = 7
 class Station:
     """A minimal ground station: pymavlink listening with udpin on an OS-chosen port."""
 
-    def __init__(self) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    def __init__(self, port: int = 0) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
         self.port: int = self.conn.port.getsockname()[1]
         self.sysid = SYSID
         self._lock = threading.Lock()
@@ -479,3 +479,46 @@ def test_mock_vehicle_as_a_thread() -> None:
         assert not v.running
     finally:
         st.close()
+
+
+def _two_stations() -> tuple[Station, Station]:
+    """Two Stations listening on consecutive ports (base, base + 1)."""
+    for _ in range(20):
+        a = Station()
+        try:
+            return a, Station(a.port + 1)
+        except OSError:
+            a.close()
+    raise RuntimeError("no two consecutive free UDP ports")
+
+
+def test_cli_runs_a_team_and_stops_cleanly() -> None:
+    """`python -m gcs.mock --count 2`: one process per vehicle, SIGTERM stops all, exit 0."""
+    import signal
+    import subprocess
+    import sys
+
+    a, b = _two_stations()
+    cmd = [sys.executable, "-m", "gcs.mock", "--count", "2", "--base-port", str(a.port), "--sysid", "21", "--spacing", "3"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        lines = [proc.stdout.readline() for _ in range(2)]
+        assert all(line.startswith("READY sysid=") for line in lines), lines
+        pids = [int(line.rsplit("pid=", 1)[1]) for line in lines]
+        a.sysid, b.sysid = 21, 22
+        assert a.wait("HEARTBEAT", timeout=5.0).get_srcSystem() == 21
+        gp = b.wait("GLOBAL_POSITION_INT", timeout=5.0)
+        e, n, _ = pymap3d.geodetic2enu(gp.lat * 1e-7, gp.lon * 1e-7, gp.alt * 1e-3, *DEFAULT_ORIGIN)
+        assert (e, n) == pytest.approx((3.0, 0.0), abs=0.02)  # vehicle 1 at 1 * spacing east
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+        for pid in pids:
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        a.close()
+        b.close()
