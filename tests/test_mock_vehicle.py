@@ -319,6 +319,23 @@ def test_station_command_for_east_rolls_right(fly) -> None:
     assert lp.z == pytest.approx(-1.0, abs=0.05)
 
 
+def test_yaw_tracking_and_heading_frame(fly) -> None:
+    """Commanded yaw is tracked (clockwise = +NED yaw); tilt then acts in the new heading."""
+    st = fly()
+    takeoff(st)
+    enter_offboard(st)
+    st.start_stream(q_of(0.0, 0.0, math.pi / 2), 0.5)  # turn to face east
+    turning = st.wait("ATTITUDE", lambda m: m.yaw > 0.2, timeout=3.0)
+    assert turning.yawspeed > 0  # clockwise seen from above
+    st.wait("ATTITUDE", lambda m: abs(m.yaw - math.pi / 2) < 0.01 and abs(m.yawspeed) < 0.05, timeout=5.0)
+    start = st.latest("LOCAL_POSITION_NED")
+    st.start_stream(q_of(0.0, -0.1, math.pi / 2), 0.5 / math.cos(0.1))  # nose down, facing east
+    time.sleep(1.0)
+    lp = st.latest("LOCAL_POSITION_NED")
+    assert lp.vy > 0.5 and lp.y > start.y + 0.2, f"facing east, pitch down must go east: {lp}"
+    assert abs(lp.vx - start.vx) < 0.05
+
+
 @pytest.mark.parametrize(
     ("scale", "mask"),
     [(1.01, 7), (1.0, 7 | 64)],
