@@ -288,6 +288,7 @@ def test_offboard_needs_a_second_of_setpoints(fly) -> None:
     st.wait("HEARTBEAT", lambda m: m.custom_mode == OFFBOARD, timeout=2.0)
 
 
+@pytest.mark.slow
 def test_pitch_down_facing_north_accelerates_north(fly) -> None:
     st = fly()
     takeoff(st)
@@ -303,6 +304,7 @@ def test_pitch_down_facing_north_accelerates_north(fly) -> None:
     assert att.pitch == pytest.approx(pitch, abs=0.01) and abs(att.roll) < 0.01 and abs(att.yaw) < 0.01
 
 
+@pytest.mark.slow
 def test_station_command_for_east_rolls_right(fly) -> None:
     """frames.build_attitude_command and the mock agree: theta_d > 0 (east) facing north."""
     st = fly()
@@ -319,6 +321,7 @@ def test_station_command_for_east_rolls_right(fly) -> None:
     assert lp.z == pytest.approx(-1.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_yaw_tracking_and_heading_frame(fly) -> None:
     """Commanded yaw is tracked (clockwise = +NED yaw); tilt then acts in the new heading."""
     st = fly()
@@ -336,6 +339,7 @@ def test_yaw_tracking_and_heading_frame(fly) -> None:
     assert abs(lp.vx - start.vx) < 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("scale", "mask"),
     [(1.01, 7), (1.0, 7 | 64)],
@@ -356,6 +360,7 @@ def test_bad_setpoints_are_ignored(fly, scale: float, mask: int) -> None:
     st.wait("HEARTBEAT", lambda m: m.custom_mode == LOITER, timeout=3.0)
 
 
+@pytest.mark.slow
 def test_setpoint_loss_returns_to_hold(fly) -> None:
     st = fly()
     takeoff(st)
@@ -373,6 +378,7 @@ def test_setpoint_loss_returns_to_hold(fly) -> None:
     assert lp.z == pytest.approx(-1.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_land_disarms_on_ground(fly) -> None:
     st = fly()
     takeoff(st)
