@@ -18,10 +18,12 @@ def cli() -> None:
 
 
 def _register() -> None:
+    from .cli_fly import fly
     from .cli_mock import mock
     from .cli_sim import sim
 
     cli.add_command(sim)
+    cli.add_command(fly)
     cli.add_command(mock)
 
 

@@ -1,0 +1,71 @@
+"""``gcs fly``: fly a mission with real vehicles, or with mock vehicles (``--dry-run``)."""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as _dt
+import logging
+import sys
+from pathlib import Path
+
+import click
+
+from .mission import load_mission
+
+
+@click.command()
+@click.argument("mission", type=click.Path(dir_okay=False))
+@click.option("--dry-run", is_flag=True, help="Fly mock vehicles that the station starts itself.")
+@click.option("--no-land", is_flag=True, help="Hold at the end instead of landing.")
+@click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
+              default=None, help="Override controller.strategy.")
+@click.option("--Ts", "Ts", type=float, default=None, help="Override the semi-open period, s.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Flight folder for the .tlog and summary (default runs/flight-<mission>-<UTC time>).")
+@click.option("--position-source", type=click.Choice(["local", "global"]), default="local", show_default=True,
+              help="LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN (float m), or GLOBAL_POSITION_INT (1e-7 deg).")
+@click.option("--allow-param-set", is_flag=True, help="Let profiles fix wrong autopilot parameters.")
+@click.option("--inject-planner-fault", type=int, default=None, hidden=True,
+              help="Fault injection: the planner worker raises on its n-th re-plan.")
+@click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="WARNING")
+def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: float | None,
+        out_dir: str | None, position_source: str, allow_param_set: bool,
+        inject_planner_fault: int | None, log_level: str) -> None:
+    """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
+    from .station.dryrun import start_dry_run
+    from .station.flight import FlightAborted, FlightOptions, Station
+
+    logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    m = load_mission(mission)
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
+    mocks = None
+    connections = None
+    if dry_run:
+        click.echo(f"gcs: dry run: starting {m.n} mock vehicles")
+        mocks = start_dry_run(m)
+        connections = mocks.connections
+    opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts, connections=connections,
+                         profile="mock" if dry_run else None, position_source=position_source,
+                         allow_param_set=allow_param_set, planner_fault_after=inject_planner_fault)
+    try:
+        summary = asyncio.run(Station(m, opts).fly())
+    except FlightAborted as err:
+        click.echo(f"gcs: {err}", err=True)
+        sys.exit(3)
+    finally:
+        if mocks is not None:
+            mocks.stop()
+    f = summary["figures"]
+    ct = summary["command_ticks"]
+    click.echo(f"gcs: {m.spec.name}: flight {summary['outcome']}")
+    if "tatd_3d_m" in f:
+        click.echo(f"  TATD (from {f['tatd_start_s']:g} s)  x-only {f['tatd_x_m']:.4g} m   3-D {f['tatd_3d_m']:.4g} m")
+        click.echo(f"  formation deviation  {f['formation_deviation_m']:.4g} m")
+    if ct.get("ticks"):
+        click.echo(f"  command ticks {ct['ticks']}, within 5 ms {100 * ct['share_within_5ms']:.1f} %, "
+                   f"p99 lateness {ct['p99_ms']:.1f} ms")
+    if summary["replans"]:
+        click.echo(f"  re-plans {len(summary['replans'])}, slowest {summary['replan_compute_ms_max']:.1f} ms")
+    click.echo(f"  log {summary['tlog']}, summary {out / 'summary.json'}")

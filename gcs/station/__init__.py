@@ -1,0 +1,1 @@
+"""The ground station: asyncio core, planner worker, command streamer, failsafes, status."""

@@ -1,0 +1,121 @@
+"""The formation controller at flight time: the plan, the strategy's current
+prediction, and the atomic switch to a new one. No I/O; thread-safe.
+
+The streamer calls :meth:`FlightController.command` every command tick; the
+planner worker calls :meth:`FlightController.replan` every Ts from its own thread
+(semi-open loop, SPEC §4). A re-plan starts from the measured state advanced to
+the switch tick with the commands the current plan sends meanwhile.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..strategy import Plan, Prediction, predict
+from ..types import FloatArray
+
+
+@dataclass(frozen=True)
+class ReplanEvent:
+    """One semi-open re-plan."""
+
+    measured_tick: int
+    """Tick of the measurement the plan starts from."""
+    switch_tick: int
+    """First tick the new plan commands."""
+    compute_s: float
+    """Wall time the prediction took, s."""
+    late: bool
+    """The plan was ready only after its switch tick had begun."""
+
+
+class FlightController:
+    """Commands for every tick from the plan under one strategy.
+
+    ``strategy`` is "closed" (the law on the measured state each tick), "open"
+    (one prediction from the first measurement) or "semi-open" (a new prediction
+    every ``period_ticks``); nash, open-nash and lqr plans run closed loop.
+    """
+
+    def __init__(self, plan: Plan, strategy: str, period_ticks: int, knows_protection: bool = True) -> None:
+        self.plan = plan
+        self.strategy = "closed" if strategy in ("nash", "open-nash", "lqr") else strategy
+        self.period_ticks = max(int(period_ticks), 1)
+        self.knows_protection = knows_protection
+        self._lock = threading.Lock()
+        self._prediction: Prediction | None = None
+        self._pending: Prediction | None = None
+        self.events: list[ReplanEvent] = []
+        """Re-plans so far."""
+
+    @property
+    def open_loop(self) -> bool:
+        """Whether commands come from predictions (open or semi-open loop)."""
+        return self.strategy in ("open", "semi-open")
+
+    @property
+    def prediction(self) -> Prediction | None:
+        """The prediction in force (the last one made, once its switch tick has come)."""
+        with self._lock:
+            return self._prediction
+
+    def _in_force(self, k: int) -> Prediction | None:
+        """The prediction for tick k; a pending one takes over at its first tick (atomic switch)."""
+        with self._lock:
+            if self._pending is not None and k >= self._pending.k0:
+                self._prediction, self._pending = self._pending, None
+            return self._prediction
+
+    def start(self, x0: FloatArray) -> None:
+        """Make the first prediction from the hand-over state x0 (N, 10) at tick 0."""
+        if self.open_loop:
+            self._install(predict(self.plan, 0, x0, self.plan.n_ticks, self.knows_protection))
+
+    def _install(self, pred: Prediction, pending: bool = False) -> None:
+        with self._lock:
+            if pending:
+                self._pending = pred
+            else:
+                self._prediction, self._pending = pred, None
+
+    def command(self, k: int, x_measured: FloatArray) -> FloatArray:
+        """The protected command (N, 4) for tick k."""
+        if not self.open_loop:
+            return self.plan.command(k, x_measured)
+        pred = self._in_force(k)
+        if pred is None:
+            raise RuntimeError("open-loop controller used before start()")
+        return pred.command(k)
+
+    def covers(self, k: int) -> bool:
+        """Whether the current plan has a command for tick k (it always does in closed loop)."""
+        if not self.open_loop:
+            return True
+        pred = self._in_force(k)
+        return pred is not None and k < pred.k0 + len(pred.u)
+
+    def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int, now_tick: "callable[[], int]") -> ReplanEvent:
+        """Predict from a measurement and switch to the new plan at ``switch_tick``.
+
+        The measured state is advanced from ``measured_tick`` to ``switch_tick``
+        through the plant with the commands of the plan in force, then predicted to
+        the end of the mission. ``now_tick`` tells the current tick, to flag a late plan.
+        """
+        t0 = time.perf_counter()
+        with self._lock:
+            old = self._pending or self._prediction
+        x = np.array(x_measured, dtype=float)
+        for k in range(measured_tick, switch_tick):
+            u = old.command(k) if old is not None else self.plan.command(k, x)
+            x = self.plan.plant.step(x, u)
+        remaining = max(self.plan.n_ticks - switch_tick, 1)
+        new = predict(self.plan, switch_tick, x, remaining, self.knows_protection)
+        late = now_tick() >= switch_tick
+        self._install(new, pending=True)
+        ev = ReplanEvent(measured_tick, switch_tick, time.perf_counter() - t0, late)
+        self.events.append(ev)
+        return ev

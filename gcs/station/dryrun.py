@@ -1,0 +1,87 @@
+"""The dry run: mock vehicles for a mission, started by the station itself.
+
+Each vehicle of the mission gets a mock in its own process (``python -m gcs.mock``)
+with the mission's model constants, thrust map, protection limits and heading,
+sending to a free UDP port on 127.0.0.1 where the station listens. The mocks run in
+their own session, so a Ctrl-C on the station's terminal reaches only the station,
+which then lands them.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mission import Mission
+from ..mock.config import MockConfig
+from ..mock.spawn import spawn_configs, stop_mocks
+from ..planning import mission_path
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """n distinct UDP ports free on 127.0.0.1 right now."""
+    socks, ports = [], []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+            ports.append(s.getsockname()[1])
+    finally:
+        for s in socks:
+            s.close()
+    return ports
+
+
+def mock_homes(mission: Mission) -> list[tuple[float, float, float]]:
+    """Each vehicle's home: its mission ``home``, else on the ground under its slot at the start."""
+    start = mission_path(mission).sample(np.array([0.0]))[0][0]
+    offsets = mission.team().offsets
+    out = []
+    for v in mission.vehicles():
+        if v.home is not None:
+            out.append(tuple(float(c) for c in v.home))
+        else:
+            p = start + offsets[v.id - 1]
+            out.append((float(p[0]), float(p[1]), 0.0))
+    return out
+
+
+@dataclass
+class DryRun:
+    """Mock vehicles for one flight, and the connection strings the station uses for them."""
+
+    procs: list[subprocess.Popen]
+    connections: tuple[str, ...]
+
+    def stop(self) -> list[int | None]:
+        """Stop every mock (SIGTERM, then SIGKILL)."""
+        return stop_mocks(self.procs)
+
+
+def start_dry_run(mission: Mission, extra: dict | None = None) -> DryRun:
+    """Start one mock per vehicle and return when all are ready."""
+    ports = free_udp_ports(mission.n)
+    o = mission.spec.origin
+    heading = math.radians(mission.spec.path.heading_deg)
+    models, maps, limits = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
+    configs = [
+        MockConfig(
+            sysid=v.system_id,
+            connection=f"udpout:127.0.0.1:{port}",
+            home=home,
+            yaw_enu=heading,
+            origin=(o.lat, o.lon, o.alt),
+            model=models[i],
+            thrust_map=maps[i],
+            limits=limits[i],
+            **(extra or {}),
+        )
+        for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
+    ]
+    procs = spawn_configs(configs)
+    return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports))

@@ -1,0 +1,518 @@
+"""The station's flight: connect, preflight, arm, take off, hand over to the formation
+controller, fly the mission, hold, land -- with the failsafes around all of it.
+
+Runs in one asyncio loop: the links deliver telemetry into it, the streamer task sends
+SET_ATTITUDE_TARGET at the command rate, and (semi-open loop) the planner worker
+thread re-predicts every Ts. Whatever goes wrong -- Ctrl-C, SIGTERM, a silent
+vehicle, an exception anywhere -- ends in :meth:`Station.safe_state`: every vehicle
+holds, then lands.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import GcsError
+from ..mavlink.commands import CommandError, request_message, request_message_interval
+from ..mavlink.geodesy import MissionOrigin
+from ..mavlink.link import Link, LinkConfig, mavlink, open_link
+from ..mavlink.profiles import profile_for
+from ..mavlink.router import Router
+from ..mavlink.tlog import TlogWriter
+from ..mission import Mission
+from ..planning import build_plan
+from ..strategy import Plan
+from .controller import FlightController, ReplanEvent
+from .fleet import FleetVehicle
+from .planner import PlannerFault, PlannerWorker
+from .status import StatusBoard, vehicle_line
+from .summary import FlightRecord, write_summary
+
+log = logging.getLogger("gcs.station")
+
+STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
+"""Telemetry the station needs at least at the command rate."""
+
+_LANDED = mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+class FlightAborted(GcsError):
+    """The flight ended in the failsafe; the vehicles were put in a safe state."""
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How the station flies a mission."""
+
+    out_dir: Path
+    """Folder for the .tlog and the summary."""
+    land: bool = True
+    """Land at the end (False: stay in hold)."""
+    strategy: str | None = None
+    """Override of controller.strategy."""
+    Ts: float | None = None
+    """Override of controller.Ts, s."""
+    connections: tuple[str, ...] | None = None
+    """Override of the vehicles' connection strings (the dry run's)."""
+    profile: str | None = None
+    """Override of every vehicle's autopilot profile."""
+    connect_timeout_s: float = 30.0
+    """Time to wait for every vehicle's HEARTBEAT and position."""
+    takeoff_timeout_s: float = 60.0
+    """Time to wait for every vehicle to reach its takeoff altitude."""
+    land_timeout_s: float = 60.0
+    """Time to wait for every vehicle to be on the ground and disarmed."""
+    position_source: str = "local"
+    """"local": LOCAL_POSITION_NED with the vehicle's GPS_GLOBAL_ORIGIN (float metres);
+    "global": GLOBAL_POSITION_INT (1e-7 deg, about 1 cm)."""
+    allow_param_set: bool = False
+    """Let profiles fix wrong parameters (ArduPilot GUID_OPTIONS) instead of refusing."""
+    planner_fault_after: int | None = None
+    """Fault injection: the planner worker raises on its n-th re-plan."""
+    status_every_s: float = 0.5
+    """Status refresh period, s."""
+
+
+@dataclass
+class _Shared:
+    """State shared between the streamer (event loop) and the planner worker thread."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    tick: int = 0
+    x: np.ndarray | None = None
+
+
+class Station:
+    """Flies one mission with the vehicles it names (or the dry run's mocks)."""
+
+    def __init__(self, mission: Mission, options: FlightOptions, status: StatusBoard | None = None) -> None:
+        self.mission = mission
+        self.opt = options
+        self.status = status or StatusBoard()
+        c = mission.spec.controller
+        self.strategy = options.strategy or c.strategy
+        self.Ts = options.Ts if options.Ts is not None else c.Ts
+        o = mission.spec.origin
+        self.origin = MissionOrigin(o.lat, o.lon, o.alt)
+        self.router = Router(origin=self.origin)
+        self.links: dict[str, Link] = {}
+        self.fleet: list[FleetVehicle] = []
+        self.plan: Plan | None = None
+        self.controller: FlightController | None = None
+        self.planner: PlannerWorker | None = None
+        self.record: FlightRecord | None = None
+        self.phase = "connect"
+        self.events: list[dict[str, Any]] = []
+        self._abort = asyncio.Event()
+        self._abort_reason = ""
+        self._shared = _Shared()
+        self._t0 = 0.0
+        self._streaming = "off"  # off | level | mission
+        self._tick = 0
+        self._tlog: TlogWriter | None = None
+        self._lead_started = 0.0
+        self._lateness: list[float] = []
+        self._mission_done = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._streamer_task: asyncio.Future | None = None
+        self._mono0 = 0.0
+
+    # -- events and abort -------------------------------------------------------------
+
+    def event(self, kind: str, detail: str, vehicle: int | None = None) -> None:
+        """Record a failsafe or flight event and show it."""
+        t = time.time() - self._t0 if self._t0 else 0.0
+        self.events.append({"t_s": round(t, 3), "phase": self.phase, "kind": kind,
+                            "vehicle": vehicle, "detail": detail})
+        self.status.message(f"gcs: {kind}: {detail}")
+        log.warning("%s: %s", kind, detail)
+
+    def abort(self, reason: str) -> None:
+        """Ask the flight to end in the failsafe (thread-safe from the loop)."""
+        if not self._abort.is_set():
+            self._abort_reason = reason
+            self._abort.set()
+
+    async def _abortable(self, coro: Any, what: str, timeout: float | None = None) -> Any:
+        """Await ``coro`` unless the flight is aborted first; raise FlightAborted then."""
+        task = asyncio.ensure_future(coro)
+        stop = asyncio.ensure_future(self._abort.wait())
+        done, _ = await asyncio.wait({task, stop}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+        if task in done:
+            stop.cancel()
+            return task.result()
+        task.cancel()
+        stop.cancel()
+        if stop in done:
+            raise FlightAborted(self._abort_reason)
+        raise GcsError(f"{what}: no result within {timeout:g} s")
+
+    # -- the flight ---------------------------------------------------------------------
+
+    async def fly(self) -> dict[str, Any]:
+        """Fly the mission; return the summary. Always leaves the vehicles safe."""
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.abort, f"signal {signal.Signals(sig).name}")
+            except (NotImplementedError, RuntimeError):
+                pass
+        self.opt.out_dir.mkdir(parents=True, exist_ok=True)
+        self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog")
+        outcome = "completed"
+        error: BaseException | None = None
+        try:
+            await self._connect()
+            await self._preflight()
+            await self._arm_and_takeoff()
+            await self._handover()
+            await self._mission()
+            await self._finish()
+        except FlightAborted as err:
+            outcome, error = "aborted", err
+        except (Exception, asyncio.CancelledError) as err:
+            outcome, error = "failed", err
+            self.event("error", f"{type(err).__name__}: {err}")
+        finally:
+            if outcome != "completed":
+                await self.safe_state(str(error) if error else "unknown")
+            summary = self._summary(outcome, error)
+            await self._close()
+        if outcome != "completed":
+            raise FlightAborted(f"flight {outcome}: {error}; summary in {self.opt.out_dir}") from error
+        return summary
+
+    async def _connect(self) -> None:
+        self.phase = "connect"
+        specs = self.mission.vehicles()
+        conns = self.opt.connections or tuple(v.connection for v in specs)
+        models, limits = self.mission.vehicle_models(), self.mission.protection_limits()
+        maps = self.mission.thrust_maps()
+        for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
+            if url not in self.links:
+                self.links[url] = await open_link(url, LinkConfig(name=url), tlog=self._tlog)
+            link = self.links[url]
+            tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
+            self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i]))
+        self.router.start()
+        self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
+        for v in self.fleet:
+            await self._abortable(v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
+                                  f"{v.name} heartbeat", self.opt.connect_timeout_s + 1)
+            hb = v.telemetry.heartbeat
+            v.profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
+        rate = self.mission.spec.controller.command_rate_hz
+        for v in self.fleet:
+            for name in STREAMS:
+                try:
+                    await request_message_interval(v.link, v.sysid, name, rate)
+                except CommandError as err:
+                    v.notes.append(str(err))
+            for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+                try:
+                    await request_message(v.link, v.sysid, name)
+                except CommandError as err:
+                    v.notes.append(str(err))
+
+    async def _preflight(self) -> None:
+        self.phase = "preflight"
+        src = self.opt.position_source
+        deadline = time.monotonic() + self.opt.connect_timeout_s
+        for v in self.fleet:
+            while v.try_state(1.0, src) is None:
+                if time.monotonic() > deadline:
+                    raise GcsError(f"preflight: {v.name} has no valid position in the mission frame "
+                                   f"(source {src}) after {self.opt.connect_timeout_s:g} s")
+                await self._abortable(asyncio.sleep(0.1), "wait")
+        fails: list[str] = []
+        for v in self.fleet:
+            fails += await v.profile.preflight_checks(v.link, v.telemetry, allow_param_set=self.opt.allow_param_set)
+            x = v.state(1.0, src)
+            if np.hypot(x[0], x[3]) > 5000:
+                fails.append(f"{v.name}: {np.hypot(x[0], x[3]):.0f} m from the mission origin")
+        pos = np.array([v.state(1.0, src)[[0, 3, 6]] for v in self.fleet])
+        for a in range(len(pos)):
+            for b in range(a + 1, len(pos)):
+                if np.linalg.norm(pos[a] - pos[b]) < 0.5:
+                    fails.append(f"{self.fleet[a].name} and {self.fleet[b].name} are "
+                                 f"{np.linalg.norm(pos[a] - pos[b]):.2f} m apart on the ground")
+        if fails:
+            raise GcsError("preflight failed:\n  " + "\n  ".join(fails))
+        self.status.message(f"gcs: planning {self.strategy} ({self.mission.spec.controller.design} design)")
+        t0 = time.perf_counter()
+        self.plan = await asyncio.to_thread(build_plan, self.mission, self.strategy)
+        self.event("plan", f"solved {self.plan.n_ticks} ticks in {time.perf_counter() - t0:.2f} s; "
+                           "sampled closed loop stable")
+        c = self.mission.spec.controller
+        self.controller = FlightController(self.plan, self.strategy, round(self.Ts / self.plan.h),
+                                           c.predictor_knows_protection)
+
+    async def _arm_and_takeoff(self) -> None:
+        self.phase = "arm"
+        await self._abortable(asyncio.gather(*(v.profile.send(v.profile.arm(), v.link, v.sysid)
+                                               for v in self.fleet)), "arm")
+        self.phase = "takeoff"
+        targets = []
+        for v in self.fleet:
+            home_z = v.state(1.0, self.opt.position_source)[6]
+            alt = max(float(self.plan.ref[0, v.index, 6]) - home_z,
+                      self.mission.spec.failsafe.takeoff_alt_m)
+            targets.append(home_z + alt)
+            gp = v.telemetry.global_position
+            home_amsl = gp.alt_m - gp.relative_alt_m if gp is not None else None
+            await v.profile.send(v.profile.takeoff(alt, home_amsl), v.link, v.sysid)
+        deadline = time.monotonic() + self.opt.takeoff_timeout_s
+        while True:
+            xs = [v.try_state(1.0, self.opt.position_source) for v in self.fleet]
+            if all(x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x, z in zip(xs, targets)):
+                break
+            if time.monotonic() > deadline:
+                raise GcsError(f"takeoff: not every vehicle reached its altitude in {self.opt.takeoff_timeout_s:g} s")
+            self._show(None)
+            await self._abortable(asyncio.sleep(0.1), "wait")
+
+    async def _handover(self) -> None:
+        """Stream level setpoints, then switch every vehicle to its offboard mode."""
+        self.phase = "handover"
+        self._streaming = "level"
+        self._streamer_task = asyncio.ensure_future(self._streamer())
+        lead = max(v.profile.setpoints.lead_time_s for v in self.fleet)
+        await self._abortable(asyncio.sleep(lead + 0.3), "lead-in")
+        await self._abortable(asyncio.gather(*(v.profile.send(v.profile.offboard_mode(), v.link, v.sysid)
+                                               for v in self.fleet)), "offboard")
+        deadline = time.monotonic() + 5.0
+        while not all(v.telemetry.heartbeat and v.profile.is_offboard(v.telemetry.heartbeat) for v in self.fleet):
+            if time.monotonic() > deadline:
+                raise GcsError("handover: not every vehicle reports the offboard mode")
+            await self._abortable(asyncio.sleep(0.02), "wait")
+
+    def _measure(self) -> np.ndarray:
+        """The team state (N, 10) as measured now; lost vehicles get the model's prediction."""
+        x = np.empty((len(self.fleet), 10))
+        prev = self._shared.x
+        for v in self.fleet:
+            xi = None if v.lost else v.try_state(self.mission.spec.failsafe.link_timeout_s, self.opt.position_source)
+            if xi is None:
+                xi = prev[v.index] if prev is not None else self.plan.ref[0, v.index]
+            x[v.index] = xi
+        return x
+
+    async def _mission(self) -> None:
+        self.phase = "mission"
+        ctl, plan = self.controller, self.plan
+        x0 = self._measure()
+        await asyncio.to_thread(ctl.start, x0)
+        self.record = FlightRecord.empty(plan, len(self.fleet))
+        with self._shared.lock:
+            self._shared.tick, self._shared.x = 0, x0
+        self._t0 = time.time()
+        self._mono0 = 0.0  # set by the first mission tick
+        self._tick = 0
+        self._streaming = "mission"
+        if ctl.strategy == "semi-open":
+            self.planner = PlannerWorker(
+                ctl, self._snapshot, lambda: self._tick, plan.h,
+                on_event=self._on_replan, on_fault=self._on_fault,
+                fail_after=self.opt.planner_fault_after,
+            )
+            self.planner.start()
+        self.event("handover", f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s)")
+        await self._abortable(self._mission_done.wait(), "mission")
+
+    def _snapshot(self) -> tuple[int, np.ndarray]:
+        with self._shared.lock:
+            return self._shared.tick, self._shared.x.copy()
+
+    def _on_replan(self, ev: ReplanEvent) -> None:
+        if ev.late:
+            log.info("late re-plan: switch tick %d, compute %.1f ms", ev.switch_tick, ev.compute_s * 1e3)
+
+    def _on_fault(self, fault: PlannerFault) -> None:
+        loop = self._loop
+        loop.call_soon_threadsafe(self.event, "planner-fault", f"{fault.message}; keeping the current plan")
+
+    async def _streamer(self) -> None:
+        """Send setpoints at the command rate until the mission ends or the flight aborts."""
+        self._loop = asyncio.get_running_loop()
+        h = 1.0 / self.mission.spec.controller.command_rate_hz
+        next_t = time.monotonic()
+        last_status = 0.0
+        while not self._abort.is_set():
+            now = time.monotonic()
+            if next_t > now:
+                await asyncio.sleep(next_t - now)
+            now = time.monotonic()
+            try:
+                if self._streaming == "level":
+                    for v in self.fleet:
+                        att = v.telemetry.attitude
+                        v.send_level(math.pi / 2 - att.yaw if att is not None else v.yaw_demand)
+                elif self._streaming == "mission":
+                    if self._mission_tick(now):
+                        self._mission_done.set()
+                        return
+                else:
+                    return
+            except Exception as err:  # a crash in the controller: fail safe
+                self.event("controller-crash", f"{type(err).__name__}: {err}")
+                self.abort(f"controller crash: {err}")
+                return
+            if now - last_status >= self.opt.status_every_s:
+                last_status = now
+                self._show(self.record.tatd_so_far(self._tick) if self.record else None)
+            next_t += h
+            if next_t < time.monotonic() - 5 * h:  # fell far behind: resynchronize
+                next_t = time.monotonic()
+
+    def _mission_tick(self, now: float) -> bool:
+        """One command tick of the mission; True when the plan is over."""
+        ctl, plan = self.controller, self.plan
+        if not self._mono0:
+            self._mono0 = now
+        k = int(round((now - self._mono0) / plan.h))
+        k = max(k, self._tick)
+        if k >= plan.n_ticks:
+            return True
+        self._tick = k
+        self._lateness.append(now - (self._mono0 + k * plan.h))
+        self._check_links()
+        x = self._measure()
+        with self._shared.lock:
+            self._shared.tick, self._shared.x = k, x
+        if not ctl.covers(k):
+            raise RuntimeError(f"the plan in force ended at tick {k}")
+        u = ctl.command(k, x)
+        for v in self.fleet:
+            if v.landing:
+                continue
+            v.send_input(u[v.index], plan.h, x[v.index, 8])
+        # lost vehicles: predict them with the model under the commands sent
+        if any(v.lost for v in self.fleet):
+            nxt = plan.plant.step(x, u)
+            with self._shared.lock:
+                for v in self.fleet:
+                    if v.lost:
+                        self._shared.x[v.index] = nxt[v.index]
+        self.record.store(k, x, u, [v.lost for v in self.fleet])
+        return False
+
+    def _check_links(self) -> None:
+        fs = self.mission.spec.failsafe
+        for v in self.fleet:
+            age = v.telemetry.last_heard_age()
+            if not v.lost and age > fs.link_timeout_s:
+                v.lost = True
+                self.event("link-lost", f"{v.name} silent for {age:.1f} s (limit {fs.link_timeout_s:g} s)",
+                           v.index + 1)
+                if fs.on_link_loss == "hold":
+                    self.abort(f"{v.name} lost; team holds")
+            elif v.lost and age < 0.5 and not v.landing:
+                v.landing = True
+                self.event("link-back", f"{v.name} heard again; landing it", v.index + 1)
+                asyncio.ensure_future(self._land_one(v))
+
+    async def _land_one(self, v: FleetVehicle) -> None:
+        try:
+            await v.profile.send(v.profile.land(), v.link, v.sysid)
+        except CommandError as err:
+            self.event("land-failed", str(err), v.index + 1)
+
+    async def _finish(self) -> None:
+        self.phase = "hold"
+        self._streaming = "off"
+        self._stop_planner()
+        await self._all(lambda v: v.profile.hold_mode(), "hold")
+        if not self.opt.land:
+            self.status.message("gcs: mission complete; vehicles holding (--no-land)")
+            return
+        self.phase = "land"
+        await self._all(lambda v: v.profile.land(), "land")
+        await self._wait_landed()
+
+    async def _all(self, spec_of: Any, what: str) -> list[str]:
+        """Send one command to every reachable vehicle at once; return the failures."""
+        async def one(v: FleetVehicle) -> str | None:
+            if v.profile is None:
+                return None
+            try:
+                await v.profile.send(spec_of(v), v.link, v.sysid)
+            except (CommandError, GcsError) as err:
+                return str(err)
+            return None
+        res = await asyncio.gather(*(one(v) for v in self.fleet))
+        fails = [r for r in res if r]
+        for f in fails:
+            self.event(f"{what}-failed", f)
+        return fails
+
+    async def _wait_landed(self) -> None:
+        deadline = time.monotonic() + self.opt.land_timeout_s
+        while time.monotonic() < deadline:
+            done = []
+            for v in self.fleet:
+                hb, es = v.telemetry.heartbeat, v.telemetry.extended_sys_state
+                on_ground = es is not None and es.landed_state == _LANDED
+                done.append(v.lost or (hb is not None and not hb.armed and on_ground))
+            if all(done):
+                self.status.message("gcs: every vehicle landed and disarmed")
+                return
+            self._show(None)
+            await asyncio.sleep(0.2)
+        self.event("land-timeout", f"not every vehicle reported landed within {self.opt.land_timeout_s:g} s")
+
+    def _stop_planner(self) -> None:
+        if self.planner is not None:
+            self.planner.stop()
+            self.planner.join(timeout=5.0)
+
+    async def safe_state(self, reason: str) -> None:
+        """Every vehicle holds, then lands. Safe to call from any phase."""
+        self.phase = "failsafe"
+        self._streaming = "off"
+        self._stop_planner()
+        self.event("failsafe", f"{reason}: every vehicle holds, then lands")
+        self._abort = asyncio.Event()  # the failsafe itself must not be aborted
+        armed = [v for v in self.fleet if v.profile is not None]
+        if not armed:
+            return
+        await self._all(lambda v: v.profile.hold_mode(), "hold")
+        await self._all(lambda v: v.profile.land(), "land")
+        await self._wait_landed()
+
+    def _show(self, tatd: float | None) -> None:
+        t = time.time() - self._t0 if self._t0 else 0.0
+        lines = []
+        for v in self.fleet:
+            err = None
+            if self.record is not None and self._tick < len(self.record.x):
+                e = self.record.x[self._tick, v.index, [0, 3, 6]] - self.plan.ref[self._tick, v.index, [0, 3, 6]]
+                err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
+            lines.append(vehicle_line(v, err))
+        self.status.show(self.phase, t, tatd, lines, time.monotonic())
+
+    def _summary(self, outcome: str, error: BaseException | None) -> dict[str, Any]:
+        return write_summary(self, outcome, error)
+
+    async def _close(self) -> None:
+        self._streaming = "off"
+        task = self._streamer_task
+        if task is not None and not task.done():
+            task.cancel()
+        try:
+            await self.router.stop()
+        except Exception:  # closing must not mask the flight's own outcome
+            log.exception("router stop failed")
+        for link in self.links.values():
+            link.close()
+        if self._tlog is not None:
+            self._tlog.close()
