@@ -379,6 +379,7 @@ class Station:
         ctl, plan = self.controller, self.plan
         if not self._mono0:
             self._mono0 = now
+            self._t0 = time.time() - (time.monotonic() - now)  # wall time of tick 0
         k = int(round((now - self._mono0) / plan.h))
         k = max(k, self._tick)
         if k >= plan.n_ticks:

@@ -111,6 +111,8 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None)
         "outcome": outcome,
         "error": None if error is None else f"{type(error).__name__}: {error}",
         "written_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "mission_start_unix": station._t0 or None,
+        "position_source": station.opt.position_source,
         "parameters": {
             "strategy": station.strategy, "design": c.design, "Ts_s": station.Ts,
             "command_rate_hz": c.command_rate_hz, "predictor_knows_protection": c.predictor_knows_protection,
