@@ -16,6 +16,7 @@ from .mission import Mission, Strategy as StrategyName
 from .model import AXES
 from .path import CentralPath, desired_states
 from .plant import DiscretePlant
+from .predictor import BlockPredictor
 from .strategy import ClosedLoop, OpenLoop, Plan, SemiOpenLoop, Strategy
 
 GAME_OF_STRATEGY: dict[str, Game] = {
@@ -103,7 +104,9 @@ def build_plan(
     law = solve_game(team, models, ref, h, game=game, design=design)
     plant = DiscretePlant.build(models, h)
     check_sampled_stability(law, plant, design)
-    return Plan(law=law, plant=plant, bounds=mission.input_bounds(), t=t, ref=ref)
+    bounds = mission.input_bounds()
+    fast = BlockPredictor(law, plant, bounds) if BlockPredictor.suitable(law) else None
+    return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=ref, predictor=fast)
 
 
 def make_strategy(

@@ -95,6 +95,10 @@ class InputBounds:
         u = np.nan_to_num(np.asarray(u, dtype=float), nan=0.0)
         return np.clip(u, self.lower, self.upper)
 
+    def clip_axis(self, u: FloatArray, i: int) -> FloatArray:
+        """Clip one input ``i`` (0..3) of every drone, shape (N,); NaN becomes 0."""
+        return np.clip(np.nan_to_num(u, nan=0.0), self.lower[:, i], self.upper[:, i])
+
     def saturated(self, u: FloatArray, tol: float = 1e-12) -> np.ndarray:
         """Boolean mask (..., N, 4): where ``u`` lies outside the bounds."""
         return (u < self.lower - tol) | (u > self.upper + tol)

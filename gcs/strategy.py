@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .games import TeamLaw
+from .predictor import BlockPredictor
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .types import FloatArray
@@ -37,6 +38,8 @@ class Plan:
     """Command grid in s from the mission start, (K+1,)."""
     ref: FloatArray
     """Desired states on the grid, (K+1, N, 10)."""
+    predictor: "BlockPredictor | None" = None
+    """Precomputed block transitions for fast open-loop prediction (None: step tick by tick)."""
 
     @property
     def h(self) -> float:
@@ -81,6 +84,9 @@ def predict(plan: Plan, k0: int, x0: FloatArray, n_steps: int, knows_protection:
     returned are always protected.
     """
     n_steps = max(int(n_steps), 1)
+    if plan.predictor is not None:
+        xs, us = plan.predictor.predict(k0, np.asarray(x0, dtype=float), n_steps, knows_protection)
+        return Prediction(k0, xs, us)
     xs = np.empty((n_steps + 1,) + x0.shape)
     us = np.empty((n_steps, plan.law.n, 4))
     x = np.array(x0, dtype=float)

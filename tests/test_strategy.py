@@ -135,3 +135,23 @@ def test_nonlinear_plant_agrees_with_linear_for_small_inputs(short_plan, models)
     th = x_lin[:, 2][0]
     assert xb[0, 7] < 0
     assert abs(xb[0, 7]) < 9.81 * th**2 * n * short_plan.h
+
+
+@pytest.mark.parametrize("knows", [True, False])
+@pytest.mark.parametrize("k0", [0, 37, 64])
+def test_block_predictor_equals_tick_stepping(short_mission, short_plan, knows, k0):
+    """The precomputed block transitions give the same prediction as stepping, clipping included."""
+    import dataclasses
+
+    from gcs.strategy import predict
+
+    assert short_plan.predictor is not None
+    stepped = dataclasses.replace(short_plan, predictor=None)
+    x0 = short_mission.initial_states() * 2  # hard start: the protection clips
+    n = short_plan.n_ticks - k0 + 5  # runs past the horizon too
+    a = predict(short_plan, k0, x0, n, knows)
+    b = predict(stepped, k0, x0, n, knows)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9 * np.abs(b.x).max())
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9 * np.abs(b.u).max())
+    lo, hi = short_plan.bounds.lower, short_plan.bounds.upper
+    assert np.any(np.isclose(b.u, lo) | np.isclose(b.u, hi))  # the clipping path was exercised
