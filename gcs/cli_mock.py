@@ -90,6 +90,8 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 @click.option("--physics-hz", type=click.FloatRange(10.0, 2000.0), default=200.0, show_default=True)
 @click.option("--offboard-timeout", type=click.FloatRange(0.05, 60.0), default=None,
               help="Setpoint timeout s [default: px4 1.0 (COM_OF_LOSS_T), ardupilot 3.0 (GUID_TIMEOUT)].")
+@click.option("--gcs-loss-timeout", type=click.FloatRange(0.0, 600.0), default=5.0, show_default=True,
+              help="Airborne without a ground-station HEARTBEAT this long: land (0: never).")
 @click.option("--takeoff-alt", type=click.FloatRange(0.1, 100.0), default=2.5, show_default=True,
               help="Takeoff height above home when NAV_TAKEOFF gives none, m.")
 @click.option("--climb-speed", type=click.FloatRange(0.05, 10.0), default=1.0, show_default=True, help="m/s.")
@@ -113,7 +115,7 @@ def mock(
     origin: tuple[float, float, float] | None, autopilot: str, hover: float | None,
     thrust_slope: float | None, tilt_compensation: bool | None, a_theta: float, a_phi: float, a_r: float,
     mass: float, max_tilt_deg: float, max_yaw_rate_deg: float, thrust_min: float, thrust_max: float,
-    yaw_gain: float, physics_hz: float, offboard_timeout: float | None, takeoff_alt: float,
+    yaw_gain: float, physics_hz: float, offboard_timeout: float | None, gcs_loss_timeout: float, takeoff_alt: float,
     climb_speed: float, land_speed: float, latency_ms: float, loss: float, noise: float, gust: float,
     gust_bound: float, seed: int | None, in_process: bool, parent_pid: int | None, log_level: str,
 ) -> None:
@@ -159,7 +161,7 @@ def mock(
                 yaw_enu=math.radians(yaw_enu_deg),
                 origin=origin if origin is not None else DEFAULT_ORIGIN,
                 autopilot=autopilot, model=model, thrust_map=tm, limits=limits, physics_hz=physics_hz,
-                offboard_timeout_s=offboard_timeout, takeoff_alt_m=takeoff_alt, climb_speed=climb_speed,
+                offboard_timeout_s=offboard_timeout, gcs_loss_timeout_s=gcs_loss_timeout, takeoff_alt_m=takeoff_alt, climb_speed=climb_speed,
                 land_speed=land_speed, yaw_gain=yaw_gain, latency_ms=latency_ms, loss=loss, noise_std=noise,
                 gust_std=gust, gust_bound=gust_bound, seed=None if seed is None else seed + i,
             )

@@ -46,6 +46,9 @@ class MockConfig:
     """Physics rate in Hz."""
     offboard_timeout_s: float | None = None
     """Setpoint timeout in s (PX4 COM_OF_LOSS_T); None: the personality's default."""
+    gcs_loss_timeout_s: float = 5.0
+    """Data-link loss: airborne and without a ground-station HEARTBEAT for this long, the
+    vehicle lands (PX4 COM_DL_LOSS_T with NAV_DLL_ACT = land). 0 disables it."""
     takeoff_alt_m: float = 2.5
     """Takeoff height above home in m when NAV_TAKEOFF gives no altitude (MIS_TAKEOFF_ALT)."""
     climb_speed: float = 1.0
@@ -80,6 +83,8 @@ class MockConfig:
             raise ValueError(f"loss must be in [0, 1), got {self.loss}")
         if self.latency_ms < 0 or self.noise_std < 0 or self.gust_std < 0 or self.gust_bound < 0:
             raise ValueError("latency_ms, noise_std, gust_std and gust_bound must be >= 0")
+        if self.gcs_loss_timeout_s < 0:
+            raise ValueError(f"gcs_loss_timeout_s must be >= 0, got {self.gcs_loss_timeout_s}")
         if self.offboard_timeout_s is not None and self.offboard_timeout_s <= 0:
             raise ValueError(f"offboard_timeout_s must be > 0, got {self.offboard_timeout_s}")
 

@@ -235,6 +235,8 @@ class MockVehicle:
     def _handle(self, msg: mavlink.MAVLink_message, now: float) -> None:
         t = msg.get_type()
         if t == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self.autopilot.gcs_heartbeat(now)
             key = (msg.get_srcSystem(), msg.get_srcComponent())
             if key not in self.gcs_seen:
                 self.gcs_seen.add(key)

@@ -93,7 +93,7 @@ def config_args(cfg: MockConfig) -> list[str]:
         "--max-yaw-rate-deg", repr(math.degrees(lim.max_yaw_rate)),
         "--thrust-min", repr(lim.thrust_min), "--thrust-max", repr(lim.thrust_max),
         "--physics-hz", repr(cfg.physics_hz),
-        "--takeoff-alt", repr(cfg.takeoff_alt_m),
+        "--takeoff-alt", repr(cfg.takeoff_alt_m), "--gcs-loss-timeout", repr(cfg.gcs_loss_timeout_s),
         "--climb-speed", repr(cfg.climb_speed), "--land-speed", repr(cfg.land_speed),
         "--yaw-gain", repr(cfg.yaw_gain),
         "--latency-ms", repr(cfg.latency_ms), "--loss", repr(cfg.loss), "--noise", repr(cfg.noise_std),

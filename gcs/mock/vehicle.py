@@ -99,6 +99,8 @@ class MockAutopilot:
         self.takeoff_z = self.hold_pos[2]
         self.vz_ref = 0.0
         self.ground_since: float | None = None
+        self.last_gcs_heartbeat: float | None = None
+        """When the last ground-station HEARTBEAT arrived (monotonic s), None: never."""
         self.setpoint: Setpoint | None = None
         self.stream_start: float | None = None
         self.setpoints_accepted = 0
@@ -424,9 +426,21 @@ class MockAutopilot:
             self.plant.settle_on_ground()
         self._transitions(now)
 
+    def gcs_heartbeat(self, now: float) -> None:
+        """A ground station's HEARTBEAT arrived."""
+        self.last_gcs_heartbeat = now
+
+    def _datalink_lost(self, now: float) -> bool:
+        t = self.cfg.gcs_loss_timeout_s
+        return (t > 0 and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
+                and not self.plant.on_ground and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD))
+
     def _transitions(self, now: float) -> None:
         if not self.armed:
             return
+        if self._datalink_lost(now):
+            self._event(4, f"GCS link lost ({now - self.last_gcs_heartbeat:.1f} s): landing")
+            self.land(now)
         pos = self.plant.position
         if self.behaviour == Behaviour.TAKEOFF:
             if abs(pos[2] - self.takeoff_z) < 0.05 and abs(self.plant.velocity[2]) < 0.2:

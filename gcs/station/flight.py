@@ -388,8 +388,8 @@ class Station:
         self._lateness.append(now - (self._mono0 + k * plan.h))
         self._check_links()
         x = self._measure()
-        with self._shared.lock:
-            self._shared.tick, self._shared.x = k, x
+        with self._shared.lock:  # the planner starts from the tick the measurement belongs to
+            self._shared.tick, self._shared.x = k - self._measurement_age_ticks(now), x
         if not ctl.covers(k):
             raise RuntimeError(f"the plan in force ended at tick {k}")
         u = ctl.command(k, x)
@@ -406,6 +406,15 @@ class Station:
                         self._shared.x[v.index] = nxt[v.index]
         self.record.store(k, x, u, [v.lost for v in self.fleet])
         return False
+
+    def _measurement_age_ticks(self, now: float) -> int:
+        """Median age of the position telemetry behind the current measurement, in ticks."""
+        ages = []
+        for v in self.fleet:
+            rec = v.telemetry.local_position if self.opt.position_source == "local" else v.telemetry.global_position
+            if rec is not None and not v.lost:
+                ages.append(now - rec.monotonic)
+        return int(round(float(np.median(ages)) / self.plan.h)) if ages else 0
 
     def _check_links(self) -> None:
         fs = self.mission.spec.failsafe
