@@ -40,17 +40,17 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     m = load_mission(mission)
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
+    opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts,
+                         profile="mock" if dry_run else None, position_source=position_source,
+                         allow_param_set=allow_param_set, planner_fault_after=inject_planner_fault)
+    station = Station(m, opts)
+    station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
     mocks = None
-    connections = None
     if dry_run:
         click.echo(f"gcs: dry run: starting {m.n} mock vehicles")
         mocks = start_dry_run(m)
-        connections = mocks.connections
-    opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts, connections=connections,
-                         profile="mock" if dry_run else None, position_source=position_source,
-                         allow_param_set=allow_param_set, planner_fault_after=inject_planner_fault)
     try:
-        summary = asyncio.run(Station(m, opts).fly())
+        summary = asyncio.run(station.fly(connections=mocks.connections if mocks else None))
     except FlightAborted as err:
         click.echo(f"gcs: {err}", err=True)
         sys.exit(3)

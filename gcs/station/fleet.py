@@ -74,6 +74,33 @@ class FleetVehicle:
             return None
         return x if np.all(np.isfinite(x)) else None
 
+    def position_age(self, now: float, source: str = "local") -> float:
+        """Seconds since the position telemetry behind :meth:`state` arrived (monotonic ``now``)."""
+        rec = self.telemetry.local_position if source == "local" else self.telemetry.global_position
+        return now - rec.monotonic if rec is not None else 0.0
+
+    def state_now(self, now: float, u_last: FloatArray | None, max_age_s: float,
+                  source: str = "local") -> FloatArray | None:
+        """The measured state advanced from its arrival to ``now`` through the model,
+        x + tau (A x + b u) with the command in force (tau is at most one telemetry
+        period, so the neglected terms are of order (a tau)^2 / 2). None if unavailable."""
+        x = self.try_state(max_age_s, source)
+        if x is None:
+            return None
+        tau = min(max(self.position_age(now, source), 0.0), max_age_s)
+        if tau > 0:
+            A, b = self._ab
+            x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
+        return x
+
+    @property
+    def _ab(self) -> tuple[FloatArray, FloatArray]:
+        cached = getattr(self, "_ab_cache", None)
+        if cached is None:
+            cached = self.model.matrices()
+            self._ab_cache = cached
+        return cached
+
     def send_input(self, u: FloatArray, h: float, current_yaw: float) -> AttitudeCommand:
         """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it.
 

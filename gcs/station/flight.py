@@ -126,6 +126,9 @@ class Station:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._streamer_task: asyncio.Future | None = None
         self._mono0 = 0.0
+        self._plan_note = ""
+        self._u_last: np.ndarray | None = None
+        self._connections: tuple[str, ...] | None = options.connections
 
     # -- events and abort -------------------------------------------------------------
 
@@ -159,8 +162,30 @@ class Station:
 
     # -- the flight ---------------------------------------------------------------------
 
-    async def fly(self) -> dict[str, Any]:
-        """Fly the mission; return the summary. Always leaves the vehicles safe."""
+    def make_plan(self) -> None:
+        """Solve the mission's game and check its sampled closed loop, before any vehicle is touched.
+
+        Raises :class:`gcs.errors.PlanError` for a plan that must not fly.
+        """
+        t0 = time.perf_counter()
+        self.plan = build_plan(self.mission, self.strategy)
+        c = self.mission.spec.controller
+        self.controller = FlightController(self.plan, self.strategy, round(self.Ts / self.plan.h),
+                                           c.predictor_knows_protection)
+        self._plan_note = (f"solved {self.plan.n_ticks} ticks in {time.perf_counter() - t0:.2f} s; "
+                           "sampled closed loop stable")
+
+    async def fly(self, connections: tuple[str, ...] | None = None) -> dict[str, Any]:
+        """Fly the mission; return the summary. Always leaves the vehicles safe.
+
+        The plan is made first (see :meth:`make_plan`): a plan that must not fly is
+        refused before the station connects to any vehicle. ``connections`` replaces
+        the vehicles' connection strings (the dry run's mocks).
+        """
+        if connections is not None:
+            self._connections = tuple(connections)
+        if self.plan is None:
+            await asyncio.to_thread(self.make_plan)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -171,6 +196,7 @@ class Station:
         self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog")
         outcome = "completed"
         error: BaseException | None = None
+        self.event("plan", self._plan_note)
         try:
             await self._connect()
             await self._preflight()
@@ -195,7 +221,7 @@ class Station:
     async def _connect(self) -> None:
         self.phase = "connect"
         specs = self.mission.vehicles()
-        conns = self.opt.connections or tuple(v.connection for v in specs)
+        conns = self._connections or tuple(v.connection for v in specs)
         models, limits = self.mission.vehicle_models(), self.mission.protection_limits()
         maps = self.mission.thrust_maps()
         for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
@@ -248,14 +274,6 @@ class Station:
                                  f"{np.linalg.norm(pos[a] - pos[b]):.2f} m apart on the ground")
         if fails:
             raise GcsError("preflight failed:\n  " + "\n  ".join(fails))
-        self.status.message(f"gcs: planning {self.strategy} ({self.mission.spec.controller.design} design)")
-        t0 = time.perf_counter()
-        self.plan = await asyncio.to_thread(build_plan, self.mission, self.strategy)
-        self.event("plan", f"solved {self.plan.n_ticks} ticks in {time.perf_counter() - t0:.2f} s; "
-                           "sampled closed loop stable")
-        c = self.mission.spec.controller
-        self.controller = FlightController(self.plan, self.strategy, round(self.Ts / self.plan.h),
-                                           c.predictor_knows_protection)
 
     async def _arm_and_takeoff(self) -> None:
         self.phase = "arm"
@@ -296,12 +314,21 @@ class Station:
                 raise GcsError("handover: not every vehicle reports the offboard mode")
             await self._abortable(asyncio.sleep(0.02), "wait")
 
-    def _measure(self) -> np.ndarray:
-        """The team state (N, 10) as measured now; lost vehicles get the model's prediction."""
+    def _measure(self, now: float | None = None) -> np.ndarray:
+        """The team state (N, 10) at monotonic time ``now`` (default: as last measured);
+        lost vehicles get the model's prediction."""
         x = np.empty((len(self.fleet), 10))
         prev = self._shared.x
+        timeout = self.mission.spec.failsafe.link_timeout_s
+        src = self.opt.position_source
         for v in self.fleet:
-            xi = None if v.lost else v.try_state(self.mission.spec.failsafe.link_timeout_s, self.opt.position_source)
+            if v.lost:
+                xi = None
+            elif now is None:
+                xi = v.try_state(timeout, src)
+            else:
+                u_last = self._u_last[v.index] if self._u_last is not None else None
+                xi = v.state_now(now, u_last, timeout, src)
             if xi is None:
                 xi = prev[v.index] if prev is not None else self.plan.ref[0, v.index]
             x[v.index] = xi
@@ -387,9 +414,9 @@ class Station:
         self._tick = k
         self._lateness.append(now - (self._mono0 + k * plan.h))
         self._check_links()
-        x = self._measure()
-        with self._shared.lock:  # the planner starts from the tick the measurement belongs to
-            self._shared.tick, self._shared.x = k - self._measurement_age_ticks(now), x
+        x = self._measure(self._mono0 + k * plan.h)
+        with self._shared.lock:
+            self._shared.tick, self._shared.x = k, x
         if not ctl.covers(k):
             raise RuntimeError(f"the plan in force ended at tick {k}")
         u = ctl.command(k, x)
@@ -397,6 +424,7 @@ class Station:
             if v.landing:
                 continue
             v.send_input(u[v.index], plan.h, x[v.index, 8])
+        self._u_last = u
         # lost vehicles: predict them with the model under the commands sent
         if any(v.lost for v in self.fleet):
             nxt = plan.plant.step(x, u)
@@ -406,15 +434,6 @@ class Station:
                         self._shared.x[v.index] = nxt[v.index]
         self.record.store(k, x, u, [v.lost for v in self.fleet])
         return False
-
-    def _measurement_age_ticks(self, now: float) -> int:
-        """Median age of the position telemetry behind the current measurement, in ticks."""
-        ages = []
-        for v in self.fleet:
-            rec = v.telemetry.local_position if self.opt.position_source == "local" else v.telemetry.global_position
-            if rec is not None and not v.lost:
-                ages.append(now - rec.monotonic)
-        return int(round(float(np.median(ages)) / self.plan.h)) if ages else 0
 
     def _check_links(self) -> None:
         fs = self.mission.spec.failsafe
@@ -474,7 +493,9 @@ class Station:
                 on_ground = es is not None and es.landed_state == _LANDED
                 done.append(v.lost or (hb is not None and not hb.armed and on_ground))
             if all(done):
-                self.status.message("gcs: every vehicle landed and disarmed")
+                lost = [v.name for v in self.fleet if v.lost]
+                self.event("landed", "every vehicle landed and disarmed"
+                           + (f" (not counting lost {', '.join(lost)})" if lost else ""))
                 return
             self._show(None)
             await asyncio.sleep(0.2)
