@@ -23,6 +23,11 @@ def _register() -> None:
     from .cli_sim import sim
 
     cli.add_command(sim)
+    from .cli_study import results, study, tune
+
+    cli.add_command(study)
+    cli.add_command(tune)
+    cli.add_command(results)
     cli.add_command(fly)
     cli.add_command(mock)
 
