@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, lapack
 
 from .errors import ShapeError
 from .types import FloatArray, Matrix
@@ -133,7 +133,8 @@ def _ref_pairs(ref: FloatArray, h: float) -> FloatArray:
 
 
 def sampled_tracking(
-    A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray
+    A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray,
+    method: str = "fast",
 ) -> tuple[AffineLaw, FloatArray]:
     """Optimal ZOH inputs for the tracking problem over the grid of ``ref`` (K+1, m).
 
@@ -145,6 +146,10 @@ def sampled_tracking(
 
     with P_K = Q_T, v_K = -Q_T r_K; the cost-to-go is x^T P_k x + 2 v_k^T x + const.
     Returns the law and P_0 (for comparison with the discrete algebraic Riccati equation).
+
+    ``method="fast"`` (default) runs the recursion over the terminal transient only and
+    holds the converged P before it, the affine term there by :func:`affine_backward`;
+    ``method="recursion"`` steps every tick (the reference).
     """
     m, p = _check(A, B, Q, R, QT)
     ref = np.asarray(ref, dtype=float)
@@ -161,6 +166,10 @@ def sampled_tracking(
     ks = np.empty((K_steps, p))
     P = QT.copy()
     v = -QT @ ref[-1]
+    conv = _Converged() if method == "fast" else None
+    if method not in ("fast", "recursion"):
+        raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
+    k_stop = 0
     for k in range(K_steps - 1, -1, -1):
         PB = P @ Bd
         G = b["uu"] + Bd.T @ PB
@@ -173,7 +182,98 @@ def sampled_tracking(
         v = a_all[k] + Ad.T @ v - Kk.T @ f
         Ks[k] = Kk
         ks[k] = kk
+        if conv is not None and k > 0 and conv(P):
+            k_stop = k
+            break
+    if k_stop > 0:  # steady state P_{k+1} = P for every k < k_stop
+        PB = P @ Bd
+        G = b["uu"] + Bd.T @ PB
+        F = PB.T @ Ad + b["xu"].T
+        Kss = np.linalg.solve(G, F)
+        Ks[:k_stop] = Kss
+        V = affine_backward((Ad - Bd @ Kss).T, a_all[:k_stop] - b_all[:k_stop] @ Kss, v)
+        v_next = np.concatenate([V[1:], v[None]])
+        ks[:k_stop] = np.linalg.solve(G, (v_next @ Bd + b_all[:k_stop]).T).T
     return AffineLaw(Ks, ks), P
+
+
+# --- fast paths -------------------------------------------------------------------
+#
+# For constant (A, B, Q, R) the Riccati recursion converges backward from the terminal
+# to its fixed point (the algebraic Riccati solution) geometrically. The fast paths
+# run the exact recursion only over that terminal transient, stop once the remaining
+# change is below round-off (bounded by the geometric tail, see _Converged), hold
+# the converged value over the rest of the horizon, and obtain the affine term there
+# by one banded back-substitution of the constant-coefficient recursion
+# y_k = Ac y_{k+1} + c_k (LAPACK dtbtrs: the same recursion, O(K m^2), no Python loop).
+
+CONVERGED_TOL = 1e-14
+"""Bound on the relative change the held steady state may still miss (geometric tail)."""
+
+
+class _Converged:
+    """Detects that a geometrically converging sequence of matrices has settled.
+
+    Settled when the relative step d_k is below 1e-15, or when the tail bound
+    d_k rho / (1 - rho) (rho the observed ratio of successive steps) is below
+    CONVERGED_TOL, three ticks in a row.
+    """
+
+    def __init__(self) -> None:
+        self.prev = None
+        self.last_d = None
+        self.hits = 0
+
+    def __call__(self, cur: FloatArray) -> bool:
+        if self.prev is None:
+            self.prev = cur
+            return False
+        scale = max(float(np.max(np.abs(cur))), 1e-300)
+        d = float(np.max(np.abs(cur - self.prev))) / scale
+        self.prev = cur
+        ok = d < 1e-15
+        if not ok and self.last_d is not None and self.last_d > 0.0:
+            rho = d / self.last_d
+            ok = rho < 1.0 and d * rho / (1.0 - rho) < CONVERGED_TOL
+        self.last_d = d
+        self.hits = self.hits + 1 if ok else 0
+        return self.hits >= 3
+
+
+def affine_backward(Ac: Matrix, c: FloatArray, y_end: FloatArray) -> FloatArray:
+    """y_k = Ac y_{k+1} + c_k for k = n-1..0 with y_n = y_end; returns y_0..y_{n-1} (n, m).
+
+    Solved as one unit upper block-bidiagonal (banded, bandwidth 2m-1) triangular
+    system with LAPACK dtbtrs: exactly the recursion's back-substitution.
+    """
+    n, m = c.shape
+    if n == 0:
+        return np.empty((0, m))
+    kd = 2 * m - 1
+    ab = np.zeros((kd + 1, n * m))
+    ab[kd] = 1.0
+    if n > 1:
+        a_i, c_i = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+        rows = (m - 1 + a_i - c_i).ravel()
+        cols = c_i.ravel()
+        view = ab[:, m:].reshape(kd + 1, n - 1, m)  # column (k+1) m + c
+        view[rows, :, cols] = -Ac.ravel()[:, None]
+    rhs = np.array(c, dtype=float)
+    rhs[-1] += Ac @ y_end
+    x, info = lapack.dtbtrs(ab, rhs.reshape(-1, 1), uplo="U", trans="N", diag="U", overwrite_b=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dtbtrs failed (info={info})")
+    return x.reshape(n, m)
+
+
+@dataclass(frozen=True)
+class SteadySplit:
+    """Where the fast path held the steady state: ticks k < k_steady use the steady law."""
+
+    k_steady: int
+    """First tick of the exact terminal transient."""
+    s_steady: FloatArray
+    """The held Riccati value (continuous: s; sampled: P)."""
 
 
 def hamiltonian(A: Matrix, B: Matrix, Q: Matrix, R: Matrix) -> Matrix:
@@ -183,8 +283,9 @@ def hamiltonian(A: Matrix, B: Matrix, Q: Matrix, R: Matrix) -> Matrix:
 
 
 def continuous_tracking(
-    A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray
-) -> tuple[AffineLaw, FloatArray, FloatArray]:
+    A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray,
+    method: str = "fast", store_s: bool = True,
+) -> tuple[AffineLaw, FloatArray | None, FloatArray]:
     """Continuous-time optimum sampled at the grid of ``ref`` (K+1, m).
 
     The costate lambda = s x + p obeys z' = H z + (0, Q r(t)) with z = (x, lambda).
@@ -200,7 +301,11 @@ def continuous_tracking(
     (A - S s)^T p term, which the paper's printed (9c) lacks.
 
     Returns (law with K_k = R^-1 B^T s_k, k_k = R^-1 B^T p_k, s of shape (K+1, m, m),
-    p of shape (K+1, m)).
+    p of shape (K+1, m)); s is None with ``store_s=False``.
+
+    ``method="fast"`` (default) runs the recursion over the terminal transient only and
+    holds the converged s before it (change left below 1e-14 relative), the affine
+    term there by :func:`affine_backward`; ``method="recursion"`` steps every tick.
     """
     m, p_in = _check(A, B, Q, R, QT)
     ref = np.asarray(ref, dtype=float)
@@ -220,11 +325,19 @@ def continuous_tracking(
     K_steps = ref.shape[0] - 1
     W = _ref_pairs(ref, h)
     g_all = W[:, :m] @ Gr.T + W[:, m:] @ Gd.T  # (K, 2m)
-    s_all = np.empty((K_steps + 1, m, m))
+    if method not in ("fast", "recursion"):
+        raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
+    RinvBT = np.linalg.solve(R, B.T)
+    K = np.empty((K_steps, p_in, m))
+    s_all = np.empty((K_steps + 1, m, m)) if store_s else None
     p_all = np.empty((K_steps + 1, m))
     s = QT.copy()
     p = -QT @ ref[-1]
-    s_all[-1], p_all[-1] = s, p
+    if s_all is not None:
+        s_all[-1] = s
+    p_all[-1] = p
+    conv = _Converged() if method == "fast" else None
+    k_stop = 0
     for k in range(K_steps - 1, -1, -1):
         g = g_all[k]
         M = P22 - s @ P12
@@ -232,8 +345,19 @@ def continuous_tracking(
         sol = np.linalg.solve(M, rhs)
         s = 0.5 * (sol[:, :m] + sol[:, :m].T)
         p = sol[:, m]
-        s_all[k], p_all[k] = s, p
-    RinvBT = np.linalg.solve(R, B.T)
-    K = np.einsum("pm,kmn->kpn", RinvBT, s_all[:-1])
+        K[k] = RinvBT @ s
+        if s_all is not None:
+            s_all[k] = s
+        p_all[k] = p
+        if conv is not None and k > 0 and conv(s):
+            k_stop = k
+            break
+    if k_stop > 0:  # steady state s_{k+1} = s for every k < k_stop
+        Minv = np.linalg.inv(P22 - s @ P12)
+        c = (g_all[:k_stop, :m] @ s - g_all[:k_stop, m:]) @ Minv.T
+        p_all[:k_stop] = affine_backward(Minv, c, p)
+        K[:k_stop] = RinvBT @ s
+        if s_all is not None:
+            s_all[:k_stop] = s
     kff = p_all[:-1] @ RinvBT.T
     return AffineLaw(K, kff), s_all, p_all
