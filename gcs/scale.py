@@ -1,0 +1,70 @@
+"""N-drone missions for the performance and scale studies (issue 5).
+
+:func:`team_mission` builds a valid :class:`gcs.mission.Mission` for N drones on a
+chain, tree or random connected graph, in a line formation 1.5 m apart around the
+default mission's rectangle, with homogeneous (R_i = 1) or heterogeneous
+(R_i log-uniform in [1, 10]) control weights. Mocks only; not for flight.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from .mission import Mission, MissionFile
+
+Graph = Literal["chain", "tree", "random"]
+
+
+def graph_edges(n: int, graph: Graph, seed: int = 0) -> list[list[int]]:
+    """1-based undirected edges of a connected graph on n nodes."""
+    if n < 2:
+        return []
+    if graph == "chain":
+        return [[i, i + 1] for i in range(1, n)]
+    if graph == "tree":  # binary tree rooted at the leader
+        return [[(i - 2) // 2 + 1, i] for i in range(2, n + 1)]
+    if graph == "random":  # a random spanning tree plus about n/2 extra edges
+        rng = np.random.default_rng(seed)
+        edges = {(int(rng.integers(1, i)), i) for i in range(2, n + 1)}
+        for _ in range(n // 2):
+            a, b = sorted(rng.choice(np.arange(1, n + 1), 2, replace=False).tolist())
+            edges.add((a, b))
+        return [list(e) for e in sorted(edges)]
+    raise ValueError(f"unknown graph {graph!r}; allowed: chain, tree, random")
+
+
+def team_mission(
+    n: int,
+    graph: Graph = "chain",
+    heterogeneous: bool = False,
+    rate_hz: float = 50.0,
+    design: str = "sampled",
+    seed: int = 0,
+    hold_s: float = 3.0,
+) -> Mission:
+    """An N-drone study mission (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    R = (10 ** rng.uniform(0, 1, n)).round(3).tolist() if heterogeneous else [1.0] * n
+    offsets = [[0.0, 1.5 * (i - (n - 1) / 2), 0.0] for i in range(n)]
+    data = {
+        "name": f"scale-{graph}-{n}{'-het' if heterogeneous else ''}",
+        "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
+        "vehicle_defaults": {
+            "model": {"a_theta": 10.0, "a_phi": 10.0, "a_r": 5.0, "mass": 0.027},
+            "thrust": {"hover": 0.5},
+            "protection": {"max_tilt_deg": 45, "max_yaw_rate_deg_s": 360, "thrust_min": 0.0, "thrust_max": 1.0},
+        },
+        "vehicles": [{"id": i + 1, "connection": "mock"} for i in range(n)],
+        "team": {
+            "leader": 1, "alpha": [1.0 / n] * n, "R": R, "q": 5, "edges": graph_edges(n, graph, seed),
+            "weights": 5, "offsets": offsets,
+        },
+        "path": {
+            "waypoints": [[0.0, 0.0, 1.5], [3.5, 0.0, 1.5], [3.5, 1.5, 2.0], [0.0, 1.5, 2.0], [0.0, 0.0, 1.5]],
+            "speed": 0.25, "r_min": 0.5, "heading_deg": 0, "hold_s": hold_s,
+        },
+        "controller": {"strategy": "semi-open", "Ts": 2.0, "command_rate_hz": rate_hz, "design": design},
+    }
+    return Mission(MissionFile.model_validate(data), source=f"<{data['name']}>")

@@ -1,0 +1,239 @@
+#!/usr/bin/env python
+"""Benchmark harness for planning and re-planning (issue 5). Not a test.
+
+    python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive]
+
+Each case runs ``--repeat`` times in this process (median, min, max in ms);
+references (the naive dense ODE solve, scipy's CARE, the per-tick recursion) run
+side by side, and ratios are printed against them. ``--large`` adds the N = 100
+heterogeneous and N = 1000 homogeneous cases (slow with the current planner).
+PyDiffGame is used for the Nash reference if importable; otherwise a note is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
+from scipy.linalg import solve_continuous_are  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+from gcs.games import axis_reference, dense_pareto_problem, pareto_axis_problem, solve_game  # noqa: E402
+from gcs.lq import continuous_tracking, sampled_tracking  # noqa: E402
+from gcs.mission import load_mission  # noqa: E402
+from gcs.model import AXES, AXIS_INPUT, AXIS_STATES, axis_slice  # noqa: E402
+from gcs.planning import build_plan, command_grid, mission_path  # noqa: E402
+from gcs.path import desired_states  # noqa: E402
+from gcs.strategy import predict  # noqa: E402
+
+
+def timed(fn, repeat: int) -> dict:
+    """Run fn ``repeat`` times; median/min/max wall time in ms and the last result."""
+    ts, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": statistics.median(ts), "min_ms": min(ts), "max_ms": max(ts), "runs": len(ts), "_out": out}
+
+
+def grid_ref(mission, rate_hz: float):
+    team = mission.team()
+    path = mission_path(mission)
+    t = command_grid(path.duration, rate_hz)
+    ref = desired_states(path, team.offsets, math.radians(mission.spec.path.heading_deg), t)
+    return team, mission.vehicle_models(), ref, 1.0 / rate_hz
+
+
+def naive_dense_solve(team, models, ref, h, rtol: float):
+    """The straightforward port: the dense 10N Riccati and affine ODEs together, backward
+    in time with solve_ivp (DOP853), sampled on the command grid. Returns s(0..K) gains."""
+    A, B, Qbar, R = dense_pareto_problem(team, models)
+    n = A.shape[0]
+    S = B @ np.linalg.solve(R, B.T)
+    r = ref.reshape(ref.shape[0], -1)
+    K = r.shape[0] - 1
+    T = K * h
+
+    def r_at(t):
+        x = min(max(t / h, 0.0), K)
+        k0 = min(int(x), K - 1)
+        w = x - k0
+        return (1 - w) * r[k0] + w * r[k0 + 1]
+
+    def rhs(tau, y):  # tau = T - t; d/dtau = -d/dt
+        s = y[: n * n].reshape(n, n)
+        p = y[n * n:]
+        ds = s @ A + A.T @ s + Qbar - s @ S @ s
+        dp = (A - S @ s).T @ p - Qbar @ r_at(T - tau)
+        return np.concatenate([ds.ravel(), dp])
+
+    y0 = np.concatenate([Qbar.ravel(), -Qbar @ r[-1]])
+    taus = np.arange(K + 1) * h
+    sol = solve_ivp(rhs, (0.0, T), y0, method="DOP853", t_eval=taus, rtol=rtol, atol=rtol * 1e-2)
+    Y = sol.y.T[::-1]  # k = 0..K
+    Rinv_BT = np.linalg.solve(R, B.T)
+    s_all = Y[:, : n * n].reshape(K + 1, n, n)
+    return np.einsum("pm,kmn->kpn", Rinv_BT, s_all[:-1]), Y[:, n * n:]
+
+
+def dense_gains_from_axes(law, n_drones: int, k_idx) -> np.ndarray:
+    """Assemble the dense (4N, 10N) gain at the ticks k_idx from the per-axis laws."""
+    out = np.zeros((len(k_idx), 4 * n_drones, 10 * n_drones))
+    for axis in AXES:
+        cols = axis_slice(axis, n_drones)
+        rows = np.arange(n_drones) * 4 + AXIS_INPUT[axis]
+        out[np.ix_(np.arange(len(k_idx)), rows, cols)] = law.laws[axis].K[k_idx]
+    return out
+
+
+def rel(a, b) -> float:
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--out", default=str(ROOT / "runs" / "bench.json"))
+    ap.add_argument("--large", action="store_true", help="add N=100 heterogeneous and N=1000 homogeneous")
+    ap.add_argument("--no-naive", action="store_true", help="skip the naive dense ODE reference")
+    args = ap.parse_args()
+    rows: list[dict] = []
+    figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
+
+    def add(name, res, note="", **extra):
+        res = {k: v for k, v in res.items() if k != "_out"}
+        rows.append({"case": name, **res, "note": note, **extra})
+        print(f"{name:<58} {res['median_ms']:10.2f} {res['min_ms']:10.2f} {res['max_ms']:10.2f}  {note}", flush=True)
+
+    print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10}")
+    paper = load_mission(ROOT / "missions" / "paper.yaml")
+    team, models, ref200, h200 = grid_ref(paper, 200.0)
+    _, _, ref50, h50 = grid_ref(paper, 50.0)
+
+    # --- full plan, paper scenario ---------------------------------------------------
+    for label, lim in (("BLAS default threads", None), ("BLAS 1 thread", 1)):
+        with threadpool_limits(lim):
+            r = timed(lambda: solve_game(team, models, ref200, h200, "pareto", "continuous"), args.repeat)
+        add(f"paper solve_game continuous 200 Hz ({label})", r, f"K={ref200.shape[0] - 1}")
+    with threadpool_limits(1):
+        law200 = solve_game(team, models, ref200, h200, "pareto", "continuous")
+        r = timed(lambda: solve_game(team, models, ref50, h50, "pareto", "sampled"), args.repeat)
+        add("paper solve_game sampled 50 Hz (BLAS 1 thread)", r, f"K={ref50.shape[0] - 1}")
+        law50 = r["_out"]
+        r = timed(lambda: build_plan(paper), args.repeat)
+        add("paper build_plan (continuous 200 Hz, incl. predictor)", r)
+        plan = r["_out"]
+        r = timed(lambda: build_plan(paper, design="sampled", rate_hz=50.0), args.repeat)
+        add("paper build_plan (sampled 50 Hz, incl. predictor)", r)
+        plan50 = r["_out"]
+        wp = load_mission(ROOT / "missions" / "waypoints.yaml")
+        r = timed(lambda: build_plan(wp), args.repeat)
+        add("waypoints build_plan (sampled 50 Hz)", r)
+
+        # per-tick recursion reference (the previous planner)
+        def recursion():
+            for axis in AXES:
+                pr = pareto_axis_problem(team, models, axis)
+                continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, axis_reference(ref200, axis),
+                                    method="recursion", store_s=False)
+        r = timed(recursion, max(1, args.repeat // 2))
+        add("paper per-tick recursion reference continuous 200 Hz", r)
+        rec_ms = r["median_ms"]
+
+        # accuracy: fast vs recursion, and s(0) vs CARE
+        acc = {}
+        for axis in AXES:
+            pr = pareto_axis_problem(team, models, axis)
+            ra = axis_reference(ref200, axis)
+            a, s_rec, p_rec = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="recursion")
+            b, s_fast, p_fast = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="fast")
+            care = solve_continuous_are(pr.A, pr.B, pr.Q, pr.R)
+            acc[axis] = {"K_fast_vs_recursion": rel(b.K, a.K), "k_fast_vs_recursion": rel(b.k, a.k),
+                         "s0_vs_care": rel(s_fast[0], care)}
+        figures["accuracy_paper_200Hz"] = acc
+        r = timed(lambda: [solve_continuous_are(*(lambda p: (p.A, p.B, p.Q, p.R))(pareto_axis_problem(team, models, a)))
+                           for a in AXES], args.repeat)
+        add("scipy solve_continuous_are, 4 axes (steady state only)", r)
+
+    # --- naive dense ODE reference -------------------------------------------------------
+    if not args.no_naive:
+        t0 = time.perf_counter()
+        Kn, _ = naive_dense_solve(team, models, ref200, h200, rtol=1e-7)
+        naive_ms = (time.perf_counter() - t0) * 1e3
+        ks = np.arange(0, ref200.shape[0] - 1, 50)
+        Kd = dense_gains_from_axes(law200, team.n, ks)
+        err_naive = rel(Kn[ks], Kd)
+        rows.append({"case": "naive dense solve_ivp (DOP853 rtol 1e-7), 200 Hz grid", "median_ms": naive_ms,
+                     "min_ms": naive_ms, "max_ms": naive_ms, "runs": 1, "note": f"gain rel. err vs exact {err_naive:.1e}"})
+        print(f"{'naive dense solve_ivp (DOP853 rtol 1e-7), 200 Hz grid':<58} {naive_ms:10.1f}"
+              f"{'':22}  gain rel. err vs exact {err_naive:.1e}")
+        t0 = time.perf_counter()
+        Kt, _ = naive_dense_solve(team, models, ref200, h200, rtol=1e-11)
+        tight_ms = (time.perf_counter() - t0) * 1e3
+        figures["accuracy_paper_200Hz_vs_tight_ode"] = {
+            "gain_rel_err_fast_vs_dop853_rtol1e-11": rel(Kd, Kt[ks]), "ode_ms": tight_ms}
+        solve_ms = next(c["median_ms"] for c in rows if c["case"].startswith("paper solve_game continuous 200 Hz (BLAS 1"))
+        figures["ratio_naive_over_fast_solve"] = naive_ms / solve_ms
+    figures["ratio_recursion_over_fast_solve"] = rec_ms / next(
+        c["median_ms"] for c in rows if c["case"].startswith("paper solve_game continuous 200 Hz (BLAS 1"))
+
+    # --- semi-open re-plan, 5 drones, protection known ------------------------------------
+    with threadpool_limits(1):
+        for lbl, pl in (("200 Hz", plan), ("50 Hz sampled", plan50)):
+            kmid = pl.n_ticks // 2
+            rng = np.random.default_rng(0)
+            x0 = pl.ref[kmid] + 0.05 * rng.normal(size=pl.ref[kmid].shape)
+            n_next = int(round(paper.spec.controller.Ts / pl.h))
+            r = timed(lambda: predict(pl, kmid, x0, n_next, True), args.repeat * 4)
+            add(f"paper re-plan {lbl}: mid-mission to next re-plan (Ts=10 s)", r, f"{n_next} ticks")
+            r = timed(lambda: predict(pl, kmid, x0, pl.n_ticks - kmid, True), args.repeat * 4)
+            add(f"paper re-plan {lbl}: mid-mission to end of mission", r, f"{pl.n_ticks - kmid} ticks")
+
+    # --- Nash reference -------------------------------------------------------------------
+    try:
+        import PyDiffGame  # noqa: F401
+        print("note: PyDiffGame importable; Nash comparison not wired in this version")
+    except ImportError:
+        print("note: PyDiffGame not importable: Nash reference skipped (pip install PyDiffGame==2.0.4)")
+
+    # --- large teams ------------------------------------------------------------------------
+    if args.large:
+        from gcs.scale import team_mission
+        for n, het in ((100, True), (1000, False)):
+            ms = team_mission(n, "chain", het)
+            with threadpool_limits(1):
+                tracemalloc.start()
+                t0 = time.perf_counter()
+                try:
+                    pl = build_plan(ms)
+                    dt = (time.perf_counter() - t0) * 1e3
+                    peak = tracemalloc.get_traced_memory()[1] / 2**20
+                    note = f"peak traced {peak:.0f} MiB"
+                except MemoryError as err:
+                    dt, pl, note = float("nan"), None, f"MemoryError {err}"
+                tracemalloc.stop()
+            rows.append({"case": f"N={n} {'heterogeneous' if het else 'homogeneous'} chain build_plan 50 Hz",
+                         "median_ms": dt, "min_ms": dt, "max_ms": dt, "runs": 1, "note": note})
+            print(f"N={n} build_plan {dt:10.1f} ms  {note}", flush=True)
+
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(figures, indent=2))
+    print(json.dumps({k: v for k, v in figures.items() if k.startswith(("ratio", "accuracy"))}, indent=1))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
