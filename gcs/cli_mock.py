@@ -105,6 +105,12 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
               help="Wind gust acceleration std, m/s^2 (0: no wind), clipped per axis to --gust-bound.")
 @click.option("--gust-bound", type=click.FloatRange(0.0, 50.0), default=1.0, show_default=True, help="m/s^2 per axis.")
 @click.option("--seed", type=int, default=None, help="Seed of noise, loss and gusts (vehicle i uses seed + i).")
+@click.option("--faults", default="", metavar="K=V,...",
+              help="Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
+                   "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.")
+@click.option("--signing-key-file", type=click.Path(dir_okay=False), default=None,
+              help="MAVLink 2 signing key file: sign what is sent, reject badly signed packets.")
+@click.option("--require-signing", is_flag=True, help="With --signing-key-file: ignore unsigned packets too.")
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
 @click.option("--parent-pid", type=int, default=None, hidden=True,
               help="Exit when this process is no longer our parent (set by spawn_mocks).")
@@ -117,7 +123,8 @@ def mock(
     mass: float, max_tilt_deg: float, max_yaw_rate_deg: float, thrust_min: float, thrust_max: float,
     yaw_gain: float, physics_hz: float, offboard_timeout: float | None, gcs_loss_timeout: float, takeoff_alt: float,
     climb_speed: float, land_speed: float, latency_ms: float, loss: float, noise: float, gust: float,
-    gust_bound: float, seed: int | None, in_process: bool, parent_pid: int | None, log_level: str,
+    gust_bound: float, seed: int | None, faults: str, signing_key_file: str | None, require_signing: bool,
+    in_process: bool, parent_pid: int | None, log_level: str,
 ) -> None:
     """Run mock MAVLink vehicles that fly the SPEC §2 model and behave like PX4 (or ArduPilot).
 
@@ -151,6 +158,14 @@ def mock(
         max_tilt=math.radians(max_tilt_deg), max_yaw_rate=math.radians(max_yaw_rate_deg),
         thrust_min=thrust_min, thrust_max=thrust_max,
     )
+    from .mock.faults import FaultSpec, FaultSpecError
+
+    try:
+        FaultSpec.parse(faults)
+    except FaultSpecError as err:
+        raise click.BadParameter(str(err), param_hint="--faults") from None
+    if require_signing and not signing_key_file:
+        raise click.BadParameter("--require-signing needs --signing-key-file")
     configs = []
     for i in range(count):
         configs.append(
@@ -164,6 +179,7 @@ def mock(
                 offboard_timeout_s=offboard_timeout, gcs_loss_timeout_s=gcs_loss_timeout, takeoff_alt_m=takeoff_alt, climb_speed=climb_speed,
                 land_speed=land_speed, yaw_gain=yaw_gain, latency_ms=latency_ms, loss=loss, noise_std=noise,
                 gust_std=gust, gust_bound=gust_bound, seed=None if seed is None else seed + i,
+                faults=faults, signing_key_file=signing_key_file, require_signing=require_signing,
             )
         )
     stop = threading.Event()

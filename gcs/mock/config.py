@@ -69,6 +69,13 @@ class MockConfig:
     """Largest gust acceleration per axis in m/s^2."""
     seed: int | None = None
     """Seed of the noise, loss and gust generators (None: random)."""
+    faults: str = ""
+    """Injected faults, ``key=value,...`` (see :mod:`gcs.mock.faults`); empty: none."""
+    signing_key_file: str | None = None
+    """MAVLink 2 signing key file (see :mod:`gcs.mavlink.signing`): the mock signs what it
+    sends and rejects badly signed packets. None: no signing."""
+    require_signing: bool = False
+    """With a key: ignore unsigned packets too (commands and setpoints)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -87,6 +94,11 @@ class MockConfig:
             raise ValueError(f"gcs_loss_timeout_s must be >= 0, got {self.gcs_loss_timeout_s}")
         if self.offboard_timeout_s is not None and self.offboard_timeout_s <= 0:
             raise ValueError(f"offboard_timeout_s must be > 0, got {self.offboard_timeout_s}")
+        from .faults import FaultSpec
+
+        FaultSpec.parse(self.faults)  # raises FaultSpecError (a ValueError) naming the fault
+        if self.require_signing and not self.signing_key_file:
+            raise ValueError("require_signing needs signing_key_file")
 
     @property
     def personality(self) -> Personality:

@@ -17,6 +17,8 @@ threads inside the station's process). sysid from the config, component 1.
 from __future__ import annotations
 
 import collections
+import heapq
+import itertools
 import logging
 import math
 import select
@@ -29,6 +31,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from .config import MockConfig
+from .faults import FaultInjector, FaultSpec
+from .modes import Behaviour
 from .telemetry import AUTOPILOT_VERSION, REQUESTABLE, Telemetry
 from .vehicle import ACCEPTED, DENIED, UNSUPPORTED, MockAutopilot
 
@@ -124,7 +128,9 @@ class MockVehicle:
         self.telemetry = Telemetry(self.autopilot, self.mav, config, self.rng, now)
         """The message builder and stream schedule."""
         self._inbox: collections.deque[tuple[float, mavlink.MAVLink_message]] = collections.deque()
-        self._sendq: collections.deque[tuple[float, bytes]] = collections.deque()
+        self._sendq: list[tuple[float, int, bytes]] = []
+        """Packets to send: a heap of (due time, sequence, bytes) -- jitter reorders them."""
+        self._seq = itertools.count()
         self._latency = config.latency_ms / 1000.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -132,6 +138,19 @@ class MockVehicle:
         """Set once the socket is bound and the loop is running."""
         self.packets_dropped = 0
         """Outgoing telemetry packets dropped by the ``loss`` knob."""
+        spec = FaultSpec.parse(config.faults)
+        self.faults: FaultInjector | None = FaultInjector(spec, self.rng) if spec.any else None
+        """The fault injector (None: no faults)."""
+        self.signing = None
+        """The incoming-signature guard (None: no signing), see :mod:`gcs.mavlink.signing`."""
+        if config.signing_key_file:
+            from ..mavlink.signing import SigningGuard, configure, load_key
+
+            key = load_key(config.signing_key_file)
+            configure(self.mav, key, sign_outgoing=True, link_id=0)
+            self.signing = configure(self._parser, key, sign_outgoing=False,
+                                     guard=SigningGuard(require=config.require_signing))
+            del key
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -195,16 +214,39 @@ class MockVehicle:
                 while self._inbox and self._inbox[0][0] <= now:
                     self._handle(self._inbox.popleft()[1], now)
                 while next_step <= now:
-                    ap.step(next_step)
+                    self.autopilot.step(next_step)  # (a reboot replaces the autopilot)
                     next_step += dt
                     if now - next_step > 0.25:
                         log.warning("sysid %d: physics %.0f ms behind, skipping ahead", self.cfg.sysid, (now - next_step) * 1e3)
                         next_step = now
+                if self.faults is not None:
+                    self._vehicle_faults(now)
                 self._send_telemetry(now)
                 self._flush(now)
         finally:
             self.sock.close()
             log.info("sysid %d: mock stopped", self.cfg.sysid)
+
+    def _vehicle_faults(self, now: float) -> None:
+        ap, inj = self.autopilot, self.faults
+        if inj.t0 is None and ap.armed and ap.behaviour == Behaviour.OFFBOARD:
+            inj.start_clock(now)
+            log.info("sysid %d: offboard: timed faults start (%s)", self.cfg.sysid, inj.spec)
+        if inj.reboot_due(now):
+            self.reboot(now)
+
+    def reboot(self, now: float) -> None:
+        """Reboot the autopilot: time_boot_ms from zero, disarmed, on the ground below
+        where it was (it fell), streams at their defaults; same sysid and socket."""
+        x, y = self.autopilot.plant.position[:2]
+        log.warning("sysid %d: REBOOT (fault injection) at ENU %.2f, %.2f", self.cfg.sysid, x, y)
+        ap = MockAutopilot(self.cfg, now, self.rng)
+        ap.plant.x[0], ap.plant.x[3] = x, y
+        ap.plant.settle_on_ground()
+        ap._hold_here()
+        self.autopilot = ap
+        self.telemetry = Telemetry(ap, self.mav, self.cfg, self.rng, now)
+        self._inbox.clear()
 
     # --- receive -------------------------------------------------------------------------
 
@@ -309,7 +351,11 @@ class MockVehicle:
             if lossy and self.cfg.loss > 0 and self.rng.random() < self.cfg.loss:
                 self.packets_dropped += 1
                 continue
-            self._sendq.append((now + self._latency, buf))
+            if self.faults is not None:
+                for t, b in self.faults.outgoing(buf, now + self._latency, now):
+                    heapq.heappush(self._sendq, (t, next(self._seq), b))
+            else:
+                heapq.heappush(self._sendq, (now + self._latency, next(self._seq), buf))
         self._flush(now)
 
     def _destinations(self, now: float) -> list[tuple[str, int]]:
@@ -325,7 +371,7 @@ class MockVehicle:
             return
         dests = self._destinations(now)
         while self._sendq and self._sendq[0][0] <= now:
-            buf = self._sendq.popleft()[1]
+            buf = heapq.heappop(self._sendq)[2]
             for addr in dests:
                 try:
                     self.sock.sendto(buf, addr)

@@ -105,6 +105,12 @@ def config_args(cfg: MockConfig) -> list[str]:
         out += ["--offboard-timeout", repr(cfg.offboard_timeout_s)]
     if cfg.seed is not None:
         out += ["--seed", str(cfg.seed)]
+    if cfg.faults:
+        out += ["--faults", cfg.faults]
+    if cfg.signing_key_file:
+        out += ["--signing-key-file", cfg.signing_key_file]
+    if cfg.require_signing:
+        out += ["--require-signing"]
     return out
 
 

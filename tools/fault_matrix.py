@@ -1,0 +1,336 @@
+"""The fault matrix of docs/reliability.md, and the soak run, in one command.
+
+    python tools/fault_matrix.py                  # every fault of FAULTS -> docs/reliability.md
+    python tools/fault_matrix.py --only jitter    # one row (printed, file not written)
+    python tools/fault_matrix.py --soak           # 10-min soak: 5 vehicles, 20 % loss, 100 ms jitter, + clean run
+
+Each row is one real flight: the mocks in their own processes (with the fault injected,
+see gcs.mock.faults), the station as `gcs fly` in another, over UDP on 127.0.0.1. The
+verdict checks what the station must do for that fault (keep flying, or fail safe as
+the mission's failsafe says) and that every SET_ATTITUDE_TARGET in the .tlog is
+protected (unit quaternion, |roll|, |pitch| <= max tilt, thrust in [0, 1], mask 7).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gcs.mission import load_mission  # noqa: E402
+
+WAYPOINTS = ROOT / "missions" / "waypoints.yaml"
+HANDOVER = "formation controller in command"
+
+
+def write_mission(path: Path, base: Path, updates: dict) -> Path:
+    """A mission file derived from ``base`` with nested ``updates``."""
+    m = load_mission(base).with_updates(updates)
+    path.write_text(yaml.safe_dump(m.spec.model_dump(mode="json"), sort_keys=False))
+    return path
+
+
+def short_mission(tmp: Path, **extra: Any) -> Path:
+    """waypoints.yaml on a 3 m straight leg with a 1 s hold (as tests/flights.py)."""
+    upd: dict[str, Any] = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0}}
+    upd.update(extra)
+    return write_mission(tmp / "short.yaml", WAYPOINTS, upd)
+
+
+def soak_mission(tmp: Path, loops: int = 15) -> Path:
+    """waypoints.yaml's closed loop flown ``loops`` times: 562 s of path at 0.25 m/s."""
+    wp = [list(p) for p in load_mission(WAYPOINTS).spec.path.waypoints]
+    pts = wp[:]
+    for _ in range(loops - 1):
+        pts += wp[1:]
+    return write_mission(tmp / "soak.yaml", WAYPOINTS, {"name": "soak", "path": {"waypoints": pts}})
+
+
+def protected_commands(tlog: Path) -> tuple[int, list[str]]:
+    """Check every SET_ATTITUDE_TARGET the station sent; return (count, violations)."""
+    from gcs.mavlink.frames import quaternion_to_euler
+    from gcs.mavlink.link import mavutil
+
+    conn = mavutil.mavlink_connection(str(tlog))
+    n, bad = 0, []
+    max_tilt = math.pi / 4
+    while True:
+        m = conn.recv_match(type=["SET_ATTITUDE_TARGET"])
+        if m is None:
+            break
+        n += 1
+        q = tuple(m.q)
+        norm = math.sqrt(sum(c * c for c in q))
+        if not all(math.isfinite(c) for c in q) or abs(norm - 1) >= 1e-3:
+            bad.append(f"#{n}: |q| = {norm}")
+            continue
+        roll, pitch, _ = quaternion_to_euler(q)
+        if abs(roll) > max_tilt + 1e-6 or abs(pitch) > max_tilt + 1e-6:
+            bad.append(f"#{n}: roll {roll:.3f} pitch {pitch:.3f}")
+        if not (0.0 <= m.thrust <= 1.0):
+            bad.append(f"#{n}: thrust {m.thrust}")
+        if m.type_mask != 7:
+            bad.append(f"#{n}: type_mask {m.type_mask}")
+    conn.close()
+    return n, bad
+
+
+@dataclass
+class Flight:
+    """One flight's outcome."""
+
+    code: int
+    output: str
+    summary: dict
+    out_dir: Path
+    commands: int = 0
+    violations: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def tatd(self) -> float | None:
+        return self.summary.get("figures", {}).get("tatd_3d_m")
+
+    def events(self, kind: str) -> list[dict]:
+        return [e for e in self.summary.get("events", []) if e["kind"] == kind]
+
+
+def start_mocks(mission: Any, extra: dict | None = None, per_vehicle: dict[int, dict] | None = None):
+    """gcs.station.dryrun.start_dry_run with ``per_vehicle`` overrides (drone number -> MockConfig fields)."""
+    from dataclasses import replace
+
+    from gcs.mock.config import MockConfig
+    from gcs.mock.spawn import spawn_configs
+    from gcs.station.dryrun import DryRun, free_udp_ports, mock_homes
+
+    ports = free_udp_ports(mission.n)
+    o = mission.spec.origin
+    heading = math.radians(mission.spec.path.heading_deg)
+    models, maps, limits = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
+    configs = []
+    for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission))):
+        c = MockConfig(sysid=v.system_id, connection=f"udpout:127.0.0.1:{port}", home=home, yaw_enu=heading,
+                       origin=(o.lat, o.lon, o.alt), model=models[i], thrust_map=maps[i], limits=limits[i],
+                       **(extra or {}))
+        configs.append(replace(c, **(per_vehicle or {}).get(v.id, {})))
+    return DryRun(spawn_configs(configs), tuple(f"udpin:127.0.0.1:{p}" for p in ports))
+
+
+def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_updates: dict | None = None,
+        timeout: float = 240.0, gcs_args: tuple[str, ...] = (), check_tlog: bool = True,
+        per_vehicle: dict[int, dict] | None = None) -> Flight:
+    """Fly ``mission`` with mocks started here (``mock_extra``: MockConfig overrides, e.g.
+    ``{"loss": 0.2, "faults": "jitter_ms=100"}``; ``per_vehicle``: drone -> overrides) and
+    the station as a `gcs fly` process."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    m = load_mission(mission)
+    t0 = time.monotonic()
+    mocks = start_mocks(m, mock_extra, per_vehicle)
+    try:
+        vehicles = [dict(v.model_dump(mode="json"), connection=c, profile="mock")
+                    for v, c in zip(m.vehicles(), mocks.connections)]
+        upd: dict[str, Any] = {"vehicles": vehicles}
+        upd.update(mission_updates or {})
+        real = write_mission(out_dir / "mission.yaml", mission, upd)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out_dir), *gcs_args],
+                           cwd=out_dir, capture_output=True, text=True, timeout=timeout, env=env)
+    finally:
+        mocks.stop()
+    summ_path = out_dir / "summary.json"
+    summary = json.loads(summ_path.read_text()) if summ_path.exists() else {}
+    f = Flight(p.returncode, p.stdout + p.stderr, summary, out_dir, wall_s=time.monotonic() - t0)
+    if check_tlog and (out_dir / "flight.tlog").exists():
+        f.commands, f.violations = protected_commands(out_dir / "flight.tlog")
+    return f
+
+
+# -- the matrix ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Case:
+    """One fault: its injection, what the station must do, and the check."""
+
+    name: str
+    params: str
+    mock_extra: dict
+    expect: str
+    check: Callable[[Flight], str | None]
+    """None if the flight did what it must, else why not."""
+    mission_updates: dict = field(default_factory=dict)
+
+
+def _completed(max_tatd: float) -> Callable[[Flight], str | None]:
+    def check(f: Flight) -> str | None:
+        if f.code != 0 or f.summary.get("outcome") != "completed":
+            return f"exit {f.code}, outcome {f.summary.get('outcome')}"
+        if f.tatd is None or f.tatd > max_tatd:
+            return f"TATD {f.tatd} m > {max_tatd} m"
+        if f.events("failsafe"):
+            return "unexpected failsafe"
+        return None
+    return check
+
+
+def _failsafe(kind: str, vehicle: int) -> Callable[[Flight], str | None]:
+    def check(f: Flight) -> str | None:
+        if f.code != 3 or f.summary.get("outcome") != "aborted":
+            return f"exit {f.code}, outcome {f.summary.get('outcome')} (want 3, aborted)"
+        ev = f.events(kind)
+        if not ev or ev[0]["vehicle"] != vehicle:
+            return f"no {kind} event for drone {vehicle}"
+        if not f.events("failsafe") or not f.events("landed"):
+            return "no failsafe landing"
+        return None
+    return check
+
+
+CLEAN_TATD = 0.1
+"""TATD bound of a clean short flight: ~2 mm on an idle machine, up to ~20 mm with the
+CPU shared by many flights (late command ticks); the bounds below leave room for that."""
+DEGRADED_TATD = 0.3
+"""TATD bound of a flight that must keep going under a fault (degraded, not lost)."""
+
+FAULTS: list[Case] = [
+    Case("none", "-", {}, "completes", _completed(CLEAN_TATD)),
+    Case("loss", "20 % of telemetry", {"loss": 0.2}, "completes, TATD degraded", _completed(DEGRADED_TATD)),
+    Case("loss bursts", "all packets lost 0.5 s every 2 s", {"faults": "burst_every_s=2,burst_s=0.5"},
+         "completes (bursts < link timeout 1.5 s)", _completed(DEGRADED_TATD)),
+    Case("delay + jitter", "50 ms + 0..100 ms", {"latency_ms": 50.0, "faults": "jitter_ms=100"},
+         "completes, TATD degraded", _completed(DEGRADED_TATD)),
+    Case("duplication", "30 % of packets twice", {"faults": "dup=0.3"}, "completes", _completed(DEGRADED_TATD)),
+    Case("reordering", "20 % held back 30 ms", {"faults": "reorder=0.2,reorder_ms=30"}, "completes",
+         _completed(DEGRADED_TATD)),
+    Case("corruption", "5 % of packets, 1-3 bytes flipped", {"faults": "corrupt=0.05"},
+         "completes; garbage counted", _completed(DEGRADED_TATD)),
+    Case("short freeze", "drone 3 silent 1.0 s (timeout 1.5 s)", {"faults": "freeze_at_s=3,freeze_s=1.0"},
+         "completes, TATD degraded", _completed(DEGRADED_TATD)),
+    Case("freeze", "drone 3 silent 3 s (timeout 1.5 s, hold)", {"faults": "freeze_at_s=3,freeze_s=3"},
+         "link-lost drone 3, team holds and lands (exit 3)", _failsafe("link-lost", 3),
+         {"failsafe": {"link_timeout_s": 1.5, "on_link_loss": "hold"}}),
+    Case("reboot", "drone 2 reboots 3 s after hand-over", {"faults": "reboot_at_s=3"},
+         "vehicle-reset drone 2, team holds and lands (exit 3)", _failsafe("vehicle-reset", 2)),
+]
+"""The matrix. Vehicle-only faults (freeze, reboot) are applied to one drone: see
+:func:`per_vehicle_extra`."""
+
+_ONE_VEHICLE = {"short freeze": 3, "freeze": 3, "reboot": 2}
+
+
+def run_case(case: Case, tmp: Path) -> tuple[Case, Flight, str | None]:
+    """Fly one case; return it, the flight and the failure reason (None: pass)."""
+    base = short_mission(tmp)
+    drone = _ONE_VEHICLE.get(case.name)
+    if drone is not None:
+        f = fly(base, tmp / "flight", {}, case.mission_updates, per_vehicle={drone: case.mock_extra})
+    else:
+        f = fly(base, tmp / "flight", case.mock_extra, case.mission_updates)
+    why = case.check(f)
+    if why is None and f.violations:
+        why = f"{len(f.violations)} unprotected commands, e.g. {f.violations[0]}"
+    if why is None and f.commands == 0:
+        why = "no command in the tlog"
+    return case, f, why
+
+
+def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: float | None) -> str:
+    lines = [
+        "# Reliability: the fault matrix",
+        "",
+        "Generated by `python tools/fault_matrix.py` (one real flight per row: five mock",
+        "vehicles in their own processes with the fault injected by `gcs.mock.faults`, the",
+        "station as `gcs fly`, UDP on 127.0.0.1; the short mission of tests/flights.py, a 3 m",
+        "leg at 0.25 m/s). *Commands* counts the SET_ATTITUDE_TARGET in the flight's .tlog;",
+        "every one is checked against the protection limits (unit quaternion, |roll|, |pitch|",
+        "<= 45 deg, thrust in [0, 1], type_mask 7). Timed faults count from the hand-over.",
+        "",
+        "| fault | parameters | the station must | what it did | TATD 3-D (m) | vs clean | commands | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for case, f, why in rows:
+        kinds = [e["kind"] for e in f.summary.get("events", [])]
+        did = f"{f.summary.get('outcome', 'no summary')} (exit {f.code})"
+        notable = [k for k in ("link-lost", "vehicle-reset", "failsafe", "landed") if k in kinds]
+        if notable:
+            did += ": " + ", ".join(dict.fromkeys(notable))
+        tatd = f.tatd
+        ratio = f"x{tatd / clean_tatd:.1f}" if tatd is not None and clean_tatd else "-"
+        lines.append(f"| {case.name} | {case.params} | {case.expect} | {did} | "
+                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | {f.commands} | "
+                     f"{'PASS' if why is None else 'FAIL: ' + why} |")
+    return "\n".join(lines) + "\n"
+
+
+def soak(out: Path, clean: bool = True) -> dict:
+    """The soak: 5 vehicles, ~10 min, 20 % telemetry loss and 0..100 ms jitter; and the same clean."""
+    out.mkdir(parents=True, exist_ok=True)
+    mission = soak_mission(out)
+    runs = {"faulty": {"loss": 0.2, "faults": "jitter_ms=100"}}
+    if clean:
+        runs["clean"] = {}
+    res: dict[str, Any] = {}
+    for name, extra in runs.items():
+        f = fly(mission, out / name, extra, timeout=1200)
+        res[name] = {
+            "exit": f.code, "outcome": f.summary.get("outcome"), "tatd_3d_m": f.tatd,
+            "ticks_flown": f.summary.get("figures", {}).get("ticks_flown"),
+            "formation_deviation_m": f.summary.get("figures", {}).get("formation_deviation_m"),
+            "commands": f.commands, "unprotected": len(f.violations), "wall_s": round(f.wall_s, 1),
+            "events": sorted({e["kind"] for e in f.summary.get("events", [])}),
+            "command_ticks": f.summary.get("command_ticks"),
+            "traceback": "Traceback" in f.output,
+        }
+        (out / "soak.json").write_text(json.dumps(res, indent=2))
+        print(name, json.dumps(res[name]), flush=True)
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", action="append", default=None, help="run only this fault (repeatable)")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "reliability.md"))
+    ap.add_argument("--jobs", type=int, default=2, help="flights at once")
+    ap.add_argument("--soak", metavar="DIR", default=None, help="run the soak into DIR instead")
+    ap.add_argument("--no-clean", action="store_true", help="soak: skip the clean comparison run")
+    a = ap.parse_args()
+    if a.soak:
+        soak(Path(a.soak), clean=not a.no_clean)
+        return 0
+    cases = [c for c in FAULTS if a.only is None or c.name in a.only]
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+
+        def one(ic: tuple[int, Case]):
+            i, c = ic
+            d = tmp / f"case{i}"
+            d.mkdir()
+            r = run_case(c, d)
+            print(f"{c.name}: {'PASS' if r[2] is None else 'FAIL: ' + r[2]} (TATD {r[1].tatd})", flush=True)
+            return r
+
+        with ThreadPoolExecutor(max_workers=a.jobs) as ex:
+            rows = list(ex.map(one, enumerate(cases)))
+    clean = next((f.tatd for c, f, _ in rows if c.name == "none"), None)
+    text = matrix_markdown(rows, clean)
+    if a.only is None:
+        Path(a.out).write_text(text)
+    print(text)
+    return 0 if all(why is None for _, _, why in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
