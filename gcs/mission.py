@@ -36,6 +36,11 @@ Strategy = Literal["closed", "open", "semi-open", "nash", "open-nash", "lqr"]
 open-loop Nash, and general optimal control (independent LQR)."""
 
 
+MIN_SEPARATION_M = 0.5
+"""Smallest distance allowed between two drones' desired positions (the formation is
+rigid: path point + constant offsets, so it is the distance between their offsets)."""
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -152,6 +157,14 @@ class FailsafeSettings(_Strict):
     takeoff_alt_m: float = Field(1.0, gt=0, le=100)
 
 
+class SigningSettings(_Strict):
+    """MAVLink 2 signing of every link (gcs.mavlink.signing)."""
+
+    key_file: str = Field(min_length=1, description="file with the 32-byte key (raw or hex) or a passphrase; "
+                                                    "relative to the mission file; never printed")
+    require: bool = Field(True, description="drop unsigned telemetry too (badly signed is always dropped)")
+
+
 class MissionFile(_Strict):
     """The whole mission file."""
 
@@ -163,6 +176,7 @@ class MissionFile(_Strict):
     path: PathSettings
     controller: ControllerSettings = ControllerSettings()
     failsafe: FailsafeSettings = FailsafeSettings()
+    signing: SigningSettings | None = None
     initial_states: list[Annotated[list[Finite], Field(min_length=10, max_length=10)]] | None = Field(
         None, description="per drone (x, xdot, theta, y, ydot, phi, z, zdot, psi, r) for offline runs"
     )
@@ -194,6 +208,12 @@ class MissionFile(_Strict):
             if key in seen:
                 raise ValueError(f"team.edges[{k}]: edge ({a}, {b}) is listed twice")
             seen.add(key)
+        for a in range(n):
+            for b in range(a + 1, n):
+                d = math.dist(t.offsets[a], t.offsets[b])
+                if d < MIN_SEPARATION_M:
+                    raise ValueError(f"team.offsets: drones {a + 1} and {b + 1} would fly {d:.2f} m apart "
+                                     f"(their desired positions at every time); need >= {MIN_SEPARATION_M:g} m")
         if isinstance(t.weights, list):
             if len(t.weights) != n or any(len(r) != len(t.edges) for r in t.weights):
                 raise ValueError(f"team.weights: must be a scalar or an {n} x {len(t.edges)} matrix")

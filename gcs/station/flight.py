@@ -129,6 +129,7 @@ class Station:
         self._plan_note = ""
         self._u_last: np.ndarray | None = None
         self._connections: tuple[str, ...] | None = options.connections
+        self._signing: list[Any] = []  # SigningGuard per link (mission signing option)
 
     # -- events and abort -------------------------------------------------------------
 
@@ -227,6 +228,7 @@ class Station:
         for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
             if url not in self.links:
                 self.links[url] = await open_link(url, LinkConfig(name=url), tlog=self._tlog)
+                self._setup_signing(self.links[url], len(self.links) - 1)
             link = self.links[url]
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
             self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i]))
@@ -249,6 +251,20 @@ class Station:
                     await request_message(v.link, v.sysid, name)
                 except CommandError as err:
                     v.notes.append(str(err))
+
+    def _setup_signing(self, link: Link, link_id: int) -> None:
+        """Sign what the link sends; drop (and count) unsigned / wrongly signed telemetry."""
+        sg = self.mission.spec.signing
+        if sg is None:
+            return
+        from ..mavlink.signing import load_key, setup_link
+
+        path = Path(sg.key_file)
+        if not path.is_absolute():
+            path = Path(self.mission.source).parent / path
+        key = load_key(path)
+        self._signing.append(setup_link(link, key, require=sg.require, link_id=link_id))
+        del key
 
     async def _preflight(self) -> None:
         self.phase = "preflight"
@@ -439,7 +455,13 @@ class Station:
         fs = self.mission.spec.failsafe
         for v in self.fleet:
             age = v.telemetry.last_heard_age()
-            if not v.lost and age > fs.link_timeout_s:
+            hb = v.telemetry.heartbeat
+            if not v.lost and hb is not None and not hb.armed:  # rebooted or disarmed in flight
+                v.lost = v.landing = True
+                self.event("vehicle-reset", f"{v.name} reports disarmed in flight (rebooted?)", v.index + 1)
+                if fs.on_link_loss == "hold":
+                    self.abort(f"{v.name} disarmed in flight; team holds")
+            elif not v.lost and age > fs.link_timeout_s:
                 v.lost = True
                 self.event("link-lost", f"{v.name} silent for {age:.1f} s (limit {fs.link_timeout_s:g} s)",
                            v.index + 1)
@@ -532,6 +554,9 @@ class Station:
         self.status.show(self.phase, t, tatd, lines, time.monotonic())
 
     def _summary(self, outcome: str, error: BaseException | None) -> dict[str, Any]:
+        if self._signing:
+            c = {k: sum(g.counts()[k] for g in self._signing) for k in self._signing[0].counts()}
+            self.event("signing", "telemetry dropped: " + ", ".join(f"{k}={n}" for k, n in c.items()))
         return write_summary(self, outcome, error)
 
     async def _close(self) -> None:
