@@ -30,6 +30,8 @@ def _register() -> None:
     cli.add_command(results)
     cli.add_command(fly)
     cli.add_command(mock)
+    from .cli_bench import bench
+    cli.add_command(bench)
 
 
 _register()
