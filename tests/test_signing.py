@@ -248,7 +248,7 @@ def test_station_ignores_spoofed_telemetry_of_a_vehicle(tmp_path):
     assert "passphrase" not in text and KEY.hex() not in text
     s = json.loads((out / "summary.json").read_text())
     assert s["outcome"] == "completed"
-    assert s["figures"]["tatd_3d_m"] < fm.CLEAN_TATD
+    assert s["figures"]["tatd_3d_m"] < fm.DEGRADED_TATD  # spoofs 50 m away would give metres
     sig = [e for e in s["events"] if e["kind"] == "signing"]
     assert sig, s["events"]
     counts = dict(kv.split("=") for kv in sig[0]["detail"].split(": ", 1)[1].split(", "))

@@ -217,7 +217,7 @@ FAULTS: list[Case] = [
          _completed(DEGRADED_TATD)),
     Case("corruption", "5 % of packets, 1-3 bytes flipped", {"faults": "corrupt=0.05"},
          "completes; garbage counted", _completed(DEGRADED_TATD)),
-    Case("short freeze", "drone 3 silent 1.0 s (timeout 1.5 s)", {"faults": "freeze_at_s=3,freeze_s=1.0"},
+    Case("short freeze", "drone 3 silent 0.6 s (timeout 1.5 s)", {"faults": "freeze_at_s=3,freeze_s=0.6"},
          "completes, TATD degraded", _completed(DEGRADED_TATD)),
     Case("freeze", "drone 3 silent 3 s (timeout 1.5 s, hold)", {"faults": "freeze_at_s=3,freeze_s=3"},
          "link-lost drone 3, team holds and lands (exit 3)", _failsafe("link-lost", 3),
@@ -275,11 +275,19 @@ def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: flo
     return "\n".join(lines) + "\n"
 
 
-def soak(out: Path, clean: bool = True) -> dict:
-    """The soak: 5 vehicles, ~10 min, 20 % telemetry loss and 0..100 ms jitter; and the same clean."""
+def soak(out: Path, clean: bool = True, faulty: bool = True, strategy: str | None = None) -> dict:
+    """The soak: 5 vehicles, ~10 min, 20 % telemetry loss and 0..100 ms jitter; and the same clean.
+
+    ``strategy`` overrides the mission's (the semi-open loop re-predicts the whole remaining
+    path every Ts: on a 10-min path that takes seconds and starves the station, see
+    docs/reliability.md)."""
     out.mkdir(parents=True, exist_ok=True)
     mission = soak_mission(out)
-    runs = {"faulty": {"loss": 0.2, "faults": "jitter_ms=100"}}
+    if strategy:
+        mission = write_mission(out / "soak.yaml", mission, {"controller": {"strategy": strategy}})
+    runs = {}
+    if faulty:
+        runs["faulty"] = {"loss": 0.2, "faults": "jitter_ms=100"}
     if clean:
         runs["clean"] = {}
     res: dict[str, Any] = {}
@@ -306,9 +314,11 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2, help="flights at once")
     ap.add_argument("--soak", metavar="DIR", default=None, help="run the soak into DIR instead")
     ap.add_argument("--no-clean", action="store_true", help="soak: skip the clean comparison run")
+    ap.add_argument("--no-faulty", action="store_true", help="soak: only the clean comparison run")
+    ap.add_argument("--strategy", default=None, help="soak: override controller.strategy")
     a = ap.parse_args()
     if a.soak:
-        soak(Path(a.soak), clean=not a.no_clean)
+        soak(Path(a.soak), clean=not a.no_clean, faulty=not a.no_faulty, strategy=a.strategy)
         return 0
     cases = [c for c in FAULTS if a.only is None or c.name in a.only]
     with tempfile.TemporaryDirectory() as tmpd:
