@@ -10,10 +10,13 @@ thrust m g + dF acts along the body z axis:
 
 World-frame tilt demands (theta_d, phi_d) map to body demands through the current
 heading exactly as the station maps them for a real vehicle (SPEC §7). Integrated
-with classical RK4 on 10 sub-steps per command period (step error ~ (a h/10)^5).
+with classical RK4 on sub-steps of at most 2 ms (local error ~ (a dt)^5 / 120 with
+a = 10 1/s the fastest loop: 1e-11).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -69,8 +72,9 @@ class RigidBodyTeam:
         d[:, 9] = self.a_r * (u[:, 3] - s[:, 9])
         return d
 
-    def step(self, u: FloatArray, h: float, substeps: int = 10) -> None:
-        """Advance by h seconds under inputs u (N, 4) held constant."""
+    def step(self, u: FloatArray, h: float, max_dt: float = 0.002) -> None:
+        """Advance by h seconds under inputs u (N, 4) held constant (RK4, sub-steps <= max_dt s)."""
+        substeps = max(1, math.ceil(h / max_dt - 1e-9))
         dt = h / substeps
         s = self.s
         for _ in range(substeps):
