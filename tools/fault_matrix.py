@@ -258,8 +258,8 @@ def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: flo
         "every one is checked against the protection limits (unit quaternion, |roll|, |pitch|",
         "<= 45 deg, thrust in [0, 1], type_mask 7). Timed faults count from the hand-over.",
         "",
-        "| fault | parameters | the station must | what it did | TATD 3-D (m) | vs clean | commands | verdict |",
-        "|---|---|---|---|---|---|---|---|",
+        "| fault | parameters | the station must | what it did | TATD 3-D (m) | vs clean | p99 tick lateness (ms) | commands | verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for case, f, why in rows:
         kinds = [e["kind"] for e in f.summary.get("events", [])]
@@ -270,8 +270,61 @@ def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: flo
         tatd = f.tatd
         ratio = f"x{tatd / clean_tatd:.1f}" if tatd is not None and clean_tatd else "-"
         lines.append(f"| {case.name} | {case.params} | {case.expect} | {did} | "
-                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | {f.commands} | "
+                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | "
+                     f"{f.summary.get('command_ticks', {}).get('p99_ms', float('nan')):.1f} | {f.commands} | "
                      f"{'PASS' if why is None else 'FAIL: ' + why} |")
+    lines += ["", f"Machine load while generating: {os.getloadavg()[0]:.1f} (1-min load average, "
+              f"{os.cpu_count()} CPUs); TATD grows with late command ticks on a loaded machine.", ""]
+    return "\n".join(lines) + "\n"
+
+
+NOTES = """
+## What the station does, fault by fault
+
+- Loss, bursts shorter than the link timeout, duplication, reordering and corruption:
+  the station keeps flying. Duplicates and late (reordered) samples are dropped by
+  their time_boot_ms; corrupt packets fail the CRC and are counted by the link, never
+  routed. Each re-plan starts from the last good sample advanced to the tick time.
+- Delay and jitter: flies on; every sample is stamped on receipt, so a delayed sample is
+  treated as fresh and the re-plan starts from a state up to the delay old (the TATD
+  cost). Delay-aware re-planning (time_boot_ms + TIMESYNC) is issue 6, item 2.
+- Telemetry freeze past `failsafe.link_timeout_s`: link-lost, then the mission's
+  `on_link_loss` (hold: every vehicle holds, then lands; exit 3). Shorter: flies on.
+- Reboot in flight (same sysid, time_boot_ms from 0, disarmed, on the ground): the
+  station sees the vehicle disarmed during the mission, records `vehicle-reset`, treats
+  it as lost and applies `on_link_loss`.
+- Signing (tests/test_signing.py): unsigned, wrong-key and replayed packets are dropped
+  by the mock (commands) and by the station (telemetry; counted in the summary's
+  `signing` event); a spoofing intruder does not move the station's state.
+
+## Known limits found by the soak
+
+- The semi-open loop re-predicts the whole remaining path at every re-plan: 0.33 s per
+  re-plan with 28k ticks left, 3.1-3.6 s after a few re-plans (GIL-bound), which starves
+  the station's event loop until every link looks silent (link-lost on all five at
+  once). A 10-minute semi-open mission cannot fly until the predictor works on a
+  window (Ts plus a margin) instead of the whole horizon.
+- A station stall (its own event loop late by more than the link timeout) is reported
+  as every vehicle lost at the same tick. On a machine at load ~10 on 2 CPUs this also
+  happened in the closed-loop soak. The station should tell its own stall (tick
+  lateness) from vehicle silence before declaring links lost.
+"""
+
+
+def soak_markdown(res: dict) -> str:
+    """The soak section from a soak.json (or several merged)."""
+    lines = ["## Soak", "", "`python tools/fault_matrix.py --soak DIR [--strategy S]`: the waypoints loop flown 15",
+             "times (562 s of path, ~10 min with takeoff and landing), five vehicles.", "",
+             "| run | strategy | exit | outcome | ticks flown | TATD 3-D (m) | formation dev. (m) | commands | unprotected | p99 tick lateness (ms) | events |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in res.items():
+        ct = r.get("command_ticks") or {}
+        tatd = r.get("tatd_3d_m")
+        fd = r.get("formation_deviation_m")
+        lines.append(f"| {name} | {r.get('strategy', '-')} | {r['exit']} | {r['outcome']} | {r['ticks_flown']} | "
+                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {'-' if fd is None else f'{fd:.4f}'} | "
+                     f"{r['commands']} | {r['unprotected']} | {ct.get('p99_ms', float('nan')):.1f} | "
+                     f"{', '.join(r['events'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -300,7 +353,7 @@ def soak(out: Path, clean: bool = True, faulty: bool = True, strategy: str | Non
             "commands": f.commands, "unprotected": len(f.violations), "wall_s": round(f.wall_s, 1),
             "events": sorted({e["kind"] for e in f.summary.get("events", [])}),
             "command_ticks": f.summary.get("command_ticks"),
-            "traceback": "Traceback" in f.output,
+            "traceback": "Traceback" in f.output, "strategy": strategy or "semi-open",
         }
         (out / "soak.json").write_text(json.dumps(res, indent=2))
         print(name, json.dumps(res[name]), flush=True)
@@ -316,6 +369,7 @@ def main() -> int:
     ap.add_argument("--no-clean", action="store_true", help="soak: skip the clean comparison run")
     ap.add_argument("--no-faulty", action="store_true", help="soak: only the clean comparison run")
     ap.add_argument("--strategy", default=None, help="soak: override controller.strategy")
+    ap.add_argument("--soak-json", action="append", default=[], help="add this soak.json's runs to the page")
     a = ap.parse_args()
     if a.soak:
         soak(Path(a.soak), clean=not a.no_clean, faulty=not a.no_faulty, strategy=a.strategy)
@@ -336,6 +390,12 @@ def main() -> int:
             rows = list(ex.map(one, enumerate(cases)))
     clean = next((f.tatd for c, f, _ in rows if c.name == "none"), None)
     text = matrix_markdown(rows, clean)
+    merged: dict = {}
+    for sj in a.soak_json:
+        merged.update(json.loads(Path(sj).read_text()))
+    text += NOTES
+    if merged:
+        text += "\n" + soak_markdown(merged)
     if a.only is None:
         Path(a.out).write_text(text)
     print(text)
