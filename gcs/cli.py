@@ -20,6 +20,7 @@ def cli() -> None:
 def _register() -> None:
     from .cli_fly import fly
     from .cli_mock import mock
+    from .cli_replay import replay
     from .cli_sim import sim
 
     cli.add_command(sim)
@@ -30,6 +31,7 @@ def _register() -> None:
     cli.add_command(results)
     cli.add_command(fly)
     cli.add_command(mock)
+    cli.add_command(replay)
     from .cli_bench import bench
     cli.add_command(bench)
 

@@ -1,0 +1,686 @@
+"""Re-running a logged flight through the formation controller.
+
+The logged telemetry, rebuilt into the measured team state at every command tick
+(:mod:`gcs.replay.states`), goes through :class:`gcs.station.controller.FlightController`
+with the flight's own parameters or changed ones (strategy, Ts, any mission field),
+and the commands it would have sent are built exactly as the station builds them
+(:func:`attitude_commands`, the vectorized twin of
+:func:`gcs.mavlink.frames.build_attitude_command` with the heading demand integrated
+from r_d as :meth:`gcs.station.fleet.FleetVehicle.send_input` does). They are compared
+with the logged SET_ATTITUDE_TARGETs in the same representation: the quaternion is
+rounded to float32 as on the wire, then turned into (roll, pitch, yaw) with
+:func:`gcs.mavlink.frames.quaternion_to_euler`; thrust is rounded to float32.
+
+Which telemetry did the station use? The log cannot say exactly (see
+:mod:`gcs.replay.states`: a packet can be written to the tlog by the link's reader
+thread before the event loop has delivered it). Where the commands depend on the
+measurement -- every tick in closed loop, the first tick of each re-plan and of the
+open-loop start -- :func:`identify_measurements` resolves it: among the last few
+telemetry samples of each vehicle (newest first, up to 6 per vehicle, 120 ms at 50 Hz)
+it picks those with which the flight's own controller reproduces the logged commands
+(to 1e-5 rad and 1e-5 of thrust; float32 rounding is 1e-7). Ticks where no choice does
+are counted and keep the timing rule's choice. With changed parameters the identified
+measurements are what the controller is fed, so the comparison isolates the effect
+of the parameters.
+
+Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi
+from ..mission import Mission
+from ..planning import build_plan
+from ..station.controller import FlightController
+from ..strategy import Plan, predict
+from .states import CommandLog, TickStates
+
+__all__ = ["CommandShape", "RerunResult", "VehicleDiff", "attitude_commands", "identify_measurements",
+           "logged_commands", "rerun"]
+
+MATCH_TOL = 1e-5
+"""Largest |difference| (rad; normalized thrust) for a command to count as reproduced."""
+DIVERGE_TOL = 1e-3
+"""|difference| (rad; normalized thrust) from which a re-run counts as diverged."""
+N_CANDIDATES = 6
+"""Telemetry samples per vehicle tried by the identification (newest first)."""
+_SPAN = 10
+"""Commands compared when identifying the measurement of a prediction (start, re-plan)."""
+
+
+@dataclass(frozen=True)
+class CommandShape:
+    """Per-drone constants that turn model inputs into attitude commands (arrays (N,))."""
+
+    g: np.ndarray
+    """Gravity of each model, m/s^2."""
+    mass: np.ndarray
+    """kg."""
+    hover: np.ndarray
+    """Normalized hover thrust."""
+    slope: np.ndarray
+    """m/s^2 per unit of normalized thrust."""
+    tilt_comp: np.ndarray
+    """Whether the station divides thrust by cos(roll) cos(pitch)."""
+    max_tilt: np.ndarray
+    """rad."""
+    max_yaw_rate: np.ndarray
+    """rad/s."""
+    t_min: np.ndarray
+    """Normalized thrust bounds."""
+    t_max: np.ndarray
+    """Normalized thrust bounds."""
+
+    @classmethod
+    def of(cls, mission: Mission) -> "CommandShape":
+        """The mission's per-drone constants."""
+        models, maps, lims = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
+        a = lambda vals: np.array(vals, dtype=float)  # noqa: E731
+        return cls(a([m.g for m in models]), a([m.mass for m in models]), a([t.hover for t in maps]),
+                   a([t.slope_value(m.g) for t, m in zip(maps, models)]),
+                   np.array([t.tilt_compensation for t in maps], dtype=bool), a([lim.max_tilt for lim in lims]),
+                   a([lim.max_yaw_rate for lim in lims]), a([lim.thrust_min for lim in lims]),
+                   a([lim.thrust_max for lim in lims]))
+
+
+def attitude_commands(u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.ndarray,
+                      shape: CommandShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SPEC §7 for many commands at once: the vectorized twin of
+    :func:`gcs.mavlink.frames.build_attitude_command`.
+
+    ``u`` (..., N, 4) model inputs (theta_d, phi_d rad, dF_d N, r_d rad/s);
+    ``yaw_demand`` and ``current_yaw`` (..., N) in rad ENU. Returns the quaternion
+    (..., N, 4) (w, x, y, z) LOCAL_NED -> BODY_FRD, the normalized thrust (..., N) and
+    the clipped (roll, pitch) stacked as (..., N, 2), rad FRD.
+    """
+    u = np.asarray(u, dtype=float)
+    th = np.nan_to_num(u[..., 0], nan=0.0, posinf=0.0, neginf=0.0)
+    ph = np.nan_to_num(u[..., 1], nan=0.0, posinf=0.0, neginf=0.0)
+    dF = np.nan_to_num(u[..., 2], nan=0.0, posinf=0.0, neginf=0.0)
+    cur = np.asarray(current_yaw, dtype=float)
+    dem = np.asarray(yaw_demand, dtype=float)
+    cur = np.where(np.isfinite(cur), cur, np.where(np.isfinite(dem), dem, 0.0))
+    dem = np.where(np.isfinite(dem), dem, cur)
+    ax, ay = shape.g * th, -shape.g * ph
+    c, s = np.cos(cur), np.sin(cur)
+    a_fwd = ax * c + ay * s
+    a_right = ax * s - ay * c
+    roll = np.clip(a_right / shape.g, -shape.max_tilt, shape.max_tilt)
+    pitch = np.clip(-a_fwd / shape.g, -shape.max_tilt, shape.max_tilt)
+    thrust = shape.hover + (dF / shape.mass) / shape.slope
+    thrust = np.where(shape.tilt_comp, thrust / (np.cos(roll) * np.cos(pitch)), thrust)
+    thrust = np.clip(thrust, shape.t_min, shape.t_max)
+    yaw_ned = wrap_pi(math.pi / 2 - dem)
+    q = euler_to_quaternion(roll, pitch, yaw_ned)
+    return q, thrust, np.stack([roll, pitch], axis=-1)
+
+
+def _wire(q: np.ndarray, thrust: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw_ned, thrust) as a receiver of the float32 message sees them, (..., 4)."""
+    q32 = np.asarray(q, dtype=np.float32).astype(np.float64)
+    r, p, y = (np.asarray(a, dtype=float) for a in quaternion_to_euler(q32))
+    return np.stack([r, p, y, np.asarray(thrust, dtype=np.float32).astype(np.float64)], axis=-1)
+
+
+def logged_commands(cmds: CommandLog, rows: np.ndarray) -> np.ndarray:
+    """The logged (roll, pitch, yaw_ned, thrust) at CommandLog rows (any shape; -1 gives NaN)."""
+    out = np.full(rows.shape + (4,), np.nan)
+    ok = rows >= 0
+    r = rows[ok]
+    out[ok] = np.stack([cmds.roll[r], cmds.pitch[r], cmds.yaw_ned[r], cmds.thrust[r]], axis=-1)
+    return out
+
+
+def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b for (roll, pitch, yaw, thrust) stacks, yaw wrapped to (-pi, pi]."""
+    d = a - b
+    d[..., 2] = wrap_pi(d[..., 2])
+    return d
+
+
+def _yaw_step(u: np.ndarray, shape: CommandShape, h: float) -> np.ndarray:
+    """The heading-demand increment r_d h of FleetVehicle.send_input (rad), (..., N)."""
+    r = np.where(np.isfinite(u[..., 3]), u[..., 3], 0.0)
+    return np.clip(r, -shape.max_yaw_rate, shape.max_yaw_rate) * h
+
+
+# -- identification of the measurements ------------------------------------------------------
+@dataclass
+class Identification:
+    """Which telemetry the station used, as far as the commands tell."""
+
+    x: np.ndarray
+    """(F, N, 10) measured states after identification."""
+    ticks: np.ndarray
+    """(F,) tick numbers after identification."""
+    changed: np.ndarray
+    """(F, N) the timing rule's sample was replaced."""
+    retimed: int
+    """Ticks whose number was corrected by one."""
+    checked: int
+    """Ticks whose commands depend on the measurement (closed-loop ticks, re-plan switches, the start)."""
+    matched: int
+    """Of those, ticks whose commands are reproduced after identification."""
+    matched_by_timing: int
+    """Of those, ticks reproduced with the timing rule's samples alone."""
+    x0: np.ndarray | None = None
+    """Hand-over measurement of the open-loop start (N, 10), if identified."""
+    x0_time: float | None = None
+    """Its estimated wall time, s since the epoch."""
+    replans: list[dict] = field(default_factory=list)
+    """Semi-open re-plans seen in the commands: measured_tick, switch_tick and
+    in_force_tick, the first tick commanded from the new plan (later than the switch
+    tick for a late plan; None if it never took over)."""
+    replan_x: dict[int, np.ndarray] = field(default_factory=dict)
+    """The team state each re-plan started from, by measured tick (N, 10): the
+    planner worker's snapshot, which need not be that tick's own measurement."""
+
+
+def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
+    """Per vehicle largest |difference| of (roll, pitch, yaw, thrust); 0 where nothing was logged."""
+    d = np.abs(_diff(pred, logged))
+    return np.nan_to_num(d.max(axis=-1), nan=0.0)
+
+
+class _TickModel:
+    """Commands of one tick as a function of the measured team state, for the identification."""
+
+    def __init__(self, plan: Plan, shape: CommandShape, h: float, knows_protection: bool = True) -> None:
+        self.plan, self.shape, self.h, self.knows = plan, shape, h, knows_protection
+
+    def closed(self, k: int, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
+        u = self.plan.command(k, X)
+        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[:, 8], self.shape)
+        return _wire(q, T)
+
+    def open_command(self, pred: Any, k: int, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
+        """Command of a prediction at tick k (the measured heading X[:, 8] turns the tilt)."""
+        u = pred.command(k)
+        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[:, 8], self.shape)
+        return _wire(q, T)
+
+    def after_replan(self, k_meas: int, k_switch: int, X: np.ndarray, old: Any, ks: list[int], Xk: np.ndarray,
+                     psi_prev: np.ndarray) -> np.ndarray:
+        """Commands at ticks ``ks`` (increasing, >= k_switch) of the plan re-predicted from
+        the state X measured at k_meas, as FlightController.replan and predict compute
+        them; ``Xk`` (len(ks), N, 10) are the states measured at those ticks (their
+        headings turn the tilt), ``psi_prev`` (len(ks), N) the heading demands before them.
+        Returns (len(ks), N, 4)."""
+        plan = self.plan
+        x = np.array(X, dtype=float)
+        for j in range(k_meas, k_switch):
+            x = plan.plant.step(x, old.command(j) if old is not None else plan.command(j, x))
+        out = []
+        j = k_switch
+        for k, xk, pp in zip(ks, Xk, psi_prev):
+            while j < k:
+                raw = plan.law.inputs(j, x)
+                x = plan.plant.step(x, plan.bounds.clip(raw) if self.knows else raw)
+                j += 1
+            u = plan.bounds.clip(plan.law.inputs(k, x))
+            q, T, _ = attitude_commands(u, pp + _yaw_step(u, self.shape, self.h), xk[:, 8], self.shape)
+            out.append(_wire(q, T))
+        return np.stack(out)
+
+
+def _greedy(X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray,
+            passes: int = 3) -> tuple[np.ndarray, bool]:
+    """Coordinate search over each vehicle's candidate states to reproduce ``logged``."""
+    X = X.copy()
+    err = _mismatch(evaluate(X), logged)
+    if np.all(err < MATCH_TOL):
+        return X, True
+    score = float(np.sum(np.minimum(err, 1.0)))
+    for _ in range(passes):
+        improved = False
+        for i, ci in enumerate(cands):
+            for c in ci:
+                if not np.all(np.isfinite(c)):
+                    continue
+                Y = X.copy()
+                Y[i] = c
+                e = _mismatch(evaluate(Y), logged)
+                sc = float(np.sum(np.minimum(e, 1.0)))
+                if sc < score - 1e-12:
+                    X, score, err, improved = Y, sc, e, True
+                    if np.all(err < MATCH_TOL):
+                        return X, True
+        if not improved:
+            break
+    return X, bool(np.all(err < MATCH_TOL))
+
+
+def _search(X: np.ndarray, common: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray,
+            extra: tuple[np.ndarray, ...] = (), rank: Any = None) -> tuple[np.ndarray, bool]:
+    """Team state that reproduces ``logged``: the given X, then ``extra`` states, then
+    the whole team measured at one common instant (``common``, (T, N, 10), newest
+    first; the station measures every vehicle at once); if none reproduces the
+    commands, a per-vehicle coordinate search from the closest. Among several that do,
+    ``rank`` (state -> float, lower is better) chooses, else the first."""
+    matched: list[np.ndarray] = []
+    best, best_sc = X, np.inf
+    for Y in (X, *extra, *common):
+        if not np.all(np.isfinite(Y)):
+            continue
+        e = _mismatch(evaluate(Y), logged)
+        sc = float(np.sum(np.minimum(e, 1.0)))
+        if np.all(e < MATCH_TOL):
+            if rank is None:
+                return Y.copy(), True
+            matched.append(Y)
+        if sc < best_sc:
+            best, best_sc = Y, sc
+    if matched:
+        return min(matched, key=rank).copy(), True
+    Y, ok = _greedy(best, cands, evaluate, logged)
+    if ok and rank is not None:
+        return min([Y], key=rank), True
+    return Y, ok
+
+
+def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None) -> np.ndarray:
+    """(T, N, 10) team states at each recent telemetry arrival instant before the burst
+    of entry ``upto`` (default f); headings wrapped as at entry f."""
+    g = f if upto is None else upto
+    times: set[float] = set()
+    for tr in ts.tracks:
+        times.update(tr.arrivals(int(ts.cut[g]), float(ts.burst_time[g]), N_CANDIDATES * (1 + g - f)))
+    if extra_time is not None:
+        times.add(extra_time)
+    if not times:
+        return np.zeros((0,) + ts.x.shape[1:])
+    tt = np.array(sorted(times, reverse=True))
+    return np.stack([tr.state(np.full(tt.size, ts.cut[g]), tt, np.full(tt.size, ts.psi_center[f, i]))[0]
+                     for i, tr in enumerate(ts.tracks)], axis=1)
+
+
+def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None) -> list[np.ndarray]:
+    """Each vehicle's candidate states at entry f: its last samples before the burst of
+    entry ``upto`` (default f), newest first."""
+    g = f if upto is None else upto
+    out = []
+    for i, tr in enumerate(ts.tracks):
+        times = tr.arrivals(int(ts.cut[g]), float(ts.burst_time[g]), N_CANDIDATES * (1 + g - f))
+        if extra_time is not None:
+            times.append(extra_time)
+        if not times:
+            out.append(np.zeros((0, 10)))
+            continue
+        xs, ok = tr.state(np.full(len(times), ts.cut[g]), np.array(times), np.full(len(times), ts.psi_center[f, i]))
+        out.append(xs[ok])
+    return out
+
+
+def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: str,
+                          replans: list[dict] | None, Ts: float) -> Identification:
+    """Resolve which telemetry samples the station used and which tick number it gave
+    each burst (see the module docstring), with the flight's own ``plan``,
+    ``strategy``, re-plans (summary.json) and Ts (s). ``ts`` has one entry per burst."""
+    shape = CommandShape.of(mission)
+    h = ts.h
+    model = _TickModel(plan, shape, h, mission.spec.controller.predictor_knows_protection)
+    X = ts.x.copy()
+    ticks = ts.ticks.copy()
+    F, N = X.shape[:2]
+    n_ticks = plan.n_ticks
+    changed = np.zeros((F, N), dtype=bool)
+    logged = logged_commands(cmds, ts.rows)
+    counts = {"checked": 0, "matched": 0, "timing": 0, "retimed": 0}
+
+    def bounds(f: int) -> tuple[int, int]:
+        return (int(ticks[f - 1]) if f else 0), (int(ts.ticks[f + 1]) if f + 1 < F else n_ticks - 1)
+
+    def resolve(f: int, make_eval: Any, cands_time: float | None = None, tick_free: bool = True,
+                target: int | None = None, upto: int | None = None, span: np.ndarray | None = None,
+                rank: Any = None) -> None:
+        """Identify the samples of entry ``target`` (default f) from the commands of entry
+        f (or of the entries ``span``), among the telemetry received before the burst of
+        entry ``upto`` (default target)."""
+        tgt = f if target is None else target
+        lg = logged[f] if span is None else logged[span]
+        k = int(ticks[f])
+        counts["checked"] += 1
+        lo, hi = bounds(f)
+        doubtful = tick_free and ((f > 0 and k - int(ticks[f - 1]) != 1) or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1))
+        if doubtful:  # next to a skipped or repeated tick the number itself is uncertain: take the best
+            cands = _candidates(ts, tgt, cands_time)
+            common = _common_time_states(ts, tgt, cands_time)
+            best = None
+            for k2 in (k, k - 1, k + 1):
+                if not lo <= k2 <= hi:
+                    continue
+                Y2, _ = _search(X[tgt], common, cands, make_eval(k2), lg)
+                err = float(np.max(_mismatch(make_eval(k2)(Y2), lg)))
+                if best is None or err < best[0] - 1e-12:
+                    best = (err, k2, Y2)
+            if best is not None and best[0] < MATCH_TOL:
+                _, k2, Y2 = best
+                counts["matched"] += 1
+                counts["timing"] += int(k2 == k and np.array_equal(Y2, X[tgt]))
+                counts["retimed"] += int(k2 != k)
+                ticks[f] = k2
+                changed[tgt] = np.any(Y2 != X[tgt], axis=1)
+                X[tgt] = Y2
+                return
+        ev = make_eval(k)
+        if np.all(_mismatch(ev(X[tgt]), lg) < MATCH_TOL):
+            counts["matched"] += 1
+            counts["timing"] += 1
+            return
+        cands = _candidates(ts, tgt, cands_time, upto)
+        common = _common_time_states(ts, tgt, cands_time, upto)
+        extra = (X[upto],) if upto is not None and upto != tgt else ()
+        Y, ok = _search(X[tgt], common, cands, ev, lg, extra, rank)
+        if not ok and tick_free:  # the tick number may be off by one (a stalled tick)
+            for k2 in (k - 1, k + 1):
+                if lo <= k2 <= hi and k2 != k:
+                    Y2, ok2 = _search(X[tgt], common, cands, make_eval(k2), lg)
+                    if ok2:
+                        Y, ok, ticks[f] = Y2, True, k2
+                        counts["retimed"] += 1
+                        break
+        if ok:
+            counts["matched"] += 1
+            changed[tgt] = np.any(Y != X[tgt], axis=1)
+            X[tgt] = Y
+
+    closed = strategy not in ("open", "semi-open")
+    x0 = x0_time = None
+    installed: list[dict] = []
+    replan_x: dict[int, np.ndarray] = {}
+    if closed:
+        for f in range(F):
+            resolve(f, lambda k, f=f: (lambda Y: model.closed(k, Y, ts.psi_center[f])),
+                    float(ts.measured_time[f - 1]) if f else None)
+    else:
+        ctl = FlightController(plan, strategy, max(int(round(Ts / h)), 1),
+                               mission.spec.controller.predictor_knows_protection)
+        x0, x0_time, ok0, timing0 = _identify_start(ts, cmds, plan, shape, logged,
+                                                    mission.spec.controller.predictor_knows_protection)
+        counts["checked"] += 1
+        counts["matched"] += int(ok0)
+        counts["timing"] += int(timing0)
+        ctl.start(x0)
+        events: dict[int, list[int]] = {}
+        if strategy == "semi-open":
+            for e in replans or []:
+                events.setdefault(int(e["measured_tick"]), []).append(int(e["switch_tick"]))
+
+        def open_eval(k: int, f: int) -> Any:
+            pred = ctl._prediction
+
+            def ev(Y: np.ndarray) -> np.ndarray:
+                return model.open_command(pred, k, Y, ts.psi_center[f])
+            return ev
+
+        pend_info: tuple[int, int, int] | None = None  # (measured tick, switch tick, entry) of the pending plan
+        for f in range(F):
+            k = int(ticks[f])
+            with ctl._lock:
+                pend, pred = ctl._pending, ctl._prediction
+            if pend is not None and pend_info is not None and k >= pend.k0:
+                still_old = (np.all(_mismatch(model.open_command(pred, k, X[f], ts.psi_center[f]), logged[f]) < MATCH_TOL)
+                             and not np.all(_mismatch(model.open_command(pend, k, X[f], ts.psi_center[f]),
+                                                      logged[f]) < MATCH_TOL))
+                if not still_old:  # the new plan is in force from this tick: check its measurement
+                    m, sw, fm = pend_info
+                    span = np.arange(f, min(f + _SPAN, F))
+                    span = span[ts.ticks[span] < sw + max(int(round(Ts / h)), 1)]  # before the next re-plan
+                    ks = [int(ts.ticks[g]) for g in span]
+                    long = np.arange(f, F)
+                    long = long[ts.ticks[long] < sw + max(int(round(Ts / h)), 1)]
+                    kl = [int(ts.ticks[g]) for g in long]
+
+                    def rank(Y: np.ndarray, m: int = m, sw: int = sw, old: Any = pred, kl: list = kl,
+                             long: np.ndarray = long) -> float:
+                        """Sum of command errors up to the next re-plan (the longer, the sharper)."""
+                        e = _mismatch(model.after_replan(m, sw, Y, old, kl, X[long], ts.psi_center[long]), logged[long])
+                        return float(np.sum(e))
+                    saved, saved_changed = X[fm].copy(), changed[fm].copy()
+                    resolve(f, lambda k2, f=f, m=m, sw=sw, old=pred, ks=ks, span=span: (
+                        lambda Y: model.after_replan(m, sw, Y, old, ks, X[span], ts.psi_center[span])),
+                        tick_free=False, target=fm, upto=min(fm + 1, F - 1), span=span, rank=rank)
+                    replan_x[m] = X[fm].copy()  # the worker's snapshot; the tick's own measurement stays
+                    X[fm], changed[fm] = saved, saved_changed
+                    with ctl._lock:  # again, from the identified measurement, stepping with the plan in force
+                        ctl._pending = None
+                    ctl.replan(m, replan_x[m], sw, lambda sw=sw: sw - 1)
+                    ctl._in_force(k)
+                    installed.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k})
+                    pend_info = None
+            resolve(f, lambda k2, f=f: open_eval(k2, f), tick_free=False)  # only the heading matters here
+            k = int(ticks[f])
+            last_of_tick = f + 1 == F or int(ts.ticks[f + 1]) > k
+            for sw in events.get(k, []) if last_of_tick else []:
+                if pend_info is not None:  # an earlier plan never took over: keep the newest
+                    installed.append({"measured_tick": pend_info[0], "switch_tick": pend_info[1], "in_force_tick": None})
+                ctl.replan(k, X[f], sw, lambda sw=sw: sw - 1)
+                pend_info = (k, sw, f)
+    return Identification(X, ticks, changed, counts["retimed"], counts["checked"], counts["matched"],
+                          counts["timing"], x0, x0_time, installed, replan_x)
+
+
+def _identify_start(ts: TickStates, cmds: CommandLog, plan: Plan, shape: CommandShape,
+                    logged: np.ndarray, knows: bool = True) -> tuple[np.ndarray, float | None, bool, bool]:
+    """The open-loop hand-over measurement: the team state at the instant (in the second
+    before tick 0) whose first predicted command reproduces the logged tick-0 command.
+    Returns (x0, its time, reproduced, reproduced by the tick-0 measurement itself)."""
+    if ts.ticks.size == 0 or ts.ticks[0] != 0:
+        x = ts.x[0] if ts.ticks.size else np.zeros((len(ts.tracks), 10))
+        return x, None, False, False
+    X0 = ts.x[0]
+    span = np.arange(min(_SPAN, ts.ticks.size))
+    lg = logged[span]
+    ks = ts.ticks[span]
+
+    def ev(Y: np.ndarray) -> np.ndarray:
+        pred = predict(plan, 0, Y, int(ks[-1]) + 1, knows)
+        u = pred.u[ks]
+        q, T, _ = attitude_commands(u, ts.psi_center[span] + _yaw_step(u, shape, ts.h), ts.x[span, :, 8], shape)
+        return _wire(q, T)
+
+    if np.all(_mismatch(ev(X0), lg) < MATCH_TOL):
+        return X0, float(ts.measured_time[0]), True, True
+    cut = int(ts.cut[0])
+    t_hi = float(ts.burst_time[0])
+    times = np.unique(np.concatenate([tr._tel_time[(tr._tel_index < cut) & (tr._tel_time <= t_hi)
+                                                   & (tr._tel_time >= t_hi - 2.0)] for tr in ts.tracks]))
+    if times.size == 0:
+        return X0, None, False, False
+    states = np.stack([tr.state(np.full(times.size, cut), times, np.full(times.size, ts.psi_center[0, i]))[0]
+                       for i, tr in enumerate(ts.tracks)], axis=1)  # (T, N, 10)
+    best, best_sc, best_t = X0, np.inf, None
+    for j in range(times.size):
+        if not np.all(np.isfinite(states[j])):
+            continue
+        sc = float(np.sum(np.minimum(_mismatch(ev(states[j]), lg), 1.0)))
+        if sc < best_sc:
+            best, best_sc, best_t = states[j], sc, float(times[j])
+    j = int(np.searchsorted(times, best_t)) if best_t is not None else 0
+    cands = [states[max(j - 4, 0):j + 5, i] for i in range(states.shape[1])]
+    Y, ok = _greedy(best, cands, ev, lg)
+    return Y, best_t, ok, False
+
+
+# -- re-run and comparison -------------------------------------------------------------------
+@dataclass(frozen=True)
+class VehicleDiff:
+    """Re-run minus logged commands of one vehicle over the flown ticks."""
+
+    drone: int
+    """1-based drone number."""
+    rms: dict[str, float]
+    """RMS difference of roll, pitch, yaw (rad) and thrust (0..1)."""
+    max: dict[str, float]
+    """Largest |difference|."""
+    first_divergence_s: float | None
+    """Mission time of the first tick with a difference above DIVERGE_TOL, s (None: never)."""
+    reproduced_share: float
+    """Share of ticks with every difference below MATCH_TOL."""
+
+
+@dataclass
+class RerunResult:
+    """What a re-run gives."""
+
+    parameters: dict[str, Any]
+    """Strategy, Ts and mission updates of the re-run."""
+    same_as_flight: bool
+    """The re-run used the flight's own parameters."""
+    ticks: np.ndarray
+    """Flown ticks compared, (F,)."""
+    t: np.ndarray
+    """Their mission times, s."""
+    rerun: np.ndarray
+    """(F, N, 4) re-run (roll, pitch, yaw_ned, thrust) as on the wire."""
+    logged: np.ndarray
+    """(F, N, 4) logged commands."""
+    vehicles: list[VehicleDiff]
+    """Per-vehicle comparison."""
+    identification: Identification
+    """How the measurements were resolved."""
+    replans: list[dict] = field(default_factory=list)
+    """Re-plans of the re-run: measured_tick, switch_tick (logged ones when unchanged)."""
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready summary (no per-tick arrays)."""
+        idn = self.identification
+        return {
+            "parameters": self.parameters,
+            "same_as_flight": self.same_as_flight,
+            "ticks_compared": int(self.ticks.size),
+            "match_tol": MATCH_TOL,
+            "divergence_tol": DIVERGE_TOL,
+            "vehicles": [{"drone": v.drone, "rms": v.rms, "max": v.max, "first_divergence_s": v.first_divergence_s,
+                          "reproduced_share": v.reproduced_share} for v in self.vehicles],
+            "identification": {"ticks_checked": idn.checked, "reproduced": idn.matched,
+                               "reproduced_by_timing_rule": idn.matched_by_timing,
+                               "samples_replaced": int(idn.changed.sum()), "ticks_renumbered": idn.retimed,
+                               "start_time_unix": idn.x0_time},
+            "replans": self.replans,
+        }
+
+
+def _compare(rr: np.ndarray, lg: np.ndarray, t: np.ndarray) -> list[VehicleDiff]:
+    names = ("roll", "pitch", "yaw", "thrust")
+    out = []
+    for i in range(rr.shape[1]):
+        m = np.all(np.isfinite(lg[:, i]), axis=1) & np.all(np.isfinite(rr[:, i]), axis=1)
+        d = _diff(rr[m, i], lg[m, i]) if m.any() else np.zeros((0, 4))
+        ad = np.abs(d)
+        rms = {n: float(np.sqrt(np.mean(d[:, j] ** 2))) if d.size else 0.0 for j, n in enumerate(names)}
+        mx = {n: float(ad[:, j].max()) if d.size else 0.0 for j, n in enumerate(names)}
+        div = np.nonzero(ad.max(axis=1) > DIVERGE_TOL)[0] if d.size else np.zeros(0, int)
+        first = float(t[m][div[0]]) if div.size else None
+        share = float(np.mean(ad.max(axis=1) < MATCH_TOL)) if d.size else 0.0
+        out.append(VehicleDiff(i + 1, rms, mx, first, share))
+    return out
+
+
+def flight_mission(mission: Mission, summary: dict | None) -> Mission:
+    """The mission with the flight's own parameters from summary.json (team weights,
+    controller settings) put back, so the re-run sees what the flight flew."""
+    if not summary:
+        return mission
+    p = summary.get("parameters", {})
+    upd: dict[str, Any] = {"controller": {}, "team": {}}
+    for key, (sec, name) in {"design": ("controller", "design"), "command_rate_hz": ("controller", "command_rate_hz"),
+                             "predictor_knows_protection": ("controller", "predictor_knows_protection"),
+                             "alpha": ("team", "alpha"), "R": ("team", "R"), "leader": ("team", "leader")}.items():
+        if key in p and p[key] is not None:
+            upd[sec][name] = p[key]
+    return mission.with_updates({k: v for k, v in upd.items() if v})
+
+
+def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy: str, flight_Ts: float,
+          replans: list[dict] | None, strategy: str | None = None, Ts: float | None = None,
+          updates: dict | None = None, flight_plan: Plan | None = None,
+          identification: Identification | None = None) -> RerunResult:
+    """Feed the logged measurements through the controller and compare its commands with the logged ones.
+
+    ``mission`` carries the flight's parameters (:func:`flight_mission`);
+    ``flight_strategy``/``flight_Ts`` (s) and ``replans`` (summary.json) are the
+    flight's. ``strategy``, ``Ts`` and ``updates`` (nested mission fields) change them
+    for the re-run (None: unchanged).
+    """
+    h = ts.h
+    plan0 = flight_plan or build_plan(mission, flight_strategy)
+    idn = identification or identify_measurements(ts, cmds, plan0, mission, flight_strategy, replans, flight_Ts)
+    strat = strategy or flight_strategy
+    Ts_r = flight_Ts if Ts is None else Ts
+    m2 = mission.with_updates(updates) if updates else mission
+    same = strat == flight_strategy and (Ts_r == flight_Ts or strat != "semi-open") and not updates
+    plan = plan0 if (same or (not updates and _same_game(strat, flight_strategy))) else build_plan(m2, strat)
+    shape = CommandShape.of(m2)
+    X, ticks = idn.x, idn.ticks
+    F, N = X.shape[:2]
+    ctl = FlightController(plan, strat, max(int(round(Ts_r / h)), 1), m2.spec.controller.predictor_knows_protection)
+    if ctl.open_loop:
+        ctl.start(idn.x0 if idn.x0 is not None else X[0])
+    period = ctl.period_ticks
+    logged_schedule = strat == "semi-open" and flight_strategy == "semi-open" and Ts_r == flight_Ts and bool(replans)
+    # (measured tick, switch tick, first tick in force or None)
+    if logged_schedule:
+        events = [(int(e["measured_tick"]), int(e["switch_tick"]), e.get("in_force_tick", int(e["switch_tick"])))
+                  for e in (idn.replans or replans or [])]
+    elif strat == "semi-open":
+        leads = [int(e["switch_tick"]) - int(e["measured_tick"]) for e in (replans or [])]
+        lead = int(np.median(leads)) if leads else 2
+        events = [(m, m + lead, m + lead) for m in range(period, plan.n_ticks, period) if m + lead < plan.n_ticks]
+    else:
+        events = []
+    events.sort(key=lambda e: e[0])
+    ei = 0
+    deferred: list[tuple[int, int, int, np.ndarray]] = []  # (in-force tick, measured, switch, measurement)
+    psi = _start_heading(ts, cmds, X)
+    out = np.full((F, N, 4), np.nan)
+    done_events: list[dict] = []
+    for f in range(F):
+        k = int(ticks[f])
+        while deferred and deferred[0][0] <= k:  # the re-plan is computed now; it switches at once (k >= switch)
+            _, m, sw, xm = deferred.pop(0)
+            ctl.replan(m, xm, sw, lambda sw=sw: sw - 1)
+        u = ctl.command(k, X[f])
+        psi = psi + _yaw_step(u, shape, h)  # every burst integrates r_d, as send_input does
+        q, T, _ = attitude_commands(u, psi, X[f, :, 8], shape)
+        out[f] = _wire(q, T)
+        if f + 1 < F and int(ticks[f + 1]) == k:
+            continue  # the worker's snapshot is the tick's last measurement
+        while ei < len(events) and events[ei][0] <= k:
+            m, sw, k_in = events[ei]
+            ei += 1
+            if not logged_schedule:  # the worker measures the first tick at or after its schedule
+                m, sw, k_in = k, k + (sw - m), k + (sw - m)
+            if sw >= plan.n_ticks:
+                continue
+            done_events.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k_in})
+            if k_in is not None:
+                xm = idn.replan_x.get(m, X[f]) if logged_schedule else X[f]
+                deferred.append((int(k_in), m, sw, xm.copy()))
+                deferred.sort(key=lambda d: d[0])
+    logged = logged_commands(cmds, ts.rows)
+    out[ts.rows < 0] = np.nan
+    t = ticks * h
+    params = {"strategy": strat, "Ts_s": Ts_r, "updates": updates or {}}
+    return RerunResult(params, same, ticks, t, out, logged, _compare(out, logged, t), idn, done_events)
+
+
+def _same_game(a: str, b: str) -> bool:
+    """Strategies that share one plan (the Pareto game)."""
+    pareto = {"closed", "open", "semi-open"}
+    return a == b or (a in pareto and b in pareto)
+
+
+def _start_heading(ts: TickStates, cmds: CommandLog, X: np.ndarray) -> np.ndarray:
+    """Heading demand before tick 0 (rad ENU): the last command before the mission (the
+    hand-over's level setpoint, which holds the measured heading); else the heading
+    measured at the first tick."""
+    if ts.ticks.size and ts.ticks[0] == 0:
+        return ts.psi_center[0].copy()
+    return X[0, :, 8].copy()
