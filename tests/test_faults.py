@@ -23,14 +23,15 @@ pytestmark = pytest.mark.slow
 
 _BY_NAME = {c.name: c for c in fm.FAULTS}
 _COMBINED = [
-    fm.Case("loss + bursts", "20 % loss, 0.5 s bursts every 2 s", {"loss": 0.2, "faults": "burst_every_s=2,burst_s=0.5"},
+    fm.Case("loss + bursts + delay + jitter", "20 % loss, 0.5 s bursts every 2 s, 50 ms + 0..100 ms",
+            {"loss": 0.2, "latency_ms": 50.0, "faults": "burst_every_s=2,burst_s=0.5,jitter_ms=100"},
             "completes", fm._completed(fm.DEGRADED_TATD)),
     fm.Case("dup + reorder + corrupt", "30 % dup, 20 % reorder, 5 % corrupt",
             {"faults": "dup=0.3,reorder=0.2,corrupt=0.05"}, "completes", fm._completed(fm.DEGRADED_TATD)),
 ]
 
 
-@pytest.mark.parametrize("case", [*_COMBINED, *(_BY_NAME[n] for n in ("delay + jitter", "short freeze", "freeze", "reboot"))],
+@pytest.mark.parametrize("case", [*_COMBINED, *(_BY_NAME[n] for n in ("short freeze", "freeze", "reboot"))],
                          ids=lambda c: c.name)
 def test_station_under_fault(case, tmp_path):
     """Keep flying (degraded TATD) under link faults; fail safe as the mission says
