@@ -308,6 +308,16 @@ NOTES = """
   as every vehicle lost at the same tick. On a machine at load ~10 on 2 CPUs this also
   happened in the closed-loop soak. The station should tell its own stall (tick
   lateness) from vehicle silence before declaring links lost.
+- The soak's 10-minute runs use `--strategy closed` (no re-planning, so the point above
+  does not apply). Clean, it completed: TATD 0.7 mm per minute when the station kept
+  time, but 0.25-0.88 m (up to 7.3 m off) in minutes 3-5 while the shared machine
+  starved the station (710 skipped ticks in all): state feedback on stale telemetry.
+  With 20 % loss and 0..100 ms jitter the closed loop tracked at 0.3-1.1 m RMS from the
+  first seconds (0.81 m over the first 55 s against 0.0008 m clean): the sampled closed
+  loop has no margin for 100 ms of unmodelled delay. All three such attempts ended in
+  the failsafe (one at preflight: a 3.4 s old HEARTBEAT after lost ones; two on
+  simultaneous five-vehicle link-lost, i.e. a station stall) before 10 minutes.
+  Every command of every run was within the protection limits, and no run crashed.
 """
 
 
