@@ -25,12 +25,12 @@ from .mission import load_mission
 @click.option("--position-source", type=click.Choice(["local", "global"]), default="local", show_default=True,
               help="LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN (float m), or GLOBAL_POSITION_INT (1e-7 deg).")
 @click.option("--allow-param-set", is_flag=True, help="Let profiles fix wrong autopilot parameters.")
-@click.option("--inject-planner-fault", type=int, default=None, hidden=True,
-              help="Fault injection: the planner worker raises on its n-th re-plan.")
+@click.option("--inject-planner-fault", type=str, default=None, hidden=True, metavar="N[+]",
+              help="Fault injection: the planner worker raises on its n-th re-plan (N+: and every later one).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="WARNING")
 def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: float | None,
         out_dir: str | None, position_source: str, allow_param_set: bool,
-        inject_planner_fault: int | None, log_level: str) -> None:
+        inject_planner_fault: str | None, log_level: str) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
     from .station.dryrun import start_dry_run
     from .station.flight import FlightAborted, FlightOptions, Station
@@ -42,7 +42,9 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
     opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts,
                          profile="mock" if dry_run else None, position_source=position_source,
-                         allow_param_set=allow_param_set, planner_fault_after=inject_planner_fault)
+                         allow_param_set=allow_param_set,
+                         planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
+                         planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")))
     station = Station(m, opts)
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
     mocks = None

@@ -304,6 +304,14 @@ class Mission:
             offsets=np.array(t.offsets, dtype=float),
         )
 
+    def signing_key_path(self) -> FsPath | None:
+        """The signing key file (relative paths are relative to the mission file), or None."""
+        sg = self.spec.signing
+        if sg is None:
+            return None
+        path = FsPath(sg.key_file)
+        return path if path.is_absolute() else FsPath(self.source).parent / path
+
     def initial_states(self) -> np.ndarray | None:
         """Initial states (N, 10) for offline runs, or None."""
         s = self.spec.initial_states

@@ -29,7 +29,10 @@ def write_mission(tmp: Path, updates: dict, name: str = "mission.yaml", base: Pa
 
 def short_mission(tmp: Path, **extra: dict) -> Path:
     """waypoints.yaml on a 3 m straight leg (12 s) with a 1 s hold: a ~25 s dry run."""
-    upd = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0}}
+    upd = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
+           # CI shares 2 cores between two flights and their ten mocks: a 1.5 s link timeout
+           # is a real vehicle's figure, 3 s keeps a loaded machine from tripping it
+           "failsafe": {"link_timeout_s": 3.0}}
     for k, v in extra.items():
         upd[k] = v
     return write_mission(tmp, upd, "short.yaml")

@@ -70,7 +70,7 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     assert any(e["kind"] == "landed" for e in s["events"])
     assert not any(e["kind"] in ("failsafe", "link-lost", "planner-fault") for e in s["events"])
     mission = load_mission(WAYPOINTS)
-    assert s["figures"]["ticks_flown"] >= 0.97 * (mission.spec.path.hold_s + 38) * 50
+    assert s["figures"]["ticks_flown"] >= 0.9 * (mission.spec.path.hold_s + 38) * 50  # late ticks are skipped, not queued
     sim_out = tmp_path / "sim"
     subprocess.run(gcs_cmd("sim", str(WAYPOINTS), "--out", str(sim_out)), check=True, capture_output=True,
                    timeout=120)
@@ -80,7 +80,7 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     assert len(s["replans"]) >= 15
     # the log: every command protected, readable by mavlogdump too
     n = _check_protected(out / "flight.tlog")
-    assert n >= 5 * s["figures"]["ticks_flown"] * 0.97
+    assert n >= 5 * s["figures"]["ticks_flown"]  # every flown tick commanded every vehicle
     dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "SET_ATTITUDE_TARGET",
                            str(out / "flight.tlog")], capture_output=True, text=True, timeout=120)
     if dump.returncode != 0:  # older pymavlink: the script is installed, not a module
@@ -111,6 +111,7 @@ def test_ctrl_c_lands_every_vehicle(tmp_path):
 
 
 def test_planner_fault_keeps_the_plan_and_completes(tmp_path):
+    """One failed re-plan: the plan in force (three periods long) carries the flight on."""
     mission = short_mission(tmp_path, controller={"Ts": 1.0})
     out = tmp_path / "flight"
     p = subprocess.run(gcs_cmd("fly", str(mission), "--dry-run", "--out", str(out), "--inject-planner-fault", "2"),
@@ -118,9 +119,22 @@ def test_planner_fault_keeps_the_plan_and_completes(tmp_path):
     assert p.returncode == 0, p.stdout[-2000:]
     s = summary(out)
     faults = [e for e in s["events"] if e["kind"] == "planner-fault"]
-    assert faults and "injected planner fault" in faults[0]["detail"]
+    assert len(faults) == 1 and "injected planner fault" in faults[0]["detail"]
     assert s["outcome"] == "completed"
     assert s["figures"]["tatd_3d_m"] < 0.05
+
+
+def test_planner_that_keeps_failing_runs_out_and_fails_safe(tmp_path):
+    mission = short_mission(tmp_path, controller={"Ts": 1.0})
+    out = tmp_path / "flight"
+    p = subprocess.run(gcs_cmd("fly", str(mission), "--dry-run", "--out", str(out), "--inject-planner-fault", "2+"),
+                       cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 3, p.stdout[-2000:]
+    s = summary(out)
+    kinds = [e["kind"] for e in s["events"]]
+    assert kinds.count("planner-fault") >= 2
+    assert "controller-crash" in kinds and "failsafe" in kinds and "landed" in kinds
+    assert "plan in force ended" in s["error"]
 
 
 def test_unstable_plan_is_refused_before_any_vehicle(tmp_path):
@@ -147,7 +161,7 @@ def test_vehicle_killed_mid_flight_team_holds_and_lands(tmp_path):
     m = load_mission(short_mission(tmp_path))
     mocks = start_dry_run(m)  # mocks in their own processes; the station is a separate `gcs fly`
     try:
-        mission = _mission_for(tmp_path, mocks.connections, failsafe={"link_timeout_s": 1.0, "on_link_loss": "hold"})
+        mission = _mission_for(tmp_path, mocks.connections, failsafe={"link_timeout_s": 2.0, "on_link_loss": "hold"})
         out = tmp_path / "flight"
         p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp_path)
         try:
@@ -173,7 +187,7 @@ def test_vehicle_lost_with_continue_policy_the_rest_fly_on(tmp_path):
     mocks = start_dry_run(m)
     try:
         mission = _mission_for(tmp_path, mocks.connections,
-                               failsafe={"link_timeout_s": 1.0, "on_link_loss": "continue"})
+                               failsafe={"link_timeout_s": 2.0, "on_link_loss": "continue"})
         out = tmp_path / "flight"
         p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp_path)
         try:

@@ -39,12 +39,22 @@ class FlightController:
     ``strategy`` is "closed" (the law on the measured state each tick), "open"
     (one prediction from the first measurement) or "semi-open" (a new prediction
     every ``period_ticks``); nash, open-nash and lqr plans run closed loop.
+
+    A semi-open prediction covers ``window_periods`` periods (default 3), not the
+    whole remaining mission: only its first period is ever flown while the worker
+    is healthy, the rest is the reserve that keeps the vehicles commanded through a
+    failed re-plan; if re-plans keep failing the plan runs out and the station fails
+    safe. (Predicting a 10-minute mission to its end at every re-plan costs seconds
+    and starves the event loop.)
     """
 
-    def __init__(self, plan: Plan, strategy: str, period_ticks: int, knows_protection: bool = True) -> None:
+    def __init__(self, plan: Plan, strategy: str, period_ticks: int, knows_protection: bool = True,
+                 window_periods: int = 3) -> None:
         self.plan = plan
         self.strategy = "closed" if strategy in ("nash", "open-nash", "lqr") else strategy
         self.period_ticks = max(int(period_ticks), 1)
+        self.window_ticks = self.period_ticks * max(int(window_periods), 1)
+        """Ticks each semi-open prediction covers."""
         self.knows_protection = knows_protection
         self._lock = threading.Lock()
         self._prediction: Prediction | None = None
@@ -73,7 +83,12 @@ class FlightController:
     def start(self, x0: FloatArray) -> None:
         """Make the first prediction from the hand-over state x0 (N, 10) at tick 0."""
         if self.open_loop:
-            self._install(predict(self.plan, 0, x0, self.plan.n_ticks, self.knows_protection))
+            self._install(predict(self.plan, 0, x0, self._horizon(0), self.knows_protection))
+
+    def _horizon(self, k0: int) -> int:
+        """Ticks to predict from k0: to the end for the open loop, a window for the semi-open loop."""
+        remaining = max(self.plan.n_ticks - k0, 1)
+        return remaining if self.strategy == "open" else min(remaining, self.window_ticks)
 
     def _install(self, pred: Prediction, pending: bool = False) -> None:
         with self._lock:
@@ -112,8 +127,7 @@ class FlightController:
         for k in range(measured_tick, switch_tick):
             u = old.command(k) if old is not None else self.plan.command(k, x)
             x = self.plan.plant.step(x, u)
-        remaining = max(self.plan.n_ticks - switch_tick, 1)
-        new = predict(self.plan, switch_tick, x, remaining, self.knows_protection)
+        new = predict(self.plan, switch_tick, x, self._horizon(switch_tick), self.knows_protection)
         late = now_tick() >= switch_tick
         self._install(new, pending=True)
         ev = ReplanEvent(measured_tick, switch_tick, time.perf_counter() - t0, late)

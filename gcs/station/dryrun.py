@@ -69,6 +69,11 @@ def start_dry_run(mission: Mission, extra: dict | None = None) -> DryRun:
     o = mission.spec.origin
     heading = math.radians(mission.spec.path.heading_deg)
     models, maps, limits = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
+    extra = dict(extra or {})
+    key = mission.signing_key_path()
+    if key is not None:  # the mocks sign too, and refuse unsigned commands
+        extra.setdefault("signing_key_file", str(key))
+        extra.setdefault("require_signing", True)
     configs = [
         MockConfig(
             sysid=v.system_id,
@@ -79,7 +84,7 @@ def start_dry_run(mission: Mission, extra: dict | None = None) -> DryRun:
             model=models[i],
             thrust_map=maps[i],
             limits=limits[i],
-            **(extra or {}),
+            **extra,
         )
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
     ]

@@ -79,6 +79,8 @@ class FlightOptions:
     """Let profiles fix wrong parameters (ArduPilot GUID_OPTIONS) instead of refusing."""
     planner_fault_after: int | None = None
     """Fault injection: the planner worker raises on its n-th re-plan."""
+    planner_fault_always: bool = False
+    """Fault injection: ... and on every re-plan after it."""
     status_every_s: float = 0.5
     """Status refresh period, s."""
 
@@ -247,10 +249,14 @@ class Station:
                 except CommandError as err:
                     v.notes.append(str(err))
             for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
-                try:
-                    await request_message(v.link, v.sysid, name)
-                except CommandError as err:
-                    v.notes.append(str(err))
+                await self._request_once(v, name)
+
+    async def _request_once(self, v: FleetVehicle, name: str) -> None:
+        """MAV_CMD_REQUEST_MESSAGE; a failure becomes a preflight note, not an error."""
+        try:
+            await request_message(v.link, v.sysid, name)
+        except CommandError as err:
+            v.notes.append(str(err))
 
     def _setup_signing(self, link: Link, link_id: int) -> None:
         """Sign what the link sends; drop (and count) unsigned / wrongly signed telemetry."""
@@ -259,10 +265,7 @@ class Station:
             return
         from ..mavlink.signing import load_key, setup_link
 
-        path = Path(sg.key_file)
-        if not path.is_absolute():
-            path = Path(self.mission.source).parent / path
-        key = load_key(path)
+        key = load_key(self.mission.signing_key_path())
         self._signing.append(setup_link(link, key, require=sg.require, link_id=link_id))
         del key
 
@@ -271,10 +274,14 @@ class Station:
         src = self.opt.position_source
         deadline = time.monotonic() + self.opt.connect_timeout_s
         for v in self.fleet:
+            asked = time.monotonic()
             while v.try_state(1.0, src) is None:
                 if time.monotonic() > deadline:
                     raise GcsError(f"preflight: {v.name} has no valid position in the mission frame "
                                    f"(source {src}) after {self.opt.connect_timeout_s:g} s")
+                if src == "local" and v.telemetry.gps_origin is None and time.monotonic() - asked > 1.0:
+                    asked = time.monotonic()  # the one-shot answer may have been lost: ask again
+                    await self._request_once(v, "GPS_GLOBAL_ORIGIN")
                 await self._abortable(asyncio.sleep(0.1), "wait")
         fails: list[str] = []
         for v in self.fleet:
@@ -366,7 +373,7 @@ class Station:
             self.planner = PlannerWorker(
                 ctl, self._snapshot, lambda: self._tick, plan.h,
                 on_event=self._on_replan, on_fault=self._on_fault,
-                fail_after=self.opt.planner_fault_after,
+                fail_after=self.opt.planner_fault_after, fail_always=self.opt.planner_fault_always,
             )
             self.planner.start()
         self.event("handover", f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s)")

@@ -30,8 +30,9 @@ class PlannerWorker(threading.Thread):
 
     ``snapshot()`` returns the latest measured team state (N, 10) and its tick;
     ``now_tick()`` the tick being sent. The new plan switches ``lead_ticks`` after
-    the measurement. ``fail_after`` makes the worker raise on its n-th re-plan
-    (fault injection for tests of the failsafe path).
+    the measurement. Fault injection for tests of the failsafe path: the worker
+    raises on its re-plan number ``fail_after`` and, with ``fail_always``, on every
+    one after it.
     """
 
     def __init__(
@@ -44,6 +45,7 @@ class PlannerWorker(threading.Thread):
         on_event: Callable[[ReplanEvent], None] | None = None,
         on_fault: Callable[[PlannerFault], None] | None = None,
         fail_after: int | None = None,
+        fail_always: bool = False,
     ) -> None:
         super().__init__(name="gcs-planner", daemon=True)
         self.controller = controller
@@ -54,6 +56,7 @@ class PlannerWorker(threading.Thread):
         self.on_event = on_event
         self.on_fault = on_fault
         self.fail_after = fail_after
+        self.fail_always = fail_always
         self.faults: list[PlannerFault] = []
         self._halt = threading.Event()
         self._count = 0
@@ -78,7 +81,9 @@ class PlannerWorker(threading.Thread):
             k_meas, x = self.snapshot()
             try:
                 self._count += 1
-                if self.fail_after is not None and self._count >= self.fail_after:
+                if self.fail_after is not None and (
+                    self._count == self.fail_after or (self.fail_always and self._count > self.fail_after)
+                ):
                     raise RuntimeError(f"injected planner fault at re-plan {self._count}")
                 ev = self.controller.replan(k_meas, x, k_meas + self._lead(), self.now_tick)
                 self._last_compute_s = ev.compute_s
