@@ -57,8 +57,9 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     Its TATD agrees with `gcs sim` of the same mission and strategy within 5 mm: the
     semi-open loop flies open loop between re-plans, and each re-plan starts from
     telemetry that is up to one period (20 ms) old at 0.25 m/s -- at most 5 mm of
-    initial error that the open loop carries until the next re-plan. Measured here:
-    1.3-1.5 mm against 1.18 mm offline.
+    initial error that the open loop carries until the next re-plan. On a loaded
+    machine late ticks add speed x lateness (p99, from the summary). Measured on an
+    idle machine: 1.3-1.5 mm against 1.18 mm offline.
     """
     out = tmp_path / "flight"
     p = subprocess.run(gcs_cmd("fly", str(WAYPOINTS), "--dry-run", "--out", str(out)), cwd=tmp_path,
@@ -75,7 +76,9 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     subprocess.run(gcs_cmd("sim", str(WAYPOINTS), "--out", str(sim_out)), check=True, capture_output=True,
                    timeout=120)
     sim = json.loads((sim_out / "metrics.json").read_text())
-    assert abs(s["figures"]["tatd_3d_m"] - sim["tatd_3d_m"]) <= 5e-3
+    # a late tick is flown open loop on the previous command: widen by speed x p99 lateness
+    late = max(s["command_ticks"]["p99_ms"], 0.0) * 1e-3
+    assert abs(s["figures"]["tatd_3d_m"] - sim["tatd_3d_m"]) <= 5e-3 + mission.spec.path.speed * late
     assert s["figures"]["tatd_3d_m"] < 0.02
     assert len(s["replans"]) >= 15
     # the log: every command protected, readable by mavlogdump too
