@@ -39,15 +39,15 @@ import numpy as np
 
 from .. import metrics, plots
 from ..errors import GcsError
-from ..mavlink.frames import body_to_tilt
 from ..mission import Mission, load_mission
 from ..path import desired_states
-from ..planning import build_plan, command_grid, mission_path
+from ..planning import build_plan, command_grid
+from ..planning import mission_path as central_path
 from ..results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
 from .rerun import CommandShape, Identification, RerunResult, flight_mission, identify_measurements
-from .states import CommandLog, TickStates, command_log, rebuild_states, vehicle_refs
+from .states import CommandLog, TickStates, command_log, logged_inputs, rebuild_states, vehicle_refs
 
 __all__ = ["Replay", "ReplayError", "build_report", "open_replay", "summary_table", "write_report"]
 
@@ -148,10 +148,9 @@ def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
     if len(cmds) == 0:
         raise ReplayError(f"{tlog}: no SET_ATTITUDE_TARGET to the mission's vehicles "
                           f"(sysids {[v.sysid for v in vehicle_refs(mission)]}): nothing to replay")
-    path = mission_path_obj = mission_path_of(mission)
+    path = central_path(mission)
     grid = command_grid(path.duration, c.command_rate_hz)
-    team = mission.team()
-    ref = desired_states(mission_path_obj, team.offsets, math.radians(mission.spec.path.heading_deg), grid)
+    ref = desired_states(path, mission.team().offsets, math.radians(mission.spec.path.heading_deg), grid)
     lateness = ((summary or {}).get("command_ticks") or {}).get("p50_ms")
     ts = rebuild_states(log, mission, cmds, position_source=src,
                         t0_unix=(summary or {}).get("mission_start_unix"), n_ticks=len(grid) - 1,
@@ -164,11 +163,6 @@ def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
     return Replay(tlog, log, mission, summary, strategy, Ts, src, cmds, ts, grid, ref, notes, timings)
 
 
-def mission_path_of(mission: Mission) -> Any:
-    """The mission's central path."""
-    return mission_path(mission)
-
-
 def identify(replay: Replay) -> Identification | None:
     """Build the flight's plan and resolve the measurements from the commands
     (:func:`gcs.replay.rerun.identify_measurements`); keeps the timing rule's states
@@ -179,7 +173,7 @@ def identify(replay: Replay) -> Identification | None:
     idn = identify_measurements(replay.ts, replay.cmds, replay.plan, replay.mission, replay.strategy, replays,
                                 replay.Ts)
     replay.timings["identify_s"] = time.perf_counter() - t
-    if idn.checked and idn.matched < 0.5 * idn.checked:
+    if idn.abandoned or (idn.checked and idn.matched < 0.5 * idn.checked):
         replay.notes.append(f"the mission's controller reproduces only {idn.matched} of {idn.checked} "
                             "measurement-dependent commands: kept the timing rule's measurements")
         return None
@@ -190,23 +184,8 @@ def identify(replay: Replay) -> Identification | None:
 # -- figures ------------------------------------------------------------------------------------
 def applied_inputs(replay: Replay, fl: TickStates) -> np.ndarray:
     """The model inputs (F, N, 4) behind the logged commands at the flown ticks (see
-    the module docstring); NaN where a vehicle got no command."""
-    shape = CommandShape.of(replay.mission)
-    cm = replay.cmds
-    rows = fl.rows
-    ok = rows >= 0
-    r = np.where(ok, rows, 0)
-    roll, pitch, thrust = cm.roll[r], cm.pitch[r], cm.thrust[r]
-    yaw_now = fl.x[:, :, 8]
-    th, ph = body_to_tilt(roll, pitch, yaw_now, 9.81)
-    th, ph = np.asarray(th, float), np.asarray(ph, float)
-    T = np.where(shape.tilt_comp, thrust * np.cos(roll) * np.cos(pitch), thrust)
-    dF = (T - shape.hover) * shape.slope * shape.mass
-    psi_dem = cm.psi_demand()[r]
-    rd = (psi_dem - fl.psi_center) / fl.h
-    u = np.stack([th, ph, dF, rd], axis=-1)
-    u[~ok] = np.nan
-    return u
+    :func:`gcs.replay.states.logged_inputs`); NaN where a vehicle got no command."""
+    return logged_inputs(replay.cmds, fl.rows, fl.x[:, :, 8], fl.psi_center, replay.mission, fl.h)
 
 
 def saturation(replay: Replay, fl: TickStates) -> dict[str, np.ndarray]:

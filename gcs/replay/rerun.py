@@ -18,10 +18,13 @@ measurement -- every tick in closed loop, the first tick of each re-plan and of 
 open-loop start -- :func:`identify_measurements` resolves it: among the last few
 telemetry samples of each vehicle (newest first, up to 6 per vehicle, 120 ms at 50 Hz)
 it picks those with which the flight's own controller reproduces the logged commands
-(to 1e-5 rad and 1e-5 of thrust; float32 rounding is 1e-7). Ticks where no choice does
-are counted and keep the timing rule's choice. With changed parameters the identified
-measurements are what the controller is fed, so the comparison isolates the effect
-of the parameters.
+(to MATCH_TOL = 5e-5 rad and 5e-5 of thrust). Ticks where no choice does
+are counted and keep the timing rule's choice. The same comparison tells which
+measurement model the station ran (samples advanced to the tick time, or not) and
+the tick number of a burst next to a skipped or repeated tick. With changed
+parameters the identified samples are what the controller is fed (advanced with the
+re-run's own last command, as the station would have), so the comparison isolates
+the effect of the parameters.
 
 Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
 """
@@ -34,22 +37,26 @@ from typing import Any
 
 import numpy as np
 
-from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi
+from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, wrap_pi
 from ..mission import Mission
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
-from .states import CommandLog, TickStates
+from .states import Advance, CommandLog, TickStates
 
 __all__ = ["CommandShape", "RerunResult", "VehicleDiff", "attitude_commands", "identify_measurements",
            "logged_commands", "rerun"]
 
-MATCH_TOL = 1e-5
-"""Largest |difference| (rad; normalized thrust) for a command to count as reproduced."""
+MATCH_TOL = 5e-5
+"""Largest |difference| (rad; normalized thrust) for a command to count as reproduced: float32
+rounding on the wire is 1e-7; the 4 us resolution of tlog times, through the station's
+measurement advance, up to about 2e-5; one telemetry sample (20 ms of motion) 1e-3 and more."""
 DIVERGE_TOL = 1e-3
 """|difference| (rad; normalized thrust) from which a re-run counts as diverged."""
 N_CANDIDATES = 6
 """Telemetry samples per vehicle tried by the identification (newest first)."""
+_GIVE_UP_AFTER = 50
+"""Ticks after which the identification stops if fewer than half were reproduced."""
 _SPAN = 10
 """Commands compared when identifying the measurement of a prediction (start, re-plan)."""
 
@@ -155,8 +162,12 @@ def _yaw_step(u: np.ndarray, shape: CommandShape, h: float) -> np.ndarray:
 class Identification:
     """Which telemetry the station used, as far as the commands tell."""
 
+    raw: np.ndarray
+    """(F, N, 11) the samples used (state and position arrival time, see TickStates.raw)."""
     x: np.ndarray
-    """(F, N, 10) measured states after identification."""
+    """(F, N, 10) measured states after identification (advanced as the station did)."""
+    u: np.ndarray
+    """(F, N, 4) the model inputs the flight's controller computed from them."""
     ticks: np.ndarray
     """(F,) tick numbers after identification."""
     changed: np.ndarray
@@ -169,6 +180,8 @@ class Identification:
     """Of those, ticks whose commands are reproduced after identification."""
     matched_by_timing: int
     """Of those, ticks reproduced with the timing rule's samples alone."""
+    advanced: bool = True
+    """Measurement model found: samples advanced to the tick time (True) or used as they are."""
     x0: np.ndarray | None = None
     """Hand-over measurement of the open-loop start (N, 10), if identified."""
     x0_time: float | None = None
@@ -178,8 +191,11 @@ class Identification:
     in_force_tick, the first tick commanded from the new plan (later than the switch
     tick for a late plan; None if it never took over)."""
     replan_x: dict[int, np.ndarray] = field(default_factory=dict)
-    """The team state each re-plan started from, by measured tick (N, 10): the
-    planner worker's snapshot, which need not be that tick's own measurement."""
+    """The team state each re-plan started from, by measured tick (N, 10): the planner
+    worker's snapshot (stations before the measurement advance could hand it the next
+    tick's measurement)."""
+    abandoned: bool = False
+    """The first ticks' commands were mostly not reproducible (not this controller's): stopped early."""
 
 
 def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
@@ -285,8 +301,8 @@ def _search(X: np.ndarray, common: np.ndarray, cands: list[np.ndarray], evaluate
 
 
 def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None) -> np.ndarray:
-    """(T, N, 10) team states at each recent telemetry arrival instant before the burst
-    of entry ``upto`` (default f); headings wrapped as at entry f."""
+    """(T, N, 11) team samples at each recent telemetry arrival instant before the burst
+    of entry ``upto`` (default f), newest first; headings wrapped as at entry f."""
     g = f if upto is None else upto
     times: set[float] = set()
     for tr in ts.tracks:
@@ -294,15 +310,15 @@ def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None,
     if extra_time is not None:
         times.add(extra_time)
     if not times:
-        return np.zeros((0,) + ts.x.shape[1:])
+        return np.zeros((0,) + ts.raw.shape[1:])
     tt = np.array(sorted(times, reverse=True))
-    return np.stack([tr.state(np.full(tt.size, ts.cut[g]), tt, np.full(tt.size, ts.psi_center[f, i]))[0]
+    return np.stack([tr.state(np.full(tt.size, ts.cut[g]), tt, np.full(tt.size, ts.psi_center[f, i]), True)[0]
                      for i, tr in enumerate(ts.tracks)], axis=1)
 
 
 def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None) -> list[np.ndarray]:
-    """Each vehicle's candidate states at entry f: its last samples before the burst of
-    entry ``upto`` (default f), newest first."""
+    """Each vehicle's candidate samples (M, 11) at entry f: its last ones before the
+    burst of entry ``upto`` (default f), newest first."""
     g = f if upto is None else upto
     out = []
     for i, tr in enumerate(ts.tracks):
@@ -310,44 +326,57 @@ def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: i
         if extra_time is not None:
             times.append(extra_time)
         if not times:
-            out.append(np.zeros((0, 10)))
+            out.append(np.zeros((0, 11)))
             continue
-        xs, ok = tr.state(np.full(len(times), ts.cut[g]), np.array(times), np.full(len(times), ts.psi_center[f, i]))
+        xs, ok = tr.state(np.full(len(times), ts.cut[g]), np.array(times), np.full(len(times), ts.psi_center[f, i]),
+                          True)
         out.append(xs[ok])
     return out
 
 
 def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: str,
                           replans: list[dict] | None, Ts: float) -> Identification:
-    """Resolve which telemetry samples the station used and which tick number it gave
-    each burst (see the module docstring), with the flight's own ``plan``,
-    ``strategy``, re-plans (summary.json) and Ts (s). ``ts`` has one entry per burst."""
+    """Resolve which telemetry samples the station used, how it turned them into its
+    measurement (advanced to the tick time or not, :class:`gcs.replay.states.Advance`)
+    and which tick number it gave each burst (see the module docstring), with the
+    flight's own ``plan``, ``strategy``, re-plans (summary.json) and Ts (s). ``ts`` has
+    one entry per burst."""
     shape = CommandShape.of(mission)
     h = ts.h
-    model = _TickModel(plan, shape, h, mission.spec.controller.predictor_knows_protection)
-    X = ts.x.copy()
+    knows = mission.spec.controller.predictor_knows_protection
+    model = _TickModel(plan, shape, h, knows)
+    adv = Advance(mission, ts.advance.enabled)
+    R = ts.raw.copy()
     ticks = ts.ticks.copy()
-    F, N = X.shape[:2]
+    F, N = R.shape[:2]
+    U = np.zeros((F, N, 4))
     n_ticks = plan.n_ticks
+    period = max(int(round(Ts / h)), 1)
     changed = np.zeros((F, N), dtype=bool)
     logged = logged_commands(cmds, ts.rows)
     counts = {"checked": 0, "matched": 0, "timing": 0, "retimed": 0}
+
+    def meas(Y: np.ndarray, k: int, f: int) -> np.ndarray:
+        """The station's measurement at tick k from samples Y (N, 11) of entry f."""
+        return adv(Y, ts.t0_unix + k * h, U[f - 1] if f > 0 else None)
 
     def bounds(f: int) -> tuple[int, int]:
         return (int(ticks[f - 1]) if f else 0), (int(ts.ticks[f + 1]) if f + 1 < F else n_ticks - 1)
 
     def resolve(f: int, make_eval: Any, cands_time: float | None = None, tick_free: bool = True,
                 target: int | None = None, upto: int | None = None, span: np.ndarray | None = None,
-                rank: Any = None) -> None:
+                rank: Any = None) -> bool:
         """Identify the samples of entry ``target`` (default f) from the commands of entry
         f (or of the entries ``span``), among the telemetry received before the burst of
-        entry ``upto`` (default target)."""
+        entry ``upto`` (default target). ``make_eval(k)`` gives samples -> commands at tick k.
+        Returns whether the commands were reproduced."""
         tgt = f if target is None else target
         lg = logged[f] if span is None else logged[span]
         k = int(ticks[f])
         counts["checked"] += 1
         lo, hi = bounds(f)
-        doubtful = tick_free and ((f > 0 and k - int(ticks[f - 1]) != 1) or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1))
+        doubtful = tick_free and ((f > 0 and k - int(ticks[f - 1]) != 1)
+                                  or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1))
         if doubtful:  # next to a skipped or repeated tick the number itself is uncertain: take the best
             cands = _candidates(ts, tgt, cands_time)
             common = _common_time_states(ts, tgt, cands_time)
@@ -355,54 +384,59 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             for k2 in (k, k - 1, k + 1):
                 if not lo <= k2 <= hi:
                     continue
-                Y2, _ = _search(X[tgt], common, cands, make_eval(k2), lg)
+                Y2, _ = _search(R[tgt], common, cands, make_eval(k2), lg)
                 err = float(np.max(_mismatch(make_eval(k2)(Y2), lg)))
                 if best is None or err < best[0] - 1e-12:
                     best = (err, k2, Y2)
             if best is not None and best[0] < MATCH_TOL:
                 _, k2, Y2 = best
                 counts["matched"] += 1
-                counts["timing"] += int(k2 == k and np.array_equal(Y2, X[tgt]))
+                counts["timing"] += int(k2 == k and np.array_equal(Y2, R[tgt]))
                 counts["retimed"] += int(k2 != k)
                 ticks[f] = k2
-                changed[tgt] = np.any(Y2 != X[tgt], axis=1)
-                X[tgt] = Y2
-                return
+                changed[tgt] = np.any(Y2 != R[tgt], axis=1)
+                R[tgt] = Y2
+                return True
         ev = make_eval(k)
-        if np.all(_mismatch(ev(X[tgt]), lg) < MATCH_TOL):
+        if np.all(_mismatch(ev(R[tgt]), lg) < MATCH_TOL):
             counts["matched"] += 1
             counts["timing"] += 1
-            return
+            return True
         cands = _candidates(ts, tgt, cands_time, upto)
         common = _common_time_states(ts, tgt, cands_time, upto)
-        extra = (X[upto],) if upto is not None and upto != tgt else ()
-        Y, ok = _search(X[tgt], common, cands, ev, lg, extra, rank)
+        extra = (R[upto],) if upto is not None and upto != tgt else ()
+        Y, ok = _search(R[tgt], common, cands, ev, lg, extra, rank)
         if not ok and tick_free:  # the tick number may be off by one (a stalled tick)
             for k2 in (k - 1, k + 1):
                 if lo <= k2 <= hi and k2 != k:
-                    Y2, ok2 = _search(X[tgt], common, cands, make_eval(k2), lg)
+                    Y2, ok2 = _search(R[tgt], common, cands, make_eval(k2), lg)
                     if ok2:
                         Y, ok, ticks[f] = Y2, True, k2
                         counts["retimed"] += 1
                         break
         if ok:
             counts["matched"] += 1
-            changed[tgt] = np.any(Y != X[tgt], axis=1)
-            X[tgt] = Y
+            changed[tgt] = np.any(Y != R[tgt], axis=1)
+            R[tgt] = Y
+        return ok
 
     closed = strategy not in ("open", "semi-open")
     x0 = x0_time = None
+    abandoned = False
     installed: list[dict] = []
     replan_x: dict[int, np.ndarray] = {}
     if closed:
+        adv.enabled = _closed_loop_model(ts, plan, model, adv, logged)
         for f in range(F):
-            resolve(f, lambda k, f=f: (lambda Y: model.closed(k, Y, ts.psi_center[f])),
+            resolve(f, lambda k, f=f: (lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f])),
                     float(ts.measured_time[f - 1]) if f else None)
+            U[f] = plan.command(int(ticks[f]), meas(R[f], int(ticks[f]), f))
+            if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
+                abandoned = True  # these are not this controller's commands: searching every tick is pointless
+                break
     else:
-        ctl = FlightController(plan, strategy, max(int(round(Ts / h)), 1),
-                               mission.spec.controller.predictor_knows_protection)
-        x0, x0_time, ok0, timing0 = _identify_start(ts, cmds, plan, shape, logged,
-                                                    mission.spec.controller.predictor_knows_protection)
+        ctl = FlightController(plan, strategy, period, knows)
+        x0, x0_time, ok0, timing0 = _identify_start(ts, cmds, plan, shape, logged, knows)
         counts["checked"] += 1
         counts["matched"] += int(ok0)
         counts["timing"] += int(timing0)
@@ -411,76 +445,111 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
         if strategy == "semi-open":
             for e in replans or []:
                 events.setdefault(int(e["measured_tick"]), []).append(int(e["switch_tick"]))
-
-        def open_eval(k: int, f: int) -> Any:
-            pred = ctl._prediction
-
-            def ev(Y: np.ndarray) -> np.ndarray:
-                return model.open_command(pred, k, Y, ts.psi_center[f])
-            return ev
-
+        first_replan = True
         pend_info: tuple[int, int, int] | None = None  # (measured tick, switch tick, entry) of the pending plan
         for f in range(F):
             k = int(ticks[f])
             with ctl._lock:
                 pend, pred = ctl._pending, ctl._prediction
             if pend is not None and pend_info is not None and k >= pend.k0:
-                still_old = (np.all(_mismatch(model.open_command(pred, k, X[f], ts.psi_center[f]), logged[f]) < MATCH_TOL)
-                             and not np.all(_mismatch(model.open_command(pend, k, X[f], ts.psi_center[f]),
+                still_old = (np.all(_mismatch(model.open_command(pred, k, ts.x[f], ts.psi_center[f]), logged[f])
+                                    < MATCH_TOL)
+                             and not np.all(_mismatch(model.open_command(pend, k, ts.x[f], ts.psi_center[f]),
                                                       logged[f]) < MATCH_TOL))
                 if not still_old:  # the new plan is in force from this tick: check its measurement
                     m, sw, fm = pend_info
                     span = np.arange(f, min(f + _SPAN, F))
-                    span = span[ts.ticks[span] < sw + max(int(round(Ts / h)), 1)]  # before the next re-plan
-                    ks = [int(ts.ticks[g]) for g in span]
+                    span = span[ts.ticks[span] < sw + period]  # before the next re-plan
                     long = np.arange(f, F)
-                    long = long[ts.ticks[long] < sw + max(int(round(Ts / h)), 1)]
-                    kl = [int(ts.ticks[g]) for g in long]
+                    long = long[ts.ticks[long] < sw + period]
+                    ks, kl = [int(ts.ticks[g]) for g in span], [int(ts.ticks[g]) for g in long]
+
+                    def snap(Y: np.ndarray, m: int = m, fm: int = fm) -> np.ndarray:
+                        return meas(Y, m, fm)
 
                     def rank(Y: np.ndarray, m: int = m, sw: int = sw, old: Any = pred, kl: list = kl,
                              long: np.ndarray = long) -> float:
                         """Sum of command errors up to the next re-plan (the longer, the sharper)."""
-                        e = _mismatch(model.after_replan(m, sw, Y, old, kl, X[long], ts.psi_center[long]), logged[long])
+                        e = _mismatch(model.after_replan(m, sw, snap(Y), old, kl, ts.x[long], ts.psi_center[long]),
+                                      logged[long])
                         return float(np.sum(e))
-                    saved, saved_changed = X[fm].copy(), changed[fm].copy()
-                    resolve(f, lambda k2, f=f, m=m, sw=sw, old=pred, ks=ks, span=span: (
-                        lambda Y: model.after_replan(m, sw, Y, old, ks, X[span], ts.psi_center[span])),
-                        tick_free=False, target=fm, upto=min(fm + 1, F - 1), span=span, rank=rank)
-                    replan_x[m] = X[fm].copy()  # the worker's snapshot; the tick's own measurement stays
-                    X[fm], changed[fm] = saved, saved_changed
+
+                    def make(k2: int, m: int = m, sw: int = sw, old: Any = pred, ks: list = ks,
+                             span: np.ndarray = span) -> Any:
+                        return lambda Y: model.after_replan(m, sw, snap(Y), old, ks, ts.x[span], ts.psi_center[span])
+
+                    saved, saved_changed = R[fm].copy(), changed[fm].copy()
+                    ok = resolve(f, make, tick_free=False, target=fm, upto=min(fm + 1, F - 1), span=span, rank=rank)
+                    if not ok and first_replan:  # the other measurement model?
+                        adv.enabled = not adv.enabled
+                        R[fm] = saved
+                        counts["checked"] -= 1
+                        if not resolve(f, make, tick_free=False, target=fm, upto=min(fm + 1, F - 1), span=span,
+                                       rank=rank):
+                            adv.enabled = not adv.enabled
+                    first_replan = False
+                    replan_x[m] = snap(R[fm])  # the worker's snapshot; the tick's own samples stay
+                    R[fm], changed[fm] = saved, saved_changed
                     with ctl._lock:  # again, from the identified measurement, stepping with the plan in force
                         ctl._pending = None
                     ctl.replan(m, replan_x[m], sw, lambda sw=sw: sw - 1)
                     ctl._in_force(k)
                     installed.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k})
                     pend_info = None
-            resolve(f, lambda k2, f=f: open_eval(k2, f), tick_free=False)  # only the heading matters here
-            k = int(ticks[f])
+            pred_now = ctl._prediction
+            resolve(f, lambda k2, f=f, p=pred_now: (lambda Y: model.open_command(p, k2, meas(Y, k2, f),
+                                                                                 ts.psi_center[f])),
+                    tick_free=False)  # only the heading matters here
+            U[f] = pred_now.command(k)
             last_of_tick = f + 1 == F or int(ts.ticks[f + 1]) > k
             for sw in events.get(k, []) if last_of_tick else []:
                 if pend_info is not None:  # an earlier plan never took over: keep the newest
-                    installed.append({"measured_tick": pend_info[0], "switch_tick": pend_info[1], "in_force_tick": None})
-                ctl.replan(k, X[f], sw, lambda sw=sw: sw - 1)
+                    installed.append({"measured_tick": pend_info[0], "switch_tick": pend_info[1],
+                                      "in_force_tick": None})
+                ctl.replan(k, meas(R[f], k, f), sw, lambda sw=sw: sw - 1)
                 pend_info = (k, sw, f)
-    return Identification(X, ticks, changed, counts["retimed"], counts["checked"], counts["matched"],
-                          counts["timing"], x0, x0_time, installed, replan_x)
+    X = np.stack([meas(R[f], int(ticks[f]), f) for f in range(F)]) if F else np.zeros((0, N, 10))
+    return Identification(R, X, U, ticks, changed, counts["retimed"], counts["checked"], counts["matched"],
+                          counts["timing"], adv.enabled, x0, x0_time, installed, replan_x, abandoned)
+
+
+def _closed_loop_model(ts: TickStates, plan: Plan, model: "_TickModel", adv: Advance, logged: np.ndarray,
+                       n: int = 30) -> bool:
+    """Whether the first ``n`` closed-loop commands are reproduced better with the
+    measurement advanced to the tick time (the station since that change) than without."""
+    score = {}
+    F = min(n, ts.ticks.size)
+    for enabled in (True, False):
+        a = Advance.__new__(Advance)
+        a.__dict__.update(adv.__dict__)
+        a.enabled = enabled
+        u_prev = None
+        good = 0
+        for f in range(F):
+            k = int(ts.ticks[f])
+            x = a(ts.raw[f], ts.t0_unix + k * ts.h, u_prev)
+            good += int(np.all(_mismatch(model.closed(k, x, ts.psi_center[f]), logged[f]) < MATCH_TOL))
+            u_prev = plan.command(k, x)
+        score[enabled] = good
+    return score[True] >= score[False]
 
 
 def _identify_start(ts: TickStates, cmds: CommandLog, plan: Plan, shape: CommandShape,
                     logged: np.ndarray, knows: bool = True) -> tuple[np.ndarray, float | None, bool, bool]:
-    """The open-loop hand-over measurement: the team state at the instant (in the second
-    before tick 0) whose first predicted command reproduces the logged tick-0 command.
-    Returns (x0, its time, reproduced, reproduced by the tick-0 measurement itself)."""
+    """The open-loop hand-over measurement (the plain latest samples, not advanced): the
+    team state at the instant (in the two seconds before tick 0) whose first predicted
+    commands reproduce the logged ones. Returns (x0 (N, 10), its time, reproduced,
+    reproduced by the tick-0 samples themselves)."""
     if ts.ticks.size == 0 or ts.ticks[0] != 0:
-        x = ts.x[0] if ts.ticks.size else np.zeros((len(ts.tracks), 10))
+        x = ts.raw[0, :, :10] if ts.ticks.size else np.zeros((len(ts.tracks), 10))
         return x, None, False, False
-    X0 = ts.x[0]
+    X0 = ts.raw[0, :, :10]
     span = np.arange(min(_SPAN, ts.ticks.size))
     lg = logged[span]
     ks = ts.ticks[span]
 
     def ev(Y: np.ndarray) -> np.ndarray:
-        pred = predict(plan, 0, Y, int(ks[-1]) + 1, knows)
+        pred = predict(plan, 0, Y[:, :10], int(ks[-1]) + 1, knows)
         u = pred.u[ks]
         q, T, _ = attitude_commands(u, ts.psi_center[span] + _yaw_step(u, shape, ts.h), ts.x[span, :, 8], shape)
         return _wire(q, T)
@@ -618,11 +687,12 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
     same = strat == flight_strategy and (Ts_r == flight_Ts or strat != "semi-open") and not updates
     plan = plan0 if (same or (not updates and _same_game(strat, flight_strategy))) else build_plan(m2, strat)
     shape = CommandShape.of(m2)
-    X, ticks = idn.x, idn.ticks
-    F, N = X.shape[:2]
+    raw, ticks = idn.raw, idn.ticks
+    F, N = raw.shape[:2]
+    adv = Advance(m2, idn.advanced)
     ctl = FlightController(plan, strat, max(int(round(Ts_r / h)), 1), m2.spec.controller.predictor_knows_protection)
     if ctl.open_loop:
-        ctl.start(idn.x0 if idn.x0 is not None else X[0])
+        ctl.start(idn.x0 if idn.x0 is not None else raw[0, :, :10])
     period = ctl.period_ticks
     logged_schedule = strat == "semi-open" and flight_strategy == "semi-open" and Ts_r == flight_Ts and bool(replans)
     # (measured tick, switch tick, first tick in force or None)
@@ -638,17 +708,20 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
     events.sort(key=lambda e: e[0])
     ei = 0
     deferred: list[tuple[int, int, int, np.ndarray]] = []  # (in-force tick, measured, switch, measurement)
-    psi = _start_heading(ts, cmds, X)
+    psi = _start_heading(ts, cmds, idn.x)
     out = np.full((F, N, 4), np.nan)
     done_events: list[dict] = []
+    u_prev: np.ndarray | None = None
     for f in range(F):
         k = int(ticks[f])
         while deferred and deferred[0][0] <= k:  # the re-plan is computed now; it switches at once (k >= switch)
             _, m, sw, xm = deferred.pop(0)
             ctl.replan(m, xm, sw, lambda sw=sw: sw - 1)
-        u = ctl.command(k, X[f])
+        x = adv(raw[f], ts.t0_unix + k * h, u_prev)  # the station's measurement, after this re-run's last command
+        u = ctl.command(k, x)
+        u_prev = u
         psi = psi + _yaw_step(u, shape, h)  # every burst integrates r_d, as send_input does
-        q, T, _ = attitude_commands(u, psi, X[f, :, 8], shape)
+        q, T, _ = attitude_commands(u, psi, x[:, 8], shape)
         out[f] = _wire(q, T)
         if f + 1 < F and int(ticks[f + 1]) == k:
             continue  # the worker's snapshot is the tick's last measurement
@@ -661,7 +734,7 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
                 continue
             done_events.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k_in})
             if k_in is not None:
-                xm = idn.replan_x.get(m, X[f]) if logged_schedule else X[f]
+                xm = idn.replan_x.get(m, x) if logged_schedule and same else x
                 deferred.append((int(k_in), m, sw, xm.copy()))
                 deferred.sort(key=lambda d: d[0])
     logged = logged_commands(cmds, ts.rows)

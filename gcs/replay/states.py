@@ -15,6 +15,9 @@ SET_ATTITUDE_TARGET* (file order), with the conversions of
 * tilt (theta, phi) from ATTITUDE roll, pitch, yaw (rad) as
   :func:`gcs.mavlink.telemetry.tilt_from_attitude`; psi = pi/2 - yaw wrapped about the
   heading demand in force (rad ENU), r = -yawspeed (rad/s);
+* the station then advances each vehicle's sample from its arrival to the tick time
+  through the model, x + tau (A x + b u_last) (:class:`Advance`; stations from before
+  that change used the sample as it is, which :class:`Advance` also covers);
 * samples older than the link timeout at the tick, or missing, are not used: the
   vehicle keeps its previous state (the station does the same), and the tick is
   flagged in :attr:`TickStates.held`;
@@ -48,11 +51,18 @@ from ..mavlink.frames import quaternion_to_euler
 from ..mission import Mission
 from .decode import LogData, Series
 
-__all__ = ["CommandLog", "TickStates", "VehicleRef", "command_log", "group_bursts",
-           "mission_start_from_log", "rebuild_states"]
+__all__ = ["Advance", "CommandLog", "TickStates", "Timeline", "VehicleRef", "VehicleTrack", "command_log",
+           "group_bursts", "logged_inputs", "mission_start_from_log", "rebuild_states", "station_timeline",
+           "vehicle_refs"]
 
 G = 9.81
 """Gravity of the tilt definition, m/s^2 (SPEC §2)."""
+
+TLOG_QUANTUM_S = 4e-6
+"""Resolution of tlog record times: microseconds with the two low bits cleared, s."""
+
+_DEFAULT_COMPUTE_S = 0.0015
+"""Measurement-to-first-send time assumed when the log cannot tell, s (1-2 ms on our flights)."""
 
 _LEVEL_TOL = 1e-6
 """|roll|, |pitch| (rad) and |thrust - hover| below which a setpoint is the level lead-in."""
@@ -228,8 +238,15 @@ def station_timeline(first_t: np.ndarray, last_t: np.ndarray, prev_last_t: np.nd
         return Timeline(ticks, meas, 0.0)
     grid = t0 + lateness_s + np.arange(J) * h
     if compute_s is None:
-        c = first_t - np.maximum(grid, np.concatenate([[-np.inf], last_t[:-1]]))
-        compute_s = float(np.median(c[c < h])) if np.any(c < h) else 0.0
+        # before the streamer first falls behind, the first send comes lateness + compute after the grid
+        rel = first_t - t0 - np.arange(J) * h
+        behind = np.nonzero(rel > 2 * h)[0]
+        calm = rel[: behind[0] if behind.size else J]
+        if calm.size >= 20:
+            resid = (calm + h / 2) % h - h / 2
+            compute_s = float(np.clip(np.median(resid) - lateness_s, 0.0, h / 4))
+        else:
+            compute_s = _DEFAULT_COMPUTE_S
     origin_shift = 0.0
     last_k = 0
     for j in range(J):
@@ -289,16 +306,18 @@ class VehicleTrack:
         times = np.unique(times[times <= t_max])[::-1]
         return [float(t) for t in times[:n]]
 
-    def state(self, cut: np.ndarray, cut_time: np.ndarray, psi_center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def state(self, cut: np.ndarray, cut_time: np.ndarray, psi_center: np.ndarray,
+              with_time: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """States (F, 10) from the latest samples before record numbers ``cut`` received
         by ``cut_time`` (s since the epoch), and (F,) whether they were usable (present
         and not older than the link timeout at ``cut_time``). psi is wrapped into
-        [psi_center - pi, psi_center + pi) (rad ENU)."""
+        [psi_center - pi, psi_center + pi) (rad ENU). ``with_time`` appends an 11th
+        column: the receive time of the position sample used (s since the epoch)."""
         cut = np.atleast_1d(np.asarray(cut, dtype=np.int64))
         cut_time = np.atleast_1d(np.asarray(cut_time, dtype=float))
         psi_center = np.broadcast_to(np.asarray(psi_center, dtype=float), cut.shape)
         F = cut.size
-        x = np.full((F, 10), np.nan)
+        x = np.full((F, 11 if with_time else 10), np.nan)
         att, pos = self.att, self.pos
         ia, ip = _latest(att, cut, cut_time), _latest(pos, cut, cut_time)
         ok = (ia >= 0) & (ip >= 0)
@@ -342,15 +361,79 @@ class VehicleTrack:
         phi = -(a_fwd * c - a_right * s) / G
         psi = (math.pi / 2.0 - yaw - psi_center + math.pi) % (2.0 * math.pi) - math.pi + psi_center
         r = -att["yawspeed"][ia_c].astype(np.float64)
-        x[:] = np.stack([np.asarray(e, float), ve, theta, np.asarray(n, float), vn, phi,
-                         np.asarray(u, float), vu, psi, r], axis=1)
+        cols = [np.asarray(e, float), ve, theta, np.asarray(n, float), vn, phi, np.asarray(u, float), vu, psi, r]
+        if with_time:
+            cols.append(pos.time[ip_c])
+        x[:] = np.stack(cols, axis=1)
         x[~ok] = np.nan
         return x, ok
 
 
+class Advance:
+    """The station's measurement model: each vehicle's sample advanced from its arrival
+    to the tick time through the model, x + tau (A x + b u_last), tau = tick time -
+    arrival of the position sample, clipped to [0, link timeout] (gcs.station.fleet
+    ``FleetVehicle.state_now``); ``enabled`` False is the plain latest sample (stations
+    before that change, and the hand-over measurement of the open-loop start)."""
+
+    def __init__(self, mission: Mission, enabled: bool = True) -> None:
+        mats = [m.matrices() for m in mission.vehicle_models()]
+        self.A = np.stack([a for a, _ in mats])
+        """(N, 10, 10) continuous state matrices."""
+        self.b = np.stack([b for _, b in mats])
+        """(N, 10, 4) input matrices."""
+        self.max_age_s = mission.spec.failsafe.link_timeout_s
+        """Largest advance, s."""
+        self.enabled = enabled
+        """Whether measurements are advanced at all."""
+
+    def tau(self, tick_time: np.ndarray, pos_time: np.ndarray) -> np.ndarray:
+        """Advance (s) from the position samples' arrival to the tick times (broadcasting)."""
+        if not self.enabled:
+            return np.zeros(np.broadcast(tick_time, pos_time).shape)
+        t = np.asarray(tick_time, dtype=float)[..., None] if np.ndim(tick_time) < np.ndim(pos_time) else tick_time
+        arrival = np.asarray(pos_time) + TLOG_QUANTUM_S / 2  # the tlog truncates its times to 4 us
+        return np.nan_to_num(np.clip(t - arrival, 0.0, self.max_age_s), nan=0.0)
+
+    def __call__(self, raw: np.ndarray, tick_time: float | np.ndarray, u_last: np.ndarray | None) -> np.ndarray:
+        """States (..., N, 10) from samples ``raw`` (..., N, 11: state and arrival time)
+        measured at ``tick_time`` (s since the epoch) after the commands ``u_last`` (..., N, 4)."""
+        x = raw[..., :10]
+        tau = self.tau(tick_time, raw[..., 10])
+        dx = np.einsum("nij,...nj->...ni", self.A, x)
+        if u_last is not None:
+            dx = dx + np.einsum("nij,...nj->...ni", self.b, np.nan_to_num(u_last))
+        return np.where(tau[..., None] > 0, x + tau[..., None] * dx, x)
+
+
+def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_prev: np.ndarray,
+                  mission: Mission, h: float) -> np.ndarray:
+    """The model inputs (..., N, 4) behind the logged commands at CommandLog ``rows``:
+    SPEC §7 inverted at the measured heading ``yaw_now`` (rad ENU): (theta_d, phi_d) rad
+    from roll and pitch, dF_d N from thrust (tilt compensation undone), r_d rad/s from
+    the heading demand's step over h s from ``psi_prev``. NaN where rows is -1."""
+    from ..mavlink.frames import body_to_tilt
+
+    models, maps = mission.vehicle_models(), mission.thrust_maps()
+    mass = np.array([m.mass for m in models])
+    hover = np.array([t.hover for t in maps])
+    slope = np.array([t.slope_value(m.g) for t, m in zip(maps, models)])
+    comp = np.array([t.tilt_compensation for t in maps])
+    ok = rows >= 0
+    r = np.where(ok, rows, 0)
+    roll, pitch, thrust = cmds.roll[r], cmds.pitch[r], cmds.thrust[r]
+    th, ph = body_to_tilt(roll, pitch, yaw_now, 9.81)
+    T = np.where(comp, thrust * np.cos(roll) * np.cos(pitch), thrust)
+    dF = (T - hover) * slope * mass
+    rd = (cmds.psi_demand()[r] - psi_prev) / h
+    u = np.stack([np.asarray(th, float), np.asarray(ph, float), dF, rd], axis=-1)
+    u[~ok] = np.nan
+    return u
+
+
 @dataclass
 class TickStates:
-    """The measured team at each flown command tick, rebuilt from the log."""
+    """The measured team at each mission burst (command tick), rebuilt from the log."""
 
     ticks: np.ndarray
     """Tick number of each mission burst, non-decreasing (a repeated tick appears twice), (F,)."""
@@ -366,8 +449,12 @@ class TickStates:
     """Estimated wall time of each tick's measurement (see :func:`station_timeline`), (F,)."""
     cut: np.ndarray
     """Record number of each tick's first command (measurements come from records before it), (F,)."""
+    raw: np.ndarray
+    """(F, N, 11) the samples used: the state from the latest telemetry and, last, the
+    arrival time of its position sample (s since the epoch)."""
     x: np.ndarray
-    """Measured states (F, N, 10), mission ENU (see the module docstring)."""
+    """(F, N, 10) measured states as the station computed them (``advance`` applied with
+    the logged commands), mission ENU (see the module docstring)."""
     held: np.ndarray
     """(F, N) True where the telemetry was missing or older than the link timeout
     and the previous state was kept."""
@@ -385,42 +472,50 @@ class TickStates:
     """Typical time from measurement to first send, s."""
     tracks: list[VehicleTrack]
     """Each vehicle's telemetry (to sample other instants)."""
+    advance: Advance
+    """The measurement model used for :attr:`x`."""
 
     @property
     def t(self) -> np.ndarray:
         """Tick times from the mission start, s."""
         return self.ticks * self.h
 
-    def last_per_tick(self) -> np.ndarray:
+    def tick_time(self, ticks: np.ndarray | None = None) -> np.ndarray:
+        """Wall time of the ticks (default: the entries'), s since the epoch."""
+        return self.t0_unix + (self.ticks if ticks is None else ticks) * self.h
+
+    def last_per_tick(self, ticks: np.ndarray | None = None) -> np.ndarray:
         """Entries to keep for per-tick figures: the last burst of each tick (a repeated
         tick overwrites the station's record)."""
-        if self.ticks.size == 0:
+        t = self.ticks if ticks is None else ticks
+        if t.size == 0:
             return np.zeros(0, dtype=np.int64)
-        return np.nonzero(np.append(np.diff(self.ticks) != 0, True))[0]
+        return np.nonzero(np.append(np.diff(t) != 0, True))[0]
 
     def merged(self, ticks: np.ndarray | None = None, x: np.ndarray | None = None) -> "TickStates":
         """One entry per flown tick (see :meth:`last_per_tick`); ``ticks`` and ``x``
         replace the entries' tick numbers and states first (e.g. identified ones)."""
         t_all = self.ticks if ticks is None else ticks
         x_all = self.x if x is None else x
-        keep = np.nonzero(np.append(np.diff(t_all) != 0, True))[0] if t_all.size else np.zeros(0, np.int64)
+        keep = self.last_per_tick(t_all)
         return TickStates(t_all[keep], self.h, self.t0_unix, self.t0_source, self.burst_time[keep],
-                          self.measured_time[keep], self.cut[keep], x_all[keep], self.held[keep], self.rows[keep],
-                          self.psi_center[keep], self.repeated, self.level_bursts, self.after_bursts,
-                          self.compute_s, self.tracks)
+                          self.measured_time[keep], self.cut[keep], self.raw[keep], x_all[keep], self.held[keep],
+                          self.rows[keep], self.psi_center[keep], self.repeated, self.level_bursts,
+                          self.after_bursts, self.compute_s, self.tracks, self.advance)
 
 
 def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position_source: str,
                    t0_unix: float | None, n_ticks: int, h: float | None = None,
                    lateness_s: float = 0.0, ref0: np.ndarray | None = None,
-                   timeline: dict | None = None) -> TickStates:
+                   timeline: dict | None = None, advance: bool = True) -> TickStates:
     """The team's measured state at every command tick the log shows (see the module docstring).
 
     ``t0_unix`` is the wall time of tick 0 (None: found from the commands); ``n_ticks``
     the number of ticks of the plan; ``h`` the command period (s, default the
     mission's); ``lateness_s`` the streamer's median wake lateness (s); ``ref0`` (N, 10)
     the state used for a vehicle without telemetry at the first tick (the station uses
-    the desired state at tick 0); ``timeline`` extra options of :func:`station_timeline`.
+    the desired state at tick 0); ``timeline`` extra options of :func:`station_timeline`;
+    ``advance`` the measurement model (:class:`Advance`).
     """
     vehicles = vehicle_refs(mission)
     N = len(vehicles)
@@ -443,17 +538,16 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     ks = tl.ticks[keep]
     t_meas = tl.measured[keep]
     repeated = int(np.sum(np.diff(ks) == 0)) if ks.size else 0
-    F = len(ks)
+    F = ks.size
     rows = np.full((F, N), -1, dtype=np.int64)
     cut = np.zeros(F, dtype=np.int64)
     for f, i in enumerate(kept):
         b = bursts[i]
         rows[f, cmds.drone[b]] = b
         cut[f] = cmds.index[b[0]]
-    cut_time = np.array(t_meas)
     psi_dem = cmds.psi_demand()
     psi_center = np.zeros((F, N))
-    x = np.full((F, N, 10), np.nan)
+    raw = np.full((F, N, 11), np.nan)
     ok = np.zeros((F, N), dtype=bool)
     o = mission.spec.origin
     tracks = [VehicleTrack(log, v, position_source, (o.lat, o.lon, o.alt), mission.spec.failsafe.link_timeout_s)
@@ -466,14 +560,26 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
         else:
             center = np.zeros(F)
         psi_center[:, v.drone] = center
-        x[:, v.drone], ok[:, v.drone] = tr.state(cut, cut_time, center)
+        raw[:, v.drone], ok[:, v.drone] = tr.state(cut, t_meas, center, with_time=True)
     held = ~ok
     for f in range(F):  # hold the previous state where the telemetry was missing or stale
         if held[f].any():
-            x[f, held[f]] = x[f - 1, held[f]] if f > 0 else (ref0[held[f]] if ref0 is not None else np.nan)
-    return TickStates(np.array(ks, dtype=np.int64), h, float(t0_unix), t0_source,
-                      np.array([cmds.time[bursts[i][0]] for i in kept]), cut_time, cut, x, held, rows,
-                      psi_center, repeated, level, after, tl.compute_s, tracks)
+            if f > 0:
+                raw[f, held[f]] = raw[f - 1, held[f]]
+            elif ref0 is not None:
+                raw[f, held[f], :10] = ref0[held[f]]
+    adv = Advance(mission, advance)
+    tick_time = t0_unix + ks * h
+    u_prev = np.zeros((F, N, 4))
+    if F > 1:
+        u_log = logged_inputs(cmds, rows, raw[:, :, 8], psi_center, mission, h)
+        u_prev[1:] = np.nan_to_num(u_log[:-1])
+    x = adv(raw, tick_time[:, None] if F else tick_time, u_prev)
+    if F:
+        x[0] = adv(raw[0], tick_time[0], None)  # the first mission tick follows no mission command
+    return TickStates(ks.astype(np.int64), h, float(t0_unix), t0_source,
+                      np.array([cmds.time[bursts[i][0]] for i in kept]), t_meas, cut, raw, x, held, rows,
+                      psi_center, repeated, level, after, tl.compute_s, tracks, adv)
 
 
 def vehicle_refs(mission: Mission) -> list[VehicleRef]:

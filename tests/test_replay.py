@@ -1,0 +1,467 @@
+"""gcs replay against real dry-run flights: report, re-run, broadcast, damaged logs.
+
+Two short flights (missions/waypoints.yaml on a 3-waypoint 2 m path: one closed loop,
+one semi-open with Ts 2 s) are flown once per test session by real ``gcs fly
+--dry-run`` subprocesses (mock vehicles in their own processes, real UDP), one after
+the other (two at once overload a 2-core machine until the station's streamer falls
+behind), shared by the pytest-xdist workers through a lock file. Everything else
+reads their real files.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs.mavlink.frames import build_attitude_command
+from gcs.mavlink.link import Received, mavlink, mavutil
+from gcs.mavlink.telemetry import VehicleTelemetry
+from gcs.mavlink.geodesy import MissionOrigin
+from gcs.mission import load_mission
+from gcs.replay.decode import load_log
+from gcs.replay.framing import scan_bytes, scan_tlog
+from gcs.replay.rerun import CommandShape, _wire, attitude_commands
+from gcs.replay.states import VehicleRef, VehicleTrack
+
+ROOT = Path(__file__).resolve().parents[1]
+FLIGHT_TIMEOUT_S = 180
+
+
+def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gcs", *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)
+
+
+def _short_mission(path: Path) -> Path:
+    """missions/waypoints.yaml on a 3-waypoint, 2 m path (8 s of travel + 2 s hold)."""
+    data = yaml.safe_load((ROOT / "missions" / "waypoints.yaml").read_text())
+    data["name"] = "replay-short"
+    data["path"]["waypoints"] = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5], [1.0, 1.0, 1.75]]
+    data["path"]["hold_s"] = 2
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="session")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """{"closed": dir, "semi-open": dir} of two dry-run flights, flown once for all workers."""
+    base = tmp_path_factory.getbasetemp()
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")  # set by pytest-xdist, the same for all its workers
+    shared = base.parent / f"replay-flights-{run}" if run else base / "replay-flights"
+    shared.mkdir(exist_ok=True)
+    done = shared / "done.json"
+    with open(shared / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not done.exists():
+                mission = _short_mission(shared / "mission.yaml")
+                strategies = ("closed", "semi-open")
+                for strat in strategies:
+                    out = shared / strat
+                    shutil.rmtree(out, ignore_errors=True)
+                    r = subprocess.run([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--strategy",
+                                        strat, "--out", str(out)], capture_output=True, text=True,
+                                       timeout=FLIGHT_TIMEOUT_S, cwd=ROOT)
+                    assert r.returncode == 0, f"{strat} dry run failed:\n{r.stdout[-2000:]}{r.stderr[-2000:]}"
+                done.write_text(json.dumps({s: str(shared / s) for s in strategies}))
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return {k: Path(v) for k, v in json.loads(done.read_text()).items()}
+
+
+def _replay(tlog: Path, out: Path, *extra: str) -> dict:
+    r = _run(["replay", str(tlog), "--out", str(out), *extra])
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    report = json.loads((out / "metrics.json").read_text())
+    report["_stdout"] = r.stdout
+    return report
+
+
+# -- the fast path against pymavlink ----------------------------------------------------------------
+def test_scanner_and_decoder_match_mavutil(flights: dict[str, Path], tmp_path: Path) -> None:
+    """Every record, its time and the decoded fields of the types replay uses equal pymavlink's."""
+    data = (flights["semi-open"] / "flight.tlog").read_bytes()
+    full = scan_bytes(data)
+    cut = int(full.offsets[min(15000, full.n_records - 1)])  # keep pymavlink's part of the test short
+    part = tmp_path / "part.tlog"
+    part.write_bytes(data[:cut])
+    log = load_log(str(part))
+    assert not log.scan.skipped
+    conn = mavutil.mavlink_connection(str(part), robust_parsing=True)
+    ref = []
+    while (m := conn.recv_msg()) is not None:
+        if m.get_type() != "BAD_DATA":
+            ref.append(m)
+    conn.close()
+    rec = log.records
+    assert len(ref) == len(rec) > 10000
+    assert np.array_equal(rec.time, [m._timestamp for m in ref])
+    assert np.array_equal(rec.msgid, [m.get_msgId() for m in ref])
+    assert np.array_equal(rec.sysid, [m.get_srcSystem() for m in ref])
+    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SET_ATTITUDE_TARGET", "HEARTBEAT",
+                 "GPS_GLOBAL_ORIGIN", "STATUSTEXT"):
+        s = log.series(name)
+        mine = [m for m in ref if m.get_type() == name]
+        assert len(s) == len(mine) > 0, name
+        for f in s.fields.dtype.names:
+            got = s[f]
+            for i in range(0, len(mine), max(len(mine) // 200, 1)):
+                want = getattr(mine[i], f)
+                if isinstance(want, (bytes, str)):
+                    w = want if isinstance(want, bytes) else want.encode()
+                    assert got[i].rstrip(b"\0") == w, (name, f, i)
+                else:
+                    assert np.array_equal(np.asarray(got[i], float), np.asarray(want, float), equal_nan=True), (name, f)
+
+
+def test_attitude_commands_equal_the_station_builder() -> None:
+    """The vectorized command builder is bit-for-bit the station's, clipping and tilt compensation included."""
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    shape = CommandShape.of(m)
+    models, maps, lims = m.vehicle_models(), m.thrust_maps(), m.protection_limits()
+    rng = np.random.default_rng(4)
+    u = rng.normal(0, [0.4, 0.4, 0.2, 1.0], (200, 5, 4))
+    u[::17, :, 0] = 2.0  # beyond the tilt limit
+    u[::13, :, 2] = -5.0  # thrust at its minimum
+    dem, cur = rng.uniform(-4, 4, (200, 5)), rng.uniform(-4, 4, (200, 5))
+    q, T, _ = attitude_commands(u, dem, cur, shape)
+    for k in range(200):
+        for i in range(5):
+            c = build_attitude_command(u[k, i], dem[k, i], cur[k, i], models[i], maps[i], lims[i])
+            assert np.array_equal(np.array(c.q), q[k, i]) and c.thrust == T[k, i]
+    assert np.all(_wire(q, T)[..., 3] <= 1.0)
+
+
+def test_vehicle_track_equals_station_telemetry(flights: dict[str, Path]) -> None:
+    """The vectorized state rebuild gives exactly VehicleTelemetry.state_enu on the same packets."""
+    path = flights["closed"]
+    m = load_mission(path.parent / "mission.yaml")
+    log = load_log(str(path / "flight.tlog"))
+    o = m.spec.origin
+    origin = MissionOrigin(o.lat, o.lon, o.alt)
+    dec = mavlink.MAVLink(None)
+    rec = log.records
+    cuts = np.linspace(len(rec) // 4, len(rec) - 1, 25).astype(int)
+    for sysid in (1, 4):
+        track = VehicleTrack(log, VehicleRef(sysid - 1, sysid), "local", (o.lat, o.lon, o.alt), 1.5)
+        xs, ok = track.state(cuts, rec.time[cuts], np.zeros(cuts.size))
+        assert ok.all()
+        for j, c in enumerate(cuts):
+            tel = VehicleTelemetry(sysid, 1, origin=origin)
+            for s in (track.org, track.att, track.pos):
+                # the latest before record c in the file that was also received by its time
+                i = int(np.nonzero((s.index < c) & (s.time <= rec.time[c]))[0][-1])
+                msg = dec.decode(bytearray(rec.packet(int(s.index[i]))))
+                tel.handle(Received(msg, float(s.time[i]), float(s.time[i])))
+            assert np.array_equal(tel.state_enu(source="local"), xs[j]), (sysid, c)
+
+
+# -- report ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("strategy,tol", [("closed", 1e-3), ("semi-open", 5e-3)])
+def test_report_reproduces_the_flights_tatd(flights: dict[str, Path], tmp_path: Path, strategy: str, tol: float) -> None:
+    """TATD, x-only TATD and formation deviation as summary.json reported them.
+
+    Closed loop: every command depends on the measurement, so the telemetry the station
+    used is identified at every tick; what remains is the tlog's 4 us time resolution in
+    the station's advance of each sample to the tick time (5e-6 relative measured), and
+    on a loaded machine the odd tick where the station's loop stalled and no sample
+    reproduces its command (2 of 464 ticks: 4e-4 on the 0.3 mm formation deviation):
+    1e-3. Semi-open: between re-plans the commands do not depend on the measurement,
+    so at the ~1 % of samples where the link's reader thread wrote a packet to the tlog
+    just before the station measured (see gcs.replay.states) the replay may be one
+    sample (20 ms) off (3e-4 relative measured): 5e-3.
+    """
+    rep = _replay(flights[strategy] / "flight.tlog", tmp_path / "r")
+    summ = json.loads((flights[strategy] / "summary.json").read_text())
+    for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
+        assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=tol), key
+    assert rep["figures"]["ticks_flown"] == pytest.approx(summ["figures"]["ticks_flown"], abs=2)
+    sim_keys = {"tatd_x_m", "tatd_3d_m", "tatd_start_s", "tatd_3d_per_drone_m", "formation_deviation_m",
+                "control_effort", "saturated_share", "team_cost", "player_costs", "final_position_error_m"}
+    assert sim_keys <= set(rep["figures"])
+    for png in ("xy_paths.png", "drone1_x.png", "formation_error.png", "saturation.png"):
+        assert (tmp_path / "r" / png).stat().st_size > 5000
+    rates = {(r["sysid"], r["message"]): r for r in rep["message_rates"]}
+    for sysid in range(1, 6):
+        assert rates[(sysid, "ATTITUDE")]["rate_hz"] == pytest.approx(50, rel=0.05)
+        assert rates[(sysid, "ATTITUDE")]["largest_gap_s"] < 0.5
+    assert rates[(255, "SET_ATTITUDE_TARGET")]["rate_hz"] == pytest.approx(250, rel=0.05)
+    assert any(e["kind"] == "handover" for e in rep["events"])
+    if strategy == "semi-open":
+        assert rep["replans"]["count"] == len(summ["replans"]) > 0
+        assert rep["replans"]["compute_ms_max"] == pytest.approx(summ["replan_compute_ms_max"])
+        assert (tmp_path / "r" / "replans.png").exists()
+    assert "TATD" in rep["_stdout"] and "message rates" in rep["_stdout"]
+
+
+def test_report_without_identification_is_within_the_timing_tolerance(flights: dict[str, Path], tmp_path: Path) -> None:
+    """With the timing rule alone (no plan): 5 % on the closed-loop flight's millimetre-size TATD."""
+    rep = _replay(flights["closed"] / "flight.tlog", tmp_path / "r", "--no-identify")
+    summ = json.loads((flights["closed"] / "summary.json").read_text())
+    assert "identification" not in rep
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=0.05)
+
+
+def test_log_without_summary_needs_the_mission(flights: dict[str, Path], tmp_path: Path) -> None:
+    """A bare tlog (as MAVProxy or QGroundControl write them) replays with --mission; the
+    mission start is found from the first non-level command burst."""
+    bare = tmp_path / "bare" / "flight.tlog"
+    bare.parent.mkdir()
+    shutil.copy(flights["closed"] / "flight.tlog", bare)
+    r = _run(["replay", str(bare), "--out", str(tmp_path / "x")])
+    assert r.returncode == 2 and "--mission" in r.stderr
+    rep = _replay(bare, tmp_path / "r", "--mission", str(flights["closed"].parent / "mission.yaml"))
+    summ = json.loads((flights["closed"] / "summary.json").read_text())
+    assert rep["mission"]["mission_start_source"].startswith("first SET_ATTITUDE_TARGET burst after")
+    assert rep["mission"]["mission_start_unix"] == pytest.approx(summ["mission_start_unix"], abs=0.01)
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=0.05)
+
+
+# -- re-run -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("strategy", ["closed", "semi-open"])
+def test_rerun_with_the_flights_parameters_reproduces_its_commands(flights: dict[str, Path], tmp_path: Path,
+                                                                   strategy: str) -> None:
+    """The logged commands reproduced to 5e-5 rad / 5e-5 of thrust (rerun.MATCH_TOL: float32
+    rounding is 1e-7, the tlog's 4 us times through the measurement advance 2e-5) at 99 %
+    of the ticks or more (all of them on an unloaded machine; a tick where the
+    station's loop stalled cannot always be resolved), with an RMS difference below 1e-4."""
+    rep = _replay(flights[strategy] / "flight.tlog", tmp_path / "r", "--rerun")
+    rr = rep["rerun"]
+    assert rr["same_as_flight"] and rr["match_tol"] == 5e-5
+    idn = rr["identification"]
+    assert idn["reproduced"] >= 0.99 * idn["ticks_checked"] > 0
+    for v in rr["vehicles"]:
+        assert v["reproduced_share"] >= 0.99, v
+        assert max(v["rms"].values()) < 1e-4, v
+    if strategy == "semi-open":
+        summ = json.loads((flights[strategy] / "summary.json").read_text())
+        assert [(e["measured_tick"], e["switch_tick"]) for e in rr["replans"]] == \
+               [(e["measured_tick"], e["switch_tick"]) for e in summ["replans"]]
+    assert (tmp_path / "r" / "rerun_drone1.png").exists()
+
+
+def test_rerun_with_another_Ts_gives_other_commands(flights: dict[str, Path], tmp_path: Path) -> None:
+    """Ts 1 s instead of 2 s: identical until the first re-plan the flight did not make
+    (measured at 1 s), different after it (by more than 1e-3)."""
+    rep = _replay(flights["semi-open"] / "flight.tlog", tmp_path / "r", "--rerun", "--Ts", "1.0")
+    rr = rep["rerun"]
+    assert not rr["same_as_flight"] and rr["parameters"]["Ts_s"] == 1.0
+    assert rr["replans"][0]["measured_tick"] == pytest.approx(50, abs=1)
+    first = [v["first_divergence_s"] for v in rr["vehicles"]]
+    assert all(t is not None and t > 1.0 for t in first), first  # the same commands until then
+    assert min(first) < 1.3, first  # the new re-plan at 1 s changes them at once
+    for v in rr["vehicles"]:
+        assert max(v["max"]["roll"], v["max"]["pitch"], v["max"]["thrust"]) > 1e-3, v
+        assert v["reproduced_share"] < 0.99
+    assert "re-run (semi-open, Ts 1 s)" in rep["_stdout"]
+
+
+def test_rerun_with_other_weights_diverges_at_once(flights: dict[str, Path], tmp_path: Path) -> None:
+    """Closed loop with R = 50 for every drone: the commands differ from the first tick."""
+    rep = _replay(flights["closed"] / "flight.tlog", tmp_path / "r", "--rerun", "--set", "team.R=[50,50,50,50,50]")
+    rr = rep["rerun"]
+    assert rr["parameters"]["updates"] == {"team": {"R": [50, 50, 50, 50, 50]}}
+    for v in rr["vehicles"]:
+        assert v["first_divergence_s"] is not None and v["first_divergence_s"] < 0.1
+        assert max(v["max"].values()) > 1e-3
+
+
+# -- broadcast --------------------------------------------------------------------------------------
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_broadcast_streams_the_vehicles_at_ten_times_speed(flights: dict[str, Path]) -> None:
+    """A pymavlink listener receives the vehicles' HEARTBEAT and ATTITUDE (sysids 1-5, not
+    the station's 255) and 4 s of log arrive in about 0.4 s."""
+    tlog = flights["closed"] / "flight.tlog"
+    port = _free_udp_port()
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "replay", str(tlog), "--broadcast",
+                             f"udpout:127.0.0.1:{port}", "--speed", "10", "--start", "12", "--duration", "4"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    got: dict[tuple[int, str], list[float]] = {}
+    deadline = time.monotonic() + 30
+    last = None
+    try:
+        while time.monotonic() < deadline:
+            m = conn.recv_match(blocking=True, timeout=0.5)
+            if m is None:
+                if last is not None and time.monotonic() - last > 1.5:
+                    break
+                continue
+            last = time.monotonic()
+            got.setdefault((m.get_srcSystem(), m.get_type()), []).append(last)
+    finally:
+        out, err = proc.communicate(timeout=30)
+        conn.close()
+    assert proc.returncode == 0, err
+    sysids = {s for s, _ in got}
+    assert sysids == {1, 2, 3, 4, 5}
+    for s in range(1, 6):
+        assert len(got[(s, "HEARTBEAT")]) >= 3
+        att = got[(s, "ATTITUDE")]
+        assert len(att) == pytest.approx(200, rel=0.1)  # 4 s at 50 Hz
+        assert att[-1] - att[0] == pytest.approx(0.4, abs=0.2)
+    assert "SET_ATTITUDE_TARGET" not in {t for _, t in got}
+
+
+# -- damaged logs -------------------------------------------------------------------------------------
+def _records(scan) -> list[tuple[bytes, bytes]]:
+    """(8-byte time, packet) of every valid record."""
+    d, off = scan.data, np.append(scan.offsets, len(scan.data))
+    out = []
+    tab = scan.table()
+    for i in range(scan.n_records):
+        out.append((d[off[i]:off[i] + 8], tab.packet(i)))
+    return out
+
+
+def test_log_cut_mid_packet(flights: dict[str, Path], tmp_path: Path) -> None:
+    """Everything before the cut is replayed; the cut record is reported with its offset."""
+    src = flights["closed"] / "flight.tlog"
+    data = src.read_bytes()
+    full = scan_bytes(data)
+    i = int(full.n_records * 0.6)
+    cut = int(full.offsets[i]) + 8 + 7  # inside the packet's header
+    d = tmp_path / "cut"
+    d.mkdir()
+    (d / "flight.tlog").write_bytes(data[:cut])
+    shutil.copy(flights["closed"] / "summary.json", d / "summary.json")
+    sc = scan_tlog(d / "flight.tlog")
+    assert sc.n_records == i
+    assert [(r.offset, r.length, r.reason) for r in sc.skipped] == [(int(full.offsets[i]), 15, "truncated")]
+    assert _records(sc) == _records(full)[:i]
+    rep = _replay(d / "flight.tlog", tmp_path / "r", "--no-identify")
+    assert rep["log"]["skipped"] == [{"offset": int(full.offsets[i]), "length": 15, "reason": "truncated",
+                                      "after_time_s": pytest.approx(rep["log"]["skipped"][0]["after_time_s"])}]
+    assert 0 < rep["figures"]["ticks_flown"] < json.loads((d / "summary.json").read_text())["figures"]["ticks_flown"]
+    assert "15 bytes at offset" in rep["_stdout"]
+
+
+def test_log_with_random_bytes_inserted(flights: dict[str, Path], tmp_path: Path) -> None:
+    """Random bytes inserted between records and inside records: every intact record is
+    recovered, exactly the hit records are lost, and each damaged region is reported at
+    its offset in the damaged file."""
+    src = flights["closed"] / "flight.tlog"
+    data = src.read_bytes()
+    full = scan_bytes(data)
+    recs = _records(full)
+    rng = np.random.default_rng(7)
+    picks = sorted(rng.choice(np.arange(100, full.n_records - 100), 12, replace=False))
+    out, pos, expected_regions, lost = [], 0, [], set()
+    shift = 0
+    for n, i in enumerate(picks):
+        start = int(full.offsets[i])
+        inside = n % 2 == 1
+        at = start + (8 + 5 if inside else 0)  # odd picks: inside the record's packet
+        junk = rng.integers(0, 256, int(rng.integers(5, 60)), dtype=np.uint8).tobytes()
+        junk = junk.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
+        out.append(data[pos:at])
+        out.append(junk)
+        pos = at
+        if inside:
+            lost.add(i)
+            expected_regions.append((start + shift, len(junk) + (int(full.offsets[i + 1]) - start)))
+        else:
+            expected_regions.append((start + shift, len(junk)))
+        shift += len(junk)
+    out.append(data[pos:])
+    damaged = b"".join(out)
+    sc = scan_bytes(damaged)
+    assert _records(sc) == [r for j, r in enumerate(recs) if j not in lost]
+    assert [(r.offset, r.length) for r in sc.skipped] == expected_regions
+    assert all(r.reason == "corrupt" for r in sc.skipped)
+    d = tmp_path / "junk"
+    d.mkdir()
+    (d / "flight.tlog").write_bytes(damaged)
+    shutil.copy(flights["closed"] / "summary.json", d / "summary.json")
+    rep = _replay(d / "flight.tlog", tmp_path / "r")
+    assert len(rep["log"]["skipped"]) == 12 and rep["log"]["records"] == full.n_records - len(lost)
+    summ = json.loads((d / "summary.json").read_text())
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-3)
+
+
+def test_flipped_byte_and_unknown_system(flights: dict[str, Path], tmp_path: Path) -> None:
+    """A corrupted byte loses only its record; packets from an unknown system are counted
+    and reported, and change nothing in the figures."""
+    src = flights["closed"] / "flight.tlog"
+    data = bytearray(src.read_bytes())
+    full = scan_bytes(bytes(data))
+    i = full.n_records // 2
+    data[int(full.offsets[i]) + 8 + 11] ^= 0x5A  # a payload byte: the CRC no longer matches
+    mav = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+    t_ins = full.table().time[i + 10]
+    extra = b""
+    for k in range(30):
+        msg = mav.heartbeat_encode(2, 12, 0, 0, 4) if k % 3 == 0 else mav.attitude_encode(k, 0.5, 0.5, 1.0, 0, 0, 0)
+        extra += (int((t_ins + 1e-4 * k) * 1e6) & ~3).to_bytes(8, "big") + bytes(msg.pack(mav))
+    at = int(full.offsets[i + 10])
+    damaged = bytes(data[:at]) + extra + bytes(data[at:])
+    sc = scan_bytes(damaged)
+    assert sc.n_records == full.n_records - 1 + 30
+    assert [(r.offset, r.reason) for r in sc.skipped] == [(int(full.offsets[i]), "corrupt")]
+    d = tmp_path / "other"
+    d.mkdir()
+    (d / "flight.tlog").write_bytes(damaged)
+    shutil.copy(flights["closed"] / "summary.json", d / "summary.json")
+    rep = _replay(d / "flight.tlog", tmp_path / "r")
+    assert rep["log"]["unknown_systems"] == [{"sysid": 77, "count": 30, "first_message": "HEARTBEAT",
+                                              "first_offset": at, "last_offset": pytest.approx(at, abs=2000)}]
+    assert "unknown system 77: 30 packets" in rep["_stdout"]
+    summ = json.loads((d / "summary.json").read_text())
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-3)
+
+
+def test_unknown_message_id_kept_unverified_and_garbage_magic_not_trusted() -> None:
+    """A packet of an id the dialect lacks is kept (unverified) only when a good record
+    follows; a lone 0xFD in garbage does not shift the framing."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    ts = (int(1.8e15) & ~3).to_bytes(8, "big")
+    good = [ts + bytes(mav.attitude_encode(k, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)) for k in range(3)]
+    mid = next(i for i in range(9990, 20000) if i not in mavlink.mavlink_map)  # an id the dialect lacks
+    # a packet of that id with a plausible header and any CRC
+    unk = ts + bytes([0xFD, 2, 0, 0, 9, 1, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16, 1, 2, 0x34, 0x12])
+    garbage = b"\x11\xfd\x05\x00\x00\x01\x02\x03"
+    sc = scan_bytes(good[0] + unk + good[1] + garbage + good[2])
+    assert sc.n_records == 4 and list(sc.unverified) == [False, True, False, False]
+    assert [(r.offset, r.length, r.reason) for r in sc.skipped] == \
+           [(len(good[0]) + len(unk) + len(good[1]), len(garbage), "corrupt")]
+    sc2 = scan_bytes(good[0] + unk + garbage + good[1])  # not followed by a good record: dropped
+    assert sc2.n_records == 2 and not sc2.unverified.any()
+    assert sc2.skipped[0].offset == len(good[0])
+
+
+# -- the generator of the speed benchmark ---------------------------------------------------------------
+def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None:
+    """tools/make_big_tlog.py (one lap, 50 Hz telemetry): pymavlink reads it, and the replay
+    gives the TATD of the commands' own measurements exactly, every command reproduced."""
+    out = tmp_path / "big"
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1",
+                        "--telemetry-hz", "50"], capture_output=True, text=True, timeout=200, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    log = load_log(str(out / "flight.tlog"))
+    assert not log.scan.skipped and len(log.records) > 50000
+    rep = _replay(out / "flight.tlog", tmp_path / "r", "--rerun")
+    summ = json.loads((out / "summary.json").read_text())
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-4)
+    assert all(v["reproduced_share"] == 1.0 for v in rep["rerun"]["vehicles"])
+    assert math.isfinite(rep["figures"]["team_cost"])
+    assert os.path.getsize(out / "flight.tlog") == rep["log"]["bytes"]
