@@ -35,6 +35,8 @@ Design:
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import asyncio
 import logging
 import os
@@ -172,27 +174,29 @@ class Subscription:
 
 
 # -- transports ------------------------------------------------------------------
-class _Transport:
+class _Transport(ABC):
     """Reads and writes bytes of one pymavlink connection without its message layer."""
 
     datagrams = False
     """True if every read returns whole packets (UDP)."""
 
+    @abstractmethod
     def fileno(self) -> int | None:
-        raise NotImplementedError
+        """The descriptor to wait on, or None if the transport must be polled."""
 
+    @abstractmethod
     def read_ready(self) -> list[tuple[bytes, Any]]:
         """Everything readable now, as (bytes, sender address or None)."""
-        raise NotImplementedError
 
     def note_sender(self, sysid: int, addr: Any) -> None:
         """Remember which address a system speaks from (UDP)."""
 
+    @abstractmethod
     def write(self, buf: bytes, target_system: int) -> int:
         """Write to the peer(s); return the number of destinations reached."""
-        raise NotImplementedError
 
     def local_address(self) -> Any:
+        """The local socket address, where there is one."""
         return None
 
 
