@@ -35,8 +35,6 @@ Design:
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-
 import asyncio
 import logging
 import os
@@ -44,6 +42,7 @@ import select
 import socket
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
