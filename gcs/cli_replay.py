@@ -48,6 +48,10 @@ def parse_sets(sets: tuple[str, ...]) -> dict[str, Any]:
 @click.option("--position-source", type=click.Choice(["local", "global"]), default=None,
               help="Positions from LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN or GLOBAL_POSITION_INT "
                    "(default: summary.json's, else local when every vehicle sent it).")
+@click.option("--flight-strategy", type=click.Choice(STRATEGIES), default=None,
+              help="The strategy the flight flew, for a log without summary.json (default: the mission's).")
+@click.option("--flight-Ts", "flight_Ts", type=float, default=None,
+              help="The flight's semi-open period in s, for a log without summary.json.")
 @click.option("--no-identify", is_flag=True,
               help="Do not build the plan to identify the telemetry the station used from its commands "
                    "(faster; measurements from the timing rule only).")
@@ -63,7 +67,7 @@ def parse_sets(sets: tuple[str, ...]) -> dict[str, Any]:
               help="Broadcast from this many seconds after the log's first record.")
 @click.option("--duration", "duration_s", type=float, default=None, help="Broadcast this many seconds of log.")
 def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_source: str | None,
-           no_identify: bool, rerun: bool, strategy: str | None, Ts: float | None, sets: tuple[str, ...],
+           flight_strategy: str | None, flight_Ts: float | None, no_identify: bool, rerun: bool, strategy: str | None, Ts: float | None, sets: tuple[str, ...],
            broadcast_url: str | None, speed: float, start_s: float, duration_s: float | None) -> None:
     """Replay TLOG: write metrics.json and plots like `gcs sim` (plus saturation, re-plans,
     message rates, events), re-run it through the controller (--rerun), or stream it
@@ -75,7 +79,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     from .replay.rerun import rerun as do_rerun
 
     t_all = time.perf_counter()
-    rp = open_replay(tlog, mission_path, position_source=position_source)
+    rp = open_replay(tlog, mission_path, position_source=position_source, strategy=flight_strategy, Ts=flight_Ts)
     changed = bool(strategy or Ts is not None or sets)
     if changed and not rerun:
         raise GcsError("--strategy, --Ts and --set change a re-run: add --rerun")
@@ -87,7 +91,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
         updates = parse_sets(sets)
         rr = do_rerun(rp.ts, rp.cmds, rp.mission, flight_strategy=rp.strategy, flight_Ts=rp.Ts,
                       replans=(rp.summary or {}).get("replans"), strategy=strategy, Ts=Ts, updates=updates or None,
-                      flight_plan=rp.plan, identification=rp.identification)
+                      flight_plan=rp.plan, identification=rp.identification or rp.attempt)
         rp.timings["rerun_s"] = time.perf_counter() - t
     report = build_report(rp, rr)
     out = Path(out_dir) if out_dir else Path(tlog).resolve().parent / "replay"

@@ -89,6 +89,65 @@ def _replay(tlog: Path, out: Path, *extra: str) -> dict:
     return report
 
 
+# -- tests that need no flight (first, so that a worker runs them while the other flies) ------------
+def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None:
+    """tools/make_big_tlog.py (one lap, 50 Hz telemetry): pymavlink reads it, and the replay
+    gives the TATD of the commands' own measurements exactly, every command reproduced."""
+    out = tmp_path / "big"
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1",
+                        "--telemetry-hz", "50"], capture_output=True, text=True, timeout=200, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    log = load_log(str(out / "flight.tlog"))
+    assert not log.scan.skipped and len(log.records) > 50000
+    rep = _replay(out / "flight.tlog", tmp_path / "r", "--rerun")
+    summ = json.loads((out / "summary.json").read_text())
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-4)
+    assert all(v["reproduced_share"] == 1.0 for v in rep["rerun"]["vehicles"])
+    assert math.isfinite(rep["figures"]["team_cost"])
+    assert os.path.getsize(out / "flight.tlog") == rep["log"]["bytes"]
+
+
+
+def test_attitude_commands_equal_the_station_builder() -> None:
+    """The vectorized command builder is bit-for-bit the station's, clipping and tilt compensation included."""
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    shape = CommandShape.of(m)
+    models, maps, lims = m.vehicle_models(), m.thrust_maps(), m.protection_limits()
+    rng = np.random.default_rng(4)
+    u = rng.normal(0, [0.4, 0.4, 0.2, 1.0], (200, 5, 4))
+    u[::17, :, 0] = 2.0  # beyond the tilt limit
+    u[::13, :, 2] = -5.0  # thrust at its minimum
+    dem, cur = rng.uniform(-4, 4, (200, 5)), rng.uniform(-4, 4, (200, 5))
+    q, T, _ = attitude_commands(u, dem, cur, shape)
+    for k in range(200):
+        for i in range(5):
+            c = build_attitude_command(u[k, i], dem[k, i], cur[k, i], models[i], maps[i], lims[i])
+            assert np.array_equal(np.array(c.q), q[k, i]) and c.thrust == T[k, i]
+    assert np.all(_wire(q, T)[..., 3] <= 1.0)
+
+
+def test_unknown_message_id_kept_unverified_and_garbage_magic_not_trusted() -> None:
+    """A packet of an id the dialect lacks is kept (unverified) only when a good record
+    follows; a lone 0xFD in garbage does not shift the framing."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    ts = (int(1.8e15) & ~3).to_bytes(8, "big")
+    good = [ts + bytes(mav.attitude_encode(k, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)) for k in range(3)]
+    mid = next(i for i in range(9990, 20000) if i not in mavlink.mavlink_map)  # an id the dialect lacks
+    # a packet of that id with a plausible header and any CRC
+    unk = ts + bytes([0xFD, 2, 0, 0, 9, 1, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16, 1, 2, 0x34, 0x12])
+    garbage = b"\x11\xfd\x05\x00\x00\x01\x02\x03"
+    sc = scan_bytes(good[0] + unk + good[1] + garbage + good[2])
+    assert sc.n_records == 4 and list(sc.unverified) == [False, True, False, False]
+    assert [(r.offset, r.length, r.reason) for r in sc.skipped] == \
+           [(len(good[0]) + len(unk) + len(good[1]), len(garbage), "corrupt")]
+    sc2 = scan_bytes(good[0] + unk + garbage + good[1])  # not followed by a good record: dropped
+    assert sc2.n_records == 2 and not sc2.unverified.any()
+    assert sc2.skipped[0].offset == len(good[0])
+
+
+
+
+
 # -- the fast path against pymavlink ----------------------------------------------------------------
 def test_scanner_and_decoder_match_mavutil(flights: dict[str, Path], tmp_path: Path) -> None:
     """Every record, its time and the decoded fields of the types replay uses equal pymavlink's."""
@@ -124,24 +183,6 @@ def test_scanner_and_decoder_match_mavutil(flights: dict[str, Path], tmp_path: P
                     assert got[i].rstrip(b"\0") == w, (name, f, i)
                 else:
                     assert np.array_equal(np.asarray(got[i], float), np.asarray(want, float), equal_nan=True), (name, f)
-
-
-def test_attitude_commands_equal_the_station_builder() -> None:
-    """The vectorized command builder is bit-for-bit the station's, clipping and tilt compensation included."""
-    m = load_mission(ROOT / "missions" / "waypoints.yaml")
-    shape = CommandShape.of(m)
-    models, maps, lims = m.vehicle_models(), m.thrust_maps(), m.protection_limits()
-    rng = np.random.default_rng(4)
-    u = rng.normal(0, [0.4, 0.4, 0.2, 1.0], (200, 5, 4))
-    u[::17, :, 0] = 2.0  # beyond the tilt limit
-    u[::13, :, 2] = -5.0  # thrust at its minimum
-    dem, cur = rng.uniform(-4, 4, (200, 5)), rng.uniform(-4, 4, (200, 5))
-    q, T, _ = attitude_commands(u, dem, cur, shape)
-    for k in range(200):
-        for i in range(5):
-            c = build_attitude_command(u[k, i], dem[k, i], cur[k, i], models[i], maps[i], lims[i])
-            assert np.array_equal(np.array(c.q), q[k, i]) and c.thrust == T[k, i]
-    assert np.all(_wire(q, T)[..., 3] <= 1.0)
 
 
 def test_vehicle_track_equals_station_telemetry(flights: dict[str, Path]) -> None:
@@ -215,18 +256,23 @@ def test_report_without_identification_is_within_the_timing_tolerance(flights: d
 
 
 def test_log_without_summary_needs_the_mission(flights: dict[str, Path], tmp_path: Path) -> None:
-    """A bare tlog (as MAVProxy or QGroundControl write them) replays with --mission; the
-    mission start is found from the first non-level command burst."""
+    """A bare tlog (as MAVProxy or QGroundControl write them) replays with --mission (and
+    --flight-strategy: the mission file says semi-open). The mission start is the first
+    non-level command burst, moved back by the station's compute time as the first
+    commands tell (within 0.1 ms of summary.json's), and the figures are the flight's."""
     bare = tmp_path / "bare" / "flight.tlog"
     bare.parent.mkdir()
     shutil.copy(flights["closed"] / "flight.tlog", bare)
     r = _run(["replay", str(bare), "--out", str(tmp_path / "x")])
     assert r.returncode == 2 and "--mission" in r.stderr
-    rep = _replay(bare, tmp_path / "r", "--mission", str(flights["closed"].parent / "mission.yaml"))
+    rep = _replay(bare, tmp_path / "r", "--mission", str(flights["closed"].parent / "mission.yaml"),
+                  "--flight-strategy", "closed")
     summ = json.loads((flights["closed"] / "summary.json").read_text())
-    assert rep["mission"]["mission_start_source"].startswith("first SET_ATTITUDE_TARGET burst after")
-    assert rep["mission"]["mission_start_unix"] == pytest.approx(summ["mission_start_unix"], abs=0.01)
-    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=0.05)
+    src = rep["mission"]["mission_start_source"]
+    assert src.startswith("first SET_ATTITUDE_TARGET burst after the level lead-in, moved"), src
+    assert rep["mission"]["mission_start_unix"] == pytest.approx(summ["mission_start_unix"], abs=1e-4)
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-3)
+    assert any("no summary.json" in n for n in rep["notes"])
 
 
 # -- re-run -----------------------------------------------------------------------------------------
@@ -428,40 +474,3 @@ def test_flipped_byte_and_unknown_system(flights: dict[str, Path], tmp_path: Pat
     assert "unknown system 77: 30 packets" in rep["_stdout"]
     summ = json.loads((d / "summary.json").read_text())
     assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-3)
-
-
-def test_unknown_message_id_kept_unverified_and_garbage_magic_not_trusted() -> None:
-    """A packet of an id the dialect lacks is kept (unverified) only when a good record
-    follows; a lone 0xFD in garbage does not shift the framing."""
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    ts = (int(1.8e15) & ~3).to_bytes(8, "big")
-    good = [ts + bytes(mav.attitude_encode(k, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)) for k in range(3)]
-    mid = next(i for i in range(9990, 20000) if i not in mavlink.mavlink_map)  # an id the dialect lacks
-    # a packet of that id with a plausible header and any CRC
-    unk = ts + bytes([0xFD, 2, 0, 0, 9, 1, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16, 1, 2, 0x34, 0x12])
-    garbage = b"\x11\xfd\x05\x00\x00\x01\x02\x03"
-    sc = scan_bytes(good[0] + unk + good[1] + garbage + good[2])
-    assert sc.n_records == 4 and list(sc.unverified) == [False, True, False, False]
-    assert [(r.offset, r.length, r.reason) for r in sc.skipped] == \
-           [(len(good[0]) + len(unk) + len(good[1]), len(garbage), "corrupt")]
-    sc2 = scan_bytes(good[0] + unk + garbage + good[1])  # not followed by a good record: dropped
-    assert sc2.n_records == 2 and not sc2.unverified.any()
-    assert sc2.skipped[0].offset == len(good[0])
-
-
-# -- the generator of the speed benchmark ---------------------------------------------------------------
-def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None:
-    """tools/make_big_tlog.py (one lap, 50 Hz telemetry): pymavlink reads it, and the replay
-    gives the TATD of the commands' own measurements exactly, every command reproduced."""
-    out = tmp_path / "big"
-    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1",
-                        "--telemetry-hz", "50"], capture_output=True, text=True, timeout=200, cwd=ROOT)
-    assert r.returncode == 0, r.stderr[-3000:]
-    log = load_log(str(out / "flight.tlog"))
-    assert not log.scan.skipped and len(log.records) > 50000
-    rep = _replay(out / "flight.tlog", tmp_path / "r", "--rerun")
-    summ = json.loads((out / "summary.json").read_text())
-    assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-4)
-    assert all(v["reproduced_share"] == 1.0 for v in rep["rerun"]["vehicles"])
-    assert math.isfinite(rep["figures"]["team_cost"])
-    assert os.path.getsize(out / "flight.tlog") == rep["log"]["bytes"]

@@ -46,7 +46,8 @@ from ..planning import mission_path as central_path
 from ..results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
-from .rerun import CommandShape, Identification, RerunResult, flight_mission, identify_measurements
+from .rerun import (CommandShape, Identification, RerunResult, estimate_start_offset, flight_mission,
+                    identify_measurements)
 from .states import CommandLog, TickStates, command_log, logged_inputs, rebuild_states, vehicle_refs
 
 __all__ = ["Replay", "ReplayError", "build_report", "open_replay", "summary_table", "write_report"]
@@ -92,7 +93,9 @@ class Replay:
     plan: Plan | None = None
     """The flight's plan, once built (identification, re-run)."""
     identification: Identification | None = None
-    """Measurements resolved from the commands, if done."""
+    """Measurements resolved from the commands, if done and the commands were this controller's."""
+    attempt: Identification | None = None
+    """The last identification run, even if abandoned (its samples are the timing rule's where unresolved)."""
 
     def flown(self) -> TickStates:
         """One entry per flown tick (identified states when available)."""
@@ -111,11 +114,13 @@ def _auto_source(log: LogData, mission: Mission) -> str:
 
 
 def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
-                position_source: str | None = None) -> Replay:
+                position_source: str | None = None, strategy: str | None = None,
+                Ts: float | None = None) -> Replay:
     """Read ``tlog`` (and summary.json beside it) and rebuild the team at the command ticks.
 
     Without summary.json the mission file is required; the mission start is then the
-    first non-level SET_ATTITUDE_TARGET burst and the strategy/Ts are the mission's.
+    first non-level SET_ATTITUDE_TARGET burst and the flight's strategy and Ts (s) are
+    ``strategy``/``Ts`` or else the mission's (with summary.json they are its own).
     """
     tlog = Path(tlog)
     if not tlog.is_file():
@@ -137,8 +142,8 @@ def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
     mission = flight_mission(load_mission(mission_path), summary)
     c = mission.spec.controller
     p = (summary or {}).get("parameters", {})
-    strategy = p.get("strategy") or c.strategy
-    Ts = float(p.get("Ts_s") or c.Ts)
+    strategy = p.get("strategy") or strategy or c.strategy
+    Ts = float(p.get("Ts_s") or Ts or c.Ts)
     if summary is None:
         notes.append("no summary.json: strategy, Ts and weights are the mission file's; "
                      "no re-plan times or failsafe events")
@@ -170,9 +175,19 @@ def identify(replay: Replay) -> Identification | None:
     t = time.perf_counter()
     replay.plan = replay.plan or build_plan(replay.mission, replay.strategy)
     replays = (replay.summary or {}).get("replans") or []
+    if replay.summary is None and replay.strategy not in ("open", "semi-open"):
+        # the start was the first command burst, which the station sent after measuring
+        d, gain = estimate_start_offset(replay.ts, replay.cmds, replay.plan, replay.mission)
+        if d > 0 and gain > 0.1:
+            source = replay.ts.t0_source
+            replay.ts = rebuild_states(replay.log, replay.mission, replay.cmds, position_source=replay.position_source,
+                                       t0_unix=replay.ts.t0_unix - d, n_ticks=replay.ref_t.size - 1,
+                                       ref0=replay.ref[0])
+            replay.ts.t0_source = f"{source}, moved {d * 1e3:.3f} ms earlier to reproduce the first commands"
     idn = identify_measurements(replay.ts, replay.cmds, replay.plan, replay.mission, replay.strategy, replays,
                                 replay.Ts)
     replay.timings["identify_s"] = time.perf_counter() - t
+    replay.attempt = idn
     if idn.abandoned or (idn.checked and idn.matched < 0.5 * idn.checked):
         replay.notes.append(f"the mission's controller reproduces only {idn.matched} of {idn.checked} "
                             "measurement-dependent commands: kept the timing rule's measurements")
@@ -417,12 +432,17 @@ def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
     """Logged and re-run roll, pitch and thrust of one drone."""
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    fig, axs = plt.subplots(4, 1, figsize=(8, 7.5), sharex=True)
     for ax, j, name in zip(axs, (0, 1, 3), ("roll [rad]", "pitch [rad]", "thrust")):
         ax.plot(rr.t, rr.logged[:, drone, j], lw=1.2, label="logged")
         ax.plot(rr.t, rr.rerun[:, drone, j], "--", lw=1.0, label="re-run")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
+        axs[3].semilogy(rr.t, np.maximum(np.abs(rr.rerun[:, drone, j] - rr.logged[:, drone, j]), 1e-9), lw=0.8,
+                        label=name.split()[0])
+    axs[3].set_ylabel("|re-run - logged|")
+    axs[3].grid(alpha=0.3, which="both")
+    axs[3].legend(fontsize=7)
     axs[0].legend(fontsize=8)
     axs[0].set_title(f"drone {drone + 1}: logged vs re-run commands ({rr.parameters['strategy']}, "
                      f"Ts {rr.parameters['Ts_s']:g} s)")

@@ -501,6 +501,9 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                                                                                  ts.psi_center[f])),
                     tick_free=False)  # only the heading matters here
             U[f] = pred_now.command(k)
+            if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
+                abandoned = True  # not this controller's commands (another strategy?): stop searching
+                break
             last_of_tick = f + 1 == F or int(ts.ticks[f + 1]) > k
             for sw in events.get(k, []) if last_of_tick else []:
                 if pend_info is not None:  # an earlier plan never took over: keep the newest
@@ -532,6 +535,37 @@ def _closed_loop_model(ts: TickStates, plan: Plan, model: "_TickModel", adv: Adv
             u_prev = plan.command(k, x)
         score[enabled] = good
     return score[True] >= score[False]
+
+
+def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 25,
+                          max_s: float = 0.005) -> tuple[float, float]:
+    """For a closed-loop log whose mission start was taken from its first command burst:
+    how long before that burst (s, 0..``max_s``) tick 0 began, found as the start that
+    best reproduces the first ``n`` commands (the station advances every measurement to
+    its tick time, so its commands tell the tick times to a few microseconds).
+    Returns (offset s, share of those commands reproduced with it minus the share
+    reproduced without moving the start)."""
+    shape = CommandShape.of(mission)
+    model = _TickModel(plan, shape, ts.h, mission.spec.controller.predictor_knows_protection)
+    logged = logged_commands(cmds, ts.rows)
+    F = min(n, ts.ticks.size)
+
+    def score(d: float) -> tuple[float, float]:
+        u_prev, tot, good = None, 0.0, 0
+        for f in range(F):
+            k = int(ts.ticks[f])
+            x = ts.advance(ts.raw[f], ts.t0_unix - d + k * ts.h, u_prev)
+            e = _mismatch(model.closed(k, x, ts.psi_center[f]), logged[f])
+            tot += float(np.sum(np.minimum(e, 1e-3)))  # capped: a raced tick must not decide
+            good += int(np.all(e < MATCH_TOL))
+            u_prev = plan.command(k, x)
+        return tot, good / max(F, 1)
+
+    grid = np.arange(0.0, max_s + 1e-12, 1e-4)
+    best = min(grid, key=lambda d: score(float(d))[0])
+    fine = np.arange(max(best - 1e-4, 0.0), best + 1e-4 + 1e-12, 4e-6)
+    best = float(min(fine, key=lambda d: score(float(d))[0]))
+    return best, score(best)[1] - score(0.0)[1]
 
 
 def _identify_start(ts: TickStates, cmds: CommandLog, plan: Plan, shape: CommandShape,
