@@ -178,7 +178,7 @@ def identify(replay: Replay) -> Identification | None:
     if replay.summary is None and replay.strategy not in ("open", "semi-open"):
         # the start was the first command burst, which the station sent after measuring
         d, gain = estimate_start_offset(replay.ts, replay.cmds, replay.plan, replay.mission)
-        if d > 0 and gain > 0.1:
+        if d > 0 and gain > 0.05:
             source = replay.ts.t0_source
             replay.ts = rebuild_states(replay.log, replay.mission, replay.cmds, position_source=replay.position_source,
                                        t0_unix=replay.ts.t0_unix - d, n_ticks=replay.ref_t.size - 1,

@@ -16,8 +16,10 @@ Which telemetry did the station use? The log cannot say exactly (see
 thread before the event loop has delivered it). Where the commands depend on the
 measurement -- every tick in closed loop, the first tick of each re-plan and of the
 open-loop start -- :func:`identify_measurements` resolves it: among the last few
-telemetry samples of each vehicle (newest first, up to 6 per vehicle, 120 ms at 50 Hz)
-it picks those with which the flight's own controller reproduces the logged commands
+telemetry samples of each vehicle (newest first, up to 6 per vehicle, 120 ms at 50 Hz;
+then, where the station's event loop was blocked, the whole team at each of the last 24
+arrival instants, half a second) it picks those with which the flight's own controller
+reproduces the logged commands
 (to MATCH_TOL = 5e-5 rad and 5e-5 of thrust). Ticks where no choice does
 are counted and keep the timing rule's choice. The same comparison tells which
 measurement model the station ran (samples advanced to the tick time, or not) and
@@ -54,7 +56,10 @@ measurement advance, up to about 2e-5; one telemetry sample (20 ms of motion) 1e
 DIVERGE_TOL = 1e-3
 """|difference| (rad; normalized thrust) from which a re-run counts as diverged."""
 N_CANDIDATES = 6
-"""Telemetry samples per vehicle tried by the identification (newest first)."""
+"""Telemetry samples per vehicle tried first by the identification (newest first)."""
+_DEPTHS = (N_CANDIDATES, 24)
+"""Candidate depths tried in turn: 6 samples (120 ms at 50 Hz), then 24 (0.5 s) for a
+station whose event loop was blocked."""
 _GIVE_UP_AFTER = 50
 """Ticks after which the identification stops if fewer than half were reproduced."""
 _SPAN = 10
@@ -273,7 +278,7 @@ def _greedy(X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.nd
 
 
 def _search(X: np.ndarray, common: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray,
-            extra: tuple[np.ndarray, ...] = (), rank: Any = None) -> tuple[np.ndarray, bool]:
+            extra: tuple[np.ndarray, ...] = (), rank: Any = None, greedy: bool = True) -> tuple[np.ndarray, bool]:
     """Team state that reproduces ``logged``: the given X, then ``extra`` states, then
     the whole team measured at one common instant (``common``, (T, N, 10), newest
     first; the station measures every vehicle at once); if none reproduces the
@@ -294,19 +299,22 @@ def _search(X: np.ndarray, common: np.ndarray, cands: list[np.ndarray], evaluate
             best, best_sc = Y, sc
     if matched:
         return min(matched, key=rank).copy(), True
+    if not greedy:
+        return best.copy(), False
     Y, ok = _greedy(best, cands, evaluate, logged)
     if ok and rank is not None:
         return min([Y], key=rank), True
     return Y, ok
 
 
-def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None) -> np.ndarray:
+def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None,
+                        depth: int = N_CANDIDATES) -> np.ndarray:
     """(T, N, 11) team samples at each recent telemetry arrival instant before the burst
     of entry ``upto`` (default f), newest first; headings wrapped as at entry f."""
     g = f if upto is None else upto
     times: set[float] = set()
     for tr in ts.tracks:
-        times.update(tr.arrivals(int(ts.cut[g]), float(ts.burst_time[g]), N_CANDIDATES * (1 + g - f)))
+        times.update(tr.arrivals(int(ts.cut[g]), float(ts.burst_time[g]), depth * (1 + g - f)))
     if extra_time is not None:
         times.add(extra_time)
     if not times:
@@ -316,13 +324,14 @@ def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None,
                      for i, tr in enumerate(ts.tracks)], axis=1)
 
 
-def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None) -> list[np.ndarray]:
+def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None,
+                depth: int = N_CANDIDATES) -> list[np.ndarray]:
     """Each vehicle's candidate samples (M, 11) at entry f: its last ones before the
     burst of entry ``upto`` (default f), newest first."""
     g = f if upto is None else upto
     out = []
     for i, tr in enumerate(ts.tracks):
-        times = tr.arrivals(int(ts.cut[g]), float(ts.burst_time[g]), N_CANDIDATES * (1 + g - f))
+        times = tr.arrivals(int(ts.cut[g]), float(ts.burst_time[g]), depth * (1 + g - f))
         if extra_time is not None:
             times.append(extra_time)
         if not times:
@@ -378,16 +387,19 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
         doubtful = tick_free and ((f > 0 and k - int(ticks[f - 1]) != 1)
                                   or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1))
         if doubtful:  # next to a skipped or repeated tick the number itself is uncertain: take the best
-            cands = _candidates(ts, tgt, cands_time)
-            common = _common_time_states(ts, tgt, cands_time)
             best = None
-            for k2 in (k, k - 1, k + 1):
-                if not lo <= k2 <= hi:
-                    continue
-                Y2, _ = _search(R[tgt], common, cands, make_eval(k2), lg)
-                err = float(np.max(_mismatch(make_eval(k2)(Y2), lg)))
-                if best is None or err < best[0] - 1e-12:
-                    best = (err, k2, Y2)
+            for depth in _DEPTHS:
+                cands = _candidates(ts, tgt, cands_time, None, depth)
+                common = _common_time_states(ts, tgt, cands_time, None, depth)
+                for k2 in (k, k - 1, k + 1):
+                    if not lo <= k2 <= hi:
+                        continue
+                    Y2, _ = _search(R[tgt], common, cands, make_eval(k2), lg, greedy=depth == N_CANDIDATES)
+                    err = float(np.max(_mismatch(make_eval(k2)(Y2), lg)))
+                    if best is None or err < best[0] - 1e-12:
+                        best = (err, k2, Y2)
+                if best is not None and best[0] < MATCH_TOL:
+                    break
             if best is not None and best[0] < MATCH_TOL:
                 _, k2, Y2 = best
                 counts["matched"] += 1
@@ -402,18 +414,23 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             counts["matched"] += 1
             counts["timing"] += 1
             return True
-        cands = _candidates(ts, tgt, cands_time, upto)
-        common = _common_time_states(ts, tgt, cands_time, upto)
         extra = (R[upto],) if upto is not None and upto != tgt else ()
-        Y, ok = _search(R[tgt], common, cands, ev, lg, extra, rank)
-        if not ok and tick_free:  # the tick number may be off by one (a stalled tick)
-            for k2 in (k - 1, k + 1):
-                if lo <= k2 <= hi and k2 != k:
-                    Y2, ok2 = _search(R[tgt], common, cands, make_eval(k2), lg)
-                    if ok2:
-                        Y, ok, ticks[f] = Y2, True, k2
-                        counts["retimed"] += 1
-                        break
+        ok = False
+        for depth in _DEPTHS:  # deeper only when needed: a blocked event loop measures older samples
+            cands = _candidates(ts, tgt, cands_time, upto, depth)
+            common = _common_time_states(ts, tgt, cands_time, upto, depth)
+            deep = depth > N_CANDIDATES  # deep: the common instants only (a blocked loop blocks every link)
+            Y, ok = _search(R[tgt], common, cands, ev, lg, extra, rank, greedy=not deep)
+            if not ok and tick_free:  # the tick number may be off by one (a stalled tick)
+                for k2 in (k - 1, k + 1):
+                    if lo <= k2 <= hi and k2 != k:
+                        Y2, ok2 = _search(R[tgt], common, cands, make_eval(k2), lg, greedy=not deep)
+                        if ok2:
+                            Y, ok, ticks[f] = Y2, True, k2
+                            counts["retimed"] += 1
+                            break
+            if ok:
+                break
         if ok:
             counts["matched"] += 1
             changed[tgt] = np.any(Y != R[tgt], axis=1)
@@ -537,7 +554,7 @@ def _closed_loop_model(ts: TickStates, plan: Plan, model: "_TickModel", adv: Adv
     return score[True] >= score[False]
 
 
-def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 25,
+def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 50,
                           max_s: float = 0.005) -> tuple[float, float]:
     """For a closed-loop log whose mission start was taken from its first command burst:
     how long before that burst (s, 0..``max_s``) tick 0 began, found as the start that
