@@ -19,7 +19,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 import fault_matrix as fm  # noqa: E402
 from gcs.mock.faults import FaultInjector, FaultSpec, FaultSpecError  # noqa: E402
 
-pytestmark = pytest.mark.slow
+# Flights (a station and five mock processes) run one at a time, on one xdist worker: two
+# at once overload a 2-core machine and the timing the tests measure is lost.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
 
 _BY_NAME = {c.name: c for c in fm.FAULTS}
 _COMBINED = [

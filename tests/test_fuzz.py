@@ -19,6 +19,10 @@ from gcs.mavlink.telemetry import VehicleTelemetry
 from gcs.model import VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
 
+# Flights (a station and five mock processes) run one at a time, on one xdist worker: two
+# at once overload a 2-core machine and the timing the tests measure is lost.
+pytestmark = pytest.mark.xdist_group("flights")
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
@@ -119,6 +123,7 @@ def test_unflyable_parameters_are_refused_before_arming(tmp_path, updates, needl
 FUZZER = r"""
 import os, random, socket, sys, time
 from pymavlink.dialects.v20 import common as mavlink
+
 ports = [int(p) for p in sys.argv[1].split(",")]
 rnd = random.Random(7)
 class Out:

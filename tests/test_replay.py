@@ -35,6 +35,10 @@ from gcs.replay.framing import scan_bytes, scan_tlog
 from gcs.replay.rerun import CommandShape, _wire, attitude_commands
 from gcs.replay.states import VehicleRef, VehicleTrack
 
+# Flights (a station and five mock processes) run one at a time, on one xdist worker: two
+# at once overload a 2-core machine and the timing the tests measure is lost.
+pytestmark = pytest.mark.xdist_group("flights")
+
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT_TIMEOUT_S = 180
 

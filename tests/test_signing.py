@@ -22,6 +22,10 @@ from gcs.mock.config import MockConfig
 from gcs.mock.spawn import spawn_configs, stop_mocks
 from gcs.station.dryrun import free_udp_ports
 
+# Flights (a station and five mock processes) run one at a time, on one xdist worker: two
+# at once overload a 2-core machine and the timing the tests measure is lost.
+pytestmark = pytest.mark.xdist_group("flights")
+
 ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))
 WRONG = bytes(reversed(range(32)))
@@ -188,6 +192,7 @@ def test_mock_ignores_unsigned_wrong_key_and_replayed_setpoints(tmp_path):
 INTRUDER = r"""
 import socket, sys, time
 from pymavlink.dialects.v20 import common as mavlink
+
 port, sysid, key_hex = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 class Out:
     def write(self, b): self.b = bytes(b)

@@ -20,7 +20,9 @@ from flights import ROOT, WAYPOINTS, finish, gcs_cmd, short_mission, start_gcs, 
 from gcs.mission import load_mission
 from gcs.station.dryrun import start_dry_run
 
-pytestmark = pytest.mark.slow
+# Flights (a station and five mock processes) run one at a time, on one xdist worker: two
+# at once overload a 2-core machine and the timing the tests measure is lost.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
 
 HANDOVER = "formation controller in command"
 
