@@ -331,7 +331,7 @@ class Station:
         await self._abortable(asyncio.sleep(lead + 0.3), "lead-in")
         await self._abortable(asyncio.gather(*(v.profile.send(v.profile.offboard_mode(), v.link, v.sysid)
                                                for v in self.fleet)), "offboard")
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 10.0  # HEARTBEAT is 1 Hz: several may be lost on a poor link
         while not all(v.telemetry.heartbeat and v.profile.is_offboard(v.telemetry.heartbeat) for v in self.fleet):
             if time.monotonic() > deadline:
                 raise GcsError("handover: not every vehicle reports the offboard mode")
