@@ -18,6 +18,7 @@ from gcs.mavlink.link import mavlink
 from gcs.mavlink.telemetry import VehicleTelemetry
 from gcs.model import VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
+from gcs.station.dryrun import mock_vehicles
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
@@ -168,9 +169,7 @@ def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_prote
     ports = ",".join(c.rsplit(":", 1)[1] for c in mocks.connections)
     fuzzer = subprocess.Popen([sys.executable, "-c", FUZZER, ports])
     try:
-        vehicles = [dict(v.model_dump(mode="json"), connection=c, profile="mock")
-                    for v, c in zip(m.vehicles(), mocks.connections)]
-        real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": vehicles})
+        real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": mock_vehicles(m, mocks.connections)})
         out = tmp_path / "flight"
         p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out)], cwd=tmp_path,
                            capture_output=True, text=True, timeout=180)

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.mavlink.signing import SigningError, SigningGuard, configure, load_key
 from gcs.mock.config import MockConfig
 from gcs.mock.spawn import spawn_configs, stop_mocks
-from gcs.station.dryrun import free_udp_ports
+from gcs.station.dryrun import free_udp_ports, mock_vehicles
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
@@ -237,9 +237,7 @@ def test_station_ignores_spoofed_telemetry_of_a_vehicle(tmp_path):
         env = dict(os.environ)
         for key_hex in ("", WRONG.hex()):
             intruders.append(subprocess.Popen([sys.executable, "-c", INTRUDER, str(port3), "3", key_hex], env=env))
-        vehicles = [dict(v.model_dump(mode="json"), connection=c, profile="mock")
-                    for v, c in zip(m.vehicles(), mocks.connections)]
-        real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": vehicles})
+        real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": mock_vehicles(m, mocks.connections)})
         out = tmp_path / "flight"
         p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out)], cwd=tmp_path,
                            capture_output=True, text=True, timeout=180)

@@ -18,7 +18,7 @@ from pymavlink import mavutil
 
 from flights import ROOT, WAYPOINTS, finish, gcs_cmd, short_mission, start_gcs, summary, wait_for_line, write_mission
 from gcs.mission import load_mission
-from gcs.station.dryrun import start_dry_run
+from gcs.station.dryrun import mock_vehicles, start_dry_run
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
@@ -154,9 +154,7 @@ def test_unstable_plan_is_refused_before_any_vehicle(tmp_path):
 
 def _mission_for(tmp_path: Path, connections: tuple[str, ...], **extra) -> Path:
     base = load_mission(short_mission(tmp_path))
-    vehicles = [dict(v.model_dump(mode="json"), connection=c, profile="mock")
-                for v, c in zip(base.vehicles(), connections)]
-    upd = {"vehicles": vehicles}
+    upd = {"vehicles": mock_vehicles(base, connections)}
     upd.update(extra)
     return write_mission(tmp_path, upd, "real.yaml", base=tmp_path / "short.yaml")
 

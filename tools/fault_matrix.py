@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcs.mission import load_mission  # noqa: E402
+from gcs.station.dryrun import mock_vehicles, start_dry_run  # noqa: E402
 
 WAYPOINTS = ROOT / "missions" / "waypoints.yaml"
 HANDOVER = "formation controller in command"
@@ -110,24 +111,8 @@ class Flight:
 
 
 def start_mocks(mission: Any, extra: dict | None = None, per_vehicle: dict[int, dict] | None = None):
-    """gcs.station.dryrun.start_dry_run with ``per_vehicle`` overrides (drone number -> MockConfig fields)."""
-    from dataclasses import replace
-
-    from gcs.mock.config import MockConfig
-    from gcs.mock.spawn import spawn_configs
-    from gcs.station.dryrun import DryRun, free_udp_ports, mock_homes
-
-    ports = free_udp_ports(mission.n)
-    o = mission.spec.origin
-    heading = math.radians(mission.spec.path.heading_deg)
-    models, maps, limits = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
-    configs = []
-    for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission))):
-        c = MockConfig(sysid=v.system_id, connection=f"udpout:127.0.0.1:{port}", home=home, yaw_enu=heading,
-                       origin=(o.lat, o.lon, o.alt), model=models[i], thrust_map=maps[i], limits=limits[i],
-                       **(extra or {}))
-        configs.append(replace(c, **(per_vehicle or {}).get(v.id, {})))
-    return DryRun(spawn_configs(configs), tuple(f"udpin:127.0.0.1:{p}" for p in ports))
+    """gcs.station.dryrun.start_dry_run: mocks in their own processes (``per_vehicle``: drone -> MockConfig fields)."""
+    return start_dry_run(mission, extra, per_vehicle)
 
 
 def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_updates: dict | None = None,
@@ -141,9 +126,7 @@ def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_up
     t0 = time.monotonic()
     mocks = start_mocks(m, mock_extra, per_vehicle)
     try:
-        vehicles = [dict(v.model_dump(mode="json"), connection=c, profile="mock")
-                    for v, c in zip(m.vehicles(), mocks.connections)]
-        upd: dict[str, Any] = {"vehicles": vehicles}
+        upd: dict[str, Any] = {"vehicles": mock_vehicles(m, mocks.connections)}
         upd.update(mission_updates or {})
         real = write_mission(out_dir / "mission.yaml", mission, upd)
         env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -63,8 +63,20 @@ class DryRun:
         return stop_mocks(self.procs)
 
 
-def start_dry_run(mission: Mission, extra: dict | None = None) -> DryRun:
-    """Start one mock per vehicle and return when all are ready."""
+def mock_vehicles(mission: Mission, connections: tuple[str, ...]) -> list[dict]:
+    """The mission's ``vehicles`` entries re-pointed at ``connections`` with the mock profile
+    (for a mission file that flies mocks started elsewhere, as real vehicles)."""
+    return [dict(v.model_dump(mode="json"), connection=c, profile="mock")
+            for v, c in zip(mission.vehicles(), connections, strict=True)]
+
+
+def start_dry_run(mission: Mission, extra: dict | None = None,
+                  per_vehicle: dict[int, dict] | None = None) -> DryRun:
+    """Start one mock per vehicle and return when all are ready.
+
+    ``extra`` overrides :class:`MockConfig` fields for every mock, ``per_vehicle``
+    (drone number -> fields) for single ones.
+    """
     ports = free_udp_ports(mission.n)
     o = mission.spec.origin
     heading = math.radians(mission.spec.path.heading_deg)
@@ -84,7 +96,7 @@ def start_dry_run(mission: Mission, extra: dict | None = None) -> DryRun:
             model=models[i],
             thrust_map=maps[i],
             limits=limits[i],
-            **extra,
+            **{**extra, **(per_vehicle or {}).get(v.id, {})},
         )
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
     ]
