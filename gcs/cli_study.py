@@ -3,7 +3,8 @@ command line, the parameter tuner, and the results page.
 
 A study writes ``<name>.csv``, ``<name>.json`` and its PNG figures into its folder
 (default ``runs/study-<name>``) and prints its table. Runs go through a process
-pool (all cores by default, ``--workers N``) with a progress bar on stderr.
+pool (all cores by default, ``--workers N``), or with ``--scheduler ADDRESS`` through
+a Dask distributed cluster (:mod:`gcs.executors`), with a progress bar on stderr.
 """
 
 from __future__ import annotations
@@ -195,13 +196,34 @@ def build_study(name: str, mission: Mission, plant: str | None, values: list[flo
     raise click.BadParameter(f"unknown study {name!r}; allowed: {', '.join(STUDY_NAMES)}")
 
 
-def _mapper(workers: int | None, progress: bool, desc: str):
+def _mapper(workers: int | None, progress: bool, desc: str, executor=None):
     from .sweep import run_parallel
 
     def mapper(fn, items, costs=None):
-        return run_parallel(fn, items, workers, desc=desc, costs=costs, progress=progress)
+        return run_parallel(fn, items, workers, executor, desc=desc, costs=costs, progress=progress)
 
     return mapper
+
+
+def _scheduler_options(f):
+    """``--scheduler`` and ``--scheduler-timeout`` (the execution seam of :mod:`gcs.executors`)."""
+    f = click.option("--scheduler-timeout", type=click.FloatRange(min=0.1), default=10.0, show_default=True,
+                     help="Seconds to wait for the --scheduler to answer and to have a worker.")(f)
+    f = click.option("--scheduler", "scheduler", metavar="ADDRESS", default=None,
+                     help="Run on the Dask distributed cluster of this scheduler (e.g. tcp://host:8786; "
+                          "every worker needs gcs installed) instead of the local process pool "
+                          "(the default, or 'local').")(f)
+    return f
+
+
+def _executor(scheduler: str | None, workers: int | None, timeout_s: float):
+    """The executor context of ``--scheduler`` (None inside: the local pool)."""
+    from .executors import LOCAL, open_executor
+
+    if scheduler is not None and scheduler.strip().lower() != LOCAL and workers is not None:
+        raise click.UsageError("--workers sizes the local pool; with --scheduler the cluster's workers "
+                               "run the sweep (give one or the other)")
+    return open_executor(scheduler, timeout_s)
 
 
 def _normalize_study(name: str) -> str:
@@ -223,9 +245,11 @@ def _normalize_study(name: str) -> str:
               help="Comma-separated grid: leaders, leader alphas, R values or Ts values (default: the study's).")
 @click.option("--nonlinear-values", default=None, help="Ts study: the nonlinear series' Ts grid (default: --values).")
 @click.option("--no-table-vi", is_flag=True, help="R study: skip the paper's Table VI points.")
+@_scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def study(name: str, mission: str, out_dir: str | None, workers: int | None, plant: str | None,
-          values: str | None, nonlinear_values: str | None, no_table_vi: bool, no_progress: bool) -> None:
+          values: str | None, nonlinear_values: str | None, no_table_vi: bool, scheduler: str | None,
+          scheduler_timeout: float, no_progress: bool) -> None:
     """Run one of the paper's studies on MISSION: leader (Table V), alpha (Fig. 6),
     R (Fig. 9 / Table VI), Ts (Fig. 11) or compare (cooperative vs Nash vs lqr).
     Writes a CSV, a JSON and PNGs, and prints the table."""
@@ -234,9 +258,10 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
     name = _normalize_study(name)
     m = load_mission(mission)
     s = build_study(name, m, plant, _floats(values), _floats(nonlinear_values), table_vi=not no_table_vi)
-    t0 = time.perf_counter()
-    table = run_study(s, _mapper(workers, not no_progress, f"study {name}"))
-    elapsed = time.perf_counter() - t0
+    with _executor(scheduler, workers, scheduler_timeout) as ex:
+        t0 = time.perf_counter()
+        table = run_study(s, _mapper(workers, not no_progress, f"study {name}", ex))
+        elapsed = time.perf_counter() - t0
     out = Path(out_dir or f"runs/study-{name}")
     meta = {"elapsed_s": elapsed, "fingerprint": study_fingerprint(s, source_fingerprint())}
     files = write_study(table, m, out, meta)
@@ -265,9 +290,11 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
               show_default=True, help="Smallest Pareto weight of any drone.")
 @click.option("--r-range", nargs=2, type=float, default=(0.1, 1e4), show_default=True,
               help="Bounds of every R_i (searched on a log scale).")
+@_scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir: str | None, seed: int,
-         alpha_min: float, r_range: tuple[float, float], no_progress: bool) -> None:
+         alpha_min: float, r_range: tuple[float, float], scheduler: str | None, scheduler_timeout: float,
+         no_progress: bool) -> None:
     """Search the team's Pareto weights alpha and control weights R of MISSION for the
     smallest OBJECTIVE (bounded differential evolution), with the mission's strategy.
     Writes best.yaml (a mission file with the tuned team) and history.json."""
@@ -277,10 +304,11 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     m = load_mission(mission)
     settings = TuneSettings(objective=objective, budget=budget, seed=seed, alpha_min=alpha_min,
                             r_bounds=(float(r_range[0]), float(r_range[1])))
-    t0 = time.perf_counter()
-    with PoolMap(workers, desc=f"tune {objective}", progress=not no_progress) as pool:
-        result = tune_mission(m, settings, pool)
-    elapsed = time.perf_counter() - t0
+    with _executor(scheduler, workers, scheduler_timeout) as ex:
+        t0 = time.perf_counter()
+        with PoolMap(workers, ex, desc=f"tune {objective}", progress=not no_progress) as pool:
+            result = tune_mission(m, settings, pool)
+        elapsed = time.perf_counter() - t0
     out = Path(out_dir or f"runs/tune-{m.spec.name}-{objective}")
     files = write_tune(result, m, out, elapsed)
     base, best = result.baseline, result.best

@@ -5,8 +5,9 @@ and returns the results in the order of ``items``. By default it starts a local
 process pool with one worker per core (BLAS limited to one thread per worker: for
 the small matrices of the games one thread is faster than two, SPEC §10). Any
 :class:`concurrent.futures.Executor` can be passed instead, e.g. a Dask cluster's
-``distributed.Client(...).get_executor()``; ``fn`` and the items must then be
-picklable, as they must be for the local pool.
+``distributed.Client(...).get_executor()`` (what :func:`gcs.executors.open_executor`
+yields for ``--scheduler ADDRESS``); ``fn`` and the items must then be picklable, as
+they must be for the local pool.
 
 ``costs`` (any unit, e.g. expected seconds) orders the submissions, most
 expensive first, so that one long item does not start last and leave the other
