@@ -256,6 +256,14 @@ def test_station_ignores_spoofed_telemetry_of_a_vehicle(tmp_path):
     assert sig, s["events"]
     counts = dict(kv.split("=") for kv in sig[0]["detail"].split(": ", 1)[1].split(", "))
     assert int(counts["unsigned_dropped"]) > 100 and int(counts["bad_signature_dropped"]) > 100
+    # the summary's signing section: the same counts, and the genuine (signed) telemetry accepted
+    ss = s["signing"]
+    assert ss["enabled"] and ss["require"]
+    assert ss["rejected_unsigned"] == int(counts["unsigned_dropped"])
+    assert ss["rejected_bad_signature"] == int(counts["bad_signature_dropped"])
+    assert ss["rejected"] == ss["rejected_unsigned"] + ss["rejected_bad_signature"]
+    assert ss["accepted_unsigned"] == 0 and ss["unsigned"] == ss["rejected_unsigned"]
+    assert ss["accepted"] == ss["accepted_signed"] > 100 * s["figures"]["ticks_flown"] / 50  # 5 x ~150 msg/s
     # the recorded state of drone 3 never went near the spoofed 40 m
     import numpy as np
     rec = np.load(out / "flight.npz")

@@ -276,9 +276,21 @@ NOTES = """
 - Reboot in flight (same sysid, time_boot_ms from 0, disarmed, on the ground): the
   station sees the vehicle disarmed during the mission, records `vehicle-reset`, treats
   it as lost and applies `on_link_loss`.
+- Disk full or an unwritable log in flight (tests/test_nothing_lost.py: `gcs fly --dry-run`
+  under a real file-size limit, write() failing with EFBIG, raised from outside with
+  prlimit to make space come back): the station prints a `log-degraded` event, shows
+  `!! LOG DEGRADED: N records lost` on its status line, keeps flying and lands; when
+  writes succeed again (50 records in a row) it prints `log-resumed`, and degrades again
+  explicitly if they fail again. The .tlog keeps only whole records (a record straddling
+  the limit is cut back), every one the writer counted; `summary.json` (strict JSON,
+  written atomically: temp file in the folder, fsync, rename, fsync of the folder; never
+  a half file) records `tlog_status` (records, bytes, lost records, outages, resumes,
+  degraded at the end) and whether `flight.npz` could be written. A log that cannot be
+  opened at all refuses the flight before any vehicle is touched.
 - Signing (tests/test_signing.py): unsigned, wrong-key and replayed packets are dropped
   by the mock (commands) and by the station (telemetry; counted in the summary's
-  `signing` event); a spoofing intruder does not move the station's state.
+  `signing` section: accepted signed / unsigned, rejected unsigned / bad signature,
+  and in its `signing` event); a spoofing intruder does not move the station's state.
 
 ## Known limits found by the soak
 

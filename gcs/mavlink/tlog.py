@@ -14,8 +14,13 @@ power loss needs :meth:`TlogWriter.sync`). A short write (disk full in the middl
 a record) is cut back with ``ftruncate`` so that no partial record stays in the file.
 
 Failures never propagate into the flight loop: a failing write is counted, warned
-about once (logger ``gcs.mavlink.tlog``), and the writer keeps trying with the next
-record, so logging resumes by itself when space comes back.
+about once per outage (logger ``gcs.mavlink.tlog``), and the writer keeps trying with
+the next record, so logging resumes by itself when space comes back (disk full:
+``ENOSPC``; file-size limit: ``EFBIG``). The state is explicit in :attr:`TlogWriter.stats`:
+``failing`` (the last write failed), ``outages`` (how many times writing went from
+working to failing) and ``errors`` (records lost); the station polls it to tell the
+operator when the log degrades and when it resumes. Records written before an outage
+stay intact: a record is either wholly in the file or not at all.
 """
 
 from __future__ import annotations
@@ -61,6 +66,15 @@ class TlogStats:
     """Records lost to a failed or short write."""
     last_error: str | None
     """Text of the most recent write error, or None."""
+    failing: bool = False
+    """The most recent write failed (the log is degraded now)."""
+    outages: int = 0
+    """Times writing went from working (or not started) to failing."""
+    resumed: int = 0
+    """Times writing came back after an outage (at a size limit or a nearly full disk a
+    small record may still fit between failing ones: count flaps, not recoveries)."""
+    streak: int = 0
+    """Records written in a row since the last failure (or since the start)."""
 
 
 class TlogWriter:
@@ -90,8 +104,11 @@ class TlogWriter:
         self._records = 0
         self._bytes = 0
         self._errors = 0
-        self._warned = False
         self._last_error: str | None = None
+        self._failing = False
+        self._outages = 0
+        self._resumed = 0
+        self._streak = 0
 
     # -- writing -----------------------------------------------------------------
     def write(self, packet: bytes | bytearray, timestamp: float | None = None) -> bool:
@@ -117,6 +134,11 @@ class TlogWriter:
             self._size += n
             self._records += 1
             self._bytes += n
+            self._streak += 1
+            if self._failing:
+                self._failing = False
+                self._resumed += 1
+                log.warning("tlog %s: writing again after %d lost records", self.path, self._errors)
             return True
 
     def write_message(self, msg: Any, timestamp: float | None = None) -> bool:
@@ -136,8 +158,10 @@ class TlogWriter:
     def _failed(self, text: str) -> None:
         self._errors += 1
         self._last_error = text
-        if not self._warned:
-            self._warned = True
+        self._streak = 0
+        if not self._failing:
+            self._failing = True
+            self._outages += 1
             log.warning("tlog %s: write failed (%s); counting lost records and continuing", self.path, text)
 
     # -- housekeeping ------------------------------------------------------------
@@ -145,7 +169,8 @@ class TlogWriter:
     def stats(self) -> TlogStats:
         """Counters so far."""
         with self._lock:
-            return TlogStats(self._records, self._bytes, self._errors, self._last_error)
+            return TlogStats(self._records, self._bytes, self._errors, self._last_error,
+                             self._failing, self._outages, self._resumed, self._streak)
 
     def sync(self) -> None:
         """fsync the file (protects against power loss; slow, keep out of the flight loop)."""

@@ -36,7 +36,7 @@ from .controller import FlightController, ReplanEvent
 from .fleet import FleetVehicle
 from .planner import PlannerFault, PlannerWorker
 from .status import StatusBoard, vehicle_line
-from .summary import FlightRecord, write_summary
+from .summary import FlightRecord, signing_section, write_summary
 
 log = logging.getLogger("gcs.station")
 
@@ -132,6 +132,14 @@ class Station:
         self._u_last: np.ndarray | None = None
         self._connections: tuple[str, ...] | None = options.connections
         self._signing: list[Any] = []  # SigningGuard per link (mission signing option)
+        self._log_watch_task: asyncio.Future | None = None
+        self._log_errors_seen = 0
+        self.log_degraded = False
+        """The .tlog is failing (reported by a ``log-degraded`` event, not yet resumed)."""
+        self.log_outages = 0
+        """``log-degraded`` events."""
+        self.log_resumes = 0
+        """``log-resumed`` events."""
 
     # -- events and abort -------------------------------------------------------------
 
@@ -195,11 +203,16 @@ class Station:
                 loop.add_signal_handler(sig, self.abort, f"signal {signal.Signals(sig).name}")
             except (NotImplementedError, RuntimeError):
                 pass
-        self.opt.out_dir.mkdir(parents=True, exist_ok=True)
-        self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog")
+        try:
+            self.opt.out_dir.mkdir(parents=True, exist_ok=True)
+            self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog")
+        except OSError as err:  # nothing has been touched yet: refuse to fly without a log
+            raise GcsError(f"cannot open the flight log in {self.opt.out_dir}: {err.strerror or err}; "
+                           "not flying without a log") from None
         outcome = "completed"
         error: BaseException | None = None
         self.event("plan", self._plan_note)
+        self._log_watch_task = asyncio.ensure_future(self._watch_log())
         try:
             await self._connect()
             await self._preflight()
@@ -213,13 +226,64 @@ class Station:
             outcome, error = "failed", err
             self.event("error", f"{type(err).__name__}: {err}")
         finally:
-            if outcome != "completed":
-                await self.safe_state(str(error) if error else "unknown")
-            summary = self._summary(outcome, error)
-            await self._close()
+            try:
+                if outcome != "completed":
+                    await self.safe_state(str(error) if error else "unknown")
+                summary = self._summary(outcome, error)
+            finally:
+                await self._close()
         if outcome != "completed":
             raise FlightAborted(f"flight {outcome}: {error}; summary in {self.opt.out_dir}") from error
         return summary
+
+    LOG_WATCH_S = 0.25
+    """How often the station checks that its .tlog is being written, s."""
+
+    LOG_RESUMED_AFTER = 50
+    """Records written in a row before a degraded .tlog counts as resumed (near a size
+    limit or a full disk a small record can fit between failing ones)."""
+
+    def check_log(self) -> None:
+        """Report a change of the .tlog's health: ``log-degraded`` when writes start
+        failing (disk full, file-size limit, I/O error; the flight goes on, the records
+        in the file stay intact), ``log-resumed`` once :attr:`LOG_RESUMED_AFTER` records
+        in a row were written again. Counted in :attr:`log_outages`, :attr:`log_resumes`."""
+        w = self._tlog
+        if w is None:
+            return
+        st = w.stats
+        if not self.log_degraded and st.errors > self._log_errors_seen:
+            self.log_degraded = True
+            self.log_outages += 1
+            self.event("log-degraded", f"{w.path.name} cannot be written ({st.last_error}); "
+                       f"{st.records} records kept, {st.errors} lost so far; flying on, "
+                       "the log resumes by itself if writes succeed again")
+        elif self.log_degraded and not st.failing and st.streak >= self.LOG_RESUMED_AFTER:
+            self.log_degraded = False
+            self.log_resumes += 1
+            self.event("log-resumed", f"{w.path.name} is written again ({st.errors} records lost in all, "
+                       f"{st.records} written)")
+        self._log_errors_seen = st.errors
+
+    async def _watch_log(self) -> None:
+        while True:
+            await asyncio.sleep(self.LOG_WATCH_S)
+            try:
+                self.check_log()
+            except Exception:  # reporting must never take the flight down
+                log.exception("log check failed")
+
+    def status_warnings(self) -> list[str]:
+        """Standing warnings for the status line."""
+        out = []
+        w = self._tlog
+        if w is not None:
+            st = w.stats
+            if self.log_degraded:
+                out.append(f"LOG DEGRADED: {st.errors} records lost ({st.last_error})")
+            elif st.errors:
+                out.append(f"log resumed; {st.errors} records lost")
+        return out
 
     async def _connect(self) -> None:
         self.phase = "connect"
@@ -558,16 +622,39 @@ class Station:
                 e = self.record.x[self._tick, v.index, [0, 3, 6]] - self.plan.ref[self._tick, v.index, [0, 3, 6]]
                 err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
             lines.append(vehicle_line(v, err))
-        self.status.show(self.phase, t, tatd, lines, time.monotonic())
+        self.status.show(self.phase, t, tatd, lines, time.monotonic(), self.status_warnings())
 
     def _summary(self, outcome: str, error: BaseException | None) -> dict[str, Any]:
-        if self._signing:
-            c = {k: sum(g.counts()[k] for g in self._signing) for k in self._signing[0].counts()}
+        """Write the summary (and npz); a file that cannot be written is reported, never raised:
+        the vehicles are already safe and the flight ends as it would have."""
+        sig = signing_section(self)  # one snapshot for the event and the summary (readers still run)
+        if sig["enabled"]:
+            c = {"unsigned_dropped": sig["rejected_unsigned"], "bad_signature_dropped": sig["rejected_bad_signature"],
+                 "unsigned_accepted": sig["accepted_unsigned"]}
             self.event("signing", "telemetry dropped: " + ", ".join(f"{k}={n}" for k, n in c.items()))
-        return write_summary(self, outcome, error)
+        self.check_log()
+        st = self._tlog.stats if self._tlog is not None else None
+        if st is not None and st.errors:
+            self.status.message(f"gcs: warning: {self._tlog.path} lost {st.errors} records "
+                                f"({'still failing' if self.log_degraded else 'resumed'}; last error {st.last_error}); "
+                                f"{st.records} records written are intact")
+        try:
+            summary = write_summary(self, outcome, error, sig)
+        except OSError as err:
+            self.event("summary-failed", f"summary.json cannot be written in {self.opt.out_dir}: "
+                       f"{err.strerror or err} (errno {err.errno}); no half file left")
+            from .summary import _figures
+            summary = {"outcome": outcome, "figures": _figures(self), "command_ticks": {}, "replans": [],
+                       "replan_compute_ms_max": None, "tlog": str(self.opt.out_dir / "flight.tlog")}
+        for name, state in summary.get("files", {}).items():
+            if state != "written":
+                self.event("file-failed", f"{name} {state}")
+        return summary
 
     async def _close(self) -> None:
         self._streaming = "off"
+        if self._log_watch_task is not None:
+            self._log_watch_task.cancel()
         task = self._streamer_task
         if task is not None and not task.done():
             task.cancel()

@@ -30,9 +30,13 @@ def vehicle_line(v: FleetVehicle, error_m: float | None) -> VehicleLine:
     return VehicleLine(v.name, mode, bool(hb and hb.armed), st.rate_hz, st.loss_fraction, error_m, v.lost)
 
 
-def format_lines(phase: str, t_s: float, tatd_m: float | None, lines: list[VehicleLine]) -> list[str]:
-    """The status block as text lines."""
+def format_lines(phase: str, t_s: float, tatd_m: float | None, lines: list[VehicleLine],
+                 warnings: list[str] | None = None) -> list[str]:
+    """The status block as text lines; ``warnings`` (standing conditions such as a
+    degraded log) go on the head line, each after ``!!``."""
     head = f"[{phase}] t = {t_s:6.1f} s" + (f"   team TATD so far {tatd_m * 1e3:.2f} mm" if tatd_m is not None else "")
+    for w in warnings or ():
+        head += f"   !! {w}"
     out = [head]
     for ln in lines:
         err = f"{ln.error_m * 100:6.1f} cm" if ln.error_m is not None else "     - "
@@ -53,24 +57,36 @@ class StatusBoard:
         self.plain_every_s = plain_every_s
         self._drawn = 0
         self._last_plain = -1e9
+        self.lost_writes = 0
+        """Status writes that failed (and were dropped)."""
 
-    def show(self, phase: str, t_s: float, tatd_m: float | None, lines: list[VehicleLine], now: float) -> None:
+    def show(self, phase: str, t_s: float, tatd_m: float | None, lines: list[VehicleLine], now: float,
+             warnings: list[str] | None = None) -> None:
         """Draw (terminal) or log (every ``plain_every_s`` s) the status."""
-        text = format_lines(phase, t_s, tatd_m, lines)
+        text = format_lines(phase, t_s, tatd_m, lines, warnings)
         if self.tty:
+            out = ""
             if self._drawn:
-                self.stream.write(f"\x1b[{self._drawn}F\x1b[J")
-            self.stream.write("\n".join(text) + "\n")
+                out += f"\x1b[{self._drawn}F\x1b[J"
+            self._write(out + "\n".join(text) + "\n")
             self._drawn = len(text)
         elif now - self._last_plain >= self.plain_every_s:
-            self.stream.write(" | ".join([text[0]] + [t.strip() for t in text[1:]]) + "\n")
+            self._write(" | ".join([text[0]] + [t.strip() for t in text[1:]]) + "\n")
             self._last_plain = now
-        self.stream.flush()
 
     def message(self, text: str) -> None:
         """A log line that is not overwritten by the next redraw."""
+        out = ""
         if self.tty and self._drawn:
-            self.stream.write(f"\x1b[{self._drawn}F\x1b[J")
+            out = f"\x1b[{self._drawn}F\x1b[J"
             self._drawn = 0
-        self.stream.write(text + "\n")
-        self.stream.flush()
+        self._write(out + text + "\n")
+
+    def _write(self, text: str) -> None:
+        """Write and flush; an output that fails (a full disk under a redirected stdout, a
+        closed pipe) loses the text, never the flight."""
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError):
+            self.lost_writes += 1

@@ -1,16 +1,31 @@
 """What a flight leaves behind besides its .tlog: the per-tick record (npz) and the
-summary JSON (written atomically) with the flight's figures."""
+summary JSON with the flight's figures.
+
+Nothing half-written: both files are written by :func:`write_atomic` -- the whole
+content to a temporary file in the same folder, ``fsync``, ``os.replace`` over the
+final name, then ``fsync`` of the folder -- so a reader (or a crash, SIGKILL, a full
+disk) sees either the previous file or the complete new one, never a part. The JSON is
+strict (non-finite numbers become ``null``) so every JSON reader accepts it. A file
+that cannot be written (disk full, file-size limit, read-only folder) raises
+:class:`OSError` from :func:`write_atomic`; :func:`write_summary` writes the summary
+even when the npz fails, and names the failure in the summary's ``files``.
+"""
 
 from __future__ import annotations
 
 import datetime as _dt
+import io
+import json
+import math
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import metrics
-from ..results import write_json_atomic
 from ..strategy import Plan
 
 if TYPE_CHECKING:
@@ -94,8 +109,105 @@ def _lateness(station: "Station") -> dict[str, Any]:
     }
 
 
-def write_summary(station: "Station", outcome: str, error: BaseException | None) -> dict[str, Any]:
-    """Write summary.json (atomically) and flight.npz into the flight's folder; return the summary."""
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems cannot fsync a directory; the rename is still atomic
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Replace ``path`` with ``data`` atomically (module docstring).
+
+    Raises :class:`OSError` if the file cannot be written completely; the previous
+    file (if any) is then left as it was and no temporary file stays behind.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        view = memoryview(data)
+        while view:
+            n = os.write(fd, view)  # a short write at a size limit; the next one raises
+            view = view[n:]
+        os.fsync(fd)
+        os.close(fd)
+        fd = -1
+        os.replace(tmp, path)
+    except BaseException:
+        if fd >= 0:
+            os.close(fd)
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _plain(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as None."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _plain(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def summary_bytes(summary: dict[str, Any]) -> bytes:
+    """The summary as strict JSON (UTF-8, sorted keys, a final newline)."""
+    return (json.dumps(_plain(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+def signing_section(station: "Station") -> dict[str, Any]:
+    """The signing section: on or off, and what happened to the telemetry received."""
+    sg = station.mission.spec.signing
+    if sg is None or not station._signing:
+        return {"enabled": False}
+    c = {k: sum(g.counts()[k] for g in station._signing) for k in station._signing[0].counts()}
+    signed_ok = sum(int(getattr(link.mav.signing, "goodsig_count", 0)) for link in station.links.values())
+    return {
+        "enabled": True,
+        "require": sg.require,
+        "accepted": signed_ok + c["unsigned_accepted"],
+        "accepted_signed": signed_ok,
+        "accepted_unsigned": c["unsigned_accepted"],
+        "rejected": c["unsigned_dropped"] + c["bad_signature_dropped"],
+        "rejected_unsigned": c["unsigned_dropped"],
+        "rejected_bad_signature": c["bad_signature_dropped"],
+        "unsigned": c["unsigned_accepted"] + c["unsigned_dropped"],
+    }
+
+
+def _tlog_status(station: "Station") -> dict[str, Any] | None:
+    """The .tlog's health: records and bytes written (all intact), records lost, and the
+    station's ``log-degraded`` / ``log-resumed`` periods."""
+    w = station._tlog
+    if w is None:
+        return None
+    st = w.stats
+    return {"records": st.records, "bytes": st.bytes, "lost_records": st.errors,
+            "outages": station.log_outages, "resumed": station.log_resumes,
+            "degraded_at_end": station.log_degraded, "last_error": st.last_error}
+
+
+def write_summary(station: "Station", outcome: str, error: BaseException | None,
+                  signing: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write flight.npz, then summary.json, atomically, into the flight's folder; return the summary.
+
+    ``signing`` is the :func:`signing_section` snapshot to record (default: taken now).
+
+    A failing npz is named in ``files`` and does not stop the summary; a failing
+    summary raises :class:`OSError` (the station reports it and ends the flight as usual).
+    """
     m = station.mission
     c = m.spec.controller
     ctl = station.controller
@@ -130,10 +242,20 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None)
         "command_ticks": _lateness(station),
         "events": station.events,
         "unknown_sysids": station.router.unknown_sysids(),
+        "signing": signing if signing is not None else signing_section(station),
         "tlog": str(out / "flight.tlog"),
+        "tlog_status": _tlog_status(station),
+        "files": {},
     }
     rec = station.record
     if rec is not None:
-        np.savez_compressed(out / "flight.npz", t=rec.t, x=rec.x, u=rec.u, lost=rec.lost, ref=rec.ref)
-    write_json_atomic(out / "summary.json", summary)
+        try:
+            buf = io.BytesIO()
+            np.savez_compressed(buf, t=rec.t, x=rec.x, u=rec.u, lost=rec.lost, ref=rec.ref)
+            write_atomic(out / "flight.npz", buf.getvalue())
+            summary["files"]["flight.npz"] = "written"
+        except OSError as err:
+            summary["files"]["flight.npz"] = f"not written: {err.strerror or err} (errno {err.errno})"
+    summary["files"]["summary.json"] = "written"
+    write_atomic(out / "summary.json", summary_bytes(summary))
     return summary
