@@ -215,12 +215,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"PyDiffGame {PyDiffGame.__version__}, numpy {np.__version__}; feedback Nash, {args.mission}; "
           f"medians of {args.repeat}, BLAS 1 thread")
-    print(f"{'axis':>4} {'N':>3} {'m':>4} {'ticks':>6} {'gcs ms':>9} {'gcs K only ms':>14} {'PyDiffGame ms':>14} "
+    print(f"{'axis':>7} {'N':>3} {'m':>4} {'ticks':>6} {'gcs ms':>9} {'gcs K only ms':>14} {'PyDiffGame ms':>14} "
           f"{'ratio':>7} "
           f"{'max rel diff K(t)':>18} {'at t=0':>10} {'PDG steady ms':>14} {'steady vs gcs K(0)':>19}")
     for axis in (AXES if args.axis == "all" else (args.axis,)):
         r = compare(nash_axis_problem(args.mission, axis), args.repeat)
-        print(f"{axis:>4} {r['players']:>3} {r['states']:>4} {r['ticks']:>6} {r['gcs_s'] * 1e3:>9.1f} "
+        print(f"{axis:>7} {r['players']:>3} {r['states']:>4} {r['ticks']:>6} {r['gcs_s'] * 1e3:>9.1f} "
               f"{r['gcs_riccati_s'] * 1e3:>14.1f} {r['pydiffgame_s'] * 1e3:>14.1f} "
               f"{r['pydiffgame_s'] / r['gcs_s']:>7.2f} "
               f"{r['max_rel_diff_gains']:>18.2e} {r['max_rel_diff_gains_t0']:>10.2e} "
