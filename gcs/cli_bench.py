@@ -14,22 +14,20 @@ import numpy as np
 def _one(n: int, graph: str, het: bool, rate_hz: float) -> dict:
     from threadpoolctl import threadpool_limits
 
-    from .planning import build_plan
-    from .scale import team_mission
+    from .scale import TS, team_plan
     from .strategy import predict
 
-    mission = team_mission(n, graph, het, rate_hz=rate_hz)
     with threadpool_limits(1):
         t0 = time.perf_counter()
-        plan = build_plan(mission)
+        plan = team_plan(n, graph, het, rate_hz=rate_hz)
         plan_s = time.perf_counter() - t0  # untraced: tracemalloc slows numpy several-fold
         tracemalloc.start()
-        build_plan(mission)
+        team_plan(n, graph, het, rate_hz=rate_hz)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         k = plan.n_ticks // 2
         x0 = plan.ref[k] + 0.02 * np.random.default_rng(0).normal(size=plan.ref[k].shape)
-        n_next = max(int(round(mission.spec.controller.Ts / plan.h)), 1)
+        n_next = max(int(round(TS / plan.h)), 1)
         ts = []
         for _ in range(3):
             t0 = time.perf_counter()

@@ -29,8 +29,11 @@ from typing import Literal
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .lq import AffineLaw, continuous_tracking, sampled_tracking
-from .model import AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_slice, axis_team_matrices
+from .law import AffineLaw, TeamLaw
+from .lq import BlockProblem, continuous_law, sampled_law
+from .modal import Basis, DenseBasis, modal_basis, per_drone_basis
+from .model import (AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_drone_matrices,
+                    axis_team_matrices)
 from .team import Team
 from .types import FloatArray, Matrix
 
@@ -48,37 +51,6 @@ class AxisProblem:
     Q: Matrix
     R: Matrix
     QT: Matrix
-
-
-@dataclass(frozen=True)
-class TeamLaw:
-    """The team's affine feedback law on the command grid, one :class:`AffineLaw` per axis.
-
-    u_k = -(K_k x_k + k_k) per axis, where x_k is that axis' states of all drones
-    stacked drone-major. Ticks past the horizon reuse the last tick's law.
-    """
-
-    n: int
-    """Number of drones."""
-    h: float
-    """Command period in s."""
-    laws: dict[Axis, AffineLaw]
-    """Per-axis laws."""
-
-    @property
-    def n_ticks(self) -> int:
-        """Number of command ticks the law covers."""
-        return next(iter(self.laws.values())).n_ticks
-
-    def inputs(self, k: int, x: FloatArray) -> FloatArray:
-        """Unclipped inputs (N, 4) at tick k for the team state x (N, 10)."""
-        k = min(k, self.n_ticks - 1)
-        flat = x.reshape(-1)
-        u = np.empty((self.n, N_INPUTS))
-        for axis, law in self.laws.items():
-            xa = flat[axis_slice(axis, self.n)]
-            u[:, AXIS_INPUT[axis]] = -(law.K[k] @ xa + law.k[k])
-        return u
 
 
 def axis_reference(ref: FloatArray, axis: Axis) -> FloatArray:
@@ -122,12 +94,42 @@ def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix
     return A, B, Qbar, R
 
 
-def _solve_single(problem: AxisProblem, design: Design, h: float, ref_axis: FloatArray) -> AffineLaw:
-    if design == "sampled":
-        law, _ = sampled_tracking(problem.A, problem.B, problem.Q, problem.R, problem.QT, h, ref_axis)
-    else:
-        law, _, _ = continuous_tracking(problem.A, problem.B, problem.Q, problem.R, problem.QT, h, ref_axis)
-    return law
+def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float, ref_axis: FloatArray) -> AffineLaw:
+    solver = sampled_law if design == "sampled" else continuous_law
+    return solver(pr, h, basis.to_blocks(ref_axis), basis)[0]
+
+
+def pareto_axis_law(
+    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float, ref_axis: FloatArray
+) -> AffineLaw:
+    """The cooperative game of one axis, decoupled into modes when every drone has the same model.
+
+    Modes (:func:`gcs.modal.modal_basis`): mode j is the k-state problem (a, b, lambda_j I, 1);
+    with different models on this axis the game is solved as one dense block.
+    """
+    a, b = axis_drone_matrices(models, axis)
+    k = a.shape[1]
+    r = team.alpha * team.R[:, AXIS_INPUT[axis]]
+    if np.allclose(a, a[0], rtol=0, atol=0) and np.allclose(b, b[0], rtol=0, atol=0):
+        basis, lam = modal_basis(team.team_laplacian(), r, k)
+        n = team.n
+        Qm = lam[:, None, None] * np.eye(k)[None]
+        pr = BlockProblem(np.repeat(a[:1], n, 0), np.repeat(b[:1], n, 0), Qm, np.ones((n, 1, 1)), Qm.copy())
+        return _solve_blocks(pr, basis, design, h, ref_axis)
+    dense = pareto_axis_problem(team, models, axis)
+    pr = BlockProblem(*(M[None] for M in (dense.A, dense.B, dense.Q, dense.R, dense.QT)))
+    return _solve_blocks(pr, DenseBasis(team.n * k, team.n), design, h, ref_axis)
+
+
+def lqr_axis_law(
+    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float, ref_axis: FloatArray
+) -> AffineLaw:
+    """General optimal control of one axis: each drone its own problem (a_i, b_i, q I, R_i)."""
+    a, b = axis_drone_matrices(models, axis)
+    n, k = a.shape[0], a.shape[1]
+    Qd = team.q * np.broadcast_to(np.eye(k), (n, k, k)).copy()
+    pr = BlockProblem(a, b, Qd, team.R[:, AXIS_INPUT[axis]][:, None, None].copy(), Qd.copy())
+    return _solve_blocks(pr, per_drone_basis(n, k), design, h, ref_axis)
 
 
 def nash_axis_law(
@@ -194,7 +196,7 @@ def nash_axis_law(
     # u_i = -(1/r_i) b_i^T (P_i x + p_i), b_i = column i of B
     Kg = np.einsum("ai,kiam->kim", B, P_all[:-1]) / r_w[None, :, None]
     kf = np.einsum("ai,kia->ki", B, p_all[:-1]) / r_w[None, :]
-    return AffineLaw(Kg, kf), P_all, p_all
+    return AffineLaw.dense(Kg, kf), P_all, p_all
 
 
 def solve_game(
@@ -216,9 +218,9 @@ def solve_game(
     for axis in AXES:
         ra = axis_reference(ref, axis)
         if game == "pareto":
-            laws[axis] = _solve_single(pareto_axis_problem(team, models, axis), design, h, ra)
+            laws[axis] = pareto_axis_law(team, models, axis, design, h, ra)
         elif game == "lqr":
-            laws[axis] = _solve_single(lqr_axis_problem(team, models, axis), design, h, ra)
+            laws[axis] = lqr_axis_law(team, models, axis, design, h, ra)
         elif game in ("nash", "open-nash"):
             laws[axis] = nash_axis_law(team, models, axis, h, ra, feedback=(game == "nash"))[0]
         else:

@@ -1,5 +1,5 @@
 """Finite-horizon linear-quadratic tracking on a uniform time grid, exact between
-grid points. Pure numpy/scipy; every game of :mod:`gcs.solvers` reduces to these.
+grid points. Pure numpy/scipy; every game of :mod:`gcs.games` reduces to these.
 
 Problem (continuous time, horizon T = K h)::
 
@@ -13,14 +13,22 @@ a h^2 / 8 = 1.3e-5 m (a = v^2 / r_min); on straight segments it is exact.
 
 Two designs:
 
-* :func:`continuous_tracking` -- the continuous-time optimum (the paper's
-  "emulation" design): the Riccati solution s(t) and the affine term p(t) at the
-  grid points, propagated *exactly* over each step through the matrix exponential
-  of the Hamiltonian (no ODE stepping error), with u = -R^-1 B^T (s x + p).
-* :func:`sampled_tracking` -- the optimum over inputs held constant between grid
-  points (zero-order hold, what a station commanding at a fixed rate can do): the
-  plant and the cost, reference included, are discretized exactly (Van Loan), then
-  the Riccati difference equation gives u_k = -(K_k x_k + k_k).
+* continuous ("emulation") -- the continuous-time optimum: the Riccati solution s(t)
+  and the affine term p(t) at the grid points, exact over each step through the
+  matrix exponential of the Hamiltonian, with u = -R^-1 B^T (s x + p).
+* sampled -- the optimum over inputs held constant between grid points (zero-order
+  hold, what a station commanding at a fixed rate can do): plant and cost, reference
+  included, are discretized exactly (Van Loan), then the Riccati difference equation
+  gives u_k = -(K_k x_k + k_k).
+
+How: :func:`continuous_law` and :func:`sampled_law` solve a batch of independent
+problems (the blocks of a :class:`gcs.modal.Basis`) at once: the one-step maps come
+from matrix exponentials (batched), the Riccati sequence is the steady state plus the
+terminal transient (:func:`gcs.recurrences.riccati_sequence`), and the affine term is a
+linear filter of the reference (:func:`gcs.recurrences.affine_backward`); the tick loops
+are compiled, none runs in Python. :func:`continuous_tracking` and :func:`sampled_tracking` are the dense
+single-problem entry points; their ``method="recursion"`` steps the textbook
+recurrences tick by tick and is the reference the fast path is tested against.
 """
 
 from __future__ import annotations
@@ -28,62 +36,68 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm, lapack
+from scipy.linalg import expm
 
 from .errors import ShapeError
+from .law import AffineLaw
+from .modal import Basis, DenseBasis
+from .recurrences import RiccatiSequence, affine_backward, riccati_sequence
 from .types import FloatArray, Matrix
 
 
-@dataclass(frozen=True)
-class AffineLaw:
-    """A time-varying affine state feedback u_k = -(K[k] x_k + k[k]) on a grid."""
-
-    K: FloatArray
-    """Gains, shape (T, p, m)."""
-    k: FloatArray
-    """Feed-forward, shape (T, p)."""
-
-    @property
-    def n_ticks(self) -> int:
-        """Number of grid steps T covered by the law."""
-        return self.K.shape[0]
-
-
 def _check(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix) -> tuple[int, int]:
-    m = A.shape[0]
-    if A.shape != (m, m):
+    m = A.shape[-1]
+    if A.shape[-2:] != (m, m):
         raise ShapeError(f"A must be square, got {A.shape}")
-    if B.ndim != 2 or B.shape[0] != m:
+    if B.ndim != A.ndim or B.shape[-2] != m:
         raise ShapeError(f"B must have {m} rows, got {B.shape}")
-    p = B.shape[1]
-    if Q.shape != (m, m) or QT.shape != (m, m):
+    p = B.shape[-1]
+    if Q.shape[-2:] != (m, m) or QT.shape[-2:] != (m, m):
         raise ShapeError(f"Q and Q_T must be ({m}, {m}), got {Q.shape} and {QT.shape}")
-    if R.shape != (p, p):
+    if R.shape[-2:] != (p, p):
         raise ShapeError(f"R must be ({p}, {p}), got {R.shape}")
     return m, p
 
 
+def _t(M: FloatArray) -> FloatArray:
+    """Transpose of the last two axes."""
+    return np.swapaxes(M, -1, -2)
+
+
+def _held(M: FloatArray, v: FloatArray) -> FloatArray:
+    """M_b v_{t,b} for a held M (b, i, j) and v (t, b, j): (t, b, i), one batched matmul per block."""
+    return np.swapaxes(np.matmul(np.swapaxes(v, 0, 1), _t(M)), 0, 1)
+
+
+def _per_tick(M: FloatArray, v: FloatArray) -> FloatArray:
+    """M_{t,b} v_{t,b} for M (t, b, i, j) and v (t, b, j): (t, b, i)."""
+    return np.matmul(M, v[..., None])[..., 0]
+
+
 def zoh(A: Matrix, B: Matrix, h: float) -> tuple[Matrix, Matrix]:
-    """Exact zero-order-hold discretization: x_{k+1} = Ad x_k + Bd u_k over a step h (s)."""
-    m, p = A.shape[0], B.shape[1]
-    M = np.zeros((m + p, m + p))
-    M[:m, :m] = A
-    M[:m, m:] = B
+    """Exact zero-order-hold discretization: x_{k+1} = Ad x_k + Bd u_k over a step h (s).
+
+    Batched over leading axes of A (..., m, m) and B (..., m, p).
+    """
+    m, p = A.shape[-1], B.shape[-1]
+    M = np.zeros(A.shape[:-2] + (m + p, m + p))
+    M[..., :m, :m] = A
+    M[..., :m, m:] = B
     E = expm(M * h)
-    return E[:m, :m], E[:m, m:]
+    return E[..., :m, :m], E[..., :m, m:]
 
 
 def _van_loan(F: Matrix, C: Matrix, h: float) -> tuple[Matrix, Matrix]:
-    """Return (expm(F h), int_0^h expm(F^T t) C expm(F t) dt) (Van Loan, 1978)."""
-    n = F.shape[0]
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -F.T
-    M[:n, n:] = C
-    M[n:, n:] = F
+    """Return (expm(F h), int_0^h expm(F^T t) C expm(F t) dt) (Van Loan, 1978), batched."""
+    n = F.shape[-1]
+    M = np.zeros(F.shape[:-2] + (2 * n, 2 * n))
+    M[..., :n, :n] = -_t(F)
+    M[..., :n, n:] = C
+    M[..., n:, n:] = F
     E = expm(M * h)
-    Phi = E[n:, n:]
-    Z = Phi.T @ E[:n, n:]
-    return Phi, 0.5 * (Z + Z.T)
+    Phi = E[..., n:, n:]
+    Z = _t(Phi) @ E[..., :n, n:]
+    return Phi, 0.5 * (Z + _t(Z))
 
 
 @dataclass(frozen=True)
@@ -92,6 +106,7 @@ class SampledCost:
 
     With xi_k = (x_k, u_k, r_k, dr_k), dr_k = (r_{k+1} - r_k) / h, the step's cost
     int_0^h (x - r)^T Q (x - r) + u^T R u dt equals xi_k^T Z xi_k exactly.
+    Arrays may carry leading batch axes.
     """
 
     Ad: Matrix
@@ -105,71 +120,231 @@ class SampledCost:
         m, p = self.m, self.p
         ix, iu, iw = slice(0, m), slice(m, m + p), slice(m + p, m + p + 2 * m)
         Z = self.Z
-        return {"xx": Z[ix, ix], "xu": Z[ix, iu], "uu": Z[iu, iu], "xw": Z[ix, iw], "uw": Z[iu, iw]}
+        return {"xx": Z[..., ix, ix], "xu": Z[..., ix, iu], "uu": Z[..., iu, iu],
+                "xw": Z[..., ix, iw], "uw": Z[..., iu, iw]}
 
 
 def sampled_cost(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, h: float) -> SampledCost:
     """Discretize plant and cost exactly for a step h (s), reference first-order held."""
-    m, p = A.shape[0], B.shape[1]
+    m, p = A.shape[-1], B.shape[-1]
     n = 3 * m + p
-    F = np.zeros((n, n))
-    F[:m, :m] = A
-    F[:m, m:m + p] = B
-    F[m + p:2 * m + p, 2 * m + p:] = np.eye(m)  # r' = dr
-    C = np.zeros((n, n))
+    lead = A.shape[:-2]
+    F = np.zeros(lead + (n, n))
+    F[..., :m, :m] = A
+    F[..., :m, m:m + p] = B
+    F[..., m + p:2 * m + p, 2 * m + p:] = np.eye(m)  # r' = dr
+    C = np.zeros(lead + (n, n))
     ix, iu, ir = slice(0, m), slice(m, m + p), slice(m + p, 2 * m + p)
-    C[ix, ix] = Q
-    C[ix, ir] = -Q
-    C[ir, ix] = -Q
-    C[ir, ir] = Q
-    C[iu, iu] = R
+    C[..., ix, ix] = Q
+    C[..., ix, ir] = -Q
+    C[..., ir, ix] = -Q
+    C[..., ir, ir] = Q
+    C[..., iu, iu] = R
     Phi, Z = _van_loan(F, C, h)
-    return SampledCost(Ad=Phi[:m, :m], Bd=Phi[:m, m:m + p], Z=Z, m=m, p=p)
+    return SampledCost(Ad=Phi[..., :m, :m], Bd=Phi[..., :m, m:m + p], Z=Z, m=m, p=p)
 
 
 def _ref_pairs(ref: FloatArray, h: float) -> FloatArray:
-    """w_k = (r_k, (r_{k+1} - r_k)/h) for k = 0..K-1, shape (K, 2m)."""
-    return np.concatenate([ref[:-1], (ref[1:] - ref[:-1]) / h], axis=1)
+    """w_k = (r_k, (r_{k+1} - r_k)/h) for k = 0..K-1, shape (K, ..., 2m)."""
+    return np.concatenate([ref[:-1], (ref[1:] - ref[:-1]) / h], axis=-1)
+
+
+def hamiltonian(A: Matrix, B: Matrix, Q: Matrix, R: Matrix) -> Matrix:
+    """H = [[A, -S], [-Q, -A^T]], S = B R^-1 B^T, for z = (x, lambda); batched."""
+    S = B @ np.linalg.solve(R, _t(B))
+    return np.concatenate([np.concatenate([A, -S], -1), np.concatenate([-Q, -_t(A)], -1)], -2)
+
+
+# --- batched block solvers ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BlockProblem:
+    """A batch of b independent tracking problems (one per block of a basis)."""
+
+    A: FloatArray
+    """(b, k, k)"""
+    B: FloatArray
+    """(b, k, p)"""
+    Q: FloatArray
+    """(b, k, k)"""
+    R: FloatArray
+    """(b, p, p)"""
+    QT: FloatArray
+    """(b, k, k)"""
+
+    def __post_init__(self) -> None:
+        _check(self.A, self.B, self.Q, self.R, self.QT)
+        if self.A.ndim != 3:
+            raise ShapeError(f"block matrices must be (b, ., .), got A {self.A.shape}")
+
+
+def _inv(G: FloatArray) -> FloatArray:
+    """Inverse of stacks of small positive-definite matrices (a division for one input)."""
+    return 1.0 / G if G.shape[-1] == 1 else np.linalg.inv(G)
+
+
+def _check_ref(ref: FloatArray, b: int, k: int) -> FloatArray:
+    ref = np.asarray(ref, dtype=float)
+    if ref.ndim != 3 or ref.shape[1:] != (b, k) or ref.shape[0] < 2:
+        raise ShapeError(f"block reference must be (K+1, {b}, {k}) with K >= 1, got {ref.shape}")
+    return ref
+
+
+def continuous_law(
+    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis
+) -> tuple[AffineLaw, RiccatiSequence, FloatArray]:
+    """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref`` (K+1, b, k).
+
+    The costate lambda = s x + p obeys z' = H z + (0, Q r(t)) with z = (x, lambda).
+    Over one step z_{k+1} = Phi z_k + g_k exactly (r first-order held), so with
+    Psi = Phi^-1 the Riccati value s_k = s(t_k) follows the Moebius recurrence of
+    :mod:`gcs.recurrences` backward from s_K = Q_T, and::
+
+        p_k = M_k^-1 (s_{k+1} g_x,k + p_{k+1} - g_lambda,k),   M_k = Phi22 - s_{k+1} Phi12
+
+    from p_K = -Q_T r_K. This is the solution of -s' = s A + A^T s + Q - s S s and
+    -p' = (A - S s)^T p - Q r -- note the (A - S s)^T p term, which the paper's printed
+    (9c) lacks. Gains K_k = R^-1 B^T s_k, feed-forward k_k = R^-1 B^T p_k.
+
+    Returns (law, the Riccati sequence in steps back from T, p (K+1, b, k)).
+    """
+    b, k, p_in = pr.B.shape
+    ref = _check_ref(ref, b, k)
+    K = ref.shape[0] - 1
+    n = 2 * k
+    Maug = np.zeros((b, n + 2 * k, n + 2 * k))
+    Maug[:, :n, :n] = hamiltonian(pr.A, pr.B, pr.Q, pr.R)
+    Maug[:, k:n, n:n + k] = pr.Q
+    Maug[:, n:n + k, n + k:] = np.eye(k)
+    E = expm(Maug * h)
+    Phi, Gr, Gd = E[:, :n, :n], E[:, :n, n:n + k], E[:, :n, n + k:]
+    W = _ref_pairs(ref, h)
+    gv = _held(Gr, W[..., :k]) + _held(Gd, W[..., k:])  # (K, b, 2k)
+    seq = riccati_sequence(np.linalg.inv(Phi), pr.QT, K)
+    RinvBT = np.linalg.solve(pr.R, _t(pr.B))  # (b, p, k)
+    # gains from s_k (j = K - k steps back); ticks k >= k_steady are in the transient
+    k_steady = max(K - seq.n_tail, 0)
+    G_tail = RinvBT[None] @ seq.tail[K - np.arange(k_steady, K)]
+    # affine term: E_k = M_k^-1 = Phi_cl,k^T, the closed-loop step k -> k+1 (from s_{k+1}, j = K - 1 - k)
+    k_aff = max(K - 1 - seq.n_tail, 0)
+    j_next = K - 1 - np.arange(k_aff, K)
+    s_next = seq.tail[j_next]
+    E_ss = _t(seq.closed_loop_limit)
+    E_tail = _t(seq.closed_loop[j_next])
+    gx, gl = gv[..., :k], gv[..., k:]
+    c = np.empty((K, b, k))
+    c[:k_aff] = _held(E_ss, _held(seq.limit, gx[:k_aff]) - gl[:k_aff])
+    c[k_aff:] = _per_tick(E_tail, _per_tick(s_next, gx[k_aff:]) - gl[k_aff:])
+    p_end = -np.einsum("bij,bj->bi", pr.QT, ref[-1])
+    p_all = np.concatenate([affine_backward(c, p_end, E_ss, E_tail), p_end[None]])
+    g = _held(RinvBT, p_all[:-1])
+    law = AffineLaw(basis, RinvBT @ seq.limit, G_tail, g)
+    return law, seq, p_all
+
+
+def sampled_law(
+    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis
+) -> tuple[AffineLaw, RiccatiSequence, FloatArray]:
+    """Optimal ZOH inputs of a batch of problems over the grid of ``ref`` (K+1, b, k).
+
+    Riccati difference equation with the exact sampled cost (see :class:`SampledCost`)::
+
+        G = Zuu + Bd^T P' Bd,   F = Bd^T P' Ad + Zxu^T,   f = Bd^T v' + Zuw w_k
+        K_k = G^-1 F,           k_k = G^-1 f
+        P = Zxx + Ad^T P' Ad - F^T K_k,   v = (Ad - Bd K_k)^T v' + Zxw w_k - K_k^T Zuw w_k
+
+    with P_K = Q_T, v_K = -Q_T r_K; the cost-to-go is x^T P_k x + 2 v_k^T x + const.
+    P follows the Moebius recurrence of the standard-form problem (cross term removed by
+    u = u' - Zuu^-1 Zxu^T x): with At = Ad - Bd Zuu^-1 Zxu^T, Qt = Zxx - Zxu Zuu^-1 Zxu^T,
+    St = Bd Zuu^-1 Bd^T, Psi = [[At^-1, At^-1 St], [Qt At^-1, At^T + Qt At^-1 St]].
+
+    Returns (law, the Riccati sequence of P in steps back from T, v (K+1, b, k)).
+    """
+    b, k, p_in = pr.B.shape
+    ref = _check_ref(ref, b, k)
+    K = ref.shape[0] - 1
+    sc = sampled_cost(pr.A, pr.B, pr.Q, pr.R, h)
+    z = sc.blocks()
+    Ad, Bd = sc.Ad, sc.Bd
+    Zuu_inv = np.linalg.inv(z["uu"])
+    At = Ad - Bd @ Zuu_inv @ _t(z["xu"])
+    Qt = z["xx"] - z["xu"] @ Zuu_inv @ _t(z["xu"])
+    St = Bd @ Zuu_inv @ _t(Bd)
+    Ati = np.linalg.inv(At)
+    Psi = np.concatenate([np.concatenate([Ati, Ati @ St], -1),
+                          np.concatenate([Qt @ Ati, _t(At) + Qt @ Ati @ St], -1)], -2)
+    seq = riccati_sequence(Psi, pr.QT, K)
+    # gains at tick k from P_{k+1} (j = K - 1 - k)
+    k_steady = max(K - 1 - seq.n_tail, 0)
+    j_next = K - 1 - np.arange(k_steady, K)
+    P_next = seq.tail[j_next]
+
+    def gains(P: FloatArray) -> tuple[FloatArray, FloatArray]:
+        PB = P @ Bd
+        Gm_inv = _inv(z["uu"] + _t(Bd) @ PB)
+        return Gm_inv, Gm_inv @ (_t(PB) @ Ad + _t(z["xu"]))
+
+    Gm_inv_ss, K_ss = gains(seq.limit)
+    Gm_inv_tail, K_tail = gains(P_next)
+    W = _ref_pairs(ref, h)
+    a_all = _held(z["xw"], W)  # (K, b, k)
+    b_all = _held(z["uw"], W)  # (K, b, p)
+    c = np.empty((K, b, k))
+    c[:k_steady] = a_all[:k_steady] - _held(_t(K_ss), b_all[:k_steady])
+    c[k_steady:] = a_all[k_steady:] - _per_tick(_t(K_tail), b_all[k_steady:])
+    E_ss = _t(seq.closed_loop_limit)  # (Ad - Bd K_k)^T
+    E_tail = _t(seq.closed_loop[j_next])
+    v_end = -np.einsum("bij,bj->bi", pr.QT, ref[-1])
+    v_all = np.concatenate([affine_backward(c, v_end, E_ss, E_tail), v_end[None]])
+    f = _held(_t(Bd), v_all[1:]) + b_all  # Bd^T v_{k+1} + b_k
+    g = np.empty((K, b, p_in))
+    g[:k_steady] = _held(Gm_inv_ss, f[:k_steady])
+    g[k_steady:] = _per_tick(Gm_inv_tail, f[k_steady:])
+    return AffineLaw(basis, K_ss, K_tail, g), seq, v_all
+
+
+# --- dense single-problem entry points --------------------------------------------------
+
+
+def _dense(A, B, Q, R, QT, ref) -> tuple[BlockProblem, FloatArray, DenseBasis]:
+    m, p = _check(A, B, Q, R, QT)
+    ref = np.asarray(ref, dtype=float)
+    if ref.ndim != 2 or ref.shape[1] != m or ref.shape[0] < 2:
+        raise ShapeError(f"ref must be (K+1, {m}) with K >= 1, got {ref.shape}")
+    pr = BlockProblem(*(np.asarray(M, dtype=float)[None] for M in (A, B, Q, R, QT)))
+    return pr, ref[:, None, :], DenseBasis(m, p)
 
 
 def sampled_tracking(
     A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray,
     method: str = "fast",
 ) -> tuple[AffineLaw, FloatArray]:
-    """Optimal ZOH inputs for the tracking problem over the grid of ``ref`` (K+1, m).
+    """Optimal ZOH inputs for one tracking problem over the grid of ``ref`` (K+1, m).
 
-    Riccati difference equation with the exact sampled cost (see :class:`SampledCost`)::
-
-        G = Zuu + Bd^T P' Bd,   F = Bd^T P' Ad + Zxu^T,   f = Bd^T v' + Zuw w_k
-        K_k = G^-1 F,           k_k = G^-1 f
-        P = Zxx + Ad^T P' Ad - F^T K_k,   v = Zxw w_k + Ad^T v' - K_k^T f
-
-    with P_K = Q_T, v_K = -Q_T r_K; the cost-to-go is x^T P_k x + 2 v_k^T x + const.
-    Returns the law and P_0 (for comparison with the discrete algebraic Riccati equation).
-
-    ``method="fast"`` (default) runs the recursion over the terminal transient only and
-    holds the converged P before it, the affine term there by :func:`affine_backward`;
-    ``method="recursion"`` steps every tick (the reference).
+    See :func:`sampled_law` for the equations. Returns the law and P_0 (for comparison
+    with the discrete algebraic Riccati equation). ``method="fast"`` is the closed form;
+    ``method="recursion"`` steps the Riccati difference equation tick by tick (reference).
     """
-    m, p = _check(A, B, Q, R, QT)
-    ref = np.asarray(ref, dtype=float)
-    if ref.ndim != 2 or ref.shape[1] != m or ref.shape[0] < 2:
-        raise ShapeError(f"ref must be (K+1, {m}) with K >= 1, got {ref.shape}")
+    pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
+    if method == "fast":
+        law, seq, _ = sampled_law(pr, h, ref_b, basis)
+        K = ref.shape[0] - 1
+        return law, seq.at(np.array(K))[0]
+    if method != "recursion":
+        raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
+    m = A.shape[0]
     sc = sampled_cost(A, B, Q, R, h)
     b = sc.blocks()
     Ad, Bd = sc.Ad, sc.Bd
     W = _ref_pairs(ref, h)
-    a_all = W @ b["xw"].T  # (K, m)
-    b_all = W @ b["uw"].T  # (K, p)
+    a_all = W @ b["xw"].T
+    b_all = W @ b["uw"].T
     K_steps = ref.shape[0] - 1
-    Ks = np.empty((K_steps, p, m))
-    ks = np.empty((K_steps, p))
+    Ks = np.empty((K_steps, B.shape[1], m))
+    ks = np.empty((K_steps, B.shape[1]))
     P = QT.copy()
     v = -QT @ ref[-1]
-    conv = _Converged() if method == "fast" else None
-    if method not in ("fast", "recursion"):
-        raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
-    k_stop = 0
     for k in range(K_steps - 1, -1, -1):
         PB = P @ Bd
         G = b["uu"] + Bd.T @ PB
@@ -182,138 +357,31 @@ def sampled_tracking(
         v = a_all[k] + Ad.T @ v - Kk.T @ f
         Ks[k] = Kk
         ks[k] = kk
-        if conv is not None and k > 0 and conv(P):
-            k_stop = k
-            break
-    if k_stop > 0:  # steady state P_{k+1} = P for every k < k_stop
-        PB = P @ Bd
-        G = b["uu"] + Bd.T @ PB
-        F = PB.T @ Ad + b["xu"].T
-        Kss = np.linalg.solve(G, F)
-        Ks[:k_stop] = Kss
-        V = affine_backward((Ad - Bd @ Kss).T, a_all[:k_stop] - b_all[:k_stop] @ Kss, v)
-        v_next = np.concatenate([V[1:], v[None]])
-        ks[:k_stop] = np.linalg.solve(G, (v_next @ Bd + b_all[:k_stop]).T).T
-    return AffineLaw(Ks, ks), P
-
-
-# --- fast paths -------------------------------------------------------------------
-#
-# For constant (A, B, Q, R) the Riccati recursion converges backward from the terminal
-# to its fixed point (the algebraic Riccati solution) geometrically. The fast paths
-# run the exact recursion only over that terminal transient, stop once the remaining
-# change is below round-off (bounded by the geometric tail, see _Converged), hold
-# the converged value over the rest of the horizon, and obtain the affine term there
-# by one banded back-substitution of the constant-coefficient recursion
-# y_k = Ac y_{k+1} + c_k (LAPACK dtbtrs: the same recursion, O(K m^2), no Python loop).
-
-CONVERGED_TOL = 1e-14
-"""Bound on the relative change the held steady state may still miss (geometric tail)."""
-
-
-class _Converged:
-    """Detects that a geometrically converging sequence of matrices has settled.
-
-    Settled when the relative step d_k is below 1e-15, or when the tail bound
-    d_k rho / (1 - rho) (rho the observed ratio of successive steps) is below
-    CONVERGED_TOL, three ticks in a row.
-    """
-
-    def __init__(self) -> None:
-        self.prev = None
-        self.last_d = None
-        self.hits = 0
-
-    def __call__(self, cur: FloatArray) -> bool:
-        if self.prev is None:
-            self.prev = cur
-            return False
-        scale = max(float(np.max(np.abs(cur))), 1e-300)
-        d = float(np.max(np.abs(cur - self.prev))) / scale
-        self.prev = cur
-        ok = d < 1e-15
-        if not ok and self.last_d is not None and self.last_d > 0.0:
-            rho = d / self.last_d
-            ok = rho < 1.0 and d * rho / (1.0 - rho) < CONVERGED_TOL
-        self.last_d = d
-        self.hits = self.hits + 1 if ok else 0
-        return self.hits >= 3
-
-
-def affine_backward(Ac: Matrix, c: FloatArray, y_end: FloatArray) -> FloatArray:
-    """y_k = Ac y_{k+1} + c_k for k = n-1..0 with y_n = y_end; returns y_0..y_{n-1} (n, m).
-
-    Solved as one unit upper block-bidiagonal (banded, bandwidth 2m-1) triangular
-    system with LAPACK dtbtrs: exactly the recursion's back-substitution.
-    """
-    n, m = c.shape
-    if n == 0:
-        return np.empty((0, m))
-    kd = 2 * m - 1
-    ab = np.zeros((kd + 1, n * m))
-    ab[kd] = 1.0
-    if n > 1:
-        a_i, c_i = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
-        rows = (m - 1 + a_i - c_i).ravel()
-        cols = c_i.ravel()
-        view = ab[:, m:].reshape(kd + 1, n - 1, m)  # column (k+1) m + c
-        view[rows, :, cols] = -Ac.ravel()[:, None]
-    rhs = np.array(c, dtype=float)
-    rhs[-1] += Ac @ y_end
-    x, info = lapack.dtbtrs(ab, rhs.reshape(-1, 1), uplo="U", trans="N", diag="U", overwrite_b=1)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"dtbtrs failed (info={info})")
-    return x.reshape(n, m)
-
-
-@dataclass(frozen=True)
-class SteadySplit:
-    """Where the fast path held the steady state: ticks k < k_steady use the steady law."""
-
-    k_steady: int
-    """First tick of the exact terminal transient."""
-    s_steady: FloatArray
-    """The held Riccati value (continuous: s; sampled: P)."""
-
-
-def hamiltonian(A: Matrix, B: Matrix, Q: Matrix, R: Matrix) -> Matrix:
-    """H = [[A, -S], [-Q, -A^T]], S = B R^-1 B^T, for z = (x, lambda)."""
-    S = B @ np.linalg.solve(R, B.T)
-    return np.block([[A, -S], [-Q, -A.T]])
+    return AffineLaw.dense(Ks, ks), P
 
 
 def continuous_tracking(
     A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray,
     method: str = "fast", store_s: bool = True,
 ) -> tuple[AffineLaw, FloatArray | None, FloatArray]:
-    """Continuous-time optimum sampled at the grid of ``ref`` (K+1, m).
+    """Continuous-time optimum of one tracking problem sampled at the grid of ``ref`` (K+1, m).
 
-    The costate lambda = s x + p obeys z' = H z + (0, Q r(t)) with z = (x, lambda).
-    Over one step, z_{k+1} = Phi z_k + g_k exactly (r first-order held), so
-    lambda_k = s_k x_k + p_k with::
-
-        M = Phi22 - s_{k+1} Phi12
-        s_k = M^-1 (s_{k+1} Phi11 - Phi21)
-        p_k = M^-1 (s_{k+1} g_x + p_{k+1} - g_lambda)
-
-    from s_K = Q_T, p_K = -Q_T r_K. This is the solution of
-    -s' = s A + A^T s + Q - s S s and -p' = (A - S s)^T p - Q r -- note the
-    (A - S s)^T p term, which the paper's printed (9c) lacks.
-
-    Returns (law with K_k = R^-1 B^T s_k, k_k = R^-1 B^T p_k, s of shape (K+1, m, m),
-    p of shape (K+1, m)); s is None with ``store_s=False``.
-
-    ``method="fast"`` (default) runs the recursion over the terminal transient only and
-    holds the converged s before it (change left below 1e-14 relative), the affine
-    term there by :func:`affine_backward`; ``method="recursion"`` steps every tick.
+    See :func:`continuous_law` for the equations. Returns (law, s of shape (K+1, m, m),
+    p of shape (K+1, m)); s is None with ``store_s=False``. ``method="fast"`` is the
+    closed form; ``method="recursion"`` steps the exact one-step recurrence tick by tick
+    (reference).
     """
-    m, p_in = _check(A, B, Q, R, QT)
-    ref = np.asarray(ref, dtype=float)
-    if ref.ndim != 2 or ref.shape[1] != m or ref.shape[0] < 2:
-        raise ShapeError(f"ref must be (K+1, {m}) with K >= 1, got {ref.shape}")
+    pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
+    K_steps = ref.shape[0] - 1
+    if method == "fast":
+        law, seq, p_all = continuous_law(pr, h, ref_b, basis)
+        s_all = seq.at(K_steps - np.arange(K_steps + 1))[:, 0] if store_s else None
+        return law, s_all, p_all[:, 0]
+    if method != "recursion":
+        raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
+    m = A.shape[0]
     H = hamiltonian(A, B, Q, R)
     n = 2 * m
-    # Augmented system (z, r, dr): z' = H z + G r, r' = dr, dr' = 0.
     Maug = np.zeros((n + 2 * m, n + 2 * m))
     Maug[:n, :n] = H
     Maug[m:n, n:n + m] = Q
@@ -322,13 +390,10 @@ def continuous_tracking(
     Phi = E[:n, :n]
     Gr, Gd = E[:n, n:n + m], E[:n, n + m:]
     P11, P12, P21, P22 = Phi[:m, :m], Phi[:m, m:], Phi[m:, :m], Phi[m:, m:]
-    K_steps = ref.shape[0] - 1
     W = _ref_pairs(ref, h)
     g_all = W[:, :m] @ Gr.T + W[:, m:] @ Gd.T  # (K, 2m)
-    if method not in ("fast", "recursion"):
-        raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
     RinvBT = np.linalg.solve(R, B.T)
-    K = np.empty((K_steps, p_in, m))
+    K = np.empty((K_steps, B.shape[1], m))
     s_all = np.empty((K_steps + 1, m, m)) if store_s else None
     p_all = np.empty((K_steps + 1, m))
     s = QT.copy()
@@ -336,8 +401,6 @@ def continuous_tracking(
     if s_all is not None:
         s_all[-1] = s
     p_all[-1] = p
-    conv = _Converged() if method == "fast" else None
-    k_stop = 0
     for k in range(K_steps - 1, -1, -1):
         g = g_all[k]
         M = P22 - s @ P12
@@ -349,15 +412,5 @@ def continuous_tracking(
         if s_all is not None:
             s_all[k] = s
         p_all[k] = p
-        if conv is not None and k > 0 and conv(s):
-            k_stop = k
-            break
-    if k_stop > 0:  # steady state s_{k+1} = s for every k < k_stop
-        Minv = np.linalg.inv(P22 - s @ P12)
-        c = (g_all[:k_stop, :m] @ s - g_all[:k_stop, m:]) @ Minv.T
-        p_all[:k_stop] = affine_backward(Minv, c, p)
-        K[:k_stop] = RinvBT @ s
-        if s_all is not None:
-            s_all[:k_stop] = s
     kff = p_all[:-1] @ RinvBT.T
-    return AffineLaw(K, kff), s_all, p_all
+    return AffineLaw.dense(K, kff), s_all, p_all

@@ -36,7 +36,7 @@ from typing import Literal
 
 import numpy as np
 
-from .types import Matrix
+from .types import FloatArray, Matrix
 
 Axis = Literal["x", "y", "z", "heading"]
 
@@ -129,15 +129,26 @@ def axis_team_matrices(models: list[VehicleModel] | tuple[VehicleModel, ...], ax
     column i, so that x_axis' = A x_axis + B u_axis with x_axis = (x_1, ..., x_N),
     each x_i the k states of that axis.
     """
-    blocks = [m.axis_matrices(axis) for m in models]
-    k = blocks[0][0].shape[0]
-    n = len(models)
+    return block_diagonal(*axis_drone_matrices(models, axis))
+
+
+def block_diagonal(a: FloatArray, b: FloatArray) -> tuple[Matrix, Matrix]:
+    """Per-drone blocks a (N, k, k), b (N, k, 1) -> team A (N k, N k), B (N k, N), drone-major."""
+    n, k = a.shape[0], a.shape[1]
     A = np.zeros((n * k, n * k))
     B = np.zeros((n * k, n))
-    for i, (a, b) in enumerate(blocks):
-        A[i * k:(i + 1) * k, i * k:(i + 1) * k] = a
-        B[i * k:(i + 1) * k, i] = b[:, 0]
+    for i in range(n):
+        A[i * k:(i + 1) * k, i * k:(i + 1) * k] = a[i]
+        B[i * k:(i + 1) * k, i] = b[i][:, 0]
     return A, B
+
+
+def axis_drone_matrices(
+    models: list[VehicleModel] | tuple[VehicleModel, ...], axis: Axis
+) -> tuple[FloatArray, FloatArray]:
+    """Per-drone matrices of one axis stacked: ``a`` (N, k, k) and ``b`` (N, k, 1)."""
+    pairs = [m.axis_matrices(axis) for m in models]
+    return np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
 
 
 def axis_slice(axis: Axis, n_drones: int) -> np.ndarray:

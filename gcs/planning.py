@@ -13,9 +13,11 @@ import numpy as np
 from .errors import MissionError, PathError, PlanError
 from .games import Design, Game, TeamLaw, solve_game
 from .mission import Mission, Strategy as StrategyName
-from .model import AXES
+from .model import AXES, VehicleModel
 from .path import CentralPath, desired_states
 from .plant import DiscretePlant
+from .protection import InputBounds
+from .team import Team
 from .predictor import BlockPredictor
 from .strategy import ClosedLoop, OpenLoop, Plan, SemiOpenLoop, Strategy
 
@@ -47,12 +49,17 @@ def command_grid(duration: float, rate_hz: float) -> np.ndarray:
 
 
 def closed_loop_spectral_radius(law: TeamLaw, plant: DiscretePlant, ticks: list[int]) -> dict[str, float]:
-    """Largest |eigenvalue| of Ad - Bd K_k per axis over the given ticks."""
+    """Largest |eigenvalue| of Ad - Bd K_k per axis over the given ticks.
+
+    Computed per block of the law's basis (a similarity transform of the team's
+    closed loop, so the eigenvalues are the same).
+    """
     out = {}
     for axis in AXES:
-        Ad, Bd = plant.Ad[axis], plant.Bd[axis]
+        law_a = law.laws[axis]
+        ad, bd = law_a.basis.block_plant(plant.ad[axis], plant.bd[axis])
         out[axis] = max(
-            float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ law.laws[axis].K[k])))) for k in ticks
+            float(np.max(np.abs(np.linalg.eigvals(ad - bd @ law_a.block_gain(k))))) for k in ticks
         )
     return out
 
@@ -93,18 +100,33 @@ def build_plan(
     if orphans:
         names = "; ".join("drones " + ", ".join(str(i + 1) for i in g) for g in orphans)
         raise PlanError(f"{mission.source}: team.edges: graph components without the leader: {names}")
-    models = mission.vehicle_models()
-    path = mission_path(mission)
+    return plan_team(team, mission.vehicle_models(), mission_path(mission), math.radians(mission.spec.path.heading_deg),
+                     mission.input_bounds(), rate_hz, GAME_OF_STRATEGY[strategy], design)
+
+
+def plan_team(
+    team: Team,
+    models: list[VehicleModel],
+    path: CentralPath,
+    heading_rad: float,
+    bounds: InputBounds,
+    rate_hz: float,
+    game: Game = "pareto",
+    design: Design = "sampled",
+) -> Plan:
+    """The plan of a team on a path, without a mission file (studies of any size).
+
+    Desired states on the command grid at ``rate_hz`` (heading in rad from east), the
+    game's law, the exact discrete plant, the stability check and the fast predictor.
+    """
     t = command_grid(path.duration, rate_hz)
-    ref = desired_states(path, team.offsets, math.radians(mission.spec.path.heading_deg), t)
+    ref = desired_states(path, team.offsets, heading_rad, t)
     h = 1.0 / rate_hz
-    game = GAME_OF_STRATEGY[strategy]
     if game in ("nash", "open-nash") and design == "sampled":
         design = "continuous"  # the Nash games are solved in continuous time only
     law = solve_game(team, models, ref, h, game=game, design=design)
     plant = DiscretePlant.build(models, h)
     check_sampled_stability(law, plant, design)
-    bounds = mission.input_bounds()
     fast = BlockPredictor(law, plant, bounds) if BlockPredictor.suitable(law) else None
     return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=ref, predictor=fast)
 

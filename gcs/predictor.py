@@ -1,14 +1,24 @@
 """Fast, exact open-loop prediction of the team under the plan's law.
 
-Between ticks the predicted team evolves as x_{k+1} = Phi_k x_k + c_k per axis,
-with Phi_k = Ad - Bd K_k and c_k = -Bd k_k, as long as the protection does not clip.
-The command grid is cut into blocks of B ticks; for every tick the transition from
-its block's start, T_k, and the affine response w_k are precomputed once per plan,
-so a block's states are one batched product x_k = T_k x_s + w_k instead of B
-Python steps. A block in which some input would leave its bounds is re-stepped
-tick by tick with the clipping (only when the predictor knows the protection; an
-unaware predictor never clips its own states). The result equals tick-by-tick
-stepping to round-off.
+Per axis, in the block coordinates of the law's basis (:mod:`gcs.modal`), the predicted
+team evolves as z_{k+1} = Phi_k z_k + c_k with Phi_k = ad - bd G_k and c_k = -bd g_k, as
+long as the protection does not clip. Two regions of the command grid:
+
+* steady (k < k_steady, where the gain is held): Phi_k = Phi is constant, so from any
+  start tick k0 the states are one batched product
+  z_k = Phi^(k - k0) (z_k0 - y_k0) + y_k, with y a particular solution of the
+  recurrence computed once per plan (one banded solve) and the powers of Phi
+  precomputed for a chunk of ticks;
+* terminal transient (k >= k_steady): cut into blocks of ``block`` ticks; for every
+  tick the transition from its block's start and the affine response are precomputed,
+  so a block's states are one batched product as well.
+
+Where an input would leave its bounds (and the predictor knows the protection) the
+prediction steps tick by tick with the clipping until the law's input is inside the
+bounds again, then resumes the batched products from that state. An unaware predictor
+never clips its own states. The result equals tick-by-tick stepping to round-off.
+Memory is O(K b kb + (n_tail + chunk) b kb^2) per axis: no dense (N k)^2 matrix per tick
+for a modal basis.
 """
 
 from __future__ import annotations
@@ -17,119 +27,161 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .games import TeamLaw
+from .law import AffineLaw, TeamLaw
+from .modal import DenseBasis
 from .model import AXES, AXIS_INPUT, AXIS_STATES, Axis
 from .plant import DiscretePlant
 from .protection import InputBounds
+from .recurrences import affine_forward
 from .types import FloatArray
 
 BLOCK = 32
-"""Ticks per block."""
+"""Ticks per block in the terminal transient."""
+
+CHUNK = 256
+"""Ticks per batched product in the steady region (powers of Phi kept: CHUNK + 1)."""
 
 MAX_AXIS_STATES = 120
-"""Axes larger than this (N > 40 drones) are not precomputed: memory grows as K m^2."""
+"""A dense (undecoupled) axis larger than this is not precomputed: memory grows as K m^2."""
 
 
-@dataclass(frozen=True)
-class _AxisBlocks:
-    T: FloatArray  # (K, m, m): transition from the block start to tick k
-    w: FloatArray  # (K, m): affine response from the block start to tick k
-    T_end: FloatArray  # (nb, m, m): to the next block's start
-    w_end: FloatArray  # (nb, m)
+@dataclass(frozen=True, eq=False)
+class _Axis:
+    law: AffineLaw
+    ad: FloatArray  # (b, kb, kb) block plant
+    bd: FloatArray  # (b, kb, pb)
+    c: FloatArray  # (K, b, kb) affine input -bd g_k
+    Phi: FloatArray  # (b, kb, kb) steady closed loop
+    powers: FloatArray  # (CHUNK + 1, b, kb, kb): Phi^j
+    y: FloatArray  # (k_steady + 1, b, kb): a particular solution over the steady region
+    T: FloatArray  # (n_tail, b, kb, kb): transition from the tick's block start (transient)
+    w: FloatArray  # (n_tail, b, kb)
+    T_end: FloatArray  # (n_blocks, b, kb, kb): to the next block start
+    w_end: FloatArray  # (n_blocks, b, kb)
+    lo: FloatArray  # (N,) input bounds of this axis
+    hi: FloatArray
 
 
 class BlockPredictor:
-    """Precomputed block transitions of one plan (see the module docstring)."""
+    """Precomputed transitions of one plan (see the module docstring)."""
 
-    def __init__(self, law: TeamLaw, plant: DiscretePlant, bounds: InputBounds, block: int = BLOCK) -> None:
-        self.law, self.plant, self.bounds, self.B = law, plant, bounds, block
+    def __init__(self, law: TeamLaw, plant: DiscretePlant, bounds: InputBounds,
+                 block: int = BLOCK, chunk: int = CHUNK) -> None:
+        self.law, self.plant, self.bounds, self.B, self.chunk = law, plant, bounds, block, chunk
         self.n = law.n
         self.K = law.n_ticks
-        self.axes: dict[Axis, _AxisBlocks] = {a: self._build(a) for a in AXES}
+        self.axes: dict[Axis, _Axis] = {a: self._build(a) for a in AXES}
 
     @staticmethod
     def suitable(law: TeamLaw) -> bool:
-        """Whether the team is small enough for the precomputation."""
-        return all(law.laws[a].K.shape[2] <= MAX_AXIS_STATES for a in AXES)
+        """Whether the precomputation fits: every dense (undecoupled) axis is small enough."""
+        return all(not isinstance(law.laws[a].basis, DenseBasis) or law.laws[a].basis.shape[1] <= MAX_AXIS_STATES
+                   for a in AXES)
 
-    def _build(self, axis: Axis) -> _AxisBlocks:
-        Ad, Bd = self.plant.Ad[axis], self.plant.Bd[axis]
+    def _build(self, axis: Axis) -> _Axis:
         L = self.law.laws[axis]
-        K, m = self.K, Ad.shape[0]
-        B = self.B
-        nb = -(-K // B)
-        pad = nb * B - K
-        Phi = Ad[None] - np.einsum("mp,kpn->kmn", Bd, L.K)
-        c = -(L.k @ Bd.T)
+        ad, bd = L.basis.block_plant(self.plant.ad[axis], self.plant.bd[axis])
+        b, kb, _ = L.basis.shape
+        c = -np.einsum("bkp,tbp->tbk", bd, L.g)
+        Phi = ad - bd @ L.G_steady
+        powers = np.empty((self.chunk + 1, b, kb, kb))
+        powers[0] = np.eye(kb)
+        for j in range(self.chunk):
+            powers[j + 1] = Phi @ powers[j]
+        ks = L.k_steady
+        y = affine_forward(Phi, c[:ks], np.zeros((b, kb)))
+        # terminal transient: blocks aligned at k_steady
+        n_tail = self.K - ks
+        nb = -(-n_tail // self.B)
+        pad = nb * self.B - n_tail
+        Ph = ad[None] - bd[None] @ L.G_tail
+        ct = c[ks:]
         if pad:
-            Phi = np.concatenate([Phi, np.repeat(np.eye(m)[None], pad, 0)])
-            c = np.concatenate([c, np.zeros((pad, m))])
-        Phi = Phi.reshape(nb, B, m, m)
-        c = c.reshape(nb, B, m)
-        T = np.empty((nb, B + 1, m, m))
-        w = np.empty((nb, B + 1, m))
-        T[:, 0] = np.eye(m)
+            Ph = np.concatenate([Ph, np.broadcast_to(np.eye(kb), (pad, b, kb, kb))])
+            ct = np.concatenate([ct, np.zeros((pad, b, kb))])
+        Ph = Ph.reshape(nb, self.B, b, kb, kb)
+        ct = ct.reshape(nb, self.B, b, kb)
+        T = np.empty((nb, self.B + 1, b, kb, kb))
+        w = np.empty((nb, self.B + 1, b, kb))
+        T[:, 0] = np.eye(kb)
         w[:, 0] = 0.0
-        for j in range(B):
-            T[:, j + 1] = Phi[:, j] @ T[:, j]
-            w[:, j + 1] = np.einsum("bmn,bn->bm", Phi[:, j], w[:, j]) + c[:, j]
-        return _AxisBlocks(
-            T=T[:, :B].reshape(nb * B, m, m)[:K], w=w[:, :B].reshape(nb * B, m)[:K],
-            T_end=T[:, B], w_end=w[:, B],
+        for j in range(self.B):
+            T[:, j + 1] = Ph[:, j] @ T[:, j]
+            w[:, j + 1] = np.einsum("nbij,nbj->nbi", Ph[:, j], w[:, j]) + ct[:, j]
+        i = AXIS_INPUT[axis]
+        return _Axis(
+            law=L, ad=ad, bd=bd, c=c, Phi=Phi, powers=powers, y=y,
+            T=T[:, :self.B].reshape(nb * self.B, b, kb, kb)[:n_tail],
+            w=w[:, :self.B].reshape(nb * self.B, b, kb)[:n_tail],
+            T_end=T[:, self.B], w_end=w[:, self.B],
+            lo=self.bounds.lower[:, i], hi=self.bounds.upper[:, i],
         )
 
-    def _step_axis(self, axis: Axis, k: int, x: FloatArray, knows: bool) -> tuple[FloatArray, FloatArray]:
-        L = self.law.laws[axis]
-        i = AXIS_INPUT[axis]
-        raw = -(L.K[k] @ x + L.k[k])
-        u = self.bounds.clip_axis(raw, i)
-        nxt = self.plant.Ad[axis] @ x + self.plant.Bd[axis] @ (u if knows else raw)
-        return nxt, u
+    def _step(self, ax: _Axis, k: int, z: FloatArray, knows: bool) -> tuple[FloatArray, FloatArray, bool]:
+        """One tick with the clipping: (next block state, protected input (N,), whether it clipped)."""
+        L = ax.law
+        raw = L.basis.inputs_from_blocks(-(np.einsum("bpk,bk->bp", L.block_gain(k), z) + L.g[min(k, self.K - 1)]))
+        u = np.clip(raw, ax.lo, ax.hi)
+        clipped = bool(np.any(u != raw))
+        w = L.basis.inputs_to_blocks(u if knows else raw)
+        return np.einsum("bij,bj->bi", ax.ad, z) + np.einsum("bip,bp->bi", ax.bd, w), u, clipped
+
+    def _batch(self, ax: _Axis, k: int, z: FloatArray, n: int) -> tuple[FloatArray, FloatArray] | None:
+        """Unclipped block states at ticks k..k+n (n+1, b, kb) and inputs (n, N), or None if
+        no batched product applies at k."""
+        L = ax.law
+        if k < L.k_steady:
+            n = min(n, self.chunk, L.k_steady - k)
+            Z = np.empty((n + 1,) + z.shape)
+            Z[0] = z
+            Z[1:] = ax.y[k + 1:k + n + 1] + np.einsum("jbik,bk->jbi", ax.powers[1:n + 1], z - ax.y[k])
+            G = np.broadcast_to(L.G_steady, (n,) + L.G_steady.shape)
+        else:
+            r = k - L.k_steady
+            if r % self.B:
+                return None
+            n = min(n, self.B, self.K - k)
+            Z = np.empty((n + 1,) + z.shape)
+            Z[:n] = np.einsum("jbik,bk->jbi", ax.T[r:r + n], z) + ax.w[r:r + n]
+            if n == self.B:
+                Z[n] = np.einsum("bik,bk->bi", ax.T_end[r // self.B], z) + ax.w_end[r // self.B]
+            elif k + n < self.K:
+                Z[n] = np.einsum("bik,bk->bi", ax.T[r + n], z) + ax.w[r + n]
+            else:  # the horizon ends inside this block: step its last tick
+                wl = -(np.einsum("bpk,bk->bp", L.G_tail[r + n - 1], Z[n - 1]) + L.g[k + n - 1])
+                Z[n] = np.einsum("bij,bj->bi", ax.ad, Z[n - 1]) + np.einsum("bip,bp->bi", ax.bd, wl)
+            G = L.G_tail[r:r + n]
+        W = -(np.einsum("jbpk,jbk->jbp", G, Z[:n]) + L.g[k:k + n])
+        return Z, L.basis.inputs_from_blocks(W)
 
     def predict_axis(self, axis: Axis, k0: int, x0: FloatArray, n: int, knows: bool) -> tuple[FloatArray, FloatArray]:
-        """States (n+1, m) and protected inputs (n, N) of one axis from tick k0."""
-        ab = self.axes[axis]
-        L = self.law.laws[axis]
-        i = AXIS_INPUT[axis]
-        lo, hi = self.bounds.lower[:, i], self.bounds.upper[:, i]
-        m = x0.shape[0]
-        xs = np.empty((n + 1, m))
+        """States (n+1, N k) and protected inputs (n, N) of one axis from tick k0."""
+        ax = self.axes[axis]
+        basis = ax.law.basis
+        z = basis.to_blocks(x0)
+        zs = np.empty((n + 1,) + z.shape)
         us = np.empty((n, self.n))
-        xs[0] = x0
+        zs[0] = z
         k, j = k0, 0
-        end = k0 + n
-        while k < end:
-            if k >= self.K:  # past the horizon: the last tick's law, stepped
-                xs[j + 1], us[j] = self._step_axis(axis, self.K - 1, xs[j], knows)
+        stepping = False  # inside a clipping episode
+        while j < n:
+            got = None if (stepping or k >= self.K) else self._batch(ax, k, zs[j], n - j)
+            if got is None:
+                zs[j + 1], us[j], clipped = self._step(ax, k, zs[j], knows)
+                stepping = knows and clipped
                 k, j = k + 1, j + 1
                 continue
-            s = (k // self.B) * self.B
-            if k != s:  # finish a partial block tick by tick
-                stop = min(s + self.B, end, self.K)
-                while k < stop:
-                    xs[j + 1], us[j] = self._step_axis(axis, k, xs[j], knows)
-                    k, j = k + 1, j + 1
-                continue
-            b = k // self.B
-            nblk = min(self.B, self.K - k, end - k)
-            X = ab.T[k:k + nblk] @ xs[j] + ab.w[k:k + nblk]
-            U = -(np.einsum("kpm,km->kp", L.K[k:k + nblk], X) + L.k[k:k + nblk])
-            if knows and (np.any(U < lo) or np.any(U > hi)):
-                for _ in range(nblk):
-                    xs[j + 1], us[j] = self._step_axis(axis, k, xs[j], knows)
-                    k, j = k + 1, j + 1
-                continue
-            xs[j:j + nblk] = X
-            us[j:j + nblk] = np.clip(U, lo, hi)
-            nxt = k + nblk
-            if nblk == self.B:
-                xs[j + nblk] = ab.T_end[b] @ xs[j] + ab.w_end[b]
-            elif nxt < self.K:  # still inside this block
-                xs[j + nblk] = ab.T[nxt] @ xs[j] + ab.w[nxt]
-            else:  # the horizon ends inside this block; U[-1] is within bounds or unclipped by design
-                xs[j + nblk] = self.plant.Ad[axis] @ X[-1] + self.plant.Bd[axis] @ U[-1]
-            k, j = nxt, j + nblk
-        return xs, us
+            Z, U = got
+            m = len(U)
+            if knows:
+                bad = np.flatnonzero(np.any((U < ax.lo) | (U > ax.hi), axis=1))
+                if bad.size:
+                    m = int(bad[0])
+                    stepping = True
+            zs[j + 1:j + m + 1] = Z[1:m + 1]
+            us[j:j + m] = np.clip(U[:m], ax.lo, ax.hi)
+            k, j = k + m, j + m
+        return basis.from_blocks(zs), us
 
     def predict(self, k0: int, x0: FloatArray, n: int, knows: bool) -> tuple[FloatArray, FloatArray]:
         """Team states (n+1, N, 10) and protected inputs (n, N, 4) from x0 (N, 10) at tick k0."""

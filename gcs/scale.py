@@ -1,9 +1,10 @@
-"""N-drone missions for the performance and scale studies (issue 5).
+"""N-drone teams for the performance and scale studies (issue 5).
 
-:func:`team_mission` builds a valid :class:`gcs.mission.Mission` for N drones on a
-chain, tree or random connected graph, in a line formation 1.5 m apart around the
-default mission's rectangle, with homogeneous (R_i = 1) or heterogeneous
-(R_i log-uniform in [1, 10]) control weights. Mocks only; not for flight.
+N drones on a chain, tree or random connected graph, in a line formation 1.5 m apart
+around the default mission's rectangle, with homogeneous (R_i = 1) or heterogeneous
+(R_i log-uniform in [1, 10]) control weights. :func:`team_mission` builds it as a
+valid :class:`gcs.mission.Mission` (N <= 255: MAVLink system ids; mocks only, not for
+flight); :func:`team_plan` plans it directly, for any N.
 """
 
 from __future__ import annotations
@@ -13,6 +14,10 @@ from typing import Literal
 import numpy as np
 
 from .mission import Mission, MissionFile
+from .model import GRAVITY, VehicleModel
+from .path import CentralPath
+from .protection import InputBounds, ProtectionLimits, ThrustMap
+from .team import Team
 
 Graph = Literal["chain", "tree", "random"]
 
@@ -35,6 +40,46 @@ def graph_edges(n: int, graph: Graph, seed: int = 0) -> list[list[int]]:
     raise ValueError(f"unknown graph {graph!r}; allowed: chain, tree, random")
 
 
+WAYPOINTS = [[0.0, 0.0, 1.5], [3.5, 0.0, 1.5], [3.5, 1.5, 2.0], [0.0, 1.5, 2.0], [0.0, 0.0, 1.5]]
+"""The central path, ENU metres."""
+SPEED, R_MIN = 0.25, 0.5
+"""Path speed (m/s) and fillet radius (m)."""
+TS = 2.0
+"""Semi-open period in s."""
+
+
+def _weights_and_offsets(n: int, heterogeneous: bool, seed: int) -> tuple[list[float], list[list[float]]]:
+    rng = np.random.default_rng(seed)
+    R = (10 ** rng.uniform(0, 1, n)).round(3).tolist() if heterogeneous else [1.0] * n
+    return R, [[0.0, 1.5 * (i - (n - 1) / 2), 0.0] for i in range(n)]
+
+
+def team_plan(
+    n: int,
+    graph: Graph = "chain",
+    heterogeneous: bool = False,
+    rate_hz: float = 50.0,
+    design: str = "sampled",
+    seed: int = 0,
+    hold_s: float = 3.0,
+):
+    """The plan of the same team as :func:`team_mission`, for any N (no mission file)."""
+    from .planning import plan_team
+
+    R, offsets = _weights_and_offsets(n, heterogeneous, seed)
+    edges = tuple((a - 1, b - 1) for a, b in graph_edges(n, graph, seed))
+    W = np.zeros((n, len(edges)))
+    for e, (a, b) in enumerate(edges):
+        W[a, e] = W[b, e] = 5.0
+    team = Team(alpha=np.full(n, 1.0 / n), R=np.repeat(np.array(R)[:, None], 4, 1), edges=edges, weights=W,
+                leader=0, q=5.0, offsets=np.array(offsets))
+    models = [VehicleModel() for _ in range(n)]
+    bounds = InputBounds.from_limits([ProtectionLimits()] * n, [ThrustMap(hover=0.5)] * n,
+                                     [m.mass for m in models], GRAVITY)
+    path = CentralPath(np.array(WAYPOINTS), SPEED, R_MIN, hold_s=hold_s)
+    return plan_team(team, models, path, 0.0, bounds, rate_hz, "pareto", design)  # type: ignore[arg-type]
+
+
 def team_mission(
     n: int,
     graph: Graph = "chain",
@@ -45,9 +90,7 @@ def team_mission(
     hold_s: float = 3.0,
 ) -> Mission:
     """An N-drone study mission (see the module docstring)."""
-    rng = np.random.default_rng(seed)
-    R = (10 ** rng.uniform(0, 1, n)).round(3).tolist() if heterogeneous else [1.0] * n
-    offsets = [[0.0, 1.5 * (i - (n - 1) / 2), 0.0] for i in range(n)]
+    R, offsets = _weights_and_offsets(n, heterogeneous, seed)
     data = {
         "name": f"scale-{graph}-{n}{'-het' if heterogeneous else ''}",
         "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
@@ -62,9 +105,8 @@ def team_mission(
             "weights": 5, "offsets": offsets,
         },
         "path": {
-            "waypoints": [[0.0, 0.0, 1.5], [3.5, 0.0, 1.5], [3.5, 1.5, 2.0], [0.0, 1.5, 2.0], [0.0, 0.0, 1.5]],
-            "speed": 0.25, "r_min": 0.5, "heading_deg": 0, "hold_s": hold_s,
+            "waypoints": WAYPOINTS, "speed": SPEED, "r_min": R_MIN, "heading_deg": 0, "hold_s": hold_s,
         },
-        "controller": {"strategy": "semi-open", "Ts": 2.0, "command_rate_hz": rate_hz, "design": design},
+        "controller": {"strategy": "semi-open", "Ts": TS, "command_rate_hz": rate_hz, "design": design},
     }
     return Mission(MissionFile.model_validate(data), source=f"<{data['name']}>")

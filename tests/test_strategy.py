@@ -155,3 +155,30 @@ def test_block_predictor_equals_tick_stepping(short_mission, short_plan, knows, 
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9 * np.abs(b.u).max())
     lo, hi = short_plan.bounds.lower, short_plan.bounds.upper
     assert np.any(np.isclose(b.u, lo) | np.isclose(b.u, hi))  # the clipping path was exercised
+
+
+@pytest.mark.parametrize("knows", [True, False])
+def test_block_predictor_equals_tick_stepping_across_steady_and_transient(knows):
+    """A long mission with unequal R (modal basis): predictions that start in the steady
+    region, clip, cross into the terminal transient and run past the horizon."""
+    import dataclasses
+
+    from gcs.modal import ModalBasis
+    from gcs.strategy import predict
+
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    m = m.with_updates({"team": {"R": [1.0, 2.0, 4.0, 1.5, 3.0]}})
+    plan = build_plan(m)
+    law_x = plan.law.laws["x"]
+    assert isinstance(law_x.basis, ModalBasis) and 300 < law_x.k_steady < plan.n_ticks - 300
+    stepped = dataclasses.replace(plan, predictor=None)
+    rng = np.random.default_rng(3)
+    for k0 in (0, 41, law_x.k_steady - 200):
+        x0 = plan.ref[k0] + rng.normal(scale=0.5, size=plan.ref[k0].shape)
+        x0[:, [2, 5]] += 1.0  # pitched and rolled: the protection clips at the start
+        n = plan.n_ticks - k0 + 7
+        a = predict(plan, k0, x0, n, knows)
+        b = predict(stepped, k0, x0, n, knows)
+        np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9 * np.abs(b.x).max())
+        np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9 * np.abs(b.u).max())
+        assert np.any(np.isclose(b.u, plan.bounds.lower) | np.isclose(b.u, plan.bounds.upper))

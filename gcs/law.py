@@ -1,0 +1,121 @@
+"""The affine feedback laws the games produce, stored in decoupled coordinates.
+
+One axis' law is u_k = -(K_k x_k + k_k) on the command grid. It is stored per block of a
+:class:`gcs.modal.Basis` -- w_k = -(G_k z_k + g_k) with z = basis.to_blocks(x) and
+u = basis.inputs_from_blocks(w) -- and with the gain held at its steady-state value
+before the terminal transient (the ticks k < k_steady), so memory is
+O(K N + n_tail N k) for a modal basis instead of O(K N^2 k) for dense gains per tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .errors import ShapeError
+from .modal import Basis, DenseBasis
+from .model import AXIS_INPUT, AXES, N_INPUTS, Axis, axis_slice
+from .types import FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class AffineLaw:
+    """One axis' law u_k = -(K_k x_k + k_k), k = 0..n_ticks-1, in block coordinates."""
+
+    basis: Basis
+    """How the axis splits into blocks."""
+    G_steady: FloatArray
+    """Block gains held for ticks k < k_steady, (b, pb, kb)."""
+    G_tail: FloatArray
+    """Block gains of ticks k_steady..n_ticks-1 (the terminal transient), (n_tail, b, pb, kb)."""
+    g: FloatArray
+    """Block feed-forward per tick, (n_ticks, b, pb)."""
+
+    def __post_init__(self) -> None:
+        b, kb, pb = self.basis.shape
+        if self.G_steady.shape != (b, pb, kb) or self.G_tail.shape[1:] != (b, pb, kb):
+            raise ShapeError(f"gains must be (b, pb, kb) = {(b, pb, kb)}, got {self.G_steady.shape}, {self.G_tail.shape}")
+        if self.g.ndim != 3 or self.g.shape[1:] != (b, pb) or self.G_tail.shape[0] > self.g.shape[0]:
+            raise ShapeError(f"feed-forward must be (n_ticks, {b}, {pb}), got {self.g.shape}")
+
+    @classmethod
+    def dense(cls, K: FloatArray, k: FloatArray) -> "AffineLaw":
+        """A law from dense gains K (T, p, m) and feed-forward k (T, p), one block."""
+        T, p, m = K.shape
+        basis = DenseBasis(m, p)
+        return cls(basis, K[0][None].copy(), K[:, None], k[:, None])
+
+    @property
+    def n_ticks(self) -> int:
+        """Number of grid steps covered."""
+        return self.g.shape[0]
+
+    @property
+    def k_steady(self) -> int:
+        """First tick of the terminal transient; earlier ticks use G_steady."""
+        return self.n_ticks - self.G_tail.shape[0]
+
+    def block_gain(self, k: int) -> FloatArray:
+        """Block gains (b, pb, kb) at tick k (clamped to the grid)."""
+        k = min(max(k, 0), self.n_ticks - 1)
+        return self.G_steady if k < self.k_steady else self.G_tail[k - self.k_steady]
+
+    def block_gains(self, k0: int, n: int) -> FloatArray:
+        """Block gains of ticks k0..k0+n-1 inside the grid, (n, b, pb, kb)."""
+        ks = np.arange(k0, k0 + n)
+        out = np.broadcast_to(self.G_steady, (n,) + self.G_steady.shape).copy()
+        tail = ks >= self.k_steady
+        out[tail] = self.G_tail[ks[tail] - self.k_steady]
+        return out
+
+    def apply(self, k: int, x: FloatArray) -> FloatArray:
+        """Unclipped inputs (N,) at tick k for the axis state x (N k,)."""
+        kk = min(max(k, 0), self.n_ticks - 1)
+        z = self.basis.to_blocks(x)
+        w = -(np.einsum("bpk,bk->bp", self.block_gain(kk), z) + self.g[kk])
+        return self.basis.inputs_from_blocks(w)
+
+    def gain(self, k: int) -> FloatArray:
+        """The dense team gain K_k, (N, N k)."""
+        return self.basis.dense_gain(self.block_gain(k))
+
+    @cached_property
+    def K(self) -> FloatArray:
+        """Dense gains of every tick, (n_ticks, N, N k): an inspection and test view, O(K N^2 k) memory."""
+        return self.basis.dense_gain(self.block_gains(0, self.n_ticks))
+
+    @cached_property
+    def k(self) -> FloatArray:
+        """Dense feed-forward of every tick, (n_ticks, N)."""
+        return self.basis.inputs_from_blocks(self.g)
+
+
+@dataclass(frozen=True)
+class TeamLaw:
+    """The team's affine feedback law on the command grid, one :class:`AffineLaw` per axis.
+
+    u_k = -(K_k x_k + k_k) per axis, where x_k is that axis' states of all drones
+    stacked drone-major. Ticks past the horizon reuse the last tick's law.
+    """
+
+    n: int
+    """Number of drones."""
+    h: float
+    """Command period in s."""
+    laws: dict[Axis, AffineLaw]
+    """Per-axis laws."""
+
+    @property
+    def n_ticks(self) -> int:
+        """Number of command ticks the law covers."""
+        return next(iter(self.laws.values())).n_ticks
+
+    def inputs(self, k: int, x: FloatArray) -> FloatArray:
+        """Unclipped inputs (N, 4) at tick k for the team state x (N, 10)."""
+        flat = x.reshape(-1)
+        u = np.empty((self.n, N_INPUTS))
+        for axis in AXES:
+            u[:, AXIS_INPUT[axis]] = self.laws[axis].apply(k, flat[axis_slice(axis, self.n)])
+        return u

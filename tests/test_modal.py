@@ -1,0 +1,89 @@
+"""Modal decoupling of the cooperative game: an exact congruence, checked against the
+dense (undecoupled) problem solved by the textbook per-tick recursion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs.games import lqr_axis_law, lqr_axis_problem, pareto_axis_law, pareto_axis_problem
+from gcs.lq import continuous_tracking, sampled_tracking
+from gcs.modal import DenseBasis, ModalBasis, modal_basis
+from gcs.model import AXES, AXIS_STATES, VehicleModel
+
+from conftest import paper_team
+
+
+def _ref(n_ticks: int, n_states: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, n_ticks + 1)[:, None]
+    return np.sin(5 * t + rng.uniform(0, 3, n_states)) + 0.5 * t * rng.normal(size=n_states)
+
+
+def _het_team():
+    """Unequal alpha and unequal R per drone and per axis."""
+    team = paper_team(alpha=[0.3, 0.1, 0.2, 0.25, 0.15])
+    rng = np.random.default_rng(7)
+    return team.__class__(**{**team.__dict__, "R": 10 ** rng.uniform(0, 1, size=(5, 4))})
+
+
+def test_congruence_diagonalizes_both_weights():
+    rng = np.random.default_rng(0)
+    n = 8
+    X = rng.normal(size=(n, n))
+    L = X @ X.T + 0.1 * np.eye(n)
+    r = rng.uniform(0.2, 5.0, n)
+    basis, lam = modal_basis(L, r, 3)
+    T = basis.T
+    np.testing.assert_allclose(T.T @ L @ T, np.diag(lam), atol=1e-12 * lam.max())
+    np.testing.assert_allclose(T.T @ np.diag(r) @ T, np.eye(n), atol=1e-12)
+    np.testing.assert_allclose(basis.T_inv @ T, np.eye(n), atol=1e-12)
+    x = rng.normal(size=(4, n * 3))
+    np.testing.assert_allclose(basis.from_blocks(basis.to_blocks(x)), x, atol=1e-12)
+
+
+@pytest.mark.parametrize("axis", AXES)
+@pytest.mark.parametrize("design", ["sampled", "continuous"])
+def test_modal_pareto_law_equals_dense_recursion(axis, design):
+    """Heterogeneous alpha_i R_i: the decoupled law equals the dense problem's recursion."""
+    team = _het_team()
+    models = [VehicleModel() for _ in range(5)]
+    h, K = 0.02, 3000  # 60 s: the slow heading modes settle too
+    pr = pareto_axis_problem(team, models, axis)
+    ref = _ref(K, pr.A.shape[0])
+    law = pareto_axis_law(team, models, axis, design, h, ref)
+    assert isinstance(law.basis, ModalBasis) and 0 < law.k_steady < K  # both regions present
+    fn = sampled_tracking if design == "sampled" else continuous_tracking
+    want = fn(pr.A, pr.B, pr.Q, pr.R, pr.QT, h, ref, method="recursion")[0]
+    assert np.abs(law.K - want.K).max() <= 1e-9 * np.abs(want.K).max()
+    assert np.abs(law.k - want.k).max() <= 1e-9 * max(np.abs(want.k).max(), 1e-300)
+    x = np.random.default_rng(1).normal(size=pr.A.shape[0])
+    for k in (0, K // 2, K - 1):
+        np.testing.assert_allclose(law.apply(k, x), -(want.K[k] @ x + want.k[k]), rtol=0,
+                                   atol=1e-9 * np.abs(want.K).max() * np.abs(x).max() * 10)
+
+
+def test_different_models_fall_back_to_one_dense_block():
+    team = paper_team()
+    models = [VehicleModel(a_theta=8.0 + i) for i in range(5)]
+    pr = pareto_axis_problem(team, models, "x")
+    ref = _ref(400, pr.A.shape[0], seed=2)
+    law = pareto_axis_law(team, models, "x", "sampled", 0.02, ref)
+    assert isinstance(law.basis, DenseBasis)
+    want = sampled_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, 0.02, ref, method="recursion")[0]
+    assert np.abs(law.K - want.K).max() <= 1e-9 * np.abs(want.K).max()
+    assert np.abs(law.k - want.k).max() <= 1e-9 * np.abs(want.k).max()
+
+
+@pytest.mark.parametrize("design", ["sampled", "continuous"])
+def test_lqr_per_drone_law_equals_dense_recursion(design):
+    team = _het_team()
+    models = [VehicleModel(a_r=4.0 + i) for i in range(5)]  # different models are fine per drone
+    pr = lqr_axis_problem(team, models, "heading")
+    ref = _ref(600, pr.A.shape[0], seed=5)
+    law = lqr_axis_law(team, models, "heading", design, 0.02, ref)
+    fn = sampled_tracking if design == "sampled" else continuous_tracking
+    want = fn(pr.A, pr.B, pr.Q, pr.R, pr.QT, 0.02, ref, method="recursion")[0]
+    assert np.abs(law.K - want.K).max() <= 1e-9 * np.abs(want.K).max()
+    assert np.abs(law.k - want.k).max() <= 1e-9 * np.abs(want.k).max()
+    assert len(AXIS_STATES["heading"]) == law.basis.shape[1]
