@@ -3,7 +3,15 @@ position hold, the offboard setpoint path and the offboard timeout, all driving 
 :class:`gcs.mock.plant.Plant`.
 
 No sockets and no clock of its own: the caller passes ``now`` (s, monotonic) to every
-method and steps the physics, which keeps the logic testable and deterministic.
+method, which keeps the logic testable and deterministic. Time advances only forward:
+:meth:`MockAutopilot.advance` integrates up to ``now``, and every command first advances
+to its own arrival time, so a setpoint or a mode change takes effect exactly when it
+arrives. Within an advance the vehicle's own controllers (position hold, climb and
+descent profiles, the heading loop of the offboard path) are sampled at most
+``1 / physics_hz`` apart, as they always were; where the input cannot change (on the
+ground, idle or disarmed) one exact step covers the whole interval. The arithmetic is
+plain floats (the frame conversions below are :mod:`gcs.mavlink.frames`' formulas,
+checked against it in the tests), about 5 us per sub-step.
 MAVLink frames (NED/FRD) appear only at the edges, through :mod:`gcs.mavlink.frames`.
 """
 
@@ -51,6 +59,44 @@ KP_XY, KD_XY, A_XY_MAX = 1.8, 2.2, 3.0
 KP_Z, KD_Z, A_Z_MAX = 4.0, 3.5, 5.0
 CLIMB_ACCEL = 1.0
 """Acceleration and braking in m/s^2 of the takeoff climb profile."""
+MIN_SEGMENT_S = 1e-9
+"""Advances shorter than this are skipped (the state is that close to ``now``)."""
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+def _wrap_pi(a: float) -> float:
+    """:func:`gcs.mavlink.frames.wrap_pi` for a float."""
+    return math.pi - ((math.pi - a) % _TWO_PI)
+
+
+def _tilt_to_body(th: float, ph: float, psi: float, g: float) -> tuple[float, float]:
+    """:func:`gcs.mavlink.frames.tilt_to_body` for floats: (roll, pitch) FRD."""
+    ax, ay = g * th, -g * ph
+    c, s = math.cos(psi), math.sin(psi)
+    return (ax * s - ay * c) / g, -(ax * c + ay * s) / g
+
+
+def _quaternion_to_euler(q: tuple[float, ...]) -> tuple[float, float, float]:
+    """:func:`gcs.mavlink.frames.quaternion_to_euler` for a float (w, x, y, z): (roll, pitch, yaw_ned)."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(_clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, _wrap_pi(yaw)
+
+
+def _body_to_tilt(roll: float, pitch: float, psi: float, g: float) -> tuple[float, float]:
+    """:func:`gcs.mavlink.frames.body_to_tilt` for floats: world (theta, phi)."""
+    a_fwd, a_right = -g * pitch, g * roll
+    c, s = math.cos(psi), math.sin(psi)
+    return (a_fwd * c + a_right * s) / g, -(a_fwd * s - a_right * c) / g
 
 
 @dataclass(frozen=True)
@@ -109,8 +155,8 @@ class MockAutopilot:
         """Rejected SET_ATTITUDE_TARGET by reason."""
         self.last_type_mask = -1
         """type_mask of the last accepted setpoint (-1: none yet)."""
-        self.u = np.zeros(4)
-        """Plant input of the last step: (theta_d, phi_d, dF_d, r_d)."""
+        self.u: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        """Plant input of the last sub-step: (theta_d, phi_d, dF_d, r_d)."""
         self.events: list[tuple[int, str]] = []
         """(MAV_SEVERITY, text) to report in STATUSTEXT; drained by the server."""
         self._last_reject_log = -math.inf
@@ -118,6 +164,9 @@ class MockAutopilot:
         dmin = float(self.tm.to_deviation(config.limits.thrust_min, m.mass, m.g))
         dmax = float(self.tm.to_deviation(config.limits.thrust_max, m.mass, m.g))
         self._dF_range = (dmin, dmax)
+        self._sp_input: tuple[Setpoint, float, float, float, float] | None = None
+        """The offboard setpoint as the attitude loop takes it: (setpoint, roll, pitch
+        (clipped), dF_d, yaw reference ENU), computed once per setpoint."""
 
     # --- reporting --------------------------------------------------------------------
 
@@ -145,8 +194,13 @@ class MockAutopilot:
         self.z_ref = self.hold_pos[2]
 
     @property
+    def now(self) -> float:
+        """The time (s, monotonic) the state is at."""
+        return self._now
+
+    @property
     def time_boot_ms(self) -> int:
-        """Milliseconds since boot at the last physics step."""
+        """Milliseconds since boot at the state's time."""
         return int((self._now - self.boot_time) * 1000) & 0xFFFFFFFF
 
     def landed_state(self) -> int:
@@ -163,27 +217,20 @@ class MockAutopilot:
 
     def attitude(self) -> tuple[float, float, float, float, float, float]:
         """(roll, pitch, yaw_ned, rollspeed, pitchspeed, yawspeed) in rad and rad/s, FRD/NED."""
-        th, ph = self.plant.tilt
-        psi = self.plant.yaw
+        x = self.plant.x
+        th, ph, psi, r = float(x[2]), float(x[5]), float(x[8]), float(x[9])
         g = self.cfg.model.g
-        roll, pitch = frames.tilt_to_body(th, ph, psi, g)
+        roll, pitch = _tilt_to_body(th, ph, psi, g)
         dth, dph = self.plant.tilt_rates()
-        p, q = frames.tilt_to_body(dth, dph, psi, g)
-        return (
-            float(roll),
-            float(pitch),
-            float(frames.yaw_enu_to_ned(psi)),
-            float(p),
-            float(q),
-            float(frames.yaw_rate_enu_to_ned(self.plant.yaw_rate)),
-        )
+        p, q = _tilt_to_body(dth, dph, psi, g)
+        return roll, pitch, _wrap_pi(math.pi / 2 - psi), p, q, -r
 
     def attitude_target(self) -> tuple[tuple[float, float, float, float], float]:
         """The attitude the inner loop is tracking now: (q (w,x,y,z), thrust 0..1)."""
         g = self.cfg.model.g
         if self.armed and self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
             return self.setpoint.q, self.setpoint.thrust
-        roll, pitch = frames.tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
+        roll, pitch = _tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
         yaw_ned = frames.yaw_enu_to_ned(self.hold_yaw)
         q = frames.euler_to_quaternion(roll, pitch, yaw_ned)
         thrust = float(self.tm.to_normalized(self.u[2], self.cfg.model.mass, g)) if self.armed else 0.0
@@ -202,6 +249,7 @@ class MockAutopilot:
 
     def arm_disarm(self, arm: bool, param2: float, now: float) -> int:
         """MAV_CMD_COMPONENT_ARM_DISARM; returns MAV_RESULT."""
+        self.advance(now)
         if arm:
             if self.armed:
                 return ACCEPTED
@@ -230,6 +278,7 @@ class MockAutopilot:
 
     def set_mode(self, param1: float, param2: float, param3: float, now: float) -> int:
         """MAV_CMD_DO_SET_MODE; returns MAV_RESULT."""
+        self.advance(now)
         mode = self.p.from_set_mode(param1, param2, param3)
         if mode is None:
             self._event(4, f"mode change denied: unknown mode {param1:g}/{param2:g}/{param3:g}")
@@ -261,6 +310,7 @@ class MockAutopilot:
         ``relative``: True if the altitude is above home, False if AMSL, None to follow
         the personality (PX4: AMSL, ArduPilot: relative). NaN: the default height.
         """
+        self.advance(now)
         if not self.armed:
             self._event(4, "takeoff denied: disarmed")
             return DENIED
@@ -289,6 +339,7 @@ class MockAutopilot:
 
     def land(self, now: float) -> int:
         """MAV_CMD_NAV_LAND; returns MAV_RESULT."""
+        self.advance(now)
         self._set_mode(self.p.mode(self.p.land_mode), Behaviour.LAND, now)
         return ACCEPTED
 
@@ -297,6 +348,7 @@ class MockAutopilot:
     def attitude_setpoint(self, type_mask: int, q: tuple[float, ...], thrust: float, now: float) -> str | None:
         """A SET_ATTITUDE_TARGET addressed to this vehicle. Returns None if accepted,
         else the reason for ignoring it (counted in :attr:`setpoints_rejected`)."""
+        self.advance(now)
         reason = self._check_setpoint(type_mask, q, thrust)
         if reason is not None:
             self.setpoints_rejected[reason] += 1
@@ -309,10 +361,11 @@ class MockAutopilot:
                 self._last_reject_log = now
                 self._rejects_since_log = 0
             return reason
-        roll, pitch, yaw_ned = frames.quaternion_to_euler(np.asarray(q, dtype=float))
+        q = tuple(float(v) for v in q)
+        roll, pitch, yaw_ned = _quaternion_to_euler(q)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
-        self.setpoint = Setpoint(now, float(roll), float(pitch), float(yaw_ned), float(thrust), int(type_mask), tuple(q))
+        self.setpoint = Setpoint(now, roll, pitch, yaw_ned, float(thrust), int(type_mask), q)
         self.setpoints_accepted += 1
         self.last_type_mask = int(type_mask)
         if (
@@ -341,71 +394,81 @@ class MockAutopilot:
 
     # --- control and physics ------------------------------------------------------------------
 
-    def _position_hold(self, pos_ref: np.ndarray, vz_ref: float, yaw_ref: float, az_ff: float = 0.0) -> np.ndarray:
+    def _position_hold(self, rx: float, ry: float, rz: float, vz_ref: float, yaw_ref: float,
+                       az_ff: float = 0.0) -> tuple[float, float, float, float]:
         m = self.cfg.model
         lim = self.cfg.limits
-        p = self.plant.position
-        v = self.plant.velocity
-        a_h = KP_XY * (pos_ref[:2] - p[:2]) - KD_XY * v[:2]
-        n = float(np.linalg.norm(a_h))
+        x = self.plant.x
+        px, vx, py, vy, pz, vz, psi = (float(x[i]) for i in (0, 1, 3, 4, 6, 7, 8))
+        ahx = KP_XY * (rx - px) - KD_XY * vx
+        ahy = KP_XY * (ry - py) - KD_XY * vy
+        n = math.sqrt(ahx * ahx + ahy * ahy)
         if n > A_XY_MAX:
-            a_h *= A_XY_MAX / n
-        theta_d = float(np.clip(a_h[0] / m.g, -lim.max_tilt, lim.max_tilt))
-        phi_d = float(np.clip(-a_h[1] / m.g, -lim.max_tilt, lim.max_tilt))
-        a_z = float(np.clip(az_ff + KP_Z * (pos_ref[2] - p[2]) + KD_Z * (vz_ref - v[2]), -A_Z_MAX, A_Z_MAX))
-        dF = float(np.clip(m.mass * a_z, *self._dF_range))
-        r_d = self._yaw_rate_demand(yaw_ref)
-        return np.array([theta_d, phi_d, dF, r_d])
+            ahx *= A_XY_MAX / n
+            ahy *= A_XY_MAX / n
+        theta_d = _clip(ahx / m.g, -lim.max_tilt, lim.max_tilt)
+        phi_d = _clip(-ahy / m.g, -lim.max_tilt, lim.max_tilt)
+        a_z = _clip(az_ff + KP_Z * (rz - pz) + KD_Z * (vz_ref - vz), -A_Z_MAX, A_Z_MAX)
+        dF = _clip(m.mass * a_z, *self._dF_range)
+        return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
 
-    def _yaw_rate_demand(self, yaw_ref_enu: float) -> float:
-        err = frames.wrap_pi(yaw_ref_enu - self.plant.yaw)
+    def _yaw_rate_demand(self, yaw_ref_enu: float, psi: float | None = None) -> float:
+        err = _wrap_pi(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
         lim = self.cfg.limits.max_yaw_rate
-        return float(np.clip(self.cfg.yaw_gain * err, -lim, lim))
+        return _clip(self.cfg.yaw_gain * err, -lim, lim)
 
-    def _offboard_input(self) -> np.ndarray:
-        sp = self.setpoint
-        assert sp is not None
+    def _setpoint_input(self, sp: Setpoint) -> tuple[Setpoint, float, float, float, float]:
+        """What the attitude loop takes from a setpoint: clipped roll and pitch, dF_d, yaw reference."""
         m = self.cfg.model
         lim = self.cfg.limits
-        roll = float(np.clip(sp.roll, -lim.max_tilt, lim.max_tilt))
-        pitch = float(np.clip(sp.pitch, -lim.max_tilt, lim.max_tilt))
-        thrust = float(np.clip(sp.thrust, lim.thrust_min, lim.thrust_max))
+        roll = _clip(sp.roll, -lim.max_tilt, lim.max_tilt)
+        pitch = _clip(sp.pitch, -lim.max_tilt, lim.max_tilt)
+        thrust = _clip(sp.thrust, lim.thrust_min, lim.thrust_max)
         if self.tm.tilt_compensation:
             # the station divided by cos(roll) cos(pitch): the vertical part is what counts
             thrust *= math.cos(roll) * math.cos(pitch)
         dF = float(self.tm.to_deviation(thrust, m.mass, m.g))
-        theta_d, phi_d = frames.body_to_tilt(roll, pitch, self.plant.yaw, m.g)
-        r_d = self._yaw_rate_demand(frames.yaw_ned_to_enu(sp.yaw_ned))
-        return np.array([theta_d, phi_d, dF, r_d])
+        return sp, roll, pitch, dF, _wrap_pi(math.pi / 2 - sp.yaw_ned)
 
-    def _control(self, now: float) -> np.ndarray:
+    def _offboard_input(self) -> tuple[float, float, float, float]:
+        sp = self.setpoint
+        assert sp is not None
+        cached = self._sp_input
+        if cached is None or cached[0] is not sp:
+            cached = self._sp_input = self._setpoint_input(sp)
+        _, roll, pitch, dF, yaw_ref = cached
+        psi = self.plant.yaw
+        theta_d, phi_d = _body_to_tilt(roll, pitch, psi, self.cfg.model.g)
+        return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
+
+    def _control(self, now: float, dt: float) -> tuple[float, float, float, float]:
+        """The input over the sub-step of ``dt`` s ending at ``now`` (state: its start)."""
         m = self.cfg.model
         if not self.armed:
-            return np.array([0.0, 0.0, -m.mass * m.g, 0.0])  # motors off
+            return 0.0, 0.0, -m.mass * m.g, 0.0  # motors off
         b = self.behaviour
         if b == Behaviour.OFFBOARD:
             if self.setpoint is None or now - self.setpoint.t > self.offboard_timeout:
                 self._offboard_lost(now)
-                return self._control(now)
+                return self._control(now, dt)
             return self._offboard_input()
         if b == Behaviour.TAKEOFF:
-            dt = self.plant.dt
             # trapezoidal climb profile: accelerate and brake at CLIMB_ACCEL, cruise at climb_speed
             v_goal = min(self.cfg.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
-            a_ff = float(np.clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL))
+            a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
             self.vz_ref += a_ff * dt
             self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
-            ref = np.array([self.hold_pos[0], self.hold_pos[1], self.z_ref])
-            return self._position_hold(ref, self.vz_ref, self.hold_yaw, a_ff)
+            hp = self.hold_pos
+            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
         if b == Behaviour.LAND:
-            dt = self.plant.dt
             self.z_ref = max(self.z_ref - self.cfg.land_speed * dt, -0.5)
-            ref = np.array([self.hold_pos[0], self.hold_pos[1], self.z_ref])
-            return self._position_hold(ref, -self.cfg.land_speed, self.hold_yaw)
+            hp = self.hold_pos
+            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, -self.cfg.land_speed, self.hold_yaw)
         # HOLD
         if self.plant.on_ground:
-            return np.array([0.0, 0.0, self._dF_range[0], 0.0])  # idle on the ground
-        return self._position_hold(self.hold_pos, 0.0, self.hold_yaw)
+            return 0.0, 0.0, self._dF_range[0], 0.0  # idle on the ground
+        hp = self.hold_pos
+        return self._position_hold(float(hp[0]), float(hp[1]), float(hp[2]), 0.0, self.hold_yaw)
 
     def _offboard_lost(self, now: float) -> None:
         age = math.inf if self.setpoint is None else now - self.setpoint.t
@@ -416,18 +479,62 @@ class MockAutopilot:
             self._event(4, f"setpoints lost ({age:.2f} s): holding")
             self._set_mode(self.mode, Behaviour.HOLD, now)
 
+    def _input_is_constant(self) -> bool:
+        """True when the input cannot change until the next command: resting on the
+        ground with the motors off or idling (no timer runs there either)."""
+        if not self.plant.on_ground or self.gust is not None:
+            return False
+        return not self.armed or self.behaviour == Behaviour.HOLD
+
+    def advance(self, now: float) -> None:
+        """Advance logic and physics to ``now`` (s, monotonic; an earlier time is a no-op).
+
+        Sub-steps of at most ``1 / physics_hz`` where the input depends on the state
+        (the vehicle's controllers are sampled at that period, each sub-step's input
+        held over it, the plant stepped exactly); a single exact step where the input is
+        constant (:meth:`_input_is_constant`). Timed transitions (offboard timeout,
+        data-link loss, land detection) are checked at the end of every sub-step.
+        """
+        dt = self.plant.dt
+        while now - self._now > MIN_SEGMENT_S:
+            t0 = self._now
+            if self._input_is_constant():
+                t1 = now
+            else:
+                t1 = min(now, t0 + dt)
+            T = t1 - t0
+            self.u = self._control(t1, T)
+            gust = self.gust.step(T) if self.gust is not None else None
+            self.plant.advance(self.u, T, gust)
+            if not self.armed and self.plant.on_ground:
+                self.plant.settle_on_ground()
+            self._now = t1
+            self._transitions(t1)
+
     def step(self, now: float) -> None:
-        """Advance the physics by one step of 1 / physics_hz, ending at ``now``."""
-        self._now = now
-        self.u = self._control(now)
-        gust = self.gust.step(self.plant.dt) if self.gust is not None else None
-        self.plant.step(self.u, gust)
-        if not self.armed and self.plant.on_ground:
-            self.plant.settle_on_ground()
-        self._transitions(now)
+        """Advance to ``now`` (the fixed-rate entry point: called every ``1 / physics_hz``
+        it steps exactly once, as :meth:`advance`)."""
+        self.advance(now)
+
+    def next_deadline(self) -> float:
+        """The next time (s, monotonic) at which a timer of the vehicle runs out (setpoint
+        timeout, data-link loss, land detection); inf if none runs. The sub-steps need
+        no wake-up: :meth:`advance` takes them whenever it is called, so an event-driven
+        caller advances at its message times and at this deadline, no oftener."""
+        t = math.inf
+        if not self.armed:
+            return t
+        if self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
+            t = self.setpoint.t + self.offboard_timeout
+        if self.cfg.gcs_loss_timeout_s > 0 and self.last_gcs_heartbeat is not None and not self.plant.on_ground:
+            t = min(t, self.last_gcs_heartbeat + self.cfg.gcs_loss_timeout_s)
+        if self.behaviour == Behaviour.LAND and self.ground_since is not None:
+            t = min(t, self.ground_since + LAND_DETECT_S)
+        return t
 
     def gcs_heartbeat(self, now: float) -> None:
         """A ground station's HEARTBEAT arrived."""
+        self.advance(now)
         self.last_gcs_heartbeat = now
 
     def _datalink_lost(self, now: float) -> bool:
@@ -441,9 +548,9 @@ class MockAutopilot:
         if self._datalink_lost(now):
             self._event(4, f"GCS link lost ({now - self.last_gcs_heartbeat:.1f} s): landing")
             self.land(now)
-        pos = self.plant.position
         if self.behaviour == Behaviour.TAKEOFF:
-            if abs(pos[2] - self.takeoff_z) < 0.05 and abs(self.plant.velocity[2]) < 0.2:
+            x = self.plant.x
+            if abs(float(x[6]) - self.takeoff_z) < 0.05 and abs(float(x[7])) < 0.2:
                 self._event(6, "takeoff complete")
                 self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
                 self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])

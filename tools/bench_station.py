@@ -1,0 +1,624 @@
+#!/usr/bin/env python
+"""Station throughput benchmark (issue 5 item 5) and the mock vehicle's CPU cost. Not a test.
+
+    python tools/bench_station.py mock-cpu [--ref REV | --ref-tree DIR] [--tree NAME=DIR ...]
+                                           [--window 20] [--repeat 5] [--out DIR]
+
+``mock-cpu``: one mock process per source tree (this checkout, and a reference: a git
+revision extracted with ``git archive``, or a folder), all running side by side at
+the same time, each driven like the station drives it (1 Hz GCS heartbeat, ATTITUDE,
+LOCAL_POSITION_NED and GLOBAL_POSITION_INT requested at 50 Hz, then arm, takeoff to
+2 m and an OFFBOARD hover on 50 Hz SET_ATTITUDE_TARGET). The CPU time of every mock
+process (user + system, /proc) is read over the same ``--window`` s windows,
+``--repeat`` times per phase (on the ground, disarmed; hovering in OFFBOARD); the
+table gives the median share of one core, with min and max. Writes
+``mock_cpu.json`` and ``mock_cpu.md`` to ``--out`` (default runs/bench-station/).
+
+    python tools/bench_station.py run [--case 20x50 --case 50x20] [--duration 60]
+                                      [--strategy closed] [--profile] [--out DIR]
+
+``run``: per case ``NxRATE`` a dry run of the N-drone study mission
+(:func:`gcs.scale.team_mission`, chain graph, its final hold stretched so that the
+formation controller is in command for ``--duration`` s) at RATE Hz, flown by the
+station in its own process with one mock process per vehicle (the station's own
+``start_dry_run``). Reported per case, over the mission phase:
+
+* command ticks within 5 ms of schedule and the p50/p99/max lateness, from the
+  flight's ``summary.json`` (``command_ticks``: when the streamer woke for the tick);
+* the same for the time the tick's *last* SET_ATTITUDE_TARGET went out, from the
+  ``flight.tlog`` (every packet is logged with its send time);
+* the station process's CPU share (one core = 100 %; its threads, not its mocks),
+  the mocks' total and the whole machine's busy share (both cores = 200 %);
+* telemetry messages handled per second (valid messages its links delivered, from
+  the links' counters; the tlog's vehicle records as a cross-check) and commands/s;
+* the flight's outcome, TATD and the plan's compute time.
+
+``--profile`` samples the station process with py-spy (if installed) during the
+mission phase and adds where its time goes, per thread and per function. Writes
+``station.json`` and ``station.md`` to ``--out``; each case's flight folder
+(summary.json, flight.tlog, logs) is kept below it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import os
+import platform
+import select
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+    mavutil.set_dialect(mavutil.current_dialect)
+
+M = mavutil.mavlink
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+ORIGIN_ALT = 488.0
+"""The mock's default origin altitude (AMSL, m): NAV_TAKEOFF param7 is AMSL on PX4."""
+
+
+# --- process CPU ---------------------------------------------------------------------------
+
+
+def proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (Linux /proc; threads included, children not)."""
+    with open(f"/proc/{pid}/stat", "rb") as f:
+        fields = f.read().rsplit(b")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def children_cpu_s(pid: int) -> tuple[float, int]:
+    """CPU seconds of the live child processes of ``pid`` (one level), and how many there are."""
+    total, n = 0.0, 0
+    try:
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return 0.0, 0
+    for k in kids:
+        try:
+            total += proc_cpu_s(int(k))
+            n += 1
+        except OSError:
+            pass
+    return total, n
+
+
+def machine_busy_s() -> tuple[float, float]:
+    """(busy, total) CPU seconds of the whole machine since boot, all cores (/proc/stat)."""
+    with open("/proc/stat") as f:
+        parts = [int(v) for v in f.readline().split()[1:]]
+    idle = parts[3] + (parts[4] if len(parts) > 4 else 0)
+    total = sum(parts[:8])
+    return (total - idle) / CLK_TCK, total / CLK_TCK
+
+
+# --- mock-cpu --------------------------------------------------------------------------------
+
+
+def extract_revision(rev: str, dest: Path) -> Path:
+    """``git archive REV`` of this repository into ``dest``; returns the tree's folder."""
+    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev],
+                          check=True, capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(data)) as tf:
+        tf.extractall(dest, filter="data")
+    return dest
+
+
+class MockDriver:
+    """One mock process started from a source ``tree``, driven as the station drives it."""
+
+    def __init__(self, name: str, tree: Path, sysid: int, home_x: float) -> None:
+        self.name, self.tree, self.sysid = name, tree, sysid
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        port = self.conn.port.getsockname()[1]
+        env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        cmd = [sys.executable, "-m", "gcs.mock", "--sysid", str(sysid), "--gcs", f"udpout:127.0.0.1:{port}",
+               "--home", f"{home_x},0,0", "--parent-pid", str(os.getpid()), "--log-level", "WARNING"]
+        self.proc = subprocess.Popen(cmd, env=env, cwd=str(tree), stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                     text=True)
+        line = self.proc.stdout.readline()
+        if not line.startswith("READY"):
+            raise RuntimeError(f"mock {name} did not start: {line!r}")
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self.received = 0
+        self.acks: dict[int, int] = {}
+        self._ack_ev = threading.Condition()
+        self.custom_mode: int | None = None
+        self.lpn = None
+        self.streaming = False
+        self._rx = threading.Thread(target=self._rx_loop, daemon=True)
+        self._tx = threading.Thread(target=self._tx_loop, daemon=True)
+        self._rx.start()
+        self._tx.start()
+
+    def _rx_loop(self) -> None:
+        sock = self.conn.port
+        while not self._stop.is_set():
+            r, _, _ = select.select([sock], [], [], 0.2)
+            if not r:
+                continue
+            while True:
+                m = self.conn.recv_msg()
+                if m is None:
+                    break
+                if m.get_srcSystem() != self.sysid:
+                    continue
+                self.received += 1
+                t = m.get_type()
+                if t == "COMMAND_ACK":
+                    with self._ack_ev:
+                        self.acks[m.command] = m.result
+                        self._ack_ev.notify_all()
+                elif t == "HEARTBEAT":
+                    self.custom_mode = m.custom_mode
+                elif t == "LOCAL_POSITION_NED":
+                    self.lpn = m
+
+    def _tx_loop(self) -> None:
+        k = 0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self._send_lock:
+                if k % 50 == 0:
+                    self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                if self.streaming:  # level, facing north (the mock's default heading), hover thrust
+                    self.conn.mav.set_attitude_target_send(0, self.sysid, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)
+            k += 1
+            next_t += 0.02
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def command(self, cmd: int, *params: float, timeout: float = 5.0) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        with self._ack_ev:
+            self.acks.pop(cmd, None)
+        with self._send_lock:
+            self.conn.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
+        with self._ack_ev:
+            if not self._ack_ev.wait_for(lambda: cmd in self.acks, timeout):
+                raise RuntimeError(f"mock {self.name}: no COMMAND_ACK for {cmd}")
+            return self.acks[cmd]
+
+    def wait(self, cond, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"mock {self.name}: {what} not reached in {timeout} s")
+            time.sleep(0.05)
+
+    def prepare(self) -> None:
+        """Connected, streams requested at 50 Hz as the station requests them."""
+        self.wait(lambda: self.custom_mode is not None, 10, "first HEARTBEAT")
+        for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+            mid = getattr(M, f"MAVLINK_MSG_ID_{name}")
+            assert self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 20000.0) == 0
+
+    def take_off_and_hover(self) -> None:
+        """Arm, take off to 2 m, settle, then OFFBOARD on a 50 Hz level hover setpoint."""
+        assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, ORIGIN_ALT + 2.0) == 0
+        self.wait(lambda: self.lpn is not None and abs(self.lpn.z + 2.0) < 0.02 and abs(self.lpn.vz) < 0.01,
+                  30, "hover at 2 m")
+        self.streaming = True
+        time.sleep(1.5)  # PX4 needs > 1 s of setpoints before OFFBOARD
+        offboard = 6 << 16
+        deadline = time.monotonic() + 10
+        while self.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0) != 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"mock {self.name}: OFFBOARD refused")
+            time.sleep(0.2)
+        self.wait(lambda: self.custom_mode == offboard, 5, "OFFBOARD")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._rx.join(2.0)
+        self._tx.join(2.0)
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
+        self.conn.close()
+
+
+def measure_windows(drivers: list[MockDriver], window: float, repeat: int) -> dict[str, list[dict]]:
+    """``repeat`` windows of ``window`` s: CPU share (% of one core) and messages/s per driver."""
+    out: dict[str, list[dict]] = {d.name: [] for d in drivers}
+    for _ in range(repeat):
+        t0 = time.monotonic()
+        c0 = {d.name: proc_cpu_s(d.proc.pid) for d in drivers}
+        n0 = {d.name: d.received for d in drivers}
+        time.sleep(window)
+        dt = time.monotonic() - t0
+        for d in drivers:
+            out[d.name].append({"cpu_pct": 100.0 * (proc_cpu_s(d.proc.pid) - c0[d.name]) / dt,
+                                "msgs_per_s": (d.received - n0[d.name]) / dt})
+    return out
+
+
+def stats(values: list[float]) -> dict:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "n": len(values)}
+
+
+def mock_cpu(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    trees: list[tuple[str, Path]] = [("this checkout", ROOT)]
+    tmp = tempfile.TemporaryDirectory(prefix="bench-ref-")
+    if args.ref_tree:
+        trees.append((f"ref {args.ref_tree}", Path(args.ref_tree).resolve()))
+    elif args.ref:
+        trees.append((f"ref {args.ref}", extract_revision(args.ref, Path(tmp.name))))
+    for spec in args.tree or []:
+        name, _, folder = spec.partition("=")
+        trees.append((name, Path(folder).resolve()))
+    drivers: list[MockDriver] = []
+    try:
+        for i, (name, tree) in enumerate(trees):
+            drivers.append(MockDriver(name, tree, sysid=10 + i, home_x=3.0 * i))
+        for d in drivers:
+            d.prepare()
+        time.sleep(1.0)
+        print(f"mock-cpu: {len(drivers)} mocks side by side, {args.repeat} x {args.window:g} s per phase", flush=True)
+        phases = {"ground": measure_windows(drivers, args.window, args.repeat)}
+        threads = [threading.Thread(target=d.take_off_and_hover) for d in drivers]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        time.sleep(1.0)
+        phases["offboard"] = measure_windows(drivers, args.window, args.repeat)
+    finally:
+        for d in drivers:
+            d.close()
+        tmp.cleanup()
+    result = {
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+        "window_s": args.window, "repeat": args.repeat,
+        "load_avg_at_end": os.getloadavg(),
+        "trees": [{"name": n, "path": str(p)} for n, p in trees],
+        "phases": {ph: {name: {"cpu_pct": stats([w["cpu_pct"] for w in ws]),
+                               "msgs_per_s": stats([w["msgs_per_s"] for w in ws]), "windows": ws}
+                        for name, ws in res.items()} for ph, res in phases.items()},
+    }
+    (out / "mock_cpu.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [f"One mock process, CPU share of one core (median of {args.repeat} x {args.window:g} s windows, "
+             f"min-max), all mocks side by side; telemetry received from it per second.", "",
+             "| tree | phase | CPU % median | min-max | msgs/s |", "|---|---|---|---|---|"]
+    for ph, res in result["phases"].items():
+        for name, r in res.items():
+            c = r["cpu_pct"]
+            lines.append(f"| {name} | {ph} | {c['median']:.2f} | {c['min']:.2f}-{c['max']:.2f} "
+                         f"| {r['msgs_per_s']['median']:.0f} |")
+    (out / "mock_cpu.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+# --- run: the station under N mocks -------------------------------------------------------
+
+SAMPLE_S = 0.1
+"""Period of the in-process sampler (phase, CPU, link counters), s."""
+
+
+def _team_mission(n: int, rate: float, duration: float):
+    """The study mission with its final hold stretched to a ``duration`` s mission phase."""
+    from gcs.planning import mission_path
+    from gcs.scale import team_mission
+
+    base = team_mission(n, rate_hz=rate, hold_s=3.0)
+    hold = max(0.0, 3.0 + duration - mission_path(base).duration)
+    return team_mission(n, rate_hz=rate, hold_s=hold)
+
+
+class _Sampler(threading.Thread):
+    """Samples the flying station every SAMPLE_S s: phase, own and children's CPU, the
+    machine's busy time, the links' message counters. Starts py-spy at the mission."""
+
+    def __init__(self, station, out: Path, profile_s: float | None) -> None:
+        super().__init__(name="bench-sampler", daemon=True)
+        self.station, self.out, self.profile_s = station, out, profile_s
+        self.rows: list[dict] = []
+        self.stop = threading.Event()
+        self.pyspy: list[subprocess.Popen] = []
+
+    def run(self) -> None:
+        pid = os.getpid()
+        while not self.stop.is_set():
+            st = self.station
+            rx = tx = 0
+            for link in list(st.links.values()):
+                c = link.counters
+                rx += c.messages_received
+                tx += c.messages_sent
+            busy, total = machine_busy_s()
+            kids, nkids = children_cpu_s(pid)
+            self.rows.append({"t": time.monotonic(), "wall": time.time(), "phase": st.phase, "cpu_s": proc_cpu_s(pid),
+                              "children_cpu_s": kids, "children": nkids, "busy_s": busy, "total_s": total,
+                              "rx": rx, "tx": tx, "tick": st._tick})
+            if st.phase == "mission" and not self.pyspy and self.profile_s:
+                # all active threads (Python and the system calls they wait in), and the GIL holder only
+                for name, extra in (("pyspy.raw", []), ("pyspy_gil.raw", ["--gil"])):
+                    self.pyspy.append(subprocess.Popen(
+                        ["py-spy", "record", "--pid", str(pid), "--duration", str(int(self.profile_s)), "--rate",
+                         "100", "--format", "raw", "--threads", "--nonblocking", "--output", str(self.out / name),
+                         *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            self.stop.wait(SAMPLE_S)
+
+
+def _window(rows: list[dict], phase: str) -> dict | None:
+    """Rates over the samples in ``phase`` (first to last sample of it)."""
+    sel = [r for r in rows if r["phase"] == phase]
+    if len(sel) < 2:
+        return None
+    a, b = sel[0], sel[-1]
+    dt = b["t"] - a["t"]
+    if b["children"] != a["children"]:  # a mock exited inside the window: its CPU left the sum
+        kids = None
+    else:
+        kids = 100.0 * (b["children_cpu_s"] - a["children_cpu_s"]) / dt
+    return {
+        "duration_s": dt, "wall_start": a["wall"], "wall_end": b["wall"],
+        "station_cpu_pct": 100.0 * (b["cpu_s"] - a["cpu_s"]) / dt,
+        "mocks_cpu_pct": kids, "mocks": b["children"],
+        "machine_busy_pct": 100.0 * (b["busy_s"] - a["busy_s"]) / dt * (os.cpu_count() or 1)
+        / max(1e-9, (b["total_s"] - a["total_s"]) / dt),
+        "telemetry_msgs_per_s": (b["rx"] - a["rx"]) / dt,
+        "sent_msgs_per_s": (b["tx"] - a["tx"]) / dt,
+    }
+
+
+def fly_child(args: argparse.Namespace) -> int:
+    """One case, in this process: plan, start the mocks, fly, write bench_case.json."""
+    import asyncio
+
+    from gcs.station.dryrun import start_dry_run
+    from gcs.station.flight import FlightAborted, FlightOptions, Station
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    mission = _team_mission(args.n, args.rate, args.duration)
+    station = Station(mission, FlightOptions(out_dir=out / "flight", strategy=args.strategy, profile="mock"))
+    t = time.perf_counter()
+    station.make_plan()
+    plan_s = time.perf_counter() - t
+    print(f"bench: {mission.spec.name} at {args.rate:g} Hz, {args.strategy}: plan {plan_s:.2f} s, "
+          f"{station.plan.n_ticks} ticks", flush=True)
+    mocks = start_dry_run(mission)
+    sampler = _Sampler(station, out, args.duration - 4.0 if args.profile else None)
+    sampler.start()
+    outcome, error = "completed", None
+    try:
+        asyncio.run(station.fly(connections=mocks.connections))
+    except FlightAborted as err:
+        outcome, error = "aborted", str(err)
+    finally:
+        sampler.stop.set()
+        sampler.join(2.0)
+        mocks.stop()
+        for spy in sampler.pyspy:
+            try:
+                spy.wait(30)
+            except subprocess.TimeoutExpired:
+                spy.kill()
+    result = {"n": args.n, "rate_hz": args.rate, "strategy": args.strategy, "plan_s": plan_s,
+              "mission_ticks": station.plan.n_ticks, "outcome": outcome, "error": error,
+              "phases": {ph: _window(sampler.rows, ph) for ph in ("preflight", "takeoff", "handover", "mission", "land")}}
+    (out / "bench_case.json").write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def tlog_ticks(tlog: Path, t0: float, h: float, n_streamed: int, vehicle_sysids: set[int]) -> dict:
+    """Send-side timing of the mission ticks from the tlog, where every packet is logged with
+    its send time (wall clock, the clock of ``t0``, the summary's tick-0 time).
+
+    The streamer sends one SET_ATTITUDE_TARGET per vehicle per tick, so the i-th command
+    to each vehicle after ``t0`` belongs to the i-th streamed tick; that tick's number is
+    floor((first send - t0) / h) (the streamer never sends before the schedule and, a
+    tick late by a whole period being skipped, never a period after it). Lateness of a
+    tick = its last command's send time - (t0 + k h). Also the telemetry records (from
+    the vehicles) per second over the mission."""
+    import numpy as np
+
+    from gcs.replay.decode import load_log
+
+    log = load_log(str(tlog))
+    sat = log.series("SET_ATTITUDE_TARGET")
+    mine = ~np.isin(sat.sysid, list(vehicle_sysids)) & (sat.time >= t0 - 1e-3)
+    per_vehicle = []
+    for sysid in sorted(vehicle_sysids):
+        t = sat.time[mine & (sat["target_system"] == sysid)][:n_streamed]
+        per_vehicle.append(t)
+    n = min(len(t) for t in per_vehicle) if per_vehicle else 0
+    if n == 0:
+        return {"ticks": 0}
+    T = np.stack([t[:n] for t in per_vehicle])  # (vehicles, ticks)
+    first, last = T.min(axis=0), T.max(axis=0)
+    k = np.floor((first - t0) / h + 0.05).astype(int)
+    late = last - (t0 + k * h)
+    spread = last - first
+    t_end = t0 + (k[-1] + 1) * h
+    rec = log.records
+    from_vehicles = np.isin(rec.sysid, list(vehicle_sysids)) & (rec.time >= t0) & (rec.time < t_end)
+    return {
+        "ticks": int(n),
+        "share_last_sent_within_5ms": float(np.mean(late <= 0.005)),
+        "p50_ms": float(np.percentile(late, 50) * 1e3), "p99_ms": float(np.percentile(late, 99) * 1e3),
+        "max_ms": float(late.max() * 1e3),
+        "burst_p50_ms": float(np.percentile(spread, 50) * 1e3), "burst_p99_ms": float(np.percentile(spread, 99) * 1e3),
+        "telemetry_records_per_s": float(from_vehicles.sum() / (t_end - t0)),
+    }
+
+
+def pyspy_table(raw: Path, top: int = 25) -> dict:
+    """Where the station's time went: py-spy raw samples per thread and per function."""
+    import re
+    from collections import Counter
+
+    by_thread: Counter[str] = Counter()
+    self_t: Counter[str] = Counter()
+    incl_main: Counter[str] = Counter()
+    total = 0
+    for line in raw.read_text().splitlines():
+        stack, _, n = line.rpartition(" ")
+        if not n.isdigit():
+            continue
+        n_i = int(n)
+        frames = stack.split(";")
+        thread = re.sub(r"^thread \(\d+\):\s*", "", frames[0]).strip()
+        thread = re.sub(r"mavlink-rx .*", "mavlink-rx (all links)", thread)
+        total += n_i
+        by_thread[thread] += n_i
+        self_t[frames[-1]] += n_i
+        if "MainThread" in frames[0]:
+            for f in set(frames[1:]):
+                incl_main[f] += n_i
+    return {
+        "samples": total,
+        "threads": [{"thread": k, "share": v / total} for k, v in by_thread.most_common()],
+        "self": [{"frame": k, "share": v / total} for k, v in self_t.most_common(top)],
+        "main_thread_inclusive": [{"frame": k, "share": v / total} for k, v in incl_main.most_common(top)],
+    }
+
+
+def run_cases(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for case in args.case or ["20x50", "50x20"]:
+        n_s, _, rate_s = case.partition("x")
+        n, rate = int(n_s), float(rate_s)
+        folder = out / f"n{n}-{rate:g}hz-{args.strategy}"
+        folder.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, str(Path(__file__).resolve()), "_fly", "--n", str(n), "--rate", str(rate),
+               "--duration", str(args.duration), "--strategy", args.strategy, "--out", str(folder)]
+        if args.profile:
+            cmd.append("--profile")
+        print(f"bench: case {n} vehicles at {rate:g} Hz ({args.strategy}), folder {folder}", flush=True)
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        with open(folder / "station.log", "w") as log:
+            t = time.monotonic()
+            code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(ROOT))
+        wall = time.monotonic() - t
+        case_file = folder / "bench_case.json"
+        if not case_file.exists():
+            results.append({"n": n, "rate_hz": rate, "strategy": args.strategy, "outcome": f"bench child exit {code}"})
+            continue
+        res = json.loads(case_file.read_text())
+        res["wall_s"] = wall
+        summary_file = folder / "flight" / "summary.json"
+        if summary_file.exists():
+            summ = json.loads(summary_file.read_text())
+            res["command_ticks"] = summ.get("command_ticks")
+            res["figures"] = {k: summ.get("figures", {}).get(k) for k in ("tatd_3d_m", "ticks_flown")}
+            res["replans"] = len(summ.get("replans") or [])
+            res["replan_compute_ms_max"] = summ.get("replan_compute_ms_max")
+            res["summary_outcome"] = summ.get("outcome")
+            sysids = {v["sysid"] for v in summ.get("vehicles", [])}
+            if summ.get("mission_start_unix"):
+                res["tlog_ticks"] = tlog_ticks(folder / "flight" / "flight.tlog", summ["mission_start_unix"],
+                                               1.0 / rate, (summ.get("command_ticks") or {}).get("ticks", 0), sysids)
+        if (folder / "pyspy.raw").exists():
+            res["profile"] = pyspy_table(folder / "pyspy.raw")
+        if (folder / "pyspy_gil.raw").exists():
+            res["profile_gil"] = pyspy_table(folder / "pyspy_gil.raw")
+        results.append(res)
+        (out / "station.json").write_text(json.dumps({"cases": results, "duration_s": args.duration,
+                                                       "machine": {"python": platform.python_version(),
+                                                                   "cpus": os.cpu_count()}}, indent=2) + "\n")
+    md = station_table(results)
+    (out / "station.md").write_text(md)
+    print(md)
+    return 0
+
+
+def _f(v, spec: str = ".1f", none: str = "-") -> str:
+    return none if v is None else format(v, spec)
+
+
+def station_table(results: list[dict]) -> str:
+    lines = ["| vehicles x rate | strategy | outcome | ticks | within 5 ms (wake) | p99 / max wake lateness ms "
+             "| last command sent within 5 ms | p99 send lateness ms | station CPU % | mocks CPU % (sum) "
+             "| machine busy % (of 200) | telemetry msgs/s | commands/s | TATD 3-D m | plan s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        ct = r.get("command_ticks") or {}
+        tt = r.get("tlog_ticks") or {}
+        m = (r.get("phases") or {}).get("mission") or {}
+        share = ct.get("share_within_5ms")
+        lines.append(
+            f"| {r['n']} x {r['rate_hz']:g} Hz | {r['strategy']} | {r.get('summary_outcome') or r.get('outcome')} "
+            f"| {ct.get('ticks', '-')} | {_f(None if share is None else 100 * share, '.2f')} % "
+            f"| {_f(ct.get('p99_ms'), '.2f')} / {_f(ct.get('max_ms'), '.1f')} "
+            f"| {_f(None if not tt.get('ticks') else 100 * tt['share_last_sent_within_5ms'], '.2f')} % "
+            f"| {_f(tt.get('p99_ms'), '.2f')} | {_f(m.get('station_cpu_pct'))} | {_f(m.get('mocks_cpu_pct'))} "
+            f"| {_f(m.get('machine_busy_pct'))} | {_f(m.get('telemetry_msgs_per_s'), '.0f')} "
+            f"| {_f(m.get('sent_msgs_per_s'), '.0f')} | {_f((r.get('figures') or {}).get('tatd_3d_m'), '.3g')} "
+            f"| {_f(r.get('plan_s'), '.2f')} |")
+    for r in results:
+        for key, what in (("profile", "active threads, system calls included"), ("profile_gil", "the GIL holder")):
+            p = r.get(key)
+            if not p or not p["samples"]:
+                continue
+            lines += ["", f"Where the station's time goes, {r['n']} x {r['rate_hz']:g} Hz (py-spy at 100 Hz, "
+                      f"{p['samples']} samples of {what}):", "", "| thread | share |", "|---|---|"]
+            lines += [f"| {t['thread']} | {100 * t['share']:.1f} % |" for t in p["threads"][:8]]
+            lines += ["", "| innermost frame (self time) | share |", "|---|---|"]
+            lines += [f"| `{t['frame']}` | {100 * t['share']:.1f} % |" for t in p["self"][:15]]
+            lines += ["", "| main thread, inclusive | share |", "|---|---|"]
+            lines += [f"| `{t['frame']}` | {100 * t['share']:.1f} % |" for t in p["main_thread_inclusive"][:15]]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    mc = sub.add_parser("mock-cpu", help="CPU share of one mock process, this checkout against a reference")
+    mc.add_argument("--ref", help="git revision to compare against (extracted with git archive)")
+    mc.add_argument("--ref-tree", help="a source folder to compare against instead of --ref")
+    mc.add_argument("--tree", action="append", metavar="NAME=DIR", help="more source folders to run side by side")
+    mc.add_argument("--window", type=float, default=20.0, help="measurement window, s")
+    mc.add_argument("--repeat", type=int, default=5, help="windows per phase")
+    mc.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
+    rn = sub.add_parser("run", help="dry runs with many mocks: tick timing, CPU, telemetry rate")
+    rn.add_argument("--case", action="append", metavar="NxRATE", help="vehicles x command rate (default 20x50, 50x20)")
+    rn.add_argument("--duration", type=float, default=60.0, help="mission phase length, s")
+    rn.add_argument("--strategy", default="closed", choices=["closed", "semi-open", "open", "lqr"])
+    rn.add_argument("--profile", action="store_true", help="sample the station with py-spy during the mission")
+    rn.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
+    fc = sub.add_parser("_fly")  # internal: one case in its own process
+    fc.add_argument("--n", type=int, required=True)
+    fc.add_argument("--rate", type=float, required=True)
+    fc.add_argument("--duration", type=float, required=True)
+    fc.add_argument("--strategy", required=True)
+    fc.add_argument("--profile", action="store_true")
+    fc.add_argument("--out", required=True)
+    args = ap.parse_args()
+    if args.cmd == "mock-cpu":
+        return mock_cpu(args)
+    if args.cmd == "run":
+        return run_cases(args)
+    if args.cmd == "_fly":
+        return fly_child(args)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
