@@ -31,7 +31,7 @@ from scipy.integrate import solve_ivp
 
 from .law import AffineLaw, TeamLaw
 from .lq import BlockProblem, continuous_law, sampled_law
-from .modal import Basis, DenseBasis, modal_basis, per_drone_basis
+from .modal import Basis, DenseBasis, ModalBasis, modal_basis, per_drone_basis
 from .model import (AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_drone_matrices,
                     axis_team_matrices)
 from .team import Team
@@ -96,22 +96,29 @@ def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix
 
 def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float, ref_axis: FloatArray) -> AffineLaw:
     solver = sampled_law if design == "sampled" else continuous_law
-    return solver(pr, h, basis.to_blocks(ref_axis), basis)[0]
+    return solver(pr, h, basis.trajectory_to_blocks(ref_axis), basis)[0]
 
 
 def pareto_axis_law(
-    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float, ref_axis: FloatArray
+    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float, ref_axis: FloatArray,
+    bases: dict | None = None,
 ) -> AffineLaw:
     """The cooperative game of one axis, decoupled into modes when every drone has the same model.
 
     Modes (:func:`gcs.modal.modal_basis`): mode j is the k-state problem (a, b, lambda_j I, 1);
-    with different models on this axis the game is solved as one dense block.
+    with different models on this axis the game is solved as one dense block. ``bases``
+    caches the decomposition across axes with the same weights.
     """
     a, b = axis_drone_matrices(models, axis)
     k = a.shape[1]
     r = team.alpha * team.R[:, AXIS_INPUT[axis]]
     if np.allclose(a, a[0], rtol=0, atol=0) and np.allclose(b, b[0], rtol=0, atol=0):
-        basis, lam = modal_basis(team.team_laplacian(), r, k)
+        bases = {} if bases is None else bases
+        key = r.tobytes()
+        if key not in bases:
+            bases[key] = modal_basis(team.team_laplacian(), r, k)
+        found, lam = bases[key]
+        basis = found if found.k == k else ModalBasis(found.T, found.T_inv, k)
         n = team.n
         Qm = lam[:, None, None] * np.eye(k)[None]
         pr = BlockProblem(np.repeat(a[:1], n, 0), np.repeat(b[:1], n, 0), Qm, np.ones((n, 1, 1)), Qm.copy())
@@ -215,10 +222,11 @@ def solve_game(
     if ref.ndim != 3 or ref.shape[1:] != (team.n, N_STATES):
         raise ValueError(f"ref must be (K+1, {team.n}, {N_STATES}), got {ref.shape}")
     laws: dict[Axis, AffineLaw] = {}
+    bases: dict = {}
     for axis in AXES:
         ra = axis_reference(ref, axis)
         if game == "pareto":
-            laws[axis] = pareto_axis_law(team, models, axis, design, h, ra)
+            laws[axis] = pareto_axis_law(team, models, axis, design, h, ra, bases)
         elif game == "lqr":
             laws[axis] = lqr_axis_law(team, models, axis, design, h, ra)
         elif game in ("nash", "open-nash"):

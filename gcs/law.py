@@ -34,6 +34,8 @@ class AffineLaw:
     """Block feed-forward per tick, (n_ticks, b, pb)."""
 
     def __post_init__(self) -> None:
+        for name in ("G_steady", "G_tail", "g"):  # C order for the compiled predictor
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=float))
         b, kb, pb = self.basis.shape
         if self.G_steady.shape != (b, pb, kb) or self.G_tail.shape[1:] != (b, pb, kb):
             raise ShapeError(f"gains must be (b, pb, kb) = {(b, pb, kb)}, got {self.G_steady.shape}, {self.G_tail.shape}")

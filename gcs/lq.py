@@ -23,10 +23,10 @@ Two designs:
 
 How: :func:`continuous_law` and :func:`sampled_law` solve a batch of independent
 problems (the blocks of a :class:`gcs.modal.Basis`) at once: the one-step maps come
-from matrix exponentials (batched), the Riccati sequence is the steady state plus the
-terminal transient (:func:`gcs.recurrences.riccati_sequence`), and the affine term is a
-linear filter of the reference (:func:`gcs.recurrences.affine_backward`); the tick loops
-are compiled, none runs in Python. :func:`continuous_tracking` and :func:`sampled_tracking` are the dense
+from matrix exponentials (batched; one set for blocks sharing a plant), and the
+backward recurrences run per block in compiled kernels (:mod:`gcs.recurrences`) that
+hold the steady state once it has settled and step only the terminal transient and
+the affine (tracking) term. :func:`continuous_tracking` and :func:`sampled_tracking` are the dense
 single-problem entry points; their ``method="recursion"`` steps the textbook
 recurrences tick by tick and is the reference the fast path is tested against.
 """
@@ -38,10 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import ShapeError
+from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
-from .recurrences import RiccatiSequence, affine_backward, riccati_sequence
+from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel
 from .types import FloatArray, Matrix
 
 
@@ -62,16 +62,6 @@ def _check(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix) -> tuple[int,
 def _t(M: FloatArray) -> FloatArray:
     """Transpose of the last two axes."""
     return np.swapaxes(M, -1, -2)
-
-
-def _held(M: FloatArray, v: FloatArray) -> FloatArray:
-    """M_b v_{t,b} for a held M (b, i, j) and v (t, b, j): (t, b, i), one batched matmul per block."""
-    return np.swapaxes(np.matmul(np.swapaxes(v, 0, 1), _t(M)), 0, 1)
-
-
-def _per_tick(M: FloatArray, v: FloatArray) -> FloatArray:
-    """M_{t,b} v_{t,b} for M (t, b, i, j) and v (t, b, j): (t, b, i)."""
-    return np.matmul(M, v[..., None])[..., 0]
 
 
 def zoh(A: Matrix, B: Matrix, h: float) -> tuple[Matrix, Matrix]:
@@ -144,6 +134,32 @@ def sampled_cost(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, h: float) -> Sample
     return SampledCost(Ad=Phi[..., :m, :m], Bd=Phi[..., :m, m:m + p], Z=Z, m=m, p=p)
 
 
+def _sym_units(n: int) -> tuple[list[tuple[int, int]], FloatArray]:
+    """Index pairs a <= c and the symmetric unit matrices E_ac (1 at (a, c) and (c, a))."""
+    pairs = [(a, c) for a in range(n) for c in range(a, n)]
+    E = np.zeros((len(pairs), n, n))
+    for i, (a, c) in enumerate(pairs):
+        E[i, a, c] = E[i, c, a] = 1.0
+    return pairs, E
+
+
+def sampled_cost_shared(A: Matrix, B: Matrix, Q: FloatArray, R: FloatArray, h: float) -> SampledCost:
+    """:func:`sampled_cost` of b blocks sharing one plant (A, B) but with their own Q (b, m, m)
+    and R (b, p, p): the step cost's Z is linear in (Q, R), so it is combined from the
+    Van Loan integrals of the symmetric unit weights (m(m+1)/2 + p(p+1)/2 exponentials
+    instead of b)."""
+    m, p = A.shape[-1], B.shape[-1]
+    qp, Eq = _sym_units(m)
+    rp, Er = _sym_units(p)
+    units = np.concatenate([Eq, np.zeros((len(rp), m, m))]), np.concatenate([np.zeros((len(qp), p, p)), Er])
+    n_u = len(qp) + len(rp)
+    sc = sampled_cost(np.broadcast_to(A, (n_u, m, m)), np.broadcast_to(B, (n_u, m, p)), units[0], units[1], h)
+    coef = np.concatenate([np.stack([Q[:, a, c] for a, c in qp], 1), np.stack([R[:, d, e] for d, e in rp], 1)], 1)
+    Z = np.tensordot(coef, sc.Z, axes=(1, 0))
+    return SampledCost(Ad=np.broadcast_to(sc.Ad[0], (Q.shape[0], m, m)).copy(),
+                       Bd=np.broadcast_to(sc.Bd[0], (Q.shape[0], m, p)).copy(), Z=Z, m=m, p=p)
+
+
 def _ref_pairs(ref: FloatArray, h: float) -> FloatArray:
     """w_k = (r_k, (r_{k+1} - r_k)/h) for k = 0..K-1, shape (K, ..., 2m)."""
     return np.concatenate([ref[:-1], (ref[1:] - ref[:-1]) / h], axis=-1)
@@ -179,11 +195,6 @@ class BlockProblem:
             raise ShapeError(f"block matrices must be (b, ., .), got A {self.A.shape}")
 
 
-def _inv(G: FloatArray) -> FloatArray:
-    """Inverse of stacks of small positive-definite matrices (a division for one input)."""
-    return 1.0 / G if G.shape[-1] == 1 else np.linalg.inv(G)
-
-
 def _check_ref(ref: FloatArray, b: int, k: int) -> FloatArray:
     ref = np.asarray(ref, dtype=float)
     if ref.ndim != 3 or ref.shape[1:] != (b, k) or ref.shape[0] < 2:
@@ -191,23 +202,39 @@ def _check_ref(ref: FloatArray, b: int, k: int) -> FloatArray:
     return ref
 
 
+def _c(a: FloatArray) -> FloatArray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def _tick_major(a: FloatArray) -> FloatArray:
+    """(b, K, ...) -> (K, b, ...), C order."""
+    return np.ascontiguousarray(np.swapaxes(a, 0, 1))
+
+
+def _law(basis: Basis, K_out: FloatArray, g_out: FloatArray, settle: np.ndarray) -> AffineLaw:
+    """The law (kernel outputs block-major) with the gains held before the first tick at
+    which any block still varies."""
+    k_steady = int(settle.min())
+    return AffineLaw(basis, K_out[:, 0].copy(), _tick_major(K_out[:, k_steady:]), _tick_major(g_out))
+
+
 def continuous_law(
-    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis
-) -> tuple[AffineLaw, RiccatiSequence, FloatArray]:
+    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis, store_s: bool = False
+) -> tuple[AffineLaw, FloatArray, FloatArray]:
     """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref`` (K+1, b, k).
 
     The costate lambda = s x + p obeys z' = H z + (0, Q r(t)) with z = (x, lambda).
-    Over one step z_{k+1} = Phi z_k + g_k exactly (r first-order held), so with
-    Psi = Phi^-1 the Riccati value s_k = s(t_k) follows the Moebius recurrence of
-    :mod:`gcs.recurrences` backward from s_K = Q_T, and::
+    Over one step z_{k+1} = Phi z_k + g_k exactly (r first-order held), so::
 
-        p_k = M_k^-1 (s_{k+1} g_x,k + p_{k+1} - g_lambda,k),   M_k = Phi22 - s_{k+1} Phi12
+        M = Phi22 - s_{k+1} Phi12
+        s_k = M^-1 (s_{k+1} Phi11 - Phi21)
+        p_k = M^-1 (s_{k+1} g_x + p_{k+1} - g_lambda)
 
-    from p_K = -Q_T r_K. This is the solution of -s' = s A + A^T s + Q - s S s and
-    -p' = (A - S s)^T p - Q r -- note the (A - S s)^T p term, which the paper's printed
-    (9c) lacks. Gains K_k = R^-1 B^T s_k, feed-forward k_k = R^-1 B^T p_k.
+    from s_K = Q_T, p_K = -Q_T r_K. This is the solution of -s' = s A + A^T s + Q - s S s
+    and -p' = (A - S s)^T p - Q r -- note the (A - S s)^T p term, which the paper's
+    printed (9c) lacks. Gains K_k = R^-1 B^T s_k, feed-forward k_k = R^-1 B^T p_k.
 
-    Returns (law, the Riccati sequence in steps back from T, p (K+1, b, k)).
+    Returns (law, s, p (K+1, b, k)); s is (K+1, b, k, k) with ``store_s``, else s_0 (1, b, k, k).
     """
     b, k, p_in = pr.B.shape
     ref = _check_ref(ref, b, k)
@@ -219,33 +246,22 @@ def continuous_law(
     Maug[:, n:n + k, n + k:] = np.eye(k)
     E = expm(Maug * h)
     Phi, Gr, Gd = E[:, :n, :n], E[:, :n, n:n + k], E[:, :n, n + k:]
-    W = _ref_pairs(ref, h)
-    gv = _held(Gr, W[..., :k]) + _held(Gd, W[..., k:])  # (K, b, 2k)
-    seq = riccati_sequence(np.linalg.inv(Phi), pr.QT, K)
     RinvBT = np.linalg.solve(pr.R, _t(pr.B))  # (b, p, k)
-    # gains from s_k (j = K - k steps back); ticks k >= k_steady are in the transient
-    k_steady = max(K - seq.n_tail, 0)
-    G_tail = RinvBT[None] @ seq.tail[K - np.arange(k_steady, K)]
-    # affine term: E_k = M_k^-1 = Phi_cl,k^T, the closed-loop step k -> k+1 (from s_{k+1}, j = K - 1 - k)
-    k_aff = max(K - 1 - seq.n_tail, 0)
-    j_next = K - 1 - np.arange(k_aff, K)
-    s_next = seq.tail[j_next]
-    E_ss = _t(seq.closed_loop_limit)
-    E_tail = _t(seq.closed_loop[j_next])
-    gx, gl = gv[..., :k], gv[..., k:]
-    c = np.empty((K, b, k))
-    c[:k_aff] = _held(E_ss, _held(seq.limit, gx[:k_aff]) - gl[:k_aff])
-    c[k_aff:] = _per_tick(E_tail, _per_tick(s_next, gx[k_aff:]) - gl[k_aff:])
-    p_end = -np.einsum("bij,bj->bi", pr.QT, ref[-1])
-    p_all = np.concatenate([affine_backward(c, p_end, E_ss, E_tail), p_end[None]])
-    g = _held(RinvBT, p_all[:-1])
-    law = AffineLaw(basis, RinvBT @ seq.limit, G_tail, g)
-    return law, seq, p_all
+    K_out = np.empty((b, K, p_in, k))
+    g_out = np.empty((b, K, p_in))
+    s_out = np.empty((b, K + 1 if store_s else 1, k, k))
+    p_out = np.empty((b, K + 1, k))
+    settle = np.empty(b, dtype=np.int64)
+    ok = continuous_kernel(_c(Phi[:, :k, :k]), _c(Phi[:, :k, k:]), _c(Phi[:, k:, :k]), _c(Phi[:, k:, k:]),
+                           _c(Gr), _c(Gd), _c(np.swapaxes(ref, 0, 1)), h, _c(RinvBT), _c(pr.QT),
+                           _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL,
+                           K_out, g_out, s_out, p_out, settle)
+    if not ok:
+        raise PlanError("the continuous Riccati step is singular: no solution on this horizon")
+    return _law(basis, K_out, g_out, settle), _tick_major(s_out), _tick_major(p_out)
 
 
-def sampled_law(
-    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis
-) -> tuple[AffineLaw, RiccatiSequence, FloatArray]:
+def sampled_law(pr: BlockProblem, h: float, ref: FloatArray, basis: Basis) -> tuple[AffineLaw, FloatArray]:
     """Optimal ZOH inputs of a batch of problems over the grid of ``ref`` (K+1, b, k).
 
     Riccati difference equation with the exact sampled cost (see :class:`SampledCost`)::
@@ -255,53 +271,24 @@ def sampled_law(
         P = Zxx + Ad^T P' Ad - F^T K_k,   v = (Ad - Bd K_k)^T v' + Zxw w_k - K_k^T Zuw w_k
 
     with P_K = Q_T, v_K = -Q_T r_K; the cost-to-go is x^T P_k x + 2 v_k^T x + const.
-    P follows the Moebius recurrence of the standard-form problem (cross term removed by
-    u = u' - Zuu^-1 Zxu^T x): with At = Ad - Bd Zuu^-1 Zxu^T, Qt = Zxx - Zxu Zuu^-1 Zxu^T,
-    St = Bd Zuu^-1 Bd^T, Psi = [[At^-1, At^-1 St], [Qt At^-1, At^T + Qt At^-1 St]].
-
-    Returns (law, the Riccati sequence of P in steps back from T, v (K+1, b, k)).
+    Returns (law, P_0 (b, k, k)).
     """
     b, k, p_in = pr.B.shape
     ref = _check_ref(ref, b, k)
     K = ref.shape[0] - 1
-    sc = sampled_cost(pr.A, pr.B, pr.Q, pr.R, h)
+    shared = b > 1 and np.all(pr.A == pr.A[0]) and np.all(pr.B == pr.B[0])
+    sc = sampled_cost_shared(pr.A[0], pr.B[0], pr.Q, pr.R, h) if shared else sampled_cost(pr.A, pr.B, pr.Q, pr.R, h)
     z = sc.blocks()
-    Ad, Bd = sc.Ad, sc.Bd
-    Zuu_inv = np.linalg.inv(z["uu"])
-    At = Ad - Bd @ Zuu_inv @ _t(z["xu"])
-    Qt = z["xx"] - z["xu"] @ Zuu_inv @ _t(z["xu"])
-    St = Bd @ Zuu_inv @ _t(Bd)
-    Ati = np.linalg.inv(At)
-    Psi = np.concatenate([np.concatenate([Ati, Ati @ St], -1),
-                          np.concatenate([Qt @ Ati, _t(At) + Qt @ Ati @ St], -1)], -2)
-    seq = riccati_sequence(Psi, pr.QT, K)
-    # gains at tick k from P_{k+1} (j = K - 1 - k)
-    k_steady = max(K - 1 - seq.n_tail, 0)
-    j_next = K - 1 - np.arange(k_steady, K)
-    P_next = seq.tail[j_next]
-
-    def gains(P: FloatArray) -> tuple[FloatArray, FloatArray]:
-        PB = P @ Bd
-        Gm_inv = _inv(z["uu"] + _t(Bd) @ PB)
-        return Gm_inv, Gm_inv @ (_t(PB) @ Ad + _t(z["xu"]))
-
-    Gm_inv_ss, K_ss = gains(seq.limit)
-    Gm_inv_tail, K_tail = gains(P_next)
-    W = _ref_pairs(ref, h)
-    a_all = _held(z["xw"], W)  # (K, b, k)
-    b_all = _held(z["uw"], W)  # (K, b, p)
-    c = np.empty((K, b, k))
-    c[:k_steady] = a_all[:k_steady] - _held(_t(K_ss), b_all[:k_steady])
-    c[k_steady:] = a_all[k_steady:] - _per_tick(_t(K_tail), b_all[k_steady:])
-    E_ss = _t(seq.closed_loop_limit)  # (Ad - Bd K_k)^T
-    E_tail = _t(seq.closed_loop[j_next])
-    v_end = -np.einsum("bij,bj->bi", pr.QT, ref[-1])
-    v_all = np.concatenate([affine_backward(c, v_end, E_ss, E_tail), v_end[None]])
-    f = _held(_t(Bd), v_all[1:]) + b_all  # Bd^T v_{k+1} + b_k
-    g = np.empty((K, b, p_in))
-    g[:k_steady] = _held(Gm_inv_ss, f[:k_steady])
-    g[k_steady:] = _per_tick(Gm_inv_tail, f[k_steady:])
-    return AffineLaw(basis, K_ss, K_tail, g), seq, v_all
+    K_out = np.empty((b, K, p_in, k))
+    g_out = np.empty((b, K, p_in))
+    P0 = np.empty((b, k, k))
+    settle = np.empty(b, dtype=np.int64)
+    ok = sampled_kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]),
+                        _c(z["xw"]), _c(z["uw"]), _c(np.swapaxes(ref, 0, 1)), h, _c(pr.QT),
+                        _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL, K_out, g_out, P0, settle)
+    if not ok:
+        raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
+    return _law(basis, K_out, g_out, settle), P0
 
 
 # --- dense single-problem entry points --------------------------------------------------
@@ -328,9 +315,8 @@ def sampled_tracking(
     """
     pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
     if method == "fast":
-        law, seq, _ = sampled_law(pr, h, ref_b, basis)
-        K = ref.shape[0] - 1
-        return law, seq.at(np.array(K))[0]
+        law, P0 = sampled_law(pr, h, ref_b, basis)
+        return law, P0[0]
     if method != "recursion":
         raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
     m = A.shape[0]
@@ -374,9 +360,8 @@ def continuous_tracking(
     pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
     K_steps = ref.shape[0] - 1
     if method == "fast":
-        law, seq, p_all = continuous_law(pr, h, ref_b, basis)
-        s_all = seq.at(K_steps - np.arange(K_steps + 1))[:, 0] if store_s else None
-        return law, s_all, p_all[:, 0]
+        law, s_all, p_all = continuous_law(pr, h, ref_b, basis, store_s=store_s)
+        return law, (s_all[:, 0] if store_s else None), p_all[:, 0]
     if method != "recursion":
         raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
     m = A.shape[0]

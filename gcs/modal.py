@@ -49,6 +49,10 @@ class Basis(ABC):
     def from_blocks(self, z: FloatArray) -> FloatArray:
         """Block states (..., b, kb) -> states (..., N k)."""
 
+    def trajectory_to_blocks(self, x: FloatArray) -> FloatArray:
+        """:meth:`to_blocks` of a trajectory (K, N k); bases may exploit its structure."""
+        return self.to_blocks(x)
+
     @abstractmethod
     def inputs_from_blocks(self, w: FloatArray) -> FloatArray:
         """Block inputs (..., b, pb) -> inputs (..., N)."""
@@ -122,6 +126,19 @@ class ModalBasis(Basis):
     def to_blocks(self, x: FloatArray) -> FloatArray:
         X = np.asarray(x).reshape(x.shape[:-1] + (self.n, self.k))
         return X if self.identity else np.matmul(self.T_inv, X)
+
+    def trajectory_to_blocks(self, x: FloatArray) -> FloatArray:
+        """O(K N k) instead of O(K N^2 k) when every drone's trajectory is drone 0's plus a
+        constant (a formation on a common path): T^-1 (1 c(t)^T + O) = (T^-1 1) c(t)^T + T^-1 O."""
+        X = np.asarray(x).reshape(x.shape[0], self.n, self.k)
+        if self.identity:
+            return X
+        dev = X[0] - X[0, 0]
+        if np.allclose(X - X[:, :1], dev, rtol=0, atol=1e-13 * max(float(np.max(np.abs(X))), 1.0)):
+            ones = self.T_inv.sum(axis=1)
+            Z = ones[:, None, None] * X[None, :, 0, :] + (self.T_inv @ dev)[:, None, :]  # block-major
+            return np.swapaxes(Z, 0, 1)  # (K, b, k) view of C-ordered (b, K, k)
+        return self.to_blocks(x)
 
     def from_blocks(self, z: FloatArray) -> FloatArray:
         X = z if self.identity else np.matmul(self.T, z)

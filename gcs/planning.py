@@ -18,7 +18,7 @@ from .path import CentralPath, desired_states
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .team import Team
-from .predictor import BlockPredictor
+from .predictor import Predictor
 from .strategy import ClosedLoop, OpenLoop, Plan, SemiOpenLoop, Strategy
 
 GAME_OF_STRATEGY: dict[str, Game] = {
@@ -127,8 +127,7 @@ def plan_team(
     law = solve_game(team, models, ref, h, game=game, design=design)
     plant = DiscretePlant.build(models, h)
     check_sampled_stability(law, plant, design)
-    fast = BlockPredictor(law, plant, bounds) if BlockPredictor.suitable(law) else None
-    return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=ref, predictor=fast)
+    return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=ref, predictor=Predictor(law, plant, bounds))
 
 
 def make_strategy(

@@ -34,9 +34,12 @@ class DiscretePlant:
     def build(cls, models: list[VehicleModel], h: float) -> "DiscretePlant":
         """Discretize the team of ``models`` at step ``h``."""
         ad, bd = {}, {}
+        unique = list(dict.fromkeys(models))  # equal models are discretized once
+        which = np.array([unique.index(m) for m in models]) if len(unique) > 1 else np.zeros(len(models), int)
         for axis in AXES:
-            a, b = axis_drone_matrices(models, axis)
-            ad[axis], bd[axis] = zoh(a, b, h)
+            a, b = axis_drone_matrices(unique, axis)
+            a_d, b_d = zoh(a, b, h)
+            ad[axis], bd[axis] = a_d[which], b_d[which]
         return cls(h, len(models), ad, bd)
 
     def dense(self, axis: Axis) -> tuple[Matrix, Matrix]:

@@ -1,75 +1,35 @@
-"""The two recurrences every planner solves, batched over independent blocks, compiled.
+"""The LQ tracking recurrences of :mod:`gcs.lq`, compiled, batched over independent blocks.
 
 Arrays carry a leading block axis ``b`` (independent problems solved together: the
-modes of a decoupled team, or one dense problem with ``b = 1``). The loops over ticks
-run in numba-compiled kernels (tiny k x k matrices: numpy's per-call overhead would
-dominate), each tick the exact textbook step, so the results equal the reference
-recursions to round-off.
+modes of a decoupled team, or one dense problem with ``b = 1``); per-tick arrays are
+block-major, (b, K, ...), so each block's pass reads and writes contiguous memory. Each kernel runs one
+backward pass per block over the K ticks, doing at each tick exactly the textbook step
+(the same arithmetic as ``method="recursion"`` in :mod:`gcs.lq`), compiled with numba:
+the matrices are tiny (k = 2 or 3 states, one input per mode), where numpy's per-call
+overhead would dominate.
 
-1. The Riccati recurrence in linear-fractional (Moebius) form, run backward from the
-   terminal value s_0 (j counts steps back from the end of the horizon)::
-
-       X_j = Psi11 + Psi12 s_j,   s_{j+1} = (Psi21 + Psi22 s_j) X_j^-1
-
-   where Psi (2k x 2k) maps (x, lambda) one step back (the inverse of the Hamiltonian's
-   one-step transition for the continuous design, the discrete Hamiltonian matrix for
-   the sampled one). X_j^-1 is the forward closed-loop step into that tick.
-   :func:`riccati_sequence` steps each block until it has settled on the algebraic
-   (steady-state) solution -- the change left, bounded by the geometric tail of the
-   observed steps, is below :data:`SETTLED_TOL` -- and holds it beyond: the steady
-   state plus the terminal transient, the only part that varies.
-
-2. The affine recurrence y_t = E_t y_{t+1} + c_t (t = n-1..0, y_n given) with E held
-   before a varying tail (:func:`affine_backward`), and the forward recurrence
-   y_{t+1} = Phi y_t + c_t with Phi held (:func:`affine_forward`): linear filters,
-   O(n k^2).
+Steady state: the Riccati recurrence converges backward to the algebraic solution
+geometrically. Once a block's relative change is below 1e-15, or the geometric tail
+bound d rho / (1 - rho) (rho the ratio of successive changes) is below
+:data:`SETTLED_TOL`, three ticks in a row, its Riccati value, gains and closed loop are
+held for all earlier ticks; only the affine (tracking) term is still stepped, O(k^2)
+per tick. ``settle[b]`` returns the tick below which block b is held.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
-
-from .errors import PlanError, ShapeError
-from .types import FloatArray
 
 SETTLED_TOL = 1e-14
 """Bound on the relative change a held steady state may still miss (geometric tail)."""
 
 
-@dataclass(frozen=True)
-class RiccatiSequence:
-    """s_j, j = 0..n_tail, the closed-loop steps they give, and the limits held for j > n_tail."""
-
-    tail: FloatArray
-    """s_j for j = 0..n_tail steps back from the terminal, (n_tail + 1, b, k, k)."""
-    limit: FloatArray
-    """The algebraic (steady-state) solution, (b, k, k)."""
-    closed_loop: FloatArray
-    """Phi_j = (Psi11 + Psi12 s_j)^-1, the forward closed-loop step into the tick j steps
-    back, for j = 0..n_tail, (n_tail + 1, b, k, k)."""
-    closed_loop_limit: FloatArray
-    """Phi_j for j > n_tail, (b, k, k)."""
-
-    @property
-    def n_tail(self) -> int:
-        """Steps back from the terminal after which every block holds its limit."""
-        return self.tail.shape[0] - 1
-
-    def at(self, j: np.ndarray) -> FloatArray:
-        """s at the steps-back indices ``j`` (any shape), (..., b, k, k)."""
-        j = np.asarray(j)
-        out = self.tail[np.minimum(j, self.n_tail)]
-        return np.where((j > self.n_tail)[(...,) + (None,) * 3], self.limit, out)
-
-
 @njit(cache=True)
-def _inv(M, out):  # pragma: no cover - compiled
-    """Gauss-Jordan inverse with partial pivoting of a small square matrix, in place
-    (M is overwritten); False if singular."""
-    k = M.shape[0]
+def _inv(A, out):  # pragma: no cover - compiled
+    """Gauss-Jordan inverse with partial pivoting of a small square matrix (A is copied)."""
+    k = A.shape[0]
+    M = A.copy()
     for i in range(k):
         for j in range(k):
             out[i, j] = 1.0 if i == j else 0.0
@@ -100,170 +60,274 @@ def _inv(M, out):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True)
-def _mobius_step(P11, P12, P21, P22, s, X, Y, Xi, nxt):  # pragma: no cover - compiled
-    """Xi = (P11 + P12 s)^-1, nxt = sym((P21 + P22 s) Xi); X, Y are work space.
-    False if the step is singular."""
-    k = s.shape[0]
-    for i in range(k):
-        for j in range(k):
-            a = P11[i, j]
-            y = P21[i, j]
-            for m in range(k):
-                a += P12[i, m] * s[m, j]
-                y += P22[i, m] * s[m, j]
-            X[i, j] = a
-            Y[i, j] = y
-    if not _inv(X, Xi):
-        return False
-    for i in range(k):
-        for j in range(k):
+@njit(cache=True, inline="always")
+def _mm(A, B, out):  # pragma: no cover - compiled
+    """out = A B."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
             acc = 0.0
-            for m in range(k):
-                acc += Y[i, m] * Xi[m, j]
-            nxt[i, j] = acc
+            for t in range(A.shape[1]):
+                acc += A[i, t] * B[t, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _mtm(A, B, out):  # pragma: no cover - compiled
+    """out = A^T B."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            acc = 0.0
+            for t in range(A.shape[0]):
+                acc += A[t, i] * B[t, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _mv(A, x, out):  # pragma: no cover - compiled
+    """out = A x."""
+    for i in range(out.shape[0]):
+        acc = 0.0
+        for t in range(x.shape[0]):
+            acc += A[i, t] * x[t]
+        out[i] = acc
+
+
+@njit(cache=True, inline="always")
+def _mtv(A, x, out):  # pragma: no cover - compiled
+    """out = A^T x."""
+    for i in range(out.shape[0]):
+        acc = 0.0
+        for t in range(x.shape[0]):
+            acc += A[t, i] * x[t]
+        out[i] = acc
+
+
+@njit(cache=True, inline="always")
+def _ref_pair(ref, t, bi, h, w):  # pragma: no cover - compiled
+    """w = (r_t, (r_{t+1} - r_t) / h) of block bi: the first-order-held reference over step t."""
+    k = ref.shape[2]
     for i in range(k):
-        for j in range(i + 1, k):
-            v = 0.5 * (nxt[i, j] + nxt[j, i])
-            nxt[i, j] = v
-            nxt[j, i] = v
-    return True
+        w[i] = ref[bi, t, i]
+        w[k + i] = (ref[bi, t + 1, i] - ref[bi, t, i]) / h
 
 
 @njit(cache=True)
-def _riccati_kernel(Psi, s0, n_max, tol, tail, cl, n_tail):  # pragma: no cover - compiled
-    b = Psi.shape[0]
-    k = s0.shape[1]
-    X = np.empty((k, k))
-    Y = np.empty((k, k))
-    nxt = np.empty((k, k))
-    for bi in range(b):
-        P11 = Psi[bi, :k, :k].copy()
-        P12 = Psi[bi, :k, k:].copy()
-        P21 = Psi[bi, k:, :k].copy()
-        P22 = Psi[bi, k:, k:].copy()
-        tail[0, bi] = s0[bi]
+def _settle_step(new, old, last_d, hits, tol):  # pragma: no cover - compiled
+    """(relative change, hits) of the settling test described in the module docstring."""
+    d = 0.0
+    big = 1e-300
+    for i in range(new.shape[0]):
+        for j in range(new.shape[1]):
+            d = max(d, abs(new[i, j] - old[i, j]))
+            big = max(big, abs(new[i, j]))
+    d /= big
+    ok = d < 1e-15
+    if not ok and last_d > 0.0:
+        rho = d / last_d
+        ok = rho < 1.0 and d * rho / (1.0 - rho) < tol
+    return d, (hits + 1 if ok else 0)
+
+
+@njit(cache=True)
+def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
+                   K_out, g_out, P0_out, settle):  # pragma: no cover - compiled
+    """Riccati difference equation with the exact sampled cost, per block, backward::
+
+        G = Zuu + Bd^T P' Bd,  F = Bd^T P' Ad + Zxu^T,  K = G^-1 F,  P = Zxx + Ad^T P' Ad - F^T K
+        g = G^-1 (Bd^T v' + b_k),  v = (Ad - Bd K)^T v' + a_k - K^T b_k
+
+    with a_k = Zxw w_k, b_k = Zuw w_k, w_k = (r_k, (r_{k+1} - r_k) / h) from ``ref``
+    (b, K+1, k), and P_K = Q_T, v_K = ``v_end``. Writes K_out (b, K, p, k), g_out (b, K, p),
+    P0_out (b, k, k) and settle (b,). Returns False if G is singular.
+    """
+    n_t = ref.shape[1] - 1
+    nb, k, p = Bd.shape
+    w = np.empty(2 * k)
+    ak = np.empty(k)
+    bk = np.empty(p)
+    P = np.empty((k, k))
+    Pn = np.empty((k, k))
+    PB = np.empty((k, p))
+    G = np.empty((p, p))
+    Gi = np.empty((p, p))
+    F = np.empty((p, k))
+    Kk = np.empty((p, k))
+    Acl = np.empty((k, k))
+    AP = np.empty((k, k))
+    tmp = np.empty((k, k))
+    v = np.empty(k)
+    vn = np.empty(k)
+    f = np.empty(p)
+    gk = np.empty(p)
+    for bi in range(nb):
+        A = Ad[bi]
+        B = Bd[bi]
+        P[:, :] = QT[bi]
+        v[:] = v_end[bi]
+        frozen = False
         last_d = -1.0
         hits = 0
-        j_end = n_max
-        for j in range(n_max):
-            if not _mobius_step(P11, P12, P21, P22, tail[j, bi], X, Y, cl[j, bi], tail[j + 1, bi]):
-                return False
-            d = 0.0
-            big = 1e-300
-            for r in range(k):
-                for c in range(k):
-                    d = max(d, abs(tail[j + 1, bi, r, c] - tail[j, bi, r, c]))
-                    big = max(big, abs(tail[j + 1, bi, r, c]))
-            d /= big
-            ok = d < 1e-15
-            if not ok and last_d > 0.0:
-                rho = d / last_d
-                ok = rho < 1.0 and d * rho / (1.0 - rho) < tol
-            last_d = d
-            hits = hits + 1 if ok else 0
-            if hits >= 3:
-                j_end = j + 1
-                break
-        n_tail[bi] = j_end
-        if not _mobius_step(P11, P12, P21, P22, tail[j_end, bi], X, Y, cl[j_end, bi], nxt):
-            return False
+        settle[bi] = 0
+        for t in range(n_t - 1, -1, -1):
+            if not frozen:
+                _mm(P, B, PB)
+                _mtm(B, PB, G)
+                for i in range(p):
+                    for j in range(p):
+                        G[i, j] += Zuu[bi, i, j]
+                if not _inv(G, Gi):
+                    return False
+                _mtm(PB, A, F)
+                for i in range(p):
+                    for j in range(k):
+                        F[i, j] += Zxu[bi, j, i]
+                _mm(Gi, F, Kk)
+                _mm(B, Kk, tmp)
+                for i in range(k):
+                    for j in range(k):
+                        Acl[i, j] = A[i, j] - tmp[i, j]
+                # P_new = Zxx + Ad^T P Ad - F^T K
+                _mm(P, A, AP)
+                _mtm(A, AP, Pn)
+                _mtm(F, Kk, tmp)
+                for i in range(k):
+                    for j in range(k):
+                        Pn[i, j] += Zxx[bi, i, j] - tmp[i, j]
+                for i in range(k):
+                    for j in range(i + 1, k):
+                        s = 0.5 * (Pn[i, j] + Pn[j, i])
+                        Pn[i, j] = s
+                        Pn[j, i] = s
+            # affine step with the gains from P_{t+1}
+            _ref_pair(ref, t, bi, h, w)
+            _mv(Zxw[bi], w, ak)
+            _mv(Zuw[bi], w, bk)
+            _mtv(B, v, f)
+            for i in range(p):
+                f[i] += bk[i]
+            _mv(Gi, f, gk)
+            _mtv(Acl, v, vn)
+            for i in range(k):
+                acc = ak[i]
+                for j in range(p):
+                    acc -= Kk[j, i] * bk[j]
+                vn[i] += acc
+            K_out[bi, t] = Kk
+            g_out[bi, t] = gk
+            v[:] = vn
+            if not frozen:
+                last_d, hits = _settle_step(Pn, P, last_d, hits, tol)
+                P[:, :] = Pn
+                if hits >= 3 and t > 0:
+                    frozen = True
+                    settle[bi] = t
+                    # gains of every earlier tick from the settled P
+                    _mm(P, B, PB)
+                    _mtm(B, PB, G)
+                    for i in range(p):
+                        for j in range(p):
+                            G[i, j] += Zuu[bi, i, j]
+                    if not _inv(G, Gi):
+                        return False
+                    _mtm(PB, A, F)
+                    for i in range(p):
+                        for j in range(k):
+                            F[i, j] += Zxu[bi, j, i]
+                    _mm(Gi, F, Kk)
+                    _mm(B, Kk, tmp)
+                    for i in range(k):
+                        for j in range(k):
+                            Acl[i, j] = A[i, j] - tmp[i, j]
+        P0_out[bi] = P
     return True
 
 
-def riccati_sequence(Psi: FloatArray, s0: FloatArray, n_max: int) -> RiccatiSequence:
-    """Every s_j of the Moebius recurrence (module docstring) for j <= n_max.
-
-    ``Psi`` (b, 2k, 2k), ``s0`` (b, k, k). Each block is stepped until it settles
-    (the relative step is below 1e-15, or the geometric tail bound d rho / (1 - rho),
-    rho the ratio of successive steps, is below :data:`SETTLED_TOL`, three steps in a
-    row) and holds its value after; the returned tail ends where the last block settles.
-    Raises :class:`PlanError` if a step is singular.
-    """
-    Psi = np.ascontiguousarray(Psi, dtype=float)
-    s0 = np.ascontiguousarray(s0, dtype=float)
-    b, n2, n2b = Psi.shape
-    k = n2 // 2
-    if n2 != n2b or n2 != 2 * k or s0.shape != (b, k, k):
-        raise ShapeError(f"Psi must be (b, 2k, 2k) and s0 (b, k, k), got {Psi.shape} and {s0.shape}")
-    n_max = max(int(n_max), 1)
-    tail = np.empty((n_max + 1, b, k, k))
-    cl = np.empty((n_max + 1, b, k, k))
-    n_tail = np.empty(b, dtype=np.int64)
-    if not _riccati_kernel(Psi, s0, n_max, SETTLED_TOL, tail, cl, n_tail):
-        raise PlanError("the Riccati recurrence hit a singular step: no stabilizing solution")
-    n = int(n_tail.max())
-    idx = np.arange(b)
-    for bi in np.flatnonzero(n_tail < n):  # hold each block's settled value to the common end
-        tail[n_tail[bi] + 1:n + 1, bi] = tail[n_tail[bi], bi]
-        cl[n_tail[bi] + 1:n + 1, bi] = cl[n_tail[bi], bi]
-    limit = tail[n_tail, idx].copy()
-    return RiccatiSequence(tail=tail[:n + 1].copy(), limit=limit, closed_loop=cl[:n + 1].copy(),
-                           closed_loop_limit=cl[n_tail, idx].copy())
-
-
 @njit(cache=True)
-def _affine_backward_kernel(E_held, E_tail, c, y_end, out):  # pragma: no cover - compiled
-    n, b, k = c.shape
-    n_held = n - E_tail.shape[0]
-    y = np.empty(k)
-    for bi in range(b):
-        for i in range(k):
-            y[i] = y_end[bi, i]
-        for t in range(n - 1, -1, -1):
-            for i in range(k):
-                acc = c[t, bi, i]
-                if t < n_held:
-                    for m in range(k):
-                        acc += E_held[bi, i, m] * y[m]
-                else:
-                    for m in range(k):
-                        acc += E_tail[t - n_held, bi, i, m] * y[m]
-                out[t, bi, i] = acc
-            for i in range(k):
-                y[i] = out[t, bi, i]
+def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol,
+                      K_out, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
+    """The exact one-step map of the Hamiltonian, per block, backward::
 
+        M = Phi22 - s' Phi12,  s = M^-1 (s' Phi11 - Phi21),  p = M^-1 (s' g_x + p' - g_lambda)
 
-def affine_backward(c: FloatArray, y_end: FloatArray, E_held: FloatArray,
-                    E_tail: FloatArray | None = None) -> FloatArray:
-    """y_t = E_t y_{t+1} + c_t for t = n-1..0 with y_n = ``y_end`` (b, k); returns y_0..y_{n-1}.
-
-    ``c`` is (n, b, k); E_t = ``E_held`` (b, k, k) for t < n - n_tail and
-    ``E_tail[t - (n - n_tail)]`` after, ``E_tail`` (n_tail, b, k, k) (none: held throughout).
+    with (g_x, g_lambda) = Gr r_k + Gd dr_k from ``ref`` (b, K+1, k), from s_K = Q_T,
+    p_K = ``p_end``; gains R^-1 B^T s_k and feed-forward R^-1 B^T p_k.
+    Writes K_out (b, K, p, k), g_out (b, K, p), p_out (b, K+1, k), settle (b,) and, when
+    s_out has K+1 ticks, s_out (b, K+1, k, k) (else only s_out[:, 0] = s_0).
+    Returns False if M is singular.
     """
-    c = np.ascontiguousarray(c, dtype=float)
-    n, b, k = c.shape
-    if E_tail is None:
-        E_tail = np.empty((0, b, k, k))
-    if E_held.shape != (b, k, k) or E_tail.shape[1:] != (b, k, k) or E_tail.shape[0] > n:
-        raise ShapeError(f"E must be ({b}, {k}, {k}) held and (<= {n}, {b}, {k}, {k}) tail, "
-                         f"got {E_held.shape} and {E_tail.shape}")
-    out = np.empty((n, b, k))
-    _affine_backward_kernel(np.ascontiguousarray(E_held, dtype=float), np.ascontiguousarray(E_tail, dtype=float),
-                            c, np.ascontiguousarray(y_end, dtype=float), out)
-    return out
-
-
-@njit(cache=True)
-def _affine_forward_kernel(Phi, c, out):  # pragma: no cover - compiled
-    n, b, k = c.shape
-    for t in range(n):
-        for bi in range(b):
+    n_t = ref.shape[1] - 1
+    nb, p, k = RinvBT.shape
+    full = s_out.shape[1] == n_t + 1
+    w = np.empty(2 * k)
+    gv = np.empty(2 * k)
+    s = np.empty((k, k))
+    sn = np.empty((k, k))
+    M = np.empty((k, k))
+    Mi = np.empty((k, k))
+    tmp = np.empty((k, k))
+    rhs = np.empty(k)
+    pv = np.empty(k)
+    pn = np.empty(k)
+    Kk = np.empty((p, k))
+    gk = np.empty(p)
+    for bi in range(nb):
+        s[:, :] = QT[bi]
+        pv[:] = p_end[bi]
+        p_out[bi, n_t] = pv
+        if full:
+            s_out[bi, n_t] = s
+        frozen = False
+        last_d = -1.0
+        hits = 0
+        settle[bi] = 0
+        for t in range(n_t - 1, -1, -1):
+            if not frozen:
+                _mm(s, P12[bi], tmp)
+                for i in range(k):
+                    for j in range(k):
+                        M[i, j] = P22[bi, i, j] - tmp[i, j]
+                if not _inv(M, Mi):
+                    return False
+                _mm(s, P11[bi], tmp)
+                for i in range(k):
+                    for j in range(k):
+                        tmp[i, j] -= P21[bi, i, j]
+                _mm(Mi, tmp, sn)
+                for i in range(k):
+                    for j in range(i + 1, k):
+                        a = 0.5 * (sn[i, j] + sn[j, i])
+                        sn[i, j] = a
+                        sn[j, i] = a
+            _ref_pair(ref, t, bi, h, w)
+            for i in range(2 * k):
+                acc = 0.0
+                for j in range(k):
+                    acc += Gr[bi, i, j] * w[j] + Gd[bi, i, j] * w[k + j]
+                gv[i] = acc
+            _mv(s, gv[:k], rhs)
             for i in range(k):
-                acc = c[t, bi, i]
-                for m in range(k):
-                    acc += Phi[bi, i, m] * out[t, bi, m]
-                out[t + 1, bi, i] = acc
-
-
-def affine_forward(Phi: FloatArray, c: FloatArray, y0: FloatArray) -> FloatArray:
-    """y_{t+1} = Phi y_t + c_t for t = 0..n-1 from ``y0`` (b, k), Phi (b, k, k) held;
-    returns y_0..y_n, (n+1, b, k)."""
-    c = np.ascontiguousarray(c, dtype=float)
-    n, b, k = c.shape
-    if Phi.shape != (b, k, k):
-        raise ShapeError(f"Phi must be ({b}, {k}, {k}), got {Phi.shape}")
-    out = np.empty((n + 1, b, k))
-    out[0] = y0
-    _affine_forward_kernel(np.ascontiguousarray(Phi, dtype=float), c, out)
-    return out
+                rhs[i] += pv[i] - gv[k + i]
+            _mv(Mi, rhs, pn)
+            if not frozen:
+                last_d, hits = _settle_step(sn, s, last_d, hits, tol)
+                s[:, :] = sn
+                _mm(RinvBT[bi], s, Kk)
+                if hits >= 3 and t > 0:
+                    frozen = True
+                    settle[bi] = t
+                    _mm(s, P12[bi], tmp)
+                    for i in range(k):
+                        for j in range(k):
+                            M[i, j] = P22[bi, i, j] - tmp[i, j]
+                    if not _inv(M, Mi):
+                        return False
+            _mv(RinvBT[bi], pn, gk)
+            K_out[bi, t] = Kk
+            g_out[bi, t] = gk
+            pv[:] = pn
+            p_out[bi, t] = pv
+            if full:
+                s_out[bi, t] = s
+        if not full:
+            s_out[bi, 0] = s
+    return True

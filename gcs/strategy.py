@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .games import TeamLaw
-from .predictor import BlockPredictor
+from .predictor import Predictor
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .types import FloatArray
@@ -38,8 +38,8 @@ class Plan:
     """Command grid in s from the mission start, (K+1,)."""
     ref: FloatArray
     """Desired states on the grid, (K+1, N, 10)."""
-    predictor: "BlockPredictor | None" = None
-    """Precomputed block transitions for fast open-loop prediction (None: step tick by tick)."""
+    predictor: "Predictor | None" = None
+    """The compiled predictor (None: step tick by tick in Python, the reference)."""
 
     @property
     def h(self) -> float:

@@ -81,8 +81,25 @@ class Team:
         return L
 
     def team_laplacian(self) -> Matrix:
-        """Lbar = sum_i alpha_i L_i (N x N), so Qbar = Lbar ⊗ I_n."""
-        return sum(self.alpha[i] * self.player_laplacian(i) for i in range(self.n))
+        """Lbar = sum_i alpha_i L_i (N x N), so Qbar = Lbar ⊗ I_n.
+
+        Assembled from the edges in O(N^2 + E): edge e carries c_e = sum_i alpha_i w_{i,e}
+        (the leader's weights left out when it does not track the formation), plus
+        alpha_leader q on the leader's diagonal.
+        """
+        alpha = self.alpha.copy()
+        if not self.leader_tracks_formation:
+            alpha[self.leader] = 0.0
+        c = alpha @ self.weights  # (E,)
+        L = np.zeros((self.n, self.n))
+        if self.edges:
+            a, b = np.array(self.edges).T
+            np.add.at(L, (a, a), c)
+            np.add.at(L, (b, b), c)
+            np.add.at(L, (a, b), -c)
+            np.add.at(L, (b, a), -c)
+        L[self.leader, self.leader] += self.alpha[self.leader] * self.q
+        return L
 
     def player_state_weight(self, i: int, n_states: int) -> Matrix:
         """Q_i = L_i ⊗ I_n for a per-drone state of size n_states (dense form)."""

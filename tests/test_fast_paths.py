@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.linalg import expm, solve_continuous_are
+from scipy.linalg import solve_continuous_are
 
 from gcs.games import axis_reference, pareto_axis_problem
 from gcs.lq import continuous_tracking, sampled_tracking
-from gcs.recurrences import affine_backward, affine_forward, riccati_sequence
 from gcs.model import AXES
 
 
@@ -18,55 +17,14 @@ def _ref(n_ticks: int, n_states: int, seed: int = 0) -> np.ndarray:
     return np.sin(6 * t + rng.uniform(0, 3, n_states)) + 0.3 * t * rng.normal(size=n_states)
 
 
-def test_affine_backward_equals_the_recursion():
-    """Held and time-varying segments, several blocks: the banded solve is the recursion."""
-    rng = np.random.default_rng(1)
-    b, k, n_held, n_var = 3, 4, 30, 20
-    E_held = rng.normal(size=(b, k, k)) * 0.3
-    E_var = rng.normal(size=(n_var, b, k, k)) * 0.3
-    c = rng.normal(size=(n_held + n_var, b, k))
-    y_end = rng.normal(size=(b, k))
-    got = affine_backward(c, y_end, E_held, E_var)
-    y = y_end
-    want = np.empty_like(c)
-    for t in range(n_held + n_var - 1, -1, -1):
-        E = E_held if t < n_held else E_var[t - n_held]
-        y = np.einsum("bij,bj->bi", E, y) + c[t]
-        want[t] = y
-    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-
-
-def test_affine_forward_equals_the_recursion():
-    rng = np.random.default_rng(4)
-    b, k, n = 2, 3, 32
-    Phi = rng.normal(size=(b, k, k)) * 0.4
-    c = rng.normal(size=(n, b, k))
-    y = rng.normal(size=(b, k))
-    got = affine_forward(Phi, c, y)
-    want = [y]
-    for t in range(n):
-        y = np.einsum("bij,bj->bi", Phi, y) + c[t]
-        want.append(y)
-    np.testing.assert_allclose(got, np.stack(want), rtol=1e-12, atol=1e-12)
-
-
-def test_riccati_sequence_settles_on_the_algebraic_solution(team, models):
-    """The held limit solves scipy's continuous algebraic Riccati equation, each block
-    holds its own settled value, and the closed-loop steps are the inverses of X_j."""
+def test_held_steady_state_solves_the_algebraic_riccati_equation(team, models):
+    """Far from the terminal the held s equals scipy's continuous ARE solution."""
     pr = pareto_axis_problem(team, models, "x")
-    h = 0.02
-    H = np.block([[pr.A, -pr.B @ np.linalg.solve(pr.R, pr.B.T)], [-pr.Q, -pr.A.T]])
-    Psi = np.linalg.inv(expm(H * h))
-    fast = np.linalg.inv(expm(np.block([[pr.A, -pr.B @ np.linalg.solve(10 * pr.R, pr.B.T)], [-pr.Q, -pr.A.T]]) * h))
-    seq = riccati_sequence(np.stack([Psi, fast]), np.stack([pr.QT, pr.QT]), 5000)
-    assert 100 < seq.n_tail < 5000
+    ref = _ref(3000, pr.A.shape[0])
+    law, s, _ = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, 0.02, ref)
     care = solve_continuous_are(pr.A, pr.B, pr.Q, pr.R)
-    assert np.abs(seq.limit[0] - care).max() <= 1e-9 * np.abs(care).max()
-    assert np.abs(seq.at(np.array(10**6))[0] - seq.limit[0]).max() == 0.0
-    m = pr.A.shape[0]
-    for j in (0, 7, seq.n_tail):
-        X = Psi[:m, :m] + Psi[:m, m:] @ seq.tail[j, 0]
-        np.testing.assert_allclose(seq.closed_loop[j, 0] @ X, np.eye(m), atol=1e-9)
+    assert np.abs(s[0] - care).max() <= 1e-9 * np.abs(care).max()
+    assert 0 < law.k_steady < 3000 and np.all(law.K[: law.k_steady] == law.K[0])
 
 
 @pytest.mark.parametrize("axis", AXES)

@@ -87,3 +87,25 @@ def test_lqr_per_drone_law_equals_dense_recursion(design):
     assert np.abs(law.K - want.K).max() <= 1e-9 * np.abs(want.K).max()
     assert np.abs(law.k - want.k).max() <= 1e-9 * np.abs(want.k).max()
     assert len(AXIS_STATES["heading"]) == law.basis.shape[1]
+
+
+def test_team_laplacian_from_edges_equals_the_sum_of_player_laplacians():
+    for tracks in (True, False):
+        team = paper_team(alpha=[0.3, 0.1, 0.2, 0.25, 0.15], tracks_formation=tracks)
+        want = sum(team.alpha[i] * team.player_laplacian(i) for i in range(team.n))
+        np.testing.assert_allclose(team.team_laplacian(), want, rtol=0, atol=1e-14)
+
+
+def test_shared_plant_sampled_cost_equals_one_exponential_per_block():
+    from gcs.lq import sampled_cost, sampled_cost_shared
+
+    a, b = VehicleModel().axis_matrices("x")
+    rng = np.random.default_rng(3)
+    n = 4
+    X = rng.normal(size=(n, 3, 3))
+    Q = X @ np.swapaxes(X, 1, 2)
+    R = rng.uniform(0.5, 2.0, size=(n, 1, 1))
+    got = sampled_cost_shared(a, b, Q, R, 0.02)
+    want = sampled_cost(np.repeat(a[None], n, 0), np.repeat(b[None], n, 0), Q, R, 0.02)
+    np.testing.assert_allclose(got.Z, want.Z, rtol=0, atol=1e-12 * np.abs(want.Z).max())
+    np.testing.assert_allclose(got.Ad, want.Ad, atol=1e-14)
