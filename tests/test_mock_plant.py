@@ -223,3 +223,20 @@ def test_next_deadline_names_the_timers() -> None:
     assert ap.next_deadline() == pytest.approx(T0 + 0.5 + ap.cfg.gcs_loss_timeout_s)
     ap.advance(T0 + 6.0)  # no heartbeat for 5.5 s: data-link loss, lands
     assert ap.behaviour == mv.Behaviour.LAND
+
+
+def test_enu_to_geodetic_equals_pymap3d() -> None:
+    """The float conversion for GLOBAL_POSITION_INT agrees with pymap3d.enu2geodetic to
+    1e-12 deg (0.1 um) and 1e-7 m within 5 km of several origins."""
+    import pymap3d
+
+    from gcs.mock.config import DEFAULT_ORIGIN, EnuToGeodetic
+
+    rng = np.random.default_rng(7)
+    for origin in (DEFAULT_ORIGIN, (-33.9, 151.2, 10.0), (0.05, -75.0, 2500.0), (78.2, 15.6, 0.0)):
+        conv = EnuToGeodetic(*origin)
+        for _ in range(300):
+            e, n, u = rng.uniform(-5000, 5000), rng.uniform(-5000, 5000), rng.uniform(-50, 500)
+            lat, lon, alt = conv(e, n, u)
+            rlat, rlon, ralt = (float(v) for v in pymap3d.enu2geodetic(e, n, u, *origin))
+            assert abs(lat - rlat) < 1e-12 and abs(lon - rlon) < 1e-12 and abs(alt - ralt) < 1e-7
