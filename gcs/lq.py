@@ -211,15 +211,17 @@ def _tick_major(a: FloatArray) -> FloatArray:
     return np.ascontiguousarray(np.swapaxes(a, 0, 1))
 
 
-def _law(basis: Basis, K_out: FloatArray, g_out: FloatArray, settle: np.ndarray) -> AffineLaw:
-    """The law (kernel outputs block-major) with the gains held before the first tick at
-    which any block still varies."""
+def _law(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray) -> AffineLaw:
+    """The law from the kernels' block-major outputs: gains held before the first tick at
+    which any block still varies (k_steady), each block's own held gain filled in after it."""
     k_steady = int(settle.min())
-    return AffineLaw(basis, K_out[:, 0].copy(), _tick_major(K_out[:, k_steady:]), _tick_major(g_out))
+    for bi in np.flatnonzero(settle > k_steady):
+        K_out[bi, k_steady:settle[bi]] = K_held[bi]
+    return AffineLaw(basis, K_held.copy(), _tick_major(K_out[:, k_steady:]), _tick_major(g_out))
 
 
 def continuous_law(
-    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis, store_s: bool = False
+    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis, store: bool = False
 ) -> tuple[AffineLaw, FloatArray, FloatArray]:
     """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref`` (K+1, b, k).
 
@@ -234,7 +236,8 @@ def continuous_law(
     and -p' = (A - S s)^T p - Q r -- note the (A - S s)^T p term, which the paper's
     printed (9c) lacks. Gains K_k = R^-1 B^T s_k, feed-forward k_k = R^-1 B^T p_k.
 
-    Returns (law, s, p (K+1, b, k)); s is (K+1, b, k, k) with ``store_s``, else s_0 (1, b, k, k).
+    Returns (law, s, p): with ``store`` s (K+1, b, k, k) and p (K+1, b, k), else only
+    s_0 (1, b, k, k) and an unset p.
     """
     b, k, p_in = pr.B.shape
     ref = _check_ref(ref, b, k)
@@ -249,16 +252,17 @@ def continuous_law(
     RinvBT = np.linalg.solve(pr.R, _t(pr.B))  # (b, p, k)
     K_out = np.empty((b, K, p_in, k))
     g_out = np.empty((b, K, p_in))
-    s_out = np.empty((b, K + 1 if store_s else 1, k, k))
-    p_out = np.empty((b, K + 1, k))
+    K_held = np.empty((b, p_in, k))
+    s_out = np.empty((b, K + 1 if store else 1, k, k))
+    p_out = np.empty((b, K + 1 if store else 1, k))
     settle = np.empty(b, dtype=np.int64)
     ok = continuous_kernel(_c(Phi[:, :k, :k]), _c(Phi[:, :k, k:]), _c(Phi[:, k:, :k]), _c(Phi[:, k:, k:]),
                            _c(Gr), _c(Gd), _c(np.swapaxes(ref, 0, 1)), h, _c(RinvBT), _c(pr.QT),
                            _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL,
-                           K_out, g_out, s_out, p_out, settle)
+                           K_out, K_held, g_out, s_out, p_out, settle)
     if not ok:
         raise PlanError("the continuous Riccati step is singular: no solution on this horizon")
-    return _law(basis, K_out, g_out, settle), _tick_major(s_out), _tick_major(p_out)
+    return _law(basis, K_out, K_held, g_out, settle), _tick_major(s_out), _tick_major(p_out)
 
 
 def sampled_law(pr: BlockProblem, h: float, ref: FloatArray, basis: Basis) -> tuple[AffineLaw, FloatArray]:
@@ -280,15 +284,16 @@ def sampled_law(pr: BlockProblem, h: float, ref: FloatArray, basis: Basis) -> tu
     sc = sampled_cost_shared(pr.A[0], pr.B[0], pr.Q, pr.R, h) if shared else sampled_cost(pr.A, pr.B, pr.Q, pr.R, h)
     z = sc.blocks()
     K_out = np.empty((b, K, p_in, k))
+    K_held = np.empty((b, p_in, k))
     g_out = np.empty((b, K, p_in))
     P0 = np.empty((b, k, k))
     settle = np.empty(b, dtype=np.int64)
     ok = sampled_kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]),
                         _c(z["xw"]), _c(z["uw"]), _c(np.swapaxes(ref, 0, 1)), h, _c(pr.QT),
-                        _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL, K_out, g_out, P0, settle)
+                        _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL, K_out, K_held, g_out, P0, settle)
     if not ok:
         raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
-    return _law(basis, K_out, g_out, settle), P0
+    return _law(basis, K_out, K_held, g_out, settle), P0
 
 
 # --- dense single-problem entry points --------------------------------------------------
@@ -360,7 +365,7 @@ def continuous_tracking(
     pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
     K_steps = ref.shape[0] - 1
     if method == "fast":
-        law, s_all, p_all = continuous_law(pr, h, ref_b, basis, store_s=store_s)
+        law, s_all, p_all = continuous_law(pr, h, ref_b, basis, store=True)
         return law, (s_all[:, 0] if store_s else None), p_all[:, 0]
     if method != "recursion":
         raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")

@@ -130,15 +130,16 @@ def _settle_step(new, old, last_d, hits, tol):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
-                   K_out, g_out, P0_out, settle):  # pragma: no cover - compiled
+                   K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
     """Riccati difference equation with the exact sampled cost, per block, backward::
 
         G = Zuu + Bd^T P' Bd,  F = Bd^T P' Ad + Zxu^T,  K = G^-1 F,  P = Zxx + Ad^T P' Ad - F^T K
         g = G^-1 (Bd^T v' + b_k),  v = (Ad - Bd K)^T v' + a_k - K^T b_k
 
     with a_k = Zxw w_k, b_k = Zuw w_k, w_k = (r_k, (r_{k+1} - r_k) / h) from ``ref``
-    (b, K+1, k), and P_K = Q_T, v_K = ``v_end``. Writes K_out (b, K, p, k), g_out (b, K, p),
-    P0_out (b, k, k) and settle (b,). Returns False if G is singular.
+    (b, K+1, k), and P_K = Q_T, v_K = ``v_end``. Writes K_out (b, K, p, k) for the ticks
+    t >= settle[b] (earlier ticks hold K_held (b, p, k)), g_out (b, K, p), P0_out (b, k, k)
+    and settle (b,). Returns False if G is singular.
     """
     n_t = ref.shape[1] - 1
     nb, k, p = Bd.shape
@@ -212,9 +213,14 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                 for j in range(p):
                     acc -= Kk[j, i] * bk[j]
                 vn[i] += acc
-            K_out[bi, t] = Kk
-            g_out[bi, t] = gk
-            v[:] = vn
+            if not frozen:  # held gains are filled in by the caller (see settle)
+                for i in range(p):
+                    for j in range(k):
+                        K_out[bi, t, i, j] = Kk[i, j]
+            for i in range(p):
+                g_out[bi, t, i] = gk[i]
+            for i in range(k):
+                v[i] = vn[i]
             if not frozen:
                 last_d, hits = _settle_step(Pn, P, last_d, hits, tol)
                 P[:, :] = Pn
@@ -239,27 +245,32 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                         for j in range(k):
                             Acl[i, j] = A[i, j] - tmp[i, j]
         P0_out[bi] = P
+        K_held[bi] = Kk
     return True
 
 
 @njit(cache=True)
 def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol,
-                      K_out, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
+                      K_out, K_held, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
     """The exact one-step map of the Hamiltonian, per block, backward::
 
         M = Phi22 - s' Phi12,  s = M^-1 (s' Phi11 - Phi21),  p = M^-1 (s' g_x + p' - g_lambda)
 
     with (g_x, g_lambda) = Gr r_k + Gd dr_k from ``ref`` (b, K+1, k), from s_K = Q_T,
     p_K = ``p_end``; gains R^-1 B^T s_k and feed-forward R^-1 B^T p_k.
-    Writes K_out (b, K, p, k), g_out (b, K, p), p_out (b, K+1, k), settle (b,) and, when
-    s_out has K+1 ticks, s_out (b, K+1, k, k) (else only s_out[:, 0] = s_0).
+    Writes K_out (b, K, p, k) for the ticks t >= settle[b] (earlier ticks hold K_held
+    (b, p, k)), g_out (b, K, p), settle (b,), and, when they have K+1 ticks, p_out
+    (b, K+1, k) and s_out (b, K+1, k, k) (else only s_out[:, 0] = s_0).
     Returns False if M is singular.
     """
     n_t = ref.shape[1] - 1
     nb, p, k = RinvBT.shape
     full = s_out.shape[1] == n_t + 1
+    keep_p = p_out.shape[1] == n_t + 1
     w = np.empty(2 * k)
     gv = np.empty(2 * k)
+    Cx = np.empty((k, 2 * k))
+    C = np.empty((k, 2 * k))
     s = np.empty((k, k))
     sn = np.empty((k, k))
     M = np.empty((k, k))
@@ -273,7 +284,8 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol
     for bi in range(nb):
         s[:, :] = QT[bi]
         pv[:] = p_end[bi]
-        p_out[bi, n_t] = pv
+        if keep_p:
+            p_out[bi, n_t] = pv
         if full:
             s_out[bi, n_t] = s
         frozen = False
@@ -299,15 +311,23 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol
                         sn[i, j] = a
                         sn[j, i] = a
             _ref_pair(ref, t, bi, h, w)
-            for i in range(2 * k):
-                acc = 0.0
-                for j in range(k):
-                    acc += Gr[bi, i, j] * w[j] + Gd[bi, i, j] * w[k + j]
-                gv[i] = acc
-            _mv(s, gv[:k], rhs)
-            for i in range(k):
-                rhs[i] += pv[i] - gv[k + i]
-            _mv(Mi, rhs, pn)
+            if frozen:  # p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda), held
+                _mv(Mi, pv, pn)
+                for i in range(k):
+                    acc = 0.0
+                    for j in range(2 * k):
+                        acc += C[i, j] * w[j]
+                    pn[i] += acc
+            else:
+                for i in range(2 * k):
+                    acc = 0.0
+                    for j in range(k):
+                        acc += Gr[bi, i, j] * w[j] + Gd[bi, i, j] * w[k + j]
+                    gv[i] = acc
+                _mv(s, gv[:k], rhs)
+                for i in range(k):
+                    rhs[i] += pv[i] - gv[k + i]
+                _mv(Mi, rhs, pn)
             if not frozen:
                 last_d, hits = _settle_step(sn, s, last_d, hits, tol)
                 s[:, :] = sn
@@ -321,13 +341,30 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol
                             M[i, j] = P22[bi, i, j] - tmp[i, j]
                     if not _inv(M, Mi):
                         return False
+                    # the affine forcing as one held matrix on w_k = (r_k, dr_k)
+                    for i in range(k):
+                        for j in range(2 * k):
+                            acc = 0.0
+                            for m in range(k):
+                                gx = Gr[bi, m, j] if j < k else Gd[bi, m, j - k]
+                                acc += s[i, m] * gx
+                            gl = Gr[bi, k + i, j] if j < k else Gd[bi, k + i, j - k]
+                            Cx[i, j] = acc - gl
+                    _mm(Mi, Cx, C)
             _mv(RinvBT[bi], pn, gk)
-            K_out[bi, t] = Kk
-            g_out[bi, t] = gk
-            pv[:] = pn
-            p_out[bi, t] = pv
+            if not frozen or t == settle[bi]:
+                for i in range(p):
+                    for j in range(k):
+                        K_out[bi, t, i, j] = Kk[i, j]
+            for i in range(p):
+                g_out[bi, t, i] = gk[i]
+            for i in range(k):
+                pv[i] = pn[i]
+                if keep_p:
+                    p_out[bi, t, i] = pn[i]
             if full:
                 s_out[bi, t] = s
         if not full:
             s_out[bi, 0] = s
+        K_held[bi] = Kk
     return True
