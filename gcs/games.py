@@ -23,6 +23,7 @@ an error-controlled solver (LSODA, rtol 1e-9) and sampled at the grid.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -213,24 +214,36 @@ def solve_game(
     h: float,
     game: Game = "pareto",
     design: Design = "sampled",
+    workers: int = 2,
 ) -> TeamLaw:
     """Solve a game over the grid of the reference ``ref`` (K+1, N, 10), step ``h`` s.
 
     ``design`` chooses the continuous-time optimum ("emulation") or the exact
-    sampled-data optimum; the Nash games exist here in continuous time only.
+    sampled-data optimum; the Nash games exist here in continuous time only. The four
+    axes are independent and run on ``workers`` threads (the compiled kernels release the GIL).
     """
     if ref.ndim != 3 or ref.shape[1:] != (team.n, N_STATES):
         raise ValueError(f"ref must be (K+1, {team.n}, {N_STATES}), got {ref.shape}")
-    laws: dict[Axis, AffineLaw] = {}
+    if game not in ("pareto", "lqr", "nash", "open-nash"):
+        raise ValueError(f"unknown game {game!r}; allowed: pareto, nash, open-nash, lqr")
     bases: dict = {}
-    for axis in AXES:
+    if game == "pareto":  # one eigen-decomposition per weight vector, before the axes run in threads
+        for axis in AXES:
+            r = team.alpha * team.R[:, AXIS_INPUT[axis]]
+            if r.tobytes() not in bases:
+                bases[r.tobytes()] = modal_basis(team.team_laplacian(), r, len(AXIS_STATES[axis]))
+
+    def one(axis: Axis) -> AffineLaw:
         ra = axis_reference(ref, axis)
         if game == "pareto":
-            laws[axis] = pareto_axis_law(team, models, axis, design, h, ra, bases)
-        elif game == "lqr":
-            laws[axis] = lqr_axis_law(team, models, axis, design, h, ra)
-        elif game in ("nash", "open-nash"):
-            laws[axis] = nash_axis_law(team, models, axis, h, ra, feedback=(game == "nash"))[0]
-        else:
-            raise ValueError(f"unknown game {game!r}; allowed: pareto, nash, open-nash, lqr")
+            return pareto_axis_law(team, models, axis, design, h, ra, bases)
+        if game == "lqr":
+            return lqr_axis_law(team, models, axis, design, h, ra)
+        return nash_axis_law(team, models, axis, h, ra, feedback=(game == "nash"))[0]
+
+    if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            laws = dict(zip(AXES, pool.map(one, AXES)))
+    else:
+        laws = {axis: one(axis) for axis in AXES}
     return TeamLaw(team.n, h, laws)

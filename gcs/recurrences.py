@@ -13,7 +13,8 @@ geometrically. Once a block's relative change is below 1e-15, or the geometric t
 bound d rho / (1 - rho) (rho the ratio of successive changes) is below
 :data:`SETTLED_TOL`, three ticks in a row, its Riccati value, gains and closed loop are
 held for all earlier ticks; only the affine (tracking) term is still stepped, O(k^2)
-per tick. ``settle[b]`` returns the tick below which block b is held.
+per tick. ``settle[b]`` returns the tick below which block b is held. The kernels release
+the GIL, so independent axes can be solved in threads.
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def _settle_step(new, old, last_d, hits, tol):  # pragma: no cover - compiled
     return d, (hits + 1 if ok else 0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                    K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
     """Riccati difference equation with the exact sampled cost, per block, backward::
@@ -249,7 +250,7 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol,
                       K_out, K_held, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
     """The exact one-step map of the Hamiltonian, per block, backward::

@@ -1,13 +1,15 @@
 #!/usr/bin/env python
 """Benchmark harness for planning and re-planning (issue 5). Not a test.
 
-    python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive]
+    python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
-references (the naive dense ODE solve, scipy's CARE, the per-tick recursion) run
+references (the naive dense ODE solve, scipy's CARE, the per-tick numpy recursion) run
 side by side, and ratios are printed against them. ``--large`` adds the N = 100
-heterogeneous and N = 1000 homogeneous cases (slow with the current planner).
-PyDiffGame is used for the Nash reference if importable; otherwise a note is printed.
+heterogeneous and N = 1000 homogeneous teams (plan, re-plan, peak traced memory).
+``--nash x,heading`` compares the Nash solver with PyDiffGame on those axes
+(tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
+figure beside its target (issue 5).
 """
 
 from __future__ import annotations
@@ -103,12 +105,43 @@ def rel(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
+def _targets(rows: list[dict], figures: dict) -> None:
+    """Print every measured figure beside its issue-5 target."""
+    med = {r["case"]: r["median_ms"] for r in rows}
+
+    def find(prefix: str) -> float | None:
+        return next((v for k, v in med.items() if k.startswith(prefix)), None)
+
+    checks = [
+        ("paper full plan, ms (BLAS 1 thread)", find("paper solve_game continuous 200 Hz (BLAS 1"), 20.0, "<="),
+        ("naive / fast solve ratio", figures.get("ratio_naive_over_fast_solve"), 300.0, ">="),
+        ("gains vs per-tick recursion, max rel.",
+         max((a["K_fast_vs_recursion"] for a in figures.get("accuracy_paper_200Hz", {}).values()), default=None), 1e-8, "<="),
+        ("re-plan 5 drones 200 Hz to next re-plan, ms", find("paper re-plan 200 Hz: mid-mission to next"), 2.0, "<="),
+        ("re-plan 5 drones 50 Hz to next re-plan, ms", find("paper re-plan 50 Hz sampled: mid-mission to next"), 2.0, "<="),
+        ("N=100 heterogeneous plan, ms", find("N=100 heterogeneous chain plan"), 2000.0, "<="),
+        ("N=100 heterogeneous re-plan, ms", find("N=100 heterogeneous chain re-plan"), 50.0, "<="),
+        ("N=1000 homogeneous plan, ms", find("N=1000 homogeneous chain plan"), 2000.0, "<="),
+        ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
+    ]
+    print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
+    out = []
+    for name, got, target, op in checks:
+        if got is None:
+            continue
+        met = got <= target if op == "<=" else got >= target
+        out.append({"figure": name, "measured": got, "target": f"{op} {target:g}", "met": met})
+        print(f"{name:<48} {got:12.4g} {op + ' ' + format(target, 'g'):>10}  {'yes' if met else 'NO'}")
+    figures["targets"] = out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", default=str(ROOT / "runs" / "bench.json"))
     ap.add_argument("--large", action="store_true", help="add N=100 heterogeneous and N=1000 homogeneous")
     ap.add_argument("--no-naive", action="store_true", help="skip the naive dense ODE reference")
+    ap.add_argument("--nash", default="", help="comma-separated axes to compare with PyDiffGame, e.g. heading")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -202,33 +235,44 @@ def main() -> None:
             r = timed(lambda: predict(pl, kmid, x0, pl.n_ticks - kmid, True), args.repeat * 4)
             add(f"paper re-plan {lbl}: mid-mission to end of mission", r, f"{pl.n_ticks - kmid} ticks")
 
-    # --- Nash reference -------------------------------------------------------------------
-    try:
-        import PyDiffGame  # noqa: F401
-        print("note: PyDiffGame importable; Nash comparison not wired in this version")
-    except ImportError:
-        print("note: PyDiffGame not importable: Nash reference skipped (pip install PyDiffGame==2.0.4)")
+    # --- Nash reference (PyDiffGame) ---------------------------------------------------------
+    if args.nash:
+        try:
+            sys.path.insert(0, str(ROOT / "tools"))
+            from ref_pydiffgame import compare, nash_axis_problem
+        except ImportError as err:
+            print(f"note: Nash reference skipped ({err}; pip install '.[bench]')")
+        else:
+            figures["nash_vs_pydiffgame"] = []
+            for axis in args.nash.split(","):
+                c = compare(nash_axis_problem(ROOT / "missions" / "paper.yaml", axis), repeat=1)
+                figures["nash_vs_pydiffgame"].append(c)
+                print(f"{'Nash ' + axis + ': gcs / PyDiffGame (Riccati only) s':<58} {c['gcs_s']:10.2f} "
+                      f"{c['pydiffgame_s']:10.2f} {'':10}  gain rel. diff {c['max_rel_diff_gains']:.1e}")
 
     # --- large teams ------------------------------------------------------------------------
     if args.large:
-        from gcs.scale import team_mission
+        from gcs.scale import TS, team_plan
         for n, het in ((100, True), (1000, False)):
-            ms = team_mission(n, "chain", het)
+            label = f"N={n} {'heterogeneous' if het else 'homogeneous'} chain"
             with threadpool_limits(1):
+                r = timed(lambda: team_plan(n, "chain", het), max(1, args.repeat // 2))
+                add(f"{label} plan 50 Hz sampled", r, f"K={r['_out'].n_ticks}")
+                pl = r["_out"]
+                kmid = pl.n_ticks // 2
+                x0 = pl.ref[kmid] + 0.05 * np.random.default_rng(0).normal(size=pl.ref[kmid].shape)
+                n_next = int(round(TS / pl.h))
+                r = timed(lambda: predict(pl, kmid, x0, n_next, True), args.repeat)
+                add(f"{label} re-plan to next period (Ts={TS:g} s)", r, f"{n_next} ticks")
+                del pl, r
                 tracemalloc.start()
-                t0 = time.perf_counter()
-                try:
-                    pl = build_plan(ms)
-                    dt = (time.perf_counter() - t0) * 1e3
-                    peak = tracemalloc.get_traced_memory()[1] / 2**20
-                    note = f"peak traced {peak:.0f} MiB"
-                except MemoryError as err:
-                    dt, pl, note = float("nan"), None, f"MemoryError {err}"
+                team_plan(n, "chain", het)
+                peak = tracemalloc.get_traced_memory()[1] / 2**20
                 tracemalloc.stop()
-            rows.append({"case": f"N={n} {'heterogeneous' if het else 'homogeneous'} chain build_plan 50 Hz",
-                         "median_ms": dt, "min_ms": dt, "max_ms": dt, "runs": 1, "note": note})
-            print(f"N={n} build_plan {dt:10.1f} ms  {note}", flush=True)
+            figures[f"peak_traced_mib_N{n}"] = peak
+            print(f"{label + ' peak traced memory of the plan (MiB)':<58} {peak:10.1f}", flush=True)
 
+    _targets(rows, figures)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(figures, indent=2))
     print(json.dumps({k: v for k, v in figures.items() if k.startswith(("ratio", "accuracy"))}, indent=1))
