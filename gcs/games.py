@@ -11,7 +11,9 @@ Games:
 * ``pareto`` -- the cooperative game: minimize sum_i alpha_i J_i, one LQ tracking
   problem with Qbar = Lbar ⊗ I_n and R = blockdiag(alpha_i R_i) (hence
   S = sum_i B_i R_i^-1 B_i^T / alpha_i). Solved exactly, continuous-time
-  ("emulation") or sampled-data (ZOH) by :mod:`gcs.lq`.
+  ("emulation") or sampled-data (ZOH) by :mod:`gcs.lq`; when the drones share the
+  axis model, each axis further splits exactly into N single-input modes
+  (:func:`gcs.modal.modal_basis`), so the cost grows as N, not N^3.
 * ``nash`` -- the feedback Nash equilibrium, coupled Riccati ODEs (SPEC §4).
 * ``open-nash`` -- the open-loop Nash equilibrium.
 * ``lqr`` -- general optimal control: each drone tracks its own absolute desired

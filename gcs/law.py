@@ -79,10 +79,6 @@ class AffineLaw:
         w = -(np.einsum("bpk,bk->bp", self.block_gain(kk), z) + self.g[kk])
         return self.basis.inputs_from_blocks(w)
 
-    def gain(self, k: int) -> FloatArray:
-        """The dense team gain K_k, (N, N k)."""
-        return self.basis.dense_gain(self.block_gain(k))
-
     @cached_property
     def K(self) -> FloatArray:
         """Dense gains of every tick, (n_ticks, N, N k): an inspection and test view, O(K N^2 k) memory."""

@@ -58,10 +58,6 @@ class Basis(ABC):
         """Block inputs (..., b, pb) -> inputs (..., N)."""
 
     @abstractmethod
-    def inputs_to_blocks(self, u: FloatArray) -> FloatArray:
-        """Inputs (..., N) -> block inputs (..., b, pb)."""
-
-    @abstractmethod
     def dense_gain(self, G: FloatArray) -> FloatArray:
         """Block gains (..., b, pb, kb) -> the team gain (..., N, N k) acting on x."""
 
@@ -91,9 +87,6 @@ class DenseBasis(Basis):
 
     def inputs_from_blocks(self, w: FloatArray) -> FloatArray:
         return w[..., 0, :]
-
-    def inputs_to_blocks(self, u: FloatArray) -> FloatArray:
-        return np.asarray(u)[..., None, :]
 
     def dense_gain(self, G: FloatArray) -> FloatArray:
         return G[..., 0, :, :]
@@ -146,10 +139,6 @@ class ModalBasis(Basis):
 
     def inputs_from_blocks(self, w: FloatArray) -> FloatArray:
         return w[..., 0] if self.identity else w[..., 0] @ self.T.T
-
-    def inputs_to_blocks(self, u: FloatArray) -> FloatArray:
-        u = np.asarray(u)
-        return (u if self.identity else u @ self.T_inv.T)[..., None]
 
     def dense_gain(self, G: FloatArray) -> FloatArray:
         # K[i, l k + c] = sum_j T[i, j] G[j, 0, c] T_inv[j, l]
