@@ -20,7 +20,9 @@ Games:
   trajectory with weight q I_n and R_i, no team terms.
 
 The Nash games have no closed form; their coupled Riccati ODEs are integrated with
-an error-controlled solver (LSODA, rtol 1e-9) and sampled at the grid.
+an error-controlled solver (LSODA, rtol 1e-9) and sampled at the grid, then the affine
+terms, driven by the Riccati solution's dense output (the Riccati part is smooth and
+takes long steps; only the N m affine states follow the reference's kinks).
 """
 
 from __future__ import annotations
@@ -168,7 +170,6 @@ def nash_axis_law(
     S = np.einsum("ai,bi->iab", B, B) / r_w[:, None, None]  # (N, m, m)
     K_steps = ref_axis.shape[0] - 1
     T = K_steps * h
-    size_P = n * m * m
 
     def r_at(t: float) -> FloatArray:
         x = min(max(t / h, 0.0), K_steps)
@@ -176,33 +177,45 @@ def nash_axis_law(
         w = x - k0
         return (1 - w) * ref_axis[k0] + w * ref_axis[k0 + 1]
 
-    def rhs(tau: float, y: FloatArray) -> FloatArray:
-        P = y[:size_P].reshape(n, m, m)
-        p = y[size_P:].reshape(n, m)
-        r = r_at(T - tau)
+    def rhs_P(tau: float, y: FloatArray) -> FloatArray:
+        P = y.reshape(n, m, m)
         SP = S @ P  # S_j P_j, (N, m, m)
         sum_SP = SP.sum(axis=0)
+        if feedback:
+            others = P @ (sum_SP - SP)  # P_i sum_{j!=i} S_j P_j
+            dP = A.T @ P + P @ A + Qs - P @ SP - others - np.swapaxes(others, 1, 2)
+        else:
+            dP = A.T @ P + P @ A + Qs - P @ sum_SP
+        return dP.reshape(-1)
+
+    taus = (K_steps - np.arange(K_steps, -1, -1)) * h  # tau at grid k = K..0
+    # The Riccati part does not see the reference: smooth, so the solver takes long steps.
+    sol_P = solve_ivp(rhs_P, (0.0, T), Qs.reshape(-1), method="LSODA", t_eval=taus, rtol=1e-9, atol=1e-11,
+                      dense_output=True)
+    if not sol_P.success:
+        raise RuntimeError(f"Nash Riccati integration failed on axis {axis}: {sol_P.message}")
+
+    def rhs_p(tau: float, y: FloatArray) -> FloatArray:
+        P = sol_P.sol(tau).reshape(n, m, m)
+        p = y.reshape(n, m)
+        r = r_at(T - tau)
         Sp = np.einsum("jab,jb->ja", S, p)  # S_j p_j
         sum_Sp = Sp.sum(axis=0)
         Qr = Qs @ r
         if feedback:
-            others = P @ (sum_SP - SP)  # P_i sum_{j!=i} S_j P_j
-            dP = A.T @ P + P @ A + Qs - P @ SP - others - np.swapaxes(others, 1, 2)
-            Acl = A - sum_SP
+            Acl = A - (S @ P).sum(axis=0)
             dp = p @ Acl - np.einsum("iab,ib->ia", P, sum_Sp[None, :] - Sp) - Qr
         else:
-            dP = A.T @ P + P @ A + Qs - P @ sum_SP
             dp = p @ A - np.einsum("iab,b->ia", P, sum_Sp) - Qr
-        return np.concatenate([dP.reshape(-1), dp.reshape(-1)])
+        return dp.reshape(-1)
 
-    y0 = np.concatenate([Qs.reshape(-1), (-(Qs @ ref_axis[-1])).reshape(-1)])
-    taus = (K_steps - np.arange(K_steps, -1, -1)) * h  # tau at grid k = K..0
-    sol = solve_ivp(rhs, (0.0, T), y0, method="LSODA", t_eval=taus, rtol=1e-9, atol=1e-11)
-    if not sol.success:
-        raise RuntimeError(f"Nash Riccati integration failed on axis {axis}: {sol.message}")
-    Y = sol.y.T[::-1]  # grid order k = 0..K
-    P_all = Y[:, :size_P].reshape(K_steps + 1, n, m, m)
-    p_all = Y[:, size_P:].reshape(K_steps + 1, n, m)
+    # The affine part follows the piecewise-linear reference: short steps, but on N m states only.
+    sol_p = solve_ivp(rhs_p, (0.0, T), (-(Qs @ ref_axis[-1])).reshape(-1), method="LSODA", t_eval=taus,
+                      rtol=1e-9, atol=1e-11)
+    if not sol_p.success:
+        raise RuntimeError(f"Nash affine integration failed on axis {axis}: {sol_p.message}")
+    P_all = sol_P.y.T[::-1].reshape(K_steps + 1, n, m, m)  # grid order k = 0..K
+    p_all = sol_p.y.T[::-1].reshape(K_steps + 1, n, m)
     # u_i = -(1/r_i) b_i^T (P_i x + p_i), b_i = column i of B
     Kg = np.einsum("ai,kiam->kim", B, P_all[:-1]) / r_w[None, :, None]
     kf = np.einsum("ai,kia->ki", B, p_all[:-1]) / r_w[None, :]
