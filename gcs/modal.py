@@ -127,7 +127,10 @@ class ModalBasis(Basis):
         if self.identity:
             return X
         dev = X[0] - X[0, 0]
-        if np.allclose(X - X[:, :1], dev, rtol=0, atol=1e-13 * max(float(np.max(np.abs(X))), 1.0)):
+        D = X - X[:, :1]
+        D -= dev
+        np.abs(D, out=D)
+        if float(D.max()) <= 1e-13 * max(float(np.abs(X[:, 0]).max()), 1.0):
             ones = self.T_inv.sum(axis=1)
             Z = ones[:, None, None] * X[None, :, 0, :] + (self.T_inv @ dev)[:, None, :]  # block-major
             return np.swapaxes(Z, 0, 1)  # (K, b, k) view of C-ordered (b, K, k)

@@ -104,12 +104,12 @@ def _mtv(A, x, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _ref_pair(ref, t, bi, h, w):  # pragma: no cover - compiled
+def _ref_pair(ref, t, bi, inv_h, w):  # pragma: no cover - compiled
     """w = (r_t, (r_{t+1} - r_t) / h) of block bi: the first-order-held reference over step t."""
     k = ref.shape[2]
     for i in range(k):
         w[i] = ref[bi, t, i]
-        w[k + i] = (ref[bi, t + 1, i] - ref[bi, t, i]) / h
+        w[k + i] = (ref[bi, t + 1, i] - ref[bi, t, i]) * inv_h
 
 
 @njit(cache=True)
@@ -201,7 +201,7 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                         Pn[i, j] = s
                         Pn[j, i] = s
             # affine step with the gains from P_{t+1}
-            _ref_pair(ref, t, bi, h, w)
+            _ref_pair(ref, t, bi, 1.0 / h, w)
             _mv(Zxw[bi], w, ak)
             _mv(Zuw[bi], w, bk)
             _mtv(B, v, f)
@@ -311,7 +311,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol
                         a = 0.5 * (sn[i, j] + sn[j, i])
                         sn[i, j] = a
                         sn[j, i] = a
-            _ref_pair(ref, t, bi, h, w)
+            _ref_pair(ref, t, bi, 1.0 / h, w)
             if frozen:  # p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda), held
                 _mv(Mi, pv, pn)
                 for i in range(k):
