@@ -147,6 +147,8 @@ class ControllerSettings(_Strict):
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
     tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
+    delay_aware: bool = Field(True, description="advance each measurement from the vehicle's own sample time "
+                              "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; false: from its arrival")
 
 
 class FailsafeSettings(_Strict):

@@ -90,6 +90,65 @@ def protected_commands(tlog: Path) -> tuple[int, list[str]]:
     return n, bad
 
 
+def sample_tatd(out_dir: Path, t_start: float = 5.0) -> float | None:
+    """TATD 3-D (m) of the vehicles' own position samples, not of the station's measurement.
+
+    Each vehicle's LOCAL_POSITION_NED samples in the .tlog are put on its own clock
+    (``time_boot_ms``); every command tick's station time is carried to that clock with
+    the flight's TIMESYNC offset (``summary.json`` ``measurement``), the position is
+    interpolated there and compared with the tick's desired position (flight.npz). So
+    the figure does not depend on how the station advanced its measurements (delay-aware
+    or not), only on where the vehicles were: the honest comparison of the two. Needs
+    a clock offset for every vehicle (the station always runs TIMESYNC); None without.
+    """
+    import numpy as np
+
+    from gcs.mavlink.geodesy import MissionOrigin, local_ned_to_enu
+    from gcs.mavlink.tlog import read_tlog
+
+    s = json.loads((out_dir / "summary.json").read_text())
+    meas = s.get("measurement") or {}
+    offsets = {v["drone"]: v["offset_s"] for v in meas.get("vehicles", [])}
+    if not offsets or any(o is None for o in offsets.values()) or not s.get("mission_start_unix"):
+        return None
+    mf = Path(s["mission_file"])
+    mf = mf if mf.exists() else out_dir / mf.name
+    if not mf.exists():
+        return None
+    m = load_mission(mf)
+    o = m.spec.origin
+    origin = MissionOrigin(o.lat, o.lon, o.alt)
+    sysid_of = {v["sysid"]: v["drone"] for v in s["vehicles"]}
+    pos: dict[int, list] = {}
+    vorigin: dict[int, tuple[float, float, float]] = {}
+    for _, msg in read_tlog(out_dir / "flight.tlog"):
+        sid = msg.get_srcSystem()
+        if sid not in sysid_of or msg.get_srcComponent() != 1:
+            continue
+        if msg.get_type() == "GPS_GLOBAL_ORIGIN":
+            vorigin[sid] = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif msg.get_type() == "LOCAL_POSITION_NED" and sid in vorigin:
+            pos.setdefault(sid, []).append(((msg.time_boot_ms + 0.5) * 1e-3,
+                                            *local_ned_to_enu(msg.x, msg.y, msg.z, vorigin[sid], origin)))
+    rec = np.load(out_dir / "flight.npz")
+    t, ref = rec["t"], rec["ref"]
+    ok = np.all(np.isfinite(rec["x"][:, :, 0]), axis=1) & (t >= t_start)
+    if not ok.any():
+        return None
+    mono = s["mission_start_unix"] + t + meas["monotonic_minus_unix_s"]
+    err2 = []
+    for sid, drone in sorted(sysid_of.items()):
+        a = np.array(pos.get(sid, []))
+        if a.size == 0:
+            return None
+        order = np.argsort(a[:, 0], kind="stable")
+        a = a[order]
+        tv = mono + offsets[drone]
+        p = np.stack([np.interp(tv, a[:, 0], a[:, c]) for c in (1, 2, 3)], axis=1)
+        err2.append(np.sum((p - ref[:, drone - 1][:, [0, 3, 6]]) ** 2, axis=1)[ok])
+    return float(np.sqrt(np.mean(np.concatenate(err2))))
+
+
 @dataclass
 class Flight:
     """One flight's outcome."""
@@ -101,6 +160,8 @@ class Flight:
     commands: int = 0
     violations: list[str] = field(default_factory=list)
     wall_s: float = 0.0
+    sample_tatd: float | None = None
+    """TATD of the vehicles' own position samples (:func:`sample_tatd`), m."""
 
     @property
     def tatd(self) -> float | None:
@@ -139,6 +200,11 @@ def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_up
     f = Flight(p.returncode, p.stdout + p.stderr, summary, out_dir, wall_s=time.monotonic() - t0)
     if check_tlog and (out_dir / "flight.tlog").exists():
         f.commands, f.violations = protected_commands(out_dir / "flight.tlog")
+        if summary:
+            try:
+                f.sample_tatd = sample_tatd(out_dir)
+            except (OSError, ValueError, KeyError):
+                f.sample_tatd = None
     return f
 
 
@@ -207,11 +273,44 @@ FAULTS: list[Case] = [
          {"failsafe": {"link_timeout_s": 1.5, "on_link_loss": "hold"}}),
     Case("reboot", "drone 2 reboots 3 s after hand-over", {"faults": "reboot_at_s=3"},
          "vehicle-reset drone 2, team holds and lands (exit 3)", _failsafe("vehicle-reset", 2)),
+    Case("delay, delay-aware", "100 ms each way", {"latency_ms": 100.0},
+         "completes, TATD below the row without delay awareness", _completed(DEGRADED_TATD),
+         {"controller": {"delay_aware": True}}),
+    Case("delay, not delay-aware", "100 ms each way", {"latency_ms": 100.0},
+         "completes, TATD degraded", _completed(DEGRADED_TATD), {"controller": {"delay_aware": False}}),
+    Case("delay + jitter, delay-aware", "100 ms each way + 0..100 ms down",
+         {"latency_ms": 100.0, "faults": "jitter_ms=100"},
+         "completes, TATD below the row without delay awareness", _completed(DEGRADED_TATD),
+         {"controller": {"delay_aware": True}}),
+    Case("delay + jitter, not delay-aware", "100 ms each way + 0..100 ms down",
+         {"latency_ms": 100.0, "faults": "jitter_ms=100"},
+         "completes, TATD degraded", _completed(DEGRADED_TATD), {"controller": {"delay_aware": False}}),
 ]
 """The matrix. Vehicle-only faults (freeze, reboot) are applied to one drone: see
 :func:`per_vehicle_extra`."""
 
 _ONE_VEHICLE = {"short freeze": 3, "freeze": 3, "reboot": 2}
+
+DELAY_PAIRS = (("delay, delay-aware", "delay, not delay-aware"),
+               ("delay + jitter, delay-aware", "delay + jitter, not delay-aware"))
+"""(delay-aware row, the same fault without it): the first must have the lower TATD,
+both the station's (summary) and the vehicles' own (:func:`sample_tatd`)."""
+
+
+def compare_pairs(rows: list[tuple[Case, Flight, str | None]]) -> list[tuple[Case, Flight, str | None]]:
+    """Fail a delay-aware row whose TATD is not below its counterpart's (when both flew)."""
+    by = {c.name: (c, f, why) for c, f, why in rows}
+    out = []
+    for c, f, why in rows:
+        for aware, plain in DELAY_PAIRS:
+            if c.name == aware and why is None and plain in by and by[plain][2] is None:
+                g = by[plain][1]
+                if not (f.tatd < g.tatd):
+                    why = f"TATD {f.tatd:.4f} m not below {g.tatd:.4f} m without delay awareness"
+                elif f.sample_tatd is not None and g.sample_tatd is not None and not f.sample_tatd < g.sample_tatd:
+                    why = f"vehicles' TATD {f.sample_tatd:.4f} m not below {g.sample_tatd:.4f} m"
+        out.append((c, f, why))
+    return out
 
 
 def run_case(case: Case, tmp: Path) -> tuple[Case, Flight, str | None]:
@@ -241,8 +340,12 @@ def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: flo
         "every one is checked against the protection limits (unit quaternion, |roll|, |pitch|",
         "<= 45 deg, thrust in [0, 1], type_mask 7). Timed faults count from the hand-over.",
         "",
-        "| fault | parameters | the station must | what it did | TATD 3-D (m) | vs clean | p99 tick lateness (ms) | commands | verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "*TATD 3-D* is the summary's (the station's measured states against the plan);",
+        "*vehicles' TATD* is that of the vehicles' own position samples, put on the station's",
+        "clock with the flight's TIMESYNC offset (`sample_tatd`): where the vehicles really were.",
+        "",
+        "| fault | parameters | the station must | what it did | TATD 3-D (m) | vs clean | vehicles' TATD (m) | p99 tick lateness (ms) | commands | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for case, f, why in rows:
         kinds = [e["kind"] for e in f.summary.get("events", [])]
@@ -252,8 +355,9 @@ def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: flo
             did += ": " + ", ".join(dict.fromkeys(notable))
         tatd = f.tatd
         ratio = f"x{tatd / clean_tatd:.1f}" if tatd is not None and clean_tatd else "-"
+        st = f.sample_tatd
         lines.append(f"| {case.name} | {case.params} | {case.expect} | {did} | "
-                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | "
+                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | {'-' if st is None else f'{st:.4f}'} | "
                      f"{f.summary.get('command_ticks', {}).get('p99_ms', float('nan')):.1f} | {f.commands} | "
                      f"{'PASS' if why is None else 'FAIL: ' + why} |")
     lines += ["", f"Machine load while generating: {os.getloadavg()[0]:.1f} (1-min load average, "
@@ -268,9 +372,20 @@ NOTES = """
   the station keeps flying. Duplicates and late (reordered) samples are dropped by
   their time_boot_ms; corrupt packets fail the CRC and are counted by the link, never
   routed. Each re-plan starts from the last good sample advanced to the tick time.
-- Delay and jitter: flies on; every sample is stamped on receipt, so a delayed sample is
-  treated as fresh and the re-plan starts from a state up to the delay old (the TATD
-  cost). Delay-aware re-planning (time_boot_ms + TIMESYNC) is issue 6, item 2.
+- Delay and jitter: flies on. Delay-aware (`controller.delay_aware`, the default): the
+  station asks every vehicle for its time 4 times a second (TIMESYNC; the mock answers
+  like PX4, through its faulty link), keeps the minimum-round-trip answer of the last 16
+  (`gcs/mavlink/timesync.py`), puts each sample's time_boot_ms on its own clock and, when
+  the link's median delay exceeds 5 ms, advances the measurement from when the sample
+  was taken, exactly, through the commands the vehicle executed meanwhile (each acting
+  half a round trip after it was sent); the advance is clamped to 0.6 s, a mapped time
+  more than 0.5 s before its arrival (or after it) is refused, and a reboot (time_boot_ms
+  back by more than 1 s, or three TIMESYNC answers from another clock) resets the clock
+  until it re-converges. Without it the sample counts from its arrival: the re-plans
+  start from a state 100 ms and more old. The *delay* rows compare the two: see the
+  vehicles' TATD column (the not-delay-aware station's own TATD understates its error,
+  its measurements lag). Not compensated: the uplink delay (a command acts 100 ms after
+  it is sent; the controller plans as if at once), which is most of what remains.
 - Telemetry freeze past `failsafe.link_timeout_s`: link-lost, then the mission's
   `on_link_loss` (hold: every vehicle holds, then lands; exit 3). Shorter: flies on.
 - Reboot in flight (same sysid, time_boot_ms from 0, disarmed, on the ground): the
@@ -392,7 +507,7 @@ def main() -> int:
             return r
 
         with ThreadPoolExecutor(max_workers=a.jobs) as ex:
-            rows = list(ex.map(one, enumerate(cases)))
+            rows = compare_pairs(list(ex.map(one, enumerate(cases))))
     clean = next((f.tatd for c, f, _ in rows if c.name == "none"), None)
     text = matrix_markdown(rows, clean)
     merged: dict = {}
@@ -401,6 +516,8 @@ def main() -> int:
     text += NOTES
     if merged:
         text += "\n" + soak_markdown(merged)
+    elif Path(a.out).exists() and "\n## Soak\n" in Path(a.out).read_text():
+        text += "\n## Soak\n" + Path(a.out).read_text().split("\n## Soak\n", 1)[1]  # from its own run
     if a.only is None:
         Path(a.out).write_text(text)
     print(text)

@@ -35,6 +35,13 @@ phi are WORLD-frame tilts defined by the linear model ``xdot' = g*theta`` and
 
 Statistics: messages per second over a sliding window, MAVLink sequence-number loss
 per (sysid, compid) with 255 -> 0 wraparound, and the age of the last message.
+
+Time: every record carries its receive time (``time``, ``monotonic``) and, where the
+message has it, the vehicle's ``time_boot_ms``. :attr:`VehicleTelemetry.clock`
+(:class:`gcs.mavlink.timesync.VehicleClock`) maps vehicle time to station monotonic
+time from TIMESYNC answers (:func:`send_timesync` asks) and sees reboots in the
+``time_boot_ms`` of ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT;
+:meth:`VehicleTelemetry.sample_time` stamps a record with it.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ import numpy as np
 from ..errors import GcsError
 from .geodesy import MissionOrigin, geodetic_to_enu, local_ned_to_enu
 from .link import Received, mavlink
+from .timesync import SampleTime, VehicleClock
 
 __all__ = [
     "Attitude",
@@ -68,6 +76,7 @@ __all__ = [
     "SysStatus",
     "TelemetryUnavailable",
     "VehicleTelemetry",
+    "send_timesync",
     "tilt_from_attitude",
     "wrap_angle",
     "yaw_enu_from_ned",
@@ -426,9 +435,16 @@ class _Component:
 
 
 # -- the vehicle --------------------------------------------------------------------------
+REBOOT_STEP_MS = 1000
+"""A step back of time_boot_ms larger than this (ms) may be a vehicle reboot (no link
+re-orders telemetry by a second): the same threshold as the clock's
+:attr:`gcs.mavlink.timesync.VehicleClock.reboot_step_s`."""
+
+
 def _newer(prev_ms: int | None, new_ms: int) -> bool:
     """Accept a sample unless it is a late duplicate (older by less than 10 s); a large
-    step back is a vehicle reboot and is accepted."""
+    step back is a vehicle reboot and is accepted. (A smaller step back that the
+    vehicle's TIMESYNC clock confirms is accepted too: :meth:`VehicleTelemetry._fresh`.)"""
     return prev_ms is None or new_ms >= prev_ms or prev_ms - new_ms > 10_000
 
 
@@ -476,6 +492,8 @@ class VehicleTelemetry:
         """Last GPS_GLOBAL_ORIGIN (origin of LOCAL_POSITION_NED)."""
         self.autopilot_version: AutopilotVersion | None = None
         """Last AUTOPILOT_VERSION."""
+        self.clock = VehicleClock()
+        """Vehicle time to station time (TIMESYNC offset, reboot detection)."""
         self.last: dict[str, Received] = {}
         """The last message of every type from the autopilot component."""
         self.counts: dict[str, int] = {}
@@ -537,26 +555,48 @@ class VehicleTelemetry:
         )
 
     def _on_attitude(self, m: Any, t: float, mono: float) -> None:
+        self.clock.observe(m.time_boot_ms, mono)
         prev = self.attitude
-        if not _newer(prev.time_boot_ms if prev else None, m.time_boot_ms):
+        if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
             return
         self.attitude = Attitude(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed, m.time_boot_ms, t, mono)
 
     def _on_local(self, m: Any, t: float, mono: float) -> None:
+        self.clock.observe(m.time_boot_ms, mono)
         prev = self.local_position
-        if not _newer(prev.time_boot_ms if prev else None, m.time_boot_ms):
+        if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
             return
         self.local_position = LocalPositionNed(m.x, m.y, m.z, m.vx, m.vy, m.vz, m.time_boot_ms, t, mono)
 
     def _on_global(self, m: Any, t: float, mono: float) -> None:
+        self.clock.observe(m.time_boot_ms, mono)
         prev = self.global_position
-        if not _newer(prev.time_boot_ms if prev else None, m.time_boot_ms):
+        if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
             return
         self.global_position = GlobalPosition(
             m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.relative_alt * 1e-3,
             m.vx * 0.01, m.vy * 0.01, m.vz * 0.01,
             None if m.hdg == 65535 else m.hdg * 0.01, m.time_boot_ms, t, mono,
         )
+
+    def _fresh(self, prev_ms: int | None, new_ms: int, mono: float) -> bool:
+        """Whether a sample replaces the previous one: newer, a reboot (``_newer``), or a
+        step back of more than REBOOT_STEP_MS whose own time the re-converged TIMESYNC
+        clock maps to at most ``max_delay_s`` before its arrival -- a fresh sample of a
+        rebooted vehicle, not a packet seconds late (which the clock would refuse)."""
+        if _newer(prev_ms, new_ms):
+            return True
+        return prev_ms - new_ms > REBOOT_STEP_MS and self.clock.plausible(new_ms, mono)
+
+    def _on_timesync(self, m: Any, t: float, mono: float) -> None:
+        if m.tc1 != 0:  # an answer (tc1 = 0 is the vehicle asking us)
+            self.clock.estimator.answer(int(m.tc1), int(m.ts1), int(round(mono * 1e9)))
+
+    def sample_time(self, rec: Attitude | LocalPositionNed | GlobalPosition) -> SampleTime:
+        """When the sample ``rec`` was taken, in station monotonic time (s): its
+        ``time_boot_ms`` mapped through :attr:`clock` when the link delay is known and
+        significant, else its arrival (:meth:`gcs.mavlink.timesync.VehicleClock.sample_time`)."""
+        return self.clock.sample_time(rec.time_boot_ms, rec.monotonic)
 
     def _on_ext(self, m: Any, t: float, mono: float) -> None:
         self.extended_sys_state = ExtendedSysState(m.vtol_state, m.landed_state, t, mono)
@@ -710,4 +750,21 @@ _HANDLERS: dict[str, Callable[[VehicleTelemetry, Any, float, float], None]] = {
     "HOME_POSITION": VehicleTelemetry._on_home,
     "GPS_GLOBAL_ORIGIN": VehicleTelemetry._on_origin,
     "AUTOPILOT_VERSION": VehicleTelemetry._on_version,
+    "TIMESYNC": VehicleTelemetry._on_timesync,
 }
+
+
+def send_timesync(link: Any, vehicles: list[VehicleTelemetry], now_ns: int | None = None) -> int:
+    """Send one TIMESYNC request (``tc1 = 0``, ``ts1`` = station monotonic time, ns) on
+    ``link`` and expect its answer from each of ``vehicles`` (those on that link: the
+    message has no target, every vehicle on the link answers). Returns ``ts1``.
+
+    ``now_ns`` defaults to ``time.monotonic_ns()`` read just before the send, the same
+    clock as the receive stamps of :class:`gcs.mavlink.link.Received`.
+    """
+    now = time.monotonic_ns() if now_ns is None else int(now_ns)
+    ts1 = max([now, 1] + [v.clock.estimator.last_ts1 + 1 for v in vehicles])
+    for v in vehicles:
+        v.clock.estimator.expect(ts1)
+    link.send(link.mav.timesync_encode(0, ts1))
+    return ts1

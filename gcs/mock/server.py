@@ -12,6 +12,12 @@ Transport (``MockConfig.connection``):
 MAVLink: pymavlink's MAVLink 2 codec for the ``common`` dialect, used directly (not
 through ``mavutil``, whose dialect is process-global, so that mocks can also run as
 threads inside the station's process). sysid from the config, component 1.
+
+TIMESYNC: a request (``tc1 = 0``) is answered like PX4 does, ``tc1`` = time since boot
+in ns (the clock of every ``time_boot_ms``; it restarts at a reboot), ``ts1`` echoed.
+The answer is stamped when the request is handled, i.e. after the inbound
+``latency_ms``, and leaves through the outbound path with its latency, loss and
+faults (jitter, bursts, freeze, ...), like the telemetry it is meant to time.
 """
 
 from __future__ import annotations
@@ -286,6 +292,12 @@ class MockVehicle:
         elif t == "SET_ATTITUDE_TARGET":
             if self._for_me(msg.target_system, msg.target_component):
                 self.autopilot.attitude_setpoint(msg.type_mask, tuple(msg.q), msg.thrust, now)
+        elif t == "TIMESYNC":
+            # a request (tc1 = 0): answer with our boot clock, through the same send path,
+            # loss, delay and jitter as the telemetry (so the station's estimate is honest);
+            # the message has no target: every vehicle on the link answers, as PX4 does
+            if msg.tc1 == 0:
+                self._queue(self.telemetry.timesync_answer(msg.ts1, now), now, lossy=True)
         elif t == "COMMAND_LONG":
             if self._for_me(msg.target_system, msg.target_component):
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)

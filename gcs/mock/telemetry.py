@@ -152,6 +152,16 @@ class Telemetry:
     def _boot_ms(self, now: float) -> int:
         return int((now - self.ap.boot_time) * 1000) & 0xFFFFFFFF
 
+    def boot_ns(self, now: float) -> int:
+        """Time since boot at ``now`` (monotonic s) in ns, at least 1: the clock of
+        ``time_boot_ms`` (PX4 answers TIMESYNC from hrt_absolute_time, its time_boot_ms clock)."""
+        return max(int((now - self.ap.boot_time) * 1e9), 1)
+
+    def timesync_answer(self, ts1: int, now: float) -> list[mavlink.MAVLink_message]:
+        """The answer to a TIMESYNC request (tc1 = 0, ts1 = the requester's time):
+        tc1 = our time since boot in ns, ts1 echoed (as PX4 and ArduPilot answer)."""
+        return [self.mav.timesync_encode(self.boot_ns(now), int(ts1))]
+
     def heartbeat(self, now: float) -> list[mavlink.MAVLink_message]:
         """HEARTBEAT: quadrotor, the personality's autopilot, armed flag, custom mode."""
         ap = self.ap

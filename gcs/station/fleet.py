@@ -1,12 +1,32 @@
 """The vehicles of a flight as the station sees them: link, telemetry, autopilot
-profile and the per-vehicle constants that turn model inputs into attitude commands."""
+profile and the per-vehicle constants that turn model inputs into attitude commands.
+
+The measured state a command tick uses (:meth:`FleetVehicle.state_now`) is the
+latest sample advanced through the model to the tick time. From what time depends on
+what the station knows of the link (:mod:`gcs.mavlink.timesync`):
+
+* arrival-stamped (no clock offset yet, delay-aware control off, or a link whose
+  median delay is too small to matter, under 5 ms): from the sample's arrival, first order, ``x + tau (A x + b u)``
+  with the command in force, tau at most one telemetry period (what ``gcs replay``
+  reproduces);
+* vehicle-time-stamped (delay-aware, the default): from the sample's ``time_boot_ms``
+  mapped to station time, so the advance also covers the link delay. That can be a
+  tenth of a second and more, where the first-order step is wrong (a_theta tau ~ 1),
+  so the advance is exact (zero-order hold, matrix exponential) through the commands
+  the vehicle executed meanwhile: those sent since the sample, shifted by the
+  estimated uplink delay (half the TIMESYNC round trip). The advance is clamped to
+  :data:`MAX_ADVANCE_S`.
+"""
 
 from __future__ import annotations
 
 import math
+import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from ..mavlink.commands import send_attitude_target
 from ..mavlink.frames import AttitudeCommand, build_attitude_command
@@ -17,6 +37,80 @@ from ..mission import Vehicle as VehicleSpec
 from ..model import VehicleModel
 from ..protection import ProtectionLimits, ThrustMap
 from ..types import FloatArray
+
+MAX_ADVANCE_S = 0.6
+"""Largest advance of a vehicle-time-stamped sample, s: the clock's largest plausible
+delay (0.5 s, :class:`gcs.mavlink.timesync.VehicleClock`) plus a telemetry period and
+some station lateness. A larger one means a wrong clock, not a real link."""
+ADVANCE_GRID_S = 0.0005
+"""Time grid of the exact advance, s (its transition matrices are cached per grid step;
+0.25 ms of rounding is 0.06 mm at 0.25 m/s)."""
+COMMAND_HISTORY = 64
+"""Commands remembered for the exact advance (1.3 s at 50 Hz)."""
+
+
+class ZohTable:
+    """Exact zero-order-hold transitions of x' = A x + b u over n steps of
+    :data:`ADVANCE_GRID_S`: ``(Phi, Gamma)`` with x(t + n dt) = Phi x + Gamma u.
+
+    ``expm`` costs about half a millisecond here, too much for the command tick; the
+    steps of 2^k grid steps (k < 12) are computed once, any n is composed from its
+    binary digits (a dozen 10 x 10 products, tens of microseconds) and cached.
+    """
+
+    BITS = 12
+
+    def __init__(self, A: FloatArray, b: FloatArray) -> None:
+        k, m = A.shape[0], b.shape[1]
+        self.powers: list[tuple[FloatArray, FloatArray]] = []
+        for bit in range(self.BITS):
+            M = np.zeros((k + m, k + m))
+            M[:k, :k], M[:k, k:] = A, b
+            E = scipy.linalg.expm(M * (ADVANCE_GRID_S * (1 << bit)))
+            self.powers.append((E[:k, :k].copy(), E[:k, k:].copy()))
+        self._eye, self._zero = np.eye(k), np.zeros((k, m))
+        self._cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+
+    def get(self, n: int) -> tuple[FloatArray, FloatArray]:
+        """(Phi, Gamma) of n grid steps, 0 <= n < 2^BITS."""
+        hit = self._cache.get(n)
+        if hit is not None:
+            return hit
+        if not 0 <= n < (1 << self.BITS):
+            raise ValueError(f"advance of {n} grid steps out of range")
+        phi, gam = self._eye, self._zero
+        for bit, (p, g) in enumerate(self.powers):
+            if n >> bit & 1:
+                phi, gam = p @ phi, p @ gam + g
+        self._cache[n] = (phi, gam)
+        return phi, gam
+
+
+_ZOH_TABLES: dict[bytes, ZohTable] = {}
+
+
+def zoh_table(A: FloatArray, b: FloatArray) -> ZohTable:
+    """The :class:`ZohTable` of (A, b), shared by vehicles with the same model."""
+    key = A.tobytes() + b.tobytes()
+    t = _ZOH_TABLES.get(key)
+    if t is None:
+        t = _ZOH_TABLES[key] = ZohTable(A, b)
+    return t
+
+
+@dataclass
+class MeasurementStats:
+    """How one vehicle's measurements were made during a flight."""
+
+    ticks: int = 0
+    """Command ticks measured (:meth:`FleetVehicle.state_now` with a sample)."""
+    vehicle_time: int = 0
+    """... of which advanced from the sample's vehicle time (delay-aware)."""
+    delays_s: list[float] = field(default_factory=list)
+    """Link delay of the tick's sample as the clock saw it (arrival - sample time), s;
+    one per measured tick once the clock has an estimate (capped at MAX_DELAYS)."""
+
+    MAX_DELAYS = 200_000
 
 
 @dataclass
@@ -51,6 +145,13 @@ class FleetVehicle:
     """The last attitude command sent."""
     notes: list[str] = field(default_factory=list)
     """Human-readable notes from preflight."""
+    sent: deque = field(default_factory=lambda: deque(maxlen=COMMAND_HISTORY))
+    """(station monotonic time s, model input u (4,)) of the last commands sent."""
+    measured: MeasurementStats = field(default_factory=MeasurementStats)
+    """How its measurements were made."""
+
+    def __post_init__(self) -> None:
+        self._zoh = zoh_table(*self._ab)  # built here (once per model), not in a command tick
 
     @property
     def sysid(self) -> int:
@@ -80,18 +181,75 @@ class FleetVehicle:
         return now - rec.monotonic if rec is not None else 0.0
 
     def state_now(self, now: float, u_last: FloatArray | None, max_age_s: float,
-                  source: str = "local") -> FloatArray | None:
-        """The measured state advanced from its arrival to ``now`` through the model,
-        x + tau (A x + b u) with the command in force (tau is at most one telemetry
-        period, so the neglected terms are of order (a tau)^2 / 2). None if unavailable."""
+                  source: str = "local", delay_aware: bool = False) -> FloatArray | None:
+        """The measured state advanced to ``now`` (station monotonic s) through the model
+        (module docstring); None if unavailable.
+
+        Arrival-stamped samples: ``x + tau (A x + b u_last)``, tau = now - arrival in
+        [0, max_age_s] (tau is at most one telemetry period, so the neglected terms are
+        of order (a tau)^2 / 2). With ``delay_aware`` and a significant delay known from
+        the clock: from the sample's vehicle time mapped to station time, exact, through
+        the commands sent (see :meth:`advance`), tau clamped to [0, MAX_ADVANCE_S].
+        """
         x = self.try_state(max_age_s, source)
         if x is None:
             return None
+        rec = self.telemetry.local_position if source == "local" else self.telemetry.global_position
+        st = self.telemetry.sample_time(rec) if rec is not None else None
+        ms = self.measured
+        ms.ticks += 1
+        if st is not None and st.delay_s is not None and len(ms.delays_s) < ms.MAX_DELAYS:
+            ms.delays_s.append(st.delay_s)
+        if delay_aware and st is not None and st.mapped:
+            ms.vehicle_time += 1
+            tau = min(max(now - st.t_s, 0.0), MAX_ADVANCE_S)
+            rtt = self.telemetry.clock.estimator.rtt_s or 0.0
+            return self.advance(x, now - tau, now, uplink_s=0.5 * rtt)
         tau = min(max(self.position_age(now, source), 0.0), max_age_s)
         if tau > 0:
             A, b = self._ab
             x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
         return x
+
+    def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:
+        """The state ``x`` at station time ``t_from`` carried exactly (ZOH) to ``t_to``
+        (s) through the commands the vehicle executed meanwhile: each command of
+        :attr:`sent` acts from its send time + ``uplink_s`` (s) to the next one's;
+        before the oldest remembered, the oldest is assumed, none sent: zero input."""
+        grid = ADVANCE_GRID_S
+        n_total = int(round((t_to - t_from) / grid))
+        if n_total <= 0:
+            return x
+        sent = self.sent
+        u = np.zeros(4)
+        pos = 0  # grid steps done
+        times = [(t + uplink_s - t_from) / grid for t, _ in sent]
+        # the command in force at t_from: the last one acting before it
+        i = 0
+        while i < len(sent) and times[i] <= 0:
+            u = sent[i][1]
+            i += 1
+        if i == 0 and sent:
+            u = sent[0][1]
+        for j in range(i, len(sent)):
+            step = min(int(round(times[j])), n_total)
+            if step > pos:
+                x = self._phi_gamma(step - pos, x, u)
+                pos = step
+            u = sent[j][1]
+            if pos >= n_total:
+                break
+        if pos < n_total:
+            x = self._phi_gamma(n_total - pos, x, u)
+        return x
+
+    def _phi_gamma(self, n: int, x: FloatArray, u: FloatArray) -> FloatArray:
+        """x after n grid steps under the constant input u (exact ZOH)."""
+        table = getattr(self, "_zoh", None)
+        if table is None:
+            table = self._zoh = zoh_table(*self._ab)
+        phi, gam = table.get(n)
+        return phi @ x + gam @ u
 
     @property
     def _ab(self) -> tuple[FloatArray, FloatArray]:
@@ -112,6 +270,7 @@ class FleetVehicle:
         self.yaw_demand += r * h
         cmd = build_attitude_command(u, self.yaw_demand, current_yaw, self.model, self.thrust_map, self.limits)
         send_attitude_target(self.link, self.sysid, cmd.q, cmd.thrust)
+        self.sent.append((time.monotonic(), np.nan_to_num(np.asarray(u, dtype=float))))
         self.commands_sent += 1
         self.last_command = cmd
         return cmd

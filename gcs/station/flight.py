@@ -28,6 +28,7 @@ from ..mavlink.geodesy import MissionOrigin
 from ..mavlink.link import Link, LinkConfig, mavlink, open_link
 from ..mavlink.profiles import profile_for
 from ..mavlink.router import Router
+from ..mavlink.telemetry import send_timesync
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from ..planning import build_plan
@@ -83,6 +84,9 @@ class FlightOptions:
     """Fault injection: ... and on every re-plan after it."""
     status_every_s: float = 0.5
     """Status refresh period, s."""
+    delay_aware: bool | None = None
+    """Override of controller.delay_aware (measurements advanced from the vehicle's own
+    sample time, mapped by TIMESYNC, instead of their arrival)."""
 
 
 @dataclass
@@ -104,6 +108,7 @@ class Station:
         c = mission.spec.controller
         self.strategy = options.strategy or c.strategy
         self.Ts = options.Ts if options.Ts is not None else c.Ts
+        self.delay_aware = options.delay_aware if options.delay_aware is not None else c.delay_aware
         o = mission.spec.origin
         self.origin = MissionOrigin(o.lat, o.lon, o.alt)
         self.router = Router(origin=self.origin)
@@ -133,6 +138,9 @@ class Station:
         self._connections: tuple[str, ...] | None = options.connections
         self._signing: list[Any] = []  # SigningGuard per link (mission signing option)
         self._log_watch_task: asyncio.Future | None = None
+        self._timesync_task: asyncio.Future | None = None
+        self.mono_minus_unix_s = time.monotonic() - time.time()
+        """Station monotonic clock minus Unix time, s (TIMESYNC ts1 values are monotonic ns)."""
         self._log_errors_seen = 0
         self.log_degraded = False
         """The .tlog is failing (reported by a ``log-degraded`` event, not yet resumed)."""
@@ -299,6 +307,7 @@ class Station:
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
             self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i]))
         self.router.start()
+        self._timesync_task = asyncio.ensure_future(self._timesync())
         self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
         for v in self.fleet:
             await self._abortable(v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
@@ -314,6 +323,23 @@ class Station:
                     v.notes.append(str(err))
             for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
                 await self._request_once(v, name)
+
+    TIMESYNC_PERIOD_S = 0.25
+    """TIMESYNC requests per link every this many s (the clock estimate's input)."""
+
+    async def _timesync(self) -> None:
+        """Ask every link's vehicles for their time (TIMESYNC) for the whole flight: the
+        clock offsets that map time_boot_ms to station time (:mod:`gcs.mavlink.timesync`)."""
+        by_link: dict[int, tuple[Link, list]] = {}
+        for v in self.fleet:
+            by_link.setdefault(id(v.link), (v.link, []))[1].append(v.telemetry)
+        while True:
+            for link, tels in by_link.values():
+                try:
+                    send_timesync(link, tels)
+                except Exception:  # timing is an aid: never let it take the flight down
+                    log.exception("TIMESYNC send failed")
+            await asyncio.sleep(self.TIMESYNC_PERIOD_S)
 
     async def _request_once(self, v: FleetVehicle, name: str) -> None:
         """MAV_CMD_REQUEST_MESSAGE; a failure becomes a preflight note, not an error."""
@@ -415,7 +441,7 @@ class Station:
                 xi = v.try_state(timeout, src)
             else:
                 u_last = self._u_last[v.index] if self._u_last is not None else None
-                xi = v.state_now(now, u_last, timeout, src)
+                xi = v.state_now(now, u_last, timeout, src, self.delay_aware)
             if xi is None:
                 xi = prev[v.index] if prev is not None else self.plan.ref[0, v.index]
             x[v.index] = xi
@@ -440,7 +466,8 @@ class Station:
                 fail_after=self.opt.planner_fault_after, fail_always=self.opt.planner_fault_always,
             )
             self.planner.start()
-        self.event("handover", f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s)")
+        self.event("handover", f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s"
+                   + (", delay-aware" if self.delay_aware else ", measurements from their arrival") + ")")
         await self._abortable(self._mission_done.wait(), "mission")
 
     def _snapshot(self) -> tuple[int, np.ndarray]:
@@ -653,8 +680,9 @@ class Station:
 
     async def _close(self) -> None:
         self._streaming = "off"
-        if self._log_watch_task is not None:
-            self._log_watch_task.cancel()
+        for t in (self._log_watch_task, self._timesync_task):
+            if t is not None:
+                t.cancel()
         task = self._streamer_task
         if task is not None and not task.done():
             task.cancel()

@@ -199,6 +199,44 @@ def _tlog_status(station: "Station") -> dict[str, Any] | None:
             "degraded_at_end": station.log_degraded, "last_error": st.last_error}
 
 
+def _ms(v: float | None) -> float | None:
+    return None if v is None else round(v * 1e3, 3)
+
+
+def measurement_section(station: "Station") -> dict[str, Any]:
+    """The measurement model the flight ran and, per vehicle, its clock: the TIMESYNC
+    offset estimate (vehicle time since boot minus station monotonic time), its round
+    trip and error bound, resets (clock jumps, reboots), and the link delay of the
+    telemetry samples as the clock saw it (arrival - sample time) on the measured ticks."""
+    out = {
+        "model": "vehicle-time (TIMESYNC)" if station.delay_aware else "arrival",
+        "delay_aware": station.delay_aware,
+        "monotonic_minus_unix_s": station.mono_minus_unix_s,
+        "vehicles": [],
+    }
+    for v in station.fleet:
+        clock = v.telemetry.clock
+        est = clock.estimator
+        d = np.array(v.measured.delays_s, dtype=float)
+        out["vehicles"].append({
+            "drone": v.index + 1,
+            "offset_s": est.offset_s,
+            "rtt_ms": _ms(est.rtt_s),
+            "uncertainty_ms": _ms(est.uncertainty_s),
+            "timesync_answers": est.accepted,
+            "timesync_ignored": est.ignored,
+            "clock_resets": est.resets,
+            "reboots_seen": clock.reboots,
+            "stamps_refused": clock.implausible,
+            "ticks_measured": v.measured.ticks,
+            "ticks_vehicle_time": v.measured.vehicle_time,
+            "delay_ms": None if d.size == 0 else {
+                "p50": _ms(float(np.percentile(d, 50))), "p95": _ms(float(np.percentile(d, 95))),
+                "max": _ms(float(d.max())), "min": _ms(float(d.min()))},
+        })
+    return out
+
+
 def write_summary(station: "Station", outcome: str, error: BaseException | None,
                   signing: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write flight.npz, then summary.json, atomically, into the flight's folder; return the summary.
@@ -230,7 +268,9 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
             "command_rate_hz": c.command_rate_hz, "predictor_knows_protection": c.predictor_knows_protection,
             "alpha": m.spec.team.alpha, "R": m.spec.team.R, "leader": m.spec.team.leader,
             "on_link_loss": m.spec.failsafe.on_link_loss, "link_timeout_s": m.spec.failsafe.link_timeout_s,
+            "delay_aware": station.delay_aware,
         },
+        "measurement": measurement_section(station),
         "vehicles": [
             {"drone": v.index + 1, "sysid": v.sysid, "profile": v.profile.name if v.profile else None,
              "commands_sent": v.commands_sent, "lost": v.lost, "notes": v.notes}
