@@ -314,18 +314,39 @@ def mock_cpu(args: argparse.Namespace) -> int:
 
 # --- run: the station under N mocks -------------------------------------------------------
 
-SAMPLE_S = 0.1
+SAMPLE_S = 0.5
 """Period of the in-process sampler (phase, CPU, link counters), s."""
 
 
-def _team_mission(n: int, rate: float, duration: float):
-    """The study mission with its final hold stretched to a ``duration`` s mission phase."""
+def renice_all_threads(pid: int, nice: int) -> None:
+    """Set the nice value of every thread of ``pid`` (Linux applies it per thread)."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+        except OSError:
+            pass
+
+
+def _team_mission(n: int, rate: float, duration: float, link_timeout_s: float | None = None,
+                  on_link_loss: str | None = None):
+    """The study mission with its final hold stretched to a ``duration`` s mission phase,
+    optionally with another link timeout / link-loss policy."""
+    from gcs.mission import Mission, MissionFile
     from gcs.planning import mission_path
     from gcs.scale import team_mission
 
     base = team_mission(n, rate_hz=rate, hold_s=3.0)
     hold = max(0.0, 3.0 + duration - mission_path(base).duration)
-    return team_mission(n, rate_hz=rate, hold_s=hold)
+    m = team_mission(n, rate_hz=rate, hold_s=hold)
+    if link_timeout_s is None and on_link_loss is None:
+        return m
+    data = m.spec.model_dump(mode="json", exclude_unset=True)
+    fs = data.setdefault("failsafe", {})
+    if link_timeout_s is not None:
+        fs["link_timeout_s"] = link_timeout_s
+    if on_link_loss is not None:
+        fs["on_link_loss"] = on_link_loss
+    return Mission(MissionFile.model_validate(data), source=m.source)
 
 
 class _Sampler(threading.Thread):
@@ -394,7 +415,8 @@ def fly_child(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    mission = _team_mission(args.n, args.rate, args.duration)
+    load_before = os.getloadavg()
+    mission = _team_mission(args.n, args.rate, args.duration, args.link_timeout, args.on_link_loss)
     station = Station(mission, FlightOptions(out_dir=out / "flight", strategy=args.strategy, profile="mock"))
     t = time.perf_counter()
     station.make_plan()
@@ -402,6 +424,9 @@ def fly_child(args: argparse.Namespace) -> int:
     print(f"bench: {mission.spec.name} at {args.rate:g} Hz, {args.strategy}: plan {plan_s:.2f} s, "
           f"{station.plan.n_ticks} ticks", flush=True)
     mocks = start_dry_run(mission)
+    if args.mock_nice:
+        for p in mocks.procs:
+            renice_all_threads(p.pid, args.mock_nice)
     sampler = _Sampler(station, out, args.duration - 4.0 if args.profile else None)
     sampler.start()
     outcome, error = "completed", None
@@ -418,7 +443,10 @@ def fly_child(args: argparse.Namespace) -> int:
                 spy.wait(30)
             except subprocess.TimeoutExpired:
                 spy.kill()
-    result = {"n": args.n, "rate_hz": args.rate, "strategy": args.strategy, "plan_s": plan_s,
+    fs = mission.spec.failsafe
+    result = {"n": args.n, "rate_hz": args.rate, "strategy": args.strategy, "plan_s": plan_s, "mock_nice": args.mock_nice,
+              "failsafe": {"link_timeout_s": fs.link_timeout_s, "on_link_loss": fs.on_link_loss},
+              "load_avg_before": load_before, "load_avg_after": os.getloadavg(),
               "mission_ticks": station.plan.n_ticks, "outcome": outcome, "error": error,
               "phases": {ph: _window(sampler.rows, ph) for ph in ("preflight", "takeoff", "handover", "mission", "land")}}
     (out / "bench_case.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -430,18 +458,17 @@ def tlog_ticks(tlog: Path, t0: float, h: float, n_streamed: int, vehicle_sysids:
     its send time (wall clock, the clock of ``t0``, the summary's tick-0 time).
 
     The streamer sends one SET_ATTITUDE_TARGET per vehicle per tick, so the i-th command
-    to each vehicle after ``t0`` belongs to the i-th streamed tick; that tick's number is
-    floor((first send - t0) / h) (the streamer never sends before the schedule and, a
-    tick late by a whole period being skipped, never a period after it). Lateness of a
-    tick = its last command's send time - (t0 + k h). Also the telemetry records (from
-    the vehicles) per second over the mission."""
+    to each vehicle after ``t0`` belongs to the i-th streamed tick; its number is the
+    station's own, round((first send - t0) / h), so lateness lies in (-h/2, h/2] as in the
+    summary's. Lateness of a tick = its last command's send time - (t0 + k h). Also the
+    telemetry records (from the vehicles) per second over the mission."""
     import numpy as np
 
     from gcs.replay.decode import load_log
 
     log = load_log(str(tlog))
     sat = log.series("SET_ATTITUDE_TARGET")
-    mine = ~np.isin(sat.sysid, list(vehicle_sysids)) & (sat.time >= t0 - 1e-3)
+    mine = ~np.isin(sat.sysid, list(vehicle_sysids)) & (sat.time >= t0 - 0.5 * h)
     per_vehicle = []
     for sysid in sorted(vehicle_sysids):
         t = sat.time[mine & (sat["target_system"] == sysid)][:n_streamed]
@@ -451,9 +478,16 @@ def tlog_ticks(tlog: Path, t0: float, h: float, n_streamed: int, vehicle_sysids:
         return {"ticks": 0}
     T = np.stack([t[:n] for t in per_vehicle])  # (vehicles, ticks)
     first, last = T.min(axis=0), T.max(axis=0)
-    k = np.floor((first - t0) / h + 0.05).astype(int)
+    k = np.rint((first - t0) / h).astype(int)
     late = last - (t0 + k * h)
     spread = last - first
+    # The summary's grid starts at the first mission tick's *wake* time, so a late first
+    # tick shifts every later one early (negative lateness), and a resynchronization after
+    # a stall moves the streamer to another phase. An estimate of where the streamer's
+    # own schedule lies on the grid (lowest first-send lateness, 0.5 % quantile; it also
+    # contains the compute before the first send): kept in the JSON, not in the table.
+    offset = float(np.percentile(first - (t0 + k * h), 0.5))
+    adj = late - offset
     t_end = t0 + (k[-1] + 1) * h
     rec = log.records
     from_vehicles = np.isin(rec.sysid, list(vehicle_sysids)) & (rec.time >= t0) & (rec.time < t_end)
@@ -463,6 +497,9 @@ def tlog_ticks(tlog: Path, t0: float, h: float, n_streamed: int, vehicle_sysids:
         "p50_ms": float(np.percentile(late, 50) * 1e3), "p99_ms": float(np.percentile(late, 99) * 1e3),
         "max_ms": float(late.max() * 1e3),
         "burst_p50_ms": float(np.percentile(spread, 50) * 1e3), "burst_p99_ms": float(np.percentile(spread, 99) * 1e3),
+        "schedule_offset_ms": offset * 1e3,
+        "vs_schedule_share_within_5ms": float(np.mean(adj <= 0.005)),
+        "vs_schedule_p50_ms": float(np.percentile(adj, 50) * 1e3), "vs_schedule_p99_ms": float(np.percentile(adj, 99) * 1e3),
         "telemetry_records_per_s": float(from_vehicles.sum() / (t_end - t0)),
     }
 
@@ -501,16 +538,22 @@ def pyspy_table(raw: Path, top: int = 25) -> dict:
 def run_cases(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = []
+    # cases of earlier invocations into the same folder stay in the table (a re-run replaces its own)
+    prev = out / "station.json"
+    results = json.loads(prev.read_text()).get("cases", []) if prev.exists() else []
     for case in args.case or ["20x50", "50x20"]:
         n_s, _, rate_s = case.partition("x")
         n, rate = int(n_s), float(rate_s)
-        folder = out / f"n{n}-{rate:g}hz-{args.strategy}"
+        folder = out / (f"n{n}-{rate:g}hz-{args.strategy}" + (f"-nice{args.mock_nice}" if args.mock_nice else "")
+                        + ("-profile" if args.profile else ""))
         folder.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, str(Path(__file__).resolve()), "_fly", "--n", str(n), "--rate", str(rate),
                "--duration", str(args.duration), "--strategy", args.strategy, "--out", str(folder)]
         if args.profile:
             cmd.append("--profile")
+        if args.mock_nice:
+            cmd += ["--mock-nice", str(args.mock_nice)]
+        cmd += ["--link-timeout", str(args.link_timeout), "--on-link-loss", args.on_link_loss]
         print(f"bench: case {n} vehicles at {rate:g} Hz ({args.strategy}), folder {folder}", flush=True)
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
         with open(folder / "station.log", "w") as log:
@@ -518,11 +561,20 @@ def run_cases(args: argparse.Namespace) -> int:
             code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(ROOT))
         wall = time.monotonic() - t
         case_file = folder / "bench_case.json"
+        results = [r for r in results if r.get("folder") != folder.name]
         if not case_file.exists():
-            results.append({"n": n, "rate_hz": rate, "strategy": args.strategy, "outcome": f"bench child exit {code}"})
+            results.append({"n": n, "rate_hz": rate, "strategy": args.strategy, "folder": folder.name,
+                            "outcome": f"bench child exit {code}", "wall_s": wall})
+            _save(out, results, args.duration)
             continue
         res = json.loads(case_file.read_text())
         res["wall_s"] = wall
+        res["folder"] = folder.name
+        res["command"] = "python tools/bench_station.py run --case {}x{:g} --duration {:g} --strategy {}{}{}".format(
+            n, rate, args.duration, args.strategy, " --profile" if args.profile else "",
+            f" --mock-nice {args.mock_nice}" if args.mock_nice else "")
+        res["link_events"] = [e for e in (summ_events(folder) or []) if e.get("kind") in ("link-lost", "link-back",
+                                                                                           "failsafe", "stall")]
         summary_file = folder / "flight" / "summary.json"
         if summary_file.exists():
             summ = json.loads(summary_file.read_text())
@@ -540,13 +592,42 @@ def run_cases(args: argparse.Namespace) -> int:
         if (folder / "pyspy_gil.raw").exists():
             res["profile_gil"] = pyspy_table(folder / "pyspy_gil.raw")
         results.append(res)
-        (out / "station.json").write_text(json.dumps({"cases": results, "duration_s": args.duration,
-                                                       "machine": {"python": platform.python_version(),
-                                                                   "cpus": os.cpu_count()}}, indent=2) + "\n")
+        _save(out, results, args.duration)
     md = station_table(results)
     (out / "station.md").write_text(md)
     print(md)
     return 0
+
+
+def _save(out: Path, results: list[dict], duration: float) -> None:
+    (out / "station.json").write_text(json.dumps({"cases": results, "duration_s": duration,
+                                                   "machine": {"python": platform.python_version(),
+                                                               "cpus": os.cpu_count()}}, indent=2) + "\n")
+
+
+def retable(out: Path) -> int:
+    """Recompute each case's tlog figures and rewrite station.md from station.json."""
+    doc = json.loads((out / "station.json").read_text())
+    for r in doc["cases"]:
+        folder = out / r.get("folder", "")
+        summary_file = folder / "flight" / "summary.json"
+        if not summary_file.exists():
+            continue
+        summ = json.loads(summary_file.read_text())
+        if summ.get("mission_start_unix"):
+            r["tlog_ticks"] = tlog_ticks(folder / "flight" / "flight.tlog", summ["mission_start_unix"], 1.0 / r["rate_hz"],
+                                         (summ.get("command_ticks") or {}).get("ticks", 0),
+                                         {v["sysid"] for v in summ.get("vehicles", [])})
+    (out / "station.json").write_text(json.dumps(doc, indent=2) + "\n")
+    md = station_table(doc["cases"])
+    (out / "station.md").write_text(md)
+    print(md)
+    return 0
+
+
+def summ_events(folder: Path) -> list[dict] | None:
+    f = folder / "flight" / "summary.json"
+    return json.loads(f.read_text()).get("events") if f.exists() else None
 
 
 def _f(v, spec: str = ".1f", none: str = "-") -> str:
@@ -554,24 +635,27 @@ def _f(v, spec: str = ".1f", none: str = "-") -> str:
 
 
 def station_table(results: list[dict]) -> str:
-    lines = ["| vehicles x rate | strategy | outcome | ticks | within 5 ms (wake) | p99 / max wake lateness ms "
-             "| last command sent within 5 ms | p99 send lateness ms | station CPU % | mocks CPU % (sum) "
-             "| machine busy % (of 200) | telemetry msgs/s | commands/s | TATD 3-D m | plan s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| run | vehicles x rate | strategy | outcome | ticks | within 5 ms (wake) | p99 / max wake lateness ms "
+             "| last command sent within 5 ms | p50 / p99 send lateness ms | p50 / p99 send burst ms | station CPU % | mocks CPU % (sum) "
+             "| machine busy % (of 200) | telemetry msgs/s | commands/s | TATD 3-D m | plan s | link-lost events | load avg before/after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         ct = r.get("command_ticks") or {}
         tt = r.get("tlog_ticks") or {}
         m = (r.get("phases") or {}).get("mission") or {}
         share = ct.get("share_within_5ms")
         lines.append(
-            f"| {r['n']} x {r['rate_hz']:g} Hz | {r['strategy']} | {r.get('summary_outcome') or r.get('outcome')} "
+            f"| {r.get('folder', '-')} | {r['n']} x {r['rate_hz']:g} Hz | {r['strategy']}{' (mocks nice ' + str(r['mock_nice']) + ')' if r.get('mock_nice') else ''} "
+            f"| {r.get('summary_outcome') or r.get('outcome')} "
             f"| {ct.get('ticks', '-')} | {_f(None if share is None else 100 * share, '.2f')} % "
             f"| {_f(ct.get('p99_ms'), '.2f')} / {_f(ct.get('max_ms'), '.1f')} "
             f"| {_f(None if not tt.get('ticks') else 100 * tt['share_last_sent_within_5ms'], '.2f')} % "
-            f"| {_f(tt.get('p99_ms'), '.2f')} | {_f(m.get('station_cpu_pct'))} | {_f(m.get('mocks_cpu_pct'))} "
+            f"| {_f(tt.get('p50_ms'), '.1f')} / {_f(tt.get('p99_ms'), '.1f')} "
+            f"| {_f(tt.get('burst_p50_ms'), '.1f')} / {_f(tt.get('burst_p99_ms'), '.1f')} | {_f(m.get('station_cpu_pct'))} | {_f(m.get('mocks_cpu_pct'))} "
             f"| {_f(m.get('machine_busy_pct'))} | {_f(m.get('telemetry_msgs_per_s'), '.0f')} "
             f"| {_f(m.get('sent_msgs_per_s'), '.0f')} | {_f((r.get('figures') or {}).get('tatd_3d_m'), '.3g')} "
-            f"| {_f(r.get('plan_s'), '.2f')} |")
+            f"| {_f(r.get('plan_s'), '.2f')} | {sum(e.get('kind') == 'link-lost' for e in r.get('link_events') or [])} "
+            f"| {_f((r.get('load_avg_before') or [None])[0], '.1f')} / {_f((r.get('load_avg_after') or [None])[0], '.1f')} |")
     for r in results:
         for key, what in (("profile", "active threads, system calls included"), ("profile_gil", "the GIL holder")):
             p = r.get(key)
@@ -597,11 +681,20 @@ def main() -> int:
     mc.add_argument("--window", type=float, default=20.0, help="measurement window, s")
     mc.add_argument("--repeat", type=int, default=5, help="windows per phase")
     mc.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
+    rt = sub.add_parser("table", help="recompute the tlog figures and the table of an existing --out folder")
+    rt.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
     rn = sub.add_parser("run", help="dry runs with many mocks: tick timing, CPU, telemetry rate")
     rn.add_argument("--case", action="append", metavar="NxRATE", help="vehicles x command rate (default 20x50, 50x20)")
     rn.add_argument("--duration", type=float, default=60.0, help="mission phase length, s")
     rn.add_argument("--strategy", default="closed", choices=["closed", "semi-open", "open", "lqr"])
     rn.add_argument("--profile", action="store_true", help="sample the station with py-spy during the mission")
+    rn.add_argument("--mock-nice", type=int, default=0,
+                    help="run the mocks at this nice value (e.g. 10), so that they yield the CPU to the station")
+    rn.add_argument("--link-timeout", type=float, default=5.0,
+                    help="mission failsafe.link_timeout_s (the study mission's own is 1.5 s)")
+    rn.add_argument("--on-link-loss", default="continue", choices=["hold", "continue"],
+                    help="mission failsafe.on_link_loss: continue (default) keeps the flight going and "
+                         "reports the link-lost events, so that one starved mock does not end the measurement")
     rn.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
     fc = sub.add_parser("_fly")  # internal: one case in its own process
     fc.add_argument("--n", type=int, required=True)
@@ -609,12 +702,17 @@ def main() -> int:
     fc.add_argument("--duration", type=float, required=True)
     fc.add_argument("--strategy", required=True)
     fc.add_argument("--profile", action="store_true")
+    fc.add_argument("--mock-nice", type=int, default=0)
+    fc.add_argument("--link-timeout", type=float, default=None)
+    fc.add_argument("--on-link-loss", default=None)
     fc.add_argument("--out", required=True)
     args = ap.parse_args()
     if args.cmd == "mock-cpu":
         return mock_cpu(args)
     if args.cmd == "run":
         return run_cases(args)
+    if args.cmd == "table":
+        return retable(Path(args.out))
     if args.cmd == "_fly":
         return fly_child(args)
     return 2
