@@ -54,6 +54,11 @@ def _short_mission(path: Path) -> Path:
     data["name"] = "replay-short"
     data["path"]["waypoints"] = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5], [1.0, 1.0, 1.75]]
     data["path"]["hold_s"] = 2
+    # Replay rebuilds the arrival-time measurement model. On a loaded machine the local
+    # links' median delay can pass the 5 ms at which the station switches to the vehicles'
+    # own clocks, which replay does not reproduce yet (see gcs.replay.states), so these
+    # flights pin the model they test.
+    data.setdefault("controller", {})["delay_aware"] = False
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
@@ -233,6 +238,7 @@ def test_report_reproduces_the_flights_tatd(flights: dict[str, Path], tmp_path: 
     """
     rep = _replay(flights[strategy] / "flight.tlog", tmp_path / "r")
     summ = json.loads((flights[strategy] / "summary.json").read_text())
+    assert all(v["ticks_vehicle_time"] == 0 for v in summ["measurement"]["vehicles"])
     for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
         assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=tol), key
     assert rep["figures"]["ticks_flown"] == pytest.approx(summ["figures"]["ticks_flown"], abs=2)
