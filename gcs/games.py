@@ -33,6 +33,7 @@ from typing import Literal
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from threadpoolctl import ThreadpoolController
 
 from .law import AffineLaw, TeamLaw
 from .lq import BlockProblem, continuous_law, sampled_law
@@ -43,6 +44,10 @@ from .team import Team
 from .types import FloatArray, Matrix
 
 Game = Literal["pareto", "nash", "open-nash", "lqr"]
+
+_BLAS = ThreadpoolController()
+"""Pins BLAS to one thread while a game is solved (measured: 34 ms with the default
+threads against 23 ms with one, paper plan, tools/bench.py)."""
 Design = Literal["sampled", "continuous"]
 
 
@@ -256,9 +261,10 @@ def solve_game(
             return lqr_axis_law(team, models, axis, design, h, ra)
         return nash_axis_law(team, models, axis, h, ra, feedback=(game == "nash"))[0]
 
-    if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            laws = dict(zip(AXES, pool.map(one, AXES)))
-    else:
-        laws = {axis: one(axis) for axis in AXES}
+    with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
+        if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                laws = dict(zip(AXES, pool.map(one, AXES)))
+        else:
+            laws = {axis: one(axis) for axis in AXES}
     return TeamLaw(team.n, h, laws)
