@@ -268,3 +268,17 @@ def test_geoid_undulation_shifts_msl_altitudes():
     assert geodetic_to_enu(47.397742, 8.545594, 490.0, org)[2] == pytest.approx(2.0, abs=1e-6)
     assert enu_to_geodetic(0.0, 0.0, 2.0, org)[2] == pytest.approx(490.0, abs=1e-6)
     assert local_ned_to_enu(0.0, 0.0, -1.0, (47.397742, 8.545594, 490.0), org)[2] == pytest.approx(3.0, abs=1e-6)
+
+
+def test_local_ned_to_enu_equals_the_geodetic_round_trip():
+    """The cached affine NED -> ENU map equals pymap3d's ned2geodetic + geodetic2enu."""
+    import pymap3d
+
+    org = MissionOrigin(47.397742, 8.545594, 488.0)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        vo = (47.397742 + rng.uniform(-0.01, 0.01), 8.545594 + rng.uniform(-0.01, 0.01), 488.0 + rng.uniform(-5, 5))
+        n, e, d = rng.uniform(-500, 500, 3)
+        lat, lon, h = pymap3d.ned2geodetic(n, e, d, vo[0], vo[1], vo[2] + org.geoid_undulation_m)
+        want = pymap3d.geodetic2enu(lat, lon, h, org.lat_deg, org.lon_deg, org.alt_m)
+        np.testing.assert_allclose(local_ned_to_enu(n, e, d, vo, org), want, rtol=0, atol=1e-6)

@@ -22,9 +22,15 @@ not rotated.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import pymap3d
+
+_WGS84_A = 6378137.0
+_WGS84_F = 1.0 / 298.257223563
+_WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
 __all__ = [
     "MissionOrigin",
@@ -88,6 +94,31 @@ def local_ned_to_enu(
     position with another's origin.
     """
     lat0, lon0, alt0 = vehicle_origin
-    lat, lon, h = pymap3d.ned2geodetic(north, east, down, lat0, lon0, alt0 + origin.geoid_undulation_m)
-    e, n, u = pymap3d.geodetic2enu(float(lat), float(lon), float(h), origin.lat_deg, origin.lon_deg, origin.alt_m)
-    return float(e), float(n), float(u)
+    (m0, m1, m2), t = _local_map(float(lat0), float(lon0), float(alt0) + origin.geoid_undulation_m,
+                                 origin.lat_deg, origin.lon_deg, origin.alt_m)
+    return (t[0] + m0[0] * north + m0[1] * east + m0[2] * down,
+            t[1] + m1[0] * north + m1[1] * east + m1[2] * down,
+            t[2] + m2[0] * north + m2[1] * east + m2[2] * down)
+
+
+def _frame(lat_deg: float, lon_deg: float, h: float):
+    """ECEF position of a geodetic point and its local east, north, up axes in ECEF."""
+    la, lo = math.radians(lat_deg), math.radians(lon_deg)
+    sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
+    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * sla * sla)
+    o = ((n + h) * cla * clo, (n + h) * cla * slo, (n * (1.0 - _WGS84_E2) + h) * sla)
+    return o, ((-slo, clo, 0.0), (-sla * clo, -sla * slo, cla), (cla * clo, cla * slo, sla))
+
+
+@functools.lru_cache(maxsize=4096)
+def _local_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, h: float):
+    """The exact affine map from NED about (lat0, lon0, h0) to ENU about (lat, lon, h):
+    both frames are rigid transforms of ECEF, so ned2geodetic followed by geodetic2enu is
+    this matrix and offset (to rounding), without the geodetic round trip."""
+    ov, (ev, nv, uv) = _frame(lat0, lon0, h0)
+    om, axes = _frame(lat, lon, h)
+    cols = (nv, ev, tuple(-c for c in uv))  # NED basis vectors in ECEF
+    d = tuple(a - b for a, b in zip(ov, om))
+    M = tuple(tuple(sum(ax[i] * col[i] for i in range(3)) for col in cols) for ax in axes)
+    t = tuple(sum(ax[i] * d[i] for i in range(3)) for ax in axes)
+    return M, t

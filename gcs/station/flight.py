@@ -490,8 +490,8 @@ class Station:
         last_status = 0.0
         while not self._abort.is_set():
             now = time.monotonic()
-            if next_t > now:
-                await asyncio.sleep(next_t - now)
+            # always yield: a streamer behind schedule must still let the telemetry in
+            await asyncio.sleep(max(0.0, next_t - now))
             now = time.monotonic()
             try:
                 if self._streaming == "level":
@@ -513,7 +513,9 @@ class Station:
                 self._show(self.record.tatd_so_far(self._tick) if self.record else None)
             next_t += h
             if next_t < time.monotonic() - 5 * h:  # fell far behind: resynchronize
-                next_t = time.monotonic()
+                t = time.monotonic()
+                # on the mission's tick grid, not at an arbitrary phase of it
+                next_t = self._mono0 + math.ceil((t - self._mono0) / h) * h if self._mono0 else t
 
     def _mission_tick(self, now: float) -> bool:
         """One command tick of the mission; True when the plan is over."""
