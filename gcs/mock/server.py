@@ -196,9 +196,6 @@ class MockVehicle:
     def serve(self, stop: threading.Event | None = None) -> None:
         """Run in the calling thread until :meth:`stop` is called or ``stop`` is set."""
         stop_ev = stop if stop is not None else self._stop
-        ap = self.autopilot
-        dt = ap.plant.dt
-        next_step = time.monotonic()
         log.info(
             "sysid %d: mock %s ready on %s (local %s:%d), home ENU %s, yaw_enu %.3f rad",
             self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home), self.cfg.yaw_enu,
@@ -207,7 +204,7 @@ class MockVehicle:
         try:
             while not (stop_ev.is_set() or self._stop.is_set()):
                 now = time.monotonic()
-                deadline = min(next_step, self.telemetry.next_deadline(), 0.1 + now)
+                deadline = min(self.autopilot.next_deadline(), self.telemetry.next_deadline(), 0.1 + now)
                 if self._inbox:
                     deadline = min(deadline, self._inbox[0][0])
                 if self._sendq:
@@ -219,12 +216,8 @@ class MockVehicle:
                 now = time.monotonic()
                 while self._inbox and self._inbox[0][0] <= now:
                     self._handle(self._inbox.popleft()[1], now)
-                while next_step <= now:
-                    self.autopilot.step(next_step)  # (a reboot replaces the autopilot)
-                    next_step += dt
-                    if now - next_step > 0.25:
-                        log.warning("sysid %d: physics %.0f ms behind, skipping ahead", self.cfg.sysid, (now - next_step) * 1e3)
-                        next_step = now
+                # event-driven physics: the state at the message times (sub-steps inside)
+                self.autopilot.advance(now)  # (a reboot replaces the autopilot)
                 if self.faults is not None:
                     self._vehicle_faults(now)
                 self._send_telemetry(now)
