@@ -181,7 +181,9 @@ def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_up
         per_vehicle: dict[int, dict] | None = None) -> Flight:
     """Fly ``mission`` with mocks started here (``mock_extra``: MockConfig overrides, e.g.
     ``{"loss": 0.2, "faults": "jitter_ms=100"}``; ``per_vehicle``: drone -> overrides) and
-    the station as a `gcs fly` process."""
+    the station as a `gcs fly` process (run in ``out_dir``, so every path is made absolute)."""
+    out_dir = Path(out_dir).resolve()
+    mission = Path(mission).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     m = load_mission(mission)
     t0 = time.monotonic()
