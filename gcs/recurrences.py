@@ -129,6 +129,30 @@ def _settle_step(new, old, last_d, hits, tol):  # pragma: no cover - compiled
     return d, (hits + 1 if ok else 0)
 
 
+@njit(cache=True, inline="always")
+def _sampled_gains(P, A, B, Zuu, Zxu, PB, G, Gi, F, Kk, Acl, tmp):  # pragma: no cover - compiled
+    """From P' = P: G = Zuu + B^T P B (Gi its inverse), F = B^T P A + Zxu^T, K = G^-1 F and
+    the closed loop Acl = A - B K; False if G is singular."""
+    k, p = B.shape
+    _mm(P, B, PB)
+    _mtm(B, PB, G)
+    for i in range(p):
+        for j in range(p):
+            G[i, j] += Zuu[i, j]
+    if not _inv(G, Gi):
+        return False
+    _mtm(PB, A, F)
+    for i in range(p):
+        for j in range(k):
+            F[i, j] += Zxu[j, i]
+    _mm(Gi, F, Kk)
+    _mm(B, Kk, tmp)
+    for i in range(k):
+        for j in range(k):
+            Acl[i, j] = A[i, j] - tmp[i, j]
+    return True
+
+
 @njit(cache=True, nogil=True)
 def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                    K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
@@ -172,22 +196,8 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
         settle[bi] = 0
         for t in range(n_t - 1, -1, -1):
             if not frozen:
-                _mm(P, B, PB)
-                _mtm(B, PB, G)
-                for i in range(p):
-                    for j in range(p):
-                        G[i, j] += Zuu[bi, i, j]
-                if not _inv(G, Gi):
+                if not _sampled_gains(P, A, B, Zuu[bi], Zxu[bi], PB, G, Gi, F, Kk, Acl, tmp):
                     return False
-                _mtm(PB, A, F)
-                for i in range(p):
-                    for j in range(k):
-                        F[i, j] += Zxu[bi, j, i]
-                _mm(Gi, F, Kk)
-                _mm(B, Kk, tmp)
-                for i in range(k):
-                    for j in range(k):
-                        Acl[i, j] = A[i, j] - tmp[i, j]
                 # P_new = Zxx + Ad^T P Ad - F^T K
                 _mm(P, A, AP)
                 _mtm(A, AP, Pn)
@@ -229,22 +239,8 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                     frozen = True
                     settle[bi] = t
                     # gains of every earlier tick from the settled P
-                    _mm(P, B, PB)
-                    _mtm(B, PB, G)
-                    for i in range(p):
-                        for j in range(p):
-                            G[i, j] += Zuu[bi, i, j]
-                    if not _inv(G, Gi):
+                    if not _sampled_gains(P, A, B, Zuu[bi], Zxu[bi], PB, G, Gi, F, Kk, Acl, tmp):
                         return False
-                    _mtm(PB, A, F)
-                    for i in range(p):
-                        for j in range(k):
-                            F[i, j] += Zxu[bi, j, i]
-                    _mm(Gi, F, Kk)
-                    _mm(B, Kk, tmp)
-                    for i in range(k):
-                        for j in range(k):
-                            Acl[i, j] = A[i, j] - tmp[i, j]
         P0_out[bi] = P
         K_held[bi] = Kk
     return True
