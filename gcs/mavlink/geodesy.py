@@ -34,6 +34,7 @@ _WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
 __all__ = [
     "MissionOrigin",
+    "ned_to_enu_map",
     "enu_to_geodetic",
     "geodetic_to_enu",
     "local_ned_to_enu",
@@ -94,8 +95,9 @@ def local_ned_to_enu(
     position with another's origin.
     """
     lat0, lon0, alt0 = vehicle_origin
-    (m0, m1, m2), t = _local_map(float(lat0), float(lon0), float(alt0) + origin.geoid_undulation_m,
-                                 origin.lat_deg, origin.lon_deg, origin.alt_m)
+    north, east, down = float(north), float(east), float(down)  # MAVLink fields arrive as float32
+    (m0, m1, m2), t = ned_to_enu_map(float(lat0), float(lon0), float(alt0) + origin.geoid_undulation_m,
+                                     origin.lat_deg, origin.lon_deg, origin.alt_m)
     return (t[0] + m0[0] * north + m0[1] * east + m0[2] * down,
             t[1] + m1[0] * north + m1[1] * east + m1[2] * down,
             t[2] + m2[0] * north + m2[1] * east + m2[2] * down)
@@ -111,7 +113,7 @@ def _frame(lat_deg: float, lon_deg: float, h: float):
 
 
 @functools.lru_cache(maxsize=4096)
-def _local_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, h: float):
+def ned_to_enu_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, h: float):
     """The exact affine map from NED about (lat0, lon0, h0) to ENU about (lat, lon, h):
     both frames are rigid transforms of ECEF, so ned2geodetic followed by geodetic2enu is
     this matrix and offset (to rounding), without the geodetic round trip."""

@@ -10,7 +10,7 @@ SET_ATTITUDE_TARGET* (file order), with the conversions of
 
 * position: LOCAL_POSITION_NED about the vehicle's own GPS_GLOBAL_ORIGIN
   (``position_source`` "local") or GLOBAL_POSITION_INT ("global"), to the mission's
-  ENU frame with pymap3d (x east, y north, z up, m);
+  ENU frame (the station's own exact NED -> ENU map; x east, y north, z up, m);
 * velocity: the same message's NED velocity as (east, north, up) m/s;
 * tilt (theta, phi) from ATTITUDE roll, pitch, yaw (rad) as
   :func:`gcs.mavlink.telemetry.tilt_from_attitude`; psi = pi/2 - yaw wrapped about the
@@ -48,6 +48,7 @@ import numpy as np
 import pymap3d
 
 from ..mavlink.frames import quaternion_to_euler
+from ..mavlink.geodesy import ned_to_enu_map
 from ..mission import Mission
 from .decode import LogData, Series
 
@@ -337,9 +338,8 @@ class VehicleTrack:
             lat0 = org["latitude"][io_c].astype(np.float64) * 1e-7
             lon0 = org["longitude"][io_c].astype(np.float64) * 1e-7
             alt0 = org["altitude"][io_c].astype(np.float64) * 1e-3
-            lat, lon, hh = pymap3d.ned2geodetic(pos["x"][ip_c].astype(np.float64), pos["y"][ip_c].astype(np.float64),
-                                                pos["z"][ip_c].astype(np.float64), lat0, lon0, alt0)
-            e, n, u = pymap3d.geodetic2enu(lat, lon, hh, olat, olon, oalt)
+            e, n, u = _local_to_enu(pos["x"][ip_c].astype(np.float64), pos["y"][ip_c].astype(np.float64),
+                                    pos["z"][ip_c].astype(np.float64), lat0, lon0, alt0, (olat, olon, oalt))
             ve, vn = pos["vy"][ip_c].astype(np.float64), pos["vx"][ip_c].astype(np.float64)
             vu = -pos["vz"][ip_c].astype(np.float64)
         else:
@@ -585,3 +585,19 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
 def vehicle_refs(mission: Mission) -> list[VehicleRef]:
     """The mission's vehicles in drone order."""
     return [VehicleRef(i, v.system_id) for i, v in enumerate(mission.vehicles())]
+
+
+def _local_to_enu(north: np.ndarray, east: np.ndarray, down: np.ndarray, lat0: np.ndarray, lon0: np.ndarray,
+                  alt0: np.ndarray, origin: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorized :func:`gcs.mavlink.geodesy.local_ned_to_enu`: the same affine map per vehicle
+    origin and the same operation order, so the station's state is rebuilt to the bit."""
+    e, n, u = (np.empty_like(north) for _ in range(3))
+    keys = np.stack([lat0, lon0, alt0], axis=1)
+    for key in np.unique(keys, axis=0):
+        sel = np.all(keys == key, axis=1)
+        (m0, m1, m2), t = ned_to_enu_map(float(key[0]), float(key[1]), float(key[2]), *map(float, origin))
+        N, E, D = north[sel], east[sel], down[sel]
+        e[sel] = t[0] + m0[0] * N + m0[1] * E + m0[2] * D
+        n[sel] = t[1] + m1[0] * N + m1[1] * E + m1[2] * D
+        u[sel] = t[2] + m2[0] * N + m2[1] * E + m2[2] * D
+    return e, n, u
