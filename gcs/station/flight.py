@@ -47,6 +47,10 @@ STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
 _LANDED = mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
+
+PREFLIGHT_FRESH_WAIT_S = 6.0
+"""Longest wait, before the preflight checks, for every vehicle's HEARTBEAT to be fresh."""
+
 class FlightAborted(GcsError):
     """The flight ended in the failsafe; the vehicles were put in a safe state."""
 
@@ -373,6 +377,13 @@ class Station:
                     asked = time.monotonic()  # the one-shot answer may have been lost: ask again
                     await self._request_once(v, "GPS_GLOBAL_ORIGIN")
                 await self._abortable(asyncio.sleep(0.1), "wait")
+        # On a lossy link one snapshot can find a 1 Hz HEARTBEAT a few seconds old: wait
+        # (at most PREFLIGHT_FRESH_WAIT_S) for every vehicle's to be fresh before judging it.
+        fresh_by = min(deadline, time.monotonic() + PREFLIGHT_FRESH_WAIT_S)
+        while time.monotonic() < fresh_by and any(
+                v.telemetry.heartbeat is None or time.monotonic() - v.telemetry.heartbeat.monotonic > 1.5
+                for v in self.fleet):
+            await self._abortable(asyncio.sleep(0.1), "wait")
         fails: list[str] = []
         for v in self.fleet:
             fails += await v.profile.preflight_checks(v.link, v.telemetry, allow_param_set=self.opt.allow_param_set)
