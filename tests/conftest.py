@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+import yaml
 
 from gcs.model import VehicleModel
 from gcs.team import Team
@@ -48,3 +51,18 @@ def compiled_kernels():
     for design, rate in (("sampled", 50.0), ("continuous", 200.0)):
         plan = team_plan(3, "chain", rate_hz=rate, design=design, hold_s=0.5)
         predict(plan, 0, plan.ref[0], 10, True)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> Path:
+    """The paper's team on a 3-waypoint path at 0.1 m/s, sampled design at 100 Hz (studies)."""
+    root = Path(__file__).resolve().parents[1]
+    d = yaml.safe_load((root / "missions" / "paper.yaml").read_text())
+    d["name"] = "small"
+    d["path"]["waypoints"] = [[0, 0, 1], [1, 0, 1], [1, 1, 2]]
+    d["path"]["speed"] = 0.1
+    d["controller"]["command_rate_hz"] = 100
+    d["controller"]["design"] = "sampled"
+    p = tmp_path_factory.mktemp("mission") / "small.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    return p

@@ -30,19 +30,6 @@ TIMING = {"plan_time_s", "sim_time_s"}  # wall times differ between any two runs
 
 
 @pytest.fixture(scope="module")
-def small(tmp_path_factory) -> Path:
-    d = yaml.safe_load((ROOT / "missions" / "paper.yaml").read_text())
-    d["name"] = "small"
-    d["path"]["waypoints"] = [[0, 0, 1], [1, 0, 1], [1, 1, 2]]
-    d["path"]["speed"] = 0.1
-    d["controller"]["command_rate_hz"] = 100
-    d["controller"]["design"] = "sampled"
-    p = tmp_path_factory.mktemp("mission") / "small.yaml"
-    p.write_text(yaml.safe_dump(d, sort_keys=False))
-    return p
-
-
-@pytest.fixture(scope="module")
 def cluster():
     c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                  scheduler_port=0, host="127.0.0.1", silence_logs=40)

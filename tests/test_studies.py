@@ -28,19 +28,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.fixture(scope="module")
-def small(tmp_path_factory) -> Path:
-    d = yaml.safe_load((ROOT / "missions" / "paper.yaml").read_text())
-    d["name"] = "small"
-    d["path"]["waypoints"] = [[0, 0, 1], [1, 0, 1], [1, 1, 2]]
-    d["path"]["speed"] = 0.1
-    d["controller"]["command_rate_hz"] = 100
-    d["controller"]["design"] = "sampled"
-    p = tmp_path_factory.mktemp("mission") / "small.yaml"
-    p.write_text(yaml.safe_dump(d, sort_keys=False))
-    return p
-
-
 def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=240)
