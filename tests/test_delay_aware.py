@@ -209,7 +209,9 @@ def test_delay_aware_flight_tracks_better_under_link_delay(tmp_path):
     for v in meas_on["vehicles"]:
         assert v["ticks_vehicle_time"] >= 0.9 * v["ticks_measured"] > 0, v
         assert 100 <= v["delay_ms"]["p50"] <= 200 and v["delay_ms"]["max"] <= 500, v
-        assert 200 <= v["rtt_ms"] < 230 and v["clock_resets"] == 0, v
+        # the best round trip of the estimator's window: the link's 2 x 100 ms plus the
+        # two processes' scheduling, which reached 32 ms on CI's loaded 2-core machine
+        assert 200 <= v["rtt_ms"] < 300 and v["clock_resets"] == 0, v
     assert all(v["ticks_vehicle_time"] == 0 for v in meas_off["vehicles"])
     print(f"TATD summary: delay-aware {on.tatd:.4f} m, not {off.tatd:.4f} m; "
           f"vehicles' samples: {on.sample_tatd:.4f} m, {off.sample_tatd:.4f} m")
