@@ -40,6 +40,7 @@ from .lq import BlockProblem, continuous_law, sampled_law
 from .modal import Basis, DenseBasis, ModalBasis, modal_basis, per_drone_basis
 from .model import (AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_drone_matrices,
                     axis_team_matrices)
+from .reference import FormationReference
 from .team import Team
 from .types import FloatArray, Matrix
 
@@ -63,10 +64,20 @@ class AxisProblem:
     QT: Matrix
 
 
-def axis_reference(ref: FloatArray, axis: Axis) -> FloatArray:
-    """Reference (K+1, N, 10) restricted to one axis, stacked drone-major: (K+1, N k)."""
+def axis_reference(ref: "FloatArray | FormationReference", axis: Axis) -> "FloatArray | FormationReference":
+    """The reference restricted to one axis: a (K+1, N, 10) array becomes (K+1, N k),
+    stacked drone-major; a formation stays a formation of the axis' k states."""
     idx = list(AXIS_STATES[axis])
+    if isinstance(ref, FormationReference):
+        return ref.states(idx)
     return ref[:, :, idx].reshape(ref.shape[0], -1)
+
+
+def _dense_axis(ref_axis: "FloatArray | FormationReference") -> FloatArray:
+    """(K+1, N k) drone-major."""
+    if isinstance(ref_axis, FormationReference):
+        return ref_axis.dense().reshape(ref_axis.shape[0], -1)
+    return ref_axis
 
 
 def pareto_axis_problem(team: Team, models: list[VehicleModel], axis: Axis) -> AxisProblem:
@@ -104,14 +115,15 @@ def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix
     return A, B, Qbar, R
 
 
-def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float, ref_axis: FloatArray) -> AffineLaw:
+def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float,
+                  ref_axis: "FloatArray | FormationReference") -> AffineLaw:
     solver = sampled_law if design == "sampled" else continuous_law
-    return solver(pr, h, basis.trajectory_to_blocks(ref_axis), basis)[0]
+    return solver(pr, h, basis.reference_blocks(ref_axis), basis)[0]
 
 
 def pareto_axis_law(
-    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float, ref_axis: FloatArray,
-    bases: dict | None = None,
+    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
+    ref_axis: "FloatArray | FormationReference", bases: dict | None = None,
 ) -> AffineLaw:
     """The cooperative game of one axis, decoupled into modes when every drone has the same model.
 
@@ -139,7 +151,8 @@ def pareto_axis_law(
 
 
 def lqr_axis_law(
-    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float, ref_axis: FloatArray
+    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
+    ref_axis: "FloatArray | FormationReference",
 ) -> AffineLaw:
     """General optimal control of one axis: each drone its own problem (a_i, b_i, q I, R_i)."""
     a, b = axis_drone_matrices(models, axis)
@@ -230,20 +243,23 @@ def nash_axis_law(
 def solve_game(
     team: Team,
     models: list[VehicleModel],
-    ref: FloatArray,
+    ref: "FloatArray | FormationReference",
     h: float,
     game: Game = "pareto",
     design: Design = "sampled",
     workers: int = 2,
 ) -> TeamLaw:
-    """Solve a game over the grid of the reference ``ref`` (K+1, N, 10), step ``h`` s.
+    """Solve a game over the grid of the reference ``ref`` (K+1, N, 10), step ``h`` s;
+    a :class:`~gcs.reference.FormationReference` (central path plus offsets) is the same
+    reference in compact form, and keeps the modal solve O(K k) per mode.
 
     ``design`` chooses the continuous-time optimum ("emulation") or the exact
     sampled-data optimum; the Nash games exist here in continuous time only. The four
     axes are independent and run on ``workers`` threads (the compiled kernels release the GIL).
     """
-    if ref.ndim != 3 or ref.shape[1:] != (team.n, N_STATES):
-        raise ValueError(f"ref must be (K+1, {team.n}, {N_STATES}), got {ref.shape}")
+    shape = ref.shape if isinstance(ref, FormationReference) else np.shape(ref)
+    if len(shape) != 3 or shape[1:] != (team.n, N_STATES):
+        raise ValueError(f"ref must be (K+1, {team.n}, {N_STATES}), got {shape}")
     if game not in ("pareto", "lqr", "nash", "open-nash"):
         raise ValueError(f"unknown game {game!r}; allowed: pareto, nash, open-nash, lqr")
     bases: dict = {}
@@ -259,7 +275,7 @@ def solve_game(
             return pareto_axis_law(team, models, axis, design, h, ra, bases)
         if game == "lqr":
             return lqr_axis_law(team, models, axis, design, h, ra)
-        return nash_axis_law(team, models, axis, h, ra, feedback=(game == "nash"))[0]
+        return nash_axis_law(team, models, axis, h, _dense_axis(ra), feedback=(game == "nash"))[0]
 
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL

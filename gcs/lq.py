@@ -41,6 +41,7 @@ from scipy.linalg import expm
 from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
+from .reference import BlockReference
 from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel
 from .types import FloatArray, Matrix
 
@@ -195,15 +196,20 @@ class BlockProblem:
             raise ShapeError(f"block matrices must be (b, ., .), got A {self.A.shape}")
 
 
-def _check_ref(ref: FloatArray, b: int, k: int) -> FloatArray:
-    ref = np.asarray(ref, dtype=float)
-    if ref.ndim != 3 or ref.shape[1:] != (b, k) or ref.shape[0] < 2:
+def _check_ref(ref: "BlockReference | FloatArray", b: int, k: int) -> BlockReference:
+    ref = BlockReference.of(ref)
+    if ref.shape[1:] != (b, k) or ref.shape[0] < 2:
         raise ShapeError(f"block reference must be (K+1, {b}, {k}) with K >= 1, got {ref.shape}")
     return ref
 
 
 def _c(a: FloatArray) -> FloatArray:
     return np.ascontiguousarray(a, dtype=float)
+
+
+def _kernel_ref(ref: BlockReference) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
+    """The block reference as the kernels' four arguments."""
+    return _c(ref.series), _c(ref.scale), _c(ref.offset), np.ascontiguousarray(ref.which, dtype=np.int64)
 
 
 def _tick_major(a: FloatArray) -> FloatArray:
@@ -221,9 +227,10 @@ def _law(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray,
 
 
 def continuous_law(
-    pr: BlockProblem, h: float, ref: FloatArray, basis: Basis, store: bool = False
+    pr: BlockProblem, h: float, ref: "BlockReference | FloatArray", basis: Basis, store: bool = False
 ) -> tuple[AffineLaw, FloatArray, FloatArray]:
-    """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref`` (K+1, b, k).
+    """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref``
+    (a block reference or a (K+1, b, k) array).
 
     The costate lambda = s x + p obeys z' = H z + (0, Q r(t)) with z = (x, lambda).
     Over one step z_{k+1} = Phi z_k + g_k exactly (r first-order held), so::
@@ -257,16 +264,19 @@ def continuous_law(
     p_out = np.empty((b, K + 1 if store else 1, k))
     settle = np.empty(b, dtype=np.int64)
     ok = continuous_kernel(_c(Phi[:, :k, :k]), _c(Phi[:, :k, k:]), _c(Phi[:, k:, :k]), _c(Phi[:, k:, k:]),
-                           _c(Gr), _c(Gd), _c(np.swapaxes(ref, 0, 1)), h, _c(RinvBT), _c(pr.QT),
-                           _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL,
+                           _c(Gr), _c(Gd), *_kernel_ref(ref), h, _c(RinvBT), _c(pr.QT),
+                           _c(-np.einsum("bij,bj->bi", pr.QT, ref.at(K))), SETTLED_TOL,
                            K_out, K_held, g_out, s_out, p_out, settle)
     if not ok:
         raise PlanError("the continuous Riccati step is singular: no solution on this horizon")
     return _law(basis, K_out, K_held, g_out, settle), _tick_major(s_out), _tick_major(p_out)
 
 
-def sampled_law(pr: BlockProblem, h: float, ref: FloatArray, basis: Basis) -> tuple[AffineLaw, FloatArray]:
-    """Optimal ZOH inputs of a batch of problems over the grid of ``ref`` (K+1, b, k).
+def sampled_law(
+    pr: BlockProblem, h: float, ref: "BlockReference | FloatArray", basis: Basis
+) -> tuple[AffineLaw, FloatArray]:
+    """Optimal ZOH inputs of a batch of problems over the grid of ``ref`` (a block
+    reference or a (K+1, b, k) array).
 
     Riccati difference equation with the exact sampled cost (see :class:`SampledCost`)::
 
@@ -289,8 +299,8 @@ def sampled_law(pr: BlockProblem, h: float, ref: FloatArray, basis: Basis) -> tu
     P0 = np.empty((b, k, k))
     settle = np.empty(b, dtype=np.int64)
     ok = sampled_kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]),
-                        _c(z["xw"]), _c(z["uw"]), _c(np.swapaxes(ref, 0, 1)), h, _c(pr.QT),
-                        _c(-np.einsum("bij,bj->bi", pr.QT, ref[-1])), SETTLED_TOL, K_out, K_held, g_out, P0, settle)
+                        _c(z["xw"]), _c(z["uw"]), *_kernel_ref(ref), h, _c(pr.QT),
+                        _c(-np.einsum("bij,bj->bi", pr.QT, ref.at(K))), SETTLED_TOL, K_out, K_held, g_out, P0, settle)
     if not ok:
         raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
     return _law(basis, K_out, K_held, g_out, settle), P0

@@ -30,6 +30,7 @@ import numpy as np
 
 from .errors import ShapeError
 from .model import block_diagonal
+from .reference import BlockReference, FormationReference
 from .types import FloatArray, Matrix
 
 
@@ -49,9 +50,11 @@ class Basis(ABC):
     def from_blocks(self, z: FloatArray) -> FloatArray:
         """Block states (..., b, kb) -> states (..., N k)."""
 
-    def trajectory_to_blocks(self, x: FloatArray) -> FloatArray:
-        """:meth:`to_blocks` of a trajectory (K, N k); bases may exploit its structure."""
-        return self.to_blocks(x)
+    def reference_blocks(self, ref: "FloatArray | FormationReference") -> BlockReference:
+        """A reference trajectory in block coordinates: (K+1, N k) drone-major states, or a
+        formation (common (K+1, k), offsets (N, k)) that bases may keep compact."""
+        x = ref.dense().reshape(ref.shape[0], -1) if isinstance(ref, FormationReference) else np.asarray(ref)
+        return BlockReference.of(self.to_blocks(x))
 
     @abstractmethod
     def inputs_from_blocks(self, w: FloatArray) -> FloatArray:
@@ -120,21 +123,17 @@ class ModalBasis(Basis):
         X = np.asarray(x).reshape(x.shape[:-1] + (self.n, self.k))
         return X if self.identity else np.matmul(self.T_inv, X)
 
-    def trajectory_to_blocks(self, x: FloatArray) -> FloatArray:
-        """O(K N k) instead of O(K N^2 k) when every drone's trajectory is drone 0's plus a
-        constant (a formation on a common path): T^-1 (1 c(t)^T + O) = (T^-1 1) c(t)^T + T^-1 O."""
-        X = np.asarray(x).reshape(x.shape[0], self.n, self.k)
-        if self.identity:
-            return X
-        dev = X[0] - X[0, 0]
-        D = X - X[:, :1]
-        D -= dev
-        np.abs(D, out=D)
-        if float(D.max()) <= 1e-13 * max(float(np.abs(X[:, 0]).max()), 1.0):
-            ones = self.T_inv.sum(axis=1)
-            Z = ones[:, None, None] * X[None, :, 0, :] + (self.T_inv @ dev)[:, None, :]  # block-major
-            return np.swapaxes(Z, 0, 1)  # (K, b, k) view of C-ordered (b, K, k)
-        return self.to_blocks(x)
+    def reference_blocks(self, ref: "FloatArray | FormationReference") -> BlockReference:
+        """A formation stays compact, O(K k + N k) instead of O(K N k):
+        T^-1 (1 c(t)^T + O) = (T^-1 1) c(t)^T + T^-1 O, one shared series."""
+        if not isinstance(ref, FormationReference):
+            X = np.asarray(ref).reshape(ref.shape[0], self.n, self.k)
+            return BlockReference.of(X if self.identity else np.matmul(self.T_inv, X))
+        if ref.offsets.shape != (self.n, self.k):
+            raise ShapeError(f"formation offsets must be ({self.n}, {self.k}), got {ref.offsets.shape}")
+        ones = np.ones(self.n) if self.identity else self.T_inv.sum(axis=1)
+        offset = ref.offsets if self.identity else self.T_inv @ ref.offsets
+        return BlockReference(np.ascontiguousarray(ref.common[None]), ones, offset, np.zeros(self.n, dtype=np.int64))
 
     def from_blocks(self, z: FloatArray) -> FloatArray:
         X = z if self.identity else np.matmul(self.T, z)

@@ -50,6 +50,7 @@ import numpy.typing as npt
 
 from .errors import PathError, ShapeError
 from .model import AXIS_STATES, N_STATES, POSITION_STATES, VELOCITY_STATES
+from .reference import FormationReference
 from .types import FloatArray
 
 DUPLICATE_TOL = 1e-6
@@ -283,6 +284,41 @@ class CentralPath:
         return self._evaluate(t)[2]
 
 
+def formation_reference(path: CentralPath, offsets: npt.ArrayLike, heading: float,
+                        t: npt.ArrayLike) -> FormationReference:
+    """Desired states of the formation along ``path`` (SPEC §5), as the central path's
+    states plus each drone's constant offset (the exact compact form of
+    :func:`desired_states`).
+
+    Args:
+        path: the central path.
+        offsets: (N, 3) formation offsets from the central path, ENU m.
+        heading: fixed heading psi in rad, ENU (counter-clockwise from east).
+        t: (K,) sample times in s.
+
+    Returns:
+        common (K, 10) in the state order of :mod:`gcs.model`,
+        (x, xdot, theta, y, ydot, phi, z, zdot, psi, r): position = path position,
+        velocity = path velocity, theta = phi = 0, psi = heading, r = 0; offsets (N, 10):
+        the formation offset in the position states, zero elsewhere.
+    """
+    off = np.asarray(offsets, dtype=float)
+    if off.ndim != 2 or off.shape[1] != 3:
+        raise ShapeError(f"offsets must have shape (N, 3), got {off.shape}")
+    psi = float(heading)
+    if not math.isfinite(psi):
+        raise PathError(f"heading must be finite, got {heading!r}")
+    pos, vel = path.sample(t)
+    common = np.zeros((pos.shape[0], N_STATES))
+    state_off = np.zeros((off.shape[0], N_STATES))
+    for axis, (ip, iv) in enumerate(zip(POSITION_STATES, VELOCITY_STATES)):
+        common[:, ip] = pos[:, axis]
+        common[:, iv] = vel[:, axis]
+        state_off[:, ip] = off[:, axis]
+    common[:, AXIS_STATES["heading"][0]] = psi
+    return FormationReference(common, state_off)
+
+
 def desired_states(path: CentralPath, offsets: npt.ArrayLike, heading: float, t: npt.ArrayLike) -> FloatArray:
     """Desired states of the formation along ``path`` (SPEC §5).
 
@@ -297,17 +333,4 @@ def desired_states(path: CentralPath, offsets: npt.ArrayLike, heading: float, t:
         (x, xdot, theta, y, ydot, phi, z, zdot, psi, r): position = path position +
         offset_i, velocity = path velocity, theta = phi = 0, psi = heading, r = 0.
     """
-    off = np.asarray(offsets, dtype=float)
-    if off.ndim != 2 or off.shape[1] != 3:
-        raise ShapeError(f"offsets must have shape (N, 3), got {off.shape}")
-    psi = float(heading)
-    if not math.isfinite(psi):
-        raise PathError(f"heading must be finite, got {heading!r}")
-    pos, vel = path.sample(t)
-    k, n = pos.shape[0], off.shape[0]
-    out = np.zeros((k, n, N_STATES))
-    for axis, (ip, iv) in enumerate(zip(POSITION_STATES, VELOCITY_STATES)):
-        out[:, :, ip] = pos[:, axis, None] + off[None, :, axis]
-        out[:, :, iv] = vel[:, axis, None]
-    out[:, :, AXIS_STATES["heading"][0]] = psi
-    return out
+    return formation_reference(path, offsets, heading, t).dense()

@@ -14,7 +14,7 @@ from .errors import MissionError, PathError, PlanError
 from .games import Design, Game, TeamLaw, solve_game
 from .mission import Mission, Strategy as StrategyName
 from .model import AXES, VehicleModel
-from .path import CentralPath, desired_states
+from .path import CentralPath, formation_reference
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .team import Team
@@ -120,14 +120,14 @@ def plan_team(
     game's law, the exact discrete plant, the stability check and the fast predictor.
     """
     t = command_grid(path.duration, rate_hz)
-    ref = desired_states(path, team.offsets, heading_rad, t)
+    formation = formation_reference(path, team.offsets, heading_rad, t)
     h = 1.0 / rate_hz
     if game in ("nash", "open-nash") and design == "sampled":
         design = "continuous"  # the Nash games are solved in continuous time only
-    law = solve_game(team, models, ref, h, game=game, design=design)
+    law = solve_game(team, models, formation, h, game=game, design=design)
     plant = DiscretePlant.build(models, h)
     check_sampled_stability(law, plant, design)
-    return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=ref, predictor=Predictor(law, plant, bounds))
+    return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=formation.dense(), predictor=Predictor(law, plant, bounds))
 
 
 def make_strategy(

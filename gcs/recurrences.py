@@ -6,7 +6,9 @@ block-major, (b, K, ...), so each block's pass reads and writes contiguous memor
 backward pass per block over the K ticks, doing at each tick exactly the textbook step
 (the same arithmetic as ``method="recursion"`` in :mod:`gcs.lq`), compiled with numba:
 the matrices are tiny (k = 2 or 3 states, one input per mode), where numpy's per-call
-overhead would dominate.
+overhead would dominate. The reference is read on the fly from a
+:class:`gcs.reference.BlockReference` passed as its four arrays (a formation's modes
+share one series).
 
 Steady state: the Riccati recurrence converges backward to the algebraic solution
 geometrically. Once a block's relative change is below 1e-15, or the geometric tail
@@ -104,12 +106,16 @@ def _mtv(A, x, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _ref_pair(ref, t, bi, inv_h, w):  # pragma: no cover - compiled
-    """w = (r_t, (r_{t+1} - r_t) / h) of block bi: the first-order-held reference over step t."""
-    k = ref.shape[2]
+def _ref_pair(series, scale, offset, which, t, bi, inv_h, w):  # pragma: no cover - compiled
+    """w = (r_t, (r_{t+1} - r_t) / h) of block bi, the first-order-held reference over
+    step t, with r = scale[bi] * series[which[bi]] + offset[bi] (a
+    :class:`gcs.reference.BlockReference`)."""
+    k = series.shape[2]
+    q = which[bi]
+    a = scale[bi]
     for i in range(k):
-        w[i] = ref[bi, t, i]
-        w[k + i] = (ref[bi, t + 1, i] - ref[bi, t, i]) * inv_h
+        w[i] = a * series[q, t, i] + offset[bi, i]
+        w[k + i] = a * (series[q, t + 1, i] - series[q, t, i]) * inv_h
 
 
 @njit(cache=True)
@@ -154,19 +160,19 @@ def _sampled_gains(P, A, B, Zuu, Zxu, PB, G, Gi, F, Kk, Acl, tmp):  # pragma: no
 
 
 @njit(cache=True, nogil=True)
-def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
+def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, series, scale, offset, which, h, QT, v_end, tol,
                    K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
     """Riccati difference equation with the exact sampled cost, per block, backward::
 
         G = Zuu + Bd^T P' Bd,  F = Bd^T P' Ad + Zxu^T,  K = G^-1 F,  P = Zxx + Ad^T P' Ad - F^T K
         g = G^-1 (Bd^T v' + b_k),  v = (Ad - Bd K)^T v' + a_k - K^T b_k
 
-    with a_k = Zxw w_k, b_k = Zuw w_k, w_k = (r_k, (r_{k+1} - r_k) / h) from ``ref``
-    (b, K+1, k), and P_K = Q_T, v_K = ``v_end``. Writes K_out (b, K, p, k) for the ticks
+    with a_k = Zxw w_k, b_k = Zuw w_k, w_k = (r_k, (r_{k+1} - r_k) / h) from the block
+    reference (``series``, ``scale``, ``offset``, ``which``: see :func:`_ref_pair`), and P_K = Q_T, v_K = ``v_end``. Writes K_out (b, K, p, k) for the ticks
     t >= settle[b] (earlier ticks hold K_held (b, p, k)), g_out (b, K, p), P0_out (b, k, k)
     and settle (b,). Returns False if G is singular.
     """
-    n_t = ref.shape[1] - 1
+    n_t = series.shape[1] - 1
     nb, k, p = Bd.shape
     w = np.empty(2 * k)
     ak = np.empty(k)
@@ -211,7 +217,7 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
                         Pn[i, j] = s
                         Pn[j, i] = s
             # affine step with the gains from P_{t+1}
-            _ref_pair(ref, t, bi, 1.0 / h, w)
+            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
             _mv(Zxw[bi], w, ak)
             _mv(Zuw[bi], w, bk)
             _mtv(B, v, f)
@@ -247,20 +253,21 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, ref, h, QT, v_end, tol,
 
 
 @njit(cache=True, nogil=True)
-def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol,
+def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, h, RinvBT, QT, p_end, tol,
                       K_out, K_held, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
     """The exact one-step map of the Hamiltonian, per block, backward::
 
         M = Phi22 - s' Phi12,  s = M^-1 (s' Phi11 - Phi21),  p = M^-1 (s' g_x + p' - g_lambda)
 
-    with (g_x, g_lambda) = Gr r_k + Gd dr_k from ``ref`` (b, K+1, k), from s_K = Q_T,
+    with (g_x, g_lambda) = Gr r_k + Gd dr_k from the block reference (see :func:`_ref_pair`),
+    from s_K = Q_T,
     p_K = ``p_end``; gains R^-1 B^T s_k and feed-forward R^-1 B^T p_k.
     Writes K_out (b, K, p, k) for the ticks t >= settle[b] (earlier ticks hold K_held
     (b, p, k)), g_out (b, K, p), settle (b,), and, when they have K+1 ticks, p_out
     (b, K+1, k) and s_out (b, K+1, k, k) (else only s_out[:, 0] = s_0).
     Returns False if M is singular.
     """
-    n_t = ref.shape[1] - 1
+    n_t = series.shape[1] - 1
     nb, p, k = RinvBT.shape
     full = s_out.shape[1] == n_t + 1
     keep_p = p_out.shape[1] == n_t + 1
@@ -307,7 +314,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, ref, h, RinvBT, QT, p_end, tol
                         a = 0.5 * (sn[i, j] + sn[j, i])
                         sn[i, j] = a
                         sn[j, i] = a
-            _ref_pair(ref, t, bi, 1.0 / h, w)
+            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
             if frozen:  # p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda), held
                 _mv(Mi, pv, pn)
                 for i in range(k):

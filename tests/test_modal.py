@@ -109,3 +109,42 @@ def test_shared_plant_sampled_cost_equals_one_exponential_per_block():
     want = sampled_cost(np.repeat(a[None], n, 0), np.repeat(b[None], n, 0), Q, R, 0.02)
     np.testing.assert_allclose(got.Z, want.Z, rtol=0, atol=1e-12 * np.abs(want.Z).max())
     np.testing.assert_allclose(got.Ad, want.Ad, atol=1e-14)
+
+
+@pytest.mark.parametrize("game", ["pareto", "lqr"])
+@pytest.mark.parametrize("design", ["sampled", "continuous"])
+def test_formation_reference_gives_the_law_of_its_dense_form(game, design):
+    """The compact formation reference (one shared series per basis) against the same
+    reference as a dense (K+1, N, 10) array; modal, per-drone and dense bases."""
+    from gcs.games import solve_game
+    from gcs.reference import FormationReference
+    rng = np.random.default_rng(3)
+    K = 800
+    common = _ref(K, 10, seed=4)
+    offsets = rng.normal(size=(5, 10))
+    form = FormationReference(common, offsets)
+    dense = form.dense()
+    assert dense.shape == form.shape == (K + 1, 5, 10)
+    np.testing.assert_array_equal(dense[:, 2], common + offsets[2])
+    for models in ([VehicleModel() for _ in range(5)], [VehicleModel(a_theta=8.0 + i) for i in range(5)]):
+        team = _het_team()
+        fast = solve_game(team, models, form, 0.02, game, design)
+        want = solve_game(team, models, dense, 0.02, game, design)
+        for axis in AXES:
+            a, b = fast.laws[axis], want.laws[axis]
+            assert np.abs(a.k - b.k).max() <= 1e-11 * np.abs(b.k).max(), (axis, models[1].a_theta)
+            np.testing.assert_array_equal(a.K, b.K)  # the Riccati part never sees the reference
+
+
+def test_block_reference_shapes_are_checked():
+    from gcs.errors import ShapeError
+    from gcs.reference import BlockReference, FormationReference
+    r = BlockReference.of(_ref(10, 6).reshape(11, 2, 3))
+    assert r.shape == (11, 2, 3)
+    np.testing.assert_array_equal(r.dense(), _ref(10, 6).reshape(11, 2, 3))
+    with pytest.raises(ShapeError, match="which must index"):
+        BlockReference(r.series, r.scale, r.offset, np.array([0, 2]))
+    with pytest.raises(ShapeError, match=r"offset \(b, kb\)"):
+        BlockReference(r.series, r.scale, np.zeros((2, 2)), r.which)
+    with pytest.raises(ShapeError, match="common"):
+        FormationReference(np.zeros((5, 3)), np.zeros((2, 4)))

@@ -37,7 +37,7 @@ from gcs.lq import continuous_tracking, sampled_tracking  # noqa: E402
 from gcs.mission import load_mission  # noqa: E402
 from gcs.model import AXES, AXIS_INPUT, AXIS_STATES, axis_slice  # noqa: E402
 from gcs.planning import build_plan, command_grid, mission_path  # noqa: E402
-from gcs.path import desired_states  # noqa: E402
+from gcs.path import formation_reference  # noqa: E402
 from gcs.strategy import predict  # noqa: E402
 
 
@@ -52,10 +52,12 @@ def timed(fn, repeat: int) -> dict:
 
 
 def grid_ref(mission, rate_hz: float):
+    """(team, models, formation reference, h): the reference as the plan builds it (central
+    path plus offsets); ``.dense()`` is the (K+1, N, 10) array the references use."""
     team = mission.team()
     path = mission_path(mission)
     t = command_grid(path.duration, rate_hz)
-    ref = desired_states(path, team.offsets, math.radians(mission.spec.path.heading_deg), t)
+    ref = formation_reference(path, team.offsets, math.radians(mission.spec.path.heading_deg), t)
     return team, mission.vehicle_models(), ref, 1.0 / rate_hz
 
 
@@ -153,18 +155,19 @@ def main() -> None:
 
     print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10}")
     paper = load_mission(ROOT / "missions" / "paper.yaml")
-    team, models, ref200, h200 = grid_ref(paper, 200.0)
-    _, _, ref50, h50 = grid_ref(paper, 50.0)
+    team, models, form200, h200 = grid_ref(paper, 200.0)
+    _, _, form50, h50 = grid_ref(paper, 50.0)
+    ref200 = form200.dense()
 
     # --- full plan, paper scenario ---------------------------------------------------
     for label, lim in (("BLAS default threads", None), ("BLAS 1 thread", 1)):
         with threadpool_limits(lim):
-            r = timed(lambda: solve_game(team, models, ref200, h200, "pareto", "continuous"), args.repeat)
+            r = timed(lambda: solve_game(team, models, form200, h200, "pareto", "continuous"), args.repeat)
         add(f"paper solve_game continuous 200 Hz ({label})", r, f"K={ref200.shape[0] - 1}")
     with threadpool_limits(1):
-        law200 = solve_game(team, models, ref200, h200, "pareto", "continuous")
-        r = timed(lambda: solve_game(team, models, ref50, h50, "pareto", "sampled"), args.repeat)
-        add("paper solve_game sampled 50 Hz (BLAS 1 thread)", r, f"K={ref50.shape[0] - 1}")
+        law200 = solve_game(team, models, form200, h200, "pareto", "continuous")
+        r = timed(lambda: solve_game(team, models, form50, h50, "pareto", "sampled"), args.repeat)
+        add("paper solve_game sampled 50 Hz (BLAS 1 thread)", r, f"K={form50.shape[0] - 1}")
         law50 = r["_out"]
         r = timed(lambda: build_plan(paper), args.repeat)
         add("paper build_plan (continuous 200 Hz, incl. predictor)", r)
