@@ -252,6 +252,18 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, series, scale, offset, which
     return True
 
 
+@njit(cache=True, inline="always")
+def _store_affine(RinvBT, pn, pv, gk, g_out, p_out, bi, t, keep_p):  # pragma: no cover - compiled
+    """g_out[bi, t] = R^-1 B^T p_t; p_t becomes p' of the next (earlier) tick."""
+    _mv(RinvBT, pn, gk)
+    for i in range(gk.shape[0]):
+        g_out[bi, t, i] = gk[i]
+    for i in range(pn.shape[0]):
+        pv[i] = pn[i]
+        if keep_p:
+            p_out[bi, t, i] = pn[i]
+
+
 @njit(cache=True, nogil=True)
 def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, h, RinvBT, QT, p_end, tol,
                       K_out, K_held, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
@@ -296,78 +308,76 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
         last_d = -1.0
         hits = 0
         settle[bi] = 0
-        for t in range(n_t - 1, -1, -1):
-            if not frozen:
+        t = n_t - 1
+        while t >= 0 and not frozen:  # the terminal transient: the full Riccati step
+            _mm(s, P12[bi], tmp)
+            for i in range(k):
+                for j in range(k):
+                    M[i, j] = P22[bi, i, j] - tmp[i, j]
+            if not _inv(M, Mi):
+                return False
+            _mm(s, P11[bi], tmp)
+            for i in range(k):
+                for j in range(k):
+                    tmp[i, j] -= P21[bi, i, j]
+            _mm(Mi, tmp, sn)
+            for i in range(k):
+                for j in range(i + 1, k):
+                    a = 0.5 * (sn[i, j] + sn[j, i])
+                    sn[i, j] = a
+                    sn[j, i] = a
+            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
+            for i in range(2 * k):
+                acc = 0.0
+                for j in range(k):
+                    acc += Gr[bi, i, j] * w[j] + Gd[bi, i, j] * w[k + j]
+                gv[i] = acc
+            _mv(s, gv[:k], rhs)
+            for i in range(k):
+                rhs[i] += pv[i] - gv[k + i]
+            _mv(Mi, rhs, pn)
+            last_d, hits = _settle_step(sn, s, last_d, hits, tol)
+            s[:, :] = sn
+            _mm(RinvBT[bi], s, Kk)
+            if hits >= 3 and t > 0:
+                frozen = True
+                settle[bi] = t
                 _mm(s, P12[bi], tmp)
                 for i in range(k):
                     for j in range(k):
                         M[i, j] = P22[bi, i, j] - tmp[i, j]
                 if not _inv(M, Mi):
                     return False
-                _mm(s, P11[bi], tmp)
+                # the affine forcing as one held matrix on w_k = (r_k, dr_k)
                 for i in range(k):
-                    for j in range(k):
-                        tmp[i, j] -= P21[bi, i, j]
-                _mm(Mi, tmp, sn)
-                for i in range(k):
-                    for j in range(i + 1, k):
-                        a = 0.5 * (sn[i, j] + sn[j, i])
-                        sn[i, j] = a
-                        sn[j, i] = a
-            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
-            if frozen:  # p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda), held
-                _mv(Mi, pv, pn)
-                for i in range(k):
-                    acc = 0.0
                     for j in range(2 * k):
-                        acc += C[i, j] * w[j]
-                    pn[i] += acc
-            else:
-                for i in range(2 * k):
-                    acc = 0.0
-                    for j in range(k):
-                        acc += Gr[bi, i, j] * w[j] + Gd[bi, i, j] * w[k + j]
-                    gv[i] = acc
-                _mv(s, gv[:k], rhs)
-                for i in range(k):
-                    rhs[i] += pv[i] - gv[k + i]
-                _mv(Mi, rhs, pn)
-            if not frozen:
-                last_d, hits = _settle_step(sn, s, last_d, hits, tol)
-                s[:, :] = sn
-                _mm(RinvBT[bi], s, Kk)
-                if hits >= 3 and t > 0:
-                    frozen = True
-                    settle[bi] = t
-                    _mm(s, P12[bi], tmp)
-                    for i in range(k):
-                        for j in range(k):
-                            M[i, j] = P22[bi, i, j] - tmp[i, j]
-                    if not _inv(M, Mi):
-                        return False
-                    # the affine forcing as one held matrix on w_k = (r_k, dr_k)
-                    for i in range(k):
-                        for j in range(2 * k):
-                            acc = 0.0
-                            for m in range(k):
-                                gx = Gr[bi, m, j] if j < k else Gd[bi, m, j - k]
-                                acc += s[i, m] * gx
-                            gl = Gr[bi, k + i, j] if j < k else Gd[bi, k + i, j - k]
-                            Cx[i, j] = acc - gl
-                    _mm(Mi, Cx, C)
-            _mv(RinvBT[bi], pn, gk)
-            if not frozen or t == settle[bi]:
-                for i in range(p):
-                    for j in range(k):
-                        K_out[bi, t, i, j] = Kk[i, j]
+                        acc = 0.0
+                        for m in range(k):
+                            gx = Gr[bi, m, j] if j < k else Gd[bi, m, j - k]
+                            acc += s[i, m] * gx
+                        gl = Gr[bi, k + i, j] if j < k else Gd[bi, k + i, j - k]
+                        Cx[i, j] = acc - gl
+                _mm(Mi, Cx, C)
             for i in range(p):
-                g_out[bi, t, i] = gk[i]
-            for i in range(k):
-                pv[i] = pn[i]
-                if keep_p:
-                    p_out[bi, t, i] = pn[i]
+                for j in range(k):
+                    K_out[bi, t, i, j] = Kk[i, j]
+            _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p)
             if full:
                 s_out[bi, t] = s
+            t -= 1
+        while t >= 0:  # held: p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda)
+            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
+            for i in range(k):
+                acc = 0.0
+                for j in range(k):
+                    acc += Mi[i, j] * pv[j]
+                for j in range(2 * k):
+                    acc += C[i, j] * w[j]
+                pn[i] = acc
+            _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p)
+            if full:
+                s_out[bi, t] = s
+            t -= 1
         if not full:
             s_out[bi, 0] = s
         K_held[bi] = Kk
