@@ -320,17 +320,8 @@ def formation_reference(path: CentralPath, offsets: npt.ArrayLike, heading: floa
 
 
 def desired_states(path: CentralPath, offsets: npt.ArrayLike, heading: float, t: npt.ArrayLike) -> FloatArray:
-    """Desired states of the formation along ``path`` (SPEC §5).
-
-    Args:
-        path: the central path.
-        offsets: (N, 3) formation offsets from the central path, ENU m.
-        heading: fixed heading psi in rad, ENU (counter-clockwise from east).
-        t: (K,) sample times in s.
-
-    Returns:
-        (K, N, 10) states in the order of :mod:`gcs.model`,
-        (x, xdot, theta, y, ydot, phi, z, zdot, psi, r): position = path position +
-        offset_i, velocity = path velocity, theta = phi = 0, psi = heading, r = 0.
+    """Desired states of the formation along ``path`` (SPEC §5), (K, N, 10): the dense
+    form of :func:`formation_reference` (same arguments), drone i's states being the
+    central path's plus offset_i in position.
     """
     return formation_reference(path, offsets, heading, t).dense()

@@ -211,11 +211,7 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, series, scale, offset, which
                 for i in range(k):
                     for j in range(k):
                         Pn[i, j] += Zxx[bi, i, j] - tmp[i, j]
-                for i in range(k):
-                    for j in range(i + 1, k):
-                        s = 0.5 * (Pn[i, j] + Pn[j, i])
-                        Pn[i, j] = s
-                        Pn[j, i] = s
+                _symmetrize(Pn)
             # affine step with the gains from P_{t+1}
             _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
             _mv(Zxw[bi], w, ak)
@@ -250,6 +246,27 @@ def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, series, scale, offset, which
         P0_out[bi] = P
         K_held[bi] = Kk
     return True
+
+
+@njit(cache=True, inline="always")
+def _symmetrize(X):  # pragma: no cover - compiled
+    """X = (X + X^T) / 2 in place (the Riccati value is symmetric; rounding is not)."""
+    for i in range(X.shape[0]):
+        for j in range(i + 1, X.shape[0]):
+            a = 0.5 * (X[i, j] + X[j, i])
+            X[i, j] = a
+            X[j, i] = a
+
+
+@njit(cache=True, inline="always")
+def _step_inverse(s, P12, P22, tmp, M, Mi):  # pragma: no cover - compiled
+    """Mi = (Phi22 - s Phi12)^-1; False if singular."""
+    _mm(s, P12, tmp)
+    k = M.shape[0]
+    for i in range(k):
+        for j in range(k):
+            M[i, j] = P22[i, j] - tmp[i, j]
+    return _inv(M, Mi)
 
 
 @njit(cache=True, inline="always")
@@ -310,22 +327,14 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
         settle[bi] = 0
         t = n_t - 1
         while t >= 0 and not frozen:  # the terminal transient: the full Riccati step
-            _mm(s, P12[bi], tmp)
-            for i in range(k):
-                for j in range(k):
-                    M[i, j] = P22[bi, i, j] - tmp[i, j]
-            if not _inv(M, Mi):
+            if not _step_inverse(s, P12[bi], P22[bi], tmp, M, Mi):
                 return False
             _mm(s, P11[bi], tmp)
             for i in range(k):
                 for j in range(k):
                     tmp[i, j] -= P21[bi, i, j]
             _mm(Mi, tmp, sn)
-            for i in range(k):
-                for j in range(i + 1, k):
-                    a = 0.5 * (sn[i, j] + sn[j, i])
-                    sn[i, j] = a
-                    sn[j, i] = a
+            _symmetrize(sn)
             _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
             for i in range(2 * k):
                 acc = 0.0
@@ -342,11 +351,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
             if hits >= 3 and t > 0:
                 frozen = True
                 settle[bi] = t
-                _mm(s, P12[bi], tmp)
-                for i in range(k):
-                    for j in range(k):
-                        M[i, j] = P22[bi, i, j] - tmp[i, j]
-                if not _inv(M, Mi):
+                if not _step_inverse(s, P12[bi], P22[bi], tmp, M, Mi):
                     return False
                 # the affine forcing as one held matrix on w_k = (r_k, dr_k)
                 for i in range(k):
