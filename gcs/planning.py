@@ -127,7 +127,7 @@ def plan_team(
     law = solve_game(team, models, formation, h, game=game, design=design)
     plant = DiscretePlant.build(models, h)
     check_sampled_stability(law, plant, design)
-    return Plan(law=law, plant=plant, bounds=bounds, t=t, ref=formation.dense(), predictor=Predictor(law, plant, bounds))
+    return Plan(law=law, plant=plant, bounds=bounds, t=t, formation=formation, predictor=Predictor(law, plant, bounds))
 
 
 def make_strategy(

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from .games import TeamLaw
 from .predictor import Predictor
 from .plant import DiscretePlant
 from .protection import InputBounds
+from .reference import FormationReference
 from .types import FloatArray
 
 
@@ -36,10 +38,15 @@ class Plan:
     """Inclination protection."""
     t: FloatArray
     """Command grid in s from the mission start, (K+1,)."""
-    ref: FloatArray
-    """Desired states on the grid, (K+1, N, 10)."""
+    formation: FormationReference
+    """Desired states on the grid, compact: the central path's (K+1, 10) plus offsets (N, 10)."""
     predictor: "Predictor | None" = None
     """The compiled predictor (None: step tick by tick in Python, the reference)."""
+
+    @cached_property
+    def ref(self) -> FloatArray:
+        """Desired states on the grid, (K+1, N, 10) (built on first use: 164 MB at N = 1000)."""
+        return self.formation.dense()
 
     @property
     def h(self) -> float:
