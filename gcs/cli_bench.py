@@ -54,6 +54,7 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
     traced memory of build_plan for N drones: CSV and a log-log PNG in OUT."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    _one(3, "chain", False, rate)  # load the compiled kernels (numba's cache) before timing
     rows = []
     for n in [int(s) for s in sizes.split(",") if s]:
         for g in graphs.split(","):
