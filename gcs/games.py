@@ -27,8 +27,10 @@ takes long steps; only the N m affine states follow the reference's kinks).
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -49,6 +51,16 @@ Game = Literal["pareto", "nash", "open-nash", "lqr"]
 _BLAS = ThreadpoolController()
 """Pins BLAS to one thread while a game is solved (measured: 34 ms with the default
 threads against 23 ms with one, paper plan, tools/bench.py)."""
+
+
+@lru_cache(maxsize=4)
+def _axis_pool(workers: int) -> ThreadPoolExecutor:
+    """A long-lived pool for the axes: starting threads per plan cost up to 10 ms under load.
+    A forked child (the sweeps' process pool) gets new pools: the parent's threads are not in it."""
+    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="gcs-axis")
+
+
+os.register_at_fork(after_in_child=_axis_pool.cache_clear)
 Design = Literal["sampled", "continuous"]
 
 
@@ -279,8 +291,7 @@ def solve_game(
 
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
-            with ThreadPoolExecutor(max_workers=workers) as pool:
-                laws = dict(zip(AXES, pool.map(one, AXES)))
+            laws = dict(zip(AXES, _axis_pool(workers).map(one, AXES)))
         else:
             laws = {axis: one(axis) for axis in AXES}
     return TeamLaw(team.n, h, laws)

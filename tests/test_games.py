@@ -140,3 +140,27 @@ def test_nash_player_plays_its_best_response(feedback):
 
 def test_best_response_check_detects_a_non_equilibrium():
     assert _best_response_gap(True, cheat=True) > 20 * _best_response_gap(True)
+
+
+def _solve_in_child(team, models, ref, h, q):
+    law = solve_game(team, models, ref, h, game="pareto", design="sampled")
+    q.put(law.laws["x"].k.tobytes())
+
+
+def test_a_forked_sweep_worker_solves_after_its_parent_did(team, models):
+    """The axes run on a long-lived thread pool; a child forked after the parent used it
+    (the sweeps' fork process pool) must not wait on the parent's threads, which it lacks."""
+    import multiprocessing as mp
+    h, K = 0.02, 50
+    ref = _random_reference(5, K, h, seed=3)
+    want = solve_game(team, models, ref, h, game="pareto", design="sampled").laws["x"].k.tobytes()
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_solve_in_child, args=(team, models, ref, h, q))
+    p.start()
+    try:
+        assert q.get(timeout=120) == want
+    finally:
+        p.join(timeout=10)
+        if p.is_alive():
+            p.kill()
