@@ -554,12 +554,14 @@ def _closed_loop_model(ts: TickStates, plan: Plan, model: "_TickModel", adv: Adv
     return score[True] >= score[False]
 
 
-def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 50,
+def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 100,
                           max_s: float = 0.005) -> tuple[float, float]:
     """For a closed-loop log whose mission start was taken from its first command burst:
     how long before that burst (s, 0..``max_s``) tick 0 began, found as the start that
     best reproduces the first ``n`` commands (the station advances every measurement to
-    its tick time, so its commands tell the tick times to a few microseconds).
+    its tick time, so its commands tell the tick times to a few microseconds). 50 commands
+    were too few on a loaded machine: a CI flight's raced ticks moved the optimum 0.11 ms
+    off, where 100 and 200 found it within 2 us (1.9 s -> 3.4 s of search).
     Returns (offset s, share of those commands reproduced with it minus the share
     reproduced without moving the start)."""
     shape = CommandShape.of(mission)
