@@ -1,4 +1,11 @@
-"""Shared fixtures: the paper's team built directly from SPEC §1 numbers."""
+"""Shared fixtures: the paper's team built directly from SPEC §1 numbers.
+
+Flights (a `gcs fly` process and its mock processes, real UDP) run in two serial
+lanes, the xdist groups "flights-1" (station, fuzz, signing) and "flights-2" (faults,
+delay, replay, logs), about 5 minutes each: one flight per worker at a time, so a flight
+shares the 2 cores with at most one other flight (one takes ~55 % of a core:
+16 CPU-s over a 29 s short-mission flight, station and five mocks).
+"""
 
 from __future__ import annotations
 

@@ -130,7 +130,7 @@ limit is per file)."""
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("flights")
+@pytest.mark.xdist_group("flights-2")
 def test_flight_flies_on_when_its_log_cannot_be_written(tmp_path):
     """The station warns (event + status line), keeps flying and lands; the log resumes
     when writes succeed again and degrades again, explicitly; the .tlog holds only whole

@@ -37,7 +37,7 @@ from gcs.replay.states import VehicleRef, VehicleTrack
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
-pytestmark = pytest.mark.xdist_group("flights")
+pytestmark = pytest.mark.xdist_group("flights-2")
 
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT_TIMEOUT_S = 180

@@ -24,7 +24,7 @@ from gcs.station.dryrun import free_udp_ports, mock_vehicles
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
-pytestmark = pytest.mark.xdist_group("flights")
+pytestmark = pytest.mark.xdist_group("flights-1")
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))

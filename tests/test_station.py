@@ -22,7 +22,7 @@ from gcs.station.dryrun import mock_vehicles, start_dry_run
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-1")]
 
 HANDOVER = "formation controller in command"
 
