@@ -213,7 +213,7 @@ def test_garbage_bytes_do_not_crash_the_link():
             await until(lambda: v1.counts.get("ATTITUDE", 0) == sent, what=f"{sent} valid ATTITUDE")
             c = link.counters
             assert c.bad_packets + c.parse_errors >= len(garbage) - 10
-            assert link._thread.is_alive() and link.is_open
+            assert link.receiving and link.is_open
             assert v1.attitude.roll == pytest.approx(0.2)
             # random sysids out of garbage that happened to parse would be unknown, never vehicles
             assert [v.sysid for v in router.vehicles] == [1]
@@ -235,7 +235,7 @@ def test_link_stays_up_when_the_peer_goes_silent():
             peer.heartbeat()
             await until(lambda: v1.heartbeat is not None, what="first heartbeat")
             await asyncio.sleep(0.6)  # silence is the condition under test
-            assert v1.last_heard_age() >= 0.6 and link.is_open and link._thread.is_alive()
+            assert v1.last_heard_age() >= 0.6 and link.is_open and link.receiving
             peer.attitude(0.3, t_ms=5)
             await until(lambda: v1.attitude is not None, what="message after silence")
         finally:

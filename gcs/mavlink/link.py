@@ -12,15 +12,19 @@ device ``/dev/ttyUSB0,57600`` (or ``/dev/ttyUSB0`` with :attr:`LinkConfig.baud`)
 
 Design:
 
-* Receiving runs in one reader thread per link (pymavlink's parser is blocking and
-  pure Python). It waits in ``select`` on the link's descriptor, drains every datagram
-  or byte chunk that is ready, parses with the connection's own ``MAVLink`` object
+* Receiving. UDP links are read in the event loop itself: ``loop.add_reader`` on the
+  link's non-blocking socket; each wake-up drains every datagram that is ready (at most
+  ``_MAX_BATCH``), parses them with the connection's own ``MAVLink`` object
   (``robust_parsing``, every exception caught and counted), stamps each message with
   the receive time (``time.time()`` and ``time.monotonic()``, seconds), writes it to the
   tlog (every parsed packet, including unknown message ids; corrupt bytes are only
-  counted) and hands the batch to the event loop with ONE ``loop.call_soon_threadsafe``
-  per batch (further batches coalesce while one is pending). Listeners run in the
-  event loop thread.
+  counted) and calls the listeners at once. No thread per link: a station with 20
+  links used to have 20 reader threads, and each ``sendto`` or tlog write of the
+  command tick handed the GIL to one of them. Stream links (TCP, serial), whose
+  descriptor changes on reconnect, keep one reader thread each: it waits in
+  ``select``, parses the same way and hands each batch to the event loop with ONE
+  ``loop.call_soon_threadsafe`` (further batches coalesce while one is pending).
+  Listeners always run in the event loop thread.
 * UDP datagrams are framed independently: bytes left over at the end of a datagram
   (a truncated or corrupt packet) are counted and dropped so they cannot swallow the
   next, valid datagram. On ``udpin`` every sender address is remembered and mapped
@@ -449,6 +453,9 @@ class Link:
         self._drain_scheduled = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
+        self._reader_fd: int | None = None
+        """Descriptor the event loop reads (UDP links), while registered."""
+        self._reader_registered = False
         self._stop = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
@@ -465,22 +472,30 @@ class Link:
 
     # -- lifecycle ---------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop | None = None) -> "Link":
-        """Start the reader thread delivering to ``loop`` (default: the running loop)."""
+        """Start receiving into ``loop`` (default: the running loop): a UDP link is read
+        by the loop itself (``add_reader``), a stream link by its reader thread."""
         if self._closed:
             raise RuntimeError(f"link {self.name}: closed")
-        if self._thread is not None:
+        if self._thread is not None or self._reader_fd is not None:
             return self
         self._loop = loop or asyncio.get_running_loop()
+        fd = self._transport.fileno() if self._transport.datagrams else None
+        if fd is not None:
+            self._reader_fd = fd
+            self._in_loop(self._add_reader)
+            return self
         self._thread = threading.Thread(target=self._reader, name=f"mavlink-rx {self.name}", daemon=True)
         self._thread.start()
         return self
 
     def close(self, timeout: float = 2.0) -> None:
-        """Stop the reader thread and close the connection. Idempotent."""
+        """Stop receiving and close the connection. Idempotent; from any thread."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
+        if self._reader_registered:  # before the socket closes: its descriptor number may be reused
+            self._in_loop(self._remove_reader, timeout)
         try:
             self._wake_w.send(b"x")
         except OSError:
@@ -499,6 +514,7 @@ class Link:
 
     async def aclose(self) -> None:
         """:meth:`close` without blocking the event loop."""
+        self._in_loop(self._remove_reader)  # here, in the loop thread, before the socket closes
         await asyncio.to_thread(self.close)
 
     async def __aenter__(self) -> "Link":
@@ -511,6 +527,16 @@ class Link:
     def is_open(self) -> bool:
         """True until :meth:`close`."""
         return not self._closed
+
+    @property
+    def receiving(self) -> bool:
+        """True while messages are being read: the event loop watches the socket (UDP),
+        or the reader thread runs (stream links)."""
+        if self._closed:
+            return False
+        if self._reader_fd is not None:  # registered, or back in 0.1 s after a read error
+            return True
+        return self._thread is not None and self._thread.is_alive()
 
     @property
     def local_address(self) -> Any:
@@ -656,9 +682,14 @@ class Link:
                 return await fut
 
     def _dispatch(self) -> None:
+        """Deliver what the reader thread queued (in the event loop)."""
         with self._pending_lock:
             batch, self._pending = self._pending, []
             self._drain_scheduled = False
+        self._dispatch_batch(batch)
+
+    def _dispatch_batch(self, batch: list[Received]) -> None:
+        """Call the listeners with each message of ``batch`` (in the event loop)."""
         for rx in batch:
             subs = self._listeners
             typed = self._by_type.get(rx.msg.get_type())
@@ -673,6 +704,7 @@ class Link:
                         log.exception("link %s: listener %r failed (reported once)", self.name, sub.callback)
 
     def _deliver(self, batch: list[Received]) -> None:
+        """Queue ``batch`` for the event loop (from the reader thread)."""
         with self._pending_lock:
             self._pending.extend(batch)
             if self._drain_scheduled:
@@ -684,6 +716,59 @@ class Link:
                 loop.call_soon_threadsafe(self._dispatch)
         except RuntimeError:  # event loop closed: nobody to deliver to
             self._stop.set()
+
+    # -- reading in the event loop (UDP) ------------------------------------------------
+    def _in_loop(self, fn: Callable[..., None], timeout: float = 2.0) -> None:
+        """Run ``fn()`` in the event loop's thread: now if this is it (or the loop is not
+        running), else through ``call_soon_threadsafe``, waiting at most ``timeout`` s."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is loop or not loop.is_running():
+            fn()
+            return
+        done = threading.Event()
+
+        def run() -> None:
+            try:
+                fn()
+            finally:
+                done.set()
+
+        try:
+            loop.call_soon_threadsafe(run)
+        except RuntimeError:  # closed meanwhile
+            return
+        done.wait(timeout)
+
+    def _add_reader(self) -> None:
+        if self._closed or self._reader_fd is None or self._reader_registered or self._loop is None:
+            return
+        self._loop.add_reader(self._reader_fd, self._on_readable)
+        self._reader_registered = True
+
+    def _remove_reader(self) -> None:
+        if self._reader_registered and self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(self._reader_fd)
+        self._reader_registered = False
+
+    def _on_readable(self) -> None:
+        """The loop's callback: drain, parse and deliver what the socket holds."""
+        if self._closed:
+            self._remove_reader()
+            return
+        errors = self._n_rerr
+        out = self._read_batch()
+        if self._n_rerr != errors and self._loop is not None:
+            # a failing descriptor stays readable: do not spin, look again in 0.1 s
+            self._remove_reader()
+            self._loop.call_later(0.1, self._add_reader)
+        if out:
+            self._dispatch_batch(out)
 
     def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received]) -> None:
         mav = self._mav
@@ -724,6 +809,7 @@ class Link:
         mav.have_prefix_error = False
 
     def _reader(self) -> None:
+        """The reader thread of a stream link."""
         wake = self._wake_r
         transport = self._transport
         while not self._stop.is_set():
@@ -733,7 +819,7 @@ class Link:
                     readable, _, _ = select.select([wake], [], [], 0.2)
                     if not readable:
                         # tcpin/tcp between connections: let pymavlink (re)connect
-                        self._read_once(transport)
+                        self._read_in_thread()
                     continue
                 readable, _, _ = select.select([fd, wake], [], [], 1.0)
             except (OSError, ValueError) as err:  # descriptor closed under us (reconnect)
@@ -745,18 +831,29 @@ class Link:
             if self._stop.is_set():
                 break
             if readable and (len(readable) > 1 or readable[0] != wake):
-                if not self._read_once(transport) and not transport.datagrams:
+                if not self._read_in_thread() and not transport.datagrams:
                     self._stop.wait(0.05)  # readable but empty: EOF on a stream, back off
 
-    def _read_once(self, transport: _Transport) -> bool:
+    def _read_in_thread(self) -> bool:
+        """One read of the reader thread; False if nothing was read (backs off after an error)."""
+        errors = self._n_rerr
+        out = self._read_batch()
+        if self._n_rerr != errors:
+            self._stop.wait(0.1)
+        if out:
+            self._deliver(out)
+        return out is not None
+
+    def _read_batch(self) -> list[Received] | None:
+        """Read and parse everything ready now: the valid messages (maybe none), or
+        None if nothing was read (transport errors are counted and read as nothing)."""
         try:
-            chunks = transport.read_ready()
+            chunks = self._transport.read_ready()
         except Exception as err:  # noqa: BLE001 - transport errors must not end the link
             self._read_failed(err)
-            self._stop.wait(0.1)
-            return False
+            return None
         if not chunks:
-            return False
+            return None
         t_wall = time.time()
         t_mono = time.monotonic()
         out: list[Received] = []
@@ -766,8 +863,7 @@ class Link:
         if out:
             self._n_rx += len(out)
             self.last_receive_monotonic = t_mono
-            self._deliver(out)
-        return True
+        return out
 
     def _read_failed(self, err: BaseException) -> None:
         self._n_rerr += 1
