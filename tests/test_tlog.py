@@ -230,6 +230,48 @@ def test_short_write_at_full_disk_leaves_no_partial_record(tmp_path):
     assert [m.time_boot_ms & 0xFFFF for _, m in read_tlog(path)] == list(range(ok))
 
 
+SHORT_BATCH = textwrap.dedent(
+    """
+    import json, resource, signal, sys
+    from gcs.mavlink.link import mavlink
+    from gcs.mavlink.tlog import TlogWriter
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))   # the 'disk' fills at 1000 bytes
+    w = TlogWriter(sys.argv[1], truncate=True)
+    mav = mavlink.MAVLink(None, 1, 1)
+    batch = []
+    for i in range(40):
+        m = mav.system_time_encode(1, 0x80000000 | i)
+        batch.append((m.pack(mav), 1765000000.0 + i))
+        mav.seq = (mav.seq + 1) % 256
+    first = w.write_many(batch[:20])      # 640 bytes: fits
+    second = w.write_many(batch[20:])     # straddles the limit: a short write
+    third = w.write_many(batch[:5])       # the disk is full: nothing
+    st = w.stats
+    print(json.dumps([first, second, third, st.records, st.errors, st.failing, st.outages]))
+    """
+)
+
+
+def test_batched_write_keeps_the_whole_records_of_a_short_write(tmp_path):
+    """write_many is one os.write; when it is cut short, the records that fit whole
+    stay, the straddling one is cut back, the rest are counted lost."""
+    path = tmp_path / "batch.tlog"
+    script = tmp_path / "batch.py"
+    script.write_text(SHORT_BATCH)
+    out = subprocess.run(
+        [sys.executable, str(script), str(path)], capture_output=True, text=True, env=child_env(), timeout=30, check=True
+    )
+    first, second, third, records, errors, failing, outages = json.loads(out.stdout)
+    record_len = 32
+    fit = 1000 // record_len
+    assert (first, second, third) == (20, fit - 20, 0)
+    assert (records, errors, failing, outages) == (fit, 40 - fit + 5, True, 1)
+    assert path.stat().st_size == fit * record_len
+    assert [m.time_boot_ms & 0xFFFF for _, m in read_tlog(path)] == list(range(fit))
+    assert [t for t, _ in read_tlog(path)] == pytest.approx([1765000000.0 + i for i in range(fit)])
+
+
 def test_concurrent_writers_never_interleave(tmp_path):
     path = tmp_path / "threads.tlog"
     w = TlogWriter(path)
@@ -278,3 +320,57 @@ def test_link_logs_packets_in_and_out(tmp_path):
     assert (1, "HEARTBEAT") in by and (1, "ATTITUDE") in by and (1, "COMMAND_ACK") in by
     assert (255, "COMMAND_LONG") in by  # what the station sent
     assert all(t_start - 1 < t < time.time() + 1 for t, _ in got)
+
+
+def test_batch_on_several_links_is_logged_once_before_it_is_sent(tmp_path):
+    """send_all: the packets of two links go to their peers, their records are in the
+    shared tlog with one stamp (the batch's, taken before the first send), in order;
+    a link without a peer yet sends nothing and logs nothing."""
+    from gcs.mavlink.commands import send_attitude_target
+    from gcs.mavlink.link import SendBatch
+
+    path = tmp_path / "batch.tlog"
+
+    async def main():
+        tlog = TlogWriter(path)
+        links = [Link("udpin:127.0.0.1:0", tlog=tlog).start() for _ in range(3)]
+        peers = [Peer(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=i + 1) for i, link in enumerate(links[:2])]
+        try:
+            for p in peers:
+                p.heartbeat()
+            deadline = time.monotonic() + 3.0
+            while not all(link.udp_peers for link in links[:2]):
+                assert time.monotonic() < deadline, "peer addresses"
+                await asyncio.sleep(0.005)
+            t_before = time.time()
+            with SendBatch() as batch:
+                for rep in range(3):
+                    for i, link in enumerate(links):
+                        send_attitude_target(link, i + 1, (1.0, 0.0, 0.0, 0.0), 0.1 * (rep + 1), batch=batch)
+                assert len(batch) == 9  # nothing sent before the block ends
+                assert all(link.counters.messages_sent == 0 for link in links)
+            t_after = time.time()
+            assert [link.counters.messages_sent for link in links] == [3, 3, 0]
+            assert links[2].counters.sends_without_peer == 3
+            deadline = time.monotonic() + 3.0
+            while not all(len(p.of_type("SET_ATTITUDE_TARGET")) == 3 for p in peers):
+                assert time.monotonic() < deadline, "3 setpoints at each peer"
+                await asyncio.sleep(0.005)
+            for p in peers:
+                got = p.of_type("SET_ATTITUDE_TARGET")
+                assert [round(m.thrust, 3) for m in got] == [0.1, 0.2, 0.3]
+                assert [m.get_seq() for m in got] == sorted(m.get_seq() for m in got)
+            return t_before, t_after
+        finally:
+            for link in links:
+                await link.aclose()
+            for p in peers:
+                p.close()
+            tlog.close()
+
+    t_before, t_after = asyncio.run(main())
+    out = [(t, m) for t, m in read_tlog(path) if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert [(m.target_system, round(m.thrust, 3)) for _, m in out] == [
+        (s, round(0.1 * (rep + 1), 3)) for rep in range(3) for s in (1, 2)
+    ]
+    assert len({t for t, _ in out}) == 1 and t_before - 1e-5 <= out[0][0] <= t_after + 1e-5

@@ -25,8 +25,11 @@ station in its own process with one mock process per vehicle (the station's own
 
 * command ticks within 5 ms of schedule and the p50/p99/max lateness, from the
   flight's ``summary.json`` (``command_ticks``: when the streamer woke for the tick);
-* the same for the time the tick's *last* SET_ATTITUDE_TARGET went out, from the
-  ``flight.tlog`` (every packet is logged with its send time);
+* the same for the time the tick's *last* SET_ATTITUDE_TARGET went out: from the
+  summary (``command_ticks.sent``, taken when the tick's batch of sends returned) where
+  the station records it, else from the ``flight.tlog`` (whose outgoing records, since
+  the tick's batch is logged before it is sent, carry the time just before the first send:
+  the tlog's burst spread is then 0);
 * the station process's CPU share (one core = 100 %; its threads, not its mocks),
   the mocks' total and the whole machine's busy share (both cores = 200 %);
 * telemetry messages handled per second (valid messages its links delivered, from
@@ -634,6 +637,17 @@ def _f(v, spec: str = ".1f", none: str = "-") -> str:
     return none if v is None else format(v, spec)
 
 
+def _sent_figures(ct: dict, tt: dict) -> tuple[dict, float | None]:
+    """When each tick's last command went out: the station's own measure (summary.json
+    ``command_ticks.sent``, after the tick's batch was sent) where the flight has it, else
+    the tlog's send stamps (before the batched tlog they were per packet; now all of a
+    tick's records carry the time just before its first send). Returns (figures, share %)."""
+    sent = ct.get("sent")
+    if sent and sent.get("ticks"):
+        return sent, 100 * sent["share_within_5ms"]
+    return tt, (100 * tt["share_last_sent_within_5ms"] if tt.get("ticks") else None)
+
+
 def station_table(results: list[dict]) -> str:
     lines = ["| run | vehicles x rate | strategy | outcome | ticks | within 5 ms (wake) | p99 / max wake lateness ms "
              "| last command sent within 5 ms | p50 / p99 send lateness ms | p50 / p99 send burst ms | station CPU % | mocks CPU % (sum) "
@@ -644,13 +658,14 @@ def station_table(results: list[dict]) -> str:
         tt = r.get("tlog_ticks") or {}
         m = (r.get("phases") or {}).get("mission") or {}
         share = ct.get("share_within_5ms")
+        sent, sent_share = _sent_figures(ct, tt)
         lines.append(
             f"| {r.get('folder', '-')} | {r['n']} x {r['rate_hz']:g} Hz | {r['strategy']}{' (mocks nice ' + str(r['mock_nice']) + ')' if r.get('mock_nice') else ''} "
             f"| {r.get('summary_outcome') or r.get('outcome')} "
             f"| {ct.get('ticks', '-')} | {_f(None if share is None else 100 * share, '.2f')} % "
             f"| {_f(ct.get('p99_ms'), '.2f')} / {_f(ct.get('max_ms'), '.1f')} "
-            f"| {_f(None if not tt.get('ticks') else 100 * tt['share_last_sent_within_5ms'], '.2f')} % "
-            f"| {_f(tt.get('p50_ms'), '.1f')} / {_f(tt.get('p99_ms'), '.1f')} "
+            f"| {_f(sent_share, '.2f')} % "
+            f"| {_f(sent.get('p50_ms'), '.1f')} / {_f(sent.get('p99_ms'), '.1f')} "
             f"| {_f(tt.get('burst_p50_ms'), '.1f')} / {_f(tt.get('burst_p99_ms'), '.1f')} | {_f(m.get('station_cpu_pct'))} | {_f(m.get('mocks_cpu_pct'))} "
             f"| {_f(m.get('machine_busy_pct'))} | {_f(m.get('telemetry_msgs_per_s'), '.0f')} "
             f"| {_f(m.get('sent_msgs_per_s'), '.0f')} | {_f((r.get('figures') or {}).get('tatd_3d_m'), '.3g')} "

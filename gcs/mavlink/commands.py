@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from ..errors import GcsError
-from .link import Link, Received, mavlink
+from .link import Link, Received, SendBatch, mavlink
 
 __all__ = [
     "ATTITUDE_TYPE_MASK_IGNORE_RATES",
@@ -440,6 +440,7 @@ def send_attitude_target(
     type_mask: int = ATTITUDE_TYPE_MASK_IGNORE_RATES,
     body_rates: Sequence[float] = (0.0, 0.0, 0.0),
     time_boot_ms: int | None = None,
+    batch: SendBatch | None = None,
 ) -> bool:
     """Send one SET_ATTITUDE_TARGET: ``q`` = (w, x, y, z) rotating LOCAL_NED into
     BODY_FRD, unit length within 1e-3; ``thrust`` normalized 0..1; ``body_rates``
@@ -447,7 +448,8 @@ def send_attitude_target(
 
     Raises ``ValueError`` for a non-unit or non-finite quaternion, thrust outside
     [0, 1], or a type_mask with THROTTLE_IGNORE (64), which ArduPilot rejects.
-    Returns what :meth:`Link.send` returns.
+    Returns what :meth:`Link.send` returns; with ``batch``, the message is only
+    queued there (sent when the batch is) and True is returned.
     """
     sysid, compid = _target(target)
     if len(q) != 4 or not all(math.isfinite(c) for c in q):
@@ -466,4 +468,7 @@ def send_attitude_target(
         sysid, compid, type_mask, [float(c) for c in q],
         float(body_rates[0]), float(body_rates[1]), float(body_rates[2]), float(thrust),
     )
+    if batch is not None:
+        batch.add(link, msg)
+        return True
     return link.send(msg)

@@ -32,8 +32,10 @@ Design:
   address of that system, other messages (HEARTBEAT) go to every peer. Several
   vehicles can therefore share one ``udpin`` port.
 * Sending is thread-safe: :meth:`Link.send` packs once (sequence number, signing) under
-  a lock, writes the bytes, and passes the same bytes to the tlog. It never raises on
-  I/O errors (they are counted); it raises only for a message that cannot be encoded.
+  a lock, passes the bytes to the tlog, then writes them. :func:`send_all` (and
+  :class:`SendBatch`, which collects a command tick's messages) does the same for many
+  messages on many links with one tlog write for all of them. Neither raises on I/O
+  errors (they are counted); they raise only for a message that cannot be encoded.
 * A silent peer never closes a link. TCP links reconnect by themselves.
 """
 
@@ -47,7 +49,7 @@ import socket
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -71,10 +73,12 @@ __all__ = [
     "LinkError",
     "LinkCounters",
     "Received",
+    "SendBatch",
     "Subscription",
     "mavlink",
     "mavutil",
     "open_link",
+    "send_all",
 ]
 
 log = logging.getLogger(__name__)
@@ -198,6 +202,10 @@ class _Transport(ABC):
     def write(self, buf: bytes, target_system: int) -> int:
         """Write to the peer(s); return the number of destinations reached."""
 
+    @abstractmethod
+    def reachable(self, target_system: int) -> bool:
+        """True if :meth:`write` has somebody to write to (a known peer, a connection)."""
+
     def local_address(self) -> Any:
         """The local socket address, where there is one."""
         return None
@@ -244,6 +252,11 @@ class _UdpTransport(_Transport):
     def note_sender(self, sysid: int, addr: Any) -> None:
         if self.server and addr is not None:
             self.by_sysid[sysid] = addr
+
+    def reachable(self, target_system: int) -> bool:
+        if not self.server:
+            return self.dest is not None
+        return bool(self.peers) or (bool(target_system) and target_system in self.by_sysid)
 
     def write(self, buf: bytes, target_system: int) -> int:
         if not self.server:
@@ -317,6 +330,9 @@ class _TcpServerTransport(_Transport):
             finally:
                 self.client = None
 
+    def reachable(self, target_system: int) -> bool:
+        return self.client is not None
+
     def write(self, buf: bytes, target_system: int) -> int:
         if self.client is None:
             return 0
@@ -349,6 +365,9 @@ class _StreamTransport(_Transport):
         if not data:
             return []
         return [(bytes(data) if not isinstance(data, bytes) else data, None)]
+
+    def reachable(self, target_system: int) -> bool:
+        return getattr(self.conn, "port", None) is not None
 
     def write(self, buf: bytes, target_system: int) -> int:
         port = getattr(self.conn, "port", None)
@@ -603,39 +622,41 @@ class Link:
 
     # -- sending -----------------------------------------------------------------
     def send(self, msg: Any) -> bool:
-        """Encode ``msg`` once, write it and log it; thread-safe, never raises on I/O.
+        """Encode ``msg`` once, log it and write it; thread-safe, never raises on I/O.
 
         A message with a non-zero ``target_system`` goes only to that system's address
         on ``udpin`` links when it is known. Returns True if at least one peer was
         written to. Raises ``ValueError`` if the message cannot be encoded (a bug).
+        (:func:`send_all` with one message.)
         """
-        target = getattr(msg, "target_system", 0) or 0
-        with self._send_lock:
-            if self._closed:
-                return False
-            try:
-                buf = bytes(msg.pack(self._mav))
-            except Exception as err:  # struct.error, TypeError: wrong field values
-                raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
-            self._mav.seq = (self._mav.seq + 1) % 256
-            self._mav.total_packets_sent += 1
-            self._mav.total_bytes_sent += len(buf)
-            now = time.time()
-            try:
-                n = self._transport.write(buf, target)
-            except OSError as err:
-                self._n_terr += 1
-                if not self._warned_send:
-                    self._warned_send = True
-                    log.warning("link %s: send failed (%s); counting and continuing", self.name, err)
-                return False
-            if n == 0:
-                self._n_nopeer += 1
-                return False
-            self._n_tx += 1
-            if self.tlog is not None:
-                self.tlog.write(buf, now)
-            return True
+        return send_all(((self, msg),))[0]
+
+    def _pack(self, msg: Any) -> bytes:
+        """Encode ``msg`` with the next sequence number (and signature); under the send lock."""
+        try:
+            buf = bytes(msg.pack(self._mav))
+        except Exception as err:  # struct.error, TypeError: wrong field values
+            raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self._mav.total_packets_sent += 1
+        self._mav.total_bytes_sent += len(buf)
+        return buf
+
+    def _transmit(self, buf: bytes, target: int) -> bool:
+        """Write packed bytes to the peer(s), counting the outcome; under the send lock."""
+        try:
+            n = self._transport.write(buf, target)
+        except OSError as err:
+            self._n_terr += 1
+            if not self._warned_send:
+                self._warned_send = True
+                log.warning("link %s: send failed (%s); counting and continuing", self.name, err)
+            return False
+        if n == 0:
+            self._n_nopeer += 1
+            return False
+        self._n_tx += 1
+        return True
 
     # -- receiving -----------------------------------------------------------------
     def subscribe(self, callback: Callable[[Received], None], types: Iterable[str] | None = None) -> Subscription:
@@ -770,7 +791,10 @@ class Link:
         if out:
             self._dispatch_batch(out)
 
-    def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received]) -> None:
+    def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received],
+               records: list[tuple[bytes, float]]) -> None:
+        """Parse one datagram or chunk: valid messages to ``out``, every parsed packet's
+        tlog record to ``records``."""
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data)
@@ -783,20 +807,16 @@ class Link:
             self._reset_parser()
         if not msgs:
             return
-        tlog = self.tlog
         for m in msgs:
             mtype = m.get_type()
             if mtype == "BAD_DATA":
                 self._n_bad += 1
                 continue
+            records.append((m.get_msgbuf(), t_wall))
             if m.get_msgId() < 0 or mtype.startswith("UNKNOWN_"):
                 self._n_unknown += 1
-                if tlog is not None:
-                    tlog.write(m.get_msgbuf(), t_wall)
                 continue
             m._timestamp = t_wall
-            if tlog is not None:
-                tlog.write(m.get_msgbuf(), t_wall)
             if addr is not None:
                 self._transport.note_sender(m.get_srcSystem(), addr)
             out.append(Received(m, t_wall, t_mono))
@@ -857,9 +877,12 @@ class Link:
         t_wall = time.time()
         t_mono = time.monotonic()
         out: list[Received] = []
+        records: list[tuple[bytes, float]] = []
         for data, addr in chunks:
             self._n_bytes += len(data)
-            self._parse(data, addr, t_wall, t_mono, out)
+            self._parse(data, addr, t_wall, t_mono, out, records)
+        if records and self.tlog is not None:  # logged before any listener sees them
+            self.tlog.write_many(records)
         if out:
             self._n_rx += len(out)
             self.last_receive_monotonic = t_mono
@@ -873,6 +896,84 @@ class Link:
 
     def __repr__(self) -> str:
         return f"Link({self.url!r}, sysid={self.source_system}, compid={self.source_component})"
+
+
+def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
+    """Send several messages, on one link or several, as one batch; thread-safe,
+    never raises on I/O. Returns, per message, what :meth:`Link.send` returns.
+
+    The links' send locks are held for the whole batch (taken in one global order),
+    so each link's packets go out in sequence-number order, as one :meth:`Link.send`
+    at a time would send them. Every message is packed first; the tlog records of the
+    packets that have a peer to go to are written next, with one
+    :meth:`~gcs.mavlink.tlog.TlogWriter.write_many` per writer, stamped with the time
+    just before the first send; then the packets are written to the transports. So a
+    packet is in the log before it is on the wire, and a killed process leaves none
+    sent but unlogged (one whose send then fails with an OS error stays logged and is
+    counted in ``send_errors``). A message that cannot be encoded is skipped; the
+    others are sent, then ``ValueError`` is raised for the first such message.
+    """
+    links = sorted({id(link): link for link, _ in items}.values(), key=id)
+    for link in links:
+        link._send_lock.acquire()
+    try:
+        packed: list[tuple[Link, bytes, int] | None] = []
+        error: ValueError | None = None
+        for link, msg in items:
+            target = getattr(msg, "target_system", 0) or 0
+            if link._closed:
+                packed.append(None)
+                continue
+            if not link._transport.reachable(target):
+                link._n_nopeer += 1
+                packed.append(None)
+                continue
+            try:
+                packed.append((link, link._pack(msg), target))
+            except ValueError as err:
+                error = error or err
+                packed.append(None)
+        now = time.time()
+        by_log: dict[int, tuple[TlogWriter, list[tuple[bytes, float]]]] = {}
+        for p in packed:
+            if p is not None and p[0].tlog is not None:
+                by_log.setdefault(id(p[0].tlog), (p[0].tlog, []))[1].append((p[1], now))
+        for writer, records in by_log.values():
+            writer.write_many(records)
+        sent = [p is not None and p[0]._transmit(p[1], p[2]) for p in packed]
+    finally:
+        for link in links:
+            link._send_lock.release()
+    if error is not None:
+        raise error
+    return sent
+
+
+class SendBatch:
+    """Messages collected over a command tick and sent as one :func:`send_all` when the
+    ``with`` block ends (also when it ends in an exception: the messages already built
+    still go out). For one thread; :meth:`add` does not send."""
+
+    def __init__(self) -> None:
+        self._items: list[tuple[Link, Any]] = []
+
+    def add(self, link: Link, msg: Any) -> None:
+        """Queue ``msg`` for ``link``."""
+        self._items.append((link, msg))
+
+    def flush(self) -> list[bool]:
+        """Send what was queued (see :func:`send_all`); the batch is empty afterwards."""
+        items, self._items = self._items, []
+        return send_all(items) if items else []
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __enter__(self) -> "SendBatch":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.flush()
 
 
 async def open_link(url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> Link:

@@ -7,7 +7,9 @@ it went over the wire (``msg.get_msgbuf()``). pymavlink's ``mavutil.mavlink_conn
 and ``mavlogdump.py`` read it; the record time becomes ``msg._timestamp``.
 
 Durability: the file is opened with ``O_APPEND`` and every record (header and packet)
-goes to the kernel in ONE ``os.write`` call. A process killed with SIGKILL therefore
+goes to the kernel in ONE ``os.write`` call (:meth:`TlogWriter.write_many`: several
+whole records in one call, as the links write a command tick's packets before sending
+them and a read's packets before delivering them). A process killed with SIGKILL therefore
 leaves a file that ends on a record boundary with every record handed to
 :meth:`TlogWriter.write` before the kill (the page cache survives the process; only a
 power loss needs :meth:`TlogWriter.sync`). A short write (disk full in the middle of
@@ -31,7 +33,7 @@ import os
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,6 +54,17 @@ def encode_record(packet: bytes | bytearray, timestamp: float) -> bytes:
     """
     usec = int(timestamp * 1e6) & ~3
     return _HEADER.pack(usec) + bytes(packet)
+
+
+def _whole_records(chunks: list[bytes], n: int) -> tuple[int, int]:
+    """How many of ``chunks`` (and their bytes) lie wholly within the first ``n`` bytes."""
+    kept = size = 0
+    for c in chunks:
+        if size + len(c) > n:
+            break
+        kept += 1
+        size += len(c)
+    return kept, size
 
 
 @dataclass(frozen=True)
@@ -117,29 +130,48 @@ class TlogWriter:
         Returns True if the whole record reached the kernel, False if it was lost
         (closed writer or I/O error, counted in :attr:`stats`).
         """
-        record = encode_record(packet, time.time() if timestamp is None else timestamp)
+        return self.write_many(((packet, time.time() if timestamp is None else timestamp),)) == 1
+
+    def write_many(self, records: Sequence[tuple[bytes | bytearray, float]]) -> int:
+        """Append several ``(packet, timestamp s since epoch)`` records with ONE
+        ``os.write`` (a command tick's packets, a read's batch). Returns how many
+        records reached the kernel.
+
+        Each record is still whole in the file or not at all: after a short write the
+        records that fit completely stay, the partial one is cut back, it and the rest
+        are counted lost.
+        """
+        if not records:
+            return 0
+        chunks = [encode_record(p, t) for p, t in records]
+        data = chunks[0] if len(chunks) == 1 else b"".join(chunks)
         with self._lock:
             fd = self._fd
             if fd is None:
-                return False
+                return 0
             try:
-                n = os.write(fd, record)
+                n = os.write(fd, data)
             except OSError as err:
-                self._failed(f"{err.strerror or err} (errno {err.errno})")
-                return False
-            if n != len(record):
+                self._failed(f"{err.strerror or err} (errno {err.errno})", len(chunks))
+                return 0
+            kept, kept_bytes = len(chunks), n
+            if n != len(data):
+                kept, kept_bytes = _whole_records(chunks, n)
+                self._size += kept_bytes
                 self._cut_back(fd)
-                self._failed(f"short write {n} of {len(record)} bytes")
-                return False
-            self._size += n
-            self._records += 1
-            self._bytes += n
-            self._streak += 1
-            if self._failing:
-                self._failing = False
-                self._resumed += 1
-                log.warning("tlog %s: writing again after %d lost records", self.path, self._errors)
-            return True
+            else:
+                self._size += n
+            if kept:
+                self._records += kept
+                self._bytes += kept_bytes
+                self._streak += kept
+                if self._failing:
+                    self._failing = False
+                    self._resumed += 1
+                    log.warning("tlog %s: writing again after %d lost records", self.path, self._errors)
+            if kept < len(chunks):
+                self._failed(f"short write {n} of {len(data)} bytes", len(chunks) - kept)
+            return kept
 
     def write_message(self, msg: Any, timestamp: float | None = None) -> bool:
         """Append a pymavlink message that has been packed or received (its msgbuf)."""
@@ -155,8 +187,8 @@ class TlogWriter:
             if err.errno not in (errno.EINVAL, errno.ESPIPE, errno.EBADF):
                 self._last_error = f"ftruncate after short write failed: {err.strerror}"
 
-    def _failed(self, text: str) -> None:
-        self._errors += 1
+    def _failed(self, text: str, lost: int = 1) -> None:
+        self._errors += lost
         self._last_error = text
         self._streak = 0
         if not self._failing:

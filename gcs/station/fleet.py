@@ -30,7 +30,7 @@ import scipy.linalg
 
 from ..mavlink.commands import send_attitude_target
 from ..mavlink.frames import AttitudeCommand, build_attitude_command
-from ..mavlink.link import Link
+from ..mavlink.link import Link, SendBatch
 from ..mavlink.profiles import AutopilotProfile
 from ..mavlink.telemetry import TelemetryUnavailable, VehicleTelemetry
 from ..mission import Vehicle as VehicleSpec
@@ -259,8 +259,10 @@ class FleetVehicle:
             self._ab_cache = cached
         return cached
 
-    def send_input(self, u: FloatArray, h: float, current_yaw: float) -> AttitudeCommand:
-        """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it.
+    def send_input(self, u: FloatArray, h: float, current_yaw: float,
+                   batch: SendBatch | None = None) -> AttitudeCommand:
+        """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it
+        (or queue it in ``batch``, the command tick's, sent when the tick's batch is).
 
         The yaw-rate demand is integrated into the heading demand over the period h (s);
         the protection clips roll, pitch and thrust inside :func:`build_attitude_command`.
@@ -269,13 +271,13 @@ class FleetVehicle:
         r = max(-self.limits.max_yaw_rate, min(self.limits.max_yaw_rate, r))
         self.yaw_demand += r * h
         cmd = build_attitude_command(u, self.yaw_demand, current_yaw, self.model, self.thrust_map, self.limits)
-        send_attitude_target(self.link, self.sysid, cmd.q, cmd.thrust)
+        send_attitude_target(self.link, self.sysid, cmd.q, cmd.thrust, batch=batch)
         self.sent.append((time.monotonic(), np.nan_to_num(np.asarray(u, dtype=float))))
         self.commands_sent += 1
         self.last_command = cmd
         return cmd
 
-    def send_level(self, current_yaw: float) -> AttitudeCommand:
+    def send_level(self, current_yaw: float, batch: SendBatch | None = None) -> AttitudeCommand:
         """A level hover setpoint at the current heading (the PX4 lead-in before OFFBOARD)."""
         self.yaw_demand = current_yaw
-        return self.send_input(np.zeros(4), 0.0, current_yaw)
+        return self.send_input(np.zeros(4), 0.0, current_yaw, batch)

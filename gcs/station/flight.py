@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import GcsError
 from ..mavlink.commands import CommandError, request_message, request_message_interval
 from ..mavlink.geodesy import MissionOrigin
-from ..mavlink.link import Link, LinkConfig, mavlink, open_link
+from ..mavlink.link import Link, LinkConfig, SendBatch, mavlink, open_link
 from ..mavlink.profiles import profile_for
 from ..mavlink.router import Router
 from ..mavlink.telemetry import send_timesync
@@ -133,6 +133,10 @@ class Station:
         self._tlog: TlogWriter | None = None
         self._lead_started = 0.0
         self._lateness: list[float] = []
+        """Per mission tick: streamer wake - scheduled time, s."""
+        self._sent_lateness: list[float] = []
+        """Per mission tick: its last command sent - scheduled time, s."""
+        self._tick_due: float | None = None
         self._mission_done = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._streamer_task: asyncio.Future | None = None
@@ -505,16 +509,21 @@ class Station:
             await asyncio.sleep(max(0.0, next_t - now))
             now = time.monotonic()
             try:
-                if self._streaming == "level":
-                    for v in self.fleet:
-                        att = v.telemetry.attitude
-                        v.send_level(math.pi / 2 - att.yaw if att is not None else v.yaw_demand)
-                elif self._streaming == "mission":
-                    if self._mission_tick(now):
-                        self._mission_done.set()
+                # the tick's commands go out together: one tlog write, then the sends
+                with SendBatch() as batch:
+                    if self._streaming == "level":
+                        for v in self.fleet:
+                            att = v.telemetry.attitude
+                            v.send_level(math.pi / 2 - att.yaw if att is not None else v.yaw_demand, batch)
+                    elif self._streaming == "mission":
+                        if self._mission_tick(now, batch):
+                            self._mission_done.set()
+                            return
+                    else:
                         return
-                else:
-                    return
+                due, self._tick_due = self._tick_due, None
+                if due is not None:  # when the tick's last command went out
+                    self._sent_lateness.append(time.monotonic() - due)
             except Exception as err:  # a crash in the controller: fail safe
                 self.event("controller-crash", f"{type(err).__name__}: {err}")
                 self.abort(f"controller crash: {err}")
@@ -528,8 +537,9 @@ class Station:
                 # on the mission's tick grid, not at an arbitrary phase of it
                 next_t = self._mono0 + math.ceil((t - self._mono0) / h) * h if self._mono0 else t
 
-    def _mission_tick(self, now: float) -> bool:
-        """One command tick of the mission; True when the plan is over."""
+    def _mission_tick(self, now: float, batch: SendBatch | None = None) -> bool:
+        """One command tick of the mission, its commands queued in ``batch`` (sent now
+        without one); True when the plan is over."""
         ctl, plan = self.controller, self.plan
         if not self._mono0:
             self._mono0 = now
@@ -540,6 +550,7 @@ class Station:
             return True
         self._tick = k
         self._lateness.append(now - (self._mono0 + k * plan.h))
+        self._tick_due = self._mono0 + k * plan.h
         self._check_links()
         x = self._measure(self._mono0 + k * plan.h)
         with self._shared.lock:
@@ -550,7 +561,7 @@ class Station:
         for v in self.fleet:
             if v.landing:
                 continue
-            v.send_input(u[v.index], plan.h, x[v.index, 8])
+            v.send_input(u[v.index], plan.h, x[v.index, 8], batch)
         self._u_last = u
         # lost vehicles: predict them with the model under the commands sent
         if any(v.lost for v in self.fleet):

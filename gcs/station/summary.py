@@ -96,7 +96,16 @@ def _figures(station: "Station") -> dict[str, Any]:
 
 
 def _lateness(station: "Station") -> dict[str, Any]:
-    lat = np.array(station._lateness)
+    """Command-tick timing: when the streamer woke for each mission tick, against its
+    schedule, and (``sent``) when the tick's last command had gone out."""
+    out = _late_stats(np.array(station._lateness))
+    if out["ticks"]:
+        out["sent"] = _late_stats(np.array(station._sent_lateness))
+    return out
+
+
+def _late_stats(lat: np.ndarray) -> dict[str, Any]:
+    """Share within 5 ms, p50 / p99 / max in ms of lateness values ``lat`` (s)."""
     if lat.size == 0:
         return {"ticks": 0}
     return {
