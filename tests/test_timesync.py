@@ -195,3 +195,28 @@ def test_a_mapped_time_beyond_the_plausible_delay_is_refused():
 def test_time_boot_resolution_is_centred():
     """time_boot_ms truncates: a sample is on average half a millisecond after its stamp."""
     assert VehicleClock.vehicle_s(1000) == pytest.approx(1.0005)
+
+
+def test_cached_best_follows_every_change_of_the_window():
+    """best() is cached; after every answer, age-out, window overflow, clock jump and
+    reset it is still the window's minimum-RTT sample."""
+    rng = np.random.default_rng(7)
+    est = ClockOffsetEstimator(window=5, max_age_s=2.0)
+    offset, t = 100.0, 0.0
+
+    def check() -> None:
+        want = min(est.samples, key=lambda q: q.rtt_s) if est.samples else None
+        assert est.best() is want
+        assert est.offset_s == (None if want is None else want.offset_s)
+
+    for i in range(400):
+        t += float(rng.uniform(0.01, 0.6))  # gaps long enough to age samples out now and then
+        if i in (150, 300):
+            offset += 50.0  # a reboot: three agreeing answers replace the window
+        if i == 250:
+            est.reset()
+            check()
+        up, down = rng.uniform(0.001, 0.05, 2)
+        est.add(TimesyncSample(t, t + up + offset, t + up + down))
+        check()
+    assert est.resets >= 2

@@ -126,7 +126,8 @@ class ClockOffsetEstimator:
         self.max_outstanding = max_outstanding
         """Requests remembered for their answers (the oldest are forgotten)."""
         self.samples: deque[TimesyncSample] = deque(maxlen=window)
-        """The window, oldest first."""
+        """The window, oldest first (change it through :meth:`add` and :meth:`reset`:
+        :meth:`best` is cached)."""
         self.resets = 0
         """Times the estimate was thrown away (clock jump, reboot)."""
         self.accepted = 0
@@ -136,6 +137,8 @@ class ClockOffsetEstimator:
         self._suspects: deque[TimesyncSample] = deque(maxlen=reset_after)
         self._outstanding: OrderedDict[int, None] = OrderedDict()
         self._last_ts1 = 0
+        self._best: TimesyncSample | None = None
+        self._best_valid = True
 
     # -- the protocol --------------------------------------------------------------
     def request(self, now_ns: int) -> int:
@@ -177,7 +180,8 @@ class ClockOffsetEstimator:
         self._prune(s.t_recv_s)
         best = self.best()
         if best is None or self._agree(s, best):
-            self.samples.append(s)
+            self.samples.append(s)  # may push the oldest out of the window
+            self._best_valid = False
             self._suspects.clear()
             self.accepted += 1
             return "accepted"
@@ -188,6 +192,7 @@ class ClockOffsetEstimator:
             return "suspect"
         self.samples.clear()
         self.samples.extend(self._suspects)
+        self._best_valid = False
         self._suspects.clear()
         self.resets += 1
         self.accepted += len(self.samples)
@@ -199,6 +204,7 @@ class ClockOffsetEstimator:
     def _prune(self, now_s: float) -> None:
         while self.samples and now_s - self.samples[0].t_recv_s > self.max_age_s:
             self.samples.popleft()
+            self._best_valid = False
 
     def reset(self) -> None:
         """Forget the estimate (the vehicle rebooted); outstanding requests stay valid,
@@ -206,11 +212,17 @@ class ClockOffsetEstimator:
         if self.samples or self._suspects:
             self.resets += 1
         self.samples.clear()
+        self._best_valid = False
         self._suspects.clear()
 
     def best(self) -> TimesyncSample | None:
-        """The window's answer with the smallest RTT, or None."""
-        return min(self.samples, key=lambda q: q.rtt_s) if self.samples else None
+        """The window's answer with the smallest RTT, or None. Cached: recomputed only
+        after the window changed (a new answer, a pruned one, a reset), not on each of
+        the telemetry messages that map their time with it."""
+        if not self._best_valid:
+            self._best = min(self.samples, key=lambda q: q.rtt_s) if self.samples else None
+            self._best_valid = True
+        return self._best
 
     @property
     def offset_s(self) -> float | None:
