@@ -257,3 +257,32 @@ def test_station_sigkill_mocks_hover_then_land_and_tlog_is_complete(tmp_path):
     assert count > 1000
     assert t_kill - last_t < 1.0
     assert len(data) > 0
+
+
+def test_connect_waits_for_all_vehicles_at_once_and_names_every_silent_one(tmp_path):
+    """The connect phase runs the vehicles in parallel: with nobody answering, it fails
+    after one connect timeout (not one per vehicle), naming each silent vehicle."""
+    import asyncio
+
+    from gcs.station.flight import FlightAborted, FlightOptions, Station
+
+    mission = load_mission(short_mission(tmp_path))
+    n = len(mission.vehicles())
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    timeout = 1.5
+    station = Station(mission, FlightOptions(out_dir=tmp_path / "f", connect_timeout_s=timeout))
+    station.make_plan()
+    t0 = time.monotonic()
+    with pytest.raises(FlightAborted) as exc:
+        asyncio.run(station.fly(connections=tuple(f"udpin:127.0.0.1:{p}" for p in ports)))
+    elapsed = time.monotonic() - t0
+    assert n >= 3 and elapsed < timeout * 2 + 2.0 < timeout * n, elapsed
+    text = str(exc.value)
+    assert f"{n} of {n} vehicles failed" in text
+    for v in mission.vehicles():
+        assert f"drone {v.id}: no HEARTBEAT within {timeout:g} s" in text

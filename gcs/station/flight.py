@@ -18,7 +18,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -45,6 +46,8 @@ STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
 """Telemetry the station needs at least at the command rate."""
 
 _LANDED = mavlink.MAV_LANDED_STATE_ON_GROUND
+
+T = TypeVar("T")
 
 
 
@@ -317,20 +320,43 @@ class Station:
         self.router.start()
         self._timesync_task = asyncio.ensure_future(self._timesync())
         self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
-        for v in self.fleet:
-            await self._abortable(v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
-                                  f"{v.name} heartbeat", self.opt.connect_timeout_s + 1)
-            hb = v.telemetry.heartbeat
-            v.profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
+        await self._each_vehicle(self._connect_vehicle, "connect")
+
+    async def _connect_vehicle(self, v: FleetVehicle) -> None:
+        """Wait (at most ``connect_timeout_s``) for one vehicle's HEARTBEAT, choose its
+        profile, ask for its streams at the command rate and for its origin and home
+        (a refused request becomes a preflight note). Its five commands go one after
+        the other, each awaiting its ACK; the vehicles run at once (:meth:`_each_vehicle`)."""
+        await self._abortable(v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
+                              f"{v.name} heartbeat", self.opt.connect_timeout_s + 1)
+        hb = v.telemetry.heartbeat
+        v.profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
         rate = self.mission.spec.controller.command_rate_hz
-        for v in self.fleet:
-            for name in STREAMS:
-                try:
-                    await request_message_interval(v.link, v.sysid, name, rate)
-                except CommandError as err:
-                    v.notes.append(str(err))
-            for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
-                await self._request_once(v, name)
+        for name in STREAMS:
+            try:
+                await request_message_interval(v.link, v.sysid, name, rate)
+            except CommandError as err:
+                v.notes.append(str(err))
+        for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+            await self._request_once(v, name)
+
+    async def _each_vehicle(self, fn: Callable[[FleetVehicle], Awaitable[T]], what: str) -> list[T]:
+        """``fn(v)`` for every vehicle at once; the results in fleet order.
+
+        Every vehicle's call runs to its end before a failure is raised (none is left
+        running behind the failsafe): an abort first, then the only failure as it is,
+        several :class:`GcsError` together in one naming each vehicle's."""
+        res = await asyncio.gather(*(fn(v) for v in self.fleet), return_exceptions=True)
+        errors = [r for r in res if isinstance(r, BaseException)]
+        if not errors:
+            return res  # type: ignore[return-value]
+        for err in errors:
+            if isinstance(err, (FlightAborted, asyncio.CancelledError)):
+                raise err
+        if len(errors) == 1 or not all(isinstance(e, GcsError) for e in errors):
+            raise errors[0]
+        raise GcsError(f"{what}: {len(errors)} of {len(self.fleet)} vehicles failed:\n  "
+                       + "\n  ".join(str(e) for e in errors))
 
     TIMESYNC_PERIOD_S = 0.25
     """TIMESYNC requests per link every this many s (the clock estimate's input)."""
@@ -371,16 +397,7 @@ class Station:
         self.phase = "preflight"
         src = self.opt.position_source
         deadline = time.monotonic() + self.opt.connect_timeout_s
-        for v in self.fleet:
-            asked = time.monotonic()
-            while v.try_state(1.0, src) is None:
-                if time.monotonic() > deadline:
-                    raise GcsError(f"preflight: {v.name} has no valid position in the mission frame "
-                                   f"(source {src}) after {self.opt.connect_timeout_s:g} s")
-                if src == "local" and v.telemetry.gps_origin is None and time.monotonic() - asked > 1.0:
-                    asked = time.monotonic()  # the one-shot answer may have been lost: ask again
-                    await self._request_once(v, "GPS_GLOBAL_ORIGIN")
-                await self._abortable(asyncio.sleep(0.1), "wait")
+        await self._each_vehicle(lambda v: self._wait_position(v, deadline), "preflight")
         # On a lossy link one snapshot can find a 1 Hz HEARTBEAT a few seconds old: wait
         # (at most PREFLIGHT_FRESH_WAIT_S) for every vehicle's to be fresh before judging it.
         fresh_by = min(deadline, time.monotonic() + PREFLIGHT_FRESH_WAIT_S)
@@ -388,9 +405,12 @@ class Station:
                 v.telemetry.heartbeat is None or time.monotonic() - v.telemetry.heartbeat.monotonic > 1.5
                 for v in self.fleet):
             await self._abortable(asyncio.sleep(0.1), "wait")
+        checks = await self._each_vehicle(
+            lambda v: v.profile.preflight_checks(v.link, v.telemetry, allow_param_set=self.opt.allow_param_set),
+            "preflight")
         fails: list[str] = []
-        for v in self.fleet:
-            fails += await v.profile.preflight_checks(v.link, v.telemetry, allow_param_set=self.opt.allow_param_set)
+        for v, found in zip(self.fleet, checks):
+            fails += found
             x = v.state(1.0, src)
             if np.hypot(x[0], x[3]) > 5000:
                 fails.append(f"{v.name}: {np.hypot(x[0], x[3]):.0f} m from the mission origin")
@@ -402,6 +422,20 @@ class Station:
                                  f"{np.linalg.norm(pos[a] - pos[b]):.2f} m apart on the ground")
         if fails:
             raise GcsError("preflight failed:\n  " + "\n  ".join(fails))
+
+    async def _wait_position(self, v: FleetVehicle, deadline: float) -> None:
+        """Wait until ``v`` has a valid position in the mission frame (monotonic
+        ``deadline``, s), asking again for its GPS_GLOBAL_ORIGIN every second."""
+        src = self.opt.position_source
+        asked = time.monotonic()
+        while v.try_state(1.0, src) is None:
+            if time.monotonic() > deadline:
+                raise GcsError(f"preflight: {v.name} has no valid position in the mission frame "
+                               f"(source {src}) after {self.opt.connect_timeout_s:g} s")
+            if src == "local" and v.telemetry.gps_origin is None and time.monotonic() - asked > 1.0:
+                asked = time.monotonic()  # the one-shot answer may have been lost: ask again
+                await self._request_once(v, "GPS_GLOBAL_ORIGIN")
+            await self._abortable(asyncio.sleep(0.1), "wait")
 
     async def _arm_and_takeoff(self) -> None:
         self.phase = "arm"
@@ -622,7 +656,7 @@ class Station:
             except (CommandError, GcsError) as err:
                 return str(err)
             return None
-        res = await asyncio.gather(*(one(v) for v in self.fleet))
+        res = await self._each_vehicle(one, what)
         fails = [r for r in res if r]
         for f in fails:
             self.event(f"{what}-failed", f)
