@@ -458,7 +458,9 @@ def fly_child(args: argparse.Namespace) -> int:
 
 def tlog_ticks(tlog: Path, t0: float, h: float, n_streamed: int, vehicle_sysids: set[int]) -> dict:
     """Send-side timing of the mission ticks from the tlog, where every packet is logged with
-    its send time (wall clock, the clock of ``t0``, the summary's tick-0 time).
+    its send time (wall clock, the clock of ``t0``, the summary's tick-0 time); since the
+    batched tlog, a tick's records all carry the time just before its first send (burst 0;
+    the summary's ``command_ticks.sent`` has when the sends were done).
 
     The streamer sends one SET_ATTITUDE_TARGET per vehicle per tick, so the i-th command
     to each vehicle after ``t0`` belongs to the i-th streamed tick; its number is the
