@@ -422,7 +422,8 @@ def _raise_rcvbuf(sock: socket.socket, want: int) -> int:
 
 # -- the link ----------------------------------------------------------------------
 class Link:
-    """A MAVLink connection with a reader thread delivering into an asyncio loop."""
+    """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
+    by a reader thread for stream links)."""
 
     def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
@@ -483,7 +484,7 @@ class Link:
         self._t0 = time.monotonic()
         self.last_receive_monotonic: float | None = None
         """``time.monotonic()`` of the last valid message, or None."""
-        # counters (written by the reader thread or under the send lock)
+        # counters (written by the reader, in the loop or its thread, or under the send lock)
         self._n_rx = self._n_bytes = self._n_bad = self._n_perr = self._n_unknown = self._n_rerr = 0
         self._n_tx = self._n_terr = self._n_nopeer = 0
         self._warned_read = False
