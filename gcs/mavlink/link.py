@@ -12,15 +12,19 @@ device ``/dev/ttyUSB0,57600`` (or ``/dev/ttyUSB0`` with :attr:`LinkConfig.baud`)
 
 Design:
 
-* Receiving runs in one reader thread per link (pymavlink's parser is blocking and
-  pure Python). It waits in ``select`` on the link's descriptor, drains every datagram
-  or byte chunk that is ready, parses with the connection's own ``MAVLink`` object
+* Receiving. UDP links are read in the event loop itself: ``loop.add_reader`` on the
+  link's non-blocking socket; each wake-up drains every datagram that is ready (at most
+  ``_MAX_BATCH``), parses them with the connection's own ``MAVLink`` object
   (``robust_parsing``, every exception caught and counted), stamps each message with
   the receive time (``time.time()`` and ``time.monotonic()``, seconds), writes it to the
   tlog (every parsed packet, including unknown message ids; corrupt bytes are only
-  counted) and hands the batch to the event loop with ONE ``loop.call_soon_threadsafe``
-  per batch (further batches coalesce while one is pending). Listeners run in the
-  event loop thread.
+  counted) and calls the listeners at once. No thread per link: a station with 20
+  links used to have 20 reader threads, and each ``sendto`` or tlog write of the
+  command tick handed the GIL to one of them. Stream links (TCP, serial), whose
+  descriptor changes on reconnect, keep one reader thread each: it waits in
+  ``select``, parses the same way and hands each batch to the event loop with ONE
+  ``loop.call_soon_threadsafe`` (further batches coalesce while one is pending).
+  Listeners always run in the event loop thread.
 * UDP datagrams are framed independently: bytes left over at the end of a datagram
   (a truncated or corrupt packet) are counted and dropped so they cannot swallow the
   next, valid datagram. On ``udpin`` every sender address is remembered and mapped
@@ -28,8 +32,10 @@ Design:
   address of that system, other messages (HEARTBEAT) go to every peer. Several
   vehicles can therefore share one ``udpin`` port.
 * Sending is thread-safe: :meth:`Link.send` packs once (sequence number, signing) under
-  a lock, writes the bytes, and passes the same bytes to the tlog. It never raises on
-  I/O errors (they are counted); it raises only for a message that cannot be encoded.
+  a lock, passes the bytes to the tlog, then writes them. :func:`send_all` (and
+  :class:`SendBatch`, which collects a command tick's messages) does the same for many
+  messages on many links with one tlog write for all of them. Neither raises on I/O
+  errors (they are counted); they raise only for a message that cannot be encoded.
 * A silent peer never closes a link. TCP links reconnect by themselves.
 """
 
@@ -43,7 +49,7 @@ import socket
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -67,10 +73,12 @@ __all__ = [
     "LinkError",
     "LinkCounters",
     "Received",
+    "SendBatch",
     "Subscription",
     "mavlink",
     "mavutil",
     "open_link",
+    "send_all",
 ]
 
 log = logging.getLogger(__name__)
@@ -194,6 +202,10 @@ class _Transport(ABC):
     def write(self, buf: bytes, target_system: int) -> int:
         """Write to the peer(s); return the number of destinations reached."""
 
+    @abstractmethod
+    def reachable(self, target_system: int) -> bool:
+        """True if :meth:`write` has somebody to write to (a known peer, a connection)."""
+
     def local_address(self) -> Any:
         """The local socket address, where there is one."""
         return None
@@ -240,6 +252,11 @@ class _UdpTransport(_Transport):
     def note_sender(self, sysid: int, addr: Any) -> None:
         if self.server and addr is not None:
             self.by_sysid[sysid] = addr
+
+    def reachable(self, target_system: int) -> bool:
+        if not self.server:
+            return self.dest is not None
+        return bool(self.peers) or (bool(target_system) and target_system in self.by_sysid)
 
     def write(self, buf: bytes, target_system: int) -> int:
         if not self.server:
@@ -313,6 +330,9 @@ class _TcpServerTransport(_Transport):
             finally:
                 self.client = None
 
+    def reachable(self, target_system: int) -> bool:
+        return self.client is not None
+
     def write(self, buf: bytes, target_system: int) -> int:
         if self.client is None:
             return 0
@@ -345,6 +365,9 @@ class _StreamTransport(_Transport):
         if not data:
             return []
         return [(bytes(data) if not isinstance(data, bytes) else data, None)]
+
+    def reachable(self, target_system: int) -> bool:
+        return getattr(self.conn, "port", None) is not None
 
     def write(self, buf: bytes, target_system: int) -> int:
         port = getattr(self.conn, "port", None)
@@ -399,7 +422,8 @@ def _raise_rcvbuf(sock: socket.socket, want: int) -> int:
 
 # -- the link ----------------------------------------------------------------------
 class Link:
-    """A MAVLink connection with a reader thread delivering into an asyncio loop."""
+    """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
+    by a reader thread for stream links)."""
 
     def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
@@ -449,6 +473,9 @@ class Link:
         self._drain_scheduled = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
+        self._reader_fd: int | None = None
+        """Descriptor the event loop reads (UDP links), while registered."""
+        self._reader_registered = False
         self._stop = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
@@ -457,7 +484,7 @@ class Link:
         self._t0 = time.monotonic()
         self.last_receive_monotonic: float | None = None
         """``time.monotonic()`` of the last valid message, or None."""
-        # counters (written by the reader thread or under the send lock)
+        # counters (written by the reader, in the loop or its thread, or under the send lock)
         self._n_rx = self._n_bytes = self._n_bad = self._n_perr = self._n_unknown = self._n_rerr = 0
         self._n_tx = self._n_terr = self._n_nopeer = 0
         self._warned_read = False
@@ -465,22 +492,30 @@ class Link:
 
     # -- lifecycle ---------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop | None = None) -> "Link":
-        """Start the reader thread delivering to ``loop`` (default: the running loop)."""
+        """Start receiving into ``loop`` (default: the running loop): a UDP link is read
+        by the loop itself (``add_reader``), a stream link by its reader thread."""
         if self._closed:
             raise RuntimeError(f"link {self.name}: closed")
-        if self._thread is not None:
+        if self._thread is not None or self._reader_fd is not None:
             return self
         self._loop = loop or asyncio.get_running_loop()
+        fd = self._transport.fileno() if self._transport.datagrams else None
+        if fd is not None:
+            self._reader_fd = fd
+            self._in_loop(self._add_reader)
+            return self
         self._thread = threading.Thread(target=self._reader, name=f"mavlink-rx {self.name}", daemon=True)
         self._thread.start()
         return self
 
     def close(self, timeout: float = 2.0) -> None:
-        """Stop the reader thread and close the connection. Idempotent."""
+        """Stop receiving and close the connection. Idempotent; from any thread."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
+        if self._reader_registered:  # before the socket closes: its descriptor number may be reused
+            self._in_loop(self._remove_reader, timeout)
         try:
             self._wake_w.send(b"x")
         except OSError:
@@ -499,6 +534,7 @@ class Link:
 
     async def aclose(self) -> None:
         """:meth:`close` without blocking the event loop."""
+        self._in_loop(self._remove_reader)  # here, in the loop thread, before the socket closes
         await asyncio.to_thread(self.close)
 
     async def __aenter__(self) -> "Link":
@@ -511,6 +547,16 @@ class Link:
     def is_open(self) -> bool:
         """True until :meth:`close`."""
         return not self._closed
+
+    @property
+    def receiving(self) -> bool:
+        """True while messages are being read: the event loop watches the socket (UDP),
+        or the reader thread runs (stream links)."""
+        if self._closed:
+            return False
+        if self._reader_fd is not None:  # registered, or back in 0.1 s after a read error
+            return True
+        return self._thread is not None and self._thread.is_alive()
 
     @property
     def local_address(self) -> Any:
@@ -577,39 +623,41 @@ class Link:
 
     # -- sending -----------------------------------------------------------------
     def send(self, msg: Any) -> bool:
-        """Encode ``msg`` once, write it and log it; thread-safe, never raises on I/O.
+        """Encode ``msg`` once, log it and write it; thread-safe, never raises on I/O.
 
         A message with a non-zero ``target_system`` goes only to that system's address
         on ``udpin`` links when it is known. Returns True if at least one peer was
         written to. Raises ``ValueError`` if the message cannot be encoded (a bug).
+        (:func:`send_all` with one message.)
         """
-        target = getattr(msg, "target_system", 0) or 0
-        with self._send_lock:
-            if self._closed:
-                return False
-            try:
-                buf = bytes(msg.pack(self._mav))
-            except Exception as err:  # struct.error, TypeError: wrong field values
-                raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
-            self._mav.seq = (self._mav.seq + 1) % 256
-            self._mav.total_packets_sent += 1
-            self._mav.total_bytes_sent += len(buf)
-            now = time.time()
-            try:
-                n = self._transport.write(buf, target)
-            except OSError as err:
-                self._n_terr += 1
-                if not self._warned_send:
-                    self._warned_send = True
-                    log.warning("link %s: send failed (%s); counting and continuing", self.name, err)
-                return False
-            if n == 0:
-                self._n_nopeer += 1
-                return False
-            self._n_tx += 1
-            if self.tlog is not None:
-                self.tlog.write(buf, now)
-            return True
+        return send_all(((self, msg),))[0]
+
+    def _pack(self, msg: Any) -> bytes:
+        """Encode ``msg`` with the next sequence number (and signature); under the send lock."""
+        try:
+            buf = bytes(msg.pack(self._mav))
+        except Exception as err:  # struct.error, TypeError: wrong field values
+            raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self._mav.total_packets_sent += 1
+        self._mav.total_bytes_sent += len(buf)
+        return buf
+
+    def _transmit(self, buf: bytes, target: int) -> bool:
+        """Write packed bytes to the peer(s), counting the outcome; under the send lock."""
+        try:
+            n = self._transport.write(buf, target)
+        except OSError as err:
+            self._n_terr += 1
+            if not self._warned_send:
+                self._warned_send = True
+                log.warning("link %s: send failed (%s); counting and continuing", self.name, err)
+            return False
+        if n == 0:
+            self._n_nopeer += 1
+            return False
+        self._n_tx += 1
+        return True
 
     # -- receiving -----------------------------------------------------------------
     def subscribe(self, callback: Callable[[Received], None], types: Iterable[str] | None = None) -> Subscription:
@@ -656,9 +704,14 @@ class Link:
                 return await fut
 
     def _dispatch(self) -> None:
+        """Deliver what the reader thread queued (in the event loop)."""
         with self._pending_lock:
             batch, self._pending = self._pending, []
             self._drain_scheduled = False
+        self._dispatch_batch(batch)
+
+    def _dispatch_batch(self, batch: list[Received]) -> None:
+        """Call the listeners with each message of ``batch`` (in the event loop)."""
         for rx in batch:
             subs = self._listeners
             typed = self._by_type.get(rx.msg.get_type())
@@ -673,6 +726,7 @@ class Link:
                         log.exception("link %s: listener %r failed (reported once)", self.name, sub.callback)
 
     def _deliver(self, batch: list[Received]) -> None:
+        """Queue ``batch`` for the event loop (from the reader thread)."""
         with self._pending_lock:
             self._pending.extend(batch)
             if self._drain_scheduled:
@@ -685,7 +739,63 @@ class Link:
         except RuntimeError:  # event loop closed: nobody to deliver to
             self._stop.set()
 
-    def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received]) -> None:
+    # -- reading in the event loop (UDP) ------------------------------------------------
+    def _in_loop(self, fn: Callable[..., None], timeout: float = 2.0) -> None:
+        """Run ``fn()`` in the event loop's thread: now if this is it (or the loop is not
+        running), else through ``call_soon_threadsafe``, waiting at most ``timeout`` s."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is loop or not loop.is_running():
+            fn()
+            return
+        done = threading.Event()
+
+        def run() -> None:
+            try:
+                fn()
+            finally:
+                done.set()
+
+        try:
+            loop.call_soon_threadsafe(run)
+        except RuntimeError:  # closed meanwhile
+            return
+        done.wait(timeout)
+
+    def _add_reader(self) -> None:
+        if self._closed or self._reader_fd is None or self._reader_registered or self._loop is None:
+            return
+        self._loop.add_reader(self._reader_fd, self._on_readable)
+        self._reader_registered = True
+
+    def _remove_reader(self) -> None:
+        if self._reader_registered and self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(self._reader_fd)
+        self._reader_registered = False
+
+    def _on_readable(self) -> None:
+        """The loop's callback: drain, parse and deliver what the socket holds."""
+        if self._closed:
+            self._remove_reader()
+            return
+        errors = self._n_rerr
+        out = self._read_batch()
+        if self._n_rerr != errors and self._loop is not None:
+            # a failing descriptor stays readable: do not spin, look again in 0.1 s
+            self._remove_reader()
+            self._loop.call_later(0.1, self._add_reader)
+        if out:
+            self._dispatch_batch(out)
+
+    def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received],
+               records: list[tuple[bytes, float]]) -> None:
+        """Parse one datagram or chunk: valid messages to ``out``, every parsed packet's
+        tlog record to ``records``."""
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data)
@@ -698,20 +808,16 @@ class Link:
             self._reset_parser()
         if not msgs:
             return
-        tlog = self.tlog
         for m in msgs:
             mtype = m.get_type()
             if mtype == "BAD_DATA":
                 self._n_bad += 1
                 continue
+            records.append((m.get_msgbuf(), t_wall))
             if m.get_msgId() < 0 or mtype.startswith("UNKNOWN_"):
                 self._n_unknown += 1
-                if tlog is not None:
-                    tlog.write(m.get_msgbuf(), t_wall)
                 continue
             m._timestamp = t_wall
-            if tlog is not None:
-                tlog.write(m.get_msgbuf(), t_wall)
             if addr is not None:
                 self._transport.note_sender(m.get_srcSystem(), addr)
             out.append(Received(m, t_wall, t_mono))
@@ -724,6 +830,7 @@ class Link:
         mav.have_prefix_error = False
 
     def _reader(self) -> None:
+        """The reader thread of a stream link."""
         wake = self._wake_r
         transport = self._transport
         while not self._stop.is_set():
@@ -733,7 +840,7 @@ class Link:
                     readable, _, _ = select.select([wake], [], [], 0.2)
                     if not readable:
                         # tcpin/tcp between connections: let pymavlink (re)connect
-                        self._read_once(transport)
+                        self._read_in_thread()
                     continue
                 readable, _, _ = select.select([fd, wake], [], [], 1.0)
             except (OSError, ValueError) as err:  # descriptor closed under us (reconnect)
@@ -745,29 +852,42 @@ class Link:
             if self._stop.is_set():
                 break
             if readable and (len(readable) > 1 or readable[0] != wake):
-                if not self._read_once(transport) and not transport.datagrams:
+                if not self._read_in_thread() and not transport.datagrams:
                     self._stop.wait(0.05)  # readable but empty: EOF on a stream, back off
 
-    def _read_once(self, transport: _Transport) -> bool:
+    def _read_in_thread(self) -> bool:
+        """One read of the reader thread; False if nothing was read (backs off after an error)."""
+        errors = self._n_rerr
+        out = self._read_batch()
+        if self._n_rerr != errors:
+            self._stop.wait(0.1)
+        if out:
+            self._deliver(out)
+        return out is not None
+
+    def _read_batch(self) -> list[Received] | None:
+        """Read and parse everything ready now: the valid messages (maybe none), or
+        None if nothing was read (transport errors are counted and read as nothing)."""
         try:
-            chunks = transport.read_ready()
+            chunks = self._transport.read_ready()
         except Exception as err:  # noqa: BLE001 - transport errors must not end the link
             self._read_failed(err)
-            self._stop.wait(0.1)
-            return False
+            return None
         if not chunks:
-            return False
+            return None
         t_wall = time.time()
         t_mono = time.monotonic()
         out: list[Received] = []
+        records: list[tuple[bytes, float]] = []
         for data, addr in chunks:
             self._n_bytes += len(data)
-            self._parse(data, addr, t_wall, t_mono, out)
+            self._parse(data, addr, t_wall, t_mono, out, records)
+        if records and self.tlog is not None:  # logged before any listener sees them
+            self.tlog.write_many(records)
         if out:
             self._n_rx += len(out)
             self.last_receive_monotonic = t_mono
-            self._deliver(out)
-        return True
+        return out
 
     def _read_failed(self, err: BaseException) -> None:
         self._n_rerr += 1
@@ -777,6 +897,84 @@ class Link:
 
     def __repr__(self) -> str:
         return f"Link({self.url!r}, sysid={self.source_system}, compid={self.source_component})"
+
+
+def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
+    """Send several messages, on one link or several, as one batch; thread-safe,
+    never raises on I/O. Returns, per message, what :meth:`Link.send` returns.
+
+    The links' send locks are held for the whole batch (taken in one global order),
+    so each link's packets go out in sequence-number order, as one :meth:`Link.send`
+    at a time would send them. Every message is packed first; the tlog records of the
+    packets that have a peer to go to are written next, with one
+    :meth:`~gcs.mavlink.tlog.TlogWriter.write_many` per writer, stamped with the time
+    just before the first send; then the packets are written to the transports. So a
+    packet is in the log before it is on the wire, and a killed process leaves none
+    sent but unlogged (one whose send then fails with an OS error stays logged and is
+    counted in ``send_errors``). A message that cannot be encoded is skipped; the
+    others are sent, then ``ValueError`` is raised for the first such message.
+    """
+    links = sorted({id(link): link for link, _ in items}.values(), key=id)
+    for link in links:
+        link._send_lock.acquire()
+    try:
+        packed: list[tuple[Link, bytes, int] | None] = []
+        error: ValueError | None = None
+        for link, msg in items:
+            target = getattr(msg, "target_system", 0) or 0
+            if link._closed:
+                packed.append(None)
+                continue
+            if not link._transport.reachable(target):
+                link._n_nopeer += 1
+                packed.append(None)
+                continue
+            try:
+                packed.append((link, link._pack(msg), target))
+            except ValueError as err:
+                error = error or err
+                packed.append(None)
+        now = time.time()
+        by_log: dict[int, tuple[TlogWriter, list[tuple[bytes, float]]]] = {}
+        for p in packed:
+            if p is not None and p[0].tlog is not None:
+                by_log.setdefault(id(p[0].tlog), (p[0].tlog, []))[1].append((p[1], now))
+        for writer, records in by_log.values():
+            writer.write_many(records)
+        sent = [p is not None and p[0]._transmit(p[1], p[2]) for p in packed]
+    finally:
+        for link in links:
+            link._send_lock.release()
+    if error is not None:
+        raise error
+    return sent
+
+
+class SendBatch:
+    """Messages collected over a command tick and sent as one :func:`send_all` when the
+    ``with`` block ends (also when it ends in an exception: the messages already built
+    still go out). For one thread; :meth:`add` does not send."""
+
+    def __init__(self) -> None:
+        self._items: list[tuple[Link, Any]] = []
+
+    def add(self, link: Link, msg: Any) -> None:
+        """Queue ``msg`` for ``link``."""
+        self._items.append((link, msg))
+
+    def flush(self) -> list[bool]:
+        """Send what was queued (see :func:`send_all`); the batch is empty afterwards."""
+        items, self._items = self._items, []
+        return send_all(items) if items else []
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __enter__(self) -> "SendBatch":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.flush()
 
 
 async def open_link(url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> Link:
