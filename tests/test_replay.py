@@ -222,7 +222,7 @@ def test_vehicle_track_equals_station_telemetry(flights: dict[str, Path]) -> Non
 
 
 # -- report ----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("strategy,tol", [("closed", 1e-3), ("semi-open", 5e-3)])
+@pytest.mark.parametrize("strategy,tol", [("closed", 1e-3), ("semi-open", 1e-3)])
 def test_report_reproduces_the_flights_tatd(flights: dict[str, Path], tmp_path: Path, strategy: str, tol: float) -> None:
     """TATD, x-only TATD and formation deviation as summary.json reported them.
 
@@ -231,10 +231,10 @@ def test_report_reproduces_the_flights_tatd(flights: dict[str, Path], tmp_path: 
     the station's advance of each sample to the tick time (5e-6 relative measured), and
     on a loaded machine the odd tick where the station's loop stalled and no sample
     reproduces its command (2 of 464 ticks: 4e-4 on the 0.3 mm formation deviation):
-    1e-3. Semi-open: between re-plans the commands do not depend on the measurement,
-    so at the ~1 % of samples where the link's reader thread wrote a packet to the tlog
-    just before the station measured (see gcs.replay.states) the replay may be one
-    sample (20 ms) off (3e-4 relative measured): 5e-3.
+    1e-3. Semi-open: between re-plans the commands do not depend on the measurement and
+    cannot confirm the samples; the timing rule alone (the telemetry before each burst in
+    file order, see gcs.replay.states) gave 3e-6 and 6e-5 relative on two CI flights
+    (cutting at the grid time instead had given 7.8e-3): 1e-3.
     """
     rep = _replay(flights[strategy] / "flight.tlog", tmp_path / "r")
     summ = json.loads((flights[strategy] / "summary.json").read_text())

@@ -33,10 +33,12 @@ there is one; otherwise it is the first burst after which the commands stop bein
 level hover setpoints (the PX4-style lead-in the station streams before OFFBOARD
 sends exactly roll = pitch = 0 at hover thrust), see :func:`mission_start_from_log`.
 
-One race is inherent and cannot be undone from the log: a telemetry packet the
-reader thread wrote to the tlog in the sub-millisecond between the station's
-measurement and its first send appears *before* the burst but was not used. Those
-ticks differ from the station's record by one telemetry sample (20 ms of motion).
+The station reads its UDP links in its event loop, and measures, computes and sends a
+tick without yielding to it, so the telemetry before a burst in file order is exactly
+what the tick's measurement could use. (Logs of stations that read with one thread per
+link, before a043084, have a race the log cannot undo: a packet written in the
+sub-millisecond between the measurement and the first send appears before the burst
+but was not used; those ticks differ by one telemetry sample, 20 ms of motion.)
 """
 
 from __future__ import annotations
@@ -212,14 +214,14 @@ class Timeline:
     ticks: np.ndarray
     """Tick number the station gave each burst, int64."""
     measured: np.ndarray
-    """Estimated wall time of each tick's measurement, s since the epoch."""
+    """Wall time by which each tick's measurement had its telemetry (the burst's first
+    send), s since the epoch."""
     compute_s: float
     """Typical time from the measurement to the first send, s."""
 
 
 def station_timeline(first_t: np.ndarray, last_t: np.ndarray, prev_last_t: np.ndarray, t0: float, h: float,
-                     lateness_s: float = 0.0, stall_s: float = 0.005, compute_s: float | None = None,
-                     frozen: bool = True) -> Timeline:
+                     lateness_s: float = 0.0, stall_s: float = 0.005, compute_s: float | None = None) -> Timeline:
     """When the station measured, and which tick number it gave, for each mission burst.
 
     The streamer wakes on a grid ``G_j = t0 + lateness + j h`` (j counts its iterations,
@@ -230,13 +232,18 @@ def station_timeline(first_t: np.ndarray, last_t: np.ndarray, prev_last_t: np.nd
     ``stall_s`` after that is taken as a late wake-up (the loop was blocked), measured
     ``compute_s`` before its first send. The tick is ``round((now - t0) / h)``, never
     decreasing, as the station computes it; a grid 5 ticks behind restarts at ``now``.
+
+    The measurement's cut is the burst's first send: the station reads its links,
+    measures and sends in one thread with no wait in between, so what the log holds
+    before the burst had been delivered when it measured (a sample read in the loop
+    turn of a late wake-up, after the grid time, was used; cutting at the grid time
+    dropped it: 6 % of the ticks of a CI flight, 0.8 % on its formation deviation).
     Times in s since the epoch.
     """
     J = first_t.size
     ticks = np.zeros(J, dtype=np.int64)
-    meas = np.zeros(J)
     if J == 0:
-        return Timeline(ticks, meas, 0.0)
+        return Timeline(ticks, np.zeros(0), 0.0)
     grid = t0 + lateness_s + np.arange(J) * h
     if compute_s is None:
         # before the streamer first falls behind, the first send comes lateness + compute after the grid
@@ -252,18 +259,14 @@ def station_timeline(first_t: np.ndarray, last_t: np.ndarray, prev_last_t: np.nd
     last_k = 0
     for j in range(J):
         g = grid[j] + origin_shift
-        behind = j > 0 and prev_last_t[j] >= g
         now = max(g, prev_last_t[j]) if j else g
         if first_t[j] - now > compute_s + stall_s:
             now = first_t[j] - compute_s
-            behind = False
         if now - g > 5 * h:  # the streamer resynchronizes its grid
             origin_shift += now - g
         k = max(int(round((now - t0) / h)), last_k)
-        # behind schedule the streamer does not yield: no telemetry is delivered between ticks
-        ticks[j], meas[j] = k, (meas[j - 1] if behind and frozen else min(now, first_t[j]))
-        last_k = k
-    return Timeline(ticks, meas, compute_s)
+        ticks[j] = last_k = k
+    return Timeline(ticks, np.array(first_t, dtype=float), compute_s)
 
 
 class VehicleTrack:
