@@ -61,6 +61,7 @@ def _axis_pool(workers: int) -> ThreadPoolExecutor:
 
 
 os.register_at_fork(after_in_child=_axis_pool.cache_clear)
+
 Design = Literal["sampled", "continuous"]
 
 
