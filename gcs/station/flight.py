@@ -565,11 +565,15 @@ class Station:
             if now - last_status >= self.opt.status_every_s:
                 last_status = now
                 self._show(self.record.tatd_so_far(self._tick) if self.record else None)
-            next_t += h
-            if next_t < time.monotonic() - 5 * h:  # fell far behind: resynchronize
-                t = time.monotonic()
-                # on the mission's tick grid, not at an arbitrary phase of it
-                next_t = self._mono0 + math.ceil((t - self._mono0) / h) * h if self._mono0 else t
+            if self._streaming == "mission" and self._mono0:
+                # the mission's own grid from its first tick on: the lead-in's grid has another
+                # phase (its anchor is the wake time of the first mission tick), which made
+                # every later tick up to h/2 late (or early) for the whole flight
+                next_t = self._mono0 + (self._tick + 1) * h
+            else:
+                next_t += h
+                if next_t < time.monotonic() - 5 * h:  # fell far behind: resynchronize
+                    next_t = time.monotonic()
 
     def _mission_tick(self, now: float, batch: SendBatch | None = None) -> bool:
         """One command tick of the mission, its commands queued in ``batch`` (sent now
