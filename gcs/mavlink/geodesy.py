@@ -32,6 +32,10 @@ _WGS84_A = 6378137.0
 _WGS84_F = 1.0 / 298.257223563
 _WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
 
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+"""Rows of a 3x3 matrix."""
+
 __all__ = [
     "MissionOrigin",
     "ned_to_enu_map",
@@ -103,7 +107,7 @@ def local_ned_to_enu(
             t[2] + m2[0] * north + m2[1] * east + m2[2] * down)
 
 
-def _frame(lat_deg: float, lon_deg: float, h: float):
+def _frame(lat_deg: float, lon_deg: float, h: float) -> tuple[Vec3, Mat3]:
     """ECEF position of a geodetic point and its local east, north, up axes in ECEF."""
     la, lo = math.radians(lat_deg), math.radians(lon_deg)
     sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
@@ -113,10 +117,11 @@ def _frame(lat_deg: float, lon_deg: float, h: float):
 
 
 @functools.lru_cache(maxsize=4096)
-def ned_to_enu_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, h: float):
+def ned_to_enu_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, h: float) -> tuple[Mat3, Vec3]:
     """The exact affine map from NED about (lat0, lon0, h0) to ENU about (lat, lon, h):
     both frames are rigid transforms of ECEF, so ned2geodetic followed by geodetic2enu is
-    this matrix and offset (to rounding), without the geodetic round trip."""
+    this matrix and offset (to rounding), without the geodetic round trip. Angles in
+    degrees, heights in m (ellipsoid); returns (M, t) with enu = M ned + t, m."""
     ov, (ev, nv, uv) = _frame(lat0, lon0, h0)
     om, axes = _frame(lat, lon, h)
     cols = (nv, ev, tuple(-c for c in uv))  # NED basis vectors in ECEF

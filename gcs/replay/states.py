@@ -220,9 +220,10 @@ class Timeline:
     """Typical time from the measurement to the first send, s."""
 
 
-def station_timeline(first_t: np.ndarray, last_t: np.ndarray, prev_last_t: np.ndarray, t0: float, h: float,
+def station_timeline(first_t: np.ndarray, prev_last_t: np.ndarray, t0: float, h: float,
                      lateness_s: float = 0.0, stall_s: float = 0.005, compute_s: float | None = None) -> Timeline:
-    """When the station measured, and which tick number it gave, for each mission burst.
+    """When the station measured, and which tick number it gave, for each mission burst
+    (``first_t``: its first send; ``prev_last_t``: the previous burst's last send).
 
     The streamer wakes on a grid ``G_j = t0 + lateness + j h`` (j counts its iterations,
     one burst each; ``lateness`` is its median wake lateness, summary.json's
@@ -533,7 +534,7 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     last_t = np.array([cmds.time[b[-1]] for b in bursts]) if bursts else np.zeros(0)
     mission_b = np.nonzero(first_t >= t0_unix - 1e-3)[0]
     level = int(mission_b[0]) if mission_b.size else len(bursts)
-    tl = station_timeline(first_t[mission_b], last_t[mission_b], np.append(last_t, -np.inf)[mission_b - 1],
+    tl = station_timeline(first_t[mission_b], np.append(last_t, -np.inf)[mission_b - 1],
                           t0_unix, h, lateness_s, **(timeline or {}))
     keep = tl.ticks < n_ticks
     after = int(np.sum(~keep))

@@ -16,9 +16,9 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -49,10 +49,9 @@ _LANDED = mavlink.MAV_LANDED_STATE_ON_GROUND
 
 T = TypeVar("T")
 
-
-
 PREFLIGHT_FRESH_WAIT_S = 6.0
 """Longest wait, before the preflight checks, for every vehicle's HEARTBEAT to be fresh."""
+
 
 class FlightAborted(GcsError):
     """The flight ended in the failsafe; the vehicles were put in a safe state."""
@@ -587,10 +586,11 @@ class Station:
         if k >= plan.n_ticks:
             return True
         self._tick = k
-        self._lateness.append(now - (self._mono0 + k * plan.h))
-        self._tick_due = self._mono0 + k * plan.h
+        due = self._mono0 + k * plan.h  # the tick's scheduled time, station monotonic s
+        self._lateness.append(now - due)
+        self._tick_due = due
         self._check_links()
-        x = self._measure(self._mono0 + k * plan.h)
+        x = self._measure(due)
         with self._shared.lock:
             self._shared.tick, self._shared.x = k, x
         if not ctl.covers(k):
