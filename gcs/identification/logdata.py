@@ -1,0 +1,199 @@
+"""What a decoded tlog holds for identification: per vehicle, the commands the station
+sent and the vehicle's response, on one clock, in the model's frames.
+
+Input is a :class:`gcs.replay.decode.LogData` (the fast tlog reader); nothing here
+opens a file. Per vehicle (system id that SET_ATTITUDE_TARGETs are addressed to):
+
+* commands: SET_ATTITUDE_TARGET record (send) times, s since the epoch; roll, pitch
+  (FRD) and heading demand from the quaternion (:func:`gcs.mavlink.frames.quaternion_to_euler`);
+  the tilt demand turned into the model's world-frame (theta_d, phi_d) with the
+  vehicle's measured heading at the send time (:func:`gcs.mavlink.frames.body_to_tilt`),
+  as the vehicle itself does; thrust 0..1, and the thrust that acts vertically
+  (times cos(roll) cos(pitch) where the station compensated the tilt);
+* response: ATTITUDE (world tilt theta, phi; heading psi = pi/2 - yaw_NED unwrapped,
+  r = -yawspeed, ENU) and LOCAL_POSITION_NED (vertical velocity up, m/s), stamped at
+  the vehicle's sample time ``time_boot_ms`` mapped to the station's clock: with the
+  TIMESYNC exchanges of the log where there are some (offset of the answer with the
+  smallest round trip, as :mod:`gcs.mavlink.timesync`), else with the smallest
+  arrival lag seen (which puts the response at its earliest arrival);
+* the window: from the mission start (``mission_start_unix`` of summary.json, else the
+  first command after the level lead-in) to the last command.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mavlink.frames import body_to_tilt, quaternion_to_euler
+from ..model import GRAVITY
+from ..replay.decode import LogData
+
+__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "clock_offset", "commanded_sysids", "vehicle_series"]
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+"""HEARTBEAT.autopilot of ArduPilot: its angle boost compensates tilt itself."""
+
+_LEVEL_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class VehicleSeries:
+    """One vehicle's commands and response in the identification window (times in s
+    since the epoch, station clock; angles rad ENU world frame unless named FRD)."""
+
+    sysid: int
+    t_cmd: np.ndarray
+    """Command send times."""
+    theta_d: np.ndarray
+    """World-frame pitch-axis tilt demand (x' ' = g theta)."""
+    phi_d: np.ndarray
+    """World-frame roll-axis tilt demand (y'' = -g phi)."""
+    psi_d: np.ndarray
+    """Heading demand, ENU, unwrapped."""
+    thrust: np.ndarray
+    """Normalized thrust as sent."""
+    thrust_vertical: np.ndarray
+    """Thrust that acts vertically: ``thrust cos(roll) cos(pitch)`` if the station compensated tilt."""
+    t_att: np.ndarray
+    """ATTITUDE sample times (vehicle time mapped)."""
+    theta: np.ndarray
+    phi: np.ndarray
+    psi: np.ndarray
+    """Heading, ENU, unwrapped on the demand's branch."""
+    r: np.ndarray
+    """Yaw rate, ENU, rad/s."""
+    t_pos: np.ndarray
+    """LOCAL_POSITION_NED sample times (vehicle time mapped)."""
+    vz: np.ndarray
+    """Vertical velocity, m/s up."""
+    clock: str
+    """How vehicle time was mapped: ``timesync`` or ``arrival``."""
+    clock_offset_s: float
+    """Station epoch time minus vehicle time, s."""
+    tilt_compensated: bool
+    """Whether ``thrust_vertical`` divides out the station's tilt compensation."""
+    autopilot: int | None
+    """HEARTBEAT.autopilot, None if no heartbeat."""
+
+
+def commanded_sysids(log: LogData) -> list[int]:
+    """System ids that SET_ATTITUDE_TARGETs are addressed to (by another system)."""
+    s = log.series("SET_ATTITUDE_TARGET")
+    if len(s) == 0:
+        return []
+    tgt = s["target_system"].astype(int)
+    return sorted(int(v) for v in np.unique(tgt[tgt != s.sysid.astype(int)]) if v > 0)
+
+
+def clock_offset(log: LogData, sysid: int, boot_ms: np.ndarray, arrival: np.ndarray) -> tuple[float, str]:
+    """Station time (s since the epoch) minus vehicle time (``time_boot_ms`` / 1000 s).
+
+    From the log's TIMESYNC: the station's requests (tc1 = 0) matched by ``ts1`` to the
+    vehicle's answers; offset = (t1 + t4) / 2 - tc1 of the answer with the smallest
+    round trip (record times t1, t4). Without TIMESYNC answers: the smallest
+    ``arrival - boot_ms / 1000`` of the given samples. Returns (offset, "timesync" | "arrival").
+    """
+    ts = log.series("TIMESYNC")
+    if len(ts):
+        tc1 = ts["tc1"].astype(np.int64)
+        ts1 = ts["ts1"].astype(np.int64)
+        req = (tc1 == 0) & (ts.sysid != sysid)
+        ans = (tc1 != 0) & (ts.sysid == sysid)
+        if req.any() and ans.any():
+            sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist()))
+            best = (math.inf, 0.0)
+            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist()):
+                t1 = sent.get(k)
+                if t1 is None or t4 < t1:
+                    continue
+                rtt = t4 - t1
+                if rtt < best[0]:
+                    best = (rtt, 0.5 * (t1 + t4) - v * 1e-9)
+            if math.isfinite(best[0]):
+                return best[1], "timesync"
+    lag = arrival - boot_ms.astype(np.float64) * 1e-3
+    return float(np.min(lag)), "arrival"
+
+
+def _window_start(t_cmd: np.ndarray, roll: np.ndarray, pitch: np.ndarray, thrust: np.ndarray) -> float:
+    """First command after a leading run of level setpoints at one thrust (the lead-in)."""
+    level = (np.abs(roll) < _LEVEL_TOL) & (np.abs(pitch) < _LEVEL_TOL) & (np.abs(thrust - thrust[0]) < _LEVEL_TOL)
+    if not level[0]:
+        return float(t_cmd[0])
+    k = int(np.argmin(level)) if not level.all() else 0
+    return float(t_cmd[k])
+
+
+def _unique_sorted(t: np.ndarray, boot: np.ndarray) -> np.ndarray:
+    """Rows in increasing vehicle time, duplicates (same time_boot_ms) dropped."""
+    order = np.argsort(boot, kind="stable")
+    b = boot[order]
+    keep = np.ones(b.size, dtype=bool)
+    keep[1:] = np.diff(b) > 0
+    return order[keep]
+
+
+def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
+                   tilt_compensation: bool | None = None) -> VehicleSeries:
+    """The identification data of one vehicle (module doc). ``start_unix``: the mission
+    start (s since the epoch), None to find it from the lead-in. ``tilt_compensation``:
+    None decides by HEARTBEAT.autopilot (ArduPilot compensates itself: False)."""
+    s = log.series("SET_ATTITUDE_TARGET")
+    m = (s["target_system"].astype(int) == sysid) & (s.sysid.astype(int) != sysid)
+    s = s.select(m)
+    hb = log.series("HEARTBEAT").source(sysid)
+    autopilot = int(hb["autopilot"][0]) if len(hb) else None
+    if tilt_compensation is None:
+        tilt_compensation = autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA
+    q = s["q"].astype(np.float64).reshape(-1, 4)
+    t_cmd = s.time.astype(np.float64)
+    order = np.argsort(t_cmd, kind="stable")
+    t_cmd, q = t_cmd[order], q[order]
+    thrust = s["thrust"].astype(np.float64)[order]
+    if t_cmd.size:
+        roll, pitch, yaw_ned = (np.atleast_1d(np.asarray(a, dtype=float)) for a in quaternion_to_euler(q))
+    else:
+        roll = pitch = yaw_ned = np.zeros(0)
+
+    att = log.series("ATTITUDE").source(sysid, 1)
+    boot = att["time_boot_ms"].astype(np.int64)
+    rows = _unique_sorted(att.time, boot)
+    offset, clock = clock_offset(log, sysid, boot, att.time)
+    t_att = (boot[rows] + 0.5) * 1e-3 + offset
+    a_roll = att["roll"].astype(np.float64)[rows]
+    a_pitch = att["pitch"].astype(np.float64)[rows]
+    a_yaw = att["yaw"].astype(np.float64)[rows]
+    psi = np.unwrap(math.pi / 2 - a_yaw)
+    r = -att["yawspeed"].astype(np.float64)[rows]
+    theta, phi = (np.asarray(v, dtype=float) for v in body_to_tilt(a_roll, a_pitch, psi, GRAVITY))
+
+    psi_d = np.unwrap(math.pi / 2 - yaw_ned)
+    if t_att.size and psi_d.size:  # the demand on the measured heading's branch
+        psi_at = np.interp(t_cmd, t_att, psi)
+        psi_d += 2 * math.pi * np.round(np.median(psi_at - psi_d) / (2 * math.pi))
+        theta_d, phi_d = (np.asarray(v, dtype=float) for v in body_to_tilt(roll, pitch, psi_at, GRAVITY))
+    else:
+        theta_d = phi_d = np.zeros(t_cmd.size)
+    t_vert = thrust * np.cos(roll) * np.cos(pitch) if tilt_compensation else thrust.copy()
+
+    lp = log.series("LOCAL_POSITION_NED").source(sysid, 1)
+    lboot = lp["time_boot_ms"].astype(np.int64)
+    lrows = _unique_sorted(lp.time, lboot)
+    t_pos = (lboot[lrows] + 0.5) * 1e-3 + offset
+    vz = -lp["vz"].astype(np.float64)[lrows]
+
+    # the window
+    if t_cmd.size:
+        t0 = start_unix if start_unix is not None else _window_start(t_cmd, roll, pitch, thrust)
+        t1 = float(t_cmd[-1])
+    else:
+        t0, t1 = math.inf, -math.inf
+    c = (t_cmd >= t0) & (t_cmd <= t1)
+    a = (t_att >= t0) & (t_att <= t1)
+    p = (t_pos >= t0) & (t_pos <= t1)
+    return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], thrust[c], t_vert[c],
+                         t_att[a], theta[a], phi[a], psi[a], r[a], t_pos[p], vz[p], clock, offset,
+                         bool(tilt_compensation), autopilot)

@@ -1,0 +1,64 @@
+"""All fits of one vehicle from its :class:`~gcs.identification.logdata.VehicleSeries`
+(pure: arrays in, results out)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fit import Estimate, FitSettings, LagFit, ThrustFit, fit_heading, fit_lag, fit_thrust
+from .logdata import VehicleSeries
+
+__all__ = ["VehicleIdentification", "identify_vehicle"]
+
+
+@dataclass(frozen=True)
+class VehicleIdentification:
+    """The identified model of one vehicle."""
+
+    sysid: int
+    pitch: LagFit
+    """x axis: theta_d -> theta; ``pitch.a`` is a_theta."""
+    roll: LagFit
+    """y axis: phi_d -> phi; ``roll.a`` is a_phi."""
+    heading: LagFit
+    """heading loop: ``heading.a`` is a_r, ``heading.gain`` the heading gain."""
+    thrust: ThrustFit
+    """thrust map: hover, slope."""
+    t0: float
+    """Start of the window, s since the epoch (fit times are relative to it)."""
+    duration_s: float
+    """Length of the window, s."""
+    clock: str
+    """How vehicle time was mapped (``timesync`` or ``arrival``)."""
+    tilt_compensated: bool
+    """Whether the thrust fit took the station's tilt compensation out."""
+
+    def estimates(self) -> dict[str, Estimate]:
+        """The model constants by mission-file name, plus the delays."""
+        return {
+            "a_theta": self.pitch.a, "a_phi": self.roll.a, "a_r": self.heading.a,
+            "hover": self.thrust.hover, "slope": self.thrust.slope,
+            "delay_pitch": self.pitch.delay, "delay_roll": self.roll.delay,
+            "delay_heading": self.heading.delay, "delay_thrust": self.thrust.delay,
+        }
+
+    def delay(self) -> float | None:
+        """The command-to-response dead time of the attitude loops: mean of the pitch
+        and roll delays that were identified (s), None if neither was."""
+        vals = [f.delay.value for f in (self.pitch, self.roll) if f.delay.value is not None]
+        return float(np.mean(vals)) if vals else None
+
+
+def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings()) -> VehicleIdentification:
+    """Fit pitch, roll, heading and thrust of one vehicle (times made relative to the
+    window's start)."""
+    t0 = float(v.t_cmd[0]) if v.t_cmd.size else 0.0
+    tc, ta, tp = v.t_cmd - t0, v.t_att - t0, v.t_pos - t0
+    pitch = fit_lag(tc, v.theta_d, ta, v.theta, settings=settings, names=("a_theta", "delay", "gain"))
+    roll = fit_lag(tc, v.phi_d, ta, v.phi, settings=settings, names=("a_phi", "delay", "gain"))
+    heading = fit_heading(tc, v.psi_d, ta, v.psi, v.r, settings=settings)
+    thrust = fit_thrust(tc, v.thrust_vertical, tp, v.vz, settings=settings)
+    dur = float(v.t_cmd[-1] - v.t_cmd[0]) if v.t_cmd.size else 0.0
+    return VehicleIdentification(v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated)
