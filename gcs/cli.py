@@ -34,6 +34,8 @@ def _register() -> None:
     cli.add_command(replay)
     from .cli_bench import bench
     cli.add_command(bench)
+    from .cli_identify import identify
+    cli.add_command(identify)
 
 
 _register()

@@ -75,7 +75,8 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
     """Start one mock per vehicle and return when all are ready.
 
     ``extra`` overrides :class:`MockConfig` fields for every mock, ``per_vehicle``
-    (drone number -> fields) for single ones.
+    (drone number -> fields) for single ones; both may override the fields taken from
+    the mission (model, thrust map, limits, start heading ``yaw_enu``).
     """
     ports = free_udp_ports(mission.n)
     o = mission.spec.origin
@@ -87,17 +88,18 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
         extra.setdefault("signing_key_file", str(key))
         extra.setdefault("require_signing", True)
     configs = [
-        MockConfig(
-            sysid=v.system_id,
-            connection=f"udpout:127.0.0.1:{port}",
-            home=home,
-            yaw_enu=heading,
-            origin=(o.lat, o.lon, o.alt),
-            model=models[i],
-            thrust_map=maps[i],
-            limits=limits[i],
-            **{**extra, **(per_vehicle or {}).get(v.id, {})},
-        )
+        MockConfig(**{
+            "sysid": v.system_id,
+            "connection": f"udpout:127.0.0.1:{port}",
+            "home": home,
+            "yaw_enu": heading,
+            "origin": (o.lat, o.lon, o.alt),
+            "model": models[i],
+            "thrust_map": maps[i],
+            "limits": limits[i],
+            **extra,
+            **(per_vehicle or {}).get(v.id, {}),  # any field, the mission's ones too (e.g. yaw_enu)
+        })
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
     ]
     procs = spawn_configs(configs)

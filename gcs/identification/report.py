@@ -1,0 +1,155 @@
+"""Identification results as text, as a mission-file YAML block, and merged into a
+mission (pure: results in, strings and dicts out).
+
+The block holds ``vehicle_defaults`` (model and thrust: the team's median of each
+identified constant) and, under ``vehicles``, an entry for each vehicle whose own
+estimate differs from the median (the median outside its 95 % interval and more than
+:data:`DIFFERS_REL` apart), with only what differs. Parameters that no vehicle's log
+could determine are left out with a comment (the mission's value stays, when the
+mission is known).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import yaml
+
+from .fit import Estimate
+from .vehicle import VehicleIdentification
+
+__all__ = ["DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
+           "not_identified", "summary_text"]
+
+MODEL_KEYS = ("a_theta", "a_phi", "a_r")
+"""Constants of the mission's ``model`` section that are identified."""
+THRUST_KEYS = ("hover", "slope")
+"""Constants of the mission's ``thrust`` section that are identified."""
+DIFFERS_REL = 0.03
+"""Relative difference from the team median above which a vehicle gets its own entry."""
+
+_DIGITS = 4
+
+
+def _round(v: float) -> float:
+    return float(f"{v:.{_DIGITS}g}")
+
+
+def not_identified(results: list[VehicleIdentification]) -> list[str]:
+    """``"vehicle S: NAME (reason)"`` for every model constant that is not identifiable."""
+    out = []
+    for r in results:
+        est = r.estimates()
+        for k in (*MODEL_KEYS, *THRUST_KEYS):
+            if not est[k].identified:
+                out.append(f"vehicle {r.sysid}: {k} ({est[k].reason})")
+    return out
+
+
+def _medians(results: list[VehicleIdentification]) -> dict[str, float]:
+    med = {}
+    for k in (*MODEL_KEYS, *THRUST_KEYS):
+        vals = [r.estimates()[k].value for r in results if r.estimates()[k].identified]
+        if vals:
+            med[k] = float(np.median(vals))
+    return med
+
+
+def _differs(e: Estimate, median: float) -> bool:
+    if e.value is None:
+        return False
+    lo, hi = e.ci95 if e.ci95 is not None else (e.value, e.value)
+    return not lo <= median <= hi and abs(e.value - median) > DIFFERS_REL * abs(median)
+
+
+def identification_block(results: list[VehicleIdentification], drone_of: dict[int, int] | None = None,
+                         *, mass: float | None = None, tilt_compensation: bool | None = None) -> dict:
+    """The mission-file block (module doc) as a dict. ``drone_of`` maps system id to the
+    mission's drone id (default: the same number); ``mass`` (kg) and
+    ``tilt_compensation`` are written when given (the log cannot tell the mass)."""
+    med = _medians(results)
+    model = {k: _round(med[k]) for k in MODEL_KEYS if k in med}
+    if mass is not None:
+        model["mass"] = mass
+    thrust: dict = {k: _round(med[k]) for k in THRUST_KEYS if k in med}
+    if tilt_compensation is not None:
+        thrust["tilt_compensation"] = tilt_compensation
+    block: dict = {"vehicle_defaults": {"model": model, "thrust": thrust}}
+    vehicles = []
+    for r in sorted(results, key=lambda r: r.sysid):
+        est = r.estimates()
+        own_m = {k: _round(est[k].value) for k in MODEL_KEYS if k in med and _differs(est[k], med[k])}
+        own_t = {k: _round(est[k].value) for k in THRUST_KEYS if k in med and _differs(est[k], med[k])}
+        if own_m or own_t:
+            entry: dict = {"id": (drone_of or {}).get(r.sysid, r.sysid)}
+            if own_m:
+                entry["model"] = {**model, **own_m}
+            if own_t:
+                entry["thrust"] = {**thrust, **own_t}
+            vehicles.append(entry)
+    if vehicles:
+        block["vehicles"] = vehicles
+    return block
+
+
+def block_yaml(block: dict, results: list[VehicleIdentification]) -> str:
+    """The block as YAML text with a comment header (what was fitted, what was not)."""
+    lines = ["# gcs identify: paste into a mission file (vehicle_defaults replaces the mission's;",
+             "# merge each `vehicles` entry into the vehicle with the same id)."]
+    missing = [k for k in (*MODEL_KEYS, *THRUST_KEYS)
+               if k not in block["vehicle_defaults"]["model"] and k not in block["vehicle_defaults"]["thrust"]]
+    for k in missing:
+        lines.append(f"# {k}: not identifiable on any vehicle; the mission's value applies")
+    for line in not_identified(results):
+        lines.append(f"# not identifiable: {line}")
+    return "\n".join(lines) + "\n" + yaml.safe_dump(block, sort_keys=False, default_flow_style=None)
+
+
+def merge_into_mission(mission_data: dict, block: dict) -> dict:
+    """A copy of a mission file's data (as loaded from YAML) with the block applied:
+    ``vehicle_defaults.model`` and ``.thrust`` updated key by key (what the block
+    lacks keeps the mission's value) and each vehicle entry's overrides merged into the
+    mission's vehicle of that id."""
+    out = copy.deepcopy(mission_data)
+    vd = out.setdefault("vehicle_defaults", {}) or {}
+    out["vehicle_defaults"] = vd
+    for sec in ("model", "thrust"):
+        vd[sec] = {**(vd.get(sec) or {}), **block["vehicle_defaults"].get(sec, {})}
+    by_id = {v["id"]: v for v in out.get("vehicles", [])}
+    for entry in block.get("vehicles", []):
+        v = by_id.get(entry["id"])
+        if v is None:
+            continue
+        for sec in ("model", "thrust"):
+            if sec in entry:
+                v[sec] = {**vd[sec], **(v.get(sec) or {}), **entry[sec]}
+    return out
+
+
+def summary_text(results: list[VehicleIdentification]) -> str:
+    """The per-vehicle table: each constant with its 95 % interval, and the fit quality."""
+    lines = []
+    for r in sorted(results, key=lambda r: r.sysid):
+        lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of commands, clock {r.clock}, "
+                     f"thrust {'with' if r.tilt_compensated else 'without'} the station's tilt compensation")
+        rows = [("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
+                ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
+                ("yaw    a_r", r.heading.a, r.heading.delay, r.heading.rms, r.heading.vaf, "rad/s"),
+                ("thrust hover", r.thrust.hover, r.thrust.delay, r.thrust.rms, r.thrust.vaf, "m/s"),
+                ("thrust slope", r.thrust.slope, None, None, None, "")]
+        for name, e, d, rms, vaf, unit in rows:
+            q = ""
+            if rms is not None and math.isfinite(rms):
+                q = f"  rms {rms:.3g} {unit}, VAF {100 * vaf:.2f} %"
+            dl = f"  delay {d.text()}" if d is not None and d.identified else ""
+            lines.append(f"  {name:15s} {e.text()}{dl}{q}")
+        if r.heading.gain is not None and r.heading.gain.identified:
+            lines.append(f"  {'yaw    gain':15s} {r.heading.gain.text()} (heading error -> yaw-rate demand)")
+        d = r.delay()
+        a = r.pitch.a.value
+        if d is not None and a is not None:
+            lines.append(f"  dead time {1e3 * d:.1f} ms = {d * a:.2f} x the pitch time constant 1/a_theta "
+                         f"({1e3 / a:.0f} ms): {'matters for the controller' if d * a > 0.1 else 'small'}")
+    return "\n".join(lines)
