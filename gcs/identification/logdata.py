@@ -17,7 +17,9 @@ opens a file. Per vehicle (system id that SET_ATTITUDE_TARGETs are addressed to)
   smallest round trip, as :mod:`gcs.mavlink.timesync`), else with the smallest
   arrival lag seen (which puts the response at its earliest arrival);
 * the window: from the mission start (``mission_start_unix`` of summary.json, else the
-  first command after the level lead-in) to the last command.
+  first command after the level lead-in) to the last command; the commands start with
+  the one in force at the window start, so the held input is known from its first
+  instant.
 """
 
 from __future__ import annotations
@@ -191,7 +193,10 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
         t1 = float(t_cmd[-1])
     else:
         t0, t1 = math.inf, -math.inf
-    c = (t_cmd >= t0) & (t_cmd <= t1)
+    # commands from the one in force at the window start on (the fits hold it until the
+    # next), responses from the window start
+    k0 = max(int(np.searchsorted(t_cmd, t0, side="right")) - 1, 0)
+    c = (np.arange(t_cmd.size) >= k0) & (t_cmd <= t1)
     a = (t_att >= t0) & (t_att <= t1)
     p = (t_pos >= t0) & (t_pos <= t1)
     return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], thrust[c], t_vert[c],

@@ -132,7 +132,7 @@ def summary_text(results: list[VehicleIdentification]) -> str:
     """The per-vehicle table: each constant with its 95 % interval, and the fit quality."""
     lines = []
     for r in sorted(results, key=lambda r: r.sysid):
-        lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of commands, clock {r.clock}, "
+        lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of flight, vehicle clock mapped by {r.clock}, "
                      f"thrust {'with' if r.tilt_compensated else 'without'} the station's tilt compensation")
         rows = [("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
                 ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
@@ -143,7 +143,10 @@ def summary_text(results: list[VehicleIdentification]) -> str:
             q = ""
             if rms is not None and math.isfinite(rms):
                 q = f"  rms {rms:.3g} {unit}, VAF {100 * vaf:.2f} %"
-            dl = f"  delay {d.text()}" if d is not None and d.identified else ""
+            dl = ""
+            if d is not None and d.identified:
+                lo, hi = d.ci95 if d.ci95 is not None else (d.value, d.value)
+                dl = f"  delay {1e3 * d.value:.1f} [{1e3 * lo:.1f}, {1e3 * hi:.1f}] ms"
             lines.append(f"  {name:15s} {e.text()}{dl}{q}")
         if r.heading.gain is not None and r.heading.gain.identified:
             lines.append(f"  {'yaw    gain':15s} {r.heading.gain.text()} (heading error -> yaw-rate demand)")

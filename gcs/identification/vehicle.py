@@ -54,11 +54,11 @@ class VehicleIdentification:
 def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings()) -> VehicleIdentification:
     """Fit pitch, roll, heading and thrust of one vehicle (times made relative to the
     window's start)."""
-    t0 = float(v.t_cmd[0]) if v.t_cmd.size else 0.0
+    t0 = float(v.t_att[0]) if v.t_att.size else (float(v.t_cmd[0]) if v.t_cmd.size else 0.0)
     tc, ta, tp = v.t_cmd - t0, v.t_att - t0, v.t_pos - t0
     pitch = fit_lag(tc, v.theta_d, ta, v.theta, settings=settings, names=("a_theta", "delay", "gain"))
     roll = fit_lag(tc, v.phi_d, ta, v.phi, settings=settings, names=("a_phi", "delay", "gain"))
     heading = fit_heading(tc, v.psi_d, ta, v.psi, v.r, settings=settings)
     thrust = fit_thrust(tc, v.thrust_vertical, tp, v.vz, settings=settings)
-    dur = float(v.t_cmd[-1] - v.t_cmd[0]) if v.t_cmd.size else 0.0
+    dur = float(v.t_att[-1] - v.t_att[0]) if v.t_att.size else 0.0
     return VehicleIdentification(v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated)
