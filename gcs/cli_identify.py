@@ -20,23 +20,33 @@ class IdentifyError(GcsError):
     """The log cannot be identified (missing, not a tlog, no commands, too little excitation)."""
 
 
+def _summary_of(tlog: Path) -> dict | None:
+    """The flight's summary: summary.json beside the log (a gcs flight folder), else
+    ``<log name>.summary.json``; None if neither."""
+    for p in (tlog.with_name("summary.json"), tlog.with_suffix(".summary.json")):
+        if p.is_file():
+            try:
+                return json.loads(p.read_text())
+            except (OSError, ValueError):
+                raise IdentifyError(f"{p}: not a readable summary (JSON)") from None
+    return None
+
+
 def _mission_of(tlog: Path, mission_path: str | None):
     """The mission of a flight: --mission, else summary.json's mission_file; None if neither."""
     from .mission import load_mission
 
     if mission_path:
         return load_mission(mission_path), Path(mission_path)
-    summ = tlog.with_name("summary.json")
-    if summ.is_file():
-        mf = json.loads(summ.read_text()).get("mission_file")
-        if mf and Path(mf).is_file():
-            return load_mission(mf), Path(mf)
+    mf = (_summary_of(tlog) or {}).get("mission_file")
+    if mf and Path(mf).is_file():
+        return load_mission(mf), Path(mf)
     return None, None
 
 
 def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: str | None = None,
                  tilt_compensation: bool | None = None, max_delay_s: float = 0.5,
-                 merge_into: Path | None = None) -> int:
+                 merge_into: Path | None = None, tilt_frame: str = "auto") -> int:
     """Identify every commanded vehicle of ``tlog``; print the table, write the YAML block
     to ``out_file``, the plots to ``plot_dir`` and (with a known mission) the mission with
     the block merged beside ``out_file``. Returns the number of parameters not identifiable."""
@@ -59,8 +69,7 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
         raise IdentifyError(f"{tlog}: no SET_ATTITUDE_TARGET from a ground station to a vehicle in the log: "
                             "nothing to identify (the log must hold the station's commands, as gcs fly writes)")
     mission, mpath = _mission_of(tlog, mission_path)
-    summ = tlog.with_name("summary.json")
-    start = json.loads(summ.read_text()).get("mission_start_unix") if summ.is_file() else None
+    start = (_summary_of(tlog) or {}).get("mission_start_unix")
     settings = FitSettings(max_delay_s=max_delay_s)
     results = []
     for sid in sysids:
@@ -68,7 +77,7 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
         if v.t_att.size < 10:
             raise IdentifyError(f"{tlog}: vehicle {sid} has {v.t_att.size} ATTITUDE samples while commanded: "
                                 "nothing to fit the response to")
-        results.append(identify_vehicle(v, settings))
+        results.append(identify_vehicle(v, settings, tilt_frame))
     click.echo(summary_text(results))
 
     drone_of = {v.system_id: v.id for v in mission.vehicles()} if mission else None
@@ -97,7 +106,7 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
 
 
 def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args: tuple[str, ...],
-                      tilt_compensation: bool | None, max_delay_s: float) -> None:
+                      tilt_compensation: bool | None, max_delay_s: float, tilt_frame: str) -> None:
     from .identification.excite import excitation_mission
     from .mission import load_mission
 
@@ -131,7 +140,8 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
     if code != 0:
         raise IdentifyError(f"the excitation flight failed (gcs fly exit {code}); its folder is {flight}")
     identify_log(flight / "flight.tlog", out_dir / "model.yaml", out_dir, mission_path=str(exc_path),
-                 tilt_compensation=tilt_compensation, max_delay_s=max_delay_s, merge_into=Path(mission_file))
+                 tilt_compensation=tilt_compensation, max_delay_s=max_delay_s, merge_into=Path(mission_file),
+                 tilt_frame=tilt_frame)
 
 
 @click.command("identify", context_settings={"ignore_unknown_options": True})
@@ -151,11 +161,14 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
 @click.option("--tilt-compensation/--no-tilt-compensation", default=None,
               help="Whether the station divided the thrust by cos(roll) cos(pitch) "
                    "[default: yes unless the HEARTBEAT says ArduPilot].")
+@click.option("--tilt-frame", type=click.Choice(["auto", "world", "body"]), default="auto", show_default=True,
+              help="Fit the tilt loops on the model's world-frame tilts or on FRD pitch/roll "
+                   "(auto: body for ArduPilot, whose attitude loop tracks the quaternion).")
 @click.option("--max-delay", type=click.FloatRange(0.0, 2.0, min_open=True), default=0.5, show_default=True,
               help="Largest dead time searched, s.")
 def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out: str | None,
              plot_dir: str | None, mission_path: str | None, tilt_compensation: bool | None,
-             max_delay: float) -> None:
+             tilt_frame: str, max_delay: float) -> None:
     """Identify each vehicle's model from FLIGHT.tlog (or fly --fly MISSION first).
 
     Fits a_theta, a_phi (first-order tilt loops), a_r (yaw-rate loop), the thrust map
@@ -167,7 +180,7 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         name = Path(fly_mission).stem
         _fly_and_identify(fly_mission, dry_run, Path(out or f"runs/identify-{name}-{stamp}"), args,
-                          tilt_compensation, max_delay)
+                          tilt_compensation, max_delay, tilt_frame)
         return
     if dry_run:
         raise click.UsageError("--dry-run needs --fly MISSION")
@@ -176,4 +189,4 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
     tlog = Path(args[0])
     out_file = Path(out) if out else tlog.with_name("model.yaml")
     identify_log(tlog, out_file, Path(plot_dir) if plot_dir else out_file.parent, mission_path=mission_path,
-                 tilt_compensation=tilt_compensation, max_delay_s=max_delay)
+                 tilt_compensation=tilt_compensation, max_delay_s=max_delay, tilt_frame=tilt_frame)

@@ -27,9 +27,12 @@ Models (times in s, angles in rad, rates in rad/s, accelerations in m/s^2):
 
 Quality: RMS residual, variance accounted for (VAF = 1 - var(residual) / var(measured),
 the R^2 of the simulation), and 95 % confidence intervals from the least-squares
-covariance ``s^2 (J^T J)^-1`` (s^2 = SSE / (n - p)); the residuals of a flight are
-correlated, so these intervals are optimistic, and a fit is also checked for
-excitation and for estimates at the search bounds. A parameter that the data cannot
+covariance ``s^2 (J^T J)^-1`` (s^2 = SSE / (n - p)). The residuals of a flight are
+correlated (model error, not white noise), which makes that interval optimistic, so a
+lag rate's interval is the wider of it and a batch-means interval (the rate refitted on
+:data:`BATCHES` consecutive stretches at the fitted delay, Student-t on their spread);
+the delay's and the thrust map's intervals are the covariance's. A fit is also checked
+for excitation and for estimates at the search bounds. A parameter that the data cannot
 determine comes back with ``value = None`` and the reason, never a made-up number.
 """
 
@@ -52,6 +55,12 @@ DELAY_STEP_S = 0.005
 
 Z95 = 1.959963984540054
 """Two-sided 95 % normal quantile."""
+
+BATCHES = 4
+"""Stretches of the batch-means interval of a lag rate."""
+
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776}
+"""Two-sided 95 % Student-t quantiles by degrees of freedom."""
 
 
 @dataclass(frozen=True)
@@ -329,6 +338,20 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
         std = np.full(npar, np.inf)
     a_hat, d_hat = math.exp(p[0]), float(p[1])
     a_std = a_hat * std[0]  # delta method: d a = a d(log a)
+    # batch means: a refitted on BATCHES consecutive stretches at the fitted delay (and
+    # gain); their spread bounds a's uncertainty when the residuals are correlated (model
+    # error), which the covariance ignores. The wider of the two is reported.
+    tk, uk = input_of(d_hat)
+    gain_hat = float(p[2]) if free_gain else 1.0
+    a_b = []
+    for seg in np.array_split(np.arange(t_out.size), BATCHES):
+        if seg.size < 10:
+            continue
+        ts, ys = t_out[seg], y[seg]
+        a_b.append(_best_a(lambda a_: float(np.sum((ys - _lag_run(tk, uk * gain_hat, ts, a_, float(ys[0]))) ** 2)),
+                           s.a_min, s.a_max)[0])
+    if len(a_b) >= 2:
+        a_std = max(a_std, T975[len(a_b) - 1] / Z95 * float(np.std(a_b, ddof=1)) / math.sqrt(len(a_b)))
     vaf = _vaf(y, r)
     rms = math.sqrt(sse / n)
 

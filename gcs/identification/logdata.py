@@ -10,7 +10,8 @@ opens a file. Per vehicle (system id that SET_ATTITUDE_TARGETs are addressed to)
   vehicle's measured heading at the send time (:func:`gcs.mavlink.frames.body_to_tilt`),
   as the vehicle itself does; thrust 0..1, and the thrust that acts vertically
   (times cos(roll) cos(pitch) where the station compensated the tilt);
-* response: ATTITUDE (world tilt theta, phi; heading psi = pi/2 - yaw_NED unwrapped,
+  the FRD roll and pitch are kept too (for vehicles whose attitude loop acts in body axes);
+* response: ATTITUDE (world tilt theta, phi, and FRD roll, pitch; heading psi = pi/2 - yaw_NED unwrapped,
   r = -yawspeed, ENU) and LOCAL_POSITION_NED (vertical velocity up, m/s), stamped at
   the vehicle's sample time ``time_boot_ms`` mapped to the station's clock: with the
   TIMESYNC exchanges of the log where there are some (offset of the answer with the
@@ -55,6 +56,10 @@ class VehicleSeries:
     """World-frame roll-axis tilt demand (y'' = -g phi)."""
     psi_d: np.ndarray
     """Heading demand, ENU, unwrapped."""
+    roll_d: np.ndarray
+    """Commanded roll, FRD (from the quaternion)."""
+    pitch_d: np.ndarray
+    """Commanded pitch, FRD."""
     thrust: np.ndarray
     """Normalized thrust as sent."""
     thrust_vertical: np.ndarray
@@ -63,6 +68,10 @@ class VehicleSeries:
     """ATTITUDE sample times (vehicle time mapped)."""
     theta: np.ndarray
     phi: np.ndarray
+    roll: np.ndarray
+    """Measured roll, FRD (ATTITUDE)."""
+    pitch: np.ndarray
+    """Measured pitch, FRD."""
     psi: np.ndarray
     """Heading, ENU, unwrapped on the demand's branch."""
     r: np.ndarray
@@ -199,6 +208,6 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     c = (np.arange(t_cmd.size) >= k0) & (t_cmd <= t1)
     a = (t_att >= t0) & (t_att <= t1)
     p = (t_pos >= t0) & (t_pos <= t1)
-    return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], thrust[c], t_vert[c],
-                         t_att[a], theta[a], phi[a], psi[a], r[a], t_pos[p], vz[p], clock, offset,
+    return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], roll[c], pitch[c], thrust[c], t_vert[c],
+                         t_att[a], theta[a], phi[a], a_roll[a], a_pitch[a], psi[a], r[a], t_pos[p], vz[p], clock, offset,
                          bool(tilt_compensation), autopilot)

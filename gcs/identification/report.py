@@ -133,7 +133,8 @@ def summary_text(results: list[VehicleIdentification]) -> str:
     lines = []
     for r in sorted(results, key=lambda r: r.sysid):
         lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of flight, vehicle clock mapped by {r.clock}, "
-                     f"thrust {'with' if r.tilt_compensated else 'without'} the station's tilt compensation")
+                     f"tilt in {r.tilt_frame} axes, thrust {'with' if r.tilt_compensated else 'without'} "
+                     "the station's tilt compensation")
         rows = [("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
                 ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
                 ("yaw    a_r", r.heading.a, r.heading.delay, r.heading.rms, r.heading.vaf, "rad/s"),

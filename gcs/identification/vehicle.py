@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fit import Estimate, FitSettings, LagFit, ThrustFit, fit_heading, fit_lag, fit_thrust
-from .logdata import VehicleSeries
+from .logdata import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleSeries
 
 __all__ = ["VehicleIdentification", "identify_vehicle"]
 
@@ -19,9 +19,9 @@ class VehicleIdentification:
 
     sysid: int
     pitch: LagFit
-    """x axis: theta_d -> theta; ``pitch.a`` is a_theta."""
+    """x axis (theta_d -> theta, or FRD pitch): ``pitch.a`` is a_theta."""
     roll: LagFit
-    """y axis: phi_d -> phi; ``roll.a`` is a_phi."""
+    """y axis (phi_d -> phi, or FRD roll): ``roll.a`` is a_phi."""
     heading: LagFit
     """heading loop: ``heading.a`` is a_r, ``heading.gain`` the heading gain."""
     thrust: ThrustFit
@@ -34,6 +34,8 @@ class VehicleIdentification:
     """How vehicle time was mapped (``timesync`` or ``arrival``)."""
     tilt_compensated: bool
     """Whether the thrust fit took the station's tilt compensation out."""
+    tilt_frame: str = "world"
+    """Frame of the tilt fits: ``world`` (the model's theta, phi) or ``body`` (FRD pitch, roll)."""
 
     def estimates(self) -> dict[str, Estimate]:
         """The model constants by mission-file name, plus the delays."""
@@ -51,14 +53,32 @@ class VehicleIdentification:
         return float(np.mean(vals)) if vals else None
 
 
-def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings()) -> VehicleIdentification:
+def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings(),
+                     tilt_frame: str = "auto") -> VehicleIdentification:
     """Fit pitch, roll, heading and thrust of one vehicle (times made relative to the
-    window's start)."""
+    window's start).
+
+    ``tilt_frame``: ``world`` fits the model's world-frame tilts (theta_d -> theta,
+    phi_d -> phi; the vehicle rotates the demand into its heading, as the mock does),
+    ``body`` the FRD angles (pitch_d -> pitch for a_theta, roll_d -> roll for a_phi; an
+    autopilot that tracks the whole attitude quaternion, as ArduPilot, acts in body
+    axes, and the two differ while the heading lags its demand); ``auto``: body for
+    ArduPilot (HEARTBEAT), world otherwise.
+    """
+    if tilt_frame == "auto":
+        tilt_frame = "body" if v.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA else "world"
+    if tilt_frame not in ("world", "body"):
+        raise ValueError(f"tilt_frame must be world, body or auto, got {tilt_frame!r}")
     t0 = float(v.t_att[0]) if v.t_att.size else (float(v.t_cmd[0]) if v.t_cmd.size else 0.0)
     tc, ta, tp = v.t_cmd - t0, v.t_att - t0, v.t_pos - t0
-    pitch = fit_lag(tc, v.theta_d, ta, v.theta, settings=settings, names=("a_theta", "delay", "gain"))
-    roll = fit_lag(tc, v.phi_d, ta, v.phi, settings=settings, names=("a_phi", "delay", "gain"))
+    if tilt_frame == "world":
+        (ux, yx), (uy, yy) = (v.theta_d, v.theta), (v.phi_d, v.phi)
+    else:
+        (ux, yx), (uy, yy) = (v.pitch_d, v.pitch), (v.roll_d, v.roll)
+    pitch = fit_lag(tc, ux, ta, yx, settings=settings, names=("a_theta", "delay", "gain"))
+    roll = fit_lag(tc, uy, ta, yy, settings=settings, names=("a_phi", "delay", "gain"))
     heading = fit_heading(tc, v.psi_d, ta, v.psi, v.r, settings=settings)
     thrust = fit_thrust(tc, v.thrust_vertical, tp, v.vz, settings=settings)
     dur = float(v.t_att[-1] - v.t_att[0]) if v.t_att.size else 0.0
-    return VehicleIdentification(v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated)
+    return VehicleIdentification(v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated,
+                                 tilt_frame)
