@@ -95,11 +95,14 @@ def test_lag_fit_agrees_with_scipy_least_squares():
     assert f.delay.value == pytest.approx(ref.x[1], abs=1e-4)
     ours = resid([f.a.value, f.delay.value])
     assert float(ours @ ours) <= 2 * ref.cost * (1 + 1e-6)
-    # and the covariance interval matches the one from scipy's Jacobian
+    # the interval is at least the covariance one from scipy's Jacobian (the batch-means
+    # interval may widen it) and holds the truth
     J = ref.jac
     s2 = 2 * ref.cost / (y.size - 2)
     sd_a = math.sqrt(s2 * np.linalg.inv(J.T @ J)[0, 0])
-    assert (f.a.ci95[1] - f.a.ci95[0]) / 2 == pytest.approx(1.96 * sd_a, rel=0.05)
+    half = (f.a.ci95[1] - f.a.ci95[0]) / 2
+    assert 0.97 * 1.96 * sd_a <= half < 5 * 1.96 * sd_a
+    assert f.a.ci95[0] < 12.0 < f.a.ci95[1]
 
 
 def test_heading_fit_recovers_rate_loop_and_gain():
@@ -289,6 +292,7 @@ def test_identify_fly_dry_run_recovers_the_mock_constants(tmp_path):
     p = _gcs("identify", "--fly", str(mission), "--dry-run", "--out", str(out), cwd=tmp_path)
     assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
     got = _identified(out)
+    print("identified", got)
     for k, v in {**MOCK_MODEL, **MOCK_THRUST}.items():
         assert got[k] == pytest.approx(v, rel=0.05), (k, got[k], p.stdout[-3000:])
     assert load_mission(out / "mission-identified.yaml").vehicle_models()[0].a_phi == pytest.approx(13.0, rel=0.05)
@@ -324,6 +328,7 @@ def test_identify_recovers_an_injected_link_delay(tmp_path):
     delays = [float(line.split("delay")[1].split("[")[0].strip().split()[0])
               for line in p.stdout.splitlines() if line.strip().startswith("pitch") and "delay" in line]
     assert len(delays) == 5, p.stdout[-3000:]
+    print(f"injected {latency} ms, fitted pitch delays {delays} ms")
     assert np.median(delays) == pytest.approx(latency, abs=6.0), delays
     assert _identified(out)["a_theta"] == pytest.approx(MOCK_MODEL["a_theta"], rel=0.05)
 
