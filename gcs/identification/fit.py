@@ -27,12 +27,11 @@ Models (times in s, angles in rad, rates in rad/s, accelerations in m/s^2):
 
 Quality: RMS residual, variance accounted for (VAF = 1 - var(residual) / var(measured),
 the R^2 of the simulation), and 95 % confidence intervals from the least-squares
-covariance ``s^2 (J^T J)^-1`` (s^2 = SSE / (n - p)). The residuals of a flight are
-correlated (model error, not white noise), which makes that interval optimistic, so a
-lag rate's interval is the wider of it and a batch-means interval (the rate refitted on
-:data:`BATCHES` consecutive stretches at the fitted delay, Student-t on their spread);
-the delay's and the thrust map's intervals are the covariance's. A fit is also checked
-for excitation and for estimates at the search bounds. A parameter that the data cannot
+covariance, classically ``s^2 (J^T J)^-1`` (s^2 = SSE / (n - p)). The residuals of a flight are
+correlated (model error, not white noise), which makes that interval optimistic, so
+the intervals use the Newey-West (autocorrelation-consistent) sandwich covariance over
+:data:`HAC_WINDOW_S` of lags, never narrower than the classical one. A fit is also
+checked for excitation and for estimates at the search bounds. A parameter that the data cannot
 determine comes back with ``value = None`` and the reason, never a made-up number.
 """
 
@@ -56,11 +55,9 @@ DELAY_STEP_S = 0.005
 Z95 = 1.959963984540054
 """Two-sided 95 % normal quantile."""
 
-BATCHES = 4
-"""Stretches of the batch-means interval of a lag rate."""
-
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776}
-"""Two-sided 95 % Student-t quantiles by degrees of freedom."""
+HAC_WINDOW_S = 1.0
+"""Bandwidth of the Newey-West covariance, s: residual correlation over about this
+long (the model error of a flight, not white noise) widens the intervals."""
 
 
 @dataclass(frozen=True)
@@ -266,6 +263,42 @@ def _gauss_newton(resid, p0: np.ndarray, steps: np.ndarray, lower: np.ndarray, u
     return p, r, J
 
 
+def _bandwidth(t: FloatArray) -> int:
+    """Newey-West lags covering :data:`HAC_WINDOW_S` at the median sample spacing."""
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    return max(int(math.ceil(HAC_WINDOW_S / dt)) if dt > 0 else 1, 1)
+
+
+def _hac_cov(J: np.ndarray, r: np.ndarray, lags: int, s2: float) -> np.ndarray:
+    """Newey-West (heteroscedasticity and autocorrelation consistent) covariance of
+    least-squares parameters: the sandwich ``(J^T J)^-1 S (J^T J)^-1`` with
+    ``S = sum_l w_l sum_t g_t g_{t-l}^T``, ``g_t = J_t r_t``, Bartlett weights
+    ``w_l = 1 - l / (lags + 1)``, scaled by n / (n - p); rescaled where needed so that no
+    variance is below the classical ``s2 (J^T J)^-1``. inf if singular."""
+    n, p = J.shape
+    try:
+        inv = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full((p, p), np.inf)
+    g = J * r[:, None]
+    S = g.T @ g
+    for lag in range(1, min(lags, n - 1) + 1):
+        G = g[lag:].T @ g[:-lag]
+        S += (1.0 - lag / (lags + 1.0)) * (G + G.T)
+    cov = inv @ S @ inv * (n / max(n - p, 1))
+    classical = inv * s2
+    scale = np.sqrt(np.maximum(np.diag(classical), 1e-300) / np.maximum(np.diag(cov), 1e-300))
+    scale = np.maximum(scale, 1.0)
+    return cov * np.outer(scale, scale)
+
+
+def _hac_std(J: np.ndarray, r: np.ndarray, lags: int, npar: int) -> np.ndarray:
+    """Standard errors of least-squares parameters with Jacobian ``J`` (of the model or
+    of the residual: the sign cancels) and residual ``r``, from :func:`_hac_cov`."""
+    s2 = float(r @ r) / max(r.size - npar, 1)
+    return np.sqrt(np.maximum(np.diag(_hac_cov(J, r, lags, s2)), 0.0))
+
+
 def _excitation_ok(u: FloatArray, threshold: float) -> tuple[bool, float]:
     s = float(np.std(u))
     return s >= threshold, s
@@ -331,27 +364,9 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
     p, r, J = _gauss_newton(resid, p0, steps, lower, upper)
     n, npar = y.size, p.size
     sse = float(r @ r)
-    s2 = sse / max(n - npar, 1)
-    try:
-        std = np.sqrt(np.maximum(np.diag(s2 * np.linalg.inv(J.T @ J)), 0.0))
-    except np.linalg.LinAlgError:
-        std = np.full(npar, np.inf)
+    std = _hac_std(J, r, _bandwidth(t_out), npar)
     a_hat, d_hat = math.exp(p[0]), float(p[1])
     a_std = a_hat * std[0]  # delta method: d a = a d(log a)
-    # batch means: a refitted on BATCHES consecutive stretches at the fitted delay (and
-    # gain); their spread bounds a's uncertainty when the residuals are correlated (model
-    # error), which the covariance ignores. The wider of the two is reported.
-    tk, uk = input_of(d_hat)
-    gain_hat = float(p[2]) if free_gain else 1.0
-    a_b = []
-    for seg in np.array_split(np.arange(t_out.size), BATCHES):
-        if seg.size < 10:
-            continue
-        ts, ys = t_out[seg], y[seg]
-        a_b.append(_best_a(lambda a_: float(np.sum((ys - _lag_run(tk, uk * gain_hat, ts, a_, float(ys[0]))) ** 2)),
-                           s.a_min, s.a_max)[0])
-    if len(a_b) >= 2:
-        a_std = max(a_std, T975[len(a_b) - 1] / Z95 * float(np.std(a_b, ddof=1)) / math.sqrt(len(a_b)))
     vaf = _vaf(y, r)
     rms = math.sqrt(sse / n)
 
@@ -520,10 +535,7 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
     h = 1e-4
     r_h = _thrust_ls_fixed(t_cmd, thrust, t_v, vz, d_hat + h, coef)
     J = np.column_stack([-X[:, 0], -X[:, 1], (r_h - r) / h])
-    try:
-        cov = s2 * np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        cov = np.full((3, 3), np.inf)
+    cov = _hac_cov(J, r, _bandwidth(t_v), s2)
     hover = c / slope if slope != 0 else float("nan")
     g = np.array([-c / slope ** 2, 1.0 / slope])  # d hover / d (slope, c)
     hover_std = float(np.sqrt(max(g @ cov[:2, :2] @ g, 0.0)))
