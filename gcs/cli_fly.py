@@ -1,4 +1,5 @@
-"""``gcs fly``: fly a mission with real vehicles, or with mock vehicles (``--dry-run``)."""
+"""``gcs fly``: fly a mission with real vehicles, with mock vehicles (``--dry-run``), or
+with ArduCopter SITL instances the station starts itself (``--sitl``)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,11 @@ from .mission import load_mission
 @click.command()
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--dry-run", is_flag=True, help="Fly mock vehicles that the station starts itself.")
+@click.option("--sitl", "sitl", is_flag=False, flag_value="", default=None, metavar="ARDUCOPTER",
+              help="Fly ArduCopter SITL instances that the station starts itself (one per drone); "
+                   "the binary's path, or $GCS_ARDUCOPTER when none is given.")
+@click.option("--position-timeout", type=click.FloatRange(min=1.0, max=3600.0), default=120.0, show_default=True,
+              help="Longest wait for every vehicle's first position (an EKF can take ~40 s after boot), s.")
 @click.option("--no-land", is_flag=True, help="Hold at the end instead of landing.")
 @click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
               default=None, help="Override controller.strategy.")
@@ -28,12 +34,18 @@ from .mission import load_mission
 @click.option("--inject-planner-fault", type=str, default=None, hidden=True, metavar="N[+]",
               help="Fault injection: the planner worker raises on its n-th re-plan (N+: and every later one).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="WARNING")
-def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: float | None,
+def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, no_land: bool,
+        strategy: str | None, Ts: float | None,
         out_dir: str | None, position_source: str, allow_param_set: bool,
         inject_planner_fault: str | None, log_level: str) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
-    from .station.dryrun import start_dry_run
+    from .station.dryrun import DryRun, start_dry_run
     from .station.flight import FlightAborted, FlightOptions, Station
+    from .station.sitl import SitlFleet, find_binary, start_sitl
+
+    if dry_run and sitl is not None:
+        raise click.UsageError("--dry-run and --sitl are two kinds of vehicles: choose one")
+    binary = find_binary(sitl or None) if sitl is not None else None
 
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -41,24 +53,28 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
     opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts,
-                         profile="mock" if dry_run else None, position_source=position_source,
+                         profile="mock" if dry_run else "ardupilot" if binary else None,
+                         position_source=position_source, position_timeout_s=position_timeout,
                          allow_param_set=allow_param_set,
                          planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
                          planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")))
     station = Station(m, opts)
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
-    mocks = None
+    started: DryRun | SitlFleet | None = None  # vehicles the station starts itself
     if dry_run:
         click.echo(f"gcs: dry run: starting {m.n} mock vehicles")
-        mocks = start_dry_run(m)
+        started = start_dry_run(m)
+    elif binary is not None:
+        click.echo(f"gcs: starting {m.n} ArduCopter SITL instances ({binary}) in {out / 'sitl'}")
+        started = start_sitl(m, binary, out / "sitl")
     try:
-        summary = asyncio.run(station.fly(connections=mocks.connections if mocks else None))
+        summary = asyncio.run(station.fly(connections=started.connections if started else None))
     except FlightAborted as err:
         click.echo(f"gcs: {err}", err=True)
         sys.exit(3)
     finally:
-        if mocks is not None:
-            mocks.stop()
+        if started is not None:
+            started.stop()
     f = summary["figures"]
     ct = summary["command_ticks"]
     click.echo(f"gcs: {m.spec.name}: flight {summary['outcome']}")

@@ -59,6 +59,9 @@ class ModelConstants(_Strict):
     a_theta: float = Field(10.0, gt=0, le=1000, description="pitch loop, 1/s")
     a_phi: float = Field(10.0, gt=0, le=1000, description="roll loop, 1/s")
     a_r: float = Field(5.0, gt=0, le=1000, description="yaw-rate loop, 1/s")
+    delay_s: float = Field(0.0, ge=0, le=0.5, description="dead time from a command leaving the station to "
+                           "the vehicle's attitude responding, s (gcs identify measures it); the station "
+                           "compensates it by predicting the state that far ahead")
     mass: float = Field(0.027, gt=0, le=100, description="kg")
 
 
@@ -147,6 +150,8 @@ class ControllerSettings(_Strict):
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
     tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
+    switch_blend_s: float = Field(0.0, ge=0, le=10, description="semi-open loop: time over which each new "
+                                  "prediction's commands take over from the old one's (0: at once), s")
     delay_aware: bool = Field(True, description="advance each measurement from the vehicle's own sample time "
                               "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; false: from its arrival")
 
@@ -157,6 +162,19 @@ class FailsafeSettings(_Strict):
     link_timeout_s: float = Field(1.5, gt=0, le=60)
     on_link_loss: Literal["hold", "continue"] = "hold"
     takeoff_alt_m: float = Field(1.0, gt=0, le=100)
+    stale_after_s: float = Field(0.15, gt=0, le=60, description="a vehicle whose position is older than this "
+                                 "is no longer extrapolated: the others' laws see it on its slot plus its last "
+                                 "deviation, fading, until it is heard again, s; must be below link_timeout_s")
+    offboard_regain_s: float = Field(2.0, gt=0, le=60, description="longest time a vehicle may be out of the "
+                                     "offboard mode during the mission (the station re-engages it meanwhile) "
+                                     "before the failsafe, s")
+
+    @model_validator(mode="after")
+    def _stale_before_lost(self) -> "FailsafeSettings":
+        if self.stale_after_s >= self.link_timeout_s:
+            raise ValueError(f"stale_after_s ({self.stale_after_s:g}) must be below link_timeout_s "
+                             f"({self.link_timeout_s:g})")
+        return self
 
 
 class SigningSettings(_Strict):
@@ -253,6 +271,10 @@ class Mission:
             m = self._setting(v, "model")
             out.append(VehicleModel(a_theta=m.a_theta, a_phi=m.a_phi, a_r=m.a_r, mass=m.mass, g=GRAVITY))
         return out
+
+    def vehicle_delays(self) -> list[float]:
+        """Per-drone command-to-response dead time, s (``model.delay_s``)."""
+        return [float(self._setting(v, "model").delay_s) for v in self.vehicles()]
 
     def thrust_maps(self) -> list[ThrustMap]:
         """Per-drone normalized-thrust maps."""

@@ -143,7 +143,7 @@ def test_ardupilot_modes_and_thrust_defaults():
         ArduPilotProfile(offboard_custom_mode=5)
     assert p.is_offboard(hb(4, autopilot=APM)) and p.is_offboard(hb(20, autopilot=APM))
     assert not p.is_offboard(hb(5, autopilot=APM)) and p.mode_name(hb(5)) == "LOITER"
-    assert p.land().params[:2] == (1.0, 9.0) and p.hold_mode().params[:2] == (1.0, 5.0)
+    assert p.land().params[:2] == (1.0, 9.0) and p.hold_mode().params[:2] == (1.0, 17.0)
     assert p.takeoff(3.0, home_amsl_m=500.0).params[6] == 3.0  # relative to home
     assert not p.needs_setpoints_before_offboard
     assert (p.setpoints.loss_timeout_s, p.setpoints.loss_param) == (3.0, "GUID_TIMEOUT")
@@ -221,16 +221,10 @@ def test_ardupilot_preflight_against_peer():
             peer.attitude(0.0, t_ms=1)
             peer.send(peer.mav.global_position_int_encode(2, 473977420, 85455940, 488000, 0, 0, 0, 0, 0))
             await until(lambda: tel.global_position is not None and tel.heartbeat is not None, what="telemetry")
-            prof = ArduPilotProfile(command_timeout_s=0.2, command_retries=1, local_position_wait_s=2.0)
-
-            async def local_later():
-                await asyncio.sleep(0.2)
-                peer.send(peer.mav.local_position_ned_encode(3, 0, 0, 0, 0, 0, 0))
-
-            task = asyncio.create_task(local_later())
-            fails = await prof.preflight_checks(link, tel)  # waits for LOCAL_POSITION_NED
-            await task
+            prof = ArduPilotProfile(command_timeout_s=0.2, command_retries=1)
+            fails = await prof.preflight_checks(link, tel)  # (the station waits for the position itself)
             assert fails == []
+            assert prof.pre_arm_mode() == prof.offboard_mode()  # GUIDED before arming: takeoff needs it
             # a PX4 profile on this vehicle is refused
             fails = await Px4Profile().preflight_checks(link, tel)
             assert any("MAV_AUTOPILOT_ARDUPILOTMEGA (3)" in f and "'px4'" in f for f in fails)

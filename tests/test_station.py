@@ -170,6 +170,7 @@ def test_vehicle_killed_mid_flight_team_holds_and_lands(tmp_path):
         try:
             wait_for_line(p, HANDOVER, 90)
             time.sleep(1.0)
+            killed_at = time.time()
             mocks.procs[2].kill()
             code, text = finish(p, 90)
         finally:
@@ -180,6 +181,16 @@ def test_vehicle_killed_mid_flight_team_holds_and_lands(tmp_path):
     s = summary(out)
     lost = [e for e in s["events"] if e["kind"] == "link-lost"]
     assert lost and lost[0]["vehicle"] == 3
+    assert any(e["kind"] == "vehicle-stale" and e["vehicle"] == 3 for e in s["events"])
+    # the silent vehicle is not extrapolated into its neighbours' laws: their commands
+    # between the kill and the failsafe stay small (carried forward for the 2 s link
+    # timeout, its old sample drove them to the 45 deg clip)
+    from gcs.mavlink.frames import quaternion_to_euler
+
+    tilts = [max(abs(a) for a in quaternion_to_euler(tuple(m.q))[:2])
+             for m in _tlog_messages(out / "flight.tlog", ["SET_ATTITUDE_TARGET"])
+             if m._timestamp > killed_at and m.target_system != 3]
+    assert tilts and math.degrees(max(tilts)) < 10.0, math.degrees(max(tilts))
     assert any(e["kind"] == "landed" for e in s["events"])
     assert [v["lost"] for v in s["vehicles"]] == [False, False, True, False, False]
     _check_protected(out / "flight.tlog")

@@ -73,6 +73,7 @@ __all__ = [
     "LocalPositionNed",
     "RateMeter",
     "SequenceTracker",
+    "StatusText",
     "SysStatus",
     "TelemetryUnavailable",
     "VehicleTelemetry",
@@ -296,6 +297,27 @@ class GpsGlobalOrigin:
 
 
 @dataclass(frozen=True, slots=True)
+class StatusText:
+    """STATUSTEXT: a message of the autopilot's for the operator (e.g. why it refused to arm)."""
+
+    severity: int
+    """MAV_SEVERITY (0 emergency .. 7 debug)."""
+    text: str
+    """The text (at most 50 characters; longer ones are not reassembled)."""
+    time: float
+    """Receive time, s since epoch."""
+    monotonic: float
+    """Receive time, time.monotonic() s."""
+
+    def __str__(self) -> str:
+        return self.text
+
+
+STATUSTEXT_KEPT = 32
+"""STATUSTEXT messages each vehicle's telemetry keeps (the newest)."""
+
+
+@dataclass(frozen=True, slots=True)
 class AutopilotVersion:
     """AUTOPILOT_VERSION."""
 
@@ -492,6 +514,8 @@ class VehicleTelemetry:
         """Last GPS_GLOBAL_ORIGIN (origin of LOCAL_POSITION_NED)."""
         self.autopilot_version: AutopilotVersion | None = None
         """Last AUTOPILOT_VERSION."""
+        self.status_texts: deque[StatusText] = deque(maxlen=STATUSTEXT_KEPT)
+        """The newest STATUSTEXT messages, oldest first."""
         self.clock = VehicleClock()
         """Vehicle time to station time (TIMESYNC offset, reboot detection)."""
         self.last: dict[str, Received] = {}
@@ -616,6 +640,15 @@ class VehicleTelemetry:
 
     def _on_origin(self, m: Any, t: float, mono: float) -> None:
         self.gps_origin = GpsGlobalOrigin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3, t, mono)
+
+    def _on_statustext(self, m: Any, t: float, mono: float) -> None:
+        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("ascii", "replace")
+        self.status_texts.append(StatusText(int(m.severity), text.rstrip("\x00").strip(), t, mono))
+
+    def status_texts_since(self, monotonic: float, max_severity: int = 7) -> list[StatusText]:
+        """STATUSTEXT received at or after station time ``monotonic`` (s) with severity
+        at most ``max_severity`` (lower is more severe), oldest first."""
+        return [s for s in self.status_texts if s.monotonic >= monotonic and s.severity <= max_severity]
 
     def _on_version(self, m: Any, t: float, mono: float) -> None:
         self.autopilot_version = AutopilotVersion(
@@ -751,6 +784,7 @@ _HANDLERS: dict[str, Callable[[VehicleTelemetry, Any, float, float], None]] = {
     "GPS_GLOBAL_ORIGIN": VehicleTelemetry._on_origin,
     "AUTOPILOT_VERSION": VehicleTelemetry._on_version,
     "TIMESYNC": VehicleTelemetry._on_timesync,
+    "STATUSTEXT": VehicleTelemetry._on_statustext,
 }
 
 

@@ -93,6 +93,9 @@ class Personality:
     """How the vehicle reads SET_ATTITUDE_TARGET.thrust by default."""
     all_or_no_rates: bool
     """True (ArduPilot): a type_mask that ignores only some body rates is rejected."""
+    unarmable_modes: tuple[str, ...] = ()
+    """Modes in which arming is refused (ArduPilot: LAND, BRAKE), MAV_RESULT_FAILED with
+    the reason in a STATUSTEXT."""
 
     def mode(self, name: str) -> Mode:
         """The mode called ``name``."""
@@ -151,8 +154,11 @@ ARDUPILOT = Personality(
         Mode("STABILIZE", 0, Behaviour.HOLD),
         Mode("ALT_HOLD", 2, Behaviour.HOLD),
         Mode("GUIDED", 4, Behaviour.OFFBOARD),
-        Mode("LOITER", 5, Behaviour.HOLD),
+        # LOITER follows the pilot's throttle stick; with no RC it reads its minimum
+        # (as in SITL) and the vehicle comes down: not a hold without a pilot
+        Mode("LOITER", 5, Behaviour.LAND),
         Mode("LAND", 9, Behaviour.LAND),
+        Mode("BRAKE", 17, Behaviour.HOLD),
         Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD),
     ),
     initial_mode="STABILIZE",
@@ -166,6 +172,7 @@ ARDUPILOT = Personality(
     offboard_timeout_s=3.0,
     thrust_map=ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False),
     all_or_no_rates=True,
+    unarmable_modes=("LAND", "BRAKE"),
 )
 """ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about
 22 m/s^2 per unit thrust near hover, its own angle boost (SPEC §7)."""

@@ -256,6 +256,9 @@ class MockAutopilot:
             if not self.plant.on_ground:
                 self._event(4, "arming denied: not on the ground")
                 return DENIED
+            if self.mode.name in self.p.unarmable_modes:
+                self._event(4, f"Arm: {self.mode.name} mode not armable")
+                return FAILED
             if self.mode.behaviour == Behaviour.OFFBOARD and self.p.offboard_needs_stream and not self.stream_ok(now):
                 self._event(4, "arming denied: no offboard signal")
                 return DENIED

@@ -452,7 +452,8 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                 abandoned = True  # these are not this controller's commands: searching every tick is pointless
                 break
     else:
-        ctl = FlightController(plan, strategy, period, knows)
+        ctl = FlightController(plan, strategy, period, knows,
+                               blend_ticks=round(mission.spec.controller.switch_blend_s / plan.h))
         x0, x0_time, ok0, timing0 = _identify_start(ts, cmds, plan, shape, logged, knows)
         counts["checked"] += 1
         counts["matched"] += int(ok0)
@@ -743,7 +744,9 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
     raw, ticks = idn.raw, idn.ticks
     F, N = raw.shape[:2]
     adv = Advance(m2, idn.advanced)
-    ctl = FlightController(plan, strat, max(int(round(Ts_r / h)), 1), m2.spec.controller.predictor_knows_protection)
+    c2 = m2.spec.controller
+    ctl = FlightController(plan, strat, max(int(round(Ts_r / h)), 1), c2.predictor_knows_protection,
+                           blend_ticks=round(c2.switch_blend_s / h))
     if ctl.open_loop:
         ctl.start(idn.x0 if idn.x0 is not None else raw[0, :, :10])
     period = ctl.period_ticks

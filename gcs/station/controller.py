@@ -46,10 +46,19 @@ class FlightController:
     failed re-plan; if re-plans keep failing the plan runs out and the station fails
     safe. (Predicting a 10-minute mission to its end at every re-plan costs seconds
     and starves the event loop.)
+
+    ``blend_ticks`` > 0 makes each switch bumpless: over the first ``blend_ticks`` ticks
+    of a new prediction the command moves linearly from the old prediction's to the
+    new one's, ``u = (1 - w) u_old + w u_new`` with ``w = (k - k0 + 1) / (blend_ticks + 1)``.
+    A model that differs from the vehicle lets the old prediction drift from the
+    truth, and the new one then starts with the whole correction at once (on
+    ArduPilot SITL with a guessed model: pitch to the clip for about 140 ms). Both
+    commands are protected and the protection's bounds are a box, so their blend is
+    inside it too.
     """
 
     def __init__(self, plan: Plan, strategy: str, period_ticks: int, knows_protection: bool = True,
-                 window_periods: int = 3) -> None:
+                 window_periods: int = 3, blend_ticks: int = 0) -> None:
         self.plan = plan
         self.strategy = "closed" if strategy in ("nash", "open-nash", "lqr") else strategy
         self.period_ticks = max(int(period_ticks), 1)
@@ -59,6 +68,9 @@ class FlightController:
         self._lock = threading.Lock()
         self._prediction: Prediction | None = None
         self._pending: Prediction | None = None
+        self._previous: Prediction | None = None
+        self.blend_ticks = max(int(blend_ticks), 0)
+        """Ticks over which a switch moves from the old prediction's commands to the new one's."""
         self.events: list[ReplanEvent] = []
         """Re-plans so far."""
 
@@ -77,7 +89,7 @@ class FlightController:
         """The prediction for tick k; a pending one takes over at its first tick (atomic switch)."""
         with self._lock:
             if self._pending is not None and k >= self._pending.k0:
-                self._prediction, self._pending = self._pending, None
+                self._previous, self._prediction, self._pending = self._prediction, self._pending, None
             return self._prediction
 
     def start(self, x0: FloatArray) -> None:
@@ -104,7 +116,12 @@ class FlightController:
         pred = self._in_force(k)
         if pred is None:
             raise RuntimeError("open-loop controller used before start()")
-        return pred.command(k)
+        u = pred.command(k)
+        prev = self._previous
+        if prev is not None and pred.k0 <= k < pred.k0 + self.blend_ticks and prev.covers(k):
+            w = (k - pred.k0 + 1) / (self.blend_ticks + 1)
+            u = (1.0 - w) * prev.command(k) + w * u
+        return u
 
     def covers(self, k: int) -> bool:
         """Whether the current plan has a command for tick k (it always does in closed loop)."""

@@ -133,10 +133,28 @@ class FleetVehicle:
     """Normalized-thrust map in force (from the mission; hover may be read from the vehicle)."""
     profile: AutopilotProfile | None = None
     """Autopilot profile, chosen from its HEARTBEAT."""
+    delay_s: float = 0.0
+    """Dead time from a command leaving the station to the vehicle acting on it, s
+    (``model.delay_s``; 0: unknown, half the TIMESYNC round trip is used)."""
     yaw_demand: float = 0.0
     """Heading demand in rad ENU, the integral of the r_d commands."""
     lost: bool = False
     """Silent longer than the link timeout."""
+    stale: bool = False
+    """No position fresher than ``failsafe.stale_after_s`` at the last command tick (the
+    others' laws then take it on its slot)."""
+    last_deviation: FloatArray | None = None
+    """Its last fresh measured state minus its desired state, (10,)."""
+    last_fresh: float = 0.0
+    """Station monotonic time of its last fresh measurement, s."""
+    armed_by_station: bool = False
+    """The station armed it (the failsafe acts only on armed vehicles)."""
+    out_of_offboard_since: float | None = None
+    """Station monotonic time it was first seen out of the offboard mode during the mission, s."""
+    out_of_offboard_s: float = 0.0
+    """Longest time out of the offboard mode during the mission, s."""
+    regain_sent: float = 0.0
+    """When the last re-engage command was sent, station monotonic s."""
     landing: bool = False
     """A land command was sent."""
     commands_sent: int = 0
@@ -204,12 +222,18 @@ class FleetVehicle:
             ms.vehicle_time += 1
             tau = min(max(now - st.t_s, 0.0), MAX_ADVANCE_S)
             rtt = self.telemetry.clock.estimator.rtt_s or 0.0
-            return self.advance(x, now - tau, now, uplink_s=0.5 * rtt)
+            return self.advance(x, now - tau, now, uplink_s=self.delay_s or 0.5 * rtt)
         tau = min(max(self.position_age(now, source), 0.0), max_age_s)
         if tau > 0:
             A, b = self._ab
             x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
         return x
+
+    def ahead(self, x: FloatArray, t_from: float, t_to: float) -> FloatArray:
+        """The state ``x`` at station time ``t_from`` predicted to ``t_to`` (s) through
+        the commands already sent, each acting :attr:`delay_s` after it left (exact ZOH):
+        where the vehicle will be when a command sent at ``t_from`` takes effect."""
+        return self.advance(x, t_from, t_to, uplink_s=self.delay_s)
 
     def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:
         """The state ``x`` at station time ``t_from`` carried exactly (ZOH) to ``t_to``

@@ -74,7 +74,10 @@ class FlightOptions:
     profile: str | None = None
     """Override of every vehicle's autopilot profile."""
     connect_timeout_s: float = 30.0
-    """Time to wait for every vehicle's HEARTBEAT and position."""
+    """Time to wait for every vehicle's HEARTBEAT, s."""
+    position_timeout_s: float = 120.0
+    """Time to wait for every vehicle's first valid position, s (an autopilot's EKF
+    can take tens of seconds after boot: ArduCopter SITL about 40 s)."""
     takeoff_timeout_s: float = 60.0
     """Time to wait for every vehicle to reach its takeoff altitude."""
     land_timeout_s: float = 60.0
@@ -121,6 +124,7 @@ class Station:
         self.links: dict[str, Link] = {}
         self.fleet: list[FleetVehicle] = []
         self.plan: Plan | None = None
+        self.lead_ticks = 0
         self.controller: FlightController | None = None
         self.planner: PlannerWorker | None = None
         self.record: FlightRecord | None = None
@@ -130,6 +134,9 @@ class Station:
         self._abort_reason = ""
         self._shared = _Shared()
         self._t0 = 0.0
+        """Wall time of the first mission tick (0 before it), s since the epoch."""
+        self._flight_start = time.time()
+        """Wall time the flight began (events before the mission are timed from it until then)."""
         self._streaming = "off"  # off | level | mission
         self._tick = 0
         self._tlog: TlogWriter | None = None
@@ -162,10 +169,11 @@ class Station:
     # -- events and abort -------------------------------------------------------------
 
     def event(self, kind: str, detail: str, vehicle: int | None = None) -> None:
-        """Record a failsafe or flight event and show it."""
-        t = time.time() - self._t0 if self._t0 else 0.0
-        self.events.append({"t_s": round(t, 3), "phase": self.phase, "kind": kind,
-                            "vehicle": vehicle, "detail": detail})
+        """Record a failsafe or flight event and show it. Its ``t_s`` is mission time
+        (s from the first mission tick; negative before it, see :meth:`_event_times`)."""
+        now = time.time()
+        self.events.append({"t_s": round(now - (self._t0 or self._flight_start), 3), "unix": now,
+                            "phase": self.phase, "kind": kind, "vehicle": vehicle, "detail": detail})
         self.status.message(f"gcs: {kind}: {detail}")
         log.warning("%s: %s", kind, detail)
 
@@ -200,9 +208,16 @@ class Station:
         self.plan = build_plan(self.mission, self.strategy)
         c = self.mission.spec.controller
         self.controller = FlightController(self.plan, self.strategy, round(self.Ts / self.plan.h),
-                                           c.predictor_knows_protection)
+                                           c.predictor_knows_protection,
+                                           blend_ticks=round(c.switch_blend_s / self.plan.h))
+        self.lead_ticks = int(round(float(np.median(self.mission.vehicle_delays())) / self.plan.h))
+        """Ticks the commands are computed ahead of the clock to compensate the vehicles'
+        dead time (``model.delay_s``): at tick k the law acts on the state predicted for
+        tick k + lead_ticks, when the command will take effect."""
         self._plan_note = (f"solved {self.plan.n_ticks} ticks in {time.perf_counter() - t0:.2f} s; "
-                           "sampled closed loop stable")
+                           "sampled closed loop stable"
+                           + (f"; commands lead by {self.lead_ticks} ticks (vehicle dead time)"
+                              if self.lead_ticks else ""))
 
     async def fly(self, connections: tuple[str, ...] | None = None) -> dict[str, Any]:
         """Fly the mission; return the summary. Always leaves the vehicles safe.
@@ -229,6 +244,7 @@ class Station:
                            "not flying without a log") from None
         outcome = "completed"
         error: BaseException | None = None
+        self._flight_start = time.time()
         self.event("plan", self._plan_note)
         self._log_watch_task = asyncio.ensure_future(self._watch_log())
         try:
@@ -315,7 +331,8 @@ class Station:
                 self._setup_signing(self.links[url], len(self.links) - 1)
             link = self.links[url]
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
-            self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i]))
+            self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i],
+                                           delay_s=self.mission.vehicle_delays()[i]))
         self.router.start()
         self._timesync_task = asyncio.ensure_future(self._timesync())
         self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
@@ -331,9 +348,13 @@ class Station:
         hb = v.telemetry.heartbeat
         v.profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
         rate = self.mission.spec.controller.command_rate_hz
-        for name in STREAMS:
+        # the state's streams at the command rate, then the profile's others (ArduPilot
+        # sends EXTENDED_SYS_STATE, which tells landed, only when asked)
+        wanted = [(name, rate) for name in STREAMS]
+        wanted += [(s.message, s.rate_hz) for s in v.profile.streams if s.message not in STREAMS]
+        for name, hz in wanted:
             try:
-                await request_message_interval(v.link, v.sysid, name, rate)
+                await request_message_interval(v.link, v.sysid, name, hz)
             except CommandError as err:
                 v.notes.append(str(err))
         for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
@@ -395,8 +416,13 @@ class Station:
     async def _preflight(self) -> None:
         self.phase = "preflight"
         src = self.opt.position_source
+        deadline = time.monotonic() + self.opt.position_timeout_s
+        progress = asyncio.ensure_future(self._position_progress(deadline))
+        try:
+            await self._each_vehicle(lambda v: self._wait_position(v, deadline), "preflight")
+        finally:
+            progress.cancel()
         deadline = time.monotonic() + self.opt.connect_timeout_s
-        await self._each_vehicle(lambda v: self._wait_position(v, deadline), "preflight")
         # On a lossy link one snapshot can find a 1 Hz HEARTBEAT a few seconds old: wait
         # (at most PREFLIGHT_FRESH_WAIT_S) for every vehicle's to be fresh before judging it.
         fresh_by = min(deadline, time.monotonic() + PREFLIGHT_FRESH_WAIT_S)
@@ -422,6 +448,24 @@ class Station:
         if fails:
             raise GcsError("preflight failed:\n  " + "\n  ".join(fails))
 
+    POSITION_PROGRESS_S = 5.0
+    """How often the preflight says which vehicles it still waits a position from, s."""
+
+    async def _position_progress(self, deadline: float) -> None:
+        """Every :attr:`POSITION_PROGRESS_S`, name the vehicles still without a position."""
+        start = time.monotonic()
+        while True:
+            await asyncio.sleep(self.POSITION_PROGRESS_S)
+            waiting = [v for v in self.fleet if v.try_state(1.0, self.opt.position_source) is None]
+            if not waiting:
+                return
+            texts = [t.text for v in waiting for t in list(v.telemetry.status_texts)[-1:]]
+            self.status.message(
+                f"gcs: waiting for a position (EKF) from {len(waiting)} of {len(self.fleet)} vehicles: "
+                + ", ".join(v.name for v in waiting)
+                + f" ({time.monotonic() - start:.0f} s of at most {deadline - start:.0f} s)"
+                + (f"; last said: {texts[-1]}" if texts else ""))
+
     async def _wait_position(self, v: FleetVehicle, deadline: float) -> None:
         """Wait until ``v`` has a valid position in the mission frame (monotonic
         ``deadline``, s), asking again for its GPS_GLOBAL_ORIGIN every second."""
@@ -430,26 +474,57 @@ class Station:
         while v.try_state(1.0, src) is None:
             if time.monotonic() > deadline:
                 raise GcsError(f"preflight: {v.name} has no valid position in the mission frame "
-                               f"(source {src}) after {self.opt.connect_timeout_s:g} s")
+                               f"(source {src}) after {self.opt.position_timeout_s:g} s "
+                               "(gcs fly --position-timeout S waits longer)" + self._said(v, 0.0))
             if src == "local" and v.telemetry.gps_origin is None and time.monotonic() - asked > 1.0:
                 asked = time.monotonic()  # the one-shot answer may have been lost: ask again
                 await self._request_once(v, "GPS_GLOBAL_ORIGIN")
             await self._abortable(asyncio.sleep(0.1), "wait")
 
+    def _said(self, v: FleetVehicle, since: float) -> str:
+        """The vehicle's warnings and errors (STATUSTEXT) since monotonic ``since`` (0: its
+        last one), as a suffix for a message; empty if it said nothing."""
+        texts = v.telemetry.status_texts_since(since, max_severity=mavlink.MAV_SEVERITY_WARNING) if since \
+            else list(v.telemetry.status_texts)[-1:]
+        return ("; the vehicle says: " + " / ".join(dict.fromkeys(t.text for t in texts))) if texts else ""
+
+    STATUSTEXT_WAIT_S = 0.3
+    """How long a refused command waits for the vehicle's reason (STATUSTEXT), s."""
+
+    async def _command(self, v: FleetVehicle, spec: Any, what: str) -> None:
+        """Send one command to ``v``; a refusal or timeout raises :class:`GcsError`
+        naming the vehicle, with the reason the autopilot gave in STATUSTEXT."""
+        sent = time.monotonic() - 0.05  # a reason can come just before the ACK
+        try:
+            await v.profile.send(spec, v.link, v.sysid)
+        except CommandError as err:
+            await asyncio.sleep(self.STATUSTEXT_WAIT_S)
+            raise GcsError(f"{what}: {err}{self._said(v, sent)}") from None
+
+    async def _arm_vehicle(self, v: FleetVehicle) -> None:
+        """The profile's pre-arm mode (ArduPilot: GUIDED, which the takeoff needs), then arm."""
+        mode = v.profile.pre_arm_mode()
+        if mode is not None:
+            await self._command(v, mode, f"{v.name}: mode before arming")
+        await self._command(v, v.profile.arm(), f"{v.name}: arm")
+        v.armed_by_station = True
+
     async def _arm_and_takeoff(self) -> None:
         self.phase = "arm"
-        await self._abortable(asyncio.gather(*(v.profile.send(v.profile.arm(), v.link, v.sysid)
-                                               for v in self.fleet)), "arm")
+        await self._abortable(self._each_vehicle(self._arm_vehicle, "arm"), "arm")
         self.phase = "takeoff"
-        targets = []
+        targets, alts = [], []
         for v in self.fleet:
             home_z = v.state(1.0, self.opt.position_source)[6]
-            alt = max(float(self.plan.ref[0, v.index, 6]) - home_z,
-                      self.mission.spec.failsafe.takeoff_alt_m)
-            targets.append(home_z + alt)
+            alts.append(max(float(self.plan.ref[0, v.index, 6]) - home_z, self.mission.spec.failsafe.takeoff_alt_m))
+            targets.append(home_z + alts[-1])
+
+        async def take_off(v: FleetVehicle) -> None:
             gp = v.telemetry.global_position
             home_amsl = gp.alt_m - gp.relative_alt_m if gp is not None else None
-            await v.profile.send(v.profile.takeoff(alt, home_amsl), v.link, v.sysid)
+            await self._command(v, v.profile.takeoff(alts[v.index], home_amsl), f"{v.name}: takeoff")
+
+        await self._abortable(self._each_vehicle(take_off, "takeoff"), "takeoff")
         deadline = time.monotonic() + self.opt.takeoff_timeout_s
         while True:
             xs = [v.try_state(1.0, self.opt.position_source) for v in self.fleet]
@@ -475,25 +550,62 @@ class Station:
                 raise GcsError("handover: not every vehicle reports the offboard mode")
             await self._abortable(asyncio.sleep(0.02), "wait")
 
-    def _measure(self, now: float | None = None) -> np.ndarray:
-        """The team state (N, 10) at monotonic time ``now`` (default: as last measured);
-        lost vehicles get the model's prediction."""
+    STALE_DECAY_S = 1.0
+    """Time constant, s, with which a stale vehicle's last deviation from its desired
+    state fades to zero in the team state the laws see."""
+
+    def _measure(self, now: float | None = None, k: int = 0) -> np.ndarray:
+        """The team state (N, 10) at monotonic time ``now`` (default: as last measured)
+        for mission tick ``k``.
+
+        A vehicle without a position fresher than ``failsafe.stale_after_s`` (lost, or
+        silent for a moment) is not carried forward from its old sample (over a
+        second that drove its neighbours' commands to the clip). The laws see it at
+        its desired state of tick ``k`` plus its last measured deviation, which fades
+        with :attr:`STALE_DECAY_S`: no step in its neighbours' commands, no growing
+        extrapolation, and after a few seconds no influence at all. It is flagged
+        :attr:`FleetVehicle.stale` until it is heard again."""
         x = np.empty((len(self.fleet), 10))
-        prev = self._shared.x
-        timeout = self.mission.spec.failsafe.link_timeout_s
+        stale_s = self.mission.spec.failsafe.stale_after_s
         src = self.opt.position_source
+        t = time.monotonic() if now is None else now
+        ref = self.plan.ref[min(k, self.plan.n_ticks)]
         for v in self.fleet:
-            if v.lost:
-                xi = None
-            elif now is None:
-                xi = v.try_state(timeout, src)
-            else:
-                u_last = self._u_last[v.index] if self._u_last is not None else None
-                xi = v.state_now(now, u_last, timeout, src, self.delay_aware)
-            if xi is None:
-                xi = prev[v.index] if prev is not None else self.plan.ref[0, v.index]
-            x[v.index] = xi
+            xi = None
+            if not v.lost and v.position_age(t, src) <= stale_s:
+                if now is None:
+                    xi = v.try_state(stale_s, src)
+                else:
+                    u_last = self._u_last[v.index] if self._u_last is not None else None
+                    xi = v.state_now(now, u_last, stale_s, src, self.delay_aware)
+            if xi is not None:
+                if v.stale:
+                    self.event("vehicle-fresh", f"{v.name}: position received again", v.index + 1)
+                v.stale = False
+                v.last_deviation, v.last_fresh = xi - ref[v.index], t
+                x[v.index] = xi
+                continue
+            if not v.stale and self._streaming == "mission":
+                self.event("vehicle-stale", f"{v.name}: no position for over {stale_s:g} s; the others see "
+                           f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s",
+                           v.index + 1)
+            v.stale = True
+            fade = math.exp(-max(t - v.last_fresh, 0.0) / self.STALE_DECAY_S) if v.last_fresh else 0.0
+            dev = v.last_deviation if v.last_deviation is not None else 0.0
+            x[v.index] = ref[v.index] + fade * dev
         return x
+
+    def _ahead(self, x: np.ndarray, due: float, k: int) -> np.ndarray:
+        """The team state of tick ``k`` (measured at station time ``due``) predicted
+        :attr:`lead_ticks` ahead, when the commands sent now take effect; a stale
+        vehicle keeps its deviation from its desired state."""
+        lead, h = self.lead_ticks, self.plan.h
+        ref = self.plan.ref
+        out = np.empty_like(x)
+        for v in self.fleet:
+            i = v.index
+            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], due, due + lead * h)
+        return out
 
     async def _mission(self) -> None:
         self.phase = "mission"
@@ -509,13 +621,14 @@ class Station:
         self._streaming = "mission"
         if ctl.strategy == "semi-open":
             self.planner = PlannerWorker(
-                ctl, self._snapshot, lambda: self._tick, plan.h,
+                ctl, self._snapshot, lambda: self._tick + self.lead_ticks, plan.h,
                 on_event=self._on_replan, on_fault=self._on_fault,
                 fail_after=self.opt.planner_fault_after, fail_always=self.opt.planner_fault_always,
             )
             self.planner.start()
         self.event("handover", f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s"
-                   + (", delay-aware" if self.delay_aware else ", measurements from their arrival") + ")")
+                   + (", measurements from their vehicle time where the link delay is significant"
+                      if self.delay_aware else ", measurements from their arrival") + ")")
         await self._abortable(self._mission_done.wait(), "mission")
 
     def _snapshot(self) -> tuple[int, np.ndarray]:
@@ -583,39 +696,37 @@ class Station:
             self._t0 = time.time() - (time.monotonic() - now)  # wall time of tick 0
         k = int(round((now - self._mono0) / plan.h))
         k = max(k, self._tick)
-        if k >= plan.n_ticks:
+        lead = self.lead_ticks
+        if k + lead >= plan.n_ticks:
             return True
         self._tick = k
         due = self._mono0 + k * plan.h  # the tick's scheduled time, station monotonic s
         self._lateness.append(now - due)
         self._tick_due = due
         self._check_links()
-        x = self._measure(due)
+        x = self._measure(due, k)
+        x_law = self._ahead(x, due, k) if lead else x
         with self._shared.lock:
-            self._shared.tick, self._shared.x = k, x
-        if not ctl.covers(k):
-            raise RuntimeError(f"the plan in force ended at tick {k}")
-        u = ctl.command(k, x)
+            self._shared.tick, self._shared.x = k + lead, x_law
+        if not ctl.covers(k + lead):
+            raise RuntimeError(f"the plan in force ended at tick {k + lead}")
+        u = ctl.command(k + lead, x_law)
         for v in self.fleet:
             if v.landing:
                 continue
             v.send_input(u[v.index], plan.h, x[v.index, 8], batch)
         self._u_last = u
-        # lost vehicles: predict them with the model under the commands sent
-        if any(v.lost for v in self.fleet):
-            nxt = plan.plant.step(x, u)
-            with self._shared.lock:
-                for v in self.fleet:
-                    if v.lost:
-                        self._shared.x[v.index] = nxt[v.index]
-        self.record.store(k, x, u, [v.lost for v in self.fleet])
+        self.record.store(k, x, u, [v.lost or v.stale for v in self.fleet])
         return False
 
     def _check_links(self) -> None:
         fs = self.mission.spec.failsafe
+        now = time.monotonic()
         for v in self.fleet:
             age = v.telemetry.last_heard_age()
             hb = v.telemetry.heartbeat
+            if not v.lost and not v.landing and hb is not None and hb.armed:
+                self._watch_mode(v, hb, now)
             if not v.lost and hb is not None and not hb.armed:  # rebooted or disarmed in flight
                 v.lost = v.landing = True
                 self.event("vehicle-reset", f"{v.name} reports disarmed in flight (rebooted?)", v.index + 1)
@@ -632,6 +743,38 @@ class Station:
                 self.event("link-back", f"{v.name} heard again; landing it", v.index + 1)
                 asyncio.ensure_future(self._land_one(v))
 
+    def _watch_mode(self, v: FleetVehicle, hb: Any, now: float) -> None:
+        """A vehicle that left the offboard mode while its link is alive (a setpoint
+        timeout, a pilot, its own failsafe) is re-engaged once a second; out of it
+        longer than ``failsafe.offboard_regain_s`` the team goes to the failsafe."""
+        fs = self.mission.spec.failsafe
+        if v.profile.is_offboard(hb):
+            if v.out_of_offboard_since is not None:
+                gap = now - v.out_of_offboard_since
+                v.out_of_offboard_s = max(v.out_of_offboard_s, gap)
+                self.event("offboard-regained", f"{v.name} back in {v.profile.mode_name(hb)} after {gap:.2f} s",
+                           v.index + 1)
+                v.out_of_offboard_since = None
+            return
+        if v.out_of_offboard_since is None:
+            v.out_of_offboard_since = now
+            self.event("offboard-lost", f"{v.name} left offboard control: now {v.profile.mode_name(hb)}; "
+                       f"re-engaging (at most {fs.offboard_regain_s:g} s)", v.index + 1)
+        gap = now - v.out_of_offboard_since
+        v.out_of_offboard_s = max(v.out_of_offboard_s, gap)
+        if gap > fs.offboard_regain_s:
+            self.abort(f"{v.name} out of offboard control for {gap:.1f} s "
+                       f"(limit failsafe.offboard_regain_s = {fs.offboard_regain_s:g} s)")
+        elif now - v.regain_sent >= 1.0:
+            v.regain_sent = now
+            asyncio.ensure_future(self._regain(v))
+
+    async def _regain(self, v: FleetVehicle) -> None:
+        try:
+            await v.profile.send(v.profile.offboard_mode(), v.link, v.sysid)
+        except CommandError as err:
+            log.info("re-engaging %s: %s", v.name, err)
+
     async def _land_one(self, v: FleetVehicle) -> None:
         try:
             await v.profile.send(v.profile.land(), v.link, v.sysid)
@@ -642,37 +785,50 @@ class Station:
         self.phase = "hold"
         self._streaming = "off"
         self._stop_planner()
-        await self._all(lambda v: v.profile.hold_mode(), "hold")
+        flying = self._flying()
         if not self.opt.land:
+            await asyncio.gather(*(self._hold_then_land(v, land=False) for v in flying))
             self.status.message("gcs: mission complete; vehicles holding (--no-land)")
             return
         self.phase = "land"
-        await self._all(lambda v: v.profile.land(), "land")
-        await self._wait_landed()
+        await asyncio.gather(*(self._hold_then_land(v) for v in flying))
+        await self._wait_landed(flying)
 
-    async def _all(self, spec_of: Any, what: str) -> list[str]:
-        """Send one command to every reachable vehicle at once; return the failures."""
-        async def one(v: FleetVehicle) -> str | None:
-            if v.profile is None:
-                return None
+    def _flying(self) -> list[FleetVehicle]:
+        """The vehicles the failsafe acts on: armed (by the station, or reporting armed)
+        and reachable. A lost vehicle is left to its own failsafe (commands to it would
+        only delay the others); one that never armed is not touched."""
+        out = []
+        for v in self.fleet:
+            hb = v.telemetry.heartbeat
+            if v.profile is None or not (v.armed_by_station or (hb is not None and hb.armed)):
+                continue
+            if v.lost:
+                self.event("left-to-own-failsafe", f"{v.name} is lost: no command sent, its own "
+                           "failsafe acts", v.index + 1)
+                continue
+            out.append(v)
+        return out
+
+    async def _hold_then_land(self, v: FleetVehicle, land: bool = True) -> None:
+        """Hold, then (``land``) land ``v`` on its own: no vehicle waits for another's
+        answers. A refused hold goes straight to land; a failure is an event."""
+        for spec, what in ((v.profile.hold_mode(), "hold"), (v.profile.land(), "land"))[:2 if land else 1]:
             try:
-                await v.profile.send(spec_of(v), v.link, v.sysid)
-            except (CommandError, GcsError) as err:
-                return str(err)
-            return None
-        res = await self._each_vehicle(one, what)
-        fails = [r for r in res if r]
-        for f in fails:
-            self.event(f"{what}-failed", f)
-        return fails
+                await self._command(v, spec, f"{v.name}: {what}")
+            except GcsError as err:
+                self.event(f"{what}-failed", str(err), v.index + 1)
+        v.landing = v.landing or land
 
-    async def _wait_landed(self) -> None:
+    async def _wait_landed(self, vehicles: list[FleetVehicle]) -> None:
+        """Wait until every one of ``vehicles`` is disarmed on the ground (HEARTBEAT not
+        armed; EXTENDED_SYS_STATE on ground where the vehicle sends it), or lost."""
         deadline = time.monotonic() + self.opt.land_timeout_s
         while time.monotonic() < deadline:
             done = []
-            for v in self.fleet:
+            for v in vehicles:
                 hb, es = v.telemetry.heartbeat, v.telemetry.extended_sys_state
-                on_ground = es is not None and es.landed_state == _LANDED
+                on_ground = es is None or es.landed_state == _LANDED
                 done.append(v.lost or (hb is not None and not hb.armed and on_ground))
             if all(done):
                 lost = [v.name for v in self.fleet if v.lost]
@@ -695,12 +851,11 @@ class Station:
         self._stop_planner()
         self.event("failsafe", f"{reason}: every vehicle holds, then lands")
         self._abort = asyncio.Event()  # the failsafe itself must not be aborted
-        armed = [v for v in self.fleet if v.profile is not None]
-        if not armed:
+        flying = self._flying()
+        if not flying:
             return
-        await self._all(lambda v: v.profile.hold_mode(), "hold")
-        await self._all(lambda v: v.profile.land(), "land")
-        await self._wait_landed()
+        await asyncio.gather(*(self._hold_then_land(v) for v in flying))
+        await self._wait_landed(flying)
 
     def _show(self, tatd: float | None) -> None:
         t = time.time() - self._t0 if self._t0 else 0.0
@@ -716,6 +871,9 @@ class Station:
     def _summary(self, outcome: str, error: BaseException | None) -> dict[str, Any]:
         """Write the summary (and npz); a file that cannot be written is reported, never raised:
         the vehicles are already safe and the flight ends as it would have."""
+        if self._t0:  # events before the first mission tick were timed from the flight's start
+            for e in self.events:
+                e["t_s"] = round(e["unix"] - self._t0, 3)
         sig = signing_section(self)  # one snapshot for the event and the summary (readers still run)
         if sig["enabled"]:
             c = {"unsigned_dropped": sig["rejected_unsigned"], "bad_signature_dropped": sig["rejected_bad_signature"],

@@ -217,9 +217,17 @@ def measurement_section(station: "Station") -> dict[str, Any]:
     offset estimate (vehicle time since boot minus station monotonic time), its round
     trip and error bound, resets (clock jumps, reboots), and the link delay of the
     telemetry samples as the clock saw it (arrival - sample time) on the measured ticks."""
+    used = sum(v.measured.vehicle_time for v in station.fleet)
+    if used:
+        model = "vehicle-time (TIMESYNC)"
+    elif station.delay_aware:
+        model = "arrival (delay-aware on, but no link delay was significant: no tick used vehicle time)"
+    else:
+        model = "arrival"
     out = {
-        "model": "vehicle-time (TIMESYNC)" if station.delay_aware else "arrival",
+        "model": model,
         "delay_aware": station.delay_aware,
+        "ticks_vehicle_time": used,
         "monotonic_minus_unix_s": station.mono_minus_unix_s,
         "vehicles": [],
     }
@@ -282,7 +290,8 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
         "measurement": measurement_section(station),
         "vehicles": [
             {"drone": v.index + 1, "sysid": v.sysid, "profile": v.profile.name if v.profile else None,
-             "commands_sent": v.commands_sent, "lost": v.lost, "notes": v.notes}
+             "commands_sent": v.commands_sent, "lost": v.lost,
+             "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3), "notes": v.notes}
             for v in station.fleet
         ],
         "figures": _figures(station),

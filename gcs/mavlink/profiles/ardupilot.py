@@ -4,8 +4,17 @@
   SET_ATTITUDE_TARGET; enter with MAV_CMD_DO_SET_MODE (param1 = 1, param2 = mode) at
   any time (no setpoint lead). Without setpoints for GUID_TIMEOUT (3 s) the vehicle
   levels and holds altitude, staying in GUIDED.
-* hold: LOITER (5); land: LAND (9); takeoff: MAV_CMD_NAV_TAKEOFF in GUIDED, armed,
-  param7 = altitude above home in metres.
+* before arming: GUIDED (or GUIDED_NOGPS), the mode the takeoff needs (armed in
+  STABILIZE, MAV_CMD_NAV_TAKEOFF is refused; in LAND arming is refused).
+* hold: BRAKE (17), which stops and holds position on its own. LOITER (5) is not a
+  hold without a pilot: it follows the throttle stick, and with the stick at its
+  minimum (no RC, as in SITL) the vehicle descends.
+* land: LAND (9), descending at LAND_SPEED (0.5 m/s by default) and disarming on the
+  ground; landing shows as EXTENDED_SYS_STATE.landed_state ON_GROUND (requested here:
+  ArduPilot sends it only when asked) and the HEARTBEAT's armed flag clearing.
+* takeoff: MAV_CMD_NAV_TAKEOFF in GUIDED, armed, param7 = altitude above home in metres.
+* refusals: COMMAND_ACK carries only MAV_RESULT_FAILED/DENIED; the reason comes as a
+  STATUSTEXT ("Arm: LAND mode not armable", "PreArm: ...").
 * thrust: by default ArduPilot reads SET_ATTITUDE_TARGET.thrust as a climb rate
   (0.5 holds altitude). GUID_OPTIONS bit 3 (value 8) makes it thrust; the profile
   verifies the parameter with PARAM_REQUEST_READ / PARAM_VALUE before arming and,
@@ -16,8 +25,8 @@
   cos(roll) cos(pitch) again.
 * SET_ATTITUDE_TARGET must ignore all body rates or none (type_mask 7).
 * Until streams are requested it sends little more than HEARTBEAT; LOCAL_POSITION_NED
-  appears once the EKF has a position (tens of seconds after boot), so the preflight
-  waits for it. Integer parameters travel as C casts. TCP ports serve one client each.
+  appears once the EKF has a position (about 40 s after the simulation starts in
+  SITL), so the preflight waits for it (``gcs fly --position-timeout``). Integer parameters travel as C casts. TCP ports serve one client each.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ from typing import ClassVar
 
 from ..commands import ParamEncoding, ParamError, read_param, set_param
 from ..link import Link, mavlink
-from ..telemetry import TelemetryUnavailable, VehicleTelemetry
+from ..telemetry import VehicleTelemetry
 from .base import (
     MODE_FLAG_CUSTOM,
     AutopilotProfile,
@@ -53,6 +62,7 @@ GUIDED = 4
 GUIDED_NOGPS = 20
 LOITER = 5
 LAND = 9
+BRAKE = 17
 
 GUID_OPTIONS_THRUST_BIT = 8
 """GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate."""
@@ -93,15 +103,12 @@ class ArduPilotProfile(AutopilotProfile):
     """ArduPilot streams little until asked."""
     offboard_custom_mode: int = GUIDED
     """Mode for external control: GUIDED (4) or GUIDED_NOGPS (20)."""
-    hold_custom_mode: int = LOITER
-    """Mode that holds position: LOITER (5)."""
+    hold_custom_mode: int = BRAKE
+    """Mode that holds position without a pilot: BRAKE (17)."""
     land_custom_mode: int = LAND
     """Mode that lands: LAND (9)."""
     guid_options_param: str = "GUID_OPTIONS"
     """Parameter whose bit 3 must be set."""
-    local_position_wait_s: float = 30.0
-    """How long the preflight waits for LOCAL_POSITION_NED (EKF position ready), s."""
-
     def __post_init__(self) -> None:
         if self.offboard_custom_mode not in (GUIDED, GUIDED_NOGPS):
             raise ValueError(f"offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), got {self.offboard_custom_mode}")
@@ -110,8 +117,12 @@ class ArduPilotProfile(AutopilotProfile):
         """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
         return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.offboard_custom_mode))
 
+    def pre_arm_mode(self) -> CommandSpec:
+        """DO_SET_MODE to the offboard mode (GUIDED or GUIDED_NOGPS): takeoff needs it."""
+        return self.offboard_mode()
+
     def hold_mode(self) -> CommandSpec:
-        """DO_SET_MODE LOITER (5)."""
+        """DO_SET_MODE BRAKE (17)."""
         return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.hold_custom_mode))
 
     def land(self) -> CommandSpec:
@@ -166,13 +177,4 @@ class ArduPilotProfile(AutopilotProfile):
     async def _extra_checks(
         self, link: Link, telemetry: VehicleTelemetry, *, allow_param_set: bool, max_age_s: float
     ) -> list[str]:
-        fails = await self.check_guid_options(link, (telemetry.sysid, telemetry.compid), allow_set=allow_param_set)
-        if telemetry.local_position is None:
-            try:
-                await telemetry.wait_for("LOCAL_POSITION_NED", self.local_position_wait_s)
-            except TelemetryUnavailable:
-                fails.append(
-                    f"{telemetry.name}: no LOCAL_POSITION_NED within {self.local_position_wait_s:g} s "
-                    "(EKF position not ready, or the stream was not requested)"
-                )
-        return fails
+        return await self.check_guid_options(link, (telemetry.sysid, telemetry.compid), allow_set=allow_param_set)

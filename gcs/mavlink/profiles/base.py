@@ -173,6 +173,10 @@ class AutopilotProfile(ABC):
     def mode_name(self, heartbeat: HasMode) -> str:
         """Readable name of the HEARTBEAT's mode."""
 
+    def pre_arm_mode(self) -> CommandSpec | None:
+        """The mode to enter before arming and taking off (None: arm in the current mode)."""
+        return None
+
     def arm(self, force: bool = False) -> CommandSpec:
         """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (param2 21196 forces)."""
         return CommandSpec(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 21196.0 if force else 0.0))

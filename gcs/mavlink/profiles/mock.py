@@ -80,6 +80,10 @@ class MockProfile(AutopilotProfile):
         """As the imitated autopilot."""
         return self.inner.offboard_mode()
 
+    def pre_arm_mode(self) -> CommandSpec | None:
+        """As the imitated autopilot."""
+        return self.inner.pre_arm_mode()
+
     def hold_mode(self) -> CommandSpec:
         """As the imitated autopilot."""
         return self.inner.hold_mode()

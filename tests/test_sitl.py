@@ -1,0 +1,160 @@
+"""Real autopilot code in the loop: five ArduCopter SITL instances flown by `gcs fly`.
+
+The binary comes from ``$GCS_ARDUCOPTER`` or ``../shared/sitl/arducopter`` beside the
+checkout; without either the module is skipped. One fleet is started for the module
+(its EKFs need about 40 s before the first flight) and flown several times, in file
+order: the whole sequence, Ctrl-C mid-mission, then one instance killed mid-flight
+(which ends the fleet). The `gcs fly --sitl` test starts a fleet of its own.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from flights import ROOT, finish, start_gcs, summary, wait_for_line, write_mission
+from gcs.mavlink.frames import quaternion_to_euler
+from gcs.mission import load_mission
+from gcs.mavlink.tlog import read_tlog
+from gcs.station.sitl import SitlFleet, sitl_vehicles, start_sitl
+
+SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"
+HANDOVER = "formation controller in command"
+
+
+def _binary() -> Path | None:
+    for p in (os.environ.get("GCS_ARDUCOPTER"), ROOT.parent / "shared" / "sitl" / "arducopter"):
+        if p and Path(p).is_file() and os.access(p, os.X_OK):
+            return Path(p)
+    return None
+
+
+BINARY = _binary()
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.xdist_group("sitl"),
+    pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)"),
+]
+
+TATD_3D_BOUND_M = 0.5
+"""Closed-loop TATD 3-D bound on SITL with the shipped mission's model."""
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory) -> SitlFleet:
+    folder = tmp_path_factory.mktemp("sitl-fleet")
+    f = start_sitl(load_mission(SITL_MISSION), BINARY, folder)
+    yield f
+    f.stop()
+
+
+def _mission(tmp: Path, fleet: SitlFleet, **updates) -> Path:
+    base = load_mission(SITL_MISSION)
+    return write_mission(tmp, {"vehicles": sitl_vehicles(base, fleet.connections), **updates},
+                         "sitl.yaml", base=SITL_MISSION)
+
+
+def _protected(tlog: Path, max_tilt_deg: float = 30.0, thrust=(0.05, 0.8)) -> int:
+    """Every SET_ATTITUDE_TARGET within the mission's protection; returns the count."""
+    n = 0
+    for _, m in read_tlog(tlog):
+        if m.get_type() != "SET_ATTITUDE_TARGET":
+            continue
+        roll, pitch, _ = quaternion_to_euler(tuple(m.q))
+        assert max(abs(roll), abs(pitch)) <= math.radians(max_tilt_deg) + 1e-6
+        assert thrust[0] - 1e-6 <= m.thrust <= thrust[1] + 1e-6
+        assert m.type_mask == 7
+        n += 1
+    return n
+
+
+def _descent_speeds(tlog: Path, after: float) -> dict[int, float]:
+    """Per system id, the fastest descent (m/s, GLOBAL_POSITION_INT.vz) logged after unix time ``after``."""
+    out: dict[int, float] = {}
+    for t, m in read_tlog(tlog):
+        if t > after and m.get_type() == "GLOBAL_POSITION_INT":
+            sid = m.get_srcSystem()
+            out[sid] = max(out.get(sid, 0.0), m.vz / 100.0)
+    return out
+
+
+def _landed_disarmed(s: dict) -> None:
+    kinds = [e["kind"] for e in s["events"]]
+    assert "landed" in kinds and "land-timeout" not in kinds, kinds
+
+
+def test_sitl_whole_flight_closed_loop(tmp_path, fleet):
+    """Preflight (waiting for the EKFs), GUIDED, arm, takeoff, hand-over, the mission,
+    hold, land: every vehicle lands and disarms, every command is protected."""
+    out = tmp_path / "flight"
+    p = start_gcs("fly", str(_mission(tmp_path, fleet)), "--out", str(out), cwd=tmp_path)
+    try:
+        code, text = finish(p, 400)
+    finally:
+        p.kill()
+    assert code == 0, text[-3000:]
+    s = summary(out)
+    assert s["outcome"] == "completed"
+    _landed_disarmed(s)
+    assert _protected(out / "flight.tlog") > 1500
+    f = s["figures"]
+    assert f["tatd_3d_m"] < TATD_3D_BOUND_M, f
+    # ArduPilot was asked for EXTENDED_SYS_STATE (landing is seen the way it reports it)
+    assert all(v["profile"] == "ardupilot" for v in s["vehicles"])
+
+
+def test_sitl_ctrl_c_holds_and_lands_every_vehicle(tmp_path, fleet):
+    out = tmp_path / "flight"
+    p = start_gcs("fly", str(_mission(tmp_path, fleet)), "--out", str(out), cwd=tmp_path)
+    try:
+        wait_for_line(p, HANDOVER, 300)
+        time.sleep(3.0)
+        p.send_signal(signal.SIGINT)
+        code, text = finish(p, 120)
+    finally:
+        p.kill()
+    assert code == 3, text[-3000:]
+    s = summary(out)
+    assert s["outcome"] == "aborted" and "signal SIGINT" in s["error"]
+    _landed_disarmed(s)
+    holds = [e for e in s["events"] if e["kind"] == "hold-failed"]
+    assert not holds, holds
+    _protected(out / "flight.tlog")
+
+
+def test_sitl_instance_killed_the_others_hold_and_land_gently(tmp_path, fleet):
+    """One SITL process killed mid-mission: within a few ticks its neighbours stop
+    reacting to it (no command to the clip), the team brakes and lands, each on its
+    own, touching down at a landing speed."""
+    out = tmp_path / "flight"
+    p = start_gcs("fly", str(_mission(tmp_path, fleet)), "--out", str(out), cwd=tmp_path)
+    try:
+        wait_for_line(p, HANDOVER, 300)
+        time.sleep(4.0)
+        killed_at = time.time()
+        fleet.kill(2)  # drone 3
+        code, text = finish(p, 120)
+    finally:
+        p.kill()
+    assert code == 3, text[-3000:]
+    s = summary(out)
+    kinds = [e["kind"] for e in s["events"]]
+    assert "vehicle-stale" in kinds and "link-lost" in kinds
+    _landed_disarmed(s)
+    # the commands to the others after the kill stay well inside the 30 deg clip
+    worst = 0.0
+    for t, m in read_tlog(out / "flight.tlog"):
+        if m.get_type() == "SET_ATTITUDE_TARGET" and t > killed_at and m.target_system != 3:
+            roll, pitch, _ = quaternion_to_euler(tuple(m.q))
+            worst = max(worst, abs(roll), abs(pitch))
+            assert m.thrust > 0.1, m
+    assert math.degrees(worst) < 25.0
+    # each brakes and lands by itself at ArduPilot's landing speed (LAND_SPEED 0.5 m/s)
+    descent = _descent_speeds(out / "flight.tlog", killed_at)
+    assert all(descent[sid] < 1.0 for sid in (1, 2, 4, 5)), descent
