@@ -81,10 +81,12 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
     click.echo(summary_text(results))
 
     drone_of = {v.system_id: v.id for v in mission.vehicles()} if mission else None
-    masses = {m.mass for m in mission.vehicle_models()} if mission else set()
+    base = None
+    if mission is not None:
+        vd = mission.spec.vehicle_defaults
+        base = {"model": vd.model.model_dump(), "thrust": vd.thrust.model_dump(exclude_none=True)}
     tc = {r.tilt_compensated for r in results}
-    block = identification_block(results, drone_of, mass=masses.pop() if len(masses) == 1 else None,
-                                 tilt_compensation=tc.pop() if len(tc) == 1 else None)
+    block = identification_block(results, drone_of, base=base, tilt_compensation=tc.pop() if len(tc) == 1 else None)
     out_file.parent.mkdir(parents=True, exist_ok=True)
     out_file.write_text(block_yaml(block, results))
     plot_dir.mkdir(parents=True, exist_ok=True)
@@ -164,8 +166,8 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
 @click.option("--tilt-frame", type=click.Choice(["auto", "world", "body"]), default="auto", show_default=True,
               help="Fit the tilt loops on the model's world-frame tilts or on FRD pitch/roll "
                    "(auto: body for ArduPilot, whose attitude loop tracks the quaternion).")
-@click.option("--max-delay", type=click.FloatRange(0.0, 2.0, min_open=True), default=0.5, show_default=True,
-              help="Largest dead time searched, s.")
+@click.option("--max-delay", type=click.FloatRange(0.0, 0.5, min_open=True), default=0.5, show_default=True,
+              help="Largest dead time searched, s (the mission's model.delay_s allows up to 0.5).")
 def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out: str | None,
              plot_dir: str | None, mission_path: str | None, tilt_compensation: bool | None,
              tilt_frame: str, max_delay: float) -> None:

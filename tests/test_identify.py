@@ -194,10 +194,13 @@ def test_block_validates_against_the_mission_schema(tmp_path):
     keeps the mission's value."""
     res = [_fake_identification(1, 8.0, 20.0), _fake_identification(2, 8.2, 20.0),
            _fake_identification(3, 12.0, 20.0)]
-    block = identification_block(res, {1: 1, 2: 2, 3: 3}, mass=0.027, tilt_compensation=True)
+    block = identification_block(res, {1: 1, 2: 2, 3: 3}, base={"model": {"a_r": 5.0, "mass": 0.027}},
+                                 tilt_compensation=True)
     assert block["vehicle_defaults"]["model"]["a_theta"] == pytest.approx(8.2, rel=0.02)
-    assert "a_r" not in block["vehicle_defaults"]["model"]
+    assert block["vehicle_defaults"]["model"]["a_r"] == 5.0  # not identified: the base's kept
+    assert block["vehicle_defaults"]["model"]["delay_s"] == pytest.approx(0.02, abs=2e-3)
     assert [v["id"] for v in block["vehicles"]] == [3]
+    assert block["vehicles"][0]["model"]["a_r"] == 5.0 and block["vehicles"][0]["model"]["mass"] == 0.027
     assert block["vehicles"][0]["model"]["a_theta"] == pytest.approx(12.0, rel=0.02)
     text = yaml.safe_dump(block)
     data = yaml.safe_load(WAYPOINTS.read_text())
@@ -205,7 +208,8 @@ def test_block_validates_against_the_mission_schema(tmp_path):
     m = _validate(merged, "merged")
     models = Mission(m).vehicle_models()
     assert models[0].a_theta == pytest.approx(8.2, rel=0.02) and models[2].a_theta == pytest.approx(12.0, rel=0.02)
-    assert models[0].a_r == 5.0  # the mission's value kept
+    assert models[0].a_r == 5.0 and models[2].a_r == 5.0  # the mission's value kept
+    assert Mission(m).vehicle_delays()[0] == pytest.approx(0.02, abs=2e-3)
     path = tmp_path / "m.yaml"
     path.write_text(yaml.safe_dump(merged))
     assert load_mission(path).n == 5

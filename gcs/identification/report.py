@@ -2,7 +2,8 @@
 mission (pure: results in, strings and dicts out).
 
 The block holds ``vehicle_defaults`` (model and thrust: the team's median of each
-identified constant) and, under ``vehicles``, an entry for each vehicle whose own
+identified constant, and ``model.delay_s``, the attitude loops' dead time from the
+command's send time, which the station compensates) and, under ``vehicles``, an entry for each vehicle whose own
 estimate differs from the median (the median outside its 95 % interval and more than
 :data:`DIFFERS_REL` apart), with only what differs. Parameters that no vehicle's log
 could determine are left out with a comment (the mission's value stays, when the
@@ -20,11 +21,15 @@ import yaml
 from .fit import Estimate
 from .vehicle import VehicleIdentification
 
-__all__ = ["DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
+__all__ = ["DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
            "not_identified", "summary_text"]
 
 MODEL_KEYS = ("a_theta", "a_phi", "a_r")
-"""Constants of the mission's ``model`` section that are identified."""
+"""Constants of the mission's ``model`` section that are identified (and must be)."""
+DELAY_KEY = "delay_s"
+"""The mission's dead time (``model.delay_s``), written where the tilt loops gave one."""
+DELAY_DIFFERS_S = 0.005
+"""Absolute difference from the team's median delay above which a vehicle gets its own."""
 THRUST_KEYS = ("hover", "slope")
 """Constants of the mission's ``thrust`` section that are identified."""
 DIFFERS_REL = 0.03
@@ -34,7 +39,7 @@ _DIGITS = 4
 
 
 def _round(v: float) -> float:
-    return float(f"{v:.{_DIGITS}g}")
+    return float(f"{v:.{_DIGITS}g}") if abs(v) >= 1e-4 else 0.0
 
 
 def not_identified(results: list[VehicleIdentification]) -> list[str]:
@@ -50,7 +55,7 @@ def not_identified(results: list[VehicleIdentification]) -> list[str]:
 
 def _medians(results: list[VehicleIdentification]) -> dict[str, float]:
     med = {}
-    for k in (*MODEL_KEYS, *THRUST_KEYS):
+    for k in (*MODEL_KEYS, DELAY_KEY, *THRUST_KEYS):
         vals = [r.estimates()[k].value for r in results if r.estimates()[k].identified]
         if vals:
             med[k] = float(np.median(vals))
@@ -61,26 +66,30 @@ def _differs(e: Estimate, median: float) -> bool:
     if e.value is None:
         return False
     lo, hi = e.ci95 if e.ci95 is not None else (e.value, e.value)
-    return not lo <= median <= hi and abs(e.value - median) > DIFFERS_REL * abs(median)
+    floor = DELAY_DIFFERS_S if e.name == DELAY_KEY else 0.0
+    return not lo <= median <= hi and abs(e.value - median) > max(DIFFERS_REL * abs(median), floor)
 
 
 def identification_block(results: list[VehicleIdentification], drone_of: dict[int, int] | None = None,
-                         *, mass: float | None = None, tilt_compensation: bool | None = None) -> dict:
+                         *, base: dict | None = None, tilt_compensation: bool | None = None) -> dict:
     """The mission-file block (module doc) as a dict. ``drone_of`` maps system id to the
-    mission's drone id (default: the same number); ``mass`` (kg) and
-    ``tilt_compensation`` are written when given (the log cannot tell the mass)."""
+    mission's drone id (default: the same number). ``base`` (``{"model": {...},
+    "thrust": {...}}``, the mission's ``vehicle_defaults``) supplies every field that is
+    not identified (the mass always: the log cannot tell it), so that each section is
+    complete: a vehicle's own ``model`` or ``thrust`` replaces the defaults' as a whole.
+    ``tilt_compensation`` (what the thrust fit assumed) is written when given."""
     med = _medians(results)
-    model = {k: _round(med[k]) for k in MODEL_KEYS if k in med}
-    if mass is not None:
-        model["mass"] = mass
-    thrust: dict = {k: _round(med[k]) for k in THRUST_KEYS if k in med}
+    keys = (*MODEL_KEYS, DELAY_KEY)
+    base = base or {}
+    model = {**base.get("model", {}), **{k: _round(med[k]) for k in keys if k in med}}
+    thrust: dict = {**base.get("thrust", {}), **{k: _round(med[k]) for k in THRUST_KEYS if k in med}}
     if tilt_compensation is not None:
         thrust["tilt_compensation"] = tilt_compensation
     block: dict = {"vehicle_defaults": {"model": model, "thrust": thrust}}
     vehicles = []
     for r in sorted(results, key=lambda r: r.sysid):
         est = r.estimates()
-        own_m = {k: _round(est[k].value) for k in MODEL_KEYS if k in med and _differs(est[k], med[k])}
+        own_m = {k: _round(est[k].value) for k in keys if k in med and _differs(est[k], med[k])}
         own_t = {k: _round(est[k].value) for k in THRUST_KEYS if k in med and _differs(est[k], med[k])}
         if own_m or own_t:
             entry: dict = {"id": (drone_of or {}).get(r.sysid, r.sysid)}
@@ -97,11 +106,16 @@ def identification_block(results: list[VehicleIdentification], drone_of: dict[in
 def block_yaml(block: dict, results: list[VehicleIdentification]) -> str:
     """The block as YAML text with a comment header (what was fitted, what was not)."""
     lines = ["# gcs identify: paste into a mission file (vehicle_defaults replaces the mission's;",
-             "# merge each `vehicles` entry into the vehicle with the same id)."]
-    missing = [k for k in (*MODEL_KEYS, *THRUST_KEYS)
-               if k not in block["vehicle_defaults"]["model"] and k not in block["vehicle_defaults"]["thrust"]]
-    for k in missing:
-        lines.append(f"# {k}: not identifiable on any vehicle; the mission's value applies")
+             "# merge each `vehicles` entry into the vehicle with the same id; a vehicle's model or",
+             "# thrust replaces the defaults' as a whole, so each is written complete)."]
+    fitted = set(_medians(results))
+    for k in (*MODEL_KEYS, DELAY_KEY, *THRUST_KEYS):
+        if k in fitted:
+            continue
+        sec = "thrust" if k in THRUST_KEYS else "model"
+        kept = block["vehicle_defaults"][sec].get(k)
+        lines.append(f"# {k}: not identifiable on any vehicle; "
+                     + (f"the mission's {kept:g} kept" if kept is not None else "the mission's value applies"))
     for line in not_identified(results):
         lines.append(f"# not identifiable: {line}")
     return "\n".join(lines) + "\n" + yaml.safe_dump(block, sort_keys=False, default_flow_style=None)

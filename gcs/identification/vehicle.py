@@ -37,20 +37,29 @@ class VehicleIdentification:
     tilt_frame: str = "world"
     """Frame of the tilt fits: ``world`` (the model's theta, phi) or ``body`` (FRD pitch, roll)."""
 
+    def delay_estimate(self) -> Estimate:
+        """``model.delay_s``: the attitude loops' dead time, mean of the identified pitch
+        and roll delays, its interval spanning both of theirs (s)."""
+        ds = [f.delay for f in (self.pitch, self.roll) if f.delay.identified]
+        if not ds:
+            return Estimate("delay_s", "s", None, reason="neither tilt loop identified")
+        lo = min(d.ci95[0] for d in ds if d.ci95 is not None) if all(d.ci95 for d in ds) else None
+        hi = max(d.ci95[1] for d in ds if d.ci95 is not None) if all(d.ci95 for d in ds) else None
+        return Estimate("delay_s", "s", float(np.mean([d.value for d in ds])),
+                        (lo, hi) if lo is not None and hi is not None else None)
+
     def estimates(self) -> dict[str, Estimate]:
         """The model constants by mission-file name, plus the delays."""
         return {
-            "a_theta": self.pitch.a, "a_phi": self.roll.a, "a_r": self.heading.a,
+            "a_theta": self.pitch.a, "a_phi": self.roll.a, "a_r": self.heading.a, "delay_s": self.delay_estimate(),
             "hover": self.thrust.hover, "slope": self.thrust.slope,
             "delay_pitch": self.pitch.delay, "delay_roll": self.roll.delay,
             "delay_heading": self.heading.delay, "delay_thrust": self.thrust.delay,
         }
 
     def delay(self) -> float | None:
-        """The command-to-response dead time of the attitude loops: mean of the pitch
-        and roll delays that were identified (s), None if neither was."""
-        vals = [f.delay.value for f in (self.pitch, self.roll) if f.delay.value is not None]
-        return float(np.mean(vals)) if vals else None
+        """The command-to-response dead time of the attitude loops (s), None if unknown."""
+        return self.delay_estimate().value
 
 
 def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings(),
