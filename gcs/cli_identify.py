@@ -177,6 +177,11 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
     (hover thrust, slope) and the command-to-response dead time, prints them with 95 %
     intervals and the fit quality, plots measured against simulated responses and
     writes a `vehicle_defaults:` block for a mission file.
+
+    ARGS: the FLIGHT.tlog; with --fly, arguments passed on to `gcs fly`
+    (e.g. `gcs identify --fly missions/sitl-arducopter.yaml --sitl PATH`).
+    Exit 2 if the log cannot be read or a constant is not identifiable (the
+    rest is still printed and written).
     """
     if fly_mission is not None:
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")

@@ -221,7 +221,8 @@ def test_excitation_mission_is_short_safe_and_the_same_team():
     m = load_mission(WAYPOINTS)
     e = excitation_mission(m)
     assert [v.model_dump() for v in e.vehicles()] == [v.model_dump() for v in m.vehicles()]
-    assert e.spec.origin == m.spec.origin and e.spec.team == m.spec.team
+    assert e.spec.origin == m.spec.origin and e.spec.team.offsets == m.spec.team.offsets
+    assert e.spec.team.edges == m.spec.team.edges and e.spec.team.alpha == m.spec.team.alpha
     assert e.spec.path.waypoints[0][:2] == m.spec.path.waypoints[0][:2]  # lifted at most
     assert m.spec.path.waypoints[0][2] <= e.spec.path.waypoints[0][2] <= m.spec.path.waypoints[0][2] + 0.5
     assert path_duration_s(e) < 20.0

@@ -13,7 +13,12 @@ mission itself):
 * heading: the path heading turned by :data:`YAW_STEP_DEG` from the mission's, so the
   heading loop gets a step at the hand-over;
 * at most about 16 s of path plus a 2 s hold, lifted where needed so that every drone
-  stays at least :data:`MIN_ALT_M` m above the ground.
+  stays at least :data:`MIN_ALT_M` m above the ground;
+* the tilt and yaw-rate control weights raised :data:`GENTLE_R` times: the model being
+  identified may be wrong, and a slower, delayed real loop under the mission's full
+  gains can oscillate; the thrust's weight (on newtons) divided by m^2 for vehicles
+  heavier than 1 kg, so that a heavy vehicle's thrust still moves (per m/s^2 its
+  weight is the same as a 1 kg vehicle's).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import numpy as np
 
 from ..mission import Mission
 
-__all__ = ["CLIMB_M", "LEG_M", "MIN_ALT_M", "R_MIN_M", "SPEED_M_S", "SWING_M", "YAW_STEP_DEG",
+__all__ = ["CLIMB_M", "GENTLE_R", "LEG_M", "MIN_ALT_M", "R_MIN_M", "SPEED_M_S", "SWING_M", "YAW_STEP_DEG",
            "excitation_mission", "path_duration_s"]
 
 LEG_M = 1.2
@@ -41,6 +46,10 @@ YAW_STEP_DEG = 20.0
 """Heading step from the mission's heading, degrees."""
 MIN_ALT_M = 1.0
 """Lowest desired altitude of any drone, m."""
+GENTLE_R = 10.0
+"""Factor on each drone's control weights of the tilt and yaw-rate inputs: lower
+feedback gains, so a vehicle whose real loop is slower or more delayed than the
+mission's (guessed) model says still flies a stable, small-angle zigzag."""
 
 
 def excitation_mission(mission: Mission) -> Mission:
@@ -66,8 +75,14 @@ def excitation_mission(mission: Mission) -> Mission:
     heading = spec.path.heading_deg + YAW_STEP_DEG
     if heading > 360.0:
         heading -= 360.0
+    R = []
+    for r, m in zip(spec.team.R, mission.vehicle_models()):
+        rr = [float(r)] * 4 if not isinstance(r, list) else [float(v) for v in r]
+        thrust_w = rr[2] * min(1.0, 1.0 / (m.mass * m.mass))
+        R.append([rr[0] * GENTLE_R, rr[1] * GENTLE_R, thrust_w, rr[3] * GENTLE_R])
     return mission.with_updates({
         "name": f"{spec.name}-excitation",
+        "team": {"R": R},
         "path": {"waypoints": [[round(float(c), 4) for c in p] for p in path], "speed": SPEED_M_S,
                  "r_min": R_MIN_M, "heading_deg": heading, "hold_s": HOLD_S},
         "initial_states": None,
