@@ -107,6 +107,28 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
     return 0
 
 
+def _take_sitl(args: tuple[str, ...]) -> tuple[str | None, tuple[str, ...]]:
+    """Split `gcs fly`'s ``--sitl [PATH]`` / ``--sitl=PATH`` off the passed-through
+    arguments: (PATH, "" for the default binary, or None; the other arguments)."""
+    rest: list[str] = []
+    sitl: str | None = None
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == "--sitl":
+            if i + 1 < len(args) and not args[i + 1].startswith("-"):
+                sitl, i = args[i + 1], i + 2
+            else:
+                sitl, i = "", i + 1
+            continue
+        if a.startswith("--sitl="):
+            sitl = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+        i += 1
+    return sitl, tuple(rest)
+
+
 def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args: tuple[str, ...],
                       tilt_compensation: bool | None, max_delay_s: float, tilt_frame: str) -> None:
     from .identification.excite import excitation_mission
@@ -120,18 +142,31 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
     flight = out_dir / "flight"
     mocks = None
     fly_file = exc_path
+    sitl, fly_args = _take_sitl(fly_args)
+    if dry_run and sitl is not None:
+        raise click.UsageError("--dry-run and --sitl are two kinds of vehicles: choose one")
     try:
+        # Vehicles the station would start itself (mocks, SITL) are started here, as
+        # `gcs fly --dry-run/--sitl` would, but facing the original mission's heading:
+        # the excitation heading differs, so the yaw loop gets a step at the hand-over.
         if dry_run:
-            # mocks started here, as `gcs fly --dry-run` would, but facing the original
-            # mission's heading: the excitation heading differs, a step for the yaw loop
             from .station.dryrun import mock_vehicles, start_dry_run
 
             click.echo(f"gcs: identify: dry run: starting {exc.n} mock vehicles")
             yaw0 = math.radians(m.spec.path.heading_deg)
             mocks = start_dry_run(exc, per_vehicle={v.id: {"yaw_enu": yaw0} for v in exc.vehicles()})
+            vehicles = mock_vehicles(exc, mocks.connections)
+        elif sitl is not None:
+            from .station.sitl import find_binary, sitl_vehicles, start_sitl
+
+            binary = find_binary(sitl or None)
+            click.echo(f"gcs: identify: starting {exc.n} ArduCopter SITL instances ({binary})")
+            mocks = start_sitl(m, binary, out_dir / "sitl")  # same homes, the original heading
+            vehicles = sitl_vehicles(exc, mocks.connections)
+        if mocks is not None:
             data = exc.spec.model_dump(mode="json", exclude_none=True)
-            data["vehicles"] = mock_vehicles(exc, mocks.connections)
-            fly_file = out_dir / "excitation-mocks.yaml"
+            data["vehicles"] = vehicles
+            fly_file = out_dir / "excitation-vehicles.yaml"
             fly_file.write_text(yaml.safe_dump(data, sort_keys=False))
         cmd = [sys.executable, "-m", "gcs", "fly", str(fly_file), "--out", str(flight), *fly_args]
         click.echo(f"gcs: identify: flying {exc_path} ({' '.join(cmd[3:])})")

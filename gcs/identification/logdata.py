@@ -13,10 +13,10 @@ opens a file. Per vehicle (system id that SET_ATTITUDE_TARGETs are addressed to)
   the FRD roll and pitch are kept too (for vehicles whose attitude loop acts in body axes);
 * response: ATTITUDE (world tilt theta, phi, and FRD roll, pitch; heading psi = pi/2 - yaw_NED unwrapped,
   r = -yawspeed, ENU) and LOCAL_POSITION_NED (vertical velocity up, m/s), stamped at
-  the vehicle's sample time ``time_boot_ms`` mapped to the station's clock: with the
-  TIMESYNC exchanges of the log where there are some (offset of the answer with the
-  smallest round trip, as :mod:`gcs.mavlink.timesync`), else with the smallest
-  arrival lag seen (which puts the response at its earliest arrival);
+  the vehicle's sample time ``time_boot_ms`` mapped to the station's clock
+  (:func:`clock_map`): with the TIMESYNC exchanges of the log where there are some
+  (the minimum-round-trip offset of each 2 s stretch, as :mod:`gcs.mavlink.timesync`
+  filters), else with the smallest arrival lag of each stretch;
 * the window: from the mission start (``mission_start_unix`` of summary.json, else the
   first command after the level lead-in) to the last command; the commands start with
   the one in force at the window start, so the held input is known from its first
@@ -34,7 +34,7 @@ from ..mavlink.frames import body_to_tilt, quaternion_to_euler
 from ..model import GRAVITY
 from ..replay.decode import LogData
 
-__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "clock_offset", "commanded_sysids", "vehicle_series"]
+__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "clock_map", "commanded_sysids", "vehicle_series"]
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 """HEARTBEAT.autopilot of ArduPilot: its angle boost compensates tilt itself."""
@@ -83,7 +83,7 @@ class VehicleSeries:
     clock: str
     """How vehicle time was mapped: ``timesync`` or ``arrival``."""
     clock_offset_s: float
-    """Station epoch time minus vehicle time, s."""
+    """Station epoch time minus vehicle time, s (median over the flight)."""
     tilt_compensated: bool
     """Whether ``thrust_vertical`` divides out the station's tilt compensation."""
     autopilot: int | None
@@ -99,34 +99,62 @@ def commanded_sysids(log: LogData) -> list[int]:
     return sorted(int(v) for v in np.unique(tgt[tgt != s.sysid.astype(int)]) if v > 0)
 
 
-def clock_offset(log: LogData, sysid: int, boot_ms: np.ndarray, arrival: np.ndarray) -> tuple[float, str]:
-    """Station time (s since the epoch) minus vehicle time (``time_boot_ms`` / 1000 s).
+CLOCK_BIN_S = 2.0
+"""Width of the stretches over which the clock offset is taken as constant, s: the
+vehicle's clock drifts (tens to hundreds of ppm) and a simulator's jumps when it falls
+behind the wall clock (48 ms seen on an ArduCopter SITL under load)."""
 
-    From the log's TIMESYNC: the station's requests (tc1 = 0) matched by ``ts1`` to the
-    vehicle's answers; offset = (t1 + t4) / 2 - tc1 of the answer with the smallest
-    round trip (record times t1, t4). Without TIMESYNC answers: the smallest
-    ``arrival - boot_ms / 1000`` of the given samples. Returns (offset, "timesync" | "arrival").
-    """
+
+def _timesync_offsets(log: LogData, sysid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(station time of the answer, round trip, offset = station - vehicle) of every
+    answered TIMESYNC of ``sysid``, s; record times t1 (request) and t4 (answer),
+    offset = (t1 + t4) / 2 - tc1."""
     ts = log.series("TIMESYNC")
-    if len(ts):
-        tc1 = ts["tc1"].astype(np.int64)
-        ts1 = ts["ts1"].astype(np.int64)
-        req = (tc1 == 0) & (ts.sysid != sysid)
-        ans = (tc1 != 0) & (ts.sysid == sysid)
-        if req.any() and ans.any():
-            sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist()))
-            best = (math.inf, 0.0)
-            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist()):
-                t1 = sent.get(k)
-                if t1 is None or t4 < t1:
-                    continue
-                rtt = t4 - t1
-                if rtt < best[0]:
-                    best = (rtt, 0.5 * (t1 + t4) - v * 1e-9)
-            if math.isfinite(best[0]):
-                return best[1], "timesync"
-    lag = arrival - boot_ms.astype(np.float64) * 1e-3
-    return float(np.min(lag)), "arrival"
+    empty = np.zeros(0)
+    if not len(ts):
+        return empty, empty, empty
+    tc1 = ts["tc1"].astype(np.int64)
+    ts1 = ts["ts1"].astype(np.int64)
+    req = (tc1 == 0) & (ts.sysid != sysid)
+    ans = (tc1 != 0) & (ts.sysid == sysid)
+    sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist()))
+    rows = [(t4, t4 - sent[k], 0.5 * (sent[k] + t4) - v * 1e-9)
+            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist())
+            if k in sent and t4 >= sent[k]]
+    if not rows:
+        return empty, empty, empty
+    a = np.array(rows)
+    return a[:, 0], a[:, 1], a[:, 2]
+
+
+def clock_map(log: LogData, sysid: int, boot_ms: np.ndarray, arrival: np.ndarray) -> tuple[np.ndarray, str]:
+    """Station times (s since the epoch) of samples stamped ``boot_ms`` (vehicle
+    ``time_boot_ms``) that arrived at ``arrival`` (s since the epoch), and the method.
+
+    ``timesync``: per stretch of :data:`CLOCK_BIN_S` the offset of the TIMESYNC answer
+    with the smallest round trip (the NTP minimum filter), interpolated linearly to each
+    sample's arrival; ``arrival``: without answers, the smallest ``arrival - vehicle
+    time`` per stretch (which puts the samples at their earliest arrival). Either way a
+    sample is never placed after it arrived. ``boot_ms + 0.5`` ms is the sample time
+    (time_boot_ms truncates).
+    """
+    vt = (boot_ms.astype(np.float64) + 0.5) * 1e-3
+    t_ans, rtt, off = _timesync_offsets(log, sysid)
+    method = "timesync"
+    if t_ans.size == 0:
+        t_ans, rtt, off, method = arrival, np.zeros(arrival.size), arrival - vt, "arrival"
+    if t_ans.size == 0:
+        return vt, method
+    k = np.floor((t_ans - t_ans.min()) / CLOCK_BIN_S).astype(np.int64)
+    # per stretch, the best answer: smallest round trip (timesync) or smallest lag (arrival)
+    order = np.lexsort((rtt if method == "timesync" else off, k))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = k[order][1:] != k[order][:-1]
+    pick = order[first]
+    tc, oc = t_ans[pick], off[pick]
+    srt = np.argsort(tc)
+    mapped = vt + np.interp(arrival, tc[srt], oc[srt])
+    return np.minimum(mapped, arrival), method
 
 
 def _window_start(t_cmd: np.ndarray, roll: np.ndarray, pitch: np.ndarray, thrust: np.ndarray) -> float:
@@ -172,8 +200,9 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     att = log.series("ATTITUDE").source(sysid, 1)
     boot = att["time_boot_ms"].astype(np.int64)
     rows = _unique_sorted(att.time, boot)
-    offset, clock = clock_offset(log, sysid, boot, att.time)
-    t_att = (boot[rows] + 0.5) * 1e-3 + offset
+    t_att_all, clock = clock_map(log, sysid, boot, att.time)
+    t_att = t_att_all[rows]
+    offset = float(np.median(t_att - boot[rows] * 1e-3)) if rows.size else 0.0
     a_roll = att["roll"].astype(np.float64)[rows]
     a_pitch = att["pitch"].astype(np.float64)[rows]
     a_yaw = att["yaw"].astype(np.float64)[rows]
@@ -193,7 +222,7 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     lp = log.series("LOCAL_POSITION_NED").source(sysid, 1)
     lboot = lp["time_boot_ms"].astype(np.int64)
     lrows = _unique_sorted(lp.time, lboot)
-    t_pos = (lboot[lrows] + 0.5) * 1e-3 + offset
+    t_pos = clock_map(log, sysid, lboot, lp.time)[0][lrows]
     vz = -lp["vz"].astype(np.float64)[lrows]
 
     # the window
