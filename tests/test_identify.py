@@ -357,3 +357,53 @@ def test_identify_recovers_an_injected_link_delay(tmp_path):
     assert np.median(delays) == pytest.approx(latency, abs=6.0), delays
     assert _identified(out)["a_theta"] == pytest.approx(MOCK_MODEL["a_theta"], rel=0.05)
 
+
+
+def test_take_sitl_splits_the_passthrough():
+    from gcs.cli_identify import _take_sitl
+
+    assert _take_sitl(("--sitl", "/x/arducopter", "--Ts", "1")) == ("/x/arducopter", ("--Ts", "1"))
+    assert _take_sitl(("--sitl=/y", "--no-land")) == ("/y", ("--no-land",))
+    assert _take_sitl(("--sitl", "--no-land")) == ("", ("--no-land",))
+    assert _take_sitl(("--no-land",)) == (None, ("--no-land",))
+
+
+def test_clock_map_follows_drift_and_a_jump(tmp_path):
+    """A vehicle clock 200 ppm slow that jumps 50 ms back at t = 30 s (a simulator that
+    fell behind), TIMESYNC every 0.5 s with 1..9 ms round trips, samples arriving 3 ms
+    after they were taken: every sample mapped to its true station time within 3 ms
+    (half the best round trip of a stretch, plus time_boot_ms' millisecond), the
+    median within 1 ms; one offset for the whole log would be 50 ms off on one side."""
+    from gcs.identification.logdata import clock_map
+    from gcs.replay.decode import load_log
+
+    rng = np.random.default_rng(4)
+    t0 = 1.8e9
+    gcs_mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def vclock(t: float) -> float:  # vehicle seconds at station time t (s from t0)
+        return 10.0 + t * (1 - 2e-4) - (0.05 if t >= 30.0 else 0.0)
+
+    recs: list[tuple[float, bytes]] = []
+    for k in range(120):
+        t1 = 0.5 * k
+        up, down = rng.uniform(0.0005, 0.0045, 2)
+        ts1 = int((t0 + t1) * 1e9)
+        recs.append((t1, gcs_mav.timesync_encode(0, ts1).pack(gcs_mav)))
+        recs.append((t1 + up + down, veh.timesync_encode(int(vclock(t1 + up) * 1e9), ts1).pack(veh)))
+    truth = np.arange(0.0, 60.0, 0.02)
+    for t in truth:
+        recs.append((t + 0.003, veh.attitude_encode(int(vclock(t) * 1000), 0, 0, 0, 0, 0, 0).pack(veh)))
+    recs.sort(key=lambda r: r[0])
+    path = tmp_path / "clock.tlog"
+    with path.open("wb") as fh:
+        for t, b in recs:
+            fh.write(struct.pack(">Q", int((t0 + t) * 1e6)) + b)
+    att = load_log(str(path)).series("ATTITUDE")
+    mapped, how = clock_map(load_log(str(path)), 1, att["time_boot_ms"].astype(np.int64), att.time)
+    assert how == "timesync"
+    err = mapped - (t0 + truth)
+    assert np.max(np.abs(err)) < 3e-3
+    assert np.median(np.abs(err)) < 1e-3
+    assert np.all(mapped <= att.time + 1e-9)

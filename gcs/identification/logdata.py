@@ -34,7 +34,7 @@ from ..mavlink.frames import body_to_tilt, quaternion_to_euler
 from ..model import GRAVITY
 from ..replay.decode import LogData
 
-__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "clock_map", "commanded_sysids", "vehicle_series"]
+__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "CLOCK_JUMP_TOL_S", "clock_map", "commanded_sysids", "vehicle_series"]
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 """HEARTBEAT.autopilot of ArduPilot: its angle boost compensates tilt itself."""
@@ -127,33 +127,79 @@ def _timesync_offsets(log: LogData, sysid: int) -> tuple[np.ndarray, np.ndarray,
     return a[:, 0], a[:, 1], a[:, 2]
 
 
+CLOCK_JUMP_TOL_S = 0.002
+"""Two TIMESYNC offsets further apart than their error bounds (rtt / 2 each) plus this
+come from different clocks: the vehicle's clock jumped between them."""
+
+
+def _segment_offsets(t_ans: np.ndarray, rtt: np.ndarray, off: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Answers split at clock jumps; in each segment the offset of the smallest-round-trip
+    answer per :data:`CLOCK_BIN_S` stretch: a list of (times, offsets), time order."""
+    o = np.argsort(t_ans, kind="stable")
+    t_ans, rtt, off = t_ans[o], rtt[o], off[o]
+    jump = np.abs(np.diff(off)) > 0.5 * (rtt[1:] + rtt[:-1]) + CLOCK_JUMP_TOL_S
+    # a lone outlier is not a jump: a jump is a step that the next answer confirms
+    cut = [i + 1 for i in np.nonzero(jump)[0]
+           if i + 2 >= off.size or abs(off[i + 2] - off[i + 1]) <= 0.5 * (rtt[i + 2] + rtt[i + 1]) + CLOCK_JUMP_TOL_S]
+    segs = []
+    for idx in np.split(np.arange(off.size), cut):
+        if idx.size == 0:
+            continue
+        k = np.floor((t_ans[idx] - t_ans[idx[0]]) / CLOCK_BIN_S).astype(np.int64)
+        order = np.lexsort((rtt[idx], k))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = k[order][1:] != k[order][:-1]
+        pick = idx[order[first]]
+        segs.append((t_ans[pick], off[pick]))
+    return segs
+
+
 def clock_map(log: LogData, sysid: int, boot_ms: np.ndarray, arrival: np.ndarray) -> tuple[np.ndarray, str]:
     """Station times (s since the epoch) of samples stamped ``boot_ms`` (vehicle
     ``time_boot_ms``) that arrived at ``arrival`` (s since the epoch), and the method.
 
-    ``timesync``: per stretch of :data:`CLOCK_BIN_S` the offset of the TIMESYNC answer
-    with the smallest round trip (the NTP minimum filter), interpolated linearly to each
-    sample's arrival; ``arrival``: without answers, the smallest ``arrival - vehicle
-    time`` per stretch (which puts the samples at their earliest arrival). Either way a
-    sample is never placed after it arrived. ``boot_ms + 0.5`` ms is the sample time
-    (time_boot_ms truncates).
+    ``timesync``: the TIMESYNC answers split where the vehicle's clock jumped (two
+    offsets further apart than their error bounds, confirmed by the next answer); in
+    each part the offset of the smallest-round-trip answer per :data:`CLOCK_BIN_S`
+    stretch (the NTP minimum filter), interpolated linearly to each sample's arrival. A
+    sample near a jump takes, of the parts before and after it, the one that puts it
+    before its arrival with the smaller delay. ``arrival``: without answers, the
+    smallest ``arrival - vehicle time`` per stretch. A sample is never placed after it
+    arrived. ``boot_ms + 0.5`` ms is the sample time (time_boot_ms truncates).
     """
     vt = (boot_ms.astype(np.float64) + 0.5) * 1e-3
+    if arrival.size == 0:
+        return vt, "timesync"
     t_ans, rtt, off = _timesync_offsets(log, sysid)
     method = "timesync"
     if t_ans.size == 0:
-        t_ans, rtt, off, method = arrival, np.zeros(arrival.size), arrival - vt, "arrival"
-    if t_ans.size == 0:
-        return vt, method
-    k = np.floor((t_ans - t_ans.min()) / CLOCK_BIN_S).astype(np.int64)
-    # per stretch, the best answer: smallest round trip (timesync) or smallest lag (arrival)
-    order = np.lexsort((rtt if method == "timesync" else off, k))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = k[order][1:] != k[order][:-1]
-    pick = order[first]
-    tc, oc = t_ans[pick], off[pick]
-    srt = np.argsort(tc)
-    mapped = vt + np.interp(arrival, tc[srt], oc[srt])
+        method = "arrival"
+        lag = arrival - vt
+        k = np.floor((arrival - arrival.min()) / CLOCK_BIN_S).astype(np.int64)
+        order = np.lexsort((lag, k))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = k[order][1:] != k[order][:-1]
+        pick = order[first]
+        segs = [(arrival[pick], lag[pick])]
+    else:
+        segs = _segment_offsets(t_ans, rtt, off)
+    starts = np.array([s[0][0] for s in segs])
+    cand = [vt + np.interp(arrival, tc, oc) for tc, oc in segs]
+    j = np.clip(np.searchsorted(starts, arrival, side="right") - 1, 0, len(segs) - 1)
+    mapped = np.choose(j, cand) if len(segs) > 1 else cand[0]
+    if len(segs) > 1:
+        jn = np.minimum(j + 1, len(segs) - 1)
+        nxt = np.choose(jn, cand)
+        tol = CLOCK_JUMP_TOL_S
+        d_cur, d_nxt = arrival - mapped, arrival - nxt
+        use_next = (d_nxt >= -tol) & ((d_cur < -tol) | (d_nxt < d_cur))
+        mapped = np.where(use_next, nxt, mapped)
+        # a sample just after the start of a part may belong to the part before it
+        jp = np.maximum(j - 1, 0)
+        prv = np.choose(jp, cand)
+        d_cur, d_prv = arrival - mapped, arrival - prv
+        use_prev = (d_cur < -tol) & (d_prv >= -tol)
+        mapped = np.where(use_prev, prv, mapped)
     return np.minimum(mapped, arrival), method
 
 
