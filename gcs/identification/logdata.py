@@ -127,7 +127,7 @@ def _timesync_offsets(log: LogData, sysid: int) -> tuple[np.ndarray, np.ndarray,
     return a[:, 0], a[:, 1], a[:, 2]
 
 
-CLOCK_JUMP_TOL_S = 0.002
+CLOCK_JUMP_TOL_S = 0.005
 """Two TIMESYNC offsets further apart than their error bounds (rtt / 2 each) plus this
 come from different clocks: the vehicle's clock jumped between them."""
 
@@ -162,8 +162,9 @@ def clock_map(log: LogData, sysid: int, boot_ms: np.ndarray, arrival: np.ndarray
     offsets further apart than their error bounds, confirmed by the next answer); in
     each part the offset of the smallest-round-trip answer per :data:`CLOCK_BIN_S`
     stretch (the NTP minimum filter), interpolated linearly to each sample's arrival. A
-    sample near a jump takes, of the parts before and after it, the one that puts it
-    before its arrival with the smaller delay. ``arrival``: without answers, the
+    sample near a jump takes, of the parts before, at and after it, the one that gives
+    it the smallest delay not below minus half the jump (TIMESYNC offsets carry a few
+    ms of asymmetry; jumps are tens of ms). ``arrival``: without answers, the
     smallest ``arrival - vehicle time`` per stretch. A sample is never placed after it
     arrived. ``boot_ms + 0.5`` ms is the sample time (time_boot_ms truncates).
     """
@@ -188,18 +189,17 @@ def clock_map(log: LogData, sysid: int, boot_ms: np.ndarray, arrival: np.ndarray
     j = np.clip(np.searchsorted(starts, arrival, side="right") - 1, 0, len(segs) - 1)
     mapped = np.choose(j, cand) if len(segs) > 1 else cand[0]
     if len(segs) > 1:
-        jn = np.minimum(j + 1, len(segs) - 1)
-        nxt = np.choose(jn, cand)
-        tol = CLOCK_JUMP_TOL_S
-        d_cur, d_nxt = arrival - mapped, arrival - nxt
-        use_next = (d_nxt >= -tol) & ((d_cur < -tol) | (d_nxt < d_cur))
-        mapped = np.where(use_next, nxt, mapped)
-        # a sample just after the start of a part may belong to the part before it
-        jp = np.maximum(j - 1, 0)
-        prv = np.choose(jp, cand)
-        d_cur, d_prv = arrival - mapped, arrival - prv
-        use_prev = (d_cur < -tol) & (d_prv >= -tol)
-        mapped = np.where(use_prev, prv, mapped)
+        # near a jump: the part before or after replaces the sample's own part if it gives
+        # a smaller delay not below minus half that jump, or the own part's delay is below
+        # it (TIMESYNC offsets carry a few ms of asymmetry; the jumps are tens of ms)
+        jumps = np.array([abs(segs[i + 1][1][0] - segs[i][1][-1]) for i in range(len(segs) - 1)])
+        for step in (-1, 1):
+            jj = np.clip(j + step, 0, len(segs) - 1)
+            other = np.choose(jj, cand)
+            floor = -0.5 * jumps[np.minimum(j, jj).clip(0, len(jumps) - 1)]
+            d_own, d_other = arrival - mapped, arrival - other
+            take = (jj != j) & (d_other >= floor) & ((d_own < floor) | (d_other < d_own))
+            mapped = np.where(take, other, mapped)
     return np.minimum(mapped, arrival), method
 
 
