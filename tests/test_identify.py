@@ -323,9 +323,17 @@ def test_identify_fly_dry_run_recovers_the_mock_constants(tmp_path):
     assert load_mission(out / "mission-identified.yaml").vehicle_models()[0].a_phi == pytest.approx(13.0, rel=0.05)
     assert len(list(out.glob("identify-vehicle*.png"))) == 3
     assert (out / "excitation.yaml").is_file() and (out / "flight" / "flight.tlog").is_file()
-    # the flight stayed short
+    # the flight stayed short and well inside the protection (45 degrees)
     summ = yaml.safe_load((out / "flight" / "summary.json").read_text())
     assert summ["command_ticks"]["ticks"] / 50.0 < 40.0
+    from gcs.mavlink.frames import quaternion_to_euler
+    from gcs.replay.decode import load_log
+
+    sat = load_log(str(out / "flight" / "flight.tlog")).series("SET_ATTITUDE_TARGET")
+    roll, pitch, _ = quaternion_to_euler(sat["q"].astype(float).reshape(-1, 4))
+    tilt = np.degrees(np.max(np.abs(np.concatenate([roll, pitch]))))
+    print(f"largest tilt command {tilt:.1f} deg")
+    assert tilt < 25.0
 
 
 @pytest.mark.slow
@@ -407,3 +415,42 @@ def test_clock_map_follows_drift_and_a_jump(tmp_path):
     assert np.max(np.abs(err)) < 3e-3
     assert np.median(np.abs(err)) < 1e-3
     assert np.all(mapped <= att.time + 1e-9)
+
+
+def _sitl_binary() -> Path | None:
+    import os
+
+    for p in (os.environ.get("GCS_ARDUCOPTER"), ROOT.parent / "shared" / "sitl" / "arducopter"):
+        if p and Path(p).is_file() and os.access(p, os.X_OK):
+            return Path(p)
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("sitl")
+@pytest.mark.skipif(_sitl_binary() is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)")
+def test_identify_fly_sitl_gives_a_plausible_arducopter_model(tmp_path):
+    """`gcs identify --fly missions/sitl-arducopter.yaml --sitl PATH` (five ArduCopter SITL
+    quads, started facing the mission's heading): the excitation flight stays calm (no
+    command beyond 20 degrees of tilt; the protection allows 30), and the block holds an ArduCopter-like model:
+    tilt loops 4..10 1/s fitted with VAF > 95 %, a dead time of 10..80 ms, hover thrust
+    near MOT_THST_HOVER (0.35..0.39) and a slope of 18..32 m/s^2 (SITL's true constants
+    are not published; ArduPilot's default quad hovers near 0.365-0.37)."""
+    from gcs.mavlink.frames import quaternion_to_euler
+    from gcs.replay.decode import load_log
+
+    out = tmp_path / "id"
+    p = subprocess.run([sys.executable, "-m", "gcs", "identify", "--fly", str(ROOT / "missions" / "sitl-arducopter.yaml"),
+                        "--out", str(out), "--sitl", str(_sitl_binary())], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    _finished(p)
+    got = _identified(out)
+    assert 4.0 < got["a_theta"] < 10.0 and 4.0 < got["a_phi"] < 10.0, got
+    assert 0.01 < got["delay_s"] < 0.08, got
+    assert 0.35 < got["hover"] < 0.39 and 18.0 < got["slope"] < 32.0, got
+    vafs = [float(line.split("VAF")[1].split("%")[0]) for line in p.stdout.splitlines()
+            if line.strip().startswith(("pitch", "roll")) and "VAF" in line]
+    assert len(vafs) >= 8 and np.median(vafs) > 95.0, vafs
+    sat = load_log(str(out / "flight" / "flight.tlog")).series("SET_ATTITUDE_TARGET")
+    roll, pitch, _ = quaternion_to_euler(sat["q"].astype(float).reshape(-1, 4))
+    assert np.degrees(np.max(np.abs(np.concatenate([roll, pitch])))) < 20.0
