@@ -320,21 +320,23 @@ def _best_a(sse_of_a, a_min: float, a_max: float) -> tuple[float, float]:
 
 
 def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, free_gain: bool,
-                  names: tuple[str, str, str], a_unit: str) -> LagFit:
+                  names: tuple[str, str, str], a_unit: str, mask: np.ndarray | None = None) -> LagFit:
     """The lag fit for an input that depends on the dead time: ``input_of(tau)`` gives
     the knots (s) and held values of the input *already delayed by tau*."""
     n_a, n_d, n_k = names
+    w = np.ones(y.size) if mask is None else np.asarray(mask, dtype=float)
+    keep = w > 0
 
     def sse_at(a: float, d: float) -> tuple[float, float]:
         tk, uk = input_of(d)
         if not free_gain:
-            r = y - _lag_run(tk, uk, t_out, a, float(y[0]))
+            r = (y - _lag_run(tk, uk, t_out, a, float(y[0]))) * w
             return float(r @ r), 1.0
         free = _lag_run(tk, np.zeros_like(uk), t_out, a, float(y[0]))
-        forced = _lag_run(tk, uk, t_out, a, 0.0)
+        forced = _lag_run(tk, uk, t_out, a, 0.0) * w
         ff = float(forced @ forced)
-        k = float(forced @ (y - free)) / ff if ff > 0 else 0.0
-        r = y - free - k * forced
+        k = float(forced @ ((y - free) * w)) / ff if ff > 0 else 0.0
+        r = (y - free) * w - k * forced
         return float(r @ r), k
 
     delays = np.arange(0.0, s.max_delay_s + 1e-12, DELAY_STEP_S)
@@ -349,7 +351,7 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
     def resid(p: np.ndarray) -> np.ndarray:
         tk, uk = input_of(float(p[1]))
         gain = float(p[2]) if free_gain else 1.0
-        return y - _lag_run(tk, uk * gain, t_out, math.exp(p[0]), float(y[0]))
+        return (y - _lag_run(tk, uk * gain, t_out, math.exp(p[0]), float(y[0]))) * w
 
     if free_gain:
         p0 = np.array([math.log(a0), d0, k0])
@@ -362,13 +364,18 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
         lower = np.array([math.log(s.a_min), 0.0])
         upper = np.array([math.log(s.a_max), s.max_delay_s])
     p, r, J = _gauss_newton(resid, p0, steps, lower, upper)
-    n, npar = y.size, p.size
+    npar = p.size
+    sim = y - r  # (masked samples: r = 0 there; the simulation is recomputed below)
+    r, J = r[keep], J[keep]
+    n = r.size
     sse = float(r @ r)
-    std = _hac_std(J, r, _bandwidth(t_out), npar)
+    std = _hac_std(J, r, _bandwidth(t_out[keep]), npar)
     a_hat, d_hat = math.exp(p[0]), float(p[1])
     a_std = a_hat * std[0]  # delta method: d a = a d(log a)
-    vaf = _vaf(y, r)
+    vaf = _vaf(y[keep], r)
     rms = math.sqrt(sse / n)
+    tk, uk = input_of(float(p[1]))
+    sim = _lag_run(tk, uk * (float(p[2]) if free_gain else 1.0), t_out, math.exp(p[0]), float(y[0]))
 
     def judge(name: str, unit: str, v: float, sd: float, lo: float, hi: float) -> Estimate:
         ci = _ci(v, sd)
@@ -394,7 +401,7 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
         lo, hi = _ci(d_hat, float(std[1]))
         d_est = Estimate(n_d, "s", d_hat, (max(lo, 0.0), hi))
     k_est = judge(n_k, "1/s", float(p[2]), float(std[2]), -math.inf, math.inf) if free_gain else None
-    return LagFit(a_est, d_est, k_est, rms, vaf, n, t_out, y, y - r)
+    return LagFit(a_est, d_est, k_est, rms, vaf, n, t_out, y, sim)
 
 
 def _unfit(names: tuple[str, str, str], a_unit: str, free_gain: bool, t_out: np.ndarray, y: np.ndarray,
@@ -407,7 +414,8 @@ def _unfit(names: tuple[str, str, str], a_unit: str, free_gain: bool, t_out: np.
 
 def fit_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, *,
             settings: FitSettings = FitSettings(), free_gain: bool = False,
-            names: tuple[str, str, str] = ("a", "delay", "gain"), a_unit: str = "1/s") -> LagFit:
+            names: tuple[str, str, str] = ("a", "delay", "gain"), a_unit: str = "1/s",
+            mask: np.ndarray | None = None) -> LagFit:
     """Fit ``x' = a (K u(t - tau) - x)`` to the response ``y`` sampled at ``t_out``.
 
     ``t_cmd``, ``u``: command samples (s, held between samples); ``t_out``, ``y``: the
@@ -415,6 +423,8 @@ def fit_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, 
     estimated, linear at each (a, tau)). Dead time on the grid 0..``max_delay_s`` every
     :data:`DELAY_STEP_S`, ``a`` searched on [a_min, a_max] per grid delay, then (a, tau,
     K) refined together by Gauss-Newton; 95 % intervals from the final Jacobian.
+    ``mask`` (bool per response sample, default all): the samples the fit weighs (the
+    simulation runs through the others).
     """
     t_cmd = np.ascontiguousarray(t_cmd, dtype=float)
     u = np.ascontiguousarray(u, dtype=float)
@@ -428,11 +438,11 @@ def fit_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, 
         return _unfit(names, a_unit, free_gain, t_out, y,
                       f"command varies by only {math.degrees(std):.3g} deg (std), "
                       f"need {math.degrees(s.min_excitation):.3g}")
-    return _fit_lag_core(lambda d: (t_cmd + d, u), t_out, y, s, free_gain, names, a_unit)
+    return _fit_lag_core(lambda d: (t_cmd + d, u), t_out, y, s, free_gain, names, a_unit, mask)
 
 
 def fit_heading(t_cmd: FloatArray, psi_d: FloatArray, t_att: FloatArray, psi: FloatArray, r: FloatArray, *,
-                settings: FitSettings = FitSettings()) -> LagFit:
+                settings: FitSettings = FitSettings(), mask: np.ndarray | None = None) -> LagFit:
     """Fit the heading loop ``r' = a_r (K (psi_d(t - tau) - psi(t)) - r)`` (module doc).
 
     ``psi_d`` (rad, unwrapped) at ``t_cmd`` (s); ``psi`` (rad, unwrapped, same branch)
@@ -462,7 +472,7 @@ def fit_heading(t_cmd: FloatArray, psi_d: FloatArray, t_att: FloatArray, psi: Fl
         j = np.searchsorted(t_cmd + d, mid, side="right") - 1
         return tk, psi_d[np.maximum(j, 0)] - np.interp(mid, t_att, psi)
 
-    return _fit_lag_core(input_of, t_att, r, s, True, names, "1/s")
+    return _fit_lag_core(input_of, t_att, r, s, True, names, "1/s", mask)
 
 
 # -- thrust map -------------------------------------------------------------------------------
@@ -482,11 +492,13 @@ def cumulative_hold(t_cmd: FloatArray, u: FloatArray, t: FloatArray) -> FloatArr
     return out - out[0]
 
 
-def _thrust_ls(t_cmd, thrust, t_v, vz, delay):
+def _thrust_ls(t_cmd, thrust, t_v, vz, delay, inc=None):
     F = cumulative_hold(t_cmd + delay, thrust, t_v)
     dF = np.diff(F)
     dt = np.diff(t_v)
     dv = np.diff(vz)
+    if inc is not None:
+        dF, dt, dv = dF[inc], dt[inc], dv[inc]
     X = np.column_stack([dF, -dt])
     coef, *_ = np.linalg.lstsq(X, dv, rcond=None)
     r = dv - X @ coef
@@ -494,14 +506,15 @@ def _thrust_ls(t_cmd, thrust, t_v, vz, delay):
 
 
 def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: FloatArray, *,
-               settings: FitSettings = FitSettings()) -> ThrustFit:
+               settings: FitSettings = FitSettings(), mask: np.ndarray | None = None) -> ThrustFit:
     """Fit ``vz' = slope (T(t - tau) - hover)`` to the vertical velocity (module doc).
 
     ``thrust`` (normalized, as the vehicle applies it) at ``t_cmd`` (s); ``vz`` (m/s,
     up) at ``t_v`` (s, sorted). For each grid delay the velocity increments are
     regressed on (int T, -dt) by linear least squares; the delay with the least SSE is
     refined by a bounded scalar search. hover = (slope hover) / slope with its interval
-    by the delta method.
+    by the delta method. ``mask`` (bool per velocity sample): increments between two
+    kept samples are used.
     """
     t_cmd = np.asarray(t_cmd, dtype=float)
     thrust = np.asarray(thrust, dtype=float)
@@ -521,19 +534,20 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
     if not ok:
         return unfit(f"thrust varies by only {std:.3g} (std), need {s.min_thrust_excitation:g}")
     delays = np.arange(0.0, s.max_delay_s + 1e-12, DELAY_STEP_S)
-    sses = np.array([float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d)[1] ** 2)) for d in delays])
+    inc = np.ones(max(t_v.size - 1, 0), dtype=bool) if mask is None else (mask[1:] & mask[:-1])
+    sses = np.array([float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d, inc)[1] ** 2)) for d in delays])
     k = int(np.argmin(sses))
-    res = minimize_scalar(lambda d: float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d)[1] ** 2)),
+    res = minimize_scalar(lambda d: float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d, inc)[1] ** 2)),
                           bounds=(delays[max(k - 1, 0)], delays[min(k + 1, delays.size - 1)]), method="bounded",
                           options={"xatol": 1e-6})
     d_hat = float(res.x) if res.fun < sses[k] else float(delays[k])
-    coef, r, X = _thrust_ls(t_cmd, thrust, t_v, vz, d_hat)
+    coef, r, X = _thrust_ls(t_cmd, thrust, t_v, vz, d_hat, inc)
     slope, c = float(coef[0]), float(coef[1])
     n = r.size
     s2 = float(r @ r) / max(n - 3, 1)
     # covariance of (slope, c, delay): Jacobian of the residual, delay by finite difference
     h = 1e-4
-    r_h = _thrust_ls_fixed(t_cmd, thrust, t_v, vz, d_hat + h, coef)
+    r_h = _thrust_ls_fixed(t_cmd, thrust, t_v, vz, d_hat + h, coef, inc)
     J = np.column_stack([-X[:, 0], -X[:, 1], (r_h - r) / h])
     cov = _hac_cov(J, r, _bandwidth(t_v), s2)
     hover = c / slope if slope != 0 else float("nan")
@@ -545,7 +559,7 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
     sim = vz[0] + slope * F - c * (t_v - t_v[0])
     vaf = _vaf(vz, vz - sim)
     rms = math.sqrt(float(r @ r) / n)
-    vaf_inc = _vaf(np.diff(vz), r)
+    vaf_inc = _vaf(np.diff(vz)[inc], r)
 
     def judge(name: str, unit: str, v: float, sd: float, lo: float, hi: float) -> Estimate:
         if not (math.isfinite(v) and math.isfinite(sd)):
@@ -570,6 +584,6 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
     return ThrustFit(hover_e, slope_e, d_e, rms, vaf, n, t_v, vz, sim)
 
 
-def _thrust_ls_fixed(t_cmd, thrust, t_v, vz, delay, coef):
+def _thrust_ls_fixed(t_cmd, thrust, t_v, vz, delay, coef, inc):
     F = cumulative_hold(t_cmd + delay, thrust, t_v)
-    return np.diff(vz) - (coef[0] * np.diff(F) - coef[1] * np.diff(t_v))
+    return (np.diff(vz) - (coef[0] * np.diff(F) - coef[1] * np.diff(t_v)))[inc]

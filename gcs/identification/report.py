@@ -2,7 +2,7 @@
 mission (pure: results in, strings and dicts out).
 
 The block holds ``vehicle_defaults`` (model and thrust: the team's median of each
-identified constant, and ``model.delay_s``, the attitude loops' dead time from the
+identified constant over the vehicles whose fit is not much worse than the best's, and ``model.delay_s``, the attitude loops' dead time from the
 command's send time, which the station compensates) and, under ``vehicles``, an entry for each vehicle whose own
 estimate differs from the median (the median outside its 95 % interval and more than
 :data:`DIFFERS_REL` apart), with only what differs. Parameters that no vehicle's log
@@ -21,7 +21,7 @@ import yaml
 from .fit import Estimate
 from .vehicle import VehicleIdentification
 
-__all__ = ["DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
+__all__ = ["UNEXPLAINED_FACTOR", "UNEXPLAINED_SLACK", "team_members", "DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
            "not_identified", "summary_text"]
 
 MODEL_KEYS = ("a_theta", "a_phi", "a_r")
@@ -53,12 +53,44 @@ def not_identified(results: list[VehicleIdentification]) -> list[str]:
     return out
 
 
+UNEXPLAINED_FACTOR = 3.0
+"""A vehicle's fit counts towards the team value only if its unexplained variance
+(1 - VAF) is at most this many times the team's best plus :data:`UNEXPLAINED_SLACK`:
+a log that a stalled vehicle or station corrupted fits worse than its teammates'."""
+UNEXPLAINED_SLACK = 0.005
+
+
+def _fit_vaf(r: VehicleIdentification, key: str) -> float:
+    """VAF of the fit that gives ``key``."""
+    if key in THRUST_KEYS:
+        return r.thrust.vaf
+    if key == "a_r":
+        return r.heading.vaf
+    if key == "a_phi":
+        return r.roll.vaf
+    if key == "a_theta":
+        return r.pitch.vaf
+    return min(r.pitch.vaf, r.roll.vaf)  # delay_s
+
+
+def team_members(results: list[VehicleIdentification], key: str) -> tuple[list[VehicleIdentification], list[int]]:
+    """The vehicles whose ``key`` counts towards the team value, and the system ids of
+    those left out for a fit much worse than the best (see :data:`UNEXPLAINED_FACTOR`)."""
+    ok = [r for r in results if r.estimates()[key].identified]
+    if not ok:
+        return [], []
+    unexplained = {r.sysid: 1.0 - _fit_vaf(r, key) if math.isfinite(_fit_vaf(r, key)) else math.inf for r in ok}
+    limit = UNEXPLAINED_FACTOR * min(unexplained.values()) + UNEXPLAINED_SLACK
+    used = [r for r in ok if unexplained[r.sysid] <= limit]
+    return used, [r.sysid for r in ok if unexplained[r.sysid] > limit]
+
+
 def _medians(results: list[VehicleIdentification]) -> dict[str, float]:
     med = {}
     for k in (*MODEL_KEYS, DELAY_KEY, *THRUST_KEYS):
-        vals = [r.estimates()[k].value for r in results if r.estimates()[k].identified]
-        if vals:
-            med[k] = float(np.median(vals))
+        used, _ = team_members(results, k)
+        if used:
+            med[k] = float(np.median([r.estimates()[k].value for r in used]))
     return med
 
 
@@ -87,10 +119,15 @@ def identification_block(results: list[VehicleIdentification], drone_of: dict[in
         thrust["tilt_compensation"] = tilt_compensation
     block: dict = {"vehicle_defaults": {"model": model, "thrust": thrust}}
     vehicles = []
+    members = {k: {m.sysid for m in team_members(results, k)[0]} for k in (*keys, *THRUST_KEYS)}
     for r in sorted(results, key=lambda r: r.sysid):
         est = r.estimates()
-        own_m = {k: _round(est[k].value) for k in keys if k in med and _differs(est[k], med[k])}
-        own_t = {k: _round(est[k].value) for k in THRUST_KEYS if k in med and _differs(est[k], med[k])}
+
+        def own(k: str) -> bool:  # a poorly fitted value is printed, never written
+            return k in med and r.sysid in members[k] and _differs(est[k], med[k])
+
+        own_m = {k: _round(est[k].value) for k in keys if own(k)}
+        own_t = {k: _round(est[k].value) for k in THRUST_KEYS if own(k)}
         if own_m or own_t:
             entry: dict = {"id": (drone_of or {}).get(r.sysid, r.sysid)}
             if own_m:
@@ -118,6 +155,11 @@ def block_yaml(block: dict, results: list[VehicleIdentification]) -> str:
                      + (f"the mission's {kept:g} kept" if kept is not None else "the mission's value applies"))
     for line in not_identified(results):
         lines.append(f"# not identifiable: {line}")
+    for k in (*MODEL_KEYS, DELAY_KEY, *THRUST_KEYS):
+        out = team_members(results, k)[1]
+        if out:
+            lines.append(f"# {k}: team value without vehicle(s) {', '.join(map(str, out))} (fits much worse "
+                         "than the best: their own values are printed, not used)")
     return "\n".join(lines) + "\n" + yaml.safe_dump(block, sort_keys=False, default_flow_style=None)
 
 

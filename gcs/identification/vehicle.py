@@ -10,7 +10,7 @@ import numpy as np
 from .fit import Estimate, FitSettings, LagFit, ThrustFit, fit_heading, fit_lag, fit_thrust
 from .logdata import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleSeries
 
-__all__ = ["VehicleIdentification", "identify_vehicle"]
+__all__ = ["GAP_FACTOR", "GAP_SETTLE_S", "VehicleIdentification", "gap_mask", "identify_vehicle"]
 
 
 @dataclass(frozen=True)
@@ -62,10 +62,32 @@ class VehicleIdentification:
         return self.delay_estimate().value
 
 
+GAP_FACTOR = 2.5
+"""A telemetry gap: consecutive vehicle sample times further apart than this many
+median periods (the vehicle's loop stalled, or samples were lost)."""
+GAP_SETTLE_S = 0.3
+"""Samples this long after a gap are left out of the fits too: a vehicle that stalled
+applied the setpoints of the gap late, which no log shows."""
+
+
+def gap_mask(t: np.ndarray) -> np.ndarray:
+    """Bool per sample (times ``t`` in s, sorted): False inside a telemetry gap's
+    aftermath, (gap end, gap end + :data:`GAP_SETTLE_S`], True elsewhere."""
+    keep = np.ones(t.size, dtype=bool)
+    if t.size < 3:
+        return keep
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    for i in np.nonzero(dt > GAP_FACTOR * period)[0]:
+        keep[(t > t[i]) & (t <= t[i + 1] + GAP_SETTLE_S)] = False
+    return keep
+
+
 def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings(),
                      tilt_frame: str = "auto") -> VehicleIdentification:
     """Fit pitch, roll, heading and thrust of one vehicle (times made relative to the
-    window's start).
+    window's start). Samples in and just after telemetry gaps are not weighed
+    (:func:`gap_mask`).
 
     ``tilt_frame``: ``world`` fits the model's world-frame tilts (theta_d -> theta,
     phi_d -> phi; the vehicle rotates the demand into its heading, as the mock does),
@@ -84,10 +106,11 @@ def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings(),
         (ux, yx), (uy, yy) = (v.theta_d, v.theta), (v.phi_d, v.phi)
     else:
         (ux, yx), (uy, yy) = (v.pitch_d, v.pitch), (v.roll_d, v.roll)
-    pitch = fit_lag(tc, ux, ta, yx, settings=settings, names=("a_theta", "delay", "gain"))
-    roll = fit_lag(tc, uy, ta, yy, settings=settings, names=("a_phi", "delay", "gain"))
-    heading = fit_heading(tc, v.psi_d, ta, v.psi, v.r, settings=settings)
-    thrust = fit_thrust(tc, v.thrust_vertical, tp, v.vz, settings=settings)
+    ma, mp = gap_mask(ta), gap_mask(tp)
+    pitch = fit_lag(tc, ux, ta, yx, settings=settings, names=("a_theta", "delay", "gain"), mask=ma)
+    roll = fit_lag(tc, uy, ta, yy, settings=settings, names=("a_phi", "delay", "gain"), mask=ma)
+    heading = fit_heading(tc, v.psi_d, ta, v.psi, v.r, settings=settings, mask=ma)
+    thrust = fit_thrust(tc, v.thrust_vertical, tp, v.vz, settings=settings, mask=mp)
     dur = float(v.t_att[-1] - v.t_att[0]) if v.t_att.size else 0.0
     return VehicleIdentification(v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated,
                                  tilt_frame)
