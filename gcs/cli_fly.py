@@ -28,15 +28,19 @@ from .mission import load_mission
 @click.option("--inject-planner-fault", type=str, default=None, hidden=True, metavar="N[+]",
               help="Fault injection: the planner worker raises on its n-th re-plan (N+: and every later one).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="WARNING")
+@click.option("--web", "web", default=None, is_flag=False, flag_value="127.0.0.1:0", metavar="[HOST:PORT]",
+              help="Serve a live web view of the flight (default 127.0.0.1 and a free port; the address "
+                   "with the flight's command token is printed at start).")
 def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: float | None,
         out_dir: str | None, position_source: str, allow_param_set: bool,
-        inject_planner_fault: str | None, log_level: str) -> None:
+        inject_planner_fault: str | None, log_level: str, web: str | None) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
     from .station.dryrun import start_dry_run
     from .station.flight import FlightAborted, FlightOptions, Station
 
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
+    web_at = _web_address(web)
     m = load_mission(mission)
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
@@ -52,7 +56,13 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
         click.echo(f"gcs: dry run: starting {m.n} mock vehicles")
         mocks = start_dry_run(m)
     try:
-        summary = asyncio.run(station.fly(connections=mocks.connections if mocks else None))
+        conns = mocks.connections if mocks else None
+        if web_at is None:
+            summary = asyncio.run(station.fly(connections=conns))
+        else:
+            from .web.live import fly_with_web
+
+            summary = asyncio.run(fly_with_web(station, conns, *web_at, echo=click.echo))
     except FlightAborted as err:
         click.echo(f"gcs: {err}", err=True)
         sys.exit(3)
@@ -71,3 +81,15 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     if summary["replans"]:
         click.echo(f"  re-plans {len(summary['replans'])}, slowest {summary['replan_compute_ms_max']:.1f} ms")
     click.echo(f"  log {summary['tlog']}, summary {out / 'summary.json'}")
+
+
+def _web_address(web: str | None) -> tuple[str, int] | None:
+    """``--web``'s HOST:PORT, or None without the option; a bad one is a usage error (exit 2)."""
+    if web is None:
+        return None
+    from .web.server import parse_address
+
+    try:
+        return parse_address(web)
+    except ValueError as err:
+        raise click.BadParameter(str(err), param_hint="--web") from None

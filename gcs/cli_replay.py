@@ -66,9 +66,13 @@ def parse_sets(sets: tuple[str, ...]) -> dict[str, Any]:
 @click.option("--start", "start_s", type=float, default=0.0, show_default=True,
               help="Broadcast from this many seconds after the log's first record.")
 @click.option("--duration", "duration_s", type=float, default=None, help="Broadcast this many seconds of log.")
+@click.option("--web", "web", default=None, is_flag=False, flag_value="127.0.0.1:0", metavar="[HOST:PORT]",
+              help="Instead of a report, serve the flight in the web view with play/pause, speed and a time "
+                   "slider (default 127.0.0.1 and a free port).")
 def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_source: str | None,
            flight_strategy: str | None, flight_Ts: float | None, no_identify: bool, rerun: bool, strategy: str | None, Ts: float | None, sets: tuple[str, ...],
-           broadcast_url: str | None, speed: float, start_s: float, duration_s: float | None) -> None:
+           broadcast_url: str | None, speed: float, start_s: float, duration_s: float | None,
+           web: str | None) -> None:
     """Replay TLOG: write metrics.json and plots like `gcs sim` (plus saturation, re-plans,
     message rates, events), re-run it through the controller (--rerun), or stream it
     to another ground station (--broadcast)."""
@@ -80,6 +84,9 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
 
     t_all = time.perf_counter()
     rp = open_replay(tlog, mission_path, position_source=position_source, strategy=flight_strategy, Ts=flight_Ts)
+    if web is not None:
+        _web(rp, web, identify_first=not no_identify)
+        return
     changed = bool(strategy or Ts is not None or sets)
     if changed and not rerun:
         raise GcsError("--strategy, --Ts and --set change a re-run: add --rerun")
@@ -136,3 +143,20 @@ def _broadcast(tlog: str, url: str, speed: float, start_s: float, duration_s: fl
                + (f", {st.errors} write errors" if st.errors else ""))
     if stopping["now"]:
         sys.exit(130)
+
+
+def _web(rp: Any, web: str, identify_first: bool) -> None:
+    """Serve the replay in the web view until Ctrl-C (see :mod:`gcs.web.replay`)."""
+    import asyncio
+
+    from .replay.report import identify
+    from .web.replay import serve_replay
+    from .web.server import parse_address
+
+    try:
+        host, port = parse_address(web)
+    except ValueError as err:
+        raise click.BadParameter(str(err), param_hint="--web") from None
+    if identify_first:
+        identify(rp)
+    asyncio.run(serve_replay(rp, host, port, echo=click.echo))

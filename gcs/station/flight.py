@@ -37,7 +37,7 @@ from ..strategy import Plan
 from .controller import FlightController, ReplanEvent
 from .fleet import FleetVehicle
 from .planner import PlannerFault, PlannerWorker
-from .status import StatusBoard, vehicle_line
+from .status import Clock, StatusBoard, vehicle_line
 from .summary import FlightRecord, signing_section, write_summary
 
 log = logging.getLogger("gcs.station")
@@ -158,16 +158,28 @@ class Station:
         """``log-degraded`` events."""
         self.log_resumes = 0
         """``log-resumed`` events."""
+        self.flight_start = 0.0
+        """Wall time the flight started (:meth:`fly`), s since the epoch; 0 before."""
+        self._hold_only = False  # an operator's hold-all: the failsafe holds until told to land
 
     # -- events and abort -------------------------------------------------------------
 
+    def clock(self) -> Clock:
+        """The flight clock (from :meth:`fly`'s start) and the mission time (from the
+        first formation-control tick), s."""
+        now = time.time()
+        return Clock(now - self.flight_start if self.flight_start else 0.0,
+                     now - self._t0 if self._t0 else None,
+                     self.plan.t[-1] if self.plan is not None else None)
+
     def event(self, kind: str, detail: str, vehicle: int | None = None) -> None:
-        """Record a failsafe or flight event and show it."""
-        t = time.time() - self._t0 if self._t0 else 0.0
-        self.events.append({"t_s": round(t, 3), "phase": self.phase, "kind": kind,
-                            "vehicle": vehicle, "detail": detail})
-        self.status.message(f"gcs: {kind}: {detail}")
-        log.warning("%s: %s", kind, detail)
+        """Record a failsafe or flight event and show it (once: on the status, and in
+        the log at INFO for ``--log-level INFO``)."""
+        clock = self.clock()
+        self.events.append({"t_s": round(clock.mission_s or 0.0, 3), "flight_s": round(clock.flight_s, 3),
+                            "phase": self.phase, "kind": kind, "vehicle": vehicle, "detail": detail})
+        self.status.message(f"[T+{clock.flight_s:.1f}] gcs: {kind}: {detail}")
+        log.info("%s: %s", kind, detail)
 
     def abort(self, reason: str) -> None:
         """Ask the flight to end in the failsafe (thread-safe from the loop)."""
@@ -211,6 +223,7 @@ class Station:
         refused before the station connects to any vehicle. ``connections`` replaces
         the vehicles' connection strings (the dry run's mocks).
         """
+        self.flight_start = time.time()
         if connections is not None:
             self._connections = tuple(connections)
         if self.plan is None:
@@ -693,17 +706,46 @@ class Station:
         self.phase = "failsafe"
         self._streaming = "off"
         self._stop_planner()
-        self.event("failsafe", f"{reason}: every vehicle holds, then lands")
         self._abort = asyncio.Event()  # the failsafe itself must not be aborted
+        if self._hold_only:
+            self.event("failsafe", f"{reason}: every vehicle holds until land-all, Ctrl-C or SIGTERM")
+        else:
+            self.event("failsafe", f"{reason}: every vehicle holds, then lands")
         armed = [v for v in self.fleet if v.profile is not None]
         if not armed:
             return
         await self._all(lambda v: v.profile.hold_mode(), "hold")
+        if self._hold_only:  # an operator's hold-all: any abort (land-all, a signal) lands
+            self.phase = "operator-hold"
+            told = asyncio.ensure_future(self._abort.wait())
+            while not told.done():
+                self._show(None)
+                await asyncio.wait([told], timeout=0.5)
+            self.phase = "failsafe"
+            self.event("failsafe", f"{self._abort_reason}: every vehicle lands")
         await self._all(lambda v: v.profile.land(), "land")
         await self._wait_landed()
 
+    def operator_command(self, command: str, who: str) -> str:
+        """Hold-all or land-all from an operator (the web view): the failsafe path of
+        Ctrl-C (:meth:`abort`, then :meth:`safe_state`). ``"land"``: every vehicle holds,
+        then lands. ``"hold"``: every vehicle holds and stays until a land-all, Ctrl-C or
+        SIGTERM (before takeoff, and once the mission is over, it lands as ``"land"``).
+        ``who`` names the operator in the events. Returns what was done."""
+        if command not in ("hold", "land"):
+            raise ValueError(f"command must be 'hold' or 'land', got {command!r}")
+        self.event("operator", f"{command}-all from {who}")
+        if self.phase in ("hold", "land") and self._streaming == "off" and not self._abort.is_set():
+            return f"the mission is over and the team is already in {self.phase}: nothing changed"
+        if self.phase == "operator-hold" and command == "hold":
+            return "the team already holds"
+        if self.phase == "failsafe":
+            return "the team is already in the failsafe (hold, then land)"
+        self._hold_only = command == "hold" and self.phase in ("arm", "takeoff", "handover", "mission")
+        self.abort(f"{who}: {command} all")
+        return "every vehicle holds" + ("" if self._hold_only else ", then lands")
+
     def _show(self, tatd: float | None) -> None:
-        t = time.time() - self._t0 if self._t0 else 0.0
         lines = []
         for v in self.fleet:
             err = None
@@ -711,7 +753,7 @@ class Station:
                 e = self.record.x[self._tick, v.index, [0, 3, 6]] - self.plan.ref[self._tick, v.index, [0, 3, 6]]
                 err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
             lines.append(vehicle_line(v, err))
-        self.status.show(self.phase, t, tatd, lines, time.monotonic(), self.status_warnings())
+        self.status.show(self.phase, self.clock(), tatd, lines, time.monotonic(), self.status_warnings())
 
     def _summary(self, outcome: str, error: BaseException | None) -> dict[str, Any]:
         """Write the summary (and npz); a file that cannot be written is reported, never raised:

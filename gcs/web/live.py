@@ -1,0 +1,219 @@
+"""The web view of a live flight: a publisher task in the station's own asyncio loop
+that reads the :class:`gcs.station.flight.Station` every :data:`PERIOD_S` and pushes
+a frame (:func:`gcs.web.state.build_frame`) to the browsers, and
+:func:`fly_with_web`, which flies a mission with it.
+
+The publisher only reads the station (telemetry records, the flight record, the
+events list); the one thing the page can change goes through
+:meth:`Station.operator_command`, the failsafe path Ctrl-C takes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import secrets
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .. import metrics
+from ..planning import mission_path
+from .server import WebServer, is_loopback
+from .state import FrameInput, VehicleStatus, build_frame, build_layout
+
+if TYPE_CHECKING:
+    from ..station.flight import Station
+
+log = logging.getLogger("gcs.web")
+
+PERIOD_S = 1.0 / 15
+"""Frame period, s (15 Hz)."""
+
+SERIES_MAX = 4000
+"""Time-series points kept for a browser that connects late (halved when reached)."""
+
+TRAIL_EVERY = 2
+"""Every this many frames a trail point is kept for late browsers."""
+
+TRAIL_MAX = 600
+"""Trail points kept per vehicle."""
+
+
+def path_points(station: "Station", step_s: float = 0.2) -> np.ndarray:
+    """(M, 3) the mission's central path every ``step_s`` s, ENU m."""
+    path = mission_path(station.mission)
+    t = np.arange(0.0, path.duration + step_s, step_s)
+    return path.sample(t)[0]
+
+
+def vehicle_status(station: "Station") -> list[VehicleStatus]:
+    """Each vehicle's status as the station's terminal table shows it, plus battery and
+    its last STATUSTEXT."""
+    from ..station.status import vehicle_line
+
+    out = []
+    for v in station.fleet:
+        ln = vehicle_line(v, None)
+        ss = v.telemetry.sys_status
+        st = v.telemetry.last.get("STATUSTEXT")
+        text = None
+        if st is not None:
+            raw = getattr(st.msg, "text", "")
+            text = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
+            text = text.rstrip("\0")
+        out.append(VehicleStatus(ln.name, ln.mode, ln.armed, ln.rate_hz, ln.loss, ln.lost,
+                                 ss.battery_remaining_pct if ss else None, ss.voltage_v if ss else None, text))
+    return out
+
+
+def station_frame_input(station: "Station") -> FrameInput:
+    """The station's state now as a :class:`FrameInput` (reads only)."""
+    m = station.mission
+    n = m.n
+    plan, rec = station.plan, station.record
+    clock = station.clock()
+    timeout = m.spec.failsafe.link_timeout_s
+    x = np.full((n, 10), np.nan)
+    for v in station.fleet:
+        xi = v.try_state(timeout, station.opt.position_source)
+        if xi is not None:
+            x[v.index] = xi
+    tick = station._tick
+    if plan is None:
+        xd = np.full((n, 10), np.nan)
+    else:
+        k = min(tick, plan.n_ticks) if rec is not None else 0
+        xd = plan.ref[k]
+    tatd = fdev = None
+    if rec is not None and plan is not None:
+        t0 = m.spec.controller.tatd_start_s
+        tatd = rec.tatd_so_far(tick, t0)
+        if tatd is not None:
+            idx = rec.flown()
+            idx = idx[idx <= tick]
+            fdev = metrics.formation_deviation(rec.x[idx], rec.ref[idx], rec.t[idx], t0, m.team())
+    status = vehicle_status(station)
+    if len(status) < n:  # before the links are open
+        names = [f"drone {v.id} (sysid {v.system_id})" for v in m.vehicles()]
+        status += [VehicleStatus(names[i], "?", False) for i in range(len(status), n)]
+    return FrameInput(station.phase, clock.flight_s, clock.mission_s, x, xd, status, tatd, fdev,
+                      station.events, station.status_warnings())
+
+
+class StationPublisher:
+    """Builds a frame from the station every :data:`PERIOD_S` and publishes it; keeps
+    the time series and trails so far for browsers that connect late."""
+
+    def __init__(self, station: "Station", server: WebServer | None = None, period_s: float = PERIOD_S) -> None:
+        self.station = station
+        self.server = server
+        self.period_s = period_s
+        self.team = station.mission.team()
+        self.series: list[list[float | None]] = []
+        """[mission_s, tatd_m, formation_dev_m, formation_now_m] per frame in the mission."""
+        self.trails: list[deque] = [deque(maxlen=TRAIL_MAX) for _ in range(self.team.n)]
+        self.frames = 0
+        self.build_s: deque = deque(maxlen=2000)
+        """Seconds each frame took to build and publish (in the station's loop)."""
+        self.outcome: str | None = None
+        self.last: dict[str, Any] | None = None
+        self._path = path_points(station)
+
+    def hello(self) -> dict[str, Any]:
+        """The first message a browser gets: layout and history."""
+        m = self.station.mission
+        names = [f"drone {v.id} (sysid {v.system_id})" for v in m.vehicles()]
+        plan = self.station.plan
+        msg = build_layout(self.team, self._path, names, duration_s=float(plan.t[-1]) if plan is not None else 0.0,
+                           tatd_start_s=m.spec.controller.tatd_start_s, mode="live",
+                           commands=True, mission_name=m.spec.name)
+        msg["history"] = {"series": list(self.series), "trails": [list(t) for t in self.trails]}
+        if self.last is not None:
+            msg["frame"] = self.last
+        return msg
+
+    def step(self) -> dict[str, Any]:
+        """Build, remember and publish one frame; return it."""
+        t = time.perf_counter()
+        inp = station_frame_input(self.station)
+        if self.outcome is not None:
+            inp = dataclasses.replace(inp, outcome=self.outcome)
+        frame = build_frame(inp, self.team)
+        if frame["mission_s"] is not None:
+            self.series.append([frame["mission_s"], frame["tatd_m"], frame["formation_dev_m"],
+                                frame["formation_now_m"]])
+            if len(self.series) > SERIES_MAX:
+                self.series = self.series[::2]
+        if self.frames % TRAIL_EVERY == 0:
+            for i, v in enumerate(frame["vehicles"]):
+                if v["pos"] is not None:
+                    self.trails[i].append(v["pos"])
+        self.frames += 1
+        self.last = frame
+        if self.server is not None:
+            self.server.publish(frame)
+        self.build_s.append(time.perf_counter() - t)
+        return frame
+
+    async def run(self) -> None:
+        """Publish on the :attr:`period_s` grid until cancelled; a failing frame is
+        logged and skipped, never raised into the flight."""
+        next_t = time.monotonic()
+        while True:
+            try:
+                self.step()
+            except Exception:  # the view must never take the flight down
+                log.exception("web frame failed")
+            next_t += self.period_s
+            now = time.monotonic()
+            if next_t < now:
+                next_t = now
+            await asyncio.sleep(next_t - now)
+
+
+async def fly_with_web(station: "Station", connections: tuple[str, ...] | None, host: str, port: int,
+                       echo: Callable[[str], None]) -> dict[str, Any]:
+    """Fly ``station``'s mission with the web view served on ``host:port`` (0: a free
+    port); print the page's address with the flight's token through ``echo``. Returns
+    :meth:`Station.fly`'s summary (and raises what it raises)."""
+    token = secrets.token_urlsafe(18)
+    pub = StationPublisher(station)
+
+    def refused(text: str) -> None:
+        station.event("web-refused", text)
+
+    server = WebServer(host, port, pub.hello, token=token, on_command=station.operator_command,
+                       on_refused=refused)
+    pub.server = server
+    url = await server.start()
+    echo(f"gcs: web view: {url}#token={token}")
+    echo(f"gcs: web view: Hold-all and Land-all need the token in that address; without it the page only watches"
+         + ("" if is_loopback(host) else f" (listening on {host}: anyone who can reach it can watch)"))
+    task = asyncio.ensure_future(pub.run())
+    outcome = "failed"
+    try:
+        summary = await station.fly(connections)
+        outcome = summary["outcome"]
+        return summary
+    except BaseException as err:
+        outcome = "aborted" if "flight aborted" in str(err) else "failed"
+        raise
+    finally:
+        task.cancel()
+        pub.outcome = outcome
+        try:
+            pub.step()
+            server.broadcast({"type": "end", "outcome": outcome})
+            await asyncio.sleep(0.3)  # let the last frame reach the browsers
+        except Exception:
+            log.exception("web view: last frame failed")
+        b = np.array(pub.build_s) * 1e3
+        if b.size:
+            log.info("web view: %d frames, build p50 %.2f ms p99 %.2f ms, %d dropped for slow browsers",
+                     pub.frames, np.percentile(b, 50), np.percentile(b, 99), server.dropped)
+        await server.stop()
