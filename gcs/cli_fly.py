@@ -53,8 +53,14 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
     mocks = None
     if dry_run:
-        click.echo(f"gcs: dry run: starting {m.n} mock vehicles")
-        mocks = start_dry_run(m)
+        mock_log: Path | None = out / "mocks.log"
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            mock_log.touch()
+        except OSError:  # the station refuses this folder itself, with a clear message
+            mock_log = None
+        click.echo(f"gcs: dry run: starting {m.n} mock vehicles" + (f" (their log: {mock_log})" if mock_log else ""))
+        mocks = start_dry_run(m, log_path=mock_log)
     try:
         conns = mocks.connections if mocks else None
         if web_at is None:

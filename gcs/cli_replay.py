@@ -85,7 +85,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     t_all = time.perf_counter()
     rp = open_replay(tlog, mission_path, position_source=position_source, strategy=flight_strategy, Ts=flight_Ts)
     if web is not None:
-        _web(rp, web, identify_first=not no_identify)
+        _web(rp, web)
         return
     changed = bool(strategy or Ts is not None or sets)
     if changed and not rerun:
@@ -145,11 +145,12 @@ def _broadcast(tlog: str, url: str, speed: float, start_s: float, duration_s: fl
         sys.exit(130)
 
 
-def _web(rp: Any, web: str, identify_first: bool) -> None:
-    """Serve the replay in the web view until Ctrl-C (see :mod:`gcs.web.replay`)."""
+def _web(rp: Any, web: str) -> None:
+    """Serve the replay in the web view until Ctrl-C (see :mod:`gcs.web.replay`). The
+    states are the timing rule's, without the identification (which can take minutes
+    on an aborted flight and moves a state by a telemetry sample at most)."""
     import asyncio
 
-    from .replay.report import identify
     from .web.replay import serve_replay
     from .web.server import parse_address
 
@@ -157,6 +158,4 @@ def _web(rp: Any, web: str, identify_first: bool) -> None:
         host, port = parse_address(web)
     except ValueError as err:
         raise click.BadParameter(str(err), param_hint="--web") from None
-    if identify_first:
-        identify(rp)
     asyncio.run(serve_replay(rp, host, port, echo=click.echo))

@@ -118,5 +118,9 @@ class Browser:
 
     async def screenshot(self, path: Path) -> None:
         """A PNG of the page."""
-        r = await self.call("Page.captureScreenshot", format="png", captureBeyondViewport=True)
+        height = int(await self.js("document.documentElement.scrollHeight"))
+        await self.call("Emulation.setDeviceMetricsOverride", width=1400, height=height, deviceScaleFactor=1,
+                        mobile=False)
+        await asyncio.sleep(0.5)  # a frame or two drawn at the new size
+        r = await self.call("Page.captureScreenshot", format="png")
         Path(path).write_bytes(base64.b64decode(r["data"]))

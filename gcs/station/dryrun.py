@@ -13,6 +13,7 @@ import math
 import socket
 import subprocess
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -71,11 +72,12 @@ def mock_vehicles(mission: Mission, connections: tuple[str, ...]) -> list[dict]:
 
 
 def start_dry_run(mission: Mission, extra: dict | None = None,
-                  per_vehicle: dict[int, dict] | None = None) -> DryRun:
+                  per_vehicle: dict[int, dict] | None = None, log_path: Path | None = None) -> DryRun:
     """Start one mock per vehicle and return when all are ready.
 
     ``extra`` overrides :class:`MockConfig` fields for every mock, ``per_vehicle``
-    (drone number -> fields) for single ones.
+    (drone number -> fields) for single ones. ``log_path``: the mocks' logs go to this
+    file (appended) instead of this process's stderr, which the station's status owns.
     """
     ports = free_udp_ports(mission.n)
     o = mission.spec.origin
@@ -100,5 +102,9 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
         )
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
     ]
-    procs = spawn_configs(configs)
+    if log_path is None:
+        procs = spawn_configs(configs)
+    else:
+        with open(log_path, "a", encoding="utf-8") as log:  # each mock keeps its own descriptor
+            procs = spawn_configs(configs, stderr=log)
     return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports))

@@ -222,8 +222,10 @@ function drawChart(now) {
   svg.textContent = "";
   const pts = S.mode === "replay" ? S.series.filter((p) => p[0] <= now + 1e-9) : S.series;
   const dur = Math.max(S.layout.duration_s || 1, pts.length ? pts[pts.length - 1][0] : 1);
-  let ymax = 0.01;
-  for (const p of pts) for (const k of [1, 2, 3]) if (p[k] !== null && p[k] > ymax) ymax = p[k];
+  // the scale: the figures' range after tatd_start_s (the hand-over's transient would flatten them)
+  let ymax = 0.005;
+  const t0 = S.layout.tatd_start_s || 0;
+  for (const p of pts) for (const k of [1, 2, 3]) if (p[k] !== null && p[0] >= t0 && p[k] > ymax) ymax = p[k];
   ymax *= 1.15;
   const L = 52, B = 18, X = (t) => L + (W - L - 8) * t / dur, Y = (v) => 6 + (H - B - 6) * (1 - v / ymax);
   for (let i = 0; i <= 4; i++) {
@@ -235,7 +237,8 @@ function drawChart(now) {
   for (let t = 0; t <= dur; t += tstep)
     el("text", { x: X(t), y: H - 4, "text-anchor": "middle", class: "axis" }, svg).textContent = t + " s";
   const line = (k, stroke) => {
-    const d = pts.filter((p) => p[k] !== null).map((p) => `${X(p[0]).toFixed(1)},${Y(p[k]).toFixed(1)}`).join(" ");
+    const d = pts.filter((p) => p[k] !== null)
+      .map((p) => `${X(p[0]).toFixed(1)},${Y(Math.min(p[k], ymax)).toFixed(1)}`).join(" ");
     if (d) el("polyline", { points: d, class: "series", stroke }, svg);
   };
   line(3, "#b9bfcc"); line(2, "#8e44ad"); line(1, "#2b6cb0");
