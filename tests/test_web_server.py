@@ -146,3 +146,19 @@ def test_fly_refuses_a_bad_web_address(bad, tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "--web" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_an_address_in_use_is_a_clear_error():
+    import socket
+
+    from gcs.errors import GcsError
+
+    async def main():
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            s.listen()
+            port = s.getsockname()[1]
+            srv = WebServer("127.0.0.1", port, lambda: {})
+            with pytest.raises(GcsError, match=f"--web 127.0.0.1:{port}: cannot listen there"):
+                await srv.start()
+    run(main())

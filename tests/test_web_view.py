@@ -95,6 +95,15 @@ def live(tmp_path_factory):
                 if shot:
                     await b.until("parseFloat(document.getElementById('mtime').textContent) > 22", 60)
                     await b.screenshot(Path(shot))
+                await b.js("document.getElementById('hold').click()")
+                seen["hold_note"] = await b.until("(t => t.includes('holds') && t)"
+                                                  "(document.getElementById('cmdnote').textContent)", 20)
+                await b.until("document.getElementById('phase').textContent === 'operator-hold'", 30)
+                seen["hold_modes"] = await b.until(f"(t => t.every(r => r.mode === 'AUTO.LOITER') && t)({TABLE})", 30)
+                await asyncio.sleep(2.0)  # the vehicles stop from 0.25 m/s
+                seen["hold1"] = await b.js(DOTS)
+                await asyncio.sleep(2.0)
+                seen["hold2"] = await b.js(DOTS)
                 await b.js("document.getElementById('land').click()")
                 seen["note"] = await b.until("(t => t.includes('then lands') && t)"
                                              "(document.getElementById('cmdnote').textContent)", 20)
@@ -134,13 +143,22 @@ def test_requests_without_the_token_are_refused_and_logged(live):
     assert len(refused) == 2 and "no token" in refused[0]["detail"] and "wrong token" in refused[1]["detail"]
 
 
-def test_land_all_lands_the_team(live):
+def test_hold_all_holds_until_land_all_lands_the_team(live):
+    """Hold all: the formation controller stops, every vehicle switches to its hold mode
+    and stays; Land all then lands the team and the flight ends (outcome aborted)."""
     assert live["code"] == 3, live["text"][-3000:]
+    assert moved(live["hold1"], live["hold2"], px=3.0) == 0  # 3 px: about 4 cm, (live["hold1"], live["hold2"])
     s = summary(live["out"])
-    assert s["outcome"] == "aborted" and "land all" in s["error"]
-    kinds = [e["kind"] for e in s["events"]]
-    assert kinds.index("operator") < kinds.index("failsafe") < kinds.index("landed")
-    assert "every vehicle landed and disarmed" in next(e["detail"] for e in s["events"] if e["kind"] == "landed")
+    assert s["outcome"] == "aborted" and "hold all" in s["error"]
+    ev = [(e["kind"], e["detail"]) for e in s["events"]]
+    kinds = [k for k, _ in ev]
+    i_hold = kinds.index("operator")
+    assert "hold-all" in ev[i_hold][1]
+    assert ev[i_hold + 1][0] == "failsafe" and "holds until land-all" in ev[i_hold + 1][1]
+    i_land = kinds.index("operator", i_hold + 1)
+    assert "land-all" in ev[i_land][1]
+    assert ev[i_land + 1][0] == "failsafe" and "land all: every vehicle lands" in ev[i_land + 1][1]
+    assert kinds[-1] == "landed" and "every vehicle landed and disarmed" in ev[-1][1]
     assert live["ended"] == "flight ended: aborted"
 
 

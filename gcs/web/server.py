@@ -32,6 +32,8 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
+from ..errors import GcsError
+
 log = logging.getLogger("gcs.web")
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -108,7 +110,8 @@ class WebServer:
 
     # -- life cycle -------------------------------------------------------------------
     async def start(self) -> str:
-        """Bind and serve; return the base URL (``http://HOST:PORT/``)."""
+        """Bind and serve; return the base URL (``http://HOST:PORT/``). Raises
+        :class:`GcsError` when the address cannot be bound (in use, not this host's)."""
         app = web.Application()
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._ws)
@@ -118,7 +121,12 @@ class WebServer:
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port, reuse_address=True)
-        await site.start()
+        try:
+            await site.start()
+        except OSError as err:
+            await self._runner.cleanup()
+            self._runner = None
+            raise GcsError(f"--web {self.host}:{self.port}: cannot listen there: {err.strerror or err}") from None
         sock = site._server.sockets[0]  # the bound port (0 asks for a free one)
         self.port = int(sock.getsockname()[1])
         host = f"[{self.host}]" if ":" in self.host else self.host
