@@ -104,3 +104,25 @@ def test_parse_address(text, want):
 def test_parse_address_refuses(text):
     with pytest.raises(ValueError, match="--web"):
         parse_address(text)
+
+
+def test_running_figures_in_batches_equal_the_whole():
+    """The live view's incremental figures, fed in uneven batches, equal the summary's."""
+    from gcs.web.state import RunningFigures
+
+    rng = np.random.default_rng(5)
+    F = 500
+    t = 0.4 + np.arange(F) * 0.02  # the first flown tick need not be at 0
+    xd = np.repeat(_team_state(TEAM.offsets)[None], F, axis=0)
+    x = xd + rng.normal(0, 0.03, xd.shape)
+    rf = RunningFigures(TEAM, 5.0)
+    cuts = [0, 3, 4, 100, 251, 252, 380, F]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        rf.add(x[a:b], xd[a:b], t[a:b])
+        k = b - 1
+        if t[k] < t[0] + 5.0 - 1e-9:
+            assert rf.tatd_m is None and rf.formation_dev_m is None
+        else:
+            assert rf.tatd_m == pytest.approx(metrics.tatd(x[:b], xd[:b], t[:b], 5.0), rel=1e-12)
+            assert rf.formation_dev_m == pytest.approx(
+                metrics.formation_deviation(x[:b], xd[:b], t[:b], 5.0, TEAM), rel=1e-12)

@@ -21,10 +21,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .. import metrics
 from ..planning import mission_path
 from .server import WebServer, is_loopback
-from .state import FrameInput, VehicleStatus, build_frame, build_layout
+from .state import FrameInput, RunningFigures, VehicleStatus, build_frame, build_layout
 
 if TYPE_CHECKING:
     from ..station.flight import Station
@@ -71,8 +70,9 @@ def vehicle_status(station: "Station") -> list[VehicleStatus]:
     return out
 
 
-def station_frame_input(station: "Station") -> FrameInput:
-    """The station's state now as a :class:`FrameInput` (reads only)."""
+def station_frame_input(station: "Station", figures: RunningFigures | None = None) -> FrameInput:
+    """The station's state now as a :class:`FrameInput` (reads only), with the TATD and
+    formation deviation of ``figures`` (kept up to date by the caller)."""
     m = station.mission
     n = m.n
     plan, rec = station.plan, station.record
@@ -89,14 +89,7 @@ def station_frame_input(station: "Station") -> FrameInput:
     else:
         k = min(tick, plan.n_ticks) if rec is not None else 0
         xd = plan.ref[k]
-    tatd = fdev = None
-    if rec is not None and plan is not None:
-        t0 = m.spec.controller.tatd_start_s
-        tatd = rec.tatd_so_far(tick, t0)
-        if tatd is not None:
-            idx = rec.flown()
-            idx = idx[idx <= tick]
-            fdev = metrics.formation_deviation(rec.x[idx], rec.ref[idx], rec.t[idx], t0, m.team())
+    tatd, fdev = (figures.tatd_m, figures.formation_dev_m) if figures is not None else (None, None)
     status = vehicle_status(station)
     if len(status) < n:  # before the links are open
         names = [f"drone {v.id} (sysid {v.system_id})" for v in m.vehicles()]
@@ -120,6 +113,8 @@ class StationPublisher:
         self.frames = 0
         self.build_s: deque = deque(maxlen=2000)
         """Seconds each frame took to build and publish (in the station's loop)."""
+        self.figures = RunningFigures(self.team, station.mission.spec.controller.tatd_start_s)
+        self._next_tick = 0  # the first flight-record tick the figures have not seen
         self.outcome: str | None = None
         self.last: dict[str, Any] | None = None
         self._path = path_points(station)
@@ -140,7 +135,8 @@ class StationPublisher:
     def step(self) -> dict[str, Any]:
         """Build, remember and publish one frame; return it."""
         t = time.perf_counter()
-        inp = station_frame_input(self.station)
+        self._update_figures()
+        inp = station_frame_input(self.station, self.figures)
         if self.outcome is not None:
             inp = dataclasses.replace(inp, outcome=self.outcome)
         frame = build_frame(inp, self.team)
@@ -159,6 +155,16 @@ class StationPublisher:
             self.server.publish(frame)
         self.build_s.append(time.perf_counter() - t)
         return frame
+
+    def _update_figures(self) -> None:
+        """Feed the flight record's new ticks (those flown) to the running figures."""
+        rec, tick = self.station.record, self.station._tick
+        if rec is None or tick < self._next_tick:
+            return
+        rows = np.arange(self._next_tick, min(tick, rec.x.shape[0] - 1) + 1)
+        rows = rows[np.all(np.isfinite(rec.x[rows, :, 0]), axis=1)]
+        self.figures.add(rec.x[rows], rec.ref[rows], rec.t[rows])
+        self._next_tick = tick + 1
 
     async def run(self) -> None:
         """Publish on the :attr:`period_s` grid until cancelled; a failing frame is

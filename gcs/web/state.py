@@ -43,6 +43,20 @@ def _vec(p: FloatArray | None, digits: int = 3) -> list[float | None] | None:
     return [round(float(c), digits) for c in a]
 
 
+def _vecs(p: FloatArray, digits: int = 3) -> list[list[float] | None]:
+    """Rows of (M, 3) positions as JSON lists (mm resolution), None for a row not finite."""
+    ok = np.all(np.isfinite(p), axis=1)
+    rows = np.round(np.where(ok[:, None], p, 0.0), digits).tolist()
+    return [r if good else None for r, good in zip(rows, ok.tolist())]
+
+
+def _nums(a: FloatArray, digits: int) -> list[float | None]:
+    """An array as JSON numbers rounded to ``digits`` decimals, None where not finite."""
+    ok = np.isfinite(a)
+    vals = np.round(np.where(ok, a, 0.0), digits).tolist()
+    return [v if good else None for v, good in zip(vals, ok.tolist())]
+
+
 @dataclass(frozen=True)
 class VehicleStatus:
     """What the page shows for one vehicle besides its position (the station's status line)."""
@@ -130,14 +144,15 @@ def build_frame(inp: FrameInput, team: Team) -> dict[str, Any]:
     err = np.linalg.norm(x[:, p] - xd[:, p], axis=1)
     fe = edge_errors(x, xd, team)
     finite = fe[np.isfinite(fe)]
+    pos, slot = _vecs(x[:, p]), _vecs(xd[:, p])  # once for the team: this runs in the station's loop
+    errs, fes = _nums(err, 4), _nums(fe, 4)
     vehicles = []
     for i, st in enumerate(inp.vehicles):
         vehicles.append({
             "drone": i + 1, "name": st.name, "mode": st.mode, "armed": bool(st.armed),
             "rate_hz": _num(st.rate_hz, 1), "loss": _num(st.loss, 4), "lost": bool(st.lost),
             "battery_pct": _num(st.battery_pct, 1), "voltage_v": _num(st.voltage_v, 2),
-            "statustext": st.statustext,
-            "pos": _vec(x[i, p]), "slot": _vec(xd[i, p]), "error_m": _num(err[i]),
+            "statustext": st.statustext, "pos": pos[i], "slot": slot[i], "error_m": errs[i],
         })
     events = []
     start = max(0, len(inp.events) - EVENTS_PER_FRAME)
@@ -155,7 +170,7 @@ def build_frame(inp: FrameInput, team: Team) -> dict[str, Any]:
         "formation_dev_m": _num(inp.formation_dev_m, 5),
         "formation_now_m": _num(float(np.sqrt(np.mean(finite**2))) if finite.size else None, 5),
         "vehicles": vehicles,
-        "edges": [{"a": int(a), "b": int(b), "error_m": _num(fe[k])} for k, (a, b) in enumerate(team.edges)],
+        "edges": [{"a": int(a), "b": int(b), "error_m": fes[k]} for k, (a, b) in enumerate(team.edges)],
         "events": events,
         "warnings": list(inp.warnings),
         "outcome": inp.outcome,
@@ -186,3 +201,48 @@ def running_figures(x: FloatArray, xd: FloatArray, t: FloatArray, t_start: float
         tatd = np.where(n > 0, np.sqrt(tatd_sum / np.maximum(n, 1)), np.nan)
         fdev = np.where(ne > 0, np.sqrt(fe_sum / np.maximum(ne, 1)), np.nan)
     return tatd, fdev
+
+
+class RunningFigures:
+    """TATD (3-D) and formation deviation so far, as :func:`running_figures` (and the
+    summary) define them, updated with each batch of new samples: O(new samples) per
+    update, for the live view (the flight's whole record at every frame would cost tens
+    of milliseconds in the station's loop)."""
+
+    def __init__(self, team: Team, t_start: float) -> None:
+        self.team = team
+        self.t_start = t_start
+        """s after the first sample from which the figures count."""
+        self.t_first: float | None = None
+        self._pos_sum = self._edge_sum = 0.0
+        self._pos_n = self._edge_n = 0
+
+    def add(self, x: FloatArray, xd: FloatArray, t: FloatArray) -> None:
+        """Take samples (M, N, 10) measured / desired at times ``t`` (M,) s, in time order."""
+        x, xd, t = np.asarray(x, float), np.asarray(xd, float), np.asarray(t, float)
+        if t.size == 0:
+            return
+        if self.t_first is None:
+            self.t_first = float(t[0])
+        m = t >= self.t_first + self.t_start - 1e-9
+        if not np.any(m):
+            return
+        p = list(POSITION_STATES)
+        x, xd = x[m], xd[m]
+        self._pos_sum += float(np.sum((x[:, :, p] - xd[:, :, p]) ** 2))
+        self._pos_n += x.shape[0] * x.shape[1]
+        fe = metrics.formation_errors(x, xd, self.team)
+        self._edge_sum += float(np.sum(fe**2))
+        self._edge_n += fe.size
+
+    @property
+    def tatd_m(self) -> float | None:
+        """TATD so far, m (None before t_start)."""
+        return math.sqrt(self._pos_sum / self._pos_n) if self._pos_n else None
+
+    @property
+    def formation_dev_m(self) -> float | None:
+        """Formation deviation so far, m (None before t_start; 0 for a team without edges)."""
+        if not self._pos_n:
+            return None
+        return math.sqrt(self._edge_sum / self._edge_n) if self._edge_n else 0.0
