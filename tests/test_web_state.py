@@ -126,3 +126,22 @@ def test_running_figures_in_batches_equal_the_whole():
             assert rf.tatd_m == pytest.approx(metrics.tatd(x[:b], xd[:b], t[:b], 5.0), rel=1e-12)
             assert rf.formation_dev_m == pytest.approx(
                 metrics.formation_deviation(x[:b], xd[:b], t[:b], 5.0, TEAM), rel=1e-12)
+
+
+def test_frames_fall_just_after_the_command_ticks():
+    """During the formation flight a frame is built 0.3 of a command period after a
+    tick (its commands are out), at least one frame period after the last."""
+    from gcs.web.live import AFTER_TICK, frame_time
+
+    h, mono0, period = 0.02, 1000.0037, 0.05
+    t = mono0 + 0.001
+    gaps = []
+    for _ in range(200):
+        nxt = frame_time(t, period, mono0, h)
+        phase = (nxt - mono0) / h - AFTER_TICK
+        assert abs(phase - round(phase)) < 1e-6
+        assert period - 1e-9 <= nxt - t < period + h
+        gaps.append(nxt - t)
+        t = nxt
+    assert np.mean(gaps[1:]) == pytest.approx(0.06, abs=1e-9)  # every third tick: 16.7 Hz
+    assert frame_time(5.0, period, None, h) == 5.05  # before the mission: the plain period

@@ -166,8 +166,11 @@ def test_plain_output_without_a_terminal(live):
     """stdout is a pipe here: plain lines, no escapes, each event once, the clock counting."""
     text = live["text"]
     assert "\x1b" not in text and "Traceback" not in text
-    for kind in ("plan", "handover", "operator", "landed"):
-        assert len(re.findall(rf"gcs: {kind}: ", text)) == 1, kind
+    events = summary(live["out"])["events"]
+    assert len(events) >= 6
+    for e in events:  # every event of the flight printed exactly once
+        assert text.count(f"gcs: {e['kind']}: {e['detail']}\n") == 1, e
+    assert text.count("gcs: ") - text.count("gcs: web view") < len(events) + 12  # no other copies
     assert "gcs.station WARNING" not in text and "gcs.mock" not in text
     heads = [float(t) for t in re.findall(r"^\[\w+\] T\+ *([\d.]+) s", text, re.M)]
     assert len(heads) >= 3 and heads == sorted(heads) and heads[-1] > heads[0]

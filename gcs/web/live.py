@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
+import math
 import secrets
 import time
 from collections import deque
@@ -30,17 +31,33 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("gcs.web")
 
-PERIOD_S = 1.0 / 15
-"""Frame period, s (15 Hz)."""
+PERIOD_S = 0.05
+"""Shortest frame period, s: 20 Hz, or every third tick (16.7 Hz) of a 50 Hz mission
+when snapped to the command ticks (:meth:`StationPublisher.next_time`)."""
 
 SERIES_MAX = 4000
 """Time-series points kept for a browser that connects late (halved when reached)."""
+
+AFTER_TICK = 0.3
+"""Where in the command period a frame is built during the formation flight: this
+fraction of a period after a mission tick (its commands are out by then)."""
 
 TRAIL_EVERY = 2
 """Every this many frames a trail point is kept for late browsers."""
 
 TRAIL_MAX = 600
 """Trail points kept per vehicle."""
+
+
+def frame_time(after: float, period_s: float, mono0: float | None, h: float) -> float:
+    """The first frame time at least ``period_s`` after ``after`` (monotonic s); with
+    the mission's tick grid (tick 0 at ``mono0``, period ``h``, s) the first one that
+    is :data:`AFTER_TICK` of a period past a tick."""
+    due = after + period_s
+    if mono0 is None:
+        return due
+    k = math.ceil((due - mono0) / h - AFTER_TICK - 1e-9)
+    return mono0 + (k + AFTER_TICK) * h
 
 
 def path_points(station: "Station", step_s: float = 0.2) -> np.ndarray:
@@ -166,20 +183,29 @@ class StationPublisher:
         self.figures.add(rec.x[rows], rec.ref[rows], rec.t[rows])
         self._next_tick = tick + 1
 
+    def next_time(self, after: float) -> float:
+        """When the next frame is due (monotonic s), at least :attr:`period_s` after
+        ``after``: during the formation flight, snapped to :data:`AFTER_TICK` of a
+        command period after a mission tick, when the tick's commands are out and the
+        next tick is furthest away, so a frame never delays a command."""
+        st = self.station
+        mono0 = st._mono0 if st._streaming == "mission" else 0.0
+        return frame_time(after, self.period_s, mono0 or None, 1.0 / st.mission.spec.controller.command_rate_hz)
+
     async def run(self) -> None:
-        """Publish on the :attr:`period_s` grid until cancelled; a failing frame is
-        logged and skipped, never raised into the flight."""
+        """Publish every :attr:`period_s` (see :meth:`next_time`) until cancelled; a
+        failing frame is logged and skipped, never raised into the flight."""
         next_t = time.monotonic()
         while True:
             try:
                 self.step()
             except Exception:  # the view must never take the flight down
                 log.exception("web frame failed")
-            next_t += self.period_s
+            next_t = self.next_time(next_t)
             now = time.monotonic()
-            if next_t < now:
-                next_t = now
-            await asyncio.sleep(next_t - now)
+            if next_t < now:  # behind (a busy loop): from now on
+                next_t = self.next_time(now - self.period_s)
+            await asyncio.sleep(max(0.0, next_t - now))
 
 
 async def fly_with_web(station: "Station", connections: tuple[str, ...] | None, host: str, port: int,

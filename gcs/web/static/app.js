@@ -1,6 +1,6 @@
 // gcs web view: the formation live (or replayed) from the station's WebSocket.
 // Plain SVG, no framework, no build step: the page must work with no internet, and
-// what it draws (a few dozen shapes at 15 Hz) needs no more.
+// what it draws (a few dozen shapes at 16-20 Hz) needs no more.
 "use strict";
 
 const COLORS = ["#2b6cb0", "#d35400", "#16a085", "#8e44ad", "#c0392b", "#2c3e50", "#b7950b", "#1abc9c",
@@ -227,11 +227,12 @@ function drawChart(now) {
   const t0 = S.layout.tatd_start_s || 0;
   for (const p of pts) for (const k of [1, 2, 3]) if (p[k] !== null && p[0] >= t0 && p[k] > ymax) ymax = p[k];
   ymax *= 1.15;
-  const L = 52, B = 18, X = (t) => L + (W - L - 8) * t / dur, Y = (v) => 6 + (H - B - 6) * (1 - v / ymax);
+  const L = 60, B = 18, X = (t) => L + (W - L - 8) * t / dur, Y = (v) => 6 + (H - B - 6) * (1 - v / ymax);
   for (let i = 0; i <= 4; i++) {
     const v = ymax * i / 4, y = Y(v);
     el("line", { x1: L, x2: W - 8, y1: y, y2: y, class: "grid" }, svg);
-    el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "axis" }, svg).textContent = (v * 1e3).toFixed(v * 1e3 < 10 ? 1 : 0) + " mm";
+    el("text", { x: L - 4, y: y + 4, "text-anchor": "end", class: "axis" }, svg).textContent =
+      ymax >= 1 ? v.toFixed(2) + " m" : (v * 1e3).toFixed(ymax * 1e3 < 20 ? 1 : 0) + " mm";
   }
   const tstep = dur > 120 ? 30 : dur > 40 ? 10 : 5;
   for (let t = 0; t <= dur; t += tstep)
@@ -250,6 +251,10 @@ function drawChart(now) {
 
 // -- live ------------------------------------------------------------------------------------------
 function onFrame(f) {
+  const now = performance.now();
+  S.received = (S.received || 0) + 1;
+  S.arrivals = (S.arrivals || []).filter((t) => now - t < 2000); S.arrivals.push(now);
+  $("rate").textContent = S.arrivals.length > 1 ? (S.arrivals.length / 2).toFixed(0) + " Hz" : "";
   f.vehicles.forEach((veh, i) => {
     if (!veh.pos) return;
     const t = S.trails[i]; t.push(veh.pos); if (t.length > TRAIL_MAX) t.shift();
