@@ -1,4 +1,5 @@
-"""``gcs fly``: fly a mission with real vehicles, or with mock vehicles (``--dry-run``)."""
+"""``gcs fly``: fly a mission with real vehicles, with mock vehicles (``--dry-run``), or
+with ArduCopter SITL instances the station starts itself (``--sitl``)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,11 @@ from .mission import load_mission
 @click.command()
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--dry-run", is_flag=True, help="Fly mock vehicles that the station starts itself.")
+@click.option("--sitl", "sitl", is_flag=False, flag_value="", default=None, metavar="ARDUCOPTER",
+              help="Fly ArduCopter SITL instances that the station starts itself (one per drone); "
+                   "the binary's path, or $GCS_ARDUCOPTER when none is given.")
+@click.option("--position-timeout", type=click.FloatRange(min=1.0, max=3600.0), default=120.0, show_default=True,
+              help="Longest wait for every vehicle's first position (an EKF can take ~40 s after boot), s.")
 @click.option("--no-land", is_flag=True, help="Hold at the end instead of landing.")
 @click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
               default=None, help="Override controller.strategy.")
@@ -31,12 +37,18 @@ from .mission import load_mission
 @click.option("--web", "web", default=None, is_flag=False, flag_value="127.0.0.1:0", metavar="[HOST:PORT]",
               help="Serve a live web view of the flight (default 127.0.0.1 and a free port; the address "
                    "with the flight's command token is printed at start).")
-def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: float | None,
+def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, no_land: bool,
+        strategy: str | None, Ts: float | None,
         out_dir: str | None, position_source: str, allow_param_set: bool,
         inject_planner_fault: str | None, log_level: str, web: str | None) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
-    from .station.dryrun import start_dry_run
+    from .station.dryrun import DryRun, start_dry_run
     from .station.flight import FlightAborted, FlightOptions, Station
+    from .station.sitl import SitlFleet, find_binary, start_sitl
+
+    if dry_run and sitl is not None:
+        raise click.UsageError("--dry-run and --sitl are two kinds of vehicles: choose one")
+    binary = find_binary(sitl or None) if sitl is not None else None
 
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -45,13 +57,14 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
     opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts,
-                         profile="mock" if dry_run else None, position_source=position_source,
+                         profile="mock" if dry_run else "ardupilot" if binary else None,
+                         position_source=position_source, position_timeout_s=position_timeout,
                          allow_param_set=allow_param_set,
                          planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
                          planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")))
     station = Station(m, opts)
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
-    mocks = None
+    started: DryRun | SitlFleet | None = None  # vehicles the station starts itself
     if dry_run:
         mock_log: Path | None = out / "mocks.log"
         try:
@@ -60,9 +73,12 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
         except OSError:  # the station refuses this folder itself, with a clear message
             mock_log = None
         click.echo(f"gcs: dry run: starting {m.n} mock vehicles" + (f" (their log: {mock_log})" if mock_log else ""))
-        mocks = start_dry_run(m, log_path=mock_log)
+        started = start_dry_run(m, log_path=mock_log)
+    elif binary is not None:
+        click.echo(f"gcs: starting {m.n} ArduCopter SITL instances ({binary}) in {out / 'sitl'}")
+        started = start_sitl(m, binary, out / "sitl")
     try:
-        conns = mocks.connections if mocks else None
+        conns = started.connections if started else None
         if web_at is None:
             summary = asyncio.run(station.fly(connections=conns))
         else:
@@ -73,8 +89,8 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
         click.echo(f"gcs: {err}", err=True)
         sys.exit(3)
     finally:
-        if mocks is not None:
-            mocks.stop()
+        if started is not None:
+            started.stop()
     f = summary["figures"]
     ct = summary["command_ticks"]
     click.echo(f"gcs: {m.spec.name}: flight {summary['outcome']}")
