@@ -128,8 +128,10 @@ class StationPublisher:
         """[mission_s, tatd_m, formation_dev_m, formation_now_m] per frame in the mission."""
         self.trails: list[deque] = [deque(maxlen=TRAIL_MAX) for _ in range(self.team.n)]
         self.frames = 0
-        self.build_s: deque = deque(maxlen=2000)
-        """Seconds each frame took to build and publish (in the station's loop)."""
+        self.build_s: deque = deque(maxlen=5000)
+        """Wall seconds each frame took to build and publish (in the station's loop)."""
+        self.build_cpu_s: deque = deque(maxlen=5000)
+        """CPU seconds of the same (the loop thread's; preemption by other processes excluded)."""
         self.figures = RunningFigures(self.team, station.mission.spec.controller.tatd_start_s)
         self._next_tick = 0  # the first flight-record tick the figures have not seen
         self.outcome: str | None = None
@@ -151,7 +153,7 @@ class StationPublisher:
 
     def step(self) -> dict[str, Any]:
         """Build, remember and publish one frame; return it."""
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         self._update_figures()
         inp = station_frame_input(self.station, self.figures)
         if self.outcome is not None:
@@ -171,6 +173,7 @@ class StationPublisher:
         if self.server is not None:
             self.server.publish(frame)
         self.build_s.append(time.perf_counter() - t)
+        self.build_cpu_s.append(time.thread_time() - c)
         return frame
 
     def _update_figures(self) -> None:
@@ -226,6 +229,7 @@ async def fly_with_web(station: "Station", connections: tuple[str, ...] | None, 
     echo(f"gcs: web view: {url}#token={token}")
     echo(f"gcs: web view: Hold-all and Land-all need the token in that address; without it the page only watches"
          + ("" if is_loopback(host) else f" (listening on {host}: anyone who can reach it can watch)"))
+    started = time.monotonic()
     task = asyncio.ensure_future(pub.run())
     outcome = "failed"
     try:
@@ -244,8 +248,10 @@ async def fly_with_web(station: "Station", connections: tuple[str, ...] | None, 
             await asyncio.sleep(0.3)  # let the last frame reach the browsers
         except Exception:
             log.exception("web view: last frame failed")
-        b = np.array(pub.build_s) * 1e3
+        b, c = np.array(pub.build_s) * 1e3, np.array(pub.build_cpu_s) * 1e3
         if b.size:
-            log.info("web view: %d frames, build p50 %.2f ms p99 %.2f ms, %d dropped for slow browsers",
-                     pub.frames, np.percentile(b, 50), np.percentile(b, 99), server.dropped)
+            log.info("web view: %d frames in %.1f s (%.1f Hz); build wall p50 %.2f ms p99 %.2f ms, CPU p50 %.2f ms "
+                     "p99 %.2f ms; %d dropped for slow browsers", pub.frames, time.monotonic() - started,
+                     pub.frames / max(time.monotonic() - started, 1e-9), np.percentile(b, 50), np.percentile(b, 99),
+                     np.percentile(c, 50), np.percentile(c, 99), server.dropped)
         await server.stop()
