@@ -84,8 +84,11 @@ def live(tmp_path_factory):
                 await b.until("document.getElementById('phase').textContent === 'mission'")
                 await b.until(f"{DOTS}.length === 5")
                 seen["dots1"] = await b.js(DOTS)
-                await asyncio.sleep(1.5)
-                seen["dots2"] = await b.js(DOTS)
+                for _ in range(40):  # the team moves at 0.25 m/s: some 20 px/s (a loaded machine: later)
+                    await asyncio.sleep(0.5)
+                    seen["dots2"] = await b.js(DOTS)
+                    if moved(seen["dots1"], seen["dots2"]) == 5:
+                        break
                 seen["table"] = await b.js(TABLE)
                 seen["status"] = get_json(base + "api/status")
                 seen["table_after"] = await b.js(TABLE)
@@ -191,7 +194,7 @@ def test_replay_page_plays_the_log(live, tmp_path):
                 await b.until(f"{DOTS}.length === 5")
                 r["dots1"] = await b.js(DOTS)
                 await b.js("document.getElementById('speed').value = '5'; document.getElementById('play').click()")
-                await asyncio.sleep(1.5)
+                await b.until("+document.getElementById('slider').value > 3")
                 r["dots2"] = await b.js(DOTS)
                 r["t"] = await b.js("+document.getElementById('slider').value")
                 r["table"] = await b.js(TABLE)
