@@ -17,8 +17,10 @@ import socket
 import subprocess
 import urllib.error
 import urllib.request
+from collections import Counter
 from pathlib import Path
 
+import aiohttp
 import pytest
 
 from browser import Browser, chromium_path
@@ -171,8 +173,9 @@ def test_plain_output_without_a_terminal(live):
     assert "\x1b" not in text and "Traceback" not in text
     events = summary(live["out"])["events"]
     assert len(events) >= 6
-    for e in events:  # every event of the flight printed exactly once
-        assert text.count(f"gcs: {e['kind']}: {e['detail']}\n") == 1, e
+    lines = Counter(f"gcs: {e['kind']}: {e['detail']}\n" for e in events)
+    for line, n in lines.items():  # every event of the flight printed exactly once
+        assert text.count(line) == n, (line, n)
     assert text.count("gcs: ") - text.count("gcs: web view") < len(events) + 12  # no other copies
     assert "gcs.station WARNING" not in text and "gcs.mock" not in text
     heads = [float(t) for t in re.findall(r"^\[\w+\] T\+ *([\d.]+) s", text, re.M)]
@@ -186,6 +189,8 @@ def test_replay_page_plays_the_log(live, tmp_path):
         wait_for_line(p, "gcs: replay web view:", 120)
 
         async def browse() -> dict:
+            async with aiohttp.ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{port}/ws", max_msg_size=0) as ws:
+                hello = json.loads((await ws.receive(timeout=60)).data)
             async with Browser(f"http://127.0.0.1:{port}/") as b:
                 await b.until("+document.getElementById('slider').max > 1")
                 r = {"buttons": await b.js("[document.getElementById('hold').disabled, "
@@ -198,6 +203,7 @@ def test_replay_page_plays_the_log(live, tmp_path):
                 r["dots2"] = await b.js(DOTS)
                 r["t"] = await b.js("+document.getElementById('slider').value")
                 r["table"] = await b.js(TABLE)
+                r["hello"] = hello
                 return r
 
         r = asyncio.run(browse())
@@ -208,3 +214,8 @@ def test_replay_page_plays_the_log(live, tmp_path):
     assert r["buttons"] == [True, True] and r["hidden"] is False  # no commands in a replay
     assert r["t"] > 2.0 and moved(r["dots1"], r["dots2"]) == 5
     assert {row["mode"] for row in r["table"]} == {"OFFBOARD"}
+    # the replay's figures are the flight's own (rebuilt from the log: within 2 %)
+    last = r["hello"]["frames"][-1]
+    fig = summary(live["out"])["figures"]
+    assert last["tatd_m"] == pytest.approx(fig["tatd_3d_m"], rel=0.02)
+    assert last["formation_dev_m"] == pytest.approx(fig["formation_deviation_m"], rel=0.02)

@@ -27,6 +27,7 @@ from .server import WebServer, is_loopback
 from .state import FrameInput, RunningFigures, VehicleStatus, build_frame, build_layout
 
 if TYPE_CHECKING:
+    from ..mission import Mission
     from ..station.flight import Station
 
 log = logging.getLogger("gcs.web")
@@ -60,9 +61,9 @@ def frame_time(after: float, period_s: float, mono0: float | None, h: float) -> 
     return mono0 + (k + AFTER_TICK) * h
 
 
-def path_points(station: "Station", step_s: float = 0.2) -> np.ndarray:
+def path_points(mission: "Mission", step_s: float = 0.2) -> np.ndarray:
     """(M, 3) the mission's central path every ``step_s`` s, ENU m."""
-    path = mission_path(station.mission)
+    path = mission_path(mission)
     t = np.arange(0.0, path.duration + step_s, step_s)
     return path.sample(t)[0]
 
@@ -136,7 +137,7 @@ class StationPublisher:
         self._next_tick = 0  # the first flight-record tick the figures have not seen
         self.outcome: str | None = None
         self.last: dict[str, Any] | None = None
-        self._path = path_points(station)
+        self._path = path_points(station.mission)
 
     def hello(self) -> dict[str, Any]:
         """The first message a browser gets: layout and history."""

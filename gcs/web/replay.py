@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 
 from ..mavlink.profiles import profile_for
-from ..planning import mission_path
 from ..replay.report import Replay, _events
 from ..replay.states import vehicle_refs
+from .live import path_points
 from .server import WebServer
 from .state import FrameInput, VehicleStatus, build_frame, build_layout, running_figures
 
@@ -113,8 +113,7 @@ def replay_frames(rp: Replay, rate_hz: float = RATE_HZ) -> list[dict[str, Any]]:
 def replay_hello(rp: Replay, frames: list[dict[str, Any]]) -> dict[str, Any]:
     """The replay's hello: the layout, no commands, every frame."""
     m = rp.mission
-    path = mission_path(m)
-    pts = path.sample(np.arange(0.0, path.duration + 0.2, 0.2))[0]
+    pts = path_points(m)
     names = [f"drone {v.drone + 1} (sysid {v.sysid})" for v in vehicle_refs(m)]
     msg = build_layout(m.team(), pts, names, duration_s=float(rp.ref_t[-1]),
                        tatd_start_s=m.spec.controller.tatd_start_s, mode="replay", commands=False,
