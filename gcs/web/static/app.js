@@ -16,6 +16,7 @@ function el(tag, attrs, parent) {
   if (parent) parent.appendChild(e);
   return e;
 }
+const text = (e, t) => { if (e.textContent !== t) e.textContent = t; }; // no DOM change when unchanged
 const fmt = (v, d = 1, unit = "") => (v === null || v === undefined ? "-" : v.toFixed(d) + unit);
 const mm = (v) => (v === null || v === undefined ? "-" : (v * 1e3).toFixed(1) + " mm");
 const edgeColor = (e) => (e === null ? "#b9bfcc" : e < 0.05 ? "var(--ok)" : e < 0.15 ? "var(--mid)" : "var(--bad)");
@@ -127,7 +128,7 @@ function setup(hello) {
     (hello.history.trails || []).forEach((t, i) => { S.trails[i] = t.slice(-TRAIL_MAX); });
   }
   drawPaths();
-  if (hello.frame) render(hello.frame);
+  if (hello.frame) render(hello.frame, true);
   if (hello.frames) startReplay(hello.frames);
 }
 
@@ -137,8 +138,16 @@ function drawPaths() {
   }
 }
 
-function render(f) {
+// what the browser spends per frame matters when it shares the station's machine: the
+// trails and the chart (hundreds of points) are redrawn a few times a second, the rest
+// at the frame rate
+const SLOW_MS = 400;
+
+function render(f, all = false) {
   S.last = f;
+  const now = performance.now();
+  const slow = all || !S.slowAt || now - S.slowAt >= SLOW_MS;
+  if (slow) S.slowAt = now;
   // the views grow to hold every slot and position
   let grew = false;
   for (const veh of f.vehicles) for (const v of S.views) grew = v.extend(veh.slot) | v.extend(veh.pos) | grew;
@@ -158,7 +167,7 @@ function render(f) {
         s.tie.setAttribute("x1", v.X(veh.slot)); s.tie.setAttribute("y1", v.Y(veh.slot));
         s.tie.setAttribute("x2", v.X(veh.pos)); s.tie.setAttribute("y2", v.Y(veh.pos));
       }
-      s.trail.setAttribute("points", S.trails[i].map((p) => `${v.X(p)},${v.Y(p)}`).join(" "));
+      if (slow || grew) s.trail.setAttribute("points", S.trails[i].map((p) => `${v.X(p).toFixed(1)},${v.Y(p).toFixed(1)}`).join(" "));
     });
     f.edges.forEach((e, k) => {
       const a = f.vehicles[e.a].pos, b = f.vehicles[e.b].pos, line = v.edgeEls[k];
@@ -167,38 +176,39 @@ function render(f) {
       line.setAttribute("x1", v.X(a)); line.setAttribute("y1", v.Y(a));
       line.setAttribute("x2", v.X(b)); line.setAttribute("y2", v.Y(b));
       line.setAttribute("stroke", edgeColor(e.error_m));
-      line.innerHTML = `<title>drones ${e.a + 1}-${e.b + 1}: ${mm(e.error_m)}</title>`;
+      if (slow) line.innerHTML = `<title>drones ${e.a + 1}-${e.b + 1}: ${mm(e.error_m)}</title>`;
     });
   }
   // header
-  const ph = $("phase"); ph.textContent = f.outcome ? `${f.phase} · ${f.outcome}` : f.phase;
+  const ph = $("phase"); text(ph, f.outcome ? `${f.phase} · ${f.outcome}` : f.phase);
   ph.className = "phase " + f.phase;
-  $("flight").textContent = "T+" + fmt(f.flight_s, 1, " s");
+  text($("flight"), "T+" + fmt(f.flight_s, 1, " s"));
   const dur = S.layout.duration_s;
-  $("mtime").textContent = f.mission_s === null ? "-" : fmt(f.mission_s, 1) + (dur ? ` / ${dur.toFixed(1)}` : "") + " s";
-  $("tatd").textContent = mm(f.tatd_m);
-  $("fdev").textContent = mm(f.formation_dev_m);
-  $("warnings").textContent = (f.warnings || []).join(" · ");
-  // table
+  text($("mtime"), f.mission_s === null ? "-" : fmt(f.mission_s, 1) + (dur ? ` / ${dur.toFixed(1)}` : "") + " s");
+  text($("tatd"), mm(f.tatd_m));
+  text($("fdev"), mm(f.formation_dev_m));
+  text($("warnings"), (f.warnings || []).join(" · "));
+  // table: a changed mode, armed state or loss of link at once, the numbers with the slow parts
   const rows = document.querySelectorAll("#vehicles tbody tr");
   f.vehicles.forEach((veh, i) => {
     const r = rows[i]; if (!r) return;
     const c = (k) => r.querySelector("." + k);
-    c("mode").textContent = veh.mode;
-    c("armed").textContent = veh.armed ? "ARMED" : "disarmed";
-    c("rate").textContent = veh.lost ? "LOST" : fmt(veh.rate_hz, 0, " msg/s");
+    text(c("mode"), veh.mode);
+    text(c("armed"), veh.armed ? "ARMED" : "disarmed");
+    if (!slow && !veh.lost && c("rate").textContent !== "LOST") return;
+    text(c("rate"), veh.lost ? "LOST" : fmt(veh.rate_hz, 0, " msg/s"));
     c("rate").className = "rate" + (veh.lost ? " lost" : "");
-    c("loss").textContent = veh.loss === null ? "-" : (veh.loss * 100).toFixed(1) + " %";
-    c("err").textContent = veh.error_m === null ? "-" : (veh.error_m * 100).toFixed(1) + " cm";
-    c("batt").textContent = veh.battery_pct === null ? "-" :
-      veh.battery_pct.toFixed(0) + " %" + (veh.voltage_v !== null ? ` ${veh.voltage_v.toFixed(2)} V` : "");
-    c("txt").textContent = veh.statustext || "";
+    text(c("loss"), veh.loss === null ? "-" : (veh.loss * 100).toFixed(1) + " %");
+    text(c("err"), veh.error_m === null ? "-" : (veh.error_m * 100).toFixed(1) + " cm");
+    text(c("batt"), veh.battery_pct === null ? "-" :
+      veh.battery_pct.toFixed(0) + " %" + (veh.voltage_v !== null ? ` ${veh.voltage_v.toFixed(2)} V` : ""));
+    text(c("txt"), veh.statustext || "");
   });
   // events (each frame repeats the latest; keyed by their number)
   let added = false;
   for (const e of f.events || []) if (!S.events.has(e.seq)) { S.events.set(e.seq, e); added = true; }
   if (added) drawEvents();
-  drawChart(f.mission_s);
+  if (slow || grew) drawChart(f.mission_s);
 }
 
 function drawEvents() {
@@ -312,8 +322,12 @@ function frameIndex(t) {
   return lo;
 }
 
-function showAt(t) {
+function showAt(t, force = true) {
   const i = frameIndex(t);
+  $("rtime").textContent = `${t.toFixed(1)} s of ${(+$("slider").max).toFixed(1)} s`;
+  $("slider").value = t;
+  if (!force && i === S.shown) return; // the next frame is not due yet
+  S.shown = i;
   S.trails = S.layout.names.map((_, d) => {
     const out = [];
     for (let j = Math.max(0, i - 2 * TRAIL_MAX); j <= i; j += 2) if (S.frames[j].vehicles[d].pos) out.push(S.frames[j].vehicles[d].pos);
@@ -321,16 +335,14 @@ function showAt(t) {
   });
   const f = S.frames[i];
   S.events = new Map(); // the events up to this time
-  render(Object.assign({}, f, { events: (f.events || []) }));
-  $("rtime").textContent = `${t.toFixed(1)} s of ${(+$("slider").max).toFixed(1)} s`;
-  $("slider").value = t;
+  render(Object.assign({}, f, { events: (f.events || []) }), true);
 }
 
 function tick(ts) {
   if (!S.playing) return;
   const dt = S.lastTs ? (ts - S.lastTs) / 1000 : 0; S.lastTs = ts;
   S.rt = Math.min(S.rt + dt * +$("speed").value, +$("slider").max);
-  showAt(S.rt);
+  showAt(S.rt, false);
   if (S.rt >= +$("slider").max) { S.playing = false; $("play").textContent = "Play"; return; }
   requestAnimationFrame(tick);
 }
@@ -345,7 +357,7 @@ window.addEventListener("DOMContentLoaded", () => {
   $("slider").oninput = () => { S.rt = +$("slider").value; showAt(S.rt); };
   window.addEventListener("resize", () => {
     if (!S.layout) return;
-    S.views.forEach((v) => v.layoutScale()); drawPaths(); if (S.last) render(S.last);
+    S.views.forEach((v) => v.layoutScale()); drawPaths(); if (S.last) render(S.last, true);
   });
   connect();
 });
