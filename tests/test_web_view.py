@@ -96,6 +96,8 @@ def live(tmp_path_factory):
                 seen["table_after"] = await b.js(TABLE)
                 seen["buttons"] = await b.js("[document.getElementById('hold').disabled, "
                                              "document.getElementById('land').disabled]")
+                # long enough for the figures (they count from tatd_start_s = 5 s) before the hold
+                await b.until("parseFloat(document.getElementById('mtime').textContent) > 8", 60)
                 shot = os.environ.get("GCS_WEB_SCREENSHOT")
                 if shot:
                     await b.until("parseFloat(document.getElementById('mtime').textContent) > 22", 60)
@@ -199,7 +201,7 @@ def test_replay_page_plays_the_log(live, tmp_path):
                 await b.until(f"{DOTS}.length === 5")
                 r["dots1"] = await b.js(DOTS)
                 await b.js("document.getElementById('speed').value = '5'; document.getElementById('play').click()")
-                await b.until("+document.getElementById('slider').value > 3")
+                await b.until("+document.getElementById('slider').value > 3")  # the log has > 8 s
                 r["dots2"] = await b.js(DOTS)
                 r["t"] = await b.js("+document.getElementById('slider').value")
                 r["table"] = await b.js(TABLE)
