@@ -162,7 +162,7 @@ class FailsafeSettings(_Strict):
     link_timeout_s: float = Field(1.5, gt=0, le=60)
     on_link_loss: Literal["hold", "continue"] = "hold"
     takeoff_alt_m: float = Field(1.0, gt=0, le=100)
-    stale_after_s: float = Field(0.15, gt=0, le=60, description="a vehicle whose position is older than this "
+    stale_after_s: float = Field(0.5, gt=0, le=60, description="a vehicle whose position is older than this "
                                  "is no longer extrapolated: the others' laws see it on its slot plus its last "
                                  "deviation, fading, until it is heard again, s; must be below link_timeout_s")
     offboard_regain_s: float = Field(2.0, gt=0, le=60, description="longest time a vehicle may be out of the "

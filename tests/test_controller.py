@@ -68,3 +68,38 @@ def test_first_prediction_is_not_blended(plan):
     x0 = plan.ref[0] + 0.05
     ctl.start(x0)
     np.testing.assert_array_equal(ctl.command(0, x0), predict(plan, 0, x0, 150).command(0))
+
+
+def test_ahead_predicts_through_the_last_commands_exactly():
+    """FleetVehicle.ahead: n ticks of exact ZOH, each under one of the last n commands
+    (oldest first), checked against scipy's matrix exponential of the augmented system."""
+    from collections import deque
+
+    import scipy.linalg
+
+    from gcs.model import VehicleModel
+    from gcs.station.fleet import FleetVehicle, zoh_table
+
+    m = VehicleModel(a_theta=5.2, a_phi=5.4, a_r=2.8, mass=3.0)
+    v = FleetVehicle.__new__(FleetVehicle)  # the prediction needs only the model and the commands sent
+    v.model, v.sent = m, deque(maxlen=64)
+    A, b = m.matrices()
+    v._zoh = zoh_table(A, b)
+    rng = np.random.default_rng(3)
+    for i in range(20):
+        v.sent.append((0.02 * i, rng.normal(size=4) * 0.1))
+    x = rng.normal(size=10)
+    M = np.zeros((14, 14))
+    M[:10, :10], M[:10, 10:] = A, b
+    E = scipy.linalg.expm(M * 0.02)
+    want = x.copy()
+    for _, u in list(v.sent)[-7:]:
+        want = E[:10, :10] @ want + E[:10, 10:] @ u
+    np.testing.assert_allclose(v.ahead(x, 7, 0.02), want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(v.ahead(x, 0, 0.02), x)
+    # fewer commands than ticks: zero input before the first one
+    v.sent.clear()
+    v.sent.append((0.0, np.ones(4) * 0.1))
+    want = E[:10, :10] @ (E[:10, :10] @ x)
+    want = E[:10, :10] @ want + E[:10, 10:] @ (np.ones(4) * 0.1)
+    np.testing.assert_allclose(v.ahead(x, 3, 0.02), want, rtol=0, atol=1e-12)

@@ -52,6 +52,7 @@ import pymap3d
 from ..mavlink.frames import quaternion_to_euler
 from ..mavlink.geodesy import ned_to_enu_map
 from ..mission import Mission
+from ..station.fleet import ARRIVAL_ADVANCE_MAX_S
 from .decode import LogData, Series
 
 __all__ = ["Advance", "CommandLog", "TickStates", "Timeline", "VehicleRef", "VehicleTrack", "command_log",
@@ -376,7 +377,7 @@ class VehicleTrack:
 class Advance:
     """The station's measurement model: each vehicle's sample advanced from its arrival
     to the tick time through the model, x + tau (A x + b u_last), tau = tick time -
-    arrival of the position sample, clipped to [0, link timeout] (gcs.station.fleet
+    arrival of the position sample, clipped to [0, min(stale_after_s, ARRIVAL_ADVANCE_MAX_S)] (gcs.station.fleet
     ``FleetVehicle.state_now``); ``enabled`` False is the plain latest sample (stations
     before that change, and the hand-over measurement of the open-loop start)."""
 
@@ -386,8 +387,8 @@ class Advance:
         """(N, 10, 10) continuous state matrices."""
         self.b = np.stack([b for _, b in mats])
         """(N, 10, 4) input matrices."""
-        self.max_age_s = mission.spec.failsafe.link_timeout_s
-        """Largest advance, s."""
+        self.max_age_s = min(mission.spec.failsafe.stale_after_s, ARRIVAL_ADVANCE_MAX_S)
+        """Largest advance, s (the station's: ``FleetVehicle.state_now``)."""
         self.enabled = enabled
         """Whether measurements are advanced at all."""
 

@@ -38,6 +38,13 @@ from ..model import VehicleModel
 from ..protection import ProtectionLimits, ThrustMap
 from ..types import FloatArray
 
+ARRIVAL_ADVANCE_MAX_S = 0.1
+"""Largest first-order advance of an arrival-stamped sample, s: a few telemetry periods.
+Beyond it the step x + tau (A x + b u) is no longer an approximation (a_theta tau ~ 1)
+and, over the second before a silent vehicle is declared lost, it ran away; an older
+sample is advanced this far and no further (the station stops using it altogether
+after ``failsafe.stale_after_s``)."""
+
 MAX_ADVANCE_S = 0.6
 """Largest advance of a vehicle-time-stamped sample, s: the clock's largest plausible
 delay (0.5 s, :class:`gcs.mavlink.timesync.VehicleClock`) plus a telemetry period and
@@ -147,6 +154,10 @@ class FleetVehicle:
     """Its last fresh measured state minus its desired state, (10,)."""
     last_fresh: float = 0.0
     """Station monotonic time of its last fresh measurement, s."""
+    stale_periods: int = 0
+    """Times it went stale during the mission."""
+    last_stale_event: float = -math.inf
+    """When its last ``vehicle-stale`` event was recorded, station monotonic s."""
     armed_by_station: bool = False
     """The station armed it (the failsafe acts only on armed vehicles)."""
     out_of_offboard_since: float | None = None
@@ -204,8 +215,8 @@ class FleetVehicle:
         (module docstring); None if unavailable.
 
         Arrival-stamped samples: ``x + tau (A x + b u_last)``, tau = now - arrival in
-        [0, max_age_s] (tau is at most one telemetry period, so the neglected terms are
-        of order (a tau)^2 / 2). With ``delay_aware`` and a significant delay known from
+        [0, min(max_age_s, ARRIVAL_ADVANCE_MAX_S)] (tau is normally at most one telemetry
+        period, so the neglected terms are of order (a tau)^2 / 2). With ``delay_aware`` and a significant delay known from
         the clock: from the sample's vehicle time mapped to station time, exact, through
         the commands sent (see :meth:`advance`), tau clamped to [0, MAX_ADVANCE_S].
         """
@@ -223,17 +234,25 @@ class FleetVehicle:
             tau = min(max(now - st.t_s, 0.0), MAX_ADVANCE_S)
             rtt = self.telemetry.clock.estimator.rtt_s or 0.0
             return self.advance(x, now - tau, now, uplink_s=self.delay_s or 0.5 * rtt)
-        tau = min(max(self.position_age(now, source), 0.0), max_age_s)
+        tau = min(max(self.position_age(now, source), 0.0), max_age_s, ARRIVAL_ADVANCE_MAX_S)
         if tau > 0:
             A, b = self._ab
             x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
         return x
 
-    def ahead(self, x: FloatArray, t_from: float, t_to: float) -> FloatArray:
-        """The state ``x`` at station time ``t_from`` predicted to ``t_to`` (s) through
-        the commands already sent, each acting :attr:`delay_s` after it left (exact ZOH):
-        where the vehicle will be when a command sent at ``t_from`` takes effect."""
-        return self.advance(x, t_from, t_to, uplink_s=self.delay_s)
+    def ahead(self, x: FloatArray, n: int, h: float) -> FloatArray:
+        """The state ``x`` of this command tick predicted ``n`` ticks of ``h`` s ahead,
+        to when the command sent now takes effect, for a dead time of n ticks: each of
+        the last n commands acts over one tick, oldest first (exact ZOH per tick;
+        before the first command, zero input)."""
+        table = self._zoh
+        phi, gam = table.get(int(round(h / ADVANCE_GRID_S)))
+        last = list(self.sent)[-n:] if n else []
+        for _ in range(n - len(last)):
+            x = phi @ x
+        for _, u in last:
+            x = phi @ x + gam @ u
+        return x
 
     def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:
         """The state ``x`` at station time ``t_from`` carried exactly (ZOH) to ``t_to``

@@ -553,6 +553,8 @@ class Station:
     STALE_DECAY_S = 1.0
     """Time constant, s, with which a stale vehicle's last deviation from its desired
     state fades to zero in the team state the laws see."""
+    STALE_EVENT_EVERY_S = 10.0
+    """At most one ``vehicle-stale`` event per vehicle in this time, s (the summary counts them all)."""
 
     def _measure(self, now: float | None = None, k: int = 0) -> np.ndarray:
         """The team state (N, 10) at monotonic time ``now`` (default: as last measured)
@@ -580,15 +582,18 @@ class Station:
                     xi = v.state_now(now, u_last, stale_s, src, self.delay_aware)
             if xi is not None:
                 if v.stale:
-                    self.event("vehicle-fresh", f"{v.name}: position received again", v.index + 1)
+                    log.info("%s: position received again", v.name)
                 v.stale = False
                 v.last_deviation, v.last_fresh = xi - ref[v.index], t
                 x[v.index] = xi
                 continue
             if not v.stale and self._streaming == "mission":
-                self.event("vehicle-stale", f"{v.name}: no position for over {stale_s:g} s; the others see "
-                           f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s",
-                           v.index + 1)
+                v.stale_periods += 1
+                if t - v.last_stale_event > self.STALE_EVENT_EVERY_S:  # a flapping link: one event, then counts
+                    v.last_stale_event = t
+                    self.event("vehicle-stale", f"{v.name}: no position for over {stale_s:g} s; the others see "
+                               f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s "
+                               f"(stale {v.stale_periods} time(s) so far)", v.index + 1)
             v.stale = True
             fade = math.exp(-max(t - v.last_fresh, 0.0) / self.STALE_DECAY_S) if v.last_fresh else 0.0
             dev = v.last_deviation if v.last_deviation is not None else 0.0
@@ -604,7 +609,7 @@ class Station:
         out = np.empty_like(x)
         for v in self.fleet:
             i = v.index
-            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], due, due + lead * h)
+            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], lead, h)
         return out
 
     async def _mission(self) -> None:
