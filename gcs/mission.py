@@ -272,6 +272,13 @@ class Mission:
             out.append(VehicleModel(a_theta=m.a_theta, a_phi=m.a_phi, a_r=m.a_r, mass=m.mass, g=GRAVITY))
         return out
 
+    def thrust_field(self, v: Vehicle) -> tuple[bool, str]:
+        """Whether the file sets vehicle ``v``'s thrust map, and the field that does
+        (or would): ``vehicles[i].thrust`` or ``vehicle_defaults.thrust``."""
+        if v.thrust is not None:
+            return True, f"vehicles[{self.spec.vehicles.index(v)}].thrust"
+        return "thrust" in self.spec.vehicle_defaults.model_fields_set, "vehicle_defaults.thrust"
+
     def vehicle_delays(self) -> list[float]:
         """Per-drone command-to-response dead time, s (``model.delay_s``)."""
         return [float(self._setting(v, "model").delay_s) for v in self.vehicles()]

@@ -6,6 +6,7 @@ leader, an unstable sampled closed loop).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -84,6 +85,83 @@ def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str) -> 
         )
 
 
+ROBUST_SLOWER = 0.75
+"""Margin of the dead-time check: the attitude and yaw-rate loops this much slower (a x 0.75)."""
+ROBUST_EXTRA_DELAY_TICKS = 1
+"""Margin of the dead-time check: this many ticks more dead time than the station compensates."""
+
+
+def delayed_loop_matrix(ad: np.ndarray, bd: np.ndarray, ad_true: np.ndarray, bd_true: np.ndarray,
+                        K: np.ndarray, lead: int, delay: int) -> np.ndarray:
+    """The closed loop of one block when the station compensates ``lead`` ticks of dead
+    time and the vehicle has ``delay``.
+
+    The vehicle: ``x_{k+1} = ad_true x_k + bd_true u_{k-delay}``. The station:
+    ``u_k = -K xhat_{k+lead}`` with the state predicted through its model and the
+    commands already sent, ``xhat_{k+lead} = ad^lead x_k + sum_{j=1..lead} ad^(j-1) bd u_{k-j}``
+    (``FleetVehicle.ahead``). Returned: the matrix of the state
+    ``(x_k, u_{k-1}, ..., u_{k-m})``, m = max(lead, delay, 1). With ``lead == delay``
+    and the true plant equal to the model its eigenvalues are those of ``ad - bd K``
+    and zeros (the prediction is exact)."""
+    kx, p = bd.shape
+    m = max(lead, delay, 1)
+    n = kx + m * p
+
+    def slot(j: int) -> slice:  # column block of u_{k-j}, j = 1..m
+        return slice(kx + (j - 1) * p, kx + j * p)
+
+    u_row = np.zeros((p, n))  # u_k as a function of the state
+    u_row[:, :kx] = -K @ np.linalg.matrix_power(ad, lead)
+    for j in range(1, lead + 1):
+        u_row[:, slot(j)] -= K @ np.linalg.matrix_power(ad, j - 1) @ bd
+    M = np.zeros((n, n))
+    M[:kx, :kx] = ad_true
+    if delay == 0:
+        M[:kx] += bd_true @ u_row
+    else:
+        M[:kx, slot(delay)] += bd_true
+    M[kx:kx + p] = u_row
+    for j in range(1, m):
+        M[kx + j * p:kx + (j + 1) * p, slot(j)] = np.eye(p)
+    return M
+
+
+def check_dead_time(law: TeamLaw, models: list[VehicleModel], h: float, delay_s: float) -> None:
+    """Raise :class:`PlanError` if the loop as flown on a vehicle with ``delay_s`` of dead
+    time (compensated by ``round(delay_s / h)`` ticks of lead) is unstable, or loses
+    stability within the margins :data:`ROBUST_SLOWER` (slower attitude and yaw loops
+    than the model) and :data:`ROBUST_EXTRA_DELAY_TICKS` (more dead time than compensated).
+
+    A real vehicle's attitude loop is slower and later than a first-order model makes
+    it look; a plan whose sampled loop is stable on the model alone can oscillate on it
+    (ArduPilot SITL with R = 1: +-30 deg at 0.76 s)."""
+    lead = int(round(delay_s / h))
+    slow = [dataclasses.replace(m, a_theta=m.a_theta * ROBUST_SLOWER, a_phi=m.a_phi * ROBUST_SLOWER,
+                                a_r=m.a_r * ROBUST_SLOWER) for m in models]
+    nominal, slower = DiscretePlant.build(models, h), DiscretePlant.build(slow, h)
+    cases = (("the model", nominal, lead),
+             (f"attitude loops {100 * (1 - ROBUST_SLOWER):.0f} % slower", slower, lead),
+             (f"{ROBUST_EXTRA_DELAY_TICKS} tick(s) more dead time", nominal, lead + ROBUST_EXTRA_DELAY_TICKS))
+    n = law.n_ticks
+    for axis in AXES:
+        law_a = law.laws[axis]
+        ad, bd = law_a.basis.block_plant(nominal.ad[axis], nominal.bd[axis])
+        for what, plant, delay in cases:
+            adt, bdt = law_a.basis.block_plant(plant.ad[axis], plant.bd[axis])
+            rho = 0.0
+            for k in sorted({0, n // 4, n // 2}):
+                G = law_a.block_gain(k)
+                for b in range(G.shape[0]):
+                    M = delayed_loop_matrix(ad[b], bd[b], adt[b], bdt[b], G[b], lead, delay)
+                    rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(M)))))
+            if rho >= 1.0:
+                raise PlanError(
+                    f"the plan is not robust to the vehicles' response: with {delay_s * 1e3:.0f} ms of dead time "
+                    f"({lead} ticks compensated) and {what}, the sampled loop of axis {axis} has spectral radius "
+                    f"{rho:.3g} >= 1. Raise team.R (a gentler law), or identify the vehicles again (gcs identify)."
+                )
+
+
 def build_plan(
     mission: Mission,
     strategy: StrategyName | None = None,
@@ -100,8 +178,12 @@ def build_plan(
     if orphans:
         names = "; ".join("drones " + ", ".join(str(i + 1) for i in g) for g in orphans)
         raise PlanError(f"{mission.source}: team.edges: graph components without the leader: {names}")
-    return plan_team(team, mission.vehicle_models(), mission_path(mission), math.radians(mission.spec.path.heading_deg),
+    plan = plan_team(team, mission.vehicle_models(), mission_path(mission), math.radians(mission.spec.path.heading_deg),
                      mission.input_bounds(), rate_hz, GAME_OF_STRATEGY[strategy], design)
+    delay = float(np.median(mission.vehicle_delays()))
+    if delay > 0:
+        check_dead_time(plan.law, mission.vehicle_models(), plan.h, delay)
+    return plan
 
 
 def plan_team(

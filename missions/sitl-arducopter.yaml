@@ -8,16 +8,20 @@
 # expected on udpin:0.0.0.0:14541..14545 (e.g. SITL started by hand with
 # --serial0 udpclient:HOST:1454N).
 #
-# The model constants are the SITL quad's (about 3 kg in the simulator), see
-# `gcs identify`; thrust is read as thrust (GUID_OPTIONS = 8, set by --sitl) with
+# The model constants are the SITL quad's (about 3 kg in the simulator), identified
+# from its flights with `gcs identify` (attitude loops about 5 1/s, 140 ms from a command
+# leaving the station to the attitude responding, which the station compensates); a
+# tilt weight of R = 20 keeps the law gentle enough for that late loop (R = 1 is
+# refused by the plan check); hover thrust 0.366 is the mean command of level flight;
+# thrust is read as thrust (GUID_OPTIONS = 8, set by --sitl) with
 # ArduPilot's own angle boost, so the station does no tilt compensation. The
 # protection keeps 30 deg of tilt (ArduPilot's ANGLE_MAX default) and thrust inside
 # 0.05..0.8.
 name: sitl-arducopter
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
 vehicle_defaults:
-  model: {a_theta: 6.7, a_phi: 6.7, a_r: 5.0, mass: 3.0}
-  thrust: {hover: 0.365, slope: 22.0, tilt_compensation: false}
+  model: {a_theta: 5.2, a_phi: 5.4, a_r: 2.8, mass: 3.0, delay_s: 0.14}
+  thrust: {hover: 0.366, slope: 22.0, tilt_compensation: false}
   protection: {max_tilt_deg: 30, max_yaw_rate_deg_s: 90, thrust_min: 0.05, thrust_max: 0.8}
 vehicles:
   - {id: 1, connection: "udpin:0.0.0.0:14541", profile: ardupilot, home: [1.5, 0.0, 0.0]}
@@ -28,7 +32,14 @@ vehicles:
 team:
   leader: 1
   alpha: [0.2, 0.2, 0.2, 0.2, 0.2]
-  R: [1, 1, 1, 1, 1]
+  # per drone (pitch, roll, thrust force, yaw rate): the thrust input is a force in N on
+  # a 3 kg vehicle, so its weight is small for the same authority as the tilts'
+  R:
+    - [20, 20, 0.02, 20]
+    - [20, 20, 0.02, 20]
+    - [20, 20, 0.02, 20]
+    - [20, 20, 0.02, 20]
+    - [20, 20, 0.02, 20]
   q: 5
   leader_tracks_formation: true
   edges: [[1, 2], [1, 3], [2, 4], [3, 5]]

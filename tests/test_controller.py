@@ -88,6 +88,7 @@ def test_ahead_predicts_through_the_last_commands_exactly():
     rng = np.random.default_rng(3)
     for i in range(20):
         v.sent.append((0.02 * i, rng.normal(size=4) * 0.1))
+    now = 0.02 * 20  # this tick: the 20 commands went out one per tick before it
     x = rng.normal(size=10)
     M = np.zeros((14, 14))
     M[:10, :10], M[:10, 10:] = A, b
@@ -95,11 +96,20 @@ def test_ahead_predicts_through_the_last_commands_exactly():
     want = x.copy()
     for _, u in list(v.sent)[-7:]:
         want = E[:10, :10] @ want + E[:10, 10:] @ u
-    np.testing.assert_allclose(v.ahead(x, 7, 0.02), want, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(v.ahead(x, 0, 0.02), x)
+    np.testing.assert_allclose(v.ahead(x, 7, 0.02, now), want, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(v.ahead(x, 0, 0.02, now), x)
+    # the general advance through the send times (each acting 7 ticks after it left) agrees
+    np.testing.assert_allclose(v.advance(x, now, now + 7 * 0.02, uplink_s=7 * 0.02), want, rtol=0, atol=1e-9)
+    # a skipped tick: the general advance through the real send times gives the same
+    # as the per-tick product over those times
+    irregular = deque(list(v.sent)[:-3] + [(t + 0.02, u) for t, u in list(v.sent)[-3:]], maxlen=64)
+    v.sent = irregular
+    want = v.advance(x, now + 0.02, now + 0.02 + 7 * 0.02, uplink_s=7 * 0.02)
+    np.testing.assert_allclose(v.ahead(x, 7, 0.02, now + 0.02), want, rtol=0, atol=1e-12)
+    v.sent = deque(list(irregular), maxlen=64)
     # fewer commands than ticks: zero input before the first one
     v.sent.clear()
     v.sent.append((0.0, np.ones(4) * 0.1))
     want = E[:10, :10] @ (E[:10, :10] @ x)
     want = E[:10, :10] @ want + E[:10, 10:] @ (np.ones(4) * 0.1)
-    np.testing.assert_allclose(v.ahead(x, 3, 0.02), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v.ahead(x, 3, 0.02, 0.02), want, rtol=0, atol=1e-12)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from pathlib import Path
 
 import pytest
 from mavpeer import Peer
@@ -290,3 +291,27 @@ def test_integer_parameter_encodings():
     raw = encode_param_value(-3, mavlink.MAV_PARAM_TYPE_INT8, "bytewise")
     assert decode_param_value(raw, mavlink.MAV_PARAM_TYPE_INT8, "bytewise") == -3.0
     assert decode_param_value(0.42, REAL32, "bytewise") == 0.42
+
+
+def test_ardupilot_refuses_a_thrust_map_it_would_read_otherwise():
+    """ArduPilot hovers near 0.37 and applies its own angle boost: a mission that leaves
+    the generic thrust default, or asks the station to tilt the thrust too, is refused
+    before arming, naming the field; the mock reads thrust the mission's way."""
+    from gcs.mission import load_mission
+    from gcs.protection import ThrustMap
+
+    p = ArduPilotProfile()
+    generic = ThrustMap(hover=0.5, slope=None, tilt_compensation=True)
+    (f,) = p.check_thrust_map(generic, False, "vehicle_defaults.thrust")
+    assert "vehicle_defaults.thrust" in f and "generic default" in f
+    (f,) = p.check_thrust_map(generic, True, "vehicles[2].thrust")
+    assert "vehicles[2].thrust.tilt_compensation" in f and "angle boost" in f
+    assert p.check_thrust_map(ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False), True, "x") == []
+    assert MockProfile(imitates="ardupilot").check_thrust_map(generic, False, "x") == []
+    root = Path(__file__).resolve().parents[1]
+    sitl = load_mission(root / "missions" / "sitl-arducopter.yaml")
+    assert sitl.thrust_field(sitl.vehicles()[0]) == (True, "vehicle_defaults.thrust")
+    bare = sitl.with_updates({"vehicles": [dict(v.model_dump(mode="json"), thrust={"hover": 0.4, "slope": 20,
+                                                                                    "tilt_compensation": False})
+                                           for v in sitl.vehicles()]})
+    assert bare.thrust_field(bare.vehicles()[1]) == (True, "vehicles[1].thrust")

@@ -240,14 +240,20 @@ class FleetVehicle:
             x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
         return x
 
-    def ahead(self, x: FloatArray, n: int, h: float) -> FloatArray:
-        """The state ``x`` of this command tick predicted ``n`` ticks of ``h`` s ahead,
-        to when the command sent now takes effect, for a dead time of n ticks: each of
-        the last n commands acts over one tick, oldest first (exact ZOH per tick;
-        before the first command, zero input)."""
-        table = self._zoh
-        phi, gam = table.get(int(round(h / ADVANCE_GRID_S)))
-        last = list(self.sent)[-n:] if n else []
+    def ahead(self, x: FloatArray, n: int, h: float, now: float) -> FloatArray:
+        """The state ``x`` of this command tick (station time ``now``, s) predicted ``n``
+        ticks of ``h`` s ahead, to when the command sent now takes effect, for a dead
+        time of n ticks: each of the last n commands acts over one tick, oldest first
+        (exact ZOH per tick; before the first command, zero input). When those commands
+        did not go out one per tick (a late or skipped tick), the general
+        :meth:`advance` follows their real send times instead."""
+        if n <= 0:
+            return x
+        last = list(self.sent)[-n:]
+        times = [now - (n - j) * h for j in range(n)][-len(last):] if last else []
+        if any(abs(t - want) > 0.25 * h for (t, _), want in zip(last, times)):
+            return self.advance(x, now, now + n * h, uplink_s=n * h)
+        phi, gam = self._zoh.get(int(round(h / ADVANCE_GRID_S)))
         for _ in range(n - len(last)):
             x = phi @ x
         for _, u in last:

@@ -436,6 +436,8 @@ class Station:
         fails: list[str] = []
         for v, found in zip(self.fleet, checks):
             fails += found
+            explicit, where = self.mission.thrust_field(v.spec)
+            fails += [f"{v.name}: {f}" for f in v.profile.check_thrust_map(v.thrust_map, explicit, where)]
             x = v.state(1.0, src)
             if np.hypot(x[0], x[3]) > 5000:
                 fails.append(f"{v.name}: {np.hypot(x[0], x[3]):.0f} m from the mission origin")
@@ -609,7 +611,7 @@ class Station:
         out = np.empty_like(x)
         for v in self.fleet:
             i = v.index
-            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], lead, h)
+            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], lead, h, due)
         return out
 
     async def _mission(self) -> None:

@@ -37,6 +37,7 @@ from typing import ClassVar
 from ..commands import ParamEncoding, ParamError, read_param, set_param
 from ..link import Link, mavlink
 from ..telemetry import VehicleTelemetry
+from ...protection import ThrustMap
 from .base import (
     MODE_FLAG_CUSTOM,
     AutopilotProfile,
@@ -116,6 +117,20 @@ class ArduPilotProfile(AutopilotProfile):
     def offboard_mode(self) -> CommandSpec:
         """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
         return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.offboard_custom_mode))
+
+    def check_thrust_map(self, thrust_map: ThrustMap, explicit: bool, where: str) -> list[str]:
+        """ArduPilot tilts its thrust itself (angle boost) and hovers near 0.37: the
+        mission must say so (``tilt_compensation: false`` and its own hover thrust)."""
+        d = self.thrust
+        hint = (f"set {where} to ArduPilot's (e.g. hover {d.hover:g}, slope {d.slope:g}, tilt_compensation: false; "
+                "gcs identify measures them)")
+        if not explicit:
+            return [f"the mission leaves {where} at the generic default (hover {thrust_map.hover:g}, the station "
+                    f"tilting the thrust), which is not how ArduPilot reads it: {hint}"]
+        if thrust_map.tilt_compensation:
+            return [f"{where}.tilt_compensation is true, but ArduPilot applies its own angle boost (the tilt "
+                    f"would be compensated twice): {hint}"]
+        return []
 
     def pre_arm_mode(self) -> CommandSpec:
         """DO_SET_MODE to the offboard mode (GUIDED or GUIDED_NOGPS): takeoff needs it."""

@@ -173,6 +173,12 @@ class AutopilotProfile(ABC):
     def mode_name(self, heartbeat: HasMode) -> str:
         """Readable name of the HEARTBEAT's mode."""
 
+    def check_thrust_map(self, thrust_map: ThrustMap, explicit: bool, where: str) -> list[str]:
+        """Failures (readable) of a mission thrust map that this autopilot would read
+        otherwise; ``explicit``: the mission file sets it, ``where`` names its field.
+        None by default (the mock reads thrust the mission's way)."""
+        return []
+
     def pre_arm_mode(self) -> CommandSpec | None:
         """The mode to enter before arming and taking off (None: arm in the current mode)."""
         return None

@@ -1,0 +1,73 @@
+"""The plan check for a vehicle's dead time: the closed loop as the station flies it
+(commands computed for the state predicted ``lead`` ticks ahead) on a vehicle whose
+response comes ``delay`` ticks late, against a time-domain simulation of that loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flights import ROOT
+from gcs.errors import PlanError
+from gcs.mission import load_mission
+from gcs.model import VehicleModel
+from gcs.planning import build_plan, delayed_loop_matrix
+
+SITL = ROOT / "missions" / "sitl-arducopter.yaml"
+
+
+def _axis(a_theta: float = 5.0, h: float = 0.02):
+    from gcs.plant import DiscretePlant
+
+    p = DiscretePlant.build([VehicleModel(a_theta=a_theta, mass=3.0)], h)
+    return p.ad["x"][0], p.bd["x"][0]
+
+
+def _simulate(ad, bd, adt, bdt, K, lead, delay, steps=600, seed=0):
+    """The loop in the time domain: the vehicle applies each command ``delay`` ticks
+    late, the station predicts ``lead`` ticks ahead through the commands it sent."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=ad.shape[0])
+    sent = [np.zeros(bd.shape[1]) for _ in range(max(lead, delay) + 1)]  # sent[-j] = u_{k-j}
+    norms = []
+    for _ in range(steps):
+        xh = x.copy()
+        for j in range(lead, 0, -1):  # commands u_{k-lead} .. u_{k-1} act over the next lead ticks
+            xh = ad @ xh + bd @ sent[-j]
+        u = -K @ xh
+        sent.append(u)
+        x = adt @ x + bdt @ sent[-1 - delay]
+        norms.append(np.linalg.norm(np.concatenate([x, *sent[-max(lead, delay, 1):]])))
+    return np.array(norms)
+
+
+def test_exact_compensation_gives_the_delay_free_loop():
+    ad, bd = _axis()
+    K = np.array([[0.8, 1.1, 0.9]])
+    M = delayed_loop_matrix(ad, bd, ad, bd, K, lead=7, delay=7)
+    got = np.linalg.eigvals(M)
+    # the other seven are a 7-fold zero (a Jordan block: computed as ~eps^(1/7) = 6e-3)
+    big = np.sort(np.abs(got))[-3:]
+    np.testing.assert_allclose(big, np.sort(np.abs(np.linalg.eigvals(ad - bd @ K))), rtol=1e-9)
+    assert np.sort(np.abs(got))[-4] < 0.02
+
+
+@pytest.mark.parametrize("lead,delay,slow", [(7, 7, 1.0), (7, 8, 1.0), (0, 7, 1.0), (7, 7, 0.6), (3, 0, 1.0)])
+def test_spectral_radius_matches_the_time_domain_growth(lead, delay, slow):
+    ad, bd = _axis()
+    adt, bdt = _axis(5.0 * slow)
+    K = np.array([[0.9, 1.3, 1.2]])
+    rho = float(np.max(np.abs(np.linalg.eigvals(delayed_loop_matrix(ad, bd, adt, bdt, K, lead, delay)))))
+    norms = _simulate(ad, bd, adt, bdt, K, lead, delay)
+    rate = np.exp(np.log(norms[-1] / norms[-201]) / 200)
+    assert rate == pytest.approx(rho, rel=2e-2)
+
+
+def test_sitl_mission_refuses_an_aggressive_law_on_a_late_vehicle():
+    """The identified SITL quad (140 ms of dead time): R = 1 loses stability within the
+    margin (one tick more delay), the shipped law passes."""
+    base = load_mission(SITL)
+    model = {"a_theta": 5.2, "a_phi": 5.4, "a_r": 2.8, "mass": 3.0, "delay_s": 0.14}
+    with pytest.raises(PlanError, match="not robust to the vehicles' response"):
+        build_plan(base.with_updates({"vehicle_defaults": {"model": model}, "team": {"R": [1] * 5}}))
+    build_plan(base.with_updates({"vehicle_defaults": {"model": model}}))

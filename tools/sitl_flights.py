@@ -1,0 +1,91 @@
+"""ArduCopter SITL flights of missions/sitl-arducopter.yaml beside the mock and `gcs sim`.
+
+    python tools/sitl_flights.py --sitl PATH/TO/arducopter        # -> docs/sitl-flights.json, docs/img/sitl-paths.png
+
+Flies, each with a fleet of its own (`gcs fly --sitl`): the closed and the semi-open
+loop with the shipped (identified) model, and the closed loop with the guessed model
+it replaced; then the same mission as a dry run on mocks and offline (`gcs sim`).
+Writes every flight's TATD 3-D and formation deviation to a JSON file that
+`gcs results` renders in docs/results.md, and a plot of desired against flown paths
+(top view) of the identified closed-loop flight. Takes about 12 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gcs.mission import load_mission  # noqa: E402
+from gcs.plots import plot_xy  # noqa: E402
+
+SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"
+GUESSED = {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0}
+"""The model first guessed for the SITL quad (a_theta from a 0.15 s input time constant,
+no dead time)."""
+
+
+def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=900)
+
+
+def _figures(folder: Path) -> dict:
+    s = json.loads((folder / "summary.json").read_text())
+    f = s.get("figures", {})
+    return {"outcome": s["outcome"], "tatd_3d_m": f.get("tatd_3d_m"),
+            "formation_deviation_m": f.get("formation_deviation_m"),
+            "within_5ms": s.get("command_ticks", {}).get("share_within_5ms")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sitl", required=True, help="ArduCopter SITL binary")
+    ap.add_argument("--json", type=Path, default=ROOT / "docs" / "sitl-flights.json")
+    ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "sitl-paths.png")
+    ap.add_argument("--out", type=Path, default=None, help="keep the flight folders here (default: a temp folder)")
+    a = ap.parse_args()
+    work = a.out or Path(tempfile.mkdtemp(prefix="sitl-flights-"))
+    work.mkdir(parents=True, exist_ok=True)
+    base = load_mission(SITL_MISSION)
+    guessed = work / "guessed.yaml"
+    guessed.write_text(yaml.safe_dump(base.with_updates({"vehicle_defaults": {"model": GUESSED}})
+                                      .spec.model_dump(mode="json"), sort_keys=False))
+    rows = []
+    runs = [("SITL", "closed", "identified", SITL_MISSION), ("SITL", "semi-open", "identified", SITL_MISSION),
+            ("SITL", "closed", "guessed", guessed)]
+    for kind, strategy, model, mission in runs:
+        out = work / f"sitl-{strategy}-{model}"
+        p = _gcs("fly", str(mission), "--sitl", a.sitl, "--strategy", strategy, "--out", str(out), cwd=work)
+        print(f"{kind} {strategy} {model}: exit {p.returncode}", flush=True)
+        rows.append({"vehicles": kind, "strategy": strategy, "model": model, "exit": p.returncode, **_figures(out)})
+    out = work / "mock-closed"
+    p = _gcs("fly", str(SITL_MISSION), "--dry-run", "--strategy", "closed", "--out", str(out), cwd=work)
+    rows.append({"vehicles": "mock", "strategy": "closed", "model": "identified", "exit": p.returncode,
+                 **_figures(out)})
+    sim = work / "sim"
+    p = _gcs("sim", str(SITL_MISSION), "--strategy", "closed", "--out", str(sim), cwd=work)
+    met = json.loads((sim / "metrics.json").read_text()) if (sim / "metrics.json").exists() else {}
+    rows.append({"vehicles": "gcs sim (linear model)", "strategy": "closed", "model": "identified",
+                 "exit": p.returncode, "outcome": "completed" if p.returncode == 0 else "failed",
+                 "tatd_3d_m": met.get("tatd_3d_m"), "formation_deviation_m": met.get("formation_deviation_m")})
+    a.json.write_text(json.dumps({"command": "python tools/sitl_flights.py --sitl PATH", "flights": rows},
+                                 indent=2) + "\n")
+    npz = np.load(work / "sitl-closed-identified" / "flight.npz")
+    ok = np.all(np.isfinite(npz["x"][:, :, 0]), axis=1)
+    plot_xy(npz["x"][ok], npz["ref"][ok], a.plot, "ArduCopter SITL, closed loop, identified model")
+    for r in rows:
+        print(json.dumps(r))
+
+
+if __name__ == "__main__":
+    main()
