@@ -819,7 +819,10 @@ class Station:
 
     async def _hold_then_land(self, v: FleetVehicle, land: bool = True) -> None:
         """Hold, then (``land``) land ``v`` on its own: no vehicle waits for another's
-        answers. A refused hold goes straight to land; a failure is an event."""
+        answers. A refused hold goes straight to land; a failure is an event. A vehicle
+        already landing (sent LAND when its link came back) is left to land."""
+        if v.landing:
+            return
         for spec, what in ((v.profile.hold_mode(), "hold"), (v.profile.land(), "land"))[:2 if land else 1]:
             try:
                 await self._command(v, spec, f"{v.name}: {what}")
