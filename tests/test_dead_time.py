@@ -71,3 +71,36 @@ def test_sitl_mission_refuses_an_aggressive_law_on_a_late_vehicle():
     with pytest.raises(PlanError, match="not robust to the vehicles' response"):
         build_plan(base.with_updates({"vehicle_defaults": {"model": model}, "team": {"R": [1] * 5}}))
     build_plan(base.with_updates({"vehicle_defaults": {"model": model}}))
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("flights-2")
+def test_dead_time_compensation_on_mocks_with_a_late_uplink(tmp_path):
+    """The SITL mission's model on mocks whose links are 140 ms late each way: with
+    model.delay_s = 0.14 the station commands each drone for the state it will be in
+    when the command arrives, and tracks far better than without (the downlink half is
+    the delay-aware measurement's either way)."""
+    from flights import finish, start_gcs, summary, write_mission
+    from gcs.station.dryrun import mock_vehicles, start_dry_run
+
+    short = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
+             "failsafe": {"link_timeout_s": 3.0}, "controller": {"strategy": "closed"}}
+    base = load_mission(write_mission(tmp_path, short, "short.yaml", base=SITL))
+    tatd = {}
+    for delay in (0.14, 0.0):
+        mocks = start_dry_run(base, extra={"latency_ms": 140.0})
+        try:
+            upd = {"vehicles": mock_vehicles(base, mocks.connections),
+                   "vehicle_defaults": {"model": {"delay_s": delay}}}
+            mission = write_mission(tmp_path, upd, f"late-{delay}.yaml", base=tmp_path / "short.yaml")
+            out = tmp_path / f"flight-{delay}"
+            p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp_path)
+            try:
+                code, text = finish(p, 240)
+            finally:
+                p.kill()
+        finally:
+            mocks.stop()
+        assert code == 0, text[-2000:]
+        tatd[delay] = summary(out)["figures"]["tatd_3d_m"]
+    assert tatd[0.14] < 0.1 * tatd[0.0], tatd  # measured: 9.1 mm against 0.41 m
