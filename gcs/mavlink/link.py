@@ -346,12 +346,59 @@ class _TcpServerTransport(_Transport):
             return None
 
 
-class _StreamTransport(_Transport):
-    """TCP client (pymavlink reconnects it), Unix socket or serial port."""
+def _quiet_tcp_reconnect(conn: Any, name: str) -> None:
+    """Make a pymavlink TCP client reconnect without printing.
 
-    def __init__(self, conn: Any) -> None:
+    pymavlink prints "Attempting reconnect" (and retries with sleeps, in the caller's
+    thread) on every failed read or write of a dead TCP link: dozens of lines on the
+    operator's terminal for one lost vehicle. Here a lost connection is logged once
+    (``gcs.link`` warning), each later attempt is one short connect at most every
+    ``reconnect_delay`` s, silent, and the return of the link is logged once."""
+    state = {"down": False, "next": 0.0}
+    delay = max(float(getattr(conn, "reconnect_delay", 0.5)), 0.1)
+
+    def reconnect() -> None:
+        if not conn.autoreconnect:
+            return
+        if conn.port is not None:
+            try:
+                conn.port.close()
+            except OSError:
+                pass
+            conn.port = None
+        if not state["down"]:
+            state["down"] = True
+            log.warning("link %s: TCP connection lost; reconnecting every %.1f s", name, delay)
+        now = time.monotonic()
+        if now < state["next"]:
+            return
+        state["next"] = now + delay
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.settimeout(min(delay, 0.5))
+        try:
+            sock.connect(conn.destination_addr)
+        except OSError:
+            sock.close()
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
+        conn.port = sock
+        state["down"] = False
+        log.warning("link %s: TCP connection back", name)
+
+    conn.reconnect = reconnect
+    conn.handle_disconnect = reconnect
+    conn.handle_eof = reconnect
+
+
+class _StreamTransport(_Transport):
+    """TCP client (reconnected quietly, :func:`_quiet_tcp_reconnect`), Unix socket or serial port."""
+
+    def __init__(self, conn: Any, name: str = "") -> None:
         self.conn = conn
         self.serial = conn.__class__.__name__ == "mavserial"
+        if conn.__class__.__name__ == "mavtcp":
+            _quiet_tcp_reconnect(conn, name or str(getattr(conn, "destination_addr", "")))
 
     def fileno(self) -> int | None:
         port = getattr(self.conn, "port", None)
@@ -361,6 +408,10 @@ class _StreamTransport(_Transport):
             return None
 
     def read_ready(self) -> list[tuple[bytes, Any]]:
+        if self.conn.__class__.__name__ == "mavtcp" and self.conn.port is None:
+            self.conn.reconnect()  # quiet and rate-limited (_quiet_tcp_reconnect)
+            if self.conn.port is None:
+                return []
         data = self.conn.recv(_STREAM_CHUNK)
         if not data:
             return []
@@ -462,7 +513,7 @@ class Link:
         elif kind == "mavtcpin":
             self._transport = _TcpServerTransport(self._conn)
         else:
-            self._transport = _StreamTransport(self._conn)
+            self._transport = _StreamTransport(self._conn, self.name)
 
         self._send_lock = threading.Lock()
         self._listeners: list[Subscription] = []
