@@ -381,8 +381,11 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
             tables[s.name] = table
             runs[s.name] = dict(info, source="run")
     elapsed = time.perf_counter() - t0
+    from .studies import plan_times, unprotected_open_loop
+
+    extras = {"unprotected": unprotected_open_loop(m), "plan_times_s": plan_times(m)}
     out = Path(out_md)
-    write_page([tables[s.name] for s in all_studies], m, out, runs=runs)
+    write_page([tables[s.name] for s in all_studies], m, out, runs=runs, extras=extras)
     click.echo(f"wrote {out} and {out.parent / 'img'}/ in {elapsed:.1f} s "
                f"({sum(v['source'] == 'run' for v in runs.values())} studies run, "
                f"{sum(v['source'] == 'cache' for v in runs.values())} from {cache}/)")

@@ -64,23 +64,38 @@ def closed_loop_spectral_radius(law: TeamLaw, plant: DiscretePlant, ticks: list[
     return out
 
 
-def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str) -> None:
-    """Raise :class:`PlanError` if the sampled closed loop is unstable on any axis.
+class UnstableLoopError(PlanError):
+    """The sampled closed loop is unstable on some axes (a :class:`PlanError`)."""
+
+    def __init__(self, message: str, rho: dict[str, float]) -> None:
+        super().__init__(message)
+        self.rho = dict(rho)
+        """Largest |eigenvalue| per checked axis."""
+        self.unstable_axes = tuple(a for a, r in rho.items() if r >= 1.0)
+        """The axes whose spectral radius is >= 1, in the order x, y, z, heading."""
+
+
+def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str,
+                            axes: tuple[str, ...] = AXES) -> None:
+    """Raise :class:`UnstableLoopError` if the sampled closed loop is unstable on any of ``axes``.
 
     Checked at the start, a quarter and the middle of the horizon (where the
-    time-varying gain is close to its steady state).
+    time-varying gain is close to its steady state). ``axes`` other than all of them
+    is for analysis only (e.g. one axis of a plan refused for another): the station
+    and the simulator always check every axis.
     """
     n = law.n_ticks
     ticks = sorted({0, n // 4, n // 2})
-    rho = closed_loop_spectral_radius(law, plant, ticks)
+    rho = {a: r for a, r in closed_loop_spectral_radius(law, plant, ticks).items() if a in axes}
     bad = {a: r for a, r in rho.items() if r >= 1.0}
     if bad:
         worst = max(bad, key=bad.get)
-        raise PlanError(
+        raise UnstableLoopError(
             f"the sampled closed loop is unstable at {1 / plant.h:g} Hz with design={design}: "
             f"spectral radius {bad[worst]:.3g} >= 1 on axis {worst} "
             f"(all axes: {', '.join(f'{a} {r:.3g}' for a, r in rho.items())}). "
-            "Use controller.design: sampled, raise controller.command_rate_hz, or raise team.R."
+            "Use controller.design: sampled, raise controller.command_rate_hz, or raise team.R.",
+            rho,
         )
 
 
@@ -89,8 +104,10 @@ def build_plan(
     strategy: StrategyName | None = None,
     design: Design | None = None,
     rate_hz: float | None = None,
+    check_axes: tuple[str, ...] = AXES,
 ) -> Plan:
-    """Solve the mission's game on its command grid and check the result is flyable."""
+    """Solve the mission's game on its command grid and check the result is flyable
+    (``check_axes``: see :func:`check_sampled_stability`; keep all for anything that flies)."""
     c = mission.spec.controller
     strategy = strategy or c.strategy
     design = design or c.design
@@ -101,7 +118,7 @@ def build_plan(
         names = "; ".join("drones " + ", ".join(str(i + 1) for i in g) for g in orphans)
         raise PlanError(f"{mission.source}: team.edges: graph components without the leader: {names}")
     return plan_team(team, mission.vehicle_models(), mission_path(mission), math.radians(mission.spec.path.heading_deg),
-                     mission.input_bounds(), rate_hz, GAME_OF_STRATEGY[strategy], design)
+                     mission.input_bounds(), rate_hz, GAME_OF_STRATEGY[strategy], design, check_axes)
 
 
 def plan_team(
@@ -113,6 +130,7 @@ def plan_team(
     rate_hz: float,
     game: Game = "pareto",
     design: Design = "sampled",
+    check_axes: tuple[str, ...] = AXES,
 ) -> Plan:
     """The plan of a team on a path, without a mission file (studies of any size).
 
@@ -126,7 +144,7 @@ def plan_team(
         design = "continuous"  # the Nash games are solved in continuous time only
     law = solve_game(team, models, formation, h, game=game, design=design)
     plant = DiscretePlant.build(models, h)
-    check_sampled_stability(law, plant, design)
+    check_sampled_stability(law, plant, design, check_axes)
     return Plan(law=law, plant=plant, bounds=bounds, t=t, formation=formation, predictor=Predictor(law, plant, bounds))
 
 

@@ -191,7 +191,7 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         line = [f"{a:g}"]
         for c in cases:
             r = cell.get((a, c))
-            line.append(mm(r["tatd_x_m"]) if r and r["status"] == "ok" else _status(r) if r else "—")
+            line.append(mm(r["tatd_x_m"]) if r and r["status"] == "ok" else _x_alone_cell(r) if r else "—")
         rows.append(line)
     lqr = t.rows[-1]
     s = t.summary
@@ -206,6 +206,7 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         "",
         md_table(["alpha_l"] + cases, rows),
         "",
+        *([_x_alone_note(t, mission), ""] if any(_f(r.get("tatd_x_alone_m")) for r in t.rows) else []),
         f"General optimal control (independent LQR, q = 5 on each drone's own state): ours "
         f"{mm(lqr['tatd_x_m'])} x 10^-3 m (3-D {mm(lqr['tatd_3d_m'])}), paper {PAPER_LQR_TATD_M * 1e3:.1f} x 10^-3 m.",
         "",
@@ -238,8 +239,14 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         f"the mission schema refuses ('{s.get('refusal') or 'alpha must be > 0'}'). "
         + (f"With the mission's design the formation-and-path case is refused as unstable from alpha_l = "
            f"{fp_unstable:g} (sampled closed-loop spectral radius >= 1 at "
-           f"{mission.spec.controller.command_rate_hz:g} Hz: the followers' gains grow as 1/alpha_i, beyond "
-           "what the sampling supports)" if fp_unstable is not None else
+           f"{mission.spec.controller.command_rate_hz:g} Hz"
+           + (f" on the {_axes_text(cell.get((fp_unstable, 'formation+path'), {}))}" if
+              cell.get((fp_unstable, "formation+path"), {}).get("unstable_axes") else "")
+           + ": the followers' gains grow as 1/alpha_i, beyond what the sampling supports"
+           + (f"; the x axis that Fig. 6 measures stays stable there, x-only TATD "
+              f"{mm(cell[(fp_unstable, 'formation+path')]['tatd_x_alone_m'])} x 10^-3 m, see the table note"
+              if _f(cell.get((fp_unstable, "formation+path"), {}).get("tatd_x_alone_m")) else "")
+           + ")" if fp_unstable is not None else
            "With the mission's design every weight tried was stable")
         + ("; the exact sampled design stays stable at every alpha_l tried (up to "
            f"{max(alphas_ok_sampled(cell, alphas), default=math.nan):g}), so the instability is the emulation's "
@@ -255,6 +262,35 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         f"{s.get('coop_formation_below_lqr', 0)} of {coop_runs} runs (see the comparison below).",
     ]
     return "\n".join(text), lines
+
+
+def _axes_text(r: dict) -> str:
+    """'z axis' / 'y and z axes' from a row's ``unstable_axes`` ('z', 'y,z')."""
+    axes = [a for a in (r.get("unstable_axes") or "").split(",") if a]
+    return (" and ".join(axes) + (" axes" if len(axes) > 1 else " axis")) if axes else ""
+
+
+def _x_alone_cell(r: dict) -> str:
+    """A refused run's cell: its x-only TATD where only another axis was unstable."""
+    if r.get("status") == "plan-error" and _f(r.get("tatd_x_alone_m")):
+        return f"{mm(r['tatd_x_alone_m'])} ({_axes_text(r)} unstable)"
+    if r.get("status") == "plan-error" and r.get("unstable_axes"):
+        return f"refused: unstable sampled loop ({_axes_text(r)})"
+    return _status(r)
+
+
+def _x_alone_note(t: StudyTable, mission: Mission) -> str:
+    """How the marked cells of the Fig. 6 table were computed."""
+    marked = sorted({(r["alpha_leader"], r["case"], r.get("unstable_axes", "")) for r in t.rows
+                     if _f(r.get("tatd_x_alone_m"))})
+    where = "; ".join(f"alpha_l = {a:g}, {c}" for a, c, _ in marked)
+    return (f"Marked cells ({where}): the plan is refused, as the station and `gcs sim` refuse it, because the "
+            "sampled closed loop of the named axis is unstable (spectral radius >= 1 at "
+            f"{mission.spec.controller.command_rate_hz:g} Hz); the x axis is stable. Model, law and protection "
+            "are exactly decoupled by axis on the linear plant (block-diagonal matrices, each input clipped on "
+            "its own), so the x-only TATD shown is that of the x axis alone: the same plan flown with the "
+            "stability check limited to x (`build_plan(..., check_axes=('x',))`), only its x axis read. It is "
+            "left out of the conclusions below, which use fully stable runs only.")
 
 
 def _falls_by(cell: dict, alphas: Sequence[float], cases: Sequence[str]) -> dict[str, float]:
@@ -352,7 +388,7 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         + f"with one R_i = 1 (the others at the optimum) the unaware open loop diverges in x in {r1_div} of "
         f"{len(r1_rows)} cases; the aware predictor, which knows the clipping, diverges in x in {aware_div} of "
         f"{aware_n} runs over the whole sweep (on the linear plant it is exact and equals the closed loop). "
-        "The companion claim (it converges without the protection) is not tested: the protection is always on.",
+        "The companion claim (it converges without the protection) is the next line.",
         f"**Fig. 9, any R_i below {PAPER_R_DIVERGES_BELOW:g} diverges:** "
         + ("reproduced in kind, threshold differs: " if any(v is not None for v in highs.values()) else
            "not reproduced: ")
@@ -573,32 +609,63 @@ def _compare_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     return "\n".join(text), lines
 
 
-def _resolve_line(tables: Sequence[StudyTable], mission: Mission) -> str:
-    """The re-solving time: median cooperative (and lqr) plan time over this page's fresh plans."""
+def _unprotected_line(extras: dict[str, Any]) -> str:
+    """Figs. 7-8: the open loop with R_i = 1 for every drone, with and without the protection."""
+    u = extras.get("unprotected")
+    head = "**Figs. 7-8, with R_i = 1 for every drone the open loop converges without the protection:** "
+    if not u:
+        return head + "not measured on this page (`gcs results` measures it)."
+    converges = _f(u.get("open_unbounded_tatd_x_m")) and u["open_unbounded_tatd_x_m"] <= DIVERGED_M
+    diverges = not (_f(u.get("open_protected_tatd_x_m")) and u["open_protected_tatd_x_m"] <= DIVERGED_M)
+    return (head + ("reproduced" if converges and diverges else "partly reproduced" if converges else
+                    "not reproduced")
+            + ", tested (`tests/test_unprotected_open_loop.py`): on the mission as given (R_i = 1, alpha = 0.2), "
+            "with the inputs unbounded (`InputBounds.unbounded`, in the predictor and at the plant) the paper's "
+            f"open loop gives x-only TATD {mm(u.get('open_unbounded_tatd_x_m'))} x 10^-3 m "
+            f"(3-D {mm(u.get('open_unbounded_tatd_3d_m'))}), the unclipped closed loop's "
+            f"{mm(u.get('closed_unbounded_tatd_x_m'))} (largest state difference "
+            f"{num(u.get('max_state_difference'), '.1e')}: the predictor is the exact plant, so without clipping "
+            "the open loop is the closed loop); with the protection the same open loop "
+            + ("diverges" if diverges else "stays bounded")
+            + f" (x only {mm(u.get('open_protected_tatd_x_m'))} x 10^-3 m).")
+
+
+def _resolve_line(tables: Sequence[StudyTable], mission: Mission, extras: dict[str, Any]) -> str:
+    """The re-solving time: the cooperative plan of the page's mission, timed by
+    ``gcs results`` itself (``extras['plan_times_s']``), and the Nash plans of the sweeps."""
     from .planning import mission_path
 
     def plans(strategies: tuple[str, ...]) -> list[float]:
         return sorted(r["plan_time_s"] for t in tables for r in t.rows
                       if r.get("strategy") in strategies and _f(r.get("plan_time_s")) and r["plan_time_s"] > 0.01)
 
-    coop, nash = plans(("closed", "open", "semi-open")), plans(("nash", "open-nash"))
+    coop, nash = sorted(extras.get("plan_times_s") or []), plans(("nash", "open-nash"))
     median = coop[len(coop) // 2] if coop else math.nan
+    c = mission.spec.controller
     duration = mission_path(mission).duration
-    return ("**Re-solving on the paper's platform took about 2 s:** comparable: a cooperative plan (Riccati and "
-            f"costate sweeps over the {duration:.1f} s mission at {mission.spec.controller.command_rate_hz:g} Hz, "
-            f"plus the stability check) took {num(median, '.1f')} s (median of {len(coop)}; "
-            f"{num(coop[0] if coop else math.nan, '.1f')} to {num(coop[-1] if coop else math.nan, '.1f')} s) on "
-            "one core of a machine shared with other jobs; a Nash plan took "
-            + " and ".join(f"{v:.0f} s" for v in nash) + " (coupled Riccati ODEs integrated to rtol 1e-9).")
+    return ("**Re-solving on the paper's platform took about 2 s:** "
+            + ("faster: " if _f(median) and median < 1.0 else "comparable: " if _f(median) else "not measured: ")
+            + f"a cooperative plan ({c.design} design; Riccati and costate sweeps over the {duration:.1f} s mission "
+            f"at {c.command_rate_hz:g} Hz, the stability check and the predictor) took {num(median, '.2f')} s "
+            f"(median of {len(coop)} calls of `build_plan` on `{mission.source}` after one warm-up, "
+            f"{num(coop[0] if coop else math.nan, '.2f')} to {num(coop[-1] if coop else math.nan, '.2f')} s, timed "
+            "by `gcs results` in one process on a machine shared with other jobs; `python tools/bench.py` "
+            "re-measures it); a Nash plan took "
+            + " and ".join(f"{v:.0f} s" for v in nash) + " (coupled Riccati ODEs integrated to rtol 1e-9, "
+            "timed inside the sweep's worker processes).")
 
 
 SECTIONS = {"leader": _leader_section, "alpha": _alpha_section, "R": _r_section, "Ts": _ts_section,
             "compare": _compare_section}
 
 
-def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[str, Any]] | None = None) -> str:
+def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[str, Any]] | None = None,
+           extras: dict[str, Any] | None = None) -> str:
     """The whole page as Markdown; ``runs`` maps a study to the run that computed it
-    (wall_s, cpu_s, date, workers, studies)."""
+    (wall_s, cpu_s, date, workers, studies); ``extras`` holds the figures measured
+    outside the sweeps: ``unprotected`` (:func:`gcs.studies.unprotected_open_loop`) and
+    ``plan_times_s`` (:func:`gcs.studies.plan_times`)."""
+    extras = extras or {}
     m = mission.spec
     mod = m.vehicle_defaults.model
     seen: dict[tuple, dict[str, Any]] = {}
@@ -645,9 +712,11 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
     conclusions: list[str] = []
     for t in tables:
         text, lines = SECTIONS[t.name](t, mission)
+        if t.name == "R":
+            lines = lines[:1] + [_unprotected_line(extras)] + lines[1:]
         body += [text, ""]
         conclusions += lines
-    conclusions.append(_resolve_line(tables, mission))
+    conclusions.append(_resolve_line(tables, mission, extras))
     tail = ["## The paper's conclusions, one by one", ""] + [f"- {c}" for c in conclusions] + [""]
     tail += ["## Reproduce", "", "```", f"gcs results --mission {mission.source}",
              "gcs study leader|alpha|R|Ts|compare MISSION [--out DIR] [--workers N] [--plant linear|nonlinear]",
@@ -657,8 +726,8 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
 
 
 def write_page(tables: Sequence[StudyTable], mission: Mission, out: Path,
-               runs: dict[str, dict[str, Any]] | None = None) -> Path:
-    """Write the page and its figures (``img/`` beside it)."""
+               runs: dict[str, dict[str, Any]] | None = None, extras: dict[str, Any] | None = None) -> Path:
+    """Write the page and its figures (``img/`` beside it); ``extras`` as in :func:`render`."""
     from .cli_study import plot_study
 
     img = out.parent / "img"
@@ -666,7 +735,7 @@ def write_page(tables: Sequence[StudyTable], mission: Mission, out: Path,
     for t in tables:
         for p in t.plots:
             plot_study(p, img / f"{p.stem}.png")
-    text = render(tables, mission, runs)
+    text = render(tables, mission, runs, extras)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, out)

@@ -17,7 +17,9 @@ with that status, never raised.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,8 +29,12 @@ import numpy as np
 from . import metrics
 from .errors import GcsError, MissionError, PlanError
 from .mission import Mission
-from .planning import GAME_OF_STRATEGY
-from .runs import Run, run_mission
+from .planning import GAME_OF_STRATEGY, UnstableLoopError, build_plan
+from .predictor import Predictor
+from .protection import InputBounds
+from .runs import Run, initial_states, run_mission
+from .simulate import simulate
+from .strategy import ClosedLoop, OpenLoop
 
 # --- the paper's numbers (section III), for the tables "ours beside the paper's" ---
 
@@ -256,9 +262,34 @@ def evaluate_point(job: tuple[Mission, Point]) -> list[dict[str, Any]]:
             out.append(head | rec)
         except PlanError as err:
             plan_error = str(err)
-            out.append(head | _failed("plan-error", plan_error))
+            out.append(head | _failed("plan-error", plan_error) | _x_alone(mission, point, v, err))
         except (GcsError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as err:
             out.append(head | _failed("error", f"{type(err).__name__}: {err}"))
+    return out
+
+
+def _x_alone(mission: Mission, point: Point, v: Variant, err: PlanError) -> dict[str, Any]:
+    """For a plan refused because an axis other than x is unstable: the x-only TATD of
+    the same plan flown with the stability check limited to x (``tatd_x_alone_m``, m;
+    the row keeps its status 'plan-error' and NaN figures), and the
+    unstable axes (``unstable_axes``). On the linear plant the axes are exactly
+    decoupled (block-diagonal model and law, the protection clips each input on its
+    own), so this is the x axis flown alone. Empty for any other refusal or plant."""
+    if not isinstance(err, UnstableLoopError):
+        return {}
+    out: dict[str, Any] = {"unstable_axes": ",".join(err.unstable_axes)}
+    if "x" in err.unstable_axes or v.plant != "linear":
+        return out
+    try:
+        with np.errstate(all="ignore"):
+            plan = build_plan(mission, strategy=v.strategy, design=point.design, check_axes=("x",))
+            run = run_mission(mission, v.strategy, plant=v.plant, Ts=v.Ts, design=point.design,
+                              knows_protection=v.knows_protection, plan=plan)
+    except (GcsError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError):
+        return out
+    t0 = mission.spec.controller.tatd_start_s
+    with np.errstate(all="ignore"):
+        out["tatd_x_alone_m"] = metrics.tatd(run.result.x, run.result.xd, run.result.t, t0, "x")
     return out
 
 
@@ -815,3 +846,49 @@ STUDIES: dict[str, Callable[..., Study]] = {
     "compare": compare_study,
 }
 """Study builders by name."""
+
+
+# --- figures of the page outside the sweeps -------------------------------------
+
+def unprotected_open_loop(mission: Mission) -> dict[str, Any]:
+    """The paper's Figs. 7-8 contrast on the mission as given: its open loop (the paper's
+    predictor (10d-f), unaware of any clipping) flown once with the protection and once
+    with the inputs unbounded (:meth:`InputBounds.unbounded`, in the predictor and at the
+    linear plant), beside the closed loop with the same unbounded inputs.
+
+    Returns TATD in m from ``controller.tatd_start_s`` (``*_tatd_x_m`` x only,
+    ``*_tatd_3d_m`` 3-D) for ``open_protected``, ``open_unbounded`` and
+    ``closed_unbounded``, and ``max_state_difference`` (largest |open - closed| over
+    every state of every drone and tick, unbounded inputs; m, m/s, rad).
+    Analysis only: nothing that flies a vehicle uses unbounded inputs.
+    """
+    plan = build_plan(mission, strategy="open")
+    free = InputBounds.unbounded(mission.n)
+    plan_free = dataclasses.replace(plan, bounds=free, predictor=Predictor(plan.law, plan.plant, free))
+    x0 = initial_states(mission, plan)
+    t0 = mission.spec.controller.tatd_start_s
+    out: dict[str, Any] = {}
+    xs = {}
+    with np.errstate(all="ignore"):
+        for name, p, strat in (("open_protected", plan, OpenLoop(plan, knows_protection=False)),
+                               ("open_unbounded", plan_free, OpenLoop(plan_free, knows_protection=False)),
+                               ("closed_unbounded", plan_free, ClosedLoop(plan_free))):
+            r = simulate(p, strat, x0)
+            xs[name] = r.x
+            out[f"{name}_tatd_x_m"] = metrics.tatd(r.x, r.xd, r.t, t0, "x")
+            out[f"{name}_tatd_3d_m"] = metrics.tatd(r.x, r.xd, r.t, t0, "xyz")
+    out["max_state_difference"] = float(np.max(np.abs(xs["open_unbounded"] - xs["closed_unbounded"])))
+    return out
+
+
+def plan_times(mission: Mission, repeats: int = 5) -> list[float]:
+    """Wall times in s of ``repeats`` calls of :func:`gcs.planning.build_plan` on the
+    mission (its own strategy and design, stability check and predictor included),
+    after one untimed warm-up call (numba kernels loaded), sorted."""
+    build_plan(mission)
+    out = []
+    for _ in range(max(int(repeats), 1)):
+        t = time.perf_counter()
+        build_plan(mission)
+        out.append(time.perf_counter() - t)
+    return sorted(out)
