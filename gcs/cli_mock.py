@@ -126,7 +126,7 @@ def mock(
     gust_bound: float, seed: int | None, faults: str, signing_key_file: str | None, require_signing: bool,
     in_process: bool, parent_pid: int | None, log_level: str,
 ) -> None:
-    """Run mock MAVLink vehicles that fly the SPEC §2 model and behave like PX4 (or ArduPilot).
+    """Run mock MAVLink vehicles that fly the linear model of docs/method.md §2 and behave like PX4 (or ArduPilot).
 
     Vehicle i sends to udpout:HOST:(BASE_PORT+i); connect the station with
     udpin:HOST:(BASE_PORT+i) (MAVSDK: udpin://HOST:PORT). Prints one line

@@ -16,7 +16,7 @@ from .mission import load_mission
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Results folder (default: runs/sim-<mission>-<strategy>).")
 @click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default="linear", show_default=True,
-              help="Linear model of SPEC §2, or the nonlinear rigid body.")
+              help="Linear model of docs/method.md §2, or the nonlinear rigid body.")
 @click.option("--Ts", "Ts", type=float, default=None, help="Semi-open period in s (default: the mission's).")
 @click.option("--design", type=click.Choice(["sampled", "continuous"]), default=None,
               help="Sampled-data or continuous (emulation) design (default: the mission's).")

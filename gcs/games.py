@@ -1,4 +1,4 @@
-"""The team's games (SPEC §3-4), solved over the whole mission horizon per axis.
+"""The team's games (docs/method.md §3-4), solved over the whole mission horizon per axis.
 
 Every game here has Kronecker structure: player i's state weight is Q_i = L_i ⊗ I_n
 (see :mod:`gcs.team`), the plant is block diagonal by drone and the four axes
@@ -14,7 +14,7 @@ Games:
   ("emulation") or sampled-data (ZOH) by :mod:`gcs.lq`; when the drones share the
   axis model, each axis further splits exactly into N single-input modes
   (:func:`gcs.modal.modal_basis`), so the cost grows as N, not N^3.
-* ``nash`` -- the feedback Nash equilibrium, coupled Riccati ODEs (SPEC §4).
+* ``nash`` -- the feedback Nash equilibrium, coupled Riccati ODEs (docs/method.md §4).
 * ``open-nash`` -- the open-loop Nash equilibrium.
 * ``lqr`` -- general optimal control: each drone tracks its own absolute desired
   trajectory with weight q I_n and R_i, no team terms.
@@ -180,7 +180,7 @@ def nash_axis_law(
 ) -> tuple[AffineLaw, FloatArray, FloatArray]:
     """Nash equilibrium of one axis on the grid (continuous-time design).
 
-    Feedback Nash (SPEC §4), with S_j = B_j R_j^-1 B_j^T::
+    Feedback Nash (docs/method.md §4), with S_j = B_j R_j^-1 B_j^T::
 
         -P_i' = A^T P_i + P_i A + Q_i - P_i S_i P_i - sum_{j!=i} (P_i S_j P_j + P_j S_j P_i)
         -p_i' = (A - sum_j S_j P_j)^T p_i - P_i sum_{j!=i} S_j p_j - Q_i r

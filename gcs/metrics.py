@@ -1,4 +1,4 @@
-"""Performance figures of a run (SPEC §6). Pure numpy.
+"""Performance figures of a run (docs/method.md §6). Pure numpy.
 
 All inputs are on the command grid: states x (K+1, N, 10), desired states
 xd (K+1, N, 10), applied inputs u (K, N, 4), times t (K+1,) in s.

@@ -54,7 +54,7 @@ class Origin(_Strict):
 
 
 class ModelConstants(_Strict):
-    """First-order inner-loop constants and mass (SPEC §2, §9)."""
+    """First-order inner-loop constants and mass (docs/method.md §2, §9)."""
 
     a_theta: float = Field(10.0, gt=0, le=1000, description="pitch loop, 1/s")
     a_phi: float = Field(10.0, gt=0, le=1000, description="roll loop, 1/s")
@@ -66,7 +66,7 @@ class ModelConstants(_Strict):
 
 
 class ThrustSettings(_Strict):
-    """Normalized-thrust mapping of SPEC §7."""
+    """Normalized-thrust mapping of docs/method.md §7."""
 
     hover: float = Field(0.5, gt=0, lt=1, description="normalized hover thrust")
     slope: float | None = Field(None, gt=0, le=1000, description="m/s^2 per unit thrust; default g/hover")
@@ -115,7 +115,7 @@ class Vehicle(_Strict):
 
 
 class TeamSettings(_Strict):
-    """The team game (SPEC §3)."""
+    """The team game (docs/method.md §3)."""
 
     leader: int = Field(1, ge=1, description="1-based leader drone")
     alpha: list[Annotated[float, Field(ge=0, le=1)]] = Field(description="Pareto weights, sum 1")
@@ -132,7 +132,7 @@ class TeamSettings(_Strict):
 
 
 class PathSettings(_Strict):
-    """The central path (SPEC §5)."""
+    """The central path (docs/method.md §5)."""
 
     waypoints: list[Vec3] = Field(min_length=2, description="ENU m")
     speed: float = Field(gt=0, le=20, description="mean speed along the path in m/s")

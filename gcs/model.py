@@ -1,4 +1,4 @@
-"""The per-drone linear model of SPEC §2, split into its four decoupled axes.
+"""The per-drone linear model of docs/method.md §2, split into its four decoupled axes.
 
 Frame: local ENU (x east, y north, z up, metres from the mission origin); yaw psi
 counter-clockwise from east; body FLU. The state of one drone (n = 10) is
@@ -70,12 +70,12 @@ VELOCITY_STATES: tuple[int, int, int] = (1, 4, 7)
 """Indices of xdot, ydot, zdot in the 10-state vector."""
 
 GRAVITY = 9.81
-"""Gravitational acceleration in m/s^2 (SPEC §2)."""
+"""Gravitational acceleration in m/s^2 (docs/method.md §2)."""
 
 
 @dataclass(frozen=True)
 class VehicleModel:
-    """Constants of one drone's linear model (SPEC §2)."""
+    """Constants of one drone's linear model (docs/method.md §2)."""
 
     a_theta: float = 10.0
     """Pitch-loop bandwidth in 1/s: theta' = a_theta (theta_d - theta). Assumption, see module doc."""

@@ -1,4 +1,4 @@
-"""The path manager of SPEC §5 (the paper's appendix B): a central path through
+"""The path manager of docs/method.md §5 (the paper's appendix B): a central path through
 waypoints, flown at constant speed, and the desired states of the formation.
 
 Frame: local ENU (x east, y north, z up), metres from the mission origin; times in
@@ -89,7 +89,7 @@ def _check_positive(name: str, value: float, allow_zero: bool = False) -> float:
 
 
 class CentralPath:
-    """The central path through waypoints with circular fillets (SPEC §5).
+    """The central path through waypoints with circular fillets (docs/method.md §5).
 
     Args:
         waypoints: (W, 3) ENU positions in m, W >= 2 distinct consecutive points.
@@ -286,7 +286,7 @@ class CentralPath:
 
 def formation_reference(path: CentralPath, offsets: npt.ArrayLike, heading: float,
                         t: npt.ArrayLike) -> FormationReference:
-    """Desired states of the formation along ``path`` (SPEC §5), as the central path's
+    """Desired states of the formation along ``path`` (docs/method.md §5), as the central path's
     states plus each drone's constant offset (the exact compact form of
     :func:`desired_states`).
 
@@ -320,7 +320,7 @@ def formation_reference(path: CentralPath, offsets: npt.ArrayLike, heading: floa
 
 
 def desired_states(path: CentralPath, offsets: npt.ArrayLike, heading: float, t: npt.ArrayLike) -> FloatArray:
-    """Desired states of the formation along ``path`` (SPEC §5), (K, N, 10): the dense
+    """Desired states of the formation along ``path`` (docs/method.md §5), (K, N, 10): the dense
     form of :func:`formation_reference` (same arguments), drone i's states being the
     central path's plus offset_i in position.
     """

@@ -1,4 +1,4 @@
-"""The team's linear plant (SPEC §2) discretized exactly for a zero-order-hold input.
+"""The team's linear plant (docs/method.md §2) discretized exactly for a zero-order-hold input.
 
 Pure numpy: x_{k+1} = Ad x_k + Bd u_k per axis, with the inputs held over the
 command period h. The drones are independent, so each axis is stored as its N

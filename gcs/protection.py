@@ -1,4 +1,4 @@
-"""Inclination protection (SPEC §1, §4): bounds on what reaches the plant.
+"""Inclination protection (docs/method.md §1, §4): bounds on what reaches the plant.
 
 Every command the station or the simulator applies passes through
 :meth:`InputBounds.clip`. Inputs are per drone (theta_d, phi_d, dF_d, r_d): world-frame
@@ -39,7 +39,7 @@ class ProtectionLimits:
 
 @dataclass(frozen=True)
 class ThrustMap:
-    """Normalized thrust <-> thrust deviation near hover (SPEC §7).
+    """Normalized thrust <-> thrust deviation near hover (docs/method.md §7).
 
     T = hover + (dF / m) / slope, with ``slope`` in m/s^2 per unit of normalized
     thrust (default g / hover, a linear thrust curve).

@@ -686,7 +686,8 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
         "What differs from the paper, and why our digits are not its digits:",
         "",
         f"- **Model constants are assumptions.** The paper's identified matrices are lost; we use "
-        f"a_theta = a_phi = {mod.a_theta:g} 1/s, a_r = {mod.a_r:g} 1/s, m = {mod.mass:g} kg (SPEC §2, §9). "
+        f"a_theta = a_phi = {mod.a_theta:g} 1/s, a_r = {mod.a_r:g} 1/s, m = {mod.mass:g} kg "
+        "([method §2](method.md#2-frames-and-the-per-drone-model), [§9](method.md#9-model-constants)). "
         "The model was not tuned to hit the paper's numbers; orderings and magnitudes are what to compare.",
         f"- **Discretization.** " + (
             f"The game is solved in continuous time and its law sampled at {m.controller.command_rate_hz:g} Hz "
@@ -703,8 +704,8 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
         "paper's studies use the x component ('x only'), we also give the 3-D value. TATD measures each drone's "
         "absolute tracking, not the formation, so we also report the formation deviation (RMS error on the "
         "graph's edges).",
-        "- **Costate equation.** We integrate the full -dp/dt = (A - S s)^T p - Qbar x^d (SPEC §3); the paper's "
-        "(9c) drops the A^T p term.",
+        "- **Costate equation.** We integrate the full -dp/dt = (A - S s)^T p - Qbar x^d "
+        "([method §3.4](method.md#34-the-corrected-affine-equation)); the paper's (9c) drops the A^T p term.",
         f"- A run counts as diverged when a TATD exceeds {DIVERGED_M:g} m; the axes are named.",
         "",
     ]

@@ -9,7 +9,7 @@ thrust m g + dF acts along the body z axis:
     v' = ((m g + dF) / m) R(psi, pitch, roll) e_z - g e_z
 
 World-frame tilt demands (theta_d, phi_d) map to body demands through the current
-heading exactly as the station maps them for a real vehicle (SPEC §7). Integrated
+heading exactly as the station maps them for a real vehicle (docs/method.md §7). Integrated
 with classical RK4 on sub-steps of at most 2 ms (local error ~ (a dt)^5 / 120 with
 a = 10 1/s the fastest loop: 1e-11).
 """

@@ -37,7 +37,7 @@ def initial_states(mission: Mission, plan: Plan) -> np.ndarray:
 
 
 def run_figures(mission: Mission, result: SimResult, h: float) -> dict[str, Any]:
-    """Every metric of SPEC §6 for one run, as plain JSON-ready values."""
+    """Every metric of docs/method.md §6 for one run, as plain JSON-ready values."""
     team = mission.team()
     t0 = mission.spec.controller.tatd_start_s
     x, xd, t, u = result.x, result.xd, result.t, result.u

@@ -1,4 +1,4 @@
-"""Strategies of SPEC §4: how the game's law turns into commands.
+"""Strategies of docs/method.md §4: how the game's law turns into commands.
 
 * closed loop -- u_k from the measured state every tick;
 * open loop -- u_k from a state predicted from the initial state;

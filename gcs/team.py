@@ -1,4 +1,4 @@
-"""The team of SPEC §3: graph, incidence matrix, per-drone weights and the team game's
+"""The team of docs/method.md §3: graph, incidence matrix, per-drone weights and the team game's
 weight matrices.
 
 Drones are numbered 0..N-1 inside the code (1..N in mission files and reports).

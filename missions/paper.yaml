@@ -1,4 +1,4 @@
-# The scenario of the paper (SPEC §1), kept exactly for reproducing its studies.
+# The scenario of the paper (docs/method.md §1), kept exactly for reproducing its studies.
 # Not flyable: drone 5's offset (z = -4) puts it below the ground.
 # Emulation design (continuous-time game) as the paper did, commanded at 200 Hz:
 # the altitude pole near -230 1/s gives |lambda h| = 1.15 < 2 there (TATD within

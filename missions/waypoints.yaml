@@ -1,4 +1,4 @@
-# The flyable default mission: five drones fly the paper's team game (SPEC §1:
+# The flyable default mission: five drones fly the paper's team game (docs/method.md §1:
 # leader 1, alpha 0.2 each, edges (1,2) (1,3) (2,4) (3,5), weights 5, q 5) in a
 # V formation around a short closed loop, then hold for 3 s at the start point.
 #

@@ -1,4 +1,4 @@
-"""Shared fixtures: the paper's team built directly from SPEC §1 numbers.
+"""Shared fixtures: the paper's team built directly from docs/method.md §1 numbers.
 
 Flights (a `gcs fly` process and its mock processes, real UDP) run in two serial
 lanes, the xdist groups "flights-1" (station, fuzz, signing) and "flights-2" (faults,
@@ -20,7 +20,7 @@ from gcs.team import Team
 
 
 def paper_team(R: float = 1.0, leader: int = 0, alpha=None, tracks_formation: bool = True) -> Team:
-    """SPEC §1's team: edges (1,2),(1,3),(2,4),(3,5), w = 5 on the edges a drone touches."""
+    """The team of docs/method.md §1: edges (1,2),(1,3),(2,4),(3,5), w = 5 on the edges a drone touches."""
     edges = ((0, 1), (0, 2), (1, 3), (2, 4))
     W = np.zeros((5, 4))
     for e, (a, b) in enumerate(edges):

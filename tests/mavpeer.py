@@ -47,7 +47,7 @@ class Peer:
     ) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid)
         if isinstance(getattr(self.conn, "port", None), socket.socket) and url.startswith("udp"):
-            # bursts of hundreds of datagrams overflow the default buffer (SPEC §10)
+            # bursts of hundreds of datagrams overflow the default buffer (docs/method.md §10)
             self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sysid = sysid
         self.compid = compid

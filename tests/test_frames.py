@@ -1,4 +1,4 @@
-"""ENU/FLU <-> NED/FRD conversions and the attitude command (SPEC §2, §7).
+"""ENU/FLU <-> NED/FRD conversions and the attitude command (docs/method.md §2, §7).
 
 Hand-computed cases, round trips, and agreement with pymavlink's own quaternion code
 (``pymavlink.quaternion``), which we did not write.

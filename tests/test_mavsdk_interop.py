@@ -1,4 +1,4 @@
-"""The mock vehicle driven by MAVSDK-Python 4.x (native binding, SPEC §10), a ground
+"""The mock vehicle driven by MAVSDK-Python 4.x (native binding, docs/method.md §10), a ground
 station we did not write: discovery over ``udpin://``, telemetry, arm, takeoff,
 offboard attitude control (refused before a second of setpoints, as PX4 does), a
 pitch-down that must move the vehicle north, and land.

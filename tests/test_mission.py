@@ -23,9 +23,9 @@ PAPER = MISSIONS / "paper.yaml"
 WAYPOINTS = MISSIONS / "waypoints.yaml"
 
 MIN_ALTITUDE = 1.0
-"""Lowest allowed desired altitude of any drone, m (SPEC §1)."""
+"""Lowest allowed desired altitude of any drone, m (docs/method.md §1)."""
 MIN_SEPARATION = 1.5
-"""Smallest allowed distance between two drones, m (SPEC §1)."""
+"""Smallest allowed distance between two drones, m (docs/method.md §1)."""
 
 
 def central_path(mission: Mission) -> CentralPath:

@@ -1,4 +1,4 @@
-"""Tests of the path manager (SPEC §5): fillet geometry, constant speed, continuity,
+"""Tests of the path manager (docs/method.md §5): fillet geometry, constant speed, continuity,
 the shrink rule, degenerate waypoints and the formation's desired states."""
 
 from __future__ import annotations

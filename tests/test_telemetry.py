@@ -87,7 +87,7 @@ def test_world_tilt_agrees_with_the_command_side_in_frames():
     for roll, pitch, yaw in rng.uniform([-0.5, -0.5, -math.pi], [0.5, 0.5, math.pi], size=(50, 3)):
         theta, phi = tilt_from_attitude(roll, pitch, yaw)
         assert (theta, phi) == pytest.approx(frames.body_to_tilt(roll, pitch, math.pi / 2 - yaw, G), abs=1e-12)
-        # and the command mapping inverts it (SPEC §7): same roll/pitch back
+        # and the command mapping inverts it (docs/method.md §7): same roll/pitch back
         r2, p2 = frames.tilt_to_body(theta, phi, math.pi / 2 - yaw, G)
         assert (r2, p2) == pytest.approx((roll, pitch), abs=1e-12)
 

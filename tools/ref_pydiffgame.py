@@ -3,7 +3,7 @@
 
     python tools/ref_pydiffgame.py [--mission missions/paper.yaml] [--axis x] [--repeat 3]
 
-What is compared. One axis of the mission's team game (SPEC §4, the non-cooperative
+What is compared. One axis of the mission's team game (docs/method.md §4, the non-cooperative
 game of eq. 7): N players, player i drives input i of the axis (column b_i of the
 team matrix B), state weight Q_i = L_i ⊗ I_k, scalar input weight R_i[axis], terminal
 weight Q_i, horizon T = the mission's command grid (K ticks of h s). Its coupled

@@ -11,7 +11,7 @@
   :func:`set_param` (PARAM_SET -> PARAM_VALUE echo, verified), with the two encodings
   of integer parameters (ArduPilot: C cast; PX4: bytewise);
 * :func:`send_attitude_target`: one SET_ATTITUDE_TARGET (#82) with the checks of
-  SPEC §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE).
+  docs/method.md §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE).
 
 All coroutines run in the event loop that the link delivers to.
 """
@@ -62,7 +62,7 @@ ParamEncoding = Literal["c_cast", "bytewise"]
 ("c_cast"), PX4 copies the integer's bytes ("bytewise")."""
 
 ATTITUDE_TYPE_MASK_IGNORE_RATES = 7
-"""SET_ATTITUDE_TARGET type_mask ignoring all body rates (SPEC §7)."""
+"""SET_ATTITUDE_TARGET type_mask ignoring all body rates (docs/method.md §7)."""
 _THROTTLE_IGNORE = 64
 _FORCE_ARM_MAGIC = 21196.0
 

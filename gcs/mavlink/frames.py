@@ -1,4 +1,4 @@
-"""The one place where the controller's frames meet MAVLink's (SPEC §2, §7).
+"""The one place where the controller's frames meet MAVLink's (docs/method.md §2, §7).
 
 Controller side: local **ENU** (x east, y north, z up, metres), yaw psi_ENU measured
 counter-clockwise from east, body **FLU** (forward, left, up).
@@ -60,7 +60,7 @@ TYPE_MASK_ATTITUDE_ONLY = 7
 """SET_ATTITUDE_TARGET type_mask that ignores the three body rates (bits 0-2)."""
 
 TYPE_MASK_THROTTLE_IGNORE = 64
-"""ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE: never set it (SPEC §7)."""
+"""ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE: never set it (docs/method.md §7)."""
 
 TYPE_MASK_ATTITUDE_IGNORE = 128
 """ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE."""
@@ -240,7 +240,7 @@ class AttitudeCommand:
 def attitude_target_type_mask() -> int:
     """The SET_ATTITUDE_TARGET type_mask gcs always sends: 7 (ignore body rates).
 
-    THROTTLE_IGNORE (64) is never set (SPEC §7).
+    THROTTLE_IGNORE (64) is never set (docs/method.md §7).
     """
     return TYPE_MASK_ATTITUDE_ONLY
 
@@ -257,7 +257,7 @@ def build_attitude_command(
     thrust_map: ThrustMap,
     limits: ProtectionLimits,
 ) -> AttitudeCommand:
-    """Turn one drone's model input into an attitude command (SPEC §7).
+    """Turn one drone's model input into an attitude command (docs/method.md §7).
 
     ``u`` = (theta_d, phi_d, dF_d, r_d): world-frame tilt demands in rad, thrust
     deviation from hover in N, yaw-rate demand in rad/s (not used here: the heading

@@ -1,4 +1,4 @@
-"""Geodetic positions <-> the mission's local ENU frame (SPEC §2, §7).
+"""Geodetic positions <-> the mission's local ENU frame (docs/method.md §2, §7).
 
 The mission frame is local East-North-Up about a geodetic origin (WGS-84 latitude,
 longitude in degrees, height in metres): x east, y north, z up, metres. The

@@ -107,7 +107,7 @@ class LinkConfig:
     """Our MAVLink component id (190, MAV_COMP_ID_MISSIONPLANNER)."""
     rcvbuf_bytes: int = 4 * 1024 * 1024
     """Requested SO_RCVBUF of UDP sockets in bytes (the Linux default holds ~256 small
-    datagrams, SPEC §10). The kernel caps it at net.core.rmem_max."""
+    datagrams, docs/method.md §10). The kernel caps it at net.core.rmem_max."""
     baud: int = 57600
     """Serial baud rate when the connection string does not give one."""
     tcp_retries: int = 3
@@ -605,7 +605,7 @@ class Link:
     ) -> None:
         """Enable MAVLink 2 signing (pymavlink semantics).
 
-        Beware (SPEC §10): the callback is consulted for badly signed packets too, so a
+        Beware (docs/method.md §10): the callback is consulted for badly signed packets too, so a
         permissive callback lets a wrong key through.
         """
         with self._send_lock:

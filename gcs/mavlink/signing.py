@@ -5,7 +5,7 @@ either the 32-byte secret itself (raw, or 64 hex digits on one line), or any oth
 a passphrase, whose SHA-256 is the key (the MAVProxy / QGroundControl convention). The
 key is never printed or logged; errors name the file only.
 
-pymavlink's quirks (SPEC §10), handled here:
+pymavlink's quirks (docs/method.md §10), handled here:
 
 * Its ``allow_unsigned_callback`` is consulted for packets with a *bad* signature too,
   so a callback that lets unsigned packets through would also accept a wrong key.

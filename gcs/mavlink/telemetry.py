@@ -1,5 +1,5 @@
 """Per-vehicle telemetry: the latest of each message, link statistics, and the
-vehicle's state in the controller's frame (SPEC §2, §7).
+vehicle's state in the controller's frame (docs/method.md §2, §7).
 
 Frames
 ------
@@ -15,7 +15,7 @@ MAVLink reports in NED / FRD:
 
 The controller works in the mission ENU frame (x east, y north, z up, metres about
 the mission origin; yaw psi counter-clockwise from east) with the state of one drone
-ordered ``(x, xdot, theta, y, ydot, phi, z, zdot, psi, r)`` (SPEC §2), where theta and
+ordered ``(x, xdot, theta, y, ydot, phi, z, zdot, psi, r)`` (docs/method.md §2), where theta and
 phi are WORLD-frame tilts defined by the linear model ``xdot' = g*theta`` and
 ``ydot' = -g*phi``. :meth:`VehicleTelemetry.state_enu` converts:
 
@@ -23,7 +23,7 @@ phi are WORLD-frame tilts defined by the linear model ``xdot' = g*theta`` and
 * velocity: ``(xdot, ydot, zdot) = (v_east, v_north, -v_down)``;
 * heading: ``psi = pi/2 - yaw_NED`` (wrapped), ``r = -yawspeed`` (the FRD body z rate,
   equal to minus the ENU yaw rate for a level vehicle);
-* tilt (small angle, the exact inverse of SPEC §7's command mapping
+* tilt (small angle, the exact inverse of the command mapping of docs/method.md §7
   ``pitch = -a_forward/g``, ``roll = a_right/g``): the horizontal acceleration the
   attitude produces is ``a_forward = -g*pitch``, ``a_right = g*roll`` in the heading
   frame; rotated by the heading (forward = (sin yaw, cos yaw), right = (cos yaw,
@@ -84,7 +84,7 @@ __all__ = [
 ]
 
 G = 9.81
-"""Gravitational acceleration used by the tilt definition, m/s^2 (SPEC §2)."""
+"""Gravitational acceleration used by the tilt definition, m/s^2 (docs/method.md §2)."""
 
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 

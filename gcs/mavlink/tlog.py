@@ -1,4 +1,4 @@
-"""MAVLink telemetry logs (.tlog), written durably and read back (SPEC §8).
+"""MAVLink telemetry logs (.tlog), written durably and read back (docs/method.md §8).
 
 Format: a plain concatenation of records, each an 8-byte big-endian unsigned time in
 microseconds since the Unix epoch (``usec & ~3``, the two low bits are the link id in

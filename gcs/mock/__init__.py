@@ -1,5 +1,5 @@
-"""The built-in mock vehicle (SPEC §7 profile "mock"): a real MAVLink 2 endpoint on UDP
-that flies the SPEC §2 linear model and behaves like PX4 (or, on request, ArduPilot).
+"""The built-in mock vehicle (profile "mock" of docs/method.md §7): a real MAVLink 2 endpoint on UDP
+that flies the linear model of docs/method.md §2 and behaves like PX4 (or, on request, ArduPilot).
 
 Modules, one job each:
 

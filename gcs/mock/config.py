@@ -1,4 +1,4 @@
-"""Settings of one mock vehicle (the built-in vehicle of SPEC §7)."""
+"""Settings of one mock vehicle (the built-in vehicle of docs/method.md §7)."""
 
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ class MockConfig:
     autopilot: str = "px4"
     """Which autopilot to imitate: "px4" or "ardupilot"."""
     model: VehicleModel = field(default_factory=VehicleModel)
-    """The SPEC §2 model it flies."""
+    """The model it flies (docs/method.md §2)."""
     thrust_map: ThrustMap | None = None
     """How it reads SET_ATTITUDE_TARGET.thrust; None: the personality's default."""
     limits: ProtectionLimits = field(default_factory=ProtectionLimits)

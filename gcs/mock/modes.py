@@ -1,6 +1,6 @@
 """Flight modes of the mock vehicle and how each autopilot it imitates encodes them.
 
-The mock behaves like PX4 by default (SPEC §7): HEARTBEAT.custom_mode is PX4's union
+The mock behaves like PX4 by default (docs/method.md §7): HEARTBEAT.custom_mode is PX4's union
 ``main_mode << 16 | sub_mode << 24`` and MAV_CMD_DO_SET_MODE carries param1 with
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = main mode, param3 = sub mode. With
 ``autopilot="ardupilot"`` it reports MAV_AUTOPILOT_ARDUPILOTMEGA and ArduCopter's
@@ -175,7 +175,7 @@ ARDUPILOT = Personality(
     unarmable_modes=("LAND", "BRAKE"),
 )
 """ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about
-22 m/s^2 per unit thrust near hover, its own angle boost (SPEC §7)."""
+22 m/s^2 per unit thrust near hover, its own angle boost (docs/method.md §7)."""
 
 PERSONALITIES: dict[str, Personality] = {"px4": PX4, "ardupilot": ARDUPILOT}
 """Personalities by name."""

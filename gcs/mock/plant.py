@@ -1,4 +1,4 @@
-"""The mock vehicle's physics: the SPEC §2 linear model of one drone, advanced exactly
+"""The mock vehicle's physics: the linear model of docs/method.md §2 for one drone, advanced exactly
 (zero-order hold) over any interval for an input held constant over it, plus ground
 contact and an optional bounded wind gust.
 

@@ -47,7 +47,7 @@ log = logging.getLogger("gcs.mock")
 PEER_TIMEOUT_S = 10.0
 """udpin mode: peers silent for longer than this are no longer sent to."""
 RCVBUF_BYTES = 1 << 20
-"""SO_RCVBUF asked for (the default holds only ~256 small datagrams, SPEC §10)."""
+"""SO_RCVBUF asked for (the default holds only ~256 small datagrams, docs/method.md §10)."""
 
 CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND
 CMD_NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF

@@ -1,6 +1,6 @@
 """Splitting a .tlog into its records, and what to do with damaged ones.
 
-A tlog (SPEC §8) is a concatenation of records: an 8-byte big-endian receive time in
+A tlog (docs/method.md §8) is a concatenation of records: an 8-byte big-endian receive time in
 microseconds since the Unix epoch, then one MAVLink packet exactly as it went over
 the wire. MAVProxy and QGroundControl write the same format.
 

@@ -11,7 +11,7 @@ Figures, all on the flown command ticks, in the mission ENU frame (m) unless sai
 * TATD (x-only and 3-D, from ``tatd_start_s``), per-drone TATD, formation deviation,
   final position errors -- as :mod:`gcs.metrics` computes them for ``gcs sim``;
 * the model inputs the station applied, recovered from the logged SET_ATTITUDE_TARGETs
-  by inverting SPEC §7 at the measured heading (theta_d, phi_d rad from roll/pitch;
+  by inverting docs/method.md §7 at the measured heading (theta_d, phi_d rad from roll/pitch;
   dF_d N from thrust; r_d rad/s from the heading demand's step), their control
   effort, team cost and player costs;
 * saturation: ticks where a logged command sat at the protection (|roll| or |pitch|

@@ -103,7 +103,7 @@ class CommandShape:
 
 def attitude_commands(u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.ndarray,
                       shape: CommandShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """SPEC §7 for many commands at once: the vectorized twin of
+    """docs/method.md §7 for many commands at once: the vectorized twin of
     :func:`gcs.mavlink.frames.build_attitude_command`.
 
     ``u`` (..., N, 4) model inputs (theta_d, phi_d rad, dF_d N, r_d rad/s);

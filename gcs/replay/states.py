@@ -59,7 +59,7 @@ __all__ = ["Advance", "CommandLog", "TickStates", "Timeline", "VehicleRef", "Veh
            "vehicle_refs"]
 
 G = 9.81
-"""Gravity of the tilt definition, m/s^2 (SPEC §2)."""
+"""Gravity of the tilt definition, m/s^2 (docs/method.md §2)."""
 
 TLOG_QUANTUM_S = 4e-6
 """Resolution of tlog record times: microseconds with the two low bits cleared, s."""
@@ -413,7 +413,7 @@ class Advance:
 def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_prev: np.ndarray,
                   mission: Mission, h: float) -> np.ndarray:
     """The model inputs (..., N, 4) behind the logged commands at CommandLog ``rows``:
-    SPEC §7 inverted at the measured heading ``yaw_now`` (rad ENU): (theta_d, phi_d) rad
+    docs/method.md §7 inverted at the measured heading ``yaw_now`` (rad ENU): (theta_d, phi_d) rad
     from roll and pitch, dF_d N from thrust (tilt compensation undone), r_d rad/s from
     the heading demand's step over h s from ``psi_prev``. NaN where rows is -1."""
     from ..mavlink.frames import body_to_tilt

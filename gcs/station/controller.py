@@ -3,7 +3,7 @@ prediction, and the atomic switch to a new one. No I/O; thread-safe.
 
 The streamer calls :meth:`FlightController.command` every command tick; the
 planner worker calls :meth:`FlightController.replan` every Ts from its own thread
-(semi-open loop, SPEC §4). A re-plan starts from the measured state advanced to
+(semi-open loop, docs/method.md §4). A re-plan starts from the measured state advanced to
 the switch tick with the commands the current plan sends meanwhile.
 """
 

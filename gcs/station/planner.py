@@ -1,5 +1,5 @@
 """The semi-open-loop planner worker: a thread that re-predicts every Ts from the
-latest measured team state while the streamer keeps sending (SPEC §4)."""
+latest measured team state while the streamer keeps sending (docs/method.md §4)."""
 
 from __future__ import annotations
 

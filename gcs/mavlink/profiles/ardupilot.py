@@ -1,4 +1,4 @@
-"""ArduPilot Copter (SPEC §7).
+"""ArduPilot Copter (docs/method.md §7).
 
 * custom_mode is the Copter mode number: GUIDED = 4 and GUIDED_NOGPS = 20 accept
   SET_ATTITUDE_TARGET; enter with MAV_CMD_DO_SET_MODE (param1 = 1, param2 = mode) at

@@ -1,4 +1,4 @@
-"""What every autopilot profile provides (SPEC §7).
+"""What every autopilot profile provides (docs/method.md §7).
 
 An :class:`AutopilotProfile` is a frozen dataclass: its fields are the facts and
 defaults of one autopilot family (documented attribute by attribute), its methods
@@ -78,7 +78,7 @@ class CommandSpec:
 
 @dataclass(frozen=True)
 class ThrustDefaults:
-    """How the autopilot reads SET_ATTITUDE_TARGET.thrust (SPEC §7)."""
+    """How the autopilot reads SET_ATTITUDE_TARGET.thrust (docs/method.md §7)."""
 
     hover: float
     """Normalized thrust that holds altitude (until read from :attr:`hover_param`)."""

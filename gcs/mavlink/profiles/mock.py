@@ -1,4 +1,4 @@
-"""The built-in mock vehicle (:mod:`gcs.mock`, SPEC §7).
+"""The built-in mock vehicle (:mod:`gcs.mock`, docs/method.md §7).
 
 It imitates PX4 unless told to imitate ArduPilot: modes, commands and thrust
 conventions are those of the imitated autopilot (the mock reads thrust with

@@ -1,4 +1,4 @@
-"""PX4 multicopter (SPEC §7).
+"""PX4 multicopter (docs/method.md §7).
 
 * custom_mode is PX4's union ``main_mode << 16 | sub_mode << 24``; OFFBOARD is main
   mode 6 (custom_mode 0x60000), entered with MAV_CMD_DO_SET_MODE (param1 = 1,
