@@ -267,7 +267,9 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
 def _axes_text(r: dict) -> str:
     """'z axis' / 'y and z axes' from a row's ``unstable_axes`` ('z', 'y,z')."""
     axes = [a for a in (r.get("unstable_axes") or "").split(",") if a]
-    return (" and ".join(axes) + (" axes" if len(axes) > 1 else " axis")) if axes else ""
+    if len(axes) < 2:
+        return f"{axes[0]} axis" if axes else ""
+    return ", ".join(axes[:-1]) + f" and {axes[-1]} axes"
 
 
 def _x_alone_cell(r: dict) -> str:
