@@ -54,7 +54,7 @@ class Origin(_Strict):
 
 
 class ModelConstants(_Strict):
-    """First-order inner-loop constants and mass (SPEC §2, §9)."""
+    """First-order inner-loop constants and mass (docs/method.md §2, §9)."""
 
     a_theta: float = Field(10.0, gt=0, le=1000, description="pitch loop, 1/s")
     a_phi: float = Field(10.0, gt=0, le=1000, description="roll loop, 1/s")
@@ -66,7 +66,7 @@ class ModelConstants(_Strict):
 
 
 class ThrustSettings(_Strict):
-    """Normalized-thrust mapping of SPEC §7."""
+    """Normalized-thrust mapping of docs/method.md §7."""
 
     hover: float = Field(0.5, gt=0, lt=1, description="normalized hover thrust")
     slope: float | None = Field(None, gt=0, le=1000, description="m/s^2 per unit thrust; default g/hover")
@@ -115,7 +115,7 @@ class Vehicle(_Strict):
 
 
 class TeamSettings(_Strict):
-    """The team game (SPEC §3)."""
+    """The team game (docs/method.md §3)."""
 
     leader: int = Field(1, ge=1, description="1-based leader drone")
     alpha: list[Annotated[float, Field(ge=0, le=1)]] = Field(description="Pareto weights, sum 1")
@@ -132,7 +132,7 @@ class TeamSettings(_Strict):
 
 
 class PathSettings(_Strict):
-    """The central path (SPEC §5)."""
+    """The central path (docs/method.md §5)."""
 
     waypoints: list[Vec3] = Field(min_length=2, description="ENU m")
     speed: float = Field(gt=0, le=20, description="mean speed along the path in m/s")
@@ -162,7 +162,7 @@ class FailsafeSettings(_Strict):
     link_timeout_s: float = Field(1.5, gt=0, le=60)
     on_link_loss: Literal["hold", "continue"] = "hold"
     takeoff_alt_m: float = Field(1.0, gt=0, le=100)
-    stale_after_s: float = Field(0.15, gt=0, le=60, description="a vehicle whose position is older than this "
+    stale_after_s: float = Field(0.5, gt=0, le=60, description="a vehicle whose position is older than this "
                                  "is no longer extrapolated: the others' laws see it on its slot plus its last "
                                  "deviation, fading, until it is heard again, s; must be below link_timeout_s")
     offboard_regain_s: float = Field(2.0, gt=0, le=60, description="longest time a vehicle may be out of the "
@@ -271,6 +271,13 @@ class Mission:
             m = self._setting(v, "model")
             out.append(VehicleModel(a_theta=m.a_theta, a_phi=m.a_phi, a_r=m.a_r, mass=m.mass, g=GRAVITY))
         return out
+
+    def thrust_field(self, v: Vehicle) -> tuple[bool, str]:
+        """Whether the file sets vehicle ``v``'s thrust map, and the field that does
+        (or would): ``vehicles[i].thrust`` or ``vehicle_defaults.thrust``."""
+        if v.thrust is not None:
+            return True, f"vehicles[{self.spec.vehicles.index(v)}].thrust"
+        return "thrust" in self.spec.vehicle_defaults.model_fields_set, "vehicle_defaults.thrust"
 
     def vehicle_delays(self) -> list[float]:
         """Per-drone command-to-response dead time, s (``model.delay_s``)."""
