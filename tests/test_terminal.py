@@ -5,6 +5,7 @@ flight clock counting through takeoff and hand-over."""
 from __future__ import annotations
 
 import io
+import json
 import os
 import pty
 import re
@@ -12,6 +13,7 @@ import select
 import subprocess
 import sys
 import time
+from collections import Counter
 
 import pytest
 
@@ -157,3 +159,28 @@ def test_dry_run_on_a_terminal(tmp_path):
     mission_t = [float(m) for ph, _, m in heads if ph == "mission" and m != "-"]
     assert mission_t and mission_t == sorted(mission_t) and mission_t[-1] > 5.0
     assert (out / "mocks.log").stat().st_size > 0  # where the mocks' logs went
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("flights-1")
+def test_dry_run_through_a_pipe(tmp_path):
+    """stdout a pipe: plain periodic lines (no escapes), every event printed once, none
+    twice through the log, and the flight clock counting before the mission starts."""
+    mission = short_mission(tmp_path)
+    out = tmp_path / "flight"
+    p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=240,
+                       env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    text = p.stdout
+    assert "\x1b" not in text and "gcs.station" not in p.stderr  # events not again through the logger
+    events = json.loads((out / "summary.json").read_text())["events"]
+    for line, n in Counter(f"gcs: {e['kind']}: {e['detail']}\n" for e in events).items():
+        assert text.count(line) == n, (line, n)
+    heads = re.findall(r"^\[(\w+)\] T\+ *([\d.]+) s  mission +([\d.]+|-)", text, re.M)
+    flight = [float(t) for _, t, _ in heads]
+    assert len(heads) >= 5 and flight == sorted(flight)
+    before = [float(t) for ph, t, m in heads if m == "-"]
+    assert before and before[-1] > 0.5  # the clock counts before the first mission tick
+    gaps = [b - a for a, b in zip(flight, flight[1:])]
+    assert min(gaps) > 4.0  # one plain line every 5 s, not one per refresh
