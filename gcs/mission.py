@@ -167,6 +167,15 @@ class SigningSettings(_Strict):
     require: bool = Field(True, description="drop unsigned telemetry too (badly signed is always dropped)")
 
 
+class LinkSettings(_Strict):
+    """How the station treats the vehicles' UDP addresses (gcs.mavlink.peers)."""
+
+    allow_address_change: bool = Field(
+        False, description="let an unsigned vehicle move to a new UDP address (its HEARTBEAT from there after "
+                           "2 s of silence from the old one); without it only a valid signature moves a vehicle, "
+                           "and packets with its system id from any other address are ignored")
+
+
 class MissionFile(_Strict):
     """The whole mission file."""
 
@@ -179,6 +188,7 @@ class MissionFile(_Strict):
     controller: ControllerSettings = ControllerSettings()
     failsafe: FailsafeSettings = FailsafeSettings()
     signing: SigningSettings | None = None
+    links: LinkSettings = LinkSettings()
     initial_states: list[Annotated[list[Finite], Field(min_length=10, max_length=10)]] | None = Field(
         None, description="per drone (x, xdot, theta, y, ydot, phi, z, zdot, psi, r) for offline runs"
     )

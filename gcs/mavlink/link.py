@@ -27,10 +27,14 @@ Design:
   Listeners always run in the event loop thread.
 * UDP datagrams are framed independently: bytes left over at the end of a datagram
   (a truncated or corrupt packet) are counted and dropped so they cannot swallow the
-  next, valid datagram. On ``udpin`` every sender address is remembered and mapped
-  to the system ids it carries; a message with a ``target_system`` goes only to the
-  address of that system, other messages (HEARTBEAT) go to every peer. Several
-  vehicles can therefore share one ``udpin`` port.
+  next, valid datagram. Every system id is bound to the address it first proved itself
+  from (a valid signature with signing on, else its first HEARTBEAT); its packets from
+  any other address are dropped and counted, and the source is reported once
+  (:mod:`gcs.mavlink.peers`, :meth:`Link.on_sender_event`). On ``udpin`` a message with
+  a ``target_system`` goes only to the address of that system, other messages
+  (HEARTBEAT, TIMESYNC) to every bound address; senders that proved nothing never
+  receive anything and cannot displace a bound one. Several vehicles can therefore
+  share one ``udpin`` port.
 * Sending is thread-safe: :meth:`Link.send` packs once (sequence number, signing) under
   a lock, passes the bytes to the tlog, then writes them. :func:`send_all` (and
   :class:`SendBatch`, which collects a command tick's messages) does the same for many
@@ -63,6 +67,7 @@ mavlink: Any = mavutil.mavlink
 """The generated pymavlink dialect module (MAVLink 2): message classes, enums, constants."""
 
 from ..errors import GcsError  # noqa: E402
+from .peers import SenderEvent, SenderTable  # noqa: E402
 
 if TYPE_CHECKING:
     from .tlog import TlogWriter
@@ -90,7 +95,6 @@ _UDP_MAX = 65535
 _STREAM_CHUNK = 4096
 _MAX_BATCH = 512
 """Most datagrams/chunks drained per wake-up before the batch is delivered."""
-_MAX_UDP_PEERS = 64
 
 
 class LinkError(GcsError):
@@ -116,12 +120,19 @@ class LinkConfig:
     """Seconds between TCP connection attempts."""
     name: str | None = None
     """Name in logs and reports (default: the connection string)."""
+    allow_address_change: bool = False
+    """UDP: let an unsigned vehicle move to a new address (a HEARTBEAT from it after its
+    bound address was silent 2 s); without it only a valid signature moves a vehicle."""
+    max_unverified_peers: int = 64
+    """UDP: senders bound to no system kept for the counts (least recently heard evicted)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.source_system <= 255:
             raise ValueError(f"source_system must be 1..255, got {self.source_system}")
         if not 0 <= self.source_component <= 255:
             raise ValueError(f"source_component must be 0..255, got {self.source_component}")
+        if self.max_unverified_peers < 1:
+            raise ValueError(f"max_unverified_peers must be >= 1, got {self.max_unverified_peers}")
         if self.rcvbuf_bytes < 0 or self.baud <= 0 or self.tcp_retries < 0 or self.tcp_reconnect_delay_s < 0:
             raise ValueError("rcvbuf_bytes, tcp_retries, tcp_reconnect_delay_s must be >= 0 and baud > 0")
 
@@ -159,6 +170,8 @@ class LinkCounters:
     """Sends that failed in the transport."""
     sends_without_peer: int
     """Sends dropped because no peer is known yet (``udpin`` before the first packet)."""
+    foreign_dropped: int = 0
+    """UDP: packets of a bound system id from another address, dropped (not logged)."""
 
 
 class Subscription:
@@ -195,8 +208,9 @@ class _Transport(ABC):
     def read_ready(self) -> list[tuple[bytes, Any]]:
         """Everything readable now, as (bytes, sender address or None)."""
 
-    def note_sender(self, sysid: int, addr: Any) -> None:
-        """Remember which address a system speaks from (UDP)."""
+    def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
+        """Whether a parsed message from ``addr`` is delivered (UDP: the sender table)."""
+        return True
 
     @abstractmethod
     def write(self, buf: bytes, target_system: int) -> int:
@@ -214,7 +228,7 @@ class _Transport(ABC):
 class _UdpTransport(_Transport):
     datagrams = True
 
-    def __init__(self, conn: Any, rcvbuf: int) -> None:
+    def __init__(self, conn: Any, rcvbuf: int, senders: SenderTable) -> None:
         self.sock: socket.socket = conn.port
         self.server = bool(conn.udp_server)
         self.broadcast = bool(getattr(conn, "broadcast", False))
@@ -222,8 +236,7 @@ class _UdpTransport(_Transport):
         if not self.server:
             host, port = conn.destination_addr
             self.dest = (socket.gethostbyname(host), int(port))
-        self.peers: dict[Any, float] = {}
-        self.by_sysid: dict[int, Any] = {}
+        self.senders = senders
         self.rcvbuf = _raise_rcvbuf(self.sock, rcvbuf) if rcvbuf else 0
         self.sock.setblocking(False)
 
@@ -241,22 +254,18 @@ class _UdpTransport(_Transport):
             except ConnectionRefusedError:  # ICMP port unreachable on a connected socket
                 continue
             out.append((data, addr))
-            if self.server:
-                if addr not in self.peers and len(self.peers) >= _MAX_UDP_PEERS:
-                    del self.peers[min(self.peers, key=self.peers.__getitem__)]
-                self.peers[addr] = time.monotonic()
-            elif self.broadcast:
+            self.senders.seen(addr)
+            if self.broadcast and not self.server:
                 self.dest, self.broadcast = addr, False
         return out
 
-    def note_sender(self, sysid: int, addr: Any) -> None:
-        if self.server and addr is not None:
-            self.by_sysid[sysid] = addr
+    def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
+        return self.senders.admit(msg.get_srcSystem(), addr, msg.get_type(), msg.get_signed(), now, events)
 
     def reachable(self, target_system: int) -> bool:
         if not self.server:
             return self.dest is not None
-        return bool(self.peers) or (bool(target_system) and target_system in self.by_sysid)
+        return bool(self.senders.bound)
 
     def write(self, buf: bytes, target_system: int) -> int:
         if not self.server:
@@ -265,13 +274,13 @@ class _UdpTransport(_Transport):
             self.sock.sendto(buf, self.dest)
             return 1
         if target_system:
-            addr = self.by_sysid.get(target_system)
+            addr = self.senders.address_of(target_system)
             if addr is not None:
                 self.sock.sendto(buf, addr)
                 return 1
         n = 0
         error: OSError | None = None
-        for addr in list(self.peers):
+        for addr in self.senders.destinations():
             try:
                 self.sock.sendto(buf, addr)
                 n += 1
@@ -457,8 +466,10 @@ class Link:
         self._mav.srcSystem = c.source_system
         self._mav.srcComponent = c.source_component
         kind = self._conn.__class__.__name__
+        self.senders = SenderTable(max_unverified=c.max_unverified_peers, allow_address_change=c.allow_address_change)
+        """Which address speaks for which system id (UDP links; see :mod:`gcs.mavlink.peers`)."""
         if kind == "mavudp":
-            self._transport: _Transport = _UdpTransport(self._conn, c.rcvbuf_bytes)
+            self._transport: _Transport = _UdpTransport(self._conn, c.rcvbuf_bytes, self.senders)
         elif kind == "mavtcpin":
             self._transport = _TcpServerTransport(self._conn)
         else:
@@ -468,6 +479,7 @@ class Link:
         self._listeners: list[Subscription] = []
         self._by_type: dict[str, list[Subscription]] = {}
         self._broken: set[int] = set()
+        self._sender_listeners: list[Callable[[SenderEvent], None]] = []
         self._pending: list[Received] = []
         self._pending_lock = threading.Lock()
         self._drain_scheduled = False
@@ -486,7 +498,7 @@ class Link:
         """``time.monotonic()`` of the last valid message, or None."""
         # counters (written by the reader, in the loop or its thread, or under the send lock)
         self._n_rx = self._n_bytes = self._n_bad = self._n_perr = self._n_unknown = self._n_rerr = 0
-        self._n_tx = self._n_terr = self._n_nopeer = 0
+        self._n_tx = self._n_terr = self._n_nopeer = self._n_foreign = 0
         self._warned_read = False
         self._warned_send = False
 
@@ -570,11 +582,25 @@ class Link:
 
     @property
     def udp_peers(self) -> list[Any]:
-        """Addresses heard from on a ``udpin`` link (or the destination of ``udpout``)."""
+        """Addresses bound to a system on a ``udpin`` link, where it sends (or the
+        destination of ``udpout``)."""
         t = self._transport
         if isinstance(t, _UdpTransport):
-            return list(t.peers) if t.server else ([t.dest] if t.dest else [])
+            return t.senders.destinations() if t.server else ([t.dest] if t.dest else [])
         return []
+
+    def expect_system(self, sysid: int) -> None:
+        """Only the system ids named so (if any is) bind to an address on this link."""
+        self.senders.expect(sysid)
+
+    def bind_signed_only(self, on: bool = True) -> None:
+        """Only packets with a valid signature bind a system to an address, or move it."""
+        self.senders.signed_binding = on
+
+    def on_sender_event(self, callback: Callable[[SenderEvent], None]) -> None:
+        """Call ``callback(event)`` in the event loop when a source is ignored for
+        speaking with a bound system id, or a system moves (:mod:`gcs.mavlink.peers`)."""
+        self._sender_listeners = [*self._sender_listeners, callback]
 
     @property
     def mav(self) -> Any:
@@ -618,7 +644,7 @@ class Link:
         """A snapshot of the link counters."""
         return LinkCounters(
             self._n_rx, self._n_bytes, self._n_bad, self._n_perr, self._n_unknown, self._n_rerr,
-            self._n_tx, self._n_terr, self._n_nopeer,
+            self._n_tx, self._n_terr, self._n_nopeer, self._n_foreign,
         )
 
     # -- sending -----------------------------------------------------------------
@@ -793,9 +819,10 @@ class Link:
             self._dispatch_batch(out)
 
     def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received],
-               records: list[tuple[bytes, float]]) -> None:
+               records: list[tuple[bytes, float]], events: list[SenderEvent]) -> None:
         """Parse one datagram or chunk: valid messages to ``out``, every parsed packet's
-        tlog record to ``records``."""
+        tlog record to ``records`` (except those of a bound system id from another
+        address: dropped, counted, reported in ``events``)."""
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data)
@@ -813,13 +840,14 @@ class Link:
             if mtype == "BAD_DATA":
                 self._n_bad += 1
                 continue
+            if addr is not None and not self._transport.admit(m, addr, t_mono, events):
+                self._n_foreign += 1
+                continue
             records.append((m.get_msgbuf(), t_wall))
             if m.get_msgId() < 0 or mtype.startswith("UNKNOWN_"):
                 self._n_unknown += 1
                 continue
             m._timestamp = t_wall
-            if addr is not None:
-                self._transport.note_sender(m.get_srcSystem(), addr)
             out.append(Received(m, t_wall, t_mono))
 
     def _reset_parser(self) -> None:
@@ -879,15 +907,28 @@ class Link:
         t_mono = time.monotonic()
         out: list[Received] = []
         records: list[tuple[bytes, float]] = []
+        events: list[SenderEvent] = []
         for data, addr in chunks:
             self._n_bytes += len(data)
-            self._parse(data, addr, t_wall, t_mono, out, records)
+            self._parse(data, addr, t_wall, t_mono, out, records, events)
         if records and self.tlog is not None:  # logged before any listener sees them
             self.tlog.write_many(records)
+        if events:
+            self._sender_events(events)
         if out:
             self._n_rx += len(out)
             self.last_receive_monotonic = t_mono
         return out
+
+    def _sender_events(self, events: list[SenderEvent]) -> None:
+        """Log and hand on the sender table's events (UDP: read in the event loop)."""
+        for ev in events:
+            log.warning("link %s: %s: %s", self.name, ev.kind, ev.detail)
+            for cb in self._sender_listeners:
+                try:
+                    cb(ev)
+                except Exception:  # noqa: BLE001 - a consumer must not stop the reading
+                    log.exception("link %s: sender-event listener failed", self.name)
 
     def _read_failed(self, err: BaseException) -> None:
         self._n_rerr += 1

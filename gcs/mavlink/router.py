@@ -111,6 +111,7 @@ class Router:
         if sysid in self._vehicle_link:
             raise ValueError(f"sysid {sysid} is already registered (on link {self._vehicle_link[sysid].name})")
         self.add_link(link)
+        link.expect_system(sysid)  # only the registered vehicles bind to an address on the link
         tel = VehicleTelemetry(
             sysid, compid, origin=origin or self.origin, rate_window_s=rate_window_s, name=name or f"vehicle {sysid}"
         )

@@ -158,12 +158,15 @@ def configure(mav: Any, key: bytes, *, sign_outgoing: bool = True, guard: Signin
 
 
 def setup_link(link: Any, key: bytes, *, require: bool = True, link_id: int = 0) -> SigningGuard:
-    """Sign everything a :class:`gcs.mavlink.link.Link` sends and check what it receives.
+    """Sign everything a :class:`gcs.mavlink.link.Link` sends and check what it receives;
+    with ``require``, only a validly signed packet binds a system id to its UDP address
+    (:mod:`gcs.mavlink.peers`).
 
     Safe against the reader thread: the guard and the patched check are installed on
     the link's own codec under its send lock (via ``Link.setup_signing``).
     """
     guard = SigningGuard(require=require)
     link.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=guard, link_id=link_id)
+    link.bind_signed_only(require)  # a vehicle binds to its address (and moves) by signature only
     configure(link.mav, key, sign_outgoing=True, guard=guard, link_id=link_id, timestamp=link.mav.signing.timestamp)
     return guard

@@ -230,6 +230,9 @@ class Station:
         outcome = "completed"
         error: BaseException | None = None
         self.event("plan", self._plan_note)
+        if self.mission.spec.signing is None:
+            self.event("unsigned", "MAVLink signing is off: anyone who reaches a vehicle's link can command it "
+                       "and, speaking first, impersonate it (README: Signing)")
         self._log_watch_task = asyncio.ensure_future(self._watch_log())
         try:
             await self._connect()
@@ -311,8 +314,10 @@ class Station:
         maps = self.mission.thrust_maps()
         for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
             if url not in self.links:
-                self.links[url] = await open_link(url, LinkConfig(name=url), tlog=self._tlog)
+                cfg = LinkConfig(name=url, allow_address_change=self.mission.spec.links.allow_address_change)
+                self.links[url] = await open_link(url, cfg, tlog=self._tlog)
                 self._setup_signing(self.links[url], len(self.links) - 1)
+                self.links[url].on_sender_event(lambda ev, u=url: self._sender_event(u, ev))
             link = self.links[url]
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
             self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i]))
@@ -320,6 +325,11 @@ class Station:
         self._timesync_task = asyncio.ensure_future(self._timesync())
         self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
         await self._each_vehicle(self._connect_vehicle, "connect")
+
+    def _sender_event(self, url: str, ev: Any) -> None:
+        """A link ignored a source speaking with a bound system id, or a vehicle moved."""
+        drone = next((v.index + 1 for v in self.fleet if v.sysid == ev.sysid), None)
+        self.event(ev.kind, f"link {url}: {ev.detail}", drone)
 
     async def _connect_vehicle(self, v: FleetVehicle) -> None:
         """Wait (at most ``connect_timeout_s``) for one vehicle's HEARTBEAT, choose its
