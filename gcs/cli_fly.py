@@ -49,8 +49,8 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
     mocks = None
     if dry_run:
-        click.echo(f"gcs: dry run: starting {m.n} mock vehicles")
-        mocks = start_dry_run(m)
+        click.echo(f"gcs: dry run: starting {m.n} mock vehicles (their log: {out / 'mocks.log'})")
+        mocks = start_dry_run(m, log_file=out / "mocks.log")
     try:
         summary = asyncio.run(station.fly(connections=mocks.connections if mocks else None))
     except FlightAborted as err:

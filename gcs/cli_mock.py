@@ -113,7 +113,8 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 @click.option("--require-signing", is_flag=True, help="With --signing-key-file: ignore unsigned packets too.")
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
 @click.option("--parent-pid", type=int, default=None, hidden=True,
-              help="Exit when this process is no longer our parent (set by spawn_mocks).")
+              help="When this process is no longer our parent (the station that spawned us died), fly the "
+                   "vehicle's own failsafe (hold, land) and exit once disarmed on the ground (set by spawn_mocks).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO", show_default=True)
 def mock(
     count: int, base_port: int, host: str, listen: bool, gcs_url: str | None, sysid: int,
@@ -183,13 +184,14 @@ def mock(
             )
         )
     stop = threading.Event()
+    orphaned = threading.Event()
     _install_signal_handlers(stop)
     if parent_pid is not None:
-        _watch_parent(parent_pid, stop)
+        _watch_parent(parent_pid, orphaned)
     if count == 1 or in_process:
-        _run_threads(configs, stop)
+        _run_threads(configs, stop, orphaned)
     else:
-        _run_processes(configs, stop)
+        _run_processes(configs, stop, orphaned)
 
 
 def _install_signal_handlers(stop: threading.Event) -> None:
@@ -200,20 +202,22 @@ def _install_signal_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGINT, handler)
 
 
-def _watch_parent(parent_pid: int, stop: threading.Event) -> None:
-    """Set ``stop`` once ``parent_pid`` is gone (we were re-parented), so that mocks
-    never outlive the test or station that spawned them."""
+def _watch_parent(parent_pid: int, orphaned: threading.Event) -> None:
+    """Set ``orphaned`` once ``parent_pid`` is gone (we were re-parented): the vehicles
+    then fly their own failsafe and exit once landed (:meth:`MockVehicle.exit_when_landed`),
+    so that mocks never outlive the test or station that spawned them, nor vanish mid-air."""
 
     def watch() -> None:
-        while not stop.wait(0.5):
+        while not orphaned.wait(0.5):
             if os.getppid() != parent_pid:
-                logging.getLogger("gcs.mock").warning("parent %d is gone: stopping", parent_pid)
-                stop.set()
+                logging.getLogger("gcs.mock").warning(
+                    "parent %d is gone: own failsafe (hold, land), exit once disarmed on the ground", parent_pid)
+                orphaned.set()
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _run_threads(configs: list[MockConfig], stop: threading.Event) -> None:
+def _run_threads(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:
     from .mock.server import MockVehicle
 
     vehicles = [MockVehicle(c) for c in configs]
@@ -223,16 +227,29 @@ def _run_threads(configs: list[MockConfig], stop: threading.Event) -> None:
             host, port = v.local_address
             click.echo(f"READY sysid={v.cfg.sysid} connection={v.endpoint} local={host}:{port}")
         sys.stdout.flush()
+        dead: set[int] = set()
         while not stop.wait(0.5):
-            dead = [v for v in vehicles if not v.running]
-            if dead:
-                raise click.ClickException(f"mock sysid {dead[0].cfg.sysid} stopped unexpectedly")
+            if orphaned.is_set():
+                for v in vehicles:
+                    v.exit_when_landed()
+                if not any(v.running for v in vehicles):
+                    return
+                continue
+            for v in vehicles:  # one vehicle's end must not take the others down
+                if not v.running and v.cfg.sysid not in dead:
+                    dead.add(v.cfg.sysid)
+                    logging.getLogger("gcs.mock").error("mock sysid %d stopped unexpectedly; the others fly on",
+                                                        v.cfg.sysid)
+            if len(dead) == len(vehicles):
+                raise click.ClickException("every mock vehicle stopped")
     finally:
         for v in vehicles:
             v.stop()
+    if dead:
+        raise click.ClickException(f"mock sysid(s) {sorted(dead)} had stopped unexpectedly")
 
 
-def _run_processes(configs: list[MockConfig], stop: threading.Event) -> None:
+def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:
     from .mock.spawn import MockError, spawn_configs, stop_mocks
 
     log = logging.getLogger("gcs.mock")
@@ -241,10 +258,17 @@ def _run_processes(configs: list[MockConfig], stop: threading.Event) -> None:
         for c, p in zip(configs, procs):
             click.echo(f"READY sysid={c.sysid} connection={c.connection} pid={p.pid}")
         sys.stdout.flush()
-        while not stop.wait(0.5):
-            for c, p in zip(configs, procs):
-                if p.poll() is not None:
-                    raise MockError(f"mock sysid {c.sysid} (pid {p.pid}) exited with code {p.returncode}")
+        dead: dict[int, int] = {}
+        while not stop.wait(0.5) and not orphaned.is_set():
+            for c, p in zip(configs, procs):  # one vehicle's end must not take the others down
+                if p.poll() is not None and c.sysid not in dead:
+                    dead[c.sysid] = p.returncode
+                    log.error("mock sysid %d (pid %d) exited with code %d; the others fly on",
+                              c.sysid, p.pid, p.returncode)
+            if len(dead) == len(procs):
+                break
     finally:
         codes = stop_mocks(procs)
         log.info("stopped %d mock process(es), exit codes %s", len(procs), codes)
+    if dead:
+        raise MockError("mock process(es) exited early: " + ", ".join(f"sysid {s} code {c}" for s, c in dead.items()))

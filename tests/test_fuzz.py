@@ -4,8 +4,10 @@ out-of-range fields; and parameter sets that cannot fly, refused before arming."
 from __future__ import annotations
 
 import math
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -183,3 +185,183 @@ def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_prote
     assert (out / "summary.json").exists()
     n, bad = fm.protected_commands(out / "flight.tlog")
     assert not bad, bad[:5]
+
+
+# -- the mock vehicle under fuzzed commands, setpoints and requests ------------------------
+
+MOCK_COMMANDS = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_TAKEOFF,
+                 mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+                 mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES]
+"""Every command the mock acts on (gcs/mock/server.py)."""
+
+nasty = st.sampled_from([math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e30, -1.0, 0.0, 1.0, 4.0, 6.0, 21196.0,
+                         65535.0, 16777216.0, 0.5]) | st.floats(width=32)
+int32 = st.integers(-2**31, 2**31 - 1)
+
+
+def _mav_message(draw):
+    """One message the mock (or a station) may receive, its fields NaN, inf, huge or negative."""
+    kind = draw(st.sampled_from(["long", "int", "att", "pos_local", "pos_global", "param", "timesync", "heartbeat"]))
+    p = [draw(nasty) for _ in range(7)]
+    cmd = draw(st.sampled_from(MOCK_COMMANDS) | st.integers(0, 65535))
+    if kind == "long":
+        return mavlink.MAVLink_command_long_message(1, draw(st.sampled_from([0, 1, 255])), cmd, draw(st.integers(0, 255)), *p)
+    if kind == "int":
+        return mavlink.MAVLink_command_int_message(1, 1, draw(st.integers(0, 255)), cmd, 0, 0, *p[:4],
+                                                   draw(int32), draw(int32), p[6])
+    if kind == "att":
+        return mavlink.MAVLink_set_attitude_target_message(draw(st.integers(0, 2**32 - 1)), 1, 1, draw(st.integers(0, 255)),
+                                                          p[:4], p[4], p[5], p[6], draw(nasty))
+    if kind == "pos_local":
+        return mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, draw(st.integers(0, 255)),
+                                                                    draw(st.integers(0, 65535)), *p, *p[:4])
+    if kind == "pos_global":
+        return mavlink.MAVLink_set_position_target_global_int_message(0, 1, 1, draw(st.integers(0, 255)),
+                                                                     draw(st.integers(0, 65535)), draw(int32),
+                                                                     draw(int32), *p[2:], *p[:4])
+    if kind == "param":
+        name = draw(st.binary(min_size=0, max_size=16))
+        return draw(st.sampled_from([
+            mavlink.MAVLink_param_set_message(1, 1, name, p[0], draw(st.integers(0, 255))),
+            mavlink.MAVLink_param_request_read_message(1, 1, name, draw(st.integers(-32768, 32767))),
+            mavlink.MAVLink_param_request_list_message(1, 1),
+        ]))
+    if kind == "timesync":
+        return mavlink.MAVLink_timesync_message(draw(st.integers(-2**63, 2**63 - 1)), draw(st.integers(-2**63, 2**63 - 1)))
+    return mavlink.MAVLink_heartbeat_message(draw(st.integers(0, 255)), draw(st.integers(0, 255)),
+                                             draw(st.integers(0, 255)), draw(st.integers(0, 2**32 - 1)),
+                                             draw(st.integers(0, 255)), 3)
+
+
+mav_messages = st.composite(lambda draw: [_mav_message(draw) for _ in range(draw(st.integers(1, 6)))])()
+
+
+class _MockPeer:
+    """A real mock process (udpin) and this test's socket talking to it."""
+
+    def __init__(self, tmp: Path) -> None:
+        from gcs.mock.config import MockConfig
+        from gcs.mock.spawn import spawn_configs
+        from gcs.station.dryrun import free_udp_ports
+
+        self.port = free_udp_ports(1)[0]
+        self.log = open(tmp / "mock.log", "w")  # noqa: SIM115
+        self.procs = spawn_configs([MockConfig(sysid=1, connection=f"udpin:127.0.0.1:{self.port}")], stderr=self.log)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.ts = 1
+
+    def send(self, msg) -> None:
+        self.sock.sendto(bytes(msg.pack(self.mav)), ("127.0.0.1", self.port))
+
+    def roundtrip(self, timeout: float = 5.0) -> list:
+        """A TIMESYNC request with a fresh ts1; every message received until its answer
+        (the mock handles in order: everything sent before was handled)."""
+        self.ts += 1
+        self.send(mavlink.MAVLink_timesync_message(0, self.ts))
+        got, deadline = [], time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for m in self.rx.parse_buffer(data) or []:
+                if m.get_type() == "TIMESYNC" and m.ts1 == self.ts and m.tc1 != 0:
+                    return got
+                got.append(m)
+        raise AssertionError(f"the mock did not answer TIMESYNC within {timeout} s (alive: {self.alive})")
+
+    @property
+    def alive(self) -> bool:
+        return self.procs[0].poll() is None
+
+    def close(self) -> None:
+        from gcs.mock.spawn import stop_mocks
+
+        self.sock.close()
+        stop_mocks(self.procs)
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def mock_peer(tmp_path_factory):
+    peer = _MockPeer(tmp_path_factory.mktemp("fuzzmock"))
+    yield peer
+    peer.close()
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                    HealthCheck.function_scoped_fixture])
+@given(msgs=mav_messages)
+def test_mock_survives_any_field_values_and_answers_every_command(mock_peer, msgs):
+    """COMMAND_LONG / COMMAND_INT with every command the mock knows (and random ids),
+    SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*, PARAM_*, TIMESYNC and HEARTBEAT with NaN,
+    inf, huge and negative fields: the mock process stays up, answers the next TIMESYNC,
+    and acknowledges every command addressed to it (DENIED / FAILED / UNSUPPORTED ... as
+    an autopilot would), never silently."""
+    for m in msgs:
+        mock_peer.send(m)
+    got = mock_peer.roundtrip()
+    assert mock_peer.alive
+    asked = [m.command for m in msgs if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
+             and m.target_system == 1 and m.target_component in (0, 1)]
+    acked = [m.command for m in got if m.get_type() == "COMMAND_ACK"]
+    assert sorted(acked) == sorted(asked)
+
+
+def test_mock_denies_nan_arm_and_in_air_nan_disarm(mock_peer):
+    """MAVSDK's in-air disarm carries param2 = NaN: DENIED (not forced), like PX4; a NaN
+    param1 names neither arm nor disarm: DENIED. The mock never crashed on either."""
+    for params in ((math.nan, 0.0), (0.0, math.nan), (1.0, math.nan)):
+        mock_peer.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                            params[0], params[1], 0, 0, 0, 0, 0))
+        acks = [m for m in mock_peer.roundtrip() if m.get_type() == "COMMAND_ACK"]
+        assert len(acks) == 1
+        if math.isnan(params[0]):
+            assert acks[0].result == mavlink.MAV_RESULT_DENIED
+        else:
+            assert acks[0].result == mavlink.MAV_RESULT_ACCEPTED  # on the ground: arming and disarming work
+    assert mock_peer.alive
+
+
+def test_one_mock_of_count_n_dying_leaves_the_others_flying(tmp_path):
+    """`gcs mock --count 3`: one child killed, the other two keep answering and the
+    supervisor keeps running them (it reports the dead one)."""
+    import os
+    import re
+    import signal
+
+    from gcs.station.dryrun import free_udp_ports
+
+    base = free_udp_ports(1)[0]
+    sup = subprocess.Popen([sys.executable, "-m", "gcs", "mock", "--count", "3", "--listen", "--base-port", str(base)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        pids = []
+        while len(pids) < 3:
+            line = sup.stdout.readline()
+            assert line, sup.stderr.read()
+            pids += [int(x) for x in re.findall(r"pid=(\d+)", line)]
+        os.kill(pids[1], signal.SIGKILL)
+        time.sleep(1.5)
+        assert sup.poll() is None
+        for i in (0, 2):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            sock.settimeout(0.2)
+            peer = _MockPeer.__new__(_MockPeer)
+            peer.port, peer.sock, peer.ts, peer.procs = base + i, sock, 1, []
+            peer.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            peer.rx = mavlink.MAVLink(None)
+            peer.rx.robust_parsing = True
+            peer.roundtrip()
+            sock.close()
+    finally:
+        os.killpg(sup.pid, signal.SIGTERM)
+        _, err = sup.communicate(timeout=20)
+    assert f"sysid 2 (pid {pids[1]}) exited" in err and "the others fly on" in err
+    assert sup.returncode != 0  # and it says so when it ends

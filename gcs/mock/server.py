@@ -46,6 +46,17 @@ log = logging.getLogger("gcs.mock")
 
 PEER_TIMEOUT_S = 10.0
 """udpin mode: peers silent for longer than this are no longer sent to."""
+MAX_PEERS = 8
+"""udpin mode: most ground stations answered at once (the least recently heard is dropped)."""
+ORPHAN_LAND_AFTER_S = 5.0
+"""Orphaned (:meth:`MockVehicle.exit_when_landed`) with the data-link-loss failsafe off
+(``gcs_loss_timeout_s`` 0): land after this long anyway, s."""
+ORPHAN_DISARM_S = 2.0
+"""Orphaned, armed and idle on the ground this long: disarm (PX4's COM_DISARM_LAND), s."""
+ORPHAN_MAX_S = 180.0
+"""Orphaned: exit after this long even if not landed (a vehicle that cannot land), s."""
+MAX_MESSAGE_ID = 0xFFFFFF
+"""Largest MAVLink 2 message id (24 bits)."""
 RCVBUF_BYTES = 1 << 20
 """SO_RCVBUF asked for (the default holds only ~256 small datagrams, SPEC §10)."""
 
@@ -87,6 +98,13 @@ class Endpoint:
         return f"{'udpin' if self.listen else 'udpout'}:{self.host}:{self.port}"
 
 
+def _message_id(value: float) -> int:
+    """A message id from a command parameter: -1 unless a finite whole number 0..2^24-1."""
+    if not math.isfinite(value) or value != int(value) or not 0 <= value <= MAX_MESSAGE_ID:
+        return -1
+    return int(value)
+
+
 class _Outbox:
     """The MAVLink encoder's file: collects encoded packets for the send path."""
 
@@ -113,6 +131,9 @@ class MockVehicle:
         self.mav = mavlink.MAVLink(self._outbox, srcSystem=config.sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._handler_errors: set[str] = set()
+        self.handler_errors = 0
+        """Received messages whose handling raised (answered FAILED when a command; logged once per type)."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
@@ -142,6 +163,7 @@ class MockVehicle:
         self._thread: threading.Thread | None = None
         self.ready = threading.Event()
         """Set once the socket is bound and the loop is running."""
+        self._orphaned_at: float | None = None
         self.packets_dropped = 0
         """Outgoing telemetry packets dropped by the ``loss`` knob."""
         spec = FaultSpec.parse(config.faults)
@@ -157,6 +179,19 @@ class MockVehicle:
             self.signing = configure(self._parser, key, sign_outgoing=False,
                                      guard=SigningGuard(require=config.require_signing))
             del key
+
+    def _new_parser(self) -> mavlink.MAVLink:
+        """A fresh receive codec (after pymavlink raised on garbage), signing as before."""
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        if self.signing is not None:
+            from ..mavlink.signing import configure
+
+            old = self._parser.signing
+            configure(parser, old.secret_key, sign_outgoing=False, guard=self.signing, timestamp=old.timestamp)
+            parser.signing.stream_timestamps = self._parser.signing.stream_timestamps
+            parser.signing.badsig_count = old.badsig_count  # the guard tells bad signatures by this count
+        return parser
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -186,6 +221,36 @@ class MockVehicle:
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
+
+    def exit_when_landed(self) -> None:
+        """The ground station that started this mock is gone: keep flying the vehicle's own
+        failsafes (offboard loss: hold; no ground-station HEARTBEAT: land, as PX4's
+        data-link-loss action) and end :meth:`serve` once disarmed on the ground.
+        Idempotent; thread-safe (read by the serving loop)."""
+        if self._orphaned_at is None:
+            self._orphaned_at = time.monotonic()
+
+    def _orphan_done(self, now: float) -> bool:
+        """Orphaned: whether to end now (landed, or :data:`ORPHAN_MAX_S` passed); lands the
+        vehicle itself when its data-link-loss failsafe is off."""
+        t0 = self._orphaned_at
+        if t0 is None:
+            return False
+        ap = self.autopilot
+        if not ap.armed:
+            log.info("sysid %d: orphaned and disarmed on the ground: exiting", self.cfg.sysid)
+            return True
+        if now - t0 > ORPHAN_MAX_S:
+            log.warning("sysid %d: orphaned %.0f s and still armed: exiting", self.cfg.sysid, now - t0)
+            return True
+        if ap.plant.on_ground and ap.behaviour == Behaviour.HOLD and now - t0 > ORPHAN_DISARM_S:
+            ap._disarm("auto-disarm: on the ground, no ground station")
+            return False
+        if (self.cfg.gcs_loss_timeout_s == 0 and now - t0 > ORPHAN_LAND_AFTER_S
+                and ap.behaviour not in (Behaviour.LAND,)):
+            log.warning("sysid %d: orphaned, no data-link-loss failsafe: landing", self.cfg.sysid)
+            ap.land(now)
+        return False
 
     def __enter__(self) -> "MockVehicle":
         return self.start()
@@ -222,6 +287,8 @@ class MockVehicle:
                     self._vehicle_faults(now)
                 self._send_telemetry(now)
                 self._flush(now)
+                if self._orphan_done(now):
+                    break
         finally:
             self.sock.close()
             log.info("sysid %d: mock stopped", self.cfg.sysid)
@@ -257,14 +324,22 @@ class MockVehicle:
                 return
             except OSError:  # ICMP port unreachable from an earlier send, and the like
                 return
-            if self.endpoint.listen:
-                if addr not in self.peers:
-                    log.info("sysid %d: ground station at %s:%d", self.cfg.sysid, *addr[:2])
-                self.peers[addr[:2]] = now
-            msgs = self._parser.parse_buffer(data) or []
+            try:
+                msgs = self._parser.parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 - pymavlink raises on some garbage
+                msgs = []
+                self._parser = self._new_parser()
+            msgs = [m for m in msgs if m.get_type() != "BAD_DATA"]
+            if msgs and self.endpoint.listen:
+                # a peer is who sent a valid packet (signed, when signing is required), never
+                # just any datagram: a flood of strangers cannot make the mock talk to them
+                peer = addr[:2]
+                if peer not in self.peers:
+                    log.info("sysid %d: ground station at %s:%d", self.cfg.sysid, *peer)
+                    if len(self.peers) >= MAX_PEERS:
+                        del self.peers[min(self.peers, key=self.peers.__getitem__)]
+                self.peers[peer] = now
             for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    continue
                 if self._latency > 0:
                     self._inbox.append((now + self._latency, msg))
                 else:
@@ -274,6 +349,25 @@ class MockVehicle:
         return target_system in (0, self.cfg.sysid) and target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
 
     def _handle(self, msg: mavlink.MAVLink_message, now: float) -> None:
+        """Act on one received message; never raises (a message that makes a handler
+        fail is logged once per type and, if a command, answered MAV_RESULT_FAILED)."""
+        try:
+            self._dispatch(msg, now)
+        except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
+            self.handler_errors += 1
+            t = msg.get_type()
+            if t not in self._handler_errors:
+                self._handler_errors.add(t)
+                log.exception("sysid %d: %s could not be handled (reported once per type)", self.cfg.sysid, t)
+            if t in ("COMMAND_LONG", "COMMAND_INT"):
+                try:
+                    ack = self.mav.command_ack_encode(msg.command, mavlink.MAV_RESULT_FAILED, 0, 0,
+                                                      msg.get_srcSystem(), msg.get_srcComponent())
+                    self._queue([ack], now, lossy=False)
+                except Exception:  # noqa: BLE001
+                    pass
+
+    def _dispatch(self, msg: mavlink.MAVLink_message, now: float) -> None:
         t = msg.get_type()
         if t == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_GCS:
@@ -304,7 +398,7 @@ class MockVehicle:
         ap = self.autopilot
         follow_up: list[mavlink.MAVLink_message] = []
         if cmd == CMD_ARM_DISARM:
-            result = ap.arm_disarm(p[0] > 0.5, p[1], now)
+            result = ap.arm_disarm(p[0], p[1], now)
         elif cmd == CMD_DO_SET_MODE:
             result = ap.set_mode(p[0], p[1], p[2], now)
         elif cmd == CMD_NAV_TAKEOFF:
@@ -315,15 +409,19 @@ class MockVehicle:
         elif cmd == CMD_NAV_LAND:
             result = ap.land(now)
         elif cmd == CMD_SET_MESSAGE_INTERVAL:
-            result = self.telemetry.set_interval(int(p[0]) if math.isfinite(p[0]) else -1, p[1], now)
+            mid = _message_id(p[0])
+            result = self.telemetry.set_interval(mid, p[1], now)
             if result == ACCEPTED:
-                log.info("sysid %d: message %d interval %.0f us", self.cfg.sysid, int(p[0]), p[1])
+                log.info("sysid %d: message %d interval %.0f us", self.cfg.sysid, mid, p[1])
         elif cmd == CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p[0]) if math.isfinite(p[0]) else -1
-            result = ACCEPTED
-            follow_up = [self.mav.message_interval_encode(mid, self.telemetry.get_interval_us(mid))]
+            mid = _message_id(p[0])
+            if 0 <= mid <= 0xFFFF:  # MESSAGE_INTERVAL.message_id is 16 bits
+                result = ACCEPTED
+                follow_up = [self.mav.message_interval_encode(mid, self.telemetry.get_interval_us(mid))]
+            else:
+                result = DENIED
         elif cmd == CMD_REQUEST_MESSAGE:
-            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            mid = _message_id(p[0])
             if mid in REQUESTABLE:
                 result = ACCEPTED
                 follow_up = self.telemetry.build(mid, now)

@@ -9,6 +9,11 @@ strings for the station side.
 
 Each child prints one line ``READY sysid=S connection=URL local=HOST:PORT`` on stdout
 once its socket is bound; :func:`spawn_mocks` returns when every child has.
+
+Each child runs in its own session (``start_new_session``): a Ctrl-C on the terminal
+(SIGINT to the foreground process group) reaches only the station, which then lands
+them; and with ``--parent-pid`` a child whose parent died flies its own failsafe (hold,
+then land, as PX4 on data-link loss) and exits once disarmed on the ground.
 """
 
 from __future__ import annotations
@@ -165,7 +170,8 @@ def _spawn(
     try:
         for cmd in cmds:
             procs.append(
-                subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL, text=True, env=env)
+                subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL, text=True,
+                                 env=env, start_new_session=True)
             )
         deadline = time.monotonic() + ready_timeout
         for sysid, p in zip(sysids, procs):

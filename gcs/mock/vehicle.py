@@ -247,9 +247,15 @@ class MockAutopilot:
 
     # --- commands -----------------------------------------------------------------------
 
-    def arm_disarm(self, arm: bool, param2: float, now: float) -> int:
-        """MAV_CMD_COMPONENT_ARM_DISARM; returns MAV_RESULT."""
+    def arm_disarm(self, param1: float, param2: float, now: float) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM (param1 1: arm, 0: disarm; param2 21196: force);
+        returns MAV_RESULT. As PX4: param1 rounding to neither 0 nor 1 (NaN, inf, 7) is
+        DENIED; a param2 that is not the magic number (NaN, as MAVSDK sends) does not force."""
         self.advance(now)
+        if not math.isfinite(param1) or round(param1) not in (0, 1):
+            self._event(4, "arm/disarm denied: param1 must be 0 or 1")
+            return DENIED
+        arm = round(param1) == 1
         if arm:
             if self.armed:
                 return ACCEPTED
@@ -265,7 +271,8 @@ class MockAutopilot:
             return ACCEPTED
         if not self.armed:
             return ACCEPTED
-        if not self.plant.on_ground and int(param2) != FORCE_DISARM_MAGIC:
+        forced = math.isfinite(param2) and round(param2) == FORCE_DISARM_MAGIC
+        if not self.plant.on_ground and not forced:
             self._event(4, "disarming denied: not landed")
             return DENIED
         self._disarm("disarmed by command")

@@ -4,7 +4,9 @@ Each vehicle of the mission gets a mock in its own process (``python -m gcs.mock
 with the mission's model constants, thrust map, protection limits and heading,
 sending to a free UDP port on 127.0.0.1 where the station listens. The mocks run in
 their own session, so a Ctrl-C on the station's terminal reaches only the station,
-which then lands them.
+which then lands them; if the station dies, each flies its own failsafe (hold, then
+land) and exits once disarmed on the ground. Their log lines go to a file (the flight
+folder's ``mocks.log`` for ``gcs fly --dry-run``), not to the operator's terminal.
 """
 
 from __future__ import annotations
@@ -13,6 +15,9 @@ import math
 import socket
 import subprocess
 from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import GcsError
 
 import numpy as np
 
@@ -71,11 +76,12 @@ def mock_vehicles(mission: Mission, connections: tuple[str, ...]) -> list[dict]:
 
 
 def start_dry_run(mission: Mission, extra: dict | None = None,
-                  per_vehicle: dict[int, dict] | None = None) -> DryRun:
+                  per_vehicle: dict[int, dict] | None = None, log_file: Path | None = None) -> DryRun:
     """Start one mock per vehicle and return when all are ready.
 
     ``extra`` overrides :class:`MockConfig` fields for every mock, ``per_vehicle``
-    (drone number -> fields) for single ones.
+    (drone number -> fields) for single ones. ``log_file``: where the mocks' log lines
+    go (appended; its folder is created); None: this process's stderr.
     """
     ports = free_udp_ports(mission.n)
     o = mission.spec.origin
@@ -100,5 +106,14 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
         )
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
     ]
-    procs = spawn_configs(configs)
+    if log_file is None:
+        procs = spawn_configs(configs)
+    else:
+        try:
+            log_file.parent.mkdir(parents=True, exist_ok=True)
+            stream = open(log_file, "a", encoding="utf-8")  # noqa: SIM115 - the children keep their own copy
+        except OSError as err:
+            raise GcsError(f"cannot open the mock log {log_file}: {err.strerror or err}") from None
+        with stream:
+            procs = spawn_configs(configs, stderr=stream)
     return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports))
