@@ -3,6 +3,7 @@ out-of-range fields; and parameter sets that cannot fly, refused before arming."
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import subprocess
@@ -159,8 +160,12 @@ while True:
 def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_protected(tmp_path):
     """A fuzzer process sends random bytes, truncated frames and NaN / inf / huge ATTITUDE,
     LOCAL_POSITION_NED and GLOBAL_POSITION_INT with the vehicles' own sysids to every
-    station port, while the mocks also corrupt 5 % of their packets. The station may
-    fail safe, but never crashes, and every SET_ATTITUDE_TARGET in its .tlog is protected."""
+    station port from its own address, while the mocks also corrupt 5 % of their
+    packets. Garbage is counted; the fuzzer's packets are delivered only until each
+    vehicle's first HEARTBEAT binds its sysid to the mock's address, dropped after
+    (test_station_survives_fuzzed_telemetry_from_the_vehicles_own_address fuzzes the
+    handlers themselves). The station may fail safe, but never crashes, and every
+    SET_ATTITUDE_TARGET in its .tlog is protected."""
     import fault_matrix as fm
 
     from gcs.mission import load_mission
@@ -365,3 +370,141 @@ def test_one_mock_of_count_n_dying_leaves_the_others_flying(tmp_path):
         _, err = sup.communicate(timeout=20)
     assert f"sysid 2 (pid {pids[1]}) exited" in err and "the others fly on" in err
     assert sup.returncode != 0  # and it says so when it ends
+
+
+
+RELAY = r"""
+import math, os, random, select, socket, sys, time
+from pymavlink.dialects.v20 import common as mavlink
+
+# relay i: the mock sends to port mock_ports[i]; the relay forwards from that same socket to
+# the station's port station_ports[i] (so the station binds the vehicle to the relay's address)
+# and back; once the flag file exists it also sends fuzzed messages with the vehicle's sysid
+mock_ports, station_ports = ([int(p) for p in a.split(",")] for a in sys.argv[1:3])
+flag = sys.argv[3]
+rnd = random.Random(11)
+socks = []
+for port in mock_ports:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    socks.append(s)
+mock_addr = [None] * len(socks)
+class Out:
+    def write(self, b): self.b = bytes(b)
+out = Out()
+codecs = [mavlink.MAVLink(out, srcSystem=i + 1, srcComponent=1) for i in range(len(socks))]
+V = [math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e9, -1.0, 0.0]
+def f(): return rnd.choice(V) if rnd.random() < 0.7 else rnd.uniform(-1e6, 1e6)
+def i32(): return rnd.choice([2**31 - 1, -2**31, 0, -1, rnd.randrange(-2**31, 2**31)])
+def u(bits): return rnd.choice([0, 2**bits - 1, rnd.randrange(2**bits)])
+def fuzzed(mav):
+    ms = u(32)
+    return rnd.choice([
+        lambda: mav.heartbeat_encode(u(8), u(8), u(8), u(32), u(8)),
+        lambda: mav.attitude_encode(ms, f(), f(), f(), f(), f(), f()),
+        lambda: mav.local_position_ned_encode(ms, f(), f(), f(), f(), f(), f()),
+        lambda: mav.global_position_int_encode(ms, i32(), i32(), i32(), i32(), u(16) - 2**15, u(16) - 2**15, u(16) - 2**15, u(16)),
+        lambda: mav.extended_sys_state_encode(u(8), u(8)),
+        lambda: mav.sys_status_encode(u(32), u(32), u(32), u(16), u(16), u(16) - 2**15, u(8) - 128, u(16), u(16), u(16), u(16), u(16), u(16)),
+        lambda: mav.home_position_encode(i32(), i32(), i32(), f(), f(), f(), [f(), f(), f(), f()], f(), f(), f()),
+        lambda: mav.gps_global_origin_encode(i32(), i32(), i32()),
+        lambda: mav.autopilot_version_encode(u(64), u(32), u(32), u(32), u(32), os.urandom(8), os.urandom(8),
+                                             os.urandom(8), u(16), u(16), u(64)),
+        lambda: mav.timesync_encode(rnd.randrange(-2**63, 2**63), rnd.randrange(-2**63, 2**63)),
+        lambda: mav.command_ack_encode(u(16), u(8), u(8), i32(), 255, 190),
+        lambda: mav.param_value_encode(b"GUID_OPTIONS", f(), u(8), u(16), u(16)),
+        lambda: mav.statustext_encode(u(8), os.urandom(50)),
+    ])()
+last = 0.0
+while True:
+    r, _, _ = select.select(socks, [], [], 0.01)
+    for i, s in enumerate(socks):
+        if s not in r:
+            continue
+        while True:
+            try:
+                data, addr = s.recvfrom(65535)
+            except BlockingIOError:
+                break
+            if addr[1] == station_ports[i]:
+                if mock_addr[i] is not None:
+                    s.sendto(data, mock_addr[i])
+            else:
+                mock_addr[i] = addr
+                s.sendto(data, ("127.0.0.1", station_ports[i]))
+            s.setblocking(False)
+        s.setblocking(True)
+    now = time.monotonic()
+    if now - last >= 0.02 and os.path.exists(flag):
+        last = now
+        for i, s in enumerate(socks):
+            for _ in range(3):
+                codecs[i].send(fuzzed(codecs[i]))
+                s.sendto(out.b, ("127.0.0.1", station_ports[i]))
+"""
+
+
+@pytest.mark.slow
+def test_station_survives_fuzzed_telemetry_from_the_vehicles_own_address(tmp_path):
+    """A relay between each mock and the station (the address each vehicle is bound to)
+    forwards both ways and, from the formation flight on, adds 150 messages/s per
+    vehicle of every type the station handles (HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED,
+    GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, SYS_STATUS, HOME_POSITION,
+    GPS_GLOBAL_ORIGIN, AUTOPILOT_VERSION, TIMESYNC, COMMAND_ACK, PARAM_VALUE,
+    STATUSTEXT) with NaN, inf, huge, negative and random fields. The station takes them
+    in (they are in its .tlog), may fail safe, but never crashes, keeps sending its
+    HEARTBEAT to the end, and every SET_ATTITUDE_TARGET it sent is protected."""
+    import fault_matrix as fm
+
+    from gcs.mission import load_mission
+    from gcs.mavlink.link import mavutil
+    from gcs.station.dryrun import free_udp_ports
+
+    base = fm.short_mission(tmp_path)
+    m = load_mission(base)
+    mocks = fm.start_mocks(m)
+    mock_ports = [c.rsplit(":", 1)[1] for c in mocks.connections]
+    station_ports = [str(p) for p in free_udp_ports(m.n)]
+    flag = tmp_path / "fuzz-now"
+    relay = subprocess.Popen([sys.executable, "-c", RELAY, ",".join(mock_ports), ",".join(station_ports), str(flag)])
+    try:
+        conns = tuple(f"udpin:127.0.0.1:{p}" for p in station_ports)
+        real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": mock_vehicles(m, conns)})
+        out = tmp_path / "flight"
+        from flights import start_gcs, wait_for_line
+
+        p = start_gcs("fly", str(real), "--out", str(out), cwd=tmp_path)
+        try:
+            lines = wait_for_line(p, "formation controller in command", 120)
+            flag.touch()
+            rest, _ = p.communicate(timeout=180)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        relay_ran = relay.poll() is None
+    finally:
+        relay.kill()
+        relay.wait()
+        mocks.stop()
+    text = "".join(lines) + rest
+    assert relay_ran, "the relay died: the fuzz is void"
+    assert p.returncode in (0, 3), text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    n, bad = fm.protected_commands(out / "flight.tlog")
+    assert n > 0 and not bad, bad[:5]
+    # the fuzz reached the station (logged as received), and its own HEARTBEAT never stopped
+    conn = mavutil.mavlink_connection(str(out / "flight.tlog"))
+    nan_attitudes, station_hb = 0, []
+    while True:
+        msg = conn.recv_msg()
+        if msg is None:
+            break
+        if msg.get_type() == "ATTITUDE" and not math.isfinite(msg.roll):
+            nan_attitudes += 1
+        elif msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 255:
+            station_hb.append(msg._timestamp)
+    conn.close()
+    assert nan_attitudes > 20, nan_attitudes
+    assert max(b - a for a, b in zip(station_hb, station_hb[1:])) < 2.5
+    assert s["outcome"] in ("completed", "aborted")
