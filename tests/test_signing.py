@@ -172,16 +172,65 @@ def test_mock_ignores_unsigned_wrong_key_and_replayed_setpoints(tmp_path):
     try:
         plain, plain_out = _codec(250, None)
         hb = _pack(plain, plain_out, plain.heartbeat_encode(6, 8, 0, 0, 4))
-        sock.sendto(hb, addr)  # any datagram makes us a peer of the udpin mock
+        sock.sendto(hb, addr)  # an unsigned sender does not become a peer of the udpin mock
+        assert _named_values(sock, parser, time.monotonic() + 1.5) is None
+        good_mav, good_out = _codec(250, KEY)
+        sock.sendto(_pack(good_mav, good_out, good_mav.heartbeat_encode(6, 8, 0, 0, 4)), addr)  # a signed one does
         assert _sp_ok_after(sock, parser, [], addr) == 0
         assert _sp_ok_after(sock, parser, [_setpoint(plain, plain_out) for _ in range(20)], addr) == 0
         wrong, wrong_out = _codec(250, WRONG)
         assert _sp_ok_after(sock, parser, [_setpoint(wrong, wrong_out) for _ in range(20)], addr) == 0
-        good_mav, good_out = _codec(250, KEY)
         good = _setpoint(good_mav, good_out)
         assert _sp_ok_after(sock, parser, [good], addr) == 1
         assert _sp_ok_after(sock, parser, [good] * 10, addr) == 1  # replays rejected
         assert _sp_ok_after(sock, parser, [_setpoint(good_mav, good_out)], addr) == 2
+    finally:
+        sock.close()
+        stop_mocks(procs)
+
+
+def _acks(sock, parser, until: float) -> list:
+    """COMMAND_ACKs received from the mock until monotonic ``until``."""
+    got = []
+    while time.monotonic() < until:
+        r, _, _ = select.select([sock], [], [], 0.1)
+        if r:
+            data, _ = sock.recvfrom(65535)
+            got += [m for m in parser.parse_buffer(data) or [] if m.get_type() == "COMMAND_ACK"]
+    return got
+
+
+@pytest.mark.slow
+def test_mock_requiring_signing_ignores_unsigned_and_wrongly_signed_commands(tmp_path):
+    """A stranger's ARM and LAND, unsigned or with a wrong key, get no answer and change
+    nothing; the same commands signed with the key are acknowledged."""
+    key_file = tmp_path / "fleet.key"
+    key_file.write_bytes(KEY)
+    os.chmod(key_file, 0o600)
+    port = free_udp_ports(1)[0]
+    procs = spawn_configs([MockConfig(sysid=1, connection=f"udpin:127.0.0.1:{port}",
+                                      signing_key_file=str(key_file), require_signing=True)])
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    addr = ("127.0.0.1", port)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        good, good_out = _codec(250, KEY)
+        sock.sendto(_pack(good, good_out, good.heartbeat_encode(6, 8, 0, 0, 4)), addr)  # a peer: we hear acks
+
+        def commands(mav, out) -> list[bytes]:
+            return [_pack(mav, out, mav.command_long_encode(1, 1, c, 0, p1, 0, 0, 0, 0, 0, 0))
+                    for c, p1 in ((mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (mavlink.MAV_CMD_NAV_LAND, 0.0))]
+
+        for key in (None, WRONG):
+            for b in commands(*_codec(250, key)):
+                sock.sendto(b, addr)
+        assert _acks(sock, parser, time.monotonic() + 1.5) == []
+        for b in commands(good, good_out):
+            sock.sendto(b, addr)
+        acks = _acks(sock, parser, time.monotonic() + 1.5)
+        assert sorted(a.command for a in acks) == [mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
     finally:
         sock.close()
         stop_mocks(procs)
