@@ -10,6 +10,7 @@ import asyncio
 import socket
 import time
 
+import pytest
 from mavpeer import Peer
 
 from gcs.mavlink.commands import send_command_long
@@ -236,3 +237,64 @@ def test_a_flood_of_400_senders_never_displaces_the_vehicle():
                 vehicle.close()
 
     run(main())
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("flights-1")
+def test_unsigned_flight_ignores_an_intruder_speaking_for_drone_3(tmp_path):
+    """A real unsigned flight (`gcs fly`, five mock processes): from the hand-over on, an
+    intruder process sends HEARTBEAT, ATTITUDE and positions 50 m away with drone 3's
+    sysid to drone 3's station port, 400 packets/s. The flight completes with a clean
+    TATD, drone 3's recorded state never leaves the formation, the source is reported
+    once and its packets counted in summary.json; the flight started with the
+    `unsigned` warning."""
+    import json
+    import subprocess
+    import sys
+
+    import numpy as np
+    from flights import ROOT, start_gcs, wait_for_line
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import fault_matrix as fm
+    from test_signing import INTRUDER
+
+    from gcs.mission import load_mission
+    from gcs.station.dryrun import mock_vehicles
+
+    base = fm.short_mission(tmp_path)
+    m = load_mission(base)
+    mocks = fm.start_mocks(m)
+    intruder = None
+    try:
+        port3 = int(mocks.connections[2].rsplit(":", 1)[1])
+        real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": mock_vehicles(m, mocks.connections)})
+        out = tmp_path / "flight"
+        p = start_gcs("fly", str(real), "--out", str(out), cwd=tmp_path)
+        try:
+            lines = wait_for_line(p, "formation controller in command", 120)
+            intruder = subprocess.Popen([sys.executable, "-c", INTRUDER, str(port3), "3", ""])
+            rest, _ = p.communicate(timeout=180)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    finally:
+        if intruder is not None:
+            intruder.kill()
+            intruder.wait()
+        mocks.stop()
+    text = "".join(lines) + rest
+    assert p.returncode == 0, text[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outcome"] == "completed" and s["figures"]["tatd_3d_m"] < fm.DEGRADED_TATD
+    kinds = [e["kind"] for e in s["events"]]
+    assert kinds[:2] == ["plan", "unsigned"], kinds
+    spoofs = [e for e in s["events"] if e["kind"] == "spoof-ignored"]
+    assert len(spoofs) == 1 and spoofs[0]["vehicle"] == 3, spoofs
+    assert s["senders"][mocks.connections[2]]["dropped_foreign"] > 1000
+    assert all(s["senders"][c]["dropped_foreign"] == 0 for i, c in enumerate(mocks.connections) if i != 2)
+    x3 = np.load(out / "flight.npz")["x"][:, 2]
+    ok = np.all(np.isfinite(x3), axis=1)
+    assert np.max(np.abs(x3[ok][:, [0, 3]])) < 10
+    n, bad = fm.protected_commands(out / "flight.tlog")
+    assert n > 0 and not bad
