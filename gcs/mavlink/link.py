@@ -17,8 +17,9 @@ Design:
   ``_MAX_BATCH``), parses them with the connection's own ``MAVLink`` object
   (``robust_parsing``, every exception caught and counted), stamps each message with
   the receive time (``time.time()`` and ``time.monotonic()``, seconds), writes it to the
-  tlog (every parsed packet, including unknown message ids; corrupt bytes are only
-  counted) and calls the listeners at once. No thread per link: a station with 20
+  tlog (every parsed packet, including unknown message ids; corrupt bytes, and packets
+  of a bound system id from another address, are only counted) and calls the
+  listeners at once. No thread per link: a station with 20
   links used to have 20 reader threads, and each ``sendto`` or tlog write of the
   command tick handed the GIL to one of them. Stream links (TCP, serial), whose
   descriptor changes on reconnect, keep one reader thread each: it waits in
