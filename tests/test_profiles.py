@@ -152,12 +152,12 @@ def test_ardupilot_modes_and_thrust_defaults():
     assert {s.message for s in p.streams} >= {"ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"}
 
 
-def _guid_case(value: float | None, *, allow_set: bool, set_allowed: bool = True):
+def _guid_case(value: float | None, *, allow_set: bool, set_allowed: bool = True, ptype: int = INT32):
     """Run check_guid_options against a peer holding GUID_OPTIONS = value (None: absent)."""
 
     async def main():
         link = await open_link("udpin:127.0.0.1:0")
-        params = {} if value is None else {"GUID_OPTIONS": (value, INT32)}
+        params = {} if value is None else {"GUID_OPTIONS": (value, ptype)}
         peer = Peer(
             f"udpout:127.0.0.1:{link.local_address[1]}", sysid=1, autopilot=APM,
             params=params, param_set_allowed=set_allowed,
@@ -189,6 +189,16 @@ def test_guid_options_set_and_verified_when_allowed():
     # read, set, read back
     relevant = [t for t in seen if t.startswith("PARAM")]
     assert relevant == ["PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_READ"]
+
+
+@pytest.mark.parametrize("ptype", [INT32, REAL32], ids=["int32", "real32"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_guid_options_not_finite_is_a_failure_naming_it_not_a_crash(value, ptype):
+    """A vehicle answering GUID_OPTIONS = NaN or inf (as an integer or a float parameter):
+    a preflight failure that names the parameter and the value, never an exception."""
+    fails, _, seen = _guid_case(value, allow_set=True, ptype=ptype)
+    assert len(fails) == 1 and "GUID_OPTIONS" in fails[0] and str(value) in fails[0], fails
+    assert "PARAM_SET" not in seen
 
 
 def test_guid_options_already_set_passes_without_writing():

@@ -321,11 +321,14 @@ def encode_param_value(value: float, param_type: int, encoding: ParamEncoding) -
 
 
 def decode_param_value(raw: float, param_type: int, encoding: ParamEncoding) -> float:
-    """The parameter's value from PARAM_VALUE's float ``raw``."""
+    """The parameter's value from PARAM_VALUE's float ``raw``; ``ValueError`` for an
+    integer parameter whose c-cast float is NaN or infinite."""
     fmt = _INT_FORMATS.get(param_type)
     if fmt is None:
         return float(raw)
     if encoding == "c_cast":
+        if not math.isfinite(raw):
+            raise ValueError(f"{raw} is not an integer")
         return float(round(raw))
     size = struct.calcsize(fmt)
     return float(struct.unpack(fmt, struct.pack("<f", raw)[:size])[0])
@@ -348,7 +351,9 @@ class ParamValue:
 
     @property
     def as_int(self) -> int:
-        """The value as an integer (for integer parameters)."""
+        """The value as an integer (for integer parameters); ``ValueError`` if not finite."""
+        if not math.isfinite(self.value):
+            raise ValueError(f"{self.name} = {self.value} is not an integer")
         return int(round(self.value))
 
 
@@ -377,10 +382,12 @@ async def _param_exchange(
                     m = (await replies.get()).msg
             except TimeoutError:
                 continue
-            return ParamValue(
-                name, decode_param_value(m.param_value, m.param_type, encoding), int(m.param_type),
-                int(m.param_index), int(m.param_count),
-            )
+            try:
+                value = decode_param_value(m.param_value, m.param_type, encoding)
+            except ValueError as err:
+                raise ParamError(f"vehicle {sysid}: {name} = {m.param_value} (MAV_PARAM_TYPE {m.param_type}) "
+                                 f"is no valid value: {err}") from None
+            return ParamValue(name, value, int(m.param_type), int(m.param_index), int(m.param_count))
     raise ParamError(f"vehicle {sysid}: no PARAM_VALUE for {name} after {retries + 1} attempt(s), {timeout:g} s each")
 
 

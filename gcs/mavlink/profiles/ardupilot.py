@@ -31,6 +31,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -155,7 +156,10 @@ class ArduPilotProfile(AutopilotProfile):
             pv = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
         except ParamError as err:
             return [f"cannot verify {name} bit 3 (thrust is thrust): {err}"]
-        value = pv.as_int
+        try:
+            value = pv.as_int
+        except ValueError as err:  # a NaN or infinite float parameter
+            return [f"vehicle {sysid}: cannot verify {name} bit 3 (thrust is thrust): {err}"]
         if value & GUID_OPTIONS_THRUST_BIT:
             return []
         wanted = value | GUID_OPTIONS_THRUST_BIT
@@ -170,8 +174,8 @@ class ArduPilotProfile(AutopilotProfile):
             check = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
         except ParamError as err:
             return [f"vehicle {sysid}: could not set {name} = {wanted}: {err}"]
-        if not check.as_int & GUID_OPTIONS_THRUST_BIT:
-            return [f"vehicle {sysid}: {name} reads {check.as_int} after setting {wanted}"]
+        if not math.isfinite(check.value) or not check.as_int & GUID_OPTIONS_THRUST_BIT:
+            return [f"vehicle {sysid}: {name} reads {check.value:g} after setting {wanted}"]
         return []
 
     async def _extra_checks(
