@@ -298,3 +298,34 @@ def test_unsigned_flight_ignores_an_intruder_speaking_for_drone_3(tmp_path):
     assert np.max(np.abs(x3[ok][:, [0, 3]])) < 10
     n, bad = fm.protected_commands(out / "flight.tlog")
     assert n > 0 and not bad
+
+
+def test_a_vehicle_speaking_for_another_bound_vehicle_is_ignored():
+    """Two vehicles on one link: vehicle 1's address sending with vehicle 2's sysid is
+    ignored and reported like any stranger, and both vehicles keep their telemetry."""
+
+    async def main():
+        link, router, events = await _station()
+        tel1, tel2 = router.add_vehicle(link, 1), router.add_vehicle(link, 2)
+        url = f"udpout:127.0.0.1:{link.local_address[1]}"
+        v1, v2 = Peer(url, sysid=1), Peer(url, sysid=2)
+        try:
+            v1.heartbeat()
+            v2.heartbeat()
+            await until(lambda: tel1.heartbeat is not None and tel2.heartbeat is not None, what="heartbeats")
+            v1.send(v1.mav.local_position_ned_encode(100, 5.0, 5.0, -1.0, 0, 0, 0))
+            impostor = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+            v1.raw(bytes(impostor.local_position_ned_encode(100, 40.0, 40.0, -1.0, 0, 0, 0).pack(impostor)))
+            _local(v2, 2.0, 100)
+            await until(lambda: tel1.local_position is not None and tel2.local_position is not None, what="positions")
+            await until(lambda: link.counters.foreign_dropped == 1, what="the impostor packet dropped")
+            assert tel2.local_position.x == 2.0 and tel1.local_position.x == 5.0
+            assert [(e.kind, e.sysid) for e in events] == [("spoof-ignored", 2)]
+            assert sorted(link.udp_peers) == sorted([_address(v1), _address(v2)])
+        finally:
+            await router.stop()
+            await link.aclose()
+            v1.close()
+            v2.close()
+
+    run(main())

@@ -159,11 +159,10 @@ class SenderTable:
                                       f"system {sysid} moved from {_fmt(old)} to {_fmt(addr)} with {how}"))
             return True
         self.dropped += 1
-        s = self.strangers.get(addr)
-        if s is None:
-            self.seen(addr)
-            s = self.strangers[addr]
-        s.dropped += 1
+        if addr not in self._addrs:  # (a bound address speaking for another system: counted only)
+            if addr not in self.strangers:
+                self.seen(addr)
+            self.strangers[addr].dropped += 1
         key = (sysid, addr)
         if key not in self._reported:
             if len(self._reported) < MAX_REPORTED_SOURCES:
