@@ -333,6 +333,19 @@ def test_mock_denies_nan_arm_and_in_air_nan_disarm(mock_peer):
     assert mock_peer.alive
 
 
+def test_mock_denies_an_interval_it_could_not_report_and_acks_once(mock_peer):
+    """SET_MESSAGE_INTERVAL of 3.4e38 us (found by the fuzz above): DENIED, and the next
+    GET_MESSAGE_INTERVAL is answered with exactly one ACK and a MESSAGE_INTERVAL (it used
+    to be ACCEPTED, then fail to encode the reply after its ACK: two ACKs)."""
+    att = mavlink.MAVLINK_MSG_ID_ATTITUDE
+    for cmd, p2, want in ((mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 3.4e38, mavlink.MAV_RESULT_DENIED),
+                          (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0.0, mavlink.MAV_RESULT_ACCEPTED)):
+        mock_peer.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, float(att), p2, 0, 0, 0, 0, 0))
+        got = mock_peer.roundtrip()
+        assert [(m.command, m.result) for m in got if m.get_type() == "COMMAND_ACK"] == [(cmd, want)]
+    assert [m.message_id for m in got if m.get_type() == "MESSAGE_INTERVAL"] == [att]
+
+
 def test_one_mock_of_count_n_dying_leaves_the_others_flying(tmp_path):
     """`gcs mock --count 3`: one child killed, the other two keep answering and the
     supervisor keeps running them (it reports the dead one)."""

@@ -448,9 +448,13 @@ class MockVehicle:
             self._queue(msgs, now, lossy=True)
 
     def _queue(self, msgs: list[mavlink.MAVLink_message], now: float, lossy: bool) -> None:
+        """Encode ``msgs`` and schedule them; all or none (a message that cannot be
+        encoded raises before any of them is queued: an ACK never precedes a failure)."""
+        bufs = []
         for m in msgs:
             self.mav.send(m)
-            buf = self._outbox.packets.pop()
+            bufs.append(self._outbox.packets.pop())
+        for buf in bufs:
             if lossy and self.cfg.loss > 0 and self.rng.random() < self.cfg.loss:
                 self.packets_dropped += 1
                 continue

@@ -83,6 +83,10 @@ SENSORS = (
 )
 
 
+MAX_INTERVAL_US = 2**31 - 1
+"""Longest message interval, us: MESSAGE_INTERVAL.interval_us is an int32 (about 36 min)."""
+
+
 class Telemetry:
     """Builds the mock's messages and decides when each stream is due."""
 
@@ -123,8 +127,9 @@ class Telemetry:
 
     def set_interval(self, msgid: int, interval_us: float, now: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default, else the
-        interval in microseconds. Returns MAV_RESULT."""
-        if msgid not in DEFAULT_RATES_HZ or not math.isfinite(interval_us):
+        interval in microseconds (at most :data:`MAX_INTERVAL_US`, what MESSAGE_INTERVAL
+        can report; NaN, inf and longer: DENIED). Returns MAV_RESULT."""
+        if msgid not in DEFAULT_RATES_HZ or not math.isfinite(interval_us) or interval_us > MAX_INTERVAL_US:
             return DENIED
         if interval_us < 0:
             self.interval[msgid] = None
