@@ -253,6 +253,8 @@ class _MockPeer:
         self.log = open(tmp / "mock.log", "w")  # noqa: SIM115
         self.procs = spawn_configs([MockConfig(sysid=1, connection=f"udpin:127.0.0.1:{self.port}")], stderr=self.log)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # a fuzzed SET_MESSAGE_INTERVAL can make the mock stream at 1 kHz: room for bursts
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.2)
         self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -265,11 +267,14 @@ class _MockPeer:
 
     def roundtrip(self, timeout: float = 5.0) -> list:
         """A TIMESYNC request with a fresh ts1; every message received until its answer
-        (the mock handles in order: everything sent before was handled)."""
+        (the mock handles in order: everything sent before was handled). The request is
+        repeated every second (a datagram lost on a loaded machine is not a mock failure)."""
         self.ts += 1
-        self.send(mavlink.MAVLink_timesync_message(0, self.ts))
-        got, deadline = [], time.monotonic() + timeout
+        got, deadline, again = [], time.monotonic() + timeout, 0.0
         while time.monotonic() < deadline:
+            if time.monotonic() >= again:
+                self.send(mavlink.MAVLink_timesync_message(0, self.ts))
+                again = time.monotonic() + 1.0
             try:
                 data, _ = self.sock.recvfrom(65535)
             except socket.timeout:
