@@ -66,14 +66,8 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
     started: DryRun | SitlFleet | None = None  # vehicles the station starts itself
     if dry_run:
-        mock_log: Path | None = out / "mocks.log"
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            mock_log.touch()
-        except OSError:  # the station refuses this folder itself, with a clear message
-            mock_log = None
-        click.echo(f"gcs: dry run: starting {m.n} mock vehicles" + (f" (their log: {mock_log})" if mock_log else ""))
-        started = start_dry_run(m, log_path=mock_log)
+        click.echo(f"gcs: dry run: starting {m.n} mock vehicles (their log: {out / 'mocks.log'})")
+        started = start_dry_run(m, log_file=out / "mocks.log")
     elif binary is not None:
         click.echo(f"gcs: starting {m.n} ArduCopter SITL instances ({binary}) in {out / 'sitl'}")
         started = start_sitl(m, binary, out / "sitl")
