@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from pathlib import Path
 
 import pytest
 from mavpeer import Peer
@@ -152,12 +153,12 @@ def test_ardupilot_modes_and_thrust_defaults():
     assert {s.message for s in p.streams} >= {"ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"}
 
 
-def _guid_case(value: float | None, *, allow_set: bool, set_allowed: bool = True):
+def _guid_case(value: float | None, *, allow_set: bool, set_allowed: bool = True, ptype: int = INT32):
     """Run check_guid_options against a peer holding GUID_OPTIONS = value (None: absent)."""
 
     async def main():
         link = await open_link("udpin:127.0.0.1:0")
-        params = {} if value is None else {"GUID_OPTIONS": (value, INT32)}
+        params = {} if value is None else {"GUID_OPTIONS": (value, ptype)}
         peer = Peer(
             f"udpout:127.0.0.1:{link.local_address[1]}", sysid=1, autopilot=APM,
             params=params, param_set_allowed=set_allowed,
@@ -189,6 +190,16 @@ def test_guid_options_set_and_verified_when_allowed():
     # read, set, read back
     relevant = [t for t in seen if t.startswith("PARAM")]
     assert relevant == ["PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_READ"]
+
+
+@pytest.mark.parametrize("ptype", [INT32, REAL32], ids=["int32", "real32"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_guid_options_not_finite_is_a_failure_naming_it_not_a_crash(value, ptype):
+    """A vehicle answering GUID_OPTIONS = NaN or inf (as an integer or a float parameter):
+    a preflight failure that names the parameter and the value, never an exception."""
+    fails, _, seen = _guid_case(value, allow_set=True, ptype=ptype)
+    assert len(fails) == 1 and "GUID_OPTIONS" in fails[0] and str(value) in fails[0], fails
+    assert "PARAM_SET" not in seen
 
 
 def test_guid_options_already_set_passes_without_writing():
@@ -290,3 +301,27 @@ def test_integer_parameter_encodings():
     raw = encode_param_value(-3, mavlink.MAV_PARAM_TYPE_INT8, "bytewise")
     assert decode_param_value(raw, mavlink.MAV_PARAM_TYPE_INT8, "bytewise") == -3.0
     assert decode_param_value(0.42, REAL32, "bytewise") == 0.42
+
+
+def test_ardupilot_refuses_a_thrust_map_it_would_read_otherwise():
+    """ArduPilot hovers near 0.37 and applies its own angle boost: a mission that leaves
+    the generic thrust default, or asks the station to tilt the thrust too, is refused
+    before arming, naming the field; the mock reads thrust the mission's way."""
+    from gcs.mission import load_mission
+    from gcs.protection import ThrustMap
+
+    p = ArduPilotProfile()
+    generic = ThrustMap(hover=0.5, slope=None, tilt_compensation=True)
+    (f,) = p.check_thrust_map(generic, False, "vehicle_defaults.thrust")
+    assert "vehicle_defaults.thrust" in f and "generic default" in f
+    (f,) = p.check_thrust_map(generic, True, "vehicles[2].thrust")
+    assert "vehicles[2].thrust.tilt_compensation" in f and "angle boost" in f
+    assert p.check_thrust_map(ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False), True, "x") == []
+    assert MockProfile(imitates="ardupilot").check_thrust_map(generic, False, "x") == []
+    root = Path(__file__).resolve().parents[1]
+    sitl = load_mission(root / "missions" / "sitl-arducopter.yaml")
+    assert sitl.thrust_field(sitl.vehicles()[0]) == (True, "vehicle_defaults.thrust")
+    bare = sitl.with_updates({"vehicles": [dict(v.model_dump(mode="json"), thrust={"hover": 0.4, "slope": 20,
+                                                                                    "tilt_compensation": False})
+                                           for v in sitl.vehicles()]})
+    assert bare.thrust_field(bare.vehicles()[1]) == (True, "vehicles[1].thrust")

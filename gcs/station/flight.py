@@ -37,7 +37,7 @@ from ..strategy import Plan
 from .controller import FlightController, ReplanEvent
 from .fleet import FleetVehicle
 from .planner import PlannerFault, PlannerWorker
-from .status import StatusBoard, vehicle_line
+from .status import Clock, StatusBoard, vehicle_line
 from .summary import FlightRecord, signing_section, write_summary
 
 log = logging.getLogger("gcs.station")
@@ -165,17 +165,30 @@ class Station:
         """``log-degraded`` events."""
         self.log_resumes = 0
         """``log-resumed`` events."""
+        self._hold_only = False  # an operator's hold-all: the failsafe holds until told to land
 
     # -- events and abort -------------------------------------------------------------
 
-    def event(self, kind: str, detail: str, vehicle: int | None = None) -> None:
-        """Record a failsafe or flight event and show it. Its ``t_s`` is mission time
-        (s from the first mission tick; negative before it, see :meth:`_event_times`)."""
+    def clock(self) -> Clock:
+        """The flight clock (from :meth:`fly`'s start) and the mission time (from the
+        first formation-control tick), s."""
         now = time.time()
+        return Clock(now - self._flight_start,
+                     now - self._t0 if self._t0 else None,
+                     self.plan.t[-1] if self.plan is not None else None)
+
+    def event(self, kind: str, detail: str, vehicle: int | None = None) -> None:
+        """Record a failsafe or flight event and show it, once (on the status; in the log
+        at INFO, for ``--log-level INFO``). Its ``t_s`` is mission time (s from the first
+        mission tick; negative before it, see :meth:`_event_times`); ``flight_s`` the
+        flight clock (s from the flight's start)."""
+        now = time.time()
+        flight_s = now - self._flight_start
         self.events.append({"t_s": round(now - (self._t0 or self._flight_start), 3), "unix": now,
+                            "flight_s": round(flight_s, 3),
                             "phase": self.phase, "kind": kind, "vehicle": vehicle, "detail": detail})
-        self.status.message(f"gcs: {kind}: {detail}")
-        log.warning("%s: %s", kind, detail)
+        self.status.message(f"[T+{flight_s:.1f}] gcs: {kind}: {detail}")
+        log.info("%s: %s", kind, detail)
 
     def abort(self, reason: str) -> None:
         """Ask the flight to end in the failsafe (thread-safe from the loop)."""
@@ -246,6 +259,9 @@ class Station:
         error: BaseException | None = None
         self._flight_start = time.time()
         self.event("plan", self._plan_note)
+        if self.mission.spec.signing is None:
+            self.event("unsigned", "MAVLink signing is off: anyone who reaches a vehicle's link can command it "
+                       "and, speaking first, impersonate it (README: Signing)")
         self._log_watch_task = asyncio.ensure_future(self._watch_log())
         try:
             await self._connect()
@@ -327,8 +343,10 @@ class Station:
         maps = self.mission.thrust_maps()
         for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
             if url not in self.links:
-                self.links[url] = await open_link(url, LinkConfig(name=url), tlog=self._tlog)
+                cfg = LinkConfig(name=url, allow_address_change=self.mission.spec.links.allow_address_change)
+                self.links[url] = await open_link(url, cfg, tlog=self._tlog)
                 self._setup_signing(self.links[url], len(self.links) - 1)
+                self.links[url].on_sender_event(lambda ev, u=url: self._sender_event(u, ev))
             link = self.links[url]
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
             self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i],
@@ -337,6 +355,11 @@ class Station:
         self._timesync_task = asyncio.ensure_future(self._timesync())
         self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
         await self._each_vehicle(self._connect_vehicle, "connect")
+
+    def _sender_event(self, url: str, ev: Any) -> None:
+        """A link ignored a source speaking with a bound system id, or a vehicle moved."""
+        drone = next((v.index + 1 for v in self.fleet if v.sysid == ev.sysid), None)
+        self.event(ev.kind, f"link {url}: {ev.detail}", drone)
 
     async def _connect_vehicle(self, v: FleetVehicle) -> None:
         """Wait (at most ``connect_timeout_s``) for one vehicle's HEARTBEAT, choose its
@@ -436,6 +459,8 @@ class Station:
         fails: list[str] = []
         for v, found in zip(self.fleet, checks):
             fails += found
+            explicit, where = self.mission.thrust_field(v.spec)
+            fails += [f"{v.name}: {f}" for f in v.profile.check_thrust_map(v.thrust_map, explicit, where)]
             x = v.state(1.0, src)
             if np.hypot(x[0], x[3]) > 5000:
                 fails.append(f"{v.name}: {np.hypot(x[0], x[3]):.0f} m from the mission origin")
@@ -553,6 +578,8 @@ class Station:
     STALE_DECAY_S = 1.0
     """Time constant, s, with which a stale vehicle's last deviation from its desired
     state fades to zero in the team state the laws see."""
+    STALE_EVENT_EVERY_S = 10.0
+    """At most one ``vehicle-stale`` event per vehicle in this time, s (the summary counts them all)."""
 
     def _measure(self, now: float | None = None, k: int = 0) -> np.ndarray:
         """The team state (N, 10) at monotonic time ``now`` (default: as last measured)
@@ -580,15 +607,18 @@ class Station:
                     xi = v.state_now(now, u_last, stale_s, src, self.delay_aware)
             if xi is not None:
                 if v.stale:
-                    self.event("vehicle-fresh", f"{v.name}: position received again", v.index + 1)
+                    log.info("%s: position received again", v.name)
                 v.stale = False
                 v.last_deviation, v.last_fresh = xi - ref[v.index], t
                 x[v.index] = xi
                 continue
             if not v.stale and self._streaming == "mission":
-                self.event("vehicle-stale", f"{v.name}: no position for over {stale_s:g} s; the others see "
-                           f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s",
-                           v.index + 1)
+                v.stale_periods += 1
+                if t - v.last_stale_event > self.STALE_EVENT_EVERY_S:  # a flapping link: one event, then counts
+                    v.last_stale_event = t
+                    self.event("vehicle-stale", f"{v.name}: no position for over {stale_s:g} s; the others see "
+                               f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s "
+                               f"(stale {v.stale_periods} time(s) so far)", v.index + 1)
             v.stale = True
             fade = math.exp(-max(t - v.last_fresh, 0.0) / self.STALE_DECAY_S) if v.last_fresh else 0.0
             dev = v.last_deviation if v.last_deviation is not None else 0.0
@@ -604,7 +634,7 @@ class Station:
         out = np.empty_like(x)
         for v in self.fleet:
             i = v.index
-            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], due, due + lead * h)
+            out[i] = (ref[k + lead, i] + (x[i] - ref[k, i])) if v.stale else v.ahead(x[i], lead, h, due)
         return out
 
     async def _mission(self) -> None:
@@ -812,7 +842,10 @@ class Station:
 
     async def _hold_then_land(self, v: FleetVehicle, land: bool = True) -> None:
         """Hold, then (``land``) land ``v`` on its own: no vehicle waits for another's
-        answers. A refused hold goes straight to land; a failure is an event."""
+        answers. A refused hold goes straight to land; a failure is an event. A vehicle
+        already landing (sent LAND when its link came back) is left to land."""
+        if v.landing:
+            return
         for spec, what in ((v.profile.hold_mode(), "hold"), (v.profile.land(), "land"))[:2 if land else 1]:
             try:
                 await self._command(v, spec, f"{v.name}: {what}")
@@ -849,16 +882,46 @@ class Station:
         self.phase = "failsafe"
         self._streaming = "off"
         self._stop_planner()
-        self.event("failsafe", f"{reason}: every vehicle holds, then lands")
+        if self._hold_only:
+            self.event("failsafe", f"{reason}: every vehicle holds until land-all, Ctrl-C or SIGTERM")
+        else:
+            self.event("failsafe", f"{reason}: every vehicle holds, then lands")
         self._abort = asyncio.Event()  # the failsafe itself must not be aborted
         flying = self._flying()
         if not flying:
             return
+        if self._hold_only:  # an operator's hold-all: any abort (land-all, a signal) lands
+            await asyncio.gather(*(self._hold_then_land(v, land=False) for v in flying))
+            self.phase = "operator-hold"
+            told = asyncio.ensure_future(self._abort.wait())
+            while not told.done():
+                self._show(None)
+                await asyncio.wait([told], timeout=0.5)
+            self.phase = "failsafe"
+            self.event("failsafe", f"{self._abort_reason}: every vehicle lands")
         await asyncio.gather(*(self._hold_then_land(v) for v in flying))
         await self._wait_landed(flying)
 
+    def operator_command(self, command: str, who: str) -> str:
+        """Hold-all or land-all from an operator (the web view): the failsafe path of
+        Ctrl-C (:meth:`abort`, then :meth:`safe_state`). ``"land"``: every vehicle holds,
+        then lands. ``"hold"``: every vehicle holds and stays until a land-all, Ctrl-C or
+        SIGTERM (before takeoff, and once the mission is over, it lands as ``"land"``).
+        ``who`` names the operator in the events. Returns what was done."""
+        if command not in ("hold", "land"):
+            raise ValueError(f"command must be 'hold' or 'land', got {command!r}")
+        self.event("operator", f"{command}-all from {who}")
+        if self.phase in ("hold", "land") and self._streaming == "off" and not self._abort.is_set():
+            return f"the mission is over and the team is already in {self.phase}: nothing changed"
+        if self.phase == "operator-hold" and command == "hold":
+            return "the team already holds"
+        if self.phase == "failsafe":
+            return "the team is already in the failsafe (hold, then land)"
+        self._hold_only = command == "hold" and self.phase in ("arm", "takeoff", "handover", "mission")
+        self.abort(f"{who}: {command} all")
+        return "every vehicle holds" + ("" if self._hold_only else ", then lands")
+
     def _show(self, tatd: float | None) -> None:
-        t = time.time() - self._t0 if self._t0 else 0.0
         lines = []
         for v in self.fleet:
             err = None
@@ -866,7 +929,7 @@ class Station:
                 e = self.record.x[self._tick, v.index, [0, 3, 6]] - self.plan.ref[self._tick, v.index, [0, 3, 6]]
                 err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
             lines.append(vehicle_line(v, err))
-        self.status.show(self.phase, t, tatd, lines, time.monotonic(), self.status_warnings())
+        self.status.show(self.phase, self.clock(), tatd, lines, time.monotonic(), self.status_warnings())
 
     def _summary(self, outcome: str, error: BaseException | None) -> dict[str, Any]:
         """Write the summary (and npz); a file that cannot be written is reported, never raised:

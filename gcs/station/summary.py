@@ -290,7 +290,7 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
         "measurement": measurement_section(station),
         "vehicles": [
             {"drone": v.index + 1, "sysid": v.sysid, "profile": v.profile.name if v.profile else None,
-             "commands_sent": v.commands_sent, "lost": v.lost,
+             "commands_sent": v.commands_sent, "lost": v.lost, "stale_periods": v.stale_periods,
              "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3), "notes": v.notes}
             for v in station.fleet
         ],
@@ -301,6 +301,7 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
         "events": station.events,
         "unknown_sysids": station.router.unknown_sysids(),
         "signing": signing if signing is not None else signing_section(station),
+        "senders": {url: link.senders.snapshot() for url, link in station.links.items()},
         "tlog": str(out / "flight.tlog"),
         "tlog_status": _tlog_status(station),
         "files": {},

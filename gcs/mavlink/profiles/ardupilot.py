@@ -1,4 +1,4 @@
-"""ArduPilot Copter (SPEC §7).
+"""ArduPilot Copter (docs/method.md §7).
 
 * custom_mode is the Copter mode number: GUIDED = 4 and GUIDED_NOGPS = 20 accept
   SET_ATTITUDE_TARGET; enter with MAV_CMD_DO_SET_MODE (param1 = 1, param2 = mode) at
@@ -31,12 +31,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ..commands import ParamEncoding, ParamError, read_param, set_param
 from ..link import Link, mavlink
 from ..telemetry import VehicleTelemetry
+from ...protection import ThrustMap
 from .base import (
     MODE_FLAG_CUSTOM,
     AutopilotProfile,
@@ -117,6 +119,20 @@ class ArduPilotProfile(AutopilotProfile):
         """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
         return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.offboard_custom_mode))
 
+    def check_thrust_map(self, thrust_map: ThrustMap, explicit: bool, where: str) -> list[str]:
+        """ArduPilot tilts its thrust itself (angle boost) and hovers near 0.37: the
+        mission must say so (``tilt_compensation: false`` and its own hover thrust)."""
+        d = self.thrust
+        hint = (f"set {where} to ArduPilot's (e.g. hover {d.hover:g}, slope {d.slope:g}, tilt_compensation: false; "
+                "gcs identify measures them)")
+        if not explicit:
+            return [f"the mission leaves {where} at the generic default (hover {thrust_map.hover:g}, the station "
+                    f"tilting the thrust), which is not how ArduPilot reads it: {hint}"]
+        if thrust_map.tilt_compensation:
+            return [f"{where}.tilt_compensation is true, but ArduPilot applies its own angle boost (the tilt "
+                    f"would be compensated twice): {hint}"]
+        return []
+
     def pre_arm_mode(self) -> CommandSpec:
         """DO_SET_MODE to the offboard mode (GUIDED or GUIDED_NOGPS): takeoff needs it."""
         return self.offboard_mode()
@@ -155,7 +171,10 @@ class ArduPilotProfile(AutopilotProfile):
             pv = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
         except ParamError as err:
             return [f"cannot verify {name} bit 3 (thrust is thrust): {err}"]
-        value = pv.as_int
+        try:
+            value = pv.as_int
+        except ValueError as err:  # a NaN or infinite float parameter
+            return [f"vehicle {sysid}: cannot verify {name} bit 3 (thrust is thrust): {err}"]
         if value & GUID_OPTIONS_THRUST_BIT:
             return []
         wanted = value | GUID_OPTIONS_THRUST_BIT
@@ -170,8 +189,8 @@ class ArduPilotProfile(AutopilotProfile):
             check = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
         except ParamError as err:
             return [f"vehicle {sysid}: could not set {name} = {wanted}: {err}"]
-        if not check.as_int & GUID_OPTIONS_THRUST_BIT:
-            return [f"vehicle {sysid}: {name} reads {check.as_int} after setting {wanted}"]
+        if not math.isfinite(check.value) or not check.as_int & GUID_OPTIONS_THRUST_BIT:
+            return [f"vehicle {sysid}: {name} reads {check.value:g} after setting {wanted}"]
         return []
 
     async def _extra_checks(

@@ -1,4 +1,4 @@
-"""What every autopilot profile provides (SPEC §7).
+"""What every autopilot profile provides (docs/method.md §7).
 
 An :class:`AutopilotProfile` is a frozen dataclass: its fields are the facts and
 defaults of one autopilot family (documented attribute by attribute), its methods
@@ -78,7 +78,7 @@ class CommandSpec:
 
 @dataclass(frozen=True)
 class ThrustDefaults:
-    """How the autopilot reads SET_ATTITUDE_TARGET.thrust (SPEC §7)."""
+    """How the autopilot reads SET_ATTITUDE_TARGET.thrust (docs/method.md §7)."""
 
     hover: float
     """Normalized thrust that holds altitude (until read from :attr:`hover_param`)."""
@@ -172,6 +172,12 @@ class AutopilotProfile(ABC):
     @abstractmethod
     def mode_name(self, heartbeat: HasMode) -> str:
         """Readable name of the HEARTBEAT's mode."""
+
+    def check_thrust_map(self, thrust_map: ThrustMap, explicit: bool, where: str) -> list[str]:
+        """Failures (readable) of a mission thrust map that this autopilot would read
+        otherwise; ``explicit``: the mission file sets it, ``where`` names its field.
+        None by default (the mock reads thrust the mission's way)."""
+        return []
 
     def pre_arm_mode(self) -> CommandSpec | None:
         """The mode to enter before arming and taking off (None: arm in the current mode)."""
