@@ -152,6 +152,9 @@ class ControllerSettings(_Strict):
     tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
     switch_blend_s: float = Field(0.0, ge=0, le=10, description="semi-open loop: time over which each new "
                                   "prediction's commands take over from the old one's (0: at once), s")
+    disturbance_tau_s: float = Field(0.0, ge=0, le=600, description="time constant of each vehicle's "
+                                     "estimate of a constant acceleration disturbance (trim, attitude bias, wind, "
+                                     "a wrong hover thrust), which the commands then cancel, s; 0: off")
     delay_aware: bool = Field(True, description="advance each measurement from the vehicle's own sample time "
                               "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; false: from its arrival")
 

@@ -68,6 +68,9 @@ controller:
   design: sampled
   predictor_knows_protection: true
   tatd_start_s: 5
+  # the SITL quads fly with a steady attitude offset (-0.16 deg pitch, +0.09 deg roll):
+  # estimated and cancelled, it no longer leaves them 4-5 cm off their slots
+  disturbance_tau_s: 2.0
 failsafe:
   link_timeout_s: 1.5
   on_link_loss: hold

@@ -45,6 +45,10 @@ and, over the second before a silent vehicle is declared lost, it ran away; an o
 sample is advanced this far and no further (the station stops using it altogether
 after ``failsafe.stale_after_s``)."""
 
+DISTURBANCE_MAX = 1.0
+"""Largest estimated disturbance acceleration per axis, m/s^2 (a larger residual is a
+fault of the model or the telemetry, not trim or wind)."""
+
 MAX_ADVANCE_S = 0.6
 """Largest advance of a vehicle-time-stamped sample, s: the clock's largest plausible
 delay (0.5 s, :class:`gcs.mavlink.timesync.VehicleClock`) plus a telemetry period and
@@ -179,8 +183,12 @@ class FleetVehicle:
     measured: MeasurementStats = field(default_factory=MeasurementStats)
     """How its measurements were made."""
 
+    disturbance: FloatArray = field(default_factory=lambda: np.zeros(3))
+    """Estimated constant acceleration disturbance, ENU m/s^2 (:meth:`estimate_disturbance`)."""
+
     def __post_init__(self) -> None:
         self._zoh = zoh_table(*self._ab)  # built here (once per model), not in a command tick
+        self._dist_prev: tuple[float, FloatArray, FloatArray] | None = None
 
     @property
     def sysid(self) -> int:
@@ -239,6 +247,45 @@ class FleetVehicle:
             A, b = self._ab
             x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
         return x
+
+    def estimate_disturbance(self, x: FloatArray, t: float, tau_s: float) -> FloatArray:
+        """Update and return the estimate of a constant acceleration disturbance (ENU
+        m/s^2, (3,)) from the measured state ``x`` at station time ``t`` (s).
+
+        The residual between the measured acceleration (the velocity's change since the
+        last call) and the model's (``g theta``, ``-g phi``, ``dF / m`` of the command
+        in force, :attr:`delay_s` after it was sent) is filtered with time constant
+        ``tau_s``; the estimate is clamped to :data:`DISTURBANCE_MAX`."""
+        prev = self._dist_prev
+        v = x[[1, 4, 7]]
+        if prev is not None and t > prev[0]:
+            t0, v0, a_model = prev
+            dt = t - t0
+            r = (v - v0) / dt - a_model
+            w = min(dt / tau_s, 1.0)
+            self.disturbance = np.clip(self.disturbance + w * (r - self.disturbance), -DISTURBANCE_MAX, DISTURBANCE_MAX)
+        m = self.model
+        u = self._input_in_force(t)
+        self._dist_prev = (t, v.copy(), np.array([m.g * x[2], -m.g * x[5], u[2] / m.mass]))
+        return self.disturbance
+
+    def _input_in_force(self, t: float) -> FloatArray:
+        """The model input acting at station time ``t``: the last one sent at least
+        :attr:`delay_s` before it (zero before any)."""
+        for ts, u in reversed(self.sent):
+            if ts + self.delay_s <= t + 1e-9:
+                return u
+        return np.zeros(4)
+
+    def cancel_disturbance(self, u: FloatArray) -> FloatArray:
+        """``u`` with the estimated disturbance cancelled: theta_d - d_x / g,
+        phi_d + d_y / g, dF_d - m d_z (the protection still clips the result)."""
+        d, m = self.disturbance, self.model
+        out = np.array(u, dtype=float)
+        out[0] -= d[0] / m.g
+        out[1] += d[1] / m.g
+        out[2] -= m.mass * d[2]
+        return out
 
     def ahead(self, x: FloatArray, n: int, h: float, now: float) -> FloatArray:
         """The state ``x`` of this command tick (station time ``now``, s) predicted ``n``

@@ -741,6 +741,13 @@ class Station:
         if not ctl.covers(k + lead):
             raise RuntimeError(f"the plan in force ended at tick {k + lead}")
         u = ctl.command(k + lead, x_law)
+        tau = self.mission.spec.controller.disturbance_tau_s
+        if tau > 0:  # offset-free: cancel each vehicle's estimated constant disturbance
+            u = u.copy()
+            for v in self.fleet:
+                if not v.stale:
+                    v.estimate_disturbance(x[v.index], due, tau)
+                u[v.index] = v.cancel_disturbance(u[v.index])
         for v in self.fleet:
             if v.landing:
                 continue

@@ -291,6 +291,7 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
         "vehicles": [
             {"drone": v.index + 1, "sysid": v.sysid, "profile": v.profile.name if v.profile else None,
              "commands_sent": v.commands_sent, "lost": v.lost, "stale_periods": v.stale_periods,
+             "disturbance_m_s2": [round(float(a), 4) for a in v.disturbance],
              "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3), "notes": v.notes}
             for v in station.fleet
         ],
