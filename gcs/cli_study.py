@@ -385,6 +385,9 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
 
     extras = {"unprotected": unprotected_open_loop(m), "plan_times_s": plan_times(m)}
     out = Path(out_md)
+    sitl = out.parent / "sitl-flights.json"  # written by tools/sitl_flights.py
+    if sitl.is_file():
+        extras["sitl_flights"] = json.loads(sitl.read_text())
     write_page([tables[s.name] for s in all_studies], m, out, runs=runs, extras=extras)
     click.echo(f"wrote {out} and {out.parent / 'img'}/ in {elapsed:.1f} s "
                f"({sum(v['source'] == 'run' for v in runs.values())} studies run, "

@@ -661,6 +661,44 @@ SECTIONS = {"leader": _leader_section, "alpha": _alpha_section, "R": _r_section,
             "compare": _compare_section}
 
 
+def sitl_section(flights: dict[str, Any] | None) -> list[str]:
+    """The ArduCopter SITL flights (``docs/sitl-flights.json`` of ``tools/sitl_flights.py``)
+    as a Markdown section; empty without them."""
+    if not flights:
+        return []
+    rows = [[f["vehicles"], f["strategy"], f["model"], f.get("outcome", "-"), mm(f.get("tatd_3d_m")),
+             mm(f.get("formation_deviation_m")), pct(f.get("within_5ms"))] for f in flights["flights"]]
+    return [
+        "## ArduCopter SITL flights",
+        "",
+        "missions/sitl-arducopter.yaml (the path and formation of missions/waypoints.yaml) flown by five "
+        "ArduCopter SITL quads (ArduCopter 4.7, `+` frame, about 3 kg), each flight with a fleet of its own, "
+        "beside the same mission on mock vehicles and offline. *identified*: the shipped model "
+        "(`gcs identify`: attitude loops about 5 1/s, 140 ms dead time, compensated); *guessed*: "
+        "a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time. TATD 3-D and formation deviation in mm.",
+        "",
+        md_table(["vehicles", "strategy", "model", "outcome", "TATD 3-D", "formation dev.", "ticks within 5 ms"],
+                 rows),
+        "",
+        "![desired (dashed) and flown paths on SITL](img/sitl-paths.png)",
+        "",
+    ] + ([
+        "What limits tracking there (closed loop, identified model, from its log): the error per axis, mean "
+        "(a steady offset) and standard deviation, " + ", ".join(
+            f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm"
+            for k, v in flights["closed_identified_error_by_axis"].items())
+        + ". The mocks fly the planner's own model, SITL a full rigid body behind ArduPilot's attitude "
+        "controller (input shaping, rate and acceleration limits) whose response the first-order-plus-dead-time "
+        "model only approximates; the law has no integral action, so a steady attitude offset of the "
+        "simulated quad stays as a position offset unless `controller.disturbance_tau_s` cancels it.",
+        "",
+    ] if flights.get("closed_identified_error_by_axis") else []) + [
+        f"Re-measure: `{flights.get('command', 'python tools/sitl_flights.py --sitl PATH')}` (about 12 minutes; "
+        "the machine must be quiet: the station runs in real time beside the five simulators).",
+        "",
+    ]
+
+
 def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[str, Any]] | None = None,
            extras: dict[str, Any] | None = None) -> str:
     """The whole page as Markdown; ``runs`` maps a study to the run that computed it
@@ -720,6 +758,7 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
         body += [text, ""]
         conclusions += lines
     conclusions.append(_resolve_line(tables, mission, extras))
+    body += sitl_section(extras.get("sitl_flights"))
     tail = ["## The paper's conclusions, one by one", ""] + [f"- {c}" for c in conclusions] + [""]
     tail += ["## Reproduce", "", "```", f"gcs results --mission {mission.source}",
              "gcs study leader|alpha|R|Ts|compare MISSION [--out DIR] [--workers N] [--plant linear|nonlinear]",

@@ -9,19 +9,21 @@
 # --serial0 udpclient:HOST:1454N).
 #
 # The model constants are the SITL quad's (about 3 kg in the simulator), identified
-# from its flights with `gcs identify` (attitude loops about 5 1/s, 140 ms from a command
-# leaving the station to the attitude responding, which the station compensates); a
-# tilt weight of R = 20 keeps the law gentle enough for that late loop (R = 1 is
-# refused by the plan check); hover thrust 0.366 is the mean command of level flight;
-# thrust is read as thrust (GUID_OPTIONS = 8, set by --sitl) with
+# with `gcs identify --fly missions/sitl-arducopter.yaml --sitl ...` (team medians of
+# five vehicles: attitude loops 6.6 and 7.4 1/s, 35 ms from a command leaving the
+# station to the attitude responding, which the station compensates; hover 0.367 at
+# 25 m/s^2 per unit of thrust). A tilt weight of R = 5 keeps the law gentle enough for
+# ArduPilot's late loop (R = 1 is refused by the plan's dead-time check); the thrust
+# input is a force in N on a 3 kg vehicle, so its weight is small for the same
+# authority. Thrust is read as thrust (GUID_OPTIONS = 8, set by --sitl) with
 # ArduPilot's own angle boost, so the station does no tilt compensation. The
 # protection keeps 30 deg of tilt (ArduPilot's ANGLE_MAX default) and thrust inside
 # 0.05..0.8.
 name: sitl-arducopter
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
 vehicle_defaults:
-  model: {a_theta: 5.2, a_phi: 5.4, a_r: 2.8, mass: 3.0, delay_s: 0.14}
-  thrust: {hover: 0.366, slope: 22.0, tilt_compensation: false}
+  model: {a_theta: 6.61, a_phi: 7.39, a_r: 4.37, mass: 3.0, delay_s: 0.035}
+  thrust: {hover: 0.3668, slope: 25.05, tilt_compensation: false}
   protection: {max_tilt_deg: 30, max_yaw_rate_deg_s: 90, thrust_min: 0.05, thrust_max: 0.8}
 vehicles:
   - {id: 1, connection: "udpin:0.0.0.0:14541", profile: ardupilot, home: [1.5, 0.0, 0.0]}
@@ -35,11 +37,11 @@ team:
   # per drone (pitch, roll, thrust force, yaw rate): the thrust input is a force in N on
   # a 3 kg vehicle, so its weight is small for the same authority as the tilts'
   R:
-    - [20, 20, 0.02, 20]
-    - [20, 20, 0.02, 20]
-    - [20, 20, 0.02, 20]
-    - [20, 20, 0.02, 20]
-    - [20, 20, 0.02, 20]
+    - [5, 5, 0.02, 5]
+    - [5, 5, 0.02, 5]
+    - [5, 5, 0.02, 5]
+    - [5, 5, 0.02, 5]
+    - [5, 5, 0.02, 5]
   q: 5
   leader_tracks_formation: true
   edges: [[1, 2], [1, 3], [2, 4], [3, 5]]

@@ -64,10 +64,11 @@ def test_spectral_radius_matches_the_time_domain_growth(lead, delay, slow):
 
 
 def test_sitl_mission_refuses_an_aggressive_law_on_a_late_vehicle():
-    """The identified SITL quad (140 ms of dead time): R = 1 loses stability within the
-    margin (one tick more delay), the shipped law passes."""
+    """The SITL quad as identified from its excitation flight (35 ms of dead time, two
+    ticks): R = 1 loses stability within the margin (one tick more delay, axis y:
+    spectral radius 1.01), the shipped law passes."""
     base = load_mission(SITL)
-    model = {"a_theta": 5.2, "a_phi": 5.4, "a_r": 2.8, "mass": 3.0, "delay_s": 0.14}
+    model = {"a_theta": 6.61, "a_phi": 7.39, "a_r": 4.37, "mass": 3.0, "delay_s": 0.035}
     with pytest.raises(PlanError, match="not robust to the vehicles' response"):
         build_plan(base.with_updates({"vehicle_defaults": {"model": model}, "team": {"R": [1] * 5}}))
     build_plan(base.with_updates({"vehicle_defaults": {"model": model}}))
@@ -76,7 +77,7 @@ def test_sitl_mission_refuses_an_aggressive_law_on_a_late_vehicle():
 @pytest.mark.slow
 @pytest.mark.xdist_group("flights-2")
 def test_dead_time_compensation_on_mocks_with_a_late_uplink(tmp_path):
-    """The SITL mission's model on mocks whose links are 140 ms late each way: with
+    """The SITL mission's vehicles on mocks whose links are 140 ms late each way: with
     model.delay_s = 0.14 the station commands each drone for the state it will be in
     when the command arrives, and tracks far better than without (the downlink half is
     the delay-aware measurement's either way)."""

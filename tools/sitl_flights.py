@@ -78,10 +78,15 @@ def main() -> None:
     rows.append({"vehicles": "gcs sim (linear model)", "strategy": "closed", "model": "identified",
                  "exit": p.returncode, "outcome": "completed" if p.returncode == 0 else "failed",
                  "tatd_3d_m": met.get("tatd_3d_m"), "formation_deviation_m": met.get("formation_deviation_m")})
-    a.json.write_text(json.dumps({"command": "python tools/sitl_flights.py --sitl PATH", "flights": rows},
-                                 indent=2) + "\n")
     npz = np.load(work / "sitl-closed-identified" / "flight.npz")
     ok = np.all(np.isfinite(npz["x"][:, :, 0]), axis=1)
+    t0 = base.spec.controller.tatd_start_s
+    sel = ok & (npz["t"][:len(ok)] >= t0)
+    err = (npz["x"] - npz["ref"][:len(npz["x"])])[sel]
+    axes = {name: {"mean_m": float(np.mean(err[:, :, i])), "std_m": float(np.std(err[:, :, i]))}
+            for name, i in (("x", 0), ("y", 3), ("z", 6))}
+    a.json.write_text(json.dumps({"command": "python tools/sitl_flights.py --sitl PATH", "flights": rows,
+                                  "closed_identified_error_by_axis": axes}, indent=2) + "\n")
     plot_xy(npz["x"][ok], npz["ref"][ok], a.plot, "ArduCopter SITL, closed loop, identified model")
     for r in rows:
         print(json.dumps(r))
