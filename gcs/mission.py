@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
 from .errors import MissionError
@@ -27,9 +27,24 @@ from .model import GRAVITY, VehicleModel
 from .protection import InputBounds, ProtectionLimits, ThrustMap
 from .team import Team
 
-PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+MAX_EXTENT_M = 10_000.0
+"""Largest |coordinate| of a waypoint, home or initial position, ENU m about the origin:
+10 km, far beyond any formation flight (a typo such as 1e6 is refused, not planned)."""
+MAX_OFFSET_M = 1_000.0
+"""Largest |formation offset| per axis, m."""
+ALPHA_MIN = 1e-3
+"""Smallest Pareto weight of a drone (u_i scales with 1/alpha_i)."""
+R_MIN, R_MAX = 1e-4, 1e9
+"""Range of every control weight R_i (the paper's largest is 5600)."""
+WEIGHT_MAX = 1e6
+"""Largest edge weight w."""
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Coordinate = Annotated[float, Field(ge=-MAX_EXTENT_M, le=MAX_EXTENT_M, allow_inf_nan=False)]
+Offset = Annotated[float, Field(ge=-MAX_OFFSET_M, le=MAX_OFFSET_M, allow_inf_nan=False)]
+RWeight = Annotated[float, Field(ge=R_MIN, le=R_MAX, allow_inf_nan=False)]
+Vec3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+OffsetVec = Annotated[list[Offset], Field(min_length=3, max_length=3)]
 
 Strategy = Literal["closed", "open", "semi-open", "nash", "open-nash", "lqr"]
 """Controller strategies: cooperative closed/open/semi-open loop, feedback Nash,
@@ -56,27 +71,28 @@ class Origin(_Strict):
 class ModelConstants(_Strict):
     """First-order inner-loop constants and mass (SPEC §2, §9)."""
 
-    a_theta: float = Field(10.0, gt=0, le=1000, description="pitch loop, 1/s")
-    a_phi: float = Field(10.0, gt=0, le=1000, description="roll loop, 1/s")
-    a_r: float = Field(5.0, gt=0, le=1000, description="yaw-rate loop, 1/s")
-    mass: float = Field(0.027, gt=0, le=100, description="kg")
+    a_theta: float = Field(10.0, ge=0.01, le=1000, allow_inf_nan=False, description="pitch loop, 1/s")
+    a_phi: float = Field(10.0, ge=0.01, le=1000, allow_inf_nan=False, description="roll loop, 1/s")
+    a_r: float = Field(5.0, ge=0.01, le=1000, allow_inf_nan=False, description="yaw-rate loop, 1/s")
+    mass: float = Field(0.027, ge=0.001, le=100, allow_inf_nan=False, description="kg")
 
 
 class ThrustSettings(_Strict):
     """Normalized-thrust mapping of SPEC §7."""
 
-    hover: float = Field(0.5, gt=0, lt=1, description="normalized hover thrust")
-    slope: float | None = Field(None, gt=0, le=1000, description="m/s^2 per unit thrust; default g/hover")
+    hover: float = Field(0.5, ge=0.01, le=0.99, allow_inf_nan=False, description="normalized hover thrust")
+    slope: float | None = Field(None, ge=0.1, le=1000, allow_inf_nan=False,
+                                description="m/s^2 per unit thrust; default g/hover")
     tilt_compensation: bool = Field(True, description="station divides by cos(roll)cos(pitch)")
 
 
 class ProtectionSettings(_Strict):
     """Inclination protection (always on)."""
 
-    max_tilt_deg: float = Field(45.0, gt=0, le=60, description="largest |pitch|, |roll| in degrees")
-    max_yaw_rate_deg_s: float = Field(360.0, gt=0, le=720, description="largest |yaw rate| in deg/s")
-    thrust_min: float = Field(0.0, ge=0, lt=1)
-    thrust_max: float = Field(1.0, gt=0, le=1)
+    max_tilt_deg: float = Field(45.0, ge=1, le=60, allow_inf_nan=False, description="largest |pitch|, |roll| in degrees")
+    max_yaw_rate_deg_s: float = Field(360.0, ge=1, le=720, allow_inf_nan=False, description="largest |yaw rate| in deg/s")
+    thrust_min: float = Field(0.0, ge=0, lt=1, allow_inf_nan=False)
+    thrust_max: float = Field(1.0, gt=0, le=1, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _thrust_order(self) -> "ProtectionSettings":
@@ -97,13 +113,23 @@ class Vehicle(_Strict):
     """One vehicle of the team; ``id`` is its 1-based drone number."""
 
     id: int = Field(ge=1, le=255)
-    connection: str = Field("mock", min_length=1, description="pymavlink connection string, or 'mock'")
+    connection: str = Field("mock", min_length=1, max_length=256,
+                            description="pymavlink connection string (udpin:HOST:PORT, udpout:, udp:, tcp:, "
+                                        "tcpin:, a serial device [,BAUD]), or 'mock'")
     sysid: int | None = Field(None, ge=1, le=255, description="MAVLink system id (default: id)")
     profile: Literal["auto", "px4", "ardupilot", "mock"] = "auto"
     model: ModelConstants | None = None
     thrust: ThrustSettings | None = None
     protection: ProtectionSettings | None = None
     home: Vec3 | None = Field(None, description="mock start position, ENU m (default: below its formation slot)")
+
+    @field_validator("connection")
+    @classmethod
+    def _connection(cls, v: str) -> str:
+        problem = connection_problem(v)
+        if problem:
+            raise ValueError(problem)
+        return v
 
     @property
     def system_id(self) -> int:
@@ -115,35 +141,37 @@ class TeamSettings(_Strict):
     """The team game (SPEC §3)."""
 
     leader: int = Field(1, ge=1, description="1-based leader drone")
-    alpha: list[Annotated[float, Field(ge=0, le=1)]] = Field(description="Pareto weights, sum 1")
-    R: list[PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=4, max_length=4)]] = Field(
+    alpha: list[Annotated[float, Field(ge=ALPHA_MIN, le=1, allow_inf_nan=False)]] = Field(
+        description="Pareto weights, sum 1")
+    R: list[RWeight | Annotated[list[RWeight], Field(min_length=4, max_length=4)]] = Field(
         description="per drone: a scalar (R_i = r I_4) or the 4 diagonal entries"
     )
-    q: float = Field(5.0, ge=0, le=1e6, description="leader's absolute-tracking weight")
+    q: float = Field(5.0, ge=0, le=1e6, allow_inf_nan=False, description="leader's absolute-tracking weight")
     leader_tracks_formation: bool = True
     edges: list[Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)]]
-    weights: PositiveFloat | list[list[Annotated[float, Field(ge=0)]]] = Field(
+    weights: Annotated[float, Field(gt=0, le=WEIGHT_MAX, allow_inf_nan=False)] | list[
+        list[Annotated[float, Field(ge=0, le=WEIGHT_MAX, allow_inf_nan=False)]]] = Field(
         5.0, description="scalar w: each drone weights the edges it touches; or an N x E matrix"
     )
-    offsets: list[Vec3] = Field(description="formation offsets from the central path, ENU m")
+    offsets: list[OffsetVec] = Field(description="formation offsets from the central path, ENU m")
 
 
 class PathSettings(_Strict):
     """The central path (SPEC §5)."""
 
-    waypoints: list[Vec3] = Field(min_length=2, description="ENU m")
-    speed: float = Field(gt=0, le=20, description="mean speed along the path in m/s")
-    r_min: float = Field(gt=0, le=100, description="fillet radius in m")
-    heading_deg: float = Field(0.0, ge=-360, le=360, description="fixed heading, ENU degrees from east")
-    hold_s: float = Field(5.0, ge=0, le=600, description="time held at the last waypoint")
+    waypoints: list[Vec3] = Field(min_length=2, max_length=10_000, description="ENU m")
+    speed: float = Field(ge=0.01, le=20, allow_inf_nan=False, description="mean speed along the path in m/s")
+    r_min: float = Field(ge=0.01, le=100, allow_inf_nan=False, description="fillet radius in m")
+    heading_deg: float = Field(0.0, ge=-360, le=360, allow_inf_nan=False, description="fixed heading, ENU degrees from east")
+    hold_s: float = Field(5.0, ge=0, le=600, allow_inf_nan=False, description="time held at the last waypoint")
 
 
 class ControllerSettings(_Strict):
     """How the game's strategy is computed and applied."""
 
     strategy: Strategy = "semi-open"
-    Ts: float = Field(2.0, gt=0, le=3600, description="semi-open-loop period in s")
-    command_rate_hz: float = Field(50.0, ge=1, le=2000)
+    Ts: float = Field(2.0, ge=0.01, le=3600, allow_inf_nan=False, description="semi-open-loop period in s")
+    command_rate_hz: float = Field(50.0, ge=1, le=2000, allow_inf_nan=False)
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
     tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
@@ -154,15 +182,18 @@ class ControllerSettings(_Strict):
 class FailsafeSettings(_Strict):
     """What the station does when things go wrong."""
 
-    link_timeout_s: float = Field(1.5, gt=0, le=60)
+    link_timeout_s: float = Field(1.5, ge=0.1, le=60, allow_inf_nan=False)
     on_link_loss: Literal["hold", "continue"] = "hold"
-    takeoff_alt_m: float = Field(1.0, gt=0, le=100)
+    takeoff_alt_m: float = Field(1.0, ge=0.1, le=100, allow_inf_nan=False)
+    min_height_m: float = Field(0.5, ge=0, le=100, allow_inf_nan=False,
+                                description="lowest desired height of any drone above its home (vehicles[i].home z, "
+                                            "default 0), m; `gcs fly` refuses a path below it (offline runs do not)")
 
 
 class SigningSettings(_Strict):
     """MAVLink 2 signing of every link (gcs.mavlink.signing)."""
 
-    key_file: str = Field(min_length=1, description="file with the 32-byte key (raw or hex) or a passphrase; "
+    key_file: str = Field(min_length=1, max_length=4096, description="file with the 32-byte key (raw or hex) or a passphrase; "
                                                     "relative to the mission file; never printed")
     require: bool = Field(True, description="drop unsigned telemetry too (badly signed is always dropped)")
 
@@ -170,16 +201,17 @@ class SigningSettings(_Strict):
 class MissionFile(_Strict):
     """The whole mission file."""
 
-    name: str = "mission"
+    name: str = Field("mission", min_length=1, max_length=100, pattern=r"^[^/\\\x00]+$",
+                      description="used in folder names: no slashes")
     origin: Origin
     vehicle_defaults: VehicleSettings = VehicleSettings()
-    vehicles: list[Vehicle] = Field(min_length=1)
+    vehicles: list[Vehicle] = Field(min_length=1, max_length=255)
     team: TeamSettings
     path: PathSettings
     controller: ControllerSettings = ControllerSettings()
     failsafe: FailsafeSettings = FailsafeSettings()
     signing: SigningSettings | None = None
-    initial_states: list[Annotated[list[Finite], Field(min_length=10, max_length=10)]] | None = Field(
+    initial_states: list[Annotated[list[Coordinate], Field(min_length=10, max_length=10)]] | None = Field(
         None, description="per drone (x, xdot, theta, y, ydot, phi, z, zdot, psi, r) for offline runs"
     )
 
@@ -198,8 +230,6 @@ class MissionFile(_Strict):
                 raise ValueError(f"{name}: needs one entry per vehicle ({n}), got {len(seq)}")
         if not math.isclose(sum(t.alpha), 1.0, abs_tol=1e-9):
             raise ValueError(f"team.alpha: must sum to 1, sums to {sum(t.alpha):.6g}")
-        if any(a == 0 for a in t.alpha):
-            raise ValueError("team.alpha: every weight must be > 0 (u_i scales with 1/alpha_i)")
         if not 1 <= t.leader <= n:
             raise ValueError(f"team.leader: must be in 1..{n}, got {t.leader}")
         seen = set()
@@ -355,33 +385,71 @@ def _strip_type(tp: Any) -> tuple[Any, list]:
             return tp, meta
 
 
-def _allowed_range(loc: tuple) -> tuple[str, str]:
-    """Lower and upper bound, e.g. ``("0 < ", " <= 20")``, of the numeric field at
-    ``loc`` of :class:`MissionFile`; empty strings where there is none or the field
-    cannot be resolved (e.g. a member of a union)."""
+def _member(tp: Any, want_list: bool) -> Any:
+    """The list member (``want_list``) or the numeric member of a union such as
+    ``float | list[float]`` (team.R, team.weights); ``tp`` itself if it is no union."""
+    inner, meta = _strip_type(tp)
+    if get_origin(inner) in (Union, UnionType):
+        for a in get_args(inner):
+            t, m = _strip_type(a)
+            if (get_origin(t) is list) if want_list else t in (int, float):
+                return Annotated[t, *m] if m else t
+    return tp
+
+
+def field_bounds(loc: str | tuple) -> dict[str, float]:
+    """The numeric bounds (``gt``, ``ge``, ``lt``, ``le``) of the field at ``loc`` of
+    :class:`MissionFile`, e.g. ``"controller.Ts"`` or ``("team", "R", 0)``; empty where
+    there is none or the field cannot be resolved. The one home of the ranges that the
+    command line's options share with the file (:mod:`gcs.cli_params`)."""
+    if isinstance(loc, str):
+        loc = tuple(int(p) if p.isdigit() else p for p in re.split(r"[.\[\]]+", loc) if p)
     tp: Any = MissionFile
     meta: list = []
     for part in loc:
-        tp, _ = _strip_type(tp)
+        tp, _ = _strip_type(_member(tp, isinstance(part, int)))
         if isinstance(part, int) and get_origin(tp) is list:
             tp, meta = get_args(tp)[0], []
         elif isinstance(part, str) and isinstance(tp, type) and issubclass(tp, BaseModel) and part in tp.model_fields:
             field = tp.model_fields[part]
             tp, meta = field.annotation, list(field.metadata)
         else:
-            return "", ""
-    meta += _strip_type(tp)[1]
+            return {}
+    meta += _strip_type(_member(tp, False))[1]
+    out: dict[str, float] = {}
+    for key in ("gt", "ge", "lt", "le"):
+        v = next((getattr(m, key) for m in meta if getattr(m, key, None) is not None), None)
+        if v is not None:
+            out[key] = v
+    return out
 
-    def num(v: object) -> str:
-        return f"{v:g}" if isinstance(v, int | float) else str(v)
 
-    lower = next((f"{num(m.gt)} < " for m in meta if hasattr(m, "gt")), "") or next(
-        (f"{num(m.ge)} <= " for m in meta if hasattr(m, "ge")), ""
-    )
-    upper = next((f" < {num(m.lt)}" for m in meta if hasattr(m, "lt")), "") or next(
-        (f" <= {num(m.le)}" for m in meta if hasattr(m, "le")), ""
-    )
+def describe_bounds(b: dict[str, float]) -> str:
+    """``{"gt": 0, "le": 20}`` -> ``"0 < value <= 20"`` ("" without bounds)."""
+    lower = f"{b['gt']:g} < " if "gt" in b else f"{b['ge']:g} <= " if "ge" in b else ""
+    upper = f" < {b['lt']:g}" if "lt" in b else f" <= {b['le']:g}" if "le" in b else ""
+    return f"{lower}value{upper}" if lower or upper else ""
+
+
+def _allowed_range(loc: tuple) -> tuple[str, str]:
+    """Lower and upper bound, e.g. ``("0 < ", " <= 20")``, of the numeric field at
+    ``loc`` of :class:`MissionFile`; empty strings where there is none or the field
+    cannot be resolved."""
+    b = field_bounds(loc)
+    lower = f"{b['gt']:g} < " if "gt" in b else f"{b['ge']:g} <= " if "ge" in b else ""
+    upper = f" < {b['lt']:g}" if "lt" in b else f" <= {b['le']:g}" if "le" in b else ""
     return lower, upper
+
+
+def _cut(text: str, limit: int) -> str:
+    """``text`` cut to ``limit`` characters."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _short(value: object, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (a message never echoes a megabyte)."""
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
 
 
 def _format_error(source: str, err: ValidationError) -> str:
@@ -391,7 +459,8 @@ def _format_error(source: str, err: ValidationError) -> str:
     problems: dict[str, tuple[list[str], str]] = {}
     for e in err.errors():
         parts = tuple(p for p in e["loc"] if not _is_union_tag(p))
-        loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in parts).replace(".[", "[")
+        loc = ".".join(_short(p, 40).strip("'") if not isinstance(p, int) else f"[{p}]"
+                       for p in parts).replace(".[", "[")
         msg = e["msg"].removeprefix("Value error, ")
         got = e.get("input")
         if e["type"] in _RANGE_ERRORS:
@@ -406,7 +475,7 @@ def _format_error(source: str, err: ValidationError) -> str:
             head, sep, rest = msg.partition(": ")
             if sep and re.fullmatch(r"[A-Za-z_][\w.\[\]]*", head):
                 loc, msg = head, rest
-        got_s = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
+        got_s = "" if isinstance(got, dict | list) or got is None else f" (got {_short(got)})"
         where = loc or "(top level)"
         if where in problems:
             problems[where][0].append(msg)
@@ -414,31 +483,234 @@ def _format_error(source: str, err: ValidationError) -> str:
             problems[where] = ([msg], got_s)
     n = len(problems)
     lines = [f"{source}: invalid mission ({n} problem{'s' if n > 1 else ''})"]
-    for where, (msgs, got_s) in problems.items():
+    for where, (msgs, got_s) in list(problems.items())[:MAX_LISTED_PROBLEMS]:
         lines.append(f"  {where}: {'; or '.join(msgs)}{got_s}")
+    if n > MAX_LISTED_PROBLEMS:
+        lines.append(f"  ... and {n - MAX_LISTED_PROBLEMS} more")
     return "\n".join(lines)
+
+
+MAX_LISTED_PROBLEMS = 20
+"""Problems listed in one error message (the count names them all)."""
+
+
+def _problem(source: str, field: str, msg: str) -> MissionError:
+    """A one-problem :class:`MissionError` in the format of :func:`_format_error`."""
+    return MissionError(f"{source}: invalid mission (1 problem)\n  {field}: {msg}")
 
 
 def _validate(data: object, source: str) -> MissionFile:
     if not isinstance(data, dict):
-        raise MissionError(f"{source}: a mission must be a YAML mapping at the top level")
+        kind = "empty" if data is None else f"a YAML {type(data).__name__}"
+        raise MissionError(f"{source}: a mission must be a YAML mapping at the top level (the file is {kind})")
+    _check_size(data, source)
     try:
-        return MissionFile.model_validate(data)
+        spec = MissionFile.model_validate(data)
     except ValidationError as err:
         raise MissionError(_format_error(source, err)) from None
+    except (RecursionError, ValueError, TypeError, OverflowError) as err:  # pydantic's own are ValidationErrors
+        raise MissionError(f"{source}: invalid mission: {type(err).__name__}: {_cut(str(err), 200)}") from None
+    _check_feasible(spec, source)
+    return spec
+
+
+# -- connection strings ------------------------------------------------------------
+
+_NET_SCHEMES = ("udpin", "udpout", "udpbcast", "udp", "tcp", "tcpin")
+_SERIAL = re.compile(r"^(/dev/[\w./+-]+|COM\d{1,3})(,\d{3,7})?$")
+
+
+def connection_problem(url: str) -> str | None:
+    """What is wrong with a vehicle's connection string, or None if it has a form the
+    station opens: ``mock``, ``SCHEME:HOST:PORT`` for udpin/udpout/udpbcast/udp/tcp/tcpin
+    with a port 1..65535 (``udp``/``tcp`` may also be ``udp://``-free only), or a serial
+    device ``/dev/ttyUSB0[,BAUD]`` / ``COM3[,BAUD]``."""
+    if url == "mock":
+        return None
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme in _NET_SCHEMES:
+        host, sep2, port = rest.rpartition(":")
+        if not sep2 or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return f"expected {scheme}:HOST:PORT with a port 1..65535"
+        if any(c.isspace() for c in host) or "/" in host:
+            return f"expected {scheme}:HOST:PORT, the host {host!r} is not a host name or address"
+        return None
+    if _SERIAL.match(url):
+        return None
+    return ("not a connection string: use mock, udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, "
+            "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device such as /dev/ttyUSB0,57600")
+
+
+# -- size and feasibility -----------------------------------------------------------
+
+MAX_FILE_BYTES = 4 * 2**20
+"""Largest mission file read, bytes (a 255-drone mission is a few hundred kB)."""
+MAX_VALUES = 500_000
+"""Most values (mappings, lists, scalars) of a mission once YAML aliases are expanded."""
+MAX_DEPTH = 40
+"""Deepest nesting of a mission's YAML (the schema needs 5)."""
+
+
+def _check_size(data: object, source: str) -> None:
+    """Refuse a document that is nested too deeply, refers to itself, or expands (through
+    YAML aliases, e.g. a "billion laughs" file) to more than :data:`MAX_VALUES` values,
+    before the schema walks it."""
+    count = 0
+    stack: list[tuple[object, int]] = [(data, 0)]
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise MissionError(f"{source}: the document has more than {MAX_VALUES} values once its YAML aliases "
+                               "are expanded: not a mission")
+        if depth > MAX_DEPTH:
+            raise MissionError(f"{source}: the document is nested deeper than {MAX_DEPTH} levels "
+                               "(or a YAML alias refers to itself): not a mission")
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in node.values())
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1) for v in node)
+
+
+RUN_BYTES_PER_DRONE_TICK = 1024
+"""Memory of a plan and an offline run per drone and command tick, bytes: measured
+0.68 kB (N = 5, 82 k ticks, 2000 Hz) to 1.05 kB (N = 50, 50 Hz) by the RSS growth of
+`gcs sim`, rounded up."""
+RUN_SECONDS_PER_DRONE_TICK = 1e-4
+"""Time of a plan and an offline run per drone and command tick, s (measured 15-100 us)."""
+RUN_BASE_BYTES = 256 * 2**20
+"""Memory of the process before the plan (numpy, numba's kernels), bytes."""
+MAX_RUN_BYTES = 4 * 2**30
+"""Largest estimated memory of a run, bytes (also capped at 80 % of the memory available)."""
+MAX_RUN_SECONDS = 3600.0
+"""Longest estimated plan and offline run, s."""
+
+
+def run_cost(n: int, ticks: int) -> tuple[float, float]:
+    """Estimated (bytes, seconds) of the plan and an offline run of ``n`` drones over
+    ``ticks`` command ticks (4 axes; see :data:`RUN_BYTES_PER_DRONE_TICK`)."""
+    dt = float(n) * float(ticks + 1)
+    return RUN_BASE_BYTES + RUN_BYTES_PER_DRONE_TICK * dt + 4 * 8 * 4 * float(n) ** 2, RUN_SECONDS_PER_DRONE_TICK * dt
+
+
+def memory_limit() -> float:
+    """Bytes a run may take: :data:`MAX_RUN_BYTES`, or 80 % of MemAvailable if less."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            avail = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+        return min(MAX_RUN_BYTES, 0.8 * avail)
+    except (OSError, StopIteration, ValueError):
+        return MAX_RUN_BYTES
+
+
+def _size(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB" if b >= 2**30 else f"{b / 2**20:.3g} MiB"
+
+
+def _duration(s: float) -> str:
+    return f"{s / 3600:.3g} h" if s >= 3600 else f"{s / 60:.3g} min" if s >= 60 else f"{s:.3g} s"
+
+
+def run_size_problem(n: int, duration_s: float, rate_hz: float) -> str | None:
+    """Why a run of ``n`` drones over ``duration_s`` s at ``rate_hz`` is refused before
+    anything is allocated (too much memory or time), or None."""
+    ticks = math.ceil(duration_s * rate_hz)
+    mem, secs = run_cost(n, ticks)
+    limit = memory_limit()
+    if mem <= limit and secs <= MAX_RUN_SECONDS:
+        return None
+    return (f"{duration_s:.6g} s at {rate_hz:g} Hz is {ticks:,} command ticks x {n} drones: about {_size(mem)} and "
+            f"{_duration(secs)} to plan and fly offline, over the limit of {_size(limit)} and "
+            f"{_duration(MAX_RUN_SECONDS)}; lower controller.command_rate_hz or shorten the mission "
+            "(path.waypoints, path.speed, path.hold_s)")
+
+
+def _check_feasible(spec: MissionFile, source: str) -> None:
+    """Checks that need the path: a path that can be built, a mission longer than
+    ``controller.tatd_start_s``, and a size that fits (:func:`run_size_problem`)."""
+    from .errors import PathError
+    from .path import CentralPath
+
+    p = spec.path
+    try:
+        path = CentralPath(np.array(p.waypoints, dtype=float), p.speed, p.r_min, hold_s=p.hold_s)
+    except PathError as err:
+        raise _problem(source, "path.waypoints", str(err)) from None
+    duration = path.duration
+    c = spec.controller
+    if c.tatd_start_s >= duration:
+        raise _problem(source, "controller.tatd_start_s",
+                       f"{c.tatd_start_s:g} s is not shorter than the mission ({duration:.4g} s: "
+                       f"{path.length:.4g} m of path at path.speed {p.speed:g} m/s + path.hold_s {p.hold_s:g} s); "
+                       "TATD would count nothing")
+    problem = run_size_problem(len(spec.vehicles), duration, c.command_rate_hz)
+    if problem:
+        raise _problem(source, "controller.command_rate_hz", problem)
+
+
+class _Loader(yaml.SafeLoader):
+    """The safe loader, refusing duplicate keys and remembering where it is (for the
+    errors that PyYAML's constructors raise as plain ValueError / OverflowError)."""
+
+    last_mark: Any = None
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        self.last_mark = node.start_mark
+        return super().construct_object(node, deep)
+
+
+def _construct_map(loader: _Loader, node: yaml.MappingNode) -> Any:
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+            key = loader.construct_object(key_node)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    "while reading a mapping", node.start_mark,
+                    f"found duplicate key {_short(key)} (first on line {seen[key] + 1})", key_node.start_mark)
+            seen[key] = key_node.start_mark.line
+    data: dict = {}
+    yield data
+    data.update(loader.construct_mapping(node))
+
+
+_Loader.add_constructor("tag:yaml.org,2002:map", _construct_map)
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """``text`` parsed as YAML (safe tags only, no duplicate keys); any failure is a
+    :class:`MissionError` naming ``source`` and, where known, the line."""
+    loader: _Loader | None = None
+    try:
+        loader = _Loader(text)
+        return loader.get_single_data()
+    except yaml.YAMLError as err:
+        raise MissionError(f"{source}: not valid YAML: {_cut(str(err), 600)}") from None
+    except (ValueError, OverflowError, TypeError) as err:  # e.g. !!timestamp 2001-02-30, a 5000-digit int
+        m = loader.last_mark if loader is not None else None
+        where = f" (line {m.line + 1}, column {m.column + 1})" if m is not None else ""
+        raise MissionError(f"{source}: not valid YAML: a value cannot be read{where}: {_cut(str(err), 200)}") from None
+    except RecursionError:
+        raise MissionError(f"{source}: not valid YAML: nested too deeply") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
 
 
 def load_mission(path: str | FsPath) -> Mission:
     """Read and validate a mission file; raise :class:`MissionError` naming the file and field."""
     p = FsPath(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        if p.is_dir():
+            raise MissionError(f"{p}: is a folder, not a mission file")
+        with p.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as err:
-        raise MissionError(f"{p}: cannot read mission file ({err.strerror})") from None
+        raise MissionError(f"{p}: cannot read mission file ({err.strerror or err})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise MissionError(f"{p}: larger than {MAX_FILE_BYTES // 2**20} MiB: not a mission file")
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
         raise MissionError(f"{p}: not a UTF-8 text file (byte {err.start})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise MissionError(f"{p}: not valid YAML: {err}") from None
-    return Mission(_validate(data, str(p)), str(p))
+    return Mission(_validate(parse_yaml(text, str(p)), str(p)), str(p))
