@@ -10,6 +10,34 @@ from pathlib import Path
 import click
 import numpy as np
 
+from .cli_params import ensure_writable_dir, schema_range
+
+GRAPHS = ("chain", "tree", "random")
+R_KINDS = ("homogeneous", "heterogeneous")
+MAX_BENCH_N = 10_000
+"""Largest team size of ``gcs bench scale``."""
+
+
+def _names(text: str, allowed: tuple[str, ...], option: str) -> list[str]:
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in names if v not in allowed]
+    if not names or bad:
+        raise click.BadParameter(f"{(bad or [text])[0]!r} is not one of {', '.join(allowed)} (comma-separated)",
+                                 param_hint=option)
+    return names
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated integers, got {text!r}", param_hint="--sizes") from None
+    bad = [n for n in sizes if not 2 <= n <= MAX_BENCH_N]
+    if not sizes or bad:
+        raise click.BadParameter(f"{bad[0] if bad else text!r} is not a team size; allowed: 2 <= N <= {MAX_BENCH_N}",
+                                 param_hint="--sizes")
+    return sizes
+
 
 def _one(n: int, graph: str, het: bool, rate_hz: float) -> dict:
     from threadpoolctl import threadpool_limits
@@ -47,18 +75,19 @@ def bench() -> None:
 @click.option("--sizes", default="5,10,30", show_default=True, help="comma-separated team sizes, e.g. 5,10,30,100,300,1000")
 @click.option("--graphs", default="chain,tree,random", show_default=True)
 @click.option("--r", "rs", default="homogeneous,heterogeneous", show_default=True)
-@click.option("--rate", default=50.0, show_default=True, help="command rate in Hz (sampled design)")
+@click.option("--rate", type=schema_range("controller.command_rate_hz"), default=50.0, show_default=True,
+              help="command rate in Hz (sampled design)")
 @click.option("--out", "out_dir", default="runs/scale", show_default=True, type=click.Path(file_okay=False))
 def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
     """Plan time, re-plan time (mid-mission to the next re-plan, protection known) and peak
     traced memory of build_plan for N drones: CSV and a log-log PNG in OUT."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ns, gs, kinds = _sizes(sizes), _names(graphs, GRAPHS, "--graphs"), _names(rs, R_KINDS, "--r")
+    out = ensure_writable_dir(out_dir)
     _one(3, "chain", False, rate)  # load the compiled kernels (numba's cache) before timing
     rows = []
-    for n in [int(s) for s in sizes.split(",") if s]:
-        for g in graphs.split(","):
-            for r in rs.split(","):
+    for n in ns:
+        for g in gs:
+            for r in kinds:
                 row = _one(n, g, r == "heterogeneous", rate)
                 rows.append(row)
                 click.echo(f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  re-plan {row['replan_s'] * 1e3:8.2f} ms"

@@ -10,7 +10,48 @@ from pathlib import Path
 
 import click
 
+from .cli_params import ensure_writable_dir, schema_range
+from .errors import GcsError
 from .mission import load_mission
+
+FLIGHT_FILES = ("flight.tlog", "summary.json", "flight.npz")
+"""What a flight leaves in its folder; a folder holding any of them holds a flight."""
+
+
+def _planner_fault(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    if value is not None and not (value.rstrip("+").isdigit() and int(value.rstrip("+")) >= 1):
+        raise click.BadParameter(f"expected N or N+ with N >= 1, got {value!r}")
+    return value
+
+
+def flight_folder(out_dir: str | None, name: str, overwrite: bool) -> Path:
+    """The flight's folder, checked before anything flies: ``--out DIR`` must not hold
+    another flight (``FLIGHT_FILES``) unless ``overwrite`` (then its files are removed
+    by :func:`clear_flight` once the plan is accepted); the default ``runs/flight-<name>-<UTC time>`` gets a
+    ``-2``, ``-3``, ... suffix if taken. The folder is created and a probe file written."""
+    if out_dir is None:
+        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        out = base = Path(f"runs/flight-{name}-{stamp}")
+        k = 2
+        while out.exists():
+            out, k = Path(f"{base}-{k}"), k + 1
+    else:
+        out = Path(out_dir)
+        held = [f for f in FLIGHT_FILES if (out / f).exists()] if out.is_dir() else []
+        if held and not overwrite:
+            raise GcsError(f"--out {out}: already holds a flight ({', '.join(held)}); a flight never writes into "
+                           "another flight's log: give a new folder, or --overwrite to replace it")
+    return ensure_writable_dir(out, "--out")
+
+
+def clear_flight(out: Path) -> None:
+    """Remove the files of the flight in ``out`` (``--overwrite``), so that no old summary
+    or record is left beside the new log."""
+    for f in FLIGHT_FILES:
+        try:
+            (out / f).unlink(missing_ok=True)
+        except OSError as err:
+            raise GcsError(f"--out {out}: cannot remove the old {f} ({err.strerror or err})") from None
 
 
 @click.command()
@@ -19,34 +60,38 @@ from .mission import load_mission
 @click.option("--no-land", is_flag=True, help="Hold at the end instead of landing.")
 @click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
               default=None, help="Override controller.strategy.")
-@click.option("--Ts", "Ts", type=float, default=None, help="Override the semi-open period, s.")
+@click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None, help="Override the semi-open period, s.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Flight folder for the .tlog and summary (default runs/flight-<mission>-<UTC time>).")
+              help="Flight folder for the .tlog and summary (default runs/flight-<mission>-<UTC time>); "
+                   "refused if it already holds a flight, unless --overwrite.")
+@click.option("--overwrite", is_flag=True, help="Replace the flight already in --out (its log, summary and record).")
 @click.option("--position-source", type=click.Choice(["local", "global"]), default="local", show_default=True,
               help="LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN (float m), or GLOBAL_POSITION_INT (1e-7 deg).")
 @click.option("--allow-param-set", is_flag=True, help="Let profiles fix wrong autopilot parameters.")
-@click.option("--inject-planner-fault", type=str, default=None, hidden=True, metavar="N[+]",
+@click.option("--inject-planner-fault", type=str, default=None, hidden=True, metavar="N[+]", callback=_planner_fault,
               help="Fault injection: the planner worker raises on its n-th re-plan (N+: and every later one).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="WARNING")
 def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: float | None,
-        out_dir: str | None, position_source: str, allow_param_set: bool,
+        out_dir: str | None, overwrite: bool, position_source: str, allow_param_set: bool,
         inject_planner_fault: str | None, log_level: str) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
+    logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
+    out = flight_folder(out_dir, m.spec.name, overwrite)
+
     from .station.dryrun import start_dry_run
     from .station.flight import FlightAborted, FlightOptions, Station
 
-    logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    m = load_mission(mission)
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    out = Path(out_dir or f"runs/flight-{m.spec.name}-{stamp}")
-    opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts,
+    opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts, overwrite=overwrite,
                          profile="mock" if dry_run else None, position_source=position_source,
                          allow_param_set=allow_param_set,
                          planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
                          planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")))
     station = Station(m, opts)
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
+    if overwrite:
+        clear_flight(out)
     mocks = None
     if dry_run:
         click.echo(f"gcs: dry run: starting {m.n} mock vehicles")

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from .cli_params import FiniteRange
 from .model import VehicleModel
 from .protection import ProtectionLimits, ThrustMap
 
@@ -65,46 +66,47 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 @click.option("--sysid", type=click.IntRange(1, 255), default=1, show_default=True, help="System id of vehicle 0; vehicle i gets sysid + i.")
 @click.option("--home", "homes", multiple=True, callback=_homes, metavar="X,Y,Z",
               help="Start position ENU m about the origin; repeat once per vehicle.")
-@click.option("--spacing", type=click.FloatRange(0.0, 1000.0), default=2.0, show_default=True,
+@click.option("--spacing", type=FiniteRange(0.0, 1000.0), default=2.0, show_default=True,
               help="Without --home, vehicle i starts at (i*spacing, 0, 0) ENU m.")
-@click.option("--yaw-enu-deg", type=float, default=90.0, show_default=True, help="Start heading, ENU degrees from east (90: north).")
+@click.option("--yaw-enu-deg", type=FiniteRange(-360.0, 360.0), default=90.0, show_default=True, help="Start heading, ENU degrees from east (90: north).")
 @click.option("--origin", callback=_origin, default=None, metavar="LAT,LON,ALT",
               help="Mission origin (deg, deg, m) for GLOBAL_POSITION_INT [default: 47.397742,8.545594,488].")
 @click.option("--autopilot", type=click.Choice(["px4", "ardupilot"]), default="px4", show_default=True,
               help="Autopilot to imitate (mode numbers, HEARTBEAT.autopilot, thrust reading).")
-@click.option("--hover", type=click.FloatRange(0.01, 0.99), default=None, help="Hover thrust 0..1 [default: px4 0.5, ardupilot 0.37].")
-@click.option("--thrust-slope", type=click.FloatRange(0.1, 1000.0), default=None,
+@click.option("--hover", type=FiniteRange(0.01, 0.99), default=None, help="Hover thrust 0..1 [default: px4 0.5, ardupilot 0.37].")
+@click.option("--thrust-slope", type=FiniteRange(0.1, 1000.0), default=None,
               help="m/s^2 per unit thrust near hover [default: px4 g/hover, ardupilot 22].")
 @click.option("--tilt-compensation/--no-tilt-compensation", default=None,
               help="Whether the station divides thrust by cos(roll)cos(pitch) [default: px4 yes, ardupilot no].")
-@click.option("--a-theta", type=click.FloatRange(0.01, 1000.0), default=VehicleModel.a_theta, show_default=True, help="Pitch loop 1/s.")
-@click.option("--a-phi", type=click.FloatRange(0.01, 1000.0), default=VehicleModel.a_phi, show_default=True, help="Roll loop 1/s.")
-@click.option("--a-r", type=click.FloatRange(0.01, 1000.0), default=VehicleModel.a_r, show_default=True, help="Yaw-rate loop 1/s.")
-@click.option("--mass", type=click.FloatRange(0.001, 100.0), default=VehicleModel.mass, show_default=True, help="kg.")
-@click.option("--max-tilt-deg", type=click.FloatRange(1.0, 89.0), default=45.0, show_default=True, help="Attitude limit of the vehicle.")
-@click.option("--max-yaw-rate-deg", type=click.FloatRange(1.0, 2000.0), default=360.0, show_default=True, help="Yaw-rate limit, deg/s.")
-@click.option("--thrust-min", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, help="Lowest thrust the vehicle applies.")
-@click.option("--thrust-max", type=click.FloatRange(0.0, 1.0), default=1.0, show_default=True, help="Highest thrust the vehicle applies.")
-@click.option("--yaw-gain", type=click.FloatRange(0.1, 50.0), default=3.0, show_default=True,
+@click.option("--a-theta", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_theta, show_default=True, help="Pitch loop 1/s.")
+@click.option("--a-phi", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_phi, show_default=True, help="Roll loop 1/s.")
+@click.option("--a-r", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_r, show_default=True, help="Yaw-rate loop 1/s.")
+@click.option("--mass", type=FiniteRange(0.001, 100.0), default=VehicleModel.mass, show_default=True, help="kg.")
+@click.option("--max-tilt-deg", type=FiniteRange(1.0, 89.0), default=45.0, show_default=True, help="Attitude limit of the vehicle.")
+@click.option("--max-yaw-rate-deg", type=FiniteRange(1.0, 2000.0), default=360.0, show_default=True, help="Yaw-rate limit, deg/s.")
+@click.option("--thrust-min", type=FiniteRange(0.0, 1.0), default=0.0, show_default=True, help="Lowest thrust the vehicle applies.")
+@click.option("--thrust-max", type=FiniteRange(0.0, 1.0), default=1.0, show_default=True, help="Highest thrust the vehicle applies.")
+@click.option("--yaw-gain", type=FiniteRange(0.1, 50.0), default=3.0, show_default=True,
               help="Heading loop 1/s: yaw-rate demand = gain * heading error.")
-@click.option("--physics-hz", type=click.FloatRange(10.0, 2000.0), default=200.0, show_default=True)
-@click.option("--offboard-timeout", type=click.FloatRange(0.05, 60.0), default=None,
+@click.option("--physics-hz", type=FiniteRange(10.0, 2000.0), default=200.0, show_default=True)
+@click.option("--offboard-timeout", type=FiniteRange(0.05, 60.0), default=None,
               help="Setpoint timeout s [default: px4 1.0 (COM_OF_LOSS_T), ardupilot 3.0 (GUID_TIMEOUT)].")
-@click.option("--gcs-loss-timeout", type=click.FloatRange(0.0, 600.0), default=5.0, show_default=True,
+@click.option("--gcs-loss-timeout", type=FiniteRange(0.0, 600.0), default=5.0, show_default=True,
               help="Airborne without a ground-station HEARTBEAT this long: land (0: never).")
-@click.option("--takeoff-alt", type=click.FloatRange(0.1, 100.0), default=2.5, show_default=True,
+@click.option("--takeoff-alt", type=FiniteRange(0.1, 100.0), default=2.5, show_default=True,
               help="Takeoff height above home when NAV_TAKEOFF gives none, m.")
-@click.option("--climb-speed", type=click.FloatRange(0.05, 10.0), default=1.0, show_default=True, help="m/s.")
-@click.option("--land-speed", type=click.FloatRange(0.05, 10.0), default=0.7, show_default=True, help="m/s.")
-@click.option("--latency-ms", type=click.FloatRange(0.0, 5000.0), default=0.0, show_default=True,
+@click.option("--climb-speed", type=FiniteRange(0.05, 10.0), default=1.0, show_default=True, help="m/s.")
+@click.option("--land-speed", type=FiniteRange(0.05, 10.0), default=0.7, show_default=True, help="m/s.")
+@click.option("--latency-ms", type=FiniteRange(0.0, 5000.0), default=0.0, show_default=True,
               help="Extra one-way delay on every packet, both directions.")
-@click.option("--loss", type=click.FloatRange(0.0, 0.99), default=0.0, show_default=True,
+@click.option("--loss", type=FiniteRange(0.0, 0.99), default=0.0, show_default=True,
               help="Drop probability of each outgoing telemetry packet (COMMAND_ACKs are not dropped).")
-@click.option("--noise", type=click.FloatRange(0.0, 100.0), default=0.0, show_default=True, help="Position noise std, m.")
-@click.option("--gust", type=click.FloatRange(0.0, 50.0), default=0.0, show_default=True,
+@click.option("--noise", type=FiniteRange(0.0, 100.0), default=0.0, show_default=True, help="Position noise std, m.")
+@click.option("--gust", type=FiniteRange(0.0, 50.0), default=0.0, show_default=True,
               help="Wind gust acceleration std, m/s^2 (0: no wind), clipped per axis to --gust-bound.")
-@click.option("--gust-bound", type=click.FloatRange(0.0, 50.0), default=1.0, show_default=True, help="m/s^2 per axis.")
-@click.option("--seed", type=int, default=None, help="Seed of noise, loss and gusts (vehicle i uses seed + i).")
+@click.option("--gust-bound", type=FiniteRange(0.0, 50.0), default=1.0, show_default=True, help="m/s^2 per axis.")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 256), default=None,
+              help="Seed of noise, loss and gusts (vehicle i uses seed + i).")
 @click.option("--faults", default="", metavar="K=V,...",
               help="Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
                    "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.")

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from .cli_params import ensure_writable_dir, schema_range
 from .mission import load_mission
 
 
@@ -17,23 +18,26 @@ from .mission import load_mission
               help="Results folder (default: runs/sim-<mission>-<strategy>).")
 @click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default="linear", show_default=True,
               help="Linear model of SPEC §2, or the nonlinear rigid body.")
-@click.option("--Ts", "Ts", type=float, default=None, help="Semi-open period in s (default: the mission's).")
+@click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None,
+              help="Semi-open period in s (default: the mission's).")
 @click.option("--design", type=click.Choice(["sampled", "continuous"]), default=None,
               help="Sampled-data or continuous (emulation) design (default: the mission's).")
-@click.option("--rate", "rate_hz", type=float, default=None, help="Command rate in Hz (default: the mission's).")
+@click.option("--rate", "rate_hz", type=schema_range("controller.command_rate_hz"), default=None,
+              help="Command rate in Hz (default: the mission's).")
 @click.option("--unaware-predictor", is_flag=True, help="The open-loop predictor ignores the protection.")
 def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts: float | None,
         design: str | None, rate_hz: float | None, unaware_predictor: bool) -> None:
     """Fly MISSION offline (exact zero-order hold between ticks, protection on) and write
     trajectories, metrics.json and plots."""
+    m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
+    out = ensure_writable_dir(out_dir or f"runs/sim-{m.spec.name}-{strategy or m.spec.controller.strategy}")
+
     from .results import write_run
     from .runs import run_mission
 
-    m = load_mission(mission)
     run = run_mission(m, strategy, plant=plant, Ts=Ts, design=design, rate_hz=rate_hz,
                       knows_protection=False if unaware_predictor else None)
     f = run.figures
-    out = Path(out_dir or f"runs/sim-{m.spec.name}-{f['strategy']}")
     write_run(run, out)
     click.echo(f"{m.spec.name}: strategy {f['strategy']}, design {f['design']}, plant {f['plant']}, "
                f"{f['command_rate_hz']:g} Hz, {f['duration_s']:.1f} s mission")

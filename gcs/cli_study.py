@@ -20,7 +20,9 @@ from typing import Any
 
 import click
 
-from .mission import Mission, load_mission
+from .cli_params import FiniteRange, ensure_writable_dir, schema_range
+from .errors import GcsError
+from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
 
@@ -167,13 +169,43 @@ def study_fingerprint(study, source: str) -> str:
 
 # --- building studies from the command line -------------------------------------
 
-def _floats(text: str | None) -> list[float] | None:
+def _floats(text: str | None, option: str = "--values") -> list[float] | None:
     if not text:
         return None
     try:
-        return [float(v) for v in text.replace(" ", "").split(",") if v]
+        vals = [float(v) for v in text.replace(" ", "").split(",") if v]
     except ValueError:
-        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}") from None
+        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}", param_hint=option) from None
+    if not vals:
+        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}", param_hint=option)
+    if len(vals) > 1000:
+        raise click.BadParameter(f"at most 1000 values, got {len(vals)}", param_hint=option)
+    bad = [v for v in vals if not math.isfinite(v)]
+    if bad:
+        raise click.BadParameter(f"{bad[0]!r} is not a finite number", param_hint=option)
+    return vals
+
+
+def check_study_values(name: str, mission: Mission, values: list[float] | None, option: str = "--values") -> None:
+    """Refuse grid values a study cannot run, naming the option and the allowed range:
+    leaders are drone numbers 1..N, leader alphas in [ALPHA_MIN, 1], R and Ts within
+    the mission schema's ranges of team.R and controller.Ts."""
+    if not values:
+        return
+    if name == "leader":
+        ok = lambda v: v == int(v) and 1 <= v <= mission.n  # noqa: E731
+        allowed = f"drone numbers 1..{mission.n}"
+    elif name == "alpha":
+        ok, allowed = (lambda v: ALPHA_MIN <= v <= 1), f"{ALPHA_MIN:g} <= value <= 1"
+    elif name in ("R", "Ts"):
+        b = field_bounds("team.R[0]" if name == "R" else "controller.Ts")
+        lo, hi = b.get("ge", b.get("gt")), b.get("le", b.get("lt"))
+        ok, allowed = (lambda v: lo <= v <= hi), f"{lo:g} <= value <= {hi:g}"
+    else:
+        return
+    bad = [v for v in values if not ok(v)]
+    if bad:
+        raise click.BadParameter(f"{bad[0]:g} is not allowed for study {name}; allowed: {allowed}", param_hint=option)
 
 
 def build_study(name: str, mission: Mission, plant: str | None, values: list[float] | None,
@@ -207,7 +239,7 @@ def _mapper(workers: int | None, progress: bool, desc: str, executor=None):
 
 def _scheduler_options(f):
     """``--scheduler`` and ``--scheduler-timeout`` (the execution seam of :mod:`gcs.executors`)."""
-    f = click.option("--scheduler-timeout", type=click.FloatRange(min=0.1), default=10.0, show_default=True,
+    f = click.option("--scheduler-timeout", type=FiniteRange(min=0.1, max=3600), default=10.0, show_default=True,
                      help="Seconds to wait for the --scheduler to answer and to have a worker.")(f)
     f = click.option("--scheduler", "scheduler", metavar="ADDRESS", default=None,
                      help="Run on the Dask distributed cluster of this scheduler (e.g. tcp://host:8786; "
@@ -257,12 +289,15 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
 
     name = _normalize_study(name)
     m = load_mission(mission)
-    s = build_study(name, m, plant, _floats(values), _floats(nonlinear_values), table_vi=not no_table_vi)
+    vals, nl_vals = _floats(values), _floats(nonlinear_values, "--nonlinear-values")
+    check_study_values(name, m, vals)
+    check_study_values(name, m, nl_vals, "--nonlinear-values")
+    out = ensure_writable_dir(out_dir or f"runs/study-{name}")
+    s = build_study(name, m, plant, vals, nl_vals, table_vi=not no_table_vi)
     with _executor(scheduler, workers, scheduler_timeout) as ex:
         t0 = time.perf_counter()
         table = run_study(s, _mapper(workers, not no_progress, f"study {name}", ex))
         elapsed = time.perf_counter() - t0
-    out = Path(out_dir or f"runs/study-{name}")
     meta = {"elapsed_s": elapsed, "fingerprint": study_fingerprint(s, source_fingerprint())}
     files = write_study(table, m, out, meta)
     click.echo(f"{table.title} -- mission {m.spec.name}")
@@ -286,10 +321,10 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/tune-<mission>-<objective>).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the search.")
-@click.option("--alpha-min", type=click.FloatRange(min=0.0, max=0.19, min_open=True), default=0.02,
-              show_default=True, help="Smallest Pareto weight of any drone.")
-@click.option("--r-range", nargs=2, type=float, default=(0.1, 1e4), show_default=True,
-              help="Bounds of every R_i (searched on a log scale).")
+@click.option("--alpha-min", type=FiniteRange(min=ALPHA_MIN, max=0.19), default=0.02,
+              show_default=True, help="Smallest Pareto weight of any drone (below 1/N).")
+@click.option("--r-range", nargs=2, type=FiniteRange(min=R_MIN, max=R_MAX), default=(0.1, 1e4), show_default=True,
+              help="Bounds LO HI of every R_i (searched on a log scale), LO < HI.")
 @_scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir: str | None, seed: int,
@@ -298,10 +333,17 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     """Search the team's Pareto weights alpha and control weights R of MISSION for the
     smallest OBJECTIVE (bounded differential evolution), with the mission's strategy.
     Writes best.yaml (a mission file with the tuned team) and history.json."""
+    if not r_range[0] < r_range[1]:
+        raise click.BadParameter(f"LO {r_range[0]:g} must be below HI {r_range[1]:g}", param_hint="--r-range")
+    m = load_mission(mission)
+    if alpha_min * m.n >= 1:
+        raise click.BadParameter(f"{alpha_min:g} x {m.n} drones >= 1: the weights could not sum to 1; "
+                                 f"allowed: {ALPHA_MIN:g} <= value < {1 / m.n:.4g}", param_hint="--alpha-min")
+    out = ensure_writable_dir(out_dir or f"runs/tune-{m.spec.name}-{objective}")
+
     from .sweep import PoolMap
     from .tune import TuneSettings, tune_mission, write_tune
 
-    m = load_mission(mission)
     settings = TuneSettings(objective=objective, budget=budget, seed=seed, alpha_min=alpha_min,
                             r_bounds=(float(r_range[0]), float(r_range[1])))
     with _executor(scheduler, workers, scheduler_timeout) as ex:
@@ -309,7 +351,6 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
         with PoolMap(workers, ex, desc=f"tune {objective}", progress=not no_progress) as pool:
             result = tune_mission(m, settings, pool)
         elapsed = time.perf_counter() - t0
-    out = Path(out_dir or f"runs/tune-{m.spec.name}-{objective}")
     files = write_tune(result, m, out, elapsed)
     base, best = result.baseline, result.best
     click.echo(f"tune {m.spec.name}: objective {objective} ({result.objective_doc}), strategy {result.strategy}, "
@@ -324,6 +365,11 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     gain = (1 - best.objective / base.objective) * 100 if base.objective > 0 and math.isfinite(base.objective) else 0
     click.echo(f"  {'improved by ' + format(gain, '.2f') + ' %' if result.improved else 'no improvement found'}; "
                f"files: {', '.join(str(p) for p in files.values())}")
+    failed = [ev for ev in result.history if ev.status != "ok" or not math.isfinite(ev.objective)]
+    if result.history and len(failed) == len(result.history):
+        first = failed[0]
+        raise GcsError(f"tune {m.spec.name}: every one of the {len(failed)} runs failed "
+                       f"(first: {first.status}{': ' + first.note if first.note else ''}); nothing was tuned")
 
 
 def _fmt(v) -> str:
@@ -351,7 +397,8 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
     from .studies import run_studies
 
     m = load_mission(mission_path)
-    cache = Path(cache_dir)
+    cache = ensure_writable_dir(cache_dir, "--cache")
+    ensure_writable_dir(Path(out_md).parent, "--out")
     src = source_fingerprint()
     all_studies = page_studies(m)
     tables: dict[str, Any] = {}

@@ -140,7 +140,7 @@ class Vehicle(_Strict):
 class TeamSettings(_Strict):
     """The team game (SPEC §3)."""
 
-    leader: int = Field(1, ge=1, description="1-based leader drone")
+    leader: int = Field(1, ge=1, le=255, description="1-based leader drone")
     alpha: list[Annotated[float, Field(ge=ALPHA_MIN, le=1, allow_inf_nan=False)]] = Field(
         description="Pareto weights, sum 1")
     R: list[RWeight | Annotated[list[RWeight], Field(min_length=4, max_length=4)]] = Field(
@@ -148,7 +148,7 @@ class TeamSettings(_Strict):
     )
     q: float = Field(5.0, ge=0, le=1e6, allow_inf_nan=False, description="leader's absolute-tracking weight")
     leader_tracks_formation: bool = True
-    edges: list[Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)]]
+    edges: list[Annotated[list[Annotated[int, Field(ge=1, le=255)]], Field(min_length=2, max_length=2)]]
     weights: Annotated[float, Field(gt=0, le=WEIGHT_MAX, allow_inf_nan=False)] | list[
         list[Annotated[float, Field(ge=0, le=WEIGHT_MAX, allow_inf_nan=False)]]] = Field(
         5.0, description="scalar w: each drone weights the edges it touches; or an N x E matrix"
@@ -397,14 +397,14 @@ def _member(tp: Any, want_list: bool) -> Any:
     return tp
 
 
-def field_bounds(loc: str | tuple) -> dict[str, float]:
+def field_bounds(loc: str | tuple, model: type[BaseModel] | None = None) -> dict[str, float]:
     """The numeric bounds (``gt``, ``ge``, ``lt``, ``le``) of the field at ``loc`` of
     :class:`MissionFile`, e.g. ``"controller.Ts"`` or ``("team", "R", 0)``; empty where
     there is none or the field cannot be resolved. The one home of the ranges that the
     command line's options share with the file (:mod:`gcs.cli_params`)."""
     if isinstance(loc, str):
         loc = tuple(int(p) if p.isdigit() else p for p in re.split(r"[.\[\]]+", loc) if p)
-    tp: Any = MissionFile
+    tp: Any = model or MissionFile
     meta: list = []
     for part in loc:
         tp, _ = _strip_type(_member(tp, isinstance(part, int)))
@@ -431,11 +431,11 @@ def describe_bounds(b: dict[str, float]) -> str:
     return f"{lower}value{upper}" if lower or upper else ""
 
 
-def _allowed_range(loc: tuple) -> tuple[str, str]:
+def _allowed_range(loc: tuple, model: type[BaseModel] | None = None) -> tuple[str, str]:
     """Lower and upper bound, e.g. ``("0 < ", " <= 20")``, of the numeric field at
-    ``loc`` of :class:`MissionFile`; empty strings where there is none or the field
-    cannot be resolved."""
-    b = field_bounds(loc)
+    ``loc`` of ``model`` (default :class:`MissionFile`); empty strings where there is
+    none or the field cannot be resolved."""
+    b = field_bounds(loc, model)
     lower = f"{b['gt']:g} < " if "gt" in b else f"{b['ge']:g} <= " if "ge" in b else ""
     upper = f" < {b['lt']:g}" if "lt" in b else f" <= {b['le']:g}" if "le" in b else ""
     return lower, upper
@@ -452,10 +452,12 @@ def _short(value: object, limit: int = 60) -> str:
     return r if len(r) <= limit else r[: limit - 3] + "..."
 
 
-def _format_error(source: str, err: ValidationError) -> str:
+def format_validation_error(source: str, err: ValidationError, model: type[BaseModel] | None = None,
+                            what: str = "mission") -> str:
     """One line per field: file, field path, what is wrong, what was given and, for
-    range errors, the whole allowed range. Failures of the members of a union at one
-    field are joined on one line."""
+    range errors, the whole allowed range (of ``model``'s field, default
+    :class:`MissionFile`). Failures of the members of a union at one field are joined
+    on one line."""
     problems: dict[str, tuple[list[str], str]] = {}
     for e in err.errors():
         parts = tuple(p for p in e["loc"] if not _is_union_tag(p))
@@ -467,9 +469,13 @@ def _format_error(source: str, err: ValidationError) -> str:
             non_finite = e["type"] == "finite_number" or (isinstance(got, float) and not math.isfinite(got))
             if non_finite:
                 msg = "Input should be a finite number"
-            lower, upper = _allowed_range(parts)
+            lower, upper = _allowed_range(parts, model)
             # pydantic names only the violated bound: add the range when that says more.
             if (lower and upper) or ((lower or upper) and non_finite):
+                msg += f"; allowed: {lower}value{upper}"
+        elif e["type"].startswith(("int_", "float_")):  # not a number of the field's type: say what is
+            lower, upper = _allowed_range(parts, model)
+            if lower or upper:
                 msg += f"; allowed: {lower}value{upper}"
         if not loc:  # model validators name the field at the start of their message
             head, sep, rest = msg.partition(": ")
@@ -482,7 +488,7 @@ def _format_error(source: str, err: ValidationError) -> str:
         else:
             problems[where] = ([msg], got_s)
     n = len(problems)
-    lines = [f"{source}: invalid mission ({n} problem{'s' if n > 1 else ''})"]
+    lines = [f"{source}: invalid {what} ({n} problem{'s' if n > 1 else ''})"]
     for where, (msgs, got_s) in list(problems.items())[:MAX_LISTED_PROBLEMS]:
         lines.append(f"  {where}: {'; or '.join(msgs)}{got_s}")
     if n > MAX_LISTED_PROBLEMS:
@@ -495,7 +501,7 @@ MAX_LISTED_PROBLEMS = 20
 
 
 def _problem(source: str, field: str, msg: str) -> MissionError:
-    """A one-problem :class:`MissionError` in the format of :func:`_format_error`."""
+    """A one-problem :class:`MissionError` in the format of :func:`format_validation_error`."""
     return MissionError(f"{source}: invalid mission (1 problem)\n  {field}: {msg}")
 
 
@@ -507,7 +513,7 @@ def _validate(data: object, source: str) -> MissionFile:
     try:
         spec = MissionFile.model_validate(data)
     except ValidationError as err:
-        raise MissionError(_format_error(source, err)) from None
+        raise MissionError(format_validation_error(source, err)) from None
     except (RecursionError, ValueError, TypeError, OverflowError) as err:  # pydantic's own are ValidationErrors
         raise MissionError(f"{source}: invalid mission: {type(err).__name__}: {_cut(str(err), 200)}") from None
     _check_feasible(spec, source)

@@ -12,8 +12,8 @@ import numpy as np
 
 from .errors import MissionError, PathError, PlanError
 from .games import Design, Game, TeamLaw, solve_game
-from .mission import Mission, Strategy as StrategyName
-from .model import AXES, VehicleModel
+from .mission import Mission, Strategy as StrategyName, run_size_problem
+from .model import AXES, POSITION_STATES, VehicleModel
 from .path import CentralPath, formation_reference
 from .plant import DiscretePlant
 from .protection import InputBounds
@@ -119,6 +119,11 @@ def plan_team(
     Desired states on the command grid at ``rate_hz`` (heading in rad from east), the
     game's law, the exact discrete plant, the stability check and the fast predictor.
     """
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise PlanError(f"command rate must be a finite number > 0 Hz, got {rate_hz!r}")
+    problem = run_size_problem(team.n, path.duration, rate_hz)
+    if problem:  # refused before anything of that size is allocated
+        raise PlanError(f"plan too large: {problem}")
     t = command_grid(path.duration, rate_hz)
     formation = formation_reference(path, team.offsets, heading_rad, t)
     h = 1.0 / rate_hz
@@ -128,6 +133,35 @@ def plan_team(
     plant = DiscretePlant.build(models, h)
     check_sampled_stability(law, plant, design)
     return Plan(law=law, plant=plant, bounds=bounds, t=t, formation=formation, predictor=Predictor(law, plant, bounds))
+
+
+def check_min_height(mission: Mission, plan: Plan) -> None:
+    """Raise :class:`PlanError` if any drone's desired altitude on the plan's grid falls
+    below ``failsafe.min_height_m`` above its home (ENU z of ``vehicles[i].home``, 0 when
+    not given: on the ground at the origin's altitude).
+
+    A check for flights (``gcs fly`` refuses such a plan before any vehicle is touched);
+    offline runs may fly such a path (``missions/paper.yaml`` is the paper's study file,
+    whose drone 5 flies below the ground).
+    """
+    min_h = mission.spec.failsafe.min_height_m
+    z = POSITION_STATES[2]
+    zc = plan.formation.common[:, z]
+    k = int(np.argmin(zc))
+    worst = None
+    for i, v in enumerate(mission.vehicles()):
+        home_z = float(v.home[2]) if v.home is not None else 0.0
+        height = float(zc[k] + plan.formation.offsets[i, z]) - home_z
+        if height < min_h and (worst is None or height < worst[1]):
+            worst = (i, height, home_z)
+    if worst is not None:
+        i, height, home_z = worst
+        raise PlanError(
+            f"{mission.source}: failsafe.min_height_m: drone {i + 1}'s desired altitude falls to {height:.3g} m above "
+            f"its home at t = {plan.t[k]:.3g} s (path z {zc[k]:.3g} m + team.offsets[{i}] z "
+            f"{plan.formation.offsets[i, z]:.3g} m - home z {home_z:.3g} m); the minimum is {min_h:g} m. "
+            f"Raise path.waypoints or team.offsets[{i}], or fly it offline with `gcs sim`"
+        )
 
 
 def make_strategy(

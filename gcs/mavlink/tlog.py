@@ -97,8 +97,10 @@ class TlogWriter:
     loop both do). It never raises on I/O errors; see the module docstring.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, truncate: bool = False) -> None:
-        """Open (create) ``path`` for appending; ``truncate`` empties an existing file.
+    def __init__(self, path: str | os.PathLike[str], *, truncate: bool = False, exclusive: bool = False) -> None:
+        """Open (create) ``path`` for appending; ``truncate`` empties an existing file;
+        ``exclusive`` refuses an existing file (``FileExistsError``: a flight never
+        appends to another flight's log, even if two start at once).
 
         Raises ``OSError`` only here, at open time (wrong directory, no permission), so
         that a mission does not start without its log.
@@ -108,6 +110,8 @@ class TlogWriter:
         flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC
         if truncate:
             flags |= os.O_TRUNC
+        if exclusive:
+            flags |= os.O_EXCL
         self._fd: int | None = os.open(self.path, flags, 0o644)
         try:
             self._size = os.fstat(self._fd).st_size

@@ -32,7 +32,7 @@ from ..mavlink.router import Router
 from ..mavlink.telemetry import send_timesync
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
-from ..planning import build_plan
+from ..planning import build_plan, check_min_height
 from ..strategy import Plan
 from .controller import FlightController, ReplanEvent
 from .fleet import FleetVehicle
@@ -90,6 +90,8 @@ class FlightOptions:
     """Fault injection: ... and on every re-plan after it."""
     status_every_s: float = 0.5
     """Status refresh period, s."""
+    overwrite: bool = False
+    """Replace a flight already in ``out_dir`` (False: its flight.tlog must not exist)."""
     delay_aware: bool | None = None
     """Override of controller.delay_aware (measurements advanced from the vehicle's own
     sample time, mapped by TIMESYNC, instead of their arrival)."""
@@ -198,6 +200,7 @@ class Station:
         """
         t0 = time.perf_counter()
         self.plan = build_plan(self.mission, self.strategy)
+        check_min_height(self.mission, self.plan)
         c = self.mission.spec.controller
         self.controller = FlightController(self.plan, self.strategy, round(self.Ts / self.plan.h),
                                            c.predictor_knows_protection)
@@ -223,7 +226,8 @@ class Station:
                 pass
         try:
             self.opt.out_dir.mkdir(parents=True, exist_ok=True)
-            self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog")
+            self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog", truncate=self.opt.overwrite,
+                                    exclusive=not self.opt.overwrite)
         except OSError as err:  # nothing has been touched yet: refuse to fly without a log
             raise GcsError(f"cannot open the flight log in {self.opt.out_dir}: {err.strerror or err}; "
                            "not flying without a log") from None
