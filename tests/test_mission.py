@@ -243,7 +243,7 @@ def test_with_updates_names_the_source_and_field() -> None:
 # --- property: every invalid mutation is a MissionError --------------------------------
 
 _UNBOUNDED = (("path", "waypoints"), ("team", "offsets"), ("initial_states",))
-"""Fields whose numbers may be any finite value (so only nan / inf are out of range)."""
+"""Fields with a wide range (coordinates within 10 km, offsets 1 km): only nan / inf are surely out of it."""
 
 
 def _nodes(data: Any, at: tuple = ()) -> list[tuple[tuple, Any]]:

@@ -430,6 +430,52 @@ NOTES = """
   the failsafe (one at preflight: a 3.4 s old HEARTBEAT after lost ones; two on
   simultaneous five-vehicle link-lost, i.e. a station stall) before 10 minutes.
   Every command of every run was within the protection limits, and no run crashed.
+## Bad input
+
+Every input the operator gives (mission file, command-line option, `--set` value,
+summary.json beside a log, output folder) is checked before anything heavy runs; a bad
+one gives one message naming the file or option, the field and what is allowed, exit
+code 2, never a traceback (tests/test_bad_input.py: hypothesis fuzzing in-process of the
+mission text and structure, every float option of every command, `--set` and
+summary.json, plus a sample of real `gcs` subprocesses under a 2 GiB RLIMIT_AS and a
+timeout).
+
+- Mission files: read only up to 4 MiB; YAML that PyYAML cannot construct (impossible
+  dates, integers over 4300 digits, unknown tags, bad base64), nesting deeper than 40
+  levels, aliases that refer to themselves or expand beyond 500 000 values, duplicate
+  keys and non-mapping documents are refused with the line where known. Every number of
+  the schema has a finite range (coordinates within 10 km of the origin, offsets 1 km,
+  R 1e-4..1e9, alpha >= 0.001, weights <= 1e6, mass 1 g..100 kg, loop constants
+  0.01..1000 1/s, hover 0.01..0.99, speed 0.01..20 m/s, Ts 0.01..3600 s, rate 1..2000 Hz).
+  `vehicles[i].connection` must be `mock`, `udpin|udpout|udpbcast|udp|tcp|tcpin:HOST:PORT`
+  (port 1..65535) or a serial device. A mission no longer than `controller.tatd_start_s`
+  is refused. Before any allocation, the plan's size is estimated (1 kB per drone and
+  command tick, 0.1 ms of CPU per drone-tick, from `gcs sim` runs at 50-2000 Hz, 5-50
+  drones) and refused above 4 GiB (or 80 % of the memory available) or 1 h, naming
+  `controller.command_rate_hz` with the figures; the planner checks the same for
+  command-line overrides (`--rate`).
+- Command line: every float option has a finite range (`gcs.cli_params.FiniteRange`;
+  options that override a mission field take the schema's range), so NaN, infinities,
+  zero and negative values are refused by click, naming the option. Study grids
+  (`--values`), `--sizes`, `--graphs`, `--r-range` (LO < HI), `--alpha-min` (below 1/N),
+  `--broadcast` URLs and `--set` keys are checked the same way.
+- Output folders (`--out`, `--cache`) are created and a probe file written and removed
+  before the run; a file in the way or an unwritable folder is refused up front.
+- `gcs fly --out DIR` refuses a folder that already holds a flight (flight.tlog,
+  summary.json or flight.npz) unless `--overwrite`, which removes the old files once the
+  plan is accepted and starts an empty log; the log is opened with O_EXCL otherwise, so a
+  flight never appends to another flight's log. The default folder gets a `-2`, `-3`
+  suffix if its name is taken.
+- `failsafe.min_height_m` (default 0.5 m): `gcs fly` refuses a path on which any drone's
+  desired altitude falls below that height above its home (`vehicles[i].home` z, default
+  0) before any vehicle is touched; `gcs sim` and the studies still fly it
+  (`missions/paper.yaml`, whose drone 5 flies 3 m below the ground, is the paper's study
+  file).
+- `gcs replay`: a corrupt or hand-edited summary.json beside the log is refused naming
+  the file and field (`parameters.Ts_s`, `replans[0].measured_tick`, ...). Replaying
+  against a mission whose vehicles' system ids, command rate or name differ from the log
+  and its summary prints one warning per difference.
+- `gcs tune` exits 2 when every run of the search failed.
 """
 
 
