@@ -114,7 +114,7 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
               help="MAVLink 2 signing key file: sign what is sent, reject badly signed packets.")
 @click.option("--require-signing", is_flag=True, help="With --signing-key-file: ignore unsigned packets too.")
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
-@click.option("--parent-pid", type=int, default=None, hidden=True,
+@click.option("--parent-pid", type=click.IntRange(1, 2**22), default=None, hidden=True,
               help="Exit when this process is no longer our parent (set by spawn_mocks).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO", show_default=True)
 def mock(
@@ -141,10 +141,18 @@ def mock(
         raise click.BadParameter("--gcs names one connection: use it with --count 1")
     if sysid + count - 1 > 255:
         raise click.BadParameter(f"sysids {sysid}..{sysid + count - 1} exceed 255")
+    if base_port + count - 1 > 65535:
+        raise click.BadParameter(f"ports {base_port}..{base_port + count - 1} exceed 65535", param_hint="--base-port")
     # imported here so that `gcs --help` does not pay for scipy and pymap3d
+    from .mission import connection_problem
     from .mock.config import DEFAULT_ORIGIN, MockConfig
     from .mock.modes import PERSONALITIES
     from .mock.spawn import default_home, mock_connection
+
+    url = gcs_url if gcs_url is not None else mock_connection(0, base_port, host, listen)
+    problem = connection_problem(url) if url != "mock" else "not a connection string"
+    if problem:
+        raise click.BadParameter(f"{url!r}: {problem}", param_hint="--gcs" if gcs_url is not None else "--host")
 
     p = PERSONALITIES[autopilot]
     base_tm = p.thrust_map

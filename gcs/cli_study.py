@@ -26,6 +26,9 @@ from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_missio
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
 
+WORKERS = click.IntRange(1, 256)
+"""``--workers``: local worker processes."""
+
 # Modules whose code changes the numbers of a study (for the freshness check of cached results).
 _NUMERIC_MODULES = ("games.py", "lq.py", "metrics.py", "mission.py", "model.py", "path.py", "planning.py",
                     "plant.py", "protection.py", "rigid_body.py", "runs.py", "simulate.py", "strategy.py",
@@ -270,7 +273,7 @@ def _normalize_study(name: str) -> str:
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/study-<name>).")
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
 @click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default=None,
               help="Plant of every run (default linear; for Ts the default flies both series).")
 @click.option("--values", default=None,
@@ -315,12 +318,12 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
 @click.option("--objective", type=click.Choice(["tatd", "tatd-x", "formation", "team-cost"]), default="tatd",
               show_default=True, help="tatd = 3-D TATD; tatd-x = the paper's x-only TATD; formation = formation "
                                       "deviation; team-cost = sum alpha_i J_i with the mission's own weights.")
-@click.option("--budget", type=click.IntRange(min=6), default=60, show_default=True,
+@click.option("--budget", type=click.IntRange(min=6, max=100_000), default=60, show_default=True,
               help="Largest number of runs, the baseline included (at least 6: the baseline and a population of 5).")
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/tune-<mission>-<objective>).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the search.")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True, help="Seed of the search.")
 @click.option("--alpha-min", type=FiniteRange(min=ALPHA_MIN, max=0.19), default=0.02,
               show_default=True, help="Smallest Pareto weight of any drone (below 1/N).")
 @click.option("--r-range", nargs=2, type=FiniteRange(min=R_MIN, max=R_MAX), default=(0.1, 1e4), show_default=True,
@@ -382,7 +385,7 @@ def _fmt(v) -> str:
 @click.option("--mission", "mission_path", type=click.Path(dir_okay=False), default="missions/paper.yaml",
               show_default=True)
 @click.option("--out", "out_md", type=click.Path(dir_okay=False), default="docs/results.md", show_default=True)
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default="runs/results", show_default=True,
               help="Folder of the studies' CSV/JSON; a study whose JSON there is fresh (same mission, grid and "
                    "code) is reused instead of re-run.")

@@ -170,7 +170,8 @@ class ControllerSettings(_Strict):
     """How the game's strategy is computed and applied."""
 
     strategy: Strategy = "semi-open"
-    Ts: float = Field(2.0, ge=0.01, le=3600, allow_inf_nan=False, description="semi-open-loop period in s")
+    Ts: float = Field(2.0, ge=0.0005, le=3600, allow_inf_nan=False,
+                      description="semi-open-loop period in s (one tick at 2000 Hz and up)")
     command_rate_hz: float = Field(50.0, ge=1, le=2000, allow_inf_nan=False)
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True

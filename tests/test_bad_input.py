@@ -268,6 +268,19 @@ def test_every_float_option_refuses_nan_and_infinity_by_type() -> None:
     assert not plain, f"float options without FiniteRange: {plain}"
 
 
+def test_every_integer_option_has_a_bounded_range() -> None:
+    ints = [(p, o) for p, c in COMMANDS for o in c.params
+            if isinstance(o, click.Option) and isinstance(o.type, click.types.IntParamType)]
+    assert len(ints) >= 8
+    open_ended = [f"{' '.join(p)} {o.opts[0]}" for p, o in ints
+                  if not (isinstance(o.type, click.IntRange) and o.type.min is not None and o.type.max is not None)]
+    assert not open_ended, f"integer options without a bounded IntRange: {open_ended}"
+    for p, o in ints:
+        cmd = dict(COMMANDS)[p]
+        with pytest.raises(click.BadParameter):
+            cmd.make_context(p[-1], _args(p) + [o.opts[0], str(o.type.max + 1)])
+
+
 @settings(max_examples=300, deadline=None)
 @given(case=st.sampled_from(NUMERIC_OPTIONS),
        bad=st.sampled_from(["nan", "inf", "-inf", "NaN", "1e999", "-1e999", "0", "-1", "-1e-9", "1e12", "x", ""]))
@@ -313,7 +326,7 @@ def test_set_values_are_parsed_and_checked_by_the_mission_schema(key: str, value
 
 def test_set_nan_names_the_mission_field() -> None:
     m = load_mission(WAYPOINTS)
-    with pytest.raises(MissionError, match=r"controller.Ts: Input should be a finite number; allowed: 0.01 <= value"):
+    with pytest.raises(MissionError, match=r"controller.Ts: Input should be a finite number; allowed: 0.0005 <= value"):
         m.with_updates(parse_sets(("controller.Ts=.nan",)))
 
 
@@ -503,6 +516,27 @@ def test_replay_refuses_a_corrupt_summary(tmp_path: Path) -> None:
     (tmp_path / "flight.tlog").write_bytes(os.urandom(1000))
     (tmp_path / "summary.json").write_text(json.dumps(dict(SUMMARY, replans=[{"measured_tick": "soon"}])))
     _refused(_gcs("replay", str(tmp_path / "flight.tlog"), cwd=tmp_path), "replans[0].measured_tick")
+
+
+@pytest.mark.slow
+def test_replay_against_the_wrong_mission_warns_what_differs(tmp_path: Path) -> None:
+    """A synthetic one-lap log (tools/make_big_tlog.py, 10 Hz telemetry), its summary.json
+    removed, replayed against a mission with another sysid for drone 5 and twice the rate."""
+    out = tmp_path / "log"
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1",
+                        "--telemetry-hz", "10"], capture_output=True, text=True, timeout=400, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    (out / "summary.json").unlink()
+    d = yaml.safe_load((out / "mission.yaml").read_text())
+    d["vehicles"][4]["sysid"] = 9
+    d["controller"]["command_rate_hz"] = 100
+    wrong = _write(tmp_path, d, "wrong.yaml")
+    p = _gcs("replay", str(out / "flight.tlog"), "--mission", str(wrong), "--no-identify", "--out",
+             str(tmp_path / "r"), cwd=tmp_path, timeout=400, limit=False)
+    assert "Traceback" not in p.stderr, p.stderr[-3000:]
+    warn = [ln for ln in p.stderr.splitlines() if ln.startswith(f"gcs: warning: {wrong} does not match the log")]
+    assert any("system ids [1, 2, 3, 4, 5], the mission's [1, 2, 3, 4, 9]" in ln for ln in warn), p.stderr[-3000:]
+    assert any("commands come at about 50 Hz, the mission's rate is 100 Hz" in ln for ln in warn), p.stderr[-3000:]
 
 
 @pytest.mark.slow

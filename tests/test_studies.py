@@ -70,7 +70,7 @@ def test_alpha_study_records_refused_point(small, tmp_path):
     rows = data["rows"]
     refused = [r for r in rows if r["alpha_leader"] == 1.0]
     assert refused and all(r["status"] == "refused" for r in refused)
-    assert all("alpha" in r["note"] and "> 0" in r["note"] for r in refused)
+    assert all("team.alpha[" in r["note"] and "allowed: 0.001 <= value <= 1" in r["note"] for r in refused)
     ok = [r for r in rows if r["alpha_leader"] == 0.5]
     assert {r["case"] for r in ok} == {"formation+path", "path only"}
     assert all(r["status"] == "ok" and 0 < r["tatd_x_m"] < 0.1 for r in ok)

@@ -446,7 +446,7 @@ timeout).
   keys and non-mapping documents are refused with the line where known. Every number of
   the schema has a finite range (coordinates within 10 km of the origin, offsets 1 km,
   R 1e-4..1e9, alpha >= 0.001, weights <= 1e6, mass 1 g..100 kg, loop constants
-  0.01..1000 1/s, hover 0.01..0.99, speed 0.01..20 m/s, Ts 0.01..3600 s, rate 1..2000 Hz).
+  0.01..1000 1/s, hover 0.01..0.99, speed 0.01..20 m/s, Ts 0.0005..3600 s, rate 1..2000 Hz).
   `vehicles[i].connection` must be `mock`, `udpin|udpout|udpbcast|udp|tcp|tcpin:HOST:PORT`
   (port 1..65535) or a serial device. A mission no longer than `controller.tatd_start_s`
   is refused. Before any allocation, the plan's size is estimated (1 kB per drone and
