@@ -78,6 +78,11 @@ def fly(mission: str, dry_run: bool, no_land: bool, strategy: str | None, Ts: fl
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
     m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
+    if not dry_run:
+        mocks_named = [i for i, v in enumerate(m.spec.vehicles) if v.connection == "mock"]
+        if mocks_named:
+            raise GcsError(f"{m.source}: vehicles[{mocks_named[0]}].connection: 'mock' names no real vehicle: "
+                           "give its connection string, or fly with --dry-run")
     out = flight_folder(out_dir, m.spec.name, overwrite)
 
     from .station.dryrun import start_dry_run

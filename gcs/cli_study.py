@@ -288,14 +288,14 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
     """Run one of the paper's studies on MISSION: leader (Table V), alpha (Fig. 6),
     R (Fig. 9 / Table VI), Ts (Fig. 11) or compare (cooperative vs Nash vs lqr).
     Writes a CSV, a JSON and PNGs, and prints the table."""
-    from .studies import format_rows, run_study
-
     name = _normalize_study(name)
     m = load_mission(mission)
     vals, nl_vals = _floats(values), _floats(nonlinear_values, "--nonlinear-values")
     check_study_values(name, m, vals)
     check_study_values(name, m, nl_vals, "--nonlinear-values")
     out = ensure_writable_dir(out_dir or f"runs/study-{name}")
+    from .studies import format_rows, run_study
+
     s = build_study(name, m, plant, vals, nl_vals, table_vi=not no_table_vi)
     with _executor(scheduler, workers, scheduler_timeout) as ex:
         t0 = time.perf_counter()
@@ -396,12 +396,12 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
     """Run the paper's studies on the paper's mission (grids sized for a few minutes on
     two cores) and write the results page: our numbers beside the paper's, the
     figures (under <out's folder>/img/) and one line per conclusion of the paper."""
-    from .results_page import page_studies, write_page
-    from .studies import run_studies
-
     m = load_mission(mission_path)
     cache = ensure_writable_dir(cache_dir, "--cache")
     ensure_writable_dir(Path(out_md).parent, "--out")
+    from .results_page import page_studies, write_page
+    from .studies import run_studies
+
     src = source_fingerprint()
     all_studies = page_studies(m)
     tables: dict[str, Any] = {}

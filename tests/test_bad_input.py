@@ -463,6 +463,7 @@ def test_bad_file_fails_before_the_heavy_imports(tmp_path: Path) -> None:
 
 SUBPROCESS_CASES = [
     (["fly", "{m}", "--dry-run", "--Ts", "nan"], "--Ts"),
+    (["fly", "{paper}"], "vehicles[0].connection: 'mock' names no real vehicle"),
     (["sim", "{m}", "--rate", "inf"], "--rate"),
     (["study", "Ts", "{m}", "--values", "1,nan"], "--values"),
     (["tune", "{m}", "--r-range", "10", "1"], "--r-range"),
@@ -481,7 +482,7 @@ def test_the_command_refuses_with_exit_2_in_bounded_time_and_memory(tmp_path: Pa
     (tmp_path / "file").write_text("x")
     long = _mutated(("controller", "command_rate_hz"), 2000)
     long["path"]["hold_s"] = 600
-    subs = {"m": str(WAYPOINTS), "tmp": str(tmp_path), "long": str(_write(tmp_path, long, "long.yaml"))}
+    subs = {"m": str(WAYPOINTS), "paper": str(PAPER), "tmp": str(tmp_path), "long": str(_write(tmp_path, long, "long.yaml"))}
     _refused(_gcs(*[a.format(**subs) for a in args], cwd=tmp_path), needle)
 
 
