@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import time
 import tracemalloc
-from pathlib import Path
 
 import click
 import numpy as np

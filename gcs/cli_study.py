@@ -20,7 +20,7 @@ from typing import Any
 
 import click
 
-from .cli_params import FiniteRange, ensure_writable_dir, schema_range
+from .cli_params import FiniteRange, ensure_writable_dir
 from .errors import GcsError
 from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
 

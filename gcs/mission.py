@@ -22,8 +22,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
-from .errors import MissionError
+from .errors import MissionError, PathError
 from .model import GRAVITY, VehicleModel
+from .path import CentralPath
 from .protection import InputBounds, ProtectionLimits, ThrustMap
 from .team import Team
 
@@ -530,14 +531,15 @@ _SERIAL = re.compile(r"^(/dev/[\w./+-]+|COM\d{1,3})(,\d{3,7})?$")
 def connection_problem(url: str) -> str | None:
     """What is wrong with a vehicle's connection string, or None if it has a form the
     station opens: ``mock``, ``SCHEME:HOST:PORT`` for udpin/udpout/udpbcast/udp/tcp/tcpin
-    with a port 1..65535 (``udp``/``tcp`` may also be ``udp://``-free only), or a serial
-    device ``/dev/ttyUSB0[,BAUD]`` / ``COM3[,BAUD]``."""
+    with a port 1..65535, or a serial device ``/dev/ttyUSB0[,BAUD]`` / ``COM3[,BAUD]``.
+    Checked when the mission is read, before anything connects (the link checks the
+    URL it opens again)."""
     if url == "mock":
         return None
     scheme, sep, rest = url.partition(":")
     if sep and scheme in _NET_SCHEMES:
         host, sep2, port = rest.rpartition(":")
-        if not sep2 or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        if not sep2 or not host or not (port.isdigit() and len(port) <= 5) or not 1 <= int(port) <= 65535:
             return f"expected {scheme}:HOST:PORT with a port 1..65535"
         if any(c.isspace() for c in host) or "/" in host:
             return f"expected {scheme}:HOST:PORT, the host {host!r} is not a host name or address"
@@ -635,9 +637,6 @@ def run_size_problem(n: int, duration_s: float, rate_hz: float) -> str | None:
 def _check_feasible(spec: MissionFile, source: str) -> None:
     """Checks that need the path: a path that can be built, a mission longer than
     ``controller.tatd_start_s``, and a size that fits (:func:`run_size_problem`)."""
-    from .errors import PathError
-    from .path import CentralPath
-
     p = spec.path
     try:
         path = CentralPath(np.array(p.waypoints, dtype=float), p.speed, p.r_min, hold_s=p.hold_s)

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
@@ -201,7 +200,7 @@ def test_the_planner_refuses_an_oversized_override_too() -> None:
     assert time.perf_counter() - t < 5
 
 
-BAD_CONNECTIONS = ["garbage", "udpin:0.0.0.0:99999", "udpin:14550", "tcp:host:", "udpout:a b:1", "tcp::5760",
+BAD_CONNECTIONS = ["garbage", "udpin:0.0.0.0:99999", "udpin:h:" + "9" * 200, "udpin:14550", "tcp:host:", "udpout:a b:1", "tcp::5760",
                    "/etc/passwd;rm", "http://x:1"]
 GOOD_CONNECTIONS = ["mock", "udpin:0.0.0.0:14550", "udpout:127.0.0.1:14551", "tcp:10.0.0.2:5760", "tcpin:0.0.0.0:5760",
                     "udp:localhost:14550", "/dev/ttyUSB0,57600", "/dev/ttyACM0", "COM3,115200"]
@@ -216,6 +215,15 @@ def test_bad_connection_strings_name_the_vehicle_field(tmp_path: Path, url: str)
 @pytest.mark.parametrize("url", GOOD_CONNECTIONS)
 def test_good_connection_strings_load(tmp_path: Path, url: str) -> None:
     assert _load_error(_write(tmp_path, _mutated(("vehicles", 2, "connection"), url))) is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(url=st.one_of(st.text(max_size=60), st.from_regex(r"(udpin|udpout|tcp|udp):[^:]{0,10}:[0-9]{0,8}", fullmatch=True)))
+def test_any_connection_string_is_accepted_or_explained(url: str) -> None:
+    from gcs.mission import connection_problem
+
+    problem = connection_problem(url)
+    assert problem is None or (isinstance(problem, str) and problem)
 
 
 # -- the min-height check for flights ----------------------------------------------------------
