@@ -293,11 +293,11 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
     vals, nl_vals = _floats(values), _floats(nonlinear_values, "--nonlinear-values")
     check_study_values(name, m, vals)
     check_study_values(name, m, nl_vals, "--nonlinear-values")
-    out = ensure_writable_dir(out_dir or f"runs/study-{name}")
     from .studies import format_rows, run_study
 
     s = build_study(name, m, plant, vals, nl_vals, table_vi=not no_table_vi)
     with _executor(scheduler, workers, scheduler_timeout) as ex:
+        out = ensure_writable_dir(out_dir or f"runs/study-{name}")  # once the scheduler answered
         t0 = time.perf_counter()
         table = run_study(s, _mapper(workers, not no_progress, f"study {name}", ex))
         elapsed = time.perf_counter() - t0
@@ -342,14 +342,13 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     if alpha_min * m.n >= 1:
         raise click.BadParameter(f"{alpha_min:g} x {m.n} drones >= 1: the weights could not sum to 1; "
                                  f"allowed: {ALPHA_MIN:g} <= value < {1 / m.n:.4g}", param_hint="--alpha-min")
-    out = ensure_writable_dir(out_dir or f"runs/tune-{m.spec.name}-{objective}")
-
     from .sweep import PoolMap
     from .tune import TuneSettings, tune_mission, write_tune
 
     settings = TuneSettings(objective=objective, budget=budget, seed=seed, alpha_min=alpha_min,
                             r_bounds=(float(r_range[0]), float(r_range[1])))
     with _executor(scheduler, workers, scheduler_timeout) as ex:
+        out = ensure_writable_dir(out_dir or f"runs/tune-{m.spec.name}-{objective}")  # once the scheduler answered
         t0 = time.perf_counter()
         with PoolMap(workers, ex, desc=f"tune {objective}", progress=not no_progress) as pool:
             result = tune_mission(m, settings, pool)
