@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 import yaml
 
+from .cli_params import FiniteRange
 from .errors import GcsError
 
 
@@ -201,7 +202,7 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
 @click.option("--tilt-frame", type=click.Choice(["auto", "world", "body"]), default="auto", show_default=True,
               help="Fit the tilt loops on the model's world-frame tilts or on FRD pitch/roll "
                    "(auto: body for ArduPilot, whose attitude loop tracks the quaternion).")
-@click.option("--max-delay", type=click.FloatRange(0.0, 0.5, min_open=True), default=0.5, show_default=True,
+@click.option("--max-delay", type=FiniteRange(0.0, 0.5, min_open=True), default=0.5, show_default=True,
               help="Largest dead time searched, s (the mission's model.delay_s allows up to 0.5).")
 def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out: str | None,
              plot_dir: str | None, mission_path: str | None, tilt_compensation: bool | None,

@@ -20,9 +20,14 @@ from typing import Any
 
 import click
 
-from .mission import Mission, load_mission
+from .cli_params import FiniteRange, ensure_writable_dir
+from .errors import GcsError
+from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
+
+WORKERS = click.IntRange(1, 256)
+"""``--workers``: local worker processes."""
 
 # Modules whose code changes the numbers of a study (for the freshness check of cached results).
 _NUMERIC_MODULES = ("games.py", "lq.py", "metrics.py", "mission.py", "model.py", "path.py", "planning.py",
@@ -167,13 +172,43 @@ def study_fingerprint(study, source: str) -> str:
 
 # --- building studies from the command line -------------------------------------
 
-def _floats(text: str | None) -> list[float] | None:
+def _floats(text: str | None, option: str = "--values") -> list[float] | None:
     if not text:
         return None
     try:
-        return [float(v) for v in text.replace(" ", "").split(",") if v]
+        vals = [float(v) for v in text.replace(" ", "").split(",") if v]
     except ValueError:
-        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}") from None
+        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}", param_hint=option) from None
+    if not vals:
+        raise click.BadParameter(f"expected comma-separated numbers, got {text!r}", param_hint=option)
+    if len(vals) > 1000:
+        raise click.BadParameter(f"at most 1000 values, got {len(vals)}", param_hint=option)
+    bad = [v for v in vals if not math.isfinite(v)]
+    if bad:
+        raise click.BadParameter(f"{bad[0]!r} is not a finite number", param_hint=option)
+    return vals
+
+
+def check_study_values(name: str, mission: Mission, values: list[float] | None, option: str = "--values") -> None:
+    """Refuse grid values a study cannot run, naming the option and the allowed range:
+    leaders are drone numbers 1..N, leader alphas in [ALPHA_MIN, 1], R and Ts within
+    the mission schema's ranges of team.R and controller.Ts."""
+    if not values:
+        return
+    if name == "leader":
+        ok = lambda v: v == int(v) and 1 <= v <= mission.n  # noqa: E731
+        allowed = f"drone numbers 1..{mission.n}"
+    elif name == "alpha":
+        ok, allowed = (lambda v: ALPHA_MIN <= v <= 1), f"{ALPHA_MIN:g} <= value <= 1"
+    elif name in ("R", "Ts"):
+        b = field_bounds("team.R[0]" if name == "R" else "controller.Ts")
+        lo, hi = b.get("ge", b.get("gt")), b.get("le", b.get("lt"))
+        ok, allowed = (lambda v: lo <= v <= hi), f"{lo:g} <= value <= {hi:g}"
+    else:
+        return
+    bad = [v for v in values if not ok(v)]
+    if bad:
+        raise click.BadParameter(f"{bad[0]:g} is not allowed for study {name}; allowed: {allowed}", param_hint=option)
 
 
 def build_study(name: str, mission: Mission, plant: str | None, values: list[float] | None,
@@ -207,7 +242,7 @@ def _mapper(workers: int | None, progress: bool, desc: str, executor=None):
 
 def _scheduler_options(f):
     """``--scheduler`` and ``--scheduler-timeout`` (the execution seam of :mod:`gcs.executors`)."""
-    f = click.option("--scheduler-timeout", type=click.FloatRange(min=0.1), default=10.0, show_default=True,
+    f = click.option("--scheduler-timeout", type=FiniteRange(min=0.1, max=3600), default=10.0, show_default=True,
                      help="Seconds to wait for the --scheduler to answer and to have a worker.")(f)
     f = click.option("--scheduler", "scheduler", metavar="ADDRESS", default=None,
                      help="Run on the Dask distributed cluster of this scheduler (e.g. tcp://host:8786; "
@@ -238,7 +273,7 @@ def _normalize_study(name: str) -> str:
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/study-<name>).")
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
 @click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default=None,
               help="Plant of every run (default linear; for Ts the default flies both series).")
 @click.option("--values", default=None,
@@ -253,16 +288,19 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
     """Run one of the paper's studies on MISSION: leader (Table V), alpha (Fig. 6),
     R (Fig. 9 / Table VI), Ts (Fig. 11) or compare (cooperative vs Nash vs lqr).
     Writes a CSV, a JSON and PNGs, and prints the table."""
-    from .studies import format_rows, run_study
-
     name = _normalize_study(name)
     m = load_mission(mission)
-    s = build_study(name, m, plant, _floats(values), _floats(nonlinear_values), table_vi=not no_table_vi)
+    vals, nl_vals = _floats(values), _floats(nonlinear_values, "--nonlinear-values")
+    check_study_values(name, m, vals)
+    check_study_values(name, m, nl_vals, "--nonlinear-values")
+    from .studies import format_rows, run_study
+
+    s = build_study(name, m, plant, vals, nl_vals, table_vi=not no_table_vi)
     with _executor(scheduler, workers, scheduler_timeout) as ex:
+        out = ensure_writable_dir(out_dir or f"runs/study-{name}")  # once the scheduler answered
         t0 = time.perf_counter()
         table = run_study(s, _mapper(workers, not no_progress, f"study {name}", ex))
         elapsed = time.perf_counter() - t0
-    out = Path(out_dir or f"runs/study-{name}")
     meta = {"elapsed_s": elapsed, "fingerprint": study_fingerprint(s, source_fingerprint())}
     files = write_study(table, m, out, meta)
     click.echo(f"{table.title} -- mission {m.spec.name}")
@@ -280,16 +318,16 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
 @click.option("--objective", type=click.Choice(["tatd", "tatd-x", "formation", "team-cost"]), default="tatd",
               show_default=True, help="tatd = 3-D TATD; tatd-x = the paper's x-only TATD; formation = formation "
                                       "deviation; team-cost = sum alpha_i J_i with the mission's own weights.")
-@click.option("--budget", type=click.IntRange(min=6), default=60, show_default=True,
+@click.option("--budget", type=click.IntRange(min=6, max=100_000), default=60, show_default=True,
               help="Largest number of runs, the baseline included (at least 6: the baseline and a population of 5).")
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: runs/tune-<mission>-<objective>).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the search.")
-@click.option("--alpha-min", type=click.FloatRange(min=0.0, max=0.19, min_open=True), default=0.02,
-              show_default=True, help="Smallest Pareto weight of any drone.")
-@click.option("--r-range", nargs=2, type=float, default=(0.1, 1e4), show_default=True,
-              help="Bounds of every R_i (searched on a log scale).")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True, help="Seed of the search.")
+@click.option("--alpha-min", type=FiniteRange(min=ALPHA_MIN, max=0.19), default=0.02,
+              show_default=True, help="Smallest Pareto weight of any drone (below 1/N).")
+@click.option("--r-range", nargs=2, type=FiniteRange(min=R_MIN, max=R_MAX), default=(0.1, 1e4), show_default=True,
+              help="Bounds LO HI of every R_i (searched on a log scale), LO < HI.")
 @_scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir: str | None, seed: int,
@@ -298,18 +336,23 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     """Search the team's Pareto weights alpha and control weights R of MISSION for the
     smallest OBJECTIVE (bounded differential evolution), with the mission's strategy.
     Writes best.yaml (a mission file with the tuned team) and history.json."""
+    if not r_range[0] < r_range[1]:
+        raise click.BadParameter(f"LO {r_range[0]:g} must be below HI {r_range[1]:g}", param_hint="--r-range")
+    m = load_mission(mission)
+    if alpha_min * m.n >= 1:
+        raise click.BadParameter(f"{alpha_min:g} x {m.n} drones >= 1: the weights could not sum to 1; "
+                                 f"allowed: {ALPHA_MIN:g} <= value < {1 / m.n:.4g}", param_hint="--alpha-min")
     from .sweep import PoolMap
     from .tune import TuneSettings, tune_mission, write_tune
 
-    m = load_mission(mission)
     settings = TuneSettings(objective=objective, budget=budget, seed=seed, alpha_min=alpha_min,
                             r_bounds=(float(r_range[0]), float(r_range[1])))
     with _executor(scheduler, workers, scheduler_timeout) as ex:
+        out = ensure_writable_dir(out_dir or f"runs/tune-{m.spec.name}-{objective}")  # once the scheduler answered
         t0 = time.perf_counter()
         with PoolMap(workers, ex, desc=f"tune {objective}", progress=not no_progress) as pool:
             result = tune_mission(m, settings, pool)
         elapsed = time.perf_counter() - t0
-    out = Path(out_dir or f"runs/tune-{m.spec.name}-{objective}")
     files = write_tune(result, m, out, elapsed)
     base, best = result.baseline, result.best
     click.echo(f"tune {m.spec.name}: objective {objective} ({result.objective_doc}), strategy {result.strategy}, "
@@ -324,6 +367,11 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     gain = (1 - best.objective / base.objective) * 100 if base.objective > 0 and math.isfinite(base.objective) else 0
     click.echo(f"  {'improved by ' + format(gain, '.2f') + ' %' if result.improved else 'no improvement found'}; "
                f"files: {', '.join(str(p) for p in files.values())}")
+    failed = [ev for ev in result.history if ev.status != "ok" or not math.isfinite(ev.objective)]
+    if result.history and len(failed) == len(result.history):
+        first = failed[0]
+        raise GcsError(f"tune {m.spec.name}: every one of the {len(failed)} runs failed "
+                       f"(first: {first.status}{': ' + first.note if first.note else ''}); nothing was tuned")
 
 
 def _fmt(v) -> str:
@@ -336,7 +384,7 @@ def _fmt(v) -> str:
 @click.option("--mission", "mission_path", type=click.Path(dir_okay=False), default="missions/paper.yaml",
               show_default=True)
 @click.option("--out", "out_md", type=click.Path(dir_okay=False), default="docs/results.md", show_default=True)
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default="runs/results", show_default=True,
               help="Folder of the studies' CSV/JSON; a study whose JSON there is fresh (same mission, grid and "
                    "code) is reused instead of re-run.")
@@ -347,11 +395,12 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
     """Run the paper's studies on the paper's mission (grids sized for a few minutes on
     two cores) and write the results page: our numbers beside the paper's, the
     figures (under <out's folder>/img/) and one line per conclusion of the paper."""
+    m = load_mission(mission_path)
+    cache = ensure_writable_dir(cache_dir, "--cache")
+    ensure_writable_dir(Path(out_md).parent, "--out")
     from .results_page import page_studies, write_page
     from .studies import run_studies
 
-    m = load_mission(mission_path)
-    cache = Path(cache_dir)
     src = source_fingerprint()
     all_studies = page_studies(m)
     tables: dict[str, Any] = {}

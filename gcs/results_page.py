@@ -674,8 +674,10 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
         "missions/sitl-arducopter.yaml (the path and formation of missions/waypoints.yaml) flown by five "
         "ArduCopter SITL quads (ArduCopter 4.7, `+` frame, about 3 kg), each flight with a fleet of its own, "
         "beside the same mission on mock vehicles and offline. *identified*: the shipped model "
-        "(`gcs identify`: attitude loops about 5 1/s, 140 ms dead time, compensated); *guessed*: "
-        "a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time. TATD 3-D and formation deviation in mm.",
+        "(`gcs identify --fly`: attitude loops 6.6 and 7.4 1/s, 35 ms dead time, compensated; hover 0.367, "
+        "25 m/s^2 per unit thrust); *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover "
+        "0.365, 22 m/s^2 per unit thrust; both with the same weights and disturbance cancellation. TATD 3-D and "
+        "formation deviation in mm.",
         "",
         md_table(["vehicles", "strategy", "model", "outcome", "TATD 3-D", "formation dev.", "ticks within 5 ms"],
                  rows),

@@ -171,11 +171,11 @@ def _unknown_field(d: dict) -> None:
         (_drop_alpha, "team.alpha", "Field required"),
         (_q_text, "team.q", "valid number"),
         (_alpha_sum, "team.alpha", "must sum to 1"),
-        (_r_zero, "team.R[2]", "greater than 0"),
-        (_r_negative, "team.R[4]", "greater than 0"),
+        (_r_zero, "team.R[2]", "allowed: 0.0001 <= value <= 1e+09"),
+        (_r_negative, "team.R[4]", "greater than or equal to 0.0001"),
         (_edge_to_nowhere, "team.edges[1]", "(1, 9) must join two different drones in 1..5"),
-        (_speed_zero, "path.speed", "allowed: 0 < value <= 20"),
-        (_speed_nan, "path.speed", "finite number; allowed: 0 < value <= 20"),
+        (_speed_zero, "path.speed", "allowed: 0.01 <= value <= 20"),
+        (_speed_nan, "path.speed", "finite number; allowed: 0.01 <= value <= 20"),
         (_unknown_field, "path.speeed", "Extra inputs are not permitted"),
     ],
 )
@@ -243,7 +243,7 @@ def test_with_updates_names_the_source_and_field() -> None:
 # --- property: every invalid mutation is a MissionError --------------------------------
 
 _UNBOUNDED = (("path", "waypoints"), ("team", "offsets"), ("initial_states",))
-"""Fields whose numbers may be any finite value (so only nan / inf are out of range)."""
+"""Fields with a wide range (coordinates within 10 km, offsets 1 km): only nan / inf are surely out of it."""
 
 
 def _nodes(data: Any, at: tuple = ()) -> list[tuple[tuple, Any]]:

@@ -29,9 +29,10 @@ from gcs.mission import load_mission  # noqa: E402
 from gcs.plots import plot_xy  # noqa: E402
 
 SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"
-GUESSED = {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0}
-"""The model first guessed for the SITL quad (a_theta from a 0.15 s input time constant,
-no dead time)."""
+GUESSED = {"model": {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0},
+           "thrust": {"hover": 0.365, "slope": 22.0, "tilt_compensation": False}}
+"""The model first guessed for the SITL quad: a_theta from a 0.15 s input time constant,
+no dead time, hover and thrust slope from MOT_THST_HOVER and a linear curve."""
 
 
 def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -58,7 +59,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     base = load_mission(SITL_MISSION)
     guessed = work / "guessed.yaml"
-    guessed.write_text(yaml.safe_dump(base.with_updates({"vehicle_defaults": {"model": GUESSED}})
+    guessed.write_text(yaml.safe_dump(base.with_updates({"vehicle_defaults": GUESSED})
                                       .spec.model_dump(mode="json"), sort_keys=False))
     rows = []
     runs = [("SITL", "closed", "identified", SITL_MISSION), ("SITL", "semi-open", "identified", SITL_MISSION),
