@@ -42,7 +42,7 @@ from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
 from .reference import BlockReference
-from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel
+from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel_for
 from .types import FloatArray, Matrix
 
 
@@ -217,13 +217,43 @@ def _tick_major(a: FloatArray) -> FloatArray:
     return np.ascontiguousarray(np.swapaxes(a, 0, 1))
 
 
-def _law(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray) -> AffineLaw:
-    """The law from the kernels' block-major outputs: gains held before the first tick at
-    which any block still varies (k_steady), each block's own held gain filled in after it."""
-    k_steady = int(settle.min())
-    for bi in np.flatnonzero(settle > k_steady):
-        K_out[bi, k_steady:settle[bi]] = K_held[bi]
-    return AffineLaw(basis, K_held.copy(), _tick_major(K_out[:, k_steady:]), _tick_major(g_out))
+def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray,
+          group_of: "np.ndarray | None" = None, members: "np.ndarray | None" = None) -> list[AffineLaw]:
+    """The laws from the kernels' tick-major outputs.
+
+    K_out (K, q, p, k), K_held (q, p, k) and settle (q,) are per Riccati group, block j
+    in group ``group_of[j]`` (None: group j); g_out (K, m, p) per member, block j of law r
+    in member ``members[r, j]`` (None: one law, member j). Gains are held before the first
+    tick at which any block still varies (k_steady), each group's own held gain filled in
+    after it.
+    """
+    b = basis.shape[0]
+    ident = group_of is None
+    settle_b = settle if ident else settle[group_of]
+    k_steady = int(settle_b.min())
+    for q in np.flatnonzero(settle > k_steady):
+        K_out[k_steady:settle[q], q] = K_held[q]
+    tail = K_out[k_steady:] if ident else K_out[k_steady:, group_of]
+    if ident and k_steady > 0:
+        tail = tail.copy()  # do not keep the held ticks' rows alive
+    held = K_held.copy() if ident else K_held[group_of]
+    members = np.arange(b)[None] if members is None else members
+    return [AffineLaw(basis, held, tail, g_out if (len(members) == 1 and np.array_equal(row, np.arange(g_out.shape[1])))
+                      else g_out[:, row]) for row in members]
+
+
+def _groups(pr: "BlockProblem") -> "np.ndarray | None":
+    """Riccati groups of the blocks: blocks with bit-equal (A, B, Q, R, QT) share one
+    Riccati pass. group_of (b,) numbered by first occurrence, or None if all differ."""
+    b = pr.A.shape[0]
+    rows = np.concatenate([np.ascontiguousarray(M, dtype=float).reshape(b, -1)
+                           for M in (pr.A, pr.B, pr.Q, pr.R, pr.QT)], 1)
+    _, first, inverse = np.unique(rows.view(np.int64), axis=0, return_index=True, return_inverse=True)
+    if len(first) == b:
+        return None
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    return rank[inverse.reshape(-1)]
 
 
 def continuous_law(
@@ -257,8 +287,8 @@ def continuous_law(
     E = expm(Maug * h)
     Phi, Gr, Gd = E[:, :n, :n], E[:, :n, n:n + k], E[:, :n, n + k:]
     RinvBT = np.linalg.solve(pr.R, _t(pr.B))  # (b, p, k)
-    K_out = np.empty((b, K, p_in, k))
-    g_out = np.empty((b, K, p_in))
+    K_out = np.empty((K, b, p_in, k))
+    g_out = np.empty((K, b, p_in))
     K_held = np.empty((b, p_in, k))
     s_out = np.empty((b, K + 1 if store else 1, k, k))
     p_out = np.empty((b, K + 1 if store else 1, k))
@@ -269,7 +299,7 @@ def continuous_law(
                            K_out, K_held, g_out, s_out, p_out, settle)
     if not ok:
         raise PlanError("the continuous Riccati step is singular: no solution on this horizon")
-    return _law(basis, K_out, K_held, g_out, settle), _tick_major(s_out), _tick_major(p_out)
+    return _laws(basis, K_out, K_held, g_out, settle)[0], _tick_major(s_out), _tick_major(p_out)
 
 
 def sampled_law(
@@ -287,23 +317,59 @@ def sampled_law(
     with P_K = Q_T, v_K = -Q_T r_K; the cost-to-go is x^T P_k x + 2 v_k^T x + const.
     Returns (law, P_0 (b, k, k)).
     """
+    laws, P0 = sampled_laws(pr, h, [ref], basis)
+    return laws[0], P0
+
+
+def sampled_laws(
+    pr: BlockProblem, h: float, refs: "list[BlockReference | FloatArray]", basis: Basis, dedup: bool = True
+) -> tuple[list[AffineLaw], FloatArray]:
+    """:func:`sampled_law` of the same problems for several references at once (the x and
+    y axes of drones with equal models differ only in their reference).
+
+    The Riccati recurrence does not see the reference, so it runs once per distinct
+    block problem (``dedup``: blocks with bit-equal matrices share it too) and the affine
+    term once per reference and block; each law equals the one :func:`sampled_law`
+    gives for its reference, bit for bit. Returns (laws, P_0 (b, k, k)).
+    """
     b, k, p_in = pr.B.shape
-    ref = _check_ref(ref, b, k)
-    K = ref.shape[0] - 1
+    refs = [_check_ref(r, b, k) for r in refs]
+    K = refs[0].shape[0] - 1
+    if any(r.shape[0] != K + 1 for r in refs):
+        raise ShapeError(f"references must share one grid, got {[r.shape[0] for r in refs]}")
+    group_of = _groups(pr) if dedup else None
+    rep = np.arange(b) if group_of is None else np.unique(group_of, return_index=True)[1]
+    nq = len(rep)
+    gq = np.arange(b) if group_of is None else group_of
     shared = b > 1 and np.all(pr.A == pr.A[0]) and np.all(pr.B == pr.B[0])
-    sc = sampled_cost_shared(pr.A[0], pr.B[0], pr.Q, pr.R, h) if shared else sampled_cost(pr.A, pr.B, pr.Q, pr.R, h)
+    A, B, Q, R = pr.A[rep], pr.B[rep], pr.Q[rep], pr.R[rep]
+    sc = sampled_cost_shared(A[0], B[0], Q, R, h) if shared else sampled_cost(A, B, Q, R, h)
     z = sc.blocks()
-    K_out = np.empty((b, K, p_in, k))
-    K_held = np.empty((b, p_in, k))
-    g_out = np.empty((b, K, p_in))
-    P0 = np.empty((b, k, k))
-    settle = np.empty(b, dtype=np.int64)
-    ok = sampled_kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]),
-                        _c(z["xw"]), _c(z["uw"]), *_kernel_ref(ref), h, _c(pr.QT),
-                        _c(-np.einsum("bij,bj->bi", pr.QT, ref.at(K))), SETTLED_TOL, K_out, K_held, g_out, P0, settle)
+    # members (reference r, block j), ordered by Riccati group
+    nr = len(refs)
+    order = np.lexsort((np.repeat(np.arange(nr), b), np.tile(gq, nr)))  # by group, then reference, then block
+    members = np.empty((nr, b), dtype=np.int64)
+    members.reshape(-1)[order] = np.arange(nr * b)
+    first = np.searchsorted(np.tile(gq, nr)[order], np.arange(nq + 1)).astype(np.int64)
+    n_series = np.cumsum([0] + [r.series.shape[0] for r in refs])
+    series = np.concatenate([r.series for r in refs]) if nr > 1 else refs[0].series
+    scale = np.concatenate([r.scale for r in refs])[order]
+    offset = np.concatenate([r.offset for r in refs])[order]
+    which = np.concatenate([r.which + n_series[i] for i, r in enumerate(refs)])[order]
+    v_end = np.concatenate([-np.einsum("bij,bj->bi", pr.QT, r.at(K)) for r in refs])[order]
+    K_out = np.empty((K, nq, p_in, k))
+    K_held = np.empty((nq, p_in, k))
+    g_out = np.empty((K, nr * b, p_in))
+    P0 = np.empty((nq, k, k))
+    settle = np.empty(nq, dtype=np.int64)
+    kernel = sampled_kernel_for(k, p_in)
+    ok = kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]), _c(z["xw"]), _c(z["uw"]),
+                _c(pr.QT[rep]), first, _c(series), _c(scale), _c(offset),
+                np.ascontiguousarray(which, dtype=np.int64), h, _c(v_end), SETTLED_TOL,
+                K_out, K_held, g_out, P0, settle)
     if not ok:
         raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
-    return _law(basis, K_out, K_held, g_out, settle), P0
+    return _laws(basis, K_out, K_held, g_out, settle, group_of, members), (P0 if group_of is None else P0[group_of])
 
 
 # --- dense single-problem entry points --------------------------------------------------

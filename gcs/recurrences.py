@@ -28,13 +28,13 @@ SETTLED_TOL = 1e-14
 """Bound on the relative change a held steady state may still miss (geometric tail)."""
 
 
-@njit(cache=True)
-def _inv(A, out):  # pragma: no cover - compiled
-    """Gauss-Jordan inverse with partial pivoting of a small square matrix (A is copied)."""
-    k = A.shape[0]
-    M = A.copy()
+@njit(cache=True, inline="always")
+def _inv(A, out, M, k):  # pragma: no cover - compiled
+    """Gauss-Jordan inverse with partial pivoting of a small square matrix (A is copied to
+    the work array M of A's shape: no allocation per call); k = A's size."""
     for i in range(k):
         for j in range(k):
+            M[i, j] = A[i, j]
             out[i, j] = 1.0 if i == j else 0.0
     for c in range(k):
         piv = c
@@ -64,53 +64,52 @@ def _inv(A, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _mm(A, B, out):  # pragma: no cover - compiled
-    """out = A B."""
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
+def _mm(A, B, out, n, m, l):  # pragma: no cover - compiled
+    """out = A B for A (n, m), B (m, l) (sizes as arguments: constants unroll)."""
+    for i in range(n):
+        for j in range(l):
             acc = 0.0
-            for t in range(A.shape[1]):
+            for t in range(m):
                 acc += A[i, t] * B[t, j]
             out[i, j] = acc
 
 
 @njit(cache=True, inline="always")
-def _mtm(A, B, out):  # pragma: no cover - compiled
-    """out = A^T B."""
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
+def _mtm(A, B, out, n, m, l):  # pragma: no cover - compiled
+    """out = A^T B for A (m, n), B (m, l)."""
+    for i in range(n):
+        for j in range(l):
             acc = 0.0
-            for t in range(A.shape[0]):
+            for t in range(m):
                 acc += A[t, i] * B[t, j]
             out[i, j] = acc
 
 
 @njit(cache=True, inline="always")
-def _mv(A, x, out):  # pragma: no cover - compiled
-    """out = A x."""
-    for i in range(out.shape[0]):
+def _mv(A, x, out, n, m):  # pragma: no cover - compiled
+    """out = A x for A (n, m)."""
+    for i in range(n):
         acc = 0.0
-        for t in range(x.shape[0]):
+        for t in range(m):
             acc += A[i, t] * x[t]
         out[i] = acc
 
 
 @njit(cache=True, inline="always")
-def _mtv(A, x, out):  # pragma: no cover - compiled
-    """out = A^T x."""
-    for i in range(out.shape[0]):
+def _mtv(A, x, out, n, m):  # pragma: no cover - compiled
+    """out = A^T x for A (m, n)."""
+    for i in range(n):
         acc = 0.0
-        for t in range(x.shape[0]):
+        for t in range(m):
             acc += A[t, i] * x[t]
         out[i] = acc
 
 
 @njit(cache=True, inline="always")
-def _ref_pair(series, scale, offset, which, t, bi, inv_h, w):  # pragma: no cover - compiled
+def _ref_pair(series, scale, offset, which, t, bi, inv_h, w, k):  # pragma: no cover - compiled
     """w = (r_t, (r_{t+1} - r_t) / h) of block bi, the first-order-held reference over
     step t, with r = scale[bi] * series[which[bi]] + offset[bi] (a
-    :class:`gcs.reference.BlockReference`)."""
-    k = series.shape[2]
+    :class:`gcs.reference.BlockReference`); k states."""
     q = which[bi]
     a = scale[bi]
     for i in range(k):
@@ -118,13 +117,13 @@ def _ref_pair(series, scale, offset, which, t, bi, inv_h, w):  # pragma: no cove
         w[k + i] = a * (series[q, t + 1, i] - series[q, t, i]) * inv_h
 
 
-@njit(cache=True)
-def _settle_step(new, old, last_d, hits, tol):  # pragma: no cover - compiled
+@njit(cache=True, inline="always")
+def _settle_step(new, old, last_d, hits, tol, k):  # pragma: no cover - compiled
     """(relative change, hits) of the settling test described in the module docstring."""
     d = 0.0
     big = 1e-300
-    for i in range(new.shape[0]):
-        for j in range(new.shape[1]):
+    for i in range(k):
+        for j in range(k):
             d = max(d, abs(new[i, j] - old[i, j]))
             big = max(big, abs(new[i, j]))
     d /= big
@@ -136,146 +135,173 @@ def _settle_step(new, old, last_d, hits, tol):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _sampled_gains(P, A, B, Zuu, Zxu, PB, G, Gi, F, Kk, Acl, tmp):  # pragma: no cover - compiled
+def _sampled_gains(P, A, B, Zuu, Zxu, PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):  # pragma: no cover - compiled
     """From P' = P: G = Zuu + B^T P B (Gi its inverse), F = B^T P A + Zxu^T, K = G^-1 F and
     the closed loop Acl = A - B K; False if G is singular."""
-    k, p = B.shape
-    _mm(P, B, PB)
-    _mtm(B, PB, G)
+    _mm(P, B, PB, k, k, p)
+    _mtm(B, PB, G, p, k, p)
     for i in range(p):
         for j in range(p):
             G[i, j] += Zuu[i, j]
-    if not _inv(G, Gi):
+    if not _inv(G, Gi, Gw, p):
         return False
-    _mtm(PB, A, F)
+    _mtm(PB, A, F, p, k, k)
     for i in range(p):
         for j in range(k):
             F[i, j] += Zxu[j, i]
-    _mm(Gi, F, Kk)
-    _mm(B, Kk, tmp)
+    _mm(Gi, F, Kk, p, p, k)
+    _mm(B, Kk, tmp, k, p, k)
     for i in range(k):
         for j in range(k):
             Acl[i, j] = A[i, j] - tmp[i, j]
     return True
 
 
-@njit(cache=True, nogil=True)
-def sampled_kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, series, scale, offset, which, h, QT, v_end, tol,
-                   K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
-    """Riccati difference equation with the exact sampled cost, per block, backward::
+def _sampled_kernel_of(k_fixed, p_fixed):
+    """The kernel with the block sizes k (states) and p (inputs) fixed at compile time
+    (loops unrolled); ``k = p = 0``: read from the arrays."""
 
-        G = Zuu + Bd^T P' Bd,  F = Bd^T P' Ad + Zxu^T,  K = G^-1 F,  P = Zxx + Ad^T P' Ad - F^T K
-        g = G^-1 (Bd^T v' + b_k),  v = (Ad - Bd K)^T v' + a_k - K^T b_k
+    @njit(cache=True, nogil=True)
+    def kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, QT, first, series, scale, offset, which, h, v_end, tol,
+                       K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
+        """Riccati difference equation with the exact sampled cost, per Riccati group, backward::
 
-    with a_k = Zxw w_k, b_k = Zuw w_k, w_k = (r_k, (r_{k+1} - r_k) / h) from the block
-    reference (``series``, ``scale``, ``offset``, ``which``: see :func:`_ref_pair`), and P_K = Q_T, v_K = ``v_end``. Writes K_out (b, K, p, k) for the ticks
-    t >= settle[b] (earlier ticks hold K_held (b, p, k)), g_out (b, K, p), P0_out (b, k, k)
-    and settle (b,). Returns False if G is singular.
-    """
-    n_t = series.shape[1] - 1
-    nb, k, p = Bd.shape
-    w = np.empty(2 * k)
-    ak = np.empty(k)
-    bk = np.empty(p)
-    P = np.empty((k, k))
-    Pn = np.empty((k, k))
-    PB = np.empty((k, p))
-    G = np.empty((p, p))
-    Gi = np.empty((p, p))
-    F = np.empty((p, k))
-    Kk = np.empty((p, k))
-    Acl = np.empty((k, k))
-    AP = np.empty((k, k))
-    tmp = np.empty((k, k))
-    v = np.empty(k)
-    vn = np.empty(k)
-    f = np.empty(p)
-    gk = np.empty(p)
-    for bi in range(nb):
-        A = Ad[bi]
-        B = Bd[bi]
-        P[:, :] = QT[bi]
-        v[:] = v_end[bi]
-        frozen = False
-        last_d = -1.0
-        hits = 0
-        settle[bi] = 0
-        for t in range(n_t - 1, -1, -1):
-            if not frozen:
-                if not _sampled_gains(P, A, B, Zuu[bi], Zxu[bi], PB, G, Gi, F, Kk, Acl, tmp):
-                    return False
-                # P_new = Zxx + Ad^T P Ad - F^T K
-                _mm(P, A, AP)
-                _mtm(A, AP, Pn)
-                _mtm(F, Kk, tmp)
-                for i in range(k):
-                    for j in range(k):
-                        Pn[i, j] += Zxx[bi, i, j] - tmp[i, j]
-                _symmetrize(Pn)
-            # affine step with the gains from P_{t+1}
-            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
-            _mv(Zxw[bi], w, ak)
-            _mv(Zuw[bi], w, bk)
-            _mtv(B, v, f)
-            for i in range(p):
-                f[i] += bk[i]
-            _mv(Gi, f, gk)
-            _mtv(Acl, v, vn)
-            for i in range(k):
-                acc = ak[i]
-                for j in range(p):
-                    acc -= Kk[j, i] * bk[j]
-                vn[i] += acc
-            if not frozen:  # held gains are filled in by the caller (see settle)
-                for i in range(p):
-                    for j in range(k):
-                        K_out[bi, t, i, j] = Kk[i, j]
-            for i in range(p):
-                g_out[bi, t, i] = gk[i]
-            for i in range(k):
-                v[i] = vn[i]
-            if not frozen:
-                last_d, hits = _settle_step(Pn, P, last_d, hits, tol)
-                P[:, :] = Pn
-                if hits >= 3 and t > 0:
-                    frozen = True
-                    settle[bi] = t
-                    # gains of every earlier tick from the settled P
-                    if not _sampled_gains(P, A, B, Zuu[bi], Zxu[bi], PB, G, Gi, F, Kk, Acl, tmp):
+            G = Zuu + Bd^T P' Bd,  F = Bd^T P' Ad + Zxu^T,  K = G^-1 F,  P = Zxx + Ad^T P' Ad - F^T K
+            g = G^-1 (Bd^T v' + b_k),  v = (Ad - Bd K)^T v' + a_k - K^T b_k
+
+        with a_k = Zxw w_k, b_k = Zuw w_k, w_k = (r_k, (r_{k+1} - r_k) / h), and P_K = Q_T, v_K = ``v_end``.
+
+        Group q (the plant and weights Ad, Bd, Z.., QT indexed by q) runs its Riccati value
+        once and the affine term of each of its members ``first[q] .. first[q+1]-1``: member m
+        reads the reference r = scale[m] * series[which[m]] + offset[m] (see :func:`_ref_pair`)
+        and ends at v_end[m] (blocks with equal problems, or axes with equal models, share one
+        Riccati pass; every member's arithmetic is the one of a pass of its own). Writes
+        K_out (K, q, p, k) for the ticks t >= settle[q] (earlier ticks hold K_held (q, p, k)),
+        g_out (K, m, p), P0_out (q, k, k) and settle (q,). Returns False if G is singular.
+        """
+        n_t = series.shape[1] - 1
+        nq = Bd.shape[0]
+        k, p = (Bd.shape[1], Bd.shape[2]) if k_fixed == 0 else (k_fixed, p_fixed)
+        w = np.empty(2 * k)
+        ak = np.empty(k)
+        bk = np.empty(p)
+        P = np.empty((k, k))
+        Pn = np.empty((k, k))
+        PB = np.empty((k, p))
+        G = np.empty((p, p))
+        Gi = np.empty((p, p))
+        Gw = np.empty((p, p))
+        F = np.empty((p, k))
+        Kk = np.empty((p, k))
+        Acl = np.empty((k, k))
+        AP = np.empty((k, k))
+        tmp = np.empty((k, k))
+        vs = np.empty((v_end.shape[0], k))
+        vn = np.empty(k)
+        f = np.empty(p)
+        gk = np.empty(p)
+        inv_h = 1.0 / h
+        for q in range(nq):
+            A = Ad[q]
+            B = Bd[q]
+            P[:, :] = QT[q]
+            for m in range(first[q], first[q + 1]):
+                vs[m] = v_end[m]
+            frozen = False
+            last_d = -1.0
+            hits = 0
+            settle[q] = 0
+            for t in range(n_t - 1, -1, -1):
+                if not frozen:
+                    if not _sampled_gains(P, A, B, Zuu[q], Zxu[q], PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):
                         return False
-        P0_out[bi] = P
-        K_held[bi] = Kk
-    return True
+                    # P_new = Zxx + Ad^T P Ad - F^T K
+                    _mm(P, A, AP, k, k, k)
+                    _mtm(A, AP, Pn, k, k, k)
+                    _mtm(F, Kk, tmp, k, p, k)
+                    for i in range(k):
+                        for j in range(k):
+                            Pn[i, j] += Zxx[q, i, j] - tmp[i, j]
+                    _symmetrize(Pn, k)
+                    for i in range(p):  # held gains are filled in by the caller (see settle)
+                        for j in range(k):
+                            K_out[t, q, i, j] = Kk[i, j]
+                # affine step of every member with the gains from P_{t+1}
+                for m in range(first[q], first[q + 1]):
+                    v = vs[m]
+                    _ref_pair(series, scale, offset, which, t, m, inv_h, w, k)
+                    _mv(Zxw[q], w, ak, k, 2 * k)
+                    _mv(Zuw[q], w, bk, p, 2 * k)
+                    _mtv(B, v, f, p, k)
+                    for i in range(p):
+                        f[i] += bk[i]
+                    _mv(Gi, f, gk, p, p)
+                    _mtv(Acl, v, vn, k, k)
+                    for i in range(k):
+                        acc = ak[i]
+                        for j in range(p):
+                            acc -= Kk[j, i] * bk[j]
+                        vn[i] += acc
+                    for i in range(p):
+                        g_out[t, m, i] = gk[i]
+                    for i in range(k):
+                        v[i] = vn[i]
+                if not frozen:
+                    last_d, hits = _settle_step(Pn, P, last_d, hits, tol, k)
+                    P[:, :] = Pn
+                    if hits >= 3 and t > 0:
+                        frozen = True
+                        settle[q] = t
+                        # gains of every earlier tick from the settled P
+                        if not _sampled_gains(P, A, B, Zuu[q], Zxu[q], PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):
+                            return False
+            P0_out[q] = P
+            K_held[q] = Kk
+        return True
+
+    return kernel
+
+
+sampled_kernel = _sampled_kernel_of(0, 0)
+"""The kernel for any block size (read from the arrays)."""
+SAMPLED_KERNELS = {(3, 1): _sampled_kernel_of(3, 1), (2, 1): _sampled_kernel_of(2, 1)}
+"""Kernels unrolled for the modes of the horizontal (k = 3) and the vertical and heading
+(k = 2) axes, one input each: the same arithmetic in the same order as
+:data:`sampled_kernel` (bit-equal results), 3-4x faster."""
+
+
+def sampled_kernel_for(k: int, p: int):
+    """The sampled kernel for blocks of k states and p inputs (compiled on first call)."""
+    return SAMPLED_KERNELS.get((k, p), sampled_kernel)
 
 
 @njit(cache=True, inline="always")
-def _symmetrize(X):  # pragma: no cover - compiled
+def _symmetrize(X, k):  # pragma: no cover - compiled
     """X = (X + X^T) / 2 in place (the Riccati value is symmetric; rounding is not)."""
-    for i in range(X.shape[0]):
-        for j in range(i + 1, X.shape[0]):
+    for i in range(k):
+        for j in range(i + 1, k):
             a = 0.5 * (X[i, j] + X[j, i])
             X[i, j] = a
             X[j, i] = a
 
 
 @njit(cache=True, inline="always")
-def _step_inverse(s, P12, P22, tmp, M, Mi):  # pragma: no cover - compiled
-    """Mi = (Phi22 - s Phi12)^-1; False if singular."""
-    _mm(s, P12, tmp)
-    k = M.shape[0]
+def _step_inverse(s, P12, P22, tmp, M, Mi, Mw, k):  # pragma: no cover - compiled
+    """Mi = (Phi22 - s Phi12)^-1 (Mw: work array); False if singular."""
+    _mm(s, P12, tmp, k, k, k)
     for i in range(k):
         for j in range(k):
             M[i, j] = P22[i, j] - tmp[i, j]
-    return _inv(M, Mi)
+    return _inv(M, Mi, Mw, k)
 
 
 @njit(cache=True, inline="always")
-def _store_affine(RinvBT, pn, pv, gk, g_out, p_out, bi, t, keep_p):  # pragma: no cover - compiled
+def _store_affine(RinvBT, pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k):  # pragma: no cover - compiled
     """g_out[bi, t] = R^-1 B^T p_t; p_t becomes p' of the next (earlier) tick."""
-    _mv(RinvBT, pn, gk)
-    for i in range(gk.shape[0]):
-        g_out[bi, t, i] = gk[i]
-    for i in range(pn.shape[0]):
+    _mv(RinvBT, pn, gk, p, k)
+    for i in range(p):
+        g_out[t, bi, i] = gk[i]
+    for i in range(k):
         pv[i] = pn[i]
         if keep_p:
             p_out[bi, t, i] = pn[i]
@@ -291,8 +317,8 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
     with (g_x, g_lambda) = Gr r_k + Gd dr_k from the block reference (see :func:`_ref_pair`),
     from s_K = Q_T,
     p_K = ``p_end``; gains R^-1 B^T s_k and feed-forward R^-1 B^T p_k.
-    Writes K_out (b, K, p, k) for the ticks t >= settle[b] (earlier ticks hold K_held
-    (b, p, k)), g_out (b, K, p), settle (b,), and, when they have K+1 ticks, p_out
+    Writes K_out (K, b, p, k) for the ticks t >= settle[b] (earlier ticks hold K_held
+    (b, p, k)), g_out (K, b, p), settle (b,), and, when they have K+1 ticks, p_out
     (b, K+1, k) and s_out (b, K+1, k, k) (else only s_out[:, 0] = s_0).
     Returns False if M is singular.
     """
@@ -308,6 +334,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
     sn = np.empty((k, k))
     M = np.empty((k, k))
     Mi = np.empty((k, k))
+    Mw = np.empty((k, k))
     tmp = np.empty((k, k))
     rhs = np.empty(k)
     pv = np.empty(k)
@@ -327,31 +354,31 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
         settle[bi] = 0
         t = n_t - 1
         while t >= 0 and not frozen:  # the terminal transient: the full Riccati step
-            if not _step_inverse(s, P12[bi], P22[bi], tmp, M, Mi):
+            if not _step_inverse(s, P12[bi], P22[bi], tmp, M, Mi, Mw, k):
                 return False
-            _mm(s, P11[bi], tmp)
+            _mm(s, P11[bi], tmp, k, k, k)
             for i in range(k):
                 for j in range(k):
                     tmp[i, j] -= P21[bi, i, j]
-            _mm(Mi, tmp, sn)
-            _symmetrize(sn)
-            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
+            _mm(Mi, tmp, sn, k, k, k)
+            _symmetrize(sn, k)
+            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w, k)
             for i in range(2 * k):
                 acc = 0.0
                 for j in range(k):
                     acc += Gr[bi, i, j] * w[j] + Gd[bi, i, j] * w[k + j]
                 gv[i] = acc
-            _mv(s, gv[:k], rhs)
+            _mv(s, gv[:k], rhs, k, k)
             for i in range(k):
                 rhs[i] += pv[i] - gv[k + i]
-            _mv(Mi, rhs, pn)
-            last_d, hits = _settle_step(sn, s, last_d, hits, tol)
+            _mv(Mi, rhs, pn, k, k)
+            last_d, hits = _settle_step(sn, s, last_d, hits, tol, k)
             s[:, :] = sn
-            _mm(RinvBT[bi], s, Kk)
+            _mm(RinvBT[bi], s, Kk, p, k, k)
             if hits >= 3 and t > 0:
                 frozen = True
                 settle[bi] = t
-                if not _step_inverse(s, P12[bi], P22[bi], tmp, M, Mi):
+                if not _step_inverse(s, P12[bi], P22[bi], tmp, M, Mi, Mw, k):
                     return False
                 # the affine forcing as one held matrix on w_k = (r_k, dr_k)
                 for i in range(k):
@@ -362,16 +389,16 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
                             acc += s[i, m] * gx
                         gl = Gr[bi, k + i, j] if j < k else Gd[bi, k + i, j - k]
                         Cx[i, j] = acc - gl
-                _mm(Mi, Cx, C)
+                _mm(Mi, Cx, C, k, k, 2 * k)
             for i in range(p):
                 for j in range(k):
-                    K_out[bi, t, i, j] = Kk[i, j]
-            _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p)
+                    K_out[t, bi, i, j] = Kk[i, j]
+            _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k)
             if full:
                 s_out[bi, t] = s
             t -= 1
         while t >= 0:  # held: p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda)
-            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w)
+            _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w, k)
             for i in range(k):
                 acc = 0.0
                 for j in range(k):
@@ -379,7 +406,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
                 for j in range(2 * k):
                     acc += C[i, j] * w[j]
                 pn[i] = acc
-            _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p)
+            _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k)
             if full:
                 s_out[bi, t] = s
             t -= 1
