@@ -38,7 +38,7 @@ from scipy.integrate import solve_ivp
 from threadpoolctl import ThreadpoolController
 
 from .law import AffineLaw, TeamLaw
-from .lq import BlockProblem, continuous_law, sampled_law, sampled_laws
+from .lq import BlockProblem, continuous_law, sampled_law
 from .modal import Basis, DenseBasis, ModalBasis, modal_basis, per_drone_basis
 from .model import (AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_drone_matrices,
                     axis_team_matrices)
@@ -172,46 +172,6 @@ def pareto_axis_law(
     return _solve_blocks(pr, DenseBasis(dense.A.shape[0], team.n), design, h, ref_axis)
 
 
-def pareto_axes_laws(
-    team: Team, models: list[VehicleModel], axes: tuple[Axis, ...], design: Design, h: float,
-    refs: "list[FloatArray | FormationReference]", bases: dict | None = None,
-) -> dict[Axis, AffineLaw]:
-    """:func:`pareto_axis_law` of several axes whose modes are the same problems (equal
-    drone models on each axis, equal models and weights across the axes, e.g. x and y of
-    a symmetric vehicle), sampled design: one Riccati pass per mode for all of them, one
-    affine pass per axis; each law is bit-equal to the axis' own :func:`pareto_axis_law`."""
-    probs = [_modal_problem(team, models, ax, bases) for ax in axes]
-    same = (design == "sampled" and all(p is not None for p in probs)
-            and all(np.array_equal(getattr(p[0], f), getattr(probs[0][0], f))
-                    for p in probs[1:] for f in ("A", "B", "Q", "R", "QT"))
-            and all(p[1].T is probs[0][1].T for p in probs[1:]))
-    if not same:
-        return {ax: pareto_axis_law(team, models, ax, design, h, ra, bases) for ax, ra in zip(axes, refs)}
-    pr, basis = probs[0]
-    laws, _ = sampled_laws(pr, h, [basis.reference_blocks(ra) for ra in refs], basis)
-    return dict(zip(axes, laws))
-
-
-def shared_axes(team: Team, models: list[VehicleModel], design: Design) -> list[tuple[Axis, ...]]:
-    """The axes of the cooperative game grouped by equal mode problems (see
-    :func:`pareto_axes_laws`); axes solved alone are groups of one."""
-    if design != "sampled":
-        return [(ax,) for ax in AXES]
-    groups: list[tuple[Axis, ...]] = []
-    keys: list[tuple] = []
-    for ax in AXES:
-        a, b = axis_drone_matrices(models, ax)
-        uniform = np.array_equal(a, np.broadcast_to(a[0], a.shape)) and np.array_equal(b, np.broadcast_to(b[0], b.shape))
-        key = (a[0].tobytes(), b[0].tobytes(), a.shape, (team.alpha * team.R[:, AXIS_INPUT[ax]]).tobytes())
-        if uniform and key in keys:
-            i = keys.index(key)
-            groups[i] = groups[i] + (ax,)
-        else:
-            groups.append((ax,))
-            keys.append(key if uniform else (ax,))
-    return groups
-
-
 def lqr_axis_law(
     team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
     ref_axis: "FloatArray | FormationReference",
@@ -331,25 +291,17 @@ def solve_game(
             if r.tobytes() not in bases:
                 bases[r.tobytes()] = modal_basis(team.team_laplacian(), r, len(AXIS_STATES[axis]))
 
-    def one(axes: tuple[Axis, ...]) -> dict[Axis, AffineLaw]:
-        ras = [axis_reference(ref, axis) for axis in axes]
+    def one(axis: Axis) -> AffineLaw:
+        ra = axis_reference(ref, axis)
         if game == "pareto":
-            return pareto_axes_laws(team, models, axes, design, h, ras, bases)
-        (axis,), (ra,) = axes, ras
+            return pareto_axis_law(team, models, axis, design, h, ra, bases)
         if game == "lqr":
-            return {axis: lqr_axis_law(team, models, axis, design, h, ra)}
-        return {axis: nash_axis_law(team, models, axis, h, _dense_axis(ra), feedback=(game == "nash"))[0]}
+            return lqr_axis_law(team, models, axis, design, h, ra)
+        return nash_axis_law(team, models, axis, h, _dense_axis(ra), feedback=(game == "nash"))[0]
 
-    # equal modes on several axes (x and y of a symmetric vehicle) share one Riccati pass
-    jobs = shared_axes(team, models, design) if game == "pareto" else [(axis,) for axis in AXES]
-    jobs.sort(key=lambda axes: -sum(len(AXIS_STATES[a]) for a in axes))  # the largest first
-    laws: dict[Axis, AffineLaw] = {}
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
-            for part in _axis_pool(workers).map(one, jobs):
-                laws.update(part)
+            laws = dict(zip(AXES, _axis_pool(workers).map(one, AXES)))
         else:
-            for axes in jobs:
-                laws.update(one(axes))
-    laws = {axis: laws[axis] for axis in AXES}
+            laws = {axis: one(axis) for axis in AXES}
     return TeamLaw(team.n, h, laws)

@@ -218,20 +218,21 @@ def _tick_major(a: FloatArray) -> FloatArray:
 
 
 def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray,
-          group_of: "np.ndarray | None" = None, members: "np.ndarray | None" = None) -> list[AffineLaw]:
+          group_of: "np.ndarray | None" = None, members: "np.ndarray | None" = None,
+          filled: bool = False) -> list[AffineLaw]:
     """The laws from the kernels' tick-major outputs.
 
     K_out (K, q, p, k), K_held (q, p, k) and settle (q,) are per Riccati group, block j
     in group ``group_of[j]`` (None: group j); g_out (K, m, p) per member, block j of law r
     in member ``members[r, j]`` (None: one law, member j). Gains are held before the first
     tick at which any block still varies (k_steady), each group's own held gain filled in
-    after it.
+    after it (``filled``: the kernel wrote them already).
     """
     b = basis.shape[0]
     ident = group_of is None
     settle_b = settle if ident else settle[group_of]
     k_steady = int(settle_b.min())
-    for q in np.flatnonzero(settle > k_steady):
+    for q in ([] if filled else np.flatnonzero(settle > k_steady)):
         K_out[k_steady:settle[q], q] = K_held[q]
     tail = K_out[k_steady:] if ident else K_out[k_steady:, group_of]
     if ident and k_steady > 0:
@@ -369,7 +370,8 @@ def sampled_laws(
                 K_out, K_held, g_out, P0, settle)
     if not ok:
         raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
-    return _laws(basis, K_out, K_held, g_out, settle, group_of, members), (P0 if group_of is None else P0[group_of])
+    return (_laws(basis, K_out, K_held, g_out, settle, group_of, members, filled=True),
+            P0 if group_of is None else P0[group_of])
 
 
 # --- dense single-problem entry points --------------------------------------------------

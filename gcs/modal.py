@@ -161,6 +161,24 @@ def per_drone_basis(n: int, k: int) -> ModalBasis:
     return ModalBasis(eye, eye, k, identity=True)
 
 
+def symmetric_eigh(M: Matrix) -> tuple[FloatArray, Matrix]:
+    """Eigenvalues (ascending) and orthonormal eigenvectors of the symmetric M (N, N).
+
+    An irreducible tridiagonal M (a chain numbered along the chain: every eigenvalue
+    simple) goes to LAPACK's tridiagonal solver, skipping the O(N^3) reduction that
+    ``numpy.linalg.eigh`` starts with (N = 1000: 0.07 s instead of 0.21 s); any other M to
+    ``numpy.linalg.eigh``. Both are backward stable: the decompositions agree to rounding.
+    """
+    n = M.shape[0]
+    if n > 2:
+        off = np.diagonal(M, 1)
+        if np.all(off != 0.0) and not np.any(np.triu(M, 2)):
+            from scipy.linalg import eigh_tridiagonal
+
+            return eigh_tridiagonal(np.diagonal(M).copy(), off.copy())
+    return np.linalg.eigh(M)
+
+
 def modal_basis(L: Matrix, r: FloatArray, k: int) -> tuple[ModalBasis, FloatArray]:
     """The congruence of the module docstring for Laplacian ``L`` (N, N) and weights ``r`` (N,).
 
@@ -175,7 +193,7 @@ def modal_basis(L: Matrix, r: FloatArray, k: int) -> tuple[ModalBasis, FloatArra
         raise ValueError("input weights must be positive")
     d = np.sqrt(r)
     M = L / d[:, None] / d[None, :]
-    lam, U = np.linalg.eigh(0.5 * (M + M.T))
+    lam, U = symmetric_eigh(0.5 * (M + M.T))
     T = U / d[:, None]
     T_inv = U.T * d[None, :]
     return ModalBasis(T, T_inv, k), lam

@@ -147,7 +147,11 @@ def axis_drone_matrices(
     models: list[VehicleModel] | tuple[VehicleModel, ...], axis: Axis
 ) -> tuple[FloatArray, FloatArray]:
     """Per-drone matrices of one axis stacked: ``a`` (N, k, k) and ``b`` (N, k, 1)."""
-    pairs = [m.axis_matrices(axis) for m in models]
+    unique = {m: m.axis_matrices(axis) for m in dict.fromkeys(models)}  # equal models built once
+    if len(unique) == 1:
+        (a, b), = unique.values()
+        return np.repeat(a[None], len(models), 0), np.repeat(b[None], len(models), 0)
+    pairs = [unique[m] for m in models]
     return np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
 
 

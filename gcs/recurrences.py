@@ -176,7 +176,7 @@ def _sampled_kernel_of(k_fixed, p_fixed):
         reads the reference r = scale[m] * series[which[m]] + offset[m] (see :func:`_ref_pair`)
         and ends at v_end[m] (blocks with equal problems, or axes with equal models, share one
         Riccati pass; every member's arithmetic is the one of a pass of its own). Writes
-        K_out (K, q, p, k) for the ticks t >= settle[q] (earlier ticks hold K_held (q, p, k)),
+        K_out (K, q, p, k) for every tick (the ticks t < settle[q] hold K_held (q, p, k)),
         g_out (K, m, p), P0_out (q, k, k) and settle (q,). Returns False if G is singular.
         """
         n_t = series.shape[1] - 1
@@ -223,9 +223,9 @@ def _sampled_kernel_of(k_fixed, p_fixed):
                         for j in range(k):
                             Pn[i, j] += Zxx[q, i, j] - tmp[i, j]
                     _symmetrize(Pn, k)
-                    for i in range(p):  # held gains are filled in by the caller (see settle)
-                        for j in range(k):
-                            K_out[t, q, i, j] = Kk[i, j]
+                for i in range(p):  # every tick, the held ones too (the law's layout)
+                    for j in range(k):
+                        K_out[t, q, i, j] = Kk[i, j]
                 # affine step of every member with the gains from P_{t+1}
                 for m in range(first[q], first[q + 1]):
                     v = vs[m]
@@ -248,7 +248,9 @@ def _sampled_kernel_of(k_fixed, p_fixed):
                         v[i] = vn[i]
                 if not frozen:
                     last_d, hits = _settle_step(Pn, P, last_d, hits, tol, k)
-                    P[:, :] = Pn
+                    for i in range(k):
+                        for j in range(k):
+                            P[i, j] = Pn[i, j]
                     if hits >= 3 and t > 0:
                         frozen = True
                         settle[q] = t
