@@ -42,7 +42,7 @@ from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
 from .reference import BlockReference
-from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel_for
+from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel, sampled_kernel_for
 from .types import FloatArray, Matrix
 
 
@@ -323,7 +323,8 @@ def sampled_law(
 
 
 def sampled_laws(
-    pr: BlockProblem, h: float, refs: "list[BlockReference | FloatArray]", basis: Basis, dedup: bool = True
+    pr: BlockProblem, h: float, refs: "list[BlockReference | FloatArray]", basis: Basis, dedup: bool = True,
+    unrolled: bool = True,
 ) -> tuple[list[AffineLaw], FloatArray]:
     """:func:`sampled_law` of the same problems for several references at once (the x and
     y axes of drones with equal models differ only in their reference).
@@ -331,7 +332,9 @@ def sampled_laws(
     The Riccati recurrence does not see the reference, so it runs once per distinct
     block problem (``dedup``: blocks with bit-equal matrices share it too) and the affine
     term once per reference and block; each law equals the one :func:`sampled_law`
-    gives for its reference, bit for bit. Returns (laws, P_0 (b, k, k)).
+    gives for its reference, bit for bit. ``unrolled=False`` runs the generic kernel
+    instead of the one compiled for the block size (the same results; a test reference).
+    Returns (laws, P_0 (b, k, k)).
     """
     b, k, p_in = pr.B.shape
     refs = [_check_ref(r, b, k) for r in refs]
@@ -363,7 +366,7 @@ def sampled_laws(
     g_out = np.empty((K, nr * b, p_in))
     P0 = np.empty((nq, k, k))
     settle = np.empty(nq, dtype=np.int64)
-    kernel = sampled_kernel_for(k, p_in)
+    kernel = sampled_kernel_for(k, p_in) if unrolled else sampled_kernel
     ok = kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]), _c(z["xw"]), _c(z["uw"]),
                 _c(pr.QT[rep]), first, _c(series), _c(scale), _c(offset),
                 np.ascontiguousarray(which, dtype=np.int64), h, _c(v_end), SETTLED_TOL,

@@ -54,6 +54,18 @@ def _weights_and_offsets(n: int, heterogeneous: bool, seed: int) -> tuple[list[f
     return R, [[0.0, 1.5 * (i - (n - 1) / 2), 0.0] for i in range(n)]
 
 
+def team_of(n: int, graph: Graph = "chain", heterogeneous: bool = False, seed: int = 0) -> tuple[Team, list[VehicleModel]]:
+    """The team and vehicle models of :func:`team_plan` (and :func:`team_mission`)."""
+    R, offsets = _weights_and_offsets(n, heterogeneous, seed)
+    edges = tuple((a - 1, b - 1) for a, b in graph_edges(n, graph, seed))
+    W = np.zeros((n, len(edges)))
+    for e, (a, b) in enumerate(edges):
+        W[a, e] = W[b, e] = 5.0
+    team = Team(alpha=np.full(n, 1.0 / n), R=np.repeat(np.array(R)[:, None], 4, 1), edges=edges, weights=W,
+                leader=0, q=5.0, offsets=np.array(offsets))
+    return team, [VehicleModel() for _ in range(n)]
+
+
 def team_plan(
     n: int,
     graph: Graph = "chain",
@@ -66,14 +78,7 @@ def team_plan(
     """The plan of the same team as :func:`team_mission`, for any N (no mission file)."""
     from .planning import plan_team
 
-    R, offsets = _weights_and_offsets(n, heterogeneous, seed)
-    edges = tuple((a - 1, b - 1) for a, b in graph_edges(n, graph, seed))
-    W = np.zeros((n, len(edges)))
-    for e, (a, b) in enumerate(edges):
-        W[a, e] = W[b, e] = 5.0
-    team = Team(alpha=np.full(n, 1.0 / n), R=np.repeat(np.array(R)[:, None], 4, 1), edges=edges, weights=W,
-                leader=0, q=5.0, offsets=np.array(offsets))
-    models = [VehicleModel() for _ in range(n)]
+    team, models = team_of(n, graph, heterogeneous, seed)
     bounds = InputBounds.from_limits([ProtectionLimits()] * n, [ThrustMap(hover=0.5)] * n,
                                      [m.mass for m in models], GRAVITY)
     path = CentralPath(np.array(WAYPOINTS), SPEED, R_MIN, hold_s=hold_s)

@@ -15,6 +15,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Callable
 
 import numpy as np
 
@@ -63,16 +64,21 @@ class Plan:
         return self.bounds.clip(self.law.inputs(k, x))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Prediction:
     """An open-loop plan from tick ``k0``: the commands to send and the states they should give."""
 
     k0: int
     """First tick of the prediction."""
-    x: FloatArray
-    """Predicted states at ticks k0..k0+n, (n+1, N, 10)."""
+    states: "FloatArray | Callable[[], FloatArray]"
+    """The predicted states (see :attr:`x`), or a function that computes them when first asked."""
     u: FloatArray
     """Protected commands for ticks k0..k0+n-1, (n, N, 4)."""
+
+    @cached_property
+    def x(self) -> FloatArray:
+        """Predicted states at ticks k0..k0+n, (n+1, N, 10) (mapped from the modes on first use)."""
+        return self.states() if callable(self.states) else self.states
 
     def covers(self, k: int) -> bool:
         """Whether tick k has a command in this prediction."""
