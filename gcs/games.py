@@ -34,7 +34,6 @@ from functools import lru_cache
 from typing import Literal
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from threadpoolctl import ThreadpoolController
 
 from .law import AffineLaw, TeamLaw
@@ -202,6 +201,8 @@ def nash_axis_law(
     with P_i(T) = Q_i, p_i(T) = -Q_i r(T), and u_i = -R_i^-1 B_i^T (P_i x + p_i).
     Returns (law, P (K+1, N, m, m), p (K+1, N, m)).
     """
+    from scipy.integrate import solve_ivp  # here: scipy.integrate costs 0.3-0.6 s to import
+
     A, B = axis_team_matrices(models, axis)
     k_ax = len(AXIS_STATES[axis])
     n, m = team.n, A.shape[0]

@@ -15,8 +15,13 @@ from .team import Team  # noqa: E402
 from .types import FloatArray  # noqa: E402
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+_MARGINS = {"left": 0.12, "right": 0.97, "bottom": 0.13, "top": 0.91}
+"""Fixed subplot margins (figure fractions) for the 7 x 3.8 in figures: ``tight_layout`` drew
+every figure once more to measure its labels (half of a plot's time)."""
+
+
+def _save(fig, path: Path, margins: dict[str, float] | None = None) -> Path:
+    fig.subplots_adjust(**(margins or _MARGINS))
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -35,7 +40,7 @@ def plot_xy(x: FloatArray, xd: FloatArray, path: Path, title: str = "") -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title or "x-y paths (solid) and desired (dashed)")
-    return _save(fig, path)
+    return _save(fig, path, {"left": 0.12, "right": 0.97, "bottom": 0.09, "top": 0.94})
 
 
 def plot_drone_x(
@@ -87,4 +92,4 @@ def plot_sweep(
     if len(series) > 1:
         ax.legend(fontsize=8)
     ax.set_title(title)
-    return _save(fig, path)
+    return _save(fig, path, {"left": 0.13, "right": 0.97, "bottom": 0.13, "top": 0.91})

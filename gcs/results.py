@@ -7,7 +7,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -72,16 +72,50 @@ def write_run(run: Run, out: Path) -> dict[str, Path]:
     write_json_atomic(files["metrics"], run.figures)
     name = run.mission.spec.name
     strat = run.figures["strategy"]
-    files["xy"] = plots.plot_xy(r.x, r.xd, out / "xy_paths.png", f"{name}: x-y paths, {strat}")
-    files["x_full"] = plots.plot_drone_x(r.t, r.x, r.xd, out / "drone1_x.png",
-                                         title="drone 1 x(t): whole mission")
-    files["x_start"] = plots.plot_drone_x(r.t, r.x, r.xd, out / "drone1_x_start.png",
-                                          window=(0.0, min(10.0, r.t[-1])), title="drone 1 x(t): start")
+    team = run.mission.team()
+    jobs: list[tuple[str, Path, Callable[[Path], Path]]] = [  # the two slowest first (the child's share)
+        ("formation", out / "formation_error.png", lambda p: plots.plot_formation_error(r.t, r.x, r.xd, team, p)),
+        ("xy", out / "xy_paths.png", lambda p: plots.plot_xy(r.x, r.xd, p, f"{name}: x-y paths, {strat}")),
+        ("x_full", out / "drone1_x.png",
+         lambda p: plots.plot_drone_x(r.t, r.x, r.xd, p, title="drone 1 x(t): whole mission")),
+        ("x_start", out / "drone1_x_start.png",
+         lambda p: plots.plot_drone_x(r.t, r.x, r.xd, p, window=(0.0, min(10.0, r.t[-1])),
+                                      title="drone 1 x(t): start")),
+    ]
     tm = sharpest_turn_time(run)
     if tm is not None:
-        files["x_turn"] = plots.plot_drone_x(r.t, r.x, r.xd, out / "drone1_x_turn.png",
-                                             window=(tm - 4.0, tm + 4.0),
-                                             title=f"drone 1 x(t): sharpest turn (t = {tm:.1f} s)")
-    files["formation"] = plots.plot_formation_error(r.t, r.x, r.xd, run.mission.team(),
-                                                    out / "formation_error.png")
+        jobs.append(("x_turn", out / "drone1_x_turn.png",
+                     lambda p: plots.plot_drone_x(r.t, r.x, r.xd, p, window=(tm - 4.0, tm + 4.0),
+                                                  title=f"drone 1 x(t): sharpest turn (t = {tm:.1f} s)")))
+    _render_two_ways(jobs)
+    for key in ("xy", "x_full", "x_start", "x_turn", "formation"):
+        files.update({k: path for k, path, _ in jobs if k == key})
     return files
+
+
+def _render_two_ways(jobs: list[tuple[str, Path, Callable[[Path], Path]]]) -> None:
+    """Render the plot jobs, the first two in a forked child process (matplotlib holds the GIL:
+    two processes halve the plots' wall time on two cores). If the child fails, its jobs are
+    rendered here again (so an error surfaces here); without fork everything runs here."""
+    if not hasattr(os, "fork") or len(jobs) < 3:
+        for _, path, job in jobs:
+            job(path)
+        return
+    theirs, mine = jobs[:2], jobs[2:]
+    pid = os.fork()
+    if pid == 0:  # the child: render, report by exit status only
+        status = 1
+        try:
+            for _, path, job in theirs:
+                job(path)
+            status = 0
+        finally:
+            os._exit(status)
+    try:
+        for _, path, job in mine:
+            job(path)
+    finally:
+        _, status = os.waitpid(pid, 0)
+    if status != 0:
+        for _, path, job in theirs:
+            job(path)
