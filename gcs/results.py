@@ -38,14 +38,13 @@ def write_trajectories_csv(run: Run, path: Path) -> None:
         w.writerow(["t_s", "drone", "x", "y", "z", "xd", "yd", "zd", "psi",
                     "theta_d", "phi_d", "dF_d", "r_d", "saturated"])
         K = len(r.u)
-        for k in range(len(r.t)):
-            uk = r.u[min(k, K - 1)]
-            sk = r.saturated[min(k, K - 1)]
-            for i in range(r.x.shape[1]):
-                xi, di = r.x[k, i], r.xd[k, i]
-                w.writerow([f"{r.t[k]:.4f}", i + 1, f"{xi[0]:.6f}", f"{xi[3]:.6f}", f"{xi[6]:.6f}",
-                            f"{di[0]:.6f}", f"{di[3]:.6f}", f"{di[6]:.6f}", f"{xi[8]:.5f}",
-                            *(f"{v:.6g}" for v in uk[i]), int(sk[i].any())])
+        last = np.minimum(np.arange(len(r.t)), K - 1)
+        # Python floats, not numpy scalars: formatting them is several times faster
+        t, x, xd = r.t.tolist(), r.x[:, :, [0, 3, 6, 8]].tolist(), r.xd[:, :, [0, 3, 6]].tolist()
+        u, sat = r.u[last].tolist(), r.saturated[last].any(axis=2).astype(int).tolist()
+        row = "%.4f,%d," + "%.6f," * 6 + "%.5f," + "%.6g," * 4 + "%d\r\n"  # csv.writer's own line ends
+        f.writelines(row % (t[k], i + 1, *x[k][i][:3], *xd[k][i], x[k][i][3], *u[k][i], sat[k][i])
+                     for k in range(len(t)) for i in range(len(x[k])))
 
 
 def sharpest_turn_time(run: Run) -> float | None:
