@@ -28,7 +28,7 @@ SETTLED_TOL = 1e-14
 """Bound on the relative change a held steady state may still miss (geometric tail)."""
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _inv(A, out, M, k):  # pragma: no cover - compiled
     """Gauss-Jordan inverse with partial pivoting of a small square matrix (A is copied to
     the work array M of A's shape: no allocation per call); k = A's size."""
