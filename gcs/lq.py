@@ -326,8 +326,7 @@ def sampled_laws(
     pr: BlockProblem, h: float, refs: "list[BlockReference | FloatArray]", basis: Basis, dedup: bool = True,
     unrolled: bool = True,
 ) -> tuple[list[AffineLaw], FloatArray]:
-    """:func:`sampled_law` of the same problems for several references at once (the x and
-    y axes of drones with equal models differ only in their reference).
+    """:func:`sampled_law` of the same problems for several references at once.
 
     The Riccati recurrence does not see the reference, so it runs once per distinct
     block problem (``dedup``: blocks with bit-equal matrices share it too) and the affine

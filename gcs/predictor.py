@@ -140,9 +140,12 @@ class _Axis:
 class Predictor:
     """The plan's compiled predictor (see the module docstring)."""
 
-    def __init__(self, law: TeamLaw, plant: DiscretePlant, bounds: InputBounds) -> None:
+    def __init__(self, law: TeamLaw, plant: DiscretePlant, bounds: InputBounds,
+                 batched_min_n: int = BATCHED_MIN_N) -> None:
         self.law, self.plant, self.bounds = law, plant, bounds
         self.n = law.n
+        self.batched = law.n >= batched_min_n
+        """Modal axes predict in runs (module docstring); False: tick by tick (the reference)."""
         self.axes: dict[Axis, _Axis] = {a: self._build(a) for a in AXES}
 
     def _build(self, axis: Axis) -> _Axis:
@@ -173,7 +176,7 @@ class Predictor:
         zs = np.empty((n + 1,) + L.basis.shape[:2])
         zs[0] = L.basis.to_blocks(np.asarray(x0, dtype=float))
         us = np.empty((n, self.n))
-        if ax.mode == _MODAL and self.n >= BATCHED_MIN_N:
+        if ax.mode == _MODAL and self.batched:
             self._predict_runs(ax, L, int(k0), n, bool(knows), zs, us)
         else:
             _predict_kernel(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, ax.T, ax.T_inv, ax.mode,
@@ -213,7 +216,7 @@ class Predictor:
                                                                   n, knows)
             return zs
 
-        if self.n >= BATCHED_MIN_N:  # O(n N^2) per axis: the axes on the planner's two threads
+        if self.batched:  # O(n N^2) per axis: the axes on the planner's two threads
             from .games import _axis_pool
 
             blocks = dict(zip(AXES, _axis_pool(2).map(one, AXES)))

@@ -2,11 +2,17 @@
 """Benchmark harness for planning and re-planning (issue 5). Not a test.
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
+                          [--sim] [--cold]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
 references (the naive dense ODE solve, scipy's CARE, the per-tick numpy recursion) run
 side by side, and ratios are printed against them. ``--large`` adds the N = 100
-heterogeneous and N = 1000 homogeneous teams (plan, re-plan, peak traced memory).
+heterogeneous and N = 1000 homogeneous teams (plan, re-plan, peak traced memory), with
+in-process references: the generic (not unrolled) sampled kernel for the plan's kernels
+and the tick-by-tick compiled predictor for the re-plan. ``--sim`` times
+``gcs sim missions/waypoints.yaml`` (plots included) in subprocesses; ``--cold`` times the
+first plan and prediction of a process with an empty numba cache (a fresh install) against
+one with the cache filled. Wall times on a shared machine: medians, with CPU seconds beside.
 ``--nash x,heading`` compares the Nash solver with PyDiffGame on those axes
 (tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
 figure beside its target (issue 5).
@@ -17,9 +23,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
+import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -42,13 +52,57 @@ from gcs.strategy import predict  # noqa: E402
 
 
 def timed(fn, repeat: int) -> dict:
-    """Run fn ``repeat`` times; median/min/max wall time in ms and the last result."""
-    ts, out = [], None
+    """Run fn ``repeat`` times; median/min/max wall time in ms (and the median CPU time of
+    the process, all threads) and the last result."""
+    ts, cs, out = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         ts.append((time.perf_counter() - t0) * 1e3)
-    return {"median_ms": statistics.median(ts), "min_ms": min(ts), "max_ms": max(ts), "runs": len(ts), "_out": out}
+        cs.append((time.process_time() - c0) * 1e3)
+    return {"median_ms": statistics.median(ts), "min_ms": min(ts), "max_ms": max(ts), "runs": len(ts),
+            "cpu_median_ms": statistics.median(cs), "_out": out}
+
+
+def children_cpu_s() -> float:
+    """User + system CPU seconds of the waited-for child processes so far."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh_cache: bool = False) -> dict:
+    """Run cmd ``repeat`` times (cwd = the repository); wall and CPU seconds (children) per run.
+    ``fresh_cache``: every run gets its own empty NUMBA_CACHE_DIR (a fresh install)."""
+    walls, cpus, last = [], [], ""
+    for _ in range(repeat):
+        e = dict(os.environ if env is None else env)
+        with tempfile.TemporaryDirectory() as cache:
+            if fresh_cache:
+                e["NUMBA_CACHE_DIR"] = cache
+            c0, t0 = children_cpu_s(), time.perf_counter()
+            done = subprocess.run(cmd, cwd=ROOT, env=e, capture_output=True, text=True)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(children_cpu_s() - c0)
+        if done.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr[-2000:]}")
+        last = done.stdout
+    return {"median_ms": 1e3 * statistics.median(walls), "min_ms": 1e3 * min(walls), "max_ms": 1e3 * max(walls),
+            "runs": repeat, "cpu_median_ms": 1e3 * statistics.median(cpus), "_out": last}
+
+
+FIRST_PLAN = """
+import time
+t0 = time.perf_counter()
+from gcs.mission import load_mission
+from gcs.planning import build_plan
+from gcs.strategy import predict
+m = load_mission("missions/waypoints.yaml")
+t1 = time.perf_counter()
+plan = build_plan(m)
+predict(plan, 0, plan.ref[0], 10, True)
+print(time.perf_counter() - t1)
+"""
+"""The first plan and prediction of a process (waypoints mission), after the imports."""
 
 
 def grid_ref(mission, rate_hz: float):
@@ -123,7 +177,10 @@ def _targets(rows: list[dict], figures: dict) -> None:
         ("re-plan 5 drones 50 Hz to next re-plan, ms", find("paper re-plan 50 Hz sampled: mid-mission to next"), 2.0, "<="),
         ("N=100 heterogeneous plan, ms", find("N=100 heterogeneous chain plan"), 2000.0, "<="),
         ("N=100 heterogeneous re-plan, ms", find("N=100 heterogeneous chain re-plan"), 50.0, "<="),
-        ("N=1000 homogeneous plan, ms", find("N=1000 homogeneous chain plan"), 2000.0, "<="),
+        ("N=1000 homogeneous plan, ms", find("N=1000 homogeneous chain plan"), 500.0, "<="),
+        ("N=1000 homogeneous re-plan (100 ticks), ms", find("N=1000 homogeneous chain re-plan to next"), 50.0, "<="),
+        ("gcs sim waypoints (plots), ms", find("gcs sim missions/waypoints.yaml"), 2000.0, "<="),
+        ("first plan, empty numba cache, s", figures.get("first_plan_cold_s"), 3.0, "<="),
         ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
     ]
     print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
@@ -144,6 +201,8 @@ def main() -> None:
     ap.add_argument("--large", action="store_true", help="add N=100 heterogeneous and N=1000 homogeneous")
     ap.add_argument("--no-naive", action="store_true", help="skip the naive dense ODE reference")
     ap.add_argument("--nash", default="", help="comma-separated axes to compare with PyDiffGame, e.g. heading")
+    ap.add_argument("--sim", action="store_true", help="time gcs sim missions/waypoints.yaml (subprocesses)")
+    ap.add_argument("--cold", action="store_true", help="first plan with an empty numba cache (a fresh install)")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -151,9 +210,11 @@ def main() -> None:
     def add(name, res, note="", **extra):
         res = {k: v for k, v in res.items() if k != "_out"}
         rows.append({"case": name, **res, "note": note, **extra})
-        print(f"{name:<58} {res['median_ms']:10.2f} {res['min_ms']:10.2f} {res['max_ms']:10.2f}  {note}", flush=True)
+        cpu = f"{res['cpu_median_ms']:10.2f}" if "cpu_median_ms" in res else f"{'':10}"
+        print(f"{name:<58} {res['median_ms']:10.2f} {res['min_ms']:10.2f} {res['max_ms']:10.2f} {cpu}  {note}",
+              flush=True)
 
-    print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10}")
+    print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10} {'CPU ms':>10}")
     paper = load_mission(ROOT / "missions" / "paper.yaml")
     team, models, form200, h200 = grid_ref(paper, 200.0)
     _, _, form50, h50 = grid_ref(paper, 50.0)
@@ -255,25 +316,61 @@ def main() -> None:
 
     # --- large teams ------------------------------------------------------------------------
     if args.large:
-        from gcs.scale import TS, team_plan
+        import dataclasses
+
+        from gcs.games import _modal_problem
+        from gcs.lq import sampled_laws
+        from gcs.predictor import Predictor
+        from gcs.scale import TS, team_of, team_plan
         for n, het in ((100, True), (1000, False)):
             label = f"N={n} {'heterogeneous' if het else 'homogeneous'} chain"
             with threadpool_limits(1):
-                r = timed(lambda: team_plan(n, "chain", het), max(1, args.repeat // 2))
+                r = timed(lambda: team_plan(n, "chain", het), max(3, args.repeat))
                 add(f"{label} plan 50 Hz sampled", r, f"K={r['_out'].n_ticks}")
                 pl = r["_out"]
                 kmid = pl.n_ticks // 2
                 x0 = pl.ref[kmid] + 0.05 * np.random.default_rng(0).normal(size=pl.ref[kmid].shape)
                 n_next = int(round(TS / pl.h))
-                r = timed(lambda: predict(pl, kmid, x0, n_next, True), args.repeat)
+                r = timed(lambda: predict(pl, kmid, x0, n_next, True), max(5, args.repeat))
                 add(f"{label} re-plan to next period (Ts={TS:g} s)", r, f"{n_next} ticks")
-                del pl, r
+                fast = r
+                ref_pl = dataclasses.replace(pl, predictor=Predictor(pl.law, pl.plant, pl.bounds, batched_min_n=10**9))
+                r = timed(lambda: predict(ref_pl, kmid, x0, n_next, True), max(3, args.repeat // 2))
+                add(f"{label} re-plan reference: tick-by-tick predictor", r, f"{n_next} ticks")
+                figures[f"ratio_replan_tick_by_tick_over_batched_N{n}"] = r["median_ms"] / fast["median_ms"]
+                if n == 1000:  # the plan's kernels against the generic (not unrolled) kernel, x axis
+                    team, models = team_of(n, "chain", het)
+                    pr, basis = _modal_problem(team, models, "x", None)
+                    ref_x = basis.reference_blocks(pl.formation.states([0, 1, 2]))
+                    rk = timed(lambda: sampled_laws(pr, pl.h, [ref_x], basis), 3)
+                    add(f"{label} x axis sampled kernel, unrolled", rk)
+                    rg = timed(lambda: sampled_laws(pr, pl.h, [ref_x], basis, unrolled=False), 3)
+                    add(f"{label} x axis sampled kernel reference: generic", rg)
+                    figures["ratio_generic_over_unrolled_kernel_N1000"] = rg["median_ms"] / rk["median_ms"]
+                del pl, r, ref_pl
                 tracemalloc.start()
                 team_plan(n, "chain", het)
                 peak = tracemalloc.get_traced_memory()[1] / 2**20
                 tracemalloc.stop()
             figures[f"peak_traced_mib_N{n}"] = peak
             print(f"{label + ' peak traced memory of the plan (MiB)':<58} {peak:10.1f}", flush=True)
+
+    if args.sim:
+        gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
+        with tempfile.TemporaryDirectory() as tmp:
+            r = timed_subprocess(gcs_cli + ["--out", tmp], max(3, args.repeat))
+        add("gcs sim missions/waypoints.yaml (subprocess, plots)", r, "wall; CPU of the children")
+        r = timed_subprocess([sys.executable, "-c", "import gcs.cli"], max(3, args.repeat))
+        add("reference: python -c 'import gcs.cli' (subprocess)", r)
+
+    if args.cold:
+        rc = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True)
+        first_cold = float(rc["_out"].split()[-1])
+        add("first plan + predict, empty numba cache (process)", rc, f"plan+predict {first_cold:.2f} s after imports")
+        rw = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 3)
+        first_warm = float(rw["_out"].split()[-1])
+        add("first plan + predict, numba cache filled (process)", rw, f"plan+predict {first_warm:.2f} s after imports")
+        figures["first_plan_cold_s"], figures["first_plan_warm_s"] = first_cold, first_warm
 
     _targets(rows, figures)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
