@@ -13,7 +13,7 @@ Large modal teams (N >= :data:`BATCHED_MIN_N`): the map u = T w costs O(N^2) per
 so it is done for many ticks at once (one matrix product) on a run of ticks stepped in
 mode coordinates without clipping; at the first tick of the run where an input leaves
 its bounds the run stops, that tick is clipped and stepped as above, and a new run
-starts after it (runs double in length while nothing clips). Same prediction, the sums
+starts after it (a first run of 8 ticks, then the rest; see :meth:`Predictor._predict_runs`). Same prediction, the sums
 of u = T w in another order (rounding). The states are mapped back to the drones only
 when asked for (:class:`gcs.strategy.Prediction` keeps the block states).
 """
@@ -188,7 +188,10 @@ class Predictor:
         """The modal prediction in runs (module docstring): fills zs (n+1, b, kb) and us (n, N)."""
         ws = np.empty((n, zs.shape[1]))
         none = np.empty(0)
-        j, run = 0, 8  # runs of 8, 16, 32, ... ticks, again from 8 after a clipped tick
+        # A first run of 8 ticks (where a measured start clips, if anywhere), then the rest at
+        # once (one large product is cheaper than several small ones); once a clip has cut a
+        # long run, runs of 8, 16, 32, ... (a wasted run costs at most what came before it).
+        j, run, rest_at_once = 0, 8, True
         while j < n:
             j1 = n if not knows else min(n, j + run)
             _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, j, j1, none, zs, ws)
@@ -198,11 +201,12 @@ class Predictor:
                 break
             out = np.flatnonzero(np.any(us[j:j1] != U, axis=1))
             if out.size == 0:
-                j, run = j1, 2 * run
+                j, run = j1, (n if rest_at_once else 2 * run)
                 continue
             jc = j + int(out[0])  # the first clipped tick: step it with the clipped inputs, in modes
             _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, jc, jc + 1,
                        ax.T_inv @ us[jc], zs, ws)
+            rest_at_once &= j1 - j <= 8
             j, run = jc + 1, 8  # one product reads T once: 8 rows cost about what 1 does
 
     def predict(self, k0: int, x0: FloatArray, n: int, knows: bool) -> tuple[Callable[[], FloatArray], FloatArray]:
