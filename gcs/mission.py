@@ -54,16 +54,19 @@ class Origin(_Strict):
 
 
 class ModelConstants(_Strict):
-    """First-order inner-loop constants and mass (SPEC §2, §9)."""
+    """First-order inner-loop constants and mass (docs/method.md §2, §9)."""
 
     a_theta: float = Field(10.0, gt=0, le=1000, description="pitch loop, 1/s")
     a_phi: float = Field(10.0, gt=0, le=1000, description="roll loop, 1/s")
     a_r: float = Field(5.0, gt=0, le=1000, description="yaw-rate loop, 1/s")
+    delay_s: float = Field(0.0, ge=0, le=0.5, description="dead time from a command leaving the station to "
+                           "the vehicle's attitude responding, s (gcs identify measures it); the station "
+                           "compensates it by predicting the state that far ahead")
     mass: float = Field(0.027, gt=0, le=100, description="kg")
 
 
 class ThrustSettings(_Strict):
-    """Normalized-thrust mapping of SPEC §7."""
+    """Normalized-thrust mapping of docs/method.md §7."""
 
     hover: float = Field(0.5, gt=0, lt=1, description="normalized hover thrust")
     slope: float | None = Field(None, gt=0, le=1000, description="m/s^2 per unit thrust; default g/hover")
@@ -112,7 +115,7 @@ class Vehicle(_Strict):
 
 
 class TeamSettings(_Strict):
-    """The team game (SPEC §3)."""
+    """The team game (docs/method.md §3)."""
 
     leader: int = Field(1, ge=1, description="1-based leader drone")
     alpha: list[Annotated[float, Field(ge=0, le=1)]] = Field(description="Pareto weights, sum 1")
@@ -129,7 +132,7 @@ class TeamSettings(_Strict):
 
 
 class PathSettings(_Strict):
-    """The central path (SPEC §5)."""
+    """The central path (docs/method.md §5)."""
 
     waypoints: list[Vec3] = Field(min_length=2, description="ENU m")
     speed: float = Field(gt=0, le=20, description="mean speed along the path in m/s")
@@ -147,6 +150,8 @@ class ControllerSettings(_Strict):
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
     tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
+    switch_blend_s: float = Field(0.0, ge=0, le=10, description="semi-open loop: time over which each new "
+                                  "prediction's commands take over from the old one's (0: at once), s")
     delay_aware: bool = Field(True, description="advance each measurement from the vehicle's own sample time "
                               "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; false: from its arrival")
 
@@ -157,6 +162,19 @@ class FailsafeSettings(_Strict):
     link_timeout_s: float = Field(1.5, gt=0, le=60)
     on_link_loss: Literal["hold", "continue"] = "hold"
     takeoff_alt_m: float = Field(1.0, gt=0, le=100)
+    stale_after_s: float = Field(0.5, gt=0, le=60, description="a vehicle whose position is older than this "
+                                 "is no longer extrapolated: the others' laws see it on its slot plus its last "
+                                 "deviation, fading, until it is heard again, s; must be below link_timeout_s")
+    offboard_regain_s: float = Field(2.0, gt=0, le=60, description="longest time a vehicle may be out of the "
+                                     "offboard mode during the mission (the station re-engages it meanwhile) "
+                                     "before the failsafe, s")
+
+    @model_validator(mode="after")
+    def _stale_before_lost(self) -> "FailsafeSettings":
+        if self.stale_after_s >= self.link_timeout_s:
+            raise ValueError(f"stale_after_s ({self.stale_after_s:g}) must be below link_timeout_s "
+                             f"({self.link_timeout_s:g})")
+        return self
 
 
 class SigningSettings(_Strict):
@@ -165,6 +183,15 @@ class SigningSettings(_Strict):
     key_file: str = Field(min_length=1, description="file with the 32-byte key (raw or hex) or a passphrase; "
                                                     "relative to the mission file; never printed")
     require: bool = Field(True, description="drop unsigned telemetry too (badly signed is always dropped)")
+
+
+class LinkSettings(_Strict):
+    """How the station treats the vehicles' UDP addresses (gcs.mavlink.peers)."""
+
+    allow_address_change: bool = Field(
+        False, description="let an unsigned vehicle move to a new UDP address (its HEARTBEAT from there after "
+                           "2 s of silence from the old one); without it only a valid signature moves a vehicle, "
+                           "and packets with its system id from any other address are ignored")
 
 
 class MissionFile(_Strict):
@@ -179,6 +206,7 @@ class MissionFile(_Strict):
     controller: ControllerSettings = ControllerSettings()
     failsafe: FailsafeSettings = FailsafeSettings()
     signing: SigningSettings | None = None
+    links: LinkSettings = LinkSettings()
     initial_states: list[Annotated[list[Finite], Field(min_length=10, max_length=10)]] | None = Field(
         None, description="per drone (x, xdot, theta, y, ydot, phi, z, zdot, psi, r) for offline runs"
     )
@@ -253,6 +281,17 @@ class Mission:
             m = self._setting(v, "model")
             out.append(VehicleModel(a_theta=m.a_theta, a_phi=m.a_phi, a_r=m.a_r, mass=m.mass, g=GRAVITY))
         return out
+
+    def thrust_field(self, v: Vehicle) -> tuple[bool, str]:
+        """Whether the file sets vehicle ``v``'s thrust map, and the field that does
+        (or would): ``vehicles[i].thrust`` or ``vehicle_defaults.thrust``."""
+        if v.thrust is not None:
+            return True, f"vehicles[{self.spec.vehicles.index(v)}].thrust"
+        return "thrust" in self.spec.vehicle_defaults.model_fields_set, "vehicle_defaults.thrust"
+
+    def vehicle_delays(self) -> list[float]:
+        """Per-drone command-to-response dead time, s (``model.delay_s``)."""
+        return [float(self._setting(v, "model").delay_s) for v in self.vehicles()]
 
     def thrust_maps(self) -> list[ThrustMap]:
         """Per-drone normalized-thrust maps."""

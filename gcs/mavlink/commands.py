@@ -11,7 +11,7 @@
   :func:`set_param` (PARAM_SET -> PARAM_VALUE echo, verified), with the two encodings
   of integer parameters (ArduPilot: C cast; PX4: bytewise);
 * :func:`send_attitude_target`: one SET_ATTITUDE_TARGET (#82) with the checks of
-  SPEC §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE).
+  docs/method.md §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE).
 
 All coroutines run in the event loop that the link delivers to.
 """
@@ -62,7 +62,7 @@ ParamEncoding = Literal["c_cast", "bytewise"]
 ("c_cast"), PX4 copies the integer's bytes ("bytewise")."""
 
 ATTITUDE_TYPE_MASK_IGNORE_RATES = 7
-"""SET_ATTITUDE_TARGET type_mask ignoring all body rates (SPEC §7)."""
+"""SET_ATTITUDE_TARGET type_mask ignoring all body rates (docs/method.md §7)."""
 _THROTTLE_IGNORE = 64
 _FORCE_ARM_MAGIC = 21196.0
 
@@ -321,11 +321,14 @@ def encode_param_value(value: float, param_type: int, encoding: ParamEncoding) -
 
 
 def decode_param_value(raw: float, param_type: int, encoding: ParamEncoding) -> float:
-    """The parameter's value from PARAM_VALUE's float ``raw``."""
+    """The parameter's value from PARAM_VALUE's float ``raw``; ``ValueError`` for an
+    integer parameter whose c-cast float is NaN or infinite."""
     fmt = _INT_FORMATS.get(param_type)
     if fmt is None:
         return float(raw)
     if encoding == "c_cast":
+        if not math.isfinite(raw):
+            raise ValueError(f"{raw} is not an integer")
         return float(round(raw))
     size = struct.calcsize(fmt)
     return float(struct.unpack(fmt, struct.pack("<f", raw)[:size])[0])
@@ -348,7 +351,9 @@ class ParamValue:
 
     @property
     def as_int(self) -> int:
-        """The value as an integer (for integer parameters)."""
+        """The value as an integer (for integer parameters); ``ValueError`` if not finite."""
+        if not math.isfinite(self.value):
+            raise ValueError(f"{self.name} = {self.value} is not an integer")
         return int(round(self.value))
 
 
@@ -377,10 +382,12 @@ async def _param_exchange(
                     m = (await replies.get()).msg
             except TimeoutError:
                 continue
-            return ParamValue(
-                name, decode_param_value(m.param_value, m.param_type, encoding), int(m.param_type),
-                int(m.param_index), int(m.param_count),
-            )
+            try:
+                value = decode_param_value(m.param_value, m.param_type, encoding)
+            except ValueError as err:
+                raise ParamError(f"vehicle {sysid}: {name} = {m.param_value} (MAV_PARAM_TYPE {m.param_type}) "
+                                 f"is no valid value: {err}") from None
+            return ParamValue(name, value, int(m.param_type), int(m.param_index), int(m.param_count))
     raise ParamError(f"vehicle {sysid}: no PARAM_VALUE for {name} after {retries + 1} attempt(s), {timeout:g} s each")
 
 

@@ -38,6 +38,13 @@ from ..model import VehicleModel
 from ..protection import ProtectionLimits, ThrustMap
 from ..types import FloatArray
 
+ARRIVAL_ADVANCE_MAX_S = 0.1
+"""Largest first-order advance of an arrival-stamped sample, s: a few telemetry periods.
+Beyond it the step x + tau (A x + b u) is no longer an approximation (a_theta tau ~ 1)
+and, over the second before a silent vehicle is declared lost, it ran away; an older
+sample is advanced this far and no further (the station stops using it altogether
+after ``failsafe.stale_after_s``)."""
+
 MAX_ADVANCE_S = 0.6
 """Largest advance of a vehicle-time-stamped sample, s: the clock's largest plausible
 delay (0.5 s, :class:`gcs.mavlink.timesync.VehicleClock`) plus a telemetry period and
@@ -133,10 +140,32 @@ class FleetVehicle:
     """Normalized-thrust map in force (from the mission; hover may be read from the vehicle)."""
     profile: AutopilotProfile | None = None
     """Autopilot profile, chosen from its HEARTBEAT."""
+    delay_s: float = 0.0
+    """Dead time from a command leaving the station to the vehicle acting on it, s
+    (``model.delay_s``; 0: unknown, half the TIMESYNC round trip is used)."""
     yaw_demand: float = 0.0
     """Heading demand in rad ENU, the integral of the r_d commands."""
     lost: bool = False
     """Silent longer than the link timeout."""
+    stale: bool = False
+    """No position fresher than ``failsafe.stale_after_s`` at the last command tick (the
+    others' laws then take it on its slot)."""
+    last_deviation: FloatArray | None = None
+    """Its last fresh measured state minus its desired state, (10,)."""
+    last_fresh: float = 0.0
+    """Station monotonic time of its last fresh measurement, s."""
+    stale_periods: int = 0
+    """Times it went stale during the mission."""
+    last_stale_event: float = -math.inf
+    """When its last ``vehicle-stale`` event was recorded, station monotonic s."""
+    armed_by_station: bool = False
+    """The station armed it (the failsafe acts only on armed vehicles)."""
+    out_of_offboard_since: float | None = None
+    """Station monotonic time it was first seen out of the offboard mode during the mission, s."""
+    out_of_offboard_s: float = 0.0
+    """Longest time out of the offboard mode during the mission, s."""
+    regain_sent: float = 0.0
+    """When the last re-engage command was sent, station monotonic s."""
     landing: bool = False
     """A land command was sent."""
     commands_sent: int = 0
@@ -186,8 +215,8 @@ class FleetVehicle:
         (module docstring); None if unavailable.
 
         Arrival-stamped samples: ``x + tau (A x + b u_last)``, tau = now - arrival in
-        [0, max_age_s] (tau is at most one telemetry period, so the neglected terms are
-        of order (a tau)^2 / 2). With ``delay_aware`` and a significant delay known from
+        [0, min(max_age_s, ARRIVAL_ADVANCE_MAX_S)] (tau is normally at most one telemetry
+        period, so the neglected terms are of order (a tau)^2 / 2). With ``delay_aware`` and a significant delay known from
         the clock: from the sample's vehicle time mapped to station time, exact, through
         the commands sent (see :meth:`advance`), tau clamped to [0, MAX_ADVANCE_S].
         """
@@ -204,11 +233,31 @@ class FleetVehicle:
             ms.vehicle_time += 1
             tau = min(max(now - st.t_s, 0.0), MAX_ADVANCE_S)
             rtt = self.telemetry.clock.estimator.rtt_s or 0.0
-            return self.advance(x, now - tau, now, uplink_s=0.5 * rtt)
-        tau = min(max(self.position_age(now, source), 0.0), max_age_s)
+            return self.advance(x, now - tau, now, uplink_s=self.delay_s or 0.5 * rtt)
+        tau = min(max(self.position_age(now, source), 0.0), max_age_s, ARRIVAL_ADVANCE_MAX_S)
         if tau > 0:
             A, b = self._ab
             x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
+        return x
+
+    def ahead(self, x: FloatArray, n: int, h: float, now: float) -> FloatArray:
+        """The state ``x`` of this command tick (station time ``now``, s) predicted ``n``
+        ticks of ``h`` s ahead, to when the command sent now takes effect, for a dead
+        time of n ticks: each of the last n commands acts over one tick, oldest first
+        (exact ZOH per tick; before the first command, zero input). When those commands
+        did not go out one per tick (a late or skipped tick), the general
+        :meth:`advance` follows their real send times instead."""
+        if n <= 0:
+            return x
+        last = list(self.sent)[-n:]
+        times = [now - (n - j) * h for j in range(n)][-len(last):] if last else []
+        if any(abs(t - want) > 0.25 * h for (t, _), want in zip(last, times)):
+            return self.advance(x, now, now + n * h, uplink_s=n * h)
+        phi, gam = self._zoh.get(int(round(h / ADVANCE_GRID_S)))
+        for _ in range(n - len(last)):
+            x = phi @ x
+        for _, u in last:
+            x = phi @ x + gam @ u
         return x
 
     def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:

@@ -1,11 +1,20 @@
-"""ArduPilot Copter (SPEC §7).
+"""ArduPilot Copter (docs/method.md §7).
 
 * custom_mode is the Copter mode number: GUIDED = 4 and GUIDED_NOGPS = 20 accept
   SET_ATTITUDE_TARGET; enter with MAV_CMD_DO_SET_MODE (param1 = 1, param2 = mode) at
   any time (no setpoint lead). Without setpoints for GUID_TIMEOUT (3 s) the vehicle
   levels and holds altitude, staying in GUIDED.
-* hold: LOITER (5); land: LAND (9); takeoff: MAV_CMD_NAV_TAKEOFF in GUIDED, armed,
-  param7 = altitude above home in metres.
+* before arming: GUIDED (or GUIDED_NOGPS), the mode the takeoff needs (armed in
+  STABILIZE, MAV_CMD_NAV_TAKEOFF is refused; in LAND arming is refused).
+* hold: BRAKE (17), which stops and holds position on its own. LOITER (5) is not a
+  hold without a pilot: it follows the throttle stick, and with the stick at its
+  minimum (no RC, as in SITL) the vehicle descends.
+* land: LAND (9), descending at LAND_SPEED (0.5 m/s by default) and disarming on the
+  ground; landing shows as EXTENDED_SYS_STATE.landed_state ON_GROUND (requested here:
+  ArduPilot sends it only when asked) and the HEARTBEAT's armed flag clearing.
+* takeoff: MAV_CMD_NAV_TAKEOFF in GUIDED, armed, param7 = altitude above home in metres.
+* refusals: COMMAND_ACK carries only MAV_RESULT_FAILED/DENIED; the reason comes as a
+  STATUSTEXT ("Arm: LAND mode not armable", "PreArm: ...").
 * thrust: by default ArduPilot reads SET_ATTITUDE_TARGET.thrust as a climb rate
   (0.5 holds altitude). GUID_OPTIONS bit 3 (value 8) makes it thrust; the profile
   verifies the parameter with PARAM_REQUEST_READ / PARAM_VALUE before arming and,
@@ -16,18 +25,20 @@
   cos(roll) cos(pitch) again.
 * SET_ATTITUDE_TARGET must ignore all body rates or none (type_mask 7).
 * Until streams are requested it sends little more than HEARTBEAT; LOCAL_POSITION_NED
-  appears once the EKF has a position (tens of seconds after boot), so the preflight
-  waits for it. Integer parameters travel as C casts. TCP ports serve one client each.
+  appears once the EKF has a position (about 40 s after the simulation starts in
+  SITL), so the preflight waits for it (``gcs fly --position-timeout``). Integer parameters travel as C casts. TCP ports serve one client each.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ..commands import ParamEncoding, ParamError, read_param, set_param
 from ..link import Link, mavlink
-from ..telemetry import TelemetryUnavailable, VehicleTelemetry
+from ..telemetry import VehicleTelemetry
+from ...protection import ThrustMap
 from .base import (
     MODE_FLAG_CUSTOM,
     AutopilotProfile,
@@ -53,6 +64,7 @@ GUIDED = 4
 GUIDED_NOGPS = 20
 LOITER = 5
 LAND = 9
+BRAKE = 17
 
 GUID_OPTIONS_THRUST_BIT = 8
 """GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate."""
@@ -93,15 +105,12 @@ class ArduPilotProfile(AutopilotProfile):
     """ArduPilot streams little until asked."""
     offboard_custom_mode: int = GUIDED
     """Mode for external control: GUIDED (4) or GUIDED_NOGPS (20)."""
-    hold_custom_mode: int = LOITER
-    """Mode that holds position: LOITER (5)."""
+    hold_custom_mode: int = BRAKE
+    """Mode that holds position without a pilot: BRAKE (17)."""
     land_custom_mode: int = LAND
     """Mode that lands: LAND (9)."""
     guid_options_param: str = "GUID_OPTIONS"
     """Parameter whose bit 3 must be set."""
-    local_position_wait_s: float = 30.0
-    """How long the preflight waits for LOCAL_POSITION_NED (EKF position ready), s."""
-
     def __post_init__(self) -> None:
         if self.offboard_custom_mode not in (GUIDED, GUIDED_NOGPS):
             raise ValueError(f"offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), got {self.offboard_custom_mode}")
@@ -110,8 +119,26 @@ class ArduPilotProfile(AutopilotProfile):
         """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
         return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.offboard_custom_mode))
 
+    def check_thrust_map(self, thrust_map: ThrustMap, explicit: bool, where: str) -> list[str]:
+        """ArduPilot tilts its thrust itself (angle boost) and hovers near 0.37: the
+        mission must say so (``tilt_compensation: false`` and its own hover thrust)."""
+        d = self.thrust
+        hint = (f"set {where} to ArduPilot's (e.g. hover {d.hover:g}, slope {d.slope:g}, tilt_compensation: false; "
+                "gcs identify measures them)")
+        if not explicit:
+            return [f"the mission leaves {where} at the generic default (hover {thrust_map.hover:g}, the station "
+                    f"tilting the thrust), which is not how ArduPilot reads it: {hint}"]
+        if thrust_map.tilt_compensation:
+            return [f"{where}.tilt_compensation is true, but ArduPilot applies its own angle boost (the tilt "
+                    f"would be compensated twice): {hint}"]
+        return []
+
+    def pre_arm_mode(self) -> CommandSpec:
+        """DO_SET_MODE to the offboard mode (GUIDED or GUIDED_NOGPS): takeoff needs it."""
+        return self.offboard_mode()
+
     def hold_mode(self) -> CommandSpec:
-        """DO_SET_MODE LOITER (5)."""
+        """DO_SET_MODE BRAKE (17)."""
         return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(self.hold_custom_mode))
 
     def land(self) -> CommandSpec:
@@ -144,7 +171,10 @@ class ArduPilotProfile(AutopilotProfile):
             pv = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
         except ParamError as err:
             return [f"cannot verify {name} bit 3 (thrust is thrust): {err}"]
-        value = pv.as_int
+        try:
+            value = pv.as_int
+        except ValueError as err:  # a NaN or infinite float parameter
+            return [f"vehicle {sysid}: cannot verify {name} bit 3 (thrust is thrust): {err}"]
         if value & GUID_OPTIONS_THRUST_BIT:
             return []
         wanted = value | GUID_OPTIONS_THRUST_BIT
@@ -159,20 +189,11 @@ class ArduPilotProfile(AutopilotProfile):
             check = await read_param(link, target, name, encoding=enc, timeout=timeout, retries=retries)
         except ParamError as err:
             return [f"vehicle {sysid}: could not set {name} = {wanted}: {err}"]
-        if not check.as_int & GUID_OPTIONS_THRUST_BIT:
-            return [f"vehicle {sysid}: {name} reads {check.as_int} after setting {wanted}"]
+        if not math.isfinite(check.value) or not check.as_int & GUID_OPTIONS_THRUST_BIT:
+            return [f"vehicle {sysid}: {name} reads {check.value:g} after setting {wanted}"]
         return []
 
     async def _extra_checks(
         self, link: Link, telemetry: VehicleTelemetry, *, allow_param_set: bool, max_age_s: float
     ) -> list[str]:
-        fails = await self.check_guid_options(link, (telemetry.sysid, telemetry.compid), allow_set=allow_param_set)
-        if telemetry.local_position is None:
-            try:
-                await telemetry.wait_for("LOCAL_POSITION_NED", self.local_position_wait_s)
-            except TelemetryUnavailable:
-                fails.append(
-                    f"{telemetry.name}: no LOCAL_POSITION_NED within {self.local_position_wait_s:g} s "
-                    "(EKF position not ready, or the stream was not requested)"
-                )
-        return fails
+        return await self.check_guid_options(link, (telemetry.sysid, telemetry.compid), allow_set=allow_param_set)

@@ -1,4 +1,4 @@
-"""The built-in mock vehicle (:mod:`gcs.mock`, SPEC §7).
+"""The built-in mock vehicle (:mod:`gcs.mock`, docs/method.md §7).
 
 It imitates PX4 unless told to imitate ArduPilot: modes, commands and thrust
 conventions are those of the imitated autopilot (the mock reads thrust with
@@ -79,6 +79,10 @@ class MockProfile(AutopilotProfile):
     def offboard_mode(self) -> CommandSpec:
         """As the imitated autopilot."""
         return self.inner.offboard_mode()
+
+    def pre_arm_mode(self) -> CommandSpec | None:
+        """As the imitated autopilot."""
+        return self.inner.pre_arm_mode()
 
     def hold_mode(self) -> CommandSpec:
         """As the imitated autopilot."""
