@@ -34,7 +34,6 @@ from functools import lru_cache
 from typing import Literal
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from threadpoolctl import ThreadpoolController
 
 from .law import AffineLaw, TeamLaw
@@ -134,6 +133,26 @@ def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float,
     return solver(pr, h, basis.reference_blocks(ref_axis), basis)[0]
 
 
+def _modal_problem(team: Team, models: list[VehicleModel], axis: Axis,
+                   bases: dict | None) -> tuple[BlockProblem, ModalBasis] | None:
+    """The modes of one axis (a, b, lambda_j I, 1) and their basis, or None when the drones'
+    axis models differ."""
+    a, b = axis_drone_matrices(models, axis)
+    k = a.shape[1]
+    if not (np.allclose(a, a[0], rtol=0, atol=0) and np.allclose(b, b[0], rtol=0, atol=0)):
+        return None
+    r = team.alpha * team.R[:, AXIS_INPUT[axis]]
+    bases = {} if bases is None else bases
+    key = r.tobytes()
+    if key not in bases:
+        bases[key] = modal_basis(team.team_laplacian(), r, k)
+    found, lam = bases[key]
+    basis = found if found.k == k else ModalBasis(found.T, found.T_inv, k)
+    n = team.n
+    Qm = lam[:, None, None] * np.eye(k)[None]
+    return BlockProblem(np.repeat(a[:1], n, 0), np.repeat(b[:1], n, 0), Qm, np.ones((n, 1, 1)), Qm.copy()), basis
+
+
 def pareto_axis_law(
     team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
     ref_axis: "FloatArray | FormationReference", bases: dict | None = None,
@@ -144,23 +163,12 @@ def pareto_axis_law(
     with different models on this axis the game is solved as one dense block. ``bases``
     caches the decomposition across axes with the same weights.
     """
-    a, b = axis_drone_matrices(models, axis)
-    k = a.shape[1]
-    r = team.alpha * team.R[:, AXIS_INPUT[axis]]
-    if np.allclose(a, a[0], rtol=0, atol=0) and np.allclose(b, b[0], rtol=0, atol=0):
-        bases = {} if bases is None else bases
-        key = r.tobytes()
-        if key not in bases:
-            bases[key] = modal_basis(team.team_laplacian(), r, k)
-        found, lam = bases[key]
-        basis = found if found.k == k else ModalBasis(found.T, found.T_inv, k)
-        n = team.n
-        Qm = lam[:, None, None] * np.eye(k)[None]
-        pr = BlockProblem(np.repeat(a[:1], n, 0), np.repeat(b[:1], n, 0), Qm, np.ones((n, 1, 1)), Qm.copy())
-        return _solve_blocks(pr, basis, design, h, ref_axis)
+    modal = _modal_problem(team, models, axis, bases)
+    if modal is not None:
+        return _solve_blocks(modal[0], modal[1], design, h, ref_axis)
     dense = pareto_axis_problem(team, models, axis)
     pr = BlockProblem(*(M[None] for M in (dense.A, dense.B, dense.Q, dense.R, dense.QT)))
-    return _solve_blocks(pr, DenseBasis(team.n * k, team.n), design, h, ref_axis)
+    return _solve_blocks(pr, DenseBasis(dense.A.shape[0], team.n), design, h, ref_axis)
 
 
 def lqr_axis_law(
@@ -193,6 +201,8 @@ def nash_axis_law(
     with P_i(T) = Q_i, p_i(T) = -Q_i r(T), and u_i = -R_i^-1 B_i^T (P_i x + p_i).
     Returns (law, P (K+1, N, m, m), p (K+1, N, m)).
     """
+    from scipy.integrate import solve_ivp  # here: scipy.integrate costs 0.3-0.6 s to import
+
     A, B = axis_team_matrices(models, axis)
     k_ax = len(AXIS_STATES[axis])
     n, m = team.n, A.shape[0]
