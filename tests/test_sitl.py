@@ -42,8 +42,9 @@ pytestmark = [
     pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)"),
 ]
 
-TATD_3D_BOUND_M = 0.5
-"""Closed-loop TATD 3-D bound on SITL with the shipped mission's model."""
+TATD_3D_BOUND_M = 0.08
+"""Closed-loop TATD 3-D bound on SITL with the shipped mission's model (measured 4.27 cm
+on three quiet-machine flights, `python tools/sitl_flights.py`; twice that for a loaded CI)."""
 
 
 @pytest.fixture(scope="module")
