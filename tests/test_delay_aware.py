@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from gcs.mavlink.link import Link, open_link
+from gcs.mavlink.link import Link, LinkConfig, open_link
 from gcs.mavlink.router import Router
 from gcs.mavlink.telemetry import VehicleTelemetry, send_timesync
 from gcs.mission import load_mission
@@ -117,7 +117,9 @@ def test_timesync_over_udp_with_a_delayed_mock_and_its_reboot():
     converges on the new offset."""
 
     async def main() -> None:
-        link = await open_link("udpin:127.0.0.1:0")
+        # the rebooted vehicle is a new process with a new source port: without signing the
+        # station follows it only when the mission allows address changes
+        link = await open_link("udpin:127.0.0.1:0", LinkConfig(allow_address_change=True))
         port = link.local_address[1]
         cfg = MockConfig(sysid=1, connection=f"udpout:127.0.0.1:{port}", latency_ms=100.0, faults="dup=0.3")
         router = Router()
