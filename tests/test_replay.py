@@ -59,6 +59,10 @@ def _short_mission(path: Path) -> Path:
     # own clocks, which replay does not reproduce yet (see gcs.replay.states), so these
     # flights pin the model they test.
     data.setdefault("controller", {})["delay_aware"] = False
+    # Nor does it rebuild a stale vehicle (seen on its slot by the laws): a loaded machine
+    # can hold a mock's telemetry back past the 0.5 s default (a CI flight had 13 ticks of
+    # it), so these flights keep the stale limit just under the 1.5 s link timeout.
+    data.setdefault("failsafe", {})["stale_after_s"] = 1.4
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
