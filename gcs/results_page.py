@@ -667,34 +667,39 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
     if not flights:
         return []
     rows = [[f["vehicles"], f["strategy"], f["model"], f.get("outcome", "-"), mm(f.get("tatd_3d_m")),
-             mm(f.get("formation_deviation_m")), pct(f.get("within_5ms"))] for f in flights["flights"]]
-    return [
+             mm(f.get("formation_deviation_m")),
+             "-" if f.get("within_5ms") is None else f"{100 * f['within_5ms']:.1f} %"] for f in flights["flights"]]
+    guessed = any(f["model"] == "guessed" for f in flights["flights"])
+    out = [
         "## ArduCopter SITL flights",
         "",
         "missions/sitl-arducopter.yaml (the path and formation of missions/waypoints.yaml) flown by five "
         "ArduCopter SITL quads (ArduCopter 4.7, `+` frame, about 3 kg), each flight with a fleet of its own, "
-        "beside the same mission on mock vehicles and offline. *identified*: the shipped model "
-        "(`gcs identify --fly`: attitude loops 6.6 and 7.4 1/s, 35 ms dead time, compensated; hover 0.367, "
-        "25 m/s^2 per unit thrust); *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover "
-        "0.365, 22 m/s^2 per unit thrust; both with the same weights and disturbance cancellation. TATD 3-D and "
-        "formation deviation in mm.",
+        "beside the same mission on mock vehicles. *identified*: the shipped model (`gcs identify --fly`: "
+        "attitude loops 6.6 and 7.4 1/s, 35 ms dead time, compensated; hover 0.367, 25 m/s^2 per unit thrust)"
+        + ("; *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover 0.365, 22 m/s^2 per unit "
+           "thrust, with the same weights and disturbance cancellation" if guessed else "")
+        + ". TATD 3-D and formation deviation in mm.",
         "",
         md_table(["vehicles", "strategy", "model", "outcome", "TATD 3-D", "formation dev.", "ticks within 5 ms"],
                  rows),
         "",
         "![desired (dashed) and flown paths on SITL](img/sitl-paths.png)",
         "",
-    ] + ([
-        "What limits tracking there (closed loop, identified model, from its log): the error per axis, mean "
-        "(a steady offset) and standard deviation, " + ", ".join(
-            f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm"
-            for k, v in flights["closed_identified_error_by_axis"].items())
-        + ". The mocks fly the planner's own model, SITL a full rigid body behind ArduPilot's attitude "
-        "controller (input shaping, rate and acceleration limits) whose response the first-order-plus-dead-time "
-        "model only approximates; the law has no integral action, so a steady attitude offset of the "
-        "simulated quad stays as a position offset unless `controller.disturbance_tau_s` cancels it.",
-        "",
-    ] if flights.get("closed_identified_error_by_axis") else []) + [
+    ]
+    axes = flights.get("closed_identified_error_by_axis")
+    if axes:
+        out += [
+            "What limits tracking on the real autopilot (closed loop, identified model, from its log): the error "
+            "per axis, mean (a steady offset) / standard deviation, " + ", ".join(
+                f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm" for k, v in axes.items())
+            + ". The mocks fly the planner's own linear model; SITL is a rigid body behind ArduPilot's attitude "
+            "controller (input shaping, rate and acceleration limits), which the first-order-plus-dead-time model "
+            "only approximates. The semi-open loop flies each 2 s window open loop on that approximation: its "
+            "commands reach the 30 deg clip, which is what its figure shows.",
+            "",
+        ]
+    return out + [
         f"Re-measure: `{flights.get('command', 'python tools/sitl_flights.py --sitl PATH')}` (about 12 minutes; "
         "the machine must be quiet: the station runs in real time beside the five simulators).",
         "",
