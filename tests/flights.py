@@ -74,6 +74,30 @@ def finish(p: subprocess.Popen, timeout: float) -> tuple[int, str]:
     return p.returncode, out
 
 
+def fly_on_mocks(tmp: Path, base: Path, name: str, updates: dict, mock_fields: dict, timeout: float = 240) -> dict:
+    """Start mocks for mission file ``base`` with ``mock_fields`` overriding their
+    configuration (what the vehicles really are), fly them with `gcs fly` on ``base``
+    plus ``updates`` (what the station believes), and return the flight's summary;
+    the flight must exit 0."""
+    from gcs.station.dryrun import mock_vehicles, start_dry_run
+
+    m = load_mission(base)
+    mocks = start_dry_run(m, extra=mock_fields)
+    try:
+        mission = write_mission(tmp, {"vehicles": mock_vehicles(m, mocks.connections), **updates},
+                                f"{name}.yaml", base=base)
+        out = tmp / f"flight-{name}"
+        p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp)
+        try:
+            code, text = finish(p, timeout)
+        finally:
+            p.kill()
+    finally:
+        mocks.stop()
+    assert code == 0, text[-2000:]
+    return summary(out)
+
+
 def summary(out_dir: Path) -> dict:
     """The flight's summary.json."""
     return json.loads((out_dir / "summary.json").read_text())

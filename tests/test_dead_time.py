@@ -81,27 +81,12 @@ def test_dead_time_compensation_on_mocks_with_a_late_uplink(tmp_path):
     model.delay_s = 0.14 the station commands each drone for the state it will be in
     when the command arrives, and tracks far better than without (the downlink half is
     the delay-aware measurement's either way)."""
-    from flights import finish, start_gcs, summary, write_mission
-    from gcs.station.dryrun import mock_vehicles, start_dry_run
+    from flights import fly_on_mocks, write_mission
 
     short = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
              "failsafe": {"link_timeout_s": 3.0}, "controller": {"strategy": "closed"}}
-    base = load_mission(write_mission(tmp_path, short, "short.yaml", base=SITL))
-    tatd = {}
-    for delay in (0.14, 0.0):
-        mocks = start_dry_run(base, extra={"latency_ms": 140.0})
-        try:
-            upd = {"vehicles": mock_vehicles(base, mocks.connections),
-                   "vehicle_defaults": {"model": {"delay_s": delay}}}
-            mission = write_mission(tmp_path, upd, f"late-{delay}.yaml", base=tmp_path / "short.yaml")
-            out = tmp_path / f"flight-{delay}"
-            p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp_path)
-            try:
-                code, text = finish(p, 240)
-            finally:
-                p.kill()
-        finally:
-            mocks.stop()
-        assert code == 0, text[-2000:]
-        tatd[delay] = summary(out)["figures"]["tatd_3d_m"]
+    base = write_mission(tmp_path, short, "short.yaml", base=SITL)
+    tatd = {delay: fly_on_mocks(tmp_path, base, f"late-{delay}", {"vehicle_defaults": {"model": {"delay_s": delay}}},
+                                {"latency_ms": 140.0})["figures"]["tatd_3d_m"]
+            for delay in (0.14, 0.0)}
     assert tatd[0.14] < 0.1 * tatd[0.0], tatd  # measured: 9.1 mm against 0.41 m

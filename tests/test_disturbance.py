@@ -9,7 +9,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from flights import finish, short_mission, start_gcs, summary, write_mission
+from flights import fly_on_mocks, short_mission
 from gcs.model import VehicleModel
 from gcs.station.fleet import FleetVehicle, zoh_table
 
@@ -52,27 +52,13 @@ def test_wrong_hover_thrust_is_cancelled_in_flight(tmp_path):
     """Mocks that hover at thrust 0.55 while the mission says 0.5 sink below their slots
     (the law has no integral action); estimating and cancelling the disturbance brings
     them back."""
-    from gcs.mission import load_mission
     from gcs.protection import ThrustMap
-    from gcs.station.dryrun import mock_vehicles, start_dry_run
 
-    base = load_mission(short_mission(tmp_path, controller={"strategy": "closed"}))
+    base = short_mission(tmp_path, controller={"strategy": "closed"})
+    heavy = {"thrust_map": ThrustMap(hover=0.55, slope=None, tilt_compensation=True)}
     tatd = {}
     for tau in (0.0, 1.0):
-        mocks = start_dry_run(base, extra={"thrust_map": ThrustMap(hover=0.55, slope=None, tilt_compensation=True)})
-        try:
-            upd = {"vehicles": mock_vehicles(base, mocks.connections), "controller": {"disturbance_tau_s": tau}}
-            mission = write_mission(tmp_path, upd, f"hover-{tau}.yaml", base=tmp_path / "short.yaml")
-            out = tmp_path / f"flight-{tau}"
-            p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp_path)
-            try:
-                code, text = finish(p, 240)
-            finally:
-                p.kill()
-        finally:
-            mocks.stop()
-        assert code == 0, text[-2000:]
-        s = summary(out)
+        s = fly_on_mocks(tmp_path, base, f"hover-{tau}", {"controller": {"disturbance_tau_s": tau}}, heavy)
         tatd[tau] = s["figures"]["tatd_3d_m"]
         dz = [v["disturbance_m_s2"][2] for v in s["vehicles"]]
     # the estimate: hovering at thrust T = 0.55 the mocks accelerate by (T/0.55 - 1) g = 0
