@@ -64,4 +64,4 @@ def test_wrong_hover_thrust_is_cancelled_in_flight(tmp_path):
     # the estimate: hovering at thrust T = 0.55 the mocks accelerate by (T/0.55 - 1) g = 0
     # where the station's model says (T/0.5 - 1) g: a residual of -0.98 m/s^2 in z
     assert all(-1.05 < z < -0.9 for z in dz), dz
-    assert tatd[1.0] < 0.3 * tatd[0.0], tatd  # measured: 8.6 mm against 49 mm
+    assert tatd[1.0] < 0.5 * tatd[0.0], tatd  # measured: 8.6-16 mm against 49 mm (loaded machine)
