@@ -19,7 +19,6 @@ The binary is the user's (a SITL build of ArduCopter): ``--sitl PATH`` or the
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import subprocess
 import time
@@ -30,6 +29,7 @@ from pathlib import Path
 from ..errors import GcsError
 from ..mavlink.geodesy import MissionOrigin, enu_to_geodetic
 from ..mission import Mission
+from ..mock.spawn import stop_mocks
 from .dryrun import free_udp_ports, mock_homes
 
 ENV_BINARY = "GCS_ARDUCOPTER"
@@ -112,21 +112,7 @@ class SitlFleet:
 
     def stop(self, timeout: float = 5.0) -> list[int | None]:
         """Stop every instance (SIGTERM, then SIGKILL after ``timeout`` s); exit codes."""
-        for p in self.procs:
-            if p.poll() is None:
-                try:
-                    p.send_signal(signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + timeout
-        codes: list[int | None] = []
-        for p in self.procs:
-            try:
-                codes.append(p.wait(timeout=max(0.0, deadline - time.monotonic())))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                codes.append(p.wait(timeout=5))
-        return codes
+        return stop_mocks(self.procs, timeout)
 
     def kill(self, index: int) -> None:
         """Kill instance ``index`` (0-based drone) at once, as a crash would."""
