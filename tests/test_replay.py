@@ -244,8 +244,9 @@ def test_report_reproduces_the_flights_tatd(flights: dict[str, Path], tmp_path: 
     rep = _replay(flights[strategy] / "flight.tlog", tmp_path / "r")
     summ = json.loads((flights[strategy] / "summary.json").read_text())
     assert all(v["ticks_vehicle_time"] == 0 for v in summ["measurement"]["vehicles"])
+    step = summ["measurement"]["wall_clock_step_s"]  # the log's clock is the station's, whatever the wall clock did
     for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
-        assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=tol), key
+        assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=tol), (key, step)
     assert rep["figures"]["ticks_flown"] == pytest.approx(summ["figures"]["ticks_flown"], abs=2)
     sim_keys = {"tatd_x_m", "tatd_3d_m", "tatd_start_s", "tatd_3d_per_drone_m", "formation_deviation_m",
                 "control_effort", "saturated_share", "team_cost", "player_costs", "final_position_error_m"}

@@ -16,7 +16,7 @@ Design:
   link's non-blocking socket; each wake-up drains every datagram that is ready (at most
   ``_MAX_BATCH``), parses them with the connection's own ``MAVLink`` object
   (``robust_parsing``, every exception caught and counted), stamps each message with
-  the receive time (``time.time()`` and ``time.monotonic()``, seconds), writes it to the
+  the receive time (:func:`gcs.mavlink.clock.unix_now` and ``time.monotonic()``, seconds), writes it to the
   tlog (every parsed packet, including unknown message ids; corrupt bytes, and packets
   of a bound system id from another address, are only counted) and calls the
   listeners at once. No thread per link: a station with 20
@@ -68,6 +68,7 @@ mavlink: Any = mavutil.mavlink
 """The generated pymavlink dialect module (MAVLink 2): message classes, enums, constants."""
 
 from ..errors import GcsError  # noqa: E402
+from .clock import unix_now, unix_of  # noqa: E402
 from .peers import SenderEvent, SenderTable  # noqa: E402
 
 if TYPE_CHECKING:
@@ -144,7 +145,7 @@ class Received(NamedTuple):
     msg: Any
     """The pymavlink message (``msg._timestamp`` is also set to :attr:`time`)."""
     time: float
-    """Receive time, seconds since the Unix epoch (``time.time()``)."""
+    """Receive time, seconds since the Unix epoch (the station's clock, :mod:`gcs.mavlink.clock`)."""
     monotonic: float
     """Receive time on ``time.monotonic()``, seconds (use this for ages and rates)."""
 
@@ -955,8 +956,8 @@ class Link:
             return None
         if not chunks:
             return None
-        t_wall = time.time()
         t_mono = time.monotonic()
+        t_wall = unix_of(t_mono)
         out: list[Received] = []
         records: list[tuple[bytes, float]] = []
         events: list[SenderEvent] = []
@@ -1027,7 +1028,7 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
             except ValueError as err:
                 error = error or err
                 packed.append(None)
-        now = time.time()
+        now = unix_now()
         by_log: dict[int, tuple[TlogWriter, list[tuple[bytes, float]]]] = {}
         for p in packed:
             if p is not None and p[0].tlog is not None:

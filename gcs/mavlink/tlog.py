@@ -32,12 +32,12 @@ import logging
 import os
 import struct
 import threading
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .clock import unix_now
 from .link import mavutil
 
 __all__ = ["TlogStats", "TlogWriter", "encode_record", "read_tlog"]
@@ -50,7 +50,7 @@ _HEADER = struct.Struct(">Q")
 def encode_record(packet: bytes | bytearray, timestamp: float) -> bytes:
     """One tlog record: 8-byte big-endian ``usec & ~3`` then the packet bytes.
 
-    ``timestamp`` is in seconds since the Unix epoch (``time.time()``).
+    ``timestamp`` is in seconds since the Unix epoch (:func:`gcs.mavlink.clock.unix_now`).
     """
     usec = int(timestamp * 1e6) & ~3
     return _HEADER.pack(usec) + bytes(packet)
@@ -134,7 +134,7 @@ class TlogWriter:
         Returns True if the whole record reached the kernel, False if it was lost
         (closed writer or I/O error, counted in :attr:`stats`).
         """
-        return self.write_many(((packet, time.time() if timestamp is None else timestamp),)) == 1
+        return self.write_many(((packet, unix_now() if timestamp is None else timestamp),)) == 1
 
     def write_many(self, records: Sequence[tuple[bytes | bytearray, float]]) -> int:
         """Append several ``(packet, timestamp s since epoch)`` records with ONE

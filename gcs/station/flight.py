@@ -24,6 +24,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ..errors import GcsError
+from ..mavlink.clock import UNIX_MINUS_MONOTONIC_S, unix_now, unix_of
 from ..mavlink.commands import CommandError, request_message, request_message_interval
 from ..mavlink.geodesy import MissionOrigin
 from ..mavlink.link import Link, LinkConfig, SendBatch, mavlink, open_link
@@ -137,7 +138,7 @@ class Station:
         self._shared = _Shared()
         self._t0 = 0.0
         """Wall time of the first mission tick (0 before it), s since the epoch."""
-        self._flight_start = time.time()
+        self._flight_start = unix_now()
         """Wall time the flight began (events before the mission are timed from it until then)."""
         self._streaming = "off"  # off | level | mission
         self._tick = 0
@@ -158,7 +159,7 @@ class Station:
         self._signing: list[Any] = []  # SigningGuard per link (mission signing option)
         self._log_watch_task: asyncio.Future | None = None
         self._timesync_task: asyncio.Future | None = None
-        self.mono_minus_unix_s = time.monotonic() - time.time()
+        self.mono_minus_unix_s = -UNIX_MINUS_MONOTONIC_S
         """Station monotonic clock minus Unix time, s (TIMESYNC ts1 values are monotonic ns)."""
         self._log_errors_seen = 0
         self.log_degraded = False
@@ -174,7 +175,7 @@ class Station:
     def clock(self) -> Clock:
         """The flight clock (from :meth:`fly`'s start) and the mission time (from the
         first formation-control tick), s."""
-        now = time.time()
+        now = unix_now()
         return Clock(now - self._flight_start,
                      now - self._t0 if self._t0 else None,
                      self.plan.t[-1] if self.plan is not None else None)
@@ -184,7 +185,7 @@ class Station:
         at INFO, for ``--log-level INFO``). Its ``t_s`` is mission time (s from the first
         mission tick; negative before it, see :meth:`_event_times`); ``flight_s`` the
         flight clock (s from the flight's start)."""
-        now = time.time()
+        now = unix_now()
         flight_s = now - self._flight_start
         self.events.append({"t_s": round(now - (self._t0 or self._flight_start), 3), "unix": now,
                             "flight_s": round(flight_s, 3),
@@ -261,7 +262,7 @@ class Station:
                            "not flying without a log") from None
         outcome = "completed"
         error: BaseException | None = None
-        self._flight_start = time.time()
+        self._flight_start = unix_now()
         self.event("plan", self._plan_note)
         if self.mission.spec.signing is None:
             self.event("unsigned", "MAVLink signing is off: anyone who reaches a vehicle's link can command it "
@@ -649,7 +650,7 @@ class Station:
         self.record = FlightRecord.empty(plan, len(self.fleet))
         with self._shared.lock:
             self._shared.tick, self._shared.x = 0, x0
-        self._t0 = time.time()
+        self._t0 = unix_now()
         self._mono0 = 0.0  # set by the first mission tick
         self._tick = 0
         self._streaming = "mission"
@@ -727,7 +728,7 @@ class Station:
         ctl, plan = self.controller, self.plan
         if not self._mono0:
             self._mono0 = now
-            self._t0 = time.time() - (time.monotonic() - now)  # wall time of tick 0
+            self._t0 = unix_of(now)  # Unix time of tick 0
         k = int(round((now - self._mono0) / plan.h))
         k = max(k, self._tick)
         lead = self.lead_ticks

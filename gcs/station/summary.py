@@ -19,6 +19,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -26,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import metrics
+from ..mavlink.clock import unix_now
 from ..strategy import Plan
 
 if TYPE_CHECKING:
@@ -229,6 +231,9 @@ def measurement_section(station: "Station") -> dict[str, Any]:
         "delay_aware": station.delay_aware,
         "ticks_vehicle_time": used,
         "monotonic_minus_unix_s": station.mono_minus_unix_s,
+        # the station logs on its own clock (gcs.mavlink.clock); how far the wall clock
+        # has stepped away from it since the station started (0 on a synchronized machine)
+        "wall_clock_step_s": round(time.time() - unix_now(), 6),
         "vehicles": [],
     }
     for v in station.fleet:

@@ -1,0 +1,31 @@
+"""The station's log clock: Unix times that advance exactly with time.monotonic()."""
+
+from __future__ import annotations
+
+import time
+
+from gcs.mavlink.clock import UNIX_MINUS_MONOTONIC_S, unix_now, unix_of
+from gcs.mavlink.link import mavlink
+from gcs.mavlink.tlog import TlogWriter, read_tlog
+
+
+def test_unix_now_is_monotonic_plus_one_fixed_offset() -> None:
+    for _ in range(1000):
+        a = time.monotonic()
+        u = unix_now()
+        b = time.monotonic()
+        assert unix_of(a) <= u <= unix_of(b)
+    assert unix_of(0.0) == UNIX_MINUS_MONOTONIC_S
+    assert abs(unix_now() - time.time()) < 1.0  # this machine's wall clock has not stepped by a second
+
+
+def test_tlog_records_default_to_the_station_clock(tmp_path) -> None:
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    w = TlogWriter(tmp_path / "t.tlog")
+    before = unix_now()
+    w.write(mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav))
+    after = unix_now()
+    w.close()
+    (t, msg), = list(read_tlog(tmp_path / "t.tlog"))
+    assert msg.get_type() == "HEARTBEAT"
+    assert before - 4e-6 <= t <= after  # the record's microseconds have their two low bits cleared
