@@ -29,3 +29,25 @@ def test_tlog_records_default_to_the_station_clock(tmp_path) -> None:
     (t, msg), = list(read_tlog(tmp_path / "t.tlog"))
     assert msg.get_type() == "HEARTBEAT"
     assert before - 4e-6 <= t <= after  # the record's microseconds have their two low bits cleared
+
+
+def test_every_link_stamps_time_boot_ms_from_one_station_clock() -> None:
+    """Links opened 0.3 s apart give the same time_boot_ms (a tlog of five links used to
+    carry five clocks in the station's SET_ATTITUDE_TARGETs)."""
+    import asyncio
+
+    from gcs.mavlink.clock import boot_ms
+    from gcs.mavlink.link import open_link
+
+    async def main() -> list[int]:
+        a = await open_link("udpin:127.0.0.1:0")
+        await asyncio.sleep(0.3)
+        b = await open_link("udpin:127.0.0.1:0")
+        try:
+            return [a.time_boot_ms(), b.time_boot_ms(), boot_ms()]
+        finally:
+            a.close()
+            b.close()
+
+    ta, tb, tc = asyncio.run(main())
+    assert ta <= tb <= tc and tc - ta < 50

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import time
 
-UNIX_MINUS_MONOTONIC_S = time.time() - time.monotonic()
+MONOTONIC_AT_START_S = time.monotonic()
+"""``time.monotonic()`` when the station started (this module's import), s."""
+
+UNIX_MINUS_MONOTONIC_S = time.time() - MONOTONIC_AT_START_S
 """Unix time minus ``time.monotonic()`` when the station started, s (fixed from then on)."""
 
 
@@ -31,3 +34,10 @@ def unix_now() -> float:
 def unix_of(monotonic_s: float) -> float:
     """The station's Unix time of a ``time.monotonic()`` reading, s since the epoch."""
     return monotonic_s + UNIX_MINUS_MONOTONIC_S
+
+
+def boot_ms() -> int:
+    """Milliseconds since the station started, modulo 2**32: the ``time_boot_ms`` of
+    every message the station sends, one clock for all its links (as one autopilot
+    has one boot time)."""
+    return int((time.monotonic() - MONOTONIC_AT_START_S) * 1000) & 0xFFFFFFFF

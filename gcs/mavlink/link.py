@@ -68,7 +68,7 @@ mavlink: Any = mavutil.mavlink
 """The generated pymavlink dialect module (MAVLink 2): message classes, enums, constants."""
 
 from ..errors import GcsError  # noqa: E402
-from .clock import unix_now, unix_of  # noqa: E402
+from .clock import boot_ms, unix_now, unix_of  # noqa: E402
 from .peers import SenderEvent, SenderTable  # noqa: E402
 
 if TYPE_CHECKING:
@@ -546,7 +546,6 @@ class Link:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._closed = False
-        self._t0 = time.monotonic()
         self.last_receive_monotonic: float | None = None
         """``time.monotonic()`` of the last valid message, or None."""
         # counters (written by the reader, in the loop or its thread, or under the send lock)
@@ -671,8 +670,9 @@ class Link:
         return self.config.source_component
 
     def time_boot_ms(self) -> int:
-        """Milliseconds since this link opened, modulo 2**32 (for ``time_boot_ms`` fields)."""
-        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        """Milliseconds since the station started, modulo 2**32 (for ``time_boot_ms``
+        fields; the same clock on every link, :func:`gcs.mavlink.clock.boot_ms`)."""
+        return boot_ms()
 
     def setup_signing(
         self,
