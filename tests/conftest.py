@@ -1,12 +1,14 @@
 """Shared fixtures: the paper's team built directly from docs/method.md §1 numbers.
 
 Flights (a `gcs fly` process and its mock processes, real UDP) run in three serial
-lanes, the xdist groups "flights-1" (station, fuzz, signing, web view, shutdown),
-"flights-2" (faults, delay, replay, logs, identification, dead time) and "sitl" (the
-ArduCopter SITL fleet): one flight per worker at a time, so with `-n 3` the 2 cores
-carry at most two mock flights (one takes ~55 % of a core: 16 CPU-s over a 29 s
-short-mission flight, station and five mocks) and one SITL flight (five simulators
-~17 % of a core, and the station) at once. Most of a flight is waiting on the real
+lanes, the xdist groups "flights-1" (station, fuzz, signing, web view, shutdown,
+unwatched vehicles, identification on mocks), "flights-2" (replay, logs,
+disturbance) and "flights-3" (faults, link delay, dead time, then the ArduCopter
+SITL fleet, started at its first test): one flight per worker at a time, so with
+`-n 3` the 2 cores carry at most three flights (a mock flight takes ~55 % of a
+core: 16 CPU-s over a 29 s short-mission flight, station and five mocks; a SITL
+flight five simulators at ~17 % of a core, and the station). The lanes are sized
+to take about the same time. Most of a flight is waiting on the real
 clock, which is why three lanes fit two cores.
 """
 

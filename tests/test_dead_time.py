@@ -75,7 +75,7 @@ def test_sitl_mission_refuses_an_aggressive_law_on_a_late_vehicle():
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("flights-2")
+@pytest.mark.xdist_group("flights-3")
 def test_dead_time_compensation_on_mocks_with_a_late_uplink(tmp_path):
     """The SITL mission's vehicles on mocks whose links are 140 ms late each way: with
     model.delay_s = 0.14 the station commands each drone for the state it will be in

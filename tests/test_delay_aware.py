@@ -190,7 +190,7 @@ DELAY = {"latency_ms": 100.0, "faults": "jitter_ms=100"}
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("flights-2")
+@pytest.mark.xdist_group("flights-3")
 def test_delay_aware_flight_tracks_better_under_link_delay(tmp_path):
     """The short mission (3 m at 0.25 m/s), five mocks, DELAY. Measured on this 2-core
     machine: summary TATD 6.4 mm delay-aware against 13.3 mm not, the vehicles' own

@@ -21,7 +21,7 @@ from gcs.mock.faults import FaultInjector, FaultSpec, FaultSpecError  # noqa: E4
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
 # at once overload a 2-core machine and the timing the tests measure is lost.
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-2")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-3")]
 
 _BY_NAME = {c.name: c for c in fm.FAULTS}
 _COMBINED = [

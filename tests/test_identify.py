@@ -312,7 +312,7 @@ def _identified(out: Path) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("flights-2")
+@pytest.mark.xdist_group("flights-1")
 def test_identify_fly_dry_run_recovers_the_mock_constants(tmp_path):
     """`gcs identify --fly MISSION --dry-run` on mocks flying non-default constants
     (a_theta 7, a_phi 13, a_r 4, hover 0.42, slope 20): every team median within 5 %,
@@ -342,7 +342,7 @@ def test_identify_fly_dry_run_recovers_the_mock_constants(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("flights-2")
+@pytest.mark.xdist_group("flights-1")
 def test_identify_recovers_an_injected_link_delay(tmp_path):
     """Mocks started here with 40 ms of latency on every packet each way, flown as real
     vehicles through `gcs identify --fly` (no dry run): the command-to-response dead
@@ -432,7 +432,7 @@ def _sitl_binary() -> Path | None:
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("sitl")
+@pytest.mark.xdist_group("flights-3")
 @pytest.mark.skipif(_sitl_binary() is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)")
 def test_identify_fly_sitl_gives_a_plausible_arducopter_model(tmp_path):
     """`gcs identify --fly missions/sitl-arducopter.yaml --sitl PATH` (five ArduCopter SITL

@@ -38,7 +38,7 @@ BINARY = _binary()
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.xdist_group("sitl"),
+    pytest.mark.xdist_group("flights-3"),
     pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)"),
 ]
 

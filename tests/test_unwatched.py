@@ -16,7 +16,7 @@ import pytest
 
 from flights import finish, short_mission, start_gcs, summary, wait_for_line
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-2")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-1")]
 
 HANDOVER = "formation controller in command"
 
