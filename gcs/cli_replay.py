@@ -211,6 +211,9 @@ def mission_mismatch(rp: Any) -> list[str]:
 @click.option("--no-identify", is_flag=True,
               help="Do not build the plan to identify the telemetry the station used from its commands "
                    "(faster; measurements from the timing rule only).")
+@click.option("--ignore-tick-records", is_flag=True,
+              help="Identify the measurements from the commands as for a log of another station, "
+                   "even if the log has this station's tick records of them.")
 @click.option("--rerun", is_flag=True, help="Feed the logged telemetry through the controller and compare commands.")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default=None, help="Re-run with this strategy.")
 @click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None, help="Re-run with this semi-open period, s.")
@@ -227,7 +230,7 @@ def mission_mismatch(rp: Any) -> list[str]:
               help="Instead of a report, serve the flight in the web view with play/pause, speed and a time "
                    "slider (default 127.0.0.1 and a free port).")
 def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_source: str | None,
-           flight_strategy: str | None, flight_Ts: float | None, no_identify: bool, rerun: bool, strategy: str | None, Ts: float | None, sets: tuple[str, ...],
+           flight_strategy: str | None, flight_Ts: float | None, no_identify: bool, ignore_tick_records: bool, rerun: bool, strategy: str | None, Ts: float | None, sets: tuple[str, ...],
            broadcast_url: str | None, speed: float, start_s: float, duration_s: float | None,
            web: str | None) -> None:
     """Replay TLOG: write metrics.json and plots like `gcs sim` (plus saturation, re-plans,
@@ -269,7 +272,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     for line in mission_mismatch(rp) if mission_path is not None else []:
         click.echo(f"gcs: warning: {rp.mission.source} does not match the log: {line}", err=True)
     if not no_identify or rerun:
-        identify(rp)
+        identify(rp, use_records=not ignore_tick_records)
     rr = None
     if rerun:
         t = time.perf_counter()
@@ -331,12 +334,17 @@ def _broadcast(tlog: str, url: str, speed: float, start_s: float, duration_s: fl
 
 def _web(rp: Any, web: str) -> None:
     """Serve the replay in the web view until Ctrl-C (see :mod:`gcs.web.replay`). The
-    states are the timing rule's, without the identification (which can take minutes
-    on an aborted flight and moves a state by a telemetry sample at most)."""
+    states are the station's tick records when the log has them, else the timing
+    rule's, without the identification (which can take minutes on an aborted flight
+    and moves a state by a telemetry sample at most)."""
     import asyncio
 
+    from .replay.report import identify
     from .web.replay import serve_replay
     from .web.server import parse_address
+
+    if rp.records is not None:
+        identify(rp)  # reads the records: milliseconds
 
     try:
         host, port = parse_address(web)

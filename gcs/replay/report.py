@@ -39,6 +39,7 @@ import numpy as np
 
 from .. import metrics, plots
 from ..errors import GcsError
+from ..mavlink.tick_records import TickRecords
 from ..mission import Mission, load_mission
 from ..path import desired_states
 from ..planning import build_plan, command_grid
@@ -46,6 +47,7 @@ from ..planning import mission_path as central_path
 from ..results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
+from .records import identification_from_records, station_records
 from .rerun import (CommandShape, Identification, RerunResult, estimate_start_offset, flight_mission,
                     identify_measurements)
 from .states import CommandLog, TickStates, command_log, logged_inputs, rebuild_states, vehicle_refs
@@ -96,6 +98,8 @@ class Replay:
     """Measurements resolved from the commands, if done and the commands were this controller's."""
     attempt: Identification | None = None
     """The last identification run, even if abandoned (its samples are the timing rule's where unresolved)."""
+    records: TickRecords | None = None
+    """The station's tick records, if the log has them (:mod:`gcs.replay.records`)."""
 
     def flown(self) -> TickStates:
         """One entry per flown tick (identified states when available)."""
@@ -157,22 +161,34 @@ def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
     grid = command_grid(path.duration, c.command_rate_hz)
     ref = desired_states(path, mission.team().offsets, math.radians(mission.spec.path.heading_deg), grid)
     lateness = ((summary or {}).get("command_ticks") or {}).get("p50_ms")
+    records = station_records(log, cmds)
+    # with the station's records the tick numbers are its own: keep a last burst that the
+    # timing rule would number past the plan (a late wake-up), the records renumber it
     ts = rebuild_states(log, mission, cmds, position_source=src,
-                        t0_unix=(summary or {}).get("mission_start_unix"), n_ticks=len(grid) - 1,
+                        t0_unix=(summary or {}).get("mission_start_unix"),
+                        n_ticks=len(grid) - (records is None),
                         lateness_s=(lateness or 0.0) * 1e-3, ref0=ref[0])
     timings["states_s"] = time.perf_counter() - t
     if ts.ticks.size == 0:
         raise ReplayError(f"{tlog}: no SET_ATTITUDE_TARGET after the mission start: nothing to replay")
     if summary is None:
         notes.append(f"mission start: {ts.t0_source}")
-    return Replay(tlog, log, mission, summary, strategy, Ts, src, cmds, ts, grid, ref, notes, timings)
+    return Replay(tlog, log, mission, summary, strategy, Ts, src, cmds, ts, grid, ref, notes, timings,
+                  records=records)
 
 
-def identify(replay: Replay) -> Identification | None:
-    """Build the flight's plan and resolve the measurements from the commands
-    (:func:`gcs.replay.rerun.identify_measurements`); keeps the timing rule's states
-    if the commands are not the mission controller's."""
+def identify(replay: Replay, use_records: bool = True) -> Identification | None:
+    """The flight's measurements: from the station's tick records when the log has
+    them and ``use_records`` (:mod:`gcs.replay.records`), else resolved from the
+    commands with the flight's plan (:func:`gcs.replay.rerun.identify_measurements`);
+    keeps the timing rule's states if the commands are not the mission controller's."""
     t = time.perf_counter()
+    if use_records and replay.records is not None:
+        replays = (replay.summary or {}).get("replans") or []
+        idn = identification_from_records(replay.ts, replay.records, replays)
+        replay.timings["identify_s"] = time.perf_counter() - t
+        replay.attempt = replay.identification = idn
+        return idn
     replay.plan = replay.plan or build_plan(replay.mission, replay.strategy)
     replays = (replay.summary or {}).get("replans") or []
     if replay.summary is None and replay.strategy not in ("open", "semi-open"):
@@ -367,7 +383,7 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
     }
     if replay.identification is not None:
         idn = replay.identification
-        report["identification"] = {"ticks_checked": idn.checked, "reproduced": idn.matched,
+        report["identification"] = {"source": idn.source, "ticks_checked": idn.checked, "reproduced": idn.matched,
                                     "reproduced_by_timing_rule": idn.matched_by_timing,
                                     "samples_replaced": int(idn.changed.sum()), "ticks_renumbered": idn.retimed}
     if rerun is not None:

@@ -201,6 +201,9 @@ class Identification:
     tick's measurement)."""
     abandoned: bool = False
     """The first ticks' commands were mostly not reproducible (not this controller's): stopped early."""
+    source: str = "identified from the commands"
+    """Where the measurements came from: identified, or the station's tick records
+    (:mod:`gcs.replay.records`)."""
 
 
 def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
@@ -682,7 +685,7 @@ class RerunResult:
             "divergence_tol": DIVERGE_TOL,
             "vehicles": [{"drone": v.drone, "rms": v.rms, "max": v.max, "first_divergence_s": v.first_divergence_s,
                           "reproduced_share": v.reproduced_share} for v in self.vehicles],
-            "identification": {"ticks_checked": idn.checked, "reproduced": idn.matched,
+            "identification": {"source": idn.source, "ticks_checked": idn.checked, "reproduced": idn.matched,
                                "reproduced_by_timing_rule": idn.matched_by_timing,
                                "samples_replaced": int(idn.changed.sum()), "ticks_renumbered": idn.retimed,
                                "start_time_unix": idn.x0_time},

@@ -31,6 +31,7 @@ from ..mavlink.link import Link, LinkConfig, SendBatch, mavlink, open_link
 from ..mavlink.profiles import profile_for
 from ..mavlink.router import Router
 from ..mavlink.telemetry import send_timesync
+from ..mavlink import tick_records
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from ..planning import build_plan, check_min_height
@@ -143,6 +144,9 @@ class Station:
         self._streaming = "off"  # off | level | mission
         self._tick = 0
         self._tlog: TlogWriter | None = None
+        self._tick_mav = mavlink.MAVLink(None, srcSystem=LinkConfig().source_system,
+                                         srcComponent=tick_records.TICK_COMPONENT)
+        """Encoder of the tick records (:mod:`gcs.mavlink.tick_records`), logged and never sent."""
         self._lead_started = 0.0
         self._lateness: list[float] = []
         """Per mission tick: streamer wake - scheduled time, s."""
@@ -646,6 +650,8 @@ class Station:
         self.phase = "mission"
         ctl, plan = self.controller, self.plan
         x0 = self._measure()
+        if ctl.open_loop:
+            self._log_tick(tick_records.START_NAME, 0, x0, x0, np.zeros((len(self.fleet), 4)))
         await asyncio.to_thread(ctl.start, x0)
         self.record = FlightRecord.empty(plan, len(self.fleet))
         with self._shared.lock:
@@ -758,8 +764,20 @@ class Station:
                 continue
             v.send_input(u[v.index], plan.h, x[v.index, 8], batch)
         self._u_last = u
+        self._log_tick(tick_records.TICK_NAME, k, x, x_law, u)
         self.record.store(k, x, u, [v.lost or v.stale for v in self.fleet])
         return False
+
+    def _log_tick(self, name: str, k: int, x: np.ndarray, x_law: np.ndarray, u: np.ndarray) -> None:
+        """Log what the laws were given at tick ``k`` (:mod:`gcs.mavlink.tick_records`),
+        before the tick's commands."""
+        if self._tlog is None:
+            return
+        flags = [tick_records.FLAG_STALE * v.stale + tick_records.FLAG_LOST * v.lost
+                 + tick_records.FLAG_LANDING * v.landing for v in self.fleet]
+        now = unix_now()
+        packets = tick_records.encode(self._tick_mav, name, k, x, x_law, u, flags, self.lead_ticks)
+        self._tlog.write_many([(pk, now) for pk in packets])
 
     def _check_links(self) -> None:
         fs = self.mission.spec.failsafe
