@@ -113,6 +113,9 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 @click.option("--signing-key-file", type=click.Path(dir_okay=False), default=None,
               help="MAVLink 2 signing key file: sign what is sent, reject badly signed packets.")
 @click.option("--require-signing", is_flag=True, help="With --signing-key-file: ignore unsigned packets too.")
+@click.option("--params-file", default=None, metavar="PATH",
+              help="JSON file keeping the parameters set with PARAM_SET across restarts; \"{sysid}\" in it "
+                   "becomes each vehicle's sysid (needed with --count > 1).")
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
 @click.option("--parent-pid", type=click.IntRange(1, 2**22), default=None, hidden=True,
               help="When this process is no longer our parent (the station that spawned us died), fly the "
@@ -127,7 +130,7 @@ def mock(
     yaw_gain: float, physics_hz: float, offboard_timeout: float | None, gcs_loss_timeout: float, takeoff_alt: float,
     climb_speed: float, land_speed: float, latency_ms: float, loss: float, noise: float, gust: float,
     gust_bound: float, seed: int | None, faults: str, signing_key_file: str | None, require_signing: bool,
-    in_process: bool, parent_pid: int | None, log_level: str,
+    params_file: str | None, in_process: bool, parent_pid: int | None, log_level: str,
 ) -> None:
     """Run mock MAVLink vehicles that fly the linear model of docs/method.md §2 and behave like PX4 (or ArduPilot).
 
@@ -177,6 +180,9 @@ def mock(
         raise click.BadParameter(str(err), param_hint="--faults") from None
     if require_signing and not signing_key_file:
         raise click.BadParameter("--require-signing needs --signing-key-file")
+    if params_file is not None and count > 1 and "{sysid}" not in params_file:
+        raise click.BadParameter("with --count > 1 the file needs {sysid} (one file per vehicle)",
+                                 param_hint="--params-file")
     configs = []
     for i in range(count):
         configs.append(
@@ -191,6 +197,7 @@ def mock(
                 land_speed=land_speed, yaw_gain=yaw_gain, latency_ms=latency_ms, loss=loss, noise_std=noise,
                 gust_std=gust, gust_bound=gust_bound, seed=None if seed is None else seed + i,
                 faults=faults, signing_key_file=signing_key_file, require_signing=require_signing,
+                params_file=None if params_file is None else params_file.replace("{sysid}", str(sysid + i)),
             )
         )
     stop = threading.Event()

@@ -123,6 +123,9 @@ class MockConfig:
     sends and rejects badly signed packets. None: no signing."""
     require_signing: bool = False
     """With a key: ignore unsigned packets too (commands and setpoints)."""
+    params_file: str | None = None
+    """JSON file keeping the parameters set with PARAM_SET across restarts (read at boot,
+    rewritten after every change; see :mod:`gcs.mock.params.store`). None: not kept."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:

@@ -38,7 +38,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .config import MockConfig
 from .faults import FaultInjector, FaultSpec
+from .missions import MISSION_MESSAGES, mission_answer
 from .modes import Behaviour
+from .params import ParamStore, Settings, table_for
 from .telemetry import AUTOPILOT_VERSION, REQUESTABLE, Telemetry
 from .vehicle import ACCEPTED, DENIED, UNSUPPORTED, MockAutopilot
 
@@ -98,6 +100,16 @@ class Endpoint:
         return f"{'udpin' if self.listen else 'udpout'}:{self.host}:{self.port}"
 
 
+_PARAM_MESSAGES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
+
+
+def _param_name(param_id: str | bytes) -> str:
+    """A PARAM_* message's param_id as text (pymavlink gives str, NUL-trimmed, or bytes)."""
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.split("\x00", 1)[0]
+
+
 def _message_id(value: float) -> int:
     """A message id from a command parameter: -1 unless a finite whole number 0..2^24-1."""
     if not math.isfinite(value) or value != int(value) or not 0 <= value <= MAX_MESSAGE_ID:
@@ -150,7 +162,10 @@ class MockVehicle:
         self.gcs_seen: set[tuple[int, int]] = set()
         """(sysid, compid) of every peer that sent a HEARTBEAT."""
         now = time.monotonic()
-        self.autopilot = MockAutopilot(config, now, self.rng)
+        self.params = ParamStore(table_for(config.autopilot), Settings.from_config(config), config.params_file)
+        """The parameters (PARAM_* protocol) and the settings they drive."""
+        self.autopilot = MockAutopilot(config, now, self.rng, self.params.settings)
+        self.autopilot.arm_failures = self.params.arm_failures()
         """The flight logic and physics."""
         self.telemetry = Telemetry(self.autopilot, self.mav, config, self.rng, now)
         """The message builder and stream schedule."""
@@ -246,7 +261,7 @@ class MockVehicle:
         if ap.plant.on_ground and ap.behaviour == Behaviour.HOLD and now - t0 > ORPHAN_DISARM_S:
             ap._disarm("auto-disarm: on the ground, no ground station")
             return False
-        if (self.cfg.gcs_loss_timeout_s == 0 and now - t0 > ORPHAN_LAND_AFTER_S
+        if (not ap._gcs_loss_on() and now - t0 > ORPHAN_LAND_AFTER_S
                 and ap.behaviour not in (Behaviour.LAND,)):
             log.warning("sysid %d: orphaned, no data-link-loss failsafe: landing", self.cfg.sysid)
             ap.land(now)
@@ -306,7 +321,8 @@ class MockVehicle:
         where it was (it fell), streams at their defaults; same sysid and socket."""
         x, y = self.autopilot.plant.position[:2]
         log.warning("sysid %d: REBOOT (fault injection) at ENU %.2f, %.2f", self.cfg.sysid, x, y)
-        ap = MockAutopilot(self.cfg, now, self.rng)
+        ap = MockAutopilot(self.cfg, now, self.rng, self.params.settings)
+        ap.arm_failures = self.params.arm_failures()
         ap.plant.x[0], ap.plant.x[3] = x, y
         ap.plant.settle_on_ground()
         ap._hold_here()
@@ -393,6 +409,12 @@ class MockVehicle:
             if self._for_me(msg.target_system, msg.target_component):
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
                 self._command(msg, msg.command, params, msg.frame, now)
+        elif t in _PARAM_MESSAGES:
+            if self._for_me(msg.target_system, msg.target_component):
+                self._param(msg, t, now)
+        elif t in MISSION_MESSAGES:
+            if self._for_me(msg.target_system, msg.target_component):
+                self._queue(mission_answer(msg, self.mav), now, lossy=False)
 
     def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None, now: float) -> None:
         ap = self.autopilot
@@ -436,6 +458,23 @@ class MockVehicle:
             log.info("sysid %d: command %d -> result %d", self.cfg.sysid, cmd, result)
         ack = self.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         self._queue([ack, *follow_up], now, lossy=False)
+
+    def _param(self, msg: mavlink.MAVLink_message, t: str, now: float) -> None:
+        """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (:mod:`gcs.mock.params.store`)."""
+        store = self.params
+        if t == "PARAM_REQUEST_LIST":
+            answer = store.handle_list()
+        elif t == "PARAM_REQUEST_READ":
+            answer = store.handle_read(_param_name(msg.param_id), int(msg.param_index))
+        else:
+            answer = store.handle_set(_param_name(msg.param_id), float(msg.param_value), int(msg.param_type))
+            self.autopilot.arm_failures = store.arm_failures()
+        out = [store.value_message(self.mav, i, index) for i, index in answer.values]
+        if answer.text is not None:
+            severity = mavlink.MAV_SEVERITY_INFO if store.table.style == "px4" else mavlink.MAV_SEVERITY_WARNING
+            out.append(self.mav.statustext_encode(severity, answer.text.encode("ascii", "replace")[:50]))
+        if out:
+            self._queue(out, now, lossy=True)
 
     # --- send ------------------------------------------------------------------------------
 

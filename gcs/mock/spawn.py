@@ -116,6 +116,8 @@ def config_args(cfg: MockConfig) -> list[str]:
         out += ["--signing-key-file", cfg.signing_key_file]
     if cfg.require_signing:
         out += ["--require-signing"]
+    if cfg.params_file:
+        out += ["--params-file", cfg.params_file]
     return out
 
 

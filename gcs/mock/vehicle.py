@@ -27,6 +27,7 @@ import numpy as np
 from ..mavlink import frames
 from .config import MockConfig
 from .modes import Behaviour, Mode
+from .params.store import Settings
 from .plant import GustModel, Plant
 
 log = logging.getLogger("gcs.mock")
@@ -120,11 +121,16 @@ class Setpoint:
 class MockAutopilot:
     """One vehicle's autopilot logic and physics."""
 
-    def __init__(self, config: MockConfig, now: float, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, config: MockConfig, now: float, rng: np.random.Generator | None = None,
+                 settings: Settings | None = None) -> None:
         self.cfg = config
         self.p = config.personality
         self.tm = config.effective_thrust_map
-        self.offboard_timeout = config.effective_offboard_timeout
+        self.s = settings if settings is not None else Settings.from_config(config)
+        """The tunables parameters drive (takeoff altitude, speeds, tilt limit, timeouts),
+        shared with the vehicle's :class:`gcs.mock.params.ParamStore` and read on every use."""
+        self.arm_failures: list[str] = []
+        """Pre-arm failures (parameters out of range, e.g. ["ANGLE_MAX"]); set by the server."""
         self.rng = rng if rng is not None else np.random.default_rng(config.seed)
         m = config.model
         x0 = np.zeros(10)
@@ -236,6 +242,12 @@ class MockAutopilot:
         thrust = float(self.tm.to_normalized(self.u[2], self.cfg.model.mass, g)) if self.armed else 0.0
         return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust
 
+    def prearm_ok(self) -> bool:
+        """Whether the pre-arm checks pass (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK health):
+        no parameter out of range and a mode that can be armed in. Being armed or in
+        the air does not fail them (they are about the vehicle's configuration)."""
+        return not self.arm_failures and self.mode.name not in self.p.unarmable_modes
+
     def stream_ok(self, now: float) -> bool:
         """True when setpoints have been arriving for > 1 s at > 2 Hz."""
         return (
@@ -262,6 +274,9 @@ class MockAutopilot:
             if not self.plant.on_ground:
                 self._event(4, "arming denied: not on the ground")
                 return DENIED
+            if self.arm_failures:
+                self._event(4, f"PreArm: Check {self.arm_failures[0]}")
+                return FAILED
             if self.mode.name in self.p.unarmable_modes:
                 self._event(4, f"Arm: {self.mode.name} mode not armable")
                 return FAILED
@@ -307,12 +322,12 @@ class MockAutopilot:
             if not self.armed:
                 self._event(4, "takeoff denied: disarmed")
                 return DENIED
-            return self._start_takeoff(self.home[2] + self.cfg.takeoff_alt_m, mode, now)
+            return self._start_takeoff(self.home[2] + self.s.takeoff_alt_m, mode, now)
         self._set_mode(mode, b, now)
         return ACCEPTED
 
     def _setpoint_fresh(self, now: float) -> bool:
-        return self.setpoint is not None and now - self.setpoint.t <= self.offboard_timeout
+        return self.setpoint is not None and now - self.setpoint.t <= self.s.offboard_timeout_s
 
     def takeoff(self, altitude: float, relative: bool | None, now: float) -> int:
         """MAV_CMD_NAV_TAKEOFF with its altitude (param7 or COMMAND_INT z), in m.
@@ -328,7 +343,7 @@ class MockAutopilot:
             self._event(4, f"takeoff denied in {self.mode.name}")
             return DENIED
         if not math.isfinite(altitude):
-            target = self.home[2] + self.cfg.takeoff_alt_m
+            target = self.home[2] + self.s.takeoff_alt_m
         else:
             rel = (not self.p.takeoff_param7_amsl) if relative is None else relative
             target = self.home[2] + altitude if rel else altitude - self.cfg.origin[2]
@@ -407,7 +422,7 @@ class MockAutopilot:
     def _position_hold(self, rx: float, ry: float, rz: float, vz_ref: float, yaw_ref: float,
                        az_ff: float = 0.0) -> tuple[float, float, float, float]:
         m = self.cfg.model
-        lim = self.cfg.limits
+        tilt = self.s.max_tilt
         x = self.plant.x
         px, vx, py, vy, pz, vz, psi = (float(x[i]) for i in (0, 1, 3, 4, 6, 7, 8))
         ahx = KP_XY * (rx - px) - KD_XY * vx
@@ -416,8 +431,8 @@ class MockAutopilot:
         if n > A_XY_MAX:
             ahx *= A_XY_MAX / n
             ahy *= A_XY_MAX / n
-        theta_d = _clip(ahx / m.g, -lim.max_tilt, lim.max_tilt)
-        phi_d = _clip(-ahy / m.g, -lim.max_tilt, lim.max_tilt)
+        theta_d = _clip(ahx / m.g, -tilt, tilt)
+        phi_d = _clip(-ahy / m.g, -tilt, tilt)
         a_z = _clip(az_ff + KP_Z * (rz - pz) + KD_Z * (vz_ref - vz), -A_Z_MAX, A_Z_MAX)
         dF = _clip(m.mass * a_z, *self._dF_range)
         return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
@@ -431,8 +446,9 @@ class MockAutopilot:
         """What the attitude loop takes from a setpoint: clipped roll and pitch, dF_d, yaw reference."""
         m = self.cfg.model
         lim = self.cfg.limits
-        roll = _clip(sp.roll, -lim.max_tilt, lim.max_tilt)
-        pitch = _clip(sp.pitch, -lim.max_tilt, lim.max_tilt)
+        tilt = self.s.max_tilt
+        roll = _clip(sp.roll, -tilt, tilt)
+        pitch = _clip(sp.pitch, -tilt, tilt)
         thrust = _clip(sp.thrust, lim.thrust_min, lim.thrust_max)
         if self.tm.tilt_compensation:
             # the station divided by cos(roll) cos(pitch): the vertical part is what counts
@@ -458,22 +474,22 @@ class MockAutopilot:
             return 0.0, 0.0, -m.mass * m.g, 0.0  # motors off
         b = self.behaviour
         if b == Behaviour.OFFBOARD:
-            if self.setpoint is None or now - self.setpoint.t > self.offboard_timeout:
+            if self.setpoint is None or now - self.setpoint.t > self.s.offboard_timeout_s:
                 self._offboard_lost(now)
                 return self._control(now, dt)
             return self._offboard_input()
         if b == Behaviour.TAKEOFF:
             # trapezoidal climb profile: accelerate and brake at CLIMB_ACCEL, cruise at climb_speed
-            v_goal = min(self.cfg.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
+            v_goal = min(self.s.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
             a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
             self.vz_ref += a_ff * dt
             self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
             hp = self.hold_pos
             return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
         if b == Behaviour.LAND:
-            self.z_ref = max(self.z_ref - self.cfg.land_speed * dt, -0.5)
+            self.z_ref = max(self.z_ref - self.s.land_speed * dt, -0.5)
             hp = self.hold_pos
-            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, -self.cfg.land_speed, self.hold_yaw)
+            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, -self.s.land_speed, self.hold_yaw)
         # HOLD
         if self.plant.on_ground:
             return 0.0, 0.0, self._dF_range[0], 0.0  # idle on the ground
@@ -535,9 +551,9 @@ class MockAutopilot:
         if not self.armed:
             return t
         if self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
-            t = self.setpoint.t + self.offboard_timeout
-        if self.cfg.gcs_loss_timeout_s > 0 and self.last_gcs_heartbeat is not None and not self.plant.on_ground:
-            t = min(t, self.last_gcs_heartbeat + self.cfg.gcs_loss_timeout_s)
+            t = self.setpoint.t + self.s.offboard_timeout_s
+        if self._gcs_loss_on() and self.last_gcs_heartbeat is not None and not self.plant.on_ground:
+            t = min(t, self.last_gcs_heartbeat + self.s.gcs_loss_timeout_s)
         if self.behaviour == Behaviour.LAND and self.ground_since is not None:
             t = min(t, self.ground_since + LAND_DETECT_S)
         return t
@@ -547,9 +563,13 @@ class MockAutopilot:
         self.advance(now)
         self.last_gcs_heartbeat = now
 
+    def _gcs_loss_on(self) -> bool:
+        """Whether the data-link-loss failsafe is on (NAV_DLL_ACT / FS_GCS_ENABLE)."""
+        return self.s.gcs_loss_enabled and self.s.gcs_loss_timeout_s > 0
+
     def _datalink_lost(self, now: float) -> bool:
-        t = self.cfg.gcs_loss_timeout_s
-        return (t > 0 and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
+        t = self.s.gcs_loss_timeout_s
+        return (self._gcs_loss_on() and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
                 and not self.plant.on_ground and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD))
 
     def _transitions(self, now: float) -> None:
