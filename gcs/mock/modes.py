@@ -29,13 +29,35 @@ class Behaviour(enum.Enum):
     """Fly the received SET_ATTITUDE_TARGET setpoints."""
 
 
+# MAV_MODE_FLAG bits of HEARTBEAT.base_mode
+FLAG_CUSTOM = 1
+FLAG_AUTO = 4
+FLAG_GUIDED = 8
+FLAG_STABILIZE = 16
+FLAG_MANUAL_INPUT = 64
+FLAG_ARMED = 128
+
+PX4_AUTO_FLAGS = FLAG_AUTO | FLAG_GUIDED | FLAG_STABILIZE
+"""PX4 (mavlink_messages.cpp, get_mavlink_navigation_mode): every AUTO mode and OFFBOARD."""
+PX4_POSCTL_FLAGS = FLAG_MANUAL_INPUT | FLAG_STABILIZE | FLAG_GUIDED
+"""PX4 POSCTL."""
+APM_FLAGS = FLAG_MANUAL_INPUT | FLAG_STABILIZE
+"""ArduCopter (GCS_MAVLINK_Copter::base_mode): every mode; GUIDED is added while the
+horizontal position controller runs (checked on SITL: 81 disarmed in STABILIZE, 89 in GUIDED)."""
+APM_POS_FLAGS = APM_FLAGS | FLAG_GUIDED
+"""ArduCopter in a mode that controls the horizontal position."""
+
+
 @dataclass(frozen=True)
 class Mode:
-    """One flight mode: its name, its HEARTBEAT custom_mode and its behaviour."""
+    """One flight mode: its name, its HEARTBEAT custom_mode, its behaviour and the
+    HEARTBEAT.base_mode flags the autopilot sets in it (besides CUSTOM_MODE_ENABLED and
+    SAFETY_ARMED, which the telemetry adds)."""
 
     name: str
     custom_mode: int
     behaviour: Behaviour
+    base_flags: int = 0
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -127,11 +149,11 @@ PX4 = Personality(
     name="px4",
     autopilot=MAV_AUTOPILOT_PX4,
     modes=(
-        Mode("POSCTL", px4_custom_mode(PX4_MAIN_POSCTL), Behaviour.HOLD),
-        Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER), Behaviour.HOLD),
-        Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_TAKEOFF), Behaviour.TAKEOFF),
-        Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LAND), Behaviour.LAND),
-        Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.OFFBOARD),
+        Mode("POSCTL", px4_custom_mode(PX4_MAIN_POSCTL), Behaviour.HOLD, PX4_POSCTL_FLAGS),
+        Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER), Behaviour.HOLD, PX4_AUTO_FLAGS),
+        Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_TAKEOFF), Behaviour.TAKEOFF, PX4_AUTO_FLAGS),
+        Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LAND), Behaviour.LAND, PX4_AUTO_FLAGS),
+        Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.OFFBOARD, PX4_AUTO_FLAGS),
     ),
     initial_mode="AUTO.LOITER",
     hold_mode="AUTO.LOITER",
@@ -151,15 +173,15 @@ ARDUPILOT = Personality(
     name="ardupilot",
     autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes=(
-        Mode("STABILIZE", 0, Behaviour.HOLD),
-        Mode("ALT_HOLD", 2, Behaviour.HOLD),
-        Mode("GUIDED", 4, Behaviour.OFFBOARD),
+        Mode("STABILIZE", 0, Behaviour.HOLD, APM_FLAGS),
+        Mode("ALT_HOLD", 2, Behaviour.HOLD, APM_FLAGS),
+        Mode("GUIDED", 4, Behaviour.OFFBOARD, APM_POS_FLAGS),
         # LOITER follows the pilot's throttle stick; with no RC it reads its minimum
         # (as in SITL) and the vehicle comes down: not a hold without a pilot
-        Mode("LOITER", 5, Behaviour.LAND),
-        Mode("LAND", 9, Behaviour.LAND),
-        Mode("BRAKE", 17, Behaviour.HOLD),
-        Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD),
+        Mode("LOITER", 5, Behaviour.LAND, APM_POS_FLAGS),
+        Mode("LAND", 9, Behaviour.LAND, APM_POS_FLAGS),
+        Mode("BRAKE", 17, Behaviour.HOLD, APM_POS_FLAGS),
+        Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD, APM_FLAGS),
     ),
     initial_mode="STABILIZE",
     hold_mode="GUIDED",

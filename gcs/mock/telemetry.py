@@ -22,7 +22,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ..mavlink import frames
 from .config import EnuToGeodetic, MockConfig
-from .modes import Behaviour
 from .vehicle import ACCEPTED, DENIED, MockAutopilot
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -37,6 +36,10 @@ AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 NAMED_VALUE_INT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT
+GPS_RAW_INT = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
+BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
+VFR_HUD = mavlink.MAVLINK_MSG_ID_VFR_HUD
+SYSTEM_TIME = mavlink.MAVLINK_MSG_ID_SYSTEM_TIME
 
 DEFAULT_RATES_HZ: dict[int, float] = {
     HEARTBEAT: 1.0,
@@ -47,8 +50,12 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     GLOBAL_POSITION_INT: 50.0,
     ATTITUDE_TARGET: 10.0,
     NAMED_VALUE_INT: 2.0,
+    GPS_RAW_INT: 5.0,
+    VFR_HUD: 4.0,
+    BATTERY_STATUS: 1.0,
+    SYSTEM_TIME: 1.0,
+    HOME_POSITION: 0.5,
     ATTITUDE_QUATERNION: 0.0,
-    HOME_POSITION: 0.0,
     GPS_GLOBAL_ORIGIN: 0.0,
 }
 """Default stream rates in Hz (0: only on request). Every one of these can be set with
@@ -57,15 +64,34 @@ MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE."""
 REQUESTABLE: frozenset[int] = frozenset(DEFAULT_RATES_HZ) | {AUTOPILOT_VERSION}
 """Message ids that MAV_CMD_REQUEST_MESSAGE can ask for."""
 
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+_COMMON_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
-"""AUTOPILOT_VERSION.capabilities: attitude targets, COMMAND_INT, MAVLink 2."""
+CAPABILITIES = {
+    "px4": _COMMON_CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+    "ardupilot": _COMMON_CAPABILITIES,
+}
+"""AUTOPILOT_VERSION.capabilities per personality: the real autopilot's bits for what the
+mock implements (ArduCopter SITL sends 0xFBEF; FTP, terrain, fences, rally points,
+position targets, flight termination and compass calibration are left out). PX4 also
+announces its bytewise parameter encoding."""
 
 SW_VERSION = {"px4": (1, 15, 0), "ardupilot": (4, 5, 0)}
-"""Firmware version each personality reports (official release)."""
+"""Firmware version each personality reports (official release), encoded in
+AUTOPILOT_VERSION.flight_sw_version as both autopilots do: major << 24 | minor << 16 |
+patch << 8 | FIRMWARE_VERSION_TYPE (ArduCopter SITL V4.7.0-dev: 0x04070000)."""
+
+GPS_FIX_TYPE = {"px4": mavlink.GPS_FIX_TYPE_3D_FIX, "ardupilot": mavlink.GPS_FIX_TYPE_3D_FIX}
+"""GPS_RAW_INT.fix_type: a plain 3-D fix (ArduCopter SITL reports 6, RTK fixed)."""
+
+PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+"""SYS_STATUS bit: present and enabled always, healthy when the vehicle can arm
+(MAVSDK's health.is_armable; ArduPilot and PX4 set it so)."""
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -169,12 +195,10 @@ class Telemetry:
         return [self.mav.timesync_encode(self.boot_ns(now), int(ts1))]
 
     def heartbeat(self, now: float) -> list[mavlink.MAVLink_message]:
-        """HEARTBEAT: quadrotor, the personality's autopilot, armed flag, custom mode."""
+        """HEARTBEAT: quadrotor, the personality's autopilot, custom mode, and base_mode as
+        the real autopilot sets it (the mode's flags, :mod:`gcs.mock.modes`, and SAFETY_ARMED)."""
         ap = self.ap
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-        base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        if ap.mode.name.startswith("AUTO") or ap.mode.behaviour in (Behaviour.TAKEOFF, Behaviour.LAND):
-            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | ap.mode.base_flags
         if ap.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
@@ -185,19 +209,67 @@ class Telemetry:
         ]
 
     def sys_status(self, now: float) -> list[mavlink.MAVLink_message]:
-        """SYS_STATUS: all sensors healthy, a simple battery that drains while armed."""
+        """SYS_STATUS: all sensors healthy, the pre-arm check bit (:data:`PREARM`), a simple
+        battery that drains while armed (:meth:`battery`)."""
         ap = self.ap
-        # a 3S pack: 12.6 V full, about 1 % per 10 s of flight
-        remaining = max(0.0, 100.0 - self.energy_used)
         if ap.armed:
             self.energy_used += 0.1 * (self.interval[SYS_STATUS] or 1.0)
-        volts = 10.5 + 2.1 * remaining / 100.0
-        current = 350 if ap.armed else 20  # cA
+        remaining, volts, current = self.battery()
+        health = SENSORS | PREARM if ap.prearm_ok() else SENSORS
         return [
             self.mav.sys_status_encode(
-                SENSORS, SENSORS, SENSORS, 250, int(volts * 1000), current, int(remaining), 0, 0, 0, 0, 0, 0
+                SENSORS | PREARM, SENSORS | PREARM, health, 250, int(volts * 1000), current, int(remaining),
+                0, 0, 0, 0, 0, 0,
             )
         ]
+
+    def battery(self) -> tuple[float, float, int]:
+        """(remaining %, volts, current cA): a 3S pack, 12.6 V full, about 1 % per 10 s of
+        flight (drained by :meth:`sys_status`)."""
+        remaining = max(0.0, 100.0 - self.energy_used)
+        return remaining, 10.5 + 2.1 * remaining / 100.0, 350 if self.ap.armed else 20
+
+    def battery_status(self, now: float) -> list[mavlink.MAVLink_message]:
+        """BATTERY_STATUS of the pack of :meth:`battery` (one cell voltage entry for the pack, as SITL)."""
+        remaining, volts, current = self.battery()
+        voltages = [int(volts * 1000)] + [65535] * 9
+        consumed = int(self.energy_used * 33.0)  # mAh of a 3300 mAh pack (BATT_CAPACITY)
+        return [
+            self.mav.battery_status_encode(
+                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, voltages, current,
+                consumed, -1, int(remaining), 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+            )
+        ]
+
+    def gps_raw_int(self, now: float) -> list[mavlink.MAVLink_message]:
+        """GPS_RAW_INT: a 3-D fix at the true position (no ``noise_std``; no random draw), 10 satellites."""
+        pos = self.ap.plant.position
+        lat, lon, alt = self._geodetic(float(pos[0]), float(pos[1]), float(pos[2]))
+        ve, vn = float(self.ap.plant.x[1]), float(self.ap.plant.x[4])
+        speed = math.hypot(ve, vn)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000 if speed > 0.05 else 65535
+        a_mm = round(alt * 1000)
+        return [
+            self.mav.gps_raw_int_encode(
+                int((now - self.ap.boot_time) * 1e6), GPS_FIX_TYPE[self.cfg.autopilot],
+                round(lat * 1e7), round(lon * 1e7), a_mm, 121, 200, round(speed * 100), cog, 10,
+                a_mm, 300, 300, 100, 0, 0,
+            )
+        ]
+
+    def vfr_hud(self, now: float) -> list[mavlink.MAVLink_message]:
+        """VFR_HUD: ground speed (= airspeed, no wind model), heading deg, throttle %, AMSL altitude, climb rate."""
+        ap = self.ap
+        x = ap.plant.x
+        speed = math.hypot(float(x[1]), float(x[4]))
+        hdg = int(math.degrees(ap.attitude()[2]) % 360.0) % 360
+        throttle = round(100 * ap.attitude_target()[1]) if ap.armed else 0
+        alt = self.home_geo[2] + float(x[6]) - float(ap.home[2])
+        return [self.mav.vfr_hud_encode(speed, speed, hdg, throttle, alt, float(x[7]))]
+
+    def system_time(self, now: float) -> list[mavlink.MAVLink_message]:
+        """SYSTEM_TIME: the wall clock (UNIX us) and time since boot."""
+        return [self.mav.system_time_encode(int(time.time() * 1e6), self._boot_ms(now))]
 
     def extended_sys_state(self, now: float) -> list[mavlink.MAVLink_message]:
         """EXTENDED_SYS_STATE: the landed state."""
@@ -284,7 +356,8 @@ class Telemetry:
         custom = list(b"gcsmock\x00")
         return [
             self.mav.autopilot_version_encode(
-                CAPABILITIES, sw, 0, 0, 0, custom, [0] * 8, [0] * 8, 0, 0, 0x6763730000000000 | self.cfg.sysid
+                CAPABILITIES[self.cfg.autopilot], sw, 0, 0, 0, custom, [0] * 8, [0] * 8, 0, 0,
+                0x6763730000000000 | self.cfg.sysid,
             )
         ]
 
@@ -302,4 +375,8 @@ _BUILDERS = {
     ATTITUDE_TARGET: Telemetry.attitude_target,
     NAMED_VALUE_INT: Telemetry.named_values,
     AUTOPILOT_VERSION: Telemetry.autopilot_version,
+    GPS_RAW_INT: Telemetry.gps_raw_int,
+    VFR_HUD: Telemetry.vfr_hud,
+    BATTERY_STATUS: Telemetry.battery_status,
+    SYSTEM_TIME: Telemetry.system_time,
 }

@@ -1,0 +1,124 @@
+"""The mock answers what third-party ground stations ask a PX4 / ArduPilot vehicle, over
+real UDP on 127.0.0.1 (the mock in its own process, pymavlink on the station side):
+the MISSION_* protocol (no mission, said so at once), the streams real autopilots send
+(GPS_RAW_INT, BATTERY_STATUS, VFR_HUD, SYSTEM_TIME, HOME_POSITION), HEARTBEAT.base_mode
+and AUTOPILOT_VERSION as the real autopilots fill them, and the SYS_STATUS pre-arm bit.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+
+import pymap3d
+import pytest
+from test_mock_vehicle import SYSID, M, Station
+
+from gcs.mock import spawn_mocks, stop_mocks
+from gcs.mock.config import DEFAULT_ORIGIN
+
+
+@pytest.fixture
+def fly() -> Iterator[Callable[..., Station]]:
+    """Start one mock (sysid 7) sending to a fresh Station; returns the Station."""
+    started: list = []
+
+    def start(*args: str, home: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Station:
+        st = Station()
+        procs = spawn_mocks(1, st.port, sysid_base=SYSID, homes=[home], args=list(args))
+        started.append((st, procs))
+        st.wait("HEARTBEAT")
+        return st
+
+    yield start
+    for st, procs in started:
+        st.close()
+        assert stop_mocks(procs) == [0], "mock did not exit cleanly on SIGTERM"
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_mission_protocol_is_answered(fly, autopilot: str) -> None:
+    st = fly("--autopilot", autopilot)
+    mav = st.conn.mav
+    for mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE):
+        mav.mission_request_list_send(SYSID, 1, mtype)
+        c = st.wait("MISSION_COUNT", timeout=2.0)
+        assert (c.count, c.mission_type, c.target_system, c.target_component) == (0, mtype, 255, 190)
+    mav.mission_count_send(SYSID, 1, 3, M.MAV_MISSION_TYPE_MISSION)
+    assert st.wait("MISSION_ACK", timeout=2.0).type == M.MAV_MISSION_UNSUPPORTED
+    mav.mission_count_send(SYSID, 1, 0, M.MAV_MISSION_TYPE_MISSION)  # an empty upload is a clear
+    assert st.wait("MISSION_ACK", timeout=2.0).type == M.MAV_MISSION_ACCEPTED
+    mav.mission_clear_all_send(SYSID, 1, M.MAV_MISSION_TYPE_ALL)
+    ack = st.wait("MISSION_ACK", timeout=2.0)
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_ALL)
+    mav.mission_request_int_send(SYSID, 1, 5, M.MAV_MISSION_TYPE_MISSION)
+    assert st.wait("MISSION_ACK", timeout=2.0).type == M.MAV_MISSION_INVALID_SEQUENCE
+    mav.mission_request_list_send(SYSID + 1, 1, 0)  # another vehicle's: not answered
+    with pytest.raises(AssertionError):
+        st.wait("MISSION_COUNT", timeout=0.5)
+
+
+def test_streams_real_autopilots_send(fly) -> None:
+    home = (3.0, -2.0, 0.0)
+    st = fly(home=home)
+    wanted = ("GPS_RAW_INT", "BATTERY_STATUS", "VFR_HUD", "SYSTEM_TIME", "HOME_POSITION")
+    seen: dict[str, list] = {w: [] for w in wanted}
+    end = time.monotonic() + 2.2
+    while time.monotonic() < end:
+        m = st.conn.recv_match(type=list(wanted), blocking=True, timeout=0.2)
+        if m is not None and m.get_srcSystem() == SYSID:
+            seen[m.get_type()].append(m)
+    assert all(seen.values()), {k: len(v) for k, v in seen.items()}
+    gps = seen["GPS_RAW_INT"]
+    rate = (len(gps) - 1) / ((gps[-1].time_usec - gps[0].time_usec) * 1e-6)
+    assert rate == pytest.approx(5.0, rel=0.15)
+    g = gps[-1]
+    assert g.fix_type == M.GPS_FIX_TYPE_3D_FIX and g.satellites_visible >= 6
+    e, n, u = pymap3d.geodetic2enu(g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3, *DEFAULT_ORIGIN)
+    assert (e, n, u) == pytest.approx(home, abs=0.02)
+    hp = seen["HOME_POSITION"][-1]
+    e, n, _ = pymap3d.geodetic2enu(hp.latitude * 1e-7, hp.longitude * 1e-7, hp.altitude * 1e-3, *DEFAULT_ORIGIN)
+    assert (e, n) == pytest.approx(home[:2], abs=0.02)
+    b = seen["BATTERY_STATUS"][-1]
+    ss = st.wait("SYS_STATUS")
+    assert b.voltages[0] == ss.voltage_battery and b.battery_remaining == ss.battery_remaining == 100
+    hud = seen["VFR_HUD"][-1]
+    assert hud.groundspeed == 0.0 and hud.alt == pytest.approx(DEFAULT_ORIGIN[2], abs=0.01) and hud.heading == 0
+    t = seen["SYSTEM_TIME"][-1]
+    assert abs(t.time_unix_usec * 1e-6 - time.time()) < 5.0
+
+
+def test_heartbeat_base_mode_and_autopilot_version_px4(fly) -> None:
+    st = fly()
+    hb = st.wait("HEARTBEAT")
+    # PX4 in AUTO.LOITER: CUSTOM_MODE | AUTO | GUIDED | STABILIZE (29), armed + 128
+    assert hb.base_mode == 29
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert st.wait("HEARTBEAT", lambda m: m.base_mode & 128, timeout=3.0).base_mode == 157
+    assert st.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+    av = st.wait("AUTOPILOT_VERSION")
+    assert av.flight_sw_version == 0x010F00FF  # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
+    for bit in ("MAVLINK2", "PARAM_FLOAT", "MISSION_INT", "COMMAND_INT", "SET_ATTITUDE_TARGET", "PARAM_ENCODE_BYTEWISE"):
+        assert av.capabilities & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
+    assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP  # the mock has no FTP server
+    ss = st.wait("SYS_STATUS")
+    prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+    assert ss.onboard_control_sensors_present & ss.onboard_control_sensors_enabled & ss.onboard_control_sensors_health & prearm
+
+
+def test_heartbeat_base_mode_and_prearm_ardupilot(fly) -> None:
+    st = fly("--autopilot", "ardupilot")
+    assert st.wait("HEARTBEAT").base_mode == 81  # STABILIZE, disarmed: as ArduCopter SITL
+    prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+    assert st.wait("SYS_STATUS").onboard_control_sensors_health & prearm
+    assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 9) == M.MAV_RESULT_ACCEPTED  # LAND: not armable
+    st.wait("SYS_STATUS", lambda m: not m.onboard_control_sensors_health & prearm, timeout=3.0)
+    assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
+    assert st.wait("HEARTBEAT", lambda m: m.custom_mode == 4, timeout=3.0).base_mode == 89
+    st.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & prearm, timeout=3.0)
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert st.wait("HEARTBEAT", lambda m: m.base_mode & 128, timeout=3.0).base_mode == 89 | 128
+    assert st.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+    av = st.wait("AUTOPILOT_VERSION")
+    assert av.flight_sw_version == 0x040500FF
+    assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
