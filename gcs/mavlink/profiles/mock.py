@@ -3,9 +3,10 @@
 It imitates PX4 unless told to imitate ArduPilot: modes, commands and thrust
 conventions are those of the imitated autopilot (the mock reads thrust with
 MPC_THR_HOVER 0.5 and a linear curve as PX4, or 0.37 / 22 m/s^2 with its own tilt
-compensation as ArduPilot with GUID_OPTIONS bit 3). It has no parameter protocol, so
-nothing is read or verified with PARAM_REQUEST_READ, and it is accepted whatever
-HEARTBEAT.autopilot it reports.
+compensation as ArduPilot with GUID_OPTIONS bit 3). It serves the imitated autopilot's
+parameters (:mod:`gcs.mock.params`, for third-party ground stations), but this profile
+reads and verifies none of them: its thrust reading and setpoint timeouts are the
+mock's defaults below. It is accepted whatever HEARTBEAT.autopilot it reports.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def _inner(imitates: str) -> AutopilotProfile:
 
 @dataclass(frozen=True)
 class MockProfile(AutopilotProfile):
-    """The mock vehicle: the imitated autopilot's commands, no parameters.
+    """The mock vehicle: the imitated autopilot's commands, no parameters read.
 
     ``thrust`` and ``setpoints`` left at None take the imitated autopilot's values.
     """
@@ -62,7 +63,7 @@ class MockProfile(AutopilotProfile):
     streams: tuple[StreamRequest, ...] = ()
     """The mock streams everything by default."""
     reads_params: bool = False
-    """The mock has no parameter protocol."""
+    """The station reads no parameter from the mock (it serves them for other ground stations)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_inner_profile", _inner(self.imitates))
