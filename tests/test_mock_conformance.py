@@ -2,20 +2,32 @@
 real UDP on 127.0.0.1 (the mock in its own process, pymavlink on the station side):
 the MISSION_* protocol (no mission, said so at once), the streams real autopilots send
 (GPS_RAW_INT, BATTERY_STATUS, VFR_HUD, SYSTEM_TIME, HOME_POSITION), HEARTBEAT.base_mode
-and AUTOPILOT_VERSION as the real autopilots fill them, and the SYS_STATUS pre-arm bit.
+and AUTOPILOT_VERSION as the real autopilots fill them, the SYS_STATUS pre-arm bit, and
+the return to launch (PX4 AUTO.RTL, ArduPilot RTL).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 
 import pymap3d
 import pytest
-from test_mock_vehicle import SYSID, M, Station
+from test_mock_vehicle import (
+    LEVEL_NORTH,
+    SYSID,
+    M,
+    Station,
+    enter_offboard,
+    q_of,
+    takeoff,
+)
 
+from gcs.mavlink.commands import encode_param_value
 from gcs.mock import spawn_mocks, stop_mocks
 from gcs.mock.config import DEFAULT_ORIGIN
+from gcs.mock.modes import px4_custom_mode
 
 
 @pytest.fixture
@@ -98,12 +110,14 @@ def test_heartbeat_base_mode_and_autopilot_version_px4(fly) -> None:
     assert st.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
     av = st.wait("AUTOPILOT_VERSION")
     assert av.flight_sw_version == 0x010F00FF  # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
-    for bit in ("MAVLINK2", "PARAM_FLOAT", "MISSION_INT", "COMMAND_INT", "SET_ATTITUDE_TARGET", "PARAM_ENCODE_BYTEWISE"):
+    bits = ("MAVLINK2", "PARAM_FLOAT", "MISSION_INT", "COMMAND_INT", "SET_ATTITUDE_TARGET", "PARAM_ENCODE_BYTEWISE")
+    for bit in bits:
         assert av.capabilities & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
     assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP  # the mock has no FTP server
     ss = st.wait("SYS_STATUS")
     prearm = M.MAV_SYS_STATUS_PREARM_CHECK
-    assert ss.onboard_control_sensors_present & ss.onboard_control_sensors_enabled & ss.onboard_control_sensors_health & prearm
+    assert ss.onboard_control_sensors_present & prearm and ss.onboard_control_sensors_enabled & prearm
+    assert ss.onboard_control_sensors_health & prearm
 
 
 def test_heartbeat_base_mode_and_prearm_ardupilot(fly) -> None:
@@ -122,3 +136,47 @@ def test_heartbeat_base_mode_and_prearm_ardupilot(fly) -> None:
     av = st.wait("AUTOPILOT_VERSION")
     assert av.flight_sw_version == 0x040500FF
     assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+
+
+def _fly_away(st: Station, q: list[float], thrust: float, north_m: float) -> None:
+    """Stream a pitched setpoint until the vehicle is ``north_m`` north of home, then level."""
+    st.start_stream(q, thrust)
+    st.wait("LOCAL_POSITION_NED", lambda m: m.x > north_m, timeout=8.0)
+    st.setpoint = (LEVEL_NORTH, thrust, 7)
+
+
+@pytest.mark.slow
+def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(fly) -> None:
+    st = fly()
+    st.conn.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", encode_param_value(3, M.MAV_PARAM_TYPE_INT32, "bytewise"),
+                               M.MAV_PARAM_TYPE_INT32)
+    st.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
+    takeoff(st, 1.0)
+    enter_offboard(st)
+    _fly_away(st, q_of(0.0, -0.15, 0.0), 0.5 / math.cos(0.15), 3.0)
+    time.sleep(0.5)
+    st.stop_stream()
+    st.wait("HEARTBEAT", lambda m: m.custom_mode == px4_custom_mode(4, 5), timeout=3.0)  # AUTO.RTL
+    st.wait("STATUSTEXT", lambda m: "home reached" in m.text, timeout=15.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(-1.0, abs=0.15)  # at the return altitude
+    st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=8.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)
+
+
+@pytest.mark.slow
+def test_ardupilot_rtl_mode_and_command(fly) -> None:
+    st = fly("--autopilot", "ardupilot")
+    assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
+    assert st.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_DENIED  # disarmed
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert st.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0) == M.MAV_RESULT_ACCEPTED
+    st.wait("LOCAL_POSITION_NED", lambda m: abs(m.z + 1.0) < 0.05 and abs(m.vz) < 0.1, timeout=8.0)
+    _fly_away(st, q_of(0.0, -0.15, 0.0), 0.37, 2.0)
+    st.stop_stream()
+    assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_ACCEPTED  # RTL
+    st.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=3.0)
+    st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=20.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)

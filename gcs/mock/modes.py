@@ -27,6 +27,9 @@ class Behaviour(enum.Enum):
     """Descend, disarm on the ground."""
     OFFBOARD = "offboard"
     """Fly the received SET_ATTITUDE_TARGET setpoints."""
+    RTL = "rtl"
+    """Fly to home at the current altitude, then land (the autopilots first climb to
+    RTL_RETURN_ALT / RTL_ALT; the mock does not)."""
 
 
 # MAV_MODE_FLAG bits of HEARTBEAT.base_mode
@@ -75,6 +78,7 @@ PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
 PX4_SUB_TAKEOFF = 2
 PX4_SUB_LOITER = 3
+PX4_SUB_RTL = 5
 PX4_SUB_LAND = 6
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -118,6 +122,13 @@ class Personality:
     unarmable_modes: tuple[str, ...] = ()
     """Modes in which arming is refused (ArduPilot: LAND, BRAKE), MAV_RESULT_FAILED with
     the reason in a STATUSTEXT."""
+    rtl_mode: str = ""
+    """Mode of MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+    rtl_speed: float = 5.0
+    """Default return speed, m/s (PX4 MPC_XY_CRUISE, ArduPilot WPNAV_SPEED)."""
+    offboard_loss_actions: tuple[tuple[int, str], ...] = ()
+    """What offboard loss does for each value of the loss-action parameter (PX4
+    COM_OBL_RC_ACT): "hold", "land", "rtl" or "disarm"; a value not listed holds."""
 
     def mode(self, name: str) -> Mode:
         """The mode called ``name``."""
@@ -153,6 +164,7 @@ PX4 = Personality(
         Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER), Behaviour.HOLD, PX4_AUTO_FLAGS),
         Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_TAKEOFF), Behaviour.TAKEOFF, PX4_AUTO_FLAGS),
         Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LAND), Behaviour.LAND, PX4_AUTO_FLAGS),
+        Mode("AUTO.RTL", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_RTL), Behaviour.RTL, PX4_AUTO_FLAGS),
         Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.OFFBOARD, PX4_AUTO_FLAGS),
     ),
     initial_mode="AUTO.LOITER",
@@ -166,6 +178,11 @@ PX4 = Personality(
     offboard_timeout_s=1.0,
     thrust_map=ThrustMap(hover=0.5, slope=None, tilt_compensation=True),
     all_or_no_rates=False,
+    rtl_mode="AUTO.RTL",
+    rtl_speed=5.0,
+    # COM_OBL_RC_ACT: Position, Altitude and Manual need RC, without it PX4 holds
+    offboard_loss_actions=((0, "hold"), (1, "hold"), (2, "hold"), (3, "rtl"), (4, "land"), (5, "hold"),
+                           (6, "disarm"), (7, "disarm")),
 )
 """PX4 multicopter: MPC_THR_HOVER 0.5, linear thrust curve, no angle boost."""
 
@@ -179,6 +196,7 @@ ARDUPILOT = Personality(
         # LOITER follows the pilot's throttle stick; with no RC it reads its minimum
         # (as in SITL) and the vehicle comes down: not a hold without a pilot
         Mode("LOITER", 5, Behaviour.LAND, APM_POS_FLAGS),
+        Mode("RTL", 6, Behaviour.RTL, APM_POS_FLAGS),
         Mode("LAND", 9, Behaviour.LAND, APM_POS_FLAGS),
         Mode("BRAKE", 17, Behaviour.HOLD, APM_POS_FLAGS),
         Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD, APM_FLAGS),
@@ -194,7 +212,9 @@ ARDUPILOT = Personality(
     offboard_timeout_s=3.0,
     thrust_map=ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False),
     all_or_no_rates=True,
-    unarmable_modes=("LAND", "BRAKE"),
+    unarmable_modes=("LAND", "BRAKE", "RTL"),
+    rtl_mode="RTL",
+    rtl_speed=10.0,
 )
 """ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about
 22 m/s^2 per unit thrust near hover, its own angle boost (docs/method.md §7)."""

@@ -63,6 +63,7 @@ RCVBUF_BYTES = 1 << 20
 """SO_RCVBUF asked for (the default holds only ~256 small datagrams, docs/method.md §10)."""
 
 CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND
+CMD_NAV_RTL = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
 CMD_NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
 CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 CMD_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -430,6 +431,8 @@ class MockVehicle:
             result = ap.takeoff(p[6], relative, now)
         elif cmd == CMD_NAV_LAND:
             result = ap.land(now)
+        elif cmd == CMD_NAV_RTL:
+            result = ap.return_to_launch(now)
         elif cmd == CMD_SET_MESSAGE_INTERVAL:
             mid = _message_id(p[0])
             result = self.telemetry.set_interval(mid, p[1], now)

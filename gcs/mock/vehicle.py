@@ -54,6 +54,11 @@ STREAM_MIN_S = 1.0
 """PX4 enters OFFBOARD only after a stream of at least this long."""
 LAND_DETECT_S = 0.5
 """Time on the ground in AUTO.LAND before the vehicle disarms."""
+RTL_ARRIVED_M = 0.3
+"""Return to launch: within this horizontal distance of home (and slower than
+:data:`RTL_ARRIVED_MS`) the vehicle lands."""
+RTL_ARRIVED_MS = 0.3
+"""Return to launch: horizontal speed below which it counts as arrived, m/s."""
 
 # own position controller (hover model: x'' = g theta, theta' = a (theta_d - theta))
 KP_XY, KD_XY, A_XY_MAX = 1.8, 2.2, 3.0
@@ -193,6 +198,8 @@ class MockAutopilot:
             self.z_ref = self.plant.position[2]
             self.hold_pos = self.plant.position
             self.ground_since = None
+        elif behaviour == Behaviour.RTL:
+            self._hold_here()  # the return altitude and heading: where it is
 
     def _hold_here(self) -> None:
         self.hold_pos = self.plant.position
@@ -323,7 +330,21 @@ class MockAutopilot:
                 self._event(4, "takeoff denied: disarmed")
                 return DENIED
             return self._start_takeoff(self.home[2] + self.s.takeoff_alt_m, mode, now)
+        elif b == Behaviour.RTL:
+            return self._start_rtl(mode, now)
         self._set_mode(mode, b, now)
+        return ACCEPTED
+
+    def return_to_launch(self, now: float) -> int:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: the personality's RTL mode; returns MAV_RESULT."""
+        self.advance(now)
+        return self._start_rtl(self.p.mode(self.p.rtl_mode), now)
+
+    def _start_rtl(self, mode: Mode, now: float) -> int:
+        if not self.armed:
+            self._event(4, f"{mode.name} denied: disarmed")
+            return DENIED
+        self._set_mode(mode, Behaviour.LAND if self.plant.on_ground else Behaviour.RTL, now)
         return ACCEPTED
 
     def _setpoint_fresh(self, now: float) -> bool:
@@ -486,6 +507,8 @@ class MockAutopilot:
             self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
             hp = self.hold_pos
             return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
+        if b == Behaviour.RTL:
+            return self._rtl_input()
         if b == Behaviour.LAND:
             self.z_ref = max(self.z_ref - self.s.land_speed * dt, -0.5)
             hp = self.hold_pos
@@ -496,11 +519,33 @@ class MockAutopilot:
         hp = self.hold_pos
         return self._position_hold(float(hp[0]), float(hp[1]), float(hp[2]), 0.0, self.hold_yaw)
 
+    def _rtl_input(self) -> tuple[float, float, float, float]:
+        """Toward home at the return altitude: the position hold aimed at a point on the
+        way, as far ahead as makes its steady speed the return speed (KP lead = KD v)."""
+        x = self.plant.x
+        px, py = float(x[0]), float(x[3])
+        dx, dy = float(self.home[0]) - px, float(self.home[1]) - py
+        d = math.hypot(dx, dy)
+        lead = self.s.rtl_speed * KD_XY / KP_XY
+        k = 1.0 if d <= lead else lead / d
+        return self._position_hold(px + k * dx, py + k * dy, float(self.hold_pos[2]), 0.0, self.hold_yaw)
+
     def _offboard_lost(self, now: float) -> None:
         age = math.inf if self.setpoint is None else now - self.setpoint.t
         if self.p.offboard_loss_leaves_mode:
-            self._event(4, f"offboard lost ({age:.2f} s): {self.p.hold_mode}")
-            self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
+            action = dict(self.p.offboard_loss_actions).get(int(self.s.offboard_loss_action), "hold")
+            if action == "disarm":
+                self._event(4, f"offboard lost ({age:.2f} s): disarm")
+                self._disarm("disarmed: offboard loss")
+            elif action == "land":
+                self._event(4, f"offboard lost ({age:.2f} s): {self.p.land_mode}")
+                self._set_mode(self.p.mode(self.p.land_mode), Behaviour.LAND, now)
+            elif action == "rtl":
+                self._event(4, f"offboard lost ({age:.2f} s): {self.p.rtl_mode}")
+                self._set_mode(self.p.mode(self.p.rtl_mode), Behaviour.RTL, now)
+            else:
+                self._event(4, f"offboard lost ({age:.2f} s): {self.p.hold_mode}")
+                self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
         else:
             self._event(4, f"setpoints lost ({age:.2f} s): holding")
             self._set_mode(self.mode, Behaviour.HOLD, now)
@@ -585,6 +630,12 @@ class MockAutopilot:
                 self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
                 self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])
                 self.z_ref = self.takeoff_z
+        elif self.behaviour == Behaviour.RTL:
+            x = self.plant.x
+            d = math.hypot(float(x[0]) - float(self.home[0]), float(x[3]) - float(self.home[1]))
+            if d < RTL_ARRIVED_M and math.hypot(float(x[1]), float(x[4])) < RTL_ARRIVED_MS:
+                self._event(6, "home reached: landing")
+                self._set_mode(self.mode, Behaviour.LAND, now)
         elif self.behaviour == Behaviour.LAND:
             if self.plant.on_ground:
                 if self.ground_since is None:

@@ -17,8 +17,8 @@ TABLE = ParamTable(
         ParamDef("COM_DL_LOSS_T", INT32, 10, 5, 300, "s", "Data-link loss time threshold",
                  setting="gcs_loss_timeout_s"),
         ParamDef("COM_OBL_RC_ACT", INT32, 0, 0, 7, "",
-                 "Offboard loss action (0 Position, 3 Return, 4 Land, 5 Hold, ...); without RC PX4 falls "
-                 "back to Hold, which the mock does (stored only)"),
+                 "Offboard loss action: 0 Position, 1 Altitude, 2 Manual (without RC: Hold), 3 Return, "
+                 "4 Land, 5 Hold, 6 Terminate, 7 Disarm", setting="offboard_loss_action"),
         ParamDef("COM_OF_LOSS_T", REAL32, 1.0, 0.0, 60.0, "s", "Offboard loss timeout",
                  setting="offboard_timeout_s"),
         ParamDef("MAV_SYS_ID", INT32, 1, 1, 250, "", "MAVLink system id (the mock's comes from --sysid)",
@@ -32,7 +32,8 @@ TABLE = ParamTable(
                  "Maximum tilt in the air (the mock also clips attitude setpoints to it)",
                  setting="max_tilt", scale=math.pi / 180.0),
         ParamDef("MPC_TKO_SPEED", REAL32, 1.5, 1.0, 5.0, "m/s", "Takeoff climb rate", setting="climb_speed"),
-        ParamDef("MPC_XY_CRUISE", REAL32, 5.0, 3.0, 20.0, "m/s", "Horizontal speed in auto modes"),
+        ParamDef("MPC_XY_CRUISE", REAL32, 5.0, 3.0, 20.0, "m/s", "Horizontal speed in auto modes (Return)",
+                 setting="rtl_speed"),
         ParamDef("MPC_XY_VEL_MAX", REAL32, 12.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity"),
         ParamDef("MPC_Z_VEL_MAX_DN", REAL32, 1.5, 0.5, 4.0, "m/s", "Maximum descent velocity"),
         ParamDef("MPC_Z_VEL_MAX_UP", REAL32, 3.0, 0.5, 8.0, "m/s", "Maximum ascent velocity"),

@@ -103,6 +103,11 @@ class Settings:
     """Hover thrust 0..1 the vehicle reports (its physics keep the configured thrust map)."""
     sysid: int
     """The system id parameter (applied only through ``--sysid``)."""
+    rtl_speed: float = 5.0
+    """Return-to-launch speed, m/s."""
+    offboard_loss_action: int = 0
+    """The loss-action parameter's value (PX4 COM_OBL_RC_ACT; see
+    :attr:`gcs.mock.modes.Personality.offboard_loss_actions`)."""
 
     @classmethod
     def from_config(cls, cfg: MockConfig) -> Settings:
@@ -118,6 +123,7 @@ class Settings:
             gcs_loss_enabled=on,
             hover_thrust=cfg.effective_thrust_map.hover,
             sysid=cfg.sysid,
+            rtl_speed=cfg.personality.rtl_speed,
         )
 
 
@@ -265,7 +271,8 @@ class ParamStore:
         for i, p in enumerate(self.table.params):
             if p.setting == "sysid" and self.values[i] != p.coerce(self.settings.sysid):
                 if p.name in self.changed:
-                    log.warning("sysid %d: %s = %g saved, but --sysid rules", self.settings.sysid, p.name, self.values[i])
+                    log.warning("sysid %d: %s = %g saved, but --sysid rules",
+                                self.settings.sysid, p.name, self.values[i])
                 self.values[i] = p.coerce(self.settings.sysid)
 
     def get(self, name: str) -> float:
@@ -287,16 +294,18 @@ class ParamStore:
 
     def arm_failures(self) -> list[str]:
         """Parameters whose value makes the autopilot refuse to arm."""
-        return [p.name for p, v in zip(self.table.params, self.values)
+        return [p.name for p, v in zip(self.table.params, self.values, strict=True)
                 if p.arm_check and not p.lo <= v <= p.hi]
 
     # --- protocol ----------------------------------------------------------------------
 
-    def value_message(self, mav: mavlink.MAVLink, i: int, index: int | None = None) -> mavlink.MAVLink_param_value_message:
+    def value_message(self, mav: mavlink.MAVLink, i: int,
+                      index: int | None = None) -> mavlink.MAVLink_param_value_message:
         """PARAM_VALUE for table row ``i`` (``index``: the param_index to report, default ``i``)."""
         p = self.table.params[i]
         raw = encode_param_value(self.values[i], p.ptype, self.table.encoding)
-        return mav.param_value_encode(p.name.encode("ascii"), raw, p.ptype, len(self.values), i if index is None else index)
+        report = i if index is None else index
+        return mav.param_value_encode(p.name.encode("ascii"), raw, p.ptype, len(self.values), report)
 
     def handle_list(self) -> Answer:
         """PARAM_REQUEST_LIST."""
@@ -357,7 +366,8 @@ class ParamStore:
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise ParamFileError(f"parameter file {self.path}: {err}") from None
         if style != self.table.style:
-            raise ParamFileError(f"parameter file {self.path} is for {style!r}, this mock imitates {self.table.style!r}")
+            raise ParamFileError(
+                f"parameter file {self.path} is for {style!r}, this mock imitates {self.table.style!r}")
         for name, value in saved.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 log.warning("parameter file %s: %s = %r is not a number: ignored", self.path, name, value)
