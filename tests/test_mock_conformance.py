@@ -75,7 +75,7 @@ def test_streams_real_autopilots_send(fly) -> None:
     st = fly(home=home)
     wanted = ("GPS_RAW_INT", "BATTERY_STATUS", "VFR_HUD", "SYSTEM_TIME", "HOME_POSITION")
     seen: dict[str, list] = {w: [] for w in wanted}
-    end = time.monotonic() + 2.2
+    end = time.monotonic() + 3.3
     while time.monotonic() < end:
         m = st.conn.recv_match(type=list(wanted), blocking=True, timeout=0.2)
         if m is not None and m.get_srcSystem() == SYSID:
@@ -83,7 +83,7 @@ def test_streams_real_autopilots_send(fly) -> None:
     assert all(seen.values()), {k: len(v) for k, v in seen.items()}
     gps = seen["GPS_RAW_INT"]
     rate = (len(gps) - 1) / ((gps[-1].time_usec - gps[0].time_usec) * 1e-6)
-    assert rate == pytest.approx(5.0, rel=0.15)
+    assert len(gps) >= 3 and rate == pytest.approx(1.0, rel=0.1)
     g = gps[-1]
     assert g.fix_type == M.GPS_FIX_TYPE_3D_FIX and g.satellites_visible >= 6
     e, n, u = pymap3d.geodetic2enu(g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3, *DEFAULT_ORIGIN)

@@ -50,8 +50,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     GLOBAL_POSITION_INT: 50.0,
     ATTITUDE_TARGET: 10.0,
     NAMED_VALUE_INT: 2.0,
-    GPS_RAW_INT: 5.0,
-    VFR_HUD: 4.0,
+    GPS_RAW_INT: 1.0,
+    VFR_HUD: 2.0,
     BATTERY_STATUS: 1.0,
     SYSTEM_TIME: 1.0,
     HOME_POSITION: 0.5,
@@ -59,7 +59,10 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     GPS_GLOBAL_ORIGIN: 0.0,
 }
 """Default stream rates in Hz (0: only on request). Every one of these can be set with
-MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE."""
+MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE. The streams
+that only ground-station displays need (GPS_RAW_INT, VFR_HUD, BATTERY_STATUS,
+SYSTEM_TIME, HOME_POSITION) are slow, as PX4's normal-mode rates, to keep a 100-vehicle
+team cheap: about 6 packets/s more per vehicle."""
 
 REQUESTABLE: frozenset[int] = frozenset(DEFAULT_RATES_HZ) | {AUTOPILOT_VERSION}
 """Message ids that MAV_CMD_REQUEST_MESSAGE can ask for."""
