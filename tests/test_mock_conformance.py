@@ -3,12 +3,14 @@ real UDP on 127.0.0.1 (the mock in its own process, pymavlink on the station sid
 the MISSION_* protocol (no mission, said so at once), the streams real autopilots send
 (GPS_RAW_INT, BATTERY_STATUS, VFR_HUD, SYSTEM_TIME, HOME_POSITION), HEARTBEAT.base_mode
 and AUTOPILOT_VERSION as the real autopilots fill them, the SYS_STATUS pre-arm bit, and
-the return to launch (PX4 AUTO.RTL, ArduPilot RTL).
+the return to launch (PX4 AUTO.RTL, ArduPilot RTL) and PX4's offboard velocity and
+position targets (SET_POSITION_TARGET_LOCAL_NED).
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -16,6 +18,8 @@ import pymap3d
 import pytest
 from test_mock_vehicle import (
     LEVEL_NORTH,
+    LOITER,
+    OFFBOARD,
     SYSID,
     M,
     Station,
@@ -180,3 +184,66 @@ def test_ardupilot_rtl_mode_and_command(fly) -> None:
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=20.0)
     lp = st.wait("LOCAL_POSITION_NED")
     assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)
+
+
+class _TargetStream:
+    """SET_POSITION_TARGET_LOCAL_NED at 20 Hz from a thread (as MAVSDK's offboard plugin)."""
+
+    def __init__(self, st: Station) -> None:
+        self.st = st
+        self.args: tuple = ()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def set(self, type_mask: int, frame: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
+        self.args = (type_mask, frame, pos, vel, yaw)
+        if not self._thread.is_alive():
+            self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            mask, frame, pos, vel, yaw = self.args
+            with self.st._lock:
+                self.st.conn.mav.set_position_target_local_ned_send(
+                    0, SYSID, 1, frame, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0)
+            self._stop.wait(0.05)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+
+VELOCITY = 0b100111000111  # velocity and yaw used (MAVSDK set_velocity_ned: 2503)
+POSITION = 0b100111111000  # position and yaw used
+
+
+@pytest.mark.slow
+def test_px4_offboard_velocity_and_position_targets(fly) -> None:
+    st = fly()
+    takeoff(st, 1.0)
+    targets = _TargetStream(st)
+    try:
+        targets.set(VELOCITY, M.MAV_FRAME_LOCAL_NED, vel=(1.0, 0.0, 0.0))  # north 1 m/s, facing north
+        deadline = time.monotonic() + 5.0
+        while st.set_mode(OFFBOARD) != M.MAV_RESULT_ACCEPTED:  # PX4: after > 1 s of targets
+            assert time.monotonic() < deadline, "OFFBOARD never accepted"
+            time.sleep(0.2)
+        st.wait("HEARTBEAT", lambda m: m.custom_mode == OFFBOARD, timeout=3.0)
+        lp = st.wait("LOCAL_POSITION_NED", lambda m: m.x > 1.0, timeout=5.0)
+        assert lp.vx == pytest.approx(1.0, abs=0.1) and abs(lp.vy) < 0.05 and lp.z == pytest.approx(-1.0, abs=0.1)
+        # MPC_XY_VEL_MAX limits the target speed
+        st.conn.mav.param_set_send(SYSID, 1, b"MPC_XY_VEL_MAX", 0.5, M.MAV_PARAM_TYPE_REAL32)
+        st.wait("PARAM_VALUE", lambda m: m.param_id == "MPC_XY_VEL_MAX")
+        targets.set(VELOCITY, M.MAV_FRAME_LOCAL_NED, vel=(0.0, 2.0, 0.0))  # east 2 m/s asked
+        time.sleep(3.0)
+        lp = st.latest("LOCAL_POSITION_NED")
+        assert lp.vy == pytest.approx(0.5, abs=0.05) and abs(lp.vx) < 0.05
+        # a position about home, NED, and a heading
+        targets.set(POSITION, M.MAV_FRAME_LOCAL_NED, pos=(-1.0, 2.0, -1.5), yaw=math.pi / 2)
+        lp = st.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (-1.0, 2.0, -1.5)) < 0.05
+                     and math.hypot(m.vx, m.vy) < 0.05, timeout=15.0)
+        assert st.wait("ATTITUDE").yaw == pytest.approx(math.pi / 2, abs=0.02)
+        assert st.wait("HEARTBEAT").custom_mode == OFFBOARD
+    finally:
+        targets.stop()
+    st.wait("HEARTBEAT", lambda m: m.custom_mode == LOITER, timeout=3.0)  # offboard loss: hold

@@ -396,6 +396,11 @@ class MockVehicle:
         elif t == "SET_ATTITUDE_TARGET":
             if self._for_me(msg.target_system, msg.target_component):
                 self.autopilot.attitude_setpoint(msg.type_mask, tuple(msg.q), msg.thrust, now)
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_me(msg.target_system, msg.target_component):
+                self.autopilot.local_setpoint(
+                    msg.type_mask, msg.coordinate_frame, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                    msg.yaw, msg.yaw_rate, now)
         elif t == "TIMESYNC":
             # a request (tc1 = 0): answer with our boot clock, through the same send path,
             # loss, delay and jitter as the telemetry (so the station's estimate is honest);

@@ -73,6 +73,7 @@ _COMMON_CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
 CAPABILITIES = {
@@ -81,7 +82,7 @@ CAPABILITIES = {
 }
 """AUTOPILOT_VERSION.capabilities per personality: the real autopilot's bits for what the
 mock implements (ArduCopter SITL sends 0xFBEF; FTP, terrain, fences, rally points,
-position targets, flight termination and compass calibration are left out). PX4 also
+global position targets, flight termination and compass calibration are left out). PX4 also
 announces its bytewise parameter encoding."""
 
 SW_VERSION = {"px4": (1, 15, 0), "ardupilot": (4, 5, 0)}

@@ -65,6 +65,13 @@ KP_XY, KD_XY, A_XY_MAX = 1.8, 2.2, 3.0
 KP_Z, KD_Z, A_Z_MAX = 4.0, 3.5, 5.0
 CLIMB_ACCEL = 1.0
 """Acceleration and braking in m/s^2 of the takeoff climb profile."""
+# SET_POSITION_TARGET_LOCAL_NED
+POS_IGNORE = 0b111
+VEL_IGNORE = 0b111000
+YAW_IGNORE = 1 << 10
+YAW_RATE_IGNORE = 1 << 11
+FRAME_LOCAL_NED = 1
+FRAME_BODY_NED = 8
 MIN_SEGMENT_S = 1e-9
 """Advances shorter than this are skipped (the state is that close to ``now``)."""
 
@@ -106,8 +113,24 @@ def _body_to_tilt(roll: float, pitch: float, psi: float, g: float) -> tuple[floa
 
 
 @dataclass(frozen=True)
+class LocalTarget:
+    """An accepted SET_POSITION_TARGET_LOCAL_NED, converted to the mock's ENU frame about
+    the mission origin (None: that part is ignored by its type_mask)."""
+
+    pos: tuple[float, float, float] | None
+    """Position to hold, ENU m."""
+    vel: tuple[float, float, float] | None
+    """Velocity (feed-forward with a position), ENU m/s."""
+    yaw_enu: float | None
+    """Heading, rad ENU."""
+    yaw_rate_enu: float | None
+    """Yaw rate, rad/s ENU (used when no heading is given)."""
+
+
+@dataclass(frozen=True)
 class Setpoint:
-    """An accepted SET_ATTITUDE_TARGET."""
+    """An accepted SET_ATTITUDE_TARGET, or (``local`` set) SET_POSITION_TARGET_LOCAL_NED:
+    both feed the same offboard stream and timeout, as in PX4."""
 
     t: float
     """Arrival time, s (monotonic)."""
@@ -121,6 +144,8 @@ class Setpoint:
     """Normalized thrust 0..1 as received."""
     type_mask: int
     q: tuple[float, float, float, float]
+    local: LocalTarget | None = None
+    """The position/velocity target (None: an attitude setpoint)."""
 
 
 class MockAutopilot:
@@ -241,8 +266,9 @@ class MockAutopilot:
     def attitude_target(self) -> tuple[tuple[float, float, float, float], float]:
         """The attitude the inner loop is tracking now: (q (w,x,y,z), thrust 0..1)."""
         g = self.cfg.model.g
-        if self.armed and self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
-            return self.setpoint.q, self.setpoint.thrust
+        sp = self.setpoint
+        if self.armed and self.behaviour == Behaviour.OFFBOARD and sp is not None and sp.local is None:
+            return sp.q, sp.thrust
         roll, pitch = _tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
         yaw_ned = frames.yaw_enu_to_ned(self.hold_yaw)
         q = frames.euler_to_quaternion(roll, pitch, yaw_ned)
@@ -423,6 +449,65 @@ class MockAutopilot:
             self._set_mode(self.mode, Behaviour.OFFBOARD, now)
         return None
 
+    def local_setpoint(self, type_mask: int, frame: int, pos_ned: tuple[float, float, float],
+                       vel_ned: tuple[float, float, float], yaw_ned: float, yaw_rate_ned: float,
+                       now: float) -> str | None:
+        """A SET_POSITION_TARGET_LOCAL_NED addressed to this vehicle (PX4's offboard position
+        and velocity control, ArduPilot's GUIDED targets). MAV_FRAME_LOCAL_NED: position
+        about home, velocity NED; MAV_FRAME_BODY_NED: velocity forward/right/down in the
+        heading frame. Position, velocity or both (velocity as feed-forward); heading,
+        yaw rate or neither (hold the heading). Accelerations are not supported. Returns
+        None if accepted, else the reason (counted in :attr:`setpoints_rejected`)."""
+        self.advance(now)
+        reason = self._check_local(type_mask, frame, pos_ned, vel_ned, yaw_ned, yaw_rate_ned)
+        if reason is not None:
+            self.setpoints_rejected[reason] += 1
+            return reason
+        psi = self.plant.yaw
+        pos = vel = None
+        if not type_mask & POS_IGNORE:
+            n_, e_, d_ = pos_ned
+            pos = (float(self.home[0]) + e_, float(self.home[1]) + n_, float(self.home[2]) - d_)
+        if not type_mask & VEL_IGNORE:
+            vn, ve, vd = vel_ned
+            if frame == FRAME_BODY_NED:  # forward/right in the heading frame
+                c, s = math.cos(psi), math.sin(psi)  # psi: ENU heading of the nose
+                vel = (vn * c + ve * s, vn * s - ve * c, -vd)
+            else:
+                vel = (ve, vn, -vd)
+        yaw = None if type_mask & YAW_IGNORE else _wrap_pi(math.pi / 2 - yaw_ned)
+        rate = None if type_mask & YAW_RATE_IGNORE or yaw is not None else -yaw_rate_ned
+        target = LocalTarget(pos, vel, yaw, rate)
+        if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
+            self.stream_start = now
+        hover = self.tm.hover
+        self.setpoint = Setpoint(now, 0.0, 0.0, frames.yaw_enu_to_ned(psi), hover, int(type_mask),
+                                 (1.0, 0.0, 0.0, 0.0), target)
+        if (self.armed and not self.p.offboard_loss_leaves_mode and self.mode.behaviour == Behaviour.OFFBOARD
+                and self.behaviour == Behaviour.HOLD):
+            self._set_mode(self.mode, Behaviour.OFFBOARD, now)
+        return None
+
+    @staticmethod
+    def _check_local(type_mask: int, frame: int, pos: tuple[float, ...], vel: tuple[float, ...],
+                     yaw: float, yaw_rate: float) -> str | None:
+        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED):
+            return "frame"
+        if frame == FRAME_BODY_NED and not type_mask & POS_IGNORE:
+            return "body_position"
+        if (type_mask & POS_IGNORE) not in (0, POS_IGNORE) or (type_mask & VEL_IGNORE) not in (0, VEL_IGNORE):
+            return "partial_axes"
+        if type_mask & POS_IGNORE and type_mask & VEL_IGNORE:
+            return "no_position_or_velocity"
+        used = [*(() if type_mask & POS_IGNORE else pos), *(() if type_mask & VEL_IGNORE else vel)]
+        if not type_mask & YAW_IGNORE:
+            used.append(yaw)
+        elif not type_mask & YAW_RATE_IGNORE:
+            used.append(yaw_rate)
+        if not all(math.isfinite(v) for v in used):
+            return "not_finite"
+        return None
+
     def _check_setpoint(self, type_mask: int, q: tuple[float, ...], thrust: float) -> str | None:
         if type_mask & frames.TYPE_MASK_THROTTLE_IGNORE:
             return "throttle_ignore"
@@ -441,13 +526,14 @@ class MockAutopilot:
     # --- control and physics ------------------------------------------------------------------
 
     def _position_hold(self, rx: float, ry: float, rz: float, vz_ref: float, yaw_ref: float,
-                       az_ff: float = 0.0) -> tuple[float, float, float, float]:
+                       az_ff: float = 0.0, vx_ref: float = 0.0, vy_ref: float = 0.0,
+                       yaw_rate: float | None = None) -> tuple[float, float, float, float]:
         m = self.cfg.model
         tilt = self.s.max_tilt
         x = self.plant.x
         px, vx, py, vy, pz, vz, psi = (float(x[i]) for i in (0, 1, 3, 4, 6, 7, 8))
-        ahx = KP_XY * (rx - px) - KD_XY * vx
-        ahy = KP_XY * (ry - py) - KD_XY * vy
+        ahx = KP_XY * (rx - px) + KD_XY * (vx_ref - vx)
+        ahy = KP_XY * (ry - py) + KD_XY * (vy_ref - vy)
         n = math.sqrt(ahx * ahx + ahy * ahy)
         if n > A_XY_MAX:
             ahx *= A_XY_MAX / n
@@ -456,7 +542,29 @@ class MockAutopilot:
         phi_d = _clip(-ahy / m.g, -tilt, tilt)
         a_z = _clip(az_ff + KP_Z * (rz - pz) + KD_Z * (vz_ref - vz), -A_Z_MAX, A_Z_MAX)
         dF = _clip(m.mass * a_z, *self._dF_range)
+        if yaw_rate is not None:
+            lim = self.cfg.limits.max_yaw_rate
+            return theta_d, phi_d, dF, _clip(yaw_rate, -lim, lim)
         return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
+
+    def _local_input(self, sp: Setpoint, target: LocalTarget) -> tuple[float, float, float, float]:
+        """The mock's position controller on a SET_POSITION_TARGET_LOCAL_NED: a position
+        (with the velocity as feed-forward) or a velocity alone, limited to the speed
+        settings (PX4 MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP / _DN)."""
+        x = self.plant.x
+        vel = target.vel or (0.0, 0.0, 0.0)
+        s = self.s
+        ve, vn, vu = vel
+        h = math.hypot(ve, vn)
+        if h > s.xy_vel_max > 0:
+            ve, vn = ve * s.xy_vel_max / h, vn * s.xy_vel_max / h
+        vu = _clip(vu, -s.z_vel_max_dn, s.z_vel_max_up)
+        yaw = target.yaw_enu if target.yaw_enu is not None else self.hold_yaw
+        if target.pos is not None:
+            return self._position_hold(*target.pos, vu, yaw, 0.0, ve, vn, target.yaw_rate_enu)
+        # velocity only: the position terms follow the vehicle (KP * 0)
+        px, py, pz = float(x[0]), float(x[3]), float(x[6])
+        return self._position_hold(px, py, pz, vu, yaw, 0.0, ve, vn, target.yaw_rate_enu)
 
     def _yaw_rate_demand(self, yaw_ref_enu: float, psi: float | None = None) -> float:
         err = _wrap_pi(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
@@ -480,6 +588,8 @@ class MockAutopilot:
     def _offboard_input(self) -> tuple[float, float, float, float]:
         sp = self.setpoint
         assert sp is not None
+        if sp.local is not None:
+            return self._local_input(sp, sp.local)
         cached = self._sp_input
         if cached is None or cached[0] is not sp:
             cached = self._sp_input = self._setpoint_input(sp)

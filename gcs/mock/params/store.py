@@ -105,6 +105,12 @@ class Settings:
     """The system id parameter (applied only through ``--sysid``)."""
     rtl_speed: float = 5.0
     """Return-to-launch speed, m/s."""
+    xy_vel_max: float = 12.0
+    """Largest horizontal speed of a velocity/position target, m/s."""
+    z_vel_max_up: float = 3.0
+    """Largest climb rate of a target, m/s."""
+    z_vel_max_dn: float = 1.5
+    """Largest descent rate of a target, m/s."""
     offboard_loss_action: int = 0
     """The loss-action parameter's value (PX4 COM_OBL_RC_ACT; see
     :attr:`gcs.mock.modes.Personality.offboard_loss_actions`)."""
