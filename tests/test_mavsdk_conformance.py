@@ -1,6 +1,7 @@
 """MAVSDK (a ground-station library we did not write) takes the PX4-personality mock as
 it takes PX4: parameters (read, set, the whole list), version, home, GPS, battery,
-health (is_armable, positions), an empty mission download, arming. The mock runs in
+health (is_armable, positions), an empty mission download, arming, offboard velocity
+and position control. The mock runs in
 its own process, MAVSDK listens on ``udpin://127.0.0.1:PORT`` as with PX4 SITL.
 """
 
@@ -17,6 +18,7 @@ from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk  # no
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.info import InfoAsync  # noqa: E402
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FixType, TelemetryAsync  # noqa: E402
 from test_mavsdk_interop import _free_udp_port, first  # noqa: E402
@@ -74,6 +76,24 @@ async def _check(port: int) -> None:
         await act.disarm()
         await first(tel.subscribe_armed(), lambda a: not a, 3.0)
         assert not math.isnan(bat.voltage_v)
+
+        # offboard velocity, then position control, as with PX4
+        off = OffboardAsync(system)
+        await act.arm()
+        await act.takeoff()
+        await first(tel.subscribe_position(), lambda p: abs(p.relative_altitude_m - 1.2) < 0.05, 10.0)
+        await off.set_velocity_ned(VelocityNedYaw(0.0, 1.0, 0.0, 90.0))  # east, facing east
+        await asyncio.sleep(1.2)  # PX4 needs > 1 s of setpoints first
+        await off.start()
+        pv = await first(tel.subscribe_position_velocity_ned(), lambda p: p.velocity.east_m_s > 0.9, 5.0)
+        assert abs(pv.velocity.north_m_s) < 0.1
+        await off.set_position_ned(PositionNedYaw(2.0, 1.0, -2.0, 0.0))
+        await first(tel.subscribe_position_velocity_ned(),
+                    lambda p: math.dist((p.position.north_m, p.position.east_m, p.position.down_m), (2.0, 1.0, -2.0))
+                    < 0.1, 15.0)
+        await off.stop()
+        await act.land()
+        await first(tel.subscribe_armed(), lambda a: not a, 15.0)
 
 
 @pytest.mark.slow
