@@ -247,3 +247,16 @@ def test_px4_offboard_velocity_and_position_targets(fly) -> None:
     finally:
         targets.stop()
     st.wait("HEARTBEAT", lambda m: m.custom_mode == LOITER, timeout=3.0)  # offboard loss: hold
+
+
+@pytest.mark.slow
+def test_px4_data_link_loss_returns_with_nav_dll_act_2(fly) -> None:
+    st = fly("--gcs-loss-timeout", "1.0")
+    return_ = encode_param_value(2, M.MAV_PARAM_TYPE_INT32, "bytewise")
+    st.conn.mav.param_set_send(SYSID, 1, b"NAV_DLL_ACT", return_, M.MAV_PARAM_TYPE_INT32)
+    st.wait("PARAM_VALUE", lambda m: m.param_id == "NAV_DLL_ACT")
+    takeoff(st, 1.0)
+    st.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # then silence
+    st.wait("STATUSTEXT", lambda m: "GCS link lost" in m.text and "AUTO.RTL" in m.text, timeout=4.0)
+    st.wait("HEARTBEAT", lambda m: m.custom_mode == px4_custom_mode(4, 5), timeout=2.0)
+    st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=10.0)

@@ -129,6 +129,11 @@ class Personality:
     offboard_loss_actions: tuple[tuple[int, str], ...] = ()
     """What offboard loss does for each value of the loss-action parameter (PX4
     COM_OBL_RC_ACT): "hold", "land", "rtl" or "disarm"; a value not listed holds."""
+    gcs_loss_actions: tuple[tuple[int, str], ...] = ()
+    """What data-link loss does for each value of PX4 NAV_DLL_ACT / ArduPilot
+    FS_GCS_ENABLE: "none", "hold", "land", "rtl" or "disarm"; a value not listed lands."""
+    gcs_loss_land: int = 0
+    """The value of that parameter that lands (what ``gcs_loss_timeout_s`` > 0 sets)."""
 
     def mode(self, name: str) -> Mode:
         """The mode called ``name``."""
@@ -183,6 +188,8 @@ PX4 = Personality(
     # COM_OBL_RC_ACT: Position, Altitude and Manual need RC, without it PX4 holds
     offboard_loss_actions=((0, "hold"), (1, "hold"), (2, "hold"), (3, "rtl"), (4, "land"), (5, "hold"),
                            (6, "disarm"), (7, "disarm")),
+    gcs_loss_actions=((0, "none"), (1, "hold"), (2, "rtl"), (3, "land"), (5, "disarm"), (6, "disarm")),
+    gcs_loss_land=3,
 )
 """PX4 multicopter: MPC_THR_HOVER 0.5, linear thrust curve, no angle boost."""
 
@@ -215,6 +222,9 @@ ARDUPILOT = Personality(
     unarmable_modes=("LAND", "BRAKE", "RTL"),
     rtl_mode="RTL",
     rtl_speed=10.0,
+    gcs_loss_actions=((0, "none"), (1, "rtl"), (2, "rtl"), (3, "rtl"), (4, "land"), (5, "land"), (6, "rtl"),
+                      (7, "land")),
+    gcs_loss_land=5,
 )
 """ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about
 22 m/s^2 per unit thrust near hover, its own angle boost (docs/method.md §7)."""

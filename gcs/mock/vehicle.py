@@ -718,21 +718,43 @@ class MockAutopilot:
         self.advance(now)
         self.last_gcs_heartbeat = now
 
+    def _gcs_loss_action(self) -> str:
+        """What data-link loss does (NAV_DLL_ACT / FS_GCS_ENABLE): "none", "hold", "land", "rtl", "disarm"."""
+        if self.s.gcs_loss_timeout_s <= 0:
+            return "none"
+        return dict(self.p.gcs_loss_actions).get(int(self.s.gcs_loss_action), "land")
+
     def _gcs_loss_on(self) -> bool:
-        """Whether the data-link-loss failsafe is on (NAV_DLL_ACT / FS_GCS_ENABLE)."""
-        return self.s.gcs_loss_enabled and self.s.gcs_loss_timeout_s > 0
+        """Whether the data-link-loss failsafe is on."""
+        return self._gcs_loss_action() != "none"
 
     def _datalink_lost(self, now: float) -> bool:
         t = self.s.gcs_loss_timeout_s
         return (self._gcs_loss_on() and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
                 and not self.plant.on_ground and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD))
 
+    def _on_datalink_lost(self, now: float) -> None:
+        action = self._gcs_loss_action()
+        age = now - (self.last_gcs_heartbeat or now)
+        if action == "rtl":
+            self._event(4, f"GCS link lost ({age:.1f} s): {self.p.rtl_mode}")
+            self._set_mode(self.p.mode(self.p.rtl_mode), Behaviour.RTL, now)
+        elif action == "hold":
+            self._event(4, f"GCS link lost ({age:.1f} s): {self.p.hold_mode}")
+            self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
+            self.last_gcs_heartbeat = None  # once, until a ground station is heard again
+        elif action == "disarm":
+            self._event(4, f"GCS link lost ({age:.1f} s): disarm")
+            self._disarm("disarmed: data-link loss")
+        else:
+            self._event(4, f"GCS link lost ({age:.1f} s): landing")
+            self.land(now)
+
     def _transitions(self, now: float) -> None:
         if not self.armed:
             return
         if self._datalink_lost(now):
-            self._event(4, f"GCS link lost ({now - self.last_gcs_heartbeat:.1f} s): landing")
-            self.land(now)
+            self._on_datalink_lost(now)
         if self.behaviour == Behaviour.TAKEOFF:
             x = self.plant.x
             if abs(float(x[6]) - self.takeoff_z) < 0.05 and abs(float(x[7])) < 0.2:

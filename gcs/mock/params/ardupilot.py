@@ -53,8 +53,8 @@ TABLE = ParamTable(
         ParamDef("RTL_ALT_FINAL", INT16, 0, 0, 1000, "cm", "Final return altitude (0: land)"),
         ParamDef("RTL_SPEED", INT16, 0, 0, 2000, "cm/s", "Return speed (0: WPNAV_SPEED)"),
         ParamDef("FS_GCS_ENABLE", INT8, 0, 0, 7, "",
-                 "Ground-station failsafe (0 disabled, 5 Land; the mock lands for any other value)",
-                 setting="gcs_loss_enabled"),
+                 "Ground-station failsafe: 0 disabled, 1-3 and 6 RTL, 4, 5 and 7 Land (the SmartRTL, "
+                 "mission and brake variants as their fallback)", setting="gcs_loss_action"),
         ParamDef("FS_GCS_TIMEOUT", REAL32, 5.0, 2.0, 120.0, "s", "Ground-station failsafe timeout",
                  setting="gcs_loss_timeout_s"),
         ParamDef("FS_OPTIONS", INT32, 16, 0, 2**31 - 1, "", "Failsafe options bitmask"),
@@ -64,6 +64,5 @@ TABLE = ParamTable(
                  mock_value=4),
         ParamDef("BATT_CAPACITY", INT32, 3300, 0, 2**31 - 1, "mAh", "Battery capacity"),
     ),
-    enable_values=(("FS_GCS_ENABLE", 5),),
 )
 """ArduCopter's parameters in the mock, in PARAM_REQUEST_LIST order."""

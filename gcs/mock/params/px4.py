@@ -41,12 +41,11 @@ TABLE = ParamTable(
         ParamDef("MPC_Z_VEL_MAX_UP", REAL32, 3.0, 0.5, 8.0, "m/s", "Maximum ascent velocity",
                  setting="z_vel_max_up"),
         ParamDef("NAV_DLL_ACT", INT32, 0, 0, 6, "",
-                 "Data-link loss action (0 disabled, 3 Land; the mock lands for any other value)",
-                 setting="gcs_loss_enabled"),
+                 "Data-link loss action: 0 disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Lockdown",
+                 setting="gcs_loss_action"),
         ParamDef("RTL_DESCEND_ALT", REAL32, 30.0, 2.0, 100.0, "m", "Return mode loiter altitude"),
         ParamDef("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "m", "Return mode return altitude"),
         ParamDef("SYS_AUTOSTART", INT32, 4001, 0, 9999999, "", "Airframe (4001: generic quadcopter x500)"),
     ),
-    enable_values=(("NAV_DLL_ACT", 3),),
 )
 """PX4's parameters in the mock, in PARAM_REQUEST_LIST order (alphabetical, as PX4 lists them)."""

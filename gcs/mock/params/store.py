@@ -96,9 +96,10 @@ class Settings:
     offboard_timeout_s: float
     """Setpoint timeout, s."""
     gcs_loss_timeout_s: float
-    """Data-link loss timeout, s (used when :attr:`gcs_loss_enabled`)."""
-    gcs_loss_enabled: bool
-    """Whether the data-link-loss failsafe (land) is on."""
+    """Data-link loss timeout, s."""
+    gcs_loss_action: int
+    """The data-link-loss action parameter's value (PX4 NAV_DLL_ACT, ArduPilot
+    FS_GCS_ENABLE; see :attr:`gcs.mock.modes.Personality.gcs_loss_actions`, 0: off)."""
     hover_thrust: float
     """Hover thrust 0..1 the vehicle reports (its physics keep the configured thrust map)."""
     sysid: int
@@ -126,7 +127,7 @@ class Settings:
             max_tilt=cfg.limits.max_tilt,
             offboard_timeout_s=cfg.effective_offboard_timeout,
             gcs_loss_timeout_s=cfg.gcs_loss_timeout_s if on else 5.0,
-            gcs_loss_enabled=on,
+            gcs_loss_action=cfg.personality.gcs_loss_land if on else 0,
             hover_thrust=cfg.effective_thrust_map.hover,
             sysid=cfg.sysid,
             rtl_speed=cfg.personality.rtl_speed,
@@ -134,7 +135,6 @@ class Settings:
 
 
 _SETTING_NAMES = frozenset(f.name for f in fields(Settings))
-_BOOL_SETTINGS = frozenset(f.name for f in fields(Settings) if f.type in (bool, "bool"))
 
 
 @dataclass(frozen=True)
@@ -187,16 +187,12 @@ class ParamDef:
             return float(min(max(round(value), lo), hi))
         return float(struct.unpack("<f", struct.pack("<f", value))[0]) if math.isfinite(value) else value
 
-    def to_setting(self, value: float) -> float | bool:
+    def to_setting(self, value: float) -> float:
         """The setting this value gives (clipped to the documented range)."""
-        if self.setting in _BOOL_SETTINGS:
-            return value != 0
         return min(max(value, self.lo), self.hi) * self.scale
 
-    def from_setting(self, setting: float | bool) -> float:
+    def from_setting(self, setting: float) -> float:
         """The parameter value that stands for ``setting``."""
-        if isinstance(setting, bool):  # "on" is the table's enable value (ParamTable.enable_values)
-            return 0.0 if not setting else (self.default or 1.0)
         return self.coerce(float(setting) / self.scale)
 
 
@@ -212,8 +208,6 @@ class ParamTable:
     """How the autopilot answers (module docstring)."""
     params: tuple[ParamDef, ...]
     """The rows."""
-    enable_values: tuple[tuple[str, float], ...] = ()
-    """For bool settings: (parameter, value that switches it on) when the options turn it on."""
 
     def __post_init__(self) -> None:
         names = [p.name for p in self.params]
@@ -258,7 +252,6 @@ class ParamStore:
                 self.values.append(p.from_setting(getattr(settings, p.setting)))
             else:
                 self.values.append(p.coerce(p.default if p.mock_value is None else p.mock_value))
-        self._apply_enables()
         self.changed: dict[str, float] = {}
         """Parameters set with PARAM_SET (what the file holds)."""
         if self.path is not None and self.path.exists():
@@ -266,12 +259,6 @@ class ParamStore:
         self._sync_sysid()
 
     # --- values ------------------------------------------------------------------------
-
-    def _apply_enables(self) -> None:
-        for name, on_value in self.table.enable_values:
-            p = self.table.params[self.table.index(name)]
-            if p.setting is not None and getattr(self.settings, p.setting):
-                self.values[self.table.index(name)] = p.coerce(on_value)
 
     def _sync_sysid(self) -> None:
         for i, p in enumerate(self.table.params):
