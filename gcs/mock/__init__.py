@@ -8,6 +8,9 @@ Modules, one job each:
 * :mod:`gcs.mock.vehicle`: the autopilot logic (arming, modes, takeoff, land, hold,
   offboard setpoints and their timeout), clock-free;
 * :mod:`gcs.mock.telemetry`: the MAVLink messages and their stream schedule;
+* :mod:`gcs.mock.params`: the imitated autopilot's parameters (PARAM_* protocol, one
+  table per autopilot, the parameter file) and the vehicle settings they drive;
+* :mod:`gcs.mock.missions`: the MISSION_* answers of a vehicle without missions;
 * :mod:`gcs.mock.server`: :class:`MockVehicle`, the UDP endpoint and real-time loop;
 * :mod:`gcs.mock.spawn`: :func:`spawn_mocks`, one process per vehicle.
 

@@ -1,6 +1,9 @@
-"""The mock vehicle's flight logic: arming, modes, takeoff and landing, its own
-position hold, the offboard setpoint path and the offboard timeout, all driving the
-:class:`gcs.mock.plant.Plant`.
+"""The mock vehicle's flight logic: arming, modes, takeoff and landing, return to
+launch, its own position hold, the offboard setpoint path (attitude, and position /
+velocity targets) and the offboard and data-link-loss failsafes, all driving the
+:class:`gcs.mock.plant.Plant`. Its tunables (takeoff altitude, speeds, tilt limit,
+timeouts, failsafe actions) are the :class:`gcs.mock.params.Settings` that the
+parameters drive.
 
 No sockets and no clock of its own: the caller passes ``now`` (s, monotonic) to every
 method, which keeps the logic testable and deterministic. Time advances only forward:
