@@ -196,7 +196,8 @@ def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_prote
 
 MOCK_COMMANDS = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_TAKEOFF,
                  mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
-                 mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES]
+                 mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                 mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH]
 """Every command the mock acts on (gcs/mock/server.py)."""
 
 nasty = st.sampled_from([math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e30, -1.0, 0.0, 1.0, 4.0, 6.0, 21196.0,
