@@ -105,3 +105,35 @@ def test_mavsdk_takes_the_mock_as_px4() -> None:
         asyncio.run(_check(port))
     finally:
         assert stop_mocks(procs) == [0]
+
+
+async def _check_ardupilot(port: int) -> None:
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as drone:
+        await drone.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await drone.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK did not discover the mock"
+        assert await system.autopilot_type() == Autopilot.ARDUPILOT
+        tel, param, info = TelemetryAsync(system), ParamAsync(system), InfoAsync(system)
+        # ArduPilot's INT8 / INT16 / INT32 parameters as C casts, lengths in cm
+        assert await param.get_param_int("ANGLE_MAX") == 4500  # --max-tilt-deg 45
+        assert await param.get_param_int("GUID_OPTIONS") == 8
+        assert await param.get_param_int("FS_GCS_ENABLE") == 5  # land on data-link loss
+        assert await param.get_param_float("PILOT_TKOFF_ALT") == pytest.approx(120.0)
+        await param.set_param_int("ANGLE_MAX", 3000)
+        assert await param.get_param_int("ANGLE_MAX") == 3000
+        version = await info.get_version()
+        assert (version.flight_sw_major, version.flight_sw_minor) == (4, 5)
+        health = await first(tel.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 5.0)
+        assert health.is_global_position_ok
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_mavsdk_takes_the_ardupilot_mock_as_ardupilot() -> None:
+    port = _free_udp_port()
+    procs = spawn_mocks(1, port, sysid_base=SYSID, args=["--autopilot", "ardupilot", "--takeoff-alt", "1.2"])
+    try:
+        asyncio.run(_check_ardupilot(port))
+    finally:
+        assert stop_mocks(procs) == [0]

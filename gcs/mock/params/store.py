@@ -45,7 +45,6 @@ import logging
 import math
 import os
 import struct
-from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -388,8 +387,3 @@ class ParamStore:
             os.replace(tmp, self.path)
         except OSError as err:  # a full disk must not stop the vehicle
             log.error("sysid %d: cannot save parameters to %s: %s", self.settings.sysid, self.path, err)
-
-
-def names(table: ParamTable) -> Sequence[str]:
-    """The parameter names of ``table`` in list order."""
-    return [p.name for p in table.params]
