@@ -27,15 +27,40 @@ class Behaviour(enum.Enum):
     """Descend, disarm on the ground."""
     OFFBOARD = "offboard"
     """Fly the received SET_ATTITUDE_TARGET setpoints."""
+    RTL = "rtl"
+    """Fly to home at the current altitude, then land (the autopilots first climb to
+    RTL_RETURN_ALT / RTL_ALT; the mock does not)."""
+
+
+# MAV_MODE_FLAG bits of HEARTBEAT.base_mode
+FLAG_CUSTOM = 1
+FLAG_AUTO = 4
+FLAG_GUIDED = 8
+FLAG_STABILIZE = 16
+FLAG_MANUAL_INPUT = 64
+FLAG_ARMED = 128
+
+PX4_AUTO_FLAGS = FLAG_AUTO | FLAG_GUIDED | FLAG_STABILIZE
+"""PX4 (mavlink_messages.cpp, get_mavlink_navigation_mode): every AUTO mode and OFFBOARD."""
+PX4_POSCTL_FLAGS = FLAG_MANUAL_INPUT | FLAG_STABILIZE | FLAG_GUIDED
+"""PX4 POSCTL."""
+APM_FLAGS = FLAG_MANUAL_INPUT | FLAG_STABILIZE
+"""ArduCopter (GCS_MAVLINK_Copter::base_mode): every mode; GUIDED is added while the
+horizontal position controller runs (checked on SITL: 81 disarmed in STABILIZE, 89 in GUIDED)."""
+APM_POS_FLAGS = APM_FLAGS | FLAG_GUIDED
+"""ArduCopter in a mode that controls the horizontal position."""
 
 
 @dataclass(frozen=True)
 class Mode:
-    """One flight mode: its name, its HEARTBEAT custom_mode and its behaviour."""
+    """One flight mode: its name, its HEARTBEAT custom_mode, its behaviour and the
+    HEARTBEAT.base_mode flags the autopilot sets in it (besides CUSTOM_MODE_ENABLED and
+    SAFETY_ARMED, which the telemetry adds)."""
 
     name: str
     custom_mode: int
     behaviour: Behaviour
+    base_flags: int = 0
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -53,6 +78,7 @@ PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
 PX4_SUB_TAKEOFF = 2
 PX4_SUB_LOITER = 3
+PX4_SUB_RTL = 5
 PX4_SUB_LAND = 6
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -96,6 +122,18 @@ class Personality:
     unarmable_modes: tuple[str, ...] = ()
     """Modes in which arming is refused (ArduPilot: LAND, BRAKE), MAV_RESULT_FAILED with
     the reason in a STATUSTEXT."""
+    rtl_mode: str = ""
+    """Mode of MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+    rtl_speed: float = 5.0
+    """Default return speed, m/s (PX4 MPC_XY_CRUISE, ArduPilot WPNAV_SPEED)."""
+    offboard_loss_actions: tuple[tuple[int, str], ...] = ()
+    """What offboard loss does for each value of the loss-action parameter (PX4
+    COM_OBL_RC_ACT): "hold", "land", "rtl" or "disarm"; a value not listed holds."""
+    gcs_loss_actions: tuple[tuple[int, str], ...] = ()
+    """What data-link loss does for each value of PX4 NAV_DLL_ACT / ArduPilot
+    FS_GCS_ENABLE: "none", "hold", "land", "rtl" or "disarm"; a value not listed lands."""
+    gcs_loss_land: int = 0
+    """The value of that parameter that lands (what ``gcs_loss_timeout_s`` > 0 sets)."""
 
     def mode(self, name: str) -> Mode:
         """The mode called ``name``."""
@@ -127,11 +165,12 @@ PX4 = Personality(
     name="px4",
     autopilot=MAV_AUTOPILOT_PX4,
     modes=(
-        Mode("POSCTL", px4_custom_mode(PX4_MAIN_POSCTL), Behaviour.HOLD),
-        Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER), Behaviour.HOLD),
-        Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_TAKEOFF), Behaviour.TAKEOFF),
-        Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LAND), Behaviour.LAND),
-        Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.OFFBOARD),
+        Mode("POSCTL", px4_custom_mode(PX4_MAIN_POSCTL), Behaviour.HOLD, PX4_POSCTL_FLAGS),
+        Mode("AUTO.LOITER", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER), Behaviour.HOLD, PX4_AUTO_FLAGS),
+        Mode("AUTO.TAKEOFF", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_TAKEOFF), Behaviour.TAKEOFF, PX4_AUTO_FLAGS),
+        Mode("AUTO.LAND", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_LAND), Behaviour.LAND, PX4_AUTO_FLAGS),
+        Mode("AUTO.RTL", px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_RTL), Behaviour.RTL, PX4_AUTO_FLAGS),
+        Mode("OFFBOARD", px4_custom_mode(PX4_MAIN_OFFBOARD), Behaviour.OFFBOARD, PX4_AUTO_FLAGS),
     ),
     initial_mode="AUTO.LOITER",
     hold_mode="AUTO.LOITER",
@@ -144,6 +183,13 @@ PX4 = Personality(
     offboard_timeout_s=1.0,
     thrust_map=ThrustMap(hover=0.5, slope=None, tilt_compensation=True),
     all_or_no_rates=False,
+    rtl_mode="AUTO.RTL",
+    rtl_speed=5.0,
+    # COM_OBL_RC_ACT: Position, Altitude and Manual need RC, without it PX4 holds
+    offboard_loss_actions=((0, "hold"), (1, "hold"), (2, "hold"), (3, "rtl"), (4, "land"), (5, "hold"),
+                           (6, "disarm"), (7, "disarm")),
+    gcs_loss_actions=((0, "none"), (1, "hold"), (2, "rtl"), (3, "land"), (5, "disarm"), (6, "disarm")),
+    gcs_loss_land=3,
 )
 """PX4 multicopter: MPC_THR_HOVER 0.5, linear thrust curve, no angle boost."""
 
@@ -151,15 +197,16 @@ ARDUPILOT = Personality(
     name="ardupilot",
     autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes=(
-        Mode("STABILIZE", 0, Behaviour.HOLD),
-        Mode("ALT_HOLD", 2, Behaviour.HOLD),
-        Mode("GUIDED", 4, Behaviour.OFFBOARD),
+        Mode("STABILIZE", 0, Behaviour.HOLD, APM_FLAGS),
+        Mode("ALT_HOLD", 2, Behaviour.HOLD, APM_FLAGS),
+        Mode("GUIDED", 4, Behaviour.OFFBOARD, APM_POS_FLAGS),
         # LOITER follows the pilot's throttle stick; with no RC it reads its minimum
         # (as in SITL) and the vehicle comes down: not a hold without a pilot
-        Mode("LOITER", 5, Behaviour.LAND),
-        Mode("LAND", 9, Behaviour.LAND),
-        Mode("BRAKE", 17, Behaviour.HOLD),
-        Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD),
+        Mode("LOITER", 5, Behaviour.LAND, APM_POS_FLAGS),
+        Mode("RTL", 6, Behaviour.RTL, APM_POS_FLAGS),
+        Mode("LAND", 9, Behaviour.LAND, APM_POS_FLAGS),
+        Mode("BRAKE", 17, Behaviour.HOLD, APM_POS_FLAGS),
+        Mode("GUIDED_NOGPS", 20, Behaviour.OFFBOARD, APM_FLAGS),
     ),
     initial_mode="STABILIZE",
     hold_mode="GUIDED",
@@ -172,7 +219,12 @@ ARDUPILOT = Personality(
     offboard_timeout_s=3.0,
     thrust_map=ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False),
     all_or_no_rates=True,
-    unarmable_modes=("LAND", "BRAKE"),
+    unarmable_modes=("LAND", "BRAKE", "RTL"),
+    rtl_mode="RTL",
+    rtl_speed=10.0,
+    gcs_loss_actions=((0, "none"), (1, "rtl"), (2, "rtl"), (3, "rtl"), (4, "land"), (5, "land"), (6, "rtl"),
+                      (7, "land")),
+    gcs_loss_land=5,
 )
 """ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about
 22 m/s^2 per unit thrust near hover, its own angle boost (docs/method.md §7)."""

@@ -1,6 +1,9 @@
-"""The mock vehicle's flight logic: arming, modes, takeoff and landing, its own
-position hold, the offboard setpoint path and the offboard timeout, all driving the
-:class:`gcs.mock.plant.Plant`.
+"""The mock vehicle's flight logic: arming, modes, takeoff and landing, return to
+launch, its own position hold, the offboard setpoint path (attitude, and position /
+velocity targets) and the offboard and data-link-loss failsafes, all driving the
+:class:`gcs.mock.plant.Plant`. Its tunables (takeoff altitude, speeds, tilt limit,
+timeouts, failsafe actions) are the :class:`gcs.mock.params.Settings` that the
+parameters drive.
 
 No sockets and no clock of its own: the caller passes ``now`` (s, monotonic) to every
 method, which keeps the logic testable and deterministic. Time advances only forward:
@@ -27,6 +30,7 @@ import numpy as np
 from ..mavlink import frames
 from .config import MockConfig
 from .modes import Behaviour, Mode
+from .params.store import Settings
 from .plant import GustModel, Plant
 
 log = logging.getLogger("gcs.mock")
@@ -53,12 +57,24 @@ STREAM_MIN_S = 1.0
 """PX4 enters OFFBOARD only after a stream of at least this long."""
 LAND_DETECT_S = 0.5
 """Time on the ground in AUTO.LAND before the vehicle disarms."""
+RTL_ARRIVED_M = 0.3
+"""Return to launch: within this horizontal distance of home (and slower than
+:data:`RTL_ARRIVED_MS`) the vehicle lands."""
+RTL_ARRIVED_MS = 0.3
+"""Return to launch: horizontal speed below which it counts as arrived, m/s."""
 
 # own position controller (hover model: x'' = g theta, theta' = a (theta_d - theta))
 KP_XY, KD_XY, A_XY_MAX = 1.8, 2.2, 3.0
 KP_Z, KD_Z, A_Z_MAX = 4.0, 3.5, 5.0
 CLIMB_ACCEL = 1.0
 """Acceleration and braking in m/s^2 of the takeoff climb profile."""
+# SET_POSITION_TARGET_LOCAL_NED
+POS_IGNORE = 0b111
+VEL_IGNORE = 0b111000
+YAW_IGNORE = 1 << 10
+YAW_RATE_IGNORE = 1 << 11
+FRAME_LOCAL_NED = 1
+FRAME_BODY_NED = 8
 MIN_SEGMENT_S = 1e-9
 """Advances shorter than this are skipped (the state is that close to ``now``)."""
 
@@ -100,8 +116,24 @@ def _body_to_tilt(roll: float, pitch: float, psi: float, g: float) -> tuple[floa
 
 
 @dataclass(frozen=True)
+class LocalTarget:
+    """An accepted SET_POSITION_TARGET_LOCAL_NED, converted to the mock's ENU frame about
+    the mission origin (None: that part is ignored by its type_mask)."""
+
+    pos: tuple[float, float, float] | None
+    """Position to hold, ENU m."""
+    vel: tuple[float, float, float] | None
+    """Velocity (feed-forward with a position), ENU m/s."""
+    yaw_enu: float | None
+    """Heading, rad ENU."""
+    yaw_rate_enu: float | None
+    """Yaw rate, rad/s ENU (used when no heading is given)."""
+
+
+@dataclass(frozen=True)
 class Setpoint:
-    """An accepted SET_ATTITUDE_TARGET."""
+    """An accepted SET_ATTITUDE_TARGET, or (``local`` set) SET_POSITION_TARGET_LOCAL_NED:
+    both feed the same offboard stream and timeout, as in PX4."""
 
     t: float
     """Arrival time, s (monotonic)."""
@@ -115,16 +147,23 @@ class Setpoint:
     """Normalized thrust 0..1 as received."""
     type_mask: int
     q: tuple[float, float, float, float]
+    local: LocalTarget | None = None
+    """The position/velocity target (None: an attitude setpoint)."""
 
 
 class MockAutopilot:
     """One vehicle's autopilot logic and physics."""
 
-    def __init__(self, config: MockConfig, now: float, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, config: MockConfig, now: float, rng: np.random.Generator | None = None,
+                 settings: Settings | None = None) -> None:
         self.cfg = config
         self.p = config.personality
         self.tm = config.effective_thrust_map
-        self.offboard_timeout = config.effective_offboard_timeout
+        self.s = settings if settings is not None else Settings.from_config(config)
+        """The tunables parameters drive (takeoff altitude, speeds, tilt limit, timeouts),
+        shared with the vehicle's :class:`gcs.mock.params.ParamStore` and read on every use."""
+        self.arm_failures: list[str] = []
+        """Pre-arm failures (parameters out of range, e.g. ["ANGLE_MAX"]); set by the server."""
         self.rng = rng if rng is not None else np.random.default_rng(config.seed)
         m = config.model
         x0 = np.zeros(10)
@@ -187,6 +226,8 @@ class MockAutopilot:
             self.z_ref = self.plant.position[2]
             self.hold_pos = self.plant.position
             self.ground_since = None
+        elif behaviour == Behaviour.RTL:
+            self._hold_here()  # the return altitude and heading: where it is
 
     def _hold_here(self) -> None:
         self.hold_pos = self.plant.position
@@ -228,13 +269,20 @@ class MockAutopilot:
     def attitude_target(self) -> tuple[tuple[float, float, float, float], float]:
         """The attitude the inner loop is tracking now: (q (w,x,y,z), thrust 0..1)."""
         g = self.cfg.model.g
-        if self.armed and self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
-            return self.setpoint.q, self.setpoint.thrust
+        sp = self.setpoint
+        if self.armed and self.behaviour == Behaviour.OFFBOARD and sp is not None and sp.local is None:
+            return sp.q, sp.thrust
         roll, pitch = _tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
         yaw_ned = frames.yaw_enu_to_ned(self.hold_yaw)
         q = frames.euler_to_quaternion(roll, pitch, yaw_ned)
         thrust = float(self.tm.to_normalized(self.u[2], self.cfg.model.mass, g)) if self.armed else 0.0
         return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust
+
+    def prearm_ok(self) -> bool:
+        """Whether the pre-arm checks pass (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK health):
+        no parameter out of range and a mode that can be armed in. Being armed or in
+        the air does not fail them (they are about the vehicle's configuration)."""
+        return not self.arm_failures and self.mode.name not in self.p.unarmable_modes
 
     def stream_ok(self, now: float) -> bool:
         """True when setpoints have been arriving for > 1 s at > 2 Hz."""
@@ -262,6 +310,9 @@ class MockAutopilot:
             if not self.plant.on_ground:
                 self._event(4, "arming denied: not on the ground")
                 return DENIED
+            if self.arm_failures:
+                self._event(4, f"PreArm: Check {self.arm_failures[0]}")
+                return FAILED
             if self.mode.name in self.p.unarmable_modes:
                 self._event(4, f"Arm: {self.mode.name} mode not armable")
                 return FAILED
@@ -307,12 +358,26 @@ class MockAutopilot:
             if not self.armed:
                 self._event(4, "takeoff denied: disarmed")
                 return DENIED
-            return self._start_takeoff(self.home[2] + self.cfg.takeoff_alt_m, mode, now)
+            return self._start_takeoff(self.home[2] + self.s.takeoff_alt_m, mode, now)
+        elif b == Behaviour.RTL:
+            return self._start_rtl(mode, now)
         self._set_mode(mode, b, now)
         return ACCEPTED
 
+    def return_to_launch(self, now: float) -> int:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: the personality's RTL mode; returns MAV_RESULT."""
+        self.advance(now)
+        return self._start_rtl(self.p.mode(self.p.rtl_mode), now)
+
+    def _start_rtl(self, mode: Mode, now: float) -> int:
+        if not self.armed:
+            self._event(4, f"{mode.name} denied: disarmed")
+            return DENIED
+        self._set_mode(mode, Behaviour.LAND if self.plant.on_ground else Behaviour.RTL, now)
+        return ACCEPTED
+
     def _setpoint_fresh(self, now: float) -> bool:
-        return self.setpoint is not None and now - self.setpoint.t <= self.offboard_timeout
+        return self.setpoint is not None and now - self.setpoint.t <= self.s.offboard_timeout_s
 
     def takeoff(self, altitude: float, relative: bool | None, now: float) -> int:
         """MAV_CMD_NAV_TAKEOFF with its altitude (param7 or COMMAND_INT z), in m.
@@ -328,7 +393,7 @@ class MockAutopilot:
             self._event(4, f"takeoff denied in {self.mode.name}")
             return DENIED
         if not math.isfinite(altitude):
-            target = self.home[2] + self.cfg.takeoff_alt_m
+            target = self.home[2] + self.s.takeoff_alt_m
         else:
             rel = (not self.p.takeoff_param7_amsl) if relative is None else relative
             target = self.home[2] + altitude if rel else altitude - self.cfg.origin[2]
@@ -387,6 +452,65 @@ class MockAutopilot:
             self._set_mode(self.mode, Behaviour.OFFBOARD, now)
         return None
 
+    def local_setpoint(self, type_mask: int, frame: int, pos_ned: tuple[float, float, float],
+                       vel_ned: tuple[float, float, float], yaw_ned: float, yaw_rate_ned: float,
+                       now: float) -> str | None:
+        """A SET_POSITION_TARGET_LOCAL_NED addressed to this vehicle (PX4's offboard position
+        and velocity control, ArduPilot's GUIDED targets). MAV_FRAME_LOCAL_NED: position
+        about home, velocity NED; MAV_FRAME_BODY_NED: velocity forward/right/down in the
+        heading frame. Position, velocity or both (velocity as feed-forward); heading,
+        yaw rate or neither (hold the heading). Accelerations are not supported. Returns
+        None if accepted, else the reason (counted in :attr:`setpoints_rejected`)."""
+        self.advance(now)
+        reason = self._check_local(type_mask, frame, pos_ned, vel_ned, yaw_ned, yaw_rate_ned)
+        if reason is not None:
+            self.setpoints_rejected[reason] += 1
+            return reason
+        psi = self.plant.yaw
+        pos = vel = None
+        if not type_mask & POS_IGNORE:
+            n_, e_, d_ = pos_ned
+            pos = (float(self.home[0]) + e_, float(self.home[1]) + n_, float(self.home[2]) - d_)
+        if not type_mask & VEL_IGNORE:
+            vn, ve, vd = vel_ned
+            if frame == FRAME_BODY_NED:  # forward/right in the heading frame
+                c, s = math.cos(psi), math.sin(psi)  # psi: ENU heading of the nose
+                vel = (vn * c + ve * s, vn * s - ve * c, -vd)
+            else:
+                vel = (ve, vn, -vd)
+        yaw = None if type_mask & YAW_IGNORE else _wrap_pi(math.pi / 2 - yaw_ned)
+        rate = None if type_mask & YAW_RATE_IGNORE or yaw is not None else -yaw_rate_ned
+        target = LocalTarget(pos, vel, yaw, rate)
+        if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
+            self.stream_start = now
+        hover = self.tm.hover
+        self.setpoint = Setpoint(now, 0.0, 0.0, frames.yaw_enu_to_ned(psi), hover, int(type_mask),
+                                 (1.0, 0.0, 0.0, 0.0), target)
+        if (self.armed and not self.p.offboard_loss_leaves_mode and self.mode.behaviour == Behaviour.OFFBOARD
+                and self.behaviour == Behaviour.HOLD):
+            self._set_mode(self.mode, Behaviour.OFFBOARD, now)
+        return None
+
+    @staticmethod
+    def _check_local(type_mask: int, frame: int, pos: tuple[float, ...], vel: tuple[float, ...],
+                     yaw: float, yaw_rate: float) -> str | None:
+        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED):
+            return "frame"
+        if frame == FRAME_BODY_NED and not type_mask & POS_IGNORE:
+            return "body_position"
+        if (type_mask & POS_IGNORE) not in (0, POS_IGNORE) or (type_mask & VEL_IGNORE) not in (0, VEL_IGNORE):
+            return "partial_axes"
+        if type_mask & POS_IGNORE and type_mask & VEL_IGNORE:
+            return "no_position_or_velocity"
+        used = [*(() if type_mask & POS_IGNORE else pos), *(() if type_mask & VEL_IGNORE else vel)]
+        if not type_mask & YAW_IGNORE:
+            used.append(yaw)
+        elif not type_mask & YAW_RATE_IGNORE:
+            used.append(yaw_rate)
+        if not all(math.isfinite(v) for v in used):
+            return "not_finite"
+        return None
+
     def _check_setpoint(self, type_mask: int, q: tuple[float, ...], thrust: float) -> str | None:
         if type_mask & frames.TYPE_MASK_THROTTLE_IGNORE:
             return "throttle_ignore"
@@ -405,22 +529,45 @@ class MockAutopilot:
     # --- control and physics ------------------------------------------------------------------
 
     def _position_hold(self, rx: float, ry: float, rz: float, vz_ref: float, yaw_ref: float,
-                       az_ff: float = 0.0) -> tuple[float, float, float, float]:
+                       az_ff: float = 0.0, vx_ref: float = 0.0, vy_ref: float = 0.0,
+                       yaw_rate: float | None = None) -> tuple[float, float, float, float]:
         m = self.cfg.model
-        lim = self.cfg.limits
+        tilt = self.s.max_tilt
         x = self.plant.x
         px, vx, py, vy, pz, vz, psi = (float(x[i]) for i in (0, 1, 3, 4, 6, 7, 8))
-        ahx = KP_XY * (rx - px) - KD_XY * vx
-        ahy = KP_XY * (ry - py) - KD_XY * vy
+        ahx = KP_XY * (rx - px) + KD_XY * (vx_ref - vx)
+        ahy = KP_XY * (ry - py) + KD_XY * (vy_ref - vy)
         n = math.sqrt(ahx * ahx + ahy * ahy)
         if n > A_XY_MAX:
             ahx *= A_XY_MAX / n
             ahy *= A_XY_MAX / n
-        theta_d = _clip(ahx / m.g, -lim.max_tilt, lim.max_tilt)
-        phi_d = _clip(-ahy / m.g, -lim.max_tilt, lim.max_tilt)
+        theta_d = _clip(ahx / m.g, -tilt, tilt)
+        phi_d = _clip(-ahy / m.g, -tilt, tilt)
         a_z = _clip(az_ff + KP_Z * (rz - pz) + KD_Z * (vz_ref - vz), -A_Z_MAX, A_Z_MAX)
         dF = _clip(m.mass * a_z, *self._dF_range)
+        if yaw_rate is not None:
+            lim = self.cfg.limits.max_yaw_rate
+            return theta_d, phi_d, dF, _clip(yaw_rate, -lim, lim)
         return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
+
+    def _local_input(self, sp: Setpoint, target: LocalTarget) -> tuple[float, float, float, float]:
+        """The mock's position controller on a SET_POSITION_TARGET_LOCAL_NED: a position
+        (with the velocity as feed-forward) or a velocity alone, limited to the speed
+        settings (PX4 MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP / _DN)."""
+        x = self.plant.x
+        vel = target.vel or (0.0, 0.0, 0.0)
+        s = self.s
+        ve, vn, vu = vel
+        h = math.hypot(ve, vn)
+        if h > s.xy_vel_max > 0:
+            ve, vn = ve * s.xy_vel_max / h, vn * s.xy_vel_max / h
+        vu = _clip(vu, -s.z_vel_max_dn, s.z_vel_max_up)
+        yaw = target.yaw_enu if target.yaw_enu is not None else self.hold_yaw
+        if target.pos is not None:
+            return self._position_hold(*target.pos, vu, yaw, 0.0, ve, vn, target.yaw_rate_enu)
+        # velocity only: the position terms follow the vehicle (KP * 0)
+        px, py, pz = float(x[0]), float(x[3]), float(x[6])
+        return self._position_hold(px, py, pz, vu, yaw, 0.0, ve, vn, target.yaw_rate_enu)
 
     def _yaw_rate_demand(self, yaw_ref_enu: float, psi: float | None = None) -> float:
         err = _wrap_pi(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
@@ -431,8 +578,9 @@ class MockAutopilot:
         """What the attitude loop takes from a setpoint: clipped roll and pitch, dF_d, yaw reference."""
         m = self.cfg.model
         lim = self.cfg.limits
-        roll = _clip(sp.roll, -lim.max_tilt, lim.max_tilt)
-        pitch = _clip(sp.pitch, -lim.max_tilt, lim.max_tilt)
+        tilt = self.s.max_tilt
+        roll = _clip(sp.roll, -tilt, tilt)
+        pitch = _clip(sp.pitch, -tilt, tilt)
         thrust = _clip(sp.thrust, lim.thrust_min, lim.thrust_max)
         if self.tm.tilt_compensation:
             # the station divided by cos(roll) cos(pitch): the vertical part is what counts
@@ -443,6 +591,8 @@ class MockAutopilot:
     def _offboard_input(self) -> tuple[float, float, float, float]:
         sp = self.setpoint
         assert sp is not None
+        if sp.local is not None:
+            return self._local_input(sp, sp.local)
         cached = self._sp_input
         if cached is None or cached[0] is not sp:
             cached = self._sp_input = self._setpoint_input(sp)
@@ -458,33 +608,57 @@ class MockAutopilot:
             return 0.0, 0.0, -m.mass * m.g, 0.0  # motors off
         b = self.behaviour
         if b == Behaviour.OFFBOARD:
-            if self.setpoint is None or now - self.setpoint.t > self.offboard_timeout:
+            if self.setpoint is None or now - self.setpoint.t > self.s.offboard_timeout_s:
                 self._offboard_lost(now)
                 return self._control(now, dt)
             return self._offboard_input()
         if b == Behaviour.TAKEOFF:
             # trapezoidal climb profile: accelerate and brake at CLIMB_ACCEL, cruise at climb_speed
-            v_goal = min(self.cfg.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
+            v_goal = min(self.s.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
             a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
             self.vz_ref += a_ff * dt
             self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
             hp = self.hold_pos
             return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
+        if b == Behaviour.RTL:
+            return self._rtl_input()
         if b == Behaviour.LAND:
-            self.z_ref = max(self.z_ref - self.cfg.land_speed * dt, -0.5)
+            self.z_ref = max(self.z_ref - self.s.land_speed * dt, -0.5)
             hp = self.hold_pos
-            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, -self.cfg.land_speed, self.hold_yaw)
+            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, -self.s.land_speed, self.hold_yaw)
         # HOLD
         if self.plant.on_ground:
             return 0.0, 0.0, self._dF_range[0], 0.0  # idle on the ground
         hp = self.hold_pos
         return self._position_hold(float(hp[0]), float(hp[1]), float(hp[2]), 0.0, self.hold_yaw)
 
+    def _rtl_input(self) -> tuple[float, float, float, float]:
+        """Toward home at the return altitude: the position hold aimed at a point on the
+        way, as far ahead as makes its steady speed the return speed (KP lead = KD v)."""
+        x = self.plant.x
+        px, py = float(x[0]), float(x[3])
+        dx, dy = float(self.home[0]) - px, float(self.home[1]) - py
+        d = math.hypot(dx, dy)
+        lead = self.s.rtl_speed * KD_XY / KP_XY
+        k = 1.0 if d <= lead else lead / d
+        return self._position_hold(px + k * dx, py + k * dy, float(self.hold_pos[2]), 0.0, self.hold_yaw)
+
     def _offboard_lost(self, now: float) -> None:
         age = math.inf if self.setpoint is None else now - self.setpoint.t
         if self.p.offboard_loss_leaves_mode:
-            self._event(4, f"offboard lost ({age:.2f} s): {self.p.hold_mode}")
-            self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
+            action = dict(self.p.offboard_loss_actions).get(int(self.s.offboard_loss_action), "hold")
+            if action == "disarm":
+                self._event(4, f"offboard lost ({age:.2f} s): disarm")
+                self._disarm("disarmed: offboard loss")
+            elif action == "land":
+                self._event(4, f"offboard lost ({age:.2f} s): {self.p.land_mode}")
+                self._set_mode(self.p.mode(self.p.land_mode), Behaviour.LAND, now)
+            elif action == "rtl":
+                self._event(4, f"offboard lost ({age:.2f} s): {self.p.rtl_mode}")
+                self._set_mode(self.p.mode(self.p.rtl_mode), Behaviour.RTL, now)
+            else:
+                self._event(4, f"offboard lost ({age:.2f} s): {self.p.hold_mode}")
+                self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
         else:
             self._event(4, f"setpoints lost ({age:.2f} s): holding")
             self._set_mode(self.mode, Behaviour.HOLD, now)
@@ -535,9 +709,9 @@ class MockAutopilot:
         if not self.armed:
             return t
         if self.behaviour == Behaviour.OFFBOARD and self.setpoint is not None:
-            t = self.setpoint.t + self.offboard_timeout
-        if self.cfg.gcs_loss_timeout_s > 0 and self.last_gcs_heartbeat is not None and not self.plant.on_ground:
-            t = min(t, self.last_gcs_heartbeat + self.cfg.gcs_loss_timeout_s)
+            t = self.setpoint.t + self.s.offboard_timeout_s
+        if self._gcs_loss_on() and self.last_gcs_heartbeat is not None and not self.plant.on_ground:
+            t = min(t, self.last_gcs_heartbeat + self.s.gcs_loss_timeout_s)
         if self.behaviour == Behaviour.LAND and self.ground_since is not None:
             t = min(t, self.ground_since + LAND_DETECT_S)
         return t
@@ -547,17 +721,43 @@ class MockAutopilot:
         self.advance(now)
         self.last_gcs_heartbeat = now
 
+    def _gcs_loss_action(self) -> str:
+        """What data-link loss does (NAV_DLL_ACT / FS_GCS_ENABLE): "none", "hold", "land", "rtl", "disarm"."""
+        if self.s.gcs_loss_timeout_s <= 0:
+            return "none"
+        return dict(self.p.gcs_loss_actions).get(int(self.s.gcs_loss_action), "land")
+
+    def _gcs_loss_on(self) -> bool:
+        """Whether the data-link-loss failsafe is on."""
+        return self._gcs_loss_action() != "none"
+
     def _datalink_lost(self, now: float) -> bool:
-        t = self.cfg.gcs_loss_timeout_s
-        return (t > 0 and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
+        t = self.s.gcs_loss_timeout_s
+        return (self._gcs_loss_on() and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
                 and not self.plant.on_ground and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD))
+
+    def _on_datalink_lost(self, now: float) -> None:
+        action = self._gcs_loss_action()
+        age = now - (self.last_gcs_heartbeat or now)
+        if action == "rtl":
+            self._event(4, f"GCS link lost ({age:.1f} s): {self.p.rtl_mode}")
+            self._set_mode(self.p.mode(self.p.rtl_mode), Behaviour.RTL, now)
+        elif action == "hold":
+            self._event(4, f"GCS link lost ({age:.1f} s): {self.p.hold_mode}")
+            self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
+            self.last_gcs_heartbeat = None  # once, until a ground station is heard again
+        elif action == "disarm":
+            self._event(4, f"GCS link lost ({age:.1f} s): disarm")
+            self._disarm("disarmed: data-link loss")
+        else:
+            self._event(4, f"GCS link lost ({age:.1f} s): landing")
+            self.land(now)
 
     def _transitions(self, now: float) -> None:
         if not self.armed:
             return
         if self._datalink_lost(now):
-            self._event(4, f"GCS link lost ({now - self.last_gcs_heartbeat:.1f} s): landing")
-            self.land(now)
+            self._on_datalink_lost(now)
         if self.behaviour == Behaviour.TAKEOFF:
             x = self.plant.x
             if abs(float(x[6]) - self.takeoff_z) < 0.05 and abs(float(x[7])) < 0.2:
@@ -565,6 +765,12 @@ class MockAutopilot:
                 self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
                 self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])
                 self.z_ref = self.takeoff_z
+        elif self.behaviour == Behaviour.RTL:
+            x = self.plant.x
+            d = math.hypot(float(x[0]) - float(self.home[0]), float(x[3]) - float(self.home[1]))
+            if d < RTL_ARRIVED_M and math.hypot(float(x[1]), float(x[4])) < RTL_ARRIVED_MS:
+                self._event(6, "home reached: landing")
+                self._set_mode(self.mode, Behaviour.LAND, now)
         elif self.behaviour == Behaviour.LAND:
             if self.plant.on_ground:
                 if self.ground_since is None:
