@@ -64,6 +64,15 @@ def _inv(A, out, M, k):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _copy2(src, dst, n, m):  # pragma: no cover - compiled
+    """dst[:n, :m] = src[:n, :m] element by element (a slice assignment would compile
+    numba's shape-mismatch error path, string formatting included: seconds of a cold start)."""
+    for i in range(n):
+        for j in range(m):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True, inline="always")
 def _mm(A, B, out, n, m, l):  # pragma: no cover - compiled
     """out = A B for A (n, m), B (m, l) (sizes as arguments: constants unroll)."""
     for i in range(n):
@@ -204,17 +213,21 @@ def _sampled_kernel_of(k_fixed, p_fixed):
         for q in range(nq):
             A = Ad[q]
             B = Bd[q]
-            P[:, :] = QT[q]
+            _copy2(QT[q], P, k, k)
             for m in range(first[q], first[q + 1]):
-                vs[m] = v_end[m]
+                for i in range(k):
+                    vs[m, i] = v_end[m, i]
             frozen = False
             last_d = -1.0
             hits = 0
             settle[q] = 0
+            regain = False  # after settling: the held gains, once, from the settled P
             for t in range(n_t - 1, -1, -1):
-                if not frozen:
+                if not frozen or regain:
                     if not _sampled_gains(P, A, B, Zuu[q], Zxu[q], PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):
                         return False
+                    regain = False
+                if not frozen:
                     # P_new = Zxx + Ad^T P Ad - F^T K
                     _mm(P, A, AP, k, k, k)
                     _mtm(A, AP, Pn, k, k, k)
@@ -248,17 +261,13 @@ def _sampled_kernel_of(k_fixed, p_fixed):
                         v[i] = vn[i]
                 if not frozen:
                     last_d, hits = _settle_step(Pn, P, last_d, hits, tol, k)
-                    for i in range(k):
-                        for j in range(k):
-                            P[i, j] = Pn[i, j]
-                    if hits >= 3 and t > 0:
+                    _copy2(Pn, P, k, k)
+                    if hits >= 3 and t > 0:  # every earlier tick: the gains of the settled P
                         frozen = True
+                        regain = True
                         settle[q] = t
-                        # gains of every earlier tick from the settled P
-                        if not _sampled_gains(P, A, B, Zuu[q], Zxu[q], PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):
-                            return False
-            P0_out[q] = P
-            K_held[q] = Kk
+            _copy2(P, P0_out[q], k, k)
+            _copy2(Kk, K_held[q], p, k)
         return True
 
     return kernel
@@ -344,12 +353,13 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
     Kk = np.empty((p, k))
     gk = np.empty(p)
     for bi in range(nb):
-        s[:, :] = QT[bi]
-        pv[:] = p_end[bi]
-        if keep_p:
-            p_out[bi, n_t] = pv
+        _copy2(QT[bi], s, k, k)
+        for i in range(k):
+            pv[i] = p_end[bi, i]
+            if keep_p:
+                p_out[bi, n_t, i] = pv[i]
         if full:
-            s_out[bi, n_t] = s
+            _copy2(s, s_out[bi, n_t], k, k)
         frozen = False
         last_d = -1.0
         hits = 0
@@ -375,7 +385,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
                 rhs[i] += pv[i] - gv[k + i]
             _mv(Mi, rhs, pn, k, k)
             last_d, hits = _settle_step(sn, s, last_d, hits, tol, k)
-            s[:, :] = sn
+            _copy2(sn, s, k, k)
             _mm(RinvBT[bi], s, Kk, p, k, k)
             if hits >= 3 and t > 0:
                 frozen = True
@@ -397,7 +407,7 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
                     K_out[t, bi, i, j] = Kk[i, j]
             _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k)
             if full:
-                s_out[bi, t] = s
+                _copy2(s, s_out[bi, t], k, k)
             t -= 1
         while t >= 0:  # held: p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda)
             _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w, k)
@@ -410,9 +420,9 @@ def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, 
                 pn[i] = acc
             _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k)
             if full:
-                s_out[bi, t] = s
+                _copy2(s, s_out[bi, t], k, k)
             t -= 1
         if not full:
-            s_out[bi, 0] = s
-        K_held[bi] = Kk
+            _copy2(s, s_out[bi, 0], k, k)
+        _copy2(Kk, K_held[bi], p, k)
     return True
