@@ -11,6 +11,7 @@ from pathlib import Path
 
 import click
 
+from . import warmup
 from .cli_params import FiniteRange, ensure_writable_dir, schema_range
 from .errors import GcsError
 from .mission import load_mission
@@ -96,6 +97,7 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
             raise GcsError(f"{m.source}: vehicles[{mocks_named[0]}].connection: 'mock' names no real vehicle: "
                            "give its connection string, or fly with --dry-run")
     out = flight_folder(out_dir, m.spec.name, overwrite)
+    warm = warmup.start_for(m, strategy)  # numba kernels compile (a fresh install) while the station imports
 
     from .station.dryrun import DryRun, start_dry_run
     from .station.flight import FlightAborted, FlightOptions, Station
@@ -110,6 +112,7 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
                          planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
                          planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")))
     station = Station(m, opts)
+    warm.wait(warmup.WAIT_S)  # never raises; a failed warm-up leaves the compiling to the plan
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
     if overwrite:
         clear_flight(out)

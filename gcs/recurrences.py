@@ -168,9 +168,10 @@ def _sampled_gains(P, A, B, Zuu, Zxu, PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):  # 
 
 def _sampled_kernel_of(k_fixed, p_fixed):
     """The kernel with the block sizes k (states) and p (inputs) fixed at compile time
-    (loops unrolled); ``k = p = 0``: read from the arrays."""
+    (loops unrolled); ``k = p = 0``: read from the arrays. Each size has cache files of its
+    own (its qualified name), so that processes compiling different sizes at once
+    (:mod:`gcs.warmup`) never write the same numba cache index."""
 
-    @njit(cache=True, nogil=True)
     def kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, QT, first, series, scale, offset, which, h, v_end, tol,
                        K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
         """Riccati difference equation with the exact sampled cost, per Riccati group, backward::
@@ -270,7 +271,8 @@ def _sampled_kernel_of(k_fixed, p_fixed):
             _copy2(Kk, K_held[q], p, k)
         return True
 
-    return kernel
+    kernel.__qualname__ = f"sampled_kernel_{k_fixed}x{p_fixed}"
+    return njit(cache=True, nogil=True)(kernel)
 
 
 sampled_kernel = _sampled_kernel_of(0, 0)
