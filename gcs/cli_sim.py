@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import click
 
+from . import warmup
 from .cli_params import ensure_writable_dir, schema_range
 from .mission import load_mission
+from .plot_process import PlotProcess
 
 
 @click.command()
@@ -30,14 +32,21 @@ def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts:
     trajectories, metrics.json and plots."""
     m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
     out = ensure_writable_dir(out_dir or f"runs/sim-{m.spec.name}-{strategy or m.spec.controller.strategy}")
+    plotter = PlotProcess.start()  # before any thread: imports matplotlib while the run is computed
+    warm = warmup.start_for(m, strategy, design)  # kernels compile or load while the results modules import
 
     from .results import write_run
     from .runs import run_mission
 
-    run = run_mission(m, strategy, plant=plant, Ts=Ts, design=design, rate_hz=rate_hz,
-                      knows_protection=False if unaware_predictor else None)
+    try:
+        warm.wait(warmup.WAIT_S)
+        run = run_mission(m, strategy, plant=plant, Ts=Ts, design=design, rate_hz=rate_hz,
+                          knows_protection=False if unaware_predictor else None)
+        write_run(run, out, plotter)
+    finally:
+        if plotter is not None:
+            plotter.close()
     f = run.figures
-    write_run(run, out)
     click.echo(f"{m.spec.name}: strategy {f['strategy']}, design {f['design']}, plant {f['plant']}, "
                f"{f['command_rate_hz']:g} Hz, {f['duration_s']:.1f} s mission")
     click.echo(f"  TATD (from {f['tatd_start_s']:g} s)  x-only {f['tatd_x_m']:.4g} m   3-D {f['tatd_3d_m']:.4g} m")

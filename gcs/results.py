@@ -7,12 +7,16 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from . import plots
 from .runs import Run
+from .team import Team
+from .types import FloatArray
+
+if TYPE_CHECKING:
+    from .plot_process import PlotProcess
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -57,10 +61,15 @@ def sharpest_turn_time(run: Run) -> float | None:
     return max(turns, key=lambda tr: tr.angle / tr.radius).t_mid
 
 
-def write_run(run: Run, out: Path) -> dict[str, Path]:
-    """Write the results folder of a run; return the files written by name."""
+def write_run(run: Run, out: Path, plotter: PlotProcess | None = None) -> dict[str, Path]:
+    """Write the results folder of a run; return the files written by name. ``plotter``: a
+    process started early (matplotlib imported while the run was computed) that draws the
+    plots while this one writes the trajectories; if it fails they are drawn here."""
     out.mkdir(parents=True, exist_ok=True)
     r = run.result
+    name = run.mission.spec.name
+    plot_args = (r.t, r.x, r.xd, run.mission.team(), name, str(run.figures["strategy"]), sharpest_turn_time(run), out)
+    sent = plotter is not None and plotter.send(plot_args)
     files: dict[str, Path] = {}
     files["npz"] = out / "trajectories.npz"
     np.savez_compressed(files["npz"], t=r.t, x=r.x, xd=r.xd, u=r.u, saturated=r.saturated,
@@ -69,27 +78,39 @@ def write_run(run: Run, out: Path) -> dict[str, Path]:
     write_trajectories_csv(run, files["csv"])
     files["metrics"] = out / "metrics.json"
     write_json_atomic(files["metrics"], run.figures)
-    name = run.mission.spec.name
-    strat = run.figures["strategy"]
-    team = run.mission.team()
+    if not (sent and plotter is not None and plotter.wait()):
+        render_plots(*plot_args)
+    files.update(plot_files(out, plot_args[6] is not None))
+    return files
+
+
+def plot_files(out: Path, with_turn: bool = True) -> dict[str, Path]:
+    """The plots of a results folder by name."""
+    names = {"xy": "xy_paths.png", "x_full": "drone1_x.png", "x_start": "drone1_x_start.png",
+             "x_turn": "drone1_x_turn.png", "formation": "formation_error.png"}
+    return {k: out / v for k, v in names.items() if with_turn or k != "x_turn"}
+
+
+def render_plots(t: FloatArray, x: FloatArray, xd: FloatArray, team: Team, name: str, strat: str,
+                 turn_t: float | None, out: Path) -> None:
+    """Draw a run's plots into ``out`` (t (K+1,) s; x, xd (K+1, N, 10) ENU; ``turn_t`` the
+    sharpest turn's mid time, s, or None)."""
+    from . import plots
+
+    files = plot_files(out)
     jobs: list[tuple[str, Path, Callable[[Path], Path]]] = [  # the two slowest first (the child's share)
-        ("formation", out / "formation_error.png", lambda p: plots.plot_formation_error(r.t, r.x, r.xd, team, p)),
-        ("xy", out / "xy_paths.png", lambda p: plots.plot_xy(r.x, r.xd, p, f"{name}: x-y paths, {strat}")),
-        ("x_full", out / "drone1_x.png",
-         lambda p: plots.plot_drone_x(r.t, r.x, r.xd, p, title="drone 1 x(t): whole mission")),
-        ("x_start", out / "drone1_x_start.png",
-         lambda p: plots.plot_drone_x(r.t, r.x, r.xd, p, window=(0.0, min(10.0, r.t[-1])),
-                                      title="drone 1 x(t): start")),
+        ("formation", files["formation"], lambda p: plots.plot_formation_error(t, x, xd, team, p)),
+        ("xy", files["xy"], lambda p: plots.plot_xy(x, xd, p, f"{name}: x-y paths, {strat}")),
+        ("x_full", files["x_full"], lambda p: plots.plot_drone_x(t, x, xd, p, title="drone 1 x(t): whole mission")),
+        ("x_start", files["x_start"],
+         lambda p: plots.plot_drone_x(t, x, xd, p, window=(0.0, min(10.0, t[-1])), title="drone 1 x(t): start")),
     ]
-    tm = sharpest_turn_time(run)
-    if tm is not None:
-        jobs.append(("x_turn", out / "drone1_x_turn.png",
-                     lambda p: plots.plot_drone_x(r.t, r.x, r.xd, p, window=(tm - 4.0, tm + 4.0),
+    if turn_t is not None:
+        tm = turn_t
+        jobs.append(("x_turn", files["x_turn"],
+                     lambda p: plots.plot_drone_x(t, x, xd, p, window=(tm - 4.0, tm + 4.0),
                                                   title=f"drone 1 x(t): sharpest turn (t = {tm:.1f} s)")))
     _render_two_ways(jobs)
-    for key in ("xy", "x_full", "x_start", "x_turn", "formation"):
-        files.update({k: path for k, path, _ in jobs if k == key})
-    return files
 
 
 def _render_two_ways(jobs: list[tuple[str, Path, Callable[[Path], Path]]]) -> None:

@@ -2,7 +2,7 @@
 """Benchmark harness for planning and re-planning (issue 5). Not a test.
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
-                          [--sim] [--cold]
+                          [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
 references (the naive dense ODE solve, scipy's CARE, the per-tick numpy recursion) run
@@ -70,9 +70,10 @@ def children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh_cache: bool = False) -> dict:
-    """Run cmd ``repeat`` times (cwd = the repository); wall and CPU seconds (children) per run.
-    ``fresh_cache``: every run gets its own empty NUMBA_CACHE_DIR (a fresh install)."""
+def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh_cache: bool = False,
+                     cwd: Path = ROOT) -> dict:
+    """Run cmd ``repeat`` times (in ``cwd``, by default the repository); wall and CPU seconds
+    (children) per run. ``fresh_cache``: every run gets its own empty NUMBA_CACHE_DIR (a fresh install)."""
     walls, cpus, last = [], [], ""
     for _ in range(repeat):
         e = dict(os.environ if env is None else env)
@@ -80,7 +81,7 @@ def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh
             if fresh_cache:
                 e["NUMBA_CACHE_DIR"] = cache
             c0, t0 = children_cpu_s(), time.perf_counter()
-            done = subprocess.run(cmd, cwd=ROOT, env=e, capture_output=True, text=True)
+            done = subprocess.run(cmd, cwd=cwd, env=e, capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
             cpus.append(children_cpu_s() - c0)
         if done.returncode != 0:
@@ -91,18 +92,27 @@ def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh
 
 
 FIRST_PLAN = """
-import time
+import sys, time
 t0 = time.perf_counter()
 from gcs.mission import load_mission
-from gcs.planning import build_plan
-from gcs.strategy import predict
 m = load_mission("missions/waypoints.yaml")
 t1 = time.perf_counter()
+if sys.argv[1:] == ["warmup"]:
+    from gcs import warmup
+    warm = warmup.start_for(m)
+else:
+    warm = None
+from gcs.planning import build_plan
+from gcs.strategy import predict
+if warm is not None:
+    warm.wait()
 plan = build_plan(m)
 predict(plan, 0, plan.ref[0], 10, True)
 print(time.perf_counter() - t1)
 """
-"""The first plan and prediction of a process (waypoints mission), after the imports."""
+"""The first plan and prediction of a process (waypoints mission), after loading the
+mission (the planner's imports included), with argument ``warmup`` after :mod:`gcs.warmup`
+(as ``gcs fly`` and ``gcs sim`` start it)."""
 
 
 def grid_ref(mission, rate_hz: float):
@@ -180,7 +190,7 @@ def _targets(rows: list[dict], figures: dict) -> None:
         ("N=1000 homogeneous plan, ms", find("N=1000 homogeneous chain plan"), 500.0, "<="),
         ("N=1000 homogeneous re-plan (100 ticks), ms", find("N=1000 homogeneous chain re-plan to next"), 50.0, "<="),
         ("gcs sim waypoints (plots), ms", find("gcs sim missions/waypoints.yaml"), 2000.0, "<="),
-        ("first plan, empty numba cache, s", figures.get("first_plan_cold_s"), 3.0, "<="),
+        ("first plan, empty numba cache (warm-up), s", figures.get("first_plan_s_empty_warm-up"), 3.0, "<="),
         ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
     ]
     print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
@@ -203,6 +213,11 @@ def main() -> None:
     ap.add_argument("--nash", default="", help="comma-separated axes to compare with PyDiffGame, e.g. heading")
     ap.add_argument("--sim", action="store_true", help="time gcs sim missions/waypoints.yaml (subprocesses)")
     ap.add_argument("--cold", action="store_true", help="first plan with an empty numba cache (a fresh install)")
+    ap.add_argument("--cold-ref", default="", metavar="DIR",
+                    help="with --cold: also time the lazy first plan of the gcs package in DIR (e.g. main's tree)")
+    ap.add_argument("--sim-ref", default="", metavar="DIR",
+                    help="with --sim: also time gcs sim of the gcs package in DIR (e.g. main's tree), interleaved")
+    ap.add_argument("--cold-repeat", type=int, default=3, help="rounds of --cold (each: 4 processes)")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -355,22 +370,58 @@ def main() -> None:
             figures[f"peak_traced_mib_N{n}"] = peak
             print(f"{label + ' peak traced memory of the plan (MiB)':<58} {peak:10.1f}", flush=True)
 
-    if args.sim:
+    if args.sim:  # this tree and, with --sim-ref, another one, run after run
         gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
+        trees = [("", ROOT)] + ([(" reference tree", Path(args.sim_ref).resolve())] if args.sim_ref else [])
+        sims: dict[str, list[dict]] = {}
         with tempfile.TemporaryDirectory() as tmp:
-            r = timed_subprocess(gcs_cli + ["--out", tmp], max(3, args.repeat))
-        add("gcs sim missions/waypoints.yaml (subprocess, plots)", r, "wall; CPU of the children")
+            for label, cwd in trees:  # once unmeasured: each tree's numba cache filled
+                timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd)
+            for _ in range(max(3, args.repeat)):
+                for label, cwd in trees:
+                    sims.setdefault(label, []).append(timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd))
+        for label, rs in sims.items():
+            walls = [r["median_ms"] for r in rs]
+            r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
+                 "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
+            add(f"gcs sim missions/waypoints.yaml (subprocess, plots){label}", r, "wall; CPU of the children")
+        if args.sim_ref:
+            figures["ratio_sim_reference_over_this"] = (statistics.median(r["median_ms"] for r in sims[" reference tree"])
+                                                        / statistics.median(r["median_ms"] for r in sims[""]))
         r = timed_subprocess([sys.executable, "-c", "import gcs.cli"], max(3, args.repeat))
         add("reference: python -c 'import gcs.cli' (subprocess)", r)
 
-    if args.cold:
-        rc = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True)
-        first_cold = float(rc["_out"].split()[-1])
-        add("first plan + predict, empty numba cache (process)", rc, f"plan+predict {first_cold:.2f} s after imports")
-        rw = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 3)
-        first_warm = float(rw["_out"].split()[-1])
-        add("first plan + predict, numba cache filled (process)", rw, f"plan+predict {first_warm:.2f} s after imports")
-        figures["first_plan_cold_s"], figures["first_plan_warm_s"] = first_cold, first_warm
+    if args.cold:  # alternating runs with and without the warm-up, each cold one with an empty cache
+        timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1)  # fill the tree's own cache ("filled")
+        first: dict[str, list[float]] = {}
+        res: dict[str, list[dict]] = {}
+        for _ in range(args.cold_repeat):
+            for cache in ("empty", "filled"):
+                for how in ("warm-up", "lazy"):
+                    cmd = [sys.executable, "-c", FIRST_PLAN] + (["warmup"] if how == "warm-up" else [])
+                    r = timed_subprocess(cmd, 1, fresh_cache=cache == "empty")
+                    first.setdefault(f"{cache} {how}", []).append(float(r["_out"].split()[-1]))
+                    res.setdefault(f"{cache} {how}", []).append(r)
+            if args.cold_ref:  # another tree (e.g. main before the change), lazy, empty cache
+                ref = Path(args.cold_ref).resolve()  # python -c imports gcs from its working folder
+                r = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True, cwd=ref)
+                first.setdefault("empty lazy reference tree", []).append(float(r["_out"].split()[-1]))
+                res.setdefault("empty lazy reference tree", []).append(r)
+        for key, vals in first.items():
+            rs = res[key]
+            walls = [r["median_ms"] for r in rs]
+            r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
+                 "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
+            add(f"first plan + predict, numba cache {key} (process)", r,
+                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})")
+            figures[f"first_plan_s_{key.replace(' ', '_')}"] = statistics.median(vals)
+        figures["ratio_first_plan_cold_lazy_over_warmup"] = (figures["first_plan_s_empty_lazy"]
+                                                             / figures["first_plan_s_empty_warm-up"])
+        if args.cold_ref:
+            figures["ratio_first_plan_cold_reference_over_warmup"] = (figures["first_plan_s_empty_lazy_reference_tree"]
+                                                                      / figures["first_plan_s_empty_warm-up"])
+        figures["ratio_first_plan_cold_over_filled_warmup"] = (figures["first_plan_s_empty_warm-up"]
+                                                               / figures["first_plan_s_filled_warm-up"])
 
     _targets(rows, figures)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
