@@ -28,10 +28,13 @@ from numba import njit
 
 from .law import TeamLaw
 from .modal import DenseBasis, ModalBasis
+from .numba_cache import ensure_locator
 from .model import AXES, AXIS_INPUT, AXIS_STATES, Axis
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .types import FloatArray
+
+ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
 
 _DENSE, _MODAL, _PER_DRONE = 0, 1, 2
 

@@ -24,6 +24,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .numba_cache import ensure_locator
+
+ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
+
 SETTLED_TOL = 1e-14
 """Bound on the relative change a held steady state may still miss (geometric tail)."""
 

@@ -44,7 +44,10 @@ import numpy as np
 from numba import njit
 from scipy.optimize import minimize_scalar
 
+from ..numba_cache import ensure_locator
 from ..types import FloatArray
+
+ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
 
 __all__ = ["DELAY_STEP_S", "Estimate", "FitSettings", "LagFit", "ThrustFit", "cumulative_hold",
            "fit_heading", "fit_lag", "fit_thrust", "lag_sse", "simulate_lag"]
