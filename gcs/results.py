@@ -11,12 +11,12 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from .runs import Run
-from .team import Team
 from .types import FloatArray
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # not imported at run time: the plotting process imports this module early
     from .plot_process import PlotProcess
+    from .runs import Run
+    from .team import Team
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

@@ -119,8 +119,9 @@ def is_cached(name: str) -> bool:
     sig = signature(codes)
     if sig in disp.overloads:
         return True
-    try:
-        return disp._cache.load_overload(sig, disp.targetctx) is not None  # noqa: SLF001
+    try:  # the cache's index only (the kernel itself is loaded by compile_kernels)
+        cache = disp._cache  # noqa: SLF001 - numba's own cache of the dispatcher
+        return bool(cache._enabled) and cache._index_key(sig, disp.targetctx.codegen()) in cache._cache_file._load_index()
     except Exception:  # numba internals differ: assume not cached
         return False
 

@@ -34,6 +34,8 @@ for ax, law in plan.law.laws.items():
 counts = {n: len(warmup.KERNELS[n][0]().signatures) for n in warmup.kernels_for("sampled", m.n)}
 print(counts, w.child_names if w else None)
 assert w is None or all(c == 1 for c in counts.values()), counts
+import os
+assert w is None or (os.cpu_count() or 1) < 2 or w.child_names == ["sampled2"], w.child_names  # cold: a child
 np.savez(sys.argv[2], **out)
 """
 
