@@ -126,13 +126,17 @@ def is_cached(name: str) -> bool:
         return False
 
 
-def compile_kernels(names: Iterable[str]) -> None:
-    """Compile (or load from the cache) each named kernel for its signature, in order."""
+def compile_kernels(names: Iterable[str]) -> dict[str, tuple[float, float]]:
+    """Compile (or load from the cache) each named kernel for its signature, in order;
+    (wall, CPU of this thread) seconds per kernel."""
+    took: dict[str, tuple[float, float]] = {}
     for name in names:
         disp_of, codes = KERNELS[name]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         disp_of().compile(signature(codes))
-        log.debug("warm-up: %s ready in %.2f s", name, time.perf_counter() - t0)
+        took[name] = (time.perf_counter() - t0, time.thread_time() - c0)
+        log.debug("warm-up: %s ready in %.2f s (CPU %.2f s)", name, *took[name])
+    return took
 
 
 @dataclass
@@ -222,13 +226,15 @@ def start_for(mission: Any, strategy: str | None = None, design: str | None = No
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gcs.warmup NAME...``: compile the named kernels into numba's cache."""
+    """``python -m gcs.warmup NAME...``: compile the named kernels into numba's cache and
+    print what each took (with ``NUMBA_CACHE_DIR`` an empty folder: a fresh install's cost)."""
     names = list(sys.argv[1:] if argv is None else argv)
     unknown = [n for n in names if n not in KERNELS]
-    if unknown:
-        print(f"unknown kernels: {', '.join(unknown)} (known: {', '.join(KERNELS)})", file=sys.stderr)
+    if unknown or not names:
+        print(f"usage: python -m gcs.warmup NAME... (known: {', '.join(KERNELS)})", file=sys.stderr)
         return 2
-    compile_kernels(names)
+    for name, (wall, cpu) in compile_kernels(names).items():
+        print(f"{name:<12} {wall:7.2f} s wall {cpu:7.2f} s CPU")
     return 0
 
 
