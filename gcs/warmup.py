@@ -4,9 +4,10 @@ A fresh install has an empty numba cache: the first plan of a process compiles t
 Riccati kernels of the horizontal (k = 3) and vertical/heading (k = 2) modes and the
 predictor, about 10 s of CPU, one kernel after the other (numba compiles under one lock per
 process). :func:`start` compiles them in a background thread, with an eager signature each
-(the exact types :mod:`gcs.lq` and :mod:`gcs.predictor` call them with), and hands about half
-of the work to a child process (``python -m gcs.warmup NAME...``) that fills the same cache on
-the other core; the thread then loads the child's kernels from the cache. With the cache
+(the exact types :mod:`gcs.lq` and :mod:`gcs.predictor` call them with) and, when another core
+is idle, hands about half of the work to a child process (``python -m gcs.warmup NAME...``)
+that fills the same cache on that core; the thread then loads the child's kernels from the
+cache. With the cache
 already filled it only loads them (milliseconds) and starts no child.
 
 Nothing it does changes a result: a kernel compiled for the same signature is the same
@@ -173,7 +174,7 @@ def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
     try:
         w.names = kernels_for(design, n_drones)  # imports numba here, not in the caller's thread
         mine, theirs = list(w.names), []
-        if parallel and len(mine) > 1 and (os.cpu_count() or 1) > 1 and not is_cached(_split(mine)[1][0]):
+        if parallel and len(mine) > 1 and not is_cached(_split(mine)[1][0]):
             mine, theirs = _split(mine)
         if theirs:
             try:
@@ -205,24 +206,38 @@ def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
                  f" (child: {', '.join(w.child_names)})" if w.child_names else "")
 
 
-def start(design: str = "sampled", n_drones: int = 1, parallel: bool = True) -> Warmup:
+def spare_core() -> bool:
+    """Whether another core is idle (1-minute load average at most the cores less one): a
+    child compiling beside this process then shortens the wait; on a busy machine it only
+    adds its own start (~1.5 s CPU) to the work."""
+    try:
+        return os.getloadavg()[0] <= (os.cpu_count() or 1) - 1
+    except OSError:
+        return False
+
+
+def start(design: str = "sampled", n_drones: int = 1, parallel: bool | None = None) -> Warmup:
     """Start compiling the kernels a ``design`` plan for ``n_drones`` drones needs, in a
-    daemon thread (and, with ``parallel`` and a second core, a child process); returns at
-    once. :meth:`Warmup.wait` for it before the plan so that no kernel is compiled twice."""
+    daemon thread (and, with ``parallel``, by default when :func:`spare_core`, a child
+    process); returns at once. :meth:`Warmup.wait` for it before the plan so that no
+    kernel is compiled twice."""
+    if parallel is None:
+        parallel = spare_core()
     w = Warmup()
     w.thread = threading.Thread(target=_run, args=(w, design, n_drones, parallel), name="gcs-warmup", daemon=True)
     w.thread.start()
     return w
 
 
-def start_for(mission: Any, strategy: str | None = None, design: str | None = None) -> Warmup:
+def start_for(mission: Any, strategy: str | None = None, design: str | None = None,
+              parallel: bool | None = None) -> Warmup:
     """:func:`start` for the plan :func:`gcs.planning.build_plan` makes of ``mission``
     (strategy and design overrides as there; the Nash games are continuous)."""
     c = mission.spec.controller
     d = design or c.design
     if (strategy or c.strategy) in ("nash", "open-nash"):
         d = "continuous"
-    return start(d, mission.n)
+    return start(d, mission.n, parallel)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,7 +22,7 @@ from gcs.mission import load_mission
 from gcs.planning import build_plan
 from gcs.strategy import predict
 m = load_mission(sys.argv[1])
-w = warmup.start_for(m) if sys.argv[3] == "warm-up" else None
+w = warmup.start_for(m, parallel=True) if sys.argv[3] == "warm-up" else None  # the child path, whatever the load
 if w is not None:
     assert w.wait(600) and w.error is None, w.error
 plan = build_plan(m)
@@ -35,7 +35,7 @@ counts = {n: len(warmup.KERNELS[n][0]().signatures) for n in warmup.kernels_for(
 print(counts, w.child_names if w else None)
 assert w is None or all(c == 1 for c in counts.values()), counts
 import os
-assert w is None or (os.cpu_count() or 1) < 2 or w.child_names == ["sampled2"], w.child_names  # cold: a child
+assert w is None or w.child_names == ["sampled2"], w.child_names  # cold: a child
 np.savez(sys.argv[2], **out)
 """
 
@@ -94,7 +94,7 @@ def test_a_warm_up_thread_ends_and_a_plan_after_it_is_the_same(tmp_path):
 
     m = load_mission(ROOT / "missions" / "waypoints.yaml")
     before = build_plan(m)
-    w = warmup.start_for(m)
+    w = warmup.start_for(m, parallel=True)
     assert w.wait(300) and w.error is None
     assert set(w.names) == {"sampled3", "sampled2", "predict"} and w.child_names == []  # all cached: no child
     after = build_plan(m)
