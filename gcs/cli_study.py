@@ -9,12 +9,9 @@ a Dask distributed cluster (:mod:`gcs.executors`), with a progress bar on stderr
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import json
 import math
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -23,151 +20,12 @@ import click
 from .cli_params import FiniteRange, ensure_writable_dir
 from .errors import GcsError
 from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
+from .study_files import cached_table, source_fingerprint, study_fingerprint, write_study
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
 
 WORKERS = click.IntRange(1, 256)
 """``--workers``: local worker processes."""
-
-# Modules whose code changes the numbers of a study (for the freshness check of cached results).
-_NUMERIC_MODULES = ("games.py", "lq.py", "metrics.py", "mission.py", "model.py", "path.py", "planning.py",
-                    "plant.py", "protection.py", "rigid_body.py", "runs.py", "simulate.py", "strategy.py",
-                    "studies.py", "team.py")
-
-
-# --- writing a study ------------------------------------------------------------
-
-def _clean(v: Any) -> Any:
-    """JSON-safe: NaN and infinities become None, tuples lists, recursively."""
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
-
-
-def _csv_cell(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-    return str(v)
-
-
-def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
-    """Rows as CSV: the table's columns first, then every other key in first-seen order."""
-    keys = list(columns)
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(keys)
-        for r in rows:
-            w.writerow([_csv_cell(r.get(k)) for k in keys])
-
-
-def plot_study(spec, path: Path) -> Path:
-    """Draw a :class:`gcs.studies.PlotSpec` (lines with their own x values, or grouped bars) to PNG."""
-    from . import plots  # noqa: F401  (selects the Agg backend)
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(7, 4.3))
-    if spec.kind == "bars":
-        names = list(spec.lines)
-        width = 0.8 / max(len(names), 1)
-        for j, name in enumerate(names):
-            xs, ys = spec.lines[name]
-            ax.bar(np.asarray(xs) + (j - (len(names) - 1) / 2) * width, ys, width, label=name)
-        ax.set_xticks(range(len(spec.categories)), spec.categories, rotation=12, fontsize=8)
-        ax.axhline(0.0, color="k", lw=0.8)
-    else:
-        for name, (xs, ys) in spec.lines.items():
-            ax.plot(xs, [np.nan if y is None else y for y in ys], "o-", lw=1.2, ms=4, label=name)
-        styles = ["--", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1))]
-        for j, (name, y) in enumerate(spec.hlines.items()):
-            if y is not None and math.isfinite(y) and (not spec.logy or y > 0):
-                ax.axhline(y, ls=styles[j % len(styles)], lw=1.0, color=f"C{(j + len(spec.lines)) % 10}",
-                           label=f"{name} ({y:.3g})")
-    if spec.logx:
-        ax.set_xscale("log")
-    if spec.logy:
-        ax.set_yscale("log")
-    ax.set_xlabel(spec.xlabel)
-    ax.set_ylabel(spec.ylabel)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
-    ax.set_title(spec.title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def table_to_json(table, mission: Mission, extra: dict[str, Any]) -> dict[str, Any]:
-    """Everything of a :class:`gcs.studies.StudyTable`, JSON-ready."""
-    return _clean({
-        "study": table.name, "title": table.title, "mission": mission.spec.name, "source": mission.source,
-        "columns": table.columns, "rows": table.rows, "paper": table.paper, "summary": table.summary,
-        "notes": table.notes, "params": table.params, "plots": [asdict(p) for p in table.plots], **extra,
-    })
-
-
-def table_from_json(data: dict[str, Any]):
-    """Rebuild a :class:`gcs.studies.StudyTable` from :func:`table_to_json` output (None stays None)."""
-    from .studies import PlotSpec, StudyTable
-
-    def nan(v: Any) -> Any:
-        return math.nan if v is None else v
-
-    rows = [{k: v for k, v in r.items()} for r in data["rows"]]
-    for r in rows:
-        for k in ("tatd_x_m", "tatd_y_m", "tatd_z_m", "tatd_3d_m", "formation_deviation_m", "team_cost"):
-            if k in r:
-                r[k] = nan(r[k])
-    plots = []
-    for p in data["plots"]:
-        p = dict(p)
-        p["lines"] = {k: (list(v[0]), [nan(y) for y in v[1]]) for k, v in p["lines"].items()}
-        p["hlines"] = {k: nan(v) for k, v in p["hlines"].items()}
-        plots.append(PlotSpec(**p))
-    return StudyTable(name=data["study"], title=data["title"], columns=data["columns"], rows=rows, plots=plots,
-                      paper=data["paper"], summary=data["summary"], notes=data["notes"], params=data["params"])
-
-
-def write_study(table, mission: Mission, out: Path, extra: dict[str, Any] | None = None) -> dict[str, Path]:
-    """Write ``<name>.csv``, ``<name>.json`` and the PNGs of a study into ``out``."""
-    from .results import write_json_atomic
-
-    out.mkdir(parents=True, exist_ok=True)
-    files = {"csv": out / f"{table.name}.csv", "json": out / f"{table.name}.json"}
-    write_csv(files["csv"], table.columns, table.rows)
-    for p in table.plots:
-        files[p.stem] = plot_study(p, out / f"{p.stem}.png")
-    write_json_atomic(files["json"], table_to_json(table, mission, extra or {}))
-    return files
-
-
-def source_fingerprint() -> str:
-    """SHA-256 over the code that produces the numbers (not the presentation code)."""
-    root = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for name in _NUMERIC_MODULES:
-        p = root / name
-        if p.exists():
-            h.update(name.encode() + b"\0" + p.read_bytes())
-    return h.hexdigest()
-
-
-def study_fingerprint(study, source: str) -> str:
-    """Key of a study's inputs: its mission, its points (grids, variants) and the code."""
-    payload = json.dumps({"mission": study.mission.spec.model_dump(mode="json"),
-                          "points": [asdict(p) for p in study.points], "source": source},
-                         sort_keys=True, default=str)
-    return hashlib.sha256(payload.encode()).hexdigest()
 
 
 # --- building studies from the command line -------------------------------------
@@ -408,13 +266,11 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
     todo = []
     for s in all_studies:
         fp = study_fingerprint(s, src)
-        cached = cache / f"study-{s.name}" / f"{s.name}.json"
-        if not fresh and cached.exists():
-            data = json.loads(cached.read_text(encoding="utf-8"))
-            if data.get("fingerprint") == fp:
-                tables[s.name] = table_from_json(data)
-                runs[s.name] = dict(data.get("run", {}), source="cache")
-                continue
+        hit = None if fresh else cached_table(cache / f"study-{s.name}" / f"{s.name}.json", fp)
+        if hit is not None:
+            tables[s.name] = hit[0]
+            runs[s.name] = dict(hit[1], source="cache")
+            continue
         todo.append((s, fp))
     t0 = time.perf_counter()
     cpu0 = _cpu_seconds()
