@@ -1,7 +1,7 @@
-"""``gcs mock``: run N mock vehicles (also ``python -m gcs.mock``).
+"""``gcs mock``: run N mock vehicles (also ``python -m gcs.cli_mock``, as the children run).
 
 With ``--count 1`` (or ``--in-process``) the vehicles run as threads of this process;
-with ``--count N > 1`` each runs in its own process (``python -m gcs.mock --count 1
+with ``--count N > 1`` each runs in its own process (``python -m gcs.cli_mock --count 1
 ...``, see :func:`gcs.mock.spawn.spawn_mocks`) and this one supervises them. Runs
 until Ctrl-C or SIGTERM, then stops every vehicle and exits 0.
 """
@@ -282,3 +282,25 @@ def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: t
         log.info("stopped %d mock process(es), exit codes %s", len(procs), codes)
     if dead:
         raise MockError("mock process(es) exited early: " + ", ".join(f"sysid {s} code {c}" for s, c in dead.items()))
+
+
+def main() -> None:
+    """Run the ``mock`` command as a program (``python -m gcs.cli_mock``, what
+    :mod:`gcs.mock.spawn` starts): usage errors exit as click decides, a
+    :class:`gcs.errors.GcsError` exits 2."""
+    from .errors import GcsError
+
+    try:
+        mock.main(prog_name="gcs mock", standalone_mode=False)
+    except click.ClickException as err:
+        err.show()
+        sys.exit(err.exit_code)
+    except click.exceptions.Abort:
+        sys.exit(130)
+    except GcsError as err:
+        click.echo(f"gcs mock: error: {err}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

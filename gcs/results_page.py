@@ -777,7 +777,7 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
 def write_page(tables: Sequence[StudyTable], mission: Mission, out: Path,
                runs: dict[str, dict[str, Any]] | None = None, extras: dict[str, Any] | None = None) -> Path:
     """Write the page and its figures (``img/`` beside it); ``extras`` as in :func:`render`."""
-    from .cli_study import plot_study
+    from .study_files import plot_study
 
     img = out.parent / "img"
     img.mkdir(parents=True, exist_ok=True)

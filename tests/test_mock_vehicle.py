@@ -516,13 +516,13 @@ def _two_stations() -> tuple[Station, Station]:
 
 
 def test_cli_runs_a_team_and_stops_cleanly() -> None:
-    """`python -m gcs.mock --count 2`: one process per vehicle, SIGTERM stops all, exit 0."""
+    """`python -m gcs mock --count 2`: one process per vehicle, SIGTERM stops all, exit 0."""
     import signal
     import subprocess
     import sys
 
     a, b = _two_stations()
-    cmd = [sys.executable, "-m", "gcs.mock", "--count", "2", "--base-port", str(a.port), "--sysid", "21", "--spacing", "3"]
+    cmd = [sys.executable, "-m", "gcs", "mock", "--count", "2", "--base-port", str(a.port), "--sysid", "21", "--spacing", "3"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         lines = [proc.stdout.readline() for _ in range(2)]

@@ -1,9 +1,7 @@
 """One MAVLink link (UDP, TCP or serial) as an asyncio-friendly object.
 
-This module is the ONE place where the MAVLink wire version is chosen: it sets
-``MAVLINK20=1`` before pymavlink's ``mavutil`` is imported (and re-selects the dialect
-if somebody imported mavutil first). Every gcs module takes ``mavutil`` and the
-generated dialect module ``mavlink`` from here.
+The MAVLink wire version (MAVLink 2) and dialect are chosen in :mod:`gcs.mavlink.dialect`;
+this module re-exports its ``mavutil`` and the generated dialect module ``mavlink``.
 
 Connection strings are pymavlink's / MAVProxy's: ``udpin:0.0.0.0:14550`` (listen; the
 vehicle sends to us), ``udpout:192.168.1.10:14555`` (we send first), ``udpbcast:``,
@@ -48,7 +46,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import select
 import socket
 import threading
@@ -58,17 +55,9 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402  (must follow MAVLINK20)
-
-if mavutil.mavlink is None or getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "") != "2.0":
-    mavutil.set_dialect(getattr(mavutil, "current_dialect", None) or os.environ.get("MAVLINK_DIALECT", "all"))
-
-mavlink: Any = mavutil.mavlink
-"""The generated pymavlink dialect module (MAVLink 2): message classes, enums, constants."""
-
-from ..errors import GcsError  # noqa: E402
-from .peers import SenderEvent, SenderTable  # noqa: E402
+from ..errors import GcsError
+from .dialect import mavlink, mavutil  # re-exported: __all__
+from .peers import SenderEvent, SenderTable
 
 if TYPE_CHECKING:
     from .tlog import TlogWriter

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .link import mavutil
+from .dialect import mavutil
 
 __all__ = ["TlogStats", "TlogWriter", "encode_record", "read_tlog"]
 

@@ -1,4 +1,5 @@
-"""Start mock vehicles as separate processes (``python -m gcs.mock``) and stop them.
+"""Start mock vehicles as separate processes (``gcs mock``, run as
+``python -m`` :data:`MOCK_PROGRAM`) and stop them.
 
 Convention (as PX4 SITL and MAVSDK): mock i (0-based) has sysid ``sysid_base + i``
 and *sends* to ``udpout:HOST:(base_port + i)``; the ground station listens there with
@@ -33,6 +34,10 @@ from ..errors import GcsError
 from .config import MockConfig
 
 READY_PREFIX = "READY "
+
+MOCK_PROGRAM = "gcs.cli_mock"
+"""The module that runs one ``gcs mock`` command as a program: the command line's,
+started by name (this package does not import the command line)."""
 
 
 class MockError(GcsError):
@@ -70,7 +75,7 @@ def _child_env() -> dict[str, str]:
 def mock_command(sysid: int, connection: str, home: Sequence[float], args: Sequence[str] = ()) -> list[str]:
     """Argument vector that starts one mock process with extra ``gcs mock`` options ``args``."""
     return [
-        sys.executable, "-m", "gcs.mock",
+        sys.executable, "-m", MOCK_PROGRAM,
         "--sysid", str(sysid),
         "--gcs", connection,
         "--home", ",".join(repr(float(v)) for v in home),
@@ -158,7 +163,7 @@ def spawn_configs(
 ) -> list[subprocess.Popen[str]]:
     """Start one mock process per config (all settings carried over, see :func:`config_args`)
     and wait until all are ready. Raises :class:`MockError` like :func:`spawn_mocks`."""
-    cmds = [[sys.executable, "-m", "gcs.mock", "--parent-pid", str(os.getpid()), *config_args(c)] for c in configs]
+    cmds = [[sys.executable, "-m", MOCK_PROGRAM, "--parent-pid", str(os.getpid()), *config_args(c)] for c in configs]
     return _spawn(cmds, [c.sysid for c in configs], ready_timeout, stderr)
 
 

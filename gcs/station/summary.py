@@ -21,7 +21,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -29,7 +29,47 @@ from .. import metrics
 from ..strategy import Plan
 
 if TYPE_CHECKING:
-    from .flight import Station
+    from ..mavlink.link import Link
+    from ..mavlink.router import Router
+    from ..mavlink.tlog import TlogWriter
+    from ..mission import Mission
+    from .controller import FlightController
+    from .fleet import FleetVehicle
+
+
+class _Options(Protocol):
+    """What the summary reads of a flight's options (:class:`gcs.station.flight.FlightOptions`)."""
+
+    @property
+    def out_dir(self) -> Path: ...
+    @property
+    def position_source(self) -> str: ...
+
+
+class Station(Protocol):
+    """What the summary reads of a flight (:class:`gcs.station.flight.Station` is one):
+    a protocol, so that this module does not import the station that calls it."""
+
+    mission: Mission
+    opt: _Options
+    strategy: str
+    Ts: float
+    delay_aware: bool
+    mono_minus_unix_s: float
+    record: FlightRecord | None
+    controller: FlightController | None
+    fleet: list[FleetVehicle]
+    links: dict[str, Link]
+    router: Router
+    events: list[dict[str, Any]]
+    log_outages: int
+    log_resumes: int
+    log_degraded: bool
+    _t0: float
+    _tlog: TlogWriter | None
+    _lateness: list[float]
+    _sent_lateness: list[float]
+    _signing: list[Any]
 
 
 @dataclass
