@@ -446,7 +446,7 @@ def field_bounds(loc: str | tuple, model: type[BaseModel] | None = None) -> dict
     """The numeric bounds (``gt``, ``ge``, ``lt``, ``le``) of the field at ``loc`` of
     :class:`MissionFile`, e.g. ``"controller.Ts"`` or ``("team", "R", 0)``; empty where
     there is none or the field cannot be resolved. The one home of the ranges that the
-    command line's options share with the file (:mod:`gcs.cli_params`)."""
+    command line's options share with the file (:mod:`gcs.cli.params`)."""
     if isinstance(loc, str):
         loc = tuple(int(p) if p.isdigit() else p for p in re.split(r"[.\[\]]+", loc) if p)
     tp: Any = model or MissionFile

@@ -27,9 +27,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.cli import cli
-from gcs.cli_params import FiniteRange, ensure_writable_dir
-from gcs.cli_replay import check_summary, parse_sets
+from gcs.cli.main import cli
+from gcs.cli.params import FiniteRange, ensure_writable_dir
+from gcs.cli.replay import check_summary, parse_sets
 from gcs.errors import GcsError, MissionError, PlanError
 from gcs.mission import MAX_FILE_BYTES, field_bounds, load_mission
 
@@ -427,7 +427,7 @@ def test_the_flight_log_is_never_appended_to() -> None:
 
 
 def test_a_folder_holding_a_flight_is_refused_unless_overwrite(tmp_path: Path) -> None:
-    from gcs.cli_fly import flight_folder
+    from gcs.cli.fly import flight_folder
 
     out = tmp_path / "f"
     out.mkdir()

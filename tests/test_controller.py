@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.scale import team_plan
+from gcs.studies.scale import team_plan
 from gcs.station.controller import FlightController
 from gcs.strategy import predict
 

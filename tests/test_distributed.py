@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcs.cli_study import build_study
+from gcs.cli.study import build_study
 from gcs.mission import load_mission
 
 import distributed  # noqa: E402  (in the "test" and "dask" extras)
@@ -37,7 +37,7 @@ def cluster():
     try:
         client.get_task_stream()  # registers the scheduler's task-stream plugin before any run
         # warm the workers' imports while the first local reference runs (not needed, only faster)
-        warm = [client.submit(importlib.import_module, "gcs.studies", workers=[w], pure=False)
+        warm = [client.submit(importlib.import_module, "gcs.studies.paper", workers=[w], pure=False)
                 for w in client.scheduler_info()["workers"]]
         yield c, client
         del warm

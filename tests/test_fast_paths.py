@@ -59,7 +59,7 @@ def test_unrolled_sampled_kernels_are_bit_equal_to_the_generic_one():
     bit (heterogeneous random-graph team: modes that settle early, late and never)."""
     from gcs.games import _modal_problem
     from gcs.lq import sampled_laws
-    from gcs.scale import team_of, team_plan
+    from gcs.studies.scale import team_of, team_plan
 
     plan = team_plan(12, "random", True, hold_s=0.5)
     team, models = team_of(12, "random", True)
@@ -108,7 +108,7 @@ def test_tridiagonal_eigen_path_matches_numpy_eigh():
     from gcs.modal import ModalBasis, modal_basis, symmetric_eigh
     from gcs.reference import FormationReference
     from gcs.model import VehicleModel
-    from gcs.scale import graph_edges
+    from gcs.studies.scale import graph_edges
     from gcs.team import Team
 
     n = 40
@@ -150,7 +150,7 @@ def test_batched_modal_predictor_equals_tick_stepping(knows):
     import dataclasses
 
     from gcs.predictor import BATCHED_MIN_N
-    from gcs.scale import team_plan
+    from gcs.studies.scale import team_plan
     from gcs.strategy import predict
 
     n = BATCHED_MIN_N + 6

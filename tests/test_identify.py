@@ -373,7 +373,7 @@ def test_identify_recovers_an_injected_link_delay(tmp_path):
 
 
 def test_take_sitl_splits_the_passthrough():
-    from gcs.cli_identify import _take_sitl
+    from gcs.cli.identify import _take_sitl
 
     assert _take_sitl(("--sitl", "/x/arducopter", "--Ts", "1")) == ("/x/arducopter", ("--Ts", "1"))
     assert _take_sitl(("--sitl=/y", "--no-land")) == ("/y", ("--no-land",))

@@ -111,6 +111,6 @@ def test_no_import_cycle():
 def test_only_the_command_line_imports_the_command_line():
     g = import_graph()
     cli = {m for m in g if m == "gcs.__main__" or m.split(".")[1:2] and m.split(".")[1].startswith("cli")}
-    assert "gcs.cli" in cli
+    assert "gcs.cli.main" in cli
     bad = sorted(f"{m} -> {d}" for m in g if m not in cli for d in g[m] if d in cli)
     assert bad == []

@@ -19,8 +19,8 @@ import pytest
 from gcs.errors import PlanError
 from gcs.mission import load_mission
 from gcs.planning import UnstableLoopError, build_plan
-from gcs.runs import run_mission
-from gcs.studies import alpha_study, evaluate_point, leader_alpha
+from gcs.sim.runs import run_mission
+from gcs.studies.paper import alpha_study, evaluate_point, leader_alpha
 
 PAPER = Path(__file__).resolve().parents[1] / "missions" / "paper.yaml"
 

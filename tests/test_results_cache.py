@@ -18,8 +18,8 @@ import yaml
 
 import gcs
 from gcs.mission import load_mission
-from gcs.results_page import page_studies
-from gcs.study_files import cached_table, source_fingerprint, study_fingerprint, study_modules
+from gcs.studies.results_page import page_studies
+from gcs.studies.files import cached_table, source_fingerprint, study_fingerprint, study_modules
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ("leader", "alpha", "R", "Ts", "compare")
@@ -61,7 +61,7 @@ def _copy_sources(dest: Path) -> Path:
 def test_study_modules_follow_the_imports():
     mods = study_modules()
     # the modules the hand-kept list used to miss
-    for name in ("recurrences", "modal", "law", "reference", "predictor", "types", "games", "simulate"):
+    for name in ("recurrences", "modal", "law", "reference", "predictor", "types", "games", "sim.simulate"):
         assert f"gcs.{name}" in mods, name
     assert "gcs" in mods  # the package's __init__ runs too
     assert not [m for m in mods if m.startswith(("gcs.cli", "gcs.web", "gcs.station", "gcs.mavlink"))]

@@ -12,8 +12,8 @@ from gcs.metrics import formation_errors, player_costs, tatd
 from gcs.mission import load_mission
 from gcs.planning import build_plan
 from gcs.protection import InputBounds, ProtectionLimits, ThrustMap
-from gcs.rigid_body import RigidBodyTeam, body_to_world_tilt, world_tilt_to_body
-from gcs.simulate import simulate
+from gcs.sim.rigid_body import RigidBodyTeam, body_to_world_tilt, world_tilt_to_body
+from gcs.sim.simulate import simulate
 from gcs.strategy import ClosedLoop, OpenLoop, SemiOpenLoop
 
 ROOT = Path(__file__).resolve().parents[1]

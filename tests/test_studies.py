@@ -20,9 +20,9 @@ import pytest
 import yaml
 
 from gcs.mission import load_mission
-from gcs.studies import format_rows, leader_alpha
-from gcs.sweep import run_parallel
-from gcs.tune import LOGIT_BOUND, decode, encode, evaluate
+from gcs.studies.paper import format_rows, leader_alpha
+from gcs.studies.sweep import run_parallel
+from gcs.studies.tune import LOGIT_BOUND, decode, encode, evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"

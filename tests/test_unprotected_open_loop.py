@@ -21,10 +21,10 @@ from gcs.mission import load_mission
 from gcs.planning import build_plan
 from gcs.predictor import Predictor
 from gcs.protection import InputBounds
-from gcs.runs import initial_states
-from gcs.simulate import simulate
+from gcs.sim.runs import initial_states
+from gcs.sim.simulate import simulate
 from gcs.strategy import ClosedLoop, OpenLoop
-from gcs.studies import DIVERGED_M, unprotected_open_loop
+from gcs.studies.paper import DIVERGED_M, unprotected_open_loop
 
 PAPER = Path(__file__).resolve().parents[1] / "missions" / "paper.yaml"
 

@@ -321,7 +321,7 @@ def main() -> None:
         from gcs.games import _modal_problem
         from gcs.lq import sampled_laws
         from gcs.predictor import Predictor
-        from gcs.scale import TS, team_of, team_plan
+        from gcs.studies.scale import TS, team_of, team_plan
         for n, het in ((100, True), (1000, False)):
             label = f"N={n} {'heterogeneous' if het else 'homogeneous'} chain"
             with threadpool_limits(1):
@@ -360,8 +360,8 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             r = timed_subprocess(gcs_cli + ["--out", tmp], max(3, args.repeat))
         add("gcs sim missions/waypoints.yaml (subprocess, plots)", r, "wall; CPU of the children")
-        r = timed_subprocess([sys.executable, "-c", "import gcs.cli"], max(3, args.repeat))
-        add("reference: python -c 'import gcs.cli' (subprocess)", r)
+        r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
+        add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
 
     if args.cold:
         rc = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True)

@@ -18,7 +18,7 @@ table gives the median share of one core, with min and max. Writes
                                       [--strategy closed] [--profile] [--out DIR]
 
 ``run``: per case ``NxRATE`` a dry run of the N-drone study mission
-(:func:`gcs.scale.team_mission`, chain graph, its final hold stretched so that the
+(:func:`gcs.studies.scale.team_mission`, chain graph, its final hold stretched so that the
 formation controller is in command for ``--duration`` s) at RATE Hz, flown by the
 station in its own process with one mock process per vehicle (the station's own
 ``start_dry_run``). Reported per case, over the mission phase:
@@ -336,7 +336,7 @@ def _team_mission(n: int, rate: float, duration: float, link_timeout_s: float | 
     optionally with another link timeout / link-loss policy."""
     from gcs.mission import Mission, MissionFile
     from gcs.planning import mission_path
-    from gcs.scale import team_mission
+    from gcs.studies.scale import team_mission
 
     base = team_mission(n, rate_hz=rate, hold_s=3.0)
     hold = max(0.0, 3.0 + duration - mission_path(base).duration)

@@ -470,7 +470,7 @@ timeout).
   drones) and refused above 4 GiB (or 80 % of the memory available) or 1 h, naming
   `controller.command_rate_hz` with the figures; the planner checks the same for
   command-line overrides (`--rate`).
-- Command line: every float option has a finite range (`gcs.cli_params.FiniteRange`;
+- Command line: every float option has a finite range (`gcs.cli.params.FiniteRange`;
   options that override a mission field take the schema's range), so NaN, infinities,
   zero and negative values are refused by click, naming the option. Study grids
   (`--values`), `--sizes`, `--graphs`, `--r-range` (LO < HI), `--alpha-min` (below 1/N),

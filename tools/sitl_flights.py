@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcs.mission import load_mission  # noqa: E402
-from gcs.plots import plot_xy  # noqa: E402
+from gcs.sim.plots import plot_xy  # noqa: E402
 
 SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"
 GUESSED = {"model": {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0},

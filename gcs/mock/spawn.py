@@ -35,7 +35,7 @@ from .config import MockConfig
 
 READY_PREFIX = "READY "
 
-MOCK_PROGRAM = "gcs.cli_mock"
+MOCK_PROGRAM = "gcs.cli.mock"
 """The module that runs one ``gcs mock`` command as a program: the command line's,
 started by name (this package does not import the command line)."""
 

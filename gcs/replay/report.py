@@ -37,13 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from .. import metrics, plots
+from .. import metrics
+from ..sim import plots
 from ..errors import GcsError
 from ..mission import Mission, load_mission
 from ..path import desired_states
 from ..planning import build_plan, command_grid
 from ..planning import mission_path as central_path
-from ..results import write_json_atomic
+from ..sim.results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
 from .rerun import (CommandShape, Identification, RerunResult, estimate_start_offset, flight_mission,

@@ -6,7 +6,7 @@ are the expensive part, and closed / open / semi-open loop share the cooperative
 game's plan) and a recipe that joins the runs' figures into a :class:`StudyTable`
 (rows as dicts, plot series as lists). Nothing here reads or writes files or starts
 processes: :func:`run_studies` takes the map to evaluate the points with (for
-example :func:`gcs.sweep.run_parallel`), and the caller writes the tables.
+example :func:`gcs.studies.sweep.run_parallel`), and the caller writes the tables.
 
 Every TATD is in metres from ``controller.tatd_start_s`` (5 s in the paper's
 mission); ``tatd_x_m`` is the paper's one-axis figure, ``tatd_3d_m`` the 3-D one.
@@ -26,15 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from . import metrics
-from .errors import GcsError, MissionError, PlanError
-from .mission import Mission
-from .planning import GAME_OF_STRATEGY, UnstableLoopError, build_plan
-from .predictor import Predictor
-from .protection import InputBounds
-from .runs import Run, initial_states, run_mission
-from .simulate import simulate
-from .strategy import ClosedLoop, OpenLoop
+from .. import metrics
+from ..errors import GcsError, MissionError, PlanError
+from ..mission import Mission
+from ..planning import GAME_OF_STRATEGY, UnstableLoopError, build_plan
+from ..predictor import Predictor
+from ..protection import InputBounds
+from ..sim.runs import Run, initial_states, run_mission
+from ..sim.simulate import simulate
+from ..strategy import ClosedLoop, OpenLoop
 
 # --- the paper's numbers (section III), for the tables "ours beside the paper's" ---
 
@@ -186,7 +186,7 @@ class Study:
 
 
 Mapper = Callable[..., list]
-"""``mapper(fn, items, costs=...) -> [fn(item) for item in items]``, e.g. :func:`gcs.sweep.run_parallel`."""
+"""``mapper(fn, items, costs=...) -> [fn(item) for item in items]``, e.g. :func:`gcs.studies.sweep.run_parallel`."""
 
 
 # --- evaluating one point -------------------------------------------------------
@@ -300,7 +300,7 @@ def _last_line(message: str) -> str:
 
 def _tick_scale(mission: Mission) -> float:
     """Mission ticks relative to the paper's 64.6 s at 200 Hz (for cost estimates)."""
-    from .planning import mission_path
+    from ..planning import mission_path
 
     ticks = mission_path(mission).duration * mission.spec.controller.command_rate_hz
     return max(ticks / (64.6 * 200.0), 0.01)

@@ -7,8 +7,8 @@ import sys
 
 import click
 
-from . import __version__
-from .errors import GcsError
+from .. import __version__
+from ..errors import GcsError
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -18,13 +18,13 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from .cli_fly import fly
-    from .cli_mock import mock
-    from .cli_replay import replay
-    from .cli_sim import sim
+    from .fly import fly
+    from .mock import mock
+    from .replay import replay
+    from .sim import sim
 
     cli.add_command(sim)
-    from .cli_study import results, study, tune
+    from .study import results, study, tune
 
     cli.add_command(study)
     cli.add_command(tune)
@@ -32,9 +32,9 @@ def _register() -> None:
     cli.add_command(fly)
     cli.add_command(mock)
     cli.add_command(replay)
-    from .cli_bench import bench
+    from .bench import bench
     cli.add_command(bench)
-    from .cli_identify import identify
+    from .identify import identify
     cli.add_command(identify)
 
 

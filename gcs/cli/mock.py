@@ -1,7 +1,7 @@
-"""``gcs mock``: run N mock vehicles (also ``python -m gcs.cli_mock``, as the children run).
+"""``gcs mock``: run N mock vehicles (also ``python -m gcs.cli.mock``, as the children run).
 
 With ``--count 1`` (or ``--in-process``) the vehicles run as threads of this process;
-with ``--count N > 1`` each runs in its own process (``python -m gcs.cli_mock --count 1
+with ``--count N > 1`` each runs in its own process (``python -m gcs.cli.mock --count 1
 ...``, see :func:`gcs.mock.spawn.spawn_mocks`) and this one supervises them. Runs
 until Ctrl-C or SIGTERM, then stops every vehicle and exits 0.
 """
@@ -19,12 +19,12 @@ from typing import TYPE_CHECKING
 
 import click
 
-from .cli_params import FiniteRange
-from .model import VehicleModel
-from .protection import ProtectionLimits, ThrustMap
+from .params import FiniteRange
+from ..model import VehicleModel
+from ..protection import ProtectionLimits, ThrustMap
 
 if TYPE_CHECKING:
-    from .mock.config import MockConfig
+    from ..mock.config import MockConfig
 
 _LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 
@@ -145,10 +145,10 @@ def mock(
     if base_port + count - 1 > 65535:
         raise click.BadParameter(f"ports {base_port}..{base_port + count - 1} exceed 65535", param_hint="--base-port")
     # imported here so that `gcs --help` does not pay for scipy and pymap3d
-    from .mission import connection_problem
-    from .mock.config import DEFAULT_ORIGIN, MockConfig
-    from .mock.modes import PERSONALITIES
-    from .mock.spawn import default_home, mock_connection
+    from ..mission import connection_problem
+    from ..mock.config import DEFAULT_ORIGIN, MockConfig
+    from ..mock.modes import PERSONALITIES
+    from ..mock.spawn import default_home, mock_connection
 
     url = gcs_url if gcs_url is not None else mock_connection(0, base_port, host, listen)
     problem = connection_problem(url) if url != "mock" else "not a connection string"
@@ -169,7 +169,7 @@ def mock(
         max_tilt=math.radians(max_tilt_deg), max_yaw_rate=math.radians(max_yaw_rate_deg),
         thrust_min=thrust_min, thrust_max=thrust_max,
     )
-    from .mock.faults import FaultSpec, FaultSpecError
+    from ..mock.faults import FaultSpec, FaultSpecError
 
     try:
         FaultSpec.parse(faults)
@@ -228,7 +228,7 @@ def _watch_parent(parent_pid: int, orphaned: threading.Event) -> None:
 
 
 def _run_threads(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:
-    from .mock.server import MockVehicle
+    from ..mock.server import MockVehicle
 
     vehicles = [MockVehicle(c) for c in configs]
     try:
@@ -260,7 +260,7 @@ def _run_threads(configs: list[MockConfig], stop: threading.Event, orphaned: thr
 
 
 def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:
-    from .mock.spawn import MockError, spawn_configs, stop_mocks
+    from ..mock.spawn import MockError, spawn_configs, stop_mocks
 
     log = logging.getLogger("gcs.mock")
     procs = spawn_configs(configs)
@@ -285,10 +285,10 @@ def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: t
 
 
 def main() -> None:
-    """Run the ``mock`` command as a program (``python -m gcs.cli_mock``, what
+    """Run the ``mock`` command as a program (``python -m gcs.cli.mock``, what
     :mod:`gcs.mock.spawn` starts): usage errors exit as click decides, a
     :class:`gcs.errors.GcsError` exits 2."""
-    from .errors import GcsError
+    from ..errors import GcsError
 
     try:
         mock.main(prog_name="gcs mock", standalone_mode=False)

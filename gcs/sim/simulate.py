@@ -1,7 +1,7 @@
 """The offline simulator: a strategy flying the plant, tick by tick.
 
 The plant is integrated exactly between command ticks (the linear plant's exact
-ZOH transition) or by RK4 for the nonlinear rigid body (:mod:`gcs.rigid_body`);
+ZOH transition) or by RK4 for the nonlinear rigid body (:mod:`gcs.sim.rigid_body`);
 every command passes the inclination protection. Pure numpy, no I/O.
 """
 
@@ -12,10 +12,10 @@ from typing import Literal
 
 import numpy as np
 
-from .model import VehicleModel
+from ..model import VehicleModel
 from .rigid_body import RigidBodyTeam
-from .strategy import Plan, Strategy
-from .types import FloatArray
+from ..strategy import Plan, Strategy
+from ..types import FloatArray
 
 PlantKind = Literal["linear", "nonlinear"]
 

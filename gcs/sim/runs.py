@@ -12,11 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from . import metrics
-from .mission import Mission
-from .planning import build_plan, make_strategy
+from .. import metrics
+from ..mission import Mission
+from ..planning import build_plan, make_strategy
 from .simulate import PlantKind, SimResult, simulate
-from .strategy import Plan
+from ..strategy import Plan
 
 
 @dataclass

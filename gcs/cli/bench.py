@@ -9,7 +9,7 @@ import tracemalloc
 import click
 import numpy as np
 
-from .cli_params import ensure_writable_dir, schema_range
+from .params import ensure_writable_dir, schema_range
 
 GRAPHS = ("chain", "tree", "random")
 R_KINDS = ("homogeneous", "heterogeneous")
@@ -41,8 +41,8 @@ def _sizes(text: str) -> list[int]:
 def _one(n: int, graph: str, het: bool, rate_hz: float) -> dict:
     from threadpoolctl import threadpool_limits
 
-    from .scale import TS, team_plan
-    from .strategy import predict
+    from ..studies.scale import TS, team_plan
+    from ..strategy import predict
 
     with threadpool_limits(1):
         t0 = time.perf_counter()

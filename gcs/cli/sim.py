@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import click
 
-from .cli_params import ensure_writable_dir, schema_range
-from .mission import load_mission
+from .params import ensure_writable_dir, schema_range
+from ..mission import load_mission
 
 
 @click.command()
@@ -31,8 +31,8 @@ def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts:
     m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
     out = ensure_writable_dir(out_dir or f"runs/sim-{m.spec.name}-{strategy or m.spec.controller.strategy}")
 
-    from .results import write_run
-    from .runs import run_mission
+    from ..sim.results import write_run
+    from ..sim.runs import run_mission
 
     run = run_mission(m, strategy, plant=plant, Ts=Ts, design=design, rate_hz=rate_hz,
                       knows_protection=False if unaware_predictor else None)

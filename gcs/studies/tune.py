@@ -13,7 +13,7 @@ Latin-hypercube initial population whose first member is the mission's own
 parameters. The mission itself (unchanged) is run first as the baseline; the best
 reported is the best run of all, so it is never worse than the mission's.
 
-Objectives (minimized; all from :func:`gcs.runs.run_mission` with the mission's
+Objectives (minimized; all from :func:`gcs.sim.runs.run_mission` with the mission's
 strategy): ``tatd`` 3-D TATD (m), ``tatd-x`` the paper's x-only TATD (m),
 ``formation`` the formation deviation (m), ``team-cost`` sum_i alpha_i J_i evaluated
 with the *mission's* alpha and R (a fixed yardstick: with the candidate's own weights
@@ -34,10 +34,10 @@ import yaml
 from scipy.optimize import differential_evolution
 from scipy.stats import qmc
 
-from . import metrics
-from .errors import GcsError
-from .mission import Mission
-from .runs import run_mission
+from .. import metrics
+from ..errors import GcsError
+from ..mission import Mission
+from ..sim.runs import run_mission
 
 OBJECTIVES: dict[str, tuple[str, str]] = {
     "tatd": ("tatd_3d_m", "3-D TATD in m"),
@@ -265,7 +265,7 @@ def _json_safe(v: Any) -> Any:
 
 def write_tune(result: TuneResult, mission: Mission, out: Path, elapsed_s: float) -> dict[str, Path]:
     """Write ``best.yaml`` (loads with :func:`gcs.mission.load_mission`) and ``history.json``."""
-    from .results import write_json_atomic
+    from ..sim.results import write_json_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     files = {"best": out / "best.yaml", "history": out / "history.json"}

@@ -13,9 +13,9 @@ from typing import Annotated, Any, Literal
 import click
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from .cli_params import FiniteRange, NON_NEGATIVE, POSITIVE, ensure_writable_dir, schema_range
-from .errors import GcsError, MissionError
-from .mission import Strategy, field_bounds, format_validation_error, parse_yaml
+from .params import FiniteRange, NON_NEGATIVE, POSITIVE, ensure_writable_dir, schema_range
+from ..errors import GcsError, MissionError
+from ..mission import Strategy, field_bounds, format_validation_error, parse_yaml
 
 STRATEGIES = ["closed", "open", "semi-open", "nash", "open-nash", "lqr"]
 
@@ -236,7 +236,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     if not Path(tlog).is_file():
         raise GcsError(f"{tlog}: no such file")
     if broadcast_url:
-        from .mission import connection_problem
+        from ..mission import connection_problem
 
         problem = connection_problem(broadcast_url) if broadcast_url != "mock" else "not a connection string"
         if problem:
@@ -250,14 +250,14 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     check_summary(tlog)
     out = Path(out_dir) if out_dir else Path(tlog).resolve().parent / "replay"
     if mission_path is not None:
-        from .mission import load_mission
+        from ..mission import load_mission
 
         m0 = load_mission(mission_path)  # a bad file fails before the log is read
         if updates:
             _with_sets(m0, updates)
     ensure_writable_dir(out)
-    from .replay.report import build_report, identify, open_replay, summary_table, write_report
-    from .replay.rerun import rerun as do_rerun
+    from ..replay.report import build_report, identify, open_replay, summary_table, write_report
+    from ..replay.rerun import rerun as do_rerun
 
     t_all = time.perf_counter()
     rp = open_replay(tlog, mission_path, position_source=position_source, strategy=flight_strategy, Ts=flight_Ts)
@@ -283,7 +283,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     rp.timings["write_s"] = time.perf_counter() - t
     rp.timings["total_s"] = time.perf_counter() - t_all
     report["timings_s"] = dict(rp.timings)
-    from .results import write_json_atomic
+    from ..sim.results import write_json_atomic
 
     write_json_atomic(out / "metrics.json", report)
     click.echo(summary_table(report))
@@ -302,8 +302,8 @@ def _with_sets(mission: Any, updates: dict[str, Any]) -> None:
 
 
 def _broadcast(tlog: str, url: str, speed: float, start_s: float, duration_s: float | None) -> None:
-    from .replay.broadcast import broadcast
-    from .replay.decode import load_log
+    from ..replay.broadcast import broadcast
+    from ..replay.decode import load_log
 
     log = load_log(tlog)
     stopping = {"now": False}
@@ -335,8 +335,8 @@ def _web(rp: Any, web: str) -> None:
     on an aborted flight and moves a state by a telemetry sample at most)."""
     import asyncio
 
-    from .web.replay import serve_replay
-    from .web.server import parse_address
+    from ..web.replay import serve_replay
+    from ..web.server import parse_address
 
     try:
         host, port = parse_address(web)

@@ -49,7 +49,7 @@ def write_trajectories_csv(run: Run, path: Path) -> None:
 
 def sharpest_turn_time(run: Run) -> float | None:
     """Mid time (s) of the path's sharpest turn (largest angle over radius)."""
-    from .planning import mission_path
+    from ..planning import mission_path
 
     turns = mission_path(run.mission).turns()
     if not turns:

@@ -1,5 +1,5 @@
 """A study's files and the cache of ``gcs results``: ``<name>.csv``, ``<name>.json``
-and the PNG figures of a :class:`gcs.studies.StudyTable`, read back from the JSON, and
+and the PNG figures of a :class:`gcs.studies.paper.StudyTable`, read back from the JSON, and
 the fingerprints that say whether a cached JSON is still fresh.
 
 Freshness: :func:`study_fingerprint` hashes a study's mission, its points (grids,
@@ -24,14 +24,14 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from .mission import Mission
+from ..mission import Mission
 
 PACKAGE = "gcs"
 """The top-level package whose modules the fingerprint covers."""
 
-STUDY_ROOTS = ("gcs.studies",)
+STUDY_ROOTS = ("gcs.studies.paper",)
 """The modules that define and evaluate the studies (the workers run
-:func:`gcs.studies.evaluate_point`); the fingerprint covers them and everything they import."""
+:func:`gcs.studies.paper.evaluate_point`); the fingerprint covers them and everything they import."""
 
 
 def _clean(v: Any) -> Any:
@@ -67,8 +67,8 @@ def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
 
 
 def plot_study(spec, path: Path) -> Path:
-    """Draw a :class:`gcs.studies.PlotSpec` (lines with their own x values, or grouped bars) to PNG."""
-    from . import plots  # noqa: F401  (selects the Agg backend)
+    """Draw a :class:`gcs.studies.paper.PlotSpec` (lines with their own x values, or grouped bars) to PNG."""
+    from ..sim import plots  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -105,7 +105,7 @@ def plot_study(spec, path: Path) -> Path:
 
 
 def table_to_json(table, mission: Mission, extra: dict[str, Any]) -> dict[str, Any]:
-    """Everything of a :class:`gcs.studies.StudyTable`, JSON-ready."""
+    """Everything of a :class:`gcs.studies.paper.StudyTable`, JSON-ready."""
     return _clean({
         "study": table.name, "title": table.title, "mission": mission.spec.name, "source": mission.source,
         "columns": table.columns, "rows": table.rows, "paper": table.paper, "summary": table.summary,
@@ -114,8 +114,8 @@ def table_to_json(table, mission: Mission, extra: dict[str, Any]) -> dict[str, A
 
 
 def table_from_json(data: dict[str, Any]):
-    """Rebuild a :class:`gcs.studies.StudyTable` from :func:`table_to_json` output (None stays None)."""
-    from .studies import PlotSpec, StudyTable
+    """Rebuild a :class:`gcs.studies.paper.StudyTable` from :func:`table_to_json` output (None stays None)."""
+    from .paper import PlotSpec, StudyTable
 
     def nan(v: Any) -> Any:
         return math.nan if v is None else v
@@ -137,7 +137,7 @@ def table_from_json(data: dict[str, Any]):
 
 def write_study(table, mission: Mission, out: Path, extra: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write ``<name>.csv``, ``<name>.json`` and the PNGs of a study into ``out``."""
-    from .results import write_json_atomic
+    from ..sim.results import write_json_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     files = {"csv": out / f"{table.name}.csv", "json": out / f"{table.name}.json"}
@@ -232,7 +232,7 @@ def study_fingerprint(study, source: str) -> str:
 
 
 def cached_table(path: Path, fingerprint: str):
-    """The :class:`gcs.studies.StudyTable` and its ``run`` record from a study JSON
+    """The :class:`gcs.studies.paper.StudyTable` and its ``run`` record from a study JSON
     written by :func:`write_study` if its fingerprint is ``fingerprint``, else None
     (missing file, other mission, grid or code)."""
     if not path.is_file():

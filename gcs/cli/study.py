@@ -4,7 +4,7 @@ command line, the parameter tuner, and the results page.
 A study writes ``<name>.csv``, ``<name>.json`` and its PNG figures into its folder
 (default ``runs/study-<name>``) and prints its table. Runs go through a process
 pool (all cores by default, ``--workers N``), or with ``--scheduler ADDRESS`` through
-a Dask distributed cluster (:mod:`gcs.executors`), with a progress bar on stderr.
+a Dask distributed cluster (:mod:`gcs.studies.executors`), with a progress bar on stderr.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from typing import Any
 
 import click
 
-from .cli_params import FiniteRange, ensure_writable_dir
-from .errors import GcsError
-from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
-from .study_files import cached_table, source_fingerprint, study_fingerprint, write_study
+from .params import FiniteRange, ensure_writable_dir
+from ..errors import GcsError
+from ..mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
+from ..studies.files import cached_table, source_fingerprint, study_fingerprint, write_study
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
 
@@ -71,8 +71,8 @@ def check_study_values(name: str, mission: Mission, values: list[float] | None, 
 
 def build_study(name: str, mission: Mission, plant: str | None, values: list[float] | None,
                 nonlinear_values: list[float] | None = None, table_vi: bool = True):
-    """The :class:`gcs.studies.Study` of a CLI invocation."""
-    from . import studies as st
+    """The :class:`gcs.studies.paper.Study` of a CLI invocation."""
+    from ..studies import paper as st
 
     p = plant or "linear"
     if name == "leader":
@@ -90,7 +90,7 @@ def build_study(name: str, mission: Mission, plant: str | None, values: list[flo
 
 
 def _mapper(workers: int | None, progress: bool, desc: str, executor=None):
-    from .sweep import run_parallel
+    from ..studies.sweep import run_parallel
 
     def mapper(fn, items, costs=None):
         return run_parallel(fn, items, workers, executor, desc=desc, costs=costs, progress=progress)
@@ -99,7 +99,7 @@ def _mapper(workers: int | None, progress: bool, desc: str, executor=None):
 
 
 def _scheduler_options(f):
-    """``--scheduler`` and ``--scheduler-timeout`` (the execution seam of :mod:`gcs.executors`)."""
+    """``--scheduler`` and ``--scheduler-timeout`` (the execution seam of :mod:`gcs.studies.executors`)."""
     f = click.option("--scheduler-timeout", type=FiniteRange(min=0.1, max=3600), default=10.0, show_default=True,
                      help="Seconds to wait for the --scheduler to answer and to have a worker.")(f)
     f = click.option("--scheduler", "scheduler", metavar="ADDRESS", default=None,
@@ -111,7 +111,7 @@ def _scheduler_options(f):
 
 def _executor(scheduler: str | None, workers: int | None, timeout_s: float):
     """The executor context of ``--scheduler`` (None inside: the local pool)."""
-    from .executors import LOCAL, open_executor
+    from ..studies.executors import LOCAL, open_executor
 
     if scheduler is not None and scheduler.strip().lower() != LOCAL and workers is not None:
         raise click.UsageError("--workers sizes the local pool; with --scheduler the cluster's workers "
@@ -151,7 +151,7 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
     vals, nl_vals = _floats(values), _floats(nonlinear_values, "--nonlinear-values")
     check_study_values(name, m, vals)
     check_study_values(name, m, nl_vals, "--nonlinear-values")
-    from .studies import format_rows, run_study
+    from ..studies.paper import format_rows, run_study
 
     s = build_study(name, m, plant, vals, nl_vals, table_vi=not no_table_vi)
     with _executor(scheduler, workers, scheduler_timeout) as ex:
@@ -200,8 +200,8 @@ def tune(mission: str, objective: str, budget: int, workers: int | None, out_dir
     if alpha_min * m.n >= 1:
         raise click.BadParameter(f"{alpha_min:g} x {m.n} drones >= 1: the weights could not sum to 1; "
                                  f"allowed: {ALPHA_MIN:g} <= value < {1 / m.n:.4g}", param_hint="--alpha-min")
-    from .sweep import PoolMap
-    from .tune import TuneSettings, tune_mission, write_tune
+    from ..studies.sweep import PoolMap
+    from ..studies.tune import TuneSettings, tune_mission, write_tune
 
     settings = TuneSettings(objective=objective, budget=budget, seed=seed, alpha_min=alpha_min,
                             r_bounds=(float(r_range[0]), float(r_range[1])))
@@ -256,8 +256,8 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
     m = load_mission(mission_path)
     cache = ensure_writable_dir(cache_dir, "--cache")
     ensure_writable_dir(Path(out_md).parent, "--out")
-    from .results_page import page_studies, write_page
-    from .studies import run_studies
+    from ..studies.results_page import page_studies, write_page
+    from ..studies.paper import run_studies
 
     src = source_fingerprint()
     all_studies = page_studies(m)
@@ -286,7 +286,7 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
             tables[s.name] = table
             runs[s.name] = dict(info, source="run")
     elapsed = time.perf_counter() - t0
-    from .studies import plan_times, unprotected_open_loop
+    from ..studies.paper import plan_times, unprotected_open_loop
 
     extras = {"unprotected": unprotected_open_loop(m), "plan_times_s": plan_times(m)}
     out = Path(out_md)
@@ -308,6 +308,6 @@ def _cpu_seconds() -> float:
 
 
 def _default_workers() -> int:
-    from .sweep import default_workers
+    from ..studies.sweep import default_workers
 
     return default_workers()

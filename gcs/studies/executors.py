@@ -4,7 +4,7 @@ This is the one execution seam of ``gcs study``, ``gcs tune`` and ``gcs results`
 (``--scheduler ADDRESS``). :func:`open_executor` is a context manager that yields
 
 * ``None`` for the local default (``scheduler`` None or ``"local"``): the callers
-  (:func:`gcs.sweep.run_parallel`, :class:`gcs.sweep.PoolMap`) then start their own
+  (:func:`gcs.studies.sweep.run_parallel`, :class:`gcs.studies.sweep.PoolMap`) then start their own
   local process pool, one BLAS thread per worker, as without this module;
 * for an address (``tcp://host:8786``, or any address ``distributed.Client`` takes),
   the :class:`concurrent.futures.Executor` of a ``distributed.Client`` connected to

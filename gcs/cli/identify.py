@@ -13,8 +13,8 @@ from pathlib import Path
 import click
 import yaml
 
-from .cli_params import FiniteRange
-from .errors import GcsError
+from .params import FiniteRange
+from ..errors import GcsError
 
 
 class IdentifyError(GcsError):
@@ -35,7 +35,7 @@ def _summary_of(tlog: Path) -> dict | None:
 
 def _mission_of(tlog: Path, mission_path: str | None):
     """The mission of a flight: --mission, else summary.json's mission_file; None if neither."""
-    from .mission import load_mission
+    from ..mission import load_mission
 
     if mission_path:
         return load_mission(mission_path), Path(mission_path)
@@ -51,14 +51,14 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
     """Identify every commanded vehicle of ``tlog``; print the table, write the YAML block
     to ``out_file``, the plots to ``plot_dir`` and (with a known mission) the mission with
     the block merged beside ``out_file``. Returns the number of parameters not identifiable."""
-    from .identification.fit import FitSettings
-    from .identification.logdata import commanded_sysids, vehicle_series
-    from .identification.plots import plot_vehicle
-    from .identification.report import (block_yaml, identification_block, merge_into_mission, not_identified,
+    from ..identification.fit import FitSettings
+    from ..identification.logdata import commanded_sysids, vehicle_series
+    from ..identification.plots import plot_vehicle
+    from ..identification.report import (block_yaml, identification_block, merge_into_mission, not_identified,
                                         summary_text)
-    from .identification.vehicle import identify_vehicle
-    from .mission import _validate
-    from .replay.decode import load_log
+    from ..identification.vehicle import identify_vehicle
+    from ..mission import _validate
+    from ..replay.decode import load_log
 
     if not tlog.is_file():
         raise IdentifyError(f"{tlog}: no such file")
@@ -132,8 +132,8 @@ def _take_sitl(args: tuple[str, ...]) -> tuple[str | None, tuple[str, ...]]:
 
 def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args: tuple[str, ...],
                       tilt_compensation: bool | None, max_delay_s: float, tilt_frame: str) -> None:
-    from .identification.excite import excitation_mission
-    from .mission import load_mission
+    from ..identification.excite import excitation_mission
+    from ..mission import load_mission
 
     m = load_mission(mission_file)
     exc = excitation_mission(m)
@@ -151,14 +151,14 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
         # `gcs fly --dry-run/--sitl` would, but facing the original mission's heading:
         # the excitation heading differs, so the yaw loop gets a step at the hand-over.
         if dry_run:
-            from .station.dryrun import mock_vehicles, start_dry_run
+            from ..station.dryrun import mock_vehicles, start_dry_run
 
             click.echo(f"gcs: identify: dry run: starting {exc.n} mock vehicles")
             yaw0 = math.radians(m.spec.path.heading_deg)
             mocks = start_dry_run(exc, per_vehicle={v.id: {"yaw_enu": yaw0} for v in exc.vehicles()})
             vehicles = mock_vehicles(exc, mocks.connections)
         elif sitl is not None:
-            from .station.sitl import find_binary, sitl_vehicles, start_sitl
+            from ..station.sitl import find_binary, sitl_vehicles, start_sitl
 
             binary = find_binary(sitl or None)
             click.echo(f"gcs: identify: starting {exc.n} ArduCopter SITL instances ({binary})")

@@ -17,7 +17,7 @@ from typing import Any
 
 import click
 
-from .errors import GcsError
+from ..errors import GcsError
 
 
 class FiniteRange(click.FloatRange):
@@ -47,7 +47,7 @@ NON_NEGATIVE = FiniteRange(min=0.0)
 def schema_range(loc: str) -> FiniteRange:
     """The option type of a command-line override of mission field ``loc`` (e.g.
     ``"controller.Ts"``): the schema's own range, so file and option agree."""
-    from .mission import field_bounds
+    from ..mission import field_bounds
 
     b = field_bounds(loc)
     if not b:

@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from .model import VehicleModel
-from .types import FloatArray
+from ..model import VehicleModel
+from ..types import FloatArray
 
 
 def world_tilt_to_body(theta_w: FloatArray, phi_w: FloatArray, psi: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -5,7 +5,7 @@ and returns the results in the order of ``items``. By default it starts a local
 process pool with one worker per core (BLAS limited to one thread per worker: for
 the small matrices of the games one thread is faster than two, docs/method.md §10). Any
 :class:`concurrent.futures.Executor` can be passed instead, e.g. a Dask cluster's
-``distributed.Client(...).get_executor()`` (what :func:`gcs.executors.open_executor`
+``distributed.Client(...).get_executor()`` (what :func:`gcs.studies.executors.open_executor`
 yields for ``--scheduler ADDRESS``); ``fn`` and the items must then be picklable, as
 they must be for the local pool.
 

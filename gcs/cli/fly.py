@@ -11,9 +11,9 @@ from pathlib import Path
 
 import click
 
-from .cli_params import FiniteRange, ensure_writable_dir, schema_range
-from .errors import GcsError
-from .mission import load_mission
+from .params import FiniteRange, ensure_writable_dir, schema_range
+from ..errors import GcsError
+from ..mission import load_mission
 
 FLIGHT_FILES = ("flight.tlog", "summary.json", "flight.npz")
 """What a flight leaves in its folder; a folder holding any of them holds a flight."""
@@ -97,9 +97,9 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
                            "give its connection string, or fly with --dry-run")
     out = flight_folder(out_dir, m.spec.name, overwrite)
 
-    from .station.dryrun import DryRun, start_dry_run
-    from .station.flight import FlightAborted, FlightOptions, Station
-    from .station.sitl import SitlFleet, find_binary, start_sitl
+    from ..station.dryrun import DryRun, start_dry_run
+    from ..station.flight import FlightAborted, FlightOptions, Station
+    from ..station.sitl import SitlFleet, find_binary, start_sitl
 
     binary = find_binary(sitl or None) if sitl is not None else None
 
@@ -125,7 +125,7 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
         if web_at is None:
             summary = asyncio.run(station.fly(connections=conns))
         else:
-            from .web.live import fly_with_web
+            from ..web.live import fly_with_web
 
             summary = asyncio.run(fly_with_web(station, conns, *web_at, echo=click.echo))
     except FlightAborted as err:
@@ -152,7 +152,7 @@ def _web_address(web: str | None) -> tuple[str, int] | None:
     """``--web``'s HOST:PORT, or None without the option; a bad one is a usage error (exit 2)."""
     if web is None:
         return None
-    from .web.server import parse_address
+    from ..web.server import parse_address
 
     try:
         return parse_address(web)

@@ -4,7 +4,7 @@ reproduced and why.
 
 :func:`page_studies` fixes the grids (sized so that ``gcs results`` takes a few
 minutes on two cores); :func:`render` turns the finished
-:class:`gcs.studies.StudyTable` objects into Markdown; :func:`write_page` writes the
+:class:`gcs.studies.paper.StudyTable` objects into Markdown; :func:`write_page` writes the
 page and its PNGs (under ``img/`` beside the page).
 """
 
@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .mission import Mission
-from .studies import (
+from ..mission import Mission
+from .paper import (
     DIVERGED_M,
     PAPER_LQR_TATD_M,
     PAPER_OPEN_OVER_CLOSED,
@@ -635,7 +635,7 @@ def _unprotected_line(extras: dict[str, Any]) -> str:
 def _resolve_line(tables: Sequence[StudyTable], mission: Mission, extras: dict[str, Any]) -> str:
     """The re-solving time: the cooperative plan of the page's mission, timed by
     ``gcs results`` itself (``extras['plan_times_s']``), and the Nash plans of the sweeps."""
-    from .planning import mission_path
+    from ..planning import mission_path
 
     def plans(strategies: tuple[str, ...]) -> list[float]:
         return sorted(r["plan_time_s"] for t in tables for r in t.rows
@@ -710,8 +710,8 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
            extras: dict[str, Any] | None = None) -> str:
     """The whole page as Markdown; ``runs`` maps a study to the run that computed it
     (wall_s, cpu_s, date, workers, studies); ``extras`` holds the figures measured
-    outside the sweeps: ``unprotected`` (:func:`gcs.studies.unprotected_open_loop`) and
-    ``plan_times_s`` (:func:`gcs.studies.plan_times`)."""
+    outside the sweeps: ``unprotected`` (:func:`gcs.studies.paper.unprotected_open_loop`) and
+    ``plan_times_s`` (:func:`gcs.studies.paper.plan_times`)."""
     extras = extras or {}
     m = mission.spec
     mod = m.vehicle_defaults.model
@@ -777,7 +777,7 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
 def write_page(tables: Sequence[StudyTable], mission: Mission, out: Path,
                runs: dict[str, dict[str, Any]] | None = None, extras: dict[str, Any] | None = None) -> Path:
     """Write the page and its figures (``img/`` beside it); ``extras`` as in :func:`render`."""
-    from .study_files import plot_study
+    from .files import plot_study
 
     img = out.parent / "img"
     img.mkdir(parents=True, exist_ok=True)

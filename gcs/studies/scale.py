@@ -13,11 +13,11 @@ from typing import Literal
 
 import numpy as np
 
-from .mission import Mission, MissionFile
-from .model import GRAVITY, VehicleModel
-from .path import CentralPath
-from .protection import InputBounds, ProtectionLimits, ThrustMap
-from .team import Team
+from ..mission import Mission, MissionFile
+from ..model import GRAVITY, VehicleModel
+from ..path import CentralPath
+from ..protection import InputBounds, ProtectionLimits, ThrustMap
+from ..team import Team
 
 Graph = Literal["chain", "tree", "random"]
 
@@ -76,7 +76,7 @@ def team_plan(
     hold_s: float = 3.0,
 ):
     """The plan of the same team as :func:`team_mission`, for any N (no mission file)."""
-    from .planning import plan_team
+    from ..planning import plan_team
 
     team, models = team_of(n, graph, heterogeneous, seed)
     bounds = InputBounds.from_limits([ProtectionLimits()] * n, [ThrustMap(hover=0.5)] * n,

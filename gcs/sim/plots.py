@@ -10,9 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .metrics import formation_errors  # noqa: E402
-from .team import Team  # noqa: E402
-from .types import FloatArray  # noqa: E402
+from ..metrics import formation_errors  # noqa: E402
+from ..team import Team  # noqa: E402
+from ..types import FloatArray  # noqa: E402
 
 
 _MARGINS = {"left": 0.12, "right": 0.97, "bottom": 0.13, "top": 0.91}
