@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcs.cli.study import build_study
 from gcs.mission import load_mission
+from gcs.studies.select import build_study
 
 import distributed  # noqa: E402  (in the "test" and "dask" extras)
 

@@ -1,4 +1,6 @@
-"""The import graph of the gcs package: no cycles, and the command line on top.
+"""The import graph of the gcs package: no cycles, and every import points down the layers
+(docs/architecture.md): core <- sim <- studies <- cli; core <- mavlink <- mock <- station
+<- replay <- identification, web <- cli.
 
 The graph is read from the sources with ``ast`` (nothing is imported): every
 ``import`` and ``from ... import`` of a gcs module anywhere in a file -- at module level,
@@ -108,9 +110,42 @@ def test_no_import_cycle():
     assert cycles(g) == []
 
 
+LAYERS = {  # layer -> the layers its modules may import
+    "core": {"core"},
+    "sim": {"core", "sim"},
+    "studies": {"core", "sim", "studies"},
+    "mavlink": {"core", "mavlink"},
+    "mock": {"core", "mavlink", "mock"},
+    "station": {"core", "mavlink", "mock", "station"},
+    "replay": {"core", "sim", "mavlink", "station", "replay"},
+    "identification": {"core", "mavlink", "replay", "identification"},
+    "web": {"core", "sim", "mavlink", "station", "replay", "web"},
+}
+"""The numerical core is every module directly in gcs/; the command line (gcs/cli/ and
+gcs/__main__.py) may import every layer."""
+
+
+def layer(module: str) -> str:
+    """The layer of a gcs module: its subpackage, "core" for gcs/*.py, "cli" for the command line."""
+    parts = module.split(".")
+    if module == "gcs.__main__" or parts[1:2] == ["cli"]:
+        return "cli"
+    return parts[1] if len(parts) > 2 or (len(parts) == 2 and (ROOT / parts[1]).is_dir()) else "core"
+
+
+def test_imports_point_down_the_layers():
+    g = import_graph()
+    layers = {layer(m) for m in g}
+    assert layers == set(LAYERS) | {"cli"}, layers
+    assert layer("gcs.sim.runs") == "sim" and layer("gcs.planning") == "core" and layer("gcs.cli.main") == "cli"
+    bad = sorted(f"{m} ({layer(m)}) -> {d} ({layer(d)})" for m in g if layer(m) != "cli"
+                 for d in g[m] if layer(d) not in LAYERS[layer(m)])
+    assert bad == []
+
+
 def test_only_the_command_line_imports_the_command_line():
     g = import_graph()
-    cli = {m for m in g if m == "gcs.__main__" or m.split(".")[1:2] and m.split(".")[1].startswith("cli")}
-    assert "gcs.cli.main" in cli
+    cli = {m for m in g if layer(m) == "cli"}
+    assert {"gcs.__main__", "gcs.cli", "gcs.cli.main", "gcs.cli.mock"} <= cli
     bad = sorted(f"{m} -> {d}" for m in g if m not in cli for d in g[m] if d in cli)
     assert bad == []

@@ -18,8 +18,8 @@ import yaml
 
 import gcs
 from gcs.mission import load_mission
-from gcs.studies.results_page import page_studies
 from gcs.studies.files import cached_table, source_fingerprint, study_fingerprint, study_modules
+from gcs.studies.results_page import page_studies
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ("leader", "alpha", "R", "Ts", "compare")

@@ -24,7 +24,9 @@ def _register() -> None:
     from .sim import sim
 
     cli.add_command(sim)
-    from .study import results, study, tune
+    from .results import results
+    from .study import study
+    from .tune import tune
 
     cli.add_command(study)
     cli.add_command(tune)

@@ -12,7 +12,7 @@ import os
 from typing import Any
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402  (must follow MAVLINK20)
+from pymavlink import mavutil  # (must follow MAVLINK20)
 
 if mavutil.mavlink is None or getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "") != "2.0":
     mavutil.set_dialect(getattr(mavutil, "current_dialect", None) or os.environ.get("MAVLINK_DIALECT", "all"))

@@ -18,7 +18,8 @@ item runs once even when two items are equal) in the order given, which Dask kee
 as their priority, so the expensive-first ordering of the sweep still holds.
 
 A scheduler that cannot be reached within ``timeout_s``, or that has no worker
-within that time, is a :class:`click.UsageError` naming ``--scheduler`` (exit 2).
+within that time, is a :class:`SchedulerError` (the command line reports it as a usage error naming
+``--scheduler``, exit 2).
 """
 
 from __future__ import annotations
@@ -28,8 +29,7 @@ from collections.abc import Iterator
 from concurrent.futures import Executor
 from contextlib import contextmanager
 
-import click
-
+from ..errors import GcsError
 from .sweep import limit_blas_threads
 
 LOCAL = "local"
@@ -38,11 +38,19 @@ LOCAL = "local"
 DEFAULT_TIMEOUT_S = 10.0
 """Default wait, in seconds, for the scheduler to answer and for its first worker."""
 
-OPTION = "--scheduler"
 
 
-def _usage(address: str, why: str) -> click.UsageError:
-    return click.UsageError(f"{OPTION} {address}: {why}")
+class SchedulerError(GcsError):
+    """A scheduler that cannot run the sweep; the message is ``ADDRESS: why``."""
+
+    def __init__(self, address: str, why: str) -> None:
+        super().__init__(f"{address}: {why}")
+        self.address = address
+        self.why = why
+
+
+def _usage(address: str, why: str) -> SchedulerError:
+    return SchedulerError(address, why)
 
 
 def _blas_plugin():
@@ -64,7 +72,7 @@ def open_executor(scheduler: str | None, timeout_s: float = DEFAULT_TIMEOUT_S) -
     """Yield the executor of ``scheduler``: None (local process pool) or a Dask cluster's.
 
     ``timeout_s`` bounds both the connection and the wait for at least one worker.
-    Raises :class:`click.UsageError` (naming ``--scheduler``) if ``distributed`` is
+    Raises :class:`SchedulerError` if ``distributed`` is
     not installed, the address is malformed or unreachable, or the cluster has no worker.
     """
     if scheduler is None or scheduler.strip().lower() == LOCAL:

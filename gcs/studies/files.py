@@ -68,9 +68,10 @@ def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
 
 def plot_study(spec, path: Path) -> Path:
     """Draw a :class:`gcs.studies.paper.PlotSpec` (lines with their own x values, or grouped bars) to PNG."""
-    from ..sim import plots  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
     import numpy as np
+
+    from ..sim import plots  # noqa: F401  (selects the Agg backend)
 
     fig, ax = plt.subplots(figsize=(7, 4.3))
     if spec.kind == "bars":
@@ -174,6 +175,7 @@ def _imports_of(root: Path, name: str, path: Path) -> set[str]:
     package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+        targets: list[tuple[str, str | None]]
         if isinstance(node, ast.Import):
             targets = [(a.name, None) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
