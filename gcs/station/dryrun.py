@@ -1,6 +1,6 @@
 """The dry run: mock vehicles for a mission, started by the station itself.
 
-Each vehicle of the mission gets a mock in its own process (``python -m gcs.mock``)
+Each vehicle of the mission gets a mock in its own process (``python -m gcs.cli.mock``)
 with the mission's model constants, thrust map, protection limits and heading,
 sending to a free UDP port on 127.0.0.1 where the station listens. The mocks run in
 their own session, so a Ctrl-C on the station's terminal reaches only the station,

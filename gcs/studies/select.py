@@ -8,9 +8,13 @@ the name of its option.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..errors import GcsError
 from ..mission import ALPHA_MIN, Mission, field_bounds
-from .paper import Study
+
+if TYPE_CHECKING:
+    from .paper import Study  # not at run time: the command line imports this module before any check
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
 
