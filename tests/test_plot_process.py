@@ -1,12 +1,12 @@
-"""The plotting process `gcs sim` forks early (gcs.plot_process): it draws the plots it is
+"""The plotting process `gcs sim` forks early (gcs.sim.plot_process): it draws the plots it is
 sent, and a child that draws nothing reports it, so that the parent plots itself."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from gcs.plot_process import PlotProcess
-from gcs.results import plot_files
+from gcs.sim.plot_process import PlotProcess
+from gcs.sim.results import plot_files
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

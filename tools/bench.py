@@ -336,7 +336,7 @@ def main() -> None:
         from gcs.games import _modal_problem
         from gcs.lq import sampled_laws
         from gcs.predictor import Predictor
-        from gcs.scale import TS, team_of, team_plan
+        from gcs.studies.scale import TS, team_of, team_plan
         for n, het in ((100, True), (1000, False)):
             label = f"N={n} {'heterogeneous' if het else 'homogeneous'} chain"
             with threadpool_limits(1):
@@ -388,8 +388,8 @@ def main() -> None:
         if args.sim_ref:
             figures["ratio_sim_reference_over_this"] = (statistics.median(r["median_ms"] for r in sims[" reference tree"])
                                                         / statistics.median(r["median_ms"] for r in sims[""]))
-        r = timed_subprocess([sys.executable, "-c", "import gcs.cli"], max(3, args.repeat))
-        add("reference: python -c 'import gcs.cli' (subprocess)", r)
+        r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
+        add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
 
     if args.cold:  # alternating runs with and without the warm-up, each cold one with an empty cache
         timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1)  # fill the tree's own cache ("filled")

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from .clock import unix_now
-from .link import mavutil
+from .dialect import mavutil
 
 __all__ = ["TlogStats", "TlogWriter", "encode_record", "read_tlog"]
 

@@ -7,16 +7,27 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 import numpy as np
 
-from .types import FloatArray
+from ..types import FloatArray
 
 if TYPE_CHECKING:  # not imported at run time: the plotting process imports this module early
-    from .plot_process import PlotProcess
     from .runs import Run
-    from .team import Team
+    from ..team import Team
+
+
+class Plotter(Protocol):
+    """Draws a run's plots elsewhere (:class:`gcs.sim.plot_process.PlotProcess`)."""
+
+    def send(self, args: tuple[Any, ...]) -> bool:
+        """Hand over :func:`render_plots`' arguments; False if it cannot take them."""
+        ...
+
+    def wait(self) -> bool:
+        """Wait until the plots are written; False if they were not."""
+        ...
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -53,7 +64,7 @@ def write_trajectories_csv(run: Run, path: Path) -> None:
 
 def sharpest_turn_time(run: Run) -> float | None:
     """Mid time (s) of the path's sharpest turn (largest angle over radius)."""
-    from .planning import mission_path
+    from ..planning import mission_path
 
     turns = mission_path(run.mission).turns()
     if not turns:
@@ -61,7 +72,7 @@ def sharpest_turn_time(run: Run) -> float | None:
     return max(turns, key=lambda tr: tr.angle / tr.radius).t_mid
 
 
-def write_run(run: Run, out: Path, plotter: PlotProcess | None = None) -> dict[str, Path]:
+def write_run(run: Run, out: Path, plotter: Plotter | None = None) -> dict[str, Path]:
     """Write the results folder of a run; return the files written by name. ``plotter``: a
     process started early (matplotlib imported while the run was computed) that draws the
     plots while this one writes the trajectories; if it fails they are drawn here."""

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import click
 
-from . import warmup
-from .cli_params import ensure_writable_dir, schema_range
-from .mission import load_mission
-from .plot_process import PlotProcess
+from .. import warmup
+from .params import ensure_writable_dir, schema_range
+from ..mission import load_mission
+from ..sim.plot_process import PlotProcess
 
 
 @click.command()
@@ -35,8 +35,8 @@ def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts:
     plotter = PlotProcess.start()  # before any thread: imports matplotlib while the run is computed
     warm = warmup.start_for(m, strategy, design)  # kernels compile or load while the results modules import
 
-    from .results import write_run
-    from .runs import run_mission
+    from ..sim.results import write_run
+    from ..sim.runs import run_mission
 
     try:
         warm.wait(warmup.WAIT_S)
