@@ -31,7 +31,7 @@ def flight_folder(out_dir: str | None, name: str, overwrite: bool) -> Path:
     by :func:`clear_flight` once the plan is accepted); the default ``runs/flight-<name>-<UTC time>`` gets a
     ``-2``, ``-3``, ... suffix if taken. The folder is created and a probe file written."""
     if out_dir is None:
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         out = base = Path(f"runs/flight-{name}-{stamp}")
         k = 2
         while out.exists():

@@ -54,8 +54,13 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
     from .identification.fit import FitSettings
     from .identification.logdata import commanded_sysids, vehicle_series
     from .identification.plots import plot_vehicle
-    from .identification.report import (block_yaml, identification_block, merge_into_mission, not_identified,
-                                        summary_text)
+    from .identification.report import (
+        block_yaml,
+        identification_block,
+        merge_into_mission,
+        not_identified,
+        summary_text,
+    )
     from .identification.vehicle import identify_vehicle
     from .mission import _validate
     from .replay.decode import load_log
@@ -220,7 +225,7 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
     rest is still printed and written).
     """
     if fly_mission is not None:
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         name = Path(fly_mission).stem
         _fly_and_identify(fly_mission, dry_run, Path(out or f"runs/identify-{name}-{stamp}"), args,
                           tilt_compensation, max_delay, tilt_frame)

@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 import click
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from .cli_params import FiniteRange, NON_NEGATIVE, POSITIVE, ensure_writable_dir, schema_range
+from .cli_params import NON_NEGATIVE, POSITIVE, FiniteRange, ensure_writable_dir, schema_range
 from .errors import GcsError, MissionError
 from .mission import Strategy, field_bounds, format_validation_error, parse_yaml
 

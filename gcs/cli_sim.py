@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import click
 
 from .cli_params import ensure_writable_dir, schema_range

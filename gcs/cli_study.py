@@ -71,9 +71,10 @@ def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
 
 def plot_study(spec, path: Path) -> Path:
     """Draw a :class:`gcs.studies.PlotSpec` (lines with their own x values, or grouped bars) to PNG."""
-    from . import plots  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
     import numpy as np
+
+    from . import plots  # noqa: F401  (selects the Agg backend)
 
     fig, ax = plt.subplots(figsize=(7, 4.3))
     if spec.kind == "bars":

@@ -53,7 +53,7 @@ def _blas_plugin():
         idempotent = True
         name = "gcs-one-blas-thread"
 
-        def setup(self, worker) -> None:  # noqa: ARG002 (the plugin API passes the worker)
+        def setup(self, worker) -> None:  # the plugin API passes the worker
             limit_blas_threads()
 
     return OneBlasThread()

@@ -39,8 +39,17 @@ from threadpoolctl import ThreadpoolController
 from .law import AffineLaw, TeamLaw
 from .lq import BlockProblem, continuous_law, sampled_law
 from .modal import Basis, DenseBasis, ModalBasis, modal_basis, per_drone_basis
-from .model import (AXES, AXIS_INPUT, AXIS_STATES, N_INPUTS, N_STATES, Axis, VehicleModel, axis_drone_matrices,
-                    axis_team_matrices)
+from .model import (
+    AXES,
+    AXIS_INPUT,
+    AXIS_STATES,
+    N_INPUTS,
+    N_STATES,
+    Axis,
+    VehicleModel,
+    axis_drone_matrices,
+    axis_team_matrices,
+)
 from .reference import FormationReference
 from .team import Team
 from .types import FloatArray, Matrix
@@ -76,7 +85,7 @@ class AxisProblem:
     QT: Matrix
 
 
-def axis_reference(ref: "FloatArray | FormationReference", axis: Axis) -> "FloatArray | FormationReference":
+def axis_reference(ref: FloatArray | FormationReference, axis: Axis) -> FloatArray | FormationReference:
     """The reference restricted to one axis: a (K+1, N, 10) array becomes (K+1, N k),
     stacked drone-major; a formation stays a formation of the axis' k states."""
     idx = list(AXIS_STATES[axis])
@@ -85,7 +94,7 @@ def axis_reference(ref: "FloatArray | FormationReference", axis: Axis) -> "Float
     return ref[:, :, idx].reshape(ref.shape[0], -1)
 
 
-def _dense_axis(ref_axis: "FloatArray | FormationReference") -> FloatArray:
+def _dense_axis(ref_axis: FloatArray | FormationReference) -> FloatArray:
     """(K+1, N k) drone-major."""
     if isinstance(ref_axis, FormationReference):
         return ref_axis.dense().reshape(ref_axis.shape[0], -1)
@@ -128,7 +137,7 @@ def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix
 
 
 def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float,
-                  ref_axis: "FloatArray | FormationReference") -> AffineLaw:
+                  ref_axis: FloatArray | FormationReference) -> AffineLaw:
     solver = sampled_law if design == "sampled" else continuous_law
     return solver(pr, h, basis.reference_blocks(ref_axis), basis)[0]
 
@@ -155,7 +164,7 @@ def _modal_problem(team: Team, models: list[VehicleModel], axis: Axis,
 
 def pareto_axis_law(
     team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
-    ref_axis: "FloatArray | FormationReference", bases: dict | None = None,
+    ref_axis: FloatArray | FormationReference, bases: dict | None = None,
 ) -> AffineLaw:
     """The cooperative game of one axis, decoupled into modes when every drone has the same model.
 
@@ -173,7 +182,7 @@ def pareto_axis_law(
 
 def lqr_axis_law(
     team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
-    ref_axis: "FloatArray | FormationReference",
+    ref_axis: FloatArray | FormationReference,
 ) -> AffineLaw:
     """General optimal control of one axis: each drone its own problem (a_i, b_i, q I, R_i)."""
     a, b = axis_drone_matrices(models, axis)
@@ -266,7 +275,7 @@ def nash_axis_law(
 def solve_game(
     team: Team,
     models: list[VehicleModel],
-    ref: "FloatArray | FormationReference",
+    ref: FloatArray | FormationReference,
     h: float,
     game: Game = "pareto",
     design: Design = "sampled",

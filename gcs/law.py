@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import ShapeError
 from .modal import Basis, DenseBasis
-from .model import AXIS_INPUT, AXES, N_INPUTS, Axis, axis_slice
+from .model import AXES, AXIS_INPUT, N_INPUTS, Axis, axis_slice
 from .types import FloatArray
 
 
@@ -43,7 +43,7 @@ class AffineLaw:
             raise ShapeError(f"feed-forward must be (n_ticks, {b}, {pb}), got {self.g.shape}")
 
     @classmethod
-    def dense(cls, K: FloatArray, k: FloatArray) -> "AffineLaw":
+    def dense(cls, K: FloatArray, k: FloatArray) -> AffineLaw:
         """A law from dense gains K (T, p, m) and feed-forward k (T, p), one block."""
         T, p, m = K.shape
         basis = DenseBasis(m, p)

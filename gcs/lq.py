@@ -41,8 +41,8 @@ from scipy.linalg import expm
 from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
-from .reference import BlockReference
 from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel, sampled_kernel_for
+from .reference import BlockReference
 from .types import FloatArray, Matrix
 
 
@@ -196,7 +196,7 @@ class BlockProblem:
             raise ShapeError(f"block matrices must be (b, ., .), got A {self.A.shape}")
 
 
-def _check_ref(ref: "BlockReference | FloatArray", b: int, k: int) -> BlockReference:
+def _check_ref(ref: BlockReference | FloatArray, b: int, k: int) -> BlockReference:
     ref = BlockReference.of(ref)
     if ref.shape[1:] != (b, k) or ref.shape[0] < 2:
         raise ShapeError(f"block reference must be (K+1, {b}, {k}) with K >= 1, got {ref.shape}")
@@ -218,7 +218,7 @@ def _tick_major(a: FloatArray) -> FloatArray:
 
 
 def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray,
-          group_of: "np.ndarray | None" = None, members: "np.ndarray | None" = None,
+          group_of: np.ndarray | None = None, members: np.ndarray | None = None,
           filled: bool = False) -> list[AffineLaw]:
     """The laws from the kernels' tick-major outputs.
 
@@ -243,7 +243,7 @@ def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray
                       else g_out[:, row]) for row in members]
 
 
-def _groups(pr: "BlockProblem") -> "np.ndarray | None":
+def _groups(pr: BlockProblem) -> np.ndarray | None:
     """Riccati groups of the blocks: blocks with bit-equal (A, B, Q, R, QT) share one
     Riccati pass. group_of (b,) numbered by first occurrence, or None if all differ."""
     b = pr.A.shape[0]
@@ -258,7 +258,7 @@ def _groups(pr: "BlockProblem") -> "np.ndarray | None":
 
 
 def continuous_law(
-    pr: BlockProblem, h: float, ref: "BlockReference | FloatArray", basis: Basis, store: bool = False
+    pr: BlockProblem, h: float, ref: BlockReference | FloatArray, basis: Basis, store: bool = False
 ) -> tuple[AffineLaw, FloatArray, FloatArray]:
     """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref``
     (a block reference or a (K+1, b, k) array).
@@ -304,7 +304,7 @@ def continuous_law(
 
 
 def sampled_law(
-    pr: BlockProblem, h: float, ref: "BlockReference | FloatArray", basis: Basis
+    pr: BlockProblem, h: float, ref: BlockReference | FloatArray, basis: Basis
 ) -> tuple[AffineLaw, FloatArray]:
     """Optimal ZOH inputs of a batch of problems over the grid of ``ref`` (a block
     reference or a (K+1, b, k) array).
@@ -323,7 +323,7 @@ def sampled_law(
 
 
 def sampled_laws(
-    pr: BlockProblem, h: float, refs: "list[BlockReference | FloatArray]", basis: Basis, dedup: bool = True,
+    pr: BlockProblem, h: float, refs: list[BlockReference | FloatArray], basis: Basis, dedup: bool = True,
     unrolled: bool = True,
 ) -> tuple[list[AffineLaw], FloatArray]:
     """:func:`sampled_law` of the same problems for several references at once.

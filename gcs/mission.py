@@ -99,7 +99,7 @@ class ProtectionSettings(_Strict):
     thrust_max: float = Field(1.0, gt=0, le=1, allow_inf_nan=False)
 
     @model_validator(mode="after")
-    def _thrust_order(self) -> "ProtectionSettings":
+    def _thrust_order(self) -> ProtectionSettings:
         if self.thrust_min >= self.thrust_max:
             raise ValueError(f"thrust_min ({self.thrust_min}) must be < thrust_max ({self.thrust_max})")
         return self
@@ -207,7 +207,7 @@ class FailsafeSettings(_Strict):
                                      "it meanwhile) before the failsafe, s")
 
     @model_validator(mode="after")
-    def _stale_before_lost(self) -> "FailsafeSettings":
+    def _stale_before_lost(self) -> FailsafeSettings:
         if self.stale_after_s >= self.link_timeout_s:
             raise ValueError(f"stale_after_s ({self.stale_after_s:g}) must be below link_timeout_s "
                              f"({self.link_timeout_s:g})")
@@ -250,7 +250,7 @@ class MissionFile(_Strict):
     )
 
     @model_validator(mode="after")
-    def _consistent(self) -> "MissionFile":
+    def _consistent(self) -> MissionFile:
         n = len(self.vehicles)
         ids = [v.id for v in self.vehicles]
         if sorted(ids) != list(range(1, n + 1)):
@@ -394,7 +394,7 @@ class Mission:
         s = self.spec.initial_states
         return None if s is None else np.array(s, dtype=float)
 
-    def with_updates(self, updates: dict) -> "Mission":
+    def with_updates(self, updates: dict) -> Mission:
         """A copy with nested fields replaced, e.g. ``{"team": {"leader": 3}}``; re-validated."""
         data = _deep_merge(self.spec.model_dump(), updates)
         return Mission(_validate(data, self.source), self.source)

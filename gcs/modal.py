@@ -50,7 +50,7 @@ class Basis(ABC):
     def from_blocks(self, z: FloatArray) -> FloatArray:
         """Block states (..., b, kb) -> states (..., N k)."""
 
-    def reference_blocks(self, ref: "FloatArray | FormationReference") -> BlockReference:
+    def reference_blocks(self, ref: FloatArray | FormationReference) -> BlockReference:
         """A reference trajectory in block coordinates: (K+1, N k) drone-major states, or a
         formation (common (K+1, k), offsets (N, k)) that bases may keep compact."""
         x = ref.dense().reshape(ref.shape[0], -1) if isinstance(ref, FormationReference) else np.asarray(ref)
@@ -123,7 +123,7 @@ class ModalBasis(Basis):
         X = np.asarray(x).reshape(x.shape[:-1] + (self.n, self.k))
         return X if self.identity else np.matmul(self.T_inv, X)
 
-    def reference_blocks(self, ref: "FloatArray | FormationReference") -> BlockReference:
+    def reference_blocks(self, ref: FloatArray | FormationReference) -> BlockReference:
         """A formation stays compact, O(K k + N k) instead of O(K N k):
         T^-1 (1 c(t)^T + O) = (T^-1 1) c(t)^T + T^-1 O, one shared series."""
         if not isinstance(ref, FormationReference):

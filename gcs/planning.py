@@ -17,10 +17,10 @@ from .mission import Mission, Strategy as StrategyName, run_size_problem
 from .model import AXES, POSITION_STATES, VehicleModel
 from .path import CentralPath, formation_reference
 from .plant import DiscretePlant
-from .protection import InputBounds
-from .team import Team
 from .predictor import Predictor
+from .protection import InputBounds
 from .strategy import ClosedLoop, OpenLoop, Plan, SemiOpenLoop, Strategy
+from .team import Team
 
 GAME_OF_STRATEGY: dict[str, Game] = {
     "closed": "pareto",

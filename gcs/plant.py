@@ -31,7 +31,7 @@ class DiscretePlant:
     """Per-axis, per-drone input column, (N, k, 1)."""
 
     @classmethod
-    def build(cls, models: list[VehicleModel], h: float) -> "DiscretePlant":
+    def build(cls, models: list[VehicleModel], h: float) -> DiscretePlant:
         """Discretize the team of ``models`` at step ``h``."""
         ad, bd = {}, {}
         unique = list(dict.fromkeys(models))  # equal models are discretized once

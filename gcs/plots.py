@@ -7,13 +7,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .metrics import formation_errors  # noqa: E402
-from .team import Team  # noqa: E402
-from .types import FloatArray  # noqa: E402
-
+from .metrics import formation_errors
+from .team import Team
+from .types import FloatArray
 
 _MARGINS = {"left": 0.12, "right": 0.97, "bottom": 0.13, "top": 0.91}
 """Fixed subplot margins (figure fractions) for the 7 x 3.8 in figures: ``tight_layout`` drew

@@ -20,8 +20,8 @@ when asked for (:class:`gcs.strategy.Prediction` keeps the block states).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from numba import njit
@@ -184,7 +184,7 @@ class Predictor:
         return zs, us
 
     @staticmethod
-    def _predict_runs(ax: "_Axis", L, k0: int, n: int, knows: bool, zs: FloatArray, us: FloatArray) -> None:
+    def _predict_runs(ax: _Axis, L, k0: int, n: int, knows: bool, zs: FloatArray, us: FloatArray) -> None:
         """The modal prediction in runs (module docstring): fills zs (n+1, b, kb) and us (n, N)."""
         ws = np.empty((n, zs.shape[1]))
         none = np.empty(0)

@@ -75,7 +75,7 @@ class InputBounds:
     @classmethod
     def from_limits(
         cls, limits: list[ProtectionLimits], thrust: list[ThrustMap], masses: list[float], g: float
-    ) -> "InputBounds":
+    ) -> InputBounds:
         """Build the bounds of a team; the thrust range follows from each vehicle's map."""
         lo, hi = [], []
         for lim, tm, m in zip(limits, thrust, masses, strict=True):
@@ -86,7 +86,7 @@ class InputBounds:
         return cls(np.array(lo), np.array(hi))
 
     @classmethod
-    def unbounded(cls, n: int) -> "InputBounds":
+    def unbounded(cls, n: int) -> InputBounds:
         """No protection: only for analysis of the unprotected design, never for a plant."""
         return cls(np.full((n, 4), -np.inf), np.full((n, 4), np.inf))
 

@@ -49,7 +49,7 @@ class FormationReference:
         """(K+1, N, s): every drone's reference at every tick."""
         return self.common[:, None, :] + self.offsets[None, :, :]
 
-    def states(self, idx: npt.ArrayLike) -> "FormationReference":
+    def states(self, idx: npt.ArrayLike) -> FormationReference:
         """The reference of the states ``idx`` only (one axis)."""
         i = np.asarray(idx)
         return FormationReference(np.ascontiguousarray(self.common[:, i]), np.ascontiguousarray(self.offsets[:, i]))
@@ -78,7 +78,7 @@ class BlockReference:
             raise ShapeError(f"block reference: which must index the {s.shape[0]} series")
 
     @classmethod
-    def of(cls, ref: "BlockReference | npt.ArrayLike") -> "BlockReference":
+    def of(cls, ref: BlockReference | npt.ArrayLike) -> BlockReference:
         """A block reference, or one built from a plain (K+1, b, kb) array (one series per block)."""
         if isinstance(ref, BlockReference):
             return ref

@@ -223,7 +223,7 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
             if (a, "path only") in cell and (a, "formation+path") in cell
             and cell[(a, "path only")]["status"] == "ok" and cell[(a, "formation+path")]["status"] == "ok"]
     lines = [
-        f"**Fig. 6, tracking formation and path beats tracking the path only:** "
+        "**Fig. 6, tracking formation and path beats tracking the path only:** "
         + ("reproduced" if n_cmp and n_below == n_cmp else "partly reproduced" if n_below else "not reproduced")
         + f": lower at {n_below} of the {n_cmp} weights where both cases are stable; path-only minus "
         f"formation-and-path is {pct(min(gaps, default=math.nan))} to {pct(max(gaps, default=math.nan))} of "
@@ -252,7 +252,7 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
            f"{max(alphas_ok_sampled(cell, alphas), default=math.nan):g}), so the instability is the emulation's "
            "discretization, not the game." if samp_unstable is None and "formation+path, sampled design" in cases
            else "."),
-        f"**Fig. 6 / Conclusion 1, the cooperative game beats general optimal control on TATD:** "
+        "**Fig. 6 / Conclusion 1, the cooperative game beats general optimal control on TATD:** "
         + ("not reproduced: " if coop_below < coop_runs / 2 else "partly reproduced: " if coop_below < coop_runs
            else "reproduced: ")
         + f"{coop_below} of {coop_runs} stable cooperative runs have a lower x-only TATD than our LQR "
@@ -736,7 +736,7 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
         f"a_theta = a_phi = {mod.a_theta:g} 1/s, a_r = {mod.a_r:g} 1/s, m = {mod.mass:g} kg "
         "([method §2](method.md#2-frames-and-the-per-drone-model), [§9](method.md#9-model-constants)). "
         "The model was not tuned to hit the paper's numbers; orderings and magnitudes are what to compare.",
-        f"- **Discretization.** " + (
+        "- **Discretization.** " + (
             f"The game is solved in continuous time and its law sampled at {m.controller.command_rate_hz:g} Hz "
             "(the paper's 'emulation')" if m.controller.design == "continuous" else
             f"The game is solved as the exact sampled-data optimum at {m.controller.command_rate_hz:g} Hz")

@@ -13,15 +13,15 @@ predictor (10d-f), to show the divergence that causes).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Callable
 
 import numpy as np
 
 from .games import TeamLaw
-from .predictor import Predictor
 from .plant import DiscretePlant
+from .predictor import Predictor
 from .protection import InputBounds
 from .reference import FormationReference
 from .types import FloatArray
@@ -41,7 +41,7 @@ class Plan:
     """Command grid in s from the mission start, (K+1,)."""
     formation: FormationReference
     """Desired states on the grid, compact: the central path's (K+1, 10) plus offsets (N, 10)."""
-    predictor: "Predictor | None" = None
+    predictor: Predictor | None = None
     """The compiled predictor (None: step tick by tick in Python, the reference)."""
 
     @cached_property
@@ -70,7 +70,7 @@ class Prediction:
 
     k0: int
     """First tick of the prediction."""
-    states: "FloatArray | Callable[[], FloatArray]"
+    states: FloatArray | Callable[[], FloatArray]
     """The predicted states (see :attr:`x`), or a function that computes them when first asked."""
     u: FloatArray
     """Protected commands for ticks k0..k0+n-1, (n, N, 4)."""

@@ -139,7 +139,7 @@ class PoolMap:
             self.executor.shutdown(wait=True, cancel_futures=True)
             self.executor = None
 
-    def __enter__(self) -> "PoolMap":
+    def __enter__(self) -> PoolMap:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -9,10 +9,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .vehicle import VehicleIdentification  # noqa: E402
+from .vehicle import VehicleIdentification
 
 
 def plot_vehicle(r: VehicleIdentification, path: Path) -> Path:

@@ -70,7 +70,7 @@ _FORCE_ARM_MAGIC = 21196.0
 class CommandError(GcsError):
     """A command failed; the message names the vehicle and the command."""
 
-    def __init__(self, message: str, *, sysid: int, command: int, result: "CommandResult | None" = None) -> None:
+    def __init__(self, message: str, *, sysid: int, command: int, result: CommandResult | None = None) -> None:
         super().__init__(message)
         self.sysid = sysid
         """Target system id."""
@@ -151,7 +151,7 @@ class CommandResult:
         return f"vehicle {self.sysid}: {self.name} -> {self.result_name} after {self.attempts} attempt(s)"
 
 
-_locks: "weakref.WeakKeyDictionary[Link, dict[tuple[int, int, int], asyncio.Lock]]" = weakref.WeakKeyDictionary()
+_locks: weakref.WeakKeyDictionary[Link, dict[tuple[int, int, int], asyncio.Lock]] = weakref.WeakKeyDictionary()
 
 
 def _lock(link: Link, key: tuple[int, int, int]) -> asyncio.Lock:

@@ -59,7 +59,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402  (must follow MAVLINK20)
+from pymavlink import mavutil  # must follow MAVLINK20
 
 if mavutil.mavlink is None or getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "") != "2.0":
     mavutil.set_dialect(getattr(mavutil, "current_dialect", None) or os.environ.get("MAVLINK_DIALECT", "all"))
@@ -178,7 +178,7 @@ class LinkCounters:
 class Subscription:
     """Handle of a listener; :meth:`cancel` removes it (also a context manager)."""
 
-    def __init__(self, link: "Link", callback: Callable[[Received], None], types: frozenset[str] | None) -> None:
+    def __init__(self, link: Link, callback: Callable[[Received], None], types: frozenset[str] | None) -> None:
         self._link = link
         self.callback = callback
         self.types = types
@@ -187,7 +187,7 @@ class Subscription:
         """Stop delivering to this listener. Idempotent."""
         self._link._unsubscribe(self)
 
-    def __enter__(self) -> "Subscription":
+    def __enter__(self) -> Subscription:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -486,7 +486,7 @@ class Link:
     """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
     by a reader thread for stream links)."""
 
-    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> None:
+    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
 
         Call :meth:`start` from the event loop to begin delivering messages. Raises
@@ -555,7 +555,7 @@ class Link:
         self._warned_send = False
 
     # -- lifecycle ---------------------------------------------------------------
-    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> "Link":
+    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> Link:
         """Start receiving into ``loop`` (default: the running loop): a UDP link is read
         by the loop itself (``add_reader``), a stream link by its reader thread."""
         if self._closed:
@@ -601,7 +601,7 @@ class Link:
         self._in_loop(self._remove_reader)  # here, in the loop thread, before the socket closes
         await asyncio.to_thread(self.close)
 
-    async def __aenter__(self) -> "Link":
+    async def __aenter__(self) -> Link:
         return self.start()
 
     async def __aexit__(self, *exc: object) -> None:
@@ -798,7 +798,7 @@ class Link:
             for sub in subs:
                 try:
                     sub.callback(rx)
-                except Exception:  # noqa: BLE001 - one consumer must not stop the others
+                except Exception:  # one consumer must not stop the others
                     if id(sub) not in self._broken:
                         self._broken.add(id(sub))
                         log.exception("link %s: listener %r failed (reported once)", self.name, sub.callback)
@@ -979,7 +979,7 @@ class Link:
             for cb in self._sender_listeners:
                 try:
                     cb(ev)
-                except Exception:  # noqa: BLE001 - a consumer must not stop the reading
+                except Exception:  # a consumer must not stop the reading
                     log.exception("link %s: sender-event listener failed", self.name)
 
     def _read_failed(self, err: BaseException) -> None:
@@ -1063,14 +1063,14 @@ class SendBatch:
     def __len__(self) -> int:
         return len(self._items)
 
-    def __enter__(self) -> "SendBatch":
+    def __enter__(self) -> SendBatch:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.flush()
 
 
-async def open_link(url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> Link:
+async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> Link:
     """Open a link without blocking the loop (TCP connects may take seconds) and start it."""
     link = await asyncio.to_thread(Link, url, config, tlog=tlog)
     return link.start()

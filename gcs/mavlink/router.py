@@ -208,7 +208,7 @@ class Router:
                 delay = 0.0
             await asyncio.sleep(delay)
 
-    def start(self) -> "Router":
+    def start(self) -> Router:
         """Start the heartbeat task in the running loop (idempotent)."""
         if self._task is None or self._task.done():
             self._task = asyncio.get_running_loop().create_task(self._heartbeat_loop(), name="gcs-heartbeat")
@@ -228,7 +228,7 @@ class Router:
         self._subs.clear()
         self._links.clear()
 
-    async def __aenter__(self) -> "Router":
+    async def __aenter__(self) -> Router:
         return self.start()
 
     async def __aexit__(self, *exc: object) -> None:

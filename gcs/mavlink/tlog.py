@@ -232,7 +232,7 @@ class TlogWriter:
         """True after :meth:`close`."""
         return self._fd is None
 
-    def __enter__(self) -> "TlogWriter":
+    def __enter__(self) -> TlogWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -69,7 +69,7 @@ class FaultSpec:
             raise FaultSpecError("fault freeze_at_s needs freeze_s > 0")
 
     @classmethod
-    def parse(cls, text: str | None) -> "FaultSpec":
+    def parse(cls, text: str | None) -> FaultSpec:
         """Parse ``key=value,key=value`` (empty or None: no faults)."""
         kw: dict[str, float] = {}
         for part in (text or "").split(","):

@@ -83,7 +83,7 @@ class Endpoint:
     port: int
 
     @classmethod
-    def parse(cls, url: str) -> "Endpoint":
+    def parse(cls, url: str) -> Endpoint:
         """Parse ``udpin:HOST:PORT``, ``udp:HOST:PORT`` or ``udpout:HOST:PORT``."""
         scheme, _, rest = url.partition(":")
         host, _, port_s = rest.rpartition(":")
@@ -206,7 +206,7 @@ class MockVehicle:
 
     # --- lifecycle -----------------------------------------------------------------------
 
-    def start(self) -> "MockVehicle":
+    def start(self) -> MockVehicle:
         """Run :meth:`serve` in a daemon thread; returns once it is running."""
         if self._thread is not None:
             raise RuntimeError("mock vehicle already started")
@@ -252,7 +252,7 @@ class MockVehicle:
             ap.land(now)
         return False
 
-    def __enter__(self) -> "MockVehicle":
+    def __enter__(self) -> MockVehicle:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -353,7 +353,7 @@ class MockVehicle:
         fail is logged once per type and, if a command, answered MAV_RESULT_FAILED)."""
         try:
             self._dispatch(msg, now)
-        except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
+        except Exception:  # one bad message must not stop the vehicle
             self.handler_errors += 1
             t = msg.get_type()
             if t not in self._handler_errors:

@@ -99,7 +99,7 @@ class Telemetry:
             mid: (1.0 / hz if hz > 0 else None) for mid, hz in DEFAULT_RATES_HZ.items()
         }
         """Current interval in s per message id (None: not streamed)."""
-        self.next_due: dict[int, float] = {mid: now for mid in self.interval}
+        self.next_due: dict[int, float] = dict.fromkeys(self.interval, now)
         self.energy_used = 0.0
         lat0, lon0, h0 = config.origin
         hlat, hlon, hh = pymap3d.enu2geodetic(*config.home, lat0, lon0, h0)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -42,7 +42,7 @@ def name_of(msgid: int) -> str:
     return cls.msgname if cls is not None else f"UNKNOWN_{int(msgid)}"
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_dtype(msgid: int) -> np.dtype:
     """Packed little-endian structured dtype of a message's full payload, fields in
     wire order, named as in pymavlink (``char[n]`` fields are ``S<n>``)."""
@@ -91,12 +91,12 @@ class Series:
     def __getitem__(self, field: str) -> np.ndarray:
         return self.fields[field]
 
-    def select(self, mask: np.ndarray) -> "Series":
+    def select(self, mask: np.ndarray) -> Series:
         """The records where ``mask`` is True."""
         return Series(self.name, self.index[mask], self.time[mask], self.sysid[mask],
                       self.compid[mask], self.fields[mask])
 
-    def source(self, sysid: int, compid: int | None = None) -> "Series":
+    def source(self, sysid: int, compid: int | None = None) -> Series:
         """Only the records of one system (and component)."""
         m = self.sysid == sysid
         if compid is not None:

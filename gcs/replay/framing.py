@@ -108,7 +108,7 @@ class TlogScan:
         """Total bytes in skipped regions."""
         return sum(r.length for r in self.skipped)
 
-    def table(self) -> "RecordTable":
+    def table(self) -> RecordTable:
         """Header fields of every valid record (vectorized)."""
         return RecordTable.build(self)
 
@@ -312,7 +312,7 @@ class RecordTable:
     """Unknown message id (CRC not checked), bool."""
 
     @classmethod
-    def build(cls, scan: TlogScan) -> "RecordTable":
+    def build(cls, scan: TlogScan) -> RecordTable:
         """Read the headers of all records of ``scan`` at once."""
         buf = np.frombuffer(scan.data, dtype=np.uint8)
         off = scan.offsets

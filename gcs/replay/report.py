@@ -41,13 +41,18 @@ from .. import metrics, plots
 from ..errors import GcsError
 from ..mission import Mission, load_mission
 from ..path import desired_states
-from ..planning import build_plan, command_grid
-from ..planning import mission_path as central_path
+from ..planning import build_plan, command_grid, mission_path as central_path
 from ..results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
-from .rerun import (CommandShape, Identification, RerunResult, estimate_start_offset, flight_mission,
-                    identify_measurements)
+from .rerun import (
+    CommandShape,
+    Identification,
+    RerunResult,
+    estimate_start_offset,
+    flight_mission,
+    identify_measurements,
+)
 from .states import CommandLog, TickStates, command_log, logged_inputs, rebuild_states, vehicle_refs
 
 __all__ = ["Replay", "ReplayError", "build_report", "open_replay", "summary_table", "write_report"]

@@ -90,7 +90,7 @@ class CommandShape:
     """Normalized thrust bounds."""
 
     @classmethod
-    def of(cls, mission: Mission) -> "CommandShape":
+    def of(cls, mission: Mission) -> CommandShape:
         """The mission's per-drone constants."""
         models, maps, lims = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
         a = lambda vals: np.array(vals, dtype=float)  # noqa: E731
@@ -534,7 +534,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                           counts["timing"], adv.enabled, x0, x0_time, installed, replan_x, abandoned)
 
 
-def _closed_loop_model(ts: TickStates, plan: Plan, model: "_TickModel", adv: Advance, logged: np.ndarray,
+def _closed_loop_model(ts: TickStates, plan: Plan, model: _TickModel, adv: Advance, logged: np.ndarray,
                        n: int = 30) -> bool:
     """Whether the first ``n`` closed-loop commands are reproduced better with the
     measurement advanced to the tick time (the station since that change) than without."""

@@ -497,7 +497,7 @@ class TickStates:
             return np.zeros(0, dtype=np.int64)
         return np.nonzero(np.append(np.diff(t) != 0, True))[0]
 
-    def merged(self, ticks: np.ndarray | None = None, x: np.ndarray | None = None) -> "TickStates":
+    def merged(self, ticks: np.ndarray | None = None, x: np.ndarray | None = None) -> TickStates:
         """One entry per flown tick (see :meth:`last_per_tick`); ``ticks`` and ``x``
         replace the entries' tick numbers and states first (e.g. identified ones)."""
         t_all = self.ticks if ticks is None else ticks

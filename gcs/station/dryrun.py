@@ -17,10 +17,9 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import GcsError
-
 import numpy as np
 
+from ..errors import GcsError
 from ..mission import Mission
 from ..mock.config import MockConfig
 from ..mock.spawn import spawn_configs, stop_mocks

@@ -50,7 +50,7 @@ class FlightRecord:
     """Last tick stored."""
 
     @classmethod
-    def empty(cls, plan: Plan, n: int) -> "FlightRecord":
+    def empty(cls, plan: Plan, n: int) -> FlightRecord:
         K = plan.n_ticks
         return cls(plan.t, np.full((K + 1, n, 10), np.nan), np.full((K, n, 4), np.nan),
                    np.zeros((K, n), bool), plan.ref)
@@ -75,7 +75,7 @@ class FlightRecord:
         return metrics.tatd(self.x[idx], self.ref[idx], self.t[idx], t_start)
 
 
-def _figures(station: "Station") -> dict[str, Any]:
+def _figures(station: Station) -> dict[str, Any]:
     rec = station.record
     if rec is None:
         return {}
@@ -95,7 +95,7 @@ def _figures(station: "Station") -> dict[str, Any]:
     }
 
 
-def _lateness(station: "Station") -> dict[str, Any]:
+def _lateness(station: Station) -> dict[str, Any]:
     """Command-tick timing: when the streamer woke for each mission tick, against its
     schedule, and (``sent``) when the tick's last command had gone out."""
     out = _late_stats(np.array(station._lateness))
@@ -176,7 +176,7 @@ def summary_bytes(summary: dict[str, Any]) -> bytes:
     return (json.dumps(_plain(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
-def signing_section(station: "Station") -> dict[str, Any]:
+def signing_section(station: Station) -> dict[str, Any]:
     """The signing section: on or off, and what happened to the telemetry received."""
     sg = station.mission.spec.signing
     if sg is None or not station._signing:
@@ -196,7 +196,7 @@ def signing_section(station: "Station") -> dict[str, Any]:
     }
 
 
-def _tlog_status(station: "Station") -> dict[str, Any] | None:
+def _tlog_status(station: Station) -> dict[str, Any] | None:
     """The .tlog's health: records and bytes written (all intact), records lost, and the
     station's ``log-degraded`` / ``log-resumed`` periods."""
     w = station._tlog
@@ -212,7 +212,7 @@ def _ms(v: float | None) -> float | None:
     return None if v is None else round(v * 1e3, 3)
 
 
-def measurement_section(station: "Station") -> dict[str, Any]:
+def measurement_section(station: Station) -> dict[str, Any]:
     """The measurement model the flight ran and, per vehicle, its clock: the TIMESYNC
     offset estimate (vehicle time since boot minus station monotonic time), its round
     trip and error bound, resets (clock jumps, reboots), and the link delay of the
@@ -254,7 +254,7 @@ def measurement_section(station: "Station") -> dict[str, Any]:
     return out
 
 
-def write_summary(station: "Station", outcome: str, error: BaseException | None,
+def write_summary(station: Station, outcome: str, error: BaseException | None,
                   signing: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write flight.npz, then summary.json, atomically, into the flight's folder; return the summary.
 
@@ -277,7 +277,7 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
         "mission_file": m.source,
         "outcome": outcome,
         "error": None if error is None else f"{type(error).__name__}: {error}",
-        "written_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "written_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "mission_start_unix": station._t0 or None,
         "position_source": station.opt.position_source,
         "parameters": {

@@ -61,14 +61,14 @@ def frame_time(after: float, period_s: float, mono0: float | None, h: float) -> 
     return mono0 + (k + AFTER_TICK) * h
 
 
-def path_points(mission: "Mission", step_s: float = 0.2) -> np.ndarray:
+def path_points(mission: Mission, step_s: float = 0.2) -> np.ndarray:
     """(M, 3) the mission's central path every ``step_s`` s, ENU m."""
     path = mission_path(mission)
     t = np.arange(0.0, path.duration + step_s, step_s)
     return path.sample(t)[0]
 
 
-def vehicle_status(station: "Station") -> list[VehicleStatus]:
+def vehicle_status(station: Station) -> list[VehicleStatus]:
     """Each vehicle's status as the station's terminal table shows it, plus battery and
     its last STATUSTEXT."""
     from ..station.status import vehicle_line
@@ -88,7 +88,7 @@ def vehicle_status(station: "Station") -> list[VehicleStatus]:
     return out
 
 
-def station_frame_input(station: "Station", figures: RunningFigures | None = None) -> FrameInput:
+def station_frame_input(station: Station, figures: RunningFigures | None = None) -> FrameInput:
     """The station's state now as a :class:`FrameInput` (reads only), with the TATD and
     formation deviation of ``figures`` (kept up to date by the caller)."""
     m = station.mission
@@ -120,7 +120,7 @@ class StationPublisher:
     """Builds a frame from the station every :data:`PERIOD_S` and publishes it; keeps
     the time series and trails so far for browsers that connect late."""
 
-    def __init__(self, station: "Station", server: WebServer | None = None, period_s: float = PERIOD_S) -> None:
+    def __init__(self, station: Station, server: WebServer | None = None, period_s: float = PERIOD_S) -> None:
         self.station = station
         self.server = server
         self.period_s = period_s
@@ -212,7 +212,7 @@ class StationPublisher:
             await asyncio.sleep(max(0.0, next_t - now))
 
 
-async def fly_with_web(station: "Station", connections: tuple[str, ...] | None, host: str, port: int,
+async def fly_with_web(station: Station, connections: tuple[str, ...] | None, host: str, port: int,
                        echo: Callable[[str], None]) -> dict[str, Any]:
     """Fly ``station``'s mission with the web view served on ``host:port`` (0: a free
     port); print the page's address with the flight's token through ``echo``. Returns
@@ -228,7 +228,7 @@ async def fly_with_web(station: "Station", connections: tuple[str, ...] | None, 
     pub.server = server
     url = await server.start()
     echo(f"gcs: web view: {url}#token={token}")
-    echo(f"gcs: web view: Hold-all and Land-all need the token in that address; without it the page only watches"
+    echo("gcs: web view: Hold-all and Land-all need the token in that address; without it the page only watches"
          + ("" if is_loopback(host) else f" (listening on {host}: anyone who can reach it can watch)"))
     started = time.monotonic()
     task = asyncio.ensure_future(pub.run())

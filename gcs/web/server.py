@@ -137,7 +137,7 @@ class WebServer:
         for c in list(self._clients):
             try:
                 await asyncio.wait_for(c.ws.close(), 1.0)
-            except (asyncio.TimeoutError, ConnectionError, RuntimeError):
+            except (TimeoutError, ConnectionError, RuntimeError):
                 pass
         for t in list(self._tasks):
             t.cancel()

@@ -35,10 +35,10 @@ import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from ...protection import ThrustMap
 from ..commands import ParamEncoding, ParamError, read_param, set_param
 from ..link import Link, mavlink
 from ..telemetry import VehicleTelemetry
-from ...protection import ThrustMap
 from .base import (
     MODE_FLAG_CUSTOM,
     AutopilotProfile,

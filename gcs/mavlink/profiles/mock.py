@@ -10,7 +10,7 @@ HEARTBEAT.autopilot it reports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar, Literal
 
 from .ardupilot import ArduPilotProfile
