@@ -5,25 +5,32 @@ from __future__ import annotations
 import csv
 import time
 import tracemalloc
+from typing import TYPE_CHECKING, TypeVar
 
 import click
 import numpy as np
 
 from .cli_params import ensure_writable_dir, schema_range
 
-GRAPHS = ("chain", "tree", "random")
+if TYPE_CHECKING:
+    from .scale import Graph
+
+GRAPHS: tuple[Graph, ...] = ("chain", "tree", "random")
 R_KINDS = ("homogeneous", "heterogeneous")
 MAX_BENCH_N = 10_000
 """Largest team size of ``gcs bench scale``."""
 
 
-def _names(text: str, allowed: tuple[str, ...], option: str) -> list[str]:
+_Name = TypeVar("_Name", bound=str)
+
+
+def _names(text: str, allowed: tuple[_Name, ...], option: str) -> list[_Name]:
     names = [v.strip() for v in text.split(",") if v.strip()]
     bad = [v for v in names if v not in allowed]
     if not names or bad:
         raise click.BadParameter(f"{(bad or [text])[0]!r} is not one of {', '.join(allowed)} (comma-separated)",
                                  param_hint=option)
-    return names
+    return [a for v in names for a in allowed if a == v]  # each name as its allowed value
 
 
 def _sizes(text: str) -> list[int]:
@@ -38,7 +45,7 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
-def _one(n: int, graph: str, het: bool, rate_hz: float) -> dict:
+def _one(n: int, graph: Graph, het: bool, rate_hz: float) -> dict:
     from threadpoolctl import threadpool_limits
 
     from .scale import TS, team_plan
@@ -104,9 +111,9 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
     for (g, r) in sorted({(x["graph"], x["R"]) for x in rows}):
         sel = [x for x in rows if x["graph"] == g and x["R"] == r]
         ns = [x["n"] for x in sel]
-        for ax, key, scale_ in zip(axs, ("plan_s", "replan_s", "peak_mib"), (1.0, 1e3, 1.0)):
+        for ax, key, scale_ in zip(axs, ("plan_s", "replan_s", "peak_mib"), (1.0, 1e3, 1.0), strict=True):
             ax.loglog(ns, [x[key] * scale_ for x in sel], "o-", label=f"{g}, {r}")
-    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)")):
+    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)"), strict=True):
         ax.set_xlabel("drones N")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)

@@ -13,7 +13,7 @@ import click
 
 from .cli_params import FiniteRange, ensure_writable_dir, schema_range
 from .errors import GcsError
-from .mission import load_mission
+from .mission import Strategy as StrategyName, load_mission
 
 FLIGHT_FILES = ("flight.tlog", "summary.json", "flight.npz")
 """What a flight leaves in its folder; a folder holding any of them holds a flight."""
@@ -81,7 +81,7 @@ def clear_flight(out: Path) -> None:
               help="Serve a live web view of the flight (default 127.0.0.1 and a free port; the address "
                    "with the flight's command token is printed at start).")
 def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, no_land: bool,
-        strategy: str | None, Ts: float | None, out_dir: str | None, overwrite: bool, position_source: str,
+        strategy: StrategyName | None, Ts: float | None, out_dir: str | None, overwrite: bool, position_source: str,
         allow_param_set: bool, inject_planner_fault: str | None, log_level: str, web: str | None) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",

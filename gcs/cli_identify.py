@@ -9,12 +9,17 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import yaml
 
 from .cli_params import FiniteRange
 from .errors import GcsError
+
+if TYPE_CHECKING:
+    from .station.dryrun import DryRun
+    from .station.sitl import SitlFleet
 
 
 class IdentifyError(GcsError):
@@ -146,7 +151,8 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
     exc_path = out_dir / "excitation.yaml"
     exc_path.write_text(yaml.safe_dump(exc.spec.model_dump(mode="json", exclude_none=True), sort_keys=False))
     flight = out_dir / "flight"
-    mocks = None
+    mocks: DryRun | SitlFleet | None = None
+    vehicles: list[dict] = []
     fly_file = exc_path
     sitl, fly_args = _take_sitl(fly_args)
     if dry_run and sitl is not None:

@@ -37,7 +37,7 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
         raise click.BadParameter(f"{what} must be three numbers a,b,c, got {text!r}") from None
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise click.BadParameter(f"{what} must be three finite numbers a,b,c, got {text!r}")
-    return vals  # type: ignore[return-value]
+    return vals
 
 
 def _homes(ctx: click.Context, param: click.Parameter, value: Sequence[str]) -> list[tuple[float, float, float]]:
@@ -265,12 +265,12 @@ def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: t
     log = logging.getLogger("gcs.mock")
     procs = spawn_configs(configs)
     try:
-        for c, p in zip(configs, procs):
+        for c, p in zip(configs, procs, strict=True):
             click.echo(f"READY sysid={c.sysid} connection={c.connection} pid={p.pid}")
         sys.stdout.flush()
         dead: dict[int, int] = {}
         while not stop.wait(0.5) and not orphaned.is_set():
-            for c, p in zip(configs, procs):  # one vehicle's end must not take the others down
+            for c, p in zip(configs, procs, strict=True):  # one vehicle's end must not take the others down
                 if p.poll() is not None and c.sysid not in dead:
                     dead[c.sysid] = p.returncode
                     log.error("mock sysid %d (pid %d) exited with code %d; the others fly on",

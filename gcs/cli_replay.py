@@ -227,7 +227,8 @@ def mission_mismatch(rp: Any) -> list[str]:
               help="Instead of a report, serve the flight in the web view with play/pause, speed and a time "
                    "slider (default 127.0.0.1 and a free port).")
 def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_source: str | None,
-           flight_strategy: str | None, flight_Ts: float | None, no_identify: bool, rerun: bool, strategy: str | None, Ts: float | None, sets: tuple[str, ...],
+           flight_strategy: Strategy | None, flight_Ts: float | None, no_identify: bool, rerun: bool,
+           strategy: Strategy | None, Ts: float | None, sets: tuple[str, ...],
            broadcast_url: str | None, speed: float, start_s: float, duration_s: float | None,
            web: str | None) -> None:
     """Replay TLOG: write metrics.json and plots like `gcs sim` (plus saturation, re-plans,

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import click
 
 from .cli_params import ensure_writable_dir, schema_range
 from .mission import load_mission
+
+if TYPE_CHECKING:
+    from .games import Design
+    from .mission import Strategy as StrategyName
+    from .simulate import PlantKind
 
 
 @click.command()
@@ -23,8 +30,8 @@ from .mission import load_mission
 @click.option("--rate", "rate_hz", type=schema_range("controller.command_rate_hz"), default=None,
               help="Command rate in Hz (default: the mission's).")
 @click.option("--unaware-predictor", is_flag=True, help="The open-loop predictor ignores the protection.")
-def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts: float | None,
-        design: str | None, rate_hz: float | None, unaware_predictor: bool) -> None:
+def sim(mission: str, strategy: StrategyName | None, out_dir: str | None, plant: PlantKind, Ts: float | None,
+        design: Design | None, rate_hz: float | None, unaware_predictor: bool) -> None:
     """Fly MISSION offline (exact zero-order hold between ticks, protection on) and write
     trajectories, metrics.json and plots."""
     m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports

@@ -16,13 +16,16 @@ import math
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from .cli_params import FiniteRange, ensure_writable_dir
 from .errors import GcsError
 from .mission import ALPHA_MIN, R_MAX, R_MIN, Mission, field_bounds, load_mission
+
+if TYPE_CHECKING:
+    from .simulate import PlantKind
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
 
@@ -124,7 +127,7 @@ def table_from_json(data: dict[str, Any]):
     def nan(v: Any) -> Any:
         return math.nan if v is None else v
 
-    rows = [{k: v for k, v in r.items()} for r in data["rows"]]
+    rows = [dict(r) for r in data["rows"]]
     for r in rows:
         for k in ("tatd_x_m", "tatd_y_m", "tatd_z_m", "tatd_3d_m", "formation_deviation_m", "team_cost"):
             if k in r:
@@ -212,7 +215,7 @@ def check_study_values(name: str, mission: Mission, values: list[float] | None, 
         raise click.BadParameter(f"{bad[0]:g} is not allowed for study {name}; allowed: {allowed}", param_hint=option)
 
 
-def build_study(name: str, mission: Mission, plant: str | None, values: list[float] | None,
+def build_study(name: str, mission: Mission, plant: PlantKind | None, values: list[float] | None,
                 nonlinear_values: list[float] | None = None, table_vi: bool = True):
     """The :class:`gcs.studies.Study` of a CLI invocation."""
     from . import studies as st
@@ -283,7 +286,7 @@ def _normalize_study(name: str) -> str:
 @click.option("--no-table-vi", is_flag=True, help="R study: skip the paper's Table VI points.")
 @_scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def study(name: str, mission: str, out_dir: str | None, workers: int | None, plant: str | None,
+def study(name: str, mission: str, out_dir: str | None, workers: int | None, plant: PlantKind | None,
           values: str | None, nonlinear_values: str | None, no_table_vi: bool, scheduler: str | None,
           scheduler_timeout: float, no_progress: bool) -> None:
     """Run one of the paper's studies on MISSION: leader (Table V), alpha (Fig. 6),
@@ -426,7 +429,7 @@ def results(mission_path: str, out_md: str, workers: int | None, cache_dir: str,
         info = {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu_seconds() - cpu0,
                 "date": time.strftime("%Y-%m-%d %H:%M"), "workers": workers or _default_workers(),
                 "studies": [s.name for s, _ in todo]}
-        for (s, fp), table in zip(todo, done):
+        for (s, fp), table in zip(todo, done, strict=True):
             write_study(table, m, cache / f"study-{s.name}", {"fingerprint": fp, "run": info})
             tables[s.name] = table
             runs[s.name] = dict(info, source="run")

@@ -311,7 +311,7 @@ def solve_game(
 
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
-            laws = dict(zip(AXES, _axis_pool(workers).map(one, AXES)))
+            laws = dict(zip(AXES, _axis_pool(workers).map(one, AXES), strict=True))
         else:
             laws = {axis: one(axis) for axis in AXES}
     return TeamLaw(team.n, h, laws)

@@ -45,7 +45,7 @@ class AffineLaw:
     @classmethod
     def dense(cls, K: FloatArray, k: FloatArray) -> AffineLaw:
         """A law from dense gains K (T, p, m) and feed-forward k (T, p), one block."""
-        T, p, m = K.shape
+        _, p, m = K.shape
         basis = DenseBasis(m, p)
         return cls(basis, K[0][None].copy(), K[:, None], k[:, None])
 

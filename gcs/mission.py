@@ -433,7 +433,7 @@ def _strip_type(tp: Any) -> tuple[Any, list]:
 def _member(tp: Any, want_list: bool) -> Any:
     """The list member (``want_list``) or the numeric member of a union such as
     ``float | list[float]`` (team.R, team.weights); ``tp`` itself if it is no union."""
-    inner, meta = _strip_type(tp)
+    inner, _ = _strip_type(tp)
     if get_origin(inner) in (Union, UnionType):
         for a in get_args(inner):
             t, m = _strip_type(a)

@@ -311,7 +311,7 @@ def formation_reference(path: CentralPath, offsets: npt.ArrayLike, heading: floa
     pos, vel = path.sample(t)
     common = np.zeros((pos.shape[0], N_STATES))
     state_off = np.zeros((off.shape[0], N_STATES))
-    for axis, (ip, iv) in enumerate(zip(POSITION_STATES, VELOCITY_STATES)):
+    for axis, (ip, iv) in enumerate(zip(POSITION_STATES, VELOCITY_STATES, strict=True)):
         common[:, ip] = pos[:, axis]
         common[:, iv] = vel[:, axis]
         state_off[:, ip] = off[:, axis]

@@ -223,7 +223,7 @@ class Predictor:
         if self.batched:  # O(n N^2) per axis: the axes on the planner's two threads
             from .games import _axis_pool
 
-            blocks = dict(zip(AXES, _axis_pool(2).map(one, AXES)))
+            blocks = dict(zip(AXES, _axis_pool(2).map(one, AXES), strict=True))
         else:
             blocks = {axis: one(axis) for axis in AXES}
 

@@ -64,10 +64,10 @@ def _inv(A, out, M, k):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _mm(A, B, out, n, m, l):  # pragma: no cover - compiled
-    """out = A B for A (n, m), B (m, l) (sizes as arguments: constants unroll)."""
+def _mm(A, B, out, n, m, p):  # pragma: no cover - compiled
+    """out = A B for A (n, m), B (m, p) (sizes as arguments: constants unroll)."""
     for i in range(n):
-        for j in range(l):
+        for j in range(p):
             acc = 0.0
             for t in range(m):
                 acc += A[i, t] * B[t, j]
@@ -75,10 +75,10 @@ def _mm(A, B, out, n, m, l):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _mtm(A, B, out, n, m, l):  # pragma: no cover - compiled
-    """out = A^T B for A (m, n), B (m, l)."""
+def _mtm(A, B, out, n, m, p):  # pragma: no cover - compiled
+    """out = A^T B for A (m, n), B (m, p)."""
     for i in range(n):
-        for j in range(l):
+        for j in range(p):
             acc = 0.0
             for t in range(m):
                 acc += A[t, i] * B[t, j]

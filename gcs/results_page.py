@@ -131,7 +131,7 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     s = t.summary
     spread = s.get("max_over_min_x")
     by_leader = {r["leader"]: r for r in t.rows}
-    classes = [g for g in graph_classes(mission) if all(l in by_leader for l in g)]
+    classes = [g for g in graph_classes(mission) if all(ld in by_leader for ld in g)]
     text = [
         "## Table V: the choice of leader",
         "",
@@ -144,16 +144,16 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     ]
 
     def group_text(g: list[int], key: str, scale: float = 1e3) -> str:
-        return "/".join(f"{by_leader[l][key] * scale:.3f}" if _f(by_leader[l].get(key)) else "—" for l in g)
+        return "/".join(f"{by_leader[ld][key] * scale:.3f}" if _f(by_leader[ld].get(key)) else "—" for ld in g)
 
     paper_spread = max(PAPER_TABLE_V) / min(PAPER_TABLE_V)
-    means = [sum(by_leader[l]["tatd_x_m"] for l in g) / len(g) for g in classes
-             if all(_f(by_leader[l]["tatd_x_m"]) for l in g)]
-    rising = len(means) > 1 and all(b > a for a, b in zip(means, means[1:]))
-    within = max((max(by_leader[l]["tatd_x_m"] for l in g) / min(by_leader[l]["tatd_x_m"] for l in g)
+    means = [sum(by_leader[ld]["tatd_x_m"] for ld in g) / len(g) for g in classes
+             if all(_f(by_leader[ld]["tatd_x_m"]) for ld in g)]
+    rising = len(means) > 1 and all(b > a for a, b in zip(means, means[1:], strict=False))
+    within = max((max(by_leader[ld]["tatd_x_m"] for ld in g) / min(by_leader[ld]["tatd_x_m"] for ld in g)
                   for g in classes if len(g) > 1), default=math.nan)
     paper_groups = "; ".join(f"drones {'/'.join(map(str, g))}: "
-                             + "/".join(f"{PAPER_TABLE_V[l - 1] * 1e3:.3f}" for l in g)
+                             + "/".join(f"{PAPER_TABLE_V[ld - 1] * 1e3:.3f}" for ld in g)
                              for g in classes if len(g) > 1 and max(g) <= len(PAPER_TABLE_V))
     lines = [
         "**Table V, exchanging the leader changes little except drone 3 (about 100x):** "
@@ -171,7 +171,7 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         "**Conclusion 2, changing leadership changes formation errors depending on the network's symmetry:** "
         + ("reproduced, small: " if rising else "not reproduced: ")
         + "mean x-only TATD per place in the graph, from the centre outwards: "
-        + ", ".join(f"{{{', '.join(map(str, g))}}} {m_ * 1e3:.3f}" for g, m_ in zip(classes, means))
+        + ", ".join(f"{{{', '.join(map(str, g))}}} {m_ * 1e3:.3f}" for g, m_ in zip(classes, means, strict=False))
         + " x 10^-3 m; leaders in equivalent places give near-equal results"
         + (", a more central leader a lower TATD" if rising else ", with no trend from the centre outwards")
         + f"; the whole effect is {100 * (spread - 1):.1f} % here.",
@@ -325,7 +325,7 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     sweep = [r for r in t.rows if r.get("drone") is not None]
     tv_rows = []
     for d, (vals, paper_vals) in PAPER_TABLE_VI.items():
-        for v, p in zip(vals, paper_vals):
+        for v, p in zip(vals, paper_vals, strict=False):
             r = next((r for r in sweep if r["drone"] == d and r["R_i"] == float(v) and r["tag"] == "unaware"), None)
             tv_rows.append([d, f"{v:g}", mm(p, 1), mm(r["tatd_x_m"], 1) if r else "not flown",
                             mm(r["tatd_3d_m"], 1) if r else "", _status(r) if r else ""])
@@ -442,7 +442,7 @@ def _monotone_until_divergence(rows: Sequence[dict], col: str) -> bool:
         ys.append(r[col])
         if r.get("status") != "ok":
             break
-    return len(ys) > 1 and all(b >= a * (1 - 1e-9) for a, b in zip(ys, ys[1:]))
+    return len(ys) > 1 and all(b >= a * (1 - 1e-9) for a, b in zip(ys, ys[1:], strict=False))
 
 
 def _x_initial_text(mission: Mission, highs: dict) -> str:

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from . import metrics
-from .mission import Mission
+from .games import Design
+from .mission import Mission, Strategy as StrategyName
 from .planning import build_plan, make_strategy
 from .simulate import PlantKind, SimResult, simulate
 from .strategy import Plan
@@ -62,11 +63,11 @@ def run_figures(mission: Mission, result: SimResult, h: float) -> dict[str, Any]
 
 def run_mission(
     mission: Mission,
-    strategy: str | None = None,
+    strategy: StrategyName | None = None,
     *,
     plant: PlantKind = "linear",
     Ts: float | None = None,
-    design: str | None = None,
+    design: Design | None = None,
     rate_hz: float | None = None,
     knows_protection: bool | None = None,
     noise_std: float = 0.0,

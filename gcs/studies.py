@@ -28,12 +28,13 @@ import numpy as np
 
 from . import metrics
 from .errors import GcsError, MissionError, PlanError
-from .mission import Mission
+from .games import Design
+from .mission import Mission, Strategy as StrategyName
 from .planning import GAME_OF_STRATEGY, UnstableLoopError, build_plan
 from .predictor import Predictor
 from .protection import InputBounds
 from .runs import Run, initial_states, run_mission
-from .simulate import simulate
+from .simulate import PlantKind, simulate
 from .strategy import ClosedLoop, OpenLoop
 
 # --- the paper's numbers (section III), for the tables "ours beside the paper's" ---
@@ -70,7 +71,7 @@ DEFAULT_LEADERS: tuple[int, ...] = (1, 2, 3, 4, 5)
 DEFAULT_ALPHAS: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
 DEFAULT_R_GRID: tuple[float, ...] = (1, 10, 100, 300, 500, 1000, 3000, 10000)
 DEFAULT_TS: tuple[float, ...] = (0.5, 1, 2, 5, 10, 15, 20)
-COMPARE_STRATEGIES: tuple[str, ...] = ("closed", "nash", "open-nash", "lqr")
+COMPARE_STRATEGIES: tuple[StrategyName, ...] = ("closed", "nash", "open-nash", "lqr")
 
 # Expected cost of a plan and of a simulation, in seconds on the paper's mission
 # (64.6 s at 200 Hz, one core); only used to order the work, longest first.
@@ -84,8 +85,8 @@ class Variant:
 
     tag: str
     """Series name inside the study, e.g. ``"unaware"``."""
-    strategy: str
-    plant: str = "linear"
+    strategy: StrategyName
+    plant: PlantKind = "linear"
     Ts: float | None = None
     """Semi-open period in s (None: the mission's)."""
     knows_protection: bool | None = None
@@ -108,7 +109,7 @@ class Point:
     updates: dict = field(default_factory=dict)
     """Nested mission updates, see :meth:`gcs.mission.Mission.with_updates`."""
     variants: tuple[Variant, ...] = ()
-    design: str | None = None
+    design: Design | None = None
     """Game design, 'continuous' or 'sampled' (None: the mission's)."""
     refused: str | None = None
     """Why this point cannot be expressed (it is then not run)."""
@@ -214,7 +215,7 @@ def run_record(run: Run) -> dict[str, Any]:
     }
     clipped = np.any(r.saturated, axis=(0, 1))  # per input, over ticks and drones
     ticks = np.nonzero(np.any(r.saturated, axis=(1, 2)))[0]
-    rec["clipped_inputs"] = ",".join(name for name, c in zip(INPUT_NAMES, clipped) if c)
+    rec["clipped_inputs"] = ",".join(name for name, c in zip(INPUT_NAMES, clipped, strict=False) if c)
     rec["last_clip_s"] = float(r.t[ticks[-1]]) if len(ticks) else None
     bad = [a for a, v in per_axis.items() if not (math.isfinite(v) and v <= DIVERGED_M)]
     rec["diverged_axes"] = "".join(bad)
@@ -323,7 +324,7 @@ def run_studies(studies: Sequence[Study], mapper: Mapper | None = None) -> list[
     else:
         results = mapper(evaluate_point, jobs, costs=costs)
     by_study: list[dict[tuple[str, str], dict]] = [{} for _ in studies]
-    for (si, key), recs in zip(where, results):
+    for (si, key), recs in zip(where, results, strict=True):
         for rec in recs:
             by_study[si][(key, rec["tag"])] = rec
     tables = []
@@ -380,9 +381,9 @@ def format_rows(columns: Sequence[str], rows: Sequence[dict], float_digits: int 
 
     body = [[cell(r.get(c)) for c in columns] for r in rows]
     widths = [max([len(c)] + [len(b[i]) for b in body]) for i, c in enumerate(columns)]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True))]
     lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)) for b in body]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths, strict=True)) for b in body]
     return "\n".join(lines)
 
 
@@ -391,12 +392,12 @@ _RUN_COLUMNS = ["tatd_x_m", "tatd_3d_m", "formation_deviation_m", "team_cost", "
 
 # --- Table V: leader ------------------------------------------------------------
 
-def leader_study(mission: Mission, leaders: Sequence[int] | None = None, plant: str = "linear") -> Study:
+def leader_study(mission: Mission, leaders: Sequence[int] | None = None, plant: PlantKind = "linear") -> Study:
     """Table V: closed-loop TATD with each drone as the leader (others' settings as in the mission)."""
     leaders = tuple(leaders or range(1, mission.n + 1))
-    points = [Point(f"leader={l}", {"team": {"leader": int(l)}}, (Variant("closed", "closed", plant),))
-              for l in leaders]
-    rows = [RowSpec({"leader": int(l)}, f"leader={l}", "closed") for l in leaders]
+    points = [Point(f"leader={ld}", {"team": {"leader": int(ld)}}, (Variant("closed", "closed", plant),))
+              for ld in leaders]
+    rows = [RowSpec({"leader": int(ld)}, f"leader={ld}", "closed") for ld in leaders]
 
     def finish(joined: list[dict]) -> StudyTable:
         paper = PAPER_TABLE_V if mission.n == len(PAPER_TABLE_V) else ()
@@ -432,7 +433,7 @@ def leader_alpha(alpha_leader: float, n: int, leader: int) -> list[float]:
     return [float(alpha_leader) if i == leader - 1 else rest for i in range(n)]
 
 
-def alpha_study(mission: Mission, alphas: Sequence[float] | None = None, plant: str = "linear",
+def alpha_study(mission: Mission, alphas: Sequence[float] | None = None, plant: PlantKind = "linear",
                 sampled_series: bool = True) -> Study:
     """Fig. 6: closed-loop TATD against the leader's Pareto weight, the leader tracking
     formation and path or the path only; plus general optimal control (lqr) as a line.
@@ -444,7 +445,7 @@ def alpha_study(mission: Mission, alphas: Sequence[float] | None = None, plant: 
     """
     alphas = tuple(alphas or DEFAULT_ALPHAS)
     leader = mission.spec.team.leader
-    cases = [("formation+path", True, None), ("path only", False, None)]
+    cases: list[tuple[str, bool, Design | None]] = [("formation+path", True, None), ("path only", False, None)]
     if sampled_series and mission.spec.controller.design != "sampled":
         cases.append(("formation+path, sampled design", True, "sampled"))
     points: list[Point] = []
@@ -503,7 +504,7 @@ def _alpha_summary(by_case: dict[str, list[dict]], lqr: dict) -> dict[str, Any]:
 
     def falls(rows: list[dict]) -> bool | None:
         ys = [r["tatd_x_m"] for r in sorted(rows, key=lambda r: r["alpha_leader"]) if _ok(r)]
-        return None if len(ys) < 2 else all(b <= a * (1 + 1e-9) for a, b in zip(ys, ys[1:]))
+        return None if len(ys) < 2 else all(b <= a * (1 + 1e-9) for a, b in zip(ys, ys[1:], strict=False))
 
     def first_unstable(rows: list[dict]) -> float | None:
         bad = [r["alpha_leader"] for r in rows if r["status"] in ("plan-error", "diverged")]
@@ -532,7 +533,7 @@ def _alpha_summary(by_case: dict[str, list[dict]], lqr: dict) -> dict[str, Any]:
 # --- Fig. 9 / Table VI: R -------------------------------------------------------
 
 def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: bool = True,
-            r_opt: Sequence[float] = PAPER_R_OPT, plant: str = "linear",
+            r_opt: Sequence[float] = PAPER_R_OPT, plant: PlantKind = "linear",
             aware_on_table_vi: bool = True, table_vi_index: Sequence[int] = (0, 1, 2, 3, 4)) -> Study:
     """Fig. 9 / Table VI: open-loop TATD with one drone's R_i swept at a time, the
     others at ``r_opt`` (the paper's optimized weights), inclination protection at
@@ -662,7 +663,7 @@ def _r_summary(sweep: list[dict], n: int, r_opt: list[float], closed_ref: dict, 
 
 # --- Fig. 11: Ts ----------------------------------------------------------------
 
-TS_SERIES: dict[str, tuple[str, bool]] = {
+TS_SERIES: dict[str, tuple[PlantKind, bool]] = {
     "linear plant, unaware predictor": ("linear", False),
     "nonlinear plant, aware predictor": ("nonlinear", True),
 }
@@ -740,7 +741,7 @@ def ts_study(mission: Mission, Ts_grid: Sequence[float] | None = None, r_opt: Se
             plots=[PlotSpec("study-Ts", "semi-open loop: TATD (x only) against Ts", "Ts [s]", "TATD x only [m]",
                             lines, hlines=hl),
                    PlotSpec("study-Ts-3d", "semi-open loop: TATD (3-D) against Ts", "Ts [s]", "TATD 3-D [m]",
-                            lines3, hlines={k: v for k, v in _hl3(joined).items()})],
+                            lines3, hlines=dict(_hl3(joined)))],
             paper={"ts10_within": PAPER_TS10_WITHIN, "claims": ["shorter Ts, lower TATD",
                                                                  "bounded below by closed loop, above by open loop",
                                                                  "Ts = 10 s within 2 % of closed loop"]},
@@ -773,7 +774,7 @@ def _ts_summary(semi: list[dict], closed: dict, opened: dict) -> dict[str, Any]:
         ys = [r[col] for r in shown]
         if not ys or not all(_finite(y) for y in ys):
             return None
-        return all(b >= a * (1 - 1e-9) for a, b in zip(ys, ys[1:]))
+        return all(b >= a * (1 - 1e-9) for a, b in zip(ys, ys[1:], strict=False))
 
     tick = next((r for r in semi if r["one_tick"]), None)
     ts10 = next((r for r in shown if r["Ts_s"] == 10.0), None)
@@ -797,7 +798,7 @@ def _ts_summary(semi: list[dict], closed: dict, opened: dict) -> dict[str, Any]:
 
 # --- cooperative vs Nash vs lqr -------------------------------------------------
 
-def compare_study(mission: Mission, strategies: Sequence[str] = COMPARE_STRATEGIES, plant: str = "linear") -> Study:
+def compare_study(mission: Mission, strategies: Sequence[StrategyName] = COMPARE_STRATEGIES, plant: PlantKind = "linear") -> Study:
     """Cooperative (Pareto) closed loop against feedback Nash, open-loop Nash and
     general optimal control (independent LQR), all in closed loop on the mission as given."""
     points = [Point(s, {}, (Variant(s, s, plant),)) for s in strategies]

@@ -76,7 +76,7 @@ def excitation_mission(mission: Mission) -> Mission:
     if heading > 360.0:
         heading -= 360.0
     R = []
-    for r, m in zip(spec.team.R, mission.vehicle_models()):
+    for r, m in zip(spec.team.R, mission.vehicle_models(), strict=True):
         rr = [float(r)] * 4 if not isinstance(r, list) else [float(v) for v in r]
         thrust_w = rr[2] * min(1.0, 1.0 / (m.mass * m.mass))
         R.append([rr[0] * GENTLE_R, rr[1] * GENTLE_R, thrust_w, rr[3] * GENTLE_R])

@@ -342,7 +342,7 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
     delays = np.arange(0.0, s.max_delay_s + 1e-12, DELAY_STEP_S)
     best = (math.inf, 0.0, 0.0)
     for d in delays:
-        a, sse = _best_a(lambda a_: sse_at(a_, d)[0], s.a_min, s.a_max)
+        a, sse = _best_a(lambda a_: sse_at(a_, d)[0], s.a_min, s.a_max)  # noqa: B023 - called before d moves on
         if sse < best[0]:
             best = (sse, a, d)
     _, a0, d0 = best

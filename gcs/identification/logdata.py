@@ -117,9 +117,9 @@ def _timesync_offsets(log: LogData, sysid: int) -> tuple[np.ndarray, np.ndarray,
     ts1 = ts["ts1"].astype(np.int64)
     req = (tc1 == 0) & (ts.sysid != sysid)
     ans = (tc1 != 0) & (ts.sysid == sysid)
-    sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist()))
+    sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist(), strict=True))
     rows = [(t4, t4 - sent[k], 0.5 * (sent[k] + t4) - v * 1e-9)
-            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist())
+            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist(), strict=True)
             if k in sent and t4 >= sent[k]]
     if not rows:
         return empty, empty, empty

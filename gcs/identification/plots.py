@@ -25,7 +25,7 @@ def plot_vehicle(r: VehicleIdentification, path: Path) -> Path:
               (r.heading, "yaw rate r [deg/s]", math.degrees(1), f"a_r {r.heading.a.text()}"),
               (r.thrust, "vertical velocity [m/s]", 1.0,
                f"hover {r.thrust.hover.text()}, slope {r.thrust.slope.text()}")]
-    for ax, (f, label, scale, title) in zip(axes, panels):
+    for ax, (f, label, scale, title) in zip(axes, panels, strict=True):
         ax.plot(f.t, np.asarray(f.measured) * scale, lw=1.2, label="measured")
         if np.any(np.isfinite(f.simulated)):
             vaf = f"VAF {100 * f.vaf:.2f} %" if math.isfinite(f.vaf) else ""

@@ -124,7 +124,7 @@ def identification_block(results: list[VehicleIdentification], drone_of: dict[in
         est = r.estimates()
 
         def own(k: str) -> bool:  # a poorly fitted value is printed, never written
-            return k in med and r.sysid in members[k] and _differs(est[k], med[k])
+            return k in med and r.sysid in members[k] and _differs(est[k], med[k])  # noqa: B023 - used in this pass
 
         own_m = {k: _round(est[k].value) for k in keys if own(k)}
         own_t = {k: _round(est[k].value) for k in THRUST_KEYS if own(k)}

@@ -125,7 +125,7 @@ def ned_to_enu_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, 
     ov, (ev, nv, uv) = _frame(lat0, lon0, h0)
     om, axes = _frame(lat, lon, h)
     cols = (nv, ev, tuple(-c for c in uv))  # NED basis vectors in ECEF
-    d = tuple(a - b for a, b in zip(ov, om))
+    d = tuple(a - b for a, b in zip(ov, om, strict=True))
     M = tuple(tuple(sum(ax[i] * col[i] for i in range(3)) for col in cols) for ax in axes)
     t = tuple(sum(ax[i] * d[i] for i in range(3)) for ax in axes)
     return M, t

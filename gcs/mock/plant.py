@@ -167,7 +167,7 @@ class Plant:
         if T != self._coef_T:
             self._coef = (_lag_integrator(a_th, T), _lag_integrator(a_ph, T), _lag_integrator(a_r, T))
             self._coef_T = T
-        (Ex, f1x, f2x), (Ey, f1y, f2y), (Er, f1r, f2r) = self._coef
+        (Ex, f1x, f2x), (Ey, f1y, f2y), (Er, f1r, _f2r) = self._coef
         x, xd, th, y, yd, ph, z, zd, psi, r = s
         ut, up, udf, ur = u
         hT2 = 0.5 * T * T

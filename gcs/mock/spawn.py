@@ -174,7 +174,7 @@ def _spawn(
                                  env=env, start_new_session=True)
             )
         deadline = time.monotonic() + ready_timeout
-        for sysid, p in zip(sysids, procs):
+        for sysid, p in zip(sysids, procs, strict=True):
             _wait_ready(p, sysid, deadline)
     except BaseException:
         stop_mocks(procs)

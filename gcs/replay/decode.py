@@ -54,7 +54,7 @@ def message_dtype(msgid: int) -> np.dtype:
     if len(tokens) != len(names):
         raise ValueError(f"{cls.msgname}: cannot map format {fmt!r} onto {names}")
     fields = []
-    for (count, code), name in zip(tokens, names):
+    for (count, code), name in zip(tokens, names, strict=True):
         k = int(count) if count else 1
         if code == "s":
             fields.append((name, f"S{k}"))
@@ -117,7 +117,7 @@ class LogData:
         order = np.argsort(self.records.msgid, kind="stable")
         ids, starts = np.unique(self.records.msgid[order], return_index=True)
         ends = np.append(starts[1:], order.size)
-        self._by_id = {int(i): order[s:e] for i, s, e in zip(ids, starts, ends)}
+        self._by_id = {int(i): order[s:e] for i, s, e in zip(ids, starts, ends, strict=True)}
 
     @property
     def path(self) -> str:

@@ -186,7 +186,7 @@ class _Checker:
                 q, a = a, d.find(b"\xfd", a + 1)
             else:
                 q, b = b, d.find(b"\xfe", b + 1)
-            end, status = self.check(q - 8)
+            _, status = self.check(q - 8)
             if status == 1:
                 return q - 8
         return n

@@ -39,7 +39,7 @@ import numpy as np
 
 from .. import metrics, plots
 from ..errors import GcsError
-from ..mission import Mission, load_mission
+from ..mission import Mission, Strategy as StrategyName, load_mission
 from ..path import desired_states
 from ..planning import build_plan, command_grid, mission_path as central_path
 from ..results import write_json_atomic
@@ -77,7 +77,7 @@ class Replay:
     """The mission with the flight's own parameters (from summary.json when there is one)."""
     summary: dict[str, Any] | None
     """summary.json beside the log, if any."""
-    strategy: str
+    strategy: StrategyName
     """The flight's strategy."""
     Ts: float
     """The flight's semi-open period, s."""
@@ -119,7 +119,7 @@ def _auto_source(log: LogData, mission: Mission) -> str:
 
 
 def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
-                position_source: str | None = None, strategy: str | None = None,
+                position_source: str | None = None, strategy: StrategyName | None = None,
                 Ts: float | None = None) -> Replay:
     """Read ``tlog`` (and summary.json beside it) and rebuild the team at the command ticks.
 
@@ -233,7 +233,7 @@ def message_rates(replay: Replay) -> list[dict[str, Any]]:
     t0 = replay.ts.t0_unix
     drone_of = {v.sysid: v.drone + 1 for v in vehicle_refs(replay.mission)}
     out = []
-    for a, b in zip(starts, ends):
+    for a, b in zip(starts, ends, strict=True):
         k = int(ks[a])
         sysid, compid, mid = k >> 32, (k >> 24) & 0xFF, k & 0xFFFFFF
         tt = np.sort(t[a:b])
@@ -438,7 +438,7 @@ def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(4, 1, figsize=(8, 7.5), sharex=True)
-    for ax, j, name in zip(axs, (0, 1, 3), ("roll [rad]", "pitch [rad]", "thrust")):
+    for ax, j, name in zip(axs, (0, 1, 3), ("roll [rad]", "pitch [rad]", "thrust"), strict=False):
         ax.plot(rr.t, rr.logged[:, drone, j], lw=1.2, label="logged")
         ax.plot(rr.t, rr.rerun[:, drone, j], "--", lw=1.0, label="re-run")
         ax.set_ylabel(name)

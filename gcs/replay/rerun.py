@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, wrap_pi
-from ..mission import Mission
+from ..mission import Mission, Strategy as StrategyName
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
@@ -95,7 +95,7 @@ class CommandShape:
         models, maps, lims = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
         a = lambda vals: np.array(vals, dtype=float)  # noqa: E731
         return cls(a([m.g for m in models]), a([m.mass for m in models]), a([t.hover for t in maps]),
-                   a([t.slope_value(m.g) for t, m in zip(maps, models)]),
+                   a([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)]),
                    np.array([t.tilt_compensation for t in maps], dtype=bool), a([lim.max_tilt for lim in lims]),
                    a([lim.max_yaw_rate for lim in lims]), a([lim.thrust_min for lim in lims]),
                    a([lim.thrust_max for lim in lims]))
@@ -239,7 +239,7 @@ class _TickModel:
             x = plan.plant.step(x, old.command(j) if old is not None else plan.command(j, x))
         out = []
         j = k_switch
-        for k, xk, pp in zip(ks, Xk, psi_prev):
+        for k, xk, pp in zip(ks, Xk, psi_prev, strict=True):
             while j < k:
                 raw = plan.law.inputs(j, x)
                 x = plan.plant.step(x, plan.bounds.clip(raw) if self.knows else raw)
@@ -343,7 +343,7 @@ def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: i
     return out
 
 
-def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: str,
+def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: StrategyName,
                           replans: list[dict] | None, Ts: float) -> Identification:
     """Resolve which telemetry samples the station used, how it turned them into its
     measurement (advanced to the tick time or not, :class:`gcs.replay.states.Advance`)
@@ -721,8 +721,8 @@ def flight_mission(mission: Mission, summary: dict | None) -> Mission:
     return mission.with_updates({k: v for k, v in upd.items() if v})
 
 
-def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy: str, flight_Ts: float,
-          replans: list[dict] | None, strategy: str | None = None, Ts: float | None = None,
+def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy: StrategyName, flight_Ts: float,
+          replans: list[dict] | None, strategy: StrategyName | None = None, Ts: float | None = None,
           updates: dict | None = None, flight_plan: Plan | None = None,
           identification: Identification | None = None) -> RerunResult:
     """Feed the logged measurements through the controller and compare its commands with the logged ones.

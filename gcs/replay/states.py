@@ -154,7 +154,7 @@ def group_bursts(cmds: CommandLog, h: float) -> list[np.ndarray]:
     t, d = cmds.time, cmds.drone
     cut = np.nonzero((d[1:] <= d[:-1]) | (np.diff(t) > 2 * h))[0] + 1
     edges = np.concatenate([[0], cut, [len(cmds)]])
-    return [np.arange(a, b) for a, b in zip(edges[:-1], edges[1:])]
+    return [np.arange(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def _is_level(cmds: CommandLog, rows: np.ndarray, hover: np.ndarray) -> bool:
@@ -422,7 +422,7 @@ def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_p
     models, maps = mission.vehicle_models(), mission.thrust_maps()
     mass = np.array([m.mass for m in models])
     hover = np.array([t.hover for t in maps])
-    slope = np.array([t.slope_value(m.g) for t, m in zip(maps, models)])
+    slope = np.array([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)])
     comp = np.array([t.tilt_compensation for t in maps])
     ok = rows >= 0
     r = np.where(ok, rows, 0)
@@ -557,7 +557,7 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     o = mission.spec.origin
     tracks = [VehicleTrack(log, v, position_source, (o.lat, o.lon, o.alt), mission.spec.failsafe.link_timeout_s)
               for v in vehicles]
-    for v, tr in zip(vehicles, tracks):
+    for v, tr in zip(vehicles, tracks, strict=True):
         mine = np.nonzero(cmds.drone == v.drone)[0]
         if mine.size:  # heading demand before each tick's command: the drone's previous command's yaw
             prev = np.searchsorted(cmds.index[mine], cut, side="left") - 1

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..mission import Strategy as StrategyName
 from ..strategy import Plan, Prediction, predict
 from ..types import FloatArray
 
@@ -57,7 +59,7 @@ class FlightController:
     inside it too.
     """
 
-    def __init__(self, plan: Plan, strategy: str, period_ticks: int, knows_protection: bool = True,
+    def __init__(self, plan: Plan, strategy: StrategyName, period_ticks: int, knows_protection: bool = True,
                  window_periods: int = 3, blend_ticks: int = 0) -> None:
         self.plan = plan
         self.strategy = "closed" if strategy in ("nash", "open-nash", "lqr") else strategy
@@ -130,7 +132,7 @@ class FlightController:
         pred = self._in_force(k)
         return pred is not None and k < pred.k0 + len(pred.u)
 
-    def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int, now_tick: callable[[], int]) -> ReplanEvent:
+    def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int, now_tick: Callable[[], int]) -> ReplanEvent:
         """Predict from a measurement and switch to the new plan at ``switch_tick``.
 
         The measured state is advanced from ``measured_tick`` to ``switch_tick``

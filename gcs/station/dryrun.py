@@ -106,7 +106,7 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
             **extra,
             **(per_vehicle or {}).get(v.id, {}),  # any field, the mission's ones too (e.g. yaw_enu)
         })
-        for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
+        for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission), strict=True))
     ]
     if log_file is None:
         procs = spawn_configs(configs)

@@ -142,8 +142,8 @@ class FleetVehicle:
     """Inclination protection."""
     thrust_map: ThrustMap
     """Normalized-thrust map in force (from the mission; hover may be read from the vehicle)."""
-    profile: AutopilotProfile | None = None
-    """Autopilot profile, chosen from its HEARTBEAT."""
+    chosen_profile: AutopilotProfile | None = None
+    """Autopilot profile, chosen from its HEARTBEAT (None before it; :attr:`profile`)."""
     delay_s: float = 0.0
     """Dead time from a command leaving the station to the vehicle acting on it, s
     (``model.delay_s``; 0: unknown, half the TIMESYNC round trip is used)."""
@@ -189,6 +189,13 @@ class FleetVehicle:
     def __post_init__(self) -> None:
         self._zoh = zoh_table(*self._ab)  # built here (once per model), not in a command tick
         self._dist_prev: tuple[float, FloatArray, FloatArray] | None = None
+
+    @property
+    def profile(self) -> AutopilotProfile:
+        """Its autopilot profile; a RuntimeError before it is chosen (at its first HEARTBEAT)."""
+        if self.chosen_profile is None:
+            raise RuntimeError(f"{self.name}: no autopilot profile yet (chosen from its first HEARTBEAT)")
+        return self.chosen_profile
 
     @property
     def sysid(self) -> int:
@@ -298,7 +305,7 @@ class FleetVehicle:
             return x
         last = list(self.sent)[-n:]
         times = [now - (n - j) * h for j in range(n)][-len(last):] if last else []
-        if any(abs(t - want) > 0.25 * h for (t, _), want in zip(last, times)):
+        if any(abs(t - want) > 0.25 * h for (t, _), want in zip(last, times, strict=True)):
             return self.advance(x, now, now + n * h, uplink_s=n * h)
         phi, gam = self._zoh.get(int(round(h / ADVANCE_GRID_S)))
         for _ in range(n - len(last)):

@@ -11,6 +11,7 @@ holds, then lands.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import math
 import signal
@@ -31,7 +32,7 @@ from ..mavlink.profiles import profile_for
 from ..mavlink.router import Router
 from ..mavlink.telemetry import send_timesync
 from ..mavlink.tlog import TlogWriter
-from ..mission import Mission
+from ..mission import Mission, Strategy as StrategyName
 from ..planning import build_plan, check_min_height
 from ..strategy import Plan
 from .controller import FlightController, ReplanEvent
@@ -57,6 +58,14 @@ class FlightAborted(GcsError):
     """The flight ended in the failsafe; the vehicles were put in a safe state."""
 
 
+def _made(value: T | None, what: str, by: str) -> T:
+    """``value``, which an earlier phase of the flight (``by``) sets; a RuntimeError
+    naming it while it is still None (a phase run out of order)."""
+    if value is None:
+        raise RuntimeError(f"{what} is not there yet: {by} makes it")
+    return value
+
+
 @dataclass(frozen=True)
 class FlightOptions:
     """How the station flies a mission."""
@@ -65,7 +74,7 @@ class FlightOptions:
     """Folder for the .tlog and the summary."""
     land: bool = True
     """Land at the end (False: stay in hold)."""
-    strategy: str | None = None
+    strategy: StrategyName | None = None
     """Override of controller.strategy."""
     Ts: float | None = None
     """Override of controller.Ts, s."""
@@ -168,6 +177,37 @@ class Station:
         self.log_resumes = 0
         """``log-resumed`` events."""
         self._hold_only = False  # an operator's hold-all: the failsafe holds until told to land
+        self._background: set[asyncio.Future] = set()
+        """Fire-and-forget tasks (a re-engage, a lone landing), held here until done so that
+        the loop's weak reference is not their only one."""
+
+    # -- what a phase relies on (None until the phase that makes it) -------------------
+
+    @property
+    def _solved_plan(self) -> Plan:
+        """The plan (made by :meth:`make_plan`, before any vehicle is touched)."""
+        return _made(self.plan, "the plan", "make_plan")
+
+    @property
+    def _flight_controller(self) -> FlightController:
+        """The formation controller (made with the plan)."""
+        return _made(self.controller, "the formation controller", "make_plan")
+
+    @property
+    def _flight_record(self) -> FlightRecord:
+        """The mission's record (made at the hand-over to the formation controller)."""
+        return _made(self.record, "the flight record", "the mission")
+
+    @property
+    def _streamer_loop(self) -> asyncio.AbstractEventLoop:
+        """The event loop the streamer runs in (set by its first run)."""
+        return _made(self._loop, "the streamer's event loop", "the streamer")
+
+    def _spawn(self, coro: Awaitable[None]) -> None:
+        """Run ``coro`` as a task of its own, kept referenced until it ends."""
+        task = asyncio.ensure_future(coro)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
 
     # -- events and abort -------------------------------------------------------------
 
@@ -276,7 +316,7 @@ class Station:
             await self._finish()
         except FlightAborted as err:
             outcome, error = "aborted", err
-        except (Exception, asyncio.CancelledError) as err:
+        except (Exception, asyncio.CancelledError) as err:  # noqa: BLE001 - any failure lands the team
             outcome, error = "failed", err
             self.event("error", f"{type(err).__name__}: {err}")
         finally:
@@ -350,7 +390,7 @@ class Station:
                 cfg = LinkConfig(name=url, allow_address_change=self.mission.spec.links.allow_address_change)
                 self.links[url] = await open_link(url, cfg, tlog=self._tlog)
                 self._setup_signing(self.links[url], len(self.links) - 1)
-                self.links[url].on_sender_event(lambda ev, u=url: self._sender_event(u, ev))
+                self.links[url].on_sender_event(functools.partial(self._sender_event, url))
             link = self.links[url]
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
             self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i],
@@ -373,7 +413,8 @@ class Station:
         await self._abortable(v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
                               f"{v.name} heartbeat", self.opt.connect_timeout_s + 1)
         hb = v.telemetry.heartbeat
-        v.profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
+        assert hb is not None  # the wait above returns once one has come
+        v.chosen_profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
         rate = self.mission.spec.controller.command_rate_hz
         # the state's streams at the command rate, then the profile's others (ArduPilot
         # sends EXTENDED_SYS_STATE, which tells landed, only when asked)
@@ -436,7 +477,9 @@ class Station:
             return
         from ..mavlink.signing import load_key, setup_link
 
-        key = load_key(self.mission.signing_key_path())
+        key_path = self.mission.signing_key_path()
+        assert key_path is not None  # the mission has a signing section
+        key = load_key(key_path)
         self._signing.append(setup_link(link, key, require=sg.require, link_id=link_id))
         del key
 
@@ -461,7 +504,7 @@ class Station:
             lambda v: v.profile.preflight_checks(v.link, v.telemetry, allow_param_set=self.opt.allow_param_set),
             "preflight")
         fails: list[str] = []
-        for v, found in zip(self.fleet, checks):
+        for v, found in zip(self.fleet, checks, strict=True):
             fails += found
             explicit, where = self.mission.thrust_field(v.spec)
             fails += [f"{v.name}: {f}" for f in v.profile.check_thrust_map(v.thrust_map, explicit, where)]
@@ -545,7 +588,7 @@ class Station:
         targets, alts = [], []
         for v in self.fleet:
             home_z = v.state(1.0, self.opt.position_source)[6]
-            alts.append(max(float(self.plan.ref[0, v.index, 6]) - home_z, self.mission.spec.failsafe.takeoff_alt_m))
+            alts.append(max(float(self._solved_plan.ref[0, v.index, 6]) - home_z, self.mission.spec.failsafe.takeoff_alt_m))
             targets.append(home_z + alts[-1])
 
         async def take_off(v: FleetVehicle) -> None:
@@ -557,7 +600,7 @@ class Station:
         deadline = time.monotonic() + self.opt.takeoff_timeout_s
         while True:
             xs = [v.try_state(1.0, self.opt.position_source) for v in self.fleet]
-            if all(x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x, z in zip(xs, targets)):
+            if all(x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x, z in zip(xs, targets, strict=True)):
                 break
             if time.monotonic() > deadline:
                 raise GcsError(f"takeoff: not every vehicle reached its altitude in {self.opt.takeoff_timeout_s:g} s")
@@ -600,7 +643,8 @@ class Station:
         stale_s = self.mission.spec.failsafe.stale_after_s
         src = self.opt.position_source
         t = time.monotonic() if now is None else now
-        ref = self.plan.ref[min(k, self.plan.n_ticks)]
+        plan = self._solved_plan
+        ref = plan.ref[min(k, plan.n_ticks)]
         for v in self.fleet:
             xi = None
             if not v.lost and v.position_age(t, src) <= stale_s:
@@ -633,8 +677,9 @@ class Station:
         """The team state of tick ``k`` (measured at station time ``due``) predicted
         :attr:`lead_ticks` ahead, when the commands sent now take effect; a stale
         vehicle keeps its deviation from its desired state."""
-        lead, h = self.lead_ticks, self.plan.h
-        ref = self.plan.ref
+        plan = self._solved_plan
+        lead, h = self.lead_ticks, plan.h
+        ref = plan.ref
         out = np.empty_like(x)
         for v in self.fleet:
             i = v.index
@@ -643,7 +688,7 @@ class Station:
 
     async def _mission(self) -> None:
         self.phase = "mission"
-        ctl, plan = self.controller, self.plan
+        ctl, plan = self._flight_controller, self._solved_plan
         x0 = self._measure()
         await asyncio.to_thread(ctl.start, x0)
         self.record = FlightRecord.empty(plan, len(self.fleet))
@@ -667,14 +712,17 @@ class Station:
 
     def _snapshot(self) -> tuple[int, np.ndarray]:
         with self._shared.lock:
-            return self._shared.tick, self._shared.x.copy()
+            x = self._shared.x
+            if x is None:
+                raise RuntimeError("no team state yet: the mission's start shares it")
+            return self._shared.tick, x.copy()
 
     def _on_replan(self, ev: ReplanEvent) -> None:
         if ev.late:
             log.info("late re-plan: switch tick %d, compute %.1f ms", ev.switch_tick, ev.compute_s * 1e3)
 
     def _on_fault(self, fault: PlannerFault) -> None:
-        loop = self._loop
+        loop = self._streamer_loop
         loop.call_soon_threadsafe(self.event, "planner-fault", f"{fault.message}; keeping the current plan")
 
     async def _streamer(self) -> None:
@@ -704,7 +752,7 @@ class Station:
                 due, self._tick_due = self._tick_due, None
                 if due is not None:  # when the tick's last command went out
                     self._sent_lateness.append(time.monotonic() - due)
-            except Exception as err:  # a crash in the controller: fail safe
+            except Exception as err:  # noqa: BLE001 - a crash in the controller: fail safe
                 self.event("controller-crash", f"{type(err).__name__}: {err}")
                 self.abort(f"controller crash: {err}")
                 return
@@ -724,7 +772,7 @@ class Station:
     def _mission_tick(self, now: float, batch: SendBatch | None = None) -> bool:
         """One command tick of the mission, its commands queued in ``batch`` (sent now
         without one); True when the plan is over."""
-        ctl, plan = self.controller, self.plan
+        ctl, plan = self._flight_controller, self._solved_plan
         if not self._mono0:
             self._mono0 = now
             self._t0 = time.time() - (time.monotonic() - now)  # wall time of tick 0
@@ -757,7 +805,7 @@ class Station:
                 continue
             v.send_input(u[v.index], plan.h, x[v.index, 8], batch)
         self._u_last = u
-        self.record.store(k, x, u, [v.lost or v.stale for v in self.fleet])
+        self._flight_record.store(k, x, u, [v.lost or v.stale for v in self.fleet])
         return False
 
     def _check_links(self) -> None:
@@ -782,7 +830,7 @@ class Station:
             elif v.lost and age < 0.5 and not v.landing:
                 v.landing = True
                 self.event("link-back", f"{v.name} heard again; landing it", v.index + 1)
-                asyncio.ensure_future(self._land_one(v))
+                self._spawn(self._land_one(v))
 
     def _watch_mode(self, v: FleetVehicle, hb: Any, now: float) -> None:
         """A vehicle that left the offboard mode while its link is alive (a setpoint
@@ -808,7 +856,7 @@ class Station:
                        f"(limit failsafe.offboard_regain_s = {fs.offboard_regain_s:g} s)")
         elif now - v.regain_sent >= 1.0:
             v.regain_sent = now
-            asyncio.ensure_future(self._regain(v))
+            self._spawn(self._regain(v))
 
     async def _regain(self, v: FleetVehicle) -> None:
         try:
@@ -842,7 +890,7 @@ class Station:
         out = []
         for v in self.fleet:
             hb = v.telemetry.heartbeat
-            if v.profile is None or not (v.armed_by_station or (hb is not None and hb.armed)):
+            if v.chosen_profile is None or not (v.armed_by_station or (hb is not None and hb.armed)):
                 continue
             if v.lost:
                 self.event("left-to-own-failsafe", f"{v.name} is lost: no command sent, its own "
@@ -862,7 +910,8 @@ class Station:
                 await self._command(v, spec, f"{v.name}: {what}")
             except GcsError as err:
                 self.event(f"{what}-failed", str(err), v.index + 1)
-        v.landing = v.landing or land
+        if land:  # (another task may have set it meanwhile)
+            v.landing = True
 
     async def _wait_landed(self, vehicles: list[FleetVehicle]) -> None:
         """Wait until every one of ``vehicles`` is disarmed on the ground (HEARTBEAT not
@@ -937,7 +986,7 @@ class Station:
         for v in self.fleet:
             err = None
             if self.record is not None and self._tick < len(self.record.x):
-                e = self.record.x[self._tick, v.index, [0, 3, 6]] - self.plan.ref[self._tick, v.index, [0, 3, 6]]
+                e = self.record.x[self._tick, v.index, [0, 3, 6]] - self._solved_plan.ref[self._tick, v.index, [0, 3, 6]]
                 err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
             lines.append(vehicle_line(v, err))
         self.status.show(self.phase, self.clock(), tatd, lines, time.monotonic(), self.status_warnings())
@@ -954,9 +1003,10 @@ class Station:
                  "unsigned_accepted": sig["accepted_unsigned"]}
             self.event("signing", "telemetry dropped: " + ", ".join(f"{k}={n}" for k, n in c.items()))
         self.check_log()
-        st = self._tlog.stats if self._tlog is not None else None
-        if st is not None and st.errors:
-            self.status.message(f"gcs: warning: {self._tlog.path} lost {st.errors} records "
+        tlog = self._tlog
+        st = tlog.stats if tlog is not None else None
+        if tlog is not None and st is not None and st.errors:
+            self.status.message(f"gcs: warning: {tlog.path} lost {st.errors} records "
                                 f"({'still failing' if self.log_degraded else 'resumed'}; last error {st.last_error}); "
                                 f"{st.records} records written are intact")
         try:

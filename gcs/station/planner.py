@@ -89,7 +89,7 @@ class PlannerWorker(threading.Thread):
                 self._last_compute_s = ev.compute_s
                 if self.on_event:
                     self.on_event(ev)
-            except Exception as err:  # the worker must never take the station down
+            except Exception as err:  # noqa: BLE001 - the worker must never take the station down
                 fault = PlannerFault(self.now_tick(), f"{type(err).__name__}: {err}")
                 self.faults.append(fault)
                 log.error("planner fault at tick %d: %s; keeping the current plan", fault.tick, fault.message)

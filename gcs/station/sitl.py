@@ -161,7 +161,7 @@ def start_sitl(mission: Mission, binary: Path, folder: Path, *, defaults: Path |
                                               stderr=subprocess.STDOUT, start_new_session=True))
             folders.append(d)
         time.sleep(0.5)
-        for v, p, d in zip(mission.vehicles(), procs, folders):
+        for v, p, d in zip(mission.vehicles(), procs, folders, strict=True):
             if p.poll() is not None:
                 tail = (d / "sitl.log").read_text(errors="replace")[-400:]
                 raise SitlError(f"SITL for drone {v.id} exited with code {p.returncode} at start: {tail}")

@@ -55,7 +55,7 @@ class Clock:
 def vehicle_line(v: FleetVehicle, error_m: float | None) -> VehicleLine:
     """Collect one vehicle's status from its telemetry."""
     hb = v.telemetry.heartbeat
-    mode = v.profile.mode_name(hb) if (v.profile is not None and hb is not None) else "?"
+    mode = v.profile.mode_name(hb) if (v.chosen_profile is not None and hb is not None) else "?"
     st = v.telemetry.stats()
     return VehicleLine(v.name, mode, bool(hb and hb.armed), st.rate_hz, st.loss_fraction, error_m, v.lost)
 

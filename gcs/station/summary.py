@@ -289,7 +289,7 @@ def write_summary(station: Station, outcome: str, error: BaseException | None,
         },
         "measurement": measurement_section(station),
         "vehicles": [
-            {"drone": v.index + 1, "sysid": v.sysid, "profile": v.profile.name if v.profile else None,
+            {"drone": v.index + 1, "sysid": v.sysid, "profile": v.chosen_profile.name if v.chosen_profile else None,
              "commands_sent": v.commands_sent, "lost": v.lost, "stale_periods": v.stale_periods,
              "disturbance_m_s2": [round(float(a), 4) for a in v.disturbance],
              "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3), "notes": v.notes}

@@ -72,7 +72,7 @@ def replay_frames(rp: Replay, rate_hz: float = RATE_HZ) -> list[dict[str, Any]]:
         auto = int(d["hb"]["autopilot"][0]) if len(d["hb"]) else None
         try:
             d["profile"] = profile_for(auto, profiles.get(v.drone + 1))
-        except Exception:  # an autopilot we have no profile for: modes as numbers
+        except Exception:  # noqa: BLE001 - an autopilot we have no profile for: modes as numbers
             d["profile"] = None
         d["i_hb"], d["i_ss"], d["i_st"] = _latest(d["hb_t"], wall), _latest(d["ss_t"], wall), _latest(d["st_t"], wall)
         d["rate"] = (np.searchsorted(d["rx_t"], wall, side="right") - np.searchsorted(d["rx_t"], wall - 1.0,
@@ -102,7 +102,7 @@ def replay_frames(rp: Replay, rate_hz: float = RATE_HZ) -> list[dict[str, Any]]:
                 text = bytes(d["st"][c]["text"]).split(b"\0")[0].decode("utf-8", "replace")
             status.append(VehicleStatus(names[i], mode, armed, float(d["rate"][j]), None, bool(fl.held[k, i]),
                                         batt, volt, text))
-        shown = [dict(e, flight_s=None) for e, te in zip(events, ev_t) if te <= t[k] + 1e-9]
+        shown = [dict(e, flight_s=None) for e, te in zip(events, ev_t, strict=True) if te <= t[k] + 1e-9]
         inp = FrameInput("mission", float(wall[j] - first), float(t[k]), fl.x[k], xd_all[k], status,
                          None if np.isnan(tatd[k]) else float(tatd[k]),
                          None if np.isnan(fdev[k]) else float(fdev[k]), shown)

@@ -47,14 +47,14 @@ def _vecs(p: FloatArray, digits: int = 3) -> list[list[float] | None]:
     """Rows of (M, 3) positions as JSON lists (mm resolution), None for a row not finite."""
     ok = np.all(np.isfinite(p), axis=1)
     rows = np.round(np.where(ok[:, None], p, 0.0), digits).tolist()
-    return [r if good else None for r, good in zip(rows, ok.tolist())]
+    return [r if good else None for r, good in zip(rows, ok.tolist(), strict=True)]
 
 
 def _nums(a: FloatArray, digits: int) -> list[float | None]:
     """An array as JSON numbers rounded to ``digits`` decimals, None where not finite."""
     ok = np.isfinite(a)
     vals = np.round(np.where(ok, a, 0.0), digits).tolist()
-    return [v if good else None for v, good in zip(vals, ok.tolist())]
+    return [v if good else None for v, good in zip(vals, ok.tolist(), strict=True)]
 
 
 @dataclass(frozen=True)

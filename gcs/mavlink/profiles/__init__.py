@@ -8,7 +8,7 @@ from ...errors import GcsError
 from ..link import mavlink
 from .ardupilot import ArduPilotProfile
 from .base import AutopilotProfile, CommandSpec, SetpointTimeout, StreamRequest, ThrustDefaults
-from .mock import MockProfile
+from .mock import Imitation, MockProfile
 from .px4 import Px4Profile
 
 __all__ = [
@@ -54,7 +54,7 @@ def profile_for(heartbeat_autopilot: int | None, override: str | None = None) ->
     if choice == "ardupilot":
         return ArduPilotProfile()
     if choice == "mock":
-        imitates = "ardupilot" if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else "px4"
+        imitates: Imitation = "ardupilot" if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else "px4"
         return MockProfile(imitates=imitates)
     if choice != "auto":
         raise ProfileError(f"unknown autopilot profile {override!r}; allowed: {', '.join(PROFILE_NAMES)}")

@@ -53,8 +53,11 @@ _LANDED_IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
 class HasMode(Protocol):
     """A HEARTBEAT: a pymavlink message or a :class:`gcs.mavlink.telemetry.Heartbeat`."""
 
-    base_mode: int
-    custom_mode: int
+    @property
+    def base_mode(self) -> int: ...
+
+    @property
+    def custom_mode(self) -> int: ...
 
 
 @dataclass(frozen=True)
