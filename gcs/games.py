@@ -105,7 +105,7 @@ def pareto_axis_problem(team: Team, models: list[VehicleModel], axis: Axis) -> A
     """The cooperative game of one axis: Q = Lbar ⊗ I_k, R = diag(alpha_i R_i[axis])."""
     A, B = axis_team_matrices(models, axis)
     k = len(AXIS_STATES[axis])
-    Q = np.kron(team.team_laplacian(), np.eye(k))
+    Q = np.asarray(np.kron(team.team_laplacian(), np.eye(k)), dtype=float)
     R = np.diag(team.alpha * team.R[:, AXIS_INPUT[axis]])
     return AxisProblem(axis, A, B, Q, R, Q.copy())
 
@@ -131,7 +131,7 @@ def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix
         Ai, bi = m.matrices()
         A[i * 10:(i + 1) * 10, i * 10:(i + 1) * 10] = Ai
         B[i * 10:(i + 1) * 10, i * 4:(i + 1) * 4] = bi
-    Qbar = sum(team.alpha[i] * team.player_state_weight(i, N_STATES) for i in range(n))
+    Qbar = sum((team.alpha[i] * team.player_state_weight(i, N_STATES) for i in range(n)), np.zeros_like(A))
     R = np.diag(np.concatenate([team.alpha[i] * team.R[i] for i in range(n)]))
     return A, B, Qbar, R
 
@@ -244,9 +244,11 @@ def nash_axis_law(
                       dense_output=True)
     if not sol_P.success:
         raise RuntimeError(f"Nash Riccati integration failed on axis {axis}: {sol_P.message}")
+    P_of = sol_P.sol
+    assert P_of is not None  # dense_output=True
 
     def rhs_p(tau: float, y: FloatArray) -> FloatArray:
-        P = sol_P.sol(tau).reshape(n, m, m)
+        P = P_of(tau).reshape(n, m, m)
         p = y.reshape(n, m)
         r = r_at(T - tau)
         Sp = np.einsum("jab,jb->ja", S, p)  # S_j p_j

@@ -36,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import expm
 
 from .errors import PlanError, ShapeError
@@ -203,7 +204,7 @@ def _check_ref(ref: BlockReference | FloatArray, b: int, k: int) -> BlockReferen
     return ref
 
 
-def _c(a: FloatArray) -> FloatArray:
+def _c(a: npt.ArrayLike) -> FloatArray:
     return np.ascontiguousarray(a, dtype=float)
 
 
@@ -336,10 +337,10 @@ def sampled_laws(
     Returns (laws, P_0 (b, k, k)).
     """
     b, k, p_in = pr.B.shape
-    refs = [_check_ref(r, b, k) for r in refs]
-    K = refs[0].shape[0] - 1
-    if any(r.shape[0] != K + 1 for r in refs):
-        raise ShapeError(f"references must share one grid, got {[r.shape[0] for r in refs]}")
+    blocks = [_check_ref(r, b, k) for r in refs]
+    K = blocks[0].shape[0] - 1
+    if any(r.shape[0] != K + 1 for r in blocks):
+        raise ShapeError(f"references must share one grid, got {[r.shape[0] for r in blocks]}")
     group_of = _groups(pr) if dedup else None
     rep = np.arange(b) if group_of is None else np.unique(group_of, return_index=True)[1]
     nq = len(rep)
@@ -349,17 +350,17 @@ def sampled_laws(
     sc = sampled_cost_shared(A[0], B[0], Q, R, h) if shared else sampled_cost(A, B, Q, R, h)
     z = sc.blocks()
     # members (reference r, block j), ordered by Riccati group
-    nr = len(refs)
+    nr = len(blocks)
     order = np.lexsort((np.repeat(np.arange(nr), b), np.tile(gq, nr)))  # by group, then reference, then block
     members = np.empty((nr, b), dtype=np.int64)
     members.reshape(-1)[order] = np.arange(nr * b)
     first = np.searchsorted(np.tile(gq, nr)[order], np.arange(nq + 1)).astype(np.int64)
-    n_series = np.cumsum([0] + [r.series.shape[0] for r in refs])
-    series = np.concatenate([r.series for r in refs]) if nr > 1 else refs[0].series
-    scale = np.concatenate([r.scale for r in refs])[order]
-    offset = np.concatenate([r.offset for r in refs])[order]
-    which = np.concatenate([r.which + n_series[i] for i, r in enumerate(refs)])[order]
-    v_end = np.concatenate([-np.einsum("bij,bj->bi", pr.QT, r.at(K)) for r in refs])[order]
+    n_series = np.cumsum([0] + [r.series.shape[0] for r in blocks])
+    series = np.concatenate([r.series for r in blocks]) if nr > 1 else blocks[0].series
+    scale = np.concatenate([r.scale for r in blocks])[order]
+    offset = np.concatenate([r.offset for r in blocks])[order]
+    which = np.concatenate([r.which + n_series[i] for i, r in enumerate(blocks)])[order]
+    v_end = np.concatenate([-np.einsum("bij,bj->bi", pr.QT, r.at(K)) for r in blocks])[order]
     K_out = np.empty((K, nq, p_in, k))
     K_held = np.empty((nq, p_in, k))
     g_out = np.empty((K, nr * b, p_in))
@@ -445,8 +446,8 @@ def continuous_tracking(
     pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
     K_steps = ref.shape[0] - 1
     if method == "fast":
-        law, s_all, p_all = continuous_law(pr, h, ref_b, basis, store=True)
-        return law, (s_all[:, 0] if store_s else None), p_all[:, 0]
+        law, s_blocks, p_blocks = continuous_law(pr, h, ref_b, basis, store=True)
+        return law, (s_blocks[:, 0] if store_s else None), p_blocks[:, 0]
     if method != "recursion":
         raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
     m = A.shape[0]

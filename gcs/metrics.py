@@ -10,7 +10,7 @@ import numpy as np
 
 from .model import POSITION_STATES
 from .team import Team
-from .types import FloatArray
+from .types import BoolArray, FloatArray
 
 
 def tatd(x: FloatArray, xd: FloatArray, t: FloatArray, t_start: float, axes: str = "xyz") -> float:
@@ -78,6 +78,6 @@ def player_costs(x: FloatArray, xd: FloatArray, u: FloatArray, h: float, team: T
     return out
 
 
-def saturation_share(saturated: FloatArray) -> FloatArray:
+def saturation_share(saturated: BoolArray) -> FloatArray:
     """Share of ticks each drone had at least one input clipped, (N,); input (K, N, 4) bool."""
     return np.mean(np.any(saturated, axis=-1), axis=0)

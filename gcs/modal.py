@@ -112,7 +112,7 @@ class ModalBasis(Basis):
     """T = I (the per-drone split): the maps are reshapes only."""
 
     @property
-    def n(self) -> int:  # type: ignore[override]
+    def n(self) -> int:
         return self.T.shape[0]
 
     @property
@@ -175,7 +175,8 @@ def symmetric_eigh(M: Matrix) -> tuple[FloatArray, Matrix]:
         if np.all(off != 0.0) and not np.any(np.triu(M, 2)):
             from scipy.linalg import eigh_tridiagonal
 
-            return eigh_tridiagonal(np.diagonal(M).copy(), off.copy())
+            w, v = eigh_tridiagonal(np.diagonal(M).copy(), off.copy())  # float64 in, float64 out
+            return np.asarray(w, dtype=float), np.asarray(v, dtype=float)
     return np.linalg.eigh(M)
 
 

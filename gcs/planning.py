@@ -55,7 +55,7 @@ def closed_loop_spectral_radius(law: TeamLaw, plant: DiscretePlant, ticks: list[
     Computed per block of the law's basis (a similarity transform of the team's
     closed loop, so the eigenvalues are the same).
     """
-    out = {}
+    out: dict[str, float] = {}
     for axis in AXES:
         law_a = law.laws[axis]
         ad, bd = law_a.basis.block_plant(plant.ad[axis], plant.bd[axis])
@@ -90,7 +90,7 @@ def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str,
     rho = {a: r for a, r in closed_loop_spectral_radius(law, plant, ticks).items() if a in axes}
     bad = {a: r for a, r in rho.items() if r >= 1.0}
     if bad:
-        worst = max(bad, key=bad.get)
+        worst = max(bad, key=bad.__getitem__)
         raise UnstableLoopError(
             f"the sampled closed loop is unstable at {1 / plant.h:g} Hz with design={design}: "
             f"spectral radius {bad[worst]:.3g} >= 1 on axis {worst} "

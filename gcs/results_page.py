@@ -15,7 +15,7 @@ import os
 import platform
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from .mission import Mission
 from .studies import (
@@ -58,7 +58,7 @@ def page_studies(mission: Mission) -> list[Study]:
 
 # --- formatting -----------------------------------------------------------------
 
-def _f(v: Any) -> bool:
+def _f(v: Any) -> TypeGuard[float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
@@ -91,7 +91,7 @@ def _status(r: dict) -> str:
     return {"plan-error": "refused: unstable sampled loop", "refused": "refused by the schema"}.get(s, s)
 
 
-def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+def md_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
     """A GitHub Markdown table."""
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -129,7 +129,7 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     rows = [[r["leader"], mm(r["tatd_x_m"]), mm(r["paper_tatd_x_m"]), mm(r["tatd_3d_m"]),
              mm(r["formation_deviation_m"]), _status(r)] for r in t.rows]
     s = t.summary
-    spread = s.get("max_over_min_x")
+    spread = s["max_over_min_x"]  # (the leader study always reports it)
     by_leader = {r["leader"]: r for r in t.rows}
     classes = [g for g in graph_classes(mission) if all(ld in by_leader for ld in g)]
     text = [
@@ -190,8 +190,8 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     for a in alphas:
         line = [f"{a:g}"]
         for c in cases:
-            r = cell.get((a, c))
-            line.append(mm(r["tatd_x_m"]) if r and r["status"] == "ok" else _x_alone_cell(r) if r else "—")
+            rc = cell.get((a, c))
+            line.append(mm(rc["tatd_x_m"]) if rc and rc["status"] == "ok" else _x_alone_cell(rc) if rc else "—")
         rows.append(line)
     lqr = t.rows[-1]
     s = t.summary
@@ -338,7 +338,7 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
             for tag in ("unaware", "aware"):
                 r = next((r for r in sweep if r["drone"] == d and r["R_i"] == g and r["tag"] == tag), None)
                 ok = r is not None and "x" not in (r.get("diverged_axes") or "") and _f(r.get("tatd_x_m"))
-                cells.append(mm(r["tatd_x_m"], 1) if ok else ("div." if r else "—"))
+                cells.append(mm(r["tatd_x_m"], 1) if ok and r is not None else ("div." if r else "—"))
             line.append(" / ".join(cells))
         fig_rows.append(line)
     un, aw = s.get("unaware_at_r_opt") or {}, s.get("aware_at_r_opt") or {}
@@ -487,13 +487,13 @@ def _ts_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
              (x, "")) for x in Ts_all] + [("open loop", (None, "open loop"))]:
         line = [label]
         for sname in series:
-            r = cell.get((sname, key[0], key[1]))
-            if r is None:
+            rc = cell.get((sname, key[0], key[1]))
+            if rc is None:
                 line += ["", "", ""]
                 continue
-            line += [f"{mm(r['tatd_x_m'])} ({pct(r.get('over_closed_x'))})",
-                     f"{mm(r['tatd_3d_m'])}" + (f" {_status(r)}" if r["status"] != "ok" else ""),
-                     pct(r.get("max_saturated_share")).lstrip("+")]
+            line += [f"{mm(rc['tatd_x_m'])} ({pct(rc.get('over_closed_x'))})",
+                     f"{mm(rc['tatd_3d_m'])}" + (f" {_status(rc)}" if rc["status"] != "ok" else ""),
+                     pct(rc.get("max_saturated_share")).lstrip("+")]
         rows.append(line)
     header = ["period"] + [f"{s}: {k}" for s in series for k in ("x only (vs closed)", "3-D", "clipped")]
     s = t.summary

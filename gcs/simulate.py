@@ -15,7 +15,7 @@ import numpy as np
 from .model import VehicleModel
 from .rigid_body import RigidBodyTeam
 from .strategy import Plan, Strategy
-from .types import FloatArray
+from .types import BoolArray, FloatArray
 
 PlantKind = Literal["linear", "nonlinear"]
 
@@ -32,7 +32,7 @@ class SimResult:
     """Desired states, (K+1, N, 10)."""
     u: FloatArray
     """Applied (protected) inputs, (K, N, 4)."""
-    saturated: FloatArray
+    saturated: BoolArray
     """Where an input sat on a protection bound, (K, N, 4) bool."""
     strategy: str
     replans: list[int] = field(default_factory=list)

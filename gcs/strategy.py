@@ -98,8 +98,8 @@ def predict(plan: Plan, k0: int, x0: FloatArray, n_steps: int, knows_protection:
     """
     n_steps = max(int(n_steps), 1)
     if plan.predictor is not None:
-        xs, us = plan.predictor.predict(k0, np.asarray(x0, dtype=float), n_steps, knows_protection)
-        return Prediction(k0, xs, us)
+        states, us = plan.predictor.predict(k0, np.asarray(x0, dtype=float), n_steps, knows_protection)
+        return Prediction(k0, states, us)
     xs = np.empty((n_steps + 1,) + x0.shape)
     us = np.empty((n_steps, plan.law.n, 4))
     x = np.array(x0, dtype=float)
@@ -167,12 +167,13 @@ class SemiOpenLoop(Strategy):
         return self.prediction is None or (k - self.prediction.k0) >= self.period_ticks
 
     def command(self, k: int, x_measured: FloatArray) -> FloatArray:
-        if self._due(k):
+        pred = self.prediction
+        if pred is None or self._due(k):
             remaining = max(self.plan.n_ticks - k, 1)
             n = self.horizon_ticks or min(self.period_ticks, remaining)
-            self.prediction = predict(self.plan, k, x_measured, n, self.knows_protection)
+            pred = self.prediction = predict(self.plan, k, x_measured, n, self.knows_protection)
             self.replans.append(k)
-        return self.prediction.command(k)
+        return pred.command(k)
 
 
 class OpenLoop(SemiOpenLoop):

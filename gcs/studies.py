@@ -22,7 +22,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -331,10 +331,10 @@ def run_studies(studies: Sequence[Study], mapper: Mapper | None = None) -> list[
     for si, s in enumerate(studies):
         rows = []
         for spec in s.rows:
-            rec = by_study[si].get((spec.key, spec.tag))
-            if rec is None:
-                rec = _failed("error", f"no run for {spec.key}/{spec.tag}")
-            rows.append(dict(spec.labels) | rec)
+            got = by_study[si].get((spec.key, spec.tag))
+            if got is None:
+                got = _failed("error", f"no run for {spec.key}/{spec.tag}")
+            rows.append(dict(spec.labels) | got)
         tables.append(s.finish(rows))
     return tables
 
@@ -346,7 +346,7 @@ def run_study(study: Study, mapper: Mapper | None = None) -> StudyTable:
 
 # --- helpers for the tables -----------------------------------------------------
 
-def _finite(v: Any) -> bool:
+def _finite(v: Any) -> TypeGuard[float]:
     return isinstance(v, int | float) and math.isfinite(v)
 
 

@@ -100,7 +100,7 @@ def run_parallel(
                 bar.update(1)
             return out
         own = executor is None
-        ex = make_pool(min(workers or default_workers(), len(items))) if own else executor
+        ex = make_pool(min(workers or default_workers(), len(items))) if executor is None else executor
         try:
             futures: dict[Future, int] = {ex.submit(fn, items[i]): i for i in order}
             for fut in as_completed(futures):

@@ -103,7 +103,7 @@ class Team:
 
     def player_state_weight(self, i: int, n_states: int) -> Matrix:
         """Q_i = L_i ⊗ I_n for a per-drone state of size n_states (dense form)."""
-        return np.kron(self.player_laplacian(i), np.eye(n_states))
+        return np.asarray(np.kron(self.player_laplacian(i), np.eye(n_states)), dtype=float)
 
     def components_without_leader(self) -> list[list[int]]:
         """Connected components of the graph that do not contain the leader (0-based).

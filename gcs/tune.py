@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from scipy.optimize import differential_evolution
+from scipy.optimize import Bounds, differential_evolution
 from scipy.stats import qmc
 
 from . import metrics
@@ -110,8 +110,8 @@ class TuneResult:
 
 def decode(z: Sequence[float], n: int, alpha_min: float) -> tuple[list[float], list[float]]:
     """Search vector (N logits, N log10 R) -> (alpha summing to 1, R)."""
-    z = np.asarray(z, dtype=float)
-    logits, logr = z[:n], z[n:]
+    zv = np.asarray(z, dtype=float)
+    logits, logr = zv[:n], zv[n:]
     e = np.exp(logits - logits.max())
     share = e / e.sum()
     alpha = alpha_min + (1.0 - n * alpha_min) * share
@@ -152,7 +152,11 @@ def evaluate(mission: Mission, alpha: Sequence[float] | None, R: Sequence[float]
     (objective value, figures, status, note). Never raises for a bad candidate."""
     fig_name = OBJECTIVES[objective][0]
     try:
-        m = mission if alpha is None else mission.with_updates({"team": {"alpha": list(alpha), "R": list(R)}})
+        if alpha is None:
+            m = mission
+        else:
+            assert R is not None  # given together with alpha
+            m = mission.with_updates({"team": {"alpha": list(alpha), "R": list(R)}})
         with np.errstate(all="ignore"):
             run = run_mission(m)
             base = mission.team()
@@ -230,7 +234,7 @@ def tune_mission(mission: Mission, settings: TuneSettings, pool: Callable[..., l
     init = qmc.scale(qmc.LatinHypercube(d=2 * n, rng=settings.seed).random(pop), lo, hi)
     init[0] = np.clip(encode(a0, r0, settings.alpha_min, settings.r_bounds), lo, hi)
     res = differential_evolution(
-        _serial_objective, bounds, args=(mission, settings), maxiter=gens, init=init, polish=False,
+        _serial_objective, Bounds(lo, hi), args=(mission, settings), maxiter=gens, init=init, polish=False,
         updating="deferred", workers=_GenerationMap(mission, settings, pool, history), rng=settings.seed,
         tol=0.0, atol=0.0,
     )

@@ -8,6 +8,9 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 """Any float64 array."""
 
+BoolArray = npt.NDArray[np.bool_]
+"""Any bool array (masks)."""
+
 Vector = FloatArray
 """A 1-D float array."""
 

@@ -240,6 +240,7 @@ def _gauss_newton(resid, p0: np.ndarray, steps: np.ndarray, lower: np.ndarray, u
         A = J.T @ J
         g = J.T @ r
         improved = False
+        converged: bool | np.bool_ = False
         for _ in range(8):
             try:
                 dp = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)

@@ -126,8 +126,8 @@ def identification_block(results: list[VehicleIdentification], drone_of: dict[in
         def own(k: str) -> bool:  # a poorly fitted value is printed, never written
             return k in med and r.sysid in members[k] and _differs(est[k], med[k])  # noqa: B023 - used in this pass
 
-        own_m = {k: _round(est[k].value) for k in keys if own(k)}
-        own_t = {k: _round(est[k].value) for k in THRUST_KEYS if own(k)}
+        own_m = {k: _round(val) for k in keys if own(k) and (val := est[k].value) is not None}
+        own_t = {k: _round(val) for k in THRUST_KEYS if own(k) and (val := est[k].value) is not None}
         if own_m or own_t:
             entry: dict = {"id": (drone_of or {}).get(r.sysid, r.sysid)}
             if own_m:
@@ -191,25 +191,27 @@ def summary_text(results: list[VehicleIdentification]) -> str:
         lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of flight, vehicle clock mapped by {r.clock}, "
                      f"tilt in {r.tilt_frame} axes, thrust {'with' if r.tilt_compensated else 'without'} "
                      "the station's tilt compensation")
-        rows = [("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
-                ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
-                ("yaw    a_r", r.heading.a, r.heading.delay, r.heading.rms, r.heading.vaf, "rad/s"),
-                ("thrust hover", r.thrust.hover, r.thrust.delay, r.thrust.rms, r.thrust.vaf, "m/s"),
-                ("thrust slope", r.thrust.slope, None, None, None, "")]
+        rows: list[tuple[str, Estimate, Estimate | None, float | None, float | None, str]] = [
+            ("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
+            ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
+            ("yaw    a_r", r.heading.a, r.heading.delay, r.heading.rms, r.heading.vaf, "rad/s"),
+            ("thrust hover", r.thrust.hover, r.thrust.delay, r.thrust.rms, r.thrust.vaf, "m/s"),
+            ("thrust slope", r.thrust.slope, None, None, None, ""),
+        ]
         for name, e, d, rms, vaf, unit in rows:
             q = ""
-            if rms is not None and math.isfinite(rms):
+            if rms is not None and vaf is not None and math.isfinite(rms):
                 q = f"  rms {rms:.3g} {unit}, VAF {100 * vaf:.2f} %"
             dl = ""
-            if d is not None and d.identified:
+            if d is not None and d.value is not None:  # identified
                 lo, hi = d.ci95 if d.ci95 is not None else (d.value, d.value)
                 dl = f"  delay {1e3 * d.value:.1f} [{1e3 * lo:.1f}, {1e3 * hi:.1f}] ms"
             lines.append(f"  {name:15s} {e.text()}{dl}{q}")
         if r.heading.gain is not None and r.heading.gain.identified:
             lines.append(f"  {'yaw    gain':15s} {r.heading.gain.text()} (heading error -> yaw-rate demand)")
-        d = r.delay()
+        dead = r.delay()
         a = r.pitch.a.value
-        if d is not None and a is not None:
-            lines.append(f"  dead time {1e3 * d:.1f} ms = {d * a:.2f} x the pitch time constant 1/a_theta "
-                         f"({1e3 / a:.0f} ms): {'matters for the controller' if d * a > 0.1 else 'small'}")
+        if dead is not None and a is not None:
+            lines.append(f"  dead time {1e3 * dead:.1f} ms = {dead * a:.2f} x the pitch time constant 1/a_theta "
+                         f"({1e3 / a:.0f} ms): {'matters for the controller' if dead * a > 0.1 else 'small'}")
     return "\n".join(lines)

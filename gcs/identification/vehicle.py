@@ -45,7 +45,7 @@ class VehicleIdentification:
             return Estimate("delay_s", "s", None, reason="neither tilt loop identified")
         lo = min(d.ci95[0] for d in ds if d.ci95 is not None) if all(d.ci95 for d in ds) else None
         hi = max(d.ci95[1] for d in ds if d.ci95 is not None) if all(d.ci95 for d in ds) else None
-        return Estimate("delay_s", "s", float(np.mean([d.value for d in ds])),
+        return Estimate("delay_s", "s", float(np.mean([d.value for d in ds if d.value is not None])),
                         (lo, hi) if lo is not None and hi is not None else None)
 
     def estimates(self) -> dict[str, Estimate]:

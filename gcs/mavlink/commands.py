@@ -25,7 +25,7 @@ import time
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, TypedDict, Unpack
 
 from ..errors import GcsError
 from .link import Link, Received, SendBatch, mavlink
@@ -169,6 +169,15 @@ def _addressed_to_us(link: Link, msg: object) -> bool:
     return ts in (0, link.source_system) and tc in (0, link.source_component)
 
 
+class CommandOptions(TypedDict, total=False):
+    """The keyword options of :func:`send_command_long`, passed on by its wrappers."""
+
+    retries: int
+    timeout: float
+    progress_timeout: float
+    check: bool
+
+
 async def send_command_long(
     link: Link,
     target: Target,
@@ -283,7 +292,7 @@ def _message_id(message: int | str) -> int:
 
 
 async def request_message_interval(
-    link: Link, sysid: int | tuple[int, int], msg_id: int | str, rate_hz: float, **kw: float
+    link: Link, sysid: int | tuple[int, int], msg_id: int | str, rate_hz: float, **kw: Unpack[CommandOptions]
 ) -> CommandResult:
     """MAV_CMD_SET_MESSAGE_INTERVAL: stream ``msg_id`` (id or name, e.g. "ATTITUDE") at
     ``rate_hz``; ``rate_hz == 0`` stops the stream (interval -1)."""

@@ -124,8 +124,17 @@ def ned_to_enu_map(lat0: float, lon0: float, h0: float, lat: float, lon: float, 
     degrees, heights in m (ellipsoid); returns (M, t) with enu = M ned + t, m."""
     ov, (ev, nv, uv) = _frame(lat0, lon0, h0)
     om, axes = _frame(lat, lon, h)
-    cols = (nv, ev, tuple(-c for c in uv))  # NED basis vectors in ECEF
-    d = tuple(a - b for a, b in zip(ov, om, strict=True))
-    M = tuple(tuple(sum(ax[i] * col[i] for i in range(3)) for col in cols) for ax in axes)
-    t = tuple(sum(ax[i] * d[i] for i in range(3)) for ax in axes)
+    dv: Vec3 = (-uv[0], -uv[1], -uv[2])  # NED basis vectors in ECEF: nv, ev, dv
+    d: Vec3 = (ov[0] - om[0], ov[1] - om[1], ov[2] - om[2])
+
+    def row(ax: Vec3) -> Vec3:
+        return (_dot(ax, nv), _dot(ax, ev), _dot(ax, dv))
+
+    M: Mat3 = (row(axes[0]), row(axes[1]), row(axes[2]))
+    t: Vec3 = (_dot(axes[0], d), _dot(axes[1], d), _dot(axes[2], d))
     return M, t
+
+
+def _dot(a: Vec3, b: Vec3) -> float:
+    """a . b (summed in index order)."""
+    return float(sum(a[i] * b[i] for i in range(3)))

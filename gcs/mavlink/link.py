@@ -852,8 +852,9 @@ class Link:
         self._reader_registered = True
 
     def _remove_reader(self) -> None:
-        if self._reader_registered and self._loop is not None and not self._loop.is_closed():
-            self._loop.remove_reader(self._reader_fd)
+        fd = self._reader_fd
+        if self._reader_registered and fd is not None and self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(fd)
         self._reader_registered = False
 
     def _on_readable(self) -> None:
@@ -913,6 +914,7 @@ class Link:
         """The reader thread of a stream link."""
         wake = self._wake_r
         transport = self._transport
+        readable: list[int | socket.socket]
         while not self._stop.is_set():
             fd = transport.fileno()
             try:
@@ -922,7 +924,8 @@ class Link:
                         # tcpin/tcp between connections: let pymavlink (re)connect
                         self._read_in_thread()
                     continue
-                readable, _, _ = select.select([fd, wake], [], [], 1.0)
+                watched: list[int | socket.socket] = [fd, wake]
+                readable, _, _ = select.select(watched, [], [], 1.0)
             except (OSError, ValueError) as err:  # descriptor closed under us (reconnect)
                 if self._stop.is_set():
                     break

@@ -17,6 +17,7 @@ an asyncio task; autopilots use it to detect the loss of the ground station.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -90,7 +91,7 @@ class Router:
         if id(link) in self._subs:
             return link
         self._links.append(link)
-        self._subs[id(link)] = link.subscribe(lambda rx, _l=link: self._route(_l, rx))
+        self._subs[id(link)] = link.subscribe(functools.partial(self._route, link))
         return link
 
     def add_vehicle(

@@ -608,7 +608,7 @@ class VehicleTelemetry:
         step back of more than REBOOT_STEP_MS whose own time the re-converged TIMESYNC
         clock maps to at most ``max_delay_s`` before its arrival -- a fresh sample of a
         rebooted vehicle, not a packet seconds late (which the clock would refuse)."""
-        if _newer(prev_ms, new_ms):
+        if prev_ms is None or _newer(prev_ms, new_ms):
             return True
         return prev_ms - new_ms > REBOOT_STEP_MS and self.clock.plausible(new_ms, mono)
 

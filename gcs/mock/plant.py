@@ -76,6 +76,7 @@ class GustModel:
             return self.value
         phi = math.exp(-dt / self.tau)
         scale = np.array([1.0, 1.0, 1.0 / 3.0]) * self.std
+        assert self.rng is not None  # set in __post_init__
         noise = self.rng.normal(size=3) * scale * math.sqrt(1 - phi * phi)
         self.value = np.clip(phi * self.value + noise, -self.bound, self.bound)
         return self.value

@@ -295,6 +295,7 @@ class MockVehicle:
 
     def _vehicle_faults(self, now: float) -> None:
         ap, inj = self.autopilot, self.faults
+        assert inj is not None  # called only when the mock injects faults
         if inj.t0 is None and ap.armed and ap.behaviour == Behaviour.OFFBOARD:
             inj.start_clock(now)
             log.info("sysid %d: offboard: timed faults start (%s)", self.cfg.sysid, inj.spec)

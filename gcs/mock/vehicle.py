@@ -371,7 +371,8 @@ class MockAutopilot:
                 self._last_reject_log = now
                 self._rejects_since_log = 0
             return reason
-        q = tuple(float(v) for v in q)
+        q0, q1, q2, q3 = (float(v) for v in q)  # four: _check_setpoint refused any other length
+        q = (q0, q1, q2, q3)
         roll, pitch, yaw_ned = _quaternion_to_euler(q)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
@@ -555,8 +556,9 @@ class MockAutopilot:
     def _transitions(self, now: float) -> None:
         if not self.armed:
             return
-        if self._datalink_lost(now):
-            self._event(4, f"GCS link lost ({now - self.last_gcs_heartbeat:.1f} s): landing")
+        last_hb = self.last_gcs_heartbeat
+        if last_hb is not None and self._datalink_lost(now):
+            self._event(4, f"GCS link lost ({now - last_hb:.1f} s): landing")
             self.land(now)
         if self.behaviour == Behaviour.TAKEOFF:
             x = self.plant.x

@@ -53,7 +53,7 @@ def message_dtype(msgid: int) -> np.dtype:
     names = list(cls.ordered_fieldnames)
     if len(tokens) != len(names):
         raise ValueError(f"{cls.msgname}: cannot map format {fmt!r} onto {names}")
-    fields = []
+    fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
     for (count, code), name in zip(tokens, names, strict=True):
         k = int(count) if count else 1
         if code == "s":

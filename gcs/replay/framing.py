@@ -36,20 +36,24 @@ import os
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..mavlink.link import mavlink
 
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
+
 __all__ = ["RecordTable", "SkippedRegion", "TlogScan", "crc_extra_table", "scan_bytes", "scan_tlog"]
 
 try:  # pymavlink >= 2.4.4x: the dialect computes X.25 with fastcrc's mcrf4xx
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx  # type: ignore[import-not-found]
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - older pymavlink: its pure-Python x25crc
-    def _mcrf4xx(buf: bytes, crc: int = 0xFFFF) -> int:
+    def _mcrf4xx(data: Buffer, initial: int | None = None) -> int:
         c = mavlink.x25crc()
-        c.crc = crc
-        c.accumulate(buf)
+        c.crc = 0xFFFF if initial is None else initial
+        c.accumulate(bytes(data))
         return int(c.crc)
 
 _MAGIC_V2 = 0xFD
@@ -172,8 +176,10 @@ class _Checker:
             return 0, 0
         return end, 1
 
-    def accept(self, p: int) -> None:
-        self.last_us = int.from_bytes(self.data[p:p + 8], "big")
+    def accept(self, p: int) -> int:
+        """Take the record at ``p`` as the last good one; returns its timestamp, us."""
+        self.last_us = t_us = int.from_bytes(self.data[p:p + 8], "big")
+        return t_us
 
     def resync(self, start: int) -> int:
         """Smallest offset >= start where a fully valid (known id, CRC good) record
@@ -230,8 +236,7 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
                 offsets.append(pending)
                 pending = -1
             offsets.append(p)
-            chk.accept(p)
-            last_us = chk.last_us
+            last_us = chk.accept(p)
             p = end
             continue
         if status == 2:

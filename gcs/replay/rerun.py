@@ -34,6 +34,7 @@ Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -201,6 +202,11 @@ class Identification:
     tick's measurement)."""
     abandoned: bool = False
     """The first ticks' commands were mostly not reproducible (not this controller's): stopped early."""
+
+
+def _tick_before(switch_tick: int) -> Callable[[], int]:
+    """A re-plan's ``now_tick`` that tells it is computed in time for ``switch_tick``."""
+    return lambda: switch_tick - 1
 
 
 def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
@@ -415,7 +421,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             counts["timing"] += 1
             return True
         extra = (R[upto],) if upto is not None and upto != tgt else ()
-        ok = False
+        ok, Y = False, R[tgt]
         for depth in _DEPTHS:  # deeper only when needed: a blocked event loop measures older samples
             cands = _candidates(ts, tgt, cands_time, upto, depth)
             common = _common_time_states(ts, tgt, cands_time, upto, depth)
@@ -510,11 +516,12 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                     R[fm], changed[fm] = saved, saved_changed
                     with ctl._lock:  # again, from the identified measurement, stepping with the plan in force
                         ctl._pending = None
-                    ctl.replan(m, replan_x[m], sw, lambda sw=sw: sw - 1)
+                    ctl.replan(m, replan_x[m], sw, _tick_before(sw))
                     ctl._in_force(k)
                     installed.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k})
                     pend_info = None
             pred_now = ctl._prediction
+            assert pred_now is not None  # an open-loop controller, started above
             resolve(f, lambda k2, f=f, p=pred_now: (lambda Y: model.open_command(p, k2, meas(Y, k2, f),
                                                                                  ts.psi_center[f])),
                     tick_free=False)  # only the heading matters here
@@ -527,7 +534,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                 if pend_info is not None:  # an earlier plan never took over: keep the newest
                     installed.append({"measured_tick": pend_info[0], "switch_tick": pend_info[1],
                                       "in_force_tick": None})
-                ctl.replan(k, meas(R[f], k, f), sw, lambda sw=sw: sw - 1)
+                ctl.replan(k, meas(R[f], k, f), sw, _tick_before(sw))
                 pend_info = (k, sw, f)
     X = np.stack([meas(R[f], int(ticks[f]), f) for f in range(F)]) if F else np.zeros((0, N, 10))
     return Identification(R, X, U, ticks, changed, counts["retimed"], counts["checked"], counts["matched"],
@@ -772,7 +779,7 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
         k = int(ticks[f])
         while deferred and deferred[0][0] <= k:  # the re-plan is computed now; it switches at once (k >= switch)
             _, m, sw, xm = deferred.pop(0)
-            ctl.replan(m, xm, sw, lambda sw=sw: sw - 1)
+            ctl.replan(m, xm, sw, _tick_before(sw))
         x = adv(raw[f], ts.t0_unix + k * h, u_prev)  # the station's measurement, after this re-run's last command
         u = ctl.command(k, x)
         u_prev = u

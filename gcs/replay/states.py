@@ -392,7 +392,7 @@ class Advance:
         self.enabled = enabled
         """Whether measurements are advanced at all."""
 
-    def tau(self, tick_time: np.ndarray, pos_time: np.ndarray) -> np.ndarray:
+    def tau(self, tick_time: float | np.ndarray, pos_time: np.ndarray) -> np.ndarray:
         """Advance (s) from the position samples' arrival to the tick times (broadcasting)."""
         if not self.enabled:
             return np.zeros(np.broadcast(tick_time, pos_time).shape)

@@ -48,7 +48,7 @@ def mock_homes(mission: Mission) -> list[tuple[float, float, float]]:
     out = []
     for v in mission.vehicles():
         if v.home is not None:
-            out.append(tuple(float(c) for c in v.home))
+            out.append((float(v.home[0]), float(v.home[1]), float(v.home[2])))
         else:
             p = start + offsets[v.id - 1]
             out.append((float(p[0]), float(p[1]), 0.0))

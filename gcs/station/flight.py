@@ -910,8 +910,7 @@ class Station:
                 await self._command(v, spec, f"{v.name}: {what}")
             except GcsError as err:
                 self.event(f"{what}-failed", str(err), v.index + 1)
-        if land:  # (another task may have set it meanwhile)
-            v.landing = True
+        v.landing = v.landing or land
 
     async def _wait_landed(self, vehicles: list[FleetVehicle]) -> None:
         """Wait until every one of ``vehicles`` is disarmed on the ground (HEARTBEAT not

@@ -224,7 +224,7 @@ def measurement_section(station: Station) -> dict[str, Any]:
         model = "arrival (delay-aware on, but no link delay was significant: no tick used vehicle time)"
     else:
         model = "arrival"
-    out = {
+    out: dict[str, Any] = {
         "model": model,
         "delay_aware": station.delay_aware,
         "ticks_vehicle_time": used,
@@ -272,7 +272,7 @@ def write_summary(station: Station, outcome: str, error: BaseException | None,
          "compute_ms": round(e.compute_s * 1e3, 3), "late": e.late}
         for e in (ctl.events if ctl else [])
     ]
-    summary = {
+    summary: dict[str, Any] = {
         "mission": m.spec.name,
         "mission_file": m.source,
         "outcome": outcome,

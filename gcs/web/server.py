@@ -127,7 +127,9 @@ class WebServer:
             await self._runner.cleanup()
             self._runner = None
             raise GcsError(f"--web {self.host}:{self.port}: cannot listen there: {err.strerror or err}") from None
-        sock = site._server.sockets[0]  # the bound port (0 asks for a free one)
+        server = site._server
+        assert isinstance(server, asyncio.Server)  # what a started TCPSite serves with
+        sock = server.sockets[0]  # the bound port (0 asks for a free one)
         self.port = int(sock.getsockname()[1])
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}/"

@@ -10,7 +10,7 @@ HEARTBEAT.autopilot it reports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 from .ardupilot import ArduPilotProfile
@@ -63,6 +63,8 @@ class MockProfile(AutopilotProfile):
     """The mock streams everything by default."""
     reads_params: bool = False
     """The mock has no parameter protocol."""
+    _inner_profile: AutopilotProfile = field(init=False, repr=False, compare=False)
+    """The imitated autopilot's profile (set in ``__post_init__``)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_inner_profile", _inner(self.imitates))
@@ -74,7 +76,7 @@ class MockProfile(AutopilotProfile):
     @property
     def inner(self) -> AutopilotProfile:
         """The imitated autopilot's profile."""
-        return self._inner_profile  # type: ignore[attr-defined, no-any-return]
+        return self._inner_profile
 
     def offboard_mode(self) -> CommandSpec:
         """As the imitated autopilot."""
