@@ -78,7 +78,8 @@ def bench() -> None:
 
 
 @bench.command()
-@click.option("--sizes", default="5,10,30", show_default=True, help="comma-separated team sizes, e.g. 5,10,30,100,300,1000")
+@click.option("--sizes", default="5,10,30", show_default=True,
+              help="comma-separated team sizes, e.g. 5,10,30,100,300,1000")
 @click.option("--graphs", default="chain,tree,random", show_default=True)
 @click.option("--r", "rs", default="homogeneous,heterogeneous", show_default=True)
 @click.option("--rate", type=schema_range("controller.command_rate_hz"), default=50.0, show_default=True,
@@ -96,7 +97,8 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
             for r in kinds:
                 row = _one(n, g, r == "heterogeneous", rate)
                 rows.append(row)
-                click.echo(f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  re-plan {row['replan_s'] * 1e3:8.2f} ms"
+                click.echo(f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  "
+                           f"re-plan {row['replan_s'] * 1e3:8.2f} ms"
                            f"  peak {row['peak_mib']:8.1f} MiB")
     with open(out / "scale.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -113,7 +115,8 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
         ns = [x["n"] for x in sel]
         for ax, key, scale_ in zip(axs, ("plan_s", "replan_s", "peak_mib"), (1.0, 1e3, 1.0), strict=True):
             ax.loglog(ns, [x[key] * scale_ for x in sel], "o-", label=f"{g}, {r}")
-    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)"), strict=True):
+    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)"),
+                         strict=True):
         ax.set_xlabel("drones N")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)

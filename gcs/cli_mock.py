@@ -63,29 +63,39 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
                    "udpout:HOST:PORT and the station listens with udpin:HOST:PORT (as PX4 SITL, MAVSDK).")
 @click.option("--gcs", "gcs_url", default=None, metavar="URL",
               help="Explicit connection for a single vehicle, e.g. udpout:127.0.0.1:14550 or udpin:0.0.0.0:14560.")
-@click.option("--sysid", type=click.IntRange(1, 255), default=1, show_default=True, help="System id of vehicle 0; vehicle i gets sysid + i.")
+@click.option("--sysid", type=click.IntRange(1, 255), default=1, show_default=True,
+              help="System id of vehicle 0; vehicle i gets sysid + i.")
 @click.option("--home", "homes", multiple=True, callback=_homes, metavar="X,Y,Z",
               help="Start position ENU m about the origin; repeat once per vehicle.")
 @click.option("--spacing", type=FiniteRange(0.0, 1000.0), default=2.0, show_default=True,
               help="Without --home, vehicle i starts at (i*spacing, 0, 0) ENU m.")
-@click.option("--yaw-enu-deg", type=FiniteRange(-360.0, 360.0), default=90.0, show_default=True, help="Start heading, ENU degrees from east (90: north).")
+@click.option("--yaw-enu-deg", type=FiniteRange(-360.0, 360.0), default=90.0, show_default=True,
+              help="Start heading, ENU degrees from east (90: north).")
 @click.option("--origin", callback=_origin, default=None, metavar="LAT,LON,ALT",
               help="Mission origin (deg, deg, m) for GLOBAL_POSITION_INT [default: 47.397742,8.545594,488].")
 @click.option("--autopilot", type=click.Choice(["px4", "ardupilot"]), default="px4", show_default=True,
               help="Autopilot to imitate (mode numbers, HEARTBEAT.autopilot, thrust reading).")
-@click.option("--hover", type=FiniteRange(0.01, 0.99), default=None, help="Hover thrust 0..1 [default: px4 0.5, ardupilot 0.37].")
+@click.option("--hover", type=FiniteRange(0.01, 0.99), default=None,
+              help="Hover thrust 0..1 [default: px4 0.5, ardupilot 0.37].")
 @click.option("--thrust-slope", type=FiniteRange(0.1, 1000.0), default=None,
               help="m/s^2 per unit thrust near hover [default: px4 g/hover, ardupilot 22].")
 @click.option("--tilt-compensation/--no-tilt-compensation", default=None,
               help="Whether the station divides thrust by cos(roll)cos(pitch) [default: px4 yes, ardupilot no].")
-@click.option("--a-theta", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_theta, show_default=True, help="Pitch loop 1/s.")
-@click.option("--a-phi", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_phi, show_default=True, help="Roll loop 1/s.")
-@click.option("--a-r", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_r, show_default=True, help="Yaw-rate loop 1/s.")
+@click.option("--a-theta", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_theta, show_default=True,
+              help="Pitch loop 1/s.")
+@click.option("--a-phi", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_phi, show_default=True,
+              help="Roll loop 1/s.")
+@click.option("--a-r", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_r, show_default=True,
+              help="Yaw-rate loop 1/s.")
 @click.option("--mass", type=FiniteRange(0.001, 100.0), default=VehicleModel.mass, show_default=True, help="kg.")
-@click.option("--max-tilt-deg", type=FiniteRange(1.0, 89.0), default=45.0, show_default=True, help="Attitude limit of the vehicle.")
-@click.option("--max-yaw-rate-deg", type=FiniteRange(1.0, 2000.0), default=360.0, show_default=True, help="Yaw-rate limit, deg/s.")
-@click.option("--thrust-min", type=FiniteRange(0.0, 1.0), default=0.0, show_default=True, help="Lowest thrust the vehicle applies.")
-@click.option("--thrust-max", type=FiniteRange(0.0, 1.0), default=1.0, show_default=True, help="Highest thrust the vehicle applies.")
+@click.option("--max-tilt-deg", type=FiniteRange(1.0, 89.0), default=45.0, show_default=True,
+              help="Attitude limit of the vehicle.")
+@click.option("--max-yaw-rate-deg", type=FiniteRange(1.0, 2000.0), default=360.0, show_default=True,
+              help="Yaw-rate limit, deg/s.")
+@click.option("--thrust-min", type=FiniteRange(0.0, 1.0), default=0.0, show_default=True,
+              help="Lowest thrust the vehicle applies.")
+@click.option("--thrust-max", type=FiniteRange(0.0, 1.0), default=1.0, show_default=True,
+              help="Highest thrust the vehicle applies.")
 @click.option("--yaw-gain", type=FiniteRange(0.1, 50.0), default=3.0, show_default=True,
               help="Heading loop 1/s: yaw-rate demand = gain * heading error.")
 @click.option("--physics-hz", type=FiniteRange(10.0, 2000.0), default=200.0, show_default=True)
@@ -117,7 +127,8 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 @click.option("--parent-pid", type=click.IntRange(1, 2**22), default=None, hidden=True,
               help="When this process is no longer our parent (the station that spawned us died), fly the "
                    "vehicle's own failsafe (hold, land) and exit once disarmed on the ground (set by spawn_mocks).")
-@click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO", show_default=True)
+@click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO",
+              show_default=True)
 def mock(
     count: int, base_port: int, host: str, listen: bool, gcs_url: str | None, sysid: int,
     homes: list[tuple[float, float, float]], spacing: float, yaw_enu_deg: float,
@@ -187,7 +198,8 @@ def mock(
                 yaw_enu=math.radians(yaw_enu_deg),
                 origin=origin if origin is not None else DEFAULT_ORIGIN,
                 autopilot=autopilot, model=model, thrust_map=tm, limits=limits, physics_hz=physics_hz,
-                offboard_timeout_s=offboard_timeout, gcs_loss_timeout_s=gcs_loss_timeout, takeoff_alt_m=takeoff_alt, climb_speed=climb_speed,
+                offboard_timeout_s=offboard_timeout, gcs_loss_timeout_s=gcs_loss_timeout, takeoff_alt_m=takeoff_alt,
+                climb_speed=climb_speed,
                 land_speed=land_speed, yaw_gain=yaw_gain, latency_ms=latency_ms, loss=loss, noise_std=noise,
                 gust_std=gust, gust_bound=gust_bound, seed=None if seed is None else seed + i,
                 faults=faults, signing_key_file=signing_key_file, require_signing=require_signing,

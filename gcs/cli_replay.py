@@ -63,7 +63,9 @@ class _Parameters(_Loose):
     strategy: Strategy | None = None
     Ts_s: Annotated[float, Field(**field_bounds("controller.Ts"), allow_inf_nan=False)] | None = None
     design: Literal["sampled", "continuous"] | None = None
-    command_rate_hz: Annotated[float, Field(**field_bounds("controller.command_rate_hz"), allow_inf_nan=False)] | None = None
+    command_rate_hz: Annotated[
+        float, Field(**field_bounds("controller.command_rate_hz"), allow_inf_nan=False)
+    ] | None = None
     predictor_knows_protection: bool | None = None
     alpha: list[_Finite] | None = None
     R: list[_Finite | list[_Finite]] | None = None
@@ -140,7 +142,8 @@ def check_summary(tlog: str | Path) -> dict[str, Any] | None:
         raise GcsError(f"{path}: not UTF-8 text (byte {err.start}): not a flight summary; move it away "
                        "to replay the log with --mission") from None
     except (ValueError, RecursionError) as err:
-        raise GcsError(f"{path}: not valid JSON ({str(err)[:200]}); move it away to replay the log with --mission") from None
+        raise GcsError(f"{path}: not valid JSON ({str(err)[:200]}); "
+                       "move it away to replay the log with --mission") from None
     if not isinstance(data, dict):
         raise GcsError(f"{path}: a flight summary is a JSON object, this is a {type(data).__name__}")
     try:
@@ -213,7 +216,8 @@ def mission_mismatch(rp: Any) -> list[str]:
                    "(faster; measurements from the timing rule only).")
 @click.option("--rerun", is_flag=True, help="Feed the logged telemetry through the controller and compare commands.")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default=None, help="Re-run with this strategy.")
-@click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None, help="Re-run with this semi-open period, s.")
+@click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None,
+              help="Re-run with this semi-open period, s.")
 @click.option("--set", "sets", multiple=True, metavar="FIELD=VALUE",
               help="Re-run with a mission field changed (YAML value), e.g. team.R=[600,1,1,1,1]; repeatable.")
 @click.option("--broadcast", "broadcast_url", default=None, metavar="URL",

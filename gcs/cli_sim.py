@@ -48,7 +48,8 @@ def sim(mission: str, strategy: StrategyName | None, out_dir: str | None, plant:
                f"{f['command_rate_hz']:g} Hz, {f['duration_s']:.1f} s mission")
     click.echo(f"  TATD (from {f['tatd_start_s']:g} s)  x-only {f['tatd_x_m']:.4g} m   3-D {f['tatd_3d_m']:.4g} m")
     click.echo(f"  formation deviation  {f['formation_deviation_m']:.4g} m")
-    click.echo(f"  team cost            {f['team_cost']:.5g}  (J_i: {', '.join(f'{c:.4g}' for c in f['player_costs'])})")
+    click.echo(f"  team cost            {f['team_cost']:.5g}  "
+               f"(J_i: {', '.join(f'{c:.4g}' for c in f['player_costs'])})")
     click.echo(f"  time saturated       {', '.join(f'{100 * s:.1f}%' for s in f['saturated_share'])}")
     click.echo(f"  plan {f['plan_time_s']:.2f} s, simulation {f['sim_time_s']:.2f} s, re-plans {f['replans']}")
     click.echo(f"  results in {out}/")

@@ -93,8 +93,10 @@ class ThrustSettings(_Strict):
 class ProtectionSettings(_Strict):
     """Inclination protection (always on)."""
 
-    max_tilt_deg: float = Field(45.0, ge=1, le=60, allow_inf_nan=False, description="largest |pitch|, |roll| in degrees")
-    max_yaw_rate_deg_s: float = Field(360.0, ge=1, le=720, allow_inf_nan=False, description="largest |yaw rate| in deg/s")
+    max_tilt_deg: float = Field(45.0, ge=1, le=60, allow_inf_nan=False,
+                                description="largest |pitch|, |roll| in degrees")
+    max_yaw_rate_deg_s: float = Field(360.0, ge=1, le=720, allow_inf_nan=False,
+                                      description="largest |yaw rate| in deg/s")
     thrust_min: float = Field(0.0, ge=0, lt=1, allow_inf_nan=False)
     thrust_max: float = Field(1.0, gt=0, le=1, allow_inf_nan=False)
 
@@ -166,7 +168,8 @@ class PathSettings(_Strict):
     waypoints: list[Vec3] = Field(min_length=2, max_length=10_000, description="ENU m")
     speed: float = Field(ge=0.01, le=20, allow_inf_nan=False, description="mean speed along the path in m/s")
     r_min: float = Field(ge=0.01, le=100, allow_inf_nan=False, description="fillet radius in m")
-    heading_deg: float = Field(0.0, ge=-360, le=360, allow_inf_nan=False, description="fixed heading, ENU degrees from east")
+    heading_deg: float = Field(0.0, ge=-360, le=360, allow_inf_nan=False,
+                               description="fixed heading, ENU degrees from east")
     hold_s: float = Field(5.0, ge=0, le=600, allow_inf_nan=False, description="time held at the last waypoint")
 
 
@@ -179,14 +182,18 @@ class ControllerSettings(_Strict):
     command_rate_hz: float = Field(50.0, ge=1, le=2000, allow_inf_nan=False)
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
-    tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start")
-    switch_blend_s: float = Field(0.0, ge=0, le=10, allow_inf_nan=False, description="semi-open loop: time over which each new "
+    tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False,
+                                description="TATD counts from this time after the start")
+    switch_blend_s: float = Field(0.0, ge=0, le=10, allow_inf_nan=False,
+                                  description="semi-open loop: time over which each new "
                                   "prediction's commands take over from the old one's (0: at once), s")
-    disturbance_tau_s: float = Field(0.0, ge=0, le=600, allow_inf_nan=False, description="time constant of each vehicle's "
+    disturbance_tau_s: float = Field(0.0, ge=0, le=600, allow_inf_nan=False,
+                                     description="time constant of each vehicle's "
                                      "estimate of a constant acceleration disturbance (trim, attitude bias, wind, "
                                      "a wrong hover thrust), which the commands then cancel, s; 0: off")
     delay_aware: bool = Field(True, description="advance each measurement from the vehicle's own sample time "
-                              "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; false: from its arrival")
+                              "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; "
+                              "false: from its arrival")
 
 
 class FailsafeSettings(_Strict):
@@ -217,8 +224,9 @@ class FailsafeSettings(_Strict):
 class SigningSettings(_Strict):
     """MAVLink 2 signing of every link (gcs.mavlink.signing)."""
 
-    key_file: str = Field(min_length=1, max_length=4096, description="file with the 32-byte key (raw or hex) or a passphrase; "
-                                                    "relative to the mission file; never printed")
+    key_file: str = Field(min_length=1, max_length=4096,
+                          description="file with the 32-byte key (raw or hex) or a passphrase; "
+                          "relative to the mission file; never printed")
     require: bool = Field(True, description="drop unsigned telemetry too (badly signed is always dropped)")
 
 

@@ -54,7 +54,8 @@ def _weights_and_offsets(n: int, heterogeneous: bool, seed: int) -> tuple[list[f
     return R, [[0.0, 1.5 * (i - (n - 1) / 2), 0.0] for i in range(n)]
 
 
-def team_of(n: int, graph: Graph = "chain", heterogeneous: bool = False, seed: int = 0) -> tuple[Team, list[VehicleModel]]:
+def team_of(n: int, graph: Graph = "chain", heterogeneous: bool = False, seed: int = 0) -> tuple[Team,
+                                                                                                 list[VehicleModel]]:
     """The team and vehicle models of :func:`team_plan` (and :func:`team_mission`)."""
     R, offsets = _weights_and_offsets(n, heterogeneous, seed)
     edges = tuple((a - 1, b - 1) for a, b in graph_edges(n, graph, seed))

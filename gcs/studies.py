@@ -798,7 +798,8 @@ def _ts_summary(semi: list[dict], closed: dict, opened: dict) -> dict[str, Any]:
 
 # --- cooperative vs Nash vs lqr -------------------------------------------------
 
-def compare_study(mission: Mission, strategies: Sequence[StrategyName] = COMPARE_STRATEGIES, plant: PlantKind = "linear") -> Study:
+def compare_study(mission: Mission, strategies: Sequence[StrategyName] = COMPARE_STRATEGIES,
+                  plant: PlantKind = "linear") -> Study:
     """Cooperative (Pareto) closed loop against feedback Nash, open-loop Nash and
     general optimal control (independent LQR), all in closed loop on the mission as given."""
     points = [Point(s, {}, (Variant(s, s, plant),)) for s in strategies]

@@ -34,7 +34,8 @@ from ..mavlink.frames import body_to_tilt, quaternion_to_euler
 from ..model import GRAVITY
 from ..replay.decode import LogData
 
-__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "CLOCK_JUMP_TOL_S", "clock_map", "commanded_sysids", "vehicle_series"]
+__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "CLOCK_JUMP_TOL_S", "clock_map",
+           "commanded_sysids", "vehicle_series"]
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 """HEARTBEAT.autopilot of ArduPilot: its angle boost compensates tilt itself."""
@@ -284,5 +285,6 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     a = (t_att >= t0) & (t_att <= t1)
     p = (t_pos >= t0) & (t_pos <= t1)
     return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], roll[c], pitch[c], thrust[c], t_vert[c],
-                         t_att[a], theta[a], phi[a], a_roll[a], a_pitch[a], psi[a], r[a], t_pos[p], vz[p], clock, offset,
+                         t_att[a], theta[a], phi[a], a_roll[a], a_pitch[a], psi[a], r[a], t_pos[p], vz[p], clock,
+                         offset,
                          bool(tilt_compensation), autopilot)

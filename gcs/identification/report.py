@@ -2,8 +2,9 @@
 mission (pure: results in, strings and dicts out).
 
 The block holds ``vehicle_defaults`` (model and thrust: the team's median of each
-identified constant over the vehicles whose fit is not much worse than the best's, and ``model.delay_s``, the attitude loops' dead time from the
-command's send time, which the station compensates) and, under ``vehicles``, an entry for each vehicle whose own
+identified constant over the vehicles whose fit is not much worse than the best's, and
+``model.delay_s``, the attitude loops' dead time from the command's send time, which
+the station compensates) and, under ``vehicles``, an entry for each vehicle whose own
 estimate differs from the median (the median outside its 95 % interval and more than
 :data:`DIFFERS_REL` apart), with only what differs. Parameters that no vehicle's log
 could determine are left out with a comment (the mission's value stays, when the
@@ -21,7 +22,8 @@ import yaml
 from .fit import Estimate
 from .vehicle import VehicleIdentification
 
-__all__ = ["UNEXPLAINED_FACTOR", "UNEXPLAINED_SLACK", "team_members", "DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
+__all__ = ["UNEXPLAINED_FACTOR", "UNEXPLAINED_SLACK", "team_members", "DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL",
+           "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
            "not_identified", "summary_text"]
 
 MODEL_KEYS = ("a_theta", "a_phi", "a_r")

@@ -688,7 +688,8 @@ class Link:
         """
         with self._send_lock:
             self._conn.setup_signing(
-                secret_key, sign_outgoing=sign_outgoing, allow_unsigned_callback=allow_unsigned_callback, link_id=link_id
+                secret_key, sign_outgoing=sign_outgoing, allow_unsigned_callback=allow_unsigned_callback,
+                link_id=link_id
             )
 
     @property

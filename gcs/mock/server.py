@@ -263,7 +263,8 @@ class MockVehicle:
         stop_ev = stop if stop is not None else self._stop
         log.info(
             "sysid %d: mock %s ready on %s (local %s:%d), home ENU %s, yaw_enu %.3f rad",
-            self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home), self.cfg.yaw_enu,
+            self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home),
+            self.cfg.yaw_enu,
         )
         self.ready.set()
         try:
@@ -395,7 +396,8 @@ class MockVehicle:
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
                 self._command(msg, msg.command, params, msg.frame, now)
 
-    def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None, now: float) -> None:
+    def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None,
+                 now: float) -> None:
         ap = self.autopilot
         follow_up: list[mavlink.MAVLink_message] = []
         if cmd == CMD_ARM_DISARM:

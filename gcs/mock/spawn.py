@@ -200,7 +200,8 @@ def _wait_ready(p: subprocess.Popen[str], sysid: int, deadline: float) -> str:
             raise MockError(f"mock sysid {sysid} exited with code {p.returncode} before it was ready")
 
 
-def stop_mocks(procs: Sequence[subprocess.Popen[str] | subprocess.Popen[bytes]], timeout: float = 5.0) -> list[int | None]:
+def stop_mocks(procs: Sequence[subprocess.Popen[str] | subprocess.Popen[bytes]],
+               timeout: float = 5.0) -> list[int | None]:
     """Stop mock processes: SIGTERM, then SIGKILL after ``timeout`` s. Returns exit codes."""
     for p in procs:
         if p.poll() is None:

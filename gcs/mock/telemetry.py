@@ -90,7 +90,8 @@ MAX_INTERVAL_US = 2**31 - 1
 class Telemetry:
     """Builds the mock's messages and decides when each stream is due."""
 
-    def __init__(self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator, now: float) -> None:
+    def __init__(self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator,
+                 now: float) -> None:
         self.ap = ap
         self.mav = mav
         self.cfg = config
@@ -224,7 +225,8 @@ class Telemetry:
         """LOCAL_POSITION_NED about home (the vehicle's own frame), m and m/s, with position noise."""
         ned = frames.enu_to_ned(self._noisy_position() - self.ap.home)
         vel = frames.enu_to_ned(self.ap.plant.velocity)
-        return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned), *(float(v) for v in vel))]
+        return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned),
+                                                   *(float(v) for v in vel))]
 
     def global_position_int(self, now: float) -> list[mavlink.MAVLink_message]:
         """GLOBAL_POSITION_INT from the mission origin and the ENU position (WGS84), with noise."""
@@ -264,7 +266,8 @@ class Telemetry:
     def attitude_target(self, now: float) -> list[mavlink.MAVLink_message]:
         """ATTITUDE_TARGET: what the attitude loop tracks now (the accepted setpoint in offboard)."""
         q, thrust = self.ap.attitude_target()
-        return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0, 0.0, thrust)]
+        return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0,
+                                                0.0, thrust)]
 
     def named_values(self, now: float) -> list[mavlink.MAVLink_message]:
         """NAMED_VALUE_INT SP_OK, SP_REJ, SP_MASK (module docstring)."""

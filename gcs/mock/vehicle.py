@@ -270,7 +270,8 @@ class MockAutopilot:
                 return DENIED
             self.armed = True
             self._event(6, "armed")
-            self._set_mode(self.mode, Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now)
+            self._set_mode(self.mode,
+                           Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now)
             return ACCEPTED
         if not self.armed:
             return ACCEPTED

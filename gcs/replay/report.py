@@ -355,7 +355,8 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
             "position_source": replay.position_source, "mission_start_unix": ts.t0_unix,
             "mission_start_source": ts.t0_source, "command_rate_hz": 1.0 / fl.h,
             "bursts": int(ts.ticks.size), "lead_in_bursts": ts.level_bursts, "repeated_ticks": ts.repeated,
-            "bursts_after_plan_end": ts.after_bursts, "ticks_skipped": int(ticks[-1] + 1 - ticks.size) if ticks.size else 0,
+            "bursts_after_plan_end": ts.after_bursts,
+            "ticks_skipped": int(ticks[-1] + 1 - ticks.size) if ticks.size else 0,
             "held_samples": int(fl.held.sum()), "typical_send_delay_ms": ts.compute_s * 1e3,
         },
         "figures": figs,
@@ -458,7 +459,13 @@ def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
     return path
 
 
-def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None) -> dict[str, Path]:
+def _diverges(first_s: float | None) -> str:
+    """When the re-run first diverged ("never": it did not)."""
+    return _fmt(first_s, "8.2f") + " s" if first_s is not None else "never"
+
+
+def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None) -> dict[str,
+                                                                                                              Path]:
     """Write metrics.json (the whole report) and the plots into ``out``; return the files."""
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
@@ -523,20 +530,23 @@ def summary_table(report: dict[str, Any]) -> str:
     per = fg.get("tatd_3d_per_drone_m") or [None] * len(fg["saturated_share"])
     sat = report["saturation"]
     for i, s in enumerate(fg["saturated_share"]):
-        L.append(f"{i + 1:>5} {_fmt(per[i], '11.4g'):>11} {100 * s:8.1f}% {100 * sat['tilt']['share_per_drone'][i]:6.1f}% "
-                 f"{100 * sat['thrust_min']['share_per_drone'][i]:6.1f}% {100 * sat['thrust_max']['share_per_drone'][i]:6.1f}%")
+        L.append(f"{i + 1:>5} {_fmt(per[i], '11.4g'):>11} {100 * s:8.1f}% "
+                 f"{100 * sat['tilt']['share_per_drone'][i]:6.1f}% "
+                 f"{100 * sat['thrust_min']['share_per_drone'][i]:6.1f}% "
+                 f"{100 * sat['thrust_max']['share_per_drone'][i]:6.1f}%")
     rp = report["replans"]
     if rp["count"]:
-        L.append(f"re-plans {rp['count']}: compute mean {rp['compute_ms_mean']:.1f} ms, max {rp['compute_ms_max']:.1f} ms, "
-                 f"late {rp['late']}")
+        L.append(f"re-plans {rp['count']}: compute mean {rp['compute_ms_mean']:.1f} ms, "
+                 f"max {rp['compute_ms_max']:.1f} ms, late {rp['late']}")
     L.append("")
     L.append("message rates (every type in metrics.json); t from the mission start")
     L.append(f"{'sysid':>5} {'drone':>5} {'message':<22} {'count':>7} {'rate Hz':>8} {'max gap s':>9} {'at t s':>8}")
     for r in report["message_rates"]:
         if r["message"] not in _TABLE_TYPES:
             continue
-        L.append(f"{r['sysid']:>5} {_fmt(r['drone'], 'd') if r['drone'] else '-':>5} {r['message']:<22} {r['count']:>7} "
-                 f"{_fmt(r['rate_hz'], '8.2f'):>8} {_fmt(r['largest_gap_s'], '9.3f'):>9} {_fmt(r['largest_gap_at_s'], '8.2f'):>8}")
+        L.append(f"{r['sysid']:>5} {_fmt(r['drone'], 'd') if r['drone'] else '-':>5} {r['message']:<22} "
+                 f"{r['count']:>7} {_fmt(r['rate_hz'], '8.2f'):>8} {_fmt(r['largest_gap_s'], '9.3f'):>9} "
+                 f"{_fmt(r['largest_gap_at_s'], '8.2f'):>8}")
     if report["events"]:
         L.append("")
         L.append("events:")
@@ -555,7 +565,7 @@ def summary_table(report: dict[str, Any]) -> str:
             L.append(f"{v['drone']:>5} {v['rms']['roll']:10.3g} {v['rms']['pitch']:10.3g} {v['rms']['thrust']:10.3g} "
                      f"{v['rms']['yaw']:10.3g} {v['max']['roll']:10.3g} {v['max']['pitch']:10.3g} "
                      f"{v['max']['thrust']:10.3g} {100 * v['reproduced_share']:7.1f}% "
-                     f"{_fmt(v['first_divergence_s'], '8.2f') + ' s' if v['first_divergence_s'] is not None else 'never':>9}")
+                     + f"{_diverges(v['first_divergence_s']):>9}")
     for n in report["notes"]:
         L.append(f"note: {n}")
     return "\n".join(L)

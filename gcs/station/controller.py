@@ -132,7 +132,8 @@ class FlightController:
         pred = self._in_force(k)
         return pred is not None and k < pred.k0 + len(pred.u)
 
-    def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int, now_tick: Callable[[], int]) -> ReplanEvent:
+    def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int,
+               now_tick: Callable[[], int]) -> ReplanEvent:
         """Predict from a measurement and switch to the new plan at ``switch_tick``.
 
         The measured state is advanced from ``measured_tick`` to ``switch_tick``

@@ -231,8 +231,8 @@ class FleetVehicle:
 
         Arrival-stamped samples: ``x + tau (A x + b u_last)``, tau = now - arrival in
         [0, min(max_age_s, ARRIVAL_ADVANCE_MAX_S)] (tau is normally at most one telemetry
-        period, so the neglected terms are of order (a tau)^2 / 2). With ``delay_aware`` and a significant delay known from
-        the clock: from the sample's vehicle time mapped to station time, exact, through
+        period, so the neglected terms are of order (a tau)^2 / 2). With ``delay_aware`` and a
+        significant delay known from the clock: from the sample's vehicle time mapped to station time, exact, through
         the commands sent (see :meth:`advance`), tau clamped to [0, MAX_ADVANCE_S].
         """
         x = self.try_state(max_age_s, source)

@@ -588,7 +588,8 @@ class Station:
         targets, alts = [], []
         for v in self.fleet:
             home_z = v.state(1.0, self.opt.position_source)[6]
-            alts.append(max(float(self._solved_plan.ref[0, v.index, 6]) - home_z, self.mission.spec.failsafe.takeoff_alt_m))
+            alts.append(max(float(self._solved_plan.ref[0, v.index, 6]) - home_z,
+                            self.mission.spec.failsafe.takeoff_alt_m))
             targets.append(home_z + alts[-1])
 
         async def take_off(v: FleetVehicle) -> None:
@@ -600,7 +601,8 @@ class Station:
         deadline = time.monotonic() + self.opt.takeoff_timeout_s
         while True:
             xs = [v.try_state(1.0, self.opt.position_source) for v in self.fleet]
-            if all(x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x, z in zip(xs, targets, strict=True)):
+            if all(x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x,
+                   z in zip(xs, targets, strict=True)):
                 break
             if time.monotonic() > deadline:
                 raise GcsError(f"takeoff: not every vehicle reached its altitude in {self.opt.takeoff_timeout_s:g} s")
@@ -985,7 +987,8 @@ class Station:
         for v in self.fleet:
             err = None
             if self.record is not None and self._tick < len(self.record.x):
-                e = self.record.x[self._tick, v.index, [0, 3, 6]] - self._solved_plan.ref[self._tick, v.index, [0, 3, 6]]
+                e = self.record.x[self._tick, v.index, [0, 3, 6]] - self._solved_plan.ref[self._tick, v.index,
+                                                                                          [0, 3, 6]]
                 err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
             lines.append(vehicle_line(v, err))
         self.status.show(self.phase, self.clock(), tatd, lines, time.monotonic(), self.status_warnings())

@@ -26,7 +26,8 @@
 * SET_ATTITUDE_TARGET must ignore all body rates or none (type_mask 7).
 * Until streams are requested it sends little more than HEARTBEAT; LOCAL_POSITION_NED
   appears once the EKF has a position (about 40 s after the simulation starts in
-  SITL), so the preflight waits for it (``gcs fly --position-timeout``). Integer parameters travel as C casts. TCP ports serve one client each.
+  SITL), so the preflight waits for it (``gcs fly --position-timeout``). Integer
+  parameters travel as C casts. TCP ports serve one client each.
 """
 
 from __future__ import annotations
@@ -89,7 +90,8 @@ class ArduPilotProfile(AutopilotProfile):
     autopilot_ids: ClassVar[tuple[int, ...]] = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
 
     thrust: ThrustDefaults = field(
-        default_factory=lambda: ThrustDefaults(hover=0.37, slope=22.0, tilt_compensation=False, hover_param="MOT_THST_HOVER")
+        default_factory=lambda: ThrustDefaults(hover=0.37, slope=22.0, tilt_compensation=False,
+                                               hover_param="MOT_THST_HOVER")
     )
     """Thrust with GUID_OPTIONS bit 3: hover ~0.37, ~22 m/s^2 per unit, angle boost on board."""
     setpoints: SetpointTimeout = field(
@@ -113,7 +115,8 @@ class ArduPilotProfile(AutopilotProfile):
     """Parameter whose bit 3 must be set."""
     def __post_init__(self) -> None:
         if self.offboard_custom_mode not in (GUIDED, GUIDED_NOGPS):
-            raise ValueError(f"offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), got {self.offboard_custom_mode}")
+            raise ValueError("offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), "
+                             f"got {self.offboard_custom_mode}")
 
     def offboard_mode(self) -> CommandSpec:
         """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
