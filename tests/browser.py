@@ -41,7 +41,7 @@ class Browser:
         self.ws: aiohttp.ClientWebSocketResponse | None = None
         self._id = 0
 
-    async def __aenter__(self) -> "Browser":
+    async def __aenter__(self) -> Browser:
         exe = chromium_path()
         assert exe, "no chromium"
         self.proc = subprocess.Popen([exe, *FLAGS, f"--user-data-dir={self.dir}", self.url],

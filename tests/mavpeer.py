@@ -139,7 +139,7 @@ class Peer:
         self._thread.join(2.0)
         self.conn.close()
 
-    def __enter__(self) -> "Peer":
+    def __enter__(self) -> Peer:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -24,8 +24,7 @@ from typing import Any
 import click
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from gcs.cli import cli
 from gcs.cli_params import FiniteRange, ensure_writable_dir

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from flights import ROOT
+
 from gcs.errors import PlanError
 from gcs.mission import load_mission
 from gcs.model import VehicleModel

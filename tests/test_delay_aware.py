@@ -35,7 +35,6 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 import fault_matrix as fm  # noqa: E402
 
-
 # -- the exact advance ------------------------------------------------------------------
 
 def _vehicle() -> FleetVehicle:

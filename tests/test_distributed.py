@@ -17,13 +17,11 @@ import sys
 import time
 from pathlib import Path
 
+import distributed
 import pytest
-import yaml
 
 from gcs.cli_study import build_study
 from gcs.mission import load_mission
-
-import distributed  # noqa: E402  (in the "test" and "dask" extras)
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = {"plan_time_s", "sim_time_s"}  # wall times differ between any two runs

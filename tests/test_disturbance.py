@@ -8,8 +8,8 @@ from collections import deque
 
 import numpy as np
 import pytest
-
 from flights import fly_on_mocks, short_mission
+
 from gcs.model import VehicleModel
 from gcs.station.fleet import FleetVehicle, zoh_table
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
 
-from gcs.games import axis_reference, pareto_axis_problem
+from gcs.games import pareto_axis_problem
 from gcs.lq import continuous_tracking, sampled_tracking
 from gcs.model import AXES, AXIS_STATES
 
@@ -106,8 +106,8 @@ def test_tridiagonal_eigen_path_matches_numpy_eigh():
     congruence of gcs.modal to rounding, and its laws equal those of numpy's eigh."""
     from gcs.games import pareto_axis_law
     from gcs.modal import ModalBasis, modal_basis, symmetric_eigh
-    from gcs.reference import FormationReference
     from gcs.model import VehicleModel
+    from gcs.reference import FormationReference
     from gcs.scale import graph_edges
     from gcs.team import Team
 

@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
 import fault_matrix as fm  # noqa: E402
+
 from gcs.mock.faults import FaultInjector, FaultSpec, FaultSpecError  # noqa: E402
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two

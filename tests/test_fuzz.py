@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from gcs.mavlink.frames import build_attitude_command, quaternion_to_euler
 from gcs.mavlink.link import mavlink
@@ -277,7 +276,7 @@ class _MockPeer:
                 again = time.monotonic() + 1.0
             try:
                 data, _ = self.sock.recvfrom(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             for m in self.rx.parse_buffer(data) or []:
                 if m.get_type() == "TIMESYNC" and m.ts1 == self.ts and m.tc1 != 0:
@@ -474,8 +473,8 @@ def test_station_survives_fuzzed_telemetry_from_the_vehicles_own_address(tmp_pat
     HEARTBEAT to the end, and every SET_ATTITUDE_TARGET it sent is protected."""
     import fault_matrix as fm
 
-    from gcs.mission import load_mission
     from gcs.mavlink.link import mavutil
+    from gcs.mission import load_mission
     from gcs.station.dryrun import free_udp_ports
 
     base = fm.short_mission(tmp_path)

@@ -101,7 +101,7 @@ def _best_response_gap(feedback: bool, cheat: bool = False) -> float:
     J_eq = _player_cost(i, team, xs, ra, us[:, i], h, k_ax)
     # best response: others keep their strategies (feedback laws, or fixed input trajectories)
     others = [j for j in range(3) if j != i]
-    Phi, c = np.eye(6), x0.copy()
+    c = x0.copy()
     G = np.zeros((6, K))
     Xc, Xg = [c.copy()], [G.copy()]
     for k in range(K):

@@ -19,19 +19,19 @@ import pymap3d
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.quaternion import QuaternionBase  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.quaternion import QuaternionBase
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil imported before without MAVLINK20
     mavutil.set_dialect(mavutil.current_dialect)
 
-from gcs.mavlink import frames  # noqa: E402
-from gcs.mock import spawn_mocks, stop_mocks  # noqa: E402
-from gcs.mock.config import DEFAULT_ORIGIN  # noqa: E402
-from gcs.mock.modes import px4_custom_mode  # noqa: E402
-from gcs.mock.plant import Plant, zoh_discretize  # noqa: E402
-from gcs.model import VehicleModel  # noqa: E402
-from gcs.protection import ProtectionLimits, ThrustMap  # noqa: E402
+from gcs.mavlink import frames
+from gcs.mock import spawn_mocks, stop_mocks
+from gcs.mock.config import DEFAULT_ORIGIN
+from gcs.mock.modes import px4_custom_mode
+from gcs.mock.plant import Plant, zoh_discretize
+from gcs.model import VehicleModel
+from gcs.protection import ProtectionLimits, ThrustMap
 
 M = mavutil.mavlink
 LOITER = px4_custom_mode(4, 3)

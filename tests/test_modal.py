@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import paper_team
 
 from gcs.games import lqr_axis_law, lqr_axis_problem, pareto_axis_law, pareto_axis_problem
 from gcs.lq import continuous_tracking, sampled_tracking
 from gcs.modal import DenseBasis, ModalBasis, modal_basis
 from gcs.model import AXES, AXIS_STATES, VehicleModel
-
-from conftest import paper_team
 
 
 def _ref(n_ticks: int, n_states: int, seed: int = 0) -> np.ndarray:

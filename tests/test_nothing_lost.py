@@ -22,8 +22,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from flights import ROOT, finish, short_mission, wait_for_line
 
-from flights import ROOT, finish, short_mission, start_gcs, wait_for_line
 from gcs.mavlink.tlog import read_tlog
 from gcs.replay.framing import scan_tlog
 

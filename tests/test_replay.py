@@ -26,9 +26,9 @@ import pytest
 import yaml
 
 from gcs.mavlink.frames import build_attitude_command
+from gcs.mavlink.geodesy import MissionOrigin
 from gcs.mavlink.link import Received, mavlink, mavutil
 from gcs.mavlink.telemetry import VehicleTelemetry
-from gcs.mavlink.geodesy import MissionOrigin
 from gcs.mission import load_mission
 from gcs.replay.decode import load_log
 from gcs.replay.framing import scan_bytes, scan_tlog
@@ -83,7 +83,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
                 strategies = ("closed", "semi-open")
                 for strat in strategies:
                     out = shared / strat
-                    for attempt in (1, 2):  # a loaded machine can make the mock refuse OFFBOARD: fly again once
+                    for _attempt in (1, 2):  # a loaded machine can make the mock refuse OFFBOARD: fly again once
                         shutil.rmtree(out, ignore_errors=True)
                         r = subprocess.run([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run",
                                             "--strategy", strat, "--out", str(out)], capture_output=True, text=True,

@@ -12,9 +12,8 @@ import time
 from pathlib import Path
 
 import pytest
-from pymavlink import mavutil
-
 from flights import finish, short_mission, start_gcs, wait_for_line
+from pymavlink import mavutil
 
 pytestmark = [pytest.mark.xdist_group("flights-1"), pytest.mark.slow]
 

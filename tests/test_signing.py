@@ -272,6 +272,7 @@ def test_station_ignores_spoofed_telemetry_of_a_vehicle(tmp_path):
     with the clean TATD, and the dropped packets are counted in summary.json."""
     sys.path.insert(0, str(ROOT / "tools"))
     import fault_matrix as fm
+
     from gcs.mission import load_mission
 
     key_file = tmp_path / "fleet.key"

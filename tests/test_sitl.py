@@ -16,11 +16,11 @@ import time
 from pathlib import Path
 
 import pytest
-
 from flights import ROOT, finish, start_gcs, summary, wait_for_line, write_mission
+
 from gcs.mavlink.frames import quaternion_to_euler
-from gcs.mission import load_mission
 from gcs.mavlink.tlog import read_tlog
+from gcs.mission import load_mission
 from gcs.station.sitl import SitlFleet, sitl_vehicles, start_sitl
 
 SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"

@@ -12,11 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
+from flights import WAYPOINTS, finish, gcs_cmd, short_mission, start_gcs, summary, wait_for_line, write_mission
 from pymavlink import mavutil
 
-from flights import ROOT, WAYPOINTS, finish, gcs_cmd, short_mission, start_gcs, summary, wait_for_line, write_mission
 from gcs.mission import load_mission
 from gcs.station.dryrun import mock_vehicles, start_dry_run
 

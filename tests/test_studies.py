@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from gcs.mission import load_mission
 from gcs.studies import format_rows, leader_alpha

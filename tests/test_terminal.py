@@ -16,8 +16,8 @@ import time
 from collections import Counter
 
 import pytest
-
 from flights import short_mission
+
 from gcs.station.status import Clock, StatusBoard, VehicleLine
 
 ERASE = re.compile(r"\x1b\[(\d+)F\x1b\[J")

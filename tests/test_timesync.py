@@ -46,7 +46,7 @@ def test_minimum_rtt_filter_beats_the_mean_under_jitter():
     for i in range(40):
         jitter = rng.random() * 0.1
         assert exchange(est, 10.0 + 0.25 * i, 0.1, 0.1 + jitter) in ("accepted",)
-        offs.append(((10.0 + 0.25 * i + 0.1 - BOOT) - (10.0 + 0.25 * i + (0.2 + jitter) / 2)))
+        offs.append((10.0 + 0.25 * i + 0.1 - BOOT) - (10.0 + 0.25 * i + (0.2 + jitter) / 2))
     err = abs(est.offset_s + BOOT)
     assert err < 0.006, err
     assert abs(np.mean(offs[-16:]) + BOOT) > 0.015

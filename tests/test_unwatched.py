@@ -13,7 +13,6 @@ import signal
 import time
 
 import pytest
-
 from flights import finish, short_mission, start_gcs, summary, wait_for_line
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-2")]

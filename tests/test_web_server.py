@@ -158,7 +158,7 @@ def test_an_address_in_use_is_a_clear_error():
             s.bind(("127.0.0.1", 0))
             s.listen()
             port = s.getsockname()[1]
-            srv = WebServer("127.0.0.1", port, lambda: {})
+            srv = WebServer("127.0.0.1", port, dict)
             with pytest.raises(GcsError, match=f"--web 127.0.0.1:{port}: cannot listen there"):
                 await srv.start()
     run(main())

@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 import pytest
-
 from flights import WAYPOINTS
+
 from gcs import metrics
 from gcs.mission import load_mission
 from gcs.web.server import parse_address

@@ -14,7 +14,6 @@ import os
 import re
 import signal
 import socket
-import subprocess
 import urllib.error
 import urllib.request
 from collections import Counter
@@ -22,7 +21,6 @@ from pathlib import Path
 
 import aiohttp
 import pytest
-
 from browser import Browser, chromium_path
 from flights import WAYPOINTS, finish, start_gcs, summary, wait_for_line
 

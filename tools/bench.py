@@ -43,11 +43,11 @@ from scipy.linalg import solve_continuous_are  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
 from gcs.games import axis_reference, dense_pareto_problem, pareto_axis_problem, solve_game  # noqa: E402
-from gcs.lq import continuous_tracking, sampled_tracking  # noqa: E402
+from gcs.lq import continuous_tracking  # noqa: E402
 from gcs.mission import load_mission  # noqa: E402
-from gcs.model import AXES, AXIS_INPUT, AXIS_STATES, axis_slice  # noqa: E402
-from gcs.planning import build_plan, command_grid, mission_path  # noqa: E402
+from gcs.model import AXES, AXIS_INPUT, axis_slice  # noqa: E402
 from gcs.path import formation_reference  # noqa: E402
+from gcs.planning import build_plan, command_grid, mission_path  # noqa: E402
 from gcs.strategy import predict  # noqa: E402
 
 
@@ -229,7 +229,6 @@ def main() -> None:
         law200 = solve_game(team, models, form200, h200, "pareto", "continuous")
         r = timed(lambda: solve_game(team, models, form50, h50, "pareto", "sampled"), args.repeat)
         add("paper solve_game sampled 50 Hz (BLAS 1 thread)", r, f"K={form50.shape[0] - 1}")
-        law50 = r["_out"]
         r = timed(lambda: build_plan(paper), args.repeat)
         add("paper build_plan (continuous 200 Hz, incl. predictor)", r)
         plan = r["_out"]

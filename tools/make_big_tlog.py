@@ -54,9 +54,9 @@ import yaml  # noqa: E402
 
 from gcs import metrics  # noqa: E402
 from gcs.mavlink.frames import build_attitude_command, tilt_to_body  # noqa: E402
+from gcs.mavlink.geodesy import MissionOrigin  # noqa: E402
 from gcs.mavlink.link import Received, mavlink  # noqa: E402
 from gcs.mavlink.telemetry import VehicleTelemetry  # noqa: E402
-from gcs.mavlink.geodesy import MissionOrigin  # noqa: E402
 from gcs.mission import load_mission  # noqa: E402
 from gcs.planning import build_plan  # noqa: E402
 
