@@ -117,7 +117,7 @@ class LogData:
         order = np.argsort(self.records.msgid, kind="stable")
         ids, starts = np.unique(self.records.msgid[order], return_index=True)
         ends = np.append(starts[1:], order.size)
-        self._by_id = {int(i): order[s:e] for i, s, e in zip(ids, starts, ends, strict=True)}
+        self._by_id = {int(i): order[s:e] for i, s, e in zip(ids, starts, ends, strict=False)}
 
     @property
     def path(self) -> str:
