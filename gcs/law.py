@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import ShapeError
 from .modal import Basis, DenseBasis
-from .model import AXIS_INPUT, AXES, N_INPUTS, Axis, axis_slice
+from .model import AXES, AXIS_INPUT, N_INPUTS, Axis, axis_slice
 from .types import FloatArray
 
 
@@ -38,14 +38,15 @@ class AffineLaw:
             object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=float))
         b, kb, pb = self.basis.shape
         if self.G_steady.shape != (b, pb, kb) or self.G_tail.shape[1:] != (b, pb, kb):
-            raise ShapeError(f"gains must be (b, pb, kb) = {(b, pb, kb)}, got {self.G_steady.shape}, {self.G_tail.shape}")
+            raise ShapeError(f"gains must be (b, pb, kb) = {(b, pb, kb)}, "
+                             f"got {self.G_steady.shape}, {self.G_tail.shape}")
         if self.g.ndim != 3 or self.g.shape[1:] != (b, pb) or self.G_tail.shape[0] > self.g.shape[0]:
             raise ShapeError(f"feed-forward must be (n_ticks, {b}, {pb}), got {self.g.shape}")
 
     @classmethod
-    def dense(cls, K: FloatArray, k: FloatArray) -> "AffineLaw":
+    def dense(cls, K: FloatArray, k: FloatArray) -> AffineLaw:
         """A law from dense gains K (T, p, m) and feed-forward k (T, p), one block."""
-        T, p, m = K.shape
+        _, p, m = K.shape
         basis = DenseBasis(m, p)
         return cls(basis, K[0][None].copy(), K[:, None], k[:, None])
 

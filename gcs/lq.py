@@ -36,13 +36,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import expm
 
 from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
-from .reference import BlockReference
 from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel, sampled_kernel_for
+from .reference import BlockReference
 from .types import FloatArray, Matrix
 
 
@@ -196,14 +197,14 @@ class BlockProblem:
             raise ShapeError(f"block matrices must be (b, ., .), got A {self.A.shape}")
 
 
-def _check_ref(ref: "BlockReference | FloatArray", b: int, k: int) -> BlockReference:
+def _check_ref(ref: BlockReference | FloatArray, b: int, k: int) -> BlockReference:
     ref = BlockReference.of(ref)
     if ref.shape[1:] != (b, k) or ref.shape[0] < 2:
         raise ShapeError(f"block reference must be (K+1, {b}, {k}) with K >= 1, got {ref.shape}")
     return ref
 
 
-def _c(a: FloatArray) -> FloatArray:
+def _c(a: npt.ArrayLike) -> FloatArray:
     return np.ascontiguousarray(a, dtype=float)
 
 
@@ -218,7 +219,7 @@ def _tick_major(a: FloatArray) -> FloatArray:
 
 
 def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray,
-          group_of: "np.ndarray | None" = None, members: "np.ndarray | None" = None,
+          group_of: np.ndarray | None = None, members: np.ndarray | None = None,
           filled: bool = False) -> list[AffineLaw]:
     """The laws from the kernels' tick-major outputs.
 
@@ -243,7 +244,7 @@ def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray
                       else g_out[:, row]) for row in members]
 
 
-def _groups(pr: "BlockProblem") -> "np.ndarray | None":
+def _groups(pr: BlockProblem) -> np.ndarray | None:
     """Riccati groups of the blocks: blocks with bit-equal (A, B, Q, R, QT) share one
     Riccati pass. group_of (b,) numbered by first occurrence, or None if all differ."""
     b = pr.A.shape[0]
@@ -258,7 +259,7 @@ def _groups(pr: "BlockProblem") -> "np.ndarray | None":
 
 
 def continuous_law(
-    pr: BlockProblem, h: float, ref: "BlockReference | FloatArray", basis: Basis, store: bool = False
+    pr: BlockProblem, h: float, ref: BlockReference | FloatArray, basis: Basis, store: bool = False
 ) -> tuple[AffineLaw, FloatArray, FloatArray]:
     """Continuous-time optimum of a batch of problems, sampled at the grid of ``ref``
     (a block reference or a (K+1, b, k) array).
@@ -304,7 +305,7 @@ def continuous_law(
 
 
 def sampled_law(
-    pr: BlockProblem, h: float, ref: "BlockReference | FloatArray", basis: Basis
+    pr: BlockProblem, h: float, ref: BlockReference | FloatArray, basis: Basis
 ) -> tuple[AffineLaw, FloatArray]:
     """Optimal ZOH inputs of a batch of problems over the grid of ``ref`` (a block
     reference or a (K+1, b, k) array).
@@ -323,7 +324,7 @@ def sampled_law(
 
 
 def sampled_laws(
-    pr: BlockProblem, h: float, refs: "list[BlockReference | FloatArray]", basis: Basis, dedup: bool = True,
+    pr: BlockProblem, h: float, refs: list[BlockReference | FloatArray], basis: Basis, dedup: bool = True,
     unrolled: bool = True,
 ) -> tuple[list[AffineLaw], FloatArray]:
     """:func:`sampled_law` of the same problems for several references at once.
@@ -336,10 +337,10 @@ def sampled_laws(
     Returns (laws, P_0 (b, k, k)).
     """
     b, k, p_in = pr.B.shape
-    refs = [_check_ref(r, b, k) for r in refs]
-    K = refs[0].shape[0] - 1
-    if any(r.shape[0] != K + 1 for r in refs):
-        raise ShapeError(f"references must share one grid, got {[r.shape[0] for r in refs]}")
+    blocks = [_check_ref(r, b, k) for r in refs]
+    K = blocks[0].shape[0] - 1
+    if any(r.shape[0] != K + 1 for r in blocks):
+        raise ShapeError(f"references must share one grid, got {[r.shape[0] for r in blocks]}")
     group_of = _groups(pr) if dedup else None
     rep = np.arange(b) if group_of is None else np.unique(group_of, return_index=True)[1]
     nq = len(rep)
@@ -349,17 +350,17 @@ def sampled_laws(
     sc = sampled_cost_shared(A[0], B[0], Q, R, h) if shared else sampled_cost(A, B, Q, R, h)
     z = sc.blocks()
     # members (reference r, block j), ordered by Riccati group
-    nr = len(refs)
+    nr = len(blocks)
     order = np.lexsort((np.repeat(np.arange(nr), b), np.tile(gq, nr)))  # by group, then reference, then block
     members = np.empty((nr, b), dtype=np.int64)
     members.reshape(-1)[order] = np.arange(nr * b)
     first = np.searchsorted(np.tile(gq, nr)[order], np.arange(nq + 1)).astype(np.int64)
-    n_series = np.cumsum([0] + [r.series.shape[0] for r in refs])
-    series = np.concatenate([r.series for r in refs]) if nr > 1 else refs[0].series
-    scale = np.concatenate([r.scale for r in refs])[order]
-    offset = np.concatenate([r.offset for r in refs])[order]
-    which = np.concatenate([r.which + n_series[i] for i, r in enumerate(refs)])[order]
-    v_end = np.concatenate([-np.einsum("bij,bj->bi", pr.QT, r.at(K)) for r in refs])[order]
+    n_series = np.cumsum([0] + [r.series.shape[0] for r in blocks])
+    series = np.concatenate([r.series for r in blocks]) if nr > 1 else blocks[0].series
+    scale = np.concatenate([r.scale for r in blocks])[order]
+    offset = np.concatenate([r.offset for r in blocks])[order]
+    which = np.concatenate([r.which + n_series[i] for i, r in enumerate(blocks)])[order]
+    v_end = np.concatenate([-np.einsum("bij,bj->bi", pr.QT, r.at(K)) for r in blocks])[order]
     K_out = np.empty((K, nq, p_in, k))
     K_held = np.empty((nq, p_in, k))
     g_out = np.empty((K, nr * b, p_in))
@@ -445,8 +446,8 @@ def continuous_tracking(
     pr, ref_b, basis = _dense(A, B, Q, R, QT, ref)
     K_steps = ref.shape[0] - 1
     if method == "fast":
-        law, s_all, p_all = continuous_law(pr, h, ref_b, basis, store=True)
-        return law, (s_all[:, 0] if store_s else None), p_all[:, 0]
+        law, s_blocks, p_blocks = continuous_law(pr, h, ref_b, basis, store=True)
+        return law, (s_blocks[:, 0] if store_s else None), p_blocks[:, 0]
     if method != "recursion":
         raise ValueError(f"method must be 'fast' or 'recursion', got {method!r}")
     m = A.shape[0]

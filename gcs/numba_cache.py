@@ -12,19 +12,22 @@ from __future__ import annotations
 
 import os
 import tempfile
+from typing import Any
 
 
 def ensure_locator(py_file: str) -> None:
     """Make sure numba can cache the functions of the module ``py_file`` (see above)."""
     from numba.core import caching, config
 
-    if config.CACHE_DIR:
+    if getattr(config, "CACHE_DIR", ""):
         return
-    for locator in caching.CacheImpl._locator_classes:  # noqa: SLF001 - numba's own order
+    locators: list[Any] = list(caching.CacheImpl._locator_classes)
+    for locator in locators:
         try:
             if locator.from_function(ensure_locator, py_file) is not None:
                 return
-        except Exception:  # a locator that cannot tell: try the next
+        except Exception:  # noqa: BLE001 - a locator that cannot tell: try the next
             continue
     uid = getattr(os, "getuid", lambda: "user")()
-    config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"gcs-numba-cache-{uid}")
+    cfg: Any = config  # numba.core.config sets its attributes at run time
+    cfg.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"gcs-numba-cache-{uid}")

@@ -20,16 +20,16 @@ when asked for (:class:`gcs.strategy.Prediction` keeps the block states).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from numba import njit
 
 from .law import TeamLaw
 from .modal import DenseBasis, ModalBasis
-from .numba_cache import ensure_locator
 from .model import AXES, AXIS_INPUT, AXIS_STATES, Axis
+from .numba_cache import ensure_locator
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .types import FloatArray
@@ -187,7 +187,7 @@ class Predictor:
         return zs, us
 
     @staticmethod
-    def _predict_runs(ax: "_Axis", L, k0: int, n: int, knows: bool, zs: FloatArray, us: FloatArray) -> None:
+    def _predict_runs(ax: _Axis, L, k0: int, n: int, knows: bool, zs: FloatArray, us: FloatArray) -> None:
         """The modal prediction in runs (module docstring): fills zs (n+1, b, kb) and us (n, N)."""
         ws = np.empty((n, zs.shape[1]))
         none = np.empty(0)
@@ -226,7 +226,7 @@ class Predictor:
         if self.batched:  # O(n N^2) per axis: the axes on the planner's two threads
             from .games import _axis_pool
 
-            blocks = dict(zip(AXES, _axis_pool(2).map(one, AXES)))
+            blocks = dict(zip(AXES, _axis_pool(2).map(one, AXES), strict=True))
         else:
             blocks = {axis: one(axis) for axis in AXES}
 

@@ -77,10 +77,10 @@ def _copy2(src, dst, n, m):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _mm(A, B, out, n, m, l):  # pragma: no cover - compiled
-    """out = A B for A (n, m), B (m, l) (sizes as arguments: constants unroll)."""
+def _mm(A, B, out, n, m, p):  # pragma: no cover - compiled
+    """out = A B for A (n, m), B (m, p) (sizes as arguments: constants unroll)."""
     for i in range(n):
-        for j in range(l):
+        for j in range(p):
             acc = 0.0
             for t in range(m):
                 acc += A[i, t] * B[t, j]
@@ -88,10 +88,10 @@ def _mm(A, B, out, n, m, l):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _mtm(A, B, out, n, m, l):  # pragma: no cover - compiled
-    """out = A^T B for A (m, n), B (m, l)."""
+def _mtm(A, B, out, n, m, p):  # pragma: no cover - compiled
+    """out = A^T B for A (m, n), B (m, p)."""
     for i in range(n):
-        for j in range(l):
+        for j in range(p):
             acc = 0.0
             for t in range(m):
                 acc += A[t, i] * B[t, j]

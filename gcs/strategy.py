@@ -13,15 +13,15 @@ predictor (10d-f), to show the divergence that causes).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Callable
 
 import numpy as np
 
 from .games import TeamLaw
-from .predictor import Predictor
 from .plant import DiscretePlant
+from .predictor import Predictor
 from .protection import InputBounds
 from .reference import FormationReference
 from .types import FloatArray
@@ -41,7 +41,7 @@ class Plan:
     """Command grid in s from the mission start, (K+1,)."""
     formation: FormationReference
     """Desired states on the grid, compact: the central path's (K+1, 10) plus offsets (N, 10)."""
-    predictor: "Predictor | None" = None
+    predictor: Predictor | None = None
     """The compiled predictor (None: step tick by tick in Python, the reference)."""
 
     @cached_property
@@ -70,7 +70,7 @@ class Prediction:
 
     k0: int
     """First tick of the prediction."""
-    states: "FloatArray | Callable[[], FloatArray]"
+    states: FloatArray | Callable[[], FloatArray]
     """The predicted states (see :attr:`x`), or a function that computes them when first asked."""
     u: FloatArray
     """Protected commands for ticks k0..k0+n-1, (n, N, 4)."""
@@ -98,8 +98,8 @@ def predict(plan: Plan, k0: int, x0: FloatArray, n_steps: int, knows_protection:
     """
     n_steps = max(int(n_steps), 1)
     if plan.predictor is not None:
-        xs, us = plan.predictor.predict(k0, np.asarray(x0, dtype=float), n_steps, knows_protection)
-        return Prediction(k0, xs, us)
+        states, us = plan.predictor.predict(k0, np.asarray(x0, dtype=float), n_steps, knows_protection)
+        return Prediction(k0, states, us)
     xs = np.empty((n_steps + 1,) + x0.shape)
     us = np.empty((n_steps, plan.law.n, 4))
     x = np.array(x0, dtype=float)
@@ -167,12 +167,13 @@ class SemiOpenLoop(Strategy):
         return self.prediction is None or (k - self.prediction.k0) >= self.period_ticks
 
     def command(self, k: int, x_measured: FloatArray) -> FloatArray:
-        if self._due(k):
+        pred = self.prediction
+        if pred is None or self._due(k):
             remaining = max(self.plan.n_ticks - k, 1)
             n = self.horizon_ticks or min(self.period_ticks, remaining)
-            self.prediction = predict(self.plan, k, x_measured, n, self.knows_protection)
+            pred = self.prediction = predict(self.plan, k, x_measured, n, self.knows_protection)
             self.replans.append(k)
-        return self.prediction.command(k)
+        return pred.command(k)
 
 
 class OpenLoop(SemiOpenLoop):

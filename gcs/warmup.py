@@ -121,9 +121,10 @@ def is_cached(name: str) -> bool:
     if sig in disp.overloads:
         return True
     try:  # the cache's index only (the kernel itself is loaded by compile_kernels)
-        cache = disp._cache  # noqa: SLF001 - numba's own cache of the dispatcher
-        return bool(cache._enabled) and cache._index_key(sig, disp.targetctx.codegen()) in cache._cache_file._load_index()
-    except Exception:  # numba internals differ: assume not cached
+        cache = disp._cache
+        key = cache._index_key(sig, disp.targetctx.codegen())
+        return bool(cache._enabled) and key in cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - numba internals differ: assume not cached
         return False
 
 
@@ -173,7 +174,8 @@ def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
     child: subprocess.Popen[bytes] | None = None
     try:
         w.names = kernels_for(design, n_drones)  # imports numba here, not in the caller's thread
-        mine, theirs = list(w.names), []
+        mine: list[str] = list(w.names)
+        theirs: list[str] = []
         if parallel and len(mine) > 1 and not is_cached(_split(mine)[1][0]):
             mine, theirs = _split(mine)
         if theirs:
@@ -194,7 +196,7 @@ def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
                 child.kill()
                 child.communicate()
         compile_kernels(theirs)  # the child's kernels from the cache (compiled here if it failed)
-    except Exception as err:  # a warm-up must never take anything down
+    except Exception as err:  # noqa: BLE001 - a warm-up must never take anything down
         w.error = f"{type(err).__name__}: {err}"
         log.warning("kernel warm-up failed (%s); the plan compiles what it needs itself", w.error)
     finally:

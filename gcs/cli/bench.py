@@ -5,25 +5,32 @@ from __future__ import annotations
 import csv
 import time
 import tracemalloc
+from typing import TYPE_CHECKING, TypeVar
 
 import click
 import numpy as np
 
 from .params import ensure_writable_dir, schema_range
 
-GRAPHS = ("chain", "tree", "random")
+if TYPE_CHECKING:
+    from ..studies.scale import Graph
+
+GRAPHS: tuple[Graph, ...] = ("chain", "tree", "random")
 R_KINDS = ("homogeneous", "heterogeneous")
 MAX_BENCH_N = 10_000
 """Largest team size of ``gcs bench scale``."""
 
 
-def _names(text: str, allowed: tuple[str, ...], option: str) -> list[str]:
+_Name = TypeVar("_Name", bound=str)
+
+
+def _names(text: str, allowed: tuple[_Name, ...], option: str) -> list[_Name]:
     names = [v.strip() for v in text.split(",") if v.strip()]
     bad = [v for v in names if v not in allowed]
     if not names or bad:
         raise click.BadParameter(f"{(bad or [text])[0]!r} is not one of {', '.join(allowed)} (comma-separated)",
                                  param_hint=option)
-    return names
+    return [a for v in names for a in allowed if a == v]  # each name as its allowed value
 
 
 def _sizes(text: str) -> list[int]:
@@ -38,11 +45,11 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
-def _one(n: int, graph: str, het: bool, rate_hz: float) -> dict:
+def _one(n: int, graph: Graph, het: bool, rate_hz: float) -> dict:
     from threadpoolctl import threadpool_limits
 
-    from ..studies.scale import TS, team_plan
     from ..strategy import predict
+    from ..studies.scale import TS, team_plan
 
     with threadpool_limits(1):
         t0 = time.perf_counter()
@@ -71,7 +78,8 @@ def bench() -> None:
 
 
 @bench.command()
-@click.option("--sizes", default="5,10,30", show_default=True, help="comma-separated team sizes, e.g. 5,10,30,100,300,1000")
+@click.option("--sizes", default="5,10,30", show_default=True,
+              help="comma-separated team sizes, e.g. 5,10,30,100,300,1000")
 @click.option("--graphs", default="chain,tree,random", show_default=True)
 @click.option("--r", "rs", default="homogeneous,heterogeneous", show_default=True)
 @click.option("--rate", type=schema_range("controller.command_rate_hz"), default=50.0, show_default=True,
@@ -89,7 +97,8 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
             for r in kinds:
                 row = _one(n, g, r == "heterogeneous", rate)
                 rows.append(row)
-                click.echo(f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  re-plan {row['replan_s'] * 1e3:8.2f} ms"
+                click.echo(f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  "
+                           f"re-plan {row['replan_s'] * 1e3:8.2f} ms"
                            f"  peak {row['peak_mib']:8.1f} MiB")
     with open(out / "scale.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -104,9 +113,10 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
     for (g, r) in sorted({(x["graph"], x["R"]) for x in rows}):
         sel = [x for x in rows if x["graph"] == g and x["R"] == r]
         ns = [x["n"] for x in sel]
-        for ax, key, scale_ in zip(axs, ("plan_s", "replan_s", "peak_mib"), (1.0, 1e3, 1.0)):
+        for ax, key, scale_ in zip(axs, ("plan_s", "replan_s", "peak_mib"), (1.0, 1e3, 1.0), strict=True):
             ax.loglog(ns, [x[key] * scale_ for x in sel], "o-", label=f"{g}, {r}")
-    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)")):
+    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)"),
+                         strict=True):
         ax.set_xlabel("drones N")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)

@@ -12,9 +12,9 @@ from pathlib import Path
 import click
 
 from .. import warmup
-from .params import FiniteRange, ensure_writable_dir, schema_range
 from ..errors import GcsError
-from ..mission import load_mission
+from ..mission import Strategy as StrategyName, load_mission
+from .params import FiniteRange, ensure_writable_dir, schema_range
 
 FLIGHT_FILES = ("flight.tlog", "summary.json", "flight.npz")
 """What a flight leaves in its folder; a folder holding any of them holds a flight."""
@@ -32,7 +32,7 @@ def flight_folder(out_dir: str | None, name: str, overwrite: bool) -> Path:
     by :func:`clear_flight` once the plan is accepted); the default ``runs/flight-<name>-<UTC time>`` gets a
     ``-2``, ``-3``, ... suffix if taken. The folder is created and a probe file written."""
     if out_dir is None:
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         out = base = Path(f"runs/flight-{name}-{stamp}")
         k = 2
         while out.exists():
@@ -82,7 +82,7 @@ def clear_flight(out: Path) -> None:
               help="Serve a live web view of the flight (default 127.0.0.1 and a free port; the address "
                    "with the flight's command token is printed at start).")
 def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, no_land: bool,
-        strategy: str | None, Ts: float | None, out_dir: str | None, overwrite: bool, position_source: str,
+        strategy: StrategyName | None, Ts: float | None, out_dir: str | None, overwrite: bool, position_source: str,
         allow_param_set: bool, inject_planner_fault: str | None, log_level: str, web: str | None) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",

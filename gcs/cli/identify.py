@@ -9,12 +9,17 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import yaml
 
-from .params import FiniteRange
 from ..errors import GcsError
+from .params import FiniteRange
+
+if TYPE_CHECKING:
+    from ..station.dryrun import DryRun
+    from ..station.sitl import SitlFleet
 
 
 class IdentifyError(GcsError):
@@ -54,8 +59,13 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
     from ..identification.fit import FitSettings
     from ..identification.logdata import commanded_sysids, vehicle_series
     from ..identification.plots import plot_vehicle
-    from ..identification.report import (block_yaml, identification_block, merge_into_mission, not_identified,
-                                        summary_text)
+    from ..identification.report import (
+        block_yaml,
+        identification_block,
+        merge_into_mission,
+        not_identified,
+        summary_text,
+    )
     from ..identification.vehicle import identify_vehicle
     from ..mission import _validate
     from ..replay.decode import load_log
@@ -141,7 +151,8 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
     exc_path = out_dir / "excitation.yaml"
     exc_path.write_text(yaml.safe_dump(exc.spec.model_dump(mode="json", exclude_none=True), sort_keys=False))
     flight = out_dir / "flight"
-    mocks = None
+    mocks: DryRun | SitlFleet | None = None
+    vehicles: list[dict] = []
     fly_file = exc_path
     sitl, fly_args = _take_sitl(fly_args)
     if dry_run and sitl is not None:
@@ -220,7 +231,7 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
     rest is still printed and written).
     """
     if fly_mission is not None:
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         name = Path(fly_mission).stem
         _fly_and_identify(fly_mission, dry_run, Path(out or f"runs/identify-{name}-{stamp}"), args,
                           tilt_compensation, max_delay, tilt_frame)

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
 
 import click
 
 from .. import warmup
-from .params import ensure_writable_dir, schema_range
 from ..mission import load_mission
 from ..sim.plot_process import PlotProcess
+from .params import ensure_writable_dir, schema_range
+
+if TYPE_CHECKING:
+    from ..games import Design
+    from ..mission import Strategy as StrategyName
+    from ..sim.simulate import PlantKind
 
 
 @click.command()
@@ -26,8 +32,8 @@ from ..sim.plot_process import PlotProcess
 @click.option("--rate", "rate_hz", type=schema_range("controller.command_rate_hz"), default=None,
               help="Command rate in Hz (default: the mission's).")
 @click.option("--unaware-predictor", is_flag=True, help="The open-loop predictor ignores the protection.")
-def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts: float | None,
-        design: str | None, rate_hz: float | None, unaware_predictor: bool) -> None:
+def sim(mission: str, strategy: StrategyName | None, out_dir: str | None, plant: PlantKind, Ts: float | None,
+        design: Design | None, rate_hz: float | None, unaware_predictor: bool) -> None:
     """Fly MISSION offline (exact zero-order hold between ticks, protection on) and write
     trajectories, metrics.json and plots."""
     m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
@@ -51,7 +57,8 @@ def sim(mission: str, strategy: str | None, out_dir: str | None, plant: str, Ts:
                f"{f['command_rate_hz']:g} Hz, {f['duration_s']:.1f} s mission")
     click.echo(f"  TATD (from {f['tatd_start_s']:g} s)  x-only {f['tatd_x_m']:.4g} m   3-D {f['tatd_3d_m']:.4g} m")
     click.echo(f"  formation deviation  {f['formation_deviation_m']:.4g} m")
-    click.echo(f"  team cost            {f['team_cost']:.5g}  (J_i: {', '.join(f'{c:.4g}' for c in f['player_costs'])})")
+    click.echo(f"  team cost            {f['team_cost']:.5g}  "
+               f"(J_i: {', '.join(f'{c:.4g}' for c in f['player_costs'])})")
     click.echo(f"  time saturated       {', '.join(f'{100 * s:.1f}%' for s in f['saturated_share'])}")
     click.echo(f"  plan {f['plan_time_s']:.2f} s, simulation {f['sim_time_s']:.2f} s, re-plans {f['replans']}")
     click.echo(f"  results in {out}/")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import click
 
@@ -18,6 +19,9 @@ from ..studies.files import source_fingerprint, study_fingerprint, write_study
 from ..studies.select import StudyValueError, build_study, check_study_values, study_name
 from .params import ensure_writable_dir
 from .pool import WORKERS, executor, mapper, scheduler_options
+
+if TYPE_CHECKING:
+    from ..sim.simulate import PlantKind
 
 
 def _floats(text: str | None, option: str = "--values") -> list[float] | None:
@@ -51,7 +55,7 @@ def _floats(text: str | None, option: str = "--values") -> list[float] | None:
 @click.option("--no-table-vi", is_flag=True, help="R study: skip the paper's Table VI points.")
 @scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def study(name: str, mission: str, out_dir: str | None, workers: int | None, plant: str | None,
+def study(name: str, mission: str, out_dir: str | None, workers: int | None, plant: PlantKind | None,
           values: str | None, nonlinear_values: str | None, no_table_vi: bool, scheduler: str | None,
           scheduler_timeout: float, no_progress: bool) -> None:
     """Run one of the paper's studies on MISSION: leader (Table V), alpha (Fig. 6),

@@ -34,7 +34,8 @@ from ..mavlink.frames import body_to_tilt, quaternion_to_euler
 from ..model import GRAVITY
 from ..replay.decode import LogData
 
-__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "CLOCK_JUMP_TOL_S", "clock_map", "commanded_sysids", "vehicle_series"]
+__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "CLOCK_JUMP_TOL_S", "clock_map",
+           "commanded_sysids", "vehicle_series"]
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 """HEARTBEAT.autopilot of ArduPilot: its angle boost compensates tilt itself."""
@@ -117,9 +118,9 @@ def _timesync_offsets(log: LogData, sysid: int) -> tuple[np.ndarray, np.ndarray,
     ts1 = ts["ts1"].astype(np.int64)
     req = (tc1 == 0) & (ts.sysid != sysid)
     ans = (tc1 != 0) & (ts.sysid == sysid)
-    sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist()))
+    sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist(), strict=True))
     rows = [(t4, t4 - sent[k], 0.5 * (sent[k] + t4) - v * 1e-9)
-            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist())
+            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist(), strict=True)
             if k in sent and t4 >= sent[k]]
     if not rows:
         return empty, empty, empty
@@ -284,5 +285,6 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     a = (t_att >= t0) & (t_att <= t1)
     p = (t_pos >= t0) & (t_pos <= t1)
     return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], roll[c], pitch[c], thrust[c], t_vert[c],
-                         t_att[a], theta[a], phi[a], a_roll[a], a_pitch[a], psi[a], r[a], t_pos[p], vz[p], clock, offset,
+                         t_att[a], theta[a], phi[a], a_roll[a], a_pitch[a], psi[a], r[a], t_pos[p], vz[p], clock,
+                         offset,
                          bool(tilt_compensation), autopilot)

@@ -2,8 +2,9 @@
 mission (pure: results in, strings and dicts out).
 
 The block holds ``vehicle_defaults`` (model and thrust: the team's median of each
-identified constant over the vehicles whose fit is not much worse than the best's, and ``model.delay_s``, the attitude loops' dead time from the
-command's send time, which the station compensates) and, under ``vehicles``, an entry for each vehicle whose own
+identified constant over the vehicles whose fit is not much worse than the best's, and
+``model.delay_s``, the attitude loops' dead time from the command's send time, which
+the station compensates) and, under ``vehicles``, an entry for each vehicle whose own
 estimate differs from the median (the median outside its 95 % interval and more than
 :data:`DIFFERS_REL` apart), with only what differs. Parameters that no vehicle's log
 could determine are left out with a comment (the mission's value stays, when the
@@ -21,7 +22,8 @@ import yaml
 from .fit import Estimate
 from .vehicle import VehicleIdentification
 
-__all__ = ["UNEXPLAINED_FACTOR", "UNEXPLAINED_SLACK", "team_members", "DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL", "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
+__all__ = ["UNEXPLAINED_FACTOR", "UNEXPLAINED_SLACK", "team_members", "DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL",
+           "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
            "not_identified", "summary_text"]
 
 MODEL_KEYS = ("a_theta", "a_phi", "a_r")
@@ -124,10 +126,10 @@ def identification_block(results: list[VehicleIdentification], drone_of: dict[in
         est = r.estimates()
 
         def own(k: str) -> bool:  # a poorly fitted value is printed, never written
-            return k in med and r.sysid in members[k] and _differs(est[k], med[k])
+            return k in med and r.sysid in members[k] and _differs(est[k], med[k])  # noqa: B023 - used in this pass
 
-        own_m = {k: _round(est[k].value) for k in keys if own(k)}
-        own_t = {k: _round(est[k].value) for k in THRUST_KEYS if own(k)}
+        own_m = {k: _round(val) for k in keys if own(k) and (val := est[k].value) is not None}
+        own_t = {k: _round(val) for k in THRUST_KEYS if own(k) and (val := est[k].value) is not None}
         if own_m or own_t:
             entry: dict = {"id": (drone_of or {}).get(r.sysid, r.sysid)}
             if own_m:
@@ -191,25 +193,27 @@ def summary_text(results: list[VehicleIdentification]) -> str:
         lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of flight, vehicle clock mapped by {r.clock}, "
                      f"tilt in {r.tilt_frame} axes, thrust {'with' if r.tilt_compensated else 'without'} "
                      "the station's tilt compensation")
-        rows = [("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
-                ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
-                ("yaw    a_r", r.heading.a, r.heading.delay, r.heading.rms, r.heading.vaf, "rad/s"),
-                ("thrust hover", r.thrust.hover, r.thrust.delay, r.thrust.rms, r.thrust.vaf, "m/s"),
-                ("thrust slope", r.thrust.slope, None, None, None, "")]
+        rows: list[tuple[str, Estimate, Estimate | None, float | None, float | None, str]] = [
+            ("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
+            ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
+            ("yaw    a_r", r.heading.a, r.heading.delay, r.heading.rms, r.heading.vaf, "rad/s"),
+            ("thrust hover", r.thrust.hover, r.thrust.delay, r.thrust.rms, r.thrust.vaf, "m/s"),
+            ("thrust slope", r.thrust.slope, None, None, None, ""),
+        ]
         for name, e, d, rms, vaf, unit in rows:
             q = ""
-            if rms is not None and math.isfinite(rms):
+            if rms is not None and vaf is not None and math.isfinite(rms):
                 q = f"  rms {rms:.3g} {unit}, VAF {100 * vaf:.2f} %"
             dl = ""
-            if d is not None and d.identified:
+            if d is not None and d.value is not None:  # identified
                 lo, hi = d.ci95 if d.ci95 is not None else (d.value, d.value)
                 dl = f"  delay {1e3 * d.value:.1f} [{1e3 * lo:.1f}, {1e3 * hi:.1f}] ms"
             lines.append(f"  {name:15s} {e.text()}{dl}{q}")
         if r.heading.gain is not None and r.heading.gain.identified:
             lines.append(f"  {'yaw    gain':15s} {r.heading.gain.text()} (heading error -> yaw-rate demand)")
-        d = r.delay()
+        dead = r.delay()
         a = r.pitch.a.value
-        if d is not None and a is not None:
-            lines.append(f"  dead time {1e3 * d:.1f} ms = {d * a:.2f} x the pitch time constant 1/a_theta "
-                         f"({1e3 / a:.0f} ms): {'matters for the controller' if d * a > 0.1 else 'small'}")
+        if dead is not None and a is not None:
+            lines.append(f"  dead time {1e3 * dead:.1f} ms = {dead * a:.2f} x the pitch time constant 1/a_theta "
+                         f"({1e3 / a:.0f} ms): {'matters for the controller' if dead * a > 0.1 else 'small'}")
     return "\n".join(lines)

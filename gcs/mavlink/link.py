@@ -168,7 +168,7 @@ class LinkCounters:
 class Subscription:
     """Handle of a listener; :meth:`cancel` removes it (also a context manager)."""
 
-    def __init__(self, link: "Link", callback: Callable[[Received], None], types: frozenset[str] | None) -> None:
+    def __init__(self, link: Link, callback: Callable[[Received], None], types: frozenset[str] | None) -> None:
         self._link = link
         self.callback = callback
         self.types = types
@@ -177,7 +177,7 @@ class Subscription:
         """Stop delivering to this listener. Idempotent."""
         self._link._unsubscribe(self)
 
-    def __enter__(self) -> "Subscription":
+    def __enter__(self) -> Subscription:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -476,7 +476,7 @@ class Link:
     """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
     by a reader thread for stream links)."""
 
-    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> None:
+    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
 
         Call :meth:`start` from the event loop to begin delivering messages. Raises
@@ -544,7 +544,7 @@ class Link:
         self._warned_send = False
 
     # -- lifecycle ---------------------------------------------------------------
-    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> "Link":
+    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> Link:
         """Start receiving into ``loop`` (default: the running loop): a UDP link is read
         by the loop itself (``add_reader``), a stream link by its reader thread."""
         if self._closed:
@@ -590,7 +590,7 @@ class Link:
         self._in_loop(self._remove_reader)  # here, in the loop thread, before the socket closes
         await asyncio.to_thread(self.close)
 
-    async def __aenter__(self) -> "Link":
+    async def __aenter__(self) -> Link:
         return self.start()
 
     async def __aexit__(self, *exc: object) -> None:
@@ -678,7 +678,8 @@ class Link:
         """
         with self._send_lock:
             self._conn.setup_signing(
-                secret_key, sign_outgoing=sign_outgoing, allow_unsigned_callback=allow_unsigned_callback, link_id=link_id
+                secret_key, sign_outgoing=sign_outgoing, allow_unsigned_callback=allow_unsigned_callback,
+                link_id=link_id
             )
 
     @property
@@ -788,7 +789,7 @@ class Link:
             for sub in subs:
                 try:
                     sub.callback(rx)
-                except Exception:  # noqa: BLE001 - one consumer must not stop the others
+                except Exception:  # one consumer must not stop the others
                     if id(sub) not in self._broken:
                         self._broken.add(id(sub))
                         log.exception("link %s: listener %r failed (reported once)", self.name, sub.callback)
@@ -842,8 +843,9 @@ class Link:
         self._reader_registered = True
 
     def _remove_reader(self) -> None:
-        if self._reader_registered and self._loop is not None and not self._loop.is_closed():
-            self._loop.remove_reader(self._reader_fd)
+        fd = self._reader_fd
+        if self._reader_registered and fd is not None and self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(fd)
         self._reader_registered = False
 
     def _on_readable(self) -> None:
@@ -903,6 +905,7 @@ class Link:
         """The reader thread of a stream link."""
         wake = self._wake_r
         transport = self._transport
+        readable: list[int | socket.socket]
         while not self._stop.is_set():
             fd = transport.fileno()
             try:
@@ -912,7 +915,8 @@ class Link:
                         # tcpin/tcp between connections: let pymavlink (re)connect
                         self._read_in_thread()
                     continue
-                readable, _, _ = select.select([fd, wake], [], [], 1.0)
+                watched: list[int | socket.socket] = [fd, wake]
+                readable, _, _ = select.select(watched, [], [], 1.0)
             except (OSError, ValueError) as err:  # descriptor closed under us (reconnect)
                 if self._stop.is_set():
                     break
@@ -969,7 +973,7 @@ class Link:
             for cb in self._sender_listeners:
                 try:
                     cb(ev)
-                except Exception:  # noqa: BLE001 - a consumer must not stop the reading
+                except Exception:  # a consumer must not stop the reading
                     log.exception("link %s: sender-event listener failed", self.name)
 
     def _read_failed(self, err: BaseException) -> None:
@@ -1053,14 +1057,14 @@ class SendBatch:
     def __len__(self) -> int:
         return len(self._items)
 
-    def __enter__(self) -> "SendBatch":
+    def __enter__(self) -> SendBatch:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.flush()
 
 
-async def open_link(url: str, config: LinkConfig | None = None, *, tlog: "TlogWriter | None" = None) -> Link:
+async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> Link:
     """Open a link without blocking the loop (TCP connects may take seconds) and start it."""
     link = await asyncio.to_thread(Link, url, config, tlog=tlog)
     return link.start()

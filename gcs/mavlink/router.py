@@ -17,6 +17,7 @@ an asyncio task; autopilots use it to detect the loss of the ground station.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -90,7 +91,7 @@ class Router:
         if id(link) in self._subs:
             return link
         self._links.append(link)
-        self._subs[id(link)] = link.subscribe(lambda rx, _l=link: self._route(_l, rx))
+        self._subs[id(link)] = link.subscribe(functools.partial(self._route, link))
         return link
 
     def add_vehicle(
@@ -208,7 +209,7 @@ class Router:
                 delay = 0.0
             await asyncio.sleep(delay)
 
-    def start(self) -> "Router":
+    def start(self) -> Router:
         """Start the heartbeat task in the running loop (idempotent)."""
         if self._task is None or self._task.done():
             self._task = asyncio.get_running_loop().create_task(self._heartbeat_loop(), name="gcs-heartbeat")
@@ -228,7 +229,7 @@ class Router:
         self._subs.clear()
         self._links.clear()
 
-    async def __aenter__(self) -> "Router":
+    async def __aenter__(self) -> Router:
         return self.start()
 
     async def __aexit__(self, *exc: object) -> None:

@@ -76,6 +76,7 @@ class GustModel:
             return self.value
         phi = math.exp(-dt / self.tau)
         scale = np.array([1.0, 1.0, 1.0 / 3.0]) * self.std
+        assert self.rng is not None  # set in __post_init__
         noise = self.rng.normal(size=3) * scale * math.sqrt(1 - phi * phi)
         self.value = np.clip(phi * self.value + noise, -self.bound, self.bound)
         return self.value
@@ -167,7 +168,7 @@ class Plant:
         if T != self._coef_T:
             self._coef = (_lag_integrator(a_th, T), _lag_integrator(a_ph, T), _lag_integrator(a_r, T))
             self._coef_T = T
-        (Ex, f1x, f2x), (Ey, f1y, f2y), (Er, f1r, f2r) = self._coef
+        (Ex, f1x, f2x), (Ey, f1y, f2y), (Er, f1r, _f2r) = self._coef
         x, xd, th, y, yd, ph, z, zd, psi, r = s
         ut, up, udf, ur = u
         hT2 = 0.5 * T * T

@@ -86,7 +86,7 @@ class Endpoint:
     port: int
 
     @classmethod
-    def parse(cls, url: str) -> "Endpoint":
+    def parse(cls, url: str) -> Endpoint:
         """Parse ``udpin:HOST:PORT``, ``udp:HOST:PORT`` or ``udpout:HOST:PORT``."""
         scheme, _, rest = url.partition(":")
         host, _, port_s = rest.rpartition(":")
@@ -222,7 +222,7 @@ class MockVehicle:
 
     # --- lifecycle -----------------------------------------------------------------------
 
-    def start(self) -> "MockVehicle":
+    def start(self) -> MockVehicle:
         """Run :meth:`serve` in a daemon thread; returns once it is running."""
         if self._thread is not None:
             raise RuntimeError("mock vehicle already started")
@@ -268,7 +268,7 @@ class MockVehicle:
             ap.land(now)
         return False
 
-    def __enter__(self) -> "MockVehicle":
+    def __enter__(self) -> MockVehicle:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -279,7 +279,8 @@ class MockVehicle:
         stop_ev = stop if stop is not None else self._stop
         log.info(
             "sysid %d: mock %s ready on %s (local %s:%d), home ENU %s, yaw_enu %.3f rad",
-            self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home), self.cfg.yaw_enu,
+            self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home),
+            self.cfg.yaw_enu,
         )
         self.ready.set()
         try:
@@ -311,6 +312,7 @@ class MockVehicle:
 
     def _vehicle_faults(self, now: float) -> None:
         ap, inj = self.autopilot, self.faults
+        assert inj is not None  # called only when the mock injects faults
         if inj.t0 is None and ap.armed and ap.behaviour == Behaviour.OFFBOARD:
             inj.start_clock(now)
             log.info("sysid %d: offboard: timed faults start (%s)", self.cfg.sysid, inj.spec)
@@ -370,7 +372,7 @@ class MockVehicle:
         fail is logged once per type and, if a command, answered MAV_RESULT_FAILED)."""
         try:
             self._dispatch(msg, now)
-        except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
+        except Exception:  # one bad message must not stop the vehicle
             self.handler_errors += 1
             t = msg.get_type()
             if t not in self._handler_errors:
@@ -422,7 +424,8 @@ class MockVehicle:
             if self._for_me(msg.target_system, msg.target_component):
                 self._queue(mission_answer(msg, self.mav), now, lossy=False)
 
-    def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None, now: float) -> None:
+    def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None,
+                 now: float) -> None:
         ap = self.autopilot
         follow_up: list[mavlink.MAVLink_message] = []
         if cmd == CMD_ARM_DISARM:

@@ -120,7 +120,8 @@ MAX_INTERVAL_US = 2**31 - 1
 class Telemetry:
     """Builds the mock's messages and decides when each stream is due."""
 
-    def __init__(self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator, now: float) -> None:
+    def __init__(self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator,
+                 now: float) -> None:
         self.ap = ap
         self.mav = mav
         self.cfg = config
@@ -129,7 +130,7 @@ class Telemetry:
             mid: (1.0 / hz if hz > 0 else None) for mid, hz in DEFAULT_RATES_HZ.items()
         }
         """Current interval in s per message id (None: not streamed)."""
-        self.next_due: dict[int, float] = {mid: now for mid in self.interval}
+        self.next_due: dict[int, float] = dict.fromkeys(self.interval, now)
         self.energy_used = 0.0
         lat0, lon0, h0 = config.origin
         hlat, hlon, hh = pymap3d.enu2geodetic(*config.home, lat0, lon0, h0)
@@ -300,7 +301,8 @@ class Telemetry:
         """LOCAL_POSITION_NED about home (the vehicle's own frame), m and m/s, with position noise."""
         ned = frames.enu_to_ned(self._noisy_position() - self.ap.home)
         vel = frames.enu_to_ned(self.ap.plant.velocity)
-        return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned), *(float(v) for v in vel))]
+        return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned),
+                                                   *(float(v) for v in vel))]
 
     def global_position_int(self, now: float) -> list[mavlink.MAVLink_message]:
         """GLOBAL_POSITION_INT from the mission origin and the ENU position (WGS84), with noise."""
@@ -340,7 +342,8 @@ class Telemetry:
     def attitude_target(self, now: float) -> list[mavlink.MAVLink_message]:
         """ATTITUDE_TARGET: what the attitude loop tracks now (the accepted setpoint in offboard)."""
         q, thrust = self.ap.attitude_target()
-        return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0, 0.0, thrust)]
+        return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0,
+                                                0.0, thrust)]
 
     def named_values(self, now: float) -> list[mavlink.MAVLink_message]:
         """NAMED_VALUE_INT SP_OK, SP_REJ, SP_MASK (module docstring)."""

@@ -321,7 +321,8 @@ class MockAutopilot:
                 return DENIED
             self.armed = True
             self._event(6, "armed")
-            self._set_mode(self.mode, Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now)
+            self._set_mode(self.mode,
+                           Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now)
             return ACCEPTED
         if not self.armed:
             return ACCEPTED
@@ -436,7 +437,8 @@ class MockAutopilot:
                 self._last_reject_log = now
                 self._rejects_since_log = 0
             return reason
-        q = tuple(float(v) for v in q)
+        q0, q1, q2, q3 = (float(v) for v in q)  # four: _check_setpoint refused any other length
+        q = (q0, q1, q2, q3)
         roll, pitch, yaw_ned = _quaternion_to_euler(q)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
@@ -484,7 +486,7 @@ class MockAutopilot:
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
         hover = self.tm.hover
-        self.setpoint = Setpoint(now, 0.0, 0.0, frames.yaw_enu_to_ned(psi), hover, int(type_mask),
+        self.setpoint = Setpoint(now, 0.0, 0.0, float(frames.yaw_enu_to_ned(psi)), hover, int(type_mask),
                                  (1.0, 0.0, 0.0, 0.0), target)
         if (self.armed and not self.p.offboard_loss_leaves_mode and self.mode.behaviour == Behaviour.OFFBOARD
                 and self.behaviour == Behaviour.HOLD):

@@ -38,19 +38,24 @@ from typing import Any
 import numpy as np
 
 from .. import metrics
-from ..sim import plots
 from ..errors import GcsError
 from ..mavlink.tick_records import TickRecords
-from ..mission import Mission, load_mission
+from ..mission import Mission, Strategy as StrategyName, load_mission
 from ..path import desired_states
-from ..planning import build_plan, command_grid
-from ..planning import mission_path as central_path
+from ..planning import build_plan, command_grid, mission_path as central_path
+from ..sim import plots
 from ..sim.results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
 from .records import identification_from_records, station_records
-from .rerun import (CommandShape, Identification, RerunResult, estimate_start_offset, flight_mission,
-                    identify_measurements)
+from .rerun import (
+    CommandShape,
+    Identification,
+    RerunResult,
+    estimate_start_offset,
+    flight_mission,
+    identify_measurements,
+)
 from .states import CommandLog, TickStates, command_log, logged_inputs, rebuild_states, vehicle_refs
 
 __all__ = ["Replay", "ReplayError", "build_report", "open_replay", "summary_table", "write_report"]
@@ -75,7 +80,7 @@ class Replay:
     """The mission with the flight's own parameters (from summary.json when there is one)."""
     summary: dict[str, Any] | None
     """summary.json beside the log, if any."""
-    strategy: str
+    strategy: StrategyName
     """The flight's strategy."""
     Ts: float
     """The flight's semi-open period, s."""
@@ -119,7 +124,7 @@ def _auto_source(log: LogData, mission: Mission) -> str:
 
 
 def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
-                position_source: str | None = None, strategy: str | None = None,
+                position_source: str | None = None, strategy: StrategyName | None = None,
                 Ts: float | None = None) -> Replay:
     """Read ``tlog`` (and summary.json beside it) and rebuild the team at the command ticks.
 
@@ -245,7 +250,7 @@ def message_rates(replay: Replay) -> list[dict[str, Any]]:
     t0 = replay.ts.t0_unix
     drone_of = {v.sysid: v.drone + 1 for v in vehicle_refs(replay.mission)}
     out = []
-    for a, b in zip(starts, ends):
+    for a, b in zip(starts, ends, strict=True):
         k = int(ks[a])
         sysid, compid, mid = k >> 32, (k >> 24) & 0xFF, k & 0xFFFFFF
         tt = np.sort(t[a:b])
@@ -367,7 +372,8 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
             "position_source": replay.position_source, "mission_start_unix": ts.t0_unix,
             "mission_start_source": ts.t0_source, "command_rate_hz": 1.0 / fl.h,
             "bursts": int(ts.ticks.size), "lead_in_bursts": ts.level_bursts, "repeated_ticks": ts.repeated,
-            "bursts_after_plan_end": ts.after_bursts, "ticks_skipped": int(ticks[-1] + 1 - ticks.size) if ticks.size else 0,
+            "bursts_after_plan_end": ts.after_bursts,
+            "ticks_skipped": int(ticks[-1] + 1 - ticks.size) if ticks.size else 0,
             "held_samples": int(fl.held.sum()), "typical_send_delay_ms": ts.compute_s * 1e3,
         },
         "figures": figs,
@@ -450,7 +456,7 @@ def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(4, 1, figsize=(8, 7.5), sharex=True)
-    for ax, j, name in zip(axs, (0, 1, 3), ("roll [rad]", "pitch [rad]", "thrust")):
+    for ax, j, name in zip(axs, (0, 1, 3), ("roll [rad]", "pitch [rad]", "thrust"), strict=False):
         ax.plot(rr.t, rr.logged[:, drone, j], lw=1.2, label="logged")
         ax.plot(rr.t, rr.rerun[:, drone, j], "--", lw=1.0, label="re-run")
         ax.set_ylabel(name)
@@ -470,7 +476,13 @@ def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
     return path
 
 
-def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None) -> dict[str, Path]:
+def _diverges(first_s: float | None) -> str:
+    """When the re-run first diverged ("never": it did not)."""
+    return _fmt(first_s, "8.2f") + " s" if first_s is not None else "never"
+
+
+def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None) -> dict[str,
+                                                                                                              Path]:
     """Write metrics.json (the whole report) and the plots into ``out``; return the files."""
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
@@ -535,20 +547,23 @@ def summary_table(report: dict[str, Any]) -> str:
     per = fg.get("tatd_3d_per_drone_m") or [None] * len(fg["saturated_share"])
     sat = report["saturation"]
     for i, s in enumerate(fg["saturated_share"]):
-        L.append(f"{i + 1:>5} {_fmt(per[i], '11.4g'):>11} {100 * s:8.1f}% {100 * sat['tilt']['share_per_drone'][i]:6.1f}% "
-                 f"{100 * sat['thrust_min']['share_per_drone'][i]:6.1f}% {100 * sat['thrust_max']['share_per_drone'][i]:6.1f}%")
+        L.append(f"{i + 1:>5} {_fmt(per[i], '11.4g'):>11} {100 * s:8.1f}% "
+                 f"{100 * sat['tilt']['share_per_drone'][i]:6.1f}% "
+                 f"{100 * sat['thrust_min']['share_per_drone'][i]:6.1f}% "
+                 f"{100 * sat['thrust_max']['share_per_drone'][i]:6.1f}%")
     rp = report["replans"]
     if rp["count"]:
-        L.append(f"re-plans {rp['count']}: compute mean {rp['compute_ms_mean']:.1f} ms, max {rp['compute_ms_max']:.1f} ms, "
-                 f"late {rp['late']}")
+        L.append(f"re-plans {rp['count']}: compute mean {rp['compute_ms_mean']:.1f} ms, "
+                 f"max {rp['compute_ms_max']:.1f} ms, late {rp['late']}")
     L.append("")
     L.append("message rates (every type in metrics.json); t from the mission start")
     L.append(f"{'sysid':>5} {'drone':>5} {'message':<22} {'count':>7} {'rate Hz':>8} {'max gap s':>9} {'at t s':>8}")
     for r in report["message_rates"]:
         if r["message"] not in _TABLE_TYPES:
             continue
-        L.append(f"{r['sysid']:>5} {_fmt(r['drone'], 'd') if r['drone'] else '-':>5} {r['message']:<22} {r['count']:>7} "
-                 f"{_fmt(r['rate_hz'], '8.2f'):>8} {_fmt(r['largest_gap_s'], '9.3f'):>9} {_fmt(r['largest_gap_at_s'], '8.2f'):>8}")
+        L.append(f"{r['sysid']:>5} {_fmt(r['drone'], 'd') if r['drone'] else '-':>5} {r['message']:<22} "
+                 f"{r['count']:>7} {_fmt(r['rate_hz'], '8.2f'):>8} {_fmt(r['largest_gap_s'], '9.3f'):>9} "
+                 f"{_fmt(r['largest_gap_at_s'], '8.2f'):>8}")
     if report["events"]:
         L.append("")
         L.append("events:")
@@ -567,7 +582,7 @@ def summary_table(report: dict[str, Any]) -> str:
             L.append(f"{v['drone']:>5} {v['rms']['roll']:10.3g} {v['rms']['pitch']:10.3g} {v['rms']['thrust']:10.3g} "
                      f"{v['rms']['yaw']:10.3g} {v['max']['roll']:10.3g} {v['max']['pitch']:10.3g} "
                      f"{v['max']['thrust']:10.3g} {100 * v['reproduced_share']:7.1f}% "
-                     f"{_fmt(v['first_divergence_s'], '8.2f') + ' s' if v['first_divergence_s'] is not None else 'never':>9}")
+                     + f"{_diverges(v['first_divergence_s']):>9}")
     for n in report["notes"]:
         L.append(f"note: {n}")
     return "\n".join(L)

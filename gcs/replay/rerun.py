@@ -34,13 +34,14 @@ Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, wrap_pi
-from ..mission import Mission
+from ..mission import Mission, Strategy as StrategyName
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
@@ -90,12 +91,12 @@ class CommandShape:
     """Normalized thrust bounds."""
 
     @classmethod
-    def of(cls, mission: Mission) -> "CommandShape":
+    def of(cls, mission: Mission) -> CommandShape:
         """The mission's per-drone constants."""
         models, maps, lims = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
         a = lambda vals: np.array(vals, dtype=float)  # noqa: E731
         return cls(a([m.g for m in models]), a([m.mass for m in models]), a([t.hover for t in maps]),
-                   a([t.slope_value(m.g) for t, m in zip(maps, models)]),
+                   a([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)]),
                    np.array([t.tilt_compensation for t in maps], dtype=bool), a([lim.max_tilt for lim in lims]),
                    a([lim.max_yaw_rate for lim in lims]), a([lim.thrust_min for lim in lims]),
                    a([lim.thrust_max for lim in lims]))
@@ -206,6 +207,11 @@ class Identification:
     (:mod:`gcs.replay.records`)."""
 
 
+def _tick_before(switch_tick: int) -> Callable[[], int]:
+    """A re-plan's ``now_tick`` that tells it is computed in time for ``switch_tick``."""
+    return lambda: switch_tick - 1
+
+
 def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
     """Per vehicle largest |difference| of (roll, pitch, yaw, thrust); 0 where nothing was logged."""
     d = np.abs(_diff(pred, logged))
@@ -242,7 +248,7 @@ class _TickModel:
             x = plan.plant.step(x, old.command(j) if old is not None else plan.command(j, x))
         out = []
         j = k_switch
-        for k, xk, pp in zip(ks, Xk, psi_prev):
+        for k, xk, pp in zip(ks, Xk, psi_prev, strict=True):
             while j < k:
                 raw = plan.law.inputs(j, x)
                 x = plan.plant.step(x, plan.bounds.clip(raw) if self.knows else raw)
@@ -346,7 +352,7 @@ def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: i
     return out
 
 
-def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: str,
+def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: StrategyName,
                           replans: list[dict] | None, Ts: float) -> Identification:
     """Resolve which telemetry samples the station used, how it turned them into its
     measurement (advanced to the tick time or not, :class:`gcs.replay.states.Advance`)
@@ -418,7 +424,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             counts["timing"] += 1
             return True
         extra = (R[upto],) if upto is not None and upto != tgt else ()
-        ok = False
+        ok, Y = False, R[tgt]
         for depth in _DEPTHS:  # deeper only when needed: a blocked event loop measures older samples
             cands = _candidates(ts, tgt, cands_time, upto, depth)
             common = _common_time_states(ts, tgt, cands_time, upto, depth)
@@ -513,11 +519,12 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                     R[fm], changed[fm] = saved, saved_changed
                     with ctl._lock:  # again, from the identified measurement, stepping with the plan in force
                         ctl._pending = None
-                    ctl.replan(m, replan_x[m], sw, lambda sw=sw: sw - 1)
+                    ctl.replan(m, replan_x[m], sw, _tick_before(sw))
                     ctl._in_force(k)
                     installed.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k})
                     pend_info = None
             pred_now = ctl._prediction
+            assert pred_now is not None  # an open-loop controller, started above
             resolve(f, lambda k2, f=f, p=pred_now: (lambda Y: model.open_command(p, k2, meas(Y, k2, f),
                                                                                  ts.psi_center[f])),
                     tick_free=False)  # only the heading matters here
@@ -530,14 +537,14 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                 if pend_info is not None:  # an earlier plan never took over: keep the newest
                     installed.append({"measured_tick": pend_info[0], "switch_tick": pend_info[1],
                                       "in_force_tick": None})
-                ctl.replan(k, meas(R[f], k, f), sw, lambda sw=sw: sw - 1)
+                ctl.replan(k, meas(R[f], k, f), sw, _tick_before(sw))
                 pend_info = (k, sw, f)
     X = np.stack([meas(R[f], int(ticks[f]), f) for f in range(F)]) if F else np.zeros((0, N, 10))
     return Identification(R, X, U, ticks, changed, counts["retimed"], counts["checked"], counts["matched"],
                           counts["timing"], adv.enabled, x0, x0_time, installed, replan_x, abandoned)
 
 
-def _closed_loop_model(ts: TickStates, plan: Plan, model: "_TickModel", adv: Advance, logged: np.ndarray,
+def _closed_loop_model(ts: TickStates, plan: Plan, model: _TickModel, adv: Advance, logged: np.ndarray,
                        n: int = 30) -> bool:
     """Whether the first ``n`` closed-loop commands are reproduced better with the
     measurement advanced to the tick time (the station since that change) than without."""
@@ -724,8 +731,8 @@ def flight_mission(mission: Mission, summary: dict | None) -> Mission:
     return mission.with_updates({k: v for k, v in upd.items() if v})
 
 
-def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy: str, flight_Ts: float,
-          replans: list[dict] | None, strategy: str | None = None, Ts: float | None = None,
+def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy: StrategyName, flight_Ts: float,
+          replans: list[dict] | None, strategy: StrategyName | None = None, Ts: float | None = None,
           updates: dict | None = None, flight_plan: Plan | None = None,
           identification: Identification | None = None) -> RerunResult:
     """Feed the logged measurements through the controller and compare its commands with the logged ones.
@@ -775,7 +782,7 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
         k = int(ticks[f])
         while deferred and deferred[0][0] <= k:  # the re-plan is computed now; it switches at once (k >= switch)
             _, m, sw, xm = deferred.pop(0)
-            ctl.replan(m, xm, sw, lambda sw=sw: sw - 1)
+            ctl.replan(m, xm, sw, _tick_before(sw))
         x = adv(raw[f], ts.t0_unix + k * h, u_prev)  # the station's measurement, after this re-run's last command
         u = ctl.command(k, x)
         u_prev = u

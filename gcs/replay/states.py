@@ -154,7 +154,7 @@ def group_bursts(cmds: CommandLog, h: float) -> list[np.ndarray]:
     t, d = cmds.time, cmds.drone
     cut = np.nonzero((d[1:] <= d[:-1]) | (np.diff(t) > 2 * h))[0] + 1
     edges = np.concatenate([[0], cut, [len(cmds)]])
-    return [np.arange(a, b) for a, b in zip(edges[:-1], edges[1:])]
+    return [np.arange(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def _is_level(cmds: CommandLog, rows: np.ndarray, hover: np.ndarray) -> bool:
@@ -392,7 +392,7 @@ class Advance:
         self.enabled = enabled
         """Whether measurements are advanced at all."""
 
-    def tau(self, tick_time: np.ndarray, pos_time: np.ndarray) -> np.ndarray:
+    def tau(self, tick_time: float | np.ndarray, pos_time: np.ndarray) -> np.ndarray:
         """Advance (s) from the position samples' arrival to the tick times (broadcasting)."""
         if not self.enabled:
             return np.zeros(np.broadcast(tick_time, pos_time).shape)
@@ -422,7 +422,7 @@ def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_p
     models, maps = mission.vehicle_models(), mission.thrust_maps()
     mass = np.array([m.mass for m in models])
     hover = np.array([t.hover for t in maps])
-    slope = np.array([t.slope_value(m.g) for t, m in zip(maps, models)])
+    slope = np.array([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)])
     comp = np.array([t.tilt_compensation for t in maps])
     ok = rows >= 0
     r = np.where(ok, rows, 0)
@@ -497,7 +497,7 @@ class TickStates:
             return np.zeros(0, dtype=np.int64)
         return np.nonzero(np.append(np.diff(t) != 0, True))[0]
 
-    def merged(self, ticks: np.ndarray | None = None, x: np.ndarray | None = None) -> "TickStates":
+    def merged(self, ticks: np.ndarray | None = None, x: np.ndarray | None = None) -> TickStates:
         """One entry per flown tick (see :meth:`last_per_tick`); ``ticks`` and ``x``
         replace the entries' tick numbers and states first (e.g. identified ones)."""
         t_all = self.ticks if ticks is None else ticks
@@ -557,7 +557,7 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     o = mission.spec.origin
     tracks = [VehicleTrack(log, v, position_source, (o.lat, o.lon, o.alt), mission.spec.failsafe.link_timeout_s)
               for v in vehicles]
-    for v, tr in zip(vehicles, tracks):
+    for v, tr in zip(vehicles, tracks, strict=True):
         mine = np.nonzero(cmds.drone == v.drone)[0]
         if mine.size:  # heading demand before each tick's command: the drone's previous command's yaw
             prev = np.searchsorted(cmds.index[mine], cut, side="left") - 1

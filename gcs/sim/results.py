@@ -6,16 +6,17 @@ import csv
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..types import FloatArray
 
 if TYPE_CHECKING:  # not imported at run time: the plotting process imports this module early
-    from .runs import Run
     from ..team import Team
+    from .runs import Run
 
 
 class Plotter(Protocol):

@@ -17,10 +17,9 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import GcsError
-
 import numpy as np
 
+from ..errors import GcsError
 from ..mission import Mission
 from ..mock.config import MockConfig
 from ..mock.spawn import spawn_configs, stop_mocks
@@ -49,7 +48,7 @@ def mock_homes(mission: Mission) -> list[tuple[float, float, float]]:
     out = []
     for v in mission.vehicles():
         if v.home is not None:
-            out.append(tuple(float(c) for c in v.home))
+            out.append((float(v.home[0]), float(v.home[1]), float(v.home[2])))
         else:
             p = start + offsets[v.id - 1]
             out.append((float(p[0]), float(p[1]), 0.0))
@@ -107,7 +106,7 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
             **extra,
             **(per_vehicle or {}).get(v.id, {}),  # any field, the mission's ones too (e.g. yaw_enu)
         })
-        for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission)))
+        for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission), strict=True))
     ]
     if log_file is None:
         procs = spawn_configs(configs)

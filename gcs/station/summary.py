@@ -53,8 +53,12 @@ class Station(Protocol):
     a protocol, so that this module does not import the station that calls it."""
 
     mission: Mission
-    opt: _Options
-    strategy: str
+
+    @property
+    def opt(self) -> _Options: ...
+    @property
+    def strategy(self) -> str: ...
+
     Ts: float
     delay_aware: bool
     mono_minus_unix_s: float
@@ -92,7 +96,7 @@ class FlightRecord:
     """Last tick stored."""
 
     @classmethod
-    def empty(cls, plan: Plan, n: int) -> "FlightRecord":
+    def empty(cls, plan: Plan, n: int) -> FlightRecord:
         K = plan.n_ticks
         return cls(plan.t, np.full((K + 1, n, 10), np.nan), np.full((K, n, 4), np.nan),
                    np.zeros((K, n), bool), plan.ref)
@@ -117,7 +121,7 @@ class FlightRecord:
         return metrics.tatd(self.x[idx], self.ref[idx], self.t[idx], t_start)
 
 
-def _figures(station: "Station") -> dict[str, Any]:
+def _figures(station: Station) -> dict[str, Any]:
     rec = station.record
     if rec is None:
         return {}
@@ -137,7 +141,7 @@ def _figures(station: "Station") -> dict[str, Any]:
     }
 
 
-def _lateness(station: "Station") -> dict[str, Any]:
+def _lateness(station: Station) -> dict[str, Any]:
     """Command-tick timing: when the streamer woke for each mission tick, against its
     schedule, and (``sent``) when the tick's last command had gone out."""
     out = _late_stats(np.array(station._lateness))
@@ -218,7 +222,7 @@ def summary_bytes(summary: dict[str, Any]) -> bytes:
     return (json.dumps(_plain(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
-def signing_section(station: "Station") -> dict[str, Any]:
+def signing_section(station: Station) -> dict[str, Any]:
     """The signing section: on or off, and what happened to the telemetry received."""
     sg = station.mission.spec.signing
     if sg is None or not station._signing:
@@ -238,7 +242,7 @@ def signing_section(station: "Station") -> dict[str, Any]:
     }
 
 
-def _tlog_status(station: "Station") -> dict[str, Any] | None:
+def _tlog_status(station: Station) -> dict[str, Any] | None:
     """The .tlog's health: records and bytes written (all intact), records lost, and the
     station's ``log-degraded`` / ``log-resumed`` periods."""
     w = station._tlog
@@ -254,7 +258,7 @@ def _ms(v: float | None) -> float | None:
     return None if v is None else round(v * 1e3, 3)
 
 
-def measurement_section(station: "Station") -> dict[str, Any]:
+def measurement_section(station: Station) -> dict[str, Any]:
     """The measurement model the flight ran and, per vehicle, its clock: the TIMESYNC
     offset estimate (vehicle time since boot minus station monotonic time), its round
     trip and error bound, resets (clock jumps, reboots), and the link delay of the
@@ -266,7 +270,7 @@ def measurement_section(station: "Station") -> dict[str, Any]:
         model = "arrival (delay-aware on, but no link delay was significant: no tick used vehicle time)"
     else:
         model = "arrival"
-    out = {
+    out: dict[str, Any] = {
         "model": model,
         "delay_aware": station.delay_aware,
         "ticks_vehicle_time": used,
@@ -299,7 +303,7 @@ def measurement_section(station: "Station") -> dict[str, Any]:
     return out
 
 
-def write_summary(station: "Station", outcome: str, error: BaseException | None,
+def write_summary(station: Station, outcome: str, error: BaseException | None,
                   signing: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write flight.npz, then summary.json, atomically, into the flight's folder; return the summary.
 
@@ -317,12 +321,12 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
          "compute_ms": round(e.compute_s * 1e3, 3), "late": e.late}
         for e in (ctl.events if ctl else [])
     ]
-    summary = {
+    summary: dict[str, Any] = {
         "mission": m.spec.name,
         "mission_file": m.source,
         "outcome": outcome,
         "error": None if error is None else f"{type(error).__name__}: {error}",
-        "written_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "written_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "mission_start_unix": station._t0 or None,
         "position_source": station.opt.position_source,
         "parameters": {
@@ -334,7 +338,7 @@ def write_summary(station: "Station", outcome: str, error: BaseException | None,
         },
         "measurement": measurement_section(station),
         "vehicles": [
-            {"drone": v.index + 1, "sysid": v.sysid, "profile": v.profile.name if v.profile else None,
+            {"drone": v.index + 1, "sysid": v.sysid, "profile": v.chosen_profile.name if v.chosen_profile else None,
              "commands_sent": v.commands_sent, "lost": v.lost, "stale_periods": v.stale_periods,
              "disturbance_m_s2": [round(float(a), 4) for a in v.disturbance],
              "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3), "notes": v.notes}

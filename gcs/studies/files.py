@@ -121,7 +121,7 @@ def table_from_json(data: dict[str, Any]):
     def nan(v: Any) -> Any:
         return math.nan if v is None else v
 
-    rows = [{k: v for k, v in r.items()} for r in data["rows"]]
+    rows = [dict(r) for r in data["rows"]]
     for r in rows:
         for k in ("tatd_x_m", "tatd_y_m", "tatd_z_m", "tatd_3d_m", "formation_deviation_m", "team_cost"):
             if k in r:

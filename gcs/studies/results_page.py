@@ -15,7 +15,7 @@ import os
 import platform
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from ..mission import Mission
 from .paper import (
@@ -58,7 +58,7 @@ def page_studies(mission: Mission) -> list[Study]:
 
 # --- formatting -----------------------------------------------------------------
 
-def _f(v: Any) -> bool:
+def _f(v: Any) -> TypeGuard[float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
@@ -91,7 +91,7 @@ def _status(r: dict) -> str:
     return {"plan-error": "refused: unstable sampled loop", "refused": "refused by the schema"}.get(s, s)
 
 
-def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+def md_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
     """A GitHub Markdown table."""
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -129,9 +129,9 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     rows = [[r["leader"], mm(r["tatd_x_m"]), mm(r["paper_tatd_x_m"]), mm(r["tatd_3d_m"]),
              mm(r["formation_deviation_m"]), _status(r)] for r in t.rows]
     s = t.summary
-    spread = s.get("max_over_min_x")
+    spread = s["max_over_min_x"]  # (the leader study always reports it)
     by_leader = {r["leader"]: r for r in t.rows}
-    classes = [g for g in graph_classes(mission) if all(l in by_leader for l in g)]
+    classes = [g for g in graph_classes(mission) if all(ld in by_leader for ld in g)]
     text = [
         "## Table V: the choice of leader",
         "",
@@ -144,16 +144,16 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     ]
 
     def group_text(g: list[int], key: str, scale: float = 1e3) -> str:
-        return "/".join(f"{by_leader[l][key] * scale:.3f}" if _f(by_leader[l].get(key)) else "—" for l in g)
+        return "/".join(f"{by_leader[ld][key] * scale:.3f}" if _f(by_leader[ld].get(key)) else "—" for ld in g)
 
     paper_spread = max(PAPER_TABLE_V) / min(PAPER_TABLE_V)
-    means = [sum(by_leader[l]["tatd_x_m"] for l in g) / len(g) for g in classes
-             if all(_f(by_leader[l]["tatd_x_m"]) for l in g)]
-    rising = len(means) > 1 and all(b > a for a, b in zip(means, means[1:]))
-    within = max((max(by_leader[l]["tatd_x_m"] for l in g) / min(by_leader[l]["tatd_x_m"] for l in g)
+    means = [sum(by_leader[ld]["tatd_x_m"] for ld in g) / len(g) for g in classes
+             if all(_f(by_leader[ld]["tatd_x_m"]) for ld in g)]
+    rising = len(means) > 1 and all(b > a for a, b in zip(means, means[1:], strict=False))
+    within = max((max(by_leader[ld]["tatd_x_m"] for ld in g) / min(by_leader[ld]["tatd_x_m"] for ld in g)
                   for g in classes if len(g) > 1), default=math.nan)
     paper_groups = "; ".join(f"drones {'/'.join(map(str, g))}: "
-                             + "/".join(f"{PAPER_TABLE_V[l - 1] * 1e3:.3f}" for l in g)
+                             + "/".join(f"{PAPER_TABLE_V[ld - 1] * 1e3:.3f}" for ld in g)
                              for g in classes if len(g) > 1 and max(g) <= len(PAPER_TABLE_V))
     lines = [
         "**Table V, exchanging the leader changes little except drone 3 (about 100x):** "
@@ -171,7 +171,7 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         "**Conclusion 2, changing leadership changes formation errors depending on the network's symmetry:** "
         + ("reproduced, small: " if rising else "not reproduced: ")
         + "mean x-only TATD per place in the graph, from the centre outwards: "
-        + ", ".join(f"{{{', '.join(map(str, g))}}} {m_ * 1e3:.3f}" for g, m_ in zip(classes, means))
+        + ", ".join(f"{{{', '.join(map(str, g))}}} {m_ * 1e3:.3f}" for g, m_ in zip(classes, means, strict=False))
         + " x 10^-3 m; leaders in equivalent places give near-equal results"
         + (", a more central leader a lower TATD" if rising else ", with no trend from the centre outwards")
         + f"; the whole effect is {100 * (spread - 1):.1f} % here.",
@@ -190,8 +190,8 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     for a in alphas:
         line = [f"{a:g}"]
         for c in cases:
-            r = cell.get((a, c))
-            line.append(mm(r["tatd_x_m"]) if r and r["status"] == "ok" else _x_alone_cell(r) if r else "—")
+            rc = cell.get((a, c))
+            line.append(mm(rc["tatd_x_m"]) if rc and rc["status"] == "ok" else _x_alone_cell(rc) if rc else "—")
         rows.append(line)
     lqr = t.rows[-1]
     s = t.summary
@@ -223,7 +223,7 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
             if (a, "path only") in cell and (a, "formation+path") in cell
             and cell[(a, "path only")]["status"] == "ok" and cell[(a, "formation+path")]["status"] == "ok"]
     lines = [
-        f"**Fig. 6, tracking formation and path beats tracking the path only:** "
+        "**Fig. 6, tracking formation and path beats tracking the path only:** "
         + ("reproduced" if n_cmp and n_below == n_cmp else "partly reproduced" if n_below else "not reproduced")
         + f": lower at {n_below} of the {n_cmp} weights where both cases are stable; path-only minus "
         f"formation-and-path is {pct(min(gaps, default=math.nan))} to {pct(max(gaps, default=math.nan))} of "
@@ -252,7 +252,7 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
            f"{max(alphas_ok_sampled(cell, alphas), default=math.nan):g}), so the instability is the emulation's "
            "discretization, not the game." if samp_unstable is None and "formation+path, sampled design" in cases
            else "."),
-        f"**Fig. 6 / Conclusion 1, the cooperative game beats general optimal control on TATD:** "
+        "**Fig. 6 / Conclusion 1, the cooperative game beats general optimal control on TATD:** "
         + ("not reproduced: " if coop_below < coop_runs / 2 else "partly reproduced: " if coop_below < coop_runs
            else "reproduced: ")
         + f"{coop_below} of {coop_runs} stable cooperative runs have a lower x-only TATD than our LQR "
@@ -325,7 +325,7 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     sweep = [r for r in t.rows if r.get("drone") is not None]
     tv_rows = []
     for d, (vals, paper_vals) in PAPER_TABLE_VI.items():
-        for v, p in zip(vals, paper_vals):
+        for v, p in zip(vals, paper_vals, strict=False):
             r = next((r for r in sweep if r["drone"] == d and r["R_i"] == float(v) and r["tag"] == "unaware"), None)
             tv_rows.append([d, f"{v:g}", mm(p, 1), mm(r["tatd_x_m"], 1) if r else "not flown",
                             mm(r["tatd_3d_m"], 1) if r else "", _status(r) if r else ""])
@@ -338,7 +338,7 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
             for tag in ("unaware", "aware"):
                 r = next((r for r in sweep if r["drone"] == d and r["R_i"] == g and r["tag"] == tag), None)
                 ok = r is not None and "x" not in (r.get("diverged_axes") or "") and _f(r.get("tatd_x_m"))
-                cells.append(mm(r["tatd_x_m"], 1) if ok else ("div." if r else "—"))
+                cells.append(mm(r["tatd_x_m"], 1) if ok and r is not None else ("div." if r else "—"))
             line.append(" / ".join(cells))
         fig_rows.append(line)
     un, aw = s.get("unaware_at_r_opt") or {}, s.get("aware_at_r_opt") or {}
@@ -442,7 +442,7 @@ def _monotone_until_divergence(rows: Sequence[dict], col: str) -> bool:
         ys.append(r[col])
         if r.get("status") != "ok":
             break
-    return len(ys) > 1 and all(b >= a * (1 - 1e-9) for a, b in zip(ys, ys[1:]))
+    return len(ys) > 1 and all(b >= a * (1 - 1e-9) for a, b in zip(ys, ys[1:], strict=False))
 
 
 def _x_initial_text(mission: Mission, highs: dict) -> str:
@@ -487,13 +487,13 @@ def _ts_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
              (x, "")) for x in Ts_all] + [("open loop", (None, "open loop"))]:
         line = [label]
         for sname in series:
-            r = cell.get((sname, key[0], key[1]))
-            if r is None:
+            rc = cell.get((sname, key[0], key[1]))
+            if rc is None:
                 line += ["", "", ""]
                 continue
-            line += [f"{mm(r['tatd_x_m'])} ({pct(r.get('over_closed_x'))})",
-                     f"{mm(r['tatd_3d_m'])}" + (f" {_status(r)}" if r["status"] != "ok" else ""),
-                     pct(r.get("max_saturated_share")).lstrip("+")]
+            line += [f"{mm(rc['tatd_x_m'])} ({pct(rc.get('over_closed_x'))})",
+                     f"{mm(rc['tatd_3d_m'])}" + (f" {_status(rc)}" if rc["status"] != "ok" else ""),
+                     pct(rc.get("max_saturated_share")).lstrip("+")]
         rows.append(line)
     header = ["period"] + [f"{s}: {k}" for s in series for k in ("x only (vs closed)", "3-D", "clipped")]
     s = t.summary
@@ -736,7 +736,7 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
         f"a_theta = a_phi = {mod.a_theta:g} 1/s, a_r = {mod.a_r:g} 1/s, m = {mod.mass:g} kg "
         "([method §2](method.md#2-frames-and-the-per-drone-model), [§9](method.md#9-model-constants)). "
         "The model was not tuned to hit the paper's numbers; orderings and magnitudes are what to compare.",
-        f"- **Discretization.** " + (
+        "- **Discretization.** " + (
             f"The game is solved in continuous time and its law sampled at {m.controller.command_rate_hz:g} Hz "
             "(the paper's 'emulation')" if m.controller.design == "continuous" else
             f"The game is solved as the exact sampled-data optimum at {m.controller.command_rate_hz:g} Hz")

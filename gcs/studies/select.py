@@ -14,6 +14,7 @@ from ..errors import GcsError
 from ..mission import ALPHA_MIN, Mission, field_bounds
 
 if TYPE_CHECKING:
+    from ..sim.simulate import PlantKind
     from .paper import Study  # not at run time: the command line imports this module before any check
 
 STUDY_NAMES = ("leader", "alpha", "R", "Ts", "compare")
@@ -53,7 +54,7 @@ def check_study_values(name: str, mission: Mission, values: list[float] | None) 
         raise StudyValueError(f"{bad[0]:g} is not allowed for study {name}; allowed: {allowed}")
 
 
-def build_study(name: str, mission: Mission, plant: str | None, values: list[float] | None,
+def build_study(name: str, mission: Mission, plant: PlantKind | None, values: list[float] | None,
                 nonlinear_values: list[float] | None = None, table_vi: bool = True) -> Study:
     """The :class:`gcs.studies.paper.Study` ``name`` on ``mission``: ``values`` is its grid
     (leaders, leader alphas, R or Ts values in s; None: the study's own), ``plant`` the

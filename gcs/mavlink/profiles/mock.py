@@ -64,6 +64,8 @@ class MockProfile(AutopilotProfile):
     """The mock streams everything by default."""
     reads_params: bool = False
     """The station reads no parameter from the mock (it serves them for other ground stations)."""
+    _inner_profile: AutopilotProfile = field(init=False, repr=False, compare=False)
+    """The imitated autopilot's profile (set in ``__post_init__``)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_inner_profile", _inner(self.imitates))
@@ -75,7 +77,7 @@ class MockProfile(AutopilotProfile):
     @property
     def inner(self) -> AutopilotProfile:
         """The imitated autopilot's profile."""
-        return self._inner_profile  # type: ignore[attr-defined, no-any-return]
+        return self._inner_profile
 
     def offboard_mode(self) -> CommandSpec:
         """As the imitated autopilot."""
