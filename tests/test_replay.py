@@ -54,10 +54,11 @@ def _short_mission(path: Path) -> Path:
     data["name"] = "replay-short"
     data["path"]["waypoints"] = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5], [1.0, 1.0, 1.75]]
     data["path"]["hold_s"] = 2
-    # Replay rebuilds the arrival-time measurement model. On a loaded machine the local
-    # links' median delay can pass the 5 ms at which the station switches to the vehicles'
-    # own clocks, which replay does not reproduce yet (see gcs.replay.states), so these
-    # flights pin the model they test.
+    # The identification fallback (--ignore-tick-records, logs of other stations) rebuilds
+    # only the arrival-time measurement model; the tick records carry whatever the station
+    # did. On a loaded machine the local links' median delay can pass the 5 ms at which
+    # the station switches to the vehicles' own clocks, which the fallback does not
+    # reproduce (see gcs.replay.states), so these flights pin the model it tests.
     data.setdefault("controller", {})["delay_aware"] = False
     # Nor does it rebuild a stale vehicle (seen on its slot by the laws): a loaded machine
     # can hold a mock's telemetry back past the 0.5 s default (a CI flight had 13 ticks of

@@ -1,5 +1,11 @@
 """Rebuilding what the station measured and commanded at its command ticks.
 
+This is the timing rule: the tick grid and the measurement of each tick reconstructed
+from the telemetry and the command timing. A log of this station carries its tick
+records, and the replay takes the measurements from those instead
+(:mod:`gcs.replay.records`); the timing rule (refined by
+:func:`gcs.replay.rerun.identify_measurements`) is for logs of other stations.
+
 The station (``gcs.station.flight``) measures the team at every command tick from the
 latest telemetry its event loop has received, computes the commands and then sends
 one SET_ATTITUDE_TARGET per vehicle, all in one go. The tlog has every packet in both
