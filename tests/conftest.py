@@ -78,3 +78,11 @@ def small(tmp_path_factory) -> Path:
     p = tmp_path_factory.mktemp("mission") / "small.yaml"
     p.write_text(yaml.safe_dump(d, sort_keys=False))
     return p
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test in a flight lane (an xdist group: a `gcs fly` process and its vehicles)
+    is slow as well, so `pytest -m "not slow"` is the quick loop without flights."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is not None and item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.slow)
