@@ -107,6 +107,7 @@ def test_tridiagonal_eigen_path_matches_numpy_eigh():
     from gcs.games import pareto_axis_law
     from gcs.modal import ModalBasis, modal_basis, symmetric_eigh
     from gcs.model import VehicleModel
+    from gcs.reference import FormationReference
     from gcs.studies.scale import graph_edges
     from gcs.team import Team
 

@@ -205,7 +205,7 @@ def test_parameter_file_of_another_autopilot_is_refused(tmp_path: Path) -> None:
         ParamStore(PX4, Settings.from_config(cfg), cfg.params_file)
     # the command line reports it without a traceback and exits 2
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.mock", "--params-file", str(path), "--gcs", "udpout:127.0.0.1:9"],
+        [sys.executable, "-m", "gcs", "mock", "--params-file", str(path), "--gcs", "udpout:127.0.0.1:9"],
         check=False, capture_output=True, text=True, timeout=30,
     )
     assert proc.returncode == 2 and "parameter file" in proc.stderr and "Traceback" not in proc.stderr

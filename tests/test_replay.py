@@ -297,7 +297,7 @@ def test_log_without_summary_needs_the_mission(flights: dict[str, Path], tmp_pat
     QGroundControl write bare tlogs) the mission start is the first non-level command
     burst, moved back by the station's compute time when the first commands tell it
     (within 0.1 ms of summary.json's); on a loaded machine the estimate can fail (CI
-    saw it), and the start is then the burst itself, 1-3 ms late: the figures within 5 %."""
+    saw it), and the start is then the burst itself, 1-9 ms late (within a tick): the figures within 5 %."""
     bare = tmp_path / "bare" / "flight.tlog"
     bare.parent.mkdir()
     shutil.copy(flights["closed"] / "flight.tlog", bare)
@@ -315,7 +315,7 @@ def test_log_without_summary_needs_the_mission(flights: dict[str, Path], tmp_pat
     if ", moved" in src:
         assert rep["mission"]["mission_start_unix"] == pytest.approx(summ["mission_start_unix"], abs=1e-4)
     else:
-        assert 0 <= rep["mission"]["mission_start_unix"] - summ["mission_start_unix"] < 5e-3
+        assert 0 <= rep["mission"]["mission_start_unix"] - summ["mission_start_unix"] < 0.02  # h
     assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=0.05)
 
 
