@@ -4,6 +4,10 @@ response comes ``delay`` ticks late, against a time-domain simulation of that lo
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from flights import ROOT
@@ -84,9 +88,22 @@ def test_dead_time_compensation_on_mocks_with_a_late_uplink(tmp_path):
     from flights import fly_on_mocks, write_mission
 
     short = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
-             "failsafe": {"link_timeout_s": 3.0}, "controller": {"strategy": "closed"}}
+             "failsafe": {"link_timeout_s": 3.0},
+             # no disturbance cancellation, which the replay's re-run does not model
+             "controller": {"strategy": "closed", "disturbance_tau_s": 0.0}}
     base = write_mission(tmp_path, short, "short.yaml", base=SITL)
     tatd = {delay: fly_on_mocks(tmp_path, base, f"late-{delay}", {"vehicle_defaults": {"model": {"delay_s": delay}}},
                                 {"latency_ms": 140.0})["figures"]["tatd_3d_m"]
             for delay in (0.14, 0.0)}
     assert tatd[0.14] < 0.1 * tatd[0.0], tatd  # measured: 9.1 mm against 0.41 m
+    # the replay reads the station's tick records: the figures and, through the lead (the
+    # laws ran 7 ticks ahead of the measurement), every command reproduced
+    flight = tmp_path / "flight-late-0.14"
+    r = subprocess.run([sys.executable, "-m", "gcs", "replay", str(flight / "flight.tlog"), "--rerun",
+                        "--out", str(tmp_path / "replay")], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads((tmp_path / "replay" / "metrics.json").read_text())
+    assert rep["identification"]["source"] == "station tick records"
+    assert rep["figures"]["tatd_3d_m"] == pytest.approx(tatd[0.14], rel=1e-9)
+    for v in rep["rerun"]["vehicles"]:
+        assert v["reproduced_share"] == 1.0 and max(v["rms"].values()) < 1e-6, v

@@ -7,7 +7,9 @@ reconstructing them from the telemetry and the command timing
 (:func:`gcs.replay.rerun.identify_measurements`, which stays for logs of other
 stations and for ``--ignore-tick-records``). This covers what the reconstruction
 does not model: measurements from the vehicles' own clocks, stale vehicles seen on
-their slots, the dead-time lead.
+their slots, the dead-time lead. Not covered yet: the re-run recomputes the laws'
+inputs without the disturbance cancellation of a flight with
+``controller.disturbance_tau_s`` > 0 (its estimates are not in the records).
 """
 
 from __future__ import annotations
@@ -73,4 +75,4 @@ def identification_from_records(ts: TickStates, rec: tick_records.TickRecords,
                           retimed=int(np.sum(ticks != ts.ticks)), checked=n, matched=n,
                           matched_by_timing=int(np.sum(found & (ticks == ts.ticks))), advanced=False,
                           x0=x0, replans=[dict(e) for e in (replans or [])], replan_x=replan_x,
-                          source="station tick records")
+                          lead=int(rec.lead[sel[0]]) if sel.size else 0, source="station tick records")

@@ -202,6 +202,9 @@ class Identification:
     tick's measurement)."""
     abandoned: bool = False
     """The first ticks' commands were mostly not reproducible (not this controller's): stopped early."""
+    lead: int = 0
+    """Ticks the station's laws ran ahead of the measurement (dead-time lead): tick k's
+    commands are the plan's at k + lead (known from the tick records; 0 otherwise)."""
     source: str = "identified from the commands"
     """Where the measurements came from: identified, or the station's tick records
     (:mod:`gcs.replay.records`)."""
@@ -784,10 +787,11 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
             _, m, sw, xm = deferred.pop(0)
             ctl.replan(m, xm, sw, _tick_before(sw))
         x = adv(raw[f], ts.t0_unix + k * h, u_prev)  # the station's measurement, after this re-run's last command
-        u = ctl.command(k, x)
+        u = ctl.command(k + idn.lead, x)
         u_prev = u
         psi = psi + _yaw_step(u, shape, h)  # every burst integrates r_d, as send_input does
-        q, T, _ = attitude_commands(u, psi, x[:, 8], shape)
+        yaw = idn.x[f, :, 8] if idn.lead else x[:, 8]  # the station turns at the measured heading
+        q, T, _ = attitude_commands(u, psi, yaw, shape)
         out[f] = _wire(q, T)
         if f + 1 < F and int(ticks[f + 1]) == k:
             continue  # the worker's snapshot is the tick's last measurement
