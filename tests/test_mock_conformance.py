@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
 
 import pymap3d
 import pytest
@@ -24,37 +23,20 @@ from test_mock_vehicle import (
     M,
     Station,
     enter_offboard,
+    fly,  # noqa: F401 - fixture used by heard
+    heard,  # noqa: F401 - fixture
     q_of,
     takeoff,
 )
 
 from gcs.mavlink.commands import encode_param_value
-from gcs.mock import spawn_mocks, stop_mocks
 from gcs.mock.config import DEFAULT_ORIGIN
 from gcs.mock.modes import px4_custom_mode
 
 
-@pytest.fixture
-def fly() -> Iterator[Callable[..., Station]]:
-    """Start one mock (sysid 7) sending to a fresh Station; returns the Station."""
-    started: list = []
-
-    def start(*args: str, home: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Station:
-        st = Station()
-        procs = spawn_mocks(1, st.port, sysid_base=SYSID, homes=[home], args=list(args))
-        started.append((st, procs))
-        st.wait("HEARTBEAT")
-        return st
-
-    yield start
-    for st, procs in started:
-        st.close()
-        assert stop_mocks(procs) == [0], "mock did not exit cleanly on SIGTERM"
-
-
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_mission_protocol_is_answered(fly, autopilot: str) -> None:
-    st = fly("--autopilot", autopilot)
+def test_mission_protocol_is_answered(heard, autopilot: str) -> None:
+    st = heard("--autopilot", autopilot)
     mav = st.conn.mav
     for mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE):
         mav.mission_request_list_send(SYSID, 1, mtype)
@@ -74,9 +56,9 @@ def test_mission_protocol_is_answered(fly, autopilot: str) -> None:
         st.wait("MISSION_COUNT", timeout=0.5)
 
 
-def test_streams_real_autopilots_send(fly) -> None:
+def test_streams_real_autopilots_send(heard) -> None:
     home = (3.0, -2.0, 0.0)
-    st = fly(home=home)
+    st = heard(home=home)
     wanted = ("GPS_RAW_INT", "BATTERY_STATUS", "VFR_HUD", "SYSTEM_TIME", "HOME_POSITION")
     seen: dict[str, list] = {w: [] for w in wanted}
     end = time.monotonic() + 3.3
@@ -104,8 +86,8 @@ def test_streams_real_autopilots_send(fly) -> None:
     assert abs(t.time_unix_usec * 1e-6 - time.time()) < 5.0
 
 
-def test_heartbeat_base_mode_and_autopilot_version_px4(fly) -> None:
-    st = fly()
+def test_heartbeat_base_mode_and_autopilot_version_px4(heard) -> None:
+    st = heard()
     hb = st.wait("HEARTBEAT")
     # PX4 in AUTO.LOITER: CUSTOM_MODE | AUTO | GUIDED | STABILIZE (29), armed + 128
     assert hb.base_mode == 29
@@ -124,8 +106,8 @@ def test_heartbeat_base_mode_and_autopilot_version_px4(fly) -> None:
     assert ss.onboard_control_sensors_health & prearm
 
 
-def test_heartbeat_base_mode_and_prearm_ardupilot(fly) -> None:
-    st = fly("--autopilot", "ardupilot")
+def test_heartbeat_base_mode_and_prearm_ardupilot(heard) -> None:
+    st = heard("--autopilot", "ardupilot")
     assert st.wait("HEARTBEAT").base_mode == 81  # STABILIZE, disarmed: as ArduCopter SITL
     prearm = M.MAV_SYS_STATUS_PREARM_CHECK
     assert st.wait("SYS_STATUS").onboard_control_sensors_health & prearm
@@ -150,8 +132,8 @@ def _fly_away(st: Station, q: list[float], thrust: float, north_m: float) -> Non
 
 
 @pytest.mark.slow
-def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(fly) -> None:
-    st = fly()
+def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(heard) -> None:
+    st = heard()
     st.conn.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", encode_param_value(3, M.MAV_PARAM_TYPE_INT32, "bytewise"),
                                M.MAV_PARAM_TYPE_INT32)
     st.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
@@ -170,8 +152,8 @@ def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(fly) -> None:
 
 
 @pytest.mark.slow
-def test_ardupilot_rtl_mode_and_command(fly) -> None:
-    st = fly("--autopilot", "ardupilot")
+def test_ardupilot_rtl_mode_and_command(heard) -> None:
+    st = heard("--autopilot", "ardupilot")
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
     assert st.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_DENIED  # disarmed
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
@@ -218,8 +200,8 @@ POSITION = 0b100111111000  # position and yaw used
 
 
 @pytest.mark.slow
-def test_px4_offboard_velocity_and_position_targets(fly) -> None:
-    st = fly()
+def test_px4_offboard_velocity_and_position_targets(heard) -> None:
+    st = heard()
     takeoff(st, 1.0)
     targets = _TargetStream(st)
     try:
@@ -250,8 +232,8 @@ def test_px4_offboard_velocity_and_position_targets(fly) -> None:
 
 
 @pytest.mark.slow
-def test_px4_data_link_loss_returns_with_nav_dll_act_2(fly) -> None:
-    st = fly("--gcs-loss-timeout", "1.0")
+def test_px4_data_link_loss_returns_with_nav_dll_act_2(heard) -> None:
+    st = heard("--gcs-loss-timeout", "1.0")
     return_ = encode_param_value(2, M.MAV_PARAM_TYPE_INT32, "bytewise")
     st.conn.mav.param_set_send(SYSID, 1, b"NAV_DLL_ACT", return_, M.MAV_PARAM_TYPE_INT32)
     st.wait("PARAM_VALUE", lambda m: m.param_id == "NAV_DLL_ACT")

@@ -15,11 +15,10 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from test_mock_vehicle import SYSID, M, Station, q_of
+from test_mock_vehicle import SYSID, M, Station, fly, heard, q_of  # noqa: F401 - fly and heard are fixtures
 
 from gcs.mavlink.commands import decode_param_value, encode_param_value
 from gcs.mock import spawn_mocks, stop_mocks
@@ -29,24 +28,6 @@ from gcs.mock.params.store import INDEX_UNKNOWN
 
 PX4 = table_for("px4")
 ARDU = table_for("ardupilot")
-
-
-@pytest.fixture
-def fly() -> Iterator[Callable[..., Station]]:
-    """Start one mock (sysid 7) sending to a fresh Station; returns the Station."""
-    started: list = []
-
-    def start(*args: str) -> Station:
-        st = Station()
-        procs = spawn_mocks(1, st.port, sysid_base=SYSID, args=list(args))
-        started.append((st, procs))
-        st.wait("HEARTBEAT")
-        return st
-
-    yield start
-    for st, procs in started:
-        st.close()
-        assert stop_mocks(procs) == [0], "mock did not exit cleanly on SIGTERM"
 
 
 def _values(st: Station, timeout: float = 3.0) -> dict[int, object]:
@@ -74,9 +55,9 @@ def _set(st: Station, name: str, raw: float, ptype: int):
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_list_has_every_parameter_once_with_its_type(fly, autopilot: str) -> None:
+def test_list_has_every_parameter_once_with_its_type(heard, autopilot: str) -> None:
     table = table_for(autopilot)
-    st = fly("--autopilot", autopilot, "--takeoff-alt", "3.5", "--max-tilt-deg", "30")
+    st = heard("--autopilot", autopilot, "--takeoff-alt", "3.5", "--max-tilt-deg", "30")
     got = _values(st)
     assert sorted(got) == list(range(len(table.params)))
     for i, p in enumerate(table.params):
@@ -95,8 +76,8 @@ def test_list_has_every_parameter_once_with_its_type(fly, autopilot: str) -> Non
         assert got[table.index("SYSID_THISMAV")].param_value == 7.0  # a C cast
 
 
-def test_px4_read_and_set(fly) -> None:
-    st = fly()
+def test_px4_read_and_set(heard) -> None:
+    st = heard()
     m = _read(st, "COM_OF_LOSS_T")
     assert (m.param_value, m.param_type, m.param_index) == (1.0, M.MAV_PARAM_TYPE_REAL32, PX4.index("COM_OF_LOSS_T"))
     i = PX4.index("MAV_SYS_ID")
@@ -116,8 +97,8 @@ def test_px4_read_and_set(fly) -> None:
     assert _set(st, "MIS_TAKEOFF_ALT", math.nan, M.MAV_PARAM_TYPE_REAL32).param_value == 2.5
 
 
-def test_ardupilot_read_and_set_as_arducopter(fly) -> None:
-    st = fly("--autopilot", "ardupilot")
+def test_ardupilot_read_and_set_as_arducopter(heard) -> None:
+    st = heard("--autopilot", "ardupilot")
     m = _read(st, "FS_GCS_TIMEOUT")
     assert (m.param_value, m.param_type, m.param_index) == (5.0, M.MAV_PARAM_TYPE_REAL32, INDEX_UNKNOWN)
     assert _read(st, index=0).param_id == ARDU.params[0].name
@@ -131,8 +112,8 @@ def test_ardupilot_read_and_set_as_arducopter(fly) -> None:
     assert _read(st, "GUID_TIMEOUT").param_value == 3.0
 
 
-def test_ardupilot_angle_max_limits_setpoints_and_arming(fly) -> None:
-    st = fly("--autopilot", "ardupilot")
+def test_ardupilot_angle_max_limits_setpoints_and_arming(heard) -> None:
+    st = heard("--autopilot", "ardupilot")
     assert _set(st, "ANGLE_MAX", 1000, M.MAV_PARAM_TYPE_INT16).param_value == 1000  # 10 deg
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
@@ -159,8 +140,8 @@ def test_ardupilot_angle_max_limits_setpoints_and_arming(fly) -> None:
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
 
 
-def test_px4_takeoff_altitude_from_mis_takeoff_alt(fly) -> None:
-    st = fly()
+def test_px4_takeoff_altitude_from_mis_takeoff_alt(heard) -> None:
+    st = heard()
     _set(st, "MIS_TAKEOFF_ALT", 1.5, M.MAV_PARAM_TYPE_REAL32)
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert st.command(M.MAV_CMD_NAV_TAKEOFF, math.nan, 0, 0, math.nan, math.nan, math.nan, math.nan) == 0

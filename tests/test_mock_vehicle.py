@@ -154,6 +154,18 @@ def fly() -> Iterator[Callable[..., Station]]:
         assert stop_mocks(procs) == [0], "mock did not exit cleanly on SIGTERM"
 
 
+@pytest.fixture
+def heard(fly: Callable[..., Station]) -> Callable[..., Station]:
+    """As ``fly``, returning once the mock's first HEARTBEAT has arrived."""
+
+    def start(*args: str, home: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Station:
+        st = fly(*args, home=home)
+        st.wait("HEARTBEAT")
+        return st
+
+    return start
+
+
 def takeoff(st: Station, alt: float = 1.0) -> None:
     st.wait("HEARTBEAT")  # udpin learns the vehicle's address from its first packet
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
