@@ -51,3 +51,21 @@ def test_every_link_stamps_time_boot_ms_from_one_station_clock() -> None:
 
     ta, tb, tc = asyncio.run(main())
     assert ta <= tb <= tc and tc - ta < 50
+
+
+def test_dry_run_ports_are_outside_the_ephemeral_range() -> None:
+    """The station's dry-run ports are bound only after the mocks start: drawn below the
+    kernel's ephemeral range, no unbound sender can be handed one meanwhile."""
+    import socket
+
+    from gcs.station.dryrun import _ephemeral_range, free_udp_ports
+
+    lo, _ = _ephemeral_range()
+    ports = free_udp_ports(20)
+    assert len(set(ports)) == 20
+    if lo > 20000 + 200:
+        assert all(20000 <= p < lo for p in ports), ports
+    for p in ports:  # each is free to bind now
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", p))
+        s.close()

@@ -25,12 +25,51 @@ from ..mock.config import MockConfig
 from ..mock.spawn import spawn_configs, stop_mocks
 from ..planning import mission_path
 
+EPHEMERAL_DEFAULT = (32768, 60999)
+"""Linux's default ephemeral port range (``net.ipv4.ip_local_port_range``)."""
+
+DRY_RUN_PORTS = (20000, 32767)
+"""Where the dry run's station ports are drawn from when the ephemeral range starts above it."""
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[:2]
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return EPHEMERAL_DEFAULT
+
 
 def free_udp_ports(n: int) -> list[int]:
-    """n distinct UDP ports free on 127.0.0.1 right now."""
-    socks, ports = [], []
+    """n distinct UDP ports free on 127.0.0.1 right now, outside the ephemeral range.
+
+    The station binds them only after the mocks have started, and a port the kernel
+    handed out as ephemeral (``bind(0)``) can meanwhile go to any other process's
+    socket that sends without binding (a CI run saw "Address already in use"). Ports
+    below the ephemeral range are never handed out that way: they are drawn at random
+    from :data:`DRY_RUN_PORTS` and checked by binding; where the ephemeral range
+    leaves no room below it, the kernel's choice is used."""
+    lo_eph, _ = _ephemeral_range()
+    lo, hi = DRY_RUN_PORTS[0], min(DRY_RUN_PORTS[1], lo_eph - 1)
+    rng = np.random.default_rng()
+    socks: list[socket.socket] = []
+    ports: list[int] = []
     try:
-        for _ in range(n):
+        for _ in range(50 * n):
+            if len(ports) == n or hi - lo < 10 * n:
+                break
+            port = int(rng.integers(lo, hi + 1))
+            if port in ports:
+                continue
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                s.close()
+                continue
+            socks.append(s)
+            ports.append(port)
+        while len(ports) < n:  # no room below the ephemeral range: the kernel's choice
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", 0))
             socks.append(s)
