@@ -3,8 +3,8 @@
 The binary comes from ``$GCS_ARDUCOPTER`` or ``../shared/sitl/arducopter`` beside the
 checkout; without either the module is skipped. One fleet is started for the module
 (its EKFs need about 40 s before the first flight) and flown several times, in file
-order: the whole sequence, Ctrl-C mid-mission, then one instance killed mid-flight
-(which ends the fleet). The `gcs fly --sitl` test starts a fleet of its own.
+order: the whole sequence, an identification flight, Ctrl-C mid-mission, then one
+instance killed mid-flight (which ends the fleet).
 """
 
 from __future__ import annotations
@@ -12,9 +12,12 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from flights import ROOT, finish, start_gcs, summary, wait_for_line, write_mission
 
@@ -108,6 +111,34 @@ def test_sitl_whole_flight_closed_loop(tmp_path, fleet):
     assert f["tatd_3d_m"] < TATD_3D_BOUND_M, f
     # ArduPilot was asked for EXTENDED_SYS_STATE (landing is seen the way it reports it)
     assert all(v["profile"] == "ardupilot" for v in s["vehicles"])
+
+
+def test_sitl_identify_gives_a_plausible_arducopter_model(tmp_path, fleet):
+    """`gcs identify --fly MISSION` on the fleet (the shipped SITL mission's vehicles):
+    the excitation flight stays calm (no command beyond 20 degrees of tilt; the
+    protection allows 30), and the block holds an ArduCopter-like model: tilt loops
+    4..10 1/s fitted with VAF > 95 %, a dead time of 10..80 ms, hover thrust near
+    MOT_THST_HOVER (0.35..0.39) and a slope of 18..32 m/s^2 (SITL's true constants are
+    not published; ArduPilot's default quad hovers near 0.365-0.37). The `--sitl`
+    option, which starts a fleet like this one, is the only thing not run here."""
+    from test_identify import _finished, _identified
+
+    from gcs.replay.decode import load_log
+
+    out = tmp_path / "id"
+    p = subprocess.run([sys.executable, "-m", "gcs", "identify", "--fly", str(_mission(tmp_path, fleet)),
+                        "--out", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    _finished(p, weak=("a_r",))
+    got = _identified(out)
+    assert 4.0 < got["a_theta"] < 10.0 and 4.0 < got["a_phi"] < 10.0, got
+    assert 0.01 < got["delay_s"] < 0.08, got
+    assert 0.35 < got["hover"] < 0.39 and 18.0 < got["slope"] < 32.0, got
+    vafs = [float(line.split("VAF")[1].split("%")[0]) for line in p.stdout.splitlines()
+            if line.strip().startswith(("pitch", "roll")) and "VAF" in line]
+    assert len(vafs) >= 8 and np.median(vafs) > 95.0, vafs
+    sat = load_log(str(out / "flight" / "flight.tlog")).series("SET_ATTITUDE_TARGET")
+    roll, pitch, _ = quaternion_to_euler(sat["q"].astype(float).reshape(-1, 4))
+    assert np.degrees(np.max(np.abs(np.concatenate([roll, pitch])))) < 20.0
 
 
 def test_sitl_ctrl_c_holds_and_lands_every_vehicle(tmp_path, fleet):
