@@ -376,7 +376,7 @@ class _Sampler(threading.Thread):
             kids, nkids = children_cpu_s(pid)
             self.rows.append({"t": time.monotonic(), "wall": time.time(), "phase": st.phase, "cpu_s": proc_cpu_s(pid),
                               "children_cpu_s": kids, "children": nkids, "busy_s": busy, "total_s": total,
-                              "rx": rx, "tx": tx, "tick": st._tick})
+                              "rx": rx, "tx": tx, "tick": st.tick})
             if st.phase == "mission" and not self.pyspy and self.profile_s:
                 # all active threads (Python and the system calls they wait in), and the GIL holder only
                 for name, extra in (("pyspy.raw", []), ("pyspy_gil.raw", ["--gil"])):

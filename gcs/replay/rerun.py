@@ -479,8 +479,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
         pend_info: tuple[int, int, int] | None = None  # (measured tick, switch tick, entry) of the pending plan
         for f in range(F):
             k = int(ticks[f])
-            with ctl._lock:
-                pend, pred = ctl._pending, ctl._prediction
+            pend, pred = ctl.pending, ctl.prediction
             if pend is not None and pend_info is not None and k >= pend.k0:
                 still_old = (np.all(_mismatch(model.open_command(pred, k, ts.x[f], ts.psi_center[f]), logged[f])
                                     < MATCH_TOL)
@@ -520,13 +519,12 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                     first_replan = False
                     replan_x[m] = snap(R[fm])  # the worker's snapshot; the tick's own samples stay
                     R[fm], changed[fm] = saved, saved_changed
-                    with ctl._lock:  # again, from the identified measurement, stepping with the plan in force
-                        ctl._pending = None
+                    ctl.discard_pending()  # again, from the identified measurement, stepping with the plan in force
                     ctl.replan(m, replan_x[m], sw, _tick_before(sw))
-                    ctl._in_force(k)
+                    ctl.in_force(k)
                     installed.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k})
                     pend_info = None
-            pred_now = ctl._prediction
+            pred_now = ctl.prediction
             assert pred_now is not None  # an open-loop controller, started above
             resolve(f, lambda k2, f=f, p=pred_now: (lambda Y: model.open_command(p, k2, meas(Y, k2, f),
                                                                                  ts.psi_center[f])),

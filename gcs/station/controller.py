@@ -87,7 +87,18 @@ class FlightController:
         with self._lock:
             return self._prediction
 
-    def _in_force(self, k: int) -> Prediction | None:
+    @property
+    def pending(self) -> Prediction | None:
+        """The prediction made by the last re-plan, waiting for its switch tick (None if none)."""
+        with self._lock:
+            return self._pending
+
+    def discard_pending(self) -> None:
+        """Drop a re-plan's prediction that has not taken over yet (the one in force stays)."""
+        with self._lock:
+            self._pending = None
+
+    def in_force(self, k: int) -> Prediction | None:
         """The prediction for tick k; a pending one takes over at its first tick (atomic switch)."""
         with self._lock:
             if self._pending is not None and k >= self._pending.k0:
@@ -115,7 +126,7 @@ class FlightController:
         """The protected command (N, 4) for tick k."""
         if not self.open_loop:
             return self.plan.command(k, x_measured)
-        pred = self._in_force(k)
+        pred = self.in_force(k)
         if pred is None:
             raise RuntimeError("open-loop controller used before start()")
         u = pred.command(k)
@@ -129,7 +140,7 @@ class FlightController:
         """Whether the current plan has a command for tick k (it always does in closed loop)."""
         if not self.open_loop:
             return True
-        pred = self._in_force(k)
+        pred = self.in_force(k)
         return pred is not None and k < pred.k0 + len(pred.u)
 
     def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int,

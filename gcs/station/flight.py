@@ -208,6 +208,43 @@ class Station:
         """The event loop the streamer runs in (set by its first run)."""
         return _made(self._loop, "the streamer's event loop", "the streamer")
 
+    # -- what the summary, the web view and the benchmarks read (read-only views) -------
+
+    @property
+    def tick(self) -> int:
+        """The mission tick the streamer is at (0 before the hand-over)."""
+        return self._tick
+
+    @property
+    def mission_start_unix(self) -> float | None:
+        """Unix time of the first mission tick, s (None before it)."""
+        return self._t0 or None
+
+    @property
+    def mission_monotonic0(self) -> float | None:
+        """Station monotonic time of mission tick 0, s, while the mission streams (else None)."""
+        return self._mono0 or None if self._streaming == "mission" else None
+
+    @property
+    def tlog(self) -> TlogWriter | None:
+        """The flight's .tlog writer (None before :meth:`check_log` opens it)."""
+        return self._tlog
+
+    @property
+    def tick_lateness(self) -> list[float]:
+        """Per mission tick: streamer wake minus scheduled time, s."""
+        return self._lateness
+
+    @property
+    def sent_lateness(self) -> list[float]:
+        """Per mission tick: its last command sent minus scheduled time, s."""
+        return self._sent_lateness
+
+    @property
+    def signing_guards(self) -> list[Any]:
+        """The links' signing guards (empty when the mission does not sign)."""
+        return self._signing
+
     def _spawn(self, coro: Awaitable[None]) -> None:
         """Run ``coro`` as a task of its own, kept referenced until it ends."""
         task = asyncio.ensure_future(coro)

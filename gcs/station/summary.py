@@ -71,8 +71,17 @@ class Station(Protocol):
     log_outages: int
     log_resumes: int
     log_degraded: bool
-    _t0: float
-    _tlog: TlogWriter | None
+
+    @property
+    def mission_start_unix(self) -> float | None: ...
+    @property
+    def tlog(self) -> TlogWriter | None: ...
+    @property
+    def tick_lateness(self) -> list[float]: ...
+    @property
+    def sent_lateness(self) -> list[float]: ...
+    @property
+    def signing_guards(self) -> list[Any]: ...
     _lateness: list[float]
     _sent_lateness: list[float]
     _signing: list[Any]
@@ -144,9 +153,9 @@ def _figures(station: Station) -> dict[str, Any]:
 def _lateness(station: Station) -> dict[str, Any]:
     """Command-tick timing: when the streamer woke for each mission tick, against its
     schedule, and (``sent``) when the tick's last command had gone out."""
-    out = _late_stats(np.array(station._lateness))
+    out = _late_stats(np.array(station.tick_lateness))
     if out["ticks"]:
-        out["sent"] = _late_stats(np.array(station._sent_lateness))
+        out["sent"] = _late_stats(np.array(station.sent_lateness))
     return out
 
 
@@ -225,9 +234,10 @@ def summary_bytes(summary: dict[str, Any]) -> bytes:
 def signing_section(station: Station) -> dict[str, Any]:
     """The signing section: on or off, and what happened to the telemetry received."""
     sg = station.mission.spec.signing
-    if sg is None or not station._signing:
+    guards = station.signing_guards
+    if sg is None or not guards:
         return {"enabled": False}
-    c = {k: sum(g.counts()[k] for g in station._signing) for k in station._signing[0].counts()}
+    c = {k: sum(g.counts()[k] for g in guards) for k in guards[0].counts()}
     signed_ok = sum(int(getattr(link.mav.signing, "goodsig_count", 0)) for link in station.links.values())
     return {
         "enabled": True,
@@ -245,7 +255,7 @@ def signing_section(station: Station) -> dict[str, Any]:
 def _tlog_status(station: Station) -> dict[str, Any] | None:
     """The .tlog's health: records and bytes written (all intact), records lost, and the
     station's ``log-degraded`` / ``log-resumed`` periods."""
-    w = station._tlog
+    w = station.tlog
     if w is None:
         return None
     st = w.stats
@@ -327,7 +337,7 @@ def write_summary(station: Station, outcome: str, error: BaseException | None,
         "outcome": outcome,
         "error": None if error is None else f"{type(error).__name__}: {error}",
         "written_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "mission_start_unix": station._t0 or None,
+        "mission_start_unix": station.mission_start_unix,
         "position_source": station.opt.position_source,
         "parameters": {
             "strategy": station.strategy, "design": c.design, "Ts_s": station.Ts,

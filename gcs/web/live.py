@@ -101,7 +101,7 @@ def station_frame_input(station: Station, figures: RunningFigures | None = None)
         xi = v.try_state(timeout, station.opt.position_source)
         if xi is not None:
             x[v.index] = xi
-    tick = station._tick
+    tick = station.tick
     if plan is None:
         xd = np.full((n, 10), np.nan)
     else:
@@ -179,7 +179,7 @@ class StationPublisher:
 
     def _update_figures(self) -> None:
         """Feed the flight record's new ticks (those flown) to the running figures."""
-        rec, tick = self.station.record, self.station._tick
+        rec, tick = self.station.record, self.station.tick
         if rec is None or tick < self._next_tick:
             return
         rows = np.arange(self._next_tick, min(tick, rec.x.shape[0] - 1) + 1)
@@ -193,8 +193,7 @@ class StationPublisher:
         command period after a mission tick, when the tick's commands are out and the
         next tick is furthest away, so a frame never delays a command."""
         st = self.station
-        mono0 = st._mono0 if st._streaming == "mission" else 0.0
-        return frame_time(after, self.period_s, mono0 or None, 1.0 / st.mission.spec.controller.command_rate_hz)
+        return frame_time(after, self.period_s, st.mission_monotonic0, 1.0 / st.mission.spec.controller.command_rate_hz)
 
     async def run(self) -> None:
         """Publish every :attr:`period_s` (see :meth:`next_time`) until cancelled; a
