@@ -163,6 +163,7 @@ def test_every_number_of_the_schema_has_a_finite_range() -> None:
     assert not missing, f"no lower and upper bound: {missing}"
 
 
+@pytest.mark.slow
 @FUZZ
 @given(loc=st.sampled_from(NUMERIC), value=EXTREME)
 def test_extreme_numbers_are_refused_naming_the_field_and_its_range(tmp_path: Path, loc: tuple, value: float) -> None:
@@ -313,6 +314,7 @@ def test_bad_numbers_on_the_command_line_name_the_option(case, bad: str) -> None
 
 # -- --set values ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @FUZZ
 @given(key=st.one_of(st.sampled_from(["team.R", "controller.Ts", "path.speed", "team.alpha", "x..y", ".a", "a.",
                                       "team.R.x", "9a"]), st.text(max_size=15)),

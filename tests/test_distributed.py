@@ -23,6 +23,8 @@ import pytest
 from gcs.mission import load_mission
 from gcs.studies.select import build_study
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = {"plan_time_s", "sim_time_s"}  # wall times differ between any two runs
 

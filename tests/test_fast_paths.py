@@ -101,6 +101,7 @@ def test_shared_riccati_groups_and_references_are_bit_equal():
     assert not np.array_equal(laws[0].g, laws[1].g)
 
 
+@pytest.mark.slow
 def test_tridiagonal_eigen_path_matches_numpy_eigh():
     """A chain's D^-1 Lbar D^-1 is tridiagonal: the tridiagonal solver's decomposition is the
     congruence of gcs.modal to rounding, and its laws equal those of numpy's eigh."""

@@ -132,12 +132,14 @@ def _best_response_gap(feedback: bool, cheat: bool = False) -> float:
     return (J_eq - J_best) / J_best
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("feedback", [True, False], ids=["feedback-nash", "open-loop-nash"])
 def test_nash_player_plays_its_best_response(feedback):
     gap = _best_response_gap(feedback)
     assert gap < 1e-3  # measured 3e-5 (feedback), 2e-6 (open loop); the equilibrium is continuous-time; the brute force is its 5 ms discretization
 
 
+@pytest.mark.slow
 def test_best_response_check_detects_a_non_equilibrium():
     assert _best_response_gap(True, cheat=True) > 20 * _best_response_gap(True)
 

@@ -247,6 +247,7 @@ def _heartbeat_tlog(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["garbage", "missing", "no-commands"])
 def test_cli_bad_input_exits_2_with_a_message(tmp_path, kind):
     if kind == "garbage":

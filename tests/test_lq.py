@@ -70,6 +70,7 @@ def _ode_reference(A, B, Q, R, QT, h, ref, drop_A_term=False):
     return Y[:, : m * m].reshape(-1, m, m), Y[:, m * m:]
 
 
+@pytest.mark.slow
 def test_affine_term_matches_ode_reference(team, models):
     pr = pareto_axis_problem(team, models, "x")
     h, K = 0.02, 150

@@ -291,6 +291,7 @@ def _mutations(draw: st.DrawFn) -> tuple[tuple, Any, dict]:
     return loc, bad, data
 
 
+@pytest.mark.slow
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(_mutations())
 def test_random_invalid_mutation_gives_mission_error(tmp_path: Path, mutation: tuple[tuple, Any, dict]) -> None:

@@ -33,6 +33,8 @@ from gcs.mavlink.commands import encode_param_value
 from gcs.mock.config import DEFAULT_ORIGIN
 from gcs.mock.modes import px4_custom_mode
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_mission_protocol_is_answered(heard, autopilot: str) -> None:

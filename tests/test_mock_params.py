@@ -26,6 +26,8 @@ from gcs.mock.config import DEFAULT_ORIGIN, MockConfig
 from gcs.mock.params import ParamFileError, ParamStore, Settings, table_for
 from gcs.mock.params.store import INDEX_UNKNOWN
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 PX4 = table_for("px4")
 ARDU = table_for("ardupilot")
 

@@ -33,6 +33,8 @@ from gcs.mock.plant import Plant, zoh_discretize
 from gcs.model import VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 M = mavutil.mavlink
 LOITER = px4_custom_mode(4, 3)
 OFFBOARD = px4_custom_mode(6)

@@ -22,6 +22,8 @@ from gcs.planning import UnstableLoopError, build_plan
 from gcs.sim.runs import run_mission
 from gcs.studies.paper import alpha_study, evaluate_point, leader_alpha
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 PAPER = Path(__file__).resolve().parents[1] / "missions" / "paper.yaml"
 
 

@@ -23,6 +23,8 @@ from gcs.studies.paper import format_rows, leader_alpha
 from gcs.studies.sweep import run_parallel
 from gcs.studies.tune import LOGIT_BOUND, decode, encode, evaluate
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
 

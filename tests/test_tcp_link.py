@@ -11,6 +11,8 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 CHILD = textwrap.dedent("""
     import asyncio, sys, time, logging
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(name)s %(message)s")

@@ -26,6 +26,8 @@ from gcs.sim.simulate import simulate
 from gcs.strategy import ClosedLoop, OpenLoop
 from gcs.studies.paper import DIVERGED_M, unprotected_open_loop
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 PAPER = Path(__file__).resolve().parents[1] / "missions" / "paper.yaml"
 
 STATE_TOL = 1e-9
