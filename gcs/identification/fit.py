@@ -332,7 +332,10 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
     keep = w > 0
 
     def sse_at(a: float, d: float) -> tuple[float, float]:
-        tk, uk = input_of(d)
+        return sse_on(a, *input_of(d))
+
+    def sse_on(a: float, tk: np.ndarray, uk: np.ndarray) -> tuple[float, float]:
+        """SSE (and the best gain) at ``a`` for the input delayed to knots ``tk``."""
         if not free_gain:
             r = (y - _lag_run(tk, uk, t_out, a, float(y[0]))) * w
             return float(r @ r), 1.0
@@ -346,7 +349,8 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
     delays = np.arange(0.0, s.max_delay_s + 1e-12, DELAY_STEP_S)
     best = (math.inf, 0.0, 0.0)
     for d in delays:
-        a, sse = _best_a(lambda a_: sse_at(a_, d)[0], s.a_min, s.a_max)  # noqa: B023 - called before d moves on
+        tk_d, uk_d = input_of(d)  # the delayed input, once per grid delay
+        a, sse = _best_a(lambda a_: sse_on(a_, tk_d, uk_d)[0], s.a_min, s.a_max)  # noqa: B023 - called in the loop
         if sse < best[0]:
             best = (sse, a, d)
     _, a0, d0 = best
