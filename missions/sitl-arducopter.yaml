@@ -65,7 +65,9 @@ path:
   hold_s: 3
 controller:
   strategy: closed
-  Ts: 2.0
+  # semi-open: each window is flown open loop on the first-order model of ArduPilot's
+  # attitude loop; over 2 s it drifts (TATD 5x the closed loop's), over 0.5 s it does not
+  Ts: 0.5
   command_rate_hz: 50
   design: sampled
   predictor_knows_protection: true

@@ -2,18 +2,20 @@
 
     python tools/sitl_flights.py --sitl PATH/TO/arducopter        # -> docs/sitl-flights.json, docs/img/sitl-paths.png
 
-Flies, each with a fleet of its own (`gcs fly --sitl`): the closed and the semi-open
-loop with the shipped (identified) model, and the closed loop with the guessed model
+Starts one fleet of five SITL instances (as `gcs fly --sitl` does) and flies it, one
+flight after the other: the closed loop and the semi-open loop (the mission's Ts, and
+Ts = 2 s) with the shipped (identified) model, and both loops with the guessed model
 it replaced; then the same mission as a dry run on mocks and offline (`gcs sim`).
-Writes every flight's TATD 3-D and formation deviation to a JSON file that
-`gcs results` renders in docs/results.md, and a plot of desired against flown paths
-(top view) of the identified closed-loop flight. Takes about 12 minutes.
+Writes every flight's TATD 3-D and formation deviation, and the machine's load, to a
+JSON file that `gcs results` renders in docs/results.md, and a plot of desired against
+flown paths (top view) of the identified closed-loop flight. Takes about 10 minutes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -27,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.mission import load_mission  # noqa: E402
 from gcs.sim.plots import plot_xy  # noqa: E402
+from gcs.station.sitl import sitl_vehicles, start_sitl  # noqa: E402
 
 SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"
 GUESSED = {"model": {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0},
@@ -58,28 +61,39 @@ def main() -> None:
     work = a.out or Path(tempfile.mkdtemp(prefix="sitl-flights-"))
     work.mkdir(parents=True, exist_ok=True)
     base = load_mission(SITL_MISSION)
-    guessed = work / "guessed.yaml"
-    guessed.write_text(yaml.safe_dump(base.with_updates({"vehicle_defaults": GUESSED})
-                                      .spec.model_dump(mode="json"), sort_keys=False))
+    Ts = base.spec.controller.Ts
+    fleet = start_sitl(base, Path(a.sitl), work / "fleet")
     rows = []
-    runs = [("SITL", "closed", "identified", SITL_MISSION), ("SITL", "semi-open", "identified", SITL_MISSION),
-            ("SITL", "closed", "guessed", guessed)]
-    for kind, strategy, model, mission in runs:
-        out = work / f"sitl-{strategy}-{model}"
-        p = _gcs("fly", str(mission), "--sitl", a.sitl, "--strategy", strategy, "--out", str(out), cwd=work)
-        print(f"{kind} {strategy} {model}: exit {p.returncode}", flush=True)
-        rows.append({"vehicles": kind, "strategy": strategy, "model": model, "exit": p.returncode, **_figures(out)})
-    out = work / "mock-closed"
-    p = _gcs("fly", str(SITL_MISSION), "--dry-run", "--strategy", "closed", "--out", str(out), cwd=work)
-    rows.append({"vehicles": "mock", "strategy": "closed", "model": "identified", "exit": p.returncode,
-                 **_figures(out)})
+    try:
+        vehicles = {"vehicles": sitl_vehicles(base, fleet.connections)}
+        identified = work / "identified.yaml"
+        guessed = work / "guessed.yaml"
+        for path, upd in ((identified, vehicles), (guessed, {**vehicles, "vehicle_defaults": GUESSED})):
+            path.write_text(yaml.safe_dump(base.with_updates(upd).spec.model_dump(mode="json"), sort_keys=False))
+        runs = [("closed", "identified", identified, Ts), ("semi-open", "identified", identified, Ts),
+                ("semi-open", "identified", identified, 2.0), ("closed", "guessed", guessed, Ts),
+                ("semi-open", "guessed", guessed, Ts)]
+        for strategy, model, mission, ts in runs:
+            out = work / f"sitl-{strategy}-{model}-Ts{ts:g}"
+            load = os.getloadavg()[0]
+            p = _gcs("fly", str(mission), "--strategy", strategy, "--Ts", str(ts), "--out", str(out), cwd=work)
+            print(f"SITL {strategy} Ts {ts:g} {model}: exit {p.returncode}", flush=True)
+            rows.append({"vehicles": "SITL", "strategy": strategy, "Ts_s": ts, "model": model, "exit": p.returncode,
+                         "load": round(load, 1), **_figures(out)})
+    finally:
+        fleet.stop()
+    for strategy in ("closed", "semi-open"):
+        out = work / f"mock-{strategy}"
+        p = _gcs("fly", str(SITL_MISSION), "--dry-run", "--strategy", strategy, "--out", str(out), cwd=work)
+        rows.append({"vehicles": "mock", "strategy": strategy, "Ts_s": Ts, "model": "identified",
+                     "exit": p.returncode, **_figures(out)})
     sim = work / "sim"
     p = _gcs("sim", str(SITL_MISSION), "--strategy", "closed", "--out", str(sim), cwd=work)
     met = json.loads((sim / "metrics.json").read_text()) if (sim / "metrics.json").exists() else {}
-    rows.append({"vehicles": "gcs sim (linear model)", "strategy": "closed", "model": "identified",
+    rows.append({"vehicles": "gcs sim (linear model)", "strategy": "closed", "Ts_s": Ts, "model": "identified",
                  "exit": p.returncode, "outcome": "completed" if p.returncode == 0 else "failed",
                  "tatd_3d_m": met.get("tatd_3d_m"), "formation_deviation_m": met.get("formation_deviation_m")})
-    npz = np.load(work / "sitl-closed-identified" / "flight.npz")
+    npz = np.load(work / f"sitl-closed-identified-Ts{Ts:g}" / "flight.npz")
     ok = np.all(np.isfinite(npz["x"][:, :, 0]), axis=1)
     t0 = base.spec.controller.tatd_start_s
     sel = ok & (npz["t"][:len(ok)] >= t0)

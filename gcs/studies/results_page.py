@@ -666,23 +666,25 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
     as a Markdown section; empty without them."""
     if not flights:
         return []
-    rows = [[f["vehicles"], f["strategy"], f["model"], f.get("outcome", "-"), mm(f.get("tatd_3d_m")),
-             mm(f.get("formation_deviation_m")),
-             "-" if f.get("within_5ms") is None else f"{100 * f['within_5ms']:.1f} %"] for f in flights["flights"]]
+    rows = [[f["vehicles"], f["strategy"], "-" if f.get("Ts_s") is None else f"{f['Ts_s']:g} s", f["model"],
+             f.get("outcome", "-"), mm(f.get("tatd_3d_m")), mm(f.get("formation_deviation_m")),
+             "-" if f.get("within_5ms") is None else f"{100 * f['within_5ms']:.1f} %",
+             "-" if f.get("load") is None else f"{f['load']:g}"] for f in flights["flights"]]
     guessed = any(f["model"] == "guessed" for f in flights["flights"])
     out = [
         "## ArduCopter SITL flights",
         "",
         "missions/sitl-arducopter.yaml (the path and formation of missions/waypoints.yaml) flown by five "
-        "ArduCopter SITL quads (ArduCopter 4.7, `+` frame, about 3 kg), each flight with a fleet of its own, "
-        "beside the same mission on mock vehicles. *identified*: the shipped model (`gcs identify --fly`: "
+        "ArduCopter SITL quads (ArduCopter 4.7, `+` frame, about 3 kg), one fleet flown flight after flight, "
+        "beside the same mission on mock vehicles and offline. *identified*: the shipped model (`gcs identify --fly`: "
         "attitude loops 6.6 and 7.4 1/s, 35 ms dead time, compensated; hover 0.367, 25 m/s^2 per unit thrust)"
         + ("; *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover 0.365, 22 m/s^2 per unit "
            "thrust, with the same weights and disturbance cancellation" if guessed else "")
-        + ". TATD 3-D and formation deviation in mm.",
+        + ". TATD 3-D and formation deviation in mm; *load*: the machine's 1-minute load average (2 cores) "
+        "when the flight started (the station and the simulators run in real time).",
         "",
-        md_table(["vehicles", "strategy", "model", "outcome", "TATD 3-D", "formation dev.", "ticks within 5 ms"],
-                 rows),
+        md_table(["vehicles", "strategy", "Ts", "model", "outcome", "TATD 3-D", "formation dev.", "ticks within 5 ms",
+                  "load"], rows),
         "",
         "![desired (dashed) and flown paths on SITL](img/sitl-paths.png)",
         "",
@@ -695,13 +697,14 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
                 f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm" for k, v in axes.items())
             + ". The mocks fly the planner's own linear model; SITL is a rigid body behind ArduPilot's attitude "
             "controller (input shaping, rate and acceleration limits), which the first-order-plus-dead-time model "
-            "only approximates. The semi-open loop flies each 2 s window open loop on that approximation: its "
-            "commands reach the 30 deg clip, which is what its figure shows.",
+            "only approximates. The semi-open loop flies each window of Ts open loop on that approximation: "
+            "over 2 s the prediction drifts by tens of centimetres and each re-plan starts with a correction "
+            "that reaches the 30 deg clip; over the shipped 0.5 s it stays close to the closed loop.",
             "",
         ]
     return out + [
-        f"Re-measure: `{flights.get('command', 'python tools/sitl_flights.py --sitl PATH')}` (about 12 minutes; "
-        "the machine must be quiet: the station runs in real time beside the five simulators).",
+        f"Re-measure: `{flights.get('command', 'python tools/sitl_flights.py --sitl PATH')}` (about 10 minutes; "
+        "a quiet machine gives the best figures: the station runs in real time beside the five simulators).",
         "",
     ]
 
