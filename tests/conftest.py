@@ -57,8 +57,8 @@ def compiled_kernels():
     """Compile (or load from numba's on-disk cache) the planner's kernels once per test
     process, before any flight: a cold compile takes 10-20 s, which a flight subprocess
     started first would otherwise spend inside its own start-up."""
-    from gcs.studies.scale import team_plan
     from gcs.strategy import predict
+    from gcs.studies.scale import team_plan
 
     for design, rate in (("sampled", 50.0), ("continuous", 200.0)):
         plan = team_plan(3, "chain", rate_hz=rate, design=design, hold_s=0.5)

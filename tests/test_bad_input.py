@@ -82,7 +82,7 @@ YAML_CASES = {
     "deep lists": ("[" * 20000 + "]" * 20000, "nested"),
     "deep mappings": ("{a: " * 3000 + "1" + "}" * 3000, "nested"),
     "billion laughs": ("a: &a [x,x,x,x,x,x,x,x,x,x]\n" + "".join(
-        f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdefg", "bcdefgh")), "aliases"),
+        f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdefg", "bcdefgh", strict=True)), "aliases"),
     "self reference": ("name: x\nteam: &t {offsets: *t}\n", "refers to itself"),
     "duplicate key": (VALID_TEXT.replace("  speed: 0.25\n", "  speed: 0.25\n  speed: 20\n"), "duplicate key"),
     "NUL bytes": ("name: \x00\x01", "not valid YAML"),
@@ -200,7 +200,8 @@ def test_the_planner_refuses_an_oversized_override_too() -> None:
     assert time.perf_counter() - t < 5
 
 
-BAD_CONNECTIONS = ["garbage", "udpin:0.0.0.0:99999", "udpin:h:" + "9" * 200, "udpin:14550", "tcp:host:", "udpout:a b:1", "tcp::5760",
+BAD_CONNECTIONS = ["garbage", "udpin:0.0.0.0:99999", "udpin:h:" + "9" * 200, "udpin:14550", "tcp:host:",
+                   "udpout:a b:1", "tcp::5760",
                    "/etc/passwd;rm", "http://x:1"]
 GOOD_CONNECTIONS = ["mock", "udpin:0.0.0.0:14550", "udpout:127.0.0.1:14551", "tcp:10.0.0.2:5760", "tcpin:0.0.0.0:5760",
                     "udp:localhost:14550", "/dev/ttyUSB0,57600", "/dev/ttyACM0", "COM3,115200"]
@@ -218,7 +219,8 @@ def test_good_connection_strings_load(tmp_path: Path, url: str) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(url=st.one_of(st.text(max_size=60), st.from_regex(r"(udpin|udpout|tcp|udp):[^:]{0,10}:[0-9]{0,8}", fullmatch=True)))
+@given(url=st.one_of(st.text(max_size=60),
+                     st.from_regex(r"(udpin|udpout|tcp|udp):[^:]{0,10}:[0-9]{0,8}", fullmatch=True)))
 def test_any_connection_string_is_accepted_or_explained(url: str) -> None:
     from gcs.mission import connection_problem
 
@@ -256,7 +258,8 @@ def _commands(group: click.Group = cli, prefix: tuple = ()) -> list[tuple[tuple,
 
 COMMANDS = _commands()
 NUMERIC_OPTIONS = [(path, cmd, opt) for path, cmd in COMMANDS for opt in cmd.params
-                   if isinstance(opt, click.Option) and isinstance(opt.type, click.types.FloatParamType | click.FloatRange)]
+                   if isinstance(opt, click.Option)
+                   and isinstance(opt.type, click.types.FloatParamType | click.FloatRange)]
 
 
 def _args(path: tuple) -> list[str]:
@@ -491,7 +494,8 @@ def test_the_command_refuses_with_exit_2_in_bounded_time_and_memory(tmp_path: Pa
     (tmp_path / "file").write_text("x")
     long = _mutated(("controller", "command_rate_hz"), 2000)
     long["path"]["hold_s"] = 600
-    subs = {"m": str(WAYPOINTS), "paper": str(PAPER), "tmp": str(tmp_path), "long": str(_write(tmp_path, long, "long.yaml"))}
+    subs = {"m": str(WAYPOINTS), "paper": str(PAPER), "tmp": str(tmp_path),
+            "long": str(_write(tmp_path, long, "long.yaml"))}
     _refused(_gcs(*[a.format(**subs) for a in args], cwd=tmp_path), needle)
 
 

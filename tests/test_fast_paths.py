@@ -90,7 +90,7 @@ def test_shared_riccati_groups_and_references_are_bit_equal():
     basis = per_drone_basis(n, k)
     refs = [_ref(400, n * k, seed).reshape(401, n, k) for seed in (1, 2)]
     laws, P0 = sampled_laws(pr, 0.02, refs, basis)
-    for ref, law in zip(refs, laws):
+    for ref, law in zip(refs, laws, strict=True):
         alone, P0_alone = sampled_law(pr, 0.02, ref, basis)
         ungrouped = sampled_laws(pr, 0.02, [ref], basis, dedup=False)[0][0]
         for other in (alone, ungrouped):
@@ -124,7 +124,7 @@ def test_tridiagonal_eigen_path_matches_numpy_eigh():
     d = np.sqrt(r)
     M = L / d[:, None] / d[None, :]
     assert not np.any(np.triu(M, 2)) and np.all(np.diagonal(M, 1) != 0)  # the tridiagonal path
-    lam, U = symmetric_eigh(0.5 * (M + M.T))
+    lam, _U = symmetric_eigh(0.5 * (M + M.T))
     lam_np, U_np = np.linalg.eigh(0.5 * (M + M.T))
     np.testing.assert_allclose(lam, lam_np, rtol=0, atol=1e-13 * lam.max())
     basis, lam_b = modal_basis(L, r, 3)
@@ -151,8 +151,8 @@ def test_batched_modal_predictor_equals_tick_stepping(knows):
     import dataclasses
 
     from gcs.predictor import BATCHED_MIN_N
-    from gcs.studies.scale import team_plan
     from gcs.strategy import predict
+    from gcs.studies.scale import team_plan
 
     n = BATCHED_MIN_N + 6
     plan = team_plan(n, "tree", True, hold_s=0.5)

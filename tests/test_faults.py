@@ -40,7 +40,7 @@ def test_station_under_fault(case, tmp_path):
     """Keep flying (degraded TATD) under link faults; fail safe as the mission says
     (on_link_loss hold: the team holds and lands, exit 3) when a vehicle goes silent
     past the link timeout or reboots in flight."""
-    c, f, why = fm.run_case(case, tmp_path)
+    _c, f, why = fm.run_case(case, tmp_path)
     assert why is None, f"{why}\n{f.output[-3000:]}"
     assert "Traceback" not in f.output
     assert not f.violations and f.commands > 0

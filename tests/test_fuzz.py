@@ -78,7 +78,7 @@ def test_parser_and_telemetry_never_crash_and_never_give_a_non_finite_state(vals
     for data in (junk, stream[:cut], stream, junk + stream):
         try:
             out = rx.parse_buffer(data) or []
-        except Exception:  # the link catches and counts parser exceptions (and resets)
+        except Exception:  # noqa: BLE001 - the link catches and counts parser exceptions (and resets)
             out = []
             rx = mavlink.MAVLink(None)
             rx.robust_parsing = True
@@ -187,7 +187,7 @@ def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_prote
     assert p.returncode in (0, 3), text[-3000:]
     assert "Traceback" not in text, text[-3000:]
     assert (out / "summary.json").exists()
-    n, bad = fm.protected_commands(out / "flight.tlog")
+    _n, bad = fm.protected_commands(out / "flight.tlog")
     assert not bad, bad[:5]
 
 
@@ -210,12 +210,14 @@ def _mav_message(draw):
     p = [draw(nasty) for _ in range(7)]
     cmd = draw(st.sampled_from(MOCK_COMMANDS) | st.integers(0, 65535))
     if kind == "long":
-        return mavlink.MAVLink_command_long_message(1, draw(st.sampled_from([0, 1, 255])), cmd, draw(st.integers(0, 255)), *p)
+        return mavlink.MAVLink_command_long_message(1, draw(st.sampled_from([0, 1, 255])), cmd,
+                                                    draw(st.integers(0, 255)), *p)
     if kind == "int":
         return mavlink.MAVLink_command_int_message(1, 1, draw(st.integers(0, 255)), cmd, 0, 0, *p[:4],
                                                    draw(int32), draw(int32), p[6])
     if kind == "att":
-        return mavlink.MAVLink_set_attitude_target_message(draw(st.integers(0, 2**32 - 1)), 1, 1, draw(st.integers(0, 255)),
+        return mavlink.MAVLink_set_attitude_target_message(draw(st.integers(0, 2**32 - 1)), 1, 1,
+                                                           draw(st.integers(0, 255)),
                                                           p[:4], p[4], p[5], p[6], draw(nasty))
     if kind == "pos_local":
         return mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, draw(st.integers(0, 255)),
@@ -232,7 +234,8 @@ def _mav_message(draw):
             mavlink.MAVLink_param_request_list_message(1, 1),
         ]))
     if kind == "timesync":
-        return mavlink.MAVLink_timesync_message(draw(st.integers(-2**63, 2**63 - 1)), draw(st.integers(-2**63, 2**63 - 1)))
+        return mavlink.MAVLink_timesync_message(draw(st.integers(-2**63, 2**63 - 1)), draw(st.integers(-2**63,
+                                                                                                       2**63 - 1)))
     return mavlink.MAVLink_heartbeat_message(draw(st.integers(0, 255)), draw(st.integers(0, 255)),
                                              draw(st.integers(0, 255)), draw(st.integers(0, 2**32 - 1)),
                                              draw(st.integers(0, 255)), 3)
@@ -421,9 +424,11 @@ def fuzzed(mav):
         lambda: mav.heartbeat_encode(u(8), u(8), u(8), u(32), u(8)),
         lambda: mav.attitude_encode(ms, f(), f(), f(), f(), f(), f()),
         lambda: mav.local_position_ned_encode(ms, f(), f(), f(), f(), f(), f()),
-        lambda: mav.global_position_int_encode(ms, i32(), i32(), i32(), i32(), u(16) - 2**15, u(16) - 2**15, u(16) - 2**15, u(16)),
+        lambda: mav.global_position_int_encode(ms, i32(), i32(), i32(), i32(), u(16) - 2**15, u(16) - 2**15,
+                                               u(16) - 2**15, u(16)),
         lambda: mav.extended_sys_state_encode(u(8), u(8)),
-        lambda: mav.sys_status_encode(u(32), u(32), u(32), u(16), u(16), u(16) - 2**15, u(8) - 128, u(16), u(16), u(16), u(16), u(16), u(16)),
+        lambda: mav.sys_status_encode(u(32), u(32), u(32), u(16), u(16), u(16) - 2**15, u(8) - 128, u(16),
+                                      u(16), u(16), u(16), u(16), u(16)),
         lambda: mav.home_position_encode(i32(), i32(), i32(), f(), f(), f(), [f(), f(), f(), f()], f(), f(), f()),
         lambda: mav.gps_global_origin_encode(i32(), i32(), i32()),
         lambda: mav.autopilot_version_encode(u(64), u(32), u(32), u(32), u(32), os.urandom(8), os.urandom(8),
@@ -524,5 +529,5 @@ def test_station_survives_fuzzed_telemetry_from_the_vehicles_own_address(tmp_pat
             station_hb.append(msg._timestamp)
     conn.close()
     assert nan_attitudes > 20, nan_attitudes
-    assert max(b - a for a, b in zip(station_hb, station_hb[1:])) < 2.5
+    assert max(b - a for a, b in zip(station_hb, station_hb[1:], strict=False)) < 2.5
     assert s["outcome"] in ("completed", "aborted")

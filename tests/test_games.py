@@ -136,7 +136,9 @@ def _best_response_gap(feedback: bool, cheat: bool = False) -> float:
 @pytest.mark.parametrize("feedback", [True, False], ids=["feedback-nash", "open-loop-nash"])
 def test_nash_player_plays_its_best_response(feedback):
     gap = _best_response_gap(feedback)
-    assert gap < 1e-3  # measured 3e-5 (feedback), 2e-6 (open loop); the equilibrium is continuous-time; the brute force is its 5 ms discretization
+    # measured 3e-5 (feedback), 2e-6 (open loop); the equilibrium is continuous-time,
+    # the brute force is its 5 ms discretization
+    assert gap < 1e-3
 
 
 @pytest.mark.slow

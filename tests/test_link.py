@@ -76,7 +76,7 @@ def test_station_heartbeat_1hz_seen_by_peer_as_gcs():
                 assert (hb.get_srcSystem(), hb.get_srcComponent()) == (255, 190)
                 assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2
             times = peer.times_of("HEARTBEAT")
-            gaps = [b - a for a, b in zip(times, times[1:])]
+            gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
             assert all(0.7 < g < 1.3 for g in gaps), gaps  # scheduling jitter under load
             assert (times[-1] - times[0]) / len(gaps) == pytest.approx(1.0, abs=0.1)
         finally:

@@ -78,7 +78,8 @@ async def _fly(port: int) -> None:
         assert system is not None, "MAVSDK did not discover the mock"
         assert await system.get_system_id() == SYSID
         assert await system.autopilot_type() == Autopilot.PX4
-        tel, act, off, md = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system), MavlinkDirectAsync(system)
+        tel, act = TelemetryAsync(system), ActionAsync(system)
+        off, md = OffboardAsync(system), MavlinkDirectAsync(system)
 
         pos = await first(tel.subscribe_position())
         assert pos.latitude_deg == pytest.approx(DEFAULT_ORIGIN[0], abs=1e-6)

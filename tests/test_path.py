@@ -112,7 +112,7 @@ def test_centripetal_acceleration_on_arcs_zero_on_lines() -> None:
     _, vel = path.sample(t)
     on_arc = np.zeros(t.shape, dtype=bool)
     expected = np.zeros(t.shape)
-    for (t0, t1), turn in zip(arcs, path.turns()):
+    for (t0, t1), turn in zip(arcs, path.turns(), strict=True):
         inside = (t > t0 + 1e-9) & (t < t1 - 1e-9)
         on_arc |= inside
         expected[inside] = path.speed**2 / turn.radius
@@ -264,7 +264,7 @@ def test_overlapping_fillets_shrink_on_a_zigzag() -> None:
     assert path.length == pytest.approx(4 * L - 3 * (L - (L / 2) * (math.pi / 2)), abs=1e-12)
     # The fillets do not overlap: each ends no later than the next begins.
     spans = arc_times(path)
-    for (_, end), (start, _) in zip(spans[:-1], spans[1:]):
+    for (_, end), (start, _) in zip(spans[:-1], spans[1:], strict=True):
         assert end <= start + 1e-9
     # And the path still runs at constant speed without gaps.
     t = np.linspace(0, path.travel_time, 50_001)
@@ -295,7 +295,7 @@ def test_repeated_waypoints_are_dropped() -> None:
     assert b.length == a.length
     assert len(b.turns()) == len(a.turns()) == 2
     t = np.linspace(-1, a.duration + 1, 1001)
-    for x, y in zip(a.sample(t), b.sample(t)):
+    for x, y in zip(a.sample(t), b.sample(t), strict=True):
         np.testing.assert_array_equal(x, y)
 
 

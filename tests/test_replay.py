@@ -410,7 +410,7 @@ def test_broadcast_streams_the_vehicles_at_ten_times_speed(flights: dict[str, Pa
             last = time.monotonic()
             got.setdefault((m.get_srcSystem(), m.get_type()), []).append(last)
     finally:
-        out, err = proc.communicate(timeout=30)
+        _out, err = proc.communicate(timeout=30)
         conn.close()
     assert proc.returncode == 0, err
     sysids = {s for s, _ in got}

@@ -72,7 +72,8 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     assert any(e["kind"] == "landed" for e in s["events"])
     assert not any(e["kind"] in ("failsafe", "link-lost", "planner-fault") for e in s["events"])
     mission = load_mission(WAYPOINTS)
-    assert s["figures"]["ticks_flown"] >= 0.9 * (mission.spec.path.hold_s + 38) * 50  # late ticks are skipped, not queued
+    # late ticks are skipped, not queued
+    assert s["figures"]["ticks_flown"] >= 0.9 * (mission.spec.path.hold_s + 38) * 50
     sim_out = tmp_path / "sim"
     subprocess.run(gcs_cmd("sim", str(WAYPOINTS), "--out", str(sim_out)), check=True, capture_output=True,
                    timeout=120)

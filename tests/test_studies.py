@@ -113,7 +113,7 @@ def test_tune_does_not_worsen_and_writes_loadable_mission(small, tmp_path):
     assert tuned.spec.team.alpha == pytest.approx(hist["best"]["alpha"], abs=0)
     assert min(tuned.spec.team.alpha) >= 0.02 - 1e-12
     # flying the written file gives the recorded best objective
-    value, figures, status, _ = evaluate(tuned, None, None, "tatd")
+    value, _figures, status, _ = evaluate(tuned, None, None, "tatd")
     assert status == "ok" and value == pytest.approx(best, rel=1e-9)
 
 

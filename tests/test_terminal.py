@@ -182,5 +182,5 @@ def test_dry_run_through_a_pipe(tmp_path):
     assert len(heads) >= 5 and flight == sorted(flight)
     before = [float(t) for ph, t, m in heads if m == "-"]
     assert before and before[-1] > 0.5  # the clock counts before the first mission tick
-    gaps = [b - a for a, b in zip(flight, flight[1:])]
+    gaps = [b - a for a, b in zip(flight, flight[1:], strict=False)]
     assert min(gaps) > 4.0  # one plain line every 5 s, not one per refresh

@@ -117,7 +117,7 @@ def test_running_figures_in_batches_equal_the_whole():
     x = xd + rng.normal(0, 0.03, xd.shape)
     rf = RunningFigures(TEAM, 5.0)
     cuts = [0, 3, 4, 100, 251, 252, 380, F]
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         rf.add(x[a:b], xd[a:b], t[a:b])
         k = b - 1
         if t[k] < t[0] + 5.0 - 1e-9:

@@ -58,7 +58,7 @@ def get_json(url: str) -> dict:
 
 def moved(a: list, b: list, px: float = 2.0) -> int:
     """How many of the dots moved by more than ``px`` pixels."""
-    return sum(abs(p[0] - q[0]) + abs(p[1] - q[1]) > px for p, q in zip(a, b))
+    return sum(abs(p[0] - q[0]) + abs(p[1] - q[1]) > px for p, q in zip(a, b, strict=True))
 
 
 @pytest.fixture(scope="module")

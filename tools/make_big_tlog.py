@@ -90,7 +90,8 @@ def wire_values(xs: np.ndarray, home_geo: tuple[float, float, float], origin: Mi
     ln, le, ld = pymap3d.geodetic2ned(lat, lon, hh, *home_geo)
     return {"roll": np.atleast_1d(roll), "pitch": np.atleast_1d(pitch), "yaw": yaw, "yawspeed": -r,
             "x": np.asarray(ln), "y": np.asarray(le), "z": np.asarray(ld), "vx": vy, "vy": vx, "vz": -vz,
-            "lat": np.rint(np.asarray(lat) * 1e7).astype(np.int64), "lon": np.rint(np.asarray(lon) * 1e7).astype(np.int64),
+            "lat": np.rint(np.asarray(lat) * 1e7).astype(np.int64),
+            "lon": np.rint(np.asarray(lon) * 1e7).astype(np.int64),
             "alt": np.rint(np.asarray(hh) * 1000).astype(np.int64), "rel": np.rint(u * 1000).astype(np.int64),
             "gvx": np.rint(vy * 100).astype(np.int64), "gvy": np.rint(vx * 100).astype(np.int64),
             "gvz": np.rint(-vz * 100).astype(np.int64), "hdg": (np.degrees(yaw) % 360 * 100).astype(np.int64)}
@@ -249,7 +250,8 @@ def generate(out: Path, loops: int, hz: float, seed: int = 1) -> dict:
                 bt = int((tt - boot0) * 1000)
                 if key == "hb":
                     msg = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                               | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
                                                PX4_OFFBOARD, mavlink.MAV_STATE_ACTIVE, 3)
                 elif key == "sys":
                     msg = mav.sys_status_encode(0, 0, 0, 250, 12000, 350, 80, 0, 0, 0, 0, 0, 0)

@@ -193,7 +193,8 @@ def compare(problem: NashAxisProblem, repeat: int = 3) -> dict:
     return {
         "axis": problem.axis, "players": problem.B.shape[1], "states": problem.A.shape[0],
         "ticks": problem.n_ticks, "h_s": problem.h, "horizon_s": problem.horizon_s, "repeat": repeat,
-        "gcs_s": med["gcs"], "gcs_riccati_s": med["gcs_riccati"], "pydiffgame_s": med["pydiffgame"], "pydiffgame_steady_s": med["pydiffgame_steady"],
+        "gcs_s": med["gcs"], "gcs_riccati_s": med["gcs_riccati"], "pydiffgame_s": med["pydiffgame"],
+        "pydiffgame_steady_s": med["pydiffgame_steady"],
         "max_rel_diff_gains": max_relative_difference(p.gains, g.gains),
         "max_rel_diff_gains_t0": max_relative_difference(p.gains[0], g.gains[0]),
         "max_rel_diff_gcs_riccati_only": max_relative_difference(gk.gains, g.gains),
@@ -227,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['pydiffgame_steady_s'] * 1e3:>14.1f} {r['max_rel_diff_steady_vs_gcs_t0']:>19.2e}")
     print("ratio = PyDiffGame time / gcs time (gcs also integrates the affine tracking term; PyDiffGame has none;\n"
           "'gcs K only' is gcs on a zero reference, the Riccati part's time). max rel diff: max over ticks of\n"
-          "max|K_PDG - K_gcs| / max|K_gcs| over all players' gains; steady: PyDiffGame's infinite-horizon gains vs gcs K(0)")
+          "max|K_PDG - K_gcs| / max|K_gcs| over all players' gains; "
+          "steady: PyDiffGame's infinite-horizon gains vs gcs K(0)")
     return 0
 
 
