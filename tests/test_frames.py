@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from pymavlink.quaternion import Quaternion
+from scipy.spatial.transform import Rotation
 
 from gcs.mavlink import frames as F
-from gcs.model import VehicleModel
+from gcs.model import GRAVITY, VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
 
-G = 9.81
+G = GRAVITY
 MODEL = VehicleModel()
 LIMITS = ProtectionLimits()
 NORTH = math.pi / 2  # yaw_ENU of a vehicle facing north
@@ -318,3 +319,156 @@ def test_command_quaternion_unit_and_consistent(theta, phi, dF, psi_d, psi) -> N
 def test_shape_checked() -> None:
     with pytest.raises(ValueError):
         F.build_attitude_command(np.zeros(3), 0.0, 0.0, MODEL, ThrustMap(), LIMITS)
+
+
+# --- scalar and array forms, against each other and against scipy's rotations -------------
+
+RNG_N = 400
+
+
+def _samples(seed: int = 11) -> tuple[np.ndarray, ...]:
+    """Random tilts in +-0.8 rad and headings far beyond +-pi, and the special angles."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.uniform(-0.8, 0.8, RNG_N), rng.uniform(-0.8, 0.8, RNG_N)
+    psi = np.concatenate([rng.uniform(-12.0, 12.0, RNG_N - 8),
+                          [math.pi, -math.pi, 0.0, -0.0, math.pi / 2, -math.pi / 2, 3 * math.pi, 1e-300]])
+    return a, b, psi
+
+
+def _close(scalar: float, array_value: float) -> bool:
+    """The scalar form's value equals the array form's to a few ulp (exactly where math and
+    numpy's trigonometry agree, as on this machine)."""
+    return abs(scalar - array_value) <= 4e-16 * max(1.0, abs(array_value))
+
+
+def test_wrap_and_yaw_scalar_forms_equal_array_forms_exactly() -> None:
+    _, _, psi = _samples()
+    w = F.wrap_pi(psi)
+    ne, en = F.yaw_ned_to_enu(psi), F.yaw_enu_to_ned(psi)
+    centers = np.linspace(-7.0, 7.0, psi.size)
+    wa = F.wrap_angle(psi, centers)
+    for i, p in enumerate(psi.tolist()):  # no trigonometry: the same bits
+        assert F.wrap_pi_scalar(p) == w[i]
+        assert F.yaw_ned_to_enu_scalar(p) == ne[i] and F.yaw_enu_to_ned_scalar(p) == en[i]
+        assert F.wrap_angle(p, float(centers[i])) == wa[i]
+    assert F.wrap_pi_scalar(-math.pi) == math.pi and F.wrap_pi_scalar(math.pi) == math.pi
+
+
+def test_wrap_angle_range_about_its_center() -> None:
+    a = np.linspace(-20, 20, 4001)
+    for c in (0.0, math.pi, -2.5, 10.0):
+        w = F.wrap_angle(a, c)
+        assert np.all(w >= c - math.pi) and np.all(w < c + math.pi)
+        np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    assert F.wrap_angle(math.pi) == -math.pi  # [-pi, pi): the other end than wrap_pi's
+    assert F.wrap_angle(3.5 * math.pi) == pytest.approx(-0.5 * math.pi)
+    assert F.wrap_angle(-0.9 * math.pi, center=math.pi) == pytest.approx(1.1 * math.pi)
+
+
+def test_tilt_scalar_forms_equal_array_forms() -> None:
+    a, b, psi = _samples()
+    r, p = F.tilt_to_body(a, b, psi, G)
+    th, ph = F.body_to_tilt(a, b, psi, G)
+    for i in range(psi.size):
+        r_s, p_s = F.tilt_to_body_scalar(float(a[i]), float(b[i]), float(psi[i]), G)
+        t_s, f_s = F.body_to_tilt_scalar(float(a[i]), float(b[i]), float(psi[i]), G)
+        assert _close(r_s, r[i]) and _close(p_s, p[i]) and _close(t_s, th[i]) and _close(f_s, ph[i]), i
+        assert isinstance(r_s, float) and isinstance(t_s, float)
+
+
+def test_quaternion_scalar_form_equals_array_form() -> None:
+    a, b, psi = _samples()
+    rng = np.random.default_rng(3)
+    q = F.euler_to_quaternion(a, b, psi) * rng.uniform(0.99, 1.01, (psi.size, 1))  # not quite unit
+    q[0] = [0.5, 0.5, 0.5, 0.5]  # pitch at +-pi/2 exactly (gimbal lock): the clip
+    q[1] = [0.5, -0.5, 0.5, -0.5]
+    r, p, y = F.quaternion_to_euler(q)
+    for i in range(psi.size):
+        rs, ps, ys = F.quaternion_to_euler_scalar(tuple(float(v) for v in q[i]))
+        assert _close(rs, r[i]) and _close(ps, p[i]) and _close(ys, y[i]), i
+
+
+def test_attitude_measurement_scalar_form_equals_array_form() -> None:
+    a, b, yaw = _samples()
+    rate = np.linspace(-2.0, 2.0, yaw.size)
+    center = np.linspace(-9.0, 9.0, yaw.size)
+    th, ph, psi, r = F.attitude_to_state(a, b, yaw, rate, center)
+    pos = (np.arange(yaw.size) * 1.0, np.arange(yaw.size) * 2.0, np.arange(yaw.size) * 3.0)
+    vel = (-pos[0], -pos[1], -pos[2])
+    x = F.measured_state(pos, vel, a, b, yaw, rate, center)
+    assert x.shape == (yaw.size, 10)
+    for i in range(yaw.size):
+        one = F.attitude_to_state_scalar(float(a[i]), float(b[i]), float(yaw[i]), float(rate[i]), float(center[i]))
+        assert all(_close(s_, v[i]) for s_, v in zip(one, (th, ph, psi, r), strict=True)), i
+        xs = F.measured_state_scalar(tuple(float(c[i]) for c in pos), tuple(float(c[i]) for c in vel),  # type: ignore[arg-type]
+                                     float(a[i]), float(b[i]), float(yaw[i]), float(rate[i]), float(center[i]))
+        assert xs.shape == (10,) and all(_close(float(s_), float(v)) for s_, v in zip(xs, x[i], strict=True)), i
+
+
+def test_measured_state_layout_and_conventions() -> None:
+    """Facing east (yaw_NED = pi/2), nose down 0.1 rad, yawing right 0.2 rad/s: theta = 0.1
+    (accelerating east), psi = 0 (east), r = -0.2 (ENU); the position and velocity land in
+    (x, xdot, ., y, ydot, ., z, zdot)."""
+    x = F.measured_state_scalar((10.0, 20.0, 5.0), (-0.5, 1.0, 0.3), 0.0, -0.1, math.pi / 2, 0.2)
+    np.testing.assert_allclose(x, [10.0, -0.5, 0.1, 20.0, 1.0, 0.0, 5.0, 0.3, 0.0, -0.2], atol=1e-15)
+    # the tilt of the measurement is body_to_tilt at yaw_ENU = pi/2 - yaw_NED, and
+    # tilt_to_body (the command side) inverts it
+    a, b, yaw = _samples()
+    th, ph, psi, _ = F.attitude_to_state(a, b, yaw, np.zeros_like(yaw), 1.0)
+    t2, f2 = F.body_to_tilt(a, b, math.pi / 2 - yaw, G)
+    np.testing.assert_allclose(th, t2, atol=1e-12)
+    np.testing.assert_allclose(ph, f2, atol=1e-12)
+    r2, p2 = F.tilt_to_body(th, ph, psi, G)
+    np.testing.assert_allclose(r2, a, atol=1e-12)
+    np.testing.assert_allclose(p2, b, atol=1e-12)
+    assert np.all(psi >= 1.0 - math.pi) and np.all(psi < 1.0 + math.pi)
+
+
+def test_heading_unwrapped_is_continuous() -> None:
+    yaw_true = np.linspace(0.0, 6 * math.pi, 500)  # three turns clockwise
+    psi = F.yaw_ned_to_enu_unwrapped(F.wrap_pi(yaw_true))
+    np.testing.assert_allclose(psi, math.pi / 2 - yaw_true, atol=1e-9)
+
+
+@settings(max_examples=300, deadline=None)
+@given(angles, st.floats(-1.5, 1.5), angles)
+def test_quaternions_agree_with_scipy(roll: float, pitch: float, yaw: float) -> None:
+    """An independent reference: scipy's intrinsic ZYX (yaw about NED down, then pitch,
+    then roll), the rotation taking body FRD axes to NED."""
+    ref = Rotation.from_euler("ZYX", [yaw, pitch, roll])
+    ours = F.euler_to_quaternion(roll, pitch, yaw)
+    assert _same_rotation(ours, ref.as_quat(scalar_first=True))
+    q = tuple(float(v) for v in ref.as_quat(scalar_first=True))
+    y_ref, p_ref, r_ref = ref.as_euler("ZYX")
+    for r2, p2, y2 in (F.quaternion_to_euler(np.array(q)), F.quaternion_to_euler_scalar(q)):  # type: ignore[arg-type]
+        assert p2 == pytest.approx(p_ref, abs=1e-9)
+        if abs(abs(p_ref) - math.pi / 2) > 1e-4:  # away from gimbal lock roll and yaw are unique
+            assert abs(F.wrap_pi(r2 - r_ref)) < 1e-9 and abs(F.wrap_pi(y2 - y_ref)) < 1e-9
+
+
+@settings(max_examples=300, deadline=None)
+@given(small, small, angles)
+def test_tilt_agrees_with_scipy_rotation(roll: float, pitch: float, yaw_enu: float) -> None:
+    """body_to_tilt is the first-order horizontal acceleration of thrust g along -z_FRD
+    rotated into NED by scipy (theta = a_east / g, phi = -a_north / g)."""
+    roll, pitch = 0.01 * roll, 0.01 * pitch
+    R = Rotation.from_euler("ZYX", [F.yaw_enu_to_ned_scalar(yaw_enu), pitch, roll])
+    a_n, a_e, _ = R.apply([0.0, 0.0, -G])
+    for theta, phi in (F.body_to_tilt(roll, pitch, yaw_enu, G), F.body_to_tilt_scalar(roll, pitch, yaw_enu, G)):
+        assert theta == pytest.approx(a_e / G, abs=2e-4)  # second order in 0.01 rad
+        assert phi == pytest.approx(-a_n / G, abs=2e-4)
+
+
+def test_simulator_rigid_body_tilt_is_the_same_convention() -> None:
+    """gcs.sim.rigid_body (FLU pitch, roll; the sim layer cannot import gcs.mavlink) maps
+    world tilts as tilt_to_body does: FLU pitch = -FRD pitch, FLU roll = FRD roll."""
+    from gcs.sim.rigid_body import body_to_world_tilt, world_tilt_to_body
+
+    a, b, psi = _samples()
+    pitch_flu, roll_flu = world_tilt_to_body(a, b, psi)
+    roll, pitch = F.tilt_to_body(a, b, psi, G)
+    np.testing.assert_allclose(pitch_flu, -np.asarray(pitch), atol=1e-15)
+    np.testing.assert_allclose(roll_flu, roll, atol=1e-15)
+    th, ph = body_to_world_tilt(-np.asarray(pitch), np.asarray(roll), psi)
+    np.testing.assert_allclose(th, a, atol=1e-15)
+    np.testing.assert_allclose(ph, b, atol=1e-15)

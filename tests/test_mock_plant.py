@@ -106,19 +106,6 @@ def test_resting_on_the_ground_is_exact_for_any_interval() -> None:
     assert one.x[0] == 3.0 and one.x[3] == -1.0 and one.x[6] == 0.0
 
 
-def test_float_frame_helpers_equal_frames_module() -> None:
-    rng = np.random.default_rng(5)
-    g = 9.81
-    for _ in range(500):
-        a, b, psi = rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-10, 10)
-        assert mv._tilt_to_body(a, b, psi, g) == pytest.approx(frames.tilt_to_body(a, b, psi, g), abs=1e-15)
-        assert mv._body_to_tilt(a, b, psi, g) == pytest.approx(frames.body_to_tilt(a, b, psi, g), abs=1e-15)
-        assert mv._wrap_pi(psi) == pytest.approx(frames.wrap_pi(psi), abs=1e-15)
-        q = frames.euler_to_quaternion(a, b, rng.uniform(-3.1, 3.1)) * rng.uniform(0.999, 1.001)
-        assert mv._quaternion_to_euler(tuple(q)) == pytest.approx(frames.quaternion_to_euler(q), abs=1e-14)
-    assert mv._wrap_pi(math.pi) == frames.wrap_pi(math.pi) and mv._wrap_pi(-math.pi) == frames.wrap_pi(-math.pi)
-
-
 # --- the autopilot: advanced at message times vs stepped at the physics rate -------------------
 
 T0 = 100.0
@@ -230,7 +217,8 @@ def test_enu_to_geodetic_equals_pymap3d() -> None:
     1e-12 deg (0.1 um) and 1e-7 m within 5 km of several origins."""
     import pymap3d
 
-    from gcs.mock.config import DEFAULT_ORIGIN, EnuToGeodetic
+    from gcs.mavlink.geodesy import EnuToGeodetic
+    from gcs.mock.config import DEFAULT_ORIGIN
 
     rng = np.random.default_rng(7)
     for origin in (DEFAULT_ORIGIN, (-33.9, 151.2, 10.0), (0.05, -75.0, 2500.0), (78.2, 15.6, 0.0)):

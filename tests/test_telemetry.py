@@ -21,12 +21,8 @@ from gcs.mavlink.telemetry import (
     SequenceTracker,
     TelemetryUnavailable,
     VehicleTelemetry,
-    tilt_from_attitude,
-    wrap_angle,
-    yaw_enu_from_ned,
 )
 
-G = 9.81
 ORIGIN = MissionOrigin(47.397742, 8.545594, 488.0)
 
 
@@ -78,27 +74,11 @@ def gpos(s: Sender, e, n, u, vn_cms=0, ve_cms=0, vd_cms=0, t_ms=1, origin=ORIGIN
     ],
 )
 def test_world_tilt_from_attitude_hand_cases(roll, pitch, yaw_ned, theta, phi, why):
-    got = tilt_from_attitude(roll, pitch, yaw_ned)
+    """The measurement's tilt (gcs.mavlink.frames, the station's and the replay's)."""
+    got = frames.attitude_to_state_scalar(roll, pitch, yaw_ned, 0.0)[:2]
     assert got == pytest.approx((theta, phi), abs=1e-12), why
-
-
-def test_world_tilt_agrees_with_the_command_side_in_frames():
-    rng = np.random.default_rng(1)
-    for roll, pitch, yaw in rng.uniform([-0.5, -0.5, -math.pi], [0.5, 0.5, math.pi], size=(50, 3)):
-        theta, phi = tilt_from_attitude(roll, pitch, yaw)
-        assert (theta, phi) == pytest.approx(frames.body_to_tilt(roll, pitch, math.pi / 2 - yaw, G), abs=1e-12)
-        # and the command mapping inverts it (docs/method.md §7): same roll/pitch back
-        r2, p2 = frames.tilt_to_body(theta, phi, math.pi / 2 - yaw, G)
-        assert (r2, p2) == pytest.approx((roll, pitch), abs=1e-12)
-
-
-def test_yaw_conversion_and_wrap():
-    assert yaw_enu_from_ned(0.0) == pytest.approx(math.pi / 2)  # north
-    assert yaw_enu_from_ned(math.pi / 2) == pytest.approx(0.0)  # east
-    assert yaw_enu_from_ned(math.pi) == pytest.approx(-math.pi / 2)  # south
-    assert yaw_enu_from_ned(-math.pi / 2) == pytest.approx(-math.pi)  # west, wrapped into [-pi, pi)
-    assert wrap_angle(3.5 * math.pi) == pytest.approx(-0.5 * math.pi)
-    assert wrap_angle(-0.9 * math.pi, center=math.pi) == pytest.approx(1.1 * math.pi)
+    th, ph, _, _ = frames.attitude_to_state(np.array([roll]), np.array([pitch]), np.array([yaw_ned]), np.zeros(1))
+    assert (th[0], ph[0]) == pytest.approx((theta, phi), abs=1e-12), why
 
 
 # -- state vector ----------------------------------------------------------------------------

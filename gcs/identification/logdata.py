@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mavlink.frames import body_to_tilt, quaternion_to_euler
+from ..mavlink.frames import body_to_tilt, quaternion_to_euler, yaw_ned_to_enu_unwrapped
 from ..model import GRAVITY
 from ..replay.decode import LogData
 
@@ -253,11 +253,11 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     a_roll = att["roll"].astype(np.float64)[rows]
     a_pitch = att["pitch"].astype(np.float64)[rows]
     a_yaw = att["yaw"].astype(np.float64)[rows]
-    psi = np.unwrap(math.pi / 2 - a_yaw)
+    psi = yaw_ned_to_enu_unwrapped(a_yaw)
     r = -att["yawspeed"].astype(np.float64)[rows]
     theta, phi = (np.asarray(v, dtype=float) for v in body_to_tilt(a_roll, a_pitch, psi, GRAVITY))
 
-    psi_d = np.unwrap(math.pi / 2 - yaw_ned)
+    psi_d = yaw_ned_to_enu_unwrapped(yaw_ned)
     if t_att.size and psi_d.size:  # the demand on the measured heading's branch
         psi_at = np.interp(t_cmd, t_att, psi)
         psi_d += 2 * math.pi * np.round(np.median(psi_at - psi_d) / (2 * math.pi))

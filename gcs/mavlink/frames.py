@@ -9,29 +9,44 @@ positive nose up.
 
 Pure functions, no I/O. Angles in rad, positions in m, velocities in m/s, rates in
 rad/s, accelerations in m/s^2, thrust normalized 0..1 and thrust deviations in N.
-Every function accepts scalars or numpy arrays (broadcasting) unless it says otherwise.
+
+Two forms of each angle conversion: the array form (the plain name) accepts scalars
+or numpy arrays (broadcasting); the scalar form (``*_scalar``) takes and returns plain
+floats with :mod:`math`, some ten times faster on one value, for the per-message paths
+(the station's telemetry, the mock vehicle). Both forms run the same arithmetic (one
+private kernel per conversion, fed ``math`` or ``numpy`` trigonometry), so they agree
+to the bit wherever ``math`` and ``numpy`` do, and tests/test_frames.py checks them
+against each other and against ``scipy.spatial.transform.Rotation``.
 
 Conversions:
 
 * vectors: ENU (e, n, u) <-> NED (n, e, -u); FLU (f, l, u) <-> FRD (f, -l, -u);
 * yaw: psi_ENU = pi/2 - psi_NED (wrapped to (-pi, pi]); yaw rate r_ENU = -r_NED;
+* wrapping: commands and errors wrap to (-pi, pi] (:func:`wrap_pi`); a measured heading
+  wraps into [center - pi, center + pi) about the heading demand (:func:`wrap_angle`),
+  so the tracking error never jumps by 2 pi;
 * tilt: the model's world-frame tilt demands (theta_d, phi_d) are the horizontal
   accelerations a_x = g theta_d (east), a_y = -g phi_d (north). Rotated into the
   heading, forward = (cos psi, sin psi) and right = (sin psi, -cos psi) in ENU, the
   FRD small-angle attitude is pitch = -a_forward / g, roll = a_right / g;
 * quaternion: (w, x, y, z) of the ZYX (yaw, then pitch, then roll) Euler sequence,
   the attitude of BODY_FRD relative to LOCAL_NED, as MAVLink's ATTITUDE_QUATERNION and
-  SET_ATTITUDE_TARGET and pymavlink's :class:`pymavlink.quaternion.Quaternion` use.
+  SET_ATTITUDE_TARGET and pymavlink's :class:`pymavlink.quaternion.Quaternion` use;
+* measurement: ATTITUDE (roll, pitch, yaw_NED, yawspeed) with the ENU position and
+  velocity -> the model's state (x, xdot, theta, y, ydot, phi, z, zdot, psi, r), the
+  inverse of the command mapping (:func:`measured_state`; the live station and the
+  replay both measure with it).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, overload
 
 import numpy as np
 
-from ..model import VehicleModel
+from ..model import GRAVITY, VehicleModel
 from ..protection import ProtectionLimits, ThrustMap
 from ..types import FloatArray
 
@@ -40,18 +55,30 @@ __all__ = [
     "TYPE_MASK_ATTITUDE_ONLY",
     "TYPE_MASK_THROTTLE_IGNORE",
     "attitude_target_type_mask",
+    "attitude_to_state",
+    "attitude_to_state_scalar",
     "body_to_tilt",
+    "body_to_tilt_scalar",
     "build_attitude_command",
     "enu_to_ned",
     "euler_to_quaternion",
     "flu_to_frd",
     "frd_to_flu",
+    "measured_state",
+    "measured_state_scalar",
     "ned_to_enu",
     "quaternion_to_euler",
+    "quaternion_to_euler_scalar",
     "tilt_to_body",
+    "tilt_to_body_scalar",
+    "wrap_angle",
     "wrap_pi",
+    "wrap_pi_scalar",
     "yaw_enu_to_ned",
+    "yaw_enu_to_ned_scalar",
     "yaw_ned_to_enu",
+    "yaw_ned_to_enu_scalar",
+    "yaw_ned_to_enu_unwrapped",
     "yaw_rate_enu_to_ned",
     "yaw_rate_ned_to_enu",
 ]
@@ -66,11 +93,30 @@ TYPE_MASK_ATTITUDE_IGNORE = 128
 """ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE."""
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_pi(angle: FloatArray | float) -> FloatArray | float:
     """Wrap an angle in rad to (-pi, pi]; pi stays pi and -pi becomes pi."""
     a = np.asarray(angle, dtype=float)
-    out = math.pi - np.mod(math.pi - a, 2 * math.pi)
+    out = math.pi - np.mod(math.pi - a, _TWO_PI)
     return float(out) if out.ndim == 0 else out
+
+
+def wrap_pi_scalar(angle: float) -> float:
+    """:func:`wrap_pi` of a float (rad), in plain floats."""
+    return math.pi - ((math.pi - angle) % _TWO_PI)
+
+
+@overload
+def wrap_angle(angle: float, center: float = 0.0) -> float: ...
+@overload
+def wrap_angle(angle: FloatArray, center: FloatArray | float = 0.0) -> FloatArray: ...
+def wrap_angle(angle: FloatArray | float, center: FloatArray | float = 0.0) -> FloatArray | float:
+    """``angle`` (rad) wrapped into ``[center - pi, center + pi)``, floats or arrays
+    (broadcasting) alike: Python's and numpy's ``%`` are both the floored modulo, so
+    the two give the same bits. The measured heading wraps about the heading demand."""
+    return (angle - center + math.pi) % _TWO_PI - math.pi + center
 
 
 def _swap_xy_negate_z(v: FloatArray) -> FloatArray:
@@ -125,6 +171,22 @@ def yaw_enu_to_ned(psi_enu: FloatArray | float) -> FloatArray | float:
     return wrap_pi(math.pi / 2 - np.asarray(psi_enu, dtype=float))
 
 
+def yaw_ned_to_enu_unwrapped(psi_ned: FloatArray) -> FloatArray:
+    """A series of NED headings (rad, in time order) -> ENU headings, unwrapped
+    (``numpy.unwrap`` of pi/2 - psi_NED: continuous, no 2 pi jumps)."""
+    return np.unwrap(math.pi / 2 - np.asarray(psi_ned, dtype=float))
+
+
+def yaw_ned_to_enu_scalar(psi_ned: float) -> float:
+    """:func:`yaw_ned_to_enu` of a float (rad)."""
+    return wrap_pi_scalar(math.pi / 2 - psi_ned)
+
+
+def yaw_enu_to_ned_scalar(psi_enu: float) -> float:
+    """:func:`yaw_enu_to_ned` of a float (rad)."""
+    return wrap_pi_scalar(math.pi / 2 - psi_enu)
+
+
 def yaw_rate_ned_to_enu(r_ned: FloatArray | float) -> FloatArray | float:
     """Yaw rate in rad/s about NED down -> about ENU up: r_ENU = -r_NED."""
     out = -np.asarray(r_ned, dtype=float)
@@ -141,8 +203,25 @@ def _scalar_or_array(x: np.ndarray | float) -> FloatArray | float:
     return float(a) if a.ndim == 0 else a
 
 
+def _tilt_to_body(th: Any, ph: Any, c: Any, s: Any, g: Any) -> tuple[Any, Any]:
+    """The kernel of :func:`tilt_to_body`, floats or arrays: c, s = cos, sin of yaw_ENU."""
+    ax, ay = g * th, -g * ph
+    a_fwd = ax * c + ay * s
+    a_right = ax * s - ay * c
+    return a_right / g, -a_fwd / g
+
+
+def _body_to_tilt(roll: Any, pitch: Any, c: Any, s: Any, g: Any) -> tuple[Any, Any]:
+    """The kernel of :func:`body_to_tilt`, floats or arrays: c, s = cos, sin of yaw_ENU
+    (= sin, cos of yaw_NED: the measurement passes those)."""
+    a_fwd, a_right = -g * pitch, g * roll
+    ax = a_fwd * c + a_right * s
+    ay = a_fwd * s - a_right * c
+    return ax / g, -ay / g
+
+
 def tilt_to_body(
-    theta_d: FloatArray | float, phi_d: FloatArray | float, yaw_enu: FloatArray | float, g: float
+    theta_d: FloatArray | float, phi_d: FloatArray | float, yaw_enu: FloatArray | float, g: FloatArray | float
 ) -> tuple[FloatArray | float, FloatArray | float]:
     """World-frame tilt demands (rad) -> FRD small-angle (roll, pitch) in rad.
 
@@ -150,20 +229,22 @@ def tilt_to_body(
     accelerations in m/s^2. With the heading yaw_enu (rad, from east,
     counter-clockwise) forward = (cos psi, sin psi) and right = (sin psi, -cos psi);
     pitch = -a_forward / g (nose down accelerates forward) and roll = a_right / g
-    (right wing down accelerates to the right). ``g`` in m/s^2. Not clipped.
+    (right wing down accelerates to the right). ``g`` in m/s^2 (per drone, broadcasting,
+    or one value). Not clipped.
     """
-    th = np.asarray(theta_d, dtype=float)
-    ph = np.asarray(phi_d, dtype=float)
     psi = np.asarray(yaw_enu, dtype=float)
-    ax, ay = g * th, -g * ph
-    c, s = np.cos(psi), np.sin(psi)
-    a_fwd = ax * c + ay * s
-    a_right = ax * s - ay * c
-    return _scalar_or_array(a_right / g), _scalar_or_array(-a_fwd / g)
+    roll, pitch = _tilt_to_body(np.asarray(theta_d, dtype=float), np.asarray(phi_d, dtype=float),
+                                np.cos(psi), np.sin(psi), g)
+    return _scalar_or_array(roll), _scalar_or_array(pitch)
+
+
+def tilt_to_body_scalar(theta_d: float, phi_d: float, yaw_enu: float, g: float) -> tuple[float, float]:
+    """:func:`tilt_to_body` of floats: (roll, pitch) FRD in rad."""
+    return _tilt_to_body(theta_d, phi_d, math.cos(yaw_enu), math.sin(yaw_enu), g)
 
 
 def body_to_tilt(
-    roll: FloatArray | float, pitch: FloatArray | float, yaw_enu: FloatArray | float, g: float
+    roll: FloatArray | float, pitch: FloatArray | float, yaw_enu: FloatArray | float, g: FloatArray | float
 ) -> tuple[FloatArray | float, FloatArray | float]:
     """FRD small-angle (roll, pitch) in rad at heading yaw_enu -> world tilt (theta, phi) in rad.
 
@@ -171,14 +252,15 @@ def body_to_tilt(
     a = a_forward (cos psi, sin psi) + a_right (sin psi, -cos psi) in ENU, then
     theta = a_x / g and phi = -a_y / g.
     """
-    r = np.asarray(roll, dtype=float)
-    p = np.asarray(pitch, dtype=float)
     psi = np.asarray(yaw_enu, dtype=float)
-    a_fwd, a_right = -g * p, g * r
-    c, s = np.cos(psi), np.sin(psi)
-    ax = a_fwd * c + a_right * s
-    ay = a_fwd * s - a_right * c
-    return _scalar_or_array(ax / g), _scalar_or_array(-ay / g)
+    theta, phi = _body_to_tilt(np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float),
+                               np.cos(psi), np.sin(psi), g)
+    return _scalar_or_array(theta), _scalar_or_array(phi)
+
+
+def body_to_tilt_scalar(roll: float, pitch: float, yaw_enu: float, g: float) -> tuple[float, float]:
+    """:func:`body_to_tilt` of floats: world (theta, phi) in rad."""
+    return _body_to_tilt(roll, pitch, math.cos(yaw_enu), math.sin(yaw_enu), g)
 
 
 def euler_to_quaternion(
@@ -204,6 +286,13 @@ def euler_to_quaternion(
     return np.stack([w, x, yq, z], axis=-1)
 
 
+def _euler_terms(w: Any, x: Any, y: Any, z: Any) -> tuple[tuple[Any, Any], Any, tuple[Any, Any]]:
+    """The ZYX Euler extraction of a unit quaternion, floats or arrays: the atan2
+    arguments of roll, the sine of pitch (unclipped) and the atan2 arguments of yaw."""
+    return ((2 * (w * x + y * z), 1 - 2 * (x * x + y * y)), 2 * (w * y - z * x),
+            (2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
 def quaternion_to_euler(q: FloatArray) -> tuple[FloatArray | float, FloatArray | float, FloatArray | float]:
     """Quaternion (..., 4) as (w, x, y, z), BODY_FRD relative to LOCAL_NED -> (roll, pitch, yaw_ned) in rad.
 
@@ -214,11 +303,77 @@ def quaternion_to_euler(q: FloatArray) -> tuple[FloatArray | float, FloatArray |
     if a.shape[-1:] != (4,):
         raise ValueError(f"expected a quaternion of shape (..., 4), got {a.shape}")
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    w, x, y, z = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    r_args, sp, y_args = _euler_terms(a[..., 0], a[..., 1], a[..., 2], a[..., 3])
+    roll = np.arctan2(*r_args)
+    pitch = np.arcsin(np.clip(sp, -1.0, 1.0))
+    yaw = np.arctan2(*y_args)
     return _scalar_or_array(roll), _scalar_or_array(pitch), _scalar_or_array(wrap_pi(yaw))
+
+
+def quaternion_to_euler_scalar(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """:func:`quaternion_to_euler` of four floats (w, x, y, z): (roll, pitch, yaw_ned) in rad."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    r_args, sp, y_args = _euler_terms(w / n, x / n, y / n, z / n)
+    pitch = math.asin(-1.0 if sp < -1.0 else (1.0 if sp > 1.0 else sp))
+    return math.atan2(*r_args), pitch, wrap_pi_scalar(math.atan2(*y_args))
+
+
+def _attitude_to_state(roll: Any, pitch: Any, yaw_ned: Any, yawspeed: Any, psi_center: Any, s: Any, c: Any,
+                       g: float) -> tuple[Any, Any, Any, Any]:
+    """The kernel of :func:`attitude_to_state`; s, c = sin, cos of yaw_NED."""
+    theta, phi = _body_to_tilt(roll, pitch, s, c, g)  # cos, sin of yaw_ENU = pi/2 - yaw_NED
+    return theta, phi, wrap_angle(math.pi / 2.0 - yaw_ned, psi_center), -yawspeed
+
+
+def attitude_to_state(
+    roll: FloatArray, pitch: FloatArray, yaw_ned: FloatArray, yawspeed: FloatArray,
+    psi_center: FloatArray | float = 0.0, g: float = GRAVITY,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """ATTITUDE (FRD roll, pitch, NED yaw in rad; yawspeed in rad/s) -> the model's
+    (theta, phi, psi, r), arrays (broadcasting).
+
+    theta, phi: :func:`body_to_tilt` at yaw_ENU = pi/2 - yaw_NED (evaluated with sin and
+    cos of yaw_NED); psi = pi/2 - yaw_NED wrapped into [psi_center - pi, psi_center + pi)
+    (:func:`wrap_angle`); r = -yawspeed (the FRD body z rate, minus the ENU yaw rate for
+    a level vehicle). ``g`` in m/s^2 is the tilt definition's (docs/method.md §2).
+    """
+    y = np.asarray(yaw_ned, dtype=float)
+    return _attitude_to_state(np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float), y,
+                              np.asarray(yawspeed, dtype=float), np.asarray(psi_center, dtype=float),
+                              np.sin(y), np.cos(y), g)
+
+
+def attitude_to_state_scalar(roll: float, pitch: float, yaw_ned: float, yawspeed: float,
+                             psi_center: float = 0.0, g: float = GRAVITY) -> tuple[float, float, float, float]:
+    """:func:`attitude_to_state` of floats: (theta, phi, psi, r) in rad and rad/s."""
+    return _attitude_to_state(roll, pitch, yaw_ned, yawspeed, psi_center, math.sin(yaw_ned), math.cos(yaw_ned), g)
+
+
+def measured_state(
+    position_enu: tuple[FloatArray, FloatArray, FloatArray], velocity_enu: tuple[FloatArray, FloatArray, FloatArray],
+    roll: FloatArray, pitch: FloatArray, yaw_ned: FloatArray, yawspeed: FloatArray,
+    psi_center: FloatArray | float = 0.0, g: float = GRAVITY,
+) -> FloatArray:
+    """The measurement: the 10-state (..., 10) ``(x, xdot, theta, y, ydot, phi, z, zdot,
+    psi, r)`` from the mission-frame position (east, north, up; m) and velocity (m/s)
+    and the ATTITUDE fields (:func:`attitude_to_state`), arrays of one shape. The
+    replay's rebuild of the station's measurements (:mod:`gcs.replay.states`)."""
+    (x, y, z), (vx, vy, vz) = position_enu, velocity_enu
+    theta, phi, psi, r = attitude_to_state(roll, pitch, yaw_ned, yawspeed, psi_center, g)
+    return np.stack(np.broadcast_arrays(np.asarray(x, dtype=float), vx, theta, np.asarray(y, dtype=float), vy, phi,
+                                        np.asarray(z, dtype=float), vz, psi, r), axis=-1)
+
+
+def measured_state_scalar(
+    position_enu: tuple[float, float, float], velocity_enu: tuple[float, float, float],
+    roll: float, pitch: float, yaw_ned: float, yawspeed: float, psi_center: float = 0.0, g: float = GRAVITY,
+) -> FloatArray:
+    """:func:`measured_state` of one sample (floats): the state (10,). The live
+    station's measurement (:meth:`gcs.mavlink.telemetry.VehicleTelemetry.state_enu`)."""
+    (x, y, z), (vx, vy, vz) = position_enu, velocity_enu
+    theta, phi, psi, r = attitude_to_state_scalar(roll, pitch, yaw_ned, yawspeed, psi_center, g)
+    return np.array([x, vx, theta, y, vy, phi, z, vz, psi, r], dtype=float)
 
 
 @dataclass(frozen=True)

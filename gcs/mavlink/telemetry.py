@@ -17,7 +17,8 @@ The controller works in the mission ENU frame (x east, y north, z up, metres abo
 the mission origin; yaw psi counter-clockwise from east) with the state of one drone
 ordered ``(x, xdot, theta, y, ydot, phi, z, zdot, psi, r)`` (docs/method.md §2), where theta and
 phi are WORLD-frame tilts defined by the linear model ``xdot' = g*theta`` and
-``ydot' = -g*phi``. :meth:`VehicleTelemetry.state_enu` converts:
+``ydot' = -g*phi``. :meth:`VehicleTelemetry.state_enu` converts (the measurement of
+:func:`gcs.mavlink.frames.measured_state_scalar`, which the replay shares):
 
 * position: geodetic -> ENU about the mission origin (:mod:`gcs.mavlink.geodesy`);
 * velocity: ``(xdot, ydot, zdot) = (v_east, v_north, -v_down)``;
@@ -57,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import GcsError
+from .frames import measured_state_scalar
 from .geodesy import MissionOrigin, geodetic_to_enu, local_ned_to_enu
 from .link import Received, mavlink
 from .timesync import SampleTime, VehicleClock
@@ -78,45 +80,13 @@ __all__ = [
     "TelemetryUnavailable",
     "VehicleTelemetry",
     "send_timesync",
-    "tilt_from_attitude",
-    "wrap_angle",
-    "yaw_enu_from_ned",
 ]
-
-G = 9.81
-"""Gravitational acceleration used by the tilt definition, m/s^2 (docs/method.md §2)."""
 
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 class TelemetryUnavailable(GcsError):
     """A message the caller needs has not arrived (or is too old). Names the vehicle."""
-
-
-# -- frame helpers ------------------------------------------------------------------
-def wrap_angle(angle: float, center: float = 0.0) -> float:
-    """``angle`` (rad) wrapped into ``[center - pi, center + pi)``."""
-    return (angle - center + math.pi) % (2.0 * math.pi) - math.pi + center
-
-
-def yaw_enu_from_ned(yaw_ned: float) -> float:
-    """Heading: NED yaw (rad, clockwise from north) to ENU psi (rad, counter-clockwise
-    from east), ``psi = pi/2 - yaw`` wrapped into [-pi, pi)."""
-    return wrap_angle(math.pi / 2.0 - yaw_ned)
-
-
-def tilt_from_attitude(roll: float, pitch: float, yaw_ned: float) -> tuple[float, float]:
-    """World-frame tilts (theta, phi) in rad from FRD roll, pitch and NED yaw (rad).
-
-    theta makes ``xdot' = g*theta`` (east), phi makes ``ydot' = -g*phi`` (north); small
-    angles, see the module docstring.
-    """
-    a_fwd = -G * pitch
-    a_right = G * roll
-    s, c = math.sin(yaw_ned), math.cos(yaw_ned)
-    a_x = a_fwd * s + a_right * c
-    a_y = a_fwd * c - a_right * s
-    return a_x / G, -a_y / G
 
 
 # -- records ------------------------------------------------------------------------
@@ -751,12 +721,8 @@ class VehicleTelemetry:
                     raise TelemetryUnavailable(
                         f"{self.name}: {label} is {now - rec.monotonic:.2f} s old (limit {max_age_s:g} s)"
                     )
-        x, y, z = self.position_enu(origin, source)
-        vx, vy, vz = self.velocity_enu(source)
-        theta, phi = tilt_from_attitude(att.roll, att.pitch, att.yaw)
-        psi = wrap_angle(math.pi / 2.0 - att.yaw, psi_center)
-        r = -att.yawspeed
-        return np.array([x, vx, theta, y, vy, phi, z, vz, psi, r], dtype=float)
+        return measured_state_scalar(self.position_enu(origin, source), self.velocity_enu(source),
+                                     att.roll, att.pitch, att.yaw, att.yawspeed, psi_center)
 
     def _origin(self, origin: MissionOrigin | None) -> MissionOrigin:
         org = origin or self.origin

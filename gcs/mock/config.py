@@ -12,54 +12,6 @@ from .modes import PERSONALITIES, Personality
 DEFAULT_ORIGIN: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
 """Default geodetic origin (lat deg, lon deg, alt m): PX4 SITL's default home, Zurich."""
 
-_WGS84_A = 6378137.0
-_WGS84_B = _WGS84_A * (1.0 - 1.0 / 298.257223563)
-_WGS84_E2 = 1.0 - (_WGS84_B * _WGS84_B) / (_WGS84_A * _WGS84_A)
-_WGS84_EP2 = (_WGS84_A * _WGS84_A) / (_WGS84_B * _WGS84_B) - 1.0
-
-
-class EnuToGeodetic:
-    """ENU metres about a fixed geodetic origin -> (lat deg, lon deg, alt m), WGS84.
-
-    The same conversion as ``pymap3d.enu2geodetic`` (to 1e-13 deg and 1e-8 m within
-    kilometres of the origin, checked in the tests) in plain floats, about 1.5 us instead
-    of 200 us: ENU -> ECEF with the origin's rotation, then Heikkinen's closed-form
-    ECEF -> geodetic (no iteration). Not defined at the poles themselves.
-    """
-
-    def __init__(self, lat0: float, lon0: float, h0: float) -> None:
-        la, lo = math.radians(lat0), math.radians(lon0)
-        sla, cla, slo, clo = math.sin(la), math.cos(la), math.sin(lo), math.cos(lo)
-        n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * sla * sla)
-        self._o = ((n + h0) * cla * clo, (n + h0) * cla * slo, (n * (1.0 - _WGS84_E2) + h0) * sla)
-        self._r = ((-slo, -sla * clo, cla * clo), (clo, -sla * slo, cla * slo), (0.0, cla, sla))
-
-    def __call__(self, e: float, n: float, u: float) -> tuple[float, float, float]:
-        """(lat deg, lon deg, alt m) of the point ``(e, n, u)`` m ENU."""
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r
-        X = self._o[0] + r00 * e + r01 * n + r02 * u
-        Y = self._o[1] + r10 * e + r11 * n + r12 * u
-        Z = self._o[2] + r20 * e + r21 * n + r22 * u
-        a, b, e2 = _WGS84_A, _WGS84_B, _WGS84_E2
-        p2 = X * X + Y * Y
-        p = math.sqrt(p2)
-        F = 54.0 * b * b * Z * Z
-        G = p2 + (1.0 - e2) * Z * Z - e2 * (a * a - b * b)
-        c = e2 * e2 * F * p2 / (G * G * G)
-        s = (1.0 + c + math.sqrt(c * c + 2.0 * c)) ** (1.0 / 3.0)
-        k = s + 1.0 + 1.0 / s
-        P = F / (3.0 * k * k * G * G)
-        Q = math.sqrt(1.0 + 2.0 * e2 * e2 * P)
-        r0 = -(P * e2 * p) / (1.0 + Q) + math.sqrt(
-            0.5 * a * a * (1.0 + 1.0 / Q) - P * (1.0 - e2) * Z * Z / (Q * (1.0 + Q)) - 0.5 * P * p2)
-        t = p - e2 * r0
-        U = math.sqrt(t * t + Z * Z)
-        V = math.sqrt(t * t + (1.0 - e2) * Z * Z)
-        z0 = b * b * Z / (a * V)
-        return (math.degrees(math.atan((Z + _WGS84_EP2 * z0) / p)), math.degrees(math.atan2(Y, X)),
-                U * (1.0 - b * b / (a * V)))
-
-
 @dataclass(frozen=True)
 class MockConfig:
     """Everything that defines one mock vehicle.

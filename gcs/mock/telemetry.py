@@ -17,11 +17,11 @@ import math
 import time
 
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import common as mavlink
 
 from ..mavlink import frames
-from .config import EnuToGeodetic, MockConfig
+from ..mavlink.geodesy import EnuToGeodetic, MissionOrigin, enu_to_geodetic
+from .config import MockConfig
 from .vehicle import ACCEPTED, DENIED, MockAutopilot
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -133,9 +133,8 @@ class Telemetry:
         self.next_due: dict[int, float] = dict.fromkeys(self.interval, now)
         self.energy_used = 0.0
         lat0, lon0, h0 = config.origin
-        hlat, hlon, hh = pymap3d.enu2geodetic(*config.home, lat0, lon0, h0)
         self._geodetic = EnuToGeodetic(lat0, lon0, h0)
-        self.home_geo = (float(hlat), float(hlon), float(hh))
+        self.home_geo = enu_to_geodetic(*config.home, MissionOrigin(lat0, lon0, h0))
         """Home as (lat deg, lon deg, alt m)."""
 
     # --- schedule -----------------------------------------------------------------------

@@ -13,8 +13,8 @@ arrives. Within an advance the vehicle's own controllers (position hold, climb a
 descent profiles, the heading loop of the offboard path) are sampled at most
 ``1 / physics_hz`` apart, as they always were; where the input cannot change (on the
 ground, idle or disarmed) one exact step covers the whole interval. The arithmetic is
-plain floats (the frame conversions below are :mod:`gcs.mavlink.frames`' formulas,
-checked against it in the tests), about 5 us per sub-step.
+plain floats (the frame conversions are the scalar forms of :mod:`gcs.mavlink.frames`),
+about 5 us per sub-step.
 MAVLink frames (NED/FRD) appear only at the edges, through :mod:`gcs.mavlink.frames`.
 """
 
@@ -78,41 +78,8 @@ FRAME_BODY_NED = 8
 MIN_SEGMENT_S = 1e-9
 """Advances shorter than this are skipped (the state is that close to ``now``)."""
 
-_TWO_PI = 2.0 * math.pi
-
-
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else (hi if v > hi else v)
-
-
-def _wrap_pi(a: float) -> float:
-    """:func:`gcs.mavlink.frames.wrap_pi` for a float."""
-    return math.pi - ((math.pi - a) % _TWO_PI)
-
-
-def _tilt_to_body(th: float, ph: float, psi: float, g: float) -> tuple[float, float]:
-    """:func:`gcs.mavlink.frames.tilt_to_body` for floats: (roll, pitch) FRD."""
-    ax, ay = g * th, -g * ph
-    c, s = math.cos(psi), math.sin(psi)
-    return (ax * s - ay * c) / g, -(ax * c + ay * s) / g
-
-
-def _quaternion_to_euler(q: tuple[float, ...]) -> tuple[float, float, float]:
-    """:func:`gcs.mavlink.frames.quaternion_to_euler` for a float (w, x, y, z): (roll, pitch, yaw_ned)."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(_clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, _wrap_pi(yaw)
-
-
-def _body_to_tilt(roll: float, pitch: float, psi: float, g: float) -> tuple[float, float]:
-    """:func:`gcs.mavlink.frames.body_to_tilt` for floats: world (theta, phi)."""
-    a_fwd, a_right = -g * pitch, g * roll
-    c, s = math.cos(psi), math.sin(psi)
-    return (a_fwd * c + a_right * s) / g, -(a_fwd * s - a_right * c) / g
 
 
 @dataclass(frozen=True)
@@ -261,10 +228,10 @@ class MockAutopilot:
         x = self.plant.x
         th, ph, psi, r = float(x[2]), float(x[5]), float(x[8]), float(x[9])
         g = self.cfg.model.g
-        roll, pitch = _tilt_to_body(th, ph, psi, g)
+        roll, pitch = frames.tilt_to_body_scalar(th, ph, psi, g)
         dth, dph = self.plant.tilt_rates()
-        p, q = _tilt_to_body(dth, dph, psi, g)
-        return roll, pitch, _wrap_pi(math.pi / 2 - psi), p, q, -r
+        p, q = frames.tilt_to_body_scalar(dth, dph, psi, g)
+        return roll, pitch, frames.yaw_enu_to_ned_scalar(psi), p, q, -r
 
     def attitude_target(self) -> tuple[tuple[float, float, float, float], float]:
         """The attitude the inner loop is tracking now: (q (w,x,y,z), thrust 0..1)."""
@@ -272,8 +239,8 @@ class MockAutopilot:
         sp = self.setpoint
         if self.armed and self.behaviour == Behaviour.OFFBOARD and sp is not None and sp.local is None:
             return sp.q, sp.thrust
-        roll, pitch = _tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
-        yaw_ned = frames.yaw_enu_to_ned(self.hold_yaw)
+        roll, pitch = frames.tilt_to_body_scalar(self.u[0], self.u[1], self.plant.yaw, g)
+        yaw_ned = frames.yaw_enu_to_ned_scalar(self.hold_yaw)
         q = frames.euler_to_quaternion(roll, pitch, yaw_ned)
         thrust = float(self.tm.to_normalized(self.u[2], self.cfg.model.mass, g)) if self.armed else 0.0
         return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust
@@ -439,7 +406,7 @@ class MockAutopilot:
             return reason
         q0, q1, q2, q3 = (float(v) for v in q)  # four: _check_setpoint refused any other length
         q = (q0, q1, q2, q3)
-        roll, pitch, yaw_ned = _quaternion_to_euler(q)
+        roll, pitch, yaw_ned = frames.quaternion_to_euler_scalar(q)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
         self.setpoint = Setpoint(now, roll, pitch, yaw_ned, float(thrust), int(type_mask), q)
@@ -480,13 +447,13 @@ class MockAutopilot:
                 vel = (vn * c + ve * s, vn * s - ve * c, -vd)
             else:
                 vel = (ve, vn, -vd)
-        yaw = None if type_mask & YAW_IGNORE else _wrap_pi(math.pi / 2 - yaw_ned)
+        yaw = None if type_mask & YAW_IGNORE else frames.yaw_ned_to_enu_scalar(yaw_ned)
         rate = None if type_mask & YAW_RATE_IGNORE or yaw is not None else -yaw_rate_ned
         target = LocalTarget(pos, vel, yaw, rate)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
         hover = self.tm.hover
-        self.setpoint = Setpoint(now, 0.0, 0.0, float(frames.yaw_enu_to_ned(psi)), hover, int(type_mask),
+        self.setpoint = Setpoint(now, 0.0, 0.0, frames.yaw_enu_to_ned_scalar(psi), hover, int(type_mask),
                                  (1.0, 0.0, 0.0, 0.0), target)
         if (self.armed and not self.p.offboard_loss_leaves_mode and self.mode.behaviour == Behaviour.OFFBOARD
                 and self.behaviour == Behaviour.HOLD):
@@ -572,7 +539,7 @@ class MockAutopilot:
         return self._position_hold(px, py, pz, vu, yaw, 0.0, ve, vn, target.yaw_rate_enu)
 
     def _yaw_rate_demand(self, yaw_ref_enu: float, psi: float | None = None) -> float:
-        err = _wrap_pi(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
+        err = frames.wrap_pi_scalar(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
         lim = self.cfg.limits.max_yaw_rate
         return _clip(self.cfg.yaw_gain * err, -lim, lim)
 
@@ -588,7 +555,7 @@ class MockAutopilot:
             # the station divided by cos(roll) cos(pitch): the vertical part is what counts
             thrust *= math.cos(roll) * math.cos(pitch)
         dF = float(self.tm.to_deviation(thrust, m.mass, m.g))
-        return sp, roll, pitch, dF, _wrap_pi(math.pi / 2 - sp.yaw_ned)
+        return sp, roll, pitch, dF, frames.yaw_ned_to_enu_scalar(sp.yaw_ned)
 
     def _offboard_input(self) -> tuple[float, float, float, float]:
         sp = self.setpoint
@@ -600,7 +567,7 @@ class MockAutopilot:
             cached = self._sp_input = self._setpoint_input(sp)
         _, roll, pitch, dF, yaw_ref = cached
         psi = self.plant.yaw
-        theta_d, phi_d = _body_to_tilt(roll, pitch, psi, self.cfg.model.g)
+        theta_d, phi_d = frames.body_to_tilt_scalar(roll, pitch, psi, self.cfg.model.g)
         return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
 
     def _control(self, now: float, dt: float) -> tuple[float, float, float, float]:

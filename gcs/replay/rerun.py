@@ -33,14 +33,13 @@ Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, wrap_pi
+from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
 from ..mission import Mission, Strategy as StrategyName
 from ..planning import build_plan
 from ..station.controller import FlightController
@@ -120,17 +119,13 @@ def attitude_commands(u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.nda
     dem = np.asarray(yaw_demand, dtype=float)
     cur = np.where(np.isfinite(cur), cur, np.where(np.isfinite(dem), dem, 0.0))
     dem = np.where(np.isfinite(dem), dem, cur)
-    ax, ay = shape.g * th, -shape.g * ph
-    c, s = np.cos(cur), np.sin(cur)
-    a_fwd = ax * c + ay * s
-    a_right = ax * s - ay * c
-    roll = np.clip(a_right / shape.g, -shape.max_tilt, shape.max_tilt)
-    pitch = np.clip(-a_fwd / shape.g, -shape.max_tilt, shape.max_tilt)
+    roll, pitch = tilt_to_body(th, ph, cur, shape.g)
+    roll = np.clip(roll, -shape.max_tilt, shape.max_tilt)
+    pitch = np.clip(pitch, -shape.max_tilt, shape.max_tilt)
     thrust = shape.hover + (dF / shape.mass) / shape.slope
     thrust = np.where(shape.tilt_comp, thrust / (np.cos(roll) * np.cos(pitch)), thrust)
     thrust = np.clip(thrust, shape.t_min, shape.t_max)
-    yaw_ned = wrap_pi(math.pi / 2 - dem)
-    q = euler_to_quaternion(roll, pitch, yaw_ned)
+    q = euler_to_quaternion(roll, pitch, yaw_enu_to_ned(dem))
     return q, thrust, np.stack([roll, pitch], axis=-1)
 
 

@@ -12,14 +12,15 @@ one SET_ATTITUDE_TARGET per vehicle, all in one go. The tlog has every packet in
 directions in the order the station wrote them, so the measurement of a tick is
 rebuilt from *the latest telemetry record before the tick's first outgoing
 SET_ATTITUDE_TARGET* (file order), with the conversions of
-:meth:`gcs.mavlink.telemetry.VehicleTelemetry.state_enu` applied to whole arrays:
+:meth:`gcs.mavlink.telemetry.VehicleTelemetry.state_enu` applied to whole arrays (its
+measurement, :func:`gcs.mavlink.frames.measured_state`, in array form):
 
 * position: LOCAL_POSITION_NED about the vehicle's own GPS_GLOBAL_ORIGIN
   (``position_source`` "local") or GLOBAL_POSITION_INT ("global"), to the mission's
   ENU frame (the station's own exact NED -> ENU map; x east, y north, z up, m);
 * velocity: the same message's NED velocity as (east, north, up) m/s;
 * tilt (theta, phi) from ATTITUDE roll, pitch, yaw (rad) as
-  :func:`gcs.mavlink.telemetry.tilt_from_attitude`; psi = pi/2 - yaw wrapped about the
+  :func:`gcs.mavlink.frames.attitude_to_state`; psi = pi/2 - yaw wrapped about the
   heading demand in force (rad ENU), r = -yawspeed (rad/s);
 * the station then advances each vehicle's sample from its arrival to the tick time
   through the model, x + tau (A x + b u_last) (:class:`Advance`; stations from before
@@ -49,24 +50,20 @@ but was not used; those ticks differ by one telemetry sample, 20 ms of motion.)
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 
-from ..mavlink.frames import quaternion_to_euler
-from ..mavlink.geodesy import ned_to_enu_map
+from ..mavlink.frames import body_to_tilt, measured_state, quaternion_to_euler, yaw_ned_to_enu_unwrapped
+from ..mavlink.geodesy import MissionOrigin, geodetic_to_enu_array, local_ned_to_enu_array
 from ..mission import Mission
+from ..model import GRAVITY
 from ..station.fleet import ARRIVAL_ADVANCE_MAX_S
 from .decode import LogData, Series
 
 __all__ = ["Advance", "CommandLog", "TickStates", "Timeline", "VehicleRef", "VehicleTrack", "command_log",
            "group_bursts", "logged_inputs", "mission_start_from_log", "rebuild_states", "station_timeline",
            "vehicle_refs"]
-
-G = 9.81
-"""Gravity of the tilt definition, m/s^2 (docs/method.md §2)."""
 
 TLOG_QUANTUM_S = 4e-6
 """Resolution of tlog record times: microseconds with the two low bits cleared, s."""
@@ -120,10 +117,10 @@ class CommandLog:
 
     def psi_demand(self) -> np.ndarray:
         """Heading demand in rad ENU, unwrapped per drone (pi/2 - yaw_NED)."""
-        out = math.pi / 2 - self.yaw_ned
+        out = np.empty_like(self.yaw_ned)
         for i in np.unique(self.drone):
             m = self.drone == i
-            out[m] = np.unwrap(out[m])
+            out[m] = yaw_ned_to_enu_unwrapped(self.yaw_ned[m])
         return out
 
 
@@ -294,6 +291,7 @@ class VehicleTrack:
         """Position source."""
         self.origin = origin
         """Mission origin (lat deg, lon deg, alt m)."""
+        self._origin = MissionOrigin(*origin)
         self.max_age_s = max_age_s
         """Samples older than this at the measurement are not used, s."""
         att = log.series("ATTITUDE").source(v.sysid, v.compid)
@@ -338,7 +336,6 @@ class VehicleTrack:
             ok &= cut_time - att.time[ia_c] <= self.max_age_s
         if len(pos):
             ok &= cut_time - pos.time[ip_c] <= self.max_age_s
-        olat, olon, oalt = self.origin
         if self.source == "local":
             io = _latest(self.org, cut)
             ok &= io >= 0
@@ -349,8 +346,8 @@ class VehicleTrack:
             lat0 = org["latitude"][io_c].astype(np.float64) * 1e-7
             lon0 = org["longitude"][io_c].astype(np.float64) * 1e-7
             alt0 = org["altitude"][io_c].astype(np.float64) * 1e-3
-            e, n, u = _local_to_enu(pos["x"][ip_c].astype(np.float64), pos["y"][ip_c].astype(np.float64),
-                                    pos["z"][ip_c].astype(np.float64), lat0, lon0, alt0, (olat, olon, oalt))
+            e, n, u = local_ned_to_enu_array(pos["x"][ip_c].astype(np.float64), pos["y"][ip_c].astype(np.float64),
+                                             pos["z"][ip_c].astype(np.float64), (lat0, lon0, alt0), self._origin)
             ve, vn = pos["vy"][ip_c].astype(np.float64), pos["vx"][ip_c].astype(np.float64)
             vu = -pos["vz"][ip_c].astype(np.float64)
         else:
@@ -359,23 +356,14 @@ class VehicleTrack:
             lat = pos["lat"][ip_c].astype(np.float64) * 1e-7
             lon = pos["lon"][ip_c].astype(np.float64) * 1e-7
             alt = pos["alt"][ip_c].astype(np.float64) * 1e-3
-            e, n, u = pymap3d.geodetic2enu(lat, lon, alt, olat, olon, oalt)
+            e, n, u = geodetic_to_enu_array(lat, lon, alt, self._origin)
             ve = pos["vy"][ip_c].astype(np.float64) * 0.01
             vn = pos["vx"][ip_c].astype(np.float64) * 0.01
             vu = -(pos["vz"][ip_c].astype(np.float64) * 0.01)
-        roll = att["roll"][ia_c].astype(np.float64)
-        pitch = att["pitch"][ia_c].astype(np.float64)
-        yaw = att["yaw"][ia_c].astype(np.float64)
-        a_fwd, a_right = -G * pitch, G * roll
-        s, c = np.sin(yaw), np.cos(yaw)
-        theta = (a_fwd * s + a_right * c) / G
-        phi = -(a_fwd * c - a_right * s) / G
-        psi = (math.pi / 2.0 - yaw - psi_center + math.pi) % (2.0 * math.pi) - math.pi + psi_center
-        r = -att["yawspeed"][ia_c].astype(np.float64)
-        cols = [np.asarray(e, float), ve, theta, np.asarray(n, float), vn, phi, np.asarray(u, float), vu, psi, r]
+        roll, pitch, yaw, yawspeed = (att[f][ia_c].astype(np.float64) for f in ("roll", "pitch", "yaw", "yawspeed"))
+        x[:, :10] = measured_state((e, n, u), (ve, vn, vu), roll, pitch, yaw, yawspeed, psi_center)
         if with_time:
-            cols.append(pos.time[ip_c])
-        x[:] = np.stack(cols, axis=1)
+            x[:, 10] = pos.time[ip_c]
         x[~ok] = np.nan
         return x, ok
 
@@ -423,8 +411,6 @@ def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_p
     docs/method.md §7 inverted at the measured heading ``yaw_now`` (rad ENU): (theta_d, phi_d) rad
     from roll and pitch, dF_d N from thrust (tilt compensation undone), r_d rad/s from
     the heading demand's step over h s from ``psi_prev``. NaN where rows is -1."""
-    from ..mavlink.frames import body_to_tilt
-
     models, maps = mission.vehicle_models(), mission.thrust_maps()
     mass = np.array([m.mass for m in models])
     hover = np.array([t.hover for t in maps])
@@ -433,7 +419,7 @@ def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_p
     ok = rows >= 0
     r = np.where(ok, rows, 0)
     roll, pitch, thrust = cmds.roll[r], cmds.pitch[r], cmds.thrust[r]
-    th, ph = body_to_tilt(roll, pitch, yaw_now, 9.81)
+    th, ph = body_to_tilt(roll, pitch, yaw_now, GRAVITY)
     T = np.where(comp, thrust * np.cos(roll) * np.cos(pitch), thrust)
     dF = (T - hover) * slope * mass
     rd = (cmds.psi_demand()[r] - psi_prev) / h
@@ -596,19 +582,3 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
 def vehicle_refs(mission: Mission) -> list[VehicleRef]:
     """The mission's vehicles in drone order."""
     return [VehicleRef(i, v.system_id) for i, v in enumerate(mission.vehicles())]
-
-
-def _local_to_enu(north: np.ndarray, east: np.ndarray, down: np.ndarray, lat0: np.ndarray, lon0: np.ndarray,
-                  alt0: np.ndarray, origin: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorized :func:`gcs.mavlink.geodesy.local_ned_to_enu`: the same affine map per vehicle
-    origin and the same operation order, so the station's state is rebuilt to the bit."""
-    e, n, u = (np.empty_like(north) for _ in range(3))
-    keys = np.stack([lat0, lon0, alt0], axis=1)
-    for key in np.unique(keys, axis=0):
-        sel = np.all(keys == key, axis=1)
-        (m0, m1, m2), t = ned_to_enu_map(float(key[0]), float(key[1]), float(key[2]), *map(float, origin))
-        N, E, D = north[sel], east[sel], down[sel]
-        e[sel] = t[0] + m0[0] * N + m0[1] * E + m0[2] * D
-        n[sel] = t[1] + m1[0] * N + m1[1] * E + m1[2] * D
-        u[sel] = t[2] + m2[0] * N + m2[1] * E + m2[2] * D
-    return e, n, u
