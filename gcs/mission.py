@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path as FsPath
 from types import UnionType
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, get_args, get_origin
 
 import numpy as np
 import yaml
@@ -27,6 +28,9 @@ from .model import GRAVITY, VehicleModel
 from .path import CentralPath
 from .protection import InputBounds, ProtectionLimits, ThrustMap
 from .team import Team
+
+if TYPE_CHECKING:  # the solvers are not loaded to read a mission file
+    from .games import Game
 
 MAX_EXTENT_M = 10_000.0
 """Largest |coordinate| of a waypoint, home or initial position, ENU m about the origin:
@@ -49,7 +53,42 @@ OffsetVec = Annotated[list[Offset], Field(min_length=3, max_length=3)]
 
 Strategy = Literal["closed", "open", "semi-open", "nash", "open-nash", "lqr"]
 """Controller strategies: cooperative closed/open/semi-open loop, feedback Nash,
-open-loop Nash, and general optimal control (independent LQR)."""
+open-loop Nash, and general optimal control (independent LQR). :data:`STRATEGIES`
+says which game each plays and how it closes the loop."""
+
+Loop = Literal["closed", "open", "semi-open"]
+"""How a strategy uses the measurements: "closed" applies the law to the measured
+state every tick; "open" flies one prediction from the first measurement;
+"semi-open" re-predicts from the measured state every ``controller.Ts``."""
+
+
+@dataclass(frozen=True)
+class StrategyKind:
+    """One row of :data:`STRATEGIES`."""
+
+    game: Game
+    """The game whose law it flies (:func:`gcs.games.solve_game`)."""
+    loop: Loop
+    """How it closes the loop."""
+
+    @property
+    def open_loop(self) -> bool:
+        """Whether its commands come from predictions (open or semi-open loop)."""
+        return self.loop != "closed"
+
+
+STRATEGIES: dict[str, StrategyKind] = {
+    "closed": StrategyKind("pareto", "closed"),
+    "open": StrategyKind("pareto", "open"),
+    "semi-open": StrategyKind("pareto", "semi-open"),
+    "nash": StrategyKind("nash", "closed"),
+    "open-nash": StrategyKind("open-nash", "closed"),
+    "lqr": StrategyKind("lqr", "closed"),
+}
+"""The strategy table, in the order of :data:`Strategy`: each strategy's game and loop
+(the open-loop Nash game is open loop in its information pattern, but its law runs on
+the measured state every tick like the other games'). The command line's choices are
+its keys."""
 
 
 MIN_SEPARATION_M = 0.5

@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import MissionError, PathError, PlanError
 from .games import Design, Game, TeamLaw, solve_game
-from .mission import Mission, Strategy as StrategyName, run_size_problem
+from .mission import STRATEGIES, Mission, Strategy as StrategyName, run_size_problem
 from .model import AXES, POSITION_STATES, VehicleModel
 from .path import CentralPath, formation_reference
 from .plant import DiscretePlant
@@ -21,16 +21,6 @@ from .predictor import Predictor
 from .protection import InputBounds
 from .strategy import ClosedLoop, OpenLoop, Plan, SemiOpenLoop, Strategy
 from .team import Team
-
-GAME_OF_STRATEGY: dict[str, Game] = {
-    "closed": "pareto",
-    "open": "pareto",
-    "semi-open": "pareto",
-    "nash": "nash",
-    "open-nash": "open-nash",
-    "lqr": "lqr",
-}
-"""Which game each strategy plays; nash, open-nash and lqr run in closed loop."""
 
 
 def mission_path(mission: Mission) -> CentralPath:
@@ -196,7 +186,7 @@ def build_plan(
         names = "; ".join("drones " + ", ".join(str(i + 1) for i in g) for g in orphans)
         raise PlanError(f"{mission.source}: team.edges: graph components without the leader: {names}")
     plan = plan_team(team, mission.vehicle_models(), mission_path(mission), math.radians(mission.spec.path.heading_deg),
-                     mission.input_bounds(), rate_hz, GAME_OF_STRATEGY[strategy], design, check_axes)
+                     mission.input_bounds(), rate_hz, STRATEGIES[strategy].game, design, check_axes)
     delay = float(np.median(mission.vehicle_delays()))
     if delay > 0:
         check_dead_time(plan.law, mission.vehicle_models(), plan.h, delay)
@@ -268,9 +258,10 @@ def make_strategy(
     plan: Plan, strategy: StrategyName, Ts: float, knows_protection: bool = True
 ) -> Strategy:
     """The strategy object of a name; ``Ts`` in s is the semi-open period."""
-    if strategy == "semi-open":
+    loop = STRATEGIES[strategy].loop
+    if loop == "semi-open":
         return SemiOpenLoop(plan, max(int(round(Ts / plan.h)), 1), knows_protection)
-    if strategy == "open":
+    if loop == "open":
         return OpenLoop(plan, knows_protection)
     return ClosedLoop(plan)
 

@@ -235,9 +235,11 @@ def start_for(mission: Any, strategy: str | None = None, design: str | None = No
               parallel: bool | None = None) -> Warmup:
     """:func:`start` for the plan :func:`gcs.planning.build_plan` makes of ``mission``
     (strategy and design overrides as there; the Nash games are continuous)."""
+    from .mission import STRATEGIES
+
     c = mission.spec.controller
     d = design or c.design
-    if (strategy or c.strategy) in ("nash", "open-nash"):
+    if STRATEGIES[strategy or c.strategy].game in ("nash", "open-nash"):
         d = "continuous"
     return start(d, mission.n, parallel)
 

@@ -113,3 +113,27 @@ def test_ahead_predicts_through_the_last_commands_exactly():
     want = E[:10, :10] @ (E[:10, :10] @ x)
     want = E[:10, :10] @ want + E[:10, 10:] @ (np.ones(4) * 0.1)
     np.testing.assert_allclose(v.ahead(x, 3, 0.02, 0.02), want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("strategy", ["closed", "open", "semi-open", "nash", "open-nash", "lqr"])
+def test_the_strategy_table_decides_the_loop(plan, strategy):
+    """gcs.mission.STRATEGIES is the one table: the station's controller, the offline
+    strategy objects and the command line's choices all follow it."""
+    from typing import get_args
+
+    import click
+
+    from gcs.cli.fly import fly
+    from gcs.cli.sim import sim
+    from gcs.mission import STRATEGIES, Strategy
+    from gcs.planning import make_strategy
+
+    assert tuple(STRATEGIES) == get_args(Strategy)
+    kind = STRATEGIES[strategy]
+    ctl = FlightController(plan, strategy, 50)
+    assert ctl.strategy == kind.loop and ctl.open_loop == (kind.loop != "closed") == kind.open_loop
+    assert make_strategy(plan, strategy, 1.0).name == kind.loop
+    assert kind.game == ("pareto" if strategy in ("closed", "open", "semi-open") else strategy)
+    for command in (fly, sim):
+        (opt,) = [p for p in command.params if p.name == "strategy"]
+        assert isinstance(opt.type, click.Choice) and list(opt.type.choices) == list(STRATEGIES)

@@ -13,7 +13,7 @@ import click
 
 from .. import warmup
 from ..errors import GcsError
-from ..mission import Strategy as StrategyName, load_mission
+from ..mission import STRATEGIES, Strategy as StrategyName, load_mission
 from .params import FiniteRange, ensure_writable_dir, schema_range
 
 FLIGHT_FILES = ("flight.tlog", "summary.json", "flight.npz")
@@ -65,7 +65,7 @@ def clear_flight(out: Path) -> None:
 @click.option("--position-timeout", type=FiniteRange(min=1.0, max=3600.0), default=120.0, show_default=True,
               help="Longest wait for every vehicle's first position (an EKF can take ~40 s after boot), s.")
 @click.option("--no-land", is_flag=True, help="Hold at the end instead of landing.")
-@click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
+@click.option("--strategy", type=click.Choice(list(STRATEGIES)),
               default=None, help="Override controller.strategy.")
 @click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None, help="Override the semi-open period, s.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,

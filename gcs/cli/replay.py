@@ -14,10 +14,8 @@ import click
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..errors import GcsError, MissionError
-from ..mission import Strategy, field_bounds, format_validation_error, parse_yaml
+from ..mission import STRATEGIES, Strategy, field_bounds, format_validation_error, parse_yaml
 from .params import NON_NEGATIVE, POSITIVE, FiniteRange, ensure_writable_dir, schema_range
-
-STRATEGIES = ["closed", "open", "semi-open", "nash", "open-nash", "lqr"]
 
 _FIELD = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
@@ -207,7 +205,7 @@ def mission_mismatch(rp: Any) -> list[str]:
 @click.option("--position-source", type=click.Choice(["local", "global"]), default=None,
               help="Positions from LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN or GLOBAL_POSITION_INT "
                    "(default: summary.json's, else local when every vehicle sent it).")
-@click.option("--flight-strategy", type=click.Choice(STRATEGIES), default=None,
+@click.option("--flight-strategy", type=click.Choice(list(STRATEGIES)), default=None,
               help="The strategy the flight flew, for a log without summary.json (default: the mission's).")
 @click.option("--flight-Ts", "flight_Ts", type=schema_range("controller.Ts"), default=None,
               help="The flight's semi-open period in s, for a log without summary.json.")
@@ -218,7 +216,7 @@ def mission_mismatch(rp: Any) -> list[str]:
               help="Identify the measurements from the commands as for a log of another station, "
                    "even if the log has this station's tick records of them.")
 @click.option("--rerun", is_flag=True, help="Feed the logged telemetry through the controller and compare commands.")
-@click.option("--strategy", type=click.Choice(STRATEGIES), default=None, help="Re-run with this strategy.")
+@click.option("--strategy", type=click.Choice(list(STRATEGIES)), default=None, help="Re-run with this strategy.")
 @click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None,
               help="Re-run with this semi-open period, s.")
 @click.option("--set", "sets", multiple=True, metavar="FIELD=VALUE",

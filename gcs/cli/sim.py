@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 import click
 
 from .. import warmup
-from ..mission import load_mission
+from ..mission import STRATEGIES, load_mission
 from ..sim.plot_process import PlotProcess
 from .params import ensure_writable_dir, schema_range
 
@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 
 @click.command()
 @click.argument("mission", type=click.Path(dir_okay=False))
-@click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
+@click.option("--strategy", type=click.Choice(list(STRATEGIES)),
               default=None, help="Strategy (default: the mission's controller.strategy).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Results folder (default: runs/sim-<mission>-<strategy>).")

@@ -40,7 +40,7 @@ import numpy as np
 from .. import metrics
 from ..errors import GcsError
 from ..mavlink.tick_records import TickRecords
-from ..mission import Mission, Strategy as StrategyName, load_mission
+from ..mission import STRATEGIES, Mission, Strategy as StrategyName, load_mission
 from ..path import desired_states
 from ..planning import build_plan, command_grid, mission_path as central_path
 from ..sim import plots
@@ -197,7 +197,7 @@ def identify(replay: Replay, use_records: bool = True) -> Identification | None:
         return idn
     replay.plan = replay.plan or build_plan(replay.mission, replay.strategy)
     replays = (replay.summary or {}).get("replans") or []
-    if replay.summary is None and replay.strategy not in ("open", "semi-open"):
+    if replay.summary is None and not STRATEGIES[replay.strategy].open_loop:
         # the start was the first command burst, which the station sent after measuring
         d, gain = estimate_start_offset(replay.ts, replay.cmds, replay.plan, replay.mission)
         if d > 0 and gain > 0.05:

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
-from ..mission import Mission, Strategy as StrategyName
+from ..mission import STRATEGIES, Mission, Strategy as StrategyName
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
@@ -444,7 +444,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             R[tgt] = Y
         return ok
 
-    closed = strategy not in ("open", "semi-open")
+    closed = not STRATEGIES[strategy].open_loop
     x0 = x0_time = None
     abandoned = False
     installed: list[dict] = []
@@ -810,9 +810,8 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
 
 
 def _same_game(a: str, b: str) -> bool:
-    """Strategies that share one plan (the Pareto game)."""
-    pareto = {"closed", "open", "semi-open"}
-    return a == b or (a in pareto and b in pareto)
+    """Strategies that share one plan (the same game)."""
+    return STRATEGIES[a].game == STRATEGIES[b].game
 
 
 def _start_heading(ts: TickStates, cmds: CommandLog, X: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mission import Strategy as StrategyName
+from ..mission import STRATEGIES, Strategy as StrategyName
 from ..strategy import Plan, Prediction, predict
 from ..types import FloatArray
 
@@ -62,7 +62,9 @@ class FlightController:
     def __init__(self, plan: Plan, strategy: StrategyName, period_ticks: int, knows_protection: bool = True,
                  window_periods: int = 3, blend_ticks: int = 0) -> None:
         self.plan = plan
-        self.strategy = "closed" if strategy in ("nash", "open-nash", "lqr") else strategy
+        self.strategy = STRATEGIES[strategy].loop
+        """The strategy's loop (:data:`gcs.mission.STRATEGIES`): the games other than
+        the cooperative one run closed loop."""
         self.period_ticks = max(int(period_ticks), 1)
         self.window_ticks = self.period_ticks * max(int(window_periods), 1)
         """Ticks each semi-open prediction covers."""
@@ -79,7 +81,7 @@ class FlightController:
     @property
     def open_loop(self) -> bool:
         """Whether commands come from predictions (open or semi-open loop)."""
-        return self.strategy in ("open", "semi-open")
+        return self.strategy != "closed"
 
     @property
     def prediction(self) -> Prediction | None:

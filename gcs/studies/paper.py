@@ -29,8 +29,8 @@ import numpy as np
 from .. import metrics
 from ..errors import GcsError, MissionError, PlanError
 from ..games import Design
-from ..mission import Mission, Strategy as StrategyName
-from ..planning import GAME_OF_STRATEGY, UnstableLoopError, build_plan
+from ..mission import STRATEGIES, Mission, Strategy as StrategyName
+from ..planning import UnstableLoopError, build_plan
 from ..predictor import Predictor
 from ..protection import InputBounds
 from ..sim.runs import Run, initial_states, run_mission
@@ -95,7 +95,7 @@ class Variant:
     @property
     def predictor(self) -> str:
         """'aware', 'unaware' or '-' (no predictor: closed-loop strategies)."""
-        if self.strategy not in ("open", "semi-open"):
+        if not STRATEGIES[self.strategy].open_loop:
             return "-"
         return "unaware" if self.knows_protection is False else "aware"
 
@@ -115,7 +115,7 @@ class Point:
     """Why this point cannot be expressed (it is then not run)."""
 
     def __post_init__(self) -> None:
-        games = {GAME_OF_STRATEGY[v.strategy] for v in self.variants}
+        games = {STRATEGIES[v.strategy].game for v in self.variants}
         if len(games) > 1:
             raise ValueError(f"point {self.key}: variants play different games {sorted(games)}; one plan each")
 
@@ -123,7 +123,7 @@ class Point:
         """Expected seconds to evaluate (for scheduling), ``scale`` = mission ticks / paper's."""
         if self.refused or not self.variants:
             return 0.0
-        game = GAME_OF_STRATEGY[self.variants[0].strategy]
+        game = STRATEGIES[self.variants[0].strategy].game
         return scale * (_PLAN_COST[game] + sum(_SIM_COST[v.plant] for v in self.variants))
 
 
