@@ -43,12 +43,18 @@ ATOMIC = textwrap.dedent(
     """
     import errno, resource, signal, sys
     from pathlib import Path
-    from gcs.station.summary import summary_bytes, write_atomic
+    from gcs.fileio import write_atomic
+    from gcs.station.summary import summary_bytes
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     path = Path(sys.argv[1])
     resource.setrlimit(resource.RLIMIT_FSIZE, (4096, resource.RLIM_INFINITY))
     try:
         write_atomic(path, summary_bytes({"outcome": "new", "pad": "x" * 10000}))
+        print("written")
+    except OSError as err:
+        print("failed", errno.errorcode[err.errno])
+    try:  # the same without fsync (the mock's parameter file)
+        write_atomic(path, "y" * 10000, durable=False)
         print("written")
     except OSError as err:
         print("failed", errno.errorcode[err.errno])
@@ -66,7 +72,7 @@ def test_summary_write_is_atomic_under_a_size_limit(tmp_path):
     script.write_text(ATOMIC)
     out = subprocess.run([sys.executable, str(script), str(old)], capture_output=True, text=True,
                          env=_child_env(), timeout=60, check=True).stdout.split()
-    assert out == ["failed", "EFBIG"]
+    assert out == ["failed", "EFBIG", "failed", "EFBIG"]
     assert _strict_json(old) == {"outcome": "old"}
     assert _strict_json(tmp_path / "small.json") == {"n": 3, "tatd": None}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["atomic.py", "small.json", "summary.json"]

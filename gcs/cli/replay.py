@@ -289,7 +289,7 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     rp.timings["write_s"] = time.perf_counter() - t
     rp.timings["total_s"] = time.perf_counter() - t_all
     report["timings_s"] = dict(rp.timings)
-    from ..sim.results import write_json_atomic
+    from ..fileio import write_json_atomic
 
     write_json_atomic(out / "metrics.json", report)
     click.echo(summary_table(report))

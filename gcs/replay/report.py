@@ -39,12 +39,12 @@ import numpy as np
 
 from .. import metrics
 from ..errors import GcsError
+from ..fileio import write_json_atomic
 from ..mavlink.tick_records import TickRecords
 from ..mission import STRATEGIES, Mission, Strategy as StrategyName, load_mission
 from ..path import desired_states
 from ..planning import build_plan, command_grid, mission_path as central_path
 from ..sim import plots
-from ..sim.results import write_json_atomic
 from ..strategy import Plan
 from .decode import LogData, load_log, name_of
 from .records import identification_from_records, station_records

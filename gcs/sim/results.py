@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import csv
-import json
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from ..fileio import write_json_atomic
 from ..types import FloatArray
 
 if TYPE_CHECKING:  # not imported at run time: the plotting process imports this module early
@@ -29,21 +28,6 @@ class Plotter(Protocol):
     def wait(self) -> bool:
         """Wait until the plots are written; False if they were not."""
         ...
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON so that a reader never sees half a file (temp file + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=2, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_trajectories_csv(run: Run, path: Path) -> None:

@@ -1,13 +1,13 @@
 """What a flight leaves behind besides its .tlog: the per-tick record (npz) and the
 summary JSON with the flight's figures.
 
-Nothing half-written: both files are written by :func:`write_atomic` -- the whole
-content to a temporary file in the same folder, ``fsync``, ``os.replace`` over the
-final name, then ``fsync`` of the folder -- so a reader (or a crash, SIGKILL, a full
-disk) sees either the previous file or the complete new one, never a part. The JSON is
-strict (non-finite numbers become ``null``) so every JSON reader accepts it. A file
-that cannot be written (disk full, file-size limit, read-only folder) raises
-:class:`OSError` from :func:`write_atomic`; :func:`write_summary` writes the summary
+Nothing half-written: both files are written by :func:`gcs.fileio.write_atomic` --
+the whole content to a temporary file in the same folder, ``fsync``, ``os.replace``
+over the final name, then ``fsync`` of the folder -- so a reader (or a crash, SIGKILL,
+a full disk) sees either the previous file or the complete new one, never a part. The
+JSON is strict (:func:`gcs.fileio.json_safe`: non-finite numbers become ``null``) so
+every JSON reader accepts it. A file that cannot be written (disk full, file-size
+limit, read-only folder) raises :class:`OSError` from ``write_atomic``; :func:`write_summary` writes the summary
 even when the npz fails, and names the failure in the summary's ``files``.
 """
 
@@ -16,9 +16,6 @@ from __future__ import annotations
 import datetime as _dt
 import io
 import json
-import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +24,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from .. import metrics
+from ..fileio import json_safe, write_atomic
 from ..mavlink.clock import unix_now
 from ..strategy import Plan
 
@@ -164,62 +162,9 @@ def _late_stats(lat: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some file systems cannot fsync a directory; the rename is still atomic
-    finally:
-        os.close(fd)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Replace ``path`` with ``data`` atomically (module docstring).
-
-    Raises :class:`OSError` if the file cannot be written completely; the previous
-    file (if any) is then left as it was and no temporary file stays behind.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)  # a short write at a size limit; the next one raises
-            view = view[n:]
-        os.fsync(fd)
-        os.close(fd)
-        fd = -1
-        os.replace(tmp, path)
-    except BaseException:
-        if fd >= 0:
-            os.close(fd)
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _plain(obj: Any) -> Any:
-    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as None."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _plain(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def summary_bytes(summary: dict[str, Any]) -> bytes:
     """The summary as strict JSON (UTF-8, sorted keys, a final newline)."""
-    return (json.dumps(_plain(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
+    return (json.dumps(json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
 def signing_section(station: Station) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from ..fileio import json_safe
 from ..mission import Mission
 
 PACKAGE = "gcs"
@@ -32,17 +33,6 @@ PACKAGE = "gcs"
 STUDY_ROOTS = ("gcs.studies.paper",)
 """The modules that define and evaluate the studies (the workers run
 :func:`gcs.studies.paper.evaluate_point`); the fingerprint covers them and everything they import."""
-
-
-def _clean(v: Any) -> Any:
-    """JSON-safe: NaN and infinities become None, tuples lists, recursively."""
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
 
 
 def _csv_cell(v: Any) -> str:
@@ -107,7 +97,7 @@ def plot_study(spec, path: Path) -> Path:
 
 def table_to_json(table, mission: Mission, extra: dict[str, Any]) -> dict[str, Any]:
     """Everything of a :class:`gcs.studies.paper.StudyTable`, JSON-ready."""
-    return _clean({
+    return json_safe({
         "study": table.name, "title": table.title, "mission": mission.spec.name, "source": mission.source,
         "columns": table.columns, "rows": table.rows, "paper": table.paper, "summary": table.summary,
         "notes": table.notes, "params": table.params, "plots": [asdict(p) for p in table.plots], **extra,
@@ -138,7 +128,7 @@ def table_from_json(data: dict[str, Any]):
 
 def write_study(table, mission: Mission, out: Path, extra: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write ``<name>.csv``, ``<name>.json`` and the PNGs of a study into ``out``."""
-    from ..sim.results import write_json_atomic
+    from ..fileio import write_json_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     files = {"csv": out / f"{table.name}.csv", "json": out / f"{table.name}.json"}

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeGuard
 
+from ..fileio import write_atomic
 from ..mission import Mission
 from .paper import (
     DIVERGED_M,
@@ -785,7 +786,5 @@ def write_page(tables: Sequence[StudyTable], mission: Mission, out: Path,
         for p in t.plots:
             plot_study(p, img / f"{p.stem}.png")
     text = render(tables, mission, runs, extras)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out)
+    write_atomic(out, text)
     return out

@@ -257,19 +257,9 @@ def tuned_mission_dict(mission: Mission, best: Evaluation, objective: str) -> di
     return data
 
 
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {str(k): _json_safe(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_json_safe(x) for x in v]
-    return v
-
-
 def write_tune(result: TuneResult, mission: Mission, out: Path, elapsed_s: float) -> dict[str, Path]:
     """Write ``best.yaml`` (loads with :func:`gcs.mission.load_mission`) and ``history.json``."""
-    from ..sim.results import write_json_atomic
+    from ..fileio import json_safe, write_json_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     files = {"best": out / "best.yaml", "history": out / "history.json"}
@@ -280,7 +270,7 @@ def write_tune(result: TuneResult, mission: Mission, out: Path, elapsed_s: float
               f"{len(result.history)} runs, seed {result.settings.seed}.\n")
     body = yaml.safe_dump(tuned_mission_dict(mission, result.best, result.objective_name), sort_keys=False)
     files["best"].write_text(header + body, encoding="utf-8")
-    write_json_atomic(files["history"], _json_safe({
+    write_json_atomic(files["history"], json_safe({
         "mission": mission.source, "objective": result.objective_name, "objective_doc": result.objective_doc,
         "strategy": result.strategy, "settings": asdict(result.settings), "improved": result.improved,
         "message": result.message, "elapsed_s": elapsed_s, "written": time.strftime("%Y-%m-%dT%H:%M:%S"),

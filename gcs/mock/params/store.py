@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING, Literal
 from pymavlink.dialects.v20 import common as mavlink
 
 from ...errors import GcsError
+from ...fileio import write_atomic
 from ...mavlink.commands import ParamEncoding, decode_param_value, encode_param_value
 
 if TYPE_CHECKING:
@@ -379,11 +380,9 @@ class ParamStore:
     def _save(self) -> None:
         if self.path is None:
             return
-        tmp = self.path.with_name(self.path.name + ".tmp")
         body = {"version": FILE_VERSION, "autopilot": self.table.style, "params": dict(sorted(self.changed.items()))}
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp.write_text(json.dumps(body, indent=1) + "\n")
-            os.replace(tmp, self.path)
+            write_atomic(self.path, json.dumps(body, indent=1) + "\n", durable=False)
         except OSError as err:  # a full disk must not stop the vehicle
             log.error("sysid %d: cannot save parameters to %s: %s", self.settings.sysid, self.path, err)
