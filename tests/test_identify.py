@@ -21,8 +21,8 @@ from gcs.identification.excite import excitation_mission, path_duration_s
 from gcs.identification.fit import cumulative_hold, fit_heading, fit_lag, fit_thrust, simulate_lag
 from gcs.identification.report import identification_block, merge_into_mission
 from gcs.identification.vehicle import VehicleIdentification
+from gcs.lq import zoh
 from gcs.mission import Mission, _validate, load_mission
-from gcs.mock.plant import zoh_discretize
 
 ROOT = Path(__file__).resolve().parents[1]
 WAYPOINTS = ROOT / "missions" / "waypoints.yaml"
@@ -41,7 +41,7 @@ def _synthetic_lag(a: float, delay: float, noise: float, seed: int = 0, T: float
     u = _steps(rng, tc.size, 15, math.radians(3))
     # fine exact simulation on a 1 ms grid with expm of the lag's state space
     dt = 1e-3
-    Ad, Bd = zoh_discretize(np.array([[-a]]), np.array([[a]]), dt)
+    Ad, Bd = zoh(np.array([[-a]]), np.array([[a]]), dt)
     tf = np.arange(0.0, T, dt)
     uf = u[np.maximum(np.searchsorted(tc + delay, tf + 1e-12, side="right") - 1, 0)]
     x = np.empty(tf.size)

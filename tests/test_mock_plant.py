@@ -14,10 +14,11 @@ import math
 import numpy as np
 import pytest
 
+from gcs.lq import zoh
 from gcs.mavlink import frames
 from gcs.mock import vehicle as mv
 from gcs.mock.config import MockConfig
-from gcs.mock.plant import Plant, zoh_discretize
+from gcs.mock.plant import Plant
 from gcs.model import VehicleModel
 
 MODELS = [VehicleModel(), VehicleModel(a_theta=7.0, a_phi=13.0, a_r=3.0, mass=0.05)]
@@ -51,7 +52,7 @@ def test_closed_form_equals_expm(model: VehicleModel) -> None:
     A, B = model.matrices()
     plant = Plant(model, 0.005)
     for T in (1e-9, 1e-6, 1e-3, 0.005, 0.0173, 0.02, 0.25, 1.0, 4.0):
-        Ad, Bd = zoh_discretize(A, B, T)
+        Ad, Bd = zoh(A, B, T)
         Ad2, Bd2 = plant.transition(T)
         np.testing.assert_allclose(Ad2, Ad, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(Bd2, Bd, rtol=1e-12, atol=1e-14 * max(1.0, T * T / model.mass))

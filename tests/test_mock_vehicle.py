@@ -25,11 +25,12 @@ from pymavlink.quaternion import QuaternionBase
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil imported before without MAVLINK20
     mavutil.set_dialect(mavutil.current_dialect)
 
+from gcs.lq import zoh
 from gcs.mavlink import frames
 from gcs.mock import spawn_mocks, stop_mocks
 from gcs.mock.config import DEFAULT_ORIGIN
 from gcs.mock.modes import px4_custom_mode
-from gcs.mock.plant import Plant, zoh_discretize
+from gcs.mock.plant import Plant
 from gcs.model import VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
 
@@ -193,7 +194,7 @@ def test_zoh_is_exact_against_fine_integration() -> None:
     model = VehicleModel()
     A, B = model.matrices()
     dt = 0.05
-    Ad, Bd = zoh_discretize(A, B, dt)
+    Ad, Bd = zoh(A, B, dt)
     x0 = np.array([1.0, 0.5, 0.1, -1.0, 0.2, -0.05, 2.0, 0.3, 0.4, 0.1])
     u = np.array([0.2, -0.1, 0.01, 1.0])
     sol = solve_ivp(lambda t, x: A @ x + B @ u, (0, dt), x0, rtol=1e-12, atol=1e-12)

@@ -18,7 +18,7 @@ the same with ``-g`` and ``a_phi``):
 z is a double integrator of ``dF_d / m`` and the heading ``(psi, r)`` is the x axis'
 lag-and-integrator pair with ``a_r``. :meth:`Plant.advance` evaluates this in plain
 floats (a few microseconds, no matrix per interval length to cache): it equals
-``scipy.linalg.expm`` of the augmented matrix (:func:`zoh_discretize`) to rounding,
+``scipy.linalg.expm`` of the augmented matrix (:func:`gcs.lq.zoh`) to rounding,
 for every interval, so a held input can be integrated over 5 ms or 500 ms alike.
 """
 
@@ -28,27 +28,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..model import POSITION_STATES, VehicleModel
 from ..types import FloatArray, Matrix
 
 X, XD, TH, Y, YD, PH, Z, ZD, PSI, R = range(10)
-
-
-def zoh_discretize(A: Matrix, B: Matrix, dt: float) -> tuple[Matrix, Matrix]:
-    """Exact zero-order-hold discretization of x' = A x + B u over ``dt`` s.
-
-    Returns (Ad, Bd) with Ad = e^{A dt} and Bd = int_0^dt e^{A s} ds B, both read off
-    the exponential of the augmented matrix [[A, B], [0, 0]] dt. (The reference for
-    :meth:`Plant.advance`'s closed form.)
-    """
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A
-    M[:n, n:] = B
-    E = expm(M * dt)
-    return E[:n, :n], E[:n, n:]
 
 
 @dataclass
@@ -151,7 +135,7 @@ class Plant:
 
     def transition(self, T: float) -> tuple[Matrix, Matrix]:
         """(Ad, Bd) of the exact zero-order hold over ``T`` s, from the closed form
-        (for checks against :func:`zoh_discretize`; :meth:`advance` does not build them)."""
+        (for checks against :func:`gcs.lq.zoh`; :meth:`advance` does not build them)."""
         Ad, Bd = np.zeros((10, 10)), np.zeros((10, 4))
         for k in range(10):
             e = np.zeros(10)

@@ -26,8 +26,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
+from ..lq import zoh
 from ..mavlink.commands import send_attitude_target
 from ..mavlink.frames import AttitudeCommand, build_attitude_command
 from ..mavlink.link import Link, SendBatch
@@ -64,7 +64,7 @@ class ZohTable:
     """Exact zero-order-hold transitions of x' = A x + b u over n steps of
     :data:`ADVANCE_GRID_S`: ``(Phi, Gamma)`` with x(t + n dt) = Phi x + Gamma u.
 
-    ``expm`` costs about half a millisecond here, too much for the command tick; the
+    ``expm`` (:func:`gcs.lq.zoh`) costs about half a millisecond here, too much for the command tick; the
     steps of 2^k grid steps (k < 12) are computed once, any n is composed from its
     binary digits (a dozen 10 x 10 products, tens of microseconds) and cached.
     """
@@ -75,10 +75,8 @@ class ZohTable:
         k, m = A.shape[0], b.shape[1]
         self.powers: list[tuple[FloatArray, FloatArray]] = []
         for bit in range(self.BITS):
-            M = np.zeros((k + m, k + m))
-            M[:k, :k], M[:k, k:] = A, b
-            E = scipy.linalg.expm(M * (ADVANCE_GRID_S * (1 << bit)))
-            self.powers.append((E[:k, :k].copy(), E[:k, k:].copy()))
+            phi, gam = zoh(A, b, ADVANCE_GRID_S * (1 << bit))
+            self.powers.append((phi.copy(), gam.copy()))
         self._eye, self._zero = np.eye(k), np.zeros((k, m))
         self._cache: dict[int, tuple[FloatArray, FloatArray]] = {}
 
