@@ -372,7 +372,8 @@ def measured_state_scalar(
     """:func:`measured_state` of one sample (floats): the state (10,). The live
     station's measurement (:meth:`gcs.mavlink.telemetry.VehicleTelemetry.state_enu`)."""
     (x, y, z), (vx, vy, vz) = position_enu, velocity_enu
-    theta, phi, psi, r = attitude_to_state_scalar(roll, pitch, yaw_ned, yawspeed, psi_center, g)
+    theta, phi, psi, r = _attitude_to_state(roll, pitch, yaw_ned, yawspeed, psi_center,
+                                            math.sin(yaw_ned), math.cos(yaw_ned), g)
     return np.array([x, vx, theta, y, vy, phi, z, vz, psi, r], dtype=float)
 
 
