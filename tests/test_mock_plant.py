@@ -14,10 +14,11 @@ import math
 import numpy as np
 import pytest
 
+from gcs.lq import zoh
 from gcs.mavlink import frames
 from gcs.mock import vehicle as mv
 from gcs.mock.config import MockConfig
-from gcs.mock.plant import Plant, zoh_discretize
+from gcs.mock.plant import Plant
 from gcs.model import VehicleModel
 
 MODELS = [VehicleModel(), VehicleModel(a_theta=7.0, a_phi=13.0, a_r=3.0, mass=0.05)]
@@ -51,7 +52,7 @@ def test_closed_form_equals_expm(model: VehicleModel) -> None:
     A, B = model.matrices()
     plant = Plant(model, 0.005)
     for T in (1e-9, 1e-6, 1e-3, 0.005, 0.0173, 0.02, 0.25, 1.0, 4.0):
-        Ad, Bd = zoh_discretize(A, B, T)
+        Ad, Bd = zoh(A, B, T)
         Ad2, Bd2 = plant.transition(T)
         np.testing.assert_allclose(Ad2, Ad, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(Bd2, Bd, rtol=1e-12, atol=1e-14 * max(1.0, T * T / model.mass))
@@ -104,19 +105,6 @@ def test_resting_on_the_ground_is_exact_for_any_interval() -> None:
     assert one.on_ground and many.on_ground
     np.testing.assert_allclose(one.x, many.x, rtol=0, atol=1e-12)
     assert one.x[0] == 3.0 and one.x[3] == -1.0 and one.x[6] == 0.0
-
-
-def test_float_frame_helpers_equal_frames_module() -> None:
-    rng = np.random.default_rng(5)
-    g = 9.81
-    for _ in range(500):
-        a, b, psi = rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-10, 10)
-        assert mv._tilt_to_body(a, b, psi, g) == pytest.approx(frames.tilt_to_body(a, b, psi, g), abs=1e-15)
-        assert mv._body_to_tilt(a, b, psi, g) == pytest.approx(frames.body_to_tilt(a, b, psi, g), abs=1e-15)
-        assert mv._wrap_pi(psi) == pytest.approx(frames.wrap_pi(psi), abs=1e-15)
-        q = frames.euler_to_quaternion(a, b, rng.uniform(-3.1, 3.1)) * rng.uniform(0.999, 1.001)
-        assert mv._quaternion_to_euler(tuple(q)) == pytest.approx(frames.quaternion_to_euler(q), abs=1e-14)
-    assert mv._wrap_pi(math.pi) == frames.wrap_pi(math.pi) and mv._wrap_pi(-math.pi) == frames.wrap_pi(-math.pi)
 
 
 # --- the autopilot: advanced at message times vs stepped at the physics rate -------------------
@@ -230,7 +218,8 @@ def test_enu_to_geodetic_equals_pymap3d() -> None:
     1e-12 deg (0.1 um) and 1e-7 m within 5 km of several origins."""
     import pymap3d
 
-    from gcs.mock.config import DEFAULT_ORIGIN, EnuToGeodetic
+    from gcs.mavlink.geodesy import EnuToGeodetic
+    from gcs.mock.config import DEFAULT_ORIGIN
 
     rng = np.random.default_rng(7)
     for origin in (DEFAULT_ORIGIN, (-33.9, 151.2, 10.0), (0.05, -75.0, 2500.0), (78.2, 15.6, 0.0)):
