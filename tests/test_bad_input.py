@@ -95,11 +95,11 @@ YAML_CASES = {
 
 @pytest.mark.parametrize("text,needle", YAML_CASES.values(), ids=list(YAML_CASES))
 def test_bad_yaml_is_one_clear_mission_error(tmp_path: Path, text: str, needle: str) -> None:
-    t = time.perf_counter()
+    t = time.process_time()  # CPU time: the bound is on the work (no runaway), not the machine's load
     msg = _load_error(_write(tmp_path, text))
     assert msg is not None and needle in msg, msg
     assert len(msg) < 2000
-    assert time.perf_counter() - t < 10
+    assert time.process_time() - t < 10
 
 
 def test_binary_garbage_huge_files_and_folders(tmp_path: Path) -> None:
