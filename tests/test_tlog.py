@@ -374,3 +374,137 @@ def test_batch_on_several_links_is_logged_once_before_it_is_sent(tmp_path):
         (s, round(0.1 * (rep + 1), 3)) for rep in range(3) for s in (1, 2)
     ]
     assert len({t for t, _ in out}) == 1 and t_before - 1e-5 <= out[0][0] <= t_after + 1e-5
+
+
+# -- standard tools read sane loss figures ---------------------------------------------------
+def mavloss() -> list[str]:
+    """Command line that runs pymavlink's mavloss.py (packet loss per sysid/compid)."""
+    script = Path(pymavlink.__file__).parent / "tools" / "mavloss.py"
+    if script.exists():
+        return [sys.executable, str(script)]
+    found = shutil.which("mavloss.py")
+    if found is None:
+        pytest.fail("mavloss.py is shipped with pymavlink but was not found")
+    return [found]
+
+
+def loss_table(path: Path) -> dict[tuple[int, int], tuple[int, int]]:
+    """pymavlink's mavloss.py on ``path``: {(sysid, compid): (packets, lost)}."""
+    p = subprocess.run([*mavloss(), str(path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    table = {}
+    for line in p.stdout.splitlines():
+        cols = line.split()
+        if len(cols) == 5 and cols[-1].endswith("%") and cols[0].isdigit():
+            table[(int(cols[0]), int(cols[1]))] = (int(cols[2]), int(cols[3]))
+    assert table, p.stdout
+    return table
+
+
+def test_links_sharing_a_sequence_log_one_gap_free_sequence(tmp_path):
+    """Three links with one SendSequence, sent on from the loop and two threads at once
+    (single sends and batches over several links): pymavlink's mavloss.py reads the
+    station's packets in the shared tlog without a gap, every packet is there once,
+    and each peer gets its packets in number order (with gaps where the station spoke
+    to another). With a counter per link the same log reads as mostly lost."""
+    from gcs.mavlink.commands import send_attitude_target
+    from gcs.mavlink.link import SendBatch, SendSequence
+
+    n_each = 200
+
+    async def fly(path: Path, shared: bool) -> list[list[int]]:
+        tlog = TlogWriter(path)
+        seq = SendSequence()
+        links = [Link("udpin:127.0.0.1:0", tlog=tlog, sequence=seq if shared else None).start() for _ in range(3)]
+        peers = [Peer(f"udpout:127.0.0.1:{link.local_address[1]}", sysid=i + 1) for i, link in enumerate(links)]
+        try:
+            for p in peers:
+                p.heartbeat()
+            deadline = time.monotonic() + 3.0
+            while not all(link.udp_peers for link in links):
+                assert time.monotonic() < deadline, "peer addresses"
+                await asyncio.sleep(0.005)
+
+            def batches() -> None:
+                for _ in range(n_each):
+                    with SendBatch() as batch:
+                        for i in (0, 1):
+                            send_attitude_target(links[i], i + 1, (1.0, 0.0, 0.0, 0.0), 0.5, batch=batch)
+
+            def singles() -> None:
+                for _ in range(n_each):
+                    send_attitude_target(links[2], 3, (1.0, 0.0, 0.0, 0.0), 0.5)
+
+            threads = [threading.Thread(target=batches), threading.Thread(target=singles)]
+            for t in threads:
+                t.start()
+            for k in range(n_each):  # the event loop sends too (the heartbeat's way)
+                links[k % 3].send(links[k % 3].mav.heartbeat_encode(6, 8, 0, 0, 4))
+                if k % 20 == 0:
+                    await asyncio.sleep(0)
+            for t in threads:
+                t.join()
+            deadline = time.monotonic() + 5.0
+            while sum(len(p.of_type("SET_ATTITUDE_TARGET")) for p in peers) < 3 * n_each:
+                assert time.monotonic() < deadline, "every setpoint at its peer"
+                await asyncio.sleep(0.01)
+            return [[m.get_seq() for _, m in list(p.received) if m.get_srcSystem() == 255] for p in peers]
+        finally:
+            for link in links:
+                await link.aclose()
+            for p in peers:
+                p.close()
+            tlog.close()
+
+    shared = tmp_path / "shared.tlog"
+    seen = asyncio.run(fly(shared, True))
+    table = loss_table(shared)
+    assert table[(255, 190)] == (4 * n_each, 0), table  # 3 x n_each setpoints + n_each heartbeats
+    for seqs in seen:  # in order on each link: every step forward, by less than a lap
+        steps = [(b - a) % 256 for a, b in zip(seqs, seqs[1:], strict=False)]
+        assert steps and all(0 < s < 256 for s in steps)
+    assert any(s > 1 for seqs in seen for s in ((b - a) % 256 for a, b in zip(seqs, seqs[1:], strict=False)))
+
+    apart = tmp_path / "per-link.tlog"
+    asyncio.run(fly(apart, False))
+    packets, lost = loss_table(apart)[(255, 190)]
+    assert packets == 4 * n_each and lost > 10 * packets  # what a counter per link logged
+
+
+@pytest.mark.slow
+def test_a_dry_runs_tlog_reads_whole_and_without_loss_in_pymavlinks_tools(tmp_path):
+    """A short five-vehicle dry run: mavlogdump.py parses every record of flight.tlog
+    (as many messages as the file has records, none BAD_DATA) and pymavlink's
+    mavloss.py finds under 1 % loss for every source: each vehicle's autopilot, the
+    station's commands (255, 190) and its tick records (255, 26)."""
+    import json as _json
+
+    from flights import finish, short_mission, start_gcs
+
+    from gcs.mavlink import tick_records
+
+    mission = short_mission(tmp_path)
+    out = tmp_path / "flight"
+    p = start_gcs("fly", str(mission), "--dry-run", "--out", str(out), cwd=tmp_path)
+    try:
+        code, text = finish(p, 240)
+    finally:
+        p.kill()
+    assert code == 0, text[-2000:]
+    path = out / "flight.tlog"
+    n_records = len(record_boundaries(path))
+    dump = subprocess.run([*mavlogdump(), "--format", "json", "--show-source", str(path)],
+                          capture_output=True, text=True, timeout=240)
+    assert dump.returncode == 0, dump.stderr[-2000:]
+    msgs = [_json.loads(line) for line in dump.stdout.splitlines() if line.startswith("{")]
+    assert len(msgs) == n_records
+    assert not [m for m in msgs if m["meta"]["type"] == "BAD_DATA"]
+    dumped: dict[tuple[int, int], int] = {}
+    for m in msgs:
+        src = (m["meta"]["srcSystem"], m["meta"]["srcComponent"])
+        dumped[src] = dumped.get(src, 0) + 1
+    table = loss_table(path)
+    assert {s: n for s, (n, _) in table.items()} == dumped
+    assert set(table) >= {(i, 1) for i in range(1, 6)} | {(255, 190), (255, tick_records.TICK_COMPONENT)}
+    for src, (packets, lost) in table.items():
+        assert packets > 100 and lost / (packets + lost) < 0.01, (src, packets, lost)

@@ -35,7 +35,11 @@ Design:
   receive anything and cannot displace a bound one. Several vehicles can therefore
   share one ``udpin`` port.
 * Sending is thread-safe: :meth:`Link.send` packs once (sequence number, signing) under
-  a lock, passes the bytes to the tlog, then writes them. :func:`send_all` (and
+  a lock, passes the bytes to the tlog, then writes them. The sequence number comes
+  from the link's :class:`SendSequence`: links given one sequence (a station's links)
+  number their packets from one counter, as MAVLink numbers a component's packets, so a
+  log or router that sees all of them reads a gap-free sequence per source (see
+  :class:`SendSequence` for what each vehicle then sees). :func:`send_all` (and
   :class:`SendBatch`, which collects a command tick's messages) does the same for many
   messages on many links with one tlog write for all of them. Neither raises on I/O
   errors (they are counted); they raise only for a message that cannot be encoded.
@@ -70,6 +74,7 @@ __all__ = [
     "LinkCounters",
     "Received",
     "SendBatch",
+    "SendSequence",
     "Subscription",
     "mavlink",
     "mavutil",
@@ -126,6 +131,46 @@ class LinkConfig:
             raise ValueError(f"max_unverified_peers must be >= 1, got {self.max_unverified_peers}")
         if self.rcvbuf_bytes < 0 or self.baud <= 0 or self.tcp_retries < 0 or self.tcp_reconnect_delay_s < 0:
             raise ValueError("rcvbuf_bytes, tcp_retries, tcp_reconnect_delay_s must be >= 0 and baud > 0")
+
+
+class SendSequence:
+    """The MAVLink packet sequence (``seq``, 0..255) of one sending component, shared by
+    every link it speaks on; thread-safe.
+
+    MAVLink's ``seq`` is the sender's: "components increment value for each message
+    sent". A station flying five vehicles on five links therefore numbers its packets
+    from ONE counter; with a counter per link, its flight log (and any router or sniffer
+    that sees more than one link) interleaves five sequences under one (sysid, compid)
+    and pymavlink reads ~97 % packet loss for the station.
+
+    What each vehicle sees: the station's sequence with a gap wherever the station spoke
+    to another vehicle, just as a vehicle behind a MAVLink router or on a shared radio
+    (or on a ``udpin`` link that several vehicles share) sees it. That is harmless: PX4
+    and ArduPilot decide a ground-station loss by HEARTBEAT timeout (COM_DL_LOSS_T,
+    FS_GCS_TIMEOUT), never by sequence; the gaps only raise their rx-loss diagnostics
+    for the GCS (``mavlink status``, the MAV log's drop count), which already mix every
+    source on a channel. The station's own loss figures are of the vehicles' sequences.
+
+    Held by :func:`send_all` from numbering a batch's packets until their tlog records
+    are written, so the log holds each source's packets in sequence order even when
+    several threads send on links sharing one sequence.
+    """
+
+    __slots__ = ("_lock", "value")
+
+    def __init__(self, start: int = 0) -> None:
+        if not 0 <= start <= 255:
+            raise ValueError(f"start must be 0..255, got {start}")
+        self.value = start
+        """The sequence number the next packet gets (0..255)."""
+        self._lock = threading.Lock()
+
+    def take(self) -> int:
+        """The next packet's number, advancing the counter; call with the lock held
+        (:func:`send_all` holds it)."""
+        seq = self.value
+        self.value = (seq + 1) % 256
+        return seq
 
 
 class Received(NamedTuple):
@@ -476,11 +521,14 @@ class Link:
     """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
     by a reader thread for stream links)."""
 
-    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> None:
+    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None,
+                 sequence: SendSequence | None = None) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
 
-        Call :meth:`start` from the event loop to begin delivering messages. Raises
-        :class:`LinkError` naming ``url`` if the connection cannot be opened.
+        ``sequence``: the packet sequence shared with the other links of the same
+        sender (default: one of its own). Call :meth:`start` from the event loop to
+        begin delivering messages. Raises :class:`LinkError` naming ``url`` if the
+        connection cannot be opened.
         """
         self.url = url
         """The connection string."""
@@ -490,6 +538,8 @@ class Link:
         """Name in logs and reports."""
         self.tlog = tlog
         """Where every packet in and out is logged (may be None)."""
+        self.sequence = sequence if sequence is not None else SendSequence()
+        """Where the sequence numbers of the packets sent come from."""
         c = self.config
         kwargs: dict[str, Any] = {"source_system": c.source_system, "source_component": c.source_component}
         if url.startswith("tcp:"):
@@ -702,12 +752,16 @@ class Link:
         return send_all(((self, msg),))[0]
 
     def _pack(self, msg: Any) -> bytes:
-        """Encode ``msg`` with the next sequence number (and signature); under the send lock."""
+        """Encode ``msg`` with the next number of :attr:`sequence` (and signature);
+        under the send lock and the sequence's lock."""
+        seq = self.sequence.value
+        self._mav.seq = seq
         try:
             buf = bytes(msg.pack(self._mav))
         except Exception as err:  # struct.error, TypeError: wrong field values
             raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
-        self._mav.seq = (self._mav.seq + 1) % 256
+        self.sequence.take()
+        self._mav.seq = self.sequence.value
         self._mav.total_packets_sent += 1
         self._mav.total_bytes_sent += len(buf)
         return buf
@@ -992,7 +1046,9 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
 
     The links' send locks are held for the whole batch (taken in one global order),
     so each link's packets go out in sequence-number order, as one :meth:`Link.send`
-    at a time would send them. Every message is packed first; the tlog records of the
+    at a time would send them; their :class:`SendSequence` locks (taken after them,
+    also in one order) from the first packing until the tlog write, so packets of one
+    sequence are logged in number order. Every message is packed first; the tlog records of the
     packets that have a peer to go to are written next, with one
     :meth:`~gcs.mavlink.tlog.TlogWriter.write_many` per writer, stamped with the time
     just before the first send; then the packets are written to the transports. So a
@@ -1002,8 +1058,12 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
     others are sent, then ``ValueError`` is raised for the first such message.
     """
     links = sorted({id(link): link for link, _ in items}.values(), key=id)
+    sequences = sorted({id(link.sequence): link.sequence for link in links}.values(), key=id)
     for link in links:
         link._send_lock.acquire()
+    for seq in sequences:
+        seq._lock.acquire()
+    numbering = True
     try:
         packed: list[tuple[Link, bytes, int] | None] = []
         error: ValueError | None = None
@@ -1028,8 +1088,14 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
                 by_log.setdefault(id(p[0].tlog), (p[0].tlog, []))[1].append((p[1], now))
         for writer, records in by_log.values():
             writer.write_many(records)
+        numbering = False
+        for seq in sequences:  # logged in order: other senders may number their packets
+            seq._lock.release()
         sent = [p is not None and p[0]._transmit(p[1], p[2]) for p in packed]
     finally:
+        if numbering:
+            for seq in sequences:
+                seq._lock.release()
         for link in links:
             link._send_lock.release()
     if error is not None:
@@ -1064,8 +1130,10 @@ class SendBatch:
         self.flush()
 
 
-async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> Link:
-    """Open a link without blocking the loop (TCP connects may take seconds) and start it."""
-    link = await asyncio.to_thread(Link, url, config, tlog=tlog)
+async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None,
+                    sequence: SendSequence | None = None) -> Link:
+    """Open a link without blocking the loop (TCP connects may take seconds) and start it
+    (``sequence``: see :class:`Link`)."""
+    link = await asyncio.to_thread(Link, url, config, tlog=tlog, sequence=sequence)
     return link.start()
 

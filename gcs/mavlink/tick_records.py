@@ -64,7 +64,9 @@ def encode(mav: Any, name: str, tick: int, x: np.ndarray, x_law: np.ndarray, u: 
            flags: list[int], lead: int) -> list[bytes]:
     """Packed records of one tick for every vehicle: ``x``, ``x_law`` (N, 10), ``u``
     (N, 4), ``flags`` (N,), packed with the pymavlink encoder ``mav`` (its srcSystem the
-    station's, srcComponent :data:`TICK_COMPONENT`)."""
+    station's, srcComponent :data:`TICK_COMPONENT`), each with the next number of
+    ``mav.seq`` (advanced as pymavlink's ``send`` does; ``pack`` alone does not), so a
+    log reader counts no loss in the records' own sequence."""
     data = np.zeros((x.shape[0], 58), dtype=np.float32)
     data[:, 0] = flags
     data[:, 1] = lead
@@ -73,8 +75,11 @@ def encode(mav: Any, name: str, tick: int, x: np.ndarray, x_law: np.ndarray, u: 
         data[:, _X_LAW] = _pairs(np.asarray(x_law, dtype=np.float64))
     data[:, _U] = _pairs(np.nan_to_num(np.asarray(u, dtype=np.float64)))
     nm = name.encode()
-    return [mav.debug_float_array_encode(int(tick), nm, i + 1, data[i].tolist()).pack(mav)
-            for i in range(x.shape[0])]
+    out = []
+    for i in range(x.shape[0]):
+        out.append(mav.debug_float_array_encode(int(tick), nm, i + 1, data[i].tolist()).pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+    return out
 
 
 @dataclass(frozen=True)

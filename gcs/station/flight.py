@@ -29,7 +29,7 @@ from ..mavlink import tick_records
 from ..mavlink.clock import UNIX_MINUS_MONOTONIC_S, unix_now, unix_of
 from ..mavlink.commands import CommandError, request_message, request_message_interval
 from ..mavlink.geodesy import MissionOrigin
-from ..mavlink.link import Link, LinkConfig, SendBatch, mavlink, open_link
+from ..mavlink.link import Link, LinkConfig, SendBatch, SendSequence, mavlink, open_link
 from ..mavlink.profiles import profile_for
 from ..mavlink.router import Router
 from ..mavlink.telemetry import send_timesync
@@ -153,6 +153,8 @@ class Station:
         self._streaming = "off"  # off | level | mission
         self._tick = 0
         self._tlog: TlogWriter | None = None
+        self._sequence = SendSequence()
+        """The station's packet sequence, one for all its links (:class:`SendSequence`)."""
         self._tick_mav = mavlink.MAVLink(None, srcSystem=LinkConfig().source_system,
                                          srcComponent=tick_records.TICK_COMPONENT)
         """Encoder of the tick records (:mod:`gcs.mavlink.tick_records`), logged and never sent."""
@@ -393,7 +395,7 @@ class Station:
         for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
             if url not in self.links:
                 cfg = LinkConfig(name=url, allow_address_change=self.mission.spec.links.allow_address_change)
-                self.links[url] = await open_link(url, cfg, tlog=self._tlog)
+                self.links[url] = await open_link(url, cfg, tlog=self._tlog, sequence=self._sequence)
                 self._setup_signing(self.links[url], len(self.links) - 1)
                 self.links[url].on_sender_event(functools.partial(self._sender_event, url))
             link = self.links[url]
