@@ -162,3 +162,92 @@ def test_an_address_in_use_is_a_clear_error():
             with pytest.raises(GcsError, match=f"--web 127.0.0.1:{port}: cannot listen there"):
                 await srv.start()
     run(main())
+
+
+def _raw_get(url: str, head: str, version: str = "1.1") -> int:
+    """Status of ``GET /api/status`` sent over a plain socket with the header lines ``head``."""
+    import socket
+    from urllib.parse import urlsplit
+
+    u = urlsplit(url)
+    with socket.create_connection((u.hostname, u.port), timeout=5) as s:
+        s.sendall(f"GET /api/status HTTP/{version}\r\n{head}Connection: close\r\n\r\n".encode())
+        data = b""
+        while chunk := s.recv(4096):
+            data += chunk
+    return int(data.split(b" ", 2)[1])
+
+
+def test_status_needs_no_token_but_other_sites_names_are_refused():
+    """DNS rebinding: a request naming another host (a site whose DNS now points at
+    127.0.0.1) is refused on every route, the WebSocket and the commands included,
+    even with the right token; this server's own names are served. A WebSocket or a
+    command from a page of another origin is refused too."""
+    async def main():
+        srv, url, commands, refused = await _server()
+        port = srv.port
+        try:
+            srv.publish({"type": "frame", "phase": "mission"})
+            async with aiohttp.ClientSession() as s:
+                for host in (f"127.0.0.1:{port}", f"localhost:{port}", "localhost", f"127.0.0.2:{port}",
+                             f"[::1]:{port}", f"LOCALHOST.:{port}"):
+                    async with s.get(url + "api/status", headers={"Host": host}) as r:
+                        assert r.status == 200, host
+                        assert (await r.json())["phase"] == "mission"
+                for host in (f"evil.example:{port}", "attacker.test", f"192.168.1.7:{port}", f"localhost.evil:{port}"):
+                    for path in ("", "api/status", "static/app.js"):
+                        async with s.get(url + path, headers={"Host": host}) as r:
+                            assert r.status == 403, (host, path)
+                    async with s.post(url + "api/command", json={"command": "land"},
+                                      headers={"Host": host, "X-GCS-Token": TOKEN}) as r:
+                        assert r.status == 403
+                with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                    await s.ws_connect(url + "ws", headers={"Host": f"evil.example:{port}"})
+                assert e.value.status == 403
+                with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                    await s.ws_connect(url + "ws", origin="http://evil.example")
+                assert e.value.status == 403
+                async with s.ws_connect(url + "ws", origin=f"http://127.0.0.1:{port}") as ws:
+                    assert (await ws.receive_json(timeout=5))["type"] == "hello"
+                async with s.post(url + "api/command", json={"command": "land"},
+                                  headers={"Origin": "http://evil.example", "X-GCS-Token": TOKEN}) as r:
+                    assert r.status == 403
+                assert commands == []
+                async with s.post(url + "api/command", json={"command": "hold"},
+                                  headers={"Origin": f"http://localhost:{port}", "X-GCS-Token": TOKEN}) as r:
+                    assert r.status == 200
+                assert [c for c, _ in commands] == ["hold"]
+            assert await asyncio.to_thread(_raw_get, url, "", "1.0") == 403  # no Host at all (1.1 needs one)
+            assert await asyncio.to_thread(_raw_get, url, f"Host: 127.0.0.1:{port}\r\n") == 200
+            assert srv.refused_hosts == 4 * 4 + 2 + 1 + 1
+            assert any("evil.example" in r and "refused" in r for r in refused)
+        finally:
+            await srv.stop()
+    run(main())
+
+
+@pytest.mark.parametrize(("host", "bound", "extra", "ok"), [
+    ("127.0.0.1", "127.0.0.1", (), True),
+    ("::1", "127.0.0.1", (), True),
+    ("127.0.0.1", "localhost", (), True),
+    ("192.168.1.7", "127.0.0.1", (), False),
+    ("192.168.1.7", "0.0.0.0", (), True),   # every interface: any IP literal, no DNS name
+    ("fe80::1", "::", (), True),
+    ("pilot-laptop", "0.0.0.0", (), False),
+    ("Pilot-Laptop.", "0.0.0.0", ("pilot-laptop",), True),
+    ("10.0.0.5", "10.0.0.5", (), True),
+    ("10.0.0.6", "10.0.0.5", (), False),
+    ("", "127.0.0.1", (), False),
+])
+def test_host_check(host, bound, extra, ok):
+    from gcs.web.server import host_allowed
+    assert host_allowed(host, bound, extra) is ok
+
+
+@pytest.mark.parametrize(("authority", "host"), [
+    ("127.0.0.1:8080", "127.0.0.1"), ("[::1]:8080", "::1"), ("localhost", "localhost"),
+    ("http://evil.example:80", "evil.example"), ("https://a.b/c", "a.b"), ("::1", ""), ("a:b", ""),
+])
+def test_hostname_of(authority, host):
+    from gcs.web.server import hostname_of
+    assert hostname_of(authority) == host

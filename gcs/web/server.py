@@ -14,6 +14,24 @@ Routes:
 Viewing needs no token; commanding does. The token is compared with
 :func:`hmac.compare_digest`. The server binds to loopback unless told otherwise.
 
+Why the status may be read without the token: it is what the page shows (positions,
+modes, the events), it carries no token and changes nothing, and by default only this
+machine can reach it. A token on viewing would only keep out the operator's own second
+tab; the token guards what matters, the commands.
+
+What guards the view from other web sites in the operator's browser (every request,
+the page, the status and the WebSocket included):
+
+* the ``Host`` header (DNS rebinding: a site whose name its DNS re-points to 127.0.0.1
+  would otherwise read the status and the WebSocket as same-origin): it must name
+  the bound address, ``localhost`` or a name given in ``allowed_hosts``; a loopback
+  server also takes the other loopback literals (127.0.0.1, ::1), a server bound to
+  every interface (0.0.0.0, ::) any IP literal (no DNS name is involved then);
+  anything else, or no ``Host`` at all, is refused with HTTP 403;
+* the ``Origin`` header where a browser sends one (the WebSocket, which the browser's
+  same-origin rule does not cover, and the commands): its host must pass the same
+  check. Programs that send no ``Origin`` (curl, scripts) are not refused for it.
+
 Publishing never waits for a browser: :meth:`WebServer.publish` serializes a frame
 once and puts it in every client's bounded queue, dropping that client's oldest
 frame when the queue is full; a task per client does the (awaited) sends.
@@ -23,9 +41,10 @@ from __future__ import annotations
 
 import asyncio
 import hmac
+import ipaddress
 import json
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,18 +99,65 @@ def is_loopback(host: str) -> bool:
     return host in ("localhost", "::1") or host.startswith("127.")
 
 
+def _ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
+    try:
+        return ipaddress.ip_address(host.strip("[]"))
+    except ValueError:
+        return None
+
+
+def hostname_of(authority: str) -> str:
+    """The host of a ``Host`` header or an ``Origin``'s authority (``HOST[:PORT]``,
+    ``[V6]:PORT``; an Origin's ``scheme://`` is dropped); "" if there is none."""
+    text = authority.strip()
+    if "://" in text:
+        text = text.split("://", 1)[1].split("/", 1)[0]
+    text = text.rsplit("@", 1)[-1]
+    if text.startswith("["):
+        end = text.find("]")
+        return text[1:end] if end > 0 else ""
+    host, sep, port = text.partition(":")
+    if sep and (not port.isdigit() or ":" in port):
+        return ""  # a bare IPv6 or garbage: no browser sends that
+    return host
+
+
+def host_allowed(host: str, bound: str, extra: Iterable[str] = ()) -> bool:
+    """Whether a request's ``Host`` hostname ``host`` (no port) may reach a server bound
+    to ``bound``: the bound address, ``localhost``, a name in ``extra``; the loopback
+    literals for a loopback server; any IP literal for a server on every interface
+    (module docstring). Names compare case-insensitively, without a trailing dot."""
+    name = host.strip("[]").rstrip(".").lower()
+    if not name:
+        return False
+    if name == "localhost" or name == bound.strip("[]").lower() or name in {e.rstrip(".").lower() for e in extra}:
+        return True
+    ip, bound_ip = _ip(name), _ip(bound)
+    if ip is None:
+        return False
+    if bound_ip is None:  # bound by name (localhost): its loopback literals
+        return is_loopback(bound) and ip.is_loopback
+    if bound_ip.is_unspecified:
+        return True
+    return ip == bound_ip or (bound_ip.is_loopback and ip.is_loopback)
+
+
 class WebServer:
     """Serves the page and pushes frames to every connected browser.
 
     ``hello()`` gives the message a new WebSocket client gets first; ``on_command(cmd,
     who)`` carries out an accepted command and returns what was done (text);
     ``on_refused(text)`` reports a refused request. ``token`` None: no commands.
+    ``allowed_hosts``: further names a browser may use for this server (e.g. the
+    machine's name when it serves a network; see the module docstring).
     """
 
     def __init__(self, host: str, port: int, hello: Callable[[], dict[str, Any]], *,
                  token: str | None = None, on_command: Callable[[str, str], str] | None = None,
-                 on_refused: Callable[[str], None] | None = None) -> None:
+                 on_refused: Callable[[str], None] | None = None, allowed_hosts: Iterable[str] = ()) -> None:
         self.host, self.port = host, port
+        self.allowed_hosts = tuple(allowed_hosts)
+        """Names besides the bound address and localhost that ``Host`` may give."""
         self._hello = hello
         self._token = token
         self._on_command = on_command
@@ -107,12 +173,14 @@ class WebServer:
         """Frames dropped for slow clients (all clients)."""
         self.refused = 0
         """Command requests refused (no or wrong token)."""
+        self.refused_hosts = 0
+        """Requests refused for their ``Host`` or ``Origin`` (another site's name)."""
 
     # -- life cycle -------------------------------------------------------------------
     async def start(self) -> str:
         """Bind and serve; return the base URL (``http://HOST:PORT/``). Raises
         :class:`GcsError` when the address cannot be bound (in use, not this host's)."""
-        app = web.Application()
+        app = web.Application(middlewares=[self._guard])
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._ws)
         app.router.add_get("/api/status", self._status)
@@ -178,6 +246,29 @@ class WebServer:
         return len(self._clients)
 
     # -- handlers ----------------------------------------------------------------------------
+    def _foreign(self, request: web.Request) -> str | None:
+        """Why ``request`` comes from another site's name (None: it does not)."""
+        host = request.headers.get("Host")
+        if not host:
+            return "no Host header"
+        if not host_allowed(hostname_of(host), self.host, self.allowed_hosts):
+            return f"Host {host!r} is not this server's"
+        origin = request.headers.get("Origin")
+        if origin is not None and (request.path == "/ws" or request.method != "GET"):
+            if not host_allowed(hostname_of(origin), self.host, self.allowed_hosts):
+                return f"Origin {origin!r} is another site"
+        return None
+
+    @web.middleware
+    async def _guard(self, request: web.Request,
+                     handler: Callable[[web.Request], Awaitable[web.StreamResponse]]) -> web.StreamResponse:
+        why = self._foreign(request)
+        if why is None:
+            return await handler(request)
+        self.refused_hosts += 1
+        self._report(f"{request.method} {request.path} from {request.remote or '?'} refused: {why}")
+        return web.Response(status=403, text=f"refused: {why}\n")
+
     async def _index(self, request: web.Request) -> web.StreamResponse:
         return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
 
@@ -238,11 +329,13 @@ class WebServer:
 
     def _refuse(self, peer: str, command: str, why: str, status: int) -> web.Response:
         self.refused += 1
-        text = f"{command or 'a'} command from {peer} refused: {why}"
+        self._report(f"{command or 'a'} command from {peer} refused: {why}")
+        return web.json_response({"ok": False, "error": why}, status=status)
+
+    def _report(self, text: str) -> None:
         log.info(text)
         if self._on_refused is not None:
             try:
                 self._on_refused(text)
             except Exception:  # reporting must not break the server
                 log.exception("on_refused failed")
-        return web.json_response({"ok": False, "error": why}, status=status)
