@@ -124,6 +124,12 @@ def test_heartbeat_base_mode_and_prearm_ardupilot(heard) -> None:
     assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 
 
+def _set_param(st: Station, name: str, value: float, ptype: int, encoding: str = "bytewise") -> None:
+    raw = value if ptype == M.MAV_PARAM_TYPE_REAL32 else encode_param_value(value, ptype, encoding)
+    st.conn.mav.param_set_send(SYSID, 1, name.encode(), raw, ptype)
+    st.wait("PARAM_VALUE", lambda m: m.param_id == name)
+
+
 def _fly_away(st: Station, q: list[float], thrust: float, north_m: float) -> None:
     """Stream a pitched setpoint until the vehicle is ``north_m`` north of home, then level."""
     st.start_stream(q, thrust)
@@ -137,15 +143,19 @@ def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(heard) -> None:
     st.conn.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", encode_param_value(3, M.MAV_PARAM_TYPE_INT32, "bytewise"),
                                M.MAV_PARAM_TYPE_INT32)
     st.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
+    _set_param(st, "RTL_RETURN_ALT", 2.0, M.MAV_PARAM_TYPE_REAL32)  # PX4's 60 m would take minutes
     takeoff(st, 1.0)
     enter_offboard(st)
     _fly_away(st, q_of(0.0, -0.15, 0.0), 0.5 / math.cos(0.15), 3.0)
     time.sleep(0.5)
     st.stop_stream()
     st.wait("HEARTBEAT", lambda m: m.custom_mode == px4_custom_mode(4, 5), timeout=3.0)  # AUTO.RTL
+    st.wait("STATUSTEXT", lambda m: "return altitude reached" in m.text, timeout=5.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert lp.x > 2.0 and lp.z == pytest.approx(-2.0, abs=0.1)  # up first, still out there
     st.wait("STATUSTEXT", lambda m: "home reached" in m.text, timeout=15.0)
     lp = st.wait("LOCAL_POSITION_NED")
-    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(-1.0, abs=0.15)  # at the return altitude
+    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(-2.0, abs=0.15)  # at the return altitude
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=8.0)
     lp = st.wait("LOCAL_POSITION_NED")
     assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)
@@ -154,6 +164,7 @@ def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(heard) -> None:
 @pytest.mark.slow
 def test_ardupilot_rtl_mode_and_command(heard) -> None:
     st = heard("--autopilot", "ardupilot")
+    _set_param(st, "RTL_ALT", 200, M.MAV_PARAM_TYPE_INT32, "c_cast")  # cm above home
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
     assert st.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_DENIED  # disarmed
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
@@ -163,6 +174,9 @@ def test_ardupilot_rtl_mode_and_command(heard) -> None:
     st.stop_stream()
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_ACCEPTED  # RTL
     st.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=3.0)
+    st.wait("STATUSTEXT", lambda m: "return altitude reached" in m.text, timeout=5.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert lp.x > 1.5 and lp.z == pytest.approx(-2.0, abs=0.1)  # climbed to RTL_ALT before returning
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=20.0)
     lp = st.wait("LOCAL_POSITION_NED")
     assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)
@@ -237,6 +251,7 @@ def test_px4_data_link_loss_returns_with_nav_dll_act_2(heard) -> None:
     return_ = encode_param_value(2, M.MAV_PARAM_TYPE_INT32, "bytewise")
     st.conn.mav.param_set_send(SYSID, 1, b"NAV_DLL_ACT", return_, M.MAV_PARAM_TYPE_INT32)
     st.wait("PARAM_VALUE", lambda m: m.param_id == "NAV_DLL_ACT")
+    _set_param(st, "RTL_RETURN_ALT", 1.5, M.MAV_PARAM_TYPE_REAL32)
     takeoff(st, 1.0)
     st.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # then silence
     st.wait("STATUSTEXT", lambda m: "GCS link lost" in m.text and "AUTO.RTL" in m.text, timeout=4.0)

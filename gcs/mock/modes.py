@@ -28,8 +28,8 @@ class Behaviour(enum.Enum):
     OFFBOARD = "offboard"
     """Fly the received SET_ATTITUDE_TARGET setpoints."""
     RTL = "rtl"
-    """Fly to home at the current altitude, then land (the autopilots first climb to
-    RTL_RETURN_ALT / RTL_ALT; the mock does not)."""
+    """Climb to the return altitude (PX4 RTL_RETURN_ALT, ArduPilot RTL_ALT above home;
+    the current one if higher) over where it began, fly home at it, then land."""
 
 
 # MAV_MODE_FLAG bits of HEARTBEAT.base_mode
@@ -126,6 +126,9 @@ class Personality:
     """Mode of MAV_CMD_NAV_RETURN_TO_LAUNCH."""
     rtl_speed: float = 5.0
     """Default return speed, m/s (PX4 MPC_XY_CRUISE, ArduPilot WPNAV_SPEED)."""
+    rtl_return_alt: float = 0.0
+    """Default lowest return altitude above home, m (PX4 RTL_RETURN_ALT 60 m, ArduPilot
+    RTL_ALT 1500 cm)."""
     offboard_loss_actions: tuple[tuple[int, str], ...] = ()
     """What offboard loss does for each value of the loss-action parameter (PX4
     COM_OBL_RC_ACT): "hold", "land", "rtl" or "disarm"; a value not listed holds."""
@@ -185,6 +188,7 @@ PX4 = Personality(
     all_or_no_rates=False,
     rtl_mode="AUTO.RTL",
     rtl_speed=5.0,
+    rtl_return_alt=60.0,
     # COM_OBL_RC_ACT: Position, Altitude and Manual need RC, without it PX4 holds
     offboard_loss_actions=((0, "hold"), (1, "hold"), (2, "hold"), (3, "rtl"), (4, "land"), (5, "hold"),
                            (6, "disarm"), (7, "disarm")),
@@ -222,6 +226,7 @@ ARDUPILOT = Personality(
     unarmable_modes=("LAND", "BRAKE", "RTL"),
     rtl_mode="RTL",
     rtl_speed=10.0,
+    rtl_return_alt=15.0,
     gcs_loss_actions=((0, "none"), (1, "rtl"), (2, "rtl"), (3, "rtl"), (4, "land"), (5, "land"), (6, "rtl"),
                       (7, "land")),
     gcs_loss_land=5,

@@ -183,6 +183,10 @@ class MockAutopilot:
         self.z_ref = self.hold_pos[2]
         self.takeoff_z = self.hold_pos[2]
         self.vz_ref = 0.0
+        self.rtl_z = self.hold_pos[2]
+        """Return to launch: the altitude it returns at, ENU up m (same frame as home)."""
+        self.rtl_climbing = False
+        """Return to launch: still climbing to :attr:`rtl_z` over where it began."""
         self.ground_since: float | None = None
         self.last_gcs_heartbeat: float | None = None
         """When the last ground-station HEARTBEAT arrived (monotonic s), None: never."""
@@ -227,7 +231,20 @@ class MockAutopilot:
             self.hold_pos = self.plant.position
             self.ground_since = None
         elif behaviour == Behaviour.RTL:
-            self._hold_here()  # the return altitude and heading: where it is
+            self._begin_return()
+
+    def _begin_return(self) -> None:
+        """Return to launch: as PX4 and ArduCopter, first up to the return altitude
+        (RTL_RETURN_ALT / RTL_ALT above home, or the current altitude if higher) over
+        where it is, at the climb rate, then home at that altitude. Neither autopilot's
+        cone near home (PX4 RTL_CONE_ANG, ArduCopter RTL_CONE_SLOPE) is modelled."""
+        self._hold_here()
+        z = float(self.plant.position[2])
+        self.rtl_z = max(z, float(self.home[2]) + self.s.rtl_return_alt_m)
+        self.rtl_climbing = self.rtl_z - z > 0.05
+        self.vz_ref = 0.0
+        if self.rtl_climbing:
+            self._event(6, f"return: climbing to {self.rtl_z - float(self.home[2]):.1f} m above home")
 
     def _hold_here(self) -> None:
         self.hold_pos = self.plant.position
@@ -615,15 +632,9 @@ class MockAutopilot:
                 return self._control(now, dt)
             return self._offboard_input()
         if b == Behaviour.TAKEOFF:
-            # trapezoidal climb profile: accelerate and brake at CLIMB_ACCEL, cruise at climb_speed
-            v_goal = min(self.s.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
-            a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
-            self.vz_ref += a_ff * dt
-            self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
-            hp = self.hold_pos
-            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
+            return self._climb_input(self.takeoff_z, dt)
         if b == Behaviour.RTL:
-            return self._rtl_input()
+            return self._climb_input(self.rtl_z, dt) if self.rtl_climbing else self._rtl_input()
         if b == Behaviour.LAND:
             self.z_ref = max(self.z_ref - self.s.land_speed * dt, -0.5)
             hp = self.hold_pos
@@ -633,6 +644,16 @@ class MockAutopilot:
             return 0.0, 0.0, self._dF_range[0], 0.0  # idle on the ground
         hp = self.hold_pos
         return self._position_hold(float(hp[0]), float(hp[1]), float(hp[2]), 0.0, self.hold_yaw)
+
+    def _climb_input(self, target_z: float, dt: float) -> tuple[float, float, float, float]:
+        """Up to ``target_z`` (ENU m) over the hold position: a trapezoidal climb profile
+        that accelerates and brakes at CLIMB_ACCEL and cruises at the climb speed."""
+        v_goal = min(self.s.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(target_z - self.z_ref, 0.0)))
+        a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
+        self.vz_ref += a_ff * dt
+        self.z_ref = min(self.z_ref + self.vz_ref * dt, target_z)
+        hp = self.hold_pos
+        return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
 
     def _rtl_input(self) -> tuple[float, float, float, float]:
         """Toward home at the return altitude: the position hold aimed at a point on the
@@ -767,6 +788,13 @@ class MockAutopilot:
                 self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
                 self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])
                 self.z_ref = self.takeoff_z
+        elif self.behaviour == Behaviour.RTL and self.rtl_climbing:
+            x = self.plant.x
+            if abs(float(x[6]) - self.rtl_z) < 0.05 and abs(float(x[7])) < 0.2:
+                self._event(6, "return altitude reached: returning")
+                self.rtl_climbing = False
+                self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.rtl_z])
+                self.z_ref = self.rtl_z
         elif self.behaviour == Behaviour.RTL:
             x = self.plant.x
             d = math.hypot(float(x[0]) - float(self.home[0]), float(x[3]) - float(self.home[1]))

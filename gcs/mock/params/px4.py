@@ -44,7 +44,9 @@ TABLE = ParamTable(
                  "Data-link loss action: 0 disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Lockdown",
                  setting="gcs_loss_action"),
         ParamDef("RTL_DESCEND_ALT", REAL32, 30.0, 2.0, 100.0, "m", "Return mode loiter altitude"),
-        ParamDef("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "m", "Return mode return altitude"),
+        ParamDef("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "m",
+                 "Return mode return altitude above home (the mock climbs to it, no cone)",
+                 setting="rtl_return_alt_m"),
         ParamDef("SYS_AUTOSTART", INT32, 4001, 0, 9999999, "", "Airframe (4001: generic quadcopter x500)"),
     ),
 )

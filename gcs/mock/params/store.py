@@ -105,6 +105,9 @@ class Settings:
     """The system id parameter (applied only through ``--sysid``)."""
     rtl_speed: float = 5.0
     """Return-to-launch speed, m/s."""
+    rtl_return_alt_m: float = 0.0
+    """Lowest altitude above home a return to launch flies home at, m (it first climbs
+    to it; a vehicle already higher returns at its altitude)."""
     xy_vel_max: float = 12.0
     """Largest horizontal speed of a velocity/position target, m/s."""
     z_vel_max_up: float = 3.0
@@ -130,6 +133,7 @@ class Settings:
             hover_thrust=cfg.effective_thrust_map.hover,
             sysid=cfg.sysid,
             rtl_speed=cfg.personality.rtl_speed,
+            rtl_return_alt_m=cfg.personality.rtl_return_alt,
         )
 
 
