@@ -3,8 +3,9 @@ real UDP on 127.0.0.1 (the mock in its own process, pymavlink on the station sid
 the MISSION_* protocol (no mission, said so at once), the streams real autopilots send
 (GPS_RAW_INT, BATTERY_STATUS, VFR_HUD, SYSTEM_TIME, HOME_POSITION), HEARTBEAT.base_mode
 and AUTOPILOT_VERSION as the real autopilots fill them, the SYS_STATUS pre-arm bit, and
-the return to launch (PX4 AUTO.RTL, ArduPilot RTL) and PX4's offboard velocity and
-position targets (SET_POSITION_TARGET_LOCAL_NED).
+the return to launch (PX4 AUTO.RTL, ArduPilot RTL, climbing to the return altitude
+first), PX4's offboard velocity and position targets (SET_POSITION_TARGET_LOCAL_NED),
+and MAVLink FTP answered as an empty read-only file system.
 """
 
 from __future__ import annotations
@@ -257,3 +258,34 @@ def test_px4_data_link_loss_returns_with_nav_dll_act_2(heard) -> None:
     st.wait("STATUSTEXT", lambda m: "GCS link lost" in m.text and "AUTO.RTL" in m.text, timeout=4.0)
     st.wait("HEARTBEAT", lambda m: m.custom_mode == px4_custom_mode(4, 5), timeout=2.0)
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=10.0)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_mavlink_ftp_is_answered_as_an_empty_read_only_file_system(heard, autopilot: str) -> None:
+    """MAVProxy's param fetch and QGC first ask for files over MAVLink FTP: the mock
+    answers at once (NAK FileNotFound for @PARAM/param.pck, ACK ResetSessions), with
+    the request's seq_number + 1, session and opcode, so they fall back without
+    waiting out their timeouts; a request for another system gets no answer."""
+    import struct
+
+    from gcs.mock import ftp
+
+    st = heard("--autopilot", autopilot)
+
+    def request(opcode: int, seq: int, session: int, data: bytes = b"", target: int = SYSID):
+        head = struct.pack("<HBBBBBBI", seq, session, opcode, len(data), 0, 0, 0, 0)
+        st.conn.mav.file_transfer_protocol_send(0, target, 1, list((head + data).ljust(251, b"\0")))
+        m = st.wait("FILE_TRANSFER_PROTOCOL", timeout=2.0)
+        assert (m.target_system, m.target_component) == (255, 190)
+        return struct.unpack_from("<HBBBBBBI", bytes(m.payload)), bytes(m.payload)[12:]
+
+    (seq, session, op, size, req, *_), data = request(ftp.OPEN_FILE_RO, 41, 3, b"@PARAM/param.pck?withdefaults=1")
+    assert (seq, session, op, size, req, data[0]) == (42, 3, ftp.NAK, 1, ftp.OPEN_FILE_RO, ftp.ERR_FILE_NOT_FOUND)
+    (seq, session, op, size, req, *_), _ = request(ftp.RESET_SESSIONS, 65535, 0)
+    assert (seq, session, op, size, req) == (0, 0, ftp.ACK, 0, ftp.RESET_SESSIONS)
+    (_, _, op, _, _, *_), data = request(ftp.CREATE_FILE, 1, 0, b"/fs/x")
+    assert (op, data[0]) == (ftp.NAK, ftp.ERR_FILE_PROTECTED)
+    (_, _, op, _, _, *_), data = request(ftp.BURST_READ_FILE, 2, 9)
+    assert (op, data[0]) == (ftp.NAK, ftp.ERR_INVALID_SESSION)
+    with pytest.raises(AssertionError):
+        request(ftp.OPEN_FILE_RO, 5, 0, b"@PARAM/param.pck", target=SYSID + 1)

@@ -137,6 +137,7 @@ def _fetch_all(mp: MavProxy, autopilot: str) -> None:
     mp.send("param fetch")
     got = int(mp.expect(r"Received (\d+) parameters", 30.0).group(1))
     assert got == n, f"MAVProxy received {got} parameters, the {autopilot} table has {n}"
+    assert not [line for line in mp.lines if "FTP" in line and "timed out" in line]  # NAKed at once
     print(f"param fetch ({autopilot}): {n} parameters in {time.monotonic() - t0:.1f} s")
 
 

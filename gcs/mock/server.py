@@ -13,6 +13,9 @@ MAVLink: pymavlink's MAVLink 2 codec for the ``common`` dialect, used directly (
 through ``mavutil``, whose dialect is process-global, so that mocks can also run as
 threads inside the station's process). sysid from the config, component 1.
 
+FILE_TRANSFER_PROTOCOL (MAVLink FTP): answered as an empty read-only file system
+(:mod:`gcs.mock.ftp`), so a ground station's file requests fail at once.
+
 TIMESYNC: a request (``tc1 = 0``) is answered like PX4 does, ``tc1`` = time since boot
 in ns (the clock of every ``time_boot_ms``; it restarts at a reboot), ``ts1`` echoed.
 The answer is stamped when the request is handled, i.e. after the inbound
@@ -36,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import ftp
 from .config import MockConfig
 from .faults import FaultInjector, FaultSpec
 from .missions import MISSION_MESSAGES, mission_answer
@@ -409,6 +413,12 @@ class MockVehicle:
             # the message has no target: every vehicle on the link answers, as PX4 does
             if msg.tc1 == 0:
                 self._queue(self.telemetry.timesync_answer(msg.ts1, now), now, lossy=True)
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            if self._for_me(msg.target_system, msg.target_component):
+                answer = ftp.reply(bytes(msg.payload))
+                if answer is not None:
+                    self._queue([self.mav.file_transfer_protocol_encode(
+                        0, msg.get_srcSystem(), msg.get_srcComponent(), list(answer))], now, lossy=True)
         elif t == "COMMAND_LONG":
             if self._for_me(msg.target_system, msg.target_component):
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
