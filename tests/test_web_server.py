@@ -251,3 +251,22 @@ def test_host_check(host, bound, extra, ok):
 def test_hostname_of(authority, host):
     from gcs.web.server import hostname_of
     assert hostname_of(authority) == host
+
+
+def test_a_server_on_every_interface_takes_this_machines_name():
+    import socket
+
+    async def main():
+        srv = WebServer("0.0.0.0", 0, dict)
+        url = await srv.start()
+        try:
+            async with aiohttp.ClientSession() as s:
+                base = f"http://127.0.0.1:{srv.port}/api/status"
+                for host, status in ((f"{socket.gethostname()}:{srv.port}", 200), (f"10.1.2.3:{srv.port}", 200),
+                                     (f"evil.example:{srv.port}", 403)):
+                    async with s.get(base, headers={"Host": host}) as r:
+                        assert r.status == status, host
+            assert url.startswith("http://0.0.0.0:")
+        finally:
+            await srv.stop()
+    run(main())

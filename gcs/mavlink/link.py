@@ -141,7 +141,8 @@ class SendSequence:
     sent". A station flying five vehicles on five links therefore numbers its packets
     from ONE counter; with a counter per link, its flight log (and any router or sniffer
     that sees more than one link) interleaves five sequences under one (sysid, compid)
-    and pymavlink reads ~97 % packet loss for the station.
+    and pymavlink's ``mavloss.py`` reads 99.5 % of the station's packets as lost (a
+    five-vehicle dry run).
 
     What each vehicle sees: the station's sequence with a gap wherever the station spoke
     to another vehicle, just as a vehicle behind a MAVLink router or on a shared radio
@@ -1048,8 +1049,8 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
     so each link's packets go out in sequence-number order, as one :meth:`Link.send`
     at a time would send them; their :class:`SendSequence` locks (taken after them,
     also in one order) from the first packing until the tlog write, so packets of one
-    sequence are logged in number order. Every message is packed first; the tlog records of the
-    packets that have a peer to go to are written next, with one
+    sequence are logged in number order. Every message is packed first; the tlog
+    records of the packets that have a peer to go to are written next, with one
     :meth:`~gcs.mavlink.tlog.TlogWriter.write_many` per writer, stamped with the time
     just before the first send; then the packets are written to the transports. So a
     packet is in the log before it is on the wire, and a killed process leaves none

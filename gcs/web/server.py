@@ -26,7 +26,8 @@ the page, the status and the WebSocket included):
   would otherwise read the status and the WebSocket as same-origin): it must name
   the bound address, ``localhost`` or a name given in ``allowed_hosts``; a loopback
   server also takes the other loopback literals (127.0.0.1, ::1), a server bound to
-  every interface (0.0.0.0, ::) any IP literal (no DNS name is involved then);
+  every interface (0.0.0.0, ::) any IP literal (no DNS name is involved then) and this
+  machine's host name;
   anything else, or no ``Host`` at all, is refused with HTTP 403;
 * the ``Origin`` header where a browser sends one (the WebSocket, which the browser's
   same-origin rule does not cover, and the commands): its host must pass the same
@@ -44,6 +45,7 @@ import hmac
 import ipaddress
 import json
 import logging
+import socket
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,8 +158,13 @@ class WebServer:
                  token: str | None = None, on_command: Callable[[str, str], str] | None = None,
                  on_refused: Callable[[str], None] | None = None, allowed_hosts: Iterable[str] = ()) -> None:
         self.host, self.port = host, port
-        self.allowed_hosts = tuple(allowed_hosts)
-        """Names besides the bound address and localhost that ``Host`` may give."""
+        extra = tuple(allowed_hosts)
+        bound = _ip(host)
+        if bound is not None and bound.is_unspecified:  # serving the network: this machine's name too
+            extra += (socket.gethostname(),)
+        self.allowed_hosts = extra
+        """Names besides the bound address and localhost that ``Host`` may give (a server
+        on every interface adds this machine's host name)."""
         self._hello = hello
         self._token = token
         self._on_command = on_command
