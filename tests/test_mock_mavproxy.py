@@ -23,6 +23,7 @@ from gcs.mock.config import MockConfig
 from gcs.mock.params import ParamStore, Settings, table_for
 
 pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install '.[test]')")
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
 
 SYSID = 1
 
@@ -147,7 +148,6 @@ def _relative_alt_m(mp: MavProxy) -> float:
     return int(mp.expect(r"relative_alt : (-?\d+)", 5.0).group(1)) / 1000.0
 
 
-@pytest.mark.slow
 def test_mavproxy_flies_the_px4_mock(mavproxy) -> None:
     """PX4 modes by DO_SET_MODE (base mode 29, main mode, sub mode: what pymavlink's
     px4_map holds): MAVProxy 1.8.75's own `mode NAME` cannot command any PX4 vehicle,
@@ -171,7 +171,6 @@ def test_mavproxy_flies_the_px4_mock(mavproxy) -> None:
     mp.expect(r"\bDISARMED\b", 20.0)
 
 
-@pytest.mark.slow
 def test_mavproxy_flies_the_ardupilot_mock(mavproxy) -> None:
     """ArduCopter by MAVProxy's own mode names, `arm throttle` and `takeoff ALT`."""
     mp = mavproxy("--autopilot", "ardupilot")
