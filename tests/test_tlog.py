@@ -476,7 +476,15 @@ def test_a_dry_runs_tlog_reads_whole_and_without_loss_in_pymavlinks_tools(tmp_pa
     """A short five-vehicle dry run: mavlogdump.py parses every record of flight.tlog
     (as many messages as the file has records, none BAD_DATA) and pymavlink's
     mavloss.py finds under 1 % loss for every source: each vehicle's autopilot, the
-    station's commands (255, 190) and its tick records (255, 26)."""
+    station's commands (255, 190) and its tick records (255, 26); so does mavutil's
+    packet_loss() over the file.
+
+    mavlogdump.py --show-loss reports loss only at each source's first message: that is
+    pymavlink's mmap reader (mavutil.mavmmaplog, what mavlink_connection opens a tlog
+    with), whose index scan posts the first message of every type and rewinds without
+    resetting mav_loss / last_seq (at most 255 per source, whatever the flight; measured
+    995 in all on this flight). mavloss.py counts in a message hook that the scan does
+    not reach, and mavutil.mavlogfile does not scan."""
     import json as _json
 
     from flights import finish, short_mission, start_gcs
@@ -493,18 +501,30 @@ def test_a_dry_runs_tlog_reads_whole_and_without_loss_in_pymavlinks_tools(tmp_pa
     assert code == 0, text[-2000:]
     path = out / "flight.tlog"
     n_records = len(record_boundaries(path))
-    dump = subprocess.run([*mavlogdump(), "--format", "json", "--show-source", str(path)],
+    dump = subprocess.run([*mavlogdump(), "--format", "json", "--show-source", "--show-loss", str(path)],
                           capture_output=True, text=True, timeout=240)
     assert dump.returncode == 0, dump.stderr[-2000:]
-    msgs = [_json.loads(line) for line in dump.stdout.splitlines() if line.startswith("{")]
-    assert len(msgs) == n_records
-    assert not [m for m in msgs if m["meta"]["type"] == "BAD_DATA"]
+    msgs = []
     dumped: dict[tuple[int, int], int] = {}
-    for m in msgs:
+    for line in dump.stdout.splitlines():
+        if line.startswith("lost "):  # after the first message of a source only (docstring)
+            assert msgs and dumped[msgs[-1]] == 1, f"{line} after message {len(msgs)} of {msgs[-1:]}"
+            continue
+        m = _json.loads(line)
+        assert m["meta"]["type"] != "BAD_DATA", m
         src = (m["meta"]["srcSystem"], m["meta"]["srcComponent"])
         dumped[src] = dumped.get(src, 0) + 1
+        msgs.append(src)
+    assert len(msgs) == n_records
     table = loss_table(path)
     assert {s: n for s, (n, _) in table.items()} == dumped
     assert set(table) >= {(i, 1) for i in range(1, 6)} | {(255, 190), (255, tick_records.TICK_COMPONENT)}
     for src, (packets, lost) in table.items():
         assert packets > 100 and lost / (packets + lost) < 0.01, (src, packets, lost)
+    plain = mavutil.mavlogfile(str(path))
+    try:
+        while plain.recv_msg() is not None:
+            pass
+        assert plain.mav_count == n_records and plain.packet_loss() < 1.0, (plain.mav_loss, plain.mav_count)
+    finally:
+        plain.close()
