@@ -99,7 +99,10 @@ def test_return_climbs_to_the_return_altitude_then_flies_home(autopilot, param, 
     assert texts.index("return altitude reached: returning") < texts.index("home reached: landing")
 
 
-@pytest.mark.parametrize(("autopilot", "param", "value"), [("px4", "RTL_RETURN_ALT", 0.5), ("ardupilot", "RTL_ALT", 50)])
+@pytest.mark.parametrize(("autopilot", "param", "value"), [
+    ("px4", "RTL_RETURN_ALT", 0.5),
+    ("ardupilot", "RTL_ALT", 50),
+])
 def test_a_vehicle_above_the_return_altitude_returns_at_its_own(autopilot, param, value) -> None:
     ap, _ = _vehicle(autopilot, param, value)
     t = _away(ap)
@@ -107,8 +110,9 @@ def test_a_vehicle_above_the_return_altitude_returns_at_its_own(autopilot, param
     assert ap.return_to_launch(t) == mv.ACCEPTED
     trace: list = []
     _fly(ap, t, t + 8.0, trace=trace)
-    zs = np.array([row[3] for row in trace])
-    d_home = np.hypot(np.array([row[1] for row in trace]) - ap.home[0], np.array([row[2] for row in trace]) - ap.home[1])
+    tr = np.array([row[:4] for row in trace])
+    zs = tr[:, 3]
+    d_home = np.hypot(tr[:, 1] - ap.home[0], tr[:, 2] - ap.home[1])
     assert zs.max() < z0 + 0.05
     over_home = int(np.argmax(d_home < 0.3))
     assert over_home > 0 and zs[over_home] == pytest.approx(z0, abs=0.05)
