@@ -3,8 +3,9 @@ real UDP on 127.0.0.1 (the mock in its own process, pymavlink on the station sid
 the MISSION_* protocol (no mission, said so at once), the streams real autopilots send
 (GPS_RAW_INT, BATTERY_STATUS, VFR_HUD, SYSTEM_TIME, HOME_POSITION), HEARTBEAT.base_mode
 and AUTOPILOT_VERSION as the real autopilots fill them, the SYS_STATUS pre-arm bit, and
-the return to launch (PX4 AUTO.RTL, ArduPilot RTL) and PX4's offboard velocity and
-position targets (SET_POSITION_TARGET_LOCAL_NED).
+the return to launch (PX4 AUTO.RTL, ArduPilot RTL, climbing to the return altitude
+first), PX4's offboard velocity and position targets (SET_POSITION_TARGET_LOCAL_NED),
+and MAVLink FTP answered as an empty read-only file system.
 """
 
 from __future__ import annotations
@@ -126,6 +127,12 @@ def test_heartbeat_base_mode_and_prearm_ardupilot(heard) -> None:
     assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 
 
+def _set_param(st: Station, name: str, value: float, ptype: int, encoding: str = "bytewise") -> None:
+    raw = value if ptype == M.MAV_PARAM_TYPE_REAL32 else encode_param_value(value, ptype, encoding)
+    st.conn.mav.param_set_send(SYSID, 1, name.encode(), raw, ptype)
+    st.wait("PARAM_VALUE", lambda m: m.param_id == name)
+
+
 def _fly_away(st: Station, q: list[float], thrust: float, north_m: float) -> None:
     """Stream a pitched setpoint until the vehicle is ``north_m`` north of home, then level."""
     st.start_stream(q, thrust)
@@ -139,15 +146,19 @@ def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(heard) -> None:
     st.conn.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", encode_param_value(3, M.MAV_PARAM_TYPE_INT32, "bytewise"),
                                M.MAV_PARAM_TYPE_INT32)
     st.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
+    _set_param(st, "RTL_RETURN_ALT", 2.0, M.MAV_PARAM_TYPE_REAL32)  # PX4's 60 m would take minutes
     takeoff(st, 1.0)
     enter_offboard(st)
     _fly_away(st, q_of(0.0, -0.15, 0.0), 0.5 / math.cos(0.15), 3.0)
     time.sleep(0.5)
     st.stop_stream()
     st.wait("HEARTBEAT", lambda m: m.custom_mode == px4_custom_mode(4, 5), timeout=3.0)  # AUTO.RTL
+    st.wait("STATUSTEXT", lambda m: "return altitude reached" in m.text, timeout=5.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert lp.x > 2.0 and lp.z == pytest.approx(-2.0, abs=0.1)  # up first, still out there
     st.wait("STATUSTEXT", lambda m: "home reached" in m.text, timeout=15.0)
     lp = st.wait("LOCAL_POSITION_NED")
-    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(-1.0, abs=0.15)  # at the return altitude
+    assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(-2.0, abs=0.15)  # at the return altitude
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=8.0)
     lp = st.wait("LOCAL_POSITION_NED")
     assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)
@@ -156,6 +167,7 @@ def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(heard) -> None:
 @pytest.mark.slow
 def test_ardupilot_rtl_mode_and_command(heard) -> None:
     st = heard("--autopilot", "ardupilot")
+    _set_param(st, "RTL_ALT", 200, M.MAV_PARAM_TYPE_INT32, "c_cast")  # cm above home
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
     assert st.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_DENIED  # disarmed
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
@@ -165,6 +177,9 @@ def test_ardupilot_rtl_mode_and_command(heard) -> None:
     st.stop_stream()
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_ACCEPTED  # RTL
     st.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=3.0)
+    st.wait("STATUSTEXT", lambda m: "return altitude reached" in m.text, timeout=5.0)
+    lp = st.wait("LOCAL_POSITION_NED")
+    assert lp.x > 1.5 and lp.z == pytest.approx(-2.0, abs=0.1)  # climbed to RTL_ALT before returning
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=20.0)
     lp = st.wait("LOCAL_POSITION_NED")
     assert math.hypot(lp.x, lp.y) < 0.35 and lp.z == pytest.approx(0.0, abs=0.01)
@@ -239,8 +254,40 @@ def test_px4_data_link_loss_returns_with_nav_dll_act_2(heard) -> None:
     return_ = encode_param_value(2, M.MAV_PARAM_TYPE_INT32, "bytewise")
     st.conn.mav.param_set_send(SYSID, 1, b"NAV_DLL_ACT", return_, M.MAV_PARAM_TYPE_INT32)
     st.wait("PARAM_VALUE", lambda m: m.param_id == "NAV_DLL_ACT")
+    _set_param(st, "RTL_RETURN_ALT", 1.5, M.MAV_PARAM_TYPE_REAL32)
     takeoff(st, 1.0)
     st.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # then silence
     st.wait("STATUSTEXT", lambda m: "GCS link lost" in m.text and "AUTO.RTL" in m.text, timeout=4.0)
     st.wait("HEARTBEAT", lambda m: m.custom_mode == px4_custom_mode(4, 5), timeout=2.0)
     st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=10.0)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_mavlink_ftp_is_answered_as_an_empty_read_only_file_system(heard, autopilot: str) -> None:
+    """MAVProxy's param fetch and QGC first ask for files over MAVLink FTP: the mock
+    answers at once (NAK FileNotFound for @PARAM/param.pck, ACK ResetSessions), with
+    the request's seq_number + 1, session and opcode, so they fall back without
+    waiting out their timeouts; a request for another system gets no answer."""
+    import struct
+
+    from gcs.mock import ftp
+
+    st = heard("--autopilot", autopilot)
+
+    def request(opcode: int, seq: int, session: int, data: bytes = b"", target: int = SYSID):
+        head = struct.pack("<HBBBBBBI", seq, session, opcode, len(data), 0, 0, 0, 0)
+        st.conn.mav.file_transfer_protocol_send(0, target, 1, list((head + data).ljust(251, b"\0")))
+        m = st.wait("FILE_TRANSFER_PROTOCOL", timeout=2.0)
+        assert (m.target_system, m.target_component) == (255, 190)
+        return struct.unpack_from("<HBBBBBBI", bytes(m.payload)), bytes(m.payload)[12:]
+
+    (seq, session, op, size, req, *_), data = request(ftp.OPEN_FILE_RO, 41, 3, b"@PARAM/param.pck?withdefaults=1")
+    assert (seq, session, op, size, req, data[0]) == (42, 3, ftp.NAK, 1, ftp.OPEN_FILE_RO, ftp.ERR_FILE_NOT_FOUND)
+    (seq, session, op, size, req, *_), _ = request(ftp.RESET_SESSIONS, 65535, 0)
+    assert (seq, session, op, size, req) == (0, 0, ftp.ACK, 0, ftp.RESET_SESSIONS)
+    (_, _, op, _, _, *_), data = request(ftp.CREATE_FILE, 1, 0, b"/fs/x")
+    assert (op, data[0]) == (ftp.NAK, ftp.ERR_FILE_PROTECTED)
+    (_, _, op, _, _, *_), data = request(ftp.BURST_READ_FILE, 2, 9)
+    assert (op, data[0]) == (ftp.NAK, ftp.ERR_INVALID_SESSION)
+    with pytest.raises(AssertionError):
+        request(ftp.OPEN_FILE_RO, 5, 0, b"@PARAM/param.pck", target=SYSID + 1)
