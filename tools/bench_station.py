@@ -51,6 +51,7 @@ import math
 import os
 import platform
 import select
+import socket as socket_mod
 import statistics
 import subprocess
 import sys
@@ -311,6 +312,215 @@ def mock_cpu(args: argparse.Namespace) -> int:
             lines.append(f"| {name} | {ph} | {c['median']:.2f} | {c['min']:.2f}-{c['max']:.2f} "
                          f"| {r['msgs_per_s']['median']:.0f} |")
     (out / "mock_cpu.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+# --- receive: the station's receive path alone ------------------------------------------------
+
+MIX_PER_S = {"ATTITUDE": 50, "LOCAL_POSITION_NED": 50, "GLOBAL_POSITION_INT": 50, "ATTITUDE_TARGET": 10,
+             "NAMED_VALUE_INT": 5, "EXTENDED_SYS_STATE": 5, "VFR_HUD": 2, "HEARTBEAT": 1, "SYS_STATUS": 1,
+             "SYSTEM_TIME": 1, "GPS_RAW_INT": 1, "BATTERY_STATUS": 1}
+"""Messages per second of one mock vehicle as the station flies it (the flight.tlog of a
+20 x 50 Hz run: 177 messages/s per vehicle, 83 % of them the three 50 Hz streams)."""
+
+
+def vehicle_datagrams(sysid: int, seconds: float, rate: float = 50.0) -> list[list[bytes]]:
+    """One mock vehicle's telemetry, one packet per datagram as the mock sends it, grouped
+    by 1/rate s tick (MIX_PER_S); values move a little every tick (real truncation of
+    zero fields, no repeated payloads)."""
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    every = {name: max(1, round(rate / n)) for name, n in MIX_PER_S.items()}
+    ticks = []
+    for k in range(int(seconds * rate)):
+        t_ms = 20 * k + sysid
+        a = 0.01 * math.sin(0.05 * k + sysid)
+        msgs = []
+        for name, e in every.items():
+            if k % e:
+                continue
+            if name == "ATTITUDE":
+                m = mav.attitude_encode(t_ms, a, -a, 1.5 + a, 0.1 * a, 0.2 * a, 0.0)
+            elif name == "LOCAL_POSITION_NED":
+                m = mav.local_position_ned_encode(t_ms, 3.0 * sysid + a, 2.0 - a, -10.0 + a, a, -a, 0.0)
+            elif name == "GLOBAL_POSITION_INT":
+                m = mav.global_position_int_encode(t_ms, 473977420 + 27 * sysid + k % 7, 85455940 - k % 5, 498000,
+                                                   10000, int(100 * a), -int(100 * a), 0, 9000)
+            elif name == "ATTITUDE_TARGET":
+                m = mav.attitude_target_encode(t_ms, 7, [1.0, 0.0, a, 0.0], 0.0, 0.0, 0.0, 0.5)
+            elif name == "NAMED_VALUE_INT":
+                m = mav.named_value_int_encode(t_ms, b"OFFB_AGE", k % 40)
+            elif name == "EXTENDED_SYS_STATE":
+                m = mav.extended_sys_state_encode(0, 2)
+            elif name == "VFR_HUD":
+                m = mav.vfr_hud_encode(0.1, 0.1, 90, 50, 498.0, 0.0)
+            elif name == "HEARTBEAT":
+                m = mav.heartbeat_encode(2, 12, 209, 6 << 16, 4, 3)
+            elif name == "SYS_STATUS":
+                m = mav.sys_status_encode(1, 1, 1, 250, 12400, 350, 96, 0, 0, 0, 0, 0, 0)
+            elif name == "SYSTEM_TIME":
+                m = mav.system_time_encode(1_797_920_000_000_000 + 20_000 * k, t_ms)
+            elif name == "GPS_RAW_INT":
+                m = mav.gps_raw_int_encode(1000 * t_ms, 3, 473977420, 85455940, 498000, 121, 200, 10, 65535, 10)
+            else:
+                m = mav.battery_status_encode(0, 0, 1, 32767, [12400] + [65535] * 9, 350, 12, -1, 96, 0, 1,
+                                              [0, 0, 0, 0], 0, 0)
+            msgs.append(bytes(m.pack(mav)))
+            mav.seq = (mav.seq + 1) % 256
+        ticks.append(msgs)
+    return ticks
+
+
+def _cpu_us_per_message(fn, datagrams: list[bytes], repeat: int) -> float:
+    """Median thread CPU per datagram (one message each) of ``fn(datagram)``, us."""
+    runs = []
+    for _ in range(repeat):
+        t = time.thread_time()
+        for d in datagrams:
+            fn(d)
+        runs.append((time.thread_time() - t) / len(datagrams) * 1e6)
+    return statistics.median(runs)
+
+
+def receive_parsers(datagrams: list[bytes], repeat: int) -> dict:
+    """pymavlink's ``parse_buffer`` and the station's ``PacketParser`` on the same datagrams,
+    alternating, in this process: CPU per message and the ratio."""
+    from gcs.mavlink.receive import PacketParser
+
+    ref = M.MAVLink(None)
+    ref.robust_parsing = True
+    fast = PacketParser(M.MAVLink(None))
+    assert sum(len(fast.parse(d, True)[0]) for d in datagrams) == sum(len(ref.parse_buffer(d)) for d in datagrams)
+    pym, own = [], []
+    for _ in range(repeat):
+        pym.append(_cpu_us_per_message(ref.parse_buffer, datagrams, 1))
+        own.append(_cpu_us_per_message(lambda d: fast.parse(d, True), datagrams, 1))
+    return {"pymavlink_us": statistics.median(pym), "receive_us": statistics.median(own),
+            "ratio": statistics.median(p / o for p, o in zip(pym, own, strict=True)), "messages": len(datagrams)}
+
+
+def receive_child(args: argparse.Namespace) -> int:
+    """The station's receive path in this process, with the source tree ``--tree``: one
+    ``udpin`` link per vehicle (as a dry run), the router and each vehicle's telemetry,
+    a tlog; a sender thread plays every vehicle's telemetry at its real pace (each vehicle
+    at its own phase in the tick). Prints the event-loop thread's CPU per message (JSON)."""
+    sys.path.insert(0, str(Path(args.tree).resolve()))
+    import asyncio
+
+    import gcs
+    from gcs.mavlink.link import open_link
+    from gcs.mavlink.router import Router
+    from gcs.mavlink.tlog import TlogWriter
+
+    n, rate, seconds = args.n, args.rate, args.seconds
+    plan = [vehicle_datagrams(i + 1, seconds + 1.0, rate) for i in range(n)]
+    h = 1.0 / rate
+    out = Path(tempfile.mkdtemp(prefix="bench-receive-"))
+
+    async def main() -> dict:
+        tlog = TlogWriter(out / "rx.tlog")
+        links = [await open_link("udpin:127.0.0.1:0", tlog=tlog) for _ in range(n)]
+        router = Router()
+        tels = [router.add_vehicle(link, i + 1) for i, link in enumerate(links)]
+        socks = []
+        for link in links:
+            s = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_DGRAM)
+            s.connect(link.local_address)
+            socks.append(s)
+        phases = [(i * h / n) for i in range(n)]
+        done = threading.Event()
+        t_start = time.monotonic() + 0.2
+
+        def sender() -> None:
+            ticks = len(plan[0])
+            events = sorted((t_start + k * h + phases[i], i, k) for i in range(n) for k in range(ticks))
+            for t, i, k in events:
+                delay = t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                for d in plan[i][k]:
+                    socks[i].send(d)
+            done.set()
+
+        th = threading.Thread(target=sender, daemon=True)
+        th.start()
+        await asyncio.sleep(max(0.0, t_start - time.monotonic()) + 1.0)  # 1 s warm-up
+        rx0 = sum(link.counters.messages_received for link in links)
+        c0, w0 = time.thread_time(), time.monotonic()
+        await asyncio.sleep(seconds)
+        c1, w1 = time.thread_time(), time.monotonic()
+        rx1 = sum(link.counters.messages_received for link in links)
+        while not done.is_set():
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.2)
+        bad = sum(link.counters.bad_packets + link.counters.parse_errors for link in links)
+        await router.stop()
+        for link in links:
+            await link.aclose()
+        for s in socks:
+            s.close()
+        tlog.close()
+        sent = sum(len(ms) for p in plan for ms in p)
+        return {"tree": str(Path(gcs.__file__).resolve().parents[1]), "n": n, "rate_hz": rate,
+                "seconds": w1 - w0, "messages": rx1 - rx0, "messages_per_s": (rx1 - rx0) / (w1 - w0),
+                "loop_cpu_pct": 100.0 * (c1 - c0) / (w1 - w0), "us_per_message": (c1 - c0) / max(1, rx1 - rx0) * 1e6,
+                "sent": sent, "delivered": sum(link.counters.messages_received for link in links), "bad": bad,
+                "logged": tlog.stats.records, "vehicles_with_state": sum(t.attitude is not None for t in tels)}
+
+    res = asyncio.run(main())
+    import shutil
+    shutil.rmtree(out, ignore_errors=True)
+    print(json.dumps(res))
+    return 0
+
+
+def receive(args: argparse.Namespace) -> int:
+    """``receive``: the parsers side by side, then the whole receive path of this checkout
+    and of ``--ref`` (alternating child processes, medians)."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    datagrams = [d for i in range(args.n) for tick in vehicle_datagrams(i + 1, 2.0, args.rate) for d in tick]
+    parsers = receive_parsers(datagrams, args.repeat)
+    print(f"receive: parse only, {parsers['messages']} messages: pymavlink {parsers['pymavlink_us']:.2f} us, "
+          f"PacketParser {parsers['receive_us']:.2f} us per message ({parsers['ratio']:.1f}x)", flush=True)
+    trees = [("this checkout", ROOT)]
+    tmp = tempfile.TemporaryDirectory(prefix="bench-ref-")
+    if args.ref:
+        trees.append((f"ref {args.ref}", extract_revision(args.ref, Path(tmp.name))))
+    runs: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    try:
+        for _ in range(args.repeat):
+            for name, tree in trees:
+                cmd = [sys.executable, str(Path(__file__).resolve()), "_receive", "--tree", str(tree), "--n",
+                       str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds)]
+                p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
+                if p.returncode != 0:
+                    raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
+                r = json.loads(p.stdout.strip().splitlines()[-1])
+                r["load_avg"] = os.getloadavg()[0]
+                runs[name].append(r)
+                print(f"receive: {name}: {r['us_per_message']:.1f} us per message, loop {r['loop_cpu_pct']:.1f} % "
+                      f"of a core at {r['messages_per_s']:.0f} msg/s (load {r['load_avg']:.1f})", flush=True)
+    finally:
+        tmp.cleanup()
+    summary = {name: {"us_per_message": stats([r["us_per_message"] for r in rs]),
+                      "loop_cpu_pct": stats([r["loop_cpu_pct"] for r in rs]),
+                      "messages_per_s": statistics.median(r["messages_per_s"] for r in rs)}
+               for name, rs in runs.items()}
+    result = {"n": args.n, "rate_hz": args.rate, "seconds": args.seconds, "parsers": parsers, "runs": runs,
+              "summary": summary}
+    (out / "receive.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [f"Receive path, {args.n} vehicles ({sum(MIX_PER_S.values())} messages/s each), "
+             f"median of {args.repeat} x {args.seconds:g} s, event-loop thread CPU:", "",
+             "| tree | us per message | min-max | loop CPU % of a core | messages/s |", "|---|---|---|---|---|"]
+    for name, sm in summary.items():
+        u = sm["us_per_message"]
+        lines.append(f"| {name} | {u['median']:.1f} | {u['min']:.1f}-{u['max']:.1f} | "
+                     f"{sm['loop_cpu_pct']['median']:.1f} | {sm['messages_per_s']:.0f} |")
+    lines += ["", "Parse only (same datagrams, this process): pymavlink `parse_buffer` "
+              f"{parsers['pymavlink_us']:.2f} us, `PacketParser.parse` {parsers['receive_us']:.2f} us per message ({parsers['ratio']:.1f}x)."]
+    (out / "receive.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
@@ -713,6 +923,18 @@ def main() -> int:
                     help="mission failsafe.on_link_loss: continue (default) keeps the flight going and "
                          "reports the link-lost events, so that one starved mock does not end the measurement")
     rn.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
+    rc = sub.add_parser("receive", help="CPU per received message of the station's receive path (and of --ref)")
+    rc.add_argument("--n", type=int, default=20, help="vehicles (one udpin link each)")
+    rc.add_argument("--rate", type=float, default=50.0, help="telemetry stream rate, Hz")
+    rc.add_argument("--seconds", type=float, default=10.0, help="measured seconds per run")
+    rc.add_argument("--repeat", type=int, default=3, help="runs per tree")
+    rc.add_argument("--ref", help="git revision to compare against (extracted with git archive)")
+    rc.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
+    rcc = sub.add_parser("_receive")  # internal: one receive-path run, gcs imported from --tree
+    rcc.add_argument("--tree", required=True)
+    rcc.add_argument("--n", type=int, required=True)
+    rcc.add_argument("--rate", type=float, required=True)
+    rcc.add_argument("--seconds", type=float, required=True)
     fc = sub.add_parser("_fly")  # internal: one case in its own process
     fc.add_argument("--n", type=int, required=True)
     fc.add_argument("--rate", type=float, required=True)
@@ -732,6 +954,10 @@ def main() -> int:
         return retable(Path(args.out))
     if args.cmd == "_fly":
         return fly_child(args)
+    if args.cmd == "receive":
+        return receive(args)
+    if args.cmd == "_receive":
+        return receive_child(args)
     return 2
 
 

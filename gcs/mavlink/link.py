@@ -12,8 +12,9 @@ Design:
 
 * Receiving. UDP links are read in the event loop itself: ``loop.add_reader`` on the
   link's non-blocking socket; each wake-up drains every datagram that is ready (at most
-  ``_MAX_BATCH``), parses them with the connection's own ``MAVLink`` object
-  (``robust_parsing``, every exception caught and counted), stamps each message with
+  ``_MAX_BATCH``), parses them with :class:`gcs.mavlink.receive.PacketParser` (pymavlink's
+  messages and checks, CRC and signing, with the connection's own ``MAVLink`` codec;
+  every exception caught and counted), stamps each message with
   the receive time (:func:`gcs.mavlink.clock.unix_now` and ``time.monotonic()``, seconds), writes it to the
   tlog (every parsed packet, including unknown message ids; corrupt bytes, and packets
   of a bound system id from another address, are only counted) and calls the
@@ -59,6 +60,7 @@ from ..errors import GcsError
 from .clock import boot_ms, unix_now, unix_of
 from .dialect import mavlink, mavutil  # re-exported: __all__
 from .peers import SenderEvent, SenderTable
+from .receive import PacketParser
 
 if TYPE_CHECKING:
     from .tlog import TlogWriter
@@ -251,7 +253,7 @@ class _UdpTransport(_Transport):
         return out
 
     def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
-        return self.senders.admit(msg.get_srcSystem(), addr, msg.get_type(), msg.get_signed(), now, events)
+        return self.senders.admit(msg._header.srcSystem, addr, msg._type, msg._signed, now, events)
 
     def reachable(self, target_system: int) -> bool:
         if not self.server:
@@ -505,6 +507,7 @@ class Link:
             raise LinkError(f"link {url}: cannot open ({err})") from err
         self._mav = self._conn.mav
         self._mav.robust_parsing = True
+        self._parser = PacketParser(self._mav)
         self._mav.srcSystem = c.source_system
         self._mav.srcComponent = c.source_component
         kind = self._conn.__class__.__name__
@@ -867,39 +870,23 @@ class Link:
         """Parse one datagram or chunk: valid messages to ``out``, every parsed packet's
         tlog record to ``records`` (except those of a bound system id from another
         address: dropped, counted, reported in ``events``)."""
-        mav = self._mav
         try:
-            msgs = mav.parse_buffer(data)
-        except Exception:  # noqa: BLE001 - pymavlink raises on some garbage
+            msgs, bad = self._parser.parse(data, self._transport.datagrams, t_wall)
+        except Exception:  # noqa: BLE001 - a signing callback may raise: counted, like pymavlink's errors
             self._n_perr += 1
-            msgs = None
-            self._reset_parser()
-        if self._transport.datagrams and mav.buf_len() > 0:
-            self._n_bad += 1
-            self._reset_parser()
-        if not msgs:
+            self._parser.reset()
             return
+        self._n_bad += bad
+        admit = self._transport.admit if addr is not None else None
         for m in msgs:
-            mtype = m.get_type()
-            if mtype == "BAD_DATA":
-                self._n_bad += 1
-                continue
-            if addr is not None and not self._transport.admit(m, addr, t_mono, events):
+            if admit is not None and not admit(m, addr, t_mono, events):
                 self._n_foreign += 1
                 continue
-            records.append((m.get_msgbuf(), t_wall))
-            if m.get_msgId() < 0 or mtype.startswith("UNKNOWN_"):
+            records.append((m._msgbuf, t_wall))
+            if m._header.msgId < 0:  # MAVLink_unknown: logged, not delivered
                 self._n_unknown += 1
                 continue
-            m._timestamp = t_wall
             out.append(Received(m, t_wall, t_mono))
-
-    def _reset_parser(self) -> None:
-        mav = self._mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
 
     def _reader(self) -> None:
         """The reader thread of a stream link."""
