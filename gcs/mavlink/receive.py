@@ -146,29 +146,36 @@ class MessageCodec:
 
     # -- the template --------------------------------------------------------------------
     def _make_fast_builder(self) -> _BuildFn:
+        """A function of the class that sets, in ``__init__``'s order, the attributes an
+        ordinary ``__init__`` leaves (values of a sample instance, for those that do not
+        depend on the message) and the fields: generated source, as ``dataclasses`` and
+        ``namedtuple`` do, so that each is one attribute store."""
         cls = self.cls
         names = [str(n) for n in cls.fieldnames]
-        sample = self.cls(*self._declared()(self.unpacker.unpack(self._sample_payload())))
-        template = {k: v for k, v in sample.__dict__.items() if k not in set(names)}
-        lengths = list(cls.lengths)
-        wire_names = [str(n) for n in cls.ordered_fieldnames]
-        if sum(lengths) == len(lengths) and "s" not in _format(cls):
-            def build(t: tuple[Any, ...]) -> Any:
-                m = _new(cls)
-                d = m.__dict__
-                d.update(template)
-                d.update(zip(wire_names, t, strict=True))
-                return m
-            return build
-        declared = self._declared()
-
-        def build_general(t: tuple[Any, ...]) -> Any:
-            m = _new(cls)
-            d = m.__dict__
-            d.update(template)
-            d.update(zip(names, declared(t), strict=True))
-            return m
-        return build_general
+        sample = cls(*self._declared()(self.unpacker.unpack(self._sample_payload())))
+        if not all(n.isidentifier() for n in sample.__dict__):
+            raise _InitMismatch(self.name)
+        plain = sum(cls.lengths) == len(cls.lengths) and "s" not in _format(cls)
+        constants: dict[str, Any] = {"_new": _new, "_cls": cls, "_declared": self._declared()}
+        body = ["    m = _new(_cls)"]
+        fields = "t" if plain else "_declared(t)"
+        if plain:  # unpacked in wire order: store them by their wire names
+            order = {n: i for i, n in enumerate(str(n) for n in cls.ordered_fieldnames)}
+        else:
+            order = {n: i for i, n in enumerate(names)}
+        for k, v in sample.__dict__.items():
+            if k in order:
+                continue
+            c = f"_c{len(constants)}"
+            constants[c] = v
+            body.append(f"    m.{k} = {c}")
+        body.append(f"    v = {fields}")
+        body += [f"    m.{n} = v[{order[n]}]" for n in names]
+        body.append("    return m")
+        src = "def build(t):\n" + "\n".join(body) + "\n"
+        exec(compile(src, f"<gcs.mavlink.receive {self.name}>", "exec"), constants)
+        build: _BuildFn = constants["build"]
+        return build
 
     def _sample_payload(self) -> bytes:
         """A payload with every byte set (1..251), so that every field is non-zero."""
@@ -180,7 +187,7 @@ class MessageCodec:
         got = build(t)
         a, b = dict(got.__dict__), dict(ref.__dict__)
         ha, hb = a.pop("_header", None), b.pop("_header", None)
-        if a != b or vars(ha) != vars(hb):
+        if a != b or list(a) != list(b) or vars(ha) != vars(hb):
             raise _InitMismatch(self.name)
 
 

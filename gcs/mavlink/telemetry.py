@@ -412,9 +412,15 @@ class RateMeter:
         self._times: deque[float] = deque()
 
     def add(self, t_mono: float) -> None:
-        """Count one message received at ``t_mono`` (time.monotonic() s)."""
-        self._times.append(t_mono)
-        self._trim(t_mono)
+        """Count one message received at ``t_mono`` (time.monotonic() s).
+
+        Times older than the window are dropped in bulk, once the oldest is two windows
+        old (:meth:`rate` trims exactly): one comparison per message, at most two
+        windows of times kept."""
+        times = self._times
+        times.append(t_mono)
+        if times[0] <= t_mono - 2.0 * self.window_s:
+            self._trim(t_mono)
 
     def _trim(self, now: float) -> None:
         times, cut = self._times, now - self.window_s
@@ -541,11 +547,12 @@ class VehicleTelemetry:
         must not overwrite the vehicle's).
         """
         msg = rx.msg
-        comp = self._component(msg.get_srcComponent())
+        compid = msg.get_srcComponent()
+        comp = self._components.get(compid) or self._component(compid)
         comp.seq.update(msg.get_seq())
         comp.rate.add(rx.monotonic)
         comp.last_mono = rx.monotonic
-        if msg.get_srcComponent() != self.compid:
+        if compid != self.compid:
             return
         mtype = msg.get_type()
         self.last[mtype] = rx
