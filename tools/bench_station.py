@@ -750,6 +750,50 @@ def pyspy_table(raw: Path, top: int = 25) -> dict:
     }
 
 
+RECEIVE_FRAMES = ("Link._on_readable", "Link._dispatch ")
+"""py-spy frames of the receive path (UDP read in the loop; stream links' batches)."""
+TICK_FRAMES = ("Station._streamer",)
+"""py-spy frames of the command ticks (measure, law, protection, send)."""
+
+
+def cpu_split(raw: Path) -> dict:
+    """Shares of the station's busy main-thread samples (py-spy raw; samples waiting in
+    ``epoll`` left out) in the receive path, in the command ticks and elsewhere."""
+    busy = receive = tick = 0
+    for line in raw.read_text().splitlines():
+        stack, _, n = line.rpartition(" ")
+        if not n.isdigit() or "MainThread" not in stack.split(";")[0]:
+            continue
+        leaf = stack.rsplit(";", 1)[-1]
+        if leaf.startswith(("select (selectors.py", "poll (selectors.py")):
+            continue
+        k = int(n)
+        busy += k
+        if any(f in stack for f in RECEIVE_FRAMES):
+            receive += k
+        elif any(f in stack for f in TICK_FRAMES):
+            tick += k
+    if not busy:
+        return {}
+    return {"busy_samples": busy, "receive": receive / busy, "ticks": tick / busy,
+            "other": (busy - receive - tick) / busy}
+
+
+def per_unit_costs(res: dict) -> dict | None:
+    """Station CPU per received message and per vehicle-tick (us of one core): the mission
+    phase's CPU shared out by the profile's split."""
+    split, m = res.get("cpu_split"), ((res.get("phases") or {}).get("mission") or {})
+    ticks = (res.get("command_ticks") or {}).get("ticks")
+    if not split or not m.get("station_cpu_pct") or not m.get("telemetry_msgs_per_s") or not ticks:
+        return None
+    cpu_s = m["station_cpu_pct"] / 100.0  # core-seconds per second
+    vehicle_ticks_per_s = res["n"] * res["rate_hz"]
+    return {"us_per_message": 1e6 * cpu_s * split["receive"] / m["telemetry_msgs_per_s"],
+            "us_per_vehicle_tick": 1e6 * cpu_s * split["ticks"] / vehicle_ticks_per_s,
+            "receive_cpu_pct": 100 * cpu_s * split["receive"], "ticks_cpu_pct": 100 * cpu_s * split["ticks"],
+            "other_cpu_pct": 100 * cpu_s * split["other"]}
+
+
 def run_cases(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -804,6 +848,8 @@ def run_cases(args: argparse.Namespace) -> int:
                                                1.0 / rate, (summ.get("command_ticks") or {}).get("ticks", 0), sysids)
         if (folder / "pyspy.raw").exists():
             res["profile"] = pyspy_table(folder / "pyspy.raw")
+            res["cpu_split"] = cpu_split(folder / "pyspy.raw")
+            res["per_unit"] = per_unit_costs(res)
         if (folder / "pyspy_gil.raw").exists():
             res["profile_gil"] = pyspy_table(folder / "pyspy_gil.raw")
         results.append(res)
@@ -883,6 +929,13 @@ def station_table(results: list[dict]) -> str:
             f"| {_f(m.get('sent_msgs_per_s'), '.0f')} | {_f((r.get('figures') or {}).get('tatd_3d_m'), '.3g')} "
             f"| {_f(r.get('plan_s'), '.2f')} | {sum(e.get('kind') == 'link-lost' for e in r.get('link_events') or [])} "
             f"| {_f((r.get('load_avg_before') or [None])[0], '.1f')} / {_f((r.get('load_avg_after') or [None])[0], '.1f')} |")
+    for r in results:
+        pu = r.get("per_unit")
+        if pu:
+            lines += ["", f"{r.get('folder')}: station CPU shared out by the profile: receive path "
+                      f"{pu['receive_cpu_pct']:.1f} % ({pu['us_per_message']:.1f} us per received message), "
+                      f"command ticks {pu['ticks_cpu_pct']:.1f} % ({pu['us_per_vehicle_tick']:.1f} us per "
+                      f"vehicle-tick), other {pu['other_cpu_pct']:.1f} % (one core = 100 %)."]
     for r in results:
         for key, what in (("profile", "active threads, system calls included"), ("profile_gil", "the GIL holder")):
             p = r.get(key)

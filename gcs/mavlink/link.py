@@ -86,6 +86,7 @@ MAV_COMP_ID_MISSIONPLANNER = 190
 
 _UDP_MAX = 65535
 _STREAM_CHUNK = 4096
+_new_tuple = tuple.__new__
 _MAX_BATCH = 512
 """Most datagrams/chunks drained per wake-up before the batch is delivered."""
 
@@ -201,10 +202,6 @@ class _Transport(ABC):
     def read_ready(self) -> list[tuple[bytes, Any]]:
         """Everything readable now, as (bytes, sender address or None)."""
 
-    def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
-        """Whether a parsed message from ``addr`` is delivered (UDP: the sender table)."""
-        return True
-
     @abstractmethod
     def write(self, buf: bytes, target_system: int) -> int:
         """Write to the peer(s); return the number of destinations reached."""
@@ -251,9 +248,6 @@ class _UdpTransport(_Transport):
             if self.broadcast and not self.server:
                 self.dest, self.broadcast = addr, False
         return out
-
-    def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
-        return self.senders.admit(msg._header.srcSystem, addr, msg._type, msg._signed, now, events)
 
     def reachable(self, target_system: int) -> bool:
         if not self.server:
@@ -877,16 +871,17 @@ class Link:
             self._parser.reset()
             return
         self._n_bad += bad
-        admit = self._transport.admit if addr is not None else None
+        admit = self.senders.admit if addr is not None else None  # (only UDP reads have an address)
         for m in msgs:
-            if admit is not None and not admit(m, addr, t_mono, events):
+            h = m._header
+            if admit is not None and not admit(h.srcSystem, addr, m._type, m._signed, t_mono, events):
                 self._n_foreign += 1
                 continue
             records.append((m._msgbuf, t_wall))
-            if m._header.msgId < 0:  # MAVLink_unknown: logged, not delivered
+            if h.msgId < 0:  # MAVLink_unknown: logged, not delivered
                 self._n_unknown += 1
                 continue
-            out.append(Received(m, t_wall, t_mono))
+            out.append(_new_tuple(Received, (m, t_wall, t_mono)))  # Received(...) without its Python __new__
 
     def _reader(self) -> None:
         """The reader thread of a stream link."""
