@@ -511,7 +511,8 @@ def receive(args: argparse.Namespace) -> int:
     result = {"n": args.n, "rate_hz": args.rate, "seconds": args.seconds, "parsers": parsers, "runs": runs,
               "summary": summary}
     (out / "receive.json").write_text(json.dumps(result, indent=2) + "\n")
-    lines = [f"Receive path, {args.n} vehicles ({sum(MIX_PER_S.values())} messages/s each), "
+    per_vehicle = len(datagrams) / 2.0 / args.n
+    lines = [f"Receive path, {args.n} vehicles ({per_vehicle:.0f} messages/s each), "
              f"median of {args.repeat} x {args.seconds:g} s, event-loop thread CPU:", "",
              "| tree | us per message | min-max | loop CPU % of a core | messages/s |", "|---|---|---|---|---|"]
     for name, sm in summary.items():
@@ -519,7 +520,8 @@ def receive(args: argparse.Namespace) -> int:
         lines.append(f"| {name} | {u['median']:.1f} | {u['min']:.1f}-{u['max']:.1f} | "
                      f"{sm['loop_cpu_pct']['median']:.1f} | {sm['messages_per_s']:.0f} |")
     lines += ["", "Parse only (same datagrams, this process): pymavlink `parse_buffer` "
-              f"{parsers['pymavlink_us']:.2f} us, `PacketParser.parse` {parsers['receive_us']:.2f} us per message ({parsers['ratio']:.1f}x)."]
+              f"{parsers['pymavlink_us']:.2f} us, `PacketParser.parse` {parsers['receive_us']:.2f} us per message "
+              f"({parsers['ratio']:.1f}x)."]
     (out / "receive.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
@@ -787,7 +789,7 @@ def per_unit_costs(res: dict) -> dict | None:
     if not split or not m.get("station_cpu_pct") or not m.get("telemetry_msgs_per_s") or not ticks:
         return None
     cpu_s = m["station_cpu_pct"] / 100.0  # core-seconds per second
-    vehicle_ticks_per_s = res["n"] * res["rate_hz"]
+    vehicle_ticks_per_s = res["n"] * min(res["rate_hz"], ticks / max(1e-9, m["duration_s"]))
     return {"us_per_message": 1e6 * cpu_s * split["receive"] / m["telemetry_msgs_per_s"],
             "us_per_vehicle_tick": 1e6 * cpu_s * split["ticks"] / vehicle_ticks_per_s,
             "receive_cpu_pct": 100 * cpu_s * split["receive"], "ticks_cpu_pct": 100 * cpu_s * split["ticks"],
