@@ -759,15 +759,16 @@ TICK_FRAMES = ("Station._streamer",)
 
 
 def cpu_split(raw: Path) -> dict:
-    """Shares of the station's busy main-thread samples (py-spy raw; samples waiting in
-    ``epoll`` left out) in the receive path, in the command ticks and elsewhere."""
+    """Shares of the station's busy main-thread samples (py-spy raw, of the GIL holder:
+    ``run`` uses ``--gil``; samples waiting in ``epoll`` left out) in the receive path, in
+    the command ticks and elsewhere."""
     busy = receive = tick = 0
     for line in raw.read_text().splitlines():
         stack, _, n = line.rpartition(" ")
         if not n.isdigit() or "MainThread" not in stack.split(";")[0]:
             continue
         leaf = stack.rsplit(";", 1)[-1]
-        if leaf.startswith(("select (selectors.py", "poll (selectors.py")):
+        if "select (selectors.py" in leaf or "poll (selectors.py" in leaf:  # waiting for the next event
             continue
         k = int(n)
         busy += k
@@ -850,10 +851,12 @@ def run_cases(args: argparse.Namespace) -> int:
                                                1.0 / rate, (summ.get("command_ticks") or {}).get("ticks", 0), sysids)
         if (folder / "pyspy.raw").exists():
             res["profile"] = pyspy_table(folder / "pyspy.raw")
-            res["cpu_split"] = cpu_split(folder / "pyspy.raw")
-            res["per_unit"] = per_unit_costs(res)
         if (folder / "pyspy_gil.raw").exists():
             res["profile_gil"] = pyspy_table(folder / "pyspy_gil.raw")
+            # the GIL holder's samples: a thread preempted in a system call (sendto waking a
+            # mock) has released the GIL, so these are nearer the CPU than all active samples
+            res["cpu_split"] = cpu_split(folder / "pyspy_gil.raw")
+            res["per_unit"] = per_unit_costs(res)
         results.append(res)
         _save(out, results, args.duration)
     md = station_table(results)
