@@ -20,6 +20,7 @@ when asked for (:class:`gcs.strategy.Prediction` keeps the block states).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -37,6 +38,7 @@ from .types import FloatArray
 ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
 
 _DENSE, _MODAL, _PER_DRONE = 0, 1, 2
+_POOL_PREFIX = "gcs-axis"  # the thread names of gcs.games._axis_pool
 
 BATCHED_MIN_N = 64
 """Modal teams from this size on predict in runs with one mode-to-drone product per run
@@ -129,6 +131,25 @@ def _modal_run(ad, bd, G_steady, G_tail, k_steady, g, k0, j0, j1, w_first, zs, w
                 zs[j + 1, bi, r] = acc
 
 
+def _matmul_split(A: FloatArray, B: FloatArray) -> FloatArray:
+    """A @ B, the rows of B^T (columns of the result) in two halves on the planner's two
+    threads when B has many columns (numpy releases the GIL in the product; BLAS itself may
+    be held to one thread, as while planning)."""
+    cols = B.shape[1]
+    if cols < 256 or threading.current_thread().name.startswith(_POOL_PREFIX):
+        return A @ B  # (inside the pool itself: no waiting on its other thread)
+    from .games import _axis_pool
+
+    out = np.empty((A.shape[0], cols))
+    half = cols // 2
+
+    def part(sl: slice) -> None:
+        np.matmul(A, B[:, sl], out=out[:, sl])
+
+    list(_axis_pool(2).map(part, (slice(0, half), slice(half, cols))))
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class _Axis:
     ad: FloatArray  # (b, kb, kb) block plant
@@ -149,7 +170,9 @@ class Predictor:
         self.n = law.n
         self.batched = law.n >= batched_min_n
         """Modal axes predict in runs (module docstring); False: tick by tick (the reference)."""
+        self._c_order: dict[int, FloatArray] = {}  # one C-ordered copy per mode matrix the axes share
         self.axes: dict[Axis, _Axis] = {a: self._build(a) for a in AXES}
+        del self._c_order
 
     def _build(self, axis: Axis) -> _Axis:
         basis = self.law.laws[axis].basis
@@ -163,8 +186,14 @@ class Predictor:
         else:
             raise TypeError(f"no predictor for a {type(basis).__name__}")
         i = AXIS_INPUT[axis]
-        return _Axis(np.ascontiguousarray(ad), np.ascontiguousarray(bd), np.ascontiguousarray(T),
-                     np.ascontiguousarray(T_inv), mode, self.bounds.lower[:, i].copy(), self.bounds.upper[:, i].copy())
+        return _Axis(np.ascontiguousarray(ad), np.ascontiguousarray(bd), self._contiguous(T),
+                     self._contiguous(T_inv), mode, self.bounds.lower[:, i].copy(), self.bounds.upper[:, i].copy())
+
+    def _contiguous(self, M: FloatArray) -> FloatArray:
+        """M in C order, copied once for every axis that shares it (N = 1000: 8 MB each)."""
+        if id(M) not in self._c_order:
+            self._c_order[id(M)] = np.ascontiguousarray(M)
+        return self._c_order[id(M)]
 
     def predict_axis(self, axis: Axis, k0: int, x0: FloatArray, n: int, knows: bool) -> tuple[FloatArray, FloatArray]:
         """States (n+1, N k) and protected inputs (n, N) of one axis from tick k0."""
@@ -176,59 +205,93 @@ class Predictor:
         """Block states (n+1, b, kb) and protected inputs (n, N) of one axis from tick k0."""
         ax = self.axes[axis]
         L = self.law.laws[axis]
+        if ax.mode == _MODAL and self.batched:
+            return self._predict_runs([axis], int(k0), [np.asarray(x0, dtype=float)], n, bool(knows))[axis]
         zs = np.empty((n + 1,) + L.basis.shape[:2])
         zs[0] = L.basis.to_blocks(np.asarray(x0, dtype=float))
         us = np.empty((n, self.n))
-        if ax.mode == _MODAL and self.batched:
-            self._predict_runs(ax, L, int(k0), n, bool(knows), zs, us)
-        else:
-            _predict_kernel(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, ax.T, ax.T_inv, ax.mode,
-                            ax.lo, ax.hi, int(k0), bool(knows), zs, us)
+        _predict_kernel(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, ax.T, ax.T_inv, ax.mode,
+                        ax.lo, ax.hi, int(k0), bool(knows), zs, us)
         return zs, us
 
-    @staticmethod
-    def _predict_runs(ax: _Axis, L, k0: int, n: int, knows: bool, zs: FloatArray, us: FloatArray) -> None:
-        """The modal prediction in runs (module docstring): fills zs (n+1, b, kb) and us (n, N)."""
-        ws = np.empty((n, zs.shape[1]))
+    def _predict_runs(self, axes: list[Axis], k0: int, x0s: list[FloatArray], n: int,
+                      knows: bool) -> dict[Axis, tuple[FloatArray, FloatArray]]:
+        """The modal prediction in runs (module docstring) of axes that share one T: block
+        states (n+1, b, kb) and protected inputs (n, N) per axis.
+
+        The axes advance together, so that each product with T (or T^-1) serves all of them:
+        one pass over the N x N matrix per round instead of one per axis, the product split
+        over the planner's two threads (by rows of T)."""
+        T, T_inv = self.axes[axes[0]].T, self.axes[axes[0]].T_inv
+        N = self.n
+        laws = [self.law.laws[a] for a in axes]
+        kbs = [L.basis.shape[1] for L in laws]
+        Z0 = _matmul_split(T_inv, np.concatenate([x.reshape(N, kb) for x, kb in zip(x0s, kbs, strict=True)], 1))
+        zs = [np.empty((n + 1, N, kb)) for kb in kbs]
+        col = 0
+        for z, kb in zip(zs, kbs, strict=True):
+            z[0] = Z0[:, col:col + kb]
+            col += kb
+        us = [np.empty((n, N)) for _ in axes]
+        ws = [np.empty((n, N)) for _ in axes]
         none = np.empty(0)
         # A first run of 8 ticks (where a measured start clips, if anywhere), then the rest at
         # once (one large product is cheaper than several small ones); once a clip has cut a
         # long run, runs of 8, 16, 32, ... (a wasted run costs at most what came before it).
-        j, run, rest_at_once = 0, 8, True
-        while j < n:
-            j1 = n if not knows else min(n, j + run)
-            _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, j, j1, none, zs, ws)
-            U = ws[j:j1] @ ax.T.T  # (j1 - j, N): the drones' inputs of the run
-            np.clip(U, ax.lo, ax.hi, out=us[j:j1])
-            if not knows:
+        state = [[0, 8, True] for _ in axes]  # per axis: next tick j, run length, rest at once
+        while True:
+            live = [i for i, st in enumerate(state) if st[0] < n]
+            if not live:
                 break
-            out = np.flatnonzero(np.any(us[j:j1] != U, axis=1))
-            if out.size == 0:
-                j, run = j1, (n if rest_at_once else 2 * run)
-                continue
-            jc = j + int(out[0])  # the first clipped tick: step it with the clipped inputs, in modes
-            _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, jc, jc + 1,
-                       ax.T_inv @ us[jc], zs, ws)
-            rest_at_once &= j1 - j <= 8
-            j, run = jc + 1, 8  # one product reads T once: 8 rows cost about what 1 does
+            spans = []
+            for i in live:
+                j, run, _ = state[i]
+                ax, L = self.axes[axes[i]], laws[i]
+                j1 = n if not knows else min(n, j + run)
+                _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, j, j1, none, zs[i], ws[i])
+                spans.append((i, j, j1))
+            U = _matmul_split(np.concatenate([ws[i][j:j1] for i, j, j1 in spans]), T.T)  # the drones' inputs
+            row = 0
+            clipped = []
+            for i, j, j1 in spans:
+                ax, Ui = self.axes[axes[i]], U[row:row + j1 - j]
+                row += j1 - j
+                np.clip(Ui, ax.lo, ax.hi, out=us[i][j:j1])
+                if not knows:
+                    state[i][0] = n
+                    continue
+                out = np.flatnonzero(np.any(us[i][j:j1] != Ui, axis=1))
+                if out.size == 0:
+                    state[i][0], state[i][1] = j1, (n if state[i][2] else 2 * state[i][1])
+                    continue
+                clipped.append((i, j + int(out[0]), j1 - j))
+            if clipped:  # the first clipped tick of each: stepped with the clipped inputs, in modes
+                Wc = _matmul_split(T_inv, np.stack([us[i][jc] for i, jc, _ in clipped], 1))
+                for c, (i, jc, span) in enumerate(clipped):
+                    ax, L = self.axes[axes[i]], laws[i]
+                    _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, jc, jc + 1,
+                               np.ascontiguousarray(Wc[:, c]), zs[i], ws[i])
+                    state[i][2] &= span <= 8
+                    state[i][0], state[i][1] = jc + 1, 8  # one product reads T once: 8 rows cost about what 1 does
+        return {a: (zs[i], us[i]) for i, a in enumerate(axes)}
 
     def predict(self, k0: int, x0: FloatArray, n: int, knows: bool) -> tuple[Callable[[], FloatArray], FloatArray]:
         """Protected inputs (n, N, 4) from x0 (N, 10) at tick k0, and a function that gives
         the team states (n+1, N, 10) (mapped from the modes when called: O(n N^2) for a
         modal team, which the commands do not need)."""
         us = np.empty((n, self.n, 4))
-
-        def one(axis: Axis) -> FloatArray:
-            zs, us[:, :, AXIS_INPUT[axis]] = self.predict_blocks(axis, k0, x0[:, list(AXIS_STATES[axis])].reshape(-1),
-                                                                  n, knows)
-            return zs
-
-        if self.batched:  # O(n N^2) per axis: the axes on the planner's two threads
-            from .games import _axis_pool
-
-            blocks = dict(zip(AXES, _axis_pool(2).map(one, AXES), strict=True))
-        else:
-            blocks = {axis: one(axis) for axis in AXES}
+        blocks: dict[Axis, FloatArray] = {}
+        shared: dict[int, list[Axis]] = {}  # batched modal axes by their T: advanced together
+        for axis in AXES:
+            x0a = x0[:, list(AXIS_STATES[axis])].reshape(-1)
+            if self.batched and self.axes[axis].mode == _MODAL:
+                shared.setdefault(id(self.axes[axis].T), []).append(axis)
+                continue
+            blocks[axis], us[:, :, AXIS_INPUT[axis]] = self.predict_blocks(axis, k0, x0a, n, knows)
+        for axes in shared.values():
+            x0s = [x0[:, list(AXIS_STATES[a])].reshape(-1) for a in axes]
+            for axis, (zs, ua) in self._predict_runs(axes, int(k0), x0s, n, bool(knows)).items():
+                blocks[axis], us[:, :, AXIS_INPUT[axis]] = zs, ua
 
         def states() -> FloatArray:
             xs = np.empty((n + 1, self.n, 10))
