@@ -33,14 +33,17 @@ at once with numpy (:class:`RecordTable`).
 from __future__ import annotations
 
 import os
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 
 from ..mavlink.link import mavlink
+from ..numba_cache import ensure_locator
+
+ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
 
 if TYPE_CHECKING:
     from typing_extensions import Buffer
@@ -65,6 +68,59 @@ _T_MAX_US = 4_102_444_800 * 1_000_000
 """2100-01-01."""
 _T_WINDOW_US = 3 * 24 * 3600 * 1_000_000
 """Largest jump between consecutive record times (pymavlink's 3 days)."""
+
+
+def _crc_extra_array(extra: dict[int, bytes]) -> np.ndarray:
+    """CRC_EXTRA by message id as an int16 array, -1 for ids the dialect does not know."""
+    out = np.full(max(extra) + 1, -1, dtype=np.int16)
+    for mid, e in extra.items():
+        out[mid] = e[0]
+    return out
+
+
+@njit(cache=True, inline="always")
+def _x25(crc, b):  # pragma: no cover - compiled
+    """One byte of CRC-16/MCRF4XX (X.25, as pymavlink's x25crc), on uint32."""
+    tmp = (b ^ (crc & np.uint32(0xFF))) & np.uint32(0xFF)
+    tmp = (tmp ^ (tmp << np.uint32(4))) & np.uint32(0xFF)
+    out = (crc >> np.uint32(8)) ^ (tmp << np.uint32(8)) ^ (tmp << np.uint32(3)) ^ (tmp >> np.uint32(4))
+    return out & np.uint32(0xFFFF)
+
+
+@njit(cache=True, nogil=True)
+def _scan_fast(d, p, extra, last_us, window, out, count):  # pragma: no cover - compiled
+    """The scan's fast path, compiled: from offset ``p`` of the file bytes ``d`` (uint8),
+    every record that is an unsigned MAVLink 2 packet of a known id (``extra[id] >= 0``),
+    whole, with its time within ``window`` us of the last good one (``last_us`` >= 0) and
+    its CRC-16/MCRF4XX good, is appended to ``out[count:]``. Stops at the first record
+    that is not (the Python scan then checks it in full). Returns (p, count, last_us)."""
+    n = d.shape[0]
+    while p < n:
+        q = p + 8
+        if q + 12 > n or d[q] != 0xFD or d[q + 2] != 0:
+            break
+        length = np.int64(d[q + 1])
+        crc_at = q + 10 + length
+        end = crc_at + 2
+        mid = np.int64(d[q + 7]) | (np.int64(d[q + 8]) << 8) | (np.int64(d[q + 9]) << 16)
+        if end > n or mid >= extra.shape[0] or extra[mid] < 0 or d[p] >= 0x40:
+            break  # (a first byte >= 0x40: a time beyond 2^62 us, for the full check)
+        t_us = np.int64(0)
+        for i in range(p, q):
+            t_us = (t_us << 8) | np.int64(d[i])
+        if t_us - last_us > window or last_us - t_us > window:
+            break
+        crc = np.uint32(0xFFFF)
+        for i in range(q + 1, crc_at):
+            crc = _x25(crc, np.uint32(d[i]))
+        crc = _x25(crc, np.uint32(extra[mid]))
+        if crc != (np.uint32(d[crc_at]) | (np.uint32(d[crc_at + 1]) << 8)):
+            break
+        out[count] = p
+        count += 1
+        last_us = t_us
+        p = end
+    return p, count, last_us
 
 
 def crc_extra_table() -> dict[int, bytes]:
@@ -199,10 +255,17 @@ class _Checker:
 
 
 def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
-    """Split ``data`` (a whole tlog) into valid records; see the module docstring."""
+    """Split ``data`` (a whole tlog) into valid records; see the module docstring.
+
+    Runs of well-formed records (unsigned MAVLink 2, known id, time in the window, CRC
+    good: nearly all of a station's log) go through the compiled :func:`_scan_fast`; every
+    other record through the full check in Python."""
     chk = _Checker(data)
     n = len(data)
-    offsets = array("q")
+    buf = np.frombuffer(data, dtype=np.uint8)
+    extra_arr = _crc_extra_array(chk.extra)
+    offsets = np.empty(n // 20 + 1, dtype=np.int64)  # a record is at least 8 + 12 bytes
+    count = 0
     unverified: list[int] = []  # indices into offsets
     skipped: list[SkippedRegion] = []
     pending = -1  # offset of a tentatively accepted unknown-id record
@@ -213,6 +276,11 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
     d = data
     last_us = -_T_WINDOW_US * 10
     while p < n:
+        if pending < 0 and last_us >= 0:
+            p2, count, last_us = _scan_fast(buf, p, extra_arr, last_us, _T_WINDOW_US, offsets, count)
+            p, count, last_us = int(p2), int(count), int(last_us)
+            if p >= n:
+                break
         # fast path: an unsigned MAVLink 2 packet of a known id, time in the window
         q = p + 8
         if q + 12 <= n and d[q] == _MAGIC_V2 and d[q + 2] == 0:
@@ -224,7 +292,8 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
                 t_us = from_bytes(d[p:q], "big")
                 if (-_T_WINDOW_US <= t_us - last_us <= _T_WINDOW_US
                         and _mcrf4xx(extra, _mcrf4xx(d[q + 1:crc_at], 0xFFFF)) == (d[crc_at] | (d[crc_at + 1] << 8))):
-                    offsets.append(p)
+                    offsets[count] = p
+                    count += 1
                     last_us = t_us
                     p = end
                     continue
@@ -232,17 +301,20 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
         end, status = check(p)
         if status == 1:
             if pending >= 0:
-                unverified.append(len(offsets))
-                offsets.append(pending)
+                unverified.append(count)
+                offsets[count] = pending
+                count += 1
                 pending = -1
-            offsets.append(p)
+            offsets[count] = p
+            count += 1
             last_us = chk.accept(p)
             p = end
             continue
         if status == 2:
             if pending >= 0:  # two unknown ids in a row: keep the first, framing agreed
-                unverified.append(len(offsets))
-                offsets.append(pending)
+                unverified.append(count)
+                offsets[count] = pending
+                count += 1
             pending = p
             p = end
             continue
@@ -250,8 +322,9 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
         last_t = chk.last_us / 1e6 if chk.last_us is not None else None
         if status == -1:  # the file ends inside this record
             if pending >= 0:  # a cut tail says nothing against the unknown-id record before
-                unverified.append(len(offsets))
-                offsets.append(pending)
+                unverified.append(count)
+                offsets[count] = pending
+                count += 1
                 pending = -1
             skipped.append(SkippedRegion(p, n - p, "truncated", last_t))
             break
@@ -261,9 +334,10 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
         skipped.append(SkippedRegion(p, nxt - p, "corrupt", last_t))
         p = nxt
     if pending >= 0:  # an unknown id ending the file exactly
-        unverified.append(len(offsets))
-        offsets.append(pending)
-    off = np.frombuffer(offsets, dtype=np.int64).copy() if len(offsets) else np.zeros(0, np.int64)
+        unverified.append(count)
+        offsets[count] = pending
+        count += 1
+    off = offsets[:count].copy()
     unv = np.zeros(off.size, dtype=bool)
     if unverified:
         unv[np.array(unverified, dtype=np.int64)] = True
