@@ -21,9 +21,23 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
+from numba import njit
 
 from ..mavlink.link import mavlink
+from ..numba_cache import ensure_locator
 from .framing import RecordTable, TlogScan, scan_tlog
+
+ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
+
+
+@njit(cache=True, nogil=True)
+def _gather_payloads(buf, offsets, lengths, out):  # pragma: no cover - compiled
+    """out[i, :lengths[i]] = buf[offsets[i]:offsets[i] + lengths[i]], the rest of row i
+    zero (``out`` comes zeroed): MAVLink 2 truncates a payload's trailing zeros."""
+    for i in range(offsets.shape[0]):
+        o = offsets[i]
+        for j in range(lengths[i]):
+            out[i, j] = buf[o + j]
 
 __all__ = ["LogData", "Series", "load_log", "message_dtype", "msgid_of", "name_of"]
 
@@ -149,12 +163,10 @@ class LogData:
             fields = np.zeros(0, dtype=dt)
         else:
             po = r.payload_offset[idx]
-            pl = np.minimum(r.payload_length[idx], size)
-            cols = np.arange(size)
-            take = po[:, None] + cols[None, :]
-            valid = cols[None, :] < pl[:, None]
-            np.minimum(take, self._buf.size - 1, out=take)
-            raw = np.where(valid, self._buf[take], 0).astype(np.uint8)
+            pl = np.clip(np.minimum(r.payload_length[idx], size), 0, np.maximum(self._buf.size - po, 0))
+            raw = np.zeros((idx.size, size), dtype=np.uint8)
+            _gather_payloads(self._buf, np.ascontiguousarray(po, dtype=np.int64),
+                             np.ascontiguousarray(pl, dtype=np.int64), raw)
             fields = raw.view(dt).ravel()
         return Series(name, idx, r.time[idx], r.sysid[idx], r.compid[idx], fields)
 
