@@ -3,6 +3,7 @@
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
                           [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
+                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only-replay]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
 references (the naive dense ODE solve, scipy's CARE, the per-tick numpy recursion) run
@@ -13,7 +14,12 @@ and the tick-by-tick compiled predictor for the re-plan. ``--sim`` times
 ``gcs sim missions/waypoints.yaml`` (plots included) in subprocesses; ``--cold`` times the
 first plan and prediction of a process with an empty numba cache (a fresh install) against
 one with the cache filled. Wall times on a shared machine: medians, with CPU seconds beside.
-``--nash x,heading`` compares the Nash solver with PyDiffGame on those axes
+``--replay TLOG`` times
+``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
+and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
+the same commands of the gcs package in another tree run after run (a ratio in the same
+conditions); ``--only-replay`` skips everything else. ``--nash x,heading`` compares the Nash
+solver with PyDiffGame on those axes
 (tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
 figure beside its target (issue 5).
 """
@@ -191,6 +197,8 @@ def _targets(rows: list[dict], figures: dict) -> None:
         ("N=1000 homogeneous re-plan (100 ticks), ms", find("N=1000 homogeneous chain re-plan to next"), 50.0, "<="),
         ("gcs sim waypoints (plots), ms", find("gcs sim missions/waypoints.yaml"), 2000.0, "<="),
         ("first plan, empty numba cache (warm-up), s", figures.get("first_plan_s_empty_warm-up"), 3.0, "<="),
+        ("gcs replay, tick records, ms", find("gcs replay (tick records)"), 5000.0, "<="),
+        ("gcs replay, --ignore-tick-records, ms", find("gcs replay (--ignore-tick-records)"), 10000.0, "<="),
         ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
     ]
     print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
@@ -202,6 +210,42 @@ def _targets(rows: list[dict], figures: dict) -> None:
         out.append({"figure": name, "measured": got, "target": f"{op} {target:g}", "met": met})
         print(f"{name:<48} {got:12.4g} {op + ' ' + format(target, 'g'):>10}  {'yes' if met else 'NO'}")
     figures["targets"] = out
+
+
+def bench_replay(tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict) -> None:
+    """``gcs replay TLOG`` end to end (a subprocess each: imports, reading, states,
+    identification, report and plots), from the station's tick records and with
+    ``--ignore-tick-records``; this tree and ``ref_tree`` run after run. Adds the cases, the
+    report's own stage timings (metrics.json ``timings_s``) and the ratios to ``figures``."""
+    trees = [("", ROOT)] + ([(" reference tree", ref_tree)] if ref_tree else [])
+    modes = [("tick records", []), ("--ignore-tick-records", ["--ignore-tick-records"])]
+    runs: dict[str, list[dict]] = {}
+    stages: dict[str, list[dict]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _, cwd in trees:  # once unmeasured: each tree's numba cache filled
+            timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", tmp], 1, cwd=cwd)
+        for _ in range(repeat):
+            for mode, extra in modes:
+                for label, cwd in trees:
+                    out = Path(tmp) / "report"
+                    r = timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", str(out)] + extra,
+                                         1, cwd=cwd)
+                    key = f"gcs replay ({mode}){label}"
+                    runs.setdefault(key, []).append(r)
+                    stages.setdefault(key, []).append(json.loads((out / "metrics.json").read_text())["timings_s"])
+    for key, rs in runs.items():
+        walls = [r["median_ms"] for r in rs]
+        r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
+             "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
+        st = {k: statistics.median(s[k] for s in stages[key]) for k in stages[key][0]}
+        add(key, r, "wall; CPU of the child; stages " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in st.items()),
+            stages_s=st)
+    if ref_tree:
+        for mode, _ in modes:
+            figures[f"ratio_replay_{mode.strip('-').replace(' ', '_').replace('-', '_')}_reference_over_this"] = (
+                statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"])
+                / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"]))
+    figures["replay_log"] = {"path": str(tlog), "bytes": tlog.stat().st_size}
 
 
 def main() -> None:
@@ -218,6 +262,11 @@ def main() -> None:
     ap.add_argument("--sim-ref", default="", metavar="DIR",
                     help="with --sim: also time gcs sim of the gcs package in DIR (e.g. main's tree), interleaved")
     ap.add_argument("--cold-repeat", type=int, default=3, help="rounds of --cold (each: 4 processes)")
+    ap.add_argument("--replay", default="", metavar="TLOG", help="time gcs replay TLOG (subprocesses)")
+    ap.add_argument("--replay-ref", default="", metavar="DIR",
+                    help="with --replay: also time gcs replay of the gcs package in DIR (e.g. main's tree), interleaved")
+    ap.add_argument("--replay-repeat", type=int, default=3, help="runs of each --replay case")
+    ap.add_argument("--only-replay", action="store_true", help="with --replay: skip every other case")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -230,6 +279,15 @@ def main() -> None:
               flush=True)
 
     print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10} {'CPU ms':>10}")
+    if args.replay:
+        bench_replay(Path(args.replay).resolve(), Path(args.replay_ref).resolve() if args.replay_ref else None,
+                     args.replay_repeat, add, figures)
+        if args.only_replay:
+            _targets(rows, figures)
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(figures, indent=2))
+            print(f"wrote {args.out}")
+            return
     paper = load_mission(ROOT / "missions" / "paper.yaml")
     team, models, form200, h200 = grid_ref(paper, 200.0)
     _, _, form50, h50 = grid_ref(paper, 50.0)
