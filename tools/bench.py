@@ -4,6 +4,7 @@
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
                           [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
                           [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only-replay]
+                          [--large-ref DIR [--large-ref-repeat 3]]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
 references (the naive dense ODE solve, scipy's CARE, the per-tick numpy recursion) run
@@ -14,6 +15,8 @@ and the tick-by-tick compiled predictor for the re-plan. ``--sim`` times
 ``gcs sim missions/waypoints.yaml`` (plots included) in subprocesses; ``--cold`` times the
 first plan and prediction of a process with an empty numba cache (a fresh install) against
 one with the cache filled. Wall times on a shared machine: medians, with CPU seconds beside.
+``--large-ref DIR`` times the N = 1000 plan and re-plan of this tree and of the gcs package in
+DIR (e.g. main's tree) in subprocesses, run after run (a ratio in the same conditions).
 ``--replay TLOG`` times
 ``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
 and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
@@ -119,6 +122,35 @@ print(time.perf_counter() - t1)
 """The first plan and prediction of a process (waypoints mission), after loading the
 mission (the planner's imports included), with argument ``warmup`` after :mod:`gcs.warmup`
 (as ``gcs fly`` and ``gcs sim`` start it)."""
+
+
+LARGE_CHILD = """
+import json, statistics, time
+import numpy as np
+from threadpoolctl import threadpool_limits
+from gcs.studies.scale import team_plan, TS
+from gcs.strategy import predict
+with threadpool_limits(1):
+    team_plan(1000, "chain", False)
+    out = {"plan": [], "plan_cpu": [], "replan": [], "replan_cpu": []}
+    for i in range(5):
+        t0, c0 = time.perf_counter(), time.process_time()
+        pl = team_plan(1000, "chain", False)
+        out["plan"].append(time.perf_counter() - t0)
+        out["plan_cpu"].append(time.process_time() - c0)
+    kmid = pl.n_ticks // 2
+    x0 = pl.ref[kmid] + 0.05 * np.random.default_rng(0).normal(size=pl.ref[kmid].shape)
+    n_next = int(round(TS / pl.h))
+    predict(pl, kmid, x0, n_next, True)
+    for i in range(9):
+        t0, c0 = time.perf_counter(), time.process_time()
+        predict(pl, kmid, x0, n_next, True)
+        out["replan"].append(time.perf_counter() - t0)
+        out["replan_cpu"].append(time.process_time() - c0)
+print(json.dumps({k: statistics.median(v) for k, v in out.items()}))
+"""
+"""The N = 1000 plan (5 runs) and re-plan (9 runs, mid-mission, 100 ticks, as ``--large``) of
+one process, medians in s (wall and CPU of the process), BLAS on one thread."""
 
 
 def grid_ref(mission, rate_hz: float):
@@ -262,6 +294,9 @@ def main() -> None:
     ap.add_argument("--sim-ref", default="", metavar="DIR",
                     help="with --sim: also time gcs sim of the gcs package in DIR (e.g. main's tree), interleaved")
     ap.add_argument("--cold-repeat", type=int, default=3, help="rounds of --cold (each: 4 processes)")
+    ap.add_argument("--large-ref", default="", metavar="DIR",
+                    help="N=1000 plan and re-plan of this tree and of the gcs package in DIR, run after run")
+    ap.add_argument("--large-ref-repeat", type=int, default=3, help="rounds of --large-ref (each: 2 processes)")
     ap.add_argument("--replay", default="", metavar="TLOG", help="time gcs replay TLOG (subprocesses)")
     ap.add_argument("--replay-ref", default="", metavar="DIR",
                     help="with --replay: also time gcs replay of the gcs package in DIR (e.g. main's tree), interleaved")
@@ -426,6 +461,26 @@ def main() -> None:
                 tracemalloc.stop()
             figures[f"peak_traced_mib_N{n}"] = peak
             print(f"{label + ' peak traced memory of the plan (MiB)':<58} {peak:10.1f}", flush=True)
+
+    if args.large_ref:  # this tree and another one, run after run, N = 1000 plan and re-plan
+        trees = [("", ROOT), (" reference tree", Path(args.large_ref).resolve())]
+        got: dict[str, list[dict]] = {}
+        for _ in range(args.large_ref_repeat):
+            for label, cwd in trees:
+                r = timed_subprocess([sys.executable, "-c", LARGE_CHILD], 1, cwd=cwd)
+                got.setdefault(label, []).append(json.loads(r["_out"].strip().splitlines()[-1]))
+        for label, rs in got.items():
+            for what, name in (("plan", "N=1000 homogeneous chain plan (subprocess)"),
+                               ("replan", "N=1000 homogeneous chain re-plan, 100 ticks (subprocess)")):
+                walls = [1e3 * r[what] for r in rs]
+                res = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls),
+                       "runs": len(rs), "cpu_median_ms": statistics.median(1e3 * r[what + "_cpu"] for r in rs)}
+                add(name + label, res, "median of each process's medians; CPU of the process")
+        for what in ("plan", "replan"):
+            for kind in ("", "_cpu"):
+                figures[f"ratio_N1000_{what}{kind}_reference_over_this"] = (
+                    statistics.median(r[what + kind] for r in got[" reference tree"])
+                    / statistics.median(r[what + kind] for r in got[""]))
 
     if args.sim:  # this tree and, with --sim-ref, another one, run after run
         gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
