@@ -37,7 +37,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .law import AffineLaw, TeamLaw
-from .lq import BlockProblem, continuous_law, sampled_law, sampled_laws
+from .lq import BlockProblem, continuous_law, sampled_law
 from .modal import Basis, DenseBasis, ModalBasis, modal_basis, per_drone_basis
 from .model import (
     AXES,
@@ -50,7 +50,7 @@ from .model import (
     axis_drone_matrices,
     axis_team_matrices,
 )
-from .reference import BlockReference, FormationReference
+from .reference import FormationReference
 from .team import Team
 from .types import FloatArray, Matrix
 
@@ -178,53 +178,6 @@ def pareto_axis_law(
     dense = pareto_axis_problem(team, models, axis)
     pr = BlockProblem(*(M[None] for M in (dense.A, dense.B, dense.Q, dense.R, dense.QT)))
     return _solve_blocks(pr, DenseBasis(dense.A.shape[0], team.n), design, h, ref_axis)
-
-
-MIRROR_XY = np.array([1.0, 1.0, -1.0])
-"""The sign change S of the y axis' states (y, ydot, phi) that maps them to x's (x, xdot,
-theta): the roll phi tilts towards -y where the pitch theta tilts towards +x
-(:mod:`gcs.model`), so with a_phi = a_theta the y modes are the x modes under
-z_y = S z_x and w_y = -w_x."""
-
-
-def _mirrored(x: BlockProblem, y: BlockProblem) -> bool:
-    """y's blocks are x's under :data:`MIRROR_XY` (z -> S z, w -> -w), bit for bit."""
-    S = MIRROR_XY
-    return (x.A.shape == y.A.shape and x.B.shape[2] == 1
-            and np.array_equal(y.A, S[:, None] * x.A * S[None, :]) and np.array_equal(y.B, -(S[:, None] * x.B))
-            and all(np.array_equal(My, Mx) and np.array_equal(Mx, S[:, None] * Mx * S[None, :])
-                    for Mx, My in ((x.Q, y.Q), (x.QT, y.QT)))
-            and np.array_equal(x.R, y.R))
-
-
-def pareto_xy_laws(
-    team: Team, models: list[VehicleModel], design: Design, h: float,
-    ref_x: FloatArray | FormationReference, ref_y: FloatArray | FormationReference, bases: dict | None = None,
-) -> tuple[AffineLaw, AffineLaw] | None:
-    """The cooperative game of the x and y axes with one Riccati pass, or None where that
-    does not hold exactly.
-
-    When the drones share one horizontal model (a_phi = a_theta, equal input weights on
-    both axes: the same modes), y's mode problems are x's under the sign change S =
-    :data:`MIRROR_XY` of the state and of the input. The Riccati recurrence then runs
-    once, for x (:func:`gcs.lq.sampled_laws` with two references): y is solved as x's
-    problem tracking S r_y, whose law (G', g') is y's as G_y = -G' S, g_y = -g'. Every
-    step of y's own pass would be the sign-changed step of x's (sign changes are exact in
-    floating point), so both laws equal :func:`pareto_axis_law`'s, bit for bit.
-    """
-    if design != "sampled":
-        return None
-    bases = {} if bases is None else bases  # one decomposition for both axes
-    mx, my = _modal_problem(team, models, "x", bases), _modal_problem(team, models, "y", bases)
-    if mx is None or my is None or mx[1] is not my[1] or not _mirrored(mx[0], my[0]):
-        return None
-    pr, basis = mx
-    rx, ry = basis.reference_blocks(ref_x), basis.reference_blocks(ref_y)
-    S = MIRROR_XY
-    ry_x = BlockReference(np.ascontiguousarray(ry.series * S), ry.scale, ry.offset * S, ry.which)
-    (law_x, law_m), _ = sampled_laws(pr, h, [rx, ry_x], basis)
-    minus_s = -S
-    return law_x, AffineLaw(basis, law_m.G_steady * minus_s, law_m.G_tail * minus_s, np.negative(law_m.g))
 
 
 def lqr_axis_law(
@@ -358,21 +311,9 @@ def solve_game(
             return lqr_axis_law(team, models, axis, design, h, ra)
         return nash_axis_law(team, models, axis, h, _dense_axis(ra), feedback=(game == "nash"))[0]
 
-    def job(axes: tuple[Axis, ...]) -> dict[Axis, AffineLaw]:
-        if axes == ("x", "y"):
-            xy = pareto_xy_laws(team, models, design, h, axis_reference(ref, "x"), axis_reference(ref, "y"), bases)
-            if xy is not None:
-                return dict(zip(axes, xy, strict=True))
-        return {axis: one(axis) for axis in axes}
-
-    # x and y first and together (one Riccati pass for both where they mirror each other)
-    jobs: list[tuple[Axis, ...]] = [("x", "y"), ("z",), ("heading",)] if game == "pareto" else [(a,) for a in AXES]
-    laws: dict[Axis, AffineLaw] = {}
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
-            for done in _axis_pool(workers).map(job, jobs):
-                laws.update(done)
+            laws = dict(zip(AXES, _axis_pool(workers).map(one, AXES), strict=True))
         else:
-            for axes in jobs:
-                laws.update(job(axes))
-    return TeamLaw(team.n, h, {axis: laws[axis] for axis in AXES})
+            laws = {axis: one(axis) for axis in AXES}
+    return TeamLaw(team.n, h, laws)

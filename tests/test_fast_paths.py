@@ -101,32 +101,6 @@ def test_shared_riccati_groups_and_references_are_bit_equal():
     assert not np.array_equal(laws[0].g, laws[1].g)
 
 
-@pytest.mark.parametrize("heterogeneous", [False, True])
-def test_x_and_y_share_one_riccati_pass_bit_equal(heterogeneous):
-    """With a_phi = a_theta, y's modes are x's under the sign change of the tilt and the
-    input: solved as a second reference of x's Riccati pass, both laws equal those of
-    their own passes bit for bit; with a_phi != a_theta the shared pass is refused."""
-    import dataclasses
-
-    from gcs.games import pareto_axis_law, pareto_xy_laws
-    from gcs.studies.scale import team_of, team_plan
-
-    plan = team_plan(12, "random", heterogeneous, hold_s=0.5)
-    team, models = team_of(12, "random", heterogeneous)
-    refs = [plan.formation.states(list(AXIS_STATES[a])) for a in ("x", "y")]
-    shared = pareto_xy_laws(team, models, "sampled", plan.h, *refs)
-    assert shared is not None
-    for axis, ref, law in zip(("x", "y"), refs, shared, strict=True):
-        alone = pareto_axis_law(team, models, axis, "sampled", plan.h, ref)
-        for name in ("G_steady", "G_tail", "g"):
-            np.testing.assert_array_equal(getattr(law, name), getattr(alone, name))
-        np.testing.assert_array_equal(law.g, plan.law.laws[axis].g)  # and the plan's laws are these
-    assert np.abs(shared[1].g).max() > 0 and not np.array_equal(np.abs(shared[0].g), np.abs(shared[1].g))
-    slower_roll = [dataclasses.replace(m, a_phi=m.a_phi * 1.5) for m in models]
-    assert pareto_xy_laws(team, slower_roll, "sampled", plan.h, *refs) is None
-    assert pareto_xy_laws(team, models, "continuous", plan.h, *refs) is None
-
-
 def test_tridiagonal_eigen_path_matches_numpy_eigh():
     """A chain's D^-1 Lbar D^-1 is tridiagonal: the tridiagonal solver's decomposition is the
     congruence of gcs.modal to rounding, and its laws equal those of numpy's eigh."""
