@@ -3,7 +3,7 @@
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
                           [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
-                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only-replay]
+                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only]
                           [--large-ref DIR [--large-ref-repeat 3]]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
@@ -21,7 +21,7 @@ DIR (e.g. main's tree) in subprocesses, run after run (a ratio in the same condi
 ``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
 and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
 the same commands of the gcs package in another tree run after run (a ratio in the same
-conditions); ``--only-replay`` skips everything else. ``--nash x,heading`` compares the Nash
+conditions); ``--only`` runs only the ``--replay`` and ``--large-ref`` cases. ``--nash x,heading`` compares the Nash
 solver with PyDiffGame on those axes
 (tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
 figure beside its target (issue 5).
@@ -244,13 +244,39 @@ def _targets(rows: list[dict], figures: dict) -> None:
     figures["targets"] = out
 
 
-def bench_replay(tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict) -> None:
+def bench_large_ref(ref_tree: Path, repeat: int, add, figures: dict) -> None:
+    """The N = 1000 plan and re-plan (:data:`LARGE_CHILD`) of this tree and ``ref_tree`` in
+    subprocesses, run after run; adds the cases and the ratios to ``figures``."""
+    trees = [("", ROOT), (" reference tree", ref_tree)]
+    got: dict[str, list[dict]] = {}
+    for _ in range(repeat):
+        for label, cwd in trees:
+            r = timed_subprocess([sys.executable, "-c", LARGE_CHILD], 1, cwd=cwd)
+            got.setdefault(label, []).append(json.loads(r["_out"].strip().splitlines()[-1]))
+    for label, rs in got.items():
+        for what, name in (("plan", "N=1000 homogeneous chain plan (subprocess)"),
+                           ("replan", "N=1000 homogeneous chain re-plan, 100 ticks (subprocess)")):
+            walls = [1e3 * r[what] for r in rs]
+            res = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls),
+                   "runs": len(rs), "cpu_median_ms": statistics.median(1e3 * r[what + "_cpu"] for r in rs)}
+            add(name + label, res, "median of each process's medians; CPU of the process")
+    for what in ("plan", "replan"):
+        for kind in ("", "_cpu"):
+            figures[f"ratio_N1000_{what}{kind}_reference_over_this"] = (
+                statistics.median(r[what + kind] for r in got[" reference tree"])
+                / statistics.median(r[what + kind] for r in got[""]))
+
+
+def bench_replay(tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict,
+                 which: list[str] | None = None) -> None:
     """``gcs replay TLOG`` end to end (a subprocess each: imports, reading, states,
     identification, report and plots), from the station's tick records and with
     ``--ignore-tick-records``; this tree and ``ref_tree`` run after run. Adds the cases, the
     report's own stage timings (metrics.json ``timings_s``) and the ratios to ``figures``."""
     trees = [("", ROOT)] + ([(" reference tree", ref_tree)] if ref_tree else [])
-    modes = [("tick records", []), ("--ignore-tick-records", ["--ignore-tick-records"])]
+    modes = [m for m, key in ((("tick records", []), "records"),
+                              (("--ignore-tick-records", ["--ignore-tick-records"]), "identify"))
+             if which is None or key in which]
     runs: dict[str, list[dict]] = {}
     stages: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -301,7 +327,9 @@ def main() -> None:
     ap.add_argument("--replay-ref", default="", metavar="DIR",
                     help="with --replay: also time gcs replay of the gcs package in DIR (e.g. main's tree), interleaved")
     ap.add_argument("--replay-repeat", type=int, default=3, help="runs of each --replay case")
-    ap.add_argument("--only-replay", action="store_true", help="with --replay: skip every other case")
+    ap.add_argument("--replay-modes", default="records,identify",
+                    help="with --replay: records (the station's tick records), identify (--ignore-tick-records)")
+    ap.add_argument("--only", action="store_true", help="only the --replay and --large-ref cases")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -316,13 +344,15 @@ def main() -> None:
     print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10} {'CPU ms':>10}")
     if args.replay:
         bench_replay(Path(args.replay).resolve(), Path(args.replay_ref).resolve() if args.replay_ref else None,
-                     args.replay_repeat, add, figures)
-        if args.only_replay:
-            _targets(rows, figures)
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps(figures, indent=2))
-            print(f"wrote {args.out}")
-            return
+                     args.replay_repeat, add, figures, args.replay_modes.split(","))
+    if args.only:
+        if args.large_ref:
+            bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
+        _targets(rows, figures)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(figures, indent=2))
+        print(f"wrote {args.out}")
+        return
     paper = load_mission(ROOT / "missions" / "paper.yaml")
     team, models, form200, h200 = grid_ref(paper, 200.0)
     _, _, form50, h50 = grid_ref(paper, 50.0)
@@ -462,25 +492,8 @@ def main() -> None:
             figures[f"peak_traced_mib_N{n}"] = peak
             print(f"{label + ' peak traced memory of the plan (MiB)':<58} {peak:10.1f}", flush=True)
 
-    if args.large_ref:  # this tree and another one, run after run, N = 1000 plan and re-plan
-        trees = [("", ROOT), (" reference tree", Path(args.large_ref).resolve())]
-        got: dict[str, list[dict]] = {}
-        for _ in range(args.large_ref_repeat):
-            for label, cwd in trees:
-                r = timed_subprocess([sys.executable, "-c", LARGE_CHILD], 1, cwd=cwd)
-                got.setdefault(label, []).append(json.loads(r["_out"].strip().splitlines()[-1]))
-        for label, rs in got.items():
-            for what, name in (("plan", "N=1000 homogeneous chain plan (subprocess)"),
-                               ("replan", "N=1000 homogeneous chain re-plan, 100 ticks (subprocess)")):
-                walls = [1e3 * r[what] for r in rs]
-                res = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls),
-                       "runs": len(rs), "cpu_median_ms": statistics.median(1e3 * r[what + "_cpu"] for r in rs)}
-                add(name + label, res, "median of each process's medians; CPU of the process")
-        for what in ("plan", "replan"):
-            for kind in ("", "_cpu"):
-                figures[f"ratio_N1000_{what}{kind}_reference_over_this"] = (
-                    statistics.median(r[what + kind] for r in got[" reference tree"])
-                    / statistics.median(r[what + kind] for r in got[""]))
+    if args.large_ref:
+        bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
 
     if args.sim:  # this tree and, with --sim-ref, another one, run after run
         gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]

@@ -30,7 +30,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -422,11 +425,11 @@ def _plot_saturation(replay: Replay, fl: TickStates, path: Path) -> Path:
     a1.set_ylabel("max |roll|, |pitch| [deg]")
     a2.set_ylabel("thrust [0..1]")
     a2.set_xlabel("t [s]")
-    a1.legend(fontsize=7, ncol=3)
+    a1.legend(fontsize=7, ncol=3, loc="upper right")  # (the default "best" searched 10 long lines)
     a1.grid(alpha=0.3)
     a2.grid(alpha=0.3)
     a1.set_title("logged commands against the protection")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.94, bottom=0.09, hspace=0.12)  # (tight_layout drew it twice)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -492,18 +495,73 @@ def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: Rerun
     ok = np.all(np.isfinite(fl.x[:, :, [0, 3, 6]]), axis=(1, 2))
     x, xd, t = fl.x[ok], replay.ref[fl.ticks[ok]], fl.t[ok]
     name = replay.mission.spec.name
+    Job = tuple[str, Path, Callable[[Path], Path]]  # file key, file, drawing
+    child: list[Job] = [("saturation", out / "saturation.png", lambda p: _plot_saturation(replay, fl, p))]
+    parent: list[Job] = []
     if t.size:
-        files["xy"] = plots.plot_xy(x, xd, out / "xy_paths.png", f"{name}: x-y paths (replay of {replay.tlog.name})")
-        files["x_full"] = plots.plot_drone_x(t, x, xd, out / "drone1_x.png", title="drone 1 x(t): whole mission")
-        files["x_start"] = plots.plot_drone_x(t, x, xd, out / "drone1_x_start.png",
-                                              window=(0.0, min(10.0, float(t[-1]))), title="drone 1 x(t): start")
-        files["formation"] = plots.plot_formation_error(t, x, xd, replay.mission.team(), out / "formation_error.png")
-    files["saturation"] = _plot_saturation(replay, fl, out / "saturation.png")
+        team = replay.mission.team()
+        title = f"{name}: x-y paths (replay of {replay.tlog.name})"
+        window = (0.0, min(10.0, float(t[-1])))
+        child.append(("xy", out / "xy_paths.png", lambda p: plots.plot_xy(x, xd, p, title)))
+        parent += [
+            ("x_full", out / "drone1_x.png",
+             lambda p: plots.plot_drone_x(t, x, xd, p, title="drone 1 x(t): whole mission")),
+            ("x_start", out / "drone1_x_start.png",
+             lambda p: plots.plot_drone_x(t, x, xd, p, window=window, title="drone 1 x(t): start")),
+            ("formation", out / "formation_error.png", lambda p: plots.plot_formation_error(t, x, xd, team, p)),
+        ]
     ev = report["replans"]["events"]
     if ev:
-        files["replans"] = _plot_replans(ev, fl.h, out / "replans.png")
+        parent.append(("replans", out / "replans.png", lambda p: _plot_replans(ev, fl.h, p)))
     if rerun is not None:
-        files["rerun"] = _plot_rerun(rerun, out / "rerun_drone1.png")
+        parent.append(("rerun", out / "rerun_drone1.png", lambda p: _plot_rerun(rerun, p)))
+    files.update(_draw_on_two_processes(parent, child))
+    return files
+
+
+PLOT_CHILD_TIMEOUT_S = 300.0
+"""Longest wait for the forked plotting child before the parent draws its plots itself."""
+
+
+def _draw_on_two_processes(parent: list[tuple[str, Path, Callable[[Path], Path]]],
+                           child: list[tuple[str, Path, Callable[[Path], Path]]]) -> dict[str, Path]:
+    """Draw ``parent``'s plots (key, file, drawing) here and ``child``'s in a forked child at
+    the same time (each figure is independent, and matplotlib is imported already, so the
+    child draws at once). Exit status 0: the child wrote all of its files. A child that
+    cannot start, fails or takes longer than :data:`PLOT_CHILD_TIMEOUT_S` leaves them to this
+    process, which then draws them itself (so that an error surfaces here)."""
+    pid = -1
+    if child and hasattr(os, "fork"):
+        try:
+            pid = os.fork()
+        except OSError:
+            pid = -1
+        if pid == 0:  # the child: draws, and leaves without the parent's exit handlers
+            status = 1
+            try:
+                for _, path, draw in child:
+                    draw(path)
+                status = 0
+            except BaseException:  # noqa: BLE001 - reported by the exit status; the parent draws again
+                pass
+            finally:
+                os._exit(status)
+    files = {key: draw(path) for key, path, draw in parent}
+    drawn = False
+    if pid > 0:
+        deadline = time.monotonic() + PLOT_CHILD_TIMEOUT_S
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                drawn = os.waitstatus_to_exitcode(status) == 0
+                break
+            if time.monotonic() > deadline:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                break
+            time.sleep(0.01)
+    for key, path, draw in child:
+        files[key] = path if drawn else draw(path)
     return files
 
 
