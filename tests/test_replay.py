@@ -528,3 +528,30 @@ def test_flipped_byte_and_unknown_system(flights: dict[str, Path], tmp_path: Pat
     assert "unknown system 77: 30 packets" in rep["_stdout"]
     summ = json.loads((d / "summary.json").read_text())
     assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-3)
+
+
+def test_report_plots_on_two_processes_and_the_parent_redraws_a_failed_child(tmp_path: Path) -> None:
+    """write_report's plots: the child's files are written by the child; a drawing that fails
+    in the child (here: one that refuses to run outside the parent) is drawn by the parent."""
+    import os
+
+    from gcs.replay.report import _draw_on_two_processes
+
+    parent_pid = os.getpid()
+
+    def write(p: Path) -> Path:
+        p.write_text(str(os.getpid()))
+        return p
+
+    def parent_only(p: Path) -> Path:
+        if os.getpid() != parent_pid:
+            raise RuntimeError("not in the parent")
+        return write(p)
+
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    files = _draw_on_two_processes([("a", a, write)], [("b", b, write)])
+    assert files == {"a": a, "b": b}
+    assert a.read_text() == str(parent_pid) and b.read_text() != str(parent_pid)  # b drawn by the child
+    c = tmp_path / "c.txt"
+    files = _draw_on_two_processes([], [("b", b, write), ("c", c, parent_only)])
+    assert files["c"] == c and c.read_text() == str(parent_pid)  # the child failed on c: redrawn here
