@@ -3,6 +3,8 @@
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
                           [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
+                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only]
+                          [--large-ref DIR [--large-ref-repeat 3]]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
 references (the naive dense ODE solve, scipy's CARE, the per-tick numpy recursion) run
@@ -13,7 +15,14 @@ and the tick-by-tick compiled predictor for the re-plan. ``--sim`` times
 ``gcs sim missions/waypoints.yaml`` (plots included) in subprocesses; ``--cold`` times the
 first plan and prediction of a process with an empty numba cache (a fresh install) against
 one with the cache filled. Wall times on a shared machine: medians, with CPU seconds beside.
-``--nash x,heading`` compares the Nash solver with PyDiffGame on those axes
+``--large-ref DIR`` times the N = 1000 plan and re-plan of this tree and of the gcs package in
+DIR (e.g. main's tree) in subprocesses, run after run (a ratio in the same conditions).
+``--replay TLOG`` times
+``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
+and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
+the same commands of the gcs package in another tree run after run (a ratio in the same
+conditions); ``--only`` runs only the ``--replay`` and ``--large-ref`` cases. ``--nash x,heading`` compares the Nash
+solver with PyDiffGame on those axes
 (tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
 figure beside its target (issue 5).
 """
@@ -115,6 +124,35 @@ mission (the planner's imports included), with argument ``warmup`` after :mod:`g
 (as ``gcs fly`` and ``gcs sim`` start it)."""
 
 
+LARGE_CHILD = """
+import json, statistics, time
+import numpy as np
+from threadpoolctl import threadpool_limits
+from gcs.studies.scale import team_plan, TS
+from gcs.strategy import predict
+with threadpool_limits(1):
+    team_plan(1000, "chain", False)
+    out = {"plan": [], "plan_cpu": [], "replan": [], "replan_cpu": []}
+    for i in range(5):
+        t0, c0 = time.perf_counter(), time.process_time()
+        pl = team_plan(1000, "chain", False)
+        out["plan"].append(time.perf_counter() - t0)
+        out["plan_cpu"].append(time.process_time() - c0)
+    kmid = pl.n_ticks // 2
+    x0 = pl.ref[kmid] + 0.05 * np.random.default_rng(0).normal(size=pl.ref[kmid].shape)
+    n_next = int(round(TS / pl.h))
+    predict(pl, kmid, x0, n_next, True)
+    for i in range(9):
+        t0, c0 = time.perf_counter(), time.process_time()
+        predict(pl, kmid, x0, n_next, True)
+        out["replan"].append(time.perf_counter() - t0)
+        out["replan_cpu"].append(time.process_time() - c0)
+print(json.dumps({k: statistics.median(v) for k, v in out.items()}))
+"""
+"""The N = 1000 plan (5 runs) and re-plan (9 runs, mid-mission, 100 ticks, as ``--large``) of
+one process, medians in s (wall and CPU of the process), BLAS on one thread."""
+
+
 def grid_ref(mission, rate_hz: float):
     """(team, models, formation reference, h): the reference as the plan builds it (central
     path plus offsets); ``.dense()`` is the (K+1, N, 10) array the references use."""
@@ -191,6 +229,8 @@ def _targets(rows: list[dict], figures: dict) -> None:
         ("N=1000 homogeneous re-plan (100 ticks), ms", find("N=1000 homogeneous chain re-plan to next"), 50.0, "<="),
         ("gcs sim waypoints (plots), ms", find("gcs sim missions/waypoints.yaml"), 2000.0, "<="),
         ("first plan, empty numba cache (warm-up), s", figures.get("first_plan_s_empty_warm-up"), 3.0, "<="),
+        ("gcs replay, tick records, ms", find("gcs replay (tick records)"), 5000.0, "<="),
+        ("gcs replay, --ignore-tick-records, ms", find("gcs replay (--ignore-tick-records)"), 10000.0, "<="),
         ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
     ]
     print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
@@ -202,6 +242,68 @@ def _targets(rows: list[dict], figures: dict) -> None:
         out.append({"figure": name, "measured": got, "target": f"{op} {target:g}", "met": met})
         print(f"{name:<48} {got:12.4g} {op + ' ' + format(target, 'g'):>10}  {'yes' if met else 'NO'}")
     figures["targets"] = out
+
+
+def bench_large_ref(ref_tree: Path, repeat: int, add, figures: dict) -> None:
+    """The N = 1000 plan and re-plan (:data:`LARGE_CHILD`) of this tree and ``ref_tree`` in
+    subprocesses, run after run; adds the cases and the ratios to ``figures``."""
+    trees = [("", ROOT), (" reference tree", ref_tree)]
+    got: dict[str, list[dict]] = {}
+    for _ in range(repeat):
+        for label, cwd in trees:
+            r = timed_subprocess([sys.executable, "-c", LARGE_CHILD], 1, cwd=cwd)
+            got.setdefault(label, []).append(json.loads(r["_out"].strip().splitlines()[-1]))
+    for label, rs in got.items():
+        for what, name in (("plan", "N=1000 homogeneous chain plan (subprocess)"),
+                           ("replan", "N=1000 homogeneous chain re-plan, 100 ticks (subprocess)")):
+            walls = [1e3 * r[what] for r in rs]
+            res = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls),
+                   "runs": len(rs), "cpu_median_ms": statistics.median(1e3 * r[what + "_cpu"] for r in rs)}
+            add(name + label, res, "median of each process's medians; CPU of the process")
+    for what in ("plan", "replan"):
+        for kind in ("", "_cpu"):
+            figures[f"ratio_N1000_{what}{kind}_reference_over_this"] = (
+                statistics.median(r[what + kind] for r in got[" reference tree"])
+                / statistics.median(r[what + kind] for r in got[""]))
+
+
+def bench_replay(tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict,
+                 which: list[str] | None = None) -> None:
+    """``gcs replay TLOG`` end to end (a subprocess each: imports, reading, states,
+    identification, report and plots), from the station's tick records and with
+    ``--ignore-tick-records``; this tree and ``ref_tree`` run after run. Adds the cases, the
+    report's own stage timings (metrics.json ``timings_s``) and the ratios to ``figures``."""
+    trees = [("", ROOT)] + ([(" reference tree", ref_tree)] if ref_tree else [])
+    modes = [m for m, key in ((("tick records", []), "records"),
+                              (("--ignore-tick-records", ["--ignore-tick-records"]), "identify"))
+             if which is None or key in which]
+    runs: dict[str, list[dict]] = {}
+    stages: dict[str, list[dict]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _, cwd in trees:  # once unmeasured: each tree's numba cache filled
+            timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", tmp], 1, cwd=cwd)
+        for _ in range(repeat):
+            for mode, extra in modes:
+                for label, cwd in trees:
+                    out = Path(tmp) / "report"
+                    r = timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", str(out)] + extra,
+                                         1, cwd=cwd)
+                    key = f"gcs replay ({mode}){label}"
+                    runs.setdefault(key, []).append(r)
+                    stages.setdefault(key, []).append(json.loads((out / "metrics.json").read_text())["timings_s"])
+    for key, rs in runs.items():
+        walls = [r["median_ms"] for r in rs]
+        r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
+             "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
+        st = {k: statistics.median(s[k] for s in stages[key]) for k in stages[key][0]}
+        add(key, r, "wall; CPU of the child; stages " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in st.items()),
+            stages_s=st)
+    if ref_tree:
+        for mode, _ in modes:
+            figures[f"ratio_replay_{mode.strip('-').replace(' ', '_').replace('-', '_')}_reference_over_this"] = (
+                statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"])
+                / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"]))
+    figures["replay_log"] = {"path": str(tlog), "bytes": tlog.stat().st_size}
 
 
 def main() -> None:
@@ -218,6 +320,16 @@ def main() -> None:
     ap.add_argument("--sim-ref", default="", metavar="DIR",
                     help="with --sim: also time gcs sim of the gcs package in DIR (e.g. main's tree), interleaved")
     ap.add_argument("--cold-repeat", type=int, default=3, help="rounds of --cold (each: 4 processes)")
+    ap.add_argument("--large-ref", default="", metavar="DIR",
+                    help="N=1000 plan and re-plan of this tree and of the gcs package in DIR, run after run")
+    ap.add_argument("--large-ref-repeat", type=int, default=3, help="rounds of --large-ref (each: 2 processes)")
+    ap.add_argument("--replay", default="", metavar="TLOG", help="time gcs replay TLOG (subprocesses)")
+    ap.add_argument("--replay-ref", default="", metavar="DIR",
+                    help="with --replay: also time gcs replay of the gcs package in DIR (e.g. main's tree), interleaved")
+    ap.add_argument("--replay-repeat", type=int, default=3, help="runs of each --replay case")
+    ap.add_argument("--replay-modes", default="records,identify",
+                    help="with --replay: records (the station's tick records), identify (--ignore-tick-records)")
+    ap.add_argument("--only", action="store_true", help="only the --replay and --large-ref cases")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -230,6 +342,17 @@ def main() -> None:
               flush=True)
 
     print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10} {'CPU ms':>10}")
+    if args.replay:
+        bench_replay(Path(args.replay).resolve(), Path(args.replay_ref).resolve() if args.replay_ref else None,
+                     args.replay_repeat, add, figures, args.replay_modes.split(","))
+    if args.only:
+        if args.large_ref:
+            bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
+        _targets(rows, figures)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(figures, indent=2))
+        print(f"wrote {args.out}")
+        return
     paper = load_mission(ROOT / "missions" / "paper.yaml")
     team, models, form200, h200 = grid_ref(paper, 200.0)
     _, _, form50, h50 = grid_ref(paper, 50.0)
@@ -368,6 +491,9 @@ def main() -> None:
                 tracemalloc.stop()
             figures[f"peak_traced_mib_N{n}"] = peak
             print(f"{label + ' peak traced memory of the plan (MiB)':<58} {peak:10.1f}", flush=True)
+
+    if args.large_ref:
+        bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
 
     if args.sim:  # this tree and, with --sim-ref, another one, run after run
         gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
