@@ -1,9 +1,12 @@
 """``gcs mock``: run N mock vehicles (also ``python -m gcs.cli.mock``, as the children run).
 
-With ``--count 1`` (or ``--in-process``) the vehicles run as threads of this process;
-with ``--count N > 1`` each runs in its own process (``python -m gcs.cli.mock --count 1
-...``, see :func:`gcs.mock.spawn.spawn_mocks`) and this one supervises them. Runs
-until Ctrl-C or SIGTERM, then stops every vehicle and exits 0.
+The options are those of :class:`gcs.mock.config.MockConfig`'s fields (:data:`SETTINGS`:
+flag, range, unit, help and default come from the field) and the fleet's (count, ports,
+homes). With ``--count 1`` (or ``--in-process``) the vehicles run as threads of this
+process; with ``--count N > 1`` each runs in its own process, started with its whole
+config as JSON (``python -m gcs.cli.mock --config-json ...``, see
+:func:`gcs.mock.spawn.spawn_configs`), and this one supervises them. Runs until Ctrl-C
+or SIGTERM, then stops every vehicle and exits 0.
 """
 
 from __future__ import annotations
@@ -14,43 +17,89 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import click
+from click.core import ParameterSource
 
-from ..model import VehicleModel
-from ..protection import ProtectionLimits, ThrustMap
+from ..mock.config import MockConfig
+from ..mock.settings import Entry, SettingError, build, entries
 from .params import FiniteRange
-
-if TYPE_CHECKING:
-    from ..mock.config import MockConfig
 
 _LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 
+F = TypeVar("F", bound=Callable[..., Any])
 
-def _triple(text: str, what: str) -> tuple[float, float, float]:
-    parts = [p.strip() for p in text.split(",")]
+SETTINGS: tuple[Entry, ...] = entries(MockConfig)
+"""The vehicle settings, each one ``gcs mock`` option (from :class:`MockConfig`'s fields)."""
+_BY_PATH = {e.path: e for e in SETTINGS}
+_FLEET_FLAGS = {"connection": "--gcs", "home": "--home"}
+"""The options of the fields that this command sets per vehicle from fleet options."""
+
+
+def _flag(path: str) -> str:
+    """The option that sets field ``path`` (for messages)."""
+    e = _BY_PATH.get(path)
+    return e.setting.option if e is not None else _FLEET_FLAGS.get(path, path)
+
+
+class _Triple(click.ParamType):
+    """Three finite numbers ``a,b,c``."""
+
+    name = "triple"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, tuple):
+            return value
+        parts = [p.strip() for p in str(value).split(",")]
+        try:
+            vals = tuple(float(p) for p in parts)
+        except ValueError:
+            self.fail(f"must be three numbers a,b,c, got {value!r}", param, ctx)
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            self.fail(f"must be three finite numbers a,b,c, got {value!r}", param, ctx)
+        return vals
+
+
+def _setting_option(e: Entry) -> Callable[[F], F]:
+    """The click option of setting ``e``: its flag, a type that refuses what the field
+    does not allow, its help and the field's default (in the option's unit); a setting
+    not given on the command line keeps the field's own default."""
+    s, kind = e.setting, e.kind
+    default = s.to_option(e.default)
+    text = s.help if s.default_text is None else f"{s.help} [default: {s.default_text}]"
+    shown = s.default_text is None and default is not None and default is not False and default != ""
+    kw: dict[str, Any] = {"help": text, "default": default, "metavar": s.metavar, "show_default": shown}
+    if kind is bool:
+        if "/" in s.flag:
+            return click.option(s.name, s.flag, **kw)
+        return click.option(s.name, s.flag, is_flag=True, **kw)
+    if kind is float:
+        t: click.ParamType = FiniteRange(min=s.lo, max=s.hi)
+    elif kind is int:
+        t = click.IntRange(None if s.lo is None else int(s.lo), None if s.hi is None else int(s.hi))
+    elif kind is str:
+        t = click.Choice(s.choices) if s.choices else click.Path(dir_okay=False) if s.is_file else click.STRING
+    elif kind == tuple[float, float, float]:
+        t = _Triple()
+    else:
+        raise TypeError(f"no option type for {e.path}: {e.type}")
+    return click.option(s.name, s.flag, type=t, **kw)
+
+
+def _settings_options(f: F) -> F:
+    """Every :data:`SETTINGS` option, in field order."""
+    for e in reversed(SETTINGS):
+        f = _setting_option(e)(f)
+    return f
+
+
+def _config(values: dict[str, Any]) -> MockConfig:
     try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        raise click.BadParameter(f"{what} must be three numbers a,b,c, got {text!r}") from None
-    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-        raise click.BadParameter(f"{what} must be three finite numbers a,b,c, got {text!r}")
-    return vals
-
-
-def _homes(ctx: click.Context, param: click.Parameter, value: Sequence[str]) -> list[tuple[float, float, float]]:
-    return [_triple(v, "--home") for v in value]
-
-
-def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[float, float, float] | None:
-    if value is None:
-        return None
-    lat, lon, alt = _triple(value, "--origin")
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise click.BadParameter(f"--origin latitude/longitude out of range: {value!r}")
-    return lat, lon, alt
+        return build(MockConfig, values)
+    except SettingError as err:
+        raise click.BadParameter(err.render(_flag)) from None
 
 
 @click.command("mock", context_settings={"help_option_names": ["-h", "--help"]})
@@ -63,86 +112,22 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
                    "udpout:HOST:PORT and the station listens with udpin:HOST:PORT (as PX4 SITL, MAVSDK).")
 @click.option("--gcs", "gcs_url", default=None, metavar="URL",
               help="Explicit connection for a single vehicle, e.g. udpout:127.0.0.1:14550 or udpin:0.0.0.0:14560.")
-@click.option("--sysid", type=click.IntRange(1, 255), default=1, show_default=True,
-              help="System id of vehicle 0; vehicle i gets sysid + i.")
-@click.option("--home", "homes", multiple=True, callback=_homes, metavar="X,Y,Z",
+@click.option("--home", "homes", multiple=True, type=_Triple(), metavar="X,Y,Z",
               help="Start position ENU m about the origin; repeat once per vehicle.")
 @click.option("--spacing", type=FiniteRange(0.0, 1000.0), default=2.0, show_default=True,
               help="Without --home, vehicle i starts at (i*spacing, 0, 0) ENU m.")
-@click.option("--yaw-enu-deg", type=FiniteRange(-360.0, 360.0), default=90.0, show_default=True,
-              help="Start heading, ENU degrees from east (90: north).")
-@click.option("--origin", callback=_origin, default=None, metavar="LAT,LON,ALT",
-              help="Mission origin (deg, deg, m) for GLOBAL_POSITION_INT [default: 47.397742,8.545594,488].")
-@click.option("--autopilot", type=click.Choice(["px4", "ardupilot"]), default="px4", show_default=True,
-              help="Autopilot to imitate (mode numbers, HEARTBEAT.autopilot, thrust reading).")
-@click.option("--hover", type=FiniteRange(0.01, 0.99), default=None,
-              help="Hover thrust 0..1 [default: px4 0.5, ardupilot 0.37].")
-@click.option("--thrust-slope", type=FiniteRange(0.1, 1000.0), default=None,
-              help="m/s^2 per unit thrust near hover [default: px4 g/hover, ardupilot 22].")
-@click.option("--tilt-compensation/--no-tilt-compensation", default=None,
-              help="Whether the station divides thrust by cos(roll)cos(pitch) [default: px4 yes, ardupilot no].")
-@click.option("--a-theta", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_theta, show_default=True,
-              help="Pitch loop 1/s.")
-@click.option("--a-phi", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_phi, show_default=True,
-              help="Roll loop 1/s.")
-@click.option("--a-r", type=FiniteRange(0.01, 1000.0), default=VehicleModel.a_r, show_default=True,
-              help="Yaw-rate loop 1/s.")
-@click.option("--mass", type=FiniteRange(0.001, 100.0), default=VehicleModel.mass, show_default=True, help="kg.")
-@click.option("--max-tilt-deg", type=FiniteRange(1.0, 89.0), default=45.0, show_default=True,
-              help="Attitude limit of the vehicle.")
-@click.option("--max-yaw-rate-deg", type=FiniteRange(1.0, 2000.0), default=360.0, show_default=True,
-              help="Yaw-rate limit, deg/s.")
-@click.option("--thrust-min", type=FiniteRange(0.0, 1.0), default=0.0, show_default=True,
-              help="Lowest thrust the vehicle applies.")
-@click.option("--thrust-max", type=FiniteRange(0.0, 1.0), default=1.0, show_default=True,
-              help="Highest thrust the vehicle applies.")
-@click.option("--yaw-gain", type=FiniteRange(0.1, 50.0), default=3.0, show_default=True,
-              help="Heading loop 1/s: yaw-rate demand = gain * heading error.")
-@click.option("--physics-hz", type=FiniteRange(10.0, 2000.0), default=200.0, show_default=True)
-@click.option("--offboard-timeout", type=FiniteRange(0.05, 60.0), default=None,
-              help="Setpoint timeout s [default: px4 1.0 (COM_OF_LOSS_T), ardupilot 3.0 (GUID_TIMEOUT)].")
-@click.option("--gcs-loss-timeout", type=FiniteRange(0.0, 600.0), default=5.0, show_default=True,
-              help="Airborne without a ground-station HEARTBEAT this long: land (0: never).")
-@click.option("--takeoff-alt", type=FiniteRange(0.1, 100.0), default=2.5, show_default=True,
-              help="Takeoff height above home when NAV_TAKEOFF gives none, m.")
-@click.option("--climb-speed", type=FiniteRange(0.05, 10.0), default=1.0, show_default=True, help="m/s.")
-@click.option("--land-speed", type=FiniteRange(0.05, 10.0), default=0.7, show_default=True, help="m/s.")
-@click.option("--latency-ms", type=FiniteRange(0.0, 5000.0), default=0.0, show_default=True,
-              help="Extra one-way delay on every packet, both directions.")
-@click.option("--loss", type=FiniteRange(0.0, 0.99), default=0.0, show_default=True,
-              help="Drop probability of each outgoing telemetry packet (COMMAND_ACKs are not dropped).")
-@click.option("--noise", type=FiniteRange(0.0, 100.0), default=0.0, show_default=True, help="Position noise std, m.")
-@click.option("--gust", type=FiniteRange(0.0, 50.0), default=0.0, show_default=True,
-              help="Wind gust acceleration std, m/s^2 (0: no wind), clipped per axis to --gust-bound.")
-@click.option("--gust-bound", type=FiniteRange(0.0, 50.0), default=1.0, show_default=True, help="m/s^2 per axis.")
-@click.option("--seed", type=click.IntRange(0, 2**32 - 256), default=None,
-              help="Seed of noise, loss and gusts (vehicle i uses seed + i).")
-@click.option("--faults", default="", metavar="K=V,...",
-              help="Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
-                   "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.")
-@click.option("--signing-key-file", type=click.Path(dir_okay=False), default=None,
-              help="MAVLink 2 signing key file: sign what is sent, reject badly signed packets.")
-@click.option("--require-signing", is_flag=True, help="With --signing-key-file: ignore unsigned packets too.")
-@click.option("--params-file", default=None, metavar="PATH",
-              help="JSON file keeping the parameters set with PARAM_SET across restarts; \"{sysid}\" in it "
-                   "becomes each vehicle's sysid (needed with --count > 1).")
+@_settings_options
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
+@click.option("--config-json", default=None, metavar="JSON",
+              help="One vehicle's every setting as JSON, as its log's \"config\" line shows (what a mock "
+                   "process started by gcs gets); instead of the setting options.")
 @click.option("--parent-pid", type=click.IntRange(1, 2**22), default=None, hidden=True,
               help="When this process is no longer our parent (the station that spawned us died), fly the "
                    "vehicle's own failsafe (hold, land) and exit once disarmed on the ground (set by spawn_mocks).")
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO",
               show_default=True)
-def mock(
-    count: int, base_port: int, host: str, listen: bool, gcs_url: str | None, sysid: int,
-    homes: list[tuple[float, float, float]], spacing: float, yaw_enu_deg: float,
-    origin: tuple[float, float, float] | None, autopilot: str, hover: float | None,
-    thrust_slope: float | None, tilt_compensation: bool | None, a_theta: float, a_phi: float, a_r: float,
-    mass: float, max_tilt_deg: float, max_yaw_rate_deg: float, thrust_min: float, thrust_max: float,
-    yaw_gain: float, physics_hz: float, offboard_timeout: float | None, gcs_loss_timeout: float, takeoff_alt: float,
-    climb_speed: float, land_speed: float, latency_ms: float, loss: float, noise: float, gust: float,
-    gust_bound: float, seed: int | None, faults: str, signing_key_file: str | None, require_signing: bool,
-    params_file: str | None, in_process: bool, parent_pid: int | None, log_level: str,
-) -> None:
+@click.pass_context
+def mock(ctx: click.Context, /, in_process: bool, parent_pid: int | None, log_level: str, **_: Any) -> None:
     """Run mock MAVLink vehicles that fly the linear model of docs/method.md §2 and behave like PX4 (or ArduPilot).
 
     Vehicle i sends to udpout:HOST:(BASE_PORT+i); connect the station with
@@ -150,77 +135,83 @@ def mock(
     "READY sysid=S connection=URL local=HOST:PORT" per vehicle on stdout when it runs.
     """
     logging.basicConfig(level=getattr(logging, log_level), stream=sys.stderr, format=_LOG_FORMAT)
+    configs = option_configs(ctx)
+    stop = threading.Event()
+    orphaned = threading.Event()
+    _install_signal_handlers(stop)
+    if parent_pid is not None:
+        _watch_parent(parent_pid, orphaned)
+    if len(configs) == 1 or in_process:
+        _run_threads(configs, stop, orphaned)
+    else:
+        _run_processes(configs, stop, orphaned)
+
+
+def option_configs(ctx: click.Context) -> list[MockConfig]:
+    """The vehicles that the parsed options of ``ctx`` (a ``gcs mock`` context) describe:
+    one per ``--count``, or the one of ``--config-json``. Raises click errors naming the
+    option (exit 2)."""
+    p = ctx.params
+    if p["config_json"] is not None:
+        return [_from_json(ctx, p["config_json"])]
+    given = {e.path: e.setting.to_field(p[e.setting.name]) for e in SETTINGS
+             if ctx.get_parameter_source(e.setting.name) is not ParameterSource.DEFAULT}
+    return _fleet(p["count"], p["base_port"], p["host"], p["listen"], p["gcs_url"], list(p["homes"]), p["spacing"],
+                  given)
+
+
+def _from_json(ctx: click.Context, text: str) -> MockConfig:
+    """The one vehicle of ``--config-json``, which no other vehicle option may join."""
+    mixed = [p.opts[0] for p in ctx.command.params
+             if isinstance(p, click.Option) and p.name not in ("config_json", "parent_pid", "log_level")
+             and p.name is not None and ctx.get_parameter_source(p.name) is not ParameterSource.DEFAULT]
+    if mixed:
+        raise click.UsageError(f"--config-json holds every setting of one vehicle: do not combine it with {mixed[0]}")
+    try:
+        return MockConfig.from_json(text)
+    except SettingError as err:
+        raise click.BadParameter(str(err), param_hint="--config-json") from None
+
+
+def _fleet(count: int, base_port: int, host: str, listen: bool, gcs_url: str | None,
+           homes: list[tuple[float, float, float]], spacing: float, given: dict[str, Any]) -> list[MockConfig]:
+    """The ``count`` vehicles of the options: vehicle i with sysid + i, seed + i, its own
+    port, home and parameter file; every other setting as given."""
     if homes and len(homes) != count:
         raise click.BadParameter(f"give --home once per vehicle ({count}) or not at all, got {len(homes)}")
     if gcs_url is not None and count != 1:
         raise click.BadParameter("--gcs names one connection: use it with --count 1")
+    sysid = given.get("sysid", _BY_PATH["sysid"].default)
     if sysid + count - 1 > 255:
-        raise click.BadParameter(f"sysids {sysid}..{sysid + count - 1} exceed 255")
+        raise click.BadParameter(f"sysids {sysid}..{sysid + count - 1} exceed 255", param_hint="--sysid")
+    seed, seed_hi = given.get("seed"), _BY_PATH["seed"].setting.hi
+    if seed is not None and seed_hi is not None and seed + count - 1 > seed_hi:
+        raise click.BadParameter(f"seeds {seed}..{seed + count - 1} exceed {int(seed_hi)}", param_hint="--seed")
     if base_port + count - 1 > 65535:
         raise click.BadParameter(f"ports {base_port}..{base_port + count - 1} exceed 65535", param_hint="--base-port")
-    # imported here so that `gcs --help` does not pay for scipy and pymap3d
+    params_file = given.get("params_file")
+    if params_file is not None and count > 1 and "{sysid}" not in params_file:
+        raise click.BadParameter("with --count > 1 the file needs {sysid} (one file per vehicle)",
+                                 param_hint="--params-file")
+    # imported here so that `gcs --help` does not pay for the mission schema's checks
     from ..mission import connection_problem
-    from ..mock.config import DEFAULT_ORIGIN, MockConfig
-    from ..mock.modes import PERSONALITIES
     from ..mock.spawn import default_home, mock_connection
 
     url = gcs_url if gcs_url is not None else mock_connection(0, base_port, host, listen)
     problem = connection_problem(url) if url != "mock" else "not a connection string"
     if problem:
         raise click.BadParameter(f"{url!r}: {problem}", param_hint="--gcs" if gcs_url is not None else "--host")
-
-    p = PERSONALITIES[autopilot]
-    base_tm = p.thrust_map
-    tm = ThrustMap(
-        hover=hover if hover is not None else base_tm.hover,
-        slope=thrust_slope if thrust_slope is not None else base_tm.slope,
-        tilt_compensation=tilt_compensation if tilt_compensation is not None else base_tm.tilt_compensation,
-    )
-    model = VehicleModel(a_theta=a_theta, a_phi=a_phi, a_r=a_r, mass=mass)
-    if thrust_min >= thrust_max:
-        raise click.BadParameter(f"--thrust-min ({thrust_min}) must be below --thrust-max ({thrust_max})")
-    limits = ProtectionLimits(
-        max_tilt=math.radians(max_tilt_deg), max_yaw_rate=math.radians(max_yaw_rate_deg),
-        thrust_min=thrust_min, thrust_max=thrust_max,
-    )
-    from ..mock.faults import FaultSpec, FaultSpecError
-
-    try:
-        FaultSpec.parse(faults)
-    except FaultSpecError as err:
-        raise click.BadParameter(str(err), param_hint="--faults") from None
-    if require_signing and not signing_key_file:
-        raise click.BadParameter("--require-signing needs --signing-key-file")
-    if params_file is not None and count > 1 and "{sysid}" not in params_file:
-        raise click.BadParameter("with --count > 1 the file needs {sysid} (one file per vehicle)",
-                                 param_hint="--params-file")
     configs = []
     for i in range(count):
-        configs.append(
-            MockConfig(
-                sysid=sysid + i,
-                connection=gcs_url if gcs_url is not None else mock_connection(i, base_port, host, listen),
-                home=homes[i] if homes else default_home(i, spacing),
-                yaw_enu=math.radians(yaw_enu_deg),
-                origin=origin if origin is not None else DEFAULT_ORIGIN,
-                autopilot=autopilot, model=model, thrust_map=tm, limits=limits, physics_hz=physics_hz,
-                offboard_timeout_s=offboard_timeout, gcs_loss_timeout_s=gcs_loss_timeout, takeoff_alt_m=takeoff_alt,
-                climb_speed=climb_speed,
-                land_speed=land_speed, yaw_gain=yaw_gain, latency_ms=latency_ms, loss=loss, noise_std=noise,
-                gust_std=gust, gust_bound=gust_bound, seed=None if seed is None else seed + i,
-                faults=faults, signing_key_file=signing_key_file, require_signing=require_signing,
-                params_file=None if params_file is None else params_file.replace("{sysid}", str(sysid + i)),
-            )
-        )
-    stop = threading.Event()
-    orphaned = threading.Event()
-    _install_signal_handlers(stop)
-    if parent_pid is not None:
-        _watch_parent(parent_pid, orphaned)
-    if count == 1 or in_process:
-        _run_threads(configs, stop, orphaned)
-    else:
-        _run_processes(configs, stop, orphaned)
+        values = dict(given, sysid=sysid + i,
+                      connection=gcs_url if gcs_url is not None else mock_connection(i, base_port, host, listen),
+                      home=homes[i] if homes else default_home(i, spacing))
+        if seed is not None:
+            values["seed"] = seed + i
+        if params_file is not None:
+            values["params_file"] = params_file.replace("{sysid}", str(sysid + i))
+        configs.append(_config(values))
+    return configs
 
 
 def _install_signal_handlers(stop: threading.Event) -> None:
@@ -250,6 +241,8 @@ def _run_threads(configs: list[MockConfig], stop: threading.Event, orphaned: thr
     from ..mock.server import MockVehicle
 
     vehicles = [MockVehicle(c) for c in configs]
+    for c in configs:  # the whole config as run: what a parent sent arrives unchanged (tested)
+        logging.getLogger("gcs.mock").info("sysid %d config %s", c.sysid, c.to_json())
     try:
         for v in vehicles:
             v.start()

@@ -1,106 +1,182 @@
-"""Settings of one mock vehicle (the built-in vehicle of docs/method.md §7)."""
+"""Settings of one mock vehicle (the built-in vehicle of docs/method.md §7), described once."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from ..model import VehicleModel
 from ..protection import ProtectionLimits, ThrustMap
 from .modes import PERSONALITIES, Personality
+from .settings import Setting, SettingError, check, escape, from_json, option, options, to_json
 
 DEFAULT_ORIGIN: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
 """Default geodetic origin (lat deg, lon deg, alt m): PX4 SITL's default home, Zurich."""
 
+
+def _by_autopilot(value: Callable[[Personality], str]) -> str:
+    """A default that each imitated autopilot sets, for ``--help``: "px4 0.5, ardupilot 0.37"."""
+    return ", ".join(f"{name} {value(p)}" for name, p in PERSONALITIES.items())
+
+
+def _autopilot_thrust_map(fields: Mapping[str, Any]) -> ThrustMap:
+    """Where ``--hover`` and the other thrust-map settings start: the autopilot's own map."""
+    return PERSONALITIES[fields["autopilot"]].thrust_map
+
+
 @dataclass(frozen=True)
 class MockConfig:
-    """Everything that defines one mock vehicle.
+    """Everything that defines one mock vehicle: the one description of its settings.
 
     Positions are ENU metres about the mission origin; ``home`` is where the vehicle
     boots, the origin of its own LOCAL_POSITION_NED frame (as a real autopilot's EKF
     origin) and its HOME_POSITION. The ground is the plane z = 0 of the mission frame.
+
+    Each field's metadata names its ``gcs mock`` option, range and help
+    (:mod:`gcs.mock.settings`): the command line's options are made from them, the
+    ranges are checked here whoever sets a field, and a config travels to a mock process
+    as its JSON form (:meth:`to_json`, :meth:`from_json`). A new setting is one field.
     """
 
-    sysid: int = 1
+    sysid: int = field(default=1, metadata=option(
+        "--sysid", "System id of vehicle 0; vehicle i gets sysid + i.", lo=1, hi=255))
     """MAVLink system id (component id is always 1, MAV_COMP_ID_AUTOPILOT1)."""
     connection: str = "udpout:127.0.0.1:14540"
     """Where to talk: ``udpout:HOST:PORT`` sends to a ground station listening there
-    (as PX4 SITL does); ``udpin:HOST:PORT`` listens and answers whoever writes to it."""
+    (as PX4 SITL does); ``udpin:HOST:PORT`` listens and answers whoever writes to it.
+    (``gcs mock``: ``--gcs``, or ``--host``, ``--base-port`` and ``--listen``.)"""
     home: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Start position, ENU m about the mission origin."""
-    yaw_enu: float = math.pi / 2
+    """Start position, ENU m about the mission origin (``gcs mock``: ``--home``, ``--spacing``)."""
+    yaw_enu: float = field(default=math.pi / 2, metadata=option(
+        "--yaw-enu-deg", "Start heading, ENU degrees from east (90: north).", lo=-360.0, hi=360.0, deg=True))
     """Start heading in rad, ENU (counter-clockwise from east); pi/2 faces north."""
-    origin: tuple[float, float, float] = DEFAULT_ORIGIN
+    origin: tuple[float, float, float] = field(default=DEFAULT_ORIGIN, metadata=option(
+        "--origin", "Mission origin (deg, deg, m) for GLOBAL_POSITION_INT.", metavar="LAT,LON,ALT"))
     """Mission origin (lat deg, lon deg, alt m) for GLOBAL_POSITION_INT and HOME_POSITION.
     The altitude is reported as AMSL as is (the mock has no geoid)."""
-    autopilot: str = "px4"
+    autopilot: str = field(default="px4", metadata=option(
+        "--autopilot", "Autopilot to imitate (mode numbers, HEARTBEAT.autopilot, thrust reading).",
+        choices=tuple(PERSONALITIES)))
     """Which autopilot to imitate: "px4" or "ardupilot"."""
-    model: VehicleModel = field(default_factory=VehicleModel)
+    model: VehicleModel = field(default_factory=VehicleModel, metadata=options(
+        a_theta=Setting("--a-theta", "Pitch loop 1/s.", lo=0.01, hi=1000.0),
+        a_phi=Setting("--a-phi", "Roll loop 1/s.", lo=0.01, hi=1000.0),
+        a_r=Setting("--a-r", "Yaw-rate loop 1/s.", lo=0.01, hi=1000.0),
+        mass=Setting("--mass", "kg.", lo=0.001, hi=100.0),
+    ))
     """The model it flies (docs/method.md §2)."""
-    thrust_map: ThrustMap | None = None
-    """How it reads SET_ATTITUDE_TARGET.thrust; None: the personality's default."""
-    limits: ProtectionLimits = field(default_factory=ProtectionLimits)
+    thrust_map: ThrustMap | None = field(default=None, metadata=options(
+        _autopilot_thrust_map,
+        hover=Setting("--hover", "Hover thrust 0..1.", lo=0.01, hi=0.99,
+                      default_text=_by_autopilot(lambda p: f"{p.thrust_map.hover:g}")),
+        slope=Setting("--thrust-slope", "m/s^2 per unit thrust near hover.", lo=0.1, hi=1000.0,
+                      default_text=_by_autopilot(lambda p: "g/hover" if p.thrust_map.slope is None
+                                                 else f"{p.thrust_map.slope:g}")),
+        tilt_compensation=Setting("--tilt-compensation/--no-tilt-compensation",
+                                  "Whether the station divides thrust by cos(roll)cos(pitch).",
+                                  default_text=_by_autopilot(lambda p: "yes" if p.thrust_map.tilt_compensation
+                                                             else "no")),
+    ))
+    """How it reads SET_ATTITUDE_TARGET.thrust; None: the personality's default. The
+    options give single fields of the map; the others stay the autopilot's."""
+    limits: ProtectionLimits = field(default_factory=ProtectionLimits, metadata=options(
+        max_tilt=Setting("--max-tilt-deg", "Attitude limit of the vehicle, deg.", lo=1.0, hi=89.0, deg=True),
+        max_yaw_rate=Setting("--max-yaw-rate-deg", "Yaw-rate limit, deg/s.", lo=1.0, hi=2000.0, deg=True),
+        thrust_min=Setting("--thrust-min", "Lowest thrust the vehicle applies.", lo=0.0, hi=1.0),
+        thrust_max=Setting("--thrust-max", "Highest thrust the vehicle applies.", lo=0.0, hi=1.0),
+    ))
     """Its own attitude, yaw-rate and thrust limits."""
-    physics_hz: float = 200.0
+    physics_hz: float = field(default=200.0, metadata=option(
+        "--physics-hz", "Physics rate, Hz.", lo=10.0, hi=2000.0))
     """Physics rate in Hz."""
-    offboard_timeout_s: float | None = None
+    offboard_timeout_s: float | None = field(default=None, metadata=option(
+        "--offboard-timeout", "Setpoint timeout s (PX4 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT).", lo=0.05, hi=60.0,
+        default_text=_by_autopilot(lambda p: f"{p.offboard_timeout_s:g}")))
     """Setpoint timeout in s (PX4 COM_OF_LOSS_T); None: the personality's default."""
-    gcs_loss_timeout_s: float = 5.0
+    gcs_loss_timeout_s: float = field(default=5.0, metadata=option(
+        "--gcs-loss-timeout", "Airborne without a ground-station HEARTBEAT this long: land (0: never).",
+        lo=0.0, hi=600.0))
     """Data-link loss: airborne and without a ground-station HEARTBEAT for this long, the
     vehicle lands (PX4 COM_DL_LOSS_T with NAV_DLL_ACT = land). 0 disables it."""
-    takeoff_alt_m: float = 2.5
+    takeoff_alt_m: float = field(default=2.5, metadata=option(
+        "--takeoff-alt", "Takeoff height above home when NAV_TAKEOFF gives none, m.", lo=0.1, hi=100.0))
     """Takeoff height above home in m when NAV_TAKEOFF gives no altitude (MIS_TAKEOFF_ALT)."""
-    climb_speed: float = 1.0
+    climb_speed: float = field(default=1.0, metadata=option("--climb-speed", "m/s.", lo=0.05, hi=10.0))
     """Takeoff climb rate in m/s."""
-    land_speed: float = 0.7
+    land_speed: float = field(default=0.7, metadata=option("--land-speed", "m/s.", lo=0.05, hi=10.0))
     """Landing descent rate in m/s (MPC_LAND_SPEED)."""
-    yaw_gain: float = 3.0
+    yaw_gain: float = field(default=3.0, metadata=option(
+        "--yaw-gain", "Heading loop 1/s: yaw-rate demand = gain * heading error.", lo=0.1, hi=50.0))
     """Heading loop in 1/s: r_d = yaw_gain * wrap(yaw_d - yaw)."""
-    latency_ms: float = 0.0
+    latency_ms: float = field(default=0.0, metadata=option(
+        "--latency-ms", "Extra one-way delay on every packet, both directions.", lo=0.0, hi=5000.0))
     """Extra one-way delay in ms on every packet sent and every packet received."""
-    loss: float = 0.0
-    """Probability 0..1 of dropping each outgoing telemetry packet (not COMMAND_ACKs)."""
-    noise_std: float = 0.0
+    loss: float = field(default=0.0, metadata=option(
+        "--loss", "Drop probability of each outgoing telemetry packet (COMMAND_ACKs are not dropped).",
+        lo=0.0, hi=0.99))
+    """Probability 0..0.99 of dropping each outgoing telemetry packet (not COMMAND_ACKs)."""
+    noise_std: float = field(default=0.0, metadata=option("--noise", "Position noise std, m.", lo=0.0, hi=100.0))
     """Standard deviation in m of white noise on the reported positions."""
-    gust_std: float = 0.0
+    gust_std: float = field(default=0.0, metadata=option(
+        "--gust", "Wind gust acceleration std, m/s^2 (0: no wind), clipped per axis to --gust-bound.",
+        lo=0.0, hi=50.0))
     """Standard deviation in m/s^2 of the wind-gust acceleration (0: no wind)."""
-    gust_bound: float = 1.0
+    gust_bound: float = field(default=1.0, metadata=option("--gust-bound", "m/s^2 per axis.", lo=0.0, hi=50.0))
     """Largest gust acceleration per axis in m/s^2."""
-    seed: int | None = None
+    seed: int | None = field(default=None, metadata=option(
+        "--seed", "Seed of noise, loss and gusts (vehicle i uses seed + i).", lo=0, hi=2**32 - 1))
     """Seed of the noise, loss and gust generators (None: random)."""
-    faults: str = ""
+    faults: str = field(default="", metadata=option(
+        "--faults", "Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
+                    "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.",
+        metavar="K=V,..."))
     """Injected faults, ``key=value,...`` (see :mod:`gcs.mock.faults`); empty: none."""
-    signing_key_file: str | None = None
+    signing_key_file: str | None = field(default=None, metadata=option(
+        "--signing-key-file", "MAVLink 2 signing key file: sign what is sent, reject badly signed packets.",
+        is_file=True))
     """MAVLink 2 signing key file (see :mod:`gcs.mavlink.signing`): the mock signs what it
     sends and rejects badly signed packets. None: no signing."""
-    require_signing: bool = False
+    require_signing: bool = field(default=False, metadata=option(
+        "--require-signing", "With --signing-key-file: ignore unsigned packets too."))
     """With a key: ignore unsigned packets too (commands and setpoints)."""
-    params_file: str | None = None
+    params_file: str | None = field(default=None, metadata=option(
+        "--params-file", "JSON file keeping the parameters set with PARAM_SET across restarts; \"{sysid}\" in it "
+                         "becomes each vehicle's sysid (needed with --count > 1).", metavar="PATH"))
     """JSON file keeping the parameters set with PARAM_SET across restarts (read at boot,
     rewritten after every change; see :mod:`gcs.mock.params.store`). None: not kept."""
 
     def __post_init__(self) -> None:
-        if not 1 <= self.sysid <= 255:
-            raise ValueError(f"sysid must be in 1..255, got {self.sysid}")
-        if self.autopilot not in PERSONALITIES:
-            raise ValueError(f"autopilot must be one of {sorted(PERSONALITIES)}, got {self.autopilot!r}")
-        if len(self.home) != 3 or len(self.origin) != 3:
-            raise ValueError("home and origin need three values each")
-        if self.physics_hz <= 0 or self.climb_speed <= 0 or self.land_speed <= 0 or self.takeoff_alt_m <= 0:
-            raise ValueError("physics_hz, climb_speed, land_speed and takeoff_alt_m must be > 0")
-        if not 0.0 <= self.loss < 1.0:
-            raise ValueError(f"loss must be in [0, 1), got {self.loss}")
-        if self.latency_ms < 0 or self.noise_std < 0 or self.gust_std < 0 or self.gust_bound < 0:
-            raise ValueError("latency_ms, noise_std, gust_std and gust_bound must be >= 0")
-        if self.gcs_loss_timeout_s < 0:
-            raise ValueError(f"gcs_loss_timeout_s must be >= 0, got {self.gcs_loss_timeout_s}")
-        if self.offboard_timeout_s is not None and self.offboard_timeout_s <= 0:
-            raise ValueError(f"offboard_timeout_s must be > 0, got {self.offboard_timeout_s}")
-        from .faults import FaultSpec
+        check(self)  # every setting's type and range, whoever set it
+        for name, value in (("home", self.home), ("origin", self.origin)):
+            if not (isinstance(value, tuple) and len(value) == 3
+                    and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                            for v in value)):
+                raise SettingError("{0} must be three finite numbers, got " + escape(repr(value)), name)
+        lat, lon, _ = self.origin
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise SettingError(f"{{0}}: latitude must be in [-90, 90] and longitude in [-180, 180], "
+                               f"got {lat!r}, {lon!r}", "origin")
+        from .faults import FaultSpec, FaultSpecError
 
-        FaultSpec.parse(self.faults)  # raises FaultSpecError (a ValueError) naming the fault
+        try:
+            FaultSpec.parse(self.faults)
+        except FaultSpecError as err:
+            raise SettingError("{0}: " + escape(str(err)), "faults") from None
         if self.require_signing and not self.signing_key_file:
-            raise ValueError("require_signing needs signing_key_file")
+            raise SettingError("{0} needs {1}", "require_signing", "signing_key_file")
+
+    def to_json(self) -> str:
+        """This config as one line of JSON (every field; :meth:`from_json` reads it back equal)."""
+        return to_json(self)
+
+    @classmethod
+    def from_json(cls, text: str) -> MockConfig:
+        """The config ``text`` describes (as :meth:`to_json` writes it; fields left out keep
+        their defaults). Raises :class:`SettingError` naming the field for an unknown
+        field, a value of the wrong type or one out of its range."""
+        return from_json(cls, text)
 
     @property
     def personality(self) -> Personality:

@@ -2,8 +2,7 @@
 
 A :class:`FaultSpec` is written as one string of ``key=value`` pairs separated by commas
 (``gcs mock --faults "jitter_ms=100,dup=0.1"``, ``MockConfig.faults``), so that it
-travels unchanged from a test through :func:`gcs.mock.spawn.config_args` to the mock
-process. Keys:
+travels unchanged from a test inside the config's JSON form to the mock process. Keys:
 
 * ``burst_every_s``, ``burst_s``: loss bursts -- every ``burst_every_s`` seconds, every
   packet the vehicle sends is dropped for ``burst_s`` seconds (telemetry and

@@ -8,6 +8,10 @@ and *sends* to ``udpout:HOST:(base_port + i)``; the ground station listens there
 the station connects with ``udpout:HOST:PORT``. :func:`station_connections` gives the
 strings for the station side.
 
+A child started from a :class:`MockConfig` (:func:`spawn_configs`) receives it whole, as
+its JSON form in one ``--config-json`` argument, and logs it back (``config {...}``) once
+it runs; :func:`spawn_mocks` starts children from ``gcs mock`` options instead.
+
 Each child prints one line ``READY sysid=S connection=URL local=HOST:PORT`` on stdout
 once its socket is bound; :func:`spawn_mocks` returns when every child has.
 
@@ -19,7 +23,6 @@ then land, as PX4 on data-link loss) and exits once disarmed on the ground.
 
 from __future__ import annotations
 
-import math
 import os
 import select
 import signal
@@ -84,46 +87,10 @@ def mock_command(sysid: int, connection: str, home: Sequence[float], args: Seque
     ]
 
 
-def config_args(cfg: MockConfig) -> list[str]:
-    """``gcs mock`` options that reproduce ``cfg`` exactly (one vehicle)."""
-    tm = cfg.effective_thrust_map
-    lim = cfg.limits
-    m = cfg.model
-    out = [
-        "--sysid", str(cfg.sysid),
-        "--gcs", cfg.connection,
-        "--home", ",".join(repr(float(v)) for v in cfg.home),
-        "--yaw-enu-deg", repr(math.degrees(cfg.yaw_enu)),
-        "--origin", ",".join(repr(float(v)) for v in cfg.origin),
-        "--autopilot", cfg.autopilot,
-        "--hover", repr(tm.hover),
-        "--tilt-compensation" if tm.tilt_compensation else "--no-tilt-compensation",
-        "--a-theta", repr(m.a_theta), "--a-phi", repr(m.a_phi), "--a-r", repr(m.a_r), "--mass", repr(m.mass),
-        "--max-tilt-deg", repr(math.degrees(lim.max_tilt)),
-        "--max-yaw-rate-deg", repr(math.degrees(lim.max_yaw_rate)),
-        "--thrust-min", repr(lim.thrust_min), "--thrust-max", repr(lim.thrust_max),
-        "--physics-hz", repr(cfg.physics_hz),
-        "--takeoff-alt", repr(cfg.takeoff_alt_m), "--gcs-loss-timeout", repr(cfg.gcs_loss_timeout_s),
-        "--climb-speed", repr(cfg.climb_speed), "--land-speed", repr(cfg.land_speed),
-        "--yaw-gain", repr(cfg.yaw_gain),
-        "--latency-ms", repr(cfg.latency_ms), "--loss", repr(cfg.loss), "--noise", repr(cfg.noise_std),
-        "--gust", repr(cfg.gust_std), "--gust-bound", repr(cfg.gust_bound),
-    ]
-    if tm.slope is not None:
-        out += ["--thrust-slope", repr(tm.slope)]
-    if cfg.offboard_timeout_s is not None:
-        out += ["--offboard-timeout", repr(cfg.offboard_timeout_s)]
-    if cfg.seed is not None:
-        out += ["--seed", str(cfg.seed)]
-    if cfg.faults:
-        out += ["--faults", cfg.faults]
-    if cfg.signing_key_file:
-        out += ["--signing-key-file", cfg.signing_key_file]
-    if cfg.require_signing:
-        out += ["--require-signing"]
-    if cfg.params_file:
-        out += ["--params-file", cfg.params_file]
-    return out
+def config_command(cfg: MockConfig) -> list[str]:
+    """Argument vector that starts one mock process running ``cfg``: its JSON form
+    (:meth:`MockConfig.to_json`) in ``--config-json``, read back and checked by the child."""
+    return [sys.executable, "-m", MOCK_PROGRAM, "--parent-pid", str(os.getpid()), "--config-json", cfg.to_json()]
 
 
 def spawn_mocks(
@@ -163,9 +130,10 @@ def spawn_mocks(
 def spawn_configs(
     configs: Sequence[MockConfig], *, ready_timeout: float = 20.0, stderr: IO[str] | int | None = None
 ) -> list[subprocess.Popen[str]]:
-    """Start one mock process per config (all settings carried over, see :func:`config_args`)
-    and wait until all are ready. Raises :class:`MockError` like :func:`spawn_mocks`."""
-    cmds = [[sys.executable, "-m", MOCK_PROGRAM, "--parent-pid", str(os.getpid()), *config_args(c)] for c in configs]
+    """Start one mock process per config and wait until all are ready. Each child gets its
+    config whole as JSON (:func:`config_command`) and runs exactly it. Raises
+    :class:`MockError` like :func:`spawn_mocks`."""
+    cmds = [config_command(c) for c in configs]
     return _spawn(cmds, [c.sysid for c in configs], ready_timeout, stderr)
 
 

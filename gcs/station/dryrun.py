@@ -100,6 +100,8 @@ class DryRun:
 
     procs: list[subprocess.Popen]
     connections: tuple[str, ...]
+    configs: tuple[MockConfig, ...] = ()
+    """What each mock runs (its process received it whole, as JSON)."""
 
     def stop(self) -> list[int | None]:
         """Stop every mock (SIGTERM, then SIGKILL)."""
@@ -121,7 +123,8 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
     (drone number -> fields) for single ones; both may override the fields taken from
     the mission (model, thrust map, limits, start heading ``yaw_enu``). ``log_file``:
     where the mocks' log lines go (appended; its folder is created); None: this
-    process's stderr.
+    process's stderr. Each mock process receives its :class:`MockConfig` whole (as JSON,
+    :func:`gcs.mock.spawn.spawn_configs`); they are in the returned ``configs``.
     """
     ports = free_udp_ports(mission.n)
     o = mission.spec.origin
@@ -157,4 +160,4 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
             raise GcsError(f"cannot open the mock log {log_file}: {err.strerror or err}") from None
         with stream:
             procs = spawn_configs(configs, stderr=stream)
-    return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports))
+    return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports), tuple(configs))
