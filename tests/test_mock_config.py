@@ -17,6 +17,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -292,7 +293,7 @@ def _run_until_ready(cmd: list[str], n: int, timeout: float = 60.0) -> tuple[lis
         assert proc.stdout is not None
         lines = [proc.stdout.readline() for _ in range(n)]
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=timeout)
+        _, err = proc.communicate(timeout=timeout)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -359,6 +360,46 @@ def test_dry_run_mocks_run_the_mission_extra_and_per_vehicle_settings_unchanged(
     two = got[next(v.system_id for v in m.vehicles() if v.id == 2)]
     assert (two.yaw_enu, two.seed, two.home) == (0.1 + 0.2, 11, (1.0 / 3.0, -2.0, 0.0))
     assert all(c.yaw_enu == math.radians(20.0) for s, c in got.items() if s != two.sysid)
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("flights-1")
+def test_gcs_fly_dry_run_mocks_run_the_missions_vehicle_settings(tmp_path: Path) -> None:
+    """`gcs fly MISSION --dry-run`: the mission's vehicle settings reach each mock process
+    (its log, mocks.log, shows the config each runs); stopped with Ctrl-C once all run."""
+    from flights import finish, start_gcs, write_mission
+
+    from gcs.mission import load_mission
+
+    mission = write_mission(tmp_path, {
+        "vehicle_defaults": {"model": {"a_theta": 7.25, "a_r": 4.5},
+                             "thrust": {"hover": 0.45, "tilt_compensation": False},
+                             "protection": {"max_tilt_deg": 33.3, "max_yaw_rate_deg_s": 200.0}},
+        "origin": {"lat": -33.9, "lon": 151.2, "alt": 40.0},
+        "path": {"heading_deg": -30.0},
+    })
+    m = load_mission(mission)
+    out = tmp_path / "flight"
+    p = start_gcs("fly", str(mission), "--dry-run", "--out", str(out), cwd=tmp_path)
+    got: dict[int, MockConfig] = {}
+    try:
+        deadline = time.monotonic() + 120
+        while len(got) < m.n and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.5)
+            if (out / "mocks.log").exists():
+                got = _logged((out / "mocks.log").read_text())
+        p.send_signal(signal.SIGINT)
+        code, text = finish(p, 90)
+    finally:
+        p.kill()
+    assert sorted(got) == sorted(v.system_id for v in m.vehicles()), text[-3000:]
+    assert code == 3 and "signal SIGINT" in text, text[-3000:]  # aborted before the hand-over, on the ground
+    for c in got.values():
+        assert c.model == VehicleModel(a_theta=7.25, a_r=4.5)
+        assert c.thrust_map == ThrustMap(hover=0.45, slope=None, tilt_compensation=False)
+        assert c.limits == ProtectionLimits(max_tilt=math.radians(33.3), max_yaw_rate=math.radians(200.0))
+        assert (c.origin, c.yaw_enu) == ((-33.9, 151.2, 40.0), math.radians(-30.0))
+        assert c.connection.startswith("udpout:127.0.0.1:") and c.autopilot == "px4"
 
 
 @pytest.mark.slow
