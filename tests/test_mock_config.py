@@ -128,6 +128,21 @@ def test_options_build_the_fleet_per_vehicle() -> None:
     assert cfgs == want
 
 
+def test_build_sets_one_field_of_a_nested_object_or_refuses_naming_it() -> None:
+    c = build(MockConfig, {"model": VehicleModel(a_r=4.0), "model.a_theta": 8.0, "thrust_map.hover": 0.3,
+                           "autopilot": "ardupilot"})
+    assert c.model == VehicleModel(a_theta=8.0, a_r=4.0)  # the whole object given, one field replaced
+    assert c.thrust_map == dataclasses.replace(PERSONALITIES["ardupilot"].thrust_map, hover=0.3)
+    with pytest.raises(SettingError, match="unknown setting model.g"):  # not a setting of the model
+        build(MockConfig, {"model.g": 9.7})
+    with pytest.raises(SettingError, match="unknown setting latency"):
+        build(MockConfig, {"latency": 20.0})
+    with pytest.raises(SettingError) as info:
+        build(MockConfig, {"limits.thrust_min": 0.7, "limits.thrust_max": 0.6})
+    assert info.value.fields == ("limits.thrust_min", "limits.thrust_max")
+    assert info.value.render(lambda f: f.upper()).startswith("LIMITS.THRUST_MIN, LIMITS.THRUST_MAX: need 0 <=")
+
+
 def _cli_values(e: Entry) -> st.SearchStrategy[str]:
     """Option values setting ``e`` allows, as typed on the command line."""
     s, kind = e.setting, e.kind
@@ -342,7 +357,7 @@ def test_dry_run_mocks_run_the_mission_extra_and_per_vehicle_settings_unchanged(
     })
     log = tmp_path / "mocks.log"
     extra = {"latency_ms": 12.5, "faults": "dup=0.05", "gcs_loss_timeout_s": 3.0}
-    per_vehicle = {2: {"yaw_enu": 0.1 + 0.2, "seed": 11, "home": (1.0 / 3.0, -2.0, 0.0)}}
+    per_vehicle = {2: {"yaw_enu": 0.1 + 0.2, "seed": 11, "home": (1.0 / 3.0, -2.0, 0.0), "model.a_r": 4.0}}
     dry = start_dry_run(m, extra=extra, per_vehicle=per_vehicle, log_file=log)
     try:
         assert len(dry.configs) == m.n
@@ -351,13 +366,13 @@ def test_dry_run_mocks_run_the_mission_extra_and_per_vehicle_settings_unchanged(
     assert codes == [0] * m.n
     got = _logged(log.read_text())
     assert got == {c.sysid: c for c in dry.configs}
-    for c in dry.configs:
-        assert c.model == VehicleModel(a_theta=7.25, a_phi=10.0, a_r=5.0, mass=0.031)
+    two = got[next(v.system_id for v in m.vehicles() if v.id == 2)]
+    for c in got.values():
+        assert c.model == VehicleModel(a_theta=7.25, a_phi=10.0, a_r=4.0 if c.sysid == two.sysid else 5.0, mass=0.031)
         assert c.thrust_map == ThrustMap(hover=0.45, slope=20.5, tilt_compensation=False)
         assert c.limits == m.protection_limits()[0] and c.limits.max_tilt == math.radians(33.3)
         assert c.limits.thrust_max == 0.9
         assert (c.origin, c.latency_ms, c.faults, c.gcs_loss_timeout_s) == ((45.5, -73.25, 30.0), 12.5, "dup=0.05", 3.0)
-    two = got[next(v.system_id for v in m.vehicles() if v.id == 2)]
     assert (two.yaw_enu, two.seed, two.home) == (0.1 + 0.2, 11, (1.0 / 3.0, -2.0, 0.0))
     assert all(c.yaw_enu == math.radians(20.0) for s, c in got.items() if s != two.sysid)
 

@@ -277,8 +277,9 @@ def check(obj: Any) -> None:
 def build(cls: type[T], values: Mapping[str, Any]) -> T:
     """An instance of dataclass ``cls`` from ``values``, keyed by field name or, for the
     settings of a group, by dotted path (``"model.a_theta"``), in the fields' units; the
-    others keep their defaults. A group's nested object is its default (or its ``base``)
-    with the given fields replaced. Raises :class:`SettingError` naming the fields."""
+    others keep their defaults. A group's nested object is the one given whole, else its
+    default (or its ``base``), with the fields given by path replaced. Raises
+    :class:`SettingError` naming the fields."""
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     leaves = {e.path for e in entries(cls) if "." in e.path}
     unknown = sorted(k for k in values if k not in fields and k not in leaves)
@@ -294,10 +295,7 @@ def build(cls: type[T], values: Mapping[str, Any]) -> T:
         if not given:
             continue
         paths = [f"{name}.{leaf}" for leaf in given]
-        if name in kwargs:
-            raise SettingError("give {0} or " + ", ".join(f"{{{i + 1}}}" for i in range(len(paths))) + ", not both",
-                               name, *paths)
-        base = _default(f)
+        base = kwargs[name] if kwargs.get(name) is not None else _default(f)
         if base is None:
             if group.base is None:
                 raise TypeError(f"{cls.__name__}.{name}: a group with default None needs a base")

@@ -22,6 +22,7 @@ import numpy as np
 from ..errors import GcsError
 from ..mission import Mission
 from ..mock.config import MockConfig
+from ..mock.settings import build
 from ..mock.spawn import spawn_configs, stop_mocks
 from ..planning import mission_path
 
@@ -121,7 +122,9 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
 
     ``extra`` overrides :class:`MockConfig` fields for every mock, ``per_vehicle``
     (drone number -> fields) for single ones; both may override the fields taken from
-    the mission (model, thrust map, limits, start heading ``yaw_enu``). ``log_file``:
+    the mission (model, thrust map, limits, start heading ``yaw_enu``), whole or one
+    setting of them (``{"model.a_theta": 8.0}``). A field or value the config does not
+    allow raises :class:`gcs.mock.settings.SettingError` naming it. ``log_file``:
     where the mocks' log lines go (appended; its folder is created); None: this
     process's stderr. Each mock process receives its :class:`MockConfig` whole (as JSON,
     :func:`gcs.mock.spawn.spawn_configs`); they are in the returned ``configs``.
@@ -136,7 +139,7 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
         extra.setdefault("signing_key_file", str(key))
         extra.setdefault("require_signing", True)
     configs = [
-        MockConfig(**{
+        build(MockConfig, {
             "sysid": v.system_id,
             "connection": f"udpout:127.0.0.1:{port}",
             "home": home,
