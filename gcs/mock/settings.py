@@ -247,10 +247,10 @@ def _entries(cls: type) -> tuple[Entry, ...]:
             base = _default(f)
             leaf_fields = {g.name: g for g in dataclasses.fields(nested)}
             for leaf, s in group.settings.items():
-                default = None if base is None else getattr(base, leaf)
-                out.append(Entry(f"{f.name}.{leaf}", s, _hints(nested)[leaf], default))
                 if leaf not in leaf_fields:
                     raise TypeError(f"{cls.__name__}.{f.name}: {nested.__name__} has no field {leaf}")
+                default = None if base is None else getattr(base, leaf)
+                out.append(Entry(f"{f.name}.{leaf}", s, _hints(nested)[leaf], default))
     return tuple(out)
 
 
