@@ -26,10 +26,12 @@ def _register() -> None:
     cli.add_command(sim)
     from .results import results
     from .study import study
+    from .sweep import sweep
     from .tune import tune
 
     cli.add_command(study)
     cli.add_command(tune)
+    cli.add_command(sweep)
     cli.add_command(results)
     cli.add_command(fly)
     cli.add_command(mock)
