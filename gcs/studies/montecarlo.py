@@ -209,12 +209,16 @@ class ChunkResult:
     planned: bool
     """Whether this task had to solve the plan (a cache miss in its process)."""
     plan_s: float
+    """Wall time of the plan lookup (a solve on a miss), s."""
     fly_s: float
+    """Wall time of the flights, s."""
+    cpu_s: float
+    """CPU time of the task's thread (plan and flights), s: what the task cost whatever else loads the core."""
 
 
 def run_chunk(chunk: Chunk) -> ChunkResult:
     """Fly the chunk's flights one after the other on the process's cached plan."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     plan, planned = cached_plan(chunk.spec)
     t1 = time.perf_counter()
     out = np.empty((chunk.stop - chunk.start, len(FIGURES)))
@@ -223,7 +227,7 @@ def run_chunk(chunk: Chunk) -> ChunkResult:
         for j, i in enumerate(range(chunk.start, chunk.stop)):
             out[j] = flight_figures(m, plan, fly(chunk.spec, plan, chunk.spec.first_seed + i))
     return ChunkResult(chunk.start, chunk.stop, out, f"{socket.gethostname()}:{os.getpid()}", planned,
-                       t1 - t0, time.perf_counter() - t1)
+                       t1 - t0, time.perf_counter() - t1, time.thread_time() - c0)
 
 
 def chunk_size(flights: int, workers: int, chunk: int | None = None) -> int:
@@ -257,7 +261,7 @@ class SweepResult:
     elapsed_s: float
     """Wall time from the first task submitted to the last result, s (the parent's plan check excluded)."""
     tasks: list[dict[str, Any]] = field(default_factory=list)
-    """Per task: start, stop, worker, planned, plan_s, fly_s."""
+    """Per task: start, stop, worker, planned, plan_s, fly_s, cpu_s."""
 
     @property
     def seeds(self) -> np.ndarray:
@@ -289,8 +293,8 @@ class SweepResult:
 
 
 def executor_threads(executor: Executor) -> int | None:
-    """Threads of the Dask cluster behind ``executor`` (a ``distributed`` client's executor),
-    or None for any other executor."""
+    """Threads of the Dask cluster behind ``executor`` (the executor of a ``distributed``
+    client, which keeps its client as ``_client``), or None for any other executor."""
     client = getattr(executor, "_client", None)
     info = getattr(client, "scheduler_info", None)
     if info is None:
@@ -326,7 +330,7 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, executor: Executor | 
     for r in results:
         figures[r.start:r.stop] = r.figures
         tasks.append({"start": r.start, "stop": r.stop, "worker": r.worker, "planned": r.planned,
-                      "plan_s": r.plan_s, "fly_s": r.fly_s})
+                      "plan_s": r.plan_s, "fly_s": r.fly_s, "cpu_s": r.cpu_s})
     return SweepResult(spec, figures, size, n, backend, elapsed, tasks)
 
 
@@ -347,6 +351,7 @@ def write_sweep(result: SweepResult, out: Path, extra: dict[str, Any] | None = N
             w.writerow([seed] + [_cell(v) for v in row])
     s = result.spec
     busy = sum(t["fly_s"] + t["plan_s"] for t in result.tasks)
+    cpu = sum(t["cpu_s"] for t in result.tasks)
     doc = {
         "mission": s.mission.spec.name,
         "mission_file": str(s.mission.source),
@@ -367,6 +372,8 @@ def write_sweep(result: SweepResult, out: Path, extra: dict[str, Any] | None = N
             "plans_solved_by_tasks": sum(1 for t in result.tasks if t["planned"]),
             "elapsed_s": result.elapsed_s,
             "task_busy_s": busy,
+            "task_cpu_s": cpu,
+            "flights_per_cpu_s": s.flights / cpu if cpu > 0 else None,
             "flights_per_s": result.flights_per_s,
             "flights_per_s_per_worker": result.flights_per_s / result.workers,
         },
