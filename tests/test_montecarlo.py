@@ -169,6 +169,9 @@ def test_cli_on_cluster_matches_local_pool(short, cluster, tmp_path):
     (("--workers", "2", "--scheduler", "tcp://127.0.0.1:9"), "--workers", "give one or the other"),
 ])
 def test_bad_options_are_usage_errors(short, tmp_path, args, option, allowed):
+    from gcs.cli import sweep as cli_sweep  # its ranges repeat the library's, to check before heavy imports
+
+    assert (cli_sweep.MAX_FLIGHTS, cli_sweep.MAX_SEED) == (mc.MAX_FLIGHTS, mc.MAX_SEED)
     p = _gcs("sweep", str(short), *args, "--out", str(tmp_path / "never"), cwd=tmp_path, timeout=60)
     assert p.returncode == 2, p.stderr
     assert option in p.stderr and allowed in p.stderr and "Traceback" not in p.stderr
