@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from ..mission import load_mission
+from ..mission import STRATEGIES, load_mission
 from .params import FiniteRange, ensure_writable_dir
 from .pool import WORKERS, executor, scheduler_options
 
@@ -37,8 +37,8 @@ MAX_SEED = 2**32 - 1
               help="Standard deviation of the measurement noise the strategy sees (m, m/s, rad).")
 @click.option("--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True,
               help="Seed of the first flight.")
-@click.option("--strategy", type=click.Choice(["closed", "open", "semi-open", "nash", "open-nash", "lqr"]),
-              default=None, help="Strategy (default: the mission's controller.strategy).")
+@click.option("--strategy", type=click.Choice(list(STRATEGIES)), default=None,
+              help="Strategy (default: the mission's controller.strategy).")
 @click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default="linear", show_default=True,
               help="Plant of every flight.")
 @click.option("--chunk", type=click.IntRange(1, MAX_FLIGHTS), default=None,

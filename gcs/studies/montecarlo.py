@@ -44,9 +44,9 @@ from typing import Any
 import numpy as np
 
 from .. import metrics
-from ..mission import Mission, Strategy as StrategyName
+from ..mission import STRATEGIES, Mission, Strategy as StrategyName
 from ..model import POSITION_STATES, STATE_NAMES
-from ..planning import GAME_OF_STRATEGY, build_plan, make_strategy
+from ..planning import build_plan, make_strategy
 from ..sim.runs import initial_states
 from ..sim.simulate import PlantKind, SimResult, simulate
 from ..strategy import Plan
@@ -109,7 +109,7 @@ def plan_key(mission: Mission, strategy: StrategyName) -> str:
     """The plan cache's key: SHA-256 of the mission's content (every field, as JSON; not its
     file name) and of the game its strategy plays (closed, open and semi-open share a plan)."""
     h = hashlib.sha256(mission.spec.model_dump_json().encode())
-    h.update(b"\0" + GAME_OF_STRATEGY[strategy].encode())
+    h.update(b"\0" + STRATEGIES[strategy].game.encode())
     return h.hexdigest()
 
 
