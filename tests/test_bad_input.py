@@ -266,7 +266,7 @@ def _args(path: tuple) -> list[str]:
     """Arguments a command needs besides the option under test."""
     if path == ("study",):
         return ["Ts", str(WAYPOINTS)]
-    if path in (("fly",), ("sim",), ("tune",)):
+    if path in (("fly",), ("sim",), ("tune",), ("sweep",)):
         return [str(WAYPOINTS)]
     if path == ("replay",):
         return ["x.tlog"]
@@ -274,7 +274,7 @@ def _args(path: tuple) -> list[str]:
 
 
 def test_every_float_option_refuses_nan_and_infinity_by_type() -> None:
-    assert {p[0] for p, _, _ in NUMERIC_OPTIONS} >= {"fly", "sim", "study", "tune", "replay", "mock", "bench"}
+    assert {p[0] for p, _, _ in NUMERIC_OPTIONS} >= {"fly", "sim", "study", "tune", "replay", "mock", "bench", "sweep"}
     plain = [f"{' '.join(p)} {o.opts[0]}" for p, _, o in NUMERIC_OPTIONS if not isinstance(o.type, FiniteRange)]
     assert not plain, f"float options without FiniteRange: {plain}"
 
