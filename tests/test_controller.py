@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.studies.scale import team_plan
 from gcs.station.controller import FlightController
 from gcs.strategy import predict
+from gcs.studies.scale import team_plan
 
 
 @pytest.fixture(scope="module")

@@ -172,7 +172,7 @@ def test_event_driven_flight_on_the_physics_grid_equals_fixed_rate_stepping() ->
     """Advancing only at the 50 Hz message times gives, when those times are on the 200 Hz
     grid, the fixed-rate flight to 1e-12 through every phase (same sub-steps, same inputs)."""
     script = _script(on_grid=True)
-    t, modes_a, xa = _fly(script, fixed_rate=True)
+    _t, modes_a, xa = _fly(script, fixed_rate=True)
     _, modes_b, xb = _fly(script, fixed_rate=False)
     assert modes_a == modes_b
     assert {"AUTO.TAKEOFF/takeoff/True", "OFFBOARD/offboard/True", "AUTO.LOITER/hold/True",

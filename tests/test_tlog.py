@@ -219,7 +219,8 @@ def test_short_write_at_full_disk_leaves_no_partial_record(tmp_path):
     script = tmp_path / "short.py"
     script.write_text(SHORT)
     out = subprocess.run(
-        [sys.executable, str(script), str(path)], capture_output=True, text=True, env=child_env(), timeout=30, check=True
+        [sys.executable, str(script), str(path)],
+        capture_output=True, text=True, env=child_env(), timeout=30, check=True
     )
     ok, errors = map(int, out.stdout.split())
     record_len = 8 + 12 + 12  # header + MAVLink 2 framing + SYSTEM_TIME payload (12 bytes)
@@ -260,7 +261,8 @@ def test_batched_write_keeps_the_whole_records_of_a_short_write(tmp_path):
     script = tmp_path / "batch.py"
     script.write_text(SHORT_BATCH)
     out = subprocess.run(
-        [sys.executable, str(script), str(path)], capture_output=True, text=True, env=child_env(), timeout=30, check=True
+        [sys.executable, str(script), str(path)],
+        capture_output=True, text=True, env=child_env(), timeout=30, check=True
     )
     first, second, third, records, errors, failing, outages = json.loads(out.stdout)
     record_len = 32

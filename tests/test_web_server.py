@@ -38,7 +38,8 @@ def test_page_assets_and_status():
         srv, url, _, _ = await _server()
         try:
             async with aiohttp.ClientSession() as s:
-                for path, kind in (("", "text/html"), ("static/app.js", "javascript"), ("static/style.css", "text/css")):
+                pages = (("", "text/html"), ("static/app.js", "javascript"), ("static/style.css", "text/css"))
+                for path, kind in pages:
                     async with s.get(url + path) as r:
                         assert r.status == 200 and kind in r.headers["Content-Type"]
                         body = await r.text()

@@ -392,8 +392,8 @@ def main() -> None:
         for axis in AXES:
             pr = pareto_axis_problem(team, models, axis)
             ra = axis_reference(ref200, axis)
-            a, s_rec, p_rec = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="recursion")
-            b, s_fast, p_fast = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="fast")
+            a, _s_rec, _p_rec = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="recursion")
+            b, s_fast, _p_fast = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="fast")
             care = solve_continuous_are(pr.A, pr.B, pr.Q, pr.R)
             acc[axis] = {"K_fast_vs_recursion": rel(b.K, a.K), "k_fast_vs_recursion": rel(b.k, a.k),
                          "s0_vs_care": rel(s_fast[0], care)}
