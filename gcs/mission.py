@@ -22,6 +22,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
+from .connections import connection_problem
 from .errors import MissionError, PathError
 from .model import GRAVITY, VehicleModel
 from .path import CentralPath
@@ -573,32 +574,7 @@ def _validate(data: object, source: str) -> MissionFile:
     return spec
 
 
-# -- connection strings ------------------------------------------------------------
-
-_NET_SCHEMES = ("udpin", "udpout", "udpbcast", "udp", "tcp", "tcpin")
-_SERIAL = re.compile(r"^(/dev/[\w./+-]+|COM\d{1,3})(,\d{3,7})?$")
-
-
-def connection_problem(url: str) -> str | None:
-    """What is wrong with a vehicle's connection string, or None if it has a form the
-    station opens: ``mock``, ``SCHEME:HOST:PORT`` for udpin/udpout/udpbcast/udp/tcp/tcpin
-    with a port 1..65535, or a serial device ``/dev/ttyUSB0[,BAUD]`` / ``COM3[,BAUD]``.
-    Checked when the mission is read, before anything connects (the link checks the
-    URL it opens again)."""
-    if url == "mock":
-        return None
-    scheme, sep, rest = url.partition(":")
-    if sep and scheme in _NET_SCHEMES:
-        host, sep2, port = rest.rpartition(":")
-        if not sep2 or not host or not (port.isdigit() and len(port) <= 5) or not 1 <= int(port) <= 65535:
-            return f"expected {scheme}:HOST:PORT with a port 1..65535"
-        if any(c.isspace() for c in host) or "/" in host:
-            return f"expected {scheme}:HOST:PORT, the host {host!r} is not a host name or address"
-        return None
-    if _SERIAL.match(url):
-        return None
-    return ("not a connection string: use mock, udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, "
-            "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device such as /dev/ttyUSB0,57600")
+# -- connection strings: gcs.connections (connection_problem, re-exported here) ------
 
 
 # -- size and feasibility -----------------------------------------------------------

@@ -159,7 +159,7 @@ def mock(
     if base_port + count - 1 > 65535:
         raise click.BadParameter(f"ports {base_port}..{base_port + count - 1} exceed 65535", param_hint="--base-port")
     # imported here so that `gcs --help` does not pay for scipy and pymap3d
-    from ..mission import connection_problem
+    from ..connections import connection_problem
     from ..mock.config import DEFAULT_ORIGIN, MockConfig
     from ..mock.modes import PERSONALITIES
     from ..mock.spawn import default_home, mock_connection

@@ -20,15 +20,15 @@ from __future__ import annotations
 
 import asyncio
 import math
-import struct
 import time
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, TypedDict, Unpack
+from typing import Any, TypedDict, Unpack
 
 from ..errors import GcsError
 from .link import Link, Received, SendBatch, mavlink
+from .paramcodec import ParamEncoding, decode_param_value, encode_param_value
 
 __all__ = [
     "ATTITUDE_TYPE_MASK_IGNORE_RATES",
@@ -56,10 +56,6 @@ __all__ = [
 
 Target = int | tuple[int, int]
 """A vehicle: its sysid (component 1, the autopilot) or ``(sysid, compid)``."""
-
-ParamEncoding = Literal["c_cast", "bytewise"]
-"""How integer parameters travel in PARAM_VALUE's float: ArduPilot casts the value
-("c_cast"), PX4 copies the integer's bytes ("bytewise")."""
 
 ATTITUDE_TYPE_MASK_IGNORE_RATES = 7
 """SET_ATTITUDE_TARGET type_mask ignoring all body rates (docs/method.md §7)."""
@@ -310,37 +306,6 @@ async def request_message(link: Link, target: Target, msg_id: int | str, **kw: A
 
 
 # -- parameters ------------------------------------------------------------------------
-_INT_FORMATS = {
-    mavlink.MAV_PARAM_TYPE_UINT8: "<B",
-    mavlink.MAV_PARAM_TYPE_INT8: "<b",
-    mavlink.MAV_PARAM_TYPE_UINT16: "<H",
-    mavlink.MAV_PARAM_TYPE_INT16: "<h",
-    mavlink.MAV_PARAM_TYPE_UINT32: "<I",
-    mavlink.MAV_PARAM_TYPE_INT32: "<i",
-}
-
-
-def encode_param_value(value: float, param_type: int, encoding: ParamEncoding) -> float:
-    """The float to put in PARAM_SET for ``value`` of MAV_PARAM_TYPE ``param_type``."""
-    fmt = _INT_FORMATS.get(param_type)
-    if fmt is None or encoding == "c_cast":
-        return float(value)
-    raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
-    return struct.unpack("<f", raw)[0]
-
-
-def decode_param_value(raw: float, param_type: int, encoding: ParamEncoding) -> float:
-    """The parameter's value from PARAM_VALUE's float ``raw``; ``ValueError`` for an
-    integer parameter whose c-cast float is NaN or infinite."""
-    fmt = _INT_FORMATS.get(param_type)
-    if fmt is None:
-        return float(raw)
-    if encoding == "c_cast":
-        if not math.isfinite(raw):
-            raise ValueError(f"{raw} is not an integer")
-        return float(round(raw))
-    size = struct.calcsize(fmt)
-    return float(struct.unpack(fmt, struct.pack("<f", raw)[:size])[0])
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..model import POSITION_STATES, VehicleModel
 from ..types import FloatArray, Matrix
@@ -43,6 +42,8 @@ def zoh_discretize(A: Matrix, B: Matrix, dt: float) -> tuple[Matrix, Matrix]:
     the exponential of the augmented matrix [[A, B], [0, 0]] dt. (The reference for
     :meth:`Plant.advance`'s closed form.)
     """
+    from scipy.linalg import expm  # here: a mock process never needs scipy (~0.3 s CPU to import)
+
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A

@@ -31,7 +31,7 @@ The protocol, as the imitated autopilot answers (``ParamStyle``):
   float). A non-finite float is answered with the current value by the PX4 personality
   (the mock's choice: a NaN tilt limit would break its physics).
 * Integers travel in PARAM_VALUE's float bytewise (PX4) or as a C cast (ArduPilot),
-  through :func:`gcs.mavlink.commands.encode_param_value`.
+  through :func:`gcs.mavlink.paramcodec.encode_param_value`.
 
 The vehicle uses a bound parameter clipped to the documented range (so an accepted
 out-of-range value cannot break the simulation), as many autopilot modules constrain
@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Literal
 from pymavlink.dialects.v20 import common as mavlink
 
 from ...errors import GcsError
-from ...mavlink.commands import ParamEncoding, decode_param_value, encode_param_value
+from ...mavlink.paramcodec import ParamEncoding, decode_param_value, encode_param_value
 
 if TYPE_CHECKING:
     from ..config import MockConfig
