@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TypeAlias
 
 import numpy as np
 import pymap3d
@@ -23,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ..mavlink import frames
 from .config import EnuToGeodetic, MockConfig
 from .vehicle import ACCEPTED, DENIED, MockAutopilot
+from .wire import Layout, Packed
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
@@ -113,6 +115,16 @@ SENSORS = (
 )
 
 
+_ATTITUDE = Layout(mavlink.MAVLink_attitude_message)
+_LOCAL_POSITION_NED = Layout(mavlink.MAVLink_local_position_ned_message)
+_GLOBAL_POSITION_INT = Layout(mavlink.MAVLink_global_position_int_message)
+_ATTITUDE_TARGET = Layout(mavlink.MAVLink_attitude_target_message)
+"""The streams sent at tens of Hz go out through :mod:`gcs.mock.wire` (pymavlink's bytes,
+without its message objects); the slow ones through pymavlink's encoders."""
+
+Outgoing: TypeAlias = "mavlink.MAVLink_message | Packed"
+"""A message for ``MAVLink.send``: a pymavlink message or a :class:`gcs.mock.wire.Packed`."""
+
 MAX_INTERVAL_US = 2**31 - 1
 """Longest message interval, us: MESSAGE_INTERVAL.interval_us is an int32 (about 36 min)."""
 
@@ -131,6 +143,10 @@ class Telemetry:
         }
         """Current interval in s per message id (None: not streamed)."""
         self.next_due: dict[int, float] = dict.fromkeys(self.interval, now)
+        """When each stream is due next, s (monotonic); read only for streams that are on."""
+        self._earliest = now
+        """min of :attr:`next_due` over the streams that are on (inf: none), kept by
+        :meth:`due` and :meth:`set_interval`, the two that change the schedule."""
         self.energy_used = 0.0
         lat0, lon0, h0 = config.origin
         hlat, hlon, hh = pymap3d.enu2geodetic(*config.home, lat0, lon0, h0)
@@ -142,18 +158,24 @@ class Telemetry:
 
     def next_deadline(self) -> float:
         """Earliest time (s, monotonic) at which some stream is due."""
-        times = [self.next_due[m] for m, iv in self.interval.items() if iv is not None]
-        return min(times) if times else math.inf
+        return self._earliest
 
-    def due(self, now: float) -> list[mavlink.MAVLink_message]:
+    def _reschedule(self) -> None:
+        due = self.next_due
+        self._earliest = min((due[m] for m, iv in self.interval.items() if iv is not None), default=math.inf)
+
+    def due(self, now: float) -> list[Outgoing]:
         """Messages of every stream due at ``now``; reschedules them."""
-        out: list[mavlink.MAVLink_message] = []
+        if now < self._earliest:
+            return []
+        out: list[Outgoing] = []
         for mid, iv in self.interval.items():
             if iv is None or now < self.next_due[mid]:
                 continue
             nxt = self.next_due[mid] + iv
             self.next_due[mid] = nxt if nxt > now - iv else now + iv  # no burst after a stall
             out.extend(self.build(mid, now))
+        self._reschedule()
         return out
 
     def set_interval(self, msgid: int, interval_us: float, now: float) -> int:
@@ -170,6 +192,7 @@ class Telemetry:
         else:
             self.interval[msgid] = max(interval_us * 1e-6, 1e-3)
         self.next_due[msgid] = now
+        self._reschedule()
         return ACCEPTED
 
     def get_interval_us(self, msgid: int) -> int:
@@ -181,7 +204,7 @@ class Telemetry:
 
     # --- messages -----------------------------------------------------------------------
 
-    def build(self, msgid: int, now: float) -> list[mavlink.MAVLink_message]:
+    def build(self, msgid: int, now: float) -> list[Outgoing]:
         """The message(s) with id ``msgid`` describing the vehicle at ``now``."""
         builder = _BUILDERS.get(msgid)
         return [] if builder is None else builder(self, now)
@@ -194,12 +217,12 @@ class Telemetry:
         ``time_boot_ms`` (PX4 answers TIMESYNC from hrt_absolute_time, its time_boot_ms clock)."""
         return max(int((now - self.ap.boot_time) * 1e9), 1)
 
-    def timesync_answer(self, ts1: int, now: float) -> list[mavlink.MAVLink_message]:
+    def timesync_answer(self, ts1: int, now: float) -> list[Outgoing]:
         """The answer to a TIMESYNC request (tc1 = 0, ts1 = the requester's time):
         tc1 = our time since boot in ns, ts1 echoed (as PX4 and ArduPilot answer)."""
         return [self.mav.timesync_encode(self.boot_ns(now), int(ts1))]
 
-    def heartbeat(self, now: float) -> list[mavlink.MAVLink_message]:
+    def heartbeat(self, now: float) -> list[Outgoing]:
         """HEARTBEAT: quadrotor, the personality's autopilot, custom mode, and base_mode as
         the real autopilot sets it (the mode's flags, :mod:`gcs.mock.modes`, and SAFETY_ARMED)."""
         ap = self.ap
@@ -213,7 +236,7 @@ class Telemetry:
             )
         ]
 
-    def sys_status(self, now: float) -> list[mavlink.MAVLink_message]:
+    def sys_status(self, now: float) -> list[Outgoing]:
         """SYS_STATUS: all sensors healthy, the pre-arm check bit (:data:`PREARM`), a simple
         battery that drains while armed (:meth:`battery`)."""
         ap = self.ap
@@ -234,7 +257,7 @@ class Telemetry:
         remaining = max(0.0, 100.0 - self.energy_used)
         return remaining, 10.5 + 2.1 * remaining / 100.0, 350 if self.ap.armed else 20
 
-    def battery_status(self, now: float) -> list[mavlink.MAVLink_message]:
+    def battery_status(self, now: float) -> list[Outgoing]:
         """BATTERY_STATUS of the pack of :meth:`battery` (one cell voltage entry for the pack, as SITL)."""
         remaining, volts, current = self.battery()
         voltages = [int(volts * 1000)] + [65535] * 9
@@ -246,7 +269,7 @@ class Telemetry:
             )
         ]
 
-    def gps_raw_int(self, now: float) -> list[mavlink.MAVLink_message]:
+    def gps_raw_int(self, now: float) -> list[Outgoing]:
         """GPS_RAW_INT: a 3-D fix at the true position (no ``noise_std``; no random draw), 10 satellites."""
         pos = self.ap.plant.position
         lat, lon, alt = self._geodetic(float(pos[0]), float(pos[1]), float(pos[2]))
@@ -262,7 +285,7 @@ class Telemetry:
             )
         ]
 
-    def vfr_hud(self, now: float) -> list[mavlink.MAVLink_message]:
+    def vfr_hud(self, now: float) -> list[Outgoing]:
         """VFR_HUD: ground speed (= airspeed, no wind model), heading deg, throttle %, AMSL altitude, climb rate."""
         ap = self.ap
         x = ap.plant.x
@@ -272,64 +295,75 @@ class Telemetry:
         alt = self.home_geo[2] + float(x[6]) - float(ap.home[2])
         return [self.mav.vfr_hud_encode(speed, speed, hdg, throttle, alt, float(x[7]))]
 
-    def system_time(self, now: float) -> list[mavlink.MAVLink_message]:
+    def system_time(self, now: float) -> list[Outgoing]:
         """SYSTEM_TIME: the wall clock (UNIX us) and time since boot."""
         return [self.mav.system_time_encode(int(time.time() * 1e6), self._boot_ms(now))]
 
-    def extended_sys_state(self, now: float) -> list[mavlink.MAVLink_message]:
+    def extended_sys_state(self, now: float) -> list[Outgoing]:
         """EXTENDED_SYS_STATE: the landed state."""
         return [self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state())]
 
-    def attitude(self, now: float) -> list[mavlink.MAVLink_message]:
+    def attitude(self, now: float) -> list[Outgoing]:
         """ATTITUDE: FRD roll, pitch, NED yaw (rad) and body rates (rad/s)."""
         roll, pitch, yaw, p, q, r = self.ap.attitude()
-        return [self.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)]
+        return [Packed(_ATTITUDE, self._boot_ms(now), roll, pitch, yaw, p, q, r)]
 
-    def attitude_quaternion(self, now: float) -> list[mavlink.MAVLink_message]:
+    def attitude_quaternion(self, now: float) -> list[Outgoing]:
         """ATTITUDE_QUATERNION: the same attitude as (w, x, y, z), FRD relative to NED."""
         roll, pitch, yaw, p, q, r = self.ap.attitude()
         quat = frames.euler_to_quaternion(roll, pitch, yaw)
         return [self.mav.attitude_quaternion_encode(self._boot_ms(now), *(float(v) for v in quat), p, q, r)]
 
-    def _noisy_position(self) -> np.ndarray:
-        pos = self.ap.plant.position
+    def _noisy_position(self) -> tuple[float, float, float]:
+        """The ENU position (m) with the position noise: one draw of three normals per
+        call when ``noise_std`` > 0 (the same draws, and sums, as on numpy arrays)."""
+        x = self.ap.plant.x
+        e, n, u = float(x[0]), float(x[3]), float(x[6])
         if self.cfg.noise_std > 0:
-            pos = pos + self.rng.normal(scale=self.cfg.noise_std, size=3)
-        return pos
+            d = self.rng.normal(scale=self.cfg.noise_std, size=3)
+            e, n, u = e + float(d[0]), n + float(d[1]), u + float(d[2])
+        return e, n, u
 
-    def local_position_ned(self, now: float) -> list[mavlink.MAVLink_message]:
+    # The two position streams in plain floats: ENU -> NED is (n, e, -u), the
+    # arithmetic of frames.enu_to_ned on one vector, so the values are its bits.
+
+    def local_position_ned(self, now: float) -> list[Outgoing]:
         """LOCAL_POSITION_NED about home (the vehicle's own frame), m and m/s, with position noise."""
-        ned = frames.enu_to_ned(self._noisy_position() - self.ap.home)
-        vel = frames.enu_to_ned(self.ap.plant.velocity)
-        return [self.mav.local_position_ned_encode(self._boot_ms(now), *(float(v) for v in ned),
-                                                   *(float(v) for v in vel))]
+        e, n, u = self._noisy_position()
+        home = self.ap.home
+        de, dn, du = e - float(home[0]), n - float(home[1]), u - float(home[2])
+        x = self.ap.plant.x
+        ve, vn, vu = float(x[1]), float(x[4]), float(x[7])
+        return [Packed(_LOCAL_POSITION_NED, self._boot_ms(now), dn, de, -du, vn, ve, -vu)]
 
-    def global_position_int(self, now: float) -> list[mavlink.MAVLink_message]:
+    def global_position_int(self, now: float) -> list[Outgoing]:
         """GLOBAL_POSITION_INT from the mission origin and the ENU position (WGS84), with noise."""
-        pos = self._noisy_position()
-        lat, lon, alt = self._geodetic(float(pos[0]), float(pos[1]), float(pos[2]))  # = pymap3d, 150x faster
-        vel = frames.enu_to_ned(self.ap.plant.velocity) * 100.0  # cm/s NED
+        e, n, u = self._noisy_position()
+        lat, lon, alt = self._geodetic(e, n, u)  # = pymap3d, 150x faster
+        x = self.ap.plant.x
+        ve, vn, vu = float(x[1]), float(x[4]), float(x[7])
         hdg = math.degrees(self.ap.attitude()[2]) % 360.0
         return [
-            self.mav.global_position_int_encode(
+            Packed(
+                _GLOBAL_POSITION_INT,
                 self._boot_ms(now),
-                int(round(float(lat) * 1e7)),
-                int(round(float(lon) * 1e7)),
-                int(round(float(alt) * 1000)),
-                int(round((pos[2] - self.ap.home[2]) * 1000)),
-                int(round(vel[0])),
-                int(round(vel[1])),
-                int(round(vel[2])),
-                int(round(hdg * 100)) % 36000,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt * 1000),
+                round((u - float(self.ap.home[2])) * 1000),
+                round(vn * 100.0),  # cm/s NED
+                round(ve * 100.0),
+                round(-vu * 100.0),
+                round(hdg * 100) % 36000,
             )
         ]
 
-    def gps_global_origin(self, now: float) -> list[mavlink.MAVLink_message]:
+    def gps_global_origin(self, now: float) -> list[Outgoing]:
         """GPS_GLOBAL_ORIGIN: home, the origin of the vehicle's local frame."""
         lat, lon, alt = self.home_geo
         return [self.mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)))]
 
-    def home_position(self, now: float) -> list[mavlink.MAVLink_message]:
+    def home_position(self, now: float) -> list[Outgoing]:
         """HOME_POSITION: home geodetic, local (0, 0, 0)."""
         lat, lon, alt = self.home_geo
         return [
@@ -339,13 +373,12 @@ class Telemetry:
             )
         ]
 
-    def attitude_target(self, now: float) -> list[mavlink.MAVLink_message]:
+    def attitude_target(self, now: float) -> list[Outgoing]:
         """ATTITUDE_TARGET: what the attitude loop tracks now (the accepted setpoint in offboard)."""
         q, thrust = self.ap.attitude_target()
-        return [self.mav.attitude_target_encode(self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, list(q), 0.0, 0.0,
-                                                0.0, thrust)]
+        return [Packed(_ATTITUDE_TARGET, self._boot_ms(now), frames.TYPE_MASK_ATTITUDE_ONLY, q, 0.0, 0.0, 0.0, thrust)]
 
-    def named_values(self, now: float) -> list[mavlink.MAVLink_message]:
+    def named_values(self, now: float) -> list[Outgoing]:
         """NAMED_VALUE_INT SP_OK, SP_REJ, SP_MASK (module docstring)."""
         ms = self._boot_ms(now)
         ap = self.ap
@@ -356,7 +389,7 @@ class Telemetry:
         )
         return [self.mav.named_value_int_encode(ms, name, int(v)) for name, v in values]
 
-    def autopilot_version(self, now: float) -> list[mavlink.MAVLink_message]:
+    def autopilot_version(self, now: float) -> list[Outgoing]:
         """AUTOPILOT_VERSION: capabilities and the personality's firmware version."""
         major, minor, patch = SW_VERSION[self.cfg.autopilot]
         sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
