@@ -116,8 +116,9 @@ class Plant:
         self.last_input: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         """The input (theta_d, phi_d, dF_d, r_d) applied over the last interval."""
         self._consts = (model.a_theta, model.a_phi, model.a_r, 1.0 / model.mass, model.g)
-        self._coef_T = math.nan
-        self._coef: tuple[tuple[float, float, float], ...] = ()
+        self._coefs: dict[float, tuple[tuple[float, float, float], ...]] = {}
+        """The lag coefficients of the last few interval lengths (a sub-step of ``dt``
+        ending at ``t0 + dt`` has one of a handful of lengths, ``dt`` to rounding)."""
 
     @property
     def position(self) -> FloatArray:
@@ -166,10 +167,12 @@ class Plant:
 
     def _exact(self, s: list[float], u: tuple[float, ...], T: float) -> tuple[float, ...]:
         a_th, a_ph, a_r, inv_m, g = self._consts
-        if T != self._coef_T:
-            self._coef = (_lag_integrator(a_th, T), _lag_integrator(a_ph, T), _lag_integrator(a_r, T))
-            self._coef_T = T
-        (Ex, f1x, f2x), (Ey, f1y, f2y), (Er, f1r, _f2r) = self._coef
+        coef = self._coefs.get(T)
+        if coef is None:
+            if len(self._coefs) >= 32:
+                self._coefs.clear()
+            coef = self._coefs[T] = (_lag_integrator(a_th, T), _lag_integrator(a_ph, T), _lag_integrator(a_r, T))
+        (Ex, f1x, f2x), (Ey, f1y, f2y), (Er, f1r, _f2r) = coef
         x, xd, th, y, yd, ph, z, zd, psi, r = s
         ut, up, udf, ur = u
         hT2 = 0.5 * T * T
@@ -194,7 +197,8 @@ class Plant:
         position + a T^2 / 2, velocity + a T). Ground contact is resolved at the end
         of the interval, so intervals that may touch down or lift off are the
         caller's to keep short (the vehicle keeps them within ``dt``)."""
-        u0, u1, u2, u3 = (float(v) for v in u)
+        u0, u1, u2, u3 = u
+        u0, u1, u2, u3 = float(u0), float(u1), float(u2), float(u3)
         if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3)):
             raise ValueError(f"plant input must be finite, got {u}")
         if not T >= 0.0:

@@ -206,6 +206,8 @@ class MockAutopilot:
         self._sp_input: tuple[Setpoint, float, float, float, float] | None = None
         """The offboard setpoint as the attitude loop takes it: (setpoint, roll, pitch
         (clipped), dF_d, yaw reference ENU), computed once per setpoint."""
+        self._gcs_loss_actions = dict(self.p.gcs_loss_actions)
+        """The personality's data-link-loss actions by parameter value (read every sub-step)."""
 
     # --- reporting --------------------------------------------------------------------
 
@@ -727,7 +729,7 @@ class MockAutopilot:
         """What data-link loss does (NAV_DLL_ACT / FS_GCS_ENABLE): "none", "hold", "land", "rtl", "disarm"."""
         if self.s.gcs_loss_timeout_s <= 0:
             return "none"
-        return dict(self.p.gcs_loss_actions).get(int(self.s.gcs_loss_action), "land")
+        return self._gcs_loss_actions.get(int(self.s.gcs_loss_action), "land")
 
     def _gcs_loss_on(self) -> bool:
         """Whether the data-link-loss failsafe is on."""
@@ -735,7 +737,7 @@ class MockAutopilot:
 
     def _datalink_lost(self, now: float) -> bool:
         t = self.s.gcs_loss_timeout_s
-        return (self._gcs_loss_on() and self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t
+        return (self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t and self._gcs_loss_on()
                 and not self.plant.on_ground and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD))
 
     def _on_datalink_lost(self, now: float) -> None:
