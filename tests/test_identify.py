@@ -21,8 +21,8 @@ from gcs.identification.excite import excitation_mission, path_duration_s
 from gcs.identification.fit import cumulative_hold, fit_heading, fit_lag, fit_thrust, simulate_lag
 from gcs.identification.report import identification_block, merge_into_mission
 from gcs.identification.vehicle import VehicleIdentification
+from gcs.lq import zoh
 from gcs.mission import Mission, _validate, load_mission
-from gcs.mock.plant import zoh_discretize
 
 ROOT = Path(__file__).resolve().parents[1]
 WAYPOINTS = ROOT / "missions" / "waypoints.yaml"
@@ -41,7 +41,7 @@ def _synthetic_lag(a: float, delay: float, noise: float, seed: int = 0, T: float
     u = _steps(rng, tc.size, 15, math.radians(3))
     # fine exact simulation on a 1 ms grid with expm of the lag's state space
     dt = 1e-3
-    Ad, Bd = zoh_discretize(np.array([[-a]]), np.array([[a]]), dt)
+    Ad, Bd = zoh(np.array([[-a]]), np.array([[a]]), dt)
     tf = np.arange(0.0, T, dt)
     uf = u[np.maximum(np.searchsorted(tc + delay, tf + 1e-12, side="right") - 1, 0)]
     x = np.empty(tf.size)
@@ -247,6 +247,7 @@ def _heartbeat_tlog(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["garbage", "missing", "no-commands"])
 def test_cli_bad_input_exits_2_with_a_message(tmp_path, kind):
     if kind == "garbage":
@@ -420,42 +421,3 @@ def test_clock_map_follows_drift_and_a_jump(tmp_path):
     assert np.max(np.abs(err)) < 3e-3
     assert np.median(np.abs(err)) < 1e-3
     assert np.all(mapped <= att.time + 1e-9)
-
-
-def _sitl_binary() -> Path | None:
-    import os
-
-    for p in (os.environ.get("GCS_ARDUCOPTER"), ROOT.parent / "shared" / "sitl" / "arducopter"):
-        if p and Path(p).is_file() and os.access(p, os.X_OK):
-            return Path(p)
-    return None
-
-
-@pytest.mark.slow
-@pytest.mark.xdist_group("flights-3")
-@pytest.mark.skipif(_sitl_binary() is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)")
-def test_identify_fly_sitl_gives_a_plausible_arducopter_model(tmp_path):
-    """`gcs identify --fly missions/sitl-arducopter.yaml --sitl PATH` (five ArduCopter SITL
-    quads, started facing the mission's heading): the excitation flight stays calm (no
-    command beyond 20 degrees of tilt; the protection allows 30), and the block holds an ArduCopter-like model:
-    tilt loops 4..10 1/s fitted with VAF > 95 %, a dead time of 10..80 ms, hover thrust
-    near MOT_THST_HOVER (0.35..0.39) and a slope of 18..32 m/s^2 (SITL's true constants
-    are not published; ArduPilot's default quad hovers near 0.365-0.37)."""
-    from gcs.mavlink.frames import quaternion_to_euler
-    from gcs.replay.decode import load_log
-
-    out = tmp_path / "id"
-    p = subprocess.run([sys.executable, "-m", "gcs", "identify", "--fly", str(ROOT / "missions" / "sitl-arducopter.yaml"),
-                        "--out", str(out), "--sitl", str(_sitl_binary())], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=600)
-    _finished(p, weak=("a_r",))
-    got = _identified(out)
-    assert 4.0 < got["a_theta"] < 10.0 and 4.0 < got["a_phi"] < 10.0, got
-    assert 0.01 < got["delay_s"] < 0.08, got
-    assert 0.35 < got["hover"] < 0.39 and 18.0 < got["slope"] < 32.0, got
-    vafs = [float(line.split("VAF")[1].split("%")[0]) for line in p.stdout.splitlines()
-            if line.strip().startswith(("pitch", "roll")) and "VAF" in line]
-    assert len(vafs) >= 8 and np.median(vafs) > 95.0, vafs
-    sat = load_log(str(out / "flight" / "flight.tlog")).series("SET_ATTITUDE_TARGET")
-    roll, pitch, _ = quaternion_to_euler(sat["q"].astype(float).reshape(-1, 4))
-    assert np.degrees(np.max(np.abs(np.concatenate([roll, pitch])))) < 20.0

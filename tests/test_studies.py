@@ -23,6 +23,8 @@ from gcs.studies.paper import format_rows, leader_alpha
 from gcs.studies.sweep import run_parallel
 from gcs.studies.tune import LOGIT_BOUND, decode, encode, evaluate
 
+pytestmark = pytest.mark.slow  # real processes (gcs, mocks, a cluster): not the core loop
+
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -111,7 +113,7 @@ def test_tune_does_not_worsen_and_writes_loadable_mission(small, tmp_path):
     assert tuned.spec.team.alpha == pytest.approx(hist["best"]["alpha"], abs=0)
     assert min(tuned.spec.team.alpha) >= 0.02 - 1e-12
     # flying the written file gives the recorded best objective
-    value, figures, status, _ = evaluate(tuned, None, None, "tatd")
+    value, _figures, status, _ = evaluate(tuned, None, None, "tatd")
     assert status == "ok" and value == pytest.approx(best, rel=1e-9)
 
 

@@ -12,8 +12,9 @@ Design:
 
 * Receiving. UDP links are read in the event loop itself: ``loop.add_reader`` on the
   link's non-blocking socket; each wake-up drains every datagram that is ready (at most
-  ``_MAX_BATCH``), parses them with the connection's own ``MAVLink`` object
-  (``robust_parsing``, every exception caught and counted), stamps each message with
+  ``_MAX_BATCH``), parses them with :class:`gcs.mavlink.receive.PacketParser` (pymavlink's
+  messages and checks, CRC and signing, with the connection's own ``MAVLink`` codec;
+  every exception caught and counted), stamps each message with
   the receive time (:func:`gcs.mavlink.clock.unix_now` and ``time.monotonic()``, seconds), writes it to the
   tlog (every parsed packet, including unknown message ids; corrupt bytes, and packets
   of a bound system id from another address, are only counted) and calls the
@@ -35,7 +36,11 @@ Design:
   receive anything and cannot displace a bound one. Several vehicles can therefore
   share one ``udpin`` port.
 * Sending is thread-safe: :meth:`Link.send` packs once (sequence number, signing) under
-  a lock, passes the bytes to the tlog, then writes them. :func:`send_all` (and
+  a lock, passes the bytes to the tlog, then writes them. The sequence number comes
+  from the link's :class:`SendSequence`: links given one sequence (a station's links)
+  number their packets from one counter, as MAVLink numbers a component's packets, so a
+  log or router that sees all of them reads a gap-free sequence per source (see
+  :class:`SendSequence` for what each vehicle then sees). :func:`send_all` (and
   :class:`SendBatch`, which collects a command tick's messages) does the same for many
   messages on many links with one tlog write for all of them. Neither raises on I/O
   errors (they are counted); they raise only for a message that cannot be encoded.
@@ -59,6 +64,7 @@ from ..errors import GcsError
 from .clock import boot_ms, unix_now, unix_of
 from .dialect import mavlink, mavutil  # re-exported: __all__
 from .peers import SenderEvent, SenderTable
+from .receive import PacketParser
 
 if TYPE_CHECKING:
     from .tlog import TlogWriter
@@ -70,6 +76,7 @@ __all__ = [
     "LinkCounters",
     "Received",
     "SendBatch",
+    "SendSequence",
     "Subscription",
     "mavlink",
     "mavutil",
@@ -84,6 +91,7 @@ MAV_COMP_ID_MISSIONPLANNER = 190
 
 _UDP_MAX = 65535
 _STREAM_CHUNK = 4096
+_new_tuple = tuple.__new__
 _MAX_BATCH = 512
 """Most datagrams/chunks drained per wake-up before the batch is delivered."""
 
@@ -126,6 +134,47 @@ class LinkConfig:
             raise ValueError(f"max_unverified_peers must be >= 1, got {self.max_unverified_peers}")
         if self.rcvbuf_bytes < 0 or self.baud <= 0 or self.tcp_retries < 0 or self.tcp_reconnect_delay_s < 0:
             raise ValueError("rcvbuf_bytes, tcp_retries, tcp_reconnect_delay_s must be >= 0 and baud > 0")
+
+
+class SendSequence:
+    """The MAVLink packet sequence (``seq``, 0..255) of one sending component, shared by
+    every link it speaks on; thread-safe.
+
+    MAVLink's ``seq`` is the sender's: "components increment value for each message
+    sent". A station flying five vehicles on five links therefore numbers its packets
+    from ONE counter; with a counter per link, its flight log (and any router or sniffer
+    that sees more than one link) interleaves five sequences under one (sysid, compid)
+    and pymavlink's ``mavloss.py`` reads 99.5 % of the station's packets as lost (a
+    five-vehicle dry run).
+
+    What each vehicle sees: the station's sequence with a gap wherever the station spoke
+    to another vehicle, just as a vehicle behind a MAVLink router or on a shared radio
+    (or on a ``udpin`` link that several vehicles share) sees it. That is harmless: PX4
+    and ArduPilot decide a ground-station loss by HEARTBEAT timeout (COM_DL_LOSS_T,
+    FS_GCS_TIMEOUT), never by sequence; the gaps only raise their rx-loss diagnostics
+    for the GCS (``mavlink status``, the MAV log's drop count), which already mix every
+    source on a channel. The station's own loss figures are of the vehicles' sequences.
+
+    Held by :func:`send_all` from numbering a batch's packets until their tlog records
+    are written, so the log holds each source's packets in sequence order even when
+    several threads send on links sharing one sequence.
+    """
+
+    __slots__ = ("_lock", "value")
+
+    def __init__(self, start: int = 0) -> None:
+        if not 0 <= start <= 255:
+            raise ValueError(f"start must be 0..255, got {start}")
+        self.value = start
+        """The sequence number the next packet gets (0..255)."""
+        self._lock = threading.Lock()
+
+    def take(self) -> int:
+        """The next packet's number, advancing the counter; call with the lock held
+        (:func:`send_all` holds it)."""
+        seq = self.value
+        self.value = (seq + 1) % 256
+        return seq
 
 
 class Received(NamedTuple):
@@ -199,10 +248,6 @@ class _Transport(ABC):
     def read_ready(self) -> list[tuple[bytes, Any]]:
         """Everything readable now, as (bytes, sender address or None)."""
 
-    def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
-        """Whether a parsed message from ``addr`` is delivered (UDP: the sender table)."""
-        return True
-
     @abstractmethod
     def write(self, buf: bytes, target_system: int) -> int:
         """Write to the peer(s); return the number of destinations reached."""
@@ -249,9 +294,6 @@ class _UdpTransport(_Transport):
             if self.broadcast and not self.server:
                 self.dest, self.broadcast = addr, False
         return out
-
-    def admit(self, msg: Any, addr: Any, now: float, events: list[SenderEvent]) -> bool:
-        return self.senders.admit(msg.get_srcSystem(), addr, msg.get_type(), msg.get_signed(), now, events)
 
     def reachable(self, target_system: int) -> bool:
         if not self.server:
@@ -476,11 +518,14 @@ class Link:
     """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
     by a reader thread for stream links)."""
 
-    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> None:
+    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None,
+                 sequence: SendSequence | None = None) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
 
-        Call :meth:`start` from the event loop to begin delivering messages. Raises
-        :class:`LinkError` naming ``url`` if the connection cannot be opened.
+        ``sequence``: the packet sequence shared with the other links of the same
+        sender (default: one of its own). Call :meth:`start` from the event loop to
+        begin delivering messages. Raises :class:`LinkError` naming ``url`` if the
+        connection cannot be opened.
         """
         self.url = url
         """The connection string."""
@@ -490,6 +535,8 @@ class Link:
         """Name in logs and reports."""
         self.tlog = tlog
         """Where every packet in and out is logged (may be None)."""
+        self.sequence = sequence if sequence is not None else SendSequence()
+        """Where the sequence numbers of the packets sent come from."""
         c = self.config
         kwargs: dict[str, Any] = {"source_system": c.source_system, "source_component": c.source_component}
         if url.startswith("tcp:"):
@@ -505,6 +552,7 @@ class Link:
             raise LinkError(f"link {url}: cannot open ({err})") from err
         self._mav = self._conn.mav
         self._mav.robust_parsing = True
+        self._parser = PacketParser(self._mav)
         self._mav.srcSystem = c.source_system
         self._mav.srcComponent = c.source_component
         kind = self._conn.__class__.__name__
@@ -702,12 +750,16 @@ class Link:
         return send_all(((self, msg),))[0]
 
     def _pack(self, msg: Any) -> bytes:
-        """Encode ``msg`` with the next sequence number (and signature); under the send lock."""
+        """Encode ``msg`` with the next number of :attr:`sequence` (and signature);
+        under the send lock and the sequence's lock."""
+        seq = self.sequence.value
+        self._mav.seq = seq
         try:
             buf = bytes(msg.pack(self._mav))
         except Exception as err:  # struct.error, TypeError: wrong field values
             raise ValueError(f"link {self.name}: cannot encode {msg.get_type()}: {err}") from err
-        self._mav.seq = (self._mav.seq + 1) % 256
+        self.sequence.take()
+        self._mav.seq = self.sequence.value
         self._mav.total_packets_sent += 1
         self._mav.total_bytes_sent += len(buf)
         return buf
@@ -867,39 +919,24 @@ class Link:
         """Parse one datagram or chunk: valid messages to ``out``, every parsed packet's
         tlog record to ``records`` (except those of a bound system id from another
         address: dropped, counted, reported in ``events``)."""
-        mav = self._mav
         try:
-            msgs = mav.parse_buffer(data)
-        except Exception:  # noqa: BLE001 - pymavlink raises on some garbage
+            msgs, bad = self._parser.parse(data, self._transport.datagrams, t_wall)
+        except Exception:  # noqa: BLE001 - a signing callback may raise: counted, like pymavlink's errors
             self._n_perr += 1
-            msgs = None
-            self._reset_parser()
-        if self._transport.datagrams and mav.buf_len() > 0:
-            self._n_bad += 1
-            self._reset_parser()
-        if not msgs:
+            self._parser.reset()
             return
+        self._n_bad += bad
+        admit = self.senders.admit if addr is not None else None  # (only UDP reads have an address)
         for m in msgs:
-            mtype = m.get_type()
-            if mtype == "BAD_DATA":
-                self._n_bad += 1
-                continue
-            if addr is not None and not self._transport.admit(m, addr, t_mono, events):
+            h = m._header
+            if admit is not None and not admit(h.srcSystem, addr, m._type, m._signed, t_mono, events):
                 self._n_foreign += 1
                 continue
-            records.append((m.get_msgbuf(), t_wall))
-            if m.get_msgId() < 0 or mtype.startswith("UNKNOWN_"):
+            records.append((m._msgbuf, t_wall))
+            if h.msgId < 0:  # MAVLink_unknown: logged, not delivered
                 self._n_unknown += 1
                 continue
-            m._timestamp = t_wall
-            out.append(Received(m, t_wall, t_mono))
-
-    def _reset_parser(self) -> None:
-        mav = self._mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
+            out.append(_new_tuple(Received, (m, t_wall, t_mono)))  # Received(...) without its Python __new__
 
     def _reader(self) -> None:
         """The reader thread of a stream link."""
@@ -992,8 +1029,10 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
 
     The links' send locks are held for the whole batch (taken in one global order),
     so each link's packets go out in sequence-number order, as one :meth:`Link.send`
-    at a time would send them. Every message is packed first; the tlog records of the
-    packets that have a peer to go to are written next, with one
+    at a time would send them; their :class:`SendSequence` locks (taken after them,
+    also in one order) from the first packing until the tlog write, so packets of one
+    sequence are logged in number order. Every message is packed first; the tlog
+    records of the packets that have a peer to go to are written next, with one
     :meth:`~gcs.mavlink.tlog.TlogWriter.write_many` per writer, stamped with the time
     just before the first send; then the packets are written to the transports. So a
     packet is in the log before it is on the wire, and a killed process leaves none
@@ -1002,8 +1041,12 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
     others are sent, then ``ValueError`` is raised for the first such message.
     """
     links = sorted({id(link): link for link, _ in items}.values(), key=id)
+    sequences = sorted({id(link.sequence): link.sequence for link in links}.values(), key=id)
     for link in links:
         link._send_lock.acquire()
+    for seq in sequences:
+        seq._lock.acquire()
+    numbering = True
     try:
         packed: list[tuple[Link, bytes, int] | None] = []
         error: ValueError | None = None
@@ -1028,8 +1071,14 @@ def send_all(items: Sequence[tuple[Link, Any]]) -> list[bool]:
                 by_log.setdefault(id(p[0].tlog), (p[0].tlog, []))[1].append((p[1], now))
         for writer, records in by_log.values():
             writer.write_many(records)
+        numbering = False
+        for seq in sequences:  # logged in order: other senders may number their packets
+            seq._lock.release()
         sent = [p is not None and p[0]._transmit(p[1], p[2]) for p in packed]
     finally:
+        if numbering:
+            for seq in sequences:
+                seq._lock.release()
         for link in links:
             link._send_lock.release()
     if error is not None:
@@ -1064,8 +1113,10 @@ class SendBatch:
         self.flush()
 
 
-async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None) -> Link:
-    """Open a link without blocking the loop (TCP connects may take seconds) and start it."""
-    link = await asyncio.to_thread(Link, url, config, tlog=tlog)
+async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None,
+                    sequence: SendSequence | None = None) -> Link:
+    """Open a link without blocking the loop (TCP connects may take seconds) and start it
+    (``sequence``: see :class:`Link`)."""
+    link = await asyncio.to_thread(Link, url, config, tlog=tlog, sequence=sequence)
     return link.start()
 

@@ -13,8 +13,8 @@ arrives. Within an advance the vehicle's own controllers (position hold, climb a
 descent profiles, the heading loop of the offboard path) are sampled at most
 ``1 / physics_hz`` apart, as they always were; where the input cannot change (on the
 ground, idle or disarmed) one exact step covers the whole interval. The arithmetic is
-plain floats (the frame conversions below are :mod:`gcs.mavlink.frames`' formulas,
-checked against it in the tests), about 5 us per sub-step.
+plain floats (the frame conversions are the scalar forms of :mod:`gcs.mavlink.frames`),
+about 5 us per sub-step.
 MAVLink frames (NED/FRD) appear only at the edges, through :mod:`gcs.mavlink.frames`.
 """
 
@@ -78,41 +78,8 @@ FRAME_BODY_NED = 8
 MIN_SEGMENT_S = 1e-9
 """Advances shorter than this are skipped (the state is that close to ``now``)."""
 
-_TWO_PI = 2.0 * math.pi
-
-
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else (hi if v > hi else v)
-
-
-def _wrap_pi(a: float) -> float:
-    """:func:`gcs.mavlink.frames.wrap_pi` for a float."""
-    return math.pi - ((math.pi - a) % _TWO_PI)
-
-
-def _tilt_to_body(th: float, ph: float, psi: float, g: float) -> tuple[float, float]:
-    """:func:`gcs.mavlink.frames.tilt_to_body` for floats: (roll, pitch) FRD."""
-    ax, ay = g * th, -g * ph
-    c, s = math.cos(psi), math.sin(psi)
-    return (ax * s - ay * c) / g, -(ax * c + ay * s) / g
-
-
-def _quaternion_to_euler(q: tuple[float, ...]) -> tuple[float, float, float]:
-    """:func:`gcs.mavlink.frames.quaternion_to_euler` for a float (w, x, y, z): (roll, pitch, yaw_ned)."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(_clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, _wrap_pi(yaw)
-
-
-def _body_to_tilt(roll: float, pitch: float, psi: float, g: float) -> tuple[float, float]:
-    """:func:`gcs.mavlink.frames.body_to_tilt` for floats: world (theta, phi)."""
-    a_fwd, a_right = -g * pitch, g * roll
-    c, s = math.cos(psi), math.sin(psi)
-    return (a_fwd * c + a_right * s) / g, -(a_fwd * s - a_right * c) / g
 
 
 @dataclass(frozen=True)
@@ -183,6 +150,10 @@ class MockAutopilot:
         self.z_ref = self.hold_pos[2]
         self.takeoff_z = self.hold_pos[2]
         self.vz_ref = 0.0
+        self.rtl_z = self.hold_pos[2]
+        """Return to launch: the altitude it returns at, ENU up m (same frame as home)."""
+        self.rtl_climbing = False
+        """Return to launch: still climbing to :attr:`rtl_z` over where it began."""
         self.ground_since: float | None = None
         self.last_gcs_heartbeat: float | None = None
         """When the last ground-station HEARTBEAT arrived (monotonic s), None: never."""
@@ -229,7 +200,20 @@ class MockAutopilot:
             self.hold_pos = self.plant.position
             self.ground_since = None
         elif behaviour == Behaviour.RTL:
-            self._hold_here()  # the return altitude and heading: where it is
+            self._begin_return()
+
+    def _begin_return(self) -> None:
+        """Return to launch: as PX4 and ArduCopter, first up to the return altitude
+        (RTL_RETURN_ALT / RTL_ALT above home, or the current altitude if higher) over
+        where it is, at the climb rate, then home at that altitude. Neither autopilot's
+        cone near home (PX4 RTL_CONE_ANG, ArduCopter RTL_CONE_SLOPE) is modelled."""
+        self._hold_here()
+        z = float(self.plant.position[2])
+        self.rtl_z = max(z, float(self.home[2]) + self.s.rtl_return_alt_m)
+        self.rtl_climbing = self.rtl_z - z > 0.05
+        self.vz_ref = 0.0
+        if self.rtl_climbing:
+            self._event(6, f"return: climbing to {self.rtl_z - float(self.home[2]):.1f} m above home")
 
     def _hold_here(self) -> None:
         self.hold_pos = self.plant.position
@@ -263,10 +247,10 @@ class MockAutopilot:
         x = self.plant.x
         th, ph, psi, r = float(x[2]), float(x[5]), float(x[8]), float(x[9])
         g = self.cfg.model.g
-        roll, pitch = _tilt_to_body(th, ph, psi, g)
+        roll, pitch = frames.tilt_to_body_scalar(th, ph, psi, g)
         dth, dph = self.plant.tilt_rates()
-        p, q = _tilt_to_body(dth, dph, psi, g)
-        return roll, pitch, _wrap_pi(math.pi / 2 - psi), p, q, -r
+        p, q = frames.tilt_to_body_scalar(dth, dph, psi, g)
+        return roll, pitch, frames.yaw_enu_to_ned_scalar(psi), p, q, -r
 
     def attitude_target(self) -> tuple[tuple[float, float, float, float], float]:
         """The attitude the inner loop is tracking now: (q (w,x,y,z), thrust 0..1)."""
@@ -274,8 +258,8 @@ class MockAutopilot:
         sp = self.setpoint
         if self.armed and self.behaviour == Behaviour.OFFBOARD and sp is not None and sp.local is None:
             return sp.q, sp.thrust
-        roll, pitch = _tilt_to_body(self.u[0], self.u[1], self.plant.yaw, g)
-        yaw_ned = frames.yaw_enu_to_ned(self.hold_yaw)
+        roll, pitch = frames.tilt_to_body_scalar(self.u[0], self.u[1], self.plant.yaw, g)
+        yaw_ned = frames.yaw_enu_to_ned_scalar(self.hold_yaw)
         q = frames.euler_to_quaternion(roll, pitch, yaw_ned)
         thrust = float(self.tm.to_normalized(self.u[2], self.cfg.model.mass, g)) if self.armed else 0.0
         return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust
@@ -441,7 +425,7 @@ class MockAutopilot:
             return reason
         q0, q1, q2, q3 = (float(v) for v in q)  # four: _check_setpoint refused any other length
         q = (q0, q1, q2, q3)
-        roll, pitch, yaw_ned = _quaternion_to_euler(q)
+        roll, pitch, yaw_ned = frames.quaternion_to_euler_scalar(q)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
         self.setpoint = Setpoint(now, roll, pitch, yaw_ned, float(thrust), int(type_mask), q)
@@ -482,13 +466,13 @@ class MockAutopilot:
                 vel = (vn * c + ve * s, vn * s - ve * c, -vd)
             else:
                 vel = (ve, vn, -vd)
-        yaw = None if type_mask & YAW_IGNORE else _wrap_pi(math.pi / 2 - yaw_ned)
+        yaw = None if type_mask & YAW_IGNORE else frames.yaw_ned_to_enu_scalar(yaw_ned)
         rate = None if type_mask & YAW_RATE_IGNORE or yaw is not None else -yaw_rate_ned
         target = LocalTarget(pos, vel, yaw, rate)
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
         hover = self.tm.hover
-        self.setpoint = Setpoint(now, 0.0, 0.0, float(frames.yaw_enu_to_ned(psi)), hover, int(type_mask),
+        self.setpoint = Setpoint(now, 0.0, 0.0, frames.yaw_enu_to_ned_scalar(psi), hover, int(type_mask),
                                  (1.0, 0.0, 0.0, 0.0), target)
         if (self.armed and not self.p.offboard_loss_leaves_mode and self.mode.behaviour == Behaviour.OFFBOARD
                 and self.behaviour == Behaviour.HOLD):
@@ -574,7 +558,7 @@ class MockAutopilot:
         return self._position_hold(px, py, pz, vu, yaw, 0.0, ve, vn, target.yaw_rate_enu)
 
     def _yaw_rate_demand(self, yaw_ref_enu: float, psi: float | None = None) -> float:
-        err = _wrap_pi(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
+        err = frames.wrap_pi_scalar(yaw_ref_enu - (self.plant.yaw if psi is None else psi))
         lim = self.cfg.limits.max_yaw_rate
         return _clip(self.cfg.yaw_gain * err, -lim, lim)
 
@@ -590,7 +574,7 @@ class MockAutopilot:
             # the station divided by cos(roll) cos(pitch): the vertical part is what counts
             thrust *= math.cos(roll) * math.cos(pitch)
         dF = float(self.tm.to_deviation(thrust, m.mass, m.g))
-        return sp, roll, pitch, dF, _wrap_pi(math.pi / 2 - sp.yaw_ned)
+        return sp, roll, pitch, dF, frames.yaw_ned_to_enu_scalar(sp.yaw_ned)
 
     def _offboard_input(self) -> tuple[float, float, float, float]:
         sp = self.setpoint
@@ -602,7 +586,7 @@ class MockAutopilot:
             cached = self._sp_input = self._setpoint_input(sp)
         _, roll, pitch, dF, yaw_ref = cached
         psi = self.plant.yaw
-        theta_d, phi_d = _body_to_tilt(roll, pitch, psi, self.cfg.model.g)
+        theta_d, phi_d = frames.body_to_tilt_scalar(roll, pitch, psi, self.cfg.model.g)
         return theta_d, phi_d, dF, self._yaw_rate_demand(yaw_ref, psi)
 
     def _control(self, now: float, dt: float) -> tuple[float, float, float, float]:
@@ -617,15 +601,9 @@ class MockAutopilot:
                 return self._control(now, dt)
             return self._offboard_input()
         if b == Behaviour.TAKEOFF:
-            # trapezoidal climb profile: accelerate and brake at CLIMB_ACCEL, cruise at climb_speed
-            v_goal = min(self.s.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(self.takeoff_z - self.z_ref, 0.0)))
-            a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
-            self.vz_ref += a_ff * dt
-            self.z_ref = min(self.z_ref + self.vz_ref * dt, self.takeoff_z)
-            hp = self.hold_pos
-            return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
+            return self._climb_input(self.takeoff_z, dt)
         if b == Behaviour.RTL:
-            return self._rtl_input()
+            return self._climb_input(self.rtl_z, dt) if self.rtl_climbing else self._rtl_input()
         if b == Behaviour.LAND:
             self.z_ref = max(self.z_ref - self.s.land_speed * dt, -0.5)
             hp = self.hold_pos
@@ -635,6 +613,16 @@ class MockAutopilot:
             return 0.0, 0.0, self._dF_range[0], 0.0  # idle on the ground
         hp = self.hold_pos
         return self._position_hold(float(hp[0]), float(hp[1]), float(hp[2]), 0.0, self.hold_yaw)
+
+    def _climb_input(self, target_z: float, dt: float) -> tuple[float, float, float, float]:
+        """Up to ``target_z`` (ENU m) over the hold position: a trapezoidal climb profile
+        that accelerates and brakes at CLIMB_ACCEL and cruises at the climb speed."""
+        v_goal = min(self.s.climb_speed, math.sqrt(2 * CLIMB_ACCEL * max(target_z - self.z_ref, 0.0)))
+        a_ff = _clip((v_goal - self.vz_ref) / dt, -CLIMB_ACCEL, CLIMB_ACCEL)
+        self.vz_ref += a_ff * dt
+        self.z_ref = min(self.z_ref + self.vz_ref * dt, target_z)
+        hp = self.hold_pos
+        return self._position_hold(float(hp[0]), float(hp[1]), self.z_ref, self.vz_ref, self.hold_yaw, a_ff)
 
     def _rtl_input(self) -> tuple[float, float, float, float]:
         """Toward home at the return altitude: the position hold aimed at a point on the
@@ -769,6 +757,13 @@ class MockAutopilot:
                 self._set_mode(self.p.mode(self.p.hold_mode), Behaviour.HOLD, now)
                 self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])
                 self.z_ref = self.takeoff_z
+        elif self.behaviour == Behaviour.RTL and self.rtl_climbing:
+            x = self.plant.x
+            if abs(float(x[6]) - self.rtl_z) < 0.05 and abs(float(x[7])) < 0.2:
+                self._event(6, "return altitude reached: returning")
+                self.rtl_climbing = False
+                self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], self.rtl_z])
+                self.z_ref = self.rtl_z
         elif self.behaviour == Behaviour.RTL:
             x = self.plant.x
             d = math.hypot(float(x[0]) - float(self.home[0]), float(x[3]) - float(self.home[1]))

@@ -33,15 +33,14 @@ Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, wrap_pi
-from ..mission import Mission, Strategy as StrategyName
+from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
+from ..mission import STRATEGIES, Mission, Strategy as StrategyName
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
@@ -120,17 +119,13 @@ def attitude_commands(u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.nda
     dem = np.asarray(yaw_demand, dtype=float)
     cur = np.where(np.isfinite(cur), cur, np.where(np.isfinite(dem), dem, 0.0))
     dem = np.where(np.isfinite(dem), dem, cur)
-    ax, ay = shape.g * th, -shape.g * ph
-    c, s = np.cos(cur), np.sin(cur)
-    a_fwd = ax * c + ay * s
-    a_right = ax * s - ay * c
-    roll = np.clip(a_right / shape.g, -shape.max_tilt, shape.max_tilt)
-    pitch = np.clip(-a_fwd / shape.g, -shape.max_tilt, shape.max_tilt)
+    roll, pitch = tilt_to_body(th, ph, cur, shape.g)
+    roll = np.clip(roll, -shape.max_tilt, shape.max_tilt)
+    pitch = np.clip(pitch, -shape.max_tilt, shape.max_tilt)
     thrust = shape.hover + (dF / shape.mass) / shape.slope
     thrust = np.where(shape.tilt_comp, thrust / (np.cos(roll) * np.cos(pitch)), thrust)
     thrust = np.clip(thrust, shape.t_min, shape.t_max)
-    yaw_ned = wrap_pi(math.pi / 2 - dem)
-    q = euler_to_quaternion(roll, pitch, yaw_ned)
+    q = euler_to_quaternion(roll, pitch, yaw_enu_to_ned(dem))
     return q, thrust, np.stack([roll, pitch], axis=-1)
 
 
@@ -449,7 +444,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             R[tgt] = Y
         return ok
 
-    closed = strategy not in ("open", "semi-open")
+    closed = not STRATEGIES[strategy].open_loop
     x0 = x0_time = None
     abandoned = False
     installed: list[dict] = []
@@ -479,8 +474,7 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
         pend_info: tuple[int, int, int] | None = None  # (measured tick, switch tick, entry) of the pending plan
         for f in range(F):
             k = int(ticks[f])
-            with ctl._lock:
-                pend, pred = ctl._pending, ctl._prediction
+            pend, pred = ctl.pending, ctl.prediction
             if pend is not None and pend_info is not None and k >= pend.k0:
                 still_old = (np.all(_mismatch(model.open_command(pred, k, ts.x[f], ts.psi_center[f]), logged[f])
                                     < MATCH_TOL)
@@ -520,13 +514,12 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                     first_replan = False
                     replan_x[m] = snap(R[fm])  # the worker's snapshot; the tick's own samples stay
                     R[fm], changed[fm] = saved, saved_changed
-                    with ctl._lock:  # again, from the identified measurement, stepping with the plan in force
-                        ctl._pending = None
+                    ctl.discard_pending()  # again, from the identified measurement, stepping with the plan in force
                     ctl.replan(m, replan_x[m], sw, _tick_before(sw))
-                    ctl._in_force(k)
+                    ctl.in_force(k)
                     installed.append({"measured_tick": m, "switch_tick": sw, "in_force_tick": k})
                     pend_info = None
-            pred_now = ctl._prediction
+            pred_now = ctl.prediction
             assert pred_now is not None  # an open-loop controller, started above
             resolve(f, lambda k2, f=f, p=pred_now: (lambda Y: model.open_command(p, k2, meas(Y, k2, f),
                                                                                  ts.psi_center[f])),
@@ -815,9 +808,8 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
 
 
 def _same_game(a: str, b: str) -> bool:
-    """Strategies that share one plan (the Pareto game)."""
-    pareto = {"closed", "open", "semi-open"}
-    return a == b or (a in pareto and b in pareto)
+    """Strategies that share one plan (the same game)."""
+    return STRATEGIES[a].game == STRATEGIES[b].game
 
 
 def _start_heading(ts: TickStates, cmds: CommandLog, X: np.ndarray) -> np.ndarray:

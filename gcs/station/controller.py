@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mission import Strategy as StrategyName
+from ..mission import STRATEGIES, Strategy as StrategyName
 from ..strategy import Plan, Prediction, predict
 from ..types import FloatArray
 
@@ -62,7 +62,9 @@ class FlightController:
     def __init__(self, plan: Plan, strategy: StrategyName, period_ticks: int, knows_protection: bool = True,
                  window_periods: int = 3, blend_ticks: int = 0) -> None:
         self.plan = plan
-        self.strategy = "closed" if strategy in ("nash", "open-nash", "lqr") else strategy
+        self.strategy = STRATEGIES[strategy].loop
+        """The strategy's loop (:data:`gcs.mission.STRATEGIES`): the games other than
+        the cooperative one run closed loop."""
         self.period_ticks = max(int(period_ticks), 1)
         self.window_ticks = self.period_ticks * max(int(window_periods), 1)
         """Ticks each semi-open prediction covers."""
@@ -79,7 +81,7 @@ class FlightController:
     @property
     def open_loop(self) -> bool:
         """Whether commands come from predictions (open or semi-open loop)."""
-        return self.strategy in ("open", "semi-open")
+        return self.strategy != "closed"
 
     @property
     def prediction(self) -> Prediction | None:
@@ -87,7 +89,18 @@ class FlightController:
         with self._lock:
             return self._prediction
 
-    def _in_force(self, k: int) -> Prediction | None:
+    @property
+    def pending(self) -> Prediction | None:
+        """The prediction made by the last re-plan, waiting for its switch tick (None if none)."""
+        with self._lock:
+            return self._pending
+
+    def discard_pending(self) -> None:
+        """Drop a re-plan's prediction that has not taken over yet (the one in force stays)."""
+        with self._lock:
+            self._pending = None
+
+    def in_force(self, k: int) -> Prediction | None:
         """The prediction for tick k; a pending one takes over at its first tick (atomic switch)."""
         with self._lock:
             if self._pending is not None and k >= self._pending.k0:
@@ -115,7 +128,7 @@ class FlightController:
         """The protected command (N, 4) for tick k."""
         if not self.open_loop:
             return self.plan.command(k, x_measured)
-        pred = self._in_force(k)
+        pred = self.in_force(k)
         if pred is None:
             raise RuntimeError("open-loop controller used before start()")
         u = pred.command(k)
@@ -129,7 +142,7 @@ class FlightController:
         """Whether the current plan has a command for tick k (it always does in closed loop)."""
         if not self.open_loop:
             return True
-        pred = self._in_force(k)
+        pred = self.in_force(k)
         return pred is not None and k < pred.k0 + len(pred.u)
 
     def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int,

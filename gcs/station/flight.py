@@ -29,7 +29,7 @@ from ..mavlink import tick_records
 from ..mavlink.clock import UNIX_MINUS_MONOTONIC_S, unix_now, unix_of
 from ..mavlink.commands import CommandError, request_message, request_message_interval
 from ..mavlink.geodesy import MissionOrigin
-from ..mavlink.link import Link, LinkConfig, SendBatch, mavlink, open_link
+from ..mavlink.link import Link, LinkConfig, SendBatch, SendSequence, mavlink, open_link
 from ..mavlink.profiles import profile_for
 from ..mavlink.router import Router
 from ..mavlink.telemetry import send_timesync
@@ -153,6 +153,8 @@ class Station:
         self._streaming = "off"  # off | level | mission
         self._tick = 0
         self._tlog: TlogWriter | None = None
+        self._sequence = SendSequence()
+        """The station's packet sequence, one for all its links (:class:`SendSequence`)."""
         self._tick_mav = mavlink.MAVLink(None, srcSystem=LinkConfig().source_system,
                                          srcComponent=tick_records.TICK_COMPONENT)
         """Encoder of the tick records (:mod:`gcs.mavlink.tick_records`), logged and never sent."""
@@ -207,6 +209,43 @@ class Station:
     def _streamer_loop(self) -> asyncio.AbstractEventLoop:
         """The event loop the streamer runs in (set by its first run)."""
         return _made(self._loop, "the streamer's event loop", "the streamer")
+
+    # -- what the summary, the web view and the benchmarks read (read-only views) -------
+
+    @property
+    def tick(self) -> int:
+        """The mission tick the streamer is at (0 before the hand-over)."""
+        return self._tick
+
+    @property
+    def mission_start_unix(self) -> float | None:
+        """Unix time of the first mission tick, s (None before it)."""
+        return self._t0 or None
+
+    @property
+    def mission_monotonic0(self) -> float | None:
+        """Station monotonic time of mission tick 0, s, while the mission streams (else None)."""
+        return self._mono0 or None if self._streaming == "mission" else None
+
+    @property
+    def tlog(self) -> TlogWriter | None:
+        """The flight's .tlog writer (None before :meth:`check_log` opens it)."""
+        return self._tlog
+
+    @property
+    def tick_lateness(self) -> list[float]:
+        """Per mission tick: streamer wake minus scheduled time, s."""
+        return self._lateness
+
+    @property
+    def sent_lateness(self) -> list[float]:
+        """Per mission tick: its last command sent minus scheduled time, s."""
+        return self._sent_lateness
+
+    @property
+    def signing_guards(self) -> list[Any]:
+        """The links' signing guards (empty when the mission does not sign)."""
+        return self._signing
 
     def _spawn(self, coro: Awaitable[None]) -> None:
         """Run ``coro`` as a task of its own, kept referenced until it ends."""
@@ -393,7 +432,7 @@ class Station:
         for i, (v, url) in enumerate(zip(specs, conns, strict=True)):
             if url not in self.links:
                 cfg = LinkConfig(name=url, allow_address_change=self.mission.spec.links.allow_address_change)
-                self.links[url] = await open_link(url, cfg, tlog=self._tlog)
+                self.links[url] = await open_link(url, cfg, tlog=self._tlog, sequence=self._sequence)
                 self._setup_signing(self.links[url], len(self.links) - 1)
                 self.links[url].on_sender_event(functools.partial(self._sender_event, url))
             link = self.links[url]

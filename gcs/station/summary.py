@@ -1,13 +1,13 @@
 """What a flight leaves behind besides its .tlog: the per-tick record (npz) and the
 summary JSON with the flight's figures.
 
-Nothing half-written: both files are written by :func:`write_atomic` -- the whole
-content to a temporary file in the same folder, ``fsync``, ``os.replace`` over the
-final name, then ``fsync`` of the folder -- so a reader (or a crash, SIGKILL, a full
-disk) sees either the previous file or the complete new one, never a part. The JSON is
-strict (non-finite numbers become ``null``) so every JSON reader accepts it. A file
-that cannot be written (disk full, file-size limit, read-only folder) raises
-:class:`OSError` from :func:`write_atomic`; :func:`write_summary` writes the summary
+Nothing half-written: both files are written by :func:`gcs.fileio.write_atomic` --
+the whole content to a temporary file in the same folder, ``fsync``, ``os.replace``
+over the final name, then ``fsync`` of the folder -- so a reader (or a crash, SIGKILL,
+a full disk) sees either the previous file or the complete new one, never a part. The
+JSON is strict (:func:`gcs.fileio.json_safe`: non-finite numbers become ``null``) so
+every JSON reader accepts it. A file that cannot be written (disk full, file-size
+limit, read-only folder) raises :class:`OSError` from ``write_atomic``; :func:`write_summary` writes the summary
 even when the npz fails, and names the failure in the summary's ``files``.
 """
 
@@ -16,9 +16,6 @@ from __future__ import annotations
 import datetime as _dt
 import io
 import json
-import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +24,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from .. import metrics
+from ..fileio import json_safe, write_atomic
 from ..mavlink.clock import unix_now
 from ..strategy import Plan
 
@@ -71,8 +69,17 @@ class Station(Protocol):
     log_outages: int
     log_resumes: int
     log_degraded: bool
-    _t0: float
-    _tlog: TlogWriter | None
+
+    @property
+    def mission_start_unix(self) -> float | None: ...
+    @property
+    def tlog(self) -> TlogWriter | None: ...
+    @property
+    def tick_lateness(self) -> list[float]: ...
+    @property
+    def sent_lateness(self) -> list[float]: ...
+    @property
+    def signing_guards(self) -> list[Any]: ...
     _lateness: list[float]
     _sent_lateness: list[float]
     _signing: list[Any]
@@ -144,9 +151,9 @@ def _figures(station: Station) -> dict[str, Any]:
 def _lateness(station: Station) -> dict[str, Any]:
     """Command-tick timing: when the streamer woke for each mission tick, against its
     schedule, and (``sent``) when the tick's last command had gone out."""
-    out = _late_stats(np.array(station._lateness))
+    out = _late_stats(np.array(station.tick_lateness))
     if out["ticks"]:
-        out["sent"] = _late_stats(np.array(station._sent_lateness))
+        out["sent"] = _late_stats(np.array(station.sent_lateness))
     return out
 
 
@@ -164,70 +171,18 @@ def _late_stats(lat: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some file systems cannot fsync a directory; the rename is still atomic
-    finally:
-        os.close(fd)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Replace ``path`` with ``data`` atomically (module docstring).
-
-    Raises :class:`OSError` if the file cannot be written completely; the previous
-    file (if any) is then left as it was and no temporary file stays behind.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)  # a short write at a size limit; the next one raises
-            view = view[n:]
-        os.fsync(fd)
-        os.close(fd)
-        fd = -1
-        os.replace(tmp, path)
-    except BaseException:
-        if fd >= 0:
-            os.close(fd)
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _plain(obj: Any) -> Any:
-    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as None."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _plain(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def summary_bytes(summary: dict[str, Any]) -> bytes:
     """The summary as strict JSON (UTF-8, sorted keys, a final newline)."""
-    return (json.dumps(_plain(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
+    return (json.dumps(json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
 def signing_section(station: Station) -> dict[str, Any]:
     """The signing section: on or off, and what happened to the telemetry received."""
     sg = station.mission.spec.signing
-    if sg is None or not station._signing:
+    guards = station.signing_guards
+    if sg is None or not guards:
         return {"enabled": False}
-    c = {k: sum(g.counts()[k] for g in station._signing) for k in station._signing[0].counts()}
+    c = {k: sum(g.counts()[k] for g in guards) for k in guards[0].counts()}
     signed_ok = sum(int(getattr(link.mav.signing, "goodsig_count", 0)) for link in station.links.values())
     return {
         "enabled": True,
@@ -245,7 +200,7 @@ def signing_section(station: Station) -> dict[str, Any]:
 def _tlog_status(station: Station) -> dict[str, Any] | None:
     """The .tlog's health: records and bytes written (all intact), records lost, and the
     station's ``log-degraded`` / ``log-resumed`` periods."""
-    w = station._tlog
+    w = station.tlog
     if w is None:
         return None
     st = w.stats
@@ -327,7 +282,7 @@ def write_summary(station: Station, outcome: str, error: BaseException | None,
         "outcome": outcome,
         "error": None if error is None else f"{type(error).__name__}: {error}",
         "written_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "mission_start_unix": station._t0 or None,
+        "mission_start_unix": station.mission_start_unix,
         "position_source": station.opt.position_source,
         "parameters": {
             "strategy": station.strategy, "design": c.design, "Ts_s": station.Ts,

@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING, Literal
 from pymavlink.dialects.v20 import common as mavlink
 
 from ...errors import GcsError
+from ...fileio import write_atomic
 from ...mavlink.paramcodec import ParamEncoding, decode_param_value, encode_param_value
 
 if TYPE_CHECKING:
@@ -105,6 +106,9 @@ class Settings:
     """The system id parameter (applied only through ``--sysid``)."""
     rtl_speed: float = 5.0
     """Return-to-launch speed, m/s."""
+    rtl_return_alt_m: float = 0.0
+    """Lowest altitude above home a return to launch flies home at, m (it first climbs
+    to it; a vehicle already higher returns at its altitude)."""
     xy_vel_max: float = 12.0
     """Largest horizontal speed of a velocity/position target, m/s."""
     z_vel_max_up: float = 3.0
@@ -130,6 +134,7 @@ class Settings:
             hover_thrust=cfg.effective_thrust_map.hover,
             sysid=cfg.sysid,
             rtl_speed=cfg.personality.rtl_speed,
+            rtl_return_alt_m=cfg.personality.rtl_return_alt,
         )
 
 
@@ -379,11 +384,9 @@ class ParamStore:
     def _save(self) -> None:
         if self.path is None:
             return
-        tmp = self.path.with_name(self.path.name + ".tmp")
         body = {"version": FILE_VERSION, "autopilot": self.table.style, "params": dict(sorted(self.changed.items()))}
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp.write_text(json.dumps(body, indent=1) + "\n")
-            os.replace(tmp, self.path)
+            write_atomic(self.path, json.dumps(body, indent=1) + "\n", durable=False)
         except OSError as err:  # a full disk must not stop the vehicle
             log.error("sysid %d: cannot save parameters to %s: %s", self.settings.sysid, self.path, err)
