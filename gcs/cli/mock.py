@@ -193,8 +193,8 @@ def _fleet(count: int, base_port: int, host: str, listen: bool, gcs_url: str | N
     if params_file is not None and count > 1 and "{sysid}" not in params_file:
         raise click.BadParameter("with --count > 1 the file needs {sysid} (one file per vehicle)",
                                  param_hint="--params-file")
-    # imported here so that `gcs --help` does not pay for the mission schema's checks
-    from ..mission import connection_problem
+    # imported here so that `gcs --help` does not pay for them (a mock never loads the schema, gcs.mission)
+    from ..connections import connection_problem
     from ..mock.spawn import default_home, mock_connection
 
     url = gcs_url if gcs_url is not None else mock_connection(0, base_port, host, listen)
