@@ -51,25 +51,13 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from .dialect import mavlink
+from .wire import MAGIC_V1 as _V1, MAGIC_V2 as _V2, SIGNATURE_LEN as _SIG_LEN, SIGNED as _SIGNED, mcrf4xx as _mcrf4xx
 
 if TYPE_CHECKING:
-    from typing_extensions import Buffer
+    pass
 
 __all__ = ["MessageCodec", "PacketParser", "codec_of"]
 
-try:  # pymavlink >= 2.4.4x computes X.25 with fastcrc (one of its dependencies)
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - an older pymavlink: its own CRC class
-    def _mcrf4xx(data: Buffer, initial: int | None = None) -> int:
-        c = mavlink.x25crc()
-        c.crc = 0xFFFF if initial is None else initial
-        c.accumulate(bytes(data))
-        return int(c.crc)
-
-_V1 = 0xFE
-_V2 = 0xFD
-_SIGNED = 0x01
-_SIG_LEN = 13
 _H2 = struct.Struct("<BBBBBBBHB")
 _H1 = struct.Struct("<BBBBBB")
 _REJECTED, _LET_THROUGH, _SIGNATURE_OK = 0, 1, 2

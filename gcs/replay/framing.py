@@ -41,27 +41,16 @@ import numpy as np
 from numba import njit
 
 from ..mavlink.link import mavlink
+from ..mavlink.wire import MAGIC_V1 as _MAGIC_V1, MAGIC_V2 as _MAGIC_V2, SIGNED as _SIGNED, mcrf4xx as _mcrf4xx
 from ..numba_cache import ensure_locator
 
 ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
 
 if TYPE_CHECKING:
-    from typing_extensions import Buffer
+    pass
 
 __all__ = ["RecordTable", "SkippedRegion", "TlogScan", "crc_extra_table", "scan_bytes", "scan_tlog"]
 
-try:  # pymavlink >= 2.4.4x: the dialect computes X.25 with fastcrc's mcrf4xx
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - older pymavlink: its pure-Python x25crc
-    def _mcrf4xx(data: Buffer, initial: int | None = None) -> int:
-        c = mavlink.x25crc()
-        c.crc = 0xFFFF if initial is None else initial
-        c.accumulate(bytes(data))
-        return int(c.crc)
-
-_MAGIC_V2 = 0xFD
-_MAGIC_V1 = 0xFE
-_SIGNED = 0x01
 _T_MIN_US = 946_684_800 * 1_000_000
 """2000-01-01 in microseconds since the epoch."""
 _T_MAX_US = 4_102_444_800 * 1_000_000
