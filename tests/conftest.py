@@ -86,3 +86,21 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if item.get_closest_marker("xdist_group") is not None and item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A real Dask ``distributed.LocalCluster`` on 127.0.0.1 (two worker processes, one
+    thread each) and a client of it, with the scheduler's task stream recording (so a
+    test can see which worker ran what): (cluster, client)."""
+    import distributed
+
+    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                 scheduler_port=0, host="127.0.0.1", silence_logs=40)
+    client = distributed.Client(c, set_as_default=False)
+    try:
+        client.get_task_stream()  # registers the scheduler's task-stream plugin before any run
+        yield c, client
+    finally:
+        client.close()
+        c.close()

@@ -17,7 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-import distributed
 import pytest
 
 from gcs.mission import load_mission
@@ -30,20 +29,14 @@ TIMING = {"plan_time_s", "sim_time_s"}  # wall times differ between any two runs
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                 scheduler_port=0, host="127.0.0.1", silence_logs=40)
-    client = distributed.Client(c, set_as_default=False)
-    try:
-        client.get_task_stream()  # registers the scheduler's task-stream plugin before any run
-        # warm the workers' imports while the first local reference runs (not needed, only faster)
-        warm = [client.submit(importlib.import_module, "gcs.studies.paper", workers=[w], pure=False)
-                for w in client.scheduler_info()["workers"]]
-        yield c, client
-        del warm
-    finally:
-        client.close()
-        c.close()
+def warm_cluster(cluster):
+    """conftest's ``cluster``, its workers importing the studies while the first local
+    reference runs (not needed, only faster)."""
+    c, client = cluster
+    warm = [client.submit(importlib.import_module, "gcs.studies.paper", workers=[w], pure=False)
+            for w in client.scheduler_info()["workers"]]
+    yield c, client
+    del warm
 
 
 def _gcs(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -59,8 +52,8 @@ def _without_timing(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
 
 
-def test_study_on_cluster_matches_local_pool(small, cluster, tmp_path):
-    c, client = cluster
+def test_study_on_cluster_matches_local_pool(small, warm_cluster, tmp_path):
+    c, client = warm_cluster
     args = ("study", "Ts", str(small), "--plant", "linear", "--values", "0.5,5", "--no-progress")
     local = _gcs(*args, "--workers", "2", "--out", str(tmp_path / "local"), cwd=tmp_path)
     assert local.returncode == 0, local.stderr
@@ -80,8 +73,8 @@ def test_study_on_cluster_matches_local_pool(small, cluster, tmp_path):
     assert len(pids) == 2 and os.getpid() not in pids.values()
 
 
-def test_tune_on_cluster_matches_local_pool(small, cluster, tmp_path):
-    c, client = cluster
+def test_tune_on_cluster_matches_local_pool(small, warm_cluster, tmp_path):
+    c, client = warm_cluster
     args = ("tune", str(small), "--objective", "tatd", "--budget", "6", "--no-progress")
     local = _gcs(*args, "--workers", "2", "--out", str(tmp_path / "local"), cwd=tmp_path)
     assert local.returncode == 0, local.stderr

@@ -16,7 +16,6 @@ import sys
 import time
 from pathlib import Path
 
-import distributed
 import numpy as np
 import pytest
 import yaml
@@ -39,19 +38,6 @@ def short(tmp_path_factory) -> Path:
     p = tmp_path_factory.mktemp("mission") / "short.yaml"
     p.write_text(yaml.safe_dump(d, sort_keys=False))
     return p
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                 scheduler_port=0, host="127.0.0.1", silence_logs=40)
-    client = distributed.Client(c, set_as_default=False)
-    try:
-        client.get_task_stream()  # registers the scheduler's task-stream plugin before any run
-        yield c, client
-    finally:
-        client.close()
-        c.close()
 
 
 def _run_chunk_tasks(client, since: float) -> list[dict]:

@@ -29,15 +29,20 @@ from gcs.mavlink.tlog import TlogWriter, encode_record, read_tlog
 REPO = Path(gcs.__file__).resolve().parent.parent
 
 
-def mavlogdump() -> list[str]:
-    """Command line that runs pymavlink's mavlogdump.py."""
-    script = Path(pymavlink.__file__).parent / "tools" / "mavlogdump.py"
+def pymavlink_tool(name: str) -> list[str]:
+    """Command line that runs one of pymavlink's tools (``mavlogdump.py``, ``mavloss.py``)."""
+    script = Path(pymavlink.__file__).parent / "tools" / name
     if script.exists():
         return [sys.executable, str(script)]
-    found = shutil.which("mavlogdump.py")
+    found = shutil.which(name)
     if found is None:
-        pytest.fail("mavlogdump.py is shipped with pymavlink but was not found")
+        pytest.fail(f"{name} is shipped with pymavlink but was not found")
     return [found]
+
+
+def mavlogdump() -> list[str]:
+    """Command line that runs pymavlink's mavlogdump.py."""
+    return pymavlink_tool("mavlogdump.py")
 
 
 def child_env() -> dict[str, str]:
@@ -381,13 +386,7 @@ def test_batch_on_several_links_is_logged_once_before_it_is_sent(tmp_path):
 # -- standard tools read sane loss figures ---------------------------------------------------
 def mavloss() -> list[str]:
     """Command line that runs pymavlink's mavloss.py (packet loss per sysid/compid)."""
-    script = Path(pymavlink.__file__).parent / "tools" / "mavloss.py"
-    if script.exists():
-        return [sys.executable, str(script)]
-    found = shutil.which("mavloss.py")
-    if found is None:
-        pytest.fail("mavloss.py is shipped with pymavlink but was not found")
-    return [found]
+    return pymavlink_tool("mavloss.py")
 
 
 def loss_table(path: Path) -> dict[tuple[int, int], tuple[int, int]]:
