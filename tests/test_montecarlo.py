@@ -56,14 +56,21 @@ def test_same_bits_on_one_process_pool_and_cluster_whatever_the_chunk(short, clu
     assert len({t["worker"] for t in pool.tasks}) == 2
     assert not any(t["planned"] for t in pool.tasks)  # the forked workers inherit the parent's plan
     runs = []
+    since = time.time()
     with open_executor(c.scheduler_address) as ex:
         for chunk in (None, 13):
-            since = time.time()
             r = mc.run_sweep(spec, executor=ex, chunk=chunk, progress=False)
             runs.append(r)
-            tasks = _run_chunk_tasks(client, since)
-            assert len(tasks) == len(r.tasks) == -(-120 // r.chunk)
-            assert {t["worker"] for t in tasks} == set(client.scheduler_info()["workers"])  # both workers ran chunks
+            assert len(r.tasks) == -(-120 // r.chunk)
+            assert len({t["worker"] for t in r.tasks}) == 2  # both workers ran chunks of each sweep
+    # the scheduler ran every chunk of both sweeps as a task, on both workers (its task
+    # stream may log a run's last task a moment after the run has returned)
+    want = sum(len(r.tasks) for r in runs)
+    deadline = time.monotonic() + 10.0
+    while len(tasks := _run_chunk_tasks(client, since)) < want and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert len(tasks) == want
+    assert {t["worker"] for t in tasks} == set(client.scheduler_info()["workers"])
     assert runs[0].backend == "dask" and runs[0].workers == 2 and runs[0].chunk == 15  # 4 chunks per worker
     for r in (pool, *runs):
         assert r.figures.tobytes() == one.figures.tobytes()
