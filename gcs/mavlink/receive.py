@@ -48,18 +48,21 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from .dialect import mavlink
-from .wire import MAGIC_V1 as _V1, MAGIC_V2 as _V2, SIGNATURE_LEN as _SIG_LEN, SIGNED as _SIGNED, mcrf4xx as _mcrf4xx
-
-if TYPE_CHECKING:
-    pass
+from .wire import (
+    HEADER_V1 as _H1,
+    HEADER_V2 as _H2,
+    MAGIC_V1 as _V1,
+    MAGIC_V2 as _V2,
+    SIGNATURE_LEN as _SIG_LEN,
+    SIGNED as _SIGNED,
+    mcrf4xx as _mcrf4xx,
+)
 
 __all__ = ["MessageCodec", "PacketParser", "codec_of"]
 
-_H2 = struct.Struct("<BBBBBBBHB")
-_H1 = struct.Struct("<BBBBBB")
 _REJECTED, _LET_THROUGH, _SIGNATURE_OK = 0, 1, 2
 """Signing verdicts of :meth:`PacketParser._accept`."""
 _IGNORE_CRC = bool(getattr(mavlink, "MAVLINK_IGNORE_CRC", 0))

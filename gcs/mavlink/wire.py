@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import struct
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -25,6 +26,11 @@ SIGNED = 0x01
 """MAVLink 2 incompat flag: the packet carries a signature."""
 SIGNATURE_LEN = 13
 """Bytes of a MAVLink 2 signature (link id, 48-bit timestamp, 48-bit signature)."""
+HEADER_V2 = struct.Struct("<BBBBBBBHB")
+"""MAVLink 2 header: magic, length, incompat and compat flags, sequence, system,
+component, message id (low 16 bits, then high 8)."""
+HEADER_V1 = struct.Struct("<BBBBBB")
+"""MAVLink 1 header: magic, length, sequence, system, component, message id."""
 
 try:  # pymavlink >= 2.4.4x computes X.25 with fastcrc (one of its dependencies)
     from fastcrc.crc16 import mcrf4xx  # mcrf4xx(data, initial=0xFFFF) -> int
@@ -39,4 +45,4 @@ except ImportError:  # pragma: no cover - an older pymavlink: its own CRC class
         return int(c.crc)
 
 
-__all__ = ["MAGIC_V1", "MAGIC_V2", "SIGNATURE_LEN", "SIGNED", "mcrf4xx"]
+__all__ = ["HEADER_V1", "HEADER_V2", "MAGIC_V1", "MAGIC_V2", "SIGNATURE_LEN", "SIGNED", "mcrf4xx"]

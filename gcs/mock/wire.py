@@ -10,8 +10,8 @@ message) gets exactly the bytes of pymavlink's ``MAVLink_message._pack``:
   the message's own ``struct`` format, trailing zero bytes stripped (MAVLink 2, at
   least one byte kept);
 * the header ``0xFD len incompat_flags=0 compat_flags=0 seq sysid compid msgid(24 bit)``;
-* the CRC-16/MCRF4XX (pymavlink's ``x25crc``) of header (without the magic byte) and
-  payload, then the message's CRC extra.
+* the CRC-16/MCRF4XX (:func:`gcs.mavlink.wire.mcrf4xx`, pymavlink's ``x25crc``) of
+  header (without the magic byte) and payload, then the message's CRC extra.
 
 A link that signs, and a MAVLink 1 packet, take pymavlink's own path (its message
 object packs and signs, with its signing timestamp), so the bytes are pymavlink's
@@ -25,11 +25,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ..mavlink.wire import HEADER_V2 as _HEADER, MAGIC_V2 as _MAGIC_V2, mcrf4xx
+
 __all__ = ["Layout", "Packed"]
 
-_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
-_MAGIC_V2 = 253
 
 
 class Layout:
@@ -96,4 +96,4 @@ class Packed:
         msgid = lay.msgid
         buf = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                            msgid & 0xFFFF, msgid >> 16) + payload
-        return buf + _CRC.pack(mavlink.x25crc(buf[1:] + lay.crc_extra).crc)
+        return buf + _CRC.pack(mcrf4xx(lay.crc_extra, mcrf4xx(buf[1:])))

@@ -35,7 +35,6 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -45,9 +44,6 @@ from ..mavlink.wire import MAGIC_V1 as _MAGIC_V1, MAGIC_V2 as _MAGIC_V2, SIGNED 
 from ..numba_cache import ensure_locator
 
 ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = ["RecordTable", "SkippedRegion", "TlogScan", "crc_extra_table", "scan_bytes", "scan_tlog"]
 
