@@ -4,12 +4,18 @@
 repos:
   - repo: local
     hooks:
+      - id: ruff-format
+        name: ruff format
+        entry: python -m ruff format --force-exclude --check
+        language: system
+        types_or: [python, pyi]
+        files: ^(gcs|tests|tools)/
       - id: ruff
         name: ruff check
         entry: python -m ruff check --force-exclude
         language: system
         types_or: [python, pyi]
-        files: ^gcs/
+        files: ^(gcs|tests|tools)/
       - id: mypy
         name: mypy gcs
         entry: python -m mypy gcs

@@ -34,5 +34,7 @@ def connection_problem(url: str) -> str | None:
         return None
     if _SERIAL.match(url):
         return None
-    return ("not a connection string: use mock, udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, "
-            "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device such as /dev/ttyUSB0,57600")
+    return (
+        "not a connection string: use mock, udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, "
+        "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device such as /dev/ttyUSB0,57600"
+    )

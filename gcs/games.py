@@ -129,21 +129,23 @@ def dense_pareto_problem(team: Team, models: list[VehicleModel]) -> tuple[Matrix
     B = np.zeros((N_STATES * n, N_INPUTS * n))
     for i, m in enumerate(models):
         Ai, bi = m.matrices()
-        A[i * 10:(i + 1) * 10, i * 10:(i + 1) * 10] = Ai
-        B[i * 10:(i + 1) * 10, i * 4:(i + 1) * 4] = bi
+        A[i * 10 : (i + 1) * 10, i * 10 : (i + 1) * 10] = Ai
+        B[i * 10 : (i + 1) * 10, i * 4 : (i + 1) * 4] = bi
     Qbar = sum((team.alpha[i] * team.player_state_weight(i, N_STATES) for i in range(n)), np.zeros_like(A))
     R = np.diag(np.concatenate([team.alpha[i] * team.R[i] for i in range(n)]))
     return A, B, Qbar, R
 
 
-def _solve_blocks(pr: BlockProblem, basis: Basis, design: Design, h: float,
-                  ref_axis: FloatArray | FormationReference) -> AffineLaw:
+def _solve_blocks(
+    pr: BlockProblem, basis: Basis, design: Design, h: float, ref_axis: FloatArray | FormationReference
+) -> AffineLaw:
     solver = sampled_law if design == "sampled" else continuous_law
     return solver(pr, h, basis.reference_blocks(ref_axis), basis)[0]
 
 
-def _modal_problem(team: Team, models: list[VehicleModel], axis: Axis,
-                   bases: dict | None) -> tuple[BlockProblem, ModalBasis] | None:
+def _modal_problem(
+    team: Team, models: list[VehicleModel], axis: Axis, bases: dict | None
+) -> tuple[BlockProblem, ModalBasis] | None:
     """The modes of one axis (a, b, lambda_j I, 1) and their basis, or None when the drones'
     axis models differ."""
     a, b = axis_drone_matrices(models, axis)
@@ -163,8 +165,13 @@ def _modal_problem(team: Team, models: list[VehicleModel], axis: Axis,
 
 
 def pareto_axis_law(
-    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
-    ref_axis: FloatArray | FormationReference, bases: dict | None = None,
+    team: Team,
+    models: list[VehicleModel],
+    axis: Axis,
+    design: Design,
+    h: float,
+    ref_axis: FloatArray | FormationReference,
+    bases: dict | None = None,
 ) -> AffineLaw:
     """The cooperative game of one axis, decoupled into modes when every drone has the same model.
 
@@ -181,7 +188,11 @@ def pareto_axis_law(
 
 
 def lqr_axis_law(
-    team: Team, models: list[VehicleModel], axis: Axis, design: Design, h: float,
+    team: Team,
+    models: list[VehicleModel],
+    axis: Axis,
+    design: Design,
+    h: float,
     ref_axis: FloatArray | FormationReference,
 ) -> AffineLaw:
     """General optimal control of one axis: each drone its own problem (a_i, b_i, q I, R_i)."""
@@ -240,8 +251,9 @@ def nash_axis_law(
 
     taus = (K_steps - np.arange(K_steps, -1, -1)) * h  # tau at grid k = K..0
     # The Riccati part does not see the reference: smooth, so the solver takes long steps.
-    sol_P = solve_ivp(rhs_P, (0.0, T), Qs.reshape(-1), method="LSODA", t_eval=taus, rtol=1e-9, atol=1e-11,
-                      dense_output=True)
+    sol_P = solve_ivp(
+        rhs_P, (0.0, T), Qs.reshape(-1), method="LSODA", t_eval=taus, rtol=1e-9, atol=1e-11, dense_output=True
+    )
     if not sol_P.success:
         raise RuntimeError(f"Nash Riccati integration failed on axis {axis}: {sol_P.message}")
     P_of = sol_P.sol
@@ -262,8 +274,9 @@ def nash_axis_law(
         return dp.reshape(-1)
 
     # The affine part follows the piecewise-linear reference: short steps, but on N m states only.
-    sol_p = solve_ivp(rhs_p, (0.0, T), (-(Qs @ ref_axis[-1])).reshape(-1), method="LSODA", t_eval=taus,
-                      rtol=1e-9, atol=1e-11)
+    sol_p = solve_ivp(
+        rhs_p, (0.0, T), (-(Qs @ ref_axis[-1])).reshape(-1), method="LSODA", t_eval=taus, rtol=1e-9, atol=1e-11
+    )
     if not sol_p.success:
         raise RuntimeError(f"Nash affine integration failed on axis {axis}: {sol_p.message}")
     P_all = sol_P.y.T[::-1].reshape(K_steps + 1, n, m, m)  # grid order k = 0..K

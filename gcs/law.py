@@ -38,8 +38,9 @@ class AffineLaw:
             object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=float))
         b, kb, pb = self.basis.shape
         if self.G_steady.shape != (b, pb, kb) or self.G_tail.shape[1:] != (b, pb, kb):
-            raise ShapeError(f"gains must be (b, pb, kb) = {(b, pb, kb)}, "
-                             f"got {self.G_steady.shape}, {self.G_tail.shape}")
+            raise ShapeError(
+                f"gains must be (b, pb, kb) = {(b, pb, kb)}, got {self.G_steady.shape}, {self.G_tail.shape}"
+            )
         if self.g.ndim != 3 or self.g.shape[1:] != (b, pb) or self.G_tail.shape[0] > self.g.shape[0]:
             raise ShapeError(f"feed-forward must be (n_ticks, {b}, {pb}), got {self.g.shape}")
 

@@ -112,8 +112,13 @@ class SampledCost:
         m, p = self.m, self.p
         ix, iu, iw = slice(0, m), slice(m, m + p), slice(m + p, m + p + 2 * m)
         Z = self.Z
-        return {"xx": Z[..., ix, ix], "xu": Z[..., ix, iu], "uu": Z[..., iu, iu],
-                "xw": Z[..., ix, iw], "uw": Z[..., iu, iw]}
+        return {
+            "xx": Z[..., ix, ix],
+            "xu": Z[..., ix, iu],
+            "uu": Z[..., iu, iu],
+            "xw": Z[..., ix, iw],
+            "uw": Z[..., iu, iw],
+        }
 
 
 def sampled_cost(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, h: float) -> SampledCost:
@@ -123,8 +128,8 @@ def sampled_cost(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, h: float) -> Sample
     lead = A.shape[:-2]
     F = np.zeros(lead + (n, n))
     F[..., :m, :m] = A
-    F[..., :m, m:m + p] = B
-    F[..., m + p:2 * m + p, 2 * m + p:] = np.eye(m)  # r' = dr
+    F[..., :m, m : m + p] = B
+    F[..., m + p : 2 * m + p, 2 * m + p :] = np.eye(m)  # r' = dr
     C = np.zeros(lead + (n, n))
     ix, iu, ir = slice(0, m), slice(m, m + p), slice(m + p, 2 * m + p)
     C[..., ix, ix] = Q
@@ -133,7 +138,7 @@ def sampled_cost(A: Matrix, B: Matrix, Q: Matrix, R: Matrix, h: float) -> Sample
     C[..., ir, ir] = Q
     C[..., iu, iu] = R
     Phi, Z = _van_loan(F, C, h)
-    return SampledCost(Ad=Phi[..., :m, :m], Bd=Phi[..., :m, m:m + p], Z=Z, m=m, p=p)
+    return SampledCost(Ad=Phi[..., :m, :m], Bd=Phi[..., :m, m : m + p], Z=Z, m=m, p=p)
 
 
 def _sym_units(n: int) -> tuple[list[tuple[int, int]], FloatArray]:
@@ -158,8 +163,13 @@ def sampled_cost_shared(A: Matrix, B: Matrix, Q: FloatArray, R: FloatArray, h: f
     sc = sampled_cost(np.broadcast_to(A, (n_u, m, m)), np.broadcast_to(B, (n_u, m, p)), units[0], units[1], h)
     coef = np.concatenate([np.stack([Q[:, a, c] for a, c in qp], 1), np.stack([R[:, d, e] for d, e in rp], 1)], 1)
     Z = np.tensordot(coef, sc.Z, axes=(1, 0))
-    return SampledCost(Ad=np.broadcast_to(sc.Ad[0], (Q.shape[0], m, m)).copy(),
-                       Bd=np.broadcast_to(sc.Bd[0], (Q.shape[0], m, p)).copy(), Z=Z, m=m, p=p)
+    return SampledCost(
+        Ad=np.broadcast_to(sc.Ad[0], (Q.shape[0], m, m)).copy(),
+        Bd=np.broadcast_to(sc.Bd[0], (Q.shape[0], m, p)).copy(),
+        Z=Z,
+        m=m,
+        p=p,
+    )
 
 
 def _ref_pairs(ref: FloatArray, h: float) -> FloatArray:
@@ -218,9 +228,16 @@ def _tick_major(a: FloatArray) -> FloatArray:
     return np.ascontiguousarray(np.swapaxes(a, 0, 1))
 
 
-def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray, settle: np.ndarray,
-          group_of: np.ndarray | None = None, members: np.ndarray | None = None,
-          filled: bool = False) -> list[AffineLaw]:
+def _laws(
+    basis: Basis,
+    K_out: FloatArray,
+    K_held: FloatArray,
+    g_out: FloatArray,
+    settle: np.ndarray,
+    group_of: np.ndarray | None = None,
+    members: np.ndarray | None = None,
+    filled: bool = False,
+) -> list[AffineLaw]:
     """The laws from the kernels' tick-major outputs.
 
     K_out (K, q, p, k), K_held (q, p, k) and settle (q,) are per Riccati group, block j
@@ -233,23 +250,31 @@ def _laws(basis: Basis, K_out: FloatArray, K_held: FloatArray, g_out: FloatArray
     ident = group_of is None
     settle_b = settle if ident else settle[group_of]
     k_steady = int(settle_b.min())
-    for q in ([] if filled else np.flatnonzero(settle > k_steady)):
-        K_out[k_steady:settle[q], q] = K_held[q]
+    for q in [] if filled else np.flatnonzero(settle > k_steady):
+        K_out[k_steady : settle[q], q] = K_held[q]
     tail = K_out[k_steady:] if ident else K_out[k_steady:, group_of]
     if ident and k_steady > 0:
         tail = tail.copy()  # do not keep the held ticks' rows alive
     held = K_held.copy() if ident else K_held[group_of]
     members = np.arange(b)[None] if members is None else members
-    return [AffineLaw(basis, held, tail, g_out if (len(members) == 1 and np.array_equal(row, np.arange(g_out.shape[1])))
-                      else g_out[:, row]) for row in members]
+    return [
+        AffineLaw(
+            basis,
+            held,
+            tail,
+            g_out if (len(members) == 1 and np.array_equal(row, np.arange(g_out.shape[1]))) else g_out[:, row],
+        )
+        for row in members
+    ]
 
 
 def _groups(pr: BlockProblem) -> np.ndarray | None:
     """Riccati groups of the blocks: blocks with bit-equal (A, B, Q, R, QT) share one
     Riccati pass. group_of (b,) numbered by first occurrence, or None if all differ."""
     b = pr.A.shape[0]
-    rows = np.concatenate([np.ascontiguousarray(M, dtype=float).reshape(b, -1)
-                           for M in (pr.A, pr.B, pr.Q, pr.R, pr.QT)], 1)
+    rows = np.concatenate(
+        [np.ascontiguousarray(M, dtype=float).reshape(b, -1) for M in (pr.A, pr.B, pr.Q, pr.R, pr.QT)], 1
+    )
     _, first, inverse = np.unique(rows.view(np.int64), axis=0, return_index=True, return_inverse=True)
     if len(first) == b:
         return None
@@ -284,10 +309,10 @@ def continuous_law(
     n = 2 * k
     Maug = np.zeros((b, n + 2 * k, n + 2 * k))
     Maug[:, :n, :n] = hamiltonian(pr.A, pr.B, pr.Q, pr.R)
-    Maug[:, k:n, n:n + k] = pr.Q
-    Maug[:, n:n + k, n + k:] = np.eye(k)
+    Maug[:, k:n, n : n + k] = pr.Q
+    Maug[:, n : n + k, n + k :] = np.eye(k)
     E = expm(Maug * h)
-    Phi, Gr, Gd = E[:, :n, :n], E[:, :n, n:n + k], E[:, :n, n + k:]
+    Phi, Gr, Gd = E[:, :n, :n], E[:, :n, n : n + k], E[:, :n, n + k :]
     RinvBT = np.linalg.solve(pr.R, _t(pr.B))  # (b, p, k)
     K_out = np.empty((K, b, p_in, k))
     g_out = np.empty((K, b, p_in))
@@ -295,10 +320,26 @@ def continuous_law(
     s_out = np.empty((b, K + 1 if store else 1, k, k))
     p_out = np.empty((b, K + 1 if store else 1, k))
     settle = np.empty(b, dtype=np.int64)
-    ok = continuous_kernel(_c(Phi[:, :k, :k]), _c(Phi[:, :k, k:]), _c(Phi[:, k:, :k]), _c(Phi[:, k:, k:]),
-                           _c(Gr), _c(Gd), *_kernel_ref(ref), h, _c(RinvBT), _c(pr.QT),
-                           _c(-np.einsum("bij,bj->bi", pr.QT, ref.at(K))), SETTLED_TOL,
-                           K_out, K_held, g_out, s_out, p_out, settle)
+    ok = continuous_kernel(
+        _c(Phi[:, :k, :k]),
+        _c(Phi[:, :k, k:]),
+        _c(Phi[:, k:, :k]),
+        _c(Phi[:, k:, k:]),
+        _c(Gr),
+        _c(Gd),
+        *_kernel_ref(ref),
+        h,
+        _c(RinvBT),
+        _c(pr.QT),
+        _c(-np.einsum("bij,bj->bi", pr.QT, ref.at(K))),
+        SETTLED_TOL,
+        K_out,
+        K_held,
+        g_out,
+        s_out,
+        p_out,
+        settle,
+    )
     if not ok:
         raise PlanError("the continuous Riccati step is singular: no solution on this horizon")
     return _laws(basis, K_out, K_held, g_out, settle)[0], _tick_major(s_out), _tick_major(p_out)
@@ -324,7 +365,11 @@ def sampled_law(
 
 
 def sampled_laws(
-    pr: BlockProblem, h: float, refs: list[BlockReference | FloatArray], basis: Basis, dedup: bool = True,
+    pr: BlockProblem,
+    h: float,
+    refs: list[BlockReference | FloatArray],
+    basis: Basis,
+    dedup: bool = True,
     unrolled: bool = True,
 ) -> tuple[list[AffineLaw], FloatArray]:
     """:func:`sampled_law` of the same problems for several references at once.
@@ -367,14 +412,35 @@ def sampled_laws(
     P0 = np.empty((nq, k, k))
     settle = np.empty(nq, dtype=np.int64)
     kernel = sampled_kernel_for(k, p_in) if unrolled else sampled_kernel
-    ok = kernel(_c(sc.Ad), _c(sc.Bd), _c(z["xx"]), _c(z["xu"]), _c(z["uu"]), _c(z["xw"]), _c(z["uw"]),
-                _c(pr.QT[rep]), first, _c(series), _c(scale), _c(offset),
-                np.ascontiguousarray(which, dtype=np.int64), h, _c(v_end), SETTLED_TOL,
-                K_out, K_held, g_out, P0, settle)
+    ok = kernel(
+        _c(sc.Ad),
+        _c(sc.Bd),
+        _c(z["xx"]),
+        _c(z["xu"]),
+        _c(z["uu"]),
+        _c(z["xw"]),
+        _c(z["uw"]),
+        _c(pr.QT[rep]),
+        first,
+        _c(series),
+        _c(scale),
+        _c(offset),
+        np.ascontiguousarray(which, dtype=np.int64),
+        h,
+        _c(v_end),
+        SETTLED_TOL,
+        K_out,
+        K_held,
+        g_out,
+        P0,
+        settle,
+    )
     if not ok:
         raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
-    return (_laws(basis, K_out, K_held, g_out, settle, group_of, members, filled=True),
-            P0 if group_of is None else P0[group_of])
+    return (
+        _laws(basis, K_out, K_held, g_out, settle, group_of, members, filled=True),
+        P0 if group_of is None else P0[group_of],
+    )
 
 
 # --- dense single-problem entry points --------------------------------------------------
@@ -390,7 +456,13 @@ def _dense(A, B, Q, R, QT, ref) -> tuple[BlockProblem, FloatArray, DenseBasis]:
 
 
 def sampled_tracking(
-    A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray,
+    A: Matrix,
+    B: Matrix,
+    Q: Matrix,
+    R: Matrix,
+    QT: Matrix,
+    h: float,
+    ref: FloatArray,
     method: str = "fast",
 ) -> tuple[AffineLaw, FloatArray]:
     """Optimal ZOH inputs for one tracking problem over the grid of ``ref`` (K+1, m).
@@ -433,8 +505,15 @@ def sampled_tracking(
 
 
 def continuous_tracking(
-    A: Matrix, B: Matrix, Q: Matrix, R: Matrix, QT: Matrix, h: float, ref: FloatArray,
-    method: str = "fast", store_s: bool = True,
+    A: Matrix,
+    B: Matrix,
+    Q: Matrix,
+    R: Matrix,
+    QT: Matrix,
+    h: float,
+    ref: FloatArray,
+    method: str = "fast",
+    store_s: bool = True,
 ) -> tuple[AffineLaw, FloatArray | None, FloatArray]:
     """Continuous-time optimum of one tracking problem sampled at the grid of ``ref`` (K+1, m).
 
@@ -455,11 +534,11 @@ def continuous_tracking(
     n = 2 * m
     Maug = np.zeros((n + 2 * m, n + 2 * m))
     Maug[:n, :n] = H
-    Maug[m:n, n:n + m] = Q
-    Maug[n:n + m, n + m:] = np.eye(m)
+    Maug[m:n, n : n + m] = Q
+    Maug[n : n + m, n + m :] = np.eye(m)
     E = expm(Maug * h)
     Phi = E[:n, :n]
-    Gr, Gd = E[:n, n:n + m], E[:n, n + m:]
+    Gr, Gd = E[:n, n : n + m], E[:n, n + m :]
     P11, P12, P21, P22 = Phi[:m, :m], Phi[:m, m:], Phi[m:, :m], Phi[m:, m:]
     W = _ref_pairs(ref, h)
     g_all = W[:, :m] @ Gr.T + W[:, m:] @ Gd.T  # (K, 2m)

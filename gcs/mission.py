@@ -115,9 +115,15 @@ class ModelConstants(_Strict):
     a_theta: float = Field(10.0, ge=0.01, le=1000, allow_inf_nan=False, description="pitch loop, 1/s")
     a_phi: float = Field(10.0, ge=0.01, le=1000, allow_inf_nan=False, description="roll loop, 1/s")
     a_r: float = Field(5.0, ge=0.01, le=1000, allow_inf_nan=False, description="yaw-rate loop, 1/s")
-    delay_s: float = Field(0.0, ge=0, le=0.5, allow_inf_nan=False, description="dead time from a command leaving "
-                           "the station to the vehicle's attitude responding, s (gcs identify measures it); the "
-                           "station compensates it by predicting the state that far ahead")
+    delay_s: float = Field(
+        0.0,
+        ge=0,
+        le=0.5,
+        allow_inf_nan=False,
+        description="dead time from a command leaving "
+        "the station to the vehicle's attitude responding, s (gcs identify measures it); the "
+        "station compensates it by predicting the state that far ahead",
+    )
     mass: float = Field(0.027, ge=0.001, le=100, allow_inf_nan=False, description="kg")
 
 
@@ -125,18 +131,21 @@ class ThrustSettings(_Strict):
     """Normalized-thrust mapping of docs/method.md §7."""
 
     hover: float = Field(0.5, ge=0.01, le=0.99, allow_inf_nan=False, description="normalized hover thrust")
-    slope: float | None = Field(None, ge=0.1, le=1000, allow_inf_nan=False,
-                                description="m/s^2 per unit thrust; default g/hover")
+    slope: float | None = Field(
+        None, ge=0.1, le=1000, allow_inf_nan=False, description="m/s^2 per unit thrust; default g/hover"
+    )
     tilt_compensation: bool = Field(True, description="station divides by cos(roll)cos(pitch)")
 
 
 class ProtectionSettings(_Strict):
     """Inclination protection (always on)."""
 
-    max_tilt_deg: float = Field(45.0, ge=1, le=60, allow_inf_nan=False,
-                                description="largest |pitch|, |roll| in degrees")
-    max_yaw_rate_deg_s: float = Field(360.0, ge=1, le=720, allow_inf_nan=False,
-                                      description="largest |yaw rate| in deg/s")
+    max_tilt_deg: float = Field(
+        45.0, ge=1, le=60, allow_inf_nan=False, description="largest |pitch|, |roll| in degrees"
+    )
+    max_yaw_rate_deg_s: float = Field(
+        360.0, ge=1, le=720, allow_inf_nan=False, description="largest |yaw rate| in deg/s"
+    )
     thrust_min: float = Field(0.0, ge=0, lt=1, allow_inf_nan=False)
     thrust_max: float = Field(1.0, gt=0, le=1, allow_inf_nan=False)
 
@@ -159,9 +168,13 @@ class Vehicle(_Strict):
     """One vehicle of the team; ``id`` is its 1-based drone number."""
 
     id: int = Field(ge=1, le=255)
-    connection: str = Field("mock", min_length=1, max_length=256,
-                            description="pymavlink connection string (udpin:HOST:PORT, udpout:, udp:, tcp:, "
-                                        "tcpin:, a serial device [,BAUD]), or 'mock'")
+    connection: str = Field(
+        "mock",
+        min_length=1,
+        max_length=256,
+        description="pymavlink connection string (udpin:HOST:PORT, udpout:, udp:, tcp:, "
+        "tcpin:, a serial device [,BAUD]), or 'mock'",
+    )
     sysid: int | None = Field(None, ge=1, le=255, description="MAVLink system id (default: id)")
     profile: Literal["auto", "px4", "ardupilot", "mock"] = "auto"
     model: ModelConstants | None = None
@@ -188,17 +201,18 @@ class TeamSettings(_Strict):
 
     leader: int = Field(1, ge=1, le=255, description="1-based leader drone")
     alpha: list[Annotated[float, Field(ge=ALPHA_MIN, le=1, allow_inf_nan=False)]] = Field(
-        description="Pareto weights, sum 1")
+        description="Pareto weights, sum 1"
+    )
     R: list[RWeight | Annotated[list[RWeight], Field(min_length=4, max_length=4)]] = Field(
         description="per drone: a scalar (R_i = r I_4) or the 4 diagonal entries"
     )
     q: float = Field(5.0, ge=0, le=1e6, allow_inf_nan=False, description="leader's absolute-tracking weight")
     leader_tracks_formation: bool = True
     edges: list[Annotated[list[Annotated[int, Field(ge=1, le=255)]], Field(min_length=2, max_length=2)]]
-    weights: Annotated[float, Field(gt=0, le=WEIGHT_MAX, allow_inf_nan=False)] | list[
-        list[Annotated[float, Field(ge=0, le=WEIGHT_MAX, allow_inf_nan=False)]]] = Field(
-        5.0, description="scalar w: each drone weights the edges it touches; or an N x E matrix"
-    )
+    weights: (
+        Annotated[float, Field(gt=0, le=WEIGHT_MAX, allow_inf_nan=False)]
+        | list[list[Annotated[float, Field(ge=0, le=WEIGHT_MAX, allow_inf_nan=False)]]]
+    ) = Field(5.0, description="scalar w: each drone weights the edges it touches; or an N x E matrix")
     offsets: list[OffsetVec] = Field(description="formation offsets from the central path, ENU m")
 
 
@@ -208,8 +222,9 @@ class PathSettings(_Strict):
     waypoints: list[Vec3] = Field(min_length=2, max_length=10_000, description="ENU m")
     speed: float = Field(ge=0.01, le=20, allow_inf_nan=False, description="mean speed along the path in m/s")
     r_min: float = Field(ge=0.01, le=100, allow_inf_nan=False, description="fillet radius in m")
-    heading_deg: float = Field(0.0, ge=-360, le=360, allow_inf_nan=False,
-                               description="fixed heading, ENU degrees from east")
+    heading_deg: float = Field(
+        0.0, ge=-360, le=360, allow_inf_nan=False, description="fixed heading, ENU degrees from east"
+    )
     hold_s: float = Field(5.0, ge=0, le=600, allow_inf_nan=False, description="time held at the last waypoint")
 
 
@@ -217,23 +232,42 @@ class ControllerSettings(_Strict):
     """How the game's strategy is computed and applied."""
 
     strategy: Strategy = "semi-open"
-    Ts: float = Field(2.0, ge=0.0005, le=3600, allow_inf_nan=False,
-                      description="semi-open-loop period in s (one tick at 2000 Hz and up)")
+    Ts: float = Field(
+        2.0,
+        ge=0.0005,
+        le=3600,
+        allow_inf_nan=False,
+        description="semi-open-loop period in s (one tick at 2000 Hz and up)",
+    )
     command_rate_hz: float = Field(50.0, ge=1, le=2000, allow_inf_nan=False)
     design: Literal["sampled", "continuous"] = "sampled"
     predictor_knows_protection: bool = True
-    tatd_start_s: float = Field(5.0, ge=0, le=3600, allow_inf_nan=False,
-                                description="TATD counts from this time after the start")
-    switch_blend_s: float = Field(0.0, ge=0, le=10, allow_inf_nan=False,
-                                  description="semi-open loop: time over which each new "
-                                  "prediction's commands take over from the old one's (0: at once), s")
-    disturbance_tau_s: float = Field(0.0, ge=0, le=600, allow_inf_nan=False,
-                                     description="time constant of each vehicle's "
-                                     "estimate of a constant acceleration disturbance (trim, attitude bias, wind, "
-                                     "a wrong hover thrust), which the commands then cancel, s; 0: off")
-    delay_aware: bool = Field(True, description="advance each measurement from the vehicle's own sample time "
-                              "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; "
-                              "false: from its arrival")
+    tatd_start_s: float = Field(
+        5.0, ge=0, le=3600, allow_inf_nan=False, description="TATD counts from this time after the start"
+    )
+    switch_blend_s: float = Field(
+        0.0,
+        ge=0,
+        le=10,
+        allow_inf_nan=False,
+        description="semi-open loop: time over which each new "
+        "prediction's commands take over from the old one's (0: at once), s",
+    )
+    disturbance_tau_s: float = Field(
+        0.0,
+        ge=0,
+        le=600,
+        allow_inf_nan=False,
+        description="time constant of each vehicle's "
+        "estimate of a constant acceleration disturbance (trim, attitude bias, wind, "
+        "a wrong hover thrust), which the commands then cancel, s; 0: off",
+    )
+    delay_aware: bool = Field(
+        True,
+        description="advance each measurement from the vehicle's own sample time "
+        "(time_boot_ms mapped by TIMESYNC), i.e. over the link delay too; "
+        "false: from its arrival",
+    )
 
 
 class FailsafeSettings(_Strict):
@@ -242,31 +276,52 @@ class FailsafeSettings(_Strict):
     link_timeout_s: float = Field(1.5, ge=0.1, le=60, allow_inf_nan=False)
     on_link_loss: Literal["hold", "continue"] = "hold"
     takeoff_alt_m: float = Field(1.0, ge=0.1, le=100, allow_inf_nan=False)
-    min_height_m: float = Field(0.5, ge=0, le=100, allow_inf_nan=False,
-                                description="lowest desired height of any drone above its home (vehicles[i].home z, "
-                                            "default 0), m; `gcs fly` refuses a path below it (offline runs do not)")
-    stale_after_s: float = Field(0.5, gt=0, le=60, allow_inf_nan=False, description="a vehicle whose position is "
-                                 "older than this is no longer extrapolated: the others' laws see it on its slot "
-                                 "plus its last deviation, fading, until it is heard again, s; must be below "
-                                 "link_timeout_s")
-    offboard_regain_s: float = Field(2.0, gt=0, le=60, allow_inf_nan=False, description="longest time a vehicle "
-                                     "may be out of the offboard mode during the mission (the station re-engages "
-                                     "it meanwhile) before the failsafe, s")
+    min_height_m: float = Field(
+        0.5,
+        ge=0,
+        le=100,
+        allow_inf_nan=False,
+        description="lowest desired height of any drone above its home (vehicles[i].home z, "
+        "default 0), m; `gcs fly` refuses a path below it (offline runs do not)",
+    )
+    stale_after_s: float = Field(
+        0.5,
+        gt=0,
+        le=60,
+        allow_inf_nan=False,
+        description="a vehicle whose position is "
+        "older than this is no longer extrapolated: the others' laws see it on its slot "
+        "plus its last deviation, fading, until it is heard again, s; must be below "
+        "link_timeout_s",
+    )
+    offboard_regain_s: float = Field(
+        2.0,
+        gt=0,
+        le=60,
+        allow_inf_nan=False,
+        description="longest time a vehicle "
+        "may be out of the offboard mode during the mission (the station re-engages "
+        "it meanwhile) before the failsafe, s",
+    )
 
     @model_validator(mode="after")
     def _stale_before_lost(self) -> FailsafeSettings:
         if self.stale_after_s >= self.link_timeout_s:
-            raise ValueError(f"stale_after_s ({self.stale_after_s:g}) must be below link_timeout_s "
-                             f"({self.link_timeout_s:g})")
+            raise ValueError(
+                f"stale_after_s ({self.stale_after_s:g}) must be below link_timeout_s ({self.link_timeout_s:g})"
+            )
         return self
 
 
 class SigningSettings(_Strict):
     """MAVLink 2 signing of every link (gcs.mavlink.signing)."""
 
-    key_file: str = Field(min_length=1, max_length=4096,
-                          description="file with the 32-byte key (raw or hex) or a passphrase; "
-                          "relative to the mission file; never printed")
+    key_file: str = Field(
+        min_length=1,
+        max_length=4096,
+        description="file with the 32-byte key (raw or hex) or a passphrase; "
+        "relative to the mission file; never printed",
+    )
     require: bool = Field(True, description="drop unsigned telemetry too (badly signed is always dropped)")
 
 
@@ -274,16 +329,23 @@ class LinkSettings(_Strict):
     """How the station treats the vehicles' UDP addresses (gcs.mavlink.peers)."""
 
     allow_address_change: bool = Field(
-        False, description="let an unsigned vehicle move to a new UDP address (its HEARTBEAT from there after "
-                           "2 s of silence from the old one); without it only a valid signature moves a vehicle, "
-                           "and packets with its system id from any other address are ignored")
+        False,
+        description="let an unsigned vehicle move to a new UDP address (its HEARTBEAT from there after "
+        "2 s of silence from the old one); without it only a valid signature moves a vehicle, "
+        "and packets with its system id from any other address are ignored",
+    )
 
 
 class MissionFile(_Strict):
     """The whole mission file."""
 
-    name: str = Field("mission", min_length=1, max_length=100, pattern=r"^[^/\\\x00]+$",
-                      description="used in folder names: no slashes")
+    name: str = Field(
+        "mission",
+        min_length=1,
+        max_length=100,
+        pattern=r"^[^/\\\x00]+$",
+        description="used in folder names: no slashes",
+    )
     origin: Origin
     vehicle_defaults: VehicleSettings = VehicleSettings()
     vehicles: list[Vehicle] = Field(min_length=1, max_length=255)
@@ -326,8 +388,10 @@ class MissionFile(_Strict):
             for b in range(a + 1, n):
                 d = math.dist(t.offsets[a], t.offsets[b])
                 if d < MIN_SEPARATION_M:
-                    raise ValueError(f"team.offsets: drones {a + 1} and {b + 1} would fly {d:.2f} m apart "
-                                     f"(their desired positions at every time); need >= {MIN_SEPARATION_M:g} m")
+                    raise ValueError(
+                        f"team.offsets: drones {a + 1} and {b + 1} would fly {d:.2f} m apart "
+                        f"(their desired positions at every time); need >= {MIN_SEPARATION_M:g} m"
+                    )
         if isinstance(t.weights, list):
             if len(t.weights) != n or any(len(r) != len(t.edges) for r in t.weights):
                 raise ValueError(f"team.weights: must be a scalar or an {n} x {len(t.edges)} matrix")
@@ -402,9 +466,7 @@ class Mission:
     def input_bounds(self) -> InputBounds:
         """Box bounds of the team input that the protection enforces."""
         models = self.vehicle_models()
-        return InputBounds.from_limits(
-            self.protection_limits(), self.thrust_maps(), [m.mass for m in models], GRAVITY
-        )
+        return InputBounds.from_limits(self.protection_limits(), self.thrust_maps(), [m.mass for m in models], GRAVITY)
 
     def team(self) -> Team:
         """The team game with 0-based indices."""
@@ -545,8 +607,9 @@ def _short(value: object, limit: int = 60) -> str:
     return r if len(r) <= limit else r[: limit - 3] + "..."
 
 
-def format_validation_error(source: str, err: ValidationError, model: type[BaseModel] | None = None,
-                            what: str = "mission") -> str:
+def format_validation_error(
+    source: str, err: ValidationError, model: type[BaseModel] | None = None, what: str = "mission"
+) -> str:
     """One line per field: file, field path, what is wrong, what was given and, for
     range errors, the whole allowed range (of ``model``'s field, default
     :class:`MissionFile`). Failures of the members of a union at one field are joined
@@ -554,8 +617,9 @@ def format_validation_error(source: str, err: ValidationError, model: type[BaseM
     problems: dict[str, tuple[list[str], str]] = {}
     for e in err.errors():
         parts = tuple(p for p in e["loc"] if not _is_union_tag(p))
-        loc = ".".join(_short(p, 40).strip("'") if not isinstance(p, int) else f"[{p}]"
-                       for p in parts).replace(".[", "[")
+        loc = ".".join(_short(p, 40).strip("'") if not isinstance(p, int) else f"[{p}]" for p in parts).replace(
+            ".[", "["
+        )
         msg = e["msg"].removeprefix("Value error, ")
         got = e.get("input")
         if e["type"] in _RANGE_ERRORS:
@@ -636,11 +700,15 @@ def _check_size(data: object, source: str) -> None:
         node, depth = stack.pop()
         count += 1
         if count > MAX_VALUES:
-            raise MissionError(f"{source}: the document has more than {MAX_VALUES} values once its YAML aliases "
-                               "are expanded: not a mission")
+            raise MissionError(
+                f"{source}: the document has more than {MAX_VALUES} values once its YAML aliases "
+                "are expanded: not a mission"
+            )
         if depth > MAX_DEPTH:
-            raise MissionError(f"{source}: the document is nested deeper than {MAX_DEPTH} levels "
-                               "(or a YAML alias refers to itself): not a mission")
+            raise MissionError(
+                f"{source}: the document is nested deeper than {MAX_DEPTH} levels "
+                "(or a YAML alias refers to itself): not a mission"
+            )
         if isinstance(node, dict):
             stack.extend((v, depth + 1) for v in node.values())
         elif isinstance(node, list):
@@ -694,10 +762,12 @@ def run_size_problem(n: int, duration_s: float, rate_hz: float) -> str | None:
     limit = memory_limit()
     if mem <= limit and secs <= MAX_RUN_SECONDS:
         return None
-    return (f"{duration_s:.6g} s at {rate_hz:g} Hz is {ticks:,} command ticks x {n} drones: about {_size(mem)} and "
-            f"{_duration(secs)} to plan and fly offline, over the limit of {_size(limit)} and "
-            f"{_duration(MAX_RUN_SECONDS)}; lower controller.command_rate_hz or shorten the mission "
-            "(path.waypoints, path.speed, path.hold_s)")
+    return (
+        f"{duration_s:.6g} s at {rate_hz:g} Hz is {ticks:,} command ticks x {n} drones: about {_size(mem)} and "
+        f"{_duration(secs)} to plan and fly offline, over the limit of {_size(limit)} and "
+        f"{_duration(MAX_RUN_SECONDS)}; lower controller.command_rate_hz or shorten the mission "
+        "(path.waypoints, path.speed, path.hold_s)"
+    )
 
 
 def _check_feasible(spec: MissionFile, source: str) -> None:
@@ -711,10 +781,13 @@ def _check_feasible(spec: MissionFile, source: str) -> None:
     duration = path.duration
     c = spec.controller
     if c.tatd_start_s >= duration:
-        raise _problem(source, "controller.tatd_start_s",
-                       f"{c.tatd_start_s:g} s is not shorter than the mission ({duration:.4g} s: "
-                       f"{path.length:.4g} m of path at path.speed {p.speed:g} m/s + path.hold_s {p.hold_s:g} s); "
-                       "TATD would count nothing")
+        raise _problem(
+            source,
+            "controller.tatd_start_s",
+            f"{c.tatd_start_s:g} s is not shorter than the mission ({duration:.4g} s: "
+            f"{path.length:.4g} m of path at path.speed {p.speed:g} m/s + path.hold_s {p.hold_s:g} s); "
+            "TATD would count nothing",
+        )
     problem = run_size_problem(len(spec.vehicles), duration, c.command_rate_hz)
     if problem:
         raise _problem(source, "controller.command_rate_hz", problem)
@@ -738,8 +811,11 @@ def _construct_map(loader: _Loader, node: yaml.MappingNode) -> Any:
             key = loader.construct_object(key_node)
             if key in seen:
                 raise yaml.constructor.ConstructorError(
-                    "while reading a mapping", node.start_mark,
-                    f"found duplicate key {_short(key)} (first on line {seen[key] + 1})", key_node.start_mark)
+                    "while reading a mapping",
+                    node.start_mark,
+                    f"found duplicate key {_short(key)} (first on line {seen[key] + 1})",
+                    key_node.start_mark,
+                )
             seen[key] = key_node.start_mark.line
     data: dict = {}
     yield data

@@ -138,8 +138,8 @@ def block_diagonal(a: FloatArray, b: FloatArray) -> tuple[Matrix, Matrix]:
     A = np.zeros((n * k, n * k))
     B = np.zeros((n * k, n))
     for i in range(n):
-        A[i * k:(i + 1) * k, i * k:(i + 1) * k] = a[i]
-        B[i * k:(i + 1) * k, i] = b[i][:, 0]
+        A[i * k : (i + 1) * k, i * k : (i + 1) * k] = a[i]
+        B[i * k : (i + 1) * k, i] = b[i][:, 0]
     return A, B
 
 
@@ -149,7 +149,7 @@ def axis_drone_matrices(
     """Per-drone matrices of one axis stacked: ``a`` (N, k, k) and ``b`` (N, k, 1)."""
     unique = {m: m.axis_matrices(axis) for m in dict.fromkeys(models)}  # equal models built once
     if len(unique) == 1:
-        (a, b), = unique.values()
+        ((a, b),) = unique.values()
         return np.repeat(a[None], len(models), 0), np.repeat(b[None], len(models), 0)
     pairs = [unique[m] for m in models]
     return np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])

@@ -284,8 +284,9 @@ class CentralPath:
         return self._evaluate(t)[2]
 
 
-def formation_reference(path: CentralPath, offsets: npt.ArrayLike, heading: float,
-                        t: npt.ArrayLike) -> FormationReference:
+def formation_reference(
+    path: CentralPath, offsets: npt.ArrayLike, heading: float, t: npt.ArrayLike
+) -> FormationReference:
     """Desired states of the formation along ``path`` (docs/method.md §5), as the central path's
     states plus each drone's constant offset (the exact compact form of
     :func:`desired_states`).

@@ -49,9 +49,7 @@ def closed_loop_spectral_radius(law: TeamLaw, plant: DiscretePlant, ticks: list[
     for axis in AXES:
         law_a = law.laws[axis]
         ad, bd = law_a.basis.block_plant(plant.ad[axis], plant.bd[axis])
-        out[axis] = max(
-            float(np.max(np.abs(np.linalg.eigvals(ad - bd @ law_a.block_gain(k))))) for k in ticks
-        )
+        out[axis] = max(float(np.max(np.abs(np.linalg.eigvals(ad - bd @ law_a.block_gain(k))))) for k in ticks)
     return out
 
 
@@ -66,8 +64,7 @@ class UnstableLoopError(PlanError):
         """The axes whose spectral radius is >= 1, in the order x, y, z, heading."""
 
 
-def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str,
-                            axes: tuple[str, ...] = AXES) -> None:
+def check_sampled_stability(law: TeamLaw, plant: DiscretePlant, design: str, axes: tuple[str, ...] = AXES) -> None:
     """Raise :class:`UnstableLoopError` if the sampled closed loop is unstable on any of ``axes``.
 
     Checked at the start, a quarter and the middle of the horizon (where the
@@ -96,8 +93,9 @@ ROBUST_EXTRA_DELAY_TICKS = 1
 """Margin of the dead-time check: this many ticks more dead time than the station compensates."""
 
 
-def delayed_loop_matrix(ad: np.ndarray, bd: np.ndarray, ad_true: np.ndarray, bd_true: np.ndarray,
-                        K: np.ndarray, lead: int, delay: int) -> np.ndarray:
+def delayed_loop_matrix(
+    ad: np.ndarray, bd: np.ndarray, ad_true: np.ndarray, bd_true: np.ndarray, K: np.ndarray, lead: int, delay: int
+) -> np.ndarray:
     """The closed loop of one block when the station compensates ``lead`` ticks of dead
     time and the vehicle has ``delay``.
 
@@ -125,9 +123,9 @@ def delayed_loop_matrix(ad: np.ndarray, bd: np.ndarray, ad_true: np.ndarray, bd_
         M[:kx] += bd_true @ u_row
     else:
         M[:kx, slot(delay)] += bd_true
-    M[kx:kx + p] = u_row
+    M[kx : kx + p] = u_row
     for j in range(1, m):
-        M[kx + j * p:kx + (j + 1) * p, slot(j)] = np.eye(p)
+        M[kx + j * p : kx + (j + 1) * p, slot(j)] = np.eye(p)
     return M
 
 
@@ -141,12 +139,18 @@ def check_dead_time(law: TeamLaw, models: list[VehicleModel], h: float, delay_s:
     it look; a plan whose sampled loop is stable on the model alone can oscillate on it
     (ArduPilot SITL with R = 1: +-30 deg at 0.76 s)."""
     lead = int(round(delay_s / h))
-    slow = [dataclasses.replace(m, a_theta=m.a_theta * ROBUST_SLOWER, a_phi=m.a_phi * ROBUST_SLOWER,
-                                a_r=m.a_r * ROBUST_SLOWER) for m in models]
+    slow = [
+        dataclasses.replace(
+            m, a_theta=m.a_theta * ROBUST_SLOWER, a_phi=m.a_phi * ROBUST_SLOWER, a_r=m.a_r * ROBUST_SLOWER
+        )
+        for m in models
+    ]
     nominal, slower = DiscretePlant.build(models, h), DiscretePlant.build(slow, h)
-    cases = (("the model", nominal, lead),
-             (f"attitude loops {100 * (1 - ROBUST_SLOWER):.0f} % slower", slower, lead),
-             (f"{ROBUST_EXTRA_DELAY_TICKS} tick(s) more dead time", nominal, lead + ROBUST_EXTRA_DELAY_TICKS))
+    cases = (
+        ("the model", nominal, lead),
+        (f"attitude loops {100 * (1 - ROBUST_SLOWER):.0f} % slower", slower, lead),
+        (f"{ROBUST_EXTRA_DELAY_TICKS} tick(s) more dead time", nominal, lead + ROBUST_EXTRA_DELAY_TICKS),
+    )
     n = law.n_ticks
     for axis in AXES:
         law_a = law.laws[axis]
@@ -185,8 +189,17 @@ def build_plan(
     if orphans:
         names = "; ".join("drones " + ", ".join(str(i + 1) for i in g) for g in orphans)
         raise PlanError(f"{mission.source}: team.edges: graph components without the leader: {names}")
-    plan = plan_team(team, mission.vehicle_models(), mission_path(mission), math.radians(mission.spec.path.heading_deg),
-                     mission.input_bounds(), rate_hz, STRATEGIES[strategy].game, design, check_axes)
+    plan = plan_team(
+        team,
+        mission.vehicle_models(),
+        mission_path(mission),
+        math.radians(mission.spec.path.heading_deg),
+        mission.input_bounds(),
+        rate_hz,
+        STRATEGIES[strategy].game,
+        design,
+        check_axes,
+    )
     delay = float(np.median(mission.vehicle_delays()))
     if delay > 0:
         check_dead_time(plan.law, mission.vehicle_models(), plan.h, delay)
@@ -254,9 +267,7 @@ def check_min_height(mission: Mission, plan: Plan) -> None:
         )
 
 
-def make_strategy(
-    plan: Plan, strategy: StrategyName, Ts: float, knows_protection: bool = True
-) -> Strategy:
+def make_strategy(plan: Plan, strategy: StrategyName, Ts: float, knows_protection: bool = True) -> Strategy:
     """The strategy object of a name; ``Ts`` in s is the semi-open period."""
     loop = STRATEGIES[strategy].loop
     if loop == "semi-open":
@@ -264,5 +275,3 @@ def make_strategy(
     if loop == "open":
         return OpenLoop(plan, knows_protection)
     return ClosedLoop(plan)
-
-

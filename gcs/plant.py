@@ -51,6 +51,8 @@ class DiscretePlant:
         out = np.empty_like(x)
         for axis in AXES:
             idx = list(AXIS_STATES[axis])
-            out[:, idx] = (np.einsum("nij,nj->ni", self.ad[axis], x[:, idx])
-                           + self.bd[axis][:, :, 0] * u[:, AXIS_INPUT[axis]][:, None])
+            out[:, idx] = (
+                np.einsum("nij,nj->ni", self.ad[axis], x[:, idx])
+                + self.bd[axis][:, :, 0] * u[:, AXIS_INPUT[axis]][:, None]
+            )
         return out

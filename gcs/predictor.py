@@ -46,8 +46,9 @@ BATCHED_MIN_N = 64
 
 
 @njit(cache=True)
-def _predict_kernel(ad, bd, G_steady, G_tail, k_steady, g, T, T_inv, mode, lo, hi, k0, knows,
-                    zs, us):  # pragma: no cover - compiled
+def _predict_kernel(
+    ad, bd, G_steady, G_tail, k_steady, g, T, T_inv, mode, lo, hi, k0, knows, zs, us
+):  # pragma: no cover - compiled
     n = us.shape[0]
     b, kb, pb = bd.shape
     N = lo.shape[0]
@@ -164,8 +165,9 @@ class _Axis:
 class Predictor:
     """The plan's compiled predictor (see the module docstring)."""
 
-    def __init__(self, law: TeamLaw, plant: DiscretePlant, bounds: InputBounds,
-                 batched_min_n: int = BATCHED_MIN_N) -> None:
+    def __init__(
+        self, law: TeamLaw, plant: DiscretePlant, bounds: InputBounds, batched_min_n: int = BATCHED_MIN_N
+    ) -> None:
         self.law, self.plant, self.bounds = law, plant, bounds
         self.n = law.n
         self.batched = law.n >= batched_min_n
@@ -186,8 +188,15 @@ class Predictor:
         else:
             raise TypeError(f"no predictor for a {type(basis).__name__}")
         i = AXIS_INPUT[axis]
-        return _Axis(np.ascontiguousarray(ad), np.ascontiguousarray(bd), self._contiguous(T),
-                     self._contiguous(T_inv), mode, self.bounds.lower[:, i].copy(), self.bounds.upper[:, i].copy())
+        return _Axis(
+            np.ascontiguousarray(ad),
+            np.ascontiguousarray(bd),
+            self._contiguous(T),
+            self._contiguous(T_inv),
+            mode,
+            self.bounds.lower[:, i].copy(),
+            self.bounds.upper[:, i].copy(),
+        )
 
     def _contiguous(self, M: FloatArray) -> FloatArray:
         """M in C order, copied once for every axis that shares it (N = 1000: 8 MB each)."""
@@ -200,8 +209,7 @@ class Predictor:
         zs, us = self.predict_blocks(axis, k0, x0, n, knows)
         return self.law.laws[axis].basis.from_blocks(zs), us
 
-    def predict_blocks(self, axis: Axis, k0: int, x0: FloatArray, n: int,
-                       knows: bool) -> tuple[FloatArray, FloatArray]:
+    def predict_blocks(self, axis: Axis, k0: int, x0: FloatArray, n: int, knows: bool) -> tuple[FloatArray, FloatArray]:
         """Block states (n+1, b, kb) and protected inputs (n, N) of one axis from tick k0."""
         ax = self.axes[axis]
         L = self.law.laws[axis]
@@ -210,12 +218,28 @@ class Predictor:
         zs = np.empty((n + 1,) + L.basis.shape[:2])
         zs[0] = L.basis.to_blocks(np.asarray(x0, dtype=float))
         us = np.empty((n, self.n))
-        _predict_kernel(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, ax.T, ax.T_inv, ax.mode,
-                        ax.lo, ax.hi, int(k0), bool(knows), zs, us)
+        _predict_kernel(
+            ax.ad,
+            ax.bd,
+            L.G_steady,
+            L.G_tail,
+            L.k_steady,
+            L.g,
+            ax.T,
+            ax.T_inv,
+            ax.mode,
+            ax.lo,
+            ax.hi,
+            int(k0),
+            bool(knows),
+            zs,
+            us,
+        )
         return zs, us
 
-    def _predict_runs(self, axes: list[Axis], k0: int, x0s: list[FloatArray], n: int,
-                      knows: bool) -> dict[Axis, tuple[FloatArray, FloatArray]]:
+    def _predict_runs(
+        self, axes: list[Axis], k0: int, x0s: list[FloatArray], n: int, knows: bool
+    ) -> dict[Axis, tuple[FloatArray, FloatArray]]:
         """The modal prediction in runs (module docstring) of axes that share one T: block
         states (n+1, b, kb) and protected inputs (n, N) per axis.
 
@@ -230,7 +254,7 @@ class Predictor:
         zs = [np.empty((n + 1, N, kb)) for kb in kbs]
         col = 0
         for z, kb in zip(zs, kbs, strict=True):
-            z[0] = Z0[:, col:col + kb]
+            z[0] = Z0[:, col : col + kb]
             col += kb
         us = [np.empty((n, N)) for _ in axes]
         ws = [np.empty((n, N)) for _ in axes]
@@ -254,7 +278,7 @@ class Predictor:
             row = 0
             clipped = []
             for i, j, j1 in spans:
-                ax, Ui = self.axes[axes[i]], U[row:row + j1 - j]
+                ax, Ui = self.axes[axes[i]], U[row : row + j1 - j]
                 row += j1 - j
                 np.clip(Ui, ax.lo, ax.hi, out=us[i][j:j1])
                 if not knows:
@@ -269,8 +293,20 @@ class Predictor:
                 Wc = _matmul_split(T_inv, np.stack([us[i][jc] for i, jc, _ in clipped], 1))
                 for c, (i, jc, span) in enumerate(clipped):
                     ax, L = self.axes[axes[i]], laws[i]
-                    _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, jc, jc + 1,
-                               np.ascontiguousarray(Wc[:, c]), zs[i], ws[i])
+                    _modal_run(
+                        ax.ad,
+                        ax.bd,
+                        L.G_steady,
+                        L.G_tail,
+                        L.k_steady,
+                        L.g,
+                        k0,
+                        jc,
+                        jc + 1,
+                        np.ascontiguousarray(Wc[:, c]),
+                        zs[i],
+                        ws[i],
+                    )
                     state[i][2] &= span <= 8
                     state[i][0], state[i][1] = jc + 1, 8  # one product reads T once: 8 rows cost about what 1 does
         return {a: (zs[i], us[i]) for i, a in enumerate(axes)}

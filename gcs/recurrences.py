@@ -176,8 +176,29 @@ def _sampled_kernel_of(k_fixed, p_fixed):
     own (its qualified name), so that processes compiling different sizes at once
     (:mod:`gcs.warmup`) never write the same numba cache index."""
 
-    def kernel(Ad, Bd, Zxx, Zxu, Zuu, Zxw, Zuw, QT, first, series, scale, offset, which, h, v_end, tol,
-                       K_out, K_held, g_out, P0_out, settle):  # pragma: no cover - compiled
+    def kernel(
+        Ad,
+        Bd,
+        Zxx,
+        Zxu,
+        Zuu,
+        Zxw,
+        Zuw,
+        QT,
+        first,
+        series,
+        scale,
+        offset,
+        which,
+        h,
+        v_end,
+        tol,
+        K_out,
+        K_held,
+        g_out,
+        P0_out,
+        settle,
+    ):  # pragma: no cover - compiled
         """Riccati difference equation with the exact sampled cost, per Riccati group, backward::
 
             G = Zuu + Bd^T P' Bd,  F = Bd^T P' Ad + Zxu^T,  K = G^-1 F,  P = Zxx + Ad^T P' Ad - F^T K
@@ -325,8 +346,29 @@ def _store_affine(RinvBT, pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k):  # pra
 
 
 @njit(cache=True, nogil=True)
-def continuous_kernel(P11, P12, P21, P22, Gr, Gd, series, scale, offset, which, h, RinvBT, QT, p_end, tol,
-                      K_out, K_held, g_out, s_out, p_out, settle):  # pragma: no cover - compiled
+def continuous_kernel(
+    P11,
+    P12,
+    P21,
+    P22,
+    Gr,
+    Gd,
+    series,
+    scale,
+    offset,
+    which,
+    h,
+    RinvBT,
+    QT,
+    p_end,
+    tol,
+    K_out,
+    K_held,
+    g_out,
+    s_out,
+    p_out,
+    settle,
+):  # pragma: no cover - compiled
     """The exact one-step map of the Hamiltonian, per block, backward::
 
         M = Phi22 - s' Phi12,  s = M^-1 (s' Phi11 - Phi21),  p = M^-1 (s' g_x + p' - g_lambda)

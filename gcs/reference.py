@@ -37,8 +37,9 @@ class FormationReference:
     def __post_init__(self) -> None:
         c, o = self.common, self.offsets
         if c.ndim != 2 or o.ndim != 2 or c.shape[1] != o.shape[1] or c.shape[0] < 1:
-            raise ShapeError(f"formation reference needs common (K+1, s) and offsets (N, s), got "
-                             f"{c.shape} and {o.shape}")
+            raise ShapeError(
+                f"formation reference needs common (K+1, s) and offsets (N, s), got {c.shape} and {o.shape}"
+            )
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -70,10 +71,17 @@ class BlockReference:
 
     def __post_init__(self) -> None:
         s, b = self.series, self.scale.shape[0]
-        if (s.ndim != 3 or s.shape[1] < 2 or self.scale.ndim != 1 or self.offset.shape != (b, s.shape[2])
-                or self.which.shape != (b,)):
-            raise ShapeError(f"block reference: series (n, K+1 >= 2, kb), scale (b,), offset (b, kb), which (b,); "
-                             f"got {s.shape}, {self.scale.shape}, {self.offset.shape}, {self.which.shape}")
+        if (
+            s.ndim != 3
+            or s.shape[1] < 2
+            or self.scale.ndim != 1
+            or self.offset.shape != (b, s.shape[2])
+            or self.which.shape != (b,)
+        ):
+            raise ShapeError(
+                f"block reference: series (n, K+1 >= 2, kb), scale (b,), offset (b, kb), which (b,); "
+                f"got {s.shape}, {self.scale.shape}, {self.offset.shape}, {self.which.shape}"
+            )
         if b and not (0 <= int(self.which.min()) and int(self.which.max()) < s.shape[0]):
             raise ShapeError(f"block reference: which must index the {s.shape[0]} series")
 
@@ -86,8 +94,9 @@ class BlockReference:
         if r.ndim != 3:
             raise ShapeError(f"block reference must be (K+1, b, kb), got {r.shape}")
         b, kb = r.shape[1:]
-        return cls(np.ascontiguousarray(np.swapaxes(r, 0, 1)), np.ones(b), np.zeros((b, kb)),
-                   np.arange(b, dtype=np.int64))
+        return cls(
+            np.ascontiguousarray(np.swapaxes(r, 0, 1)), np.ones(b), np.zeros((b, kb)), np.arange(b, dtype=np.int64)
+        )
 
     @property
     def shape(self) -> tuple[int, int, int]:

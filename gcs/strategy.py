@@ -182,5 +182,4 @@ class OpenLoop(SemiOpenLoop):
     name = "open"
 
     def __init__(self, plan: Plan, knows_protection: bool = True) -> None:
-        super().__init__(plan, period_ticks=10**12, knows_protection=knows_protection,
-                         horizon_ticks=plan.n_ticks)
+        super().__init__(plan, period_ticks=10**12, knows_protection=knows_protection, horizon_ticks=plan.n_ticks)

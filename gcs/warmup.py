@@ -180,8 +180,12 @@ def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
             mine, theirs = _split(mine)
         if theirs:
             try:
-                child = subprocess.Popen([sys.executable, "-m", "gcs.warmup", *theirs], stdin=subprocess.DEVNULL,
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                child = subprocess.Popen(
+                    [sys.executable, "-m", "gcs.warmup", *theirs],
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                )
                 w.child_names = theirs
             except OSError as err:
                 log.debug("warm-up: no child process (%s)", err)
@@ -204,8 +208,12 @@ def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
             child.kill()
             child.wait()
         w.seconds = time.perf_counter() - t0
-        log.info("kernel warm-up: %s ready in %.2f s%s", ", ".join(w.names), w.seconds,
-                 f" (child: {', '.join(w.child_names)})" if w.child_names else "")
+        log.info(
+            "kernel warm-up: %s ready in %.2f s%s",
+            ", ".join(w.names),
+            w.seconds,
+            f" (child: {', '.join(w.child_names)})" if w.child_names else "",
+        )
 
 
 def spare_core() -> bool:
@@ -231,8 +239,9 @@ def start(design: str = "sampled", n_drones: int = 1, parallel: bool | None = No
     return w
 
 
-def start_for(mission: Any, strategy: str | None = None, design: str | None = None,
-              parallel: bool | None = None) -> Warmup:
+def start_for(
+    mission: Any, strategy: str | None = None, design: str | None = None, parallel: bool | None = None
+) -> Warmup:
     """:func:`start` for the plan :func:`gcs.planning.build_plan` makes of ``mission``
     (strategy and design overrides as there; the Nash games are continuous)."""
     from .mission import STRATEGIES

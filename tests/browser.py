@@ -15,10 +15,20 @@ from typing import Any
 
 import aiohttp
 
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--disable-extensions", "--remote-debugging-port=0", "--window-size=1400,1050",
-         "--hide-scrollbars"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-extensions",
+    "--remote-debugging-port=0",
+    "--window-size=1400,1050",
+    "--hide-scrollbars",
+]
 
 
 def chromium_path() -> str | None:
@@ -44,8 +54,12 @@ class Browser:
     async def __aenter__(self) -> Browser:
         exe = chromium_path()
         assert exe, "no chromium"
-        self.proc = subprocess.Popen([exe, *FLAGS, f"--user-data-dir={self.dir}", self.url],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        self.proc = subprocess.Popen(
+            [exe, *FLAGS, f"--user-data-dir={self.dir}", self.url],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         port_file = Path(self.dir) / "DevToolsActivePort"
         deadline = time.monotonic() + 60
         while not (port_file.is_file() and port_file.read_text().strip()):
@@ -119,8 +133,9 @@ class Browser:
     async def screenshot(self, path: Path) -> None:
         """A PNG of the page."""
         height = int(await self.js("document.documentElement.scrollHeight"))
-        await self.call("Emulation.setDeviceMetricsOverride", width=1400, height=height, deviceScaleFactor=1,
-                        mobile=False)
+        await self.call(
+            "Emulation.setDeviceMetricsOverride", width=1400, height=height, deviceScaleFactor=1, mobile=False
+        )
         await asyncio.sleep(0.5)  # a frame or two drawn at the new size
         r = await self.call("Page.captureScreenshot", format="png")
         Path(path).write_bytes(base64.b64decode(r["data"]))

@@ -95,8 +95,15 @@ def cluster():
     test can see which worker ran what): (cluster, client)."""
     import distributed
 
-    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                 scheduler_port=0, host="127.0.0.1", silence_logs=40)
+    c = distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        scheduler_port=0,
+        host="127.0.0.1",
+        silence_logs=40,
+    )
     client = distributed.Client(c, set_as_default=False)
     try:
         client.get_task_stream()  # registers the scheduler's task-stream plugin before any run

@@ -29,10 +29,12 @@ def write_mission(tmp: Path, updates: dict, name: str = "mission.yaml", base: Pa
 
 def short_mission(tmp: Path, **extra: dict) -> Path:
     """waypoints.yaml on a 3 m straight leg (12 s) with a 1 s hold: a ~25 s dry run."""
-    upd = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
-           # CI shares 2 cores between two flights and their ten mocks: a 1.5 s link timeout
-           # is a real vehicle's figure, 3 s keeps a loaded machine from tripping it
-           "failsafe": {"link_timeout_s": 3.0}}
+    upd = {
+        "path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
+        # CI shares 2 cores between two flights and their ten mocks: a 1.5 s link timeout
+        # is a real vehicle's figure, 3 s keeps a loaded machine from tripping it
+        "failsafe": {"link_timeout_s": 3.0},
+    }
     for k, v in extra.items():
         upd[k] = v
     return write_mission(tmp, upd, "short.yaml")
@@ -46,8 +48,15 @@ def gcs_cmd(*args: str) -> list[str]:
 def start_gcs(*args: str, cwd: Path) -> subprocess.Popen:
     """Start `gcs ARGS` with line-buffered text output."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen(gcs_cmd(*args), cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env, start_new_session=True)
+    return subprocess.Popen(
+        gcs_cmd(*args),
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
 
 
 def wait_for_line(p: subprocess.Popen, needle: str, timeout: float) -> list[str]:
@@ -84,8 +93,9 @@ def fly_on_mocks(tmp: Path, base: Path, name: str, updates: dict, mock_fields: d
     m = load_mission(base)
     mocks = start_dry_run(m, extra=mock_fields)
     try:
-        mission = write_mission(tmp, {"vehicles": mock_vehicles(m, mocks.connections), **updates},
-                                f"{name}.yaml", base=base)
+        mission = write_mission(
+            tmp, {"vehicles": mock_vehicles(m, mocks.connections), **updates}, f"{name}.yaml", base=base
+        )
         out = tmp / f"flight-{name}"
         p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp)
         try:

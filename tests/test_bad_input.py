@@ -37,8 +37,9 @@ WAYPOINTS = ROOT / "missions" / "waypoints.yaml"
 PAPER = ROOT / "missions" / "paper.yaml"
 VALID_TEXT = WAYPOINTS.read_text(encoding="utf-8")
 VALID = yaml.safe_load(VALID_TEXT)
-FUZZ = settings(max_examples=150, deadline=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
 
 
 def _write(tmp: Path, data: Any, name: str = "m.yaml") -> Path:
@@ -81,8 +82,11 @@ YAML_CASES = {
     "bad base64": ("name: !!binary 'zz%%'\n", "not valid YAML"),
     "deep lists": ("[" * 20000 + "]" * 20000, "nested"),
     "deep mappings": ("{a: " * 3000 + "1" + "}" * 3000, "nested"),
-    "billion laughs": ("a: &a [x,x,x,x,x,x,x,x,x,x]\n" + "".join(
-        f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdefg", "bcdefgh", strict=True)), "aliases"),
+    "billion laughs": (
+        "a: &a [x,x,x,x,x,x,x,x,x,x]\n"
+        + "".join(f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n" for p, c in zip("abcdefg", "bcdefgh", strict=True)),
+        "aliases",
+    ),
     "self reference": ("name: x\nteam: &t {offsets: *t}\n", "refers to itself"),
     "duplicate key": (VALID_TEXT.replace("  speed: 0.25\n", "  speed: 0.25\n  speed: 20\n"), "duplicate key"),
     "NUL bytes": ("name: \x00\x01", "not valid YAML"),
@@ -121,18 +125,22 @@ def test_random_bytes_and_text_never_escape_as_another_exception(tmp_path: Path,
 
 
 @FUZZ
-@given(pos=st.integers(0, len(VALID_TEXT)), cut=st.integers(0, 40),
-       junk=st.text(alphabet=st.sampled_from(list("{}[]:,-&*!|>'\"#%@` \n\t0123456789.eE+x~")), max_size=12))
+@given(
+    pos=st.integers(0, len(VALID_TEXT)),
+    cut=st.integers(0, 40),
+    junk=st.text(alphabet=st.sampled_from(list("{}[]:,-&*!|>'\"#%@` \n\t0123456789.eE+x~")), max_size=12),
+)
 def test_edited_mission_text_is_valid_or_a_mission_error(tmp_path: Path, pos: int, cut: int, junk: str) -> None:
     """Characters cut and YAML syntax spliced in anywhere: the file loads (then it is a
     valid mission) or fails with one MissionError, in bounded time."""
-    text = VALID_TEXT[:pos] + junk + VALID_TEXT[pos + cut:]
+    text = VALID_TEXT[:pos] + junk + VALID_TEXT[pos + cut :]
     t = time.perf_counter()
     _load_error(_write(tmp_path, text))
     assert time.perf_counter() - t < 10
 
 
 # -- mission structure: numbers the numerics cannot take are refused by range -----------------
+
 
 def _numeric_nodes(data: Any, at: tuple = ()) -> list[tuple]:
     out = []
@@ -147,19 +155,28 @@ def _numeric_nodes(data: Any, at: tuple = ()) -> list[tuple]:
 
 
 NUMERIC = [loc for loc in _numeric_nodes(VALID) if loc[0] not in ("vehicles",) or loc[2] != "id"]
-EXTREME = st.one_of(st.sampled_from([math.inf, -math.inf, math.nan, 1e308, -1e308, 1e-300, -1e-300, 0.0, 1e12,
-                                     -1e12, 10**30]),
-                    st.floats(allow_nan=True, allow_infinity=True))
+EXTREME = st.one_of(
+    st.sampled_from([math.inf, -math.inf, math.nan, 1e308, -1e308, 1e-300, -1e-300, 0.0, 1e12, -1e12, 10**30]),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 
 
 def _within(b: dict, v: float) -> bool:
-    return (math.isfinite(v) and ("gt" not in b or v > b["gt"]) and ("ge" not in b or v >= b["ge"])
-            and ("lt" not in b or v < b["lt"]) and ("le" not in b or v <= b["le"]))
+    return (
+        math.isfinite(v)
+        and ("gt" not in b or v > b["gt"])
+        and ("ge" not in b or v >= b["ge"])
+        and ("lt" not in b or v < b["lt"])
+        and ("le" not in b or v <= b["le"])
+    )
 
 
 def test_every_number_of_the_schema_has_a_finite_range() -> None:
-    missing = [_dotted(loc) for loc in NUMERIC if not ({"gt", "ge"} & set(field_bounds(loc))
-                                                        and {"lt", "le"} & set(field_bounds(loc)))]
+    missing = [
+        _dotted(loc)
+        for loc in NUMERIC
+        if not ({"gt", "ge"} & set(field_bounds(loc)) and {"lt", "le"} & set(field_bounds(loc)))
+    ]
     assert not missing, f"no lower and upper bound: {missing}"
 
 
@@ -200,11 +217,28 @@ def test_the_planner_refuses_an_oversized_override_too() -> None:
     assert time.perf_counter() - t < 5
 
 
-BAD_CONNECTIONS = ["garbage", "udpin:0.0.0.0:99999", "udpin:h:" + "9" * 200, "udpin:14550", "tcp:host:",
-                   "udpout:a b:1", "tcp::5760",
-                   "/etc/passwd;rm", "http://x:1"]
-GOOD_CONNECTIONS = ["mock", "udpin:0.0.0.0:14550", "udpout:127.0.0.1:14551", "tcp:10.0.0.2:5760", "tcpin:0.0.0.0:5760",
-                    "udp:localhost:14550", "/dev/ttyUSB0,57600", "/dev/ttyACM0", "COM3,115200"]
+BAD_CONNECTIONS = [
+    "garbage",
+    "udpin:0.0.0.0:99999",
+    "udpin:h:" + "9" * 200,
+    "udpin:14550",
+    "tcp:host:",
+    "udpout:a b:1",
+    "tcp::5760",
+    "/etc/passwd;rm",
+    "http://x:1",
+]
+GOOD_CONNECTIONS = [
+    "mock",
+    "udpin:0.0.0.0:14550",
+    "udpout:127.0.0.1:14551",
+    "tcp:10.0.0.2:5760",
+    "tcpin:0.0.0.0:5760",
+    "udp:localhost:14550",
+    "/dev/ttyUSB0,57600",
+    "/dev/ttyACM0",
+    "COM3,115200",
+]
 
 
 @pytest.mark.parametrize("url", BAD_CONNECTIONS)
@@ -219,8 +253,9 @@ def test_good_connection_strings_load(tmp_path: Path, url: str) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(url=st.one_of(st.text(max_size=60),
-                     st.from_regex(r"(udpin|udpout|tcp|udp):[^:]{0,10}:[0-9]{0,8}", fullmatch=True)))
+@given(
+    url=st.one_of(st.text(max_size=60), st.from_regex(r"(udpin|udpout|tcp|udp):[^:]{0,10}:[0-9]{0,8}", fullmatch=True))
+)
 def test_any_connection_string_is_accepted_or_explained(url: str) -> None:
     from gcs.mission import connection_problem
 
@@ -229,6 +264,7 @@ def test_any_connection_string_is_accepted_or_explained(url: str) -> None:
 
 
 # -- the min-height check for flights ----------------------------------------------------------
+
 
 def test_a_path_below_the_minimum_height_is_refused_for_flight_only() -> None:
     from gcs.planning import build_plan, check_min_height
@@ -246,6 +282,7 @@ def test_a_path_below_the_minimum_height_is_refused_for_flight_only() -> None:
 
 # -- every numeric option of every command --------------------------------------------------
 
+
 def _commands(group: click.Group = cli, prefix: tuple = ()) -> list[tuple[tuple, click.Command]]:
     out = []
     for name, cmd in group.commands.items():
@@ -257,9 +294,12 @@ def _commands(group: click.Group = cli, prefix: tuple = ()) -> list[tuple[tuple,
 
 
 COMMANDS = _commands()
-NUMERIC_OPTIONS = [(path, cmd, opt) for path, cmd in COMMANDS for opt in cmd.params
-                   if isinstance(opt, click.Option)
-                   and isinstance(opt.type, click.types.FloatParamType | click.FloatRange)]
+NUMERIC_OPTIONS = [
+    (path, cmd, opt)
+    for path, cmd in COMMANDS
+    for opt in cmd.params
+    if isinstance(opt, click.Option) and isinstance(opt.type, click.types.FloatParamType | click.FloatRange)
+]
 
 
 def _args(path: tuple) -> list[str]:
@@ -280,11 +320,18 @@ def test_every_float_option_refuses_nan_and_infinity_by_type() -> None:
 
 
 def test_every_integer_option_has_a_bounded_range() -> None:
-    ints = [(p, o) for p, c in COMMANDS for o in c.params
-            if isinstance(o, click.Option) and isinstance(o.type, click.types.IntParamType)]
+    ints = [
+        (p, o)
+        for p, c in COMMANDS
+        for o in c.params
+        if isinstance(o, click.Option) and isinstance(o.type, click.types.IntParamType)
+    ]
     assert len(ints) >= 8
-    open_ended = [f"{' '.join(p)} {o.opts[0]}" for p, o in ints
-                  if not (isinstance(o.type, click.IntRange) and o.type.min is not None and o.type.max is not None)]
+    open_ended = [
+        f"{' '.join(p)} {o.opts[0]}"
+        for p, o in ints
+        if not (isinstance(o.type, click.IntRange) and o.type.min is not None and o.type.max is not None)
+    ]
     assert not open_ended, f"integer options without a bounded IntRange: {open_ended}"
     for p, o in ints:
         cmd = dict(COMMANDS)[p]
@@ -293,8 +340,10 @@ def test_every_integer_option_has_a_bounded_range() -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(case=st.sampled_from(NUMERIC_OPTIONS),
-       bad=st.sampled_from(["nan", "inf", "-inf", "NaN", "1e999", "-1e999", "0", "-1", "-1e-9", "1e12", "x", ""]))
+@given(
+    case=st.sampled_from(NUMERIC_OPTIONS),
+    bad=st.sampled_from(["nan", "inf", "-inf", "NaN", "1e999", "-1e999", "0", "-1", "-1e-9", "1e12", "x", ""]),
+)
 def test_bad_numbers_on_the_command_line_name_the_option(case, bad: str) -> None:
     path, cmd, opt = case
     t = opt.type
@@ -317,12 +366,33 @@ def test_bad_numbers_on_the_command_line_name_the_option(case, bad: str) -> None
 
 # -- --set values ------------------------------------------------------------------------------
 
+
 @pytest.mark.slow
 @FUZZ
-@given(key=st.one_of(st.sampled_from(["team.R", "controller.Ts", "path.speed", "team.alpha", "x..y", ".a", "a.",
-                                      "team.R.x", "9a"]), st.text(max_size=15)),
-       value=st.one_of(st.sampled_from(["nan", ".inf", "-.inf", "1e400", "2001-02-30", "[1, 2", "!!python/name:os",
-                                        "0", "-5", "[0,0,0,0,0]", "&a [*a]"]), st.text(max_size=20)))
+@given(
+    key=st.one_of(
+        st.sampled_from(["team.R", "controller.Ts", "path.speed", "team.alpha", "x..y", ".a", "a.", "team.R.x", "9a"]),
+        st.text(max_size=15),
+    ),
+    value=st.one_of(
+        st.sampled_from(
+            [
+                "nan",
+                ".inf",
+                "-.inf",
+                "1e400",
+                "2001-02-30",
+                "[1, 2",
+                "!!python/name:os",
+                "0",
+                "-5",
+                "[0,0,0,0,0]",
+                "&a [*a]",
+            ]
+        ),
+        st.text(max_size=20),
+    ),
+)
 def test_set_values_are_parsed_and_checked_by_the_mission_schema(key: str, value: str) -> None:
     m = load_mission(WAYPOINTS)
     try:
@@ -344,25 +414,44 @@ def test_set_nan_names_the_mission_field() -> None:
 
 # -- summary.json beside a log ----------------------------------------------------------------
 
-SUMMARY = {"mission": "waypoints", "mission_file": str(WAYPOINTS), "mission_start_unix": 1.7e9,
-           "position_source": "local",
-           "parameters": {"strategy": "closed", "design": "sampled", "Ts_s": 2.0, "command_rate_hz": 50.0,
-                          "predictor_knows_protection": True, "alpha": [0.2] * 5, "R": [1.0] * 5, "leader": 1},
-           "figures": {"tatd_3d_m": 0.1}, "replans": [{"measured_tick": 1, "switch_tick": 2, "compute_ms": 1.0}],
-           "events": [], "command_ticks": {"p50_ms": 0.5}, "vehicles": [{"drone": i, "sysid": i} for i in range(1, 6)]}
+SUMMARY = {
+    "mission": "waypoints",
+    "mission_file": str(WAYPOINTS),
+    "mission_start_unix": 1.7e9,
+    "position_source": "local",
+    "parameters": {
+        "strategy": "closed",
+        "design": "sampled",
+        "Ts_s": 2.0,
+        "command_rate_hz": 50.0,
+        "predictor_knows_protection": True,
+        "alpha": [0.2] * 5,
+        "R": [1.0] * 5,
+        "leader": 1,
+    },
+    "figures": {"tatd_3d_m": 0.1},
+    "replans": [{"measured_tick": 1, "switch_tick": 2, "compute_ms": 1.0}],
+    "events": [],
+    "command_ticks": {"p50_ms": 0.5},
+    "vehicles": [{"drone": i, "sysid": i} for i in range(1, 6)],
+}
 
 SUMMARY_CASES = {
     "not JSON": ("{", "not valid JSON"),
     "a list": ("[]", "JSON object"),
-    "latin-1": (b"{\"mission\": \"caf\xe9\"}", "not UTF-8"),
+    "latin-1": (b'{"mission": "caf\xe9"}', "not UTF-8"),
     "Ts NaN": (dict(SUMMARY, parameters=dict(SUMMARY["parameters"], Ts_s=float("nan"))), "parameters.Ts_s"),
-    "rate text": (dict(SUMMARY, parameters=dict(SUMMARY["parameters"], command_rate_hz="fast")),
-                  "parameters.command_rate_hz"),
+    "rate text": (
+        dict(SUMMARY, parameters=dict(SUMMARY["parameters"], command_rate_hz="fast")),
+        "parameters.command_rate_hz",
+    ),
     "rate zero": (dict(SUMMARY, parameters=dict(SUMMARY["parameters"], command_rate_hz=0)), "allowed: 1 <= value"),
     "strategy": (dict(SUMMARY, parameters=dict(SUMMARY["parameters"], strategy="fast")), "parameters.strategy"),
     "start inf": (dict(SUMMARY, mission_start_unix=float("inf")), "mission_start_unix"),
-    "replan tick": (dict(SUMMARY, replans=[{"measured_tick": -1, "switch_tick": "x", "compute_ms": 1}]),
-                    "replans[0].measured_tick"),
+    "replan tick": (
+        dict(SUMMARY, replans=[{"measured_tick": -1, "switch_tick": "x", "compute_ms": 1}]),
+        "replans[0].measured_tick",
+    ),
     "replan keys": (dict(SUMMARY, replans=[{}]), "replans[0].compute_ms"),
     "events": (dict(SUMMARY, events="none"), "events"),
     "source": (dict(SUMMARY, position_source="gps"), "position_source"),
@@ -388,9 +477,18 @@ def test_a_valid_summary_passes(tmp_path: Path) -> None:
 
 
 @FUZZ
-@given(key=st.sampled_from(sorted(SUMMARY)), value=st.one_of(
-    st.none(), st.booleans(), st.integers(-10**20, 10**20), st.floats(), st.text(max_size=10),
-    st.lists(st.integers(), max_size=3), st.dictionaries(st.text(max_size=5), st.integers(), max_size=3)))
+@given(
+    key=st.sampled_from(sorted(SUMMARY)),
+    value=st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(-(10**20), 10**20),
+        st.floats(),
+        st.text(max_size=10),
+        st.lists(st.integers(), max_size=3),
+        st.dictionaries(st.text(max_size=5), st.integers(), max_size=3),
+    ),
+)
 def test_any_summary_edit_is_accepted_or_names_its_field(tmp_path: Path, key: str, value: Any) -> None:
     (tmp_path / "summary.json").write_text(json.dumps(dict(SUMMARY, **{key: value})))
     try:
@@ -400,6 +498,7 @@ def test_any_summary_edit_is_accepted_or_names_its_field(tmp_path: Path, key: st
 
 
 # -- output folders and the flight log --------------------------------------------------------
+
 
 def test_an_output_folder_that_cannot_be_written_is_refused_up_front(tmp_path: Path) -> None:
     (tmp_path / "file").write_text("x")
@@ -452,8 +551,14 @@ def _limit() -> None:
 
 
 def _gcs(*args: str, cwd: Path, timeout: float = 60, limit: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=_limit if limit else None)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=_limit if limit else None,
+    )
 
 
 def _refused(p: subprocess.CompletedProcess, needle: str) -> None:
@@ -465,8 +570,13 @@ def _refused(p: subprocess.CompletedProcess, needle: str) -> None:
 @pytest.mark.slow
 def test_bad_file_fails_before_the_heavy_imports(tmp_path: Path) -> None:
     f = _write(tmp_path, VALID_TEXT.replace("name: waypoints", "name: 2001-02-30"))
-    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "gcs", "fly", str(f), "--dry-run"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "gcs", "fly", str(f), "--dry-run"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2 and "a value cannot be read (line 21" in p.stderr
     imported = {ln.split("|")[-1].strip() for ln in p.stderr.splitlines() if ln.startswith("import time:")}
     heavy = {m for m in imported if m.split(".")[0] in ("numba", "scipy", "matplotlib", "pymavlink")}
@@ -489,13 +599,18 @@ SUBPROCESS_CASES = [
 
 @pytest.mark.slow
 @pytest.mark.parametrize("args,needle", SUBPROCESS_CASES, ids=[" ".join(a[:2]) + " " + n for a, n in SUBPROCESS_CASES])
-def test_the_command_refuses_with_exit_2_in_bounded_time_and_memory(tmp_path: Path, args: list[str],
-                                                                    needle: str) -> None:
+def test_the_command_refuses_with_exit_2_in_bounded_time_and_memory(
+    tmp_path: Path, args: list[str], needle: str
+) -> None:
     (tmp_path / "file").write_text("x")
     long = _mutated(("controller", "command_rate_hz"), 2000)
     long["path"]["hold_s"] = 600
-    subs = {"m": str(WAYPOINTS), "paper": str(PAPER), "tmp": str(tmp_path),
-            "long": str(_write(tmp_path, long, "long.yaml"))}
+    subs = {
+        "m": str(WAYPOINTS),
+        "paper": str(PAPER),
+        "tmp": str(tmp_path),
+        "long": str(_write(tmp_path, long, "long.yaml")),
+    }
     _refused(_gcs(*[a.format(**subs) for a in args], cwd=tmp_path), needle)
 
 
@@ -537,16 +652,40 @@ def test_replay_against_the_wrong_mission_warns_what_differs(tmp_path: Path) -> 
     """A synthetic one-lap log (tools/make_big_tlog.py, 10 Hz telemetry), its summary.json
     removed, replayed against a mission with another sysid for drone 5 and twice the rate."""
     out = tmp_path / "log"
-    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1",
-                        "--telemetry-hz", "10"], capture_output=True, text=True, timeout=400, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tools" / "make_big_tlog.py"),
+            "--out",
+            str(out),
+            "--loops",
+            "1",
+            "--telemetry-hz",
+            "10",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=400,
+        cwd=ROOT,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     (out / "summary.json").unlink()
     d = yaml.safe_load((out / "mission.yaml").read_text())
     d["vehicles"][4]["sysid"] = 9
     d["controller"]["command_rate_hz"] = 100
     wrong = _write(tmp_path, d, "wrong.yaml")
-    p = _gcs("replay", str(out / "flight.tlog"), "--mission", str(wrong), "--no-identify", "--out",
-             str(tmp_path / "r"), cwd=tmp_path, timeout=400, limit=False)
+    p = _gcs(
+        "replay",
+        str(out / "flight.tlog"),
+        "--mission",
+        str(wrong),
+        "--no-identify",
+        "--out",
+        str(tmp_path / "r"),
+        cwd=tmp_path,
+        timeout=400,
+        limit=False,
+    )
     assert "Traceback" not in p.stderr, p.stderr[-3000:]
     warn = [ln for ln in p.stderr.splitlines() if ln.startswith(f"gcs: warning: {wrong} does not match the log")]
     assert any("system ids [1, 2, 3, 4, 5], the mission's [1, 2, 3, 4, 9]" in ln for ln in warn), p.stderr[-3000:]
@@ -559,6 +698,18 @@ def test_tune_exits_non_zero_when_every_run_failed(tmp_path: Path) -> None:
     d = _mutated(("controller", "design"), "continuous")
     d["controller"].update({"strategy": "closed", "command_rate_hz": 5})
     f = _write(tmp_path, d)
-    p = _gcs("tune", str(f), "--budget", "6", "--workers", "1", "--no-progress", "--out", str(tmp_path / "t"),
-             cwd=tmp_path, timeout=300, limit=False)
+    p = _gcs(
+        "tune",
+        str(f),
+        "--budget",
+        "6",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "t"),
+        cwd=tmp_path,
+        timeout=300,
+        limit=False,
+    )
     _refused(p, "every one of the")

@@ -26,7 +26,7 @@ def test_tlog_records_default_to_the_station_clock(tmp_path) -> None:
     w.write(mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav))
     after = unix_now()
     w.close()
-    (t, msg), = list(read_tlog(tmp_path / "t.tlog"))
+    ((t, msg),) = list(read_tlog(tmp_path / "t.tlog"))
     assert msg.get_type() == "HEARTBEAT"
     assert before - 4e-6 <= t <= after  # the record's microseconds have their two low bits cleared
 

@@ -51,7 +51,7 @@ def test_blended_switch_moves_linearly_from_old_to_new_commands(plan):
         np.testing.assert_allclose(got[j], want, rtol=0, atol=1e-12)
     # steps between ticks are a fraction of the one-tick jump of the unblended switch
     jump = np.max(np.abs(new.command(k0) - old.command(k0)))
-    assert np.max(np.abs(np.diff(got[:B + 1], axis=0))) < 0.25 * jump
+    assert np.max(np.abs(np.diff(got[: B + 1], axis=0))) < 0.25 * jump
     # every blended command is inside the protection's box (a convex combination of two inside it)
     lo, hi = plan.bounds.lower, plan.bounds.upper
     assert np.all(got >= lo - 1e-12) and np.all(got <= hi + 1e-12)

@@ -41,7 +41,7 @@ def _simulate(ad, bd, adt, bdt, K, lead, delay, steps=600, seed=0):
         u = -K @ xh
         sent.append(u)
         x = adt @ x + bdt @ sent[-1 - delay]
-        norms.append(np.linalg.norm(np.concatenate([x, *sent[-max(lead, delay, 1):]])))
+        norms.append(np.linalg.norm(np.concatenate([x, *sent[-max(lead, delay, 1) :]])))
     return np.array(norms)
 
 
@@ -87,20 +87,38 @@ def test_dead_time_compensation_on_mocks_with_a_late_uplink(tmp_path):
     the delay-aware measurement's either way)."""
     from flights import fly_on_mocks, write_mission
 
-    short = {"path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
-             "failsafe": {"link_timeout_s": 3.0},
-             # no disturbance cancellation, which the replay's re-run does not model
-             "controller": {"strategy": "closed", "disturbance_tau_s": 0.0}}
+    short = {
+        "path": {"waypoints": [[0.0, 0.0, 1.8], [3.0, 0.0, 1.8]], "hold_s": 1.0},
+        "failsafe": {"link_timeout_s": 3.0},
+        # no disturbance cancellation, which the replay's re-run does not model
+        "controller": {"strategy": "closed", "disturbance_tau_s": 0.0},
+    }
     base = write_mission(tmp_path, short, "short.yaml", base=SITL)
-    tatd = {delay: fly_on_mocks(tmp_path, base, f"late-{delay}", {"vehicle_defaults": {"model": {"delay_s": delay}}},
-                                {"latency_ms": 140.0})["figures"]["tatd_3d_m"]
-            for delay in (0.14, 0.0)}
+    tatd = {
+        delay: fly_on_mocks(
+            tmp_path, base, f"late-{delay}", {"vehicle_defaults": {"model": {"delay_s": delay}}}, {"latency_ms": 140.0}
+        )["figures"]["tatd_3d_m"]
+        for delay in (0.14, 0.0)
+    }
     assert tatd[0.14] < 0.1 * tatd[0.0], tatd  # measured: 9.1 mm against 0.41 m
     # the replay reads the station's tick records: the figures and, through the lead (the
     # laws ran 7 ticks ahead of the measurement), every command reproduced
     flight = tmp_path / "flight-late-0.14"
-    r = subprocess.run([sys.executable, "-m", "gcs", "replay", str(flight / "flight.tlog"), "--rerun",
-                        "--out", str(tmp_path / "replay")], capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "replay",
+            str(flight / "flight.tlog"),
+            "--rerun",
+            "--out",
+            str(tmp_path / "replay"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     rep = json.loads((tmp_path / "replay" / "metrics.json").read_text())
     assert rep["identification"]["source"] == "station tick records"

@@ -37,12 +37,14 @@ import fault_matrix as fm  # noqa: E402
 
 # -- the exact advance ------------------------------------------------------------------
 
+
 def _vehicle() -> FleetVehicle:
     m = load_mission(ROOT / "missions" / "waypoints.yaml")
     link = Link("udpin:127.0.0.1:0")  # real, never started: the advance needs no traffic
     tel = VehicleTelemetry(1)
-    return FleetVehicle(0, m.vehicles()[0], link, tel, m.vehicle_models()[0], m.protection_limits()[0],
-                        m.thrust_maps()[0])
+    return FleetVehicle(
+        0, m.vehicles()[0], link, tel, m.vehicle_models()[0], m.protection_limits()[0], m.thrust_maps()[0]
+    )
 
 
 def test_zoh_table_equals_the_matrix_exponential():
@@ -98,6 +100,7 @@ def test_advance_follows_the_commands_the_vehicle_executed():
 
 
 # -- TIMESYNC over real UDP, and a reboot ---------------------------------------------------
+
 
 async def _until(pred, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
@@ -158,8 +161,11 @@ def test_timesync_over_udp_with_a_delayed_mock_and_its_reboot():
             stop_mocks(procs)  # the "reboot": a new process, its clock from zero
             procs = spawn_configs([cfg])
             await _until(lambda: clock.reboots >= 1, 20, "the reboot seen in time_boot_ms")
-            await _until(lambda: est.offset_s is not None and abs(est.offset_s - old_offset) > 1.0
-                         and clock.delayed, 20, "the clock converged on the new boot")
+            await _until(
+                lambda: est.offset_s is not None and abs(est.offset_s - old_offset) > 1.0 and clock.delayed,
+                20,
+                "the clock converged on the new boot",
+            )
             await _until(lambda: len(stamps) > n_before + 50, 10, "50 samples of the rebooted vehicle")
             # the rebooted vehicle's samples (time_boot_ms from 0, a 5 s step back: under the
             # 10 s late-packet rule) are taken because the new clock vouches for them
@@ -214,8 +220,10 @@ def test_delay_aware_flight_tracks_better_under_link_delay(tmp_path):
         # two processes' scheduling, which reached 32 ms on CI's loaded 2-core machine
         assert 200 <= v["rtt_ms"] < 300 and v["clock_resets"] == 0, v
     assert all(v["ticks_vehicle_time"] == 0 for v in meas_off["vehicles"])
-    print(f"TATD summary: delay-aware {on.tatd:.4f} m, not {off.tatd:.4f} m; "
-          f"vehicles' samples: {on.sample_tatd:.4f} m, {off.sample_tatd:.4f} m")
+    print(
+        f"TATD summary: delay-aware {on.tatd:.4f} m, not {off.tatd:.4f} m; "
+        f"vehicles' samples: {on.sample_tatd:.4f} m, {off.sample_tatd:.4f} m"
+    )
     assert on.tatd < 0.8 * off.tatd, (on.tatd, off.tatd)
     assert on.sample_tatd < 0.5 * off.sample_tatd, (on.sample_tatd, off.sample_tatd)
 
@@ -223,4 +231,5 @@ def test_delay_aware_flight_tracks_better_under_link_delay(tmp_path):
 def test_the_advance_bound_covers_the_clock_bound():
     """The fleet's clamp is the clock's largest plausible delay plus a period and slack."""
     from gcs.mavlink.timesync import VehicleClock
+
     assert MAX_ADVANCE_S >= VehicleClock().max_delay_s + 0.02

@@ -33,15 +33,18 @@ def warm_cluster(cluster):
     """conftest's ``cluster``, its workers importing the studies while the first local
     reference runs (not needed, only faster)."""
     c, client = cluster
-    warm = [client.submit(importlib.import_module, "gcs.studies.paper", workers=[w], pure=False)
-            for w in client.scheduler_info()["workers"]]
+    warm = [
+        client.submit(importlib.import_module, "gcs.studies.paper", workers=[w], pure=False)
+        for w in client.scheduler_info()["workers"]
+    ]
     yield c, client
     del warm
 
 
 def _gcs(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _tasks(client, since: float, prefix: str) -> list[dict]:
@@ -92,8 +95,19 @@ def test_tune_on_cluster_matches_local_pool(small, warm_cluster, tmp_path):
 
 def test_unreachable_scheduler_is_a_usage_error(small, tmp_path):
     t0 = time.perf_counter()
-    p = _gcs("study", "Ts", str(small), "--scheduler", "tcp://127.0.0.1:9", "--scheduler-timeout", "1",
-             "--out", str(tmp_path / "never"), cwd=tmp_path, timeout=60)
+    p = _gcs(
+        "study",
+        "Ts",
+        str(small),
+        "--scheduler",
+        "tcp://127.0.0.1:9",
+        "--scheduler-timeout",
+        "1",
+        "--out",
+        str(tmp_path / "never"),
+        cwd=tmp_path,
+        timeout=60,
+    )
     assert p.returncode == 2, p.stderr
     assert "--scheduler tcp://127.0.0.1:9" in p.stderr and "cannot connect" in p.stderr
     assert "Traceback" not in p.stderr

@@ -118,8 +118,15 @@ def test_tridiagonal_eigen_path_matches_numpy_eigh():
     for e, (i, j) in enumerate(edges):
         W[i, e] = W[j, e] = 5.0
     rng = np.random.default_rng(5)
-    team = Team(alpha=np.full(n, 1.0 / n), R=np.repeat(10 ** rng.uniform(0, 1, (n, 1)), 4, 1), edges=edges,
-                weights=W, leader=0, q=5.0, offsets=rng.normal(size=(n, 3)))
+    team = Team(
+        alpha=np.full(n, 1.0 / n),
+        R=np.repeat(10 ** rng.uniform(0, 1, (n, 1)), 4, 1),
+        edges=edges,
+        weights=W,
+        leader=0,
+        q=5.0,
+        offsets=rng.normal(size=(n, 3)),
+    )
     L, r = team.team_laplacian(), team.alpha * team.R[:, 0]
     d = np.sqrt(r)
     M = L / d[:, None] / d[None, :]

@@ -26,16 +26,26 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-3")]
 
 _BY_NAME = {c.name: c for c in fm.FAULTS}
 _COMBINED = [
-    fm.Case("loss + bursts + delay + jitter", "20 % loss, 0.5 s bursts every 2 s, 50 ms + 0..100 ms",
-            {"loss": 0.2, "latency_ms": 50.0, "faults": "burst_every_s=2,burst_s=0.5,jitter_ms=100"},
-            "completes", fm._completed(fm.DEGRADED_TATD)),
-    fm.Case("dup + reorder + corrupt", "30 % dup, 20 % reorder, 5 % corrupt",
-            {"faults": "dup=0.3,reorder=0.2,corrupt=0.05"}, "completes", fm._completed(fm.DEGRADED_TATD)),
+    fm.Case(
+        "loss + bursts + delay + jitter",
+        "20 % loss, 0.5 s bursts every 2 s, 50 ms + 0..100 ms",
+        {"loss": 0.2, "latency_ms": 50.0, "faults": "burst_every_s=2,burst_s=0.5,jitter_ms=100"},
+        "completes",
+        fm._completed(fm.DEGRADED_TATD),
+    ),
+    fm.Case(
+        "dup + reorder + corrupt",
+        "30 % dup, 20 % reorder, 5 % corrupt",
+        {"faults": "dup=0.3,reorder=0.2,corrupt=0.05"},
+        "completes",
+        fm._completed(fm.DEGRADED_TATD),
+    ),
 ]
 
 
-@pytest.mark.parametrize("case", [*_COMBINED, *(_BY_NAME[n] for n in ("short freeze", "freeze", "reboot"))],
-                         ids=lambda c: c.name)
+@pytest.mark.parametrize(
+    "case", [*_COMBINED, *(_BY_NAME[n] for n in ("short freeze", "freeze", "reboot"))], ids=lambda c: c.name
+)
 def test_station_under_fault(case, tmp_path):
     """Keep flying (degraded TATD) under link faults; fail safe as the mission says
     (on_link_loss hold: the team holds and lands, exit 3) when a vehicle goes silent
@@ -59,8 +69,10 @@ def test_fault_spec_parses_and_refuses_nonsense():
 def test_injector_timed_faults_count_from_offboard():
     import numpy as np
 
-    inj = FaultInjector(FaultSpec.parse("freeze_at_s=1,freeze_s=0.5,reboot_at_s=2,burst_every_s=1,burst_s=0.1"),
-                        np.random.default_rng(0))
+    inj = FaultInjector(
+        FaultSpec.parse("freeze_at_s=1,freeze_s=0.5,reboot_at_s=2,burst_every_s=1,burst_s=0.1"),
+        np.random.default_rng(0),
+    )
     assert not inj.frozen(100.0) and not inj.reboot_due(100.0)  # no clock before offboard
     inj.start_clock(10.0)
     assert inj.in_burst(10.05) and not inj.in_burst(10.5)

@@ -16,11 +16,19 @@ def test_json_safe_makes_strict_json_of_what_the_code_produces() -> None:
         1: (np.float32(0.5), np.int64(3), np.bool_(True)),
         "a": np.array([[1.0, np.nan], [np.inf, -np.inf]]),
         "b": [math.nan, {"c": float("-inf"), "d": np.float64(2.25)}],
-        "e": None, "f": "text", "g": 7,
+        "e": None,
+        "f": "text",
+        "g": 7,
     }
     out = json_safe(data)
-    assert out == {"1": [0.5, 3, True], "a": [[1.0, None], [None, None]],
-                   "b": [None, {"c": None, "d": 2.25}], "e": None, "f": "text", "g": 7}
+    assert out == {
+        "1": [0.5, 3, True],
+        "a": [[1.0, None], [None, None]],
+        "b": [None, {"c": None, "d": 2.25}],
+        "e": None,
+        "f": "text",
+        "g": 7,
+    }
     assert type(out["b"][1]["d"]) is float and type(out["1"][1]) is int
     json.dumps(out, allow_nan=False)  # strict: raises on any NaN left
 

@@ -330,8 +330,12 @@ def _samples(seed: int = 11) -> tuple[np.ndarray, ...]:
     """Random tilts in +-0.8 rad and headings far beyond +-pi, and the special angles."""
     rng = np.random.default_rng(seed)
     a, b = rng.uniform(-0.8, 0.8, RNG_N), rng.uniform(-0.8, 0.8, RNG_N)
-    psi = np.concatenate([rng.uniform(-12.0, 12.0, RNG_N - 8),
-                          [math.pi, -math.pi, 0.0, -0.0, math.pi / 2, -math.pi / 2, 3 * math.pi, 1e-300]])
+    psi = np.concatenate(
+        [
+            rng.uniform(-12.0, 12.0, RNG_N - 8),
+            [math.pi, -math.pi, 0.0, -0.0, math.pi / 2, -math.pi / 2, 3 * math.pi, 1e-300],
+        ]
+    )
     return a, b, psi
 
 
@@ -400,8 +404,15 @@ def test_attitude_measurement_scalar_form_equals_array_form() -> None:
     for i in range(yaw.size):
         one = F.attitude_to_state_scalar(float(a[i]), float(b[i]), float(yaw[i]), float(rate[i]), float(center[i]))
         assert all(_close(s_, v[i]) for s_, v in zip(one, (th, ph, psi, r), strict=True)), i
-        xs = F.measured_state_scalar(tuple(float(c[i]) for c in pos), tuple(float(c[i]) for c in vel),  # type: ignore[arg-type]
-                                     float(a[i]), float(b[i]), float(yaw[i]), float(rate[i]), float(center[i]))
+        xs = F.measured_state_scalar(
+            tuple(float(c[i]) for c in pos),
+            tuple(float(c[i]) for c in vel),  # type: ignore[arg-type]
+            float(a[i]),
+            float(b[i]),
+            float(yaw[i]),
+            float(rate[i]),
+            float(center[i]),
+        )
         assert xs.shape == (10,) and all(_close(float(s_), float(v)) for s_, v in zip(xs, x[i], strict=True)), i
 
 

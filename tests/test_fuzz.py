@@ -56,8 +56,12 @@ def _encode(msg) -> bytes:
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(vals=st.lists(any_float, min_size=6, max_size=6), cut=st.integers(0, 60),
-       junk=st.binary(max_size=80), tb=st.integers(0, 2**32 - 1))
+@given(
+    vals=st.lists(any_float, min_size=6, max_size=6),
+    cut=st.integers(0, 60),
+    junk=st.binary(max_size=80),
+    tb=st.integers(0, 2**32 - 1),
+)
 def test_parser_and_telemetry_never_crash_and_never_give_a_non_finite_state(vals, cut, junk, tb):
     """Random bytes, truncated frames, NaN / out-of-range ATTITUDE and LOCAL_POSITION_NED
     fields: parsing and routing never raise; the state the controller reads is finite or absent."""
@@ -97,8 +101,14 @@ REFUSALS = [
     ({"team": {"R": [0, 1, 1, 1, 1]}}, "team.R"),
     ({"team": {"alpha": [0.2, 0.2, 0.2, 0.2, 0.3]}}, "sum to 1"),
     ({"team": {"edges": [[1, 2], [3, 5]]}}, "leader"),
-    ({"team": {"offsets": [[1.5, 0.0, 0.3], [0.0, 1.5, 0.0], [0.0, -1.5, 0.0], [-1.5, 3.0, -0.3],
-                           [-1.5, 3.2, -0.3]]}}, "drones 4 and 5"),
+    (
+        {
+            "team": {
+                "offsets": [[1.5, 0.0, 0.3], [0.0, 1.5, 0.0], [0.0, -1.5, 0.0], [-1.5, 3.0, -0.3], [-1.5, 3.2, -0.3]]
+            }
+        },
+        "drones 4 and 5",
+    ),
     ({"controller": {"design": "continuous", "strategy": "closed"}}, "unstable"),
 ]
 
@@ -114,8 +124,13 @@ def test_unflyable_parameters_are_refused_before_arming(tmp_path, updates, needl
         data[k] = {**data[k], **v}
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
-    p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(path), "--dry-run", "--out", str(tmp_path / "f")],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs", "fly", str(path), "--dry-run", "--out", str(tmp_path / "f")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2, p.stdout + p.stderr
     assert needle in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
@@ -177,8 +192,13 @@ def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_prote
     try:
         real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": mock_vehicles(m, mocks.connections)})
         out = tmp_path / "flight"
-        p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out)], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=180)
+        p = subprocess.run(
+            [sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out)],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
     finally:
         fuzzer.kill()
         fuzzer.wait()
@@ -193,15 +213,23 @@ def test_station_under_fuzzed_telemetry_never_crashes_and_every_command_is_prote
 
 # -- the mock vehicle under fuzzed commands, setpoints and requests ------------------------
 
-MOCK_COMMANDS = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_TAKEOFF,
-                 mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
-                 mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                 mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH]
+MOCK_COMMANDS = [
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+    mavlink.MAV_CMD_DO_SET_MODE,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_REQUEST_MESSAGE,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+]
 """Every command the mock acts on (gcs/mock/server.py)."""
 
-nasty = st.sampled_from([math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e30, -1.0, 0.0, 1.0, 4.0, 6.0, 21196.0,
-                         65535.0, 16777216.0, 0.5]) | st.floats(width=32)
-int32 = st.integers(-2**31, 2**31 - 1)
+nasty = st.sampled_from(
+    [math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e30, -1.0, 0.0, 1.0, 4.0, 6.0, 21196.0, 65535.0, 16777216.0, 0.5]
+) | st.floats(width=32)
+int32 = st.integers(-(2**31), 2**31 - 1)
 
 
 def _mav_message(draw):
@@ -210,35 +238,48 @@ def _mav_message(draw):
     p = [draw(nasty) for _ in range(7)]
     cmd = draw(st.sampled_from(MOCK_COMMANDS) | st.integers(0, 65535))
     if kind == "long":
-        return mavlink.MAVLink_command_long_message(1, draw(st.sampled_from([0, 1, 255])), cmd,
-                                                    draw(st.integers(0, 255)), *p)
+        return mavlink.MAVLink_command_long_message(
+            1, draw(st.sampled_from([0, 1, 255])), cmd, draw(st.integers(0, 255)), *p
+        )
     if kind == "int":
-        return mavlink.MAVLink_command_int_message(1, 1, draw(st.integers(0, 255)), cmd, 0, 0, *p[:4],
-                                                   draw(int32), draw(int32), p[6])
+        return mavlink.MAVLink_command_int_message(
+            1, 1, draw(st.integers(0, 255)), cmd, 0, 0, *p[:4], draw(int32), draw(int32), p[6]
+        )
     if kind == "att":
-        return mavlink.MAVLink_set_attitude_target_message(draw(st.integers(0, 2**32 - 1)), 1, 1,
-                                                           draw(st.integers(0, 255)),
-                                                          p[:4], p[4], p[5], p[6], draw(nasty))
+        return mavlink.MAVLink_set_attitude_target_message(
+            draw(st.integers(0, 2**32 - 1)), 1, 1, draw(st.integers(0, 255)), p[:4], p[4], p[5], p[6], draw(nasty)
+        )
     if kind == "pos_local":
-        return mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, draw(st.integers(0, 255)),
-                                                                    draw(st.integers(0, 65535)), *p, *p[:4])
+        return mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, draw(st.integers(0, 255)), draw(st.integers(0, 65535)), *p, *p[:4]
+        )
     if kind == "pos_global":
-        return mavlink.MAVLink_set_position_target_global_int_message(0, 1, 1, draw(st.integers(0, 255)),
-                                                                     draw(st.integers(0, 65535)), draw(int32),
-                                                                     draw(int32), *p[2:], *p[:4])
+        return mavlink.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, draw(st.integers(0, 255)), draw(st.integers(0, 65535)), draw(int32), draw(int32), *p[2:], *p[:4]
+        )
     if kind == "param":
         name = draw(st.binary(min_size=0, max_size=16))
-        return draw(st.sampled_from([
-            mavlink.MAVLink_param_set_message(1, 1, name, p[0], draw(st.integers(0, 255))),
-            mavlink.MAVLink_param_request_read_message(1, 1, name, draw(st.integers(-32768, 32767))),
-            mavlink.MAVLink_param_request_list_message(1, 1),
-        ]))
+        return draw(
+            st.sampled_from(
+                [
+                    mavlink.MAVLink_param_set_message(1, 1, name, p[0], draw(st.integers(0, 255))),
+                    mavlink.MAVLink_param_request_read_message(1, 1, name, draw(st.integers(-32768, 32767))),
+                    mavlink.MAVLink_param_request_list_message(1, 1),
+                ]
+            )
+        )
     if kind == "timesync":
-        return mavlink.MAVLink_timesync_message(draw(st.integers(-2**63, 2**63 - 1)), draw(st.integers(-2**63,
-                                                                                                       2**63 - 1)))
-    return mavlink.MAVLink_heartbeat_message(draw(st.integers(0, 255)), draw(st.integers(0, 255)),
-                                             draw(st.integers(0, 255)), draw(st.integers(0, 2**32 - 1)),
-                                             draw(st.integers(0, 255)), 3)
+        return mavlink.MAVLink_timesync_message(
+            draw(st.integers(-(2**63), 2**63 - 1)), draw(st.integers(-(2**63), 2**63 - 1))
+        )
+    return mavlink.MAVLink_heartbeat_message(
+        draw(st.integers(0, 255)),
+        draw(st.integers(0, 255)),
+        draw(st.integers(0, 255)),
+        draw(st.integers(0, 2**32 - 1)),
+        draw(st.integers(0, 255)),
+        3,
+    )
 
 
 mav_messages = st.composite(lambda draw: [_mav_message(draw) for _ in range(draw(st.integers(1, 6)))])()
@@ -307,8 +348,9 @@ def mock_peer(tmp_path_factory):
     peer.close()
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                    HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(msgs=mav_messages)
 def test_mock_survives_any_field_values_and_answers_every_command(mock_peer, msgs):
     """COMMAND_LONG / COMMAND_INT with every command the mock knows (and random ids),
@@ -320,8 +362,11 @@ def test_mock_survives_any_field_values_and_answers_every_command(mock_peer, msg
         mock_peer.send(m)
     got = mock_peer.roundtrip()
     assert mock_peer.alive
-    asked = [m.command for m in msgs if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
-             and m.target_system == 1 and m.target_component in (0, 1)]
+    asked = [
+        m.command
+        for m in msgs
+        if m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and m.target_system == 1 and m.target_component in (0, 1)
+    ]
     acked = [m.command for m in got if m.get_type() == "COMMAND_ACK"]
     assert sorted(acked) == sorted(asked)
 
@@ -330,8 +375,11 @@ def test_mock_denies_nan_arm_and_in_air_nan_disarm(mock_peer):
     """MAVSDK's in-air disarm carries param2 = NaN: DENIED (not forced), like PX4; a NaN
     param1 names neither arm nor disarm: DENIED. The mock never crashed on either."""
     for params in ((math.nan, 0.0), (0.0, math.nan), (1.0, math.nan)):
-        mock_peer.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                            params[0], params[1], 0, 0, 0, 0, 0))
+        mock_peer.send(
+            mavlink.MAVLink_command_long_message(
+                1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, params[0], params[1], 0, 0, 0, 0, 0
+            )
+        )
         acks = [m for m in mock_peer.roundtrip() if m.get_type() == "COMMAND_ACK"]
         assert len(acks) == 1
         if math.isnan(params[0]):
@@ -346,8 +394,10 @@ def test_mock_denies_an_interval_it_could_not_report_and_acks_once(mock_peer):
     GET_MESSAGE_INTERVAL is answered with exactly one ACK and a MESSAGE_INTERVAL (it used
     to be ACCEPTED, then fail to encode the reply after its ACK: two ACKs)."""
     att = mavlink.MAVLINK_MSG_ID_ATTITUDE
-    for cmd, p2, want in ((mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 3.4e38, mavlink.MAV_RESULT_DENIED),
-                          (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0.0, mavlink.MAV_RESULT_ACCEPTED)):
+    for cmd, p2, want in (
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 3.4e38, mavlink.MAV_RESULT_DENIED),
+        (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0.0, mavlink.MAV_RESULT_ACCEPTED),
+    ):
         mock_peer.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, float(att), p2, 0, 0, 0, 0, 0))
         got = mock_peer.roundtrip()
         assert [(m.command, m.result) for m in got if m.get_type() == "COMMAND_ACK"] == [(cmd, want)]
@@ -364,8 +414,13 @@ def test_one_mock_of_count_n_dying_leaves_the_others_flying(tmp_path):
     from gcs.station.dryrun import free_udp_ports
 
     base = free_udp_ports(1)[0]
-    sup = subprocess.Popen([sys.executable, "-m", "gcs", "mock", "--count", "3", "--listen", "--base-port", str(base)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    sup = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "mock", "--count", "3", "--listen", "--base-port", str(base)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         pids = []
         while len(pids) < 3:
@@ -391,7 +446,6 @@ def test_one_mock_of_count_n_dying_leaves_the_others_flying(tmp_path):
         _, err = sup.communicate(timeout=20)
     assert f"sysid 2 (pid {pids[1]}) exited" in err and "the others fly on" in err
     assert sup.returncode != 0  # and it says so when it ends
-
 
 
 RELAY = r"""

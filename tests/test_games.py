@@ -48,19 +48,25 @@ def test_general_optimal_control_is_pythoncontrol_lqr(team, models, axis):
     k_ax = a.shape[0]
     Klqr, _, _ = control.lqr(a, b, team.q * np.eye(k_ax), np.array([[team.R[0, AXIS_INPUT[axis]]]]))
     for i in range(5):
-        np.testing.assert_allclose(law.K[0][i, i * k_ax:(i + 1) * k_ax], Klqr[0], rtol=1e-7)
+        np.testing.assert_allclose(law.K[0][i, i * k_ax : (i + 1) * k_ax], Klqr[0], rtol=1e-7)
     # no team terms: drone i's input ignores every other drone
     off = law.K[0].copy()
     for i in range(5):
-        off[i, i * k_ax:(i + 1) * k_ax] = 0
+        off[i, i * k_ax : (i + 1) * k_ax] = 0
     assert np.max(np.abs(off)) == 0
 
 
 def _small_team() -> tuple[Team, list[VehicleModel]]:
     W = np.array([[5.0, 0.0], [5.0, 5.0], [0.0, 5.0]])
-    team = Team(alpha=np.array([0.4, 0.3, 0.3]), R=np.array([[1.0] * 4, [2.0] * 4, [0.5] * 4]),
-                edges=((0, 1), (1, 2)), weights=W, leader=0, q=5.0,
-                offsets=np.zeros((3, 3)))
+    team = Team(
+        alpha=np.array([0.4, 0.3, 0.3]),
+        R=np.array([[1.0] * 4, [2.0] * 4, [0.5] * 4]),
+        edges=((0, 1), (1, 2)),
+        weights=W,
+        leader=0,
+        q=5.0,
+        offsets=np.zeros((3, 3)),
+    )
     return team, [VehicleModel(a_r=4.0), VehicleModel(a_r=5.0), VehicleModel(a_r=6.0)]
 
 
@@ -93,7 +99,7 @@ def _best_response_gap(feedback: bool, cheat: bool = False) -> float:
     for k in range(K):
         u = -(law.K[k] @ x + law.k[k])
         if cheat:  # player i ignores its neighbours: not a best response
-            u[i] = -(law.K[k][i, i * 2:(i + 1) * 2] @ x[i * 2:(i + 1) * 2] + law.k[k][i])
+            u[i] = -(law.K[k][i, i * 2 : (i + 1) * 2] @ x[i * 2 : (i + 1) * 2] + law.k[k][i])
         us.append(u)
         x = Ad @ x + Bd @ u
         xs.append(x)
@@ -126,8 +132,11 @@ def _best_response_gap(feedback: bool, cheat: bool = False) -> float:
         H += wgt * Xg[k].T @ Q @ Xg[k]
         g += wgt * Xg[k].T @ Q @ e0
     u_best = np.linalg.solve(H, -g)
-    J_best = float(u_best @ H @ u_best + 2 * g @ u_best + sum(
-        (h if k < K else 1.0) * (Xc[k] - ra[k]) @ Q @ (Xc[k] - ra[k]) for k in range(K + 1)))
+    J_best = float(
+        u_best @ H @ u_best
+        + 2 * g @ u_best
+        + sum((h if k < K else 1.0) * (Xc[k] - ra[k]) @ Q @ (Xc[k] - ra[k]) for k in range(K + 1))
+    )
     assert J_best <= J_eq * (1 + 1e-9)
     return (J_eq - J_best) / J_best
 
@@ -155,6 +164,7 @@ def test_a_forked_sweep_worker_solves_after_its_parent_did(team, models):
     """The axes run on a long-lived thread pool; a child forked after the parent used it
     (the sweeps' fork process pool) must not wait on the parent's threads, which it lacks."""
     import multiprocessing as mp
+
     h, K = 0.02, 50
     ref = _random_reference(5, K, h, seed=3)
     want = solve_game(team, models, ref, h, game="pareto", design="sampled").laws["x"].k.tobytes()

@@ -89,8 +89,15 @@ def test_lag_fit_agrees_with_scipy_least_squares():
     def resid(p):
         return y - simulate_lag(tc, u, t_out, p[0], p[1], float(y[0]))
 
-    ref = least_squares(resid, x0=[12.0 * 1.4, 0.065], bounds=([0.1, 0.0], [200.0, 0.5]), diff_step=1e-6,
-                        x_scale=[10.0, 0.01], xtol=1e-12, ftol=1e-14)
+    ref = least_squares(
+        resid,
+        x0=[12.0 * 1.4, 0.065],
+        bounds=([0.1, 0.0], [200.0, 0.5]),
+        diff_step=1e-6,
+        x_scale=[10.0, 0.01],
+        xtol=1e-12,
+        ftol=1e-14,
+    )
     assert f.a.value == pytest.approx(ref.x[0], rel=1e-3)
     assert f.delay.value == pytest.approx(ref.x[1], abs=1e-4)
     ours = resid([f.a.value, f.delay.value])
@@ -152,8 +159,13 @@ def test_thrust_fit_recovers_map_and_agrees_with_scipy():
         F = cumulative_hold(tc + p[2], thrust, tv)
         return np.diff(vz) - (p[0] * np.diff(F) - p[0] * p[1] * np.diff(tv))
 
-    ref = least_squares(resid, x0=[15.0, 0.4, 0.02], bounds=([1.0, 0.05, 0.0], [100.0, 0.95, 0.5]),
-                        x_scale=[10.0, 0.1, 0.01], diff_step=1e-7)
+    ref = least_squares(
+        resid,
+        x0=[15.0, 0.4, 0.02],
+        bounds=([1.0, 0.05, 0.0], [100.0, 0.95, 0.5]),
+        x_scale=[10.0, 0.1, 0.01],
+        diff_step=1e-7,
+    )
     assert f.slope.value == pytest.approx(ref.x[0], rel=2e-3)
     assert f.hover.value == pytest.approx(ref.x[1], abs=2e-4)
     assert f.delay.value == pytest.approx(ref.x[2], abs=5e-4)
@@ -192,10 +204,10 @@ def test_block_validates_against_the_mission_schema(tmp_path):
     """The YAML block merged into waypoints.yaml loads as a mission; the team median goes
     to vehicle_defaults, the vehicle that differs gets its own entry, a_r (unexcited)
     keeps the mission's value."""
-    res = [_fake_identification(1, 8.0, 20.0), _fake_identification(2, 8.2, 20.0),
-           _fake_identification(3, 12.0, 20.0)]
-    block = identification_block(res, {1: 1, 2: 2, 3: 3}, base={"model": {"a_r": 5.0, "mass": 0.027}},
-                                 tilt_compensation=True)
+    res = [_fake_identification(1, 8.0, 20.0), _fake_identification(2, 8.2, 20.0), _fake_identification(3, 12.0, 20.0)]
+    block = identification_block(
+        res, {1: 1, 2: 2, 3: 3}, base={"model": {"a_r": 5.0, "mass": 0.027}}, tilt_compensation=True
+    )
     assert block["vehicle_defaults"]["model"]["a_theta"] == pytest.approx(8.2, rel=0.02)
     assert block["vehicle_defaults"]["model"]["a_r"] == 5.0  # not identified: the base's kept
     assert block["vehicle_defaults"]["model"]["delay_s"] == pytest.approx(0.02, abs=2e-3)
@@ -233,9 +245,9 @@ def test_excitation_mission_is_short_safe_and_the_same_team():
 
 # -- CLI ----------------------------------------------------------------------------------------
 
+
 def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
 def _heartbeat_tlog(path: Path) -> Path:
@@ -277,14 +289,21 @@ def _mission(tmp: Path, name: str = "m.yaml") -> Path:
     processes, so the setpoints reach the mocks on time on a loaded 2-core machine (the
     fit sees the station's send times; late arrivals in bursts look like a slower loop)."""
     base = load_mission(WAYPOINTS).spec
-    m = load_mission(WAYPOINTS).with_updates({
-        "vehicle_defaults": {"model": MOCK_MODEL, "thrust": MOCK_THRUST},
-        "vehicles": [v.model_dump(mode="json", exclude_none=True) for v in base.vehicles[:3]],
-        "team": {"alpha": [0.4, 0.3, 0.3], "R": [1, 1, 1], "edges": [[1, 2], [1, 3]],
-                 "offsets": [list(o) for o in base.team.offsets[:3]]},
-        "initial_states": None,
-        # CI shares 2 cores between two flights and their mocks
-        "failsafe": {"link_timeout_s": 3.0}})
+    m = load_mission(WAYPOINTS).with_updates(
+        {
+            "vehicle_defaults": {"model": MOCK_MODEL, "thrust": MOCK_THRUST},
+            "vehicles": [v.model_dump(mode="json", exclude_none=True) for v in base.vehicles[:3]],
+            "team": {
+                "alpha": [0.4, 0.3, 0.3],
+                "R": [1, 1, 1],
+                "edges": [[1, 2], [1, 3]],
+                "offsets": [list(o) for o in base.team.offsets[:3]],
+            },
+            "initial_states": None,
+            # CI shares 2 cores between two flights and their mocks
+            "failsafe": {"link_timeout_s": 3.0},
+        }
+    )
     p = tmp / name
     p.write_text(yaml.safe_dump(m.spec.model_dump(mode="json", exclude_none=True), sort_keys=False))
     return p
@@ -364,13 +383,15 @@ def test_identify_recovers_an_injected_link_delay(tmp_path):
     finally:
         mocks.stop()
     _finished(p)
-    delays = [float(line.split("delay")[1].split("[")[0].strip().split()[0])
-              for line in p.stdout.splitlines() if line.strip().startswith("pitch") and "delay" in line]
+    delays = [
+        float(line.split("delay")[1].split("[")[0].strip().split()[0])
+        for line in p.stdout.splitlines()
+        if line.strip().startswith("pitch") and "delay" in line
+    ]
     assert len(delays) >= 2, p.stdout[-3000:]
     print(f"injected {latency} ms, fitted pitch delays {delays} ms")
     assert np.median(delays) == pytest.approx(latency, abs=6.0), delays
     assert _identified(out)["a_theta"] == pytest.approx(MOCK_MODEL["a_theta"], rel=0.05)
-
 
 
 def test_take_sitl_splits_the_passthrough():

@@ -42,7 +42,7 @@ def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
                 deps |= {a.name for a in node.names}
             elif isinstance(node, ast.ImportFrom):
                 if node.level:
-                    base = package[:len(package) - node.level + 1]
+                    base = package[: len(package) - node.level + 1]
                     mod = ".".join(base + ([node.module] if node.module else []))
                 else:
                     mod = node.module or ""
@@ -138,8 +138,13 @@ def test_imports_point_down_the_layers():
     layers = {layer(m) for m in g}
     assert layers == set(LAYERS) | {"cli"}, layers
     assert layer("gcs.sim.runs") == "sim" and layer("gcs.planning") == "core" and layer("gcs.cli.main") == "cli"
-    bad = sorted(f"{m} ({layer(m)}) -> {d} ({layer(d)})" for m in g if layer(m) != "cli"
-                 for d in g[m] if layer(d) not in LAYERS[layer(m)])
+    bad = sorted(
+        f"{m} ({layer(m)}) -> {d} ({layer(d)})"
+        for m in g
+        if layer(m) != "cli"
+        for d in g[m]
+        if layer(d) not in LAYERS[layer(m)]
+    )
     assert bad == []
 
 

@@ -221,8 +221,9 @@ def test_a_flood_of_400_senders_never_displaces_the_vehicle():
                 await until(lambda: tel.heartbeat is not None, what="vehicle heartbeat")
                 payloads = [b"\xfd", _heartbeat_bytes(1), _heartbeat_bytes(9)]
                 await asyncio.to_thread(_flood, port, 400, payloads)
-                await until(lambda: link.counters.bytes_received >= 400 * sum(map(len, payloads)), 5.0,
-                            "the flood read")
+                await until(
+                    lambda: link.counters.bytes_received >= 400 * sum(map(len, payloads)), 5.0, "the flood read"
+                )
                 assert link.udp_peers == [_address(vehicle)]
                 assert len(link.senders.strangers) <= 64
                 n = len(vehicle.of_type("HEARTBEAT"))

@@ -340,8 +340,11 @@ def test_command_gets_its_ack():
 
 def test_in_progress_ack_keeps_waiting_without_resending():
     def script(m):
-        return [(0.0, mavlink.MAV_RESULT_IN_PROGRESS, 10), (0.3, mavlink.MAV_RESULT_IN_PROGRESS, 60),
-                (0.6, mavlink.MAV_RESULT_ACCEPTED, 100)]
+        return [
+            (0.0, mavlink.MAV_RESULT_IN_PROGRESS, 10),
+            (0.3, mavlink.MAV_RESULT_IN_PROGRESS, 60),
+            (0.6, mavlink.MAV_RESULT_ACCEPTED, 100),
+        ]
 
     async def main():
         link = await open_link("udpin:127.0.0.1:0")
@@ -385,9 +388,7 @@ def test_command_without_ack_fails_after_retries_naming_vehicle_and_command():
 def test_rejected_command_raises_or_returns():
     async def main():
         link = await open_link("udpin:127.0.0.1:0")
-        peer = Peer(
-            f"udpout:127.0.0.1:{port_of(link)}", sysid=2, acks=lambda m: [(0.0, mavlink.MAV_RESULT_DENIED, 0)]
-        )
+        peer = Peer(f"udpout:127.0.0.1:{port_of(link)}", sysid=2, acks=lambda m: [(0.0, mavlink.MAV_RESULT_DENIED, 0)])
         try:
             peer.heartbeat()
             await until(lambda: link.udp_peers, what="peer address")
@@ -514,7 +515,8 @@ def test_two_mock_vehicles_fly_through_one_link():
         try:
             await until(
                 lambda: all(t.global_position and t.attitude and t.heartbeat for t in tels.values()),
-                timeout=5.0, what="mock telemetry",
+                timeout=5.0,
+                what="mock telemetry",
             )
             for s, t in tels.items():
                 x = t.state_enu()

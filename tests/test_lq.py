@@ -58,7 +58,7 @@ def _ode_reference(A, B, Q, R, QT, h, ref, drop_A_term=False):
 
     def rhs(t, y):  # forward in reversed time tau = T - t
         s = y[: m * m].reshape(m, m)
-        p = y[m * m:]
+        p = y[m * m :]
         ds = s @ A + A.T @ s + Q - s @ S @ s
         dp = -(s @ S @ p) - Q @ r_at(T - t) if drop_A_term else (A - S @ s).T @ p - Q @ r_at(T - t)
         return np.concatenate([ds.ravel(), dp])
@@ -67,7 +67,7 @@ def _ode_reference(A, B, Q, R, QT, h, ref, drop_A_term=False):
     ts = np.arange(K, -1, -1) * h
     sol = solve_ivp(rhs, (0, T), y0, t_eval=T - ts, rtol=1e-11, atol=1e-12, method="DOP853")
     Y = sol.y.T[::-1]
-    return Y[:, : m * m].reshape(-1, m, m), Y[:, m * m:]
+    return Y[:, : m * m].reshape(-1, m, m), Y[:, m * m :]
 
 
 @pytest.mark.slow
@@ -94,7 +94,7 @@ def _closed_loop_error(A, B, R, s, p, h, ref):
         for _ in range(n_sub):
             x = Ad @ x + Bd @ u
         errs.append(np.abs(x - ref[k + 1]))
-    return np.max(np.array(errs)[len(errs) // 3: 2 * len(errs) // 3])
+    return np.max(np.array(errs)[len(errs) // 3 : 2 * len(errs) // 3])
 
 
 def test_paper_affine_term_gives_metre_level_errors(team, models):
@@ -123,7 +123,7 @@ def _batch_cost_matrices(sc, QT, ref, h):
     for k in range(K):
         Phi.append(sc.Ad @ Phi[-1])
         g = sc.Ad @ Gam[-1]
-        g[:, k * p:(k + 1) * p] += sc.Bd
+        g[:, k * p : (k + 1) * p] += sc.Bd
         Gam.append(g)
     return Phi, Gam
 
@@ -167,7 +167,7 @@ def test_sampled_law_minimizes_discretized_cost(team, models):
     for k in range(K):
         Dk = np.zeros((Z.shape[0], n))
         Dk[:m] = Gam[k]
-        Dk[m:m + p, k * p:(k + 1) * p] = np.eye(p)
+        Dk[m : m + p, k * p : (k + 1) * p] = np.eye(p)
         ck = np.concatenate([Phi[k] @ x0, np.zeros(p), ref[k], (ref[k + 1] - ref[k]) / h])
         H += Dk.T @ Z @ Dk
         g += Dk.T @ Z @ ck

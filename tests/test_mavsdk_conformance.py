@@ -88,9 +88,11 @@ async def _check(port: int) -> None:
         pv = await first(tel.subscribe_position_velocity_ned(), lambda p: p.velocity.east_m_s > 0.9, 5.0)
         assert abs(pv.velocity.north_m_s) < 0.1
         await off.set_position_ned(PositionNedYaw(2.0, 1.0, -2.0, 0.0))
-        await first(tel.subscribe_position_velocity_ned(),
-                    lambda p: math.dist((p.position.north_m, p.position.east_m, p.position.down_m), (2.0, 1.0, -2.0))
-                    < 0.1, 15.0)
+        await first(
+            tel.subscribe_position_velocity_ned(),
+            lambda p: math.dist((p.position.north_m, p.position.east_m, p.position.down_m), (2.0, 1.0, -2.0)) < 0.1,
+            15.0,
+        )
         await off.stop()
         await act.land()
         await first(tel.subscribe_armed(), lambda a: not a, 15.0)

@@ -118,9 +118,7 @@ async def _fly(port: int) -> None:
         before = await first(tel.subscribe_position_velocity_ned())
         pitch_deg = -5.0  # nose down, facing north
         await off.set_attitude(Attitude(0.0, pitch_deg, 0.0, 0.5 / math.cos(math.radians(pitch_deg))))
-        moved = await first(
-            tel.subscribe_position_velocity_ned(), lambda pv: pv.velocity.north_m_s > 0.5, timeout=3.0
-        )
+        moved = await first(tel.subscribe_position_velocity_ned(), lambda pv: pv.velocity.north_m_s > 0.5, timeout=3.0)
         assert moved.position.north_m > before.position.north_m + 0.1
         assert abs(moved.velocity.east_m_s) < 0.05 and abs(moved.position.east_m - before.position.east_m) < 0.05
         seen = await first(tel.subscribe_attitude_euler(), lambda a: abs(a.pitch_deg - pitch_deg) < 0.3, 2.0)

@@ -36,12 +36,48 @@ WAYPOINTS = ROOT / "missions" / "waypoints.yaml"
 CONFIG_LINE = re.compile(r"gcs\.mock INFO sysid (\d+) config (\{.*\})$")
 
 DOCUMENTED_OPTIONS = {  # `gcs mock` options before the settings were derived: every one must stay
-    "--count", "--base-port", "--host", "--listen", "--gcs", "--sysid", "--home", "--spacing", "--yaw-enu-deg",
-    "--origin", "--autopilot", "--hover", "--thrust-slope", "--tilt-compensation", "--no-tilt-compensation",
-    "--a-theta", "--a-phi", "--a-r", "--mass", "--max-tilt-deg", "--max-yaw-rate-deg", "--thrust-min",
-    "--thrust-max", "--yaw-gain", "--physics-hz", "--offboard-timeout", "--gcs-loss-timeout", "--takeoff-alt",
-    "--climb-speed", "--land-speed", "--latency-ms", "--loss", "--noise", "--gust", "--gust-bound", "--seed",
-    "--faults", "--signing-key-file", "--require-signing", "--params-file", "--in-process", "--parent-pid",
+    "--count",
+    "--base-port",
+    "--host",
+    "--listen",
+    "--gcs",
+    "--sysid",
+    "--home",
+    "--spacing",
+    "--yaw-enu-deg",
+    "--origin",
+    "--autopilot",
+    "--hover",
+    "--thrust-slope",
+    "--tilt-compensation",
+    "--no-tilt-compensation",
+    "--a-theta",
+    "--a-phi",
+    "--a-r",
+    "--mass",
+    "--max-tilt-deg",
+    "--max-yaw-rate-deg",
+    "--thrust-min",
+    "--thrust-max",
+    "--yaw-gain",
+    "--physics-hz",
+    "--offboard-timeout",
+    "--gcs-loss-timeout",
+    "--takeoff-alt",
+    "--climb-speed",
+    "--land-speed",
+    "--latency-ms",
+    "--loss",
+    "--noise",
+    "--gust",
+    "--gust-bound",
+    "--seed",
+    "--faults",
+    "--signing-key-file",
+    "--require-signing",
+    "--params-file",
+    "--in-process",
+    "--parent-pid",
     "--log-level",
 }
 
@@ -84,6 +120,7 @@ def _free_ports(n: int) -> int:
 
 # -- one description -------------------------------------------------------------------------
 
+
 def test_every_field_is_an_option_or_set_by_the_fleet_options() -> None:
     paths = {e.path for e in SETTINGS}
     fleet = {"connection", "home"}  # --gcs / --host / --base-port / --listen, --home / --spacing
@@ -114,23 +151,64 @@ def test_the_options_defaults_are_the_fields_defaults() -> None:
 
 
 def test_options_build_the_fleet_per_vehicle() -> None:
-    cfgs = _configs("--count", "3", "--base-port", "15000", "--sysid", "40", "--spacing", "4", "--seed", "9",
-                    "--params-file", "p{sysid}.json", "--yaw-enu-deg", "30", "--max-tilt-deg", "25",
-                    "--a-r", "4.5", "--autopilot", "ardupilot", "--no-tilt-compensation", "--origin", "46.5,7.25,510",
-                    "--gcs-loss-timeout", "0", "--require-signing", "--signing-key-file", "k.key")
+    cfgs = _configs(
+        "--count",
+        "3",
+        "--base-port",
+        "15000",
+        "--sysid",
+        "40",
+        "--spacing",
+        "4",
+        "--seed",
+        "9",
+        "--params-file",
+        "p{sysid}.json",
+        "--yaw-enu-deg",
+        "30",
+        "--max-tilt-deg",
+        "25",
+        "--a-r",
+        "4.5",
+        "--autopilot",
+        "ardupilot",
+        "--no-tilt-compensation",
+        "--origin",
+        "46.5,7.25,510",
+        "--gcs-loss-timeout",
+        "0",
+        "--require-signing",
+        "--signing-key-file",
+        "k.key",
+    )
     tm = dataclasses.replace(PERSONALITIES["ardupilot"].thrust_map, tilt_compensation=False)
-    want = [MockConfig(sysid=40 + i, connection=f"udpout:127.0.0.1:{15000 + i}", home=(4.0 * i, 0.0, 0.0),
-                       seed=9 + i, params_file=f"p{40 + i}.json", yaw_enu=math.radians(30.0),
-                       limits=ProtectionLimits(max_tilt=math.radians(25.0)), model=VehicleModel(a_r=4.5),
-                       autopilot="ardupilot", thrust_map=tm, origin=(46.5, 7.25, 510.0), gcs_loss_timeout_s=0.0,
-                       require_signing=True, signing_key_file="k.key")
-            for i in range(3)]
+    want = [
+        MockConfig(
+            sysid=40 + i,
+            connection=f"udpout:127.0.0.1:{15000 + i}",
+            home=(4.0 * i, 0.0, 0.0),
+            seed=9 + i,
+            params_file=f"p{40 + i}.json",
+            yaw_enu=math.radians(30.0),
+            limits=ProtectionLimits(max_tilt=math.radians(25.0)),
+            model=VehicleModel(a_r=4.5),
+            autopilot="ardupilot",
+            thrust_map=tm,
+            origin=(46.5, 7.25, 510.0),
+            gcs_loss_timeout_s=0.0,
+            require_signing=True,
+            signing_key_file="k.key",
+        )
+        for i in range(3)
+    ]
     assert cfgs == want
 
 
 def test_build_sets_one_field_of_a_nested_object_or_refuses_naming_it() -> None:
-    c = build(MockConfig, {"model": VehicleModel(a_r=4.0), "model.a_theta": 8.0, "thrust_map.hover": 0.3,
-                           "autopilot": "ardupilot"})
+    c = build(
+        MockConfig,
+        {"model": VehicleModel(a_r=4.0), "model.a_theta": 8.0, "thrust_map.hover": 0.3, "autopilot": "ardupilot"},
+    )
     assert c.model == VehicleModel(a_theta=8.0, a_r=4.0)  # the whole object given, one field replaced
     assert c.thrust_map == dataclasses.replace(PERSONALITIES["ardupilot"].thrust_map, hover=0.3)
     with pytest.raises(SettingError, match="unknown setting model.g"):  # not a setting of the model
@@ -154,7 +232,8 @@ def _cli_values(e: Entry) -> st.SearchStrategy[str]:
         return st.sampled_from(s.choices)
     if kind == tuple[float, float, float]:
         return st.tuples(st.floats(-90, 90), st.floats(-180, 180), st.floats(-500, 9000)).map(
-            lambda t: ",".join(repr(v) for v in t))
+            lambda t: ",".join(repr(v) for v in t)
+        )
     if e.path == "faults":
         return st.sampled_from(["", "dup=0.25", "jitter_ms=40,reorder=0.1"])
     return st.sampled_from(["a.key", "dir/{sysid}.json"])
@@ -163,8 +242,10 @@ def _cli_values(e: Entry) -> st.SearchStrategy[str]:
 @settings(max_examples=150, deadline=None)
 @given(data=st.data(), count=st.integers(1, 3))
 def test_any_option_values_reach_the_config_and_its_json_unchanged(data: st.DataObject, count: int) -> None:
-    chosen = data.draw(st.lists(st.sampled_from([e for e in SETTINGS if e.kind is not bool]), unique=True,
-                                max_size=12), label="settings")
+    chosen = data.draw(
+        st.lists(st.sampled_from([e for e in SETTINGS if e.kind is not bool]), unique=True, max_size=12),
+        label="settings",
+    )
     args: list[str] = ["--count", str(count)]
     typed: dict[str, str] = {}
     for e in chosen:
@@ -206,6 +287,7 @@ def test_any_option_values_reach_the_config_and_its_json_unchanged(data: st.Data
 
 
 # -- the serialized form ---------------------------------------------------------------------
+
 
 @settings(max_examples=200, deadline=None)
 @given(data=st.data())
@@ -273,14 +355,17 @@ def test_an_unknown_or_invalid_field_is_refused_naming_it(form: dict, needle: st
     assert needle in str(info.value)
 
 
-@pytest.mark.parametrize("text,needle", [
-    ('{"yaw_enu": NaN}', "yaw_enu must be finite"),
-    ('{"latency_ms": Infinity}', "latency_ms must be finite"),
-    ("[1, 2]", "must be a JSON object"),
-    ('{"sysid": 3', "not valid JSON"),
-    ("", "not valid JSON"),
-    ("[" * 100000, "not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ('{"yaw_enu": NaN}', "yaw_enu must be finite"),
+        ('{"latency_ms": Infinity}', "latency_ms must be finite"),
+        ("[1, 2]", "must be a JSON object"),
+        ('{"sysid": 3', "not valid JSON"),
+        ("", "not valid JSON"),
+        ("[" * 100000, "not valid JSON"),
+    ],
+)
 def test_what_is_not_a_config_is_refused(text: str, needle: str) -> None:
     with pytest.raises(SettingError, match=re.escape(needle)):
         MockConfig.from_json(text)
@@ -300,6 +385,7 @@ def test_a_python_caller_is_held_to_the_same_ranges() -> None:
 
 
 # -- what a child process receives -----------------------------------------------------------
+
 
 def _run_until_ready(cmd: list[str], n: int, timeout: float = 60.0) -> tuple[list[str], str, int]:
     """Start ``cmd``, read ``n`` READY lines, SIGTERM it; (READY lines, stderr, exit code)."""
@@ -322,20 +408,65 @@ def test_gcs_mock_count_n_children_run_the_options_unchanged() -> None:
     one the options describe, bit for bit (floats that decimal text does not hold exactly
     included), and what this test expects from the options alone."""
     base = _free_ports(2)
-    args = ["--count", "2", "--base-port", str(base), "--listen", "--sysid", "21", "--spacing", "3",
-            "--yaw-enu-deg", "33.3", "--autopilot", "ardupilot", "--hover", "0.41", "--no-tilt-compensation",
-            "--a-theta", "7.5", "--mass", "0.031", "--max-tilt-deg", "30", "--latency-ms", "12.5", "--seed", "5",
-            "--faults", "dup=0.05", "--origin", "46.1,7.2,500", "--offboard-timeout", "2.5", "--physics-hz", "250"]
+    args = [
+        "--count",
+        "2",
+        "--base-port",
+        str(base),
+        "--listen",
+        "--sysid",
+        "21",
+        "--spacing",
+        "3",
+        "--yaw-enu-deg",
+        "33.3",
+        "--autopilot",
+        "ardupilot",
+        "--hover",
+        "0.41",
+        "--no-tilt-compensation",
+        "--a-theta",
+        "7.5",
+        "--mass",
+        "0.031",
+        "--max-tilt-deg",
+        "30",
+        "--latency-ms",
+        "12.5",
+        "--seed",
+        "5",
+        "--faults",
+        "dup=0.05",
+        "--origin",
+        "46.1,7.2,500",
+        "--offboard-timeout",
+        "2.5",
+        "--physics-hz",
+        "250",
+    ]
     lines, err, code = _run_until_ready([sys.executable, "-m", "gcs", "mock", *args], 2)
     assert all(ln.startswith("READY sysid=") for ln in lines), (lines, err[-2000:])
     assert code == 0, err[-2000:]
     tm = dataclasses.replace(PERSONALITIES["ardupilot"].thrust_map, hover=0.41, tilt_compensation=False)
-    want = {21 + i: MockConfig(sysid=21 + i, connection=f"udpin:127.0.0.1:{base + i}", home=(3.0 * i, 0.0, 0.0),
-                               yaw_enu=math.radians(33.3), origin=(46.1, 7.2, 500.0), autopilot="ardupilot",
-                               model=VehicleModel(a_theta=7.5, mass=0.031), thrust_map=tm,
-                               limits=ProtectionLimits(max_tilt=math.radians(30.0)), latency_ms=12.5, seed=5 + i,
-                               faults="dup=0.05", offboard_timeout_s=2.5, physics_hz=250.0)
-            for i in range(2)}
+    want = {
+        21 + i: MockConfig(
+            sysid=21 + i,
+            connection=f"udpin:127.0.0.1:{base + i}",
+            home=(3.0 * i, 0.0, 0.0),
+            yaw_enu=math.radians(33.3),
+            origin=(46.1, 7.2, 500.0),
+            autopilot="ardupilot",
+            model=VehicleModel(a_theta=7.5, mass=0.031),
+            thrust_map=tm,
+            limits=ProtectionLimits(max_tilt=math.radians(30.0)),
+            latency_ms=12.5,
+            seed=5 + i,
+            faults="dup=0.05",
+            offboard_timeout_s=2.5,
+            physics_hz=250.0,
+        )
+        for i in range(2)
+    }
     assert _logged(err) == want
     assert want == {c.sysid: c for c in _configs(*args)}
 
@@ -348,13 +479,17 @@ def test_dry_run_mocks_run_the_mission_extra_and_per_vehicle_settings_unchanged(
     from gcs.mission import load_mission
     from gcs.station.dryrun import start_dry_run
 
-    m = load_mission(WAYPOINTS).with_updates({
-        "vehicle_defaults": {"model": {"a_theta": 7.25, "mass": 0.031},
-                             "thrust": {"hover": 0.45, "slope": 20.5, "tilt_compensation": False},
-                             "protection": {"max_tilt_deg": 33.3, "thrust_max": 0.9}},
-        "origin": {"lat": 45.5, "lon": -73.25, "alt": 30.0},
-        "path": {"heading_deg": 20.0},
-    })
+    m = load_mission(WAYPOINTS).with_updates(
+        {
+            "vehicle_defaults": {
+                "model": {"a_theta": 7.25, "mass": 0.031},
+                "thrust": {"hover": 0.45, "slope": 20.5, "tilt_compensation": False},
+                "protection": {"max_tilt_deg": 33.3, "thrust_max": 0.9},
+            },
+            "origin": {"lat": 45.5, "lon": -73.25, "alt": 30.0},
+            "path": {"heading_deg": 20.0},
+        }
+    )
     log = tmp_path / "mocks.log"
     extra = {"latency_ms": 12.5, "faults": "dup=0.05", "gcs_loss_timeout_s": 3.0}
     per_vehicle = {2: {"yaw_enu": 0.1 + 0.2, "seed": 11, "home": (1.0 / 3.0, -2.0, 0.0), "model.a_r": 4.0}}
@@ -386,13 +521,18 @@ def test_gcs_fly_dry_run_mocks_run_the_missions_vehicle_settings(tmp_path: Path)
 
     from gcs.mission import load_mission
 
-    mission = write_mission(tmp_path, {
-        "vehicle_defaults": {"model": {"a_theta": 7.25, "a_r": 4.5},
-                             "thrust": {"hover": 0.45, "tilt_compensation": False},
-                             "protection": {"max_tilt_deg": 33.3, "max_yaw_rate_deg_s": 200.0}},
-        "origin": {"lat": -33.9, "lon": 151.2, "alt": 40.0},
-        "path": {"heading_deg": -30.0},
-    })
+    mission = write_mission(
+        tmp_path,
+        {
+            "vehicle_defaults": {
+                "model": {"a_theta": 7.25, "a_r": 4.5},
+                "thrust": {"hover": 0.45, "tilt_compensation": False},
+                "protection": {"max_tilt_deg": 33.3, "max_yaw_rate_deg_s": 200.0},
+            },
+            "origin": {"lat": -33.9, "lon": 151.2, "alt": 40.0},
+            "path": {"heading_deg": -30.0},
+        },
+    )
     m = load_mission(mission)
     out = tmp_path / "flight"
     p = start_gcs("fly", str(mission), "--dry-run", "--out", str(out), cwd=tmp_path)
@@ -418,15 +558,23 @@ def test_gcs_fly_dry_run_mocks_run_the_missions_vehicle_settings(tmp_path: Path)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("form,needle", [
-    ('{"sysid": 3, "bogus": 1}', "unknown field bogus"),
-    ('{"model": {"mass": -1.0}}', "model.mass must be in [0.001, 100], got -1.0"),
-    ('{"limits": {"max_tilt": "wide"}}', "limits.max_tilt must be a number"),
-    ("sysid=3", "not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "form,needle",
+    [
+        ('{"sysid": 3, "bogus": 1}', "unknown field bogus"),
+        ('{"model": {"mass": -1.0}}', "model.mass must be in [0.001, 100], got -1.0"),
+        ('{"limits": {"max_tilt": "wide"}}', "limits.max_tilt must be a number"),
+        ("sysid=3", "not valid JSON"),
+    ],
+)
 def test_a_child_refuses_a_bad_serialized_config_with_exit_2(form: str, needle: str) -> None:
-    p = subprocess.run([sys.executable, "-m", "gcs.cli.mock", "--config-json", form], capture_output=True,
-                       text=True, timeout=60, cwd=ROOT)
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs.cli.mock", "--config-json", form],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert p.returncode == 2, p.stderr
     assert "--config-json" in p.stderr and needle in p.stderr, p.stderr
     assert "READY" not in p.stdout and "Traceback" not in p.stderr
@@ -434,6 +582,11 @@ def test_a_child_refuses_a_bad_serialized_config_with_exit_2(form: str, needle: 
 
 @pytest.mark.slow
 def test_config_json_runs_alone() -> None:
-    p = subprocess.run([sys.executable, "-m", "gcs.cli.mock", "--config-json", "{}", "--latency-ms", "5"],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs.cli.mock", "--config-json", "{}", "--latency-ms", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert p.returncode == 2 and "do not combine it with --latency-ms" in p.stderr, p.stderr

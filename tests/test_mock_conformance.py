@@ -143,8 +143,9 @@ def _fly_away(st: Station, q: list[float], thrust: float, north_m: float) -> Non
 @pytest.mark.slow
 def test_px4_offboard_loss_returns_home_with_com_obl_rc_act_3(heard) -> None:
     st = heard()
-    st.conn.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", encode_param_value(3, M.MAV_PARAM_TYPE_INT32, "bytewise"),
-                               M.MAV_PARAM_TYPE_INT32)
+    st.conn.mav.param_set_send(
+        SYSID, 1, b"COM_OBL_RC_ACT", encode_param_value(3, M.MAV_PARAM_TYPE_INT32, "bytewise"), M.MAV_PARAM_TYPE_INT32
+    )
     st.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
     _set_param(st, "RTL_RETURN_ALT", 2.0, M.MAV_PARAM_TYPE_REAL32)  # PX4's 60 m would take minutes
     takeoff(st, 1.0)
@@ -204,7 +205,8 @@ class _TargetStream:
             mask, frame, pos, vel, yaw = self.args
             with self.st._lock:
                 self.st.conn.mav.set_position_target_local_ned_send(
-                    0, SYSID, 1, frame, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0)
+                    0, SYSID, 1, frame, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0
+                )
             self._stop.wait(0.05)
 
     def stop(self) -> None:
@@ -239,8 +241,11 @@ def test_px4_offboard_velocity_and_position_targets(heard) -> None:
         assert lp.vy == pytest.approx(0.5, abs=0.05) and abs(lp.vx) < 0.05
         # a position about home, NED, and a heading
         targets.set(POSITION, M.MAV_FRAME_LOCAL_NED, pos=(-1.0, 2.0, -1.5), yaw=math.pi / 2)
-        lp = st.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (-1.0, 2.0, -1.5)) < 0.05
-                     and math.hypot(m.vx, m.vy) < 0.05, timeout=15.0)
+        lp = st.wait(
+            "LOCAL_POSITION_NED",
+            lambda m: math.dist((m.x, m.y, m.z), (-1.0, 2.0, -1.5)) < 0.05 and math.hypot(m.vx, m.vy) < 0.05,
+            timeout=15.0,
+        )
         assert st.wait("ATTITUDE").yaw == pytest.approx(math.pi / 2, abs=0.02)
         assert st.wait("HEARTBEAT").custom_mode == OFFBOARD
     finally:

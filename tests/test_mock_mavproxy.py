@@ -35,9 +35,21 @@ class MavProxy:
     def __init__(self, master: str, cwd: Path) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.p = subprocess.Popen(
-            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master={master}", "--state-basedir", str(cwd),
-             "--no-state"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd, env=env,
+            [
+                sys.executable,
+                "-m",
+                "MAVProxy.mavproxy",
+                f"--master={master}",
+                "--state-basedir",
+                str(cwd),
+                "--no-state",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=cwd,
+            env=env,
             start_new_session=True,
         )
         self.lines: list[str] = []

@@ -164,8 +164,9 @@ def test_parameter_file_keeps_values_across_restarts(tmp_path: Path) -> None:
             if attempt == 0:
                 assert _read(st, "MPC_XY_CRUISE").param_value == 5.0
                 _set(st, "MPC_XY_CRUISE", 7.5, M.MAV_PARAM_TYPE_REAL32)
-                _set(st, "MAV_SYS_ID", encode_param_value(42, M.MAV_PARAM_TYPE_INT32, "bytewise"),
-                     M.MAV_PARAM_TYPE_INT32)
+                _set(
+                    st, "MAV_SYS_ID", encode_param_value(42, M.MAV_PARAM_TYPE_INT32, "bytewise"), M.MAV_PARAM_TYPE_INT32
+                )
             else:
                 assert _read(st, "MPC_XY_CRUISE").param_value == 7.5
                 m = _read(st, "MAV_SYS_ID")  # the identity comes from --sysid
@@ -189,7 +190,10 @@ def test_parameter_file_of_another_autopilot_is_refused(tmp_path: Path) -> None:
     # the command line reports it without a traceback and exits 2
     proc = subprocess.run(
         [sys.executable, "-m", "gcs", "mock", "--params-file", str(path), "--gcs", "udpout:127.0.0.1:9"],
-        check=False, capture_output=True, text=True, timeout=30,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert proc.returncode == 2 and "parameter file" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -216,17 +220,32 @@ def test_ardupilot_table_matches_arducopter_sitl(tmp_path: Path) -> None:
     binary = _sitl_binary()
     instance = 9
     proc = subprocess.Popen(
-        [str(binary), "--model", "+", "--speedup", "1", "--instance", str(instance), "--sysid", "3",
-         "--home", f"{DEFAULT_ORIGIN[0]},{DEFAULT_ORIGIN[1]},{DEFAULT_ORIGIN[2]},0", "-w"],
-        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [
+            str(binary),
+            "--model",
+            "+",
+            "--speedup",
+            "1",
+            "--instance",
+            str(instance),
+            "--sysid",
+            "3",
+            "--home",
+            f"{DEFAULT_ORIGIN[0]},{DEFAULT_ORIGIN[1]},{DEFAULT_ORIGIN[2]},0",
+            "-w",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     try:
         conn = None
         deadline = time.monotonic() + 20
         while conn is None:
             try:
-                conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{5760 + 10 * instance}", source_system=255,
-                                                  source_component=190, retries=0)
+                conn = mavutil.mavlink_connection(
+                    f"tcp:127.0.0.1:{5760 + 10 * instance}", source_system=255, source_component=190, retries=0
+                )
             except OSError:
                 assert time.monotonic() < deadline, "SITL did not open its TCP port"
                 time.sleep(0.5)
@@ -239,8 +258,9 @@ def test_ardupilot_table_matches_arducopter_sitl(tmp_path: Path) -> None:
             m = None
             for _ in range(3):
                 conn.mav.param_request_read_send(3, 1, name.encode(), -1)
-                m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=2,
-                                    condition=f"PARAM_VALUE.param_id=='{name}'")
+                m = conn.recv_match(
+                    type="PARAM_VALUE", blocking=True, timeout=2, condition=f"PARAM_VALUE.param_id=='{name}'"
+                )
                 if m is not None:
                     break
             assert m is not None, f"SITL has no {name}"

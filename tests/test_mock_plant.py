@@ -24,8 +24,9 @@ from gcs.model import VehicleModel
 MODELS = [VehicleModel(), VehicleModel(a_theta=7.0, a_phi=13.0, a_r=3.0, mass=0.05)]
 
 
-def rk4_reference(model: VehicleModel, x0: np.ndarray, u: np.ndarray, T: float, accel: np.ndarray | None = None,
-                  h: float = 2e-4) -> np.ndarray:
+def rk4_reference(
+    model: VehicleModel, x0: np.ndarray, u: np.ndarray, T: float, accel: np.ndarray | None = None, h: float = 2e-4
+) -> np.ndarray:
     """x' = A x + B u (+ a constant acceleration on the velocities) by classical RK4 at a
     fixed step of at most ``h`` s (local error (a h)^5 / 120 ~ 3e-16 for a = 13 1/s)."""
     A, B = model.matrices()
@@ -118,8 +119,12 @@ def _script(on_grid: bool) -> list[tuple[float, str, object]]:
     land, disarm; and 50 Hz telemetry reads. ``on_grid``: every time on the 200 Hz grid."""
     rng = np.random.default_rng(1)
     ev: list[tuple[float, str, object]] = [(T0 + k + 0.0004, "hb", None) for k in range(31)]
-    ev += [(T0 + 1.003, "arm", None), (T0 + 1.2037, "takeoff", None), (T0 + 8.5011, "offboard", None),
-           (T0 + 21.0071, "land", None)]
+    ev += [
+        (T0 + 1.003, "arm", None),
+        (T0 + 1.2037, "takeoff", None),
+        (T0 + 8.5011, "offboard", None),
+        (T0 + 21.0071, "land", None),
+    ]
     t = T0 + 7.0
     while t < T0 + 18.0:
         s = t - T0
@@ -175,8 +180,12 @@ def test_event_driven_flight_on_the_physics_grid_equals_fixed_rate_stepping() ->
     _t, modes_a, xa = _fly(script, fixed_rate=True)
     _, modes_b, xb = _fly(script, fixed_rate=False)
     assert modes_a == modes_b
-    assert {"AUTO.TAKEOFF/takeoff/True", "OFFBOARD/offboard/True", "AUTO.LOITER/hold/True",
-            "AUTO.LAND/land/True"} <= set(modes_a)
+    assert {
+        "AUTO.TAKEOFF/takeoff/True",
+        "OFFBOARD/offboard/True",
+        "AUTO.LOITER/hold/True",
+        "AUTO.LAND/land/True",
+    } <= set(modes_a)
     np.testing.assert_allclose(xb, xa, rtol=0, atol=1e-12)
 
 

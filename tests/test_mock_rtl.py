@@ -30,8 +30,13 @@ def _vehicle(autopilot: str, param: str, value: float) -> tuple[mv.MockAutopilot
     return mv.MockAutopilot(cfg, T0, settings=store.settings), store
 
 
-def _fly(ap: mv.MockAutopilot, t: float, until: float, target: tuple[float, float, float] | None = None,
-         trace: list | None = None) -> float:
+def _fly(
+    ap: mv.MockAutopilot,
+    t: float,
+    until: float,
+    target: tuple[float, float, float] | None = None,
+    trace: list | None = None,
+) -> float:
     """Advance from ``t`` to ``until`` s: the station's heartbeat at 1 Hz, a position
     target at 10 Hz if given, the state sampled at 20 Hz into ``trace``."""
     k = 0
@@ -67,10 +72,13 @@ def _away(ap: mv.MockAutopilot) -> float:
     return t
 
 
-@pytest.mark.parametrize(("autopilot", "param", "value", "alt_m"), [
-    ("px4", "RTL_RETURN_ALT", 3.0, 3.0),
-    ("ardupilot", "RTL_ALT", 300, 3.0),
-])
+@pytest.mark.parametrize(
+    ("autopilot", "param", "value", "alt_m"),
+    [
+        ("px4", "RTL_RETURN_ALT", 3.0, 3.0),
+        ("ardupilot", "RTL_ALT", 300, 3.0),
+    ],
+)
 def test_return_climbs_to_the_return_altitude_then_flies_home(autopilot, param, value, alt_m) -> None:
     ap, _ = _vehicle(autopilot, param, value)
     t = _away(ap)
@@ -99,10 +107,13 @@ def test_return_climbs_to_the_return_altitude_then_flies_home(autopilot, param, 
     assert texts.index("return altitude reached: returning") < texts.index("home reached: landing")
 
 
-@pytest.mark.parametrize(("autopilot", "param", "value"), [
-    ("px4", "RTL_RETURN_ALT", 0.5),
-    ("ardupilot", "RTL_ALT", 50),
-])
+@pytest.mark.parametrize(
+    ("autopilot", "param", "value"),
+    [
+        ("px4", "RTL_RETURN_ALT", 0.5),
+        ("ardupilot", "RTL_ALT", 50),
+    ],
+)
 def test_a_vehicle_above_the_return_altitude_returns_at_its_own(autopilot, param, value) -> None:
     ap, _ = _vehicle(autopilot, param, value)
     t = _away(ap)

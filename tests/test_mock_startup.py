@@ -18,9 +18,22 @@ from gcs.mock.spawn import spawn_configs, stop_mocks
 
 ROOT = Path(__file__).resolve().parents[1]
 
-NOT_IN_A_MOCK = ("scipy", "pydantic", "pydantic_core", "matplotlib", "numba", "llvmlite", "yaml", "asyncio",
-                 "aiohttp", "pymavlink.mavutil", "gcs.mission", "gcs.mavlink.link", "gcs.mavlink.commands",
-                 "gcs.station")
+NOT_IN_A_MOCK = (
+    "scipy",
+    "pydantic",
+    "pydantic_core",
+    "matplotlib",
+    "numba",
+    "llvmlite",
+    "yaml",
+    "asyncio",
+    "aiohttp",
+    "pymavlink.mavutil",
+    "gcs.mission",
+    "gcs.mavlink.link",
+    "gcs.mavlink.commands",
+    "gcs.station",
+)
 """Modules a mock vehicle must not import: the station's, the solvers', the schema's."""
 
 
@@ -54,6 +67,11 @@ def test_running_mock_process_maps_no_scipy_or_pydantic():
     finally:
         stop_mocks(procs)
     assert "numpy" in maps  # the check sees the site-packages extensions at all
-    loaded = sorted({pkg for pkg in ("scipy", "pydantic_core", "matplotlib", "numba", "llvmlite", "yaml")
-                     if f"/{pkg}/" in maps or f"/_{pkg}" in maps})
+    loaded = sorted(
+        {
+            pkg
+            for pkg in ("scipy", "pydantic_core", "matplotlib", "numba", "llvmlite", "yaml")
+            if f"/{pkg}/" in maps or f"/_{pkg}" in maps
+        }
+    )
     assert loaded == []

@@ -420,8 +420,9 @@ def test_set_message_interval_changes_attitude_rate(fly) -> None:
     assert st.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100_000) == M.MAV_RESULT_ACCEPTED
     st.latest("ATTITUDE")
     assert _rate_hz(st.collect("ATTITUDE", 1.0)) == pytest.approx(10.0, rel=0.1)
-    st.conn.mav.command_long_send(SYSID, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ATTITUDE,
-                                  0, 0, 0, 0, 0, 0)
+    st.conn.mav.command_long_send(
+        SYSID, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0
+    )
     assert st.wait("MESSAGE_INTERVAL", lambda m: m.message_id == M.MAVLINK_MSG_ID_ATTITUDE).interval_us == 100_000
     assert st.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1) == M.MAV_RESULT_ACCEPTED
     st.collect("ATTITUDE", 0.1)
@@ -538,8 +539,20 @@ def test_cli_runs_a_team_and_stops_cleanly() -> None:
     import sys
 
     a, b = _two_stations()
-    cmd = [sys.executable, "-m", "gcs", "mock", "--count", "2", "--base-port", str(a.port), "--sysid", "21",
-           "--spacing", "3"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcs",
+        "mock",
+        "--count",
+        "2",
+        "--base-port",
+        str(a.port),
+        "--sysid",
+        "21",
+        "--spacing",
+        "3",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         lines = [proc.stdout.readline() for _ in range(2)]

@@ -39,18 +39,26 @@ CLASSES = [
 ]
 
 _INT_RANGES = {
-    "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
-    "uint16_t": (0, 2**16 - 1), "int16_t": (-(2**15), 2**15 - 1),
-    "uint32_t": (0, 2**32 - 1), "int32_t": (-(2**31), 2**31 - 1),
-    "uint64_t": (0, 2**64 - 1), "int64_t": (-(2**63), 2**63 - 1),
+    "uint8_t": (0, 2**8 - 1),
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint64_t": (0, 2**64 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
 }
 
 
 def _scalar(ftype: str) -> st.SearchStrategy:
     """Values of one field type, zeros often (they exercise the truncation)."""
     if ftype == "float":
-        return st.one_of(st.just(0.0), st.just(-0.0), st.floats(width=32), st.floats(allow_nan=False, width=64,
-                                                                                    min_value=-1e30, max_value=1e30))
+        return st.one_of(
+            st.just(0.0),
+            st.just(-0.0),
+            st.floats(width=32),
+            st.floats(allow_nan=False, width=64, min_value=-1e30, max_value=1e30),
+        )
     lo, hi = _INT_RANGES[ftype]
     return st.one_of(st.just(0), st.integers(lo, hi))
 
@@ -94,7 +102,10 @@ def test_packed_bytes_are_pymavlinks(case) -> None:
     theirs.send(cls(*fields))
     assert ours.file.getvalue() == theirs.file.getvalue()
     assert (ours.seq, ours.total_packets_sent, ours.total_bytes_sent) == (
-        theirs.seq, theirs.total_packets_sent, theirs.total_bytes_sent)
+        theirs.seq,
+        theirs.total_packets_sent,
+        theirs.total_bytes_sent,
+    )
 
 
 def test_truncation_keeps_one_byte_and_parses_back() -> None:
@@ -134,8 +145,9 @@ def test_signed_and_mavlink1_packets_are_pymavlinks() -> None:
     assert ours.file.getvalue()[2] & mavlink.MAVLINK_IFLAG_SIGNED
     plain, ref = _pair(3, 1, 0)
     lay = Layout(mavlink.MAVLink_attitude_message)
-    assert Packed(lay, *fields).pack(plain, force_mavlink1=True) == mavlink.MAVLink_attitude_message(
-        *fields).pack(ref, force_mavlink1=True)
+    assert Packed(lay, *fields).pack(plain, force_mavlink1=True) == mavlink.MAVLink_attitude_message(*fields).pack(
+        ref, force_mavlink1=True
+    )
     assert Packed(lay, *fields).pack(plain, force_mavlink1=True)[0] == 0xFE
 
 
@@ -207,8 +219,11 @@ def test_position_streams_are_the_frames_conversions(noise: float) -> None:
     v = frames.enu_to_ned(ap.plant.velocity) * 100.0
     hdg = math.degrees(frames.yaw_enu_to_ned(ap.plant.yaw)) % 360.0
     assert (gpi.lat, gpi.lon, gpi.alt, gpi.relative_alt) == (
-        int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(round((pos[2] - ap.home[2]) * 1000)))
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        int(round(alt * 1000)),
+        int(round((pos[2] - ap.home[2]) * 1000)),
+    )
     assert (gpi.vx, gpi.vy, gpi.vz) == tuple(int(round(c)) for c in v)
     assert gpi.hdg == int(round(hdg * 100)) % 36000
     assert tel.rng.bit_generator.state == ref_rng.bit_generator.state  # the same draws, no more

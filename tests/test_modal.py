@@ -58,8 +58,12 @@ def test_modal_pareto_law_equals_dense_recursion(axis, design):
     assert np.abs(law.k - want.k).max() <= 1e-9 * max(np.abs(want.k).max(), 1e-300)
     x = np.random.default_rng(1).normal(size=pr.A.shape[0])
     for k in (0, K // 2, K - 1):
-        np.testing.assert_allclose(law.apply(k, x), -(want.K[k] @ x + want.k[k]), rtol=0,
-                                   atol=1e-9 * np.abs(want.K).max() * np.abs(x).max() * 10)
+        np.testing.assert_allclose(
+            law.apply(k, x),
+            -(want.K[k] @ x + want.k[k]),
+            rtol=0,
+            atol=1e-9 * np.abs(want.K).max() * np.abs(x).max() * 10,
+        )
 
 
 def test_different_models_fall_back_to_one_dense_block():
@@ -117,6 +121,7 @@ def test_formation_reference_gives_the_law_of_its_dense_form(game, design):
     reference as a dense (K+1, N, 10) array; modal, per-drone and dense bases."""
     from gcs.games import solve_game
     from gcs.reference import FormationReference
+
     rng = np.random.default_rng(3)
     K = 800
     common = _ref(K, 10, seed=4)
@@ -138,6 +143,7 @@ def test_formation_reference_gives_the_law_of_its_dense_form(game, design):
 def test_block_reference_shapes_are_checked():
     from gcs.errors import ShapeError
     from gcs.reference import BlockReference, FormationReference
+
     r = BlockReference.of(_ref(10, 6).reshape(11, 2, 3))
     assert r.shape == (11, 2, 3)
     np.testing.assert_array_equal(r.dense(), _ref(10, 6).reshape(11, 2, 3))

@@ -102,8 +102,7 @@ def test_seed_gives_the_same_initial_state_and_flight(short):
     alone = mc.run_sweep(mc.sweep_spec(m, 1, position_std_m=0.2, first_seed=43), workers=1, progress=False)
     assert whole.seeds.tolist() == list(range(40, 46))
     assert whole.figures[3].tobytes() == alone.figures[0].tobytes()
-    assert whole.column("initial_error_m")[3] == pytest.approx(np.max(np.linalg.norm(0.2 * draw, axis=1)),
-                                                                rel=1e-12)
+    assert whole.column("initial_error_m")[3] == pytest.approx(np.max(np.linalg.norm(0.2 * draw, axis=1)), rel=1e-12)
 
 
 def test_zero_error_flight_is_run_mission(short):
@@ -126,8 +125,9 @@ def test_zero_error_flight_is_run_mission(short):
 
 
 def _gcs(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.slow
@@ -152,15 +152,18 @@ def test_cli_on_cluster_matches_local_pool(short, cluster, tmp_path):
     assert "tatd_3d_m" in local.stdout and "flights/s" in local.stdout
 
 
-@pytest.mark.parametrize(("args", "option", "allowed"), [
-    (("--flights", "0"), "--flights", "1<=x<=1000000"),
-    (("--position-std", "-0.1"), "--position-std", "0.0<=x<=10.0"),
-    (("--position-std", "inf"), "--position-std", "0.0<=x<=10.0"),
-    (("--noise-std", "nan"), "--noise-std", "0.0<=x<=1.0"),
-    (("--chunk", "0"), "--chunk", "1<=x<=1000000"),
-    (("--seed", "-1"), "--seed", "0<=x<=4294967295"),
-    (("--workers", "2", "--scheduler", "tcp://127.0.0.1:9"), "--workers", "give one or the other"),
-])
+@pytest.mark.parametrize(
+    ("args", "option", "allowed"),
+    [
+        (("--flights", "0"), "--flights", "1<=x<=1000000"),
+        (("--position-std", "-0.1"), "--position-std", "0.0<=x<=10.0"),
+        (("--position-std", "inf"), "--position-std", "0.0<=x<=10.0"),
+        (("--noise-std", "nan"), "--noise-std", "0.0<=x<=1.0"),
+        (("--chunk", "0"), "--chunk", "1<=x<=1000000"),
+        (("--seed", "-1"), "--seed", "0<=x<=4294967295"),
+        (("--workers", "2", "--scheduler", "tcp://127.0.0.1:9"), "--workers", "give one or the other"),
+    ],
+)
 def test_bad_options_are_usage_errors(short, tmp_path, args, option, allowed):
     from gcs.cli import sweep as cli_sweep  # its ranges repeat the library's, to check before heavy imports
 

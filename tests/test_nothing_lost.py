@@ -34,8 +34,10 @@ def _child_env() -> dict[str, str]:
 
 def _strict_json(path: Path) -> dict:
     """Parse as strict JSON: NaN / Infinity are not JSON and fail here."""
+
     def bad(c: str) -> None:
         raise ValueError(f"{path}: non-JSON constant {c}")
+
     return json.loads(path.read_text(), parse_constant=bad)
 
 
@@ -70,8 +72,14 @@ def test_summary_write_is_atomic_under_a_size_limit(tmp_path):
     old.write_text(json.dumps({"outcome": "old"}))
     script = tmp_path / "atomic.py"
     script.write_text(ATOMIC)
-    out = subprocess.run([sys.executable, str(script), str(old)], capture_output=True, text=True,
-                         env=_child_env(), timeout=60, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, str(script), str(old)],
+        capture_output=True,
+        text=True,
+        env=_child_env(),
+        timeout=60,
+        check=True,
+    ).stdout.split()
     assert out == ["failed", "EFBIG", "failed", "EFBIG"]
     assert _strict_json(old) == {"outcome": "old"}
     assert _strict_json(tmp_path / "small.json") == {"n": 3, "tatd": None}
@@ -108,8 +116,14 @@ def test_tlog_degrades_and_resumes_when_space_comes_back(tmp_path):
     path = tmp_path / "r.tlog"
     script = tmp_path / "resume.py"
     script.write_text(RESUME)
-    out = subprocess.run([sys.executable, str(script), str(path)], capture_output=True, text=True,
-                         env=_child_env(), timeout=60, check=True)
+    out = subprocess.run(
+        [sys.executable, str(script), str(path)],
+        capture_output=True,
+        text=True,
+        env=_child_env(),
+        timeout=60,
+        check=True,
+    )
     r = json.loads(out.stdout)
     n_fit = 1000 // 32  # 32-byte records (8 + 12 framing + 12 payload)
     assert r["ok"] == list(range(n_fit)) + list(range(60, 100))
@@ -123,6 +137,7 @@ def _limit_fsize(soft: int):
     def pre() -> None:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() then fails with EFBIG
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, resource.RLIM_INFINITY))
+
     return pre
 
 
@@ -145,9 +160,16 @@ def test_flight_flies_on_when_its_log_cannot_be_written(tmp_path):
     mission = short_mission(tmp_path)
     out = tmp_path / "flight"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
-                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                         start_new_session=True, preexec_fn=_limit_fsize(FIRST_LIMIT))
+    p = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        start_new_session=True,
+        preexec_fn=_limit_fsize(FIRST_LIMIT),
+    )
     lines: list[str] = []
     try:
         lines += wait_for_line(p, "gcs: log-degraded:", 120)

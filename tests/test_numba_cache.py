@@ -20,8 +20,7 @@ print(repr(config.CACHE_DIR))
 def _cache_dir(py_file: str, home: str) -> str:
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
     env["HOME"] = home
-    done = subprocess.run([sys.executable, "-c", _PROBE, py_file], env=env, capture_output=True, text=True,
-                          timeout=120)
+    done = subprocess.run([sys.executable, "-c", _PROBE, py_file], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     return eval(done.stdout.strip())
 

@@ -110,7 +110,9 @@ def test_px4_offboard_round_trip_and_hover_thrust_from_peer():
         router = Router()
         tel = router.add_vehicle(link, 1)
         peer = Peer(
-            f"udpout:127.0.0.1:{link.local_address[1]}", sysid=1, autopilot=PX4,
+            f"udpout:127.0.0.1:{link.local_address[1]}",
+            sysid=1,
+            autopilot=PX4,
             params={"MPC_THR_HOVER": (0.42, REAL32)},
         )
         try:
@@ -160,8 +162,11 @@ def _guid_case(value: float | None, *, allow_set: bool, set_allowed: bool = True
         link = await open_link("udpin:127.0.0.1:0")
         params = {} if value is None else {"GUID_OPTIONS": (value, ptype)}
         peer = Peer(
-            f"udpout:127.0.0.1:{link.local_address[1]}", sysid=1, autopilot=APM,
-            params=params, param_set_allowed=set_allowed,
+            f"udpout:127.0.0.1:{link.local_address[1]}",
+            sysid=1,
+            autopilot=APM,
+            params=params,
+            param_set_allowed=set_allowed,
         )
         try:
             peer.heartbeat()
@@ -224,7 +229,9 @@ def test_ardupilot_preflight_against_peer():
         router = Router()
         tel = router.add_vehicle(link, 1)
         peer = Peer(
-            f"udpout:127.0.0.1:{link.local_address[1]}", sysid=1, autopilot=APM,
+            f"udpout:127.0.0.1:{link.local_address[1]}",
+            sysid=1,
+            autopilot=APM,
             params={"GUID_OPTIONS": (8.0, INT32)},
         )
         try:
@@ -321,7 +328,12 @@ def test_ardupilot_refuses_a_thrust_map_it_would_read_otherwise():
     root = Path(__file__).resolve().parents[1]
     sitl = load_mission(root / "missions" / "sitl-arducopter.yaml")
     assert sitl.thrust_field(sitl.vehicles()[0]) == (True, "vehicle_defaults.thrust")
-    bare = sitl.with_updates({"vehicles": [dict(v.model_dump(mode="json"), thrust={"hover": 0.4, "slope": 20,
-                                                                                    "tilt_compensation": False})
-                                           for v in sitl.vehicles()]})
+    bare = sitl.with_updates(
+        {
+            "vehicles": [
+                dict(v.model_dump(mode="json"), thrust={"hover": 0.4, "slope": 20, "tilt_compensation": False})
+                for v in sitl.vehicles()
+            ]
+        }
+    )
     assert bare.thrust_field(bare.vehicles()[1]) == (True, "vehicles[1].thrust")

@@ -36,8 +36,16 @@ HOT = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
 """The 50 Hz streams: 83 % of the station's received messages."""
 
 
-def _packet(msgid: int, payload: bytes, *, v1: bool = False, seq: int = 7, sysid: int = 3, compid: int = 1,
-            crc_extra: int | None = None) -> bytes:
+def _packet(
+    msgid: int,
+    payload: bytes,
+    *,
+    v1: bool = False,
+    seq: int = 7,
+    sysid: int = 3,
+    compid: int = 1,
+    crc_extra: int | None = None,
+) -> bytes:
     """A MAVLink packet with exactly ``payload`` (any length: truncated or not)."""
     cls = mavlink.mavlink_map.get(msgid)
     extra = cls.crc_extra if crc_extra is None else crc_extra
@@ -89,6 +97,7 @@ def _same(data: bytes, datagram: bool = True, ref=None, fast=None) -> tuple[list
 
 # -- every message type, MAVLink 1 and 2, full, truncated, extended --------------------------
 
+
 def test_every_message_of_the_dialect_decodes_as_pymavlink_decodes_it():
     rng = random.Random(14)
     n = 0
@@ -114,14 +123,16 @@ def test_the_station_messages_from_pymavlinks_encoders_v1_and_v2():
         "HEARTBEAT": tx.heartbeat_encode(2, 12, 209, 6 << 16, 4),
         "ATTITUDE": tx.attitude_encode(123456, 0.01, -0.02, 1.57, 0.001, -0.002, 0.3),
         "LOCAL_POSITION_NED": tx.local_position_ned_encode(123456, 1.5, -2.25, -10.0, 0.5, 0.0, 0.0),
-        "GLOBAL_POSITION_INT": tx.global_position_int_encode(123456, 473977420, 85455940, 498000, 10000,
-                                                             50, -20, 0, 65535),
+        "GLOBAL_POSITION_INT": tx.global_position_int_encode(
+            123456, 473977420, 85455940, 498000, 10000, 50, -20, 0, 65535
+        ),
         "EXTENDED_SYS_STATE": tx.extended_sys_state_encode(0, 2),
         "SYS_STATUS": tx.sys_status_encode(1, 2, 3, 500, 12600, -1, -1, 0, 0, 0, 0, 0, 0),
         "HOME_POSITION": tx.home_position_encode(473977420, 85455940, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0),
         "GPS_GLOBAL_ORIGIN": tx.gps_global_origin_encode(473977420, 85455940, 488000),
-        "AUTOPILOT_VERSION": tx.autopilot_version_encode(0xFFFF, 1 << 24, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8,
-                                                         0x26AC, 0x11, 1234567890123),
+        "AUTOPILOT_VERSION": tx.autopilot_version_encode(
+            0xFFFF, 1 << 24, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x11, 1234567890123
+        ),
         "TIMESYNC": tx.timesync_encode(0, 987654321012),
         "STATUSTEXT": tx.statustext_encode(4, b"Preflight Fail: no offboard setpoints"),
         "COMMAND_ACK": tx.command_ack_encode(400, 0),
@@ -156,6 +167,7 @@ def test_zero_padded_truncated_payloads():
 
 
 # -- corrupt bytes -------------------------------------------------------------------------
+
 
 def test_bad_crc_garbage_flags_and_leftovers_count_as_pymavlink_counts_them():
     good = _packet(mavlink.MAVLINK_MSG_ID_ATTITUDE, bytes(range(28)))
@@ -216,6 +228,7 @@ def test_random_streams_in_random_chunks_parse_as_pymavlink_parses_them():
 
 # -- signing ---------------------------------------------------------------------------------
 
+
 def _signed_codec(key: bytes, sysid: int = 3, link_id: int = 0, timestamp: int | None = None) -> mavlink.MAVLink:
     mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
     configure(mav, key, sign_outgoing=True, link_id=link_id, timestamp=timestamp)
@@ -224,8 +237,16 @@ def _signed_codec(key: bytes, sysid: int = 3, link_id: int = 0, timestamp: int |
 
 def _signing_state(mav: mavlink.MAVLink, guard: SigningGuard) -> tuple:
     s = mav.signing
-    return (s.sig_count, s.goodsig_count, s.badsig_count, s.unsigned_count, s.reject_count, s.timestamp,
-            sorted(s.stream_timestamps.items()), guard.counts())
+    return (
+        s.sig_count,
+        s.goodsig_count,
+        s.badsig_count,
+        s.unsigned_count,
+        s.reject_count,
+        s.timestamp,
+        sorted(s.stream_timestamps.items()),
+        guard.counts(),
+    )
 
 
 @pytest.mark.parametrize("require", [True, False])
@@ -247,8 +268,15 @@ def test_signed_packets_accepted_and_rejected_exactly_as_pymavlink(require):
     sequence = []
     for i in range(5):
         sequence.append(pack(vehicle, i))
-    sequence += [sequence[2], pack(intruder, 9), pack(plain, 10), pack(forger, 11), pack(vehicle, 12),
-                 pack(stale, 13), sequence[-1]]
+    sequence += [
+        sequence[2],
+        pack(intruder, 9),
+        pack(plain, 10),
+        pack(forger, 11),
+        pack(vehicle, 12),
+        pack(stale, 13),
+        sequence[-1],
+    ]
     sequence.append(b"".join(pack(vehicle, 20 + i) for i in range(3)))  # three in one datagram
     ts0 = vehicle.signing.timestamp - 10**7
     ref, fast_mav = _reference(), mavlink.MAVLink(None)
@@ -276,6 +304,7 @@ def test_signed_packets_without_our_key_are_accepted_unchecked():
 
 
 # -- the link, over real UDP ---------------------------------------------------------------------
+
 
 def test_link_logs_every_received_packet_once_and_counts_the_bad_ones(tmp_path):
     async def main():

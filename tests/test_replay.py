@@ -44,8 +44,9 @@ FLIGHT_TIMEOUT_S = 180
 
 
 def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
+    )
 
 
 def _short_mission(path: Path) -> Path:
@@ -86,9 +87,24 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
                     out = shared / strat
                     for _attempt in (1, 2):  # a loaded machine can make the mock refuse OFFBOARD: fly again once
                         shutil.rmtree(out, ignore_errors=True)
-                        r = subprocess.run([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run",
-                                            "--strategy", strat, "--out", str(out)], capture_output=True, text=True,
-                                           timeout=FLIGHT_TIMEOUT_S, cwd=ROOT)
+                        r = subprocess.run(
+                            [
+                                sys.executable,
+                                "-m",
+                                "gcs",
+                                "fly",
+                                str(mission),
+                                "--dry-run",
+                                "--strategy",
+                                strat,
+                                "--out",
+                                str(out),
+                            ],
+                            capture_output=True,
+                            text=True,
+                            timeout=FLIGHT_TIMEOUT_S,
+                            cwd=ROOT,
+                        )
                         if r.returncode == 0:
                             break
                     assert r.returncode == 0, f"{strat} dry run failed twice:\n{r.stdout[-2000:]}{r.stderr[-2000:]}"
@@ -111,8 +127,22 @@ def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None
     """tools/make_big_tlog.py (one lap, 50 Hz telemetry): pymavlink reads it, and the replay
     gives the TATD of the commands' own measurements exactly, every command reproduced."""
     out = tmp_path / "big"
-    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1",
-                        "--telemetry-hz", "50"], capture_output=True, text=True, timeout=200, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tools" / "make_big_tlog.py"),
+            "--out",
+            str(out),
+            "--loops",
+            "1",
+            "--telemetry-hz",
+            "50",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=200,
+        cwd=ROOT,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     log = load_log(str(out / "flight.tlog"))
     assert not log.scan.skipped and len(log.records) > 50000
@@ -122,7 +152,6 @@ def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None
     assert all(v["reproduced_share"] == 1.0 for v in rep["rerun"]["vehicles"])
     assert math.isfinite(rep["figures"]["team_cost"])
     assert os.path.getsize(out / "flight.tlog") == rep["log"]["bytes"]
-
 
 
 def test_attitude_commands_equal_the_station_builder() -> None:
@@ -155,14 +184,12 @@ def test_unknown_message_id_kept_unverified_and_garbage_magic_not_trusted() -> N
     garbage = b"\x11\xfd\x05\x00\x00\x01\x02\x03"
     sc = scan_bytes(good[0] + unk + good[1] + garbage + good[2])
     assert sc.n_records == 4 and list(sc.unverified) == [False, True, False, False]
-    assert [(r.offset, r.length, r.reason) for r in sc.skipped] == \
-           [(len(good[0]) + len(unk) + len(good[1]), len(garbage), "corrupt")]
+    assert [(r.offset, r.length, r.reason) for r in sc.skipped] == [
+        (len(good[0]) + len(unk) + len(good[1]), len(garbage), "corrupt")
+    ]
     sc2 = scan_bytes(good[0] + unk + garbage + good[1])  # not followed by a good record: dropped
     assert sc2.n_records == 2 and not sc2.unverified.any()
     assert sc2.skipped[0].offset == len(good[0])
-
-
-
 
 
 # -- the fast path against pymavlink ----------------------------------------------------------------
@@ -186,8 +213,15 @@ def test_scanner_and_decoder_match_mavutil(flights: dict[str, Path], tmp_path: P
     assert np.array_equal(rec.time, [m._timestamp for m in ref])
     assert np.array_equal(rec.msgid, [m.get_msgId() for m in ref])
     assert np.array_equal(rec.sysid, [m.get_srcSystem() for m in ref])
-    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SET_ATTITUDE_TARGET", "HEARTBEAT",
-                 "GPS_GLOBAL_ORIGIN", "STATUSTEXT"):
+    for name in (
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "SET_ATTITUDE_TARGET",
+        "HEARTBEAT",
+        "GPS_GLOBAL_ORIGIN",
+        "STATUSTEXT",
+    ):
         s = log.series(name)
         mine = [m for m in ref if m.get_type() == name]
         assert len(s) == len(mine) > 0, name
@@ -239,8 +273,18 @@ def test_report_reproduces_the_flights_tatd(flights: dict[str, Path], tmp_path: 
     for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
         assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=1e-9), key
     assert rep["figures"]["ticks_flown"] == summ["figures"]["ticks_flown"]
-    sim_keys = {"tatd_x_m", "tatd_3d_m", "tatd_start_s", "tatd_3d_per_drone_m", "formation_deviation_m",
-                "control_effort", "saturated_share", "team_cost", "player_costs", "final_position_error_m"}
+    sim_keys = {
+        "tatd_x_m",
+        "tatd_3d_m",
+        "tatd_start_s",
+        "tatd_3d_per_drone_m",
+        "formation_deviation_m",
+        "control_effort",
+        "saturated_share",
+        "team_cost",
+        "player_costs",
+        "final_position_error_m",
+    }
     assert sim_keys <= set(rep["figures"])
     for png in ("xy_paths.png", "drone1_x.png", "formation_error.png", "saturation.png"):
         assert (tmp_path / "r" / png).stat().st_size > 5000
@@ -317,10 +361,12 @@ def test_log_without_summary_needs_the_mission(flights: dict[str, Path], tmp_pat
 
 
 # -- re-run -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("strategy,records", [("closed", True), ("semi-open", True), ("closed", False),
-                                              ("semi-open", False)])
-def test_rerun_with_the_flights_parameters_reproduces_its_commands(flights: dict[str, Path], tmp_path: Path,
-                                                                   strategy: str, records: bool) -> None:
+@pytest.mark.parametrize(
+    "strategy,records", [("closed", True), ("semi-open", True), ("closed", False), ("semi-open", False)]
+)
+def test_rerun_with_the_flights_parameters_reproduces_its_commands(
+    flights: dict[str, Path], tmp_path: Path, strategy: str, records: bool
+) -> None:
     """The logged commands reproduced to 5e-5 rad / 5e-5 of thrust (rerun.MATCH_TOL: float32
     rounding is 1e-7, the tlog's 4 us times through the measurement advance 2e-5).
 
@@ -331,8 +377,9 @@ def test_rerun_with_the_flights_parameters_reproduces_its_commands(flights: dict
     cannot always be found among the recent samples (up to 10 % of ticks seen): 90 % of
     the ticks, and an RMS difference below 2e-3 (one 20 ms sample off moves a command
     by 1e-3 to 1e-2)."""
-    rep = _replay(flights[strategy] / "flight.tlog", tmp_path / "r", "--rerun",
-                  *(() if records else ("--ignore-tick-records",)))
+    rep = _replay(
+        flights[strategy] / "flight.tlog", tmp_path / "r", "--rerun", *(() if records else ("--ignore-tick-records",))
+    )
     rr = rep["rerun"]
     assert rr["same_as_flight"] and rr["match_tol"] == 5e-5
     idn = rr["identification"]
@@ -343,8 +390,9 @@ def test_rerun_with_the_flights_parameters_reproduces_its_commands(flights: dict
         assert max(v["rms"].values()) < rms, v
     if strategy == "semi-open":
         summ = json.loads((flights[strategy] / "summary.json").read_text())
-        assert [(e["measured_tick"], e["switch_tick"]) for e in rr["replans"]] == \
-               [(e["measured_tick"], e["switch_tick"]) for e in summ["replans"]]
+        assert [(e["measured_tick"], e["switch_tick"]) for e in rr["replans"]] == [
+            (e["measured_tick"], e["switch_tick"]) for e in summ["replans"]
+        ]
     assert (tmp_path / "r" / "rerun_drone1.png").exists()
 
 
@@ -394,9 +442,27 @@ def test_broadcast_streams_the_vehicles_at_ten_times_speed(flights: dict[str, Pa
     port = _free_udp_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
     conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    proc = subprocess.Popen([sys.executable, "-m", "gcs", "replay", str(tlog), "--broadcast",
-                             f"udpout:127.0.0.1:{port}", "--speed", "10", "--start", "12", "--duration", "4"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "replay",
+            str(tlog),
+            "--broadcast",
+            f"udpout:127.0.0.1:{port}",
+            "--speed",
+            "10",
+            "--start",
+            "12",
+            "--duration",
+            "4",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     got: dict[tuple[int, str], list[float]] = {}
     deadline = time.monotonic() + 30
     last = None
@@ -430,7 +496,7 @@ def _records(scan) -> list[tuple[bytes, bytes]]:
     out = []
     tab = scan.table()
     for i in range(scan.n_records):
-        out.append((d[off[i]:off[i] + 8], tab.packet(i)))
+        out.append((d[off[i] : off[i] + 8], tab.packet(i)))
     return out
 
 
@@ -450,8 +516,14 @@ def test_log_cut_mid_packet(flights: dict[str, Path], tmp_path: Path) -> None:
     assert [(r.offset, r.length, r.reason) for r in sc.skipped] == [(int(full.offsets[i]), 15, "truncated")]
     assert _records(sc) == _records(full)[:i]
     rep = _replay(d / "flight.tlog", tmp_path / "r", "--no-identify")
-    assert rep["log"]["skipped"] == [{"offset": int(full.offsets[i]), "length": 15, "reason": "truncated",
-                                      "after_time_s": pytest.approx(rep["log"]["skipped"][0]["after_time_s"])}]
+    assert rep["log"]["skipped"] == [
+        {
+            "offset": int(full.offsets[i]),
+            "length": 15,
+            "reason": "truncated",
+            "after_time_s": pytest.approx(rep["log"]["skipped"][0]["after_time_s"]),
+        }
+    ]
     assert 0 < rep["figures"]["ticks_flown"] < json.loads((d / "summary.json").read_text())["figures"]["ticks_flown"]
     assert "15 bytes at offset" in rep["_stdout"]
 
@@ -523,8 +595,15 @@ def test_flipped_byte_and_unknown_system(flights: dict[str, Path], tmp_path: Pat
     (d / "flight.tlog").write_bytes(damaged)
     shutil.copy(flights["closed"] / "summary.json", d / "summary.json")
     rep = _replay(d / "flight.tlog", tmp_path / "r")
-    assert rep["log"]["unknown_systems"] == [{"sysid": 77, "count": 30, "first_message": "HEARTBEAT",
-                                              "first_offset": at, "last_offset": pytest.approx(at, abs=2000)}]
+    assert rep["log"]["unknown_systems"] == [
+        {
+            "sysid": 77,
+            "count": 30,
+            "first_message": "HEARTBEAT",
+            "first_offset": at,
+            "last_offset": pytest.approx(at, abs=2000),
+        }
+    ]
     assert "unknown system 77: 30 packets" in rep["_stdout"]
     summ = json.loads((d / "summary.json").read_text())
     assert rep["figures"]["tatd_3d_m"] == pytest.approx(summ["figures"]["tatd_3d_m"], rel=1e-3)

@@ -39,10 +39,27 @@ def tiny(tmp_path_factory) -> Path:
 
 
 def _results(mission: Path, work: Path) -> subprocess.CompletedProcess:
-    p = subprocess.run([sys.executable, "-m", "gcs", "results", "--mission", str(mission),
-                        "--out", str(work / "docs" / "results.md"), "--cache", str(work / "cache"),
-                        "--workers", "2", "--no-progress"],
-                       cwd=work, capture_output=True, text=True, timeout=280)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "results",
+            "--mission",
+            str(mission),
+            "--out",
+            str(work / "docs" / "results.md"),
+            "--cache",
+            str(work / "cache"),
+            "--workers",
+            "2",
+            "--no-progress",
+        ],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=280,
+    )
     assert p.returncode == 0, p.stderr
     return p
 
@@ -118,5 +135,6 @@ def test_results_reuses_cache_until_a_study_module_changes(tiny, tmp_path):
     assert "running leader (" in third.stderr, third.stderr
     assert "(1 studies run, 4 from" in third.stdout, third.stdout
     assert json.loads(jsons["leader"].read_text())["fingerprint"] == keys["leader"]
-    assert {s: p.stat().st_mtime_ns for s, p in jsons.items() if s != "leader"} == \
-        {s: before[s][1] for s in STUDIES if s != "leader"}
+    assert {s: p.stat().st_mtime_ns for s, p in jsons.items() if s != "leader"} == {
+        s: before[s][1] for s in STUDIES if s != "leader"
+    }

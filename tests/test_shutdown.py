@@ -61,8 +61,9 @@ def test_ctrl_c_on_the_terminal_lands_every_mock_then_exits_3(tmp_path):
     assert elapsed < 30, f"{elapsed:.1f} s from Ctrl-C to exit"
     assert "signal SIGINT" in text and "land-failed" not in text and "hold-failed" not in text, text[-3000:]
     state = _last_vehicle_state(out / "flight.tlog")
-    assert all(not armed and landed == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND
-               for armed, landed in state.values()), state
+    assert all(
+        not armed and landed == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND for armed, landed in state.values()
+    ), state
     log = (out / "mocks.log").read_text()
     assert all(f"sysid {s}: landed: disarmed" in log for s in SYSIDS), log[-2000:]
     assert "gcs.mock INFO" not in text  # not on the operator's terminal

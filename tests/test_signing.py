@@ -69,6 +69,7 @@ def _types(rx, buf: bytes) -> list[str]:
 
 # -- in process -------------------------------------------------------------------------
 
+
 def test_key_file_forms_and_errors_never_show_the_key(tmp_path):
     raw = tmp_path / "raw.key"
     raw.write_bytes(KEY)
@@ -78,6 +79,7 @@ def test_key_file_forms_and_errors_never_show_the_key(tmp_path):
     phrase.write_text("correct horse battery staple\n")
     assert load_key(raw) == KEY and load_key(hexf) == KEY
     import hashlib
+
     assert load_key(phrase) == hashlib.sha256(b"correct horse battery staple").digest()
     with pytest.raises(SigningError) as e:
         load_key(tmp_path / "missing.key")
@@ -128,6 +130,7 @@ def test_forged_future_timestamp_does_not_lock_out_the_genuine_stream():
 
 # -- an intruder against a mock in its own process ----------------------------------------
 
+
 def _named_values(sock, parser, until: float) -> dict[str, int] | None:
     """The next NAMED_VALUE_INT report (SP_OK, SP_REJ) from the mock, or None."""
     got: dict[str, int] = {}
@@ -161,8 +164,9 @@ def test_mock_ignores_unsigned_wrong_key_and_replayed_setpoints(tmp_path):
     key_file.write_bytes(KEY)
     os.chmod(key_file, 0o600)
     port = free_udp_ports(1)[0]
-    cfg = MockConfig(sysid=1, connection=f"udpin:127.0.0.1:{port}", signing_key_file=str(key_file),
-                     require_signing=True)
+    cfg = MockConfig(
+        sysid=1, connection=f"udpin:127.0.0.1:{port}", signing_key_file=str(key_file), require_signing=True
+    )
     procs = spawn_configs([cfg])
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -208,8 +212,13 @@ def test_mock_requiring_signing_ignores_unsigned_and_wrongly_signed_commands(tmp
     key_file.write_bytes(KEY)
     os.chmod(key_file, 0o600)
     port = free_udp_ports(1)[0]
-    procs = spawn_configs([MockConfig(sysid=1, connection=f"udpin:127.0.0.1:{port}",
-                                      signing_key_file=str(key_file), require_signing=True)])
+    procs = spawn_configs(
+        [
+            MockConfig(
+                sysid=1, connection=f"udpin:127.0.0.1:{port}", signing_key_file=str(key_file), require_signing=True
+            )
+        ]
+    )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     addr = ("127.0.0.1", port)
@@ -220,8 +229,10 @@ def test_mock_requiring_signing_ignores_unsigned_and_wrongly_signed_commands(tmp
         sock.sendto(_pack(good, good_out, good.heartbeat_encode(6, 8, 0, 0, 4)), addr)  # a peer: we hear acks
 
         def commands(mav, out) -> list[bytes]:
-            return [_pack(mav, out, mav.command_long_encode(1, 1, c, 0, p1, 0, 0, 0, 0, 0, 0))
-                    for c, p1 in ((mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (mavlink.MAV_CMD_NAV_LAND, 0.0))]
+            return [
+                _pack(mav, out, mav.command_long_encode(1, 1, c, 0, p1, 0, 0, 0, 0, 0, 0))
+                for c, p1 in ((mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (mavlink.MAV_CMD_NAV_LAND, 0.0))
+            ]
 
         for key in (None, WRONG):
             for b in commands(*_codec(250, key)):
@@ -289,8 +300,13 @@ def test_station_ignores_spoofed_telemetry_of_a_vehicle(tmp_path):
             intruders.append(subprocess.Popen([sys.executable, "-c", INTRUDER, str(port3), "3", key_hex], env=env))
         real = fm.write_mission(tmp_path / "real.yaml", base, {"vehicles": mock_vehicles(m, mocks.connections)})
         out = tmp_path / "flight"
-        p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out)], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=180)
+        p = subprocess.run(
+            [sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out)],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
     finally:
         for q in intruders:
             q.kill()
@@ -316,6 +332,7 @@ def test_station_ignores_spoofed_telemetry_of_a_vehicle(tmp_path):
     assert ss["accepted"] == ss["accepted_signed"] > 100 * s["figures"]["ticks_flown"] / 50  # 5 x ~150 msg/s
     # the recorded state of drone 3 never went near the spoofed 40 m
     import numpy as np
+
     rec = np.load(out / "flight.npz")
     x3 = rec["x"][:, 2]
     ok = np.all(np.isfinite(x3), axis=1)

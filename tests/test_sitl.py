@@ -60,8 +60,9 @@ def fleet(tmp_path_factory) -> SitlFleet:
 
 def _mission(tmp: Path, fleet: SitlFleet, **updates) -> Path:
     base = load_mission(SITL_MISSION)
-    return write_mission(tmp, {"vehicles": sitl_vehicles(base, fleet.connections), **updates},
-                         "sitl.yaml", base=SITL_MISSION)
+    return write_mission(
+        tmp, {"vehicles": sitl_vehicles(base, fleet.connections), **updates}, "sitl.yaml", base=SITL_MISSION
+    )
 
 
 def _protected(tlog: Path, max_tilt_deg: float = 30.0, thrust=(0.05, 0.8)) -> int:
@@ -126,15 +127,23 @@ def test_sitl_identify_gives_a_plausible_arducopter_model(tmp_path, fleet):
     from gcs.replay.decode import load_log
 
     out = tmp_path / "id"
-    p = subprocess.run([sys.executable, "-m", "gcs", "identify", "--fly", str(_mission(tmp_path, fleet)),
-                        "--out", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs", "identify", "--fly", str(_mission(tmp_path, fleet)), "--out", str(out)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     _finished(p, weak=("a_r",))
     got = _identified(out)
     assert 4.0 < got["a_theta"] < 10.0 and 4.0 < got["a_phi"] < 10.0, got
     assert 0.01 < got["delay_s"] < 0.08, got
     assert 0.35 < got["hover"] < 0.39 and 18.0 < got["slope"] < 32.0, got
-    vafs = [float(line.split("VAF")[1].split("%")[0]) for line in p.stdout.splitlines()
-            if line.strip().startswith(("pitch", "roll")) and "VAF" in line]
+    vafs = [
+        float(line.split("VAF")[1].split("%")[0])
+        for line in p.stdout.splitlines()
+        if line.strip().startswith(("pitch", "roll")) and "VAF" in line
+    ]
     assert len(vafs) >= 8 and np.median(vafs) > 95.0, vafs
     sat = load_log(str(out / "flight" / "flight.tlog")).series("SET_ATTITUDE_TARGET")
     roll, pitch, _ = quaternion_to_euler(sat["q"].astype(float).reshape(-1, 4))

@@ -63,8 +63,13 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     idle machine: 1.3-1.5 mm against 1.18 mm offline.
     """
     out = tmp_path / "flight"
-    p = subprocess.run(gcs_cmd("fly", str(WAYPOINTS), "--dry-run", "--out", str(out)), cwd=tmp_path,
-                       capture_output=True, text=True, timeout=240)
+    p = subprocess.run(
+        gcs_cmd("fly", str(WAYPOINTS), "--dry-run", "--out", str(out)),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "flight completed" in p.stdout
     s = summary(out)
@@ -75,8 +80,7 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     # late ticks are skipped, not queued
     assert s["figures"]["ticks_flown"] >= 0.9 * (mission.spec.path.hold_s + 38) * 50
     sim_out = tmp_path / "sim"
-    subprocess.run(gcs_cmd("sim", str(WAYPOINTS), "--out", str(sim_out)), check=True, capture_output=True,
-                   timeout=120)
+    subprocess.run(gcs_cmd("sim", str(WAYPOINTS), "--out", str(sim_out)), check=True, capture_output=True, timeout=120)
     sim = json.loads((sim_out / "metrics.json").read_text())
     # a late tick is flown open loop on the previous command: widen by speed x p99 lateness
     late = max(s["command_ticks"]["p99_ms"], 0.0) * 1e-3
@@ -86,11 +90,26 @@ def test_dry_run_of_the_shipped_mission(tmp_path):
     # the log: every command protected, readable by mavlogdump too
     n = _check_protected(out / "flight.tlog")
     assert n >= 5 * s["figures"]["ticks_flown"]  # every flown tick commanded every vehicle
-    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "SET_ATTITUDE_TARGET",
-                           str(out / "flight.tlog")], capture_output=True, text=True, timeout=120)
+    dump = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pymavlink.tools.mavlogdump",
+            "--types",
+            "SET_ATTITUDE_TARGET",
+            str(out / "flight.tlog"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     if dump.returncode != 0:  # older pymavlink: the script is installed, not a module
-        dump = subprocess.run(["mavlogdump.py", "--types", "SET_ATTITUDE_TARGET", str(out / "flight.tlog")],
-                              capture_output=True, text=True, timeout=120)
+        dump = subprocess.run(
+            ["mavlogdump.py", "--types", "SET_ATTITUDE_TARGET", str(out / "flight.tlog")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     assert dump.returncode == 0, dump.stderr
     assert sum("SET_ATTITUDE_TARGET" in ln for ln in dump.stdout.splitlines()) == n
 
@@ -119,8 +138,13 @@ def test_planner_fault_keeps_the_plan_and_completes(tmp_path):
     """One failed re-plan: the plan in force (three periods long) carries the flight on."""
     mission = short_mission(tmp_path, controller={"Ts": 1.0})
     out = tmp_path / "flight"
-    p = subprocess.run(gcs_cmd("fly", str(mission), "--dry-run", "--out", str(out), "--inject-planner-fault", "2"),
-                       cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    p = subprocess.run(
+        gcs_cmd("fly", str(mission), "--dry-run", "--out", str(out), "--inject-planner-fault", "2"),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert p.returncode == 0, p.stdout[-2000:]
     s = summary(out)
     faults = [e for e in s["events"] if e["kind"] == "planner-fault"]
@@ -132,8 +156,13 @@ def test_planner_fault_keeps_the_plan_and_completes(tmp_path):
 def test_planner_that_keeps_failing_runs_out_and_fails_safe(tmp_path):
     mission = short_mission(tmp_path, controller={"Ts": 1.0})
     out = tmp_path / "flight"
-    p = subprocess.run(gcs_cmd("fly", str(mission), "--dry-run", "--out", str(out), "--inject-planner-fault", "2+"),
-                       cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    p = subprocess.run(
+        gcs_cmd("fly", str(mission), "--dry-run", "--out", str(out), "--inject-planner-fault", "2+"),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert p.returncode == 3, p.stdout[-2000:]
     s = summary(out)
     kinds = [e["kind"] for e in s["events"]]
@@ -144,8 +173,13 @@ def test_planner_that_keeps_failing_runs_out_and_fails_safe(tmp_path):
 
 def test_unstable_plan_is_refused_before_any_vehicle(tmp_path):
     mission = write_mission(tmp_path, {"controller": {"design": "continuous", "strategy": "closed"}})
-    p = subprocess.run(gcs_cmd("fly", str(mission), "--dry-run", "--out", str(tmp_path / "f")), cwd=tmp_path,
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        gcs_cmd("fly", str(mission), "--dry-run", "--out", str(tmp_path / "f")),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2
     assert "unstable" in p.stderr and "Traceback" not in p.stderr
     assert "starting" not in p.stdout  # no mock was started
@@ -187,9 +221,11 @@ def test_vehicle_killed_mid_flight_team_holds_and_lands(tmp_path):
     # timeout, its old sample drove them to the 45 deg clip)
     from gcs.mavlink.frames import quaternion_to_euler
 
-    tilts = [max(abs(a) for a in quaternion_to_euler(tuple(m.q))[:2])
-             for m in _tlog_messages(out / "flight.tlog", ["SET_ATTITUDE_TARGET"])
-             if m._timestamp > killed_at and m.target_system != 3]
+    tilts = [
+        max(abs(a) for a in quaternion_to_euler(tuple(m.q))[:2])
+        for m in _tlog_messages(out / "flight.tlog", ["SET_ATTITUDE_TARGET"])
+        if m._timestamp > killed_at and m.target_system != 3
+    ]
     assert tilts and math.degrees(max(tilts)) < 10.0, math.degrees(max(tilts))
     assert any(e["kind"] == "landed" for e in s["events"])
     assert [v["lost"] for v in s["vehicles"]] == [False, False, True, False, False]
@@ -200,8 +236,9 @@ def test_vehicle_lost_with_continue_policy_the_rest_fly_on(tmp_path):
     m = load_mission(short_mission(tmp_path))
     mocks = start_dry_run(m)
     try:
-        mission = _mission_for(tmp_path, mocks.connections,
-                               failsafe={"link_timeout_s": 2.0, "on_link_loss": "continue"})
+        mission = _mission_for(
+            tmp_path, mocks.connections, failsafe={"link_timeout_s": 2.0, "on_link_loss": "continue"}
+        )
         out = tmp_path / "flight"
         p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp_path)
         try:

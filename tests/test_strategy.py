@@ -23,10 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def short_mission():
     """The paper's team on a short 3-waypoint path, sampled design at 50 Hz."""
     m = load_mission(ROOT / "missions" / "paper.yaml")
-    return m.with_updates({
-        "path": {"waypoints": [[0, 0, 1], [1.5, 0, 1], [1.5, 1.5, 2]], "hold_s": 1.0},
-        "controller": {"design": "sampled", "command_rate_hz": 50},
-    })
+    return m.with_updates(
+        {
+            "path": {"waypoints": [[0, 0, 1], [1.5, 0, 1], [1.5, 1.5, 2]], "hold_s": 1.0},
+            "controller": {"design": "sampled", "command_rate_hz": 50},
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +47,7 @@ def test_semi_open_with_one_tick_period_is_closed_loop(short_mission, short_plan
 def test_semi_open_beyond_mission_is_open_loop(short_mission, short_plan):
     x0 = short_mission.initial_states()
     a = simulate(short_plan, OpenLoop(short_plan, knows_protection=False), x0)
-    b = simulate(short_plan, SemiOpenLoop(short_plan, period_ticks=10 * short_plan.n_ticks,
-                                          knows_protection=False), x0)
+    b = simulate(short_plan, SemiOpenLoop(short_plan, period_ticks=10 * short_plan.n_ticks, knows_protection=False), x0)
     np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-12)
     assert b.replans == [0]
 
@@ -85,8 +86,8 @@ def test_tatd_hand_computed():
     t = np.array([0.0, 1.0, 2.0, 3.0])
     x = np.zeros((4, 2, 10))
     xd = np.zeros((4, 2, 10))
-    x[:, 0, 0] = [9, 1, 2, 0]      # drone 1 x error
-    x[:, 1, 3] = [9, 0, 0, 2]      # drone 2 y error
+    x[:, 0, 0] = [9, 1, 2, 0]  # drone 1 x error
+    x[:, 1, 3] = [9, 0, 0, 2]  # drone 2 y error
     # from t = 1: squared errors drone1: 1, 4, 0 ; drone2: 0, 0, 4 -> mean 9/6
     assert tatd(x, xd, t, 1.0) == pytest.approx(np.sqrt(9 / 6))
     assert tatd(x, xd, t, 1.0, axes="x") == pytest.approx(np.sqrt(5 / 6))
@@ -112,8 +113,7 @@ def test_tilt_mapping_round_trip():
     th2, ph2 = body_to_world_tilt(p, r, psi)
     np.testing.assert_allclose([th2, ph2], [th, ph], atol=1e-12)
     # facing east (psi = 0) body and world tilt coincide
-    np.testing.assert_allclose(world_tilt_to_body(np.array([0.1]), np.array([0.2]), np.array([0.0])),
-                               [[0.1], [0.2]])
+    np.testing.assert_allclose(world_tilt_to_body(np.array([0.1]), np.array([0.2]), np.array([0.0])), [[0.1], [0.2]])
 
 
 def test_nonlinear_plant_agrees_with_linear_for_small_inputs(short_plan, models):

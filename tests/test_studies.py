@@ -30,8 +30,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=240)
+    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True, timeout=240)
 
 
 def _study(name: str, mission: Path, out: Path, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
@@ -100,8 +99,20 @@ def test_r_study_aware_open_loop_is_closed_loop(small, tmp_path):
 
 def test_tune_does_not_worsen_and_writes_loadable_mission(small, tmp_path):
     out = tmp_path / "tune"
-    p = _gcs("tune", str(small), "--objective", "tatd", "--budget", "8", "--workers", "2", "--out", str(out),
-             "--no-progress", cwd=tmp_path)
+    p = _gcs(
+        "tune",
+        str(small),
+        "--objective",
+        "tatd",
+        "--budget",
+        "8",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+        cwd=tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     assert "mission" in p.stdout and "best" in p.stdout
     hist = json.loads((out / "history.json").read_text())

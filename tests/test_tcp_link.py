@@ -45,8 +45,9 @@ def test_lost_tcp_peer_is_logged_once_and_reconnected_quietly():
     srv.bind(("127.0.0.1", 0))
     srv.listen(1)
     port = srv.getsockname()[1]
-    p = subprocess.Popen([sys.executable, "-c", CHILD, str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         c, _ = srv.accept()
         c.sendall(_heartbeat())

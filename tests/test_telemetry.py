@@ -110,7 +110,8 @@ def test_state_enu_from_local_position_uses_the_vehicles_own_origin():
     # the vehicle's EKF origin is 100 m east, 50 m south, 2 m up of the mission origin
     vlat, vlon, valt = enu_to_geodetic(100.0, -50.0, 2.0, ORIGIN)
     feed(
-        tel, s,
+        tel,
+        s,
         attitude(s),
         s.mav.gps_global_origin_encode(round(vlat * 1e7), round(vlon * 1e7), round(valt * 1000)),
         s.mav.local_position_ned_encode(1, 1.0, 2.0, -3.0, 0.5, -0.25, 0.1),  # N 1, E 2, D -3
@@ -135,7 +136,8 @@ def test_records_units_and_flags():
     tel = VehicleTelemetry(1, origin=ORIGIN)
     armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     feed(
-        tel, s,
+        tel,
+        s,
         s.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, armed, 6 << 16, 4),
         s.mav.sys_status_encode(0, 0, 0, 250, 12600, -1, -1, 150, 0, 0, 0, 0, 0),
         s.mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR),

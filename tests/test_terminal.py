@@ -36,7 +36,7 @@ def screen(text: str) -> list[str]:
             if code == "F":
                 row = max(0, row - n)
             elif code == "J":
-                del lines[row + 1:]
+                del lines[row + 1 :]
                 lines[row] = ""
             else:
                 raise AssertionError(f"unexpected escape {m.group(0)!r}")
@@ -54,8 +54,9 @@ def screen(text: str) -> list[str]:
 
 
 def _lines(n: int = 3) -> list[VehicleLine]:
-    return [VehicleLine(f"drone {i + 1} (sysid {i + 1})", "OFFBOARD", True, 50.0, 0.0, 0.01 * i, False)
-            for i in range(n)]
+    return [
+        VehicleLine(f"drone {i + 1} (sysid {i + 1})", "OFFBOARD", True, 50.0, 0.0, 0.01 * i, False) for i in range(n)
+    ]
 
 
 def test_tty_table_redraws_in_place_and_keeps_messages_above():
@@ -130,8 +131,15 @@ def test_dry_run_on_a_terminal(tmp_path):
     out = tmp_path / "flight"
     master, slave = pty.openpty()
     env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200", LINES="50")
-    p = subprocess.Popen([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
-                         cwd=tmp_path, stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
+        cwd=tmp_path,
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        env=env,
+        start_new_session=True,
+    )
     os.close(slave)
     try:
         text = _read_pty(master, p, 240)
@@ -168,9 +176,14 @@ def test_dry_run_through_a_pipe(tmp_path):
     twice through the log, and the flight clock counting before the mission starts."""
     mission = short_mission(tmp_path)
     out = tmp_path / "flight"
-    p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=240,
-                       env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs", "fly", str(mission), "--dry-run", "--out", str(out)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     text = p.stdout
     assert "\x1b" not in text and "gcs.station" not in p.stderr  # events not again through the logger

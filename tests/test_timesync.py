@@ -12,8 +12,9 @@ BOOT = 0.5
 """Station time (s) at which the synthetic vehicle booted: its clock is station - BOOT."""
 
 
-def exchange(est: ClockOffsetEstimator, t1: float, up: float, down: float, boot: float = BOOT,
-             rate: float = 1.0) -> str:
+def exchange(
+    est: ClockOffsetEstimator, t1: float, up: float, down: float, boot: float = BOOT, rate: float = 1.0
+) -> str:
     """One request at station time t1 (s), answered after ``up`` s, back ``down`` s later,
     by a vehicle whose clock reads (t - boot) * rate."""
     ts1 = est.request(int(round(t1 * 1e9)))
@@ -113,6 +114,7 @@ def test_window_ages_out():
 
 
 # -- the telemetry clock ------------------------------------------------------------------
+
 
 def converged_clock(delay: float, boot: float = BOOT, **kw) -> VehicleClock:
     clock = VehicleClock(**kw)

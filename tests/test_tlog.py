@@ -225,7 +225,11 @@ def test_short_write_at_full_disk_leaves_no_partial_record(tmp_path):
     script.write_text(SHORT)
     out = subprocess.run(
         [sys.executable, str(script), str(path)],
-        capture_output=True, text=True, env=child_env(), timeout=30, check=True
+        capture_output=True,
+        text=True,
+        env=child_env(),
+        timeout=30,
+        check=True,
     )
     ok, errors = map(int, out.stdout.split())
     record_len = 8 + 12 + 12  # header + MAVLink 2 framing + SYSTEM_TIME payload (12 bytes)
@@ -267,7 +271,11 @@ def test_batched_write_keeps_the_whole_records_of_a_short_write(tmp_path):
     script.write_text(SHORT_BATCH)
     out = subprocess.run(
         [sys.executable, str(script), str(path)],
-        capture_output=True, text=True, env=child_env(), timeout=30, check=True
+        capture_output=True,
+        text=True,
+        env=child_env(),
+        timeout=30,
+        check=True,
     )
     first, second, third, records, errors, failing, outages = json.loads(out.stdout)
     record_len = 32
@@ -502,8 +510,12 @@ def test_a_dry_runs_tlog_reads_whole_and_without_loss_in_pymavlinks_tools(tmp_pa
     assert code == 0, text[-2000:]
     path = out / "flight.tlog"
     n_records = len(record_boundaries(path))
-    dump = subprocess.run([*mavlogdump(), "--format", "json", "--show-source", "--show-loss", str(path)],
-                          capture_output=True, text=True, timeout=240)
+    dump = subprocess.run(
+        [*mavlogdump(), "--format", "json", "--show-source", "--show-loss", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert dump.returncode == 0, dump.stderr[-2000:]
     msgs = []
     dumped: dict[tuple[int, int], int] = {}

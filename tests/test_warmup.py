@@ -45,8 +45,14 @@ def _plan(tmp: Path, how: str, cache: Path | None) -> dict[str, np.ndarray]:
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = str(cache)
     out = tmp / f"{how}.npz"
-    done = subprocess.run([sys.executable, "-c", _PLAN, str(ROOT / "missions" / "waypoints.yaml"), str(out), how],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    done = subprocess.run(
+        [sys.executable, "-c", _PLAN, str(ROOT / "missions" / "waypoints.yaml"), str(out), how],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     with np.load(out) as z:
         return {k: z[k] for k in z.files}

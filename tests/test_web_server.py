@@ -27,8 +27,15 @@ async def _server(**kw) -> tuple[WebServer, str, list, list]:
         commands.append((cmd, who))
         return f"did {cmd}"
 
-    srv = WebServer("127.0.0.1", 0, lambda: {"type": "hello", "n": 2}, token=TOKEN, on_command=on_command,
-                    on_refused=refused.append, **kw)
+    srv = WebServer(
+        "127.0.0.1",
+        0,
+        lambda: {"type": "hello", "n": 2},
+        token=TOKEN,
+        on_command=on_command,
+        on_refused=refused.append,
+        **kw,
+    )
     url = await srv.start()
     return srv, url, commands, refused
 
@@ -49,6 +56,7 @@ def test_page_assets_and_status():
                     assert (await r.json())["phase"] == "mission"
         finally:
             await srv.stop()
+
     run(main())
 
 
@@ -57,9 +65,11 @@ def test_commands_need_the_token():
         srv, url, commands, refused = await _server()
         try:
             async with aiohttp.ClientSession() as s:
+
                 async def post(body, headers=None):
                     async with s.post(url + "api/command", json=body, headers=headers or {}) as r:
                         return r.status, await r.json()
+
                 assert (await post({"command": "land"}))[0] == 403
                 assert (await post({"command": "land"}, {"X-GCS-Token": TOKEN[:-1] + "x"}))[0] == 403
                 assert (await post({"command": "land", "token": "nope"}))[0] == 403
@@ -74,6 +84,7 @@ def test_commands_need_the_token():
                 assert "127.0.0.1" in commands[0][1]
         finally:
             await srv.stop()
+
     run(main())
 
 
@@ -87,6 +98,7 @@ def test_view_without_token_takes_no_commands():
                     assert r.status == 403
         finally:
             await srv.stop()
+
     run(main())
 
 
@@ -105,12 +117,14 @@ def test_websocket_hello_then_frames():
                     assert got == [0, 1, 2]
         finally:
             await srv.stop()
+
     run(main())
 
 
 def test_a_browser_that_reads_nothing_never_blocks_the_publisher():
     """A client that stops reading: its queue stays at CLIENT_QUEUE frames, older ones
     are dropped, publish() returns at once, and a second client still gets every frame."""
+
     async def main():
         srv, url, _, _ = await _server()
         big = "x" * 200_000  # fills the socket buffers within a few frames
@@ -135,6 +149,7 @@ def test_a_browser_that_reads_nothing_never_blocks_the_publisher():
                 await stalled.close()
         finally:
             await srv.stop()
+
     run(main())
 
 
@@ -143,8 +158,14 @@ def test_fly_refuses_a_bad_web_address(bad, tmp_path):
     import subprocess
 
     from flights import WAYPOINTS, gcs_cmd
-    p = subprocess.run(gcs_cmd("fly", str(WAYPOINTS), "--dry-run", "--web", bad), cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
+
+    p = subprocess.run(
+        gcs_cmd("fly", str(WAYPOINTS), "--dry-run", "--web", bad),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2, p.stdout + p.stderr
     assert "--web" in p.stderr and "Traceback" not in p.stderr
 
@@ -162,6 +183,7 @@ def test_an_address_in_use_is_a_clear_error():
             srv = WebServer("127.0.0.1", port, dict)
             with pytest.raises(GcsError, match=f"--web 127.0.0.1:{port}: cannot listen there"):
                 await srv.start()
+
     run(main())
 
 
@@ -184,14 +206,21 @@ def test_status_needs_no_token_but_other_sites_names_are_refused():
     127.0.0.1) is refused on every route, the WebSocket and the commands included,
     even with the right token; this server's own names are served. A WebSocket or a
     command from a page of another origin is refused too."""
+
     async def main():
         srv, url, commands, refused = await _server()
         port = srv.port
         try:
             srv.publish({"type": "frame", "phase": "mission"})
             async with aiohttp.ClientSession() as s:
-                for host in (f"127.0.0.1:{port}", f"localhost:{port}", "localhost", f"127.0.0.2:{port}",
-                             f"[::1]:{port}", f"LOCALHOST.:{port}"):
+                for host in (
+                    f"127.0.0.1:{port}",
+                    f"localhost:{port}",
+                    "localhost",
+                    f"127.0.0.2:{port}",
+                    f"[::1]:{port}",
+                    f"LOCALHOST.:{port}",
+                ):
                     async with s.get(url + "api/status", headers={"Host": host}) as r:
                         assert r.status == 200, host
                         assert (await r.json())["phase"] == "mission"
@@ -199,8 +228,9 @@ def test_status_needs_no_token_but_other_sites_names_are_refused():
                     for path in ("", "api/status", "static/app.js"):
                         async with s.get(url + path, headers={"Host": host}) as r:
                             assert r.status == 403, (host, path)
-                    async with s.post(url + "api/command", json={"command": "land"},
-                                      headers={"Host": host, "X-GCS-Token": TOKEN}) as r:
+                    async with s.post(
+                        url + "api/command", json={"command": "land"}, headers={"Host": host, "X-GCS-Token": TOKEN}
+                    ) as r:
                         assert r.status == 403
                 with pytest.raises(aiohttp.WSServerHandshakeError) as e:
                     await s.ws_connect(url + "ws", headers={"Host": f"evil.example:{port}"})
@@ -210,12 +240,18 @@ def test_status_needs_no_token_but_other_sites_names_are_refused():
                 assert e.value.status == 403
                 async with s.ws_connect(url + "ws", origin=f"http://127.0.0.1:{port}") as ws:
                     assert (await ws.receive_json(timeout=5))["type"] == "hello"
-                async with s.post(url + "api/command", json={"command": "land"},
-                                  headers={"Origin": "http://evil.example", "X-GCS-Token": TOKEN}) as r:
+                async with s.post(
+                    url + "api/command",
+                    json={"command": "land"},
+                    headers={"Origin": "http://evil.example", "X-GCS-Token": TOKEN},
+                ) as r:
                     assert r.status == 403
                 assert commands == []
-                async with s.post(url + "api/command", json={"command": "hold"},
-                                  headers={"Origin": f"http://localhost:{port}", "X-GCS-Token": TOKEN}) as r:
+                async with s.post(
+                    url + "api/command",
+                    json={"command": "hold"},
+                    headers={"Origin": f"http://localhost:{port}", "X-GCS-Token": TOKEN},
+                ) as r:
                     assert r.status == 200
                 assert [c for c, _ in commands] == ["hold"]
             assert await asyncio.to_thread(_raw_get, url, "", "1.0") == 403  # no Host at all (1.1 needs one)
@@ -224,33 +260,47 @@ def test_status_needs_no_token_but_other_sites_names_are_refused():
             assert any("evil.example" in r and "refused" in r for r in refused)
         finally:
             await srv.stop()
+
     run(main())
 
 
-@pytest.mark.parametrize(("host", "bound", "extra", "ok"), [
-    ("127.0.0.1", "127.0.0.1", (), True),
-    ("::1", "127.0.0.1", (), True),
-    ("127.0.0.1", "localhost", (), True),
-    ("192.168.1.7", "127.0.0.1", (), False),
-    ("192.168.1.7", "0.0.0.0", (), True),   # every interface: any IP literal, no DNS name
-    ("fe80::1", "::", (), True),
-    ("pilot-laptop", "0.0.0.0", (), False),
-    ("Pilot-Laptop.", "0.0.0.0", ("pilot-laptop",), True),
-    ("10.0.0.5", "10.0.0.5", (), True),
-    ("10.0.0.6", "10.0.0.5", (), False),
-    ("", "127.0.0.1", (), False),
-])
+@pytest.mark.parametrize(
+    ("host", "bound", "extra", "ok"),
+    [
+        ("127.0.0.1", "127.0.0.1", (), True),
+        ("::1", "127.0.0.1", (), True),
+        ("127.0.0.1", "localhost", (), True),
+        ("192.168.1.7", "127.0.0.1", (), False),
+        ("192.168.1.7", "0.0.0.0", (), True),  # every interface: any IP literal, no DNS name
+        ("fe80::1", "::", (), True),
+        ("pilot-laptop", "0.0.0.0", (), False),
+        ("Pilot-Laptop.", "0.0.0.0", ("pilot-laptop",), True),
+        ("10.0.0.5", "10.0.0.5", (), True),
+        ("10.0.0.6", "10.0.0.5", (), False),
+        ("", "127.0.0.1", (), False),
+    ],
+)
 def test_host_check(host, bound, extra, ok):
     from gcs.web.server import host_allowed
+
     assert host_allowed(host, bound, extra) is ok
 
 
-@pytest.mark.parametrize(("authority", "host"), [
-    ("127.0.0.1:8080", "127.0.0.1"), ("[::1]:8080", "::1"), ("localhost", "localhost"),
-    ("http://evil.example:80", "evil.example"), ("https://a.b/c", "a.b"), ("::1", ""), ("a:b", ""),
-])
+@pytest.mark.parametrize(
+    ("authority", "host"),
+    [
+        ("127.0.0.1:8080", "127.0.0.1"),
+        ("[::1]:8080", "::1"),
+        ("localhost", "localhost"),
+        ("http://evil.example:80", "evil.example"),
+        ("https://a.b/c", "a.b"),
+        ("::1", ""),
+        ("a:b", ""),
+    ],
+)
 def test_hostname_of(authority, host):
     from gcs.web.server import hostname_of
+
     assert hostname_of(authority) == host
 
 
@@ -263,11 +313,15 @@ def test_a_server_on_every_interface_takes_this_machines_name():
         try:
             async with aiohttp.ClientSession() as s:
                 base = f"http://127.0.0.1:{srv.port}/api/status"
-                for host, status in ((f"{socket.gethostname()}:{srv.port}", 200), (f"10.1.2.3:{srv.port}", 200),
-                                     (f"evil.example:{srv.port}", 403)):
+                for host, status in (
+                    (f"{socket.gethostname()}:{srv.port}", 200),
+                    (f"10.1.2.3:{srv.port}", 200),
+                    (f"evil.example:{srv.port}", 403),
+                ):
                     async with s.get(base, headers={"Host": host}) as r:
                         assert r.status == status, host
             assert url.startswith("http://0.0.0.0:")
         finally:
             await srv.stop()
+
     run(main())

@@ -25,8 +25,9 @@ def _team_state(pos: np.ndarray) -> np.ndarray:
 
 
 def _status(n: int) -> list[VehicleStatus]:
-    return [VehicleStatus(f"drone {i + 1}", "OFFBOARD", True, 50.0, 0.01 * i, i == 4, 90.0, 12.3, "ok")
-            for i in range(n)]
+    return [
+        VehicleStatus(f"drone {i + 1}", "OFFBOARD", True, 50.0, 0.01 * i, i == 4, 90.0, 12.3, "ok") for i in range(n)
+    ]
 
 
 def test_frame_positions_errors_and_edges():
@@ -62,8 +63,10 @@ def test_frame_without_positions_is_strict_json():
 
 
 def test_frame_repeats_only_the_latest_events_numbered():
-    events = [{"t_s": 0.1 * k, "flight_s": 10 + k, "phase": "mission", "kind": f"k{k}", "vehicle": None,
-               "detail": str(k)} for k in range(EVENTS_PER_FRAME + 7)]
+    events = [
+        {"t_s": 0.1 * k, "flight_s": 10 + k, "phase": "mission", "kind": f"k{k}", "vehicle": None, "detail": str(k)}
+        for k in range(EVENTS_PER_FRAME + 7)
+    ]
     s = _team_state(TEAM.offsets)
     f = build_frame(FrameInput("mission", 1.0, 1.0, s, s, _status(5), events=events), TEAM)
     assert [e["seq"] for e in f["events"]] == list(range(7, EVENTS_PER_FRAME + 7))
@@ -79,23 +82,39 @@ def test_running_figures_match_the_summary_metrics():
     tatd, fdev = running_figures(x, xd, t, 5.0, TEAM)
     assert np.all(np.isnan(tatd[t < 5.0 - 1e-9])) and np.all(np.isnan(fdev[t < 5.0 - 1e-9]))
     for k in (250, 300, 399):
-        assert tatd[k] == pytest.approx(metrics.tatd(x[:k + 1], xd[:k + 1], t[:k + 1], 5.0), rel=1e-12)
-        assert fdev[k] == pytest.approx(metrics.formation_deviation(x[:k + 1], xd[:k + 1], t[:k + 1], 5.0, TEAM),
-                                        rel=1e-12)
+        assert tatd[k] == pytest.approx(metrics.tatd(x[: k + 1], xd[: k + 1], t[: k + 1], 5.0), rel=1e-12)
+        assert fdev[k] == pytest.approx(
+            metrics.formation_deviation(x[: k + 1], xd[: k + 1], t[: k + 1], 5.0, TEAM), rel=1e-12
+        )
 
 
 def test_layout():
     path = np.array([[0.0, 0.0, 1.5], [3.5, 0.0, 1.5]])
-    h = build_layout(TEAM, path, [f"d{i}" for i in range(5)], duration_s=41.06, tatd_start_s=5,
-                     mode="live", commands=True, mission_name="waypoints")
+    h = build_layout(
+        TEAM,
+        path,
+        [f"d{i}" for i in range(5)],
+        duration_s=41.06,
+        tatd_start_s=5,
+        mode="live",
+        commands=True,
+        mission_name="waypoints",
+    )
     assert h["type"] == "hello" and h["n"] == 5 and h["edges"] == [[0, 1], [0, 2], [1, 3], [2, 4]]
     assert h["path"] == [[0.0, 0.0, 1.5], [3.5, 0.0, 1.5]] and h["commands"] is True
     json.dumps(h, allow_nan=False)
 
 
-@pytest.mark.parametrize("text, want", [("127.0.0.1:8080", ("127.0.0.1", 8080)), ("127.0.0.1", ("127.0.0.1", 0)),
-                                        (":9000", ("127.0.0.1", 9000)), ("0.0.0.0:0", ("0.0.0.0", 0)),
-                                        ("[::1]:8080", ("::1", 8080))])
+@pytest.mark.parametrize(
+    "text, want",
+    [
+        ("127.0.0.1:8080", ("127.0.0.1", 8080)),
+        ("127.0.0.1", ("127.0.0.1", 0)),
+        (":9000", ("127.0.0.1", 9000)),
+        ("0.0.0.0:0", ("0.0.0.0", 0)),
+        ("[::1]:8080", ("::1", 8080)),
+    ],
+)
 def test_parse_address(text, want):
     assert parse_address(text) == want
 
@@ -125,7 +144,8 @@ def test_running_figures_in_batches_equal_the_whole():
         else:
             assert rf.tatd_m == pytest.approx(metrics.tatd(x[:b], xd[:b], t[:b], 5.0), rel=1e-12)
             assert rf.formation_dev_m == pytest.approx(
-                metrics.formation_deviation(x[:b], xd[:b], t[:b], 5.0, TEAM), rel=1e-12)
+                metrics.formation_deviation(x[:b], xd[:b], t[:b], 5.0, TEAM), rel=1e-12
+            )
 
 
 def test_frames_fall_just_after_the_command_ticks():

@@ -24,15 +24,22 @@ import pytest
 from browser import Browser, chromium_path
 from flights import WAYPOINTS, finish, start_gcs, summary, wait_for_line
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights-1"),
-              pytest.mark.skipif(chromium_path() is None, reason="no Chromium installed (apt-get install chromium)")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.xdist_group("flights-1"),
+    pytest.mark.skipif(chromium_path() is None, reason="no Chromium installed (apt-get install chromium)"),
+]
 
 HANDOVER = "formation controller in command"
 
-DOTS = "[...document.querySelectorAll('#top circle.drone')].filter(c => c.getAttribute('visibility') !== 'hidden')" \
-       ".map(c => [+c.getAttribute('cx'), +c.getAttribute('cy')])"
-TABLE = ("[...document.querySelectorAll('#vehicles tbody tr')].map(r => ({name: r.cells[0].textContent, "
-         "mode: r.querySelector('.mode').textContent, armed: r.querySelector('.armed').textContent}))")
+DOTS = (
+    "[...document.querySelectorAll('#top circle.drone')].filter(c => c.getAttribute('visibility') !== 'hidden')"
+    ".map(c => [+c.getAttribute('cx'), +c.getAttribute('cy')])"
+)
+TABLE = (
+    "[...document.querySelectorAll('#vehicles tbody tr')].map(r => ({name: r.cells[0].textContent, "
+    "mode: r.querySelector('.mode').textContent, armed: r.querySelector('.armed').textContent}))"
+)
 
 
 def free_tcp_port() -> int:
@@ -42,8 +49,12 @@ def free_tcp_port() -> int:
 
 
 def post(url: str, body: dict, headers: dict | None = None) -> int:
-    req = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST",
-                                 headers={"Content-Type": "application/json", **(headers or {})})
+    req = urllib.request.Request(
+        url,
+        data=json.dumps(body).encode(),
+        method="POST",
+        headers={"Content-Type": "application/json", **(headers or {})},
+    )
     try:
         with urllib.request.urlopen(req, timeout=10) as r:
             return r.status
@@ -74,8 +85,10 @@ def live(tmp_path_factory):
         url = re.search(r"(http://\S+)", seen["lines"][-1]).group(1)
         base = url.split("#")[0]
         seen["url"], seen["base"] = url, base
-        seen["refused"] = [post(base + "api/command", {"command": "land"}),
-                           post(base + "api/command", {"command": "land"}, {"X-GCS-Token": "not-the-token"})]
+        seen["refused"] = [
+            post(base + "api/command", {"command": "land"}),
+            post(base + "api/command", {"command": "land"}, {"X-GCS-Token": "not-the-token"}),
+        ]
         seen["lines"] += wait_for_line(p, HANDOVER, 120)
 
         async def browse() -> None:
@@ -92,8 +105,9 @@ def live(tmp_path_factory):
                 seen["table"] = await b.js(TABLE)
                 seen["status"] = get_json(base + "api/status")
                 seen["table_after"] = await b.js(TABLE)
-                seen["buttons"] = await b.js("[document.getElementById('hold').disabled, "
-                                             "document.getElementById('land').disabled]")
+                seen["buttons"] = await b.js(
+                    "[document.getElementById('hold').disabled, document.getElementById('land').disabled]"
+                )
                 # long enough for the figures (they count from tatd_start_s = 5 s) before the hold
                 await b.until("parseFloat(document.getElementById('mtime').textContent) > 8", 60)
                 shot = os.environ.get("GCS_WEB_SCREENSHOT")
@@ -101,8 +115,9 @@ def live(tmp_path_factory):
                     await b.until("parseFloat(document.getElementById('mtime').textContent) > 22", 60)
                     await b.screenshot(Path(shot))
                 await b.js("document.getElementById('hold').click()")
-                seen["hold_note"] = await b.until("(t => t.includes('holds') && t)"
-                                                  "(document.getElementById('cmdnote').textContent)", 20)
+                seen["hold_note"] = await b.until(
+                    "(t => t.includes('holds') && t)(document.getElementById('cmdnote').textContent)", 20
+                )
                 await b.until("document.getElementById('phase').textContent === 'operator-hold'", 30)
                 seen["hold_modes"] = await b.until(f"(t => t.every(r => r.mode === 'AUTO.LOITER') && t)({TABLE})", 30)
                 await asyncio.sleep(2.0)  # the vehicles stop from 0.25 m/s
@@ -110,10 +125,12 @@ def live(tmp_path_factory):
                 await asyncio.sleep(2.0)
                 seen["hold2"] = await b.js(DOTS)
                 await b.js("document.getElementById('land').click()")
-                seen["note"] = await b.until("(t => t.includes('then lands') && t)"
-                                             "(document.getElementById('cmdnote').textContent)", 20)
-                seen["ended"] = await b.until("(t => t.startsWith('flight ended') && t)"
-                                              "(document.getElementById('cmdnote').textContent)", 120)
+                seen["note"] = await b.until(
+                    "(t => t.includes('then lands') && t)(document.getElementById('cmdnote').textContent)", 20
+                )
+                seen["ended"] = await b.until(
+                    "(t => t.startsWith('flight ended') && t)(document.getElementById('cmdnote').textContent)", 120
+                )
 
         asyncio.run(browse())
         code, rest = finish(p, 120)
@@ -135,8 +152,9 @@ def test_status_table_is_the_stations(live):
     names = [f"drone {v['drone']} (sysid {v['sysid']})" for v in s["vehicles"]]
     assert [r["name"] for r in live["table"]] == names
     st = live["status"]
-    want = [{"name": v["name"], "mode": v["mode"], "armed": "ARMED" if v["armed"] else "disarmed"}
-            for v in st["vehicles"]]
+    want = [
+        {"name": v["name"], "mode": v["mode"], "armed": "ARMED" if v["armed"] else "disarmed"} for v in st["vehicles"]
+    ]
     assert live["table"] == want or live["table_after"] == want
     assert {r["mode"] for r in live["table"]} == {"OFFBOARD"} and {r["armed"] for r in live["table"]} == {"ARMED"}
     assert live["buttons"] == [False, False]  # the page opened with the token may command
@@ -193,9 +211,12 @@ def test_replay_page_plays_the_log(live, tmp_path):
                 hello = json.loads((await ws.receive(timeout=60)).data)
             async with Browser(f"http://127.0.0.1:{port}/") as b:
                 await b.until("+document.getElementById('slider').max > 1")
-                r = {"buttons": await b.js("[document.getElementById('hold').disabled, "
-                                           "document.getElementById('land').disabled]"),
-                     "hidden": await b.js("document.getElementById('replay').hidden")}
+                r = {
+                    "buttons": await b.js(
+                        "[document.getElementById('hold').disabled, document.getElementById('land').disabled]"
+                    ),
+                    "hidden": await b.js("document.getElementById('replay').hidden"),
+                }
                 await b.until(f"{DOTS}.length === 5")
                 r["dots1"] = await b.js(DOTS)
                 await b.js("document.getElementById('speed').value = '5'; document.getElementById('play').click()")

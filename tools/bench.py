@@ -69,8 +69,14 @@ def timed(fn, repeat: int) -> dict:
         out = fn()
         ts.append((time.perf_counter() - t0) * 1e3)
         cs.append((time.process_time() - c0) * 1e3)
-    return {"median_ms": statistics.median(ts), "min_ms": min(ts), "max_ms": max(ts), "runs": len(ts),
-            "cpu_median_ms": statistics.median(cs), "_out": out}
+    return {
+        "median_ms": statistics.median(ts),
+        "min_ms": min(ts),
+        "max_ms": max(ts),
+        "runs": len(ts),
+        "cpu_median_ms": statistics.median(cs),
+        "_out": out,
+    }
 
 
 def children_cpu_s() -> float:
@@ -79,8 +85,9 @@ def children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh_cache: bool = False,
-                     cwd: Path = ROOT) -> dict:
+def timed_subprocess(
+    cmd: list[str], repeat: int, env: dict | None = None, fresh_cache: bool = False, cwd: Path = ROOT
+) -> dict:
     """Run cmd ``repeat`` times (in ``cwd``, by default the repository); wall and CPU seconds
     (children) per run. ``fresh_cache``: every run gets its own empty NUMBA_CACHE_DIR (a fresh install)."""
     walls, cpus, last = [], [], ""
@@ -96,8 +103,14 @@ def timed_subprocess(cmd: list[str], repeat: int, env: dict | None = None, fresh
         if done.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr[-2000:]}")
         last = done.stdout
-    return {"median_ms": 1e3 * statistics.median(walls), "min_ms": 1e3 * min(walls), "max_ms": 1e3 * max(walls),
-            "runs": repeat, "cpu_median_ms": 1e3 * statistics.median(cpus), "_out": last}
+    return {
+        "median_ms": 1e3 * statistics.median(walls),
+        "min_ms": 1e3 * min(walls),
+        "max_ms": 1e3 * max(walls),
+        "runs": repeat,
+        "cpu_median_ms": 1e3 * statistics.median(cpus),
+        "_out": last,
+    }
 
 
 FIRST_PLAN = """
@@ -181,7 +194,7 @@ def naive_dense_solve(team, models, ref, h, rtol: float):
 
     def rhs(tau, y):  # tau = T - t; d/dtau = -d/dt
         s = y[: n * n].reshape(n, n)
-        p = y[n * n:]
+        p = y[n * n :]
         ds = s @ A + A.T @ s + Qbar - s @ S @ s
         dp = (A - S @ s).T @ p - Qbar @ r_at(T - tau)
         return np.concatenate([ds.ravel(), dp])
@@ -192,7 +205,7 @@ def naive_dense_solve(team, models, ref, h, rtol: float):
     Y = sol.y.T[::-1]  # k = 0..K
     Rinv_BT = np.linalg.solve(R, B.T)
     s_all = Y[:, : n * n].reshape(K + 1, n, n)
-    return np.einsum("pm,kmn->kpn", Rinv_BT, s_all[:-1]), Y[:, n * n:]
+    return np.einsum("pm,kmn->kpn", Rinv_BT, s_all[:-1]), Y[:, n * n :]
 
 
 def dense_gains_from_axes(law, n_drones: int, k_idx) -> np.ndarray:
@@ -219,10 +232,19 @@ def _targets(rows: list[dict], figures: dict) -> None:
     checks = [
         ("paper full plan, ms (BLAS 1 thread)", find("paper solve_game continuous 200 Hz (BLAS 1"), 20.0, "<="),
         ("naive / fast solve ratio", figures.get("ratio_naive_over_fast_solve"), 300.0, ">="),
-        ("gains vs per-tick recursion, max rel.",
-         max((a["K_fast_vs_recursion"] for a in figures.get("accuracy_paper_200Hz", {}).values()), default=None), 1e-8, "<="),
+        (
+            "gains vs per-tick recursion, max rel.",
+            max((a["K_fast_vs_recursion"] for a in figures.get("accuracy_paper_200Hz", {}).values()), default=None),
+            1e-8,
+            "<=",
+        ),
         ("re-plan 5 drones 200 Hz to next re-plan, ms", find("paper re-plan 200 Hz: mid-mission to next"), 2.0, "<="),
-        ("re-plan 5 drones 50 Hz to next re-plan, ms", find("paper re-plan 50 Hz sampled: mid-mission to next"), 2.0, "<="),
+        (
+            "re-plan 5 drones 50 Hz to next re-plan, ms",
+            find("paper re-plan 50 Hz sampled: mid-mission to next"),
+            2.0,
+            "<=",
+        ),
         ("N=100 heterogeneous plan, ms", find("N=100 heterogeneous chain plan"), 2000.0, "<="),
         ("N=100 heterogeneous re-plan, ms", find("N=100 heterogeneous chain re-plan"), 50.0, "<="),
         ("N=1000 homogeneous plan, ms", find("N=1000 homogeneous chain plan"), 500.0, "<="),
@@ -254,29 +276,42 @@ def bench_large_ref(ref_tree: Path, repeat: int, add, figures: dict) -> None:
             r = timed_subprocess([sys.executable, "-c", LARGE_CHILD], 1, cwd=cwd)
             got.setdefault(label, []).append(json.loads(r["_out"].strip().splitlines()[-1]))
     for label, rs in got.items():
-        for what, name in (("plan", "N=1000 homogeneous chain plan (subprocess)"),
-                           ("replan", "N=1000 homogeneous chain re-plan, 100 ticks (subprocess)")):
+        for what, name in (
+            ("plan", "N=1000 homogeneous chain plan (subprocess)"),
+            ("replan", "N=1000 homogeneous chain re-plan, 100 ticks (subprocess)"),
+        ):
             walls = [1e3 * r[what] for r in rs]
-            res = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls),
-                   "runs": len(rs), "cpu_median_ms": statistics.median(1e3 * r[what + "_cpu"] for r in rs)}
+            res = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(1e3 * r[what + "_cpu"] for r in rs),
+            }
             add(name + label, res, "median of each process's medians; CPU of the process")
     for what in ("plan", "replan"):
         for kind in ("", "_cpu"):
-            figures[f"ratio_N1000_{what}{kind}_reference_over_this"] = (
-                statistics.median(r[what + kind] for r in got[" reference tree"])
-                / statistics.median(r[what + kind] for r in got[""]))
+            figures[f"ratio_N1000_{what}{kind}_reference_over_this"] = statistics.median(
+                r[what + kind] for r in got[" reference tree"]
+            ) / statistics.median(r[what + kind] for r in got[""])
 
 
-def bench_replay(tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict,
-                 which: list[str] | None = None) -> None:
+def bench_replay(
+    tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict, which: list[str] | None = None
+) -> None:
     """``gcs replay TLOG`` end to end (a subprocess each: imports, reading, states,
     identification, report and plots), from the station's tick records and with
     ``--ignore-tick-records``; this tree and ``ref_tree`` run after run. Adds the cases, the
     report's own stage timings (metrics.json ``timings_s``) and the ratios to ``figures``."""
     trees = [("", ROOT)] + ([(" reference tree", ref_tree)] if ref_tree else [])
-    modes = [m for m, key in ((("tick records", []), "records"),
-                              (("--ignore-tick-records", ["--ignore-tick-records"]), "identify"))
-             if which is None or key in which]
+    modes = [
+        m
+        for m, key in (
+            (("tick records", []), "records"),
+            (("--ignore-tick-records", ["--ignore-tick-records"]), "identify"),
+        )
+        if which is None or key in which
+    ]
     runs: dict[str, list[dict]] = {}
     stages: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -286,23 +321,34 @@ def bench_replay(tlog: Path, ref_tree: Path | None, repeat: int, add, figures: d
             for mode, extra in modes:
                 for label, cwd in trees:
                     out = Path(tmp) / "report"
-                    r = timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", str(out)] + extra,
-                                         1, cwd=cwd)
+                    r = timed_subprocess(
+                        [sys.executable, "-m", "gcs", "replay", str(tlog), "--out", str(out)] + extra, 1, cwd=cwd
+                    )
                     key = f"gcs replay ({mode}){label}"
                     runs.setdefault(key, []).append(r)
                     stages.setdefault(key, []).append(json.loads((out / "metrics.json").read_text())["timings_s"])
     for key, rs in runs.items():
         walls = [r["median_ms"] for r in rs]
-        r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
-             "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
+        r = {
+            "median_ms": statistics.median(walls),
+            "min_ms": min(walls),
+            "max_ms": max(walls),
+            "runs": len(rs),
+            "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+        }
         st = {k: statistics.median(s[k] for s in stages[key]) for k in stages[key][0]}
-        add(key, r, "wall; CPU of the child; stages " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in st.items()),
-            stages_s=st)
+        add(
+            key,
+            r,
+            "wall; CPU of the child; stages " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in st.items()),
+            stages_s=st,
+        )
     if ref_tree:
         for mode, _ in modes:
             figures[f"ratio_replay_{mode.strip('-').replace(' ', '_').replace('-', '_')}_reference_over_this"] = (
                 statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"])
-                / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"]))
+                / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"])
+            )
     figures["replay_log"] = {"path": str(tlog), "bytes": tlog.stat().st_size}
 
 
@@ -315,20 +361,39 @@ def main() -> None:
     ap.add_argument("--nash", default="", help="comma-separated axes to compare with PyDiffGame, e.g. heading")
     ap.add_argument("--sim", action="store_true", help="time gcs sim missions/waypoints.yaml (subprocesses)")
     ap.add_argument("--cold", action="store_true", help="first plan with an empty numba cache (a fresh install)")
-    ap.add_argument("--cold-ref", default="", metavar="DIR",
-                    help="with --cold: also time the lazy first plan of the gcs package in DIR (e.g. main's tree)")
-    ap.add_argument("--sim-ref", default="", metavar="DIR",
-                    help="with --sim: also time gcs sim of the gcs package in DIR (e.g. main's tree), interleaved")
+    ap.add_argument(
+        "--cold-ref",
+        default="",
+        metavar="DIR",
+        help="with --cold: also time the lazy first plan of the gcs package in DIR (e.g. main's tree)",
+    )
+    ap.add_argument(
+        "--sim-ref",
+        default="",
+        metavar="DIR",
+        help="with --sim: also time gcs sim of the gcs package in DIR (e.g. main's tree), interleaved",
+    )
     ap.add_argument("--cold-repeat", type=int, default=3, help="rounds of --cold (each: 4 processes)")
-    ap.add_argument("--large-ref", default="", metavar="DIR",
-                    help="N=1000 plan and re-plan of this tree and of the gcs package in DIR, run after run")
+    ap.add_argument(
+        "--large-ref",
+        default="",
+        metavar="DIR",
+        help="N=1000 plan and re-plan of this tree and of the gcs package in DIR, run after run",
+    )
     ap.add_argument("--large-ref-repeat", type=int, default=3, help="rounds of --large-ref (each: 2 processes)")
     ap.add_argument("--replay", default="", metavar="TLOG", help="time gcs replay TLOG (subprocesses)")
-    ap.add_argument("--replay-ref", default="", metavar="DIR",
-                    help="with --replay: also time gcs replay of the gcs package in DIR (e.g. main's tree), interleaved")
+    ap.add_argument(
+        "--replay-ref",
+        default="",
+        metavar="DIR",
+        help="with --replay: also time gcs replay of the gcs package in DIR (e.g. main's tree), interleaved",
+    )
     ap.add_argument("--replay-repeat", type=int, default=3, help="runs of each --replay case")
-    ap.add_argument("--replay-modes", default="records,identify",
-                    help="with --replay: records (the station's tick records), identify (--ignore-tick-records)")
+    ap.add_argument(
+        "--replay-modes",
+        default="records,identify",
+        help="with --replay: records (the station's tick records), identify (--ignore-tick-records)",
+    )
     ap.add_argument("--only", action="store_true", help="only the --replay and --large-ref cases")
     args = ap.parse_args()
     rows: list[dict] = []
@@ -338,13 +403,20 @@ def main() -> None:
         res = {k: v for k, v in res.items() if k != "_out"}
         rows.append({"case": name, **res, "note": note, **extra})
         cpu = f"{res['cpu_median_ms']:10.2f}" if "cpu_median_ms" in res else f"{'':10}"
-        print(f"{name:<58} {res['median_ms']:10.2f} {res['min_ms']:10.2f} {res['max_ms']:10.2f} {cpu}  {note}",
-              flush=True)
+        print(
+            f"{name:<58} {res['median_ms']:10.2f} {res['min_ms']:10.2f} {res['max_ms']:10.2f} {cpu}  {note}", flush=True
+        )
 
     print(f"{'case':<58} {'median ms':>10} {'min':>10} {'max':>10} {'CPU ms':>10}")
     if args.replay:
-        bench_replay(Path(args.replay).resolve(), Path(args.replay_ref).resolve() if args.replay_ref else None,
-                     args.replay_repeat, add, figures, args.replay_modes.split(","))
+        bench_replay(
+            Path(args.replay).resolve(),
+            Path(args.replay_ref).resolve() if args.replay_ref else None,
+            args.replay_repeat,
+            add,
+            figures,
+            args.replay_modes.split(","),
+        )
     if args.only:
         if args.large_ref:
             bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
@@ -381,8 +453,10 @@ def main() -> None:
         def recursion():
             for axis in AXES:
                 pr = pareto_axis_problem(team, models, axis)
-                continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, axis_reference(ref200, axis),
-                                    method="recursion", store_s=False)
+                continuous_tracking(
+                    pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, axis_reference(ref200, axis), method="recursion", store_s=False
+                )
+
         r = timed(recursion, max(1, args.repeat // 2))
         add("paper per-tick recursion reference continuous 200 Hz", r)
         rec_ms = r["median_ms"]
@@ -395,11 +469,19 @@ def main() -> None:
             a, _s_rec, _p_rec = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="recursion")
             b, s_fast, _p_fast = continuous_tracking(pr.A, pr.B, pr.Q, pr.R, pr.QT, h200, ra, method="fast")
             care = solve_continuous_are(pr.A, pr.B, pr.Q, pr.R)
-            acc[axis] = {"K_fast_vs_recursion": rel(b.K, a.K), "k_fast_vs_recursion": rel(b.k, a.k),
-                         "s0_vs_care": rel(s_fast[0], care)}
+            acc[axis] = {
+                "K_fast_vs_recursion": rel(b.K, a.K),
+                "k_fast_vs_recursion": rel(b.k, a.k),
+                "s0_vs_care": rel(s_fast[0], care),
+            }
         figures["accuracy_paper_200Hz"] = acc
-        r = timed(lambda: [solve_continuous_are(*(lambda p: (p.A, p.B, p.Q, p.R))(pareto_axis_problem(team, models, a)))
-                           for a in AXES], args.repeat)
+        r = timed(
+            lambda: [
+                solve_continuous_are(*(lambda p: (p.A, p.B, p.Q, p.R))(pareto_axis_problem(team, models, a)))
+                for a in AXES
+            ],
+            args.repeat,
+        )
         add("scipy solve_continuous_are, 4 axes (steady state only)", r)
 
     # --- naive dense ODE reference -------------------------------------------------------
@@ -410,19 +492,34 @@ def main() -> None:
         ks = np.arange(0, ref200.shape[0] - 1, 50)
         Kd = dense_gains_from_axes(law200, team.n, ks)
         err_naive = rel(Kn[ks], Kd)
-        rows.append({"case": "naive dense solve_ivp (DOP853 rtol 1e-7), 200 Hz grid", "median_ms": naive_ms,
-                     "min_ms": naive_ms, "max_ms": naive_ms, "runs": 1, "note": f"gain rel. err vs exact {err_naive:.1e}"})
-        print(f"{'naive dense solve_ivp (DOP853 rtol 1e-7), 200 Hz grid':<58} {naive_ms:10.1f}"
-              f"{'':22}  gain rel. err vs exact {err_naive:.1e}")
+        rows.append(
+            {
+                "case": "naive dense solve_ivp (DOP853 rtol 1e-7), 200 Hz grid",
+                "median_ms": naive_ms,
+                "min_ms": naive_ms,
+                "max_ms": naive_ms,
+                "runs": 1,
+                "note": f"gain rel. err vs exact {err_naive:.1e}",
+            }
+        )
+        print(
+            f"{'naive dense solve_ivp (DOP853 rtol 1e-7), 200 Hz grid':<58} {naive_ms:10.1f}"
+            f"{'':22}  gain rel. err vs exact {err_naive:.1e}"
+        )
         t0 = time.perf_counter()
         Kt, _ = naive_dense_solve(team, models, ref200, h200, rtol=1e-11)
         tight_ms = (time.perf_counter() - t0) * 1e3
         figures["accuracy_paper_200Hz_vs_tight_ode"] = {
-            "gain_rel_err_fast_vs_dop853_rtol1e-11": rel(Kd, Kt[ks]), "ode_ms": tight_ms}
-        solve_ms = next(c["median_ms"] for c in rows if c["case"].startswith("paper solve_game continuous 200 Hz (BLAS 1"))
+            "gain_rel_err_fast_vs_dop853_rtol1e-11": rel(Kd, Kt[ks]),
+            "ode_ms": tight_ms,
+        }
+        solve_ms = next(
+            c["median_ms"] for c in rows if c["case"].startswith("paper solve_game continuous 200 Hz (BLAS 1")
+        )
         figures["ratio_naive_over_fast_solve"] = naive_ms / solve_ms
     figures["ratio_recursion_over_fast_solve"] = rec_ms / next(
-        c["median_ms"] for c in rows if c["case"].startswith("paper solve_game continuous 200 Hz (BLAS 1"))
+        c["median_ms"] for c in rows if c["case"].startswith("paper solve_game continuous 200 Hz (BLAS 1")
+    )
 
     # --- semi-open re-plan, 5 drones, protection known ------------------------------------
     with threadpool_limits(1):
@@ -448,8 +545,10 @@ def main() -> None:
             for axis in args.nash.split(","):
                 c = compare(nash_axis_problem(ROOT / "missions" / "paper.yaml", axis), repeat=1)
                 figures["nash_vs_pydiffgame"].append(c)
-                print(f"{'Nash ' + axis + ': gcs / PyDiffGame (Riccati only) s':<58} {c['gcs_s']:10.2f} "
-                      f"{c['pydiffgame_s']:10.2f} {'':10}  gain rel. diff {c['max_rel_diff_gains']:.1e}")
+                print(
+                    f"{'Nash ' + axis + ': gcs / PyDiffGame (Riccati only) s':<58} {c['gcs_s']:10.2f} "
+                    f"{c['pydiffgame_s']:10.2f} {'':10}  gain rel. diff {c['max_rel_diff_gains']:.1e}"
+                )
 
     # --- large teams ------------------------------------------------------------------------
     if args.large:
@@ -459,6 +558,7 @@ def main() -> None:
         from gcs.lq import sampled_laws
         from gcs.predictor import Predictor
         from gcs.studies.scale import TS, team_of, team_plan
+
         for n, het in ((100, True), (1000, False)):
             label = f"N={n} {'heterogeneous' if het else 'homogeneous'} chain"
             with threadpool_limits(1):
@@ -500,19 +600,25 @@ def main() -> None:
         trees = [("", ROOT)] + ([(" reference tree", Path(args.sim_ref).resolve())] if args.sim_ref else [])
         sims: dict[str, list[dict]] = {}
         with tempfile.TemporaryDirectory() as tmp:
-            for label, cwd in trees:  # once unmeasured: each tree's numba cache filled
+            for _label, cwd in trees:  # once unmeasured: each tree's numba cache filled
                 timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd)
             for _ in range(max(3, args.repeat)):
                 for label, cwd in trees:
                     sims.setdefault(label, []).append(timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd))
         for label, rs in sims.items():
             walls = [r["median_ms"] for r in rs]
-            r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
-                 "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
+            r = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+            }
             add(f"gcs sim missions/waypoints.yaml (subprocess, plots){label}", r, "wall; CPU of the children")
         if args.sim_ref:
-            figures["ratio_sim_reference_over_this"] = (statistics.median(r["median_ms"] for r in sims[" reference tree"])
-                                                        / statistics.median(r["median_ms"] for r in sims[""]))
+            figures["ratio_sim_reference_over_this"] = statistics.median(
+                r["median_ms"] for r in sims[" reference tree"]
+            ) / statistics.median(r["median_ms"] for r in sims[""])
         r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
         add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
 
@@ -535,18 +641,29 @@ def main() -> None:
         for key, vals in first.items():
             rs = res[key]
             walls = [r["median_ms"] for r in rs]
-            r = {"median_ms": statistics.median(walls), "min_ms": min(walls), "max_ms": max(walls), "runs": len(rs),
-                 "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs)}
-            add(f"first plan + predict, numba cache {key} (process)", r,
-                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})")
+            r = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+            }
+            add(
+                f"first plan + predict, numba cache {key} (process)",
+                r,
+                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})",
+            )
             figures[f"first_plan_s_{key.replace(' ', '_')}"] = statistics.median(vals)
-        figures["ratio_first_plan_cold_lazy_over_warmup"] = (figures["first_plan_s_empty_lazy"]
-                                                             / figures["first_plan_s_empty_warm-up"])
+        figures["ratio_first_plan_cold_lazy_over_warmup"] = (
+            figures["first_plan_s_empty_lazy"] / figures["first_plan_s_empty_warm-up"]
+        )
         if args.cold_ref:
-            figures["ratio_first_plan_cold_reference_over_warmup"] = (figures["first_plan_s_empty_lazy_reference_tree"]
-                                                                      / figures["first_plan_s_empty_warm-up"])
-        figures["ratio_first_plan_cold_over_filled_warmup"] = (figures["first_plan_s_empty_warm-up"]
-                                                               / figures["first_plan_s_filled_warm-up"])
+            figures["ratio_first_plan_cold_reference_over_warmup"] = (
+                figures["first_plan_s_empty_lazy_reference_tree"] / figures["first_plan_s_empty_warm-up"]
+            )
+        figures["ratio_first_plan_cold_over_filled_warmup"] = (
+            figures["first_plan_s_empty_warm-up"] / figures["first_plan_s_filled_warm-up"]
+        )
 
     _targets(rows, figures)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -116,8 +116,9 @@ def machine_busy_s() -> tuple[float, float]:
 
 def extract_revision(rev: str, dest: Path) -> Path:
     """``git archive REV`` of this repository into ``dest``; returns the tree's folder."""
-    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev],
-                          check=True, capture_output=True).stdout
+    data = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", "--format=tar", rev], check=True, capture_output=True
+    ).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tf:
         tf.extractall(dest, filter="data")
     return dest
@@ -131,10 +132,24 @@ class MockDriver:
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         port = self.conn.port.getsockname()[1]
         env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-        cmd = [sys.executable, "-m", "gcs.mock", "--sysid", str(sysid), "--gcs", f"udpout:127.0.0.1:{port}",
-               "--home", f"{home_x},0,0", "--parent-pid", str(os.getpid()), "--log-level", "WARNING"]
-        self.proc = subprocess.Popen(cmd, env=env, cwd=str(tree), stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                                     text=True)
+        cmd = [
+            sys.executable,
+            "-m",
+            "gcs.mock",
+            "--sysid",
+            str(sysid),
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--home",
+            f"{home_x},0,0",
+            "--parent-pid",
+            str(os.getpid()),
+            "--log-level",
+            "WARNING",
+        ]
+        self.proc = subprocess.Popen(
+            cmd, env=env, cwd=str(tree), stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
+        )
         line = self.proc.stdout.readline()
         if not line.startswith("READY"):
             raise RuntimeError(f"mock {name} did not start: {line!r}")
@@ -216,8 +231,11 @@ class MockDriver:
         """Arm, take off to 2 m, settle, then OFFBOARD on a 50 Hz level hover setpoint."""
         assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, ORIGIN_ALT + 2.0) == 0
-        self.wait(lambda: self.lpn is not None and abs(self.lpn.z + 2.0) < 0.02 and abs(self.lpn.vz) < 0.01,
-                  30, "hover at 2 m")
+        self.wait(
+            lambda: self.lpn is not None and abs(self.lpn.z + 2.0) < 0.02 and abs(self.lpn.vz) < 0.01,
+            30,
+            "hover at 2 m",
+        )
         self.streaming = True
         time.sleep(1.5)  # PX4 needs > 1 s of setpoints before OFFBOARD
         offboard = 6 << 16
@@ -252,8 +270,12 @@ def measure_windows(drivers: list[MockDriver], window: float, repeat: int) -> di
         time.sleep(window)
         dt = time.monotonic() - t0
         for d in drivers:
-            out[d.name].append({"cpu_pct": 100.0 * (proc_cpu_s(d.proc.pid) - c0[d.name]) / dt,
-                                "msgs_per_s": (d.received - n0[d.name]) / dt})
+            out[d.name].append(
+                {
+                    "cpu_pct": 100.0 * (proc_cpu_s(d.proc.pid) - c0[d.name]) / dt,
+                    "msgs_per_s": (d.received - n0[d.name]) / dt,
+                }
+            )
     return out
 
 
@@ -295,22 +317,37 @@ def mock_cpu(args: argparse.Namespace) -> int:
         tmp.cleanup()
     result = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
-        "window_s": args.window, "repeat": args.repeat,
+        "window_s": args.window,
+        "repeat": args.repeat,
         "load_avg_at_end": os.getloadavg(),
         "trees": [{"name": n, "path": str(p)} for n, p in trees],
-        "phases": {ph: {name: {"cpu_pct": stats([w["cpu_pct"] for w in ws]),
-                               "msgs_per_s": stats([w["msgs_per_s"] for w in ws]), "windows": ws}
-                        for name, ws in res.items()} for ph, res in phases.items()},
+        "phases": {
+            ph: {
+                name: {
+                    "cpu_pct": stats([w["cpu_pct"] for w in ws]),
+                    "msgs_per_s": stats([w["msgs_per_s"] for w in ws]),
+                    "windows": ws,
+                }
+                for name, ws in res.items()
+            }
+            for ph, res in phases.items()
+        },
     }
     (out / "mock_cpu.json").write_text(json.dumps(result, indent=2) + "\n")
-    lines = [f"One mock process, CPU share of one core (median of {args.repeat} x {args.window:g} s windows, "
-             f"min-max), all mocks side by side; telemetry received from it per second.", "",
-             "| tree | phase | CPU % median | min-max | msgs/s |", "|---|---|---|---|---|"]
+    lines = [
+        f"One mock process, CPU share of one core (median of {args.repeat} x {args.window:g} s windows, "
+        f"min-max), all mocks side by side; telemetry received from it per second.",
+        "",
+        "| tree | phase | CPU % median | min-max | msgs/s |",
+        "|---|---|---|---|---|",
+    ]
     for ph, res in result["phases"].items():
         for name, r in res.items():
             c = r["cpu_pct"]
-            lines.append(f"| {name} | {ph} | {c['median']:.2f} | {c['min']:.2f}-{c['max']:.2f} "
-                         f"| {r['msgs_per_s']['median']:.0f} |")
+            lines.append(
+                f"| {name} | {ph} | {c['median']:.2f} | {c['min']:.2f}-{c['max']:.2f} "
+                f"| {r['msgs_per_s']['median']:.0f} |"
+            )
     (out / "mock_cpu.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
@@ -318,9 +355,20 @@ def mock_cpu(args: argparse.Namespace) -> int:
 
 # --- receive: the station's receive path alone ------------------------------------------------
 
-MIX_PER_S = {"ATTITUDE": 50, "LOCAL_POSITION_NED": 50, "GLOBAL_POSITION_INT": 50, "ATTITUDE_TARGET": 10,
-             "NAMED_VALUE_INT": 5, "EXTENDED_SYS_STATE": 5, "VFR_HUD": 2, "HEARTBEAT": 1, "SYS_STATUS": 1,
-             "SYSTEM_TIME": 1, "GPS_RAW_INT": 1, "BATTERY_STATUS": 1}
+MIX_PER_S = {
+    "ATTITUDE": 50,
+    "LOCAL_POSITION_NED": 50,
+    "GLOBAL_POSITION_INT": 50,
+    "ATTITUDE_TARGET": 10,
+    "NAMED_VALUE_INT": 5,
+    "EXTENDED_SYS_STATE": 5,
+    "VFR_HUD": 2,
+    "HEARTBEAT": 1,
+    "SYS_STATUS": 1,
+    "SYSTEM_TIME": 1,
+    "GPS_RAW_INT": 1,
+    "BATTERY_STATUS": 1,
+}
 """Messages per second of one mock vehicle as the station flies it (the flight.tlog of a
 20 x 50 Hz run: 177 messages/s per vehicle, 83 % of them the three 50 Hz streams)."""
 
@@ -344,8 +392,17 @@ def vehicle_datagrams(sysid: int, seconds: float, rate: float = 50.0) -> list[li
             elif name == "LOCAL_POSITION_NED":
                 m = mav.local_position_ned_encode(t_ms, 3.0 * sysid + a, 2.0 - a, -10.0 + a, a, -a, 0.0)
             elif name == "GLOBAL_POSITION_INT":
-                m = mav.global_position_int_encode(t_ms, 473977420 + 27 * sysid + k % 7, 85455940 - k % 5, 498000,
-                                                   10000, int(100 * a), -int(100 * a), 0, 9000)
+                m = mav.global_position_int_encode(
+                    t_ms,
+                    473977420 + 27 * sysid + k % 7,
+                    85455940 - k % 5,
+                    498000,
+                    10000,
+                    int(100 * a),
+                    -int(100 * a),
+                    0,
+                    9000,
+                )
             elif name == "ATTITUDE_TARGET":
                 m = mav.attitude_target_encode(t_ms, 7, [1.0, 0.0, a, 0.0], 0.0, 0.0, 0.0, 0.5)
             elif name == "NAMED_VALUE_INT":
@@ -363,8 +420,9 @@ def vehicle_datagrams(sysid: int, seconds: float, rate: float = 50.0) -> list[li
             elif name == "GPS_RAW_INT":
                 m = mav.gps_raw_int_encode(1000 * t_ms, 3, 473977420, 85455940, 498000, 121, 200, 10, 65535, 10)
             else:
-                m = mav.battery_status_encode(0, 0, 1, 32767, [12400] + [65535] * 9, 350, 12, -1, 96, 0, 1,
-                                              [0, 0, 0, 0], 0, 0)
+                m = mav.battery_status_encode(
+                    0, 0, 1, 32767, [12400] + [65535] * 9, 350, 12, -1, 96, 0, 1, [0, 0, 0, 0], 0, 0
+                )
             msgs.append(bytes(m.pack(mav)))
             mav.seq = (mav.seq + 1) % 256
         ticks.append(msgs)
@@ -395,8 +453,12 @@ def receive_parsers(datagrams: list[bytes], repeat: int) -> dict:
     for _ in range(repeat):
         pym.append(_cpu_us_per_message(ref.parse_buffer, datagrams, 1))
         own.append(_cpu_us_per_message(lambda d: fast.parse(d, True), datagrams, 1))
-    return {"pymavlink_us": statistics.median(pym), "receive_us": statistics.median(own),
-            "ratio": statistics.median(p / o for p, o in zip(pym, own, strict=True)), "messages": len(datagrams)}
+    return {
+        "pymavlink_us": statistics.median(pym),
+        "receive_us": statistics.median(own),
+        "ratio": statistics.median(p / o for p, o in zip(pym, own, strict=True)),
+        "messages": len(datagrams),
+    }
 
 
 def receive_child(args: argparse.Namespace) -> int:
@@ -461,14 +523,25 @@ def receive_child(args: argparse.Namespace) -> int:
             s.close()
         tlog.close()
         sent = sum(len(ms) for p in plan for ms in p)
-        return {"tree": str(Path(gcs.__file__).resolve().parents[1]), "n": n, "rate_hz": rate,
-                "seconds": w1 - w0, "messages": rx1 - rx0, "messages_per_s": (rx1 - rx0) / (w1 - w0),
-                "loop_cpu_pct": 100.0 * (c1 - c0) / (w1 - w0), "us_per_message": (c1 - c0) / max(1, rx1 - rx0) * 1e6,
-                "sent": sent, "delivered": sum(link.counters.messages_received for link in links), "bad": bad,
-                "logged": tlog.stats.records, "vehicles_with_state": sum(t.attitude is not None for t in tels)}
+        return {
+            "tree": str(Path(gcs.__file__).resolve().parents[1]),
+            "n": n,
+            "rate_hz": rate,
+            "seconds": w1 - w0,
+            "messages": rx1 - rx0,
+            "messages_per_s": (rx1 - rx0) / (w1 - w0),
+            "loop_cpu_pct": 100.0 * (c1 - c0) / (w1 - w0),
+            "us_per_message": (c1 - c0) / max(1, rx1 - rx0) * 1e6,
+            "sent": sent,
+            "delivered": sum(link.counters.messages_received for link in links),
+            "bad": bad,
+            "logged": tlog.stats.records,
+            "vehicles_with_state": sum(t.attitude is not None for t in tels),
+        }
 
     res = asyncio.run(main())
     import shutil
+
     shutil.rmtree(out, ignore_errors=True)
     print(json.dumps(res))
     return 0
@@ -481,8 +554,11 @@ def receive(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     datagrams = [d for i in range(args.n) for tick in vehicle_datagrams(i + 1, 2.0, args.rate) for d in tick]
     parsers = receive_parsers(datagrams, args.repeat)
-    print(f"receive: parse only, {parsers['messages']} messages: pymavlink {parsers['pymavlink_us']:.2f} us, "
-          f"PacketParser {parsers['receive_us']:.2f} us per message ({parsers['ratio']:.1f}x)", flush=True)
+    print(
+        f"receive: parse only, {parsers['messages']} messages: pymavlink {parsers['pymavlink_us']:.2f} us, "
+        f"PacketParser {parsers['receive_us']:.2f} us per message ({parsers['ratio']:.1f}x)",
+        flush=True,
+    )
     trees = [("this checkout", ROOT)]
     tmp = tempfile.TemporaryDirectory(prefix="bench-ref-")
     if args.ref:
@@ -492,36 +568,69 @@ def receive(args: argparse.Namespace) -> int:
     try:
         for _ in range(args.repeat):
             for name, tree in trees:
-                cmd = [sys.executable, str(Path(__file__).resolve()), "_receive", "--tree", str(tree), "--n",
-                       str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds)]
+                cmd = [
+                    sys.executable,
+                    str(Path(__file__).resolve()),
+                    "_receive",
+                    "--tree",
+                    str(tree),
+                    "--n",
+                    str(args.n),
+                    "--rate",
+                    str(args.rate),
+                    "--seconds",
+                    str(args.seconds),
+                ]
                 p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
                 if p.returncode != 0:
                     raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
                 r = json.loads(p.stdout.strip().splitlines()[-1])
                 r["load_avg"] = os.getloadavg()[0]
                 runs[name].append(r)
-                print(f"receive: {name}: {r['us_per_message']:.1f} us per message, loop {r['loop_cpu_pct']:.1f} % "
-                      f"of a core at {r['messages_per_s']:.0f} msg/s (load {r['load_avg']:.1f})", flush=True)
+                print(
+                    f"receive: {name}: {r['us_per_message']:.1f} us per message, loop {r['loop_cpu_pct']:.1f} % "
+                    f"of a core at {r['messages_per_s']:.0f} msg/s (load {r['load_avg']:.1f})",
+                    flush=True,
+                )
     finally:
         tmp.cleanup()
-    summary = {name: {"us_per_message": stats([r["us_per_message"] for r in rs]),
-                      "loop_cpu_pct": stats([r["loop_cpu_pct"] for r in rs]),
-                      "messages_per_s": statistics.median(r["messages_per_s"] for r in rs)}
-               for name, rs in runs.items()}
-    result = {"n": args.n, "rate_hz": args.rate, "seconds": args.seconds, "parsers": parsers, "runs": runs,
-              "summary": summary}
+    summary = {
+        name: {
+            "us_per_message": stats([r["us_per_message"] for r in rs]),
+            "loop_cpu_pct": stats([r["loop_cpu_pct"] for r in rs]),
+            "messages_per_s": statistics.median(r["messages_per_s"] for r in rs),
+        }
+        for name, rs in runs.items()
+    }
+    result = {
+        "n": args.n,
+        "rate_hz": args.rate,
+        "seconds": args.seconds,
+        "parsers": parsers,
+        "runs": runs,
+        "summary": summary,
+    }
     (out / "receive.json").write_text(json.dumps(result, indent=2) + "\n")
     per_vehicle = len(datagrams) / 2.0 / args.n
-    lines = [f"Receive path, {args.n} vehicles ({per_vehicle:.0f} messages/s each), "
-             f"median of {args.repeat} x {args.seconds:g} s, event-loop thread CPU:", "",
-             "| tree | us per message | min-max | loop CPU % of a core | messages/s |", "|---|---|---|---|---|"]
+    lines = [
+        f"Receive path, {args.n} vehicles ({per_vehicle:.0f} messages/s each), "
+        f"median of {args.repeat} x {args.seconds:g} s, event-loop thread CPU:",
+        "",
+        "| tree | us per message | min-max | loop CPU % of a core | messages/s |",
+        "|---|---|---|---|---|",
+    ]
     for name, sm in summary.items():
         u = sm["us_per_message"]
-        lines.append(f"| {name} | {u['median']:.1f} | {u['min']:.1f}-{u['max']:.1f} | "
-                     f"{sm['loop_cpu_pct']['median']:.1f} | {sm['messages_per_s']:.0f} |")
-    lines += ["", "Parse only (same datagrams, this process): pymavlink `parse_buffer` "
-              f"{parsers['pymavlink_us']:.2f} us, `PacketParser.parse` {parsers['receive_us']:.2f} us per message "
-              f"({parsers['ratio']:.1f}x)."]
+        lines.append(
+            f"| {name} | {u['median']:.1f} | {u['min']:.1f}-{u['max']:.1f} | "
+            f"{sm['loop_cpu_pct']['median']:.1f} | {sm['messages_per_s']:.0f} |"
+        )
+    lines += [
+        "",
+        "Parse only (same datagrams, this process): pymavlink `parse_buffer` "
+        f"{parsers['pymavlink_us']:.2f} us, `PacketParser.parse` {parsers['receive_us']:.2f} us per message "
+        f"({parsers['ratio']:.1f}x).",
+    ]
     (out / "receive.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
@@ -542,8 +651,9 @@ def renice_all_threads(pid: int, nice: int) -> None:
             pass
 
 
-def _team_mission(n: int, rate: float, duration: float, link_timeout_s: float | None = None,
-                  on_link_loss: str | None = None):
+def _team_mission(
+    n: int, rate: float, duration: float, link_timeout_s: float | None = None, on_link_loss: str | None = None
+):
     """The study mission with its final hold stretched to a ``duration`` s mission phase,
     optionally with another link timeout / link-loss policy."""
     from gcs.mission import Mission, MissionFile
@@ -586,16 +696,47 @@ class _Sampler(threading.Thread):
                 tx += c.messages_sent
             busy, total = machine_busy_s()
             kids, nkids = children_cpu_s(pid)
-            self.rows.append({"t": time.monotonic(), "wall": time.time(), "phase": st.phase, "cpu_s": proc_cpu_s(pid),
-                              "children_cpu_s": kids, "children": nkids, "busy_s": busy, "total_s": total,
-                              "rx": rx, "tx": tx, "tick": st.tick})
+            self.rows.append(
+                {
+                    "t": time.monotonic(),
+                    "wall": time.time(),
+                    "phase": st.phase,
+                    "cpu_s": proc_cpu_s(pid),
+                    "children_cpu_s": kids,
+                    "children": nkids,
+                    "busy_s": busy,
+                    "total_s": total,
+                    "rx": rx,
+                    "tx": tx,
+                    "tick": st.tick,
+                }
+            )
             if st.phase == "mission" and not self.pyspy and self.profile_s:
                 # all active threads (Python and the system calls they wait in), and the GIL holder only
                 for name, extra in (("pyspy.raw", []), ("pyspy_gil.raw", ["--gil"])):
-                    self.pyspy.append(subprocess.Popen(
-                        ["py-spy", "record", "--pid", str(pid), "--duration", str(int(self.profile_s)), "--rate",
-                         "100", "--format", "raw", "--threads", "--nonblocking", "--output", str(self.out / name),
-                         *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                    self.pyspy.append(
+                        subprocess.Popen(
+                            [
+                                "py-spy",
+                                "record",
+                                "--pid",
+                                str(pid),
+                                "--duration",
+                                str(int(self.profile_s)),
+                                "--rate",
+                                "100",
+                                "--format",
+                                "raw",
+                                "--threads",
+                                "--nonblocking",
+                                "--output",
+                                str(self.out / name),
+                                *extra,
+                            ],
+                            stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL,
+                        )
+                    )
             self.stop.wait(SAMPLE_S)
 
 
@@ -611,10 +752,16 @@ def _window(rows: list[dict], phase: str) -> dict | None:
     else:
         kids = 100.0 * (b["children_cpu_s"] - a["children_cpu_s"]) / dt
     return {
-        "duration_s": dt, "wall_start": a["wall"], "wall_end": b["wall"],
+        "duration_s": dt,
+        "wall_start": a["wall"],
+        "wall_end": b["wall"],
         "station_cpu_pct": 100.0 * (b["cpu_s"] - a["cpu_s"]) / dt,
-        "mocks_cpu_pct": kids, "mocks": b["children"],
-        "machine_busy_pct": 100.0 * (b["busy_s"] - a["busy_s"]) / dt * (os.cpu_count() or 1)
+        "mocks_cpu_pct": kids,
+        "mocks": b["children"],
+        "machine_busy_pct": 100.0
+        * (b["busy_s"] - a["busy_s"])
+        / dt
+        * (os.cpu_count() or 1)
         / max(1e-9, (b["total_s"] - a["total_s"]) / dt),
         "telemetry_msgs_per_s": (b["rx"] - a["rx"]) / dt,
         "sent_msgs_per_s": (b["tx"] - a["tx"]) / dt,
@@ -636,8 +783,11 @@ def fly_child(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     station.make_plan()
     plan_s = time.perf_counter() - t
-    print(f"bench: {mission.spec.name} at {args.rate:g} Hz, {args.strategy}: plan {plan_s:.2f} s, "
-          f"{station.plan.n_ticks} ticks", flush=True)
+    print(
+        f"bench: {mission.spec.name} at {args.rate:g} Hz, {args.strategy}: plan {plan_s:.2f} s, "
+        f"{station.plan.n_ticks} ticks",
+        flush=True,
+    )
     mocks = start_dry_run(mission)
     if args.mock_nice:
         for p in mocks.procs:
@@ -659,11 +809,20 @@ def fly_child(args: argparse.Namespace) -> int:
             except subprocess.TimeoutExpired:
                 spy.kill()
     fs = mission.spec.failsafe
-    result = {"n": args.n, "rate_hz": args.rate, "strategy": args.strategy, "plan_s": plan_s, "mock_nice": args.mock_nice,
-              "failsafe": {"link_timeout_s": fs.link_timeout_s, "on_link_loss": fs.on_link_loss},
-              "load_avg_before": load_before, "load_avg_after": os.getloadavg(),
-              "mission_ticks": station.plan.n_ticks, "outcome": outcome, "error": error,
-              "phases": {ph: _window(sampler.rows, ph) for ph in ("preflight", "takeoff", "handover", "mission", "land")}}
+    result = {
+        "n": args.n,
+        "rate_hz": args.rate,
+        "strategy": args.strategy,
+        "plan_s": plan_s,
+        "mock_nice": args.mock_nice,
+        "failsafe": {"link_timeout_s": fs.link_timeout_s, "on_link_loss": fs.on_link_loss},
+        "load_avg_before": load_before,
+        "load_avg_after": os.getloadavg(),
+        "mission_ticks": station.plan.n_ticks,
+        "outcome": outcome,
+        "error": error,
+        "phases": {ph: _window(sampler.rows, ph) for ph in ("preflight", "takeoff", "handover", "mission", "land")},
+    }
     (out / "bench_case.json").write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
@@ -711,12 +870,15 @@ def tlog_ticks(tlog: Path, t0: float, h: float, n_streamed: int, vehicle_sysids:
     return {
         "ticks": int(n),
         "share_last_sent_within_5ms": float(np.mean(late <= 0.005)),
-        "p50_ms": float(np.percentile(late, 50) * 1e3), "p99_ms": float(np.percentile(late, 99) * 1e3),
+        "p50_ms": float(np.percentile(late, 50) * 1e3),
+        "p99_ms": float(np.percentile(late, 99) * 1e3),
         "max_ms": float(late.max() * 1e3),
-        "burst_p50_ms": float(np.percentile(spread, 50) * 1e3), "burst_p99_ms": float(np.percentile(spread, 99) * 1e3),
+        "burst_p50_ms": float(np.percentile(spread, 50) * 1e3),
+        "burst_p99_ms": float(np.percentile(spread, 99) * 1e3),
         "schedule_offset_ms": offset * 1e3,
         "vs_schedule_share_within_5ms": float(np.mean(adj <= 0.005)),
-        "vs_schedule_p50_ms": float(np.percentile(adj, 50) * 1e3), "vs_schedule_p99_ms": float(np.percentile(adj, 99) * 1e3),
+        "vs_schedule_p50_ms": float(np.percentile(adj, 50) * 1e3),
+        "vs_schedule_p99_ms": float(np.percentile(adj, 99) * 1e3),
         "telemetry_records_per_s": float(from_vehicles.sum() / (t_end - t0)),
     }
 
@@ -778,8 +940,12 @@ def cpu_split(raw: Path) -> dict:
             tick += k
     if not busy:
         return {}
-    return {"busy_samples": busy, "receive": receive / busy, "ticks": tick / busy,
-            "other": (busy - receive - tick) / busy}
+    return {
+        "busy_samples": busy,
+        "receive": receive / busy,
+        "ticks": tick / busy,
+        "other": (busy - receive - tick) / busy,
+    }
 
 
 def per_unit_costs(res: dict) -> dict | None:
@@ -791,10 +957,13 @@ def per_unit_costs(res: dict) -> dict | None:
         return None
     cpu_s = m["station_cpu_pct"] / 100.0  # core-seconds per second
     vehicle_ticks_per_s = res["n"] * min(res["rate_hz"], ticks / max(1e-9, m["duration_s"]))
-    return {"us_per_message": 1e6 * cpu_s * split["receive"] / m["telemetry_msgs_per_s"],
-            "us_per_vehicle_tick": 1e6 * cpu_s * split["ticks"] / vehicle_ticks_per_s,
-            "receive_cpu_pct": 100 * cpu_s * split["receive"], "ticks_cpu_pct": 100 * cpu_s * split["ticks"],
-            "other_cpu_pct": 100 * cpu_s * split["other"]}
+    return {
+        "us_per_message": 1e6 * cpu_s * split["receive"] / m["telemetry_msgs_per_s"],
+        "us_per_vehicle_tick": 1e6 * cpu_s * split["ticks"] / vehicle_ticks_per_s,
+        "receive_cpu_pct": 100 * cpu_s * split["receive"],
+        "ticks_cpu_pct": 100 * cpu_s * split["ticks"],
+        "other_cpu_pct": 100 * cpu_s * split["other"],
+    }
 
 
 def run_cases(args: argparse.Namespace) -> int:
@@ -806,11 +975,27 @@ def run_cases(args: argparse.Namespace) -> int:
     for case in args.case or ["20x50", "50x20"]:
         n_s, _, rate_s = case.partition("x")
         n, rate = int(n_s), float(rate_s)
-        folder = out / (f"n{n}-{rate:g}hz-{args.strategy}" + (f"-nice{args.mock_nice}" if args.mock_nice else "")
-                        + ("-profile" if args.profile else ""))
+        folder = out / (
+            f"n{n}-{rate:g}hz-{args.strategy}"
+            + (f"-nice{args.mock_nice}" if args.mock_nice else "")
+            + ("-profile" if args.profile else "")
+        )
         folder.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, str(Path(__file__).resolve()), "_fly", "--n", str(n), "--rate", str(rate),
-               "--duration", str(args.duration), "--strategy", args.strategy, "--out", str(folder)]
+        cmd = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "_fly",
+            "--n",
+            str(n),
+            "--rate",
+            str(rate),
+            "--duration",
+            str(args.duration),
+            "--strategy",
+            args.strategy,
+            "--out",
+            str(folder),
+        ]
         if args.profile:
             cmd.append("--profile")
         if args.mock_nice:
@@ -825,18 +1010,32 @@ def run_cases(args: argparse.Namespace) -> int:
         case_file = folder / "bench_case.json"
         results = [r for r in results if r.get("folder") != folder.name]
         if not case_file.exists():
-            results.append({"n": n, "rate_hz": rate, "strategy": args.strategy, "folder": folder.name,
-                            "outcome": f"bench child exit {code}", "wall_s": wall})
+            results.append(
+                {
+                    "n": n,
+                    "rate_hz": rate,
+                    "strategy": args.strategy,
+                    "folder": folder.name,
+                    "outcome": f"bench child exit {code}",
+                    "wall_s": wall,
+                }
+            )
             _save(out, results, args.duration)
             continue
         res = json.loads(case_file.read_text())
         res["wall_s"] = wall
         res["folder"] = folder.name
         res["command"] = "python tools/bench_station.py run --case {}x{:g} --duration {:g} --strategy {}{}{}".format(
-            n, rate, args.duration, args.strategy, " --profile" if args.profile else "",
-            f" --mock-nice {args.mock_nice}" if args.mock_nice else "")
-        res["link_events"] = [e for e in (summ_events(folder) or []) if e.get("kind") in ("link-lost", "link-back",
-                                                                                           "failsafe", "stall")]
+            n,
+            rate,
+            args.duration,
+            args.strategy,
+            " --profile" if args.profile else "",
+            f" --mock-nice {args.mock_nice}" if args.mock_nice else "",
+        )
+        res["link_events"] = [
+            e for e in (summ_events(folder) or []) if e.get("kind") in ("link-lost", "link-back", "failsafe", "stall")
+        ]
         summary_file = folder / "flight" / "summary.json"
         if summary_file.exists():
             summ = json.loads(summary_file.read_text())
@@ -847,8 +1046,13 @@ def run_cases(args: argparse.Namespace) -> int:
             res["summary_outcome"] = summ.get("outcome")
             sysids = {v["sysid"] for v in summ.get("vehicles", [])}
             if summ.get("mission_start_unix"):
-                res["tlog_ticks"] = tlog_ticks(folder / "flight" / "flight.tlog", summ["mission_start_unix"],
-                                               1.0 / rate, (summ.get("command_ticks") or {}).get("ticks", 0), sysids)
+                res["tlog_ticks"] = tlog_ticks(
+                    folder / "flight" / "flight.tlog",
+                    summ["mission_start_unix"],
+                    1.0 / rate,
+                    (summ.get("command_ticks") or {}).get("ticks", 0),
+                    sysids,
+                )
         if (folder / "pyspy.raw").exists():
             res["profile"] = pyspy_table(folder / "pyspy.raw")
         if (folder / "pyspy_gil.raw").exists():
@@ -866,9 +1070,17 @@ def run_cases(args: argparse.Namespace) -> int:
 
 
 def _save(out: Path, results: list[dict], duration: float) -> None:
-    (out / "station.json").write_text(json.dumps({"cases": results, "duration_s": duration,
-                                                   "machine": {"python": platform.python_version(),
-                                                               "cpus": os.cpu_count()}}, indent=2) + "\n")
+    (out / "station.json").write_text(
+        json.dumps(
+            {
+                "cases": results,
+                "duration_s": duration,
+                "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+            },
+            indent=2,
+        )
+        + "\n"
+    )
 
 
 def retable(out: Path) -> int:
@@ -881,9 +1093,13 @@ def retable(out: Path) -> int:
             continue
         summ = json.loads(summary_file.read_text())
         if summ.get("mission_start_unix"):
-            r["tlog_ticks"] = tlog_ticks(folder / "flight" / "flight.tlog", summ["mission_start_unix"], 1.0 / r["rate_hz"],
-                                         (summ.get("command_ticks") or {}).get("ticks", 0),
-                                         {v["sysid"] for v in summ.get("vehicles", [])})
+            r["tlog_ticks"] = tlog_ticks(
+                folder / "flight" / "flight.tlog",
+                summ["mission_start_unix"],
+                1.0 / r["rate_hz"],
+                (summ.get("command_ticks") or {}).get("ticks", 0),
+                {v["sysid"] for v in summ.get("vehicles", [])},
+            )
     (out / "station.json").write_text(json.dumps(doc, indent=2) + "\n")
     md = station_table(doc["cases"])
     (out / "station.md").write_text(md)
@@ -912,42 +1128,60 @@ def _sent_figures(ct: dict, tt: dict) -> tuple[dict, float | None]:
 
 
 def station_table(results: list[dict]) -> str:
-    lines = ["| run | vehicles x rate | strategy | outcome | ticks | within 5 ms (wake) | p99 / max wake lateness ms "
-             "| last command sent within 5 ms | p50 / p99 send lateness ms | p50 / p99 send burst ms | station CPU % | mocks CPU % (sum) "
-             "| machine busy % (of 200) | telemetry msgs/s | commands/s | TATD 3-D m | plan s | link-lost events | load avg before/after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| run | vehicles x rate | strategy | outcome | ticks | within 5 ms (wake) | p99 / max wake lateness ms "
+        "| last command sent within 5 ms | p50 / p99 send lateness ms | p50 / p99 send burst ms "
+        "| station CPU % | mocks CPU % (sum) | machine busy % (of 200) | telemetry msgs/s | commands/s "
+        "| TATD 3-D m | plan s | link-lost events | load avg before/after |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         ct = r.get("command_ticks") or {}
         tt = r.get("tlog_ticks") or {}
         m = (r.get("phases") or {}).get("mission") or {}
         share = ct.get("share_within_5ms")
         sent, sent_share = _sent_figures(ct, tt)
+        nice = f" (mocks nice {r['mock_nice']})" if r.get("mock_nice") else ""
+        figures = r.get("figures") or {}
+        load_before = (r.get("load_avg_before") or [None])[0]
+        load_after = (r.get("load_avg_after") or [None])[0]
+        lost = sum(e.get("kind") == "link-lost" for e in r.get("link_events") or [])
         lines.append(
-            f"| {r.get('folder', '-')} | {r['n']} x {r['rate_hz']:g} Hz | {r['strategy']}{' (mocks nice ' + str(r['mock_nice']) + ')' if r.get('mock_nice') else ''} "
+            f"| {r.get('folder', '-')} | {r['n']} x {r['rate_hz']:g} Hz | {r['strategy']}{nice} "
             f"| {r.get('summary_outcome') or r.get('outcome')} "
             f"| {ct.get('ticks', '-')} | {_f(None if share is None else 100 * share, '.2f')} % "
             f"| {_f(ct.get('p99_ms'), '.2f')} / {_f(ct.get('max_ms'), '.1f')} "
             f"| {_f(sent_share, '.2f')} % "
             f"| {_f(sent.get('p50_ms'), '.1f')} / {_f(sent.get('p99_ms'), '.1f')} "
-            f"| {_f(tt.get('burst_p50_ms'), '.1f')} / {_f(tt.get('burst_p99_ms'), '.1f')} | {_f(m.get('station_cpu_pct'))} | {_f(m.get('mocks_cpu_pct'))} "
+            f"| {_f(tt.get('burst_p50_ms'), '.1f')} / {_f(tt.get('burst_p99_ms'), '.1f')} "
+            f"| {_f(m.get('station_cpu_pct'))} | {_f(m.get('mocks_cpu_pct'))} "
             f"| {_f(m.get('machine_busy_pct'))} | {_f(m.get('telemetry_msgs_per_s'), '.0f')} "
-            f"| {_f(m.get('sent_msgs_per_s'), '.0f')} | {_f((r.get('figures') or {}).get('tatd_3d_m'), '.3g')} "
-            f"| {_f(r.get('plan_s'), '.2f')} | {sum(e.get('kind') == 'link-lost' for e in r.get('link_events') or [])} "
-            f"| {_f((r.get('load_avg_before') or [None])[0], '.1f')} / {_f((r.get('load_avg_after') or [None])[0], '.1f')} |")
+            f"| {_f(m.get('sent_msgs_per_s'), '.0f')} | {_f(figures.get('tatd_3d_m'), '.3g')} "
+            f"| {_f(r.get('plan_s'), '.2f')} | {lost} | {_f(load_before, '.1f')} / {_f(load_after, '.1f')} |"
+        )
     for r in results:
         pu = r.get("per_unit")
         if pu:
-            lines += ["", f"{r.get('folder')}: station CPU shared out by the profile: receive path "
-                      f"{pu['receive_cpu_pct']:.1f} % ({pu['us_per_message']:.1f} us per received message), "
-                      f"command ticks {pu['ticks_cpu_pct']:.1f} % ({pu['us_per_vehicle_tick']:.1f} us per "
-                      f"vehicle-tick), other {pu['other_cpu_pct']:.1f} % (one core = 100 %)."]
+            lines += [
+                "",
+                f"{r.get('folder')}: station CPU shared out by the profile: receive path "
+                f"{pu['receive_cpu_pct']:.1f} % ({pu['us_per_message']:.1f} us per received message), "
+                f"command ticks {pu['ticks_cpu_pct']:.1f} % ({pu['us_per_vehicle_tick']:.1f} us per "
+                f"vehicle-tick), other {pu['other_cpu_pct']:.1f} % (one core = 100 %).",
+            ]
     for r in results:
         for key, what in (("profile", "active threads, system calls included"), ("profile_gil", "the GIL holder")):
             p = r.get(key)
             if not p or not p["samples"]:
                 continue
-            lines += ["", f"Where the station's time goes, {r['n']} x {r['rate_hz']:g} Hz (py-spy at 100 Hz, "
-                      f"{p['samples']} samples of {what}):", "", "| thread | share |", "|---|---|"]
+            lines += [
+                "",
+                f"Where the station's time goes, {r['n']} x {r['rate_hz']:g} Hz (py-spy at 100 Hz, "
+                f"{p['samples']} samples of {what}):",
+                "",
+                "| thread | share |",
+                "|---|---|",
+            ]
             lines += [f"| {t['thread']} | {100 * t['share']:.1f} % |" for t in p["threads"][:8]]
             lines += ["", "| innermost frame (self time) | share |", "|---|---|"]
             lines += [f"| `{t['frame']}` | {100 * t['share']:.1f} % |" for t in p["self"][:15]]
@@ -973,13 +1207,25 @@ def main() -> int:
     rn.add_argument("--duration", type=float, default=60.0, help="mission phase length, s")
     rn.add_argument("--strategy", default="closed", choices=["closed", "semi-open", "open", "lqr"])
     rn.add_argument("--profile", action="store_true", help="sample the station with py-spy during the mission")
-    rn.add_argument("--mock-nice", type=int, default=0,
-                    help="run the mocks at this nice value (e.g. 10), so that they yield the CPU to the station")
-    rn.add_argument("--link-timeout", type=float, default=5.0,
-                    help="mission failsafe.link_timeout_s (the study mission's own is 1.5 s)")
-    rn.add_argument("--on-link-loss", default="continue", choices=["hold", "continue"],
-                    help="mission failsafe.on_link_loss: continue (default) keeps the flight going and "
-                         "reports the link-lost events, so that one starved mock does not end the measurement")
+    rn.add_argument(
+        "--mock-nice",
+        type=int,
+        default=0,
+        help="run the mocks at this nice value (e.g. 10), so that they yield the CPU to the station",
+    )
+    rn.add_argument(
+        "--link-timeout",
+        type=float,
+        default=5.0,
+        help="mission failsafe.link_timeout_s (the study mission's own is 1.5 s)",
+    )
+    rn.add_argument(
+        "--on-link-loss",
+        default="continue",
+        choices=["hold", "continue"],
+        help="mission failsafe.on_link_loss: continue (default) keeps the flight going and "
+        "reports the link-lost events, so that one starved mock does not end the measurement",
+    )
     rn.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
     rc = sub.add_parser("receive", help="CPU per received message of the station's receive path (and of --ref)")
     rc.add_argument("--n", type=int, default=20, help="vehicles (one udpin link each)")

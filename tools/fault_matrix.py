@@ -129,8 +129,9 @@ def sample_tatd(out_dir: Path, t_start: float = 5.0) -> float | None:
         if msg.get_type() == "GPS_GLOBAL_ORIGIN":
             vorigin[sid] = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         elif msg.get_type() == "LOCAL_POSITION_NED" and sid in vorigin:
-            pos.setdefault(sid, []).append(((msg.time_boot_ms + 0.5) * 1e-3,
-                                            *local_ned_to_enu(msg.x, msg.y, msg.z, vorigin[sid], origin)))
+            pos.setdefault(sid, []).append(
+                ((msg.time_boot_ms + 0.5) * 1e-3, *local_ned_to_enu(msg.x, msg.y, msg.z, vorigin[sid], origin))
+            )
     rec = np.load(out_dir / "flight.npz")
     t, ref = rec["t"], rec["ref"]
     ok = np.all(np.isfinite(rec["x"][:, :, 0]), axis=1) & (t >= t_start)
@@ -177,9 +178,16 @@ def start_mocks(mission: Any, extra: dict | None = None, per_vehicle: dict[int, 
     return start_dry_run(mission, extra, per_vehicle)
 
 
-def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_updates: dict | None = None,
-        timeout: float = 240.0, gcs_args: tuple[str, ...] = (), check_tlog: bool = True,
-        per_vehicle: dict[int, dict] | None = None) -> Flight:
+def fly(
+    mission: Path,
+    out_dir: Path,
+    mock_extra: dict | None = None,
+    mission_updates: dict | None = None,
+    timeout: float = 240.0,
+    gcs_args: tuple[str, ...] = (),
+    check_tlog: bool = True,
+    per_vehicle: dict[int, dict] | None = None,
+) -> Flight:
     """Fly ``mission`` with mocks started here (``mock_extra``: MockConfig overrides, e.g.
     ``{"loss": 0.2, "faults": "jitter_ms=100"}``; ``per_vehicle``: drone -> overrides) and
     the station as a `gcs fly` process (run in ``out_dir``, so every path is made absolute)."""
@@ -194,8 +202,14 @@ def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_up
         upd.update(mission_updates or {})
         real = write_mission(out_dir / "mission.yaml", mission, upd)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        p = subprocess.run([sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out_dir), *gcs_args],
-                           cwd=out_dir, capture_output=True, text=True, timeout=timeout, env=env)
+        p = subprocess.run(
+            [sys.executable, "-m", "gcs", "fly", str(real), "--out", str(out_dir), *gcs_args],
+            cwd=out_dir,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+        )
     finally:
         mocks.stop()
     summ_path = out_dir / "summary.json"
@@ -212,6 +226,7 @@ def fly(mission: Path, out_dir: Path, mock_extra: dict | None = None, mission_up
 
 
 # -- the matrix ------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Case:
@@ -235,6 +250,7 @@ def _completed(max_tatd: float) -> Callable[[Flight], str | None]:
         if f.events("failsafe"):
             return "unexpected failsafe"
         return None
+
     return check
 
 
@@ -248,6 +264,7 @@ def _failsafe(kind: str, vehicle: int) -> Callable[[Flight], str | None]:
         if not f.events("failsafe") or not f.events("landed"):
             return "no failsafe landing"
         return None
+
     return check
 
 
@@ -260,42 +277,99 @@ DEGRADED_TATD = 0.3
 FAULTS: list[Case] = [
     Case("none", "-", {}, "completes", _completed(CLEAN_TATD)),
     Case("loss", "20 % of telemetry", {"loss": 0.2}, "completes, TATD degraded", _completed(DEGRADED_TATD)),
-    Case("loss bursts", "all packets lost 0.5 s every 2 s", {"faults": "burst_every_s=2,burst_s=0.5"},
-         "completes (bursts < link timeout 1.5 s)", _completed(DEGRADED_TATD)),
-    Case("delay + jitter", "50 ms + 0..100 ms", {"latency_ms": 50.0, "faults": "jitter_ms=100"},
-         "completes, TATD degraded", _completed(DEGRADED_TATD)),
+    Case(
+        "loss bursts",
+        "all packets lost 0.5 s every 2 s",
+        {"faults": "burst_every_s=2,burst_s=0.5"},
+        "completes (bursts < link timeout 1.5 s)",
+        _completed(DEGRADED_TATD),
+    ),
+    Case(
+        "delay + jitter",
+        "50 ms + 0..100 ms",
+        {"latency_ms": 50.0, "faults": "jitter_ms=100"},
+        "completes, TATD degraded",
+        _completed(DEGRADED_TATD),
+    ),
     Case("duplication", "30 % of packets twice", {"faults": "dup=0.3"}, "completes", _completed(DEGRADED_TATD)),
-    Case("reordering", "20 % held back 30 ms", {"faults": "reorder=0.2,reorder_ms=30"}, "completes",
-         _completed(DEGRADED_TATD)),
-    Case("corruption", "5 % of packets, 1-3 bytes flipped", {"faults": "corrupt=0.05"},
-         "completes; garbage counted", _completed(DEGRADED_TATD)),
-    Case("short freeze", "drone 3 silent 0.6 s (timeout 1.5 s)", {"faults": "freeze_at_s=3,freeze_s=0.6"},
-         "completes, TATD degraded", _completed(DEGRADED_TATD)),
-    Case("freeze", "drone 3 silent 3 s (timeout 1.5 s, hold)", {"faults": "freeze_at_s=3,freeze_s=3"},
-         "link-lost drone 3, team holds and lands (exit 3)", _failsafe("link-lost", 3),
-         {"failsafe": {"link_timeout_s": 1.5, "on_link_loss": "hold"}}),
-    Case("reboot", "drone 2 reboots 3 s after hand-over", {"faults": "reboot_at_s=3"},
-         "vehicle-reset drone 2, team holds and lands (exit 3)", _failsafe("vehicle-reset", 2)),
-    Case("delay, delay-aware", "100 ms each way", {"latency_ms": 100.0},
-         "completes, TATD below the row without delay awareness", _completed(DEGRADED_TATD),
-         {"controller": {"delay_aware": True}}),
-    Case("delay, not delay-aware", "100 ms each way", {"latency_ms": 100.0},
-         "completes, TATD degraded", _completed(DEGRADED_TATD), {"controller": {"delay_aware": False}}),
-    Case("delay + jitter, delay-aware", "100 ms each way + 0..100 ms down",
-         {"latency_ms": 100.0, "faults": "jitter_ms=100"},
-         "completes, TATD below the row without delay awareness", _completed(DEGRADED_TATD),
-         {"controller": {"delay_aware": True}}),
-    Case("delay + jitter, not delay-aware", "100 ms each way + 0..100 ms down",
-         {"latency_ms": 100.0, "faults": "jitter_ms=100"},
-         "completes, TATD degraded", _completed(DEGRADED_TATD), {"controller": {"delay_aware": False}}),
+    Case(
+        "reordering",
+        "20 % held back 30 ms",
+        {"faults": "reorder=0.2,reorder_ms=30"},
+        "completes",
+        _completed(DEGRADED_TATD),
+    ),
+    Case(
+        "corruption",
+        "5 % of packets, 1-3 bytes flipped",
+        {"faults": "corrupt=0.05"},
+        "completes; garbage counted",
+        _completed(DEGRADED_TATD),
+    ),
+    Case(
+        "short freeze",
+        "drone 3 silent 0.6 s (timeout 1.5 s)",
+        {"faults": "freeze_at_s=3,freeze_s=0.6"},
+        "completes, TATD degraded",
+        _completed(DEGRADED_TATD),
+    ),
+    Case(
+        "freeze",
+        "drone 3 silent 3 s (timeout 1.5 s, hold)",
+        {"faults": "freeze_at_s=3,freeze_s=3"},
+        "link-lost drone 3, team holds and lands (exit 3)",
+        _failsafe("link-lost", 3),
+        {"failsafe": {"link_timeout_s": 1.5, "on_link_loss": "hold"}},
+    ),
+    Case(
+        "reboot",
+        "drone 2 reboots 3 s after hand-over",
+        {"faults": "reboot_at_s=3"},
+        "vehicle-reset drone 2, team holds and lands (exit 3)",
+        _failsafe("vehicle-reset", 2),
+    ),
+    Case(
+        "delay, delay-aware",
+        "100 ms each way",
+        {"latency_ms": 100.0},
+        "completes, TATD below the row without delay awareness",
+        _completed(DEGRADED_TATD),
+        {"controller": {"delay_aware": True}},
+    ),
+    Case(
+        "delay, not delay-aware",
+        "100 ms each way",
+        {"latency_ms": 100.0},
+        "completes, TATD degraded",
+        _completed(DEGRADED_TATD),
+        {"controller": {"delay_aware": False}},
+    ),
+    Case(
+        "delay + jitter, delay-aware",
+        "100 ms each way + 0..100 ms down",
+        {"latency_ms": 100.0, "faults": "jitter_ms=100"},
+        "completes, TATD below the row without delay awareness",
+        _completed(DEGRADED_TATD),
+        {"controller": {"delay_aware": True}},
+    ),
+    Case(
+        "delay + jitter, not delay-aware",
+        "100 ms each way + 0..100 ms down",
+        {"latency_ms": 100.0, "faults": "jitter_ms=100"},
+        "completes, TATD degraded",
+        _completed(DEGRADED_TATD),
+        {"controller": {"delay_aware": False}},
+    ),
 ]
 """The matrix. Vehicle-only faults (freeze, reboot) are applied to one drone: see
 :func:`per_vehicle_extra`."""
 
 _ONE_VEHICLE = {"short freeze": 3, "freeze": 3, "reboot": 2}
 
-DELAY_PAIRS = (("delay, delay-aware", "delay, not delay-aware"),
-               ("delay + jitter, delay-aware", "delay + jitter, not delay-aware"))
+DELAY_PAIRS = (
+    ("delay, delay-aware", "delay, not delay-aware"),
+    ("delay + jitter, delay-aware", "delay + jitter, not delay-aware"),
+)
 """(delay-aware row, the same fault without it): the first must have the lower TATD,
 both the station's (summary) and the vehicles' own (:func:`sample_tatd`)."""
 
@@ -359,12 +433,18 @@ def matrix_markdown(rows: list[tuple[Case, Flight, str | None]], clean_tatd: flo
         tatd = f.tatd
         ratio = f"x{tatd / clean_tatd:.1f}" if tatd is not None and clean_tatd else "-"
         st = f.sample_tatd
-        lines.append(f"| {case.name} | {case.params} | {case.expect} | {did} | "
-                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | {'-' if st is None else f'{st:.4f}'} | "
-                     f"{f.summary.get('command_ticks', {}).get('p99_ms', float('nan')):.1f} | {f.commands} | "
-                     f"{'PASS' if why is None else 'FAIL: ' + why} |")
-    lines += ["", f"Machine load while generating: {os.getloadavg()[0]:.1f} (1-min load average, "
-              f"{os.cpu_count()} CPUs); TATD grows with late command ticks on a loaded machine.", ""]
+        lines.append(
+            f"| {case.name} | {case.params} | {case.expect} | {did} | "
+            f"{'-' if tatd is None else f'{tatd:.4f}'} | {ratio} | {'-' if st is None else f'{st:.4f}'} | "
+            f"{f.summary.get('command_ticks', {}).get('p99_ms', float('nan')):.1f} | {f.commands} | "
+            f"{'PASS' if why is None else 'FAIL: ' + why} |"
+        )
+    lines += [
+        "",
+        f"Machine load while generating: {os.getloadavg()[0]:.1f} (1-min load average, "
+        f"{os.cpu_count()} CPUs); TATD grows with late command ticks on a loaded machine.",
+        "",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -498,18 +578,25 @@ timeout).
 
 def soak_markdown(res: dict) -> str:
     """The soak section from a soak.json (or several merged)."""
-    lines = ["## Soak", "", "`python tools/fault_matrix.py --soak DIR [--strategy S]`: the waypoints loop flown 15",
-             "times (562 s of path, ~10 min with takeoff and landing), five vehicles.", "",
-             "| run | strategy | exit | outcome | ticks flown | TATD 3-D (m) | formation dev. (m) | commands | unprotected | p99 tick lateness (ms) | events |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Soak",
+        "",
+        "`python tools/fault_matrix.py --soak DIR [--strategy S]`: the waypoints loop flown 15",
+        "times (562 s of path, ~10 min with takeoff and landing), five vehicles.",
+        "",
+        "| run | strategy | exit | outcome | ticks flown | TATD 3-D (m) | formation dev. (m) | commands | unprotected | p99 tick lateness (ms) | events |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in res.items():
         ct = r.get("command_ticks") or {}
         tatd = r.get("tatd_3d_m")
         fd = r.get("formation_deviation_m")
-        lines.append(f"| {name} | {r.get('strategy', '-')} | {r['exit']} | {r['outcome']} | {r['ticks_flown']} | "
-                     f"{'-' if tatd is None else f'{tatd:.4f}'} | {'-' if fd is None else f'{fd:.4f}'} | "
-                     f"{r['commands']} | {r['unprotected']} | {ct.get('p99_ms', float('nan')):.1f} | "
-                     f"{', '.join(r['events'])} |")
+        lines.append(
+            f"| {name} | {r.get('strategy', '-')} | {r['exit']} | {r['outcome']} | {r['ticks_flown']} | "
+            f"{'-' if tatd is None else f'{tatd:.4f}'} | {'-' if fd is None else f'{fd:.4f}'} | "
+            f"{r['commands']} | {r['unprotected']} | {ct.get('p99_ms', float('nan')):.1f} | "
+            f"{', '.join(r['events'])} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -532,13 +619,18 @@ def soak(out: Path, clean: bool = True, faulty: bool = True, strategy: str | Non
     for name, extra in runs.items():
         f = fly(mission, out / name, extra, timeout=1200)
         res[name] = {
-            "exit": f.code, "outcome": f.summary.get("outcome"), "tatd_3d_m": f.tatd,
+            "exit": f.code,
+            "outcome": f.summary.get("outcome"),
+            "tatd_3d_m": f.tatd,
             "ticks_flown": f.summary.get("figures", {}).get("ticks_flown"),
             "formation_deviation_m": f.summary.get("figures", {}).get("formation_deviation_m"),
-            "commands": f.commands, "unprotected": len(f.violations), "wall_s": round(f.wall_s, 1),
+            "commands": f.commands,
+            "unprotected": len(f.violations),
+            "wall_s": round(f.wall_s, 1),
             "events": sorted({e["kind"] for e in f.summary.get("events", [])}),
             "command_ticks": f.summary.get("command_ticks"),
-            "traceback": "Traceback" in f.output, "strategy": strategy or "semi-open",
+            "traceback": "Traceback" in f.output,
+            "strategy": strategy or "semi-open",
         }
         (out / "soak.json").write_text(json.dumps(res, indent=2))
         print(name, json.dumps(res[name]), flush=True)

@@ -88,13 +88,26 @@ def wire_values(xs: np.ndarray, home_geo: tuple[float, float, float], origin: Mi
     yaw = np.arctan2(np.sin(np.pi / 2 - psi), np.cos(np.pi / 2 - psi))
     lat, lon, hh = pymap3d.enu2geodetic(e, n, u, origin.lat_deg, origin.lon_deg, origin.alt_m)
     ln, le, ld = pymap3d.geodetic2ned(lat, lon, hh, *home_geo)
-    return {"roll": np.atleast_1d(roll), "pitch": np.atleast_1d(pitch), "yaw": yaw, "yawspeed": -r,
-            "x": np.asarray(ln), "y": np.asarray(le), "z": np.asarray(ld), "vx": vy, "vy": vx, "vz": -vz,
-            "lat": np.rint(np.asarray(lat) * 1e7).astype(np.int64),
-            "lon": np.rint(np.asarray(lon) * 1e7).astype(np.int64),
-            "alt": np.rint(np.asarray(hh) * 1000).astype(np.int64), "rel": np.rint(u * 1000).astype(np.int64),
-            "gvx": np.rint(vy * 100).astype(np.int64), "gvy": np.rint(vx * 100).astype(np.int64),
-            "gvz": np.rint(-vz * 100).astype(np.int64), "hdg": (np.degrees(yaw) % 360 * 100).astype(np.int64)}
+    return {
+        "roll": np.atleast_1d(roll),
+        "pitch": np.atleast_1d(pitch),
+        "yaw": yaw,
+        "yawspeed": -r,
+        "x": np.asarray(ln),
+        "y": np.asarray(le),
+        "z": np.asarray(ld),
+        "vx": vy,
+        "vy": vx,
+        "vz": -vz,
+        "lat": np.rint(np.asarray(lat) * 1e7).astype(np.int64),
+        "lon": np.rint(np.asarray(lon) * 1e7).astype(np.int64),
+        "alt": np.rint(np.asarray(hh) * 1000).astype(np.int64),
+        "rel": np.rint(u * 1000).astype(np.int64),
+        "gvx": np.rint(vy * 100).astype(np.int64),
+        "gvy": np.rint(vx * 100).astype(np.int64),
+        "gvz": np.rint(-vz * 100).astype(np.int64),
+        "hdg": (np.degrees(yaw) % 360 * 100).astype(np.int64),
+    }
 
 
 def _f32(v: float) -> float:
@@ -143,8 +156,9 @@ def generate(out: Path, loops: int, hz: float, seed: int = 1) -> dict:
     # -- the flight: measure, command, step, tick by tick ------------------------------------------
     tels = [VehicleTelemetry(sysids[i], 1, origin=origin, name=f"drone {i + 1}") for i in range(N)]
     for i in range(N):
-        tels[i].handle(Received(_message(mavlink.MAVLink_gps_global_origin_message, sysids[i], *homes[i], 0),
-                                t_begin, t_begin))
+        tels[i].handle(
+            Received(_message(mavlink.MAVLink_gps_global_origin_message, sysids[i], *homes[i], 0), t_begin, t_begin)
+        )
     X = np.empty((K + 1, N, 10))
     X[0] = x0
     measured = np.empty((K + 1, N, 10))
@@ -174,12 +188,35 @@ def generate(out: Path, loops: int, hz: float, seed: int = 1) -> dict:
             wv = {k: v[0] for k, v in wv.items()}
             used[(i, j)] = wv
             boot = int((samples[i][j] - boot0) * 1000)
-            tels[i].handle(Received(_message(mavlink.MAVLink_attitude_message, sysids[i], boot, _f32(wv["roll"]),
-                                             _f32(wv["pitch"]), _f32(wv["yaw"]), 0.0, 0.0, _f32(wv["yawspeed"])),
-                                    recv[i][j], recv[i][j]))
-            tels[i].handle(Received(_message(mavlink.MAVLink_local_position_ned_message, sysids[i], boot,
-                                             *(_f32(wv[c]) for c in ("x", "y", "z", "vx", "vy", "vz"))),
-                                    recv[i][j], recv[i][j]))
+            tels[i].handle(
+                Received(
+                    _message(
+                        mavlink.MAVLink_attitude_message,
+                        sysids[i],
+                        boot,
+                        _f32(wv["roll"]),
+                        _f32(wv["pitch"]),
+                        _f32(wv["yaw"]),
+                        0.0,
+                        0.0,
+                        _f32(wv["yawspeed"]),
+                    ),
+                    recv[i][j],
+                    recv[i][j],
+                )
+            )
+            tels[i].handle(
+                Received(
+                    _message(
+                        mavlink.MAVLink_local_position_ned_message,
+                        sysids[i],
+                        boot,
+                        *(_f32(wv[c]) for c in ("x", "y", "z", "vx", "vy", "vz")),
+                    ),
+                    recv[i][j],
+                    recv[i][j],
+                )
+            )
             xi = tels[i].state_enu(source="local", psi_center=yaw_dem[i])
             tau = min(max(tk - recv[i][j], 0.0), max_age)
             if advance and tau > 0:
@@ -215,13 +252,22 @@ def generate(out: Path, loops: int, hz: float, seed: int = 1) -> dict:
     station = mavlink.MAVLink(None, srcSystem=STATION_SYSID, srcComponent=STATION_COMPID)
     last_cmd: list[tuple[float, tuple, float]] = [[] for _ in range(N)]  # type: ignore[misc]
     for tt, i, q, thrust in cmds:
-        msg = station.set_attitude_target_encode(int((tt - boot0) * 1000), sysids[i], 1, 7, list(q), 0.0, 0.0, 0.0,
-                                                 thrust)
+        msg = station.set_attitude_target_encode(
+            int((tt - boot0) * 1000), sysids[i], 1, 7, list(q), 0.0, 0.0, 0.0, thrust
+        )
         recs.append((tt, bytes(msg.pack(station))))
         last_cmd[i].append((tt, q, thrust))
     for tt in np.arange(t_begin, t_end, 1.0):
-        recs.append((float(tt), bytes(station.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                                               0, 0, mavlink.MAV_STATE_ACTIVE).pack(station))))
+        recs.append(
+            (
+                float(tt),
+                bytes(
+                    station.heartbeat_encode(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+                    ).pack(station)
+                ),
+            )
+        )
     for i in range(N):
         mav = mavlink.MAVLink(None, srcSystem=sysids[i], srcComponent=1)
         recs.append((t_begin + 0.01 * i, bytes(mav.gps_global_origin_encode(*homes[i], 0).pack(mav))))
@@ -234,25 +280,63 @@ def generate(out: Path, loops: int, hz: float, seed: int = 1) -> dict:
         boot = ((samples[i] - boot0) * 1000).astype(np.int64)
         for j in range(samples[i].size):
             rt = float(recv[i][j])
-            recs.append((rt, bytes(mav.attitude_encode(int(boot[j]), float(wv["roll"][j]), float(wv["pitch"][j]),
-                                                       float(wv["yaw"][j]), 0.0, 0.0,
-                                                       float(wv["yawspeed"][j])).pack(mav))))
-            recs.append((rt, bytes(mav.local_position_ned_encode(int(boot[j]), *(float(wv[c][j]) for c in
-                                                                                 ("x", "y", "z", "vx", "vy", "vz"))
-                                                                 ).pack(mav))))
-            recs.append((rt, bytes(mav.global_position_int_encode(int(boot[j]), int(wv["lat"][j]), int(wv["lon"][j]),
-                                                                  int(wv["alt"][j]), int(wv["rel"][j]),
-                                                                  int(wv["gvx"][j]), int(wv["gvy"][j]),
-                                                                  int(wv["gvz"][j]), int(wv["hdg"][j])).pack(mav))))
+            recs.append(
+                (
+                    rt,
+                    bytes(
+                        mav.attitude_encode(
+                            int(boot[j]),
+                            float(wv["roll"][j]),
+                            float(wv["pitch"][j]),
+                            float(wv["yaw"][j]),
+                            0.0,
+                            0.0,
+                            float(wv["yawspeed"][j]),
+                        ).pack(mav)
+                    ),
+                )
+            )
+            recs.append(
+                (
+                    rt,
+                    bytes(
+                        mav.local_position_ned_encode(
+                            int(boot[j]), *(float(wv[c][j]) for c in ("x", "y", "z", "vx", "vy", "vz"))
+                        ).pack(mav)
+                    ),
+                )
+            )
+            recs.append(
+                (
+                    rt,
+                    bytes(
+                        mav.global_position_int_encode(
+                            int(boot[j]),
+                            int(wv["lat"][j]),
+                            int(wv["lon"][j]),
+                            int(wv["alt"][j]),
+                            int(wv["rel"][j]),
+                            int(wv["gvx"][j]),
+                            int(wv["gvy"][j]),
+                            int(wv["gvz"][j]),
+                            int(wv["hdg"][j]),
+                        ).pack(mav)
+                    ),
+                )
+            )
         ct = np.array([c[0] for c in last_cmd[i]])
         for key, per in {"hb": 1.0, "sys": 1.0, "ext": 0.2, "nvi": 0.5, "at": 0.02}.items():
             for tt in np.arange(t_begin + 0.013 * i, t_end, per):
                 bt = int((tt - boot0) * 1000)
                 if key == "hb":
-                    msg = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                                               | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-                                               PX4_OFFBOARD, mavlink.MAV_STATE_ACTIVE, 3)
+                    msg = mav.heartbeat_encode(
+                        mavlink.MAV_TYPE_QUADROTOR,
+                        mavlink.MAV_AUTOPILOT_PX4,
+                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                        PX4_OFFBOARD,
+                        mavlink.MAV_STATE_ACTIVE,
+                        3,
+                    )
                 elif key == "sys":
                     msg = mav.sys_status_encode(0, 0, 0, 250, 12000, 350, 80, 0, 0, 0, 0, 0, 0)
                 elif key == "ext":
@@ -272,28 +356,52 @@ def generate(out: Path, loops: int, hz: float, seed: int = 1) -> dict:
     tt = plan.t[:K]
     c = mission.spec.controller
     figs = {
-        "ticks_flown": K, "tatd_start_s": c.tatd_start_s,
+        "ticks_flown": K,
+        "tatd_start_s": c.tatd_start_s,
         "tatd_x_m": metrics.tatd(measured[:K], plan.ref[:K], tt, c.tatd_start_s, "x"),
         "tatd_3d_m": metrics.tatd(measured[:K], plan.ref[:K], tt, c.tatd_start_s, "xyz"),
-        "formation_deviation_m": metrics.formation_deviation(measured[:K], plan.ref[:K], tt, c.tatd_start_s,
-                                                             mission.team()),
+        "formation_deviation_m": metrics.formation_deviation(
+            measured[:K], plan.ref[:K], tt, c.tatd_start_s, mission.team()
+        ),
     }
     summary = {
-        "mission": mission.spec.name, "mission_file": str(mpath.resolve()), "outcome": "completed",
-        "mission_start_unix": t0, "position_source": "local", "synthetic": "tools/make_big_tlog.py",
-        "parameters": {"strategy": "closed", "design": c.design, "Ts_s": c.Ts, "command_rate_hz": c.command_rate_hz,
-                       "predictor_knows_protection": c.predictor_knows_protection, "alpha": mission.spec.team.alpha,
-                       "R": mission.spec.team.R, "leader": mission.spec.team.leader,
-                       "on_link_loss": mission.spec.failsafe.on_link_loss,
-                       "link_timeout_s": mission.spec.failsafe.link_timeout_s},
-        "figures": figs, "replans": [], "events": [], "command_ticks": {"ticks": K, "p50_ms": 0.0},
-        "vehicles": [{"drone": i + 1, "sysid": sysids[i]} for i in range(N)], "tlog": str(out / "flight.tlog"),
+        "mission": mission.spec.name,
+        "mission_file": str(mpath.resolve()),
+        "outcome": "completed",
+        "mission_start_unix": t0,
+        "position_source": "local",
+        "synthetic": "tools/make_big_tlog.py",
+        "parameters": {
+            "strategy": "closed",
+            "design": c.design,
+            "Ts_s": c.Ts,
+            "command_rate_hz": c.command_rate_hz,
+            "predictor_knows_protection": c.predictor_knows_protection,
+            "alpha": mission.spec.team.alpha,
+            "R": mission.spec.team.R,
+            "leader": mission.spec.team.leader,
+            "on_link_loss": mission.spec.failsafe.on_link_loss,
+            "link_timeout_s": mission.spec.failsafe.link_timeout_s,
+        },
+        "figures": figs,
+        "replans": [],
+        "events": [],
+        "command_ticks": {"ticks": K, "p50_ms": 0.0},
+        "vehicles": [{"drone": i + 1, "sysid": sysids[i]} for i in range(N)],
+        "tlog": str(out / "flight.tlog"),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     np.savez_compressed(out / "flight.npz", t=plan.t, x=measured, ref=plan.ref)
-    return {"messages": len(recs), "bytes": os.path.getsize(out / "flight.tlog"), "ticks": K,
-            "duration_s": K * h, "plan_s": t_plan, "simulate_s": t_sim, "generate_s": t_gen,
-            "tatd_3d_m": figs["tatd_3d_m"]}
+    return {
+        "messages": len(recs),
+        "bytes": os.path.getsize(out / "flight.tlog"),
+        "ticks": K,
+        "duration_s": K * h,
+        "plan_s": t_plan,
+        "simulate_s": t_sim,
+        "generate_s": t_gen,
+        "tatd_3d_m": figs["tatd_3d_m"],
+    }
 
 
 def bench_replay(out: Path, runs: int, extra: list[str]) -> list[float]:
@@ -301,8 +409,12 @@ def bench_replay(out: Path, runs: int, extra: list[str]) -> list[float]:
     times = []
     for _ in range(runs):
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "gcs", "replay", str(out / "flight.tlog"), "--out", str(out / "replay"),
-                        *extra], check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+        subprocess.run(
+            [sys.executable, "-m", "gcs", "replay", str(out / "flight.tlog"), "--out", str(out / "replay"), *extra],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            cwd=ROOT,
+        )
         times.append(time.perf_counter() - t)
     return times
 
@@ -331,10 +443,19 @@ def compare_mavutil(path: Path) -> dict:
     for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SET_ATTITUDE_TARGET", "HEARTBEAT"):
         log.series(name)
     t_fast = time.perf_counter() - t
-    same = (n_mav == len(log.records) and np.array_equal(np.array(stamps), log.records.time)
-            and np.array_equal(np.array(ids), log.records.msgid))
-    return {"mavutil_s": t_mav, "mavutil_msgs_per_s": n_mav / t_mav, "fast_s": t_fast,
-            "fast_msgs_per_s": len(log.records) / t_fast, "records": len(log.records), "same_records": bool(same)}
+    same = (
+        n_mav == len(log.records)
+        and np.array_equal(np.array(stamps), log.records.time)
+        and np.array_equal(np.array(ids), log.records.msgid)
+    )
+    return {
+        "mavutil_s": t_mav,
+        "mavutil_msgs_per_s": n_mav / t_mav,
+        "fast_s": t_fast,
+        "fast_msgs_per_s": len(log.records) / t_fast,
+        "records": len(log.records),
+        "same_records": bool(same),
+    }
 
 
 def main() -> None:
@@ -348,19 +469,25 @@ def main() -> None:
     args = ap.parse_args()
     if not args.skip_generate:
         st = generate(args.out, args.loops, args.telemetry_hz)
-        print(f"{args.out / 'flight.tlog'}: {st['messages']} messages, {st['bytes'] / 1e6:.1f} MB, "
-              f"{st['duration_s']:.0f} s of flight, {st['ticks']} ticks; plan {st['plan_s']:.1f} s, flight "
-              f"{st['simulate_s']:.1f} s, generation {st['generate_s']:.1f} s; TATD 3-D {st['tatd_3d_m']:.6g} m")
+        print(
+            f"{args.out / 'flight.tlog'}: {st['messages']} messages, {st['bytes'] / 1e6:.1f} MB, "
+            f"{st['duration_s']:.0f} s of flight, {st['ticks']} ticks; plan {st['plan_s']:.1f} s, flight "
+            f"{st['simulate_s']:.1f} s, generation {st['generate_s']:.1f} s; TATD 3-D {st['tatd_3d_m']:.6g} m"
+        )
     if args.compare_mavutil:
         c = compare_mavutil(args.out / "flight.tlog")
-        print(f"parsers: mavutil {c['mavutil_s']:.1f} s ({c['mavutil_msgs_per_s'] / 1e3:.0f}k msg/s), "
-              f"replay scanner+decode {c['fast_s']:.2f} s ({c['fast_msgs_per_s'] / 1e3:.0f}k msg/s), "
-              f"{c['records']} records, same records: {c['same_records']}")
+        print(
+            f"parsers: mavutil {c['mavutil_s']:.1f} s ({c['mavutil_msgs_per_s'] / 1e3:.0f}k msg/s), "
+            f"replay scanner+decode {c['fast_s']:.2f} s ({c['fast_msgs_per_s'] / 1e3:.0f}k msg/s), "
+            f"{c['records']} records, same records: {c['same_records']}"
+        )
     if args.bench:
         for label, extra in (("report with identification", []), ("report --no-identify", ["--no-identify"])):
             ts = bench_replay(args.out, args.bench, extra)
-            print(f"gcs replay ({label}): median {statistics.median(ts):.1f} s over {len(ts)} runs "
-                  f"({', '.join(f'{t:.1f}' for t in ts)})")
+            print(
+                f"gcs replay ({label}): median {statistics.median(ts):.1f} s over {len(ts)} runs "
+                f"({', '.join(f'{t:.1f}' for t in ts)})"
+            )
 
 
 if __name__ == "__main__":

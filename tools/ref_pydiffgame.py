@@ -105,8 +105,9 @@ class NashGains:
     """'finite' or 'infinite'."""
 
 
-def nash_axis_problem(mission_path_: str | Path = ROOT / "missions" / "paper.yaml", axis: Axis = "x",
-                      rate_hz: float | None = None) -> NashAxisProblem:
+def nash_axis_problem(
+    mission_path_: str | Path = ROOT / "missions" / "paper.yaml", axis: Axis = "x", rate_hz: float | None = None
+) -> NashAxisProblem:
     """Build one axis of the mission's Nash game with gcs's own functions (the
     mission's command rate unless ``rate_hz`` is given)."""
     mission = load_mission(mission_path_)
@@ -138,12 +139,13 @@ def pydiffgame_nash(problem: NashAxisProblem, *, infinite_horizon: bool = False)
     n = problem.B.shape[1]
     t0 = time.perf_counter()
     objectives = [Objective(Q=problem.Qs[i], R=np.array([[problem.R[i]]])) for i in range(n)]
-    Bs = [problem.B[:, i:i + 1] for i in range(n)]
+    Bs = [problem.B[:, i : i + 1] for i in range(n)]
     if infinite_horizon:
         game = ContinuousPyDiffGame(problem.A, objectives, Bs=Bs)
     else:
-        game = ContinuousPyDiffGame(problem.A, objectives, Bs=Bs, T_f=problem.horizon_s,
-                                    P_f=list(problem.Qs), L=problem.n_ticks + 1)
+        game = ContinuousPyDiffGame(
+            problem.A, objectives, Bs=Bs, T_f=problem.horizon_s, P_f=list(problem.Qs), L=problem.n_ticks + 1
+        )
     game.solve()
     if infinite_horizon:
         gains = np.stack([np.asarray(k).reshape(-1) for k in game.K])
@@ -191,9 +193,16 @@ def compare(problem: NashAxisProblem, repeat: int = 3) -> dict:
             times["pydiffgame_steady"].append(s.wall_s)
     med = {k: statistics.median(v) for k, v in times.items()}
     return {
-        "axis": problem.axis, "players": problem.B.shape[1], "states": problem.A.shape[0],
-        "ticks": problem.n_ticks, "h_s": problem.h, "horizon_s": problem.horizon_s, "repeat": repeat,
-        "gcs_s": med["gcs"], "gcs_riccati_s": med["gcs_riccati"], "pydiffgame_s": med["pydiffgame"],
+        "axis": problem.axis,
+        "players": problem.B.shape[1],
+        "states": problem.A.shape[0],
+        "ticks": problem.n_ticks,
+        "h_s": problem.h,
+        "horizon_s": problem.horizon_s,
+        "repeat": repeat,
+        "gcs_s": med["gcs"],
+        "gcs_riccati_s": med["gcs_riccati"],
+        "pydiffgame_s": med["pydiffgame"],
         "pydiffgame_steady_s": med["pydiffgame_steady"],
         "max_rel_diff_gains": max_relative_difference(p.gains, g.gains),
         "max_rel_diff_gains_t0": max_relative_difference(p.gains[0], g.gains[0]),
@@ -211,25 +220,32 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import PyDiffGame
     except ImportError:
-        print("PyDiffGame is not installed: pip install PyDiffGame==2.0.4 (or pip install '.[bench]')",
-              file=sys.stderr)
+        print("PyDiffGame is not installed: pip install PyDiffGame==2.0.4 (or pip install '.[bench]')", file=sys.stderr)
         return 2
-    print(f"PyDiffGame {PyDiffGame.__version__}, numpy {np.__version__}; feedback Nash, {args.mission}; "
-          f"medians of {args.repeat}, BLAS 1 thread")
-    print(f"{'axis':>7} {'N':>3} {'m':>4} {'ticks':>6} {'gcs ms':>9} {'gcs K only ms':>14} {'PyDiffGame ms':>14} "
-          f"{'ratio':>7} "
-          f"{'max rel diff K(t)':>18} {'at t=0':>10} {'PDG steady ms':>14} {'steady vs gcs K(0)':>19}")
-    for axis in (AXES if args.axis == "all" else (args.axis,)):
+    print(
+        f"PyDiffGame {PyDiffGame.__version__}, numpy {np.__version__}; feedback Nash, {args.mission}; "
+        f"medians of {args.repeat}, BLAS 1 thread"
+    )
+    print(
+        f"{'axis':>7} {'N':>3} {'m':>4} {'ticks':>6} {'gcs ms':>9} {'gcs K only ms':>14} {'PyDiffGame ms':>14} "
+        f"{'ratio':>7} "
+        f"{'max rel diff K(t)':>18} {'at t=0':>10} {'PDG steady ms':>14} {'steady vs gcs K(0)':>19}"
+    )
+    for axis in AXES if args.axis == "all" else (args.axis,):
         r = compare(nash_axis_problem(args.mission, axis), args.repeat)
-        print(f"{axis:>7} {r['players']:>3} {r['states']:>4} {r['ticks']:>6} {r['gcs_s'] * 1e3:>9.1f} "
-              f"{r['gcs_riccati_s'] * 1e3:>14.1f} {r['pydiffgame_s'] * 1e3:>14.1f} "
-              f"{r['pydiffgame_s'] / r['gcs_s']:>7.2f} "
-              f"{r['max_rel_diff_gains']:>18.2e} {r['max_rel_diff_gains_t0']:>10.2e} "
-              f"{r['pydiffgame_steady_s'] * 1e3:>14.1f} {r['max_rel_diff_steady_vs_gcs_t0']:>19.2e}")
-    print("ratio = PyDiffGame time / gcs time (gcs also integrates the affine tracking term; PyDiffGame has none;\n"
-          "'gcs K only' is gcs on a zero reference, the Riccati part's time). max rel diff: max over ticks of\n"
-          "max|K_PDG - K_gcs| / max|K_gcs| over all players' gains; "
-          "steady: PyDiffGame's infinite-horizon gains vs gcs K(0)")
+        print(
+            f"{axis:>7} {r['players']:>3} {r['states']:>4} {r['ticks']:>6} {r['gcs_s'] * 1e3:>9.1f} "
+            f"{r['gcs_riccati_s'] * 1e3:>14.1f} {r['pydiffgame_s'] * 1e3:>14.1f} "
+            f"{r['pydiffgame_s'] / r['gcs_s']:>7.2f} "
+            f"{r['max_rel_diff_gains']:>18.2e} {r['max_rel_diff_gains_t0']:>10.2e} "
+            f"{r['pydiffgame_steady_s'] * 1e3:>14.1f} {r['max_rel_diff_steady_vs_gcs_t0']:>19.2e}"
+        )
+    print(
+        "ratio = PyDiffGame time / gcs time (gcs also integrates the affine tracking term; PyDiffGame has none;\n"
+        "'gcs K only' is gcs on a zero reference, the Riccati part's time). max rel diff: max over ticks of\n"
+        "max|K_PDG - K_gcs| / max|K_gcs| over all players' gains; "
+        "steady: PyDiffGame's infinite-horizon gains vs gcs K(0)"
+    )
     return 0
 
 

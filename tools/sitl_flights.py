@@ -32,23 +32,27 @@ from gcs.sim.plots import plot_xy  # noqa: E402
 from gcs.station.sitl import sitl_vehicles, start_sitl  # noqa: E402
 
 SITL_MISSION = ROOT / "missions" / "sitl-arducopter.yaml"
-GUESSED = {"model": {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0},
-           "thrust": {"hover": 0.365, "slope": 22.0, "tilt_compensation": False}}
+GUESSED = {
+    "model": {"a_theta": 6.7, "a_phi": 6.7, "a_r": 5.0, "mass": 3.0, "delay_s": 0.0},
+    "thrust": {"hover": 0.365, "slope": 22.0, "tilt_compensation": False},
+}
 """The model first guessed for the SITL quad: a_theta from a 0.15 s input time constant,
 no dead time, hover and thrust slope from MOT_THST_HOVER and a linear curve."""
 
 
 def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=900)
+    return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True, timeout=900)
 
 
 def _figures(folder: Path) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     f = s.get("figures", {})
-    return {"outcome": s["outcome"], "tatd_3d_m": f.get("tatd_3d_m"),
-            "formation_deviation_m": f.get("formation_deviation_m"),
-            "within_5ms": s.get("command_ticks", {}).get("share_within_5ms")}
+    return {
+        "outcome": s["outcome"],
+        "tatd_3d_m": f.get("tatd_3d_m"),
+        "formation_deviation_m": f.get("formation_deviation_m"),
+        "within_5ms": s.get("command_ticks", {}).get("share_within_5ms"),
+    }
 
 
 def main() -> None:
@@ -70,38 +74,79 @@ def main() -> None:
         guessed = work / "guessed.yaml"
         for path, upd in ((identified, vehicles), (guessed, {**vehicles, "vehicle_defaults": GUESSED})):
             path.write_text(yaml.safe_dump(base.with_updates(upd).spec.model_dump(mode="json"), sort_keys=False))
-        runs = [("closed", "identified", identified, Ts), ("semi-open", "identified", identified, Ts),
-                ("semi-open", "identified", identified, 2.0), ("closed", "guessed", guessed, Ts),
-                ("semi-open", "guessed", guessed, Ts)]
+        runs = [
+            ("closed", "identified", identified, Ts),
+            ("semi-open", "identified", identified, Ts),
+            ("semi-open", "identified", identified, 2.0),
+            ("closed", "guessed", guessed, Ts),
+            ("semi-open", "guessed", guessed, Ts),
+        ]
         for strategy, model, mission, ts in runs:
             out = work / f"sitl-{strategy}-{model}-Ts{ts:g}"
             load = os.getloadavg()[0]
             p = _gcs("fly", str(mission), "--strategy", strategy, "--Ts", str(ts), "--out", str(out), cwd=work)
             print(f"SITL {strategy} Ts {ts:g} {model}: exit {p.returncode}", flush=True)
-            rows.append({"vehicles": "SITL", "strategy": strategy, "Ts_s": ts, "model": model, "exit": p.returncode,
-                         "load": round(load, 1), **_figures(out)})
+            rows.append(
+                {
+                    "vehicles": "SITL",
+                    "strategy": strategy,
+                    "Ts_s": ts,
+                    "model": model,
+                    "exit": p.returncode,
+                    "load": round(load, 1),
+                    **_figures(out),
+                }
+            )
     finally:
         fleet.stop()
     for strategy in ("closed", "semi-open"):
         out = work / f"mock-{strategy}"
         p = _gcs("fly", str(SITL_MISSION), "--dry-run", "--strategy", strategy, "--out", str(out), cwd=work)
-        rows.append({"vehicles": "mock", "strategy": strategy, "Ts_s": Ts, "model": "identified",
-                     "exit": p.returncode, **_figures(out)})
+        rows.append(
+            {
+                "vehicles": "mock",
+                "strategy": strategy,
+                "Ts_s": Ts,
+                "model": "identified",
+                "exit": p.returncode,
+                **_figures(out),
+            }
+        )
     sim = work / "sim"
     p = _gcs("sim", str(SITL_MISSION), "--strategy", "closed", "--out", str(sim), cwd=work)
     met = json.loads((sim / "metrics.json").read_text()) if (sim / "metrics.json").exists() else {}
-    rows.append({"vehicles": "gcs sim (linear model)", "strategy": "closed", "Ts_s": Ts, "model": "identified",
-                 "exit": p.returncode, "outcome": "completed" if p.returncode == 0 else "failed",
-                 "tatd_3d_m": met.get("tatd_3d_m"), "formation_deviation_m": met.get("formation_deviation_m")})
+    rows.append(
+        {
+            "vehicles": "gcs sim (linear model)",
+            "strategy": "closed",
+            "Ts_s": Ts,
+            "model": "identified",
+            "exit": p.returncode,
+            "outcome": "completed" if p.returncode == 0 else "failed",
+            "tatd_3d_m": met.get("tatd_3d_m"),
+            "formation_deviation_m": met.get("formation_deviation_m"),
+        }
+    )
     npz = np.load(work / f"sitl-closed-identified-Ts{Ts:g}" / "flight.npz")
     ok = np.all(np.isfinite(npz["x"][:, :, 0]), axis=1)
     t0 = base.spec.controller.tatd_start_s
-    sel = ok & (npz["t"][:len(ok)] >= t0)
-    err = (npz["x"] - npz["ref"][:len(npz["x"])])[sel]
-    axes = {name: {"mean_m": float(np.mean(err[:, :, i])), "std_m": float(np.std(err[:, :, i]))}
-            for name, i in (("x", 0), ("y", 3), ("z", 6))}
-    a.json.write_text(json.dumps({"command": "python tools/sitl_flights.py --sitl PATH", "flights": rows,
-                                  "closed_identified_error_by_axis": axes}, indent=2) + "\n")
+    sel = ok & (npz["t"][: len(ok)] >= t0)
+    err = (npz["x"] - npz["ref"][: len(npz["x"])])[sel]
+    axes = {
+        name: {"mean_m": float(np.mean(err[:, :, i])), "std_m": float(np.std(err[:, :, i]))}
+        for name, i in (("x", 0), ("y", 3), ("z", 6))
+    }
+    a.json.write_text(
+        json.dumps(
+            {
+                "command": "python tools/sitl_flights.py --sitl PATH",
+                "flights": rows,
+                "closed_identified_error_by_axis": axes,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     plot_xy(npz["x"][ok], npz["ref"][ok], a.plot, "ArduCopter SITL, closed loop, identified model")
     for r in rows:
         print(json.dumps(r))

@@ -52,8 +52,10 @@ async def measure(url: str, seconds: float, js: str | None) -> None:
         await asyncio.sleep(seconds)
         c1, t1 = tree_cpu_s(b.proc.pid), time.monotonic()
         rate = await b.js("document.getElementById('rate').textContent")
-        print(f"chromium CPU {100 * (c1 - c0) / (t1 - t0):.1f} % of a core over {t1 - t0:.0f} s; "
-              f"page receives {rate or '-'}")
+        print(
+            f"chromium CPU {100 * (c1 - c0) / (t1 - t0):.1f} % of a core over {t1 - t0:.0f} s; "
+            f"page receives {rate or '-'}"
+        )
 
 
 def main() -> None:

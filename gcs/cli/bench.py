@@ -28,8 +28,9 @@ def _names(text: str, allowed: tuple[_Name, ...], option: str) -> list[_Name]:
     names = [v.strip() for v in text.split(",") if v.strip()]
     bad = [v for v in names if v not in allowed]
     if not names or bad:
-        raise click.BadParameter(f"{(bad or [text])[0]!r} is not one of {', '.join(allowed)} (comma-separated)",
-                                 param_hint=option)
+        raise click.BadParameter(
+            f"{(bad or [text])[0]!r} is not one of {', '.join(allowed)} (comma-separated)", param_hint=option
+        )
     return [a for v in names for a in allowed if a == v]  # each name as its allowed value
 
 
@@ -40,8 +41,9 @@ def _sizes(text: str) -> list[int]:
         raise click.BadParameter(f"expected comma-separated integers, got {text!r}", param_hint="--sizes") from None
     bad = [n for n in sizes if not 2 <= n <= MAX_BENCH_N]
     if not sizes or bad:
-        raise click.BadParameter(f"{bad[0] if bad else text!r} is not a team size; allowed: 2 <= N <= {MAX_BENCH_N}",
-                                 param_hint="--sizes")
+        raise click.BadParameter(
+            f"{bad[0] if bad else text!r} is not a team size; allowed: 2 <= N <= {MAX_BENCH_N}", param_hint="--sizes"
+        )
     return sizes
 
 
@@ -67,9 +69,17 @@ def _one(n: int, graph: Graph, het: bool, rate_hz: float) -> dict:
             t0 = time.perf_counter()
             predict(plan, k, x0, n_next, True)
             ts.append(time.perf_counter() - t0)
-    return {"n": n, "graph": graph, "R": "heterogeneous" if het else "homogeneous", "ticks": plan.n_ticks,
-            "plan_s": plan_s, "replan_s": float(np.median(ts)), "replan_ticks": n_next,
-            "peak_mib": peak / 2**20, "block_predictor": plan.predictor is not None}
+    return {
+        "n": n,
+        "graph": graph,
+        "R": "heterogeneous" if het else "homogeneous",
+        "ticks": plan.n_ticks,
+        "plan_s": plan_s,
+        "replan_s": float(np.median(ts)),
+        "replan_ticks": n_next,
+        "peak_mib": peak / 2**20,
+        "block_predictor": plan.predictor is not None,
+    }
 
 
 @click.group()
@@ -78,12 +88,18 @@ def bench() -> None:
 
 
 @bench.command()
-@click.option("--sizes", default="5,10,30", show_default=True,
-              help="comma-separated team sizes, e.g. 5,10,30,100,300,1000")
+@click.option(
+    "--sizes", default="5,10,30", show_default=True, help="comma-separated team sizes, e.g. 5,10,30,100,300,1000"
+)
 @click.option("--graphs", default="chain,tree,random", show_default=True)
 @click.option("--r", "rs", default="homogeneous,heterogeneous", show_default=True)
-@click.option("--rate", type=schema_range("controller.command_rate_hz"), default=50.0, show_default=True,
-              help="command rate in Hz (sampled design)")
+@click.option(
+    "--rate",
+    type=schema_range("controller.command_rate_hz"),
+    default=50.0,
+    show_default=True,
+    help="command rate in Hz (sampled design)",
+)
 @click.option("--out", "out_dir", default="runs/scale", show_default=True, type=click.Path(file_okay=False))
 def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
     """Plan time, re-plan time (mid-mission to the next re-plan, protection known) and peak
@@ -97,9 +113,11 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
             for r in kinds:
                 row = _one(n, g, r == "heterogeneous", rate)
                 rows.append(row)
-                click.echo(f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  "
-                           f"re-plan {row['replan_s'] * 1e3:8.2f} ms"
-                           f"  peak {row['peak_mib']:8.1f} MiB")
+                click.echo(
+                    f"N={n:5d} {g:6s} {r:13s} plan {row['plan_s']:8.3f} s  "
+                    f"re-plan {row['replan_s'] * 1e3:8.2f} ms"
+                    f"  peak {row['peak_mib']:8.1f} MiB"
+                )
     with open(out / "scale.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -110,13 +128,14 @@ def scale(sizes: str, graphs: str, rs: str, rate: float, out_dir: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(1, 3, figsize=(13, 4))
-    for (g, r) in sorted({(x["graph"], x["R"]) for x in rows}):
+    for g, r in sorted({(x["graph"], x["R"]) for x in rows}):
         sel = [x for x in rows if x["graph"] == g and x["R"] == r]
         ns = [x["n"] for x in sel]
         for ax, key, scale_ in zip(axs, ("plan_s", "replan_s", "peak_mib"), (1.0, 1e3, 1.0), strict=True):
             ax.loglog(ns, [x[key] * scale_ for x in sel], "o-", label=f"{g}, {r}")
-    for ax, title in zip(axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)"),
-                         strict=True):
+    for ax, title in zip(
+        axs, ("full plan (s)", "re-plan to next period (ms)", "peak traced memory (MiB)"), strict=True
+    ):
         ax.set_xlabel("drones N")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)

@@ -41,8 +41,10 @@ def flight_folder(out_dir: str | None, name: str, overwrite: bool) -> Path:
         out = Path(out_dir)
         held = [f for f in FLIGHT_FILES if (out / f).exists()] if out.is_dir() else []
         if held and not overwrite:
-            raise GcsError(f"--out {out}: already holds a flight ({', '.join(held)}); a flight never writes into "
-                           "another flight's log: give a new folder, or --overwrite to replace it")
+            raise GcsError(
+                f"--out {out}: already holds a flight ({', '.join(held)}); a flight never writes into "
+                "another flight's log: give a new folder, or --overwrite to replace it"
+            )
     return ensure_writable_dir(out, "--out")
 
 
@@ -59,34 +61,81 @@ def clear_flight(out: Path) -> None:
 @click.command()
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--dry-run", is_flag=True, help="Fly mock vehicles that the station starts itself.")
-@click.option("--sitl", "sitl", is_flag=False, flag_value="", default=None, metavar="ARDUCOPTER",
-              help="Fly ArduCopter SITL instances that the station starts itself (one per drone); "
-                   "the binary's path, or $GCS_ARDUCOPTER when none is given.")
-@click.option("--position-timeout", type=FiniteRange(min=1.0, max=3600.0), default=120.0, show_default=True,
-              help="Longest wait for every vehicle's first position (an EKF can take ~40 s after boot), s.")
+@click.option(
+    "--sitl",
+    "sitl",
+    is_flag=False,
+    flag_value="",
+    default=None,
+    metavar="ARDUCOPTER",
+    help="Fly ArduCopter SITL instances that the station starts itself (one per drone); "
+    "the binary's path, or $GCS_ARDUCOPTER when none is given.",
+)
+@click.option(
+    "--position-timeout",
+    type=FiniteRange(min=1.0, max=3600.0),
+    default=120.0,
+    show_default=True,
+    help="Longest wait for every vehicle's first position (an EKF can take ~40 s after boot), s.",
+)
 @click.option("--no-land", is_flag=True, help="Hold at the end instead of landing.")
-@click.option("--strategy", type=click.Choice(list(STRATEGIES)),
-              default=None, help="Override controller.strategy.")
+@click.option("--strategy", type=click.Choice(list(STRATEGIES)), default=None, help="Override controller.strategy.")
 @click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None, help="Override the semi-open period, s.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Flight folder for the .tlog and summary (default runs/flight-<mission>-<UTC time>); "
-                   "refused if it already holds a flight, unless --overwrite.")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Flight folder for the .tlog and summary (default runs/flight-<mission>-<UTC time>); "
+    "refused if it already holds a flight, unless --overwrite.",
+)
 @click.option("--overwrite", is_flag=True, help="Replace the flight already in --out (its log, summary and record).")
-@click.option("--position-source", type=click.Choice(["local", "global"]), default="local", show_default=True,
-              help="LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN (float m), or GLOBAL_POSITION_INT (1e-7 deg).")
+@click.option(
+    "--position-source",
+    type=click.Choice(["local", "global"]),
+    default="local",
+    show_default=True,
+    help="LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN (float m), or GLOBAL_POSITION_INT (1e-7 deg).",
+)
 @click.option("--allow-param-set", is_flag=True, help="Let profiles fix wrong autopilot parameters.")
-@click.option("--inject-planner-fault", type=str, default=None, hidden=True, metavar="N[+]", callback=_planner_fault,
-              help="Fault injection: the planner worker raises on its n-th re-plan (N+: and every later one).")
+@click.option(
+    "--inject-planner-fault",
+    type=str,
+    default=None,
+    hidden=True,
+    metavar="N[+]",
+    callback=_planner_fault,
+    help="Fault injection: the planner worker raises on its n-th re-plan (N+: and every later one).",
+)
 @click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="WARNING")
-@click.option("--web", "web", default=None, is_flag=False, flag_value="127.0.0.1:0", metavar="[HOST:PORT]",
-              help="Serve a live web view of the flight (default 127.0.0.1 and a free port; the address "
-                   "with the flight's command token is printed at start).")
-def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, no_land: bool,
-        strategy: StrategyName | None, Ts: float | None, out_dir: str | None, overwrite: bool, position_source: str,
-        allow_param_set: bool, inject_planner_fault: str | None, log_level: str, web: str | None) -> None:
+@click.option(
+    "--web",
+    "web",
+    default=None,
+    is_flag=False,
+    flag_value="127.0.0.1:0",
+    metavar="[HOST:PORT]",
+    help="Serve a live web view of the flight (default 127.0.0.1 and a free port; the address "
+    "with the flight's command token is printed at start).",
+)
+def fly(
+    mission: str,
+    dry_run: bool,
+    sitl: str | None,
+    position_timeout: float,
+    no_land: bool,
+    strategy: StrategyName | None,
+    Ts: float | None,
+    out_dir: str | None,
+    overwrite: bool,
+    position_source: str,
+    allow_param_set: bool,
+    inject_planner_fault: str | None,
+    log_level: str,
+    web: str | None,
+) -> None:
     """Fly MISSION: preflight, arm, take off, formation flight, hold, land."""
-    logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     if dry_run and sitl is not None:
         raise click.UsageError("--dry-run and --sitl are two kinds of vehicles: choose one")
     web_at = _web_address(web)
@@ -94,8 +143,10 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
     if not (dry_run or sitl is not None):
         mocks_named = [i for i, v in enumerate(m.spec.vehicles) if v.connection == "mock"]
         if mocks_named:
-            raise GcsError(f"{m.source}: vehicles[{mocks_named[0]}].connection: 'mock' names no real vehicle: "
-                           "give its connection string, or fly with --dry-run")
+            raise GcsError(
+                f"{m.source}: vehicles[{mocks_named[0]}].connection: 'mock' names no real vehicle: "
+                "give its connection string, or fly with --dry-run"
+            )
     out = flight_folder(out_dir, m.spec.name, overwrite)
     warm = warmup.start_for(m, strategy)  # numba kernels compile (a fresh install) while the station imports
 
@@ -105,12 +156,19 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
 
     binary = find_binary(sitl or None) if sitl is not None else None
 
-    opts = FlightOptions(out_dir=out, land=not no_land, strategy=strategy, Ts=Ts, overwrite=overwrite,
-                         profile="mock" if dry_run else "ardupilot" if binary else None,
-                         position_source=position_source, position_timeout_s=position_timeout,
-                         allow_param_set=allow_param_set,
-                         planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
-                         planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")))
+    opts = FlightOptions(
+        out_dir=out,
+        land=not no_land,
+        strategy=strategy,
+        Ts=Ts,
+        overwrite=overwrite,
+        profile="mock" if dry_run else "ardupilot" if binary else None,
+        position_source=position_source,
+        position_timeout_s=position_timeout,
+        allow_param_set=allow_param_set,
+        planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,
+        planner_fault_always=bool(inject_planner_fault and inject_planner_fault.endswith("+")),
+    )
     station = Station(m, opts)
     warm.wait(warmup.WAIT_S)  # never raises; a failed warm-up leaves the compiling to the plan
     station.make_plan()  # an unsafe plan is refused here, before any vehicle (or mock) is touched
@@ -144,8 +202,10 @@ def fly(mission: str, dry_run: bool, sitl: str | None, position_timeout: float, 
         click.echo(f"  TATD (from {f['tatd_start_s']:g} s)  x-only {f['tatd_x_m']:.4g} m   3-D {f['tatd_3d_m']:.4g} m")
         click.echo(f"  formation deviation  {f['formation_deviation_m']:.4g} m")
     if ct.get("ticks"):
-        click.echo(f"  command ticks {ct['ticks']}, within 5 ms {100 * ct['share_within_5ms']:.1f} %, "
-                   f"p99 lateness {ct['p99_ms']:.1f} ms")
+        click.echo(
+            f"  command ticks {ct['ticks']}, within 5 ms {100 * ct['share_within_5ms']:.1f} %, "
+            f"p99 lateness {ct['p99_ms']:.1f} ms"
+        )
     if summary["replans"]:
         click.echo(f"  re-plans {len(summary['replans'])}, slowest {summary['replan_compute_ms_max']:.1f} ms")
     click.echo(f"  log {summary['tlog']}, summary {out / 'summary.json'}")

@@ -50,9 +50,17 @@ def _mission_of(tlog: Path, mission_path: str | None):
     return None, None
 
 
-def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: str | None = None,
-                 tilt_compensation: bool | None = None, max_delay_s: float = 0.5,
-                 merge_into: Path | None = None, tilt_frame: str = "auto") -> int:
+def identify_log(
+    tlog: Path,
+    out_file: Path,
+    plot_dir: Path,
+    *,
+    mission_path: str | None = None,
+    tilt_compensation: bool | None = None,
+    max_delay_s: float = 0.5,
+    merge_into: Path | None = None,
+    tilt_frame: str = "auto",
+) -> int:
     """Identify every commanded vehicle of ``tlog``; print the table, write the YAML block
     to ``out_file``, the plots to ``plot_dir`` and (with a known mission) the mission with
     the block merged beside ``out_file``. Returns the number of parameters not identifiable."""
@@ -77,8 +85,10 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
         raise IdentifyError(f"{tlog}: not a tlog (no valid MAVLink record in {log.scan.skipped_bytes} bytes)")
     sysids = commanded_sysids(log)
     if not sysids:
-        raise IdentifyError(f"{tlog}: no SET_ATTITUDE_TARGET from a ground station to a vehicle in the log: "
-                            "nothing to identify (the log must hold the station's commands, as gcs fly writes)")
+        raise IdentifyError(
+            f"{tlog}: no SET_ATTITUDE_TARGET from a ground station to a vehicle in the log: "
+            "nothing to identify (the log must hold the station's commands, as gcs fly writes)"
+        )
     mission, mpath = _mission_of(tlog, mission_path)
     start = (_summary_of(tlog) or {}).get("mission_start_unix")
     settings = FitSettings(max_delay_s=max_delay_s)
@@ -86,8 +96,10 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
     for sid in sysids:
         v = vehicle_series(log, sid, start_unix=start, tilt_compensation=tilt_compensation)
         if v.t_att.size < 10:
-            raise IdentifyError(f"{tlog}: vehicle {sid} has {v.t_att.size} ATTITUDE samples while commanded: "
-                                "nothing to fit the response to")
+            raise IdentifyError(
+                f"{tlog}: vehicle {sid} has {v.t_att.size} ATTITUDE samples while commanded: "
+                "nothing to fit the response to"
+            )
         results.append(identify_vehicle(v, settings, tilt_frame))
     click.echo(summary_text(results))
 
@@ -113,8 +125,9 @@ def identify_log(tlog: Path, out_file: Path, plot_dir: Path, *, mission_path: st
         click.echo(f"gcs: identify: {target} with the identified constants: {mi}")
     missing = not_identified(results)
     if missing:
-        raise IdentifyError("not identifiable (too little excitation or a poor fit), left out of the block:\n  "
-                            + "\n  ".join(missing))
+        raise IdentifyError(
+            "not identifiable (too little excitation or a poor fit), left out of the block:\n  " + "\n  ".join(missing)
+        )
     return 0
 
 
@@ -140,8 +153,15 @@ def _take_sitl(args: tuple[str, ...]) -> tuple[str | None, tuple[str, ...]]:
     return sitl, tuple(rest)
 
 
-def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args: tuple[str, ...],
-                      tilt_compensation: bool | None, max_delay_s: float, tilt_frame: str) -> None:
+def _fly_and_identify(
+    mission_file: str,
+    dry_run: bool,
+    out_dir: Path,
+    fly_args: tuple[str, ...],
+    tilt_compensation: bool | None,
+    max_delay_s: float,
+    tilt_frame: str,
+) -> None:
     from ..identification.excite import excitation_mission
     from ..mission import load_mission
 
@@ -188,36 +208,85 @@ def _fly_and_identify(mission_file: str, dry_run: bool, out_dir: Path, fly_args:
             mocks.stop()
     if code != 0:
         raise IdentifyError(f"the excitation flight failed (gcs fly exit {code}); its folder is {flight}")
-    identify_log(flight / "flight.tlog", out_dir / "model.yaml", out_dir, mission_path=str(exc_path),
-                 tilt_compensation=tilt_compensation, max_delay_s=max_delay_s, merge_into=Path(mission_file),
-                 tilt_frame=tilt_frame)
+    identify_log(
+        flight / "flight.tlog",
+        out_dir / "model.yaml",
+        out_dir,
+        mission_path=str(exc_path),
+        tilt_compensation=tilt_compensation,
+        max_delay_s=max_delay_s,
+        merge_into=Path(mission_file),
+        tilt_frame=tilt_frame,
+    )
 
 
 @click.command("identify", context_settings={"ignore_unknown_options": True})
 @click.argument("args", nargs=-1, type=click.UNPROCESSED)
-@click.option("--fly", "fly_mission", type=click.Path(dir_okay=False), default=None, metavar="MISSION",
-              help="Fly a short excitation mission derived from MISSION first, then identify from its log. "
-                   "Arguments after the options are passed to `gcs fly` (e.g. --sitl PATH).")
+@click.option(
+    "--fly",
+    "fly_mission",
+    type=click.Path(dir_okay=False),
+    default=None,
+    metavar="MISSION",
+    help="Fly a short excitation mission derived from MISSION first, then identify from its log. "
+    "Arguments after the options are passed to `gcs fly` (e.g. --sitl PATH).",
+)
 @click.option("--dry-run", is_flag=True, help="With --fly: fly mock vehicles.")
-@click.option("--out", "out", type=click.Path(), default=None,
-              help="FLIGHT.tlog: the YAML block's file (default model.yaml beside the log); "
-                   "--fly: the folder (default runs/identify-<mission>-<UTC time>).")
-@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
-              help="Folder for the PNG plots (default: the --out folder).")
-@click.option("--mission", "mission_path", type=click.Path(dir_okay=False), default=None,
-              help="The flight's mission (drone ids, mass; default: summary.json's); a copy with the "
-                   "identified constants is written beside the block.")
-@click.option("--tilt-compensation/--no-tilt-compensation", default=None,
-              help="Whether the station divided the thrust by cos(roll) cos(pitch) "
-                   "[default: yes unless the HEARTBEAT says ArduPilot].")
-@click.option("--tilt-frame", type=click.Choice(["auto", "world", "body"]), default="auto", show_default=True,
-              help="Fit the tilt loops on the model's world-frame tilts or on FRD pitch/roll "
-                   "(auto: body for ArduPilot, whose attitude loop tracks the quaternion).")
-@click.option("--max-delay", type=FiniteRange(0.0, 0.5, min_open=True), default=0.5, show_default=True,
-              help="Largest dead time searched, s (the mission's model.delay_s allows up to 0.5).")
-def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out: str | None,
-             plot_dir: str | None, mission_path: str | None, tilt_compensation: bool | None,
-             tilt_frame: str, max_delay: float) -> None:
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(),
+    default=None,
+    help="FLIGHT.tlog: the YAML block's file (default model.yaml beside the log); "
+    "--fly: the folder (default runs/identify-<mission>-<UTC time>).",
+)
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Folder for the PNG plots (default: the --out folder).",
+)
+@click.option(
+    "--mission",
+    "mission_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="The flight's mission (drone ids, mass; default: summary.json's); a copy with the "
+    "identified constants is written beside the block.",
+)
+@click.option(
+    "--tilt-compensation/--no-tilt-compensation",
+    default=None,
+    help="Whether the station divided the thrust by cos(roll) cos(pitch) "
+    "[default: yes unless the HEARTBEAT says ArduPilot].",
+)
+@click.option(
+    "--tilt-frame",
+    type=click.Choice(["auto", "world", "body"]),
+    default="auto",
+    show_default=True,
+    help="Fit the tilt loops on the model's world-frame tilts or on FRD pitch/roll "
+    "(auto: body for ArduPilot, whose attitude loop tracks the quaternion).",
+)
+@click.option(
+    "--max-delay",
+    type=FiniteRange(0.0, 0.5, min_open=True),
+    default=0.5,
+    show_default=True,
+    help="Largest dead time searched, s (the mission's model.delay_s allows up to 0.5).",
+)
+def identify(
+    args: tuple[str, ...],
+    fly_mission: str | None,
+    dry_run: bool,
+    out: str | None,
+    plot_dir: str | None,
+    mission_path: str | None,
+    tilt_compensation: bool | None,
+    tilt_frame: str,
+    max_delay: float,
+) -> None:
     """Identify each vehicle's model from FLIGHT.tlog (or fly --fly MISSION first).
 
     Fits a_theta, a_phi (first-order tilt loops), a_r (yaw-rate loop), the thrust map
@@ -233,8 +302,15 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
     if fly_mission is not None:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         name = Path(fly_mission).stem
-        _fly_and_identify(fly_mission, dry_run, Path(out or f"runs/identify-{name}-{stamp}"), args,
-                          tilt_compensation, max_delay, tilt_frame)
+        _fly_and_identify(
+            fly_mission,
+            dry_run,
+            Path(out or f"runs/identify-{name}-{stamp}"),
+            args,
+            tilt_compensation,
+            max_delay,
+            tilt_frame,
+        )
         return
     if dry_run:
         raise click.UsageError("--dry-run needs --fly MISSION")
@@ -242,5 +318,12 @@ def identify(args: tuple[str, ...], fly_mission: str | None, dry_run: bool, out:
         raise click.UsageError("give one FLIGHT.tlog (or --fly MISSION)" + (f"; got {' '.join(args)}" if args else ""))
     tlog = Path(args[0])
     out_file = Path(out) if out else tlog.with_name("model.yaml")
-    identify_log(tlog, out_file, Path(plot_dir) if plot_dir else out_file.parent, mission_path=mission_path,
-                 tilt_compensation=tilt_compensation, max_delay_s=max_delay, tilt_frame=tilt_frame)
+    identify_log(
+        tlog,
+        out_file,
+        Path(plot_dir) if plot_dir else out_file.parent,
+        mission_path=mission_path,
+        tilt_compensation=tilt_compensation,
+        max_delay_s=max_delay,
+        tilt_frame=tilt_frame,
+    )

@@ -37,8 +37,10 @@ def _register() -> None:
     cli.add_command(mock)
     cli.add_command(replay)
     from .bench import bench
+
     cli.add_command(bench)
     from .identify import identify
+
     cli.add_command(identify)
 
 

@@ -104,28 +104,62 @@ def _config(values: dict[str, Any]) -> MockConfig:
 
 @click.command("mock", context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--count", type=click.IntRange(1, 255), default=1, show_default=True, help="Number of vehicles.")
-@click.option("--base-port", type=click.IntRange(1, 65535), default=14540, show_default=True,
-              help="Vehicle i uses UDP port base-port + i.")
+@click.option(
+    "--base-port",
+    type=click.IntRange(1, 65535),
+    default=14540,
+    show_default=True,
+    help="Vehicle i uses UDP port base-port + i.",
+)
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address of the ground station (or to listen on).")
-@click.option("--listen", is_flag=True,
-              help="Vehicles listen (udpin) and the station connects with udpout. Default: vehicles send to "
-                   "udpout:HOST:PORT and the station listens with udpin:HOST:PORT (as PX4 SITL, MAVSDK).")
-@click.option("--gcs", "gcs_url", default=None, metavar="URL",
-              help="Explicit connection for a single vehicle, e.g. udpout:127.0.0.1:14550 or udpin:0.0.0.0:14560.")
-@click.option("--home", "homes", multiple=True, type=_Triple(), metavar="X,Y,Z",
-              help="Start position ENU m about the origin; repeat once per vehicle.")
-@click.option("--spacing", type=FiniteRange(0.0, 1000.0), default=2.0, show_default=True,
-              help="Without --home, vehicle i starts at (i*spacing, 0, 0) ENU m.")
+@click.option(
+    "--listen",
+    is_flag=True,
+    help="Vehicles listen (udpin) and the station connects with udpout. Default: vehicles send to "
+    "udpout:HOST:PORT and the station listens with udpin:HOST:PORT (as PX4 SITL, MAVSDK).",
+)
+@click.option(
+    "--gcs",
+    "gcs_url",
+    default=None,
+    metavar="URL",
+    help="Explicit connection for a single vehicle, e.g. udpout:127.0.0.1:14550 or udpin:0.0.0.0:14560.",
+)
+@click.option(
+    "--home",
+    "homes",
+    multiple=True,
+    type=_Triple(),
+    metavar="X,Y,Z",
+    help="Start position ENU m about the origin; repeat once per vehicle.",
+)
+@click.option(
+    "--spacing",
+    type=FiniteRange(0.0, 1000.0),
+    default=2.0,
+    show_default=True,
+    help="Without --home, vehicle i starts at (i*spacing, 0, 0) ENU m.",
+)
 @_settings_options
 @click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
-@click.option("--config-json", default=None, metavar="JSON",
-              help="One vehicle's every setting as JSON, as its log's \"config\" line shows (what a mock "
-                   "process started by gcs gets); instead of the setting options.")
-@click.option("--parent-pid", type=click.IntRange(1, 2**22), default=None, hidden=True,
-              help="When this process is no longer our parent (the station that spawned us died), fly the "
-                   "vehicle's own failsafe (hold, land) and exit once disarmed on the ground (set by spawn_mocks).")
-@click.option("--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO",
-              show_default=True)
+@click.option(
+    "--config-json",
+    default=None,
+    metavar="JSON",
+    help="One vehicle's every setting as JSON, as its log's \"config\" line shows (what a mock "
+    "process started by gcs gets); instead of the setting options.",
+)
+@click.option(
+    "--parent-pid",
+    type=click.IntRange(1, 2**22),
+    default=None,
+    hidden=True,
+    help="When this process is no longer our parent (the station that spawned us died), fly the "
+    "vehicle's own failsafe (hold, land) and exit once disarmed on the ground (set by spawn_mocks).",
+)
+@click.option(
+    "--log-level", type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"]), default="INFO", show_default=True
+)
 @click.pass_context
 def mock(ctx: click.Context, /, in_process: bool, parent_pid: int | None, log_level: str, **_: Any) -> None:
     """Run mock MAVLink vehicles that fly the linear model of docs/method.md §2 and behave like PX4 (or ArduPilot).
@@ -154,17 +188,26 @@ def option_configs(ctx: click.Context) -> list[MockConfig]:
     p = ctx.params
     if p["config_json"] is not None:
         return [_from_json(ctx, p["config_json"])]
-    given = {e.path: e.setting.to_field(p[e.setting.name]) for e in SETTINGS
-             if ctx.get_parameter_source(e.setting.name) is not ParameterSource.DEFAULT}
-    return _fleet(p["count"], p["base_port"], p["host"], p["listen"], p["gcs_url"], list(p["homes"]), p["spacing"],
-                  given)
+    given = {
+        e.path: e.setting.to_field(p[e.setting.name])
+        for e in SETTINGS
+        if ctx.get_parameter_source(e.setting.name) is not ParameterSource.DEFAULT
+    }
+    return _fleet(
+        p["count"], p["base_port"], p["host"], p["listen"], p["gcs_url"], list(p["homes"]), p["spacing"], given
+    )
 
 
 def _from_json(ctx: click.Context, text: str) -> MockConfig:
     """The one vehicle of ``--config-json``, which no other vehicle option may join."""
-    mixed = [p.opts[0] for p in ctx.command.params
-             if isinstance(p, click.Option) and p.name not in ("config_json", "parent_pid", "log_level")
-             and p.name is not None and ctx.get_parameter_source(p.name) is not ParameterSource.DEFAULT]
+    mixed = [
+        p.opts[0]
+        for p in ctx.command.params
+        if isinstance(p, click.Option)
+        and p.name not in ("config_json", "parent_pid", "log_level")
+        and p.name is not None
+        and ctx.get_parameter_source(p.name) is not ParameterSource.DEFAULT
+    ]
     if mixed:
         raise click.UsageError(f"--config-json holds every setting of one vehicle: do not combine it with {mixed[0]}")
     try:
@@ -173,8 +216,16 @@ def _from_json(ctx: click.Context, text: str) -> MockConfig:
         raise click.BadParameter(str(err), param_hint="--config-json") from None
 
 
-def _fleet(count: int, base_port: int, host: str, listen: bool, gcs_url: str | None,
-           homes: list[tuple[float, float, float]], spacing: float, given: dict[str, Any]) -> list[MockConfig]:
+def _fleet(
+    count: int,
+    base_port: int,
+    host: str,
+    listen: bool,
+    gcs_url: str | None,
+    homes: list[tuple[float, float, float]],
+    spacing: float,
+    given: dict[str, Any],
+) -> list[MockConfig]:
     """The ``count`` vehicles of the options: vehicle i with sysid + i, seed + i, its own
     port, home and parameter file; every other setting as given."""
     if homes and len(homes) != count:
@@ -191,8 +242,9 @@ def _fleet(count: int, base_port: int, host: str, listen: bool, gcs_url: str | N
         raise click.BadParameter(f"ports {base_port}..{base_port + count - 1} exceed 65535", param_hint="--base-port")
     params_file = given.get("params_file")
     if params_file is not None and count > 1 and "{sysid}" not in params_file:
-        raise click.BadParameter("with --count > 1 the file needs {sysid} (one file per vehicle)",
-                                 param_hint="--params-file")
+        raise click.BadParameter(
+            "with --count > 1 the file needs {sysid} (one file per vehicle)", param_hint="--params-file"
+        )
     # imported here so that `gcs --help` does not pay for them (a mock never loads the schema, gcs.mission)
     from ..connections import connection_problem
     from ..mock.spawn import default_home, mock_connection
@@ -203,9 +255,12 @@ def _fleet(count: int, base_port: int, host: str, listen: bool, gcs_url: str | N
         raise click.BadParameter(f"{url!r}: {problem}", param_hint="--gcs" if gcs_url is not None else "--host")
     configs = []
     for i in range(count):
-        values = dict(given, sysid=sysid + i,
-                      connection=gcs_url if gcs_url is not None else mock_connection(i, base_port, host, listen),
-                      home=homes[i] if homes else default_home(i, spacing))
+        values = dict(
+            given,
+            sysid=sysid + i,
+            connection=gcs_url if gcs_url is not None else mock_connection(i, base_port, host, listen),
+            home=homes[i] if homes else default_home(i, spacing),
+        )
         if seed is not None:
             values["seed"] = seed + i
         if params_file is not None:
@@ -231,7 +286,8 @@ def _watch_parent(parent_pid: int, orphaned: threading.Event) -> None:
         while not orphaned.wait(0.5):
             if os.getppid() != parent_pid:
                 logging.getLogger("gcs.mock").warning(
-                    "parent %d is gone: own failsafe (hold, land), exit once disarmed on the ground", parent_pid)
+                    "parent %d is gone: own failsafe (hold, land), exit once disarmed on the ground", parent_pid
+                )
                 orphaned.set()
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
@@ -260,8 +316,9 @@ def _run_threads(configs: list[MockConfig], stop: threading.Event, orphaned: thr
             for v in vehicles:  # one vehicle's end must not take the others down
                 if not v.running and v.cfg.sysid not in dead:
                     dead.add(v.cfg.sysid)
-                    logging.getLogger("gcs.mock").error("mock sysid %d stopped unexpectedly; the others fly on",
-                                                        v.cfg.sysid)
+                    logging.getLogger("gcs.mock").error(
+                        "mock sysid %d stopped unexpectedly; the others fly on", v.cfg.sysid
+                    )
             if len(dead) == len(vehicles):
                 raise click.ClickException("every mock vehicle stopped")
     finally:
@@ -285,8 +342,9 @@ def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: t
             for c, p in zip(configs, procs, strict=True):  # one vehicle's end must not take the others down
                 if p.poll() is not None and c.sysid not in dead:
                     dead[c.sysid] = p.returncode
-                    log.error("mock sysid %d (pid %d) exited with code %d; the others fly on",
-                              c.sysid, p.pid, p.returncode)
+                    log.error(
+                        "mock sysid %d (pid %d) exited with code %d; the others fly on", c.sysid, p.pid, p.returncode
+                    )
             if len(dead) == len(procs):
                 break
     finally:

@@ -61,9 +61,9 @@ class _Parameters(_Loose):
     strategy: Strategy | None = None
     Ts_s: Annotated[float, Field(**field_bounds("controller.Ts"), allow_inf_nan=False)] | None = None
     design: Literal["sampled", "continuous"] | None = None
-    command_rate_hz: Annotated[
-        float, Field(**field_bounds("controller.command_rate_hz"), allow_inf_nan=False)
-    ] | None = None
+    command_rate_hz: (
+        Annotated[float, Field(**field_bounds("controller.command_rate_hz"), allow_inf_nan=False)] | None
+    ) = None
     predictor_knows_protection: bool | None = None
     alpha: list[_Finite] | None = None
     R: list[_Finite | list[_Finite]] | None = None
@@ -137,18 +137,23 @@ def check_summary(tlog: str | Path) -> dict[str, Any] | None:
     try:
         data = json.loads(raw.decode("utf-8"), parse_constant=lambda c: float(c))
     except UnicodeDecodeError as err:
-        raise GcsError(f"{path}: not UTF-8 text (byte {err.start}): not a flight summary; move it away "
-                       "to replay the log with --mission") from None
+        raise GcsError(
+            f"{path}: not UTF-8 text (byte {err.start}): not a flight summary; move it away "
+            "to replay the log with --mission"
+        ) from None
     except (ValueError, RecursionError) as err:
-        raise GcsError(f"{path}: not valid JSON ({str(err)[:200]}); "
-                       "move it away to replay the log with --mission") from None
+        raise GcsError(
+            f"{path}: not valid JSON ({str(err)[:200]}); move it away to replay the log with --mission"
+        ) from None
     if not isinstance(data, dict):
         raise GcsError(f"{path}: a flight summary is a JSON object, this is a {type(data).__name__}")
     try:
         FlightSummaryFile.model_validate(data)
     except ValidationError as err:
-        raise GcsError(format_validation_error(str(path), err, FlightSummaryFile, "flight summary")
-                       + "\n  (move it away to replay the log with --mission and the flags of the flight)") from None
+        raise GcsError(
+            format_validation_error(str(path), err, FlightSummaryFile, "flight summary")
+            + "\n  (move it away to replay the log with --mission and the flags of the flight)"
+        ) from None
     return data
 
 
@@ -166,16 +171,21 @@ def mission_mismatch(rp: Any) -> list[str]:
     senders = set(np.unique(hb.sysid).tolist()) - stations if hb.index.size else set()
     if senders and senders != sysids:
         extra, missing = sorted(senders - sysids), sorted(sysids - senders)
-        out.append("vehicles: the log's vehicles have system ids " + str(sorted(senders))
-                   + f", the mission's {sorted(sysids)}"
-                   + (f" (not in the mission: {extra})" if extra else "")
-                   + (f" (silent in the log: {missing})" if missing else ""))
+        out.append(
+            "vehicles: the log's vehicles have system ids "
+            + str(sorted(senders))
+            + f", the mission's {sorted(sysids)}"
+            + (f" (not in the mission: {extra})" if extra else "")
+            + (f" (silent in the log: {missing})" if missing else "")
+        )
     sat = rp.log.series("SET_ATTITUDE_TARGET")
     if sat.index.size:
         targets = set(np.unique(sat["target_system"]).tolist())
         if targets - sysids:
-            out.append(f"vehicles: the log commands system ids {sorted(targets - sysids)}, which the mission "
-                       "does not name (their commands are ignored)")
+            out.append(
+                f"vehicles: the log commands system ids {sorted(targets - sysids)}, which the mission "
+                "does not name (their commands are ignored)"
+            )
     t = rp.cmds.time[rp.cmds.drone == 0] if len(rp.cmds) else np.zeros(0)
     if t.size > 10:
         d = np.diff(np.unique(t))
@@ -184,58 +194,134 @@ def mission_mismatch(rp: Any) -> list[str]:
             rate = 1.0 / float(np.median(d))
             want = m.spec.controller.command_rate_hz
             if abs(rate / want - 1) > 0.2:
-                out.append(f"controller.command_rate_hz: the log's commands come at about {rate:.3g} Hz, "
-                           f"the mission's rate is {want:g} Hz")
+                out.append(
+                    f"controller.command_rate_hz: the log's commands come at about {rate:.3g} Hz, "
+                    f"the mission's rate is {want:g} Hz"
+                )
     summ = rp.summary or {}
     if summ.get("mission") and summ["mission"] != m.spec.name:
         out.append(f"name: the flight flew mission {summ['mission']!r}, this is {m.spec.name!r}")
     rows = [v.get("sysid") for v in summ.get("vehicles") or [] if isinstance(v, dict)]
     if rows and set(rows) != sysids:
-        out.append(f"vehicles: the flight's summary has system ids {sorted(r for r in rows if r is not None)}, "
-                   f"the mission's {sorted(sysids)}")
+        out.append(
+            f"vehicles: the flight's summary has system ids {sorted(r for r in rows if r is not None)}, "
+            f"the mission's {sorted(sysids)}"
+        )
     return out
 
 
 @click.command()
 @click.argument("tlog", type=click.Path(dir_okay=False))
-@click.option("--mission", "mission_path", type=click.Path(dir_okay=False), default=None,
-              help="Mission file (default: the one summary.json beside the log names; required without it).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Report folder (default: replay/ beside the log).")
-@click.option("--position-source", type=click.Choice(["local", "global"]), default=None,
-              help="Positions from LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN or GLOBAL_POSITION_INT "
-                   "(default: summary.json's, else local when every vehicle sent it).")
-@click.option("--flight-strategy", type=click.Choice(list(STRATEGIES)), default=None,
-              help="The strategy the flight flew, for a log without summary.json (default: the mission's).")
-@click.option("--flight-Ts", "flight_Ts", type=schema_range("controller.Ts"), default=None,
-              help="The flight's semi-open period in s, for a log without summary.json.")
-@click.option("--no-identify", is_flag=True,
-              help="Do not build the plan to identify the telemetry the station used from its commands "
-                   "(faster; measurements from the timing rule only).")
-@click.option("--ignore-tick-records", is_flag=True,
-              help="Identify the measurements from the commands as for a log of another station, "
-                   "even if the log has this station's tick records of them.")
+@click.option(
+    "--mission",
+    "mission_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Mission file (default: the one summary.json beside the log names; required without it).",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Report folder (default: replay/ beside the log).",
+)
+@click.option(
+    "--position-source",
+    type=click.Choice(["local", "global"]),
+    default=None,
+    help="Positions from LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN or GLOBAL_POSITION_INT "
+    "(default: summary.json's, else local when every vehicle sent it).",
+)
+@click.option(
+    "--flight-strategy",
+    type=click.Choice(list(STRATEGIES)),
+    default=None,
+    help="The strategy the flight flew, for a log without summary.json (default: the mission's).",
+)
+@click.option(
+    "--flight-Ts",
+    "flight_Ts",
+    type=schema_range("controller.Ts"),
+    default=None,
+    help="The flight's semi-open period in s, for a log without summary.json.",
+)
+@click.option(
+    "--no-identify",
+    is_flag=True,
+    help="Do not build the plan to identify the telemetry the station used from its commands "
+    "(faster; measurements from the timing rule only).",
+)
+@click.option(
+    "--ignore-tick-records",
+    is_flag=True,
+    help="Identify the measurements from the commands as for a log of another station, "
+    "even if the log has this station's tick records of them.",
+)
 @click.option("--rerun", is_flag=True, help="Feed the logged telemetry through the controller and compare commands.")
 @click.option("--strategy", type=click.Choice(list(STRATEGIES)), default=None, help="Re-run with this strategy.")
-@click.option("--Ts", "Ts", type=schema_range("controller.Ts"), default=None,
-              help="Re-run with this semi-open period, s.")
-@click.option("--set", "sets", multiple=True, metavar="FIELD=VALUE",
-              help="Re-run with a mission field changed (YAML value), e.g. team.R=[600,1,1,1,1]; repeatable.")
-@click.option("--broadcast", "broadcast_url", default=None, metavar="URL",
-              help="Instead of a report, stream the vehicles' packets to URL (e.g. udpout:127.0.0.1:14550).")
-@click.option("--speed", type=FiniteRange(min=0.01, max=1000.0), default=1.0, show_default=True,
-              help="Broadcast time scale (10: ten times faster).")
-@click.option("--start", "start_s", type=NON_NEGATIVE, default=0.0, show_default=True,
-              help="Broadcast from this many seconds after the log's first record.")
+@click.option(
+    "--Ts", "Ts", type=schema_range("controller.Ts"), default=None, help="Re-run with this semi-open period, s."
+)
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="FIELD=VALUE",
+    help="Re-run with a mission field changed (YAML value), e.g. team.R=[600,1,1,1,1]; repeatable.",
+)
+@click.option(
+    "--broadcast",
+    "broadcast_url",
+    default=None,
+    metavar="URL",
+    help="Instead of a report, stream the vehicles' packets to URL (e.g. udpout:127.0.0.1:14550).",
+)
+@click.option(
+    "--speed",
+    type=FiniteRange(min=0.01, max=1000.0),
+    default=1.0,
+    show_default=True,
+    help="Broadcast time scale (10: ten times faster).",
+)
+@click.option(
+    "--start",
+    "start_s",
+    type=NON_NEGATIVE,
+    default=0.0,
+    show_default=True,
+    help="Broadcast from this many seconds after the log's first record.",
+)
 @click.option("--duration", "duration_s", type=POSITIVE, default=None, help="Broadcast this many seconds of log.")
-@click.option("--web", "web", default=None, is_flag=False, flag_value="127.0.0.1:0", metavar="[HOST:PORT]",
-              help="Instead of a report, serve the flight in the web view with play/pause, speed and a time "
-                   "slider (default 127.0.0.1 and a free port).")
-def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_source: str | None,
-           flight_strategy: Strategy | None, flight_Ts: float | None, no_identify: bool, ignore_tick_records: bool,
-           rerun: bool, strategy: Strategy | None, Ts: float | None, sets: tuple[str, ...],
-           broadcast_url: str | None, speed: float, start_s: float, duration_s: float | None,
-           web: str | None) -> None:
+@click.option(
+    "--web",
+    "web",
+    default=None,
+    is_flag=False,
+    flag_value="127.0.0.1:0",
+    metavar="[HOST:PORT]",
+    help="Instead of a report, serve the flight in the web view with play/pause, speed and a time "
+    "slider (default 127.0.0.1 and a free port).",
+)
+def replay(
+    tlog: str,
+    mission_path: str | None,
+    out_dir: str | None,
+    position_source: str | None,
+    flight_strategy: Strategy | None,
+    flight_Ts: float | None,
+    no_identify: bool,
+    ignore_tick_records: bool,
+    rerun: bool,
+    strategy: Strategy | None,
+    Ts: float | None,
+    sets: tuple[str, ...],
+    broadcast_url: str | None,
+    speed: float,
+    start_s: float,
+    duration_s: float | None,
+    web: str | None,
+) -> None:
     """Replay TLOG: write metrics.json and plots like `gcs sim` (plus saturation, re-plans,
     message rates, events), re-run it through the controller (--rerun), or stream it
     to another ground station (--broadcast)."""
@@ -279,9 +365,19 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     rr = None
     if rerun:
         t = time.perf_counter()
-        rr = do_rerun(rp.ts, rp.cmds, rp.mission, flight_strategy=rp.strategy, flight_Ts=rp.Ts,
-                      replans=(rp.summary or {}).get("replans"), strategy=strategy, Ts=Ts, updates=updates or None,
-                      flight_plan=rp.plan, identification=rp.identification or rp.attempt)
+        rr = do_rerun(
+            rp.ts,
+            rp.cmds,
+            rp.mission,
+            flight_strategy=rp.strategy,
+            flight_Ts=rp.Ts,
+            replans=(rp.summary or {}).get("replans"),
+            strategy=strategy,
+            Ts=Ts,
+            updates=updates or None,
+            flight_plan=rp.plan,
+            identification=rp.identification or rp.attempt,
+        )
         rp.timings["rerun_s"] = time.perf_counter() - t
     report = build_report(rp, rr)
     t = time.perf_counter()
@@ -294,9 +390,12 @@ def replay(tlog: str, mission_path: str | None, out_dir: str | None, position_so
     write_json_atomic(out / "metrics.json", report)
     click.echo(summary_table(report))
     tm = rp.timings
-    click.echo(f"\nreport in {out}/  ({tm['total_s']:.1f} s: read {tm['read_s']:.1f}, states {tm['states_s']:.1f}"
-               + (f", identify {tm['identify_s']:.1f}" if "identify_s" in tm else "")
-               + (f", re-run {tm['rerun_s']:.1f}" if "rerun_s" in tm else "") + ")")
+    click.echo(
+        f"\nreport in {out}/  ({tm['total_s']:.1f} s: read {tm['read_s']:.1f}, states {tm['states_s']:.1f}"
+        + (f", identify {tm['identify_s']:.1f}" if "identify_s" in tm else "")
+        + (f", re-run {tm['rerun_s']:.1f}" if "rerun_s" in tm else "")
+        + ")"
+    )
 
 
 def _with_sets(mission: Any, updates: dict[str, Any]) -> None:
@@ -319,18 +418,22 @@ def _broadcast(tlog: str, url: str, speed: float, start_s: float, duration_s: fl
 
     old = signal.signal(signal.SIGINT, on_signal)
     try:
+
         def progress(st: Any) -> None:
             click.echo(f"\r  {st.packets} packets, {st.wall_s:.0f} s", nl=False, err=True)
 
         click.echo(f"gcs: broadcasting {tlog} to {url} at {speed:g}x", err=True)
-        st = broadcast(log, url, speed, start_s=start_s, duration_s=duration_s, progress=progress,
-                       stop=lambda: stopping["now"])
+        st = broadcast(
+            log, url, speed, start_s=start_s, duration_s=duration_s, progress=progress, stop=lambda: stopping["now"]
+        )
     finally:
         signal.signal(signal.SIGINT, old)
     click.echo("", err=True)
-    click.echo(f"sent {st.packets} packets ({st.bytes} bytes) of systems {st.sysids}: {st.log_span_s:.2f} s of log "
-               f"in {st.wall_s:.2f} s ({st.log_span_s / st.wall_s if st.wall_s > 0 else float('nan'):.2f}x)"
-               + (f", {st.errors} write errors" if st.errors else ""))
+    click.echo(
+        f"sent {st.packets} packets ({st.bytes} bytes) of systems {st.sysids}: {st.log_span_s:.2f} s of log "
+        f"in {st.wall_s:.2f} s ({st.log_span_s / st.wall_s if st.wall_s > 0 else float('nan'):.2f}x)"
+        + (f", {st.errors} write errors" if st.errors else "")
+    )
     if stopping["now"]:
         sys.exit(130)
 

@@ -44,20 +44,42 @@ def _floats(text: str | None, option: str = "--values") -> list[float] | None:
 @click.command()
 @click.argument("name", metavar="leader|alpha|R|Ts|compare")
 @click.argument("mission", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Output folder (default: runs/study-<name>).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Output folder (default: runs/study-<name>).",
+)
 @click.option("--workers", type=WORKERS, default=None, help="Worker processes (default: all cores).")
-@click.option("--plant", type=click.Choice(["linear", "nonlinear"]), default=None,
-              help="Plant of every run (default linear; for Ts the default flies both series).")
-@click.option("--values", default=None,
-              help="Comma-separated grid: leaders, leader alphas, R values or Ts values (default: the study's).")
+@click.option(
+    "--plant",
+    type=click.Choice(["linear", "nonlinear"]),
+    default=None,
+    help="Plant of every run (default linear; for Ts the default flies both series).",
+)
+@click.option(
+    "--values",
+    default=None,
+    help="Comma-separated grid: leaders, leader alphas, R values or Ts values (default: the study's).",
+)
 @click.option("--nonlinear-values", default=None, help="Ts study: the nonlinear series' Ts grid (default: --values).")
 @click.option("--no-table-vi", is_flag=True, help="R study: skip the paper's Table VI points.")
 @scheduler_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def study(name: str, mission: str, out_dir: str | None, workers: int | None, plant: PlantKind | None,
-          values: str | None, nonlinear_values: str | None, no_table_vi: bool, scheduler: str | None,
-          scheduler_timeout: float, no_progress: bool) -> None:
+def study(
+    name: str,
+    mission: str,
+    out_dir: str | None,
+    workers: int | None,
+    plant: PlantKind | None,
+    values: str | None,
+    nonlinear_values: str | None,
+    no_table_vi: bool,
+    scheduler: str | None,
+    scheduler_timeout: float,
+    no_progress: bool,
+) -> None:
     """Run one of the paper's studies on MISSION: leader (Table V), alpha (Fig. 6),
     R (Fig. 9 / Table VI), Ts (Fig. 11) or compare (cooperative vs Nash vs lqr).
     Writes a CSV, a JSON and PNGs, and prints the table."""
@@ -86,5 +108,6 @@ def study(name: str, mission: str, out_dir: str | None, workers: int | None, pla
     for note in table.notes:
         click.echo(f"  ({note})")
     click.echo(format_rows(table.columns, table.rows))
-    click.echo(f"{len(table.rows)} rows in {elapsed:.1f} s; results in {out}/ "
-               f"({', '.join(p.name for p in files.values())})")
+    click.echo(
+        f"{len(table.rows)} rows in {elapsed:.1f} s; results in {out}/ ({', '.join(p.name for p in files.values())})"
+    )

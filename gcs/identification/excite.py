@@ -27,8 +27,18 @@ import numpy as np
 
 from ..mission import Mission
 
-__all__ = ["CLIMB_M", "GENTLE_R", "LEG_M", "MIN_ALT_M", "R_MIN_M", "SPEED_M_S", "SWING_M", "YAW_STEP_DEG",
-           "excitation_mission", "path_duration_s"]
+__all__ = [
+    "CLIMB_M",
+    "GENTLE_R",
+    "LEG_M",
+    "MIN_ALT_M",
+    "R_MIN_M",
+    "SPEED_M_S",
+    "SWING_M",
+    "YAW_STEP_DEG",
+    "excitation_mission",
+    "path_duration_s",
+]
 
 LEG_M = 1.2
 """Along-track length of one zigzag leg, m."""
@@ -80,18 +90,25 @@ def excitation_mission(mission: Mission) -> Mission:
         rr = [float(r)] * 4 if not isinstance(r, list) else [float(v) for v in r]
         thrust_w = rr[2] * min(1.0, 1.0 / (m.mass * m.mass))
         R.append([rr[0] * GENTLE_R, rr[1] * GENTLE_R, thrust_w, rr[3] * GENTLE_R])
-    return mission.with_updates({
-        "name": f"{spec.name}-excitation",
-        "team": {"R": R},
-        "path": {"waypoints": [[round(float(c), 4) for c in p] for p in path], "speed": SPEED_M_S,
-                 "r_min": R_MIN_M, "heading_deg": heading, "hold_s": HOLD_S},
-        "initial_states": None,
-    })
+    return mission.with_updates(
+        {
+            "name": f"{spec.name}-excitation",
+            "team": {"R": R},
+            "path": {
+                "waypoints": [[round(float(c), 4) for c in p] for p in path],
+                "speed": SPEED_M_S,
+                "r_min": R_MIN_M,
+                "heading_deg": heading,
+                "hold_s": HOLD_S,
+            },
+            "initial_states": None,
+        }
+    )
 
 
 def path_duration_s(mission: Mission) -> float:
     """Length of the central path over the speed plus the hold, s (straight-line bound)."""
     w = np.array(mission.spec.path.waypoints, dtype=float)
-    return float(np.sum(np.linalg.norm(np.diff(w, axis=0), axis=1)) / mission.spec.path.speed
-                 + mission.spec.path.hold_s)
-
+    return float(
+        np.sum(np.linalg.norm(np.diff(w, axis=0), axis=1)) / mission.spec.path.speed + mission.spec.path.hold_s
+    )

@@ -49,8 +49,19 @@ from ..types import FloatArray
 
 ensure_locator(__file__)  # before any @njit(cache=True), a read-only install's too
 
-__all__ = ["DELAY_STEP_S", "Estimate", "FitSettings", "LagFit", "ThrustFit", "cumulative_hold",
-           "fit_heading", "fit_lag", "fit_thrust", "lag_sse", "simulate_lag"]
+__all__ = [
+    "DELAY_STEP_S",
+    "Estimate",
+    "FitSettings",
+    "LagFit",
+    "ThrustFit",
+    "cumulative_hold",
+    "fit_heading",
+    "fit_lag",
+    "fit_thrust",
+    "lag_sse",
+    "simulate_lag",
+]
 
 DELAY_STEP_S = 0.005
 """Grid step of the dead-time search, s."""
@@ -161,6 +172,7 @@ class ThrustFit:
 
 # -- simulation ------------------------------------------------------------------------------
 
+
 @njit(cache=True)
 def _lag_run(tk: np.ndarray, uk: np.ndarray, t_out: np.ndarray, a: float, x0: float) -> np.ndarray:
     """x' = a (u - x), u = uk[i] held from tk[i] (uk[0] before tk[0]), sampled at t_out
@@ -190,8 +202,9 @@ def _lag_run(tk: np.ndarray, uk: np.ndarray, t_out: np.ndarray, a: float, x0: fl
     return out
 
 
-def simulate_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, a: float, delay: float,
-                 x0: float, gain: float = 1.0) -> FloatArray:
+def simulate_lag(
+    t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, a: float, delay: float, x0: float, gain: float = 1.0
+) -> FloatArray:
     """Exact response of ``x' = a (gain * u(t - delay) - x)`` at ``t_out`` (s, sorted).
 
     ``u`` (command samples at ``t_cmd``, s, sorted) is held from each sample to the
@@ -203,14 +216,16 @@ def simulate_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, a: float, 
     return _lag_run(t_cmd + float(delay), uk, np.ascontiguousarray(t_out, dtype=float), float(a), float(x0))
 
 
-def lag_sse(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, a: float, delay: float,
-            gain: float = 1.0) -> float:
+def lag_sse(
+    t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, a: float, delay: float, gain: float = 1.0
+) -> float:
     """Sum of squared simulation residuals of :func:`simulate_lag` against ``y``."""
     r = y - simulate_lag(t_cmd, u, t_out, a, delay, float(y[0]), gain)
     return float(r @ r)
 
 
 # -- generic helpers -------------------------------------------------------------------------
+
 
 def _vaf(y: FloatArray, r: FloatArray) -> float:
     vy = float(np.var(y))
@@ -221,8 +236,9 @@ def _ci(value: float, std: float) -> tuple[float, float]:
     return (value - Z95 * std, value + Z95 * std)
 
 
-def _gauss_newton(resid, p0: np.ndarray, steps: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                  iters: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _gauss_newton(
+    resid, p0: np.ndarray, steps: np.ndarray, lower: np.ndarray, upper: np.ndarray, iters: int = 20
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on ``resid(p)`` with forward-difference Jacobians (step ``steps``),
     parameters kept within [lower, upper]. Returns (p, residual, jacobian at p)."""
     p = p0.astype(float).copy()
@@ -310,21 +326,34 @@ def _excitation_ok(u: FloatArray, threshold: float) -> tuple[bool, float]:
 
 # -- first-order lag --------------------------------------------------------------------------
 
+
 def _best_a(sse_of_a, a_min: float, a_max: float) -> tuple[float, float]:
     """Minimise over log a on [a_min, a_max]: a coarse log grid, then a bounded Brent step."""
     grid = np.geomspace(a_min, a_max, 25)
     vals = np.array([sse_of_a(a) for a in grid])
     k = int(np.argmin(vals))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-    res = minimize_scalar(lambda la: sse_of_a(math.exp(la)), bounds=(math.log(lo), math.log(hi)),
-                          method="bounded", options={"xatol": 1e-5})
+    res = minimize_scalar(
+        lambda la: sse_of_a(math.exp(la)),
+        bounds=(math.log(lo), math.log(hi)),
+        method="bounded",
+        options={"xatol": 1e-5},
+    )
     if res.fun < vals[k]:
         return math.exp(float(res.x)), float(res.fun)
     return float(grid[k]), float(vals[k])
 
 
-def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, free_gain: bool,
-                  names: tuple[str, str, str], a_unit: str, mask: np.ndarray | None = None) -> LagFit:
+def _fit_lag_core(
+    input_of,
+    t_out: np.ndarray,
+    y: np.ndarray,
+    s: FitSettings,
+    free_gain: bool,
+    names: tuple[str, str, str],
+    a_unit: str,
+    mask: np.ndarray | None = None,
+) -> LagFit:
     """The lag fit for an input that depends on the dead time: ``input_of(tau)`` gives
     the knots (s) and held values of the input *already delayed by tau*."""
     n_a, n_d, n_k = names
@@ -394,8 +423,12 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
         if vaf < s.min_vaf:
             return Estimate(name, unit, None, reason=f"fit explains only {100 * vaf:.0f} % of the variance")
         if Z95 * sd > s.max_rel_ci * abs(v):
-            return Estimate(name, unit, None,
-                            reason=f"95 % interval {ci[0]:.3g}..{ci[1]:.3g} wider than +-{100 * s.max_rel_ci:.0f} %")
+            return Estimate(
+                name,
+                unit,
+                None,
+                reason=f"95 % interval {ci[0]:.3g}..{ci[1]:.3g} wider than +-{100 * s.max_rel_ci:.0f} %",
+            )
         return Estimate(name, unit, float(v), ci)
 
     a_est = judge(n_a, a_unit, a_hat, a_std, s.a_min, s.a_max)
@@ -412,18 +445,35 @@ def _fit_lag_core(input_of, t_out: np.ndarray, y: np.ndarray, s: FitSettings, fr
     return LagFit(a_est, d_est, k_est, rms, vaf, n, t_out, y, sim)
 
 
-def _unfit(names: tuple[str, str, str], a_unit: str, free_gain: bool, t_out: np.ndarray, y: np.ndarray,
-           reason: str) -> LagFit:
+def _unfit(
+    names: tuple[str, str, str], a_unit: str, free_gain: bool, t_out: np.ndarray, y: np.ndarray, reason: str
+) -> LagFit:
     n_a, n_d, n_k = names
-    return LagFit(Estimate(n_a, a_unit, None, reason=reason), Estimate(n_d, "s", None, reason=reason),
-                  Estimate(n_k, "1/s", None, reason=reason) if free_gain else None,
-                  float("nan"), float("nan"), int(t_out.size), t_out, y, np.full(y.shape, np.nan))
+    return LagFit(
+        Estimate(n_a, a_unit, None, reason=reason),
+        Estimate(n_d, "s", None, reason=reason),
+        Estimate(n_k, "1/s", None, reason=reason) if free_gain else None,
+        float("nan"),
+        float("nan"),
+        int(t_out.size),
+        t_out,
+        y,
+        np.full(y.shape, np.nan),
+    )
 
 
-def fit_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, *,
-            settings: FitSettings = FitSettings(), free_gain: bool = False,
-            names: tuple[str, str, str] = ("a", "delay", "gain"), a_unit: str = "1/s",
-            mask: np.ndarray | None = None) -> LagFit:
+def fit_lag(
+    t_cmd: FloatArray,
+    u: FloatArray,
+    t_out: FloatArray,
+    y: FloatArray,
+    *,
+    settings: FitSettings = FitSettings(),
+    free_gain: bool = False,
+    names: tuple[str, str, str] = ("a", "delay", "gain"),
+    a_unit: str = "1/s",
+    mask: np.ndarray | None = None,
+) -> LagFit:
     """Fit ``x' = a (K u(t - tau) - x)`` to the response ``y`` sampled at ``t_out``.
 
     ``t_cmd``, ``u``: command samples (s, held between samples); ``t_out``, ``y``: the
@@ -443,14 +493,27 @@ def fit_lag(t_cmd: FloatArray, u: FloatArray, t_out: FloatArray, y: FloatArray, 
         return _unfit(names, a_unit, free_gain, t_out, y, f"only {min(t_cmd.size, t_out.size)} samples")
     std = float(np.std(u))
     if std < s.min_excitation:
-        return _unfit(names, a_unit, free_gain, t_out, y,
-                      f"command varies by only {math.degrees(std):.3g} deg (std), "
-                      f"need {math.degrees(s.min_excitation):.3g}")
+        return _unfit(
+            names,
+            a_unit,
+            free_gain,
+            t_out,
+            y,
+            f"command varies by only {math.degrees(std):.3g} deg (std), need {math.degrees(s.min_excitation):.3g}",
+        )
     return _fit_lag_core(lambda d: (t_cmd + d, u), t_out, y, s, free_gain, names, a_unit, mask)
 
 
-def fit_heading(t_cmd: FloatArray, psi_d: FloatArray, t_att: FloatArray, psi: FloatArray, r: FloatArray, *,
-                settings: FitSettings = FitSettings(), mask: np.ndarray | None = None) -> LagFit:
+def fit_heading(
+    t_cmd: FloatArray,
+    psi_d: FloatArray,
+    t_att: FloatArray,
+    psi: FloatArray,
+    r: FloatArray,
+    *,
+    settings: FitSettings = FitSettings(),
+    mask: np.ndarray | None = None,
+) -> LagFit:
     """Fit the heading loop ``r' = a_r (K (psi_d(t - tau) - psi(t)) - r)`` (module doc).
 
     ``psi_d`` (rad, unwrapped) at ``t_cmd`` (s); ``psi`` (rad, unwrapped, same branch)
@@ -471,8 +534,15 @@ def fit_heading(t_cmd: FloatArray, psi_d: FloatArray, t_att: FloatArray, psi: Fl
         return _unfit(names, "1/s", True, t_att, r, f"only {min(t_cmd.size, t_att.size)} samples")
     std = float(np.std(psi_d))
     if std < s.min_excitation:
-        return _unfit(names, "1/s", True, t_att, r, f"heading demand varies by only {math.degrees(std):.3g} deg "
-                      f"(std), need {math.degrees(s.min_excitation):.3g}")
+        return _unfit(
+            names,
+            "1/s",
+            True,
+            t_att,
+            r,
+            f"heading demand varies by only {math.degrees(std):.3g} deg "
+            f"(std), need {math.degrees(s.min_excitation):.3g}",
+        )
 
     def input_of(d: float) -> tuple[np.ndarray, np.ndarray]:
         tk = np.union1d(t_cmd + d, t_att)
@@ -484,6 +554,7 @@ def fit_heading(t_cmd: FloatArray, psi_d: FloatArray, t_att: FloatArray, psi: Fl
 
 
 # -- thrust map -------------------------------------------------------------------------------
+
 
 def cumulative_hold(t_cmd: FloatArray, u: FloatArray, t: FloatArray) -> FloatArray:
     """``int_{t[0]}^{t} u(s) ds`` at the times ``t`` (s, sorted) for ``u`` held from each
@@ -513,8 +584,15 @@ def _thrust_ls(t_cmd, thrust, t_v, vz, delay, inc=None):
     return coef, r, X
 
 
-def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: FloatArray, *,
-               settings: FitSettings = FitSettings(), mask: np.ndarray | None = None) -> ThrustFit:
+def fit_thrust(
+    t_cmd: FloatArray,
+    thrust: FloatArray,
+    t_v: FloatArray,
+    vz: FloatArray,
+    *,
+    settings: FitSettings = FitSettings(),
+    mask: np.ndarray | None = None,
+) -> ThrustFit:
     """Fit ``vz' = slope (T(t - tau) - hover)`` to the vertical velocity (module doc).
 
     ``thrust`` (normalized, as the vehicle applies it) at ``t_cmd`` (s); ``vz`` (m/s,
@@ -532,9 +610,17 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
 
     def unfit(reason: str) -> ThrustFit:
         e = Estimate
-        return ThrustFit(e("hover", "", None, reason=reason), e("slope", "m/s^2", None, reason=reason),
-                         e("delay", "s", None, reason=reason), float("nan"), float("nan"), int(t_v.size),
-                         t_v, vz, np.full(vz.shape, np.nan))
+        return ThrustFit(
+            e("hover", "", None, reason=reason),
+            e("slope", "m/s^2", None, reason=reason),
+            e("delay", "s", None, reason=reason),
+            float("nan"),
+            float("nan"),
+            int(t_v.size),
+            t_v,
+            vz,
+            np.full(vz.shape, np.nan),
+        )
 
     if t_cmd.size < 10 or t_v.size < 10:
         return unfit(f"only {min(t_cmd.size, t_v.size)} samples")
@@ -545,9 +631,12 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
     inc = np.ones(max(t_v.size - 1, 0), dtype=bool) if mask is None else (mask[1:] & mask[:-1])
     sses = np.array([float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d, inc)[1] ** 2)) for d in delays])
     k = int(np.argmin(sses))
-    res = minimize_scalar(lambda d: float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d, inc)[1] ** 2)),
-                          bounds=(delays[max(k - 1, 0)], delays[min(k + 1, delays.size - 1)]), method="bounded",
-                          options={"xatol": 1e-6})
+    res = minimize_scalar(
+        lambda d: float(np.sum(_thrust_ls(t_cmd, thrust, t_v, vz, d, inc)[1] ** 2)),
+        bounds=(delays[max(k - 1, 0)], delays[min(k + 1, delays.size - 1)]),
+        method="bounded",
+        options={"xatol": 1e-6},
+    )
     d_hat = float(res.x) if res.fun < sses[k] else float(delays[k])
     coef, r, X = _thrust_ls(t_cmd, thrust, t_v, vz, d_hat, inc)
     slope, c = float(coef[0]), float(coef[1])
@@ -559,7 +648,7 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
     J = np.column_stack([-X[:, 0], -X[:, 1], (r_h - r) / h])
     cov = _hac_cov(J, r, _bandwidth(t_v), s2)
     hover = c / slope if slope != 0 else float("nan")
-    g = np.array([-c / slope ** 2, 1.0 / slope])  # d hover / d (slope, c)
+    g = np.array([-c / slope**2, 1.0 / slope])  # d hover / d (slope, c)
     hover_std = float(np.sqrt(max(g @ cov[:2, :2] @ g, 0.0)))
     slope_std = float(np.sqrt(max(cov[0, 0], 0.0)))
     d_std = float(np.sqrt(max(cov[2, 2], 0.0)))
@@ -575,8 +664,9 @@ def fit_thrust(t_cmd: FloatArray, thrust: FloatArray, t_v: FloatArray, vz: Float
         if not lo < v < hi:
             return Estimate(name, unit, None, reason=f"estimate {v:.4g} outside ({lo:g}, {hi:g})")
         if vaf_inc < s.min_vaf:
-            return Estimate(name, unit, None,
-                            reason=f"fit explains only {100 * vaf_inc:.0f} % of the velocity increments' variance")
+            return Estimate(
+                name, unit, None, reason=f"fit explains only {100 * vaf_inc:.0f} % of the velocity increments' variance"
+            )
         if Z95 * sd > s.max_rel_ci * abs(v):
             return Estimate(name, unit, None, reason=f"95 % interval +-{Z95 * sd:.3g} too wide")
         return Estimate(name, unit, v, _ci(v, sd))

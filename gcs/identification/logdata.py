@@ -34,8 +34,15 @@ from ..mavlink.frames import body_to_tilt, quaternion_to_euler, yaw_ned_to_enu_u
 from ..model import GRAVITY
 from ..replay.decode import LogData
 
-__all__ = ["MAV_AUTOPILOT_ARDUPILOTMEGA", "VehicleSeries", "CLOCK_BIN_S", "CLOCK_JUMP_TOL_S", "clock_map",
-           "commanded_sysids", "vehicle_series"]
+__all__ = [
+    "MAV_AUTOPILOT_ARDUPILOTMEGA",
+    "VehicleSeries",
+    "CLOCK_BIN_S",
+    "CLOCK_JUMP_TOL_S",
+    "clock_map",
+    "commanded_sysids",
+    "vehicle_series",
+]
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 """HEARTBEAT.autopilot of ArduPilot: its angle boost compensates tilt itself."""
@@ -119,9 +126,11 @@ def _timesync_offsets(log: LogData, sysid: int) -> tuple[np.ndarray, np.ndarray,
     req = (tc1 == 0) & (ts.sysid != sysid)
     ans = (tc1 != 0) & (ts.sysid == sysid)
     sent = dict(zip(ts1[req].tolist(), ts.time[req].tolist(), strict=True))
-    rows = [(t4, t4 - sent[k], 0.5 * (sent[k] + t4) - v * 1e-9)
-            for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist(), strict=True)
-            if k in sent and t4 >= sent[k]]
+    rows = [
+        (t4, t4 - sent[k], 0.5 * (sent[k] + t4) - v * 1e-9)
+        for k, t4, v in zip(ts1[ans].tolist(), ts.time[ans].tolist(), tc1[ans].tolist(), strict=True)
+        if k in sent and t4 >= sent[k]
+    ]
     if not rows:
         return empty, empty, empty
     a = np.array(rows)
@@ -140,8 +149,11 @@ def _segment_offsets(t_ans: np.ndarray, rtt: np.ndarray, off: np.ndarray) -> lis
     t_ans, rtt, off = t_ans[o], rtt[o], off[o]
     jump = np.abs(np.diff(off)) > 0.5 * (rtt[1:] + rtt[:-1]) + CLOCK_JUMP_TOL_S
     # a lone outlier is not a jump: a jump is a step that the next answer confirms
-    cut = [i + 1 for i in np.nonzero(jump)[0]
-           if i + 2 >= off.size or abs(off[i + 2] - off[i + 1]) <= 0.5 * (rtt[i + 2] + rtt[i + 1]) + CLOCK_JUMP_TOL_S]
+    cut = [
+        i + 1
+        for i in np.nonzero(jump)[0]
+        if i + 2 >= off.size or abs(off[i + 2] - off[i + 1]) <= 0.5 * (rtt[i + 2] + rtt[i + 1]) + CLOCK_JUMP_TOL_S
+    ]
     segs = []
     for idx in np.split(np.arange(off.size), cut):
         if idx.size == 0:
@@ -222,8 +234,9 @@ def _unique_sorted(t: np.ndarray, boot: np.ndarray) -> np.ndarray:
     return order[keep]
 
 
-def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
-                   tilt_compensation: bool | None = None) -> VehicleSeries:
+def vehicle_series(
+    log: LogData, sysid: int, *, start_unix: float | None = None, tilt_compensation: bool | None = None
+) -> VehicleSeries:
     """The identification data of one vehicle (module doc). ``start_unix``: the mission
     start (s since the epoch), None to find it from the lead-in. ``tilt_compensation``:
     None decides by HEARTBEAT.autopilot (ArduPilot compensates itself: False)."""
@@ -284,7 +297,27 @@ def vehicle_series(log: LogData, sysid: int, *, start_unix: float | None = None,
     c = (np.arange(t_cmd.size) >= k0) & (t_cmd <= t1)
     a = (t_att >= t0) & (t_att <= t1)
     p = (t_pos >= t0) & (t_pos <= t1)
-    return VehicleSeries(sysid, t_cmd[c], theta_d[c], phi_d[c], psi_d[c], roll[c], pitch[c], thrust[c], t_vert[c],
-                         t_att[a], theta[a], phi[a], a_roll[a], a_pitch[a], psi[a], r[a], t_pos[p], vz[p], clock,
-                         offset,
-                         bool(tilt_compensation), autopilot)
+    return VehicleSeries(
+        sysid,
+        t_cmd[c],
+        theta_d[c],
+        phi_d[c],
+        psi_d[c],
+        roll[c],
+        pitch[c],
+        thrust[c],
+        t_vert[c],
+        t_att[a],
+        theta[a],
+        phi[a],
+        a_roll[a],
+        a_pitch[a],
+        psi[a],
+        r[a],
+        t_pos[p],
+        vz[p],
+        clock,
+        offset,
+        bool(tilt_compensation),
+        autopilot,
+    )

@@ -21,12 +21,12 @@ def plot_vehicle(r: VehicleIdentification, path: Path) -> Path:
     velocity in m/s) over time from the window start (s): measured (solid) and simulated
     from the commands with the fitted model (dashed)."""
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
-    panels: list[tuple[LagFit | ThrustFit, str, float, str]] = [(r.pitch, "theta (pitch axis) [deg]", math.degrees(1),
-                                                                 f"a_theta {r.pitch.a.text()}"),
-              (r.roll, "phi (roll axis) [deg]", math.degrees(1), f"a_phi {r.roll.a.text()}"),
-              (r.heading, "yaw rate r [deg/s]", math.degrees(1), f"a_r {r.heading.a.text()}"),
-              (r.thrust, "vertical velocity [m/s]", 1.0,
-               f"hover {r.thrust.hover.text()}, slope {r.thrust.slope.text()}")]
+    panels: list[tuple[LagFit | ThrustFit, str, float, str]] = [
+        (r.pitch, "theta (pitch axis) [deg]", math.degrees(1), f"a_theta {r.pitch.a.text()}"),
+        (r.roll, "phi (roll axis) [deg]", math.degrees(1), f"a_phi {r.roll.a.text()}"),
+        (r.heading, "yaw rate r [deg/s]", math.degrees(1), f"a_r {r.heading.a.text()}"),
+        (r.thrust, "vertical velocity [m/s]", 1.0, f"hover {r.thrust.hover.text()}, slope {r.thrust.slope.text()}"),
+    ]
     for ax, (f, label, scale, title) in zip(axes, panels, strict=True):
         ax.plot(f.t, np.asarray(f.measured) * scale, lw=1.2, label="measured")
         if np.any(np.isfinite(f.simulated)):

@@ -22,9 +22,21 @@ import yaml
 from .fit import Estimate
 from .vehicle import VehicleIdentification
 
-__all__ = ["UNEXPLAINED_FACTOR", "UNEXPLAINED_SLACK", "team_members", "DELAY_DIFFERS_S", "DELAY_KEY", "DIFFERS_REL",
-           "MODEL_KEYS", "THRUST_KEYS", "block_yaml", "identification_block", "merge_into_mission",
-           "not_identified", "summary_text"]
+__all__ = [
+    "UNEXPLAINED_FACTOR",
+    "UNEXPLAINED_SLACK",
+    "team_members",
+    "DELAY_DIFFERS_S",
+    "DELAY_KEY",
+    "DIFFERS_REL",
+    "MODEL_KEYS",
+    "THRUST_KEYS",
+    "block_yaml",
+    "identification_block",
+    "merge_into_mission",
+    "not_identified",
+    "summary_text",
+]
 
 MODEL_KEYS = ("a_theta", "a_phi", "a_r")
 """Constants of the mission's ``model`` section that are identified (and must be)."""
@@ -104,8 +116,13 @@ def _differs(e: Estimate, median: float) -> bool:
     return not lo <= median <= hi and abs(e.value - median) > max(DIFFERS_REL * abs(median), floor)
 
 
-def identification_block(results: list[VehicleIdentification], drone_of: dict[int, int] | None = None,
-                         *, base: dict | None = None, tilt_compensation: bool | None = None) -> dict:
+def identification_block(
+    results: list[VehicleIdentification],
+    drone_of: dict[int, int] | None = None,
+    *,
+    base: dict | None = None,
+    tilt_compensation: bool | None = None,
+) -> dict:
     """The mission-file block (module doc) as a dict. ``drone_of`` maps system id to the
     mission's drone id (default: the same number). ``base`` (``{"model": {...},
     "thrust": {...}}``, the mission's ``vehicle_defaults``) supplies every field that is
@@ -144,24 +161,30 @@ def identification_block(results: list[VehicleIdentification], drone_of: dict[in
 
 def block_yaml(block: dict, results: list[VehicleIdentification]) -> str:
     """The block as YAML text with a comment header (what was fitted, what was not)."""
-    lines = ["# gcs identify: paste into a mission file (vehicle_defaults replaces the mission's;",
-             "# merge each `vehicles` entry into the vehicle with the same id; a vehicle's model or",
-             "# thrust replaces the defaults' as a whole, so each is written complete)."]
+    lines = [
+        "# gcs identify: paste into a mission file (vehicle_defaults replaces the mission's;",
+        "# merge each `vehicles` entry into the vehicle with the same id; a vehicle's model or",
+        "# thrust replaces the defaults' as a whole, so each is written complete).",
+    ]
     fitted = set(_medians(results))
     for k in (*MODEL_KEYS, DELAY_KEY, *THRUST_KEYS):
         if k in fitted:
             continue
         sec = "thrust" if k in THRUST_KEYS else "model"
         kept = block["vehicle_defaults"][sec].get(k)
-        lines.append(f"# {k}: not identifiable on any vehicle; "
-                     + (f"the mission's {kept:g} kept" if kept is not None else "the mission's value applies"))
+        lines.append(
+            f"# {k}: not identifiable on any vehicle; "
+            + (f"the mission's {kept:g} kept" if kept is not None else "the mission's value applies")
+        )
     for line in not_identified(results):
         lines.append(f"# not identifiable: {line}")
     for k in (*MODEL_KEYS, DELAY_KEY, *THRUST_KEYS):
         out = team_members(results, k)[1]
         if out:
-            lines.append(f"# {k}: team value without vehicle(s) {', '.join(map(str, out))} (fits much worse "
-                         "than the best: their own values are printed, not used)")
+            lines.append(
+                f"# {k}: team value without vehicle(s) {', '.join(map(str, out))} (fits much worse "
+                "than the best: their own values are printed, not used)"
+            )
     return "\n".join(lines) + "\n" + yaml.safe_dump(block, sort_keys=False, default_flow_style=None)
 
 
@@ -190,9 +213,11 @@ def summary_text(results: list[VehicleIdentification]) -> str:
     """The per-vehicle table: each constant with its 95 % interval, and the fit quality."""
     lines = []
     for r in sorted(results, key=lambda r: r.sysid):
-        lines.append(f"vehicle {r.sysid}: {r.duration_s:.1f} s of flight, vehicle clock mapped by {r.clock}, "
-                     f"tilt in {r.tilt_frame} axes, thrust {'with' if r.tilt_compensated else 'without'} "
-                     "the station's tilt compensation")
+        lines.append(
+            f"vehicle {r.sysid}: {r.duration_s:.1f} s of flight, vehicle clock mapped by {r.clock}, "
+            f"tilt in {r.tilt_frame} axes, thrust {'with' if r.tilt_compensated else 'without'} "
+            "the station's tilt compensation"
+        )
         rows: list[tuple[str, Estimate, Estimate | None, float | None, float | None, str]] = [
             ("pitch  a_theta", r.pitch.a, r.pitch.delay, r.pitch.rms, r.pitch.vaf, "rad"),
             ("roll   a_phi", r.roll.a, r.roll.delay, r.roll.rms, r.roll.vaf, "rad"),
@@ -214,6 +239,8 @@ def summary_text(results: list[VehicleIdentification]) -> str:
         dead = r.delay()
         a = r.pitch.a.value
         if dead is not None and a is not None:
-            lines.append(f"  dead time {1e3 * dead:.1f} ms = {dead * a:.2f} x the pitch time constant 1/a_theta "
-                         f"({1e3 / a:.0f} ms): {'matters for the controller' if dead * a > 0.1 else 'small'}")
+            lines.append(
+                f"  dead time {1e3 * dead:.1f} ms = {dead * a:.2f} x the pitch time constant 1/a_theta "
+                f"({1e3 / a:.0f} ms): {'matters for the controller' if dead * a > 0.1 else 'small'}"
+            )
     return "\n".join(lines)

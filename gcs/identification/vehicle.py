@@ -45,16 +45,26 @@ class VehicleIdentification:
             return Estimate("delay_s", "s", None, reason="neither tilt loop identified")
         lo = min(d.ci95[0] for d in ds if d.ci95 is not None) if all(d.ci95 for d in ds) else None
         hi = max(d.ci95[1] for d in ds if d.ci95 is not None) if all(d.ci95 for d in ds) else None
-        return Estimate("delay_s", "s", float(np.mean([d.value for d in ds if d.value is not None])),
-                        (lo, hi) if lo is not None and hi is not None else None)
+        return Estimate(
+            "delay_s",
+            "s",
+            float(np.mean([d.value for d in ds if d.value is not None])),
+            (lo, hi) if lo is not None and hi is not None else None,
+        )
 
     def estimates(self) -> dict[str, Estimate]:
         """The model constants by mission-file name, plus the delays."""
         return {
-            "a_theta": self.pitch.a, "a_phi": self.roll.a, "a_r": self.heading.a, "delay_s": self.delay_estimate(),
-            "hover": self.thrust.hover, "slope": self.thrust.slope,
-            "delay_pitch": self.pitch.delay, "delay_roll": self.roll.delay,
-            "delay_heading": self.heading.delay, "delay_thrust": self.thrust.delay,
+            "a_theta": self.pitch.a,
+            "a_phi": self.roll.a,
+            "a_r": self.heading.a,
+            "delay_s": self.delay_estimate(),
+            "hover": self.thrust.hover,
+            "slope": self.thrust.slope,
+            "delay_pitch": self.pitch.delay,
+            "delay_roll": self.roll.delay,
+            "delay_heading": self.heading.delay,
+            "delay_thrust": self.thrust.delay,
         }
 
     def delay(self) -> float | None:
@@ -83,8 +93,9 @@ def gap_mask(t: np.ndarray) -> np.ndarray:
     return keep
 
 
-def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings(),
-                     tilt_frame: str = "auto") -> VehicleIdentification:
+def identify_vehicle(
+    v: VehicleSeries, settings: FitSettings = FitSettings(), tilt_frame: str = "auto"
+) -> VehicleIdentification:
     """Fit pitch, roll, heading and thrust of one vehicle (times made relative to the
     window's start). Samples in and just after telemetry gaps are not weighed
     (:func:`gap_mask`).
@@ -112,5 +123,6 @@ def identify_vehicle(v: VehicleSeries, settings: FitSettings = FitSettings(),
     heading = fit_heading(tc, v.psi_d, ta, v.psi, v.r, settings=settings, mask=ma)
     thrust = fit_thrust(tc, v.thrust_vertical, tp, v.vz, settings=settings, mask=mp)
     dur = float(v.t_att[-1] - v.t_att[0]) if v.t_att.size else 0.0
-    return VehicleIdentification(v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated,
-                                 tilt_frame)
+    return VehicleIdentification(
+        v.sysid, pitch, roll, heading, thrust, t0, dur, v.clock, v.tilt_compensated, tilt_frame
+    )

@@ -227,7 +227,8 @@ async def send_command_long(
                         raise CommandTimeout(
                             f"{who}: {name} ({command}) got no COMMAND_ACK after {attempts} attempt(s), "
                             f"{timeout:g} s each, on link {link.name}{why}",
-                            sysid=sysid, command=command,
+                            sysid=sysid,
+                            command=command,
                         )
                     msg = link.mav.command_long_encode(sysid, compid, command, min(attempts, 255), *p)
                     sent += link.send(msg)
@@ -243,7 +244,8 @@ async def send_command_long(
                         raise CommandTimeout(
                             f"{who}: {name} ({command}) reported IN_PROGRESS ({progress}%) but no final "
                             f"COMMAND_ACK followed within {progress_timeout:g} s",
-                            sysid=sysid, command=command,
+                            sysid=sysid,
+                            command=command,
                         ) from None
                     continue
                 ack = rx.msg
@@ -252,13 +254,22 @@ async def send_command_long(
                     progress = int(ack.progress)
                     continue
                 result = CommandResult(
-                    sysid, compid, command, name, int(ack.result), attempts, progress,
-                    int(getattr(ack, "result_param2", 0) or 0), time.monotonic() - t0,
+                    sysid,
+                    compid,
+                    command,
+                    name,
+                    int(ack.result),
+                    attempts,
+                    progress,
+                    int(getattr(ack, "result_param2", 0) or 0),
+                    time.monotonic() - t0,
                 )
                 if check and not result.accepted:
                     raise CommandRejected(
                         f"{who}: {name} ({command}) rejected with {result.result_name}",
-                        sysid=sysid, command=command, result=result,
+                        sysid=sysid,
+                        command=command,
+                        result=result,
                     )
                 return result
 
@@ -359,8 +370,10 @@ async def _param_exchange(
             try:
                 value = decode_param_value(m.param_value, m.param_type, encoding)
             except ValueError as err:
-                raise ParamError(f"vehicle {sysid}: {name} = {m.param_value} (MAV_PARAM_TYPE {m.param_type}) "
-                                 f"is no valid value: {err}") from None
+                raise ParamError(
+                    f"vehicle {sysid}: {name} = {m.param_value} (MAV_PARAM_TYPE {m.param_type}) "
+                    f"is no valid value: {err}"
+                ) from None
             return ParamValue(name, value, int(m.param_type), int(m.param_index), int(m.param_count))
     raise ParamError(f"vehicle {sysid}: no PARAM_VALUE for {name} after {retries + 1} attempt(s), {timeout:g} s each")
 
@@ -378,8 +391,14 @@ async def read_param(
     sysid, compid = _target(target)
     pid = _param_id(name)
     return await _param_exchange(
-        link, sysid, compid, name,
-        lambda: link.mav.param_request_read_encode(sysid, compid, pid, -1), retries, timeout, encoding,
+        link,
+        sysid,
+        compid,
+        name,
+        lambda: link.mav.param_request_read_encode(sysid, compid, pid, -1),
+        retries,
+        timeout,
+        encoding,
     )
 
 
@@ -403,8 +422,14 @@ async def set_param(
     pid = _param_id(name)
     raw = encode_param_value(value, param_type, encoding)
     echo = await _param_exchange(
-        link, sysid, compid, name,
-        lambda: link.mav.param_set_encode(sysid, compid, pid, raw, param_type), retries, timeout, encoding,
+        link,
+        sysid,
+        compid,
+        name,
+        lambda: link.mav.param_set_encode(sysid, compid, pid, raw, param_type),
+        retries,
+        timeout,
+        encoding,
     )
     if not math.isclose(echo.value, float(value), rel_tol=1e-6, abs_tol=1e-6):
         raise ParamError(f"vehicle {sysid}: {name} set to {value:g} but the vehicle reports {echo.value:g}")
@@ -446,8 +471,14 @@ def send_attitude_target(
         raise ValueError("body_rates needs (roll, pitch, yaw) rates")
     msg = link.mav.set_attitude_target_encode(
         link.time_boot_ms() if time_boot_ms is None else int(time_boot_ms) & 0xFFFFFFFF,
-        sysid, compid, type_mask, [float(c) for c in q],
-        float(body_rates[0]), float(body_rates[1]), float(body_rates[2]), float(thrust),
+        sysid,
+        compid,
+        type_mask,
+        [float(c) for c in q],
+        float(body_rates[0]),
+        float(body_rates[1]),
+        float(body_rates[2]),
+        float(thrust),
     )
     if batch is not None:
         batch.add(link, msg)

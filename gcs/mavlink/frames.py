@@ -233,8 +233,9 @@ def tilt_to_body(
     or one value). Not clipped.
     """
     psi = np.asarray(yaw_enu, dtype=float)
-    roll, pitch = _tilt_to_body(np.asarray(theta_d, dtype=float), np.asarray(phi_d, dtype=float),
-                                np.cos(psi), np.sin(psi), g)
+    roll, pitch = _tilt_to_body(
+        np.asarray(theta_d, dtype=float), np.asarray(phi_d, dtype=float), np.cos(psi), np.sin(psi), g
+    )
     return _scalar_or_array(roll), _scalar_or_array(pitch)
 
 
@@ -253,8 +254,9 @@ def body_to_tilt(
     theta = a_x / g and phi = -a_y / g.
     """
     psi = np.asarray(yaw_enu, dtype=float)
-    theta, phi = _body_to_tilt(np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float),
-                               np.cos(psi), np.sin(psi), g)
+    theta, phi = _body_to_tilt(
+        np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float), np.cos(psi), np.sin(psi), g
+    )
     return _scalar_or_array(theta), _scalar_or_array(phi)
 
 
@@ -263,9 +265,7 @@ def body_to_tilt_scalar(roll: float, pitch: float, yaw_enu: float, g: float) -> 
     return _body_to_tilt(roll, pitch, math.cos(yaw_enu), math.sin(yaw_enu), g)
 
 
-def euler_to_quaternion(
-    roll: FloatArray | float, pitch: FloatArray | float, yaw_ned: FloatArray | float
-) -> FloatArray:
+def euler_to_quaternion(roll: FloatArray | float, pitch: FloatArray | float, yaw_ned: FloatArray | float) -> FloatArray:
     """FRD Euler angles (rad; ZYX order: yaw about NED down, then pitch, then roll)
     -> unit quaternion (w, x, y, z), shape (..., 4).
 
@@ -289,8 +289,11 @@ def euler_to_quaternion(
 def _euler_terms(w: Any, x: Any, y: Any, z: Any) -> tuple[tuple[Any, Any], Any, tuple[Any, Any]]:
     """The ZYX Euler extraction of a unit quaternion, floats or arrays: the atan2
     arguments of roll, the sine of pitch (unclipped) and the atan2 arguments of yaw."""
-    return ((2 * (w * x + y * z), 1 - 2 * (x * x + y * y)), 2 * (w * y - z * x),
-            (2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return (
+        (2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+        2 * (w * y - z * x),
+        (2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+    )
 
 
 def quaternion_to_euler(q: FloatArray) -> tuple[FloatArray | float, FloatArray | float, FloatArray | float]:
@@ -319,16 +322,21 @@ def quaternion_to_euler_scalar(q: tuple[float, float, float, float]) -> tuple[fl
     return math.atan2(*r_args), pitch, wrap_pi_scalar(math.atan2(*y_args))
 
 
-def _attitude_to_state(roll: Any, pitch: Any, yaw_ned: Any, yawspeed: Any, psi_center: Any, s: Any, c: Any,
-                       g: float) -> tuple[Any, Any, Any, Any]:
+def _attitude_to_state(
+    roll: Any, pitch: Any, yaw_ned: Any, yawspeed: Any, psi_center: Any, s: Any, c: Any, g: float
+) -> tuple[Any, Any, Any, Any]:
     """The kernel of :func:`attitude_to_state`; s, c = sin, cos of yaw_NED."""
     theta, phi = _body_to_tilt(roll, pitch, s, c, g)  # cos, sin of yaw_ENU = pi/2 - yaw_NED
     return theta, phi, wrap_angle(math.pi / 2.0 - yaw_ned, psi_center), -yawspeed
 
 
 def attitude_to_state(
-    roll: FloatArray, pitch: FloatArray, yaw_ned: FloatArray, yawspeed: FloatArray,
-    psi_center: FloatArray | float = 0.0, g: float = GRAVITY,
+    roll: FloatArray,
+    pitch: FloatArray,
+    yaw_ned: FloatArray,
+    yawspeed: FloatArray,
+    psi_center: FloatArray | float = 0.0,
+    g: float = GRAVITY,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """ATTITUDE (FRD roll, pitch, NED yaw in rad; yawspeed in rad/s) -> the model's
     (theta, phi, psi, r), arrays (broadcasting).
@@ -339,21 +347,34 @@ def attitude_to_state(
     a level vehicle). ``g`` in m/s^2 is the tilt definition's (docs/method.md §2).
     """
     y = np.asarray(yaw_ned, dtype=float)
-    return _attitude_to_state(np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float), y,
-                              np.asarray(yawspeed, dtype=float), np.asarray(psi_center, dtype=float),
-                              np.sin(y), np.cos(y), g)
+    return _attitude_to_state(
+        np.asarray(roll, dtype=float),
+        np.asarray(pitch, dtype=float),
+        y,
+        np.asarray(yawspeed, dtype=float),
+        np.asarray(psi_center, dtype=float),
+        np.sin(y),
+        np.cos(y),
+        g,
+    )
 
 
-def attitude_to_state_scalar(roll: float, pitch: float, yaw_ned: float, yawspeed: float,
-                             psi_center: float = 0.0, g: float = GRAVITY) -> tuple[float, float, float, float]:
+def attitude_to_state_scalar(
+    roll: float, pitch: float, yaw_ned: float, yawspeed: float, psi_center: float = 0.0, g: float = GRAVITY
+) -> tuple[float, float, float, float]:
     """:func:`attitude_to_state` of floats: (theta, phi, psi, r) in rad and rad/s."""
     return _attitude_to_state(roll, pitch, yaw_ned, yawspeed, psi_center, math.sin(yaw_ned), math.cos(yaw_ned), g)
 
 
 def measured_state(
-    position_enu: tuple[FloatArray, FloatArray, FloatArray], velocity_enu: tuple[FloatArray, FloatArray, FloatArray],
-    roll: FloatArray, pitch: FloatArray, yaw_ned: FloatArray, yawspeed: FloatArray,
-    psi_center: FloatArray | float = 0.0, g: float = GRAVITY,
+    position_enu: tuple[FloatArray, FloatArray, FloatArray],
+    velocity_enu: tuple[FloatArray, FloatArray, FloatArray],
+    roll: FloatArray,
+    pitch: FloatArray,
+    yaw_ned: FloatArray,
+    yawspeed: FloatArray,
+    psi_center: FloatArray | float = 0.0,
+    g: float = GRAVITY,
 ) -> FloatArray:
     """The measurement: the 10-state (..., 10) ``(x, xdot, theta, y, ydot, phi, z, zdot,
     psi, r)`` from the mission-frame position (east, north, up; m) and velocity (m/s)
@@ -361,19 +382,39 @@ def measured_state(
     replay's rebuild of the station's measurements (:mod:`gcs.replay.states`)."""
     (x, y, z), (vx, vy, vz) = position_enu, velocity_enu
     theta, phi, psi, r = attitude_to_state(roll, pitch, yaw_ned, yawspeed, psi_center, g)
-    return np.stack(np.broadcast_arrays(np.asarray(x, dtype=float), vx, theta, np.asarray(y, dtype=float), vy, phi,
-                                        np.asarray(z, dtype=float), vz, psi, r), axis=-1)
+    return np.stack(
+        np.broadcast_arrays(
+            np.asarray(x, dtype=float),
+            vx,
+            theta,
+            np.asarray(y, dtype=float),
+            vy,
+            phi,
+            np.asarray(z, dtype=float),
+            vz,
+            psi,
+            r,
+        ),
+        axis=-1,
+    )
 
 
 def measured_state_scalar(
-    position_enu: tuple[float, float, float], velocity_enu: tuple[float, float, float],
-    roll: float, pitch: float, yaw_ned: float, yawspeed: float, psi_center: float = 0.0, g: float = GRAVITY,
+    position_enu: tuple[float, float, float],
+    velocity_enu: tuple[float, float, float],
+    roll: float,
+    pitch: float,
+    yaw_ned: float,
+    yawspeed: float,
+    psi_center: float = 0.0,
+    g: float = GRAVITY,
 ) -> FloatArray:
     """:func:`measured_state` of one sample (floats): the state (10,). The live
     station's measurement (:meth:`gcs.mavlink.telemetry.VehicleTelemetry.state_enu`)."""
     (x, y, z), (vx, vy, vz) = position_enu, velocity_enu
-    theta, phi, psi, r = _attitude_to_state(roll, pitch, yaw_ned, yawspeed, psi_center,
-                                            math.sin(yaw_ned), math.cos(yaw_ned), g)
+    theta, phi, psi, r = _attitude_to_state(
+        roll, pitch, yaw_ned, yawspeed, psi_center, math.sin(yaw_ned), math.cos(yaw_ned), g
+    )
     return np.array([x, vx, theta, y, vy, phi, z, vz, psi, r], dtype=float)
 
 

@@ -92,11 +92,13 @@ def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float, origin: Missio
     return float(e), float(n), float(u)
 
 
-def geodetic_to_enu_array(lat_deg: FloatArray, lon_deg: FloatArray, alt_m: FloatArray,
-                          origin: MissionOrigin) -> tuple[FloatArray, FloatArray, FloatArray]:
+def geodetic_to_enu_array(
+    lat_deg: FloatArray, lon_deg: FloatArray, alt_m: FloatArray, origin: MissionOrigin
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`geodetic_to_enu` of arrays (one shape): (east, north, up) in m."""
-    e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m + origin.geoid_undulation_m,
-                                   origin.lat_deg, origin.lon_deg, origin.alt_m)
+    e, n, u = pymap3d.geodetic2enu(
+        lat_deg, lon_deg, alt_m + origin.geoid_undulation_m, origin.lat_deg, origin.lon_deg, origin.alt_m
+    )
     return np.asarray(e, dtype=float), np.asarray(n, dtype=float), np.asarray(u, dtype=float)
 
 
@@ -127,16 +129,22 @@ def local_ned_to_enu(
     """
     lat0, lon0, alt0 = vehicle_origin
     north, east, down = float(north), float(east), float(down)  # MAVLink fields arrive as float32
-    (m0, m1, m2), t = ned_to_enu_map(float(lat0), float(lon0), float(alt0) + origin.geoid_undulation_m,
-                                     origin.lat_deg, origin.lon_deg, origin.alt_m)
-    return (t[0] + m0[0] * north + m0[1] * east + m0[2] * down,
-            t[1] + m1[0] * north + m1[1] * east + m1[2] * down,
-            t[2] + m2[0] * north + m2[1] * east + m2[2] * down)
+    (m0, m1, m2), t = ned_to_enu_map(
+        float(lat0), float(lon0), float(alt0) + origin.geoid_undulation_m, origin.lat_deg, origin.lon_deg, origin.alt_m
+    )
+    return (
+        t[0] + m0[0] * north + m0[1] * east + m0[2] * down,
+        t[1] + m1[0] * north + m1[1] * east + m1[2] * down,
+        t[2] + m2[0] * north + m2[1] * east + m2[2] * down,
+    )
 
 
 def local_ned_to_enu_array(
-    north: FloatArray, east: FloatArray, down: FloatArray,
-    vehicle_origin: tuple[FloatArray, FloatArray, FloatArray], origin: MissionOrigin,
+    north: FloatArray,
+    east: FloatArray,
+    down: FloatArray,
+    vehicle_origin: tuple[FloatArray, FloatArray, FloatArray],
+    origin: MissionOrigin,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`local_ned_to_enu` of arrays (M,): the same affine map per distinct vehicle
     origin (lat deg, lon deg, altitude AMSL m; arrays (M,)) and the same operation order,
@@ -146,8 +154,14 @@ def local_ned_to_enu_array(
     keys = np.stack([lat0, lon0, alt0], axis=1)
     for key in np.unique(keys, axis=0):
         sel = np.all(keys == key, axis=1)
-        (m0, m1, m2), t = ned_to_enu_map(float(key[0]), float(key[1]), float(key[2]) + origin.geoid_undulation_m,
-                                         origin.lat_deg, origin.lon_deg, origin.alt_m)
+        (m0, m1, m2), t = ned_to_enu_map(
+            float(key[0]),
+            float(key[1]),
+            float(key[2]) + origin.geoid_undulation_m,
+            origin.lat_deg,
+            origin.lon_deg,
+            origin.alt_m,
+        )
         N, E, D = north[sel], east[sel], down[sel]
         e[sel] = t[0] + m0[0] * N + m0[1] * E + m0[2] * D
         n[sel] = t[1] + m1[0] * N + m1[1] * E + m1[2] * D
@@ -219,10 +233,14 @@ class EnuToGeodetic:
         P = F / (3.0 * k * k * G * G)
         Q = math.sqrt(1.0 + 2.0 * e2 * e2 * P)
         r0 = -(P * e2 * p) / (1.0 + Q) + math.sqrt(
-            0.5 * a * a * (1.0 + 1.0 / Q) - P * (1.0 - e2) * Z * Z / (Q * (1.0 + Q)) - 0.5 * P * p2)
+            0.5 * a * a * (1.0 + 1.0 / Q) - P * (1.0 - e2) * Z * Z / (Q * (1.0 + Q)) - 0.5 * P * p2
+        )
         t = p - e2 * r0
         U = math.sqrt(t * t + Z * Z)
         V = math.sqrt(t * t + (1.0 - e2) * Z * Z)
         z0 = b * b * Z / (a * V)
-        return (math.degrees(math.atan((Z + WGS84_EP2 * z0) / p)), math.degrees(math.atan2(Y, X)),
-                U * (1.0 - b * b / (a * V)))
+        return (
+            math.degrees(math.atan((Z + WGS84_EP2 * z0) / p)),
+            math.degrees(math.atan2(Y, X)),
+            U * (1.0 - b * b / (a * V)),
+        )

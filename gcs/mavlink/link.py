@@ -487,7 +487,7 @@ def _check_url(url: str) -> None:
     """Reject a malformed ``scheme:host:port`` before pymavlink half-opens a socket."""
     for scheme in _NET_SCHEMES:
         if url.startswith(scheme):
-            host, sep, port = url[len(scheme):].rpartition(":")
+            host, sep, port = url[len(scheme) :].rpartition(":")
             if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
                 raise LinkError(f"link {url}: expected {scheme}HOST:PORT with a port 0..65535")
             return
@@ -507,9 +507,7 @@ def _raise_rcvbuf(sock: socket.socket, want: int) -> int:
         if got >= want:
             break
     if got < want:
-        log.warning(
-            "UDP receive buffer is %d bytes, asked for %d; raise net.core.rmem_max to avoid drops", got, want
-        )
+        log.warning("UDP receive buffer is %d bytes, asked for %d; raise net.core.rmem_max to avoid drops", got, want)
     return got
 
 
@@ -518,8 +516,14 @@ class Link:
     """A MAVLink connection delivering into an asyncio loop (read by the loop itself for UDP,
     by a reader thread for stream links)."""
 
-    def __init__(self, url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None,
-                 sequence: SendSequence | None = None) -> None:
+    def __init__(
+        self,
+        url: str,
+        config: LinkConfig | None = None,
+        *,
+        tlog: TlogWriter | None = None,
+        sequence: SendSequence | None = None,
+    ) -> None:
         """Open the connection (sockets are bound / connected here; no reading yet).
 
         ``sequence``: the packet sequence shared with the other links of the same
@@ -726,16 +730,26 @@ class Link:
         """
         with self._send_lock:
             self._conn.setup_signing(
-                secret_key, sign_outgoing=sign_outgoing, allow_unsigned_callback=allow_unsigned_callback,
-                link_id=link_id
+                secret_key,
+                sign_outgoing=sign_outgoing,
+                allow_unsigned_callback=allow_unsigned_callback,
+                link_id=link_id,
             )
 
     @property
     def counters(self) -> LinkCounters:
         """A snapshot of the link counters."""
         return LinkCounters(
-            self._n_rx, self._n_bytes, self._n_bad, self._n_perr, self._n_unknown, self._n_rerr,
-            self._n_tx, self._n_terr, self._n_nopeer, self._n_foreign,
+            self._n_rx,
+            self._n_bytes,
+            self._n_bad,
+            self._n_perr,
+            self._n_unknown,
+            self._n_rerr,
+            self._n_tx,
+            self._n_terr,
+            self._n_nopeer,
+            self._n_foreign,
         )
 
     # -- sending -----------------------------------------------------------------
@@ -914,8 +928,16 @@ class Link:
         if out:
             self._dispatch_batch(out)
 
-    def _parse(self, data: bytes, addr: Any, t_wall: float, t_mono: float, out: list[Received],
-               records: list[tuple[bytes, float]], events: list[SenderEvent]) -> None:
+    def _parse(
+        self,
+        data: bytes,
+        addr: Any,
+        t_wall: float,
+        t_mono: float,
+        out: list[Received],
+        records: list[tuple[bytes, float]],
+        events: list[SenderEvent],
+    ) -> None:
         """Parse one datagram or chunk: valid messages to ``out``, every parsed packet's
         tlog record to ``records`` (except those of a bound system id from another
         address: dropped, counted, reported in ``events``)."""
@@ -1113,10 +1135,10 @@ class SendBatch:
         self.flush()
 
 
-async def open_link(url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None,
-                    sequence: SendSequence | None = None) -> Link:
+async def open_link(
+    url: str, config: LinkConfig | None = None, *, tlog: TlogWriter | None = None, sequence: SendSequence | None = None
+) -> Link:
     """Open a link without blocking the loop (TCP connects may take seconds) and start it
     (``sequence``: see :class:`Link`)."""
     link = await asyncio.to_thread(Link, url, config, tlog=tlog, sequence=sequence)
     return link.start()
-

@@ -78,8 +78,7 @@ def _fmt(addr: Any) -> str:
 class SenderTable:
     """The binding of system ids to addresses of one link (module docstring)."""
 
-    def __init__(self, *, max_unverified: int = 64, allow_address_change: bool = False,
-                 quiet_s: float = 2.0) -> None:
+    def __init__(self, *, max_unverified: int = 64, allow_address_change: bool = False, quiet_s: float = 2.0) -> None:
         """``max_unverified`` (>= 1) bounds the table of senders that proved nothing;
         ``allow_address_change`` lets an unsigned vehicle move after ``quiet_s`` s of
         silence from its bound address."""
@@ -134,8 +133,7 @@ class SenderTable:
             self.strangers.move_to_end(addr)
         s.datagrams += 1
 
-    def admit(self, sysid: int, addr: Any, mtype: str, signed: bool, now: float,
-              events: list[SenderEvent]) -> bool:
+    def admit(self, sysid: int, addr: Any, mtype: str, signed: bool, now: float, events: list[SenderEvent]) -> bool:
         """Whether a parsed packet of ``sysid`` (type ``mtype``, with a valid signature
         if ``signed``) from ``addr`` is delivered; at monotonic ``now`` s. Appends what
         the operator should hear to ``events``."""
@@ -149,14 +147,22 @@ class SenderTable:
             b.last_seen = now
             b.signed = b.signed or signed
             return True
-        if signed or (self.allow_address_change and not self.signed_binding and mtype == "HEARTBEAT"
-                      and not b.signed and now - b.last_seen >= self.quiet_s):
+        if signed or (
+            self.allow_address_change
+            and not self.signed_binding
+            and mtype == "HEARTBEAT"
+            and not b.signed
+            and now - b.last_seen >= self.quiet_s
+        ):
             old = b.address
             self._bind(sysid, addr, signed, now)
             self.address_changes += 1
             how = "a valid signature" if signed else f"a HEARTBEAT after {now - b.last_seen:.1f} s of silence (allowed)"
-            events.append(SenderEvent("address-change", sysid, addr,
-                                      f"system {sysid} moved from {_fmt(old)} to {_fmt(addr)} with {how}"))
+            events.append(
+                SenderEvent(
+                    "address-change", sysid, addr, f"system {sysid} moved from {_fmt(old)} to {_fmt(addr)} with {how}"
+                )
+            )
             return True
         self.dropped += 1
         if addr not in self._addrs:  # (a bound address speaking for another system: counted only)
@@ -167,16 +173,26 @@ class SenderTable:
         if key not in self._reported:
             if len(self._reported) < MAX_REPORTED_SOURCES:
                 self._reported.add(key)
-                events.append(SenderEvent(
-                    "spoof-ignored", sysid, addr,
-                    f"{mtype} with system id {sysid} from {_fmt(addr)}, but system {sysid} speaks from "
-                    f"{_fmt(b.address)}: ignoring that source (counted)"))
+                events.append(
+                    SenderEvent(
+                        "spoof-ignored",
+                        sysid,
+                        addr,
+                        f"{mtype} with system id {sysid} from {_fmt(addr)}, but system {sysid} speaks from "
+                        f"{_fmt(b.address)}: ignoring that source (counted)",
+                    )
+                )
             elif not self._more_reported:
                 self._more_reported = True
-                events.append(SenderEvent(
-                    "spoof-sources", sysid, addr,
-                    f"more than {MAX_REPORTED_SOURCES} sources send packets with bound system ids; "
-                    "all ignored, counted only from now on"))
+                events.append(
+                    SenderEvent(
+                        "spoof-sources",
+                        sysid,
+                        addr,
+                        f"more than {MAX_REPORTED_SOURCES} sources send packets with bound system ids; "
+                        "all ignored, counted only from now on",
+                    )
+                )
         return False
 
     # -- output ------------------------------------------------------------------------
@@ -198,6 +214,7 @@ class SenderTable:
             "strangers_kept": len(self.strangers),
             "top_dropping_sources": [
                 {"address": _fmt(a), "dropped": s.dropped}
-                for a, s in sorted(self.strangers.items(), key=lambda kv: -kv[1].dropped)[:5] if s.dropped
+                for a, s in sorted(self.strangers.items(), key=lambda kv: -kv[1].dropped)[:5]
+                if s.dropped
             ],
         }

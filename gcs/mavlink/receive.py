@@ -108,12 +108,14 @@ class MessageCodec:
         cls = self.cls
         orders, lengths = list(cls.orders), list(cls.lengths)
         if sum(lengths) == len(lengths):  # no arrays
+
             def declared(t: tuple[Any, ...]) -> list[Any]:
                 out = [t[o] for o in orders]
                 for i, v in enumerate(out):
                     if isinstance(v, bytes):
                         out[i] = v.rstrip(b"\x00")
                 return out
+
             return declared
         spans = [(sum(lengths[:o]), lengths[o]) for o in orders]
 
@@ -124,8 +126,9 @@ class MessageCodec:
                 if n == 1 or isinstance(v, bytes):
                     out.append(v.rstrip(b"\x00") if isinstance(v, bytes) else v)
                 else:
-                    out.append(list(t[tip:tip + n]))
+                    out.append(list(t[tip : tip + n]))
             return out
+
         return declared_arrays
 
     def _make_init_builder(self) -> _BuildFn:
@@ -133,6 +136,7 @@ class MessageCodec:
 
         def build(t: tuple[Any, ...]) -> Any:
             return cls(*declared(t))
+
         return build
 
     # -- the template --------------------------------------------------------------------
@@ -288,7 +292,7 @@ class PacketParser:
                 continue
             crc_at = end - siglen - 2
             crc = data[crc_at] | (data[crc_at + 1] << 8)
-            if crc != _mcrf4xx(codec.crc_extra, _mcrf4xx(data[start + 1:crc_at])) and not _IGNORE_CRC:
+            if crc != _mcrf4xx(codec.crc_extra, _mcrf4xx(data[start + 1 : crc_at])) and not _IGNORE_CRC:
                 bad += 1
                 continue
             sig_ok = False
@@ -304,7 +308,7 @@ class PacketParser:
             if mlen >= codec.size:
                 t = codec.unpacker.unpack_from(data, p)
             else:
-                t = codec.unpacker.unpack(data[p:p + mlen] + codec.zeros[mlen:])
+                t = codec.unpacker.unpack(data[p : p + mlen] + codec.zeros[mlen:])
             try:
                 m = codec.build(t)
             except Exception:  # noqa: BLE001 - pymavlink: "Unable to instantiate", a corrupt piece
@@ -315,7 +319,7 @@ class PacketParser:
             if sig_ok:
                 d["_link_id"] = pkt[-13]
             d["_msgbuf"] = pkt
-            d["_payload"] = pkt[6:len(pkt) - 2 - siglen]
+            d["_payload"] = pkt[6 : len(pkt) - 2 - siglen]
             d["_crc"] = crc
             d["_header"] = _Header(msgid, inc, cmp_, mlen, seq, sysid, compid)
             if timestamp is not None:

@@ -160,7 +160,10 @@ class Router:
                 self._warned.add((id(link), sysid))
                 log.warning(
                     "link %s: messages from unknown system %d (component %d, first %s); not adopted",
-                    link.name, sysid, msg.get_srcComponent(), u.first_type,
+                    link.name,
+                    sysid,
+                    msg.get_srcComponent(),
+                    u.first_type,
                 )
         u.count += 1
         u.last_type = msg.get_type()

@@ -111,8 +111,11 @@ class SigningGuard:
 
     def counts(self) -> dict[str, int]:
         """The counters as a dict."""
-        return {"unsigned_dropped": self.unsigned_rejected, "bad_signature_dropped": self.bad_signature_rejected,
-                "unsigned_accepted": self.unsigned_accepted}
+        return {
+            "unsigned_dropped": self.unsigned_rejected,
+            "bad_signature_dropped": self.bad_signature_rejected,
+            "unsigned_accepted": self.unsigned_accepted,
+        }
 
 
 def _check_signature(self: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
@@ -138,8 +141,15 @@ def _check_signature(self: Any, msgbuf: bytearray, src_system: int, src_componen
     return True
 
 
-def configure(mav: Any, key: bytes, *, sign_outgoing: bool = True, guard: SigningGuard | None = None,
-              link_id: int = 0, timestamp: int | None = None) -> SigningGuard:
+def configure(
+    mav: Any,
+    key: bytes,
+    *,
+    sign_outgoing: bool = True,
+    guard: SigningGuard | None = None,
+    link_id: int = 0,
+    timestamp: int | None = None,
+) -> SigningGuard:
     """Turn on signing on a pymavlink ``MAVLink`` object (a mock's codec, a link's ``mav``).
 
     Returns the guard in force (a new requiring one when ``guard`` is None).

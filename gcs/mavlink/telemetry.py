@@ -575,9 +575,17 @@ class VehicleTelemetry:
         if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
             return
         self.global_position = GlobalPosition(
-            m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.relative_alt * 1e-3,
-            m.vx * 0.01, m.vy * 0.01, m.vz * 0.01,
-            None if m.hdg == 65535 else m.hdg * 0.01, m.time_boot_ms, t, mono,
+            m.lat * 1e-7,
+            m.lon * 1e-7,
+            m.alt * 1e-3,
+            m.relative_alt * 1e-3,
+            m.vx * 0.01,
+            m.vy * 0.01,
+            m.vz * 0.01,
+            None if m.hdg == 65535 else m.hdg * 0.01,
+            m.time_boot_ms,
+            t,
+            mono,
         )
 
     def _fresh(self, prev_ms: int | None, new_ms: int, mono: float) -> bool:
@@ -604,12 +612,16 @@ class VehicleTelemetry:
 
     def _on_sys_status(self, m: Any, t: float, mono: float) -> None:
         self.sys_status = SysStatus(
-            m.onboard_control_sensors_present, m.onboard_control_sensors_enabled, m.onboard_control_sensors_health,
+            m.onboard_control_sensors_present,
+            m.onboard_control_sensors_enabled,
+            m.onboard_control_sensors_health,
             m.load * 0.1,
             None if m.voltage_battery == 65535 else m.voltage_battery * 1e-3,
             None if m.current_battery == -1 else m.current_battery * 0.01,
             None if m.battery_remaining == -1 else int(m.battery_remaining),
-            m.drop_rate_comm * 0.01, t, mono,
+            m.drop_rate_comm * 0.01,
+            t,
+            mono,
         )
 
     def _on_home(self, m: Any, t: float, mono: float) -> None:
@@ -629,14 +641,19 @@ class VehicleTelemetry:
 
     def _on_version(self, m: Any, t: float, mono: float) -> None:
         self.autopilot_version = AutopilotVersion(
-            m.capabilities, m.flight_sw_version, m.os_sw_version, m.board_version, m.vendor_id, m.product_id, m.uid,
-            t, mono,
+            m.capabilities,
+            m.flight_sw_version,
+            m.os_sw_version,
+            m.board_version,
+            m.vendor_id,
+            m.product_id,
+            m.uid,
+            t,
+            mono,
         )
 
     # -- waiting ---------------------------------------------------------------------------
-    async def wait_for(
-        self, mtype: str, timeout: float, predicate: Callable[[Any], bool] | None = None
-    ) -> Received:
+    async def wait_for(self, mtype: str, timeout: float, predicate: Callable[[Any], bool] | None = None) -> Received:
         """Wait for the next ``mtype`` message from the autopilot accepted by ``predicate``.
 
         Raises :class:`TelemetryUnavailable` naming the vehicle after ``timeout`` s.
@@ -667,8 +684,14 @@ class VehicleTelemetry:
         if c is None:
             return LinkStats(self.sysid, cid, 0, 0.0, 0, 0, 0.0, math.inf)
         return LinkStats(
-            self.sysid, cid, c.seq.received, c.rate.rate(now), c.seq.lost, c.seq.reordered,
-            c.seq.loss_fraction, now - c.last_mono,
+            self.sysid,
+            cid,
+            c.seq.received,
+            c.rate.rate(now),
+            c.seq.lost,
+            c.seq.reordered,
+            c.seq.loss_fraction,
+            now - c.last_mono,
         )
 
     def components(self) -> list[int]:
@@ -728,8 +751,15 @@ class VehicleTelemetry:
                     raise TelemetryUnavailable(
                         f"{self.name}: {label} is {now - rec.monotonic:.2f} s old (limit {max_age_s:g} s)"
                     )
-        return measured_state_scalar(self.position_enu(origin, source), self.velocity_enu(source),
-                                     att.roll, att.pitch, att.yaw, att.yawspeed, psi_center)
+        return measured_state_scalar(
+            self.position_enu(origin, source),
+            self.velocity_enu(source),
+            att.roll,
+            att.pitch,
+            att.yaw,
+            att.yawspeed,
+            psi_center,
+        )
 
     def _origin(self, origin: MissionOrigin | None) -> MissionOrigin:
         org = origin or self.origin

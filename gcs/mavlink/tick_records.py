@@ -60,8 +60,9 @@ def _unpairs(p: np.ndarray) -> np.ndarray:
     return q[..., 0] + q[..., 1]
 
 
-def encode(mav: Any, name: str, tick: int, x: np.ndarray, x_law: np.ndarray, u: np.ndarray,
-           flags: list[int], lead: int) -> list[bytes]:
+def encode(
+    mav: Any, name: str, tick: int, x: np.ndarray, x_law: np.ndarray, u: np.ndarray, flags: list[int], lead: int
+) -> list[bytes]:
     """Packed records of one tick for every vehicle: ``x``, ``x_law`` (N, 10), ``u``
     (N, 4), ``flags`` (N,), packed with the pymavlink encoder ``mav`` (its srcSystem the
     station's, srcComponent :data:`TICK_COMPONENT`), each with the next number of
@@ -109,8 +110,9 @@ class TickRecords:
         return int(self.index.size)
 
 
-def decode(index: np.ndarray, time_usec: np.ndarray, name: np.ndarray, array_id: np.ndarray,
-           data: np.ndarray) -> TickRecords:
+def decode(
+    index: np.ndarray, time_usec: np.ndarray, name: np.ndarray, array_id: np.ndarray, data: np.ndarray
+) -> TickRecords:
     """The tick records among DEBUG_FLOAT_ARRAY fields (already restricted to the
     station's system and :data:`TICK_COMPONENT`): ``name`` as bytes (``S10``), ``data``
     (M, 58) float32."""
@@ -121,6 +123,14 @@ def decode(index: np.ndarray, time_usec: np.ndarray, name: np.ndarray, array_id:
     lead = d[:, 1].astype(np.int64)
     x = _unpairs(d[:, _X])
     x_law = np.where(lead[:, None] > 0, _unpairs(d[:, _X_LAW]), x)
-    return TickRecords(np.asarray(index)[keep], start[keep], np.asarray(time_usec)[keep].astype(np.int64),
-                       np.asarray(array_id)[keep].astype(np.int64) - 1, d[:, 0].astype(np.int64),
-                       lead, x, x_law, _unpairs(d[:, _U]))
+    return TickRecords(
+        np.asarray(index)[keep],
+        start[keep],
+        np.asarray(time_usec)[keep].astype(np.int64),
+        np.asarray(array_id)[keep].astype(np.int64) - 1,
+        d[:, 0].astype(np.int64),
+        lead,
+        x,
+        x_law,
+        _unpairs(d[:, _U]),
+    )

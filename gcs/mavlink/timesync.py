@@ -107,8 +107,15 @@ class ClockOffsetEstimator:
     """The vehicle's clock offset from TIMESYNC answers: a minimum-RTT filter over a
     window, with jump (reboot) detection. See the module docstring."""
 
-    def __init__(self, window: int = 16, max_age_s: float = 20.0, max_rtt_s: float = 1.0,
-                 tolerance_s: float = 0.002, reset_after: int = 3, max_outstanding: int = 16) -> None:
+    def __init__(
+        self,
+        window: int = 16,
+        max_age_s: float = 20.0,
+        max_rtt_s: float = 1.0,
+        tolerance_s: float = 0.002,
+        reset_after: int = 3,
+        max_outstanding: int = 16,
+    ) -> None:
         if window < 1 or reset_after < 1 or max_outstanding < 1:
             raise ValueError("window, reset_after and max_outstanding must be >= 1")
         if not (max_age_s > 0 and max_rtt_s > 0 and tolerance_s >= 0):
@@ -264,8 +271,15 @@ class VehicleClock:
     """Stamps one vehicle's telemetry with station time from its ``time_boot_ms``
     (module docstring: reboot detection, significance and the bounds on the mapped time)."""
 
-    def __init__(self, estimator: ClockOffsetEstimator | None = None, *, max_delay_s: float = 0.5,
-                 min_delay_s: float = 0.005, delay_window: int = 50, reboot_step_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        estimator: ClockOffsetEstimator | None = None,
+        *,
+        max_delay_s: float = 0.5,
+        min_delay_s: float = 0.005,
+        delay_window: int = 50,
+        reboot_step_s: float = 1.0,
+    ) -> None:
         self.estimator = estimator or ClockOffsetEstimator()
         """The TIMESYNC filter."""
         self.max_delay_s = max_delay_s

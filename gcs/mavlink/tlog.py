@@ -205,8 +205,16 @@ class TlogWriter:
     def stats(self) -> TlogStats:
         """Counters so far."""
         with self._lock:
-            return TlogStats(self._records, self._bytes, self._errors, self._last_error,
-                             self._failing, self._outages, self._resumed, self._streak)
+            return TlogStats(
+                self._records,
+                self._bytes,
+                self._errors,
+                self._last_error,
+                self._failing,
+                self._outages,
+                self._resumed,
+                self._streak,
+            )
 
     def sync(self) -> None:
         """fsync the file (protects against power loss; slow, keep out of the flight loop)."""

@@ -35,6 +35,7 @@ HEADER_V1 = struct.Struct("<BBBBBB")
 try:  # pymavlink >= 2.4.4x computes X.25 with fastcrc (one of its dependencies)
     from fastcrc.crc16 import mcrf4xx  # mcrf4xx(data, initial=0xFFFF) -> int
 except ImportError:  # pragma: no cover - an older pymavlink: its own CRC class
+
     def mcrf4xx(data: Buffer, initial: int | None = None) -> int:
         """CRC-16/MCRF4XX of ``data``, continuing from ``initial`` (default: a fresh CRC, 0xFFFF)."""
         from .dialect import mavlink

@@ -40,8 +40,9 @@ class MockConfig:
     as its JSON form (:meth:`to_json`, :meth:`from_json`). A new setting is one field.
     """
 
-    sysid: int = field(default=1, metadata=option(
-        "--sysid", "System id of vehicle 0; vehicle i gets sysid + i.", lo=1, hi=255))
+    sysid: int = field(
+        default=1, metadata=option("--sysid", "System id of vehicle 0; vehicle i gets sysid + i.", lo=1, hi=255)
+    )
     """MAVLink system id (component id is always 1, MAV_COMP_ID_AUTOPILOT1)."""
     connection: str = "udpout:127.0.0.1:14540"
     """Where to talk: ``udpout:HOST:PORT`` sends to a ground station listening there
@@ -49,115 +50,199 @@ class MockConfig:
     (``gcs mock``: ``--gcs``, or ``--host``, ``--base-port`` and ``--listen``.)"""
     home: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Start position, ENU m about the mission origin (``gcs mock``: ``--home``, ``--spacing``)."""
-    yaw_enu: float = field(default=math.pi / 2, metadata=option(
-        "--yaw-enu-deg", "Start heading, ENU degrees from east (90: north).", lo=-360.0, hi=360.0, deg=True))
+    yaw_enu: float = field(
+        default=math.pi / 2,
+        metadata=option(
+            "--yaw-enu-deg", "Start heading, ENU degrees from east (90: north).", lo=-360.0, hi=360.0, deg=True
+        ),
+    )
     """Start heading in rad, ENU (counter-clockwise from east); pi/2 faces north."""
-    origin: tuple[float, float, float] = field(default=DEFAULT_ORIGIN, metadata=option(
-        "--origin", "Mission origin (deg, deg, m) for GLOBAL_POSITION_INT.", metavar="LAT,LON,ALT"))
+    origin: tuple[float, float, float] = field(
+        default=DEFAULT_ORIGIN,
+        metadata=option("--origin", "Mission origin (deg, deg, m) for GLOBAL_POSITION_INT.", metavar="LAT,LON,ALT"),
+    )
     """Mission origin (lat deg, lon deg, alt m) for GLOBAL_POSITION_INT and HOME_POSITION.
     The altitude is reported as AMSL as is (the mock has no geoid)."""
-    autopilot: str = field(default="px4", metadata=option(
-        "--autopilot", "Autopilot to imitate (mode numbers, HEARTBEAT.autopilot, thrust reading).",
-        choices=tuple(PERSONALITIES)))
+    autopilot: str = field(
+        default="px4",
+        metadata=option(
+            "--autopilot",
+            "Autopilot to imitate (mode numbers, HEARTBEAT.autopilot, thrust reading).",
+            choices=tuple(PERSONALITIES),
+        ),
+    )
     """Which autopilot to imitate: "px4" or "ardupilot"."""
-    model: VehicleModel = field(default_factory=VehicleModel, metadata=options(
-        a_theta=Setting("--a-theta", "Pitch loop 1/s.", lo=0.01, hi=1000.0),
-        a_phi=Setting("--a-phi", "Roll loop 1/s.", lo=0.01, hi=1000.0),
-        a_r=Setting("--a-r", "Yaw-rate loop 1/s.", lo=0.01, hi=1000.0),
-        mass=Setting("--mass", "kg.", lo=0.001, hi=100.0),
-    ))
+    model: VehicleModel = field(
+        default_factory=VehicleModel,
+        metadata=options(
+            a_theta=Setting("--a-theta", "Pitch loop 1/s.", lo=0.01, hi=1000.0),
+            a_phi=Setting("--a-phi", "Roll loop 1/s.", lo=0.01, hi=1000.0),
+            a_r=Setting("--a-r", "Yaw-rate loop 1/s.", lo=0.01, hi=1000.0),
+            mass=Setting("--mass", "kg.", lo=0.001, hi=100.0),
+        ),
+    )
     """The model it flies (docs/method.md §2)."""
-    thrust_map: ThrustMap | None = field(default=None, metadata=options(
-        _autopilot_thrust_map,
-        hover=Setting("--hover", "Hover thrust 0..1.", lo=0.01, hi=0.99,
-                      default_text=_by_autopilot(lambda p: f"{p.thrust_map.hover:g}")),
-        slope=Setting("--thrust-slope", "m/s^2 per unit thrust near hover.", lo=0.1, hi=1000.0,
-                      default_text=_by_autopilot(lambda p: "g/hover" if p.thrust_map.slope is None
-                                                 else f"{p.thrust_map.slope:g}")),
-        tilt_compensation=Setting("--tilt-compensation/--no-tilt-compensation",
-                                  "Whether the station divides thrust by cos(roll)cos(pitch).",
-                                  default_text=_by_autopilot(lambda p: "yes" if p.thrust_map.tilt_compensation
-                                                             else "no")),
-    ))
+    thrust_map: ThrustMap | None = field(
+        default=None,
+        metadata=options(
+            _autopilot_thrust_map,
+            hover=Setting(
+                "--hover",
+                "Hover thrust 0..1.",
+                lo=0.01,
+                hi=0.99,
+                default_text=_by_autopilot(lambda p: f"{p.thrust_map.hover:g}"),
+            ),
+            slope=Setting(
+                "--thrust-slope",
+                "m/s^2 per unit thrust near hover.",
+                lo=0.1,
+                hi=1000.0,
+                default_text=_by_autopilot(
+                    lambda p: "g/hover" if p.thrust_map.slope is None else f"{p.thrust_map.slope:g}"
+                ),
+            ),
+            tilt_compensation=Setting(
+                "--tilt-compensation/--no-tilt-compensation",
+                "Whether the station divides thrust by cos(roll)cos(pitch).",
+                default_text=_by_autopilot(lambda p: "yes" if p.thrust_map.tilt_compensation else "no"),
+            ),
+        ),
+    )
     """How it reads SET_ATTITUDE_TARGET.thrust; None: the personality's default. The
     options give single fields of the map; the others stay the autopilot's."""
-    limits: ProtectionLimits = field(default_factory=ProtectionLimits, metadata=options(
-        max_tilt=Setting("--max-tilt-deg", "Attitude limit of the vehicle, deg.", lo=1.0, hi=89.0, deg=True),
-        max_yaw_rate=Setting("--max-yaw-rate-deg", "Yaw-rate limit, deg/s.", lo=1.0, hi=2000.0, deg=True),
-        thrust_min=Setting("--thrust-min", "Lowest thrust the vehicle applies.", lo=0.0, hi=1.0),
-        thrust_max=Setting("--thrust-max", "Highest thrust the vehicle applies.", lo=0.0, hi=1.0),
-    ))
+    limits: ProtectionLimits = field(
+        default_factory=ProtectionLimits,
+        metadata=options(
+            max_tilt=Setting("--max-tilt-deg", "Attitude limit of the vehicle, deg.", lo=1.0, hi=89.0, deg=True),
+            max_yaw_rate=Setting("--max-yaw-rate-deg", "Yaw-rate limit, deg/s.", lo=1.0, hi=2000.0, deg=True),
+            thrust_min=Setting("--thrust-min", "Lowest thrust the vehicle applies.", lo=0.0, hi=1.0),
+            thrust_max=Setting("--thrust-max", "Highest thrust the vehicle applies.", lo=0.0, hi=1.0),
+        ),
+    )
     """Its own attitude, yaw-rate and thrust limits."""
-    physics_hz: float = field(default=200.0, metadata=option(
-        "--physics-hz", "Physics rate, Hz.", lo=10.0, hi=2000.0))
+    physics_hz: float = field(default=200.0, metadata=option("--physics-hz", "Physics rate, Hz.", lo=10.0, hi=2000.0))
     """Physics rate in Hz."""
-    offboard_timeout_s: float | None = field(default=None, metadata=option(
-        "--offboard-timeout", "Setpoint timeout s (PX4 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT).", lo=0.05, hi=60.0,
-        default_text=_by_autopilot(lambda p: f"{p.offboard_timeout_s:g}")))
+    offboard_timeout_s: float | None = field(
+        default=None,
+        metadata=option(
+            "--offboard-timeout",
+            "Setpoint timeout s (PX4 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT).",
+            lo=0.05,
+            hi=60.0,
+            default_text=_by_autopilot(lambda p: f"{p.offboard_timeout_s:g}"),
+        ),
+    )
     """Setpoint timeout in s (PX4 COM_OF_LOSS_T); None: the personality's default."""
-    gcs_loss_timeout_s: float = field(default=5.0, metadata=option(
-        "--gcs-loss-timeout", "Airborne without a ground-station HEARTBEAT this long: land (0: never).",
-        lo=0.0, hi=600.0))
+    gcs_loss_timeout_s: float = field(
+        default=5.0,
+        metadata=option(
+            "--gcs-loss-timeout",
+            "Airborne without a ground-station HEARTBEAT this long: land (0: never).",
+            lo=0.0,
+            hi=600.0,
+        ),
+    )
     """Data-link loss: airborne and without a ground-station HEARTBEAT for this long, the
     vehicle lands (PX4 COM_DL_LOSS_T with NAV_DLL_ACT = land). 0 disables it."""
-    takeoff_alt_m: float = field(default=2.5, metadata=option(
-        "--takeoff-alt", "Takeoff height above home when NAV_TAKEOFF gives none, m.", lo=0.1, hi=100.0))
+    takeoff_alt_m: float = field(
+        default=2.5,
+        metadata=option("--takeoff-alt", "Takeoff height above home when NAV_TAKEOFF gives none, m.", lo=0.1, hi=100.0),
+    )
     """Takeoff height above home in m when NAV_TAKEOFF gives no altitude (MIS_TAKEOFF_ALT)."""
     climb_speed: float = field(default=1.0, metadata=option("--climb-speed", "m/s.", lo=0.05, hi=10.0))
     """Takeoff climb rate in m/s."""
     land_speed: float = field(default=0.7, metadata=option("--land-speed", "m/s.", lo=0.05, hi=10.0))
     """Landing descent rate in m/s (MPC_LAND_SPEED)."""
-    yaw_gain: float = field(default=3.0, metadata=option(
-        "--yaw-gain", "Heading loop 1/s: yaw-rate demand = gain * heading error.", lo=0.1, hi=50.0))
+    yaw_gain: float = field(
+        default=3.0,
+        metadata=option("--yaw-gain", "Heading loop 1/s: yaw-rate demand = gain * heading error.", lo=0.1, hi=50.0),
+    )
     """Heading loop in 1/s: r_d = yaw_gain * wrap(yaw_d - yaw)."""
-    latency_ms: float = field(default=0.0, metadata=option(
-        "--latency-ms", "Extra one-way delay on every packet, both directions.", lo=0.0, hi=5000.0))
+    latency_ms: float = field(
+        default=0.0,
+        metadata=option("--latency-ms", "Extra one-way delay on every packet, both directions.", lo=0.0, hi=5000.0),
+    )
     """Extra one-way delay in ms on every packet sent and every packet received."""
-    loss: float = field(default=0.0, metadata=option(
-        "--loss", "Drop probability of each outgoing telemetry packet (COMMAND_ACKs are not dropped).",
-        lo=0.0, hi=0.99))
+    loss: float = field(
+        default=0.0,
+        metadata=option(
+            "--loss",
+            "Drop probability of each outgoing telemetry packet (COMMAND_ACKs are not dropped).",
+            lo=0.0,
+            hi=0.99,
+        ),
+    )
     """Probability 0..0.99 of dropping each outgoing telemetry packet (not COMMAND_ACKs)."""
     noise_std: float = field(default=0.0, metadata=option("--noise", "Position noise std, m.", lo=0.0, hi=100.0))
     """Standard deviation in m of white noise on the reported positions."""
-    gust_std: float = field(default=0.0, metadata=option(
-        "--gust", "Wind gust acceleration std, m/s^2 (0: no wind), clipped per axis to --gust-bound.",
-        lo=0.0, hi=50.0))
+    gust_std: float = field(
+        default=0.0,
+        metadata=option(
+            "--gust",
+            "Wind gust acceleration std, m/s^2 (0: no wind), clipped per axis to --gust-bound.",
+            lo=0.0,
+            hi=50.0,
+        ),
+    )
     """Standard deviation in m/s^2 of the wind-gust acceleration (0: no wind)."""
     gust_bound: float = field(default=1.0, metadata=option("--gust-bound", "m/s^2 per axis.", lo=0.0, hi=50.0))
     """Largest gust acceleration per axis in m/s^2."""
-    seed: int | None = field(default=None, metadata=option(
-        "--seed", "Seed of noise, loss and gusts (vehicle i uses seed + i).", lo=0, hi=2**32 - 1))
+    seed: int | None = field(
+        default=None,
+        metadata=option("--seed", "Seed of noise, loss and gusts (vehicle i uses seed + i).", lo=0, hi=2**32 - 1),
+    )
     """Seed of the noise, loss and gust generators (None: random)."""
-    faults: str = field(default="", metadata=option(
-        "--faults", "Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
-                    "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.",
-        metavar="K=V,..."))
+    faults: str = field(
+        default="",
+        metadata=option(
+            "--faults",
+            "Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
+            "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.",
+            metavar="K=V,...",
+        ),
+    )
     """Injected faults, ``key=value,...`` (see :mod:`gcs.mock.faults`); empty: none."""
-    signing_key_file: str | None = field(default=None, metadata=option(
-        "--signing-key-file", "MAVLink 2 signing key file: sign what is sent, reject badly signed packets.",
-        is_file=True))
+    signing_key_file: str | None = field(
+        default=None,
+        metadata=option(
+            "--signing-key-file",
+            "MAVLink 2 signing key file: sign what is sent, reject badly signed packets.",
+            is_file=True,
+        ),
+    )
     """MAVLink 2 signing key file (see :mod:`gcs.mavlink.signing`): the mock signs what it
     sends and rejects badly signed packets. None: no signing."""
-    require_signing: bool = field(default=False, metadata=option(
-        "--require-signing", "With --signing-key-file: ignore unsigned packets too."))
+    require_signing: bool = field(
+        default=False, metadata=option("--require-signing", "With --signing-key-file: ignore unsigned packets too.")
+    )
     """With a key: ignore unsigned packets too (commands and setpoints)."""
-    params_file: str | None = field(default=None, metadata=option(
-        "--params-file", "JSON file keeping the parameters set with PARAM_SET across restarts; \"{sysid}\" in it "
-                         "becomes each vehicle's sysid (needed with --count > 1).", metavar="PATH"))
+    params_file: str | None = field(
+        default=None,
+        metadata=option(
+            "--params-file",
+            'JSON file keeping the parameters set with PARAM_SET across restarts; "{sysid}" in it '
+            "becomes each vehicle's sysid (needed with --count > 1).",
+            metavar="PATH",
+        ),
+    )
     """JSON file keeping the parameters set with PARAM_SET across restarts (read at boot,
     rewritten after every change; see :mod:`gcs.mock.params.store`). None: not kept."""
 
     def __post_init__(self) -> None:
         check(self)  # every setting's type and range, whoever set it
         for name, value in (("home", self.home), ("origin", self.origin)):
-            if not (isinstance(value, tuple) and len(value) == 3
-                    and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                            for v in value)):
+            if not (
+                isinstance(value, tuple)
+                and len(value) == 3
+                and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+            ):
                 raise SettingError("{0} must be three finite numbers, got " + escape(repr(value)), name)
         lat, lon, _ = self.origin
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise SettingError(f"{{0}}: latitude must be in [-90, 90] and longitude in [-180, 180], "
-                               f"got {lat!r}, {lon!r}", "origin")
+            raise SettingError(
+                f"{{0}}: latitude must be in [-90, 90] and longitude in [-180, 180], got {lat!r}, {lon!r}", "origin"
+            )
         from .faults import FaultSpec, FaultSpecError
 
         try:

@@ -31,8 +31,18 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-_FLOAT_KEYS = ("burst_every_s", "burst_s", "jitter_ms", "dup", "reorder", "reorder_ms", "corrupt",
-               "freeze_at_s", "freeze_s", "reboot_at_s")
+_FLOAT_KEYS = (
+    "burst_every_s",
+    "burst_s",
+    "jitter_ms",
+    "dup",
+    "reorder",
+    "reorder_ms",
+    "corrupt",
+    "freeze_at_s",
+    "freeze_s",
+    "reboot_at_s",
+)
 
 
 class FaultSpecError(ValueError):
@@ -87,8 +97,11 @@ class FaultSpec:
 
     def __str__(self) -> str:
         default = FaultSpec()
-        return ",".join(f"{f.name}={getattr(self, f.name)!r}" for f in fields(self)
-                        if getattr(self, f.name) != getattr(default, f.name))
+        return ",".join(
+            f"{f.name}={getattr(self, f.name)!r}"
+            for f in fields(self)
+            if getattr(self, f.name) != getattr(default, f.name)
+        )
 
     @property
     def any(self) -> bool:

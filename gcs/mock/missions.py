@@ -20,10 +20,17 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-MISSION_MESSAGES = frozenset({
-    "MISSION_REQUEST_LIST", "MISSION_COUNT", "MISSION_CLEAR_ALL", "MISSION_REQUEST_INT", "MISSION_REQUEST",
-    "MISSION_ITEM_INT", "MISSION_ITEM",
-})
+MISSION_MESSAGES = frozenset(
+    {
+        "MISSION_REQUEST_LIST",
+        "MISSION_COUNT",
+        "MISSION_CLEAR_ALL",
+        "MISSION_REQUEST_INT",
+        "MISSION_REQUEST",
+        "MISSION_ITEM_INT",
+        "MISSION_ITEM",
+    }
+)
 """Message types :func:`mission_answer` handles."""
 
 

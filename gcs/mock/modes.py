@@ -190,8 +190,16 @@ PX4 = Personality(
     rtl_speed=5.0,
     rtl_return_alt=60.0,
     # COM_OBL_RC_ACT: Position, Altitude and Manual need RC, without it PX4 holds
-    offboard_loss_actions=((0, "hold"), (1, "hold"), (2, "hold"), (3, "rtl"), (4, "land"), (5, "hold"),
-                           (6, "disarm"), (7, "disarm")),
+    offboard_loss_actions=(
+        (0, "hold"),
+        (1, "hold"),
+        (2, "hold"),
+        (3, "rtl"),
+        (4, "land"),
+        (5, "hold"),
+        (6, "disarm"),
+        (7, "disarm"),
+    ),
     gcs_loss_actions=((0, "none"), (1, "hold"), (2, "rtl"), (3, "land"), (5, "disarm"), (6, "disarm")),
     gcs_loss_land=3,
 )
@@ -227,8 +235,16 @@ ARDUPILOT = Personality(
     rtl_mode="RTL",
     rtl_speed=10.0,
     rtl_return_alt=15.0,
-    gcs_loss_actions=((0, "none"), (1, "rtl"), (2, "rtl"), (3, "rtl"), (4, "land"), (5, "land"), (6, "rtl"),
-                      (7, "land")),
+    gcs_loss_actions=(
+        (0, "none"),
+        (1, "rtl"),
+        (2, "rtl"),
+        (3, "rtl"),
+        (4, "land"),
+        (5, "land"),
+        (6, "rtl"),
+        (7, "land"),
+    ),
     gcs_loss_land=5,
 )
 """ArduCopter with GUID_OPTIONS bit 3 (thrust is thrust): MOT_THST_HOVER 0.37, about

@@ -196,8 +196,9 @@ class MockVehicle:
 
             key = load_key(config.signing_key_file)
             configure(self.mav, key, sign_outgoing=True, link_id=0)
-            self.signing = configure(self._parser, key, sign_outgoing=False,
-                                     guard=SigningGuard(require=config.require_signing))
+            self.signing = configure(
+                self._parser, key, sign_outgoing=False, guard=SigningGuard(require=config.require_signing)
+            )
             del key
 
     def _new_parser(self) -> mavlink.MAVLink:
@@ -266,8 +267,7 @@ class MockVehicle:
         if ap.plant.on_ground and ap.behaviour == Behaviour.HOLD and now - t0 > ORPHAN_DISARM_S:
             ap._disarm("auto-disarm: on the ground, no ground station")
             return False
-        if (not ap._gcs_loss_on() and now - t0 > ORPHAN_LAND_AFTER_S
-                and ap.behaviour not in (Behaviour.LAND,)):
+        if not ap._gcs_loss_on() and now - t0 > ORPHAN_LAND_AFTER_S and ap.behaviour not in (Behaviour.LAND,):
             log.warning("sysid %d: orphaned, no data-link-loss failsafe: landing", self.cfg.sysid)
             ap.land(now)
         return False
@@ -283,7 +283,11 @@ class MockVehicle:
         stop_ev = stop if stop is not None else self._stop
         log.info(
             "sysid %d: mock %s ready on %s (local %s:%d), home ENU %s, yaw_enu %.3f rad",
-            self.cfg.sysid, self.cfg.autopilot, self.endpoint, *self.local_address, list(self.cfg.home),
+            self.cfg.sysid,
+            self.cfg.autopilot,
+            self.endpoint,
+            *self.local_address,
+            list(self.cfg.home),
             self.cfg.yaw_enu,
         )
         self.ready.set()
@@ -384,8 +388,9 @@ class MockVehicle:
                 log.exception("sysid %d: %s could not be handled (reported once per type)", self.cfg.sysid, t)
             if t in ("COMMAND_LONG", "COMMAND_INT"):
                 try:
-                    ack = self.mav.command_ack_encode(msg.command, mavlink.MAV_RESULT_FAILED, 0, 0,
-                                                      msg.get_srcSystem(), msg.get_srcComponent())
+                    ack = self.mav.command_ack_encode(
+                        msg.command, mavlink.MAV_RESULT_FAILED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
                     self._queue([ack], now, lossy=False)
                 except Exception:  # noqa: BLE001
                     pass
@@ -405,8 +410,14 @@ class MockVehicle:
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             if self._for_me(msg.target_system, msg.target_component):
                 self.autopilot.local_setpoint(
-                    msg.type_mask, msg.coordinate_frame, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
-                    msg.yaw, msg.yaw_rate, now)
+                    msg.type_mask,
+                    msg.coordinate_frame,
+                    (msg.x, msg.y, msg.z),
+                    (msg.vx, msg.vy, msg.vz),
+                    msg.yaw,
+                    msg.yaw_rate,
+                    now,
+                )
         elif t == "TIMESYNC":
             # a request (tc1 = 0): answer with our boot clock, through the same send path,
             # loss, delay and jitter as the telemetry (so the station's estimate is honest);
@@ -417,8 +428,15 @@ class MockVehicle:
             if self._for_me(msg.target_system, msg.target_component):
                 answer = ftp.reply(bytes(msg.payload))
                 if answer is not None:
-                    self._queue([self.mav.file_transfer_protocol_encode(
-                        0, msg.get_srcSystem(), msg.get_srcComponent(), list(answer))], now, lossy=True)
+                    self._queue(
+                        [
+                            self.mav.file_transfer_protocol_encode(
+                                0, msg.get_srcSystem(), msg.get_srcComponent(), list(answer)
+                            )
+                        ],
+                        now,
+                        lossy=True,
+                    )
         elif t == "COMMAND_LONG":
             if self._for_me(msg.target_system, msg.target_component):
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -434,8 +452,9 @@ class MockVehicle:
             if self._for_me(msg.target_system, msg.target_component):
                 self._queue(mission_answer(msg, self.mav), now, lossy=False)
 
-    def _command(self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None,
-                 now: float) -> None:
+    def _command(
+        self, msg: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None, now: float
+    ) -> None:
         ap = self.autopilot
         follow_up: list[mavlink.MAVLink_message] = []
         if cmd == CMD_ARM_DISARM:

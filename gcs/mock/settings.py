@@ -303,12 +303,14 @@ def build(cls: type[T], values: Mapping[str, Any]) -> T:
         try:
             kwargs[name] = dataclasses.replace(base, **given)
         except ValueError as err:
-            raise SettingError(", ".join(f"{{{i}}}" for i in range(len(paths))) + ": " + escape(str(err)),
-                               *paths) from None
+            raise SettingError(
+                ", ".join(f"{{{i}}}" for i in range(len(paths))) + ": " + escape(str(err)), *paths
+            ) from None
     return cls(**kwargs)
 
 
 # -- the JSON form ---------------------------------------------------------------------------
+
 
 def to_dict(obj: Any) -> dict[str, Any]:
     """The fields of dataclass instance ``obj`` as JSON values (nested dataclasses as

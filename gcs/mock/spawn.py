@@ -78,11 +78,17 @@ def _child_env() -> dict[str, str]:
 def mock_command(sysid: int, connection: str, home: Sequence[float], args: Sequence[str] = ()) -> list[str]:
     """Argument vector that starts one mock process with extra ``gcs mock`` options ``args``."""
     return [
-        sys.executable, "-m", MOCK_PROGRAM,
-        "--sysid", str(sysid),
-        "--gcs", connection,
-        "--home", ",".join(repr(float(v)) for v in home),
-        "--parent-pid", str(os.getpid()),
+        sys.executable,
+        "-m",
+        MOCK_PROGRAM,
+        "--sysid",
+        str(sysid),
+        "--gcs",
+        connection,
+        "--home",
+        ",".join(repr(float(v)) for v in home),
+        "--parent-pid",
+        str(os.getpid()),
         *args,
     ]
 
@@ -145,8 +151,15 @@ def _spawn(
     try:
         for cmd in cmds:
             procs.append(
-                subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL, text=True,
-                                 env=env, start_new_session=True)
+                subprocess.Popen(
+                    cmd,
+                    stdout=subprocess.PIPE,
+                    stderr=stderr,
+                    stdin=subprocess.DEVNULL,
+                    text=True,
+                    env=env,
+                    start_new_session=True,
+                )
             )
         deadline = time.monotonic() + ready_timeout
         for sysid, p in zip(sysids, procs, strict=True):
@@ -175,8 +188,9 @@ def _wait_ready(p: subprocess.Popen[str], sysid: int, deadline: float) -> str:
             raise MockError(f"mock sysid {sysid} exited with code {p.returncode} before it was ready")
 
 
-def stop_mocks(procs: Sequence[subprocess.Popen[str] | subprocess.Popen[bytes]],
-               timeout: float = 5.0) -> list[int | None]:
+def stop_mocks(
+    procs: Sequence[subprocess.Popen[str] | subprocess.Popen[bytes]], timeout: float = 5.0
+) -> list[int | None]:
     """Stop mock processes: SIGTERM, then SIGKILL after ``timeout`` s. Returns exit codes."""
     for p in procs:
         if p.poll() is None:

@@ -132,8 +132,9 @@ MAX_INTERVAL_US = 2**31 - 1
 class Telemetry:
     """Builds the mock's messages and decides when each stream is due."""
 
-    def __init__(self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator,
-                 now: float) -> None:
+    def __init__(
+        self, ap: MockAutopilot, mav: mavlink.MAVLink, config: MockConfig, rng: np.random.Generator, now: float
+    ) -> None:
         self.ap = ap
         self.mav = mav
         self.cfg = config
@@ -230,9 +231,7 @@ class Telemetry:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
         return [
-            self.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_QUADROTOR, ap.p.autopilot, base, ap.mode.custom_mode, status, 3
-            )
+            self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, ap.p.autopilot, base, ap.mode.custom_mode, status, 3)
         ]
 
     def sys_status(self, now: float) -> list[Outgoing]:
@@ -245,8 +244,19 @@ class Telemetry:
         health = SENSORS | PREARM if ap.prearm_ok() else SENSORS
         return [
             self.mav.sys_status_encode(
-                SENSORS | PREARM, SENSORS | PREARM, health, 250, int(volts * 1000), current, int(remaining),
-                0, 0, 0, 0, 0, 0,
+                SENSORS | PREARM,
+                SENSORS | PREARM,
+                health,
+                250,
+                int(volts * 1000),
+                current,
+                int(remaining),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
             )
         ]
 
@@ -263,8 +273,20 @@ class Telemetry:
         consumed = int(self.energy_used * 33.0)  # mAh of a 3300 mAh pack (BATT_CAPACITY)
         return [
             self.mav.battery_status_encode(
-                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, voltages, current,
-                consumed, -1, int(remaining), 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+                0,
+                mavlink.MAV_BATTERY_FUNCTION_ALL,
+                mavlink.MAV_BATTERY_TYPE_LIPO,
+                32767,
+                voltages,
+                current,
+                consumed,
+                -1,
+                int(remaining),
+                0,
+                mavlink.MAV_BATTERY_CHARGE_STATE_OK,
+                [0, 0, 0, 0],
+                0,
+                0,
             )
         ]
 
@@ -278,9 +300,22 @@ class Telemetry:
         a_mm = round(alt * 1000)
         return [
             self.mav.gps_raw_int_encode(
-                int((now - self.ap.boot_time) * 1e6), GPS_FIX_TYPE[self.cfg.autopilot],
-                round(lat * 1e7), round(lon * 1e7), a_mm, 121, 200, round(speed * 100), cog, 10,
-                a_mm, 300, 300, 100, 0, 0,
+                int((now - self.ap.boot_time) * 1e6),
+                GPS_FIX_TYPE[self.cfg.autopilot],
+                round(lat * 1e7),
+                round(lon * 1e7),
+                a_mm,
+                121,
+                200,
+                round(speed * 100),
+                cog,
+                10,
+                a_mm,
+                300,
+                300,
+                100,
+                0,
+                0,
             )
         ]
 
@@ -367,8 +402,17 @@ class Telemetry:
         lat, lon, alt = self.home_geo
         return [
             self.mav.home_position_encode(
-                int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6),
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(round(alt * 1000)),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int(time.time() * 1e6),
             )
         ]
 
@@ -395,7 +439,16 @@ class Telemetry:
         custom = list(b"gcsmock\x00")
         return [
             self.mav.autopilot_version_encode(
-                CAPABILITIES[self.cfg.autopilot], sw, 0, 0, 0, custom, [0] * 8, [0] * 8, 0, 0,
+                CAPABILITIES[self.cfg.autopilot],
+                sw,
+                0,
+                0,
+                0,
+                custom,
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
                 0x6763730000000000 | self.cfg.sysid,
             )
         ]

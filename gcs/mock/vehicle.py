@@ -78,6 +78,7 @@ FRAME_BODY_NED = 8
 MIN_SEGMENT_S = 1e-9
 """Advances shorter than this are skipped (the state is that close to ``now``)."""
 
+
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else (hi if v > hi else v)
 
@@ -121,8 +122,9 @@ class Setpoint:
 class MockAutopilot:
     """One vehicle's autopilot logic and physics."""
 
-    def __init__(self, config: MockConfig, now: float, rng: np.random.Generator | None = None,
-                 settings: Settings | None = None) -> None:
+    def __init__(
+        self, config: MockConfig, now: float, rng: np.random.Generator | None = None, settings: Settings | None = None
+    ) -> None:
         self.cfg = config
         self.p = config.personality
         self.tm = config.effective_thrust_map
@@ -307,8 +309,9 @@ class MockAutopilot:
                 return DENIED
             self.armed = True
             self._event(6, "armed")
-            self._set_mode(self.mode,
-                           Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now)
+            self._set_mode(
+                self.mode, Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now
+            )
             return ACCEPTED
         if not self.armed:
             return ACCEPTED
@@ -418,7 +421,11 @@ class MockAutopilot:
             if now - self._last_reject_log >= 1.0:
                 log.info(
                     "sysid %d: ignored %d SET_ATTITUDE_TARGET (last: %s, type_mask %d, |q| %.4f)",
-                    self.cfg.sysid, self._rejects_since_log, reason, type_mask, math.sqrt(sum(v * v for v in q)),
+                    self.cfg.sysid,
+                    self._rejects_since_log,
+                    reason,
+                    type_mask,
+                    math.sqrt(sum(v * v for v in q)),
                 )
                 self._last_reject_log = now
                 self._rejects_since_log = 0
@@ -440,9 +447,16 @@ class MockAutopilot:
             self._set_mode(self.mode, Behaviour.OFFBOARD, now)
         return None
 
-    def local_setpoint(self, type_mask: int, frame: int, pos_ned: tuple[float, float, float],
-                       vel_ned: tuple[float, float, float], yaw_ned: float, yaw_rate_ned: float,
-                       now: float) -> str | None:
+    def local_setpoint(
+        self,
+        type_mask: int,
+        frame: int,
+        pos_ned: tuple[float, float, float],
+        vel_ned: tuple[float, float, float],
+        yaw_ned: float,
+        yaw_rate_ned: float,
+        now: float,
+    ) -> str | None:
         """A SET_POSITION_TARGET_LOCAL_NED addressed to this vehicle (PX4's offboard position
         and velocity control, ArduPilot's GUIDED targets). MAV_FRAME_LOCAL_NED: position
         about home, velocity NED; MAV_FRAME_BODY_NED: velocity forward/right/down in the
@@ -472,16 +486,22 @@ class MockAutopilot:
         if self.setpoint is None or now - self.setpoint.t > STREAM_GAP_S:
             self.stream_start = now
         hover = self.tm.hover
-        self.setpoint = Setpoint(now, 0.0, 0.0, frames.yaw_enu_to_ned_scalar(psi), hover, int(type_mask),
-                                 (1.0, 0.0, 0.0, 0.0), target)
-        if (self.armed and not self.p.offboard_loss_leaves_mode and self.mode.behaviour == Behaviour.OFFBOARD
-                and self.behaviour == Behaviour.HOLD):
+        self.setpoint = Setpoint(
+            now, 0.0, 0.0, frames.yaw_enu_to_ned_scalar(psi), hover, int(type_mask), (1.0, 0.0, 0.0, 0.0), target
+        )
+        if (
+            self.armed
+            and not self.p.offboard_loss_leaves_mode
+            and self.mode.behaviour == Behaviour.OFFBOARD
+            and self.behaviour == Behaviour.HOLD
+        ):
             self._set_mode(self.mode, Behaviour.OFFBOARD, now)
         return None
 
     @staticmethod
-    def _check_local(type_mask: int, frame: int, pos: tuple[float, ...], vel: tuple[float, ...],
-                     yaw: float, yaw_rate: float) -> str | None:
+    def _check_local(
+        type_mask: int, frame: int, pos: tuple[float, ...], vel: tuple[float, ...], yaw: float, yaw_rate: float
+    ) -> str | None:
         if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED):
             return "frame"
         if frame == FRAME_BODY_NED and not type_mask & POS_IGNORE:
@@ -516,9 +536,18 @@ class MockAutopilot:
 
     # --- control and physics ------------------------------------------------------------------
 
-    def _position_hold(self, rx: float, ry: float, rz: float, vz_ref: float, yaw_ref: float,
-                       az_ff: float = 0.0, vx_ref: float = 0.0, vy_ref: float = 0.0,
-                       yaw_rate: float | None = None) -> tuple[float, float, float, float]:
+    def _position_hold(
+        self,
+        rx: float,
+        ry: float,
+        rz: float,
+        vz_ref: float,
+        yaw_ref: float,
+        az_ff: float = 0.0,
+        vx_ref: float = 0.0,
+        vy_ref: float = 0.0,
+        yaw_rate: float | None = None,
+    ) -> tuple[float, float, float, float]:
         m = self.cfg.model
         tilt = self.s.max_tilt
         x = self.plant.x
@@ -725,8 +754,13 @@ class MockAutopilot:
 
     def _datalink_lost(self, now: float) -> bool:
         t = self.s.gcs_loss_timeout_s
-        return (self.last_gcs_heartbeat is not None and now - self.last_gcs_heartbeat > t and self._gcs_loss_on()
-                and not self.plant.on_ground and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD))
+        return (
+            self.last_gcs_heartbeat is not None
+            and now - self.last_gcs_heartbeat > t
+            and self._gcs_loss_on()
+            and not self.plant.on_ground
+            and self.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD)
+        )
 
     def _on_datalink_lost(self, now: float) -> None:
         action = self._gcs_loss_action()

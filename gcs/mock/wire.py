@@ -94,6 +94,10 @@ class Packed:
         payload = lay.payload(self.fields)
         payload = payload.rstrip(b"\x00") or payload[:1]
         msgid = lay.msgid
-        buf = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                           msgid & 0xFFFF, msgid >> 16) + payload
+        buf = (
+            _HEADER.pack(
+                _MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
+            )
+            + payload
+        )
         return buf + _CRC.pack(mcrf4xx(lay.crc_extra, mcrf4xx(buf[1:])))

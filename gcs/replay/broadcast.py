@@ -56,8 +56,9 @@ def ground_station_sysids(log: LogData) -> set[int]:
     return {int(s) for s in gcs}
 
 
-def vehicle_records(log: LogData, sysids: Iterable[int] | None = None, start_s: float = 0.0,
-                    duration_s: float | None = None) -> np.ndarray:
+def vehicle_records(
+    log: LogData, sysids: Iterable[int] | None = None, start_s: float = 0.0, duration_s: float | None = None
+) -> np.ndarray:
     """Record numbers (file order) of the vehicles' packets, from ``start_s`` s after
     the log's first record for ``duration_s`` s (None: to the end)."""
     rec = log.records
@@ -74,10 +75,17 @@ def vehicle_records(log: LogData, sysids: Iterable[int] | None = None, start_s: 
     return np.nonzero(keep)[0]
 
 
-def broadcast(log: LogData, url: str, speed: float = 1.0, *, sysids: Iterable[int] | None = None,
-              start_s: float = 0.0, duration_s: float | None = None,
-              progress: Callable[[BroadcastStats], None] | None = None,
-              stop: Callable[[], bool] | None = None) -> BroadcastStats:
+def broadcast(
+    log: LogData,
+    url: str,
+    speed: float = 1.0,
+    *,
+    sysids: Iterable[int] | None = None,
+    start_s: float = 0.0,
+    duration_s: float | None = None,
+    progress: Callable[[BroadcastStats], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> BroadcastStats:
     """Send the vehicles' packets to ``url`` with the log's timing scaled by 1/``speed``.
 
     ``start_s``/``duration_s`` select a window of the log (s from its first record);

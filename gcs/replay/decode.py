@@ -39,10 +39,23 @@ def _gather_payloads(buf, offsets, lengths, out):  # pragma: no cover - compiled
         for j in range(lengths[i]):
             out[i, j] = buf[o + j]
 
+
 __all__ = ["LogData", "Series", "load_log", "message_dtype", "msgid_of", "name_of"]
 
-_CODES = {"b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4", "q": "<i8",
-          "Q": "<u8", "f": "<f4", "d": "<f8", "c": "S1", "?": "u1"}
+_CODES = {
+    "b": "i1",
+    "B": "u1",
+    "h": "<i2",
+    "H": "<u2",
+    "i": "<i4",
+    "I": "<u4",
+    "q": "<i8",
+    "Q": "<u8",
+    "f": "<f4",
+    "d": "<f8",
+    "c": "S1",
+    "?": "u1",
+}
 
 
 def msgid_of(name: str) -> int:
@@ -107,8 +120,9 @@ class Series:
 
     def select(self, mask: np.ndarray) -> Series:
         """The records where ``mask`` is True."""
-        return Series(self.name, self.index[mask], self.time[mask], self.sysid[mask],
-                      self.compid[mask], self.fields[mask])
+        return Series(
+            self.name, self.index[mask], self.time[mask], self.sysid[mask], self.compid[mask], self.fields[mask]
+        )
 
     def source(self, sysid: int, compid: int | None = None) -> Series:
         """Only the records of one system (and component)."""
@@ -165,8 +179,9 @@ class LogData:
             po = r.payload_offset[idx]
             pl = np.clip(np.minimum(r.payload_length[idx], size), 0, np.maximum(self._buf.size - po, 0))
             raw = np.zeros((idx.size, size), dtype=np.uint8)
-            _gather_payloads(self._buf, np.ascontiguousarray(po, dtype=np.int64),
-                             np.ascontiguousarray(pl, dtype=np.int64), raw)
+            _gather_payloads(
+                self._buf, np.ascontiguousarray(po, dtype=np.int64), np.ascontiguousarray(pl, dtype=np.int64), raw
+            )
             fields = raw.view(dt).ravel()
         return Series(name, idx, r.time[idx], r.sysid[idx], r.compid[idx], fields)
 

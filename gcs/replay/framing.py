@@ -170,7 +170,7 @@ class _Checker:
         self.last_us: int | None = None
 
     def time_ok(self, p: int) -> bool:
-        t = int.from_bytes(self.data[p:p + 8], "big")
+        t = int.from_bytes(self.data[p : p + 8], "big")
         last = self.last_us
         if last is None:
             return _T_MIN_US <= t <= _T_MAX_US
@@ -212,14 +212,14 @@ class _Checker:
         extra = self.extra.get(mid)
         if extra is None:
             return end, 2
-        crc = _mcrf4xx(extra, _mcrf4xx(d[q + 1:crc_at], 0xFFFF))
+        crc = _mcrf4xx(extra, _mcrf4xx(d[q + 1 : crc_at], 0xFFFF))
         if crc != (d[crc_at] | (d[crc_at + 1] << 8)):
             return 0, 0
         return end, 1
 
     def accept(self, p: int) -> int:
         """Take the record at ``p`` as the last good one; returns its timestamp, us."""
-        self.last_us = t_us = int.from_bytes(self.data[p:p + 8], "big")
+        self.last_us = t_us = int.from_bytes(self.data[p : p + 8], "big")
         return t_us
 
     def resync(self, start: int) -> int:
@@ -275,8 +275,9 @@ def scan_bytes(data: bytes, path: str = "<bytes>") -> TlogScan:
             extra = extra_of(d[q + 7] | (d[q + 8] << 8) | (d[q + 9] << 16))
             if end <= n and extra is not None and pending < 0:
                 t_us = from_bytes(d[p:q], "big")
-                if (-_T_WINDOW_US <= t_us - last_us <= _T_WINDOW_US
-                        and _mcrf4xx(extra, _mcrf4xx(d[q + 1:crc_at], 0xFFFF)) == (d[crc_at] | (d[crc_at + 1] << 8))):
+                if -_T_WINDOW_US <= t_us - last_us <= _T_WINDOW_US and _mcrf4xx(
+                    extra, _mcrf4xx(d[q + 1 : crc_at], 0xFFFF)
+                ) == (d[crc_at] | (d[crc_at + 1] << 8)):
                     offsets[count] = p
                     count += 1
                     last_us = t_us
@@ -393,9 +394,15 @@ class RecordTable:
             return np.where(v2, buf[np.minimum(q + k2, buf.size - 1)], buf[np.minimum(q + k1, buf.size - 1)])
 
         length = buf[q + 1].astype(np.int64) if off.size else np.zeros(0, np.int64)
-        mid2 = (buf[np.minimum(q + 7, buf.size - 1)].astype(np.int64)
+        mid2 = (
+            (
+                buf[np.minimum(q + 7, buf.size - 1)].astype(np.int64)
                 | (buf[np.minimum(q + 8, buf.size - 1)].astype(np.int64) << 8)
-                | (buf[np.minimum(q + 9, buf.size - 1)].astype(np.int64) << 16)) if off.size else length
+                | (buf[np.minimum(q + 9, buf.size - 1)].astype(np.int64) << 16)
+            )
+            if off.size
+            else length
+        )
         mid1 = buf[np.minimum(q + 5, buf.size - 1)].astype(np.int64) if off.size else length
         inc = np.where(v2, buf[np.minimum(q + 2, buf.size - 1)], 0) if off.size else np.zeros(0, np.uint8)
         return cls(

@@ -35,8 +35,9 @@ def station_records(log: LogData, cmds: CommandLog) -> tick_records.TickRecords 
     return rec if len(rec) else None
 
 
-def identification_from_records(ts: TickStates, rec: tick_records.TickRecords,
-                                replans: list[dict] | None) -> Identification:
+def identification_from_records(
+    ts: TickStates, rec: tick_records.TickRecords, replans: list[dict] | None
+) -> Identification:
     """The flight's measurements at every mission burst of ``ts``: each burst takes the
     records logged just before its first command (a tick without a burst, every vehicle
     landing, is overwritten by the next tick's records). ``raw`` holds the states the
@@ -71,8 +72,20 @@ def identification_from_records(ts: TickStates, rec: tick_records.TickRecords,
         if m in wanted:
             replan_x.setdefault(m, np.array(ts.raw[0, :, :10]))[rec.drone[i]] = rec.x_law[i]
     n = int(found.sum())
-    return Identification(raw=raw, x=x, u=u, ticks=ticks, changed=np.zeros((F, N), dtype=bool),
-                          retimed=int(np.sum(ticks != ts.ticks)), checked=n, matched=n,
-                          matched_by_timing=int(np.sum(found & (ticks == ts.ticks))), advanced=False,
-                          x0=x0, replans=[dict(e) for e in (replans or [])], replan_x=replan_x,
-                          lead=int(rec.lead[sel[0]]) if sel.size else 0, source="station tick records")
+    return Identification(
+        raw=raw,
+        x=x,
+        u=u,
+        ticks=ticks,
+        changed=np.zeros((F, N), dtype=bool),
+        retimed=int(np.sum(ticks != ts.ticks)),
+        checked=n,
+        matched=n,
+        matched_by_timing=int(np.sum(found & (ticks == ts.ticks))),
+        advanced=False,
+        x0=x0,
+        replans=[dict(e) for e in (replans or [])],
+        replan_x=replan_x,
+        lead=int(rec.lead[sel[0]]) if sel.size else 0,
+        source="station tick records",
+    )

@@ -118,7 +118,7 @@ class Replay:
 
 
 def _auto_source(log: LogData, mission: Mission) -> str:
-    """"local" if every vehicle sent LOCAL_POSITION_NED and GPS_GLOBAL_ORIGIN, else "global"."""
+    """ "local" if every vehicle sent LOCAL_POSITION_NED and GPS_GLOBAL_ORIGIN, else "global"."""
     lp, org = log.series("LOCAL_POSITION_NED"), log.series("GPS_GLOBAL_ORIGIN")
     for v in vehicle_refs(mission):
         if not (np.any(lp.sysid == v.sysid) and np.any(org.sysid == v.sysid)):
@@ -126,9 +126,14 @@ def _auto_source(log: LogData, mission: Mission) -> str:
     return "local"
 
 
-def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
-                position_source: str | None = None, strategy: StrategyName | None = None,
-                Ts: float | None = None) -> Replay:
+def open_replay(
+    tlog: str | Path,
+    mission_path: str | Path | None = None,
+    *,
+    position_source: str | None = None,
+    strategy: StrategyName | None = None,
+    Ts: float | None = None,
+) -> Replay:
     """Read ``tlog`` (and summary.json beside it) and rebuild the team at the command ticks.
 
     Without summary.json the mission file is required; the mission start is then the
@@ -158,14 +163,17 @@ def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
     strategy = p.get("strategy") or strategy or c.strategy
     Ts = float(p.get("Ts_s") or Ts or c.Ts)
     if summary is None:
-        notes.append("no summary.json: strategy, Ts and weights are the mission file's; "
-                     "no re-plan times or failsafe events")
+        notes.append(
+            "no summary.json: strategy, Ts and weights are the mission file's; no re-plan times or failsafe events"
+        )
     src = position_source or (summary or {}).get("position_source") or _auto_source(log, mission)
     t = time.perf_counter()
     cmds = command_log(log, vehicle_refs(mission))
     if len(cmds) == 0:
-        raise ReplayError(f"{tlog}: no SET_ATTITUDE_TARGET to the mission's vehicles "
-                          f"(sysids {[v.sysid for v in vehicle_refs(mission)]}): nothing to replay")
+        raise ReplayError(
+            f"{tlog}: no SET_ATTITUDE_TARGET to the mission's vehicles "
+            f"(sysids {[v.sysid for v in vehicle_refs(mission)]}): nothing to replay"
+        )
     path = central_path(mission)
     grid = command_grid(path.duration, c.command_rate_hz)
     ref = desired_states(path, mission.team().offsets, math.radians(mission.spec.path.heading_deg), grid)
@@ -173,17 +181,22 @@ def open_replay(tlog: str | Path, mission_path: str | Path | None = None, *,
     records = station_records(log, cmds)
     # with the station's records the tick numbers are its own: keep a last burst that the
     # timing rule would number past the plan (a late wake-up), the records renumber it
-    ts = rebuild_states(log, mission, cmds, position_source=src,
-                        t0_unix=(summary or {}).get("mission_start_unix"),
-                        n_ticks=len(grid) - (records is None),
-                        lateness_s=(lateness or 0.0) * 1e-3, ref0=ref[0])
+    ts = rebuild_states(
+        log,
+        mission,
+        cmds,
+        position_source=src,
+        t0_unix=(summary or {}).get("mission_start_unix"),
+        n_ticks=len(grid) - (records is None),
+        lateness_s=(lateness or 0.0) * 1e-3,
+        ref0=ref[0],
+    )
     timings["states_s"] = time.perf_counter() - t
     if ts.ticks.size == 0:
         raise ReplayError(f"{tlog}: no SET_ATTITUDE_TARGET after the mission start: nothing to replay")
     if summary is None:
         notes.append(f"mission start: {ts.t0_source}")
-    return Replay(tlog, log, mission, summary, strategy, Ts, src, cmds, ts, grid, ref, notes, timings,
-                  records=records)
+    return Replay(tlog, log, mission, summary, strategy, Ts, src, cmds, ts, grid, ref, notes, timings, records=records)
 
 
 def identify(replay: Replay, use_records: bool = True) -> Identification | None:
@@ -205,17 +218,26 @@ def identify(replay: Replay, use_records: bool = True) -> Identification | None:
         d, gain = estimate_start_offset(replay.ts, replay.cmds, replay.plan, replay.mission)
         if d > 0 and gain > 0.05:
             source = replay.ts.t0_source
-            replay.ts = rebuild_states(replay.log, replay.mission, replay.cmds, position_source=replay.position_source,
-                                       t0_unix=replay.ts.t0_unix - d, n_ticks=replay.ref_t.size - 1,
-                                       ref0=replay.ref[0])
+            replay.ts = rebuild_states(
+                replay.log,
+                replay.mission,
+                replay.cmds,
+                position_source=replay.position_source,
+                t0_unix=replay.ts.t0_unix - d,
+                n_ticks=replay.ref_t.size - 1,
+                ref0=replay.ref[0],
+            )
             replay.ts.t0_source = f"{source}, moved {d * 1e3:.3f} ms earlier to reproduce the first commands"
-    idn = identify_measurements(replay.ts, replay.cmds, replay.plan, replay.mission, replay.strategy, replays,
-                                replay.Ts)
+    idn = identify_measurements(
+        replay.ts, replay.cmds, replay.plan, replay.mission, replay.strategy, replays, replay.Ts
+    )
     replay.timings["identify_s"] = time.perf_counter() - t
     replay.attempt = idn
     if idn.abandoned or (idn.checked and idn.matched < 0.5 * idn.checked):
-        replay.notes.append(f"the mission's controller reproduces only {idn.matched} of {idn.checked} "
-                            "measurement-dependent commands: kept the timing rule's measurements")
+        replay.notes.append(
+            f"the mission's controller reproduces only {idn.matched} of {idn.checked} "
+            "measurement-dependent commands: kept the timing rule's measurements"
+        )
         return None
     replay.identification = idn
     return idn
@@ -261,12 +283,18 @@ def message_rates(replay: Replay) -> list[dict[str, Any]]:
         span = float(tt[-1] - tt[0])
         gaps = np.diff(tt)
         g = int(np.argmax(gaps)) if gaps.size else 0
-        out.append({
-            "sysid": sysid, "compid": compid, "drone": drone_of.get(sysid), "message": name_of(mid),
-            "count": int(n), "rate_hz": (n - 1) / span if n > 1 and span > 0 else None,
-            "largest_gap_s": float(gaps[g]) if gaps.size else None,
-            "largest_gap_at_s": float(tt[g] - t0) if gaps.size else None,
-        })
+        out.append(
+            {
+                "sysid": sysid,
+                "compid": compid,
+                "drone": drone_of.get(sysid),
+                "message": name_of(mid),
+                "count": int(n),
+                "rate_hz": (n - 1) / span if n > 1 and span > 0 else None,
+                "largest_gap_s": float(gaps[g]) if gaps.size else None,
+                "largest_gap_at_s": float(tt[g] - t0) if gaps.size else None,
+            }
+        )
     return out
 
 
@@ -277,15 +305,29 @@ def _events(replay: Replay, rates: list[dict[str, Any]]) -> list[dict[str, Any]]
     summ = replay.summary or {}
     start = summ.get("mission_start_unix")
     for e in summ.get("events", []):
-        out.append({"source": "station", "kind": e.get("kind"), "detail": e.get("detail"),
-                    "phase": e.get("phase"), "vehicle": e.get("vehicle"),
-                    "t_s": e.get("t_s") if start else None})
+        out.append(
+            {
+                "source": "station",
+                "kind": e.get("kind"),
+                "detail": e.get("detail"),
+                "phase": e.get("phase"),
+                "vehicle": e.get("vehicle"),
+                "t_s": e.get("t_s") if start else None,
+            }
+        )
     st = replay.log.series("STATUSTEXT")
     sysids = {v.sysid: v.drone + 1 for v in vehicle_refs(replay.mission)}
     for i in np.nonzero(st["severity"] <= 4)[0]:  # MAV_SEVERITY_WARNING and worse
-        out.append({"source": "vehicle", "kind": "statustext", "vehicle": sysids.get(int(st.sysid[i])),
-                    "detail": st["text"][i].split(b"\0")[0].decode("utf-8", "replace"),
-                    "severity": int(st["severity"][i]), "t_s": float(st.time[i] - t0)})
+        out.append(
+            {
+                "source": "vehicle",
+                "kind": "statustext",
+                "vehicle": sysids.get(int(st.sysid[i])),
+                "detail": st["text"][i].split(b"\0")[0].decode("utf-8", "replace"),
+                "severity": int(st["severity"][i]),
+                "t_s": float(st.time[i] - t0),
+            }
+        )
     limit = replay.mission.spec.failsafe.link_timeout_s
     rec = replay.log.records
     for sysid, drone in sysids.items():
@@ -295,9 +337,15 @@ def _events(replay: Replay, rates: list[dict[str, Any]]) -> list[dict[str, Any]]
             continue
         gaps = np.diff(tt)
         for j in np.nonzero(gaps > limit)[0]:
-            out.append({"source": "log", "kind": "telemetry-silence", "vehicle": drone,
-                        "detail": f"no packet from sysid {sysid} for {gaps[j]:.2f} s (link timeout {limit:g} s)",
-                        "t_s": float(tt[j] - t0)})
+            out.append(
+                {
+                    "source": "log",
+                    "kind": "telemetry-silence",
+                    "vehicle": drone,
+                    "detail": f"no packet from sysid {sysid} for {gaps[j]:.2f} s (link timeout {limit:g} s)",
+                    "t_s": float(tt[j] - t0),
+                }
+            )
     return sorted(out, key=lambda e: (e["t_s"] is None, e["t_s"] or 0.0))
 
 
@@ -311,8 +359,15 @@ def _unknown_systems(replay: Replay) -> list[dict[str, Any]]:
             continue
         m = rec.sysid == s
         idx = np.nonzero(m)[0]
-        out.append({"sysid": int(s), "count": int(m.sum()), "first_message": name_of(int(rec.msgid[idx[0]])),
-                    "first_offset": int(rec.offset[idx[0]]), "last_offset": int(rec.offset[idx[-1]])})
+        out.append(
+            {
+                "sysid": int(s),
+                "count": int(m.sum()),
+                "first_message": name_of(int(rec.msgid[idx[0]])),
+                "first_offset": int(rec.offset[idx[0]]),
+                "last_offset": int(rec.offset[idx[-1]]),
+            }
+        )
     return out
 
 
@@ -327,31 +382,40 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
     t0 = m.spec.controller.tatd_start_s
     ok = np.all(np.isfinite(x[:, :, [0, 3, 6]]), axis=(1, 2))
     x, xd, tt = x[ok], xd[ok], tt[ok]
-    figs: dict[str, Any] = {"ticks_flown": int(ok.sum()), "tatd_start_s": t0,
-                            "duration_s": float(replay.ref_t[-1])}
+    figs: dict[str, Any] = {"ticks_flown": int(ok.sum()), "tatd_start_s": t0, "duration_s": float(replay.ref_t[-1])}
     u = applied_inputs(replay, fl)
     sat = saturation(replay, fl)
     if tt.size and tt[-1] - tt[0] >= t0:
-        figs.update({
-            "tatd_x_m": metrics.tatd(x, xd, tt, t0, "x"),
-            "tatd_3d_m": metrics.tatd(x, xd, tt, t0, "xyz"),
-            "tatd_3d_per_drone_m": [metrics.tatd(x[:, [i]], xd[:, [i]], tt, t0) for i in range(team.n)],
-            "formation_deviation_m": metrics.formation_deviation(x, xd, tt, t0, team),
-            "final_position_error_m": metrics.position_errors(x[-1:], xd[-1:])[0].tolist(),
-        })
+        figs.update(
+            {
+                "tatd_x_m": metrics.tatd(x, xd, tt, t0, "x"),
+                "tatd_3d_m": metrics.tatd(x, xd, tt, t0, "xyz"),
+                "tatd_3d_per_drone_m": [metrics.tatd(x[:, [i]], xd[:, [i]], tt, t0) for i in range(team.n)],
+                "formation_deviation_m": metrics.formation_deviation(x, xd, tt, t0, team),
+                "final_position_error_m": metrics.position_errors(x[-1:], xd[-1:])[0].tolist(),
+            }
+        )
     uu = np.nan_to_num(u[ok])
     if uu.shape[0] > 1:
         costs = metrics.player_costs(x, xd, uu[:-1], fl.h, team)
-        figs.update({"control_effort": metrics.control_effort(uu, fl.h).sum(axis=1).tolist(),
-                     "team_cost": float(np.dot(team.alpha, costs)), "player_costs": costs.tolist()})
+        figs.update(
+            {
+                "control_effort": metrics.control_effort(uu, fl.h).sum(axis=1).tolist(),
+                "team_cost": float(np.dot(team.alpha, costs)),
+                "player_costs": costs.tolist(),
+            }
+        )
     figs["saturated_share"] = np.mean(sat["tilt"] | sat["thrust_min"] | sat["thrust_max"], axis=0).tolist()
     summ = replay.summary or {}
     reported = summ.get("figures") or {}
     agreement = {}
     for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
         if key in reported and key in figs:
-            agreement[key] = {"replay": figs[key], "summary": reported[key],
-                              "relative_difference": figs[key] / reported[key] - 1 if reported[key] else None}
+            agreement[key] = {
+                "replay": figs[key],
+                "summary": reported[key],
+                "relative_difference": figs[key] / reported[key] - 1 if reported[key] else None,
+            }
     replans = summ.get("replans") or []
     seen = {e["measured_tick"]: e for e in (replay.identification.replans if replay.identification else [])}
     rp = [dict(e, in_force_tick=seen.get(e["measured_tick"], {}).get("in_force_tick")) for e in replans]
@@ -361,41 +425,67 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
     ts = replay.ts
     report = {
         "log": {
-            "path": str(replay.tlog), "bytes": len(scan.data), "records": scan.n_records,
+            "path": str(replay.tlog),
+            "bytes": len(scan.data),
+            "records": scan.n_records,
             "skipped_bytes": scan.skipped_bytes,
-            "skipped": [{"offset": r.offset, "length": r.length, "reason": r.reason,
-                         "after_time_s": (r.after_time - ts.t0_unix) if r.after_time is not None else None}
-                        for r in scan.skipped],
+            "skipped": [
+                {
+                    "offset": r.offset,
+                    "length": r.length,
+                    "reason": r.reason,
+                    "after_time_s": (r.after_time - ts.t0_unix) if r.after_time is not None else None,
+                }
+                for r in scan.skipped
+            ],
             "unverified_records": int(scan.unverified.sum()),
             "signed_records": int(replay.log.records.signed.sum()),
             "unknown_systems": _unknown_systems(replay),
         },
         "mission": {
-            "name": m.spec.name, "strategy": replay.strategy, "Ts_s": replay.Ts,
-            "position_source": replay.position_source, "mission_start_unix": ts.t0_unix,
-            "mission_start_source": ts.t0_source, "command_rate_hz": 1.0 / fl.h,
-            "bursts": int(ts.ticks.size), "lead_in_bursts": ts.level_bursts, "repeated_ticks": ts.repeated,
+            "name": m.spec.name,
+            "strategy": replay.strategy,
+            "Ts_s": replay.Ts,
+            "position_source": replay.position_source,
+            "mission_start_unix": ts.t0_unix,
+            "mission_start_source": ts.t0_source,
+            "command_rate_hz": 1.0 / fl.h,
+            "bursts": int(ts.ticks.size),
+            "lead_in_bursts": ts.level_bursts,
+            "repeated_ticks": ts.repeated,
             "bursts_after_plan_end": ts.after_bursts,
             "ticks_skipped": int(ticks[-1] + 1 - ticks.size) if ticks.size else 0,
-            "held_samples": int(fl.held.sum()), "typical_send_delay_ms": ts.compute_s * 1e3,
+            "held_samples": int(fl.held.sum()),
+            "typical_send_delay_ms": ts.compute_s * 1e3,
         },
         "figures": figs,
         "summary_figures": reported,
         "agreement": agreement,
-        "saturation": {k: {"share_per_drone": np.mean(v, axis=0).tolist(), "ticks": int(np.any(v, axis=1).sum())}
-                       for k, v in sat.items()},
-        "replans": {"events": rp, "count": len(rp), "compute_ms_max": max(cms) if cms else None,
-                    "compute_ms_mean": float(np.mean(cms)) if cms else None,
-                    "late": int(sum(bool(e.get("late")) for e in replans))},
+        "saturation": {
+            k: {"share_per_drone": np.mean(v, axis=0).tolist(), "ticks": int(np.any(v, axis=1).sum())}
+            for k, v in sat.items()
+        },
+        "replans": {
+            "events": rp,
+            "count": len(rp),
+            "compute_ms_max": max(cms) if cms else None,
+            "compute_ms_mean": float(np.mean(cms)) if cms else None,
+            "late": int(sum(bool(e.get("late")) for e in replans)),
+        },
         "message_rates": rates,
         "events": _events(replay, rates),
         "notes": list(replay.notes),
     }
     if replay.identification is not None:
         idn = replay.identification
-        report["identification"] = {"source": idn.source, "ticks_checked": idn.checked, "reproduced": idn.matched,
-                                    "reproduced_by_timing_rule": idn.matched_by_timing,
-                                    "samples_replaced": int(idn.changed.sum()), "ticks_renumbered": idn.retimed}
+        report["identification"] = {
+            "source": idn.source,
+            "ticks_checked": idn.checked,
+            "reproduced": idn.matched,
+            "reproduced_by_timing_rule": idn.matched_by_timing,
+            "samples_replaced": int(idn.changed.sum()),
+            "ticks_renumbered": idn.retimed,
+        }
     if rerun is not None:
         report["rerun"] = rerun.to_json()
     replay.timings["report_s"] = time.perf_counter() - t
@@ -464,14 +554,19 @@ def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
         ax.plot(rr.t, rr.rerun[:, drone, j], "--", lw=1.0, label="re-run")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-        axs[3].semilogy(rr.t, np.maximum(np.abs(rr.rerun[:, drone, j] - rr.logged[:, drone, j]), 1e-9), lw=0.8,
-                        label=name.split()[0])
+        axs[3].semilogy(
+            rr.t,
+            np.maximum(np.abs(rr.rerun[:, drone, j] - rr.logged[:, drone, j]), 1e-9),
+            lw=0.8,
+            label=name.split()[0],
+        )
     axs[3].set_ylabel("|re-run - logged|")
     axs[3].grid(alpha=0.3, which="both")
     axs[3].legend(fontsize=7)
     axs[0].legend(fontsize=8)
-    axs[0].set_title(f"drone {drone + 1}: logged vs re-run commands ({rr.parameters['strategy']}, "
-                     f"Ts {rr.parameters['Ts_s']:g} s)")
+    axs[0].set_title(
+        f"drone {drone + 1}: logged vs re-run commands ({rr.parameters['strategy']}, Ts {rr.parameters['Ts_s']:g} s)"
+    )
     axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -484,8 +579,9 @@ def _diverges(first_s: float | None) -> str:
     return _fmt(first_s, "8.2f") + " s" if first_s is not None else "never"
 
 
-def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None) -> dict[str,
-                                                                                                              Path]:
+def write_report(
+    replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None
+) -> dict[str, Path]:
     """Write metrics.json (the whole report) and the plots into ``out``; return the files."""
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
@@ -504,10 +600,16 @@ def write_report(replay: Replay, report: dict[str, Any], out: Path, rerun: Rerun
         window = (0.0, min(10.0, float(t[-1])))
         child.append(("xy", out / "xy_paths.png", lambda p: plots.plot_xy(x, xd, p, title)))
         parent += [
-            ("x_full", out / "drone1_x.png",
-             lambda p: plots.plot_drone_x(t, x, xd, p, title="drone 1 x(t): whole mission")),
-            ("x_start", out / "drone1_x_start.png",
-             lambda p: plots.plot_drone_x(t, x, xd, p, window=window, title="drone 1 x(t): start")),
+            (
+                "x_full",
+                out / "drone1_x.png",
+                lambda p: plots.plot_drone_x(t, x, xd, p, title="drone 1 x(t): whole mission"),
+            ),
+            (
+                "x_start",
+                out / "drone1_x_start.png",
+                lambda p: plots.plot_drone_x(t, x, xd, p, window=window, title="drone 1 x(t): start"),
+            ),
             ("formation", out / "formation_error.png", lambda p: plots.plot_formation_error(t, x, xd, team, p)),
         ]
     ev = report["replans"]["events"]
@@ -523,8 +625,9 @@ PLOT_CHILD_TIMEOUT_S = 300.0
 """Longest wait for the forked plotting child before the parent draws its plots itself."""
 
 
-def _draw_on_two_processes(parent: list[tuple[str, Path, Callable[[Path], Path]]],
-                           child: list[tuple[str, Path, Callable[[Path], Path]]]) -> dict[str, Path]:
+def _draw_on_two_processes(
+    parent: list[tuple[str, Path, Callable[[Path], Path]]], child: list[tuple[str, Path, Callable[[Path], Path]]]
+) -> dict[str, Path]:
     """Draw ``parent``'s plots (key, file, drawing) here and ``child``'s in a forked child at
     the same time (each figure is independent, and matplotlib is imported already, so the
     child draws at once). Exit status 0: the child wrote all of its files. A child that
@@ -577,51 +680,71 @@ def summary_table(report: dict[str, Any]) -> str:
     """The text ``gcs replay`` prints."""
     L: list[str] = []
     lg, ms, fg = report["log"], report["mission"], report["figures"]
-    L.append(f"log {lg['path']}: {lg['records']} records, {lg['bytes']} bytes"
-             + (f", {lg['skipped_bytes']} bytes skipped in {len(lg['skipped'])} region(s)" if lg["skipped"] else ""))
+    L.append(
+        f"log {lg['path']}: {lg['records']} records, {lg['bytes']} bytes"
+        + (f", {lg['skipped_bytes']} bytes skipped in {len(lg['skipped'])} region(s)" if lg["skipped"] else "")
+    )
     for r in lg["skipped"][:10]:
-        L.append(f"  skipped {r['length']} bytes at offset {r['offset']} ({r['reason']}"
-                 + (f", after t = {r['after_time_s']:.2f} s)" if r["after_time_s"] is not None else ")"))
+        L.append(
+            f"  skipped {r['length']} bytes at offset {r['offset']} ({r['reason']}"
+            + (f", after t = {r['after_time_s']:.2f} s)" if r["after_time_s"] is not None else ")")
+        )
     for u in lg["unknown_systems"]:
-        L.append(f"  unknown system {u['sysid']}: {u['count']} packets (first {u['first_message']} "
-                 f"at offset {u['first_offset']}), not used")
-    L.append(f"mission {ms['name']}: {ms['strategy']} (Ts {ms['Ts_s']:g} s), positions {ms['position_source']}, "
-             f"{fg['ticks_flown']} ticks flown ({ms['ticks_skipped']} skipped, {ms['repeated_ticks']} repeated), "
-             f"start from {ms['mission_start_source']}")
+        L.append(
+            f"  unknown system {u['sysid']}: {u['count']} packets (first {u['first_message']} "
+            f"at offset {u['first_offset']}), not used"
+        )
+    L.append(
+        f"mission {ms['name']}: {ms['strategy']} (Ts {ms['Ts_s']:g} s), positions {ms['position_source']}, "
+        f"{fg['ticks_flown']} ticks flown ({ms['ticks_skipped']} skipped, {ms['repeated_ticks']} repeated), "
+        f"start from {ms['mission_start_source']}"
+    )
     if "tatd_3d_m" in fg:
-        L.append(f"  TATD (from {fg['tatd_start_s']:g} s)  x-only {fg['tatd_x_m']:.6g} m   3-D {fg['tatd_3d_m']:.6g} m"
-                 f"   formation deviation {fg['formation_deviation_m']:.4g} m")
+        L.append(
+            f"  TATD (from {fg['tatd_start_s']:g} s)  x-only {fg['tatd_x_m']:.6g} m   3-D {fg['tatd_3d_m']:.6g} m"
+            f"   formation deviation {fg['formation_deviation_m']:.4g} m"
+        )
     for key, a in report["agreement"].items():
         rel = a["relative_difference"]
-        L.append(f"  {key}: replay {a['replay']:.6g} vs summary {a['summary']:.6g}"
-                 + (f" ({rel:+.2e} relative)" if rel is not None else ""))
+        L.append(
+            f"  {key}: replay {a['replay']:.6g} vs summary {a['summary']:.6g}"
+            + (f" ({rel:+.2e} relative)" if rel is not None else "")
+        )
     if "identification" in report:
         i = report["identification"]
-        L.append(f"  measurements: {i['reproduced']}/{i['ticks_checked']} command-dependent ticks reproduced "
-                 f"({i['reproduced_by_timing_rule']} by the timing rule alone, {i['samples_replaced']} samples "
-                 f"re-identified, {i['ticks_renumbered']} ticks renumbered)")
+        L.append(
+            f"  measurements: {i['reproduced']}/{i['ticks_checked']} command-dependent ticks reproduced "
+            f"({i['reproduced_by_timing_rule']} by the timing rule alone, {i['samples_replaced']} samples "
+            f"re-identified, {i['ticks_renumbered']} ticks renumbered)"
+        )
     L.append("")
     L.append(f"{'drone':>5} {'TATD 3-D m':>11} {'saturated':>9} {'tilt':>7} {'T min':>7} {'T max':>7}")
     per = fg.get("tatd_3d_per_drone_m") or [None] * len(fg["saturated_share"])
     sat = report["saturation"]
     for i, s in enumerate(fg["saturated_share"]):
-        L.append(f"{i + 1:>5} {_fmt(per[i], '11.4g'):>11} {100 * s:8.1f}% "
-                 f"{100 * sat['tilt']['share_per_drone'][i]:6.1f}% "
-                 f"{100 * sat['thrust_min']['share_per_drone'][i]:6.1f}% "
-                 f"{100 * sat['thrust_max']['share_per_drone'][i]:6.1f}%")
+        L.append(
+            f"{i + 1:>5} {_fmt(per[i], '11.4g'):>11} {100 * s:8.1f}% "
+            f"{100 * sat['tilt']['share_per_drone'][i]:6.1f}% "
+            f"{100 * sat['thrust_min']['share_per_drone'][i]:6.1f}% "
+            f"{100 * sat['thrust_max']['share_per_drone'][i]:6.1f}%"
+        )
     rp = report["replans"]
     if rp["count"]:
-        L.append(f"re-plans {rp['count']}: compute mean {rp['compute_ms_mean']:.1f} ms, "
-                 f"max {rp['compute_ms_max']:.1f} ms, late {rp['late']}")
+        L.append(
+            f"re-plans {rp['count']}: compute mean {rp['compute_ms_mean']:.1f} ms, "
+            f"max {rp['compute_ms_max']:.1f} ms, late {rp['late']}"
+        )
     L.append("")
     L.append("message rates (every type in metrics.json); t from the mission start")
     L.append(f"{'sysid':>5} {'drone':>5} {'message':<22} {'count':>7} {'rate Hz':>8} {'max gap s':>9} {'at t s':>8}")
     for r in report["message_rates"]:
         if r["message"] not in _TABLE_TYPES:
             continue
-        L.append(f"{r['sysid']:>5} {_fmt(r['drone'], 'd') if r['drone'] else '-':>5} {r['message']:<22} "
-                 f"{r['count']:>7} {_fmt(r['rate_hz'], '8.2f'):>8} {_fmt(r['largest_gap_s'], '9.3f'):>9} "
-                 f"{_fmt(r['largest_gap_at_s'], '8.2f'):>8}")
+        L.append(
+            f"{r['sysid']:>5} {_fmt(r['drone'], 'd') if r['drone'] else '-':>5} {r['message']:<22} "
+            f"{r['count']:>7} {_fmt(r['rate_hz'], '8.2f'):>8} {_fmt(r['largest_gap_s'], '9.3f'):>9} "
+            f"{_fmt(r['largest_gap_at_s'], '8.2f'):>8}"
+        )
     if report["events"]:
         L.append("")
         L.append("events:")
@@ -632,15 +755,21 @@ def summary_table(report: dict[str, Any]) -> str:
         rr = report["rerun"]
         p = rr["parameters"]
         L.append("")
-        L.append(f"re-run ({p['strategy']}, Ts {p['Ts_s']:g} s{', ' + json.dumps(p['updates']) if p['updates'] else ''}"
-                 f"{', the flight own parameters' if rr['same_as_flight'] else ''}): re-run minus logged commands")
-        L.append(f"{'drone':>5} {'RMS roll':>10} {'RMS pitch':>10} {'RMS thr':>10} {'RMS yaw':>10} "
-                 f"{'max roll':>10} {'max pitch':>10} {'max thr':>10} {'reprod.':>8} {'diverges':>9}")
+        L.append(
+            f"re-run ({p['strategy']}, Ts {p['Ts_s']:g} s{', ' + json.dumps(p['updates']) if p['updates'] else ''}"
+            f"{', the flight own parameters' if rr['same_as_flight'] else ''}): re-run minus logged commands"
+        )
+        L.append(
+            f"{'drone':>5} {'RMS roll':>10} {'RMS pitch':>10} {'RMS thr':>10} {'RMS yaw':>10} "
+            f"{'max roll':>10} {'max pitch':>10} {'max thr':>10} {'reprod.':>8} {'diverges':>9}"
+        )
         for v in rr["vehicles"]:
-            L.append(f"{v['drone']:>5} {v['rms']['roll']:10.3g} {v['rms']['pitch']:10.3g} {v['rms']['thrust']:10.3g} "
-                     f"{v['rms']['yaw']:10.3g} {v['max']['roll']:10.3g} {v['max']['pitch']:10.3g} "
-                     f"{v['max']['thrust']:10.3g} {100 * v['reproduced_share']:7.1f}% "
-                     + f"{_diverges(v['first_divergence_s']):>9}")
+            L.append(
+                f"{v['drone']:>5} {v['rms']['roll']:10.3g} {v['rms']['pitch']:10.3g} {v['rms']['thrust']:10.3g} "
+                f"{v['rms']['yaw']:10.3g} {v['max']['roll']:10.3g} {v['max']['pitch']:10.3g} "
+                f"{v['max']['thrust']:10.3g} {100 * v['reproduced_share']:7.1f}% "
+                + f"{_diverges(v['first_divergence_s']):>9}"
+            )
     for n in report["notes"]:
         L.append(f"note: {n}")
     return "\n".join(L)

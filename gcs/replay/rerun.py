@@ -46,8 +46,15 @@ from ..station.controller import FlightController
 from ..strategy import Plan, predict
 from .states import Advance, CommandLog, TickStates
 
-__all__ = ["CommandShape", "RerunResult", "VehicleDiff", "attitude_commands", "identify_measurements",
-           "logged_commands", "rerun"]
+__all__ = [
+    "CommandShape",
+    "RerunResult",
+    "VehicleDiff",
+    "attitude_commands",
+    "identify_measurements",
+    "logged_commands",
+    "rerun",
+]
 
 MATCH_TOL = 5e-5
 """Largest |difference| (rad; normalized thrust) for a command to count as reproduced: float32
@@ -94,15 +101,22 @@ class CommandShape:
         """The mission's per-drone constants."""
         models, maps, lims = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
         a = lambda vals: np.array(vals, dtype=float)  # noqa: E731
-        return cls(a([m.g for m in models]), a([m.mass for m in models]), a([t.hover for t in maps]),
-                   a([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)]),
-                   np.array([t.tilt_compensation for t in maps], dtype=bool), a([lim.max_tilt for lim in lims]),
-                   a([lim.max_yaw_rate for lim in lims]), a([lim.thrust_min for lim in lims]),
-                   a([lim.thrust_max for lim in lims]))
+        return cls(
+            a([m.g for m in models]),
+            a([m.mass for m in models]),
+            a([t.hover for t in maps]),
+            a([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)]),
+            np.array([t.tilt_compensation for t in maps], dtype=bool),
+            a([lim.max_tilt for lim in lims]),
+            a([lim.max_yaw_rate for lim in lims]),
+            a([lim.thrust_min for lim in lims]),
+            a([lim.thrust_max for lim in lims]),
+        )
 
 
-def attitude_commands(u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.ndarray,
-                      shape: CommandShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def attitude_commands(
+    u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.ndarray, shape: CommandShape
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """docs/method.md §7 for many commands at once: the vectorized twin of
     :func:`gcs.mavlink.frames.build_attitude_command`.
 
@@ -233,8 +247,9 @@ class _TickModel:
         q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[:, 8], self.shape)
         return _wire(q, T)
 
-    def after_replan(self, k_meas: int, k_switch: int, X: np.ndarray, old: Any, ks: list[int], Xk: np.ndarray,
-                     psi_prev: np.ndarray) -> np.ndarray:
+    def after_replan(
+        self, k_meas: int, k_switch: int, X: np.ndarray, old: Any, ks: list[int], Xk: np.ndarray, psi_prev: np.ndarray
+    ) -> np.ndarray:
         """Commands at ticks ``ks`` (increasing, >= k_switch) of the plan re-predicted from
         the state X measured at k_meas, as FlightController.replan and predict compute
         them; ``Xk`` (len(ks), N, 10) are the states measured at those ticks (their
@@ -257,8 +272,9 @@ class _TickModel:
         return np.stack(out)
 
 
-def _greedy(X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray,
-            passes: int = 3) -> tuple[np.ndarray, bool]:
+def _greedy(
+    X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray, passes: int = 3
+) -> tuple[np.ndarray, bool]:
     """Coordinate search over each vehicle's candidate states to reproduce ``logged``."""
     X = X.copy()
     err = _mismatch(evaluate(X), logged)
@@ -284,8 +300,16 @@ def _greedy(X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.nd
     return X, bool(np.all(err < MATCH_TOL))
 
 
-def _search(X: np.ndarray, common: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray,
-            extra: tuple[np.ndarray, ...] = (), rank: Any = None, greedy: bool = True) -> tuple[np.ndarray, bool]:
+def _search(
+    X: np.ndarray,
+    common: np.ndarray,
+    cands: list[np.ndarray],
+    evaluate: Any,
+    logged: np.ndarray,
+    extra: tuple[np.ndarray, ...] = (),
+    rank: Any = None,
+    greedy: bool = True,
+) -> tuple[np.ndarray, bool]:
     """Team state that reproduces ``logged``: the given X, then ``extra`` states, then
     the whole team measured at one common instant (``common``, (T, N, 10), newest
     first; the station measures every vehicle at once); if none reproduces the
@@ -314,8 +338,9 @@ def _search(X: np.ndarray, common: np.ndarray, cands: list[np.ndarray], evaluate
     return Y, ok
 
 
-def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None,
-                        depth: int = N_CANDIDATES) -> np.ndarray:
+def _common_time_states(
+    ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None, depth: int = N_CANDIDATES
+) -> np.ndarray:
     """(T, N, 11) team samples at each recent telemetry arrival instant before the burst
     of entry ``upto`` (default f), newest first; headings wrapped as at entry f."""
     g = f if upto is None else upto
@@ -327,12 +352,18 @@ def _common_time_states(ts: TickStates, f: int, extra_time: float | None = None,
     if not times:
         return np.zeros((0,) + ts.raw.shape[1:])
     tt = np.array(sorted(times, reverse=True))
-    return np.stack([tr.state(np.full(tt.size, ts.cut[g]), tt, np.full(tt.size, ts.psi_center[f, i]), True)[0]
-                     for i, tr in enumerate(ts.tracks)], axis=1)
+    return np.stack(
+        [
+            tr.state(np.full(tt.size, ts.cut[g]), tt, np.full(tt.size, ts.psi_center[f, i]), True)[0]
+            for i, tr in enumerate(ts.tracks)
+        ],
+        axis=1,
+    )
 
 
-def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None,
-                depth: int = N_CANDIDATES) -> list[np.ndarray]:
+def _candidates(
+    ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None, depth: int = N_CANDIDATES
+) -> list[np.ndarray]:
     """Each vehicle's candidate samples (M, 11) at entry f: its last ones before the
     burst of entry ``upto`` (default f), newest first."""
     g = f if upto is None else upto
@@ -344,14 +375,22 @@ def _candidates(ts: TickStates, f: int, extra_time: float | None = None, upto: i
         if not times:
             out.append(np.zeros((0, 11)))
             continue
-        xs, ok = tr.state(np.full(len(times), ts.cut[g]), np.array(times), np.full(len(times), ts.psi_center[f, i]),
-                          True)
+        xs, ok = tr.state(
+            np.full(len(times), ts.cut[g]), np.array(times), np.full(len(times), ts.psi_center[f, i]), True
+        )
         out.append(xs[ok])
     return out
 
 
-def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, strategy: StrategyName,
-                          replans: list[dict] | None, Ts: float) -> Identification:
+def identify_measurements(
+    ts: TickStates,
+    cmds: CommandLog,
+    plan: Plan,
+    mission: Mission,
+    strategy: StrategyName,
+    replans: list[dict] | None,
+    Ts: float,
+) -> Identification:
     """Resolve which telemetry samples the station used, how it turned them into its
     measurement (advanced to the tick time or not, :class:`gcs.replay.states.Advance`)
     and which tick number it gave each burst (see the module docstring), with the
@@ -379,9 +418,16 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
     def bounds(f: int) -> tuple[int, int]:
         return (int(ticks[f - 1]) if f else 0), (int(ts.ticks[f + 1]) if f + 1 < F else n_ticks - 1)
 
-    def resolve(f: int, make_eval: Any, cands_time: float | None = None, tick_free: bool = True,
-                target: int | None = None, upto: int | None = None, span: np.ndarray | None = None,
-                rank: Any = None) -> bool:
+    def resolve(
+        f: int,
+        make_eval: Any,
+        cands_time: float | None = None,
+        tick_free: bool = True,
+        target: int | None = None,
+        upto: int | None = None,
+        span: np.ndarray | None = None,
+        rank: Any = None,
+    ) -> bool:
         """Identify the samples of entry ``target`` (default f) from the commands of entry
         f (or of the entries ``span``), among the telemetry received before the burst of
         entry ``upto`` (default target). ``make_eval(k)`` gives samples -> commands at tick k.
@@ -391,8 +437,9 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
         k = int(ticks[f])
         counts["checked"] += 1
         lo, hi = bounds(f)
-        doubtful = tick_free and ((f > 0 and k - int(ticks[f - 1]) != 1)
-                                  or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1))
+        doubtful = tick_free and (
+            (f > 0 and k - int(ticks[f - 1]) != 1) or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1)
+        )
         if doubtful:  # next to a skipped or repeated tick the number itself is uncertain: take the best
             best = None
             for depth in _DEPTHS:
@@ -452,15 +499,19 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
     if closed:
         adv.enabled = _closed_loop_model(ts, plan, model, adv, logged)
         for f in range(F):
-            resolve(f, lambda k, f=f: (lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f])),
-                    float(ts.measured_time[f - 1]) if f else None)
+            resolve(
+                f,
+                lambda k, f=f: lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f]),
+                float(ts.measured_time[f - 1]) if f else None,
+            )
             U[f] = plan.command(int(ticks[f]), meas(R[f], int(ticks[f]), f))
             if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
                 abandoned = True  # these are not this controller's commands: searching every tick is pointless
                 break
     else:
-        ctl = FlightController(plan, strategy, period, knows,
-                               blend_ticks=round(mission.spec.controller.switch_blend_s / plan.h))
+        ctl = FlightController(
+            plan, strategy, period, knows, blend_ticks=round(mission.spec.controller.switch_blend_s / plan.h)
+        )
         x0, x0_time, ok0, timing0 = _identify_start(ts, cmds, plan, shape, logged, knows)
         counts["checked"] += 1
         counts["matched"] += int(ok0)
@@ -476,10 +527,11 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             k = int(ticks[f])
             pend, pred = ctl.pending, ctl.prediction
             if pend is not None and pend_info is not None and k >= pend.k0:
-                still_old = (np.all(_mismatch(model.open_command(pred, k, ts.x[f], ts.psi_center[f]), logged[f])
-                                    < MATCH_TOL)
-                             and not np.all(_mismatch(model.open_command(pend, k, ts.x[f], ts.psi_center[f]),
-                                                      logged[f]) < MATCH_TOL))
+                still_old = np.all(
+                    _mismatch(model.open_command(pred, k, ts.x[f], ts.psi_center[f]), logged[f]) < MATCH_TOL
+                ) and not np.all(
+                    _mismatch(model.open_command(pend, k, ts.x[f], ts.psi_center[f]), logged[f]) < MATCH_TOL
+                )
                 if not still_old:  # the new plan is in force from this tick: check its measurement
                     m, sw, fm = pend_info
                     span = np.arange(f, min(f + _SPAN, F))
@@ -491,15 +543,18 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                     def snap(Y: np.ndarray, m: int = m, fm: int = fm) -> np.ndarray:
                         return meas(Y, m, fm)
 
-                    def rank(Y: np.ndarray, m: int = m, sw: int = sw, old: Any = pred, kl: list = kl,
-                             long: np.ndarray = long) -> float:
+                    def rank(
+                        Y: np.ndarray, m: int = m, sw: int = sw, old: Any = pred, kl: list = kl, long: np.ndarray = long
+                    ) -> float:
                         """Sum of command errors up to the next re-plan (the longer, the sharper)."""
-                        e = _mismatch(model.after_replan(m, sw, snap(Y), old, kl, ts.x[long], ts.psi_center[long]),
-                                      logged[long])
+                        e = _mismatch(
+                            model.after_replan(m, sw, snap(Y), old, kl, ts.x[long], ts.psi_center[long]), logged[long]
+                        )
                         return float(np.sum(e))
 
-                    def make(k2: int, m: int = m, sw: int = sw, old: Any = pred, ks: list = ks,
-                             span: np.ndarray = span) -> Any:
+                    def make(
+                        k2: int, m: int = m, sw: int = sw, old: Any = pred, ks: list = ks, span: np.ndarray = span
+                    ) -> Any:
                         return lambda Y: model.after_replan(m, sw, snap(Y), old, ks, ts.x[span], ts.psi_center[span])
 
                     saved, saved_changed = R[fm].copy(), changed[fm].copy()
@@ -508,8 +563,9 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                         adv.enabled = not adv.enabled
                         R[fm] = saved
                         counts["checked"] -= 1
-                        if not resolve(f, make, tick_free=False, target=fm, upto=min(fm + 1, F - 1), span=span,
-                                       rank=rank):
+                        if not resolve(
+                            f, make, tick_free=False, target=fm, upto=min(fm + 1, F - 1), span=span, rank=rank
+                        ):
                             adv.enabled = not adv.enabled
                     first_replan = False
                     replan_x[m] = snap(R[fm])  # the worker's snapshot; the tick's own samples stay
@@ -521,9 +577,11 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
                     pend_info = None
             pred_now = ctl.prediction
             assert pred_now is not None  # an open-loop controller, started above
-            resolve(f, lambda k2, f=f, p=pred_now: (lambda Y: model.open_command(p, k2, meas(Y, k2, f),
-                                                                                 ts.psi_center[f])),
-                    tick_free=False)  # only the heading matters here
+            resolve(
+                f,
+                lambda k2, f=f, p=pred_now: lambda Y: model.open_command(p, k2, meas(Y, k2, f), ts.psi_center[f]),
+                tick_free=False,
+            )  # only the heading matters here
             U[f] = pred_now.command(k)
             if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
                 abandoned = True  # not this controller's commands (another strategy?): stop searching
@@ -531,17 +589,34 @@ def identify_measurements(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
             last_of_tick = f + 1 == F or int(ts.ticks[f + 1]) > k
             for sw in events.get(k, []) if last_of_tick else []:
                 if pend_info is not None:  # an earlier plan never took over: keep the newest
-                    installed.append({"measured_tick": pend_info[0], "switch_tick": pend_info[1],
-                                      "in_force_tick": None})
+                    installed.append(
+                        {"measured_tick": pend_info[0], "switch_tick": pend_info[1], "in_force_tick": None}
+                    )
                 ctl.replan(k, meas(R[f], k, f), sw, _tick_before(sw))
                 pend_info = (k, sw, f)
     X = np.stack([meas(R[f], int(ticks[f]), f) for f in range(F)]) if F else np.zeros((0, N, 10))
-    return Identification(R, X, U, ticks, changed, counts["retimed"], counts["checked"], counts["matched"],
-                          counts["timing"], adv.enabled, x0, x0_time, installed, replan_x, abandoned)
+    return Identification(
+        R,
+        X,
+        U,
+        ticks,
+        changed,
+        counts["retimed"],
+        counts["checked"],
+        counts["matched"],
+        counts["timing"],
+        adv.enabled,
+        x0,
+        x0_time,
+        installed,
+        replan_x,
+        abandoned,
+    )
 
 
-def _closed_loop_model(ts: TickStates, plan: Plan, model: _TickModel, adv: Advance, logged: np.ndarray,
-                       n: int = 30) -> bool:
+def _closed_loop_model(
+    ts: TickStates, plan: Plan, model: _TickModel, adv: Advance, logged: np.ndarray, n: int = 30
+) -> bool:
     """Whether the first ``n`` closed-loop commands are reproduced better with the
     measurement advanced to the tick time (the station since that change) than without."""
     score = {}
@@ -561,8 +636,9 @@ def _closed_loop_model(ts: TickStates, plan: Plan, model: _TickModel, adv: Advan
     return score[True] >= score[False]
 
 
-def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 100,
-                          max_s: float = 0.005) -> tuple[float, float]:
+def estimate_start_offset(
+    ts: TickStates, cmds: CommandLog, plan: Plan, mission: Mission, n: int = 100, max_s: float = 0.005
+) -> tuple[float, float]:
     """For a closed-loop log whose mission start was taken from its first command burst:
     how long before that burst (s, 0..``max_s``) tick 0 began, found as the start that
     best reproduces the first ``n`` commands (the station advances every measurement to
@@ -594,8 +670,9 @@ def estimate_start_offset(ts: TickStates, cmds: CommandLog, plan: Plan, mission:
     return best, score(best)[1] - score(0.0)[1]
 
 
-def _identify_start(ts: TickStates, cmds: CommandLog, plan: Plan, shape: CommandShape,
-                    logged: np.ndarray, knows: bool = True) -> tuple[np.ndarray, float | None, bool, bool]:
+def _identify_start(
+    ts: TickStates, cmds: CommandLog, plan: Plan, shape: CommandShape, logged: np.ndarray, knows: bool = True
+) -> tuple[np.ndarray, float | None, bool, bool]:
     """The open-loop hand-over measurement (the plain latest samples, not advanced): the
     team state at the instant (in the two seconds before tick 0) whose first predicted
     commands reproduce the logged ones. Returns (x0 (N, 10), its time, reproduced,
@@ -618,12 +695,23 @@ def _identify_start(ts: TickStates, cmds: CommandLog, plan: Plan, shape: Command
         return X0, float(ts.measured_time[0]), True, True
     cut = int(ts.cut[0])
     t_hi = float(ts.burst_time[0])
-    times = np.unique(np.concatenate([tr._tel_time[(tr._tel_index < cut) & (tr._tel_time <= t_hi)
-                                                   & (tr._tel_time >= t_hi - 2.0)] for tr in ts.tracks]))
+    times = np.unique(
+        np.concatenate(
+            [
+                tr._tel_time[(tr._tel_index < cut) & (tr._tel_time <= t_hi) & (tr._tel_time >= t_hi - 2.0)]
+                for tr in ts.tracks
+            ]
+        )
+    )
     if times.size == 0:
         return X0, None, False, False
-    states = np.stack([tr.state(np.full(times.size, cut), times, np.full(times.size, ts.psi_center[0, i]))[0]
-                       for i, tr in enumerate(ts.tracks)], axis=1)  # (T, N, 10)
+    states = np.stack(
+        [
+            tr.state(np.full(times.size, cut), times, np.full(times.size, ts.psi_center[0, i]))[0]
+            for i, tr in enumerate(ts.tracks)
+        ],
+        axis=1,
+    )  # (T, N, 10)
     best, best_sc, best_t = X0, np.inf, None
     for j in range(times.size):
         if not np.all(np.isfinite(states[j])):
@@ -632,7 +720,7 @@ def _identify_start(ts: TickStates, cmds: CommandLog, plan: Plan, shape: Command
         if sc < best_sc:
             best, best_sc, best_t = states[j], sc, float(times[j])
     j = int(np.searchsorted(times, best_t)) if best_t is not None else 0
-    cands = [states[max(j - 4, 0):j + 5, i] for i in range(states.shape[1])]
+    cands = [states[max(j - 4, 0) : j + 5, i] for i in range(states.shape[1])]
     Y, ok = _greedy(best, cands, ev, lg)
     return Y, best_t, ok, False
 
@@ -686,12 +774,25 @@ class RerunResult:
             "ticks_compared": int(self.ticks.size),
             "match_tol": MATCH_TOL,
             "divergence_tol": DIVERGE_TOL,
-            "vehicles": [{"drone": v.drone, "rms": v.rms, "max": v.max, "first_divergence_s": v.first_divergence_s,
-                          "reproduced_share": v.reproduced_share} for v in self.vehicles],
-            "identification": {"source": idn.source, "ticks_checked": idn.checked, "reproduced": idn.matched,
-                               "reproduced_by_timing_rule": idn.matched_by_timing,
-                               "samples_replaced": int(idn.changed.sum()), "ticks_renumbered": idn.retimed,
-                               "start_time_unix": idn.x0_time},
+            "vehicles": [
+                {
+                    "drone": v.drone,
+                    "rms": v.rms,
+                    "max": v.max,
+                    "first_divergence_s": v.first_divergence_s,
+                    "reproduced_share": v.reproduced_share,
+                }
+                for v in self.vehicles
+            ],
+            "identification": {
+                "source": idn.source,
+                "ticks_checked": idn.checked,
+                "reproduced": idn.matched,
+                "reproduced_by_timing_rule": idn.matched_by_timing,
+                "samples_replaced": int(idn.changed.sum()),
+                "ticks_renumbered": idn.retimed,
+                "start_time_unix": idn.x0_time,
+            },
             "replans": self.replans,
         }
 
@@ -719,18 +820,33 @@ def flight_mission(mission: Mission, summary: dict | None) -> Mission:
         return mission
     p = summary.get("parameters", {})
     upd: dict[str, Any] = {"controller": {}, "team": {}}
-    for key, (sec, name) in {"design": ("controller", "design"), "command_rate_hz": ("controller", "command_rate_hz"),
-                             "predictor_knows_protection": ("controller", "predictor_knows_protection"),
-                             "alpha": ("team", "alpha"), "R": ("team", "R"), "leader": ("team", "leader")}.items():
+    for key, (sec, name) in {
+        "design": ("controller", "design"),
+        "command_rate_hz": ("controller", "command_rate_hz"),
+        "predictor_knows_protection": ("controller", "predictor_knows_protection"),
+        "alpha": ("team", "alpha"),
+        "R": ("team", "R"),
+        "leader": ("team", "leader"),
+    }.items():
         if key in p and p[key] is not None:
             upd[sec][name] = p[key]
     return mission.with_updates({k: v for k, v in upd.items() if v})
 
 
-def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy: StrategyName, flight_Ts: float,
-          replans: list[dict] | None, strategy: StrategyName | None = None, Ts: float | None = None,
-          updates: dict | None = None, flight_plan: Plan | None = None,
-          identification: Identification | None = None) -> RerunResult:
+def rerun(
+    ts: TickStates,
+    cmds: CommandLog,
+    mission: Mission,
+    *,
+    flight_strategy: StrategyName,
+    flight_Ts: float,
+    replans: list[dict] | None,
+    strategy: StrategyName | None = None,
+    Ts: float | None = None,
+    updates: dict | None = None,
+    flight_plan: Plan | None = None,
+    identification: Identification | None = None,
+) -> RerunResult:
     """Feed the logged measurements through the controller and compare its commands with the logged ones.
 
     ``mission`` carries the flight's parameters (:func:`flight_mission`);
@@ -751,16 +867,23 @@ def rerun(ts: TickStates, cmds: CommandLog, mission: Mission, *, flight_strategy
     F, N = raw.shape[:2]
     adv = Advance(m2, idn.advanced)
     c2 = m2.spec.controller
-    ctl = FlightController(plan, strat, max(int(round(Ts_r / h)), 1), c2.predictor_knows_protection,
-                           blend_ticks=round(c2.switch_blend_s / h))
+    ctl = FlightController(
+        plan,
+        strat,
+        max(int(round(Ts_r / h)), 1),
+        c2.predictor_knows_protection,
+        blend_ticks=round(c2.switch_blend_s / h),
+    )
     if ctl.open_loop:
         ctl.start(idn.x0 if idn.x0 is not None else raw[0, :, :10])
     period = ctl.period_ticks
     logged_schedule = strat == "semi-open" and flight_strategy == "semi-open" and Ts_r == flight_Ts and bool(replans)
     # (measured tick, switch tick, first tick in force or None)
     if logged_schedule:
-        events = [(int(e["measured_tick"]), int(e["switch_tick"]), e.get("in_force_tick", int(e["switch_tick"])))
-                  for e in (idn.replans or replans or [])]
+        events = [
+            (int(e["measured_tick"]), int(e["switch_tick"]), e.get("in_force_tick", int(e["switch_tick"])))
+            for e in (idn.replans or replans or [])
+        ]
     elif strat == "semi-open":
         leads = [int(e["switch_tick"]) - int(e["measured_tick"]) for e in (replans or [])]
         lead = int(np.median(leads)) if leads else 2

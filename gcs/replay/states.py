@@ -61,9 +61,21 @@ from ..model import GRAVITY
 from ..station.fleet import ARRIVAL_ADVANCE_MAX_S
 from .decode import LogData, Series
 
-__all__ = ["Advance", "CommandLog", "TickStates", "Timeline", "VehicleRef", "VehicleTrack", "command_log",
-           "group_bursts", "logged_inputs", "mission_start_from_log", "rebuild_states", "station_timeline",
-           "vehicle_refs"]
+__all__ = [
+    "Advance",
+    "CommandLog",
+    "TickStates",
+    "Timeline",
+    "VehicleRef",
+    "VehicleTrack",
+    "command_log",
+    "group_bursts",
+    "logged_inputs",
+    "mission_start_from_log",
+    "rebuild_states",
+    "station_timeline",
+    "vehicle_refs",
+]
 
 TLOG_QUANTUM_S = 4e-6
 """Resolution of tlog record times: microseconds with the two low bits cleared, s."""
@@ -138,8 +150,18 @@ def command_log(log: LogData, vehicles: list[VehicleRef]) -> CommandLog:
         roll, pitch, yaw = (np.atleast_1d(np.asarray(a, dtype=float)) for a in quaternion_to_euler(q))
     else:
         roll = pitch = yaw = np.zeros(0)
-    return CommandLog(s.index, s.time, drone_of[s["target_system"].astype(np.int64)], s.sysid.astype(np.int64),
-                      q, roll, pitch, yaw, s["thrust"].astype(np.float64), s["type_mask"].astype(np.int64))
+    return CommandLog(
+        s.index,
+        s.time,
+        drone_of[s["target_system"].astype(np.int64)],
+        s.sysid.astype(np.int64),
+        q,
+        roll,
+        pitch,
+        yaw,
+        s["thrust"].astype(np.float64),
+        s["type_mask"].astype(np.int64),
+    )
 
 
 def group_bursts(cmds: CommandLog, h: float) -> list[np.ndarray]:
@@ -161,8 +183,11 @@ def group_bursts(cmds: CommandLog, h: float) -> list[np.ndarray]:
 
 
 def _is_level(cmds: CommandLog, rows: np.ndarray, hover: np.ndarray) -> bool:
-    return bool(np.all(np.abs(cmds.roll[rows]) < _LEVEL_TOL) and np.all(np.abs(cmds.pitch[rows]) < _LEVEL_TOL)
-                and np.all(np.abs(cmds.thrust[rows] - hover[cmds.drone[rows]]) < _LEVEL_TOL))
+    return bool(
+        np.all(np.abs(cmds.roll[rows]) < _LEVEL_TOL)
+        and np.all(np.abs(cmds.pitch[rows]) < _LEVEL_TOL)
+        and np.all(np.abs(cmds.thrust[rows] - hover[cmds.drone[rows]]) < _LEVEL_TOL)
+    )
 
 
 def mission_start_from_log(cmds: CommandLog, bursts: list[np.ndarray], hover: np.ndarray) -> tuple[float, str]:
@@ -224,8 +249,15 @@ class Timeline:
     """Typical time from the measurement to the first send, s."""
 
 
-def station_timeline(first_t: np.ndarray, prev_last_t: np.ndarray, t0: float, h: float,
-                     lateness_s: float = 0.0, stall_s: float = 0.005, compute_s: float | None = None) -> Timeline:
+def station_timeline(
+    first_t: np.ndarray,
+    prev_last_t: np.ndarray,
+    t0: float,
+    h: float,
+    lateness_s: float = 0.0,
+    stall_s: float = 0.005,
+    compute_s: float | None = None,
+) -> Timeline:
     """When the station measured, and which tick number it gave, for each mission burst
     (``first_t``: its first send; ``prev_last_t``: the previous burst's last send).
 
@@ -281,8 +313,9 @@ class VehicleTrack:
     GPS_GLOBAL_ORIGIN records from the autopilot component, late duplicates removed.
     """
 
-    def __init__(self, log: LogData, v: VehicleRef, source: str, origin: tuple[float, float, float],
-                 max_age_s: float) -> None:
+    def __init__(
+        self, log: LogData, v: VehicleRef, source: str, origin: tuple[float, float, float], max_age_s: float
+    ) -> None:
         if source not in ("local", "global"):
             raise ValueError(f"position source must be 'local' or 'global', got {source!r}")
         self.vehicle = v
@@ -312,12 +345,13 @@ class VehicleTrack:
         batches of this vehicle's ATTITUDE/position records before record ``cut`` that
         arrived no later than ``t_max``."""
         j = int(np.searchsorted(self._tel_index, cut, side="left"))
-        times = self._tel_time[max(j - 6 * n, 0):j]
+        times = self._tel_time[max(j - 6 * n, 0) : j]
         times = np.unique(times[times <= t_max])[::-1]
         return [float(t) for t in times[:n]]
 
-    def state(self, cut: np.ndarray, cut_time: np.ndarray, psi_center: np.ndarray,
-              with_time: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def state(
+        self, cut: np.ndarray, cut_time: np.ndarray, psi_center: np.ndarray, with_time: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
         """States (F, 10) from the latest samples before record numbers ``cut`` received
         by ``cut_time`` (s since the epoch), and (F,) whether they were usable (present
         and not older than the link timeout at ``cut_time``). psi is wrapped into
@@ -346,8 +380,13 @@ class VehicleTrack:
             lat0 = org["latitude"][io_c].astype(np.float64) * 1e-7
             lon0 = org["longitude"][io_c].astype(np.float64) * 1e-7
             alt0 = org["altitude"][io_c].astype(np.float64) * 1e-3
-            e, n, u = local_ned_to_enu_array(pos["x"][ip_c].astype(np.float64), pos["y"][ip_c].astype(np.float64),
-                                             pos["z"][ip_c].astype(np.float64), (lat0, lon0, alt0), self._origin)
+            e, n, u = local_ned_to_enu_array(
+                pos["x"][ip_c].astype(np.float64),
+                pos["y"][ip_c].astype(np.float64),
+                pos["z"][ip_c].astype(np.float64),
+                (lat0, lon0, alt0),
+                self._origin,
+            )
             ve, vn = pos["vy"][ip_c].astype(np.float64), pos["vx"][ip_c].astype(np.float64)
             vu = -pos["vz"][ip_c].astype(np.float64)
         else:
@@ -405,8 +444,9 @@ class Advance:
         return np.where(tau[..., None] > 0, x + tau[..., None] * dx, x)
 
 
-def logged_inputs(cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_prev: np.ndarray,
-                  mission: Mission, h: float) -> np.ndarray:
+def logged_inputs(
+    cmds: CommandLog, rows: np.ndarray, yaw_now: np.ndarray, psi_prev: np.ndarray, mission: Mission, h: float
+) -> np.ndarray:
     """The model inputs (..., N, 4) behind the logged commands at CommandLog ``rows``:
     docs/method.md §7 inverted at the measured heading ``yaw_now`` (rad ENU): (theta_d, phi_d) rad
     from roll and pitch, dF_d N from thrust (tilt compensation undone), r_d rad/s from
@@ -495,16 +535,42 @@ class TickStates:
         t_all = self.ticks if ticks is None else ticks
         x_all = self.x if x is None else x
         keep = self.last_per_tick(t_all)
-        return TickStates(t_all[keep], self.h, self.t0_unix, self.t0_source, self.burst_time[keep],
-                          self.measured_time[keep], self.cut[keep], self.raw[keep], x_all[keep], self.held[keep],
-                          self.rows[keep], self.psi_center[keep], self.repeated, self.level_bursts,
-                          self.after_bursts, self.compute_s, self.tracks, self.advance)
+        return TickStates(
+            t_all[keep],
+            self.h,
+            self.t0_unix,
+            self.t0_source,
+            self.burst_time[keep],
+            self.measured_time[keep],
+            self.cut[keep],
+            self.raw[keep],
+            x_all[keep],
+            self.held[keep],
+            self.rows[keep],
+            self.psi_center[keep],
+            self.repeated,
+            self.level_bursts,
+            self.after_bursts,
+            self.compute_s,
+            self.tracks,
+            self.advance,
+        )
 
 
-def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position_source: str,
-                   t0_unix: float | None, n_ticks: int, h: float | None = None,
-                   lateness_s: float = 0.0, ref0: np.ndarray | None = None,
-                   timeline: dict | None = None, advance: bool = True) -> TickStates:
+def rebuild_states(
+    log: LogData,
+    mission: Mission,
+    cmds: CommandLog,
+    *,
+    position_source: str,
+    t0_unix: float | None,
+    n_ticks: int,
+    h: float | None = None,
+    lateness_s: float = 0.0,
+    ref0: np.ndarray | None = None,
+    timeline: dict | None = None,
+    advance: bool = True,
+) -> TickStates:
     """The team's measured state at every command tick the log shows (see the module docstring).
 
     ``t0_unix`` is the wall time of tick 0 (None: found from the commands); ``n_ticks``
@@ -527,8 +593,9 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     last_t = np.array([cmds.time[b[-1]] for b in bursts]) if bursts else np.zeros(0)
     mission_b = np.nonzero(first_t >= t0_unix - 1e-3)[0]
     level = int(mission_b[0]) if mission_b.size else len(bursts)
-    tl = station_timeline(first_t[mission_b], np.append(last_t, -np.inf)[mission_b - 1],
-                          t0_unix, h, lateness_s, **(timeline or {}))
+    tl = station_timeline(
+        first_t[mission_b], np.append(last_t, -np.inf)[mission_b - 1], t0_unix, h, lateness_s, **(timeline or {})
+    )
     keep = tl.ticks < n_ticks
     after = int(np.sum(~keep))
     kept = mission_b[keep]
@@ -547,8 +614,10 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     raw = np.full((F, N, 11), np.nan)
     ok = np.zeros((F, N), dtype=bool)
     o = mission.spec.origin
-    tracks = [VehicleTrack(log, v, position_source, (o.lat, o.lon, o.alt), mission.spec.failsafe.link_timeout_s)
-              for v in vehicles]
+    tracks = [
+        VehicleTrack(log, v, position_source, (o.lat, o.lon, o.alt), mission.spec.failsafe.link_timeout_s)
+        for v in vehicles
+    ]
     for v, tr in zip(vehicles, tracks, strict=True):
         mine = np.nonzero(cmds.drone == v.drone)[0]
         if mine.size:  # heading demand before each tick's command: the drone's previous command's yaw
@@ -574,9 +643,26 @@ def rebuild_states(log: LogData, mission: Mission, cmds: CommandLog, *, position
     x = adv(raw, tick_time[:, None] if F else tick_time, u_prev)
     if F:
         x[0] = adv(raw[0], tick_time[0], None)  # the first mission tick follows no mission command
-    return TickStates(ks.astype(np.int64), h, float(t0_unix), t0_source,
-                      np.array([cmds.time[bursts[i][0]] for i in kept]), t_meas, cut, raw, x, held, rows,
-                      psi_center, repeated, level, after, tl.compute_s, tracks, adv)
+    return TickStates(
+        ks.astype(np.int64),
+        h,
+        float(t0_unix),
+        t0_source,
+        np.array([cmds.time[bursts[i][0]] for i in kept]),
+        t_meas,
+        cut,
+        raw,
+        x,
+        held,
+        rows,
+        psi_center,
+        repeated,
+        level,
+        after,
+        tl.compute_s,
+        tracks,
+        adv,
+    )
 
 
 def vehicle_refs(mission: Mission) -> list[VehicleRef]:

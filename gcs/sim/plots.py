@@ -43,8 +43,13 @@ def plot_xy(x: FloatArray, xd: FloatArray, path: Path, title: str = "") -> Path:
 
 
 def plot_drone_x(
-    t: FloatArray, x: FloatArray, xd: FloatArray, path: Path, drone: int = 0,
-    window: tuple[float, float] | None = None, title: str = "",
+    t: FloatArray,
+    x: FloatArray,
+    xd: FloatArray,
+    path: Path,
+    drone: int = 0,
+    window: tuple[float, float] | None = None,
+    title: str = "",
 ) -> Path:
     """One drone's x(t) against the demand, over the mission or a time window (s)."""
     fig, ax = plt.subplots(figsize=(7, 3.8))
@@ -74,8 +79,14 @@ def plot_formation_error(t: FloatArray, x: FloatArray, xd: FloatArray, team: Tea
 
 
 def plot_sweep(
-    xs: FloatArray, series: dict[str, FloatArray], path: Path, xlabel: str, ylabel: str,
-    title: str = "", logx: bool = False, logy: bool = True,
+    xs: FloatArray,
+    series: dict[str, FloatArray],
+    path: Path,
+    xlabel: str,
+    ylabel: str,
+    title: str = "",
+    logx: bool = False,
+    logy: bool = True,
 ) -> Path:
     """Lines of one or more figures against a swept parameter."""
     fig, ax = plt.subplots(figsize=(6.5, 4))

@@ -35,16 +35,20 @@ def write_trajectories_csv(run: Run, path: Path) -> None:
     r = run.result
     with path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t_s", "drone", "x", "y", "z", "xd", "yd", "zd", "psi",
-                    "theta_d", "phi_d", "dF_d", "r_d", "saturated"])
+        w.writerow(
+            ["t_s", "drone", "x", "y", "z", "xd", "yd", "zd", "psi", "theta_d", "phi_d", "dF_d", "r_d", "saturated"]
+        )
         K = len(r.u)
         last = np.minimum(np.arange(len(r.t)), K - 1)
         # Python floats, not numpy scalars: formatting them is several times faster
         t, x, xd = r.t.tolist(), r.x[:, :, [0, 3, 6, 8]].tolist(), r.xd[:, :, [0, 3, 6]].tolist()
         u, sat = r.u[last].tolist(), r.saturated[last].any(axis=2).astype(int).tolist()
         row = "%.4f,%d," + "%.6f," * 6 + "%.5f," + "%.6g," * 4 + "%d\r\n"  # csv.writer's own line ends
-        f.writelines(row % (t[k], i + 1, *x[k][i][:3], *xd[k][i], x[k][i][3], *u[k][i], sat[k][i])
-                     for k in range(len(t)) for i in range(len(x[k])))
+        f.writelines(
+            row % (t[k], i + 1, *x[k][i][:3], *xd[k][i], x[k][i][3], *u[k][i], sat[k][i])
+            for k in range(len(t))
+            for i in range(len(x[k]))
+        )
 
 
 def sharpest_turn_time(run: Run) -> float | None:
@@ -68,8 +72,9 @@ def write_run(run: Run, out: Path, plotter: Plotter | None = None) -> dict[str, 
     sent = plotter is not None and plotter.send(plot_args)
     files: dict[str, Path] = {}
     files["npz"] = out / "trajectories.npz"
-    np.savez_compressed(files["npz"], t=r.t, x=r.x, xd=r.xd, u=r.u, saturated=r.saturated,
-                        replans=np.array(r.replans, dtype=int))
+    np.savez_compressed(
+        files["npz"], t=r.t, x=r.x, xd=r.xd, u=r.u, saturated=r.saturated, replans=np.array(r.replans, dtype=int)
+    )
     files["csv"] = out / "trajectories.csv"
     write_trajectories_csv(run, files["csv"])
     files["metrics"] = out / "metrics.json"
@@ -82,13 +87,19 @@ def write_run(run: Run, out: Path, plotter: Plotter | None = None) -> dict[str, 
 
 def plot_files(out: Path, with_turn: bool = True) -> dict[str, Path]:
     """The plots of a results folder by name."""
-    names = {"xy": "xy_paths.png", "x_full": "drone1_x.png", "x_start": "drone1_x_start.png",
-             "x_turn": "drone1_x_turn.png", "formation": "formation_error.png"}
+    names = {
+        "xy": "xy_paths.png",
+        "x_full": "drone1_x.png",
+        "x_start": "drone1_x_start.png",
+        "x_turn": "drone1_x_turn.png",
+        "formation": "formation_error.png",
+    }
     return {k: out / v for k, v in names.items() if with_turn or k != "x_turn"}
 
 
-def render_plots(t: FloatArray, x: FloatArray, xd: FloatArray, team: Team, name: str, strat: str,
-                 turn_t: float | None, out: Path) -> None:
+def render_plots(
+    t: FloatArray, x: FloatArray, xd: FloatArray, team: Team, name: str, strat: str, turn_t: float | None, out: Path
+) -> None:
     """Draw a run's plots into ``out`` (t (K+1,) s; x, xd (K+1, N, 10) ENU; ``turn_t`` the
     sharpest turn's mid time, s, or None)."""
     from . import plots
@@ -98,14 +109,23 @@ def render_plots(t: FloatArray, x: FloatArray, xd: FloatArray, team: Team, name:
         ("formation", files["formation"], lambda p: plots.plot_formation_error(t, x, xd, team, p)),
         ("xy", files["xy"], lambda p: plots.plot_xy(x, xd, p, f"{name}: x-y paths, {strat}")),
         ("x_full", files["x_full"], lambda p: plots.plot_drone_x(t, x, xd, p, title="drone 1 x(t): whole mission")),
-        ("x_start", files["x_start"],
-         lambda p: plots.plot_drone_x(t, x, xd, p, window=(0.0, min(10.0, t[-1])), title="drone 1 x(t): start")),
+        (
+            "x_start",
+            files["x_start"],
+            lambda p: plots.plot_drone_x(t, x, xd, p, window=(0.0, min(10.0, t[-1])), title="drone 1 x(t): start"),
+        ),
     ]
     if turn_t is not None:
         tm = turn_t
-        jobs.append(("x_turn", files["x_turn"],
-                     lambda p: plots.plot_drone_x(t, x, xd, p, window=(tm - 4.0, tm + 4.0),
-                                                  title=f"drone 1 x(t): sharpest turn (t = {tm:.1f} s)")))
+        jobs.append(
+            (
+                "x_turn",
+                files["x_turn"],
+                lambda p: plots.plot_drone_x(
+                    t, x, xd, p, window=(tm - 4.0, tm + 4.0), title=f"drone 1 x(t): sharpest turn (t = {tm:.1f} s)"
+                ),
+            )
+        )
     _render_two_ways(jobs)
 
 

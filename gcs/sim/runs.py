@@ -43,9 +43,7 @@ def run_figures(mission: Mission, result: SimResult, h: float) -> dict[str, Any]
     t0 = mission.spec.controller.tatd_start_s
     x, xd, t, u = result.x, result.xd, result.t, result.u
     costs = metrics.player_costs(x, xd, u, h, team)
-    per_drone = [
-        metrics.tatd(x[:, [i]], xd[:, [i]], t, t0, "xyz") for i in range(team.n)
-    ]
+    per_drone = [metrics.tatd(x[:, [i]], xd[:, [i]], t, t0, "xyz") for i in range(team.n)]
     return {
         "tatd_x_m": metrics.tatd(x, xd, t, t0, "x"),
         "tatd_3d_m": metrics.tatd(x, xd, t, t0, "xyz"),
@@ -84,8 +82,9 @@ def run_mission(
     t_plan = time.perf_counter() - t_start
     strat = make_strategy(plan, strategy, Ts, knows)
     t1 = time.perf_counter()
-    result = simulate(plan, strat, initial_states(mission, plan), plant=plant,
-                      models=mission.vehicle_models(), noise_std=noise_std)
+    result = simulate(
+        plan, strat, initial_states(mission, plan), plant=plant, models=mission.vehicle_models(), noise_std=noise_std
+    )
     figures = run_figures(mission, result, plan.h)
     figures.update(
         {

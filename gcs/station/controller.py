@@ -59,8 +59,15 @@ class FlightController:
     inside it too.
     """
 
-    def __init__(self, plan: Plan, strategy: StrategyName, period_ticks: int, knows_protection: bool = True,
-                 window_periods: int = 3, blend_ticks: int = 0) -> None:
+    def __init__(
+        self,
+        plan: Plan,
+        strategy: StrategyName,
+        period_ticks: int,
+        knows_protection: bool = True,
+        window_periods: int = 3,
+        blend_ticks: int = 0,
+    ) -> None:
         self.plan = plan
         self.strategy = STRATEGIES[strategy].loop
         """The strategy's loop (:data:`gcs.mission.STRATEGIES`): the games other than
@@ -145,8 +152,9 @@ class FlightController:
         pred = self.in_force(k)
         return pred is not None and k < pred.k0 + len(pred.u)
 
-    def replan(self, measured_tick: int, x_measured: FloatArray, switch_tick: int,
-               now_tick: Callable[[], int]) -> ReplanEvent:
+    def replan(
+        self, measured_tick: int, x_measured: FloatArray, switch_tick: int, now_tick: Callable[[], int]
+    ) -> ReplanEvent:
         """Predict from a measurement and switch to the new plan at ``switch_tick``.
 
         The measured state is advanced from ``measured_tick`` to ``switch_tick``

@@ -112,12 +112,18 @@ class DryRun:
 def mock_vehicles(mission: Mission, connections: tuple[str, ...]) -> list[dict]:
     """The mission's ``vehicles`` entries re-pointed at ``connections`` with the mock profile
     (for a mission file that flies mocks started elsewhere, as real vehicles)."""
-    return [dict(v.model_dump(mode="json"), connection=c, profile="mock")
-            for v, c in zip(mission.vehicles(), connections, strict=True)]
+    return [
+        dict(v.model_dump(mode="json"), connection=c, profile="mock")
+        for v, c in zip(mission.vehicles(), connections, strict=True)
+    ]
 
 
-def start_dry_run(mission: Mission, extra: dict | None = None,
-                  per_vehicle: dict[int, dict] | None = None, log_file: Path | None = None) -> DryRun:
+def start_dry_run(
+    mission: Mission,
+    extra: dict | None = None,
+    per_vehicle: dict[int, dict] | None = None,
+    log_file: Path | None = None,
+) -> DryRun:
     """Start one mock per vehicle and return when all are ready.
 
     ``extra`` overrides :class:`MockConfig` fields for every mock, ``per_vehicle``
@@ -139,18 +145,21 @@ def start_dry_run(mission: Mission, extra: dict | None = None,
         extra.setdefault("signing_key_file", str(key))
         extra.setdefault("require_signing", True)
     configs = [
-        build(MockConfig, {
-            "sysid": v.system_id,
-            "connection": f"udpout:127.0.0.1:{port}",
-            "home": home,
-            "yaw_enu": heading,
-            "origin": (o.lat, o.lon, o.alt),
-            "model": models[i],
-            "thrust_map": maps[i],
-            "limits": limits[i],
-            **extra,
-            **(per_vehicle or {}).get(v.id, {}),  # any field, the mission's ones too (e.g. yaw_enu)
-        })
+        build(
+            MockConfig,
+            {
+                "sysid": v.system_id,
+                "connection": f"udpout:127.0.0.1:{port}",
+                "home": home,
+                "yaw_enu": heading,
+                "origin": (o.lat, o.lon, o.alt),
+                "model": models[i],
+                "thrust_map": maps[i],
+                "limits": limits[i],
+                **extra,
+                **(per_vehicle or {}).get(v.id, {}),  # any field, the mission's ones too (e.g. yaw_enu)
+            },
+        )
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission), strict=True))
     ]
     if log_file is None:

@@ -222,8 +222,9 @@ class FleetVehicle:
         rec = self.telemetry.local_position if source == "local" else self.telemetry.global_position
         return now - rec.monotonic if rec is not None else 0.0
 
-    def state_now(self, now: float, u_last: FloatArray | None, max_age_s: float,
-                  source: str = "local", delay_aware: bool = False) -> FloatArray | None:
+    def state_now(
+        self, now: float, u_last: FloatArray | None, max_age_s: float, source: str = "local", delay_aware: bool = False
+    ) -> FloatArray | None:
         """The measured state advanced to ``now`` (station monotonic s) through the model
         (module docstring); None if unavailable.
 
@@ -302,7 +303,7 @@ class FleetVehicle:
         if n <= 0:
             return x
         last = list(self.sent)[-n:]
-        times = [now - (n - j) * h for j in range(n)][-len(last):] if last else []
+        times = [now - (n - j) * h for j in range(n)][-len(last) :] if last else []
         if any(abs(t - want) > 0.25 * h for (t, _), want in zip(last, times, strict=True)):
             return self.advance(x, now, now + n * h, uplink_s=n * h)
         phi, gam = self._zoh.get(int(round(h / ADVANCE_GRID_S)))
@@ -360,8 +361,9 @@ class FleetVehicle:
             self._ab_cache = cached
         return cached
 
-    def send_input(self, u: FloatArray, h: float, current_yaw: float,
-                   batch: SendBatch | None = None) -> AttitudeCommand:
+    def send_input(
+        self, u: FloatArray, h: float, current_yaw: float, batch: SendBatch | None = None
+    ) -> AttitudeCommand:
         """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it
         (or queue it in ``batch``, the command tick's, sent when the tick's batch is).
 

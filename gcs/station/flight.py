@@ -155,8 +155,9 @@ class Station:
         self._tlog: TlogWriter | None = None
         self._sequence = SendSequence()
         """The station's packet sequence, one for all its links (:class:`SendSequence`)."""
-        self._tick_mav = mavlink.MAVLink(None, srcSystem=LinkConfig().source_system,
-                                         srcComponent=tick_records.TICK_COMPONENT)
+        self._tick_mav = mavlink.MAVLink(
+            None, srcSystem=LinkConfig().source_system, srcComponent=tick_records.TICK_COMPONENT
+        )
         """Encoder of the tick records (:mod:`gcs.mavlink.tick_records`), logged and never sent."""
         self._lead_started = 0.0
         self._lateness: list[float] = []
@@ -259,9 +260,11 @@ class Station:
         """The flight clock (from :meth:`fly`'s start) and the mission time (from the
         first formation-control tick), s."""
         now = unix_now()
-        return Clock(now - self._flight_start,
-                     now - self._t0 if self._t0 else None,
-                     self.plan.t[-1] if self.plan is not None else None)
+        return Clock(
+            now - self._flight_start,
+            now - self._t0 if self._t0 else None,
+            self.plan.t[-1] if self.plan is not None else None,
+        )
 
     def event(self, kind: str, detail: str, vehicle: int | None = None) -> None:
         """Record a failsafe or flight event and show it, once (on the status; in the log
@@ -270,9 +273,17 @@ class Station:
         flight clock (s from the flight's start)."""
         now = unix_now()
         flight_s = now - self._flight_start
-        self.events.append({"t_s": round(now - (self._t0 or self._flight_start), 3), "unix": now,
-                            "flight_s": round(flight_s, 3),
-                            "phase": self.phase, "kind": kind, "vehicle": vehicle, "detail": detail})
+        self.events.append(
+            {
+                "t_s": round(now - (self._t0 or self._flight_start), 3),
+                "unix": now,
+                "flight_s": round(flight_s, 3),
+                "phase": self.phase,
+                "kind": kind,
+                "vehicle": vehicle,
+                "detail": detail,
+            }
+        )
         self.status.message(f"[T+{flight_s:.1f}] gcs: {kind}: {detail}")
         log.info("%s: %s", kind, detail)
 
@@ -307,17 +318,22 @@ class Station:
         self.plan = build_plan(self.mission, self.strategy)
         check_min_height(self.mission, self.plan)
         c = self.mission.spec.controller
-        self.controller = FlightController(self.plan, self.strategy, round(self.Ts / self.plan.h),
-                                           c.predictor_knows_protection,
-                                           blend_ticks=round(c.switch_blend_s / self.plan.h))
+        self.controller = FlightController(
+            self.plan,
+            self.strategy,
+            round(self.Ts / self.plan.h),
+            c.predictor_knows_protection,
+            blend_ticks=round(c.switch_blend_s / self.plan.h),
+        )
         self.lead_ticks = int(round(float(np.median(self.mission.vehicle_delays())) / self.plan.h))
         """Ticks the commands are computed ahead of the clock to compensate the vehicles'
         dead time (``model.delay_s``): at tick k the law acts on the state predicted for
         tick k + lead_ticks, when the command will take effect."""
-        self._plan_note = (f"solved {self.plan.n_ticks} ticks in {time.perf_counter() - t0:.2f} s; "
-                           "sampled closed loop stable"
-                           + (f"; commands lead by {self.lead_ticks} ticks (vehicle dead time)"
-                              if self.lead_ticks else ""))
+        self._plan_note = (
+            f"solved {self.plan.n_ticks} ticks in {time.perf_counter() - t0:.2f} s; "
+            "sampled closed loop stable"
+            + (f"; commands lead by {self.lead_ticks} ticks (vehicle dead time)" if self.lead_ticks else "")
+        )
 
     async def fly(self, connections: tuple[str, ...] | None = None) -> dict[str, Any]:
         """Fly the mission; return the summary. Always leaves the vehicles safe.
@@ -338,18 +354,23 @@ class Station:
                 pass
         try:
             self.opt.out_dir.mkdir(parents=True, exist_ok=True)
-            self._tlog = TlogWriter(self.opt.out_dir / "flight.tlog", truncate=self.opt.overwrite,
-                                    exclusive=not self.opt.overwrite)
+            self._tlog = TlogWriter(
+                self.opt.out_dir / "flight.tlog", truncate=self.opt.overwrite, exclusive=not self.opt.overwrite
+            )
         except OSError as err:  # nothing has been touched yet: refuse to fly without a log
-            raise GcsError(f"cannot open the flight log in {self.opt.out_dir}: {err.strerror or err}; "
-                           "not flying without a log") from None
+            raise GcsError(
+                f"cannot open the flight log in {self.opt.out_dir}: {err.strerror or err}; not flying without a log"
+            ) from None
         outcome = "completed"
         error: BaseException | None = None
         self._flight_start = unix_now()
         self.event("plan", self._plan_note)
         if self.mission.spec.signing is None:
-            self.event("unsigned", "MAVLink signing is off: anyone who reaches a vehicle's link can command it "
-                       "and, speaking first, impersonate it (README: Signing)")
+            self.event(
+                "unsigned",
+                "MAVLink signing is off: anyone who reaches a vehicle's link can command it "
+                "and, speaking first, impersonate it (README: Signing)",
+            )
         self._log_watch_task = asyncio.ensure_future(self._watch_log())
         try:
             await self._connect()
@@ -393,14 +414,18 @@ class Station:
         if not self.log_degraded and st.errors > self._log_errors_seen:
             self.log_degraded = True
             self.log_outages += 1
-            self.event("log-degraded", f"{w.path.name} cannot be written ({st.last_error}); "
-                       f"{st.records} records kept, {st.errors} lost so far; flying on, "
-                       "the log resumes by itself if writes succeed again")
+            self.event(
+                "log-degraded",
+                f"{w.path.name} cannot be written ({st.last_error}); "
+                f"{st.records} records kept, {st.errors} lost so far; flying on, "
+                "the log resumes by itself if writes succeed again",
+            )
         elif self.log_degraded and not st.failing and st.streak >= self.LOG_RESUMED_AFTER:
             self.log_degraded = False
             self.log_resumes += 1
-            self.event("log-resumed", f"{w.path.name} is written again ({st.errors} records lost in all, "
-                       f"{st.records} written)")
+            self.event(
+                "log-resumed", f"{w.path.name} is written again ({st.errors} records lost in all, {st.records} written)"
+            )
         self._log_errors_seen = st.errors
 
     async def _watch_log(self) -> None:
@@ -437,8 +462,9 @@ class Station:
                 self.links[url].on_sender_event(functools.partial(self._sender_event, url))
             link = self.links[url]
             tel = self.router.add_vehicle(link, v.system_id, name=f"drone {v.id}")
-            self.fleet.append(FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i],
-                                           delay_s=self.mission.vehicle_delays()[i]))
+            self.fleet.append(
+                FleetVehicle(i, v, link, tel, models[i], limits[i], maps[i], delay_s=self.mission.vehicle_delays()[i])
+            )
         self.router.start()
         self._timesync_task = asyncio.ensure_future(self._timesync())
         self.status.message(f"gcs: waiting for {len(self.fleet)} vehicles' heartbeats")
@@ -454,8 +480,11 @@ class Station:
         profile, ask for its streams at the command rate and for its origin and home
         (a refused request becomes a preflight note). Its five commands go one after
         the other, each awaiting its ACK; the vehicles run at once (:meth:`_each_vehicle`)."""
-        await self._abortable(v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
-                              f"{v.name} heartbeat", self.opt.connect_timeout_s + 1)
+        await self._abortable(
+            v.telemetry.wait_for("HEARTBEAT", self.opt.connect_timeout_s),
+            f"{v.name} heartbeat",
+            self.opt.connect_timeout_s + 1,
+        )
         hb = v.telemetry.heartbeat
         assert hb is not None  # the wait above returns once one has come
         v.chosen_profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
@@ -487,8 +516,9 @@ class Station:
                 raise err
         if len(errors) == 1 or not all(isinstance(e, GcsError) for e in errors):
             raise errors[0]
-        raise GcsError(f"{what}: {len(errors)} of {len(self.fleet)} vehicles failed:\n  "
-                       + "\n  ".join(str(e) for e in errors))
+        raise GcsError(
+            f"{what}: {len(errors)} of {len(self.fleet)} vehicles failed:\n  " + "\n  ".join(str(e) for e in errors)
+        )
 
     TIMESYNC_PERIOD_S = 0.25
     """TIMESYNC requests per link every this many s (the clock estimate's input)."""
@@ -541,12 +571,14 @@ class Station:
         # (at most PREFLIGHT_FRESH_WAIT_S) for every vehicle's to be fresh before judging it.
         fresh_by = min(deadline, time.monotonic() + PREFLIGHT_FRESH_WAIT_S)
         while time.monotonic() < fresh_by and any(
-                v.telemetry.heartbeat is None or time.monotonic() - v.telemetry.heartbeat.monotonic > 1.5
-                for v in self.fleet):
+            v.telemetry.heartbeat is None or time.monotonic() - v.telemetry.heartbeat.monotonic > 1.5
+            for v in self.fleet
+        ):
             await self._abortable(asyncio.sleep(0.1), "wait")
         checks = await self._each_vehicle(
             lambda v: v.profile.preflight_checks(v.link, v.telemetry, allow_param_set=self.opt.allow_param_set),
-            "preflight")
+            "preflight",
+        )
         fails: list[str] = []
         for v, found in zip(self.fleet, checks, strict=True):
             fails += found
@@ -559,8 +591,10 @@ class Station:
         for a in range(len(pos)):
             for b in range(a + 1, len(pos)):
                 if np.linalg.norm(pos[a] - pos[b]) < 0.5:
-                    fails.append(f"{self.fleet[a].name} and {self.fleet[b].name} are "
-                                 f"{np.linalg.norm(pos[a] - pos[b]):.2f} m apart on the ground")
+                    fails.append(
+                        f"{self.fleet[a].name} and {self.fleet[b].name} are "
+                        f"{np.linalg.norm(pos[a] - pos[b]):.2f} m apart on the ground"
+                    )
         if fails:
             raise GcsError("preflight failed:\n  " + "\n  ".join(fails))
 
@@ -580,7 +614,8 @@ class Station:
                 f"gcs: waiting for a position (EKF) from {len(waiting)} of {len(self.fleet)} vehicles: "
                 + ", ".join(v.name for v in waiting)
                 + f" ({time.monotonic() - start:.0f} s of at most {deadline - start:.0f} s)"
-                + (f"; last said: {texts[-1]}" if texts else ""))
+                + (f"; last said: {texts[-1]}" if texts else "")
+            )
 
     async def _wait_position(self, v: FleetVehicle, deadline: float) -> None:
         """Wait until ``v`` has a valid position in the mission frame (monotonic
@@ -589,9 +624,11 @@ class Station:
         asked = time.monotonic()
         while v.try_state(1.0, src) is None:
             if time.monotonic() > deadline:
-                raise GcsError(f"preflight: {v.name} has no valid position in the mission frame "
-                               f"(source {src}) after {self.opt.position_timeout_s:g} s "
-                               "(gcs fly --position-timeout S waits longer)" + self._said(v, 0.0))
+                raise GcsError(
+                    f"preflight: {v.name} has no valid position in the mission frame "
+                    f"(source {src}) after {self.opt.position_timeout_s:g} s "
+                    "(gcs fly --position-timeout S waits longer)" + self._said(v, 0.0)
+                )
             if src == "local" and v.telemetry.gps_origin is None and time.monotonic() - asked > 1.0:
                 asked = time.monotonic()  # the one-shot answer may have been lost: ask again
                 await self._request_once(v, "GPS_GLOBAL_ORIGIN")
@@ -600,8 +637,11 @@ class Station:
     def _said(self, v: FleetVehicle, since: float) -> str:
         """The vehicle's warnings and errors (STATUSTEXT) since monotonic ``since`` (0: its
         last one), as a suffix for a message; empty if it said nothing."""
-        texts = v.telemetry.status_texts_since(since, max_severity=mavlink.MAV_SEVERITY_WARNING) if since \
+        texts = (
+            v.telemetry.status_texts_since(since, max_severity=mavlink.MAV_SEVERITY_WARNING)
+            if since
             else list(v.telemetry.status_texts)[-1:]
+        )
         return ("; the vehicle says: " + " / ".join(dict.fromkeys(t.text for t in texts))) if texts else ""
 
     STATUSTEXT_WAIT_S = 0.3
@@ -632,8 +672,9 @@ class Station:
         targets, alts = [], []
         for v in self.fleet:
             home_z = v.state(1.0, self.opt.position_source)[6]
-            alts.append(max(float(self._solved_plan.ref[0, v.index, 6]) - home_z,
-                            self.mission.spec.failsafe.takeoff_alt_m))
+            alts.append(
+                max(float(self._solved_plan.ref[0, v.index, 6]) - home_z, self.mission.spec.failsafe.takeoff_alt_m)
+            )
             targets.append(home_z + alts[-1])
 
         async def take_off(v: FleetVehicle) -> None:
@@ -645,8 +686,9 @@ class Station:
         deadline = time.monotonic() + self.opt.takeoff_timeout_s
         while True:
             xs = [v.try_state(1.0, self.opt.position_source) for v in self.fleet]
-            if all(x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x,
-                   z in zip(xs, targets, strict=True)):
+            if all(
+                x is not None and abs(x[6] - z) < 0.1 and abs(x[7]) < 0.15 for x, z in zip(xs, targets, strict=True)
+            ):
                 break
             if time.monotonic() > deadline:
                 raise GcsError(f"takeoff: not every vehicle reached its altitude in {self.opt.takeoff_timeout_s:g} s")
@@ -660,8 +702,10 @@ class Station:
         self._streamer_task = asyncio.ensure_future(self._streamer())
         lead = max(v.profile.setpoints.lead_time_s for v in self.fleet)
         await self._abortable(asyncio.sleep(lead + 0.3), "lead-in")
-        await self._abortable(asyncio.gather(*(v.profile.send(v.profile.offboard_mode(), v.link, v.sysid)
-                                               for v in self.fleet)), "offboard")
+        await self._abortable(
+            asyncio.gather(*(v.profile.send(v.profile.offboard_mode(), v.link, v.sysid) for v in self.fleet)),
+            "offboard",
+        )
         deadline = time.monotonic() + 10.0  # HEARTBEAT is 1 Hz: several may be lost on a poor link
         while not all(v.telemetry.heartbeat and v.profile.is_offboard(v.telemetry.heartbeat) for v in self.fleet):
             if time.monotonic() > deadline:
@@ -710,9 +754,13 @@ class Station:
                 v.stale_periods += 1
                 if t - v.last_stale_event > self.STALE_EVENT_EVERY_S:  # a flapping link: one event, then counts
                     v.last_stale_event = t
-                    self.event("vehicle-stale", f"{v.name}: no position for over {stale_s:g} s; the others see "
-                               f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s "
-                               f"(stale {v.stale_periods} time(s) so far)", v.index + 1)
+                    self.event(
+                        "vehicle-stale",
+                        f"{v.name}: no position for over {stale_s:g} s; the others see "
+                        f"it on its slot plus its last deviation, fading in {self.STALE_DECAY_S:g} s "
+                        f"(stale {v.stale_periods} time(s) so far)",
+                        v.index + 1,
+                    )
             v.stale = True
             fade = math.exp(-max(t - v.last_fresh, 0.0) / self.STALE_DECAY_S) if v.last_fresh else 0.0
             dev = v.last_deviation if v.last_deviation is not None else 0.0
@@ -748,14 +796,26 @@ class Station:
         self._streaming = "mission"
         if ctl.strategy == "semi-open":
             self.planner = PlannerWorker(
-                ctl, self._snapshot, lambda: self._tick + self.lead_ticks, plan.h,
-                on_event=self._on_replan, on_fault=self._on_fault,
-                fail_after=self.opt.planner_fault_after, fail_always=self.opt.planner_fault_always,
+                ctl,
+                self._snapshot,
+                lambda: self._tick + self.lead_ticks,
+                plan.h,
+                on_event=self._on_replan,
+                on_fault=self._on_fault,
+                fail_after=self.opt.planner_fault_after,
+                fail_always=self.opt.planner_fault_always,
             )
             self.planner.start()
-        self.event("handover", f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s"
-                   + (", measurements from their vehicle time where the link delay is significant"
-                      if self.delay_aware else ", measurements from their arrival") + ")")
+        self.event(
+            "handover",
+            f"formation controller in command ({ctl.strategy}, Ts {self.Ts:g} s"
+            + (
+                ", measurements from their vehicle time where the link delay is significant"
+                if self.delay_aware
+                else ", measurements from their arrival"
+            )
+            + ")",
+        )
         await self._abortable(self._mission_done.wait(), "mission")
 
     def _snapshot(self) -> tuple[int, np.ndarray]:
@@ -862,8 +922,10 @@ class Station:
         before the tick's commands."""
         if self._tlog is None:
             return
-        flags = [tick_records.FLAG_STALE * v.stale + tick_records.FLAG_LOST * v.lost
-                 + tick_records.FLAG_LANDING * v.landing for v in self.fleet]
+        flags = [
+            tick_records.FLAG_STALE * v.stale + tick_records.FLAG_LOST * v.lost + tick_records.FLAG_LANDING * v.landing
+            for v in self.fleet
+        ]
         now = unix_now()
         packets = tick_records.encode(self._tick_mav, name, k, x, x_law, u, flags, self.lead_ticks)
         self._tlog.write_many([(pk, now) for pk in packets])
@@ -883,8 +945,7 @@ class Station:
                     self.abort(f"{v.name} disarmed in flight; team holds")
             elif not v.lost and age > fs.link_timeout_s:
                 v.lost = True
-                self.event("link-lost", f"{v.name} silent for {age:.1f} s (limit {fs.link_timeout_s:g} s)",
-                           v.index + 1)
+                self.event("link-lost", f"{v.name} silent for {age:.1f} s (limit {fs.link_timeout_s:g} s)", v.index + 1)
                 if fs.on_link_loss == "hold":
                     self.abort(f"{v.name} lost; team holds")
             elif v.lost and age < 0.5 and not v.landing:
@@ -901,19 +962,26 @@ class Station:
             if v.out_of_offboard_since is not None:
                 gap = now - v.out_of_offboard_since
                 v.out_of_offboard_s = max(v.out_of_offboard_s, gap)
-                self.event("offboard-regained", f"{v.name} back in {v.profile.mode_name(hb)} after {gap:.2f} s",
-                           v.index + 1)
+                self.event(
+                    "offboard-regained", f"{v.name} back in {v.profile.mode_name(hb)} after {gap:.2f} s", v.index + 1
+                )
                 v.out_of_offboard_since = None
             return
         if v.out_of_offboard_since is None:
             v.out_of_offboard_since = now
-            self.event("offboard-lost", f"{v.name} left offboard control: now {v.profile.mode_name(hb)}; "
-                       f"re-engaging (at most {fs.offboard_regain_s:g} s)", v.index + 1)
+            self.event(
+                "offboard-lost",
+                f"{v.name} left offboard control: now {v.profile.mode_name(hb)}; "
+                f"re-engaging (at most {fs.offboard_regain_s:g} s)",
+                v.index + 1,
+            )
         gap = now - v.out_of_offboard_since
         v.out_of_offboard_s = max(v.out_of_offboard_s, gap)
         if gap > fs.offboard_regain_s:
-            self.abort(f"{v.name} out of offboard control for {gap:.1f} s "
-                       f"(limit failsafe.offboard_regain_s = {fs.offboard_regain_s:g} s)")
+            self.abort(
+                f"{v.name} out of offboard control for {gap:.1f} s "
+                f"(limit failsafe.offboard_regain_s = {fs.offboard_regain_s:g} s)"
+            )
         elif now - v.regain_sent >= 1.0:
             v.regain_sent = now
             self._spawn(self._regain(v))
@@ -953,8 +1021,9 @@ class Station:
             if v.chosen_profile is None or not (v.armed_by_station or (hb is not None and hb.armed)):
                 continue
             if v.lost:
-                self.event("left-to-own-failsafe", f"{v.name} is lost: no command sent, its own "
-                           "failsafe acts", v.index + 1)
+                self.event(
+                    "left-to-own-failsafe", f"{v.name} is lost: no command sent, its own failsafe acts", v.index + 1
+                )
                 continue
             out.append(v)
         return out
@@ -965,7 +1034,7 @@ class Station:
         already landing (sent LAND when its link came back) is left to land."""
         if v.landing:
             return
-        for spec, what in ((v.profile.hold_mode(), "hold"), (v.profile.land(), "land"))[:2 if land else 1]:
+        for spec, what in ((v.profile.hold_mode(), "hold"), (v.profile.land(), "land"))[: 2 if land else 1]:
             try:
                 await self._command(v, spec, f"{v.name}: {what}")
             except GcsError as err:
@@ -984,8 +1053,10 @@ class Station:
                 done.append(v.lost or (hb is not None and not hb.armed and on_ground))
             if all(done):
                 lost = [v.name for v in self.fleet if v.lost]
-                self.event("landed", "every vehicle landed and disarmed"
-                           + (f" (not counting lost {', '.join(lost)})" if lost else ""))
+                self.event(
+                    "landed",
+                    "every vehicle landed and disarmed" + (f" (not counting lost {', '.join(lost)})" if lost else ""),
+                )
                 return
             self._show(None)
             await asyncio.sleep(0.2)
@@ -1045,8 +1116,10 @@ class Station:
         for v in self.fleet:
             err = None
             if self.record is not None and self._tick < len(self.record.x):
-                e = self.record.x[self._tick, v.index, [0, 3, 6]] - self._solved_plan.ref[self._tick, v.index,
-                                                                                          [0, 3, 6]]
+                e = (
+                    self.record.x[self._tick, v.index, [0, 3, 6]]
+                    - self._solved_plan.ref[self._tick, v.index, [0, 3, 6]]
+                )
                 err = float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else None
             lines.append(vehicle_line(v, err))
         self.status.show(self.phase, self.clock(), tatd, lines, time.monotonic(), self.status_warnings())
@@ -1059,24 +1132,39 @@ class Station:
                 e["t_s"] = round(e["unix"] - self._t0, 3)
         sig = signing_section(self)  # one snapshot for the event and the summary (readers still run)
         if sig["enabled"]:
-            c = {"unsigned_dropped": sig["rejected_unsigned"], "bad_signature_dropped": sig["rejected_bad_signature"],
-                 "unsigned_accepted": sig["accepted_unsigned"]}
+            c = {
+                "unsigned_dropped": sig["rejected_unsigned"],
+                "bad_signature_dropped": sig["rejected_bad_signature"],
+                "unsigned_accepted": sig["accepted_unsigned"],
+            }
             self.event("signing", "telemetry dropped: " + ", ".join(f"{k}={n}" for k, n in c.items()))
         self.check_log()
         tlog = self._tlog
         st = tlog.stats if tlog is not None else None
         if tlog is not None and st is not None and st.errors:
-            self.status.message(f"gcs: warning: {tlog.path} lost {st.errors} records "
-                                f"({'still failing' if self.log_degraded else 'resumed'}; last error {st.last_error}); "
-                                f"{st.records} records written are intact")
+            self.status.message(
+                f"gcs: warning: {tlog.path} lost {st.errors} records "
+                f"({'still failing' if self.log_degraded else 'resumed'}; last error {st.last_error}); "
+                f"{st.records} records written are intact"
+            )
         try:
             summary = write_summary(self, outcome, error, sig)
         except OSError as err:
-            self.event("summary-failed", f"summary.json cannot be written in {self.opt.out_dir}: "
-                       f"{err.strerror or err} (errno {err.errno}); no half file left")
+            self.event(
+                "summary-failed",
+                f"summary.json cannot be written in {self.opt.out_dir}: "
+                f"{err.strerror or err} (errno {err.errno}); no half file left",
+            )
             from .summary import _figures
-            summary = {"outcome": outcome, "figures": _figures(self), "command_ticks": {}, "replans": [],
-                       "replan_compute_ms_max": None, "tlog": str(self.opt.out_dir / "flight.tlog")}
+
+            summary = {
+                "outcome": outcome,
+                "figures": _figures(self),
+                "command_ticks": {},
+                "replans": [],
+                "replan_compute_ms_max": None,
+                "tlog": str(self.opt.out_dir / "flight.tlog"),
+            }
         for name, state in summary.get("files", {}).items():
             if state != "written":
                 self.event("file-failed", f"{name} {state}")

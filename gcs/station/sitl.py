@@ -120,15 +120,35 @@ class SitlFleet:
         self.procs[index].wait(timeout=5)
 
 
-def sitl_command(binary: Path, instance: int, sysid: int, home: tuple[float, float, float, float],
-                 defaults: Sequence[Path], port: int) -> list[str]:
+def sitl_command(
+    binary: Path,
+    instance: int,
+    sysid: int,
+    home: tuple[float, float, float, float],
+    defaults: Sequence[Path],
+    port: int,
+) -> list[str]:
     """The command line of one instance: ``home`` is (lat deg, lon deg, alt AMSL m,
     compass heading deg); it sends MAVLink on SERIAL0 to UDP 127.0.0.1:``port``."""
     lat, lon, alt, hdg = home
-    return [str(binary), "--model", "+", "--speedup", "1", "--instance", str(instance),
-            "--defaults", ",".join(str(d) for d in defaults), "--sysid", str(sysid),
-            "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{hdg:.1f}", "-w",
-            "--serial0", f"udpclient:127.0.0.1:{port}"]
+    return [
+        str(binary),
+        "--model",
+        "+",
+        "--speedup",
+        "1",
+        "--instance",
+        str(instance),
+        "--defaults",
+        ",".join(str(d) for d in defaults),
+        "--sysid",
+        str(sysid),
+        "--home",
+        f"{lat:.8f},{lon:.8f},{alt:.3f},{hdg:.1f}",
+        "-w",
+        "--serial0",
+        f"udpclient:127.0.0.1:{port}",
+    ]
 
 
 def start_sitl(mission: Mission, binary: Path, folder: Path, *, defaults: Path | None = None) -> SitlFleet:
@@ -157,8 +177,16 @@ def start_sitl(mission: Mission, binary: Path, folder: Path, *, defaults: Path |
             d.mkdir(parents=True, exist_ok=True)
             cmd = sitl_command(binary, inst, v.system_id, (lat, lon, alt, hdg), files, port)
             with open(d / "sitl.log", "wb") as out:
-                procs.append(subprocess.Popen(cmd, cwd=d, stdin=subprocess.DEVNULL, stdout=out,
-                                              stderr=subprocess.STDOUT, start_new_session=True))
+                procs.append(
+                    subprocess.Popen(
+                        cmd,
+                        cwd=d,
+                        stdin=subprocess.DEVNULL,
+                        stdout=out,
+                        stderr=subprocess.STDOUT,
+                        start_new_session=True,
+                    )
+                )
             folders.append(d)
         time.sleep(0.5)
         for v, p, d in zip(mission.vehicles(), procs, folders, strict=True):
@@ -174,11 +202,22 @@ def start_sitl(mission: Mission, binary: Path, folder: Path, *, defaults: Path |
 def sitl_vehicles(mission: Mission, connections: Sequence[str]) -> list[dict[str, object]]:
     """The mission's ``vehicles`` entries re-pointed at ``connections`` with the ArduPilot
     profile (for a mission file that flies SITL instances started elsewhere)."""
-    return [dict(v.model_dump(mode="json"), connection=c, profile="ardupilot")
-            for v, c in zip(mission.vehicles(), connections, strict=True)]
+    return [
+        dict(v.model_dump(mode="json"), connection=c, profile="ardupilot")
+        for v, c in zip(mission.vehicles(), connections, strict=True)
+    ]
 
 
-__all__ = ["ENV_BINARY", "STATION_PARAMS", "SitlError", "SitlFleet", "compass_heading_deg",
-           "default_params_file", "find_binary", "free_instances", "sitl_command", "sitl_vehicles",
-           "start_sitl"]
-
+__all__ = [
+    "ENV_BINARY",
+    "STATION_PARAMS",
+    "SitlError",
+    "SitlFleet",
+    "compass_heading_deg",
+    "default_params_file",
+    "find_binary",
+    "free_instances",
+    "sitl_command",
+    "sitl_vehicles",
+    "start_sitl",
+]

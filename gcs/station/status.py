@@ -71,26 +71,33 @@ def _head(phase: str, clock: Clock, tatd_m: float | None, warnings: list[str] | 
     return head
 
 
-def format_table(phase: str, clock: Clock, tatd_m: float | None, lines: list[VehicleLine],
-                 warnings: list[str] | None = None) -> list[str]:
+def format_table(
+    phase: str, clock: Clock, tatd_m: float | None, lines: list[VehicleLine], warnings: list[str] | None = None
+) -> list[str]:
     """The terminal table: a head line (phase, clocks, team TATD, ``!!`` warnings), a
     column header and one row per vehicle."""
-    out = [_head(phase, clock, tatd_m, warnings),
-           f"  {'vehicle':22s} {'mode':14s} {'armed':8s} {'link':>9s}  {'loss':>5s}  {'error':>9s}"]
+    out = [
+        _head(phase, clock, tatd_m, warnings),
+        f"  {'vehicle':22s} {'mode':14s} {'armed':8s} {'link':>9s}  {'loss':>5s}  {'error':>9s}",
+    ]
     for ln in lines:
-        out.append(f"  {ln.name:22s} {ln.mode:14s} {'ARMED' if ln.armed else 'disarmed':8s} "
-                   f"{ln.rate_hz:5.0f} /s  {100 * ln.loss:4.1f}%  {_err(ln.error_m)}"
-                   + ("  LOST" if ln.lost else ""))
+        out.append(
+            f"  {ln.name:22s} {ln.mode:14s} {'ARMED' if ln.armed else 'disarmed':8s} "
+            f"{ln.rate_hz:5.0f} /s  {100 * ln.loss:4.1f}%  {_err(ln.error_m)}" + ("  LOST" if ln.lost else "")
+        )
     return out
 
 
-def format_plain(phase: str, clock: Clock, tatd_m: float | None, lines: list[VehicleLine],
-                 warnings: list[str] | None = None) -> str:
+def format_plain(
+    phase: str, clock: Clock, tatd_m: float | None, lines: list[VehicleLine], warnings: list[str] | None = None
+) -> str:
     """One plain line: the head, then ``|`` and each vehicle's short status."""
     parts = [_head(phase, clock, tatd_m, warnings)]
     for i, ln in enumerate(lines):
-        parts.append(f"{i + 1}: {ln.mode} {'armed' if ln.armed else 'disarmed'} {ln.rate_hz:.0f}/s "
-                     f"{100 * ln.loss:.1f}% err {_err(ln.error_m).strip()}" + (" LOST" if ln.lost else ""))
+        parts.append(
+            f"{i + 1}: {ln.mode} {'armed' if ln.armed else 'disarmed'} {ln.rate_hz:.0f}/s "
+            f"{100 * ln.loss:.1f}% err {_err(ln.error_m).strip()}" + (" LOST" if ln.lost else "")
+        )
     return " | ".join(parts)
 
 
@@ -108,8 +115,15 @@ class StatusBoard:
         self.lost_writes = 0
         """Status writes that failed (and were dropped)."""
 
-    def show(self, phase: str, clock: Clock, tatd_m: float | None, lines: list[VehicleLine], now: float,
-             warnings: list[str] | None = None) -> None:
+    def show(
+        self,
+        phase: str,
+        clock: Clock,
+        tatd_m: float | None,
+        lines: list[VehicleLine],
+        now: float,
+        warnings: list[str] | None = None,
+    ) -> None:
         """Redraw the table (terminal) or log a plain line (every ``plain_every_s`` s of
         monotonic ``now``)."""
         if self.tty:

@@ -80,6 +80,7 @@ class Station(Protocol):
     def sent_lateness(self) -> list[float]: ...
     @property
     def signing_guards(self) -> list[Any]: ...
+
     _lateness: list[float]
     _sent_lateness: list[float]
     _signing: list[Any]
@@ -105,8 +106,9 @@ class FlightRecord:
     @classmethod
     def empty(cls, plan: Plan, n: int) -> FlightRecord:
         K = plan.n_ticks
-        return cls(plan.t, np.full((K + 1, n, 10), np.nan), np.full((K, n, 4), np.nan),
-                   np.zeros((K, n), bool), plan.ref)
+        return cls(
+            plan.t, np.full((K + 1, n, 10), np.nan), np.full((K, n, 4), np.nan), np.zeros((K, n), bool), plan.ref
+        )
 
     def store(self, k: int, x: np.ndarray, u: np.ndarray, lost: list[bool]) -> None:
         """Keep tick k."""
@@ -204,9 +206,15 @@ def _tlog_status(station: Station) -> dict[str, Any] | None:
     if w is None:
         return None
     st = w.stats
-    return {"records": st.records, "bytes": st.bytes, "lost_records": st.errors,
-            "outages": station.log_outages, "resumed": station.log_resumes,
-            "degraded_at_end": station.log_degraded, "last_error": st.last_error}
+    return {
+        "records": st.records,
+        "bytes": st.bytes,
+        "lost_records": st.errors,
+        "outages": station.log_outages,
+        "resumed": station.log_resumes,
+        "degraded_at_end": station.log_degraded,
+        "last_error": st.last_error,
+    }
 
 
 def _ms(v: float | None) -> float | None:
@@ -239,27 +247,35 @@ def measurement_section(station: Station) -> dict[str, Any]:
         clock = v.telemetry.clock
         est = clock.estimator
         d = np.array(v.measured.delays_s, dtype=float)
-        out["vehicles"].append({
-            "drone": v.index + 1,
-            "offset_s": est.offset_s,
-            "rtt_ms": _ms(est.rtt_s),
-            "uncertainty_ms": _ms(est.uncertainty_s),
-            "timesync_answers": est.accepted,
-            "timesync_ignored": est.ignored,
-            "clock_resets": est.resets,
-            "reboots_seen": clock.reboots,
-            "stamps_refused": clock.implausible,
-            "ticks_measured": v.measured.ticks,
-            "ticks_vehicle_time": v.measured.vehicle_time,
-            "delay_ms": None if d.size == 0 else {
-                "p50": _ms(float(np.percentile(d, 50))), "p95": _ms(float(np.percentile(d, 95))),
-                "max": _ms(float(d.max())), "min": _ms(float(d.min()))},
-        })
+        out["vehicles"].append(
+            {
+                "drone": v.index + 1,
+                "offset_s": est.offset_s,
+                "rtt_ms": _ms(est.rtt_s),
+                "uncertainty_ms": _ms(est.uncertainty_s),
+                "timesync_answers": est.accepted,
+                "timesync_ignored": est.ignored,
+                "clock_resets": est.resets,
+                "reboots_seen": clock.reboots,
+                "stamps_refused": clock.implausible,
+                "ticks_measured": v.measured.ticks,
+                "ticks_vehicle_time": v.measured.vehicle_time,
+                "delay_ms": None
+                if d.size == 0
+                else {
+                    "p50": _ms(float(np.percentile(d, 50))),
+                    "p95": _ms(float(np.percentile(d, 95))),
+                    "max": _ms(float(d.max())),
+                    "min": _ms(float(d.min())),
+                },
+            }
+        )
     return out
 
 
-def write_summary(station: Station, outcome: str, error: BaseException | None,
-                  signing: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_summary(
+    station: Station, outcome: str, error: BaseException | None, signing: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Write flight.npz, then summary.json, atomically, into the flight's folder; return the summary.
 
     ``signing`` is the :func:`signing_section` snapshot to record (default: taken now).
@@ -272,8 +288,12 @@ def write_summary(station: Station, outcome: str, error: BaseException | None,
     ctl = station.controller
     out = station.opt.out_dir
     replans = [
-        {"measured_tick": e.measured_tick, "switch_tick": e.switch_tick,
-         "compute_ms": round(e.compute_s * 1e3, 3), "late": e.late}
+        {
+            "measured_tick": e.measured_tick,
+            "switch_tick": e.switch_tick,
+            "compute_ms": round(e.compute_s * 1e3, 3),
+            "late": e.late,
+        }
         for e in (ctl.events if ctl else [])
     ]
     summary: dict[str, Any] = {
@@ -285,18 +305,31 @@ def write_summary(station: Station, outcome: str, error: BaseException | None,
         "mission_start_unix": station.mission_start_unix,
         "position_source": station.opt.position_source,
         "parameters": {
-            "strategy": station.strategy, "design": c.design, "Ts_s": station.Ts,
-            "command_rate_hz": c.command_rate_hz, "predictor_knows_protection": c.predictor_knows_protection,
-            "alpha": m.spec.team.alpha, "R": m.spec.team.R, "leader": m.spec.team.leader,
-            "on_link_loss": m.spec.failsafe.on_link_loss, "link_timeout_s": m.spec.failsafe.link_timeout_s,
+            "strategy": station.strategy,
+            "design": c.design,
+            "Ts_s": station.Ts,
+            "command_rate_hz": c.command_rate_hz,
+            "predictor_knows_protection": c.predictor_knows_protection,
+            "alpha": m.spec.team.alpha,
+            "R": m.spec.team.R,
+            "leader": m.spec.team.leader,
+            "on_link_loss": m.spec.failsafe.on_link_loss,
+            "link_timeout_s": m.spec.failsafe.link_timeout_s,
             "delay_aware": station.delay_aware,
         },
         "measurement": measurement_section(station),
         "vehicles": [
-            {"drone": v.index + 1, "sysid": v.sysid, "profile": v.chosen_profile.name if v.chosen_profile else None,
-             "commands_sent": v.commands_sent, "lost": v.lost, "stale_periods": v.stale_periods,
-             "disturbance_m_s2": [round(float(a), 4) for a in v.disturbance],
-             "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3), "notes": v.notes}
+            {
+                "drone": v.index + 1,
+                "sysid": v.sysid,
+                "profile": v.chosen_profile.name if v.chosen_profile else None,
+                "commands_sent": v.commands_sent,
+                "lost": v.lost,
+                "stale_periods": v.stale_periods,
+                "disturbance_m_s2": [round(float(a), 4) for a in v.disturbance],
+                "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3),
+                "notes": v.notes,
+            }
             for v in station.fleet
         ],
         "figures": _figures(station),

@@ -39,7 +39,6 @@ DEFAULT_TIMEOUT_S = 10.0
 """Default wait, in seconds, for the scheduler to answer and for its first worker."""
 
 
-
 class SchedulerError(GcsError):
     """A scheduler that cannot run the sweep; the message is ``ADDRESS: why``."""
 
@@ -98,8 +97,9 @@ def open_executor(scheduler: str | None, timeout_s: float = DEFAULT_TIMEOUT_S) -
     try:
         client = Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as err:
-        raise _usage(address, f"cannot connect to a Dask scheduler within {timeout_s:g} s "
-                              f"({type(err).__name__}: {err})") from None
+        raise _usage(
+            address, f"cannot connect to a Dask scheduler within {timeout_s:g} s ({type(err).__name__}: {err})"
+        ) from None
     try:
         try:
             client.wait_for_workers(1, timeout=timeout_s)

@@ -78,8 +78,13 @@ def plot_study(spec, path: Path) -> Path:
         styles = ["--", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1))]
         for j, (name, y) in enumerate(spec.hlines.items()):
             if y is not None and math.isfinite(y) and (not spec.logy or y > 0):
-                ax.axhline(y, ls=styles[j % len(styles)], lw=1.0, color=f"C{(j + len(spec.lines)) % 10}",
-                           label=f"{name} ({y:.3g})")
+                ax.axhline(
+                    y,
+                    ls=styles[j % len(styles)],
+                    lw=1.0,
+                    color=f"C{(j + len(spec.lines)) % 10}",
+                    label=f"{name} ({y:.3g})",
+                )
     if spec.logx:
         ax.set_xscale("log")
     if spec.logy:
@@ -97,11 +102,22 @@ def plot_study(spec, path: Path) -> Path:
 
 def table_to_json(table, mission: Mission, extra: dict[str, Any]) -> dict[str, Any]:
     """Everything of a :class:`gcs.studies.paper.StudyTable`, JSON-ready."""
-    return json_safe({
-        "study": table.name, "title": table.title, "mission": mission.spec.name, "source": mission.source,
-        "columns": table.columns, "rows": table.rows, "paper": table.paper, "summary": table.summary,
-        "notes": table.notes, "params": table.params, "plots": [asdict(p) for p in table.plots], **extra,
-    })
+    return json_safe(
+        {
+            "study": table.name,
+            "title": table.title,
+            "mission": mission.spec.name,
+            "source": mission.source,
+            "columns": table.columns,
+            "rows": table.rows,
+            "paper": table.paper,
+            "summary": table.summary,
+            "notes": table.notes,
+            "params": table.params,
+            "plots": [asdict(p) for p in table.plots],
+            **extra,
+        }
+    )
 
 
 def table_from_json(data: dict[str, Any]):
@@ -122,8 +138,17 @@ def table_from_json(data: dict[str, Any]):
         p["lines"] = {k: (list(v[0]), [nan(y) for y in v[1]]) for k, v in p["lines"].items()}
         p["hlines"] = {k: nan(v) for k, v in p["hlines"].items()}
         plots.append(PlotSpec(**p))
-    return StudyTable(name=data["study"], title=data["title"], columns=data["columns"], rows=rows, plots=plots,
-                      paper=data["paper"], summary=data["summary"], notes=data["notes"], params=data["params"])
+    return StudyTable(
+        name=data["study"],
+        title=data["title"],
+        columns=data["columns"],
+        rows=rows,
+        plots=plots,
+        paper=data["paper"],
+        summary=data["summary"],
+        notes=data["notes"],
+        params=data["params"],
+    )
 
 
 def write_study(table, mission: Mission, out: Path, extra: dict[str, Any] | None = None) -> dict[str, Path]:
@@ -140,6 +165,7 @@ def write_study(table, mission: Mission, out: Path, extra: dict[str, Any] | None
 
 
 # --- freshness --------------------------------------------------------------------
+
 
 def _package_root() -> Path:
     """The folder of the ``gcs`` package that is imported (its ``__init__.py``'s folder)."""
@@ -170,7 +196,7 @@ def _imports_of(root: Path, name: str, path: Path) -> set[str]:
             targets = [(a.name, None) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                base = package[:len(package) - node.level + 1]
+                base = package[: len(package) - node.level + 1]
                 mod = ".".join(base + ([node.module] if node.module else []))
             else:
                 mod = node.module or ""
@@ -217,9 +243,15 @@ def source_fingerprint(root: Path | None = None, roots: tuple[str, ...] = STUDY_
 
 def study_fingerprint(study, source: str) -> str:
     """Key of a study's inputs: its mission, its points (grids, variants) and the code."""
-    payload = json.dumps({"mission": study.mission.spec.model_dump(mode="json"),
-                          "points": [asdict(p) for p in study.points], "source": source},
-                         sort_keys=True, default=str)
+    payload = json.dumps(
+        {
+            "mission": study.mission.spec.model_dump(mode="json"),
+            "points": [asdict(p) for p in study.points],
+            "source": source,
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(payload.encode()).hexdigest()
 
 

@@ -53,8 +53,7 @@ from ..strategy import Plan
 from ..types import FloatArray
 from .sweep import default_workers, limit_blas_threads, run_parallel
 
-FIGURES: tuple[str, ...] = ("initial_error_m", "tatd_3d_m", "formation_deviation_m", "max_tilt_deg",
-                            "saturated_share")
+FIGURES: tuple[str, ...] = ("initial_error_m", "tatd_3d_m", "formation_deviation_m", "max_tilt_deg", "saturated_share")
 """The per-flight figures, in the columns of :attr:`SweepResult.figures`:
 
 * ``initial_error_m``: largest initial position error of a drone, m (the drawn error);
@@ -113,8 +112,15 @@ def plan_key(mission: Mission, strategy: StrategyName) -> str:
     return h.hexdigest()
 
 
-def sweep_spec(mission: Mission, flights: int, position_std_m: float = 0.0, noise_std: float = 0.0,
-               strategy: StrategyName | None = None, plant: PlantKind = "linear", first_seed: int = 0) -> SweepSpec:
+def sweep_spec(
+    mission: Mission,
+    flights: int,
+    position_std_m: float = 0.0,
+    noise_std: float = 0.0,
+    strategy: StrategyName | None = None,
+    plant: PlantKind = "linear",
+    first_seed: int = 0,
+) -> SweepSpec:
     """A checked :class:`SweepSpec` (``strategy`` None: the mission's); raises ValueError
     naming the field and its allowed range."""
     if not (isinstance(flights, int) and 1 <= flights <= MAX_FLIGHTS):
@@ -127,8 +133,16 @@ def sweep_spec(mission: Mission, flights: int, position_std_m: float = 0.0, nois
     if plant not in ("linear", "nonlinear"):
         raise ValueError(f"plant: {plant!r} is not linear or nonlinear")
     strategy = strategy or mission.spec.controller.strategy
-    return SweepSpec(mission, strategy, flights, float(position_std_m), float(noise_std), first_seed, plant,
-                     plan_key(mission, strategy))
+    return SweepSpec(
+        mission,
+        strategy,
+        flights,
+        float(position_std_m),
+        float(noise_std),
+        first_seed,
+        plant,
+        plan_key(mission, strategy),
+    )
 
 
 def cached_plan(spec: SweepSpec) -> tuple[Plan, bool]:
@@ -166,9 +180,15 @@ def fly(spec: SweepSpec, plan: Plan, seed: int) -> SimResult:
     m, c = spec.mission, spec.mission.spec.controller
     x0 = flight_initial_state(m, plan, seed, spec.position_std_m)
     strat = make_strategy(plan, spec.strategy, c.Ts, c.predictor_knows_protection)
-    return simulate(plan, strat, x0, plant=spec.plant,
-                    models=m.vehicle_models(), noise_std=spec.noise_std,
-                    seed=noise_seed(seed) if spec.noise_std > 0 else 0)
+    return simulate(
+        plan,
+        strat,
+        x0,
+        plant=spec.plant,
+        models=m.vehicle_models(),
+        noise_std=spec.noise_std,
+        seed=noise_seed(seed) if spec.noise_std > 0 else 0,
+    )
 
 
 def flight_figures(mission: Mission, plan: Plan, result: SimResult) -> list[float]:
@@ -226,8 +246,16 @@ def run_chunk(chunk: Chunk) -> ChunkResult:
     with np.errstate(all="ignore"):  # a diverging flight gives inf/NaN figures, not an error
         for j, i in enumerate(range(chunk.start, chunk.stop)):
             out[j] = flight_figures(m, plan, fly(chunk.spec, plan, chunk.spec.first_seed + i))
-    return ChunkResult(chunk.start, chunk.stop, out, f"{socket.gethostname()}:{os.getpid()}", planned,
-                       t1 - t0, time.perf_counter() - t1, time.thread_time() - c0)
+    return ChunkResult(
+        chunk.start,
+        chunk.stop,
+        out,
+        f"{socket.gethostname()}:{os.getpid()}",
+        planned,
+        t1 - t0,
+        time.perf_counter() - t1,
+        time.thread_time() - c0,
+    )
 
 
 def chunk_size(flights: int, workers: int, chunk: int | None = None) -> int:
@@ -286,8 +314,16 @@ class SweepResult:
             s: dict[str, float | int] = {"finite": int(v.size)}
             if v.size:
                 q = np.quantile(v, [0.05, 0.5, 0.95, 0.99])
-                s.update(mean=float(np.mean(v)), std=float(np.std(v)), min=float(np.min(v)), p05=float(q[0]),
-                         p50=float(q[1]), p95=float(q[2]), p99=float(q[3]), max=float(np.max(v)))
+                s.update(
+                    mean=float(np.mean(v)),
+                    std=float(np.std(v)),
+                    min=float(np.min(v)),
+                    p05=float(q[0]),
+                    p50=float(q[1]),
+                    p95=float(q[2]),
+                    p99=float(q[3]),
+                    max=float(np.max(v)),
+                )
             out[name] = s
         return out
 
@@ -302,8 +338,13 @@ def executor_threads(executor: Executor) -> int | None:
     return sum(int(w.get("nthreads", 1)) for w in info()["workers"].values()) or None
 
 
-def run_sweep(spec: SweepSpec, workers: int | None = None, executor: Executor | None = None,
-              chunk: int | None = None, progress: bool = True) -> SweepResult:
+def run_sweep(
+    spec: SweepSpec,
+    workers: int | None = None,
+    executor: Executor | None = None,
+    chunk: int | None = None,
+    progress: bool = True,
+) -> SweepResult:
     """Fly the sweep in chunks: in this process (``workers`` 1), on a local process pool of
     ``workers`` (default all cores) or on ``executor`` (e.g. a Dask cluster's). The plan is
     solved here first (a mission that cannot be planned fails before any task is sent, and
@@ -322,15 +363,25 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, executor: Executor | 
         if n == 1:
             backend = "one process"
     t0 = time.perf_counter()
-    results: Sequence[ChunkResult] = run_parallel(run_chunk, chunks, n, executor, desc="flight chunks",
-                                                  progress=progress)
+    results: Sequence[ChunkResult] = run_parallel(
+        run_chunk, chunks, n, executor, desc="flight chunks", progress=progress
+    )
     elapsed = time.perf_counter() - t0
     figures = np.empty((spec.flights, len(FIGURES)))
     tasks = []
     for r in results:
-        figures[r.start:r.stop] = r.figures
-        tasks.append({"start": r.start, "stop": r.stop, "worker": r.worker, "planned": r.planned,
-                      "plan_s": r.plan_s, "fly_s": r.fly_s, "cpu_s": r.cpu_s})
+        figures[r.start : r.stop] = r.figures
+        tasks.append(
+            {
+                "start": r.start,
+                "stop": r.stop,
+                "worker": r.worker,
+                "planned": r.planned,
+                "plan_s": r.plan_s,
+                "fly_s": r.fly_s,
+                "cpu_s": r.cpu_s,
+            }
+        )
     return SweepResult(spec, figures, size, n, backend, elapsed, tasks)
 
 

@@ -192,6 +192,7 @@ Mapper = Callable[..., list]
 
 # --- evaluating one point -------------------------------------------------------
 
+
 def run_record(run: Run) -> dict[str, Any]:
     """The figures a study keeps of one run: TATD per axis (m), formation deviation (m),
     team cost, total control effort, largest saturated share, timing (s), and a status
@@ -226,10 +227,23 @@ def run_record(run: Run) -> dict[str, Any]:
 
 def _failed(status: str, note: str) -> dict[str, Any]:
     nan = float("nan")
-    return {"tatd_x_m": nan, "tatd_y_m": nan, "tatd_z_m": nan, "tatd_3d_m": nan,
-            "formation_deviation_m": nan, "team_cost": nan, "control_effort": nan,
-            "max_saturated_share": nan, "plan_time_s": nan, "sim_time_s": nan,
-            "diverged_axes": "", "clipped_inputs": "", "last_clip_s": None, "status": status, "note": note}
+    return {
+        "tatd_x_m": nan,
+        "tatd_y_m": nan,
+        "tatd_z_m": nan,
+        "tatd_3d_m": nan,
+        "formation_deviation_m": nan,
+        "team_cost": nan,
+        "control_effort": nan,
+        "max_saturated_share": nan,
+        "plan_time_s": nan,
+        "sim_time_s": nan,
+        "diverged_axes": "",
+        "clipped_inputs": "",
+        "last_clip_s": None,
+        "status": status,
+        "note": note,
+    }
 
 
 def evaluate_point(job: tuple[Mission, Point]) -> list[dict[str, Any]]:
@@ -255,8 +269,15 @@ def evaluate_point(job: tuple[Mission, Point]) -> list[dict[str, Any]]:
             continue
         try:
             with np.errstate(all="ignore"):
-                run = run_mission(mission, v.strategy, plant=v.plant, Ts=v.Ts, design=point.design,
-                                  knows_protection=v.knows_protection, plan=plan)
+                run = run_mission(
+                    mission,
+                    v.strategy,
+                    plant=v.plant,
+                    Ts=v.Ts,
+                    design=point.design,
+                    knows_protection=v.knows_protection,
+                    plan=plan,
+                )
             plan = run.plan
             rec = run_record(run)
             rec["Ts_s"] = run.figures["Ts_s"] if v.strategy == "semi-open" else None
@@ -284,8 +305,15 @@ def _x_alone(mission: Mission, point: Point, v: Variant, err: PlanError) -> dict
     try:
         with np.errstate(all="ignore"):
             plan = build_plan(mission, strategy=v.strategy, design=point.design, check_axes=("x",))
-            run = run_mission(mission, v.strategy, plant=v.plant, Ts=v.Ts, design=point.design,
-                              knows_protection=v.knows_protection, plan=plan)
+            run = run_mission(
+                mission,
+                v.strategy,
+                plant=v.plant,
+                Ts=v.Ts,
+                design=point.design,
+                knows_protection=v.knows_protection,
+                plan=plan,
+            )
     except (GcsError, ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError):
         return out
     t0 = mission.spec.controller.tatd_start_s
@@ -346,6 +374,7 @@ def run_study(study: Study, mapper: Mapper | None = None) -> StudyTable:
 
 # --- helpers for the tables -----------------------------------------------------
 
+
 def _finite(v: Any) -> TypeGuard[float]:
     return isinstance(v, int | float) and math.isfinite(v)
 
@@ -392,11 +421,13 @@ _RUN_COLUMNS = ["tatd_x_m", "tatd_3d_m", "formation_deviation_m", "team_cost", "
 
 # --- Table V: leader ------------------------------------------------------------
 
+
 def leader_study(mission: Mission, leaders: Sequence[int] | None = None, plant: PlantKind = "linear") -> Study:
     """Table V: closed-loop TATD with each drone as the leader (others' settings as in the mission)."""
     leaders = tuple(leaders or range(1, mission.n + 1))
-    points = [Point(f"leader={ld}", {"team": {"leader": int(ld)}}, (Variant("closed", "closed", plant),))
-              for ld in leaders]
+    points = [
+        Point(f"leader={ld}", {"team": {"leader": int(ld)}}, (Variant("closed", "closed", plant),)) for ld in leaders
+    ]
     rows = [RowSpec({"leader": int(ld)}, f"leader={ld}", "closed") for ld in leaders]
 
     def finish(joined: list[dict]) -> StudyTable:
@@ -411,9 +442,17 @@ def leader_study(mission: Mission, leaders: Sequence[int] | None = None, plant: 
         spread = (max(r["tatd_x_m"] for r in ok) / min(r["tatd_x_m"] for r in ok)) if ok else math.nan
         worst = max(ok, key=lambda r: r["tatd_x_m"])["leader"] if ok else None
         return StudyTable(
-            name="leader", title="Closed-loop TATD for each choice of leader (Table V)",
-            columns=["leader", "tatd_x_m", "paper_tatd_x_m", "tatd_3d_m", "formation_deviation_m", "team_cost",
-                     "status"],
+            name="leader",
+            title="Closed-loop TATD for each choice of leader (Table V)",
+            columns=[
+                "leader",
+                "tatd_x_m",
+                "paper_tatd_x_m",
+                "tatd_3d_m",
+                "formation_deviation_m",
+                "team_cost",
+                "status",
+            ],
             rows=joined,
             plots=[PlotSpec("study-leader", "TATD by leader (closed loop)", "leader", "TATD [m]", lines)],
             paper={"tatd_x_m": list(paper)},
@@ -427,14 +466,16 @@ def leader_study(mission: Mission, leaders: Sequence[int] | None = None, plant: 
 
 # --- Fig. 6: alpha --------------------------------------------------------------
 
+
 def leader_alpha(alpha_leader: float, n: int, leader: int) -> list[float]:
     """Pareto weights with the leader (1-based) at ``alpha_leader`` and the rest sharing 1 - alpha_leader."""
     rest = (1.0 - alpha_leader) / (n - 1)
     return [float(alpha_leader) if i == leader - 1 else rest for i in range(n)]
 
 
-def alpha_study(mission: Mission, alphas: Sequence[float] | None = None, plant: PlantKind = "linear",
-                sampled_series: bool = True) -> Study:
+def alpha_study(
+    mission: Mission, alphas: Sequence[float] | None = None, plant: PlantKind = "linear", sampled_series: bool = True
+) -> Study:
     """Fig. 6: closed-loop TATD against the leader's Pareto weight, the leader tracking
     formation and path or the path only; plus general optimal control (lqr) as a line.
 
@@ -460,11 +501,21 @@ def alpha_study(mission: Mission, alphas: Sequence[float] | None = None, plant: 
             except MissionError as err:
                 refused = _last_line(str(err))
             points.append(Point(key, upd, (Variant("closed", "closed", plant),), design=design, refused=refused))
-            rows.append(RowSpec({"alpha_leader": float(a), "case": case,
-                                 "design": design or mission.spec.controller.design}, key, "closed"))
+            rows.append(
+                RowSpec(
+                    {"alpha_leader": float(a), "case": case, "design": design or mission.spec.controller.design},
+                    key,
+                    "closed",
+                )
+            )
     points.append(Point("lqr", {}, (Variant("lqr", "lqr", plant),)))
-    rows.append(RowSpec({"alpha_leader": None, "case": "general optimal control (lqr)",
-                         "design": mission.spec.controller.design}, "lqr", "lqr"))
+    rows.append(
+        RowSpec(
+            {"alpha_leader": None, "case": "general optimal control (lqr)", "design": mission.spec.controller.design},
+            "lqr",
+            "lqr",
+        )
+    )
 
     def finish(joined: list[dict]) -> StudyTable:
         lqr = joined[-1]
@@ -477,18 +528,44 @@ def alpha_study(mission: Mission, alphas: Sequence[float] | None = None, plant: 
             lines[case] = ([r["alpha_leader"] for r in good], [r["tatd_x_m"] for r in good])
         summary = _alpha_summary(by_case, lqr)
         return StudyTable(
-            name="alpha", title="Closed-loop TATD against the leader's Pareto weight (Fig. 6)",
-            columns=["alpha_leader", "case", "design", "tatd_x_m", "tatd_3d_m", "formation_deviation_m",
-                     "team_cost", "status", "note"],
+            name="alpha",
+            title="Closed-loop TATD against the leader's Pareto weight (Fig. 6)",
+            columns=[
+                "alpha_leader",
+                "case",
+                "design",
+                "tatd_x_m",
+                "tatd_3d_m",
+                "formation_deviation_m",
+                "team_cost",
+                "status",
+                "note",
+            ],
             rows=joined,
-            plots=[PlotSpec("study-alpha", "TATD (x only) against the leader's weight", "alpha of the leader",
-                            "TATD x only [m]", lines, hlines={"general optimal control (lqr)": lqr["tatd_x_m"]})],
-            paper={"lqr_tatd_x_m": PAPER_LQR_TATD_M,
-                   "claims": ["formation+path below path only", "TATD falls as the leader's weight grows",
-                              "100 % leader weight unstable", "cooperative below lqr"]},
+            plots=[
+                PlotSpec(
+                    "study-alpha",
+                    "TATD (x only) against the leader's weight",
+                    "alpha of the leader",
+                    "TATD x only [m]",
+                    lines,
+                    hlines={"general optimal control (lqr)": lqr["tatd_x_m"]},
+                )
+            ],
+            paper={
+                "lqr_tatd_x_m": PAPER_LQR_TATD_M,
+                "claims": [
+                    "formation+path below path only",
+                    "TATD falls as the leader's weight grows",
+                    "100 % leader weight unstable",
+                    "cooperative below lqr",
+                ],
+            },
             summary=summary,
-            notes=[f"closed loop, {plant} plant; the other drones share 1 - alpha_l equally; R as in the mission",
-                   "alpha_l = 1 is refused by the mission schema"],
+            notes=[
+                f"closed loop, {plant} plant; the other drones share 1 - alpha_l equally; R as in the mission",
+                "alpha_l = 1 is refused by the mission schema",
+            ],
             params={"alphas": list(alphas), "plant": plant, "sampled_series": len(cases) == 3},
         )
 
@@ -532,9 +609,16 @@ def _alpha_summary(by_case: dict[str, list[dict]], lqr: dict) -> dict[str, Any]:
 
 # --- Fig. 9 / Table VI: R -------------------------------------------------------
 
-def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: bool = True,
-            r_opt: Sequence[float] = PAPER_R_OPT, plant: PlantKind = "linear",
-            aware_on_table_vi: bool = True, table_vi_index: Sequence[int] = (0, 1, 2, 3, 4)) -> Study:
+
+def r_study(
+    mission: Mission,
+    grid: Sequence[float] | None = None,
+    table_vi: bool = True,
+    r_opt: Sequence[float] = PAPER_R_OPT,
+    plant: PlantKind = "linear",
+    aware_on_table_vi: bool = True,
+    table_vi_index: Sequence[int] = (0, 1, 2, 3, 4),
+) -> Study:
     """Fig. 9 / Table VI: open-loop TATD with one drone's R_i swept at a time, the
     others at ``r_opt`` (the paper's optimized weights), inclination protection at
     the plant, for the predictor that ignores the protection (the paper's, 'unaware')
@@ -548,8 +632,10 @@ def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: boo
     if len(r_opt) != n:
         raise ValueError(f"r_opt needs {n} values, got {len(r_opt)}")
     grid = tuple(float(g) for g in (grid or DEFAULT_R_GRID))
-    both = (Variant("unaware", "open", plant, knows_protection=False),
-            Variant("aware", "open", plant, knows_protection=True))
+    both = (
+        Variant("unaware", "open", plant, knows_protection=False),
+        Variant("aware", "open", plant, knows_protection=True),
+    )
     points: dict[str, Point] = {}
     rows: list[RowSpec] = []
 
@@ -573,8 +659,9 @@ def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: boo
             if v in tv:
                 paper_v = PAPER_TABLE_VI[i + 1][1][list(row_vi).index(v)]
             for tag in [x.tag for x in variants]:
-                rows.append(RowSpec({"drone": i + 1, "R_i": v, "table_vi": v in tv, "paper_tatd_x_m": paper_v},
-                                    key, tag))
+                rows.append(
+                    RowSpec({"drone": i + 1, "R_i": v, "table_vi": v in tv, "paper_tatd_x_m": paper_v}, key, tag)
+                )
     ref_key = "closed, mission R"
     points[ref_key] = Point(ref_key, {}, (Variant("closed", "closed", plant),))
     opt_key = key_of(r_opt)  # the closed loop with r_opt shares the plan of the sweep's common point
@@ -583,10 +670,32 @@ def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: boo
         points[opt_key] = Point(opt_key, points[opt_key].updates, points[opt_key].variants + (closed,))
     else:
         points[opt_key] = Point(opt_key, {"team": {"R": r_opt}}, (closed,))
-    rows.append(RowSpec({"drone": None, "R_i": None, "table_vi": False, "paper_tatd_x_m": None,
-                         "reference": "closed loop, mission R"}, ref_key, "closed"))
-    rows.append(RowSpec({"drone": None, "R_i": None, "table_vi": False, "paper_tatd_x_m": None,
-                         "reference": "closed loop, optimized R"}, opt_key, "closed"))
+    rows.append(
+        RowSpec(
+            {
+                "drone": None,
+                "R_i": None,
+                "table_vi": False,
+                "paper_tatd_x_m": None,
+                "reference": "closed loop, mission R",
+            },
+            ref_key,
+            "closed",
+        )
+    )
+    rows.append(
+        RowSpec(
+            {
+                "drone": None,
+                "R_i": None,
+                "table_vi": False,
+                "paper_tatd_x_m": None,
+                "reference": "closed loop, optimized R",
+            },
+            opt_key,
+            "closed",
+        )
+    )
     mission_R = [r if not isinstance(r, list) else r[0] for r in mission.spec.team.R]
 
     def finish(joined: list[dict]) -> StudyTable:
@@ -596,30 +705,63 @@ def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: boo
         sweep = [r for r in joined if r["drone"] is not None]
         closed_ref, closed_opt = joined[-2], joined[-1]
         plots = []
-        for tag, label in (("unaware", "predictor ignores the protection (paper)"),
-                           ("aware", "predictor clips like the vehicle")):
+        for tag, label in (
+            ("unaware", "predictor ignores the protection (paper)"),
+            ("aware", "predictor clips like the vehicle"),
+        ):
             lines = {}
             for i in range(n):
                 rs = sorted((r for r in sweep if r["drone"] == i + 1 and r["tag"] == tag), key=lambda r: r["R_i"])
                 lines[f"R_{i + 1}"] = ([r["R_i"] for r in rs], _ys(rs, "tatd_x_m", only_ok=True))
-            plots.append(PlotSpec(f"study-R-{tag}", f"open loop, {label}", "R_i (others at the paper's optimum)",
-                                  "TATD x only [m]", lines, logx=True,
-                                  hlines={"closed loop, mission R": closed_ref["tatd_x_m"],
-                                          "divergence threshold": DIVERGED_M}))
+            plots.append(
+                PlotSpec(
+                    f"study-R-{tag}",
+                    f"open loop, {label}",
+                    "R_i (others at the paper's optimum)",
+                    "TATD x only [m]",
+                    lines,
+                    logx=True,
+                    hlines={"closed loop, mission R": closed_ref["tatd_x_m"], "divergence threshold": DIVERGED_M},
+                )
+            )
         summary = _r_summary(sweep, n, r_opt, closed_ref, closed_opt)
         return StudyTable(
-            name="R", title="Open-loop TATD against each drone's control weight R_i (Fig. 9, Table VI)",
-            columns=["drone", "R_i", "predictor", "tatd_x_m", "paper_tatd_x_m", "tatd_3d_m", "diverged_axes",
-                     "clipped_inputs", "last_clip_s", "status", "reference"],
-            rows=joined, plots=plots,
-            paper={"r_opt": list(PAPER_R_OPT), "table_vi": {str(k): [list(a), list(b)]
-                                                             for k, (a, b) in PAPER_TABLE_VI.items()},
-                   "diverges_below": PAPER_R_DIVERGES_BELOW, "open_over_closed": PAPER_OPEN_OVER_CLOSED},
+            name="R",
+            title="Open-loop TATD against each drone's control weight R_i (Fig. 9, Table VI)",
+            columns=[
+                "drone",
+                "R_i",
+                "predictor",
+                "tatd_x_m",
+                "paper_tatd_x_m",
+                "tatd_3d_m",
+                "diverged_axes",
+                "clipped_inputs",
+                "last_clip_s",
+                "status",
+                "reference",
+            ],
+            rows=joined,
+            plots=plots,
+            paper={
+                "r_opt": list(PAPER_R_OPT),
+                "table_vi": {str(k): [list(a), list(b)] for k, (a, b) in PAPER_TABLE_VI.items()},
+                "diverges_below": PAPER_R_DIVERGES_BELOW,
+                "open_over_closed": PAPER_OPEN_OVER_CLOSED,
+            },
             summary=summary,
-            notes=[f"open loop, {plant} plant, protection always applied at the plant; the others' R at "
-                   f"{r_opt}; closed-loop references with the mission's R {mission_R} and with the optimized R"],
-            params={"grid": list(grid), "table_vi": table_vi, "r_opt": r_opt, "plant": plant,
-                    "aware_on_table_vi": aware_on_table_vi, "table_vi_index": list(table_vi_index)},
+            notes=[
+                f"open loop, {plant} plant, protection always applied at the plant; the others' R at "
+                f"{r_opt}; closed-loop references with the mission's R {mission_R} and with the optimized R"
+            ],
+            params={
+                "grid": list(grid),
+                "table_vi": table_vi,
+                "r_opt": r_opt,
+                "plant": plant,
+                "aware_on_table_vi": aware_on_table_vi,
+                "table_vi_index": list(table_vi_index),
+            },
         )
 
     return Study("R", mission, list(points.values()), rows, finish)
@@ -627,14 +769,19 @@ def r_study(mission: Mission, grid: Sequence[float] | None = None, table_vi: boo
 
 def _x_ok(row: dict) -> bool:
     """The run flew and its x-only TATD stayed below :data:`DIVERGED_M`."""
-    return row.get("status") in ("ok", "diverged") and "x" not in row.get("diverged_axes", "x") \
+    return (
+        row.get("status") in ("ok", "diverged")
+        and "x" not in row.get("diverged_axes", "x")
         and _finite(row.get("tatd_x_m"))
+    )
 
 
 def _r_summary(sweep: list[dict], n: int, r_opt: list[float], closed_ref: dict, closed_opt: dict) -> dict[str, Any]:
     """Divergence thresholds per drone and predictor, the best R_i, the open/closed ratio."""
-    out: dict[str, Any] = {"closed_mission_R_tatd_x_m": closed_ref["tatd_x_m"],
-                           "closed_r_opt_tatd_x_m": closed_opt["tatd_x_m"]}
+    out: dict[str, Any] = {
+        "closed_mission_R_tatd_x_m": closed_ref["tatd_x_m"],
+        "closed_r_opt_tatd_x_m": closed_opt["tatd_x_m"],
+    }
     for tag in ("unaware", "aware"):
         thr, best = {}, {}
         for i in range(n):
@@ -643,21 +790,30 @@ def _r_summary(sweep: list[dict], n: int, r_opt: list[float], closed_ref: dict, 
             bad = [r["R_i"] for r in rs if not _x_ok(r)]
             good = [r for r in rs if _x_ok(r)]
             # the largest R_i that diverged, and the smallest at or above it that did not
-            thr[i + 1] = {"largest_diverged": max(bad) if bad else None,
-                          "smallest_stable_above": min((r["R_i"] for r in good if not bad or r["R_i"] > max(bad)),
-                                                       default=None)}
+            thr[i + 1] = {
+                "largest_diverged": max(bad) if bad else None,
+                "smallest_stable_above": min((r["R_i"] for r in good if not bad or r["R_i"] > max(bad)), default=None),
+            }
             b = min(good, key=lambda r: r["tatd_x_m"]) if good else None
             best[i + 1] = None if b is None else {"R_i": b["R_i"], "tatd_x_m": b["tatd_x_m"]}
         out[tag] = {"threshold": thr, "best": best}
     base = [r for r in sweep if r["R_i"] == r_opt[r["drone"] - 1]]
     for tag in ("unaware", "aware"):
         at = next((r for r in base if r["tag"] == tag), None)
-        out[f"{tag}_at_r_opt"] = None if at is None else {
-            "tatd_x_m": at["tatd_x_m"], "tatd_3d_m": at["tatd_3d_m"], "status": at["status"],
-            "diverged_axes": at["diverged_axes"], "clipped_inputs": at["clipped_inputs"],
-            "last_clip_s": at["last_clip_s"],
-            "over_closed_mission_R": _ratio(at["tatd_x_m"], closed_ref["tatd_x_m"]),
-            "over_closed_r_opt": _ratio(at["tatd_x_m"], closed_opt["tatd_x_m"])}
+        out[f"{tag}_at_r_opt"] = (
+            None
+            if at is None
+            else {
+                "tatd_x_m": at["tatd_x_m"],
+                "tatd_3d_m": at["tatd_3d_m"],
+                "status": at["status"],
+                "diverged_axes": at["diverged_axes"],
+                "clipped_inputs": at["clipped_inputs"],
+                "last_clip_s": at["last_clip_s"],
+                "over_closed_mission_R": _ratio(at["tatd_x_m"], closed_ref["tatd_x_m"]),
+                "over_closed_r_opt": _ratio(at["tatd_x_m"], closed_opt["tatd_x_m"]),
+            }
+        )
     return out
 
 
@@ -671,9 +827,14 @@ TS_SERIES: dict[str, tuple[PlantKind, bool]] = {
 paper's predictor on the model it was designed on; the second isolates model mismatch."""
 
 
-def ts_study(mission: Mission, Ts_grid: Sequence[float] | None = None, r_opt: Sequence[float] | None = PAPER_R_OPT,
-             plants: Sequence[str] = ("linear", "nonlinear"), nonlinear_grid: Sequence[float] | None = None,
-             one_tick: bool = True) -> Study:
+def ts_study(
+    mission: Mission,
+    Ts_grid: Sequence[float] | None = None,
+    r_opt: Sequence[float] | None = PAPER_R_OPT,
+    plants: Sequence[str] = ("linear", "nonlinear"),
+    nonlinear_grid: Sequence[float] | None = None,
+    one_tick: bool = True,
+) -> Study:
     """Fig. 11: semi-open-loop TATD against the period Ts, with the closed loop and the
     open loop of the same plant and predictor as reference lines.
 
@@ -692,17 +853,19 @@ def ts_study(mission: Mission, Ts_grid: Sequence[float] | None = None, r_opt: Se
     for name, (plant, knows) in TS_SERIES.items():
         if plant not in plants:
             continue
-        grid = (Ts_grid if plant == "linear" else nl_grid)
+        grid = Ts_grid if plant == "linear" else nl_grid
         if plant == "linear" and one_tick:
             grid = (tick,) + tuple(t for t in grid if t != tick)
-        refs = [Variant(f"{name}|closed", "closed", plant),
-                Variant(f"{name}|open", "open", plant, knows_protection=knows)]
+        refs = [
+            Variant(f"{name}|closed", "closed", plant),
+            Variant(f"{name}|open", "open", plant, knows_protection=knows),
+        ]
         semis = [Variant(f"{name}|Ts={t:g}", "semi-open", plant, Ts=t, knows_protection=knows) for t in grid]
         # one plan per chunk of runs worth about four linear simulations
         per = 1 if plant == "nonlinear" else 4
         runs = refs + semis
         for c in range(0, len(runs), per):
-            chunk = tuple(runs[c:c + per])
+            chunk = tuple(runs[c : c + per])
             key = f"{name}|chunk{c // per}"
             points.append(Point(key, upd, chunk))
             for v in chunk:
@@ -710,8 +873,7 @@ def ts_study(mission: Mission, Ts_grid: Sequence[float] | None = None, r_opt: Se
                     lab = {"series": name, "Ts_s": v.Ts, "reference": ""}
                 else:
                     lab = {"series": name, "Ts_s": None, "reference": f"{v.strategy} loop"}
-                rows.append(RowSpec(lab | {"plant": plant, "one_tick": plant == "linear" and v.Ts == tick},
-                                    key, v.tag))
+                rows.append(RowSpec(lab | {"plant": plant, "one_tick": plant == "linear" and v.Ts == tick}, key, v.tag))
 
     def finish(joined: list[dict]) -> StudyTable:
         summary: dict[str, Any] = {}
@@ -734,23 +896,64 @@ def ts_study(mission: Mission, Ts_grid: Sequence[float] | None = None, r_opt: Se
             hl[f"open loop, {name}"] = opened["tatd_x_m"]
             summary[name] = _ts_summary(semi, closed, opened)
         return StudyTable(
-            name="Ts", title="Semi-open-loop TATD against the re-planning period Ts (Fig. 11)",
-            columns=["series", "Ts_s", "reference", "tatd_x_m", "over_closed_x", "tatd_3d_m", "over_closed_3d",
-                     "max_saturated_share", "diverged_axes", "status"],
+            name="Ts",
+            title="Semi-open-loop TATD against the re-planning period Ts (Fig. 11)",
+            columns=[
+                "series",
+                "Ts_s",
+                "reference",
+                "tatd_x_m",
+                "over_closed_x",
+                "tatd_3d_m",
+                "over_closed_3d",
+                "max_saturated_share",
+                "diverged_axes",
+                "status",
+            ],
             rows=joined,
-            plots=[PlotSpec("study-Ts", "semi-open loop: TATD (x only) against Ts", "Ts [s]", "TATD x only [m]",
-                            lines, hlines=hl),
-                   PlotSpec("study-Ts-3d", "semi-open loop: TATD (3-D) against Ts", "Ts [s]", "TATD 3-D [m]",
-                            lines3, hlines=dict(_hl3(joined)))],
-            paper={"ts10_within": PAPER_TS10_WITHIN, "claims": ["shorter Ts, lower TATD",
-                                                                 "bounded below by closed loop, above by open loop",
-                                                                 "Ts = 10 s within 2 % of closed loop"]},
+            plots=[
+                PlotSpec(
+                    "study-Ts",
+                    "semi-open loop: TATD (x only) against Ts",
+                    "Ts [s]",
+                    "TATD x only [m]",
+                    lines,
+                    hlines=hl,
+                ),
+                PlotSpec(
+                    "study-Ts-3d",
+                    "semi-open loop: TATD (3-D) against Ts",
+                    "Ts [s]",
+                    "TATD 3-D [m]",
+                    lines3,
+                    hlines=dict(_hl3(joined)),
+                ),
+            ],
+            paper={
+                "ts10_within": PAPER_TS10_WITHIN,
+                "claims": [
+                    "shorter Ts, lower TATD",
+                    "bounded below by closed loop, above by open loop",
+                    "Ts = 10 s within 2 % of closed loop",
+                ],
+            },
             summary=summary,
-            notes=[("control weights R = " + str([float(r) for r in r_opt]) + " (the paper's optimized open-loop R, "
-                    "as the paper uses for its semi-open study)") if r_opt is not None else "mission's R",
-                   f"one command tick = {tick:g} s"],
-            params={"Ts": list(Ts_grid), "nonlinear_Ts": list(nl_grid), "plants": list(plants),
-                    "r_opt": None if r_opt is None else [float(r) for r in r_opt], "one_tick": one_tick},
+            notes=[
+                (
+                    "control weights R = " + str([float(r) for r in r_opt]) + " (the paper's optimized open-loop R, "
+                    "as the paper uses for its semi-open study)"
+                )
+                if r_opt is not None
+                else "mission's R",
+                f"one command tick = {tick:g} s",
+            ],
+            params={
+                "Ts": list(Ts_grid),
+                "nonlinear_Ts": list(nl_grid),
+                "plants": list(plants),
+                "r_opt": None if r_opt is None else [float(r) for r in r_opt],
+                "one_tick": one_tick,
+            },
         )
 
     return Study("Ts", mission, points, rows, finish)
@@ -782,12 +985,17 @@ def _ts_summary(semi: list[dict], closed: dict, opened: dict) -> dict[str, Any]:
     lo = closed["tatd_x_m"]
     hi = opened["tatd_x_m"]
     return {
-        "closed_x": lo, "open_x": hi, "closed_3d": closed["tatd_3d_m"], "open_3d": opened["tatd_3d_m"],
-        "monotone_x": monotone("tatd_x_m"), "monotone_3d": monotone("tatd_3d_m"),
+        "closed_x": lo,
+        "open_x": hi,
+        "closed_3d": closed["tatd_3d_m"],
+        "open_3d": opened["tatd_3d_m"],
+        "monotone_x": monotone("tatd_x_m"),
+        "monotone_3d": monotone("tatd_3d_m"),
         "above_closed_x": all(_finite(r["tatd_x_m"]) and r["tatd_x_m"] >= lo * (1 - 1e-9) for r in shown),
         "below_open_x": all(_finite(r["tatd_x_m"]) and r["tatd_x_m"] <= hi * (1 + 1e-9) for r in shown),
-        "below_open_3d": all(_finite(r["tatd_3d_m"]) and r["tatd_3d_m"] <= opened["tatd_3d_m"] * (1 + 1e-9)
-                             for r in shown),
+        "below_open_3d": all(
+            _finite(r["tatd_3d_m"]) and r["tatd_3d_m"] <= opened["tatd_3d_m"] * (1 + 1e-9) for r in shown
+        ),
         "ts10_over_closed_x": None if ts10 is None else ts10["over_closed_x"],
         "ts10_over_closed_3d": None if ts10 is None else ts10["over_closed_3d"],
         "largest_Ts_within_2pct_x": max(within) if within else None,
@@ -798,8 +1006,10 @@ def _ts_summary(semi: list[dict], closed: dict, opened: dict) -> dict[str, Any]:
 
 # --- cooperative vs Nash vs lqr -------------------------------------------------
 
-def compare_study(mission: Mission, strategies: Sequence[StrategyName] = COMPARE_STRATEGIES,
-                  plant: PlantKind = "linear") -> Study:
+
+def compare_study(
+    mission: Mission, strategies: Sequence[StrategyName] = COMPARE_STRATEGIES, plant: PlantKind = "linear"
+) -> Study:
     """Cooperative (Pareto) closed loop against feedback Nash, open-loop Nash and
     general optimal control (independent LQR), all in closed loop on the mission as given."""
     points = [Point(s, {}, (Variant(s, s, plant),)) for s in strategies]
@@ -812,33 +1022,67 @@ def compare_study(mission: Mission, strategies: Sequence[StrategyName] = COMPARE
                 r[f"{col}_vs_coop"] = _ratio(r[col], ref[col]) - 1.0 if ref else math.nan
         cats = [r["controller"] for r in joined]
         pos = [float(i) for i in range(len(joined))]
-        lines = {label: (pos, [100.0 * v for v in _ys(joined, f"{col}_vs_coop")])
-                 for label, col in (("TATD x only", "tatd_x_m"), ("TATD 3-D", "tatd_3d_m"),
-                                    ("formation deviation", "formation_deviation_m"), ("team cost", "team_cost"))}
+        lines = {
+            label: (pos, [100.0 * v for v in _ys(joined, f"{col}_vs_coop")])
+            for label, col in (
+                ("TATD x only", "tatd_x_m"),
+                ("TATD 3-D", "tatd_3d_m"),
+                ("formation deviation", "formation_deviation_m"),
+                ("team cost", "team_cost"),
+            )
+        }
         ok = [r for r in joined if _ok(r)]
-        best = {col: min(ok, key=lambda r: r[col])["controller"] if ok else None
-                for col in ("tatd_x_m", "tatd_3d_m", "formation_deviation_m", "team_cost")}
+        best = {
+            col: min(ok, key=lambda r: r[col])["controller"] if ok else None
+            for col in ("tatd_x_m", "tatd_3d_m", "formation_deviation_m", "team_cost")
+        }
         return StudyTable(
-            name="compare", title="Cooperative game against Nash games and general optimal control",
-            columns=["controller", "tatd_x_m", "tatd_3d_m", "formation_deviation_m", "team_cost", "control_effort",
-                     "plan_time_s", "status"],
+            name="compare",
+            title="Cooperative game against Nash games and general optimal control",
+            columns=[
+                "controller",
+                "tatd_x_m",
+                "tatd_3d_m",
+                "formation_deviation_m",
+                "team_cost",
+                "control_effort",
+                "plan_time_s",
+                "status",
+            ],
             rows=joined,
-            plots=[PlotSpec("study-compare", "closed loop: each controller relative to the cooperative game", "",
-                            "difference to the cooperative game [%]", lines, logy=False, kind="bars",
-                            categories=cats)],
-            paper={"lqr_tatd_x_m": PAPER_LQR_TATD_M,
-                   "claims": ["cooperative significantly better than non-cooperative and general optimal control"]},
+            plots=[
+                PlotSpec(
+                    "study-compare",
+                    "closed loop: each controller relative to the cooperative game",
+                    "",
+                    "difference to the cooperative game [%]",
+                    lines,
+                    logy=False,
+                    kind="bars",
+                    categories=cats,
+                )
+            ],
+            paper={
+                "lqr_tatd_x_m": PAPER_LQR_TATD_M,
+                "claims": ["cooperative significantly better than non-cooperative and general optimal control"],
+            },
             summary={"best": best},
-            notes=[f"closed loop, {plant} plant, the mission's alpha and R; team cost = sum alpha_i J_i with the "
-                   "mission's weights for every controller (one yardstick)"],
+            notes=[
+                f"closed loop, {plant} plant, the mission's alpha and R; team cost = sum alpha_i J_i with the "
+                "mission's weights for every controller (one yardstick)"
+            ],
             params={"strategies": list(strategies), "plant": plant},
         )
 
     return Study("compare", mission, points, rows, finish)
 
 
-_CONTROLLER_NAMES = {"closed": "cooperative (Pareto)", "nash": "feedback Nash", "open-nash": "open-loop Nash",
-                     "lqr": "general optimal control (lqr)"}
+_CONTROLLER_NAMES = {
+    "closed": "cooperative (Pareto)",
+    "nash": "feedback Nash",
+    "open-nash": "open-loop Nash",
+    "lqr": "general optimal control (lqr)",
+}
 
 STUDIES: dict[str, Callable[..., Study]] = {
     "leader": leader_study,
@@ -851,6 +1095,7 @@ STUDIES: dict[str, Callable[..., Study]] = {
 
 
 # --- figures of the page outside the sweeps -------------------------------------
+
 
 def unprotected_open_loop(mission: Mission) -> dict[str, Any]:
     """The paper's Figs. 7-8 contrast on the mission as given: its open loop (the paper's
@@ -872,9 +1117,11 @@ def unprotected_open_loop(mission: Mission) -> dict[str, Any]:
     out: dict[str, Any] = {}
     xs = {}
     with np.errstate(all="ignore"):
-        for name, p, strat in (("open_protected", plan, OpenLoop(plan, knows_protection=False)),
-                               ("open_unbounded", plan_free, OpenLoop(plan_free, knows_protection=False)),
-                               ("closed_unbounded", plan_free, ClosedLoop(plan_free))):
+        for name, p, strat in (
+            ("open_protected", plan, OpenLoop(plan, knows_protection=False)),
+            ("open_unbounded", plan_free, OpenLoop(plan_free, knows_protection=False)),
+            ("closed_unbounded", plan_free, ClosedLoop(plan_free)),
+        ):
             r = simulate(p, strat, x0)
             xs[name] = r.x
             out[f"{name}_tatd_x_m"] = metrics.tatd(r.x, r.xd, r.t, t0, "x")

@@ -32,8 +32,16 @@ class PageBuild:
         return sum(v["source"] == source for v in self.runs.values())
 
 
-def build_results_page(mission: Mission, out: Path, cache: Path, mapper: Mapper, *, fresh: bool = False,
-                       workers: int | None = None, log: Callable[[str], None] = lambda _: None) -> PageBuild:
+def build_results_page(
+    mission: Mission,
+    out: Path,
+    cache: Path,
+    mapper: Mapper,
+    *,
+    fresh: bool = False,
+    workers: int | None = None,
+    log: Callable[[str], None] = lambda _: None,
+) -> PageBuild:
     """Write the results page ``out`` (and its PNGs under ``img/`` beside it) for
     ``mission``: each study of :func:`gcs.studies.results_page.page_studies` comes from
     ``cache/study-<name>/<name>.json`` when that is fresh (and ``fresh`` is False), else
@@ -61,9 +69,13 @@ def build_results_page(mission: Mission, out: Path, cache: Path, mapper: Mapper,
     if todo:
         log(f"running {', '.join(s.name for s, _ in todo)} ({sum(len(s.points) for s, _ in todo)} plans)")
         done = run_studies([s for s, _ in todo], mapper)
-        info = {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu_seconds() - cpu0,
-                "date": time.strftime("%Y-%m-%d %H:%M"), "workers": workers or default_workers(),
-                "studies": [s.name for s, _ in todo]}
+        info = {
+            "wall_s": time.perf_counter() - t0,
+            "cpu_s": _cpu_seconds() - cpu0,
+            "date": time.strftime("%Y-%m-%d %H:%M"),
+            "workers": workers or default_workers(),
+            "studies": [s.name for s, _ in todo],
+        }
         for (s, fp), table in zip(todo, done, strict=True):
             write_study(table, mission, cache / f"study-{s.name}", {"fingerprint": fp, "run": info})
             tables[s.name] = table

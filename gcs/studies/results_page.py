@@ -59,6 +59,7 @@ def page_studies(mission: Mission) -> list[Study]:
 
 # --- formatting -----------------------------------------------------------------
 
+
 def _f(v: Any) -> TypeGuard[float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -105,6 +106,7 @@ def _img(table: StudyTable, stem: str, alt: str) -> str:
 
 # --- sections -------------------------------------------------------------------
 
+
 def graph_classes(mission: Mission) -> list[list[int]]:
     """Drones (1-based) grouped by their sorted hop distances to all others: drones in
     one group sit in equivalent places of the graph (e.g. mirror images on a path)."""
@@ -127,8 +129,17 @@ def graph_classes(mission: Mission) -> list[list[int]]:
 
 
 def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
-    rows = [[r["leader"], mm(r["tatd_x_m"]), mm(r["paper_tatd_x_m"]), mm(r["tatd_3d_m"]),
-             mm(r["formation_deviation_m"]), _status(r)] for r in t.rows]
+    rows = [
+        [
+            r["leader"],
+            mm(r["tatd_x_m"]),
+            mm(r["paper_tatd_x_m"]),
+            mm(r["tatd_3d_m"]),
+            mm(r["formation_deviation_m"]),
+            _status(r),
+        ]
+        for r in t.rows
+    ]
     s = t.summary
     spread = s["max_over_min_x"]  # (the leader study always reports it)
     by_leader = {r["leader"]: r for r in t.rows}
@@ -148,18 +159,32 @@ def _leader_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         return "/".join(f"{by_leader[ld][key] * scale:.3f}" if _f(by_leader[ld].get(key)) else "—" for ld in g)
 
     paper_spread = max(PAPER_TABLE_V) / min(PAPER_TABLE_V)
-    means = [sum(by_leader[ld]["tatd_x_m"] for ld in g) / len(g) for g in classes
-             if all(_f(by_leader[ld]["tatd_x_m"]) for ld in g)]
+    means = [
+        sum(by_leader[ld]["tatd_x_m"] for ld in g) / len(g)
+        for g in classes
+        if all(_f(by_leader[ld]["tatd_x_m"]) for ld in g)
+    ]
     rising = len(means) > 1 and all(b > a for a, b in zip(means, means[1:], strict=False))
-    within = max((max(by_leader[ld]["tatd_x_m"] for ld in g) / min(by_leader[ld]["tatd_x_m"] for ld in g)
-                  for g in classes if len(g) > 1), default=math.nan)
-    paper_groups = "; ".join(f"drones {'/'.join(map(str, g))}: "
-                             + "/".join(f"{PAPER_TABLE_V[ld - 1] * 1e3:.3f}" for ld in g)
-                             for g in classes if len(g) > 1 and max(g) <= len(PAPER_TABLE_V))
+    within = max(
+        (
+            max(by_leader[ld]["tatd_x_m"] for ld in g) / min(by_leader[ld]["tatd_x_m"] for ld in g)
+            for g in classes
+            if len(g) > 1
+        ),
+        default=math.nan,
+    )
+    paper_groups = "; ".join(
+        f"drones {'/'.join(map(str, g))}: " + "/".join(f"{PAPER_TABLE_V[ld - 1] * 1e3:.3f}" for ld in g)
+        for g in classes
+        if len(g) > 1 and max(g) <= len(PAPER_TABLE_V)
+    )
     lines = [
         "**Table V, exchanging the leader changes little except drone 3 (about 100x):** "
-        + ("the first half reproduced, the drone 3 outlier not. " if _f(spread) and spread < 1.5
-           else "not reproduced. ")
+        + (
+            "the first half reproduced, the drone 3 outlier not. "
+            if _f(spread) and spread < 1.5
+            else "not reproduced. "
+        )
         + f"Our largest/smallest x-only TATD over the leaders is {num(spread, '.3f')} (the paper's: "
         f"{paper_spread:.0f}). The graph's drones fall into equivalent places "
         + ", ".join("{" + ", ".join(map(str, g)) + "}" for g in classes)
@@ -201,9 +226,12 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         "",
         "Closed loop; the leader's weight alpha_l, the others share 1 - alpha_l equally; R as in the mission. "
         "TATD x only, in 10^-3 m."
-        + (" 'sampled design' is the exact sampled-data optimum instead of the paper's emulation (continuous "
-           f"design sampled at {mission.spec.controller.command_rate_hz:g} Hz)."
-           if any("sampled design" in c for c in cases) else ""),
+        + (
+            " 'sampled design' is the exact sampled-data optimum instead of the paper's emulation (continuous "
+            f"design sampled at {mission.spec.controller.command_rate_hz:g} Hz)."
+            if any("sampled design" in c for c in cases)
+            else ""
+        ),
         "",
         md_table(["alpha_l"] + cases, rows),
         "",
@@ -220,9 +248,14 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     fp_unstable = unstable.get("formation+path")
     samp_unstable = unstable.get("formation+path, sampled design")
     coop_below, coop_runs = s.get("coop_below_lqr", 0), s.get("coop_runs", 0)
-    gaps = [cell[(a, "path only")]["tatd_x_m"] / cell[(a, "formation+path")]["tatd_x_m"] - 1 for a in alphas
-            if (a, "path only") in cell and (a, "formation+path") in cell
-            and cell[(a, "path only")]["status"] == "ok" and cell[(a, "formation+path")]["status"] == "ok"]
+    gaps = [
+        cell[(a, "path only")]["tatd_x_m"] / cell[(a, "formation+path")]["tatd_x_m"] - 1
+        for a in alphas
+        if (a, "path only") in cell
+        and (a, "formation+path") in cell
+        and cell[(a, "path only")]["status"] == "ok"
+        and cell[(a, "formation+path")]["status"] == "ok"
+    ]
     lines = [
         "**Fig. 6, tracking formation and path beats tracking the path only:** "
         + ("reproduced" if n_cmp and n_below == n_cmp else "partly reproduced" if n_below else "not reproduced")
@@ -233,29 +266,47 @@ def _alpha_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         + ("reproduced" if falls.get("path only") and falls.get(cases[0]) else "partly reproduced")
         + f" (monotone: {', '.join(f'{c}: {_yn(v)}' for c, v in falls.items())}); from the smallest to the "
         "largest stable weight TATD falls by "
-        + ", ".join(f"{100 * v:.2f} % ({c})" for c, v in _falls_by(cell, alphas, cases).items()) + ".",
+        + ", ".join(f"{100 * v:.2f} % ({c})" for c, v in _falls_by(cell, alphas, cases).items())
+        + ".",
         "**Fig. 6, a leader weight of 100 % is unstable:** "
         + ("reproduced only through the discretization. " if fp_unstable is not None else "not reproduced. ")
         + "alpha_l = 1 leaves the followers with alpha = 0, which "
         f"the mission schema refuses ('{s.get('refusal') or 'alpha must be > 0'}'). "
-        + (f"With the mission's design the formation-and-path case is refused as unstable from alpha_l = "
-           f"{fp_unstable:g} (sampled closed-loop spectral radius >= 1 at "
-           f"{mission.spec.controller.command_rate_hz:g} Hz"
-           + (f" on the {_axes_text(cell.get((fp_unstable, 'formation+path'), {}))}" if
-              cell.get((fp_unstable, "formation+path"), {}).get("unstable_axes") else "")
-           + ": the followers' gains grow as 1/alpha_i, beyond what the sampling supports"
-           + (f"; the x axis that Fig. 6 measures stays stable there, x-only TATD "
-              f"{mm(cell[(fp_unstable, 'formation+path')]['tatd_x_alone_m'])} x 10^-3 m, see the table note"
-              if _f(cell.get((fp_unstable, "formation+path"), {}).get("tatd_x_alone_m")) else "")
-           + ")" if fp_unstable is not None else
-           "With the mission's design every weight tried was stable")
-        + ("; the exact sampled design stays stable at every alpha_l tried (up to "
-           f"{max(alphas_ok_sampled(cell, alphas), default=math.nan):g}), so the instability is the emulation's "
-           "discretization, not the game." if samp_unstable is None and "formation+path, sampled design" in cases
-           else "."),
+        + (
+            f"With the mission's design the formation-and-path case is refused as unstable from alpha_l = "
+            f"{fp_unstable:g} (sampled closed-loop spectral radius >= 1 at "
+            f"{mission.spec.controller.command_rate_hz:g} Hz"
+            + (
+                f" on the {_axes_text(cell.get((fp_unstable, 'formation+path'), {}))}"
+                if cell.get((fp_unstable, "formation+path"), {}).get("unstable_axes")
+                else ""
+            )
+            + ": the followers' gains grow as 1/alpha_i, beyond what the sampling supports"
+            + (
+                f"; the x axis that Fig. 6 measures stays stable there, x-only TATD "
+                f"{mm(cell[(fp_unstable, 'formation+path')]['tatd_x_alone_m'])} x 10^-3 m, see the table note"
+                if _f(cell.get((fp_unstable, "formation+path"), {}).get("tatd_x_alone_m"))
+                else ""
+            )
+            + ")"
+            if fp_unstable is not None
+            else "With the mission's design every weight tried was stable"
+        )
+        + (
+            "; the exact sampled design stays stable at every alpha_l tried (up to "
+            f"{max(alphas_ok_sampled(cell, alphas), default=math.nan):g}), so the instability is the emulation's "
+            "discretization, not the game."
+            if samp_unstable is None and "formation+path, sampled design" in cases
+            else "."
+        ),
         "**Fig. 6 / Conclusion 1, the cooperative game beats general optimal control on TATD:** "
-        + ("not reproduced: " if coop_below < coop_runs / 2 else "partly reproduced: " if coop_below < coop_runs
-           else "reproduced: ")
+        + (
+            "not reproduced: "
+            if coop_below < coop_runs / 2
+            else "partly reproduced: "
+            if coop_below < coop_runs
+            else "reproduced: "
+        )
         + f"{coop_below} of {coop_runs} stable cooperative runs have a lower x-only TATD than our LQR "
         f"({mm(lqr['tatd_x_m'])} x 10^-3 m; the paper's LQR: {PAPER_LQR_TATD_M * 1e3:.1f}). TATD measures each "
         "drone's absolute tracking, and our LQR weights every drone's absolute error with q = 5 while the "
@@ -284,16 +335,19 @@ def _x_alone_cell(r: dict) -> str:
 
 def _x_alone_note(t: StudyTable, mission: Mission) -> str:
     """How the marked cells of the Fig. 6 table were computed."""
-    marked = sorted({(r["alpha_leader"], r["case"], r.get("unstable_axes", "")) for r in t.rows
-                     if _f(r.get("tatd_x_alone_m"))})
+    marked = sorted(
+        {(r["alpha_leader"], r["case"], r.get("unstable_axes", "")) for r in t.rows if _f(r.get("tatd_x_alone_m"))}
+    )
     where = "; ".join(f"alpha_l = {a:g}, {c}" for a, c, _ in marked)
-    return (f"Marked cells ({where}): the plan is refused, as the station and `gcs sim` refuse it, because the "
-            "sampled closed loop of the named axis is unstable (spectral radius >= 1 at "
-            f"{mission.spec.controller.command_rate_hz:g} Hz); the x axis is stable. Model, law and protection "
-            "are exactly decoupled by axis on the linear plant (block-diagonal matrices, each input clipped on "
-            "its own), so the x-only TATD shown is that of the x axis alone: the same plan flown with the "
-            "stability check limited to x (`build_plan(..., check_axes=('x',))`), only its x axis read. It is "
-            "left out of the conclusions below, which use fully stable runs only.")
+    return (
+        f"Marked cells ({where}): the plan is refused, as the station and `gcs sim` refuse it, because the "
+        "sampled closed loop of the named axis is unstable (spectral radius >= 1 at "
+        f"{mission.spec.controller.command_rate_hz:g} Hz); the x axis is stable. Model, law and protection "
+        "are exactly decoupled by axis on the linear plant (block-diagonal matrices, each input clipped on "
+        "its own), so the x-only TATD shown is that of the x axis alone: the same plan flown with the "
+        "stability check limited to x (`build_plan(..., check_axes=('x',))`), only its x axis read. It is "
+        "left out of the conclusions below, which use fully stable runs only."
+    )
 
 
 def _falls_by(cell: dict, alphas: Sequence[float], cases: Sequence[str]) -> dict[str, float]:
@@ -313,8 +367,7 @@ def alphas_ok_sampled(cell: dict, alphas: Sequence[float]) -> list[float]:
 
 def _x_flew(r: dict) -> bool:
     """The run flew and its x-only TATD stayed bounded (other axes may have diverged)."""
-    return r.get("status") in ("ok", "diverged") and "x" not in (r.get("diverged_axes") or "") \
-        and _f(r.get("tatd_x_m"))
+    return r.get("status") in ("ok", "diverged") and "x" not in (r.get("diverged_axes") or "") and _f(r.get("tatd_x_m"))
 
 
 def _yn(v: Any) -> str:
@@ -328,8 +381,16 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     for d, (vals, paper_vals) in PAPER_TABLE_VI.items():
         for v, p in zip(vals, paper_vals, strict=False):
             r = next((r for r in sweep if r["drone"] == d and r["R_i"] == float(v) and r["tag"] == "unaware"), None)
-            tv_rows.append([d, f"{v:g}", mm(p, 1), mm(r["tatd_x_m"], 1) if r else "not flown",
-                            mm(r["tatd_3d_m"], 1) if r else "", _status(r) if r else ""])
+            tv_rows.append(
+                [
+                    d,
+                    f"{v:g}",
+                    mm(p, 1),
+                    mm(r["tatd_x_m"], 1) if r else "not flown",
+                    mm(r["tatd_3d_m"], 1) if r else "",
+                    _status(r) if r else "",
+                ]
+            )
     grid = sorted({r["R_i"] for r in sweep if not r.get("table_vi")} | set())
     fig_rows = []
     for d in range(1, len(PAPER_R_OPT) + 1):
@@ -376,8 +437,9 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     best = s.get("unaware", {}).get("best", {})
     best_aw = s.get("aware", {}).get("best", {})
     ratio = un.get("over_closed_mission_R")
-    tv_spread = max((max(v) / min(v) - 1 for v in _table_vi_values(sweep).values() if v and min(v) > 0),
-                    default=math.nan)
+    tv_spread = max(
+        (max(v) / min(v) - 1 for v in _table_vi_values(sweep).values() if v and min(v) > 0), default=math.nan
+    )
     r1_rows = [r for r in sweep if r["R_i"] == 1.0 and r["tag"] == "unaware"]
     r1_div = sum(not _x_flew(r) for r in r1_rows)
     aware_rows = [r for r in sweep if r["tag"] == "aware"]
@@ -386,15 +448,23 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     differing = len({(b or {}).get("R_i") for b in best.values()}) > 1
     lines = [
         "**Optimization 2, with R = 1 the open loop diverges under the protection:** "
-        + ("reproduced for the paper's predictor: " if r1_div == len(r1_rows) > 0 else "partly reproduced: "
-           if r1_div else "not reproduced: ")
+        + (
+            "reproduced for the paper's predictor: "
+            if r1_div == len(r1_rows) > 0
+            else "partly reproduced: "
+            if r1_div
+            else "not reproduced: "
+        )
         + f"with one R_i = 1 (the others at the optimum) the unaware open loop diverges in x in {r1_div} of "
         f"{len(r1_rows)} cases; the aware predictor, which knows the clipping, diverges in x in {aware_div} of "
         f"{aware_n} runs over the whole sweep (on the linear plant it is exact and equals the closed loop). "
         "The companion claim (it converges without the protection) is the next line.",
         f"**Fig. 9, any R_i below {PAPER_R_DIVERGES_BELOW:g} diverges:** "
-        + ("reproduced in kind, threshold differs: " if any(v is not None for v in highs.values()) else
-           "not reproduced: ")
+        + (
+            "reproduced in kind, threshold differs: "
+            if any(v is not None for v in highs.values())
+            else "not reproduced: "
+        )
         + "largest diverging / smallest converging R_i on our grid: "
         + ", ".join(f"R_{d} {num(highs[d], 'g')}/{num(stable[d], 'g')}" for d in sorted(highs))
         + f". The highest thresholds belong to {_x_initial_text(mission, highs)}: R_i sets how hard a drone's "
@@ -411,8 +481,11 @@ def _r_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         f"reproduced: across each Table VI row our x-only TATD changes by at most {pct(tv_spread)}, smoothly, "
         "as the solution of an LQ problem does in its weights; we have no mechanism for the paper's jumps.",
         f"**Optimized open loop is about {PAPER_OPEN_OVER_CLOSED:g}x the closed-loop (R = 1) TATD:** "
-        + (f"same direction, larger factor: {num(ratio, '.1f')}x in x. " if _f(ratio) and ratio > 1 else
-           "not reproduced. ")
+        + (
+            f"same direction, larger factor: {num(ratio, '.1f')}x in x. "
+            if _f(ratio) and ratio > 1
+            else "not reproduced. "
+        )
         + "But the factor comes from R alone, not from the open loop: the closed loop with the same optimized R "
         f"gives the same x-only TATD ({mm(s.get('closed_r_opt_tatd_x_m'))} x 10^-3 m). With our exact discrete "
         "predictor the open loop departs from the closed loop only where the protection clips, and at the "
@@ -483,18 +556,28 @@ def _ts_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     Ts_all = sorted({r["Ts_s"] for r in t.rows if r["Ts_s"] is not None})
     cell = {(r["series"], r["Ts_s"], r["reference"]): r for r in t.rows}
     rows = []
-    for label, key in [("closed loop", (None, "closed loop"))] + [
-            (f"Ts = {x:g} s" + (" (one tick)" if any(r.get("one_tick") and r["Ts_s"] == x for r in t.rows) else ""),
-             (x, "")) for x in Ts_all] + [("open loop", (None, "open loop"))]:
+    for label, key in (
+        [("closed loop", (None, "closed loop"))]
+        + [
+            (
+                f"Ts = {x:g} s" + (" (one tick)" if any(r.get("one_tick") and r["Ts_s"] == x for r in t.rows) else ""),
+                (x, ""),
+            )
+            for x in Ts_all
+        ]
+        + [("open loop", (None, "open loop"))]
+    ):
         line = [label]
         for sname in series:
             rc = cell.get((sname, key[0], key[1]))
             if rc is None:
                 line += ["", "", ""]
                 continue
-            line += [f"{mm(rc['tatd_x_m'])} ({pct(rc.get('over_closed_x'))})",
-                     f"{mm(rc['tatd_3d_m'])}" + (f" {_status(rc)}" if rc["status"] != "ok" else ""),
-                     pct(rc.get("max_saturated_share")).lstrip("+")]
+            line += [
+                f"{mm(rc['tatd_x_m'])} ({pct(rc.get('over_closed_x'))})",
+                f"{mm(rc['tatd_3d_m'])}" + (f" {_status(rc)}" if rc["status"] != "ok" else ""),
+                pct(rc.get("max_saturated_share")).lstrip("+"),
+            ]
         rows.append(line)
     header = ["period"] + [f"{s}: {k}" for s in series for k in ("x only (vs closed)", "3-D", "clipped")]
     s = t.summary
@@ -517,52 +600,78 @@ def _ts_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     nl = s.get("nonlinear plant, aware predictor", {})
     lin_name, nl_name = "linear plant, unaware predictor", "nonlinear plant, aware predictor"
     tick = lin.get("one_tick_minus_closed_3d")
-    semis = sorted((r for r in t.rows if r["series"] == lin_name and not r["reference"] and not r.get("one_tick")),
-                   key=lambda r: r["Ts_s"])
+    semis = sorted(
+        (r for r in t.rows if r["series"] == lin_name and not r["reference"] and not r.get("one_tick")),
+        key=lambda r: r["Ts_s"],
+    )
     open_lin = cell.get((lin_name, None, "open loop"), {})
     worst = max(semis, key=lambda r: r["tatd_3d_m"] if _f(r["tatd_3d_m"]) else -1, default={})
-    nl_first_bad = min((r["Ts_s"] for r in t.rows if r["series"] == nl_name and not r["reference"]
-                        and r["status"] != "ok"), default=None)
-    nl_short = min((r for r in t.rows if r["series"] == nl_name and not r["reference"]),
-                   key=lambda r: r["Ts_s"], default={})
+    nl_first_bad = min(
+        (r["Ts_s"] for r in t.rows if r["series"] == nl_name and not r["reference"] and r["status"] != "ok"),
+        default=None,
+    )
+    nl_short = min(
+        (r for r in t.rows if r["series"] == nl_name and not r["reference"]), key=lambda r: r["Ts_s"], default={}
+    )
     ts10_ok = [v for v in (lin.get("ts10_over_closed_3d"), nl.get("ts10_over_closed_x")) if _f(v)]
     lines = [
         "**Fig. 11, a shorter Ts gives a lower TATD:** "
         + ("reproduced with model mismatch" if nl.get("monotone_x") else "not reproduced with model mismatch")
-        + (" and in 3-D on the linear plant" if lin.get("monotone_3d") else
-           " and in 3-D on the linear plant up to its divergence" if _monotone_until_divergence(semis, "tatd_3d_m")
-           else "")
+        + (
+            " and in 3-D on the linear plant"
+            if lin.get("monotone_3d")
+            else " and in 3-D on the linear plant up to its divergence"
+            if _monotone_until_divergence(semis, "tatd_3d_m")
+            else ""
+        )
         + f" (monotone in Ts: nonlinear plant x {_yn(nl.get('monotone_x'))}, linear plant 3-D "
         f"{_yn(lin.get('monotone_3d'))}, linear plant x {_yn(lin.get('monotone_x'))}). On the linear plant the "
         "x axis does not depend on Ts"
-        + (" at all" if lin.get("monotone_x") and _f(lin.get("ts10_over_closed_x")) and
-           abs(lin["ts10_over_closed_x"]) < 1e-9 else "")
+        + (
+            " at all"
+            if lin.get("monotone_x") and _f(lin.get("ts10_over_closed_x")) and abs(lin["ts10_over_closed_x"]) < 1e-9
+            else ""
+        )
         + f": at the optimized R the inputs that clip in the open loop are {open_lin.get('clipped_inputs') or 'none'}"
         + (f" (until t = {open_lin['last_clip_s']:.2f} s)" if _f(open_lin.get("last_clip_s")) else "")
         + ", so in x the paper's predictor is exact and re-planning has nothing to correct; the effect lives "
         "on z (thrust clipping) and, with model mismatch, on every axis.",
         "**Fig. 11, bounded below by the closed loop and above by the open loop:** "
-        + ("lower bound reproduced" if lin.get("above_closed_x") and nl.get("above_closed_x") else
-           "lower bound not reproduced")
-        + ("; upper bound reproduced" if nl.get("below_open_x") and lin.get("below_open_3d") else
-           "; upper bound reproduced on the nonlinear plant but not in 3-D on the linear one"
-           if nl.get("below_open_x") else "; upper bound not reproduced")
-        + (f": with the unaware predictor a long period does worse than one open-loop plan (3-D "
-           f"{mm(worst.get('tatd_3d_m'))} at Ts = {num(worst.get('Ts_s'), 'g')} s against "
-           f"{mm(open_lin.get('tatd_3d_m'))} x 10^-3 m; clipped {pct(worst.get('max_saturated_share')).lstrip('+')} "
-           f"of the ticks against {pct(open_lin.get('max_saturated_share')).lstrip('+')}). Each re-plan starts "
-           "from the error the last one let grow, asks for more thrust than the clip allows, and the predictor, "
-           "unaware of the clip, plans on; the error compounds from period to period, where the single open-loop "
-           "plan clips once at the start and then only drifts." if not lin.get("below_open_3d") else ".")
+        + (
+            "lower bound reproduced"
+            if lin.get("above_closed_x") and nl.get("above_closed_x")
+            else "lower bound not reproduced"
+        )
+        + (
+            "; upper bound reproduced"
+            if nl.get("below_open_x") and lin.get("below_open_3d")
+            else "; upper bound reproduced on the nonlinear plant but not in 3-D on the linear one"
+            if nl.get("below_open_x")
+            else "; upper bound not reproduced"
+        )
+        + (
+            f": with the unaware predictor a long period does worse than one open-loop plan (3-D "
+            f"{mm(worst.get('tatd_3d_m'))} at Ts = {num(worst.get('Ts_s'), 'g')} s against "
+            f"{mm(open_lin.get('tatd_3d_m'))} x 10^-3 m; clipped {pct(worst.get('max_saturated_share')).lstrip('+')} "
+            f"of the ticks against {pct(open_lin.get('max_saturated_share')).lstrip('+')}). Each re-plan starts "
+            "from the error the last one let grow, asks for more thrust than the clip allows, and the predictor, "
+            "unaware of the clip, plans on; the error compounds from period to period, where the single open-loop "
+            "plan clips once at the start and then only drifts."
+            if not lin.get("below_open_3d")
+            else "."
+        )
         + f" Semi-open with Ts = one tick equals the closed loop (|difference| {num(tick, '.1e')} m in 3-D).",
         f"**Fig. 11 / Conclusion 4, Ts = 10 s within {PAPER_TS10_WITHIN:.0%} of the closed loop:** "
         + ("reproduced" if ts10_ok and all(v <= PAPER_TS10_WITHIN for v in ts10_ok) else "not reproduced")
         + f": against the closed loop, on the linear plant {pct(lin.get('ts10_over_closed_3d'))} in 3-D (x only "
         f"{pct(lin.get('ts10_over_closed_x'))}, trivially, as said above); on the nonlinear plant "
         f"{pct(nl.get('ts10_over_closed_x'))} in x, "
-        + (f"within 2 % up to Ts = {nl['largest_Ts_within_2pct_x']:g} s" if _f(nl.get("largest_Ts_within_2pct_x"))
-           else f"beyond 2 % already at the shortest period ({pct(nl_short.get('over_closed_x'))} at Ts = "
-                f"{num(nl_short.get('Ts_s'), 'g')} s)")
+        + (
+            f"within 2 % up to Ts = {nl['largest_Ts_within_2pct_x']:g} s"
+            if _f(nl.get("largest_Ts_within_2pct_x"))
+            else f"beyond 2 % already at the shortest period ({pct(nl_short.get('over_closed_x'))} at Ts = "
+            f"{num(nl_short.get('Ts_s'), 'g')} s)"
+        )
         + (f" and diverged from Ts = {nl_first_bad:g} s" if nl_first_bad is not None else "")
         + ". The paper does not describe a plant that differs from its design model; ours (full rotation, "
         "thrust along the tilted body axis, drone 3 starting at 3 rad of pitch, far outside the linearization) "
@@ -573,9 +682,21 @@ def _ts_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
 
 
 def _compare_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
-    rows = [[r["controller"], mm(r["tatd_x_m"]), pct(r.get("tatd_x_m_vs_coop")), mm(r["tatd_3d_m"]),
-             mm(r["formation_deviation_m"]), pct(r.get("formation_deviation_m_vs_coop")), num(r["team_cost"], ".5g"),
-             pct(r.get("team_cost_vs_coop")), num(r["plan_time_s"], ".1f"), _status(r)] for r in t.rows]
+    rows = [
+        [
+            r["controller"],
+            mm(r["tatd_x_m"]),
+            pct(r.get("tatd_x_m_vs_coop")),
+            mm(r["tatd_3d_m"]),
+            mm(r["formation_deviation_m"]),
+            pct(r.get("formation_deviation_m_vs_coop")),
+            num(r["team_cost"], ".5g"),
+            pct(r.get("team_cost_vs_coop")),
+            num(r["plan_time_s"], ".1f"),
+            _status(r),
+        ]
+        for r in t.rows
+    ]
     best = t.summary.get("best", {})
     text = [
         "## Cooperative game against Nash games and general optimal control",
@@ -583,8 +704,21 @@ def _compare_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         "Closed loop, the paper's mission as given (alpha = 0.2, R = 1). TATD and formation deviation in "
         "10^-3 m; the team cost sum_i alpha_i J_i uses the same weights for every controller.",
         "",
-        md_table(["controller", "TATD x", "vs coop.", "TATD 3-D", "formation dev.", "vs coop.", "team cost",
-                  "vs coop.", "plan [s]", "status"], rows),
+        md_table(
+            [
+                "controller",
+                "TATD x",
+                "vs coop.",
+                "TATD 3-D",
+                "formation dev.",
+                "vs coop.",
+                "team cost",
+                "vs coop.",
+                "plan [s]",
+                "status",
+            ],
+            rows,
+        ),
         "",
         _img(t, "study-compare", "controllers relative to the cooperative game"),
         "",
@@ -592,8 +726,9 @@ def _compare_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
     coop = next((r for r in t.rows if r["strategy"] == "closed"), {})
     nash = [r for r in t.rows if r["strategy"] in ("nash", "open-nash")]
     diffs = [abs(r.get("tatd_x_m_vs_coop", math.nan)) for r in nash if _f(r.get("tatd_x_m_vs_coop"))]
-    second_cost = min((r["team_cost_vs_coop"] for r in t.rows if r is not coop and _f(r.get("team_cost_vs_coop"))),
-                      default=math.nan)
+    second_cost = min(
+        (r["team_cost_vs_coop"] for r in t.rows if r is not coop and _f(r.get("team_cost_vs_coop"))), default=math.nan
+    )
     lines = [
         "**Conclusion 1, the cooperative game is significantly better than non-cooperative games and general "
         "optimal control:** "
@@ -603,11 +738,14 @@ def _compare_section(t: StudyTable, mission: Mission) -> tuple[str, list[str]]:
         f"from the cooperative one by at most {100 * max(diffs, default=math.nan):.1f} % in x-only TATD: at these "
         "weights (R = 1, w = 5, q = 5) the four laws are close to one another, and no difference is "
         "'significant'. "
-        + ("The cooperative law has the lowest team cost, as the optimum of that cost should"
-           + (f" (the runner-up within {100 * second_cost:.3f} %)" if _f(second_cost) else "") + "."
-           if best.get("team_cost") == coop.get("controller") else
-           "The cooperative law minimizes the team cost only without constraints; the protection clips the "
-           "inputs at the start of every run, so even its own cost need not come out lowest, and here it does not."),
+        + (
+            "The cooperative law has the lowest team cost, as the optimum of that cost should"
+            + (f" (the runner-up within {100 * second_cost:.3f} %)" if _f(second_cost) else "")
+            + "."
+            if best.get("team_cost") == coop.get("controller")
+            else "The cooperative law minimizes the team cost only without constraints; the protection clips the "
+            "inputs at the start of every run, so even its own cost need not come out lowest, and here it does not."
+        ),
     ]
     return "\n".join(text), lines
 
@@ -620,17 +758,19 @@ def _unprotected_line(extras: dict[str, Any]) -> str:
         return head + "not measured on this page (`gcs results` measures it)."
     converges = _f(u.get("open_unbounded_tatd_x_m")) and u["open_unbounded_tatd_x_m"] <= DIVERGED_M
     diverges = not (_f(u.get("open_protected_tatd_x_m")) and u["open_protected_tatd_x_m"] <= DIVERGED_M)
-    return (head + ("reproduced" if converges and diverges else "partly reproduced" if converges else
-                    "not reproduced")
-            + ", tested (`tests/test_unprotected_open_loop.py`): on the mission as given (R_i = 1, alpha = 0.2), "
-            "with the inputs unbounded (`InputBounds.unbounded`, in the predictor and at the plant) the paper's "
-            f"open loop gives x-only TATD {mm(u.get('open_unbounded_tatd_x_m'))} x 10^-3 m "
-            f"(3-D {mm(u.get('open_unbounded_tatd_3d_m'))}), the unclipped closed loop's "
-            f"{mm(u.get('closed_unbounded_tatd_x_m'))} (largest state difference "
-            f"{num(u.get('max_state_difference'), '.1e')}: the predictor is the exact plant, so without clipping "
-            "the open loop is the closed loop); with the protection the same open loop "
-            + ("diverges" if diverges else "stays bounded")
-            + f" (x only {mm(u.get('open_protected_tatd_x_m'))} x 10^-3 m).")
+    return (
+        head
+        + ("reproduced" if converges and diverges else "partly reproduced" if converges else "not reproduced")
+        + ", tested (`tests/test_unprotected_open_loop.py`): on the mission as given (R_i = 1, alpha = 0.2), "
+        "with the inputs unbounded (`InputBounds.unbounded`, in the predictor and at the plant) the paper's "
+        f"open loop gives x-only TATD {mm(u.get('open_unbounded_tatd_x_m'))} x 10^-3 m "
+        f"(3-D {mm(u.get('open_unbounded_tatd_3d_m'))}), the unclipped closed loop's "
+        f"{mm(u.get('closed_unbounded_tatd_x_m'))} (largest state difference "
+        f"{num(u.get('max_state_difference'), '.1e')}: the predictor is the exact plant, so without clipping "
+        "the open loop is the closed loop); with the protection the same open loop "
+        + ("diverges" if diverges else "stays bounded")
+        + f" (x only {mm(u.get('open_protected_tatd_x_m'))} x 10^-3 m)."
+    )
 
 
 def _resolve_line(tables: Sequence[StudyTable], mission: Mission, extras: dict[str, Any]) -> str:
@@ -639,27 +779,39 @@ def _resolve_line(tables: Sequence[StudyTable], mission: Mission, extras: dict[s
     from ..planning import mission_path
 
     def plans(strategies: tuple[str, ...]) -> list[float]:
-        return sorted(r["plan_time_s"] for t in tables for r in t.rows
-                      if r.get("strategy") in strategies and _f(r.get("plan_time_s")) and r["plan_time_s"] > 0.01)
+        return sorted(
+            r["plan_time_s"]
+            for t in tables
+            for r in t.rows
+            if r.get("strategy") in strategies and _f(r.get("plan_time_s")) and r["plan_time_s"] > 0.01
+        )
 
     coop, nash = sorted(extras.get("plan_times_s") or []), plans(("nash", "open-nash"))
     median = coop[len(coop) // 2] if coop else math.nan
     c = mission.spec.controller
     duration = mission_path(mission).duration
-    return ("**Re-solving on the paper's platform took about 2 s:** "
-            + ("faster: " if _f(median) and median < 1.0 else "comparable: " if _f(median) else "not measured: ")
-            + f"a cooperative plan ({c.design} design; Riccati and costate sweeps over the {duration:.1f} s mission "
-            f"at {c.command_rate_hz:g} Hz, the stability check and the predictor) took {num(median, '.2f')} s "
-            f"(median of {len(coop)} calls of `build_plan` on `{mission.source}` after one warm-up, "
-            f"{num(coop[0] if coop else math.nan, '.2f')} to {num(coop[-1] if coop else math.nan, '.2f')} s, timed "
-            "by `gcs results` in one process on a machine shared with other jobs; `python tools/bench.py` "
-            "re-measures it); a Nash plan took "
-            + " and ".join(f"{v:.0f} s" for v in nash) + " (coupled Riccati ODEs integrated to rtol 1e-9, "
-            "timed inside the sweep's worker processes).")
+    return (
+        "**Re-solving on the paper's platform took about 2 s:** "
+        + ("faster: " if _f(median) and median < 1.0 else "comparable: " if _f(median) else "not measured: ")
+        + f"a cooperative plan ({c.design} design; Riccati and costate sweeps over the {duration:.1f} s mission "
+        f"at {c.command_rate_hz:g} Hz, the stability check and the predictor) took {num(median, '.2f')} s "
+        f"(median of {len(coop)} calls of `build_plan` on `{mission.source}` after one warm-up, "
+        f"{num(coop[0] if coop else math.nan, '.2f')} to {num(coop[-1] if coop else math.nan, '.2f')} s, timed "
+        "by `gcs results` in one process on a machine shared with other jobs; `python tools/bench.py` "
+        "re-measures it); a Nash plan took "
+        + " and ".join(f"{v:.0f} s" for v in nash)
+        + " (coupled Riccati ODEs integrated to rtol 1e-9, "
+        "timed inside the sweep's worker processes)."
+    )
 
 
-SECTIONS = {"leader": _leader_section, "alpha": _alpha_section, "R": _r_section, "Ts": _ts_section,
-            "compare": _compare_section}
+SECTIONS = {
+    "leader": _leader_section,
+    "alpha": _alpha_section,
+    "R": _r_section,
+    "Ts": _ts_section,
+    "compare": _compare_section,
+}
 
 
 def sitl_section(flights: dict[str, Any] | None) -> list[str]:
@@ -667,10 +819,20 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
     as a Markdown section; empty without them."""
     if not flights:
         return []
-    rows = [[f["vehicles"], f["strategy"], "-" if f.get("Ts_s") is None else f"{f['Ts_s']:g} s", f["model"],
-             f.get("outcome", "-"), mm(f.get("tatd_3d_m")), mm(f.get("formation_deviation_m")),
-             "-" if f.get("within_5ms") is None else f"{100 * f['within_5ms']:.1f} %",
-             "-" if f.get("load") is None else f"{f['load']:g}"] for f in flights["flights"]]
+    rows = [
+        [
+            f["vehicles"],
+            f["strategy"],
+            "-" if f.get("Ts_s") is None else f"{f['Ts_s']:g} s",
+            f["model"],
+            f.get("outcome", "-"),
+            mm(f.get("tatd_3d_m")),
+            mm(f.get("formation_deviation_m")),
+            "-" if f.get("within_5ms") is None else f"{100 * f['within_5ms']:.1f} %",
+            "-" if f.get("load") is None else f"{f['load']:g}",
+        ]
+        for f in flights["flights"]
+    ]
     guessed = any(f["model"] == "guessed" for f in flights["flights"])
     out = [
         "## ArduCopter SITL flights",
@@ -679,13 +841,29 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
         "ArduCopter SITL quads (ArduCopter 4.7, `+` frame, about 3 kg), one fleet flown flight after flight, "
         "beside the same mission on mock vehicles and offline. *identified*: the shipped model (`gcs identify --fly`: "
         "attitude loops 6.6 and 7.4 1/s, 35 ms dead time, compensated; hover 0.367, 25 m/s^2 per unit thrust)"
-        + ("; *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover 0.365, 22 m/s^2 per unit "
-           "thrust, with the same weights and disturbance cancellation" if guessed else "")
+        + (
+            "; *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover 0.365, 22 m/s^2 per unit "
+            "thrust, with the same weights and disturbance cancellation"
+            if guessed
+            else ""
+        )
         + ". TATD 3-D and formation deviation in mm; *load*: the machine's 1-minute load average (2 cores) "
         "when the flight started (the station and the simulators run in real time).",
         "",
-        md_table(["vehicles", "strategy", "Ts", "model", "outcome", "TATD 3-D", "formation dev.", "ticks within 5 ms",
-                  "load"], rows),
+        md_table(
+            [
+                "vehicles",
+                "strategy",
+                "Ts",
+                "model",
+                "outcome",
+                "TATD 3-D",
+                "formation dev.",
+                "ticks within 5 ms",
+                "load",
+            ],
+            rows,
+        ),
         "",
         "![desired (dashed) and flown paths on SITL](img/sitl-paths.png)",
         "",
@@ -694,8 +872,8 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
     if axes:
         out += [
             "What limits tracking on the real autopilot (closed loop, identified model, from its log): the error "
-            "per axis, mean (a steady offset) / standard deviation, " + ", ".join(
-                f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm" for k, v in axes.items())
+            "per axis, mean (a steady offset) / standard deviation, "
+            + ", ".join(f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm" for k, v in axes.items())
             + ". The mocks fly the planner's own linear model; SITL is a rigid body behind ArduPilot's attitude "
             "controller (input shaping, rate and acceleration limits), which the first-order-plus-dead-time model "
             "only approximates. The semi-open loop flies each window of Ts open loop on that approximation: "
@@ -710,8 +888,12 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
     ]
 
 
-def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[str, Any]] | None = None,
-           extras: dict[str, Any] | None = None) -> str:
+def render(
+    tables: Sequence[StudyTable],
+    mission: Mission,
+    runs: dict[str, dict[str, Any]] | None = None,
+    extras: dict[str, Any] | None = None,
+) -> str:
     """The whole page as Markdown; ``runs`` maps a study to the run that computed it
     (wall_s, cpu_s, date, workers, studies); ``extras`` holds the figures measured
     outside the sweeps: ``unprotected`` (:func:`gcs.studies.paper.unprotected_open_loop`) and
@@ -726,13 +908,15 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
     timing = "; ".join(
         f"{', '.join(i.get('studies', []))} computed on {i.get('date')} in {i['wall_s']:.0f} s wall "
         f"({i.get('cpu_s', math.nan):.0f} s CPU) with {i.get('workers')} worker processes"
-        for i in seen.values())
+        for i in seen.values()
+    )
     host = f"{platform.machine()}, {os.cpu_count()} cores, shared with other jobs while it ran"
     head = [
         "# Results: the paper's studies with gcs",
         "",
         f"Generated by `gcs results --mission {mission.source}`"
-        + (f"; {timing} ({host})" if timing else "") + ". Do not edit by hand: re-run the command.",
+        + (f"; {timing} ({host})" if timing else "")
+        + ". Do not edit by hand: re-run the command.",
         "",
         "What differs from the paper, and why our digits are not its digits:",
         "",
@@ -740,10 +924,13 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
         f"a_theta = a_phi = {mod.a_theta:g} 1/s, a_r = {mod.a_r:g} 1/s, m = {mod.mass:g} kg "
         "([method §2](method.md#2-frames-and-the-per-drone-model), [§9](method.md#9-model-constants)). "
         "The model was not tuned to hit the paper's numbers; orderings and magnitudes are what to compare.",
-        "- **Discretization.** " + (
+        "- **Discretization.** "
+        + (
             f"The game is solved in continuous time and its law sampled at {m.controller.command_rate_hz:g} Hz "
-            "(the paper's 'emulation')" if m.controller.design == "continuous" else
-            f"The game is solved as the exact sampled-data optimum at {m.controller.command_rate_hz:g} Hz")
+            "(the paper's 'emulation')"
+            if m.controller.design == "continuous"
+            else f"The game is solved as the exact sampled-data optimum at {m.controller.command_rate_hz:g} Hz"
+        )
         + "; the Nash games are solved in continuous time. Every run flies the exact zero-order-hold plant "
         "(or the nonlinear rigid body where said); a design whose sampled closed loop is unstable is refused, "
         "not flown.",
@@ -771,15 +958,27 @@ def render(tables: Sequence[StudyTable], mission: Mission, runs: dict[str, dict[
     conclusions.append(_resolve_line(tables, mission, extras))
     body += sitl_section(extras.get("sitl_flights"))
     tail = ["## The paper's conclusions, one by one", ""] + [f"- {c}" for c in conclusions] + [""]
-    tail += ["## Reproduce", "", "```", f"gcs results --mission {mission.source}",
-             "gcs study leader|alpha|R|Ts|compare MISSION [--out DIR] [--workers N] [--plant linear|nonlinear]",
-             "```", "", "The studies' CSV and JSON files are written under the cache folder (default "
-             "`runs/results/study-<name>/`).", ""]
+    tail += [
+        "## Reproduce",
+        "",
+        "```",
+        f"gcs results --mission {mission.source}",
+        "gcs study leader|alpha|R|Ts|compare MISSION [--out DIR] [--workers N] [--plant linear|nonlinear]",
+        "```",
+        "",
+        "The studies' CSV and JSON files are written under the cache folder (default `runs/results/study-<name>/`).",
+        "",
+    ]
     return "\n".join(head + body + tail)
 
 
-def write_page(tables: Sequence[StudyTable], mission: Mission, out: Path,
-               runs: dict[str, dict[str, Any]] | None = None, extras: dict[str, Any] | None = None) -> Path:
+def write_page(
+    tables: Sequence[StudyTable],
+    mission: Mission,
+    out: Path,
+    runs: dict[str, dict[str, Any]] | None = None,
+    extras: dict[str, Any] | None = None,
+) -> Path:
     """Write the page and its figures (``img/`` beside it); ``extras`` as in :func:`render`."""
     from .files import plot_study
 

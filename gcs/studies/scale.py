@@ -54,16 +54,24 @@ def _weights_and_offsets(n: int, heterogeneous: bool, seed: int) -> tuple[list[f
     return R, [[0.0, 1.5 * (i - (n - 1) / 2), 0.0] for i in range(n)]
 
 
-def team_of(n: int, graph: Graph = "chain", heterogeneous: bool = False, seed: int = 0) -> tuple[Team,
-                                                                                                 list[VehicleModel]]:
+def team_of(
+    n: int, graph: Graph = "chain", heterogeneous: bool = False, seed: int = 0
+) -> tuple[Team, list[VehicleModel]]:
     """The team and vehicle models of :func:`team_plan` (and :func:`team_mission`)."""
     R, offsets = _weights_and_offsets(n, heterogeneous, seed)
     edges = tuple((a - 1, b - 1) for a, b in graph_edges(n, graph, seed))
     W = np.zeros((n, len(edges)))
     for e, (a, b) in enumerate(edges):
         W[a, e] = W[b, e] = 5.0
-    team = Team(alpha=np.full(n, 1.0 / n), R=np.repeat(np.array(R)[:, None], 4, 1), edges=edges, weights=W,
-                leader=0, q=5.0, offsets=np.array(offsets))
+    team = Team(
+        alpha=np.full(n, 1.0 / n),
+        R=np.repeat(np.array(R)[:, None], 4, 1),
+        edges=edges,
+        weights=W,
+        leader=0,
+        q=5.0,
+        offsets=np.array(offsets),
+    )
     return team, [VehicleModel() for _ in range(n)]
 
 
@@ -80,8 +88,9 @@ def team_plan(
     from ..planning import plan_team
 
     team, models = team_of(n, graph, heterogeneous, seed)
-    bounds = InputBounds.from_limits([ProtectionLimits()] * n, [ThrustMap(hover=0.5)] * n,
-                                     [m.mass for m in models], GRAVITY)
+    bounds = InputBounds.from_limits(
+        [ProtectionLimits()] * n, [ThrustMap(hover=0.5)] * n, [m.mass for m in models], GRAVITY
+    )
     path = CentralPath(np.array(WAYPOINTS), SPEED, R_MIN, hold_s=hold_s)
     return plan_team(team, models, path, 0.0, bounds, rate_hz, "pareto", design)  # type: ignore[arg-type]
 
@@ -107,11 +116,20 @@ def team_mission(
         },
         "vehicles": [{"id": i + 1, "connection": "mock"} for i in range(n)],
         "team": {
-            "leader": 1, "alpha": [1.0 / n] * n, "R": R, "q": 5, "edges": graph_edges(n, graph, seed),
-            "weights": 5, "offsets": offsets,
+            "leader": 1,
+            "alpha": [1.0 / n] * n,
+            "R": R,
+            "q": 5,
+            "edges": graph_edges(n, graph, seed),
+            "weights": 5,
+            "offsets": offsets,
         },
         "path": {
-            "waypoints": WAYPOINTS, "speed": SPEED, "r_min": R_MIN, "heading_deg": 0, "hold_s": hold_s,
+            "waypoints": WAYPOINTS,
+            "speed": SPEED,
+            "r_min": R_MIN,
+            "heading_deg": 0,
+            "hold_s": hold_s,
         },
         "controller": {"strategy": "semi-open", "Ts": TS, "command_rate_hz": rate_hz, "design": design},
     }

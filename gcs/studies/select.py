@@ -54,8 +54,14 @@ def check_study_values(name: str, mission: Mission, values: list[float] | None) 
         raise StudyValueError(f"{bad[0]:g} is not allowed for study {name}; allowed: {allowed}")
 
 
-def build_study(name: str, mission: Mission, plant: PlantKind | None, values: list[float] | None,
-                nonlinear_values: list[float] | None = None, table_vi: bool = True) -> Study:
+def build_study(
+    name: str,
+    mission: Mission,
+    plant: PlantKind | None,
+    values: list[float] | None,
+    nonlinear_values: list[float] | None = None,
+    table_vi: bool = True,
+) -> Study:
     """The :class:`gcs.studies.paper.Study` ``name`` on ``mission``: ``values`` is its grid
     (leaders, leader alphas, R or Ts values in s; None: the study's own), ``plant`` the
     plant of every run (None: linear, and for Ts both series)."""

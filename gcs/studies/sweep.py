@@ -89,8 +89,9 @@ def run_parallel(
     """
     items = list(items)
     order = _order(len(items), costs)
-    bar = tqdm(total=len(items), desc=desc, file=sys.stderr, disable=not progress or not items,
-               dynamic_ncols=True, leave=True)
+    bar = tqdm(
+        total=len(items), desc=desc, file=sys.stderr, disable=not progress or not items, dynamic_ncols=True, leave=True
+    )
     out: list[Any] = [None] * len(items)
     try:
         if executor is None and (workers == 1 or len(items) <= 1):
@@ -122,8 +123,13 @@ class PoolMap:
     a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, workers: int | None = None, executor: Executor | None = None, desc: str = "evaluations",
-                 progress: bool = True) -> None:
+    def __init__(
+        self,
+        workers: int | None = None,
+        executor: Executor | None = None,
+        desc: str = "evaluations",
+        progress: bool = True,
+    ) -> None:
         self.workers = workers or default_workers()
         self._own = executor is None and self.workers > 1
         self.executor = make_pool(self.workers) if self._own else executor

@@ -108,6 +108,7 @@ class TuneResult:
 
 # --- parametrization ------------------------------------------------------------
 
+
 def decode(z: Sequence[float], n: int, alpha_min: float) -> tuple[list[float], list[float]]:
     """Search vector (N logits, N log10 R) -> (alpha summing to 1, R)."""
     zv = np.asarray(z, dtype=float)
@@ -116,11 +117,10 @@ def decode(z: Sequence[float], n: int, alpha_min: float) -> tuple[list[float], l
     share = e / e.sum()
     alpha = alpha_min + (1.0 - n * alpha_min) * share
     alpha = alpha / alpha.sum()  # exact to rounding
-    return [float(a) for a in alpha], [float(10.0 ** w) for w in logr]
+    return [float(a) for a in alpha], [float(10.0**w) for w in logr]
 
 
-def encode(alpha: Sequence[float], R: Sequence[float], alpha_min: float,
-           r_bounds: tuple[float, float]) -> np.ndarray:
+def encode(alpha: Sequence[float], R: Sequence[float], alpha_min: float, r_bounds: tuple[float, float]) -> np.ndarray:
     """(alpha, R) -> search vector, clipped into the bounds (inverse of :func:`decode` inside them)."""
     a = np.asarray(alpha, dtype=float)
     n = len(a)
@@ -146,8 +146,10 @@ def mission_parameters(mission: Mission) -> tuple[list[float], list[float]]:
 
 # --- one evaluation -------------------------------------------------------------
 
-def evaluate(mission: Mission, alpha: Sequence[float] | None, R: Sequence[float] | None,
-             objective: str) -> tuple[float, dict[str, Any], str, str]:
+
+def evaluate(
+    mission: Mission, alpha: Sequence[float] | None, R: Sequence[float] | None, objective: str
+) -> tuple[float, dict[str, Any], str, str]:
     """Fly the mission with (alpha, R) (None keeps the mission's); return
     (objective value, figures, status, note). Never raises for a bad candidate."""
     fig_name = OBJECTIVES[objective][0]
@@ -187,13 +189,15 @@ class _GenerationMap:
     objective; the same objective is computed here by :func:`evaluate_job` so that
     each run's figures are kept, not only the scalar."""
 
-    def __init__(self, mission: Mission, settings: TuneSettings, pool: Callable[..., list],
-                 history: list[Evaluation]) -> None:
+    def __init__(
+        self, mission: Mission, settings: TuneSettings, pool: Callable[..., list], history: list[Evaluation]
+    ) -> None:
         self.mission, self.settings, self.pool, self.history = mission, settings, pool, history
 
     def __call__(self, func: Callable, population) -> list[float]:
-        jobs = [(self.mission, self.settings.objective, self.settings.alpha_min, tuple(map(float, z)))
-                for z in population]
+        jobs = [
+            (self.mission, self.settings.objective, self.settings.alpha_min, tuple(map(float, z))) for z in population
+        ]
         out = []
         for rec in self.pool(evaluate_job, jobs):
             self.history.append(Evaluation(index=len(self.history), **rec))
@@ -234,19 +238,37 @@ def tune_mission(mission: Mission, settings: TuneSettings, pool: Callable[..., l
     init = qmc.scale(qmc.LatinHypercube(d=2 * n, rng=settings.seed).random(pop), lo, hi)
     init[0] = np.clip(encode(a0, r0, settings.alpha_min, settings.r_bounds), lo, hi)
     res = differential_evolution(
-        _serial_objective, Bounds(lo, hi), args=(mission, settings), maxiter=gens, init=init, polish=False,
-        updating="deferred", workers=_GenerationMap(mission, settings, pool, history), rng=settings.seed,
-        tol=0.0, atol=0.0,
+        _serial_objective,
+        Bounds(lo, hi),
+        args=(mission, settings),
+        maxiter=gens,
+        init=init,
+        polish=False,
+        updating="deferred",
+        workers=_GenerationMap(mission, settings, pool, history),
+        rng=settings.seed,
+        tol=0.0,
+        atol=0.0,
     )
     best = min(history, key=lambda e: (e.objective, e.index))
     improved = best.index != 0 and best.objective < baseline.objective
     if not improved:
         best = baseline
-    return TuneResult(settings.objective, OBJECTIVES[settings.objective][1], mission.spec.controller.strategy,
-                      baseline, best, history, improved, settings, str(res.message))
+    return TuneResult(
+        settings.objective,
+        OBJECTIVES[settings.objective][1],
+        mission.spec.controller.strategy,
+        baseline,
+        best,
+        history,
+        improved,
+        settings,
+        str(res.message),
+    )
 
 
 # --- output ---------------------------------------------------------------------
+
 
 def tuned_mission_dict(mission: Mission, best: Evaluation, objective: str) -> dict[str, Any]:
     """The mission file's content with the tuned team block."""
@@ -263,18 +285,32 @@ def write_tune(result: TuneResult, mission: Mission, out: Path, elapsed_s: float
 
     out.mkdir(parents=True, exist_ok=True)
     files = {"best": out / "best.yaml", "history": out / "history.json"}
-    header = (f"# Tuned by `gcs tune` from {mission.source}: objective {result.objective_name} "
-              f"({result.objective_doc}), strategy {result.strategy}.\n"
-              f"# mission's own: {result.baseline.objective:.6g}; this file: {result.best.objective:.6g}"
-              f"{'' if result.improved else ' (no improvement found: the mission own team)'}; "
-              f"{len(result.history)} runs, seed {result.settings.seed}.\n")
+    header = (
+        f"# Tuned by `gcs tune` from {mission.source}: objective {result.objective_name} "
+        f"({result.objective_doc}), strategy {result.strategy}.\n"
+        f"# mission's own: {result.baseline.objective:.6g}; this file: {result.best.objective:.6g}"
+        f"{'' if result.improved else ' (no improvement found: the mission own team)'}; "
+        f"{len(result.history)} runs, seed {result.settings.seed}.\n"
+    )
     body = yaml.safe_dump(tuned_mission_dict(mission, result.best, result.objective_name), sort_keys=False)
     files["best"].write_text(header + body, encoding="utf-8")
-    write_json_atomic(files["history"], json_safe({
-        "mission": mission.source, "objective": result.objective_name, "objective_doc": result.objective_doc,
-        "strategy": result.strategy, "settings": asdict(result.settings), "improved": result.improved,
-        "message": result.message, "elapsed_s": elapsed_s, "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "baseline": asdict(result.baseline), "best": asdict(result.best),
-        "history": [asdict(e) for e in result.history],
-    }))
+    write_json_atomic(
+        files["history"],
+        json_safe(
+            {
+                "mission": mission.source,
+                "objective": result.objective_name,
+                "objective_doc": result.objective_doc,
+                "strategy": result.strategy,
+                "settings": asdict(result.settings),
+                "improved": result.improved,
+                "message": result.message,
+                "elapsed_s": elapsed_s,
+                "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "baseline": asdict(result.baseline),
+                "best": asdict(result.best),
+                "history": [asdict(e) for e in result.history],
+            }
+        ),
+    )
     return files

@@ -83,8 +83,19 @@ def vehicle_status(station: Station) -> list[VehicleStatus]:
             raw = getattr(st.msg, "text", "")
             text = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
             text = text.rstrip("\0")
-        out.append(VehicleStatus(ln.name, ln.mode, ln.armed, ln.rate_hz, ln.loss, ln.lost,
-                                 ss.battery_remaining_pct if ss else None, ss.voltage_v if ss else None, text))
+        out.append(
+            VehicleStatus(
+                ln.name,
+                ln.mode,
+                ln.armed,
+                ln.rate_hz,
+                ln.loss,
+                ln.lost,
+                ss.battery_remaining_pct if ss else None,
+                ss.voltage_v if ss else None,
+                text,
+            )
+        )
     return out
 
 
@@ -112,8 +123,18 @@ def station_frame_input(station: Station, figures: RunningFigures | None = None)
     if len(status) < n:  # before the links are open
         names = [f"drone {v.id} (sysid {v.system_id})" for v in m.vehicles()]
         status += [VehicleStatus(names[i], "?", False) for i in range(len(status), n)]
-    return FrameInput(station.phase, clock.flight_s, clock.mission_s, x, xd, status, tatd, fdev,
-                      station.events, station.status_warnings())
+    return FrameInput(
+        station.phase,
+        clock.flight_s,
+        clock.mission_s,
+        x,
+        xd,
+        status,
+        tatd,
+        fdev,
+        station.events,
+        station.status_warnings(),
+    )
 
 
 class StationPublisher:
@@ -144,9 +165,16 @@ class StationPublisher:
         m = self.station.mission
         names = [f"drone {v.id} (sysid {v.system_id})" for v in m.vehicles()]
         plan = self.station.plan
-        msg = build_layout(self.team, self._path, names, duration_s=float(plan.t[-1]) if plan is not None else 0.0,
-                           tatd_start_s=m.spec.controller.tatd_start_s, mode="live",
-                           commands=True, mission_name=m.spec.name)
+        msg = build_layout(
+            self.team,
+            self._path,
+            names,
+            duration_s=float(plan.t[-1]) if plan is not None else 0.0,
+            tatd_start_s=m.spec.controller.tatd_start_s,
+            mode="live",
+            commands=True,
+            mission_name=m.spec.name,
+        )
         msg["history"] = {"series": list(self.series), "trails": [list(t) for t in self.trails]}
         if self.last is not None:
             msg["frame"] = self.last
@@ -161,8 +189,9 @@ class StationPublisher:
             inp = dataclasses.replace(inp, outcome=self.outcome)
         frame = build_frame(inp, self.team)
         if frame["mission_s"] is not None:
-            self.series.append([frame["mission_s"], frame["tatd_m"], frame["formation_dev_m"],
-                                frame["formation_now_m"]])
+            self.series.append(
+                [frame["mission_s"], frame["tatd_m"], frame["formation_dev_m"], frame["formation_now_m"]]
+            )
             if len(self.series) > SERIES_MAX:
                 self.series = self.series[::2]
         if self.frames % TRAIL_EVERY == 0:
@@ -211,8 +240,9 @@ class StationPublisher:
             await asyncio.sleep(max(0.0, next_t - now))
 
 
-async def fly_with_web(station: Station, connections: tuple[str, ...] | None, host: str, port: int,
-                       echo: Callable[[str], None]) -> dict[str, Any]:
+async def fly_with_web(
+    station: Station, connections: tuple[str, ...] | None, host: str, port: int, echo: Callable[[str], None]
+) -> dict[str, Any]:
     """Fly ``station``'s mission with the web view served on ``host:port`` (0: a free
     port); print the page's address with the flight's token through ``echo``. Returns
     :meth:`Station.fly`'s summary (and raises what it raises)."""
@@ -222,13 +252,14 @@ async def fly_with_web(station: Station, connections: tuple[str, ...] | None, ho
     def refused(text: str) -> None:
         station.event("web-refused", text)
 
-    server = WebServer(host, port, pub.hello, token=token, on_command=station.operator_command,
-                       on_refused=refused)
+    server = WebServer(host, port, pub.hello, token=token, on_command=station.operator_command, on_refused=refused)
     pub.server = server
     url = await server.start()
     echo(f"gcs: web view: {url}#token={token}")
-    echo("gcs: web view: Hold-all and Land-all need the token in that address; without it the page only watches"
-         + ("" if is_loopback(host) else f" (listening on {host}: anyone who can reach it can watch)"))
+    echo(
+        "gcs: web view: Hold-all and Land-all need the token in that address; without it the page only watches"
+        + ("" if is_loopback(host) else f" (listening on {host}: anyone who can reach it can watch)")
+    )
     started = time.monotonic()
     task = asyncio.ensure_future(pub.run())
     outcome = "failed"
@@ -250,8 +281,16 @@ async def fly_with_web(station: Station, connections: tuple[str, ...] | None, ho
             log.exception("web view: last frame failed")
         b, c = np.array(pub.build_s) * 1e3, np.array(pub.build_cpu_s) * 1e3
         if b.size:
-            log.info("web view: %d frames in %.1f s (%.1f Hz); build wall p50 %.2f ms p99 %.2f ms, CPU p50 %.2f ms "
-                     "p99 %.2f ms; %d dropped for slow browsers", pub.frames, time.monotonic() - started,
-                     pub.frames / max(time.monotonic() - started, 1e-9), np.percentile(b, 50), np.percentile(b, 99),
-                     np.percentile(c, 50), np.percentile(c, 99), server.dropped)
+            log.info(
+                "web view: %d frames in %.1f s (%.1f Hz); build wall p50 %.2f ms p99 %.2f ms, CPU p50 %.2f ms "
+                "p99 %.2f ms; %d dropped for slow browsers",
+                pub.frames,
+                time.monotonic() - started,
+                pub.frames / max(time.monotonic() - started, 1e-9),
+                np.percentile(b, 50),
+                np.percentile(b, 99),
+                np.percentile(c, 50),
+                np.percentile(c, 99),
+                server.dropped,
+            )
         await server.stop()

@@ -75,8 +75,9 @@ def replay_frames(rp: Replay, rate_hz: float = RATE_HZ) -> list[dict[str, Any]]:
         except Exception:  # noqa: BLE001 - an autopilot we have no profile for: modes as numbers
             d["profile"] = None
         d["i_hb"], d["i_ss"], d["i_st"] = _latest(d["hb_t"], wall), _latest(d["ss_t"], wall), _latest(d["st_t"], wall)
-        d["rate"] = (np.searchsorted(d["rx_t"], wall, side="right") - np.searchsorted(d["rx_t"], wall - 1.0,
-                                                                                      side="right")).astype(float)
+        d["rate"] = (
+            np.searchsorted(d["rx_t"], wall, side="right") - np.searchsorted(d["rx_t"], wall - 1.0, side="right")
+        ).astype(float)
         per.append(d)
     events = _events(rp, [])
     ev_t = np.array([e["t_s"] if e.get("t_s") is not None else -np.inf for e in events])
@@ -100,12 +101,21 @@ def replay_frames(rp: Replay, rate_hz: float = RATE_HZ) -> list[dict[str, Any]]:
             c = d["i_st"][j]
             if c >= 0:
                 text = bytes(d["st"][c]["text"]).split(b"\0")[0].decode("utf-8", "replace")
-            status.append(VehicleStatus(names[i], mode, armed, float(d["rate"][j]), None, bool(fl.held[k, i]),
-                                        batt, volt, text))
+            status.append(
+                VehicleStatus(names[i], mode, armed, float(d["rate"][j]), None, bool(fl.held[k, i]), batt, volt, text)
+            )
         shown = [dict(e, flight_s=None) for e, te in zip(events, ev_t, strict=True) if te <= t[k] + 1e-9]
-        inp = FrameInput("mission", float(wall[j] - first), float(t[k]), fl.x[k], xd_all[k], status,
-                         None if np.isnan(tatd[k]) else float(tatd[k]),
-                         None if np.isnan(fdev[k]) else float(fdev[k]), shown)
+        inp = FrameInput(
+            "mission",
+            float(wall[j] - first),
+            float(t[k]),
+            fl.x[k],
+            xd_all[k],
+            status,
+            None if np.isnan(tatd[k]) else float(tatd[k]),
+            None if np.isnan(fdev[k]) else float(fdev[k]),
+            shown,
+        )
         frames.append(build_frame(inp, team))
     return frames
 
@@ -115,9 +125,16 @@ def replay_hello(rp: Replay, frames: list[dict[str, Any]]) -> dict[str, Any]:
     m = rp.mission
     pts = path_points(m)
     names = [f"drone {v.drone + 1} (sysid {v.sysid})" for v in vehicle_refs(m)]
-    msg = build_layout(m.team(), pts, names, duration_s=float(rp.ref_t[-1]),
-                       tatd_start_s=m.spec.controller.tatd_start_s, mode="replay", commands=False,
-                       mission_name=m.spec.name)
+    msg = build_layout(
+        m.team(),
+        pts,
+        names,
+        duration_s=float(rp.ref_t[-1]),
+        tatd_start_s=m.spec.controller.tatd_start_s,
+        mode="replay",
+        commands=False,
+        mission_name=m.spec.name,
+    )
     msg["frames"] = frames
     return msg
 
@@ -128,8 +145,10 @@ async def serve_replay(rp: Replay, host: str, port: int, echo: Callable[[str], N
     hello = replay_hello(rp, frames)
     server = WebServer(host, port, lambda: hello)
     url = await server.start()
-    echo(f"gcs: replay web view: {url} ({len(frames)} frames, {frames[-1]['mission_s'] if frames else 0:.1f} s "
-         "of mission); Ctrl-C to stop")
+    echo(
+        f"gcs: replay web view: {url} ({len(frames)} frames, {frames[-1]['mission_s'] if frames else 0:.1f} s "
+        "of mission); Ctrl-C to stop"
+    )
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

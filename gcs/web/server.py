@@ -154,9 +154,17 @@ class WebServer:
     machine's name when it serves a network; see the module docstring).
     """
 
-    def __init__(self, host: str, port: int, hello: Callable[[], dict[str, Any]], *,
-                 token: str | None = None, on_command: Callable[[str, str], str] | None = None,
-                 on_refused: Callable[[str], None] | None = None, allowed_hosts: Iterable[str] = ()) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        hello: Callable[[], dict[str, Any]],
+        *,
+        token: str | None = None,
+        on_command: Callable[[str, str], str] | None = None,
+        on_refused: Callable[[str], None] | None = None,
+        allowed_hosts: Iterable[str] = (),
+    ) -> None:
         self.host, self.port = host, port
         extra = tuple(allowed_hosts)
         bound = _ip(host)
@@ -267,8 +275,9 @@ class WebServer:
         return None
 
     @web.middleware
-    async def _guard(self, request: web.Request,
-                     handler: Callable[[web.Request], Awaitable[web.StreamResponse]]) -> web.StreamResponse:
+    async def _guard(
+        self, request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
+    ) -> web.StreamResponse:
         why = self._foreign(request)
         if why is None:
             return await handler(request)
@@ -280,8 +289,9 @@ class WebServer:
         return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
 
     async def _status(self, request: web.Request) -> web.Response:
-        return web.Response(text=self.last_frame, content_type="application/json",
-                            headers={"Cache-Control": "no-store"})
+        return web.Response(
+            text=self.last_frame, content_type="application/json", headers={"Cache-Control": "no-store"}
+        )
 
     async def _ws(self, request: web.Request) -> web.StreamResponse:
         if len(self._clients) >= MAX_CLIENTS:
@@ -329,8 +339,9 @@ class WebServer:
         if not hmac.compare_digest(given.encode(), self._token.encode()):
             return self._refuse(peer, command, "wrong token", 403)
         if command not in COMMANDS:
-            return web.json_response({"ok": False, "error": f"command must be one of {', '.join(COMMANDS)}"},
-                                     status=400)
+            return web.json_response(
+                {"ok": False, "error": f"command must be one of {', '.join(COMMANDS)}"}, status=400
+            )
         detail = self._on_command(command, f"web view ({peer})")
         return web.json_response({"ok": True, "command": command, "detail": detail})
 

@@ -109,8 +109,17 @@ class FrameInput:
     """The flight's outcome once it ended (completed, aborted, failed)."""
 
 
-def build_layout(team: Team, path_points: FloatArray, names: list[str], *, duration_s: float,
-                 tatd_start_s: float, mode: str, commands: bool, mission_name: str) -> dict[str, Any]:
+def build_layout(
+    team: Team,
+    path_points: FloatArray,
+    names: list[str],
+    *,
+    duration_s: float,
+    tatd_start_s: float,
+    mode: str,
+    commands: bool,
+    mission_name: str,
+) -> dict[str, Any]:
     """The ``hello`` message: what does not change during the flight.
 
     ``path_points`` (M, 3) is the central path sampled in ENU m; ``mode`` is "live"
@@ -148,19 +157,38 @@ def build_frame(inp: FrameInput, team: Team) -> dict[str, Any]:
     errs, fes = _nums(err, 4), _nums(fe, 4)
     vehicles = []
     for i, st in enumerate(inp.vehicles):
-        vehicles.append({
-            "drone": i + 1, "name": st.name, "mode": st.mode, "armed": bool(st.armed),
-            "rate_hz": _num(st.rate_hz, 1), "loss": _num(st.loss, 4), "lost": bool(st.lost),
-            "battery_pct": _num(st.battery_pct, 1), "voltage_v": _num(st.voltage_v, 2),
-            "statustext": st.statustext, "pos": pos[i], "slot": slot[i], "error_m": errs[i],
-        })
+        vehicles.append(
+            {
+                "drone": i + 1,
+                "name": st.name,
+                "mode": st.mode,
+                "armed": bool(st.armed),
+                "rate_hz": _num(st.rate_hz, 1),
+                "loss": _num(st.loss, 4),
+                "lost": bool(st.lost),
+                "battery_pct": _num(st.battery_pct, 1),
+                "voltage_v": _num(st.voltage_v, 2),
+                "statustext": st.statustext,
+                "pos": pos[i],
+                "slot": slot[i],
+                "error_m": errs[i],
+            }
+        )
     events = []
     start = max(0, len(inp.events) - EVENTS_PER_FRAME)
     for seq in range(start, len(inp.events)):
         e = inp.events[seq]
-        events.append({"seq": seq, "kind": e.get("kind"), "detail": e.get("detail"), "phase": e.get("phase"),
-                       "vehicle": e.get("vehicle"), "t_s": _num(e.get("t_s"), 2),
-                       "flight_s": _num(e.get("flight_s"), 2)})
+        events.append(
+            {
+                "seq": seq,
+                "kind": e.get("kind"),
+                "detail": e.get("detail"),
+                "phase": e.get("phase"),
+                "vehicle": e.get("vehicle"),
+                "t_s": _num(e.get("t_s"), 2),
+                "flight_s": _num(e.get("flight_s"), 2),
+            }
+        )
     return {
         "type": "frame",
         "phase": inp.phase,
@@ -177,8 +205,9 @@ def build_frame(inp: FrameInput, team: Team) -> dict[str, Any]:
     }
 
 
-def running_figures(x: FloatArray, xd: FloatArray, t: FloatArray, t_start: float,
-                    team: Team) -> tuple[FloatArray, FloatArray]:
+def running_figures(
+    x: FloatArray, xd: FloatArray, t: FloatArray, t_start: float, team: Team
+) -> tuple[FloatArray, FloatArray]:
     """TATD (3-D) and formation deviation so far at every sample, as the station's
     summary defines them (:func:`gcs.metrics.tatd`, :func:`gcs.metrics.formation_deviation`)
     over the samples up to it; NaN before ``t_start`` s after the first sample.

@@ -54,10 +54,31 @@ from .base import (
 __all__ = ["COPTER_MODES", "GUID_OPTIONS_THRUST_BIT", "ArduPilotProfile"]
 
 COPTER_MODES = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE",
-    9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW",
-    19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG",
-    25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL",
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    19: "AVOID_ADSB",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
 }
 """ArduCopter mode numbers."""
 
@@ -90,13 +111,17 @@ class ArduPilotProfile(AutopilotProfile):
     autopilot_ids: ClassVar[tuple[int, ...]] = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
 
     thrust: ThrustDefaults = field(
-        default_factory=lambda: ThrustDefaults(hover=0.37, slope=22.0, tilt_compensation=False,
-                                               hover_param="MOT_THST_HOVER")
+        default_factory=lambda: ThrustDefaults(
+            hover=0.37, slope=22.0, tilt_compensation=False, hover_param="MOT_THST_HOVER"
+        )
     )
     """Thrust with GUID_OPTIONS bit 3: hover ~0.37, ~22 m/s^2 per unit, angle boost on board."""
     setpoints: SetpointTimeout = field(
         default_factory=lambda: SetpointTimeout(
-            min_rate_hz=1.0, lead_time_s=0.0, loss_timeout_s=3.0, loss_param="GUID_TIMEOUT",
+            min_rate_hz=1.0,
+            lead_time_s=0.0,
+            loss_timeout_s=3.0,
+            loss_param="GUID_TIMEOUT",
             on_loss="levels and holds altitude, staying in GUIDED",
         )
     )
@@ -113,10 +138,12 @@ class ArduPilotProfile(AutopilotProfile):
     """Mode that lands: LAND (9)."""
     guid_options_param: str = "GUID_OPTIONS"
     """Parameter whose bit 3 must be set."""
+
     def __post_init__(self) -> None:
         if self.offboard_custom_mode not in (GUIDED, GUIDED_NOGPS):
-            raise ValueError("offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), "
-                             f"got {self.offboard_custom_mode}")
+            raise ValueError(
+                f"offboard_custom_mode must be GUIDED (4) or GUIDED_NOGPS (20), got {self.offboard_custom_mode}"
+            )
 
     def offboard_mode(self) -> CommandSpec:
         """DO_SET_MODE param1 = 1, param2 = GUIDED (4) or GUIDED_NOGPS (20)."""
@@ -126,14 +153,20 @@ class ArduPilotProfile(AutopilotProfile):
         """ArduPilot tilts its thrust itself (angle boost) and hovers near 0.37: the
         mission must say so (``tilt_compensation: false`` and its own hover thrust)."""
         d = self.thrust
-        hint = (f"set {where} to ArduPilot's (e.g. hover {d.hover:g}, slope {d.slope:g}, tilt_compensation: false; "
-                "gcs identify measures them)")
+        hint = (
+            f"set {where} to ArduPilot's (e.g. hover {d.hover:g}, slope {d.slope:g}, tilt_compensation: false; "
+            "gcs identify measures them)"
+        )
         if not explicit:
-            return [f"the mission leaves {where} at the generic default (hover {thrust_map.hover:g}, the station "
-                    f"tilting the thrust), which is not how ArduPilot reads it: {hint}"]
+            return [
+                f"the mission leaves {where} at the generic default (hover {thrust_map.hover:g}, the station "
+                f"tilting the thrust), which is not how ArduPilot reads it: {hint}"
+            ]
         if thrust_map.tilt_compensation:
-            return [f"{where}.tilt_compensation is true, but ArduPilot applies its own angle boost (the tilt "
-                    f"would be compensated twice): {hint}"]
+            return [
+                f"{where}.tilt_compensation is true, but ArduPilot applies its own angle boost (the tilt "
+                f"would be compensated twice): {hint}"
+            ]
         return []
 
     def pre_arm_mode(self) -> CommandSpec:

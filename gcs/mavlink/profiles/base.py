@@ -135,9 +135,7 @@ class AutopilotProfile(ABC):
 
     thrust: ThrustDefaults = field(default_factory=lambda: ThrustDefaults(0.5, None, True, None))
     """Thrust conventions and defaults."""
-    setpoints: SetpointTimeout = field(
-        default_factory=lambda: SetpointTimeout(2.0, 0.0, 1.0, None, "unspecified")
-    )
+    setpoints: SetpointTimeout = field(default_factory=lambda: SetpointTimeout(2.0, 0.0, 1.0, None, "unspecified"))
     """Setpoint-stream requirements."""
     param_encoding: ParamEncoding = "c_cast"
     """How integer parameters travel in PARAM_VALUE."""
@@ -232,8 +230,12 @@ class AutopilotProfile(ABC):
             return t, []
         try:
             pv = await read_param(
-                link, target, t.hover_param, encoding=self.param_encoding,
-                timeout=self.command_timeout_s, retries=self.command_retries,
+                link,
+                target,
+                t.hover_param,
+                encoding=self.param_encoding,
+                timeout=self.command_timeout_s,
+                retries=self.command_retries,
             )
         except ParamError as err:
             return t, [f"{err}; keeping hover thrust {t.hover:g}"]

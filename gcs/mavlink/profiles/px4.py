@@ -32,11 +32,27 @@ from .base import (
 
 __all__ = ["PX4_MAIN_MODES", "PX4_AUTO_SUB_MODES", "Px4Profile", "px4_custom_mode", "px4_main_sub"]
 
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
-                  8: "RATTITUDE"}
+PX4_MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+}
 """PX4 main modes (px4_custom_mode.h)."""
-PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
-                      9: "PRECLAND"}
+PX4_AUTO_SUB_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}
 """PX4 AUTO sub modes."""
 
 MAIN_AUTO = 4
@@ -62,13 +78,17 @@ class Px4Profile(AutopilotProfile):
     autopilot_ids: ClassVar[tuple[int, ...]] = (mavlink.MAV_AUTOPILOT_PX4,)
 
     thrust: ThrustDefaults = field(
-        default_factory=lambda: ThrustDefaults(hover=0.5, slope=None, tilt_compensation=True,
-                                               hover_param="MPC_THR_HOVER")
+        default_factory=lambda: ThrustDefaults(
+            hover=0.5, slope=None, tilt_compensation=True, hover_param="MPC_THR_HOVER"
+        )
     )
     """Raw collective thrust; hover from MPC_THR_HOVER; the station compensates tilt."""
     setpoints: SetpointTimeout = field(
         default_factory=lambda: SetpointTimeout(
-            min_rate_hz=2.0, lead_time_s=1.0, loss_timeout_s=1.0, loss_param="COM_OF_LOSS_T",
+            min_rate_hz=2.0,
+            lead_time_s=1.0,
+            loss_timeout_s=1.0,
+            loss_param="COM_OF_LOSS_T",
             on_loss="leaves OFFBOARD and runs the COM_OBL_RC_ACT failsafe (hold / land / RTL)",
         )
     )

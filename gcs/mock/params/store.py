@@ -268,8 +268,9 @@ class ParamStore:
         for i, p in enumerate(self.table.params):
             if p.setting == "sysid" and self.values[i] != p.coerce(self.settings.sysid):
                 if p.name in self.changed:
-                    log.warning("sysid %d: %s = %g saved, but --sysid rules",
-                                self.settings.sysid, p.name, self.values[i])
+                    log.warning(
+                        "sysid %d: %s = %g saved, but --sysid rules", self.settings.sysid, p.name, self.values[i]
+                    )
                 self.values[i] = p.coerce(self.settings.sysid)
 
     def get(self, name: str) -> float:
@@ -291,13 +292,15 @@ class ParamStore:
 
     def arm_failures(self) -> list[str]:
         """Parameters whose value makes the autopilot refuse to arm."""
-        return [p.name for p, v in zip(self.table.params, self.values, strict=True)
-                if p.arm_check and not p.lo <= v <= p.hi]
+        return [
+            p.name for p, v in zip(self.table.params, self.values, strict=True) if p.arm_check and not p.lo <= v <= p.hi
+        ]
 
     # --- protocol ----------------------------------------------------------------------
 
-    def value_message(self, mav: mavlink.MAVLink, i: int,
-                      index: int | None = None) -> mavlink.MAVLink_param_value_message:
+    def value_message(
+        self, mav: mavlink.MAVLink, i: int, index: int | None = None
+    ) -> mavlink.MAVLink_param_value_message:
         """PARAM_VALUE for table row ``i`` (``index``: the param_index to report, default ``i``)."""
         p = self.table.params[i]
         raw = encode_param_value(self.values[i], p.ptype, self.table.encoding)
@@ -364,7 +367,8 @@ class ParamStore:
             raise ParamFileError(f"parameter file {self.path}: {err}") from None
         if style != self.table.style:
             raise ParamFileError(
-                f"parameter file {self.path} is for {style!r}, this mock imitates {self.table.style!r}")
+                f"parameter file {self.path} is for {style!r}, this mock imitates {self.table.style!r}"
+            )
         for name, value in saved.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 log.warning("parameter file %s: %s = %r is not a number: ignored", self.path, name, value)
