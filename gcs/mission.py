@@ -262,6 +262,15 @@ class ControllerSettings(_Strict):
         "estimate of a constant acceleration disturbance (trim, attitude bias, wind, "
         "a wrong hover thrust), which the commands then cancel, s; 0: off",
     )
+    velocity_bias_tau_s: float = Field(
+        0.0,
+        ge=0,
+        le=600,
+        allow_inf_nan=False,
+        description="time constant of each vehicle's estimate of a constant bias of its "
+        "reported velocity against its reported position's rate of change, which the "
+        "measurement then removes, s; 0: off",
+    )
     delay_aware: bool = Field(
         True,
         description="advance each measurement from the vehicle's own sample time "

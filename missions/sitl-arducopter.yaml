@@ -72,9 +72,12 @@ controller:
   design: sampled
   predictor_knows_protection: true
   tatd_start_s: 5
-  # the SITL quads fly with a steady attitude offset (-0.16 deg pitch, +0.09 deg roll):
-  # estimated and cancelled, it no longer leaves them 4-5 cm off their slots
+  # offset-free: each vehicle's constant acceleration disturbance (drag on a leg, trim)
+  # is estimated and the law flies about the equilibrium it makes; ArduCopter SITL also
+  # reports its horizontal velocity about 17 mm/s below its position's rate of change,
+  # which left the team 25 mm off its slots until removed from the measurement
   disturbance_tau_s: 2.0
+  velocity_bias_tau_s: 5.0
 failsafe:
   link_timeout_s: 1.5
   on_link_loss: hold

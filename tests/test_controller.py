@@ -82,7 +82,7 @@ def test_ahead_predicts_through_the_last_commands_exactly():
 
     m = VehicleModel(a_theta=5.2, a_phi=5.4, a_r=2.8, mass=3.0)
     v = FleetVehicle.__new__(FleetVehicle)  # the prediction needs only the model and the commands sent
-    v.model, v.sent = m, deque(maxlen=64)
+    v.model, v.sent, v.disturbance = m, deque(maxlen=64), np.zeros(3)
     A, b = m.matrices()
     v._zoh = zoh_table(A, b)
     rng = np.random.default_rng(3)

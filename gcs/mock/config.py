@@ -188,6 +188,41 @@ class MockConfig:
     """Standard deviation in m/s^2 of the wind-gust acceleration (0: no wind)."""
     gust_bound: float = field(default=1.0, metadata=option("--gust-bound", "m/s^2 per axis.", lo=0.0, hi=50.0))
     """Largest gust acceleration per axis in m/s^2."""
+    wind_east: float = field(
+        default=0.0,
+        metadata=option("--wind-east", "Steady wind force per unit mass toward east, m/s^2.", lo=-5.0, hi=5.0),
+    )
+    """Steady horizontal acceleration toward east (ENU x) in m/s^2: a constant wind or trim."""
+    wind_north: float = field(
+        default=0.0,
+        metadata=option("--wind-north", "Steady wind force per unit mass toward north, m/s^2.", lo=-5.0, hi=5.0),
+    )
+    """Steady horizontal acceleration toward north (ENU y) in m/s^2."""
+    velocity_bias_east: float = field(
+        default=0.0,
+        metadata=option(
+            "--velocity-bias-east",
+            "Bias of the reported east velocity against the position's rate of change, m/s.",
+            lo=-1.0,
+            hi=1.0,
+        ),
+    )
+    """Added to the reported east velocity (ENU x), m/s: an estimator whose velocity is not
+    its position's rate of change (ArduCopter SITL reports about -0.016 m/s north and east
+    in flight)."""
+    velocity_bias_north: float = field(
+        default=0.0,
+        metadata=option("--velocity-bias-north", "Same for the north velocity, m/s.", lo=-1.0, hi=1.0),
+    )
+    """Added to the reported north velocity (ENU y), m/s."""
+    drag_per_s: float = field(
+        default=0.0,
+        metadata=option(
+            "--drag", "Linear air drag: horizontal deceleration per unit of ground speed, 1/s.", lo=0.0, hi=5.0
+        ),
+    )
+    """Linear horizontal drag in 1/s: an acceleration ``-drag_per_s * (xdot, ydot)`` (no wind
+    velocity: the air is still)."""
     seed: int | None = field(
         default=None,
         metadata=option("--seed", "Seed of noise, loss and gusts (vehicle i uses seed + i).", lo=0, hi=2**32 - 1),

@@ -358,6 +358,12 @@ class Telemetry:
             e, n, u = e + float(d[0]), n + float(d[1]), u + float(d[2])
         return e, n, u
 
+    def _reported_velocity(self) -> tuple[float, float, float]:
+        """The ENU velocity (m/s) the vehicle reports: the plant's, plus the configured
+        horizontal bias (``velocity_bias_east`` / ``_north``)."""
+        x = self.ap.plant.x
+        return float(x[1]) + self.cfg.velocity_bias_east, float(x[4]) + self.cfg.velocity_bias_north, float(x[7])
+
     # The two position streams in plain floats: ENU -> NED is (n, e, -u), the
     # arithmetic of frames.enu_to_ned on one vector, so the values are its bits.
 
@@ -366,16 +372,14 @@ class Telemetry:
         e, n, u = self._noisy_position()
         home = self.ap.home
         de, dn, du = e - float(home[0]), n - float(home[1]), u - float(home[2])
-        x = self.ap.plant.x
-        ve, vn, vu = float(x[1]), float(x[4]), float(x[7])
+        ve, vn, vu = self._reported_velocity()
         return [Packed(_LOCAL_POSITION_NED, self._boot_ms(now), dn, de, -du, vn, ve, -vu)]
 
     def global_position_int(self, now: float) -> list[Outgoing]:
         """GLOBAL_POSITION_INT from the mission origin and the ENU position (WGS84), with noise."""
         e, n, u = self._noisy_position()
         lat, lon, alt = self._geodetic(e, n, u)  # = pymap3d, 150x faster
-        x = self.ap.plant.x
-        ve, vn, vu = float(x[1]), float(x[4]), float(x[7])
+        ve, vn, vu = self._reported_velocity()
         hdg = math.degrees(self.ap.attitude()[2]) % 360.0
         return [
             Packed(

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..mavlink import frames
+from ..types import FloatArray
 from .config import MockConfig
 from .modes import Behaviour, Mode
 from .params.store import Settings
@@ -691,6 +692,18 @@ class MockAutopilot:
             return False
         return not self.armed or self.behaviour == Behaviour.HOLD
 
+    def _airflow(self, T: float) -> FloatArray | None:
+        """The air's acceleration on the airframe over the next ``T`` s, ENU m/s^2 (None:
+        still air): steady wind, the gust, and linear drag on the velocity at its start
+        (held over the sub-step, at most ``1 / physics_hz``)."""
+        c = self.cfg
+        gust = self.gust.step(T) if self.gust is not None else None
+        if not (c.wind_east or c.wind_north or c.drag_per_s):
+            return gust
+        v = self.plant.velocity
+        a = np.array([c.wind_east - c.drag_per_s * v[0], c.wind_north - c.drag_per_s * v[1], 0.0])
+        return a if gust is None else a + gust
+
     def advance(self, now: float) -> None:
         """Advance logic and physics to ``now`` (s, monotonic; an earlier time is a no-op).
 
@@ -709,8 +722,7 @@ class MockAutopilot:
                 t1 = min(now, t0 + dt)
             T = t1 - t0
             self.u = self._control(t1, T)
-            gust = self.gust.step(T) if self.gust is not None else None
-            self.plant.advance(self.u, T, gust)
+            self.plant.advance(self.u, T, self._airflow(T))
             if not self.armed and self.plant.on_ground:
                 self.plant.settle_on_ground()
             self._now = t1

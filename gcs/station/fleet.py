@@ -45,6 +45,14 @@ and, over the second before a silent vehicle is declared lost, it ran away; an o
 sample is advanced this far and no further (the station stops using it altogether
 after ``failsafe.stale_after_s``)."""
 
+VELOCITY_BIAS_WINDOW_S = 1.0
+"""Length of the windows over which the reported velocity is compared with the reported
+position's change, s."""
+
+VELOCITY_BIAS_MAX = 0.2
+"""Largest estimated velocity bias per axis, m/s (a larger one is a fault of the
+telemetry, not a bias to fly with)."""
+
 DISTURBANCE_MAX = 1.0
 """Largest estimated disturbance acceleration per axis, m/s^2 (a larger residual is a
 fault of the model or the telemetry, not trim or wind)."""
@@ -123,6 +131,22 @@ class MeasurementStats:
 
 
 @dataclass
+class _VelocityWindow:
+    """The velocity-bias window under way (:meth:`FleetVehicle.unbiased_velocity`)."""
+
+    t0: float
+    """Its start, station monotonic s."""
+    p0: FloatArray
+    """Position at its start, ENU m."""
+    integral: FloatArray
+    """Reported velocity integrated since its start, m."""
+    t_last: float
+    """Time of the last sample, s."""
+    v_last: FloatArray
+    """Reported velocity of the last sample, ENU m/s."""
+
+
+@dataclass
 class FleetVehicle:
     """One vehicle of the team during a flight."""
 
@@ -183,10 +207,14 @@ class FleetVehicle:
 
     disturbance: FloatArray = field(default_factory=lambda: np.zeros(3))
     """Estimated constant acceleration disturbance, ENU m/s^2 (:meth:`estimate_disturbance`)."""
+    velocity_bias: FloatArray = field(default_factory=lambda: np.zeros(3))
+    """Estimated constant bias of the reported velocity against the reported position's
+    rate of change, ENU m/s (:meth:`unbiased_velocity`)."""
 
     def __post_init__(self) -> None:
         self._zoh = zoh_table(*self._ab)  # built here (once per model), not in a command tick
         self._dist_prev: tuple[float, FloatArray, FloatArray] | None = None
+        self._bias_window: _VelocityWindow | None = None
 
     @property
     def profile(self) -> AutopilotProfile:
@@ -251,8 +279,42 @@ class FleetVehicle:
         tau = min(max(self.position_age(now, source), 0.0), max_age_s, ARRIVAL_ADVANCE_MAX_S)
         if tau > 0:
             A, b = self._ab
-            x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0))
+            x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0)) + self.drift(tau)
         return x
+
+    def unbiased_velocity(self, x: FloatArray, t: float, tau_s: float) -> FloatArray:
+        """The measured state ``x`` (10,) at station time ``t`` (s) with its velocity's
+        estimated bias removed, the estimate first updated from ``x``.
+
+        An autopilot's reported velocity need not be the rate of change of its reported
+        position: ArduCopter SITL's EKF reports about -17 mm/s north and east while
+        flying. The law then holds the vehicle where the position error balances the
+        velocity's (about 25 mm off). Over each window of :data:`VELOCITY_BIAS_WINDOW_S`
+        the mean reported velocity (trapezoids over the ticks) minus the position's
+        change over the window is the bias, filtered with time constant ``tau_s``.
+        :meth:`restart_velocity_window` drops a window broken by a gap in the data."""
+        w = self._bias_window
+        p, v = x[[0, 3, 6]], x[[1, 4, 7]]
+        if w is None or t <= w.t_last:
+            self._bias_window = _VelocityWindow(t, p.copy(), np.zeros(3), t, v.copy())
+        else:
+            w.integral += 0.5 * (v + w.v_last) * (t - w.t_last)
+            w.t_last, w.v_last = t, v.copy()
+            span = t - w.t0
+            if span >= VELOCITY_BIAS_WINDOW_S:
+                r = (w.integral - (p - w.p0)) / span
+                gain = min(span / tau_s, 1.0)
+                self.velocity_bias = np.clip(
+                    self.velocity_bias + gain * (r - self.velocity_bias), -VELOCITY_BIAS_MAX, VELOCITY_BIAS_MAX
+                )
+                self._bias_window = _VelocityWindow(t, p.copy(), np.zeros(3), t, v.copy())
+        out = np.array(x, dtype=float)
+        out[[1, 4, 7]] -= self.velocity_bias
+        return out
+
+    def restart_velocity_window(self) -> None:
+        """Forget the velocity-bias window under way (the vehicle's data had a gap)."""
+        self._bias_window = None
 
     def estimate_disturbance(self, x: FloatArray, t: float, tau_s: float) -> FloatArray:
         """Update and return the estimate of a constant acceleration disturbance (ENU
@@ -283,15 +345,27 @@ class FleetVehicle:
                 return u
         return np.zeros(4)
 
-    def cancel_disturbance(self, u: FloatArray) -> FloatArray:
-        """``u`` with the estimated disturbance cancelled: theta_d - d_x / g,
-        phi_d + d_y / g, dF_d - m d_z (the protection still clips the result)."""
+    def equilibrium(self) -> tuple[FloatArray, FloatArray]:
+        """The vehicle's steady hover under the estimated disturbance d (ENU m/s^2): the
+        state offset x* (10,) and the input u* (4,) with ``A x* + b u* + E d = 0``.
+
+        x* holds the tilts that balance d: theta* = -d_x / g and phi* = d_y / g (rad),
+        zero elsewhere; u* = (theta*, phi*, -m d_z, 0) (rad, rad, N, rad/s). In the
+        coordinates x - x*, u - u* the disturbed model is the undisturbed one, so a law
+        designed for it acts on ``x - x*`` and u* is added to its command: its tilt
+        feedback then no longer pulls against the tilt that holds the vehicle in place
+        (cancelling d at the input alone leaves a position offset of k_theta d / (g k_x))."""
         d, m = self.disturbance, self.model
-        out = np.array(u, dtype=float)
-        out[0] -= d[0] / m.g
-        out[1] += d[1] / m.g
-        out[2] -= m.mass * d[2]
-        return out
+        x_eq = np.zeros(10)
+        x_eq[2], x_eq[5] = -d[0] / m.g, d[1] / m.g
+        u_eq = np.array([x_eq[2], x_eq[5], -m.mass * d[2], 0.0])
+        return x_eq, u_eq
+
+    def cancel_disturbance(self, u: FloatArray) -> FloatArray:
+        """``u`` with the estimated disturbance cancelled, ``u + u*`` of
+        :meth:`equilibrium`: theta_d - d_x / g, phi_d + d_y / g, dF_d - m d_z (the
+        protection still clips the result)."""
+        return np.asarray(u, dtype=float) + self.equilibrium()[1]
 
     def ahead(self, x: FloatArray, n: int, h: float, now: float) -> FloatArray:
         """The state ``x`` of this command tick (station time ``now``, s) predicted ``n``
@@ -311,7 +385,7 @@ class FleetVehicle:
             x = phi @ x
         for _, u in last:
             x = phi @ x + gam @ u
-        return x
+        return x + self.drift(n * h)
 
     def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:
         """The state ``x`` at station time ``t_from`` carried exactly (ZOH) to ``t_to``
@@ -343,7 +417,20 @@ class FleetVehicle:
                 break
         if pos < n_total:
             x = self._phi_gamma(n_total - pos, x, u)
-        return x
+        return x + self.drift(n_total * grid)
+
+    def drift(self, T: float) -> FloatArray:
+        """What the estimated disturbance d (ENU m/s^2, :meth:`estimate_disturbance`)
+        adds to the state over ``T`` s (10,): d T to the velocities and d T^2 / 2 to the
+        positions. Exact: in the model d enters only the velocities, which feed only the
+        positions. The predictions of the state (:meth:`state_now`, :meth:`advance`,
+        :meth:`ahead`) add it, so a vehicle held against d by its commands is not
+        predicted to accelerate away."""
+        out = np.zeros(10)
+        d = self.disturbance
+        out[[1, 4, 7]] = d * T
+        out[[0, 3, 6]] = 0.5 * d * T * T
+        return out
 
     def _phi_gamma(self, n: int, x: FloatArray, u: FloatArray) -> FloatArray:
         """x after n grid steps under the constant input u (exact ZOH)."""

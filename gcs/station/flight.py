@@ -732,6 +732,7 @@ class Station:
         x = np.empty((len(self.fleet), 10))
         stale_s = self.mission.spec.failsafe.stale_after_s
         src = self.opt.position_source
+        bias_tau = self.mission.spec.controller.velocity_bias_tau_s
         t = time.monotonic() if now is None else now
         plan = self._solved_plan
         ref = plan.ref[min(k, plan.n_ticks)]
@@ -746,6 +747,9 @@ class Station:
             if xi is not None:
                 if v.stale:
                     log.info("%s: position received again", v.name)
+                    v.restart_velocity_window()
+                if bias_tau > 0 and now is not None:
+                    xi = v.unbiased_velocity(xi, now, bias_tau)
                 v.stale = False
                 v.last_deviation, v.last_fresh = xi - ref[v.index], t
                 x[v.index] = xi
@@ -896,18 +900,21 @@ class Station:
         self._check_links()
         x = self._measure(due, k)
         x_law = self._ahead(x, due, k) if lead else x
+        tau = self.mission.spec.controller.disturbance_tau_s
+        u_eq: np.ndarray | None = None
+        if tau > 0:  # offset-free: the laws act about each vehicle's disturbed equilibrium
+            for v in self.fleet:
+                if not v.stale:
+                    v.estimate_disturbance(x[v.index], due, tau)
+            x_eq, u_eq = (np.stack(e) for e in zip(*(v.equilibrium() for v in self.fleet), strict=True))
+            x_law = x_law - x_eq
         with self._shared.lock:
             self._shared.tick, self._shared.x = k + lead, x_law
         if not ctl.covers(k + lead):
             raise RuntimeError(f"the plan in force ended at tick {k + lead}")
         u = ctl.command(k + lead, x_law)
-        tau = self.mission.spec.controller.disturbance_tau_s
-        if tau > 0:  # offset-free: cancel each vehicle's estimated constant disturbance
-            u = u.copy()
-            for v in self.fleet:
-                if not v.stale:
-                    v.estimate_disturbance(x[v.index], due, tau)
-                u[v.index] = v.cancel_disturbance(u[v.index])
+        if u_eq is not None:
+            u = u + u_eq
         for v in self.fleet:
             if v.landing:
                 continue

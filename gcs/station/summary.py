@@ -327,6 +327,7 @@ def write_summary(
                 "lost": v.lost,
                 "stale_periods": v.stale_periods,
                 "disturbance_m_s2": [round(float(a), 4) for a in v.disturbance],
+                "velocity_bias_m_s": [round(float(a), 4) for a in v.velocity_bias],
                 "longest_out_of_offboard_s": round(v.out_of_offboard_s, 3),
                 "notes": v.notes,
             }
