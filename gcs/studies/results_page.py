@@ -843,7 +843,7 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
         "attitude loops 6.6 and 7.4 1/s, 35 ms dead time, compensated; hover 0.367, 25 m/s^2 per unit thrust)"
         + (
             "; *guessed*: a_theta = a_phi = 6.7 1/s, a_r = 5 1/s, no dead time, hover 0.365, 22 m/s^2 per unit "
-            "thrust, with the same weights and disturbance cancellation"
+            "thrust, with the same weights, disturbance and velocity-bias estimation"
             if guessed
             else ""
         )
