@@ -66,8 +66,9 @@ path:
 controller:
   strategy: closed
   # semi-open: each window is flown open loop on the first-order model of ArduPilot's
-  # attitude loop; over 2 s it drifts (TATD 5x the closed loop's), over 0.5 s it does not
-  Ts: 0.5
+  # attitude loop, which drifts from the real one: TATD 3-D 1.3x the closed loop's with
+  # Ts 0.25 s, 1.7x with 0.5 s, 19x with 2 s
+  Ts: 0.25
   command_rate_hz: 50
   design: sampled
   predictor_knows_protection: true

@@ -83,11 +83,13 @@ def finish(p: subprocess.Popen, timeout: float) -> tuple[int, str]:
     return p.returncode, out
 
 
-def fly_on_mocks(tmp: Path, base: Path, name: str, updates: dict, mock_fields: dict, timeout: float = 240) -> dict:
+def fly_on_mocks(
+    tmp: Path, base: Path, name: str, updates: dict, mock_fields: dict, timeout: float = 240, args: tuple[str, ...] = ()
+) -> dict:
     """Start mocks for mission file ``base`` with ``mock_fields`` overriding their
     configuration (what the vehicles really are), fly them with `gcs fly` on ``base``
-    plus ``updates`` (what the station believes), and return the flight's summary;
-    the flight must exit 0."""
+    plus ``updates`` (what the station believes) and the options ``args``, and return the
+    flight's summary; the flight must exit 0."""
     from gcs.station.dryrun import mock_vehicles, start_dry_run
 
     m = load_mission(base)
@@ -97,7 +99,7 @@ def fly_on_mocks(tmp: Path, base: Path, name: str, updates: dict, mock_fields: d
             tmp, {"vehicles": mock_vehicles(m, mocks.connections), **updates}, f"{name}.yaml", base=base
         )
         out = tmp / f"flight-{name}"
-        p = start_gcs("fly", str(mission), "--out", str(out), cwd=tmp)
+        p = start_gcs("fly", str(mission), "--out", str(out), *args, cwd=tmp)
         try:
             code, text = finish(p, timeout)
         finally:

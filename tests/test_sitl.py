@@ -45,9 +45,10 @@ pytestmark = [
     pytest.mark.skipif(BINARY is None, reason="no ArduCopter SITL binary ($GCS_ARDUCOPTER or ../shared/sitl)"),
 ]
 
-TATD_3D_BOUND_M = 0.08
-"""Closed-loop TATD 3-D bound on SITL with the shipped mission's model (measured 4.27 cm
-on three quiet-machine flights, `python tools/sitl_flights.py`; twice that for a loaded CI)."""
+TATD_3D_BOUND_M = 0.05
+"""Closed-loop TATD 3-D bound on SITL with the shipped mission's model (measured 1.31 cm
+at load 6, `python tools/sitl_flights.py`; the 5 cm a real flight must meet leaves room
+for a loaded CI)."""
 
 
 @pytest.fixture(scope="module")

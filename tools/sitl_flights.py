@@ -4,11 +4,11 @@
 
 Starts one fleet of five SITL instances (as `gcs fly --sitl` does) and flies it, one
 flight after the other: the closed loop and the semi-open loop (the mission's Ts, and
-Ts = 2 s) with the shipped (identified) model, and both loops with the guessed model
+the longer of Ts = 0.5 s and 2 s) with the shipped (identified) model, and both loops with the guessed model
 it replaced; then the same mission as a dry run on mocks and offline (`gcs sim`).
 Writes every flight's TATD 3-D and formation deviation, and the machine's load, to a
 JSON file that `gcs results` renders in docs/results.md, and a plot of desired against
-flown paths (top view) of the identified closed-loop flight. Takes about 10 minutes.
+flown paths (top view) of the identified closed-loop flight. Takes about 12 minutes.
 """
 
 from __future__ import annotations
@@ -44,7 +44,11 @@ def _gcs(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "gcs", *args], cwd=cwd, capture_output=True, text=True, timeout=900)
 
 
-def _figures(folder: Path) -> dict:
+def _figures(folder: Path, p: subprocess.CompletedProcess[str]) -> dict:
+    """The flight's figures from its summary; none (and its output shown) when `gcs` failed."""
+    if p.returncode != 0:
+        print(f"{folder.name}: exit {p.returncode}\n{(p.stdout + p.stderr)[-1500:]}", file=sys.stderr, flush=True)
+        return {"outcome": "failed"}
     s = json.loads((folder / "summary.json").read_text())
     f = s.get("figures", {})
     return {
@@ -63,6 +67,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="keep the flight folders here (default: a temp folder)")
     a = ap.parse_args()
     work = a.out or Path(tempfile.mkdtemp(prefix="sitl-flights-"))
+    if work.exists() and any(work.iterdir()):
+        ap.error(f"--out {work}: not empty (the flights would not overwrite earlier ones)")
     work.mkdir(parents=True, exist_ok=True)
     base = load_mission(SITL_MISSION)
     Ts = base.spec.controller.Ts
@@ -77,7 +83,7 @@ def main() -> None:
         runs = [
             ("closed", "identified", identified, Ts),
             ("semi-open", "identified", identified, Ts),
-            ("semi-open", "identified", identified, 2.0),
+            *(("semi-open", "identified", identified, longer) for longer in (0.5, 2.0) if longer > Ts),
             ("closed", "guessed", guessed, Ts),
             ("semi-open", "guessed", guessed, Ts),
         ]
@@ -94,7 +100,7 @@ def main() -> None:
                     "model": model,
                     "exit": p.returncode,
                     "load": round(load, 1),
-                    **_figures(out),
+                    **_figures(out, p),
                 }
             )
     finally:
@@ -109,7 +115,7 @@ def main() -> None:
                 "Ts_s": Ts,
                 "model": "identified",
                 "exit": p.returncode,
-                **_figures(out),
+                **_figures(out, p),
             }
         )
     sim = work / "sim"

@@ -9,7 +9,8 @@ MAVLink reports in NED / FRD:
   (x forward, y right, z down) relative to local NED; yaw is clockwise from north.
   rollspeed, pitchspeed, yawspeed (rad/s) are FRD body rates.
 * ``GLOBAL_POSITION_INT``: lat, lon (degE7), alt (mm AMSL), relative_alt (mm above
-  home), vx, vy, vz (cm/s, north, east, DOWN), hdg (cdeg, 65535 unknown).
+  home), vx, vy, vz (cm/s, north, east, DOWN), hdg (cdeg, 65535 unknown); lat = lon = 0
+  is no position (ArduPilot streams zeros until its first fix) and is ignored.
 * ``LOCAL_POSITION_NED``: x north, y east, z down (m) and their rates (m/s) about the
   vehicle's OWN origin (``GPS_GLOBAL_ORIGIN``): vehicles' local frames differ.
 
@@ -479,7 +480,9 @@ class VehicleTelemetry:
         self.local_position: LocalPositionNed | None = None
         """Last LOCAL_POSITION_NED."""
         self.global_position: GlobalPosition | None = None
-        """Last GLOBAL_POSITION_INT."""
+        """Last GLOBAL_POSITION_INT with a position (lat = lon = 0 is none)."""
+        self.zero_global_positions = 0
+        """GLOBAL_POSITION_INT messages with lat = lon = 0 (no position yet), ignored."""
         self.extended_sys_state: ExtendedSysState | None = None
         """Last EXTENDED_SYS_STATE."""
         self.sys_status: SysStatus | None = None
@@ -571,6 +574,10 @@ class VehicleTelemetry:
 
     def _on_global(self, m: Any, t: float, mono: float) -> None:
         self.clock.observe(m.time_boot_ms, mono)
+        if m.lat == 0 and m.lon == 0:
+            # no position yet: ArduPilot streams zeros until its first fix (SITL: for 9 s)
+            self.zero_global_positions += 1
+            return
         prev = self.global_position
         if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
             return

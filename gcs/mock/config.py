@@ -198,6 +198,20 @@ class MockConfig:
         metadata=option("--wind-north", "Steady wind force per unit mass toward north, m/s^2.", lo=-5.0, hi=5.0),
     )
     """Steady horizontal acceleration toward north (ENU y) in m/s^2."""
+    position_after_s: float = field(
+        default=0.0,
+        metadata=option(
+            "--position-after",
+            "Seconds from boot to the first position estimate (ArduCopter SITL: about 40 s).",
+            lo=0.0,
+            hi=600.0,
+        ),
+    )
+    """Time from boot to the vehicle's first position estimate, s. Until then it sends no
+    LOCAL_POSITION_NED, GPS_GLOBAL_ORIGIN or HOME_POSITION, and GLOBAL_POSITION_INT as
+    its autopilot does without a fix (ArduPilot: lat = lon = 0; PX4: none). ArduCopter
+    SITL: GLOBAL_POSITION_INT with zeros from boot, its origin at about 19 s,
+    LOCAL_POSITION_NED at about 40 s."""
     velocity_bias_east: float = field(
         default=0.0,
         metadata=option(

@@ -119,6 +119,9 @@ class Personality:
     """How the vehicle reads SET_ATTITUDE_TARGET.thrust by default."""
     all_or_no_rates: bool
     """True (ArduPilot): a type_mask that ignores only some body rates is rejected."""
+    zero_global_position_before_fix: bool = False
+    """True (ArduPilot): GLOBAL_POSITION_INT streams with lat = lon = 0 until the
+    vehicle has a position; False (PX4): it is not sent until then."""
     unarmable_modes: tuple[str, ...] = ()
     """Modes in which arming is refused (ArduPilot: LAND, BRAKE), MAV_RESULT_FAILED with
     the reason in a STATUSTEXT."""
@@ -230,6 +233,7 @@ ARDUPILOT = Personality(
     takeoff_needs_offboard_mode=True,
     offboard_timeout_s=3.0,
     thrust_map=ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False),
+    zero_global_position_before_fix=True,
     all_or_no_rates=True,
     unarmable_modes=("LAND", "BRAKE", "RTL"),
     rtl_mode="RTL",

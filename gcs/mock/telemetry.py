@@ -207,7 +207,18 @@ class Telemetry:
     def build(self, msgid: int, now: float) -> list[Outgoing]:
         """The message(s) with id ``msgid`` describing the vehicle at ``now``."""
         builder = _BUILDERS.get(msgid)
-        return [] if builder is None else builder(self, now)
+        if builder is None:
+            return []
+        if msgid in _NEED_POSITION and now - self.ap.boot_time < self.cfg.position_after_s:
+            return self._without_position(msgid, now)
+        return builder(self, now)
+
+    def _without_position(self, msgid: int, now: float) -> list[Outgoing]:
+        """What a vehicle without a position estimate sends for ``msgid``: nothing, or
+        (ArduPilot) GLOBAL_POSITION_INT with lat = lon = 0."""
+        if msgid != GLOBAL_POSITION_INT or not self.ap.p.zero_global_position_before_fix:
+            return []
+        return [Packed(_GLOBAL_POSITION_INT, self._boot_ms(now), 0, 0, 0, 0, 0, 0, 0, 0)]
 
     def _boot_ms(self, now: float) -> int:
         return int((now - self.ap.boot_time) * 1000) & 0xFFFFFFFF
@@ -457,6 +468,9 @@ class Telemetry:
             )
         ]
 
+
+_NEED_POSITION = frozenset({LOCAL_POSITION_NED, GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN, HOME_POSITION})
+"""Messages a vehicle sends only once it has a position estimate (``position_after_s``)."""
 
 _BUILDERS = {
     HEARTBEAT: Telemetry.heartbeat,

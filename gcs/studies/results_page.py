@@ -869,6 +869,13 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
         "",
     ]
     axes = flights.get("closed_identified_error_by_axis")
+    ident = [f for f in flights["flights"] if f["vehicles"] == "SITL" and f["model"] == "identified"]
+    closed = next((f for f in ident if f["strategy"] == "closed"), None)
+    semi = sorted((f for f in ident if f["strategy"] == "semi-open"), key=lambda f: f["Ts_s"])
+    windows = ""
+    if closed and semi and closed.get("tatd_3d_m"):
+        windows = ", ".join(f"{f['tatd_3d_m'] / closed['tatd_3d_m']:.2g}x with Ts {f['Ts_s']:g} s" for f in semi)
+        windows = f" (its TATD 3-D against the closed loop's: {windows})"
     if axes:
         out += [
             "What limits tracking on the real autopilot (closed loop, identified model, from its log): the error "
@@ -876,9 +883,9 @@ def sitl_section(flights: dict[str, Any] | None) -> list[str]:
             + ", ".join(f"{k} {v['mean_m'] * 1e3:+.1f} / {v['std_m'] * 1e3:.1f} mm" for k, v in axes.items())
             + ". The mocks fly the planner's own linear model; SITL is a rigid body behind ArduPilot's attitude "
             "controller (input shaping, rate and acceleration limits), which the first-order-plus-dead-time model "
-            "only approximates. The semi-open loop flies each window of Ts open loop on that approximation: "
-            "over 2 s the prediction drifts by tens of centimetres and each re-plan starts with a correction "
-            "that reaches the 30 deg clip; over the shipped 0.5 s it stays close to the closed loop.",
+            "only approximates. The semi-open loop flies each window of Ts open loop on that approximation, "
+            "so the longer the window the further it drifts" + windows + "; over 2 s each re-plan starts with "
+            "a correction that reaches the 30 deg clip.",
             "",
         ]
     return out + [
