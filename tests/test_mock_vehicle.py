@@ -244,6 +244,11 @@ def test_ardupilot_personality(fly) -> None:
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     # ArduCopter takes off only in GUIDED, with param7 relative to home
     assert st.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0) == M.MAV_RESULT_DENIED
+    # in GUIDED_NOGPS the takeoff is accepted and ignored (ArduCopter SITL 4.7)
+    assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 20) == M.MAV_RESULT_ACCEPTED
+    assert st.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0) == M.MAV_RESULT_ACCEPTED
+    time.sleep(0.5)
+    assert st.latest("LOCAL_POSITION_NED").z > -0.01  # still on the ground
     assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED, no stream needed
     assert st.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0) == M.MAV_RESULT_ACCEPTED
     st.wait("LOCAL_POSITION_NED", lambda m: abs(m.z + 1.0) < 0.05 and abs(m.vz) < 0.1, timeout=8.0)
@@ -257,6 +262,21 @@ def test_ardupilot_personality(fly) -> None:
     assert after.vx > 0.5
     hb = st.wait("HEARTBEAT")
     assert hb.custom_mode == 4  # still GUIDED
+
+
+def test_ardupilot_disarms_when_left_armed_on_the_ground(fly) -> None:
+    """As ArduCopter SITL: armed in GUIDED with no takeoff, the vehicle disarms after
+    DISARM_DELAY (10 s by default; set to 2 s here through PARAM_SET)."""
+    st = fly("--autopilot", "ardupilot")
+    st.wait("HEARTBEAT")
+    st.conn.mav.param_set_send(SYSID, 1, b"DISARM_DELAY", 2.0, M.MAV_PARAM_TYPE_INT8)
+    assert st.wait("PARAM_VALUE", lambda m: m.param_id == "DISARM_DELAY").param_value == 2.0
+    assert st.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED  # GUIDED
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    armed_at = time.monotonic()
+    st.wait("STATUSTEXT", lambda m: m.text == "Disarming motors", timeout=5.0)
+    assert 1.5 < time.monotonic() - armed_at < 4.0
+    st.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=3.0)
 
 
 def test_arm_sets_armed_flag(fly) -> None:

@@ -337,3 +337,20 @@ def test_ardupilot_refuses_a_thrust_map_it_would_read_otherwise():
         }
     )
     assert bare.thrust_field(bare.vehicles()[1]) == (True, "vehicles[1].thrust")
+
+
+def test_ardupilot_takes_off_in_guided_and_flies_the_chosen_mode():
+    """GUIDED_NOGPS accepts MAV_CMD_NAV_TAKEOFF and ignores it (ArduCopter SITL 4.7): the
+    profile enters GUIDED before arming whichever mode flies the mission, and hands over
+    to the chosen one; `gcs fly --ardupilot-mode` offers exactly the profile's modes."""
+    from gcs.cli.fly import ARDUPILOT_MODES
+    from gcs.mavlink.profiles.ardupilot import GUIDED, GUIDED_NOGPS, OFFBOARD_MODES
+
+    assert tuple(OFFBOARD_MODES) == ARDUPILOT_MODES
+    for name, mode in OFFBOARD_MODES.items():
+        for p in (profile_for(3, "ardupilot", name), profile_for(3, "mock", name)):
+            assert p.pre_arm_mode().params[:2] == (1.0, float(GUIDED)), (name, p)
+            assert p.offboard_mode().params[:2] == (1.0, float(mode)), (name, p)
+    assert OFFBOARD_MODES["GUIDED_NOGPS"] == GUIDED_NOGPS
+    with pytest.raises(ProfileError, match="allowed: GUIDED, GUIDED_NOGPS"):
+        profile_for(3, "ardupilot", "LOITER")

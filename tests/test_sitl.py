@@ -22,6 +22,7 @@ import pytest
 from flights import ROOT, finish, start_gcs, summary, wait_for_line, write_mission
 
 from gcs.mavlink.frames import quaternion_to_euler
+from gcs.mavlink.profiles.ardupilot import GUIDED_NOGPS
 from gcs.mavlink.tlog import read_tlog
 from gcs.mission import load_mission
 from gcs.station.sitl import SitlFleet, sitl_vehicles, start_sitl
@@ -152,8 +153,12 @@ def test_sitl_identify_gives_a_plausible_arducopter_model(tmp_path, fleet):
 
 
 def test_sitl_ctrl_c_holds_and_lands_every_vehicle(tmp_path, fleet):
+    """Flown in GUIDED_NOGPS, which accepts NAV_TAKEOFF and ignores it: the vehicles take
+    off in GUIDED and are handed over to GUIDED_NOGPS (before, the takeoff timed out while
+    they disarmed on the ground). Ctrl-C mid-mission holds and lands every vehicle."""
     out = tmp_path / "flight"
-    p = start_gcs("fly", str(_mission(tmp_path, fleet)), "--out", str(out), cwd=tmp_path)
+    args = ("fly", str(_mission(tmp_path, fleet)), "--out", str(out), "--ardupilot-mode", "GUIDED_NOGPS")
+    p = start_gcs(*args, cwd=tmp_path)
     try:
         wait_for_line(p, HANDOVER, 300)
         time.sleep(3.0)
@@ -168,6 +173,13 @@ def test_sitl_ctrl_c_holds_and_lands_every_vehicle(tmp_path, fleet):
     holds = [e for e in s["events"] if e["kind"] == "hold-failed"]
     assert not holds, holds
     _protected(out / "flight.tlog")
+    nogps = {m.get_srcSystem() for _, m in read_tlog(out / "flight.tlog") if _heartbeat_in(m, GUIDED_NOGPS)}
+    assert nogps == {v.system_id for v in load_mission(SITL_MISSION).spec.vehicles}, nogps
+
+
+def _heartbeat_in(m, custom_mode: int) -> bool:
+    """Whether ``m`` is a vehicle's HEARTBEAT reporting ``custom_mode``."""
+    return m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == custom_mode
 
 
 def test_sitl_instance_killed_the_others_hold_and_land_gently(tmp_path, fleet):

@@ -16,6 +16,10 @@ from ..errors import GcsError
 from ..mission import STRATEGIES, Strategy as StrategyName, load_mission
 from .params import FiniteRange, ensure_writable_dir, schema_range
 
+ARDUPILOT_MODES = ("GUIDED", "GUIDED_NOGPS")
+"""The names of gcs.mavlink.profiles.ardupilot.OFFBOARD_MODES, without importing the
+MAVLink layer before a bad mission is refused (tests/test_profiles.py keeps them equal)."""
+
 FLIGHT_FILES = ("flight.tlog", "summary.json", "flight.npz")
 """What a flight leaves in its folder; a folder holding any of them holds a flight."""
 
@@ -97,6 +101,13 @@ def clear_flight(out: Path) -> None:
     show_default=True,
     help="LOCAL_POSITION_NED + GPS_GLOBAL_ORIGIN (float m), or GLOBAL_POSITION_INT (1e-7 deg).",
 )
+@click.option(
+    "--ardupilot-mode",
+    type=click.Choice(ARDUPILOT_MODES),
+    default="GUIDED",
+    show_default=True,
+    help="The mode ArduPilot vehicles fly the mission in (they take off in GUIDED).",
+)
 @click.option("--allow-param-set", is_flag=True, help="Let profiles fix wrong autopilot parameters.")
 @click.option(
     "--inject-planner-fault",
@@ -129,6 +140,7 @@ def fly(
     out_dir: str | None,
     overwrite: bool,
     position_source: str,
+    ardupilot_mode: str,
     allow_param_set: bool,
     inject_planner_fault: str | None,
     log_level: str,
@@ -164,6 +176,7 @@ def fly(
         overwrite=overwrite,
         profile="mock" if dry_run else "ardupilot" if binary else None,
         position_source=position_source,
+        ardupilot_mode=ardupilot_mode,
         position_timeout_s=position_timeout,
         allow_param_set=allow_param_set,
         planner_fault_after=int(inject_planner_fault.rstrip("+")) if inject_planner_fault else None,

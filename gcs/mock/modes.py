@@ -119,6 +119,9 @@ class Personality:
     """How the vehicle reads SET_ATTITUDE_TARGET.thrust by default."""
     all_or_no_rates: bool
     """True (ArduPilot): a type_mask that ignores only some body rates is rejected."""
+    takeoff_ignored_modes: tuple[str, ...] = ()
+    """Modes in which NAV_TAKEOFF is ACCEPTED and nothing happens (ArduPilot:
+    GUIDED_NOGPS, seen on ArduCopter SITL 4.7)."""
     zero_global_position_before_fix: bool = False
     """True (ArduPilot): GLOBAL_POSITION_INT streams with lat = lon = 0 until the
     vehicle has a position; False (PX4): it is not sent until then."""
@@ -234,6 +237,7 @@ ARDUPILOT = Personality(
     offboard_timeout_s=3.0,
     thrust_map=ThrustMap(hover=0.37, slope=22.0, tilt_compensation=False),
     zero_global_position_before_fix=True,
+    takeoff_ignored_modes=("GUIDED_NOGPS",),
     all_or_no_rates=True,
     unarmable_modes=("LAND", "BRAKE", "RTL"),
     rtl_mode="RTL",

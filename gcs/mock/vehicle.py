@@ -158,6 +158,8 @@ class MockAutopilot:
         self.rtl_climbing = False
         """Return to launch: still climbing to :attr:`rtl_z` over where it began."""
         self.ground_since: float | None = None
+        self.idle_since: float | None = None
+        """Since when the vehicle has rested armed on the ground (:meth:`_idle_on_ground`)."""
         self.last_gcs_heartbeat: float | None = None
         """When the last ground-station HEARTBEAT arrived (monotonic s), None: never."""
         self.setpoint: Setpoint | None = None
@@ -309,6 +311,7 @@ class MockAutopilot:
                 self._event(4, "arming denied: no offboard signal")
                 return DENIED
             self.armed = True
+            self.idle_since = None
             self._event(6, "armed")
             self._set_mode(
                 self.mode, Behaviour.OFFBOARD if self.mode.behaviour == Behaviour.OFFBOARD else Behaviour.HOLD, now
@@ -322,6 +325,17 @@ class MockAutopilot:
             return DENIED
         self._disarm("disarmed by command")
         return ACCEPTED
+
+    def _idle_on_ground(self, now: float) -> bool:
+        """Whether the vehicle has rested armed on the ground, neither taking off nor
+        landing, for the disarm delay (:attr:`Settings.disarm_delay_s`; 0: never)."""
+        delay = self.s.disarm_delay_s
+        if delay <= 0 or not self.plant.on_ground or self.behaviour in (Behaviour.TAKEOFF, Behaviour.LAND):
+            self.idle_since = None
+            return False
+        if self.idle_since is None:
+            self.idle_since = now
+        return now - self.idle_since >= delay
 
     def _disarm(self, why: str) -> None:
         self.armed = False
@@ -383,6 +397,8 @@ class MockAutopilot:
         if self.p.takeoff_needs_offboard_mode and self.mode.behaviour != Behaviour.OFFBOARD:
             self._event(4, f"takeoff denied in {self.mode.name}")
             return DENIED
+        if self.mode.name in self.p.takeoff_ignored_modes:
+            return ACCEPTED  # and nothing happens, as on the real autopilot
         if not math.isfinite(altitude):
             target = self.home[2] + self.s.takeoff_alt_m
         else:
@@ -796,6 +812,9 @@ class MockAutopilot:
             return
         if self._datalink_lost(now):
             self._on_datalink_lost(now)
+        if self._idle_on_ground(now):
+            self._disarm("Disarming motors")
+            return
         if self.behaviour == Behaviour.TAKEOFF:
             x = self.plant.x
             if abs(float(x[6]) - self.takeoff_z) < 0.05 and abs(float(x[7])) < 0.2:

@@ -96,6 +96,9 @@ class FlightOptions:
     position_source: str = "local"
     """"local": LOCAL_POSITION_NED with the vehicle's GPS_GLOBAL_ORIGIN (float metres);
     "global": GLOBAL_POSITION_INT (1e-7 deg, about 1 cm)."""
+    ardupilot_mode: str = "GUIDED"
+    """The mode ArduPilot vehicles fly the mission in: "GUIDED" or "GUIDED_NOGPS" (both
+    take off in GUIDED)."""
     allow_param_set: bool = False
     """Let profiles fix wrong parameters (ArduPilot GUID_OPTIONS) instead of refusing."""
     planner_fault_after: int | None = None
@@ -487,7 +490,7 @@ class Station:
         )
         hb = v.telemetry.heartbeat
         assert hb is not None  # the wait above returns once one has come
-        v.chosen_profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile)
+        v.chosen_profile = profile_for(hb.autopilot, self.opt.profile or v.spec.profile, self.opt.ardupilot_mode)
         rate = self.mission.spec.controller.command_rate_hz
         # the state's streams at the command rate, then the profile's others (ArduPilot
         # sends EXTENDED_SYS_STATE, which tells landed, only when asked)

@@ -4,8 +4,11 @@
   SET_ATTITUDE_TARGET; enter with MAV_CMD_DO_SET_MODE (param1 = 1, param2 = mode) at
   any time (no setpoint lead). Without setpoints for GUID_TIMEOUT (3 s) the vehicle
   levels and holds altitude, staying in GUIDED.
-* before arming: GUIDED (or GUIDED_NOGPS), the mode the takeoff needs (armed in
-  STABILIZE, MAV_CMD_NAV_TAKEOFF is refused; in LAND arming is refused).
+* before arming: GUIDED, the mode the takeoff needs, whichever of GUIDED and
+  GUIDED_NOGPS flies the mission (armed in STABILIZE, MAV_CMD_NAV_TAKEOFF is refused; in
+  GUIDED_NOGPS it is ACCEPTED and ignored, and the vehicle disarms on the ground after
+  DISARM_DELAY, 10 s: seen on ArduCopter SITL 4.7; in LAND arming is refused). The
+  hand-over then enters the offboard mode (GUIDED_NOGPS when chosen).
 * hold: BRAKE (17), which stops and holds position on its own. LOITER (5) is not a
   hold without a pilot: it follows the throttle stick, and with the stick at its
   minimum (no RC, as in SITL) the vehicle descends.
@@ -87,6 +90,10 @@ GUIDED_NOGPS = 20
 LOITER = 5
 LAND = 9
 BRAKE = 17
+
+OFFBOARD_MODES: dict[str, int] = {"GUIDED": GUIDED, "GUIDED_NOGPS": GUIDED_NOGPS}
+"""The modes that fly SET_ATTITUDE_TARGET, by name (the operator's choice,
+``gcs fly --ardupilot-mode``)."""
 
 GUID_OPTIONS_THRUST_BIT = 8
 """GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate."""
@@ -170,8 +177,9 @@ class ArduPilotProfile(AutopilotProfile):
         return []
 
     def pre_arm_mode(self) -> CommandSpec:
-        """DO_SET_MODE to the offboard mode (GUIDED or GUIDED_NOGPS): takeoff needs it."""
-        return self.offboard_mode()
+        """DO_SET_MODE GUIDED (4), the mode MAV_CMD_NAV_TAKEOFF needs, also when the
+        mission is flown in GUIDED_NOGPS (which accepts the takeoff and ignores it)."""
+        return CommandSpec(mavlink.MAV_CMD_DO_SET_MODE, set_mode_params(GUIDED))
 
     def hold_mode(self) -> CommandSpec:
         """DO_SET_MODE BRAKE (17)."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
-from .ardupilot import ArduPilotProfile
+from .ardupilot import GUIDED, ArduPilotProfile
 from .base import AutopilotProfile, CommandSpec, HasMode, SetpointTimeout, StreamRequest, ThrustDefaults
 from .px4 import Px4Profile
 
@@ -36,11 +36,11 @@ _SETPOINTS = {
 """The mock's setpoint requirements per imitated autopilot."""
 
 
-def _inner(imitates: str) -> AutopilotProfile:
+def _inner(imitates: str, ardupilot_mode: int) -> AutopilotProfile:
     if imitates == "px4":
         return Px4Profile()
     if imitates == "ardupilot":
-        return ArduPilotProfile()
+        return ArduPilotProfile(offboard_custom_mode=ardupilot_mode)
     raise ValueError(f"the mock imitates 'px4' or 'ardupilot', got {imitates!r}")
 
 
@@ -64,11 +64,13 @@ class MockProfile(AutopilotProfile):
     """The mock streams everything by default."""
     reads_params: bool = False
     """The station reads no parameter from the mock (it serves them for other ground stations)."""
+    ardupilot_mode: int = GUIDED
+    """Imitating ArduPilot: the mode that flies the mission, GUIDED (4) or GUIDED_NOGPS (20)."""
     _inner_profile: AutopilotProfile = field(init=False, repr=False, compare=False)
     """The imitated autopilot's profile (set in ``__post_init__``)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_inner_profile", _inner(self.imitates))
+        object.__setattr__(self, "_inner_profile", _inner(self.imitates, self.ardupilot_mode))
         if self.thrust is None:
             object.__setattr__(self, "thrust", _THRUST[self.imitates])
         if self.setpoints is None:

@@ -137,7 +137,7 @@ TABLE = ParamTable(
             setting="gcs_loss_timeout_s",
         ),
         ParamDef("FS_OPTIONS", INT32, 16, 0, 2**31 - 1, "", "Failsafe options bitmask"),
-        ParamDef("DISARM_DELAY", INT8, 10, 0, 127, "s", "Disarm delay on the ground"),
+        ParamDef("DISARM_DELAY", INT8, 10, 0, 127, "s", "Disarm delay on the ground", setting="disarm_delay_s"),
         ParamDef("ARMING_CHECK", INT32, 1, 0, 2**31 - 1, "", "Arming checks bitmask (1: all)"),
         ParamDef(
             "BATT_MONITOR",

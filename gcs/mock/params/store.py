@@ -118,6 +118,9 @@ class Settings:
     offboard_loss_action: int = 0
     """The loss-action parameter's value (PX4 COM_OBL_RC_ACT; see
     :attr:`gcs.mock.modes.Personality.offboard_loss_actions`)."""
+    disarm_delay_s: float = 0.0
+    """An armed vehicle resting on the ground, neither taking off nor landing, disarms
+    after this long, s (ArduPilot DISARM_DELAY, 10 s; 0: never)."""
 
     @classmethod
     def from_config(cls, cfg: MockConfig) -> Settings:
