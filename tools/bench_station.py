@@ -916,7 +916,7 @@ def pyspy_table(raw: Path, top: int = 25) -> dict:
 
 RECEIVE_FRAMES = ("Link._on_readable", "Link._dispatch ")
 """py-spy frames of the receive path (UDP read in the loop; stream links' batches)."""
-TICK_FRAMES = ("Station._streamer",)
+TICK_FRAMES = ("TickLoop.run",)
 """py-spy frames of the command ticks (measure, law, protection, send)."""
 
 
