@@ -1,5 +1,6 @@
 """What a flight leaves behind besides its .tlog: the per-tick record (npz) and the
-summary JSON with the flight's figures.
+summary JSON with the flight's figures, both written from the flight's report
+(:class:`gcs.station.report.FlightReport`, plain values the station takes at its end).
 
 Nothing half-written: both files are written by :func:`gcs.fileio.write_atomic` --
 the whole content to a temporary file in the same folder, ``fsync``, ``os.replace``
