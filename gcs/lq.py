@@ -42,6 +42,7 @@ from scipy.linalg import expm
 from .errors import PlanError, ShapeError
 from .law import AffineLaw
 from .modal import Basis, DenseBasis
+from .numpy_kernels import resolve
 from .recurrences import SETTLED_TOL, continuous_kernel, sampled_kernel, sampled_kernel_for
 from .reference import BlockReference
 from .types import FloatArray, Matrix
@@ -411,7 +412,7 @@ def sampled_laws(
     g_out = np.empty((K, nr * b, p_in))
     P0 = np.empty((nq, k, k))
     settle = np.empty(nq, dtype=np.int64)
-    kernel = sampled_kernel_for(k, p_in) if unrolled else sampled_kernel
+    kernel = resolve(sampled_kernel_for(k, p_in) if unrolled else sampled_kernel)  # a twin while compiling
     ok = kernel(
         _c(sc.Ad),
         _c(sc.Bd),

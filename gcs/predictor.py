@@ -31,6 +31,7 @@ from .law import TeamLaw
 from .modal import DenseBasis, ModalBasis
 from .model import AXES, AXIS_INPUT, AXIS_STATES, Axis
 from .numba_cache import ensure_locator
+from .numpy_kernels import resolve
 from .plant import DiscretePlant
 from .protection import InputBounds
 from .types import FloatArray
@@ -218,7 +219,7 @@ class Predictor:
         zs = np.empty((n + 1,) + L.basis.shape[:2])
         zs[0] = L.basis.to_blocks(np.asarray(x0, dtype=float))
         us = np.empty((n, self.n))
-        _predict_kernel(
+        resolve(_predict_kernel)(  # its numpy twin while the warm-up compiles it
             ax.ad,
             ax.bd,
             L.G_steady,
@@ -272,7 +273,7 @@ class Predictor:
                 j, run, _ = state[i]
                 ax, L = self.axes[axes[i]], laws[i]
                 j1 = n if not knows else min(n, j + run)
-                _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, j, j1, none, zs[i], ws[i])
+                resolve(_modal_run)(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, j, j1, none, zs[i], ws[i])
                 spans.append((i, j, j1))
             U = _matmul_split(np.concatenate([ws[i][j:j1] for i, j, j1 in spans]), T.T)  # the drones' inputs
             row = 0
@@ -293,7 +294,7 @@ class Predictor:
                 Wc = _matmul_split(T_inv, np.stack([us[i][jc] for i, jc, _ in clipped], 1))
                 for c, (i, jc, span) in enumerate(clipped):
                     ax, L = self.axes[axes[i]], laws[i]
-                    _modal_run(
+                    resolve(_modal_run)(
                         ax.ad,
                         ax.bd,
                         L.G_steady,

@@ -1,25 +1,31 @@
-"""Compile the planner's numba kernels before the first plan needs them.
+"""Make the planner's numba kernels ready before the first plan needs them.
 
-A fresh install has an empty numba cache: the first plan of a process compiles the sampled
-Riccati kernels of the horizontal (k = 3) and vertical/heading (k = 2) modes and the
-predictor, about 10 s of CPU, one kernel after the other (numba compiles under one lock per
-process). :func:`start` compiles them in a background thread, with an eager signature each
-(the exact types :mod:`gcs.lq` and :mod:`gcs.predictor` call them with) and, when another core
-is idle, hands about half of the work to a child process (``python -m gcs.warmup NAME...``)
-that fills the same cache on that core; the thread then loads the child's kernels from the
-cache. With the cache
-already filled it only loads them (milliseconds) and starts no child.
+A fresh install has an empty numba cache: compiling the sampled Riccati kernels of the
+horizontal (k = 3) and vertical/heading (k = 2) modes and the predictor costs 8-10 s of CPU,
+one kernel after the other (numba compiles under one lock per process). :func:`start`
+(called by ``gcs fly`` and ``gcs sim`` right after loading the mission) never makes a plan
+wait for that:
 
-Nothing it does changes a result: a kernel compiled for the same signature is the same
-machine code whoever compiles it first, and the plan calls the same dispatchers. Whatever
-fails (no second core, a child that dies, a compile error) is logged and left to the plan,
-which then compiles lazily as it always did; :meth:`Warmup.wait` never raises.
+* kernels already in the cache are loaded by a daemon thread (milliseconds each) while the
+  command imports the rest; :meth:`Warmup.wait` returns when they are;
+* kernels not in the cache that have a numpy twin (:mod:`gcs.numpy_kernels`: bit-equal
+  results, no compilation) run as their twins in this process, and a child process
+  (``python -m gcs.warmup NAME...``, in its own session, so that it outlives the command)
+  compiles them into the cache for the next command; the predictor's kernels first, which
+  the thread then loads from the cache (the re-plans of a flight run compiled from then
+  on; the sampled kernels are not loaded here: the plan is already made);
+* a kernel without a twin (the continuous design's) is compiled by the thread, and the
+  plan waits for it as it would compile it lazily.
+
+Nothing it does changes a result: a twin's results are bit-equal to its kernel's, and a
+kernel compiled for the same signature is the same machine code whoever compiles it. Whatever
+fails (no child, a child that dies, a compile error) is logged and left to the plan, which
+then compiles lazily as it always did; :meth:`Warmup.wait` never raises.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import subprocess
 import sys
 import threading
@@ -33,9 +39,8 @@ log = logging.getLogger("gcs.warmup")
 WAIT_S = 180.0
 """Longest a command waits for the warm-up before it plans anyway, s."""
 
-CHILD_TIMEOUT_S = 120.0
-"""Longest wait for the child process's compilation, s (then it is killed and the thread
-compiles what is left itself)."""
+CHILD_TIMEOUT_S = 300.0
+"""Longest the thread follows the child's compilation, s (the child itself runs on)."""
 
 # Argument codes of the kernels' signatures: "a<d>" a C-contiguous float64 array of d
 # dimensions, "i1" a C-contiguous int64 vector, "f" float64, "i" int64, "b" boolean.
@@ -77,6 +82,27 @@ KERNELS: dict[str, tuple[Callable[[], Any], str]] = {
     "modal_run": (_modal_run, _MODAL_RUN),
 }
 """Each kernel a plan may call: (its dispatcher, its signature's argument codes)."""
+
+
+def _twin(name: str) -> Callable[..., Any]:
+    from . import numpy_kernels as nk
+
+    twins: dict[str, Callable[..., Any]] = {
+        "sampled": nk.sampled_kernel,
+        "predict": nk.predict_kernel,
+        "modal_run": nk.modal_run,
+    }
+    return twins["sampled" if name.startswith("sampled") else name]
+
+
+TWINS = ("sampled3", "sampled2", "predict", "modal_run")
+"""The kernels with a numpy twin (:mod:`gcs.numpy_kernels`), which a process runs while the
+kernel is not compiled."""
+
+RELOAD = ("predict", "modal_run")
+"""The kernels the thread loads from the cache once the child has compiled them: the
+predictor's, which a flight's re-plans call again and again (the sampled ones are called
+once, by the plan)."""
 
 
 def signature(codes: str) -> tuple[Any, ...]:
@@ -151,90 +177,105 @@ class Warmup:
     error: str | None = None
     """What failed, if anything (the plan then compiles the rest itself)."""
     child_names: list[str] = field(default_factory=list)
-    """The kernels handed to the child process."""
+    """The kernels handed to the child process (this process runs their twins meanwhile)."""
+    child: subprocess.Popen[bytes] | None = None
+    """The child process compiling ``child_names`` into the cache (it outlives the command)."""
+    reloaded: list[str] = field(default_factory=list)
+    """The child's kernels loaded from the cache by the thread since (:data:`RELOAD`)."""
     seconds: float = 0.0
-    """Wall time until every kernel was ready, s."""
+    """Wall time until the plan's kernels were ready (loaded, compiled or twinned), s."""
+    ready: threading.Event = field(default_factory=threading.Event)
+    """Set when the plan may start (what :meth:`wait` waits for)."""
+    done: threading.Event = field(default_factory=threading.Event)
+    """Set when the thread has ended (the child's kernels loaded, or given up)."""
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Wait for the warm-up to end; True if it has. Never raises."""
+        """Wait until the plan may start; True if it may. Never raises."""
         if self.thread is None:
             return True
-        self.thread.join(timeout)
-        return not self.thread.is_alive()
+        return self.ready.wait(timeout)
 
 
-def _split(names: Sequence[str]) -> tuple[list[str], list[str]]:
-    """(this process's kernels, the child's): the second costliest there (the child also
-    pays its start and imports, ~1 s), the rest here."""
-    return [n for i, n in enumerate(names) if i != 1], list(names[1:2])
+def _spawn_child(names: Sequence[str]) -> subprocess.Popen[bytes]:
+    """``python -m gcs.warmup NAME...`` in its own session (a Ctrl-C of the command does not
+    reach it, and it finishes filling the cache after the command has ended); its stdout
+    reports each kernel as it is compiled."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs.warmup", *names],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
 
 
 def _run(w: Warmup, design: str, n_drones: int, parallel: bool) -> None:
+    from . import numpy_kernels
+
     t0 = time.perf_counter()
-    child: subprocess.Popen[bytes] | None = None
     try:
         w.names = kernels_for(design, n_drones)  # imports numba here, not in the caller's thread
-        mine: list[str] = list(w.names)
-        theirs: list[str] = []
-        if parallel and len(mine) > 1 and not is_cached(_split(mine)[1][0]):
-            mine, theirs = _split(mine)
+        cached = [n for n in w.names if is_cached(n)]
+        theirs = [n for n in w.names if parallel and n not in cached and n in TWINS]
+        mine = [n for n in w.names if n not in theirs]
         if theirs:
+            theirs.sort(key=lambda n: n not in RELOAD)  # the predictor first: the thread loads it
             try:
-                child = subprocess.Popen(
-                    [sys.executable, "-m", "gcs.warmup", *theirs],
-                    stdin=subprocess.DEVNULL,
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.PIPE,
-                )
+                w.child = _spawn_child(theirs)
                 w.child_names = theirs
+                for n in theirs:
+                    numpy_kernels.use_twin(KERNELS[n][0](), _twin(n))
             except OSError as err:
                 log.debug("warm-up: no child process (%s)", err)
-                mine, theirs = list(w.names), []
-        compile_kernels(mine)
-        if child is not None:
-            try:
-                _, err_out = child.communicate(timeout=CHILD_TIMEOUT_S)
-                if child.returncode != 0:
-                    log.debug("warm-up: child exited %s: %s", child.returncode, err_out.decode(errors="replace")[-500:])
-            except subprocess.TimeoutExpired:
-                child.kill()
-                child.communicate()
-        compile_kernels(theirs)  # the child's kernels from the cache (compiled here if it failed)
+                mine = list(w.names)
+        compile_kernels(mine)  # the cached ones load, a kernel without a twin compiles
     except Exception as err:  # noqa: BLE001 - a warm-up must never take anything down
         w.error = f"{type(err).__name__}: {err}"
         log.warning("kernel warm-up failed (%s); the plan compiles what it needs itself", w.error)
-    finally:
-        if child is not None and child.poll() is None:
-            child.kill()
-            child.wait()
-        w.seconds = time.perf_counter() - t0
-        log.info(
-            "kernel warm-up: %s ready in %.2f s%s",
-            ", ".join(w.names),
-            w.seconds,
-            f" (child: {', '.join(w.child_names)})" if w.child_names else "",
-        )
-
-
-def spare_core() -> bool:
-    """Whether another core is idle (1-minute load average at most the cores less one): a
-    child compiling beside this process then shortens the wait; on a busy machine it only
-    adds its own start (~1.5 s CPU) to the work."""
+    w.seconds = time.perf_counter() - t0
+    w.ready.set()
+    log.info(
+        "kernel warm-up: %s ready in %.2f s%s",
+        ", ".join(w.names),
+        w.seconds,
+        f" (numpy twins while a child compiles {', '.join(w.child_names)})" if w.child_names else "",
+    )
     try:
-        return os.getloadavg()[0] <= (os.cpu_count() or 1) - 1
-    except OSError:
-        return False
+        if w.child is not None:
+            _follow_child(w, time.perf_counter() + CHILD_TIMEOUT_S)
+    except Exception as err:  # noqa: BLE001 - the twins stay in use
+        log.warning("kernel warm-up: following the child failed (%s); the numpy twins stay in use", err)
+    finally:
+        w.done.set()
+
+
+def _follow_child(w: Warmup, deadline: float) -> None:
+    """Read the child's report line by line; load each :data:`RELOAD` kernel it has compiled
+    from the cache (the twin then gives way to it), until all are or the child ends."""
+    assert w.child is not None and w.child.stdout is not None
+    wanted = [n for n in w.child_names if n in RELOAD]
+    while wanted and time.perf_counter() < deadline:
+        line = w.child.stdout.readline().decode(errors="replace").split()
+        if not line:  # the child ended (or closed its output)
+            break
+        if line[0] in wanted:
+            compile_kernels([line[0]])  # from the cache the child just wrote
+            wanted.remove(line[0])
+            w.reloaded.append(line[0])
+    w.child.stdout.close()
+    if wanted:
+        log.info("kernel warm-up: %s not compiled by the child; the numpy twins stay in use", ", ".join(wanted))
 
 
 def start(design: str = "sampled", n_drones: int = 1, parallel: bool | None = None) -> Warmup:
-    """Start compiling the kernels a ``design`` plan for ``n_drones`` drones needs, in a
-    daemon thread (and, with ``parallel``, by default when :func:`spare_core`, a child
-    process); returns at once. :meth:`Warmup.wait` for it before the plan so that no
-    kernel is compiled twice."""
-    if parallel is None:
-        parallel = spare_core()
+    """Make the kernels a ``design`` plan for ``n_drones`` drones needs ready, in a daemon
+    thread (see the module docstring); returns at once. :meth:`Warmup.wait` for it before
+    the plan so that no kernel is compiled twice. ``parallel=False``: no child and no twins
+    (every kernel not in the cache is compiled by the thread)."""
     w = Warmup()
-    w.thread = threading.Thread(target=_run, args=(w, design, n_drones, parallel), name="gcs-warmup", daemon=True)
+    w.thread = threading.Thread(
+        target=_run, args=(w, design, n_drones, parallel is not False), name="gcs-warmup", daemon=True
+    )
     w.thread.start()
     return w
 
@@ -261,8 +302,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if unknown or not names:
         print(f"usage: python -m gcs.warmup NAME... (known: {', '.join(KERNELS)})", file=sys.stderr)
         return 2
-    for name, (wall, cpu) in compile_kernels(names).items():
-        print(f"{name:<12} {wall:7.2f} s wall {cpu:7.2f} s CPU")
+    for name in names:
+        for n, (wall, cpu) in compile_kernels([name]).items():
+            try:
+                print(f"{n:<12} {wall:7.2f} s wall {cpu:7.2f} s CPU", flush=True)
+            except OSError:  # the command that started it has ended: fill the cache all the same
+                pass
     return 0
 
 

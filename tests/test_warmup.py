@@ -1,5 +1,6 @@
 """The kernel warm-up (gcs.warmup): eager signatures that are the plan's own, a plan that
-is bit-equal with and without it, and failures that stay inside it."""
+is bit-equal with and without it (a fresh install's: the numpy twins while a child process
+compiles), and failures that stay inside it."""
 
 from __future__ import annotations
 
@@ -30,12 +31,16 @@ pr = predict(plan, 0, plan.ref[0], plan.n_ticks, True)
 out = {"u": np.asarray(pr.u), "x": np.asarray(pr.x)}
 for ax, law in plan.law.laws.items():
     out[ax + ".g"], out[ax + ".G_tail"], out[ax + ".G_steady"] = law.g, law.G_tail, law.G_steady
-# every kernel the plan called has exactly the warm-up's signature (no second compile)
+# cold: the plan ran the twins (nothing compiled here but the predictor, loaded from the
+# child's cache once it had compiled it); the child fills the cache with every kernel
 counts = {n: len(warmup.KERNELS[n][0]().signatures) for n in warmup.kernels_for("sampled", m.n)}
 print(counts, w.child_names if w else None)
-assert w is None or all(c == 1 for c in counts.values()), counts
-import os
-assert w is None or w.child_names == ["sampled2"], w.child_names  # cold: a child
+if w is not None:
+    assert w.child_names == ["predict", "sampled3", "sampled2"], w.child_names
+    assert counts["sampled3"] == counts["sampled2"] == 0 and counts["predict"] <= 1, counts
+    assert w.child.wait(600) == 0
+    assert w.done.wait(60) and w.reloaded == ["predict"], w.reloaded
+    assert all(warmup.is_cached(n) for n in w.child_names)
 np.savez(sys.argv[2], **out)
 """
 
@@ -60,15 +65,16 @@ def _plan(tmp: Path, how: str, cache: Path | None) -> dict[str, np.ndarray]:
 
 @pytest.mark.slow
 def test_a_plan_after_a_cold_warm_up_is_bit_equal_to_a_lazy_one(tmp_path):
-    """A fresh install (empty numba cache): the warm-up compiles the kernels, half in a child
-    process; the plan then compiles nothing more and equals, bit for bit, the plan of a
-    process that compiled lazily (the project's own cache)."""
+    """A fresh install (empty numba cache): the plan runs the numpy twins while a child process
+    compiles the kernels into the cache; it equals, bit for bit, the plan of a process that
+    compiled lazily (the project's own cache)."""
     warm = _plan(tmp_path, "warm-up", tmp_path / "empty-cache")
     lazy = _plan(tmp_path, "lazy", None)
     assert warm.keys() == lazy.keys()
     for k in warm:
         assert np.array_equal(warm[k], lazy[k]), k
-    assert list((tmp_path / "empty-cache").rglob("*sampled_kernel_2x1*.nbc"))  # the kernels went to that cache
+    for name in ("sampled_kernel_2x1", "sampled_kernel_3x1", "_predict_kernel"):  # the kernels went to that cache
+        assert list((tmp_path / "empty-cache").rglob(f"*{name}*.nbc")), name
 
 
 def test_signatures_are_the_ones_the_plan_calls(mission_waypoints_plan):
