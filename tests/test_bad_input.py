@@ -285,7 +285,10 @@ def test_a_path_below_the_minimum_height_is_refused_for_flight_only() -> None:
 
 def _commands(group: click.Group = cli, prefix: tuple = ()) -> list[tuple[tuple, click.Command]]:
     out = []
-    for name, cmd in group.commands.items():
+    ctx = click.Context(group)
+    for name in group.list_commands(ctx):  # the command line imports its commands when used: every one
+        cmd = group.get_command(ctx, name)
+        assert cmd is not None, name
         if isinstance(cmd, click.Group):
             out.extend(_commands(cmd, prefix + (name,)))
         else:

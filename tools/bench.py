@@ -130,11 +130,15 @@ if warm is not None:
     warm.wait()
 plan = build_plan(m)
 predict(plan, 0, plan.ref[0], 10, True)
-print(time.perf_counter() - t1)
+print(time.perf_counter() - t1, flush=True)
+if warm is not None and warm.child is not None:
+    warm.child.wait()  # the child filling the cache ends before the next run starts
 """
 """The first plan and prediction of a process (waypoints mission), after loading the
 mission (the planner's imports included), with argument ``warmup`` after :mod:`gcs.warmup`
-(as ``gcs fly`` and ``gcs sim`` start it)."""
+(as ``gcs fly`` and ``gcs sim`` start it: with an empty cache the numpy twins plan while a
+child process compiles the kernels; the process waits for that child after printing, so
+that it never overlaps the next run)."""
 
 
 LARGE_CHILD = """

@@ -3,6 +3,7 @@ assembles them and turns :class:`gcs.errors.GcsError` into a clear message and e
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 import click
@@ -10,41 +11,29 @@ import click
 from .. import __version__
 from ..errors import GcsError
 
+COMMANDS = ("bench", "fly", "identify", "mock", "replay", "results", "sim", "study", "sweep", "tune")
+"""The subcommands: each is the click command of the same name in the module of that name."""
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+class _Commands(click.Group):
+    """A group whose subcommands are imported when one is used: ``gcs sim`` imports neither
+    the station nor the replay (a third of a second off every command)."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in COMMANDS:
+            return None
+        if cmd_name not in self.commands:
+            self.add_command(getattr(importlib.import_module(f".{cmd_name}", __package__), cmd_name))
+        return self.commands[cmd_name]
+
+
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="gcs")
 def cli() -> None:
     """Fly a team of drones in formation with cooperative differential-game control."""
-
-
-def _register() -> None:
-    from .fly import fly
-    from .mock import mock
-    from .replay import replay
-    from .sim import sim
-
-    cli.add_command(sim)
-    from .results import results
-    from .study import study
-    from .sweep import sweep
-    from .tune import tune
-
-    cli.add_command(study)
-    cli.add_command(tune)
-    cli.add_command(sweep)
-    cli.add_command(results)
-    cli.add_command(fly)
-    cli.add_command(mock)
-    cli.add_command(replay)
-    from .bench import bench
-
-    cli.add_command(bench)
-    from .identify import identify
-
-    cli.add_command(identify)
-
-
-_register()
 
 
 def main() -> None:
