@@ -21,8 +21,8 @@ DIR (e.g. main's tree) in subprocesses, run after run (a ratio in the same condi
 ``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
 and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
 the same commands of the gcs package in another tree run after run (a ratio in the same
-conditions); ``--only`` runs only the ``--replay`` and ``--large-ref`` cases. ``--nash x,heading`` compares the Nash
-solver with PyDiffGame on those axes
+conditions); ``--only`` runs only the ``--replay``, ``--large-ref``, ``--sim`` and ``--cold``
+cases. ``--nash x,heading`` compares the Nash solver with PyDiffGame on those axes
 (tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
 figure beside its target (issue 5).
 """
@@ -356,6 +356,83 @@ def bench_replay(
     figures["replay_log"] = {"path": str(tlog), "bytes": tlog.stat().st_size}
 
 
+def bench_sim_cold(args, add, figures: dict) -> None:
+    """``--sim`` (``gcs sim`` of this tree and of ``--sim-ref``, run after run) and ``--cold``
+    (the first plan of a fresh install against one with the cache filled, and ``--cold-ref``)."""
+    if args.sim:  # this tree and, with --sim-ref, another one, run after run
+        gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
+        trees = [("", ROOT)] + ([(" reference tree", Path(args.sim_ref).resolve())] if args.sim_ref else [])
+        sims: dict[str, list[dict]] = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            for _label, cwd in trees:  # once unmeasured: each tree's numba cache filled
+                # byte-compiled as an installed package is (with PYTHONDONTWRITEBYTECODE=1 a
+                # tree without .pyc files would compile its sources at every run)
+                subprocess.run([sys.executable, "-m", "compileall", "-q", "gcs"], cwd=cwd, check=True)
+                timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd)
+            for _ in range(max(3, args.repeat)):
+                for label, cwd in trees:
+                    sims.setdefault(label, []).append(timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd))
+        for label, rs in sims.items():
+            walls = [r["median_ms"] for r in rs]
+            r = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+            }
+            add(f"gcs sim missions/waypoints.yaml (subprocess, plots){label}", r, "wall; CPU of the children")
+        if args.sim_ref:
+            figures["ratio_sim_reference_over_this"] = statistics.median(
+                r["median_ms"] for r in sims[" reference tree"]
+            ) / statistics.median(r["median_ms"] for r in sims[""])
+        r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
+        add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
+
+    if args.cold:  # alternating runs with and without the warm-up, each cold one with an empty cache
+        timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1)  # fill the tree's own cache ("filled")
+        first: dict[str, list[float]] = {}
+        res: dict[str, list[dict]] = {}
+        for _ in range(args.cold_repeat):
+            for cache in ("empty", "filled"):
+                for how in ("warm-up", "lazy"):
+                    cmd = [sys.executable, "-c", FIRST_PLAN] + (["warmup"] if how == "warm-up" else [])
+                    r = timed_subprocess(cmd, 1, fresh_cache=cache == "empty")
+                    first.setdefault(f"{cache} {how}", []).append(float(r["_out"].split()[-1]))
+                    res.setdefault(f"{cache} {how}", []).append(r)
+            if args.cold_ref:  # another tree (e.g. main before the change), lazy, empty cache
+                ref = Path(args.cold_ref).resolve()  # python -c imports gcs from its working folder
+                r = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True, cwd=ref)
+                first.setdefault("empty lazy reference tree", []).append(float(r["_out"].split()[-1]))
+                res.setdefault("empty lazy reference tree", []).append(r)
+        for key, vals in first.items():
+            rs = res[key]
+            walls = [r["median_ms"] for r in rs]
+            r = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+            }
+            add(
+                f"first plan + predict, numba cache {key} (process)",
+                r,
+                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})",
+            )
+            figures[f"first_plan_s_{key.replace(' ', '_')}"] = statistics.median(vals)
+        figures["ratio_first_plan_cold_lazy_over_warmup"] = (
+            figures["first_plan_s_empty_lazy"] / figures["first_plan_s_empty_warm-up"]
+        )
+        if args.cold_ref:
+            figures["ratio_first_plan_cold_reference_over_warmup"] = (
+                figures["first_plan_s_empty_lazy_reference_tree"] / figures["first_plan_s_empty_warm-up"]
+            )
+        figures["ratio_first_plan_cold_over_filled_warmup"] = (
+            figures["first_plan_s_empty_warm-up"] / figures["first_plan_s_filled_warm-up"]
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
@@ -398,7 +475,7 @@ def main() -> None:
         default="records,identify",
         help="with --replay: records (the station's tick records), identify (--ignore-tick-records)",
     )
-    ap.add_argument("--only", action="store_true", help="only the --replay and --large-ref cases")
+    ap.add_argument("--only", action="store_true", help="only the --replay, --large-ref, --sim and --cold cases")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -424,6 +501,7 @@ def main() -> None:
     if args.only:
         if args.large_ref:
             bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
+        bench_sim_cold(args, add, figures)
         _targets(rows, figures)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(figures, indent=2))
@@ -599,75 +677,7 @@ def main() -> None:
     if args.large_ref:
         bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
 
-    if args.sim:  # this tree and, with --sim-ref, another one, run after run
-        gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
-        trees = [("", ROOT)] + ([(" reference tree", Path(args.sim_ref).resolve())] if args.sim_ref else [])
-        sims: dict[str, list[dict]] = {}
-        with tempfile.TemporaryDirectory() as tmp:
-            for _label, cwd in trees:  # once unmeasured: each tree's numba cache filled
-                timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd)
-            for _ in range(max(3, args.repeat)):
-                for label, cwd in trees:
-                    sims.setdefault(label, []).append(timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd))
-        for label, rs in sims.items():
-            walls = [r["median_ms"] for r in rs]
-            r = {
-                "median_ms": statistics.median(walls),
-                "min_ms": min(walls),
-                "max_ms": max(walls),
-                "runs": len(rs),
-                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
-            }
-            add(f"gcs sim missions/waypoints.yaml (subprocess, plots){label}", r, "wall; CPU of the children")
-        if args.sim_ref:
-            figures["ratio_sim_reference_over_this"] = statistics.median(
-                r["median_ms"] for r in sims[" reference tree"]
-            ) / statistics.median(r["median_ms"] for r in sims[""])
-        r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
-        add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
-
-    if args.cold:  # alternating runs with and without the warm-up, each cold one with an empty cache
-        timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1)  # fill the tree's own cache ("filled")
-        first: dict[str, list[float]] = {}
-        res: dict[str, list[dict]] = {}
-        for _ in range(args.cold_repeat):
-            for cache in ("empty", "filled"):
-                for how in ("warm-up", "lazy"):
-                    cmd = [sys.executable, "-c", FIRST_PLAN] + (["warmup"] if how == "warm-up" else [])
-                    r = timed_subprocess(cmd, 1, fresh_cache=cache == "empty")
-                    first.setdefault(f"{cache} {how}", []).append(float(r["_out"].split()[-1]))
-                    res.setdefault(f"{cache} {how}", []).append(r)
-            if args.cold_ref:  # another tree (e.g. main before the change), lazy, empty cache
-                ref = Path(args.cold_ref).resolve()  # python -c imports gcs from its working folder
-                r = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True, cwd=ref)
-                first.setdefault("empty lazy reference tree", []).append(float(r["_out"].split()[-1]))
-                res.setdefault("empty lazy reference tree", []).append(r)
-        for key, vals in first.items():
-            rs = res[key]
-            walls = [r["median_ms"] for r in rs]
-            r = {
-                "median_ms": statistics.median(walls),
-                "min_ms": min(walls),
-                "max_ms": max(walls),
-                "runs": len(rs),
-                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
-            }
-            add(
-                f"first plan + predict, numba cache {key} (process)",
-                r,
-                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})",
-            )
-            figures[f"first_plan_s_{key.replace(' ', '_')}"] = statistics.median(vals)
-        figures["ratio_first_plan_cold_lazy_over_warmup"] = (
-            figures["first_plan_s_empty_lazy"] / figures["first_plan_s_empty_warm-up"]
-        )
-        if args.cold_ref:
-            figures["ratio_first_plan_cold_reference_over_warmup"] = (
-                figures["first_plan_s_empty_lazy_reference_tree"] / figures["first_plan_s_empty_warm-up"]
-            )
-        figures["ratio_first_plan_cold_over_filled_warmup"] = (
-            figures["first_plan_s_empty_warm-up"] / figures["first_plan_s_filled_warm-up"]
-        )
+    bench_sim_cold(args, add, figures)
 
     _targets(rows, figures)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
