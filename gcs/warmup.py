@@ -259,9 +259,10 @@ def _follow_child(w: Warmup, deadline: float) -> None:
         if not line:  # the child ended (or closed its output)
             break
         if line[0] in wanted:
-            compile_kernels([line[0]])  # from the cache the child just wrote
+            took = compile_kernels([line[0]])[line[0]][0]  # from the cache the child just wrote
             wanted.remove(line[0])
             w.reloaded.append(line[0])
+            log.info("kernel warm-up: %s compiled by the child, loaded in %.2f s (its twin gives way)", line[0], took)
     w.child.stdout.close()
     if wanted:
         log.info("kernel warm-up: %s not compiled by the child; the numpy twins stay in use", ", ".join(wanted))
