@@ -26,6 +26,7 @@ then compiles lazily as it always did; :meth:`Warmup.wait` never raises.
 from __future__ import annotations
 
 import logging
+import os
 import subprocess
 import sys
 import threading
@@ -197,11 +198,11 @@ class Warmup:
 
 
 def _spawn_child(names: Sequence[str]) -> subprocess.Popen[bytes]:
-    """``python -m gcs.warmup NAME...`` in its own session (a Ctrl-C of the command does not
-    reach it, and it finishes filling the cache after the command has ended); its stdout
-    reports each kernel as it is compiled."""
+    """``python -m gcs.warmup --background NAME...`` in its own session (a Ctrl-C of the
+    command does not reach it, and it finishes filling the cache after the command has
+    ended); its stdout reports each kernel as it is compiled."""
     return subprocess.Popen(
-        [sys.executable, "-m", "gcs.warmup", *names],
+        [sys.executable, "-m", "gcs.warmup", "--background", *names],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
@@ -295,15 +296,31 @@ def start_for(
     return start(d, mission.n, parallel)
 
 
+BACKGROUND_NICE = 19
+"""Niceness of the warm-up's child once the kernels its command loads (:data:`RELOAD`) are
+compiled: the rest only fills the cache for the next command, and must not take the CPU from
+a flight (the station's ticks, the mocks) on a busy machine."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gcs.warmup NAME...``: compile the named kernels into numba's cache and
-    print what each took (with ``NUMBA_CACHE_DIR`` an empty folder: a fresh install's cost)."""
+    """``python -m gcs.warmup [--background] NAME...``: compile the named kernels into numba's
+    cache and print what each took (with ``NUMBA_CACHE_DIR`` an empty folder: a fresh install's
+    cost). ``--background`` (the warm-up's child): after the :data:`RELOAD` kernels, compile
+    the rest at niceness :data:`BACKGROUND_NICE`."""
     names = list(sys.argv[1:] if argv is None else argv)
+    background = names[:1] == ["--background"]
+    names = names[1:] if background else names
     unknown = [n for n in names if n not in KERNELS]
     if unknown or not names:
-        print(f"usage: python -m gcs.warmup NAME... (known: {', '.join(KERNELS)})", file=sys.stderr)
+        print(f"usage: python -m gcs.warmup [--background] NAME... (known: {', '.join(KERNELS)})", file=sys.stderr)
         return 2
     for name in names:
+        if background and name not in RELOAD:
+            background = False
+            try:
+                os.nice(BACKGROUND_NICE - os.nice(0))
+            except OSError:  # not permitted (or no such call): compile at the niceness it has
+                pass
         for n, (wall, cpu) in compile_kernels([name]).items():
             try:
                 print(f"{n:<12} {wall:7.2f} s wall {cpu:7.2f} s CPU", flush=True)
