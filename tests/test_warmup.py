@@ -123,3 +123,27 @@ def mission_waypoints_plan():
     plan = build_plan(load_mission(ROOT / "missions" / "waypoints.yaml"))
     predict(plan, 0, plan.ref[0], 10, True)
     return plan
+
+
+def test_the_child_fills_the_cache_at_low_priority_after_what_its_command_loads():
+    """``--background``: the predictor (which the command loads) at the niceness it started
+    with, every later kernel at BACKGROUND_NICE; without it the niceness is left alone."""
+    probe = (
+        "import os, sys\n"
+        "from gcs import warmup\n"
+        "seen = []\n"
+        "real = warmup.compile_kernels\n"
+        "warmup.compile_kernels = lambda names: (seen.append((list(names), os.nice(0))), real(names))[1]\n"
+        "assert warmup.main(sys.argv[1:]) == 0\n"
+        "print(seen)\n"
+    )
+    base = os.nice(0)  # the child starts at this process's niceness
+    for args, expected in (
+        (["--background", "predict", "sampled3"], [(["predict"], base), (["sampled3"], warmup.BACKGROUND_NICE)]),
+        (["predict", "sampled3"], [(["predict"], base), (["sampled3"], base)]),
+    ):
+        done = subprocess.run(
+            [sys.executable, "-c", probe, *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert done.stdout.strip().splitlines()[-1] == repr(expected), done.stdout
