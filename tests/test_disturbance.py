@@ -16,7 +16,7 @@ from gcs.station.fleet import FleetVehicle, zoh_table
 
 def test_estimate_converges_to_a_constant_disturbance():
     """The exact model flown with a constant disturbance d (ENU m/s^2): the estimate
-    converges to d, and the cancelled command puts the steady state back."""
+    converges to d, and the equilibrium's input cancels it."""
     m = VehicleModel()
     v = FleetVehicle.__new__(FleetVehicle)
     v.model, v.sent, v.delay_s = m, deque(maxlen=64), 0.0
@@ -42,8 +42,8 @@ def test_estimate_converges_to_a_constant_disturbance():
         x = phi @ x + gam @ u + Phi_d @ d
         t += h
     np.testing.assert_allclose(v.disturbance, d, rtol=2e-2)
-    c = v.cancel_disturbance(u)
-    np.testing.assert_allclose(c[:3] - u[:3], [-d[0] / m.g, d[1] / m.g, -m.mass * d[2]], rtol=2e-2)
+    _, u_eq = v.equilibrium()
+    np.testing.assert_allclose(u_eq[:3], [-d[0] / m.g, d[1] / m.g, -m.mass * d[2]], rtol=2e-2)
 
 
 def test_equilibrium_balances_the_disturbance():

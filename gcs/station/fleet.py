@@ -361,12 +361,6 @@ class FleetVehicle:
         u_eq = np.array([x_eq[2], x_eq[5], -m.mass * d[2], 0.0])
         return x_eq, u_eq
 
-    def cancel_disturbance(self, u: FloatArray) -> FloatArray:
-        """``u`` with the estimated disturbance cancelled, ``u + u*`` of
-        :meth:`equilibrium`: theta_d - d_x / g, phi_d + d_y / g, dF_d - m d_z (the
-        protection still clips the result)."""
-        return np.asarray(u, dtype=float) + self.equilibrium()[1]
-
     def ahead(self, x: FloatArray, n: int, h: float, now: float) -> FloatArray:
         """The state ``x`` of this command tick (station time ``now``, s) predicted ``n``
         ticks of ``h`` s ahead, to when the command sent now takes effect, for a dead
