@@ -32,6 +32,7 @@ from gcs.mavlink.telemetry import VehicleTelemetry
 from gcs.mission import load_mission
 from gcs.replay.decode import load_log
 from gcs.replay.framing import scan_bytes, scan_tlog
+from gcs.replay.plotting import PlotServer, draw_on_two_processes, run_jobs
 from gcs.replay.rerun import CommandShape, _wire, attitude_commands
 from gcs.replay.states import VehicleRef, VehicleTrack
 
@@ -612,10 +613,6 @@ def test_flipped_byte_and_unknown_system(flights: dict[str, Path], tmp_path: Pat
 def test_report_plots_on_two_processes_and_the_parent_redraws_a_failed_child(tmp_path: Path) -> None:
     """write_report's plots: the child's files are written by the child; a drawing that fails
     in the child (here: one that refuses to run outside the parent) is drawn by the parent."""
-    import os
-
-    from gcs.replay.report import _draw_on_two_processes
-
     parent_pid = os.getpid()
 
     def write(p: Path) -> Path:
@@ -628,9 +625,71 @@ def test_report_plots_on_two_processes_and_the_parent_redraws_a_failed_child(tmp
         return write(p)
 
     a, b = tmp_path / "a.txt", tmp_path / "b.txt"
-    files = _draw_on_two_processes([("a", a, write)], [("b", b, write)])
+    files = draw_on_two_processes([("a", a, write)], [("b", b, write)])
     assert files == {"a": a, "b": b}
     assert a.read_text() == str(parent_pid) and b.read_text() != str(parent_pid)  # b drawn by the child
     c = tmp_path / "c.txt"
-    files = _draw_on_two_processes([], [("b", b, write), ("c", c, parent_only)])
+    files = draw_on_two_processes([], [("b", b, write), ("c", c, parent_only)])
     assert files["c"] == c and c.read_text() == str(parent_pid)  # the child failed on c: redrawn here
+
+
+def _write_pid(tag: str, p: Path) -> Path:
+    """A picklable drawing for the plot server: writes its process id and ``tag``."""
+    p.write_text(f"{os.getpid()} {tag}")
+    return p
+
+
+def _fail_outside(parent_pid: int, p: Path) -> Path:
+    """A drawing that only works in the process ``parent_pid``."""
+    if os.getpid() != parent_pid:
+        raise RuntimeError("not in the parent")
+    return _write_pid("parent", p)
+
+
+def test_plot_server_forked_early_draws_the_jobs_on_two_processes(tmp_path: Path) -> None:
+    """The plot server of gcs replay (forked before the log is read, matplotlib imported
+    there): the jobs it is sent are drawn by two processes other than this one; a server
+    that fails a job, or that gets a job it cannot unpickle, leaves every plot to the caller."""
+    me = os.getpid()
+    srv = PlotServer.start(preload=("gcs.sim.plots",))
+    assert srv is not None
+    jobs = [(k, tmp_path / f"{k}.txt", _write_pid, (k,)) for k in "abcd"]
+    assert srv.draw(jobs)
+    pids = {int((tmp_path / f"{k}.txt").read_text().split()[0]) for k in "abcd"}
+    assert len(pids) == 2 and me not in pids  # the server and its own child
+    assert srv.pid in pids
+    srv = PlotServer.start(preload=())
+    assert srv is not None
+    bad = [("e", tmp_path / "e.txt", _fail_outside, (me,))]
+    assert not srv.draw(bad)  # the server failed it: the caller draws
+    assert run_jobs(bad) == {"e": tmp_path / "e.txt"} and (tmp_path / "e.txt").read_text() == f"{me} parent"
+    srv = PlotServer.start(preload=())
+    assert srv is not None
+    assert not srv.draw([("f", tmp_path / "f.txt", lambda p: p, ())])  # a lambda does not pickle
+    srv.close()  # closing twice is harmless
+
+
+def test_replay_report_parent_does_not_import_matplotlib(flights: dict[str, Path], tmp_path: Path) -> None:
+    """gcs replay's report is drawn by its plot server: the command's own process never
+    imports matplotlib (half a second off its critical path), and every plot is there."""
+    code = (
+        "import sys, runpy\n"
+        "sys.argv = ['gcs', 'replay', sys.argv[1], '--out', sys.argv[2]]\n"
+        "try:\n"
+        "    runpy.run_module('gcs', run_name='__main__')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('MPL', 'matplotlib' in sys.modules)\n"
+    )
+    out = tmp_path / "r"
+    r = subprocess.run(
+        [sys.executable, "-c", code, str(flights["closed"] / "flight.tlog"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "MPL False" in r.stdout, r.stdout[-2000:]
+    for f in ("saturation.png", "xy_paths.png", "drone1_x.png", "drone1_x_start.png", "formation_error.png"):
+        assert (out / f).stat().st_size > 10_000, f

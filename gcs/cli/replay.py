@@ -348,54 +348,63 @@ def replay(
         if updates:
             _with_sets(m0, updates)
     ensure_writable_dir(out)
-    from ..replay.report import build_report, identify, open_replay, summary_table, write_report
-    from ..replay.rerun import rerun as do_rerun
+    from ..replay.plotting import PlotServer
 
-    t_all = time.perf_counter()
-    rp = open_replay(tlog, mission_path, position_source=position_source, strategy=flight_strategy, Ts=flight_Ts)
-    if web is not None:
-        _web(rp, web)
-        return
-    if updates:
-        _with_sets(rp.mission, updates)
-    for line in mission_mismatch(rp) if mission_path is not None else []:
-        click.echo(f"gcs: warning: {rp.mission.source} does not match the log: {line}", err=True)
-    if not no_identify or rerun:
-        identify(rp, use_records=not ignore_tick_records)
-    rr = None
-    if rerun:
+    # forked first (no thread yet): imports matplotlib on the other core while this process
+    # imports the replay and reads the log
+    plotter = PlotServer.start() if web is None else None
+    try:
+        from ..replay.report import build_report, identify, open_replay, summary_table, write_report
+        from ..replay.rerun import rerun as do_rerun
+
+        t_all = time.perf_counter()
+        rp = open_replay(tlog, mission_path, position_source=position_source, strategy=flight_strategy, Ts=flight_Ts)
+        if web is not None:
+            _web(rp, web)
+            return
+        if updates:
+            _with_sets(rp.mission, updates)
+        for line in mission_mismatch(rp) if mission_path is not None else []:
+            click.echo(f"gcs: warning: {rp.mission.source} does not match the log: {line}", err=True)
+        if not no_identify or rerun:
+            identify(rp, use_records=not ignore_tick_records)
+        rr = None
+        if rerun:
+            t = time.perf_counter()
+            rr = do_rerun(
+                rp.ts,
+                rp.cmds,
+                rp.mission,
+                flight_strategy=rp.strategy,
+                flight_Ts=rp.Ts,
+                replans=(rp.summary or {}).get("replans"),
+                strategy=strategy,
+                Ts=Ts,
+                updates=updates or None,
+                flight_plan=rp.plan,
+                identification=rp.identification or rp.attempt,
+            )
+            rp.timings["rerun_s"] = time.perf_counter() - t
+        report = build_report(rp, rr)
         t = time.perf_counter()
-        rr = do_rerun(
-            rp.ts,
-            rp.cmds,
-            rp.mission,
-            flight_strategy=rp.strategy,
-            flight_Ts=rp.Ts,
-            replans=(rp.summary or {}).get("replans"),
-            strategy=strategy,
-            Ts=Ts,
-            updates=updates or None,
-            flight_plan=rp.plan,
-            identification=rp.identification or rp.attempt,
-        )
-        rp.timings["rerun_s"] = time.perf_counter() - t
-    report = build_report(rp, rr)
-    t = time.perf_counter()
-    write_report(rp, report, out, rr)
-    rp.timings["write_s"] = time.perf_counter() - t
-    rp.timings["total_s"] = time.perf_counter() - t_all
-    report["timings_s"] = dict(rp.timings)
-    from ..fileio import write_json_atomic
+        write_report(rp, report, out, rr, plotter)
+        rp.timings["write_s"] = time.perf_counter() - t
+        rp.timings["total_s"] = time.perf_counter() - t_all
+        report["timings_s"] = dict(rp.timings)
+        from ..fileio import write_json_atomic
 
-    write_json_atomic(out / "metrics.json", report)
-    click.echo(summary_table(report))
-    tm = rp.timings
-    click.echo(
-        f"\nreport in {out}/  ({tm['total_s']:.1f} s: read {tm['read_s']:.1f}, states {tm['states_s']:.1f}"
-        + (f", identify {tm['identify_s']:.1f}" if "identify_s" in tm else "")
-        + (f", re-run {tm['rerun_s']:.1f}" if "rerun_s" in tm else "")
-        + ")"
-    )
+        write_json_atomic(out / "metrics.json", report)
+        click.echo(summary_table(report))
+        tm = rp.timings
+        click.echo(
+            f"\nreport in {out}/  ({tm['total_s']:.1f} s: read {tm['read_s']:.1f}, states {tm['states_s']:.1f}"
+            + (f", identify {tm['identify_s']:.1f}" if "identify_s" in tm else "")
+            + (f", re-run {tm['rerun_s']:.1f}" if "rerun_s" in tm else "")
+            + ")"
+        )
+    finally:
+        if plotter is not None:
+            plotter.close()
 
 
 def _with_sets(mission: Any, updates: dict[str, Any]) -> None:

@@ -30,10 +30,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,9 +44,10 @@ from ..mavlink.tick_records import TickRecords
 from ..mission import STRATEGIES, Mission, Strategy as StrategyName, load_mission
 from ..path import desired_states
 from ..planning import build_plan, command_grid, mission_path as central_path
-from ..sim import plots
 from ..strategy import Plan
+from . import plots
 from .decode import LogData, load_log, name_of
+from .plotting import PlotJob, PlotServer, run_jobs
 from .records import identification_from_records, station_records
 from .rerun import (
     CommandShape,
@@ -494,84 +492,16 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
 
 
 # -- output ---------------------------------------------------------------------------------------
-def _plot_saturation(replay: Replay, fl: TickStates, path: Path) -> Path:
-    """Per drone: largest |roll|, |pitch| against the tilt limit, and thrust against its bounds."""
-    import matplotlib.pyplot as plt
-
+def _saturation_args(replay: Replay, fl: TickStates) -> tuple[Any, ...]:
+    """:func:`gcs.replay.plots.saturation`'s arrays: the logged commands at the flown ticks."""
     shape = CommandShape.of(replay.mission)
     cm = replay.cmds
     ok = fl.rows >= 0
     r = np.where(ok, fl.rows, 0)
     tilt = np.where(ok, np.degrees(np.maximum(np.abs(cm.roll[r]), np.abs(cm.pitch[r]))), np.nan)
     thr = np.where(ok, cm.thrust[r], np.nan)
-    t = fl.t
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    for i in range(tilt.shape[1]):
-        a1.plot(t, tilt[:, i], lw=0.8, label=f"drone {i + 1}")
-        a2.plot(t, thr[:, i], lw=0.8)
-    a1.axhline(np.degrees(shape.max_tilt.max()), color="k", ls="--", lw=0.8, label="limit")
-    a2.axhline(shape.t_max.max(), color="k", ls="--", lw=0.8)
-    a2.axhline(shape.t_min.min(), color="k", ls="--", lw=0.8)
-    a1.set_ylabel("max |roll|, |pitch| [deg]")
-    a2.set_ylabel("thrust [0..1]")
-    a2.set_xlabel("t [s]")
-    a1.legend(fontsize=7, ncol=3, loc="upper right")  # (the default "best" searched 10 long lines)
-    a1.grid(alpha=0.3)
-    a2.grid(alpha=0.3)
-    a1.set_title("logged commands against the protection")
-    fig.subplots_adjust(left=0.09, right=0.98, top=0.94, bottom=0.09, hspace=0.12)  # (tight_layout drew it twice)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def _plot_replans(events: list[dict], h: float, path: Path) -> Path:
-    """Compute time of each re-plan against its switch time; late ones in red."""
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    t = [e["switch_tick"] * h for e in events]
-    c = [e["compute_ms"] for e in events]
-    col = ["tab:red" if e.get("late") else "tab:blue" for e in events]
-    ax.bar(t, c, width=max(h * 20, 0.1), color=col)
-    ax.set_xlabel("switch time [s]")
-    ax.set_ylabel("compute [ms]")
-    ax.set_title("semi-open re-plans (red: late)")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def _plot_rerun(rr: RerunResult, path: Path, drone: int = 0) -> Path:
-    """Logged and re-run roll, pitch and thrust of one drone."""
-    import matplotlib.pyplot as plt
-
-    fig, axs = plt.subplots(4, 1, figsize=(8, 7.5), sharex=True)
-    for ax, j, name in zip(axs, (0, 1, 3), ("roll [rad]", "pitch [rad]", "thrust"), strict=False):
-        ax.plot(rr.t, rr.logged[:, drone, j], lw=1.2, label="logged")
-        ax.plot(rr.t, rr.rerun[:, drone, j], "--", lw=1.0, label="re-run")
-        ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-        axs[3].semilogy(
-            rr.t,
-            np.maximum(np.abs(rr.rerun[:, drone, j] - rr.logged[:, drone, j]), 1e-9),
-            lw=0.8,
-            label=name.split()[0],
-        )
-    axs[3].set_ylabel("|re-run - logged|")
-    axs[3].grid(alpha=0.3, which="both")
-    axs[3].legend(fontsize=7)
-    axs[0].legend(fontsize=8)
-    axs[0].set_title(
-        f"drone {drone + 1}: logged vs re-run commands ({rr.parameters['strategy']}, Ts {rr.parameters['Ts_s']:g} s)"
-    )
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    limits = (float(np.degrees(shape.max_tilt.max())), float(shape.t_max.max()), float(shape.t_min.min()))
+    return fl.t, tilt, thr, limits
 
 
 def _diverges(first_s: float | None) -> str:
@@ -579,92 +509,54 @@ def _diverges(first_s: float | None) -> str:
     return _fmt(first_s, "8.2f") + " s" if first_s is not None else "never"
 
 
-def write_report(
-    replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None
-) -> dict[str, Path]:
-    """Write metrics.json (the whole report) and the plots into ``out``; return the files."""
-    out.mkdir(parents=True, exist_ok=True)
-    files: dict[str, Path] = {}
-    files["metrics"] = out / "metrics.json"
-    write_json_atomic(files["metrics"], report)
+def plot_jobs(replay: Replay, report: dict[str, Any], out: Path, rerun: RerunResult | None = None) -> list[PlotJob]:
+    """The report's plots as jobs for :mod:`gcs.replay.plotting`, ordered so that the
+    alternate halves cost about the same (the formation plot's log axis and ten edges
+    draw as much as the two x(t) plots together)."""
     fl = replay.flown()
     ok = np.all(np.isfinite(fl.x[:, :, [0, 3, 6]]), axis=(1, 2))
     x, xd, t = fl.x[ok], replay.ref[fl.ticks[ok]], fl.t[ok]
     name = replay.mission.spec.name
-    Job = tuple[str, Path, Callable[[Path], Path]]  # file key, file, drawing
-    child: list[Job] = [("saturation", out / "saturation.png", lambda p: _plot_saturation(replay, fl, p))]
-    parent: list[Job] = []
+    jobs: list[PlotJob] = []
     if t.size:
-        team = replay.mission.team()
         title = f"{name}: x-y paths (replay of {replay.tlog.name})"
         window = (0.0, min(10.0, float(t[-1])))
-        child.append(("xy", out / "xy_paths.png", lambda p: plots.plot_xy(x, xd, p, title)))
-        parent += [
-            (
-                "x_full",
-                out / "drone1_x.png",
-                lambda p: plots.plot_drone_x(t, x, xd, p, title="drone 1 x(t): whole mission"),
-            ),
-            (
-                "x_start",
-                out / "drone1_x_start.png",
-                lambda p: plots.plot_drone_x(t, x, xd, p, window=window, title="drone 1 x(t): start"),
-            ),
-            ("formation", out / "formation_error.png", lambda p: plots.plot_formation_error(t, x, xd, team, p)),
+        jobs += [
+            ("formation", out / "formation_error.png", plots.formation, (t, x, xd, replay.mission.team())),
+            ("saturation", out / "saturation.png", plots.saturation, _saturation_args(replay, fl)),
+            ("x_full", out / "drone1_x.png", plots.drone_x, (t, x, xd, None, "drone 1 x(t): whole mission")),
+            ("xy", out / "xy_paths.png", plots.xy, (x, xd, title)),
+            ("x_start", out / "drone1_x_start.png", plots.drone_x, (t, x, xd, window, "drone 1 x(t): start")),
         ]
+    else:
+        jobs.append(("saturation", out / "saturation.png", plots.saturation, _saturation_args(replay, fl)))
     ev = report["replans"]["events"]
     if ev:
-        parent.append(("replans", out / "replans.png", lambda p: _plot_replans(ev, fl.h, p)))
+        jobs.append(("replans", out / "replans.png", plots.replans, (ev, fl.h)))
     if rerun is not None:
-        parent.append(("rerun", out / "rerun_drone1.png", lambda p: _plot_rerun(rerun, p)))
-    files.update(_draw_on_two_processes(parent, child))
-    return files
+        jobs.append(("rerun", out / "rerun_drone1.png", plots.rerun, (rerun,)))
+    return jobs
 
 
-PLOT_CHILD_TIMEOUT_S = 300.0
-"""Longest wait for the forked plotting child before the parent draws its plots itself."""
-
-
-def _draw_on_two_processes(
-    parent: list[tuple[str, Path, Callable[[Path], Path]]], child: list[tuple[str, Path, Callable[[Path], Path]]]
+def write_report(
+    replay: Replay,
+    report: dict[str, Any],
+    out: Path,
+    rerun: RerunResult | None = None,
+    plotter: PlotServer | None = None,
 ) -> dict[str, Path]:
-    """Draw ``parent``'s plots (key, file, drawing) here and ``child``'s in a forked child at
-    the same time (each figure is independent, and matplotlib is imported already, so the
-    child draws at once). Exit status 0: the child wrote all of its files. A child that
-    cannot start, fails or takes longer than :data:`PLOT_CHILD_TIMEOUT_S` leaves them to this
-    process, which then draws them itself (so that an error surfaces here)."""
-    pid = -1
-    if child and hasattr(os, "fork"):
-        try:
-            pid = os.fork()
-        except OSError:
-            pid = -1
-        if pid == 0:  # the child: draws, and leaves without the parent's exit handlers
-            status = 1
-            try:
-                for _, path, draw in child:
-                    draw(path)
-                status = 0
-            except BaseException:  # noqa: BLE001 - reported by the exit status; the parent draws again
-                pass
-            finally:
-                os._exit(status)
-    files = {key: draw(path) for key, path, draw in parent}
-    drawn = False
-    if pid > 0:
-        deadline = time.monotonic() + PLOT_CHILD_TIMEOUT_S
-        while True:
-            done, status = os.waitpid(pid, os.WNOHANG)
-            if done:
-                drawn = os.waitstatus_to_exitcode(status) == 0
-                break
-            if time.monotonic() > deadline:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-                break
-            time.sleep(0.01)
-    for key, path, draw in child:
-        files[key] = path if drawn else draw(path)
+    """Write metrics.json (the whole report) and the plots into ``out``; return the files.
+    The plots are drawn by ``plotter`` (forked at the start, :mod:`gcs.replay.plotting`)
+    if it can, else here on two processes."""
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    files["metrics"] = out / "metrics.json"
+    write_json_atomic(files["metrics"], report)
+    jobs = plot_jobs(replay, report, out, rerun)
+    if plotter is not None and plotter.draw(jobs):
+        files.update({key: path for key, path, _, _ in jobs})
+    else:
+        files.update(run_jobs(jobs))
     return files
 
 
