@@ -39,8 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from ..law import TeamLaw
 from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
 from ..mission import STRATEGIES, Mission, Strategy as StrategyName
+from ..model import AXES, AXIS_INPUT, N_INPUTS, axis_slice
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
@@ -230,6 +232,22 @@ def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
     return np.nan_to_num(d.max(axis=-1), nan=0.0)
 
 
+def law_inputs(law: TeamLaw, k: int, X: np.ndarray) -> np.ndarray:
+    """:meth:`gcs.law.TeamLaw.inputs` for many team states at once: unclipped inputs
+    (..., N, 4) at tick k for the states X (..., N, 10), each row bit-equal to the law's
+    own (the same products, summed in the same order; checked by the tests)."""
+    lead = X.shape[:-2]
+    flat = X.reshape(lead + (-1,))
+    u = np.empty(lead + (law.n, N_INPUTS))
+    for axis in AXES:
+        a = law.laws[axis]
+        kk = min(max(k, 0), a.n_ticks - 1)
+        z = a.basis.to_blocks(flat[..., axis_slice(axis, law.n)])
+        w = -(np.einsum("bpk,...bk->...bp", a.block_gain(kk), z) + a.g[kk])
+        u[..., AXIS_INPUT[axis]] = a.basis.inputs_from_blocks(w)
+    return u
+
+
 class _TickModel:
     """Commands of one tick as a function of the measured team state, for the identification."""
 
@@ -237,8 +255,10 @@ class _TickModel:
         self.plan, self.shape, self.h, self.knows = plan, shape, h, knows_protection
 
     def closed(self, k: int, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
-        u = self.plan.command(k, X)
-        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[:, 8], self.shape)
+        """The wire command (..., N, 4) of the closed loop at tick k for the team states X
+        (..., N, 10): one team, or many candidates at once."""
+        u = self.plan.command(k, X) if X.ndim == 2 else self.plan.bounds.clip(law_inputs(self.plan.law, k, X))
+        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[..., 8], self.shape)
         return _wire(q, T)
 
     def open_command(self, pred: Any, k: int, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
@@ -272,27 +292,97 @@ class _TickModel:
         return np.stack(out)
 
 
+_NEAR = 1e-13
+"""A batched error or score this close to a decision's threshold (MATCH_TOL, a running
+best, an improvement) is evaluated again one team at a time and decided on that. The
+batched evaluation is bit-equal row by row (:func:`law_inputs`), so this never changes a
+decision here; it keeps the search's choices the one-at-a-time search's with a numpy
+whose batched products round otherwise (scores are sums of five mismatches below 1:
+their rounding is some 1e-15)."""
+
+
+class _Many:
+    """An evaluator (team samples (N, 11) -> wire commands (N, 4)) that also takes a stack
+    of candidate teams (C, N, 11) -> (C, N, 4) in one call."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.fn = fn
+
+    def __call__(self, Y: np.ndarray) -> np.ndarray:
+        return self.fn(Y)
+
+
+class _Scores:
+    """Mismatches of candidate teams against ``logged``, batched where the evaluator can,
+    with the exact one-at-a-time values near every threshold (see :data:`_NEAR`)."""
+
+    def __init__(self, evaluate: Any, logged: np.ndarray, Ys: list[np.ndarray]) -> None:
+        self.evaluate, self.logged, self.Ys = evaluate, logged, Ys
+        self.E = _mismatch(evaluate(np.stack(Ys)), logged) if isinstance(evaluate, _Many) and Ys else None
+        self._exact: dict[int, np.ndarray] = {}
+
+    def exact(self, j: int) -> np.ndarray:
+        e = self._exact.get(j)
+        if e is None:
+            e = self._exact[j] = _mismatch(self.evaluate(self.Ys[j]), self.logged)
+        return e
+
+    def err(self, j: int) -> np.ndarray:
+        """Per-vehicle mismatch of candidate j, exact wherever it is near MATCH_TOL."""
+        if self.E is None:
+            return self.exact(j)
+        e = self.E[j]
+        return self.exact(j) if np.any(np.abs(e - MATCH_TOL) < _NEAR) else e
+
+    def uncertain_tie(self, i: int, j: int) -> bool:
+        """Whether candidates i and j, whose batched scores (nearly) tie, could be ordered
+        otherwise one at a time: not if they are the same team (the same rows, the same
+        bits) or if every mismatch of both is capped (each counts 1 exactly)."""
+        if self.E is None or np.array_equal(self.Ys[i], self.Ys[j]):
+            return False
+        return not (np.all(self.E[i] >= 1.0 + _NEAR) and np.all(self.E[j] >= 1.0 + _NEAR))
+
+    def near(self, j: int, sc: float, threshold: float) -> tuple[np.ndarray, float]:
+        """(err, score) of candidate j, exact if its score ``sc`` is near ``threshold``."""
+        if self.E is not None and abs(sc - threshold) < _NEAR:
+            e = self.exact(j)
+            return e, _score(e)
+        return self.err(j), sc
+
+
+def _score(e: np.ndarray) -> float:
+    """A candidate's score: the sum of its per-vehicle mismatches, each capped at 1."""
+    return float(np.sum(np.minimum(e, 1.0)))
+
+
 def _greedy(
     X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray, passes: int = 3
 ) -> tuple[np.ndarray, bool]:
-    """Coordinate search over each vehicle's candidate states to reproduce ``logged``."""
+    """Coordinate search over each vehicle's candidate states to reproduce ``logged``:
+    each vehicle's candidates in turn, the first that improves the score taken. A
+    vehicle's candidates are evaluated in one batch (changing that vehicle leaves every
+    other candidate of it the same team), the decisions taken in order as one at a time."""
     X = X.copy()
     err = _mismatch(evaluate(X), logged)
     if np.all(err < MATCH_TOL):
         return X, True
-    score = float(np.sum(np.minimum(err, 1.0)))
+    score = _score(err)
     for _ in range(passes):
         improved = False
         for i, ci in enumerate(cands):
-            for c in ci:
-                if not np.all(np.isfinite(c)):
-                    continue
-                Y = X.copy()
-                Y[i] = c
-                e = _mismatch(evaluate(Y), logged)
-                sc = float(np.sum(np.minimum(e, 1.0)))
+            ok = [c for c in ci if np.all(np.isfinite(c))]
+            if not ok:
+                continue
+            Ys = np.repeat(X[None], len(ok), axis=0)
+            Ys[:, i] = np.stack(ok)
+            sc_of = _Scores(evaluate, logged, list(Ys))
+            for j in range(len(ok)):
+                e = sc_of.err(j)
+                e, sc = sc_of.near(j, _score(e), score - 1e-12)
                 if sc < score - 1e-12:
-                    X, score, err, improved = Y, sc, e, True
+                    X, score, err, improved = Ys[j].copy(), sc, e, True
                     if np.all(err < MATCH_TOL):
                         return X, True
         if not improved:
@@ -314,20 +404,23 @@ def _search(
     the whole team measured at one common instant (``common``, (T, N, 10), newest
     first; the station measures every vehicle at once); if none reproduces the
     commands, a per-vehicle coordinate search from the closest. Among several that do,
-    ``rank`` (state -> float, lower is better) chooses, else the first."""
+    ``rank`` (state -> float, lower is better) chooses, else the first. An evaluator
+    that takes many teams at once (:class:`_Many`) gets them in one batch."""
+    Ys = [Y for Y in (X, *extra, *common) if np.all(np.isfinite(Y))]
+    sc_of = _Scores(evaluate, logged, Ys)
     matched: list[np.ndarray] = []
-    best, best_sc = X, np.inf
-    for Y in (X, *extra, *common):
-        if not np.all(np.isfinite(Y)):
-            continue
-        e = _mismatch(evaluate(Y), logged)
-        sc = float(np.sum(np.minimum(e, 1.0)))
+    best, best_sc, best_j = X, np.inf, -1
+    for j, Y in enumerate(Ys):
+        e = sc_of.err(j)
+        sc = _score(e)
         if np.all(e < MATCH_TOL):
             if rank is None:
                 return Y.copy(), True
             matched.append(Y)
+        if best_j >= 0 and abs(sc - best_sc) < _NEAR and sc_of.uncertain_tie(j, best_j):
+            sc, best_sc = _score(sc_of.exact(j)), _score(sc_of.exact(best_j))
         if sc < best_sc:
-            best, best_sc = Y, sc
+            best, best_sc, best_j = Y, sc, j
     if matched:
         return min(matched, key=rank).copy(), True
     if not greedy:
@@ -501,7 +594,7 @@ def identify_measurements(
         for f in range(F):
             resolve(
                 f,
-                lambda k, f=f: lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f]),
+                lambda k, f=f: _Many(lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f])),
                 float(ts.measured_time[f - 1]) if f else None,
             )
             U[f] = plan.command(int(ticks[f]), meas(R[f], int(ticks[f]), f))
@@ -594,7 +687,7 @@ def identify_measurements(
                     )
                 ctl.replan(k, meas(R[f], k, f), sw, _tick_before(sw))
                 pend_info = (k, sw, f)
-    X = np.stack([meas(R[f], int(ticks[f]), f) for f in range(F)]) if F else np.zeros((0, N, 10))
+    X = _measure_all(adv, R, ts.t0_unix + ticks * h, U)
     return Identification(
         R,
         X,
@@ -612,6 +705,17 @@ def identify_measurements(
         replan_x,
         abandoned,
     )
+
+
+def _measure_all(adv: Advance, R: np.ndarray, tick_time: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """The station's measurement at every entry at once: samples R (F, N, 11) at the tick
+    times (F,) s since the epoch, advanced with the previous entry's command U[f - 1]
+    (none for the first), each row bit-equal to ``adv(R[f], tick_time[f], U[f - 1])``."""
+    if R.shape[0] == 0:
+        return np.zeros(R.shape[:2] + (10,))
+    first = adv(R[0], float(tick_time[0]), None)
+    rest = adv(R[1:], tick_time[1:], U[:-1])
+    return np.concatenate([first[None], rest])
 
 
 def _closed_loop_model(
