@@ -42,11 +42,12 @@ import numpy as np
 from ..law import TeamLaw
 from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
 from ..mission import STRATEGIES, Mission, Strategy as StrategyName
+from ..modal import ModalBasis
 from ..model import AXES, AXIS_INPUT, N_INPUTS, axis_slice
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
-from .states import Advance, CommandLog, TickStates
+from .states import Advance, CommandLog, TickStates, logged_inputs
 
 __all__ = [
     "CommandShape",
@@ -69,6 +70,11 @@ N_CANDIDATES = 6
 _DEPTHS = (N_CANDIDATES, 24)
 """Candidate depths tried in turn: 6 samples (120 ms at 50 Hz), then 24 (0.5 s) for a
 station whose event loop was blocked."""
+_WINDOW = 256
+"""Entries the closed-loop identification takes at once where the timing rule or the
+team's common instants reproduce the commands (``identify_measurements``' window)."""
+_FIXED_POINT_ITERATIONS = 60
+"""Most iterations of a window's commands to their fixed point (else one by one)."""
 _GIVE_UP_AFTER = 50
 """Ticks after which the identification stops if fewer than half were reproduced."""
 _SPAN = 10
@@ -232,6 +238,16 @@ def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
     return np.nan_to_num(d.max(axis=-1), nan=0.0)
 
 
+def _inputs_from_blocks(basis: Any, w: np.ndarray) -> np.ndarray:
+    """``basis.inputs_from_blocks(w)`` for block inputs (..., b, pb) of many teams, each row
+    bit-equal to the one-team call: a modal basis' ``w @ T.T`` of one team is a
+    vector-matrix product, which rounds otherwise than a matrix product of many rows,
+    so many teams go through numpy's stacked vector-matrix product."""
+    if isinstance(basis, ModalBasis) and not basis.identity and w.ndim > 2:
+        return np.matmul(w[..., None, :, 0], basis.T.T)[..., 0, :]
+    return basis.inputs_from_blocks(w)
+
+
 def law_inputs(law: TeamLaw, k: int, X: np.ndarray) -> np.ndarray:
     """:meth:`gcs.law.TeamLaw.inputs` for many team states at once: unclipped inputs
     (..., N, 4) at tick k for the states X (..., N, 10), each row bit-equal to the law's
@@ -244,7 +260,30 @@ def law_inputs(law: TeamLaw, k: int, X: np.ndarray) -> np.ndarray:
         kk = min(max(k, 0), a.n_ticks - 1)
         z = a.basis.to_blocks(flat[..., axis_slice(axis, law.n)])
         w = -(np.einsum("bpk,...bk->...bp", a.block_gain(kk), z) + a.g[kk])
-        u[..., AXIS_INPUT[axis]] = a.basis.inputs_from_blocks(w)
+        u[..., AXIS_INPUT[axis]] = _inputs_from_blocks(a.basis, w)
+    return u
+
+
+def law_inputs_at(law: TeamLaw, ks: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """:func:`law_inputs` with a tick per leading row: unclipped inputs (W, ..., N, 4) for
+    the states X (W, ..., N, 10), row w at tick ``ks[w]``, each bit-equal to the law's own
+    (the rows that share a gain go through one product, as in :func:`law_inputs`: a
+    per-row gain through einsum rounds otherwise)."""
+    W = ks.shape[0]
+    lead = X.shape[:-2]
+    mid = (1,) * (len(lead) - 1)
+    flat = X.reshape(lead + (-1,))
+    u = np.empty(lead + (law.n, N_INPUTS))
+    for axis in AXES:
+        a = law.laws[axis]
+        kk = np.clip(ks, 0, a.n_ticks - 1)
+        z = a.basis.to_blocks(flat[..., axis_slice(axis, law.n)])
+        Gz = np.einsum("bpk,...bk->...bp", a.G_steady, z)
+        for k in np.unique(kk[kk >= a.k_steady]):  # the terminal transient's own gains
+            rows = kk == k
+            Gz[rows] = np.einsum("bpk,...bk->...bp", a.block_gain(int(k)), z[rows])
+        w = -(Gz + a.g[kk].reshape((W,) + mid + a.g.shape[1:]))
+        u[..., AXIS_INPUT[axis]] = _inputs_from_blocks(a.basis, w)
     return u
 
 
@@ -258,6 +297,13 @@ class _TickModel:
         """The wire command (..., N, 4) of the closed loop at tick k for the team states X
         (..., N, 10): one team, or many candidates at once."""
         u = self.plan.command(k, X) if X.ndim == 2 else self.plan.bounds.clip(law_inputs(self.plan.law, k, X))
+        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[..., 8], self.shape)
+        return _wire(q, T)
+
+    def closed_at(self, ks: np.ndarray, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
+        """:meth:`closed` with a tick per leading row: X (W, ..., N, 10) at ticks ``ks``
+        (W,), ``psi_prev`` broadcasting against X[..., 8]; returns (W, ..., N, 4)."""
+        u = self.plan.bounds.clip(law_inputs_at(self.plan.law, ks, X))
         q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[..., 8], self.shape)
         return _wire(q, T)
 
@@ -454,6 +500,45 @@ def _common_time_states(
     )
 
 
+def _distinct_newest(t: np.ndarray) -> np.ndarray:
+    """Each row's distinct values, newest (largest) first, NaN padded at the end (W, M)."""
+    s = -np.sort(-t, axis=1)  # descending; NaN last (negation is exact)
+    if s.shape[1] > 1:
+        dup = np.zeros(s.shape, dtype=bool)
+        dup[:, 1:] = s[:, 1:] == s[:, :-1]
+        s = -np.sort(-np.where(dup, np.nan, s), axis=1)
+    return s
+
+
+def _arrivals_many(tr: Any, cut: np.ndarray, t_max: np.ndarray, n: int) -> np.ndarray:
+    """:meth:`gcs.replay.states.VehicleTrack.arrivals` for many cuts at once: (W, n)
+    receive times, newest first, NaN padded."""
+    j = np.searchsorted(tr._tel_index, cut, side="left")
+    L = 6 * n
+    idx = j[:, None] - L + np.arange(L)[None, :]
+    ok = idx >= 0
+    t = np.where(ok, tr._tel_time[np.maximum(idx, 0)] if tr._tel_time.size else np.nan, np.nan)
+    t = np.where(t <= t_max[:, None], t, np.nan)
+    return _distinct_newest(t)[:, :n]
+
+
+def _common_states_many(ts: TickStates, fs: np.ndarray, extra_time: np.ndarray, depth: int) -> np.ndarray:
+    """:func:`_common_time_states` (``upto`` None) for the entries ``fs`` (W,) at once, with
+    their ``extra_time`` (W,): (W, M, N, 11), NaN where an entry has fewer instants."""
+    cut, t_max = ts.cut[fs], ts.burst_time[fs]
+    times = _distinct_newest(
+        np.concatenate([_arrivals_many(tr, cut, t_max, depth) for tr in ts.tracks] + [extra_time[:, None]], axis=1)
+    )
+    keep = np.isfinite(times)
+    times = times[:, : int(keep.sum(axis=1).max(initial=0))]
+    keep = np.isfinite(times)
+    rows, cols = np.nonzero(keep)
+    out = np.full(times.shape + (len(ts.tracks), 11), np.nan)
+    for i, tr in enumerate(ts.tracks):
+        out[rows, cols, i] = tr.state(cut[rows], times[rows, cols], ts.psi_center[fs[rows], i], True)[0]
+    return out
+
+
 def _candidates(
     ts: TickStates, f: int, extra_time: float | None = None, upto: int | None = None, depth: int = N_CANDIDATES
 ) -> list[np.ndarray]:
@@ -584,6 +669,99 @@ def identify_measurements(
             R[tgt] = Y
         return ok
 
+    def window(f0: int, guess: np.ndarray) -> int:
+        """Closed loop: identify the entries from ``f0`` on as :func:`resolve` does, many at
+        once (see the module docstring); returns how many were done (0: resolve ``f0``).
+
+        An entry is taken here only where resolve's answer is simple -- its tick number
+        not doubtful, and the timing rule's samples or, else, the first of the team's
+        common instants reproducing its commands -- and the window ends before the first
+        entry that is not. The measurement of entry f depends on the command U[f - 1],
+        computed from entry f - 1's samples: the window's commands are iterated from the
+        logged commands' inputs (``guess``) to a fixed point, U[f] = law(samples[f],
+        U[f - 1]) for every entry bit for bit, which is the sequential result; the
+        choices are then checked again with those exact commands."""
+        f1 = min(F, f0 + _WINDOW)
+        fs = np.arange(f0, f1)
+        ks = ticks[fs].astype(np.int64)
+        prev = np.concatenate([ticks[f0 - 1 : f0], ts.ticks[f0 : f1 - 1]])
+        doubt = ks - prev != 1
+        nxt = ts.ticks[f0 + 1 : f1 + 1]
+        doubt[: nxt.size] |= nxt - ks[: nxt.size] != 1
+        if doubt.any():
+            fs, ks = fs[: int(np.argmax(doubt))], ks[: int(np.argmax(doubt))]
+        if fs.size == 0:
+            return 0
+        tt, lg, psi, u0 = ts.t0_unix + ks * h, logged[fs], ts.psi_center[fs], U[f0 - 1]
+
+        def last(Uw: np.ndarray) -> np.ndarray:
+            return np.concatenate([u0[None], Uw[:-1]])
+
+        def errors(Uw: np.ndarray, Yt: np.ndarray, C: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Mismatches of the timing rule's samples (W, N) and of the candidates of the entries ``sel`` (S, M, N)."""
+            ul = last(Uw)
+            e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, ul), psi), lg)
+            Xc = adv(C, tt[sel][:, None], ul[sel][:, None])
+            ec = _mismatch(model.closed_at(ks[sel], Xc, psi[sel][:, None]), lg[sel][:, None])
+            return e0, ec
+
+        Yt = R[fs]
+        Uw = guess[fs].copy()
+        e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, last(Uw)), psi), lg)
+        timing = np.all(e0 < MATCH_TOL, axis=1)
+        sel = np.flatnonzero(~timing)
+        C = _common_states_many(ts, fs[sel], ts.measured_time[fs[sel] - 1], N_CANDIDATES)
+        finite = np.all(np.isfinite(C), axis=(2, 3))
+
+        def choose(e0: np.ndarray, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            """(timing, chosen candidate per entry of sel (-1: none), found, uncertain per entry)."""
+            tm = np.all(e0 < MATCH_TOL, axis=1)
+            m = finite & np.all(ec < MATCH_TOL, axis=2)
+            c = np.where(m.any(axis=1), np.argmax(m, axis=1), -1) if m.size else np.full(m.shape[0], -1)
+            unc = np.any(np.abs(e0 - MATCH_TOL) < _NEAR, axis=1)
+            upto = np.arange(ec.shape[1])[None, :] <= np.where(c >= 0, c, ec.shape[1])[:, None]
+            unc[sel] |= np.any(finite & upto & np.any(np.abs(ec - MATCH_TOL) < _NEAR, axis=2), axis=1)
+            return tm, c, c >= 0, unc
+
+        _, ec = errors(Uw, Yt, C, sel)
+        _, c, found, _ = choose(e0, ec)
+        n = fs.size
+        if (~found).any():
+            n = min(n, int(sel[np.argmax(~found)]))
+        if n == 0:
+            return 0
+        Y = Yt.copy()
+        ok_sel = sel < n
+        Y[sel[ok_sel & found]] = C[np.flatnonzero(ok_sel & found), c[ok_sel & found]]
+        Y, ks_n, tt_n = Y[:n], ks[:n], tt[:n]
+        Uw = Uw[:n]
+        for _ in range(_FIXED_POINT_ITERATIONS):
+            Un = plan.bounds.clip(law_inputs_at(plan.law, ks_n, adv(Y, tt_n, last(Uw))))
+            if np.array_equal(Un, Uw):
+                break
+            Uw = Un
+        else:
+            return 0
+        Uf = np.concatenate([Uw, guess[fs[n:]]]) if n < fs.size else Uw
+        e0, ec = errors(Uf, Yt, C, sel)
+        tm2, c2, _, unc = choose(e0, ec)
+        same = (tm2 == timing) & ~unc
+        same[sel] &= c2 == c
+        bad = np.flatnonzero(~same[:n])
+        if bad.size:
+            n = int(bad[0])
+        if n == 0:
+            return 0
+        fw = fs[:n]
+        counts["checked"] += n
+        counts["matched"] += n
+        counts["timing"] += int(timing[:n].sum())
+        moved = ~timing[:n]
+        changed[fw[moved]] = np.any(Y[:n][moved] != R[fw[moved]], axis=2)
+        R[fw] = Y[:n]
+        U[fw] = Uw[:n]
+        return n
+
     closed = not STRATEGIES[strategy].open_loop
     x0 = x0_time = None
     abandoned = False
@@ -591,7 +769,14 @@ def identify_measurements(
     replan_x: dict[int, np.ndarray] = {}
     if closed:
         adv.enabled = _closed_loop_model(ts, plan, model, adv, logged)
-        for f in range(F):
+        guess = np.nan_to_num(logged_inputs(cmds, ts.rows, ts.raw[:, :, 8], ts.psi_center, mission, h))
+        f = 0
+        while f < F:
+            if f >= _GIVE_UP_AFTER:  # (the first ticks one by one: they decide whether to give up)
+                done = window(f, guess)
+                if done:
+                    f += done
+                    continue
             resolve(
                 f,
                 lambda k, f=f: _Many(lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f])),
@@ -601,6 +786,7 @@ def identify_measurements(
             if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
                 abandoned = True  # these are not this controller's commands: searching every tick is pointless
                 break
+            f += 1
     else:
         ctl = FlightController(
             plan, strategy, period, knows, blend_ticks=round(mission.spec.controller.switch_blend_s / plan.h)
