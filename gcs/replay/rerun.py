@@ -73,6 +73,8 @@ station whose event loop was blocked."""
 _WINDOW = 256
 """Entries the closed-loop identification takes at once where the timing rule or the
 team's common instants reproduce the commands (``identify_measurements``' window)."""
+_CHUNKS = ((0, 4), (4, 12), (12, 1 << 30))
+"""Columns of a window's common instants generated and tried in turn (newest first)."""
 _FIXED_POINT_ITERATIONS = 60
 """Most iterations of a window's commands to their fixed point (else one by one)."""
 _GIVE_UP_AFTER = 50
@@ -522,18 +524,23 @@ def _arrivals_many(tr: Any, cut: np.ndarray, t_max: np.ndarray, n: int) -> np.nd
     return _distinct_newest(t)[:, :n]
 
 
-def _common_states_many(ts: TickStates, fs: np.ndarray, extra_time: np.ndarray, depth: int) -> np.ndarray:
-    """:func:`_common_time_states` (``upto`` None) for the entries ``fs`` (W,) at once, with
-    their ``extra_time`` (W,): (W, M, N, 11), NaN where an entry has fewer instants."""
+def _common_times_many(ts: TickStates, fs: np.ndarray, extra_time: np.ndarray, depth: int) -> np.ndarray:
+    """The instants of :func:`_common_time_states` (``upto`` None) for the entries ``fs``
+    (W,) at once, with their ``extra_time`` (W,): (W, M) s since the epoch, newest first,
+    NaN where an entry has fewer."""
     cut, t_max = ts.cut[fs], ts.burst_time[fs]
     times = _distinct_newest(
         np.concatenate([_arrivals_many(tr, cut, t_max, depth) for tr in ts.tracks] + [extra_time[:, None]], axis=1)
     )
-    keep = np.isfinite(times)
-    times = times[:, : int(keep.sum(axis=1).max(initial=0))]
-    keep = np.isfinite(times)
-    rows, cols = np.nonzero(keep)
+    return times[:, : int(np.isfinite(times).sum(axis=1).max(initial=0))]
+
+
+def _common_states_at(ts: TickStates, fs: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The team's samples at the instants ``times`` (W, M) of the entries ``fs`` (W,), as
+    :func:`_common_time_states` samples them: (W, M, N, 11), NaN where a time is NaN."""
+    rows, cols = np.nonzero(np.isfinite(times))
     out = np.full(times.shape + (len(ts.tracks), 11), np.nan)
+    cut = ts.cut[fs]
     for i, tr in enumerate(ts.tracks):
         out[rows, cols, i] = tr.state(cut[rows], times[rows, cols], ts.psi_center[fs[rows], i], True)[0]
     return out
@@ -697,20 +704,31 @@ def identify_measurements(
         def last(Uw: np.ndarray) -> np.ndarray:
             return np.concatenate([u0[None], Uw[:-1]])
 
-        def errors(Uw: np.ndarray, Yt: np.ndarray, C: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """Mismatches of the timing rule's samples (W, N) and of the candidates of the entries ``sel`` (S, M, N)."""
-            ul = last(Uw)
-            e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, ul), psi), lg)
-            Xc = adv(C, tt[sel][:, None], ul[sel][:, None])
-            ec = _mismatch(model.closed_at(ks[sel], Xc, psi[sel][:, None]), lg[sel][:, None])
-            return e0, ec
-
         Yt = R[fs]
         Uw = guess[fs].copy()
         e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, last(Uw)), psi), lg)
         timing = np.all(e0 < MATCH_TOL, axis=1)
         sel = np.flatnonzero(~timing)
-        C = _common_states_many(ts, fs[sel], ts.measured_time[fs[sel] - 1], N_CANDIDATES)
+        times = _common_times_many(ts, fs[sel], ts.measured_time[fs[sel] - 1], N_CANDIDATES)
+        S, M = times.shape
+        C = np.full((S, M, N, 11), np.nan)
+        ec = np.full((S, M, N), np.inf)  # inf: not generated (the later instants of an entry already found)
+        parts: list[tuple[np.ndarray, int, int]] = []
+
+        def cand_errors(Uw: np.ndarray, rows: np.ndarray, a: int, b: int) -> np.ndarray:
+            """Mismatches (len(rows), b - a, N) of the instants a..b-1 of the entries sel[rows]."""
+            ul, g = last(Uw), sel[rows]
+            Xc = adv(C[rows, a:b], tt[g][:, None], ul[g][:, None])
+            return _mismatch(model.closed_at(ks[g], Xc, psi[g][:, None]), lg[g][:, None])
+
+        for a, b in _CHUNKS:  # newest instants first: most entries match among the first few
+            b = min(b, M)
+            rows = np.flatnonzero(~np.any(np.all(ec < MATCH_TOL, axis=2), axis=1))
+            if a >= b or rows.size == 0:
+                break
+            C[rows, a:b] = _common_states_at(ts, fs[sel[rows]], times[rows, a:b])
+            ec[rows, a:b] = cand_errors(Uw, rows, a, b)
+            parts.append((rows, a, b))
         finite = np.all(np.isfinite(C), axis=(2, 3))
 
         def choose(e0: np.ndarray, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -723,7 +741,6 @@ def identify_measurements(
             unc[sel] |= np.any(finite & upto & np.any(np.abs(ec - MATCH_TOL) < _NEAR, axis=2), axis=1)
             return tm, c, c >= 0, unc
 
-        _, ec = errors(Uw, Yt, C, sel)
         _, c, found, _ = choose(e0, ec)
         n = fs.size
         if (~found).any():
@@ -743,7 +760,9 @@ def identify_measurements(
         else:
             return 0
         Uf = np.concatenate([Uw, guess[fs[n:]]]) if n < fs.size else Uw
-        e0, ec = errors(Uf, Yt, C, sel)
+        e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, last(Uf)), psi), lg)
+        for rows, a, b in parts:
+            ec[rows, a:b] = cand_errors(Uf, rows, a, b)
         tm2, c2, _, unc = choose(e0, ec)
         same = (tm2 == timing) & ~unc
         same[sel] &= c2 == c
