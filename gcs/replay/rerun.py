@@ -70,7 +70,7 @@ N_CANDIDATES = 6
 _DEPTHS = (N_CANDIDATES, 24)
 """Candidate depths tried in turn: 6 samples (120 ms at 50 Hz), then 24 (0.5 s) for a
 station whose event loop was blocked."""
-_WINDOW = 256
+_WINDOW = 2048
 """Entries the closed-loop identification takes at once where the timing rule or the
 team's common instants reproduce the commands (``identify_measurements``' window)."""
 _CHUNKS = ((0, 4), (4, 12), (12, 1 << 30))
@@ -266,27 +266,35 @@ def law_inputs(law: TeamLaw, k: int, X: np.ndarray) -> np.ndarray:
     return u
 
 
-def law_inputs_at(law: TeamLaw, ks: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """:func:`law_inputs` with a tick per leading row: unclipped inputs (W, ..., N, 4) for
-    the states X (W, ..., N, 10), row w at tick ``ks[w]``, each bit-equal to the law's own
-    (the rows that share a gain go through one product, as in :func:`law_inputs`: a
-    per-row gain through einsum rounds otherwise)."""
-    W = ks.shape[0]
-    lead = X.shape[:-2]
-    mid = (1,) * (len(lead) - 1)
-    flat = X.reshape(lead + (-1,))
-    u = np.empty(lead + (law.n, N_INPUTS))
-    for axis in AXES:
-        a = law.laws[axis]
-        kk = np.clip(ks, 0, a.n_ticks - 1)
-        z = a.basis.to_blocks(flat[..., axis_slice(axis, law.n)])
-        Gz = np.einsum("bpk,...bk->...bp", a.G_steady, z)
-        for k in np.unique(kk[kk >= a.k_steady]):  # the terminal transient's own gains
-            rows = kk == k
-            Gz[rows] = np.einsum("bpk,...bk->...bp", a.block_gain(int(k)), z[rows])
-        w = -(Gz + a.g[kk].reshape((W,) + mid + a.g.shape[1:]))
-        u[..., AXIS_INPUT[axis]] = _inputs_from_blocks(a.basis, w)
-    return u
+class LawAt:
+    """:func:`law_inputs` with a tick per leading row: ``LawAt(law, ks)(X)`` gives the
+    unclipped inputs (W, ..., N, 4) for the states X (W, ..., N, 10), row w at tick
+    ``ks[w]``, each bit-equal to the law's own (the rows that share a gain go through one
+    product, as in :func:`law_inputs`: a per-row gain through einsum rounds otherwise).
+    The ticks' gains and feed-forwards are gathered once, for repeated calls."""
+
+    def __init__(self, law: TeamLaw, ks: np.ndarray) -> None:
+        self.law = law
+        self.axes = []
+        for axis in AXES:
+            a = law.laws[axis]
+            kk = np.clip(ks, 0, a.n_ticks - 1)
+            tail = [(kk == k, a.block_gain(int(k))) for k in np.unique(kk[kk >= a.k_steady])]
+            self.axes.append((AXIS_INPUT[axis], axis_slice(axis, law.n), a, tail, a.g[kk]))
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        lead = X.shape[:-2]
+        mid = (1,) * (len(lead) - 1)
+        flat = X.reshape(lead + (-1,))
+        u = np.empty(lead + (self.law.n, N_INPUTS))
+        for j, sl, a, tail, g in self.axes:
+            z = a.basis.to_blocks(flat[..., sl])
+            Gz = np.einsum("bpk,...bk->...bp", a.G_steady, z)
+            for rows, G in tail:  # the terminal transient's own gains
+                Gz[rows] = np.einsum("bpk,...bk->...bp", G, z[rows])
+            w = -(Gz + g.reshape(g.shape[:1] + mid + g.shape[1:]))
+            u[..., j] = _inputs_from_blocks(a.basis, w)
+        return u
 
 
 class _TickModel:
@@ -305,7 +313,7 @@ class _TickModel:
     def closed_at(self, ks: np.ndarray, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
         """:meth:`closed` with a tick per leading row: X (W, ..., N, 10) at ticks ``ks``
         (W,), ``psi_prev`` broadcasting against X[..., 8]; returns (W, ..., N, 4)."""
-        u = self.plan.bounds.clip(law_inputs_at(self.plan.law, ks, X))
+        u = self.plan.bounds.clip(LawAt(self.plan.law, ks)(X))
         q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[..., 8], self.shape)
         return _wire(q, T)
 
@@ -752,8 +760,9 @@ def identify_measurements(
         Y[sel[ok_sel & found]] = C[np.flatnonzero(ok_sel & found), c[ok_sel & found]]
         Y, ks_n, tt_n = Y[:n], ks[:n], tt[:n]
         Uw = Uw[:n]
+        law_n, meas_n = LawAt(plan.law, ks_n), adv.prepared(Y, tt_n)
         for _ in range(_FIXED_POINT_ITERATIONS):
-            Un = plan.bounds.clip(law_inputs_at(plan.law, ks_n, adv(Y, tt_n, last(Uw))))
+            Un = plan.bounds.clip(law_n(meas_n(last(Uw))))
             if np.array_equal(Un, Uw):
                 break
             Uw = Un

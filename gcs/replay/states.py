@@ -50,6 +50,7 @@ but was not used; those ticks differ by one telemetry sample, 20 ms of motion.)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -436,12 +437,21 @@ class Advance:
     def __call__(self, raw: np.ndarray, tick_time: float | np.ndarray, u_last: np.ndarray | None) -> np.ndarray:
         """States (..., N, 10) from samples ``raw`` (..., N, 11: state and arrival time)
         measured at ``tick_time`` (s since the epoch) after the commands ``u_last`` (..., N, 4)."""
+        return self.prepared(raw, tick_time)(u_last)
+
+    def prepared(self, raw: np.ndarray, tick_time: float | np.ndarray) -> Callable[[np.ndarray | None], np.ndarray]:
+        """:meth:`__call__` of fixed samples and tick times as a function of ``u_last``
+        alone, the parts that do not depend on it computed once (the same arithmetic)."""
         x = raw[..., :10]
-        tau = self.tau(tick_time, raw[..., 10])
-        dx = np.einsum("nij,...nj->...ni", self.A, x)
-        if u_last is not None:
-            dx = dx + np.einsum("nij,...nj->...ni", self.b, np.nan_to_num(u_last))
-        return np.where(tau[..., None] > 0, x + tau[..., None] * dx, x)
+        tau = self.tau(tick_time, raw[..., 10])[..., None]
+        ax = np.einsum("nij,...nj->...ni", self.A, x)
+        on = tau > 0
+
+        def measure(u_last: np.ndarray | None) -> np.ndarray:
+            dx = ax if u_last is None else ax + np.einsum("nij,...nj->...ni", self.b, np.nan_to_num(u_last))
+            return np.where(on, x + tau * dx, x)
+
+        return measure
 
 
 def logged_inputs(
