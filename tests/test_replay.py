@@ -155,6 +155,67 @@ def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None
     assert os.path.getsize(out / "flight.tlog") == rep["log"]["bytes"]
 
 
+def test_batched_law_is_the_laws_own_bit_for_bit() -> None:
+    """The identification's batched law (many candidate teams at one tick, or a tick per
+    row, the terminal transient's own gains included) gives each team exactly
+    TeamLaw.inputs' value: a modal basis' vector-matrix product rounds otherwise than a
+    matrix product of many rows, and the identification's choices and its commands must
+    be those of the one-team evaluation."""
+    from gcs.planning import build_plan
+    from gcs.replay.rerun import LawAt, law_inputs
+
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    plan = build_plan(m, "closed")
+    law = plan.law
+    rng = np.random.default_rng(7)
+    k_tail = law.laws["x"].k_steady
+    ks = np.concatenate([rng.integers(0, k_tail, 40), np.arange(k_tail - 3, law.n_ticks + 2)])  # past the end too
+    X = plan.ref[np.clip(ks, 0, plan.n_ticks)] + rng.normal(scale=0.5, size=(ks.size, law.n, 10))
+    one = np.stack([law.inputs(int(k), x) for k, x in zip(ks, X, strict=True)])
+    assert np.array_equal(LawAt(law, ks)(X), one)
+    cands = np.stack([X, X[::-1] + 0.1], axis=1)  # (W, 2, N, 10): a tick per row, two teams each
+    many = LawAt(law, ks)(cands)
+    assert np.array_equal(many[:, 0], one)
+    assert np.array_equal(many[:, 1], np.stack([law.inputs(int(k), x) for k, x in zip(ks, cands[:, 1], strict=True)]))
+    k = int(ks[0])
+    assert np.array_equal(law_inputs(law, k, X), np.stack([law.inputs(k, x) for x in X]))
+
+
+def test_identification_by_windows_equals_tick_by_tick(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a log of another station (tools/make_big_tlog.py: no tick records, the timing
+    rule wrong on many ticks), the closed-loop identification by windows of ticks gives
+    the tick-by-tick identification bit for bit: samples, measured states, commands,
+    tick numbers, counts."""
+    from gcs.planning import build_plan
+    from gcs.replay import rerun
+    from gcs.replay.report import open_replay
+
+    out = tmp_path / "big"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    rp = open_replay(out / "flight.tlog")
+    assert rp.records is None
+    plan = build_plan(rp.mission, rp.strategy)
+
+    def run() -> rerun.Identification:
+        return rerun.identify_measurements(rp.ts, rp.cmds, plan, rp.mission, rp.strategy, None, rp.Ts)
+
+    fast = run()
+    monkeypatch.setattr(rerun, "_GIVE_UP_AFTER", 10**9)  # windows start after it: none
+    slow = run()
+    assert fast.matched == fast.checked == slow.matched == slow.checked == rp.ts.ticks.size
+    assert 0 < fast.matched_by_timing == slow.matched_by_timing < fast.checked  # the search was needed
+    assert fast.changed.sum() == slow.changed.sum() > 0
+    for name in ("raw", "x", "u", "ticks", "changed"):
+        assert np.array_equal(getattr(fast, name), getattr(slow, name), equal_nan=True), name
+
+
 def test_attitude_commands_equal_the_station_builder() -> None:
     """The vectorized command builder is bit-for-bit the station's, clipping and tilt compensation included."""
     m = load_mission(ROOT / "missions" / "waypoints.yaml")
