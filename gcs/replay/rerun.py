@@ -71,8 +71,10 @@ _DEPTHS = (N_CANDIDATES, 24)
 """Candidate depths tried in turn: 6 samples (120 ms at 50 Hz), then 24 (0.5 s) for a
 station whose event loop was blocked."""
 _WINDOW = 2048
-"""Entries the closed-loop identification takes at once where the timing rule or the
+"""Most entries the closed-loop identification takes at once where the timing rule or the
 team's common instants reproduce the commands (``identify_measurements``' window)."""
+_WINDOW_MIN = 16
+"""Fewest: a window starts this long and doubles while it runs to its end."""
 _CHUNKS = ((0, 4), (4, 12), (12, 1 << 30))
 """Columns of a window's common instants generated and tried in turn (newest first)."""
 _FIXED_POINT_ITERATIONS = 60
@@ -279,19 +281,24 @@ class LawAt:
         for axis in AXES:
             a = law.laws[axis]
             kk = np.clip(ks, 0, a.n_ticks - 1)
-            tail = [(kk == k, a.block_gain(int(k))) for k in np.unique(kk[kk >= a.k_steady])]
-            self.axes.append((AXIS_INPUT[axis], axis_slice(axis, law.n), a, tail, a.g[kk]))
+            rows = np.flatnonzero(kk >= a.k_steady)  # the terminal transient: a gain per tick
+            self.axes.append(
+                (AXIS_INPUT[axis], axis_slice(axis, law.n), a, rows, a.G_tail[kk[rows] - a.k_steady], a.g[kk])
+            )
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         lead = X.shape[:-2]
         mid = (1,) * (len(lead) - 1)
         flat = X.reshape(lead + (-1,))
         u = np.empty(lead + (self.law.n, N_INPUTS))
-        for j, sl, a, tail, g in self.axes:
+        for j, sl, a, rows, G, g in self.axes:
             z = a.basis.to_blocks(flat[..., sl])
             Gz = np.einsum("bpk,...bk->...bp", a.G_steady, z)
-            for rows, G in tail:  # the terminal transient's own gains
-                Gz[rows] = np.einsum("bpk,...bk->...bp", G, z[rows])
+            if rows.size:  # each row's own gain, gathered (not broadcast: that rounds otherwise)
+                zt = z[rows]
+                c = int(np.prod(zt.shape[1:-2], dtype=np.int64))
+                zf = zt.reshape((-1,) + zt.shape[-2:])
+                Gz[rows] = np.einsum("wbpk,wbk->wbp", np.repeat(G, c, axis=0), zf).reshape(zt.shape[:-1] + G.shape[2:3])
             w = -(Gz + g.reshape(g.shape[:1] + mid + g.shape[1:]))
             u[..., j] = _inputs_from_blocks(a.basis, w)
         return u
@@ -684,7 +691,7 @@ def identify_measurements(
             R[tgt] = Y
         return ok
 
-    def window(f0: int, guess: np.ndarray) -> int:
+    def window(f0: int, guess: np.ndarray, size: int) -> int:
         """Closed loop: identify the entries from ``f0`` on as :func:`resolve` does, many at
         once (see the module docstring); returns how many were done (0: resolve ``f0``).
 
@@ -696,7 +703,7 @@ def identify_measurements(
         logged commands' inputs (``guess``) to a fixed point, U[f] = law(samples[f],
         U[f - 1]) for every entry bit for bit, which is the sequential result; the
         choices are then checked again with those exact commands."""
-        f1 = min(F, f0 + _WINDOW)
+        f1 = min(F, f0 + size)
         fs = np.arange(f0, f1)
         ks = ticks[fs].astype(np.int64)
         prev = np.concatenate([ticks[f0 - 1 : f0], ts.ticks[f0 : f1 - 1]])
@@ -798,10 +805,13 @@ def identify_measurements(
     if closed:
         adv.enabled = _closed_loop_model(ts, plan, model, adv, logged)
         guess = np.nan_to_num(logged_inputs(cmds, ts.rows, ts.raw[:, :, 8], ts.psi_center, mission, h))
-        f = 0
+        f, size = 0, _WINDOW_MIN
         while f < F:
             if f >= _GIVE_UP_AFTER:  # (the first ticks one by one: they decide whether to give up)
-                done = window(f, guess)
+                done = window(f, guess, size)
+                # a window that ran to its end doubles; one cut short starts again small (its
+                # work past the cut is lost: a fixed size would make a log of many cuts quadratic)
+                size = min(2 * size, _WINDOW) if done == size else max(_WINDOW_MIN, 2 * done)
                 if done:
                     f += done
                     continue
