@@ -3,7 +3,7 @@
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
                           [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
-                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only]
+                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3] [--replay-other TLOG2]] [--only]
                           [--large-ref DIR [--large-ref-repeat 3]]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
@@ -19,7 +19,8 @@ one with the cache filled. Wall times on a shared machine: medians, with CPU sec
 DIR (e.g. main's tree) in subprocesses, run after run (a ratio in the same conditions).
 ``--replay TLOG`` times
 ``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
-and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
+and with ``--ignore-tick-records``; ``--replay-other TLOG2``: a log of another station, no tick
+records, e.g. tools/make_big_tlog.py's), with ``--replay-ref``
 the same commands of the gcs package in another tree run after run (a ratio in the same
 conditions); ``--only`` runs only the ``--replay`` and ``--large-ref`` cases. ``--nash x,heading`` compares the Nash
 solver with PyDiffGame on those axes
@@ -253,6 +254,7 @@ def _targets(rows: list[dict], figures: dict) -> None:
         ("first plan, empty numba cache (warm-up), s", figures.get("first_plan_s_empty_warm-up"), 3.0, "<="),
         ("gcs replay, tick records, ms", find("gcs replay (tick records)"), 5000.0, "<="),
         ("gcs replay, --ignore-tick-records, ms", find("gcs replay (--ignore-tick-records)"), 10000.0, "<="),
+        ("gcs replay, another station's log, ms", find("gcs replay (another station's log)"), 10000.0, "<="),
         ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
     ]
     print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
@@ -297,20 +299,30 @@ def bench_large_ref(ref_tree: Path, repeat: int, add, figures: dict) -> None:
 
 
 def bench_replay(
-    tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict, which: list[str] | None = None
+    tlog: Path,
+    ref_tree: Path | None,
+    repeat: int,
+    add,
+    figures: dict,
+    which: list[str] | None = None,
+    other: Path | None = None,
 ) -> None:
     """``gcs replay TLOG`` end to end (a subprocess each: imports, reading, states,
     identification, report and plots), from the station's tick records and with
-    ``--ignore-tick-records``; this tree and ``ref_tree`` run after run. Adds the cases, the
-    report's own stage timings (metrics.json ``timings_s``) and the ratios to ``figures``."""
+    ``--ignore-tick-records``, and ``gcs replay OTHER`` (``other``: a log of another
+    station, no tick records, e.g. tools/make_big_tlog.py's: every tick's measurement
+    identified from the commands); this tree and ``ref_tree`` run after run. Adds the
+    cases, the report's own stage timings (metrics.json ``timings_s``) and the ratios to
+    ``figures``."""
     trees = [("", ROOT)] + ([(" reference tree", ref_tree)] if ref_tree else [])
     modes = [
         m
         for m, key in (
-            (("tick records", []), "records"),
-            (("--ignore-tick-records", ["--ignore-tick-records"]), "identify"),
+            (("tick records", tlog, []), "records"),
+            (("--ignore-tick-records", tlog, ["--ignore-tick-records"]), "identify"),
+            (("another station's log", other, []), "other"),
         )
-        if which is None or key in which
+        if (which is None or key in which) and m[1] is not None
     ]
     runs: dict[str, list[dict]] = {}
     stages: dict[str, list[dict]] = {}
@@ -318,11 +330,11 @@ def bench_replay(
         for _, cwd in trees:  # once unmeasured: each tree's numba cache filled
             timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", tmp], 1, cwd=cwd)
         for _ in range(repeat):
-            for mode, extra in modes:
+            for mode, log, extra in modes:
                 for label, cwd in trees:
                     out = Path(tmp) / "report"
                     r = timed_subprocess(
-                        [sys.executable, "-m", "gcs", "replay", str(tlog), "--out", str(out)] + extra, 1, cwd=cwd
+                        [sys.executable, "-m", "gcs", "replay", str(log), "--out", str(out)] + extra, 1, cwd=cwd
                     )
                     key = f"gcs replay ({mode}){label}"
                     runs.setdefault(key, []).append(r)
@@ -344,12 +356,14 @@ def bench_replay(
             stages_s=st,
         )
     if ref_tree:
-        for mode, _ in modes:
-            figures[f"ratio_replay_{mode.strip('-').replace(' ', '_').replace('-', '_')}_reference_over_this"] = (
-                statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"])
-                / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"])
-            )
+        for mode, _, _ in modes:
+            key = "".join(c if c.isalnum() else "_" for c in mode.strip("-")).replace("__", "_")
+            figures[f"ratio_replay_{key}_reference_over_this"] = statistics.median(
+                r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"]
+            ) / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"])
     figures["replay_log"] = {"path": str(tlog), "bytes": tlog.stat().st_size}
+    if other is not None:
+        figures["replay_other_log"] = {"path": str(other), "bytes": other.stat().st_size}
 
 
 def main() -> None:
@@ -391,8 +405,16 @@ def main() -> None:
     ap.add_argument("--replay-repeat", type=int, default=3, help="runs of each --replay case")
     ap.add_argument(
         "--replay-modes",
-        default="records,identify",
-        help="with --replay: records (the station's tick records), identify (--ignore-tick-records)",
+        default="records,identify,other",
+        help="with --replay: records (the station's tick records), identify (--ignore-tick-records), "
+        "other (the --replay-other log)",
+    )
+    ap.add_argument(
+        "--replay-other",
+        default="",
+        metavar="TLOG",
+        help="with --replay: also time gcs replay of this log of another station (no tick records: "
+        "tools/make_big_tlog.py's), as the replay-modes' 'other'",
     )
     ap.add_argument("--only", action="store_true", help="only the --replay and --large-ref cases")
     args = ap.parse_args()
@@ -416,6 +438,7 @@ def main() -> None:
             add,
             figures,
             args.replay_modes.split(","),
+            Path(args.replay_other).resolve() if args.replay_other else None,
         )
     if args.only:
         if args.large_ref:
