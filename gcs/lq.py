@@ -236,26 +236,25 @@ def _laws(
     settle: np.ndarray,
     group_of: np.ndarray | None = None,
     members: np.ndarray | None = None,
-    filled: bool = False,
 ) -> list[AffineLaw]:
-    """The laws from the kernels' tick-major outputs.
+    """The laws from the kernels' outputs.
 
-    K_out (K, q, p, k), K_held (q, p, k) and settle (q,) are per Riccati group, block j
-    in group ``group_of[j]`` (None: group j); g_out (K, m, p) per member, block j of law r
-    in member ``members[r, j]`` (None: one law, member j). Gains are held before the first
-    tick at which any block still varies (k_steady), each group's own held gain filled in
-    after it (``filled``: the kernel wrote them already).
+    K_out (rows, p, k) holds each Riccati group's transient gains (ticks t >= settle[q]),
+    group after group in tick order, and unused rows after them; K_held (q, p, k) and settle
+    (q,) are per group, block j in group ``group_of[j]`` (None: group j). g_out (K, m, p) per
+    member, block j of law r in member ``members[r, j]`` (None: one law, member j).
     """
     b = basis.shape[0]
-    ident = group_of is None
-    settle_b = settle if ident else settle[group_of]
-    k_steady = int(settle_b.min())
-    for q in [] if filled else np.flatnonzero(settle > k_steady):
-        K_out[k_steady : settle[q], q] = K_held[q]
-    tail = K_out[k_steady:] if ident else K_out[k_steady:, group_of]
-    if ident and k_steady > 0:
-        tail = tail.copy()  # do not keep the held ticks' rows alive
-    held = K_held.copy() if ident else K_held[group_of]
+    lengths = g_out.shape[0] - settle
+    rows = K_out[: int(lengths.sum())].copy()  # not the unused (never touched) rows
+    if group_of is None:
+        settle_b, held, tail = settle, K_held, rows
+    else:  # each block the rows of its group
+        first = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        settle_b, held = settle[group_of], K_held[group_of]
+        n_b = lengths[group_of]
+        at = np.concatenate([[0], np.cumsum(n_b)[:-1]])
+        tail = rows[np.repeat(first[group_of] - at, n_b) + np.arange(int(n_b.sum()))]
     members = np.arange(b)[None] if members is None else members
     return [
         AffineLaw(
@@ -263,6 +262,7 @@ def _laws(
             held,
             tail,
             g_out if (len(members) == 1 and np.array_equal(row, np.arange(g_out.shape[1]))) else g_out[:, row],
+            settle_b,
         )
         for row in members
     ]
@@ -314,7 +314,7 @@ def continuous_law(
     E = expm(Maug * h)
     Phi, Gr, Gd = E[:, :n, :n], E[:, :n, n : n + k], E[:, :n, n + k :]
     RinvBT = np.linalg.solve(pr.R, _t(pr.B))  # (b, p, k)
-    K_out = np.empty((K, b, p_in, k))
+    K_out = np.empty((b * K, p_in, k))  # the transients only: the rest never touched
     g_out = np.empty((K, b, p_in))
     K_held = np.empty((b, p_in, k))
     s_out = np.empty((b, K + 1 if store else 1, k, k))
@@ -406,7 +406,7 @@ def sampled_laws(
     offset = np.concatenate([r.offset for r in blocks])[order]
     which = np.concatenate([r.which + n_series[i] for i, r in enumerate(blocks)])[order]
     v_end = np.concatenate([-np.einsum("bij,bj->bi", pr.QT, r.at(K)) for r in blocks])[order]
-    K_out = np.empty((K, nq, p_in, k))
+    K_out = np.empty((nq * K, p_in, k))  # the transients only: the rest never touched
     K_held = np.empty((nq, p_in, k))
     g_out = np.empty((K, nr * b, p_in))
     P0 = np.empty((nq, k, k))
@@ -438,7 +438,7 @@ def sampled_laws(
     if not ok:
         raise PlanError("the sampled Riccati step is singular: no solution on this horizon")
     return (
-        _laws(basis, K_out, K_held, g_out, settle, group_of, members, filled=True),
+        _laws(basis, K_out, K_held, g_out, settle, group_of, members),
         P0 if group_of is None else P0[group_of],
     )
 

@@ -43,13 +43,21 @@ def closed_loop_spectral_radius(law: TeamLaw, plant: DiscretePlant, ticks: list[
     """Largest |eigenvalue| of Ad - Bd K_k per axis over the given ticks.
 
     Computed per block of the law's basis (a similarity transform of the team's
-    closed loop, so the eigenvalues are the same).
+    closed loop, so the eigenvalues are the same), each distinct block loop once: a block's
+    held gain for all the ticks before its transient, its transient gain at each tick in it.
     """
     out: dict[str, float] = {}
     for axis in AXES:
         law_a = law.laws[axis]
         ad, bd = law_a.basis.block_plant(plant.ad[axis], plant.bd[axis])
-        out[axis] = max(float(np.max(np.abs(np.linalg.eigvals(ad - bd @ law_a.block_gain(k))))) for k in ticks)
+        ks = np.clip(np.asarray(ticks, dtype=np.int64), 0, law_a.n_ticks - 1)
+        held = law_a.settle > ks.min()  # the blocks whose held gain some tick uses
+        loops = [ad[held] - bd[held] @ law_a.G_steady[held]]
+        for k in np.unique(ks):
+            tail = np.flatnonzero(law_a.settle <= k)
+            if tail.size:
+                loops.append(ad[tail] - bd[tail] @ law_a.G_tail[law_a.start[tail] + k - law_a.settle[tail]])
+        out[axis] = float(np.max(np.abs(np.linalg.eigvals(np.concatenate(loops)))))
     return out
 
 

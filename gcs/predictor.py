@@ -47,7 +47,7 @@ BATCHED_MIN_N = 64
 
 @njit(cache=True)
 def _predict_kernel(
-    ad, bd, G_steady, G_tail, k_steady, g, T, T_inv, mode, lo, hi, k0, knows, zs, us
+    ad, bd, G_steady, G_tail, settle, start, g, T, T_inv, mode, lo, hi, k0, knows, zs, us
 ):  # pragma: no cover - compiled
     n = us.shape[0]
     b, kb, pb = bd.shape
@@ -57,12 +57,13 @@ def _predict_kernel(
     u = np.empty(N)
     for j in range(n):
         k = min(k0 + j, K - 1)
-        tail = k >= k_steady
         for bi in range(b):
+            tail = k >= settle[bi]
+            row = start[bi] + k - settle[bi]
             for p in range(pb):
                 acc = g[k, bi, p]
                 for c in range(kb):
-                    gain = G_tail[k - k_steady, bi, p, c] if tail else G_steady[bi, p, c]
+                    gain = G_tail[row, p, c] if tail else G_steady[bi, p, c]
                     acc += gain * zs[j, bi, c]
                 w[bi, p] = -acc
         for i in range(N):
@@ -104,7 +105,7 @@ def _predict_kernel(
 
 
 @njit(cache=True, nogil=True)
-def _modal_run(ad, bd, G_steady, G_tail, k_steady, g, k0, j0, j1, w_first, zs, ws):  # pragma: no cover - compiled
+def _modal_run(ad, bd, G_steady, G_tail, settle, start, g, k0, j0, j1, w_first, zs, ws):  # pragma: no cover - compiled
     """Step the modes (b, kb) without clipping over ticks j0..j1-1: ws[j] = -(G z_j + g)
     (b,) and zs[j+1]; with ``w_first`` (b,) of nonzero length, tick j0 uses it instead (the
     clipped inputs already mapped to the modes)."""
@@ -112,16 +113,19 @@ def _modal_run(ad, bd, G_steady, G_tail, k_steady, g, k0, j0, j1, w_first, zs, w
     K = g.shape[0]
     for j in range(j0, j1):
         k = min(k0 + j, K - 1)
-        tail = k >= k_steady
         if j == j0 and w_first.shape[0] > 0:
             for bi in range(b):
                 ws[j, bi] = w_first[bi]
         else:
             for bi in range(b):
                 acc = g[k, bi, 0]
-                for c in range(kb):
-                    gain = G_tail[k - k_steady, bi, 0, c] if tail else G_steady[bi, 0, c]
-                    acc += gain * zs[j, bi, c]
+                if k >= settle[bi]:
+                    row = start[bi] + k - settle[bi]
+                    for c in range(kb):
+                        acc += G_tail[row, 0, c] * zs[j, bi, c]
+                else:
+                    for c in range(kb):
+                        acc += G_steady[bi, 0, c] * zs[j, bi, c]
                 ws[j, bi] = -acc
         for bi in range(b):
             for r in range(kb):
@@ -223,7 +227,8 @@ class Predictor:
             ax.bd,
             L.G_steady,
             L.G_tail,
-            L.k_steady,
+            L.settle,
+            L.start,
             L.g,
             ax.T,
             ax.T_inv,
@@ -272,7 +277,7 @@ class Predictor:
                 j, run, _ = state[i]
                 ax, L = self.axes[axes[i]], laws[i]
                 j1 = n if not knows else min(n, j + run)
-                _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.k_steady, L.g, k0, j, j1, none, zs[i], ws[i])
+                _modal_run(ax.ad, ax.bd, L.G_steady, L.G_tail, L.settle, L.start, L.g, k0, j, j1, none, zs[i], ws[i])
                 spans.append((i, j, j1))
             U = _matmul_split(np.concatenate([ws[i][j:j1] for i, j, j1 in spans]), T.T)  # the drones' inputs
             row = 0
@@ -298,7 +303,8 @@ class Predictor:
                         ax.bd,
                         L.G_steady,
                         L.G_tail,
-                        L.k_steady,
+                        L.settle,
+                        L.start,
                         L.g,
                         k0,
                         jc,

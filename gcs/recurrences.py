@@ -1,8 +1,7 @@
 """The LQ tracking recurrences of :mod:`gcs.lq`, compiled, batched over independent blocks.
 
 Arrays carry a leading block axis ``b`` (independent problems solved together: the
-modes of a decoupled team, or one dense problem with ``b = 1``); per-tick arrays are
-block-major, (b, K, ...), so each block's pass reads and writes contiguous memory. Each kernel runs one
+modes of a decoupled team, or one dense problem with ``b = 1``). Each kernel runs one
 backward pass per block over the K ticks, doing at each tick exactly the textbook step
 (the same arithmetic as ``method="recursion"`` in :mod:`gcs.lq`), compiled with numba:
 the matrices are tiny (k = 2 or 3 states, one input per mode), where numpy's per-call
@@ -148,6 +147,19 @@ def _settle_step(new, old, last_d, hits, tol, k):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _transient_rows(K_out, r0, r1, p, k):  # pragma: no cover - compiled
+    """Reverse the rows r0..r1-1 of K_out (p, k each) in place: a block's transient gains,
+    written backward in time by its pass, in tick order."""
+    lo, hi = r0, r1 - 1
+    while lo < hi:
+        for i in range(p):
+            for j in range(k):
+                K_out[lo, i, j], K_out[hi, i, j] = K_out[hi, i, j], K_out[lo, i, j]
+        lo += 1
+        hi -= 1
+
+
+@njit(cache=True, inline="always")
 def _sampled_gains(P, A, B, Zuu, Zxu, PB, G, Gi, Gw, F, Kk, Acl, tmp, k, p):  # pragma: no cover - compiled
     """From P' = P: G = Zuu + B^T P B (Gi its inverse), F = B^T P A + Zxu^T, K = G^-1 F and
     the closed loop Acl = A - B K; False if G is singular."""
@@ -211,8 +223,10 @@ def _sampled_kernel_of(k_fixed, p_fixed):
         reads the reference r = scale[m] * series[which[m]] + offset[m] (see :func:`_ref_pair`)
         and ends at v_end[m] (blocks with equal problems, or axes with equal models, share one
         Riccati pass; every member's arithmetic is the one of a pass of its own). Writes
-        K_out (K, q, p, k) for every tick (the ticks t < settle[q] hold K_held (q, p, k)),
-        g_out (K, m, p), P0_out (q, k, k) and settle (q,). Returns False if G is singular.
+        K_out (rows >= sum_q (K - settle[q]), p, k): group q's gains of the ticks t >= settle[q]
+        (earlier ticks hold K_held (q, p, k)), group after group, each in tick order (see
+        :func:`_transient_rows`); g_out (K, m, p), P0_out (q, k, k) and settle (q,).
+        Returns False if G is singular.
         """
         n_t = series.shape[1] - 1
         nq = Bd.shape[0]
@@ -236,6 +250,7 @@ def _sampled_kernel_of(k_fixed, p_fixed):
         f = np.empty(p)
         gk = np.empty(p)
         inv_h = 1.0 / h
+        row = 0
         for q in range(nq):
             A = Ad[q]
             B = Bd[q]
@@ -262,9 +277,11 @@ def _sampled_kernel_of(k_fixed, p_fixed):
                         for j in range(k):
                             Pn[i, j] += Zxx[q, i, j] - tmp[i, j]
                     _symmetrize(Pn, k)
-                for i in range(p):  # every tick, the held ones too (the law's layout)
-                    for j in range(k):
-                        K_out[t, q, i, j] = Kk[i, j]
+                if not frozen:  # the transient only, backward from the row of tick K-1
+                    for i in range(p):
+                        for j in range(k):
+                            K_out[row, i, j] = Kk[i, j]
+                    row += 1
                 # affine step of every member with the gains from P_{t+1}
                 for m in range(first[q], first[q + 1]):
                     v = vs[m]
@@ -292,6 +309,7 @@ def _sampled_kernel_of(k_fixed, p_fixed):
                         frozen = True
                         regain = True
                         settle[q] = t
+            _transient_rows(K_out, row - (n_t - settle[q]), row, p, k)
             _copy2(P, P0_out[q], k, k)
             _copy2(Kk, K_held[q], p, k)
         return True
@@ -376,8 +394,9 @@ def continuous_kernel(
     with (g_x, g_lambda) = Gr r_k + Gd dr_k from the block reference (see :func:`_ref_pair`),
     from s_K = Q_T,
     p_K = ``p_end``; gains R^-1 B^T s_k and feed-forward R^-1 B^T p_k.
-    Writes K_out (K, b, p, k) for the ticks t >= settle[b] (earlier ticks hold K_held
-    (b, p, k)), g_out (K, b, p), settle (b,), and, when they have K+1 ticks, p_out
+    Writes K_out (rows >= sum_b (K - settle[b]), p, k): block b's gains of the ticks
+    t >= settle[b] (earlier ticks hold K_held (b, p, k)), block after block, each in tick
+    order (see :func:`_transient_rows`), g_out (K, b, p), settle (b,), and, when they have K+1 ticks, p_out
     (b, K+1, k) and s_out (b, K+1, k, k) (else only s_out[:, 0] = s_0).
     Returns False if M is singular.
     """
@@ -400,6 +419,7 @@ def continuous_kernel(
     pn = np.empty(k)
     Kk = np.empty((p, k))
     gk = np.empty(p)
+    row = 0
     for bi in range(nb):
         _copy2(QT[bi], s, k, k)
         for i in range(k):
@@ -452,11 +472,13 @@ def continuous_kernel(
                 _mm(Mi, Cx, C, k, k, 2 * k)
             for i in range(p):
                 for j in range(k):
-                    K_out[t, bi, i, j] = Kk[i, j]
+                    K_out[row, i, j] = Kk[i, j]
+            row += 1
             _store_affine(RinvBT[bi], pn, pv, gk, g_out, p_out, bi, t, keep_p, p, k)
             if full:
                 _copy2(s, s_out[bi, t], k, k)
             t -= 1
+        _transient_rows(K_out, row - (n_t - settle[bi]), row, p, k)
         while t >= 0:  # held: p = M^-1 p' + C w with C = M^-1 (s [Gr|Gd]_x - [Gr|Gd]_lambda)
             _ref_pair(series, scale, offset, which, t, bi, 1.0 / h, w, k)
             for i in range(k):
