@@ -39,10 +39,10 @@ compiles what is left itself)."""
 
 # Argument codes of the kernels' signatures: "a<d>" a C-contiguous float64 array of d
 # dimensions, "i1" a C-contiguous int64 vector, "f" float64, "i" int64, "b" boolean.
-_SAMPLED = "a3 a3 a3 a3 a3 a3 a3 a3 i1 a3 a1 a2 i1 f a2 f a4 a3 a3 a3 i1"
-_CONTINUOUS = "a3 a3 a3 a3 a3 a3 a3 a1 a2 i1 f a3 a3 a2 f a4 a3 a3 a4 a3 i1"
-_PREDICT = "a3 a3 a3 a4 i a3 a2 a2 i a1 a1 i b a3 a2"
-_MODAL_RUN = "a3 a3 a3 a4 i a3 i i i a1 a3 a2"
+_SAMPLED = "a3 a3 a3 a3 a3 a3 a3 a3 i1 a3 a1 a2 i1 f a2 f a3 a3 a3 a3 i1"
+_CONTINUOUS = "a3 a3 a3 a3 a3 a3 a3 a1 a2 i1 f a3 a3 a2 f a3 a3 a3 a4 a3 i1"
+_PREDICT = "a3 a3 a3 a3 i1 i1 a3 a2 a2 i a1 a1 i b a3 a2"
+_MODAL_RUN = "a3 a3 a3 a3 i1 i1 a3 i i i a1 a3 a2"
 
 
 def _sampled(k: int, p: int) -> Any:
