@@ -27,6 +27,7 @@ takes long steps; only the N m affine states follow the reference's kinks).
 
 from __future__ import annotations
 
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -37,7 +38,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .law import AffineLaw, TeamLaw
-from .lq import BlockProblem, continuous_law, sampled_law
+from .lq import BlockProblem, continuous_law, sampled_law, sampled_laws
 from .modal import Basis, DenseBasis, ModalBasis, modal_basis, per_drone_basis
 from .model import (
     AXES,
@@ -50,7 +51,7 @@ from .model import (
     axis_drone_matrices,
     axis_team_matrices,
 )
-from .reference import FormationReference
+from .reference import BlockReference, FormationReference
 from .team import Team
 from .types import FloatArray, Matrix
 
@@ -185,6 +186,61 @@ def pareto_axis_law(
     dense = pareto_axis_problem(team, models, axis)
     pr = BlockProblem(*(M[None] for M in (dense.A, dense.B, dense.Q, dense.R, dense.QT)))
     return _solve_blocks(pr, DenseBasis(dense.A.shape[0], team.n), design, h, ref_axis)
+
+
+def mirror_of(pa: BlockProblem, pb: BlockProblem) -> tuple[FloatArray, float] | None:
+    """A state sign pattern s (k,) and an input sign sigma such that problem ``pb`` is,
+    exactly, problem ``pa`` in the coordinates x_b = S x_a, u_b = sigma u_a (S = diag(s),
+    s_0 = +1): A_b = S A_a S, B_b = sigma S B_a, Q_b = S Q_a S, Q_T likewise, R_b = R_a. None
+    if there is none (or the blocks have several inputs).
+
+    The x and y axes of a drone are such a pair (pitch and roll act on x and y with opposite
+    signs): their tracking problems are one problem, so they can share one Riccati pass.
+    """
+    k = pa.A.shape[-1]
+    if pb.A.shape != pa.A.shape or pb.B.shape != pa.B.shape or pa.B.shape[-1] != 1:
+        return None
+    if not np.array_equal(pb.R, pa.R):
+        return None
+    for tail in itertools.product((1.0, -1.0), repeat=k - 1):
+        s = np.array((1.0,) + tail)
+        SS = s[:, None] * s[None, :]
+        if np.array_equal(pb.A, pa.A * SS) and np.array_equal(pb.Q, pa.Q * SS) and np.array_equal(pb.QT, pa.QT * SS):
+            for sigma in (1.0, -1.0):
+                if np.array_equal(pb.B, sigma * s[:, None] * pa.B):
+                    return s, sigma
+    return None
+
+
+def mirrored_pareto_laws(
+    team: Team,
+    models: list[VehicleModel],
+    axes: tuple[Axis, Axis],
+    h: float,
+    refs: tuple[FloatArray | FormationReference, FloatArray | FormationReference],
+    bases: dict | None = None,
+) -> dict[Axis, AffineLaw] | None:
+    """The sampled cooperative game of two axes whose modal problems mirror each other
+    (:func:`mirror_of`), with one Riccati pass: the second axis is solved as the first
+    for its reference in the first's coordinates (S r), and its law mapped back,
+    G_b = sigma G_a S and g_b = sigma g_a (sign changes: exact). None when the axes are not
+    such a pair (different models, no modal split)."""
+    got = [_modal_problem(team, models, a, bases) for a in axes]
+    if got[0] is None or got[1] is None:
+        return None
+    (pa, basis_a), (pb, basis_b) = got[0], got[1]
+    mirror = mirror_of(pa, pb)
+    if mirror is None:
+        return None
+    s, sigma = mirror
+    ra = basis_a.reference_blocks(refs[0])
+    rb = basis_b.reference_blocks(refs[1])
+    rb_in_a = BlockReference(np.ascontiguousarray(rb.series * s), rb.scale, rb.offset * s, rb.which)
+    (law_a, law_b), _ = sampled_laws(pa, h, [ra, rb_in_a], basis_a)
+    g_b = law_b.g  # this law's own copy of its members' feed-forward: negated in place
+    g_b *= sigma
+    law_b = AffineLaw(basis_b, law_b.G_steady * (sigma * s), law_b.G_tail * (sigma * s), g_b, law_b.settle)
+    return {axes[0]: law_a, axes[1]: law_b}
 
 
 def lqr_axis_law(
@@ -324,9 +380,27 @@ def solve_game(
             return lqr_axis_law(team, models, axis, design, h, ra)
         return nash_axis_law(team, models, axis, h, _dense_axis(ra), feedback=(game == "nash"))[0]
 
+    def jobs(group: tuple[Axis, ...]) -> dict[Axis, AffineLaw]:
+        if len(group) == 2:  # x and y: one Riccati pass when they mirror each other
+            pair = mirrored_pareto_laws(
+                team,
+                models,
+                (group[0], group[1]),
+                h,
+                (axis_reference(ref, group[0]), axis_reference(ref, group[1])),
+                bases,
+            )
+            if pair is not None:
+                return pair
+        return {axis: one(axis) for axis in group}
+
+    groups: list[tuple[Axis, ...]] = [(axis,) for axis in AXES]
+    if game == "pareto" and design == "sampled":
+        groups = [("x", "y"), ("z",), ("heading",)]  # the pair on one thread, z and heading on the other
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
-            laws = dict(zip(AXES, _axis_pool(workers).map(one, AXES), strict=True))
+            done = list(_axis_pool(workers).map(jobs, groups))
         else:
-            laws = {axis: one(axis) for axis in AXES}
-    return TeamLaw(team.n, h, laws)
+            done = [jobs(g) for g in groups]
+    laws = {axis: law for d in done for axis, law in d.items()}
+    return TeamLaw(team.n, h, {axis: laws[axis] for axis in AXES})

@@ -240,13 +240,19 @@ def _laws(
     """The laws from the kernels' outputs.
 
     K_out (rows, p, k) holds each Riccati group's transient gains (ticks t >= settle[q]),
-    group after group in tick order, and unused rows after them; K_held (q, p, k) and settle
+    group after group in tick order, and unused rows after them (the kernels' buffer: it is
+    shrunk in place); K_held (q, p, k) and settle
     (q,) are per group, block j in group ``group_of[j]`` (None: group j). g_out (K, m, p) per
     member, block j of law r in member ``members[r, j]`` (None: one law, member j).
     """
     b = basis.shape[0]
     lengths = g_out.shape[0] - settle
-    rows = K_out[: int(lengths.sum())].copy()  # not the unused (never touched) rows
+    used = int(lengths.sum())
+    if K_out.flags.owndata and K_out.flags.c_contiguous:  # realloc: the unused rows, never touched, go
+        K_out.resize((used,) + K_out.shape[1:], refcheck=False)
+        rows = K_out
+    else:
+        rows = K_out[:used].copy()
     if group_of is None:
         settle_b, held, tail = settle, K_held, rows
     else:  # each block the rows of its group
@@ -261,7 +267,7 @@ def _laws(
             basis,
             held,
             tail,
-            g_out if (len(members) == 1 and np.array_equal(row, np.arange(g_out.shape[1]))) else g_out[:, row],
+            g_out if (len(members) == 1 and np.array_equal(row, np.arange(g_out.shape[1]))) else np.take(g_out, row, 1),
             settle_b,
         )
         for row in members

@@ -75,6 +75,33 @@ def test_unrolled_sampled_kernels_are_bit_equal_to_the_generic_one():
         assert fast.G_tail.shape[0] > 1
 
 
+def test_mirrored_x_and_y_share_one_riccati_pass_bit_for_bit():
+    """x and y mirror each other (pitch and roll act with opposite signs): solved as one
+    problem with two references, y's law equals its own solve bit for bit; z and heading
+    (different plants) are no such pair."""
+    from gcs.games import _modal_problem, mirror_of, mirrored_pareto_laws, pareto_axis_law
+    from gcs.studies.scale import team_of, team_plan
+
+    plan = team_plan(40, "random", True, hold_s=0.5)
+    team, models = team_of(40, "random", True)
+    refs = tuple(plan.formation.states(list(AXIS_STATES[a])) for a in ("x", "y"))
+    pair = mirrored_pareto_laws(team, models, ("x", "y"), plan.h, refs, {})
+    assert pair is not None
+    for axis, ref in zip(("x", "y"), refs, strict=True):
+        alone = pareto_axis_law(team, models, axis, "sampled", plan.h, ref)
+        for name in ("G_steady", "G_tail", "g", "settle"):
+            np.testing.assert_array_equal(getattr(pair[axis], name), getattr(alone, name))
+        # each block stores only its own transient: fewer rows than blocks x ticks
+        assert 0 < alone.G_tail.shape[0] < alone.n_ticks * alone.basis.shape[0]
+        assert len(set(alone.settle.tolist())) > 1
+    z, heading = (_modal_problem(team, models, a, None) for a in ("z", "heading"))
+    assert z is not None and heading is not None and mirror_of(z[0], heading[0]) is None
+    x, y = (_modal_problem(team, models, a, None) for a in ("x", "y"))
+    assert x is not None and y is not None
+    s, sigma = mirror_of(x[0], y[0]) or (None, None)
+    assert s is not None and s.tolist() == [1.0, 1.0, -1.0] and sigma == -1.0
+
+
 def test_shared_riccati_groups_and_references_are_bit_equal():
     """sampled_laws: blocks with equal problems share one Riccati pass, several references
     share it too; every law equals the one solved alone, bit for bit."""
