@@ -565,6 +565,10 @@ def main() -> None:
                 r = timed(lambda: team_plan(n, "chain", het), max(3, args.repeat))
                 add(f"{label} plan 50 Hz sampled", r, f"K={r['_out'].n_ticks}")
                 pl = r["_out"]
+                law_mib = sum(a.nbytes for L in pl.law.laws.values() for a in (L.G_steady, L.G_tail, L.g)) / 2**20
+                gains_mib = sum(L.G_tail.nbytes for L in pl.law.laws.values()) / 2**20
+                figures[f"law_mib_N{n}"], figures[f"transient_gains_mib_N{n}"] = law_mib, gains_mib
+                print(f"{label + ' law kept (MiB), of it transient gains':<58} {law_mib:10.1f} {gains_mib:10.1f}")
                 kmid = pl.n_ticks // 2
                 x0 = pl.ref[kmid] + 0.05 * np.random.default_rng(0).normal(size=pl.ref[kmid].shape)
                 n_next = int(round(TS / pl.h))
