@@ -212,35 +212,52 @@ def mirror_of(pa: BlockProblem, pb: BlockProblem) -> tuple[FloatArray, float] | 
     return None
 
 
-def mirrored_pareto_laws(
-    team: Team,
-    models: list[VehicleModel],
-    axes: tuple[Axis, Axis],
-    h: float,
-    refs: tuple[FloatArray | FormationReference, FloatArray | FormationReference],
-    bases: dict | None = None,
-) -> dict[Axis, AffineLaw] | None:
-    """The sampled cooperative game of two axes whose modal problems mirror each other
-    (:func:`mirror_of`), with one Riccati pass: the second axis is solved as the first
-    for its reference in the first's coordinates (S r), and its law mapped back,
-    G_b = sigma G_a S and g_b = sigma g_a (sign changes: exact). None when the axes are not
-    such a pair (different models, no modal split)."""
+@dataclass(frozen=True, eq=False)
+class MirroredModes:
+    """Two axes' modal problems that mirror each other (:func:`mirror_of`)."""
+
+    axes: tuple[Axis, Axis]
+    problem: BlockProblem
+    """The first axis' modes (the one solved)."""
+    bases: tuple[ModalBasis, ModalBasis]
+    s: FloatArray
+    """The state signs, (k,)."""
+    sigma: float
+    """The input sign."""
+
+
+def mirrored_modes(
+    team: Team, models: list[VehicleModel], axes: tuple[Axis, Axis], bases: dict | None = None
+) -> MirroredModes | None:
+    """The two axes' modes if they mirror each other, else None (different models, no modal
+    split, other weights)."""
     got = [_modal_problem(team, models, a, bases) for a in axes]
     if got[0] is None or got[1] is None:
         return None
     (pa, basis_a), (pb, basis_b) = got[0], got[1]
     mirror = mirror_of(pa, pb)
-    if mirror is None:
-        return None
-    s, sigma = mirror
+    return None if mirror is None else MirroredModes(axes, pa, (basis_a, basis_b), *mirror)
+
+
+def mirrored_pareto_laws(
+    pair: MirroredModes,
+    h: float,
+    refs: tuple[FloatArray | FormationReference, FloatArray | FormationReference],
+) -> dict[Axis, AffineLaw]:
+    """The sampled cooperative game of two mirrored axes (:func:`mirrored_modes`) with one
+    Riccati pass: the second axis is solved as the first for its reference in the first's
+    coordinates (S r), and its law mapped back, G_b = sigma G_a S and g_b = sigma g_a (sign
+    changes: exact, the law of its own solve bit for bit)."""
+    s, sigma = pair.s, pair.sigma
+    basis_a, basis_b = pair.bases
     ra = basis_a.reference_blocks(refs[0])
     rb = basis_b.reference_blocks(refs[1])
     rb_in_a = BlockReference(np.ascontiguousarray(rb.series * s), rb.scale, rb.offset * s, rb.which)
-    (law_a, law_b), _ = sampled_laws(pa, h, [ra, rb_in_a], basis_a)
+    (law_a, law_b), _ = sampled_laws(pair.problem, h, [ra, rb_in_a], basis_a)
     g_b = law_b.g  # this law's own copy of its members' feed-forward: negated in place
     g_b *= sigma
     law_b = AffineLaw(basis_b, law_b.G_steady * (sigma * s), law_b.G_tail * (sigma * s), g_b, law_b.settle)
-    return {axes[0]: law_a, axes[1]: law_b}
+    return {pair.axes[0]: law_a, pair.axes[1]: law_b}
 
 
 def lqr_axis_law(
@@ -380,23 +397,16 @@ def solve_game(
             return lqr_axis_law(team, models, axis, design, h, ra)
         return nash_axis_law(team, models, axis, h, _dense_axis(ra), feedback=(game == "nash"))[0]
 
+    # x and y mirror each other when the drones share their models: one Riccati pass for both,
+    # on one thread, z and heading on the other
+    pair = mirrored_modes(team, models, ("x", "y"), bases) if game == "pareto" and design == "sampled" else None
+    groups: list[tuple[Axis, ...]] = [("x", "y"), ("z",), ("heading",)] if pair else [(a,) for a in AXES]
+
     def jobs(group: tuple[Axis, ...]) -> dict[Axis, AffineLaw]:
-        if len(group) == 2:  # x and y: one Riccati pass when they mirror each other
-            pair = mirrored_pareto_laws(
-                team,
-                models,
-                (group[0], group[1]),
-                h,
-                (axis_reference(ref, group[0]), axis_reference(ref, group[1])),
-                bases,
-            )
-            if pair is not None:
-                return pair
+        if pair is not None and group == pair.axes:
+            return mirrored_pareto_laws(pair, h, (axis_reference(ref, group[0]), axis_reference(ref, group[1])))
         return {axis: one(axis) for axis in group}
 
-    groups: list[tuple[Axis, ...]] = [(axis,) for axis in AXES]
-    if game == "pareto" and design == "sampled":
-        groups = [("x", "y"), ("z",), ("heading",)]  # the pair on one thread, z and heading on the other
     with _BLAS.limit(limits=1, user_api="blas"):  # tiny matrices: BLAS threads only cost here
         if workers > 1 and game in ("pareto", "lqr"):  # the kernels release the GIL
             done = list(_axis_pool(workers).map(jobs, groups))

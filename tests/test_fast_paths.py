@@ -79,14 +79,16 @@ def test_mirrored_x_and_y_share_one_riccati_pass_bit_for_bit():
     """x and y mirror each other (pitch and roll act with opposite signs): solved as one
     problem with two references, y's law equals its own solve bit for bit; z and heading
     (different plants) are no such pair."""
-    from gcs.games import _modal_problem, mirror_of, mirrored_pareto_laws, pareto_axis_law
+    from gcs.games import _modal_problem, mirror_of, mirrored_modes, mirrored_pareto_laws, pareto_axis_law
+    from gcs.model import VehicleModel
     from gcs.studies.scale import team_of, team_plan
 
     plan = team_plan(40, "random", True, hold_s=0.5)
     team, models = team_of(40, "random", True)
     refs = tuple(plan.formation.states(list(AXIS_STATES[a])) for a in ("x", "y"))
-    pair = mirrored_pareto_laws(team, models, ("x", "y"), plan.h, refs, {})
-    assert pair is not None
+    mirrored = mirrored_modes(team, models, ("x", "y"))
+    assert mirrored is not None
+    pair = mirrored_pareto_laws(mirrored, plan.h, refs)
     for axis, ref in zip(("x", "y"), refs, strict=True):
         alone = pareto_axis_law(team, models, axis, "sampled", plan.h, ref)
         for name in ("G_steady", "G_tail", "g", "settle"):
@@ -100,6 +102,9 @@ def test_mirrored_x_and_y_share_one_riccati_pass_bit_for_bit():
     assert x is not None and y is not None
     s, sigma = mirror_of(x[0], y[0]) or (None, None)
     assert s is not None and s.tolist() == [1.0, 1.0, -1.0] and sigma == -1.0
+    # drones of different models: no modal split, no pair (x and y stay apart, on two threads)
+    mixed = [VehicleModel(a_theta=8.0 + i % 3) for i in range(40)]
+    assert mirrored_modes(team, mixed, ("x", "y")) is None
 
 
 def test_shared_riccati_groups_and_references_are_bit_equal():
