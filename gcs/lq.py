@@ -241,9 +241,9 @@ def _laws(
 
     K_out (rows, p, k) holds each Riccati group's transient gains (ticks t >= settle[q]),
     group after group in tick order, and unused rows after them (the kernels' buffer: it is
-    shrunk in place); K_held (q, p, k) and settle
-    (q,) are per group, block j in group ``group_of[j]`` (None: group j). g_out (K, m, p) per
-    member, block j of law r in member ``members[r, j]`` (None: one law, member j).
+    shrunk in place). K_held (q, p, k) and settle (q,) are per group, block j in group
+    ``group_of[j]`` (None: group j). g_out (K, m, p) per member, block j of law r in member
+    ``members[r, j]`` (None: one law, member j).
     """
     b = basis.shape[0]
     lengths = g_out.shape[0] - settle
