@@ -120,7 +120,9 @@ def sampled_kernel(
     blocks with one input: the matrices carry the Riccati groups (or, for the affine term,
     the members) on their last axis, and every entry of a product is accumulated over the
     kernel's index in the kernel's order; all groups are stepped together until the last
-    has settled, then only the affine term. Blocks with more inputs run the compiled kernel."""
+    has settled, then only the affine term; each group's transient gains are kept as they are
+    computed and written, as the kernel's, to its rows of K_out once the settle ticks are known
+    (the rows after them untouched). Blocks with more inputs run the compiled kernel."""
     from .recurrences import sampled_kernel_for
 
     nq, k, p = Bd.shape
@@ -149,6 +151,7 @@ def sampled_kernel(
     P = _last(QT)
     v = np.ascontiguousarray(v_end[mem].T)  # (k, m)
     frozen = np.zeros(nq, dtype=bool)
+    written: list[tuple[int, np.ndarray, FloatArray]] = []  # (tick, groups, their gains (k, n)): the transients
     last_d = np.full(nq, -1.0)
     hits = np.zeros(nq, dtype=np.int64)
     settle[:] = 0
@@ -174,7 +177,8 @@ def sampled_kernel(
         AP = _acc([P[:, c, None] * A[None, c] for c in R])
         Pn = _acc([A[c, :, None] * AP[None, c] for c in R]) + (Zx - (0.0 + F[:, None] * Kk[None]))
         Pn = 0.5 * (Pn + Pn.transpose(1, 0, 2))  # _symmetrize (a + b == b + a, 0.5 (x + x) == x)
-        K_out[t, :, 0, :] = Kk.T
+        live = np.flatnonzero(~frozen)
+        written.append((t, live, Kk[:, live]))
         # the affine step of every member, with the gains from P_{t+1}
         Gm, Km, Am = per_member(Gi), per_member(Kk), per_member(Acl)
         g_out[t, mem, 0] = 0.0 + Gm * (_acc([Bm[c] * v[c] for c in R]) + bk[t])
@@ -183,11 +187,11 @@ def sampled_kernel(
         d = np.maximum(np.abs(Pn - P).max(axis=(0, 1)), 0.0) / np.maximum(np.abs(Pn).max(axis=(0, 1)), 1e-300)
         rho = d / np.where(last_d > 0.0, last_d, 1.0)  # used only where last_d > 0
         ok = (d < 1e-15) | ((last_d > 0.0) & (rho < 1.0) & (d * rho / np.where(rho < 1.0, 1.0 - rho, 1.0) < tol))
-        live = ~frozen
-        hits = np.where(live, np.where(ok, hits + 1, 0), hits)
-        last_d = np.where(live, d, last_d)
-        P = np.where(live, Pn, P)
-        now = live & (hits >= 3) & (t > 0)
+        live_b = ~frozen
+        hits = np.where(live_b, np.where(ok, hits + 1, 0), hits)
+        last_d = np.where(live_b, d, last_d)
+        P = np.where(live_b, Pn, P)
+        now = live_b & (hits >= 3) & (t > 0)
         settle[now] = t
         frozen |= now
         t -= 1
@@ -196,7 +200,6 @@ def sampled_kernel(
         if got is None:
             return False
         Gi, F, Kk, Acl = got
-        K_out[: t + 1, :, 0, :] = Kk.T
         Gm, Km, Am = per_member(Gi), per_member(Kk), per_member(Acl)
         c = ak[: t + 1] - Km[None] * bk[: t + 1, None, :]  # (t+1, k, m): acc = a_k; acc -= K^T b_k
         vs = np.empty((t + 2, k, len(mem)))  # v' of the ticks t, ..., 0 (vs[j] = v_{j+1})
@@ -208,6 +211,10 @@ def sampled_kernel(
         g_out[: t + 1, mem, 0] = 0.0 + Gm * (_acc([Bm[r] * vn[:, r] for r in R]) + bk[: t + 1])
     elif got is None:
         return False
+    # group q's transient (ticks settle[q]..n_t-1) at rows start[q].., group after group, in tick order
+    start = np.concatenate([[0], np.cumsum(n_t - settle[:-1])]).astype(np.int64)
+    for tw, groups, gains_t in written:
+        K_out[start[groups] + tw - settle[groups], 0, :] = gains_t.T
     P0_out[:] = np.moveaxis(P, -1, 0)
     K_held[:, 0, :] = got[2].T
     return True
@@ -219,12 +226,24 @@ def _args(ns: dict[str, Any]) -> list[Any]:
     return [ns[n] for n in names.split()]
 
 
+def _gains(G_steady: FloatArray, G_tail: FloatArray, settle: np.ndarray, start: np.ndarray, k: int) -> FloatArray:
+    """Every block's gain (b, pb, kb) at tick k: its held one before its transient
+    (k < settle[j]), else its row start[j] + k - settle[j] of the transient gains."""
+    tail = k >= settle
+    if not tail.any():
+        return G_steady
+    gain = G_steady.copy()
+    gain[tail] = G_tail[start[tail] + k - settle[tail]]
+    return gain
+
+
 def predict_kernel(
     ad: FloatArray,
     bd: FloatArray,
     G_steady: FloatArray,
     G_tail: FloatArray,
-    k_steady: int,
+    settle: np.ndarray,
+    start: np.ndarray,
     g: FloatArray,
     T: FloatArray,
     T_inv: FloatArray,
@@ -243,7 +262,7 @@ def predict_kernel(
     K = g.shape[0]
     for j in range(n):
         k = min(k0 + j, K - 1)
-        gain = G_tail[k - k_steady] if k >= k_steady else G_steady  # (b, pb, kb)
+        gain = _gains(G_steady, G_tail, settle, start, k)  # (b, pb, kb)
         z = zs[j]
         acc = g[k].copy()
         for c in range(kb):
@@ -274,7 +293,8 @@ def modal_run(
     bd: FloatArray,
     G_steady: FloatArray,
     G_tail: FloatArray,
-    k_steady: int,
+    settle: np.ndarray,
+    start: np.ndarray,
     g: FloatArray,
     k0: int,
     j0: int,
@@ -292,7 +312,7 @@ def modal_run(
         if j == j0 and w_first.shape[0] > 0:
             ws[j] = w_first
         else:
-            gain = G_tail[k - k_steady] if k >= k_steady else G_steady
+            gain = _gains(G_steady, G_tail, settle, start, k)
             acc = g[k, :, 0].copy()
             for c in range(kb):
                 acc = acc + gain[:, 0, c] * z[:, c]

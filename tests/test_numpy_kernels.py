@@ -43,6 +43,7 @@ def _assert_plans_bit_equal(a: Plan, b: Plan) -> None:
     for axis, law in a.law.laws.items():
         other = b.law.laws[axis]
         assert law.k_steady == other.k_steady, axis
+        _assert_bit_equal(law.settle, other.settle, f"{axis}.settle")
         for name in ("G_steady", "G_tail", "g"):
             _assert_bit_equal(getattr(law, name), getattr(other, name), f"{axis}.{name}")
 
@@ -148,6 +149,7 @@ def test_shared_groups_and_several_references_are_bit_equal():
     _assert_bit_equal(P0, P0_t, "P0")
     for law, law_t in zip(laws, laws_t, strict=True):
         assert law.k_steady == law_t.k_steady
+        _assert_bit_equal(law.settle, law_t.settle, "settle")
         for name in ("G_steady", "G_tail", "g"):
             _assert_bit_equal(getattr(law, name), getattr(law_t, name), name)
 
