@@ -11,7 +11,10 @@
   :func:`set_param` (PARAM_SET -> PARAM_VALUE echo, verified), with the two encodings
   of integer parameters (ArduPilot: C cast; PX4: bytewise);
 * :func:`send_attitude_target`: one SET_ATTITUDE_TARGET (#82) with the checks of
-  docs/method.md §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE).
+  docs/method.md §7 (unit quaternion LOCAL_NED -> BODY_FRD, thrust 0..1, never THROTTLE_IGNORE);
+  :func:`attitude_target_packets`: a team's, checked together (the command tick's).
+  Both send :class:`AttitudeTargetPacket`, packed without pymavlink's message objects
+  into pymavlink's bytes.
 
 All coroutines run in the event loop that the link delivers to.
 """
@@ -20,18 +23,25 @@ from __future__ import annotations
 
 import asyncio
 import math
+import struct
 import time
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, TypedDict, Unpack
 
+import numpy as np
+
 from ..errors import GcsError
 from .link import Link, Received, SendBatch, mavlink
 from .paramcodec import ParamEncoding, decode_param_value, encode_param_value
+from .wire import frame_v2
 
 __all__ = [
     "ATTITUDE_TYPE_MASK_IGNORE_RATES",
+    "AttitudeTargetPacket",
+    "attitude_target_packets",
+    "check_attitude_target",
     "CommandError",
     "CommandRejected",
     "CommandResult",
@@ -437,6 +447,130 @@ async def set_param(
 
 
 # -- setpoints ------------------------------------------------------------------------------
+_SAT = mavlink.MAVLink_set_attitude_target_message
+_SAT_PAYLOAD = struct.Struct("<I4fffffBBB")
+"""SET_ATTITUDE_TARGET's payload in wire order: time_boot_ms, q[4], body roll, pitch and
+yaw rates, thrust, target system, target component, type_mask."""
+if _SAT_PAYLOAD.format != _SAT.unpacker.format:  # pragma: no cover - a changed dialect
+    raise ImportError(f"SET_ATTITUDE_TARGET layout {_SAT.unpacker.format} is not {_SAT_PAYLOAD.format}")
+_SAT_CRC_EXTRA = bytes((_SAT.crc_extra,))
+
+
+class AttitudeTargetPacket:
+    """One SET_ATTITUDE_TARGET to send, as its field values; quacks like a pymavlink
+    message for :meth:`Link.send` and :class:`SendBatch` (``target_system``,
+    ``get_type``, ``pack(mav)``).
+
+    :meth:`pack` writes pymavlink's bytes (``MAVLink_message.pack``: payload through
+    the message's struct, trailing zeros truncated, MAVLink 2 header, CRC with CRC_EXTRA)
+    without building its message, header and buffer objects (a few microseconds instead
+    of some 30); a signing link or a MAVLink 1 packet goes through pymavlink's message
+    (:meth:`message`), so those bytes are pymavlink's too. The fields are not checked
+    here: :func:`send_attitude_target` and :func:`attitude_target_packets` check them."""
+
+    __slots__ = ("body_rates", "q", "target_component", "target_system", "thrust", "time_boot_ms", "type_mask")
+
+    def __init__(
+        self,
+        time_boot_ms: int,
+        target_system: int,
+        target_component: int,
+        type_mask: int,
+        q: tuple[float, float, float, float],
+        body_rates: tuple[float, float, float],
+        thrust: float,
+    ) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.target_system = target_system
+        self.target_component = target_component
+        self.type_mask = type_mask
+        self.q = q
+        """(w, x, y, z), LOCAL_NED -> BODY_FRD."""
+        self.body_rates = body_rates
+        """(roll, pitch, yaw) rates, rad/s FRD."""
+        self.thrust = thrust
+        """Normalized thrust 0..1."""
+
+    def get_type(self) -> str:
+        """``"SET_ATTITUDE_TARGET"``."""
+        return "SET_ATTITUDE_TARGET"
+
+    def message(self) -> Any:
+        """The equivalent pymavlink message object."""
+        return _SAT(
+            self.time_boot_ms,
+            self.target_system,
+            self.target_component,
+            self.type_mask,
+            list(self.q),
+            *self.body_rates,
+            self.thrust,
+        )
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        """The packet with ``mav``'s sequence number and source ids: pymavlink's bytes."""
+        if force_mavlink1 or mav.signing.sign_outgoing or mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+            return bytes(self.message().pack(mav, force_mavlink1=force_mavlink1))
+        payload = _SAT_PAYLOAD.pack(
+            self.time_boot_ms,
+            *self.q,
+            *self.body_rates,
+            self.thrust,
+            self.target_system,
+            self.target_component,
+            self.type_mask,
+        )
+        return frame_v2(payload, 82, _SAT_CRC_EXTRA, mav.seq, mav.srcSystem, mav.srcComponent)
+
+
+def attitude_target_packets(
+    sysids: Sequence[int], q: np.ndarray, thrust: np.ndarray, time_boot_ms: int
+) -> list[AttitudeTargetPacket]:
+    """The SET_ATTITUDE_TARGET packets of a team's commands, checked together as
+    :func:`send_attitude_target` checks one: ``q`` (N, 4) unit quaternions (w, x, y, z)
+    LOCAL_NED -> BODY_FRD within 1e-3, ``thrust`` (N,) normalized in [0, 1], to
+    component 1 of ``sysids`` (N,), type_mask :data:`ATTITUDE_TYPE_MASK_IGNORE_RATES`,
+    all stamped ``time_boot_ms``. Raises ``ValueError`` naming the first bad vehicle
+    before any packet is made, so a tick sends all of its commands or none."""
+    q = np.asarray(q, dtype=float)
+    thrust = np.asarray(thrust, dtype=float)
+    n = len(sysids)
+    if q.shape != (n, 4) or thrust.shape != (n,):
+        raise ValueError(f"need q (N, 4) and thrust (N,) for N = {n} vehicles, got {q.shape} and {thrust.shape}")
+    finite = np.isfinite(q).all(axis=1)
+    norm = np.sqrt((q * q).sum(axis=1))
+    bad = ~finite | (np.abs(norm - 1.0) > 1e-3) | ~(np.isfinite(thrust) & (thrust >= 0.0) & (thrust <= 1.0))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        check_attitude_target(sysids[i], tuple(q[i].tolist()), float(thrust[i]))  # raises with the reason
+        raise AssertionError("unreachable: the vectorized and the scalar checks disagree")  # pragma: no cover
+    for sysid in sysids:
+        if not 1 <= sysid <= 255:
+            raise ValueError(f"bad target sysid={sysid} compid=1")
+    ms = int(time_boot_ms) & 0xFFFFFFFF
+    rates = (0.0, 0.0, 0.0)
+    mask = ATTITUDE_TYPE_MASK_IGNORE_RATES
+    return [
+        AttitudeTargetPacket(ms, int(s), 1, mask, (w, x, y, z), rates, t)
+        for s, (w, x, y, z), t in zip(sysids, q.tolist(), thrust.tolist(), strict=True)
+    ]
+
+
+def check_attitude_target(sysid: int, q: Sequence[float], thrust: float, type_mask: int = 7) -> None:
+    """Raise ``ValueError`` (naming vehicle ``sysid``) if ``q`` is no unit quaternion
+    within 1e-3 of 4 finite numbers, ``thrust`` is outside [0, 1] or ``type_mask`` sets
+    THROTTLE_IGNORE (64) or is out of range (the checks of :func:`send_attitude_target`)."""
+    if len(q) != 4 or not all(math.isfinite(c) for c in q):
+        raise ValueError(f"vehicle {sysid}: attitude quaternion must be 4 finite numbers, got {tuple(q)}")
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > 1e-3:
+        raise ValueError(f"vehicle {sysid}: attitude quaternion has norm {norm:.6f}, needs 1 within 1e-3")
+    if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+        raise ValueError(f"vehicle {sysid}: thrust must be in [0, 1], got {thrust}")
+    if type_mask & _THROTTLE_IGNORE or not 0 <= type_mask <= 255:
+        raise ValueError(f"vehicle {sysid}: type_mask {type_mask} is invalid or sets THROTTLE_IGNORE (64)")
+
+
 def send_attitude_target(
     link: Link,
     target: Target,
@@ -458,26 +592,16 @@ def send_attitude_target(
     queued there (sent when the batch is) and True is returned.
     """
     sysid, compid = _target(target)
-    if len(q) != 4 or not all(math.isfinite(c) for c in q):
-        raise ValueError(f"vehicle {sysid}: attitude quaternion must be 4 finite numbers, got {tuple(q)}")
-    norm = math.sqrt(sum(c * c for c in q))
-    if abs(norm - 1.0) > 1e-3:
-        raise ValueError(f"vehicle {sysid}: attitude quaternion has norm {norm:.6f}, needs 1 within 1e-3")
-    if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
-        raise ValueError(f"vehicle {sysid}: thrust must be in [0, 1], got {thrust}")
-    if type_mask & _THROTTLE_IGNORE or not 0 <= type_mask <= 255:
-        raise ValueError(f"vehicle {sysid}: type_mask {type_mask} is invalid or sets THROTTLE_IGNORE (64)")
+    check_attitude_target(sysid, q, thrust, type_mask)
     if len(body_rates) != 3:
         raise ValueError("body_rates needs (roll, pitch, yaw) rates")
-    msg = link.mav.set_attitude_target_encode(
+    msg = AttitudeTargetPacket(
         link.time_boot_ms() if time_boot_ms is None else int(time_boot_ms) & 0xFFFFFFFF,
         sysid,
         compid,
         type_mask,
-        [float(c) for c in q],
-        float(body_rates[0]),
-        float(body_rates[1]),
-        float(body_rates[2]),
+        (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        (float(body_rates[0]), float(body_rates[1]), float(body_rates[2])),
         float(thrust),
     )
     if batch is not None:

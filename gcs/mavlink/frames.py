@@ -41,6 +41,7 @@ Conversions:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, overload
 
@@ -60,6 +61,8 @@ __all__ = [
     "body_to_tilt",
     "body_to_tilt_scalar",
     "build_attitude_command",
+    "build_attitude_commands",
+    "CommandShape",
     "enu_to_ned",
     "euler_to_quaternion",
     "flu_to_frd",
@@ -499,3 +502,80 @@ def build_attitude_command(
         pitch=pitch,
         yaw_ned=yaw_ned,
     )
+
+
+@dataclass(frozen=True)
+class CommandShape:
+    """The per-vehicle constants that shape a team's attitude commands, arrays (N,):
+    gravity g (m/s^2) and mass (kg) of the model, the thrust map's hover thrust and
+    slope (m/s^2 per unit of normalized thrust) and tilt compensation, and the
+    protection's tilt (rad), yaw-rate (rad/s) and normalized thrust limits."""
+
+    g: FloatArray
+    mass: FloatArray
+    hover: FloatArray
+    slope: FloatArray
+    tilt_comp: np.ndarray
+    max_tilt: FloatArray
+    max_yaw_rate: FloatArray
+    thrust_min: FloatArray
+    thrust_max: FloatArray
+
+    @classmethod
+    def of(
+        cls, models: Sequence[VehicleModel], thrust_maps: Sequence[ThrustMap], limits: Sequence[ProtectionLimits]
+    ) -> CommandShape:
+        """The shape of a team from each vehicle's model, thrust map and protection limits."""
+
+        def a(values: list[float]) -> FloatArray:
+            return np.array(values, dtype=float)
+
+        return cls(
+            a([m.g for m in models]),
+            a([m.mass for m in models]),
+            a([tm.hover for tm in thrust_maps]),
+            a([tm.slope_value(m.g) for tm, m in zip(thrust_maps, models, strict=True)]),
+            np.array([tm.tilt_compensation for tm in thrust_maps], dtype=bool),
+            a([lim.max_tilt for lim in limits]),
+            a([lim.max_yaw_rate for lim in limits]),
+            a([lim.thrust_min for lim in limits]),
+            a([lim.thrust_max for lim in limits]),
+        )
+
+
+def build_attitude_commands(
+    u: FloatArray, yaw_demand_enu: FloatArray, current_yaw_enu: FloatArray, shape: CommandShape
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`build_attitude_command` for a team in one pass (the command tick's).
+
+    ``u`` (N, 4) model inputs (theta_d, phi_d rad, dF_d N, r_d rad/s, r_d unused),
+    ``yaw_demand_enu`` and ``current_yaw_enu`` (N,) rad ENU, ``shape`` the vehicles'
+    constants. Returns (q (N, 4) (w, x, y, z) LOCAL_NED -> BODY_FRD, thrust (N,)
+    normalized, roll (N,), pitch (N,) rad FRD, yaw_ned (N,) rad), with the same
+    steps, protection (roll and pitch clipped to +-max_tilt, thrust to its limits)
+    and NaN handling as :func:`build_attitude_command`, in the same floating-point
+    operations (the tilt compensation's cosines are numpy's, not :mod:`math`'s:
+    tests/test_frames.py holds the two within 1e-12)."""
+    arr = np.asarray(u, dtype=float)
+    n = shape.g.shape[0]
+    if arr.shape != (n, 4):
+        raise ValueError(f"u must have shape ({n}, 4) = (theta_d, phi_d, dF_d, r_d) per drone, got {arr.shape}")
+    tpd = np.where(np.isfinite(arr[:, :3]), arr[:, :3], 0.0)
+    theta_d, phi_d, dF = tpd[:, 0], tpd[:, 1], tpd[:, 2]
+    cur = np.asarray(current_yaw_enu, dtype=float)
+    dem = np.asarray(yaw_demand_enu, dtype=float)
+    dem_ok = np.isfinite(dem)
+    cur = np.where(np.isfinite(cur), cur, np.where(dem_ok, dem, 0.0))
+    dem = np.where(dem_ok, dem, cur)
+
+    roll, pitch = _tilt_to_body(theta_d, phi_d, np.cos(cur), np.sin(cur), shape.g)
+    roll = np.clip(roll, -shape.max_tilt, shape.max_tilt)
+    pitch = np.clip(pitch, -shape.max_tilt, shape.max_tilt)
+
+    thrust = shape.hover + (dF / shape.mass) / shape.slope
+    thrust = np.where(shape.tilt_comp, thrust / (np.cos(roll) * np.cos(pitch)), thrust)
+    thrust = np.clip(thrust, shape.thrust_min, shape.thrust_max)
+
+    yaw_ned = math.pi - np.mod(math.pi - (math.pi / 2 - dem), _TWO_PI)  # yaw_enu_to_ned, (-pi, pi]
+    q = euler_to_quaternion(roll, pitch, yaw_ned)
+    return q, thrust, roll, pitch, yaw_ned

@@ -32,6 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from .dialect import mavlink
+from .wire import frame_v2
+
 TICK_NAME = "GCS_TICK"
 """``name`` of a mission tick's record."""
 
@@ -45,6 +48,13 @@ FLAG_STALE, FLAG_LOST, FLAG_LANDING = 1, 2, 4
 """Bits of the flags value."""
 
 _X, _U, _X_LAW = slice(2, 22), slice(22, 30), slice(30, 50)
+
+_DFA = mavlink.MAVLink_debug_float_array_message
+_RECORD = np.dtype([("time_usec", "<u8"), ("array_id", "<u2"), ("name", "S10"), ("data", "<f4", (58,))])
+"""DEBUG_FLOAT_ARRAY's payload in wire order (``<QH10s58f``, packed), one record per row."""
+if _RECORD.itemsize != _DFA.unpacker.size or _DFA.unpacker.format != "<QH10s58f":  # pragma: no cover
+    raise ImportError(f"DEBUG_FLOAT_ARRAY layout {_DFA.unpacker.format} is not <QH10s58f")
+_DFA_CRC_EXTRA = bytes((_DFA.crc_extra,))
 
 
 def _pairs(v: np.ndarray) -> np.ndarray:
@@ -64,22 +74,41 @@ def encode(
     mav: Any, name: str, tick: int, x: np.ndarray, x_law: np.ndarray, u: np.ndarray, flags: list[int], lead: int
 ) -> list[bytes]:
     """Packed records of one tick for every vehicle: ``x``, ``x_law`` (N, 10), ``u``
-    (N, 4), ``flags`` (N,), packed with the pymavlink encoder ``mav`` (its srcSystem the
+    (N, 4), ``flags`` (N,), packed for the pymavlink encoder ``mav`` (its srcSystem the
     station's, srcComponent :data:`TICK_COMPONENT`), each with the next number of
     ``mav.seq`` (advanced as pymavlink's ``send`` does; ``pack`` alone does not), so a
-    log reader counts no loss in the records' own sequence."""
-    data = np.zeros((x.shape[0], 58), dtype=np.float32)
+    log reader counts no loss in the records' own sequence.
+
+    The bytes are pymavlink's (``debug_float_array_encode(...).pack(mav)``, which a
+    signing ``mav`` still runs), framed here from one structured array holding all the
+    payloads instead of a message object per record."""
+    n = x.shape[0]
+    rec = np.zeros(n, dtype=_RECORD)
+    data = rec["data"]  # (N, 58) float32, a view
     data[:, 0] = flags
     data[:, 1] = lead
     data[:, _X] = _pairs(np.asarray(x, dtype=np.float64))
     if lead:
         data[:, _X_LAW] = _pairs(np.asarray(x_law, dtype=np.float64))
     data[:, _U] = _pairs(np.nan_to_num(np.asarray(u, dtype=np.float64)))
-    nm = name.encode()
-    out = []
-    for i in range(x.shape[0]):
-        out.append(mav.debug_float_array_encode(int(tick), nm, i + 1, data[i].tolist()).pack(mav))
-        mav.seq = (mav.seq + 1) % 256
+    if mav.signing.sign_outgoing:
+        nm = name.encode()
+        out = []
+        for i in range(n):
+            out.append(mav.debug_float_array_encode(int(tick), nm, i + 1, data[i].tolist()).pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+        return out
+    rec["time_usec"] = int(tick)
+    rec["array_id"] = np.arange(1, n + 1)
+    rec["name"] = name.encode()
+    buf = rec.tobytes()
+    size = _RECORD.itemsize
+    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+    out = [
+        frame_v2(buf[i * size : (i + 1) * size], _DFA.id, _DFA_CRC_EXTRA, (seq + i) % 256, sysid, compid)
+        for i in range(n)
+    ]
+    mav.seq = (seq + n) % 256
     return out
 
 

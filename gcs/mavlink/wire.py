@@ -7,7 +7,8 @@
 * MAVLink 1: magic :data:`MAGIC_V1`, a 6-byte header, the payload, the CRC.
 * The CRC is CRC-16/MCRF4XX (X.25) of the header without its magic byte, the payload and
   the message's CRC_EXTRA byte: :func:`mcrf4xx`, the routine pymavlink's own ``x25crc``
-  runs.
+  runs; :func:`frame_v2` frames a payload as pymavlink does (the fast packers of the
+  station's commands and tick records and of the mock's telemetry).
 """
 
 from __future__ import annotations
@@ -46,4 +47,17 @@ except ImportError:  # pragma: no cover - an older pymavlink: its own CRC class
         return int(c.crc)
 
 
-__all__ = ["HEADER_V1", "HEADER_V2", "MAGIC_V1", "MAGIC_V2", "SIGNATURE_LEN", "SIGNED", "mcrf4xx"]
+_CRC = struct.Struct("<H")
+
+
+def frame_v2(payload: bytes, msgid: int, crc_extra: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """An unsigned MAVLink 2 packet of the full ``payload`` (its trailing zero bytes are
+    truncated here, at least one byte kept), sequence number ``seq`` and source
+    ``sysid``/``compid``: the bytes pymavlink's ``MAVLink_message.pack`` writes.
+    ``crc_extra`` is the message's CRC_EXTRA as one byte."""
+    body = payload.rstrip(b"\x00") or payload[:1]
+    buf = HEADER_V2.pack(MAGIC_V2, len(body), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16) + body
+    return buf + _CRC.pack(mcrf4xx(crc_extra, mcrf4xx(buf[1:])))
+
+
+__all__ = ["HEADER_V1", "HEADER_V2", "MAGIC_V1", "MAGIC_V2", "SIGNATURE_LEN", "SIGNED", "frame_v2", "mcrf4xx"]

@@ -23,13 +23,14 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..lq import zoh
-from ..mavlink.commands import send_attitude_target
-from ..mavlink.frames import AttitudeCommand, build_attitude_command
+from ..mavlink.commands import attitude_target_packets
+from ..mavlink.frames import AttitudeCommand, CommandShape, build_attitude_commands
 from ..mavlink.link import Link, SendBatch
 from ..mavlink.profiles import AutopilotProfile
 from ..mavlink.telemetry import TelemetryUnavailable, VehicleTelemetry
@@ -452,22 +453,87 @@ class FleetVehicle:
         self, u: FloatArray, h: float, current_yaw: float, batch: SendBatch | None = None
     ) -> AttitudeCommand:
         """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it
-        (or queue it in ``batch``, the command tick's, sent when the tick's batch is).
-
-        The yaw-rate demand is integrated into the heading demand over the period h (s);
-        the protection clips roll, pitch and thrust inside :func:`build_attitude_command`.
-        """
-        r = float(u[3]) if math.isfinite(u[3]) else 0.0
-        r = max(-self.limits.max_yaw_rate, min(self.limits.max_yaw_rate, r))
-        self.yaw_demand += r * h
-        cmd = build_attitude_command(u, self.yaw_demand, current_yaw, self.model, self.thrust_map, self.limits)
-        send_attitude_target(self.link, self.sysid, cmd.q, cmd.thrust, batch=batch)
-        self.sent.append((time.monotonic(), np.nan_to_num(np.asarray(u, dtype=float))))
-        self.commands_sent += 1
-        self.last_command = cmd
-        return cmd
+        (or queue it in ``batch``, the command tick's, sent when the tick's batch is):
+        :func:`send_inputs` for this vehicle alone."""
+        return send_inputs([self], np.asarray(u, dtype=float)[None, :], h, [current_yaw], batch)[0]
 
     def send_level(self, current_yaw: float, batch: SendBatch | None = None) -> AttitudeCommand:
         """A level hover setpoint at the current heading (the PX4 lead-in before OFFBOARD)."""
         self.yaw_demand = current_yaw
         return self.send_input(np.zeros(4), 0.0, current_yaw, batch)
+
+
+class _ShapeCache:
+    """The :class:`CommandShape` of the last team sent to, rebuilt when any vehicle's
+    model, thrust map or limits object is another one (a thrust map replaced by one
+    with the hover read from the vehicle); the objects are held, so identity is safe."""
+
+    def __init__(self) -> None:
+        self._key: tuple[object, ...] = ()
+        self._shape: CommandShape | None = None
+
+    def get(self, vehicles: Sequence[FleetVehicle]) -> CommandShape:
+        key = tuple(o for v in vehicles for o in (v.model, v.thrust_map, v.limits))
+        old = self._key
+        if self._shape is None or len(key) != len(old) or any(a is not b for a, b in zip(key, old, strict=True)):
+            self._shape = CommandShape.of(
+                [v.model for v in vehicles], [v.thrust_map for v in vehicles], [v.limits for v in vehicles]
+            )
+            self._key = key
+        return self._shape
+
+
+_shapes = _ShapeCache()
+
+
+def send_inputs(
+    vehicles: Sequence[FleetVehicle],
+    u: FloatArray,
+    h: float,
+    current_yaw: Sequence[float] | FloatArray,
+    batch: SendBatch | None = None,
+) -> list[AttitudeCommand]:
+    """Turn the model inputs ``u`` (len(vehicles), 4) = (theta_d, phi_d, dF_d, r_d) per
+    vehicle into SET_ATTITUDE_TARGET commands and send them (or queue them in ``batch``,
+    the command tick's), in one vectorized pass for the team.
+
+    Per vehicle, the yaw-rate demand r_d (NaN: 0) is clipped to the protection's
+    largest yaw rate and integrated into its heading demand :attr:`FleetVehicle.yaw_demand`
+    over the period ``h`` (s); :func:`gcs.mavlink.frames.build_attitude_commands` rotates the
+    tilt demands into the measured heading ``current_yaw`` (rad ENU, (N,)) and applies the
+    inclination protection (roll, pitch and thrust clipped: no command leaves without it);
+    :func:`gcs.mavlink.commands.attitude_target_packets` checks and packs them (a bad one
+    raises ``ValueError`` before any is queued). Returns the commands sent, in order."""
+    if not vehicles:
+        return []
+    u = np.asarray(u, dtype=float)
+    shape = _shapes.get(vehicles)
+    r = np.clip(np.where(np.isfinite(u[:, 3]), u[:, 3], 0.0), -shape.max_yaw_rate, shape.max_yaw_rate)
+    dem = np.array([v.yaw_demand for v in vehicles], dtype=float) + r * h
+    q, thrust, roll, pitch, yaw_ned = build_attitude_commands(u, dem, np.asarray(current_yaw, dtype=float), shape)
+    packets = attitude_target_packets([v.sysid for v in vehicles], q, thrust, vehicles[0].link.time_boot_ms())
+    clean = np.nan_to_num(u)
+    cmds = []
+    for i, (v, pk, d, qi, t, ro, pi, y) in enumerate(
+        zip(
+            vehicles,
+            packets,
+            dem.tolist(),
+            q.tolist(),
+            thrust.tolist(),
+            roll.tolist(),
+            pitch.tolist(),
+            yaw_ned.tolist(),
+            strict=True,
+        )
+    ):
+        v.yaw_demand = d
+        if batch is not None:
+            batch.add(v.link, pk)
+        else:
+            v.link.send(pk)
+        v.sent.append((time.monotonic(), clean[i]))
+        v.commands_sent += 1
+        v.last_command = cmd = AttitudeCommand(q=(qi[0], qi[1], qi[2], qi[3]), thrust=t, roll=ro, pitch=pi, yaw_ned=y)
+        cmds.append(cmd)
+    return cmds

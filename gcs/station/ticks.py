@@ -27,6 +27,7 @@ from ..mavlink.link import LinkConfig, SendBatch, mavlink
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from .controller import ReplanEvent
+from .fleet import send_inputs
 from .journal import FlightJournal
 from .options import FlightOptions
 from .phases import ArmedFlight
@@ -277,10 +278,10 @@ class TickLoop:
         u = ctl.command(k + lead, x_law)
         if u_eq is not None:
             u = u + u_eq
-        for v in self._vehicles:
-            if v.landing:
-                continue
-            v.send_input(u[v.index], plan.h, x[v.index, 8], batch)
+        flying = [v for v in self._vehicles if not v.landing]
+        if flying:  # one pass for the team: build, protect, check, pack (fleet.send_inputs)
+            rows = [v.index for v in flying]
+            send_inputs(flying, u[rows], plan.h, x[rows, 8], batch)
         self._u_last = u
         self._log_tick(tick_records.TICK_NAME, k, x, x_law, u)
         self._record.store(k, x, u, [v.lost or v.stale for v in self._vehicles])
