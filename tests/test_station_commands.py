@@ -252,3 +252,60 @@ def test_send_inputs_on_real_links_equals_the_per_vehicle_path():
         peer.close()
         for v in vs:
             v.link.close()
+
+
+def _advance_before(v: FleetVehicle, x: np.ndarray, t_from: float, t_to: float, uplink_s: float) -> np.ndarray:
+    """FleetVehicle.advance as it was before issue 14 (every remembered command's time computed)."""
+    grid = 0.0005
+    n_total = int(round((t_to - t_from) / grid))
+    if n_total <= 0:
+        return x
+    sent, u, pos = v.sent, np.zeros(4), 0
+    times = [(t + uplink_s - t_from) / grid for t, _ in sent]
+    i = 0
+    while i < len(sent) and times[i] <= 0:
+        u = sent[i][1]
+        i += 1
+    if i == 0 and sent:
+        u = sent[0][1]
+    for j in range(i, len(sent)):
+        step = min(int(round(times[j])), n_total)
+        if step > pos:
+            x = v._phi_gamma(step - pos, x, u)
+            pos = step
+        u = sent[j][1]
+        if pos >= n_total:
+            break
+    if pos < n_total:
+        x = v._phi_gamma(n_total - pos, x, u)
+    return x + v.drift(n_total * grid)
+
+
+def test_advance_scans_from_the_newest_command_with_the_same_result():
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    v = FleetVehicle(
+        0,
+        m.vehicles()[0],
+        Link("udpin:127.0.0.1:0"),
+        VehicleTelemetry(1),
+        m.vehicle_models()[0],
+        m.protection_limits()[0],
+        m.thrust_maps()[0],
+    )
+    try:
+        rng = np.random.default_rng(11)
+        for rep in range(300):
+            v.sent.clear()
+            n = int(rng.integers(0, 70))
+            t = np.cumsum(rng.uniform(0.0, 0.04, n)) if n else np.zeros(0)
+            for tj in t:
+                v.sent.append((float(tj), rng.normal(size=4) * 0.1))
+            v.disturbance = rng.normal(size=3) * 0.1 if rep % 2 else np.zeros(3)
+            end = float(t[-1]) if n else 0.0
+            t_from = end - float(rng.uniform(-0.1, 1.5))
+            t_to = t_from + float(rng.uniform(-0.01, 0.6))
+            x = rng.normal(size=10)
+            up = float(rng.uniform(0, 0.2))
+            assert np.array_equal(v.advance(x, t_from, t_to, up), _advance_before(v, x, t_from, t_to, up)), rep
+    finally:
+        v.link.close()

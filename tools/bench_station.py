@@ -36,6 +36,13 @@ station in its own process with one mock process per vehicle (the station's own
   the links' counters; the tlog's vehicle records as a cross-check) and commands/s;
 * the flight's outcome, TATD and the plan's compute time.
 
+    python tools/bench_station.py ticks [--ref REV | --ref-tree DIR] [--n 20 --rate 50]
+
+``ticks``: the command tick's per-vehicle work alone, no mocks (the station's own
+figure): the measurement's exact advance, the tick records, and the commands built,
+protected, packed, logged and sent, CPU per vehicle-tick, this checkout against a
+reference in alternating child processes.
+
 ``--profile`` samples the station process with py-spy (if installed) during the
 mission phase and adds where its time goes, per thread and per function. Writes
 ``station.json`` and ``station.md`` to ``--out``; each case's flight folder
@@ -632,6 +639,173 @@ def receive(args: argparse.Namespace) -> int:
         f"({parsers['ratio']:.1f}x).",
     ]
     (out / "receive.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+# --- ticks: the command tick's per-vehicle work alone ----------------------------------------
+
+
+def ticks_child(args: argparse.Namespace) -> int:
+    """The command tick's per-vehicle work in this process, with the source tree
+    ``--tree``: ``--n`` FleetVehicles of the study mission on real ``udpout`` links to one
+    UDP sink (drained by a thread), a tlog; at ``--rate`` Hz for ``--seconds`` s, each tick
+    (1) the delay-aware measurement's exact advance of every vehicle over 60 ms through its
+    remembered commands, (2) the tick records encoded and logged, (3) the commands built,
+    protected, packed, logged and sent as one SendBatch (the tree's team path,
+    ``fleet.send_inputs``, where it has one, else ``send_input`` per vehicle). Prints the
+    main thread's CPU per vehicle-tick of each part (JSON)."""
+    sys.path.insert(0, str(Path(args.tree).resolve()))
+    import numpy as np
+
+    import gcs
+    from gcs.mavlink import tick_records
+    from gcs.mavlink.link import Link, LinkConfig, SendBatch, mavlink
+    from gcs.mavlink.telemetry import VehicleTelemetry
+    from gcs.mavlink.tlog import TlogWriter
+    from gcs.station import fleet
+
+    n, rate, seconds = args.n, args.rate, args.seconds
+    h = 1.0 / rate
+    m = _team_mission(n, rate, 10.0)
+    out = Path(tempfile.mkdtemp(prefix="bench-ticks-"))
+    sink = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(0.2)
+    stop = threading.Event()
+
+    def drain() -> None:
+        while not stop.is_set():
+            try:
+                sink.recv(2048)
+            except OSError:
+                pass
+
+    th = threading.Thread(target=drain, daemon=True)
+    th.start()
+    tlog = TlogWriter(out / "ticks.tlog")
+    port = sink.getsockname()[1]
+    specs, models, limits, maps = m.vehicles(), m.vehicle_models(), m.protection_limits(), m.thrust_maps()
+    vs = [
+        fleet.FleetVehicle(
+            i,
+            specs[i],
+            Link(f"udpout:127.0.0.1:{port}", tlog=tlog),
+            VehicleTelemetry(specs[i].system_id),
+            models[i],
+            limits[i],
+            maps[i],
+        )
+        for i in range(n)
+    ]
+    mav = mavlink.MAVLink(None, srcSystem=LinkConfig().source_system, srcComponent=tick_records.TICK_COMPONENT)
+    rng = np.random.default_rng(1)
+    team = hasattr(fleet, "send_inputs")
+    parts = {"advance": 0.0, "records": 0.0, "commands": 0.0}
+    ticks = int(seconds * rate)
+    warm = int(rate)
+    x = rng.normal(size=(n, 10)) * 0.01
+    t_next = time.monotonic()
+    for k in range(warm + ticks):
+        t_next += h
+        time.sleep(max(0.0, t_next - time.monotonic()))
+        now = time.monotonic()
+        u = rng.normal(size=(n, 4)) * [0.05, 0.05, 0.1, 0.1]
+        yaw = x[:, 8]
+        c0 = time.thread_time()
+        for v in vs:
+            v.advance(x[v.index], now - 0.06, now, uplink_s=0.01)
+        c1 = time.thread_time()
+        flags = [0] * n
+        tlog.write_many([(pk, now) for pk in tick_records.encode(mav, tick_records.TICK_NAME, k, x, x, u, flags, 0)])
+        c2 = time.thread_time()
+        with SendBatch() as batch:
+            if team:
+                fleet.send_inputs(vs, u, h, yaw, batch)
+            else:
+                for v in vs:
+                    v.send_input(u[v.index], h, yaw[v.index], batch)
+        c3 = time.thread_time()
+        if k >= warm:
+            parts["advance"] += c1 - c0
+            parts["records"] += c2 - c1
+            parts["commands"] += c3 - c2
+    stop.set()
+    th.join()
+    sent = sum(v.commands_sent for v in vs)
+    for v in vs:
+        v.link.close()
+    sink.close()
+    tlog.close()
+    import shutil
+
+    shutil.rmtree(out, ignore_errors=True)
+    vt = ticks * n
+    res = {f"{key}_us": 1e6 * val / vt for key, val in parts.items()}
+    res.update(
+        tree=str(Path(gcs.__file__).resolve().parents[1]),
+        team_path=team,
+        n=n,
+        rate_hz=rate,
+        vehicle_ticks=vt,
+        commands_sent=sent,
+        total_us=sum(res.values()),
+    )
+    print(json.dumps(res))
+    return 0
+
+
+def ticks_bench(args: argparse.Namespace) -> int:
+    """``ticks``: the command tick's per-vehicle work of this checkout and of ``--ref`` /
+    ``--ref-tree`` (alternating child processes, medians; no mocks)."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    trees = [("this checkout", ROOT)]
+    tmp = tempfile.TemporaryDirectory(prefix="bench-ref-")
+    if args.ref_tree:
+        trees.append((f"ref {args.ref_tree}", Path(args.ref_tree)))
+    elif args.ref:
+        trees.append((f"ref {args.ref}", extract_revision(args.ref, Path(tmp.name))))
+    runs: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    keys = ("advance_us", "records_us", "commands_us", "total_us")
+    try:
+        for _ in range(args.repeat):
+            for name, tree in trees:
+                cmd = [sys.executable, str(Path(__file__).resolve()), "_ticks", "--tree", str(tree)]
+                cmd += ["--n", str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds)]
+                p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
+                if p.returncode != 0:
+                    raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
+                r = json.loads(p.stdout.strip().splitlines()[-1])
+                r["load_avg"] = os.getloadavg()[0]
+                runs[name].append(r)
+                print(
+                    f"ticks: {name}: "
+                    + ", ".join(f"{key} {r[key]:.1f}" for key in keys)
+                    + f" (load {r['load_avg']:.1f})",
+                    flush=True,
+                )
+    finally:
+        tmp.cleanup()
+    summary = {name: {key: stats([r[key] for r in rs]) for key in keys} for name, rs in runs.items()}
+    (out / "ticks.json").write_text(
+        json.dumps({"n": args.n, "rate_hz": args.rate, "runs": runs, "summary": summary}, indent=2) + "\n"
+    )
+    lines = [
+        f"Command tick, {args.n} vehicles at {args.rate:g} Hz, median of {args.repeat} x {args.seconds:g} s, "
+        "main-thread CPU per vehicle-tick, us (min-max):",
+        "",
+        "| tree | advance (measurement) | tick records | commands (build, protect, pack, log, send) | total |",
+        "|---|---|---|---|---|",
+    ]
+    for name, sm in summary.items():
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{sm[k]['median']:.1f} ({sm[k]['min']:.1f}-{sm[k]['max']:.1f})" for k in keys)
+            + " |"
+        )
+    (out / "ticks.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
@@ -1239,6 +1413,19 @@ def main() -> int:
     rcc.add_argument("--n", type=int, required=True)
     rcc.add_argument("--rate", type=float, required=True)
     rcc.add_argument("--seconds", type=float, required=True)
+    tk = sub.add_parser("ticks", help="CPU per vehicle-tick of the command tick's work (and of --ref), no mocks")
+    tk.add_argument("--n", type=int, default=20, help="vehicles")
+    tk.add_argument("--rate", type=float, default=50.0, help="command rate, Hz")
+    tk.add_argument("--seconds", type=float, default=10.0, help="measured seconds per run")
+    tk.add_argument("--repeat", type=int, default=3, help="runs per tree")
+    tk.add_argument("--ref", help="git revision to compare against (extracted with git archive)")
+    tk.add_argument("--ref-tree", help="a source folder to compare against instead of --ref")
+    tk.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
+    tkc = sub.add_parser("_ticks")  # internal: one tick run, gcs imported from --tree
+    tkc.add_argument("--tree", required=True)
+    tkc.add_argument("--n", type=int, required=True)
+    tkc.add_argument("--rate", type=float, required=True)
+    tkc.add_argument("--seconds", type=float, required=True)
     fc = sub.add_parser("_fly")  # internal: one case in its own process
     fc.add_argument("--n", type=int, required=True)
     fc.add_argument("--rate", type=float, required=True)
@@ -1262,6 +1449,10 @@ def main() -> int:
         return receive(args)
     if args.cmd == "_receive":
         return receive_child(args)
+    if args.cmd == "ticks":
+        return ticks_bench(args)
+    if args.cmd == "_ticks":
+        return ticks_child(args)
     return 2
 
 

@@ -280,7 +280,7 @@ class FleetVehicle:
         tau = min(max(self.position_age(now, source), 0.0), max_age_s, ARRIVAL_ADVANCE_MAX_S)
         if tau > 0:
             A, b = self._ab
-            x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0)) + self.drift(tau)
+            x = self._drifted(x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0)), tau)
         return x
 
     def unbiased_velocity(self, x: FloatArray, t: float, tau_s: float) -> FloatArray:
@@ -386,7 +386,7 @@ class FleetVehicle:
             x = phi @ x
         for _, u in last:
             x = phi @ x + gam @ u
-        return x + self.drift(n * h)
+        return self._drifted(x, n * h)
 
     def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:
         """The state ``x`` at station time ``t_from`` carried exactly (ZOH) to ``t_to``
@@ -398,27 +398,38 @@ class FleetVehicle:
         if n_total <= 0:
             return x
         sent = self.sent
-        u = np.zeros(4)
+        # the commands acting after t_from, found from the newest back (sent is in time
+        # order, as send_inputs appends it; the history before them is not scanned)
+        later: list[tuple[float, FloatArray]] = []
+        u: FloatArray | None = None  # the command in force at t_from: the last one acting before it
+        for t, uj in reversed(sent):
+            tj = (t + uplink_s - t_from) / grid
+            if tj <= 0:
+                u = uj
+                break
+            later.append((tj, uj))
+        if u is None:  # none acted before t_from: the oldest is assumed; none sent: zero input
+            u = sent[0][1] if sent else np.zeros(4)
         pos = 0  # grid steps done
-        times = [(t + uplink_s - t_from) / grid for t, _ in sent]
-        # the command in force at t_from: the last one acting before it
-        i = 0
-        while i < len(sent) and times[i] <= 0:
-            u = sent[i][1]
-            i += 1
-        if i == 0 and sent:
-            u = sent[0][1]
-        for j in range(i, len(sent)):
-            step = min(int(round(times[j])), n_total)
+        for tj, uj in reversed(later):
+            step = min(int(round(tj)), n_total)
             if step > pos:
                 x = self._phi_gamma(step - pos, x, u)
                 pos = step
-            u = sent[j][1]
+            u = uj
             if pos >= n_total:
                 break
         if pos < n_total:
             x = self._phi_gamma(n_total - pos, x, u)
-        return x + self.drift(n_total * grid)
+        return self._drifted(x, n_total * grid)
+
+    def _drifted(self, x: FloatArray, T: float) -> FloatArray:
+        """``x + drift(T)``: ``x`` itself while no disturbance is estimated (the default,
+        ``disturbance_tau_s`` 0), without building the zero drift."""
+        d = self.disturbance
+        if not (d[0] or d[1] or d[2]):
+            return x
+        return x + self.drift(T)
 
     def drift(self, T: float) -> FloatArray:
         """What the estimated disturbance d (ENU m/s^2, :meth:`estimate_disturbance`)
@@ -459,8 +470,7 @@ class FleetVehicle:
 
     def send_level(self, current_yaw: float, batch: SendBatch | None = None) -> AttitudeCommand:
         """A level hover setpoint at the current heading (the PX4 lead-in before OFFBOARD)."""
-        self.yaw_demand = current_yaw
-        return self.send_input(np.zeros(4), 0.0, current_yaw, batch)
+        return send_levels([self], [current_yaw], batch)[0]
 
 
 class _ShapeCache:
@@ -537,3 +547,13 @@ def send_inputs(
         v.last_command = cmd = AttitudeCommand(q=(qi[0], qi[1], qi[2], qi[3]), thrust=t, roll=ro, pitch=pi, yaw_ned=y)
         cmds.append(cmd)
     return cmds
+
+
+def send_levels(
+    vehicles: Sequence[FleetVehicle], current_yaw: Sequence[float], batch: SendBatch | None = None
+) -> list[AttitudeCommand]:
+    """Level hover setpoints at each vehicle's current heading (rad ENU), its heading
+    demand set to it (the PX4 lead-in before OFFBOARD): :func:`send_inputs` of zero inputs."""
+    for v, yaw in zip(vehicles, current_yaw, strict=True):
+        v.yaw_demand = yaw
+    return send_inputs(vehicles, np.zeros((len(vehicles), 4)), 0.0, current_yaw, batch)

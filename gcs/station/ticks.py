@@ -27,7 +27,7 @@ from ..mavlink.link import LinkConfig, SendBatch, mavlink
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from .controller import ReplanEvent
-from .fleet import send_inputs
+from .fleet import send_inputs, send_levels
 from .journal import FlightJournal
 from .options import FlightOptions
 from .phases import ArmedFlight
@@ -214,9 +214,11 @@ class TickLoop:
                 # the tick's commands go out together: one tlog write, then the sends
                 with SendBatch() as batch:
                     if self._mode == "level":
+                        yaws = []
                         for v in self._vehicles:
                             att = v.telemetry.attitude
-                            v.send_level(math.pi / 2 - att.yaw if att is not None else v.yaw_demand, batch)
+                            yaws.append(math.pi / 2 - att.yaw if att is not None else v.yaw_demand)
+                        send_levels(self._vehicles, yaws, batch)
                     elif self._mode == "mission":
                         if self.mission_tick(now, batch):
                             self._done.set()
