@@ -25,7 +25,7 @@ from gcs.mavlink.commands import (
     send_command_long,
 )
 from gcs.mavlink.link import Link, LinkConfig, LinkError, mavlink, open_link
-from gcs.mavlink.router import Router
+from gcs.mavlink.router import PACE_SLOT_S, Router, paced_groups, send_paced
 
 
 def run(coro, timeout: float = 15.0):
@@ -83,6 +83,83 @@ def test_station_heartbeat_1hz_seen_by_peer_as_gcs():
             await router.stop()
             await link.aclose()
             peer.close()
+
+    run(main())
+
+
+def test_paced_groups_spread_sends_over_the_period_in_slots():
+    assert paced_groups(1, 1.0) == (1, 1.0)
+    assert paced_groups(5, 1.0) == (1, 0.2)  # one link per 0.2 s
+    assert paced_groups(100, 1.0) == (2, 0.02)  # 50 slots of 20 ms, two links each
+    assert paced_groups(50, 0.25) == (5, 0.25 / 12)  # 12 slots of >= 20 ms
+    assert paced_groups(3, 0.01) == (3, 0.01)  # a period shorter than a slot: one group
+    assert paced_groups(0, 1.0) == (1, 1.0)
+    for n in range(1, 300):
+        size, gap = paced_groups(n, 0.25)
+        groups = -(-n // size)
+        assert gap * groups <= 0.25 + 1e-12 and (gap >= PACE_SLOT_S or groups == 1)
+
+
+def test_paced_sends_keep_their_rate_when_the_loop_is_blocked():
+    """A loop blocked for 0.3 s at a time (as a busy station's is) delays the paced
+    groups but does not stretch the round: each of 40 items is still sent about once per
+    period, never more than a period plus the block apart."""
+
+    async def main():
+        sent: dict[int, list[float]] = {i: [] for i in range(40)}
+        loop = asyncio.get_running_loop()
+
+        def send(group):
+            for i in group:
+                sent[i].append(loop.time())
+
+        task = asyncio.ensure_future(send_paced(lambda: list(range(40)), 0.5, send))
+        t0 = loop.time()
+        while loop.time() - t0 < 3.0:
+            await asyncio.sleep(0.1)
+            time.sleep(0.3)  # the loop is blocked
+        task.cancel()
+        for i, times in sent.items():
+            gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+            assert len(times) >= 5, (i, times)  # 3 s at 0.5 s, some rounds late
+            assert max(gaps) < 0.5 + 0.3 + 0.15, (i, gaps)
+
+    run(main())
+
+
+def test_heartbeats_to_many_links_are_paced_across_the_second():
+    """Ten links (ten vehicles, one link each, as a dry run connects): every vehicle gets
+    the station's heartbeat at 1 Hz, and the ten go out spread over the second, not as one
+    burst that would hold the event loop when a command tick is due."""
+
+    async def main():
+        peers, links = [], []
+        for sysid in range(1, 11):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+            peers.append(Peer(f"udpin:127.0.0.1:{port}", sysid=sysid))
+            links.append(await open_link(f"udpout:127.0.0.1:{port}"))
+        router = Router()
+        for sysid, link in enumerate(links, start=1):
+            router.add_vehicle(link, sysid)
+        router.start()
+        try:
+            await until(
+                lambda: all(len(p.of_type("HEARTBEAT")) >= 3 for p in peers), timeout=4.5, what="3 heartbeats each"
+            )
+            for p in peers:
+                times = p.times_of("HEARTBEAT")
+                gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+                assert all(0.7 < g < 1.3 for g in gaps), gaps
+            firsts = sorted(p.times_of("HEARTBEAT")[0] for p in peers)
+            assert firsts[-1] - firsts[0] > 0.5, firsts  # spread: 0.1 s apart, link after link
+        finally:
+            await router.stop()
+            for link in links:
+                await link.aclose()
+            for p in peers:
+                p.close()
 
     run(main())
 

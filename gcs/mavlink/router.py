@@ -19,13 +19,17 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 from .geodesy import MissionOrigin
 from .link import Link, Received, Subscription, mavlink
 from .telemetry import VehicleTelemetry
 
-__all__ = ["Router", "UnknownSource"]
+__all__ = ["PACE_SLOT_S", "Router", "UnknownSource", "paced_groups", "send_paced"]
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +65,48 @@ class _Unknown:
         self.first_seen = rx.time
         self.last_type = self.first_type
         self.last_seen = rx.time
+
+
+PACE_SLOT_S = 0.02
+"""Periodic sends to many links (heartbeats, TIMESYNC requests) go out in groups at least
+this far apart (s), so that no burst of them, nor of the answers, holds the event loop
+when a command tick is due."""
+
+
+def paced_groups(n: int, period_s: float, slot_s: float = PACE_SLOT_S) -> tuple[int, float]:
+    """How to spread ``n`` sends, each due once per ``period_s`` s, over the period:
+    ``(group size, gap s)``, groups of at most ``size`` sends ``gap`` apart with
+    ``gap >= slot_s`` where the period allows it (one group, gap = period, otherwise)."""
+    if n <= 0 or period_s <= 0:
+        return 1, max(period_s, 0.0)
+    slots = max(1, min(n, int(period_s / slot_s)))
+    return -(-n // slots), period_s / slots
+
+
+async def send_paced(items: Callable[[], Sequence[T]], period_s: float, send: Callable[[Sequence[T]], object]) -> None:
+    """Call ``send`` on every one of ``items()`` once per ``period_s`` s, forever (until
+    cancelled), in the groups of :func:`paced_groups` spread over the period (``items``
+    is read again each period). A group whose time has passed goes out at the next
+    wake-up with the others due by then, so a busy loop delays a round but never
+    stretches it: each item is sent about once per period whatever the loop's delays."""
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    while True:
+        now_items = items()
+        size, gap = paced_groups(len(now_items), period_s)
+        n_groups = max(1, -(-len(now_items) // size))
+        j = 0
+        while j < n_groups:
+            now = loop.time()
+            while j < n_groups and t0 + j * gap <= now:
+                send(now_items[j * size : (j + 1) * size])
+                j += 1
+            if j < n_groups:
+                await asyncio.sleep(t0 + j * gap - loop.time())
+        t0 += period_s
+        if t0 < loop.time():  # a whole period behind (the loop was blocked): restart the clock
+            t0 = loop.time()
+        await asyncio.sleep(max(0.0, t0 - loop.time()))
 
 
 class Router:
@@ -185,10 +231,11 @@ class Router:
         return sorted(totals.items())
 
     # -- station heartbeat ------------------------------------------------------------------
-    def send_heartbeat(self) -> int:
-        """Send one station HEARTBEAT on every link now; return how many links took it."""
+    def send_heartbeat(self, links: Sequence[Link] | None = None) -> int:
+        """Send one station HEARTBEAT on every open link (or on each of ``links``) now;
+        return how many links took it."""
         n = 0
-        for link in self._links:
+        for link in self._links if links is None else links:
             if not link.is_open:
                 continue
             hb = link.mav.heartbeat_encode(
@@ -200,17 +247,9 @@ class Router:
         return n
 
     async def _heartbeat_loop(self) -> None:
-        loop = asyncio.get_running_loop()
-        period = 1.0 / self.heartbeat_hz
-        due = loop.time()
-        while True:
-            self.send_heartbeat()
-            due += period
-            delay = due - loop.time()
-            if delay < 0:  # fell behind (loop was blocked): do not burst, restart the clock
-                due = loop.time()
-                delay = 0.0
-            await asyncio.sleep(delay)
+        """Every link's heartbeat once per period, the links in paced groups
+        (:func:`send_paced`): with many links no burst of sends holds the loop."""
+        await send_paced(lambda: list(self._links), 1.0 / self.heartbeat_hz, self.send_heartbeat)
 
     def start(self) -> Router:
         """Start the heartbeat task in the running loop (idempotent)."""

@@ -5,13 +5,13 @@ for their heartbeats); and the TIMESYNC exchange that keeps their clocks mapped.
 
 from __future__ import annotations
 
-import asyncio
 import functools
 import logging
+from collections.abc import Sequence
 from typing import Any
 
 from ..mavlink.link import Link, LinkConfig, SendSequence, open_link
-from ..mavlink.router import Router
+from ..mavlink.router import Router, send_paced
 from ..mavlink.telemetry import VehicleTelemetry, send_timesync
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
@@ -88,14 +88,19 @@ def _setup_signing(mission: Mission, link: Link, link_id: int) -> Any:
 async def timesync(vehicles: list[FleetVehicle], period_s: float = TIMESYNC_PERIOD_S) -> None:
     """Ask every link's vehicles for their time (TIMESYNC) every ``period_s`` s until
     cancelled: the clock offsets that map time_boot_ms to station time
-    (:mod:`gcs.mavlink.timesync`)."""
+    (:mod:`gcs.mavlink.timesync`). The links are asked in paced groups
+    (:func:`gcs.mavlink.router.send_paced`), so that a hundred requests and their
+    answers do not arrive as one burst."""
     by_link: dict[int, tuple[Link, list[VehicleTelemetry]]] = {}
     for v in vehicles:
         by_link.setdefault(id(v.link), (v.link, []))[1].append(v.telemetry)
-    while True:
-        for link, tels in by_link.values():
+    links = list(by_link.values())
+
+    def ask(group: Sequence[tuple[Link, list[VehicleTelemetry]]]) -> None:
+        for link, tels in group:
             try:
                 send_timesync(link, tels)
             except Exception:  # timing is an aid: never let it take the flight down
                 log.exception("TIMESYNC send failed")
-        await asyncio.sleep(period_s)
+
+    await send_paced(lambda: links, period_s, ask)
