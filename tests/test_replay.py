@@ -32,6 +32,7 @@ from gcs.mavlink.telemetry import VehicleTelemetry
 from gcs.mission import load_mission
 from gcs.replay.decode import load_log
 from gcs.replay.framing import scan_bytes, scan_tlog
+from gcs.replay.plotting import PlotServer, draw_on_two_processes, run_jobs
 from gcs.replay.rerun import CommandShape, _wire, attitude_commands
 from gcs.replay.states import VehicleRef, VehicleTrack
 
@@ -152,6 +153,67 @@ def test_make_big_tlog_writes_a_log_that_replays_exactly(tmp_path: Path) -> None
     assert all(v["reproduced_share"] == 1.0 for v in rep["rerun"]["vehicles"])
     assert math.isfinite(rep["figures"]["team_cost"])
     assert os.path.getsize(out / "flight.tlog") == rep["log"]["bytes"]
+
+
+def test_batched_law_is_the_laws_own_bit_for_bit() -> None:
+    """The identification's batched law (many candidate teams at one tick, or a tick per
+    row, the terminal transient's own gains included) gives each team exactly
+    TeamLaw.inputs' value: a modal basis' vector-matrix product rounds otherwise than a
+    matrix product of many rows, and the identification's choices and its commands must
+    be those of the one-team evaluation."""
+    from gcs.planning import build_plan
+    from gcs.replay.rerun import LawAt, law_inputs
+
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    plan = build_plan(m, "closed")
+    law = plan.law
+    rng = np.random.default_rng(7)
+    k_tail = law.laws["x"].k_steady
+    ks = np.concatenate([rng.integers(0, k_tail, 40), np.arange(k_tail - 3, law.n_ticks + 2)])  # past the end too
+    X = plan.ref[np.clip(ks, 0, plan.n_ticks)] + rng.normal(scale=0.5, size=(ks.size, law.n, 10))
+    one = np.stack([law.inputs(int(k), x) for k, x in zip(ks, X, strict=True)])
+    assert np.array_equal(LawAt(law, ks)(X), one)
+    cands = np.stack([X, X[::-1] + 0.1], axis=1)  # (W, 2, N, 10): a tick per row, two teams each
+    many = LawAt(law, ks)(cands)
+    assert np.array_equal(many[:, 0], one)
+    assert np.array_equal(many[:, 1], np.stack([law.inputs(int(k), x) for k, x in zip(ks, cands[:, 1], strict=True)]))
+    k = int(ks[0])
+    assert np.array_equal(law_inputs(law, k, X), np.stack([law.inputs(k, x) for x in X]))
+
+
+def test_identification_by_windows_equals_tick_by_tick(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a log of another station (tools/make_big_tlog.py: no tick records, the timing
+    rule wrong on many ticks), the closed-loop identification by windows of ticks gives
+    the tick-by-tick identification bit for bit: samples, measured states, commands,
+    tick numbers, counts."""
+    from gcs.planning import build_plan
+    from gcs.replay import rerun
+    from gcs.replay.report import open_replay
+
+    out = tmp_path / "big"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "make_big_tlog.py"), "--out", str(out), "--loops", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    rp = open_replay(out / "flight.tlog")
+    assert rp.records is None
+    plan = build_plan(rp.mission, rp.strategy)
+
+    def run() -> rerun.Identification:
+        return rerun.identify_measurements(rp.ts, rp.cmds, plan, rp.mission, rp.strategy, None, rp.Ts)
+
+    fast = run()
+    monkeypatch.setattr(rerun, "_GIVE_UP_AFTER", 10**9)  # windows start after it: none
+    slow = run()
+    assert fast.matched == fast.checked == slow.matched == slow.checked == rp.ts.ticks.size
+    assert 0 < fast.matched_by_timing == slow.matched_by_timing < fast.checked  # the search was needed
+    assert fast.changed.sum() == slow.changed.sum() > 0
+    for name in ("raw", "x", "u", "ticks", "changed"):
+        assert np.array_equal(getattr(fast, name), getattr(slow, name), equal_nan=True), name
 
 
 def test_attitude_commands_equal_the_station_builder() -> None:
@@ -612,10 +674,6 @@ def test_flipped_byte_and_unknown_system(flights: dict[str, Path], tmp_path: Pat
 def test_report_plots_on_two_processes_and_the_parent_redraws_a_failed_child(tmp_path: Path) -> None:
     """write_report's plots: the child's files are written by the child; a drawing that fails
     in the child (here: one that refuses to run outside the parent) is drawn by the parent."""
-    import os
-
-    from gcs.replay.report import _draw_on_two_processes
-
     parent_pid = os.getpid()
 
     def write(p: Path) -> Path:
@@ -628,9 +686,71 @@ def test_report_plots_on_two_processes_and_the_parent_redraws_a_failed_child(tmp
         return write(p)
 
     a, b = tmp_path / "a.txt", tmp_path / "b.txt"
-    files = _draw_on_two_processes([("a", a, write)], [("b", b, write)])
+    files = draw_on_two_processes([("a", a, write)], [("b", b, write)])
     assert files == {"a": a, "b": b}
     assert a.read_text() == str(parent_pid) and b.read_text() != str(parent_pid)  # b drawn by the child
     c = tmp_path / "c.txt"
-    files = _draw_on_two_processes([], [("b", b, write), ("c", c, parent_only)])
+    files = draw_on_two_processes([], [("b", b, write), ("c", c, parent_only)])
     assert files["c"] == c and c.read_text() == str(parent_pid)  # the child failed on c: redrawn here
+
+
+def _write_pid(tag: str, p: Path) -> Path:
+    """A picklable drawing for the plot server: writes its process id and ``tag``."""
+    p.write_text(f"{os.getpid()} {tag}")
+    return p
+
+
+def _fail_outside(parent_pid: int, p: Path) -> Path:
+    """A drawing that only works in the process ``parent_pid``."""
+    if os.getpid() != parent_pid:
+        raise RuntimeError("not in the parent")
+    return _write_pid("parent", p)
+
+
+def test_plot_server_forked_early_draws_the_jobs_on_two_processes(tmp_path: Path) -> None:
+    """The plot server of gcs replay (forked before the log is read, matplotlib imported
+    there): the jobs it is sent are drawn by two processes other than this one; a server
+    that fails a job, or that gets a job it cannot unpickle, leaves every plot to the caller."""
+    me = os.getpid()
+    srv = PlotServer.start(preload=("gcs.sim.plots",))
+    assert srv is not None
+    jobs = [(k, tmp_path / f"{k}.txt", _write_pid, (k,)) for k in "abcd"]
+    assert srv.draw(jobs)
+    pids = {int((tmp_path / f"{k}.txt").read_text().split()[0]) for k in "abcd"}
+    assert len(pids) == 2 and me not in pids  # the server and its own child
+    assert srv.pid in pids
+    srv = PlotServer.start(preload=())
+    assert srv is not None
+    bad = [("e", tmp_path / "e.txt", _fail_outside, (me,))]
+    assert not srv.draw(bad)  # the server failed it: the caller draws
+    assert run_jobs(bad) == {"e": tmp_path / "e.txt"} and (tmp_path / "e.txt").read_text() == f"{me} parent"
+    srv = PlotServer.start(preload=())
+    assert srv is not None
+    assert not srv.draw([("f", tmp_path / "f.txt", lambda p: p, ())])  # a lambda does not pickle
+    srv.close()  # closing twice is harmless
+
+
+def test_replay_report_parent_does_not_import_matplotlib(flights: dict[str, Path], tmp_path: Path) -> None:
+    """gcs replay's report is drawn by its plot server: the command's own process never
+    imports matplotlib (half a second off its critical path), and every plot is there."""
+    code = (
+        "import sys, runpy\n"
+        "sys.argv = ['gcs', 'replay', sys.argv[1], '--out', sys.argv[2]]\n"
+        "try:\n"
+        "    runpy.run_module('gcs', run_name='__main__')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('MPL', 'matplotlib' in sys.modules)\n"
+    )
+    out = tmp_path / "r"
+    r = subprocess.run(
+        [sys.executable, "-c", code, str(flights["closed"] / "flight.tlog"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "MPL False" in r.stdout, r.stdout[-2000:]
+    for f in ("saturation.png", "xy_paths.png", "drone1_x.png", "drone1_x_start.png", "formation_error.png"):
+        assert (out / f).stat().st_size > 10_000, f

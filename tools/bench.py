@@ -3,7 +3,7 @@
 
     python tools/bench.py [--repeat 5] [--out runs/bench.json] [--large] [--no-naive] [--nash AXES]
                           [--sim [--sim-ref DIR]] [--cold [--cold-repeat 3] [--cold-ref DIR]]
-                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3]] [--only]
+                          [--replay TLOG [--replay-ref DIR] [--replay-repeat 3] [--replay-other TLOG2]] [--only]
                           [--large-ref DIR [--large-ref-repeat 3]]
 
 Each case runs ``--repeat`` times in this process (median, min, max in ms);
@@ -19,10 +19,11 @@ one with the cache filled. Wall times on a shared machine: medians, with CPU sec
 DIR (e.g. main's tree) in subprocesses, run after run (a ratio in the same conditions).
 ``--replay TLOG`` times
 ``gcs replay TLOG`` end to end in subprocesses (the report from the station's tick records,
-and with ``--ignore-tick-records`` as for a log of another station), with ``--replay-ref``
+and with ``--ignore-tick-records``; ``--replay-other TLOG2``: a log of another station, no tick
+records, e.g. tools/make_big_tlog.py's), with ``--replay-ref``
 the same commands of the gcs package in another tree run after run (a ratio in the same
-conditions); ``--only`` runs only the ``--replay`` and ``--large-ref`` cases. ``--nash x,heading`` compares the Nash
-solver with PyDiffGame on those axes
+conditions); ``--only`` runs only the ``--replay``, ``--large-ref``, ``--sim`` and ``--cold``
+cases. ``--nash x,heading`` compares the Nash solver with PyDiffGame on those axes
 (tools/ref_pydiffgame.py; ``pip install '.[bench]'``). The last table sets every
 figure beside its target (issue 5).
 """
@@ -130,11 +131,15 @@ if warm is not None:
     warm.wait()
 plan = build_plan(m)
 predict(plan, 0, plan.ref[0], 10, True)
-print(time.perf_counter() - t1)
+print(time.perf_counter() - t1, flush=True)
+if warm is not None and warm.child is not None:
+    warm.child.wait()  # the child filling the cache ends before the next run starts
 """
 """The first plan and prediction of a process (waypoints mission), after loading the
 mission (the planner's imports included), with argument ``warmup`` after :mod:`gcs.warmup`
-(as ``gcs fly`` and ``gcs sim`` start it)."""
+(as ``gcs fly`` and ``gcs sim`` start it: with an empty cache the numpy twins plan while a
+child process compiles the kernels; the process waits for that child after printing, so
+that it never overlaps the next run)."""
 
 
 LARGE_CHILD = """
@@ -253,6 +258,7 @@ def _targets(rows: list[dict], figures: dict) -> None:
         ("first plan, empty numba cache (warm-up), s", figures.get("first_plan_s_empty_warm-up"), 3.0, "<="),
         ("gcs replay, tick records, ms", find("gcs replay (tick records)"), 5000.0, "<="),
         ("gcs replay, --ignore-tick-records, ms", find("gcs replay (--ignore-tick-records)"), 10000.0, "<="),
+        ("gcs replay, another station's log, ms", find("gcs replay (another station's log)"), 10000.0, "<="),
         ("N=100 peak traced memory, MiB", figures.get("peak_traced_mib_N100"), 1024.0, "<="),
     ]
     print(f"\n{'figure':<48} {'measured':>12} {'target':>10}  met")
@@ -297,20 +303,30 @@ def bench_large_ref(ref_tree: Path, repeat: int, add, figures: dict) -> None:
 
 
 def bench_replay(
-    tlog: Path, ref_tree: Path | None, repeat: int, add, figures: dict, which: list[str] | None = None
+    tlog: Path,
+    ref_tree: Path | None,
+    repeat: int,
+    add,
+    figures: dict,
+    which: list[str] | None = None,
+    other: Path | None = None,
 ) -> None:
     """``gcs replay TLOG`` end to end (a subprocess each: imports, reading, states,
     identification, report and plots), from the station's tick records and with
-    ``--ignore-tick-records``; this tree and ``ref_tree`` run after run. Adds the cases, the
-    report's own stage timings (metrics.json ``timings_s``) and the ratios to ``figures``."""
+    ``--ignore-tick-records``, and ``gcs replay OTHER`` (``other``: a log of another
+    station, no tick records, e.g. tools/make_big_tlog.py's: every tick's measurement
+    identified from the commands); this tree and ``ref_tree`` run after run. Adds the
+    cases, the report's own stage timings (metrics.json ``timings_s``) and the ratios to
+    ``figures``."""
     trees = [("", ROOT)] + ([(" reference tree", ref_tree)] if ref_tree else [])
     modes = [
         m
         for m, key in (
-            (("tick records", []), "records"),
-            (("--ignore-tick-records", ["--ignore-tick-records"]), "identify"),
+            (("tick records", tlog, []), "records"),
+            (("--ignore-tick-records", tlog, ["--ignore-tick-records"]), "identify"),
+            (("another station's log", other, []), "other"),
         )
-        if which is None or key in which
+        if (which is None or key in which) and m[1] is not None
     ]
     runs: dict[str, list[dict]] = {}
     stages: dict[str, list[dict]] = {}
@@ -318,11 +334,11 @@ def bench_replay(
         for _, cwd in trees:  # once unmeasured: each tree's numba cache filled
             timed_subprocess([sys.executable, "-m", "gcs", "replay", str(tlog), "--out", tmp], 1, cwd=cwd)
         for _ in range(repeat):
-            for mode, extra in modes:
+            for mode, log, extra in modes:
                 for label, cwd in trees:
                     out = Path(tmp) / "report"
                     r = timed_subprocess(
-                        [sys.executable, "-m", "gcs", "replay", str(tlog), "--out", str(out)] + extra, 1, cwd=cwd
+                        [sys.executable, "-m", "gcs", "replay", str(log), "--out", str(out)] + extra, 1, cwd=cwd
                     )
                     key = f"gcs replay ({mode}){label}"
                     runs.setdefault(key, []).append(r)
@@ -344,12 +360,91 @@ def bench_replay(
             stages_s=st,
         )
     if ref_tree:
-        for mode, _ in modes:
-            figures[f"ratio_replay_{mode.strip('-').replace(' ', '_').replace('-', '_')}_reference_over_this"] = (
-                statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"])
-                / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"])
-            )
+        for mode, _, _ in modes:
+            key = "".join(c if c.isalnum() else "_" for c in mode.strip("-")).replace("__", "_")
+            figures[f"ratio_replay_{key}_reference_over_this"] = statistics.median(
+                r["median_ms"] for r in runs[f"gcs replay ({mode}) reference tree"]
+            ) / statistics.median(r["median_ms"] for r in runs[f"gcs replay ({mode})"])
     figures["replay_log"] = {"path": str(tlog), "bytes": tlog.stat().st_size}
+    if other is not None:
+        figures["replay_other_log"] = {"path": str(other), "bytes": other.stat().st_size}
+
+
+def bench_sim_cold(args, add, figures: dict) -> None:
+    """``--sim`` (``gcs sim`` of this tree and of ``--sim-ref``, run after run) and ``--cold``
+    (the first plan of a fresh install against one with the cache filled, and ``--cold-ref``)."""
+    if args.sim:  # this tree and, with --sim-ref, another one, run after run
+        gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
+        trees = [("", ROOT)] + ([(" reference tree", Path(args.sim_ref).resolve())] if args.sim_ref else [])
+        sims: dict[str, list[dict]] = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            for _label, cwd in trees:  # once unmeasured: each tree's numba cache filled
+                # byte-compiled as an installed package is (with PYTHONDONTWRITEBYTECODE=1 a
+                # tree without .pyc files would compile its sources at every run)
+                subprocess.run([sys.executable, "-m", "compileall", "-q", "gcs"], cwd=cwd, check=True)
+                timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd)
+            for _ in range(max(3, args.repeat)):
+                for label, cwd in trees:
+                    sims.setdefault(label, []).append(timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd))
+        for label, rs in sims.items():
+            walls = [r["median_ms"] for r in rs]
+            r = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+            }
+            add(f"gcs sim missions/waypoints.yaml (subprocess, plots){label}", r, "wall; CPU of the children")
+        if args.sim_ref:
+            figures["ratio_sim_reference_over_this"] = statistics.median(
+                r["median_ms"] for r in sims[" reference tree"]
+            ) / statistics.median(r["median_ms"] for r in sims[""])
+        r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
+        add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
+
+    if args.cold:  # alternating runs with and without the warm-up, each cold one with an empty cache
+        timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1)  # fill the tree's own cache ("filled")
+        first: dict[str, list[float]] = {}
+        res: dict[str, list[dict]] = {}
+        for _ in range(args.cold_repeat):
+            for cache in ("empty", "filled"):
+                for how in ("warm-up", "lazy"):
+                    cmd = [sys.executable, "-c", FIRST_PLAN] + (["warmup"] if how == "warm-up" else [])
+                    r = timed_subprocess(cmd, 1, fresh_cache=cache == "empty")
+                    first.setdefault(f"{cache} {how}", []).append(float(r["_out"].split()[-1]))
+                    res.setdefault(f"{cache} {how}", []).append(r)
+            if args.cold_ref:  # another tree (e.g. main before the change), lazy, empty cache
+                ref = Path(args.cold_ref).resolve()  # python -c imports gcs from its working folder
+                r = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True, cwd=ref)
+                first.setdefault("empty lazy reference tree", []).append(float(r["_out"].split()[-1]))
+                res.setdefault("empty lazy reference tree", []).append(r)
+        for key, vals in first.items():
+            rs = res[key]
+            walls = [r["median_ms"] for r in rs]
+            r = {
+                "median_ms": statistics.median(walls),
+                "min_ms": min(walls),
+                "max_ms": max(walls),
+                "runs": len(rs),
+                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
+            }
+            add(
+                f"first plan + predict, numba cache {key} (process)",
+                r,
+                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})",
+            )
+            figures[f"first_plan_s_{key.replace(' ', '_')}"] = statistics.median(vals)
+        figures["ratio_first_plan_cold_lazy_over_warmup"] = (
+            figures["first_plan_s_empty_lazy"] / figures["first_plan_s_empty_warm-up"]
+        )
+        if args.cold_ref:
+            figures["ratio_first_plan_cold_reference_over_warmup"] = (
+                figures["first_plan_s_empty_lazy_reference_tree"] / figures["first_plan_s_empty_warm-up"]
+            )
+        figures["ratio_first_plan_cold_over_filled_warmup"] = (
+            figures["first_plan_s_empty_warm-up"] / figures["first_plan_s_filled_warm-up"]
+        )
 
 
 def main() -> None:
@@ -391,10 +486,18 @@ def main() -> None:
     ap.add_argument("--replay-repeat", type=int, default=3, help="runs of each --replay case")
     ap.add_argument(
         "--replay-modes",
-        default="records,identify",
-        help="with --replay: records (the station's tick records), identify (--ignore-tick-records)",
+        default="records,identify,other",
+        help="with --replay: records (the station's tick records), identify (--ignore-tick-records), "
+        "other (the --replay-other log)",
     )
-    ap.add_argument("--only", action="store_true", help="only the --replay and --large-ref cases")
+    ap.add_argument(
+        "--replay-other",
+        default="",
+        metavar="TLOG",
+        help="with --replay: also time gcs replay of this log of another station (no tick records: "
+        "tools/make_big_tlog.py's), as the replay-modes' 'other'",
+    )
+    ap.add_argument("--only", action="store_true", help="only the --replay, --large-ref, --sim and --cold cases")
     args = ap.parse_args()
     rows: list[dict] = []
     figures: dict = {"machine": platform.platform(), "python": platform.python_version(), "cases": rows}
@@ -416,10 +519,12 @@ def main() -> None:
             add,
             figures,
             args.replay_modes.split(","),
+            Path(args.replay_other).resolve() if args.replay_other else None,
         )
     if args.only:
         if args.large_ref:
             bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
+        bench_sim_cold(args, add, figures)
         _targets(rows, figures)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(figures, indent=2))
@@ -595,75 +700,7 @@ def main() -> None:
     if args.large_ref:
         bench_large_ref(Path(args.large_ref).resolve(), args.large_ref_repeat, add, figures)
 
-    if args.sim:  # this tree and, with --sim-ref, another one, run after run
-        gcs_cli = [sys.executable, "-m", "gcs", "sim", "missions/waypoints.yaml"]
-        trees = [("", ROOT)] + ([(" reference tree", Path(args.sim_ref).resolve())] if args.sim_ref else [])
-        sims: dict[str, list[dict]] = {}
-        with tempfile.TemporaryDirectory() as tmp:
-            for _label, cwd in trees:  # once unmeasured: each tree's numba cache filled
-                timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd)
-            for _ in range(max(3, args.repeat)):
-                for label, cwd in trees:
-                    sims.setdefault(label, []).append(timed_subprocess(gcs_cli + ["--out", tmp], 1, cwd=cwd))
-        for label, rs in sims.items():
-            walls = [r["median_ms"] for r in rs]
-            r = {
-                "median_ms": statistics.median(walls),
-                "min_ms": min(walls),
-                "max_ms": max(walls),
-                "runs": len(rs),
-                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
-            }
-            add(f"gcs sim missions/waypoints.yaml (subprocess, plots){label}", r, "wall; CPU of the children")
-        if args.sim_ref:
-            figures["ratio_sim_reference_over_this"] = statistics.median(
-                r["median_ms"] for r in sims[" reference tree"]
-            ) / statistics.median(r["median_ms"] for r in sims[""])
-        r = timed_subprocess([sys.executable, "-c", "import gcs.cli.main"], max(3, args.repeat))
-        add("reference: python -c 'import gcs.cli.main' (subprocess)", r)
-
-    if args.cold:  # alternating runs with and without the warm-up, each cold one with an empty cache
-        timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1)  # fill the tree's own cache ("filled")
-        first: dict[str, list[float]] = {}
-        res: dict[str, list[dict]] = {}
-        for _ in range(args.cold_repeat):
-            for cache in ("empty", "filled"):
-                for how in ("warm-up", "lazy"):
-                    cmd = [sys.executable, "-c", FIRST_PLAN] + (["warmup"] if how == "warm-up" else [])
-                    r = timed_subprocess(cmd, 1, fresh_cache=cache == "empty")
-                    first.setdefault(f"{cache} {how}", []).append(float(r["_out"].split()[-1]))
-                    res.setdefault(f"{cache} {how}", []).append(r)
-            if args.cold_ref:  # another tree (e.g. main before the change), lazy, empty cache
-                ref = Path(args.cold_ref).resolve()  # python -c imports gcs from its working folder
-                r = timed_subprocess([sys.executable, "-c", FIRST_PLAN], 1, fresh_cache=True, cwd=ref)
-                first.setdefault("empty lazy reference tree", []).append(float(r["_out"].split()[-1]))
-                res.setdefault("empty lazy reference tree", []).append(r)
-        for key, vals in first.items():
-            rs = res[key]
-            walls = [r["median_ms"] for r in rs]
-            r = {
-                "median_ms": statistics.median(walls),
-                "min_ms": min(walls),
-                "max_ms": max(walls),
-                "runs": len(rs),
-                "cpu_median_ms": statistics.median(r["cpu_median_ms"] for r in rs),
-            }
-            add(
-                f"first plan + predict, numba cache {key} (process)",
-                r,
-                f"plan+predict {statistics.median(vals):.2f} s after the mission (median of {len(vals)})",
-            )
-            figures[f"first_plan_s_{key.replace(' ', '_')}"] = statistics.median(vals)
-        figures["ratio_first_plan_cold_lazy_over_warmup"] = (
-            figures["first_plan_s_empty_lazy"] / figures["first_plan_s_empty_warm-up"]
-        )
-        if args.cold_ref:
-            figures["ratio_first_plan_cold_reference_over_warmup"] = (
-                figures["first_plan_s_empty_lazy_reference_tree"] / figures["first_plan_s_empty_warm-up"]
-            )
-        figures["ratio_first_plan_cold_over_filled_warmup"] = (
-            figures["first_plan_s_empty_warm-up"] / figures["first_plan_s_filled_warm-up"]
-        )
+    bench_sim_cold(args, add, figures)
 
     _targets(rows, figures)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

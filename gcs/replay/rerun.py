@@ -39,12 +39,15 @@ from typing import Any
 
 import numpy as np
 
+from ..law import TeamLaw
 from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
 from ..mission import STRATEGIES, Mission, Strategy as StrategyName
+from ..modal import ModalBasis
+from ..model import AXES, AXIS_INPUT, N_INPUTS, axis_slice
 from ..planning import build_plan
 from ..station.controller import FlightController
 from ..strategy import Plan, predict
-from .states import Advance, CommandLog, TickStates
+from .states import Advance, CommandLog, TickStates, logged_inputs
 
 __all__ = [
     "CommandShape",
@@ -67,6 +70,15 @@ N_CANDIDATES = 6
 _DEPTHS = (N_CANDIDATES, 24)
 """Candidate depths tried in turn: 6 samples (120 ms at 50 Hz), then 24 (0.5 s) for a
 station whose event loop was blocked."""
+_WINDOW = 2048
+"""Most entries the closed-loop identification takes at once where the timing rule or the
+team's common instants reproduce the commands (``identify_measurements``' window)."""
+_WINDOW_MIN = 16
+"""Fewest: a window starts this long and doubles while it runs to its end."""
+_CHUNKS = ((0, 4), (4, 12), (12, 1 << 30))
+"""Columns of a window's common instants generated and tried in turn (newest first)."""
+_FIXED_POINT_ITERATIONS = 60
+"""Most iterations of a window's commands to their fixed point (else one by one)."""
 _GIVE_UP_AFTER = 50
 """Ticks after which the identification stops if fewer than half were reproduced."""
 _SPAN = 10
@@ -230,6 +242,68 @@ def _mismatch(pred: np.ndarray, logged: np.ndarray) -> np.ndarray:
     return np.nan_to_num(d.max(axis=-1), nan=0.0)
 
 
+def _inputs_from_blocks(basis: Any, w: np.ndarray) -> np.ndarray:
+    """``basis.inputs_from_blocks(w)`` for block inputs (..., b, pb) of many teams, each row
+    bit-equal to the one-team call: a modal basis' ``w @ T.T`` of one team is a
+    vector-matrix product, which rounds otherwise than a matrix product of many rows,
+    so many teams go through numpy's stacked vector-matrix product."""
+    if isinstance(basis, ModalBasis) and not basis.identity and w.ndim > 2:
+        return np.matmul(w[..., None, :, 0], basis.T.T)[..., 0, :]
+    return basis.inputs_from_blocks(w)
+
+
+def law_inputs(law: TeamLaw, k: int, X: np.ndarray) -> np.ndarray:
+    """:meth:`gcs.law.TeamLaw.inputs` for many team states at once: unclipped inputs
+    (..., N, 4) at tick k for the states X (..., N, 10), each row bit-equal to the law's
+    own (the same products, summed in the same order; checked by the tests)."""
+    lead = X.shape[:-2]
+    flat = X.reshape(lead + (-1,))
+    u = np.empty(lead + (law.n, N_INPUTS))
+    for axis in AXES:
+        a = law.laws[axis]
+        kk = min(max(k, 0), a.n_ticks - 1)
+        z = a.basis.to_blocks(flat[..., axis_slice(axis, law.n)])
+        w = -(np.einsum("bpk,...bk->...bp", a.block_gain(kk), z) + a.g[kk])
+        u[..., AXIS_INPUT[axis]] = _inputs_from_blocks(a.basis, w)
+    return u
+
+
+class LawAt:
+    """:func:`law_inputs` with a tick per leading row: ``LawAt(law, ks)(X)`` gives the
+    unclipped inputs (W, ..., N, 4) for the states X (W, ..., N, 10), row w at tick
+    ``ks[w]``, each bit-equal to the law's own (the rows that share a gain go through one
+    product, as in :func:`law_inputs`: a per-row gain through einsum rounds otherwise).
+    The ticks' gains and feed-forwards are gathered once, for repeated calls."""
+
+    def __init__(self, law: TeamLaw, ks: np.ndarray) -> None:
+        self.law = law
+        self.axes = []
+        for axis in AXES:
+            a = law.laws[axis]
+            kk = np.clip(ks, 0, a.n_ticks - 1)
+            rows = np.flatnonzero(kk >= a.k_steady)  # the terminal transient: a gain per tick
+            self.axes.append(
+                (AXIS_INPUT[axis], axis_slice(axis, law.n), a, rows, a.G_tail[kk[rows] - a.k_steady], a.g[kk])
+            )
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        lead = X.shape[:-2]
+        mid = (1,) * (len(lead) - 1)
+        flat = X.reshape(lead + (-1,))
+        u = np.empty(lead + (self.law.n, N_INPUTS))
+        for j, sl, a, rows, G, g in self.axes:
+            z = a.basis.to_blocks(flat[..., sl])
+            Gz = np.einsum("bpk,...bk->...bp", a.G_steady, z)
+            if rows.size:  # each row's own gain, gathered (not broadcast: that rounds otherwise)
+                zt = z[rows]
+                c = int(np.prod(zt.shape[1:-2], dtype=np.int64))
+                zf = zt.reshape((-1,) + zt.shape[-2:])
+                Gz[rows] = np.einsum("wbpk,wbk->wbp", np.repeat(G, c, axis=0), zf).reshape(zt.shape[:-1] + G.shape[2:3])
+            w = -(Gz + g.reshape(g.shape[:1] + mid + g.shape[1:]))
+            u[..., j] = _inputs_from_blocks(a.basis, w)
+        return u
+
+
 class _TickModel:
     """Commands of one tick as a function of the measured team state, for the identification."""
 
@@ -237,8 +311,17 @@ class _TickModel:
         self.plan, self.shape, self.h, self.knows = plan, shape, h, knows_protection
 
     def closed(self, k: int, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
-        u = self.plan.command(k, X)
-        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[:, 8], self.shape)
+        """The wire command (..., N, 4) of the closed loop at tick k for the team states X
+        (..., N, 10): one team, or many candidates at once."""
+        u = self.plan.command(k, X) if X.ndim == 2 else self.plan.bounds.clip(law_inputs(self.plan.law, k, X))
+        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[..., 8], self.shape)
+        return _wire(q, T)
+
+    def closed_at(self, ks: np.ndarray, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
+        """:meth:`closed` with a tick per leading row: X (W, ..., N, 10) at ticks ``ks``
+        (W,), ``psi_prev`` broadcasting against X[..., 8]; returns (W, ..., N, 4)."""
+        u = self.plan.bounds.clip(LawAt(self.plan.law, ks)(X))
+        q, T, _ = attitude_commands(u, psi_prev + _yaw_step(u, self.shape, self.h), X[..., 8], self.shape)
         return _wire(q, T)
 
     def open_command(self, pred: Any, k: int, X: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
@@ -272,27 +355,97 @@ class _TickModel:
         return np.stack(out)
 
 
+_NEAR = 1e-13
+"""A batched error or score this close to a decision's threshold (MATCH_TOL, a running
+best, an improvement) is evaluated again one team at a time and decided on that. The
+batched evaluation is bit-equal row by row (:func:`law_inputs`), so this never changes a
+decision here; it keeps the search's choices the one-at-a-time search's with a numpy
+whose batched products round otherwise (scores are sums of five mismatches below 1:
+their rounding is some 1e-15)."""
+
+
+class _Many:
+    """An evaluator (team samples (N, 11) -> wire commands (N, 4)) that also takes a stack
+    of candidate teams (C, N, 11) -> (C, N, 4) in one call."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.fn = fn
+
+    def __call__(self, Y: np.ndarray) -> np.ndarray:
+        return self.fn(Y)
+
+
+class _Scores:
+    """Mismatches of candidate teams against ``logged``, batched where the evaluator can,
+    with the exact one-at-a-time values near every threshold (see :data:`_NEAR`)."""
+
+    def __init__(self, evaluate: Any, logged: np.ndarray, Ys: list[np.ndarray]) -> None:
+        self.evaluate, self.logged, self.Ys = evaluate, logged, Ys
+        self.E = _mismatch(evaluate(np.stack(Ys)), logged) if isinstance(evaluate, _Many) and Ys else None
+        self._exact: dict[int, np.ndarray] = {}
+
+    def exact(self, j: int) -> np.ndarray:
+        e = self._exact.get(j)
+        if e is None:
+            e = self._exact[j] = _mismatch(self.evaluate(self.Ys[j]), self.logged)
+        return e
+
+    def err(self, j: int) -> np.ndarray:
+        """Per-vehicle mismatch of candidate j, exact wherever it is near MATCH_TOL."""
+        if self.E is None:
+            return self.exact(j)
+        e = self.E[j]
+        return self.exact(j) if np.any(np.abs(e - MATCH_TOL) < _NEAR) else e
+
+    def uncertain_tie(self, i: int, j: int) -> bool:
+        """Whether candidates i and j, whose batched scores (nearly) tie, could be ordered
+        otherwise one at a time: not if they are the same team (the same rows, the same
+        bits) or if every mismatch of both is capped (each counts 1 exactly)."""
+        if self.E is None or np.array_equal(self.Ys[i], self.Ys[j]):
+            return False
+        return not (np.all(self.E[i] >= 1.0 + _NEAR) and np.all(self.E[j] >= 1.0 + _NEAR))
+
+    def near(self, j: int, sc: float, threshold: float) -> tuple[np.ndarray, float]:
+        """(err, score) of candidate j, exact if its score ``sc`` is near ``threshold``."""
+        if self.E is not None and abs(sc - threshold) < _NEAR:
+            e = self.exact(j)
+            return e, _score(e)
+        return self.err(j), sc
+
+
+def _score(e: np.ndarray) -> float:
+    """A candidate's score: the sum of its per-vehicle mismatches, each capped at 1."""
+    return float(np.sum(np.minimum(e, 1.0)))
+
+
 def _greedy(
     X: np.ndarray, cands: list[np.ndarray], evaluate: Any, logged: np.ndarray, passes: int = 3
 ) -> tuple[np.ndarray, bool]:
-    """Coordinate search over each vehicle's candidate states to reproduce ``logged``."""
+    """Coordinate search over each vehicle's candidate states to reproduce ``logged``:
+    each vehicle's candidates in turn, the first that improves the score taken. A
+    vehicle's candidates are evaluated in one batch (changing that vehicle leaves every
+    other candidate of it the same team), the decisions taken in order as one at a time."""
     X = X.copy()
     err = _mismatch(evaluate(X), logged)
     if np.all(err < MATCH_TOL):
         return X, True
-    score = float(np.sum(np.minimum(err, 1.0)))
+    score = _score(err)
     for _ in range(passes):
         improved = False
         for i, ci in enumerate(cands):
-            for c in ci:
-                if not np.all(np.isfinite(c)):
-                    continue
-                Y = X.copy()
-                Y[i] = c
-                e = _mismatch(evaluate(Y), logged)
-                sc = float(np.sum(np.minimum(e, 1.0)))
+            ok = [c for c in ci if np.all(np.isfinite(c))]
+            if not ok:
+                continue
+            Ys = np.repeat(X[None], len(ok), axis=0)
+            Ys[:, i] = np.stack(ok)
+            sc_of = _Scores(evaluate, logged, list(Ys))
+            for j in range(len(ok)):
+                e = sc_of.err(j)
+                e, sc = sc_of.near(j, _score(e), score - 1e-12)
                 if sc < score - 1e-12:
-                    X, score, err, improved = Y, sc, e, True
+                    X, score, err, improved = Ys[j].copy(), sc, e, True
                     if np.all(err < MATCH_TOL):
                         return X, True
         if not improved:
@@ -314,20 +467,23 @@ def _search(
     the whole team measured at one common instant (``common``, (T, N, 10), newest
     first; the station measures every vehicle at once); if none reproduces the
     commands, a per-vehicle coordinate search from the closest. Among several that do,
-    ``rank`` (state -> float, lower is better) chooses, else the first."""
+    ``rank`` (state -> float, lower is better) chooses, else the first. An evaluator
+    that takes many teams at once (:class:`_Many`) gets them in one batch."""
+    Ys = [Y for Y in (X, *extra, *common) if np.all(np.isfinite(Y))]
+    sc_of = _Scores(evaluate, logged, Ys)
     matched: list[np.ndarray] = []
-    best, best_sc = X, np.inf
-    for Y in (X, *extra, *common):
-        if not np.all(np.isfinite(Y)):
-            continue
-        e = _mismatch(evaluate(Y), logged)
-        sc = float(np.sum(np.minimum(e, 1.0)))
+    best, best_sc, best_j = X, np.inf, -1
+    for j, Y in enumerate(Ys):
+        e = sc_of.err(j)
+        sc = _score(e)
         if np.all(e < MATCH_TOL):
             if rank is None:
                 return Y.copy(), True
             matched.append(Y)
+        if best_j >= 0 and abs(sc - best_sc) < _NEAR and sc_of.uncertain_tie(j, best_j):
+            sc, best_sc = _score(sc_of.exact(j)), _score(sc_of.exact(best_j))
         if sc < best_sc:
-            best, best_sc = Y, sc
+            best, best_sc, best_j = Y, sc, j
     if matched:
         return min(matched, key=rank).copy(), True
     if not greedy:
@@ -359,6 +515,50 @@ def _common_time_states(
         ],
         axis=1,
     )
+
+
+def _distinct_newest(t: np.ndarray) -> np.ndarray:
+    """Each row's distinct values, newest (largest) first, NaN padded at the end (W, M)."""
+    s = -np.sort(-t, axis=1)  # descending; NaN last (negation is exact)
+    if s.shape[1] > 1:
+        dup = np.zeros(s.shape, dtype=bool)
+        dup[:, 1:] = s[:, 1:] == s[:, :-1]
+        s = -np.sort(-np.where(dup, np.nan, s), axis=1)
+    return s
+
+
+def _arrivals_many(tr: Any, cut: np.ndarray, t_max: np.ndarray, n: int) -> np.ndarray:
+    """:meth:`gcs.replay.states.VehicleTrack.arrivals` for many cuts at once: (W, n)
+    receive times, newest first, NaN padded."""
+    j = np.searchsorted(tr._tel_index, cut, side="left")
+    L = 6 * n
+    idx = j[:, None] - L + np.arange(L)[None, :]
+    ok = idx >= 0
+    t = np.where(ok, tr._tel_time[np.maximum(idx, 0)] if tr._tel_time.size else np.nan, np.nan)
+    t = np.where(t <= t_max[:, None], t, np.nan)
+    return _distinct_newest(t)[:, :n]
+
+
+def _common_times_many(ts: TickStates, fs: np.ndarray, extra_time: np.ndarray, depth: int) -> np.ndarray:
+    """The instants of :func:`_common_time_states` (``upto`` None) for the entries ``fs``
+    (W,) at once, with their ``extra_time`` (W,): (W, M) s since the epoch, newest first,
+    NaN where an entry has fewer."""
+    cut, t_max = ts.cut[fs], ts.burst_time[fs]
+    times = _distinct_newest(
+        np.concatenate([_arrivals_many(tr, cut, t_max, depth) for tr in ts.tracks] + [extra_time[:, None]], axis=1)
+    )
+    return times[:, : int(np.isfinite(times).sum(axis=1).max(initial=0))]
+
+
+def _common_states_at(ts: TickStates, fs: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The team's samples at the instants ``times`` (W, M) of the entries ``fs`` (W,), as
+    :func:`_common_time_states` samples them: (W, M, N, 11), NaN where a time is NaN."""
+    rows, cols = np.nonzero(np.isfinite(times))
+    out = np.full(times.shape + (len(ts.tracks), 11), np.nan)
+    cut = ts.cut[fs]
+    for i, tr in enumerate(ts.tracks):
+        out[rows, cols, i] = tr.state(cut[rows], times[rows, cols], ts.psi_center[fs[rows], i], True)[0]
+    return out
 
 
 def _candidates(
@@ -491,6 +691,112 @@ def identify_measurements(
             R[tgt] = Y
         return ok
 
+    def window(f0: int, guess: np.ndarray, size: int) -> int:
+        """Closed loop: identify the entries from ``f0`` on as :func:`resolve` does, many at
+        once (see the module docstring); returns how many were done (0: resolve ``f0``).
+
+        An entry is taken here only where resolve's answer is simple -- its tick number
+        not doubtful, and the timing rule's samples or, else, the first of the team's
+        common instants reproducing its commands -- and the window ends before the first
+        entry that is not. The measurement of entry f depends on the command U[f - 1],
+        computed from entry f - 1's samples: the window's commands are iterated from the
+        logged commands' inputs (``guess``) to a fixed point, U[f] = law(samples[f],
+        U[f - 1]) for every entry bit for bit, which is the sequential result; the
+        choices are then checked again with those exact commands."""
+        f1 = min(F, f0 + size)
+        fs = np.arange(f0, f1)
+        ks = ticks[fs].astype(np.int64)
+        prev = np.concatenate([ticks[f0 - 1 : f0], ts.ticks[f0 : f1 - 1]])
+        doubt = ks - prev != 1
+        nxt = ts.ticks[f0 + 1 : f1 + 1]
+        doubt[: nxt.size] |= nxt - ks[: nxt.size] != 1
+        if doubt.any():
+            fs, ks = fs[: int(np.argmax(doubt))], ks[: int(np.argmax(doubt))]
+        if fs.size == 0:
+            return 0
+        tt, lg, psi, u0 = ts.t0_unix + ks * h, logged[fs], ts.psi_center[fs], U[f0 - 1]
+
+        def last(Uw: np.ndarray) -> np.ndarray:
+            return np.concatenate([u0[None], Uw[:-1]])
+
+        Yt = R[fs]
+        Uw = guess[fs].copy()
+        e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, last(Uw)), psi), lg)
+        timing = np.all(e0 < MATCH_TOL, axis=1)
+        sel = np.flatnonzero(~timing)
+        times = _common_times_many(ts, fs[sel], ts.measured_time[fs[sel] - 1], N_CANDIDATES)
+        S, M = times.shape
+        C = np.full((S, M, N, 11), np.nan)
+        ec = np.full((S, M, N), np.inf)  # inf: not generated (the later instants of an entry already found)
+        parts: list[tuple[np.ndarray, int, int]] = []
+
+        def cand_errors(Uw: np.ndarray, rows: np.ndarray, a: int, b: int) -> np.ndarray:
+            """Mismatches (len(rows), b - a, N) of the instants a..b-1 of the entries sel[rows]."""
+            ul, g = last(Uw), sel[rows]
+            Xc = adv(C[rows, a:b], tt[g][:, None], ul[g][:, None])
+            return _mismatch(model.closed_at(ks[g], Xc, psi[g][:, None]), lg[g][:, None])
+
+        for a, b in _CHUNKS:  # newest instants first: most entries match among the first few
+            b = min(b, M)
+            rows = np.flatnonzero(~np.any(np.all(ec < MATCH_TOL, axis=2), axis=1))
+            if a >= b or rows.size == 0:
+                break
+            C[rows, a:b] = _common_states_at(ts, fs[sel[rows]], times[rows, a:b])
+            ec[rows, a:b] = cand_errors(Uw, rows, a, b)
+            parts.append((rows, a, b))
+        finite = np.all(np.isfinite(C), axis=(2, 3))
+
+        def choose(e0: np.ndarray, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            """(timing, chosen candidate per entry of sel (-1: none), found, uncertain per entry)."""
+            tm = np.all(e0 < MATCH_TOL, axis=1)
+            m = finite & np.all(ec < MATCH_TOL, axis=2)
+            c = np.where(m.any(axis=1), np.argmax(m, axis=1), -1) if m.size else np.full(m.shape[0], -1)
+            unc = np.any(np.abs(e0 - MATCH_TOL) < _NEAR, axis=1)
+            upto = np.arange(ec.shape[1])[None, :] <= np.where(c >= 0, c, ec.shape[1])[:, None]
+            unc[sel] |= np.any(finite & upto & np.any(np.abs(ec - MATCH_TOL) < _NEAR, axis=2), axis=1)
+            return tm, c, c >= 0, unc
+
+        _, c, found, _ = choose(e0, ec)
+        n = fs.size
+        if (~found).any():
+            n = min(n, int(sel[np.argmax(~found)]))
+        if n == 0:
+            return 0
+        Y = Yt.copy()
+        ok_sel = sel < n
+        Y[sel[ok_sel & found]] = C[np.flatnonzero(ok_sel & found), c[ok_sel & found]]
+        Y, ks_n, tt_n = Y[:n], ks[:n], tt[:n]
+        Uw = Uw[:n]
+        law_n, meas_n = LawAt(plan.law, ks_n), adv.prepared(Y, tt_n)
+        for _ in range(_FIXED_POINT_ITERATIONS):
+            Un = plan.bounds.clip(law_n(meas_n(last(Uw))))
+            if np.array_equal(Un, Uw):
+                break
+            Uw = Un
+        else:
+            return 0
+        Uf = np.concatenate([Uw, guess[fs[n:]]]) if n < fs.size else Uw
+        e0 = _mismatch(model.closed_at(ks, adv(Yt, tt, last(Uf)), psi), lg)
+        for rows, a, b in parts:
+            ec[rows, a:b] = cand_errors(Uf, rows, a, b)
+        tm2, c2, _, unc = choose(e0, ec)
+        same = (tm2 == timing) & ~unc
+        same[sel] &= c2 == c
+        bad = np.flatnonzero(~same[:n])
+        if bad.size:
+            n = int(bad[0])
+        if n == 0:
+            return 0
+        fw = fs[:n]
+        counts["checked"] += n
+        counts["matched"] += n
+        counts["timing"] += int(timing[:n].sum())
+        moved = ~timing[:n]
+        changed[fw[moved]] = np.any(Y[:n][moved] != R[fw[moved]], axis=2)
+        R[fw] = Y[:n]
+        U[fw] = Uw[:n]
+        return n
+
     closed = not STRATEGIES[strategy].open_loop
     x0 = x0_time = None
     abandoned = False
@@ -498,16 +804,27 @@ def identify_measurements(
     replan_x: dict[int, np.ndarray] = {}
     if closed:
         adv.enabled = _closed_loop_model(ts, plan, model, adv, logged)
-        for f in range(F):
+        guess = np.nan_to_num(logged_inputs(cmds, ts.rows, ts.raw[:, :, 8], ts.psi_center, mission, h))
+        f, size = 0, _WINDOW_MIN
+        while f < F:
+            if f >= _GIVE_UP_AFTER:  # (the first ticks one by one: they decide whether to give up)
+                done = window(f, guess, size)
+                # a window that ran to its end doubles; one cut short starts again small (its
+                # work past the cut is lost: a fixed size would make a log of many cuts quadratic)
+                size = min(2 * size, _WINDOW) if done == size else max(_WINDOW_MIN, 2 * done)
+                if done:
+                    f += done
+                    continue
             resolve(
                 f,
-                lambda k, f=f: lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f]),
+                lambda k, f=f: _Many(lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f])),
                 float(ts.measured_time[f - 1]) if f else None,
             )
             U[f] = plan.command(int(ticks[f]), meas(R[f], int(ticks[f]), f))
             if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
                 abandoned = True  # these are not this controller's commands: searching every tick is pointless
                 break
+            f += 1
     else:
         ctl = FlightController(
             plan, strategy, period, knows, blend_ticks=round(mission.spec.controller.switch_blend_s / plan.h)
@@ -594,7 +911,7 @@ def identify_measurements(
                     )
                 ctl.replan(k, meas(R[f], k, f), sw, _tick_before(sw))
                 pend_info = (k, sw, f)
-    X = np.stack([meas(R[f], int(ticks[f]), f) for f in range(F)]) if F else np.zeros((0, N, 10))
+    X = _measure_all(adv, R, ts.t0_unix + ticks * h, U)
     return Identification(
         R,
         X,
@@ -612,6 +929,17 @@ def identify_measurements(
         replan_x,
         abandoned,
     )
+
+
+def _measure_all(adv: Advance, R: np.ndarray, tick_time: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """The station's measurement at every entry at once: samples R (F, N, 11) at the tick
+    times (F,) s since the epoch, advanced with the previous entry's command U[f - 1]
+    (none for the first), each row bit-equal to ``adv(R[f], tick_time[f], U[f - 1])``."""
+    if R.shape[0] == 0:
+        return np.zeros(R.shape[:2] + (10,))
+    first = adv(R[0], float(tick_time[0]), None)
+    rest = adv(R[1:], tick_time[1:], U[:-1])
+    return np.concatenate([first[None], rest])
 
 
 def _closed_loop_model(
