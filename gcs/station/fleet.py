@@ -23,13 +23,14 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..lq import zoh
-from ..mavlink.commands import send_attitude_target
-from ..mavlink.frames import AttitudeCommand, build_attitude_command
+from ..mavlink.commands import attitude_target_packets
+from ..mavlink.frames import AttitudeCommand, CommandShape, build_attitude_commands
 from ..mavlink.link import Link, SendBatch
 from ..mavlink.profiles import AutopilotProfile
 from ..mavlink.telemetry import TelemetryUnavailable, VehicleTelemetry
@@ -279,7 +280,7 @@ class FleetVehicle:
         tau = min(max(self.position_age(now, source), 0.0), max_age_s, ARRIVAL_ADVANCE_MAX_S)
         if tau > 0:
             A, b = self._ab
-            x = x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0)) + self.drift(tau)
+            x = self._drifted(x + tau * (A @ x + (b @ u_last if u_last is not None else 0.0)), tau)
         return x
 
     def unbiased_velocity(self, x: FloatArray, t: float, tau_s: float) -> FloatArray:
@@ -379,7 +380,7 @@ class FleetVehicle:
             x = phi @ x
         for _, u in last:
             x = phi @ x + gam @ u
-        return x + self.drift(n * h)
+        return self._drifted(x, n * h)
 
     def advance(self, x: FloatArray, t_from: float, t_to: float, uplink_s: float = 0.0) -> FloatArray:
         """The state ``x`` at station time ``t_from`` carried exactly (ZOH) to ``t_to``
@@ -391,27 +392,38 @@ class FleetVehicle:
         if n_total <= 0:
             return x
         sent = self.sent
-        u = np.zeros(4)
+        # the commands acting after t_from, found from the newest back (sent is in time
+        # order, as send_inputs appends it; the history before them is not scanned)
+        later: list[tuple[float, FloatArray]] = []
+        u: FloatArray | None = None  # the command in force at t_from: the last one acting before it
+        for t, uj in reversed(sent):
+            tj = (t + uplink_s - t_from) / grid
+            if tj <= 0:
+                u = uj
+                break
+            later.append((tj, uj))
+        if u is None:  # none acted before t_from: the oldest is assumed; none sent: zero input
+            u = sent[0][1] if sent else np.zeros(4)
         pos = 0  # grid steps done
-        times = [(t + uplink_s - t_from) / grid for t, _ in sent]
-        # the command in force at t_from: the last one acting before it
-        i = 0
-        while i < len(sent) and times[i] <= 0:
-            u = sent[i][1]
-            i += 1
-        if i == 0 and sent:
-            u = sent[0][1]
-        for j in range(i, len(sent)):
-            step = min(int(round(times[j])), n_total)
+        for tj, uj in reversed(later):
+            step = min(int(round(tj)), n_total)
             if step > pos:
                 x = self._phi_gamma(step - pos, x, u)
                 pos = step
-            u = sent[j][1]
+            u = uj
             if pos >= n_total:
                 break
         if pos < n_total:
             x = self._phi_gamma(n_total - pos, x, u)
-        return x + self.drift(n_total * grid)
+        return self._drifted(x, n_total * grid)
+
+    def _drifted(self, x: FloatArray, T: float) -> FloatArray:
+        """``x + drift(T)``: ``x`` itself while no disturbance is estimated (the default,
+        ``disturbance_tau_s`` 0), without building the zero drift."""
+        d = self.disturbance
+        if not (d[0] or d[1] or d[2]):
+            return x
+        return x + self.drift(T)
 
     def drift(self, T: float) -> FloatArray:
         """What the estimated disturbance d (ENU m/s^2, :meth:`estimate_disturbance`)
@@ -446,22 +458,96 @@ class FleetVehicle:
         self, u: FloatArray, h: float, current_yaw: float, batch: SendBatch | None = None
     ) -> AttitudeCommand:
         """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it
-        (or queue it in ``batch``, the command tick's, sent when the tick's batch is).
-
-        The yaw-rate demand is integrated into the heading demand over the period h (s);
-        the protection clips roll, pitch and thrust inside :func:`build_attitude_command`.
-        """
-        r = float(u[3]) if math.isfinite(u[3]) else 0.0
-        r = max(-self.limits.max_yaw_rate, min(self.limits.max_yaw_rate, r))
-        self.yaw_demand += r * h
-        cmd = build_attitude_command(u, self.yaw_demand, current_yaw, self.model, self.thrust_map, self.limits)
-        send_attitude_target(self.link, self.sysid, cmd.q, cmd.thrust, batch=batch)
-        self.sent.append((time.monotonic(), np.nan_to_num(np.asarray(u, dtype=float))))
-        self.commands_sent += 1
-        self.last_command = cmd
-        return cmd
+        (or queue it in ``batch``, the command tick's, sent when the tick's batch is):
+        :func:`send_inputs` for this vehicle alone."""
+        return send_inputs([self], np.asarray(u, dtype=float)[None, :], h, [current_yaw], batch)[0]
 
     def send_level(self, current_yaw: float, batch: SendBatch | None = None) -> AttitudeCommand:
         """A level hover setpoint at the current heading (the PX4 lead-in before OFFBOARD)."""
-        self.yaw_demand = current_yaw
-        return self.send_input(np.zeros(4), 0.0, current_yaw, batch)
+        return send_levels([self], [current_yaw], batch)[0]
+
+
+class _ShapeCache:
+    """The :class:`CommandShape` of the last team sent to, rebuilt when any vehicle's
+    model, thrust map or limits object is another one (a thrust map replaced by one
+    with the hover read from the vehicle); the objects are held, so identity is safe."""
+
+    def __init__(self) -> None:
+        self._key: tuple[object, ...] = ()
+        self._shape: CommandShape | None = None
+
+    def get(self, vehicles: Sequence[FleetVehicle]) -> CommandShape:
+        key = tuple(o for v in vehicles for o in (v.model, v.thrust_map, v.limits))
+        old = self._key
+        if self._shape is None or len(key) != len(old) or any(a is not b for a, b in zip(key, old, strict=True)):
+            self._shape = CommandShape.of(
+                [v.model for v in vehicles], [v.thrust_map for v in vehicles], [v.limits for v in vehicles]
+            )
+            self._key = key
+        return self._shape
+
+
+_shapes = _ShapeCache()
+
+
+def send_inputs(
+    vehicles: Sequence[FleetVehicle],
+    u: FloatArray,
+    h: float,
+    current_yaw: Sequence[float] | FloatArray,
+    batch: SendBatch | None = None,
+) -> list[AttitudeCommand]:
+    """Turn the model inputs ``u`` (len(vehicles), 4) = (theta_d, phi_d, dF_d, r_d) per
+    vehicle into SET_ATTITUDE_TARGET commands and send them (or queue them in ``batch``,
+    the command tick's), in one vectorized pass for the team.
+
+    Per vehicle, the yaw-rate demand r_d (NaN: 0) is clipped to the protection's
+    largest yaw rate and integrated into its heading demand :attr:`FleetVehicle.yaw_demand`
+    over the period ``h`` (s); :func:`gcs.mavlink.frames.build_attitude_commands` rotates the
+    tilt demands into the measured heading ``current_yaw`` (rad ENU, (N,)) and applies the
+    inclination protection (roll, pitch and thrust clipped: no command leaves without it);
+    :func:`gcs.mavlink.commands.attitude_target_packets` checks and packs them (a bad one
+    raises ``ValueError`` before any is queued). Returns the commands sent, in order."""
+    if not vehicles:
+        return []
+    u = np.asarray(u, dtype=float)
+    shape = _shapes.get(vehicles)
+    r = np.clip(np.where(np.isfinite(u[:, 3]), u[:, 3], 0.0), -shape.max_yaw_rate, shape.max_yaw_rate)
+    dem = np.array([v.yaw_demand for v in vehicles], dtype=float) + r * h
+    q, thrust, roll, pitch, yaw_ned = build_attitude_commands(u, dem, np.asarray(current_yaw, dtype=float), shape)
+    packets = attitude_target_packets([v.sysid for v in vehicles], q, thrust, vehicles[0].link.time_boot_ms())
+    clean = np.nan_to_num(u)
+    cmds = []
+    for i, (v, pk, d, qi, t, ro, pi, y) in enumerate(
+        zip(
+            vehicles,
+            packets,
+            dem.tolist(),
+            q.tolist(),
+            thrust.tolist(),
+            roll.tolist(),
+            pitch.tolist(),
+            yaw_ned.tolist(),
+            strict=True,
+        )
+    ):
+        v.yaw_demand = d
+        if batch is not None:
+            batch.add(v.link, pk)
+        else:
+            v.link.send(pk)
+        v.sent.append((time.monotonic(), clean[i]))
+        v.commands_sent += 1
+        v.last_command = cmd = AttitudeCommand(q=(qi[0], qi[1], qi[2], qi[3]), thrust=t, roll=ro, pitch=pi, yaw_ned=y)
+        cmds.append(cmd)
+    return cmds
+
+
+def send_levels(
+    vehicles: Sequence[FleetVehicle], current_yaw: Sequence[float], batch: SendBatch | None = None
+) -> list[AttitudeCommand]:
+    """Level hover setpoints at each vehicle's current heading (rad ENU), its heading
+    demand set to it (the PX4 lead-in before OFFBOARD): :func:`send_inputs` of zero inputs."""
+    for v, yaw in zip(vehicles, current_yaw, strict=True):
+        v.yaw_demand = yaw
+    return send_inputs(vehicles, np.zeros((len(vehicles), 4)), 0.0, current_yaw, batch)

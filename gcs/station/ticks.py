@@ -27,6 +27,7 @@ from ..mavlink.link import LinkConfig, SendBatch, mavlink
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from .controller import ReplanEvent
+from .fleet import send_inputs, send_levels
 from .journal import FlightJournal
 from .options import FlightOptions
 from .phases import ArmedFlight
@@ -213,9 +214,11 @@ class TickLoop:
                 # the tick's commands go out together: one tlog write, then the sends
                 with SendBatch() as batch:
                     if self._mode == "level":
+                        yaws = []
                         for v in self._vehicles:
                             att = v.telemetry.attitude
-                            v.send_level(math.pi / 2 - att.yaw if att is not None else v.yaw_demand, batch)
+                            yaws.append(math.pi / 2 - att.yaw if att is not None else v.yaw_demand)
+                        send_levels(self._vehicles, yaws, batch)
                     elif self._mode == "mission":
                         if self.mission_tick(now, batch):
                             self._done.set()
@@ -277,10 +280,10 @@ class TickLoop:
         u = ctl.command(k + lead, x_law)
         if u_eq is not None:
             u = u + u_eq
-        for v in self._vehicles:
-            if v.landing:
-                continue
-            v.send_input(u[v.index], plan.h, x[v.index, 8], batch)
+        flying = [v for v in self._vehicles if not v.landing]
+        if flying:  # one pass for the team: build, protect, check, pack (fleet.send_inputs)
+            rows = [v.index for v in flying]
+            send_inputs(flying, u[rows], plan.h, x[rows, 8], batch)
         self._u_last = u
         self._log_tick(tick_records.TICK_NAME, k, x, x_law, u)
         self._record.store(k, x, u, [v.lost or v.stale for v in self._vehicles])
