@@ -88,10 +88,14 @@ class AffineLaw:
 
     def block_gains(self, k0: int, n: int) -> FloatArray:
         """Block gains of ticks k0..k0+n-1 inside the grid, (n, b, pb, kb)."""
-        ks = np.arange(k0, k0 + n)[:, None]
-        out = np.broadcast_to(self.G_steady, (n,) + self.G_steady.shape).copy()
-        tail = ks >= self.settle[None, :]
-        out[tail] = self.G_tail[(self.start[None, :] + ks - self.settle[None, :])[tail]]
+        return self.block_gains_at(np.arange(k0, k0 + n))
+
+    def block_gains_at(self, ks: npt.NDArray[np.int64]) -> FloatArray:
+        """Block gains of the ticks ``ks`` (n,), each inside the grid, (n, b, pb, kb)."""
+        kc = np.asarray(ks, dtype=np.int64)[:, None]
+        out = np.broadcast_to(self.G_steady, (kc.shape[0],) + self.G_steady.shape).copy()
+        tail = kc >= self.settle[None, :]
+        out[tail] = self.G_tail[(self.start[None, :] + kc - self.settle[None, :])[tail]]
         return out
 
     def apply(self, k: int, x: FloatArray) -> FloatArray:

@@ -33,7 +33,7 @@ from gcs.mission import load_mission
 from gcs.replay.decode import load_log
 from gcs.replay.framing import scan_bytes, scan_tlog
 from gcs.replay.plotting import PlotServer, draw_on_two_processes, run_jobs
-from gcs.replay.rerun import CommandShape, _wire, attitude_commands
+from gcs.replay.rerun import _wire, attitude_commands, command_shape
 from gcs.replay.states import VehicleRef, VehicleTrack
 
 # Flights (a station and five mock processes) run one at a time, on one xdist worker: two
@@ -219,7 +219,7 @@ def test_identification_by_windows_equals_tick_by_tick(tmp_path: Path, monkeypat
 def test_attitude_commands_equal_the_station_builder() -> None:
     """The vectorized command builder is bit-for-bit the station's, clipping and tilt compensation included."""
     m = load_mission(ROOT / "missions" / "waypoints.yaml")
-    shape = CommandShape.of(m)
+    shape = command_shape(m)
     models, maps, lims = m.vehicle_models(), m.thrust_maps(), m.protection_limits()
     rng = np.random.default_rng(4)
     u = rng.normal(0, [0.4, 0.4, 0.2, 1.0], (200, 5, 4))

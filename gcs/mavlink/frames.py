@@ -546,22 +546,23 @@ class CommandShape:
 def build_attitude_commands(
     u: FloatArray, yaw_demand_enu: FloatArray, current_yaw_enu: FloatArray, shape: CommandShape
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`build_attitude_command` for a team in one pass (the command tick's).
+    """:func:`build_attitude_command` for a team in one pass (the station's command tick),
+    or for many candidate teams at once (the replay's identification).
 
-    ``u`` (N, 4) model inputs (theta_d, phi_d rad, dF_d N, r_d rad/s, r_d unused),
-    ``yaw_demand_enu`` and ``current_yaw_enu`` (N,) rad ENU, ``shape`` the vehicles'
-    constants. Returns (q (N, 4) (w, x, y, z) LOCAL_NED -> BODY_FRD, thrust (N,)
-    normalized, roll (N,), pitch (N,) rad FRD, yaw_ned (N,) rad), with the same
-    steps, protection (roll and pitch clipped to +-max_tilt, thrust to its limits)
-    and NaN handling as :func:`build_attitude_command`, in the same floating-point
+    ``u`` (..., N, 4) model inputs (theta_d, phi_d rad, dF_d N, r_d rad/s, r_d unused),
+    ``yaw_demand_enu`` and ``current_yaw_enu`` (..., N) rad ENU, ``shape`` the N vehicles'
+    constants. Returns (q (..., N, 4) (w, x, y, z) LOCAL_NED -> BODY_FRD, thrust (..., N)
+    normalized, roll (..., N), pitch (..., N) rad FRD, yaw_ned (..., N) rad), with the same
+    steps, protection (roll and pitch clipped to +-max_tilt, thrust to its limits) and NaN
+    (and inf) handling as :func:`build_attitude_command`, in the same floating-point
     operations (the tilt compensation's cosines are numpy's, not :mod:`math`'s:
-    tests/test_frames.py holds the two within 1e-12)."""
+    tests/test_station_commands.py holds the two within 1e-12)."""
     arr = np.asarray(u, dtype=float)
     n = shape.g.shape[0]
-    if arr.shape != (n, 4):
-        raise ValueError(f"u must have shape ({n}, 4) = (theta_d, phi_d, dF_d, r_d) per drone, got {arr.shape}")
-    tpd = np.where(np.isfinite(arr[:, :3]), arr[:, :3], 0.0)
-    theta_d, phi_d, dF = tpd[:, 0], tpd[:, 1], tpd[:, 2]
+    if arr.shape[-2:] != (n, 4):
+        raise ValueError(f"u must have shape (..., {n}, 4) = (theta_d, phi_d, dF_d, r_d) per drone, got {arr.shape}")
+    tpd = np.where(np.isfinite(arr[..., :3]), arr[..., :3], 0.0)
+    theta_d, phi_d, dF = tpd[..., 0], tpd[..., 1], tpd[..., 2]
     cur = np.asarray(current_yaw_enu, dtype=float)
     dem = np.asarray(yaw_demand_enu, dtype=float)
     dem_ok = np.isfinite(dem)
@@ -576,6 +577,6 @@ def build_attitude_commands(
     thrust = np.where(shape.tilt_comp, thrust / (np.cos(roll) * np.cos(pitch)), thrust)
     thrust = np.clip(thrust, shape.thrust_min, shape.thrust_max)
 
-    yaw_ned = math.pi - np.mod(math.pi - (math.pi / 2 - dem), _TWO_PI)  # yaw_enu_to_ned, (-pi, pi]
+    yaw_ned = np.asarray(yaw_enu_to_ned(dem))
     q = euler_to_quaternion(roll, pitch, yaw_ned)
     return q, thrust, roll, pitch, yaw_ned

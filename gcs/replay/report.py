@@ -50,9 +50,9 @@ from .decode import LogData, load_log, name_of
 from .plotting import PlotJob, PlotServer, run_jobs
 from .records import identification_from_records, station_records
 from .rerun import (
-    CommandShape,
     Identification,
     RerunResult,
+    command_shape,
     estimate_start_offset,
     flight_mission,
     identify_measurements,
@@ -250,15 +250,15 @@ def applied_inputs(replay: Replay, fl: TickStates) -> np.ndarray:
 
 def saturation(replay: Replay, fl: TickStates) -> dict[str, np.ndarray]:
     """(F, N) masks: tilt at the limit, thrust at its minimum, thrust at its maximum."""
-    shape = CommandShape.of(replay.mission)
+    shape = command_shape(replay.mission)
     cm = replay.cmds
     ok = fl.rows >= 0
     r = np.where(ok, fl.rows, 0)
     tilt = np.maximum(np.abs(cm.roll[r]), np.abs(cm.pitch[r]))
     return {
         "tilt": ok & (tilt >= shape.max_tilt - SAT_TOL),
-        "thrust_min": ok & (cm.thrust[r] <= shape.t_min + SAT_TOL),
-        "thrust_max": ok & (cm.thrust[r] >= shape.t_max - SAT_TOL),
+        "thrust_min": ok & (cm.thrust[r] <= shape.thrust_min + SAT_TOL),
+        "thrust_max": ok & (cm.thrust[r] >= shape.thrust_max - SAT_TOL),
     }
 
 
@@ -494,13 +494,13 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
 # -- output ---------------------------------------------------------------------------------------
 def _saturation_args(replay: Replay, fl: TickStates) -> tuple[Any, ...]:
     """:func:`gcs.replay.plots.saturation`'s arrays: the logged commands at the flown ticks."""
-    shape = CommandShape.of(replay.mission)
+    shape = command_shape(replay.mission)
     cm = replay.cmds
     ok = fl.rows >= 0
     r = np.where(ok, fl.rows, 0)
     tilt = np.where(ok, np.degrees(np.maximum(np.abs(cm.roll[r]), np.abs(cm.pitch[r]))), np.nan)
     thr = np.where(ok, cm.thrust[r], np.nan)
-    limits = (float(np.degrees(shape.max_tilt.max())), float(shape.t_max.max()), float(shape.t_min.min()))
+    limits = (float(np.degrees(shape.max_tilt.max())), float(shape.thrust_max.max()), float(shape.thrust_min.min()))
     return fl.t, tilt, thr, limits
 
 

@@ -4,9 +4,9 @@ The logged telemetry, rebuilt into the measured team state at every command tick
 (:mod:`gcs.replay.states`), goes through :class:`gcs.station.controller.FlightController`
 with the flight's own parameters or changed ones (strategy, Ts, any mission field),
 and the commands it would have sent are built exactly as the station builds them
-(:func:`attitude_commands`, the vectorized twin of
-:func:`gcs.mavlink.frames.build_attitude_command` with the heading demand integrated
-from r_d as :meth:`gcs.station.fleet.FleetVehicle.send_input` does). They are compared
+(:func:`attitude_commands`: the station's own team pass,
+:func:`gcs.mavlink.frames.build_attitude_commands`, with the heading demand integrated
+from r_d as :func:`gcs.station.fleet.send_inputs` does). They are compared
 with the logged SET_ATTITUDE_TARGETs in the same representation: the quaternion is
 rounded to float32 as on the wire, then turned into (roll, pitch, yaw) with
 :func:`gcs.mavlink.frames.quaternion_to_euler`; thrust is rounded to float32.
@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..law import TeamLaw
-from ..mavlink.frames import euler_to_quaternion, quaternion_to_euler, tilt_to_body, wrap_pi, yaw_enu_to_ned
+from ..mavlink.frames import CommandShape, build_attitude_commands, quaternion_to_euler, wrap_pi
 from ..mission import STRATEGIES, Mission, Strategy as StrategyName
 from ..modal import ModalBasis
 from ..model import AXES, AXIS_INPUT, N_INPUTS, axis_slice
@@ -51,6 +51,7 @@ from .states import Advance, CommandLog, TickStates, logged_inputs
 
 __all__ = [
     "CommandShape",
+    "command_shape",
     "RerunResult",
     "VehicleDiff",
     "attitude_commands",
@@ -85,73 +86,20 @@ _SPAN = 10
 """Commands compared when identifying the measurement of a prediction (start, re-plan)."""
 
 
-@dataclass(frozen=True)
-class CommandShape:
-    """Per-drone constants that turn model inputs into attitude commands (arrays (N,))."""
-
-    g: np.ndarray
-    """Gravity of each model, m/s^2."""
-    mass: np.ndarray
-    """kg."""
-    hover: np.ndarray
-    """Normalized hover thrust."""
-    slope: np.ndarray
-    """m/s^2 per unit of normalized thrust."""
-    tilt_comp: np.ndarray
-    """Whether the station divides thrust by cos(roll) cos(pitch)."""
-    max_tilt: np.ndarray
-    """rad."""
-    max_yaw_rate: np.ndarray
-    """rad/s."""
-    t_min: np.ndarray
-    """Normalized thrust bounds."""
-    t_max: np.ndarray
-    """Normalized thrust bounds."""
-
-    @classmethod
-    def of(cls, mission: Mission) -> CommandShape:
-        """The mission's per-drone constants."""
-        models, maps, lims = mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits()
-        a = lambda vals: np.array(vals, dtype=float)  # noqa: E731
-        return cls(
-            a([m.g for m in models]),
-            a([m.mass for m in models]),
-            a([t.hover for t in maps]),
-            a([t.slope_value(m.g) for t, m in zip(maps, models, strict=True)]),
-            np.array([t.tilt_compensation for t in maps], dtype=bool),
-            a([lim.max_tilt for lim in lims]),
-            a([lim.max_yaw_rate for lim in lims]),
-            a([lim.thrust_min for lim in lims]),
-            a([lim.thrust_max for lim in lims]),
-        )
+def command_shape(mission: Mission) -> CommandShape:
+    """The mission's per-drone constants that shape its attitude commands."""
+    return CommandShape.of(mission.vehicle_models(), mission.thrust_maps(), mission.protection_limits())
 
 
 def attitude_commands(
     u: np.ndarray, yaw_demand: np.ndarray, current_yaw: np.ndarray, shape: CommandShape
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """docs/method.md §7 for many commands at once: the vectorized twin of
-    :func:`gcs.mavlink.frames.build_attitude_command`.
-
-    ``u`` (..., N, 4) model inputs (theta_d, phi_d rad, dF_d N, r_d rad/s);
-    ``yaw_demand`` and ``current_yaw`` (..., N) in rad ENU. Returns the quaternion
-    (..., N, 4) (w, x, y, z) LOCAL_NED -> BODY_FRD, the normalized thrust (..., N) and
-    the clipped (roll, pitch) stacked as (..., N, 2), rad FRD.
+    """The station's attitude commands (:func:`gcs.mavlink.frames.build_attitude_commands`)
+    for many candidate teams at once: ``u`` (..., N, 4), ``yaw_demand`` and ``current_yaw``
+    (..., N) rad ENU. Returns the quaternion (..., N, 4) (w, x, y, z) LOCAL_NED -> BODY_FRD,
+    the normalized thrust (..., N) and the clipped (roll, pitch) stacked as (..., N, 2), rad FRD.
     """
-    u = np.asarray(u, dtype=float)
-    th = np.nan_to_num(u[..., 0], nan=0.0, posinf=0.0, neginf=0.0)
-    ph = np.nan_to_num(u[..., 1], nan=0.0, posinf=0.0, neginf=0.0)
-    dF = np.nan_to_num(u[..., 2], nan=0.0, posinf=0.0, neginf=0.0)
-    cur = np.asarray(current_yaw, dtype=float)
-    dem = np.asarray(yaw_demand, dtype=float)
-    cur = np.where(np.isfinite(cur), cur, np.where(np.isfinite(dem), dem, 0.0))
-    dem = np.where(np.isfinite(dem), dem, cur)
-    roll, pitch = tilt_to_body(th, ph, cur, shape.g)
-    roll = np.clip(roll, -shape.max_tilt, shape.max_tilt)
-    pitch = np.clip(pitch, -shape.max_tilt, shape.max_tilt)
-    thrust = shape.hover + (dF / shape.mass) / shape.slope
-    thrust = np.where(shape.tilt_comp, thrust / (np.cos(roll) * np.cos(pitch)), thrust)
-    thrust = np.clip(thrust, shape.t_min, shape.t_max)
-    q = euler_to_quaternion(roll, pitch, yaw_enu_to_ned(dem))
+    q, thrust, roll, pitch, _ = build_attitude_commands(u, yaw_demand, current_yaw, shape)
     return q, thrust, np.stack([roll, pitch], axis=-1)
 
 
@@ -281,10 +229,8 @@ class LawAt:
         for axis in AXES:
             a = law.laws[axis]
             kk = np.clip(ks, 0, a.n_ticks - 1)
-            rows = np.flatnonzero(kk >= a.k_steady)  # the terminal transient: a gain per tick
-            self.axes.append(
-                (AXIS_INPUT[axis], axis_slice(axis, law.n), a, rows, a.G_tail[kk[rows] - a.k_steady], a.g[kk])
-            )
+            rows = np.flatnonzero(kk >= a.k_steady)  # some block in its terminal transient: a gain per tick
+            self.axes.append((AXIS_INPUT[axis], axis_slice(axis, law.n), a, rows, a.block_gains_at(kk[rows]), a.g[kk]))
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         lead = X.shape[:-2]
@@ -596,7 +542,7 @@ def identify_measurements(
     and which tick number it gave each burst (see the module docstring), with the
     flight's own ``plan``, ``strategy``, re-plans (summary.json) and Ts (s). ``ts`` has
     one entry per burst."""
-    shape = CommandShape.of(mission)
+    shape = command_shape(mission)
     h = ts.h
     knows = mission.spec.controller.predictor_knows_protection
     model = _TickModel(plan, shape, h, knows)
@@ -975,7 +921,7 @@ def estimate_start_offset(
     off, where 100 and 200 found it within 2 us (1.9 s -> 3.4 s of search).
     Returns (offset s, share of those commands reproduced with it minus the share
     reproduced without moving the start)."""
-    shape = CommandShape.of(mission)
+    shape = command_shape(mission)
     model = _TickModel(plan, shape, ts.h, mission.spec.controller.predictor_knows_protection)
     logged = logged_commands(cmds, ts.rows)
     F = min(n, ts.ticks.size)
@@ -1190,7 +1136,7 @@ def rerun(
     m2 = mission.with_updates(updates) if updates else mission
     same = strat == flight_strategy and (Ts_r == flight_Ts or strat != "semi-open") and not updates
     plan = plan0 if (same or (not updates and _same_game(strat, flight_strategy))) else build_plan(m2, strat)
-    shape = CommandShape.of(m2)
+    shape = command_shape(m2)
     raw, ticks = idn.raw, idn.ticks
     F, N = raw.shape[:2]
     adv = Advance(m2, idn.advanced)
