@@ -368,9 +368,10 @@ def test_identification_without_the_tick_records_reproduces_the_tatd(flights: di
     measurements identified from the commands and the telemetry. Every command depends on
     the measurement, so the telemetry the station used is identified at every tick; what
     remains is the tlog's 4 us time resolution in the station's advance of each sample to
-    the tick time (5e-6 relative measured), and on a loaded machine the odd tick where the
-    station's loop stalled and no sample reproduces its command (2 of 464 ticks: 4e-4 on
-    the 0.3 mm formation deviation): 1e-3.
+    the tick time (5e-6 relative measured): 1e-4 when every tick is reproduced. On a loaded
+    machine the odd tick where the station's loop stalled has no sample that reproduces its
+    command (2 of 464 ticks: 4e-4 on the 0.3 mm formation deviation; 2 of 460: 1.7e-3 on the
+    0.3 mm x-only TATD, CI with three test lanes on 2 cores): at most 3 such ticks, 5e-3.
 
     A semi-open flight's commands between re-plans do not depend on the measurement and
     cannot confirm the samples: the timing rule's figures came within 3e-6 to 2e-3 on
@@ -381,8 +382,12 @@ def test_identification_without_the_tick_records_reproduces_the_tatd(flights: di
     assert all(v["ticks_vehicle_time"] == 0 for v in summ["measurement"]["vehicles"])
     assert rep["identification"]["source"] == "identified from the commands"
     step = summ["measurement"]["wall_clock_step_s"]  # the log's clock is the station's, whatever the wall clock did
+    ident = rep["identification"]
+    missed = ident["ticks_checked"] - ident["reproduced"]
+    assert missed <= 3, ident
+    rel = 1e-4 if missed == 0 else 5e-3
     for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
-        assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=1e-3), (key, step)
+        assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=rel), (key, step, ident)
 
 
 def test_report_without_identification_is_within_the_timing_tolerance(flights: dict[str, Path], tmp_path: Path) -> None:
