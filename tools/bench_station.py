@@ -575,24 +575,7 @@ def receive(args: argparse.Namespace) -> int:
     try:
         for _ in range(args.repeat):
             for name, tree in trees:
-                cmd = [
-                    sys.executable,
-                    str(Path(__file__).resolve()),
-                    "_receive",
-                    "--tree",
-                    str(tree),
-                    "--n",
-                    str(args.n),
-                    "--rate",
-                    str(args.rate),
-                    "--seconds",
-                    str(args.seconds),
-                ]
-                p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
-                if p.returncode != 0:
-                    raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
-                r = json.loads(p.stdout.strip().splitlines()[-1])
-                r["load_avg"] = os.getloadavg()[0]
+                r = _tree_child("_receive", name, tree, args, env)
                 runs[name].append(r)
                 print(
                     f"receive: {name}: {r['us_per_message']:.1f} us per message, loop {r['loop_cpu_pct']:.1f} % "
@@ -755,6 +738,20 @@ def ticks_child(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tree_child(subcommand: str, name: str, tree: Path, args: argparse.Namespace, env: dict[str, str]) -> dict:
+    """Run this script's internal ``subcommand`` (``_receive``, ``_ticks``) in a child
+    process with gcs imported from ``tree``; its JSON result (last stdout line) with the
+    load average after it."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), subcommand, "--tree", str(tree)]
+    cmd += ["--n", str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds)]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
+    if p.returncode != 0:
+        raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    r["load_avg"] = os.getloadavg()[0]
+    return r
+
+
 def ticks_bench(args: argparse.Namespace) -> int:
     """``ticks``: the command tick's per-vehicle work of this checkout and of ``--ref`` /
     ``--ref-tree`` (alternating child processes, medians; no mocks)."""
@@ -772,13 +769,7 @@ def ticks_bench(args: argparse.Namespace) -> int:
     try:
         for _ in range(args.repeat):
             for name, tree in trees:
-                cmd = [sys.executable, str(Path(__file__).resolve()), "_ticks", "--tree", str(tree)]
-                cmd += ["--n", str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds)]
-                p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
-                if p.returncode != 0:
-                    raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
-                r = json.loads(p.stdout.strip().splitlines()[-1])
-                r["load_avg"] = os.getloadavg()[0]
+                r = _tree_child("_ticks", name, tree, args, env)
                 runs[name].append(r)
                 print(
                     f"ticks: {name}: "
