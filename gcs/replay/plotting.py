@@ -21,7 +21,9 @@ import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
+
+from ..sim.plot_process import fork_on_pipe
 
 __all__ = ["PLOT_CHILD_TIMEOUT_S", "PlotJob", "PlotServer", "draw_on_two_processes", "run_jobs"]
 
@@ -101,20 +103,8 @@ class PlotServer:
     def start(cls, preload: tuple[str, ...] = ("gcs.replay.plots", "gcs.sim.plots")) -> PlotServer | None:
         """Fork the server, which imports the modules ``preload`` while it waits; None where
         there is no fork (then the parent plots)."""
-        if not hasattr(os, "fork"):
-            return None
-        r, w = os.pipe()
-        try:
-            pid = os.fork()
-        except OSError:
-            os.close(r)
-            os.close(w)
-            return None
-        if pid == 0:  # the child: never returns
-            os.close(w)
-            _serve(r, preload)
-        os.close(r)
-        return cls(pid, w)
+        forked = fork_on_pipe(lambda r: _serve(r, preload))
+        return None if forked is None else cls(*forked)
 
     def draw(self, jobs: list[PlotJob]) -> bool:
         """Have the server draw ``jobs`` and wait for it; True if it wrote every file (else
@@ -141,7 +131,7 @@ class PlotServer:
             self._done = _wait(self.pid, PLOT_CHILD_TIMEOUT_S)
 
 
-def _serve(r: int, preload: tuple[str, ...]) -> None:
+def _serve(r: int, preload: tuple[str, ...]) -> NoReturn:
     status = 1
     try:
         import importlib

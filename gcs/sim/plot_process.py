@@ -14,7 +14,27 @@ from __future__ import annotations
 
 import os
 import pickle
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NoReturn
+
+
+def fork_on_pipe(child: Callable[[int], NoReturn]) -> tuple[int, int] | None:
+    """Fork a child that runs ``child(read_fd)`` and never returns; the parent gets
+    ``(pid, write_fd)`` of the pipe to it, or None where there is no fork (or it failed)."""
+    if not hasattr(os, "fork"):
+        return None
+    r, w = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(r)
+        os.close(w)
+        return None
+    if pid == 0:  # the child: never returns
+        os.close(w)
+        child(r)
+    os.close(r)
+    return pid, w
 
 
 class PlotProcess:
@@ -28,20 +48,8 @@ class PlotProcess:
     @classmethod
     def start(cls) -> PlotProcess | None:
         """Fork the plotter; None where there is no fork (then the parent plots)."""
-        if not hasattr(os, "fork"):
-            return None
-        r, w = os.pipe()
-        try:
-            pid = os.fork()
-        except OSError:
-            os.close(r)
-            os.close(w)
-            return None
-        if pid == 0:  # the child: never returns
-            os.close(w)
-            _child(r)
-        os.close(r)
-        return cls(pid, w)
+        forked = fork_on_pipe(_child)
+        return None if forked is None else cls(*forked)
 
     def send(self, args: tuple[Any, ...]) -> bool:
         """Hand the plots' arguments to the child (:func:`gcs.results.render_plots`); False
@@ -72,7 +80,7 @@ class PlotProcess:
             self._status = os.waitstatus_to_exitcode(status)
 
 
-def _child(r: int) -> None:
+def _child(r: int) -> NoReturn:
     status = 1
     try:
         from . import plots  # noqa: F401 - the import is the point: matplotlib while the parent works
