@@ -368,7 +368,9 @@ def test_identification_without_the_tick_records_reproduces_the_tatd(flights: di
     measurements identified from the commands and the telemetry. Every command depends on
     the measurement, so the telemetry the station used is identified at every tick; what
     remains is the tlog's 4 us time resolution in the station's advance of each sample to
-    the tick time (5e-6 relative measured): 1e-4 when every tick is reproduced. On a loaded
+    the tick time (5e-6 relative measured on a quiet machine; 1.2e-4, 29 nm on the 0.25 mm
+    formation deviation, in a CI run whose log clock stepped by -2 us): 1e-4 or 1 um when every
+    tick is reproduced (a wrong sample moves a figure by millimetres). On a loaded
     machine the odd tick where the station's loop stalled has no sample that reproduces its
     command (2 of 464 ticks: 4e-4 on the 0.3 mm formation deviation; 2 of 460: 1.7e-3 on the
     0.3 mm x-only TATD, CI with three test lanes on 2 cores): at most 3 such ticks, 5e-3.
@@ -385,9 +387,10 @@ def test_identification_without_the_tick_records_reproduces_the_tatd(flights: di
     ident = rep["identification"]
     missed = ident["ticks_checked"] - ident["reproduced"]
     assert missed <= 3, ident
-    rel = 1e-4 if missed == 0 else 5e-3
+    rel, abs_m = (1e-4, 1e-6) if missed == 0 else (5e-3, 0.0)
     for key in ("tatd_3d_m", "tatd_x_m", "formation_deviation_m"):
-        assert rep["figures"][key] == pytest.approx(summ["figures"][key], rel=rel), (key, step, ident)
+        expected = summ["figures"][key]
+        assert rep["figures"][key] == pytest.approx(expected, rel=rel, abs=abs_m), (key, step, ident)
 
 
 def test_report_without_identification_is_within_the_timing_tolerance(flights: dict[str, Path], tmp_path: Path) -> None:
