@@ -15,6 +15,7 @@ from the flight's report (:meth:`Station.report`, :mod:`gcs.station.summary`).
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 import time
@@ -255,6 +256,10 @@ class Station:
                 "and, speaking first, impersonate it (README: Signing)",
             )
         self._tasks.append(asyncio.ensure_future(health.watch()))
+        # What exists now (the imported modules, the plan, its law: ~150 000 objects) lives as
+        # long as the flight: frozen, the collector's full passes during the flight traverse only
+        # what the flight allocates, instead of stalling the event loop for 0.1-0.4 s each.
+        gc.freeze()
         try:
             fleet = await self._connect(tlog)
             await self._preflight(fleet)
@@ -274,6 +279,7 @@ class Station:
                 summary = self._summary(health, outcome, error)
             finally:
                 await self._close()
+                gc.unfreeze()
         if outcome != "completed":
             raise FlightAborted(f"flight {outcome}: {error}; summary in {self.opt.out_dir}") from error
         return summary
