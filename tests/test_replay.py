@@ -177,6 +177,9 @@ def test_batched_law_is_the_laws_own_bit_for_bit() -> None:
     many = LawAt(law, ks)(cands)
     assert np.array_equal(many[:, 0], one)
     assert np.array_equal(many[:, 1], np.stack([law.inputs(int(k), x) for k, x in zip(ks, cands[:, 1], strict=True)]))
+    sub = np.flatnonzero(rng.random(ks.size) < 0.4)  # some rows only, tail rows among them
+    assert np.any(ks[sub] >= k_tail) and np.any(ks[sub] < k_tail)
+    assert np.array_equal(LawAt(law, ks)(X[sub], sub), one[sub])
     k = int(ks[0])
     assert np.array_equal(law_inputs(law, k, X), np.stack([law.inputs(k, x) for x in X]))
 

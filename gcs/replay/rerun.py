@@ -230,14 +230,24 @@ class LawAt:
             a = law.laws[axis]
             kk = np.clip(ks, 0, a.n_ticks - 1)
             rows = np.flatnonzero(kk >= a.k_steady)  # some block in its terminal transient: a gain per tick
-            self.axes.append((AXIS_INPUT[axis], axis_slice(axis, law.n), a, rows, a.block_gains_at(kk[rows]), a.g[kk]))
+            pos = np.full(ks.shape[0], -1, dtype=np.int64)
+            pos[rows] = np.arange(rows.size)
+            self.axes.append(
+                (AXIS_INPUT[axis], axis_slice(axis, law.n), a, rows, a.block_gains_at(kk[rows]), a.g[kk], pos)
+            )
 
-    def __call__(self, X: np.ndarray) -> np.ndarray:
+    def __call__(self, X: np.ndarray, sub: np.ndarray | None = None) -> np.ndarray:
+        """The inputs for X (W, ..., N, 10); with ``sub`` (increasing row numbers), X holds
+        those rows only (len(sub), ..., N, 10), each row the same bits as in the full call."""
         lead = X.shape[:-2]
         mid = (1,) * (len(lead) - 1)
         flat = X.reshape(lead + (-1,))
         u = np.empty(lead + (self.law.n, N_INPUTS))
-        for j, sl, a, rows, G, g in self.axes:
+        for j, sl, a, rows, G, g, pos in self.axes:
+            if sub is not None:
+                p = pos[sub]
+                rows = np.flatnonzero(p >= 0)
+                G, g = G[p[rows]], g[sub]
             z = a.basis.to_blocks(flat[..., sl])
             Gz = np.einsum("bpk,...bk->...bp", a.G_steady, z)
             if rows.size:  # each row's own gain, gathered (not broadcast: that rounds otherwise)
@@ -248,6 +258,47 @@ class LawAt:
             w = -(Gz + g.reshape(g.shape[:1] + mid + g.shape[1:]))
             u[..., j] = _inputs_from_blocks(a.basis, w)
         return u
+
+
+def _advance_sensitivity(law: TeamLaw, ks: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """How the unclipped inputs at ticks ``ks`` (W,) move with the measured states moved
+    along the input columns ``b`` (N, 10, 4) (:class:`gcs.replay.states.Advance`'s):
+    (W, N 4, N 4), row (drone m, input i), column (drone n, input j): the change of u[m, i]
+    per unit of drone n's state moved by b[n, :, j]. The law is linear in the state, so
+    each column is the law at that state minus the law at zero; the ticks before every
+    axis' terminal transient share the held gains and one evaluation."""
+    n = law.n
+    V = np.zeros((n * N_INPUTS, n, 10))
+    for i in range(n):
+        V[i * N_INPUTS : (i + 1) * N_INPUTS, i] = b[i].T
+    tail = np.zeros(ks.size, dtype=bool)
+    for axis in AXES:
+        a = law.laws[axis]
+        tail |= np.clip(ks, 0, a.n_ticks - 1) >= a.k_steady
+    out = np.empty((ks.size, n * N_INPUTS, n * N_INPUTS))
+    held = np.flatnonzero(~tail)
+    if held.size:
+        k = int(ks[held[0]])
+        P = law_inputs(law, k, V) - law_inputs(law, k, np.zeros((1, n, 10)))
+        out[held] = P.reshape(n * N_INPUTS, n * N_INPUTS).T
+    rows = np.flatnonzero(tail)
+    if rows.size:
+        at = LawAt(law, ks[rows])
+        P = at(np.broadcast_to(V, (rows.size,) + V.shape).copy()) - at(np.zeros((rows.size, 1, n, 10)))
+        out[rows] = P.reshape(rows.size, n * N_INPUTS, n * N_INPUTS).transpose(0, 2, 1)
+    return out
+
+
+def _newton_correction(M: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The correction c of a fixed-point iterate U of u_f = g_f(u_{f-1}) (u_{-1} known):
+    with r = g(U) - U (W, m) and M (W, m, m) the Jacobians of the g_f, the fixed point of
+    the linearized map is g(U) + c, c_f = M_f d_{f-1}, d = r + c (forward substitution)."""
+    c = np.zeros_like(r)
+    d = r[0]
+    for f in range(1, r.shape[0]):
+        c[f] = M[f] @ d
+        d = r[f] + c[f]
+    return c
 
 
 class _TickModel:
@@ -714,11 +765,32 @@ def identify_measurements(
         Y, ks_n, tt_n = Y[:n], ks[:n], tt[:n]
         Uw = Uw[:n]
         law_n, meas_n = LawAt(plan.law, ks_n), adv.prepared(Y, tt_n)
-        for _ in range(_FIXED_POINT_ITERATIONS):
-            Un = plan.bounds.clip(law_n(meas_n(last(Uw))))
-            if np.array_equal(Un, Uw):
-                break
+        # U[f] = law(meas(samples[f], U[f - 1])), clipped, for every f: the first full pass
+        # from the logged inputs (good to the float32 wire, 1e-7), one Newton step (the map
+        # is affine in the last command where no input clips: it leaves some 1e-16), then
+        # plain passes over the entries whose last command changed in the pass before
+        # (the others would give the same bits) until none changes: the fixed point
+        raw = law_n(meas_n(last(Uw)))
+        Un = plan.bounds.clip(raw)
+        if adv.enabled and n > 1 and not np.array_equal(Un, Uw):
+            M = _advance_sensitivity(plan.law, ks_n, adv.b)
+            M *= ((raw > plan.bounds.lower) & (raw < plan.bounds.upper)).reshape(n, -1, 1)  # clipped: fixed
+            M *= np.repeat(adv.tau(tt_n, Y[..., 10]), N_INPUTS, axis=1)[:, None, :]
+            Uw = Un + _newton_correction(M, (Un - Uw).reshape(n, -1)).reshape(Un.shape)
+            todo = np.arange(n)
+        else:
+            moved = np.any(Un != Uw, axis=(1, 2))
             Uw = Un
+            todo = np.flatnonzero(moved[:-1]) + 1
+        for _ in range(_FIXED_POINT_ITERATIONS):
+            if todo.size == 0:
+                break
+            ul = last(Uw)[todo]
+            Un = plan.bounds.clip(law_n(meas_n(ul, todo), todo))
+            moved = np.any(Un != Uw[todo], axis=(1, 2))
+            Uw[todo] = Un
+            todo = todo[moved] + 1
+            todo = todo[todo < n]
         else:
             return 0
         Uf = np.concatenate([Uw, guess[fs[n:]]]) if n < fs.size else Uw

@@ -50,8 +50,8 @@ but was not used; those ticks differ by one telemetry sample, 20 ms of motion.)
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -408,6 +408,13 @@ class VehicleTrack:
         return x, ok
 
 
+class Measure(Protocol):
+    """A prepared measurement (:meth:`Advance.prepared`): states from the commands
+    ``u_last``, of every row of the leading axis or of the rows ``sub``."""
+
+    def __call__(self, u_last: np.ndarray | None, sub: np.ndarray | None = None) -> np.ndarray: ...
+
+
 class Advance:
     """The station's measurement model: each vehicle's sample advanced from its arrival
     to the tick time through the model, x + tau (A x + b u_last), tau = tick time -
@@ -439,17 +446,20 @@ class Advance:
         measured at ``tick_time`` (s since the epoch) after the commands ``u_last`` (..., N, 4)."""
         return self.prepared(raw, tick_time)(u_last)
 
-    def prepared(self, raw: np.ndarray, tick_time: float | np.ndarray) -> Callable[[np.ndarray | None], np.ndarray]:
+    def prepared(self, raw: np.ndarray, tick_time: float | np.ndarray) -> Measure:
         """:meth:`__call__` of fixed samples and tick times as a function of ``u_last``
-        alone, the parts that do not depend on it computed once (the same arithmetic)."""
+        alone, the parts that do not depend on it computed once (the same arithmetic).
+        Its second argument ``sub`` (row numbers of the leading axis, or None) takes those
+        rows only, ``u_last`` given for them."""
         x = raw[..., :10]
         tau = self.tau(tick_time, raw[..., 10])[..., None]
         ax = np.einsum("nij,...nj->...ni", self.A, x)
         on = tau > 0
 
-        def measure(u_last: np.ndarray | None) -> np.ndarray:
-            dx = ax if u_last is None else ax + np.einsum("nij,...nj->...ni", self.b, np.nan_to_num(u_last))
-            return np.where(on, x + tau * dx, x)
+        def measure(u_last: np.ndarray | None, sub: np.ndarray | None = None) -> np.ndarray:
+            xs, ts, axs, ons = (x, tau, ax, on) if sub is None else (x[sub], tau[sub], ax[sub], on[sub])
+            dx = axs if u_last is None else axs + np.einsum("nij,...nj->...ni", self.b, np.nan_to_num(u_last))
+            return np.where(ons, xs + ts * dx, xs)
 
         return measure
 
