@@ -16,6 +16,7 @@ pymavlink's own bytes, with real parts (real links on 127.0.0.1, a real UDP peer
 
 from __future__ import annotations
 
+import asyncio
 import math
 import socket
 from pathlib import Path
@@ -29,10 +30,12 @@ from gcs.mavlink.commands import AttitudeTargetPacket, attitude_target_packets
 from gcs.mavlink.frames import CommandShape, build_attitude_command, build_attitude_commands
 from gcs.mavlink.link import Link, SendBatch
 from gcs.mavlink.telemetry import VehicleTelemetry
+from gcs.mavlink.tlog import TlogWriter
 from gcs.mission import load_mission
 from gcs.model import VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
-from gcs.station.fleet import FleetVehicle, send_inputs
+from gcs.station.fleet import FleetVehicle, advance_team, send_inputs
+from gcs.station.ticks import SEND_SLICE, TickSends
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -309,3 +312,114 @@ def test_advance_scans_from_the_newest_command_with_the_same_result():
             assert np.array_equal(v.advance(x, t_from, t_to, up), _advance_before(v, x, t_from, t_to, up)), rep
     finally:
         v.link.close()
+
+
+def test_team_advance_equals_each_vehicles_advance():
+    """advance_team (the command tick's measurement, one stacked product per piece)
+    gives each vehicle's FleetVehicle.advance bit for bit: different command histories
+    (none, one, dozens with jittered times), uplink delays, advances (none, negative, up
+    to 0.6 s), a disturbance on some; and a second model has its own ZOH table."""
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    spec, limits, tmap = m.vehicles()[0], m.protection_limits()[0], m.thrust_maps()[0]
+    models = [m.vehicle_models()[0], VehicleModel(mass=2.3)]
+    n = 24
+    vs = [
+        FleetVehicle(i, spec, Link("udpin:127.0.0.1:0"), VehicleTelemetry(1), models[i % 5 == 4], limits, tmap)
+        for i in range(n)
+    ]
+    try:
+        rng = np.random.default_rng(21)
+        for rep in range(20):
+            for v in vs:
+                v.sent.clear()
+                k = int(rng.integers(0, 3)) if v.index % 4 == 0 else int(rng.integers(20, 70))
+                for j in range(k):
+                    v.sent.append((0.02 * j + float(rng.uniform(0, 0.004)), rng.normal(size=4) * 0.1))
+                v.disturbance = rng.normal(size=3) * 0.1 if v.index % 3 == rep % 3 else np.zeros(3)
+            t_to = 1.4
+            t_from = [t_to - float(rng.uniform(-0.01, 0.6)) for _ in vs]
+            t_from[1] = t_to  # no advance
+            up = [float(rng.uniform(0, 0.15)) for _ in vs]
+            x = rng.normal(size=(n, 10))
+            got = advance_team(vs, x, t_from, t_to, up)
+            want = np.stack([v.advance(x[i], t_from[i], t_to, uplink_s=up[i]) for i, v in enumerate(vs)])
+            assert np.array_equal(got, want), rep
+            assert np.array_equal(got[1], x[1])
+        assert advance_team([], np.zeros((0, 10)), [], 1.0, []).shape == (0, 10)
+    finally:
+        for v in vs:
+            v.link.close()
+
+
+def test_tick_sends_go_out_in_slices_with_the_loop_let_in_between(tmp_path: Path):
+    """A tick's 25 commands on real links to a UDP peer go out in slices of SEND_SLICE,
+    each logged before it is sent, all in order; the event loop runs its callbacks
+    between slices; a tick cancelled between slices still sends every queued command."""
+    m = load_mission(ROOT / "missions" / "waypoints.yaml")
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(2.0)
+    port = peer.getsockname()[1]
+    path = tmp_path / "t.tlog"
+    tlog = TlogWriter(path)
+    spec, model, limits, tmap = m.vehicles()[0], m.vehicle_models()[0], m.protection_limits()[0], m.thrust_maps()[0]
+    n = 25
+    vs = [
+        FleetVehicle(
+            i,
+            spec.model_copy(update={"sysid": i + 1}),
+            Link(f"udpout:127.0.0.1:{port}", tlog=tlog),
+            VehicleTelemetry(i + 1),
+            model,
+            limits,
+            tmap,
+        )
+        for i in range(n)
+    ]
+    dec = pm.MAVLink(None)
+
+    def received() -> list[int]:
+        return [dec.decode(bytearray(peer.recv(300))).target_system for _ in range(n)]
+
+    def sent() -> int:
+        return sum(v.link.counters.messages_sent for v in vs)
+
+    async def tick(cancel: bool) -> list[tuple[int, int]]:
+        sends = TickSends()
+        send_inputs(vs, np.zeros((n, 4)), 0.02, [0.0] * n, sends)
+        assert len(sends) == n and sent() % n == 0
+        seen: list[tuple[int, int]] = []  # (logged bytes, sent) whenever the loop ran a callback
+        loop = asyncio.get_running_loop()
+
+        def probe() -> None:
+            seen.append((path.stat().st_size, sent()))
+            if len(seen) < 8:
+                loop.call_soon(probe)
+
+        loop.call_soon(probe)
+        task = asyncio.ensure_future(sends.send())
+        await asyncio.sleep(0)
+        if cancel:
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task
+        else:
+            await task
+        return seen
+
+    try:
+        base = path.stat().st_size
+        seen = asyncio.run(tick(False))
+        assert received() == list(range(1, n + 1))
+        record = (path.stat().st_size - base) // n  # the commands' tlog records are all one size
+        assert (path.stat().st_size - base) == n * record
+        # the loop ran between the slices (10 and 20 sent), and every packet out was logged
+        assert SEND_SLICE == 10 and {10, 20} <= {s for _, s in seen}, seen
+        assert all((size - base) // record >= s for size, s in seen), seen
+        assert asyncio.run(tick(True)) and sent() == 2 * n  # cancelled between slices: all sent
+        assert received() == list(range(1, n + 1))
+    finally:
+        peer.close()
+        for v in vs:
+            v.link.close()
+        tlog.close()

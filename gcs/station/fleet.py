@@ -25,13 +25,14 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
 from ..lq import zoh
 from ..mavlink.commands import attitude_target_packets
 from ..mavlink.frames import AttitudeCommand, CommandShape, build_attitude_commands
-from ..mavlink.link import Link, SendBatch
+from ..mavlink.link import Link
 from ..mavlink.profiles import AutopilotProfile
 from ..mavlink.telemetry import TelemetryUnavailable, VehicleTelemetry
 from ..mission import Vehicle as VehicleSpec
@@ -114,6 +115,81 @@ def zoh_table(A: FloatArray, b: FloatArray) -> ZohTable:
     if t is None:
         t = _ZOH_TABLES[key] = ZohTable(A, b)
     return t
+
+
+def advance_team(
+    vehicles: Sequence[FleetVehicle], x: FloatArray, t_from: Sequence[float], t_to: float, uplink_s: Sequence[float]
+) -> FloatArray:
+    """:meth:`FleetVehicle.advance` of several vehicles at once (the command tick's
+    measurement): ``x`` (M, 10) their states at station times ``t_from`` (M,) (s),
+    carried exactly to ``t_to`` (s) through the commands each executed, each acting from
+    its send time + that vehicle's ``uplink_s`` (M,) (s). Returns (M, 10).
+
+    The pieces of every vehicle's advance (:meth:`FleetVehicle._segments`) are padded
+    to the longest (no-op pieces: Phi = I, Gamma = 0) and stepped as one stacked matrix
+    product per piece for the vehicles sharing a :class:`ZohTable`, with the same
+    transition matrices (``ZohTable.get``) in the same order as one vehicle's
+    :meth:`~FleetVehicle.advance`."""
+    x = np.array(x, dtype=float)
+    m = len(vehicles)
+    if m == 0:
+        return x.reshape(0, 10)
+    grid = ADVANCE_GRID_S
+    groups: dict[int, tuple[ZohTable, list[int], list[list[tuple[int, FloatArray]]]]] = {}
+    totals = [0] * m
+    for i, v in enumerate(vehicles):
+        n_total = int(round((t_to - t_from[i]) / grid))
+        if n_total <= 0:
+            continue
+        totals[i] = n_total
+        table = getattr(v, "_zoh", None)
+        if table is None:
+            table = v._zoh = zoh_table(*v._ab)
+        g = groups.get(id(table))
+        if g is None:
+            g = groups[id(table)] = (table, [], [])
+        g[1].append(i)
+        g[2].append(v._segments(t_from[i], n_total, uplink_s[i]))
+    for table, rows, segs in groups.values():
+        width = max(len(sv) for sv in segs)
+        kinds: dict[int, int] = {0: 0}  # grid steps -> row of the stacked matrices (0: no-op padding)
+        mats = [(table._eye, table._zero)]
+        index: list[int] = []
+        us: list[FloatArray] = []
+        for sv in segs:
+            for n, u in sv:
+                j = kinds.get(n)
+                if j is None:
+                    j = kinds[n] = len(mats)
+                    mats.append(table.get(n))
+                index.append(j)
+                us.append(u)
+            pad = width - len(sv)
+            if pad:
+                index.extend([0] * pad)
+                us.extend([table._zero[0]] * pad)
+        phis = np.stack([p for p, _ in mats])
+        gams = np.stack([g for _, g in mats])
+        idx = np.array(index).reshape(len(rows), width)
+        u_all = np.array(us).reshape(len(rows), width, 4, 1)
+        xs = x[rows][:, :, None]
+        for j in range(width):
+            k = idx[:, j]
+            xs = phis[k] @ xs + gams[k] @ u_all[:, j]
+        x[rows] = xs[:, :, 0]
+    for i, v in enumerate(vehicles):
+        if totals[i]:
+            x[i] = v._drifted(x[i], totals[i] * grid)
+    return x
+
+
+class CommandQueue(Protocol):
+    """Where :func:`send_inputs` queues a tick's commands instead of sending them: a
+    :class:`gcs.mavlink.link.SendBatch`, or the command tick's slices
+    (:class:`gcs.station.ticks.TickSends`)."""
+
+    def add(self, link: Link, msg: Any) -> None:
+        """Queue ``msg`` for ``link``."""
 
 
 @dataclass
@@ -263,6 +339,20 @@ class FleetVehicle:
         significant delay known from the clock: from the sample's vehicle time mapped to station time, exact, through
         the commands sent (see :meth:`advance`), tau clamped to [0, MAX_ADVANCE_S].
         """
+        got = self.sample_now(now, u_last, max_age_s, source, delay_aware)
+        if got is None or isinstance(got, np.ndarray):
+            return got
+        x, t_from, uplink_s = got
+        return self.advance(x, t_from, now, uplink_s=uplink_s)
+
+    def sample_now(
+        self, now: float, u_last: FloatArray | None, max_age_s: float, source: str = "local", delay_aware: bool = False
+    ) -> FloatArray | tuple[FloatArray, float, float] | None:
+        """:meth:`state_now` without its exact advance: the state (10,) when it is done
+        (arrival-stamped: advanced first order here), or ``(x, t_from, uplink_s)``, the
+        sample and its mapped time (station monotonic s) and the uplink delay (s), for
+        :meth:`advance` (or :func:`advance_team`, the command tick's) to ``now``; None if
+        unavailable. Counts the tick in :attr:`measured`."""
         x = self.try_state(max_age_s, source)
         if x is None:
             return None
@@ -276,7 +366,7 @@ class FleetVehicle:
             ms.vehicle_time += 1
             tau = min(max(now - st.t_s, 0.0), MAX_ADVANCE_S)
             rtt = self.telemetry.clock.estimator.rtt_s or 0.0
-            return self.advance(x, now - tau, now, uplink_s=self.delay_s or 0.5 * rtt)
+            return x, now - tau, self.delay_s or 0.5 * rtt
         tau = min(max(self.position_age(now, source), 0.0), max_age_s, ARRIVAL_ADVANCE_MAX_S)
         if tau > 0:
             A, b = self._ab
@@ -387,11 +477,19 @@ class FleetVehicle:
         (s) through the commands the vehicle executed meanwhile: each command of
         :attr:`sent` acts from its send time + ``uplink_s`` (s) to the next one's;
         before the oldest remembered, the oldest is assumed, none sent: zero input."""
-        grid = ADVANCE_GRID_S
-        n_total = int(round((t_to - t_from) / grid))
+        n_total = int(round((t_to - t_from) / ADVANCE_GRID_S))
         if n_total <= 0:
             return x
+        for n, u in self._segments(t_from, n_total, uplink_s):
+            x = self._phi_gamma(n, x, u)
+        return self._drifted(x, n_total * ADVANCE_GRID_S)
+
+    def _segments(self, t_from: float, n_total: int, uplink_s: float) -> list[tuple[int, FloatArray]]:
+        """The pieces of :meth:`advance` over ``n_total`` > 0 grid steps from ``t_from``
+        (station monotonic s): (grid steps > 0, the input held over them (4,)), in time order."""
+        grid = ADVANCE_GRID_S
         sent = self.sent
+        segs: list[tuple[int, FloatArray]] = []
         # the commands acting after t_from, found from the newest back (sent is in time
         # order, as send_inputs appends it; the history before them is not scanned)
         later: list[tuple[float, FloatArray]] = []
@@ -408,14 +506,14 @@ class FleetVehicle:
         for tj, uj in reversed(later):
             step = min(int(round(tj)), n_total)
             if step > pos:
-                x = self._phi_gamma(step - pos, x, u)
+                segs.append((step - pos, u))
                 pos = step
             u = uj
             if pos >= n_total:
                 break
         if pos < n_total:
-            x = self._phi_gamma(n_total - pos, x, u)
-        return self._drifted(x, n_total * grid)
+            segs.append((n_total - pos, u))
+        return segs
 
     def _drifted(self, x: FloatArray, T: float) -> FloatArray:
         """``x + drift(T)``: ``x`` itself while no disturbance is estimated (the default,
@@ -455,14 +553,14 @@ class FleetVehicle:
         return cached
 
     def send_input(
-        self, u: FloatArray, h: float, current_yaw: float, batch: SendBatch | None = None
+        self, u: FloatArray, h: float, current_yaw: float, batch: CommandQueue | None = None
     ) -> AttitudeCommand:
         """Turn the model input u = (theta_d, phi_d, dF_d, r_d) into SET_ATTITUDE_TARGET and send it
         (or queue it in ``batch``, the command tick's, sent when the tick's batch is):
         :func:`send_inputs` for this vehicle alone."""
         return send_inputs([self], np.asarray(u, dtype=float)[None, :], h, [current_yaw], batch)[0]
 
-    def send_level(self, current_yaw: float, batch: SendBatch | None = None) -> AttitudeCommand:
+    def send_level(self, current_yaw: float, batch: CommandQueue | None = None) -> AttitudeCommand:
         """A level hover setpoint at the current heading (the PX4 lead-in before OFFBOARD)."""
         return send_levels([self], [current_yaw], batch)[0]
 
@@ -495,7 +593,7 @@ def send_inputs(
     u: FloatArray,
     h: float,
     current_yaw: Sequence[float] | FloatArray,
-    batch: SendBatch | None = None,
+    batch: CommandQueue | None = None,
 ) -> list[AttitudeCommand]:
     """Turn the model inputs ``u`` (len(vehicles), 4) = (theta_d, phi_d, dF_d, r_d) per
     vehicle into SET_ATTITUDE_TARGET commands and send them (or queue them in ``batch``,
@@ -544,7 +642,7 @@ def send_inputs(
 
 
 def send_levels(
-    vehicles: Sequence[FleetVehicle], current_yaw: Sequence[float], batch: SendBatch | None = None
+    vehicles: Sequence[FleetVehicle], current_yaw: Sequence[float], batch: CommandQueue | None = None
 ) -> list[AttitudeCommand]:
     """Level hover setpoints at each vehicle's current heading (rad ENU), its heading
     demand set to it (the PX4 lead-in before OFFBOARD): :func:`send_inputs` of zero inputs."""

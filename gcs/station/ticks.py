@@ -18,16 +18,17 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ..mavlink import tick_records
 from ..mavlink.clock import unix_now, unix_of
-from ..mavlink.link import LinkConfig, SendBatch, mavlink
+from ..mavlink.link import Link, LinkConfig, mavlink, send_all
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from .controller import ReplanEvent
-from .fleet import send_inputs, send_levels
+from .fleet import CommandQueue, FleetVehicle, advance_team, send_inputs, send_levels
 from .journal import FlightJournal
 from .options import FlightOptions
 from .phases import ArmedFlight
@@ -42,6 +43,59 @@ STALE_DECAY_S = 1.0
 state fades to zero in the team state the laws see."""
 STALE_EVENT_EVERY_S = 10.0
 """At most one ``vehicle-stale`` event per vehicle in this time, s (the summary counts them all)."""
+
+
+SEND_SLICE = 10
+"""Vehicles whose commands one slice of a tick's sends carries (:class:`TickSends`)."""
+
+
+class TickSends:
+    """The commands of one tick (:func:`gcs.station.fleet.send_inputs` queues them
+    here), sent in slices of :data:`SEND_SLICE`: each slice one
+    :func:`gcs.mavlink.link.send_all` (its packets logged, then written), the event
+    loop let in between, so the telemetry that arrived meanwhile is read during the
+    tick rather than queued behind all of its sends. Every queued command goes out, in
+    order: a tick cancelled between slices, or whose flight aborted, sends the rest at
+    once. For the event loop's thread."""
+
+    def __init__(self) -> None:
+        self._items: list[tuple[Link, Any]] = []
+
+    def add(self, link: Link, msg: Any) -> None:
+        """Queue ``msg`` for ``link``."""
+        self._items.append((link, msg))
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def flush(self) -> None:
+        """Send what is queued at once (one :func:`send_all`)."""
+        items, self._items = self._items, []
+        if items:
+            send_all(items)
+
+    async def send(self, aborted: Callable[[], bool] = lambda: False) -> None:
+        """Send what is queued, a slice at a time, yielding to the loop between slices
+        (not once ``aborted()``); a ``ValueError`` of an unencodable message is raised
+        after every other message went out, as :func:`send_all` does."""
+        items, self._items = self._items, []
+        i, k = 0, SEND_SLICE
+        error: ValueError | None = None
+        try:
+            while i < len(items):
+                chunk = items[i : i + k]
+                i += k
+                try:
+                    send_all(chunk)
+                except ValueError as err:
+                    error = error or err
+                if i < len(items) and not aborted():
+                    await asyncio.sleep(0)
+        finally:
+            if i < len(items):
+                send_all(items[i:])
+        if error is not None:
+            raise error
 
 
 @dataclass
@@ -211,8 +265,11 @@ class TickLoop:
             await asyncio.sleep(max(0.0, next_t - now))
             now = time.monotonic()
             try:
-                # the tick's commands go out together: one tlog write, then the sends
-                with SendBatch() as batch:
+                # the tick's commands, all built, protected and packed first, go out in
+                # slices of SEND_SLICE vehicles (each logged, then sent), the loop reading
+                # the telemetry between slices (TickSends)
+                batch = TickSends()
+                try:
                     if self._mode == "level":
                         yaws = []
                         for v in self._vehicles:
@@ -225,6 +282,10 @@ class TickLoop:
                             return
                     else:
                         return
+                except BaseException:
+                    batch.flush()  # what was built still goes out (as a SendBatch's exit sends it)
+                    raise
+                await batch.send(self._aborted)
                 due, self._tick_due = self._tick_due, None
                 if due is not None:  # when the tick's last command went out
                     self._sent_lateness.append(time.monotonic() - due)
@@ -246,7 +307,7 @@ class TickLoop:
                 if next_t < time.monotonic() - 5 * h:  # fell far behind: resynchronize
                     next_t = time.monotonic()
 
-    def mission_tick(self, now: float, batch: SendBatch | None = None) -> bool:
+    def mission_tick(self, now: float, batch: CommandQueue | None = None) -> bool:
         """One command tick of the mission at station monotonic time ``now``, s, its
         commands queued in ``batch`` (sent now without one); True when the plan is over."""
         ctl, plan = self._controller, self._plan
@@ -307,14 +368,32 @@ class TickLoop:
         t = time.monotonic() if now is None else now
         plan = self._plan
         ref = plan.ref[min(k, plan.n_ticks)]
-        for v in self._vehicles:
-            xi = None
+        got: dict[int, np.ndarray] = {}
+        pending: list[tuple[FleetVehicle, tuple[np.ndarray, float, float]]] = []
+        for v in self._vehicles:  # the samples; the exact advances below, for the team at once
             if not v.lost and v.position_age(t, src) <= stale_s:
+                xs: np.ndarray | tuple[np.ndarray, float, float] | None
                 if now is None:
-                    xi = v.try_state(stale_s, src)
+                    xs = v.try_state(stale_s, src)
                 else:
                     u_last = self._u_last[v.index] if self._u_last is not None else None
-                    xi = v.state_now(now, u_last, stale_s, src, self._delay_aware)
+                    xs = v.sample_now(now, u_last, stale_s, src, self._delay_aware)
+                if isinstance(xs, tuple):
+                    pending.append((v, xs))
+                elif xs is not None:
+                    got[v.index] = xs
+        if pending and now is not None:
+            adv = advance_team(
+                [v for v, _ in pending],
+                np.stack([p[0] for _, p in pending]),
+                [p[1] for _, p in pending],
+                now,
+                [p[2] for _, p in pending],
+            )
+            for r, (v, _) in enumerate(pending):
+                got[v.index] = adv[r]
+        for v in self._vehicles:
+            xi = got.get(v.index)
             if xi is not None:
                 if v.stale:
                     log.info("%s: position received again", v.name)
