@@ -634,7 +634,8 @@ def ticks_child(args: argparse.Namespace) -> int:
     ``--tree``: ``--n`` FleetVehicles of the study mission on real ``udpout`` links to one
     UDP sink (drained by a thread), a tlog; at ``--rate`` Hz for ``--seconds`` s, each tick
     (1) the delay-aware measurement's exact advance of every vehicle over 60 ms through its
-    remembered commands, (2) the tick records encoded and logged, (3) the commands built,
+    remembered commands (``fleet.advance_team`` for the team where the tree has it, else
+    ``advance`` per vehicle), (2) the tick records encoded and logged, (3) the commands built,
     protected, packed, logged and sent as one SendBatch (the tree's team path,
     ``fleet.send_inputs``, where it has one, else ``send_input`` per vehicle). Prints the
     main thread's CPU per vehicle-tick of each part (JSON)."""
@@ -684,6 +685,7 @@ def ticks_child(args: argparse.Namespace) -> int:
     mav = mavlink.MAVLink(None, srcSystem=LinkConfig().source_system, srcComponent=tick_records.TICK_COMPONENT)
     rng = np.random.default_rng(1)
     team = hasattr(fleet, "send_inputs")
+    team_advance = hasattr(fleet, "advance_team")
     parts = {"advance": 0.0, "records": 0.0, "commands": 0.0}
     ticks = int(seconds * rate)
     warm = int(rate)
@@ -696,8 +698,11 @@ def ticks_child(args: argparse.Namespace) -> int:
         u = rng.normal(size=(n, 4)) * [0.05, 0.05, 0.1, 0.1]
         yaw = x[:, 8]
         c0 = time.thread_time()
-        for v in vs:
-            v.advance(x[v.index], now - 0.06, now, uplink_s=0.01)
+        if team_advance:
+            fleet.advance_team(vs, x, [now - 0.06] * n, now, [0.01] * n)
+        else:
+            for v in vs:
+                v.advance(x[v.index], now - 0.06, now, uplink_s=0.01)
         c1 = time.thread_time()
         flags = [0] * n
         tlog.write_many([(pk, now) for pk in tick_records.encode(mav, tick_records.TICK_NAME, k, x, x, u, flags, 0)])
@@ -728,6 +733,7 @@ def ticks_child(args: argparse.Namespace) -> int:
     res.update(
         tree=str(Path(gcs.__file__).resolve().parents[1]),
         team_path=team,
+        team_advance=team_advance,
         n=n,
         rate_hz=rate,
         vehicle_ticks=vt,
