@@ -116,6 +116,25 @@ def test_attitude_target_packet_is_pymavliks_bytes():
         assert m.get_type() == "SET_ATTITUDE_TARGET" and m.target_system == sysid and m.get_seq() == seq
 
 
+def test_team_packets_packed_together_are_pymavlinks_bytes():
+    """The payloads attitude_target_packets packs for the team in one array are the
+    bytes pymavlink packs for each message (float32 rounding, zero tails)."""
+    rng = np.random.default_rng(8)
+    n = 40
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    q[3] = (1.0, 0.0, 0.0, 0.0)
+    thrust = rng.uniform(0, 1, n)
+    thrust[3], thrust[5] = 0.0, 1.0
+    sysids = [int(s) for s in rng.integers(1, 256, n)]
+    for ms in (0, 123456789, 2**32 - 1):
+        for k, pk in enumerate(attitude_target_packets(sysids, q, thrust, ms)):
+            assert pk.payload is not None and len(pk.payload) == 39
+            theirs = pm.MAVLink_set_attitude_target_message(ms, sysids[k], 1, 7, q[k].tolist(), 0, 0, 0, thrust[k])
+            seq = (k * 7) % 256
+            assert pk.pack(_Mav.make(seq, 255, 190)) == bytes(theirs.pack(_Mav.make(seq, 255, 190))), k
+
+
 def test_a_signing_link_signs_the_fast_packet():
     mav = _Mav.make(9, 255, 190)
     mav.signing.secret_key = bytes(range(32))

@@ -454,6 +454,20 @@ yaw rates, thrust, target system, target component, type_mask."""
 if _SAT_PAYLOAD.format != _SAT.unpacker.format:  # pragma: no cover - a changed dialect
     raise ImportError(f"SET_ATTITUDE_TARGET layout {_SAT.unpacker.format} is not {_SAT_PAYLOAD.format}")
 _SAT_CRC_EXTRA = bytes((_SAT.crc_extra,))
+_SAT_RECORD = np.dtype(
+    [
+        ("time_boot_ms", "<u4"),
+        ("q", "<f4", (4,)),
+        ("body_rates", "<f4", (3,)),
+        ("thrust", "<f4"),
+        ("target_system", "u1"),
+        ("target_component", "u1"),
+        ("type_mask", "u1"),
+    ]
+)
+"""SET_ATTITUDE_TARGET's payload as a packed numpy record (the team's payloads in one array)."""
+if _SAT_RECORD.itemsize != _SAT_PAYLOAD.size:  # pragma: no cover
+    raise ImportError("SET_ATTITUDE_TARGET record size mismatch")
 
 
 class AttitudeTargetPacket:
@@ -468,7 +482,16 @@ class AttitudeTargetPacket:
     (:meth:`message`), so those bytes are pymavlink's too. The fields are not checked
     here: :func:`send_attitude_target` and :func:`attitude_target_packets` check them."""
 
-    __slots__ = ("body_rates", "q", "target_component", "target_system", "thrust", "time_boot_ms", "type_mask")
+    __slots__ = (
+        "body_rates",
+        "payload",
+        "q",
+        "target_component",
+        "target_system",
+        "thrust",
+        "time_boot_ms",
+        "type_mask",
+    )
 
     def __init__(
         self,
@@ -479,7 +502,11 @@ class AttitudeTargetPacket:
         q: tuple[float, float, float, float],
         body_rates: tuple[float, float, float],
         thrust: float,
+        payload: bytes | None = None,
     ) -> None:
+        self.payload = payload
+        """The fields' payload in wire order (39 bytes) when the maker packed it
+        (:func:`attitude_target_packets`), else None (packed by :meth:`pack`)."""
         self.time_boot_ms = time_boot_ms
         self.target_system = target_system
         self.target_component = target_component
@@ -511,7 +538,7 @@ class AttitudeTargetPacket:
         """The packet with ``mav``'s sequence number and source ids: pymavlink's bytes."""
         if force_mavlink1 or mav.signing.sign_outgoing or mavlink.WIRE_PROTOCOL_VERSION != "2.0":
             return bytes(self.message().pack(mav, force_mavlink1=force_mavlink1))
-        payload = _SAT_PAYLOAD.pack(
+        payload = self.payload or _SAT_PAYLOAD.pack(
             self.time_boot_ms,
             *self.q,
             *self.body_rates,
@@ -550,9 +577,17 @@ def attitude_target_packets(
     ms = int(time_boot_ms) & 0xFFFFFFFF
     rates = (0.0, 0.0, 0.0)
     mask = ATTITUDE_TYPE_MASK_IGNORE_RATES
+    rec = np.zeros(n, dtype=_SAT_RECORD)  # the payloads, float32 rounded as struct's "f" rounds
+    rec["time_boot_ms"] = ms
+    rec["q"] = q
+    rec["thrust"] = thrust
+    rec["target_system"] = sysids
+    rec["target_component"] = 1
+    rec["type_mask"] = mask
+    buf, size = rec.tobytes(), _SAT_RECORD.itemsize
     return [
-        AttitudeTargetPacket(ms, int(s), 1, mask, (w, x, y, z), rates, t)
-        for s, (w, x, y, z), t in zip(sysids, q.tolist(), thrust.tolist(), strict=True)
+        AttitudeTargetPacket(ms, int(s), 1, mask, (w, x, y, z), rates, t, buf[i * size : (i + 1) * size])
+        for i, (s, (w, x, y, z), t) in enumerate(zip(sysids, q.tolist(), thrust.tolist(), strict=True))
     ]
 
 

@@ -568,20 +568,22 @@ class FleetVehicle:
 class _ShapeCache:
     """The :class:`CommandShape` of the last team sent to, rebuilt when any vehicle's
     model, thrust map or limits object is another one (a thrust map replaced by one
-    with the hover read from the vehicle); the objects are held, so identity is safe."""
+    with the hover read from the vehicle); the objects are held, so their ids are
+    theirs while they are compared."""
 
     def __init__(self) -> None:
-        self._key: tuple[object, ...] = ()
+        self._key: list[tuple[int, int, int]] = []
+        self._held: list[tuple[object, object, object]] = []
         self._shape: CommandShape | None = None
 
     def get(self, vehicles: Sequence[FleetVehicle]) -> CommandShape:
-        key = tuple(o for v in vehicles for o in (v.model, v.thrust_map, v.limits))
-        old = self._key
-        if self._shape is None or len(key) != len(old) or any(a is not b for a, b in zip(key, old, strict=True)):
+        key = [(id(v.model), id(v.thrust_map), id(v.limits)) for v in vehicles]
+        if self._shape is None or key != self._key:
             self._shape = CommandShape.of(
                 [v.model for v in vehicles], [v.thrust_map for v in vehicles], [v.limits for v in vehicles]
             )
             self._key = key
+            self._held = [(v.model, v.thrust_map, v.limits) for v in vehicles]
         return self._shape
 
 
