@@ -16,7 +16,6 @@ pymavlink's own bytes, with real parts (real links on 127.0.0.1, a real UDP peer
 
 from __future__ import annotations
 
-import asyncio
 import math
 import socket
 from pathlib import Path
@@ -30,12 +29,10 @@ from gcs.mavlink.commands import AttitudeTargetPacket, attitude_target_packets
 from gcs.mavlink.frames import CommandShape, build_attitude_command, build_attitude_commands
 from gcs.mavlink.link import Link, SendBatch
 from gcs.mavlink.telemetry import VehicleTelemetry
-from gcs.mavlink.tlog import TlogWriter
 from gcs.mission import load_mission
 from gcs.model import VehicleModel
 from gcs.protection import ProtectionLimits, ThrustMap
 from gcs.station.fleet import FleetVehicle, advance_team, send_inputs
-from gcs.station.ticks import SEND_SLICE, TickSends
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -368,77 +365,3 @@ def test_team_advance_equals_each_vehicles_advance():
     finally:
         for v in vs:
             v.link.close()
-
-
-def test_tick_sends_go_out_in_slices_with_the_loop_let_in_between(tmp_path: Path):
-    """A tick's 25 commands on real links to a UDP peer go out in slices of SEND_SLICE,
-    each logged before it is sent, all in order; the event loop runs its callbacks
-    between slices; a tick cancelled between slices still sends every queued command."""
-    m = load_mission(ROOT / "missions" / "waypoints.yaml")
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind(("127.0.0.1", 0))
-    peer.settimeout(2.0)
-    port = peer.getsockname()[1]
-    path = tmp_path / "t.tlog"
-    tlog = TlogWriter(path)
-    spec, model, limits, tmap = m.vehicles()[0], m.vehicle_models()[0], m.protection_limits()[0], m.thrust_maps()[0]
-    n = 25
-    vs = [
-        FleetVehicle(
-            i,
-            spec.model_copy(update={"sysid": i + 1}),
-            Link(f"udpout:127.0.0.1:{port}", tlog=tlog),
-            VehicleTelemetry(i + 1),
-            model,
-            limits,
-            tmap,
-        )
-        for i in range(n)
-    ]
-    dec = pm.MAVLink(None)
-
-    def received() -> list[int]:
-        return [dec.decode(bytearray(peer.recv(300))).target_system for _ in range(n)]
-
-    def sent() -> int:
-        return sum(v.link.counters.messages_sent for v in vs)
-
-    async def tick(cancel: bool) -> list[tuple[int, int]]:
-        sends = TickSends()
-        send_inputs(vs, np.zeros((n, 4)), 0.02, [0.0] * n, sends)
-        assert len(sends) == n and sent() % n == 0
-        seen: list[tuple[int, int]] = []  # (logged bytes, sent) whenever the loop ran a callback
-        loop = asyncio.get_running_loop()
-
-        def probe() -> None:
-            seen.append((path.stat().st_size, sent()))
-            if len(seen) < 8:
-                loop.call_soon(probe)
-
-        loop.call_soon(probe)
-        task = asyncio.ensure_future(sends.send())
-        await asyncio.sleep(0)
-        if cancel:
-            task.cancel()
-            with pytest.raises(asyncio.CancelledError):
-                await task
-        else:
-            await task
-        return seen
-
-    try:
-        base = path.stat().st_size
-        seen = asyncio.run(tick(False))
-        assert received() == list(range(1, n + 1))
-        record = (path.stat().st_size - base) // n  # the commands' tlog records are all one size
-        assert (path.stat().st_size - base) == n * record
-        # the loop ran between the slices (10 and 20 sent), and every packet out was logged
-        assert SEND_SLICE == 10 and {10, 20} <= {s for _, s in seen}, seen
-        assert all((size - base) // record >= s for size, s in seen), seen
-        assert asyncio.run(tick(True)) and sent() == 2 * n  # cancelled between slices: all sent
-        assert received() == list(range(1, n + 1))
-    finally:
-        peer.close()
-        for v in vs:
-            v.link.close()
-        tlog.close()

@@ -184,9 +184,8 @@ def advance_team(
 
 
 class CommandQueue(Protocol):
-    """Where :func:`send_inputs` queues a tick's commands instead of sending them: a
-    :class:`gcs.mavlink.link.SendBatch`, or the command tick's slices
-    (:class:`gcs.station.ticks.TickSends`)."""
+    """Where :func:`send_inputs` queues a tick's commands instead of sending them (a
+    :class:`gcs.mavlink.link.SendBatch`)."""
 
     def add(self, link: Link, msg: Any) -> None:
         """Queue ``msg`` for ``link``."""

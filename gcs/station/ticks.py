@@ -18,13 +18,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from ..mavlink import tick_records
 from ..mavlink.clock import unix_now, unix_of
-from ..mavlink.link import Link, LinkConfig, mavlink, send_all
+from ..mavlink.link import LinkConfig, SendBatch, mavlink
 from ..mavlink.tlog import TlogWriter
 from ..mission import Mission
 from .controller import ReplanEvent
@@ -43,59 +42,6 @@ STALE_DECAY_S = 1.0
 state fades to zero in the team state the laws see."""
 STALE_EVENT_EVERY_S = 10.0
 """At most one ``vehicle-stale`` event per vehicle in this time, s (the summary counts them all)."""
-
-
-SEND_SLICE = 10
-"""Vehicles whose commands one slice of a tick's sends carries (:class:`TickSends`)."""
-
-
-class TickSends:
-    """The commands of one tick (:func:`gcs.station.fleet.send_inputs` queues them
-    here), sent in slices of :data:`SEND_SLICE`: each slice one
-    :func:`gcs.mavlink.link.send_all` (its packets logged, then written), the event
-    loop let in between, so the telemetry that arrived meanwhile is read during the
-    tick rather than queued behind all of its sends. Every queued command goes out, in
-    order: a tick cancelled between slices, or whose flight aborted, sends the rest at
-    once. For the event loop's thread."""
-
-    def __init__(self) -> None:
-        self._items: list[tuple[Link, Any]] = []
-
-    def add(self, link: Link, msg: Any) -> None:
-        """Queue ``msg`` for ``link``."""
-        self._items.append((link, msg))
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def flush(self) -> None:
-        """Send what is queued at once (one :func:`send_all`)."""
-        items, self._items = self._items, []
-        if items:
-            send_all(items)
-
-    async def send(self, aborted: Callable[[], bool] = lambda: False) -> None:
-        """Send what is queued, a slice at a time, yielding to the loop between slices
-        (not once ``aborted()``); a ``ValueError`` of an unencodable message is raised
-        after every other message went out, as :func:`send_all` does."""
-        items, self._items = self._items, []
-        i, k = 0, SEND_SLICE
-        error: ValueError | None = None
-        try:
-            while i < len(items):
-                chunk = items[i : i + k]
-                i += k
-                try:
-                    send_all(chunk)
-                except ValueError as err:
-                    error = error or err
-                if i < len(items) and not aborted():
-                    await asyncio.sleep(0)
-        finally:
-            if i < len(items):
-                send_all(items[i:])
-        if error is not None:
-            raise error
 
 
 @dataclass
@@ -265,11 +211,10 @@ class TickLoop:
             await asyncio.sleep(max(0.0, next_t - now))
             now = time.monotonic()
             try:
-                # the tick's commands, all built, protected and packed first, go out in
-                # slices of SEND_SLICE vehicles (each logged, then sent), the loop reading
-                # the telemetry between slices (TickSends)
-                batch = TickSends()
-                try:
+                # the tick's commands go out together: one tlog write, then the sends (at
+                # 100 x 10 Hz, sends in slices of 10 with the loop let in between spread a
+                # tick's commands over 56-64 ms at the median and lost OFFBOARD in a flight)
+                with SendBatch() as batch:
                     if self._mode == "level":
                         yaws = []
                         for v in self._vehicles:
@@ -282,10 +227,6 @@ class TickLoop:
                             return
                     else:
                         return
-                except BaseException:
-                    batch.flush()  # what was built still goes out (as a SendBatch's exit sends it)
-                    raise
-                await batch.send(self._aborted)
                 due, self._tick_due = self._tick_due, None
                 if due is not None:  # when the tick's last command went out
                     self._sent_lateness.append(time.monotonic() - due)
