@@ -256,3 +256,87 @@ def test_every_stream_packs_as_pymavlink_would() -> None:
             n += isinstance(m, Packed)
     assert n == 4
     assert mav.file.getvalue() == ref.file.getvalue()
+
+
+# -- datagrams: the packets due together go out in one ------------------------------------------
+
+
+def test_packets_due_together_are_joined_within_the_limit() -> None:
+    from gcs.mock.server import pack_datagrams
+
+    sizes = [40, 52, 300, 900, 1400, 1500, 36, 36, 700, 700, 20]
+    packets = [(bytes([i]) * n, i == 7) for i, n in enumerate(sizes)]
+    out = pack_datagrams(packets, 1400)
+    assert b"".join(out) == b"".join(b for b, _ in packets)  # every byte, in order
+    assert [len(d) for d in out] == [40 + 52 + 300 + 900, 1400, 1500, 36, 36, 700 + 700, 20]
+    assert bytes([7]) * 36 in out  # the corrupted one alone
+    assert pack_datagrams(packets, 0) == [b for b, _ in packets]
+    assert pack_datagrams([], 1400) == []
+
+
+def _datagrams_of_a_mock(tmp_path, **config) -> list[bytes]:
+    """What a real mock vehicle sends in 1.5 s, datagram by datagram."""
+    import socket
+    import time
+
+    from gcs.mock.server import MockVehicle
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    url = f"udpout:127.0.0.1:{sock.getsockname()[1]}"
+    mock = MockVehicle(MockConfig(sysid=4, connection=url, seed=4, **config)).start()
+    got: list[bytes] = []
+    try:
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            try:
+                got.append(sock.recvfrom(65535)[0])
+            except TimeoutError:
+                continue
+    finally:
+        mock.stop()
+        sock.close()
+    return got
+
+
+@pytest.mark.parametrize("limit", [1400, 0])
+def test_the_mock_sends_a_ticks_packets_in_one_datagram(tmp_path, limit: int) -> None:
+    """Over real UDP: each datagram holds whole packets (nothing corrupt, nothing left
+    over), within the limit, the sequence numbers run on without a gap from one datagram
+    to the next, and the three 50 Hz streams of a tick share a datagram; with limit 0,
+    one packet per datagram as before."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    per_datagram, seqs = [], []
+    for d in _datagrams_of_a_mock(tmp_path, datagram_bytes=limit):
+        msgs = parser.parse_buffer(d) or []
+        assert [m.get_type() for m in msgs if m.get_type() == "BAD_DATA"] == []
+        assert parser.buf_len() == 0
+        assert len(d) <= (limit or 65535)
+        per_datagram.append({m.get_type() for m in msgs})
+        seqs += [m.get_seq() for m in msgs]
+    assert len(per_datagram) > 50
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    streams = {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"}
+    if limit:
+        assert sum(streams <= types for types in per_datagram) > 50
+    else:
+        assert all(len(types) == 1 for types in per_datagram)
+
+
+def test_a_corrupted_packet_goes_alone(tmp_path) -> None:
+    """Corruption stays per packet: a datagram of several packets parses clean."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    joined = corrupt = 0
+    for d in _datagrams_of_a_mock(tmp_path, faults="corrupt=0.2"):
+        msgs = parser.parse_buffer(d) or []
+        parser.buf, parser.buf_index = bytearray(), 0  # (a datagram's leftovers are dropped)
+        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+        bad = [m for m in msgs if m.get_type() == "BAD_DATA"]
+        if len(msgs) - len(bad) > 1:
+            joined += 1
+            assert bad == []
+        corrupt += bool(bad) or not msgs
+    assert joined > 20 and corrupt > 5

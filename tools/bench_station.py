@@ -66,6 +66,7 @@ import tarfile
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -381,8 +382,8 @@ MIX_PER_S = {
 
 
 def vehicle_datagrams(sysid: int, seconds: float, rate: float = 50.0) -> list[list[bytes]]:
-    """One mock vehicle's telemetry, one packet per datagram as the mock sends it, grouped
-    by 1/rate s tick (MIX_PER_S); values move a little every tick (real truncation of
+    """One mock vehicle's telemetry packets, grouped by 1/rate s tick (MIX_PER_S; the
+    mock sends a tick's packets together, :func:`join_datagrams`); values move a little every tick (real truncation of
     zero fields, no repeated payloads)."""
     mav = M.MAVLink(None, srcSystem=sysid, srcComponent=1)
     every = {name: max(1, round(rate / n)) for name, n in MIX_PER_S.items()}
@@ -436,6 +437,27 @@ def vehicle_datagrams(sysid: int, seconds: float, rate: float = 50.0) -> list[li
     return ticks
 
 
+def join_datagrams(packets: list[bytes], limit: int) -> list[bytes]:
+    """One tick's packets of one vehicle as the mock sends them: joined into datagrams of
+    at most ``limit`` bytes (0: one packet per datagram). The rule of
+    ``gcs.mock.server.pack_datagrams``, restated here because the reference tree of a
+    comparison may not have it."""
+    if limit <= 0:
+        return list(packets)
+    out: list[bytes] = []
+    run: list[bytes] = []
+    size = 0
+    for b in packets:
+        if run and size + len(b) > limit:
+            out.append(b"".join(run))
+            run, size = [], 0
+        run.append(b)
+        size += len(b)
+    if run:
+        out.append(b"".join(run))
+    return out
+
+
 def _cpu_us_per_message(fn, datagrams: list[bytes], repeat: int) -> float:
     """Median thread CPU per datagram (one message each) of ``fn(datagram)``, us."""
     runs = []
@@ -482,7 +504,10 @@ def receive_child(args: argparse.Namespace) -> int:
     from gcs.mavlink.tlog import TlogWriter
 
     n, rate, seconds = args.n, args.rate, args.seconds
-    plan = [vehicle_datagrams(i + 1, seconds + 1.0, rate) for i in range(n)]
+    plan = [
+        [join_datagrams(tick, args.datagram_bytes) for tick in vehicle_datagrams(i + 1, seconds + 1.0, rate)]
+        for i in range(n)
+    ]
     h = 1.0 / rate
     out = Path(tempfile.mkdtemp(prefix="bench-receive-"))
 
@@ -529,7 +554,7 @@ def receive_child(args: argparse.Namespace) -> int:
         for s in socks:
             s.close()
         tlog.close()
-        sent = sum(len(ms) for p in plan for ms in p)
+        sent = sum(len(m) for p in plan for ms in p for m in ms)
         return {
             "tree": str(Path(gcs.__file__).resolve().parents[1]),
             "n": n,
@@ -544,6 +569,8 @@ def receive_child(args: argparse.Namespace) -> int:
             "bad": bad,
             "logged": tlog.stats.records,
             "vehicles_with_state": sum(t.attitude is not None for t in tels),
+            "datagram_bytes": args.datagram_bytes,
+            "datagrams_per_s": sum(len(ms) for p in plan for ms in p) / len(plan[0]) * rate,
         }
 
     res = asyncio.run(main())
@@ -566,20 +593,26 @@ def receive(args: argparse.Namespace) -> int:
         f"PacketParser {parsers['receive_us']:.2f} us per message ({parsers['ratio']:.1f}x)",
         flush=True,
     )
-    trees = [("this checkout", ROOT)]
+    ref_bytes = args.datagram_bytes if args.ref_datagram_bytes is None else args.ref_datagram_bytes
+    trees = [(f"this checkout, datagrams <= {args.datagram_bytes} B", ROOT, args.datagram_bytes)]
     tmp = tempfile.TemporaryDirectory(prefix="bench-ref-")
-    if args.ref:
-        trees.append((f"ref {args.ref}", extract_revision(args.ref, Path(tmp.name))))
-    runs: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    if args.ref_tree:
+        trees.append((f"ref {args.ref_tree}, datagrams <= {ref_bytes} B", Path(args.ref_tree).resolve(), ref_bytes))
+    elif args.ref:
+        trees.append(
+            (f"ref {args.ref}, datagrams <= {ref_bytes} B", extract_revision(args.ref, Path(tmp.name)), ref_bytes)
+        )
+    runs: dict[str, list[dict]] = {name: [] for name, _, _ in trees}
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     try:
         for _ in range(args.repeat):
-            for name, tree in trees:
-                r = _tree_child("_receive", name, tree, args, env)
+            for name, tree, limit in trees:
+                r = _tree_child("_receive", name, tree, args, env, ["--datagram-bytes", str(limit)])
                 runs[name].append(r)
                 print(
                     f"receive: {name}: {r['us_per_message']:.1f} us per message, loop {r['loop_cpu_pct']:.1f} % "
-                    f"of a core at {r['messages_per_s']:.0f} msg/s (load {r['load_avg']:.1f})",
+                    f"of a core at {r['messages_per_s']:.0f} msg/s, {r['datagrams_per_s']:.0f} datagrams/s "
+                    f"(load {r['load_avg']:.1f})",
                     flush=True,
                 )
     finally:
@@ -589,6 +622,8 @@ def receive(args: argparse.Namespace) -> int:
             "us_per_message": stats([r["us_per_message"] for r in rs]),
             "loop_cpu_pct": stats([r["loop_cpu_pct"] for r in rs]),
             "messages_per_s": statistics.median(r["messages_per_s"] for r in rs),
+            "datagrams_per_s": statistics.median(r["datagrams_per_s"] for r in rs),
+            "load_avg": stats([r["load_avg"] for r in rs]),
         }
         for name, rs in runs.items()
     }
@@ -606,14 +641,15 @@ def receive(args: argparse.Namespace) -> int:
         f"Receive path, {args.n} vehicles ({per_vehicle:.0f} messages/s each), "
         f"median of {args.repeat} x {args.seconds:g} s, event-loop thread CPU:",
         "",
-        "| tree | us per message | min-max | loop CPU % of a core | messages/s |",
-        "|---|---|---|---|---|",
+        "| tree | us per message | min-max | loop CPU % of a core | messages/s | datagrams/s | load |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, sm in summary.items():
         u = sm["us_per_message"]
         lines.append(
             f"| {name} | {u['median']:.1f} | {u['min']:.1f}-{u['max']:.1f} | "
-            f"{sm['loop_cpu_pct']['median']:.1f} | {sm['messages_per_s']:.0f} |"
+            f"{sm['loop_cpu_pct']['median']:.1f} | {sm['messages_per_s']:.0f} | {sm['datagrams_per_s']:.0f} | "
+            f"{sm['load_avg']['min']:.1f}-{sm['load_avg']['max']:.1f} |"
         )
     lines += [
         "",
@@ -738,12 +774,14 @@ def ticks_child(args: argparse.Namespace) -> int:
     return 0
 
 
-def _tree_child(subcommand: str, name: str, tree: Path, args: argparse.Namespace, env: dict[str, str]) -> dict:
+def _tree_child(
+    subcommand: str, name: str, tree: Path, args: argparse.Namespace, env: dict[str, str], extra: Sequence[str] = ()
+) -> dict:
     """Run this script's internal ``subcommand`` (``_receive``, ``_ticks``) in a child
-    process with gcs imported from ``tree``; its JSON result (last stdout line) with the
-    load average after it."""
+    process with gcs imported from ``tree`` (``extra``: more arguments); its JSON result
+    (last stdout line) with the load average after it."""
     cmd = [sys.executable, str(Path(__file__).resolve()), subcommand, "--tree", str(tree)]
-    cmd += ["--n", str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds)]
+    cmd += ["--n", str(args.n), "--rate", str(args.rate), "--seconds", str(args.seconds), *extra]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(tree), timeout=600)
     if p.returncode != 0:
         raise RuntimeError(f"{name}: {p.stderr[-2000:]}")
@@ -1398,12 +1436,22 @@ def main() -> int:
     rc.add_argument("--seconds", type=float, default=10.0, help="measured seconds per run")
     rc.add_argument("--repeat", type=int, default=3, help="runs per tree")
     rc.add_argument("--ref", help="git revision to compare against (extracted with git archive)")
+    rc.add_argument("--ref-tree", help="a source folder to compare against instead of --ref")
+    rc.add_argument(
+        "--datagram-bytes",
+        type=int,
+        default=1400,
+        help="each vehicle's packets of one tick joined into datagrams of at most this many bytes, "
+        "as the mock sends them (0: one packet per datagram, as mocks before it did)",
+    )
+    rc.add_argument("--ref-datagram-bytes", type=int, help="the same for the reference (default: --datagram-bytes)")
     rc.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
     rcc = sub.add_parser("_receive")  # internal: one receive-path run, gcs imported from --tree
     rcc.add_argument("--tree", required=True)
     rcc.add_argument("--n", type=int, required=True)
     rcc.add_argument("--rate", type=float, required=True)
     rcc.add_argument("--seconds", type=float, required=True)
+    rcc.add_argument("--datagram-bytes", type=int, default=0)
     tk = sub.add_parser("ticks", help="CPU per vehicle-tick of the command tick's work (and of --ref), no mocks")
     tk.add_argument("--n", type=int, default=20, help="vehicles")
     tk.add_argument("--rate", type=float, default=50.0, help="command rate, Hz")

@@ -174,6 +174,19 @@ class MockConfig:
         ),
     )
     """Probability 0..0.99 of dropping each outgoing telemetry packet (not COMMAND_ACKs)."""
+    datagram_bytes: int = field(
+        default=1400,
+        metadata=option(
+            "--datagram-bytes",
+            "Most bytes of packets due together sent in one UDP datagram (0: one packet per datagram).",
+            lo=0,
+            hi=65507,
+        ),
+    )
+    """Packets due at the same instant go out in one UDP datagram of at most this many
+    bytes (a packet longer than that goes alone), as PX4's and ArduPilot's UDP ports send
+    what their buffer holds; 0 sends every packet in a datagram of its own. Loss and
+    faults still act on each packet; a corrupted one is always sent alone."""
     noise_std: float = field(default=0.0, metadata=option("--noise", "Position noise std, m.", lo=0.0, hi=100.0))
     """Standard deviation in m of white noise on the reported positions."""
     gust_std: float = field(

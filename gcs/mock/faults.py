@@ -147,7 +147,9 @@ class FaultInjector:
         return True
 
     def outgoing(self, buf: bytes, t_send: float, now: float) -> list[tuple[float, bytes]]:
-        """What becomes of one packet due at ``t_send``: zero, one or two (time, bytes)."""
+        """What becomes of one packet due at ``t_send``: zero, one or two (time, bytes).
+        A corrupted packet is a new ``bytes`` object (``b is not buf``); the others are
+        ``buf`` itself."""
         s, rng = self.spec, self.rng
         if self.frozen(now):
             self.counts["frozen_dropped"] += 1

@@ -9,6 +9,12 @@ Transport (``MockConfig.connection``):
   a ground station has written to it (pymavlink ``udpout:HOST:PORT``) and answers every
   peer heard from in the last 10 s.
 
+Datagrams: the packets due at the same instant (one loop pass: a tick's streams, a
+command's ACK with them) go out joined in one UDP datagram of at most
+``MockConfig.datagram_bytes`` (1400) bytes, as a real autopilot's UDP port sends its
+buffer once per loop (PX4's mavlink module, ArduPilot's UDP driver); loss, jitter,
+duplicates and corruption act on each packet first, and a corrupted packet goes alone.
+
 MAVLink: pymavlink's MAVLink 2 codec for the ``common`` dialect, used directly (not
 through ``mavutil``, whose dialect is process-global, so that mocks can also run as
 threads inside the station's process). sysid from the config, component 1.
@@ -175,8 +181,9 @@ class MockVehicle:
         self.telemetry = Telemetry(self.autopilot, self.mav, config, self.rng, now)
         """The message builder and stream schedule."""
         self._inbox: collections.deque[tuple[float, mavlink.MAVLink_message]] = collections.deque()
-        self._sendq: list[tuple[float, int, bytes]] = []
-        """Packets to send: a heap of (due time, sequence, bytes) -- jitter reorders them."""
+        self._sendq: list[tuple[float, int, bytes, bool]] = []
+        """Packets to send: a heap of (due time, sequence, bytes, alone) -- jitter reorders
+        them; ``alone``: sent in a datagram of its own (a corrupted packet)."""
         self._seq = itertools.count()
         self._latency = config.latency_ms / 1000.0
         self._stop = threading.Event()
@@ -539,9 +546,9 @@ class MockVehicle:
                 continue
             if self.faults is not None:
                 for t, b in self.faults.outgoing(buf, now + self._latency, now):
-                    heapq.heappush(self._sendq, (t, next(self._seq), b))
+                    heapq.heappush(self._sendq, (t, next(self._seq), b, b is not buf))
             else:
-                heapq.heappush(self._sendq, (now + self._latency, next(self._seq), buf))
+                heapq.heappush(self._sendq, (now + self._latency, next(self._seq), buf, False))
         self._flush(now)
 
     def _destinations(self, now: float) -> list[tuple[str, int]]:
@@ -553,13 +560,44 @@ class MockVehicle:
         return list(self.peers)
 
     def _flush(self, now: float) -> None:
-        if not self._sendq or self._sendq[0][0] > now:
+        """Send every packet due by ``now``, in due order, packed into datagrams
+        (:func:`pack_datagrams`, ``MockConfig.datagram_bytes``)."""
+        q = self._sendq
+        if not q or q[0][0] > now:
             return
+        due: list[tuple[bytes, bool]] = []
+        while q and q[0][0] <= now:
+            item = heapq.heappop(q)
+            due.append((item[2], item[3]))
         dests = self._destinations(now)
-        while self._sendq and self._sendq[0][0] <= now:
-            buf = heapq.heappop(self._sendq)[2]
+        for datagram in pack_datagrams(due, self.cfg.datagram_bytes):
             for addr in dests:
                 try:
-                    self.sock.sendto(buf, addr)
+                    self.sock.sendto(datagram, addr)
                 except OSError:  # nobody listening yet, buffer full: a lost datagram
                     pass
+
+
+def pack_datagrams(packets: list[tuple[bytes, bool]], limit: int) -> list[bytes]:
+    """The UDP datagrams that carry ``packets`` ((bytes, alone) in send order): runs of
+    consecutive packets joined while the datagram stays within ``limit`` bytes; a packet
+    marked ``alone``, or longer than ``limit``, gets a datagram of its own. ``limit`` 0:
+    one packet per datagram. The bytes, in order, are the packets' bytes, in order."""
+    if limit <= 0:
+        return [b for b, _ in packets]
+    out: list[bytes] = []
+    run: list[bytes] = []
+    size = 0
+    for b, alone in packets:
+        if alone or size + len(b) > limit:
+            if run:
+                out.append(b"".join(run))
+                run, size = [], 0
+            if alone or len(b) > limit:
+                out.append(b)
+                continue
+        run.append(b)
+        size += len(b)
+    if run:
+        out.append(b"".join(run))
+    return out
