@@ -193,7 +193,7 @@ class Router:
     # -- routing ---------------------------------------------------------------------------
     def _route(self, link: Link, rx: Received) -> None:
         msg = rx.msg
-        sysid = msg.get_srcSystem()
+        sysid = msg._header.srcSystem  # (msg.get_srcSystem())
         tel = self._vehicles.get((id(link), sysid))
         if tel is not None:
             tel.handle(rx)

@@ -54,7 +54,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -91,8 +91,13 @@ class TelemetryUnavailable(GcsError):
 
 
 # -- records ------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class Heartbeat:
+# Immutable named tuples: the 50 Hz streams make 150 records per vehicle per second, and
+# ``tuple.__new__(Attitude, values)`` (:data:`_record`) costs a fifth of a frozen
+# dataclass's ``__init__`` (one ``object.__setattr__`` per field); fields are read by name.
+_record = tuple.__new__
+
+
+class Heartbeat(NamedTuple):
     """HEARTBEAT of the vehicle's autopilot component."""
 
     autopilot: int
@@ -113,8 +118,7 @@ class Heartbeat:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class Attitude:
+class Attitude(NamedTuple):
     """ATTITUDE: FRD body relative to NED."""
 
     roll: float
@@ -137,8 +141,7 @@ class Attitude:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class LocalPositionNed:
+class LocalPositionNed(NamedTuple):
     """LOCAL_POSITION_NED about the vehicle's own origin."""
 
     x: float
@@ -161,8 +164,7 @@ class LocalPositionNed:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class GlobalPosition:
+class GlobalPosition(NamedTuple):
     """GLOBAL_POSITION_INT in SI units."""
 
     lat_deg: float
@@ -189,8 +191,7 @@ class GlobalPosition:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class ExtendedSysState:
+class ExtendedSysState(NamedTuple):
     """EXTENDED_SYS_STATE."""
 
     vtol_state: int
@@ -203,8 +204,7 @@ class ExtendedSysState:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class SysStatus:
+class SysStatus(NamedTuple):
     """SYS_STATUS in SI units (None where the vehicle reports 'unknown')."""
 
     sensors_present: int
@@ -229,8 +229,7 @@ class SysStatus:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class HomePosition:
+class HomePosition(NamedTuple):
     """HOME_POSITION."""
 
     lat_deg: float
@@ -251,8 +250,7 @@ class HomePosition:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class GpsGlobalOrigin:
+class GpsGlobalOrigin(NamedTuple):
     """GPS_GLOBAL_ORIGIN: the geodetic origin of the vehicle's LOCAL_POSITION_NED."""
 
     lat_deg: float
@@ -267,8 +265,7 @@ class GpsGlobalOrigin:
     """Receive time, time.monotonic() s."""
 
 
-@dataclass(frozen=True, slots=True)
-class StatusText:
+class StatusText(NamedTuple):
     """STATUSTEXT: a message of the autopilot's for the operator (e.g. why it refused to arm)."""
 
     severity: int
@@ -288,8 +285,7 @@ STATUSTEXT_KEPT = 32
 """STATUSTEXT messages each vehicle's telemetry keeps (the newest)."""
 
 
-@dataclass(frozen=True, slots=True)
-class AutopilotVersion:
+class AutopilotVersion(NamedTuple):
     """AUTOPILOT_VERSION."""
 
     capabilities: int
@@ -519,20 +515,22 @@ class VehicleTelemetry:
         count in the per-component statistics only (a gimbal's or companion's messages
         must not overwrite the vehicle's).
         """
-        msg = rx.msg
-        compid = msg.get_srcComponent()
+        msg, t, mono = rx
+        header = msg._header  # (pymavlink's get_srcComponent, get_seq and get_type read these)
+        compid = header.srcComponent
         comp = self._components.get(compid) or self._component(compid)
-        comp.seq.update(msg.get_seq())
-        comp.rate.add(rx.monotonic)
-        comp.last_mono = rx.monotonic
+        comp.seq.update(header.seq)
+        comp.rate.add(mono)
+        comp.last_mono = mono
         if compid != self.compid:
             return
-        mtype = msg.get_type()
+        mtype = msg._type
         self.last[mtype] = rx
-        self.counts[mtype] = self.counts.get(mtype, 0) + 1
+        counts = self.counts
+        counts[mtype] = counts.get(mtype, 0) + 1
         handler = _HANDLERS.get(mtype)
         if handler is not None:
-            handler(self, msg, rx.time, rx.monotonic)
+            handler(self, msg, t, mono)
         waiters = self._waiters.get(mtype)
         if waiters:
             keep = []
@@ -559,40 +557,48 @@ class VehicleTelemetry:
         )
 
     def _on_attitude(self, m: Any, t: float, mono: float) -> None:
-        self.clock.observe(m.time_boot_ms, mono)
+        ms = m.time_boot_ms
+        self.clock.observe(ms, mono)
         prev = self.attitude
-        if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
+        if prev is not None and ms < prev.time_boot_ms and not self._fresh(prev.time_boot_ms, ms, mono):
             return
-        self.attitude = Attitude(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed, m.time_boot_ms, t, mono)
+        self.attitude = _record(Attitude, (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed, ms, t, mono))
 
     def _on_local(self, m: Any, t: float, mono: float) -> None:
-        self.clock.observe(m.time_boot_ms, mono)
+        ms = m.time_boot_ms
+        self.clock.observe(ms, mono)
         prev = self.local_position
-        if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
+        if prev is not None and ms < prev.time_boot_ms and not self._fresh(prev.time_boot_ms, ms, mono):
             return
-        self.local_position = LocalPositionNed(m.x, m.y, m.z, m.vx, m.vy, m.vz, m.time_boot_ms, t, mono)
+        self.local_position = _record(LocalPositionNed, (m.x, m.y, m.z, m.vx, m.vy, m.vz, ms, t, mono))
 
     def _on_global(self, m: Any, t: float, mono: float) -> None:
-        self.clock.observe(m.time_boot_ms, mono)
-        if m.lat == 0 and m.lon == 0:
+        ms = m.time_boot_ms
+        self.clock.observe(ms, mono)
+        lat, lon = m.lat, m.lon
+        if lat == 0 and lon == 0:
             # no position yet: ArduPilot streams zeros until its first fix (SITL: for 9 s)
             self.zero_global_positions += 1
             return
         prev = self.global_position
-        if not self._fresh(prev.time_boot_ms if prev else None, m.time_boot_ms, mono):
+        if prev is not None and ms < prev.time_boot_ms and not self._fresh(prev.time_boot_ms, ms, mono):
             return
-        self.global_position = GlobalPosition(
-            m.lat * 1e-7,
-            m.lon * 1e-7,
-            m.alt * 1e-3,
-            m.relative_alt * 1e-3,
-            m.vx * 0.01,
-            m.vy * 0.01,
-            m.vz * 0.01,
-            None if m.hdg == 65535 else m.hdg * 0.01,
-            m.time_boot_ms,
-            t,
-            mono,
+        hdg = m.hdg
+        self.global_position = _record(
+            GlobalPosition,
+            (
+                lat * 1e-7,
+                lon * 1e-7,
+                m.alt * 1e-3,
+                m.relative_alt * 1e-3,
+                m.vx * 0.01,
+                m.vy * 0.01,
+                m.vz * 0.01,
+                None if hdg == 65535 else hdg * 0.01,
+                ms,
+                t,
+                mono,
+            ),
         )
 
     def _fresh(self, prev_ms: int | None, new_ms: int, mono: float) -> bool:
