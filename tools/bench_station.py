@@ -143,7 +143,7 @@ class MockDriver:
         cmd = [
             sys.executable,
             "-m",
-            "gcs.mock",
+            "gcs.cli.mock",
             "--sysid",
             str(sysid),
             "--gcs",
