@@ -330,7 +330,7 @@ def test_a_corrupted_packet_goes_alone(tmp_path) -> None:
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     joined = corrupt = 0
-    for d in _datagrams_of_a_mock(tmp_path, faults="corrupt=0.2"):
+    for d in _datagrams_of_a_mock(tmp_path, faults="corrupt=0.2", datagram_bytes=1400):
         msgs = parser.parse_buffer(d) or []
         parser.buf, parser.buf_index = bytearray(), 0  # (a datagram's leftovers are dropped)
         parser.expected_length = mavlink.HEADER_LEN_V1 + 2

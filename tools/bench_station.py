@@ -1440,9 +1440,9 @@ def main() -> int:
     rc.add_argument(
         "--datagram-bytes",
         type=int,
-        default=1400,
+        default=0,
         help="each vehicle's packets of one tick joined into datagrams of at most this many bytes, "
-        "as the mock sends them (0: one packet per datagram, as mocks before it did)",
+        "as a mock with --datagram-bytes sends them (0, the mock's default: one packet per datagram)",
     )
     rc.add_argument("--ref-datagram-bytes", type=int, help="the same for the reference (default: --datagram-bytes)")
     rc.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))

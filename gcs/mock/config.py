@@ -175,18 +175,20 @@ class MockConfig:
     )
     """Probability 0..0.99 of dropping each outgoing telemetry packet (not COMMAND_ACKs)."""
     datagram_bytes: int = field(
-        default=1400,
+        default=0,
         metadata=option(
             "--datagram-bytes",
-            "Most bytes of packets due together sent in one UDP datagram (0: one packet per datagram).",
+            "Most bytes of packets due together sent in one UDP datagram, e.g. 1400 (0: one packet per datagram).",
             lo=0,
             hi=65507,
         ),
     )
     """Packets due at the same instant go out in one UDP datagram of at most this many
     bytes (a packet longer than that goes alone), as PX4's and ArduPilot's UDP ports send
-    what their buffer holds; 0 sends every packet in a datagram of its own. Loss and
-    faults still act on each packet; a corrupted one is always sent alone."""
+    what their buffer holds; 0 (the default) sends every packet in a datagram of its own.
+    Loss and faults still act on each packet; a corrupted one is always sent alone. Off by
+    default: 20 x 50 Hz flights with 1400 tracked 0.17-0.27 m worse (TATD) than with 0, for
+    a reason not found yet (docs/performance.md, "The receive path")."""
     noise_std: float = field(default=0.0, metadata=option("--noise", "Position noise std, m.", lo=0.0, hi=100.0))
     """Standard deviation in m of white noise on the reported positions."""
     gust_std: float = field(

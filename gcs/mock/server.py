@@ -9,11 +9,12 @@ Transport (``MockConfig.connection``):
   a ground station has written to it (pymavlink ``udpout:HOST:PORT``) and answers every
   peer heard from in the last 10 s.
 
-Datagrams: the packets due at the same instant (one loop pass: a tick's streams, a
-command's ACK with them) go out joined in one UDP datagram of at most
-``MockConfig.datagram_bytes`` (1400) bytes, as a real autopilot's UDP port sends its
-buffer once per loop (PX4's mavlink module, ArduPilot's UDP driver); loss, jitter,
-duplicates and corruption act on each packet first, and a corrupted packet goes alone.
+Datagrams: with ``MockConfig.datagram_bytes`` > 0 (e.g. 1400; default 0, one packet per
+datagram) the packets due at the same instant (one loop pass: a tick's streams, a
+command's ACK with them) go out joined in datagrams of at most that many bytes, as a real
+autopilot's UDP port sends its buffer once per loop (PX4's mavlink module, ArduPilot's UDP
+driver); loss, jitter, duplicates and corruption act on each packet first, and a corrupted
+packet goes alone.
 
 MAVLink: pymavlink's MAVLink 2 codec for the ``common`` dialect, used directly (not
 through ``mavutil``, whose dialect is process-global, so that mocks can also run as
