@@ -142,9 +142,7 @@ def advance_team(
         if n_total <= 0:
             continue
         totals[i] = n_total
-        table = getattr(v, "_zoh", None)
-        if table is None:
-            table = v._zoh = zoh_table(*v._ab)
+        table = v._zoh
         g = groups.get(id(table))
         if g is None:
             g = groups[id(table)] = (table, [], [])
@@ -537,10 +535,7 @@ class FleetVehicle:
 
     def _phi_gamma(self, n: int, x: FloatArray, u: FloatArray) -> FloatArray:
         """x after n grid steps under the constant input u (exact ZOH)."""
-        table = getattr(self, "_zoh", None)
-        if table is None:
-            table = self._zoh = zoh_table(*self._ab)
-        phi, gam = table.get(n)
+        phi, gam = self._zoh.get(n)
         return phi @ x + gam @ u
 
     @property
