@@ -94,10 +94,12 @@ class MavProxy:
                 self._cond.wait(min(left, 0.5))
 
     def close(self) -> None:
+        """Stop MAVProxy: its own ``exit``, then SIGKILL after 1 s (its ``exit`` waits up
+        to 10 s on its module threads and it outlives SIGTERM; nothing of its state is kept)."""
         if self.p.poll() is None:
             try:
                 self.send("exit")
-                self.p.wait(10)
+                self.p.wait(1)
             except (OSError, subprocess.TimeoutExpired):
                 self.p.kill()
                 self.p.wait(5)
