@@ -16,7 +16,9 @@ Modules, one job each:
   table per autopilot, the parameter file) and the vehicle settings they drive;
 * :mod:`gcs.mock.missions`: the MISSION_* answers of a vehicle without missions;
 * :mod:`gcs.mock.server`: :class:`MockVehicle`, the UDP endpoint and real-time loop;
-* :mod:`gcs.mock.spawn`: :func:`spawn_mocks`, one process per vehicle.
+* :mod:`gcs.mock.group`: :func:`serve_group`, many vehicles in one thread and one loop;
+* :mod:`gcs.mock.spawn`: :func:`spawn_mocks`, one process per vehicle, and
+  :func:`spawn_groups`, one process per group of vehicles.
 
 Connection convention (as PX4 SITL / MAVSDK): mock i sends to
 ``udpout:127.0.0.1:(base_port + i)``; the station listens with
@@ -33,15 +35,18 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .config import DEFAULT_ORIGIN, MockConfig
+    from .group import serve_group
     from .server import MockVehicle
-    from .spawn import MockError, spawn_configs, spawn_mocks, station_connections, stop_mocks
+    from .spawn import MockError, spawn_configs, spawn_groups, spawn_mocks, station_connections, stop_mocks
 
 _HOMES = {
     "DEFAULT_ORIGIN": "config",
     "MockConfig": "config",
     "MockError": "spawn",
     "MockVehicle": "server",
+    "serve_group": "group",
     "spawn_configs": "spawn",
+    "spawn_groups": "spawn",
     "spawn_mocks": "spawn",
     "station_connections": "spawn",
     "stop_mocks": "spawn",
@@ -52,7 +57,9 @@ __all__ = [
     "MockConfig",
     "MockError",
     "MockVehicle",
+    "serve_group",
     "spawn_configs",
+    "spawn_groups",
     "spawn_mocks",
     "station_connections",
     "stop_mocks",

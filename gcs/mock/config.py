@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..model import VehicleModel
 from ..protection import ProtectionLimits, ThrustMap
 from .modes import PERSONALITIES, Personality
-from .settings import Setting, SettingError, check, escape, from_json, option, options, to_json
+from .settings import Setting, SettingError, check, escape, from_dict, from_json, option, options, to_json
 
 DEFAULT_ORIGIN: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
 """Default geodetic origin (lat deg, lon deg, alt m): PX4 SITL's default home, Zurich."""
@@ -262,7 +263,7 @@ class MockConfig:
         metadata=option(
             "--faults",
             "Fault injection (gcs.mock.faults): burst_every_s, burst_s, jitter_ms, dup, reorder, "
-            "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s; timed ones count from offboard.",
+            "reorder_ms, corrupt, freeze_at_s, freeze_s, reboot_at_s, crash_at_s; timed ones count from offboard.",
             metavar="K=V,...",
         ),
     )
@@ -326,6 +327,40 @@ class MockConfig:
         their defaults). Raises :class:`SettingError` naming the field for an unknown
         field, a value of the wrong type or one out of its range."""
         return from_json(cls, text)
+
+    @classmethod
+    def many_to_json(cls, configs: Sequence[MockConfig]) -> str:
+        """Several configs as one line of JSON, a list (what one process serving them all
+        receives in ``--config-json``); :meth:`many_from_json` reads it back equal."""
+        return "[" + ",".join(c.to_json() for c in configs) + "]"
+
+    @classmethod
+    def many_from_json(cls, text: str) -> list[MockConfig]:
+        """The configs ``text`` describes: a JSON list of config objects (:meth:`many_to_json`),
+        or one object (:meth:`to_json`), which gives one config. Raises :class:`SettingError`
+        as :meth:`from_json`, naming the vehicle (its place in the list) too; an empty list,
+        or two vehicles with one sysid, are refused."""
+        try:
+            data = json.loads(text)
+        except (ValueError, RecursionError):
+            return [from_json(cls, text)]  # the same message as for one config
+        if not isinstance(data, list):
+            return [from_dict(cls, data)]
+        if not data:
+            raise SettingError("the configuration list is empty: give at least one vehicle")
+        out = []
+        for i, item in enumerate(data):
+            try:
+                out.append(from_dict(cls, item))
+            except SettingError as err:
+                raise SettingError(f"vehicle {i} of the list: " + err.template, *err.fields) from None
+        sysids = [c.sysid for c in out]
+        for i, sysid in enumerate(sysids):
+            if sysid in sysids[:i]:
+                raise SettingError(
+                    f"vehicles {sysids.index(sysid)} and {i} of the list both have {{0}} {sysid}", "sysid"
+                )
+        return out
 
     @property
     def personality(self) -> Personality:

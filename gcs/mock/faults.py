@@ -18,8 +18,11 @@ travels unchanged from a test inside the config's JSON form to the mock process.
 * ``freeze_at_s``, ``freeze_s``: the vehicle sends nothing for ``freeze_s`` seconds.
 * ``reboot_at_s``: the autopilot reboots: same sysid, time_boot_ms back to zero,
   disarmed, on the ground below where it was (in simulation terms it fell).
+* ``crash_at_s``: the vehicle's software fails (its loop raises :class:`VehicleCrash`, as
+  a bug would) and it goes silent for good, as if its process were killed; in a process
+  serving several vehicles (:mod:`gcs.mock.group`) the others fly on.
 
-Timed faults (bursts, freeze, reboot) count from the moment the vehicle first flies in
+Timed faults (bursts, freeze, reboot, crash) count from the moment the vehicle first flies in
 its offboard mode, i.e. from the station's hand-over, so a test can aim them at the
 formation flight whatever connect and takeoff took. Rates and jitter apply always.
 """
@@ -42,11 +45,16 @@ _FLOAT_KEYS = (
     "freeze_at_s",
     "freeze_s",
     "reboot_at_s",
+    "crash_at_s",
 )
 
 
 class FaultSpecError(ValueError):
     """A fault specification that cannot be parsed or is out of range."""
+
+
+class VehicleCrash(RuntimeError):
+    """The ``crash_at_s`` fault: the vehicle's loop ends here, as on a software failure."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +71,7 @@ class FaultSpec:
     freeze_at_s: float | None = None
     freeze_s: float = 0.0
     reboot_at_s: float | None = None
+    crash_at_s: float | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -145,6 +154,11 @@ class FaultInjector:
             return False
         self.rebooted = True
         return True
+
+    def crash_due(self, now: float) -> bool:
+        """True once the crash is due (``crash_at_s`` after the first offboard flight)."""
+        s, t = self.spec, self._since(now)
+        return s.crash_at_s is not None and t is not None and t >= s.crash_at_s
 
     def outgoing(self, buf: bytes, t_send: float, now: float) -> list[tuple[float, bytes]]:
         """What becomes of one packet due at ``t_send``: zero, one or two (time, bytes).

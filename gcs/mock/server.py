@@ -48,7 +48,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import ftp
 from .config import MockConfig
-from .faults import FaultInjector, FaultSpec
+from .faults import FaultInjector, FaultSpec, VehicleCrash
 from .missions import MISSION_MESSAGES, mission_answer
 from .modes import Behaviour
 from .params import ParamStore, Settings, table_for
@@ -70,6 +70,8 @@ ORPHAN_MAX_S = 180.0
 """Orphaned: exit after this long even if not landed (a vehicle that cannot land), s."""
 MAX_MESSAGE_ID = 0xFFFFFF
 """Largest MAVLink 2 message id (24 bits)."""
+WAKE_S = 0.1
+"""Longest sleep of the loop with nothing due, s (how soon an orphaned vehicle is checked)."""
 RCVBUF_BYTES = 1 << 20
 """SO_RCVBUF asked for (the default holds only ~256 small datagrams, docs/method.md §10)."""
 
@@ -181,6 +183,8 @@ class MockVehicle:
         """The flight logic and physics."""
         self.telemetry = Telemetry(self.autopilot, self.mav, config, self.rng, now)
         """The message builder and stream schedule."""
+        self.stream_epoch: float | None = None
+        """The telemetry's stream grid (:attr:`Telemetry.epoch`; None: none), see :meth:`align_streams`."""
         self._inbox: collections.deque[tuple[float, mavlink.MAVLink_message]] = collections.deque()
         self._sendq: list[tuple[float, int, bytes, bool]] = []
         """Packets to send: a heap of (due time, sequence, bytes, alone) -- jitter reorders
@@ -287,8 +291,32 @@ class MockVehicle:
         self.stop()
 
     def serve(self, stop: threading.Event | None = None) -> None:
-        """Run in the calling thread until :meth:`stop` is called or ``stop`` is set."""
+        """Run in the calling thread until :meth:`stop` is called or ``stop`` is set.
+
+        The loop is :meth:`begin`, then :meth:`step` at every wake-up (the socket readable,
+        or :meth:`next_deadline` reached), then :meth:`close`; :mod:`gcs.mock.group` runs
+        the same steps for many vehicles in one loop."""
         stop_ev = stop if stop is not None else self._stop
+        self.begin()
+        try:
+            while not (stop_ev.is_set() or self._stop.is_set()):
+                now = time.monotonic()
+                wait = max(0.0, self.next_deadline(now) - now)
+                readable, _, _ = select.select([self.sock], [], [], wait)
+                if self.step(bool(readable)):
+                    break
+        finally:
+            self.close()
+
+    def align_streams(self, epoch: float | None) -> None:
+        """Put the telemetry streams on the grid ``epoch + k * interval`` (s, monotonic;
+        None: off), as :mod:`gcs.mock.group` does for all the vehicles of one loop, so one
+        wake-up serves them all; also after a reboot."""
+        self.stream_epoch = epoch
+        self.telemetry.epoch = epoch
+
+    def begin(self) -> None:
+        """Log the vehicle as ready and set :attr:`ready` (the socket is bound already)."""
         log.info(
             "sysid %d: mock %s ready on %s (local %s:%d), home ENU %s, yaw_enu %.3f rad",
             self.cfg.sysid,
@@ -299,30 +327,38 @@ class MockVehicle:
             self.cfg.yaw_enu,
         )
         self.ready.set()
-        try:
-            while not (stop_ev.is_set() or self._stop.is_set()):
-                now = time.monotonic()
-                deadline = min(self.autopilot.next_deadline(), self.telemetry.next_deadline(), 0.1 + now)
-                if self._inbox:
-                    deadline = min(deadline, self._inbox[0][0])
-                if self._sendq:
-                    deadline = min(deadline, self._sendq[0][0])
-                wait = max(0.0, deadline - now)
-                readable, _, _ = select.select([self.sock], [], [], wait)
-                if readable:
-                    self._receive(time.monotonic())
-                now = time.monotonic()
-                while self._inbox and self._inbox[0][0] <= now:
-                    self._handle(self._inbox.popleft()[1], now)
-                # event-driven physics: the state at the message times (sub-steps inside)
-                self.autopilot.advance(now)  # (a reboot replaces the autopilot)
-                if self.faults is not None:
-                    self._vehicle_faults(now)
-                self._send_telemetry(now)
-                self._flush(now)
-                if self._orphan_done(now):
-                    break
-        finally:
+
+    def next_deadline(self, now: float) -> float:
+        """When (s, monotonic) :meth:`step` must run next if nothing arrives: the earliest
+        of the autopilot's timers, the telemetry streams, the inbox (inbound latency), the
+        send queue, and ``now`` + :data:`WAKE_S` (the orphan checks)."""
+        deadline = min(self.autopilot.next_deadline(), self.telemetry.next_deadline(), WAKE_S + now)
+        if self._inbox:
+            deadline = min(deadline, self._inbox[0][0])
+        if self._sendq:
+            deadline = min(deadline, self._sendq[0][0])
+        return deadline
+
+    def step(self, readable: bool) -> bool:
+        """One pass of the loop, at the current time: read the socket (``readable``), act
+        on the messages due, advance the physics, send what is due. Returns True when the
+        vehicle is done (orphaned and landed, :meth:`exit_when_landed`)."""
+        if readable:
+            self._receive(time.monotonic())
+        now = time.monotonic()
+        while self._inbox and self._inbox[0][0] <= now:
+            self._handle(self._inbox.popleft()[1], now)
+        # event-driven physics: the state at the message times (sub-steps inside)
+        self.autopilot.advance(now)  # (a reboot replaces the autopilot)
+        if self.faults is not None:
+            self._vehicle_faults(now)
+        self._send_telemetry(now)
+        self._flush(now)
+        return self._orphan_done(now)
+
+    def close(self) -> None:
+        """Close the socket (the end of :meth:`serve`; idempotent)."""
+        if self.sock.fileno() >= 0:
             self.sock.close()
             log.info("sysid %d: mock stopped", self.cfg.sysid)
 
@@ -334,6 +370,8 @@ class MockVehicle:
             log.info("sysid %d: offboard: timed faults start (%s)", self.cfg.sysid, inj.spec)
         if inj.reboot_due(now):
             self.reboot(now)
+        if inj.crash_due(now):
+            raise VehicleCrash(f"sysid {self.cfg.sysid}: crash_at_s fault injection")
 
     def reboot(self, now: float) -> None:
         """Reboot the autopilot: time_boot_ms from zero, disarmed, on the ground below
@@ -347,6 +385,7 @@ class MockVehicle:
         ap._hold_here()
         self.autopilot = ap
         self.telemetry = Telemetry(ap, self.mav, self.cfg, self.rng, now)
+        self.telemetry.epoch = self.stream_epoch
         self._inbox.clear()
 
     # --- receive -------------------------------------------------------------------------

@@ -148,6 +148,12 @@ class Telemetry:
         self._earliest = now
         """min of :attr:`next_due` over the streams that are on (inf: none), kept by
         :meth:`due` and :meth:`set_interval`, the two that change the schedule."""
+        self.epoch: float | None = None
+        """Stream grid (s, monotonic), or None: each stream's next message one interval
+        after its last. Set: after each message, the next is due at the next instant
+        ``epoch + k * interval`` (k whole), so that streams of the same interval share
+        their instants across the vehicles of one loop (:mod:`gcs.mock.group`); the rates
+        are unchanged, only the phase."""
         self.energy_used = 0.0
         lat0, lon0, h0 = config.origin
         self._geodetic = EnuToGeodetic(lat0, lon0, h0)
@@ -172,7 +178,12 @@ class Telemetry:
         for mid, iv in self.interval.items():
             if iv is None or now < self.next_due[mid]:
                 continue
-            nxt = self.next_due[mid] + iv
+            if self.epoch is None:
+                nxt = self.next_due[mid] + iv
+            else:
+                nxt = self.epoch + (math.floor((now - self.epoch) / iv) + 1) * iv
+                if nxt <= now:  # (now - epoch) / iv rounded down across a whole number
+                    nxt += iv
             self.next_due[mid] = nxt if nxt > now - iv else now + iv  # no burst after a stall
             out.extend(self.build(mid, now))
         self._reschedule()
