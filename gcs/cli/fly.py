@@ -66,6 +66,14 @@ def clear_flight(out: Path) -> None:
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--dry-run", is_flag=True, help="Fly mock vehicles that the station starts itself.")
 @click.option(
+    "--mock-processes",
+    type=click.IntRange(1, 255),
+    default=None,
+    metavar="N",
+    help="With --dry-run: serve the mocks from N processes (runs of consecutive vehicles, each "
+    "process one loop). Default: one per vehicle up to 10 vehicles, else one per core (at least 2).",
+)
+@click.option(
     "--sitl",
     "sitl",
     is_flag=False,
@@ -132,6 +140,7 @@ def clear_flight(out: Path) -> None:
 def fly(
     mission: str,
     dry_run: bool,
+    mock_processes: int | None,
     sitl: str | None,
     position_timeout: float,
     no_land: bool,
@@ -150,8 +159,12 @@ def fly(
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     if dry_run and sitl is not None:
         raise click.UsageError("--dry-run and --sitl are two kinds of vehicles: choose one")
+    if mock_processes is not None and not dry_run:
+        raise click.UsageError("--mock-processes is for the mocks of --dry-run")
     web_at = _web_address(web)
     m = load_mission(mission)  # a bad file fails here, before the planner's heavy imports
+    if mock_processes is not None and mock_processes > m.n:
+        raise click.BadParameter(f"{mock_processes} processes for {m.n} vehicles", param_hint="--mock-processes")
     if not (dry_run or sitl is not None):
         mocks_named = [i for i, v in enumerate(m.spec.vehicles) if v.connection == "mock"]
         if mocks_named:
@@ -190,7 +203,7 @@ def fly(
     started: DryRun | SitlFleet | None = None  # vehicles the station starts itself
     if dry_run:
         click.echo(f"gcs: dry run: starting {m.n} mock vehicles (their log: {out / 'mocks.log'})")
-        started = start_dry_run(m, log_file=out / "mocks.log")
+        started = start_dry_run(m, log_file=out / "mocks.log", processes=mock_processes)
     elif binary is not None:
         click.echo(f"gcs: starting {m.n} ArduCopter SITL instances ({binary}) in {out / 'sitl'}")
         started = start_sitl(m, binary, out / "sitl")

@@ -2,11 +2,13 @@
 
 The options are those of :class:`gcs.mock.config.MockConfig`'s fields (:data:`SETTINGS`:
 flag, range, unit, help and default come from the field) and the fleet's (count, ports,
-homes). With ``--count 1`` (or ``--in-process``) the vehicles run as threads of this
-process; with ``--count N > 1`` each runs in its own process, started with its whole
-config as JSON (``python -m gcs.cli.mock --config-json ...``, see
-:func:`gcs.mock.spawn.spawn_configs`), and this one supervises them. Runs until Ctrl-C
-or SIGTERM, then stops every vehicle and exits 0.
+homes). With ``--count 1`` (or ``--in-process``) the vehicles run in this process, all in
+one thread and one loop (:func:`gcs.mock.group.serve_group`); with ``--count N > 1`` each
+runs in its own process, started with its whole config as JSON (``python -m gcs.cli.mock
+--config-json ...``, see :func:`gcs.mock.spawn.spawn_configs`), and this one supervises
+them. ``--config-json`` holds one vehicle's config (a JSON object) or several (a JSON
+list: one process serving them all, as :func:`gcs.mock.spawn.spawn_groups` starts it).
+Runs until Ctrl-C or SIGTERM, then stops every vehicle and exits 0.
 """
 
 from __future__ import annotations
@@ -141,13 +143,14 @@ def _config(values: dict[str, Any]) -> MockConfig:
     help="Without --home, vehicle i starts at (i*spacing, 0, 0) ENU m.",
 )
 @_settings_options
-@click.option("--in-process", is_flag=True, help="Run all vehicles as threads of this process.")
+@click.option("--in-process", is_flag=True, help="Run all vehicles in this process, in one thread and one loop.")
 @click.option(
     "--config-json",
     default=None,
     metavar="JSON",
     help="One vehicle's every setting as JSON, as its log's \"config\" line shows (what a mock "
-    "process started by gcs gets); instead of the setting options.",
+    "process started by gcs gets), or a JSON list of such objects (several vehicles served by "
+    "this one process); instead of the setting options.",
 )
 @click.option(
     "--parent-pid",
@@ -175,19 +178,19 @@ def mock(ctx: click.Context, /, in_process: bool, parent_pid: int | None, log_le
     _install_signal_handlers(stop)
     if parent_pid is not None:
         _watch_parent(parent_pid, orphaned)
-    if len(configs) == 1 or in_process:
-        _run_threads(configs, stop, orphaned)
+    if len(configs) == 1 or in_process or ctx.params["config_json"] is not None:
+        _run_group(configs, stop, orphaned)
     else:
         _run_processes(configs, stop, orphaned)
 
 
 def option_configs(ctx: click.Context) -> list[MockConfig]:
     """The vehicles that the parsed options of ``ctx`` (a ``gcs mock`` context) describe:
-    one per ``--count``, or the one of ``--config-json``. Raises click errors naming the
+    one per ``--count``, or those of ``--config-json``. Raises click errors naming the
     option (exit 2)."""
     p = ctx.params
     if p["config_json"] is not None:
-        return [_from_json(ctx, p["config_json"])]
+        return _from_json(ctx, p["config_json"])
     given = {
         e.path: e.setting.to_field(p[e.setting.name])
         for e in SETTINGS
@@ -198,8 +201,9 @@ def option_configs(ctx: click.Context) -> list[MockConfig]:
     )
 
 
-def _from_json(ctx: click.Context, text: str) -> MockConfig:
-    """The one vehicle of ``--config-json``, which no other vehicle option may join."""
+def _from_json(ctx: click.Context, text: str) -> list[MockConfig]:
+    """The vehicles of ``--config-json`` (one object, or a list), which no other vehicle
+    option may join."""
     mixed = [
         p.opts[0]
         for p in ctx.command.params
@@ -211,7 +215,7 @@ def _from_json(ctx: click.Context, text: str) -> MockConfig:
     if mixed:
         raise click.UsageError(f"--config-json holds every setting of one vehicle: do not combine it with {mixed[0]}")
     try:
-        return MockConfig.from_json(text)
+        return MockConfig.many_from_json(text)
     except SettingError as err:
         raise click.BadParameter(str(err), param_hint="--config-json") from None
 
@@ -293,39 +297,35 @@ def _watch_parent(parent_pid: int, orphaned: threading.Event) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _run_threads(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:
+def _run_group(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:
+    """Serve ``configs`` in this thread, in one loop (:func:`gcs.mock.group.serve_group`),
+    until ``stop`` (a signal), or until every vehicle has landed once ``orphaned``. A
+    vehicle that fails is logged and left out, the others fly on; this then ends with an
+    error (exit 1) once stopped, at once if no vehicle is left."""
+    from ..mock.group import serve_group
     from ..mock.server import MockVehicle
 
-    vehicles = [MockVehicle(c) for c in configs]
-    for c in configs:  # the whole config as run: what a parent sent arrives unchanged (tested)
-        logging.getLogger("gcs.mock").info("sysid %d config %s", c.sysid, c.to_json())
+    log = logging.getLogger("gcs.mock")
+    vehicles: list[MockVehicle] = []
     try:
+        for c in configs:
+            vehicles.append(MockVehicle(c))
+    except BaseException:
         for v in vehicles:
-            v.start()
-            host, port = v.local_address
-            click.echo(f"READY sysid={v.cfg.sysid} connection={v.endpoint} local={host}:{port}")
-        sys.stdout.flush()
-        dead: set[int] = set()
-        while not stop.wait(0.5):
-            if orphaned.is_set():
-                for v in vehicles:
-                    v.exit_when_landed()
-                if not any(v.running for v in vehicles):
-                    return
-                continue
-            for v in vehicles:  # one vehicle's end must not take the others down
-                if not v.running and v.cfg.sysid not in dead:
-                    dead.add(v.cfg.sysid)
-                    logging.getLogger("gcs.mock").error(
-                        "mock sysid %d stopped unexpectedly; the others fly on", v.cfg.sysid
-                    )
-            if len(dead) == len(vehicles):
-                raise click.ClickException("every mock vehicle stopped")
-    finally:
-        for v in vehicles:
-            v.stop()
-    if dead:
-        raise click.ClickException(f"mock sysid(s) {sorted(dead)} had stopped unexpectedly")
+            v.close()
+        raise
+    for c in configs:  # the whole config as run: what a parent sent arrives unchanged (tested)
+        log.info("sysid %d config %s", c.sysid, c.to_json())
+
+    def ready(v: MockVehicle) -> None:
+        host, port = v.local_address
+        click.echo(f"READY sysid={v.cfg.sysid} connection={v.endpoint} local={host}:{port}")
+
+    failed = serve_group(vehicles, stop, orphaned, on_ready=ready)
+    if failed and len(failed) == len(vehicles):
+        raise click.ClickException("every mock vehicle stopped")
+    if failed:
+        raise click.ClickException(f"mock sysid(s) {sorted(failed)} had stopped unexpectedly")
 
 
 def _run_processes(configs: list[MockConfig], stop: threading.Event, orphaned: threading.Event) -> None:

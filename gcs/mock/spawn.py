@@ -10,10 +10,12 @@ strings for the station side.
 
 A child started from a :class:`MockConfig` (:func:`spawn_configs`) receives it whole, as
 its JSON form in one ``--config-json`` argument, and logs it back (``config {...}``) once
-it runs; :func:`spawn_mocks` starts children from ``gcs mock`` options instead.
+it runs; :func:`spawn_groups` starts a child per *list* of configs, which serves all of
+its vehicles in one thread and one loop (:mod:`gcs.mock.group`); :func:`spawn_mocks`
+starts children from ``gcs mock`` options instead.
 
-Each child prints one line ``READY sysid=S connection=URL local=HOST:PORT`` on stdout
-once its socket is bound; :func:`spawn_mocks` returns when every child has.
+Each child prints one line ``READY sysid=S connection=URL local=HOST:PORT`` on stdout per
+vehicle once its socket is bound; the spawn functions return when every vehicle has.
 
 Each child runs in its own session (``start_new_session``): a Ctrl-C on the terminal
 (SIGINT to the foreground process group) reaches only the station, which then lands
@@ -37,6 +39,9 @@ from ..errors import GcsError
 from .config import MockConfig
 
 READY_PREFIX = "READY "
+
+MAX_ARG_BYTES = 131072
+"""Longest single command-line argument on Linux (MAX_ARG_STRLEN, 32 pages), bytes."""
 
 MOCK_PROGRAM = "gcs.cli.mock"
 """The module that runs one ``gcs mock`` command as a program: the command line's,
@@ -99,6 +104,20 @@ def config_command(cfg: MockConfig) -> list[str]:
     return [sys.executable, "-m", MOCK_PROGRAM, "--parent-pid", str(os.getpid()), "--config-json", cfg.to_json()]
 
 
+def group_command(configs: Sequence[MockConfig]) -> list[str]:
+    """Argument vector that starts one mock process serving every vehicle of ``configs``
+    in one loop: their JSON list (:meth:`MockConfig.many_to_json`) in ``--config-json``.
+    Raises :class:`MockError` if the list is longer than one argument may be
+    (:data:`MAX_ARG_BYTES`): split the vehicles over more processes then."""
+    text = MockConfig.many_to_json(configs)
+    if len(text.encode()) >= MAX_ARG_BYTES:
+        raise MockError(
+            f"the configs of {len(configs)} vehicles take {len(text.encode())} bytes, more than one "
+            f"command-line argument may hold ({MAX_ARG_BYTES}): serve them from more processes"
+        )
+    return [sys.executable, "-m", MOCK_PROGRAM, "--parent-pid", str(os.getpid()), "--config-json", text]
+
+
 def spawn_mocks(
     count: int,
     base_port: int,
@@ -130,7 +149,7 @@ def spawn_mocks(
     for i in range(count):
         home = homes[i] if homes is not None else default_home(i, spacing)
         cmds.append(mock_command(sysid_base + i, mock_connection(i, base_port, host, listen), home, args))
-    return _spawn(cmds, [sysid_base + i for i in range(count)], ready_timeout, stderr)
+    return _spawn(cmds, [[sysid_base + i] for i in range(count)], ready_timeout, stderr)
 
 
 def spawn_configs(
@@ -140,11 +159,27 @@ def spawn_configs(
     config whole as JSON (:func:`config_command`) and runs exactly it. Raises
     :class:`MockError` like :func:`spawn_mocks`."""
     cmds = [config_command(c) for c in configs]
-    return _spawn(cmds, [c.sysid for c in configs], ready_timeout, stderr)
+    return _spawn(cmds, [[c.sysid] for c in configs], ready_timeout, stderr)
+
+
+def spawn_groups(
+    groups: Sequence[Sequence[MockConfig]],
+    *,
+    ready_timeout: float = 20.0,
+    stderr: IO[str] | int | None = None,
+) -> list[subprocess.Popen[str]]:
+    """Start one mock process per group of configs (a group of one: as :func:`spawn_configs`;
+    more: :func:`group_command`, the vehicles served in one loop) and wait until every
+    vehicle is ready. Returns the processes, in the order of ``groups``. Raises
+    :class:`MockError` like :func:`spawn_mocks`."""
+    if any(not g for g in groups):
+        raise ValueError("every group needs at least one vehicle")
+    cmds = [config_command(g[0]) if len(g) == 1 else group_command(g) for g in groups]
+    return _spawn(cmds, [[c.sysid for c in g] for g in groups], ready_timeout, stderr)
 
 
 def _spawn(
-    cmds: list[list[str]], sysids: list[int], ready_timeout: float, stderr: IO[str] | int | None
+    cmds: list[list[str]], sysids: list[list[int]], ready_timeout: float, stderr: IO[str] | int | None
 ) -> list[subprocess.Popen[str]]:
     env = _child_env()
     procs: list[subprocess.Popen[str]] = []
@@ -162,30 +197,39 @@ def _spawn(
                 )
             )
         deadline = time.monotonic() + ready_timeout
-        for sysid, p in zip(sysids, procs, strict=True):
-            _wait_ready(p, sysid, deadline)
+        for group, p in zip(sysids, procs, strict=True):
+            _wait_ready(p, group, deadline)  # one READY line per vehicle, in the order of its configs
     except BaseException:
         stop_mocks(procs)
         raise
     return procs
 
 
-def _wait_ready(p: subprocess.Popen[str], sysid: int, deadline: float) -> str:
+def _wait_ready(p: subprocess.Popen[str], sysids: list[int], deadline: float) -> list[str]:
+    """Read ``p``'s stdout until one READY line per vehicle of ``sysids`` (in their order)
+    has come; returns them. Reads the pipe's bytes directly: a text reader's buffer could
+    hold several lines that ``select`` no longer sees."""
     assert p.stdout is not None
-    while True:
+    fd = p.stdout.fileno()
+    buf = b""
+    lines: list[str] = []
+    while len(lines) < len(sysids):
+        sysid = sysids[len(lines)]
         left = deadline - time.monotonic()
         if left <= 0:
             raise MockError(f"mock sysid {sysid} not ready in time")
-        r, _, _ = select.select([p.stdout], [], [], min(left, 0.5))
+        r, _, _ = select.select([fd], [], [], min(left, 0.5))
         if r:
-            line = p.stdout.readline()
-            if line.startswith(READY_PREFIX):
-                return line.strip()
-            if line == "":
+            chunk = os.read(fd, 65536)
+            if not chunk:
                 code = p.wait(timeout=5)
                 raise MockError(f"mock sysid {sysid} exited with code {code} before it was ready")
+            buf += chunk
+            *done, buf = buf.split(b"\n")
+            lines += [t for t in (d.decode(errors="replace").strip() for d in done) if t.startswith(READY_PREFIX)]
         elif p.poll() is not None:
             raise MockError(f"mock sysid {sysid} exited with code {p.returncode} before it was ready")
+    return lines
 
 
 def stop_mocks(

@@ -1,9 +1,13 @@
 """The dry run: mock vehicles for a mission, started by the station itself.
 
-Each vehicle of the mission gets a mock in its own process (``python -m gcs.cli.mock``)
-with the mission's model constants, thrust map, protection limits and heading,
-sending to a free UDP port on 127.0.0.1 where the station listens. The mocks run in
-their own session, so a Ctrl-C on the station's terminal reaches only the station,
+Each vehicle of the mission gets a mock (``python -m gcs.cli.mock``) with the mission's
+model constants, thrust map, protection limits and heading, sending to a free UDP port
+on 127.0.0.1 where the station listens. Up to :data:`ONE_PROCESS_EACH_UP_TO` vehicles,
+each mock has a process of its own (a test or an operator can kill one vehicle); beyond
+that the vehicles are split into :func:`mock_processes` processes, each serving its
+share in one thread and one loop (:mod:`gcs.mock.group`), so that the station's
+commands of one tick wake a few processes, not one per vehicle (docs/performance.md,
+"100 vehicles"). The mocks run in their own session, so a Ctrl-C on the station's terminal reaches only the station,
 which then lands them; if the station dies, each flies its own failsafe (hold, then
 land) and exits once disarmed on the ground. Their log lines go to a file (the flight
 folder's ``mocks.log`` for ``gcs fly --dry-run``), not to the operator's terminal.
@@ -12,6 +16,7 @@ folder's ``mocks.log`` for ``gcs fly --dry-run``), not to the operator's termina
 from __future__ import annotations
 
 import math
+import os
 import socket
 import subprocess
 from dataclasses import dataclass
@@ -23,8 +28,11 @@ from ..errors import GcsError
 from ..mission import Mission
 from ..mock.config import MockConfig
 from ..mock.settings import build
-from ..mock.spawn import spawn_configs, stop_mocks
+from ..mock.spawn import spawn_groups, stop_mocks
 from ..planning import mission_path
+
+ONE_PROCESS_EACH_UP_TO = 10
+"""Dry runs of at most this many vehicles run one mock process per vehicle."""
 
 EPHEMERAL_DEFAULT = (32768, 60999)
 """Linux's default ephemeral port range (``net.ipv4.ip_local_port_range``)."""
@@ -95,14 +103,47 @@ def mock_homes(mission: Mission) -> list[tuple[float, float, float]]:
     return out
 
 
+def mock_processes(n: int, cpus: int | None = None) -> int:
+    """How many mock processes a dry run of ``n`` vehicles uses: ``n`` (one each) up to
+    :data:`ONE_PROCESS_EACH_UP_TO` vehicles, beyond that one per core (``cpus``, default
+    ``os.cpu_count()``), at least 2 (a vehicle's failure of its process then grounds at
+    most half of the team)."""
+    if n <= ONE_PROCESS_EACH_UP_TO:
+        return n
+    return min(n, max(2, cpus if cpus is not None else (os.cpu_count() or 1)))
+
+
+def split_groups(n: int, processes: int) -> list[range]:
+    """Vehicles 0..n-1 (mission order) in ``processes`` runs of consecutive vehicles, as
+    even as can be (the first ones one longer)."""
+    if not 1 <= processes <= n:
+        raise ValueError(f"need 1..{n} processes for {n} vehicles, got {processes}")
+    q, r = divmod(n, processes)
+    out, start = [], 0
+    for k in range(processes):
+        stop = start + q + (1 if k < r else 0)
+        out.append(range(start, stop))
+        start = stop
+    return out
+
+
 @dataclass
 class DryRun:
     """Mock vehicles for one flight, and the connection strings the station uses for them."""
 
     procs: list[subprocess.Popen]
+    """The mock processes, in mission order of their vehicles (:attr:`groups`)."""
     connections: tuple[str, ...]
     configs: tuple[MockConfig, ...] = ()
     """What each mock runs (its process received it whole, as JSON)."""
+    groups: tuple[tuple[int, ...], ...] = ()
+    """The vehicles (0-based, mission order) each of :attr:`procs` serves; empty: one each."""
+
+    def process_of(self, index: int) -> subprocess.Popen:
+        """The process serving vehicle ``index`` (0-based, mission order)."""
+        if not self.groups:
+            return self.procs[index]
+        return next(p for p, g in zip(self.procs, self.groups, strict=True) if index in g)
 
     def stop(self) -> list[int | None]:
         """Stop every mock (SIGTERM, then SIGKILL)."""
@@ -123,6 +164,7 @@ def start_dry_run(
     extra: dict | None = None,
     per_vehicle: dict[int, dict] | None = None,
     log_file: Path | None = None,
+    processes: int | None = None,
 ) -> DryRun:
     """Start one mock per vehicle and return when all are ready.
 
@@ -133,8 +175,13 @@ def start_dry_run(
     allow raises :class:`gcs.mock.settings.SettingError` naming it. ``log_file``:
     where the mocks' log lines go (appended; its folder is created); None: this
     process's stderr. Each mock process receives its :class:`MockConfig` whole (as JSON,
-    :func:`gcs.mock.spawn.spawn_configs`); they are in the returned ``configs``.
+    :func:`gcs.mock.spawn.spawn_groups`); they are in the returned ``configs``.
+    ``processes``: how many processes serve the mocks (1..n, runs of consecutive
+    vehicles, :func:`split_groups`); None: :func:`mock_processes`.
     """
+    if processes is None:
+        processes = mock_processes(mission.n)
+    groups = split_groups(mission.n, processes)  # ValueError before anything starts
     ports = free_udp_ports(mission.n)
     o = mission.spec.origin
     heading = math.radians(mission.spec.path.heading_deg)
@@ -162,8 +209,9 @@ def start_dry_run(
         )
         for i, (v, port, home) in enumerate(zip(mission.vehicles(), ports, mock_homes(mission), strict=True))
     ]
+    config_groups = [[configs[i] for i in g] for g in groups]
     if log_file is None:
-        procs = spawn_configs(configs)
+        procs = spawn_groups(config_groups)
     else:
         try:
             log_file.parent.mkdir(parents=True, exist_ok=True)
@@ -171,5 +219,5 @@ def start_dry_run(
         except OSError as err:
             raise GcsError(f"cannot open the mock log {log_file}: {err.strerror or err}") from None
         with stream:
-            procs = spawn_configs(configs, stderr=stream)
-    return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports), tuple(configs))
+            procs = spawn_groups(config_groups, stderr=stream)
+    return DryRun(procs, tuple(f"udpin:127.0.0.1:{p}" for p in ports), tuple(configs), tuple(tuple(g) for g in groups))
