@@ -133,10 +133,34 @@ def extract_revision(rev: str, dest: Path) -> Path:
 
 
 class MockDriver:
-    """One mock process started from a source ``tree``, driven as the station drives it."""
+    """One mock vehicle started from a source ``tree`` in a process of its own (or served by
+    ``proc``, a process of several, listening on ``conn``), driven as the station drives it
+    (streams at ``rate`` Hz, setpoints at 50 Hz)."""
 
-    def __init__(self, name: str, tree: Path, sysid: int, home_x: float) -> None:
-        self.name, self.tree, self.sysid = name, tree, sysid
+    def __init__(
+        self,
+        name: str,
+        tree: Path,
+        sysid: int,
+        home_x: float,
+        proc: subprocess.Popen | None = None,
+        conn=None,
+        rate: float = 50.0,
+    ) -> None:
+        self.name, self.tree, self.sysid, self.rate = name, tree, sysid, rate
+        self.owns_proc = proc is None
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self.received = 0
+        self.acks: dict[int, int] = {}
+        self._ack_ev = threading.Condition()
+        self.custom_mode: int | None = None
+        self.lpn = None
+        self.streaming = False
+        if proc is not None:
+            self.conn, self.proc = conn, proc
+            self._start_threads()
+            return
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         port = self.conn.port.getsockname()[1]
         env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
@@ -161,14 +185,9 @@ class MockDriver:
         line = self.proc.stdout.readline()
         if not line.startswith("READY"):
             raise RuntimeError(f"mock {name} did not start: {line!r}")
-        self._send_lock = threading.Lock()
-        self._stop = threading.Event()
-        self.received = 0
-        self.acks: dict[int, int] = {}
-        self._ack_ev = threading.Condition()
-        self.custom_mode: int | None = None
-        self.lpn = None
-        self.streaming = False
+        self._start_threads()
+
+    def _start_threads(self) -> None:
         self._rx = threading.Thread(target=self._rx_loop, daemon=True)
         self._tx = threading.Thread(target=self._tx_loop, daemon=True)
         self._rx.start()
@@ -233,7 +252,7 @@ class MockDriver:
         self.wait(lambda: self.custom_mode is not None, 10, "first HEARTBEAT")
         for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
             mid = getattr(M, f"MAVLINK_MSG_ID_{name}")
-            assert self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 20000.0) == 0
+            assert self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / self.rate) == 0
 
     def take_off_and_hover(self) -> None:
         """Arm, take off to 2 m, settle, then OFFBOARD on a 50 Hz level hover setpoint."""
@@ -258,6 +277,9 @@ class MockDriver:
         self._stop.set()
         self._rx.join(2.0)
         self._tx.join(2.0)
+        if not self.owns_proc:
+            self.conn.close()
+            return
         self.proc.terminate()
         try:
             self.proc.wait(10)
@@ -357,6 +379,127 @@ def mock_cpu(args: argparse.Namespace) -> int:
                 f"| {r['msgs_per_s']['median']:.0f} |"
             )
     (out / "mock_cpu.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+def start_group(tree: Path, sysids: list[int], rate: float) -> list[MockDriver]:
+    """One mock process of this checkout serving the vehicles ``sysids`` in one loop (their
+    configs as a JSON list in ``--config-json``), a driver per vehicle."""
+    from gcs.mock.config import MockConfig
+
+    conns = [mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190) for _ in sysids]
+    cfgs = [
+        MockConfig(sysid=s, connection=f"udpout:127.0.0.1:{c.port.getsockname()[1]}", home=(3.0 * s, 0.0, 0.0))
+        for s, c in zip(sysids, conns, strict=True)
+    ]
+    env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "gcs.cli.mock", "--parent-pid", str(os.getpid()), "--log-level", "WARNING"]
+    cmd += ["--config-json", MockConfig.many_to_json(cfgs)]
+    proc = subprocess.Popen(cmd, env=env, cwd=str(tree), stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+    for s in sysids:
+        line = proc.stdout.readline()
+        if not line.startswith(f"READY sysid={s} "):
+            raise RuntimeError(f"group mock sysid {s} did not start: {line!r}")
+    return [
+        MockDriver(f"group sysid {s}", tree, s, 3.0 * s, proc=proc, conn=c, rate=rate)
+        for s, c in zip(sysids, conns, strict=True)
+    ]
+
+
+def mock_cpu_group(args: argparse.Namespace) -> int:
+    """``mock-cpu --group K``: K vehicles served by one process (one loop) against K vehicles
+    in K processes (this checkout, or ``--ref-tree``), side by side, CPU per vehicle."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    k = args.group
+    single_tree = Path(args.ref_tree).resolve() if args.ref_tree else ROOT
+    drivers: list[MockDriver] = []
+    try:
+        drivers += start_group(ROOT, list(range(10, 10 + k)), args.rate)
+        for s in range(10 + k, 10 + 2 * k):
+            drivers.append(MockDriver(f"single sysid {s}", single_tree, s, 3.0 * s, rate=args.rate))
+        for d in drivers:
+            d.prepare()
+        time.sleep(1.0)
+        group_pid = drivers[0].proc.pid
+        single_pids = [d.proc.pid for d in drivers[k:]]
+        print(
+            f"mock-cpu --group {k}: 1 process x {k} vehicles and {k} processes side by side, streams at "
+            f"{args.rate:g} Hz, {args.repeat} x {args.window:g} s per phase",
+            flush=True,
+        )
+
+        def windows() -> dict[str, list[dict]]:
+            res: dict[str, list[dict]] = {"group": [], "single": []}
+            for _ in range(args.repeat):
+                t0 = time.monotonic()
+                g0, s0 = proc_cpu_s(group_pid), sum(proc_cpu_s(p) for p in single_pids)
+                n0 = [d.received for d in drivers]
+                time.sleep(args.window)
+                dt = time.monotonic() - t0
+                n1 = [d.received for d in drivers]
+                g1, s1 = proc_cpu_s(group_pid), sum(proc_cpu_s(p) for p in single_pids)
+                msgs = [(b - a) / dt for a, b in zip(n0, n1, strict=True)]
+                res["group"].append(
+                    {"cpu_pct_per_vehicle": 100.0 * (g1 - g0) / dt / k, "msgs_per_s_per_vehicle": sum(msgs[:k]) / k}
+                )
+                res["single"].append(
+                    {"cpu_pct_per_vehicle": 100.0 * (s1 - s0) / dt / k, "msgs_per_s_per_vehicle": sum(msgs[k:]) / k}
+                )
+            return res
+
+        phases = {"ground": windows()}
+        threads = [threading.Thread(target=d.take_off_and_hover) for d in drivers]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        time.sleep(1.0)
+        phases["offboard"] = windows()
+    finally:
+        for d in drivers:
+            d.close()
+        if drivers:
+            drivers[0].proc.terminate()
+            drivers[0].proc.wait(10)
+    result = {
+        "group": k,
+        "rate_hz": args.rate,
+        "single_tree": str(single_tree),
+        "window_s": args.window,
+        "repeat": args.repeat,
+        "load_avg_at_end": os.getloadavg(),
+        "phases": {
+            ph: {
+                name: {
+                    "cpu_pct_per_vehicle": stats([w["cpu_pct_per_vehicle"] for w in ws]),
+                    "msgs_per_s_per_vehicle": stats([w["msgs_per_s_per_vehicle"] for w in ws]),
+                    "windows": ws,
+                }
+                for name, ws in res.items()
+            }
+            for ph, res in phases.items()
+        },
+    }
+    (out / f"mock_cpu_group{k}.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        f"CPU per mock vehicle, % of one core (median of {args.repeat} x {args.window:g} s windows, min-max): "
+        f"1 process serving {k} vehicles vs {k} processes of one, side by side; streams at {args.rate:g} Hz. "
+        f"Load average at the end {result['load_avg_at_end'][0]:.2f}.",
+        "",
+        "| arrangement | phase | CPU %/vehicle median | min-max | msgs/s/vehicle |",
+        "|---|---|---|---|---|",
+    ]
+    for ph, res in result["phases"].items():
+        for name, r in res.items():
+            c = r["cpu_pct_per_vehicle"]
+            label = f"1 process x {k}" if name == "group" else f"{k} processes"
+            lines.append(
+                f"| {label} | {ph} | {c['median']:.2f} | {c['min']:.2f}-{c['max']:.2f} "
+                f"| {r['msgs_per_s_per_vehicle']['median']:.0f} |"
+            )
+    (out / f"mock_cpu_group{k}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
@@ -997,7 +1140,7 @@ def fly_child(args: argparse.Namespace) -> int:
         f"{station.plan.n_ticks} ticks",
         flush=True,
     )
-    mocks = start_dry_run(mission)
+    mocks = start_dry_run(mission, processes=args.mock_processes)
     if args.mock_nice:
         for p in mocks.procs:
             renice_all_threads(p.pid, args.mock_nice)
@@ -1024,6 +1167,7 @@ def fly_child(args: argparse.Namespace) -> int:
         "strategy": args.strategy,
         "plan_s": plan_s,
         "mock_nice": args.mock_nice,
+        "mock_processes": len(mocks.procs),
         "failsafe": {"link_timeout_s": fs.link_timeout_s, "on_link_loss": fs.on_link_loss},
         "load_avg_before": load_before,
         "load_avg_after": os.getloadavg(),
@@ -1187,6 +1331,7 @@ def run_cases(args: argparse.Namespace) -> int:
         folder = out / (
             f"n{n}-{rate:g}hz-{args.strategy}"
             + (f"-nice{args.mock_nice}" if args.mock_nice else "")
+            + (f"-procs{args.mock_processes}" if args.mock_processes else "")
             + ("-profile" if args.profile else "")
         )
         folder.mkdir(parents=True, exist_ok=True)
@@ -1209,6 +1354,8 @@ def run_cases(args: argparse.Namespace) -> int:
             cmd.append("--profile")
         if args.mock_nice:
             cmd += ["--mock-nice", str(args.mock_nice)]
+        if args.mock_processes:
+            cmd += ["--mock-processes", str(args.mock_processes)]
         cmd += ["--link-timeout", str(args.link_timeout), "--on-link-loss", args.on_link_loss]
         print(f"bench: case {n} vehicles at {rate:g} Hz ({args.strategy}), folder {folder}", flush=True)
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
@@ -1234,13 +1381,14 @@ def run_cases(args: argparse.Namespace) -> int:
         res = json.loads(case_file.read_text())
         res["wall_s"] = wall
         res["folder"] = folder.name
-        res["command"] = "python tools/bench_station.py run --case {}x{:g} --duration {:g} --strategy {}{}{}".format(
+        res["command"] = "python tools/bench_station.py run --case {}x{:g} --duration {:g} --strategy {}{}{}{}".format(
             n,
             rate,
             args.duration,
             args.strategy,
             " --profile" if args.profile else "",
             f" --mock-nice {args.mock_nice}" if args.mock_nice else "",
+            f" --mock-processes {args.mock_processes}" if args.mock_processes else "",
         )
         res["link_events"] = [
             e for e in (summ_events(folder) or []) if e.get("kind") in ("link-lost", "link-back", "failsafe", "stall")
@@ -1351,6 +1499,8 @@ def station_table(results: list[dict]) -> str:
         share = ct.get("share_within_5ms")
         sent, sent_share = _sent_figures(ct, tt)
         nice = f" (mocks nice {r['mock_nice']})" if r.get("mock_nice") else ""
+        if r.get("mock_processes"):
+            nice += f" ({r['mock_processes']} mock processes)"
         figures = r.get("figures") or {}
         load_before = (r.get("load_avg_before") or [None])[0]
         load_after = (r.get("load_avg_after") or [None])[0]
@@ -1408,6 +1558,15 @@ def main() -> int:
     mc.add_argument("--tree", action="append", metavar="NAME=DIR", help="more source folders to run side by side")
     mc.add_argument("--window", type=float, default=20.0, help="measurement window, s")
     mc.add_argument("--repeat", type=int, default=5, help="windows per phase")
+    mc.add_argument(
+        "--group",
+        type=int,
+        default=0,
+        metavar="K",
+        help="instead: K vehicles in one process (one loop) against K processes of one (this checkout, "
+        "or --ref-tree), CPU per vehicle",
+    )
+    mc.add_argument("--rate", type=float, default=50.0, help="with --group: stream rate asked of each vehicle, Hz")
     mc.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
     rt = sub.add_parser("table", help="recompute the tlog figures and the table of an existing --out folder")
     rt.add_argument("--out", default=str(ROOT / "runs" / "bench-station"))
@@ -1421,6 +1580,12 @@ def main() -> int:
         type=int,
         default=0,
         help="run the mocks at this nice value (e.g. 10), so that they yield the CPU to the station",
+    )
+    rn.add_argument(
+        "--mock-processes",
+        type=int,
+        default=None,
+        help="serve the mocks from this many processes (start_dry_run's processes; default its own rule)",
     )
     rn.add_argument(
         "--link-timeout",
@@ -1478,12 +1643,13 @@ def main() -> int:
     fc.add_argument("--strategy", required=True)
     fc.add_argument("--profile", action="store_true")
     fc.add_argument("--mock-nice", type=int, default=0)
+    fc.add_argument("--mock-processes", type=int, default=None)
     fc.add_argument("--link-timeout", type=float, default=None)
     fc.add_argument("--on-link-loss", default=None)
     fc.add_argument("--out", required=True)
     args = ap.parse_args()
     if args.cmd == "mock-cpu":
-        return mock_cpu(args)
+        return mock_cpu_group(args) if args.group else mock_cpu(args)
     if args.cmd == "run":
         return run_cases(args)
     if args.cmd == "table":
