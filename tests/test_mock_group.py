@@ -75,6 +75,20 @@ def test_aligned_streams_share_their_instants_and_keep_their_rate() -> None:
             assert not shared
 
 
+def test_a_late_wake_on_the_grid_catches_up_as_off_it() -> None:
+    """A loop late by 30 ms (1.5 intervals) still sends the message it missed at once and
+    goes back on the grid; late by more than two intervals, it skips to the next instant
+    (no burst), on and off the grid alike."""
+    for aligned in (True, False):
+        tel = _telemetry(100.0)
+        if aligned:
+            tel.epoch = 100.0
+        tel.set_interval(ATTITUDE, 20000.0, 100.0)
+        wake = [100.0, 100.02, 100.07, 100.0705, 100.08, 100.2, 100.2005, 100.22]
+        sent = _sent_at(tel, np.array(wake))
+        assert sent == [100.0, 100.02, 100.07, 100.0705, 100.08, 100.2, 100.22], (aligned, sent)
+
+
 # --- the config list --------------------------------------------------------------------------
 
 

@@ -33,6 +33,11 @@ _LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+STREAM_GRID_ENV = "GCS_MOCK_STREAM_GRID"
+"""Environment variable: "0" leaves the streams of a process's vehicles each at its own
+phase (:func:`gcs.mock.group.serve_group` ``align=False``); default: one grid. Inherited by
+the mock processes a dry run starts, for measurements (docs/performance.md)."""
+
 SETTINGS: tuple[Entry, ...] = entries(MockConfig)
 """The vehicle settings, each one ``gcs mock`` option (from :class:`MockConfig`'s fields)."""
 _BY_PATH = {e.path: e for e in SETTINGS}
@@ -321,7 +326,8 @@ def _run_group(configs: list[MockConfig], stop: threading.Event, orphaned: threa
         host, port = v.local_address
         click.echo(f"READY sysid={v.cfg.sysid} connection={v.endpoint} local={host}:{port}")
 
-    failed = serve_group(vehicles, stop, orphaned, on_ready=ready)
+    align = os.environ.get(STREAM_GRID_ENV, "1") != "0"
+    failed = serve_group(vehicles, stop, orphaned, align=align, on_ready=ready)
     if failed and len(failed) == len(vehicles):
         raise click.ClickException("every mock vehicle stopped")
     if failed:

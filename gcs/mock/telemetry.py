@@ -180,11 +180,14 @@ class Telemetry:
                 continue
             if self.epoch is None:
                 nxt = self.next_due[mid] + iv
-            else:
-                nxt = self.epoch + (math.floor((now - self.epoch) / iv) + 1) * iv
-                if nxt <= now:  # (now - epoch) / iv rounded down across a whole number
-                    nxt += iv
-            self.next_due[mid] = nxt if nxt > now - iv else now + iv  # no burst after a stall
+                self.next_due[mid] = nxt if nxt > now - iv else now + iv  # no burst after a stall
+            else:  # the grid instant after the last due one (late by less than iv: sent at once, as above)
+                nxt = self.epoch + round((self.next_due[mid] - self.epoch) / iv + 1.0) * iv
+                if nxt <= now - iv:  # no burst after a stall: the grid instant after now
+                    nxt = self.epoch + (math.floor((now - self.epoch) / iv) + 1) * iv
+                    if nxt <= now:  # (now - epoch) / iv rounded down across a whole number
+                        nxt += iv
+                self.next_due[mid] = nxt
             out.extend(self.build(mid, now))
         self._reschedule()
         return out
