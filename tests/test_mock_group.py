@@ -6,6 +6,7 @@ killed: every vehicle of the process holds, lands and the process exits)."""
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -24,7 +25,14 @@ from gcs.mock.settings import SettingError
 from gcs.mock.spawn import spawn_groups, stop_mocks
 from gcs.mock.telemetry import Telemetry
 from gcs.mock.vehicle import MockAutopilot
-from gcs.station.dryrun import ONE_PROCESS_EACH_UP_TO, mock_processes, mock_vehicles, split_groups, start_dry_run
+from gcs.station.dryrun import (
+    ONE_PROCESS_EACH_UP_TO,
+    VEHICLES_PER_PROCESS,
+    mock_processes,
+    mock_vehicles,
+    split_groups,
+    start_dry_run,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 ATTITUDE = 30  # MAVLINK_MSG_ID_ATTITUDE
@@ -130,10 +138,11 @@ def test_a_child_refuses_a_bad_config_list_with_exit_2() -> None:
 # --- the dry run's rule ------------------------------------------------------------------------
 
 
-def test_dry_runs_keep_one_process_per_vehicle_for_small_teams_then_one_per_core() -> None:
-    assert [mock_processes(n, cpus=2) for n in (1, 5, ONE_PROCESS_EACH_UP_TO)] == [1, 5, ONE_PROCESS_EACH_UP_TO]
-    assert mock_processes(ONE_PROCESS_EACH_UP_TO + 1, cpus=2) == 2
-    assert mock_processes(100, cpus=1) == 2 and mock_processes(100, cpus=8) == 8
+def test_dry_runs_keep_one_process_per_vehicle_for_small_teams_then_group_them() -> None:
+    assert [mock_processes(n) for n in (1, 5, ONE_PROCESS_EACH_UP_TO)] == [1, 5, ONE_PROCESS_EACH_UP_TO]
+    assert mock_processes(ONE_PROCESS_EACH_UP_TO + 1) == 2 and mock_processes(20) == 2
+    assert mock_processes(100) == 4 and mock_processes(101) == 5
+    assert all(math.ceil(n / mock_processes(n)) <= VEHICLES_PER_PROCESS for n in range(11, 256))
     groups = split_groups(100, 3)
     assert [len(g) for g in groups] == [34, 33, 33]
     assert [i for g in groups for i in g] == list(range(100))

@@ -71,7 +71,8 @@ def clear_flight(out: Path) -> None:
     default=None,
     metavar="N",
     help="With --dry-run: serve the mocks from N processes (runs of consecutive vehicles, each "
-    "process one loop). Default: one per vehicle up to 10 vehicles, else one per core (at least 2).",
+    "process one loop). Default: one per vehicle up to 10 vehicles, else at most 25 vehicles per "
+    "process (at least 2 processes).",
 )
 @click.option(
     "--sitl",

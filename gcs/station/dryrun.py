@@ -16,7 +16,6 @@ folder's ``mocks.log`` for ``gcs fly --dry-run``), not to the operator's termina
 from __future__ import annotations
 
 import math
-import os
 import socket
 import subprocess
 from dataclasses import dataclass
@@ -33,6 +32,13 @@ from ..planning import mission_path
 
 ONE_PROCESS_EACH_UP_TO = 10
 """Dry runs of at most this many vehicles run one mock process per vehicle."""
+
+VEHICLES_PER_PROCESS = 25
+"""Beyond :data:`ONE_PROCESS_EACH_UP_TO`, most vehicles one mock process serves. A process's
+CPU grows with its vehicles (about 0.5 % of a core each at 10 Hz streams), and on a busy
+machine the scheduler gives each runnable process an equal share: a process of 50 needed
+more than its share and fell behind, its vehicles stale at once (docs/performance.md,
+"100 vehicles"); fewer, larger processes wake the station's core less often."""
 
 EPHEMERAL_DEFAULT = (32768, 60999)
 """Linux's default ephemeral port range (``net.ipv4.ip_local_port_range``)."""
@@ -103,14 +109,14 @@ def mock_homes(mission: Mission) -> list[tuple[float, float, float]]:
     return out
 
 
-def mock_processes(n: int, cpus: int | None = None) -> int:
+def mock_processes(n: int) -> int:
     """How many mock processes a dry run of ``n`` vehicles uses: ``n`` (one each) up to
-    :data:`ONE_PROCESS_EACH_UP_TO` vehicles, beyond that one per core (``cpus``, default
-    ``os.cpu_count()``), at least 2 (a vehicle's failure of its process then grounds at
+    :data:`ONE_PROCESS_EACH_UP_TO` vehicles; beyond that processes of at most
+    :data:`VEHICLES_PER_PROCESS` vehicles, at least 2 (a process that fails then grounds at
     most half of the team)."""
     if n <= ONE_PROCESS_EACH_UP_TO:
         return n
-    return min(n, max(2, cpus if cpus is not None else (os.cpu_count() or 1)))
+    return max(2, math.ceil(n / VEHICLES_PER_PROCESS))
 
 
 def split_groups(n: int, processes: int) -> list[range]:
