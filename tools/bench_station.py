@@ -13,6 +13,10 @@ process (user + system, /proc) is read over the same ``--window`` s windows,
 ``--repeat`` times per phase (on the ground, disarmed; hovering in OFFBOARD); the
 table gives the median share of one core, with min and max. Writes
 ``mock_cpu.json`` and ``mock_cpu.md`` to ``--out`` (default runs/bench-station/).
+With ``--group K [--rate HZ]``: K vehicles served by one process of this checkout (one
+loop, :mod:`gcs.mock.group`) against K processes of one (this checkout, or ``--ref-tree``),
+side by side, the same windows; the CPU per vehicle of each arrangement
+(``mock_cpu_groupK.json``, ``.md``).
 
     python tools/bench_station.py run [--case 20x50 --case 50x20] [--duration 60]
                                       [--strategy closed] [--profile] [--out DIR]
@@ -20,8 +24,8 @@ table gives the median share of one core, with min and max. Writes
 ``run``: per case ``NxRATE`` a dry run of the N-drone study mission
 (:func:`gcs.studies.scale.team_mission`, chain graph, its final hold stretched so that the
 formation controller is in command for ``--duration`` s) at RATE Hz, flown by the
-station in its own process with one mock process per vehicle (the station's own
-``start_dry_run``). Reported per case, over the mission phase:
+station in its own process with the mocks of the station's own ``start_dry_run`` (its
+rule for how many processes serve them, or ``--mock-processes N``). Reported per case, over the mission phase:
 
 * command ticks within 5 ms of schedule and the p50/p99/max lateness, from the
   flight's ``summary.json`` (``command_ticks``: when the streamer woke for the tick);
