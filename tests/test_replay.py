@@ -396,6 +396,39 @@ def test_identification_without_the_tick_records_reproduces_the_tatd(flights: di
         assert rep["figures"][key] == pytest.approx(expected, rel=rel, abs=abs_m), (key, step, ident)
 
 
+def test_identification_gives_up_where_the_commands_stop_being_reproducible(flights: dict[str, Path]) -> None:
+    """Commands that stop being reproducible part way through a closed-loop flight (here
+    the logged roll of every command from the 200th burst on moved by 0.05 rad; in a loaded
+    station's log, the vehicles' own clocks, which the identification does not rebuild)
+    leave every later tick to the full search, one at a time (more than 6 min of CPU on a
+    10-min log): the identification gives up where fewer than half of the last 50 ticks
+    it searched one at a time were reproduced, and the report tells where and how many."""
+    import dataclasses
+
+    from gcs.replay.report import build_report, identify, open_replay
+
+    rp = open_replay(flights["closed"] / "flight.tlog")
+    f_bad, F = 200, rp.ts.ticks.size
+    assert F > f_bad + 100
+    rows = rp.ts.rows[f_bad:]
+    roll = rp.cmds.roll.copy()
+    roll[rows[rows >= 0]] += 0.05
+    rp.cmds = dataclasses.replace(rp.cmds, roll=roll)
+    assert identify(rp, use_records=False) is None
+    idn = rp.attempt
+    assert idn is not None and idn.abandoned
+    # 26 failures in a row fill half of the last 50 (up to 3 earlier misses on a loaded machine: sooner)
+    missed = idn.checked - idn.matched
+    assert 26 <= missed <= 29, (idn.checked, idn.matched)
+    assert idn.gave_up_searched == 50 and idn.gave_up_reproduced < 25
+    assert rp.ts.ticks[f_bad + 22] <= idn.gave_up_tick <= rp.ts.ticks[f_bad + 25] + 1
+    assert any(f"gave up at tick {idn.gave_up_tick}" in n and f"{missed} not" in n for n in rp.notes), rp.notes
+    rep = build_report(rp)
+    assert "identification" not in rep
+    assert rep["identification_given_up"]["not_reproduced"] == missed
+    assert rep["identification_given_up"]["gave_up_tick"] == idn.gave_up_tick
+
+
 def test_report_without_identification_is_within_the_timing_tolerance(flights: dict[str, Path], tmp_path: Path) -> None:
     """With the timing rule alone (no plan): 5 % on the closed-loop flight's millimetre-size TATD."""
     rep = _replay(flights["closed"] / "flight.tlog", tmp_path / "r", "--no-identify")

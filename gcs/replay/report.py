@@ -231,6 +231,14 @@ def identify(replay: Replay, use_records: bool = True) -> Identification | None:
     )
     replay.timings["identify_s"] = time.perf_counter() - t
     replay.attempt = idn
+    if idn.abandoned and idn.gave_up_tick is not None:
+        replay.notes.append(
+            f"identification gave up at tick {idn.gave_up_tick} ({idn.gave_up_tick * replay.ts.h:.2f} s): "
+            f"{idn.gave_up_reproduced} of the last {idn.gave_up_searched} ticks searched one at a time reproduced; "
+            f"up to there {idn.matched} of {idn.checked} measurement-dependent commands reproduced, "
+            f"{idn.checked - idn.matched} not: kept the timing rule's measurements"
+        )
+        return None
     if idn.abandoned or (idn.checked and idn.matched < 0.5 * idn.checked):
         replay.notes.append(
             f"the mission's controller reproduces only {idn.matched} of {idn.checked} "
@@ -483,6 +491,16 @@ def build_report(replay: Replay, rerun: RerunResult | None = None) -> dict[str, 
             "reproduced_by_timing_rule": idn.matched_by_timing,
             "samples_replaced": int(idn.changed.sum()),
             "ticks_renumbered": idn.retimed,
+        }
+    elif replay.attempt is not None and replay.attempt.abandoned:
+        idn = replay.attempt
+        report["identification_given_up"] = {
+            "ticks_checked": idn.checked,
+            "reproduced": idn.matched,
+            "not_reproduced": idn.checked - idn.matched,
+            "gave_up_tick": idn.gave_up_tick,
+            "last_searched": idn.gave_up_searched,
+            "last_searched_reproduced": idn.gave_up_reproduced,
         }
     if rerun is not None:
         report["rerun"] = rerun.to_json()

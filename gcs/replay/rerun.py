@@ -21,7 +21,10 @@ then, where the station's event loop was blocked, the whole team at each of the 
 arrival instants, half a second) it picks those with which the flight's own controller
 reproduces the logged commands
 (to MATCH_TOL = 5e-5 rad and 5e-5 of thrust). Ticks where no choice does
-are counted and keep the timing rule's choice. The same comparison tells which
+are counted and keep the timing rule's choice; where fewer than half of the last 50
+ticks searched one at a time are reproduced (not this controller's commands, or a
+measurement model not rebuilt here, such as the vehicles' own clocks), the identification
+gives up there (``Identification.abandoned``, with the tick and the counts). The same comparison tells which
 measurement model the station ran (samples advanced to the tick time, or not) and
 the tick number of a burst next to a skipped or repeated tick. With changed
 parameters the identified samples are what the controller is fed (advanced with the
@@ -33,6 +36,7 @@ Angles in rad (FRD / NED as in MAVLink), thrust normalized 0..1, times in s.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,7 +85,8 @@ _CHUNKS = ((0, 4), (4, 12), (12, 1 << 30))
 _FIXED_POINT_ITERATIONS = 60
 """Most iterations of a window's commands to their fixed point (else one by one)."""
 _GIVE_UP_AFTER = 50
-"""Ticks after which the identification stops if fewer than half were reproduced."""
+"""The identification stops where, of the last this many ticks it searched one at a time (the
+first ticks; in closed loop also those the windows leave), fewer than half were reproduced."""
 _SPAN = 10
 """Commands compared when identifying the measurement of a prediction (start, re-plan)."""
 
@@ -170,7 +175,14 @@ class Identification:
     worker's snapshot (stations before the measurement advance could hand it the next
     tick's measurement)."""
     abandoned: bool = False
-    """The first ticks' commands were mostly not reproducible (not this controller's): stopped early."""
+    """The commands of the ticks searched one at a time were mostly not reproducible (not
+    this controller's, or a measurement model not rebuilt here): stopped early."""
+    gave_up_tick: int | None = None
+    """Tick number of the entry at which it stopped (abandoned), else None."""
+    gave_up_searched: int = 0
+    """The last ticks searched one at a time before it stopped (abandoned), counted."""
+    gave_up_reproduced: int = 0
+    """Of those, the ticks reproduced (fewer than half)."""
     lead: int = 0
     """Ticks the station's laws ran ahead of the measurement (dead-time lead): tick k's
     commands are the plan's at k + lead (known from the tick records; 0 otherwise)."""
@@ -818,12 +830,14 @@ def identify_measurements(
     closed = not STRATEGIES[strategy].open_loop
     x0 = x0_time = None
     abandoned = False
+    gave_up: tuple[int | None, int, int] = (None, 0, 0)  # (tick, last searched one at a time, reproduced of them)
     installed: list[dict] = []
     replan_x: dict[int, np.ndarray] = {}
     if closed:
         adv.enabled = _closed_loop_model(ts, plan, model, adv, logged)
         guess = np.nan_to_num(logged_inputs(cmds, ts.rows, ts.raw[:, :, 8], ts.psi_center, mission, h))
         f, size = 0, _WINDOW_MIN
+        recent: deque[bool] = deque(maxlen=_GIVE_UP_AFTER)  # outcomes of the ticks searched one at a time
         while f < F:
             if f >= _GIVE_UP_AFTER:  # (the first ticks one by one: they decide whether to give up)
                 done = window(f, guess, size)
@@ -833,14 +847,17 @@ def identify_measurements(
                 if done:
                     f += done
                     continue
-            resolve(
+            ok = resolve(
                 f,
                 lambda k, f=f: _Many(lambda Y: model.closed(k, meas(Y, k, f), ts.psi_center[f])),
                 float(ts.measured_time[f - 1]) if f else None,
             )
             U[f] = plan.command(int(ticks[f]), meas(R[f], int(ticks[f]), f))
-            if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
-                abandoned = True  # these are not this controller's commands: searching every tick is pointless
+            recent.append(ok)
+            if len(recent) == _GIVE_UP_AFTER and sum(recent) < 0.5 * _GIVE_UP_AFTER:
+                # mostly not this controller's commands (or not a measurement model rebuilt
+                # here): searching on, each tick a full search, is pointless and unbounded
+                abandoned, gave_up = True, (int(ticks[f]), len(recent), sum(recent))
                 break
             f += 1
     else:
@@ -920,6 +937,7 @@ def identify_measurements(
             U[f] = pred_now.command(k)
             if f + 1 == _GIVE_UP_AFTER and counts["matched"] < 0.5 * counts["checked"]:
                 abandoned = True  # not this controller's commands (another strategy?): stop searching
+                gave_up = (k, counts["checked"], counts["matched"])
                 break
             last_of_tick = f + 1 == F or int(ts.ticks[f + 1]) > k
             for sw in events.get(k, []) if last_of_tick else []:
@@ -946,6 +964,7 @@ def identify_measurements(
         installed,
         replan_x,
         abandoned,
+        *gave_up,
     )
 
 
