@@ -24,9 +24,9 @@ reproduces the logged commands
 are counted and keep the timing rule's choice; where fewer than half of the last 50
 ticks searched one at a time are reproduced (not this controller's commands, or a
 measurement model not rebuilt here, such as the vehicles' own clocks), the identification
-gives up there (``Identification.abandoned``, with the tick and the counts). The same comparison tells which
-measurement model the station ran (samples advanced to the tick time, or not) and
-the tick number of a burst next to a skipped or repeated tick. With changed
+gives up there (``Identification.abandoned``, with the tick and the counts). The same
+comparison tells which measurement model the station ran (samples advanced to the tick
+time, or not) and the tick number of a burst next to a skipped or repeated tick. With changed
 parameters the identified samples are what the controller is fed (advanced with the
 re-run's own last command, as the station would have), so the comparison isolates
 the effect of the parameters.
@@ -650,8 +650,18 @@ def identify_measurements(
             (f > 0 and k - int(ticks[f - 1]) != 1) or (f + 1 < F and int(ts.ticks[f + 1]) - k != 1)
         )
         if doubtful:  # next to a skipped or repeated tick the number itself is uncertain: take the best
+            # of the numbers (k, k - 1, k + 1) whose timing rule's samples or team's common
+            # instants reproduce the commands; only where none does, each number's
+            # coordinate search (which mixes instants per vehicle), then the deeper instants
             best = None
-            for depth in _DEPTHS:
+            common = _common_time_states(ts, tgt, cands_time, None, N_CANDIDATES)
+            for k2 in (k, k - 1, k + 1):  # first the timing rule's samples and the team's common instants
+                if lo <= k2 <= hi:
+                    Y2, ok2 = _search(R[tgt], common, [], make_eval(k2), lg, greedy=False)
+                    err = float(np.max(_mismatch(make_eval(k2)(Y2), lg))) if ok2 else np.inf
+                    if ok2 and (best is None or err < best[0] - 1e-12):
+                        best = (err, k2, Y2)
+            for depth in _DEPTHS if best is None else ():  # none reproduces: the coordinate search, deeper
                 cands = _candidates(ts, tgt, cands_time, None, depth)
                 common = _common_time_states(ts, tgt, cands_time, None, depth)
                 for k2 in (k, k - 1, k + 1):
