@@ -7,17 +7,14 @@ killed: every vehicle of the process holds, lands and the process exits)."""
 from __future__ import annotations
 
 import math
-import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from flights import finish, short_mission, start_gcs, summary, wait_for_line, write_mission
+from flights import finish, short_mission, start_gcs, summary, write_mission
 
 from gcs.mission import load_mission
 from gcs.mock.config import MockConfig
@@ -36,7 +33,6 @@ from gcs.station.dryrun import (
 
 ROOT = Path(__file__).resolve().parents[1]
 ATTITUDE = 30  # MAVLINK_MSG_ID_ATTITUDE
-HANDOVER = "formation controller in command"
 
 
 # --- the stream grid ------------------------------------------------------------------------
@@ -246,45 +242,3 @@ def test_a_vehicle_crashing_in_a_shared_process_leaves_the_others_flying(tmp_pat
     mock_log = log.read_text()
     assert "sysid 3: mock vehicle failed; the others fly on" in mock_log and "VehicleCrash" in mock_log
     assert all(f"sysid {v}: landed: disarmed" in mock_log for v in (1, 2, 4, 5)), mock_log[-3000:]
-
-
-@pytest.mark.slow
-@pytest.mark.xdist_group("flights-1")
-def test_killed_station_leaves_a_shared_process_to_land_every_vehicle_then_exit(tmp_path: Path) -> None:
-    """`gcs fly --dry-run --mock-processes 1`, the station SIGKILLed mid-flight: every
-    vehicle of the one mock process loses its setpoints (hold), then the station's
-    HEARTBEAT (land), lands and disarms, and only then is it stopped; the process exits."""
-    mission = short_mission(tmp_path)
-    out = tmp_path / "flight"
-    p = start_gcs("fly", str(mission), "--dry-run", "--mock-processes", "1", "--out", str(out), cwd=tmp_path)
-    sysids = (1, 2, 3, 4, 5)
-    try:
-        wait_for_line(p, HANDOVER, 120)
-        time.sleep(1.0)
-        os.killpg(p.pid, signal.SIGKILL)
-        p.wait(10)
-        log_path = out / "mocks.log"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            text = log_path.read_text()
-            if all(f"sysid {s}: mock stopped" in text for s in sysids):
-                break
-            time.sleep(0.5)
-    finally:
-        if p.poll() is None:
-            p.kill()
-    lines = log_path.read_text().splitlines()
-    assert sum("serving 5 vehicle(s) in one loop (sysids 1,2,3,4,5)" in line for line in lines) == 1, lines[:20]
-
-    def first(sysid: int, pattern: str) -> int:
-        for i, line in enumerate(lines):
-            if re.search(rf"sysid {sysid}: .*{pattern}", line):
-                return i
-        raise AssertionError(f"sysid {sysid}: no line matching {pattern!r} in mocks.log:\n" + "\n".join(lines[-60:]))
-
-    for s in sysids:
-        hold = first(s, r"offboard lost")
-        land = first(s, r"GCS link lost .*landing")
-        landed = first(s, r"landed: disarmed")
-        stopped = first(s, r"mock stopped")
-        assert hold < land < landed < stopped, (s, hold, land, landed, stopped)

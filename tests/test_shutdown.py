@@ -69,13 +69,15 @@ def test_ctrl_c_on_the_terminal_lands_every_mock_then_exits_3(tmp_path):
     assert "gcs.mock INFO" not in text  # not on the operator's terminal
 
 
-def test_killed_station_leaves_mocks_to_hold_land_and_exit_after(tmp_path):
+@pytest.mark.parametrize("mock_args", [(), ("--mock-processes", "1")], ids=["process-each", "one-process"])
+def test_killed_station_leaves_mocks_to_hold_land_and_exit_after(tmp_path, mock_args):
     """SIGKILL to the station (its process group: the mocks have their own): each mock
     loses its setpoints (hold), then the ground station's HEARTBEAT (land), lands,
-    disarms, and only then exits. Read from the mocks' own log, in its order."""
+    disarms, and only then exits. Read from the mocks' own log, in its order. The same
+    with all five vehicles served by one mock process (gcs.mock.group)."""
     mission = short_mission(tmp_path)
     out = tmp_path / "flight"
-    p = start_gcs("fly", str(mission), "--dry-run", "--out", str(out), cwd=tmp_path)
+    p = start_gcs("fly", str(mission), "--dry-run", *mock_args, "--out", str(out), cwd=tmp_path)
     try:
         wait_for_line(p, HANDOVER, 120)
         time.sleep(1.0)
@@ -92,6 +94,8 @@ def test_killed_station_leaves_mocks_to_hold_land_and_exit_after(tmp_path):
         if p.poll() is None:
             p.kill()
     lines = log_path.read_text().splitlines()
+    one_loop = sum("serving 5 vehicle(s) in one loop (sysids 1,2,3,4,5)" in line for line in lines)
+    assert one_loop == (1 if mock_args else 0), lines[:20]
 
     def first(sysid: int, pattern: str) -> int:
         for i, line in enumerate(lines):
