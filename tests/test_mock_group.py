@@ -242,3 +242,17 @@ def test_a_vehicle_crashing_in_a_shared_process_leaves_the_others_flying(tmp_pat
     mock_log = log.read_text()
     assert "sysid 3: mock vehicle failed; the others fly on" in mock_log and "VehicleCrash" in mock_log
     assert all(f"sysid {v}: landed: disarmed" in mock_log for v in (1, 2, 4, 5)), mock_log[-3000:]
+
+
+def test_vfr_hud_packs_a_throttle_out_of_its_range() -> None:
+    """An armed vehicle whose thrust target is below 0 or above 1 (its vertical command
+    before the station's first setpoint) still sends VFR_HUD, the throttle clamped to
+    0..100 % (a negative one stopped a mock with a packing error in CI)."""
+    tel = _telemetry(100.0)
+    ap = tel.ap
+    ap.armed = True
+    for u_z, want in ((-1e3, 0), (1e3, 100)):
+        ap.u = (0.0, 0.0, u_z, 0.0)
+        (msg,) = tel.vfr_hud(100.0)
+        assert msg.throttle == want, (u_z, msg.throttle)
+        msg.pack(tel.mav)

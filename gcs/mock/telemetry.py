@@ -350,7 +350,10 @@ class Telemetry:
         x = ap.plant.x
         speed = math.hypot(float(x[1]), float(x[4]))
         hdg = int(math.degrees(ap.attitude()[2]) % 360.0) % 360
-        throttle = round(100 * ap.attitude_target()[1]) if ap.armed else 0
+        thrust = ap.attitude_target()[1] if ap.armed else 0.0
+        # VFR_HUD's throttle is a uint16 percent: a thrust the protection would clip (below
+        # 0 on the ground at arming, say) must not stop the stream with a packing error
+        throttle = round(100 * min(1.0, max(0.0, thrust))) if math.isfinite(thrust) else 0
         alt = self.home_geo[2] + float(x[6]) - float(ap.home[2])
         return [self.mav.vfr_hud_encode(speed, speed, hdg, throttle, alt, float(x[7]))]
 
